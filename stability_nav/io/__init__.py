@@ -1,0 +1,1 @@
+"""Reading and writing recordings: ROS 1/2 bags, videos, CSV logs, trial metadata."""

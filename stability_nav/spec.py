@@ -1,0 +1,59 @@
+"""The window spec: the one definition of the estimator's input (channels, rate, length).
+
+Everything that builds, reads or predicts on dataframes imports :data:`WINDOW_SPEC` from here.
+A dataframe is a float32 array of shape ``(n_channels, length)`` = ``(8, 200)``: 1 s of data at 200 Hz,
+channels first, in the order of :data:`CHANNELS`.
+"""
+
+from __future__ import annotations
+
+from dataclasses import asdict, dataclass
+
+#: Channel names in their fixed order. Units: gyro rad/s, accel m/s^2 (gravity included), velocity m/s,
+#: all in the robot body frame (x forward, y left, z up).
+CHANNELS: tuple[str, ...] = ("gyro_x", "gyro_y", "gyro_z", "accel_x", "accel_y", "accel_z", "vx", "vy")
+
+#: The six IMU channels (the first six of :data:`CHANNELS`).
+IMU_CHANNELS: tuple[str, ...] = CHANNELS[:6]
+
+
+@dataclass(frozen=True)
+class WindowSpec:
+    """Shape and sampling of one dataframe.
+
+    Attributes:
+        channels: Channel names, in order.
+        rate_hz: IMU sample rate the window assumes (Hz).
+        length: Samples per window.
+    """
+
+    channels: tuple[str, ...] = CHANNELS
+    rate_hz: float = 200.0
+    length: int = 200
+
+    @property
+    def n_channels(self) -> int:
+        return len(self.channels)
+
+    @property
+    def shape(self) -> tuple[int, int]:
+        """``(n_channels, length)``."""
+        return (self.n_channels, self.length)
+
+    @property
+    def duration_s(self) -> float:
+        """Nominal window duration in seconds (first to last sample spans ``(length-1)/rate_hz``)."""
+        return self.length / self.rate_hz
+
+    def to_dict(self) -> dict:
+        d = asdict(self)
+        d["channels"] = list(self.channels)
+        return d
+
+    @classmethod
+    def from_dict(cls, d: dict) -> WindowSpec:
+        return cls(channels=tuple(d["channels"]), rate_hz=float(d["rate_hz"]), length=int(d["length"]))
+
+
+#: The paper's window: 8 channels, 200 Hz, 200 samples.
+WINDOW_SPEC = WindowSpec()

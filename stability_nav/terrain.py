@@ -1,0 +1,188 @@
+"""Terrain classes: physical parameters, defined once.
+
+A :class:`TerrainSpec` describes a terrain class physically; ``stability_nav.envs.terrain`` turns it and a
+seed into a MuJoCo heightfield. The four classes of the paper are in :data:`TERRAIN_CLASSES`. Users define
+their own with the same dataclass, or with a YAML/TOML file (see :func:`load_terrain` and
+``docs/terrain_spec.md``).
+
+Why the default values are plausible (sources: ../shared/reference/terrain.md):
+
+* Roughness follows ISO 8608: displacement PSD ``G_d(n) = G_d(n0) (n/n0)^-w`` with ``n0 = 0.1`` cycles/m,
+  ``w = 2``. ``pavement`` is class B (64e-6 m^3, "good road, pavement"); ``grass`` class D
+  (1024e-6 m^3, "grass field"); ``dirt`` class E (4096e-6 m^3, "rough dirt track"); ``dirt_rocks`` the
+  same dirt plus rocks.
+* Rocks: scattered stones 3-12 cm high (about a fifth to three quarters of the 0.165 m wheel radius),
+  5-15 cm in radius, 1.5 per m^2 ("a few per square metre in rocky patches"), as heightfield bumps.
+* Coulomb friction priors (tyre on surface): concrete 0.85, dirt 0.6, grass 0.36.
+* Compliance: MuJoCo contact ``solref = (timeconst, dampratio)`` on the terrain geom. Pavement keeps
+  MuJoCo's default stiffness (0.02 s); loose dirt is softer (0.03 s); grass softest (0.05 s) with more
+  damping. Every time constant is well above twice the 1/600 s physics step.
+"""
+
+from __future__ import annotations
+
+import json
+import tomllib
+from dataclasses import asdict, dataclass, field, fields
+from pathlib import Path
+
+import yaml
+
+from stability_nav.errors import ConfigError
+
+#: ISO 8608 reference spatial frequency (cycles/m).
+ISO8608_N0 = 0.1
+
+#: Geometric-mean G_d(n0) per ISO 8608 class, in m^3.
+ISO8608_CLASSES: dict[str, float] = {
+    "A": 16e-6, "B": 64e-6, "C": 256e-6, "D": 1024e-6,
+    "E": 4096e-6, "F": 16384e-6, "G": 65536e-6, "H": 262144e-6,
+}
+
+
+@dataclass(frozen=True)
+class RockSpec:
+    """Scattered rocks, modelled as half-ellipsoid bumps in the heightfield.
+
+    Attributes:
+        density_per_m2: Mean number of rocks per square metre (Poisson).
+        height_range_m: Uniform range of rock heights (m).
+        radius_range_m: Uniform range of rock footprint radii (m).
+    """
+
+    density_per_m2: float = 0.0
+    height_range_m: tuple[float, float] = (0.03, 0.12)
+    radius_range_m: tuple[float, float] = (0.05, 0.15)
+
+
+@dataclass(frozen=True)
+class TerrainSpec:
+    """Physical parameters of one terrain class.
+
+    Attributes:
+        name: Class name (used in file names, datasets and CLI).
+        roughness_gd0_m3: ISO 8608 displacement PSD at n0 = 0.1 cycles/m (m^3).
+        waviness: ISO 8608 PSD exponent w (2 for most surfaces).
+        friction: Coulomb friction of tyre on surface.
+        solref_timeconst_s: Contact time constant (s); larger is softer.
+        solref_dampratio: Contact damping ratio.
+        rocks: Rock field (density 0 = none).
+        cell_size_m: Heightfield cell size (m); 0.05 or finer resolves rocks.
+        description: What the class stands for and why its values are plausible.
+    """
+
+    name: str
+    roughness_gd0_m3: float
+    waviness: float = 2.0
+    friction: float = 0.8
+    solref_timeconst_s: float = 0.02
+    solref_dampratio: float = 1.0
+    rocks: RockSpec = field(default_factory=RockSpec)
+    cell_size_m: float = 0.05
+    description: str = ""
+
+    def __post_init__(self) -> None:
+        checks = [
+            (self.roughness_gd0_m3 >= 0, f"roughness_gd0_m3 must be >= 0, got {self.roughness_gd0_m3!r}"),
+            (0 < self.waviness < 5, f"waviness must lie in (0, 5), got {self.waviness!r}"),
+            (0 < self.friction <= 3, f"friction must lie in (0, 3], got {self.friction!r}"),
+            (self.solref_timeconst_s > 0, f"solref_timeconst_s must be > 0, got {self.solref_timeconst_s!r}"),
+            (self.solref_dampratio > 0, f"solref_dampratio must be > 0, got {self.solref_dampratio!r}"),
+            (0.005 <= self.cell_size_m <= 0.05, f"cell_size_m must lie in [0.005, 0.05], got {self.cell_size_m!r}"),
+            (self.rocks.density_per_m2 >= 0, "rocks.density_per_m2 must be >= 0"),
+        ]
+        for ok, msg in checks:
+            if not ok:
+                raise ConfigError(f"Terrain {self.name!r}: {msg}.")
+
+    def to_dict(self) -> dict:
+        return asdict(self)
+
+    @classmethod
+    def from_dict(cls, d: dict) -> TerrainSpec:
+        """Build a spec from a mapping (as read from JSON/YAML/TOML); rejects unknown keys."""
+        if not isinstance(d, dict):
+            raise ConfigError(f"Terrain spec must be a mapping, got {type(d).__name__}.")
+        d = dict(d)
+        known = {f.name for f in fields(cls)}
+        unknown = sorted(set(d) - known - {"iso_class"})
+        if unknown:
+            raise ConfigError(f"Terrain spec has unknown keys {unknown}; valid keys: {sorted(known | {'iso_class'})}.")
+        if "iso_class" in d:
+            iso = str(d.pop("iso_class")).upper()
+            if iso not in ISO8608_CLASSES:
+                raise ConfigError(f"Unknown ISO 8608 class {iso!r}; valid: {sorted(ISO8608_CLASSES)}.")
+            d.setdefault("roughness_gd0_m3", ISO8608_CLASSES[iso])
+        if "name" not in d or "roughness_gd0_m3" not in d:
+            raise ConfigError("Terrain spec needs 'name' and 'roughness_gd0_m3' (or 'iso_class').")
+        rocks = d.pop("rocks", None) or {}
+        if not isinstance(rocks, dict):
+            raise ConfigError("Terrain spec 'rocks' must be a mapping.")
+        rock_known = {f.name for f in fields(RockSpec)}
+        if set(rocks) - rock_known:
+            raise ConfigError(f"Terrain spec 'rocks' has unknown keys {sorted(set(rocks) - rock_known)}.")
+        try:
+            rock = RockSpec(**{k: (tuple(v) if isinstance(v, list) else v) for k, v in rocks.items()})
+            return cls(rocks=rock, **d)
+        except TypeError as err:
+            raise ConfigError(f"Terrain spec is malformed: {err}.") from err
+
+
+TERRAIN_CLASSES: dict[str, TerrainSpec] = {
+    "pavement": TerrainSpec(
+        name="pavement", roughness_gd0_m3=ISO8608_CLASSES["B"], friction=0.85,
+        solref_timeconst_s=0.02, solref_dampratio=1.0,
+        description="Asphalt/concrete: ISO 8608 class B, concrete friction 0.85, MuJoCo default stiffness.",
+    ),
+    "grass": TerrainSpec(
+        name="grass", roughness_gd0_m3=ISO8608_CLASSES["D"], friction=0.36,
+        solref_timeconst_s=0.05, solref_dampratio=1.2,
+        description="Grass field: ISO 8608 class D, grass friction 0.36, soft and well damped.",
+    ),
+    "dirt": TerrainSpec(
+        name="dirt", roughness_gd0_m3=ISO8608_CLASSES["E"], friction=0.6,
+        solref_timeconst_s=0.03, solref_dampratio=1.0,
+        description="Rough dirt track: ISO 8608 class E, dirt friction 0.6, somewhat soft.",
+    ),
+    "dirt_rocks": TerrainSpec(
+        name="dirt_rocks", roughness_gd0_m3=ISO8608_CLASSES["E"], friction=0.6,
+        solref_timeconst_s=0.03, solref_dampratio=1.0,
+        rocks=RockSpec(density_per_m2=1.5, height_range_m=(0.03, 0.12), radius_range_m=(0.05, 0.15)),
+        description="Dirt (class E) with scattered stones 3-12 cm high, 1.5 per m^2.",
+    ),
+}
+
+#: Terrain class names in the paper's order of roughness.
+TERRAIN_NAMES: tuple[str, ...] = tuple(TERRAIN_CLASSES)
+
+_READERS = {
+    ".yaml": lambda text: yaml.safe_load(text),
+    ".yml": lambda text: yaml.safe_load(text),
+    ".toml": lambda text: tomllib.loads(text),
+    ".json": lambda text: json.loads(text),
+}
+
+
+def load_terrain(name_or_path: str | Path) -> TerrainSpec:
+    """Return a terrain class by name, or read a user spec from a YAML, TOML or JSON file.
+
+    Raises:
+        ConfigError: unknown name (lists the valid ones), unreadable or malformed file.
+    """
+    key = str(name_or_path)
+    if key in TERRAIN_CLASSES:
+        return TERRAIN_CLASSES[key]
+    path = Path(key)
+    if path.suffix.lower() not in _READERS:
+        raise ConfigError(
+            f"Unknown terrain {key!r}: valid classes are {', '.join(TERRAIN_NAMES)}, "
+            "or give the path of a .yaml/.toml/.json terrain spec file."
+        )
+    if not path.is_file():
+        raise ConfigError(f"Terrain spec file {key!r} does not exist.")
+    try:
+        data = _READERS[path.suffix.lower()](path.read_text())
+    except (yaml.YAMLError, tomllib.TOMLDecodeError, json.JSONDecodeError, UnicodeDecodeError) as err:
+        first = str(err).splitlines()[0] if str(err) else type(err).__name__
+        raise ConfigError(f"Terrain spec file {key!r} is malformed: {first}.") from err
+    return TerrainSpec.from_dict(data)
