@@ -1,0 +1,1 @@
+"""The stability estimator: C3 labels, dataframes, IMUNet models, training, runtime and shipped weights."""

@@ -1,0 +1,1 @@
+"""Planning with the stability estimator: cost maps and OMPL layers."""
