@@ -1,0 +1,249 @@
+"""The MuJoCo world of a field trial, generated from the robot, terrain, marker and camera dataclasses.
+
+Geom groups (so the camera renders only what it must see):
+
+=====  ======================================================  ===========
+group  contents                                                rendered by
+=====  ======================================================  ===========
+1      robot chassis and wheels                                viewers
+2      ArUco board, its post and a visual-only ground plane     label camera
+3      terrain heightfield (collision)                          viewers
+=====  ======================================================  ===========
+
+Each wheel hangs from the chassis on its own vertical slide joint (spring-damper, preloaded so the loaded
+rest position is the joint's zero) and spins on a hinge driven by a velocity servo. Wheels are ellipsoids
+(rounder contact on heightfield cells than cylinders). The terrain geom has the higher contact priority,
+so its friction and solref define the tyre-ground contact.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import cv2
+import mujoco
+import numpy as np
+
+from stability_nav.envs.terrain import Heightfield
+from stability_nav.errors import ConfigError
+from stability_nav.robot import RobotParams
+from stability_nav.terrain import TerrainSpec
+
+GRAVITY_MPS2 = 9.81
+
+
+@dataclass(frozen=True)
+class MarkerSpec:
+    """An ArUco marker on a board facing the robot's start.
+
+    Attributes:
+        dictionary: cv2.aruco predefined dictionary name.
+        marker_id: Marker id in that dictionary.
+        size_m: Side of the black marker square (m); the paper's marker is 1 m.
+        distance_m: Distance from the robot's start (base_link) to the board along x (m).
+        center_height_m: Height of the marker centre above the start ground (m).
+        margin_m: White quiet zone around the marker on the board (m).
+    """
+
+    dictionary: str = "DICT_6X6_250"
+    marker_id: int = 23
+    size_m: float = 1.0
+    distance_m: float = 12.0
+    center_height_m: float = 0.7
+    margin_m: float = 0.15
+
+    @property
+    def board_m(self) -> float:
+        return self.size_m + 2 * self.margin_m
+
+    def aruco_dictionary(self) -> cv2.aruco.Dictionary:
+        value = getattr(cv2.aruco, self.dictionary, None)
+        if not self.dictionary.startswith("DICT_") or not isinstance(value, int):
+            valid = sorted(k for k in dir(cv2.aruco) if k.startswith("DICT_"))
+            raise ConfigError(f"Unknown ArUco dictionary {self.dictionary!r}; valid: {', '.join(valid)}.")
+        return cv2.aruco.getPredefinedDictionary(value)
+
+    def board_image(self, px_per_cell: int = 32) -> np.ndarray:
+        """Board texture (H, W, 3) uint8 RGB: the marker with its white margin."""
+        d = self.aruco_dictionary()
+        cells = d.markerSize + 2
+        if not 0 <= self.marker_id < d.bytesList.shape[0]:
+            raise ConfigError(f"Marker id {self.marker_id} is outside {self.dictionary} (0..{d.bytesList.shape[0] - 1}).")
+        side = cells * px_per_cell
+        marker = cv2.aruco.generateImageMarker(d, self.marker_id, side, borderBits=1)
+        pad = int(round(self.margin_m / self.size_m * side))
+        board = cv2.copyMakeBorder(marker, pad, pad, pad, pad, cv2.BORDER_CONSTANT, value=255)
+        return np.repeat(board[:, :, None], 3, axis=2)
+
+
+@dataclass(frozen=True)
+class CameraSpec:
+    """Front colour camera (RealSense D455-like colour stream).
+
+    Attributes:
+        width, height: Image size (px). 640x480 default; 424x240 supported.
+        fx_px, fy_px: Focal lengths (px); None -> the D455 colour preset for the size.
+        rate_hz: Frame rate (Hz).
+        jpeg_quality: JPEG quality of the recorded frames.
+    """
+
+    width: int = 640
+    height: int = 480
+    fx_px: float | None = None
+    fy_px: float | None = None
+    rate_hz: float = 60.0
+    jpeg_quality: int = 90
+
+    def focal_px(self) -> tuple[float, float]:
+        """(fx, fy) in px; the D455 colour presets: ~382 px at 640x480, ~212 px at 424x240 (90 deg HFOV)."""
+        presets = {(640, 480): 382.6, (424, 240): 212.0, (1280, 720): 640.0}
+        f = presets.get((self.width, self.height), self.width / 2 / np.tan(np.radians(45)))
+        return (self.fx_px or f, self.fy_px or self.fx_px or f)
+
+    def K(self) -> np.ndarray:
+        """(3, 3) intrinsic matrix, principal point at the image centre (px)."""
+        fx, fy = self.focal_px()
+        return np.array([[fx, 0, (self.width - 1) / 2], [0, fy, (self.height - 1) / 2], [0, 0, 1]])
+
+    @property
+    def fovy_deg(self) -> float:
+        return float(np.degrees(2 * np.arctan(self.height / 2 / self.focal_px()[1])))
+
+
+@dataclass(frozen=True)
+class WorldSpec:
+    """Everything the world is made of (the robot starts at the origin facing +x, ENU).
+
+    Attributes:
+        robot, terrain, marker, camera: Component specs.
+        timestep_s: Physics step (s). 1/600 s divides the 200 Hz IMU, 60 Hz camera and 10 Hz GPS periods.
+        field_margin_m: Terrain extent beyond start and marker (m).
+        field_half_width_m: Terrain half-width across the driving direction (m).
+    """
+
+    robot: RobotParams = field(default_factory=RobotParams)
+    terrain: TerrainSpec | None = None
+    marker: MarkerSpec = field(default_factory=MarkerSpec)
+    camera: CameraSpec = field(default_factory=CameraSpec)
+    timestep_s: float = 1.0 / 600.0
+    field_margin_m: float = 2.0
+    field_half_width_m: float = 3.0
+
+    def field_ranges(self) -> tuple[tuple[float, float], tuple[float, float]]:
+        """Terrain (x_range, y_range) in m."""
+        m = self.field_margin_m
+        return (-m, self.marker.distance_m + m / 2), (-self.field_half_width_m, self.field_half_width_m)
+
+
+def _v(a) -> str:
+    return " ".join(f"{float(x):.6g}" for x in np.atleast_1d(a))
+
+
+def _wheel_xml(robot: RobotParams, name: str, x: float, y: float, z: float) -> str:
+    k = robot.suspension_stiffness_n_per_m
+    sprung = robot.body_mass_kg / 4
+    preload = -sprung * GRAVITY_MPS2 / k
+    r, hw = robot.wheel_radius_m, robot.wheel_width_m / 2
+    i_spin = 0.5 * robot.wheel_mass_kg * r**2
+    i_other = robot.wheel_mass_kg * (3 * r**2 + (2 * hw) ** 2) / 12
+    return f"""
+      <body name="carrier_{name}" pos="{_v((x, y, z))}">
+        <joint name="susp_{name}" type="slide" axis="0 0 1" stiffness="{k:.6g}" springref="{preload:.6g}"
+               damping="{robot.suspension_damping_ns_per_m:.6g}" range="{_v((-robot.suspension_travel_m, robot.suspension_travel_m))}" limited="true"/>
+        <inertial pos="0 0 0" mass="{robot.carrier_mass_kg:.6g}" diaginertia="0.002 0.002 0.002"/>
+        <body name="wheel_{name}">
+          <joint name="spin_{name}" type="hinge" axis="0 1 0" damping="0.05"/>
+          <inertial pos="0 0 0" mass="{robot.wheel_mass_kg:.6g}" diaginertia="{_v((i_other, i_spin, i_other))}"/>
+          <geom name="tyre_{name}" type="ellipsoid" size="{_v((r, hw, r))}" group="1" rgba=".1 .1 .1 1"
+                friction="{robot.wheel_friction:.6g} 0.01 0.001" condim="3" contype="1" conaffinity="0"/>
+        </body>
+      </body>"""
+
+
+def _robot_xml(robot: RobotParams, camera: CameraSpec, z0: float) -> str:
+    bx, by, bz = robot.body_size_m
+    p = np.radians(robot.camera_pitch_deg)
+    cam_axes = (0, -1, 0, -np.sin(p), 0, np.cos(p))
+    wheels = "".join(_wheel_xml(robot, *w) for w in robot.wheel_positions_m())
+    return f"""
+    <body name="base_link" pos="0 0 {z0:.6g}">
+      <freejoint name="root"/>
+      <geom name="chassis" type="box" size="{_v((bx / 2, by / 2, bz / 2))}" mass="{robot.body_mass_kg:.6g}"
+            group="1" rgba=".85 .55 .1 1" contype="0" conaffinity="0"/>
+      <site name="imu" pos="{_v(robot.imu_pos_m)}" size="0.01"/>
+      <camera name="front_color" pos="{_v(robot.camera_pos_m)}" xyaxes="{_v(cam_axes)}" fovy="{camera.fovy_deg:.6g}"/>
+      {wheels}
+    </body>"""
+
+
+def _marker_xml(marker: MarkerSpec) -> str:
+    b = marker.board_m / 2
+    x, zc = marker.distance_m, marker.center_height_m
+    return f"""
+    <body name="marker_board" pos="{x:.6g} 0 {zc:.6g}">
+      <geom name="marker" type="box" size="0.01 {b:.6g} {b:.6g}" material="aruco" group="2"
+            contype="0" conaffinity="0"/>
+      <geom name="post" type="box" size="0.03 0.03 {zc / 2:.6g}" pos="0.05 0 {-zc / 2:.6g}" rgba=".4 .4 .4 1"
+            group="2" contype="0" conaffinity="0"/>
+    </body>"""
+
+
+def build_world_xml(world: WorldSpec, hf: Heightfield) -> str:
+    """MJCF text of the world; the heightfield samples are set after compilation (see :func:`build_model`)."""
+    if world.terrain is None:
+        raise ConfigError("WorldSpec.terrain is not set; pass a TerrainSpec (see stability_nav.terrain).")
+    t, robot, cam = world.terrain, world.robot, world.camera
+    nrow, ncol = hf.heights_m.shape
+    lx, ly = hf.size_m
+    cx, cy = hf.center_m
+    hmin, hmax = float(hf.heights_m.min()), float(hf.heights_m.max())
+    elev = max(hmax - hmin, 1e-4)
+    z0 = robot.wheel_radius_m + robot.axle_below_base_m + 0.01
+    return f"""
+<mujoco model="stability_nav_trial">
+  <compiler angle="radian" autolimits="true"/>
+  <option timestep="{world.timestep_s:.9g}" integrator="implicitfast"/>
+  <visual>
+    <global offwidth="{max(cam.width, 640)}" offheight="{max(cam.height, 480)}"/>
+    <quality shadowsize="0" offsamples="0"/>
+    <headlight ambient=".6 .6 .6" diffuse=".4 .4 .4" specular="0 0 0"/>
+    <rgba haze=".7 .8 .9 1"/>
+  </visual>
+  <asset>
+    <hfield name="terrain" nrow="{nrow}" ncol="{ncol}" size="{_v((lx / 2, ly / 2, elev, 0.5))}"/>
+    <texture name="aruco" type="2d" file="aruco.png"/>
+    <material name="aruco" texture="aruco" specular="0" shininess="0"/>
+    <texture name="sky" type="skybox" builtin="gradient" rgb1=".75 .85 .95" rgb2=".35 .5 .7" width="64" height="64"/>
+    <texture name="ground" type="2d" builtin="checker" rgb1=".45 .4 .3" rgb2=".4 .36 .28" width="64" height="64"/>
+    <material name="ground" texture="ground" texrepeat="40 40"/>
+  </asset>
+  <worldbody>
+    <geom name="terrain" type="hfield" hfield="terrain" pos="{_v((cx, cy, hmin))}" group="3" priority="1"
+          friction="{t.friction:.6g} 0.01 0.001" solref="{t.solref_timeconst_s:.6g} {t.solref_dampratio:.6g}"
+          condim="3" contype="0" conaffinity="1" rgba=".5 .45 .35 1"/>
+    <geom name="ground_visual" type="plane" size="60 60 0.1" pos="0 0 -0.02" material="ground" group="2"
+          contype="0" conaffinity="0"/>
+    {_marker_xml(world.marker)}
+    {_robot_xml(robot, cam, z0)}
+  </worldbody>
+  <actuator>
+    {"".join(f'<velocity name="drive_{n}" joint="spin_{n}" kv="{robot.wheel_kv_nms_per_rad:.6g}" forcerange="{_v((-robot.wheel_torque_limit_nm, robot.wheel_torque_limit_nm))}"/>' for n, *_ in robot.wheel_positions_m())}
+  </actuator>
+  <sensor>
+    <gyro name="imu_gyro" site="imu"/>
+    <accelerometer name="imu_accel" site="imu"/>
+    <framequat name="imu_quat" objtype="site" objname="imu"/>
+  </sensor>
+</mujoco>
+"""
+
+
+def build_model(world: WorldSpec, hf: Heightfield) -> mujoco.MjModel:
+    """Compile the world and upload the heightfield samples (normalised to [0, 1])."""
+    # MuJoCo maps a 2-D texture onto the box's -x face mirrored left-right: pre-flip so cv2.aruco reads it as is.
+    png = cv2.imencode(".png", world.marker.board_image()[:, ::-1])[1].tobytes()
+    model = mujoco.MjModel.from_xml_string(build_world_xml(world, hf), assets={"aruco.png": png})
+    h = hf.heights_m.astype(np.float64)
+    span = max(float(h.max() - h.min()), 1e-4)
+    model.hfield_data[:] = ((h - h.min()) / span).ravel().astype(np.float32)
+    return model

@@ -1,0 +1,118 @@
+"""Sensor noise models of the simulated robot: a 200 Hz IMU, a 10 Hz RTK-like GNSS and the camera renderer.
+
+All noise comes from a ``np.random.Generator`` passed in. The IMU integrates (averages) the physics substeps
+of each sample period, as a real IMU's anti-alias filter does, then adds a constant bias (drawn once per
+trial) and white noise. The GNSS reports the antenna (base_link origin) in WGS-84 around a geodetic origin.
+"""
+
+from __future__ import annotations
+
+import os
+from dataclasses import dataclass
+
+import numpy as np
+import pymap3d
+
+from stability_nav.errors import RenderError
+
+
+@dataclass(frozen=True)
+class ImuNoise:
+    """IMU noise (per-sample white noise std and bias std, drawn once per trial).
+
+    Defaults are MEMS-grade (SwiftNav Duro's Bosch BMI160-class IMU): gyro noise 0.007 deg/s/sqrt(Hz)
+    at 200 Hz ~ 0.002 rad/s per sample, accel ~ 180 ug/sqrt(Hz) ~ 0.025 m/s^2 per sample.
+
+    Attributes:
+        gyro_std_radps: White noise std per sample (rad/s).
+        accel_std_mps2: White noise std per sample (m/s^2).
+        gyro_bias_std_radps: Std of the constant gyro bias (rad/s).
+        accel_bias_std_mps2: Std of the constant accel bias (m/s^2).
+    """
+
+    gyro_std_radps: float = 0.002
+    accel_std_mps2: float = 0.025
+    gyro_bias_std_radps: float = 0.001
+    accel_bias_std_mps2: float = 0.02
+
+
+@dataclass(frozen=True)
+class GpsNoise:
+    """RTK-like GNSS noise.
+
+    Attributes:
+        horizontal_std_m: White noise std east/north (m).
+        vertical_std_m: White noise std up (m).
+        origin_lat_deg, origin_lon_deg, origin_alt_m: Geodetic origin of the ENU world frame.
+    """
+
+    horizontal_std_m: float = 0.02
+    vertical_std_m: float = 0.04
+    origin_lat_deg: float = 33.2098
+    origin_lon_deg: float = -87.5692
+    origin_alt_m: float = 70.0
+
+
+class ImuModel:
+    """Turns averaged gyro/accel substeps into noisy samples."""
+
+    def __init__(self, noise: ImuNoise, rng: np.random.Generator) -> None:
+        self._noise = noise
+        self._rng = rng
+        self._gyro_bias = rng.normal(0.0, noise.gyro_bias_std_radps, 3)
+        self._accel_bias = rng.normal(0.0, noise.accel_bias_std_mps2, 3)
+
+    def sample(self, gyro_mean: np.ndarray, accel_mean: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Noisy (gyro (3,) rad/s, accel (3,) m/s^2) from the true means over the sample period."""
+        n = self._noise
+        gyro = gyro_mean + self._gyro_bias + self._rng.normal(0.0, n.gyro_std_radps, 3)
+        accel = accel_mean + self._accel_bias + self._rng.normal(0.0, n.accel_std_mps2, 3)
+        return gyro, accel
+
+
+class GpsModel:
+    """Turns true ENU positions into noisy WGS-84 fixes."""
+
+    def __init__(self, noise: GpsNoise, rng: np.random.Generator) -> None:
+        self._noise = noise
+        self._rng = rng
+
+    def fix(self, enu_m: np.ndarray) -> tuple[float, float, float]:
+        """(lat_deg, lon_deg, alt_m) of a noisy fix at true ENU position ``enu_m`` (3,)."""
+        n = self._noise
+        e, no, u = enu_m + self._rng.normal(0.0, 1.0, 3) * (n.horizontal_std_m, n.horizontal_std_m, n.vertical_std_m)
+        lat, lon, alt = pymap3d.enu2geodetic(e, no, u, n.origin_lat_deg, n.origin_lon_deg, n.origin_alt_m)
+        return float(lat), float(lon), float(alt)
+
+    def covariance(self) -> np.ndarray:
+        """(9,) row-major ENU position covariance (m^2), as NavSatFix diagonal-known."""
+        n = self._noise
+        return np.diag([n.horizontal_std_m**2, n.horizontal_std_m**2, n.vertical_std_m**2]).ravel()
+
+
+GL_BACKENDS = ("egl", "osmesa", "glfw")
+
+
+def make_renderer(model, width: int, height: int):
+    """A ``mujoco.Renderer`` for the label camera, or a one-line :class:`RenderError` with the fix.
+
+    The renderer shows geom group 2 only (marker board, post, ground visual) without shadows or reflections.
+    """
+    import mujoco
+
+    backend = os.environ.get("MUJOCO_GL", "(unset)")
+    try:
+        renderer = mujoco.Renderer(model, height, width)
+    except Exception as err:  # mujoco raises plain Exceptions from the GL layer
+        first = str(err).splitlines()[0] if str(err) else type(err).__name__
+        raise RenderError(
+            f"No working OpenGL backend for offscreen rendering (MUJOCO_GL={backend}: {first}); "
+            f"set MUJOCO_GL to one of {', '.join(GL_BACKENDS)} (egl works on CPU-only machines with Mesa)."
+        ) from err
+    renderer.scene.flags[mujoco.mjtRndFlag.mjRND_SHADOW] = False
+    renderer.scene.flags[mujoco.mjtRndFlag.mjRND_REFLECTION] = False
+    opt = mujoco.MjvOption()
+    opt.geomgroup[:] = 0
+    opt.geomgroup[2] = 1
+    opt.sitegroup[:] = 0
+    return renderer, opt

@@ -1,0 +1,152 @@
+"""Heightfield synthesis from a :class:`~stability_nav.terrain.TerrainSpec` and a seeded generator.
+
+The surface is an isotropic Gaussian random field whose 1-D profile PSD along the driving direction follows
+ISO 8608 (``G_d(n) = G_d(n0) (n/n0)^-w``), plus half-ellipsoid rock bumps. Synthesis shapes white noise in the
+Fourier domain, then rescales so that the measured profile PSD (Welch, averaged over rows) matches the class
+level over the band the field resolves. A circular pad around the start pose is kept free of rocks so each
+trial starts level, as real trials start on a cleared spot.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from scipy import signal
+
+from stability_nav.terrain import ISO8608_N0, TerrainSpec
+
+
+@dataclass(frozen=True)
+class Heightfield:
+    """A sampled terrain surface.
+
+    Attributes:
+        heights_m: (nrow, ncol) float32 heights (m); row index is y, column index is x.
+        x0_m, y0_m: World coordinates of sample (0, 0) (m).
+        cell_m: Sample spacing (m).
+    """
+
+    heights_m: np.ndarray
+    x0_m: float
+    y0_m: float
+    cell_m: float
+
+    @property
+    def size_m(self) -> tuple[float, float]:
+        """(length along x, width along y) in m."""
+        nrow, ncol = self.heights_m.shape
+        return ((ncol - 1) * self.cell_m, (nrow - 1) * self.cell_m)
+
+    @property
+    def center_m(self) -> tuple[float, float]:
+        lx, ly = self.size_m
+        return (self.x0_m + lx / 2, self.y0_m + ly / 2)
+
+    def height_at(self, x_m: np.ndarray, y_m: np.ndarray) -> np.ndarray:
+        """Bilinear height (m) at world points; arrays of any matching shape."""
+        from scipy.ndimage import map_coordinates
+
+        cols = (np.asarray(x_m) - self.x0_m) / self.cell_m
+        rows = (np.asarray(y_m) - self.y0_m) / self.cell_m
+        return map_coordinates(self.heights_m, [rows, cols], order=1, mode="nearest")
+
+
+def iso8608_profile_psd(n_cpm: np.ndarray, gd0_m3: float, waviness: float) -> np.ndarray:
+    """ISO 8608 displacement PSD G_d(n) (m^3) at spatial frequencies ``n_cpm`` (cycles/m)."""
+    return gd0_m3 * (np.asarray(n_cpm) / ISO8608_N0) ** (-waviness)
+
+
+def profile_psd(heights_m: np.ndarray, cell_m: float) -> tuple[np.ndarray, np.ndarray]:
+    """Mean one-sided PSD of the rows (profiles along x): ``(n (cycles/m), G (m^3))`` via Welch."""
+    nperseg = min(heights_m.shape[1], 256)
+    n, g = signal.welch(heights_m, fs=1.0 / cell_m, nperseg=nperseg, axis=1, detrend="linear")
+    return n, g.mean(axis=0)
+
+
+def _random_field(shape: tuple[int, int], cell_m: float, waviness: float, rng: np.random.Generator) -> np.ndarray:
+    nrow, ncol = shape
+    ky = np.fft.fftfreq(nrow, d=cell_m)
+    kx = np.fft.rfftfreq(ncol, d=cell_m)
+    k = np.hypot(ky[:, None], kx[None, :])
+    k[0, 0] = np.inf
+    # Isotropic 2-D PSD ~ k^-(w+1) gives 1-D profile PSD ~ n^-w.
+    amp = k ** (-(waviness + 1) / 2)
+    noise = rng.standard_normal((nrow, kx.size)) + 1j * rng.standard_normal((nrow, kx.size))
+    return np.fft.irfft2(noise * amp, s=shape)
+
+
+def _band(cell_m: float, ncol: int) -> tuple[float, float]:
+    length = ncol * cell_m
+    return 4.0 / length, 0.25 / cell_m
+
+
+def _scale_to_class(field: np.ndarray, spec: TerrainSpec) -> np.ndarray:
+    if spec.roughness_gd0_m3 == 0:
+        return np.zeros_like(field)
+    n, g = profile_psd(field, spec.cell_size_m)
+    lo, hi = _band(spec.cell_size_m, field.shape[1])
+    sel = (n >= lo) & (n <= hi)
+    ratio = np.median(iso8608_profile_psd(n[sel], spec.roughness_gd0_m3, spec.waviness) / g[sel])
+    return field * np.sqrt(ratio)
+
+
+def _add_rocks(h: np.ndarray, hf_x0: float, hf_y0: float, spec: TerrainSpec, rng: np.random.Generator,
+               keep_clear: tuple[float, float, float]) -> None:
+    rocks = spec.rocks
+    nrow, ncol = h.shape
+    area = (nrow - 1) * (ncol - 1) * spec.cell_size_m**2
+    count = rng.poisson(rocks.density_per_m2 * area)
+    cx = hf_x0 + rng.uniform(0, (ncol - 1) * spec.cell_size_m, count)
+    cy = hf_y0 + rng.uniform(0, (nrow - 1) * spec.cell_size_m, count)
+    height = rng.uniform(*rocks.height_range_m, count)
+    radius = rng.uniform(*rocks.radius_range_m, count)
+    sx, sy, r_clear = keep_clear
+    far = np.hypot(cx - sx, cy - sy) > r_clear + radius
+    xs = hf_x0 + np.arange(ncol) * spec.cell_size_m
+    ys = hf_y0 + np.arange(nrow) * spec.cell_size_m
+    for x, y, hr, rr in zip(cx[far], cy[far], height[far], radius[far], strict=True):
+        c0, c1 = np.searchsorted(xs, [x - rr, x + rr])
+        r0, r1 = np.searchsorted(ys, [y - rr, y + rr])
+        dx = (xs[c0:c1] - x)[None, :]
+        dy = (ys[r0:r1] - y)[:, None]
+        bump = hr * np.sqrt(np.clip(1.0 - (dx**2 + dy**2) / rr**2, 0.0, None))
+        patch = h[r0:r1, c0:c1]
+        base = patch.mean() if patch.size else 0.0
+        np.maximum(patch, base + bump, out=patch)
+
+
+def generate_heightfield(
+    spec: TerrainSpec,
+    rng: np.random.Generator,
+    *,
+    x_range_m: tuple[float, float],
+    y_range_m: tuple[float, float],
+    start_xy_m: tuple[float, float] = (0.0, 0.0),
+    start_pad_m: float = 0.8,
+) -> Heightfield:
+    """Synthesise a heightfield covering ``x_range_m`` x ``y_range_m`` (world m).
+
+    Args:
+        spec: Terrain class.
+        rng: Seeded generator; the same seed gives the same surface.
+        x_range_m, y_range_m: Extent of the field (m).
+        start_xy_m: Start position kept level and rock-free.
+        start_pad_m: Radius of the level start pad (m).
+
+    Returns:
+        The heightfield, mean height 0 at the start pad.
+    """
+    cell = spec.cell_size_m
+    ncol = int(np.ceil((x_range_m[1] - x_range_m[0]) / cell)) + 1
+    nrow = int(np.ceil((y_range_m[1] - y_range_m[0]) / cell)) + 1
+    h = _scale_to_class(_random_field((nrow, ncol), cell, spec.waviness, rng), spec)
+    xs = x_range_m[0] + np.arange(ncol) * cell
+    ys = y_range_m[0] + np.arange(nrow) * cell
+    d = np.hypot(xs[None, :] - start_xy_m[0], ys[:, None] - start_xy_m[1])
+    pad = np.clip((d - start_pad_m) / start_pad_m, 0.0, 1.0)  # 0 on the pad, ramps to 1 over one radius
+    h = h - h[d <= start_pad_m].mean() if np.any(d <= start_pad_m) else h
+    h = h * pad
+    if spec.rocks.density_per_m2 > 0:
+        _add_rocks(h, x_range_m[0], y_range_m[0], spec, rng, (*start_xy_m, start_pad_m))
+    return Heightfield(heights_m=h.astype(np.float32), x0_m=x_range_m[0], y0_m=y_range_m[0], cell_m=cell)
