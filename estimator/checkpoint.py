@@ -1,0 +1,252 @@
+"""Estimator checkpoints: one ``.pt`` file holding everything needed to run a trained model.
+
+The file is a ``torch.save`` of a dict made only of plain types and tensors, so it loads with
+``torch.load(weights_only=True)``. Schema (``schema_version`` 1):
+
+```
+{"format": "stability_nav.estimator.checkpoint", "schema_version": 1, "package_version": "0.1.0",
+ "architecture": {"name": "imunet", "kwargs": {"in_channels": 8, "n_outputs": 1, ...}},
+ "state_dict": {name: tensor}, "task": "stability" | "velocity",
+ "window_spec": WINDOW_SPEC.to_dict(), "normalization": {"mean": [C floats], "std": [C floats]},
+ "c3_max": float | None, "training_data": {...}, "metrics": {...}}
+```
+``normalization`` is in input units (rad/s, m/s^2, m/s); the network sees ``(x - mean) / std``.
+``c3_max`` is the C3 score that maps to 1.0 (``GT = C3 / c3_max``), so predictions can be turned back
+into raw C3 units.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import os
+import pickle
+import tempfile
+import zipfile
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from stability_nav import __version__
+from stability_nav.errors import ModelError
+from stability_nav.estimator.models import ARCHITECTURES, EstimatorNet, build_model
+from stability_nav.spec import IMU_CHANNELS, WINDOW_SPEC, WindowSpec
+
+CHECKPOINT_FORMAT = "stability_nav.estimator.checkpoint"
+CHECKPOINT_SCHEMA = 1
+
+#: Spec of 6-channel IMU-only windows used for velocity pretraining (WINDOW_SPEC minus vx, vy).
+PRETRAIN_SPEC = dataclasses.replace(WINDOW_SPEC, channels=IMU_CHANNELS)
+
+#: Tasks a checkpoint can be trained for.
+TASKS = ("stability", "velocity")
+
+
+@dataclass
+class Checkpoint:
+    """A trained model with its input contract.
+
+    Attributes:
+        arch: Architecture name (key of :data:`~stability_nav.estimator.models.ARCHITECTURES`).
+        arch_kwargs: Keyword arguments of :func:`~stability_nav.estimator.models.build_model`.
+        state_dict: Model weights.
+        mean: (C,) float32 per-channel normalisation mean (input units).
+        std: (C,) float32 per-channel normalisation std (input units, > 0).
+        spec: Window spec the model was trained on.
+        task: ``"stability"`` (one score in [0, 1]) or ``"velocity"`` (vx, vy in m/s).
+        c3_max: C3 value that maps to 1.0, or None.
+        training_data: Summary of the training data (counts, terrains, source files...).
+        metrics: Evaluation results (validation loss, test MSE...).
+        package_version: stability-nav version that wrote it.
+        schema_version: Checkpoint schema.
+    """
+
+    arch: str
+    arch_kwargs: dict
+    state_dict: dict
+    mean: np.ndarray
+    std: np.ndarray
+    spec: WindowSpec = WINDOW_SPEC
+    task: str = "stability"
+    c3_max: float | None = None
+    training_data: dict = field(default_factory=dict)
+    metrics: dict = field(default_factory=dict)
+    package_version: str = __version__
+    schema_version: int = CHECKPOINT_SCHEMA
+
+    def build_model(self) -> EstimatorNet:
+        """Rebuild the network, load the weights and return it in eval mode.
+
+        Raises:
+            ModelError: The weights do not fit the architecture.
+        """
+        model = build_model(self.arch, **self.arch_kwargs)
+        try:
+            model.load_state_dict(self.state_dict, strict=True)
+        except RuntimeError as err:
+            first = str(err).strip().splitlines()[0]
+            raise ModelError(f"Checkpoint weights do not fit architecture {self.arch!r} ({first}); "
+                             "the file was written by another model version, re-train it.") from err
+        return model.eval()
+
+
+def checkpoint_from_model(model: EstimatorNet, mean: np.ndarray, std: np.ndarray, spec: WindowSpec | None = None,
+                          **extra: object) -> Checkpoint:
+    """Make a :class:`Checkpoint` of a model (weights copied to CPU).
+
+    Args:
+        model: A registered architecture.
+        mean: (C,) normalisation mean.
+        std: (C,) normalisation std.
+        spec: Window spec; default WINDOW_SPEC for 8 channels, PRETRAIN_SPEC for 6.
+        **extra: Other :class:`Checkpoint` fields (task, c3_max, training_data, metrics).
+    """
+    if spec is None:
+        spec = PRETRAIN_SPEC if model.in_channels == PRETRAIN_SPEC.n_channels else WINDOW_SPEC
+    state = {k: v.detach().cpu().clone() for k, v in model.state_dict().items()}
+    return Checkpoint(arch=model.arch, arch_kwargs=model.config(), state_dict=state,
+                      mean=np.asarray(mean, np.float32), std=np.asarray(std, np.float32), spec=spec, **extra)
+
+
+def _plain(value: object) -> object:
+    """Convert numpy scalars/arrays, tuples and Paths to JSON-like plain types (weights_only-safe)."""
+    if isinstance(value, dict):
+        return {str(k): _plain(v) for k, v in value.items()}
+    if isinstance(value, (list, tuple)):
+        return [_plain(v) for v in value]
+    if isinstance(value, np.ndarray):
+        return value.tolist()
+    if isinstance(value, np.generic):
+        return value.item()
+    if isinstance(value, Path):
+        return str(value)
+    if value is None or isinstance(value, (bool, int, float, str)):
+        return value
+    raise ModelError(f"Checkpoint metadata value {value!r} is not a plain type; pass numbers, strings, "
+                     "lists or dicts.")
+
+
+def _to_dict(ckpt: Checkpoint) -> dict:
+    return {
+        "format": CHECKPOINT_FORMAT,
+        "schema_version": int(ckpt.schema_version),
+        "package_version": str(ckpt.package_version),
+        "architecture": {"name": ckpt.arch, "kwargs": _plain(ckpt.arch_kwargs)},
+        "state_dict": dict(ckpt.state_dict),
+        "task": ckpt.task,
+        "window_spec": ckpt.spec.to_dict(),
+        "normalization": {"mean": _plain(np.asarray(ckpt.mean, np.float64)),
+                          "std": _plain(np.asarray(ckpt.std, np.float64))},
+        "c3_max": None if ckpt.c3_max is None else float(ckpt.c3_max),
+        "training_data": _plain(ckpt.training_data),
+        "metrics": _plain(ckpt.metrics),
+    }
+
+
+def _check_consistent(ckpt: Checkpoint) -> None:
+    n = ckpt.spec.n_channels
+    for name, vec in (("mean", ckpt.mean), ("std", ckpt.std)):
+        if np.shape(vec) != (n,):
+            raise ModelError(f"Checkpoint normalisation {name} has shape {np.shape(vec)!r}, expected ({n},) "
+                             "for the window spec's channels; recompute it from the training set.")
+    if not (np.all(np.isfinite(ckpt.std)) and np.all(np.asarray(ckpt.std) > 0)):
+        raise ModelError(f"Checkpoint normalisation std {np.asarray(ckpt.std).tolist()!r} must be finite and > 0.")
+    if ckpt.arch_kwargs.get("in_channels") != n:
+        raise ModelError(f"Checkpoint model takes {ckpt.arch_kwargs.get('in_channels')!r} channels but its "
+                         f"window spec has {n}; the checkpoint is inconsistent, re-train it.")
+    if ckpt.task not in TASKS:
+        raise ModelError(f"Checkpoint task {ckpt.task!r} is unknown; use one of {list(TASKS)}.")
+
+
+def save_checkpoint(path: str | os.PathLike, ckpt: Checkpoint) -> Path:
+    """Write a checkpoint atomically (temp file in the same folder, then ``os.replace``).
+
+    Returns:
+        The written path.
+    """
+    _check_consistent(ckpt)
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    payload = _to_dict(ckpt)
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
+    try:
+        with os.fdopen(fd, "wb") as fh:
+            torch.save(payload, fh)
+        os.replace(tmp, path)
+    except BaseException:
+        Path(tmp).unlink(missing_ok=True)
+        raise
+    return path
+
+
+def _read(path: Path) -> dict:
+    if not path.is_file():
+        raise ModelError(f"Checkpoint {str(path)!r} does not exist; pass the path of a trained .pt file.")
+    try:
+        raw = torch.load(path, map_location="cpu", weights_only=True)
+    except (pickle.UnpicklingError, zipfile.BadZipFile, RuntimeError, EOFError, OSError, ValueError) as err:
+        first = (str(err).strip().splitlines() or [type(err).__name__])[0]
+        raise ModelError(f"File {str(path)!r} is not a readable stability-nav checkpoint ({first[:200]}); "
+                         "re-export or re-train it.") from err
+    if not isinstance(raw, dict) or raw.get("format") != CHECKPOINT_FORMAT:
+        raise ModelError(f"File {str(path)!r} is not a stability-nav checkpoint (no {CHECKPOINT_FORMAT!r} "
+                         "format tag); pass a file written by save_checkpoint.")
+    if raw.get("schema_version") != CHECKPOINT_SCHEMA:
+        raise ModelError(f"Checkpoint {str(path)!r} has schema {raw.get('schema_version')!r}, expected "
+                         f"{CHECKPOINT_SCHEMA}; re-train it with stability-nav {__version__}.")
+    return raw
+
+
+def _from_dict(raw: dict, path: Path) -> Checkpoint:
+    try:
+        arch = raw["architecture"]
+        return Checkpoint(
+            arch=str(arch["name"]), arch_kwargs=dict(arch["kwargs"]), state_dict=dict(raw["state_dict"]),
+            mean=np.asarray(raw["normalization"]["mean"], np.float32),
+            std=np.asarray(raw["normalization"]["std"], np.float32),
+            spec=WindowSpec.from_dict(raw["window_spec"]), task=str(raw["task"]), c3_max=raw.get("c3_max"),
+            training_data=dict(raw.get("training_data") or {}), metrics=dict(raw.get("metrics") or {}),
+            package_version=str(raw.get("package_version")), schema_version=int(raw["schema_version"]),
+        )
+    except (KeyError, TypeError, ValueError) as err:
+        raise ModelError(f"Checkpoint {str(path)!r} lacks or mangles field {err!s}; re-train it.") from err
+
+
+def _check_spec(found: WindowSpec, expected: WindowSpec, path: Path) -> None:
+    if found.channels != expected.channels:
+        raise ModelError(f"Checkpoint {str(path)!r} was trained on channels {list(found.channels)!r}, expected "
+                         f"{list(expected.channels)!r}; use a checkpoint trained for this window spec.")
+    if (found.rate_hz, found.length) != (expected.rate_hz, expected.length):
+        raise ModelError(f"Checkpoint {str(path)!r} expects windows of {found.length} samples at {found.rate_hz} Hz, "
+                         f"expected {expected.length} at {expected.rate_hz} Hz; use a matching checkpoint.")
+
+
+def load_checkpoint(path: str | os.PathLike, expected_spec: WindowSpec | None = WINDOW_SPEC,
+                    expected_arch: str | None = None, expected_task: str | None = None) -> Checkpoint:
+    """Read and validate a checkpoint.
+
+    Args:
+        path: ``.pt`` file written by :func:`save_checkpoint`.
+        expected_spec: Window spec the caller will feed (None skips the check; use
+            :data:`PRETRAIN_SPEC` for a 6-channel pretrained model).
+        expected_arch: Required architecture name, or None for any registered one.
+        expected_task: Required task, or None for any.
+
+    Raises:
+        ModelError: Missing/corrupt file, foreign file, schema/spec/channel/architecture/task mismatch.
+    """
+    path = Path(path)
+    ckpt = _from_dict(_read(path), path)
+    if ckpt.arch not in ARCHITECTURES:
+        raise ModelError(f"Checkpoint {str(path)!r} uses architecture {ckpt.arch!r}, which this version does not "
+                         f"know (known: {sorted(ARCHITECTURES)}); upgrade stability-nav or re-train.")
+    if expected_arch is not None and ckpt.arch != expected_arch:
+        raise ModelError(f"Checkpoint {str(path)!r} holds architecture {ckpt.arch!r}, expected {expected_arch!r}; "
+                         "pass a checkpoint of that architecture.")
+    if expected_task is not None and ckpt.task != expected_task:
+        raise ModelError(f"Checkpoint {str(path)!r} was trained for task {ckpt.task!r}, expected {expected_task!r}.")
+    if expected_spec is not None:
+        _check_spec(ckpt.spec, expected_spec, path)
+    _check_consistent(ckpt)
+    return ckpt
