@@ -6,12 +6,15 @@ Subcommands live beside their capability and are registered here explicitly.
 
 from __future__ import annotations
 
+import os
 import sys
 
-import click
 import typer
 
-from stability_nav.errors import StabilityNavError
+from stability_nav.errors import RenderError, StabilityNavError
+
+#: MUJOCO_GL values MuJoCo accepts for offscreen rendering.
+GL_BACKENDS = ("egl", "osmesa", "glfw")
 
 app = typer.Typer(
     name="stability-nav",
@@ -22,7 +25,18 @@ app = typer.Typer(
 )
 
 
+def _prepare_gl() -> None:
+    """Pick EGL on machines without a display; reject a MUJOCO_GL that MuJoCo would fail to import with."""
+    if "MUJOCO_GL" not in os.environ and not os.environ.get("DISPLAY"):
+        os.environ["MUJOCO_GL"] = "egl"
+    value = os.environ.get("MUJOCO_GL", "")
+    if value and value.lower() not in (*GL_BACKENDS, "disable", "disabled", "off", "false", "0"):
+        raise RenderError(f"MUJOCO_GL={value!r} is not an OpenGL backend MuJoCo knows; "
+                          f"set MUJOCO_GL to one of {', '.join(GL_BACKENDS)} (egl works on CPU-only machines).")
+
+
 def _register() -> None:
+    _prepare_gl()
     from stability_nav.envs.cli import register as register_envs
 
     register_envs(app)
@@ -33,21 +47,18 @@ def _register() -> None:
 
 def main(argv: list[str] | None = None) -> int:
     """Entry point; returns the process exit code."""
-    _register()
     try:
-        rv = app(args=argv, standalone_mode=False)
+        _register()
+        app(args=argv, prog_name="stability-nav")
+    except SystemExit as exc:  # typer's standalone mode always ends this way
+        return exc.code if isinstance(exc.code, int) else (0 if exc.code is None else 1)
     except StabilityNavError as err:
         print(f"ERROR: {err}", file=sys.stderr)
         return 2
-    except click.exceptions.ClickException as err:
-        err.show()
-        return err.exit_code
-    except click.exceptions.Exit as err:
-        return err.exit_code
-    except (click.exceptions.Abort, KeyboardInterrupt):
+    except KeyboardInterrupt:
         print("ERROR: interrupted.", file=sys.stderr)
         return 130
-    return rv if isinstance(rv, int) else 0
+    return 0
 
 
 if __name__ == "__main__":

@@ -1,0 +1,180 @@
+"""Recording simulated field trials as ROS 2 bags, one folder per trial, in parallel over processes."""
+
+from __future__ import annotations
+
+import multiprocessing as mp
+import os
+import shutil
+from collections.abc import Callable, Sequence
+from concurrent.futures import FIRST_EXCEPTION, ProcessPoolExecutor, wait
+from dataclasses import asdict, dataclass, replace
+from pathlib import Path
+
+from stability_nav import __version__
+from stability_nav.envs.model import CameraSpec
+from stability_nav.envs.trial import SENSOR_RATES_HZ, TrialConfig, TrialSummary, run_trial
+from stability_nav.errors import OutputExistsError, RenderError
+from stability_nav.io.bag_writer import PARTIAL_PREFIX, BagSink, commit_bag, discard_partial, partial_path
+from stability_nav.terrain import TerrainSpec
+from stability_nav.topics import DEFAULT_TOPICS
+
+
+def trial_metadata(cfg: TrialConfig, summary: TrialSummary) -> dict:
+    """The ``trial.json`` content of a finished trial (see :mod:`stability_nav.io.trial_meta`)."""
+    m, cam, gps = cfg.marker, cfg.camera, cfg.gps_noise
+    return {
+        "package_version": __version__,
+        "trial_id": cfg.trial_id,
+        "terrain": cfg.terrain.to_dict(),
+        "speed_mps": cfg.speed_mps,
+        "seed": cfg.seed,
+        "run": cfg.run,
+        "marker": {"position_m": [m.distance_m, 0.0, m.center_height_m], "normal": [-1.0, 0.0, 0.0],
+                   "size_m": m.size_m, "dictionary": m.dictionary, "id": m.marker_id},
+        "robot": cfg.robot.to_dict(),
+        "start_pose": {"position_m": [0.0, 0.0, 0.0], "yaw_deg": 0.0},
+        "geodetic_origin": {"lat_deg": gps.origin_lat_deg, "lon_deg": gps.origin_lon_deg, "alt_m": gps.origin_alt_m},
+        "world_frame": "ENU",
+        "camera": {"width": cam.width, "height": cam.height, "K": cam.K().tolist(), "rate_hz": cam.rate_hz},
+        "rates_hz": {**SENSOR_RATES_HZ, "camera": cam.rate_hz},
+        "topics": DEFAULT_TOPICS.to_dict(),
+        "noise": {"imu": asdict(cfg.imu_noise), "gps": asdict(gps)},
+        "schedule": {"idle_s": cfg.idle_s, "drive_start_s": summary.drive_start_s,
+                     "drive_end_s": summary.drive_end_s, "stop_distance_m": cfg.stop_distance_m},
+        "summary": asdict(summary),
+    }
+
+
+def record_trial(cfg: TrialConfig, out_dir: str | Path, *, on_step: Callable[[float], None] | None = None
+                 ) -> tuple[Path, TrialSummary]:
+    """Simulate ``cfg`` and write ``out_dir/<trial_id>/`` (mcap bag + ``trial.json``) atomically."""
+    final = Path(out_dir) / cfg.trial_id
+    tmp = partial_path(final)
+    discard_partial(tmp)
+    tmp.parent.mkdir(parents=True, exist_ok=True)
+    try:
+        sink = BagSink(tmp)
+        try:
+            summary = run_trial(cfg, sink, on_step=on_step)
+        finally:
+            sink.close()
+        return commit_bag(tmp, final, trial_metadata(cfg, summary)), summary
+    finally:
+        discard_partial(tmp)
+
+
+def existing_bags(out_dir: Path) -> list[Path]:
+    """Bags already in ``out_dir`` (rosbag2 folders and ROS 1 ``.bag`` files)."""
+    if not out_dir.is_dir():
+        return []
+    return sorted([p.parent for p in out_dir.glob("*/metadata.yaml")] + list(out_dir.glob("*.bag")))
+
+
+def _clean_partials(out_dir: Path) -> None:
+    for p in out_dir.glob(f"{PARTIAL_PREFIX}*"):
+        shutil.rmtree(p, ignore_errors=True)
+
+
+def check_output(out_dir: str | Path, overwrite: bool) -> list[Path]:
+    """Bags already in ``out_dir``; raises :class:`OutputExistsError` if there are any and not ``overwrite``."""
+    out = Path(out_dir)
+    old = existing_bags(out)
+    if old and not overwrite:
+        raise OutputExistsError(f"Output folder {str(out)!r} already holds {len(old)} bag(s) (e.g. {old[0].name!r}); "
+                                "pass --overwrite to replace them or choose another --out.")
+    return old
+
+
+def check_rendering() -> None:
+    """Fail early with a :class:`RenderError` when no OpenGL backend works."""
+    import mujoco
+
+    from stability_nav.envs.sensors import make_renderer
+
+    model = mujoco.MjModel.from_xml_string("<mujoco><worldbody><geom size='1' type='sphere'/></worldbody></mujoco>")
+    renderer, _ = make_renderer(model, 64, 48)
+    renderer.close()
+
+
+@dataclass(frozen=True)
+class GridSpec:
+    """A grid of trials: every terrain x speed x run.
+
+    Attributes:
+        terrains: Terrain classes.
+        speeds_mps: Commanded speeds (m/s).
+        runs: Runs per cell.
+        seed: Grid seed (each trial uses ``(seed, run)``).
+        camera: Camera spec for all trials.
+        base: Template for all other trial settings (its terrain/speed/seed/run are replaced).
+    """
+
+    terrains: Sequence[TerrainSpec]
+    speeds_mps: Sequence[float]
+    runs: int = 1
+    seed: int = 0
+    camera: CameraSpec | None = None
+    base: TrialConfig | None = None
+
+    def trials(self) -> list[TrialConfig]:
+        base = self.base or TrialConfig(terrain=self.terrains[0])
+        cam = self.camera or base.camera
+        return [replace(base, terrain=t, speed_mps=float(v), seed=self.seed, run=r, camera=cam)
+                for t in self.terrains for v in self.speeds_mps for r in range(self.runs)]
+
+
+def _worker(cfg: TrialConfig, out_dir: str) -> tuple[str, TrialSummary]:
+    path, summary = record_trial(cfg, out_dir)
+    return str(path), summary
+
+
+def simulate_grid(grid: GridSpec, out_dir: str | Path, *, overwrite: bool = False, jobs: int = 1,
+                  progress: Callable[[TrialSummary], None] | None = None) -> list[tuple[Path, TrialSummary]]:
+    """Record every trial of ``grid`` under ``out_dir``, over ``jobs`` processes.
+
+    Raises:
+        OutputExistsError: ``out_dir`` already holds bags and ``overwrite`` is False.
+        RenderError: no OpenGL backend (checked before any trial starts).
+    """
+    out = Path(out_dir)
+    old = check_output(out, overwrite)
+    trials = grid.trials()
+    if any(t.render for t in trials):
+        check_rendering()
+    out.mkdir(parents=True, exist_ok=True)
+    if overwrite:
+        for p in old:
+            shutil.rmtree(p) if p.is_dir() else p.unlink()
+    try:
+        return _run_all(trials, out, jobs, progress)
+    finally:
+        _clean_partials(out)
+
+
+def _run_all(trials, out: Path, jobs: int, progress) -> list[tuple[Path, TrialSummary]]:
+    results: dict[str, tuple[Path, TrialSummary]] = {}
+    if jobs <= 1:
+        for cfg in trials:
+            path, summary = record_trial(cfg, out)
+            results[cfg.trial_id] = (path, summary)
+            progress and progress(summary)
+        return [results[c.trial_id] for c in trials]
+    ctx = mp.get_context("spawn")
+    os.environ.setdefault("MUJOCO_GL", "egl")
+    with ProcessPoolExecutor(max_workers=jobs, mp_context=ctx) as pool:
+        pending = {pool.submit(_worker, cfg, str(out)) for cfg in trials}
+        try:
+            while pending:
+                done, pending = wait(pending, return_when=FIRST_EXCEPTION)
+                for fut in done:
+                    path, summary = fut.result()  # re-raises a worker's error here
+                    results[summary.trial_id] = (Path(path), summary)
+                    progress and progress(summary)
+        except BaseException:
+            for fut in pending:
+                fut.cancel()
+            raise
+    return [results[c.trial_id] for c in trials]
+
+
+__all__ = ["GridSpec", "RenderError", "check_rendering", "record_trial", "simulate_grid", "trial_metadata"]

@@ -1,0 +1,145 @@
+"""Writing a simulated trial as a ROS 2 bag (rosbags, mcap storage) with standard message types.
+
+Topics (``stability_nav.topics.Topics``): ``/imu/data`` sensor_msgs/Imu, ``/gps/fix`` sensor_msgs/NavSatFix,
+``/odom`` nav_msgs/Odometry (ground truth), ``/camera/color/image_raw/compressed`` sensor_msgs/CompressedImage
+(JPEG) and ``/camera/color/camera_info`` sensor_msgs/CameraInfo (one per frame, as camera drivers publish).
+The bag is written into a hidden temporary folder and renamed into place only once complete, together with
+its ``trial.json`` (:mod:`stability_nav.io.trial_meta`), so an interrupted write never leaves a bag behind.
+"""
+
+from __future__ import annotations
+
+import os
+import shutil
+from pathlib import Path
+
+import numpy as np
+from rosbags.rosbag2 import StoragePlugin, Writer
+from rosbags.typesys import Stores, get_typestore
+
+from stability_nav.io.trial_meta import write_trial_meta
+from stability_nav.topics import DEFAULT_TOPICS, Topics
+
+TYPESTORE = get_typestore(Stores.ROS2_HUMBLE)
+_T = TYPESTORE.types
+
+MSGTYPES: dict[str, str] = {
+    "imu": "sensor_msgs/msg/Imu",
+    "gps": "sensor_msgs/msg/NavSatFix",
+    "odom": "nav_msgs/msg/Odometry",
+    "image": "sensor_msgs/msg/CompressedImage",
+    "camera_info": "sensor_msgs/msg/CameraInfo",
+}
+
+FRAMES = {"imu": "imu_link", "gps": "gps_link", "odom": "odom", "base": "base_link",
+          "camera": "camera_color_optical_frame"}
+
+
+def _header(t_ns: int, frame: str):
+    stamp = _T["builtin_interfaces/msg/Time"](sec=int(t_ns // 1_000_000_000), nanosec=int(t_ns % 1_000_000_000))
+    return _T["std_msgs/msg/Header"](stamp=stamp, frame_id=frame)
+
+
+def _vec3(v) -> object:
+    return _T["geometry_msgs/msg/Vector3"](x=float(v[0]), y=float(v[1]), z=float(v[2]))
+
+
+def _quat(q) -> object:
+    return _T["geometry_msgs/msg/Quaternion"](x=float(q[0]), y=float(q[1]), z=float(q[2]), w=float(q[3]))
+
+
+class BagSink:
+    """A :class:`~stability_nav.envs.trial.TrialSink` that serialises messages into a rosbag2 Writer.
+
+    Args:
+        path: Bag folder to create (must not exist).
+        topics: Topic names.
+        imu_cov: (gyro_var, accel_var) for the Imu covariance diagonals.
+    """
+
+    def __init__(self, path: str | Path, topics: Topics = DEFAULT_TOPICS,
+                 imu_cov: tuple[float, float] = (4e-6, 6.25e-4)) -> None:
+        self._writer = Writer(Path(path), version=9, storage_plugin=StoragePlugin.MCAP)
+        self._writer.open()
+        self._conn = {k: self._writer.add_connection(getattr(topics, k), t, typestore=TYPESTORE)
+                      for k, t in MSGTYPES.items()}
+        g, a = imu_cov
+        self._gyro_cov = np.diag([g] * 3).ravel()
+        self._accel_cov = np.diag([a] * 3).ravel()
+        self._quat_cov = np.diag([1e-6] * 3).ravel()
+        self._caminfo_cache: tuple | None = None
+
+    def _write(self, key: str, t_ns: int, msg) -> None:
+        self._writer.write(self._conn[key], t_ns, TYPESTORE.serialize_cdr(msg, MSGTYPES[key]))
+
+    def imu(self, t_ns, gyro, accel, quat_xyzw) -> None:
+        msg = _T[MSGTYPES["imu"]](
+            header=_header(t_ns, FRAMES["imu"]), orientation=_quat(quat_xyzw), orientation_covariance=self._quat_cov,
+            angular_velocity=_vec3(gyro), angular_velocity_covariance=self._gyro_cov,
+            linear_acceleration=_vec3(accel), linear_acceleration_covariance=self._accel_cov)
+        self._write("imu", t_ns, msg)
+
+    def gps(self, t_ns, lat_deg, lon_deg, alt_m, cov) -> None:
+        fix_t = _T[MSGTYPES["gps"]]
+        status = _T["sensor_msgs/msg/NavSatStatus"](status=2, service=1)  # GBAS (RTK) fix, GPS
+        msg = fix_t(header=_header(t_ns, FRAMES["gps"]), status=status, latitude=lat_deg, longitude=lon_deg,
+                    altitude=alt_m, position_covariance=np.asarray(cov, dtype=np.float64),
+                    position_covariance_type=fix_t.COVARIANCE_TYPE_DIAGONAL_KNOWN)
+        self._write("gps", t_ns, msg)
+
+    def odom(self, t_ns, pos, quat_xyzw, lin_body, ang_body) -> None:
+        pose = _T["geometry_msgs/msg/Pose"](position=_T["geometry_msgs/msg/Point"](x=float(pos[0]), y=float(pos[1]),
+                                                                                   z=float(pos[2])),
+                                            orientation=_quat(quat_xyzw))
+        twist = _T["geometry_msgs/msg/Twist"](linear=_vec3(lin_body), angular=_vec3(ang_body))
+        zero36 = np.zeros(36)
+        msg = _T[MSGTYPES["odom"]](
+            header=_header(t_ns, FRAMES["odom"]), child_frame_id=FRAMES["base"],
+            pose=_T["geometry_msgs/msg/PoseWithCovariance"](pose=pose, covariance=zero36),
+            twist=_T["geometry_msgs/msg/TwistWithCovariance"](twist=twist, covariance=zero36))
+        self._write("odom", t_ns, msg)
+
+    def image(self, t_ns, jpeg, K, width, height) -> None:
+        header = _header(t_ns, FRAMES["camera"])
+        msg = _T[MSGTYPES["image"]](header=header, format="jpeg", data=np.frombuffer(jpeg, dtype=np.uint8))
+        self._write("image", t_ns, msg)
+        K = np.asarray(K, dtype=np.float64)
+        P = np.hstack([K, np.zeros((3, 1))]).ravel()
+        roi = _T["sensor_msgs/msg/RegionOfInterest"](x_offset=0, y_offset=0, height=0, width=0, do_rectify=False)
+        info = _T[MSGTYPES["camera_info"]](
+            header=header, height=int(height), width=int(width), distortion_model="plumb_bob", d=np.zeros(5),
+            k=K.ravel(), r=np.eye(3).ravel(), p=P, binning_x=0, binning_y=0, roi=roi)
+        self._write("camera_info", t_ns, info)
+
+    def close(self) -> None:
+        self._writer.close()
+
+
+PARTIAL_PREFIX = ".partial-"
+
+
+def partial_path(final: Path) -> Path:
+    """Where a bag is written before it is moved to ``final``: ``<parent>/.partial-<pid>/<name>``.
+
+    The bag folder keeps its final name (rosbags names the storage file after it); only the hidden parent
+    marks it unfinished.
+    """
+    return final.parent / f"{PARTIAL_PREFIX}{os.getpid()}" / final.name
+
+
+def commit_bag(tmp: Path, final: Path, meta: dict) -> Path:
+    """Add ``trial.json`` to a finished bag folder and move it into place atomically."""
+    write_trial_meta(tmp, meta)
+    if final.exists():
+        shutil.rmtree(final)
+    os.replace(tmp, final)
+    return final
+
+
+def discard_partial(tmp: Path) -> None:
+    """Remove an unfinished bag folder (and its hidden parent when empty)."""
+    shutil.rmtree(tmp, ignore_errors=True)
+    try:
+        tmp.parent.rmdir()
+    except OSError:
+        pass
