@@ -112,7 +112,8 @@ class DetectorConfig:
         """
         if self.corner_refinement not in CORNER_REFINEMENT:
             raise ConfigError(
-                f"Unknown corner refinement {self.corner_refinement!r}; use one of {', '.join(CORNER_REFINEMENT)}."
+                f"Unknown corner refinement {self.corner_refinement!r}; "
+                f"use one of {', '.join(CORNER_REFINEMENT)}."
             )
         params = cv2.aruco.DetectorParameters()
         params.adaptiveThreshWinSizeMin = int(self.adaptive_thresh_win_size_min)
@@ -150,9 +151,14 @@ class Detection:
 
 def _check_image(image: np.ndarray) -> np.ndarray:
     """Return ``image`` if it is a uint8 grey (H, W) or BGR (H, W, 3) array; convert BGRA; else raise."""
-    if image.dtype != np.uint8 or image.ndim not in (2, 3) or (image.ndim == 3 and image.shape[2] not in (1, 3, 4)):
+    if (
+        image.dtype != np.uint8
+        or image.ndim not in (2, 3)
+        or (image.ndim == 3 and image.shape[2] not in (1, 3, 4))
+    ):
         raise RecordingError(
-            f"Camera frame has dtype {str(image.dtype)!r} and shape {image.shape!r}; expected uint8 (H, W) grey "
+            f"Camera frame has dtype {str(image.dtype)!r} and shape {image.shape!r}; "
+            "expected uint8 (H, W) grey "
             "or (H, W, 3) BGR (decode the frame with cv2.imdecode first)."
         )
     if image.ndim == 3 and image.shape[2] == 4:
@@ -172,11 +178,14 @@ class MarkerDetector:
         ConfigError: Unknown dictionary, id outside the dictionary, or bad detector parameters.
     """
 
-    def __init__(self, dictionary: str = DEFAULT_DICTIONARY, marker_id: int = 23, config: DetectorConfig | None = None):
+    def __init__(
+        self, dictionary: str = DEFAULT_DICTIONARY, marker_id: int = 23, config: DetectorConfig | None = None
+    ):
         n_ids = dictionary_size(dictionary)
         if not 0 <= int(marker_id) < n_ids:
             raise ConfigError(
-                f"Marker id {marker_id!r} is not in {dictionary!r} (ids 0..{n_ids - 1}); pass a valid --marker-id."
+                f"Marker id {marker_id!r} is not in {dictionary!r} (ids 0..{n_ids - 1}); "
+                "pass a valid --marker-id."
             )
         self.dictionary = dictionary
         self.marker_id = int(marker_id)
@@ -241,11 +250,16 @@ def marker_distance_pnp(corners: np.ndarray, K: np.ndarray, D: np.ndarray | None
         ConfigError: ``size_m`` is not a positive finite number.
     """
     if not (np.isfinite(size_m) and size_m > 0):
-        raise ConfigError(f"Marker size {size_m!r} m must be positive; pass the printed side length (--marker-size).")
+        raise ConfigError(
+            f"Marker size {size_m!r} m must be positive; pass the printed side length (--marker-size)."
+        )
     img = np.ascontiguousarray(np.asarray(corners, np.float64).reshape(4, 1, 2))
     dist = np.zeros(5) if D is None else np.asarray(D, np.float64).reshape(-1)
     ok, _, tvec = cv2.solvePnP(
-        marker_object_points(size_m).astype(np.float64), img, np.asarray(K, np.float64), dist,
+        marker_object_points(size_m).astype(np.float64),
+        img,
+        np.asarray(K, np.float64),
+        dist,
         flags=cv2.SOLVEPNP_IPPE_SQUARE,
     )
     return float(np.linalg.norm(tvec)) if ok else float("nan")
@@ -257,7 +271,9 @@ def pose_homography(K: np.ndarray, rvec: np.ndarray, tvec: np.ndarray) -> np.nda
     ``H = K [r1 r2 t]`` with ``r1, r2`` the first two columns of ``Rodrigues(rvec)``.
     """
     R, _ = cv2.Rodrigues(np.asarray(rvec, np.float64).reshape(3))
-    return np.asarray(K, np.float64) @ np.column_stack([R[:, 0], R[:, 1], np.asarray(tvec, np.float64).reshape(3)])
+    return np.asarray(K, np.float64) @ np.column_stack(
+        [R[:, 0], R[:, 1], np.asarray(tvec, np.float64).reshape(3)]
+    )
 
 
 def render_marker_view(
@@ -291,11 +307,21 @@ def render_marker_view(
     margin = side_px // 6
     tex = cv2.copyMakeBorder(
         cv2.aruco.generateImageMarker(get_dictionary(dictionary), int(marker_id), side_px),
-        margin, margin, margin, margin, cv2.BORDER_CONSTANT, value=255,
+        margin,
+        margin,
+        margin,
+        margin,
+        cv2.BORDER_CONSTANT,
+        value=255,
     )
     s = float(size_m) / side_px  # m per texture pixel; texture pixel centres at (q + 0.5) * s from the edge
-    tex_to_plane = np.array([[s, 0.0, s * (0.5 - margin) - size_m / 2], [0.0, -s, size_m / 2 - s * (0.5 - margin)],
-                             [0.0, 0.0, 1.0]])
+    tex_to_plane = np.array(
+        [
+            [s, 0.0, s * (0.5 - margin) - size_m / 2],
+            [0.0, -s, size_m / 2 - s * (0.5 - margin)],
+            [0.0, 0.0, 1.0],
+        ]
+    )
     H = pose_homography(K, rvec, tvec) @ tex_to_plane
     frame = np.full((image_size[1], image_size[0]), background, np.uint8)
     mask = cv2.warpPerspective(np.full(tex.shape, 255, np.uint8), H, image_size, flags=cv2.INTER_LINEAR)

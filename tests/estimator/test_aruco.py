@@ -8,8 +8,6 @@ from pathlib import Path
 import cv2
 import numpy as np
 import pytest
-
-from stability_nav.errors import ConfigError, RecordingError
 from stability_nav.estimator.aruco import (
     ARUCO_DICTIONARIES,
     DetectorConfig,
@@ -18,6 +16,8 @@ from stability_nav.estimator.aruco import (
     marker_distance_pnp,
     render_marker_view,
 )
+
+from stability_nav.errors import ConfigError, RecordingError
 
 ARUCO_DATA = Path(__file__).resolve().parents[2] / ".." / "shared" / "testdata" / "aruco"
 PHOTO = ARUCO_DATA / "singlemarkersoriginal.jpg"
@@ -73,8 +73,11 @@ def test_real_photo_pnp_distance_is_plausible() -> None:
 
 @pytest.mark.parametrize(
     ("rvec", "tvec"),
-    [((np.pi, 0.0, 0.0), (0.0, 0.0, 6.0)), ((np.pi + 0.3, 0.25, 0.05), (0.4, -0.2, 4.5)),
-     ((np.pi - 0.2, -0.4, 0.0), (-0.6, 0.3, 9.0))],
+    [
+        ((np.pi, 0.0, 0.0), (0.0, 0.0, 6.0)),
+        ((np.pi + 0.3, 0.25, 0.05), (0.4, -0.2, 4.5)),
+        ((np.pi - 0.2, -0.4, 0.0), (-0.6, 0.3, 9.0)),
+    ],
 )
 def test_synthetic_pose_distance_recovered(rvec: tuple, tvec: tuple) -> None:
     image = render_marker_view("DICT_6X6_250", 62, K_SYN, np.array(rvec), np.array(tvec), 1.0)
@@ -85,7 +88,9 @@ def test_synthetic_pose_distance_recovered(rvec: tuple, tvec: tuple) -> None:
 
 def test_synthetic_fronto_parallel_centre_is_projected_centre() -> None:
     tvec = np.array([0.3, -0.2, 5.0])
-    det = MarkerDetector("DICT_6X6_250", 23).detect(render_marker_view("DICT_6X6_250", 23, K_SYN, (np.pi, 0, 0), tvec, 1.0))
+    det = MarkerDetector("DICT_6X6_250", 23).detect(
+        render_marker_view("DICT_6X6_250", 23, K_SYN, (np.pi, 0, 0), tvec, 1.0)
+    )
     assert det is not None
     expected = (K_SYN @ tvec)[:2] / tvec[2]
     np.testing.assert_allclose(det.centre, expected, atol=1.0)
@@ -136,7 +141,9 @@ def test_config_errors_name_the_value_and_the_choices() -> None:
 
 
 def test_detector_config_reaches_opencv() -> None:
-    cfg = DetectorConfig(adaptive_thresh_win_size_max=33, corner_refinement="subpix", extra={"errorCorrectionRate": 0.3})
+    cfg = DetectorConfig(
+        adaptive_thresh_win_size_max=33, corner_refinement="subpix", extra={"errorCorrectionRate": 0.3}
+    )
     params = cfg.to_cv()
     assert params.adaptiveThreshWinSizeMax == 33
     assert params.cornerRefinementMethod == cv2.aruco.CORNER_REFINE_SUBPIX

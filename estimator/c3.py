@@ -1,0 +1,698 @@
+"""The C3 (count-circles-crossed) stability label, exactly as the paper's Algorithm 1 (Sec. III-B).
+
+For every camera frame ``i`` whose predecessor ``i-1`` also shows the marker:
+
+1. ``n`` concentric circles with linearly spaced radii ``r_1 .. r_n`` (paper: 20 circles, 2 to 40 px) are
+   drawn around the marker centre of frame ``i-1``;
+2. ``CC_i`` = number of those circles the centre of frame ``i`` lies beyond, ``#{k : r_k < |c_i - c_{i-1}|}``.
+   The comparison is **strict**: a centre exactly on circle ``k`` (to 1e-9 px) has not crossed it.
+   A static marker gives 0; a jump beyond ``r_max`` gives ``n``;
+3. ``CC_i`` is scaled by ``d_i / d_max`` with ``d_i`` the robot's distance from the marker at frame ``i``
+   and ``d_max`` the largest such distance over the trial (all frames with a known distance);
+4. the C3 of a window is the sum of the scaled CCs of the frames stamped inside it (both ends inclusive);
+5. the network's target is ``GT = C3 / C3_max`` with ``C3_max`` the largest window C3 over all terrains.
+
+Frames without a CC (marker missing in ``i`` or ``i-1``, the first frame, no distance) are NaN in the
+per-frame table. They count against a window's *coverage* (frames with a CC / frames stamped inside);
+windows below ``coverage_min`` get no label (NaN) and are listed with the reason, never silently 0.
+
+The distance ``d_i`` comes from, in order of preference: the robot positions (``/odom``, else GPS fixes
+mapped to the ENU world frame around ``metadata["geodetic_origin"]``) interpolated at the frame stamps and
+the marker position from the trial metadata; else ``cv2.solvePnP`` on the marker corners with the camera
+intrinsics and the marker size; else no scaling (scale 1, ``distance_source == "none"``, with a warning).
+"""
+
+from __future__ import annotations
+
+import os
+import tempfile
+import warnings
+from collections.abc import Callable, Iterable
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+from stability_nav.estimator.aruco import (
+    DEFAULT_DICTIONARY,
+    DetectorConfig,
+    MarkerDetector,
+    marker_distance_pnp,
+)
+
+from stability_nav.errors import ConfigError, LabelError, RecordingError
+from stability_nav.recording import CameraInfo, Recording
+
+#: Default minimum fraction of a window's frames that must have a CC for the window to get a label.
+DEFAULT_COVERAGE_MIN = 0.8
+
+#: How far (ns) outside a position stream's time span a frame may lie and still take the edge position.
+POSITION_TOLERANCE_NS = 100_000_000
+
+#: Centre jumps are rounded to this many decimals (px) before being compared with the radii.
+DIST_DECIMALS = 9
+
+
+@dataclass(frozen=True)
+class CircleSpec:
+    """The concentric circles of Algorithm 1.
+
+    Attributes:
+        n: Number of circles (paper: 20).
+        r_min: Radius of the innermost circle (px; paper: 2).
+        r_max: Radius of the outermost circle (px; paper: 40). Radii are ``linspace(r_min, r_max, n)``.
+    """
+
+    n: int = 20
+    r_min: float = 2.0
+    r_max: float = 40.0
+
+    def __post_init__(self) -> None:
+        if int(self.n) != self.n or self.n < 1:
+            raise ConfigError(f"Circle count {self.n!r} must be a positive integer (paper: 20).")
+        if not (0.0 < self.r_min <= self.r_max and np.isfinite(self.r_max)):
+            raise ConfigError(
+                f"Circle radii r_min={self.r_min!r}, r_max={self.r_max!r} px must satisfy 0 < r_min <= r_max "
+                "(paper: 2 and 40)."
+            )
+        if self.n > 1 and self.r_min == self.r_max:
+            raise ConfigError(f"{self.n!r} circles need r_min < r_max, got both {self.r_min!r} px.")
+
+    def radii(self) -> np.ndarray:
+        """(n,) float64 circle radii (px), increasing."""
+        return np.linspace(float(self.r_min), float(self.r_max), int(self.n))
+
+
+def circles_crossed_many(
+    prev_uv: np.ndarray, cur_uv: np.ndarray, spec: CircleSpec | None = None
+) -> np.ndarray:
+    """Vectorised CC: circles around each previous centre that the current centre lies strictly beyond.
+
+    Args:
+        prev_uv: (N, 2) previous-frame centres (px); NaN rows for missing detections.
+        cur_uv: (N, 2) current-frame centres (px); NaN rows for missing detections.
+        spec: The circles; the paper's 20 circles of 2..40 px when None.
+
+    Returns:
+        (N,) float64 counts in ``0 .. spec.n``; NaN where either centre is missing.
+    """
+    spec = spec if spec is not None else CircleSpec()
+    delta = np.asarray(cur_uv, np.float64) - np.asarray(prev_uv, np.float64)
+    # Rounded to 1e-9 px so float noise (e.g. from shifting every centre) cannot flip a count at a circle.
+    dist = np.round(np.hypot(delta[..., 0], delta[..., 1]), DIST_DECIMALS)
+    # searchsorted(side="left") = number of radii strictly below dist (a centre on a circle does not count).
+    cc = np.searchsorted(spec.radii(), dist, side="left").astype(np.float64)
+    cc[~np.isfinite(dist)] = np.nan
+    return cc
+
+
+def circles_crossed(prev_uv: np.ndarray, cur_uv: np.ndarray, spec: CircleSpec | None = None) -> int:
+    """CC of one frame pair: ``#{k : r_k < |cur - prev|}`` (strict), both centres (2,) in px.
+
+    Raises:
+        ValueError: A centre is not finite (use :func:`circles_crossed_many` for masked input).
+    """
+    cc = circles_crossed_many(np.reshape(prev_uv, (1, 2)), np.reshape(cur_uv, (1, 2)), spec)[0]
+    if not np.isfinite(cc):
+        raise ValueError(f"Centres {prev_uv!r} and {cur_uv!r} must be finite to count crossed circles.")
+    return int(cc)
+
+
+def frame_cc(centres: np.ndarray, detected: np.ndarray, spec: CircleSpec | None = None) -> np.ndarray:
+    """Raw CC of every frame against its predecessor.
+
+    Args:
+        centres: (N, 2) marker centres (px), any value where not detected.
+        detected: (N,) bool, marker found in the frame.
+        spec: The circles.
+
+    Returns:
+        (N,) float64: ``cc[i]`` for frames where ``i-1`` and ``i`` both show the marker, NaN elsewhere
+        (always NaN for frame 0).
+    """
+    centres = np.where(np.asarray(detected, bool)[:, None], np.asarray(centres, np.float64), np.nan)
+    cc = np.full(len(centres), np.nan)
+    if len(centres) > 1:
+        cc[1:] = circles_crossed_many(centres[:-1], centres[1:], spec)
+    return cc
+
+
+@dataclass(frozen=True)
+class PositionTrack:
+    """Robot positions in the world frame of the marker position.
+
+    Attributes:
+        t_ns: (M,) int64 stamps (ns), increasing.
+        position_m: (M, 3) positions (m).
+        source: Where they came from (``"odom"`` or ``"gps"``).
+    """
+
+    t_ns: np.ndarray
+    position_m: np.ndarray
+    source: str
+
+
+def interpolate_positions(
+    track: PositionTrack, t_ns: np.ndarray, tolerance_ns: int = POSITION_TOLERANCE_NS
+) -> np.ndarray:
+    """Linearly interpolate ``track`` at ``t_ns`` (N,); (N, 3) m.
+
+    Frames up to ``tolerance_ns`` outside the track's span take its first/last position; frames further
+    out get NaN (no extrapolation), so they get no distance and hence no CC.
+    """
+    t = np.asarray(track.t_ns, np.int64)
+    q = np.asarray(t_ns, np.int64)
+    rel_t, rel_q = (t - t[0]).astype(np.float64), (q - t[0]).astype(np.float64)
+    pos = np.column_stack([np.interp(rel_q, rel_t, track.position_m[:, k]) for k in range(3)])
+    pos[(q < t[0] - tolerance_ns) | (q > t[-1] + tolerance_ns)] = np.nan
+    return pos
+
+
+def distance_scale(d_marker_m: np.ndarray) -> tuple[np.ndarray, float]:
+    """Algorithm 1's scaling ``d_i / d_max`` with ``d_max`` the largest finite distance of the trial.
+
+    Args:
+        d_marker_m: (N,) robot-to-marker distance per frame (m), NaN where unknown.
+
+    Returns:
+        ``(scale (N,), d_max_m)``; scale is NaN where the distance is unknown.
+
+    Raises:
+        LabelError: No frame has a positive distance.
+    """
+    d = np.asarray(d_marker_m, np.float64)
+    finite = d[np.isfinite(d)]
+    if finite.size == 0 or finite.max() <= 0.0:
+        raise LabelError(
+            "No frame has a positive robot-to-marker distance; check the marker position / marker size, "
+            "or label without distance scaling."
+        )
+    d_max = float(finite.max())
+    return d / d_max, d_max
+
+
+@dataclass(frozen=True)
+class FrameDetections:
+    """Marker detections over a recording's frames.
+
+    Attributes:
+        t_ns: (N,) int64 frame stamps (ns), strictly increasing.
+        centres: (N, 2) float64 marker centres (u, v) in px; NaN where not detected.
+        corners: (N, 4, 2) float32 corners in px; NaN where not detected.
+        detected: (N,) bool.
+        ids_seen: Every id of the dictionary seen in any frame, sorted.
+    """
+
+    t_ns: np.ndarray
+    centres: np.ndarray
+    corners: np.ndarray
+    detected: np.ndarray
+    ids_seen: tuple[int, ...]
+
+
+def _never_detected(detector: MarkerDetector, n_frames: int, ids_seen: set[int]) -> LabelError:
+    seen = sorted(ids_seen)
+    return LabelError(
+        f"Marker id {detector.marker_id!r} of {detector.dictionary!r} was never detected "
+        f"in {n_frames} frames "
+        f"(ids seen: {seen!r}); pass the right --marker-id / --dictionary."
+    )
+
+
+def _check_stamps(t_ns: np.ndarray) -> None:
+    bad = np.flatnonzero(np.diff(t_ns) <= 0)
+    if bad.size:
+        i = int(bad[0]) + 1
+        raise RecordingError(
+            f"Camera frame {i} has stamp {int(t_ns[i])!r} ns, "
+            f"not after the previous {int(t_ns[i - 1])!r} ns; "
+            "frames must be in strictly increasing time order (re-index or sort the recording)."
+        )
+
+
+def detect_frames(frames: Iterable[tuple[int, np.ndarray]], detector: MarkerDetector) -> FrameDetections:
+    """Run ``detector`` over ``(t_ns, image)`` frames (e.g. ``ImageSource.frames()``).
+
+    Raises:
+        LabelError: No frames, or the marker id is never detected (the message lists the ids seen).
+        RecordingError: Stamps not strictly increasing, or a frame that is not a uint8 image.
+    """
+    stamps: list[int] = []
+    corners: list[np.ndarray] = []
+    ids_seen: set[int] = set()
+    nan_corners = np.full((4, 2), np.nan, np.float32)
+    for t_ns, image in frames:
+        all_corners, ids = detector.detect_all(image)
+        ids_seen.update(ids.tolist())
+        hit = detector.select(all_corners, ids)
+        stamps.append(int(t_ns))
+        corners.append(nan_corners if hit is None else hit.corners)
+    if not stamps:
+        raise LabelError(
+            "The recording has no camera frames; record the camera topic or pass the image topic."
+        )
+    corner_arr = np.stack(corners)
+    detected = np.isfinite(corner_arr[:, 0, 0])
+    if not detected.any():
+        raise _never_detected(detector, len(stamps), ids_seen)
+    t = np.asarray(stamps, np.int64)
+    _check_stamps(t)
+    centres = corner_arr.astype(np.float64).mean(axis=1)
+    return FrameDetections(t, centres, corner_arr, detected, tuple(sorted(ids_seen)))
+
+
+@dataclass(frozen=True)
+class DistanceInputs:
+    """What the distance scaling may use; the first usable of positions, PnP, none is taken.
+
+    Attributes:
+        track: Robot positions in the marker's world frame.
+        marker_position_m: (3,) marker centre in that frame (m).
+        camera: Camera intrinsics for PnP.
+        marker_size_m: Marker side (m) for PnP.
+        tolerance_ns: See :func:`interpolate_positions`.
+    """
+
+    track: PositionTrack | None = None
+    marker_position_m: np.ndarray | None = None
+    camera: CameraInfo | None = None
+    marker_size_m: float | None = None
+    tolerance_ns: int = POSITION_TOLERANCE_NS
+
+    def method(self) -> str:
+        """``"positions"``, ``"pnp"`` or ``"none"``."""
+        if self.track is not None and self.marker_position_m is not None:
+            return "positions"
+        if self.camera is not None and self.marker_size_m is not None:
+            return "pnp"
+        return "none"
+
+    def source_name(self) -> str:
+        """What :attr:`FrameLabels.distance_source` records: the track's source, ``"pnp"`` or ``"none"``."""
+        method = self.method()
+        return self.track.source if method == "positions" and self.track is not None else method
+
+
+def _distance_positions(det: FrameDetections, inputs: DistanceInputs) -> np.ndarray:
+    pos = interpolate_positions(inputs.track, det.t_ns, inputs.tolerance_ns)  # type: ignore[arg-type]
+    return np.linalg.norm(pos - np.asarray(inputs.marker_position_m, np.float64).reshape(1, 3), axis=1)
+
+
+def _distance_pnp(det: FrameDetections, inputs: DistanceInputs) -> np.ndarray:
+    cam = inputs.camera
+    d = np.full(len(det.t_ns), np.nan)
+    for i in np.flatnonzero(det.detected):
+        d[i] = marker_distance_pnp(det.corners[i], cam.K, cam.D, float(inputs.marker_size_m))  # type: ignore
+    return d
+
+
+def _distance_none(det: FrameDetections, inputs: DistanceInputs) -> np.ndarray:
+    return np.ones(len(det.t_ns))
+
+
+_DISTANCE_METHODS: dict[str, Callable[[FrameDetections, DistanceInputs], np.ndarray]] = {
+    "positions": _distance_positions,
+    "pnp": _distance_pnp,
+    "none": _distance_none,
+}
+
+
+@dataclass(frozen=True)
+class FrameLabels:
+    """The per-frame C3 table of one recording, plus how it was made.
+
+    Attributes:
+        t_ns: (N,) int64 frame stamps (ns).
+        u, v: (N,) float64 marker centre (px), NaN where not detected.
+        detected: (N,) bool.
+        cc: (N,) float64 raw circles-crossed count, NaN where frame or predecessor lacks the marker.
+        scale: (N,) float64 ``d_marker / d_max`` (1 when unscaled), NaN where the distance is unknown.
+        cc_scaled: (N,) float64 ``cc * scale``; NaN where either is NaN. These are what windows sum.
+        d_marker_m: (N,) float64 robot-to-marker distance (m), NaN where unknown or unscaled.
+        d_max_m: Largest distance of the trial (m); NaN when unscaled.
+        distance_source: ``"odom"``, ``"gps"``, ``"pnp"`` or ``"none"`` (no scaling).
+        dictionary, marker_id: The tracked marker.
+        circles: The circles used.
+        coverage_min: Default coverage threshold for :func:`window_c3`.
+        ids_seen: Every marker id seen in the recording.
+    """
+
+    t_ns: np.ndarray
+    u: np.ndarray
+    v: np.ndarray
+    detected: np.ndarray
+    cc: np.ndarray
+    scale: np.ndarray
+    cc_scaled: np.ndarray
+    d_marker_m: np.ndarray
+    d_max_m: float
+    distance_source: str
+    dictionary: str
+    marker_id: int
+    circles: CircleSpec = field(default_factory=CircleSpec)
+    coverage_min: float = DEFAULT_COVERAGE_MIN
+    ids_seen: tuple[int, ...] = ()
+
+    @property
+    def scaled(self) -> bool:
+        """False when no distance was available and every scale is 1 (flagged, see module docstring)."""
+        return self.distance_source != "none"
+
+    @property
+    def valid(self) -> np.ndarray:
+        """(N,) bool frames with a usable scaled CC."""
+        return np.isfinite(self.cc_scaled)
+
+    def columns(self) -> dict[str, np.ndarray]:
+        """The per-frame table: ``t_ns, u, v, detected, cc, scale, cc_scaled`` (each (N,))."""
+        return {
+            "t_ns": self.t_ns,
+            "u": self.u,
+            "v": self.v,
+            "detected": self.detected,
+            "cc": self.cc,
+            "scale": self.scale,
+            "cc_scaled": self.cc_scaled,
+        }
+
+
+def labels_from_detections(
+    det: FrameDetections,
+    detector: MarkerDetector,
+    *,
+    circles: CircleSpec | None = None,
+    distance: DistanceInputs | None = None,
+    coverage_min: float = DEFAULT_COVERAGE_MIN,
+) -> FrameLabels:
+    """Turn detections into the per-frame C3 table (CC, distance scale, scaled CC)."""
+    circles = circles if circles is not None else CircleSpec()
+    distance = distance if distance is not None else DistanceInputs()
+    _check_coverage_min(coverage_min)
+    cc = frame_cc(det.centres, det.detected, circles)
+    method = distance.method()
+    d = _DISTANCE_METHODS[method](det, distance)
+    scale, d_max = distance_scale(d) if method != "none" else (d, float("nan"))
+    return FrameLabels(
+        t_ns=det.t_ns,
+        u=det.centres[:, 0].copy(),
+        v=det.centres[:, 1].copy(),
+        detected=det.detected,
+        cc=cc,
+        scale=scale,
+        cc_scaled=cc * scale,
+        d_marker_m=d if method != "none" else np.full(len(d), np.nan),
+        d_max_m=d_max,
+        distance_source=distance.source_name(),
+        dictionary=detector.dictionary,
+        marker_id=detector.marker_id,
+        circles=circles,
+        coverage_min=coverage_min,
+        ids_seen=det.ids_seen,
+    )
+
+
+def label_frames(
+    frames: Iterable[tuple[int, np.ndarray]],
+    detector: MarkerDetector,
+    *,
+    circles: CircleSpec | None = None,
+    distance: DistanceInputs | None = None,
+    coverage_min: float = DEFAULT_COVERAGE_MIN,
+) -> FrameLabels:
+    """Detect the marker in every ``(t_ns, image)`` frame and build the per-frame C3 table.
+
+    Args:
+        frames: Frames in time order, e.g. ``recording.images.frames()``; images (H, W) grey or
+            (H, W, 3) BGR uint8.
+        detector: The marker detector (built once, reused for every frame).
+        circles: The circles; the paper's when None.
+        distance: Inputs for the distance scaling; no scaling (flagged) when None.
+        coverage_min: Stored as the default window coverage threshold.
+
+    Raises:
+        LabelError: No frames or the marker never detected (lists the ids seen and the fix).
+    """
+    det = detect_frames(frames, detector)
+    return labels_from_detections(
+        det, detector, circles=circles, distance=distance, coverage_min=coverage_min
+    )
+
+
+def _gps_track(recording: Recording) -> PositionTrack | None:
+    origin = recording.metadata.get("geodetic_origin")
+    gps = recording.gps
+    if gps is None or origin is None or len(gps.t_ns) == 0:
+        return None
+    import pymap3d
+
+    e, n, u = pymap3d.geodetic2enu(
+        np.asarray(gps.lat_deg, np.float64),
+        np.asarray(gps.lon_deg, np.float64),
+        np.asarray(gps.alt_m, np.float64),
+        float(origin["lat_deg"]),
+        float(origin["lon_deg"]),
+        float(origin["alt_m"]),
+    )
+    return PositionTrack(np.asarray(gps.t_ns, np.int64), np.column_stack([e, n, u]), "gps")
+
+
+def _odom_track(recording: Recording) -> PositionTrack | None:
+    odom = recording.odom
+    if odom is None or len(odom.t_ns) == 0:
+        return None
+    return PositionTrack(np.asarray(odom.t_ns, np.int64), np.asarray(odom.position, np.float64), "odom")
+
+
+def distance_inputs_from_recording(
+    recording: Recording, marker_size_m: float | None = None
+) -> DistanceInputs:
+    """Collect what a recording offers for the distance scaling.
+
+    Positions: ``/odom`` if present, else GPS fixes in ENU around ``metadata["geodetic_origin"]``; both need
+    ``metadata["marker"]["position_m"]``. PnP: ``recording.camera_info`` and a marker size (``marker_size_m``
+    wins over ``metadata["marker"]["size_m"]``).
+    """
+    marker = recording.metadata.get("marker", {})
+    position = marker.get("position_m")
+    track = None
+    if position is not None:
+        track = _odom_track(recording) or _gps_track(recording)
+    size = marker_size_m if marker_size_m is not None else marker.get("size_m")
+    return DistanceInputs(
+        track=track,
+        marker_position_m=None if position is None else np.asarray(position, np.float64),
+        camera=recording.camera_info,
+        marker_size_m=None if size is None else float(size),
+    )
+
+
+def label_recording(
+    recording: Recording,
+    *,
+    dictionary: str | None = None,
+    marker_id: int | None = None,
+    circles: CircleSpec | None = None,
+    coverage_min: float = DEFAULT_COVERAGE_MIN,
+    marker_size_m: float | None = None,
+    detector_config: DetectorConfig | None = None,
+) -> FrameLabels:
+    """Label every camera frame of a recording (detection, CC, distance scaling).
+
+    Args:
+        recording: Needs ``images``; ``odom``/``gps``/``camera_info``/``metadata`` are used when present.
+        dictionary: Dictionary name; ``metadata["marker"]["dictionary"]`` or ``DICT_6X6_250`` when None.
+        marker_id: Marker id; ``metadata["marker"]["id"]`` when None.
+        circles: The circles; the paper's when None.
+        coverage_min: Default window coverage threshold stored in the result.
+        marker_size_m: Marker side (m) for PnP; overrides ``metadata["marker"]["size_m"]``.
+        detector_config: ArUco detector parameters.
+
+    Raises:
+        LabelError: No images, or the marker never detected.
+        ConfigError: No marker id given or in the metadata; unknown dictionary.
+    """
+    if recording.images is None:
+        raise LabelError(
+            f"Recording {recording.source!r} has no camera images; pass the image topic (--image-topic)."
+        )
+    marker = recording.metadata.get("marker", {})
+    dictionary = dictionary or marker.get("dictionary") or DEFAULT_DICTIONARY
+    marker_id = marker_id if marker_id is not None else marker.get("id")
+    if marker_id is None:
+        raise ConfigError(f"No marker id for {recording.source!r} (no trial metadata); pass --marker-id.")
+    detector = MarkerDetector(dictionary, int(marker_id), detector_config)
+    distance = distance_inputs_from_recording(recording, marker_size_m)
+    if distance.method() == "none":
+        warnings.warn(
+            "No robot/marker positions and no camera intrinsics + marker size "
+            f"for {recording.source!r}: C3 is "
+            "not distance-scaled (scale 1); pass --marker-size or record camera_info / odometry.",
+            stacklevel=2,
+        )
+    return label_frames(
+        recording.images.frames(), detector, circles=circles, distance=distance, coverage_min=coverage_min
+    )
+
+
+@dataclass(frozen=True)
+class SkippedWindow:
+    """A window that got no label.
+
+    Attributes:
+        index: Position in the window arrays.
+        t_start_ns, t_end_ns: The window (ns).
+        coverage: Fraction of its frames with a CC.
+        reason: Human-readable why.
+    """
+
+    index: int
+    t_start_ns: int
+    t_end_ns: int
+    coverage: float
+    reason: str
+
+
+@dataclass(frozen=True)
+class WindowC3:
+    """C3 of many windows.
+
+    Attributes:
+        c3: (N,) float64 sum of scaled CC inside each window; NaN for skipped windows.
+        coverage: (N,) float64 frames with a CC / frames stamped inside (0 for windows with no frames).
+        n_frames: (N,) int64 frames stamped inside each window.
+        skipped: The windows without a label and why, in index order.
+    """
+
+    c3: np.ndarray
+    coverage: np.ndarray
+    n_frames: np.ndarray
+    skipped: list[SkippedWindow]
+
+
+def _check_coverage_min(coverage_min: float) -> None:
+    if not 0.0 <= coverage_min <= 1.0:
+        raise ConfigError(
+            f"Coverage threshold {coverage_min!r} must be in [0, 1] (default {DEFAULT_COVERAGE_MIN})."
+        )
+
+
+def _skip_reasons(
+    t_start: np.ndarray,
+    t_end: np.ndarray,
+    coverage: np.ndarray,
+    n_frames: np.ndarray,
+    n_valid: np.ndarray,
+    keep: np.ndarray,
+    coverage_min: float,
+) -> list[SkippedWindow]:
+    skipped = []
+    for i in np.flatnonzero(~keep):
+        reason = (
+            "no camera frames in window"
+            if n_frames[i] == 0
+            else f"coverage {coverage[i]:.3f} < {coverage_min:.3f} "
+            f"({n_valid[i]}/{n_frames[i]} frames with a CC)"
+        )
+        skipped.append(SkippedWindow(int(i), int(t_start[i]), int(t_end[i]), float(coverage[i]), reason))
+    return skipped
+
+
+def window_labels(
+    frame_labels: FrameLabels, t_start_ns: np.ndarray, t_end_ns: np.ndarray, coverage_min: float | None = None
+) -> WindowC3:
+    """C3, coverage and skip reasons of windows ``[t_start_ns[j], t_end_ns[j]]`` (ns, both inclusive).
+
+    Args:
+        frame_labels: The per-frame table.
+        t_start_ns: (N,) int64 window starts (ns).
+        t_end_ns: (N,) int64 window ends (ns), each >= its start.
+        coverage_min: Minimum coverage for a label; ``frame_labels.coverage_min`` when None.
+
+    Raises:
+        ValueError: Start/end shapes differ or an end precedes its start.
+        ConfigError: ``coverage_min`` outside [0, 1].
+    """
+    coverage_min = frame_labels.coverage_min if coverage_min is None else float(coverage_min)
+    _check_coverage_min(coverage_min)
+    t_start, t_end = np.asarray(t_start_ns, np.int64), np.asarray(t_end_ns, np.int64)
+    if t_start.shape != t_end.shape or t_start.ndim != 1:
+        raise ValueError(
+            "Window starts and ends must be (N,) arrays of one shape, "
+            f"found {t_start.shape} and {t_end.shape}"
+        )
+    if np.any(t_end < t_start):
+        j = int(np.flatnonzero(t_end < t_start)[0])
+        raise ValueError(
+            f"Window {j} ends at {int(t_end[j])!r} ns before it starts at {int(t_start[j])!r} ns."
+        )
+    valid = frame_labels.valid
+    cum_valid = np.concatenate([[0], np.cumsum(valid)])
+    cum_cc = np.concatenate([[0.0], np.cumsum(np.where(valid, frame_labels.cc_scaled, 0.0))])
+    lo = np.searchsorted(frame_labels.t_ns, t_start, side="left")
+    hi = np.searchsorted(frame_labels.t_ns, t_end, side="right")
+    n_frames, n_valid = hi - lo, cum_valid[hi] - cum_valid[lo]
+    coverage = np.where(n_frames > 0, n_valid / np.maximum(n_frames, 1), 0.0)
+    keep = (n_frames > 0) & (coverage >= coverage_min)
+    c3 = np.where(keep, cum_cc[hi] - cum_cc[lo], np.nan)
+    skipped = _skip_reasons(t_start, t_end, coverage, n_frames, n_valid, keep, coverage_min)
+    return WindowC3(c3=c3, coverage=coverage, n_frames=n_frames.astype(np.int64), skipped=skipped)
+
+
+def window_c3(
+    frame_labels: FrameLabels, t_start_ns: np.ndarray, t_end_ns: np.ndarray, coverage_min: float | None = None
+) -> tuple[np.ndarray, np.ndarray]:
+    """``(c3 (N,), coverage (N,))`` of windows; see :func:`window_labels` (which also gives skip reasons)."""
+    res = window_labels(frame_labels, t_start_ns, t_end_ns, coverage_min)
+    return res.c3, res.coverage
+
+
+def dataset_c3_max(c3_per_trial: Iterable[np.ndarray]) -> float:
+    """``C3_max``: the largest finite window C3 over all windows of all trials/terrains.
+
+    Raises:
+        LabelError: No finite C3 anywhere, or the maximum is 0 (nothing to normalise by).
+    """
+    arrays = [np.asarray(a, np.float64).ravel() for a in c3_per_trial]
+    values = np.concatenate(arrays) if arrays else np.empty(0)
+    values = values[np.isfinite(values)]
+    if values.size == 0 or values.max() <= 0.0:
+        raise LabelError(
+            f"Cannot compute C3_max from {values.size} labelled windows (all NaN or 0); label more trials or "
+            "lower the coverage threshold."
+        )
+    return float(values.max())
+
+
+def normalise_c3(c3: np.ndarray, c3_max: float, *, clip: bool = False) -> np.ndarray:
+    """Paper's target ``GT = C3 / C3_max``, in [0, 1] when ``c3_max`` is the dataset-wide maximum.
+
+    Args:
+        c3: Window C3 values (any shape); NaN stays NaN.
+        c3_max: Dataset-wide maximum (see :func:`dataset_c3_max`), stored by the caller.
+        clip: Clip to [0, 1] (for new data whose C3 exceeds a stored ``c3_max``); values above 1 are kept
+            otherwise, so such data is visible.
+
+    Raises:
+        LabelError: ``c3_max`` not positive and finite.
+    """
+    if not (np.isfinite(c3_max) and c3_max > 0):
+        raise LabelError(f"C3_max {c3_max!r} must be positive and finite; compute it with dataset_c3_max().")
+    gt = np.asarray(c3, np.float64) / float(c3_max)
+    return np.clip(gt, 0.0, 1.0) if clip else gt
+
+
+def write_frame_labels_csv(labels: FrameLabels, path: str | Path) -> Path:
+    """Write the per-frame table as CSV atomically (temp file in the same folder, then ``os.replace``)."""
+    path = Path(path)
+    cols = labels.columns()
+    table = np.column_stack([np.asarray(c, np.float64) for c in cols.values()])
+    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
+    try:
+        with os.fdopen(fd, "w") as fh:
+            fh.write(",".join(cols) + "\n")
+            for t, row in zip(labels.t_ns, table, strict=True):
+                fh.write(f"{int(t)}," + ",".join(f"{x:.6g}" for x in row[1:]) + "\n")
+        os.replace(tmp, path)
+    except BaseException:
+        Path(tmp).unlink(missing_ok=True)
+        raise
+    return path
