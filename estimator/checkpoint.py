@@ -186,9 +186,8 @@ def _read(path: Path) -> dict:
     try:
         raw = torch.load(path, map_location="cpu", weights_only=True)
     except (pickle.UnpicklingError, zipfile.BadZipFile, RuntimeError, EOFError, OSError, ValueError) as err:
-        first = (str(err).strip().splitlines() or [type(err).__name__])[0]
-        raise ModelError(f"File {str(path)!r} is not a readable stability-nav checkpoint ({first[:200]}); "
-                         "re-export or re-train it.") from err
+        raise ModelError(f"File {str(path)!r} is not a readable stability-nav checkpoint (torch.load with "
+                         f"weights_only=True failed: {type(err).__name__}); re-train or re-save it.") from err
     if not isinstance(raw, dict) or raw.get("format") != CHECKPOINT_FORMAT:
         raise ModelError(f"File {str(path)!r} is not a stability-nav checkpoint (no {CHECKPOINT_FORMAT!r} "
                          "format tag); pass a file written by save_checkpoint.")

@@ -1,0 +1,211 @@
+"""Running a trained stability estimator: batch prediction and 200 Hz streaming.
+
+>>> est = StabilityEstimator.from_checkpoint("model.pt", num_threads=1)
+>>> scores = est.predict(windows)            # (N, 8, 200) raw windows -> (N,) float32 in [0, 1]
+>>> stream = est.stream(hop=10)
+>>> for sample in imu_and_velocity:          # (8,) per 200 Hz tick, WINDOW_SPEC channel order
+...     score = stream.push(sample)          # None until the first full window
+
+Inputs are raw windows in WINDOW_SPEC units and order; the normalisation stored with the model is applied
+inside. ``torch.set_num_threads`` is process-wide, so :meth:`StabilityEstimator.set_num_threads` affects
+every torch user in the process.
+"""
+
+from __future__ import annotations
+
+import importlib.resources
+import os
+
+import numpy as np
+import torch
+from torch import nn
+
+from stability_nav.errors import ConfigError, ModelError
+from stability_nav.estimator.checkpoint import Checkpoint, load_checkpoint
+from stability_nav.estimator.models import NormalizedModel, validate_windows
+from stability_nav.spec import WINDOW_SPEC, WindowSpec
+
+#: Shipped weights, relative to the ``stability_nav.estimator`` package.
+DEFAULT_WEIGHTS = "weights/default.pt"
+
+
+class StabilityEstimator:
+    """A stability model with its normalisation and window spec.
+
+    Args:
+        model: Network on normalised windows, 1 output in [0, 1].
+        mean: (C,) channel mean (input units).
+        std: (C,) channel std (input units).
+        spec: Window spec the model expects.
+        batch_size: Windows per forward pass in :meth:`predict`.
+        checkpoint: The checkpoint it came from, if any (metadata: c3_max, training data, metrics).
+    """
+
+    def __init__(self, model: nn.Module, mean: np.ndarray, std: np.ndarray, spec: WindowSpec = WINDOW_SPEC,
+                 batch_size: int = 256, checkpoint: Checkpoint | None = None) -> None:
+        if batch_size < 1:
+            raise ConfigError(f"batch_size must be >= 1, got {batch_size!r}.")
+        self.spec = spec
+        self.batch_size = int(batch_size)
+        self.checkpoint = checkpoint
+        self.module = NormalizedModel(model, mean, std).eval()
+
+    @classmethod
+    def from_checkpoint(cls, path: str | os.PathLike, num_threads: int | None = None,
+                        batch_size: int = 256) -> StabilityEstimator:
+        """Load a stability checkpoint (validated against WINDOW_SPEC).
+
+        Args:
+            path: Checkpoint written by :func:`~stability_nav.estimator.checkpoint.save_checkpoint`.
+            num_threads: If given, set torch's (process-wide) intra-op thread count.
+            batch_size: Windows per forward pass.
+
+        Raises:
+            ModelError: Missing/corrupt file or a checkpoint for another spec or task.
+        """
+        ckpt = load_checkpoint(path, expected_spec=WINDOW_SPEC, expected_task="stability")
+        est = cls(ckpt.build_model(), ckpt.mean, ckpt.std, ckpt.spec, batch_size, ckpt)
+        if num_threads is not None:
+            est.set_num_threads(num_threads)
+        return est
+
+    @property
+    def c3_max(self) -> float | None:
+        """C3 value that a score of 1.0 stands for, if the checkpoint recorded it."""
+        return None if self.checkpoint is None else self.checkpoint.c3_max
+
+    @staticmethod
+    def set_num_threads(n: int) -> None:
+        """Set torch's intra-op thread count (process-wide)."""
+        if int(n) < 1:
+            raise ConfigError(f"num_threads must be >= 1, got {n!r}.")
+        torch.set_num_threads(int(n))
+
+    def predict(self, windows: np.ndarray) -> np.ndarray:
+        """Stability scores of raw windows.
+
+        Args:
+            windows: (N, 8, 200) float array in WINDOW_SPEC channel order and units.
+
+        Returns:
+            (N,) float32 scores in [0, 1].
+
+        Raises:
+            ModelError: Wrong shape/channel count (the message gives the spec) or NaN/inf values.
+        """
+        x = validate_windows(windows, self.spec.shape, ModelError, "windows")
+        out = np.empty(len(x), np.float32)
+        with torch.inference_mode():
+            for i in range(0, len(x), self.batch_size):
+                out[i : i + self.batch_size] = self.module(torch.from_numpy(x[i : i + self.batch_size]))[:, 0].numpy()
+        return np.clip(out, 0.0, 1.0)
+
+    def predict_one(self, window: np.ndarray) -> float:
+        """Score of one (8, 200) window."""
+        w = np.asarray(window)
+        if w.shape != self.spec.shape:
+            raise ModelError(f"window must have shape {self.spec.shape!r} (channels {list(self.spec.channels)}), "
+                             f"found {w.shape!r}.")
+        return float(self.predict(w[None])[0])
+
+    def stream(self, hop: int = 10) -> StreamingEstimator:
+        """A :class:`StreamingEstimator` that predicts every ``hop`` samples."""
+        return StreamingEstimator(self, hop)
+
+
+class StreamingEstimator:
+    """Sample-by-sample scoring at the spec rate with a ring buffer of one window.
+
+    The first score comes when ``spec.length`` samples have been pushed; after that a new window (the
+    latest ``spec.length`` samples) is scored every ``hop`` samples. Between predictions the last score
+    is returned. ``push_batch(k samples)`` gives the same result as ``k`` calls of ``push`` but scores
+    only the last window due inside the batch.
+
+    Args:
+        estimator: The model.
+        hop: Samples between predictions (10 = 20 Hz at 200 Hz).
+    """
+
+    def __init__(self, estimator: StabilityEstimator, hop: int = 10) -> None:
+        if hop < 1:
+            raise ConfigError(f"hop must be >= 1 sample, got {hop!r}.")
+        self.estimator = estimator
+        self.hop = int(hop)
+        n_ch, self._length = estimator.spec.shape
+        self._buf = np.zeros((self._length, n_ch), np.float32)
+        self._count = 0
+        self.latest: float | None = None
+
+    @property
+    def n_samples(self) -> int:
+        """Samples pushed since creation or :meth:`reset`."""
+        return self._count
+
+    def reset(self) -> None:
+        """Forget all samples and the last score."""
+        self._buf[:] = 0.0
+        self._count = 0
+        self.latest = None
+
+    def _due(self, n: int) -> bool:
+        return n >= self._length and (n - self._length) % self.hop == 0
+
+    def _last_due(self, start: int, stop: int) -> int | None:
+        """Largest sample count in ``(start, stop]`` at which a prediction is due."""
+        if stop < self._length:
+            return None
+        last = stop - (stop - self._length) % self.hop
+        return last if last > start else None
+
+    def _window_ending_at(self, count: int) -> np.ndarray:
+        """(C, L) window of the ``length`` samples ending at sample ``count`` (must be in the buffer)."""
+        idx = (np.arange(count - self._length, count)) % self._length
+        return self._buf[idx].T
+
+    def push(self, sample: np.ndarray) -> float | None:
+        """Add one (8,) sample; return the latest score (None before the first full window)."""
+        s = np.asarray(sample, np.float32)
+        if s.shape != (self._buf.shape[1],):
+            raise ModelError(f"sample must have shape ({self._buf.shape[1]},) in channel order "
+                             f"{list(self.estimator.spec.channels)}, found {s.shape!r}.")
+        return self.push_batch(s[None])
+
+    def push_batch(self, samples: np.ndarray) -> float | None:
+        """Add (k, 8) samples in time order; return the latest score (None before the first full window)."""
+        s = np.asarray(samples, np.float32)
+        n_ch = self._buf.shape[1]
+        if s.ndim != 2 or s.shape[1] != n_ch:
+            raise ModelError(f"samples must have shape (k, {n_ch}) in channel order "
+                             f"{list(self.estimator.spec.channels)}, found {s.shape!r}.")
+        if not np.isfinite(s).all():
+            raise ModelError("samples contain NaN/inf; repair or skip them before pushing.")
+        start, stop = self._count, self._count + len(s)
+        due = self._last_due(start, stop)
+        if due is not None:
+            # Write only the samples up to `due`, score, then write the rest.
+            self._write(s[: due - start], start)
+            self.latest = float(self.estimator.predict(self._window_ending_at(due)[None])[0])
+            self._write(s[due - start :], due)
+        else:
+            self._write(s, start)
+        self._count = stop
+        return self.latest
+
+    def _write(self, s: np.ndarray, start: int) -> None:
+        if len(s) > self._length:
+            s, start = s[-self._length :], start + len(s) - self._length
+        self._buf[np.arange(start, start + len(s)) % self._length] = s
+
+
+def load_default(num_threads: int | None = None) -> StabilityEstimator:
+    """Load the shipped weights ``stability_nav/estimator/weights/default.pt``.
+
+    Raises:
+        ModelError: The package ships no trained weights yet (or they are invalid).
+    """
+    ref = importlib.resources.files("stability_nav.estimator").joinpath(DEFAULT_WEIGHTS)
+    if not ref.is_file():
+        raise ModelError(f"No default weights at {str(ref)!r}: they have not been trained yet; run the "
+                         "training pipeline (stability-nav train) or pass a checkpoint path.")
+    with importlib.resources.as_file(ref) as path:
+        return StabilityEstimator.from_checkpoint(path, num_threads=num_threads)

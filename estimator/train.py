@@ -1,0 +1,405 @@
+"""Training: velocity pretraining on 6-channel IMU windows, then C3 fine-tuning on 8-channel windows.
+
+The paper's settings are :class:`TrainConfig`'s defaults: 100 epochs, batch 32, Adam with lr 1e-4, MSE
+loss, dropout 0.5 (in the model), 15 % validation. :func:`fit` keeps the weights of the epoch with the
+lowest validation loss (in memory) and restores them at the end.
+
+Normalisation: per-channel mean/std over all samples and time steps of the *training* windows only
+(:func:`channel_stats`); the network is trained on ``(x - mean) / std`` and the statistics travel with
+the model in :class:`TrainResult` and the checkpoint.
+
+Determinism: for a given seed, data and thread count the run is repeatable on CPU: the seed drives
+``torch.manual_seed`` (initialisation, dropout) inside :func:`torch.random.fork_rng`, so the caller's
+global RNG state is left untouched, and a seeded ``torch.Generator`` drives the DataLoader shuffling.
+
+Validation split: pass explicit ``X_val, y_val`` (e.g. the stratified split of
+``stability_nav.estimator.dataset``). Only when none is passed do :func:`pretrain_velocity` and
+:func:`finetune_c3` fall back to :func:`random_split` (unstratified, seeded, ``cfg.val_fraction``).
+"""
+
+from __future__ import annotations
+
+import contextlib
+import copy
+import os
+import time
+from collections.abc import Callable, Iterator
+from dataclasses import dataclass, field
+
+import numpy as np
+import torch
+from torch import nn
+from torch.utils.data import DataLoader, TensorDataset
+from tqdm.auto import tqdm
+
+from stability_nav.errors import ConfigError, DatasetError
+from stability_nav.estimator.checkpoint import PRETRAIN_SPEC, Checkpoint, checkpoint_from_model, load_checkpoint
+from stability_nav.estimator.models import (
+    EstimatorNet,
+    build_model,
+    replace_head,
+    validate_windows,
+    widen_stem,
+)
+from stability_nav.spec import WINDOW_SPEC
+
+#: Channel std below this is treated as constant: the channel is only centred (std set to 1).
+MIN_STD = 1e-6
+
+
+@dataclass
+class TrainConfig:
+    """Training settings (defaults: the paper's).
+
+    Attributes:
+        epochs: Passes over the training set.
+        batch_size: Mini-batch size.
+        lr: Adam learning rate.
+        weight_decay: Adam weight decay (L2), 0 in the paper.
+        val_fraction: Validation share, used only when no explicit validation set is passed.
+        seed: Seeds initialisation, dropout, shuffling and the fallback split.
+        num_threads: torch intra-op threads during training (None: leave as is).
+        device: torch device, e.g. ``"cpu"`` or ``"cuda"``.
+        eval_batch_size: Batch size for validation passes.
+    """
+
+    epochs: int = 100
+    batch_size: int = 32
+    lr: float = 1e-4
+    weight_decay: float = 0.0
+    val_fraction: float = 0.15
+    seed: int = 0
+    num_threads: int | None = None
+    device: str = "cpu"
+    eval_batch_size: int = 256
+
+    def validate(self) -> None:
+        """Raise ConfigError on an unusable setting."""
+        checks = {"epochs": self.epochs >= 1, "batch_size": self.batch_size >= 1, "lr": self.lr > 0,
+                  "weight_decay": self.weight_decay >= 0, "val_fraction": 0 < self.val_fraction < 1,
+                  "eval_batch_size": self.eval_batch_size >= 1,
+                  "num_threads": self.num_threads is None or self.num_threads >= 1}
+        for name, ok in checks.items():
+            if not ok:
+                raise ConfigError(f"TrainConfig.{name} = {getattr(self, name)!r} is out of range; "
+                                  "use a positive value (val_fraction in (0, 1)).")
+
+
+@dataclass(frozen=True)
+class EpochLog:
+    """What :func:`fit` reports after each epoch (``epoch`` is 0-based)."""
+
+    epoch: int
+    train_loss: float
+    val_loss: float
+    best_val_loss: float
+    is_best: bool
+    seconds: float
+
+
+@dataclass
+class TrainResult:
+    """Outcome of :func:`fit`.
+
+    Attributes:
+        model: The network with the best-validation weights, in eval mode, on CPU.
+        mean: (C,) float32 training-set channel mean (input units).
+        std: (C,) float32 training-set channel std.
+        train_losses: Mean training MSE per epoch (train mode, with dropout).
+        val_losses: Validation MSE per epoch (eval mode).
+        best_epoch: 0-based index of the restored epoch (``argmin(val_losses)``).
+        best_val_loss: ``val_losses[best_epoch]``.
+        n_train: Training windows.
+        n_val: Validation windows.
+        seconds: Wall time of the whole fit (s).
+        config: The settings used.
+    """
+
+    model: EstimatorNet
+    mean: np.ndarray
+    std: np.ndarray
+    train_losses: list[float] = field(default_factory=list)
+    val_losses: list[float] = field(default_factory=list)
+    best_epoch: int = -1
+    best_val_loss: float = float("inf")
+    n_train: int = 0
+    n_val: int = 0
+    seconds: float = 0.0
+    config: TrainConfig = field(default_factory=TrainConfig)
+
+    def to_checkpoint(self, task: str = "stability", c3_max: float | None = None,
+                      training_data: dict | None = None, metrics: dict | None = None) -> Checkpoint:
+        """A :class:`Checkpoint` of the best model with its normalisation and training summary."""
+        summary = {"n_train": self.n_train, "n_val": self.n_val, "epochs": len(self.val_losses),
+                   "best_epoch": self.best_epoch, "seed": self.config.seed, "lr": self.config.lr,
+                   "batch_size": self.config.batch_size, **(training_data or {})}
+        scores = {"best_val_mse": self.best_val_loss, "train_losses": self.train_losses,
+                  "val_losses": self.val_losses, **(metrics or {})}
+        return checkpoint_from_model(self.model, self.mean, self.std, task=task, c3_max=c3_max,
+                                     training_data=summary, metrics=scores)
+
+
+Progress = bool | Callable[[EpochLog], None]
+
+
+def channel_stats(X: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Per-channel mean and std of windows ``(N, C, L)`` over N and L (float64 accumulation).
+
+    Channels with std < :data:`MIN_STD` get std 1 (centred only) so constant channels do not blow up.
+
+    Returns:
+        ``(mean, std)``, each (C,) float32, in input units.
+    """
+    x = np.asarray(X, np.float64)
+    mean = x.mean(axis=(0, 2))
+    std = x.std(axis=(0, 2))
+    std = np.where(std < MIN_STD, 1.0, std)
+    return mean.astype(np.float32), std.astype(np.float32)
+
+
+def random_split(n: int, val_fraction: float, seed: int) -> tuple[np.ndarray, np.ndarray]:
+    """Seeded unstratified split of ``range(n)`` into (train_idx, val_idx); at least one of each."""
+    if n < 2:
+        raise DatasetError(f"Need at least 2 windows to split into train and validation, got {n!r}.")
+    perm = np.random.default_rng(seed).permutation(n)
+    n_val = int(np.clip(round(n * val_fraction), 1, n - 1))
+    return np.sort(perm[n_val:]), np.sort(perm[:n_val])
+
+
+def _targets(y: np.ndarray, n: int, n_outputs: int, name: str) -> np.ndarray:
+    arr = np.asarray(y, np.float32)
+    if arr.ndim == 1 and n_outputs == 1:
+        arr = arr[:, None]
+    if arr.shape != (n, n_outputs):
+        raise DatasetError(f"{name} must have shape ({n}, {n_outputs})" + (f" or ({n},)" if n_outputs == 1 else "")
+                           + f" to match the windows, found {arr.shape!r}.")
+    if not np.isfinite(arr).all():
+        raise DatasetError(f"{name} contains NaN/inf; drop those windows first.")
+    return arr
+
+
+@contextlib.contextmanager
+def _torch_threads(n: int | None) -> Iterator[None]:
+    """Temporarily set torch's intra-op thread count (a process-wide setting)."""
+    previous = torch.get_num_threads()
+    if n is not None:
+        torch.set_num_threads(int(n))
+    try:
+        yield
+    finally:
+        torch.set_num_threads(previous)
+
+
+def _normalised_tensor(X: np.ndarray, mean: np.ndarray, std: np.ndarray) -> torch.Tensor:
+    return torch.from_numpy(((X - mean[None, :, None]) / std[None, :, None]).astype(np.float32))
+
+
+def _train_epoch(model: nn.Module, loader: DataLoader, opt: torch.optim.Optimizer, device: str) -> float:
+    model.train()
+    total, count = 0.0, 0
+    for xb, yb in loader:
+        xb, yb = xb.to(device), yb.to(device)
+        opt.zero_grad(set_to_none=True)
+        loss = nn.functional.mse_loss(model(xb), yb)
+        loss.backward()
+        opt.step()
+        total += float(loss.detach()) * len(xb)
+        count += len(xb)
+    return total / count
+
+
+def evaluate_mse(model: nn.Module, X: torch.Tensor, y: torch.Tensor, batch_size: int = 256,
+                 device: str = "cpu") -> float:
+    """Mean squared error of ``model`` (eval mode) on normalised windows ``X`` (N, C, L) and targets (N, k)."""
+    model.eval()
+    sq = 0.0
+    with torch.inference_mode():
+        for i in range(0, len(X), batch_size):
+            pred = model(X[i : i + batch_size].to(device))
+            sq += float(((pred - y[i : i + batch_size].to(device)) ** 2).sum())
+    return sq / y.numel()
+
+
+def _reporter(progress: Progress, epochs: int) -> tuple[Callable[[EpochLog], None], Callable[[], None]]:
+    """(report, close) for a progress setting: tqdm bar, user callback, or nothing."""
+    if callable(progress):
+        return progress, lambda: None
+    if not progress:
+        return lambda _log: None, lambda: None
+    bar = tqdm(total=epochs, desc="train", unit="epoch")
+
+    def report(log: EpochLog) -> None:
+        bar.set_postfix(train=f"{log.train_loss:.4g}", val=f"{log.val_loss:.4g}", best=f"{log.best_val_loss:.4g}")
+        bar.update(1)
+
+    return report, bar.close
+
+
+def _check_fit_inputs(model: EstimatorNet, X_train: np.ndarray, y_train: np.ndarray, X_val: np.ndarray,
+                      y_val: np.ndarray) -> tuple[np.ndarray, ...]:
+    shape = (model.in_channels, model.window_length)
+    Xt = validate_windows(X_train, shape, DatasetError, "X_train")
+    Xv = validate_windows(X_val, shape, DatasetError, "X_val")
+    yt = _targets(y_train, len(Xt), model.n_outputs, "y_train")
+    yv = _targets(y_val, len(Xv), model.n_outputs, "y_val")
+    return Xt, yt, Xv, yv
+
+
+def fit(model: EstimatorNet, X_train: np.ndarray, y_train: np.ndarray, X_val: np.ndarray, y_val: np.ndarray,
+        cfg: TrainConfig | None = None, progress: Progress = False,
+        norm: tuple[np.ndarray, np.ndarray] | None = None) -> TrainResult:
+    """Train ``model`` with Adam + MSE, keeping the best-validation weights.
+
+    Args:
+        model: Network to train (modified in place, returned in the result with the best weights).
+        X_train: (N, C, L) raw training windows (input units), C = ``model.in_channels``.
+        y_train: (N,) or (N, n_outputs) targets.
+        X_val: (M, C, L) raw validation windows.
+        y_val: (M,) or (M, n_outputs) targets.
+        cfg: Settings (default :class:`TrainConfig`).
+        progress: True for a tqdm bar per epoch, a callable receiving :class:`EpochLog`, or False.
+        norm: ``(mean, std)`` to use instead of the training-set statistics.
+
+    Returns:
+        :class:`TrainResult`.
+
+    Raises:
+        DatasetError: Bad shapes or non-finite data.  ConfigError: bad settings.
+    """
+    cfg = cfg or TrainConfig()
+    cfg.validate()
+    Xt, yt, Xv, yv = _check_fit_inputs(model, X_train, y_train, X_val, y_val)
+    mean, std = norm if norm is not None else channel_stats(Xt)
+    mean, std = np.asarray(mean, np.float32), np.asarray(std, np.float32)
+    result = TrainResult(model=model, mean=mean, std=std, n_train=len(Xt), n_val=len(Xv), config=cfg)
+    t0 = time.perf_counter()
+    with _torch_threads(cfg.num_threads), torch.random.fork_rng(devices=[]):
+        torch.manual_seed(cfg.seed)
+        _run_epochs(result, _normalised_tensor(Xt, mean, std), torch.from_numpy(yt),
+                    _normalised_tensor(Xv, mean, std), torch.from_numpy(yv), progress)
+    result.seconds = time.perf_counter() - t0
+    return result
+
+
+def _run_epochs(result: TrainResult, Xt: torch.Tensor, yt: torch.Tensor, Xv: torch.Tensor, yv: torch.Tensor,
+                progress: Progress) -> None:
+    cfg, model = result.config, result.model.to(result.config.device)
+    loader = DataLoader(TensorDataset(Xt, yt), batch_size=cfg.batch_size, shuffle=True,
+                        generator=torch.Generator().manual_seed(cfg.seed))
+    opt = torch.optim.Adam(model.parameters(), lr=cfg.lr, weight_decay=cfg.weight_decay)
+    report, close = _reporter(progress, cfg.epochs)
+    best_state: dict[str, torch.Tensor] = {}
+    try:
+        for epoch in range(cfg.epochs):
+            t0 = time.perf_counter()
+            train_loss = _train_epoch(model, loader, opt, cfg.device)
+            val_loss = evaluate_mse(model, Xv, yv, cfg.eval_batch_size, cfg.device)
+            is_best = val_loss < result.best_val_loss
+            if is_best:
+                result.best_epoch, result.best_val_loss = epoch, val_loss
+                best_state = {k: v.detach().clone() for k, v in model.state_dict().items()}
+            result.train_losses.append(train_loss)
+            result.val_losses.append(val_loss)
+            report(EpochLog(epoch, train_loss, val_loss, result.best_val_loss, is_best, time.perf_counter() - t0))
+    finally:
+        close()
+    if best_state:
+        model.load_state_dict(best_state)
+    result.model = model.cpu().eval()
+
+
+def _split_or_given(X: np.ndarray, y: np.ndarray, X_val: np.ndarray | None, y_val: np.ndarray | None,
+                    cfg: TrainConfig) -> tuple[np.ndarray, ...]:
+    if (X_val is None) != (y_val is None):
+        raise ConfigError("Pass both X_val and y_val, or neither (then cfg.val_fraction is split off at random).")
+    if X_val is not None:
+        return X, y, X_val, y_val
+    X, y = np.asarray(X), np.asarray(y)
+    tr, va = random_split(len(X), cfg.val_fraction, cfg.seed)
+    return X[tr], y[tr], X[va], y[va]
+
+
+def pretrain_velocity(X6: np.ndarray, v_xy: np.ndarray, cfg: TrainConfig | None = None, *, arch: str = "imunet",
+                      X_val: np.ndarray | None = None, v_val: np.ndarray | None = None,
+                      arch_kwargs: dict | None = None, progress: Progress = False) -> TrainResult:
+    """IMUNet's own task: regress mean body-frame (vx, vy) from 6-channel IMU windows.
+
+    Velocity is the target here, so it is not an input (the windows hold gyro xyz and accel xyz only).
+
+    Args:
+        X6: (N, 6, L) IMU windows (rad/s, m/s^2), channel order ``IMU_CHANNELS``.
+        v_xy: (N, 2) mean body-frame velocity over each window (m/s).
+        cfg: Settings.
+        arch: Architecture name.
+        X_val, v_val: Explicit validation set, or None for a seeded random split of ``cfg.val_fraction``.
+        arch_kwargs: Extra :func:`build_model` arguments.
+        progress: See :func:`fit`.
+
+    Returns:
+        :class:`TrainResult` with a 6-in, 2-out unbounded model (save with ``task="velocity"``).
+    """
+    cfg = cfg or TrainConfig()
+    Xt, yt, Xv, yv = _split_or_given(X6, v_xy, X_val, v_val, cfg)
+    with torch.random.fork_rng(devices=[]):
+        torch.manual_seed(cfg.seed)
+        model = build_model(arch, PRETRAIN_SPEC.n_channels, 2, output_activation="identity",
+                            **(arch_kwargs or {}))
+    return fit(model, Xt, yt, Xv, yv, cfg, progress)
+
+
+Pretrained = EstimatorNet | TrainResult | Checkpoint | str | os.PathLike | None
+
+
+def _start_model(pretrained: Pretrained, arch: str, arch_kwargs: dict | None, seed: int) -> EstimatorNet:
+    """A fresh 8-channel stability model, or a copy of a pretrained one widened and re-headed."""
+    if isinstance(pretrained, (str, os.PathLike)):
+        pretrained = load_checkpoint(pretrained, expected_spec=None)
+    if isinstance(pretrained, Checkpoint):
+        model = pretrained.build_model()
+    elif isinstance(pretrained, TrainResult):
+        model = copy.deepcopy(pretrained.model)
+    elif isinstance(pretrained, EstimatorNet):
+        model = copy.deepcopy(pretrained)
+    else:
+        with torch.random.fork_rng(devices=[]):
+            torch.manual_seed(seed)
+            return build_model(arch, WINDOW_SPEC.n_channels, 1, **(arch_kwargs or {}))
+    if model.in_channels < WINDOW_SPEC.n_channels:
+        widen_stem(model, WINDOW_SPEC.n_channels, seed=seed)
+    if model.n_outputs != 1 or model.output_activation != "sigmoid":
+        replace_head(model, 1, "sigmoid", seed=seed)
+    return model.train()
+
+
+def finetune_c3(pretrained: Pretrained, X8: np.ndarray, y: np.ndarray, cfg: TrainConfig | None = None, *,
+                X_val: np.ndarray | None = None, y_val: np.ndarray | None = None, arch: str = "imunet",
+                arch_kwargs: dict | None = None, progress: Progress = False) -> TrainResult:
+    """Fine-tune (or, with ``pretrained=None``, train from scratch) the stability estimator on C3 labels.
+
+    A pretrained 6-channel velocity model is copied, its stem widened to 8 channels
+    (:func:`~stability_nav.estimator.models.widen_stem`) and its head replaced by a 1-output sigmoid
+    head; all layers are then trained. Normalisation statistics come from ``X8`` (the fine-tuning
+    training set).
+
+    Args:
+        pretrained: None, a model, a :class:`TrainResult`, a :class:`Checkpoint` or a checkpoint path.
+        X8: (N, 8, 200) training windows in WINDOW_SPEC order.
+        y: (N,) C3 labels normalised to [0, 1] (``C3 / c3_max``).
+        cfg: Settings.
+        X_val, y_val: Explicit validation set (e.g. the dataset's stratified split), or None for a random
+            split of ``cfg.val_fraction``.
+        arch: Architecture when training from scratch.
+        arch_kwargs: Extra :func:`build_model` arguments when training from scratch.
+        progress: See :func:`fit`.
+
+    Raises:
+        DatasetError: Labels outside [0, 1] or bad shapes.
+    """
+    cfg = cfg or TrainConfig()
+    for name, labels in (("y", y), ("y_val", y_val)):
+        if labels is not None and np.size(labels) and not (np.nanmin(labels) >= 0 and np.nanmax(labels) <= 1):
+            raise DatasetError(f"{name} must lie in [0, 1] (GT = C3 / c3_max), found range "
+                               f"[{np.nanmin(labels)!r}, {np.nanmax(labels)!r}]; normalise by c3_max first.")
+    Xt, yt, Xv, yv = _split_or_given(X8, y, X_val, y_val, cfg)
+    model = _start_model(pretrained, arch, arch_kwargs, cfg.seed)
+    return fit(model, Xt, yt, Xv, yv, cfg, progress)
