@@ -270,7 +270,8 @@ def interp_bounded(t_src: np.ndarray, values: np.ndarray, t_dst: np.ndarray, max
         hi = np.clip(np.searchsorted(t_src, t_dst, side="right"), 1, len(t_src) - 1)
         lo = hi - 1
         span = t_src[hi] - t_src[lo]
-        ok = (t_dst >= t_src[0]) & (t_dst <= t_src[-1]) & (span <= max_gap) & (span > 0)
+        exact = (t_dst == t_src[lo]) | (t_dst == t_src[hi])
+        ok = (t_dst >= t_src[0]) & (t_dst <= t_src[-1]) & (((span <= max_gap) & (span > 0)) | exact)
         w = np.where(ok, (t_dst - t_src[lo]) / np.where(span > 0, span, 1.0), 0.0)[:, None]
         out[ok] = ((1 - w) * flat[lo] + w * flat[hi])[ok]
     elif len(t_src) == 1:
@@ -352,10 +353,11 @@ def gps_velocity_enu(
         ts, xy = t_s[lo:hi], enu[lo:hi, :2]
         if len(ts) < 2:
             continue
-        dt = float(np.median(np.diff(ts)))
+        n_grid = int(round((ts[-1] - ts[0]) / float(np.median(np.diff(ts))))) + 1
+        grid = np.linspace(ts[0], ts[-1], n_grid)  # spans the piece exactly, step ~ the median fix interval
+        dt = float(grid[1] - grid[0])
         n_win = _savgol_length(dt, cfg)
-        grid = ts[0] + dt * np.arange(int(np.floor((ts[-1] - ts[0]) / dt + 1e-9)) + 1)
-        if len(grid) < n_win:
+        if n_grid < n_win:
             continue
         pos = np.column_stack([np.interp(grid, ts, xy[:, k]) for k in range(2)])
         t_out.append(grid)
@@ -422,12 +424,16 @@ def _rotate_to_body(v_enu: np.ndarray, yaw: np.ndarray) -> np.ndarray:
     return np.column_stack([c * v_enu[:, 0] + s * v_enu[:, 1], -s * v_enu[:, 0] + c * v_enu[:, 1]])
 
 
-def _velocity_from_gps(recording: Recording, t_s: np.ndarray, t0_ns: int, cfg: WindowConfig) -> _BodyVelocity:
-    """Body velocity from GNSS fixes rotated by the yaw rule of the module docstring."""
-    if recording.gps is None or len(recording.gps.t_ns) < 2:
-        raise RecordingError(
-            f"Recording {recording.source!r} has no GPS fixes; use velocity_source='odom' or 'wheel' instead."
-        )
+def _has_gps(recording: Recording) -> bool:
+    return recording.gps is not None and len(recording.gps.t_ns) >= 2
+
+
+def _gps_pose(recording: Recording, t_s: np.ndarray, t0_ns: int, cfg: WindowConfig) -> tuple:
+    """GPS position (M, 2), ENU velocity (M, 2), yaw (M,), yaw source and heading offset on the IMU stamps.
+
+    The yaw follows the rule of the module docstring (orientation, aligned to the course over ground when
+    ``cfg.gps.align_heading``; else the course itself).
+    """
     xy, v_enu, course = _gps_track(recording, t_s, t0_ns, cfg.gps)
     yaw, src = _orientation_yaw(recording, t_s, t0_ns, cfg.max_gap_s)
     offset = 0.0
@@ -436,19 +442,33 @@ def _velocity_from_gps(recording: Recording, t_s: np.ndarray, t0_ns: int, cfg: W
     elif cfg.gps.align_heading:
         offset = _heading_offset(yaw, course, np.hypot(v_enu[:, 0], v_enu[:, 1]), cfg.gps.align_min_speed_mps)
         yaw = yaw - offset
+    return xy, v_enu, yaw, src, offset
+
+
+def _velocity_from_gps(recording: Recording, t_s: np.ndarray, t0_ns: int, cfg: WindowConfig) -> _BodyVelocity:
+    """Body velocity from GNSS fixes rotated by the yaw rule of the module docstring."""
+    if not _has_gps(recording):
+        raise RecordingError(
+            f"Recording {recording.source!r} has no GPS fixes; use velocity_source='odom' or 'wheel' instead."
+        )
+    xy, v_enu, yaw, src, offset = _gps_pose(recording, t_s, t0_ns, cfg)
     return _BodyVelocity(_rotate_to_body(v_enu, yaw), yaw, src, offset, xy)
 
 
-def _pose_without_gps(recording: Recording, t_s: np.ndarray, t0_ns: int, cfg: WindowConfig) -> tuple:
-    """ENU position (M, 2) from GPS if present, else odometry, else NaN; yaw and its source."""
+def _pose_without_gps_velocity(recording: Recording, t_s: np.ndarray, t0_ns: int, cfg: WindowConfig) -> tuple:
+    """Position (M, 2), yaw (M,), yaw source and offset for the odom / wheel sources.
+
+    Position and yaw come from the GPS track when there is one (as for ``"gps"``), else the odometry pose,
+    else NaN (the yaw then from the IMU orientation when present).
+    """
+    if _has_gps(recording):
+        xy, _, yaw, src, offset = _gps_pose(recording, t_s, t0_ns, cfg)
+        return xy, yaw, src, offset
     yaw, src = _orientation_yaw(recording, t_s, t0_ns, cfg.max_gap_s)
-    if recording.gps is not None and len(recording.gps.t_ns) >= 2:
-        xy = _gps_track(recording, t_s, t0_ns, cfg.gps)[0]
-    elif recording.odom is not None and len(recording.odom.t_ns) >= 2:
+    xy = np.full((len(t_s), 2), np.nan)
+    if recording.odom is not None and len(recording.odom.t_ns) >= 2:
         xy = interp_bounded(_seconds(recording.odom.t_ns, t0_ns), recording.odom.position[:, :2], t_s, cfg.max_gap_s)
-    else:
-        xy = np.full((len(t_s), 2), np.nan)
-    return xy, yaw, src
+    return xy, yaw, src, 0.0
 
 
 def _velocity_from_odom(recording: Recording, t_s: np.ndarray, t0_ns: int, cfg: WindowConfig) -> _BodyVelocity:
@@ -459,8 +479,8 @@ def _velocity_from_odom(recording: Recording, t_s: np.ndarray, t0_ns: int, cfg: 
             f"Recording {recording.source!r} has no odometry; use velocity_source='gps' or 'wheel' instead."
         )
     v = interp_bounded(_seconds(odom.t_ns, t0_ns), odom.linear[:, :2], t_s, cfg.max_gap_s)
-    xy, yaw, src = _pose_without_gps(recording, t_s, t0_ns, cfg)
-    return _BodyVelocity(v, yaw, src, 0.0, xy)
+    xy, yaw, src, offset = _pose_without_gps_velocity(recording, t_s, t0_ns, cfg)
+    return _BodyVelocity(v, yaw, src, offset, xy)
 
 
 def _velocity_from_wheel(recording: Recording, t_s: np.ndarray, t0_ns: int, cfg: WindowConfig) -> _BodyVelocity:
@@ -471,8 +491,8 @@ def _velocity_from_wheel(recording: Recording, t_s: np.ndarray, t0_ns: int, cfg:
             f"Recording {recording.source!r} has no wheel velocity stream; use velocity_source='gps' or 'odom'."
         )
     v = interp_bounded(_seconds(vel.t_ns, t0_ns), vel.v_body[:, :2], t_s, cfg.max_gap_s)
-    xy, yaw, src = _pose_without_gps(recording, t_s, t0_ns, cfg)
-    return _BodyVelocity(v, yaw, src, 0.0, xy)
+    xy, yaw, src, offset = _pose_without_gps_velocity(recording, t_s, t0_ns, cfg)
+    return _BodyVelocity(v, yaw, src, offset, xy)
 
 
 _VELOCITY_FNS: dict[str, Callable[[Recording, np.ndarray, int, WindowConfig], _BodyVelocity]] = {
