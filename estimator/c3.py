@@ -696,3 +696,38 @@ def write_frame_labels_csv(labels: FrameLabels, path: str | Path) -> Path:
         Path(tmp).unlink(missing_ok=True)
         raise
     return path
+
+
+@dataclass(frozen=True)
+class C3Labeller:
+    """A picklable ``label_fn(recording, t_start_ns (N,), t_end_ns (N,)) -> (c3 (N,), coverage (N,))``.
+
+    Fits :data:`stability_nav.estimator.dataset.LabelFn`: labels every frame with :func:`label_recording`,
+    then sums windows with :func:`window_c3`. Keep ``coverage_min`` equal to (or below) the dataset's own
+    threshold: windows under it come back NaN.
+
+    Attributes:
+        dictionary, marker_id, circles, marker_size_m, detector_config: As in :func:`label_recording`.
+        coverage_min: Window coverage threshold.
+    """
+
+    dictionary: str | None = None
+    marker_id: int | None = None
+    circles: CircleSpec | None = None
+    coverage_min: float = DEFAULT_COVERAGE_MIN
+    marker_size_m: float | None = None
+    detector_config: DetectorConfig | None = None
+
+    def __call__(
+        self, recording: Recording, t_start_ns: np.ndarray, t_end_ns: np.ndarray
+    ) -> tuple[np.ndarray, np.ndarray]:
+        labels = label_recording(
+            recording,
+            dictionary=self.dictionary,
+            marker_id=self.marker_id,
+            circles=self.circles,
+            coverage_min=self.coverage_min,
+            marker_size_m=self.marker_size_m,
+            detector_config=self.detector_config,
+        )
+        return window_c3(labels, t_start_ns, t_end_ns)

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import pickle
 from collections.abc import Iterator
 
 import numpy as np
@@ -9,6 +10,7 @@ import pymap3d
 import pytest
 from stability_nav.estimator.aruco import MarkerDetector, render_marker_view
 from stability_nav.estimator.c3 import (
+    C3Labeller,
     CircleSpec,
     DistanceInputs,
     FrameLabels,
@@ -370,3 +372,14 @@ def test_write_frame_labels_csv(tmp_path) -> None:
     assert lines[0] == "t_ns,u,v,detected,cc,scale,cc_scaled"
     assert lines[1].startswith("1000000000,") and lines[3].split(",")[4] == "6"
     assert [p.name for p in tmp_path.iterdir()] == ["labels.csv"]
+
+
+def test_labeller_is_a_picklable_label_fn() -> None:
+    frames = _frames([5.0, 13.0, 0.0])
+    rec = _recording(frames, metadata={"marker": {"id": 23}})
+    t = np.array([f[0] for f in frames])
+    labeller = pickle.loads(pickle.dumps(C3Labeller(coverage_min=0.5)))
+    with pytest.warns(UserWarning, match="not distance-scaled"):
+        c3, cov = labeller(rec, np.array([t[0], t[2]]), np.array([t[3], t[3]]))
+    np.testing.assert_allclose(c3, [8.0, 6.0])
+    np.testing.assert_allclose(cov, [0.75, 1.0])

@@ -1,0 +1,170 @@
+"""Throughput of C3 labelling against raw ``cv2.aruco`` detection on the same decoded frames.
+
+Frames are made by warping a generated DICT_6X6_250 marker into 640x480 BGR frames at jittered poses (3 to
+9 m, a few degrees of tilt, sensor noise) and JPEG-encoding them, as a camera topic would carry them. Then:
+
+(a) JPEG decoding alone (``cv2.imdecode``);
+(b) raw ``ArucoDetector.detectMarkers`` on the decoded frames (detector built once);
+(c) the labelling path (:func:`stability_nav.estimator.c3.label_frames` with PnP distance scaling) on the
+    same decoded frames;
+(d) decode + label in 1 and in 2 worker processes (OpenCV limited to one thread per worker).
+
+Prints a markdown table; the figure of merit is the throughput ratio (c)/(b) (aim >= 0.9).
+
+Usage: ``.venv/bin/python benchmarks/bench_label.py --frames 300``
+"""
+
+from __future__ import annotations
+
+import argparse
+import multiprocessing as mp
+import time
+from collections.abc import Callable
+from dataclasses import dataclass
+
+import cv2
+import numpy as np
+
+from stability_nav.estimator.aruco import MarkerDetector, get_dictionary, render_marker_view
+from stability_nav.estimator.c3 import DistanceInputs, detect_frames, label_frames
+from stability_nav.recording import CameraInfo
+
+K = np.array([[600.0, 0.0, 320.0], [0.0, 600.0, 240.0], [0.0, 0.0, 1.0]])
+DICTIONARY = "DICT_6X6_250"
+MARKER_ID = 23
+DT_NS = 16_666_667  # 60 Hz
+
+
+@dataclass(frozen=True)
+class BenchConfig:
+    """Benchmark settings.
+
+    Attributes:
+        frames: Number of frames.
+        repeats: Timing repeats; the best (shortest) of each is reported.
+        quality: JPEG quality (0-100).
+        seed: Seed of the pose jitter and sensor noise.
+    """
+
+    frames: int = 300
+    repeats: int = 5
+    quality: int = 90
+    seed: int = 0
+
+
+def make_jpeg_frames(n: int, rng: np.random.Generator, quality: int) -> list[bytes]:
+    """``n`` JPEG-encoded 640x480 BGR frames of the marker at jittered poses."""
+    z = np.linspace(9.0, 3.0, n) + rng.normal(0.0, 0.05, n)
+    out = []
+    for i in range(n):
+        rvec = np.array([np.pi, 0.0, 0.0]) + rng.normal(0.0, 0.05, 3)
+        tvec = np.array([rng.normal(0.0, 0.1), rng.normal(0.0, 0.1), z[i]])
+        background = int(rng.integers(60, 160))
+        grey = render_marker_view(DICTIONARY, MARKER_ID, K, rvec, tvec, 1.0, background=background)
+        noisy = np.clip(grey.astype(np.int16) + rng.normal(0, 3, grey.shape).astype(np.int16), 0, 255)
+        ok, buf = cv2.imencode(
+            ".jpg",
+            cv2.cvtColor(noisy.astype(np.uint8), cv2.COLOR_GRAY2BGR),
+            [cv2.IMWRITE_JPEG_QUALITY, quality],
+        )
+        if not ok:
+            raise RuntimeError("cv2.imencode failed")
+        out.append(buf.tobytes())
+    return out
+
+
+def decode_all(jpegs: list[bytes]) -> list[np.ndarray]:
+    """(a): decode every frame to (H, W, 3) BGR uint8."""
+    return [cv2.imdecode(np.frombuffer(b, np.uint8), cv2.IMREAD_COLOR) for b in jpegs]
+
+
+def best_time(fn: Callable[[], object], repeats: int) -> float:
+    """Shortest wall time (s) of ``repeats`` calls of ``fn``."""
+    times = []
+    for _ in range(repeats):
+        t0 = time.perf_counter()
+        fn()
+        times.append(time.perf_counter() - t0)
+    return min(times)
+
+
+def raw_detect(detector: cv2.aruco.ArucoDetector, images: list[np.ndarray]) -> int:
+    """(b): raw detectMarkers over the frames; returns the number of frames with a detection."""
+    return sum(detector.detectMarkers(img)[1] is not None for img in images)
+
+
+def label_path(images: list[np.ndarray]) -> int:
+    """(c): the labelling path (detect, select, CC, PnP distance scaling); frames detected."""
+    stamps = np.arange(len(images), dtype=np.int64) * DT_NS
+    cam = CameraInfo(640, 480, K, np.zeros(5))
+    labels = label_frames(
+        zip(stamps.tolist(), images, strict=True),
+        MarkerDetector(DICTIONARY, MARKER_ID),
+        distance=DistanceInputs(camera=cam, marker_size_m=1.0),
+    )
+    return int(labels.detected.sum())
+
+
+def _worker_init() -> None:
+    cv2.setNumThreads(1)
+
+
+def _decode_and_detect(chunk: list[bytes]) -> int:
+    detector = MarkerDetector(DICTIONARY, MARKER_ID)
+    images = decode_all(chunk)
+    det = detect_frames(zip(range(len(images)), images, strict=True), detector)
+    return int(det.detected.sum())
+
+
+def process_throughput(jpegs: list[bytes], processes: int, repeats: int) -> float:
+    """(d): frames/s of decode + detection split over ``processes`` spawned workers (1 OpenCV thread each)."""
+    chunks = [jpegs[i::processes] for i in range(processes)]
+    with mp.get_context("spawn").Pool(processes, initializer=_worker_init) as pool:
+        pool.map(_decode_and_detect, [jpegs[:2]] * processes)  # warm-up: imports and first detector
+        seconds = best_time(lambda: pool.map(_decode_and_detect, chunks), repeats)
+    return len(jpegs) / seconds
+
+
+def run(cfg: BenchConfig) -> list[tuple[str, float, str]]:
+    """Run every measurement; rows of (what, frames/s, note)."""
+    jpegs = make_jpeg_frames(cfg.frames, np.random.default_rng(cfg.seed), cfg.quality)
+    images = decode_all(jpegs)
+    raw = cv2.aruco.ArucoDetector(get_dictionary(DICTIONARY), cv2.aruco.DetectorParameters())
+    n_raw, n_lab = raw_detect(raw, images), label_path(images)  # warm-up + sanity
+    t_dec = best_time(lambda: decode_all(jpegs), cfg.repeats)
+    t_raw, t_lab = [], []
+    for _ in range(cfg.repeats):  # interleaved so drift hits both alike
+        t_raw.append(best_time(lambda: raw_detect(raw, images), 1))
+        t_lab.append(best_time(lambda: label_path(images), 1))
+    n = cfg.frames
+    ratio = min(t_raw) / min(t_lab)
+    p1 = process_throughput(jpegs, 1, cfg.repeats)
+    p2 = process_throughput(jpegs, 2, cfg.repeats)
+    threads = f"{cv2.getNumThreads()} OpenCV threads"
+    return [
+        ("(a) JPEG decode", n / t_dec, threads),
+        ("(b) raw detectMarkers", n / min(t_raw), f"{threads}; marker found in {n_raw}/{n}"),
+        ("(c) label_frames (+PnP)", n / min(t_lab), f"found in {n_lab}/{n}; **(c)/(b) = {ratio:.3f}**"),
+        ("(d) decode+detect, 1 process", p1, "1 OpenCV thread per process"),
+        ("(d) decode+detect, 2 processes", p2, f"speed-up {p2 / p1:.2f}x over 1 process"),
+    ]
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--frames", type=int, default=BenchConfig.frames)
+    parser.add_argument("--repeats", type=int, default=BenchConfig.repeats)
+    parser.add_argument("--quality", type=int, default=BenchConfig.quality)
+    parser.add_argument("--seed", type=int, default=BenchConfig.seed)
+    args = parser.parse_args(argv)
+    cfg = BenchConfig(frames=args.frames, repeats=args.repeats, quality=args.quality, seed=args.seed)
+    rows = run(cfg)
+    print(f"C3 labelling throughput, {cfg.frames} JPEG frames 640x480, best of {cfg.repeats}\n")
+    print("| stage | frames/s | note |\n|---|---:|---|")
+    for what, fps, note in rows:
+        print(f"| {what} | {fps:.1f} | {note} |")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
