@@ -202,7 +202,7 @@ def build_world_xml(world: WorldSpec, hf: Heightfield) -> str:
     return f"""
 <mujoco model="stability_nav_trial">
   <compiler angle="radian" autolimits="true"/>
-  <option timestep="{world.timestep_s:.9g}" integrator="implicitfast"/>
+  <option timestep="{world.timestep_s!r}" integrator="implicitfast"/>
   <visual>
     <global offwidth="{max(cam.width, 640)}" offheight="{max(cam.height, 480)}"/>
     <quality shadowsize="0" offsamples="0"/>

@@ -196,6 +196,9 @@ class _Trial:
         self.imu = ImuModel(cfg.imu_noise, rng_imu)
         self.gps = GpsModel(cfg.gps_noise, rng_gps)
         dt = self.model.opt.timestep
+        self.steps_per_s = int(round(1.0 / dt))
+        if abs(self.steps_per_s * dt - 1.0) > 1e-6:
+            raise ConfigError(f"Physics step {dt} s must divide one second exactly (e.g. 1/600 s).")
         self.every = {k: _steps_per(r, dt) for k, r in SENSOR_RATES_HZ.items()}
         self.every["camera"] = _steps_per(cfg.camera.rate_hz, dt)
         self._sid = {n: self.model.sensor(n).adr[0] for n in ("imu_gyro", "imu_accel", "imu_quat")}
@@ -294,7 +297,7 @@ def _drive(trial: _Trial, sink: TrialSink, on_step) -> TrialSummary:
         k += 1
         acc[:3] += d.sensordata[g:g + 3]
         acc[3:] += d.sensordata[a:a + 3]
-        _emit(trial, sink, k, cfg.start_time_ns + int(round(k * dt * 1e9)), acc)
+        _emit(trial, sink, k, cfg.start_time_ns + k * 1_000_000_000 // trial.steps_per_s, acc)
         if on_step is not None and k % 300 == 0:
             on_step(k * dt)
     pos, _, _, _ = trial.body_state()

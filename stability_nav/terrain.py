@@ -115,6 +115,8 @@ class TerrainSpec:
             d.setdefault("roughness_gd0_m3", ISO8608_CLASSES[iso])
         if "name" not in d or "roughness_gd0_m3" not in d:
             raise ConfigError("Terrain spec needs 'name' and 'roughness_gd0_m3' (or 'iso_class').")
+        for key in _FLOAT_KEYS & set(d):
+            d[key] = _as_float(key, d[key])
         rocks = d.pop("rocks", None) or {}
         if not isinstance(rocks, dict):
             raise ConfigError("Terrain spec 'rocks' must be a mapping.")
@@ -126,6 +128,17 @@ class TerrainSpec:
             return cls(rocks=rock, **d)
         except TypeError as err:
             raise ConfigError(f"Terrain spec is malformed: {err}.") from err
+
+
+_FLOAT_KEYS = {"roughness_gd0_m3", "waviness", "friction", "solref_timeconst_s", "solref_dampratio", "cell_size_m"}
+
+
+def _as_float(key: str, value) -> float:
+    """Numbers from files (YAML 1.1 reads ``1e-4`` as a string) -> float, or a ConfigError naming the key."""
+    try:
+        return float(value)
+    except (TypeError, ValueError) as err:
+        raise ConfigError(f"Terrain spec key {key!r} must be a number, got {value!r}.") from err
 
 
 TERRAIN_CLASSES: dict[str, TerrainSpec] = {

@@ -1,0 +1,70 @@
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from stability_nav.envs.terrain import generate_heightfield, iso8608_profile_psd, profile_psd
+from stability_nav.errors import ConfigError
+from stability_nav.terrain import TERRAIN_CLASSES, TERRAIN_NAMES, TerrainSpec, load_terrain
+
+RANGES = {"x_range_m": (-2.0, 14.0), "y_range_m": (-3.0, 3.0)}
+
+
+@pytest.mark.parametrize("name", ["pavement", "grass", "dirt"])
+def test_profile_psd_matches_iso8608_class(name):
+    spec = TERRAIN_CLASSES[name]
+    hf = generate_heightfield(spec, np.random.default_rng(1), **RANGES)
+    n, g = profile_psd(hf.heights_m, hf.cell_m)
+    band = (n > 0.5) & (n < 4.0)
+    ratio = np.median(g[band] / iso8608_profile_psd(n[band], spec.roughness_gd0_m3, spec.waviness))
+    assert 0.7 < ratio < 1.4
+
+
+def test_cells_resolve_rocks_and_rocks_raise_the_surface():
+    spec = TERRAIN_CLASSES["dirt_rocks"]
+    assert spec.cell_size_m <= 0.05
+    rocky = generate_heightfield(spec, np.random.default_rng(2), **RANGES)
+    plain = generate_heightfield(TERRAIN_CLASSES["dirt"], np.random.default_rng(2), **RANGES)
+    bump = rocky.heights_m - plain.heights_m
+    assert bump.max() > 0.05  # at least one stone several cm high
+    assert np.mean(bump > 0.01) > 0.01
+
+
+def test_same_seed_same_surface_and_start_pad_level():
+    spec = TERRAIN_CLASSES["dirt_rocks"]
+    a = generate_heightfield(spec, np.random.default_rng(3), **RANGES)
+    b = generate_heightfield(spec, np.random.default_rng(3), **RANGES)
+    c = generate_heightfield(spec, np.random.default_rng(4), **RANGES)
+    assert np.array_equal(a.heights_m, b.heights_m)
+    assert not np.array_equal(a.heights_m, c.heights_m)
+    assert abs(float(a.height_at(np.array([0.0]), np.array([0.0]))[0])) < 1e-6
+
+
+def test_unknown_terrain_lists_valid_classes():
+    with pytest.raises(ConfigError, match="valid classes are pavement, grass, dirt, dirt_rocks"):
+        load_terrain("mud")
+    assert TERRAIN_NAMES == ("pavement", "grass", "dirt", "dirt_rocks")
+
+
+def test_user_terrain_from_yaml_and_toml(tmp_path):
+    y = tmp_path / "gravel.yaml"
+    y.write_text("name: gravel\niso_class: D\nfriction: 0.55\nrocks:\n  density_per_m2: 0.5\n")
+    spec = load_terrain(y)
+    assert spec == TerrainSpec(name="gravel", roughness_gd0_m3=1024e-6, friction=0.55,
+                               rocks=spec.rocks) and spec.rocks.density_per_m2 == 0.5
+    t = tmp_path / "wet.toml"
+    t.write_text('name = "wet"\nroughness_gd0_m3 = 2e-4\nsolref_timeconst_s = 0.04\n')
+    assert load_terrain(t).solref_timeconst_s == 0.04
+
+
+@pytest.mark.parametrize(("text", "match"), [
+    ("name: x\n  bad: [", "malformed"),
+    ("name: x\nroughness_gd0_m3: 1e-4\nfrictionn: 0.3\n", "unknown keys"),
+    ("name: x\nroughness_gd0_m3: 1e-4\nfriction: -1\n", "friction must lie"),
+    ("friction: 0.3\n", "needs 'name'"),
+])
+def test_malformed_terrain_file(tmp_path, text, match):
+    p = tmp_path / "t.yaml"
+    p.write_text(text)
+    with pytest.raises(ConfigError, match=match):
+        load_terrain(p)
