@@ -25,10 +25,14 @@ Velocity sources (``velocity_source``):
   3. else the GPS course over ground ``atan2(vn, ve)``, held at its last value while the GPS speed is below
      ``course_min_speed_mps`` (``vy`` is then ~0 by construction).
 
-  With ``align_heading`` (default) a constant offset between the orientation yaw (rules 1-2) and the course
-  over ground is estimated (circular mean where the GPS speed exceeds ``align_min_speed_mps``) and removed:
-  this fixes orientations whose yaw is not ENU (odometry frames, magnetic north). It assumes the robot
-  mostly drives forward, as in the paper's trials. The offset is reported in ``Windows.yaw_offset_rad``.
+  With ``align_heading`` (default) the offset between the orientation yaw (rules 1-2) and the course over
+  ground is estimated and removed: the circular mean of ``yaw - course`` over the samples where the GPS speed
+  exceeds ``align_min_speed_mps``, taken in a moving window of ``align_window_s`` (default 30 s; None: one
+  constant offset for the whole recording). This fixes orientations whose yaw is not ENU (odometry frames,
+  magnetic north) and slow yaw drift, while the orientation keeps the heading's fast changes (a
+  complementary filter). It assumes the robot mostly drives forward, as in the paper's trials. Where no
+  window holds a moving sample the last offset is held. The circular mean of the applied offset is
+  reported in ``Windows.yaw_offset_rad``.
 * ``"odom"``: the odometry twist (already body frame), linearly interpolated onto the IMU stamps.
 * ``"wheel"``: ``Recording.velocity`` (body-frame ``(vx, vy)``, e.g. from wheel speeds), interpolated.
 
@@ -47,6 +51,7 @@ from typing import Callable
 import numpy as np
 import pymap3d
 from numpy.lib.stride_tricks import sliding_window_view
+from scipy.ndimage import uniform_filter1d
 from scipy.signal import savgol_filter
 
 from stability_nav.errors import ConfigError, DatasetError, RecordingError
@@ -69,8 +74,9 @@ class GpsVelocityConfig:
         polyorder: Savitzky-Golay polynomial order.
         max_gap_s: Fixes further apart than this (s) split the track; no velocity is given across the gap.
         course_min_speed_mps: Below this GPS speed (m/s) the course over ground is held at its last value.
-        align_heading: Remove a constant offset between the orientation yaw and the course over ground.
+        align_heading: Remove the offset between the orientation yaw and the course over ground.
         align_min_speed_mps: GPS speed (m/s) above which samples enter the heading-offset estimate.
+        align_window_s: Moving window (s) of the heading-offset estimate; None for one constant offset.
     """
 
     smooth_s: float = 1.0
@@ -79,6 +85,7 @@ class GpsVelocityConfig:
     course_min_speed_mps: float = 0.2
     align_heading: bool = True
     align_min_speed_mps: float = 0.3
+    align_window_s: float | None = 30.0
 
     def __post_init__(self) -> None:
         if not self.smooth_s > 0:
@@ -155,7 +162,8 @@ class Windows:
         imu_t0_ns: First IMU stamp of the recording (ns).
         velocity_source: ``"gps"``, ``"odom"`` or ``"wheel"``.
         yaw_source: ``"imu"``, ``"odom"``, ``"gps_course"`` or ``"none"``.
-        yaw_offset_rad: Heading offset removed from the orientation yaw (rad; 0 when not aligned).
+        yaw_offset_rad: Circular mean of the heading offset removed from the orientation yaw (rad; 0 when
+            not aligned).
         n_candidates: Windows that fit in the recording before any drop.
         dropped: Candidate windows dropped per reason of :data:`DROP_REASONS` (a window may have several).
         source: Where the recording came from.
@@ -375,13 +383,24 @@ def _course_over_ground(vel: np.ndarray, min_speed: float) -> np.ndarray:
     return np.unwrap(_forward_fill(course, moving)) if moving.any() else np.full(len(vel), np.nan)
 
 
-def _heading_offset(yaw: np.ndarray, course: np.ndarray, gps_speed: np.ndarray, min_speed: float) -> float:
-    """Circular mean of ``yaw - course`` (rad) where the GPS speed exceeds ``min_speed``; 0 when none."""
-    ok = np.isfinite(yaw) & np.isfinite(course) & (gps_speed > min_speed)
+def _heading_offset(
+    yaw: np.ndarray, course: np.ndarray, gps_speed: np.ndarray, cfg: GpsVelocityConfig, rate_hz: float
+) -> np.ndarray:
+    """(M,) offset ``yaw - course`` (rad): circular mean over moving samples, constant or in a moving window.
+
+    Samples are the IMU's (uniform at ``rate_hz``). All zeros when no sample moves faster than
+    ``cfg.align_min_speed_mps``.
+    """
+    ok = np.isfinite(yaw) & np.isfinite(course) & (gps_speed > cfg.align_min_speed_mps)
     if not ok.any():
-        return 0.0
-    d = yaw[ok] - course[ok]
-    return float(np.arctan2(np.sin(d).mean(), np.cos(d).mean()))
+        return np.zeros(len(yaw))
+    unit = np.where(ok, np.exp(1j * np.where(ok, yaw - course, 0.0)), 0.0)
+    if cfg.align_window_s is None:
+        return np.full(len(yaw), float(np.angle(unit.sum())))
+    size = max(1, int(round(cfg.align_window_s * rate_hz)))
+    re, im = (uniform_filter1d(part, size, mode="constant") for part in (unit.real, unit.imag))
+    weight = uniform_filter1d(ok.astype(np.float64), size, mode="constant")
+    return _forward_fill(np.arctan2(im, re), weight > 0.5 / size)
 
 
 # --------------------------------------------------------------------------------------------------------
@@ -440,8 +459,10 @@ def _gps_pose(recording: Recording, t_s: np.ndarray, t0_ns: int, cfg: WindowConf
     if src == "none":
         yaw, src = course, "gps_course"
     elif cfg.gps.align_heading:
-        offset = _heading_offset(yaw, course, np.hypot(v_enu[:, 0], v_enu[:, 1]), cfg.gps.align_min_speed_mps)
-        yaw = yaw - offset
+        speed = np.hypot(v_enu[:, 0], v_enu[:, 1])
+        offsets = _heading_offset(yaw, course, speed, cfg.gps, recording.imu.rate_hz)
+        yaw = yaw - offsets
+        offset = float(np.angle(np.exp(1j * offsets).mean()))
     return xy, v_enu, yaw, src, offset
 
 

@@ -3,10 +3,11 @@
 from __future__ import annotations
 
 from dataclasses import replace
+from pathlib import Path
 
 import numpy as np
 import pytest
-from _dataframe_synth import T0_NS, stamps, straight_line
+from _dataframe_synth import T0_NS, stamps, straight_line, yaw_quat
 
 from stability_nav.errors import ConfigError, DatasetError, RecordingError
 from stability_nav.estimator.dataframes import (
@@ -61,6 +62,18 @@ def test_heading_offset_of_odometry_frame_is_aligned(rng):
     np.testing.assert_allclose(w.speed, 1.0, rtol=0.03)
     unaligned = make_windows(rec, WindowConfig(gps=GpsVelocityConfig(align_heading=False)))
     np.testing.assert_allclose(unaligned.speed, np.cos(1.0), rtol=0.05)
+
+
+def test_drifting_heading_offset_is_tracked_by_the_moving_window(rng):
+    rec = straight_line(rng, duration_s=40.0, heading_rad=0.5, orientation=False)
+    od = rec.odom
+    drift = 0.6 * (od.t_ns - od.t_ns[0]) * 1e-9 / 40.0  # yaw error growing to 0.6 rad
+    rec.odom = replace(od, orientation=yaw_quat(0.5 + drift))
+    moving = make_windows(rec, WindowConfig(gps=GpsVelocityConfig(align_window_s=5.0)))
+    constant = make_windows(rec, WindowConfig(gps=GpsVelocityConfig(align_window_s=None)))
+    vy_moving, vy_constant = np.abs(moving.X[:, 7]).mean(), np.abs(constant.X[:, 7]).mean()
+    assert vy_moving < 0.03 < vy_constant
+    assert moving.yaw_offset_rad == pytest.approx(0.3, abs=0.05)
 
 
 def test_geodetic_origin_sets_the_pose_frame(rng):
@@ -238,3 +251,40 @@ def test_window_config_validation():
     with pytest.raises(ConfigError, match="smooth_s must be > 0"):
         GpsVelocityConfig(smooth_s=0.0)
     assert replace(WindowConfig(), stride=50).stride == 50
+
+
+# ---------------------------------------------------------------- real data
+
+HUSKY_BAG = Path(__file__).resolve().parents[2] / ".." / "shared" / "testdata" / "rosbag" / "husky_outdoor_gps.bag"
+
+
+@pytest.fixture(scope="module")
+def husky():
+    if not HUSKY_BAG.is_file():
+        pytest.skip(f"real Husky bag not found at {HUSKY_BAG} (shared test data absent)")
+    from stability_nav.io.mounting import HUSKY_OUTDOOR_MOUNTING
+    from stability_nav.io.readers import read_recording
+    from stability_nav.topics import Topics
+
+    topics = Topics(imu="/imu/data", gps="/fix", odom="/husky_velocity_controller/odom", image="", camera_info="")
+    with pytest.raises(RecordingError, match="Hz"):  # 30 Hz IMU: refused without resampling
+        read_recording(HUSKY_BAG, topics=topics, imu_to_body=HUSKY_OUTDOOR_MOUNTING)
+    return read_recording(HUSKY_BAG, topics=topics, imu_to_body=HUSKY_OUTDOOR_MOUNTING, resample=True)
+
+
+def test_real_husky_gps_velocity_agrees_with_odometry(husky):
+    """2.5 Hz non-RTK GPS vs 10 Hz wheel odometry of a real 395 s drive (agreement is GPS-noise limited)."""
+    v_gps, _, yaw_source = body_velocity(husky, velocity_source="gps")
+    v_odom, _, _ = body_velocity(husky, velocity_source="odom")
+    ok = np.isfinite(v_gps).all(axis=1) & np.isfinite(v_odom).all(axis=1)
+    assert yaw_source == "imu" and ok.mean() > 0.99
+    mae = np.abs(v_gps[ok] - v_odom[ok]).mean(axis=0)
+    r = np.corrcoef(v_gps[ok, 0], v_odom[ok, 0])[0, 1]
+    assert mae[0] < 0.25 and mae[1] < 0.3 and r > 0.5
+    assert v_gps[ok, 0].mean() == pytest.approx(v_odom[ok, 0].mean(), rel=0.12)
+    w = make_windows(husky)
+    assert len(w) > 700 and w.X.shape[1:] == (8, 200) and np.isfinite(w.X).all()
+    assert np.median(w.X[:, 5]) == pytest.approx(9.8, abs=0.3)  # gravity on body +z after mounting
+    rep = find_outliers(w)
+    assert rep.counts["stationary"] > 10 and rep.counts["alignment"] > 10  # the stop near 235 s, the turns
+    assert 0.8 * len(w) < rep.n_kept < len(w)
