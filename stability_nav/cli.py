@@ -33,6 +33,12 @@ def _prepare_gl() -> None:
     if value and value.lower() not in (*GL_BACKENDS, "disable", "disabled", "off", "false", "0"):
         raise RenderError(f"MUJOCO_GL={value!r} is not an OpenGL backend MuJoCo knows; "
                           f"set MUJOCO_GL to one of {', '.join(GL_BACKENDS)} (egl works on CPU-only machines).")
+    try:
+        import mujoco  # noqa: F401  (its GL backend loads at import time)
+    except Exception as err:  # the GL libraries raise assorted errors when a backend is missing
+        raise RenderError(f"MuJoCo could not load the OpenGL backend MUJOCO_GL={value!r} "
+                          f"({type(err).__name__}: {str(err).splitlines()[0] if str(err) else ''}); "
+                          f"try MUJOCO_GL set to one of {', '.join(GL_BACKENDS)} (egl works on CPU-only machines).") from err
 
 
 def _register() -> None:

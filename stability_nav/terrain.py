@@ -2,8 +2,8 @@
 
 A :class:`TerrainSpec` describes a terrain class physically; ``stability_nav.envs.terrain`` turns it and a
 seed into a MuJoCo heightfield. The four classes of the paper are in :data:`TERRAIN_CLASSES`. Users define
-their own with the same dataclass, or with a YAML/TOML file (see :func:`load_terrain` and
-``docs/terrain_spec.md``).
+their own with the same dataclass, or with a YAML/TOML/JSON file whose keys are the dataclass fields (see
+:func:`load_terrain`, the README's "Terrain spec files" and ``experiments/terrains/gravel.yaml``).
 
 Why the default values are plausible (sources: ../shared/reference/terrain.md):
 

@@ -68,3 +68,10 @@ def test_malformed_terrain_file(tmp_path, text, match):
     p.write_text(text)
     with pytest.raises(ConfigError, match=match):
         load_terrain(p)
+
+
+def test_documented_example_terrain_file_loads():
+    from pathlib import Path
+
+    spec = load_terrain(Path(__file__).resolve().parents[2] / "experiments" / "terrains" / "gravel.yaml")
+    assert spec.name == "gravel" and spec.roughness_gd0_m3 == 1024e-6 and spec.rocks.height_range_m == (0.02, 0.06)

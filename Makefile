@@ -1,0 +1,41 @@
+# The README's two commands: `make demo` (set-up + main job) and `make test` (set-up + tests).
+PYTHON ?= python3
+VENV ?= .venv
+BIN := $(VENV)/bin
+export MUJOCO_GL ?= egl
+
+.PHONY: demo test install install-test bench clean
+
+$(BIN)/python:
+	$(PYTHON) -m venv $(VENV)
+
+# CPU build of torch first where this machine has it on disk (no multi-GB CUDA download); elsewhere pip
+# resolves torch normally when the project is installed.
+$(VENV)/.torch: | $(BIN)/python
+	$(BIN)/python -m pip install --no-index torch==2.13.0 >/dev/null 2>&1 \
+		&& echo "torch: CPU build 2.13.0 from local disk" \
+		|| echo "torch: no local CPU build; pip resolves torch from the index"
+	touch $@
+
+$(VENV)/.installed: pyproject.toml $(VENV)/.torch
+	$(BIN)/python -m pip install -q -e .
+	touch $@
+
+$(VENV)/.installed-test: pyproject.toml $(VENV)/.installed
+	$(BIN)/python -m pip install -q -e ".[test]"
+	touch $@
+
+install: $(VENV)/.installed
+install-test: $(VENV)/.installed-test
+
+demo: install
+	$(BIN)/stability-nav demo
+
+test: install-test
+	$(BIN)/python -m pytest -q
+
+bench: install
+	$(BIN)/python benchmarks/bench_sim.py
+
+clean:
+	rm -rf $(VENV) runs
