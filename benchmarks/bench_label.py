@@ -7,9 +7,11 @@ Frames are made by warping a generated DICT_6X6_250 marker into 640x480 BGR fram
 (b) raw ``ArucoDetector.detectMarkers`` on the decoded frames (detector built once);
 (c) the labelling path (:func:`stability_nav.estimator.c3.label_frames` with PnP distance scaling) on the
     same decoded frames;
+(c') the labelling path minus the detection (on cached detections), i.e. the overhead (c) adds to (b);
 (d) decode + label in 1 and in 2 worker processes (OpenCV limited to one thread per worker).
 
-Prints a markdown table; the figure of merit is the throughput ratio (c)/(b) (aim >= 0.9).
+Prints a markdown table; the figure of merit is the throughput ratio (c)/(b) (aim >= 0.9). On a loaded
+machine (b) and (c) wander by several percent between repeats; (b)/((b)+(c')) is the steadier estimate.
 
 Usage: ``.venv/bin/python benchmarks/bench_label.py --frames 300``
 """
@@ -26,7 +28,13 @@ import cv2
 import numpy as np
 
 from stability_nav.estimator.aruco import MarkerDetector, get_dictionary, render_marker_view
-from stability_nav.estimator.c3 import DistanceInputs, detect_frames, label_frames
+from stability_nav.estimator.c3 import (
+    DistanceInputs,
+    FrameDetections,
+    detect_frames,
+    label_frames,
+    labels_from_detections,
+)
 from stability_nav.recording import CameraInfo
 
 K = np.array([[600.0, 0.0, 320.0], [0.0, 600.0, 240.0], [0.0, 0.0, 1.0]])
@@ -105,6 +113,21 @@ def label_path(images: list[np.ndarray]) -> int:
     return int(labels.detected.sum())
 
 
+def overhead_only(detector: MarkerDetector, raw_results: list[tuple[np.ndarray, np.ndarray]], n: int) -> None:
+    """(c) minus the detection itself: select the id, build the table, CC, PnP scaling on cached detections."""
+    hits = [detector.select(c, i) for c, i in raw_results]
+    corners = np.stack([np.full((4, 2), np.nan, np.float32) if h is None else h.corners for h in hits])
+    det = FrameDetections(
+        np.arange(n, dtype=np.int64) * DT_NS,
+        corners.astype(np.float64).mean(axis=1),
+        corners,
+        np.isfinite(corners[:, 0, 0]),
+        (MARKER_ID,),
+    )
+    cam = CameraInfo(640, 480, K, np.zeros(5))
+    labels_from_detections(det, detector, distance=DistanceInputs(camera=cam, marker_size_m=1.0))
+
+
 def _worker_init() -> None:
     cv2.setNumThreads(1)
 
@@ -138,6 +161,9 @@ def run(cfg: BenchConfig) -> list[tuple[str, float, str]]:
         t_lab.append(best_time(lambda: label_path(images), 1))
     n = cfg.frames
     ratio = min(t_raw) / min(t_lab)
+    detector = MarkerDetector(DICTIONARY, MARKER_ID)
+    cached = [detector.detect_all(img) for img in images]
+    t_over = best_time(lambda: overhead_only(detector, cached, n), cfg.repeats)
     p1 = process_throughput(jpegs, 1, cfg.repeats)
     p2 = process_throughput(jpegs, 2, cfg.repeats)
     threads = f"{cv2.getNumThreads()} OpenCV threads"
@@ -145,6 +171,11 @@ def run(cfg: BenchConfig) -> list[tuple[str, float, str]]:
         ("(a) JPEG decode", n / t_dec, threads),
         ("(b) raw detectMarkers", n / min(t_raw), f"{threads}; marker found in {n_raw}/{n}"),
         ("(c) label_frames (+PnP)", n / min(t_lab), f"found in {n_lab}/{n}; **(c)/(b) = {ratio:.3f}**"),
+        (
+            "(c') labelling minus detection",
+            n / t_over,
+            f"{1e6 * t_over / n:.1f} us/frame; (b)/((b)+this) = {min(t_raw) / (min(t_raw) + t_over):.3f}",
+        ),
         ("(d) decode+detect, 1 process", p1, "1 OpenCV thread per process"),
         ("(d) decode+detect, 2 processes", p2, f"speed-up {p2 / p1:.2f}x over 1 process"),
     ]
