@@ -114,7 +114,7 @@ def label_path(images: list[np.ndarray]) -> int:
 
 
 def overhead_only(detector: MarkerDetector, raw_results: list[tuple[np.ndarray, np.ndarray]], n: int) -> None:
-    """(c) minus the detection itself: select the id, build the table, CC, PnP scaling on cached detections."""
+    """(c) minus the detection: select the id, build the table, CC, PnP scaling (cached detections)."""
     hits = [detector.select(c, i) for c, i in raw_results]
     corners = np.stack([np.full((4, 2), np.nan, np.float32) if h is None else h.corners for h in hits])
     det = FrameDetections(
