@@ -89,11 +89,17 @@ class GpsVelocityConfig:
 
     def __post_init__(self) -> None:
         if not self.smooth_s > 0:
-            raise ConfigError(f"GpsVelocityConfig.smooth_s must be > 0 s, got {self.smooth_s!r}; use e.g. 1.0.")
+            raise ConfigError(
+                f"GpsVelocityConfig.smooth_s must be > 0 s, got {self.smooth_s!r}; use e.g. 1.0."
+            )
         if not 1 <= self.polyorder <= 4:
-            raise ConfigError(f"GpsVelocityConfig.polyorder must lie in [1, 4], got {self.polyorder!r}; use 2.")
+            raise ConfigError(
+                f"GpsVelocityConfig.polyorder must lie in [1, 4], got {self.polyorder!r}; use 2."
+            )
         if not self.max_gap_s > 0:
-            raise ConfigError(f"GpsVelocityConfig.max_gap_s must be > 0 s, got {self.max_gap_s!r}; use e.g. 1.0.")
+            raise ConfigError(
+                f"GpsVelocityConfig.max_gap_s must be > 0 s, got {self.max_gap_s!r}; use e.g. 1.0."
+            )
 
 
 @dataclass(frozen=True)
@@ -118,7 +124,9 @@ class WindowConfig:
         if not (isinstance(self.stride, (int, np.integer)) and self.stride >= 1):
             raise ConfigError(f"WindowConfig.stride must be an integer >= 1 sample, got {self.stride!r}.")
         if not 0 < self.rate_tol < 1:
-            raise ConfigError(f"WindowConfig.rate_tol must lie in (0, 1), got {self.rate_tol!r}; use e.g. 0.05.")
+            raise ConfigError(
+                f"WindowConfig.rate_tol must lie in (0, 1), got {self.rate_tol!r}; use e.g. 0.05."
+            )
 
 
 @dataclass(frozen=True)
@@ -190,7 +198,16 @@ class Windows:
 
     def subset(self, mask: np.ndarray) -> Windows:
         """Return the windows selected by a boolean mask or an index array (drop counts are kept)."""
-        per_window = ("X", "t_start_ns", "t_end_ns", "pose", "speed", "speed_abs", "yaw_rate", "heading_change")
+        per_window = (
+            "X",
+            "t_start_ns",
+            "t_end_ns",
+            "pose",
+            "speed",
+            "speed_abs",
+            "yaw_rate",
+            "heading_change",
+        )
         kw = {f.name: getattr(self, f.name) for f in fields(self)}
         kw.update({name: getattr(self, name)[mask] for name in per_window})
         return Windows(**kw)
@@ -325,11 +342,16 @@ def gps_to_enu(gps: GpsStream, origin: dict | None = None) -> np.ndarray:
         lat0, lon0, alt0 = float(origin["lat_deg"]), float(origin["lon_deg"]), float(origin.get("alt_m", 0.0))
     except (KeyError, TypeError, ValueError) as err:
         raise RecordingError(
-            f"metadata['geodetic_origin'] {origin!r} is malformed; it needs numeric 'lat_deg', 'lon_deg', 'alt_m'."
+            f"metadata['geodetic_origin'] {origin!r} is malformed; "
+            "it needs numeric 'lat_deg', 'lon_deg', 'alt_m'."
         ) from err
     e, n, u = pymap3d.geodetic2enu(
-        np.asarray(gps.lat_deg, float), np.asarray(gps.lon_deg, float), np.asarray(gps.alt_m, float),
-        lat0, lon0, alt0,
+        np.asarray(gps.lat_deg, float),
+        np.asarray(gps.lon_deg, float),
+        np.asarray(gps.alt_m, float),
+        lat0,
+        lon0,
+        alt0,
     )
     return np.column_stack([e, n, u])
 
@@ -357,7 +379,9 @@ def gps_velocity_enu(
     """
     breaks = np.flatnonzero(np.diff(t_s) > cfg.max_gap_s) + 1
     t_out, p_out, v_out = [], [], []
-    for lo, hi in zip(np.r_[0, breaks], np.r_[breaks, len(t_s)]):  # loop over pieces, not samples
+    for lo, hi in zip(
+        np.r_[0, breaks], np.r_[breaks, len(t_s)], strict=True
+    ):  # loop over pieces, not samples
         ts, xy = t_s[lo:hi], enu[lo:hi, :2]
         if len(ts) < 2:
             continue
@@ -408,7 +432,9 @@ def _heading_offset(
 # --------------------------------------------------------------------------------------------------------
 
 
-def _orientation_yaw(recording: Recording, t_s: np.ndarray, t0_ns: int, max_gap: float) -> tuple[np.ndarray, str]:
+def _orientation_yaw(
+    recording: Recording, t_s: np.ndarray, t0_ns: int, max_gap: float
+) -> tuple[np.ndarray, str]:
     """Yaw (rad) on the IMU stamps from the IMU orientation, else the odometry orientation (rule 1-2)."""
     q = recording.imu.orientation
     if q is not None and len(q) == len(t_s):
@@ -423,7 +449,7 @@ def _orientation_yaw(recording: Recording, t_s: np.ndarray, t0_ns: int, max_gap:
 
 
 def _gps_track(recording: Recording, t_s: np.ndarray, t0_ns: int, cfg: GpsVelocityConfig) -> tuple:
-    """ENU position (M, 2), velocity (M, 2) and course (M,) of the GPS track on the IMU stamps (NaN outside)."""
+    """GPS ENU position (M, 2), velocity (M, 2) and course (M,) on the IMU stamps (NaN off the track)."""
     gps = recording.gps
     ok = np.isfinite(gps.lat_deg) & np.isfinite(gps.lon_deg) & np.isfinite(gps.alt_m)
     gps = GpsStream(gps.t_ns[ok], gps.lat_deg[ok], gps.lon_deg[ok], gps.alt_m[ok])
@@ -488,11 +514,15 @@ def _pose_without_gps_velocity(recording: Recording, t_s: np.ndarray, t0_ns: int
     yaw, src = _orientation_yaw(recording, t_s, t0_ns, cfg.max_gap_s)
     xy = np.full((len(t_s), 2), np.nan)
     if recording.odom is not None and len(recording.odom.t_ns) >= 2:
-        xy = interp_bounded(_seconds(recording.odom.t_ns, t0_ns), recording.odom.position[:, :2], t_s, cfg.max_gap_s)
+        xy = interp_bounded(
+            _seconds(recording.odom.t_ns, t0_ns), recording.odom.position[:, :2], t_s, cfg.max_gap_s
+        )
     return xy, yaw, src, 0.0
 
 
-def _velocity_from_odom(recording: Recording, t_s: np.ndarray, t0_ns: int, cfg: WindowConfig) -> _BodyVelocity:
+def _velocity_from_odom(
+    recording: Recording, t_s: np.ndarray, t0_ns: int, cfg: WindowConfig
+) -> _BodyVelocity:
     """Body velocity from the odometry twist (already in the body frame)."""
     odom = recording.odom
     if odom is None or len(odom.t_ns) < 2:
@@ -504,12 +534,15 @@ def _velocity_from_odom(recording: Recording, t_s: np.ndarray, t0_ns: int, cfg: 
     return _BodyVelocity(v, yaw, src, offset, xy)
 
 
-def _velocity_from_wheel(recording: Recording, t_s: np.ndarray, t0_ns: int, cfg: WindowConfig) -> _BodyVelocity:
+def _velocity_from_wheel(
+    recording: Recording, t_s: np.ndarray, t0_ns: int, cfg: WindowConfig
+) -> _BodyVelocity:
     """Body velocity from ``Recording.velocity`` (wheel speeds)."""
     vel = recording.velocity
     if vel is None or len(vel.t_ns) < 2:
         raise RecordingError(
-            f"Recording {recording.source!r} has no wheel velocity stream; use velocity_source='gps' or 'odom'."
+            f"Recording {recording.source!r} has no wheel velocity stream; "
+            "use velocity_source='gps' or 'odom'."
         )
     v = interp_bounded(_seconds(vel.t_ns, t0_ns), vel.v_body[:, :2], t_s, cfg.max_gap_s)
     xy, yaw, src, offset = _pose_without_gps_velocity(recording, t_s, t0_ns, cfg)
@@ -523,7 +556,9 @@ _VELOCITY_FNS: dict[str, Callable[[Recording, np.ndarray, int, WindowConfig], _B
 }
 
 
-def body_velocity(recording: Recording, cfg: WindowConfig | None = None, velocity_source: str = "gps") -> tuple:
+def body_velocity(
+    recording: Recording, cfg: WindowConfig | None = None, velocity_source: str = "gps"
+) -> tuple:
     """Body velocity on the IMU stamps, for inspection and for comparing sources.
 
     Returns:
@@ -532,7 +567,9 @@ def body_velocity(recording: Recording, cfg: WindowConfig | None = None, velocit
     cfg = cfg or WindowConfig()
     imu = _check_imu(recording)
     if velocity_source not in _VELOCITY_FNS:
-        raise ConfigError(f"Unknown velocity_source {velocity_source!r}; valid: {', '.join(VELOCITY_SOURCES)}.")
+        raise ConfigError(
+            f"Unknown velocity_source {velocity_source!r}; valid: {', '.join(VELOCITY_SOURCES)}."
+        )
     t0 = int(imu.t_ns[0])
     bv = _VELOCITY_FNS[velocity_source](recording, _seconds(imu.t_ns, t0), t0, cfg)
     return bv.v, bv.yaw, bv.yaw_source
@@ -547,11 +584,14 @@ def _check_imu(recording: Recording, rate_tol: float = 0.05):
     """Return the recording's IMU stream, refusing a missing one or one not at ``WINDOW_SPEC.rate_hz``."""
     imu = recording.imu
     if imu is None or len(imu.t_ns) == 0:
-        raise RecordingError(f"Recording {recording.source!r} has no IMU samples; dataframes need a 200 Hz IMU.")
+        raise RecordingError(
+            f"Recording {recording.source!r} has no IMU samples; dataframes need a 200 Hz IMU."
+        )
     rate = imu.rate_hz
     if len(imu.t_ns) > 1 and abs(rate - WINDOW_SPEC.rate_hz) > rate_tol * WINDOW_SPEC.rate_hz:
         raise RecordingError(
-            f"IMU of {recording.source!r} runs at {rate:.1f} Hz but dataframes need {WINDOW_SPEC.rate_hz:g} Hz; "
+            f"IMU of {recording.source!r} runs at {rate:.1f} Hz but dataframes need "
+            f"{WINDOW_SPEC.rate_hz:g} Hz; "
             f"resample it to {WINDOW_SPEC.rate_hz:g} Hz when reading (--resample)."
         )
     return imu
@@ -562,13 +602,16 @@ def _window_starts(recording: Recording, n: int, stride: int) -> np.ndarray:
     length = WINDOW_SPEC.length
     if n < length:
         raise DatasetError(
-            f"Recording {recording.source!r} has {n} IMU samples ({n / WINDOW_SPEC.rate_hz:.2f} s), fewer than one "
+            f"Recording {recording.source!r} has {n} IMU samples ({n / WINDOW_SPEC.rate_hz:.2f} s), "
+            "fewer than one "
             f"window of {length}; use a recording at least {WINDOW_SPEC.duration_s:g} s long."
         )
     return np.arange(0, n - length + 1, stride)
 
 
-def _drop_flags(t_ns: np.ndarray, data: np.ndarray, starts: np.ndarray, rate_tol: float) -> dict[str, np.ndarray]:
+def _drop_flags(
+    t_ns: np.ndarray, data: np.ndarray, starts: np.ndarray, rate_tol: float
+) -> dict[str, np.ndarray]:
     """Per-reason (W,) bool flags of candidate windows to drop."""
     length = WINDOW_SPEC.length
     span_s = (t_ns[starts + length - 1] - t_ns[starts]).astype(np.float64) * 1e-9
@@ -590,7 +633,9 @@ def _empty_windows_error(recording: Recording, n: int, counts: dict[str, int]) -
     )
 
 
-def make_windows(recording: Recording, cfg: WindowConfig | None = None, velocity_source: str = "gps") -> Windows:
+def make_windows(
+    recording: Recording, cfg: WindowConfig | None = None, velocity_source: str = "gps"
+) -> Windows:
     """Cut a recording into dataframes.
 
     Args:
@@ -609,14 +654,18 @@ def make_windows(recording: Recording, cfg: WindowConfig | None = None, velocity
     """
     cfg = cfg or WindowConfig()
     if velocity_source not in _VELOCITY_FNS:
-        raise ConfigError(f"Unknown velocity_source {velocity_source!r}; valid: {', '.join(VELOCITY_SOURCES)}.")
+        raise ConfigError(
+            f"Unknown velocity_source {velocity_source!r}; valid: {', '.join(VELOCITY_SOURCES)}."
+        )
     imu = _check_imu(recording, cfg.rate_tol)
     t_ns = np.asarray(imu.t_ns, dtype=np.int64)
     starts = _window_starts(recording, len(t_ns), cfg.stride)
     t0 = int(t_ns[0])
     t_s = _seconds(t_ns, t0)
     bv = _VELOCITY_FNS[velocity_source](recording, t_s, t0, cfg)
-    data = np.column_stack([imu.gyro, imu.accel, bv.v]).astype(np.float64)  # (M, 8): channel order of CHANNELS
+    data = np.column_stack([imu.gyro, imu.accel, bv.v]).astype(
+        np.float64
+    )  # (M, 8): channel order of CHANNELS
     flags = _drop_flags(t_ns, data, starts, cfg.rate_tol)
     counts = {k: int(v.sum()) for k, v in flags.items()}
     good = ~np.logical_or.reduce(list(flags.values()))
@@ -634,16 +683,29 @@ def _assemble(recording, t_ns, t_s, data, bv, starts, velocity_source, n_candida
     last = starts + length - 1
     yaw = bv.yaw
     gyro_turn = np.concatenate([[0.0], np.cumsum(0.5 * (data[1:, 2] + data[:-1, 2]) * np.diff(t_s))])
-    heading = np.where(np.isfinite(yaw[starts]) & np.isfinite(yaw[last]), _wrap(yaw[last] - yaw[starts]),
-                       gyro_turn[last] - gyro_turn[starts])
+    heading = np.where(
+        np.isfinite(yaw[starts]) & np.isfinite(yaw[last]),
+        _wrap(yaw[last] - yaw[starts]),
+        gyro_turn[last] - gyro_turn[starts],
+    )
     pose = np.column_stack([bv.xy[starts], _wrap(yaw[starts])])
     vx, vy = X[:, 6, :].astype(np.float64), X[:, 7, :].astype(np.float64)
     return Windows(
-        X=X, t_start_ns=t_ns[starts].copy(), t_end_ns=t_ns[last].copy(), pose=pose,
-        speed=vx.mean(axis=1), speed_abs=np.hypot(vx, vy).mean(axis=1), yaw_rate=X[:, 2, :].mean(axis=1, dtype=np.float64),
-        heading_change=heading, imu_t0_ns=int(t_ns[0]), velocity_source=velocity_source,
-        yaw_source=bv.yaw_source, yaw_offset_rad=bv.yaw_offset_rad, n_candidates=int(n_candidates),
-        dropped=counts, source=recording.source,
+        X=X,
+        t_start_ns=t_ns[starts].copy(),
+        t_end_ns=t_ns[last].copy(),
+        pose=pose,
+        speed=vx.mean(axis=1),
+        speed_abs=np.hypot(vx, vy).mean(axis=1),
+        yaw_rate=X[:, 2, :].mean(axis=1, dtype=np.float64),
+        heading_change=heading,
+        imu_t0_ns=int(t_ns[0]),
+        velocity_source=velocity_source,
+        yaw_source=bv.yaw_source,
+        yaw_offset_rad=bv.yaw_offset_rad,
+        n_candidates=int(n_candidates),
+        dropped=counts,
+        source=recording.source,
     )
 
 

@@ -37,15 +37,15 @@ from pathlib import Path
 from typing import Callable
 
 import numpy as np
-
-from stability_nav.errors import ConfigError, DatasetError
 from stability_nav.estimator.dataframes import (
     OutlierConfig,
-    Windows,
     WindowConfig,
+    Windows,
     find_outliers,
     make_windows,
 )
+
+from stability_nav.errors import ConfigError, DatasetError, LabelError
 from stability_nav.recording import Recording
 from stability_nav.spec import WINDOW_SPEC, WindowSpec
 
@@ -94,14 +94,18 @@ class Dataset:
     def __post_init__(self) -> None:
         n = self.X.shape[0] if self.X.ndim == 3 else -1
         if self.X.ndim != 3 or self.X.shape[1:] != self.spec.shape:
-            raise DatasetError(f"Dataset X has shape {self.X.shape}, expected (N, {self.spec.n_channels}, "
-                               f"{self.spec.length}); rebuild the dataset with this version.")
+            raise DatasetError(
+                f"Dataset X has shape {self.X.shape}, expected (N, {self.spec.n_channels}, "
+                f"{self.spec.length}); rebuild the dataset with this version."
+            )
         bad = [name for name in _PER_FRAME[1:] if getattr(self, name).shape[:1] != (n,)]
         if bad:
             raise DatasetError(f"Dataset arrays {bad} do not have N={n} rows like X; rebuild the dataset.")
         if not np.isfinite(self.X).all():
-            raise DatasetError(f"Dataset X holds {int((~np.isfinite(self.X)).sum())} NaN/inf values; "
-                               "rebuild it from recordings without NaN.")
+            raise DatasetError(
+                f"Dataset X holds {int((~np.isfinite(self.X)).sum())} NaN/inf values; "
+                "rebuild it from recordings without NaN."
+            )
         if np.isfinite(self.c3_max) and not np.isfinite(self.y).all():
             raise DatasetError("Dataset y holds NaN/inf values; relabel the recordings.")
 
@@ -126,11 +130,15 @@ class Dataset:
         c3_max = float(c3_max)
         top = float(self.c3.max()) if len(self) else 0.0
         if not (np.isfinite(c3_max) and c3_max > 0):
-            raise DatasetError(f"c3_max must be a positive number, got {c3_max!r}; every C3 label is 0, so "
-                               "there is nothing to normalise by: pass c3_max explicitly.")
+            raise DatasetError(
+                f"c3_max must be a positive number, got {c3_max!r}; every C3 label is 0, so "
+                "there is nothing to normalise by: pass c3_max explicitly."
+            )
         if top > c3_max * (1 + 1e-9):
-            raise DatasetError(f"c3_max {c3_max!r} is below the largest C3 in the data ({top!r}); "
-                               "pass c3_max=None to use the data's maximum.")
+            raise DatasetError(
+                f"c3_max {c3_max!r} is below the largest C3 in the data ({top!r}); "
+                "pass c3_max=None to use the data's maximum."
+            )
         return replace(self, y=(self.c3 / c3_max).astype(np.float32), c3_max=c3_max)
 
     @staticmethod
@@ -146,10 +154,14 @@ class Dataset:
         first = datasets[0]
         c3_maxes = [d.c3_max for d in datasets]
         if not all(_same_c3_max(first.c3_max, c) for c in c3_maxes):
-            raise DatasetError(f"Cannot merge datasets with different c3_max {c3_maxes!r}; renormalise them first "
-                               "with ds.with_c3_max(max(c3_max)).")
+            raise DatasetError(
+                f"Cannot merge datasets with different c3_max {c3_maxes!r}; renormalise them first "
+                "with ds.with_c3_max(max(c3_max))."
+            )
         if any(d.spec != first.spec for d in datasets):
-            raise DatasetError(f"Cannot merge datasets with different window specs {[d.spec for d in datasets]!r}.")
+            raise DatasetError(
+                f"Cannot merge datasets with different window specs {[d.spec for d in datasets]!r}."
+            )
         arrays = {name: np.concatenate([getattr(d, name) for d in datasets]) for name in _PER_FRAME}
         return Dataset(**arrays, c3_max=first.c3_max, spec=first.spec, metadata=dict(first.metadata))
 
@@ -162,9 +174,18 @@ def empty_dataset(spec: WindowSpec = WINDOW_SPEC) -> Dataset:
     """A dataset with no frames (for accumulating)."""
     z = np.zeros(0)
     return Dataset(
-        X=np.zeros((0,) + spec.shape, np.float32), y=z.astype(np.float32), c3=z, coverage=z,
-        terrain=np.zeros(0, "<U1"), speed=z, run_id=np.zeros(0, "<U1"), t_start_ns=z.astype(np.int64),
-        t_end_ns=z.astype(np.int64), pose=np.zeros((0, 3)), c3_max=float("nan"), spec=spec,
+        X=np.zeros((0,) + spec.shape, np.float32),
+        y=z.astype(np.float32),
+        c3=z,
+        coverage=z,
+        terrain=np.zeros(0, "<U1"),
+        speed=z,
+        run_id=np.zeros(0, "<U1"),
+        t_start_ns=z.astype(np.int64),
+        t_end_ns=z.astype(np.int64),
+        pose=np.zeros((0, 3)),
+        c3_max=float("nan"),
+        spec=spec,
     )
 
 
@@ -183,8 +204,8 @@ class DatasetConfig:
         velocity_source: ``"gps"`` (paper), ``"odom"`` or ``"wheel"``.
         coverage_min: Windows whose label coverage is below this fraction are dropped as unlabeled.
         speed_round_mps: Step to round the measured speed to when no commanded speed is known (m/s).
-        skip_empty: In :func:`build_dataset`, skip (and report) recordings that give no frames instead of
-            raising.
+        skip_empty: In :func:`build_dataset`, skip (and report) recordings that give no frames or cannot be
+            labelled (DatasetError, LabelError) instead of raising.
     """
 
     window: WindowConfig = field(default_factory=WindowConfig)
@@ -231,8 +252,10 @@ class RecordingReport:
         if self.error:
             return f"{self.run_id}: skipped ({self.error})"
         drops = ", ".join(f"{k} {v}" for k, v in {**self.dropped, **self.outliers}.items() if v)
-        return (f"{self.run_id} [{self.terrain} {self.speed_mps:g} m/s]: {self.n_frames}/{self.n_candidates} "
-                f"frames (dropped: {drops or 'none'}; unlabeled {self.n_unlabeled})")
+        return (
+            f"{self.run_id} [{self.terrain} {self.speed_mps:g} m/s]: {self.n_frames}/{self.n_candidates} "
+            f"frames (dropped: {drops or 'none'}; unlabeled {self.n_unlabeled})"
+        )
 
     def to_dict(self) -> dict:
         return {f.name: getattr(self, f.name) for f in fields(self)}
@@ -259,8 +282,10 @@ def _meta_terrain(recording: Recording, terrain: str | None) -> str:
     name = t.get("name") if isinstance(t, dict) else t
     name = name or terrain
     if not name:
-        raise DatasetError(f"Recording {recording.source!r} has no metadata['terrain']['name']; pass terrain=... "
-                           "(e.g. 'grass').")
+        raise DatasetError(
+            f"Recording {recording.source!r} has no metadata['terrain']['name']; pass terrain=... "
+            "(e.g. 'grass')."
+        )
     return str(name)
 
 
@@ -280,13 +305,17 @@ def _labels(recording: Recording, w: Windows, label_fn: LabelFn, cfg: DatasetCon
     c3, cov = label_fn(recording, w.t_start_ns, w.t_end_ns)
     c3, cov = np.asarray(c3, np.float64), np.asarray(cov, np.float64)
     if c3.shape != (len(w),) or cov.shape != (len(w),):
-        raise DatasetError(f"label_fn returned shapes {c3.shape} and {cov.shape} for {len(w)} windows of "
-                           f"{recording.source!r}; it must return (c3 (N,), coverage (N,)).")
+        raise DatasetError(
+            f"label_fn returned shapes {c3.shape} and {cov.shape} for {len(w)} windows of "
+            f"{recording.source!r}; it must return (c3 (N,), coverage (N,))."
+        )
     labelled = np.nan_to_num(cov, nan=0.0) >= cfg.coverage_min
     bad = labelled & ~(np.isfinite(c3) & (c3 >= 0))
     if bad.any():
-        raise DatasetError(f"label_fn returned {int(bad.sum())} NaN or negative C3 values for labelled windows of "
-                           f"{recording.source!r} (e.g. {c3[bad][0]!r}); fix the labeller.")
+        raise DatasetError(
+            f"label_fn returned {int(bad.sum())} NaN or negative C3 values for labelled windows of "
+            f"{recording.source!r} (e.g. {c3[bad][0]!r}); fix the labeller."
+        )
     return c3, cov, labelled
 
 
@@ -303,40 +332,59 @@ def frames_from_recording(
 
     Args:
         recording: The recording.
-        label_fn: C3 labeller (default :func:`default_label_fn`).
+        label_fn: C3 labeller (default :func:`default_label_fn` with ``cfg.coverage_min``).
         cfg: Build settings.
         terrain, speed_mps, run_id: Used when the recording's metadata does not say.
 
     Raises:
         DatasetError: no frame survives (says how many windows each rule dropped), no terrain known,
             bad labeller output.
+        LabelError: the labeller cannot label the recording (no images, marker never seen).
     """
     cfg = cfg or DatasetConfig()
-    label_fn = label_fn or default_label_fn
+    label_fn = label_fn or default_label_fn(cfg.coverage_min)
     rid, name = _run_id(recording, run_id), _meta_terrain(recording, terrain)
     w = make_windows(recording, cfg.window, cfg.velocity_source)
     out = find_outliers(w, cfg.outliers)
-    report = RecordingReport(rid, str(recording.source), name, n_candidates=w.n_candidates, dropped=dict(w.dropped),
-                             outliers=dict(out.counts))
+    report = RecordingReport(
+        rid,
+        str(recording.source),
+        name,
+        n_candidates=w.n_candidates,
+        dropped=dict(w.dropped),
+        outliers=dict(out.counts),
+    )
     if out.n_kept == 0:
-        raise DatasetError(f"All {out.n_total} windows of {recording.source!r} are outliers ({out.summary()}); "
-                           "relax the OutlierConfig thresholds if the recording is valid.")
+        raise DatasetError(
+            f"All {out.n_total} windows of {recording.source!r} are outliers ({out.summary()}); "
+            "relax the OutlierConfig thresholds if the recording is valid."
+        )
     w = w.subset(out.keep)
     report.speed_mps = _meta_speed(recording, speed_mps, w, cfg.speed_round_mps)
     c3, cov, labelled = _labels(recording, w, label_fn, cfg)
     report.n_unlabeled, report.n_frames = int((~labelled).sum()), int(labelled.sum())
     if not labelled.any():
-        raise DatasetError(f"No window of {recording.source!r} has label coverage >= {cfg.coverage_min:g} "
-                           f"(max {np.nanmax(cov, initial=0.0):.2f}); check the marker is visible or lower coverage_min.")
+        raise DatasetError(
+            f"No window of {recording.source!r} has label coverage >= {cfg.coverage_min:g} "
+            f"(max {np.nanmax(cov, initial=0.0):.2f}); check the marker is visible or lower coverage_min."
+        )
     return _frames(w.subset(labelled), c3[labelled], cov[labelled], name, report.speed_mps, rid), report
 
 
 def _frames(w: Windows, c3: np.ndarray, cov: np.ndarray, terrain: str, speed: float, run_id: str) -> Dataset:
     n = len(w)
     return Dataset(
-        X=w.X, y=np.full(n, np.nan, np.float32), c3=c3, coverage=cov, terrain=np.full(n, terrain),
-        speed=np.full(n, speed), run_id=np.full(n, run_id), t_start_ns=w.t_start_ns, t_end_ns=w.t_end_ns,
-        pose=w.pose, c3_max=float("nan"),
+        X=w.X,
+        y=np.full(n, np.nan, np.float32),
+        c3=c3,
+        coverage=cov,
+        terrain=np.full(n, terrain),
+        speed=np.full(n, speed),
+        run_id=np.full(n, run_id),
+        t_start_ns=w.t_start_ns,
+        t_end_ns=w.t_end_ns,
+        pose=w.pose,
+        c3_max=float("nan"),
     )
 
 
@@ -353,7 +401,7 @@ def build_dataset(
 
     Args:
         recordings: Recordings (an iterator is fine: each is processed and released in turn).
-        label_fn: C3 labeller (default :func:`default_label_fn`).
+        label_fn: C3 labeller (default :func:`default_label_fn` with ``cfg.coverage_min``).
         cfg: Build settings.
         terrains, speeds: Per-recording fallbacks, aligned with ``recordings``, for recordings whose metadata
             lacks them.
@@ -370,7 +418,7 @@ def build_dataset(
         speed = speeds[i] if speeds is not None else None
         try:
             part, rep = frames_from_recording(rec, label_fn, cfg, terrain=terrain, speed_mps=speed)
-        except DatasetError as err:
+        except (DatasetError, LabelError) as err:
             if not cfg.skip_empty:
                 raise
             report.recordings.append(RecordingReport(_run_id(rec, None), str(rec.source), error=str(err)))
@@ -378,22 +426,30 @@ def build_dataset(
         parts.append(part)
         report.recordings.append(rep)
     if not parts:
-        raise DatasetError("No frames from any recording: " + ("; ".join(r.error or "" for r in report.recordings)
-                                                              or "no recordings were given") + ".")
+        raise DatasetError(
+            "No frames from any recording: "
+            + ("; ".join(r.error or "" for r in report.recordings) or "no recordings were given")
+            + "."
+        )
     data = Dataset.concat(parts)
     data = data.with_c3_max(float(data.c3.max()) if c3_max is None else c3_max)
     report.c3_max = data.c3_max
-    meta = {"build": [r.to_dict() for r in report.recordings], "velocity_source": cfg.velocity_source,
-            "coverage_min": cfg.coverage_min}
+    meta = {
+        "build": [r.to_dict() for r in report.recordings],
+        "velocity_source": cfg.velocity_source,
+        "coverage_min": cfg.coverage_min,
+    }
     return replace(data, metadata=meta), report
 
 
-def default_label_fn(recording: Recording, t_start_ns: np.ndarray, t_end_ns: np.ndarray) -> tuple:
-    """C3 per window from the recording's camera frames with :mod:`stability_nav.estimator.c3`."""
-    from stability_nav.estimator import c3 as c3_mod  # optional at import time: cv2 is heavy
+def default_label_fn(coverage_min: float = 0.8) -> LabelFn:
+    """The paper's labeller: ArUco detection, CC per frame and C3 per window (:mod:`.c3`'s ``C3Labeller``).
 
-    frame_labels = c3_mod.frame_labels(recording)
-    return c3_mod.window_c3(frame_labels, t_start_ns, t_end_ns, 0.0)
+    Marker dictionary and id come from ``metadata["marker"]``; windows below ``coverage_min`` come back NaN.
+    """
+    from stability_nav.estimator.c3 import C3Labeller  # imported lazily: it pulls in OpenCV
+
+    return C3Labeller(coverage_min=coverage_min)
 
 
 # --------------------------------------------------------------------------------------------------------
@@ -417,7 +473,7 @@ def _group_counts(terrain: np.ndarray, speed: np.ndarray) -> dict[tuple[str, flo
     out: dict[tuple[str, float], int] = {}
     for t in sorted({str(v) for v in terrain}):  # loop over terrains, not frames
         levels, counts = np.unique(speed[terrain == t], return_counts=True)
-        out.update({(t, float(s)): int(c) for s, c in zip(levels, counts)})
+        out.update({(t, float(s)): int(c) for s, c in zip(levels, counts, strict=True)})
     return out
 
 
@@ -467,13 +523,19 @@ def stratified_split(
     if n_bins < 1:
         raise ConfigError(f"n_bins must be >= 1, got {n_bins!r}.")
     if y.size == 0 or not np.isfinite(y).all():
-        raise DatasetError(f"Cannot split {y.size} ground-truth values with NaN/inf or none at all; "
-                           "rebuild the dataset.")
+        raise DatasetError(
+            f"Cannot split {y.size} ground-truth values with NaN/inf or none at all; rebuild the dataset."
+        )
     span = y.max() - y.min()
-    bins = np.zeros(y.size, np.int64) if span == 0 else np.minimum(((y - y.min()) / span * n_bins).astype(np.int64),
-                                                                   n_bins - 1)
-    val = [rng.permutation(np.flatnonzero(bins == b))[: int(round(val_fraction * (bins == b).sum()))]
-           for b in range(n_bins)]
+    bins = (
+        np.zeros(y.size, np.int64)
+        if span == 0
+        else np.minimum(((y - y.min()) / span * n_bins).astype(np.int64), n_bins - 1)
+    )
+    val = [
+        rng.permutation(np.flatnonzero(bins == b))[: int(round(val_fraction * (bins == b).sum()))]
+        for b in range(n_bins)
+    ]
     val_idx = np.sort(np.concatenate(val)).astype(np.int64)
     train_idx = np.setdiff1d(np.arange(y.size), val_idx).astype(np.int64)
     return train_idx, val_idx
@@ -487,8 +549,10 @@ def leave_one_terrain_out(data: Dataset, test_terrain: str) -> tuple[Dataset, Da
     """
     is_test = data.terrain == test_terrain
     if not is_test.any():
-        raise DatasetError(f"Test terrain {test_terrain!r} is not in the dataset; terrains present: "
-                           f"{', '.join(data.terrains) or 'none'}.")
+        raise DatasetError(
+            f"Test terrain {test_terrain!r} is not in the dataset; terrains present: "
+            f"{', '.join(data.terrains) or 'none'}."
+        )
     return data.subset(~is_test), data.subset(is_test)
 
 
@@ -512,8 +576,10 @@ def save_dataset(data: Dataset, path: str | Path) -> Path:
     arrays = {name: getattr(data, name) for name in _PER_FRAME}
     arrays.update(terrain=_as_unicode(data.terrain), run_id=_as_unicode(data.run_id))
     arrays.update(
-        channels=np.asarray(data.spec.channels, dtype=str), window_spec=np.asarray(json.dumps(data.spec.to_dict())),
-        c3_max=np.float64(data.c3_max), schema_version=np.int64(SCHEMA_VERSION),
+        channels=np.asarray(data.spec.channels, dtype=str),
+        window_spec=np.asarray(json.dumps(data.spec.to_dict())),
+        c3_max=np.float64(data.c3_max),
+        schema_version=np.int64(SCHEMA_VERSION),
         metadata=np.asarray(json.dumps(data.metadata, default=_json_default)),
     )
     fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
@@ -556,15 +622,18 @@ def load_dataset(path: str | Path, expect_spec: WindowSpec | None = WINDOW_SPEC)
         with np.load(path, allow_pickle=False) as npz:
             found = int(npz["schema_version"]) if "schema_version" in npz.files else None
             if found != SCHEMA_VERSION:
-                raise DatasetError(f"Dataset {str(path)!r} has schema version {found!r}, expected {SCHEMA_VERSION}; "
-                                   "rebuild it with this version.")
+                raise DatasetError(
+                    f"Dataset {str(path)!r} has schema version {found!r}, expected {SCHEMA_VERSION}; "
+                    "rebuild it with this version."
+                )
             missing = [k for k in _REQUIRED if k not in npz.files]
             if missing:
                 raise DatasetError(f"Dataset {str(path)!r} lacks {missing}; rebuild it.")
             raw = {k: npz[k] for k in _REQUIRED}
     except (OSError, ValueError, zipfile.BadZipFile, EOFError) as err:
-        raise DatasetError(f"Dataset file {str(path)!r} is corrupt or not an .npz ({type(err).__name__}: {err}); "
-                           "rebuild it.") from err
+        raise DatasetError(
+            f"Dataset file {str(path)!r} is corrupt or not an .npz ({type(err).__name__}: {err}); rebuild it."
+        ) from err
     return _from_arrays(raw, path, expect_spec)
 
 
@@ -573,9 +642,13 @@ def _from_arrays(raw: dict, path: Path, expect_spec: WindowSpec | None) -> Datas
         spec = WindowSpec.from_dict(json.loads(str(raw["window_spec"])))
         metadata = json.loads(str(raw["metadata"]))
     except (json.JSONDecodeError, KeyError, TypeError) as err:
-        raise DatasetError(f"Dataset {str(path)!r} has a malformed window_spec/metadata entry; rebuild it.") from err
+        raise DatasetError(
+            f"Dataset {str(path)!r} has a malformed window_spec/metadata entry; rebuild it."
+        ) from err
     if expect_spec is not None and spec != expect_spec:
-        raise DatasetError(f"Dataset {str(path)!r} has window spec {spec.to_dict()!r}, expected "
-                           f"{expect_spec.to_dict()!r}; rebuild it with the current window spec.")
+        raise DatasetError(
+            f"Dataset {str(path)!r} has window spec {spec.to_dict()!r}, expected "
+            f"{expect_spec.to_dict()!r}; rebuild it with the current window spec."
+        )
     per_frame = {k: raw[k] for k in _PER_FRAME}
     return Dataset(**per_frame, c3_max=float(raw["c3_max"]), spec=spec, metadata=metadata)

@@ -20,14 +20,22 @@ import numpy as np
 from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.figure import Figure
 from matplotlib.ticker import MaxNLocator
+from stability_nav.estimator.dataset import Dataset
 
 from stability_nav.errors import ConfigError, DatasetError
-from stability_nav.estimator.dataset import Dataset
 from stability_nav.terrain import TERRAIN_NAMES
 
 #: Column headers of Table I, in order.
 TABLE1_COLUMNS: tuple[str, ...] = (
-    "Terrain_Velocity", "# dataframes", "Mean", "Std dev", "Min", "25%ile", "median", "75%ile", "Max",
+    "Terrain_Velocity",
+    "# dataframes",
+    "Mean",
+    "Std dev",
+    "Min",
+    "25%ile",
+    "median",
+    "75%ile",
+    "Max",
 )
 
 
@@ -65,8 +73,18 @@ def terrain_order(names: Sequence[str]) -> list[str]:
 def _row(terrain: str, speed: float, y: np.ndarray) -> StatsRow:
     q25, med, q75 = np.percentile(y, [25, 50, 75])
     std = float(np.std(y, ddof=1)) if y.size > 1 else float("nan")
-    return StatsRow(terrain, float(speed), int(y.size), float(y.mean()), std, float(y.min()), float(q25),
-                    float(med), float(q75), float(y.max()))
+    return StatsRow(
+        terrain,
+        float(speed),
+        int(y.size),
+        float(y.mean()),
+        std,
+        float(y.min()),
+        float(q25),
+        float(med),
+        float(q75),
+        float(y.max()),
+    )
 
 
 def table1(data: Dataset) -> list[StatsRow]:
@@ -78,7 +96,9 @@ def table1(data: Dataset) -> list[StatsRow]:
     if len(data) == 0:
         raise DatasetError("Cannot compute Table I of an empty dataset; build it from recordings first.")
     if not np.isfinite(data.y).all():
-        raise DatasetError("Dataset y is not normalised (NaN); build it with build_dataset or call with_c3_max.")
+        raise DatasetError(
+            "Dataset y is not normalised (NaN); build it with build_dataset or call with_c3_max."
+        )
     rows = []
     y = data.y.astype(np.float64)
     for terrain in terrain_order(data.terrains):  # loop over groups, not frames
@@ -92,12 +112,18 @@ def _cells(row: StatsRow, digits: int) -> list[str]:
     return [row.name, str(row.n)] + [f"{v:.{digits}f}" for v in row.values()]
 
 
-def _sections(rows: Sequence[StatsRow], test_terrains: Sequence[str]) -> list[tuple[str | None, list[StatsRow]]]:
+def _sections(
+    rows: Sequence[StatsRow], test_terrains: Sequence[str]
+) -> list[tuple[str | None, list[StatsRow]]]:
     if not test_terrains:
         return [(None, list(rows))]
     train = [r for r in rows if r.terrain not in test_terrains]
     test = [r for r in rows if r.terrain in test_terrains]
-    return [(title, part) for title, part in (("Training Data", train), ("Test Data (unseen terrain)", test)) if part]
+    return [
+        (title, part)
+        for title, part in (("Training Data", train), ("Test Data (unseen terrain)", test))
+        if part
+    ]
 
 
 def _fmt_markdown(rows: Sequence[StatsRow], test_terrains: Sequence[str], digits: int) -> str:
@@ -114,7 +140,9 @@ def _fmt_text(rows: Sequence[StatsRow], test_terrains: Sequence[str], digits: in
     widths = [max(len(r[i]) for r in table) for i in range(len(TABLE1_COLUMNS))]
 
     def fmt(cells: list[str]) -> str:
-        return "  ".join([cells[0].ljust(widths[0])] + [c.rjust(w) for c, w in zip(cells[1:], widths[1:])])
+        return "  ".join(
+            [cells[0].ljust(widths[0])] + [c.rjust(w) for c, w in zip(cells[1:], widths[1:], strict=True)]
+        )
 
     rule = "-" * len(fmt(table[0]))
     lines = [fmt(table[0]), rule]
@@ -177,12 +205,14 @@ def plot_ground_truth(data: Dataset, path: str | Path, *, dpi: int = 120) -> Pat
         The path written.
     """
     if len(data) == 0 or not np.isfinite(data.y).all():
-        raise DatasetError("Cannot plot the ground truth of an empty or unnormalised dataset; build it first.")
+        raise DatasetError(
+            "Cannot plot the ground truth of an empty or unnormalised dataset; build it first."
+        )
     terrains = terrain_order(data.terrains)
     fig = Figure(figsize=(3.2 * len(terrains), 3.0), layout="constrained")
     FigureCanvasAgg(fig)
     axes = fig.subplots(1, len(terrains), sharey=True, squeeze=False)[0]
-    for ax, terrain in zip(axes, terrains):
+    for ax, terrain in zip(axes, terrains, strict=True):
         _panel(ax, data, terrain)
     axes[0].set_ylabel("normalised ground truth (C3 / C3_max)")
     path = Path(path)

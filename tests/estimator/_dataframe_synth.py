@@ -53,8 +53,9 @@ def straight_line(
     d = np.interp(t_gps, fine, dist)
     e = d * np.cos(heading_rad) + gps_noise_m * rng.standard_normal(len(t_gps))
     nn = d * np.sin(heading_rad) + gps_noise_m * rng.standard_normal(len(t_gps))
-    lat, lon, alt = pymap3d.enu2geodetic(e, nn, np.zeros_like(e), ORIGIN["lat_deg"], ORIGIN["lon_deg"],
-                                         ORIGIN["alt_m"])
+    lat, lon, alt = pymap3d.enu2geodetic(
+        e, nn, np.zeros_like(e), ORIGIN["lat_deg"], ORIGIN["lon_deg"], ORIGIN["alt_m"]
+    )
     gps = GpsStream(stamps(t_gps), lat, lon, alt)
     meta = {"geodetic_origin": ORIGIN} if metadata is None else dict(metadata)
     rec = Recording(source=source, imu=imu, gps=gps, metadata=meta)

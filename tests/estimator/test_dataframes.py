@@ -8,8 +8,6 @@ from pathlib import Path
 import numpy as np
 import pytest
 from _dataframe_synth import T0_NS, stamps, straight_line, yaw_quat
-
-from stability_nav.errors import ConfigError, DatasetError, RecordingError
 from stability_nav.estimator.dataframes import (
     GpsVelocityConfig,
     OutlierConfig,
@@ -21,6 +19,8 @@ from stability_nav.estimator.dataframes import (
     make_windows,
     quat_yaw,
 )
+
+from stability_nav.errors import ConfigError, DatasetError, RecordingError
 from stability_nav.recording import GpsStream, ImuStream, VelocityStream
 from stability_nav.spec import CHANNELS, WINDOW_SPEC
 
@@ -119,7 +119,9 @@ def test_window_count_and_stamps_are_exact(rng, stride):
     starts = np.arange(len(w)) * stride
     np.testing.assert_array_equal(w.t_start_ns, rec.imu.t_ns[starts])
     np.testing.assert_array_equal(w.t_end_ns, rec.imu.t_ns[starts + 199])
-    np.testing.assert_array_equal(w.X[:, 0, :], rec.imu.gyro[starts[:, None] + np.arange(200), 0].astype(np.float32))
+    np.testing.assert_array_equal(
+        w.X[:, 0, :], rec.imu.gyro[starts[:, None] + np.arange(200), 0].astype(np.float32)
+    )
 
 
 def test_channel_order_is_the_window_spec(rng):
@@ -200,10 +202,19 @@ def _windows(t_start_s, speed_abs, yaw_rate, heading=None) -> Windows:
     t0 = np.asarray(stamps(np.asarray(t_start_s, float)))
     z = np.zeros(n)
     return Windows(
-        X=np.zeros((n, 8, 200), np.float32), t_start_ns=t0, t_end_ns=t0 + 995_000_000, pose=np.zeros((n, 3)),
-        speed=np.asarray(speed_abs, float), speed_abs=np.asarray(speed_abs, float),
-        yaw_rate=np.asarray(yaw_rate, float), heading_change=z if heading is None else np.asarray(heading, float),
-        imu_t0_ns=T0_NS, velocity_source="gps", yaw_source="imu", yaw_offset_rad=0.0, n_candidates=n,
+        X=np.zeros((n, 8, 200), np.float32),
+        t_start_ns=t0,
+        t_end_ns=t0 + 995_000_000,
+        pose=np.zeros((n, 3)),
+        speed=np.asarray(speed_abs, float),
+        speed_abs=np.asarray(speed_abs, float),
+        yaw_rate=np.asarray(yaw_rate, float),
+        heading_change=z if heading is None else np.asarray(heading, float),
+        imu_t0_ns=T0_NS,
+        velocity_source="gps",
+        yaw_source="imu",
+        yaw_offset_rad=0.0,
+        n_candidates=n,
         dropped={},
     )
 
@@ -215,8 +226,9 @@ def test_each_outlier_rule_drops_the_right_windows():
         yaw_rate=[0.0, 0.0, 0.0, 0.0, 0.4, -0.3, 0.0, 0.0],
         heading=[0.0, 0.0, 0.0, 0.0, 0.0, 0.0, -0.5, 0.0],
     )
-    rep = find_outliers(w, OutlierConfig(boot_s=3.0, min_speed_mps=0.2, max_yaw_rate_radps=0.25,
-                                         max_heading_change_rad=0.3))
+    rep = find_outliers(
+        w, OutlierConfig(boot_s=3.0, min_speed_mps=0.2, max_yaw_rate_radps=0.25, max_heading_change_rad=0.3)
+    )
     np.testing.assert_array_equal(rep.keep, [False, False, True, False, False, False, False, False])
     assert rep.counts == {"boot": 2, "stationary": 2, "alignment": 3}
     assert (rep.n_kept, rep.n_dropped) == (1, 7)
@@ -225,11 +237,14 @@ def test_each_outlier_rule_drops_the_right_windows():
 
 def test_outlier_rules_can_be_disabled_and_tuned():
     w = _windows([0.0, 5.0, 6.0], [0.1, 1.0, 1.0], [0.0, 0.4, 0.0], heading=[0.0, 0.4, 0.0])
-    rep = find_outliers(w, OutlierConfig(boot_s=None, min_speed_mps=None, max_yaw_rate_radps=None,
-                                         max_heading_change_rad=None))
+    rep = find_outliers(
+        w,
+        OutlierConfig(boot_s=None, min_speed_mps=None, max_yaw_rate_radps=None, max_heading_change_rad=None),
+    )
     assert rep.keep.all() and sum(rep.counts.values()) == 0
-    rep = find_outliers(w, OutlierConfig(boot_s=0.5, min_speed_mps=0.05, max_yaw_rate_radps=0.5,
-                                         max_heading_change_rad=0.5))
+    rep = find_outliers(
+        w, OutlierConfig(boot_s=0.5, min_speed_mps=0.05, max_yaw_rate_radps=0.5, max_heading_change_rad=0.5)
+    )
     assert rep.counts == {"boot": 1, "stationary": 0, "alignment": 0}
     with pytest.raises(ConfigError, match="boot_s must be >= 0"):
         OutlierConfig(boot_s=-1.0)
@@ -255,7 +270,9 @@ def test_window_config_validation():
 
 # ---------------------------------------------------------------- real data
 
-HUSKY_BAG = Path(__file__).resolve().parents[2] / ".." / "shared" / "testdata" / "rosbag" / "husky_outdoor_gps.bag"
+HUSKY_BAG = (
+    Path(__file__).resolve().parents[2] / ".." / "shared" / "testdata" / "rosbag" / "husky_outdoor_gps.bag"
+)
 
 
 @pytest.fixture(scope="module")
@@ -266,7 +283,9 @@ def husky():
     from stability_nav.io.readers import read_recording
     from stability_nav.topics import Topics
 
-    topics = Topics(imu="/imu/data", gps="/fix", odom="/husky_velocity_controller/odom", image="", camera_info="")
+    topics = Topics(
+        imu="/imu/data", gps="/fix", odom="/husky_velocity_controller/odom", image="", camera_info=""
+    )
     with pytest.raises(RecordingError, match="Hz"):  # 30 Hz IMU: refused without resampling
         read_recording(HUSKY_BAG, topics=topics, imu_to_body=HUSKY_OUTDOOR_MOUNTING)
     return read_recording(HUSKY_BAG, topics=topics, imu_to_body=HUSKY_OUTDOOR_MOUNTING, resample=True)

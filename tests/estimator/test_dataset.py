@@ -8,8 +8,6 @@ from pathlib import Path
 import numpy as np
 import pytest
 from _dataframe_synth import T0_NS, straight_line
-
-from stability_nav.errors import ConfigError, DatasetError
 from stability_nav.estimator.dataframes import OutlierConfig
 from stability_nav.estimator.dataset import (
     SCHEMA_VERSION,
@@ -17,12 +15,15 @@ from stability_nav.estimator.dataset import (
     DatasetConfig,
     balance_speeds,
     build_dataset,
+    default_label_fn,
     frames_from_recording,
     leave_one_terrain_out,
     load_dataset,
     save_dataset,
     stratified_split,
 )
+
+from stability_nav.errors import ConfigError, DatasetError, LabelError
 from stability_nav.spec import WINDOW_SPEC, WindowSpec
 
 
@@ -32,7 +33,7 @@ def rng() -> np.random.Generator:
 
 
 def label_by_time(recording, t_start_ns, t_end_ns):
-    """C3 = seconds since start times the speed in the metadata; coverage 0 for windows starting in [8, 9) s."""
+    """C3 = seconds since start times metadata["gain"]; coverage 0 for windows starting in [8, 9) s."""
     t = (t_start_ns - T0_NS) * 1e-9
     cov = np.where((t >= 8.0) & (t < 9.0), 0.0, 1.0)
     return t * recording.metadata.get("gain", 1.0), cov
@@ -44,10 +45,17 @@ def make_ds(terrain, speed, y, c3_max: float = 2.0) -> Dataset:
     X = np.broadcast_to(np.arange(n, dtype=np.float32)[:, None, None], (n, 8, 200)).copy()
     y = np.asarray(y, np.float32)
     return Dataset(
-        X=X, y=y, c3=y.astype(np.float64) * c3_max, coverage=np.ones(n), terrain=np.asarray(terrain, str),
-        speed=np.asarray(speed, float), run_id=np.asarray([f"r{i // 4}" for i in range(n)]),
-        t_start_ns=np.arange(n, dtype=np.int64) * 10**9, t_end_ns=np.arange(n, dtype=np.int64) * 10**9 + 995 * 10**6,
-        pose=np.zeros((n, 3)), c3_max=c3_max,
+        X=X,
+        y=y,
+        c3=y.astype(np.float64) * c3_max,
+        coverage=np.ones(n),
+        terrain=np.asarray(terrain, str),
+        speed=np.asarray(speed, float),
+        run_id=np.asarray([f"r{i // 4}" for i in range(n)]),
+        t_start_ns=np.arange(n, dtype=np.int64) * 10**9,
+        t_end_ns=np.arange(n, dtype=np.int64) * 10**9 + 995 * 10**6,
+        pose=np.zeros((n, 3)),
+        c3_max=c3_max,
     )
 
 
@@ -55,8 +63,11 @@ def make_ds(terrain, speed, y, c3_max: float = 2.0) -> Dataset:
 
 
 def test_frames_from_recording_uses_metadata_and_reports_drops(rng):
-    rec = straight_line(rng, duration_s=20.0, metadata={"terrain": {"name": "dirt"}, "speed_mps": 1.5,
-                                                        "trial_id": "dirt_1.5_r000"})
+    rec = straight_line(
+        rng,
+        duration_s=20.0,
+        metadata={"terrain": {"name": "dirt"}, "speed_mps": 1.5, "trial_id": "dirt_1.5_r000"},
+    )
     part, rep = frames_from_recording(rec, label_by_time, DatasetConfig(outliers=OutlierConfig(boot_s=3.0)))
     assert rep.terrain == "dirt" and rep.speed_mps == 1.5 and rep.run_id == "dirt_1.5_r000"
     assert rep.outliers["boot"] == 6  # starts 0, 0.5, ..., 2.5 s
@@ -81,7 +92,9 @@ def test_terrain_and_speed_fall_back_to_arguments_then_measurement(rng):
 
 def test_build_dataset_normalises_by_the_max_over_all_terrains(rng):
     recs = [
-        straight_line(rng, metadata={"terrain": {"name": "pavement"}, "speed_mps": 0.5, "gain": 1.0}, source="a"),
+        straight_line(
+            rng, metadata={"terrain": {"name": "pavement"}, "speed_mps": 0.5, "gain": 1.0}, source="a"
+        ),
         straight_line(rng, metadata={"terrain": {"name": "dirt"}, "speed_mps": 1.0, "gain": 3.0}, source="b"),
     ]
     data, rep = build_dataset(recs, label_by_time)
@@ -104,9 +117,24 @@ def test_all_outliers_and_unlabeled_are_errors_with_counts(rng):
     rec = straight_line(rng, metadata={"terrain": {"name": "grass"}, "speed_mps": 0.5})
     with pytest.raises(DatasetError, match="No window .* has label coverage >= 0.8"):
         frames_from_recording(rec, lambda r, a, b: (np.zeros(len(a)), np.full(len(a), 0.5)))
-    data, rep = build_dataset([rec, straight_line(rng, speed_mps=0.1, metadata={"terrain": {"name": "grass"}})],
-                              label_by_time, DatasetConfig(skip_empty=True))
+    data, rep = build_dataset(
+        [rec, straight_line(rng, speed_mps=0.1, metadata={"terrain": {"name": "grass"}})],
+        label_by_time,
+        DatasetConfig(skip_empty=True),
+    )
     assert len(data) == rep.recordings[0].n_frames and "are outliers" in rep.recordings[1].error
+
+
+def test_default_labeller_is_the_c3_module(rng):
+    from stability_nav.estimator.c3 import C3Labeller
+
+    fn = default_label_fn(0.6)
+    assert isinstance(fn, C3Labeller) and fn.coverage_min == 0.6
+    rec = straight_line(rng, metadata={"terrain": {"name": "grass"}, "speed_mps": 0.5})
+    with pytest.raises(LabelError, match="no camera images"):
+        frames_from_recording(rec)  # the default labeller needs camera frames
+    with pytest.raises(DatasetError, match="No frames from any recording: .*no camera images"):
+        build_dataset([rec], cfg=DatasetConfig(skip_empty=True))
 
 
 def test_bad_labeller_output_is_rejected(rng):
@@ -118,7 +146,10 @@ def test_bad_labeller_output_is_rejected(rng):
 
 
 def test_concat_checks_c3_max_and_nan_inputs():
-    a, b = make_ds(["dirt"] * 4, [1.0] * 4, [0.1] * 4), make_ds(["grass"] * 3, [1.0] * 3, [0.2] * 3, c3_max=5.0)
+    a, b = (
+        make_ds(["dirt"] * 4, [1.0] * 4, [0.1] * 4),
+        make_ds(["grass"] * 3, [1.0] * 3, [0.2] * 3, c3_max=5.0),
+    )
     with pytest.raises(DatasetError, match=r"different c3_max \[2.0, 5.0\]"):
         Dataset.concat([a, b])
     merged = Dataset.concat([a.with_c3_max(5.0), b])
@@ -138,9 +169,20 @@ def test_balance_gives_equal_counts_per_speed_within_each_terrain():
     speed = [0.5] * 10 + [1.0] * 4 + [1.5] * 7 + [0.5] * 5 + [1.0] * 9
     data = make_ds(terrain, speed, np.linspace(0, 1, len(speed)))
     out, rep = balance_speeds(data, np.random.default_rng(0))
-    assert rep.before == {("dirt", 0.5): 10, ("dirt", 1.0): 4, ("dirt", 1.5): 7, ("grass", 0.5): 5,
-                          ("grass", 1.0): 9}
-    assert rep.after == {("dirt", 0.5): 4, ("dirt", 1.0): 4, ("dirt", 1.5): 4, ("grass", 0.5): 5, ("grass", 1.0): 5}
+    assert rep.before == {
+        ("dirt", 0.5): 10,
+        ("dirt", 1.0): 4,
+        ("dirt", 1.5): 7,
+        ("grass", 0.5): 5,
+        ("grass", 1.0): 9,
+    }
+    assert rep.after == {
+        ("dirt", 0.5): 4,
+        ("dirt", 1.0): 4,
+        ("dirt", 1.5): 4,
+        ("grass", 0.5): 5,
+        ("grass", 1.0): 5,
+    }
     assert len(out) == 22 and np.all(np.diff(out.X[:, 0, 0]) > 0)  # kept frames stay in order
     again, _ = balance_speeds(data, np.random.default_rng(0))
     np.testing.assert_array_equal(again.X, out.X)
@@ -166,7 +208,9 @@ def test_leave_one_terrain_out():
     train, test = leave_one_terrain_out(data, "grass")
     assert train.terrains == ["dirt", "pavement"] and test.terrains == ["grass"]
     assert len(train) == 3 and len(test) == 2 and test.c3_max == data.c3_max
-    with pytest.raises(DatasetError, match="'snow' is not in the dataset; terrains present: dirt, grass, pavement"):
+    with pytest.raises(
+        DatasetError, match="'snow' is not in the dataset; terrains present: dirt, grass, pavement"
+    ):
         leave_one_terrain_out(data, "snow")
 
 

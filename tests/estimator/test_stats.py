@@ -6,10 +6,10 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-
-from stability_nav.errors import ConfigError, DatasetError
 from stability_nav.estimator.dataset import Dataset
 from stability_nav.estimator.stats import format_table1, plot_ground_truth, table1
+
+from stability_nav.errors import ConfigError, DatasetError
 
 
 def tiny() -> Dataset:
@@ -18,9 +18,17 @@ def tiny() -> Dataset:
     y = np.array([0.1, 0.4, 0.2, 0.0, 0.0, 0.3, 1.0, 0.05, 0.0, 0.7], np.float32)
     n = len(y)
     return Dataset(
-        X=np.zeros((n, 8, 200), np.float32), y=y, c3=y * 4.0, coverage=np.ones(n), terrain=np.asarray(terrain),
-        speed=np.asarray(speed), run_id=np.asarray(["r"] * n), t_start_ns=np.zeros(n, np.int64),
-        t_end_ns=np.zeros(n, np.int64), pose=np.zeros((n, 3)), c3_max=4.0,
+        X=np.zeros((n, 8, 200), np.float32),
+        y=y,
+        c3=y * 4.0,
+        coverage=np.ones(n),
+        terrain=np.asarray(terrain),
+        speed=np.asarray(speed),
+        run_id=np.asarray(["r"] * n),
+        t_start_ns=np.zeros(n, np.int64),
+        t_end_ns=np.zeros(n, np.int64),
+        pose=np.zeros((n, 3)),
+        c3_max=4.0,
     )
 
 
@@ -45,7 +53,9 @@ def test_formatters():
     lines = md.splitlines()
     assert lines[0].startswith("| Terrain_Velocity | # dataframes | Mean |")
     assert "| pavement_1.5 | 4 | 0.325 |" in md
-    assert md.index("Training Data") < md.index("pavement_0.5") < md.index("Test Data") < md.index("grass_1.0")
+    assert (
+        md.index("Training Data") < md.index("pavement_0.5") < md.index("Test Data") < md.index("grass_1.0")
+    )
     txt = format_table1(rows, "text")
     assert "pavement_1.5" in txt and "0.325000" in txt and "|" not in txt
     with pytest.raises(ConfigError, match="Unknown table format 'latex'"):
