@@ -7,7 +7,8 @@
 Both files count ``time`` in seconds from the same origin; stamps are ``round(time * 1e9)`` ns.
 
 Pointing at a run: pass the ``imu_NN.csv`` file (its ``pro_NN.csv`` beside it is paired when present),
-the ``pro_NN.csv`` file (its ``imu_NN.csv`` must be beside it), or a folder holding exactly one ``imu_NN.csv``.
+the ``pro_NN.csv`` file (its ``imu_NN.csv`` must be beside it), or a folder holding exactly one
+``imu_NN.csv``.
 """
 
 from __future__ import annotations
@@ -46,12 +47,15 @@ def csv_run_files(path: str | Path) -> tuple[Path, Path | None]:
         if len(runs) != 1:
             names = [p.name for p in runs] or "none"
             raise RecordingError(
-                f"{str(path)!r} holds {len(runs)} IMU logs ({names}); pass one imu_NN.csv file instead of the folder"
+                f"{str(path)!r} holds {len(runs)} IMU logs ({names}); "
+                "pass one imu_NN.csv file instead of the folder"
             )
         path = runs[0]
     match = _RUN_FILE.match(path.name)
     if not match:
-        raise RecordingError(f"{str(path)!r} is not a CSV run; name the imu_NN.csv (or pro_NN.csv) file of the run")
+        raise RecordingError(
+            f"{str(path)!r} is not a CSV run; name the imu_NN.csv (or pro_NN.csv) file of the run"
+        )
     imu, pro = path.with_name(f"imu_{match[2]}.csv"), path.with_name(f"pro_{match[2]}.csv")
     if not imu.is_file():
         raise RecordingError(f"{str(path)!r} has no IMU log beside it: expected {str(imu)!r}")
@@ -68,18 +72,17 @@ def load_columns(path: Path, columns: tuple[str, ...]) -> np.ndarray:
         RecordingError: Unreadable file, other header, or a non-numeric or missing value (with its row).
     """
     try:
-        with path.open() as f:
-            header = tuple(c.strip() for c in f.readline().split(","))
-            if header != columns:
-                raise RecordingError(
-                    f"{str(path)!r} has columns {','.join(header)!r}, expected {','.join(columns)!r}"
-                )
-            data = np.loadtxt(f, delimiter=",", dtype=np.float64, ndmin=2)
+        header, _, body = path.read_text().partition("\n")
+        names = tuple(c.strip() for c in header.split(","))
+        if names != columns:
+            raise RecordingError(
+                f"{str(path)!r} has columns {','.join(names)!r}, expected {','.join(columns)!r}"
+            )
+        if not body.strip():
+            raise RecordingError(f"{str(path)!r} has a header but no rows; the log is empty")
+        return np.loadtxt(body.splitlines(), delimiter=",", dtype=np.float64, ndmin=2)
     except (OSError, UnicodeDecodeError, ValueError) as err:
         raise RecordingError(f"{str(path)!r} cannot be read as a CSV log ({one_line(err)})") from err
-    if data.shape[0] == 0:
-        raise RecordingError(f"{str(path)!r} has a header but no rows; the log is empty")
-    return data
 
 
 def _stamps(seconds: np.ndarray) -> np.ndarray:

@@ -84,21 +84,24 @@ def check_stamps(name: str, t_ns: np.ndarray, *, source: str, hint: str = SORT_H
         RecordingError: Empty stream, or stamps going backwards or repeating (with counts and the fix).
     """
     if len(t_ns) == 0:
-        raise RecordingError(f"{source}: stream {name!r} is empty; record it or skip it by setting its topic to ''")
+        raise RecordingError(
+            f"{source}: stream {name!r} is empty; record it or skip it by setting its topic to ''"
+        )
     d = np.diff(t_ns)
     if (d <= 0).any():
         i = int(np.argmax(d <= 0)) + 1
         raise RecordingError(
-            f"{source}: stream {name!r} stamps are not strictly increasing ({int((d < 0).sum())} go backwards, "
-            f"{int((d == 0).sum())} duplicates, first at index {i}); {hint}"
+            f"{source}: stream {name!r} stamps are not strictly increasing "
+            f"({int((d < 0).sum())} go backwards, {int((d == 0).sum())} duplicates, "
+            f"first at index {i}); {hint}"
         )
 
 
 def sort_stream(name: str, stream: Any, *, source: str) -> Any:
     """Return ``stream`` sorted by stamp (stable) with exact-duplicate stamps dropped (first kept).
 
-    Warns with a :class:`RecordingWarning` saying how many samples were out of order and how many were dropped;
-    returns the stream unchanged (no warning) when it already was strictly increasing.
+    Warns with a :class:`RecordingWarning` saying how many samples were out of order and how many were
+    dropped; returns the stream unchanged (no warning) when it already was strictly increasing.
     """
     t_ns = stream.t_ns
     if len(t_ns) < 2 or (np.diff(t_ns) > 0).all():
@@ -140,7 +143,9 @@ def check_stream(name: str, stream: Any, *, source: str, sort: bool = False) -> 
     return stream
 
 
-def check_rate(name: str, rate_hz: float, expected_hz: float, *, source: str, tolerance: float = 0.02) -> None:
+def check_rate(
+    name: str, rate_hz: float, expected_hz: float, *, source: str, tolerance: float = 0.02
+) -> None:
     """Raise unless ``rate_hz`` is within ``tolerance`` (relative) of ``expected_hz``.
 
     Raises:

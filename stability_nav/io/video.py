@@ -1,4 +1,4 @@
-"""Video files (``.mp4``, ``.avi``, ``.mkv``, ``.mov``) as a lazy :class:`~stability_nav.recording.ImageSource`.
+"""Videos (``.mp4``, ``.avi``, ``.mkv``, ``.mov``) as a lazy :class:`~stability_nav.recording.ImageSource`.
 
 Frame times come from the container (``cv2.CAP_PROP_POS_MSEC`` after each grab), so variable-frame-rate
 videos keep their real timing. They count from the video's start: ``start_ns`` (the absolute time of the

@@ -1,0 +1,241 @@
+"""ROS 1 / ROS 2 (mcap, sqlite3) bags: round trip of every stream, topics, lazy images, corrupt files."""
+
+from __future__ import annotations
+
+import sqlite3
+
+import numpy as np
+import pytest
+from conftest import CAMERA_K, FRAME_BGR, T0, shifted
+
+from stability_nav.errors import RecordingError
+from stability_nav.io import bag as bagmod
+from stability_nav.io.readers import list_topics, read_recording
+from stability_nav.io.validate import RecordingWarning
+from stability_nav.topics import Topics
+
+FORMATS = ["mcap", "sqlite3", "ros1"]
+
+
+def _read(path, **kw):
+    with pytest.warns(RecordingWarning, match="dropped 2 of 10 GPS"):
+        return read_recording(path, **kw)
+
+
+@pytest.mark.parametrize("fmt", FORMATS)
+def test_round_trip_sample_streams(make_bag, fmt):
+    path = make_bag(fmt)
+    rec = _read(path)
+    assert rec.imu.t_ns.dtype == np.int64
+    np.testing.assert_array_equal(rec.imu.t_ns, T0 + 5_000_000 * np.arange(200))  # header stamps, not receive
+    np.testing.assert_allclose(rec.imu.gyro[:, 2], 0.3 + 0.001 * np.arange(200))
+    np.testing.assert_allclose(rec.imu.accel.mean(axis=0), [0, 0, 9.81])
+    np.testing.assert_allclose(rec.imu.orientation, np.tile([0, 0, 0, 1.0], (200, 1)))
+    assert rec.imu.rate_hz == pytest.approx(200.0)
+    assert len(rec.gps.t_ns) == 8  # status -1 and NaN dropped
+    assert not np.isin(T0 + np.array([3, 6]) * 100_000_000, rec.gps.t_ns).any()
+    np.testing.assert_allclose(rec.gps.lat_deg[:3], 42.0 + 1e-5 * np.arange(3))
+    assert len(rec.odom.t_ns) == 50
+    np.testing.assert_allclose(rec.odom.linear[:, 0], 0.5)
+    np.testing.assert_allclose(rec.odom.angular[:, 2], 0.1)
+    np.testing.assert_allclose(rec.odom.orientation[0], [0, 0, 0, 1])
+    assert rec.camera_info.width == 32 and rec.camera_info.height == 24
+    np.testing.assert_allclose(rec.camera_info.K, CAMERA_K)
+    np.testing.assert_allclose(rec.camera_info.D, [0.1, 0, 0, 0, 0])
+    assert rec.velocity is None and rec.source == str(path)
+
+
+@pytest.mark.parametrize("fmt", FORMATS)
+def test_compressed_images_lazy_and_exact(make_bag, fmt, monkeypatch):
+    rec = _read(make_bag(fmt))
+    calls = []
+    real = bagmod.IMAGE_DECODERS["sensor_msgs/msg/CompressedImage"]
+    monkeypatch.setitem(
+        bagmod.IMAGE_DECODERS, "sensor_msgs/msg/CompressedImage", lambda m: calls.append(1) or real(m)
+    )
+    assert len(rec.images) == 5
+    np.testing.assert_array_equal(rec.images.stamps(), T0 + 100_000_000 * np.arange(5))
+    assert calls == []  # stamps without decoding
+    frames = rec.images.frames()
+    t, img = next(frames)
+    assert len(calls) == 1  # one decode per frame taken
+    assert t == T0
+    np.testing.assert_array_equal(img, shifted(0))  # PNG: exact, BGR order
+    rest = list(frames)
+    assert [t for t, _ in rest] == list(T0 + 100_000_000 * np.arange(1, 5))
+    np.testing.assert_array_equal(rest[-1][1], shifted(4))
+
+
+@pytest.mark.parametrize("encoding", ["rgb8", "bgr8", "mono8"])
+def test_raw_image_encodings(make_bag, encoding):
+    grey = FRAME_BGR[..., 1].copy()
+
+    def tweak(topics, f):
+        img = grey if encoding == "mono8" else FRAME_BGR
+        topics["/camera/raw"] = ("sensor_msgs/msg/Image", [(T0, f.raw(T0, img, encoding, pad=3))])
+
+    rec = _read(make_bag("mcap", tweak), topics=Topics(image="/camera/raw"))
+    [(t, img)] = list(rec.images.frames())
+    np.testing.assert_array_equal(img, grey if encoding == "mono8" else FRAME_BGR)
+
+
+def test_jpeg_compressed_decodes_close(make_bag):
+    def tweak(topics, f):
+        topics["/camera/color/image_raw/compressed"] = (
+            "sensor_msgs/msg/CompressedImage",
+            [(T0, f.compressed(T0, FRAME_BGR, "jpg"))],
+        )
+
+    rec = _read(make_bag("sqlite3", tweak))
+    [(_, img)] = list(rec.images.frames())
+    assert img.shape == FRAME_BGR.shape
+    assert np.abs(img.astype(int) - FRAME_BGR).mean() < 8
+
+
+def test_corrupt_compressed_frame_is_one_line_error(make_bag):
+    def tweak(topics, f):
+        msg = f.compressed(T0, FRAME_BGR)
+        msg.data = np.frombuffer(b"not an image at all", np.uint8)
+        topics["/camera/color/image_raw/compressed"] = ("sensor_msgs/msg/CompressedImage", [(T0, msg)])
+
+    rec = _read(make_bag("mcap", tweak))
+    with pytest.raises(RecordingError, match="cannot be decoded"):
+        list(rec.images.frames())
+
+
+def test_unsupported_encoding(make_bag):
+    def tweak(topics, f):
+        msg = f.raw(T0, FRAME_BGR, "bgr8")
+        msg.encoding = "yuv422"
+        topics["/camera/raw"] = ("sensor_msgs/msg/Image", [(T0, msg)])
+
+    rec = _read(make_bag("mcap", tweak), topics=Topics(image="/camera/raw"))
+    with pytest.raises(RecordingError, match="encoding 'yuv422' is not supported"):
+        next(rec.images.frames())
+
+
+def test_trial_meta_in_ros2_folder(make_bag):
+    rec = _read(make_bag("mcap", trial_meta={"trial_id": "dirt_1.0_r000", "speed_mps": 1.0}))
+    assert rec.metadata["trial_id"] == "dirt_1.0_r000" and rec.metadata["schema_version"] == 1
+    assert _read(make_bag("sqlite3")).metadata == {}
+
+
+def test_zero_header_stamp_falls_back_to_receive_time(make_bag):
+    def tweak(topics, f):
+        msgtype, msgs = topics["/odom"]
+        t, msg = msgs[0]
+        msg.header.stamp.sec, msg.header.stamp.nanosec = 0, 0
+        msgs[0] = (t, msg)
+
+    rec = _read(make_bag("ros1", tweak))
+    assert rec.odom.t_ns[0] == T0 + 1_000_000  # receive time (stamp + 1 ms in the fixture)
+    assert rec.odom.t_ns[1] == T0 + 20_000_000
+
+
+@pytest.mark.parametrize("fmt", FORMATS)
+def test_list_topics(make_bag, fmt):
+    topics = list_topics(make_bag(fmt))
+    assert topics["/imu/data"] == "sensor_msgs/msg/Imu"
+    assert topics["/camera/raw"] == "sensor_msgs/msg/Image"
+    assert len(topics) == 6
+
+
+def test_explicit_missing_topic_lists_bag_topics(make_bag):
+    path = make_bag("mcap")
+    with pytest.raises(
+        RecordingError,
+        match=r"imu topic '/imu/other' is not in the bag.*'/imu/data' \(sensor_msgs/msg/Imu\).*--imu-topic",
+    ):
+        read_recording(path, topics=Topics(imu="/imu/other"))
+
+
+def test_required_default_topic_missing(make_bag):
+    path = make_bag("mcap", lambda topics, f: topics.pop("/odom"))
+    with pytest.raises(RecordingError, match=r"odom topic '/odom' is not in the bag.*Topics\(odom=\.\.\.\)"):
+        read_recording(path, require=["odom"])
+
+
+def test_default_topic_missing_is_optional_with_hint(make_bag):
+    def tweak(topics, f):
+        topics["/fix"] = topics.pop("/gps/fix")
+
+    path = make_bag("ros1", tweak)
+    with pytest.warns(RecordingWarning, match=r"no gps topic '/gps/fix'.*'/fix' has the right type"):
+        rec = read_recording(path)
+    assert rec.gps is None and rec.imu is not None
+    assert len(_read(path, topics=Topics(gps="/fix")).gps.t_ns) == 8
+
+
+def test_empty_topic_string_skips_stream(make_bag):
+    rec = read_recording(make_bag("mcap"), topics=Topics(gps="", image=""))
+    assert rec.gps is None and rec.images is None and rec.odom is not None
+
+
+def test_wrong_message_type(make_bag):
+    with pytest.raises(
+        RecordingError,
+        match=r"'/odom' is nav_msgs/msg/Odometry, but the imu stream needs sensor_msgs/msg/Imu",
+    ):
+        read_recording(make_bag("mcap"), topics=Topics(imu="/odom"))
+
+
+def test_topic_without_messages(make_bag):
+    path = make_bag("mcap", lambda topics, f: topics.update({"/imu/data": ("sensor_msgs/msg/Imu", [])}))
+    with pytest.raises(RecordingError, match=r"imu topic '/imu/data' has no messages"):
+        read_recording(path)
+
+
+def test_all_gps_without_fix(make_bag):
+    def tweak(topics, f):
+        topics["/gps/fix"] = ("sensor_msgs/msg/NavSatFix", [(T0, f.fix(T0, 1.0, 2.0, 3.0, status=-1))])
+
+    with pytest.raises(RecordingError, match="none of the 1 GPS messages has a fix"):
+        read_recording(make_bag("ros1", tweak))
+
+
+def test_ros2_bag_without_type_definitions_uses_default_typestore(make_bag):
+    path = make_bag("sqlite3")
+    db = next(path.glob("*.db3"))
+    with sqlite3.connect(db) as con:
+        con.execute("DELETE FROM message_definitions")
+    assert bagmod.DEFAULT_TYPESTORE.name == "ROS2_HUMBLE"
+    rec = _read(path)
+    assert len(rec.imu.t_ns) == 200 and len(rec.gps.t_ns) == 8
+
+
+def test_file_inside_ros2_folder_and_bare_mcap(make_bag):
+    path = make_bag("mcap")
+    mcap = next(path.glob("*.mcap"))
+    assert _read(mcap).metadata == {} and len(_read(path / "metadata.yaml").imu.t_ns) == 200
+    bare = path.parent / "bare.mcap"
+    bare.write_bytes(mcap.read_bytes())
+    assert len(_read(bare).odom.t_ns) == 50
+
+
+def _truncate(path, keep=0.5):
+    data = path.read_bytes()
+    path.write_bytes(data[: int(len(data) * keep)])
+
+
+@pytest.mark.parametrize(
+    ("fmt", "damage"),
+    [
+        ("ros1", lambda p: p.write_bytes(b"#ROSBAG V2.0\n" + b"\x00garbage" * 50)),
+        ("ros1", lambda p: p.write_bytes(b"not a bag")),
+        ("ros1", _truncate),
+        ("mcap", lambda p: next(p.glob("*.mcap")).write_bytes(b"\x89MCAP0\r\n" + b"junk" * 40)),
+        ("mcap", lambda p: _truncate(next(p.glob("*.mcap")), 0.6)),
+        ("sqlite3", lambda p: next(p.glob("*.db3")).write_bytes(b"garbage" * 100)),
+        ("sqlite3", lambda p: (p / "metadata.yaml").write_text("rosbag2_bagfile_information: [unclosed")),
+        ("sqlite3", lambda p: (p / "metadata.yaml").write_text("just: a mapping\n")),
+    ],
+)
+@pytest.mark.filterwarnings("ignore::stability_nav.io.validate.RecordingWarning")
+def test_corrupt_bag_is_one_line_recording_error(make_bag, fmt, damage):
+    path = make_bag(fmt)
+    damage(path)
+    with pytest.raises(RecordingError) as info:
+        rec = read_recording(path)
+        list(rec.images.frames())  # a bag damaged past its samples fails when the frames are read
+    assert "\n" not in str(info.value)
+    assert str(path) in str(info.value) or path.name in str(info.value)
