@@ -1,0 +1,169 @@
+"""Training: loss goes down on a learnable target, best-validation restore, determinism, normalisation."""
+
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+import pytest
+import torch
+
+from stability_nav.errors import ConfigError, DatasetError
+from stability_nav.estimator.checkpoint import load_checkpoint, save_checkpoint
+from stability_nav.estimator.models import NormalizedModel, build_model
+from stability_nav.estimator.train import (
+    EpochLog,
+    TrainConfig,
+    channel_stats,
+    evaluate_mse,
+    finetune_c3,
+    fit,
+    pretrain_velocity,
+    random_split,
+)
+
+FAST = TrainConfig(epochs=4, batch_size=16, lr=1e-3, seed=0, num_threads=1)
+
+
+def _windows(n: int, seed: int) -> tuple[np.ndarray, np.ndarray]:
+    """Synthetic (n, 8, 200) windows; the label is the (scaled) std of accel_z, so it is learnable."""
+    rng = np.random.default_rng(seed)
+    amp = rng.uniform(0.2, 1.2, n)
+    x = rng.normal(0.0, 0.1, (n, 8, 200)).astype(np.float32)
+    x[:, 5] = 9.81 + amp[:, None] * rng.normal(0.0, 2.0, (n, 200))
+    x[:, 6] = rng.uniform(0.5, 1.5, (n, 1))  # vx: constant per window
+    y = np.clip((x[:, 5].std(axis=1) - 0.4) / 2.0, 0.0, 1.0).astype(np.float32)
+    return x, y
+
+
+@pytest.fixture(scope="module")
+def data() -> tuple[np.ndarray, ...]:
+    x, y = _windows(64, 0)
+    return x[:48], y[:48], x[48:], y[48:]
+
+
+@pytest.fixture(scope="module")
+def fast_result(data: tuple[np.ndarray, ...]):  # noqa: ANN201
+    return finetune_c3(None, *data[:2], FAST, X_val=data[2], y_val=data[3], arch="imunet2022")
+
+
+def _val_mse(result, X: np.ndarray, y: np.ndarray) -> float:  # noqa: ANN001
+    net = NormalizedModel(result.model, result.mean, result.std)
+    return evaluate_mse(net, torch.from_numpy(X), torch.from_numpy(y[:, None]))
+
+
+def test_training_reduces_loss(fast_result) -> None:  # noqa: ANN001
+    assert len(fast_result.train_losses) == FAST.epochs == len(fast_result.val_losses)
+    assert fast_result.train_losses[-1] < 0.5 * fast_result.train_losses[0]
+
+
+def test_best_validation_epoch_is_restored(data) -> None:  # noqa: ANN001
+    x_tr, y_tr, x_val, y_val = data
+    anti = 1.0 - y_val  # validation labels contradict the training relation: learning makes val worse
+    r = fit(build_model("imunet2022"), x_tr, y_tr, x_val, anti, FAST)
+    assert r.best_epoch == int(np.argmin(r.val_losses))
+    assert r.best_val_loss == min(r.val_losses)
+    assert r.val_losses[-1] > r.best_val_loss * 1.05  # precondition: the last epoch is not the best
+    assert _val_mse(r, x_val, anti) == pytest.approx(r.best_val_loss, rel=1e-5)
+    assert _val_mse(r, x_val, anti) < r.val_losses[-1]
+    assert not r.model.training
+
+
+def test_fit_is_deterministic_and_seed_matters(data) -> None:  # noqa: ANN001
+    cfg = dataclasses.replace(FAST, epochs=2)
+    runs = [finetune_c3(None, *data[:2], dataclasses.replace(cfg, seed=s), X_val=data[2], y_val=data[3],
+                        arch="imunet2022") for s in (5, 5, 6)]
+    assert runs[0].train_losses == runs[1].train_losses and runs[0].val_losses == runs[1].val_losses
+    for k, v in runs[0].model.state_dict().items():
+        torch.testing.assert_close(v, runs[1].model.state_dict()[k], rtol=0, atol=0)
+    assert runs[0].train_losses != runs[2].train_losses
+
+
+def test_fit_leaves_global_rng_and_threads_alone(data) -> None:  # noqa: ANN001
+    threads = torch.get_num_threads()
+    state = torch.get_rng_state()
+    finetune_c3(None, *data[:2], dataclasses.replace(FAST, epochs=1, num_threads=1), X_val=data[2],
+                y_val=data[3], arch="imunet2022")
+    assert torch.equal(torch.get_rng_state(), state)
+    assert torch.get_num_threads() == threads
+
+
+def test_normalisation_comes_from_training_set_only(data) -> None:  # noqa: ANN001
+    x_tr, y_tr, x_val, y_val = data
+    shifted = x_val + 100.0  # would move the mean a lot if validation leaked into the statistics
+    r = fit(build_model("imunet2022"), x_tr, y_tr, shifted, y_val, dataclasses.replace(FAST, epochs=1))
+    mean, std = channel_stats(x_tr)
+    np.testing.assert_allclose(r.mean, mean)
+    np.testing.assert_allclose(r.std, std)
+    np.testing.assert_allclose(r.mean[5], x_tr[:, 5].mean(), rtol=1e-5)
+
+
+def test_channel_stats_constant_channel_gets_unit_std() -> None:
+    x = np.random.default_rng(0).normal(size=(4, 8, 200)).astype(np.float32)
+    x[:, 7] = 0.25
+    mean, std = channel_stats(x)
+    assert mean.shape == std.shape == (8,) and mean.dtype == np.float32
+    assert std[7] == 1.0 and mean[7] == pytest.approx(0.25)
+
+
+def test_progress_callback_gets_every_epoch(data) -> None:  # noqa: ANN001
+    logs: list[EpochLog] = []
+    r = fit(build_model("imunet2022"), *data, dataclasses.replace(FAST, epochs=2), progress=logs.append)
+    assert [log.epoch for log in logs] == [0, 1]
+    assert [log.val_loss for log in logs] == r.val_losses
+    assert logs[r.best_epoch].is_best
+
+
+def test_pretrain_then_finetune_starts_from_pretrained_weights(data) -> None:  # noqa: ANN001
+    x_tr, y_tr, x_val, y_val = data
+    v = np.stack([x_tr[:, 6].mean(axis=1), np.zeros(len(x_tr))], axis=1)
+    cfg = dataclasses.replace(FAST, epochs=1)
+    pre = pretrain_velocity(x_tr[:, :6], v, cfg, arch="imunet")
+    assert (pre.model.in_channels, pre.model.n_outputs, pre.model.output_activation) == (6, 2, "identity")
+    assert pre.n_val == round(len(x_tr) * cfg.val_fraction)  # fallback split when no val set given
+    stem6 = pre.model.stem[0].weight.detach().clone()
+    tuned = finetune_c3(pre, x_tr, y_tr, dataclasses.replace(cfg, lr=1e-12), X_val=x_val, y_val=y_val)
+    m = tuned.model
+    assert (m.in_channels, m.n_outputs, m.output_activation) == (8, 1, "sigmoid")
+    torch.testing.assert_close(m.stem[0].weight.detach()[:, :6], stem6, rtol=0, atol=1e-8)
+    assert pre.model.in_channels == 6  # the pretrained model itself is not modified
+
+
+def test_finetune_from_checkpoint_file(tmp_path, data) -> None:  # noqa: ANN001
+    x_tr, y_tr, x_val, y_val = data
+    v = np.stack([x_tr[:, 6].mean(axis=1), np.zeros(len(x_tr))], axis=1)
+    cfg = dataclasses.replace(FAST, epochs=1)
+    pre = pretrain_velocity(x_tr[:, :6], v, cfg, arch="imunet2022")
+    path = save_checkpoint(tmp_path / "pre.pt", pre.to_checkpoint(task="velocity"))
+    tuned = finetune_c3(path, x_tr, y_tr, cfg, X_val=x_val, y_val=y_val)
+    ckpt = load_checkpoint(save_checkpoint(tmp_path / "c3.pt", tuned.to_checkpoint(c3_max=42.0)))
+    assert ckpt.arch == "imunet2022" and ckpt.c3_max == 42.0
+    assert ckpt.training_data["n_train"] == len(x_tr)
+    assert ckpt.metrics["best_val_mse"] == pytest.approx(tuned.best_val_loss)
+
+
+def test_input_errors(data) -> None:  # noqa: ANN001
+    x_tr, y_tr, x_val, y_val = data
+    with pytest.raises(DatasetError, match=r"y must lie in \[0, 1\]"):
+        finetune_c3(None, x_tr, y_tr * 5, FAST, X_val=x_val, y_val=y_val)
+    with pytest.raises(DatasetError, match=r"X_train must have shape \(N, 6, 200\).*found \(48, 8, 200\)"):
+        pretrain_velocity(x_tr, np.zeros((48, 2)), FAST, X_val=x_val[:, :6], v_val=np.zeros((16, 2)))
+    with pytest.raises(DatasetError, match=r"y_train must have shape \(48, 1\) or \(48,\)"):
+        fit(build_model("imunet2022"), x_tr, y_tr[:10], x_val, y_val, FAST)
+    with pytest.raises(ConfigError, match="Pass both X_val and y_val"):
+        finetune_c3(None, x_tr, y_tr, FAST, X_val=x_val)
+    with pytest.raises(ConfigError, match=r"TrainConfig.lr = -1.0"):
+        fit(build_model("imunet2022"), *data, dataclasses.replace(FAST, lr=-1.0))
+
+
+def test_random_split_is_seeded_and_disjoint() -> None:
+    tr, va = random_split(20, 0.15, seed=1)
+    assert len(va) == 3 and len(tr) == 17 and not set(tr) & set(va)
+    np.testing.assert_array_equal(random_split(20, 0.15, seed=1)[1], va)
+    with pytest.raises(DatasetError, match="at least 2 windows"):
+        random_split(1, 0.15, 0)
+
+
+def test_paper_defaults() -> None:
+    cfg = TrainConfig()
+    assert (cfg.epochs, cfg.batch_size, cfg.lr, cfg.val_fraction, cfg.device) == (100, 32, 1e-4, 0.15, "cpu")
