@@ -141,7 +141,7 @@ class OutlierConfig:
             from first to last sample.
     """
 
-    boot_s: float | None = 3.0
+    boot_s: float | None = 1.0
     min_speed_mps: float | None = 0.2
     max_yaw_rate_radps: float | None = 0.25
     max_heading_change_rad: float | None = 0.3

@@ -250,3 +250,40 @@ def test_load_rejects_bad_files(tmp_path: Path):
     np.savez_compressed(tmp_path / "spec.npz", **{**arrays, "window_spec": np.asarray(spec)})
     with pytest.raises(DatasetError, match="window spec .* expected"):
         load_dataset(tmp_path / "spec.npz")
+
+
+# ---------------------------------------------------------------- end to end on a simulated trial
+
+
+@pytest.fixture(scope="module")
+def sim_trial(tmp_path_factory):
+    from stability_nav.envs.model import MarkerSpec
+    from stability_nav.envs.record import record_trial
+    from stability_nav.envs.trial import TrialConfig
+
+    from stability_nav.errors import RenderError
+    from stability_nav.terrain import TERRAIN_CLASSES
+
+    cfg = TrialConfig(terrain=TERRAIN_CLASSES["dirt_rocks"], speed_mps=1.5, marker=MarkerSpec(distance_m=7.0))
+    try:
+        path, _ = record_trial(cfg, tmp_path_factory.mktemp("sim"))
+    except RenderError as err:
+        pytest.skip(f"no offscreen OpenGL for the simulated camera: {err}")
+    return path
+
+
+def test_simulated_trial_to_dataset_file(sim_trial, tmp_path):
+    from stability_nav.estimator.stats import table1
+
+    from stability_nav.io.readers import read_recording
+
+    rec = read_recording(sim_trial)
+    data, rep = build_dataset([rec])  # default labeller: ArUco detection on the trial's camera frames
+    r = rep.recordings[0]
+    assert (r.terrain, r.speed_mps, r.run_id) == ("dirt_rocks", 1.5, "dirt_rocks_1.5_r000")
+    assert r.n_frames == len(data) >= 3 and data.y.max() == pytest.approx(1.0)
+    assert np.median(data.X[:, 6].mean(axis=1)) == pytest.approx(1.5, rel=0.15)  # GPS-derived body vx
+    assert np.abs(data.X[:, 7].mean(axis=1)).max() < 0.15
+    back = load_dataset(save_dataset(data, tmp_path / "sim.npz"))
+    np.testing.assert_array_equal(back.X, data.X)
+    assert table1(back)[0].name == "dirt_rocks_1.5" and table1(back)[0].n == len(data)
