@@ -1,5 +1,8 @@
 """Fixture recordings for the io tests, written in ``tmp_path`` with rosbags' own writers and cv2.
 
+(A module of its own, not ``conftest``, so that ``from io_fixtures import ...`` cannot pick up another
+folder's ``conftest``; ``conftest.py`` beside it registers the fixtures.)
+
 ``make_bag(fmt, tweak=None, trial_meta=None)`` writes a small bag (``fmt`` one of ``"mcap"``, ``"sqlite3"``,
 ``"ros1"``) with these topics (header stamps from ``T0``; receive time = header stamp + 1 ms):
 

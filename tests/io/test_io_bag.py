@@ -6,7 +6,7 @@ import sqlite3
 
 import numpy as np
 import pytest
-from conftest import CAMERA_K, FRAME_BGR, T0, shifted
+from io_fixtures import CAMERA_K, FRAME_BGR, T0, shifted
 
 from stability_nav.errors import RecordingError
 from stability_nav.io import bag as bagmod

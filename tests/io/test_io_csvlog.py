@@ -6,7 +6,7 @@ import shutil
 
 import numpy as np
 import pytest
-from conftest import BOREALTC, require_shared
+from io_fixtures import BOREALTC, require_shared
 
 from stability_nav.errors import RecordingError
 from stability_nav.io.csvlog import csv_run_files, read_csv_run

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-from conftest import HUSKY_BAG, require_shared
+from io_fixtures import HUSKY_BAG, require_shared
 
 from stability_nav.errors import RecordingError
 from stability_nav.io.mounting import HUSKY_OUTDOOR_MOUNTING, gravity_alignment_rotation

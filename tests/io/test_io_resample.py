@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-from conftest import T0
+from io_fixtures import T0
 from scipy.spatial.transform import Rotation
 
 from stability_nav.errors import RecordingError

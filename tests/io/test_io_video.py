@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-from conftest import BOREALTC, T0, require_shared
+from io_fixtures import BOREALTC, T0, require_shared
 
 from stability_nav.errors import RecordingError
 from stability_nav.io.readers import detect_kind, read_recording
