@@ -51,6 +51,7 @@ class TrialConfig:
         heading_gain: Yaw-rate feedback toward the marker (1/s); 0 = open loop, as the paper's trials.
         render: Render and record camera frames.
         start_time_ns: ROS time of the first recorded instant (ns).
+        field_margin_m, field_half_width_m: Terrain extent around the drive (m), see ``WorldSpec``.
     """
 
     terrain: TerrainSpec
@@ -70,6 +71,8 @@ class TrialConfig:
     heading_gain: float = 0.0
     render: bool = True
     start_time_ns: int = 1_700_000_000_000_000_000
+    field_margin_m: float = 2.0
+    field_half_width_m: float = 3.0
 
     def __post_init__(self) -> None:
         vmax = self.robot.max_linear_speed_mps
@@ -85,7 +88,8 @@ class TrialConfig:
         return f"{self.terrain.name}_{self.speed_mps:.1f}_r{self.run:03d}"
 
     def world(self) -> WorldSpec:
-        return WorldSpec(robot=self.robot, terrain=self.terrain, marker=self.marker, camera=self.camera)
+        return WorldSpec(robot=self.robot, terrain=self.terrain, marker=self.marker, camera=self.camera,
+                         field_margin_m=self.field_margin_m, field_half_width_m=self.field_half_width_m)
 
 
 class TrialSink(Protocol):
@@ -222,12 +226,12 @@ class _Trial:
         w, x, y, z = self.data.qpos[3:7]
         return float(np.arctan2(2 * (w * z + x * y), 1 - 2 * (y * y + z * z)))
 
-    def command(self, v: float) -> None:
-        w = 0.0
+    def command(self, v: float, w: float = 0.0) -> None:
+        """Set the wheel servos for a body command (v m/s, w rad/s); heading hold adds to w when enabled."""
         if v > 0 and self.cfg.heading_gain > 0:
             x, y = self.data.qpos[0:2]
             bearing = np.arctan2(-y, self.cfg.marker.distance_m - x)
-            w = self.cfg.heading_gain * np.angle(np.exp(1j * (bearing - self.yaw())))
+            w += self.cfg.heading_gain * np.angle(np.exp(1j * (bearing - self.yaw())))
         self.data.ctrl[:] = _wheel_targets(self.cfg.robot, v, w)
 
     def frame(self) -> bytes:
@@ -237,7 +241,8 @@ class _Trial:
         return buf.tobytes()
 
 
-def _emit(trial: _Trial, sink: TrialSink, k: int, t_ns: int, acc: np.ndarray) -> None:
+def emit_sensors(trial: _Trial, sink: TrialSink, k: int, t_ns: int, acc: np.ndarray) -> None:
+    """Send the sensor messages due after physics step ``k`` (``acc``: summed gyro+accel substeps, reset)."""
     ev, cam = trial.every, trial.cfg.camera
     if k % ev["imu"] == 0:
         gyro, accel = trial.imu.sample(acc[:3] / ev["imu"], acc[3:] / ev["imu"])
@@ -297,7 +302,7 @@ def _drive(trial: _Trial, sink: TrialSink, on_step) -> TrialSummary:
         k += 1
         acc[:3] += d.sensordata[g:g + 3]
         acc[3:] += d.sensordata[a:a + 3]
-        _emit(trial, sink, k, cfg.start_time_ns + k * 1_000_000_000 // trial.steps_per_s, acc)
+        emit_sensors(trial, sink, k, cfg.start_time_ns + k * 1_000_000_000 // trial.steps_per_s, acc)
         if on_step is not None and k % 300 == 0:
             on_step(k * dt)
     pos, _, _, _ = trial.body_state()
