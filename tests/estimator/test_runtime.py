@@ -1,0 +1,223 @@
+"""Checkpoints (round trip, validation) and the runtime estimator (batch and streaming prediction)."""
+
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+import pytest
+import torch
+from torch import nn
+
+from stability_nav import __version__
+from stability_nav.errors import ModelError
+from stability_nav.estimator import runtime
+from stability_nav.estimator.checkpoint import (
+    CHECKPOINT_SCHEMA,
+    PRETRAIN_SPEC,
+    checkpoint_from_model,
+    load_checkpoint,
+    save_checkpoint,
+)
+from stability_nav.estimator.models import build_model
+from stability_nav.estimator.runtime import StabilityEstimator, load_default
+from stability_nav.spec import CHANNELS, WINDOW_SPEC
+
+MEAN = np.array([0.0, 0.0, 0.0, 0.1, 0.0, 9.81, 1.0, 0.0], np.float32)
+STD = np.array([0.2, 0.2, 0.1, 1.0, 1.0, 2.0, 0.4, 0.1], np.float32)
+
+
+def _model(arch: str = "imunet2022", seed: int = 0, in_channels: int = 8, n_outputs: int = 1) -> nn.Module:
+    torch.manual_seed(seed)
+    model = build_model(arch, in_channels, n_outputs)
+    with torch.no_grad():  # a few train-mode passes give the BatchNorms non-trivial running statistics
+        for _ in range(3):
+            model(torch.randn(16, in_channels, 200) * 2)
+    return model.eval()
+
+
+def _raw(n: int, seed: int = 0) -> np.ndarray:
+    rng = np.random.default_rng(seed)
+    return (rng.normal(size=(n, 8, 200)) * STD[None, :, None] * 3 + MEAN[None, :, None]).astype(np.float32)
+
+
+@pytest.fixture(scope="module")
+def ckpt_path(tmp_path_factory):  # noqa: ANN001, ANN201
+    ckpt = checkpoint_from_model(_model(), MEAN, STD, c3_max=37.5, training_data={"n": np.int64(64)},
+                                 metrics={"test_mse": np.float32(0.01)})
+    return save_checkpoint(tmp_path_factory.mktemp("ckpt") / "model.pt", ckpt)
+
+
+# ----------------------------------------------------------------------------------------- checkpoints
+
+
+def test_checkpoint_round_trip(ckpt_path) -> None:  # noqa: ANN001
+    raw = torch.load(ckpt_path, weights_only=True)  # plain types only
+    assert raw["schema_version"] == CHECKPOINT_SCHEMA and raw["package_version"] == __version__
+    assert raw["window_spec"] == WINDOW_SPEC.to_dict()
+    ckpt = load_checkpoint(ckpt_path)
+    assert ckpt.arch == "imunet2022" and ckpt.spec == WINDOW_SPEC and ckpt.c3_max == 37.5
+    np.testing.assert_allclose(ckpt.mean, MEAN)
+    np.testing.assert_allclose(ckpt.std, STD)
+    assert ckpt.training_data == {"n": 64} and ckpt.metrics["test_mse"] == pytest.approx(0.01)
+    x = torch.from_numpy(_raw(2))
+    with torch.no_grad():
+        torch.testing.assert_close(ckpt.build_model()(x), _model()(x))
+    assert [p.name for p in ckpt_path.parent.iterdir()] == ["model.pt"]  # no temp file left behind
+
+
+def _resave(path, tmp_path, **changes):  # noqa: ANN001, ANN003, ANN202
+    raw = torch.load(path, weights_only=True)
+    raw.update(changes)
+    out = tmp_path / "changed.pt"
+    torch.save(raw, out)
+    return out
+
+
+def test_checkpoint_mismatches_are_model_errors(ckpt_path, tmp_path) -> None:  # noqa: ANN001
+    with pytest.raises(ModelError, match=r"trained on channels \[.*'vy'\], expected \['gyro_x'"):
+        load_checkpoint(ckpt_path, expected_spec=PRETRAIN_SPEC)
+    other_rate = dataclasses.replace(WINDOW_SPEC, rate_hz=100.0)
+    with pytest.raises(ModelError, match="expects windows of 200 samples at 200.0 Hz, expected 200 at 100.0 Hz"):
+        load_checkpoint(ckpt_path, expected_spec=other_rate)
+    with pytest.raises(ModelError, match="holds architecture 'imunet2022', expected 'imunet'"):
+        load_checkpoint(ckpt_path, expected_arch="imunet")
+    with pytest.raises(ModelError, match="has schema 99, expected 1"):
+        load_checkpoint(_resave(ckpt_path, tmp_path, schema_version=99))
+    with pytest.raises(ModelError, match="architecture 'transformer'"):
+        load_checkpoint(_resave(ckpt_path, tmp_path, architecture={"name": "transformer", "kwargs": {}}))
+    swapped = {**WINDOW_SPEC.to_dict(), "channels": list(reversed(CHANNELS))}
+    with pytest.raises(ModelError, match="trained on channels"):
+        load_checkpoint(_resave(ckpt_path, tmp_path, window_spec=swapped))
+
+
+def test_checkpoint_weights_that_do_not_fit(ckpt_path, tmp_path) -> None:  # noqa: ANN001
+    raw = torch.load(ckpt_path, weights_only=True)
+    raw["state_dict"].pop("head.weight")
+    path = tmp_path / "bad_state.pt"
+    torch.save(raw, path)
+    with pytest.raises(ModelError, match="weights do not fit architecture 'imunet2022'"):
+        load_checkpoint(path).build_model()
+
+
+def test_corrupt_and_foreign_files(tmp_path) -> None:  # noqa: ANN001
+    garbage = tmp_path / "garbage.pt"
+    garbage.write_bytes(b"\x00not a torch file at all")
+    with pytest.raises(ModelError, match="is not a readable stability-nav checkpoint"):
+        load_checkpoint(garbage)
+    foreign = tmp_path / "foreign.pt"
+    torch.save({"state_dict": {}}, foreign)
+    with pytest.raises(ModelError, match="is not a stability-nav checkpoint"):
+        load_checkpoint(foreign)
+    with pytest.raises(ModelError, match="does not exist"):
+        load_checkpoint(tmp_path / "missing.pt")
+
+
+def test_save_rejects_inconsistent_normalisation(tmp_path) -> None:  # noqa: ANN001
+    with pytest.raises(ModelError, match=r"normalisation mean has shape \(6,\), expected \(8,\)"):
+        save_checkpoint(tmp_path / "x.pt", checkpoint_from_model(_model(), MEAN[:6], STD, spec=WINDOW_SPEC))
+    with pytest.raises(ModelError, match="must be finite and > 0"):
+        save_checkpoint(tmp_path / "x.pt", checkpoint_from_model(_model(), MEAN, STD * 0))
+    assert not list(tmp_path.iterdir())
+
+
+def test_pretrain_checkpoint_uses_imu_spec(tmp_path) -> None:  # noqa: ANN001
+    ckpt = checkpoint_from_model(_model(in_channels=6, n_outputs=2), MEAN[:6], STD[:6], task="velocity")
+    assert ckpt.spec == PRETRAIN_SPEC
+    path = save_checkpoint(tmp_path / "pre.pt", ckpt)
+    assert load_checkpoint(path, expected_spec=PRETRAIN_SPEC).task == "velocity"
+    with pytest.raises(ModelError, match="trained for task 'velocity', expected 'stability'"):
+        StabilityEstimator.from_checkpoint(path)
+
+
+# ----------------------------------------------------------------------------------------- estimator
+
+
+@pytest.fixture(scope="module")
+def est(ckpt_path) -> StabilityEstimator:  # noqa: ANN001
+    return StabilityEstimator.from_checkpoint(ckpt_path)
+
+
+def test_predict_matches_manual_normalisation(est) -> None:  # noqa: ANN001
+    x = _raw(5)
+    scores = est.predict(x)
+    assert scores.shape == (5,) and scores.dtype == np.float32
+    assert float(scores.min()) >= 0.0 and float(scores.max()) <= 1.0
+    norm = (x - MEAN[None, :, None]) / STD[None, :, None]
+    with torch.no_grad():
+        expected = _model()(torch.from_numpy(norm))[:, 0].numpy()
+    np.testing.assert_allclose(scores, expected, atol=1e-6)
+    assert est.predict_one(x[2]) == pytest.approx(float(scores[2]), abs=1e-6)
+    assert est.c3_max == 37.5
+
+
+def test_predict_is_independent_of_batching(ckpt_path) -> None:  # noqa: ANN001
+    x = _raw(7, seed=3)
+    small = StabilityEstimator.from_checkpoint(ckpt_path, batch_size=3).predict(x)
+    np.testing.assert_allclose(small, StabilityEstimator.from_checkpoint(ckpt_path).predict(x), atol=1e-6)
+
+
+def test_predict_input_errors(est) -> None:  # noqa: ANN001
+    with pytest.raises(ModelError, match=r"shape \(N, 8, 200\).*found \(4, 6, 200\)"):
+        est.predict(np.zeros((4, 6, 200)))
+    with pytest.raises(ModelError, match=r"found \(4, 200, 8\)"):
+        est.predict(np.zeros((4, 200, 8)))
+    bad = _raw(3)
+    bad[0, 6, 10] = np.inf
+    with pytest.raises(ModelError, match="NaN/inf"):
+        est.predict(bad)
+    with pytest.raises(ModelError, match=r"window must have shape \(8, 200\)"):
+        est.predict_one(np.zeros((1, 8, 200)))
+
+
+def test_streaming_predicts_every_hop_on_the_latest_window(est) -> None:  # noqa: ANN001
+    samples = _raw(3, seed=5).transpose(0, 2, 1).reshape(-1, 8)  # (600, 8) in time order
+    stream = est.stream(hop=50)
+    out = [stream.push(s) for s in samples[:260]]
+    assert all(v is None for v in out[:199]) and out[199] is not None
+    assert out[199] == pytest.approx(float(est.predict(samples[None, :200].transpose(0, 2, 1))[0]), abs=1e-6)
+    assert out[200] == out[248] == out[199]  # held until the next hop
+    assert out[249] == pytest.approx(float(est.predict(samples[None, 50:250].transpose(0, 2, 1))[0]), abs=1e-6)
+    assert stream.n_samples == 260
+
+
+@pytest.mark.parametrize("chunk", [1, 7, 200, 333])
+def test_push_batch_equals_repeated_push(est, chunk: int) -> None:  # noqa: ANN001
+    samples = _raw(3, seed=6).transpose(0, 2, 1).reshape(-1, 8)
+    single = est.stream(hop=25)
+    batched = est.stream(hop=25)
+    for i in range(0, len(samples), chunk):
+        for s in samples[i : i + chunk]:
+            expected = single.push(s)
+        got = batched.push_batch(samples[i : i + chunk])
+        assert got == expected or got == pytest.approx(expected, abs=1e-6)
+    assert batched.latest == pytest.approx(float(est.predict(samples[None, -200:].transpose(0, 2, 1))[0]), abs=1e-6)
+
+
+def test_streaming_errors_and_reset(est) -> None:  # noqa: ANN001
+    stream = est.stream(hop=10)
+    with pytest.raises(ModelError, match=r"sample must have shape \(8,\).*found \(6,\)"):
+        stream.push(np.zeros(6))
+    with pytest.raises(ModelError, match=r"samples must have shape \(k, 8\)"):
+        stream.push_batch(np.zeros((5, 7)))
+    with pytest.raises(ModelError, match="NaN/inf"):
+        stream.push_batch(np.full((2, 8), np.nan))
+    stream.push_batch(np.zeros((250, 8)))
+    assert stream.latest is not None
+    stream.reset()
+    assert stream.latest is None and stream.n_samples == 0 and stream.push(np.zeros(8)) is None
+
+
+def test_set_num_threads(ckpt_path) -> None:  # noqa: ANN001
+    before = torch.get_num_threads()
+    try:
+        StabilityEstimator.from_checkpoint(ckpt_path, num_threads=1)
+        assert torch.get_num_threads() == 1
+    finally:
+        torch.set_num_threads(before)
+
+
+def test_load_default_without_weights(monkeypatch) -> None:  # noqa: ANN001
+    monkeypatch.setattr(runtime, "DEFAULT_WEIGHTS", "weights/not_trained_yet.pt")
+    with pytest.raises(ModelError, match="No default weights .*not_trained_yet.pt.*have not been trained yet"):
+        load_default()
