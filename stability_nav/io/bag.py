@@ -104,10 +104,14 @@ def open_bag(path: str | Path) -> Iterator[AnyReader]:
         ) from err
 
 
+def _topic_types(reader: AnyReader) -> dict[str, str]:
+    return {name: info.msgtype or "?" for name, info in reader.topics.items()}
+
+
 def list_topics(path: str | Path) -> dict[str, str]:
     """Topics of a bag and their message types, e.g. ``{"/imu/data": "sensor_msgs/msg/Imu"}``."""
     with open_bag(path) as reader:
-        return {name: info.msgtype or "?" for name, info in reader.topics.items()}
+        return _topic_types(reader)
 
 
 def format_topics(available: dict[str, str]) -> str:
@@ -290,7 +294,7 @@ def read_bag(
     path = Path(path)
     source = str(path)
     with open_bag(path) as reader:
-        available = {name: info.msgtype or "?" for name, info in reader.topics.items()}
+        available = _topic_types(reader)
         chosen = resolve_topics(available, topics, required, source)
         streams = _read_streams(reader, chosen, source)
         camera_info = _read_camera_info(reader, chosen["camera_info"]) if "camera_info" in chosen else None

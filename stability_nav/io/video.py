@@ -59,7 +59,10 @@ class VideoImageSource:
         return self._start_ns + int(round(cap.get(cv2.CAP_PROP_POS_MSEC) * 1e6))
 
     def stamps(self) -> np.ndarray:
-        """(N,) int64 frame times (ns): one pass grabbing frames without retrieving (converting) them.
+        """(N,) int64 frame times (ns), from one pass of ``grab()`` (cached).
+
+        ``grab()`` skips the colour conversion and copy of ``read()``, but FFmpeg still decodes each frame
+        internally: the container gives no cheaper per-frame time. :func:`read_video` does not call this.
 
         Raises:
             RecordingError: The video cannot be opened, has no frames, or its times do not increase.
@@ -85,11 +88,15 @@ class VideoImageSource:
 
 
 def read_video(path: str | Path, *, start_ns: int = 0) -> Recording:
-    """A :class:`Recording` holding only the video's frames (checks it opens and has increasing frame times).
+    """A :class:`Recording` holding only the video's frames, checked to open and to decode a first frame.
+
+    Frame times are read (and checked to increase) lazily, on the first ``stamps()`` or ``len()``.
 
     Raises:
-        RecordingError: Unreadable, empty, or badly timed video.
+        RecordingError: The video cannot be opened or has no decodable frame.
     """
-    images = VideoImageSource(path, start_ns=start_ns)
-    images.stamps()
-    return Recording(source=str(path), images=images)
+    path = Path(path)
+    with _capture(path) as cap:
+        if not cap.grab():
+            raise RecordingError(f"{str(path)!r} has no decodable video frame; re-encode it with ffmpeg")
+    return Recording(source=str(path), images=VideoImageSource(path, start_ns=start_ns))

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import cv2
 import numpy as np
 import pytest
 from io_fixtures import BOREALTC, T0, require_shared
@@ -69,6 +70,10 @@ def test_corrupt_video(tmp_path, video_file):
     bad.write_bytes(b"\x00\x00\x00\x18ftypmp42" + b"garbage" * 100)
     with pytest.raises(RecordingError, match=r"cannot be opened as a video"):
         read_recording(bad)
+    empty = tmp_path / "empty.avi"
+    cv2.VideoWriter(str(empty), cv2.VideoWriter_fourcc(*"MJPG"), 20.0, (32, 24)).release()
+    with pytest.raises(RecordingError, match=r"cannot be opened as a video|has no decodable video frame"):
+        read_recording(empty)
     truncated = tmp_path / "truncated.avi"
     truncated.write_bytes(video_file.read_bytes()[:300])
     with pytest.raises(RecordingError) as info:
