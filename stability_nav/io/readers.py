@@ -218,8 +218,9 @@ def read_recording(
         path: The recording.
         topics: Topic per stream for bags. A topic that differs from the default, or a stream in
             ``require``, must exist; other missing topics just leave their stream out. ``""`` skips a stream.
-        imu_to_body: (3, 3) rotation IMU frame -> body frame, or text: an axis mapping ``"x,-z,y"``,
-            ``"rpy:90,0,0"`` (degrees) or ``"auto"`` (align the mean accel with +z); None keeps the IMU frame.
+        imu_to_body: (3, 3) rotation IMU frame -> body frame, or text: an axis mapping ``"-z,-x,y"``,
+            ``"rpy:90,0,-90"`` (degrees) or ``"auto"`` (align the mean accel with +z; roll and pitch only);
+            None keeps the IMU frame. See :mod:`stability_nav.io.mounting`.
         resample: Interpolate the IMU onto a uniform ``rate_hz`` grid (always, when True); when False an IMU
             more than 2 % off ``rate_hz`` is refused.
         rate_hz: IMU rate the caller needs (Hz); None skips the rate policy (native rate, e.g. for ``info``).
