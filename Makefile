@@ -12,7 +12,8 @@ $(BIN)/python:
 # CPU build of torch first where this machine has it on disk (no multi-GB CUDA download); elsewhere pip
 # resolves torch normally when the project is installed.
 $(VENV)/.torch: | $(BIN)/python
-	$(BIN)/python -m pip install --no-index torch==2.13.0 >/dev/null 2>&1 \
+	$(BIN)/python -m pip install -q --no-index --no-deps torch==2.13.0 >/dev/null 2>&1 \
+		&& $(BIN)/python -m pip install -q torch==2.13.0 \
 		&& echo "torch: CPU build 2.13.0 from local disk" \
 		|| echo "torch: no local CPU build; pip resolves torch from the index"
 	touch $@
