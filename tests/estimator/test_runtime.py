@@ -2,7 +2,9 @@
 
 from __future__ import annotations
 
+import copy
 import dataclasses
+import functools
 
 import numpy as np
 import pytest
@@ -28,6 +30,11 @@ STD = np.array([0.2, 0.2, 0.1, 1.0, 1.0, 2.0, 0.4, 0.1], np.float32)
 
 
 def _model(arch: str = "imunet2022", seed: int = 0, in_channels: int = 8, n_outputs: int = 1) -> nn.Module:
+    return copy.deepcopy(_cached_model(arch, seed, in_channels, n_outputs))
+
+
+@functools.lru_cache(maxsize=4)
+def _cached_model(arch: str, seed: int, in_channels: int, n_outputs: int) -> nn.Module:
     torch.manual_seed(seed)
     model = build_model(arch, in_channels, n_outputs)
     with torch.no_grad():  # a few train-mode passes give the BatchNorms non-trivial running statistics

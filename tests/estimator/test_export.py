@@ -1,0 +1,81 @@
+"""ONNX / TorchScript export: normalisation inside the graph, dynamic batch, outputs match PyTorch."""
+
+from __future__ import annotations
+
+import numpy as np
+import onnx
+import pytest
+import torch
+from torch import nn
+
+from stability_nav.errors import ModelError
+from stability_nav.estimator.export import INPUT_NAME, export_onnx, export_torchscript, onnx_session
+from stability_nav.estimator.models import ARCHITECTURES, NormalizedModel, build_model
+from stability_nav.estimator.runtime import StabilityEstimator
+
+MEAN = np.array([0.0, 0.0, 0.0, 0.1, 0.0, 9.81, 1.0, 0.0], np.float32)
+STD = np.array([0.2, 0.2, 0.1, 1.0, 1.0, 2.0, 0.4, 0.1], np.float32)
+TOL = 1e-5
+
+pytestmark = pytest.mark.filterwarnings("ignore:`torch.jit.load` is deprecated:DeprecationWarning")
+
+
+def _model(arch: str, output_activation: str | None = None) -> nn.Module:
+    torch.manual_seed(0)
+    model = build_model(arch, 8, 1, output_activation=output_activation)
+    with torch.no_grad():  # non-trivial BatchNorm running statistics
+        for _ in range(3):
+            model(torch.randn(16, 8, 200) * 2)
+    return model.eval()
+
+
+def _raw(n: int, seed: int) -> np.ndarray:
+    rng = np.random.default_rng(seed)
+    return (rng.normal(size=(n, 8, 200)) * STD[None, :, None] * 3 + MEAN[None, :, None]).astype(np.float32)
+
+
+def _reference(module: nn.Module, x: np.ndarray) -> np.ndarray:
+    with torch.no_grad():
+        return module(torch.from_numpy(x)).numpy()
+
+
+# "identity" compares the raw regression output, which the sigmoid would otherwise compress.
+@pytest.mark.parametrize(("arch", "activation"),
+                         [(arch, "identity") for arch in sorted(ARCHITECTURES)] + [("imunet", "sigmoid")])
+def test_onnx_and_torchscript_match_pytorch(arch: str, activation: str, tmp_path) -> None:  # noqa: ANN001
+    est = StabilityEstimator(_model(arch, activation), MEAN, STD)
+    onnx_path = export_onnx(est, tmp_path / "m.onnx")
+    ts_path = export_torchscript(est, tmp_path / "m.ts")
+    session = onnx_session(onnx_path, num_threads=1)
+    scripted = torch.jit.load(str(ts_path))
+    for n, seed in ((1, 1), (7, 2)):  # dynamic batch axis
+        x = _raw(n, seed)
+        ref = _reference(est.module, x)
+        got_onnx = session.run(None, {INPUT_NAME: x})[0]
+        with torch.no_grad():
+            got_ts = scripted(torch.from_numpy(x)).numpy()
+        assert got_onnx.shape == got_ts.shape == (n, 1)
+        assert np.abs(got_onnx - ref).max() <= TOL
+        assert np.abs(got_ts - ref).max() <= TOL
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["m.onnx", "m.ts"]  # no temp files left
+
+
+def test_exported_graph_contains_normalisation(tmp_path) -> None:  # noqa: ANN001
+    model = _model("imunet2022", "identity")
+    path = export_onnx(model, tmp_path / "bare.onnx", mean=MEAN, std=STD)
+    graph = onnx.load(str(path)).graph
+    assert graph.input[0].type.tensor_type.shape.dim[0].dim_param == "batch"
+    ops = {node.op_type for node in graph.node}
+    assert {"Sub", "Div"} <= ops
+    x = _raw(3, 4)
+    got = onnx_session(path).run(None, {INPUT_NAME: x})[0]
+    np.testing.assert_allclose(got, _reference(NormalizedModel(model, MEAN, STD), x), atol=TOL)
+    assert np.abs(got - _reference(model, x)).max() > 100 * TOL  # raw input without normalisation differs
+
+
+def test_export_errors(tmp_path) -> None:  # noqa: ANN001
+    with pytest.raises(ModelError, match="needs its normalisation: pass mean= and std="):
+        export_onnx(_model("imunet2022"), tmp_path / "x.onnx")
+    with pytest.raises(ModelError, match="Cannot export 'str'"):
+        export_torchscript("model.pt", tmp_path / "x.ts")
+    assert not list(tmp_path.iterdir())
