@@ -49,6 +49,8 @@ def _register() -> None:
     from stability_nav.demo import register as register_demo
 
     register_demo(app)
+    from stability_nav.estimator.cli import register as register_estimator
+    register_estimator(app)
 
 
 def main(argv: list[str] | None = None) -> int:
