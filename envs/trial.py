@@ -209,6 +209,7 @@ class _Trial:
         self.renderer, self.scene_opt = (make_renderer(self.model, cfg.camera.width, cfg.camera.height)
                                          if cfg.render else (None, None))
         self.K = cfg.camera.K()
+        self._v_cmd = 0.0
 
     def close(self) -> None:
         if self.renderer is not None:
@@ -227,7 +228,13 @@ class _Trial:
         return float(np.arctan2(2 * (w * z + x * y), 1 - 2 * (y * y + z * z)))
 
     def command(self, v: float, w: float = 0.0) -> None:
-        """Set the wheel servos for a body command (v m/s, w rad/s); heading hold adds to w when enabled."""
+        """Set the wheel servos for a body command (v m/s, w rad/s); heading hold adds to w when enabled.
+
+        The forward speed is slewed toward ``v`` at the robot's ``max_linear_accel_mps2``.
+        """
+        dv = self.cfg.robot.max_linear_accel_mps2 * self.model.opt.timestep
+        self._v_cmd += float(np.clip(v - self._v_cmd, -dv, dv))
+        v = self._v_cmd
         if v > 0 and self.cfg.heading_gain > 0:
             x, y = self.data.qpos[0:2]
             bearing = np.arctan2(-y, self.cfg.marker.distance_m - x)
@@ -294,9 +301,11 @@ def _drive(trial: _Trial, sink: TrialSink, on_step) -> TrialSummary:
     while True:
         driving = k >= idle_steps and stop_k is None
         trial.command(cfg.speed_mps if driving else 0.0)
-        if stop_k is None and k >= idle_steps and (d.qpos[0] >= stop_x or k >= max_steps):
-            stop_k, reached = k, bool(d.qpos[0] >= stop_x)
-        if stop_k is not None and k - stop_k >= int(round(cfg.stop_s / dt)):
+        brake_x = stop_x - trial._v_cmd**2 / (2 * cfg.robot.max_linear_accel_mps2)
+        if stop_k is None and k >= idle_steps and (d.qpos[0] >= brake_x or k >= max_steps):
+            stop_k, reached = k, bool(d.qpos[0] >= brake_x)
+        stop_steps = int(round((cfg.stop_s + cfg.speed_mps / cfg.robot.max_linear_accel_mps2) / dt))
+        if stop_k is not None and k - stop_k >= stop_steps:
             break
         mujoco.mj_step(m, d)
         k += 1

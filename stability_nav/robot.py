@@ -33,6 +33,8 @@ class RobotParams:
         wheel_friction: Friction of the tyre geom (the terrain's friction overrides it by priority).
         max_linear_speed_mps: Command clamp on forward speed (m/s). Scout 2.0 SDK: 1.5.
         max_angular_speed_radps: Command clamp on yaw rate (rad/s). Scout 2.0 SDK: 0.5235.
+        max_linear_accel_mps2: Slew limit of the forward-speed command (m/s^2), as a motor driver's ramp; a
+            step command would jolt the body at the ~8 m/s^2 traction limit.
         track_multiplier: Effective-track factor for skid-steer yaw commands (AgileX Gazebo: 1.875).
         imu_pos_m: IMU site position in ``base_link`` (m).
         camera_pos_m: Colour camera position in ``base_link`` (m), front-mounted.
@@ -57,6 +59,7 @@ class RobotParams:
     wheel_friction: float = 0.8
     max_linear_speed_mps: float = 1.5
     max_angular_speed_radps: float = 0.5235
+    max_linear_accel_mps2: float = 1.0
     track_multiplier: float = 1.875
     imu_pos_m: tuple[float, float, float] = (0.0, 0.0, 0.06)
     camera_pos_m: tuple[float, float, float] = (0.42, 0.0, 0.20)
