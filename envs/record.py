@@ -6,7 +6,7 @@ import multiprocessing as mp
 import os
 import shutil
 from collections.abc import Callable, Sequence
-from concurrent.futures import FIRST_EXCEPTION, ProcessPoolExecutor, wait
+from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
 from dataclasses import asdict, dataclass, replace
 from pathlib import Path
 
@@ -165,7 +165,7 @@ def _run_all(trials, out: Path, jobs: int, progress) -> list[tuple[Path, TrialSu
         pending = {pool.submit(_worker, cfg, str(out)) for cfg in trials}
         try:
             while pending:
-                done, pending = wait(pending, return_when=FIRST_EXCEPTION)
+                done, pending = wait(pending, return_when=FIRST_COMPLETED)
                 for fut in done:
                     path, summary = fut.result()  # re-raises a worker's error here
                     results[summary.trial_id] = (Path(path), summary)
