@@ -23,11 +23,11 @@ from pathlib import Path
 
 import numpy as np
 import torch
-
 from stability_nav.estimator.export import INPUT_NAME, export_onnx, onnx_session
 from stability_nav.estimator.models import ARCHITECTURES, build_model, count_macs, count_params
 from stability_nav.estimator.runtime import StabilityEstimator
 from stability_nav.estimator.train import TrainConfig, fit
+
 from stability_nav.spec import WINDOW_SPEC
 
 
@@ -67,9 +67,19 @@ def latency_rows(arch: str, repeats: int, peaks: dict[int, float], tmp: Path) ->
             t_torch = _median_latency(lambda x=x: est.predict(x), repeats)
             t_ort = _median_latency(lambda x=x, s=session: s.run(None, {INPUT_NAME: x}), repeats)
             floor = 2.0 * macs * batch / peaks[threads]
-            rows.append({"arch": arch, "threads": threads, "batch": batch, "torch_ms": 1e3 * t_torch,
-                         "ort_ms": 1e3 * t_ort, "floor_ms": 1e3 * floor, "torch/floor": t_torch / floor,
-                         "ort/floor": t_ort / floor, "torch/ort": t_torch / t_ort})
+            rows.append(
+                {
+                    "arch": arch,
+                    "threads": threads,
+                    "batch": batch,
+                    "torch_ms": 1e3 * t_torch,
+                    "ort_ms": 1e3 * t_ort,
+                    "floor_ms": 1e3 * floor,
+                    "torch/floor": t_torch / floor,
+                    "ort/floor": t_ort / floor,
+                    "torch/ort": t_torch / t_ort,
+                }
+            )
     return rows
 
 
@@ -100,21 +110,51 @@ def main() -> None:
     args = parser.parse_args()
     archs = args.archs.split(",")
     peaks = {t: peak_gemm_flops(t) for t in (1, 2)}
-    size_rows = [{"arch": a, "params_M": count_params(build_model(a)) / 1e6,
-                  "MMACs/window": count_macs(build_model(a), WINDOW_SPEC.shape) / 1e6} for a in archs]
+    size_rows = [
+        {
+            "arch": a,
+            "params_M": count_params(build_model(a)) / 1e6,
+            "MMACs/window": count_macs(build_model(a), WINDOW_SPEC.shape) / 1e6,
+        }
+        for a in archs
+    ]
     with tempfile.TemporaryDirectory() as tmp:
         lat_rows = [row for a in archs for row in latency_rows(a, args.repeats, peaks, Path(tmp))]
-    train_rows = [{"arch": a, "threads": t, "windows": args.train_windows, "batch": 32,
-                   "s/epoch": train_epoch_seconds(a, args.train_windows, t)} for a in archs for t in (1, 2)]
-    text = "\n\n".join([
-        f"Machine: {os.cpu_count()} CPUs, torch {torch.__version__}; peak float32 GEMM "
-        f"{peaks[1] / 1e9:.1f} GFLOP/s (1 thread), {peaks[2] / 1e9:.1f} GFLOP/s (2 threads); load average "
-        f"{os.getloadavg()[0]:.1f} at the end (other processes share the CPUs: 2-thread rows suffer most).",
-        _markdown(size_rows, ["arch", "params_M", "MMACs/window"]),
-        _markdown(lat_rows, ["arch", "threads", "batch", "torch_ms", "ort_ms", "floor_ms", "torch/floor",
-                             "ort/floor", "torch/ort"]),
-        _markdown(train_rows, ["arch", "threads", "windows", "batch", "s/epoch"]),
-    ])
+    train_rows = [
+        {
+            "arch": a,
+            "threads": t,
+            "windows": args.train_windows,
+            "batch": 32,
+            "s/epoch": train_epoch_seconds(a, args.train_windows, t),
+        }
+        for a in archs
+        for t in (1, 2)
+    ]
+    text = "\n\n".join(
+        [
+            f"Machine: {os.cpu_count()} CPUs, torch {torch.__version__}; peak float32 GEMM "
+            f"{peaks[1] / 1e9:.1f} GFLOP/s (1 thread), {peaks[2] / 1e9:.1f} GFLOP/s (2 threads); "
+            f"load average {os.getloadavg()[0]:.1f} at the end "
+            "(other processes share the CPUs: 2-thread rows suffer most).",
+            _markdown(size_rows, ["arch", "params_M", "MMACs/window"]),
+            _markdown(
+                lat_rows,
+                [
+                    "arch",
+                    "threads",
+                    "batch",
+                    "torch_ms",
+                    "ort_ms",
+                    "floor_ms",
+                    "torch/floor",
+                    "ort/floor",
+                    "torch/ort",
+                ],
+            ),
+            _markdown(train_rows, ["arch", "threads", "windows", "batch", "s/epoch"]),
+        ]
+    )
     print(text)
     if args.out is not None:
         args.out.parent.mkdir(parents=True, exist_ok=True)

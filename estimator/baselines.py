@@ -20,9 +20,9 @@ import scipy.integrate
 import scipy.signal
 import scipy.stats
 from sklearn.ensemble import GradientBoostingRegressor, RandomForestRegressor
+from stability_nav.estimator.models import validate_windows
 
 from stability_nav.errors import ConfigError, DatasetError, ModelError
-from stability_nav.estimator.models import validate_windows
 from stability_nav.spec import WINDOW_SPEC
 
 
@@ -60,8 +60,9 @@ class ConstantBaseline:
         return np.full(len(x), self.value_, np.float32)
 
 
-def band_power(signal: np.ndarray, rate_hz: float, band: tuple[float, float] = (1.0, 30.0),
-               nperseg: int | None = None) -> np.ndarray:
+def band_power(
+    signal: np.ndarray, rate_hz: float, band: tuple[float, float] = (1.0, 30.0), nperseg: int | None = None
+) -> np.ndarray:
     """Band power of each row: Simpson integral of the Welch PSD between ``band`` edges (inclusive).
 
     Args:
@@ -126,11 +127,25 @@ class BandPowerBaseline:
 
 
 #: Frequency bands (Hz) whose Welch power is a feature, per channel.
-FEATURE_BANDS: tuple[tuple[float, float], ...] = ((0.0, 2.0), (2.0, 8.0), (8.0, 20.0), (20.0, 50.0), (50.0, 100.0))
+FEATURE_BANDS: tuple[tuple[float, float], ...] = (
+    (0.0, 2.0),
+    (2.0, 8.0),
+    (8.0, 20.0),
+    (20.0, 50.0),
+    (50.0, 100.0),
+)
 
 #: Names of the per-channel features in the order :func:`window_features` emits them.
-FEATURE_NAMES: tuple[str, ...] = ("mean", "std", "rms", "skew", "kurtosis", "ptp",
-                                  *(f"bp_{lo:g}_{hi:g}hz" for lo, hi in FEATURE_BANDS), "dominant_hz")
+FEATURE_NAMES: tuple[str, ...] = (
+    "mean",
+    "std",
+    "rms",
+    "skew",
+    "kurtosis",
+    "ptp",
+    *(f"bp_{lo:g}_{hi:g}hz" for lo, hi in FEATURE_BANDS),
+    "dominant_hz",
+)
 
 
 def window_features(X: np.ndarray, rate_hz: float = WINDOW_SPEC.rate_hz) -> np.ndarray:
@@ -161,8 +176,9 @@ def window_features(X: np.ndarray, rate_hz: float = WINDOW_SPEC.rate_hz) -> np.n
 
 
 def _gbr(seed: int) -> GradientBoostingRegressor:
-    return GradientBoostingRegressor(n_estimators=200, max_depth=3, learning_rate=0.05, subsample=0.8,
-                                     random_state=seed)
+    return GradientBoostingRegressor(
+        n_estimators=200, max_depth=3, learning_rate=0.05, subsample=0.8, random_state=seed
+    )
 
 
 def _rf(seed: int) -> RandomForestRegressor:
@@ -208,5 +224,8 @@ class FeatureBaseline:
 
 
 #: Baselines by name (factories with default settings), for CLI/evaluation loops.
-BASELINES: dict[str, Callable[[], object]] = {"constant": ConstantBaseline, "band_power": BandPowerBaseline,
-                                              "features": FeatureBaseline}
+BASELINES: dict[str, Callable[[], object]] = {
+    "constant": ConstantBaseline,
+    "band_power": BandPowerBaseline,
+    "features": FeatureBaseline,
+}

@@ -27,10 +27,10 @@ from pathlib import Path
 
 import numpy as np
 import torch
+from stability_nav.estimator.models import ARCHITECTURES, EstimatorNet, build_model
 
 from stability_nav import __version__
 from stability_nav.errors import ModelError
-from stability_nav.estimator.models import ARCHITECTURES, EstimatorNet, build_model
 from stability_nav.spec import IMU_CHANNELS, WINDOW_SPEC, WindowSpec
 
 CHECKPOINT_FORMAT = "stability_nav.estimator.checkpoint"
@@ -86,13 +86,16 @@ class Checkpoint:
             model.load_state_dict(self.state_dict, strict=True)
         except RuntimeError as err:
             first = str(err).strip().splitlines()[0]
-            raise ModelError(f"Checkpoint weights do not fit architecture {self.arch!r} ({first}); "
-                             "the file was written by another model version, re-train it.") from err
+            raise ModelError(
+                f"Checkpoint weights do not fit architecture {self.arch!r} ({first}); "
+                "the file was written by another model version, re-train it."
+            ) from err
         return model.eval()
 
 
-def checkpoint_from_model(model: EstimatorNet, mean: np.ndarray, std: np.ndarray, spec: WindowSpec | None = None,
-                          **extra: object) -> Checkpoint:
+def checkpoint_from_model(
+    model: EstimatorNet, mean: np.ndarray, std: np.ndarray, spec: WindowSpec | None = None, **extra: object
+) -> Checkpoint:
     """Make a :class:`Checkpoint` of a model (weights copied to CPU).
 
     Args:
@@ -105,8 +108,15 @@ def checkpoint_from_model(model: EstimatorNet, mean: np.ndarray, std: np.ndarray
     if spec is None:
         spec = PRETRAIN_SPEC if model.in_channels == PRETRAIN_SPEC.n_channels else WINDOW_SPEC
     state = {k: v.detach().cpu().clone() for k, v in model.state_dict().items()}
-    return Checkpoint(arch=model.arch, arch_kwargs=model.config(), state_dict=state,
-                      mean=np.asarray(mean, np.float32), std=np.asarray(std, np.float32), spec=spec, **extra)
+    return Checkpoint(
+        arch=model.arch,
+        arch_kwargs=model.config(),
+        state_dict=state,
+        mean=np.asarray(mean, np.float32),
+        std=np.asarray(std, np.float32),
+        spec=spec,
+        **extra,
+    )
 
 
 def _plain(value: object) -> object:
@@ -123,8 +133,9 @@ def _plain(value: object) -> object:
         return str(value)
     if value is None or isinstance(value, (bool, int, float, str)):
         return value
-    raise ModelError(f"Checkpoint metadata value {value!r} is not a plain type; pass numbers, strings, "
-                     "lists or dicts.")
+    raise ModelError(
+        f"Checkpoint metadata value {value!r} is not a plain type; pass numbers, strings, lists or dicts."
+    )
 
 
 def _to_dict(ckpt: Checkpoint) -> dict:
@@ -136,8 +147,10 @@ def _to_dict(ckpt: Checkpoint) -> dict:
         "state_dict": dict(ckpt.state_dict),
         "task": ckpt.task,
         "window_spec": ckpt.spec.to_dict(),
-        "normalization": {"mean": _plain(np.asarray(ckpt.mean, np.float64)),
-                          "std": _plain(np.asarray(ckpt.std, np.float64))},
+        "normalization": {
+            "mean": _plain(np.asarray(ckpt.mean, np.float64)),
+            "std": _plain(np.asarray(ckpt.std, np.float64)),
+        },
         "c3_max": None if ckpt.c3_max is None else float(ckpt.c3_max),
         "training_data": _plain(ckpt.training_data),
         "metrics": _plain(ckpt.metrics),
@@ -148,13 +161,19 @@ def _check_consistent(ckpt: Checkpoint) -> None:
     n = ckpt.spec.n_channels
     for name, vec in (("mean", ckpt.mean), ("std", ckpt.std)):
         if np.shape(vec) != (n,):
-            raise ModelError(f"Checkpoint normalisation {name} has shape {np.shape(vec)!r}, expected ({n},) "
-                             "for the window spec's channels; recompute it from the training set.")
+            raise ModelError(
+                f"Checkpoint normalisation {name} has shape {np.shape(vec)!r}, expected ({n},) "
+                "for the window spec's channels; recompute it from the training set."
+            )
     if not (np.all(np.isfinite(ckpt.std)) and np.all(np.asarray(ckpt.std) > 0)):
-        raise ModelError(f"Checkpoint normalisation std {np.asarray(ckpt.std).tolist()!r} must be finite and > 0.")
+        raise ModelError(
+            f"Checkpoint normalisation std {np.asarray(ckpt.std).tolist()!r} must be finite and > 0."
+        )
     if ckpt.arch_kwargs.get("in_channels") != n:
-        raise ModelError(f"Checkpoint model takes {ckpt.arch_kwargs.get('in_channels')!r} channels but its "
-                         f"window spec has {n}; the checkpoint is inconsistent, re-train it.")
+        raise ModelError(
+            f"Checkpoint model takes {ckpt.arch_kwargs.get('in_channels')!r} channels but its "
+            f"window spec has {n}; the checkpoint is inconsistent, re-train it."
+        )
     if ckpt.task not in TASKS:
         raise ModelError(f"Checkpoint task {ckpt.task!r} is unknown; use one of {list(TASKS)}.")
 
@@ -186,14 +205,20 @@ def _read(path: Path) -> dict:
     try:
         raw = torch.load(path, map_location="cpu", weights_only=True)
     except (pickle.UnpicklingError, zipfile.BadZipFile, RuntimeError, EOFError, OSError, ValueError) as err:
-        raise ModelError(f"File {str(path)!r} is not a readable stability-nav checkpoint (torch.load with "
-                         f"weights_only=True failed: {type(err).__name__}); re-train or re-save it.") from err
+        raise ModelError(
+            f"File {str(path)!r} is not a readable stability-nav checkpoint (torch.load with "
+            f"weights_only=True failed: {type(err).__name__}); re-train or re-save it."
+        ) from err
     if not isinstance(raw, dict) or raw.get("format") != CHECKPOINT_FORMAT:
-        raise ModelError(f"File {str(path)!r} is not a stability-nav checkpoint (no {CHECKPOINT_FORMAT!r} "
-                         "format tag); pass a file written by save_checkpoint.")
+        raise ModelError(
+            f"File {str(path)!r} is not a stability-nav checkpoint (no {CHECKPOINT_FORMAT!r} "
+            "format tag); pass a file written by save_checkpoint."
+        )
     if raw.get("schema_version") != CHECKPOINT_SCHEMA:
-        raise ModelError(f"Checkpoint {str(path)!r} has schema {raw.get('schema_version')!r}, expected "
-                         f"{CHECKPOINT_SCHEMA}; re-train it with stability-nav {__version__}.")
+        raise ModelError(
+            f"Checkpoint {str(path)!r} has schema {raw.get('schema_version')!r}, expected "
+            f"{CHECKPOINT_SCHEMA}; re-train it with stability-nav {__version__}."
+        )
     return raw
 
 
@@ -201,12 +226,18 @@ def _from_dict(raw: dict, path: Path) -> Checkpoint:
     try:
         arch = raw["architecture"]
         return Checkpoint(
-            arch=str(arch["name"]), arch_kwargs=dict(arch["kwargs"]), state_dict=dict(raw["state_dict"]),
+            arch=str(arch["name"]),
+            arch_kwargs=dict(arch["kwargs"]),
+            state_dict=dict(raw["state_dict"]),
             mean=np.asarray(raw["normalization"]["mean"], np.float32),
             std=np.asarray(raw["normalization"]["std"], np.float32),
-            spec=WindowSpec.from_dict(raw["window_spec"]), task=str(raw["task"]), c3_max=raw.get("c3_max"),
-            training_data=dict(raw.get("training_data") or {}), metrics=dict(raw.get("metrics") or {}),
-            package_version=str(raw.get("package_version")), schema_version=int(raw["schema_version"]),
+            spec=WindowSpec.from_dict(raw["window_spec"]),
+            task=str(raw["task"]),
+            c3_max=raw.get("c3_max"),
+            training_data=dict(raw.get("training_data") or {}),
+            metrics=dict(raw.get("metrics") or {}),
+            package_version=str(raw.get("package_version")),
+            schema_version=int(raw["schema_version"]),
         )
     except (KeyError, TypeError, ValueError) as err:
         raise ModelError(f"Checkpoint {str(path)!r} lacks or mangles field {err!s}; re-train it.") from err
@@ -214,15 +245,23 @@ def _from_dict(raw: dict, path: Path) -> Checkpoint:
 
 def _check_spec(found: WindowSpec, expected: WindowSpec, path: Path) -> None:
     if found.channels != expected.channels:
-        raise ModelError(f"Checkpoint {str(path)!r} was trained on channels {list(found.channels)!r}, expected "
-                         f"{list(expected.channels)!r}; use a checkpoint trained for this window spec.")
+        raise ModelError(
+            f"Checkpoint {str(path)!r} was trained on channels {list(found.channels)!r}, expected "
+            f"{list(expected.channels)!r}; use a checkpoint trained for this window spec."
+        )
     if (found.rate_hz, found.length) != (expected.rate_hz, expected.length):
-        raise ModelError(f"Checkpoint {str(path)!r} expects windows of {found.length} samples at {found.rate_hz} Hz, "
-                         f"expected {expected.length} at {expected.rate_hz} Hz; use a matching checkpoint.")
+        raise ModelError(
+            f"Checkpoint {str(path)!r} expects windows of {found.length} samples at {found.rate_hz} Hz, "
+            f"expected {expected.length} at {expected.rate_hz} Hz; use a matching checkpoint."
+        )
 
 
-def load_checkpoint(path: str | os.PathLike, expected_spec: WindowSpec | None = WINDOW_SPEC,
-                    expected_arch: str | None = None, expected_task: str | None = None) -> Checkpoint:
+def load_checkpoint(
+    path: str | os.PathLike,
+    expected_spec: WindowSpec | None = WINDOW_SPEC,
+    expected_arch: str | None = None,
+    expected_task: str | None = None,
+) -> Checkpoint:
     """Read and validate a checkpoint.
 
     Args:
@@ -238,13 +277,19 @@ def load_checkpoint(path: str | os.PathLike, expected_spec: WindowSpec | None = 
     path = Path(path)
     ckpt = _from_dict(_read(path), path)
     if ckpt.arch not in ARCHITECTURES:
-        raise ModelError(f"Checkpoint {str(path)!r} uses architecture {ckpt.arch!r}, which this version does not "
-                         f"know (known: {sorted(ARCHITECTURES)}); upgrade stability-nav or re-train.")
+        raise ModelError(
+            f"Checkpoint {str(path)!r} uses architecture {ckpt.arch!r}, which this version does not "
+            f"know (known: {sorted(ARCHITECTURES)}); upgrade stability-nav or re-train."
+        )
     if expected_arch is not None and ckpt.arch != expected_arch:
-        raise ModelError(f"Checkpoint {str(path)!r} holds architecture {ckpt.arch!r}, expected {expected_arch!r}; "
-                         "pass a checkpoint of that architecture.")
+        raise ModelError(
+            f"Checkpoint {str(path)!r} holds architecture {ckpt.arch!r}, expected {expected_arch!r}; "
+            "pass a checkpoint of that architecture."
+        )
     if expected_task is not None and ckpt.task != expected_task:
-        raise ModelError(f"Checkpoint {str(path)!r} was trained for task {ckpt.task!r}, expected {expected_task!r}.")
+        raise ModelError(
+            f"Checkpoint {str(path)!r} was trained for task {ckpt.task!r}, expected {expected_task!r}."
+        )
     if expected_spec is not None:
         _check_spec(ckpt.spec, expected_spec, path)
     _check_consistent(ckpt)

@@ -17,11 +17,11 @@ from pathlib import Path
 
 import numpy as np
 import torch
+from stability_nav.estimator.models import NormalizedModel
+from stability_nav.estimator.runtime import StabilityEstimator
 from torch import nn
 
 from stability_nav.errors import ModelError
-from stability_nav.estimator.models import NormalizedModel
-from stability_nav.estimator.runtime import StabilityEstimator
 from stability_nav.spec import WINDOW_SPEC
 
 #: Input/output names of exported graphs.
@@ -29,7 +29,9 @@ INPUT_NAME, OUTPUT_NAME = "windows", "score"
 DEFAULT_OPSET = 17
 
 
-def _as_module(obj: StabilityEstimator | nn.Module, mean: np.ndarray | None, std: np.ndarray | None) -> nn.Module:
+def _as_module(
+    obj: StabilityEstimator | nn.Module, mean: np.ndarray | None, std: np.ndarray | None
+) -> nn.Module:
     """The module to export: estimator's normalised module, a NormalizedModel, or model + (mean, std)."""
     if isinstance(obj, StabilityEstimator):
         return obj.module.eval()
@@ -37,8 +39,10 @@ def _as_module(obj: StabilityEstimator | nn.Module, mean: np.ndarray | None, std
         return obj.eval()
     if isinstance(obj, nn.Module):
         if mean is None or std is None:
-            raise ModelError("Exporting a bare model needs its normalisation: pass mean= and std= (C,), or a "
-                             "StabilityEstimator / NormalizedModel.")
+            raise ModelError(
+                "Exporting a bare model needs its normalisation: pass mean= and std= (C,), or a "
+                "StabilityEstimator / NormalizedModel."
+            )
         return NormalizedModel(obj, mean, std).eval()
     raise ModelError(f"Cannot export {type(obj).__name__!r}; pass a StabilityEstimator or an nn.Module.")
 
@@ -64,8 +68,14 @@ def _atomic_write(path: str | os.PathLike, write: Callable[[str], None]) -> Path
     return path
 
 
-def export_onnx(obj: StabilityEstimator | nn.Module, path: str | os.PathLike, *, mean: np.ndarray | None = None,
-                std: np.ndarray | None = None, opset: int = DEFAULT_OPSET) -> Path:
+def export_onnx(
+    obj: StabilityEstimator | nn.Module,
+    path: str | os.PathLike,
+    *,
+    mean: np.ndarray | None = None,
+    std: np.ndarray | None = None,
+    opset: int = DEFAULT_OPSET,
+) -> Path:
     """Write an ONNX model (single file, weights embedded) with a dynamic batch axis.
 
     Args:
@@ -84,16 +94,32 @@ def export_onnx(obj: StabilityEstimator | nn.Module, path: str | os.PathLike, *,
     def write(tmp: str) -> None:
         with warnings.catch_warnings(), torch.no_grad():
             warnings.simplefilter("ignore", (DeprecationWarning, UserWarning, FutureWarning))
-            torch.onnx.export(module, (example,), tmp, dynamo=False, input_names=[INPUT_NAME],
-                              output_names=[OUTPUT_NAME], opset_version=opset, do_constant_folding=True,
-                              dynamic_axes={INPUT_NAME: {0: "batch"}, OUTPUT_NAME: {0: "batch"}})
+            torch.onnx.export(
+                module,
+                (example,),
+                tmp,
+                dynamo=False,
+                input_names=[INPUT_NAME],
+                output_names=[OUTPUT_NAME],
+                opset_version=opset,
+                do_constant_folding=True,
+                dynamic_axes={INPUT_NAME: {0: "batch"}, OUTPUT_NAME: {0: "batch"}},
+            )
 
     return _atomic_write(path, write)
 
 
-def export_torchscript(obj: StabilityEstimator | nn.Module, path: str | os.PathLike, *,
-                       mean: np.ndarray | None = None, std: np.ndarray | None = None) -> Path:
-    """Write a scripted TorchScript module (load with ``torch.jit.load``); arguments as :func:`export_onnx`."""
+def export_torchscript(
+    obj: StabilityEstimator | nn.Module,
+    path: str | os.PathLike,
+    *,
+    mean: np.ndarray | None = None,
+    std: np.ndarray | None = None,
+) -> Path:
+    """Write a scripted TorchScript module (load with ``torch.jit.load``).
+
+    Arguments as :func:`export_onnx`; the module holds the normalisation and takes raw windows.
+    """
     module = _as_module(obj, mean, std)
 
     def write(tmp: str) -> None:

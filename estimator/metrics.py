@@ -19,7 +19,9 @@ def _pair(y_true: np.ndarray, y_pred: np.ndarray) -> tuple[np.ndarray, np.ndarra
     t = np.asarray(y_true, np.float64).ravel()
     p = np.asarray(y_pred, np.float64).ravel()
     if t.shape != p.shape or t.size == 0:
-        raise DatasetError(f"y_true and y_pred must be non-empty and equally long, found {t.shape!r} and {p.shape!r}.")
+        raise DatasetError(
+            f"y_true and y_pred must be non-empty and equally long, found {t.shape!r} and {p.shape!r}."
+        )
     return t, p
 
 
@@ -60,14 +62,23 @@ def bias(y_true: np.ndarray, y_pred: np.ndarray) -> float:
 
 #: Metrics by name, in table column order.
 METRICS: dict[str, Callable[[np.ndarray, np.ndarray], float]] = {
-    "mse": mse, "mae": mae, "r2": r2, "spearman": spearman, "bias": bias}
+    "mse": mse,
+    "mae": mae,
+    "r2": r2,
+    "spearman": spearman,
+    "bias": bias,
+}
 
 
 def regression_metrics(y_true: np.ndarray, y_pred: np.ndarray) -> dict[str, float]:
     """All of :data:`METRICS` plus ``n``, ``mean_true`` and ``mean_pred``."""
     t, p = _pair(y_true, y_pred)
-    return {"n": int(t.size), **{k: f(t, p) for k, f in METRICS.items()},
-            "mean_true": float(t.mean()), "mean_pred": float(p.mean())}
+    return {
+        "n": int(t.size),
+        **{k: f(t, p) for k, f in METRICS.items()},
+        "mean_true": float(t.mean()),
+        "mean_pred": float(p.mean()),
+    }
 
 
 def group_table(y_true: np.ndarray, y_pred: np.ndarray, groups: Mapping[str, Sequence]) -> list[dict]:
@@ -79,7 +90,8 @@ def group_table(y_true: np.ndarray, y_pred: np.ndarray, groups: Mapping[str, Seq
         groups: Column name -> (N,) group label per sample, e.g. ``{"terrain": terrain, "speed": speed}``.
 
     Returns:
-        Rows (dicts) sorted by group labels (numeric or lexicographic per column); each holds the group columns and :func:`regression_metrics`.
+        Rows (dicts) sorted by group labels (numeric or lexicographic per column); each holds the group
+        columns and :func:`regression_metrics`.
     """
     t, p = _pair(y_true, y_pred)
     cols = {k: np.asarray(v) for k, v in groups.items()}

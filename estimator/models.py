@@ -115,8 +115,9 @@ class EstimatorNet(nn.Module):
 
     arch: str = ""
 
-    def __init__(self, in_channels: int, n_outputs: int, output_activation: str | None,
-                 window_length: int) -> None:
+    def __init__(
+        self, in_channels: int, n_outputs: int, output_activation: str | None, window_length: int
+    ) -> None:
         super().__init__()
         if in_channels < 1 or n_outputs < 1:
             raise ModelError(f"in_channels and n_outputs must be >= 1, got {in_channels!r}, {n_outputs!r}.")
@@ -133,8 +134,12 @@ class EstimatorNet(nn.Module):
 
     def config(self) -> dict:
         """Keyword arguments that rebuild this model with :func:`build_model` (plain types)."""
-        return {"in_channels": self.in_channels, "n_outputs": self.n_outputs,
-                "output_activation": self.output_activation, "window_length": self.window_length}
+        return {
+            "in_channels": self.in_channels,
+            "n_outputs": self.n_outputs,
+            "output_activation": self.output_activation,
+            "window_length": self.window_length,
+        }
 
 
 def _dummy_body_output(stem: nn.Module, body: nn.Module, in_channels: int, length: int) -> torch.Size:
@@ -159,24 +164,40 @@ class IMUNet(EstimatorNet):
 
     arch = "imunet"
 
-    def __init__(self, in_channels: int = 8, n_outputs: int = 1, output_activation: str | None = None,
-                 window_length: int = 200, dropout: float = 0.5, head_kernel: int = 1) -> None:
+    def __init__(
+        self,
+        in_channels: int = 8,
+        n_outputs: int = 1,
+        output_activation: str | None = None,
+        window_length: int = 200,
+        dropout: float = 0.5,
+        head_kernel: int = 1,
+    ) -> None:
         super().__init__(in_channels, n_outputs, output_activation, window_length)
         self.dropout = float(dropout)
         self.head_kernel = int(head_kernel)
         self.body = nn.Sequential(
-            DSBlock(64, 64), DSBlock(64, 64),                       # 64 x 50
-            DSBlock(64, 64, project=True), DSBlock(64, 64),         # 64 x 50
-            DSBlock(64, 128, 2), DSBlock(128, 128),                 # 128 x 25
-            DSBlock(128, 256, 2), DSBlock(256, 256),                # 256 x 13
-            DSBlock(256, 512, 2), DSBlock(512, 512),                # 512 x 7
-            DSBlock(512, 1024, 2), DSBlock(1024, 1024),             # 1024 x 4
+            DSBlock(64, 64),
+            DSBlock(64, 64),  # 64 x 50
+            DSBlock(64, 64, project=True),
+            DSBlock(64, 64),  # 64 x 50
+            DSBlock(64, 128, 2),
+            DSBlock(128, 128),  # 128 x 25
+            DSBlock(128, 256, 2),
+            DSBlock(256, 256),  # 256 x 13
+            DSBlock(256, 512, 2),
+            DSBlock(512, 512),  # 512 x 7
+            DSBlock(512, 1024, 2),
+            DSBlock(1024, 1024),  # 1024 x 4
         )
         c, length = _dummy_body_output(self.stem, self.body, in_channels, window_length)[1:]
         out_len = length - self.head_kernel + 1
         self.neck = nn.Sequential(
-            nn.Conv1d(c, 400, self.head_kernel, bias=True), nn.BatchNorm1d(400),  # 400 x 4
-            nn.Flatten(1), nn.ELU(), nn.Dropout(self.dropout),                       # 1600
+            nn.Conv1d(c, 400, self.head_kernel, bias=True),
+            nn.BatchNorm1d(400),  # 400 x 4
+            nn.Flatten(1),
+            nn.ELU(),
+            nn.Dropout(self.dropout),  # 1600
         )
         self.head = nn.Linear(400 * out_len, n_outputs)
 
@@ -187,17 +208,30 @@ class IMUNet(EstimatorNet):
 def _fc_neck(c_in: int, length: int, dropout: float) -> nn.Sequential:
     """RoNIN FC output module minus its last Linear: 1x1 conv to 128 + BN, flatten, 512-512 with dropout."""
     return nn.Sequential(
-        nn.Conv1d(c_in, 128, 1, bias=False), nn.BatchNorm1d(128), nn.Flatten(1),  # 128 x 7 = 896
-        nn.Linear(128 * length, 512), nn.ReLU(), nn.Dropout(dropout),
-        nn.Linear(512, 512), nn.ReLU(), nn.Dropout(dropout),
+        nn.Conv1d(c_in, 128, 1, bias=False),
+        nn.BatchNorm1d(128),
+        nn.Flatten(1),  # 128 x 7 = 896
+        nn.Linear(128 * length, 512),
+        nn.ReLU(),
+        nn.Dropout(dropout),
+        nn.Linear(512, 512),
+        nn.ReLU(),
+        nn.Dropout(dropout),
     )
 
 
 class _ResNetLayout(EstimatorNet):
     """RoNIN ResNet-18 layout: stages 64/128/256/512 with strides 1/2/2/2, two blocks each, FC head."""
 
-    def __init__(self, block: Callable[[int, int, int], nn.Module], in_channels: int, n_outputs: int,
-                 output_activation: str | None, window_length: int, dropout: float) -> None:
+    def __init__(
+        self,
+        block: Callable[[int, int, int], nn.Module],
+        in_channels: int,
+        n_outputs: int,
+        output_activation: str | None,
+        window_length: int,
+        dropout: float,
+    ) -> None:
         super().__init__(in_channels, n_outputs, output_activation, window_length)
         self.dropout = float(dropout)
         layers: list[nn.Module] = []
@@ -205,7 +239,7 @@ class _ResNetLayout(EstimatorNet):
         for planes, stride in ((64, 1), (128, 2), (256, 2), (512, 2)):
             layers += [block(c_prev, planes, stride), block(planes, planes, 1)]
             c_prev = planes
-        self.body = nn.Sequential(*layers)                                   # 512 x 7
+        self.body = nn.Sequential(*layers)  # 512 x 7
         c, length = _dummy_body_output(self.stem, self.body, in_channels, window_length)[1:]
         self.neck = _fc_neck(c, length, self.dropout)
         self.head = nn.Linear(512, n_outputs)
@@ -219,8 +253,14 @@ class IMUNet2022(_ResNetLayout):
 
     arch = "imunet2022"
 
-    def __init__(self, in_channels: int = 8, n_outputs: int = 1, output_activation: str | None = None,
-                 window_length: int = 200, dropout: float = 0.5) -> None:
+    def __init__(
+        self,
+        in_channels: int = 8,
+        n_outputs: int = 1,
+        output_activation: str | None = None,
+        window_length: int = 200,
+        dropout: float = 0.5,
+    ) -> None:
         super().__init__(DSBlock, in_channels, n_outputs, output_activation, window_length, dropout)
 
 
@@ -229,13 +269,23 @@ class ResNet1D(_ResNetLayout):
 
     arch = "resnet1d"
 
-    def __init__(self, in_channels: int = 8, n_outputs: int = 1, output_activation: str | None = None,
-                 window_length: int = 200, dropout: float = 0.5) -> None:
+    def __init__(
+        self,
+        in_channels: int = 8,
+        n_outputs: int = 1,
+        output_activation: str | None = None,
+        window_length: int = 200,
+        dropout: float = 0.5,
+    ) -> None:
         super().__init__(BasicBlock1D, in_channels, n_outputs, output_activation, window_length, dropout)
 
 
 #: Architecture registry: name -> class. Extra keyword arguments of :func:`build_model` go to the class.
-ARCHITECTURES: dict[str, type[EstimatorNet]] = {"imunet": IMUNet, "imunet2022": IMUNet2022, "resnet1d": ResNet1D}
+ARCHITECTURES: dict[str, type[EstimatorNet]] = {
+    "imunet": IMUNet,
+    "imunet2022": IMUNet2022,
+    "resnet1d": ResNet1D,
+}
 
 
 def build_model(arch: str, in_channels: int = 8, n_outputs: int = 1, **kwargs: object) -> EstimatorNet:
@@ -261,7 +311,9 @@ def build_model(arch: str, in_channels: int = 8, n_outputs: int = 1, **kwargs: o
         raise ModelError(f"Bad arguments for architecture {arch!r}: {err}; see its class docstring.") from err
 
 
-def widen_stem(model: EstimatorNet, new_in_channels: int, init_std: float = 1e-3, seed: int = 0) -> EstimatorNet:
+def widen_stem(
+    model: EstimatorNet, new_in_channels: int, init_std: float = 1e-3, seed: int = 0
+) -> EstimatorNet:
     """Widen the input conv in place so a pretrained model accepts more channels.
 
     The trained weights of the existing input channels are copied; the new channels' weights are drawn
@@ -279,12 +331,22 @@ def widen_stem(model: EstimatorNet, new_in_channels: int, init_std: float = 1e-3
     """
     old: nn.Conv1d = model.stem[0]
     if new_in_channels <= old.in_channels:
-        raise ModelError(f"widen_stem needs more channels than the current {old.in_channels}, got "
-                         f"{new_in_channels!r}; use a fresh model for fewer channels.")
-    new = nn.Conv1d(new_in_channels, old.out_channels, old.kernel_size, stride=old.stride,
-                    padding=old.padding, bias=old.bias is not None).to(old.weight.device, old.weight.dtype)
+        raise ModelError(
+            f"widen_stem needs more channels than the current {old.in_channels}, got "
+            f"{new_in_channels!r}; use a fresh model for fewer channels."
+        )
+    new = nn.Conv1d(
+        new_in_channels,
+        old.out_channels,
+        old.kernel_size,
+        stride=old.stride,
+        padding=old.padding,
+        bias=old.bias is not None,
+    ).to(old.weight.device, old.weight.dtype)
     gen = torch.Generator(device="cpu").manual_seed(seed)
-    extra = torch.randn((old.out_channels, new_in_channels - old.in_channels, old.kernel_size[0]), generator=gen)
+    extra = torch.randn(
+        (old.out_channels, new_in_channels - old.in_channels, old.kernel_size[0]), generator=gen
+    )
     with torch.no_grad():
         new.weight[:, : old.in_channels] = old.weight
         new.weight[:, old.in_channels :] = extra.to(new.weight) * init_std
@@ -295,8 +357,9 @@ def widen_stem(model: EstimatorNet, new_in_channels: int, init_std: float = 1e-3
     return model
 
 
-def replace_head(model: EstimatorNet, n_outputs: int, output_activation: str | None = None,
-                 seed: int = 0) -> EstimatorNet:
+def replace_head(
+    model: EstimatorNet, n_outputs: int, output_activation: str | None = None, seed: int = 0
+) -> EstimatorNet:
     """Replace the final Linear (freshly initialised, seeded) and the output activation, in place.
 
     Args:
@@ -369,7 +432,9 @@ def count_macs(model: nn.Module, input_shape: tuple[int, int]) -> int:
         else:
             total[0] += int(out.numel() // out.shape[0]) * mod.in_features
 
-    handles = [m.register_forward_hook(hook) for m in model.modules() if isinstance(m, (nn.Conv1d, nn.Linear))]
+    handles = [
+        m.register_forward_hook(hook) for m in model.modules() if isinstance(m, (nn.Conv1d, nn.Linear))
+    ]
     was_training = model.training
     try:
         model.eval()
@@ -382,8 +447,9 @@ def count_macs(model: nn.Module, input_shape: tuple[int, int]) -> int:
     return total[0]
 
 
-def validate_windows(x: np.ndarray, shape: tuple[int, int], error: type[Exception] = ModelError,
-                     name: str = "windows") -> np.ndarray:
+def validate_windows(
+    x: np.ndarray, shape: tuple[int, int], error: type[Exception] = ModelError, name: str = "windows"
+) -> np.ndarray:
     """Check an ``(N, C, L)`` window batch and return it as C-contiguous float32.
 
     Args:
@@ -397,12 +463,16 @@ def validate_windows(x: np.ndarray, shape: tuple[int, int], error: type[Exceptio
     """
     arr = np.asarray(x)
     if arr.ndim != 3 or tuple(arr.shape[1:]) != tuple(shape):
-        raise error(f"{name} must have shape (N, {shape[0]}, {shape[1]}) (channels first, WINDOW_SPEC), "
-                    f"found {arr.shape!r}; transpose/resample to the window spec.")
+        raise error(
+            f"{name} must have shape (N, {shape[0]}, {shape[1]}) (channels first, WINDOW_SPEC), "
+            f"found {arr.shape!r}; transpose/resample to the window spec."
+        )
     if arr.shape[0] == 0:
         raise error(f"{name} is empty (shape {arr.shape!r}); pass at least one window.")
     arr = np.ascontiguousarray(arr, dtype=np.float32)
     if not np.isfinite(arr).all():
         bad = int((~np.isfinite(arr)).any(axis=(1, 2)).sum())
-        raise error(f"{name} contains NaN/inf in {bad!r} of {arr.shape[0]} windows; drop or repair them first.")
+        raise error(
+            f"{name} contains NaN/inf in {bad!r} of {arr.shape[0]} windows; drop or repair them first."
+        )
     return arr

@@ -18,11 +18,11 @@ import os
 
 import numpy as np
 import torch
+from stability_nav.estimator.checkpoint import Checkpoint, load_checkpoint
+from stability_nav.estimator.models import NormalizedModel, validate_windows
 from torch import nn
 
 from stability_nav.errors import ConfigError, ModelError
-from stability_nav.estimator.checkpoint import Checkpoint, load_checkpoint
-from stability_nav.estimator.models import NormalizedModel, validate_windows
 from stability_nav.spec import WINDOW_SPEC, WindowSpec
 
 #: Shipped weights, relative to the ``stability_nav.estimator`` package.
@@ -41,8 +41,15 @@ class StabilityEstimator:
         checkpoint: The checkpoint it came from, if any (metadata: c3_max, training data, metrics).
     """
 
-    def __init__(self, model: nn.Module, mean: np.ndarray, std: np.ndarray, spec: WindowSpec = WINDOW_SPEC,
-                 batch_size: int = 256, checkpoint: Checkpoint | None = None) -> None:
+    def __init__(
+        self,
+        model: nn.Module,
+        mean: np.ndarray,
+        std: np.ndarray,
+        spec: WindowSpec = WINDOW_SPEC,
+        batch_size: int = 256,
+        checkpoint: Checkpoint | None = None,
+    ) -> None:
         if batch_size < 1:
             raise ConfigError(f"batch_size must be >= 1, got {batch_size!r}.")
         self.spec = spec
@@ -51,8 +58,9 @@ class StabilityEstimator:
         self.module = NormalizedModel(model, mean, std).eval()
 
     @classmethod
-    def from_checkpoint(cls, path: str | os.PathLike, num_threads: int | None = None,
-                        batch_size: int = 256) -> StabilityEstimator:
+    def from_checkpoint(
+        cls, path: str | os.PathLike, num_threads: int | None = None, batch_size: int = 256
+    ) -> StabilityEstimator:
         """Load a stability checkpoint (validated against WINDOW_SPEC).
 
         Args:
@@ -97,15 +105,19 @@ class StabilityEstimator:
         out = np.empty(len(x), np.float32)
         with torch.inference_mode():
             for i in range(0, len(x), self.batch_size):
-                out[i : i + self.batch_size] = self.module(torch.from_numpy(x[i : i + self.batch_size]))[:, 0].numpy()
+                out[i : i + self.batch_size] = self.module(torch.from_numpy(x[i : i + self.batch_size]))[
+                    :, 0
+                ].numpy()
         return np.clip(out, 0.0, 1.0)
 
     def predict_one(self, window: np.ndarray) -> float:
         """Score of one (8, 200) window."""
         w = np.asarray(window)
         if w.shape != self.spec.shape:
-            raise ModelError(f"window must have shape {self.spec.shape!r} (channels {list(self.spec.channels)}), "
-                             f"found {w.shape!r}.")
+            raise ModelError(
+                f"window must have shape {self.spec.shape!r} (channels {list(self.spec.channels)}), "
+                f"found {w.shape!r}."
+            )
         return float(self.predict(w[None])[0])
 
     def stream(self, hop: int = 10) -> StreamingEstimator:
@@ -166,8 +178,10 @@ class StreamingEstimator:
         """Add one (8,) sample; return the latest score (None before the first full window)."""
         s = np.asarray(sample, np.float32)
         if s.shape != (self._buf.shape[1],):
-            raise ModelError(f"sample must have shape ({self._buf.shape[1]},) in channel order "
-                             f"{list(self.estimator.spec.channels)}, found {s.shape!r}.")
+            raise ModelError(
+                f"sample must have shape ({self._buf.shape[1]},) in channel order "
+                f"{list(self.estimator.spec.channels)}, found {s.shape!r}."
+            )
         return self.push_batch(s[None])
 
     def push_batch(self, samples: np.ndarray) -> float | None:
@@ -175,8 +189,10 @@ class StreamingEstimator:
         s = np.asarray(samples, np.float32)
         n_ch = self._buf.shape[1]
         if s.ndim != 2 or s.shape[1] != n_ch:
-            raise ModelError(f"samples must have shape (k, {n_ch}) in channel order "
-                             f"{list(self.estimator.spec.channels)}, found {s.shape!r}.")
+            raise ModelError(
+                f"samples must have shape (k, {n_ch}) in channel order "
+                f"{list(self.estimator.spec.channels)}, found {s.shape!r}."
+            )
         if not np.isfinite(s).all():
             raise ModelError("samples contain NaN/inf; repair or skip them before pushing.")
         start, stop = self._count, self._count + len(s)
@@ -205,7 +221,9 @@ def load_default(num_threads: int | None = None) -> StabilityEstimator:
     """
     ref = importlib.resources.files("stability_nav.estimator").joinpath(DEFAULT_WEIGHTS)
     if not ref.is_file():
-        raise ModelError(f"No default weights at {str(ref)!r}: they have not been trained yet; run the "
-                         "training pipeline (stability-nav train) or pass a checkpoint path.")
+        raise ModelError(
+            f"No default weights at {str(ref)!r}: they have not been trained yet; run the "
+            "training pipeline (stability-nav train) or pass a checkpoint path."
+        )
     with importlib.resources.as_file(ref) as path:
         return StabilityEstimator.from_checkpoint(path, num_threads=num_threads)

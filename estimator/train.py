@@ -28,12 +28,12 @@ from dataclasses import dataclass, field
 
 import numpy as np
 import torch
-from torch import nn
-from torch.utils.data import DataLoader, TensorDataset
-from tqdm.auto import tqdm
-
-from stability_nav.errors import ConfigError, DatasetError
-from stability_nav.estimator.checkpoint import PRETRAIN_SPEC, Checkpoint, checkpoint_from_model, load_checkpoint
+from stability_nav.estimator.checkpoint import (
+    PRETRAIN_SPEC,
+    Checkpoint,
+    checkpoint_from_model,
+    load_checkpoint,
+)
 from stability_nav.estimator.models import (
     EstimatorNet,
     build_model,
@@ -41,6 +41,11 @@ from stability_nav.estimator.models import (
     validate_windows,
     widen_stem,
 )
+from torch import nn
+from torch.utils.data import DataLoader, TensorDataset
+from tqdm.auto import tqdm
+
+from stability_nav.errors import ConfigError, DatasetError
 from stability_nav.spec import WINDOW_SPEC
 
 #: Channel std below this is treated as constant: the channel is only centred (std set to 1).
@@ -75,14 +80,21 @@ class TrainConfig:
 
     def validate(self) -> None:
         """Raise ConfigError on an unusable setting."""
-        checks = {"epochs": self.epochs >= 1, "batch_size": self.batch_size >= 1, "lr": self.lr > 0,
-                  "weight_decay": self.weight_decay >= 0, "val_fraction": 0 < self.val_fraction < 1,
-                  "eval_batch_size": self.eval_batch_size >= 1,
-                  "num_threads": self.num_threads is None or self.num_threads >= 1}
+        checks = {
+            "epochs": self.epochs >= 1,
+            "batch_size": self.batch_size >= 1,
+            "lr": self.lr > 0,
+            "weight_decay": self.weight_decay >= 0,
+            "val_fraction": 0 < self.val_fraction < 1,
+            "eval_batch_size": self.eval_batch_size >= 1,
+            "num_threads": self.num_threads is None or self.num_threads >= 1,
+        }
         for name, ok in checks.items():
             if not ok:
-                raise ConfigError(f"TrainConfig.{name} = {getattr(self, name)!r} is out of range; "
-                                  "use a positive value (val_fraction in (0, 1)).")
+                raise ConfigError(
+                    f"TrainConfig.{name} = {getattr(self, name)!r} is out of range; "
+                    "use a positive value (val_fraction in (0, 1))."
+                )
 
 
 @dataclass(frozen=True)
@@ -127,16 +139,33 @@ class TrainResult:
     seconds: float = 0.0
     config: TrainConfig = field(default_factory=TrainConfig)
 
-    def to_checkpoint(self, task: str = "stability", c3_max: float | None = None,
-                      training_data: dict | None = None, metrics: dict | None = None) -> Checkpoint:
+    def to_checkpoint(
+        self,
+        task: str = "stability",
+        c3_max: float | None = None,
+        training_data: dict | None = None,
+        metrics: dict | None = None,
+    ) -> Checkpoint:
         """A :class:`Checkpoint` of the best model with its normalisation and training summary."""
-        summary = {"n_train": self.n_train, "n_val": self.n_val, "epochs": len(self.val_losses),
-                   "best_epoch": self.best_epoch, "seed": self.config.seed, "lr": self.config.lr,
-                   "batch_size": self.config.batch_size, **(training_data or {})}
-        scores = {"best_val_mse": self.best_val_loss, "train_losses": self.train_losses,
-                  "val_losses": self.val_losses, **(metrics or {})}
-        return checkpoint_from_model(self.model, self.mean, self.std, task=task, c3_max=c3_max,
-                                     training_data=summary, metrics=scores)
+        summary = {
+            "n_train": self.n_train,
+            "n_val": self.n_val,
+            "epochs": len(self.val_losses),
+            "best_epoch": self.best_epoch,
+            "seed": self.config.seed,
+            "lr": self.config.lr,
+            "batch_size": self.config.batch_size,
+            **(training_data or {}),
+        }
+        scores = {
+            "best_val_mse": self.best_val_loss,
+            "train_losses": self.train_losses,
+            "val_losses": self.val_losses,
+            **(metrics or {}),
+        }
+        return checkpoint_from_model(
+            self.model, self.mean, self.std, task=task, c3_max=c3_max, training_data=summary, metrics=scores
+        )
 
 
 Progress = bool | Callable[[EpochLog], None]
@@ -171,8 +200,11 @@ def _targets(y: np.ndarray, n: int, n_outputs: int, name: str) -> np.ndarray:
     if arr.ndim == 1 and n_outputs == 1:
         arr = arr[:, None]
     if arr.shape != (n, n_outputs):
-        raise DatasetError(f"{name} must have shape ({n}, {n_outputs})" + (f" or ({n},)" if n_outputs == 1 else "")
-                           + f" to match the windows, found {arr.shape!r}.")
+        raise DatasetError(
+            f"{name} must have shape ({n}, {n_outputs})"
+            + (f" or ({n},)" if n_outputs == 1 else "")
+            + f" to match the windows, found {arr.shape!r}."
+        )
     if not np.isfinite(arr).all():
         raise DatasetError(f"{name} contains NaN/inf; drop those windows first.")
     return arr
@@ -208,9 +240,10 @@ def _train_epoch(model: nn.Module, loader: DataLoader, opt: torch.optim.Optimize
     return total / count
 
 
-def evaluate_mse(model: nn.Module, X: torch.Tensor, y: torch.Tensor, batch_size: int = 256,
-                 device: str = "cpu") -> float:
-    """Mean squared error of ``model`` (eval mode) on normalised windows ``X`` (N, C, L) and targets (N, k)."""
+def evaluate_mse(
+    model: nn.Module, X: torch.Tensor, y: torch.Tensor, batch_size: int = 256, device: str = "cpu"
+) -> float:
+    """Mean squared error of ``model`` (eval mode) on normalised windows ``X`` (N, C, L), targets (N, k)."""
     model.eval()
     sq = 0.0
     with torch.inference_mode():
@@ -229,14 +262,17 @@ def _reporter(progress: Progress, epochs: int) -> tuple[Callable[[EpochLog], Non
     bar = tqdm(total=epochs, desc="train", unit="epoch")
 
     def report(log: EpochLog) -> None:
-        bar.set_postfix(train=f"{log.train_loss:.4g}", val=f"{log.val_loss:.4g}", best=f"{log.best_val_loss:.4g}")
+        bar.set_postfix(
+            train=f"{log.train_loss:.4g}", val=f"{log.val_loss:.4g}", best=f"{log.best_val_loss:.4g}"
+        )
         bar.update(1)
 
     return report, bar.close
 
 
-def _check_fit_inputs(model: EstimatorNet, X_train: np.ndarray, y_train: np.ndarray, X_val: np.ndarray,
-                      y_val: np.ndarray) -> tuple[np.ndarray, ...]:
+def _check_fit_inputs(
+    model: EstimatorNet, X_train: np.ndarray, y_train: np.ndarray, X_val: np.ndarray, y_val: np.ndarray
+) -> tuple[np.ndarray, ...]:
     shape = (model.in_channels, model.window_length)
     Xt = validate_windows(X_train, shape, DatasetError, "X_train")
     Xv = validate_windows(X_val, shape, DatasetError, "X_val")
@@ -245,9 +281,16 @@ def _check_fit_inputs(model: EstimatorNet, X_train: np.ndarray, y_train: np.ndar
     return Xt, yt, Xv, yv
 
 
-def fit(model: EstimatorNet, X_train: np.ndarray, y_train: np.ndarray, X_val: np.ndarray, y_val: np.ndarray,
-        cfg: TrainConfig | None = None, progress: Progress = False,
-        norm: tuple[np.ndarray, np.ndarray] | None = None) -> TrainResult:
+def fit(
+    model: EstimatorNet,
+    X_train: np.ndarray,
+    y_train: np.ndarray,
+    X_val: np.ndarray,
+    y_val: np.ndarray,
+    cfg: TrainConfig | None = None,
+    progress: Progress = False,
+    norm: tuple[np.ndarray, np.ndarray] | None = None,
+) -> TrainResult:
     """Train ``model`` with Adam + MSE, keeping the best-validation weights.
 
     Args:
@@ -275,17 +318,33 @@ def fit(model: EstimatorNet, X_train: np.ndarray, y_train: np.ndarray, X_val: np
     t0 = time.perf_counter()
     with _torch_threads(cfg.num_threads), torch.random.fork_rng(devices=[]):
         torch.manual_seed(cfg.seed)
-        _run_epochs(result, _normalised_tensor(Xt, mean, std), torch.from_numpy(yt),
-                    _normalised_tensor(Xv, mean, std), torch.from_numpy(yv), progress)
+        _run_epochs(
+            result,
+            _normalised_tensor(Xt, mean, std),
+            torch.from_numpy(yt),
+            _normalised_tensor(Xv, mean, std),
+            torch.from_numpy(yv),
+            progress,
+        )
     result.seconds = time.perf_counter() - t0
     return result
 
 
-def _run_epochs(result: TrainResult, Xt: torch.Tensor, yt: torch.Tensor, Xv: torch.Tensor, yv: torch.Tensor,
-                progress: Progress) -> None:
+def _run_epochs(
+    result: TrainResult,
+    Xt: torch.Tensor,
+    yt: torch.Tensor,
+    Xv: torch.Tensor,
+    yv: torch.Tensor,
+    progress: Progress,
+) -> None:
     cfg, model = result.config, result.model.to(result.config.device)
-    loader = DataLoader(TensorDataset(Xt, yt), batch_size=cfg.batch_size, shuffle=True,
-                        generator=torch.Generator().manual_seed(cfg.seed))
+    loader = DataLoader(
+        TensorDataset(Xt, yt),
+        batch_size=cfg.batch_size,
+        shuffle=True,
+        generator=torch.Generator().manual_seed(cfg.seed),
+    )
     opt = torch.optim.Adam(model.parameters(), lr=cfg.lr, weight_decay=cfg.weight_decay)
     report, close = _reporter(progress, cfg.epochs)
     best_state: dict[str, torch.Tensor] = {}
@@ -300,7 +359,9 @@ def _run_epochs(result: TrainResult, Xt: torch.Tensor, yt: torch.Tensor, Xv: tor
                 best_state = {k: v.detach().clone() for k, v in model.state_dict().items()}
             result.train_losses.append(train_loss)
             result.val_losses.append(val_loss)
-            report(EpochLog(epoch, train_loss, val_loss, result.best_val_loss, is_best, time.perf_counter() - t0))
+            report(
+                EpochLog(epoch, train_loss, val_loss, result.best_val_loss, is_best, time.perf_counter() - t0)
+            )
     finally:
         close()
     if best_state:
@@ -308,10 +369,13 @@ def _run_epochs(result: TrainResult, Xt: torch.Tensor, yt: torch.Tensor, Xv: tor
     result.model = model.cpu().eval()
 
 
-def _split_or_given(X: np.ndarray, y: np.ndarray, X_val: np.ndarray | None, y_val: np.ndarray | None,
-                    cfg: TrainConfig) -> tuple[np.ndarray, ...]:
+def _split_or_given(
+    X: np.ndarray, y: np.ndarray, X_val: np.ndarray | None, y_val: np.ndarray | None, cfg: TrainConfig
+) -> tuple[np.ndarray, ...]:
     if (X_val is None) != (y_val is None):
-        raise ConfigError("Pass both X_val and y_val, or neither (then cfg.val_fraction is split off at random).")
+        raise ConfigError(
+            "Pass both X_val and y_val, or neither (then cfg.val_fraction is split off at random)."
+        )
     if X_val is not None:
         return X, y, X_val, y_val
     X, y = np.asarray(X), np.asarray(y)
@@ -319,9 +383,17 @@ def _split_or_given(X: np.ndarray, y: np.ndarray, X_val: np.ndarray | None, y_va
     return X[tr], y[tr], X[va], y[va]
 
 
-def pretrain_velocity(X6: np.ndarray, v_xy: np.ndarray, cfg: TrainConfig | None = None, *, arch: str = "imunet",
-                      X_val: np.ndarray | None = None, v_val: np.ndarray | None = None,
-                      arch_kwargs: dict | None = None, progress: Progress = False) -> TrainResult:
+def pretrain_velocity(
+    X6: np.ndarray,
+    v_xy: np.ndarray,
+    cfg: TrainConfig | None = None,
+    *,
+    arch: str = "imunet",
+    X_val: np.ndarray | None = None,
+    v_val: np.ndarray | None = None,
+    arch_kwargs: dict | None = None,
+    progress: Progress = False,
+) -> TrainResult:
     """IMUNet's own task: regress mean body-frame (vx, vy) from 6-channel IMU windows.
 
     Velocity is the target here, so it is not an input (the windows hold gyro xyz and accel xyz only).
@@ -342,8 +414,9 @@ def pretrain_velocity(X6: np.ndarray, v_xy: np.ndarray, cfg: TrainConfig | None 
     Xt, yt, Xv, yv = _split_or_given(X6, v_xy, X_val, v_val, cfg)
     with torch.random.fork_rng(devices=[]):
         torch.manual_seed(cfg.seed)
-        model = build_model(arch, PRETRAIN_SPEC.n_channels, 2, output_activation="identity",
-                            **(arch_kwargs or {}))
+        model = build_model(
+            arch, PRETRAIN_SPEC.n_channels, 2, output_activation="identity", **(arch_kwargs or {})
+        )
     return fit(model, Xt, yt, Xv, yv, cfg, progress)
 
 
@@ -371,9 +444,18 @@ def _start_model(pretrained: Pretrained, arch: str, arch_kwargs: dict | None, se
     return model.train()
 
 
-def finetune_c3(pretrained: Pretrained, X8: np.ndarray, y: np.ndarray, cfg: TrainConfig | None = None, *,
-                X_val: np.ndarray | None = None, y_val: np.ndarray | None = None, arch: str = "imunet",
-                arch_kwargs: dict | None = None, progress: Progress = False) -> TrainResult:
+def finetune_c3(
+    pretrained: Pretrained,
+    X8: np.ndarray,
+    y: np.ndarray,
+    cfg: TrainConfig | None = None,
+    *,
+    X_val: np.ndarray | None = None,
+    y_val: np.ndarray | None = None,
+    arch: str = "imunet",
+    arch_kwargs: dict | None = None,
+    progress: Progress = False,
+) -> TrainResult:
     """Fine-tune (or, with ``pretrained=None``, train from scratch) the stability estimator on C3 labels.
 
     A pretrained 6-channel velocity model is copied, its stem widened to 8 channels
@@ -398,8 +480,10 @@ def finetune_c3(pretrained: Pretrained, X8: np.ndarray, y: np.ndarray, cfg: Trai
     cfg = cfg or TrainConfig()
     for name, labels in (("y", y), ("y_val", y_val)):
         if labels is not None and np.size(labels) and not (np.nanmin(labels) >= 0 and np.nanmax(labels) <= 1):
-            raise DatasetError(f"{name} must lie in [0, 1] (GT = C3 / c3_max), found range "
-                               f"[{np.nanmin(labels)!r}, {np.nanmax(labels)!r}]; normalise by c3_max first.")
+            raise DatasetError(
+                f"{name} must lie in [0, 1] (GT = C3 / c3_max), found range "
+                f"[{np.nanmin(labels)!r}, {np.nanmax(labels)!r}]; normalise by c3_max first."
+            )
     Xt, yt, Xv, yv = _split_or_given(X8, y, X_val, y_val, cfg)
     model = _start_model(pretrained, arch, arch_kwargs, cfg.seed)
     return fit(model, Xt, yt, Xv, yv, cfg, progress)

@@ -5,8 +5,6 @@ from __future__ import annotations
 import numpy as np
 import pytest
 import scipy.stats
-
-from stability_nav.errors import ConfigError, DatasetError, ModelError
 from stability_nav.estimator.baselines import (
     BASELINES,
     FEATURE_NAMES,
@@ -25,6 +23,8 @@ from stability_nav.estimator.metrics import (
     regression_metrics,
     spearman,
 )
+
+from stability_nav.errors import ConfigError, DatasetError, ModelError
 
 RATE = 200.0
 T = np.arange(200) / RATE
@@ -152,6 +152,8 @@ def test_group_table_per_terrain_and_speed() -> None:
     assert rows[0]["n"] == 2 and rows[0]["mse"] == pytest.approx(0.01 / 2)
     assert rows[-1]["mse"] == pytest.approx(mse(t, p))
     table = format_markdown(rows)
-    assert table.splitlines()[0].startswith("| terrain | speed | n | mse |") and "| rocks | 1.5 | 2 |" in table
+    assert (
+        table.splitlines()[0].startswith("| terrain | speed | n | mse |") and "| rocks | 1.5 | 2 |" in table
+    )
     with pytest.raises(DatasetError, match="Group column 'speed' has shape"):
         group_table(t, p, {"speed": speed[:3]})

@@ -6,12 +6,22 @@ import numpy as np
 import onnx
 import pytest
 import torch
-from torch import nn
-
-from stability_nav.errors import ModelError
 from stability_nav.estimator.export import INPUT_NAME, export_onnx, export_torchscript, onnx_session
 from stability_nav.estimator.models import ARCHITECTURES, NormalizedModel, build_model
 from stability_nav.estimator.runtime import StabilityEstimator
+from torch import nn
+
+from stability_nav.errors import ModelError
+
+
+@pytest.fixture(autouse=True, scope="module")
+def _one_torch_thread():  # noqa: ANN202
+    """One intra-op thread: on a shared 2-core machine two spinning threads can be ~100x slower."""
+    before = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(before)
+
 
 MEAN = np.array([0.0, 0.0, 0.0, 0.1, 0.0, 9.81, 1.0, 0.0], np.float32)
 STD = np.array([0.2, 0.2, 0.1, 1.0, 1.0, 2.0, 0.4, 0.1], np.float32)
@@ -40,8 +50,9 @@ def _reference(module: nn.Module, x: np.ndarray) -> np.ndarray:
 
 
 # "identity" compares the raw regression output, which the sigmoid would otherwise compress.
-@pytest.mark.parametrize(("arch", "activation"),
-                         [(arch, "identity") for arch in sorted(ARCHITECTURES)] + [("imunet", "sigmoid")])
+@pytest.mark.parametrize(
+    ("arch", "activation"), [(arch, "identity") for arch in sorted(ARCHITECTURES)] + [("imunet", "sigmoid")]
+)
 def test_onnx_and_torchscript_match_pytorch(arch: str, activation: str, tmp_path) -> None:  # noqa: ANN001
     est = StabilityEstimator(_model(arch, activation), MEAN, STD)
     onnx_path = export_onnx(est, tmp_path / "m.onnx")
@@ -68,7 +79,7 @@ def test_exported_graph_contains_normalisation(tmp_path) -> None:  # noqa: ANN00
     ops = {node.op_type for node in graph.node}
     assert {"Sub", "Div"} <= ops
     x = _raw(3, 4)
-    got = onnx_session(path).run(None, {INPUT_NAME: x})[0]
+    got = onnx_session(path, num_threads=1).run(None, {INPUT_NAME: x})[0]
     np.testing.assert_allclose(got, _reference(NormalizedModel(model, MEAN, STD), x), atol=TOL)
     assert np.abs(got - _reference(model, x)).max() > 100 * TOL  # raw input without normalisation differs
 

@@ -5,9 +5,6 @@ from __future__ import annotations
 import numpy as np
 import pytest
 import torch
-from torch import nn
-
-from stability_nav.errors import DatasetError, ModelError
 from stability_nav.estimator.models import (
     ARCHITECTURES,
     NormalizedModel,
@@ -18,7 +15,19 @@ from stability_nav.estimator.models import (
     validate_windows,
     widen_stem,
 )
+from torch import nn
+
+from stability_nav.errors import DatasetError, ModelError
 from stability_nav.spec import WINDOW_SPEC
+
+
+@pytest.fixture(autouse=True, scope="module")
+def _one_torch_thread():  # noqa: ANN202
+    """One intra-op thread: on a shared 2-core machine two spinning threads can be ~100x slower."""
+    before = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(before)
 
 
 def _randomise_bn(model: nn.Module, seed: int = 0) -> nn.Module:
@@ -78,8 +87,12 @@ def test_imunet_layer_shapes() -> None:
         ("resnet1d", 6, 2, {}, 4.63e6, 0.01),
     ],
 )
-def test_param_counts(arch: str, in_channels: int, n_outputs: int, kwargs: dict, expected: float, rel: float) -> None:
-    assert count_params(build_model(arch, in_channels, n_outputs, **kwargs)) == pytest.approx(expected, rel=rel)
+def test_param_counts(
+    arch: str, in_channels: int, n_outputs: int, kwargs: dict, expected: float, rel: float
+) -> None:
+    assert count_params(build_model(arch, in_channels, n_outputs, **kwargs)) == pytest.approx(
+        expected, rel=rel
+    )
 
 
 def test_macs_of_original_imunet_layout() -> None:
@@ -91,7 +104,9 @@ def test_macs_of_original_imunet_layout() -> None:
 
 
 def test_count_macs_by_hand() -> None:
-    model = nn.Sequential(nn.Conv1d(2, 3, 3), nn.Conv1d(3, 3, 3, groups=3, padding=1), nn.Flatten(), nn.Linear(24, 5))
+    model = nn.Sequential(
+        nn.Conv1d(2, 3, 3), nn.Conv1d(3, 3, 3, groups=3, padding=1), nn.Flatten(), nn.Linear(24, 5)
+    )
     # conv: 3 out ch * 8 positions * (2 in * 3 taps); depthwise: 3 * 8 * 3; linear: 24 * 5
     assert count_macs(model, (2, 10)) == 3 * 8 * 6 + 3 * 8 * 3 + 24 * 5
 

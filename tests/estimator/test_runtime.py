@@ -9,10 +9,6 @@ import functools
 import numpy as np
 import pytest
 import torch
-from torch import nn
-
-from stability_nav import __version__
-from stability_nav.errors import ModelError
 from stability_nav.estimator import runtime
 from stability_nav.estimator.checkpoint import (
     CHECKPOINT_SCHEMA,
@@ -23,7 +19,21 @@ from stability_nav.estimator.checkpoint import (
 )
 from stability_nav.estimator.models import build_model
 from stability_nav.estimator.runtime import StabilityEstimator, load_default
+from torch import nn
+
+from stability_nav import __version__
+from stability_nav.errors import ModelError
 from stability_nav.spec import CHANNELS, WINDOW_SPEC
+
+
+@pytest.fixture(autouse=True, scope="module")
+def _one_torch_thread():  # noqa: ANN202
+    """One intra-op thread: on a shared 2-core machine two spinning threads can be ~100x slower."""
+    before = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(before)
+
 
 MEAN = np.array([0.0, 0.0, 0.0, 0.1, 0.0, 9.81, 1.0, 0.0], np.float32)
 STD = np.array([0.2, 0.2, 0.1, 1.0, 1.0, 2.0, 0.4, 0.1], np.float32)
@@ -50,8 +60,14 @@ def _raw(n: int, seed: int = 0) -> np.ndarray:
 
 @pytest.fixture(scope="module")
 def ckpt_path(tmp_path_factory):  # noqa: ANN001, ANN201
-    ckpt = checkpoint_from_model(_model(), MEAN, STD, c3_max=37.5, training_data={"n": np.int64(64)},
-                                 metrics={"test_mse": np.float32(0.01)})
+    ckpt = checkpoint_from_model(
+        _model(),
+        MEAN,
+        STD,
+        c3_max=37.5,
+        training_data={"n": np.int64(64)},
+        metrics={"test_mse": np.float32(0.01)},
+    )
     return save_checkpoint(tmp_path_factory.mktemp("ckpt") / "model.pt", ckpt)
 
 
@@ -85,7 +101,9 @@ def test_checkpoint_mismatches_are_model_errors(ckpt_path, tmp_path) -> None:  #
     with pytest.raises(ModelError, match=r"trained on channels \[.*'vy'\], expected \['gyro_x'"):
         load_checkpoint(ckpt_path, expected_spec=PRETRAIN_SPEC)
     other_rate = dataclasses.replace(WINDOW_SPEC, rate_hz=100.0)
-    with pytest.raises(ModelError, match="expects windows of 200 samples at 200.0 Hz, expected 200 at 100.0 Hz"):
+    with pytest.raises(
+        ModelError, match="expects windows of 200 samples at 200.0 Hz, expected 200 at 100.0 Hz"
+    ):
         load_checkpoint(ckpt_path, expected_spec=other_rate)
     with pytest.raises(ModelError, match="holds architecture 'imunet2022', expected 'imunet'"):
         load_checkpoint(ckpt_path, expected_arch="imunet")
@@ -184,7 +202,9 @@ def test_streaming_predicts_every_hop_on_the_latest_window(est) -> None:  # noqa
     assert all(v is None for v in out[:199]) and out[199] is not None
     assert out[199] == pytest.approx(float(est.predict(samples[None, :200].transpose(0, 2, 1))[0]), abs=1e-6)
     assert out[200] == out[248] == out[199]  # held until the next hop
-    assert out[249] == pytest.approx(float(est.predict(samples[None, 50:250].transpose(0, 2, 1))[0]), abs=1e-6)
+    assert out[249] == pytest.approx(
+        float(est.predict(samples[None, 50:250].transpose(0, 2, 1))[0]), abs=1e-6
+    )
     assert stream.n_samples == 260
 
 
@@ -198,7 +218,9 @@ def test_push_batch_equals_repeated_push(est, chunk: int) -> None:  # noqa: ANN0
             expected = single.push(s)
         got = batched.push_batch(samples[i : i + chunk])
         assert got == expected or got == pytest.approx(expected, abs=1e-6)
-    assert batched.latest == pytest.approx(float(est.predict(samples[None, -200:].transpose(0, 2, 1))[0]), abs=1e-6)
+    assert batched.latest == pytest.approx(
+        float(est.predict(samples[None, -200:].transpose(0, 2, 1))[0]), abs=1e-6
+    )
 
 
 def test_streaming_errors_and_reset(est) -> None:  # noqa: ANN001
@@ -226,5 +248,7 @@ def test_set_num_threads(ckpt_path) -> None:  # noqa: ANN001
 
 def test_load_default_without_weights(monkeypatch) -> None:  # noqa: ANN001
     monkeypatch.setattr(runtime, "DEFAULT_WEIGHTS", "weights/not_trained_yet.pt")
-    with pytest.raises(ModelError, match="No default weights .*not_trained_yet.pt.*have not been trained yet"):
+    with pytest.raises(
+        ModelError, match="No default weights .*not_trained_yet.pt.*have not been trained yet"
+    ):
         load_default()

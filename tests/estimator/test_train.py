@@ -7,8 +7,6 @@ import dataclasses
 import numpy as np
 import pytest
 import torch
-
-from stability_nav.errors import ConfigError, DatasetError
 from stability_nav.estimator.checkpoint import load_checkpoint, save_checkpoint
 from stability_nav.estimator.models import NormalizedModel, build_model
 from stability_nav.estimator.train import (
@@ -21,6 +19,18 @@ from stability_nav.estimator.train import (
     pretrain_velocity,
     random_split,
 )
+
+from stability_nav.errors import ConfigError, DatasetError
+
+
+@pytest.fixture(autouse=True, scope="module")
+def _one_torch_thread():  # noqa: ANN202
+    """One intra-op thread: on a shared 2-core machine two spinning threads can be ~100x slower."""
+    before = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(before)
+
 
 FAST = TrainConfig(epochs=4, batch_size=16, lr=1e-3, seed=0, num_threads=1)
 
@@ -71,8 +81,12 @@ def test_best_validation_epoch_is_restored(data) -> None:  # noqa: ANN001
 
 def test_fit_is_deterministic_and_seed_matters(data) -> None:  # noqa: ANN001
     cfg = dataclasses.replace(FAST, epochs=2)
-    runs = [finetune_c3(None, *data[:2], dataclasses.replace(cfg, seed=s), X_val=data[2], y_val=data[3],
-                        arch="imunet2022") for s in (5, 5, 6)]
+    runs = [
+        finetune_c3(
+            None, *data[:2], dataclasses.replace(cfg, seed=s), X_val=data[2], y_val=data[3], arch="imunet2022"
+        )
+        for s in (5, 5, 6)
+    ]
     assert runs[0].train_losses == runs[1].train_losses and runs[0].val_losses == runs[1].val_losses
     for k, v in runs[0].model.state_dict().items():
         torch.testing.assert_close(v, runs[1].model.state_dict()[k], rtol=0, atol=0)
@@ -82,8 +96,14 @@ def test_fit_is_deterministic_and_seed_matters(data) -> None:  # noqa: ANN001
 def test_fit_leaves_global_rng_and_threads_alone(data) -> None:  # noqa: ANN001
     threads = torch.get_num_threads()
     state = torch.get_rng_state()
-    finetune_c3(None, *data[:2], dataclasses.replace(FAST, epochs=1, num_threads=1), X_val=data[2],
-                y_val=data[3], arch="imunet2022")
+    finetune_c3(
+        None,
+        *data[:2],
+        dataclasses.replace(FAST, epochs=1, num_threads=1),
+        X_val=data[2],
+        y_val=data[3],
+        arch="imunet2022",
+    )
     assert torch.equal(torch.get_rng_state(), state)
     assert torch.get_num_threads() == threads
 
