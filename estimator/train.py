@@ -12,9 +12,10 @@ Determinism: for a given seed, data and thread count the run is repeatable on CP
 ``torch.manual_seed`` (initialisation, dropout) inside :func:`torch.random.fork_rng`, so the caller's
 global RNG state is left untouched, and a seeded ``torch.Generator`` drives the DataLoader shuffling.
 
-Validation split: pass explicit ``X_val, y_val`` (e.g. the stratified split of
-``stability_nav.estimator.dataset``). Only when none is passed do :func:`pretrain_velocity` and
-:func:`finetune_c3` fall back to :func:`random_split` (unstratified, seeded, ``cfg.val_fraction``).
+Validation split: pass explicit ``X_val, y_val`` (e.g. from
+:func:`stability_nav.estimator.dataset.stratified_split`, or a held-out run set). When none is passed,
+:func:`finetune_c3` splits off ``cfg.val_fraction`` with that same stratified split (seeded by
+``cfg.seed``) and :func:`pretrain_velocity` with :func:`random_split` (velocity targets are 2-D).
 """
 
 from __future__ import annotations
@@ -195,6 +196,48 @@ def random_split(n: int, val_fraction: float, seed: int) -> tuple[np.ndarray, np
     return np.sort(perm[n_val:]), np.sort(perm[:n_val])
 
 
+def training_summary(
+    terrain: np.ndarray,
+    speed: np.ndarray,
+    y: np.ndarray | None = None,
+    run_id: np.ndarray | None = None,
+    **extra: object,
+) -> dict:
+    """A plain-type summary of the training windows for a checkpoint's ``training_data``.
+
+    Args:
+        terrain: (N,) terrain name per window.
+        speed: (N,) commanded speed per window (m/s).
+        y: (N,) labels, for their mean/std/min/max.
+        run_id: (N,) run id per window, for the number of runs.
+        **extra: Anything else to record (dataset path, c3_max source...), plain types.
+
+    Returns:
+        ``{"n_windows", "terrains", "speeds_mps", "counts": {"terrain@speed": n}, ...}``.
+    """
+    terrain, speed = np.asarray(terrain).astype(str), np.asarray(speed, np.float64)
+    keys, counts = np.unique(
+        np.char.add(np.char.add(terrain, "@"), np.round(speed, 3).astype(str)), return_counts=True
+    )
+    out: dict = {
+        "n_windows": int(terrain.size),
+        "terrains": sorted(set(terrain.tolist())),
+        "speeds_mps": sorted(set(np.round(speed, 3).tolist())),
+        "counts": {str(k): int(c) for k, c in zip(keys, counts, strict=True)},
+    }
+    if y is not None:
+        yy = np.asarray(y, np.float64)
+        out["y"] = {
+            "mean": float(yy.mean()),
+            "std": float(yy.std()),
+            "min": float(yy.min()),
+            "max": float(yy.max()),
+        }
+    if run_id is not None:
+        out["n_runs"] = len(set(np.asarray(run_id).astype(str).tolist()))
+    return {**out, **extra}
+
+
 def _targets(y: np.ndarray, n: int, n_outputs: int, name: str) -> np.ndarray:
     arr = np.asarray(y, np.float32)
     if arr.ndim == 1 and n_outputs == 1:
@@ -369,17 +412,34 @@ def _run_epochs(
     result.model = model.cpu().eval()
 
 
+Splitter = Callable[[np.ndarray, TrainConfig], tuple[np.ndarray, np.ndarray]]
+
+
+def _random_splitter(y: np.ndarray, cfg: TrainConfig) -> tuple[np.ndarray, np.ndarray]:
+    return random_split(len(y), cfg.val_fraction, cfg.seed)
+
+
+def _stratified_splitter(y: np.ndarray, cfg: TrainConfig) -> tuple[np.ndarray, np.ndarray]:
+    """The dataset's stratified split by binned ground truth (paper Sec. IV-D), seeded by ``cfg.seed``."""
+    from stability_nav.estimator.dataset import stratified_split
+
+    return stratified_split(y, cfg.val_fraction, rng=np.random.default_rng(cfg.seed))
+
+
 def _split_or_given(
-    X: np.ndarray, y: np.ndarray, X_val: np.ndarray | None, y_val: np.ndarray | None, cfg: TrainConfig
+    X: np.ndarray,
+    y: np.ndarray,
+    X_val: np.ndarray | None,
+    y_val: np.ndarray | None,
+    cfg: TrainConfig,
+    splitter: Splitter,
 ) -> tuple[np.ndarray, ...]:
     if (X_val is None) != (y_val is None):
-        raise ConfigError(
-            "Pass both X_val and y_val, or neither (then cfg.val_fraction is split off at random)."
-        )
+        raise ConfigError("Pass both X_val and y_val, or neither (then cfg.val_fraction is split off).")
     if X_val is not None:
         return X, y, X_val, y_val
     X, y = np.asarray(X), np.asarray(y)
-    tr, va = random_split(len(X), cfg.val_fraction, cfg.seed)
+    tr, va = splitter(y, cfg)
     return X[tr], y[tr], X[va], y[va]
 
 
@@ -411,7 +471,7 @@ def pretrain_velocity(
         :class:`TrainResult` with a 6-in, 2-out unbounded model (save with ``task="velocity"``).
     """
     cfg = cfg or TrainConfig()
-    Xt, yt, Xv, yv = _split_or_given(X6, v_xy, X_val, v_val, cfg)
+    Xt, yt, Xv, yv = _split_or_given(X6, v_xy, X_val, v_val, cfg, _random_splitter)
     with torch.random.fork_rng(devices=[]):
         torch.manual_seed(cfg.seed)
         model = build_model(
@@ -468,8 +528,8 @@ def finetune_c3(
         X8: (N, 8, 200) training windows in WINDOW_SPEC order.
         y: (N,) C3 labels normalised to [0, 1] (``C3 / c3_max``).
         cfg: Settings.
-        X_val, y_val: Explicit validation set (e.g. the dataset's stratified split), or None for a random
-            split of ``cfg.val_fraction``.
+        X_val, y_val: Explicit validation set, or None to split off ``cfg.val_fraction`` of ``X8`` with
+            :func:`stability_nav.estimator.dataset.stratified_split` (binned ground truth, seeded).
         arch: Architecture when training from scratch.
         arch_kwargs: Extra :func:`build_model` arguments when training from scratch.
         progress: See :func:`fit`.
@@ -484,6 +544,6 @@ def finetune_c3(
                 f"{name} must lie in [0, 1] (GT = C3 / c3_max), found range "
                 f"[{np.nanmin(labels)!r}, {np.nanmax(labels)!r}]; normalise by c3_max first."
             )
-    Xt, yt, Xv, yv = _split_or_given(X8, y, X_val, y_val, cfg)
+    Xt, yt, Xv, yv = _split_or_given(X8, y, X_val, y_val, cfg, _stratified_splitter)
     model = _start_model(pretrained, arch, arch_kwargs, cfg.seed)
     return fit(model, Xt, yt, Xv, yv, cfg, progress)

@@ -18,6 +18,7 @@ from stability_nav.estimator.train import (
     fit,
     pretrain_velocity,
     random_split,
+    training_summary,
 )
 
 from stability_nav.errors import ConfigError, DatasetError
@@ -187,3 +188,31 @@ def test_random_split_is_seeded_and_disjoint() -> None:
 def test_paper_defaults() -> None:
     cfg = TrainConfig()
     assert (cfg.epochs, cfg.batch_size, cfg.lr, cfg.val_fraction, cfg.device) == (100, 32, 1e-4, 0.15, "cpu")
+
+
+def test_finetune_default_split_is_the_datasets_stratified_split(data) -> None:  # noqa: ANN001
+    from stability_nav.estimator.dataset import stratified_split
+
+    x_tr, y_tr = data[:2]
+    cfg = dataclasses.replace(FAST, epochs=1, seed=3)
+    r = finetune_c3(None, x_tr, y_tr, cfg, arch="imunet2022")
+    tr, va = stratified_split(y_tr, cfg.val_fraction, rng=np.random.default_rng(3))
+    assert (r.n_train, r.n_val) == (len(tr), len(va))
+    np.testing.assert_allclose(r.mean, channel_stats(x_tr[tr])[0])
+
+
+def test_training_summary_is_plain_and_counts_groups() -> None:
+    terrain = np.array(["dirt", "dirt", "rocks", "dirt"])
+    speed = np.array([0.5, 1.0, 1.0, 0.5])
+    s = training_summary(
+        terrain,
+        speed,
+        y=np.array([0.1, 0.2, 0.9, 0.3]),
+        run_id=np.array(["a", "a", "b", "c"]),
+        dataset="train.npz",
+    )
+    assert s["counts"] == {"dirt@0.5": 2, "dirt@1.0": 1, "rocks@1.0": 1}
+    assert s["n_windows"] == 4 and s["n_runs"] == 3 and s["terrains"] == ["dirt", "rocks"]
+    assert (
+        s["speeds_mps"] == [0.5, 1.0] and s["y"]["max"] == pytest.approx(0.9) and s["dataset"] == "train.npz"
+    )
