@@ -1,0 +1,215 @@
+"""Reproduce the paper's study end to end with one command and a seed.
+
+    python experiments/paper_reproduction/run.py --seed 0 [--runs 3] [--epochs 100] [--jobs 2]
+
+Stages (each prints what it did):
+1. simulate the 4 terrains x 3 speeds grid (``--runs`` trials per cell) as ROS 2 bags;
+2. label them with C3 and build the balanced dataset (Table I, ground-truth figure);
+3. pretrain IMUNet on its own task (velocity regression) on free drives over the *training* terrains only;
+4. fine-tune on C3 (train on pavement, dirt, dirt_rocks; test on unseen grass): IMUNet, IMUNet without
+   pretraining, IMUNet without the velocity channels; fit the baselines on the same split;
+5. evaluate on grass: MSE, MAE, R^2, Spearman overall and per terrain x speed; the paper's two figures;
+   ``results.json``, ``results.md``; with ``--install-default`` the IMUNet checkpoint becomes the package's
+   shipped default estimator (``estimator/weights/default.pt``).
+
+Intermediate data (bags, dataset, checkpoints) goes to ``--work``; results to this folder.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import shutil
+import sys
+import time
+from concurrent.futures import ProcessPoolExecutor
+from dataclasses import asdict, replace
+from multiprocessing import get_context
+from pathlib import Path
+
+os.environ.setdefault("MUJOCO_GL", "egl")
+
+import numpy as np  # noqa: E402
+
+from stability_nav import __version__  # noqa: E402
+from stability_nav.envs.drives import DriveConfig, run_drive, velocity_windows  # noqa: E402
+from stability_nav.envs.record import GridSpec, simulate_grid  # noqa: E402
+from stability_nav.envs.trial import PAPER_SPEEDS_MPS  # noqa: E402
+from stability_nav.estimator import protocol  # noqa: E402
+from stability_nav.estimator.checkpoint import save_checkpoint  # noqa: E402
+from stability_nav.estimator.dataset import Dataset, DatasetConfig, frames_from_recording, save_dataset  # noqa: E402
+from stability_nav.estimator.runtime import StabilityEstimator  # noqa: E402
+from stability_nav.estimator.stats import format_table1, plot_ground_truth, table1  # noqa: E402
+from stability_nav.estimator.train import TrainConfig, pretrain_velocity  # noqa: E402
+from stability_nav.io.readers import read_recording  # noqa: E402
+from stability_nav.terrain import TERRAIN_CLASSES  # noqa: E402
+
+HERE = Path(__file__).resolve().parent
+REPO = HERE.parents[1]
+PAPER_MSE = 0.0074
+
+
+def log(msg: str) -> None:
+    print(f"[{time.strftime('%H:%M:%S')}] {msg}", flush=True)
+
+
+def stage_simulate(args, work: Path) -> list[Path]:
+    bags = work / "bags"
+    if args.reuse and any(bags.glob("*/trial.json")):
+        log(f"simulate: reusing {bags}")
+        return sorted(p.parent for p in bags.glob("*/trial.json"))
+    grid = GridSpec(terrains=list(TERRAIN_CLASSES.values()), speeds_mps=PAPER_SPEEDS_MPS, runs=args.runs, seed=args.seed)
+    t0 = time.time()
+    results = simulate_grid(grid, bags, overwrite=True, jobs=args.jobs)
+    log(f"simulate: {len(results)} trials in {time.time() - t0:.0f} s -> {bags}")
+    return [p for p, _ in results]
+
+
+def _frames(path: str) -> tuple[Dataset, dict]:
+    part, report = frames_from_recording(read_recording(path), cfg=DatasetConfig())
+    return part, report.to_dict()
+
+
+def stage_dataset(args, work: Path, bags: list[Path]) -> Dataset:
+    t0 = time.time()
+    with ProcessPoolExecutor(args.jobs, mp_context=get_context("spawn")) as pool:
+        results = list(pool.map(_frames, [str(p) for p in bags]))
+    data = Dataset.concat([r[0] for r in results])
+    data = replace(data.with_c3_max(float(data.c3.max())), metadata={"build": [r[1] for r in results]})
+    save_dataset(data, work / "dataset.npz")
+    rows = table1(data)
+    (HERE / "table1.md").write_text(format_table1(rows, "markdown", test_terrains=(args.test_terrain,)) + "\n")
+    plot_ground_truth(data, HERE / "ground_truth_per_terrain.png")
+    log(f"dataset: {len(data)} dataframes, C3_max {data.c3_max:.3f}, in {time.time() - t0:.0f} s")
+    print(format_table1(rows, "text", test_terrains=(args.test_terrain,)))
+    return data
+
+
+def _drive(cfg: DriveConfig) -> tuple[np.ndarray, np.ndarray]:
+    return velocity_windows(run_drive(cfg), stride=50)
+
+
+def stage_pretrain(args, work: Path):
+    terrains = [t for n, t in TERRAIN_CLASSES.items() if n != args.test_terrain]
+    drives = [DriveConfig(terrain=t, duration_s=args.drive_s, seed=args.seed, run=r)
+              for t in terrains for r in range(args.drives)]
+    t0 = time.time()
+    with ProcessPoolExecutor(args.jobs, mp_context=get_context("spawn")) as pool:
+        parts = list(pool.map(_drive, drives))
+    X6 = np.concatenate([p[0] for p in parts])
+    v = np.concatenate([p[1] for p in parts])
+    log(f"pretrain: {len(drives)} drives on {[t.name for t in terrains]} -> {len(X6)} windows in {time.time() - t0:.0f} s")
+    cfg = TrainConfig(epochs=args.pretrain_epochs, seed=args.seed, num_threads=args.threads)
+    result = pretrain_velocity(X6, v, cfg, progress=True)
+    save_checkpoint(work / "pretrained_velocity.pt", result.to_checkpoint(
+        task="velocity", training_data={"drives": len(drives), "terrains": [t.name for t in terrains],
+                                        "windows": int(len(X6))}))
+    log(f"pretrain: best val MSE {result.best_val_loss:.4f} (m/s)^2 at epoch {result.best_epoch + 1}, "
+        f"{result.seconds:.0f} s")
+    return result
+
+
+VARIANTS = {"imunet": {"pretrained": True, "zero_velocity": False},
+            "imunet_no_pretrain": {"pretrained": False, "zero_velocity": False},
+            "imunet_no_velocity": {"pretrained": True, "zero_velocity": True}}
+
+
+def stage_train(args, work: Path, parts: protocol.Split, pcfg: protocol.ProtocolConfig, pretrained, c3_max):
+    preds, results, timings = {}, {}, {}
+    for name, v in VARIANTS.items():
+        res = protocol.train_estimator(parts, pcfg, pretrained if v["pretrained"] else None,
+                                       zero_velocity=v["zero_velocity"], progress=True)
+        X_test = protocol.without_velocity(parts.test.X) if v["zero_velocity"] else parts.test.X
+        ckpt = res.to_checkpoint(c3_max=c3_max, training_data={"train_terrains": sorted(set(parts.train.terrain)),
+                                                               "variant": name, **v})
+        save_checkpoint(work / f"{name}.pt", ckpt)
+        preds[name] = StabilityEstimator.from_checkpoint(work / f"{name}.pt").predict(X_test)
+        results[name] = res
+        timings[name] = {"seconds": res.seconds, "epochs": len(res.val_losses), "best_epoch": res.best_epoch + 1,
+                         "seconds_per_epoch": res.seconds / max(1, len(res.val_losses))}
+        log(f"train {name}: best val MSE {res.best_val_loss:.5f} at epoch {res.best_epoch + 1}, {res.seconds:.0f} s")
+    return preds, results, timings
+
+
+def write_results(args, data: Dataset, parts, preds, timings, pretrain_res) -> dict:
+    ev = protocol.evaluate(preds, parts.test)
+    out = {"test_terrain": args.test_terrain, "n_test": ev["n_test"], "n_train": len(parts.train),
+           "n_val": len(parts.val), "paper_mse": PAPER_MSE,
+           "mse": {k: m["mse"] for k, m in ev["metrics"].items()}, "metrics": ev["metrics"],
+           "per_group": ev["per_group"], "c3_max": data.c3_max, "timings": timings,
+           "pretrain": {"best_val_mse": pretrain_res.best_val_loss, "epochs": len(pretrain_res.val_losses),
+                        "n_windows": pretrain_res.n_train + pretrain_res.n_val},
+           "config": {k: v for k, v in vars(args).items() if k not in ("work",)}, "package_version": __version__,
+           "balance": parts.balance_summary}
+    (HERE / "results.json").write_text(json.dumps(out, indent=2, default=float) + "\n")
+    protocol.plot_errors(parts.test.y, preds["imunet"], HERE / "prediction_errors.png",
+                         title=f"IMUNet errors on unseen {args.test_terrain}")
+    protocol.plot_predictions(parts.test.y, preds["imunet"], parts.test.speed, HERE / "predictions.png",
+                              title=f"IMUNet on unseen {args.test_terrain}")
+    (HERE / "results.md").write_text(results_markdown(out))
+    return out
+
+
+def results_markdown(r: dict) -> str:
+    from stability_nav.estimator.metrics import format_markdown
+
+    rows = [{"model": k, **{m: v[m] for m in ("mse", "mae", "r2", "spearman", "bias")}} for k, v in r["metrics"].items()]
+    rows.append({"model": "paper (real data, IMUNet)", "mse": r["paper_mse"], "mae": float("nan"), "r2": float("nan"),
+                 "spearman": float("nan"), "bias": float("nan")})
+    per = [{k: row[k] for k in ("terrain", "speed", "n", "mse", "mae", "mean_true", "mean_pred")}
+           for row in r["per_group"]["imunet"]]
+    c = r["config"]
+    return "\n".join([
+        "# Paper reproduction (simulated field trials)", "",
+        f"`python experiments/paper_reproduction/run.py --seed {c['seed']} --runs {c['runs']} --epochs {c['epochs']} "
+        f"--pretrain-epochs {c['pretrain_epochs']} --drives {c['drives']}` (stability-nav {r['package_version']}).", "",
+        f"Train: pavement, dirt, dirt_rocks ({r['n_train']} train + {r['n_val']} validation dataframes, speed-balanced); "
+        f"test: unseen **{r['test_terrain']}**, all speeds ({r['n_test']} dataframes). C3_max = {r['c3_max']:.3f}.", "",
+        "## Models on the unseen terrain", "", format_markdown(rows), "",
+        "## IMUNet per terrain x speed", "", format_markdown(per), "",
+        "## Ground truth (Table I)", "", (HERE / "table1.md").read_text(), "",
+        "Figures: `ground_truth_per_terrain.png`, `prediction_errors.png`, `predictions.png`.", ""])
+
+
+def install_default(work: Path, out: dict) -> None:
+    dst = REPO / "estimator" / "weights" / "default.pt"
+    shutil.copyfile(work / "imunet.pt", dst)
+    log(f"installed the IMUNet checkpoint as the default estimator: {dst}")
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--runs", type=int, default=3, help="trials per terrain x speed cell")
+    ap.add_argument("--epochs", type=int, default=100, help="fine-tuning epochs (paper: 100)")
+    ap.add_argument("--pretrain-epochs", type=int, default=30)
+    ap.add_argument("--drives", type=int, default=4, help="pretraining drives per training terrain")
+    ap.add_argument("--drive-s", type=float, default=60.0, help="duration of each pretraining drive (s)")
+    ap.add_argument("--test-terrain", default="grass")
+    ap.add_argument("--jobs", type=int, default=2)
+    ap.add_argument("--threads", type=int, default=None, help="torch threads for training")
+    ap.add_argument("--work", type=Path, default=REPO / "runs" / "paper_reproduction")
+    ap.add_argument("--reuse", action="store_true", help="reuse bags already simulated in --work")
+    ap.add_argument("--install-default", action="store_true", help="ship the IMUNet checkpoint as the default")
+    args = ap.parse_args(argv)
+    args.work.mkdir(parents=True, exist_ok=True)
+    bags = stage_simulate(args, args.work)
+    data = stage_dataset(args, args.work, bags)
+    pretrain_res = stage_pretrain(args, args.work)
+    pcfg = protocol.ProtocolConfig(test_terrain=args.test_terrain, seed=args.seed,
+                                   train=TrainConfig(epochs=args.epochs, seed=args.seed, num_threads=args.threads))
+    parts = protocol.split(data, pcfg)
+    log(f"split: {len(parts.train)} train, {len(parts.val)} val, {len(parts.test)} test; balance:\n{parts.balance_summary}")
+    preds, _, timings = stage_train(args, args.work, parts, pcfg, pretrain_res, data.c3_max)
+    for name, model in protocol.fit_baselines(parts, args.seed).items():
+        preds[name] = model.predict(parts.test.X)
+    out = write_results(args, data, parts, preds, timings, pretrain_res)
+    print((HERE / "results.md").read_text())
+    if args.install_default:
+        install_default(args.work, out)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
