@@ -51,6 +51,9 @@ def _register() -> None:
     register_demo(app)
     from stability_nav.estimator.cli import register as register_estimator
     register_estimator(app)
+    from stability_nav.estimator.cli_model import register as register_model
+
+    register_model(app)
 
 
 def main(argv: list[str] | None = None) -> int:
