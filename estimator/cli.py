@@ -1,4 +1,4 @@
-"""``stability-nav label``, ``dataset`` and ``dataset-stats``: C3 labels and the labelled dataset, from the shell.
+"""``stability-nav label``, ``dataset`` and ``dataset-stats``: C3 labels and the labelled dataset.
 
 Inputs (``INPUT...`` of ``label`` and ``dataset``), see :func:`expand_inputs`: recordings that
 :func:`~stability_nav.io.readers.read_recording` reads (ROS 2 bag folders, ``.mcap`` / ``.db3``, ROS 1
@@ -74,8 +74,15 @@ from stability_nav.estimator.dataset import (
 )
 from tqdm import tqdm
 
-from stability_nav.errors import ConfigError, DatasetError, OutputExistsError, RecordingError, StabilityNavError
+from stability_nav.errors import (
+    ConfigError,
+    DatasetError,
+    OutputExistsError,
+    RecordingError,
+    StabilityNavError,
+)
 from stability_nav.io.bag import format_topics
+from stability_nav.io.mounting import parse_mounting
 from stability_nav.io.readers import detect_kind, list_topics, read_recording
 from stability_nav.io.validate import one_line
 from stability_nav.io.video import VIDEO_SUFFIXES
@@ -127,7 +134,8 @@ RECORDING_SUFFIXES: tuple[str, ...] = (".bag", ".mcap", ".db3", *VIDEO_SUFFIXES)
 # ---------------------------------------------------------------------------------------------------------
 
 Inputs = Annotated[
-    list[Path], typer.Argument(help="Recordings (bag folder, .bag, .mcap, video, CSV run) or folders of them.")
+    list[Path],
+    typer.Argument(help="Recordings (bag folder, .bag, .mcap, video, CSV run) or folders of them."),
 ]
 Dictionary = Annotated[
     Optional[str], typer.Option(help="ArUco dictionary; default: trial metadata, else DICT_6X6_250.")
@@ -137,11 +145,18 @@ MarkerSize = Annotated[
     Optional[float], typer.Option(help="Marker side (m) for PnP distances; default: trial metadata.")
 ]
 ImageTopic = Annotated[Optional[str], typer.Option(help=f"Image topic (default {DEFAULT_TOPICS.image}).")]
-ImuTopic = Annotated[Optional[str], typer.Option(help=f"IMU topic (default {DEFAULT_TOPICS.imu}); '' skips it.")]
-GpsTopic = Annotated[Optional[str], typer.Option(help=f"GPS topic (default {DEFAULT_TOPICS.gps}); '' skips it.")]
-OdomTopic = Annotated[Optional[str], typer.Option(help=f"Odometry topic (default {DEFAULT_TOPICS.odom}); '' skips it.")]
+ImuTopic = Annotated[
+    Optional[str], typer.Option(help=f"IMU topic (default {DEFAULT_TOPICS.imu}); '' skips it.")
+]
+GpsTopic = Annotated[
+    Optional[str], typer.Option(help=f"GPS topic (default {DEFAULT_TOPICS.gps}); '' skips it.")
+]
+OdomTopic = Annotated[
+    Optional[str], typer.Option(help=f"Odometry topic (default {DEFAULT_TOPICS.odom}); '' skips it.")
+]
 CameraInfoTopic = Annotated[
-    Optional[str], typer.Option(help=f"Camera info topic (default {DEFAULT_TOPICS.camera_info}); '' skips it.")
+    Optional[str],
+    typer.Option(help=f"Camera info topic (default {DEFAULT_TOPICS.camera_info}); '' skips it."),
 ]
 ImuToBody = Annotated[
     Optional[str], typer.Option(help="IMU mounting: axis map 'x,-z,y', 'rpy:90,0,0' (deg) or 'auto'.")
@@ -178,6 +193,11 @@ class ReadOptions:
     resample: bool = False
     sort: bool = False
 
+    def check(self) -> None:
+        """Raise ConfigError for a malformed ``imu_to_body`` (before any work)."""
+        if self.imu_to_body is not None and self.imu_to_body.strip().lower() != "auto":
+            parse_mounting(self.imu_to_body)
+
     def read(self, path: Path, require: Sequence[str], pose_source: Path | None = None) -> Recording:
         return read_recording(
             path,
@@ -205,8 +225,12 @@ class MarkerOptions:
             get_dictionary(self.dictionary)
         if self.marker_id is not None:
             MarkerDetector(self.dictionary or "DICT_6X6_250", self.marker_id)
-        if self.marker_size_m is not None and not (np.isfinite(self.marker_size_m) and self.marker_size_m > 0):
-            raise ConfigError(f"--marker-size {self.marker_size_m!r} m must be positive; pass the printed side.")
+        if self.marker_size_m is not None and not (
+            np.isfinite(self.marker_size_m) and self.marker_size_m > 0
+        ):
+            raise ConfigError(
+                f"--marker-size {self.marker_size_m!r} m must be positive; pass the printed side."
+            )
 
 
 @dataclasses.dataclass(frozen=True)
@@ -255,7 +279,8 @@ def _child_recordings(folder: Path) -> list[Path]:
     return [
         p
         for p in kids
-        if (p.is_dir() and (p / "metadata.yaml").is_file()) or (p.is_file() and p.suffix in RECORDING_SUFFIXES)
+        if (p.is_dir() and (p / "metadata.yaml").is_file())
+        or (p.is_file() and p.suffix in RECORDING_SUFFIXES)
     ]
 
 
@@ -279,7 +304,7 @@ def expand_one(path: Path) -> list[Path]:
     found = runs or _child_recordings(path)
     if not found:
         raise RecordingError(
-            f"Folder {str(path)!r} holds no recording (no bag folder, .bag, .mcap, video or imu_NN.csv in it); "
+            f"Folder {str(path)!r} holds no recording (no bag folder, .bag, .mcap, video or imu_NN.csv); "
             "point at a recording or at the folder that holds them."
         )
     return found
@@ -294,8 +319,8 @@ def expand_inputs(paths: Sequence[Path]) -> list[Path]:
 
 
 def input_stem(path: Path) -> str:
-    """Output name of an input: its name without a recording suffix (``.bag``, ``.avi``, ...; not the ``.5`` of
-    ``dirt_1.5_r000``); for a file inside a bag folder, the folder's name."""
+    """Output name of an input: its name less a recording suffix (``.bag``, ``.avi``, ...; but not the
+    ``.5`` of ``dirt_1.5_r000``); for a file inside a bag folder, the folder's name."""
     if path.is_file() and (path.parent / "metadata.yaml").is_file():
         return path.parent.name
     return path.stem if path.suffix.lower() in (*RECORDING_SUFFIXES, ".csv") else path.name
@@ -319,6 +344,10 @@ def label_outputs(inputs: Sequence[Path], out: Path) -> list[tuple[Path, Path]]:
                 "pass a folder as --out (one <stem>.csv per recording)."
             )
         return [(out, windows_csv_for(out))]
+    if out.exists() and not out.is_dir():
+        raise ConfigError(
+            f"--out {str(out)!r} is a file but not a .csv; pass labels.csv (one input) or a folder."
+        )
     stems = [input_stem(p) for p in inputs]
     dup = sorted({s for s in stems if stems.count(s) > 1})
     if dup:
@@ -357,7 +386,21 @@ def csv_text(columns: dict[str, np.ndarray], formats: dict[str, str]) -> str:
 
 
 def write_texts_atomic(files: Sequence[tuple[Path, str]]) -> None:
-    """Write every ``(path, text)`` to a temporary file beside it, then rename all into place."""
+    """Write every ``(path, text)`` to a temporary file beside it, then rename all into place.
+
+    Raises:
+        ConfigError: A file cannot be written (no permission, disk full, a folder in the way).
+    """
+    try:
+        _write_texts(files)
+    except OSError as err:
+        raise ConfigError(
+            f"Cannot write {str(files[0][0].parent)!r} ({type(err).__name__}: {one_line(err)}); "
+            "choose another --out."
+        ) from err
+
+
+def _write_texts(files: Sequence[tuple[Path, str]]) -> None:
     done: list[tuple[str, Path]] = []
     try:
         for path, text in files:
@@ -623,7 +666,7 @@ def settle(results: Sequence[TaskResult], strict: bool, what: str) -> list[TaskR
     """Print notes and skips; return the results that succeeded.
 
     Raises:
-        StabilityNavError: The first failure when there is one input or ``strict``, or when every input failed.
+        StabilityNavError: The first failure with one input or ``strict``, or when every input failed.
     """
     failed = [r for r in results if r.error is not None]
     for r in results:
@@ -675,6 +718,7 @@ def label(
     read = ReadOptions(topics, imu_to_body, resample, sort)
     marker = MarkerOptions(dictionary, marker_id, marker_size)
     marker.check()
+    read.check()
     sources = expand_inputs(inputs)
     pairs = label_outputs(sources, out)
     check_outputs([p for pair in pairs for p in pair], overwrite)
@@ -688,9 +732,26 @@ def label(
     print(f"labelled {len(done)} of {len(tasks)} recording(s)")
 
 
+def _check_dataset_out(out: Path, overwrite: bool) -> None:
+    if out.suffix.lower() != ".npz" or out.is_dir():
+        raise ConfigError(f"--out {str(out)!r} must name an .npz file, e.g. --out dataset.npz.")
+    check_outputs([out], overwrite)
+
+
+def _save(data: Dataset, out: Path) -> None:
+    try:
+        save_dataset(data, out)
+    except OSError as err:
+        raise ConfigError(
+            f"Cannot write {str(out)!r} ({type(err).__name__}: {one_line(err)}); choose another --out."
+        ) from err
+
+
 def _check_velocity_source(name: str) -> None:
     if name not in VELOCITY_SOURCES:
-        raise ConfigError(f"--velocity-source {name!r} is not known; use one of {', '.join(VELOCITY_SOURCES)}.")
+        raise ConfigError(
+            f"--velocity-source {name!r} is not known; use one of {', '.join(VELOCITY_SOURCES)}."
+        )
 
 
 def format_build_report(reports: Sequence[RecordingReport]) -> str:
@@ -704,8 +765,12 @@ def format_build_report(reports: Sequence[RecordingReport]) -> str:
         for r in reports
     ]
     widths = [max(len(row[i]) for row in [head, *rows]) for i in range(len(head))]
-    lines = ["  ".join(c.ljust(w) if i < 2 else c.rjust(w) for i, (c, w) in enumerate(zip(row, widths))) for row in
-             [head, *rows]]
+    lines = [
+        "  ".join(
+            c.ljust(w) if i < 2 else c.rjust(w) for i, (c, w) in enumerate(zip(row, widths, strict=True))
+        )
+        for row in [head, *rows]
+    ]
     return "\n".join(lines)
 
 
@@ -721,30 +786,44 @@ def assemble_dataset(
 
 
 def _dataset_metadata(
-    parts: Sequence[tuple[Dataset, RecordingReport]], skipped: Sequence[TaskResult], config: dict, bal
+    parts: Sequence[tuple[Dataset, RecordingReport]],
+    skipped: Sequence[TaskResult],
+    cfg: DatasetConfig,
+    config: dict,
+    bal: BalanceReport | None,
 ) -> dict:
+    """The npz's ``metadata``: per-recording build reports, skipped inputs, settings, balancing."""
+    balance = (
+        None if bal is None else {f"{t}_{s:g}": [n, bal.after[(t, s)]] for (t, s), n in bal.before.items()}
+    )
     return {
         "build": [rep.to_dict() for _, rep in parts],
         "skipped": [{"source": str(r.source), "error": str(r.error)} for r in skipped],
-        "velocity_source": config["velocity_source"],
-        "coverage_min": config["coverage_min"],
-        "config": config,
-        "balance": None
-        if bal is None
-        else {f"{t}_{s:g}": [n, bal.after[(t, s)]] for (t, s), n in bal.before.items()},
+        "velocity_source": cfg.velocity_source,
+        "coverage_min": cfg.coverage_min,
+        "config": {**config, "velocity_source": cfg.velocity_source, "coverage_min": cfg.coverage_min},
+        "balance": balance,
     }
 
 
 def dataset(
     inputs: Inputs,
     out: Annotated[Path, typer.Option(help="Dataset file (.npz), written atomically.")],
-    balance: Annotated[bool, typer.Option(help="Equal frames per speed level within a terrain (paper).")] = True,
-    velocity_source: Annotated[str, typer.Option(help="Body velocity from gps (paper), odom or wheel.")] = "gps",
+    balance: Annotated[
+        bool, typer.Option(help="Equal frames per speed level within a terrain (paper).")
+    ] = True,
+    velocity_source: Annotated[
+        str, typer.Option(help="Body velocity from gps (paper), odom or wheel.")
+    ] = "gps",
     stride: Stride = 100,
     coverage_min: CoverageMin = 0.8,
     seed: Annotated[int, typer.Option(help="Seed of the speed balancing.")] = 0,
-    terrain: Annotated[Optional[str], typer.Option(help="Terrain of recordings without trial metadata.")] = None,
-    speed: Annotated[Optional[float], typer.Option(help="Commanded speed (m/s) if metadata lacks it.")] = None,
+    terrain: Annotated[
+        Optional[str], typer.Option(help="Terrain of recordings without trial metadata.")
+    ] = None,
+    speed: Annotated[
+        Optional[float], typer.Option(help="Commanded speed (m/s) if metadata lacks it.")
+    ] = None,
     dictionary: Dictionary = None,
     marker_id: MarkerId = None,
     marker_size: MarkerSize = None,
@@ -765,33 +844,57 @@ def dataset(
     topics = make_topics(
         image=image_topic, imu=imu_topic, gps=gps_topic, odom=odom_topic, camera_info=camera_info_topic
     )
-    read, marker = ReadOptions(topics, imu_to_body, resample, sort), MarkerOptions(dictionary, marker_id, marker_size)
+    read = ReadOptions(topics, imu_to_body, resample, sort)
+    marker = MarkerOptions(dictionary, marker_id, marker_size)
     marker.check()
-    cfg = DatasetConfig(window=WindowConfig(stride=stride), velocity_source=velocity_source, coverage_min=coverage_min)
+    read.check()
+    cfg = DatasetConfig(
+        window=WindowConfig(stride=stride), velocity_source=velocity_source, coverage_min=coverage_min
+    )
     sources = expand_inputs(inputs)
-    check_outputs([out], overwrite)
+    _check_dataset_out(out, overwrite)
     tasks = [DatasetTask(src, read, marker, cfg, terrain, speed) for src in sources]
     results = run_tasks(dataset_part, tasks, jobs, "dataset")
-    done = settle(results, strict, "turned into labelled frames")
-    parts = [r.value for r in done]
+    parts = [r.value for r in settle(results, strict, "turned into labelled frames")]
     data, bal = assemble_dataset(parts, balance, seed)
-    config = {"inputs": [str(s) for s in sources], "stride": stride, "velocity_source": velocity_source,
-              "coverage_min": coverage_min, "balance": balance, "seed": seed, "resample": resample,
-              **dataclasses.asdict(marker)}
+    config = {
+        "inputs": [str(s) for s in sources],
+        "stride": stride,
+        "balance": balance,
+        "seed": seed,
+        "resample": resample,
+        **dataclasses.asdict(read.topics),
+        **dataclasses.asdict(marker),
+    }
     skipped = [r for r in results if r.error is not None]
-    data = dataclasses.replace(data, metadata=_dataset_metadata(parts, skipped, config, bal))
-    save_dataset(data, out)
-    print(format_build_report([rep for _, rep in parts]))
+    data = dataclasses.replace(data, metadata=_dataset_metadata(parts, skipped, cfg, config, bal))
+    _save(data, out)
+    print(format_dataset_report(data, parts, bal, len(tasks), out))
+
+
+def format_dataset_report(
+    data: Dataset,
+    parts: Sequence[tuple[Dataset, RecordingReport]],
+    bal: BalanceReport | None,
+    n: int,
+    out: Path,
+) -> str:
+    """The build table, the balancing (before -> after per terrain_speed) and a closing total line."""
+    lines = [format_build_report([rep for _, rep in parts])]
     if bal is not None:
-        print("balance (frames per terrain_speed before -> after):\n" + bal.summary())
-    print(f"wrote {len(data)} dataframes from {len(parts)} of {len(tasks)} recording(s), terrains "
-          f"{', '.join(data.terrains)}, C3_max {data.c3_max:.6g} -> {out}")
+        lines.append("balance (frames per terrain_speed before -> after):\n" + bal.summary())
+    lines.append(
+        f"wrote {len(data)} dataframes from {len(parts)} of {n} recording(s), terrains "
+        f"{', '.join(data.terrains)}, C3_max {data.c3_max:.6g} -> {out}"
+    )
+    return "\n".join(lines)
 
 
 def dataset_stats(
     path: Annotated[Path, typer.Argument(help="Dataset file (.npz) written by `stability-nav dataset`.")],
     figure: Annotated[
-        Optional[Path], typer.Option(help="Ground-truth figure (.png); default <dataset stem>_gt.png beside it.")
+        Optional[Path],
+        typer.Option(help="Ground-truth figure (.png); default <dataset stem>_gt.png beside it."),
     ] = None,
     markdown: Annotated[bool, typer.Option(help="Print Table I as Markdown instead of plain text.")] = False,
     test_terrain: Annotated[
@@ -806,13 +909,16 @@ def dataset_stats(
     unknown = sorted(set(test_terrain or ()) - set(data.terrains))
     if unknown:
         raise ConfigError(
-            f"--test-terrain {unknown[0]!r} is not in the dataset; terrains present: {', '.join(data.terrains)}."
+            f"--test-terrain {unknown[0]!r} is not in the dataset; "
+            f"terrains present: {', '.join(data.terrains)}."
         )
     rows = table1(data)
     print(format_table1(rows, "markdown" if markdown else "text", test_terrains=test_terrain or ()), end="")
     fig = figure if figure is not None else path.with_name(f"{path.stem}_gt.png")
     plot_ground_truth(data, fig)
-    print(f"{len(data)} dataframes, {len(data.terrains)} terrain(s), C3_max {data.c3_max:.6g}; figure -> {fig}")
+    print(
+        f"{len(data)} dataframes, {len(data.terrains)} terrain(s), C3_max {data.c3_max:.6g}; figure -> {fig}"
+    )
 
 
 def register(app: typer.Typer) -> None:

@@ -15,11 +15,11 @@ import cv2
 import numpy as np
 from rosbags.highlevel import AnyReader
 from rosbags.rosbag2 import StoragePlugin, Writer
-
 from stability_nav.envs.model import CameraSpec, MarkerSpec
 from stability_nav.envs.record import record_trial
 from stability_nav.envs.trial import TrialConfig
 from stability_nav.estimator.aruco import render_marker_view
+
 from stability_nav.io.bag_writer import TYPESTORE
 from stability_nav.terrain import TERRAIN_CLASSES
 from stability_nav.topics import DEFAULT_TOPICS
@@ -31,7 +31,7 @@ Tweak = Callable[[str, list[tuple[int, Any]]], list[tuple[int, Any]]]
 
 
 def simulate_trial(terrain: str, out: Path) -> Path:
-    """The brief's small trial: 1.5 m/s, marker 5 m ahead, 424x240 camera (about 4-5 s of driving, idling and stopping)."""
+    """The brief's small trial: 1.5 m/s, marker 5 m ahead, 424x240 camera (a few seconds)."""
     cfg = TrialConfig(
         terrain=TERRAIN_CLASSES[terrain],
         speed_mps=1.5,
@@ -43,7 +43,7 @@ def simulate_trial(terrain: str, out: Path) -> Path:
 
 
 def rewrite_bag(src: Path, dst: Path, tweak: Tweak) -> Path:
-    """Copy the bag folder ``src`` (and its ``trial.json``) to ``dst``, passing every topic through ``tweak``."""
+    """Copy the bag folder ``src`` and its ``trial.json`` to ``dst``, each topic passed through ``tweak``."""
     topics: dict[str, tuple[str, list[tuple[int, Any]]]] = {}
     with AnyReader([src], default_typestore=TYPESTORE) as reader:
         for conn, t_ns, raw in reader.messages():
@@ -98,8 +98,15 @@ def marker_video(path: Path, n_frames: int = 60, fps: float = 30.0, marker_id: i
     writer = cv2.VideoWriter(str(path), cv2.VideoWriter_fourcc(*"MJPG"), fps, size)
     for i in range(n_frames):
         x = 0.15 * math.sin(2 * math.pi * i / 20)
-        grey = render_marker_view("DICT_6X6_250", marker_id, K, np.array([math.pi, 0, 0]),
-                                  np.array([x, 0.0, 3.0]), 0.8, image_size=size)
+        grey = render_marker_view(
+            "DICT_6X6_250",
+            marker_id,
+            K,
+            np.array([math.pi, 0, 0]),
+            np.array([x, 0.0, 3.0]),
+            0.8,
+            image_size=size,
+        )
         writer.write(cv2.cvtColor(grey, cv2.COLOR_GRAY2BGR))
     writer.release()
     return path

@@ -20,9 +20,9 @@ from _cli_bags import (
     rewrite_bag,
     simulate_trial,
 )
+from stability_nav.estimator.cli import FRAME_COLUMNS, WINDOW_COLUMNS, expand_inputs, label_outputs
 
 from stability_nav.cli import main
-from stability_nav.estimator.cli import FRAME_COLUMNS, WINDOW_COLUMNS, expand_inputs, label_outputs
 from stability_nav.errors import ConfigError
 
 
@@ -65,7 +65,9 @@ def test_label_writes_frame_and_window_tables(bag, tmp_path, capsys):
     labelled = windows["labelled"] == 1
     assert labelled.any() and np.nanmax(windows["c3"]) > 0 and np.isfinite(windows["c3"][labelled]).all()
     assert np.isnan(windows["c3"][~labelled]).all()
-    for lo, hi, c3 in zip(windows["t_start_ns"][labelled], windows["t_end_ns"][labelled], windows["c3"][labelled]):
+    for lo, hi, c3 in zip(
+        windows["t_start_ns"][labelled], windows["t_end_ns"][labelled], windows["c3"][labelled], strict=True
+    ):
         inside = (frames["t_ns"] >= lo) & (frames["t_ns"] <= hi)  # both ends inclusive
         assert np.nansum(frames["cc_scaled"][inside]) == pytest.approx(c3, rel=1e-9, abs=1e-9)
 
@@ -89,7 +91,10 @@ def test_several_inputs_go_to_one_folder_in_parallel(bag, tmp_path, capsys):
     assert sorted(p.name for p in (tmp_path / "labels").iterdir()) == sorted(
         [f"{bag.name}.csv", f"{bag.name}.windows.csv", "second_run.csv", "second_run.windows.csv"]
     )
-    a, b = (tmp_path / "labels" / f"{bag.name}.csv").read_text(), (tmp_path / "labels" / "second_run.csv").read_text()
+    a, b = (
+        (tmp_path / "labels" / f"{bag.name}.csv").read_text(),
+        (tmp_path / "labels" / "second_run.csv").read_text(),
+    )
     assert a == b and "labelled 2 of 2" in stdout
 
 
@@ -152,14 +157,23 @@ def _garbage_video(tmp: Path) -> Path:
 
 #: Case -> (builder of the label arguments before --out, fragment the one error line must hold).
 BAD_INPUTS: dict[str, tuple[Callable[[Path, Path], list], str]] = {
-    "missing_topic": (lambda b, t: [b, "--imu-topic", "/nope"], "'/nope' is not in the bag, which has '/camera/"),
-    "marker_never_seen": (lambda b, t: [b, "--marker-id", "7"], "Marker id 7 of 'DICT_6X6_250' was never detected"),
+    "missing_topic": (
+        lambda b, t: [b, "--imu-topic", "/nope"],
+        "'/nope' is not in the bag, which has '/camera/",
+    ),
+    "marker_never_seen": (
+        lambda b, t: [b, "--marker-id", "7"],
+        "Marker id 7 of 'DICT_6X6_250' was never detected",
+    ),
     "nan_samples": (lambda b, t: [rewrite_bag(b, t / "nan", nan_imu)], "samples with NaN/inf in 'gyro'"),
     "duplicate_stamps": (lambda b, t: [rewrite_bag(b, t / "dup", duplicate_imu)], "1 duplicates"),
     "too_short": (lambda b, t: [rewrite_bag(b, t / "short", first_600ms)], "too short for one window"),
     "corrupt_bag": (lambda b, t: [corrupt_bag(b, t / "corrupt")], "not a readable ROS bag"),
     "corrupt_video": (lambda b, t: [_garbage_video(t)], "cannot be opened as a video"),
-    "unknown_dictionary": (lambda b, t: [b, "--dictionary", "DICT_9X9"], "Unknown ArUco dictionary 'DICT_9X9'"),
+    "unknown_dictionary": (
+        lambda b, t: [b, "--dictionary", "DICT_9X9"],
+        "Unknown ArUco dictionary 'DICT_9X9'",
+    ),
     "missing_input": (lambda b, t: [t / "nothing_here"], "does not exist"),
 }
 
