@@ -35,7 +35,9 @@ one recording (unreadable or corrupt bag/video, missing topic, NaN samples, unso
 seen, too short for one window, ...) is an ``ERROR:`` when it is the only input or with ``--strict``;
 with several inputs it is printed as ``skipped <input>: <reason>`` and the others go on (``label`` writes
 their files, ``dataset`` builds from them); if every input fails, it is an ``ERROR:``. Outputs are written
-through temporary files renamed into place, so a failure never leaves a half-written file.
+through temporary files renamed into place, so a failure never leaves a half-written file. Warnings of the
+readers and the labeller are printed as ``note: ...`` lines; progress bars (per recording, and per frame
+when recordings run one after another) go to stderr when it is a terminal.
 """
 
 from __future__ import annotations
@@ -122,6 +124,9 @@ WINDOW_COLUMNS: dict[str, str] = {
     "labelled": "%d",
     "skip_reason": "%s",
 }
+
+#: Permissions of written CSV files (``mkstemp`` would leave them readable by the owner only).
+READ_MODE = 0o644
 
 #: Suffix of the per-window file beside a per-frame ``.csv``.
 WINDOWS_SUFFIX = ".windows.csv"
@@ -407,6 +412,7 @@ def _write_texts(files: Sequence[tuple[Path, str]]) -> None:
             path.parent.mkdir(parents=True, exist_ok=True)
             fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
             done.append((tmp, path))
+            os.chmod(tmp, READ_MODE)
             with os.fdopen(fd, "w") as fh:
                 fh.write(text)
         for tmp, path in done:

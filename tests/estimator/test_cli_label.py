@@ -175,6 +175,7 @@ BAD_INPUTS: dict[str, tuple[Callable[[Path, Path], list], str]] = {
         "Unknown ArUco dictionary 'DICT_9X9'",
     ),
     "missing_input": (lambda b, t: [t / "nothing_here"], "does not exist"),
+    "bad_mounting": (lambda b, t: [b, "--imu-to-body", "x,q,z"], "IMU axis mapping 'x,q,z' is malformed"),
 }
 
 
