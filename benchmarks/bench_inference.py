@@ -101,6 +101,60 @@ def _markdown(rows: list[dict], cols: list[str]) -> str:
     return "\n".join(lines + ["| " + " | ".join(cell(r[c]) for c in cols) + " |" for r in rows])
 
 
+LATENCY_COLS = [
+    "arch",
+    "threads",
+    "batch",
+    "torch_ms",
+    "ort_ms",
+    "floor_ms",
+    "torch/floor",
+    "ort/floor",
+    "torch/ort",
+]
+
+
+def size_rows(archs: list[str]) -> list[dict]:
+    models = {a: build_model(a) for a in archs}
+    return [
+        {"arch": a, "params_M": count_params(m) / 1e6, "MMACs/window": count_macs(m, WINDOW_SPEC.shape) / 1e6}
+        for a, m in models.items()
+    ]
+
+
+def train_rows(archs: list[str], n_windows: int) -> list[dict]:
+    return [
+        {
+            "arch": a,
+            "threads": t,
+            "windows": n_windows,
+            "batch": 32,
+            "s/epoch": train_epoch_seconds(a, n_windows, t),
+        }
+        for a in archs
+        for t in (1, 2)
+    ]
+
+
+def run(archs: list[str], repeats: int, n_train_windows: int) -> str:
+    """All measurements as markdown."""
+    peaks = {t: peak_gemm_flops(t) for t in (1, 2)}
+    with tempfile.TemporaryDirectory() as tmp:
+        lat_rows = [row for a in archs for row in latency_rows(a, repeats, peaks, Path(tmp))]
+    header = (
+        f"Machine: {os.cpu_count()} CPUs, torch {torch.__version__}; peak float32 GEMM "
+        f"{peaks[1] / 1e9:.1f} GFLOP/s (1 thread), {peaks[2] / 1e9:.1f} GFLOP/s (2 threads); "
+        f"load average {os.getloadavg()[0]:.1f} after the latency runs "
+        "(other processes share the CPUs: 2-thread rows suffer most)."
+    )
+    tables = [
+        _markdown(size_rows(archs), ["arch", "params_M", "MMACs/window"]),
+        _markdown(lat_rows, LATENCY_COLS),
+        _markdown(train_rows(archs, n_train_windows), ["arch", "threads", "windows", "batch", "s/epoch"]),
+    ]
+    return "\n\n".join([header, *tables])
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--archs", default=",".join(ARCHITECTURES))
@@ -108,53 +162,7 @@ def main() -> None:
     parser.add_argument("--train-windows", type=int, default=1000)
     parser.add_argument("--out", type=Path, default=None, help="also write the tables to this markdown file")
     args = parser.parse_args()
-    archs = args.archs.split(",")
-    peaks = {t: peak_gemm_flops(t) for t in (1, 2)}
-    size_rows = [
-        {
-            "arch": a,
-            "params_M": count_params(build_model(a)) / 1e6,
-            "MMACs/window": count_macs(build_model(a), WINDOW_SPEC.shape) / 1e6,
-        }
-        for a in archs
-    ]
-    with tempfile.TemporaryDirectory() as tmp:
-        lat_rows = [row for a in archs for row in latency_rows(a, args.repeats, peaks, Path(tmp))]
-    train_rows = [
-        {
-            "arch": a,
-            "threads": t,
-            "windows": args.train_windows,
-            "batch": 32,
-            "s/epoch": train_epoch_seconds(a, args.train_windows, t),
-        }
-        for a in archs
-        for t in (1, 2)
-    ]
-    text = "\n\n".join(
-        [
-            f"Machine: {os.cpu_count()} CPUs, torch {torch.__version__}; peak float32 GEMM "
-            f"{peaks[1] / 1e9:.1f} GFLOP/s (1 thread), {peaks[2] / 1e9:.1f} GFLOP/s (2 threads); "
-            f"load average {os.getloadavg()[0]:.1f} at the end "
-            "(other processes share the CPUs: 2-thread rows suffer most).",
-            _markdown(size_rows, ["arch", "params_M", "MMACs/window"]),
-            _markdown(
-                lat_rows,
-                [
-                    "arch",
-                    "threads",
-                    "batch",
-                    "torch_ms",
-                    "ort_ms",
-                    "floor_ms",
-                    "torch/floor",
-                    "ort/floor",
-                    "torch/ort",
-                ],
-            ),
-            _markdown(train_rows, ["arch", "threads", "windows", "batch", "s/epoch"]),
-        ]
-    )
+    text = run(args.archs.split(","), args.repeats, args.train_windows)
     print(text)
     if args.out is not None:
         args.out.parent.mkdir(parents=True, exist_ok=True)

@@ -52,6 +52,11 @@ class StabilityEstimator:
     ) -> None:
         if batch_size < 1:
             raise ConfigError(f"batch_size must be >= 1, got {batch_size!r}.")
+        if getattr(model, "n_outputs", 1) != 1:
+            raise ModelError(
+                f"A stability estimator needs a 1-output model, got n_outputs={model.n_outputs!r}; "
+                "fine-tune it with finetune_c3 first."
+            )
         self.spec = spec
         self.batch_size = int(batch_size)
         self.checkpoint = checkpoint

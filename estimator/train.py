@@ -90,6 +90,10 @@ class TrainConfig:
             "eval_batch_size": self.eval_batch_size >= 1,
             "num_threads": self.num_threads is None or self.num_threads >= 1,
         }
+        if self.device.startswith("cuda") and not torch.cuda.is_available():
+            raise ConfigError(
+                f"TrainConfig.device = {self.device!r} but no CUDA device is available; use 'cpu'."
+            )
         for name, ok in checks.items():
             if not ok:
                 raise ConfigError(

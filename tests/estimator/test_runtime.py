@@ -237,6 +237,11 @@ def test_streaming_errors_and_reset(est) -> None:  # noqa: ANN001
     assert stream.latest is None and stream.n_samples == 0 and stream.push(np.zeros(8)) is None
 
 
+def test_estimator_needs_one_output() -> None:
+    with pytest.raises(ModelError, match="needs a 1-output model, got n_outputs=2"):
+        StabilityEstimator(build_model("imunet2022", 8, 2), MEAN, STD)
+
+
 def test_set_num_threads(ckpt_path) -> None:  # noqa: ANN001
     before = torch.get_num_threads()
     try:
