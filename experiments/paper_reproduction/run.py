@@ -175,7 +175,45 @@ def results_markdown(r: dict) -> str:
 def install_default(work: Path, out: dict) -> None:
     dst = REPO / "estimator" / "weights" / "default.pt"
     shutil.copyfile(work / "imunet.pt", dst)
-    log(f"installed the IMUNet checkpoint as the default estimator: {dst}")
+    (dst.parent / "MODEL_CARD.md").write_text(model_card(out))
+    log(f"installed the IMUNet checkpoint as the default estimator: {dst} (+ MODEL_CARD.md)")
+
+
+def model_card(r: dict) -> str:
+    """The shipped estimator's model card, from the run's results."""
+    m, c = r["metrics"]["imunet"], r["config"]
+    base = ", ".join(f"{k} {v:.4f}" for k, v in r["mse"].items() if k != "imunet")
+    return f"""# Model card: stability-nav default estimator (`estimator/weights/default.pt`)
+
+**What it is.** IMUNet (2024 layout, written afresh; noise block removed, k1 head conv, dropout 0.5, sigmoid
+output) mapping an 8 x 200 window (gyro xyz rad/s, accel xyz m/s^2 with gravity, body vx vy m/s; 200 Hz, 1 s)
+to a stability score in [0, 1]: the window's C3 divided by C3_max = {r['c3_max']:.4f} (the largest C3 of its
+training dataset). Load it with `stability_nav.estimator.runtime.load_default()`.
+
+**Data.** Simulated field trials only (stability-nav {r['package_version']}, MuJoCo): an AgileX Scout 2.0-like
+robot driving straight at 0.5 / 1.0 / 1.5 m/s toward a 1 m ArUco marker on four terrain classes; {c['runs']}
+trials per terrain x speed, seed {c['seed']}. Labels from the camera frames with the paper's Algorithm 1; velocity
+channels from the simulated 10 Hz RTK-like GNSS. Trained on pavement, dirt and dirt_rocks ({r['n_train']} train +
+{r['n_val']} validation dataframes, balanced per speed, stratified split); grass held out.
+
+**Protocol.** Pretrained on IMUNet's own task (mean body velocity from 6-channel IMU windows) on {c['drives']}
+free drives per training terrain ({r['pretrain']['n_windows']} windows, {r['pretrain']['epochs']} epochs; IMUNet's
+published weights cannot be obtained), then fine-tuned with the paper's settings: {c['epochs']} epochs, batch 32,
+Adam 1e-4, MSE, best-validation checkpoint.
+
+**Metrics on unseen grass** ({r['n_test']} dataframes, all speeds): MSE {m['mse']:.4f} (the paper reports 0.0074
+on its real data), MAE {m['mae']:.4f}, R^2 {m['r2']:.3f}, Spearman {m['spearman']:.3f}, bias {m['bias']:+.4f}.
+Baselines on the same split (MSE): {base}. Full tables: `experiments/paper_reproduction/results.md`.
+
+**Intended use.** A proprioceptive stability score for research: gating sensing or actuation, retrospective
+labelling of traversed paths, a cost term in RL or planning, on robots of Scout 2.0's size with the same window
+spec. Recompute C3_max and fine-tune on your own labelled trials before trusting absolute values.
+
+**Limits.** Trained in simulation only: terrain, tyre, suspension and camera models are approximations
+(ISO 8608 random surfaces, heightfield rocks, rigid ellipsoid tyres). Straight constant-speed drives only; no
+slopes, turns or manoeuvres in the fine-tuning data. The score is relative to this dataset's C3_max. Not a
+safety-rated tip-over detector.
+"""
 
 
 def main(argv: list[str] | None = None) -> int:
