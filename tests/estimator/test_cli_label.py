@@ -129,6 +129,19 @@ def test_video_without_pose_source_is_unscaled_and_says_so(tmp_path, capsys):
     assert (windows["labelled"] == 1).all()
 
 
+def test_video_with_a_pose_source_is_scaled_by_pnp_on_the_bag_clock(bag, tmp_path, capsys):
+    """The bag gives IMU windows and camera intrinsics; the 2 s video covers only the first windows."""
+    video = marker_video(tmp_path / "marker.avi")
+    args = ["label", video, "--pose-source", bag, "--marker-id", "23", "--marker-size", "0.8"]
+    rc, stdout, err = run([*args, "--out", tmp_path / "v.csv"], capsys)
+    assert rc == 0, err
+    assert "scaled by distance from pnp" in stdout and "assuming its first frame" in stdout
+    _, frames = read_csv(tmp_path / "v.csv")
+    assert (frames["scale"] > 0).all() and frames["scale"].max() == 1.0
+    _, windows = read_csv(tmp_path / "v.windows.csv")
+    assert windows["labelled"][0] == 1 and windows["skip_reason"][-1] == "no camera frames in window"
+
+
 def test_output_naming_rules(tmp_path):
     one = [tmp_path / "a_1.5_r000"]
     assert label_outputs(one, tmp_path / "l.csv") == [(tmp_path / "l.csv", tmp_path / "l.windows.csv")]
