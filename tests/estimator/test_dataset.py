@@ -282,7 +282,10 @@ def test_simulated_trial_to_dataset_file(sim_trial, tmp_path):
     r = rep.recordings[0]
     assert (r.terrain, r.speed_mps, r.run_id) == ("dirt_rocks", 1.5, "dirt_rocks_1.5_r000")
     assert r.n_frames == len(data) >= 3 and data.y.max() == pytest.approx(1.0)
-    assert np.median(data.X[:, 6].mean(axis=1)) == pytest.approx(1.5, rel=0.15)  # GPS-derived body vx
+    gps_vx = data.X[:, 6].mean(axis=1)  # GPS-derived body vx per window
+    odom_vx = np.array([rec.odom.linear[(rec.odom.t_ns >= a) & (rec.odom.t_ns <= b), 0].mean()
+                        for a, b in zip(data.t_start_ns, data.t_end_ns, strict=True)])  # ground truth
+    assert np.median(np.abs(gps_vx - odom_vx)) < 0.1 and gps_vx.max() == pytest.approx(1.5, rel=0.1)
     assert np.abs(data.X[:, 7].mean(axis=1)).max() < 0.15
     back = load_dataset(save_dataset(data, tmp_path / "sim.npz"))
     np.testing.assert_array_equal(back.X, data.X)
