@@ -8,7 +8,10 @@
 
 Inputs are raw windows in WINDOW_SPEC units and order; the normalisation stored with the model is applied
 inside. ``torch.set_num_threads`` is process-wide, so :meth:`StabilityEstimator.set_num_threads` affects
-every torch user in the process.
+every torch user in the process. On a small shared CPU pass ``num_threads=1``: two intra-op threads
+competing with other processes were 5-100x slower than one in ``benchmarks/bench_inference.py``. For
+batch-1 streaming, the ONNX export (:mod:`stability_nav.estimator.export`) run by ONNX Runtime was about
+2x faster than PyTorch eager there.
 """
 
 from __future__ import annotations
