@@ -6,11 +6,11 @@ from pathlib import Path
 from typing import Annotated
 
 import typer
-from tqdm import tqdm
-
 from stability_nav.envs.model import CameraSpec, MarkerSpec
 from stability_nav.envs.record import GridSpec, check_output, check_rendering, simulate_grid
 from stability_nav.envs.trial import PAPER_SPEEDS_MPS, TrialConfig
+from tqdm import tqdm
+
 from stability_nav.errors import ConfigError
 from stability_nav.robot import SCOUT2
 from stability_nav.terrain import TERRAIN_CLASSES, TerrainSpec, load_terrain

@@ -12,10 +12,10 @@ from dataclasses import dataclass, field
 
 import mujoco
 import numpy as np
-
 from stability_nav.envs.model import MarkerSpec
 from stability_nav.envs.sensors import ImuNoise
 from stability_nav.envs.trial import MemorySink, TrialConfig, _Trial, emit_sensors
+
 from stability_nav.robot import RobotParams
 from stability_nav.spec import WINDOW_SPEC
 from stability_nav.terrain import TerrainSpec

@@ -23,8 +23,8 @@ from dataclasses import dataclass, field
 import cv2
 import mujoco
 import numpy as np
-
 from stability_nav.envs.terrain import Heightfield
+
 from stability_nav.errors import ConfigError
 from stability_nav.robot import RobotParams
 from stability_nav.terrain import TerrainSpec

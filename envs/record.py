@@ -10,9 +10,10 @@ from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
 from dataclasses import asdict, dataclass, replace
 from pathlib import Path
 
-from stability_nav import __version__
 from stability_nav.envs.model import CameraSpec
 from stability_nav.envs.trial import SENSOR_RATES_HZ, TrialConfig, TrialSummary, run_trial
+
+from stability_nav import __version__
 from stability_nav.errors import OutputExistsError, RenderError
 from stability_nav.io.bag_writer import PARTIAL_PREFIX, BagSink, commit_bag, discard_partial, partial_path
 from stability_nav.terrain import TerrainSpec
@@ -88,7 +89,6 @@ def check_output(out_dir: str | Path, overwrite: bool) -> list[Path]:
 def check_rendering() -> None:
     """Fail early with a :class:`RenderError` when no OpenGL backend works."""
     import mujoco
-
     from stability_nav.envs.sensors import make_renderer
 
     model = mujoco.MjModel.from_xml_string("<mujoco><worldbody><geom size='1' type='sphere'/></worldbody></mujoco>")

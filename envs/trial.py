@@ -15,10 +15,10 @@ from typing import Protocol
 import cv2
 import mujoco
 import numpy as np
-
 from stability_nav.envs.model import CameraSpec, MarkerSpec, WorldSpec, build_model
 from stability_nav.envs.sensors import GpsModel, GpsNoise, ImuModel, ImuNoise, make_renderer
 from stability_nav.envs.terrain import Heightfield, generate_heightfield
+
 from stability_nav.errors import ConfigError
 from stability_nav.robot import RobotParams
 from stability_nav.spec import WINDOW_SPEC
@@ -293,7 +293,6 @@ def _drive(trial: _Trial, sink: TrialSink, on_step) -> TrialSummary:
     mujoco.mj_step(m, d, nstep=int(round(cfg.settle_s / dt)))
     g, a = trial._sid["imu_gyro"], trial._sid["imu_accel"]
     acc = np.zeros(6)
-    counts = {"imu": 0, "gps": 0, "odom": 0, "camera": 0}
     x0 = float(d.qpos[0])
     idle_steps, max_steps = int(round(cfg.idle_s / dt)), int(round(cfg.max_duration_s / dt))
     stop_x = cfg.marker.distance_m - cfg.stop_distance_m

@@ -24,8 +24,6 @@ intrinsics and the marker size; else no scaling (scale 1, ``distance_source == "
 
 from __future__ import annotations
 
-import os
-import tempfile
 import warnings
 from collections.abc import Callable, Iterable
 from dataclasses import dataclass, field
@@ -40,6 +38,7 @@ from stability_nav.estimator.aruco import (
 )
 
 from stability_nav.errors import ConfigError, LabelError, RecordingError
+from stability_nav.io.atomic import atomic_open
 from stability_nav.recording import CameraInfo, Recording
 
 #: Default minimum fraction of a window's frames that must have a CC for the window to get a label.
@@ -685,16 +684,10 @@ def write_frame_labels_csv(labels: FrameLabels, path: str | Path) -> Path:
     path = Path(path)
     cols = labels.columns()
     table = np.column_stack([np.asarray(c, np.float64) for c in cols.values()])
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
-    try:
-        with os.fdopen(fd, "w") as fh:
-            fh.write(",".join(cols) + "\n")
-            for t, row in zip(labels.t_ns, table, strict=True):
-                fh.write(f"{int(t)}," + ",".join(f"{x:.6g}" for x in row[1:]) + "\n")
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
+    with atomic_open(path, "w") as fh:
+        fh.write(",".join(cols) + "\n")
+        for t, row in zip(labels.t_ns, table, strict=True):
+            fh.write(f"{int(t)}," + ",".join(f"{x:.6g}" for x in row[1:]) + "\n")
     return path
 
 

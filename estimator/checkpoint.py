@@ -20,7 +20,6 @@ from __future__ import annotations
 import dataclasses
 import os
 import pickle
-import tempfile
 import zipfile
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -31,6 +30,7 @@ from stability_nav.estimator.models import ARCHITECTURES, EstimatorNet, build_mo
 
 from stability_nav import __version__
 from stability_nav.errors import ModelError
+from stability_nav.io.atomic import atomic_open
 from stability_nav.spec import IMU_CHANNELS, WINDOW_SPEC, WindowSpec
 
 CHECKPOINT_FORMAT = "stability_nav.estimator.checkpoint"
@@ -188,14 +188,8 @@ def save_checkpoint(path: str | os.PathLike, ckpt: Checkpoint) -> Path:
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     payload = _to_dict(ckpt)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
-    try:
-        with os.fdopen(fd, "wb") as fh:
-            torch.save(payload, fh)
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
+    with atomic_open(path) as fh:
+        torch.save(payload, fh)
     return path
 
 

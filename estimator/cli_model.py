@@ -4,19 +4,19 @@ from __future__ import annotations
 
 import importlib.resources
 import json
-import os
 from pathlib import Path
 from typing import Annotated
 
 import typer
-
-from stability_nav.errors import ConfigError
 from stability_nav.estimator import protocol
 from stability_nav.estimator.checkpoint import save_checkpoint
 from stability_nav.estimator.dataset import load_dataset
 from stability_nav.estimator.metrics import format_markdown
 from stability_nav.estimator.runtime import DEFAULT_WEIGHTS, StabilityEstimator
 from stability_nav.estimator.train import TrainConfig
+
+from stability_nav.errors import ConfigError
+from stability_nav.io.atomic import atomic_open
 
 
 def _init_source(init: str):
@@ -95,9 +95,8 @@ def evaluate(
 
 
 def _write_text(path: Path, text: str) -> None:
-    tmp = path.with_name(f".{path.name}.tmp")
-    tmp.write_text(text)
-    os.replace(tmp, path)
+    with atomic_open(path, "w") as fh:
+        fh.write(text)
 
 
 def register(app: typer.Typer) -> None:

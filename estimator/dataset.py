@@ -28,8 +28,6 @@ float64 (x m, y m, yaw rad; ENU at window start), ``channels`` (8,) unicode, ``w
 from __future__ import annotations
 
 import json
-import os
-import tempfile
 import zipfile
 from collections.abc import Iterable, Sequence
 from dataclasses import dataclass, field, fields, replace
@@ -46,6 +44,7 @@ from stability_nav.estimator.dataframes import (
 )
 
 from stability_nav.errors import ConfigError, DatasetError, LabelError
+from stability_nav.io.atomic import atomic_open
 from stability_nav.recording import Recording
 from stability_nav.spec import WINDOW_SPEC, WindowSpec
 
@@ -582,14 +581,8 @@ def save_dataset(data: Dataset, path: str | Path) -> Path:
         schema_version=np.int64(SCHEMA_VERSION),
         metadata=np.asarray(json.dumps(data.metadata, default=_json_default)),
     )
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
-    try:
-        with os.fdopen(fd, "wb") as fh:
-            np.savez_compressed(fh, **arrays)
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
+    with atomic_open(path) as fh:
+        np.savez_compressed(fh, **arrays)
     return path
 
 

@@ -10,7 +10,6 @@ the extra ``onnxscript`` package. Its deprecation warnings are silenced here.
 from __future__ import annotations
 
 import os
-import tempfile
 import warnings
 from collections.abc import Callable
 from pathlib import Path
@@ -22,6 +21,7 @@ from stability_nav.estimator.runtime import StabilityEstimator
 from torch import nn
 
 from stability_nav.errors import ModelError
+from stability_nav.io.atomic import atomic_path
 from stability_nav.spec import WINDOW_SPEC
 
 #: Input/output names of exported graphs.
@@ -56,15 +56,8 @@ def _example_input(module: nn.Module, batch: int = 2) -> torch.Tensor:
 def _atomic_write(path: str | os.PathLike, write: Callable[[str], None]) -> Path:
     """Call ``write(tmp_path)`` for a temp file beside ``path``, then move it into place."""
     path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
-    os.close(fd)
-    try:
-        write(tmp)
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
+    with atomic_path(path) as tmp:
+        write(str(tmp))
     return path
 
 

@@ -14,11 +14,12 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
-
 from stability_nav.estimator.baselines import BandPowerBaseline, ConstantBaseline, FeatureBaseline
 from stability_nav.estimator.dataset import Dataset, balance_speeds, leave_one_terrain_out, stratified_split
 from stability_nav.estimator.metrics import group_table, regression_metrics
 from stability_nav.estimator.train import Pretrained, TrainConfig, TrainResult, finetune_c3
+
+from stability_nav.io.atomic import atomic_open
 from stability_nav.spec import WINDOW_SPEC
 
 #: Indices of the velocity channels in a dataframe (zeroed for the no-velocity ablation).
@@ -143,15 +144,10 @@ def plot_predictions(y_true: np.ndarray, y_pred: np.ndarray, speed: np.ndarray, 
 
 
 def _save(fig, path: str | Path) -> Path:
-    import os
-
     import matplotlib.pyplot as plt
 
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(f".{path.stem}.tmp{path.suffix}")
     fig.tight_layout()
-    fig.savefig(tmp, dpi=120)
+    with atomic_open(path) as fh:
+        fig.savefig(fh, format="png", dpi=120)
     plt.close(fig)
-    os.replace(tmp, path)
-    return path
+    return Path(path)

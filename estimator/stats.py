@@ -9,8 +9,6 @@ percentile interpolation). Rows are ordered by terrain (the paper's classes firs
 
 from __future__ import annotations
 
-import os
-import tempfile
 from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
@@ -23,6 +21,7 @@ from matplotlib.ticker import MaxNLocator
 from stability_nav.estimator.dataset import Dataset
 
 from stability_nav.errors import ConfigError, DatasetError
+from stability_nav.io.atomic import atomic_open
 from stability_nav.terrain import TERRAIN_NAMES
 
 #: Column headers of Table I, in order.
@@ -216,13 +215,6 @@ def plot_ground_truth(data: Dataset, path: str | Path, *, dpi: int = 120) -> Pat
         _panel(ax, data, terrain)
     axes[0].set_ylabel("normalised ground truth (C3 / C3_max)")
     path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
-    try:
-        with os.fdopen(fd, "wb") as fh:
-            fig.savefig(fh, format="png", dpi=dpi)
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
+    with atomic_open(path) as fh:
+        fig.savefig(fh, format="png", dpi=dpi)
     return path

@@ -22,10 +22,10 @@ Why the default values are plausible (sources: ../shared/reference/terrain.md):
 from __future__ import annotations
 
 import json
-import tomllib
 from dataclasses import asdict, dataclass, field, fields
 from pathlib import Path
 
+import tomllib
 import yaml
 
 from stability_nav.errors import ConfigError
