@@ -81,6 +81,10 @@ def stage_dataset(args, work: Path, bags: list[Path]) -> Dataset:
     rows = table1(data)
     (HERE / "table1.md").write_text(format_table1(rows, "markdown", test_terrains=(args.test_terrain,)) + "\n")
     plot_ground_truth(data, HERE / "ground_truth_per_terrain.png")
+    sys.path.insert(0, str(HERE))
+    from table1_vs_paper import compare
+
+    (HERE / "table1_vs_paper.md").write_text(compare(work / "dataset.npz"))
     log(f"dataset: {len(data)} dataframes, C3_max {data.c3_max:.3f}, in {time.time() - t0:.0f} s")
     print(format_table1(rows, "text", test_terrains=(args.test_terrain,)))
     return data

@@ -1,0 +1,68 @@
+"""Table I of the simulated grid side by side with the paper's Table I (real Scout 2.0 field trials).
+
+    python experiments/paper_reproduction/table1_vs_paper.py [runs/paper_reproduction/dataset.npz]
+
+Writes ``table1_vs_paper.md`` beside this file: per terrain_speed the number of dataframes, mean and 75th
+percentile of the normalised ground truth here and in the paper, and whether the mean rises with speed within
+each terrain and with roughness at each speed, as it does in the paper.
+"""
+
+from __future__ import annotations
+
+import sys
+from pathlib import Path
+
+from stability_nav.estimator.dataset import load_dataset
+from stability_nav.estimator.stats import table1
+
+HERE = Path(__file__).resolve().parent
+
+#: The paper's Table I: terrain_speed -> (#dataframes, mean, 75th percentile). "dirt+rocks" is dirt_rocks.
+PAPER_TABLE1: dict[str, tuple[int, float, float]] = {
+    "pavement_0.5": (123, 0.000253, 0.0), "pavement_1.0": (82, 0.000548, 0.0), "pavement_1.5": (115, 0.006886, 0.0),
+    "grass_0.5": (181, 0.000904, 0.0), "grass_1.0": (91, 0.053647, 0.076191), "grass_1.5": (175, 0.130626, 0.192160),
+    "dirt_0.5": (241, 0.015030, 0.0), "dirt_1.0": (116, 0.109996, 0.147032), "dirt_1.5": (106, 0.238046, 0.336529),
+    "dirt_rocks_0.5": (357, 0.032166, 0.0), "dirt_rocks_1.0": (166, 0.215782, 0.353867),
+    "dirt_rocks_1.5": (47, 0.338978, 0.545717),
+}
+TERRAINS = ("pavement", "grass", "dirt", "dirt_rocks")
+SPEEDS = ("0.5", "1.0", "1.5")
+
+
+def _orderings(means: dict[str, float]) -> list[str]:
+    lines = []
+    for t in TERRAINS:
+        vals = [means[f"{t}_{s}"] for s in SPEEDS]
+        lines.append(f"- {t}: mean rises with speed: {'yes' if vals == sorted(vals) else 'no'} "
+                     f"({' < '.join(f'{v:.4f}' for v in vals)})")
+    for s in SPEEDS:
+        vals = [means[f"{t}_{s}"] for t in TERRAINS]
+        lines.append(f"- {s} m/s: pavement <= grass <= dirt <= dirt_rocks: {'yes' if vals == sorted(vals) else 'no'}")
+    return lines
+
+
+def compare(dataset: Path) -> str:
+    rows = {r.name: r for r in table1(load_dataset(dataset))}
+    out = ["# Table I: simulated grid vs the paper", "",
+           "| terrain_speed | n (sim) | n (paper) | mean (sim) | mean (paper) | 75% (sim) | 75% (paper) |",
+           "|---|---:|---:|---:|---:|---:|---:|"]
+    for name, (n_p, mean_p, q75_p) in PAPER_TABLE1.items():
+        r = rows.get(name)
+        if r is None:
+            continue
+        out.append(f"| {name} | {r.n} | {n_p} | {r.mean:.4f} | {mean_p:.4f} | {r.q75:.4f} | {q75_p:.4f} |")
+    means = {k: r.mean for k, r in rows.items()}
+    out += ["", "Orderings in the simulated grid (the paper's hold in every line):", *_orderings(means), ""]
+    return "\n".join(out)
+
+
+def main(argv: list[str]) -> int:
+    dataset = Path(argv[0]) if argv else HERE.parents[1] / "runs" / "paper_reproduction" / "dataset.npz"
+    text = compare(dataset)
+    (HERE / "table1_vs_paper.md").write_text(text)
+    print(text)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main(sys.argv[1:]))
