@@ -20,3 +20,14 @@ def testdata() -> Path:
     if not path.is_dir():
         pytest.skip(f"real test data not found at {path}")
     return path
+
+
+@pytest.fixture(autouse=True, scope="session")
+def _one_torch_thread():
+    """One torch intra-op thread in tests: on a shared 2-core machine two spinning threads can be ~100x slower."""
+    import torch
+
+    before = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(before)

@@ -14,14 +14,6 @@ from torch import nn
 from stability_nav.errors import ModelError
 
 
-@pytest.fixture(autouse=True, scope="module")
-def _one_torch_thread():  # noqa: ANN202
-    """One intra-op thread: on a shared 2-core machine two spinning threads can be ~100x slower."""
-    before = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(before)
-
 
 MEAN = np.array([0.0, 0.0, 0.0, 0.1, 0.0, 9.81, 1.0, 0.0], np.float32)
 STD = np.array([0.2, 0.2, 0.1, 1.0, 1.0, 2.0, 0.4, 0.1], np.float32)

@@ -21,14 +21,6 @@ from stability_nav.errors import DatasetError, ModelError
 from stability_nav.spec import WINDOW_SPEC
 
 
-@pytest.fixture(autouse=True, scope="module")
-def _one_torch_thread():  # noqa: ANN202
-    """One intra-op thread: on a shared 2-core machine two spinning threads can be ~100x slower."""
-    before = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(before)
-
 
 def _randomise_bn(model: nn.Module, seed: int = 0) -> nn.Module:
     """Give every BatchNorm non-trivial running statistics so eval mode is not an identity."""

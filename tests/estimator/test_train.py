@@ -24,14 +24,6 @@ from stability_nav.estimator.train import (
 from stability_nav.errors import ConfigError, DatasetError
 
 
-@pytest.fixture(autouse=True, scope="module")
-def _one_torch_thread():  # noqa: ANN202
-    """One intra-op thread: on a shared 2-core machine two spinning threads can be ~100x slower."""
-    before = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(before)
-
 
 FAST = TrainConfig(epochs=4, batch_size=16, lr=1e-3, seed=0, num_threads=1)
 
