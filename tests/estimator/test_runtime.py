@@ -249,3 +249,19 @@ def test_load_default_without_weights(monkeypatch) -> None:  # noqa: ANN001
         ModelError, match="No default weights .*not_trained_yet.pt.*have not been trained yet"
     ):
         load_default()
+
+
+def test_shipped_default_estimator_loads_and_predicts() -> None:
+    """The committed weights: the paper spec, a C3_max, scores in [0, 1] that rise with vibration."""
+    est = load_default(num_threads=1)
+    assert est.checkpoint.spec == WINDOW_SPEC and est.c3_max and est.c3_max > 0
+    assert est.checkpoint.training_data.get("train_terrains") == ["dirt", "dirt_rocks", "pavement"]
+    rng = np.random.default_rng(0)
+    calm = np.zeros((16, 8, 200), np.float32)
+    calm[:, 5] = 9.81
+    calm[:, 6] = 1.0
+    rough = calm.copy()
+    rough[:, 5] += rng.normal(0, 3.0, (16, 200)).astype(np.float32)  # m/s^2 of vertical shaking
+    rough[:, :3] += rng.normal(0, 0.5, (16, 3, 200)).astype(np.float32)
+    s_calm, s_rough = est.predict(calm), est.predict(rough)
+    assert np.all((s_calm >= 0) & (s_calm <= 1)) and s_rough.mean() > s_calm.mean()
