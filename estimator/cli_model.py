@@ -12,6 +12,7 @@ from stability_nav.estimator import protocol
 from stability_nav.estimator.checkpoint import save_checkpoint
 from stability_nav.estimator.dataset import load_dataset
 from stability_nav.estimator.metrics import format_markdown
+from stability_nav.estimator.models import ARCHITECTURES
 from stability_nav.estimator.runtime import DEFAULT_WEIGHTS, StabilityEstimator
 from stability_nav.estimator.train import TrainConfig
 
@@ -45,19 +46,23 @@ def train(
     threads: Annotated[int | None, typer.Option(min=1, help="torch CPU threads.")] = None,
     balance: Annotated[bool, typer.Option(help="Balance speed levels within each terrain.")] = True,
     no_velocity: Annotated[bool, typer.Option("--no-velocity", help="Ablation: zero the vx, vy channels.")] = False,
+    arch: Annotated[str, typer.Option(help="Architecture with --init none: imunet, imunet2022 or resnet1d.")] = "imunet",
 ) -> None:
     """Train the stability estimator on every terrain except --test-terrain (paper settings by default)."""
     data = load_dataset(dataset)
+    if arch not in ARCHITECTURES:
+        raise ConfigError(f"Unknown --arch {arch!r}; choose one of {', '.join(ARCHITECTURES)}.")
     cfg = protocol.ProtocolConfig(test_terrain=test_terrain, balance=balance, seed=seed,
                                   train=TrainConfig(epochs=epochs, batch_size=batch_size, lr=lr, seed=seed,
                                                     num_threads=threads))
     parts = protocol.split(data, cfg)
     print(f"train {len(parts.train)} / validation {len(parts.val)} dataframes from "
           f"{', '.join(sorted(set(parts.train.terrain)))}; held out: {test_terrain} ({len(parts.test)})")
-    res = protocol.train_estimator(parts, cfg, _init_source(init), zero_velocity=no_velocity, progress=True)
+    res = protocol.train_estimator(parts, cfg, _init_source(init), zero_velocity=no_velocity, arch=arch,
+                                   progress=True)
     ckpt = res.to_checkpoint(c3_max=data.c3_max, training_data={
         "dataset": str(dataset), "train_terrains": sorted(set(parts.train.terrain)), "test_terrain": test_terrain,
-        "init": init, "zero_velocity": no_velocity, "balance": parts.balance_summary})
+        "init": init, "arch": res.model.arch, "zero_velocity": no_velocity, "balance": parts.balance_summary})
     save_checkpoint(out, ckpt)
     print(f"best validation MSE {res.best_val_loss:.5f} at epoch {res.best_epoch + 1}/{len(res.val_losses)} "
           f"({res.seconds:.0f} s) -> {out}")

@@ -62,8 +62,10 @@ def test_evaluate_reports_overall_and_per_cell():
 def test_train_and_evaluate_commands(tmp_path, capsys):
     path = save_dataset(synthetic_dataset(n_per_cell=6), tmp_path / "d.npz")
     ckpt = tmp_path / "m.pt"
-    assert main(["train", str(path), "--out", str(ckpt), "--init", "none", "--epochs", "1", "--threads", "1"]) == 0
+    assert main(["train", str(path), "--out", str(ckpt), "--init", "none", "--epochs", "1", "--threads", "1",
+                 "--arch", "imunet2022"]) == 0
     est = StabilityEstimator.from_checkpoint(ckpt)
+    assert est.checkpoint.arch == "imunet2022"
     assert est.checkpoint.training_data["test_terrain"] == "grass" and est.c3_max == pytest.approx(
         float(synthetic_dataset(n_per_cell=6).c3_max))
     out = tmp_path / "eval"
@@ -80,4 +82,6 @@ def test_train_refuses_missing_terrain_and_bad_init(tmp_path, capsys):
     assert "sand" in capsys.readouterr().err
     assert main(["train", str(path), "--out", str(tmp_path / "m.pt"), "--init", "nope.pt"]) == 2
     assert "--init 'nope.pt'" in capsys.readouterr().err
+    assert main(["train", str(path), "--out", str(tmp_path / "m.pt"), "--init", "none", "--arch", "lstm"]) == 2
+    assert "Unknown --arch 'lstm'" in capsys.readouterr().err
     assert not (tmp_path / "m.pt").exists()
