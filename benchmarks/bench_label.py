@@ -26,7 +26,6 @@ from dataclasses import dataclass
 
 import cv2
 import numpy as np
-
 from stability_nav.estimator.aruco import MarkerDetector, get_dictionary, render_marker_view
 from stability_nav.estimator.c3 import (
     DistanceInputs,
@@ -35,6 +34,7 @@ from stability_nav.estimator.c3 import (
     label_frames,
     labels_from_detections,
 )
+
 from stability_nav.recording import CameraInfo
 
 K = np.array([[600.0, 0.0, 320.0], [0.0, 600.0, 240.0], [0.0, 0.0, 1.0]])

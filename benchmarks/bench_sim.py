@@ -25,10 +25,10 @@ os.environ.setdefault("MUJOCO_GL", "egl")
 
 import mujoco  # noqa: E402
 import numpy as np  # noqa: E402
-
 from stability_nav.envs.model import CameraSpec  # noqa: E402
 from stability_nav.envs.record import record_trial  # noqa: E402
 from stability_nav.envs.trial import PAPER_SPEEDS_MPS, MemorySink, TrialConfig, _Trial, run_trial  # noqa: E402
+
 from stability_nav.spec import WINDOW_SPEC  # noqa: E402
 from stability_nav.terrain import TERRAIN_CLASSES  # noqa: E402
 
@@ -45,9 +45,15 @@ def physics_ratio(terrain: str = "dirt_rocks", speed: float = 1.0) -> dict:
     for _ in range(n):
         mujoco.mj_step(trial.model, trial.data)
     wall_raw = time.perf_counter() - t0
-    return {"sim_s": summary.duration_s, "steps": n, "wall_trial_s": wall_trial, "wall_raw_s": wall_raw,
-            "ratio": wall_raw / wall_trial, "rtf_trial": summary.duration_s / wall_trial,
-            "rtf_raw": summary.duration_s / wall_raw}
+    return {
+        "sim_s": summary.duration_s,
+        "steps": n,
+        "wall_trial_s": wall_trial,
+        "wall_raw_s": wall_raw,
+        "ratio": wall_raw / wall_trial,
+        "rtf_trial": summary.duration_s / wall_trial,
+        "rtf_raw": summary.duration_s / wall_raw,
+    }
 
 
 def _record(args: tuple[int, int]) -> dict:
@@ -59,8 +65,15 @@ def _record(args: tuple[int, int]) -> dict:
         wall = time.perf_counter() - t0
         size = sum(f.stat().st_size for f in path.iterdir())
     rss_mb = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
-    return {"res": f"{width}x{height}", "sim_s": summary.duration_s, "wall_s": wall, "frames": summary.n_frames,
-            "sim_per_wall": summary.duration_s / wall, "bag_mb": size / 1e6, "peak_rss_mb": rss_mb}
+    return {
+        "res": f"{width}x{height}",
+        "sim_s": summary.duration_s,
+        "wall_s": wall,
+        "frames": summary.n_frames,
+        "sim_per_wall": summary.duration_s / wall,
+        "bag_mb": size / 1e6,
+        "peak_rss_mb": rss_mb,
+    }
 
 
 def recording_throughput() -> list[dict]:
@@ -89,28 +102,54 @@ def vibration_table(runs: int) -> list[dict]:
                 az.append(acc[:, :, 2].std(axis=1))
                 gy.append(np.linalg.norm(gyr.std(axis=1), axis=1))
             az_all, gy_all = np.concatenate(az), np.concatenate(gy)
-            rows.append({"cell": f"{name}_{v:.1f}", "windows": az_all.size, "std_az": az_all.mean(),
-                         "std_az_sd": az_all.std(), "std_gyro": gy_all.mean(), "std_gyro_sd": gy_all.std()})
+            rows.append(
+                {
+                    "cell": f"{name}_{v:.1f}",
+                    "windows": az_all.size,
+                    "std_az": az_all.mean(),
+                    "std_az_sd": az_all.std(),
+                    "std_gyro": gy_all.mean(),
+                    "std_gyro_sd": gy_all.std(),
+                }
+            )
     return rows
 
 
 def report(phys: dict, rec: list[dict], vib: list[dict], runs: int) -> str:
-    lines = ["# Simulated field trials: benchmark", "",
-             f"Machine: {os.cpu_count()} CPU(s), MuJoCo {mujoco.__version__}, MUJOCO_GL={os.environ.get('MUJOCO_GL')}.",
-             "", "## 1. Physics throughput (dirt_rocks, 1.0 m/s, no camera)", "",
-             "| sim s | steps | trial wall s | raw mj_step wall s | raw/trial ratio | RTF trial | RTF raw |",
-             "|---|---|---|---|---|---|---|",
-             f"| {phys['sim_s']:.1f} | {phys['steps']} | {phys['wall_trial_s']:.2f} | {phys['wall_raw_s']:.2f} | "
-             f"{phys['ratio']:.2f} | {phys['rtf_trial']:.1f} | {phys['rtf_raw']:.1f} |", "",
-             "## 2. Recording throughput (dirt, 1.0 m/s, camera on, mcap bag written)", "",
-             "| resolution | sim s | wall s | frames | sim s / wall s | bag MB | peak RSS MB |", "|---|---|---|---|---|---|---|"]
-    lines += [f"| {r['res']} | {r['sim_s']:.1f} | {r['wall_s']:.1f} | {r['frames']} | {r['sim_per_wall']:.2f} | "
-              f"{r['bag_mb']:.1f} | {r['peak_rss_mb']:.0f} |" for r in rec]
-    lines += ["", f"## 3. Vibration per 1 s window while driving ({runs} trials per cell, physics only)", "",
-              "| terrain_speed | windows | std accel_z (m/s^2) mean ± sd | std gyro norm (rad/s) mean ± sd |",
-              "|---|---|---|---|"]
-    lines += [f"| {r['cell']} | {r['windows']} | {r['std_az']:.3f} ± {r['std_az_sd']:.3f} | "
-              f"{r['std_gyro']:.4f} ± {r['std_gyro_sd']:.4f} |" for r in vib]
+    lines = [
+        "# Simulated field trials: benchmark",
+        "",
+        f"Machine: {os.cpu_count()} CPU(s), MuJoCo {mujoco.__version__}, MUJOCO_GL={os.environ.get('MUJOCO_GL')}.",
+        "",
+        "## 1. Physics throughput (dirt_rocks, 1.0 m/s, no camera)",
+        "",
+        "| sim s | steps | trial wall s | raw mj_step wall s | raw/trial ratio | RTF trial | RTF raw |",
+        "|---|---|---|---|---|---|---|",
+        f"| {phys['sim_s']:.1f} | {phys['steps']} | {phys['wall_trial_s']:.2f} | {phys['wall_raw_s']:.2f} | "
+        f"{phys['ratio']:.2f} | {phys['rtf_trial']:.1f} | {phys['rtf_raw']:.1f} |",
+        "",
+        "## 2. Recording throughput (dirt, 1.0 m/s, camera on, mcap bag written)",
+        "",
+        "| resolution | sim s | wall s | frames | sim s / wall s | bag MB | peak RSS MB |",
+        "|---|---|---|---|---|---|---|",
+    ]
+    lines += [
+        f"| {r['res']} | {r['sim_s']:.1f} | {r['wall_s']:.1f} | {r['frames']} | {r['sim_per_wall']:.2f} | "
+        f"{r['bag_mb']:.1f} | {r['peak_rss_mb']:.0f} |"
+        for r in rec
+    ]
+    lines += [
+        "",
+        f"## 3. Vibration per 1 s window while driving ({runs} trials per cell, physics only)",
+        "",
+        "| terrain_speed | windows | std accel_z (m/s^2) mean ± sd | std gyro norm (rad/s) mean ± sd |",
+        "|---|---|---|---|",
+    ]
+    lines += [
+        f"| {r['cell']} | {r['windows']} | {r['std_az']:.3f} ± {r['std_az_sd']:.3f} | "
+        f"{r['std_gyro']:.4f} ± {r['std_gyro_sd']:.4f} |"
+        for r in vib
+    ]
     return "\n".join(lines) + "\n"
 
 

@@ -72,9 +72,11 @@ def simulate(
     check_output(out, overwrite)
     check_rendering()
     with tqdm(total=n, desc="trials", unit="trial") as bar:
+
         def tick(summary) -> None:
             bar.set_postfix_str(f"{summary.trial_id} {summary.distance_m:.1f} m {summary.n_frames} frames")
             bar.update(1)
+
         results = simulate_grid(grid, out, overwrite=overwrite, jobs=jobs, progress=tick)
     print(format_summary(results))
     return 0
@@ -85,9 +87,11 @@ def format_summary(results) -> str:
     rows = ["trial                     drive_s  dist_m  v_mean  lat_m  yaw_deg    imu   gps  frames  bag_MB"]
     for path, s in results:
         size = sum(f.stat().st_size for f in Path(path).iterdir()) / 1e6
-        rows.append(f"{s.trial_id:<25} {s.drive_end_s - s.drive_start_s:7.1f} {s.distance_m:7.2f} "
-                    f"{s.mean_drive_speed_mps:7.2f} {s.final_lateral_offset_m:6.2f} {s.final_yaw_deg:8.2f} "
-                    f"{s.n_imu:6d} {s.n_gps:5d} {s.n_frames:7d} {size:7.1f}")
+        rows.append(
+            f"{s.trial_id:<25} {s.drive_end_s - s.drive_start_s:7.1f} {s.distance_m:7.2f} "
+            f"{s.mean_drive_speed_mps:7.2f} {s.final_lateral_offset_m:6.2f} {s.final_yaw_deg:8.2f} "
+            f"{s.n_imu:6d} {s.n_gps:5d} {s.n_frames:7d} {size:7.1f}"
+        )
     return "\n".join(rows)
 
 

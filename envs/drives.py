@@ -50,14 +50,26 @@ class DriveConfig:
     def trial_config(self) -> TrialConfig:
         """The world of the drive: a field of +-(arena + 3) m around the centre, no camera."""
         half = self.arena_radius_m + 3.0
-        return TrialConfig(terrain=self.terrain, seed=self.seed, run=self.run, robot=self.robot,
-                           imu_noise=self.imu_noise, render=False, marker=MarkerSpec(distance_m=half),
-                           stop_distance_m=1.0, field_margin_m=2 * half, field_half_width_m=2 * half)
+        return TrialConfig(
+            terrain=self.terrain,
+            seed=self.seed,
+            run=self.run,
+            robot=self.robot,
+            imu_noise=self.imu_noise,
+            render=False,
+            marker=MarkerSpec(distance_m=half),
+            stop_distance_m=1.0,
+            field_margin_m=2 * half,
+            field_half_width_m=2 * half,
+        )
 
 
 def _next_command(cfg: DriveConfig, rng: np.random.Generator) -> tuple[float, float, float]:
-    return (float(rng.uniform(*cfg.speed_range_mps)), float(rng.uniform(*cfg.yaw_rate_range_radps)),
-            float(rng.uniform(*cfg.segment_s)))
+    return (
+        float(rng.uniform(*cfg.speed_range_mps)),
+        float(rng.uniform(*cfg.yaw_rate_range_radps)),
+        float(rng.uniform(*cfg.segment_s)),
+    )
 
 
 def run_drive(cfg: DriveConfig) -> MemorySink:
@@ -84,8 +96,8 @@ def run_drive(cfg: DriveConfig) -> MemorySink:
             w = float(np.clip(2.0 * np.angle(np.exp(1j * (back - trial.yaw()))), -0.5, 0.5))
         trial.command(v, w)
         mujoco.mj_step(m, d)
-        acc[:3] += d.sensordata[g:g + 3]
-        acc[3:] += d.sensordata[a:a + 3]
+        acc[:3] += d.sensordata[g : g + 3]
+        acc[3:] += d.sensordata[a : a + 3]
         emit_sensors(trial, sink, k, tcfg.start_time_ns + k * 1_000_000_000 // trial.steps_per_s, acc)
     trial.close()
     return sink

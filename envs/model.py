@@ -68,7 +68,9 @@ class MarkerSpec:
         d = self.aruco_dictionary()
         cells = d.markerSize + 2
         if not 0 <= self.marker_id < d.bytesList.shape[0]:
-            raise ConfigError(f"Marker id {self.marker_id} is outside {self.dictionary} (0..{d.bytesList.shape[0] - 1}).")
+            raise ConfigError(
+                f"Marker id {self.marker_id} is outside {self.dictionary} (0..{d.bytesList.shape[0] - 1})."
+            )
         side = cells * px_per_cell
         marker = cv2.aruco.generateImageMarker(d, self.marker_id, side, borderBits=1)
         pad = int(round(self.margin_m / self.size_m * side))
@@ -146,10 +148,11 @@ def _wheel_xml(robot: RobotParams, name: str, x: float, y: float, z: float) -> s
     r, hw = robot.wheel_radius_m, robot.wheel_width_m / 2
     i_spin = 0.5 * robot.wheel_mass_kg * r**2
     i_other = robot.wheel_mass_kg * (3 * r**2 + (2 * hw) ** 2) / 12
+    travel = robot.suspension_travel_m
     return f"""
       <body name="carrier_{name}" pos="{_v((x, y, z))}">
         <joint name="susp_{name}" type="slide" axis="0 0 1" stiffness="{k:.6g}" springref="{preload:.6g}"
-               damping="{robot.suspension_damping_ns_per_m:.6g}" range="{_v((-robot.suspension_travel_m, robot.suspension_travel_m))}" limited="true"/>
+               damping="{robot.suspension_damping_ns_per_m:.6g}" range="{_v((-travel, travel))}" limited="true"/>
         <inertial pos="0 0 0" mass="{robot.carrier_mass_kg:.6g}" diaginertia="0.002 0.002 0.002"/>
         <body name="wheel_{name}">
           <joint name="spin_{name}" type="hinge" axis="0 1 0" damping="0.05"/>
@@ -186,6 +189,15 @@ def _marker_xml(marker: MarkerSpec) -> str:
       <geom name="post" type="box" size="0.03 0.03 {zc / 2:.6g}" pos="0.05 0 {-zc / 2:.6g}" rgba=".4 .4 .4 1"
             group="2" contype="0" conaffinity="0"/>
     </body>"""
+
+
+def _actuators_xml(robot: RobotParams) -> str:
+    tau = robot.wheel_torque_limit_nm
+    return "".join(
+        f'<velocity name="drive_{n}" joint="spin_{n}" kv="{robot.wheel_kv_nms_per_rad:.6g}" '
+        f'forcerange="{_v((-tau, tau))}"/>'
+        for n, *_ in robot.wheel_positions_m()
+    )
 
 
 def build_world_xml(world: WorldSpec, hf: Heightfield) -> str:
@@ -227,7 +239,7 @@ def build_world_xml(world: WorldSpec, hf: Heightfield) -> str:
     {_robot_xml(robot, cam, z0)}
   </worldbody>
   <actuator>
-    {"".join(f'<velocity name="drive_{n}" joint="spin_{n}" kv="{robot.wheel_kv_nms_per_rad:.6g}" forcerange="{_v((-robot.wheel_torque_limit_nm, robot.wheel_torque_limit_nm))}"/>' for n, *_ in robot.wheel_positions_m())}
+    {_actuators_xml(robot)}
   </actuator>
   <sensor>
     <gyro name="imu_gyro" site="imu"/>

@@ -30,8 +30,13 @@ def trial_metadata(cfg: TrialConfig, summary: TrialSummary) -> dict:
         "speed_mps": cfg.speed_mps,
         "seed": cfg.seed,
         "run": cfg.run,
-        "marker": {"position_m": [m.distance_m, 0.0, m.center_height_m], "normal": [-1.0, 0.0, 0.0],
-                   "size_m": m.size_m, "dictionary": m.dictionary, "id": m.marker_id},
+        "marker": {
+            "position_m": [m.distance_m, 0.0, m.center_height_m],
+            "normal": [-1.0, 0.0, 0.0],
+            "size_m": m.size_m,
+            "dictionary": m.dictionary,
+            "id": m.marker_id,
+        },
         "robot": cfg.robot.to_dict(),
         "start_pose": {"position_m": [0.0, 0.0, 0.0], "yaw_deg": 0.0},
         "geodetic_origin": {"lat_deg": gps.origin_lat_deg, "lon_deg": gps.origin_lon_deg, "alt_m": gps.origin_alt_m},
@@ -40,14 +45,19 @@ def trial_metadata(cfg: TrialConfig, summary: TrialSummary) -> dict:
         "rates_hz": {**SENSOR_RATES_HZ, "camera": cam.rate_hz},
         "topics": DEFAULT_TOPICS.to_dict(),
         "noise": {"imu": asdict(cfg.imu_noise), "gps": asdict(gps)},
-        "schedule": {"idle_s": cfg.idle_s, "drive_start_s": summary.drive_start_s,
-                     "drive_end_s": summary.drive_end_s, "stop_distance_m": cfg.stop_distance_m},
+        "schedule": {
+            "idle_s": cfg.idle_s,
+            "drive_start_s": summary.drive_start_s,
+            "drive_end_s": summary.drive_end_s,
+            "stop_distance_m": cfg.stop_distance_m,
+        },
         "summary": asdict(summary),
     }
 
 
-def record_trial(cfg: TrialConfig, out_dir: str | Path, *, on_step: Callable[[float], None] | None = None
-                 ) -> tuple[Path, TrialSummary]:
+def record_trial(
+    cfg: TrialConfig, out_dir: str | Path, *, on_step: Callable[[float], None] | None = None
+) -> tuple[Path, TrialSummary]:
     """Simulate ``cfg`` and write ``out_dir/<trial_id>/`` (mcap bag + ``trial.json``) atomically."""
     final = Path(out_dir) / cfg.trial_id
     tmp = partial_path(final)
@@ -81,8 +91,10 @@ def check_output(out_dir: str | Path, overwrite: bool) -> list[Path]:
     out = Path(out_dir)
     old = existing_bags(out)
     if old and not overwrite:
-        raise OutputExistsError(f"Output folder {str(out)!r} already holds {len(old)} bag(s) (e.g. {old[0].name!r}); "
-                                "pass --overwrite to replace them or choose another --out.")
+        raise OutputExistsError(
+            f"Output folder {str(out)!r} already holds {len(old)} bag(s) (e.g. {old[0].name!r}); "
+            "pass --overwrite to replace them or choose another --out."
+        )
     return old
 
 
@@ -119,8 +131,12 @@ class GridSpec:
     def trials(self) -> list[TrialConfig]:
         base = self.base or TrialConfig(terrain=self.terrains[0])
         cam = self.camera or base.camera
-        return [replace(base, terrain=t, speed_mps=float(v), seed=self.seed, run=r, camera=cam)
-                for t in self.terrains for v in self.speeds_mps for r in range(self.runs)]
+        return [
+            replace(base, terrain=t, speed_mps=float(v), seed=self.seed, run=r, camera=cam)
+            for t in self.terrains
+            for v in self.speeds_mps
+            for r in range(self.runs)
+        ]
 
 
 def _worker(cfg: TrialConfig, out_dir: str) -> tuple[str, TrialSummary]:
@@ -128,8 +144,14 @@ def _worker(cfg: TrialConfig, out_dir: str) -> tuple[str, TrialSummary]:
     return str(path), summary
 
 
-def simulate_grid(grid: GridSpec, out_dir: str | Path, *, overwrite: bool = False, jobs: int = 1,
-                  progress: Callable[[TrialSummary], None] | None = None) -> list[tuple[Path, TrialSummary]]:
+def simulate_grid(
+    grid: GridSpec,
+    out_dir: str | Path,
+    *,
+    overwrite: bool = False,
+    jobs: int = 1,
+    progress: Callable[[TrialSummary], None] | None = None,
+) -> list[tuple[Path, TrialSummary]]:
     """Record every trial of ``grid`` under ``out_dir``, over ``jobs`` processes.
 
     Raises:

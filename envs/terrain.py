@@ -91,8 +91,14 @@ def _scale_to_class(field: np.ndarray, spec: TerrainSpec) -> np.ndarray:
     return field * np.sqrt(ratio)
 
 
-def _add_rocks(h: np.ndarray, hf_x0: float, hf_y0: float, spec: TerrainSpec, rng: np.random.Generator,
-               keep_clear: tuple[float, float, float]) -> None:
+def _add_rocks(
+    h: np.ndarray,
+    hf_x0: float,
+    hf_y0: float,
+    spec: TerrainSpec,
+    rng: np.random.Generator,
+    keep_clear: tuple[float, float, float],
+) -> None:
     rocks = spec.rocks
     nrow, ncol = h.shape
     area = (nrow - 1) * (ncol - 1) * spec.cell_size_m**2

@@ -77,19 +77,28 @@ class TrialConfig:
     def __post_init__(self) -> None:
         vmax = self.robot.max_linear_speed_mps
         if not 0 < self.speed_mps <= vmax + 1e-9:
-            raise ConfigError(f"Speed {self.speed_mps!r} m/s is outside the robot's range (0, {vmax}] m/s; "
-                              f"choose a speed up to {vmax}.")
+            raise ConfigError(
+                f"Speed {self.speed_mps!r} m/s is outside the robot's range (0, {vmax}] m/s; "
+                f"choose a speed up to {vmax}."
+            )
         if self.stop_distance_m >= self.marker.distance_m:
-            raise ConfigError(f"stop_distance_m {self.stop_distance_m} must be below the marker distance "
-                              f"{self.marker.distance_m} m.")
+            raise ConfigError(
+                f"stop_distance_m {self.stop_distance_m} must be below the marker distance {self.marker.distance_m} m."
+            )
 
     @property
     def trial_id(self) -> str:
         return f"{self.terrain.name}_{self.speed_mps:.1f}_r{self.run:03d}"
 
     def world(self) -> WorldSpec:
-        return WorldSpec(robot=self.robot, terrain=self.terrain, marker=self.marker, camera=self.camera,
-                         field_margin_m=self.field_margin_m, field_half_width_m=self.field_half_width_m)
+        return WorldSpec(
+            robot=self.robot,
+            terrain=self.terrain,
+            marker=self.marker,
+            camera=self.camera,
+            field_margin_m=self.field_margin_m,
+            field_half_width_m=self.field_half_width_m,
+        )
 
 
 class TrialSink(Protocol):
@@ -99,8 +108,9 @@ class TrialSink(Protocol):
 
     def gps(self, t_ns: int, lat_deg: float, lon_deg: float, alt_m: float, cov: np.ndarray) -> None: ...
 
-    def odom(self, t_ns: int, pos: np.ndarray, quat_xyzw: np.ndarray, lin_body: np.ndarray,
-             ang_body: np.ndarray) -> None: ...
+    def odom(
+        self, t_ns: int, pos: np.ndarray, quat_xyzw: np.ndarray, lin_body: np.ndarray, ang_body: np.ndarray
+    ) -> None: ...
 
     def image(self, t_ns: int, jpeg: bytes, K: np.ndarray, width: int, height: int) -> None: ...
 
@@ -190,8 +200,9 @@ class _Trial:
 
     def __init__(self, cfg: TrialConfig, hf: Heightfield | None = None) -> None:
         self.cfg = cfg
-        rng_terrain, rng_imu, rng_gps = (np.random.default_rng(s)
-                                         for s in np.random.SeedSequence([cfg.seed, cfg.run]).spawn(3))
+        rng_terrain, rng_imu, rng_gps = (
+            np.random.default_rng(s) for s in np.random.SeedSequence([cfg.seed, cfg.run]).spawn(3)
+        )
         world = cfg.world()
         xr, yr = world.field_ranges()
         self.hf = hf or generate_heightfield(cfg.terrain, rng_terrain, x_range_m=xr, y_range_m=yr)
@@ -206,8 +217,9 @@ class _Trial:
         self.every = {k: _steps_per(r, dt) for k, r in SENSOR_RATES_HZ.items()}
         self.every["camera"] = _steps_per(cfg.camera.rate_hz, dt)
         self._sid = {n: self.model.sensor(n).adr[0] for n in ("imu_gyro", "imu_accel", "imu_quat")}
-        self.renderer, self.scene_opt = (make_renderer(self.model, cfg.camera.width, cfg.camera.height)
-                                         if cfg.render else (None, None))
+        self.renderer, self.scene_opt = (
+            make_renderer(self.model, cfg.camera.width, cfg.camera.height) if cfg.render else (None, None)
+        )
         self.K = cfg.camera.K()
         self._v_cmd = 0.0
 
@@ -254,7 +266,7 @@ def emit_sensors(trial: _Trial, sink: TrialSink, k: int, t_ns: int, acc: np.ndar
     if k % ev["imu"] == 0:
         gyro, accel = trial.imu.sample(acc[:3] / ev["imu"], acc[3:] / ev["imu"])
         qa = trial._sid["imu_quat"]
-        sink.imu(t_ns, gyro, accel, _quat_xyzw(trial.data.sensordata[qa:qa + 4]))
+        sink.imu(t_ns, gyro, accel, _quat_xyzw(trial.data.sensordata[qa : qa + 4]))
         acc[:] = 0.0
     if k % ev["odom"] == 0 or k % ev["gps"] == 0:
         pos, q, lin, ang = trial.body_state()
@@ -266,8 +278,13 @@ def emit_sensors(trial: _Trial, sink: TrialSink, k: int, t_ns: int, acc: np.ndar
         sink.image(t_ns, trial.frame(), trial.K, cam.width, cam.height)
 
 
-def run_trial(cfg: TrialConfig, sink: TrialSink, *, on_step: Callable[[float], None] | None = None,
-              heightfield: Heightfield | None = None) -> TrialSummary:
+def run_trial(
+    cfg: TrialConfig,
+    sink: TrialSink,
+    *,
+    on_step: Callable[[float], None] | None = None,
+    heightfield: Heightfield | None = None,
+) -> TrialSummary:
     """Simulate one trial and send its messages to ``sink``.
 
     Args:
@@ -308,8 +325,8 @@ def _drive(trial: _Trial, sink: TrialSink, on_step) -> TrialSummary:
             break
         mujoco.mj_step(m, d)
         k += 1
-        acc[:3] += d.sensordata[g:g + 3]
-        acc[3:] += d.sensordata[a:a + 3]
+        acc[:3] += d.sensordata[g : g + 3]
+        acc[3:] += d.sensordata[a : a + 3]
         emit_sensors(trial, sink, k, cfg.start_time_ns + k * 1_000_000_000 // trial.steps_per_s, acc)
         if on_step is not None and k % 300 == 0:
             on_step(k * dt)
@@ -318,9 +335,17 @@ def _drive(trial: _Trial, sink: TrialSink, on_step) -> TrialSummary:
     n_steps = k
     drive_s = (stop_k - idle_steps) * dt
     return TrialSummary(
-        trial_id=cfg.trial_id, duration_s=n_steps * dt, drive_start_s=idle_steps * dt, drive_end_s=stop_k * dt,
-        distance_m=float(pos[0] - x0), mean_drive_speed_mps=float((pos[0] - x0) / max(drive_s, dt)),
-        final_lateral_offset_m=float(pos[1]), final_yaw_deg=float(np.degrees(trial.yaw())), reached_stop=reached,
-        n_imu=n_steps // ev["imu"], n_gps=n_steps // ev["gps"], n_odom=n_steps // ev["odom"],
+        trial_id=cfg.trial_id,
+        duration_s=n_steps * dt,
+        drive_start_s=idle_steps * dt,
+        drive_end_s=stop_k * dt,
+        distance_m=float(pos[0] - x0),
+        mean_drive_speed_mps=float((pos[0] - x0) / max(drive_s, dt)),
+        final_lateral_offset_m=float(pos[1]),
+        final_yaw_deg=float(np.degrees(trial.yaw())),
+        reached_stop=reached,
+        n_imu=n_steps // ev["imu"],
+        n_gps=n_steps // ev["gps"],
+        n_odom=n_steps // ev["odom"],
         n_frames=(n_steps // ev["camera"]) if trial.renderer is not None else 0,
     )

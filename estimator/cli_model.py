@@ -38,7 +38,9 @@ def train(
     dataset: Annotated[Path, typer.Argument(help="Dataset .npz from `stability-nav dataset`.")],
     out: Annotated[Path, typer.Option(help="Checkpoint to write (.pt).")],
     test_terrain: Annotated[str, typer.Option(help="Terrain held out of training (the paper: grass).")] = "grass",
-    init: Annotated[str, typer.Option(help="'default' (shipped weights), 'none' (scratch) or a checkpoint.")] = "default",
+    init: Annotated[
+        str, typer.Option(help="'default' (shipped weights), 'none' (scratch) or a checkpoint.")
+    ] = "default",
     epochs: Annotated[int, typer.Option(min=1)] = 100,
     batch_size: Annotated[int, typer.Option(min=1)] = 32,
     lr: Annotated[float, typer.Option()] = 1e-4,
@@ -46,26 +48,43 @@ def train(
     threads: Annotated[int | None, typer.Option(min=1, help="torch CPU threads.")] = None,
     balance: Annotated[bool, typer.Option(help="Balance speed levels within each terrain.")] = True,
     no_velocity: Annotated[bool, typer.Option("--no-velocity", help="Ablation: zero the vx, vy channels.")] = False,
-    arch: Annotated[str, typer.Option(help="Architecture with --init none: imunet, imunet2022 or resnet1d.")] = "imunet",
+    arch: Annotated[
+        str, typer.Option(help="Architecture with --init none: imunet, imunet2022 or resnet1d.")
+    ] = "imunet",
 ) -> None:
     """Train the stability estimator on every terrain except --test-terrain (paper settings by default)."""
     data = load_dataset(dataset)
     if arch not in ARCHITECTURES:
         raise ConfigError(f"Unknown --arch {arch!r}; choose one of {', '.join(ARCHITECTURES)}.")
-    cfg = protocol.ProtocolConfig(test_terrain=test_terrain, balance=balance, seed=seed,
-                                  train=TrainConfig(epochs=epochs, batch_size=batch_size, lr=lr, seed=seed,
-                                                    num_threads=threads))
+    cfg = protocol.ProtocolConfig(
+        test_terrain=test_terrain,
+        balance=balance,
+        seed=seed,
+        train=TrainConfig(epochs=epochs, batch_size=batch_size, lr=lr, seed=seed, num_threads=threads),
+    )
     parts = protocol.split(data, cfg)
-    print(f"train {len(parts.train)} / validation {len(parts.val)} dataframes from "
-          f"{', '.join(sorted(set(parts.train.terrain)))}; held out: {test_terrain} ({len(parts.test)})")
-    res = protocol.train_estimator(parts, cfg, _init_source(init), zero_velocity=no_velocity, arch=arch,
-                                   progress=True)
-    ckpt = res.to_checkpoint(c3_max=data.c3_max, training_data={
-        "dataset": str(dataset), "train_terrains": sorted(set(parts.train.terrain)), "test_terrain": test_terrain,
-        "init": init, "arch": res.model.arch, "zero_velocity": no_velocity, "balance": parts.balance_summary})
+    print(
+        f"train {len(parts.train)} / validation {len(parts.val)} dataframes from "
+        f"{', '.join(sorted(set(parts.train.terrain)))}; held out: {test_terrain} ({len(parts.test)})"
+    )
+    res = protocol.train_estimator(parts, cfg, _init_source(init), zero_velocity=no_velocity, arch=arch, progress=True)
+    ckpt = res.to_checkpoint(
+        c3_max=data.c3_max,
+        training_data={
+            "dataset": str(dataset),
+            "train_terrains": sorted(set(parts.train.terrain)),
+            "test_terrain": test_terrain,
+            "init": init,
+            "arch": res.model.arch,
+            "zero_velocity": no_velocity,
+            "balance": parts.balance_summary,
+        },
+    )
     save_checkpoint(out, ckpt)
-    print(f"best validation MSE {res.best_val_loss:.5f} at epoch {res.best_epoch + 1}/{len(res.val_losses)} "
-          f"({res.seconds:.0f} s) -> {out}")
+    print(
+        f"best validation MSE {res.best_val_loss:.5f} at epoch {res.best_epoch + 1}/{len(res.val_losses)} "
+        f"({res.seconds:.0f} s) -> {out}"
+    )
 
 
 def evaluate(
@@ -89,9 +108,17 @@ def evaluate(
         preds.update({k: m.predict(parts.test.X) for k, m in protocol.fit_baselines(parts, seed).items()})
     ev = protocol.evaluate(preds, parts.test)
     out.mkdir(parents=True, exist_ok=True)
-    rows = [{"model": k, **{m: v[m] for m in ("n", "mse", "mae", "r2", "spearman", "bias")}} for k, v in ev["metrics"].items()]
-    per = [{k: r[k] for k in ("terrain", "speed", "n", "mse", "mae", "mean_true", "mean_pred")} for r in ev["per_group"]["model"]]
-    text = f"# {model.name} on {terrain}\n\n{format_markdown(rows)}\n\n## Per terrain x speed\n\n{format_markdown(per)}\n"
+    rows = [
+        {"model": k, **{m: v[m] for m in ("n", "mse", "mae", "r2", "spearman", "bias")}}
+        for k, v in ev["metrics"].items()
+    ]
+    per = [
+        {k: r[k] for k in ("terrain", "speed", "n", "mse", "mae", "mean_true", "mean_pred")}
+        for r in ev["per_group"]["model"]
+    ]
+    text = (
+        f"# {model.name} on {terrain}\n\n{format_markdown(rows)}\n\n## Per terrain x speed\n\n{format_markdown(per)}\n"
+    )
     _write_text(out / "metrics.md", text)
     _write_text(out / "metrics.json", json.dumps({"terrain": terrain, **ev}, indent=2, default=float))
     protocol.plot_errors(parts.test.y, preds["model"], out / "prediction_errors.png")

@@ -81,19 +81,37 @@ def without_velocity(X: np.ndarray) -> np.ndarray:
     return out
 
 
-def train_estimator(parts: Split, cfg: ProtocolConfig, pretrained: Pretrained = None, *, zero_velocity: bool = False,
-                    arch: str = "imunet", progress=False) -> TrainResult:
+def train_estimator(
+    parts: Split,
+    cfg: ProtocolConfig,
+    pretrained: Pretrained = None,
+    *,
+    zero_velocity: bool = False,
+    arch: str = "imunet",
+    progress=False,
+) -> TrainResult:
     """Fine-tune (or train from scratch) the estimator on the protocol's train/validation split."""
     prep: Callable[[np.ndarray], np.ndarray] = without_velocity if zero_velocity else (lambda X: X)
-    return finetune_c3(pretrained, prep(parts.train.X), parts.train.y, cfg.train, X_val=prep(parts.val.X),
-                       y_val=parts.val.y, arch=arch, progress=progress)
+    return finetune_c3(
+        pretrained,
+        prep(parts.train.X),
+        parts.train.y,
+        cfg.train,
+        X_val=prep(parts.val.X),
+        y_val=parts.val.y,
+        arch=arch,
+        progress=progress,
+    )
 
 
 def fit_baselines(parts: Split, seed: int = 0) -> dict[str, object]:
     """The baselines, fitted on the training split: constant, band power (Castro et al.), IMU features."""
     X, y = parts.train.X, parts.train.y
-    return {"constant": ConstantBaseline().fit(X, y), "bandpower": BandPowerBaseline().fit(X, y),
-            "features": FeatureBaseline(seed=seed).fit(X, y)}
+    return {
+        "constant": ConstantBaseline().fit(X, y),
+        "bandpower": BandPowerBaseline().fit(X, y),
+        "features": FeatureBaseline(seed=seed).fit(X, y),
+    }
 
 
 def evaluate(predictions: dict[str, np.ndarray], test: Dataset) -> dict:
@@ -125,8 +143,9 @@ def plot_errors(y_true: np.ndarray, y_pred: np.ndarray, path: str | Path, title:
     return _save(fig, path)
 
 
-def plot_predictions(y_true: np.ndarray, y_pred: np.ndarray, speed: np.ndarray, path: str | Path,
-                     title: str = "") -> Path:
+def plot_predictions(
+    y_true: np.ndarray, y_pred: np.ndarray, speed: np.ndarray, path: str | Path, title: str = ""
+) -> Path:
     """The paper's prediction figure: predicted and ground-truth score per test dataframe, sorted by speed."""
     import matplotlib
 
@@ -137,8 +156,11 @@ def plot_predictions(y_true: np.ndarray, y_pred: np.ndarray, speed: np.ndarray, 
     fig, ax = plt.subplots(figsize=(9, 3.2))
     ax.plot(np.asarray(y_true)[order], ".", ms=3, label="ground truth (C3 / C3_max)")
     ax.plot(np.asarray(y_pred)[order], ".", ms=3, label="predicted")
-    ax.set(xlabel="test dataframe (sorted by commanded speed)", ylabel="stability score",
-           title=title or "Stability score on the unseen terrain")
+    ax.set(
+        xlabel="test dataframe (sorted by commanded speed)",
+        ylabel="stability score",
+        title=title or "Stability score on the unseen terrain",
+    )
     ax.legend(loc="upper left")
     return _save(fig, path)
 

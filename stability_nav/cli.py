@@ -31,14 +31,18 @@ def _prepare_gl() -> None:
         os.environ["MUJOCO_GL"] = "egl"
     value = os.environ.get("MUJOCO_GL", "")
     if value and value.lower() not in (*GL_BACKENDS, "disable", "disabled", "off", "false", "0"):
-        raise RenderError(f"MUJOCO_GL={value!r} is not an OpenGL backend MuJoCo knows; "
-                          f"set MUJOCO_GL to one of {', '.join(GL_BACKENDS)} (egl works on CPU-only machines).")
+        raise RenderError(
+            f"MUJOCO_GL={value!r} is not an OpenGL backend MuJoCo knows; "
+            f"set MUJOCO_GL to one of {', '.join(GL_BACKENDS)} (egl works on CPU-only machines)."
+        )
     try:
         import mujoco  # noqa: F401  (its GL backend loads at import time)
     except Exception as err:  # the GL libraries raise assorted errors when a backend is missing
-        raise RenderError(f"MuJoCo could not load the OpenGL backend MUJOCO_GL={value!r} "
-                          f"({type(err).__name__}: {str(err).splitlines()[0] if str(err) else ''}); "
-                          f"try MUJOCO_GL set to one of {', '.join(GL_BACKENDS)} (egl works on CPU-only machines).") from err
+        raise RenderError(
+            f"MuJoCo could not load the OpenGL backend MUJOCO_GL={value!r} "
+            f"({type(err).__name__}: {str(err).splitlines()[0] if str(err) else ''}); "
+            f"try MUJOCO_GL set to one of {', '.join(GL_BACKENDS)} (egl works on CPU-only machines)."
+        ) from err
 
 
 def _register() -> None:
@@ -50,6 +54,7 @@ def _register() -> None:
 
     register_demo(app)
     from stability_nav.estimator.cli import register as register_estimator
+
     register_estimator(app)
     from stability_nav.estimator.cli_model import register as register_model
 

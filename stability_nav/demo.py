@@ -35,14 +35,17 @@ def demo(
 
     bags, data = out / "bags", out / "dataset.npz"
     print(f"[1/3] simulate: 4 terrains x 3 speeds, 1 run each, seed {seed} -> {bags}")
-    simulate(out=bags, terrain=["all"], speed=["all"], runs=1, seed=seed, jobs=jobs, resolution="640x480",
-             overwrite=True)
+    simulate(
+        out=bags, terrain=["all"], speed=["all"], runs=1, seed=seed, jobs=jobs, resolution="640x480", overwrite=True
+    )
     print(f"\n[2/3] label + dataset: C3 labels, 8x200 dataframes, speed-balanced -> {data}")
     dataset(inputs=[bags], out=data, jobs=jobs, overwrite=True, seed=seed)
     dataset_stats(path=data, figure=out / "ground_truth.png", test_terrain=["grass"])
     init = "default" if _shipped_weights() else "none"
-    print(f"\n[3/3] train ({epochs} epochs from {'the shipped weights' if init == 'default' else 'scratch'}) on "
-          "pavement, dirt, dirt_rocks; evaluate on unseen grass")
+    print(
+        f"\n[3/3] train ({epochs} epochs from {'the shipped weights' if init == 'default' else 'scratch'}) on "
+        "pavement, dirt, dirt_rocks; evaluate on unseen grass"
+    )
     train(dataset=data, out=out / "model.pt", test_terrain="grass", init=init, epochs=epochs, seed=seed)
     evaluate(model=out / "model.pt", dataset=data, out=out / "evaluation", terrain="grass", seed=seed)
 

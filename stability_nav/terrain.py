@@ -35,8 +35,14 @@ ISO8608_N0 = 0.1
 
 #: Geometric-mean G_d(n0) per ISO 8608 class, in m^3.
 ISO8608_CLASSES: dict[str, float] = {
-    "A": 16e-6, "B": 64e-6, "C": 256e-6, "D": 1024e-6,
-    "E": 4096e-6, "F": 16384e-6, "G": 65536e-6, "H": 262144e-6,
+    "A": 16e-6,
+    "B": 64e-6,
+    "C": 256e-6,
+    "D": 1024e-6,
+    "E": 4096e-6,
+    "F": 16384e-6,
+    "G": 65536e-6,
+    "H": 262144e-6,
 }
 
 
@@ -143,23 +149,35 @@ def _as_float(key: str, value) -> float:
 
 TERRAIN_CLASSES: dict[str, TerrainSpec] = {
     "pavement": TerrainSpec(
-        name="pavement", roughness_gd0_m3=ISO8608_CLASSES["B"], friction=0.85,
-        solref_timeconst_s=0.02, solref_dampratio=1.0,
+        name="pavement",
+        roughness_gd0_m3=ISO8608_CLASSES["B"],
+        friction=0.85,
+        solref_timeconst_s=0.02,
+        solref_dampratio=1.0,
         description="Asphalt/concrete: ISO 8608 class B, concrete friction 0.85, MuJoCo default stiffness.",
     ),
     "grass": TerrainSpec(
-        name="grass", roughness_gd0_m3=ISO8608_CLASSES["D"], friction=0.36,
-        solref_timeconst_s=0.05, solref_dampratio=1.2,
+        name="grass",
+        roughness_gd0_m3=ISO8608_CLASSES["D"],
+        friction=0.36,
+        solref_timeconst_s=0.05,
+        solref_dampratio=1.2,
         description="Grass field: ISO 8608 class D, grass friction 0.36, soft and well damped.",
     ),
     "dirt": TerrainSpec(
-        name="dirt", roughness_gd0_m3=ISO8608_CLASSES["E"], friction=0.6,
-        solref_timeconst_s=0.03, solref_dampratio=1.0,
+        name="dirt",
+        roughness_gd0_m3=ISO8608_CLASSES["E"],
+        friction=0.6,
+        solref_timeconst_s=0.03,
+        solref_dampratio=1.0,
         description="Rough dirt track: ISO 8608 class E, dirt friction 0.6, somewhat soft.",
     ),
     "dirt_rocks": TerrainSpec(
-        name="dirt_rocks", roughness_gd0_m3=ISO8608_CLASSES["E"], friction=0.6,
-        solref_timeconst_s=0.03, solref_dampratio=1.0,
+        name="dirt_rocks",
+        roughness_gd0_m3=ISO8608_CLASSES["E"],
+        friction=0.6,
+        solref_timeconst_s=0.03,
+        solref_dampratio=1.0,
         rocks=RockSpec(density_per_m2=1.5, height_range_m=(0.03, 0.12), radius_range_m=(0.05, 0.15)),
         description="Dirt (class E) with scattered stones 3-12 cm high, 1.5 per m^2.",
     ),

@@ -24,15 +24,13 @@ import shutil
 import sys
 import time
 from concurrent.futures import ProcessPoolExecutor
-from dataclasses import asdict, replace
+from dataclasses import replace
 from multiprocessing import get_context
 from pathlib import Path
 
 os.environ.setdefault("MUJOCO_GL", "egl")
 
 import numpy as np  # noqa: E402
-
-from stability_nav import __version__  # noqa: E402
 from stability_nav.envs.drives import DriveConfig, run_drive, velocity_windows  # noqa: E402
 from stability_nav.envs.record import GridSpec, simulate_grid  # noqa: E402
 from stability_nav.envs.trial import PAPER_SPEEDS_MPS  # noqa: E402
@@ -42,6 +40,8 @@ from stability_nav.estimator.dataset import Dataset, DatasetConfig, frames_from_
 from stability_nav.estimator.runtime import StabilityEstimator  # noqa: E402
 from stability_nav.estimator.stats import format_table1, plot_ground_truth, table1  # noqa: E402
 from stability_nav.estimator.train import TrainConfig, pretrain_velocity  # noqa: E402
+
+from stability_nav import __version__  # noqa: E402
 from stability_nav.io.readers import read_recording  # noqa: E402
 from stability_nav.terrain import TERRAIN_CLASSES  # noqa: E402
 
@@ -59,7 +59,9 @@ def stage_simulate(args, work: Path) -> list[Path]:
     if args.reuse and any(bags.glob("*/trial.json")):
         log(f"simulate: reusing {bags}")
         return sorted(p.parent for p in bags.glob("*/trial.json"))
-    grid = GridSpec(terrains=list(TERRAIN_CLASSES.values()), speeds_mps=PAPER_SPEEDS_MPS, runs=args.runs, seed=args.seed)
+    grid = GridSpec(
+        terrains=list(TERRAIN_CLASSES.values()), speeds_mps=PAPER_SPEEDS_MPS, runs=args.runs, seed=args.seed
+    )
     t0 = time.time()
     results = simulate_grid(grid, bags, overwrite=True, jobs=args.jobs)
     log(f"simulate: {len(results)} trials in {time.time() - t0:.0f} s -> {bags}")
@@ -96,61 +98,102 @@ def _drive(cfg: DriveConfig) -> tuple[np.ndarray, np.ndarray]:
 
 def stage_pretrain(args, work: Path):
     terrains = [t for n, t in TERRAIN_CLASSES.items() if n != args.test_terrain]
-    drives = [DriveConfig(terrain=t, duration_s=args.drive_s, seed=args.seed, run=r)
-              for t in terrains for r in range(args.drives)]
+    drives = [
+        DriveConfig(terrain=t, duration_s=args.drive_s, seed=args.seed, run=r)
+        for t in terrains
+        for r in range(args.drives)
+    ]
     t0 = time.time()
     with ProcessPoolExecutor(args.jobs, mp_context=get_context("spawn")) as pool:
         parts = list(pool.map(_drive, drives))
     X6 = np.concatenate([p[0] for p in parts])
     v = np.concatenate([p[1] for p in parts])
-    log(f"pretrain: {len(drives)} drives on {[t.name for t in terrains]} -> {len(X6)} windows in {time.time() - t0:.0f} s")
+    log(
+        f"pretrain: {len(drives)} drives on {[t.name for t in terrains]} -> {len(X6)} windows "
+        f"in {time.time() - t0:.0f} s"
+    )
     cfg = TrainConfig(epochs=args.pretrain_epochs, seed=args.seed, num_threads=args.threads)
     result = pretrain_velocity(X6, v, cfg, progress=True)
-    save_checkpoint(work / "pretrained_velocity.pt", result.to_checkpoint(
-        task="velocity", training_data={"drives": len(drives), "terrains": [t.name for t in terrains],
-                                        "windows": int(len(X6))}))
-    log(f"pretrain: best val MSE {result.best_val_loss:.4f} (m/s)^2 at epoch {result.best_epoch + 1}, "
-        f"{result.seconds:.0f} s")
+    save_checkpoint(
+        work / "pretrained_velocity.pt",
+        result.to_checkpoint(
+            task="velocity",
+            training_data={"drives": len(drives), "terrains": [t.name for t in terrains], "windows": int(len(X6))},
+        ),
+    )
+    log(
+        f"pretrain: best val MSE {result.best_val_loss:.4f} (m/s)^2 at epoch {result.best_epoch + 1}, "
+        f"{result.seconds:.0f} s"
+    )
     return result
 
 
-VARIANTS = {"imunet": {"pretrained": True, "zero_velocity": False},
-            "imunet_no_pretrain": {"pretrained": False, "zero_velocity": False},
-            "imunet_no_velocity": {"pretrained": True, "zero_velocity": True}}
+VARIANTS = {
+    "imunet": {"pretrained": True, "zero_velocity": False},
+    "imunet_no_pretrain": {"pretrained": False, "zero_velocity": False},
+    "imunet_no_velocity": {"pretrained": True, "zero_velocity": True},
+}
 
 
 def stage_train(args, work: Path, parts: protocol.Split, pcfg: protocol.ProtocolConfig, pretrained, c3_max):
     preds, results, timings = {}, {}, {}
     for name, v in VARIANTS.items():
-        res = protocol.train_estimator(parts, pcfg, pretrained if v["pretrained"] else None,
-                                       zero_velocity=v["zero_velocity"], progress=True)
+        res = protocol.train_estimator(
+            parts, pcfg, pretrained if v["pretrained"] else None, zero_velocity=v["zero_velocity"], progress=True
+        )
         X_test = protocol.without_velocity(parts.test.X) if v["zero_velocity"] else parts.test.X
-        ckpt = res.to_checkpoint(c3_max=c3_max, training_data={"train_terrains": sorted(set(parts.train.terrain)),
-                                                               "variant": name, **v})
+        ckpt = res.to_checkpoint(
+            c3_max=c3_max, training_data={"train_terrains": sorted(set(parts.train.terrain)), "variant": name, **v}
+        )
         save_checkpoint(work / f"{name}.pt", ckpt)
         preds[name] = StabilityEstimator.from_checkpoint(work / f"{name}.pt").predict(X_test)
         results[name] = res
-        timings[name] = {"seconds": res.seconds, "epochs": len(res.val_losses), "best_epoch": res.best_epoch + 1,
-                         "seconds_per_epoch": res.seconds / max(1, len(res.val_losses))}
+        timings[name] = {
+            "seconds": res.seconds,
+            "epochs": len(res.val_losses),
+            "best_epoch": res.best_epoch + 1,
+            "seconds_per_epoch": res.seconds / max(1, len(res.val_losses)),
+        }
         log(f"train {name}: best val MSE {res.best_val_loss:.5f} at epoch {res.best_epoch + 1}, {res.seconds:.0f} s")
     return preds, results, timings
 
 
 def write_results(args, data: Dataset, parts, preds, timings, pretrain_res) -> dict:
     ev = protocol.evaluate(preds, parts.test)
-    out = {"test_terrain": args.test_terrain, "n_test": ev["n_test"], "n_train": len(parts.train),
-           "n_val": len(parts.val), "paper_mse": PAPER_MSE,
-           "mse": {k: m["mse"] for k, m in ev["metrics"].items()}, "metrics": ev["metrics"],
-           "per_group": ev["per_group"], "c3_max": data.c3_max, "timings": timings,
-           "pretrain": {"best_val_mse": pretrain_res.best_val_loss, "epochs": len(pretrain_res.val_losses),
-                        "n_windows": pretrain_res.n_train + pretrain_res.n_val},
-           "config": {k: v for k, v in vars(args).items() if k not in ("work",)}, "package_version": __version__,
-           "balance": parts.balance_summary}
+    out = {
+        "test_terrain": args.test_terrain,
+        "n_test": ev["n_test"],
+        "n_train": len(parts.train),
+        "n_val": len(parts.val),
+        "paper_mse": PAPER_MSE,
+        "mse": {k: m["mse"] for k, m in ev["metrics"].items()},
+        "metrics": ev["metrics"],
+        "per_group": ev["per_group"],
+        "c3_max": data.c3_max,
+        "timings": timings,
+        "pretrain": {
+            "best_val_mse": pretrain_res.best_val_loss,
+            "epochs": len(pretrain_res.val_losses),
+            "n_windows": pretrain_res.n_train + pretrain_res.n_val,
+        },
+        "config": {k: v for k, v in vars(args).items() if k not in ("work",)},
+        "package_version": __version__,
+        "balance": parts.balance_summary,
+    }
     (HERE / "results.json").write_text(json.dumps(out, indent=2, default=float) + "\n")
-    protocol.plot_errors(parts.test.y, preds["imunet"], HERE / "prediction_errors.png",
-                         title=f"IMUNet errors on unseen {args.test_terrain}")
-    protocol.plot_predictions(parts.test.y, preds["imunet"], parts.test.speed, HERE / "predictions.png",
-                              title=f"IMUNet on unseen {args.test_terrain}")
+    protocol.plot_errors(
+        parts.test.y,
+        preds["imunet"],
+        HERE / "prediction_errors.png",
+        title=f"IMUNet errors on unseen {args.test_terrain}",
+    )
+    protocol.plot_predictions(
+        parts.test.y,
+        preds["imunet"],
+        parts.test.speed,
+        HERE / "predictions.png",
+        title=f"IMUNet on unseen {args.test_terrain}",
+    )
     (HERE / "results.md").write_text(results_markdown(out))
     return out
 
@@ -158,22 +201,52 @@ def write_results(args, data: Dataset, parts, preds, timings, pretrain_res) -> d
 def results_markdown(r: dict) -> str:
     from stability_nav.estimator.metrics import format_markdown
 
-    rows = [{"model": k, **{m: v[m] for m in ("mse", "mae", "r2", "spearman", "bias")}} for k, v in r["metrics"].items()]
-    rows.append({"model": "paper (real data, IMUNet)", "mse": r["paper_mse"], "mae": float("nan"), "r2": float("nan"),
-                 "spearman": float("nan"), "bias": float("nan")})
-    per = [{k: row[k] for k in ("terrain", "speed", "n", "mse", "mae", "mean_true", "mean_pred")}
-           for row in r["per_group"]["imunet"]]
+    rows = [
+        {"model": k, **{m: v[m] for m in ("mse", "mae", "r2", "spearman", "bias")}} for k, v in r["metrics"].items()
+    ]
+    rows.append(
+        {
+            "model": "paper (real data, IMUNet)",
+            "mse": r["paper_mse"],
+            "mae": float("nan"),
+            "r2": float("nan"),
+            "spearman": float("nan"),
+            "bias": float("nan"),
+        }
+    )
+    per = [
+        {k: row[k] for k in ("terrain", "speed", "n", "mse", "mae", "mean_true", "mean_pred")}
+        for row in r["per_group"]["imunet"]
+    ]
     c = r["config"]
-    return "\n".join([
-        "# Paper reproduction (simulated field trials)", "",
-        f"`python experiments/paper_reproduction/run.py --seed {c['seed']} --runs {c['runs']} --epochs {c['epochs']} "
-        f"--pretrain-epochs {c['pretrain_epochs']} --drives {c['drives']}` (stability-nav {r['package_version']}).", "",
-        f"Train: pavement, dirt, dirt_rocks ({r['n_train']} train + {r['n_val']} validation dataframes, speed-balanced); "
-        f"test: unseen **{r['test_terrain']}**, all speeds ({r['n_test']} dataframes). C3_max = {r['c3_max']:.3f}.", "",
-        "## Models on the unseen terrain", "", format_markdown(rows), "",
-        "## IMUNet per terrain x speed", "", format_markdown(per), "",
-        "## Ground truth (Table I)", "", (HERE / "table1.md").read_text(), "",
-        "Figures: `ground_truth_per_terrain.png`, `prediction_errors.png`, `predictions.png`.", ""])
+    return "\n".join(
+        [
+            "# Paper reproduction (simulated field trials)",
+            "",
+            f"`python experiments/paper_reproduction/run.py --seed {c['seed']} --runs {c['runs']} "
+            f"--epochs {c['epochs']} "
+            f"--pretrain-epochs {c['pretrain_epochs']} --drives {c['drives']}` (stability-nav {r['package_version']}).",
+            "",
+            f"Train: pavement, dirt, dirt_rocks ({r['n_train']} train + {r['n_val']} validation dataframes, "
+            "speed-balanced); "
+            f"test: unseen **{r['test_terrain']}**, all speeds ({r['n_test']} dataframes). C3_max = {r['c3_max']:.3f}.",
+            "",
+            "## Models on the unseen terrain",
+            "",
+            format_markdown(rows),
+            "",
+            "## IMUNet per terrain x speed",
+            "",
+            format_markdown(per),
+            "",
+            "## Ground truth (Table I)",
+            "",
+            (HERE / "table1.md").read_text(),
+            "",
+            "Figures: `ground_truth_per_terrain.png`, `prediction_errors.png`, `predictions.png`.",
+            "",
+        ]
+    )
 
 
 def install_default(work: Path, out: dict) -> None:
@@ -192,22 +265,22 @@ def model_card(r: dict) -> str:
 
 **What it is.** IMUNet (2024 layout, written afresh; noise block removed, k1 head conv, dropout 0.5, sigmoid
 output) mapping an 8 x 200 window (gyro xyz rad/s, accel xyz m/s^2 with gravity, body vx vy m/s; 200 Hz, 1 s)
-to a stability score in [0, 1]: the window's C3 divided by C3_max = {r['c3_max']:.4f} (the largest C3 of its
+to a stability score in [0, 1]: the window's C3 divided by C3_max = {r["c3_max"]:.4f} (the largest C3 of its
 training dataset). Load it with `stability_nav.estimator.runtime.load_default()`.
 
-**Data.** Simulated field trials only (stability-nav {r['package_version']}, MuJoCo): an AgileX Scout 2.0-like
-robot driving straight at 0.5 / 1.0 / 1.5 m/s toward a 1 m ArUco marker on four terrain classes; {c['runs']}
-trials per terrain x speed, seed {c['seed']}. Labels from the camera frames with the paper's Algorithm 1; velocity
-channels from the simulated 10 Hz RTK-like GNSS. Trained on pavement, dirt and dirt_rocks ({r['n_train']} train +
-{r['n_val']} validation dataframes, balanced per speed, stratified split); grass held out.
+**Data.** Simulated field trials only (stability-nav {r["package_version"]}, MuJoCo): an AgileX Scout 2.0-like
+robot driving straight at 0.5 / 1.0 / 1.5 m/s toward a 1 m ArUco marker on four terrain classes; {c["runs"]}
+trials per terrain x speed, seed {c["seed"]}. Labels from the camera frames with the paper's Algorithm 1; velocity
+channels from the simulated 10 Hz RTK-like GNSS. Trained on pavement, dirt and dirt_rocks ({r["n_train"]} train +
+{r["n_val"]} validation dataframes, balanced per speed, stratified split); grass held out.
 
-**Protocol.** Pretrained on IMUNet's own task (mean body velocity from 6-channel IMU windows) on {c['drives']}
-free drives per training terrain ({r['pretrain']['n_windows']} windows, {r['pretrain']['epochs']} epochs; IMUNet's
-published weights cannot be obtained), then fine-tuned with the paper's settings: {c['epochs']} epochs, batch 32,
+**Protocol.** Pretrained on IMUNet's own task (mean body velocity from 6-channel IMU windows) on {c["drives"]}
+free drives per training terrain ({r["pretrain"]["n_windows"]} windows, {r["pretrain"]["epochs"]} epochs; IMUNet's
+published weights cannot be obtained), then fine-tuned with the paper's settings: {c["epochs"]} epochs, batch 32,
 Adam 1e-4, MSE, best-validation checkpoint.
 
-**Metrics on unseen grass** ({r['n_test']} dataframes, all speeds): MSE {m['mse']:.4f} (the paper reports 0.0074
-on its real data), MAE {m['mae']:.4f}, R^2 {m['r2']:.3f}, Spearman {m['spearman']:.3f}, bias {m['bias']:+.4f}.
+**Metrics on unseen grass** ({r["n_test"]} dataframes, all speeds): MSE {m["mse"]:.4f} (the paper reports 0.0074
+on its real data), MAE {m["mae"]:.4f}, R^2 {m["r2"]:.3f}, Spearman {m["spearman"]:.3f}, bias {m["bias"]:+.4f}.
 Ablations (MSE): {ablations}. Baselines on the same split (MSE): {base}; the feature baseline beats this
 model on simulated grass, whose ground truth is mostly 0. Full tables: `experiments/paper_reproduction/results.md`.
 
@@ -241,10 +314,16 @@ def main(argv: list[str] | None = None) -> int:
     bags = stage_simulate(args, args.work)
     data = stage_dataset(args, args.work, bags)
     pretrain_res = stage_pretrain(args, args.work)
-    pcfg = protocol.ProtocolConfig(test_terrain=args.test_terrain, seed=args.seed,
-                                   train=TrainConfig(epochs=args.epochs, seed=args.seed, num_threads=args.threads))
+    pcfg = protocol.ProtocolConfig(
+        test_terrain=args.test_terrain,
+        seed=args.seed,
+        train=TrainConfig(epochs=args.epochs, seed=args.seed, num_threads=args.threads),
+    )
     parts = protocol.split(data, pcfg)
-    log(f"split: {len(parts.train)} train, {len(parts.val)} val, {len(parts.test)} test; balance:\n{parts.balance_summary}")
+    log(
+        f"split: {len(parts.train)} train, {len(parts.val)} val, {len(parts.test)} test; "
+        f"balance:\n{parts.balance_summary}"
+    )
     preds, _, timings = stage_train(args, args.work, parts, pcfg, pretrain_res, data.c3_max)
     for name, model in protocol.fit_baselines(parts, args.seed).items():
         preds[name] = model.predict(parts.test.X)

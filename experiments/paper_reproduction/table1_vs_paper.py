@@ -19,10 +19,17 @@ HERE = Path(__file__).resolve().parent
 
 #: The paper's Table I: terrain_speed -> (#dataframes, mean, 75th percentile). "dirt+rocks" is dirt_rocks.
 PAPER_TABLE1: dict[str, tuple[int, float, float]] = {
-    "pavement_0.5": (123, 0.000253, 0.0), "pavement_1.0": (82, 0.000548, 0.0), "pavement_1.5": (115, 0.006886, 0.0),
-    "grass_0.5": (181, 0.000904, 0.0), "grass_1.0": (91, 0.053647, 0.076191), "grass_1.5": (175, 0.130626, 0.192160),
-    "dirt_0.5": (241, 0.015030, 0.0), "dirt_1.0": (116, 0.109996, 0.147032), "dirt_1.5": (106, 0.238046, 0.336529),
-    "dirt_rocks_0.5": (357, 0.032166, 0.0), "dirt_rocks_1.0": (166, 0.215782, 0.353867),
+    "pavement_0.5": (123, 0.000253, 0.0),
+    "pavement_1.0": (82, 0.000548, 0.0),
+    "pavement_1.5": (115, 0.006886, 0.0),
+    "grass_0.5": (181, 0.000904, 0.0),
+    "grass_1.0": (91, 0.053647, 0.076191),
+    "grass_1.5": (175, 0.130626, 0.192160),
+    "dirt_0.5": (241, 0.015030, 0.0),
+    "dirt_1.0": (116, 0.109996, 0.147032),
+    "dirt_1.5": (106, 0.238046, 0.336529),
+    "dirt_rocks_0.5": (357, 0.032166, 0.0),
+    "dirt_rocks_1.0": (166, 0.215782, 0.353867),
     "dirt_rocks_1.5": (47, 0.338978, 0.545717),
 }
 TERRAINS = ("pavement", "grass", "dirt", "dirt_rocks")
@@ -33,8 +40,10 @@ def _orderings(means: dict[str, float]) -> list[str]:
     lines = []
     for t in TERRAINS:
         vals = [means[f"{t}_{s}"] for s in SPEEDS]
-        lines.append(f"- {t}: mean rises with speed: {'yes' if vals == sorted(vals) else 'no'} "
-                     f"({' < '.join(f'{v:.4f}' for v in vals)})")
+        lines.append(
+            f"- {t}: mean rises with speed: {'yes' if vals == sorted(vals) else 'no'} "
+            f"({' < '.join(f'{v:.4f}' for v in vals)})"
+        )
     for s in SPEEDS:
         vals = [means[f"{t}_{s}"] for t in TERRAINS]
         lines.append(f"- {s} m/s: pavement <= grass <= dirt <= dirt_rocks: {'yes' if vals == sorted(vals) else 'no'}")
@@ -43,9 +52,12 @@ def _orderings(means: dict[str, float]) -> list[str]:
 
 def compare(dataset: Path) -> str:
     rows = {r.name: r for r in table1(load_dataset(dataset))}
-    out = ["# Table I: simulated grid vs the paper", "",
-           "| terrain_speed | n (sim) | n (paper) | mean (sim) | mean (paper) | 75% (sim) | 75% (paper) |",
-           "|---|---:|---:|---:|---:|---:|---:|"]
+    out = [
+        "# Table I: simulated grid vs the paper",
+        "",
+        "| terrain_speed | n (sim) | n (paper) | mean (sim) | mean (paper) | 75% (sim) | 75% (paper) |",
+        "|---|---:|---:|---:|---:|---:|---:|",
+    ]
     for name, (n_p, mean_p, q75_p) in PAPER_TABLE1.items():
         r = rows.get(name)
         if r is None:

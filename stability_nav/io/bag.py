@@ -121,14 +121,10 @@ def format_topics(available: dict[str, str]) -> str:
 
 def explicit_streams(topics: Topics) -> set[str]:
     """Names of the streams whose topic the user set (differs from the default in ``DEFAULT_TOPICS``)."""
-    return {
-        f.name for f in fields(topics) if getattr(topics, f.name) not in ("", getattr(DEFAULT_TOPICS, f.name))
-    }
+    return {f.name for f in fields(topics) if getattr(topics, f.name) not in ("", getattr(DEFAULT_TOPICS, f.name))}
 
 
-def resolve_topics(
-    available: dict[str, str], topics: Topics, required: Collection[str], source: str
-) -> dict[str, str]:
+def resolve_topics(available: dict[str, str], topics: Topics, required: Collection[str], source: str) -> dict[str, str]:
     """Pick the topic of each stream present in the bag.
 
     A stream whose topic is ``""`` is skipped. A missing topic is an error when the stream is in ``required``
@@ -221,9 +217,7 @@ def _build_gps(t_ns: np.ndarray, a: np.ndarray, source: str) -> GpsStream:
 
 def _build_odom(t_ns: np.ndarray, a: np.ndarray, source: str) -> OdomStream:
     """Odometry from rows of :func:`_odom_row`; the twist stays in the child (body) frame, as in ROS."""
-    return OdomStream(
-        t_ns=t_ns, position=a[:, 0:3], orientation=a[:, 3:7], linear=a[:, 7:10], angular=a[:, 10:13]
-    )
+    return OdomStream(t_ns=t_ns, position=a[:, 0:3], orientation=a[:, 3:7], linear=a[:, 7:10], angular=a[:, 10:13])
 
 
 #: Per stream: message -> row of floats, and (stamps, rows) -> stream.
@@ -248,9 +242,7 @@ def _read_streams(reader: AnyReader, chosen: dict[str, str], source: str) -> dic
     out = {}
     for topic, name in stream_of.items():
         if not rows[topic]:
-            raise RecordingError(
-                f"{source}: the {name} topic {topic!r} has no messages; record it or set it to ''"
-            )
+            raise RecordingError(f"{source}: the {name} topic {topic!r} has no messages; record it or set it to ''")
         t_ns = np.array(stamps[topic], dtype=np.int64)
         out[name] = _PARSERS[name][1](t_ns, np.array(rows[topic], dtype=np.float64), f"{source} {topic}")
     return out
@@ -269,15 +261,11 @@ def _read_camera_info(reader: AnyReader, topic: str) -> CameraInfo | None:
     for conn, _, raw in reader.messages(conns):
         m = reader.deserialize(raw, conn.msgtype)
         K = np.asarray(_field(m, "k", "K"), dtype=np.float64).reshape(3, 3)
-        return CameraInfo(
-            width=int(m.width), height=int(m.height), K=K, D=np.asarray(_field(m, "d", "D"), float)
-        )
+        return CameraInfo(width=int(m.width), height=int(m.height), K=K, D=np.asarray(_field(m, "d", "D"), float))
     return None
 
 
-def read_bag(
-    path: str | Path, *, topics: Topics = DEFAULT_TOPICS, required: Collection[str] = ()
-) -> Recording:
+def read_bag(path: str | Path, *, topics: Topics = DEFAULT_TOPICS, required: Collection[str] = ()) -> Recording:
     """Read a ROS 1 or ROS 2 bag into a :class:`Recording` of raw streams (IMU in its own frame, unvalidated).
 
     Args:
@@ -311,9 +299,7 @@ def decode_compressed(msg: Any) -> np.ndarray:
     if img is None:
         raise RecordingError(f"compressed image (format {msg.format!r}) cannot be decoded: corrupt data?")
     if img.dtype != np.uint8:
-        raise RecordingError(
-            f"compressed image (format {msg.format!r}) is {img.dtype}, only 8-bit images are read"
-        )
+        raise RecordingError(f"compressed image (format {msg.format!r}) is {img.dtype}, only 8-bit images are read")
     return cv2.cvtColor(img, cv2.COLOR_BGRA2BGR) if img.ndim == 3 and img.shape[2] == 4 else img
 
 
@@ -321,9 +307,7 @@ def decode_raw(msg: Any) -> np.ndarray:
     """Convert a sensor_msgs/Image to BGR (H, W, 3) or grey (H, W) uint8 (``step`` row padding removed)."""
     enc = msg.encoding.lower()
     if enc not in RAW_ENCODINGS:
-        raise RecordingError(
-            f"image encoding {msg.encoding!r} is not supported; use one of {sorted(RAW_ENCODINGS)}"
-        )
+        raise RecordingError(f"image encoding {msg.encoding!r} is not supported; use one of {sorted(RAW_ENCODINGS)}")
     channels, conversion = RAW_ENCODINGS[enc]
     h, w, step = int(msg.height), int(msg.width), int(msg.step)
     data = np.frombuffer(msg.data, dtype=np.uint8)
@@ -376,9 +360,7 @@ class BagImageSource:
         """(N,) int64 header stamps (ns), read without decoding any image; checked strictly increasing."""
         if self._stamps is None:
             t_ns = np.array([t for t, _, _ in self._messages()], dtype=np.int64)
-            check_stamps(
-                f"image {self._topic}", t_ns, source=str(self._path), hint="re-stamp the image topic"
-            )
+            check_stamps(f"image {self._topic}", t_ns, source=str(self._path), hint="re-stamp the image topic")
             self._stamps = t_ns
         return self._stamps
 

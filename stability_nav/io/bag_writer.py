@@ -31,8 +31,13 @@ MSGTYPES: dict[str, str] = {
     "camera_info": "sensor_msgs/msg/CameraInfo",
 }
 
-FRAMES = {"imu": "imu_link", "gps": "gps_link", "odom": "odom", "base": "base_link",
-          "camera": "camera_color_optical_frame"}
+FRAMES = {
+    "imu": "imu_link",
+    "gps": "gps_link",
+    "odom": "odom",
+    "base": "base_link",
+    "camera": "camera_color_optical_frame",
+}
 
 
 def _header(t_ns: int, frame: str):
@@ -57,12 +62,14 @@ class BagSink:
         imu_cov: (gyro_var, accel_var) for the Imu covariance diagonals.
     """
 
-    def __init__(self, path: str | Path, topics: Topics = DEFAULT_TOPICS,
-                 imu_cov: tuple[float, float] = (4e-6, 6.25e-4)) -> None:
+    def __init__(
+        self, path: str | Path, topics: Topics = DEFAULT_TOPICS, imu_cov: tuple[float, float] = (4e-6, 6.25e-4)
+    ) -> None:
         self._writer = Writer(Path(path), version=9, storage_plugin=StoragePlugin.MCAP)
         self._writer.open()
-        self._conn = {k: self._writer.add_connection(getattr(topics, k), t, typestore=TYPESTORE)
-                      for k, t in MSGTYPES.items()}
+        self._conn = {
+            k: self._writer.add_connection(getattr(topics, k), t, typestore=TYPESTORE) for k, t in MSGTYPES.items()
+        }
         g, a = imu_cov
         self._gyro_cov = np.diag([g] * 3).ravel()
         self._accel_cov = np.diag([a] * 3).ravel()
@@ -74,29 +81,43 @@ class BagSink:
 
     def imu(self, t_ns, gyro, accel, quat_xyzw) -> None:
         msg = _T[MSGTYPES["imu"]](
-            header=_header(t_ns, FRAMES["imu"]), orientation=_quat(quat_xyzw), orientation_covariance=self._quat_cov,
-            angular_velocity=_vec3(gyro), angular_velocity_covariance=self._gyro_cov,
-            linear_acceleration=_vec3(accel), linear_acceleration_covariance=self._accel_cov)
+            header=_header(t_ns, FRAMES["imu"]),
+            orientation=_quat(quat_xyzw),
+            orientation_covariance=self._quat_cov,
+            angular_velocity=_vec3(gyro),
+            angular_velocity_covariance=self._gyro_cov,
+            linear_acceleration=_vec3(accel),
+            linear_acceleration_covariance=self._accel_cov,
+        )
         self._write("imu", t_ns, msg)
 
     def gps(self, t_ns, lat_deg, lon_deg, alt_m, cov) -> None:
         fix_t = _T[MSGTYPES["gps"]]
         status = _T["sensor_msgs/msg/NavSatStatus"](status=2, service=1)  # GBAS (RTK) fix, GPS
-        msg = fix_t(header=_header(t_ns, FRAMES["gps"]), status=status, latitude=lat_deg, longitude=lon_deg,
-                    altitude=alt_m, position_covariance=np.asarray(cov, dtype=np.float64),
-                    position_covariance_type=fix_t.COVARIANCE_TYPE_DIAGONAL_KNOWN)
+        msg = fix_t(
+            header=_header(t_ns, FRAMES["gps"]),
+            status=status,
+            latitude=lat_deg,
+            longitude=lon_deg,
+            altitude=alt_m,
+            position_covariance=np.asarray(cov, dtype=np.float64),
+            position_covariance_type=fix_t.COVARIANCE_TYPE_DIAGONAL_KNOWN,
+        )
         self._write("gps", t_ns, msg)
 
     def odom(self, t_ns, pos, quat_xyzw, lin_body, ang_body) -> None:
-        pose = _T["geometry_msgs/msg/Pose"](position=_T["geometry_msgs/msg/Point"](x=float(pos[0]), y=float(pos[1]),
-                                                                                   z=float(pos[2])),
-                                            orientation=_quat(quat_xyzw))
+        pose = _T["geometry_msgs/msg/Pose"](
+            position=_T["geometry_msgs/msg/Point"](x=float(pos[0]), y=float(pos[1]), z=float(pos[2])),
+            orientation=_quat(quat_xyzw),
+        )
         twist = _T["geometry_msgs/msg/Twist"](linear=_vec3(lin_body), angular=_vec3(ang_body))
         zero36 = np.zeros(36)
         msg = _T[MSGTYPES["odom"]](
-            header=_header(t_ns, FRAMES["odom"]), child_frame_id=FRAMES["base"],
+            header=_header(t_ns, FRAMES["odom"]),
+            child_frame_id=FRAMES["base"],
             pose=_T["geometry_msgs/msg/PoseWithCovariance"](pose=pose, covariance=zero36),
-            twist=_T["geometry_msgs/msg/TwistWithCovariance"](twist=twist, covariance=zero36))
+            twist=_T["geometry_msgs/msg/TwistWithCovariance"](twist=twist, covariance=zero36),
+        )
         self._write("odom", t_ns, msg)
 
     def image(self, t_ns, jpeg, K, width, height) -> None:
@@ -107,8 +128,18 @@ class BagSink:
         P = np.hstack([K, np.zeros((3, 1))]).ravel()
         roi = _T["sensor_msgs/msg/RegionOfInterest"](x_offset=0, y_offset=0, height=0, width=0, do_rectify=False)
         info = _T[MSGTYPES["camera_info"]](
-            header=header, height=int(height), width=int(width), distortion_model="plumb_bob", d=np.zeros(5),
-            k=K.ravel(), r=np.eye(3).ravel(), p=P, binning_x=0, binning_y=0, roi=roi)
+            header=header,
+            height=int(height),
+            width=int(width),
+            distortion_model="plumb_bob",
+            d=np.zeros(5),
+            k=K.ravel(),
+            r=np.eye(3).ravel(),
+            p=P,
+            binning_x=0,
+            binning_y=0,
+            roi=roi,
+        )
         self._write("camera_info", t_ns, info)
 
     def close(self) -> None:

@@ -47,15 +47,12 @@ def csv_run_files(path: str | Path) -> tuple[Path, Path | None]:
         if len(runs) != 1:
             names = [p.name for p in runs] or "none"
             raise RecordingError(
-                f"{str(path)!r} holds {len(runs)} IMU logs ({names}); "
-                "pass one imu_NN.csv file instead of the folder"
+                f"{str(path)!r} holds {len(runs)} IMU logs ({names}); pass one imu_NN.csv file instead of the folder"
             )
         path = runs[0]
     match = _RUN_FILE.match(path.name)
     if not match:
-        raise RecordingError(
-            f"{str(path)!r} is not a CSV run; name the imu_NN.csv (or pro_NN.csv) file of the run"
-        )
+        raise RecordingError(f"{str(path)!r} is not a CSV run; name the imu_NN.csv (or pro_NN.csv) file of the run")
     imu, pro = path.with_name(f"imu_{match[2]}.csv"), path.with_name(f"pro_{match[2]}.csv")
     if not imu.is_file():
         raise RecordingError(f"{str(path)!r} has no IMU log beside it: expected {str(imu)!r}")
@@ -75,9 +72,7 @@ def load_columns(path: Path, columns: tuple[str, ...]) -> np.ndarray:
         header, _, body = path.read_text().partition("\n")
         names = tuple(c.strip() for c in header.split(","))
         if names != columns:
-            raise RecordingError(
-                f"{str(path)!r} has columns {','.join(names)!r}, expected {','.join(columns)!r}"
-            )
+            raise RecordingError(f"{str(path)!r} has columns {','.join(names)!r}, expected {','.join(columns)!r}")
         if not body.strip():
             raise RecordingError(f"{str(path)!r} has a header but no rows; the log is empty")
         return np.loadtxt(body.splitlines(), delimiter=",", dtype=np.float64, ndmin=2)

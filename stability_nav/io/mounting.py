@@ -56,16 +56,13 @@ def rotation_from_axes(spec: str) -> np.ndarray:
         rows.append(row)
     if len(parts) != 3 or len(rows) != 3:
         raise ConfigError(
-            f"IMU axis mapping {spec!r} is malformed; write three signed IMU axes for body x,y,z, "
-            "e.g. '-z,-x,y'"
+            f"IMU axis mapping {spec!r} is malformed; write three signed IMU axes for body x,y,z, e.g. '-z,-x,y'"
         )
     R = np.array(rows)
     if round(abs(np.linalg.det(R))) != 1:
         raise ConfigError(f"IMU axis mapping {spec!r} uses an axis twice; use each of x, y, z once")
     if np.linalg.det(R) < 0:
-        raise ConfigError(
-            f"IMU axis mapping {spec!r} is a mirror image (left-handed); flip the sign of one axis"
-        )
+        raise ConfigError(f"IMU axis mapping {spec!r} is a mirror image (left-handed); flip the sign of one axis")
     return R
 
 
@@ -89,9 +86,7 @@ def parse_mounting(spec: str) -> np.ndarray:
         try:
             roll, pitch, yaw = (float(v) for v in text[4:].split(","))
         except ValueError as err:
-            raise ConfigError(
-                f"IMU mounting {spec!r} is malformed; write 'rpy:roll,pitch,yaw' in degrees"
-            ) from err
+            raise ConfigError(f"IMU mounting {spec!r} is malformed; write 'rpy:roll,pitch,yaw' in degrees") from err
         return rotation_from_rpy(roll, pitch, yaw)
     return rotation_from_axes(text)
 

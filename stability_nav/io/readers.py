@@ -119,9 +119,7 @@ def list_topics(path: str | Path) -> dict[str, str]:
     path = _normalize(Path(path))
     kind = detect_kind(path)
     if kind not in ("ros1", "ros2"):
-        raise RecordingError(
-            f"{str(path)!r} is a {kind} recording, which has no topics; only bags have topics"
-        )
+        raise RecordingError(f"{str(path)!r} is a {kind} recording, which has no topics; only bags have topics")
     return bag.list_topics(path)
 
 
@@ -146,9 +144,7 @@ def _start_ns(rec: Recording) -> int:
     """Earliest stamp of any sample stream of ``rec``."""
     firsts = [int(getattr(rec, n).t_ns[0]) for n in SAMPLE_STREAMS if getattr(rec, n) is not None]
     if not firsts:
-        raise RecordingError(
-            f"{rec.source}: has no IMU, GPS, odometry or velocity stream to use as pose source"
-        )
+        raise RecordingError(f"{rec.source}: has no IMU, GPS, odometry or velocity stream to use as pose source")
     return min(firsts)
 
 
@@ -187,9 +183,7 @@ def _body_imu(imu: ImuStream, imu_to_body, rate_hz: float | None, resample: bool
 def _check_require(rec: Recording, require: Collection[str]) -> None:
     unknown = sorted(set(require) - set(RECORDING_STREAMS))
     if unknown:
-        raise ConfigError(
-            f"unknown stream(s) {unknown!r} in require; use some of {list(RECORDING_STREAMS)!r}"
-        )
+        raise ConfigError(f"unknown stream(s) {unknown!r} in require; use some of {list(RECORDING_STREAMS)!r}")
     missing = [name for name in require if getattr(rec, name) is None]
     if missing:
         have = [name for name in RECORDING_STREAMS if getattr(rec, name) is not None] or "none"
@@ -248,9 +242,7 @@ def read_recording(
     required = frozenset(_TOPIC_FIELD[n] for n in require if n in _TOPIC_FIELD and pose is None)
     rec = _read_raw(path, _Request(topics, required, video_start_ns), sort)
     if pose is not None:
-        rec = dataclasses.replace(
-            rec, **{n: getattr(pose, n) for n in POSE_STREAMS if getattr(rec, n) is None}
-        )
+        rec = dataclasses.replace(rec, **{n: getattr(pose, n) for n in POSE_STREAMS if getattr(rec, n) is None})
     if velocity_source is not None:
         vel = _read_raw(Path(velocity_source), _Request(dataclasses.replace(secondary, camera_info="")), sort)
         rec = dataclasses.replace(rec, velocity=_velocity_of(vel))

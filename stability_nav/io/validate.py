@@ -84,9 +84,7 @@ def check_stamps(name: str, t_ns: np.ndarray, *, source: str, hint: str = SORT_H
         RecordingError: Empty stream, or stamps going backwards or repeating (with counts and the fix).
     """
     if len(t_ns) == 0:
-        raise RecordingError(
-            f"{source}: stream {name!r} is empty; record it or skip it by setting its topic to ''"
-        )
+        raise RecordingError(f"{source}: stream {name!r} is empty; record it or skip it by setting its topic to ''")
     d = np.diff(t_ns)
     if (d <= 0).any():
         i = int(np.argmax(d <= 0)) + 1
@@ -116,9 +114,7 @@ def sort_stream(name: str, stream: Any, *, source: str) -> Any:
         RecordingWarning,
         stacklevel=2,
     )
-    return dataclasses.replace(
-        stream, t_ns=t_ns[idx], **{k: v[idx] for k, v in _sample_arrays(stream).items()}
-    )
+    return dataclasses.replace(stream, t_ns=t_ns[idx], **{k: v[idx] for k, v in _sample_arrays(stream).items()})
 
 
 def check_stream(name: str, stream: Any, *, source: str, sort: bool = False) -> Any:
@@ -143,9 +139,7 @@ def check_stream(name: str, stream: Any, *, source: str, sort: bool = False) -> 
     return stream
 
 
-def check_rate(
-    name: str, rate_hz: float, expected_hz: float, *, source: str, tolerance: float = 0.02
-) -> None:
+def check_rate(name: str, rate_hz: float, expected_hz: float, *, source: str, tolerance: float = 0.02) -> None:
     """Raise unless ``rate_hz`` is within ``tolerance`` (relative) of ``expected_hz``.
 
     Raises:

@@ -1,8 +1,8 @@
 from __future__ import annotations
 
 import numpy as np
-
 from stability_nav.envs.drives import DriveConfig, run_drive, velocity_windows
+
 from stability_nav.terrain import TERRAIN_CLASSES
 
 

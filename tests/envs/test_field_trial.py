@@ -5,9 +5,9 @@ from dataclasses import replace
 import cv2
 import numpy as np
 import pytest
-
 from stability_nav.envs.model import MarkerSpec
 from stability_nav.envs.trial import MemorySink, TrialConfig, run_trial
+
 from stability_nav.errors import ConfigError
 from stability_nav.terrain import TERRAIN_CLASSES
 
@@ -38,8 +38,9 @@ def test_imu_is_exactly_200hz_and_reads_gravity_at_rest(pavement_physics):
 
 
 def test_same_seed_gives_identical_imu_and_other_seed_differs():
-    cfg = TrialConfig(terrain=TERRAIN_CLASSES["dirt_rocks"], speed_mps=1.5, render=False,
-                      marker=MarkerSpec(distance_m=5.0))
+    cfg = TrialConfig(
+        terrain=TERRAIN_CLASSES["dirt_rocks"], speed_mps=1.5, render=False, marker=MarkerSpec(distance_m=5.0)
+    )
     runs = []
     for c in (cfg, cfg, replace(cfg, seed=1)):
         sink = MemorySink()
@@ -66,8 +67,9 @@ def test_marker_detected_in_95_percent_of_frames_on_pavement():
     cfg = TrialConfig(terrain=TERRAIN_CLASSES["pavement"], speed_mps=1.5)
     sink = MemorySink()
     run_trial(cfg, sink)
-    detector = cv2.aruco.ArucoDetector(cv2.aruco.getPredefinedDictionary(cv2.aruco.DICT_6X6_250),
-                                       cv2.aruco.DetectorParameters())
+    detector = cv2.aruco.ArucoDetector(
+        cv2.aruco.getPredefinedDictionary(cv2.aruco.DICT_6X6_250), cv2.aruco.DetectorParameters()
+    )
     hits = 0
     for jpeg in sink.images:
         grey = cv2.imdecode(np.frombuffer(jpeg, np.uint8), cv2.IMREAD_GRAYSCALE)

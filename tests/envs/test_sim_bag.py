@@ -6,18 +6,23 @@ from pathlib import Path
 import numpy as np
 import pytest
 from rosbags.highlevel import AnyReader
-
-from stability_nav.cli import main
 from stability_nav.envs import record
 from stability_nav.envs.model import MarkerSpec
 from stability_nav.envs.record import record_trial
 from stability_nav.envs.trial import TrialConfig
+
+from stability_nav.cli import main
 from stability_nav.io.bag_writer import TYPESTORE
 from stability_nav.terrain import TERRAIN_CLASSES
 from stability_nav.topics import DEFAULT_TOPICS
 
-RATES = {DEFAULT_TOPICS.imu: 200.0, DEFAULT_TOPICS.gps: 10.0, DEFAULT_TOPICS.odom: 50.0,
-         DEFAULT_TOPICS.image: 60.0, DEFAULT_TOPICS.camera_info: 60.0}
+RATES = {
+    DEFAULT_TOPICS.imu: 200.0,
+    DEFAULT_TOPICS.gps: 10.0,
+    DEFAULT_TOPICS.odom: 50.0,
+    DEFAULT_TOPICS.image: 60.0,
+    DEFAULT_TOPICS.camera_info: 60.0,
+}
 
 
 @pytest.fixture(scope="module")
@@ -37,10 +42,13 @@ def test_bag_reads_back_with_every_topic_at_its_rate(bag):
         for conn, _, raw in reader.messages():
             msg = reader.deserialize(raw, conn.msgtype)
             stamps[conn.topic].append(msg.header.stamp.sec * 1_000_000_000 + msg.header.stamp.nanosec)
-    assert types == {DEFAULT_TOPICS.imu: "sensor_msgs/msg/Imu", DEFAULT_TOPICS.gps: "sensor_msgs/msg/NavSatFix",
-                     DEFAULT_TOPICS.odom: "nav_msgs/msg/Odometry",
-                     DEFAULT_TOPICS.image: "sensor_msgs/msg/CompressedImage",
-                     DEFAULT_TOPICS.camera_info: "sensor_msgs/msg/CameraInfo"}
+    assert types == {
+        DEFAULT_TOPICS.imu: "sensor_msgs/msg/Imu",
+        DEFAULT_TOPICS.gps: "sensor_msgs/msg/NavSatFix",
+        DEFAULT_TOPICS.odom: "nav_msgs/msg/Odometry",
+        DEFAULT_TOPICS.image: "sensor_msgs/msg/CompressedImage",
+        DEFAULT_TOPICS.camera_info: "sensor_msgs/msg/CameraInfo",
+    }
     for topic, rate in RATES.items():
         dt = np.diff(stamps[topic]) / 1e9
         assert np.allclose(dt, 1 / rate, atol=1e-6), topic
@@ -51,8 +59,13 @@ def test_trial_metadata_is_machine_readable(bag):
     path, _ = bag
     meta = json.loads((path / "trial.json").read_text())
     assert meta["terrain"]["name"] == "grass" and meta["speed_mps"] == 1.5 and meta["seed"] == 0
-    assert meta["marker"] == {"position_m": [6.0, 0.0, 0.7], "normal": [-1.0, 0.0, 0.0], "size_m": 1.0,
-                              "dictionary": "DICT_6X6_250", "id": 23}
+    assert meta["marker"] == {
+        "position_m": [6.0, 0.0, 0.7],
+        "normal": [-1.0, 0.0, 0.0],
+        "size_m": 1.0,
+        "dictionary": "DICT_6X6_250",
+        "id": 23,
+    }
     assert meta["robot"]["wheelbase_m"] == 0.498 and meta["package_version"]
 
 
@@ -95,8 +108,19 @@ def test_cli_refuses_folder_with_bags_unless_overwrite(tmp_path, capsys):
 
 def test_cli_simulate_writes_bags(tmp_path, capsys):
     out = tmp_path / "out"
-    args = ["simulate", "--terrain", "pavement", "--speed", "1.5", "--out", str(out), "--marker-distance", "4",
-            "--resolution", "424x240"]
+    args = [
+        "simulate",
+        "--terrain",
+        "pavement",
+        "--speed",
+        "1.5",
+        "--out",
+        str(out),
+        "--marker-distance",
+        "4",
+        "--resolution",
+        "424x240",
+    ]
     assert _cli(args) == 0
     assert "pavement_1.5_r000" in capsys.readouterr().out
     meta = json.loads(Path(out / "pavement_1.5_r000" / "trial.json").read_text())

@@ -2,8 +2,8 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-
 from stability_nav.envs.terrain import generate_heightfield, iso8608_profile_psd, profile_psd
+
 from stability_nav.errors import ConfigError
 from stability_nav.terrain import TERRAIN_CLASSES, TERRAIN_NAMES, TerrainSpec, load_terrain
 
@@ -50,19 +50,24 @@ def test_user_terrain_from_yaml_and_toml(tmp_path):
     y = tmp_path / "gravel.yaml"
     y.write_text("name: gravel\niso_class: D\nfriction: 0.55\nrocks:\n  density_per_m2: 0.5\n")
     spec = load_terrain(y)
-    assert spec == TerrainSpec(name="gravel", roughness_gd0_m3=1024e-6, friction=0.55,
-                               rocks=spec.rocks) and spec.rocks.density_per_m2 == 0.5
+    assert (
+        spec == TerrainSpec(name="gravel", roughness_gd0_m3=1024e-6, friction=0.55, rocks=spec.rocks)
+        and spec.rocks.density_per_m2 == 0.5
+    )
     t = tmp_path / "wet.toml"
     t.write_text('name = "wet"\nroughness_gd0_m3 = 2e-4\nsolref_timeconst_s = 0.04\n')
     assert load_terrain(t).solref_timeconst_s == 0.04
 
 
-@pytest.mark.parametrize(("text", "match"), [
-    ("name: x\n  bad: [", "malformed"),
-    ("name: x\nroughness_gd0_m3: 1e-4\nfrictionn: 0.3\n", "unknown keys"),
-    ("name: x\nroughness_gd0_m3: 1e-4\nfriction: -1\n", "friction must lie"),
-    ("friction: 0.3\n", "needs 'name'"),
-])
+@pytest.mark.parametrize(
+    ("text", "match"),
+    [
+        ("name: x\n  bad: [", "malformed"),
+        ("name: x\nroughness_gd0_m3: 1e-4\nfrictionn: 0.3\n", "unknown keys"),
+        ("name: x\nroughness_gd0_m3: 1e-4\nfriction: -1\n", "friction must lie"),
+        ("friction: 0.3\n", "needs 'name'"),
+    ],
+)
 def test_malformed_terrain_file(tmp_path, text, match):
     p = tmp_path / "t.yaml"
     p.write_text(text)

@@ -13,8 +13,6 @@ from torch import nn
 
 from stability_nav.errors import ModelError
 
-
-
 MEAN = np.array([0.0, 0.0, 0.0, 0.1, 0.0, 9.81, 1.0, 0.0], np.float32)
 STD = np.array([0.2, 0.2, 0.1, 1.0, 1.0, 2.0, 0.4, 0.1], np.float32)
 TOL = 1e-5

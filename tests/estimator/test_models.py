@@ -21,7 +21,6 @@ from stability_nav.errors import DatasetError, ModelError
 from stability_nav.spec import WINDOW_SPEC
 
 
-
 def _randomise_bn(model: nn.Module, seed: int = 0) -> nn.Module:
     """Give every BatchNorm non-trivial running statistics so eval mode is not an identity."""
     gen = torch.Generator().manual_seed(seed)

@@ -4,11 +4,11 @@ import json
 
 import numpy as np
 import pytest
-
-from stability_nav.cli import main
 from stability_nav.estimator import protocol
 from stability_nav.estimator.dataset import Dataset, save_dataset
 from stability_nav.estimator.runtime import StabilityEstimator
+
+from stability_nav.cli import main
 
 
 def synthetic_dataset(n_per_cell: int = 12, seed: int = 0) -> Dataset:
@@ -28,10 +28,19 @@ def synthetic_dataset(n_per_cell: int = 12, seed: int = 0) -> Dataset:
             speed += [v] * n_per_cell
     c3 = np.concatenate(c3)
     n = len(c3)
-    return Dataset(X=np.concatenate(X), y=(c3 / c3.max()).astype(np.float32), c3=c3, coverage=np.ones(n),
-                   terrain=np.array(terrain), speed=np.array(speed), run_id=np.array([f"r{i % 3}" for i in range(n)]),
-                   t_start_ns=np.arange(n, dtype=np.int64), t_end_ns=np.arange(n, dtype=np.int64) + 995_000_000,
-                   pose=np.zeros((n, 3)), c3_max=float(c3.max()))
+    return Dataset(
+        X=np.concatenate(X),
+        y=(c3 / c3.max()).astype(np.float32),
+        c3=c3,
+        coverage=np.ones(n),
+        terrain=np.array(terrain),
+        speed=np.array(speed),
+        run_id=np.array([f"r{i % 3}" for i in range(n)]),
+        t_start_ns=np.arange(n, dtype=np.int64),
+        t_end_ns=np.arange(n, dtype=np.int64) + 995_000_000,
+        pose=np.zeros((n, 3)),
+        c3_max=float(c3.max()),
+    )
 
 
 def test_split_holds_out_terrain_balances_and_stratifies():
@@ -62,12 +71,30 @@ def test_evaluate_reports_overall_and_per_cell():
 def test_train_and_evaluate_commands(tmp_path, capsys):
     path = save_dataset(synthetic_dataset(n_per_cell=6), tmp_path / "d.npz")
     ckpt = tmp_path / "m.pt"
-    assert main(["train", str(path), "--out", str(ckpt), "--init", "none", "--epochs", "1", "--threads", "1",
-                 "--arch", "imunet2022"]) == 0
+    assert (
+        main(
+            [
+                "train",
+                str(path),
+                "--out",
+                str(ckpt),
+                "--init",
+                "none",
+                "--epochs",
+                "1",
+                "--threads",
+                "1",
+                "--arch",
+                "imunet2022",
+            ]
+        )
+        == 0
+    )
     est = StabilityEstimator.from_checkpoint(ckpt)
     assert est.checkpoint.arch == "imunet2022"
     assert est.checkpoint.training_data["test_terrain"] == "grass" and est.c3_max == pytest.approx(
-        float(synthetic_dataset(n_per_cell=6).c3_max))
+        float(synthetic_dataset(n_per_cell=6).c3_max)
+    )
     out = tmp_path / "eval"
     assert main(["evaluate", str(ckpt), str(path), "--terrain", "grass", "--out", str(out)]) == 0
     metrics = json.loads((out / "metrics.json").read_text())

@@ -25,8 +25,6 @@ from stability_nav import __version__
 from stability_nav.errors import ModelError
 from stability_nav.spec import CHANNELS, WINDOW_SPEC
 
-
-
 MEAN = np.array([0.0, 0.0, 0.0, 0.1, 0.0, 9.81, 1.0, 0.0], np.float32)
 STD = np.array([0.2, 0.2, 0.1, 1.0, 1.0, 2.0, 0.4, 0.1], np.float32)
 

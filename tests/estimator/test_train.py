@@ -23,8 +23,6 @@ from stability_nav.estimator.train import (
 
 from stability_nav.errors import ConfigError, DatasetError
 
-
-
 FAST = TrainConfig(epochs=4, batch_size=16, lr=1e-3, seed=0, num_threads=1)
 
 
