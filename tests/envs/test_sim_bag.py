@@ -126,3 +126,34 @@ def test_cli_simulate_writes_bags(tmp_path, capsys):
     meta = json.loads(Path(out / "pavement_1.5_r000" / "trial.json").read_text())
     assert meta["camera"]["width"] == 424
     assert _cli(args + ["--overwrite"]) == 0
+
+
+def _imu_accel(bag: Path) -> np.ndarray:
+    with AnyReader([bag], default_typestore=TYPESTORE) as reader:
+        conns = [c for c in reader.connections if c.topic == DEFAULT_TOPICS.imu]
+        msgs = [reader.deserialize(raw, c.msgtype) for c, _, raw in reader.messages(connections=conns)]
+    return np.array([[m.linear_acceleration.x, m.linear_acceleration.y, m.linear_acceleration.z] for m in msgs])
+
+
+def test_parallel_grid_equals_serial_grid(tmp_path, capsys):
+    args = [
+        "simulate",
+        "--terrain",
+        "grass,dirt_rocks",
+        "--speed",
+        "1.5",
+        "--marker-distance",
+        "4",
+        "--resolution",
+        "424x240",
+        "--seed",
+        "3",
+    ]
+    assert _cli([*args, "--out", str(tmp_path / "serial")]) == 0
+    assert _cli([*args, "--out", str(tmp_path / "parallel"), "--jobs", "2"]) == 0
+    capsys.readouterr()
+    for trial in ("grass_1.5_r000", "dirt_rocks_1.5_r000"):
+        np.testing.assert_array_equal(
+            _imu_accel(tmp_path / "serial" / trial), _imu_accel(tmp_path / "parallel" / trial)
+        )
+    assert not list((tmp_path / "parallel").glob(".partial-*"))
