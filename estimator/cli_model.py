@@ -16,7 +16,7 @@ from stability_nav.estimator.models import ARCHITECTURES
 from stability_nav.estimator.runtime import DEFAULT_WEIGHTS, StabilityEstimator
 from stability_nav.estimator.train import TrainConfig
 
-from stability_nav.errors import ConfigError
+from stability_nav.errors import ConfigError, DatasetError
 from stability_nav.io.atomic import atomic_open
 
 
@@ -98,6 +98,11 @@ def evaluate(
     """Score a checkpoint on one terrain's dataframes, beside the baselines, and draw the paper's figures."""
     est = StabilityEstimator.from_checkpoint(model)
     data = load_dataset(dataset)
+    if est.c3_max is not None and float(data.c3.max()) > est.c3_max * (1 + 1e-9):
+        raise DatasetError(
+            f"Dataset {str(dataset)!r} has C3 up to {float(data.c3.max()):.4g}, above the model's C3_max "
+            f"{est.c3_max:.4g}: its labels do not fit the model's [0, 1] scale; train a model that saw such data."
+        )
     if est.c3_max is not None and abs(est.c3_max - data.c3_max) > 1e-9 * max(1.0, data.c3_max):
         print(f"note: relabelling the dataset with the model's C3_max {est.c3_max:.4f} (dataset: {data.c3_max:.4f})")
         data = data.with_c3_max(est.c3_max)

@@ -112,3 +112,18 @@ def test_train_refuses_missing_terrain_and_bad_init(tmp_path, capsys):
     assert main(["train", str(path), "--out", str(tmp_path / "m.pt"), "--init", "none", "--arch", "lstm"]) == 2
     assert "Unknown --arch 'lstm'" in capsys.readouterr().err
     assert not (tmp_path / "m.pt").exists()
+
+
+def test_evaluate_refuses_data_beyond_the_models_c3_max(tmp_path, capsys):
+    small = synthetic_dataset(n_per_cell=4)
+    path = save_dataset(small, tmp_path / "d.npz")
+    ckpt = tmp_path / "m.pt"
+    assert main(["train", str(path), "--out", str(ckpt), "--init", "none", "--epochs", "1", "--threads", "1"]) == 0
+    bigger = synthetic_dataset(n_per_cell=4, seed=1)
+    bigger = bigger.with_c3_max(float(bigger.c3.max()))
+    from dataclasses import replace
+
+    hot = replace(bigger, c3=bigger.c3 * 3, c3_max=float(bigger.c3.max() * 3))
+    path2 = save_dataset(hot, tmp_path / "hot.npz")
+    assert main(["evaluate", str(ckpt), str(path2), "--out", str(tmp_path / "e")]) == 2
+    assert "above the model's C3_max" in capsys.readouterr().err
