@@ -37,6 +37,7 @@ from stability_nav.envs.trial import PAPER_SPEEDS_MPS  # noqa: E402
 from stability_nav.estimator import protocol  # noqa: E402
 from stability_nav.estimator.checkpoint import save_checkpoint  # noqa: E402
 from stability_nav.estimator.dataset import Dataset, DatasetConfig, frames_from_recording, save_dataset  # noqa: E402
+from stability_nav.estimator.metrics import regression_metrics  # noqa: E402
 from stability_nav.estimator.runtime import StabilityEstimator  # noqa: E402
 from stability_nav.estimator.stats import format_table1, plot_ground_truth, table1  # noqa: E402
 from stability_nav.estimator.train import TrainConfig, pretrain_velocity  # noqa: E402
@@ -136,17 +137,18 @@ VARIANTS = {
 
 
 def stage_train(args, work: Path, parts: protocol.Split, pcfg: protocol.ProtocolConfig, pretrained, c3_max):
-    preds, results, timings = {}, {}, {}
+    preds, val_preds, results, timings = {}, {}, {}, {}
     for name, v in VARIANTS.items():
         res = protocol.train_estimator(
             parts, pcfg, pretrained if v["pretrained"] else None, zero_velocity=v["zero_velocity"], progress=True
         )
-        X_test = protocol.without_velocity(parts.test.X) if v["zero_velocity"] else parts.test.X
+        prep = protocol.without_velocity if v["zero_velocity"] else np.asarray
         ckpt = res.to_checkpoint(
             c3_max=c3_max, training_data={"train_terrains": sorted(set(parts.train.terrain)), "variant": name, **v}
         )
         save_checkpoint(work / f"{name}.pt", ckpt)
-        preds[name] = StabilityEstimator.from_checkpoint(work / f"{name}.pt").predict(X_test)
+        est = StabilityEstimator.from_checkpoint(work / f"{name}.pt")
+        preds[name], val_preds[name] = est.predict(prep(parts.test.X)), est.predict(prep(parts.val.X))
         results[name] = res
         timings[name] = {
             "seconds": res.seconds,
@@ -155,10 +157,10 @@ def stage_train(args, work: Path, parts: protocol.Split, pcfg: protocol.Protocol
             "seconds_per_epoch": res.seconds / max(1, len(res.val_losses)),
         }
         log(f"train {name}: best val MSE {res.best_val_loss:.5f} at epoch {res.best_epoch + 1}, {res.seconds:.0f} s")
-    return preds, results, timings
+    return preds, val_preds, results, timings
 
 
-def write_results(args, data: Dataset, parts, preds, timings, pretrain_res) -> dict:
+def write_results(args, data: Dataset, parts, preds, val_preds, timings, pretrain_res) -> dict:
     ev = protocol.evaluate(preds, parts.test)
     out = {
         "test_terrain": args.test_terrain,
@@ -169,6 +171,7 @@ def write_results(args, data: Dataset, parts, preds, timings, pretrain_res) -> d
         "mse": {k: m["mse"] for k, m in ev["metrics"].items()},
         "metrics": ev["metrics"],
         "per_group": ev["per_group"],
+        "validation": {k: regression_metrics(parts.val.y, p) for k, p in val_preds.items()},
         "c3_max": data.c3_max,
         "timings": timings,
         "pretrain": {
@@ -218,6 +221,10 @@ def results_markdown(r: dict) -> str:
         {k: row[k] for k in ("terrain", "speed", "n", "mse", "mae", "mean_true", "mean_pred")}
         for row in r["per_group"]["imunet"]
     ]
+    val_rows = [
+        {"model": k, **{m: v[m] for m in ("n", "mse", "mae", "r2", "spearman")}}
+        for k, v in r.get("validation", {}).items()
+    ]
     c = r["config"]
     return "\n".join(
         [
@@ -234,6 +241,10 @@ def results_markdown(r: dict) -> str:
             "## Models on the unseen terrain",
             "",
             format_markdown(rows),
+            "",
+            "## Models on the seen terrains (validation split of pavement, dirt, dirt_rocks)",
+            "",
+            format_markdown(val_rows),
             "",
             "## IMUNet per terrain x speed",
             "",
@@ -324,10 +335,10 @@ def main(argv: list[str] | None = None) -> int:
         f"split: {len(parts.train)} train, {len(parts.val)} val, {len(parts.test)} test; "
         f"balance:\n{parts.balance_summary}"
     )
-    preds, _, timings = stage_train(args, args.work, parts, pcfg, pretrain_res, data.c3_max)
+    preds, val_preds, _, timings = stage_train(args, args.work, parts, pcfg, pretrain_res, data.c3_max)
     for name, model in protocol.fit_baselines(parts, args.seed).items():
-        preds[name] = model.predict(parts.test.X)
-    out = write_results(args, data, parts, preds, timings, pretrain_res)
+        preds[name], val_preds[name] = model.predict(parts.test.X), model.predict(parts.val.X)
+    out = write_results(args, data, parts, preds, val_preds, timings, pretrain_res)
     print((HERE / "results.md").read_text())
     if args.install_default:
         install_default(args.work, out)
