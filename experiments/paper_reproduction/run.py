@@ -56,13 +56,15 @@ def log(msg: str) -> None:
 
 
 def stage_simulate(args, work: Path) -> list[Path]:
+    """The grid's bags, in grid order (terrain, speed, run) whether simulated now or reused."""
     bags = work / "bags"
-    if args.reuse and any(bags.glob("*/trial.json")):
-        log(f"simulate: reusing {bags}")
-        return sorted(p.parent for p in bags.glob("*/trial.json"))
     grid = GridSpec(
         terrains=list(TERRAIN_CLASSES.values()), speeds_mps=PAPER_SPEEDS_MPS, runs=args.runs, seed=args.seed
     )
+    paths = [bags / t.trial_id for t in grid.trials()]
+    if args.reuse and all((p / "trial.json").is_file() for p in paths):
+        log(f"simulate: reusing the {len(paths)} trials in {bags}")
+        return paths
     t0 = time.time()
     results = simulate_grid(grid, bags, overwrite=True, jobs=args.jobs)
     log(f"simulate: {len(results)} trials in {time.time() - t0:.0f} s -> {bags}")
