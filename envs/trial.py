@@ -134,18 +134,25 @@ class MemorySink:
     images: list = field(default_factory=list)
 
     def imu(self, t_ns, gyro, accel, quat_xyzw) -> None:
-        self.imu_t.append(t_ns), self.imu_gyro.append(gyro), self.imu_accel.append(accel)
+        self.imu_t.append(t_ns)
+        self.imu_gyro.append(gyro)
+        self.imu_accel.append(accel)
         self.imu_quat.append(quat_xyzw)
 
     def gps(self, t_ns, lat_deg, lon_deg, alt_m, cov) -> None:
-        self.gps_t.append(t_ns), self.gps_lla.append((lat_deg, lon_deg, alt_m))
+        self.gps_t.append(t_ns)
+        self.gps_lla.append((lat_deg, lon_deg, alt_m))
 
     def odom(self, t_ns, pos, quat_xyzw, lin_body, ang_body) -> None:
-        self.odom_t.append(t_ns), self.odom_pos.append(pos), self.odom_quat.append(quat_xyzw)
-        self.odom_lin.append(lin_body), self.odom_ang.append(ang_body)
+        self.odom_t.append(t_ns)
+        self.odom_pos.append(pos)
+        self.odom_quat.append(quat_xyzw)
+        self.odom_lin.append(lin_body)
+        self.odom_ang.append(ang_body)
 
     def image(self, t_ns, jpeg, K, width, height) -> None:
-        self.image_t.append(t_ns), self.images.append(jpeg)
+        self.image_t.append(t_ns)
+        self.images.append(jpeg)
 
     def arrays(self) -> dict[str, np.ndarray]:
         """All streams as numpy arrays (stamps int64 ns)."""
