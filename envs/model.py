@@ -24,6 +24,7 @@ import cv2
 import mujoco
 import numpy as np
 from stability_nav.envs.terrain import Heightfield
+from stability_nav.estimator.aruco import get_dictionary
 
 from stability_nav.errors import ConfigError
 from stability_nav.robot import RobotParams
@@ -56,16 +57,9 @@ class MarkerSpec:
     def board_m(self) -> float:
         return self.size_m + 2 * self.margin_m
 
-    def aruco_dictionary(self) -> cv2.aruco.Dictionary:
-        value = getattr(cv2.aruco, self.dictionary, None)
-        if not self.dictionary.startswith("DICT_") or not isinstance(value, int):
-            valid = sorted(k for k in dir(cv2.aruco) if k.startswith("DICT_"))
-            raise ConfigError(f"Unknown ArUco dictionary {self.dictionary!r}; valid: {', '.join(valid)}.")
-        return cv2.aruco.getPredefinedDictionary(value)
-
     def board_image(self, px_per_cell: int = 32) -> np.ndarray:
         """Board texture (H, W, 3) uint8 RGB: the marker with its white margin."""
-        d = self.aruco_dictionary()
+        d = get_dictionary(self.dictionary)
         cells = d.markerSize + 2
         if not 0 <= self.marker_id < d.bytesList.shape[0]:
             raise ConfigError(

@@ -90,6 +90,7 @@ class GpsModel:
         return np.diag([n.horizontal_std_m**2, n.horizontal_std_m**2, n.vertical_std_m**2]).ravel()
 
 
+#: MUJOCO_GL values MuJoCo accepts for offscreen rendering.
 GL_BACKENDS = ("egl", "osmesa", "glfw")
 
 

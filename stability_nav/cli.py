@@ -11,10 +11,8 @@ import sys
 
 import typer
 
+from stability_nav.envs.sensors import GL_BACKENDS  # no mujoco import at module level
 from stability_nav.errors import RenderError, StabilityNavError
-
-#: MUJOCO_GL values MuJoCo accepts for offscreen rendering.
-GL_BACKENDS = ("egl", "osmesa", "glfw")
 
 app = typer.Typer(
     name="stability-nav",

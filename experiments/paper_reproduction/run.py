@@ -36,6 +36,7 @@ from stability_nav.envs.record import GridSpec, simulate_grid  # noqa: E402
 from stability_nav.envs.trial import PAPER_SPEEDS_MPS  # noqa: E402
 from stability_nav.estimator import protocol  # noqa: E402
 from stability_nav.estimator.checkpoint import save_checkpoint  # noqa: E402
+from stability_nav.estimator.cli import assemble_dataset  # noqa: E402
 from stability_nav.estimator.dataset import Dataset, DatasetConfig, frames_from_recording, save_dataset  # noqa: E402
 from stability_nav.estimator.metrics import regression_metrics  # noqa: E402
 from stability_nav.estimator.runtime import StabilityEstimator  # noqa: E402
@@ -71,17 +72,16 @@ def stage_simulate(args, work: Path) -> list[Path]:
     return [p for p, _ in results]
 
 
-def _frames(path: str) -> tuple[Dataset, dict]:
-    part, report = frames_from_recording(read_recording(path), cfg=DatasetConfig())
-    return part, report.to_dict()
+def _frames(path: str):
+    return frames_from_recording(read_recording(path), cfg=DatasetConfig())
 
 
 def stage_dataset(args, work: Path, bags: list[Path]) -> Dataset:
     t0 = time.time()
     with ProcessPoolExecutor(args.jobs, mp_context=get_context("spawn")) as pool:
         results = list(pool.map(_frames, [str(p) for p in bags]))
-    data = Dataset.concat([r[0] for r in results])
-    data = replace(data.with_c3_max(float(data.c3.max())), metadata={"build": [r[1] for r in results]})
+    data, _ = assemble_dataset(results, balance=False, seed=args.seed)  # balanced later, by the protocol
+    data = replace(data, metadata={"build": [report.to_dict() for _, report in results]})
     save_dataset(data, work / "dataset.npz")
     rows = table1(data)
     (HERE / "table1.md").write_text(format_table1(rows, "markdown", test_terrains=(args.test_terrain,)) + "\n")
