@@ -5,7 +5,7 @@ Frames are made by warping a generated DICT_6X6_250 marker into 640x480 BGR fram
 
 (a) JPEG decoding alone (``cv2.imdecode``);
 (b) raw ``ArucoDetector.detectMarkers`` on the decoded frames (detector built once);
-(c) the labelling path (:func:`stability_nav.estimator.c3.label_frames` with PnP distance scaling) on the
+(c) the labelling path (:func:`stability_nav.estimator.labels.c3.label_frames` with PnP distance scaling) on the
     same decoded frames;
 (c') the labelling path minus the detection (on cached detections), i.e. the overhead (c) adds to (b);
 (d) decode + label in 1 and in 2 worker processes (OpenCV limited to one thread per worker).
@@ -26,8 +26,8 @@ from dataclasses import dataclass
 
 import cv2
 import numpy as np
-from stability_nav.estimator.aruco import MarkerDetector, get_dictionary, render_marker_view
-from stability_nav.estimator.c3 import (
+from stability_nav.estimator.labels.aruco import MarkerDetector, get_dictionary, render_marker_view
+from stability_nav.estimator.labels.c3 import (
     DistanceInputs,
     FrameDetections,
     detect_frames,

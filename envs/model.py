@@ -24,7 +24,7 @@ import cv2
 import mujoco
 import numpy as np
 from stability_nav.envs.terrain import Heightfield
-from stability_nav.estimator.aruco import get_dictionary
+from stability_nav.estimator.labels.aruco import get_dictionary
 
 from stability_nav.errors import ConfigError
 from stability_nav.robot import RobotParams

@@ -21,10 +21,10 @@ Without robot positions (``/odom`` or GPS + trial metadata) and without camera i
 frames get scale 1 and the command prints a note saying the C3 is not distance-scaled.
 
 ``dataset INPUT... --out dataset.npz`` cuts, filters and labels every recording
-(:func:`~stability_nav.estimator.dataset.frames_from_recording` with
-:class:`~stability_nav.estimator.c3.C3Labeller`), normalises ``y = c3 / C3_max`` over all of them,
+(:func:`~stability_nav.estimator.labels.dataset.frames_from_recording` with
+:class:`~stability_nav.estimator.labels.c3.C3Labeller`), normalises ``y = c3 / C3_max`` over all of them,
 balances the speed levels of each terrain (``--balance``, the paper's default), prints a build report and
-writes one ``.npz`` atomically (:func:`~stability_nav.estimator.dataset.save_dataset`).
+writes one ``.npz`` atomically (:func:`~stability_nav.estimator.labels.dataset.save_dataset`).
 
 ``dataset-stats dataset.npz`` prints the paper's Table I and writes the ground-truth figure
 (``--figure``, default ``<dataset stem>_gt.png`` beside the dataset; replaced if present).
@@ -54,8 +54,8 @@ from typing import Annotated, Any, Optional
 
 import numpy as np
 import typer
-from stability_nav.estimator.aruco import MarkerDetector, get_dictionary
-from stability_nav.estimator.c3 import (
+from stability_nav.estimator.labels.aruco import MarkerDetector, get_dictionary
+from stability_nav.estimator.labels.c3 import (
     DEFAULT_COVERAGE_MIN,
     C3Labeller,
     FrameLabels,
@@ -64,8 +64,8 @@ from stability_nav.estimator.c3 import (
     label_recording,
     window_labels,
 )
-from stability_nav.estimator.dataframes import DROP_REASONS, OUTLIER_RULES, VELOCITY_SOURCES, WindowConfig
-from stability_nav.estimator.dataset import (
+from stability_nav.estimator.labels.windows import DROP_REASONS, OUTLIER_RULES, VELOCITY_SOURCES, WindowConfig
+from stability_nav.estimator.labels.dataset import (
     BalanceReport,
     Dataset,
     DatasetConfig,
@@ -908,8 +908,8 @@ def dataset_stats(
     ] = None,
 ) -> None:
     """Table I of the paper (ground-truth statistics per terrain and speed) and the ground-truth figure."""
-    from stability_nav.estimator.dataset import load_dataset
-    from stability_nav.estimator.stats import format_table1, plot_ground_truth, table1
+    from stability_nav.estimator.labels.dataset import load_dataset
+    from stability_nav.estimator.labels.stats import format_table1, plot_ground_truth, table1
 
     data = load_dataset(path)
     unknown = sorted(set(test_terrain or ()) - set(data.terrains))

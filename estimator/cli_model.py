@@ -10,7 +10,7 @@ from typing import Annotated
 import typer
 from stability_nav.estimator import protocol
 from stability_nav.estimator.checkpoint import save_checkpoint
-from stability_nav.estimator.dataset import load_dataset
+from stability_nav.estimator.labels.dataset import load_dataset
 from stability_nav.estimator.metrics import format_markdown
 from stability_nav.estimator.models import ARCHITECTURES
 from stability_nav.estimator.runtime import DEFAULT_WEIGHTS, StabilityEstimator

@@ -15,7 +15,7 @@ from pathlib import Path
 
 import numpy as np
 from stability_nav.estimator.baselines import BandPowerBaseline, ConstantBaseline, FeatureBaseline
-from stability_nav.estimator.dataset import Dataset, balance_speeds, leave_one_terrain_out, stratified_split
+from stability_nav.estimator.labels.dataset import Dataset, balance_speeds, leave_one_terrain_out, stratified_split
 from stability_nav.estimator.metrics import group_table, regression_metrics
 from stability_nav.estimator.train import Pretrained, TrainConfig, TrainResult, finetune_c3
 

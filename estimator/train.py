@@ -13,7 +13,7 @@ Determinism: for a given seed, data and thread count the run is repeatable on CP
 global RNG state is left untouched, and a seeded ``torch.Generator`` drives the DataLoader shuffling.
 
 Validation split: pass explicit ``X_val, y_val`` (e.g. from
-:func:`stability_nav.estimator.dataset.stratified_split`, or a held-out run set). When none is passed,
+:func:`stability_nav.estimator.labels.dataset.stratified_split`, or a held-out run set). When none is passed,
 :func:`finetune_c3` splits off ``cfg.val_fraction`` with that same stratified split (seeded by
 ``cfg.seed``) and :func:`pretrain_velocity` with :func:`random_split` (velocity targets are 2-D).
 """
@@ -425,7 +425,7 @@ def _random_splitter(y: np.ndarray, cfg: TrainConfig) -> tuple[np.ndarray, np.nd
 
 def _stratified_splitter(y: np.ndarray, cfg: TrainConfig) -> tuple[np.ndarray, np.ndarray]:
     """The dataset's stratified split by binned ground truth (paper Sec. IV-D), seeded by ``cfg.seed``."""
-    from stability_nav.estimator.dataset import stratified_split
+    from stability_nav.estimator.labels.dataset import stratified_split
 
     return stratified_split(y, cfg.val_fraction, rng=np.random.default_rng(cfg.seed))
 
@@ -533,7 +533,7 @@ def finetune_c3(
         y: (N,) C3 labels normalised to [0, 1] (``C3 / c3_max``).
         cfg: Settings.
         X_val, y_val: Explicit validation set, or None to split off ``cfg.val_fraction`` of ``X8`` with
-            :func:`stability_nav.estimator.dataset.stratified_split` (binned ground truth, seeded).
+            :func:`stability_nav.estimator.labels.dataset.stratified_split` (binned ground truth, seeded).
         arch: Architecture when training from scratch.
         arch_kwargs: Extra :func:`build_model` arguments when training from scratch.
         progress: See :func:`fit`.

@@ -37,10 +37,10 @@ from stability_nav.envs.trial import PAPER_SPEEDS_MPS  # noqa: E402
 from stability_nav.estimator import protocol  # noqa: E402
 from stability_nav.estimator.checkpoint import save_checkpoint  # noqa: E402
 from stability_nav.estimator.cli import assemble_dataset  # noqa: E402
-from stability_nav.estimator.dataset import Dataset, DatasetConfig, frames_from_recording, save_dataset  # noqa: E402
+from stability_nav.estimator.labels.dataset import Dataset, DatasetConfig, frames_from_recording, save_dataset  # noqa: E402
 from stability_nav.estimator.metrics import regression_metrics  # noqa: E402
 from stability_nav.estimator.runtime import StabilityEstimator  # noqa: E402
-from stability_nav.estimator.stats import format_table1, plot_ground_truth, table1  # noqa: E402
+from stability_nav.estimator.labels.stats import format_table1, plot_ground_truth, table1  # noqa: E402
 from stability_nav.estimator.train import TrainConfig, pretrain_velocity  # noqa: E402
 
 from stability_nav import __version__  # noqa: E402

@@ -12,8 +12,8 @@ from __future__ import annotations
 import sys
 from pathlib import Path
 
-from stability_nav.estimator.dataset import load_dataset
-from stability_nav.estimator.stats import table1
+from stability_nav.estimator.labels.dataset import load_dataset
+from stability_nav.estimator.labels.stats import table1
 
 HERE = Path(__file__).resolve().parent
 

@@ -18,7 +18,7 @@ from rosbags.rosbag2 import StoragePlugin, Writer
 from stability_nav.envs.model import CameraSpec, MarkerSpec
 from stability_nav.envs.record import record_trial
 from stability_nav.envs.trial import TrialConfig
-from stability_nav.estimator.aruco import render_marker_view
+from stability_nav.estimator.labels.aruco import render_marker_view
 
 from stability_nav.io.bag_writer import TYPESTORE
 from stability_nav.terrain import TERRAIN_CLASSES

@@ -8,7 +8,7 @@ from pathlib import Path
 import cv2
 import numpy as np
 import pytest
-from stability_nav.estimator.aruco import (
+from stability_nav.estimator.labels.aruco import (
     ARUCO_DICTIONARIES,
     DetectorConfig,
     MarkerDetector,

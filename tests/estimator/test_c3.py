@@ -8,8 +8,8 @@ from collections.abc import Iterator
 import numpy as np
 import pymap3d
 import pytest
-from stability_nav.estimator.aruco import MarkerDetector, render_marker_view
-from stability_nav.estimator.c3 import (
+from stability_nav.estimator.labels.aruco import MarkerDetector, render_marker_view
+from stability_nav.estimator.labels.c3 import (
     C3Labeller,
     CircleSpec,
     DistanceInputs,

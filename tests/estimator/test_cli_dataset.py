@@ -13,8 +13,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 from _cli_bags import HUSKY_BAG, corrupt_bag, first_600ms, nan_imu, rewrite_bag, simulate_trial
-from stability_nav.estimator.dataset import load_dataset
-from stability_nav.estimator.stats import TABLE1_COLUMNS
+from stability_nav.estimator.labels.dataset import load_dataset
+from stability_nav.estimator.labels.stats import TABLE1_COLUMNS
 
 from stability_nav.cli import main
 

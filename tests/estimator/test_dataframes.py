@@ -1,4 +1,4 @@
-"""Tests of stability_nav.estimator.dataframes on synthetic recordings with a known truth."""
+"""Tests of stability_nav.estimator.labels.windows on synthetic recordings with a known truth."""
 
 from __future__ import annotations
 
@@ -8,7 +8,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 from _dataframe_synth import T0_NS, stamps, straight_line, yaw_quat
-from stability_nav.estimator.dataframes import (
+from stability_nav.estimator.labels.windows import (
     GpsVelocityConfig,
     OutlierConfig,
     WindowConfig,

@@ -1,4 +1,4 @@
-"""Tests of stability_nav.estimator.dataset: assembly, normalisation, balancing, splits and the file."""
+"""Tests of stability_nav.estimator.labels.dataset: assembly, normalisation, balancing, splits and the file."""
 
 from __future__ import annotations
 
@@ -8,8 +8,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 from _dataframe_synth import T0_NS, straight_line
-from stability_nav.estimator.dataframes import OutlierConfig
-from stability_nav.estimator.dataset import (
+from stability_nav.estimator.labels.windows import OutlierConfig
+from stability_nav.estimator.labels.dataset import (
     SCHEMA_VERSION,
     Dataset,
     DatasetConfig,
@@ -126,7 +126,7 @@ def test_all_outliers_and_unlabeled_are_errors_with_counts(rng):
 
 
 def test_default_labeller_is_the_c3_module(rng):
-    from stability_nav.estimator.c3 import C3Labeller
+    from stability_nav.estimator.labels.c3 import C3Labeller
 
     fn = default_label_fn(0.6)
     assert isinstance(fn, C3Labeller) and fn.coverage_min == 0.6
@@ -273,7 +273,7 @@ def sim_trial(tmp_path_factory):
 
 
 def test_simulated_trial_to_dataset_file(sim_trial, tmp_path):
-    from stability_nav.estimator.stats import table1
+    from stability_nav.estimator.labels.stats import table1
 
     from stability_nav.io.readers import read_recording
 

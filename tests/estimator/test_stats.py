@@ -1,4 +1,4 @@
-"""Tests of stability_nav.estimator.stats: Table I against numpy and the ground-truth figure."""
+"""Tests of stability_nav.estimator.labels.stats: Table I against numpy and the ground-truth figure."""
 
 from __future__ import annotations
 
@@ -6,8 +6,8 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from stability_nav.estimator.dataset import Dataset
-from stability_nav.estimator.stats import format_table1, plot_ground_truth, table1
+from stability_nav.estimator.labels.dataset import Dataset
+from stability_nav.estimator.labels.stats import format_table1, plot_ground_truth, table1
 
 from stability_nav.errors import ConfigError, DatasetError
 

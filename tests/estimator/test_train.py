@@ -181,7 +181,7 @@ def test_paper_defaults() -> None:
 
 
 def test_finetune_default_split_is_the_datasets_stratified_split(data) -> None:  # noqa: ANN001
-    from stability_nav.estimator.dataset import stratified_split
+    from stability_nav.estimator.labels.dataset import stratified_split
 
     x_tr, y_tr = data[:2]
     cfg = dataclasses.replace(FAST, epochs=1, seed=3)

@@ -30,7 +30,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
-from stability_nav.estimator.aruco import (
+from stability_nav.estimator.labels.aruco import (
     DEFAULT_DICTIONARY,
     DetectorConfig,
     MarkerDetector,
@@ -695,7 +695,7 @@ def write_frame_labels_csv(labels: FrameLabels, path: str | Path) -> Path:
 class C3Labeller:
     """A picklable ``label_fn(recording, t_start_ns (N,), t_end_ns (N,)) -> (c3 (N,), coverage (N,))``.
 
-    Fits :data:`stability_nav.estimator.dataset.LabelFn`: labels every frame with :func:`label_recording`,
+    Fits :data:`stability_nav.estimator.labels.dataset.LabelFn`: labels every frame with :func:`label_recording`,
     then sums windows with :func:`window_c3`. Keep ``coverage_min`` equal to (or below) the dataset's own
     threshold: windows under it come back NaN.
 

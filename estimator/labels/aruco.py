@@ -1,6 +1,6 @@
 """ArUco marker detection for the C3 label: one detector built once, marker centres, PnP distance.
 
-The C3 label (paper Sec. III-B, :mod:`stability_nav.estimator.c3`) tracks the centre of one static ArUco
+The C3 label (paper Sec. III-B, :mod:`stability_nav.estimator.labels.c3`) tracks the centre of one static ArUco
 marker across camera frames. This module holds the OpenCV side of that:
 
 * :data:`ARUCO_DICTIONARIES` - the predefined dictionary names, resolved with :func:`get_dictionary`;

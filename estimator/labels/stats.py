@@ -18,7 +18,7 @@ import numpy as np
 from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.figure import Figure
 from matplotlib.ticker import MaxNLocator
-from stability_nav.estimator.dataset import Dataset
+from stability_nav.estimator.labels.dataset import Dataset
 
 from stability_nav.errors import ConfigError, DatasetError
 from stability_nav.io.atomic import atomic_open

@@ -35,7 +35,7 @@ from pathlib import Path
 from typing import Callable
 
 import numpy as np
-from stability_nav.estimator.dataframes import (
+from stability_nav.estimator.labels.windows import (
     OutlierConfig,
     WindowConfig,
     Windows,
@@ -446,7 +446,7 @@ def default_label_fn(coverage_min: float = 0.8) -> LabelFn:
 
     Marker dictionary and id come from ``metadata["marker"]``; windows below ``coverage_min`` come back NaN.
     """
-    from stability_nav.estimator.c3 import C3Labeller  # imported lazily: it pulls in OpenCV
+    from stability_nav.estimator.labels.c3 import C3Labeller  # imported lazily: it pulls in OpenCV
 
     return C3Labeller(coverage_min=coverage_min)
 

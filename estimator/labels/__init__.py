@@ -1,0 +1,1 @@
+"""The ground-truth pipeline: ArUco marker tracking, C3 labels, windows, velocity, outliers, dataset, Table I."""
