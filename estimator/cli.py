@@ -54,7 +54,8 @@ from typing import Annotated, Any, Optional
 
 import numpy as np
 import typer
-from stability_nav.estimator.labels.aruco import MarkerDetector, get_dictionary
+from stability_nav.estimator.labels.aruco import MarkerDetector
+from stability_nav.marker import get_dictionary
 from stability_nav.estimator.labels.c3 import (
     DEFAULT_COVERAGE_MIN,
     C3Labeller,
@@ -64,7 +65,9 @@ from stability_nav.estimator.labels.c3 import (
     label_recording,
     window_labels,
 )
-from stability_nav.estimator.labels.windows import DROP_REASONS, OUTLIER_RULES, VELOCITY_SOURCES, WindowConfig
+from stability_nav.estimator.labels.outliers import OUTLIER_RULES
+from stability_nav.estimator.labels.velocity import VELOCITY_SOURCES
+from stability_nav.estimator.labels.windows import DROP_REASONS, WindowConfig
 from stability_nav.estimator.labels.dataset import (
     BalanceReport,
     Dataset,

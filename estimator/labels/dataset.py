@@ -35,13 +35,8 @@ from pathlib import Path
 from typing import Callable
 
 import numpy as np
-from stability_nav.estimator.labels.windows import (
-    OutlierConfig,
-    WindowConfig,
-    Windows,
-    find_outliers,
-    make_windows,
-)
+from stability_nav.estimator.labels.outliers import OutlierConfig, find_outliers
+from stability_nav.estimator.labels.windows import WindowConfig, Windows, make_windows
 
 from stability_nav.errors import ConfigError, DatasetError, LabelError
 from stability_nav.io.atomic import atomic_open

@@ -7,8 +7,8 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from _dataframe_synth import T0_NS, straight_line
-from stability_nav.estimator.labels.windows import OutlierConfig
+from _window_synth import T0_NS, straight_line
+from stability_nav.estimator.labels.outliers import OutlierConfig
 from stability_nav.estimator.labels.dataset import (
     SCHEMA_VERSION,
     Dataset,

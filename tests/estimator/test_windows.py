@@ -1,4 +1,4 @@
-"""Tests of stability_nav.estimator.labels.windows on synthetic recordings with a known truth."""
+"""Tests of stability_nav.estimator.labels windows, velocity and outliers on synthetic recordings with a known truth."""
 
 from __future__ import annotations
 
@@ -7,18 +7,10 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from _dataframe_synth import T0_NS, stamps, straight_line, yaw_quat
-from stability_nav.estimator.labels.windows import (
-    GpsVelocityConfig,
-    OutlierConfig,
-    WindowConfig,
-    Windows,
-    body_velocity,
-    find_outliers,
-    interp_bounded,
-    make_windows,
-    quat_yaw,
-)
+from _window_synth import T0_NS, stamps, straight_line, yaw_quat
+from stability_nav.estimator.labels.outliers import OutlierConfig, find_outliers
+from stability_nav.estimator.labels.velocity import GpsVelocityConfig, interp_bounded, quat_yaw
+from stability_nav.estimator.labels.windows import WindowConfig, Windows, body_velocity, make_windows
 
 from stability_nav.errors import ConfigError, DatasetError, RecordingError
 from stability_nav.recording import GpsStream, ImuStream, VelocityStream
