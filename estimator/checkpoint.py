@@ -1,18 +1,23 @@
 """Estimator checkpoints: one ``.pt`` file holding everything needed to run a trained model.
 
 The file is a ``torch.save`` of a dict made only of plain types and tensors, so it loads with
-``torch.load(weights_only=True)``. Schema (``schema_version`` 1):
+``torch.load(weights_only=True)``. Schema (``schema_version`` 2):
 
 ```
-{"format": "stability_nav.estimator.checkpoint", "schema_version": 1, "package_version": "0.1.0",
+{"format": "stability_nav.estimator.checkpoint", "schema_version": 2, "package_version": "0.1.0",
  "architecture": {"name": "imunet", "kwargs": {"in_channels": 8, "n_outputs": 1, ...}},
  "state_dict": {name: tensor}, "task": "stability" | "velocity",
  "window_spec": WINDOW_SPEC.to_dict(), "normalization": {"mean": [C floats], "std": [C floats]},
+ "input_transform": {"zero_channels": ["vx", "vy"] | [], "velocity_source": "gps" | "odom" | "wheel" | None},
  "c3_max": float | None, "training_data": {...}, "metrics": {...}}
 ```
-``normalization`` is in input units (rad/s, m/s^2, m/s); the network sees ``(x - mean) / std``.
-``c3_max`` is the C3 score that maps to 1.0 (``GT = C3 / c3_max``), so predictions can be turned back
-into raw C3 units.
+``input_transform`` says what was done to raw windows before normalisation in training (see
+:class:`InputTransform`); every runtime applies it, so callers always pass raw windows. Schema 1 files
+(no ``input_transform``) load with the identity transform: they were all written before the field
+existed, when the only ablation (zeroed velocity) was re-applied by ``stability-nav evaluate`` alone.
+``normalization`` is in input units (rad/s, m/s^2, m/s); the network sees ``(x' - mean) / std`` with
+``x'`` the transformed window. ``c3_max`` is the C3 score that maps to 1.0 (``GT = C3 / c3_max``), so
+predictions can be turned back into raw C3 units.
 """
 
 from __future__ import annotations
@@ -34,13 +39,74 @@ from stability_nav.io.atomic import atomic_open
 from stability_nav.spec import IMU_CHANNELS, WINDOW_SPEC, WindowSpec
 
 CHECKPOINT_FORMAT = "stability_nav.estimator.checkpoint"
-CHECKPOINT_SCHEMA = 1
+CHECKPOINT_SCHEMA = 2
+#: Schemas this version reads (1: before ``input_transform``, read as the identity transform).
+READABLE_SCHEMAS = (1, 2)
 
 #: Spec of 6-channel IMU-only windows used for velocity pretraining (WINDOW_SPEC minus vx, vy).
 PRETRAIN_SPEC = dataclasses.replace(WINDOW_SPEC, channels=IMU_CHANNELS)
 
 #: Tasks a checkpoint can be trained for.
 TASKS = ("stability", "velocity")
+
+#: The velocity channels of a window (zeroed by the no-velocity ablation).
+VELOCITY_CHANNEL_NAMES: tuple[str, ...] = ("vx", "vy")
+
+
+@dataclass(frozen=True)
+class InputTransform:
+    """What a model's training windows were made of, applied to raw windows before normalisation.
+
+    Attributes:
+        zero_channels: Names of channels set to 0 before normalisation (the no-velocity ablation:
+            ``("vx", "vy")``); empty for none.
+        velocity_source: How the training windows' vx, vy were measured (``"gps"``, ``"odom"``, ``"wheel"``
+            of :data:`stability_nav.estimator.labels.windows.VELOCITY_SOURCES`), or None when unknown or
+            zeroed. Informational: feed velocities measured the same way.
+    """
+
+    zero_channels: tuple[str, ...] = ()
+    velocity_source: str | None = None
+
+    @property
+    def is_identity(self) -> bool:
+        """True when windows go to the normalisation unchanged."""
+        return not self.zero_channels
+
+    def keep_mask(self, spec: WindowSpec = WINDOW_SPEC) -> np.ndarray:
+        """(C,) float32: 1 for channels passed through, 0 for zeroed ones.
+
+        Raises:
+            ModelError: A zeroed channel is not in ``spec``.
+        """
+        unknown = [c for c in self.zero_channels if c not in spec.channels]
+        if unknown:
+            raise ModelError(
+                f"Input transform zeroes channels {unknown!r} that the window spec lacks "
+                f"({list(spec.channels)}); the checkpoint is inconsistent, re-train it."
+            )
+        return np.array([0.0 if c in self.zero_channels else 1.0 for c in spec.channels], np.float32)
+
+    def apply(self, windows: np.ndarray, spec: WindowSpec = WINDOW_SPEC) -> np.ndarray:
+        """A transformed copy of (N, C, L) raw windows (zeroed channels set to 0)."""
+        out = np.array(windows, copy=True)
+        out[:, self.keep_mask(spec) == 0, :] = 0.0
+        return out
+
+    def to_dict(self) -> dict:
+        return {"zero_channels": list(self.zero_channels), "velocity_source": self.velocity_source}
+
+    @classmethod
+    def from_dict(cls, raw: dict | None) -> InputTransform:
+        """Read :meth:`to_dict` output; None (a schema-1 checkpoint) is the identity transform."""
+        if raw is None:
+            return cls()
+        source = raw.get("velocity_source")
+        return cls(tuple(str(c) for c in raw["zero_channels"]), None if source is None else str(source))
+
+
+#: The no-velocity ablation: vx, vy zeroed.
+NO_VELOCITY = InputTransform(zero_channels=VELOCITY_CHANNEL_NAMES)
 
 
 @dataclass
@@ -54,12 +120,14 @@ class Checkpoint:
         mean: (C,) float32 per-channel normalisation mean (input units).
         std: (C,) float32 per-channel normalisation std (input units, > 0).
         spec: Window spec the model was trained on.
+        input_transform: What is done to raw windows before normalisation (identity by default).
         task: ``"stability"`` (one score in [0, 1]) or ``"velocity"`` (vx, vy in m/s).
         c3_max: C3 value that maps to 1.0, or None.
         training_data: Summary of the training data (counts, terrains, source files...).
         metrics: Evaluation results (validation loss, test MSE...).
         package_version: stability-nav version that wrote it.
-        schema_version: Checkpoint schema.
+        schema_version: Schema of the file it was read from (files are always written with
+            :data:`CHECKPOINT_SCHEMA`).
     """
 
     arch: str
@@ -68,6 +136,7 @@ class Checkpoint:
     mean: np.ndarray
     std: np.ndarray
     spec: WindowSpec = WINDOW_SPEC
+    input_transform: InputTransform = field(default_factory=InputTransform)
     task: str = "stability"
     c3_max: float | None = None
     training_data: dict = field(default_factory=dict)
@@ -103,7 +172,7 @@ def checkpoint_from_model(
         mean: (C,) normalisation mean.
         std: (C,) normalisation std.
         spec: Window spec; default WINDOW_SPEC for 8 channels, PRETRAIN_SPEC for 6.
-        **extra: Other :class:`Checkpoint` fields (task, c3_max, training_data, metrics).
+        **extra: Other :class:`Checkpoint` fields (input_transform, task, c3_max, training_data, metrics).
     """
     if spec is None:
         spec = PRETRAIN_SPEC if model.in_channels == PRETRAIN_SPEC.n_channels else WINDOW_SPEC
@@ -133,15 +202,13 @@ def _plain(value: object) -> object:
         return str(value)
     if value is None or isinstance(value, (bool, int, float, str)):
         return value
-    raise ModelError(
-        f"Checkpoint metadata value {value!r} is not a plain type; pass numbers, strings, lists or dicts."
-    )
+    raise ModelError(f"Checkpoint metadata value {value!r} is not a plain type; pass numbers, strings, lists or dicts.")
 
 
 def _to_dict(ckpt: Checkpoint) -> dict:
     return {
         "format": CHECKPOINT_FORMAT,
-        "schema_version": int(ckpt.schema_version),
+        "schema_version": CHECKPOINT_SCHEMA,
         "package_version": str(ckpt.package_version),
         "architecture": {"name": ckpt.arch, "kwargs": _plain(ckpt.arch_kwargs)},
         "state_dict": dict(ckpt.state_dict),
@@ -151,6 +218,7 @@ def _to_dict(ckpt: Checkpoint) -> dict:
             "mean": _plain(np.asarray(ckpt.mean, np.float64)),
             "std": _plain(np.asarray(ckpt.std, np.float64)),
         },
+        "input_transform": ckpt.input_transform.to_dict(),
         "c3_max": None if ckpt.c3_max is None else float(ckpt.c3_max),
         "training_data": _plain(ckpt.training_data),
         "metrics": _plain(ckpt.metrics),
@@ -166,9 +234,7 @@ def _check_consistent(ckpt: Checkpoint) -> None:
                 "for the window spec's channels; recompute it from the training set."
             )
     if not (np.all(np.isfinite(ckpt.std)) and np.all(np.asarray(ckpt.std) > 0)):
-        raise ModelError(
-            f"Checkpoint normalisation std {np.asarray(ckpt.std).tolist()!r} must be finite and > 0."
-        )
+        raise ModelError(f"Checkpoint normalisation std {np.asarray(ckpt.std).tolist()!r} must be finite and > 0.")
     if ckpt.arch_kwargs.get("in_channels") != n:
         raise ModelError(
             f"Checkpoint model takes {ckpt.arch_kwargs.get('in_channels')!r} channels but its "
@@ -176,6 +242,7 @@ def _check_consistent(ckpt: Checkpoint) -> None:
         )
     if ckpt.task not in TASKS:
         raise ModelError(f"Checkpoint task {ckpt.task!r} is unknown; use one of {list(TASKS)}.")
+    ckpt.input_transform.keep_mask(ckpt.spec)
 
 
 def save_checkpoint(path: str | os.PathLike, ckpt: Checkpoint) -> Path:
@@ -208,10 +275,10 @@ def _read(path: Path) -> dict:
             f"File {str(path)!r} is not a stability-nav checkpoint (no {CHECKPOINT_FORMAT!r} "
             "format tag); pass a file written by save_checkpoint."
         )
-    if raw.get("schema_version") != CHECKPOINT_SCHEMA:
+    if raw.get("schema_version") not in READABLE_SCHEMAS:
         raise ModelError(
-            f"Checkpoint {str(path)!r} has schema {raw.get('schema_version')!r}, expected "
-            f"{CHECKPOINT_SCHEMA}; re-train it with stability-nav {__version__}."
+            f"Checkpoint {str(path)!r} has schema {raw.get('schema_version')!r}, expected one of "
+            f"{list(READABLE_SCHEMAS)}; re-train it with stability-nav {__version__}."
         )
     return raw
 
@@ -226,6 +293,7 @@ def _from_dict(raw: dict, path: Path) -> Checkpoint:
             mean=np.asarray(raw["normalization"]["mean"], np.float32),
             std=np.asarray(raw["normalization"]["std"], np.float32),
             spec=WindowSpec.from_dict(raw["window_spec"]),
+            input_transform=InputTransform.from_dict(raw.get("input_transform")),
             task=str(raw["task"]),
             c3_max=raw.get("c3_max"),
             training_data=dict(raw.get("training_data") or {}),
@@ -281,9 +349,7 @@ def load_checkpoint(
             "pass a checkpoint of that architecture."
         )
     if expected_task is not None and ckpt.task != expected_task:
-        raise ModelError(
-            f"Checkpoint {str(path)!r} was trained for task {ckpt.task!r}, expected {expected_task!r}."
-        )
+        raise ModelError(f"Checkpoint {str(path)!r} was trained for task {ckpt.task!r}, expected {expected_task!r}.")
     if expected_spec is not None:
         _check_spec(ckpt.spec, expected_spec, path)
     _check_consistent(ckpt)

@@ -107,8 +107,7 @@ def evaluate(
         print(f"note: relabelling the dataset with the model's C3_max {est.c3_max:.4f} (dataset: {data.c3_max:.4f})")
         data = data.with_c3_max(est.c3_max)
     parts = protocol.split(data, protocol.ProtocolConfig(test_terrain=terrain, seed=seed))
-    no_vel = bool(est.checkpoint.training_data.get("zero_velocity")) if est.checkpoint else False
-    preds = {"model": est.predict(protocol.without_velocity(parts.test.X) if no_vel else parts.test.X)}
+    preds = {"model": est.predict(parts.test.X)}  # the checkpoint's input transform is applied inside
     if baselines:
         preds.update({k: m.predict(parts.test.X) for k, m in protocol.fit_baselines(parts, seed).items()})
     ev = protocol.evaluate(preds, parts.test)

@@ -9,21 +9,17 @@ regression or from scratch; optionally with the velocity channels zeroed as an a
 
 from __future__ import annotations
 
-from collections.abc import Callable
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 
 import numpy as np
 from stability_nav.estimator.baselines import BandPowerBaseline, ConstantBaseline, FeatureBaseline
+from stability_nav.estimator.checkpoint import NO_VELOCITY, InputTransform
 from stability_nav.estimator.labels.dataset import Dataset, balance_speeds, leave_one_terrain_out, stratified_split
 from stability_nav.estimator.metrics import group_table, regression_metrics
 from stability_nav.estimator.train import Pretrained, TrainConfig, TrainResult, finetune_c3
 
 from stability_nav.io.atomic import atomic_open
-from stability_nav.spec import WINDOW_SPEC
-
-#: Indices of the velocity channels in a dataframe (zeroed for the no-velocity ablation).
-VELOCITY_CHANNELS: tuple[int, ...] = tuple(WINDOW_SPEC.channels.index(c) for c in ("vx", "vy"))
 
 
 @dataclass(frozen=True)
@@ -75,10 +71,8 @@ def _take(data: Dataset, idx: np.ndarray) -> Dataset:
 
 
 def without_velocity(X: np.ndarray) -> np.ndarray:
-    """A copy of (N, 8, 200) windows with vx, vy set to 0 (the ablation's input)."""
-    out = np.array(X, copy=True)
-    out[:, list(VELOCITY_CHANNELS), :] = 0.0
-    return out
+    """A copy of (N, 8, 200) windows with vx, vy set to 0 (the ablation's input, :data:`NO_VELOCITY`)."""
+    return NO_VELOCITY.apply(X)
 
 
 def train_estimator(
@@ -90,18 +84,26 @@ def train_estimator(
     arch: str = "imunet",
     progress=False,
 ) -> TrainResult:
-    """Fine-tune (or train from scratch) the estimator on the protocol's train/validation split."""
-    prep: Callable[[np.ndarray], np.ndarray] = without_velocity if zero_velocity else (lambda X: X)
-    return finetune_c3(
+    """Fine-tune (or train from scratch) the estimator on the protocol's train/validation split.
+
+    The result records its input transform (zeroed vx, vy with ``zero_velocity``, and the training set's
+    velocity source), so its checkpoint scores raw windows correctly everywhere.
+    """
+    source = parts.train.metadata.get("velocity_source")
+    transform = InputTransform(
+        NO_VELOCITY.zero_channels if zero_velocity else (), None if source is None else str(source)
+    )
+    res = finetune_c3(
         pretrained,
-        prep(parts.train.X),
+        transform.apply(parts.train.X),
         parts.train.y,
         cfg.train,
-        X_val=prep(parts.val.X),
+        X_val=transform.apply(parts.val.X),
         y_val=parts.val.y,
         arch=arch,
         progress=progress,
     )
+    return replace(res, input_transform=transform)
 
 
 def fit_baselines(parts: Split, seed: int = 0) -> dict[str, object]:

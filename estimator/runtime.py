@@ -6,9 +6,11 @@
 >>> for sample in imu_and_velocity:          # (8,) per 200 Hz tick, WINDOW_SPEC channel order
 ...     score = stream.push(sample)          # None until the first full window
 
-Inputs are raw windows in WINDOW_SPEC units and order; the normalisation stored with the model is applied
-inside. ``torch.set_num_threads`` is process-wide, so :meth:`StabilityEstimator.set_num_threads` affects
-every torch user in the process. On a small shared CPU pass ``num_threads=1``: two intra-op threads
+Inputs are raw windows in WINDOW_SPEC units and order; the checkpoint's input transform (e.g. the zeroed
+velocity channels of the no-velocity ablation, :class:`~stability_nav.estimator.checkpoint.InputTransform`)
+and its normalisation are applied inside, by every method and by the exported graphs.
+``torch.set_num_threads`` is process-wide, so :meth:`StabilityEstimator.set_num_threads` affects every
+torch user in the process. On a small shared CPU pass ``num_threads=1``: two intra-op threads
 competing with other processes were 5-100x slower than one in ``benchmarks/bench_inference.py``. For
 batch-1 streaming, the ONNX export (:mod:`stability_nav.estimator.export`) run by ONNX Runtime was about
 2x faster than PyTorch eager there.
@@ -21,7 +23,7 @@ import os
 
 import numpy as np
 import torch
-from stability_nav.estimator.checkpoint import Checkpoint, load_checkpoint
+from stability_nav.estimator.checkpoint import Checkpoint, InputTransform, load_checkpoint
 from stability_nav.estimator.models import NormalizedModel, validate_windows
 from torch import nn
 
@@ -30,6 +32,34 @@ from stability_nav.spec import WINDOW_SPEC, WindowSpec
 
 #: Shipped weights, relative to the ``stability_nav.estimator`` package.
 DEFAULT_WEIGHTS = "weights/default.pt"
+
+
+class TransformedModel(NormalizedModel):
+    """``model((x * keep - mean) / std)``: a checkpoint's input transform and normalisation in the graph.
+
+    Args:
+        model: Network on normalised windows.
+        mean: (C,) per-channel mean in input units.
+        std: (C,) per-channel std (> 0) in input units.
+        keep: (C,) 1 for channels passed through, 0 for channels the model was trained with zeroed.
+    """
+
+    def __init__(self, model: nn.Module, mean: np.ndarray, std: np.ndarray, keep: np.ndarray) -> None:
+        super().__init__(model, mean, std)
+        self.register_buffer("keep", torch.as_tensor(np.asarray(keep, np.float32)).reshape(1, -1, 1).clone())
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        """``(B, C, L)`` raw windows -> ``(B, n_outputs)``."""
+        return self.model((x * self.keep - self.mean) / self.std)
+
+
+def input_module(
+    model: nn.Module, mean: np.ndarray, std: np.ndarray, transform: InputTransform, spec: WindowSpec = WINDOW_SPEC
+) -> NormalizedModel:
+    """The module on raw windows: a :class:`NormalizedModel`, or a :class:`TransformedModel` when needed."""
+    if transform.is_identity:
+        return NormalizedModel(model, mean, std).eval()
+    return TransformedModel(model, mean, std, transform.keep_mask(spec)).eval()
 
 
 class StabilityEstimator:
@@ -42,6 +72,8 @@ class StabilityEstimator:
         spec: Window spec the model expects.
         batch_size: Windows per forward pass in :meth:`predict`.
         checkpoint: The checkpoint it came from, if any (metadata: c3_max, training data, metrics).
+        input_transform: What to do to raw windows before normalisation; None takes the checkpoint's
+            (identity without a checkpoint).
     """
 
     def __init__(
@@ -52,6 +84,7 @@ class StabilityEstimator:
         spec: WindowSpec = WINDOW_SPEC,
         batch_size: int = 256,
         checkpoint: Checkpoint | None = None,
+        input_transform: InputTransform | None = None,
     ) -> None:
         if batch_size < 1:
             raise ConfigError(f"batch_size must be >= 1, got {batch_size!r}.")
@@ -63,7 +96,10 @@ class StabilityEstimator:
         self.spec = spec
         self.batch_size = int(batch_size)
         self.checkpoint = checkpoint
-        self.module = NormalizedModel(model, mean, std).eval()
+        if input_transform is None:
+            input_transform = checkpoint.input_transform if checkpoint is not None else InputTransform()
+        self.input_transform = input_transform
+        self.module = input_module(model, mean, std, input_transform, spec)
 
     @classmethod
     def from_checkpoint(
@@ -113,9 +149,7 @@ class StabilityEstimator:
         out = np.empty(len(x), np.float32)
         with torch.inference_mode():
             for i in range(0, len(x), self.batch_size):
-                out[i : i + self.batch_size] = self.module(torch.from_numpy(x[i : i + self.batch_size]))[
-                    :, 0
-                ].numpy()
+                out[i : i + self.batch_size] = self.module(torch.from_numpy(x[i : i + self.batch_size]))[:, 0].numpy()
         return np.clip(out, 0.0, 1.0)
 
     def predict_one(self, window: np.ndarray) -> float:
@@ -123,8 +157,7 @@ class StabilityEstimator:
         w = np.asarray(window)
         if w.shape != self.spec.shape:
             raise ModelError(
-                f"window must have shape {self.spec.shape!r} (channels {list(self.spec.channels)}), "
-                f"found {w.shape!r}."
+                f"window must have shape {self.spec.shape!r} (channels {list(self.spec.channels)}), found {w.shape!r}."
             )
         return float(self.predict(w[None])[0])
 

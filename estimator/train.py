@@ -32,6 +32,7 @@ import torch
 from stability_nav.estimator.checkpoint import (
     PRETRAIN_SPEC,
     Checkpoint,
+    InputTransform,
     checkpoint_from_model,
     load_checkpoint,
 )
@@ -130,6 +131,7 @@ class TrainResult:
         n_val: Validation windows.
         seconds: Wall time of the whole fit (s).
         config: The settings used.
+        input_transform: What was done to the raw windows before normalisation (recorded in the checkpoint).
     """
 
     model: EstimatorNet
@@ -143,6 +145,7 @@ class TrainResult:
     n_val: int = 0
     seconds: float = 0.0
     config: TrainConfig = field(default_factory=TrainConfig)
+    input_transform: InputTransform = field(default_factory=InputTransform)
 
     def to_checkpoint(
         self,
@@ -169,7 +172,14 @@ class TrainResult:
             **(metrics or {}),
         }
         return checkpoint_from_model(
-            self.model, self.mean, self.std, task=task, c3_max=c3_max, training_data=summary, metrics=scores
+            self.model,
+            self.mean,
+            self.std,
+            input_transform=self.input_transform,
+            task=task,
+            c3_max=c3_max,
+            training_data=summary,
+            metrics=scores,
         )
 
 

@@ -144,13 +144,12 @@ def stage_train(args, work: Path, parts: protocol.Split, pcfg: protocol.Protocol
         res = protocol.train_estimator(
             parts, pcfg, pretrained if v["pretrained"] else None, zero_velocity=v["zero_velocity"], progress=True
         )
-        prep = protocol.without_velocity if v["zero_velocity"] else np.asarray
         ckpt = res.to_checkpoint(
             c3_max=c3_max, training_data={"train_terrains": sorted(set(parts.train.terrain)), "variant": name, **v}
         )
         save_checkpoint(work / f"{name}.pt", ckpt)
         est = StabilityEstimator.from_checkpoint(work / f"{name}.pt")
-        preds[name], val_preds[name] = est.predict(prep(parts.test.X)), est.predict(prep(parts.val.X))
+        preds[name], val_preds[name] = est.predict(parts.test.X), est.predict(parts.val.X)  # transform inside
         results[name] = res
         timings[name] = {
             "seconds": res.seconds,

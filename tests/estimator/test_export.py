@@ -43,7 +43,7 @@ def _reference(module: nn.Module, x: np.ndarray) -> np.ndarray:
 @pytest.mark.parametrize(
     ("arch", "activation"), [(arch, "identity") for arch in sorted(ARCHITECTURES)] + [("imunet", "sigmoid")]
 )
-def test_onnx_and_torchscript_match_pytorch(arch: str, activation: str, tmp_path) -> None:  # noqa: ANN001
+def test_onnx_and_torchscript_match_pytorch(arch: str, activation: str, tmp_path) -> None:
     est = StabilityEstimator(_model(arch, activation), MEAN, STD)
     onnx_path = export_onnx(est, tmp_path / "m.onnx")
     ts_path = export_torchscript(est, tmp_path / "m.ts")
@@ -61,7 +61,7 @@ def test_onnx_and_torchscript_match_pytorch(arch: str, activation: str, tmp_path
     assert sorted(p.name for p in tmp_path.iterdir()) == ["m.onnx", "m.ts"]  # no temp files left
 
 
-def test_exported_graph_contains_normalisation(tmp_path) -> None:  # noqa: ANN001
+def test_exported_graph_contains_normalisation(tmp_path) -> None:
     model = _model("imunet2022", "identity")
     path = export_onnx(model, tmp_path / "bare.onnx", mean=MEAN, std=STD)
     graph = onnx.load(str(path)).graph
@@ -74,7 +74,7 @@ def test_exported_graph_contains_normalisation(tmp_path) -> None:  # noqa: ANN00
     assert np.abs(got - _reference(model, x)).max() > 100 * TOL  # raw input without normalisation differs
 
 
-def test_export_errors(tmp_path) -> None:  # noqa: ANN001
+def test_export_errors(tmp_path) -> None:
     with pytest.raises(ModelError, match="needs its normalisation: pass mean= and std="):
         export_onnx(_model("imunet2022"), tmp_path / "x.onnx")
     with pytest.raises(ModelError, match="Cannot export 'str'"):

@@ -12,7 +12,9 @@ import torch
 from stability_nav.estimator import runtime
 from stability_nav.estimator.checkpoint import (
     CHECKPOINT_SCHEMA,
+    NO_VELOCITY,
     PRETRAIN_SPEC,
+    InputTransform,
     checkpoint_from_model,
     load_checkpoint,
     save_checkpoint,
@@ -49,7 +51,7 @@ def _raw(n: int, seed: int = 0) -> np.ndarray:
 
 
 @pytest.fixture(scope="module")
-def ckpt_path(tmp_path_factory):  # noqa: ANN001, ANN201
+def ckpt_path(tmp_path_factory):
     ckpt = checkpoint_from_model(
         _model(),
         MEAN,
@@ -64,7 +66,7 @@ def ckpt_path(tmp_path_factory):  # noqa: ANN001, ANN201
 # ----------------------------------------------------------------------------------------- checkpoints
 
 
-def test_checkpoint_round_trip(ckpt_path) -> None:  # noqa: ANN001
+def test_checkpoint_round_trip(ckpt_path) -> None:
     raw = torch.load(ckpt_path, weights_only=True)  # plain types only
     assert raw["schema_version"] == CHECKPOINT_SCHEMA and raw["package_version"] == __version__
     assert raw["window_spec"] == WINDOW_SPEC.to_dict()
@@ -79,7 +81,7 @@ def test_checkpoint_round_trip(ckpt_path) -> None:  # noqa: ANN001
     assert [p.name for p in ckpt_path.parent.iterdir()] == ["model.pt"]  # no temp file left behind
 
 
-def _resave(path, tmp_path, **changes):  # noqa: ANN001, ANN003, ANN202
+def _resave(path, tmp_path, **changes):
     raw = torch.load(path, weights_only=True)
     raw.update(changes)
     out = tmp_path / "changed.pt"
@@ -87,17 +89,15 @@ def _resave(path, tmp_path, **changes):  # noqa: ANN001, ANN003, ANN202
     return out
 
 
-def test_checkpoint_mismatches_are_model_errors(ckpt_path, tmp_path) -> None:  # noqa: ANN001
+def test_checkpoint_mismatches_are_model_errors(ckpt_path, tmp_path) -> None:
     with pytest.raises(ModelError, match=r"trained on channels \[.*'vy'\], expected \['gyro_x'"):
         load_checkpoint(ckpt_path, expected_spec=PRETRAIN_SPEC)
     other_rate = dataclasses.replace(WINDOW_SPEC, rate_hz=100.0)
-    with pytest.raises(
-        ModelError, match="expects windows of 200 samples at 200.0 Hz, expected 200 at 100.0 Hz"
-    ):
+    with pytest.raises(ModelError, match="expects windows of 200 samples at 200.0 Hz, expected 200 at 100.0 Hz"):
         load_checkpoint(ckpt_path, expected_spec=other_rate)
     with pytest.raises(ModelError, match="holds architecture 'imunet2022', expected 'imunet'"):
         load_checkpoint(ckpt_path, expected_arch="imunet")
-    with pytest.raises(ModelError, match="has schema 99, expected 1"):
+    with pytest.raises(ModelError, match=r"has schema 99, expected one of \[1, 2\]"):
         load_checkpoint(_resave(ckpt_path, tmp_path, schema_version=99))
     with pytest.raises(ModelError, match="architecture 'transformer'"):
         load_checkpoint(_resave(ckpt_path, tmp_path, architecture={"name": "transformer", "kwargs": {}}))
@@ -106,7 +106,7 @@ def test_checkpoint_mismatches_are_model_errors(ckpt_path, tmp_path) -> None:  #
         load_checkpoint(_resave(ckpt_path, tmp_path, window_spec=swapped))
 
 
-def test_checkpoint_weights_that_do_not_fit(ckpt_path, tmp_path) -> None:  # noqa: ANN001
+def test_checkpoint_weights_that_do_not_fit(ckpt_path, tmp_path) -> None:
     raw = torch.load(ckpt_path, weights_only=True)
     raw["state_dict"].pop("head.weight")
     path = tmp_path / "bad_state.pt"
@@ -115,7 +115,7 @@ def test_checkpoint_weights_that_do_not_fit(ckpt_path, tmp_path) -> None:  # noq
         load_checkpoint(path).build_model()
 
 
-def test_corrupt_and_foreign_files(tmp_path) -> None:  # noqa: ANN001
+def test_corrupt_and_foreign_files(tmp_path) -> None:
     garbage = tmp_path / "garbage.pt"
     garbage.write_bytes(b"\x00not a torch file at all")
     with pytest.raises(ModelError, match="is not a readable stability-nav checkpoint"):
@@ -128,7 +128,7 @@ def test_corrupt_and_foreign_files(tmp_path) -> None:  # noqa: ANN001
         load_checkpoint(tmp_path / "missing.pt")
 
 
-def test_save_rejects_inconsistent_normalisation(tmp_path) -> None:  # noqa: ANN001
+def test_save_rejects_inconsistent_normalisation(tmp_path) -> None:
     with pytest.raises(ModelError, match=r"normalisation mean has shape \(6,\), expected \(8,\)"):
         save_checkpoint(tmp_path / "x.pt", checkpoint_from_model(_model(), MEAN[:6], STD, spec=WINDOW_SPEC))
     with pytest.raises(ModelError, match="must be finite and > 0"):
@@ -136,7 +136,7 @@ def test_save_rejects_inconsistent_normalisation(tmp_path) -> None:  # noqa: ANN
     assert not list(tmp_path.iterdir())
 
 
-def test_pretrain_checkpoint_uses_imu_spec(tmp_path) -> None:  # noqa: ANN001
+def test_pretrain_checkpoint_uses_imu_spec(tmp_path) -> None:
     ckpt = checkpoint_from_model(_model(in_channels=6, n_outputs=2), MEAN[:6], STD[:6], task="velocity")
     assert ckpt.spec == PRETRAIN_SPEC
     path = save_checkpoint(tmp_path / "pre.pt", ckpt)
@@ -149,11 +149,11 @@ def test_pretrain_checkpoint_uses_imu_spec(tmp_path) -> None:  # noqa: ANN001
 
 
 @pytest.fixture(scope="module")
-def est(ckpt_path) -> StabilityEstimator:  # noqa: ANN001
+def est(ckpt_path) -> StabilityEstimator:
     return StabilityEstimator.from_checkpoint(ckpt_path)
 
 
-def test_predict_matches_manual_normalisation(est) -> None:  # noqa: ANN001
+def test_predict_matches_manual_normalisation(est) -> None:
     x = _raw(5)
     scores = est.predict(x)
     assert scores.shape == (5,) and scores.dtype == np.float32
@@ -166,13 +166,13 @@ def test_predict_matches_manual_normalisation(est) -> None:  # noqa: ANN001
     assert est.c3_max == 37.5
 
 
-def test_predict_is_independent_of_batching(ckpt_path) -> None:  # noqa: ANN001
+def test_predict_is_independent_of_batching(ckpt_path) -> None:
     x = _raw(7, seed=3)
     small = StabilityEstimator.from_checkpoint(ckpt_path, batch_size=3).predict(x)
     np.testing.assert_allclose(small, StabilityEstimator.from_checkpoint(ckpt_path).predict(x), atol=1e-6)
 
 
-def test_predict_input_errors(est) -> None:  # noqa: ANN001
+def test_predict_input_errors(est) -> None:
     with pytest.raises(ModelError, match=r"shape \(N, 8, 200\).*found \(4, 6, 200\)"):
         est.predict(np.zeros((4, 6, 200)))
     with pytest.raises(ModelError, match=r"found \(4, 200, 8\)"):
@@ -185,21 +185,19 @@ def test_predict_input_errors(est) -> None:  # noqa: ANN001
         est.predict_one(np.zeros((1, 8, 200)))
 
 
-def test_streaming_predicts_every_hop_on_the_latest_window(est) -> None:  # noqa: ANN001
+def test_streaming_predicts_every_hop_on_the_latest_window(est) -> None:
     samples = _raw(3, seed=5).transpose(0, 2, 1).reshape(-1, 8)  # (600, 8) in time order
     stream = est.stream(hop=50)
     out = [stream.push(s) for s in samples[:260]]
     assert all(v is None for v in out[:199]) and out[199] is not None
     assert out[199] == pytest.approx(float(est.predict(samples[None, :200].transpose(0, 2, 1))[0]), abs=1e-6)
     assert out[200] == out[248] == out[199]  # held until the next hop
-    assert out[249] == pytest.approx(
-        float(est.predict(samples[None, 50:250].transpose(0, 2, 1))[0]), abs=1e-6
-    )
+    assert out[249] == pytest.approx(float(est.predict(samples[None, 50:250].transpose(0, 2, 1))[0]), abs=1e-6)
     assert stream.n_samples == 260
 
 
 @pytest.mark.parametrize("chunk", [1, 7, 200, 333])
-def test_push_batch_equals_repeated_push(est, chunk: int) -> None:  # noqa: ANN001
+def test_push_batch_equals_repeated_push(est, chunk: int) -> None:
     samples = _raw(3, seed=6).transpose(0, 2, 1).reshape(-1, 8)
     single = est.stream(hop=25)
     batched = est.stream(hop=25)
@@ -208,12 +206,10 @@ def test_push_batch_equals_repeated_push(est, chunk: int) -> None:  # noqa: ANN0
             expected = single.push(s)
         got = batched.push_batch(samples[i : i + chunk])
         assert got == expected or got == pytest.approx(expected, abs=1e-6)
-    assert batched.latest == pytest.approx(
-        float(est.predict(samples[None, -200:].transpose(0, 2, 1))[0]), abs=1e-6
-    )
+    assert batched.latest == pytest.approx(float(est.predict(samples[None, -200:].transpose(0, 2, 1))[0]), abs=1e-6)
 
 
-def test_streaming_errors_and_reset(est) -> None:  # noqa: ANN001
+def test_streaming_errors_and_reset(est) -> None:
     stream = est.stream(hop=10)
     with pytest.raises(ModelError, match=r"sample must have shape \(8,\).*found \(6,\)"):
         stream.push(np.zeros(6))
@@ -232,7 +228,7 @@ def test_estimator_needs_one_output() -> None:
         StabilityEstimator(build_model("imunet2022", 8, 2), MEAN, STD)
 
 
-def test_set_num_threads(ckpt_path) -> None:  # noqa: ANN001
+def test_set_num_threads(ckpt_path) -> None:
     before = torch.get_num_threads()
     try:
         StabilityEstimator.from_checkpoint(ckpt_path, num_threads=1)
@@ -241,11 +237,9 @@ def test_set_num_threads(ckpt_path) -> None:  # noqa: ANN001
         torch.set_num_threads(before)
 
 
-def test_load_default_without_weights(monkeypatch) -> None:  # noqa: ANN001
+def test_load_default_without_weights(monkeypatch) -> None:
     monkeypatch.setattr(runtime, "DEFAULT_WEIGHTS", "weights/not_trained_yet.pt")
-    with pytest.raises(
-        ModelError, match="No default weights .*not_trained_yet.pt.*have not been trained yet"
-    ):
+    with pytest.raises(ModelError, match="No default weights .*not_trained_yet.pt.*have not been trained yet"):
         load_default()
 
 
@@ -263,3 +257,81 @@ def test_shipped_default_estimator_loads_and_predicts() -> None:
     rough[:, :3] += rng.normal(0, 0.5, (16, 3, 200)).astype(np.float32)
     s_calm, s_rough = est.predict(calm), est.predict(rough)
     assert np.all((s_calm >= 0) & (s_calm <= 1)) and s_rough.mean() > s_calm.mean()
+
+
+# ------------------------------------------------------------------------- the checkpoint's input transform
+
+
+def _reference_scores(path, x: np.ndarray, transform: InputTransform) -> np.ndarray:
+    """The checkpoint's network on ``transform``-ed, normalised windows (what training showed it)."""
+    ckpt = load_checkpoint(path)
+    z = (transform.apply(x) - ckpt.mean[None, :, None]) / ckpt.std[None, :, None]
+    with torch.no_grad():
+        return ckpt.build_model()(torch.from_numpy(z.astype(np.float32)))[:, 0].numpy()
+
+
+@pytest.fixture(scope="module")
+def no_velocity_path(tmp_path_factory):
+    ckpt = checkpoint_from_model(_model(), MEAN, STD, input_transform=NO_VELOCITY, c3_max=2.0)
+    return save_checkpoint(tmp_path_factory.mktemp("ablation") / "no_velocity.pt", ckpt)
+
+
+def test_input_transform_round_trips_and_old_files_read_as_identity(no_velocity_path, ckpt_path, tmp_path) -> None:
+    assert load_checkpoint(no_velocity_path).input_transform == NO_VELOCITY
+    raw = torch.load(no_velocity_path, weights_only=True)
+    assert raw["input_transform"] == {"zero_channels": ["vx", "vy"], "velocity_source": None}
+    del raw["input_transform"]
+    raw["schema_version"] = 1  # a file written before the field existed
+    old = tmp_path / "schema1.pt"
+    torch.save(raw, old)
+    assert load_checkpoint(old).input_transform == InputTransform() and InputTransform().is_identity
+    bad = _resave(ckpt_path, tmp_path, input_transform={"zero_channels": ["speed"], "velocity_source": None})
+    with pytest.raises(ModelError, match=r"zeroes channels \['speed'\] that the window spec lacks"):
+        load_checkpoint(bad)
+
+
+def test_no_velocity_checkpoint_scores_raw_windows_as_trained(no_velocity_path) -> None:
+    """predict, predict_one and the stream apply the checkpoint's ablation themselves (issue 7)."""
+    est = StabilityEstimator.from_checkpoint(no_velocity_path)
+    x = _raw(6, seed=11)
+    expected = _reference_scores(no_velocity_path, x, NO_VELOCITY)
+    assert np.abs(expected - _reference_scores(no_velocity_path, x, InputTransform())).max() > 1e-3
+    np.testing.assert_allclose(est.predict(x), expected, atol=1e-6)
+    assert est.predict_one(x[4]) == pytest.approx(float(expected[4]), abs=1e-6)
+    stream = est.stream(hop=200)
+    assert stream.push_batch(x[1].T) == pytest.approx(float(expected[1]), abs=1e-6)
+    assert est.input_transform == NO_VELOCITY
+
+
+def test_training_with_zeroed_velocity_records_it_in_the_checkpoint(tmp_path) -> None:
+    """The protocol's ablation lands in the checkpoint, so scoring raw windows needs no re-application."""
+    from stability_nav.estimator import protocol
+    from stability_nav.estimator.labels.dataset import Dataset
+    from stability_nav.estimator.train import TrainConfig
+
+    n = 16
+    x = _raw(n, seed=12)
+    ds = Dataset(
+        X=x,
+        y=np.linspace(0.1, 0.9, n, dtype=np.float32),
+        c3=np.linspace(0.1, 0.9, n),
+        coverage=np.ones(n),
+        terrain=np.array(["dirt"] * n),
+        speed=np.ones(n),
+        run_id=np.array(["r0"] * n),
+        t_start_ns=np.arange(n, dtype=np.int64),
+        t_end_ns=np.arange(n, dtype=np.int64) + 1,
+        pose=np.zeros((n, 3)),
+        c3_max=1.0,
+        metadata={"velocity_source": "odom"},
+    )
+    parts = protocol.Split(train=ds, val=ds, test=ds, balance_summary="")
+    cfg = protocol.ProtocolConfig(train=TrainConfig(epochs=1, batch_size=8, num_threads=1))
+    res = protocol.train_estimator(parts, cfg, None, zero_velocity=True, arch="imunet2022")
+    path = save_checkpoint(tmp_path / "abl.pt", res.to_checkpoint(c3_max=1.0))
+    assert load_checkpoint(path).input_transform == InputTransform(("vx", "vy"), "odom")
+    est = StabilityEstimator.from_checkpoint(path)
+    np.testing.assert_allclose(est.predict(x), est.predict(protocol.without_velocity(x)), atol=1e-6)
+    np.testing.assert_allclose(est.predict(x), _reference_scores(path, x, NO_VELOCITY), atol=1e-6)
+    plain = protocol.train_estimator(parts, cfg, None, arch="imunet2022").to_checkpoint()
+    assert plain.input_transform == InputTransform(velocity_source="odom")
