@@ -1,1 +1,46 @@
-"""The stability estimator: C3 labels, dataframes, IMUNet models, training, runtime and shipped weights."""
+"""The stability estimator: ground-truth labels (``labels/``) and the learned model.
+
+Public API (imported lazily, so ``import stability_nav.estimator`` and its submodules do not pull in torch
+until one of these names is used):
+
+>>> from stability_nav.estimator import load_default, StabilityEstimator
+>>> est = load_default()                      # the shipped weights
+>>> scores = est.predict(windows)             # (N, 8, 200) raw windows -> (N,) float32 in [0, 1]
+
+- :class:`StabilityEstimator`, :class:`StreamingEstimator`, :func:`load_default`: running a model
+  (:mod:`stability_nav.estimator.runtime`).
+- :class:`Checkpoint`, :class:`InputTransform`, :func:`load_checkpoint`, :func:`save_checkpoint`: the
+  checkpoint file and its input contract (:mod:`stability_nav.estimator.checkpoint`).
+- :func:`export_onnx`, :func:`export_torchscript`: exported graphs (:mod:`stability_nav.estimator.export`).
+"""
+
+from __future__ import annotations
+
+import importlib
+
+#: Public name -> the submodule that defines it.
+_EXPORTS: dict[str, str] = {
+    "StabilityEstimator": "runtime",
+    "StreamingEstimator": "runtime",
+    "load_default": "runtime",
+    "Checkpoint": "checkpoint",
+    "InputTransform": "checkpoint",
+    "load_checkpoint": "checkpoint",
+    "save_checkpoint": "checkpoint",
+    "export_onnx": "export",
+    "export_torchscript": "export",
+}
+
+__all__ = sorted(_EXPORTS)
+
+
+def __getattr__(name: str) -> object:
+    if name not in _EXPORTS:
+        raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
+    value = getattr(importlib.import_module(f"{__name__}.{_EXPORTS[name]}"), name)
+    globals()[name] = value  # later look-ups skip __getattr__
+    return value
+
+
+def __dir__() -> list[str]:
+    return sorted(set(globals()) | set(__all__))

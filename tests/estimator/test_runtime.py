@@ -335,3 +335,21 @@ def test_training_with_zeroed_velocity_records_it_in_the_checkpoint(tmp_path) ->
     np.testing.assert_allclose(est.predict(x), _reference_scores(path, x, NO_VELOCITY), atol=1e-6)
     plain = protocol.train_estimator(parts, cfg, None, arch="imunet2022").to_checkpoint()
     assert plain.input_transform == InputTransform(velocity_source="odom")
+
+
+# ----------------------------------------------------------------------------------------- package API
+
+
+def test_package_names_its_public_api_lazily() -> None:
+    import subprocess
+    import sys
+
+    import stability_nav.estimator as pkg
+
+    assert pkg.load_default is load_default and pkg.StabilityEstimator is StabilityEstimator
+    assert {"Checkpoint", "InputTransform", "StreamingEstimator", "export_onnx"} <= set(pkg.__all__)
+    with pytest.raises(AttributeError, match="has no attribute 'nope'"):
+        pkg.nope  # noqa: B018
+    code = "import sys, stability_nav.estimator; print('torch' in sys.modules)"
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout
+    assert out.strip() == "False"  # the package import itself stays light (the CLI relies on it)
