@@ -2,6 +2,26 @@
 
 Every user-facing error derives from :class:`StabilityNavError`; the CLI catches exactly these, prints
 ``ERROR: <message>`` on one line and exits non-zero. Messages name the problem and the fix.
+
+Each class also derives from the built-in exception of the same meaning, so code that knows nothing of
+stability-nav catches them as it would numpy's or torch's errors:
+
+===========================  ======================  ==========================================================
+class                        built-in                raised for
+===========================  ======================  ==========================================================
+:class:`ConfigError`         ``ValueError``          an invalid setting, option or argument (value, range, shape)
+:class:`RecordingError`      ``ValueError``          a recording that cannot be read or lacks what is needed
+:class:`LabelError`          ``ValueError``          C3 labelling cannot proceed on this input
+:class:`DatasetError`        ``ValueError``          a dataset that cannot be built or read (shape, schema)
+:class:`ModelError`          ``ValueError``          a model, checkpoint or window batch of the wrong shape/spec
+:class:`MissingFileError`    ``FileNotFoundError``   a path the caller named does not exist
+:class:`OutputExistsError`   ``FileExistsError``     the output already holds results and no overwrite was asked
+:class:`RenderError`         ``RuntimeError``        no working OpenGL backend for offscreen rendering
+===========================  ======================  ==========================================================
+
+A missing input is both: :class:`RecordingNotFoundError` is a :class:`RecordingError` and a
+:class:`MissingFileError` (hence a ``FileNotFoundError``); likewise :class:`DatasetNotFoundError`,
+:class:`CheckpointNotFoundError` and :class:`ConfigFileNotFoundError`.
 """
 
 from __future__ import annotations
@@ -11,29 +31,49 @@ class StabilityNavError(Exception):
     """Base class of all errors a user can fix (bad input, missing dependency, bad configuration)."""
 
 
-class ConfigError(StabilityNavError):
+class ConfigError(StabilityNavError, ValueError):
     """A configuration value or file is invalid (unknown terrain, malformed spec, speed out of range)."""
 
 
-class RecordingError(StabilityNavError):
+class MissingFileError(StabilityNavError, FileNotFoundError):
+    """A file or folder the caller named does not exist."""
+
+
+class RecordingError(StabilityNavError, ValueError):
     """A recording (bag, video, CSV) cannot be read or lacks what is needed."""
 
 
-class OutputExistsError(StabilityNavError):
+class RecordingNotFoundError(RecordingError, MissingFileError):
+    """The recording (or input folder) named does not exist."""
+
+
+class OutputExistsError(StabilityNavError, FileExistsError):
     """The output location already holds results and overwriting was not requested."""
 
 
-class RenderError(StabilityNavError):
+class RenderError(StabilityNavError, RuntimeError):
     """No working OpenGL backend for offscreen rendering."""
 
 
-class LabelError(StabilityNavError):
+class LabelError(StabilityNavError, ValueError):
     """C3 labelling cannot proceed (marker never detected, no distance source, ...)."""
 
 
-class DatasetError(StabilityNavError):
+class DatasetError(StabilityNavError, ValueError):
     """A dataset cannot be built or read (empty window set, schema mismatch, missing terrain)."""
 
 
-class ModelError(StabilityNavError):
+class DatasetNotFoundError(DatasetError, MissingFileError):
+    """The dataset file named does not exist."""
+
+
+class ModelError(StabilityNavError, ValueError):
     """A model or checkpoint is invalid or does not match the expected window spec."""
+
+
+class CheckpointNotFoundError(ModelError, MissingFileError):
+    """The checkpoint file named does not exist."""
+
+
+class ConfigFileNotFoundError(ConfigError, MissingFileError):
+    """A configuration file named (e.g. a terrain spec) does not exist."""

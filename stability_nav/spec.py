@@ -1,8 +1,16 @@
 """The window spec: the one definition of the estimator's input (channels, rate, length).
 
-Everything that builds, reads or predicts on dataframes imports :data:`WINDOW_SPEC` from here.
-A dataframe is a float32 array of shape ``(n_channels, length)`` = ``(8, 200)``: 1 s of data at 200 Hz,
+Everything that builds, reads or predicts on windows imports :data:`WINDOW_SPEC` from here.
+A window is a float32 array of shape ``(n_channels, length)`` = ``(8, 200)``: 1 s of data at 200 Hz,
 channels first, in the order of :data:`CHANNELS`.
+
+Beside it live the constants every reader, windower and labeller shares:
+
+========================  ======  =====================================================================
+:data:`WINDOW_STRIDE`     100     samples between window starts (0.5 s at 200 Hz)
+:data:`COVERAGE_MIN`      0.8     fraction of a window's camera frames that must have a C3 value
+:data:`RATE_TOLERANCE`    0.02    relative IMU-rate tolerance (readers refuse, windows flag dropouts)
+========================  ======  =====================================================================
 """
 
 from __future__ import annotations
@@ -19,7 +27,7 @@ IMU_CHANNELS: tuple[str, ...] = CHANNELS[:6]
 
 @dataclass(frozen=True)
 class WindowSpec:
-    """Shape and sampling of one dataframe.
+    """Shape and sampling of one window.
 
     Attributes:
         channels: Channel names, in order.
@@ -57,3 +65,15 @@ class WindowSpec:
 
 #: The paper's window: 8 channels, 200 Hz, 200 samples.
 WINDOW_SPEC = WindowSpec()
+
+#: Samples between the starts of consecutive windows (100 = 0.5 s at 200 Hz: windows overlap by half).
+WINDOW_STRIDE: int = 100
+
+#: Minimum fraction of a window's camera frames that must have a C3 value for the window to get a label.
+COVERAGE_MIN: float = 0.8
+
+#: Relative tolerance on the IMU rate (2 %). A recording whose median IMU rate is further than this from
+#: ``WINDOW_SPEC.rate_hz`` is refused unless resampled; a window whose first-to-last span exceeds the
+#: nominal ``(length - 1) / rate_hz`` by more than this fraction (about 4 missing samples of 200) holds an
+#: IMU dropout and is dropped.
+RATE_TOLERANCE: float = 0.02

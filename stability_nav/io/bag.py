@@ -19,8 +19,6 @@ unvalidated); :func:`stability_nav.io.readers.read_recording` validates, rotates
 
 from __future__ import annotations
 
-import sqlite3
-import struct
 import warnings
 from collections.abc import Callable, Collection, Iterator
 from contextlib import contextmanager
@@ -30,13 +28,10 @@ from typing import Any
 
 import cv2
 import numpy as np
-from rosbags.highlevel import AnyReader, AnyReaderError
-from rosbags.rosbag1 import ReaderError as Rosbag1Error
-from rosbags.rosbag2 import ReaderError as Rosbag2Error
-from rosbags.serde import SerdeError
-from rosbags.typesys import Stores, TypesysError, get_typestore
+from rosbags.highlevel import AnyReader
+from rosbags.typesys import Stores, get_typestore
 
-from stability_nav.errors import RecordingError
+from stability_nav.errors import RecordingError, StabilityNavError
 from stability_nav.io.trial_meta import read_trial_meta
 from stability_nav.io.validate import RecordingWarning, check_stamps, one_line
 from stability_nav.recording import CameraInfo, GpsStream, ImuStream, OdomStream, Recording
@@ -74,30 +69,22 @@ RAW_ENCODINGS: dict[str, tuple[int, int | None]] = {
     "rgba8": (4, cv2.COLOR_RGBA2BGR),
 }
 
-#: Errors rosbags (and the storage back ends under it) raise on unreadable or corrupt bags.
-BAG_ERRORS = (
-    AnyReaderError,
-    Rosbag1Error,
-    Rosbag2Error,
-    SerdeError,
-    TypesysError,
-    OSError,
-    sqlite3.Error,
-    struct.error,
-    EOFError,
-    ValueError,
-    KeyError,
-    IndexError,
-)
-
 
 @contextmanager
 def open_bag(path: str | Path) -> Iterator[AnyReader]:
-    """Open a bag with ``AnyReader``; any rosbags/storage error becomes a one-line RecordingError."""
+    """Open a bag with ``AnyReader``; any error while reading it becomes a one-line RecordingError.
+
+    rosbags and the storage back ends under it raise assorted exceptions on corrupt input (``ReaderError``,
+    ``struct.error``, ``sqlite3.Error``, ``OverflowError`` from a damaged length field, ...), so every
+    ``Exception`` raised while the bag is open is reported as an unreadable bag, with the file named; the
+    project's own errors (a missing topic, NaN samples, ...) pass through unchanged.
+    """
     try:
         with AnyReader([Path(path)], default_typestore=get_typestore(DEFAULT_TYPESTORE)) as reader:
             yield reader
-    except BAG_ERRORS as err:
+    except StabilityNavError:
+        raise
+    except Exception as err:  # corrupt input surfaces as any exception type (see docstring)
         raise RecordingError(
             f"{str(path)!r} is not a readable ROS bag ({type(err).__name__}: {one_line(err)}); "
             "check that the file is complete (a truncated or still-recording bag cannot be read)"

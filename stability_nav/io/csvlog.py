@@ -19,7 +19,7 @@ from pathlib import Path
 import numpy as np
 
 from stability_nav.errors import RecordingError
-from stability_nav.io.validate import one_line
+from stability_nav.io.validate import one_line, stamps_from_seconds
 from stability_nav.recording import ImuStream, Recording, VelocityStream
 
 IMU_COLUMNS: tuple[str, ...] = ("time", "wx", "wy", "wz", "ax", "ay", "az")
@@ -70,18 +70,17 @@ def load_columns(path: Path, columns: tuple[str, ...]) -> np.ndarray:
     """
     try:
         header, _, body = path.read_text().partition("\n")
-        names = tuple(c.strip() for c in header.split(","))
-        if names != columns:
-            raise RecordingError(f"{str(path)!r} has columns {','.join(names)!r}, expected {','.join(columns)!r}")
-        if not body.strip():
-            raise RecordingError(f"{str(path)!r} has a header but no rows; the log is empty")
-        return np.loadtxt(body.splitlines(), delimiter=",", dtype=np.float64, ndmin=2)
-    except (OSError, UnicodeDecodeError, ValueError) as err:
+    except (OSError, UnicodeDecodeError) as err:
         raise RecordingError(f"{str(path)!r} cannot be read as a CSV log ({one_line(err)})") from err
-
-
-def _stamps(seconds: np.ndarray) -> np.ndarray:
-    return np.rint(seconds * 1e9).astype(np.int64)
+    names = tuple(c.strip() for c in header.split(","))
+    if names != columns:
+        raise RecordingError(f"{str(path)!r} has columns {','.join(names)!r}, expected {','.join(columns)!r}")
+    if not body.strip():
+        raise RecordingError(f"{str(path)!r} has a header but no rows; the log is empty")
+    try:
+        return np.loadtxt(body.splitlines(), delimiter=",", dtype=np.float64, ndmin=2)
+    except ValueError as err:
+        raise RecordingError(f"{str(path)!r} cannot be read as a CSV log ({one_line(err)})") from err
 
 
 def read_csv_run(path: str | Path) -> Recording:
@@ -98,10 +97,11 @@ def read_csv_run(path: str | Path) -> Recording:
     """
     imu_path, pro_path = csv_run_files(path)
     a = load_columns(imu_path, IMU_COLUMNS)
-    imu = ImuStream(t_ns=_stamps(a[:, 0]), gyro=a[:, 1:4], accel=a[:, 4:7])
+    imu = ImuStream(t_ns=stamps_from_seconds("imu", a[:, 0], source=str(imu_path)), gyro=a[:, 1:4], accel=a[:, 4:7])
     velocity = None
     if pro_path is not None:
         p = load_columns(pro_path, PRO_COLUMNS)
         vx = 0.5 * (p[:, 3] + p[:, 4])
-        velocity = VelocityStream(t_ns=_stamps(p[:, 0]), v_body=np.column_stack([vx, np.zeros_like(vx)]))
+        t_ns = stamps_from_seconds("velocity", p[:, 0], source=str(pro_path))
+        velocity = VelocityStream(t_ns=t_ns, v_body=np.column_stack([vx, np.zeros_like(vx)]))
     return Recording(source=str(imu_path), imu=imu, velocity=velocity)

@@ -13,9 +13,13 @@ What ``path`` may be (checked in this order, see :func:`detect_kind`):
 
 Then, in order: every sample stream is checked (non-empty, finite, strictly increasing stamps; see
 :mod:`stability_nav.io.validate`), the IMU is rotated into the body frame (``imu_to_body``, see
-:mod:`stability_nav.io.mounting`), and the IMU rate policy applies: a rate more than 2 % off ``rate_hz`` is
-refused unless ``resample=True``, which interpolates it onto a uniform ``rate_hz`` grid
-(:mod:`stability_nav.io.resample`).
+:mod:`stability_nav.io.mounting`), and the IMU rate policy applies: a rate more than
+:data:`~stability_nav.spec.RATE_TOLERANCE` (2 %) off ``rate_hz`` is refused unless ``resample=True``, which
+interpolates it onto a uniform ``rate_hz`` grid (:mod:`stability_nav.io.resample`).
+
+Any exception a back end (rosbags, OpenCV, the CSV parser) raises while reading becomes a one-line
+:class:`~stability_nav.errors.RecordingError` naming the file ("not a readable ... recording"); a path that does
+not exist raises :class:`~stability_nav.errors.RecordingNotFoundError` (also a ``FileNotFoundError``).
 """
 
 from __future__ import annotations
@@ -27,19 +31,16 @@ from pathlib import Path
 
 import numpy as np
 
-from stability_nav.errors import ConfigError, RecordingError
+from stability_nav.errors import ConfigError, RecordingError, RecordingNotFoundError, StabilityNavError
 from stability_nav.io import bag
 from stability_nav.io.csvlog import is_csv_run, read_csv_run
 from stability_nav.io.mounting import gravity_alignment_rotation, parse_mounting, rotate_imu
 from stability_nav.io.resample import resample_imu
-from stability_nav.io.validate import RecordingWarning, check_rate, check_stream
+from stability_nav.io.validate import RecordingWarning, check_rate, check_stream, one_line
 from stability_nav.io.video import VIDEO_SUFFIXES, read_video
 from stability_nav.recording import ImuStream, OdomStream, Recording, VelocityStream
 from stability_nav.spec import WINDOW_SPEC
 from stability_nav.topics import DEFAULT_TOPICS, Topics
-
-#: Relative difference between the IMU's measured rate and ``rate_hz`` above which it is refused.
-RATE_TOLERANCE = 0.02
 
 #: Stream fields of :class:`Recording` (names accepted by ``require``).
 RECORDING_STREAMS: tuple[str, ...] = ("imu", "gps", "odom", "velocity", "images", "camera_info")
@@ -96,11 +97,12 @@ def detect_kind(path: str | Path) -> str:
     """The kind of recording at ``path``: ``"ros2"``, ``"ros1"``, ``"video"`` or ``"csv"``.
 
     Raises:
-        RecordingError: ``path`` does not exist or is none of these.
+        RecordingNotFoundError: ``path`` does not exist.
+        RecordingError: ``path`` is none of these.
     """
     path = _normalize(Path(path))
     if not path.exists():
-        raise RecordingError(f"recording {str(path)!r} does not exist")
+        raise RecordingNotFoundError(f"recording {str(path)!r} does not exist")
     for kind, (test, _) in _KINDS.items():
         if test(path):
             return kind
@@ -126,7 +128,16 @@ def list_topics(path: str | Path) -> dict[str, str]:
 def _read_raw(path: Path, request: _Request, sort: bool) -> Recording:
     """Read any kind of recording and validate its sample streams (IMU still in its own frame)."""
     path = _normalize(path)
-    rec = _KINDS[detect_kind(path)][1](path, request)
+    kind = detect_kind(path)
+    try:
+        rec = _KINDS[kind][1](path, request)
+    except StabilityNavError:
+        raise
+    except Exception as err:  # a back end's own error on corrupt input: any type (OverflowError, cv2.error, ...)
+        raise RecordingError(
+            f"{str(path)!r} is not a readable {kind} recording ({type(err).__name__}: {one_line(err)}); "
+            "check that the file is complete and not corrupt"
+        ) from err
     checked = {
         name: check_stream(name, getattr(rec, name), source=rec.source, sort=sort)
         for name in SAMPLE_STREAMS
@@ -176,7 +187,7 @@ def _body_imu(imu: ImuStream, imu_to_body, rate_hz: float | None, resample: bool
         return imu
     if resample:
         return resample_imu(imu, rate_hz, source=source)
-    check_rate("imu", imu.rate_hz, rate_hz, source=source, tolerance=RATE_TOLERANCE)
+    check_rate("imu", imu.rate_hz, rate_hz, source=source)
     return imu
 
 
@@ -216,7 +227,7 @@ def read_recording(
             ``"rpy:90,0,-90"`` (degrees) or ``"auto"`` (align the mean accel with +z; roll and pitch only);
             None keeps the IMU frame. See :mod:`stability_nav.io.mounting`.
         resample: Interpolate the IMU onto a uniform ``rate_hz`` grid (always, when True); when False an IMU
-            more than 2 % off ``rate_hz`` is refused.
+            more than :data:`~stability_nav.spec.RATE_TOLERANCE` (2 %) off ``rate_hz`` is refused.
         rate_hz: IMU rate the caller needs (Hz); None skips the rate policy (native rate, e.g. for ``info``).
         pose_source: A bag or CSV run whose IMU, GPS, odometry, velocity and camera info fill in the streams
             ``path`` lacks (e.g. for a video).
@@ -230,8 +241,10 @@ def read_recording(
         The recording: IMU in the body frame at ``rate_hz``, every sample stream validated; images lazy.
 
     Raises:
-        RecordingError: Unreadable or corrupt input, missing topic or stream, NaN/inf samples, unsorted
-            stamps, or an IMU rate off ``rate_hz`` without ``resample``.
+        RecordingNotFoundError: ``path`` (or a pose / velocity source) does not exist.
+        RecordingError: Unreadable or corrupt input (any back-end exception, with the file named), missing
+            topic or stream, NaN/inf samples or stamps, unsorted stamps, or an IMU rate off ``rate_hz``
+            without ``resample``.
         ConfigError: Malformed ``imu_to_body`` or unknown names in ``require``.
     """
     path = Path(path)

@@ -3,6 +3,8 @@
 A stream is one of the frozen dataclasses of :mod:`stability_nav.recording` (``ImuStream``, ``GpsStream``,
 ``OdomStream``, ``VelocityStream``): ``t_ns`` plus arrays whose first axis is the sample. The checks:
 
+* stamps given as float seconds (CSV logs) that are NaN / inf or beyond the int64 nanosecond range ->
+  error naming the count and the first index (:func:`stamps_from_seconds`; sorting cannot repair them);
 * empty stream -> :class:`~stability_nav.errors.RecordingError`;
 * NaN / inf in any sample -> error naming the stream, the field, the count and the first index and time;
 * stamps not strictly increasing (backwards or duplicate) -> error with the counts and the fix
@@ -21,6 +23,7 @@ from typing import Any
 import numpy as np
 
 from stability_nav.errors import RecordingError
+from stability_nav.spec import RATE_TOLERANCE
 
 #: Help text appended to every unsorted-stamps error.
 SORT_HINT = "pass sort=True (CLI --sort) to sort the samples by stamp and drop duplicates"
@@ -69,6 +72,37 @@ def check_finite(name: str, stream: Any, *, source: str) -> None:
                 f"{field_name!r}, first at index {i} (t = {_rel_s(t_ns, i):.3f} s from the stream start); "
                 "clean the recording, or skip the stream by setting its topic to ''"
             )
+
+
+#: Largest stamp magnitude (s) that fits int64 nanoseconds (about 292 years).
+MAX_STAMP_S = float(np.iinfo(np.int64).max) / 1e9
+
+
+def stamps_from_seconds(name: str, seconds: np.ndarray, *, source: str) -> np.ndarray:
+    """Float seconds -> int64 nanosecond stamps (``round(t * 1e9)``), refusing values that are no time.
+
+    Args:
+        name: Stream name for the message.
+        seconds: (N,) float times (s).
+        source: Recording path or description for the message.
+
+    Returns:
+        (N,) int64 stamps (ns), in the given order (:func:`check_stamps` checks the order).
+
+    Raises:
+        RecordingError: NaN, inf or beyond +-292 years stamps (with the count and the first index); unlike
+            unsorted stamps, these cannot be fixed by sorting.
+    """
+    seconds = np.asarray(seconds, dtype=np.float64)
+    bad = ~(np.abs(seconds) < MAX_STAMP_S)  # NaN compares False: caught here too
+    if bad.any():
+        i = int(np.argmax(bad))
+        raise RecordingError(
+            f"{source}: stream {name!r} has {int(bad.sum())} of {len(bad)} stamps that are NaN, inf or "
+            f"out of range, first at index {i} ({seconds[i]!r} s); repair or delete those rows "
+            "(sorting cannot place a sample without a valid time)"
+        )
+    return np.rint(seconds * 1e9).astype(np.int64)
 
 
 def check_stamps(name: str, t_ns: np.ndarray, *, source: str, hint: str = SORT_HINT) -> None:
@@ -139,8 +173,12 @@ def check_stream(name: str, stream: Any, *, source: str, sort: bool = False) -> 
     return stream
 
 
-def check_rate(name: str, rate_hz: float, expected_hz: float, *, source: str, tolerance: float = 0.02) -> None:
+def check_rate(
+    name: str, rate_hz: float, expected_hz: float, *, source: str, tolerance: float = RATE_TOLERANCE
+) -> None:
     """Raise unless ``rate_hz`` is within ``tolerance`` (relative) of ``expected_hz``.
+
+    The default tolerance is :data:`stability_nav.spec.RATE_TOLERANCE` (2 %), shared with the windowing.
 
     Raises:
         RecordingError: Stating the measured rate and that ``resample=True`` (CLI ``--resample``) fixes it.

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import sqlite3
+import struct
 
 import numpy as np
 import pytest
@@ -50,9 +51,7 @@ def test_compressed_images_lazy_and_exact(make_bag, fmt, monkeypatch):
     rec = _read(make_bag(fmt))
     calls = []
     real = bagmod.IMAGE_DECODERS["sensor_msgs/msg/CompressedImage"]
-    monkeypatch.setitem(
-        bagmod.IMAGE_DECODERS, "sensor_msgs/msg/CompressedImage", lambda m: calls.append(1) or real(m)
-    )
+    monkeypatch.setitem(bagmod.IMAGE_DECODERS, "sensor_msgs/msg/CompressedImage", lambda m: calls.append(1) or real(m))
     assert len(rec.images) == 5
     np.testing.assert_array_equal(rec.images.stamps(), T0 + 100_000_000 * np.arange(5))
     assert calls == []  # stamps without decoding
@@ -239,3 +238,43 @@ def test_corrupt_bag_is_one_line_recording_error(make_bag, fmt, damage):
         list(rec.images.frames())  # a bag damaged past its samples fails when the frames are read
     assert "\n" not in str(info.value)
     assert str(path) in str(info.value) or path.name in str(info.value)
+
+
+def _damage_message_length(path):
+    """Overwrite the record length of one IMU message inside the mcap's chunk (a damaged middle)."""
+    mcap = next(path.glob("*.mcap"))
+    data = bytearray(mcap.read_bytes())
+    log_time = T0 + 100 * 5_000_000 + 1_000_000  # receive time of IMU message 100
+    # Message record: opcode 0x05, u64 length, u16 channel id, u32 sequence, u64 log_time, ...
+    at = data.find(struct.pack("<Q", log_time)) - 4 - 2 - 8
+    assert at > 0 and data[at - 1] == 0x05
+    data[at : at + 8] = b"\xff" * 8
+    mcap.write_bytes(bytes(data))
+
+
+def test_damaged_mcap_middle_is_a_recording_error_naming_the_file(make_bag):
+    """rosbags raises OverflowError here, an exception no reader lists: it must still be the project's error."""
+    path = make_bag("mcap")
+    _damage_message_length(path)
+    with pytest.raises(RecordingError, match=r"is not a readable ROS bag \(OverflowError: ") as info:
+        read_recording(path)
+    assert str(path) in str(info.value) and "\n" not in str(info.value)
+    assert isinstance(info.value.__cause__, OverflowError)
+
+
+def test_any_back_end_exception_while_reading_becomes_a_recording_error(make_bag, monkeypatch):
+    path = make_bag("mcap")
+
+    def broken(self, *args, **kwargs):
+        raise ZeroDivisionError("deep inside the storage plugin")
+
+    monkeypatch.setattr(bagmod.AnyReader, "messages", broken)
+    with pytest.raises(RecordingError, match=r"not a readable ROS bag \(ZeroDivisionError: deep inside"):
+        read_recording(path)
+
+
+def test_project_errors_raised_while_the_bag_is_open_pass_through(make_bag):
+    """A missing topic is found while the bag is open; it keeps its own message (not 'not a readable bag')."""
+    with pytest.raises(RecordingError, match=r"the imu topic '/nope' is not in the bag") as info:
+        read_recording(make_bag("mcap"), topics=Topics(imu="/nope"))
+    assert "not a readable" not in str(info.value)

@@ -94,9 +94,7 @@ def test_binary_garbage_csv(tmp_path):
 
 def test_nan_in_csv(tmp_path):
     path = _write(tmp_path / "imu_03.csv", "time,wx,wy,wz,ax,ay,az\n0,0,0,0,0,0,9.8\n0.005,nan,0,0,0,0,9.8\n")
-    with pytest.raises(
-        RecordingError, match=r"'imu' has 1 of 2 samples with NaN/inf in 'gyro', first at index 1"
-    ):
+    with pytest.raises(RecordingError, match=r"'imu' has 1 of 2 samples with NaN/inf in 'gyro', first at index 1"):
         read_recording(path)
 
 
@@ -110,3 +108,23 @@ def test_folder_with_two_runs(tmp_path):
     ):
         read_recording(tmp_path)
     assert len(read_recording(tmp_path / "imu_03.csv", resample=True).imu.t_ns) > 0
+
+
+@pytest.mark.parametrize("bad", ["nan", "inf", "1e300"])
+def test_nan_or_huge_stamps_are_named_as_such_not_as_unsorted(tmp_path, bad):
+    """Sorting cannot repair a missing time: the error says what is wrong and does not advise --sort."""
+    rows = "".join(f"{t},0,0,0,0,0,9.8\n" for t in ("0", "0.005", bad, "0.015"))
+    path = _write(tmp_path / "imu_03.csv", "time,wx,wy,wz,ax,ay,az\n" + rows)
+    for sort in (False, True):
+        with pytest.raises(
+            RecordingError, match=r"'imu' has 1 of 4 stamps that are NaN, inf or out of range, first at index 2"
+        ) as info:
+            read_recording(path, sort=sort)
+        assert "--sort" not in str(info.value) and "sort=True" not in str(info.value)
+
+
+def test_wrong_header_keeps_its_own_message(tmp_path):
+    path = _write(tmp_path / "imu_03.csv", "t,wx,wy,wz,ax,ay,az\n0,0,0,0,0,0,9.8\n")
+    with pytest.raises(RecordingError, match=r"has columns 't,wx,wy,wz,ax,ay,az', expected") as info:
+        read_recording(path)
+    assert "cannot be read as a CSV log" not in str(info.value)
