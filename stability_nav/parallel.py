@@ -1,0 +1,158 @@
+"""One task runner for every batch job (simulate, label, dataset): in this process or over a process pool.
+
+:func:`run_tasks` calls ``fn(task)`` for each task and returns one :class:`TaskResult` per task, **in task
+order** whatever order they finish in::
+
+    results = run_tasks(label_one, tasks, jobs=4, desc="label", unit="recording")
+    for r in results:
+        print(r.label, r.value if r.ok else f"failed: {r.error}")
+
+* ``jobs <= 1`` (or a single task) runs everything here, one after another; otherwise ``min(jobs, len(tasks))``
+  worker processes are started with the ``spawn`` method (safe with MuJoCo, OpenGL and torch threads). ``fn``
+  and the tasks must then be picklable: a module-level function (or a ``functools.partial`` of one) and
+  plain data, e.g. frozen dataclasses.
+* Errors: an exception of a type in ``catch`` (default: the project's own
+  :class:`~stability_nav.errors.StabilityNavError`) is captured in its task's result and the other tasks go
+  on; any other exception (a bug, ``KeyboardInterrupt``) cancels the tasks not yet started and is re-raised
+  in the caller. Pass ``catch=()`` to let every error stop the run.
+* Warnings raised while a task runs are captured (``capture_warnings=True``) and returned as one-line
+  ``notes``, each distinct message once, so the caller reports them per task and workers do not interleave
+  them on stderr.
+* Progress: a tqdm bar over the tasks on stderr named ``desc`` (``None``: no bar; tqdm hides it when
+  stderr is not a terminal), and ``on_result(result)`` called in this process as each task finishes.
+"""
+
+from __future__ import annotations
+
+import multiprocessing as mp
+import warnings
+from collections.abc import Callable, Sequence
+from concurrent.futures import Future, ProcessPoolExecutor, as_completed
+from dataclasses import dataclass
+from typing import Any, Generic, TypeVar
+
+from tqdm import tqdm
+
+from stability_nav.errors import StabilityNavError
+from stability_nav.io.validate import one_line
+
+T = TypeVar("T")
+R = TypeVar("R")
+
+#: Start method of worker processes (``fork`` is unsafe with OpenGL contexts and threaded libraries).
+START_METHOD = "spawn"
+
+
+@dataclass(frozen=True)
+class TaskResult(Generic[R]):
+    """What one task gave.
+
+    Attributes:
+        task: The task, as passed in.
+        label: Its name in progress and messages (``label(task)``).
+        value: ``fn(task)``'s return value; None when it failed.
+        error: The captured exception (an instance of a ``catch`` type); None when it succeeded.
+        notes: Distinct warning messages the task raised, one line each, in the order first raised.
+    """
+
+    task: Any
+    label: str
+    value: R | None = None
+    error: BaseException | None = None
+    notes: tuple[str, ...] = ()
+
+    @property
+    def ok(self) -> bool:
+        """Whether the task finished without a captured error."""
+        return self.error is None
+
+
+def in_process(jobs: int, n_tasks: int) -> bool:
+    """Whether :func:`run_tasks` runs ``n_tasks`` tasks in this process (no pool) for ``jobs``."""
+    return jobs <= 1 or n_tasks <= 1
+
+
+def _call(
+    fn: Callable[[Any], Any], task: Any, catch: tuple[type[BaseException], ...], capture_warnings: bool
+) -> tuple[Any, BaseException | None, tuple[str, ...]]:
+    """``(value, error, notes)`` of ``fn(task)``; runs in a worker or in this process."""
+    value, error = None, None
+    with warnings.catch_warnings(record=capture_warnings) as caught:
+        if capture_warnings:
+            warnings.simplefilter("always")
+        try:
+            value = fn(task)
+        except catch as err:
+            error = err
+    notes = tuple(dict.fromkeys(one_line(w.message) for w in caught or ()))
+    return value, error, notes
+
+
+def run_tasks(
+    fn: Callable[[T], R],
+    tasks: Sequence[T],
+    *,
+    jobs: int = 1,
+    desc: str | None = "tasks",
+    unit: str = "task",
+    label: Callable[[T], str] = str,
+    catch: tuple[type[BaseException], ...] = (StabilityNavError,),
+    capture_warnings: bool = True,
+    on_result: Callable[[TaskResult[R]], None] | None = None,
+) -> list[TaskResult[R]]:
+    """Run ``fn(task)`` for every task, here or over ``jobs`` processes; results in task order.
+
+    Args:
+        fn: The work for one task (module-level, or a ``functools.partial`` of one, when ``jobs > 1``).
+        tasks: The tasks (picklable when ``jobs > 1``).
+        jobs: Worker processes; ``<= 1`` runs in this process.
+        desc: Name of the progress bar; None shows none.
+        unit: What a task is, for the progress bar (``"recording"``, ``"trial"``).
+        label: Short name of a task, for the progress bar and :attr:`TaskResult.label`.
+        catch: Exception types captured per task; others stop the run and are re-raised here.
+        capture_warnings: Return warnings as :attr:`TaskResult.notes` instead of letting them through.
+        on_result: Called with each result as its task finishes (in finishing order), in this process.
+
+    Returns:
+        One result per task, in the order of ``tasks``.
+
+    Raises:
+        Exception: The first exception of a type not in ``catch``, after cancelling the tasks not started.
+    """
+    tasks = list(tasks)
+    results: list[TaskResult[R] | None] = [None] * len(tasks)
+    with tqdm(total=len(tasks), desc=desc, unit=unit, disable=None if desc else True) as bar:
+
+        def finish(i: int, outcome: tuple[Any, BaseException | None, tuple[str, ...]]) -> None:
+            value, error, notes = outcome
+            results[i] = result = TaskResult(tasks[i], label(tasks[i]), value, error, notes)
+            bar.set_postfix_str(result.label)
+            bar.update(1)
+            if on_result is not None:
+                on_result(result)
+
+        if in_process(jobs, len(tasks)):
+            for i, task in enumerate(tasks):
+                finish(i, _call(fn, task, catch, capture_warnings))
+        else:
+            _run_pool(fn, tasks, min(jobs, len(tasks)), catch, capture_warnings, finish)
+    return [r for r in results if r is not None]
+
+
+def _run_pool(
+    fn: Callable[[Any], Any],
+    tasks: Sequence[Any],
+    workers: int,
+    catch: tuple[type[BaseException], ...],
+    capture_warnings: bool,
+    finish: Callable[[int, tuple], None],
+) -> None:
+    pool = ProcessPoolExecutor(max_workers=workers, mp_context=mp.get_context(START_METHOD))
+    try:
+        futures: dict[Future, int] = {
+            pool.submit(_call, fn, task, catch, capture_warnings): i for i, task in enumerate(tasks)
+        }
+        for fut in as_completed(futures):
+            finish(futures[fut], fut.result())  # re-raises an uncaught worker error here
+    finally:
+        pool.shutdown(wait=True, cancel_futures=True)

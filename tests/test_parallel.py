@@ -1,0 +1,75 @@
+"""The one task runner: ordered results, captured project errors and warnings, other errors re-raised."""
+
+from __future__ import annotations
+
+import functools
+import time
+import warnings
+
+import pytest
+
+from stability_nav.errors import ConfigError, RecordingError
+from stability_nav.parallel import TaskResult, in_process, run_tasks
+
+
+def _work(x: int, delay_s: float = 0.0) -> int:
+    """Square ``x``; 3 is a bad input, 4 warns twice with one message, 5 is a bug."""
+    time.sleep(delay_s * (6 - x))  # early tasks finish last in a pool
+    if x == 3:
+        raise RecordingError(f"input {x} is unreadable")
+    if x == 4:
+        for _ in range(2):
+            warnings.warn("dropped 2 samples\nof 10", UserWarning, stacklevel=1)
+    if x == 5:
+        raise ZeroDivisionError("a bug")
+    return x * x
+
+
+def test_in_this_process_results_errors_and_notes_per_task():
+    seen: list[str] = []
+    results = run_tasks(
+        _work, [0, 1, 2, 3, 4], desc=None, label=lambda x: f"t{x}", on_result=lambda r: seen.append(r.label)
+    )
+    assert [r.value for r in results] == [0, 1, 4, None, 16]
+    assert [r.ok for r in results] == [True, True, True, False, True]
+    assert isinstance(results[3].error, RecordingError) and str(results[3].error) == "input 3 is unreadable"
+    assert results[4].notes == ("dropped 2 samples of 10",)  # one line, each message once
+    assert results[0] == TaskResult(0, "t0", 0, None, ())
+    assert seen == ["t0", "t1", "t2", "t3", "t4"]
+
+
+def test_pool_keeps_task_order_and_captures_errors_and_warnings():
+    fn = functools.partial(_work, delay_s=0.15)
+    finished: list[int] = []
+    results = run_tasks(fn, [0, 1, 3, 4], jobs=2, desc=None, on_result=lambda r: finished.append(r.task))
+    assert [r.task for r in results] == [0, 1, 3, 4] and [r.label for r in results] == ["0", "1", "3", "4"]
+    assert [r.value for r in results] == [0, 1, None, 16]
+    assert isinstance(results[2].error, RecordingError) and "unreadable" in str(results[2].error)
+    assert results[3].notes == ("dropped 2 samples of 10",)
+    assert sorted(finished) == [0, 1, 3, 4]
+
+
+@pytest.mark.parametrize("jobs", [1, 2])
+def test_an_error_outside_catch_stops_the_run(jobs):
+    with pytest.raises(ZeroDivisionError, match="a bug"):
+        run_tasks(_work, [1, 5, 2], jobs=jobs, desc=None)
+    with pytest.raises(RecordingError, match="input 3"):
+        run_tasks(_work, [3], jobs=jobs, desc=None, catch=())
+
+
+def test_warnings_pass_through_when_not_captured():
+    with pytest.warns(UserWarning, match="dropped 2 samples"):
+        results = run_tasks(_work, [4], desc=None, capture_warnings=False)
+    assert results[0].notes == () and results[0].value == 16
+
+
+def test_catch_selects_the_captured_types():
+    def bad(_):
+        raise ConfigError("bad value")
+
+    (r,) = run_tasks(bad, ["x"], desc=None, catch=(ValueError,))  # project errors are ValueErrors too
+    assert isinstance(r.error, ConfigError) and r.value is None
+
+
+def test_in_process_rule():
+    assert in_process(1, 10) and in_process(4, 1) and in_process(0, 3) and not in_process(2, 2)
