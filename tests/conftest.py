@@ -1,4 +1,4 @@
-"""Shared test set-up: headless rendering and the path of the real test data."""
+"""Shared test set-up: headless rendering, the path of the real test data and one simulated field trial."""
 
 from __future__ import annotations
 
@@ -19,6 +19,34 @@ def testdata() -> Path:
     path = SHARED / "testdata"
     if not path.is_dir():
         pytest.skip(f"real test data not found at {path}")
+    return path
+
+
+@pytest.fixture(scope="session")
+def sim_bag(tmp_path_factory) -> Path:
+    """One small simulated field trial, recorded once per session: a ROS 2 bag folder with ``trial.json``.
+
+    dirt_rocks at 1.5 m/s, marker 5 m ahead, 424x240 camera (a few seconds of simulation). Its parent folder
+    holds only this bag. Tests read or copy it and never write into it. Skips when no offscreen OpenGL works.
+    """
+    from stability_nav.envs.record import record_trial
+    from stability_nav.envs.trial import TrialConfig
+    from stability_nav.envs.world import CameraSpec
+
+    from stability_nav.errors import RenderError
+    from stability_nav.marker import MarkerSpec
+    from stability_nav.terrain import TERRAIN_CLASSES
+
+    cfg = TrialConfig(
+        terrain=TERRAIN_CLASSES["dirt_rocks"],
+        speed_mps=1.5,
+        marker=MarkerSpec(distance_m=5.0),
+        camera=CameraSpec(width=424, height=240),
+    )
+    try:
+        path, _ = record_trial(cfg, tmp_path_factory.mktemp("sim_bag"))
+    except RenderError as err:
+        pytest.skip(f"no offscreen OpenGL for the simulated camera: {err}")
     return path
 
 

@@ -1,4 +1,4 @@
-"""Recordings for the CLI tests: one small simulated trial, broken copies of it, and a marker video.
+"""Recordings for the CLI tests: broken copies of the simulated trial (``sim_bag``), and a marker video.
 
 (A helper module, not a test: ``test_cli_label.py`` and ``test_cli_dataset.py`` import it.)
 """
@@ -15,31 +15,15 @@ import cv2
 import numpy as np
 from rosbags.highlevel import AnyReader
 from rosbags.rosbag2 import StoragePlugin, Writer
-from stability_nav.envs.model import CameraSpec, MarkerSpec
-from stability_nav.envs.record import record_trial
-from stability_nav.envs.trial import TrialConfig
 from stability_nav.estimator.labels.aruco import render_marker_view
 
 from stability_nav.io.bag_writer import TYPESTORE
-from stability_nav.terrain import TERRAIN_CLASSES
 from stability_nav.topics import DEFAULT_TOPICS
 
 HUSKY_BAG = Path("rosbag") / "husky_outdoor_gps.bag"
 
 #: ``tweak(topic, [(t_ns, msg), ...]) -> [(t_ns, msg), ...]`` edits one topic's messages.
 Tweak = Callable[[str, list[tuple[int, Any]]], list[tuple[int, Any]]]
-
-
-def simulate_trial(terrain: str, out: Path) -> Path:
-    """The brief's small trial: 1.5 m/s, marker 5 m ahead, 424x240 camera (a few seconds)."""
-    cfg = TrialConfig(
-        terrain=TERRAIN_CLASSES[terrain],
-        speed_mps=1.5,
-        marker=MarkerSpec(distance_m=5.0),
-        camera=CameraSpec(width=424, height=240),
-    )
-    path, _ = record_trial(cfg, out)
-    return path
 
 
 def rewrite_bag(src: Path, dst: Path, tweak: Tweak) -> Path:

@@ -12,7 +12,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from _cli_bags import HUSKY_BAG, corrupt_bag, first_600ms, nan_imu, rewrite_bag, simulate_trial
+from _cli_bags import HUSKY_BAG, corrupt_bag, first_600ms, nan_imu, rewrite_bag
 from stability_nav.estimator.labels.dataset import load_dataset
 from stability_nav.estimator.labels.stats import TABLE1_COLUMNS
 
@@ -22,17 +22,12 @@ PNG_MAGIC = b"\x89PNG\r\n\x1a\n"
 
 
 @pytest.fixture(scope="module")
-def bag(tmp_path_factory) -> Path:
-    return simulate_trial("dirt_rocks", tmp_path_factory.mktemp("dataset_bags"))
-
-
-@pytest.fixture(scope="module")
-def built(bag, tmp_path_factory) -> tuple[Path, str]:
+def built(sim_bag, tmp_path_factory) -> tuple[Path, str]:
     """The dataset of the trial's folder (expanded to the trial) and the command's printed report."""
     out = tmp_path_factory.mktemp("dataset") / "dataset.npz"
     printed = io.StringIO()
     with contextlib.redirect_stdout(printed):
-        assert main(["dataset", str(bag.parent), "--out", str(out)]) == 0
+        assert main(["dataset", str(sim_bag.parent), "--out", str(out)]) == 0
     return out, printed.getvalue()
 
 
@@ -42,7 +37,7 @@ def run(args: list, capsys) -> tuple[int, str, str]:
     return rc, captured.out, captured.err
 
 
-def test_dataset_npz_loads_with_normalised_labels(bag, built):
+def test_dataset_npz_loads_with_normalised_labels(sim_bag, built):
     out, stdout = built
     data = load_dataset(out)
     assert data.X.shape[1:] == (8, 200) and data.X.dtype == np.float32 and len(data) >= 1
@@ -50,7 +45,7 @@ def test_dataset_npz_loads_with_normalised_labels(bag, built):
     assert set(data.terrain) == {"dirt_rocks"} and set(data.speed) == {1.5}
     assert data.c3_max == pytest.approx(float(data.c3.max()))
     assert data.metadata["velocity_source"] == "gps" and data.metadata["config"]["balance"] is True
-    assert [b["run_id"] for b in data.metadata["build"]] == [bag.name]
+    assert [b["run_id"] for b in data.metadata["build"]] == [sim_bag.name]
     # The build report: one table row per recording with every drop rule, then the balance and a total.
     for column in (
         "windows",
@@ -63,33 +58,33 @@ def test_dataset_npz_loads_with_normalised_labels(bag, built):
         "kept",
     ):
         assert column in stdout
-    assert bag.name in stdout and "dirt_rocks_1.5:" in stdout and f"wrote {len(data)} dataframes" in stdout
+    assert sim_bag.name in stdout and "dirt_rocks_1.5:" in stdout and f"wrote {len(data)} windows" in stdout
     assert sorted(p.name for p in out.parent.iterdir()) == ["dataset.npz"]  # no temporary file left
 
 
-def test_dataset_c3_equals_the_label_windows(bag, tmp_path, capsys):
+def test_dataset_c3_equals_the_label_windows(sim_bag, tmp_path, capsys):
     """The dataset's windows are ``label``'s IMU windows; their raw C3 agree exactly."""
-    assert run(["dataset", bag, "--out", tmp_path / "ds.npz"], capsys)[0] == 0
-    assert run(["label", bag, "--out", tmp_path / "l.csv"], capsys)[0] == 0
+    assert run(["dataset", sim_bag, "--out", tmp_path / "ds.npz"], capsys)[0] == 0
+    assert run(["label", sim_bag, "--out", tmp_path / "l.csv"], capsys)[0] == 0
     with (tmp_path / "l.windows.csv").open() as fh:
         by_start = {int(r["t_start_ns"]): float(r["c3"]) for r in csv.DictReader(fh)}
     data = load_dataset(tmp_path / "ds.npz")
     np.testing.assert_allclose(data.c3, [by_start[int(t)] for t in data.t_start_ns], rtol=1e-9, atol=1e-9)
 
 
-def _copy_trial(bag: Path, dst: Path, **meta_changes) -> Path:
-    shutil.copytree(bag, dst)
+def _copy_trial(sim_bag: Path, dst: Path, **meta_changes) -> Path:
+    shutil.copytree(sim_bag, dst)
     meta = json.loads((dst / "trial.json").read_text())
     (dst / "trial.json").write_text(json.dumps({**meta, "trial_id": dst.name, **meta_changes}))
     return dst
 
 
-def test_several_trials_in_parallel_and_balanced(bag, tmp_path, capsys):
+def test_several_trials_in_parallel_and_balanced(sim_bag, tmp_path, capsys):
     """Two runs at 1.5 m/s and one at 1.0 m/s of the same recording: balancing halves the 1.5 m/s frames."""
     trials = tmp_path / "trials"
-    shutil.copytree(bag, trials / bag.name)
-    _copy_trial(bag, trials / "dirt_rocks_1.5_r001")
-    _copy_trial(bag, trials / "dirt_rocks_1.0_r000", speed_mps=1.0)
+    shutil.copytree(sim_bag, trials / sim_bag.name)
+    _copy_trial(sim_bag, trials / "dirt_rocks_1.5_r001")
+    _copy_trial(sim_bag, trials / "dirt_rocks_1.0_r000", speed_mps=1.0)
     rc, stdout, err = run(
         ["dataset", trials, "--out", tmp_path / "ds.npz", "--jobs", "2", "--seed", "3"], capsys
     )
@@ -102,9 +97,9 @@ def test_several_trials_in_parallel_and_balanced(bag, tmp_path, capsys):
     assert data.metadata["balance"] == {"dirt_rocks_1": [n, n], "dirt_rocks_1.5": [2 * n, n]}
 
 
-def test_a_bad_recording_among_several_is_skipped(bag, tmp_path, capsys):
-    bad = corrupt_bag(bag, tmp_path / "broken")
-    rc, stdout, err = run(["dataset", bag, bad, "--out", tmp_path / "ds.npz", "--no-balance"], capsys)
+def test_a_bad_recording_among_several_is_skipped(sim_bag, tmp_path, capsys):
+    bad = corrupt_bag(sim_bag, tmp_path / "broken")
+    rc, stdout, err = run(["dataset", sim_bag, bad, "--out", tmp_path / "ds.npz", "--no-balance"], capsys)
     assert rc == 0, err
     assert f"skipped {bad}: " in stdout and "from 1 of 2 recording(s)" in stdout
     data = load_dataset(tmp_path / "ds.npz")
@@ -162,9 +157,9 @@ BAD_INPUTS: dict[str, tuple[Callable[[Path, Path], list], str]] = {
 
 
 @pytest.mark.parametrize("case", list(BAD_INPUTS))
-def test_bad_input_is_one_error_line_and_no_file(case, bag, tmp_path, capsys):
+def test_bad_input_is_one_error_line_and_no_file(case, sim_bag, tmp_path, capsys):
     build, fragment = BAD_INPUTS[case]
-    args = build(bag, tmp_path)
+    args = build(sim_bag, tmp_path)
     out = tmp_path / "out" / "ds.npz"
     rc, _, err = run(["dataset", *args, "--out", out], capsys)
     lines = err.strip().splitlines()

@@ -18,17 +18,12 @@ from _cli_bags import (
     marker_video,
     nan_imu,
     rewrite_bag,
-    simulate_trial,
 )
-from stability_nav.estimator.cli import FRAME_COLUMNS, WINDOW_COLUMNS, expand_inputs, label_outputs
+from stability_nav.estimator.labels.inputs import expand_inputs
+from stability_nav.estimator.labels.tables import FRAME_COLUMNS, WINDOW_COLUMNS, label_outputs
 
 from stability_nav.cli import main
 from stability_nav.errors import ConfigError
-
-
-@pytest.fixture(scope="module")
-def bag(tmp_path_factory) -> Path:
-    return simulate_trial("dirt_rocks", tmp_path_factory.mktemp("label_bags"))
 
 
 def read_csv(path: Path) -> tuple[list[str], dict[str, np.ndarray]]:
@@ -47,9 +42,9 @@ def run(args: list[str], capsys) -> tuple[int, str, str]:
     return rc, captured.out, captured.err
 
 
-def test_label_writes_frame_and_window_tables(bag, tmp_path, capsys):
+def test_label_writes_frame_and_window_tables(sim_bag, tmp_path, capsys):
     out = tmp_path / "labels.csv"
-    rc, stdout, err = run(["label", bag, "--out", out], capsys)
+    rc, stdout, err = run(["label", sim_bag, "--out", out], capsys)
     assert rc == 0, err
     assert "scaled by distance from odom" in stdout and "IMU windows" in stdout and err == ""
     header, frames = read_csv(out)
@@ -59,7 +54,7 @@ def test_label_writes_frame_and_window_tables(bag, tmp_path, capsys):
     assert set(np.unique(frames["detected"])) <= {0.0, 1.0}
     header_w, windows = read_csv(tmp_path / "labels.windows.csv")
     assert header_w == list(WINDOW_COLUMNS)
-    n_imu = json.loads((bag / "trial.json").read_text())["summary"]["n_imu"]
+    n_imu = json.loads((sim_bag / "trial.json").read_text())["summary"]["n_imu"]
     assert len(windows["c3"]) == (n_imu - 200) // 100 + 1  # 200-sample windows every 100 samples
     np.testing.assert_allclose(windows["t_end"] - windows["t_start"], 0.995, atol=1e-6)
     labelled = windows["labelled"] == 1
@@ -72,8 +67,8 @@ def test_label_writes_frame_and_window_tables(bag, tmp_path, capsys):
         assert np.nansum(frames["cc_scaled"][inside]) == pytest.approx(c3, rel=1e-9, abs=1e-9)
 
 
-def test_low_coverage_windows_are_reported_not_scored(bag, tmp_path, capsys):
-    rc, stdout, err = run(["label", bag, "--out", tmp_path / "strict.csv", "--coverage-min", "1.0"], capsys)
+def test_low_coverage_windows_are_reported_not_scored(sim_bag, tmp_path, capsys):
+    rc, stdout, err = run(["label", sim_bag, "--out", tmp_path / "strict.csv", "--coverage-min", "1.0"], capsys)
     assert rc == 0, err
     _, windows = read_csv(tmp_path / "strict.windows.csv")
     skipped = windows["labelled"] == 0
@@ -82,35 +77,35 @@ def test_low_coverage_windows_are_reported_not_scored(bag, tmp_path, capsys):
     assert f"{int(skipped.sum())} skipped ({int(skipped.sum())} coverage below --coverage-min)" in stdout
 
 
-def test_several_inputs_go_to_one_folder_in_parallel(bag, tmp_path, capsys):
+def test_several_inputs_go_to_one_folder_in_parallel(sim_bag, tmp_path, capsys):
     trials = tmp_path / "trials"
-    shutil.copytree(bag, trials / bag.name)
-    shutil.copytree(bag, trials / "second_run")
+    shutil.copytree(sim_bag, trials / sim_bag.name)
+    shutil.copytree(sim_bag, trials / "second_run")
     rc, stdout, err = run(["label", trials, "--out", tmp_path / "labels", "--jobs", "2"], capsys)
     assert rc == 0, err
     assert sorted(p.name for p in (tmp_path / "labels").iterdir()) == sorted(
-        [f"{bag.name}.csv", f"{bag.name}.windows.csv", "second_run.csv", "second_run.windows.csv"]
+        [f"{sim_bag.name}.csv", f"{sim_bag.name}.windows.csv", "second_run.csv", "second_run.windows.csv"]
     )
     a, b = (
-        (tmp_path / "labels" / f"{bag.name}.csv").read_text(),
+        (tmp_path / "labels" / f"{sim_bag.name}.csv").read_text(),
         (tmp_path / "labels" / "second_run.csv").read_text(),
     )
     assert a == b and "labelled 2 of 2" in stdout
 
 
-def test_a_bad_input_among_several_is_skipped_and_reported(bag, tmp_path, capsys):
-    bad = corrupt_bag(bag, tmp_path / "broken")
-    rc, stdout, err = run(["label", bag, bad, "--out", tmp_path / "out"], capsys)
+def test_a_bad_input_among_several_is_skipped_and_reported(sim_bag, tmp_path, capsys):
+    bad = corrupt_bag(sim_bag, tmp_path / "broken")
+    rc, stdout, err = run(["label", sim_bag, bad, "--out", tmp_path / "out"], capsys)
     assert rc == 0, err
     assert f"skipped {bad}: " in stdout and "not a readable ROS bag" in stdout
-    assert (tmp_path / "out" / f"{bag.name}.csv").is_file()
+    assert (tmp_path / "out" / f"{sim_bag.name}.csv").is_file()
     assert not (tmp_path / "out" / "broken.csv").exists()
     assert "labelled 1 of 2" in stdout
 
 
-def test_strict_turns_a_skip_into_an_error(bag, tmp_path, capsys):
-    bad = corrupt_bag(bag, tmp_path / "broken")
-    rc, _, err = run(["label", bag, bad, "--out", tmp_path / "out", "--strict"], capsys)
+def test_strict_turns_a_skip_into_an_error(sim_bag, tmp_path, capsys):
+    bad = corrupt_bag(sim_bag, tmp_path / "broken")
+    rc, _, err = run(["label", sim_bag, bad, "--out", tmp_path / "out", "--strict"], capsys)
     assert rc == 2 and err.startswith("ERROR: ") and "not a readable ROS bag" in err
 
 
@@ -129,10 +124,10 @@ def test_video_without_pose_source_is_unscaled_and_says_so(tmp_path, capsys):
     assert (windows["labelled"] == 1).all()
 
 
-def test_video_with_a_pose_source_is_scaled_by_pnp_on_the_bag_clock(bag, tmp_path, capsys):
+def test_video_with_a_pose_source_is_scaled_by_pnp_on_the_bag_clock(sim_bag, tmp_path, capsys):
     """The bag gives IMU windows and camera intrinsics; the 2 s video covers only the first windows."""
     video = marker_video(tmp_path / "marker.avi")
-    args = ["label", video, "--pose-source", bag, "--marker-id", "23", "--marker-size", "0.8"]
+    args = ["label", video, "--pose-source", sim_bag, "--marker-id", "23", "--marker-size", "0.8"]
     rc, stdout, err = run([*args, "--out", tmp_path / "v.csv"], capsys)
     assert rc == 0, err
     assert "scaled by distance from pnp" in stdout and "assuming its first frame" in stdout
@@ -154,9 +149,9 @@ def test_output_naming_rules(tmp_path):
         label_outputs([tmp_path / "x" / "v.avi", tmp_path / "y" / "v.mp4"], tmp_path / "o")
 
 
-def test_folder_of_trials_expands_to_them(bag, tmp_path):
-    assert expand_inputs([bag.parent]) == [bag]
-    assert expand_inputs([bag, bag.parent]) == [bag]
+def test_folder_of_trials_expands_to_them(sim_bag, tmp_path):
+    assert expand_inputs([sim_bag.parent]) == [sim_bag]
+    assert expand_inputs([sim_bag, sim_bag.parent]) == [sim_bag]
     (tmp_path / "empty").mkdir()
     with pytest.raises(Exception, match="holds no recording"):
         expand_inputs([tmp_path / "empty"])
@@ -193,10 +188,10 @@ BAD_INPUTS: dict[str, tuple[Callable[[Path, Path], list], str]] = {
 
 
 @pytest.mark.parametrize("case", list(BAD_INPUTS))
-def test_bad_input_is_one_error_line_and_no_file(case, bag, tmp_path, capsys):
+def test_bad_input_is_one_error_line_and_no_file(case, sim_bag, tmp_path, capsys):
     build, fragment = BAD_INPUTS[case]
     out = tmp_path / "labels.csv"
-    rc, _, err = run(["label", *build(bag, tmp_path), "--out", out], capsys)
+    rc, _, err = run(["label", *build(sim_bag, tmp_path), "--out", out], capsys)
     lines = err.strip().splitlines()
     assert rc == 2 and len(lines) == 1 and lines[0].startswith("ERROR: "), err
     assert fragment in lines[0]
@@ -204,13 +199,13 @@ def test_bad_input_is_one_error_line_and_no_file(case, bag, tmp_path, capsys):
     assert not list(tmp_path.glob(".labels*"))  # no temporary file left behind
 
 
-def test_existing_output_needs_overwrite(bag, tmp_path, capsys):
+def test_existing_output_needs_overwrite(sim_bag, tmp_path, capsys):
     out = tmp_path / "labels.csv"
     out.write_text("keep me")
-    rc, _, err = run(["label", bag, "--out", out], capsys)
+    rc, _, err = run(["label", sim_bag, "--out", out], capsys)
     assert rc == 2 and err.startswith("ERROR: Output") and "--overwrite" in err
     assert out.read_text() == "keep me"
-    assert run(["label", bag, "--out", out, "--overwrite"], capsys)[0] == 0
+    assert run(["label", sim_bag, "--out", out, "--overwrite"], capsys)[0] == 0
     assert out.read_text().startswith("t,t_ns,")
 
 

@@ -255,29 +255,12 @@ def test_load_rejects_bad_files(tmp_path: Path):
 # ---------------------------------------------------------------- end to end on a simulated trial
 
 
-@pytest.fixture(scope="module")
-def sim_trial(tmp_path_factory):
-    from stability_nav.envs.model import MarkerSpec
-    from stability_nav.envs.record import record_trial
-    from stability_nav.envs.trial import TrialConfig
-
-    from stability_nav.errors import RenderError
-    from stability_nav.terrain import TERRAIN_CLASSES
-
-    cfg = TrialConfig(terrain=TERRAIN_CLASSES["dirt_rocks"], speed_mps=1.5, marker=MarkerSpec(distance_m=7.0))
-    try:
-        path, _ = record_trial(cfg, tmp_path_factory.mktemp("sim"))
-    except RenderError as err:
-        pytest.skip(f"no offscreen OpenGL for the simulated camera: {err}")
-    return path
-
-
-def test_simulated_trial_to_dataset_file(sim_trial, tmp_path):
+def test_simulated_trial_to_dataset_file(sim_bag, tmp_path):
     from stability_nav.estimator.labels.stats import table1
 
     from stability_nav.io.readers import read_recording
 
-    rec = read_recording(sim_trial)
+    rec = read_recording(sim_bag)
     data, rep = build_dataset([rec])  # default labeller: ArUco detection on the trial's camera frames
     r = rep.recordings[0]
     assert (r.terrain, r.speed_mps, r.run_id) == ("dirt_rocks", 1.5, "dirt_rocks_1.5_r000")
