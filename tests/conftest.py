@@ -7,7 +7,7 @@ from pathlib import Path
 
 os.environ.setdefault("MUJOCO_GL", "egl")  # must precede the first `import mujoco`
 
-import pytest  # noqa: E402
+import pytest
 
 REPO = Path(__file__).resolve().parents[1]
 SHARED = REPO.parent / "shared"
@@ -32,7 +32,6 @@ def sim_bag(tmp_path_factory) -> Path:
     from stability_nav.envs.record import record_trial
     from stability_nav.envs.trial import TrialConfig
     from stability_nav.envs.world import CameraSpec
-
     from stability_nav.errors import RenderError
     from stability_nav.marker import MarkerSpec
     from stability_nav.terrain import TERRAIN_CLASSES
