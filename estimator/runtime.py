@@ -9,17 +9,25 @@
 Inputs are raw windows in WINDOW_SPEC units and order; the checkpoint's input transform (e.g. the zeroed
 velocity channels of the no-velocity ablation, :class:`~stability_nav.estimator.checkpoint.InputTransform`)
 and its normalisation are applied inside, by every method and by the exported graphs.
-``torch.set_num_threads`` is process-wide, so :meth:`StabilityEstimator.set_num_threads` affects every
-torch user in the process. On a small shared CPU pass ``num_threads=1``: two intra-op threads
-competing with other processes were 5-100x slower than one in ``benchmarks/bench_inference.py``. For
-batch-1 streaming, the ONNX export (:mod:`stability_nav.estimator.export`) run by ONNX Runtime was about
-2x faster than PyTorch eager there.
+Back ends (``backend=``): ``"torch"`` runs the PyTorch module (the reference); ``"onnx"`` exports it once,
+in memory, to the fused graph of :mod:`stability_nav.estimator.export` and runs ONNX Runtime (same scores to
+1e-5; several times faster at batch 1-8, see ``benchmarks/results/inference.md``); ``"auto"`` (default) is
+``"onnx"`` where onnxruntime is installed. ``predict`` on (N, 8, 200) is one forward pass for
+N <= ``batch_size``, so vector environments score all sub-envs in one call.
+
+``torch.set_num_threads`` is process-wide, so ``num_threads`` / :meth:`StabilityEstimator.set_num_threads`
+affect every torch user in the process; the ONNX session uses the same count. On a small shared CPU pass
+``num_threads=1``: two intra-op threads competing with other processes were 5-100x slower than one in
+``benchmarks/bench_inference.py``.
 """
 
 from __future__ import annotations
 
+import functools
 import importlib.resources
+import importlib.util
 import os
+from pathlib import Path
 
 import numpy as np
 import torch
@@ -32,6 +40,10 @@ from stability_nav.spec import WINDOW_SPEC, WindowSpec
 
 #: Shipped weights, relative to the ``stability_nav.estimator`` package.
 DEFAULT_WEIGHTS = "weights/default.pt"
+
+#: Inference back ends: ``"torch"`` (PyTorch eager, the reference), ``"onnx"`` (ONNX Runtime on the fused
+#: graph of :mod:`stability_nav.estimator.export`), ``"auto"`` (``"onnx"`` where onnxruntime is installed).
+BACKENDS: tuple[str, ...] = ("auto", "torch", "onnx")
 
 
 class TransformedModel(NormalizedModel):
@@ -74,6 +86,14 @@ class StabilityEstimator:
         checkpoint: The checkpoint it came from, if any (metadata: c3_max, training data, metrics).
         input_transform: What to do to raw windows before normalisation; None takes the checkpoint's
             (identity without a checkpoint).
+        backend: One of :data:`BACKENDS`. ``"onnx"`` exports the model once, in memory, to the fused graph
+            (same scores as ``"torch"`` to 1e-5; for a checkpoint file the export is cached per file), and
+            runs it with ONNX Runtime on as many intra-op threads as torch uses
+            (``torch.get_num_threads()``, or ``num_threads``).
+        num_threads: If given, set torch's (process-wide) intra-op thread count and the ONNX session's.
+
+    Raises:
+        ConfigError: Unknown backend, ``"onnx"`` without onnxruntime installed, or a bad batch size.
     """
 
     def __init__(
@@ -85,9 +105,12 @@ class StabilityEstimator:
         batch_size: int = 256,
         checkpoint: Checkpoint | None = None,
         input_transform: InputTransform | None = None,
+        backend: str = "auto",
+        num_threads: int | None = None,
     ) -> None:
         if batch_size < 1:
             raise ConfigError(f"batch_size must be >= 1, got {batch_size!r}.")
+        self.backend = _resolve_backend(backend)
         if getattr(model, "n_outputs", 1) != 1:
             raise ModelError(
                 f"A stability estimator needs a 1-output model, got n_outputs={model.n_outputs!r}; "
@@ -100,38 +123,81 @@ class StabilityEstimator:
             input_transform = checkpoint.input_transform if checkpoint is not None else InputTransform()
         self.input_transform = input_transform
         self.module = input_module(model, mean, std, input_transform, spec)
+        self._onnx_source: tuple[str, int, int] | None = None  # checkpoint file identity, for the export cache
+        self._session: object | None = None
+        self._threads = num_threads
+        if num_threads is not None:
+            self.set_num_threads(num_threads)
 
     @classmethod
     def from_checkpoint(
-        cls, path: str | os.PathLike, num_threads: int | None = None, batch_size: int = 256
+        cls,
+        path: str | os.PathLike,
+        num_threads: int | None = None,
+        batch_size: int = 256,
+        backend: str = "auto",
     ) -> StabilityEstimator:
         """Load a stability checkpoint (validated against WINDOW_SPEC).
 
         Args:
             path: Checkpoint written by :func:`~stability_nav.estimator.checkpoint.save_checkpoint`.
-            num_threads: If given, set torch's (process-wide) intra-op thread count.
+            num_threads: If given, set torch's (process-wide) intra-op thread count and the ONNX session's.
             batch_size: Windows per forward pass.
+            backend: One of :data:`BACKENDS` (see the class).
 
         Raises:
             ModelError: Missing/corrupt file or a checkpoint for another spec or task.
         """
         ckpt = load_checkpoint(path, expected_spec=WINDOW_SPEC, expected_task="stability")
-        est = cls(ckpt.build_model(), ckpt.mean, ckpt.std, ckpt.spec, batch_size, ckpt)
-        if num_threads is not None:
-            est.set_num_threads(num_threads)
+        est = cls(
+            ckpt.build_model(),
+            ckpt.mean,
+            ckpt.std,
+            ckpt.spec,
+            batch_size,
+            ckpt,
+            backend=backend,
+            num_threads=num_threads,
+        )
+        stat = Path(path).stat()
+        est._onnx_source = (str(Path(path).resolve()), stat.st_mtime_ns, stat.st_size)
         return est
+
+    def __getstate__(self) -> dict:
+        """Pickle without the ONNX session (rebuilt on first use; e.g. for subprocess vector envs)."""
+        return {**self.__dict__, "_session": None}
 
     @property
     def c3_max(self) -> float | None:
         """C3 value that a score of 1.0 stands for, if the checkpoint recorded it."""
         return None if self.checkpoint is None else self.checkpoint.c3_max
 
-    @staticmethod
-    def set_num_threads(n: int) -> None:
-        """Set torch's intra-op thread count (process-wide)."""
+    def set_num_threads(self, n: int) -> None:
+        """Set torch's intra-op thread count (process-wide) and this estimator's ONNX session's."""
         if int(n) < 1:
             raise ConfigError(f"num_threads must be >= 1, got {n!r}.")
         torch.set_num_threads(int(n))
+        if self._threads != int(n):
+            self._threads, self._session = int(n), None
+
+    def _forward(self, x: np.ndarray) -> np.ndarray:
+        """(B, C, L) float32 raw windows -> (B,) float32 raw outputs, one forward pass."""
+        if self.backend == "onnx":
+            if self._session is None:
+                self._session = self._make_session()
+            return self._session.run(None, {"windows": x})[0][:, 0]
+        with torch.inference_mode():
+            return self.module(torch.from_numpy(x))[:, 0].numpy()
+
+    def _make_session(self) -> object:
+        from stability_nav.estimator import export
+
+        threads = self._threads if self._threads is not None else torch.get_num_threads()
+        if self._onnx_source is not None and self.input_transform == self.checkpoint.input_transform:
+            data = _cached_onnx(*self._onnx_source)
+        else:
+            data = export.onnx_bytes(self.module, fused=True)
+        return export.onnx_session(data, num_threads=threads)
 
     def predict(self, windows: np.ndarray) -> np.ndarray:
         """Stability scores of raw windows.
@@ -146,10 +212,11 @@ class StabilityEstimator:
             ModelError: Wrong shape/channel count (the message gives the spec) or NaN/inf values.
         """
         x = validate_windows(windows, self.spec.shape, ModelError, "windows")
+        if len(x) <= self.batch_size:
+            return np.clip(self._forward(x), 0.0, 1.0)
         out = np.empty(len(x), np.float32)
-        with torch.inference_mode():
-            for i in range(0, len(x), self.batch_size):
-                out[i : i + self.batch_size] = self.module(torch.from_numpy(x[i : i + self.batch_size]))[:, 0].numpy()
+        for i in range(0, len(x), self.batch_size):
+            out[i : i + self.batch_size] = self._forward(x[i : i + self.batch_size])
         return np.clip(out, 0.0, 1.0)
 
     def predict_one(self, window: np.ndarray) -> float:
@@ -254,7 +321,26 @@ class StreamingEstimator:
         self._buf[np.arange(start, start + len(s)) % self._length] = s
 
 
-def load_default(num_threads: int | None = None) -> StabilityEstimator:
+def _resolve_backend(backend: str) -> str:
+    if backend not in BACKENDS:
+        raise ConfigError(f"Unknown backend {backend!r}; use one of {list(BACKENDS)}.")
+    has_ort = importlib.util.find_spec("onnxruntime") is not None
+    if backend == "onnx" and not has_ort:
+        raise ConfigError("backend='onnx' needs onnxruntime: pip install onnxruntime (or use backend='torch').")
+    return "onnx" if backend == "auto" and has_ort else ("torch" if backend == "auto" else backend)
+
+
+@functools.lru_cache(maxsize=8)
+def _cached_onnx(path: str, mtime_ns: int, size: int) -> bytes:
+    """The fused ONNX graph of a checkpoint file, exported once per file version (path, mtime, size)."""
+    from stability_nav.estimator import export
+
+    ckpt = load_checkpoint(path, expected_spec=WINDOW_SPEC, expected_task="stability")
+    module = input_module(ckpt.build_model(), ckpt.mean, ckpt.std, ckpt.input_transform, ckpt.spec)
+    return export.onnx_bytes(module, fused=True)
+
+
+def load_default(num_threads: int | None = None, backend: str = "auto") -> StabilityEstimator:
     """Load the shipped weights ``stability_nav/estimator/weights/default.pt``.
 
     Raises:
@@ -267,4 +353,4 @@ def load_default(num_threads: int | None = None) -> StabilityEstimator:
             "training pipeline (stability-nav train) or pass a checkpoint path."
         )
     with importlib.resources.as_file(ref) as path:
-        return StabilityEstimator.from_checkpoint(path, num_threads=num_threads)
+        return StabilityEstimator.from_checkpoint(path, num_threads=num_threads, backend=backend)

@@ -80,3 +80,24 @@ def test_export_errors(tmp_path) -> None:
     with pytest.raises(ModelError, match="Cannot export 'str'"):
         export_torchscript("model.pt", tmp_path / "x.ts")
     assert not list(tmp_path.iterdir())
+
+
+@pytest.mark.parametrize("keep_velocity", [True, False])
+def test_fused_graph_equals_the_reference(keep_velocity: bool, tmp_path) -> None:
+    from stability_nav.estimator.export import FusedIMUNet, fused_module
+    from stability_nav.estimator.runtime import TransformedModel
+
+    model = _model("imunet", "identity")
+    keep = np.ones(8, np.float32) if keep_velocity else np.array([1, 1, 1, 1, 1, 1, 0, 0], np.float32)
+    ref = TransformedModel(model, MEAN, STD, keep).eval()
+    fused = fused_module(ref)
+    assert isinstance(fused, FusedIMUNet)
+    x = _raw(5, 7)
+    assert np.abs(_reference(fused, x) - _reference(ref, x)).max() <= TOL
+    path = export_onnx(ref, tmp_path / "fused.onnx", fused=True)
+    ops = {node.op_type for node in onnx.load(str(path)).graph.node}
+    assert "MatMul" in ops and "Conv" not in ops and "Elu" not in ops and "BatchNormalization" not in ops
+    got = onnx_session(path, num_threads=1).run(None, {INPUT_NAME: x})[0]
+    assert got.shape == (5, 1) and np.abs(got - _reference(ref, x)).max() <= TOL
+    other = NormalizedModel(_model("imunet2022"), MEAN, STD).eval()
+    assert fused_module(other) is other  # architectures without a fused form export as they are

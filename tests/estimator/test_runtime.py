@@ -353,3 +353,55 @@ def test_package_names_its_public_api_lazily() -> None:
     code = "import sys, stability_nav.estimator; print('torch' in sys.modules)"
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout
     assert out.strip() == "False"  # the package import itself stays light (the CLI relies on it)
+
+
+# ----------------------------------------------------------------------------------------- back ends
+
+
+@pytest.mark.parametrize(("arch", "transform"), [("imunet", NO_VELOCITY), ("imunet", None), ("imunet2022", None)])
+def test_onnx_backend_gives_the_torch_scores(arch: str, transform, tmp_path) -> None:
+    ckpt = checkpoint_from_model(_model(arch), MEAN, STD, input_transform=transform or InputTransform())
+    path = save_checkpoint(tmp_path / "m.pt", ckpt)
+    x = _raw(9, seed=21)
+    ref = StabilityEstimator.from_checkpoint(path, backend="torch")
+    fast = StabilityEstimator.from_checkpoint(path, backend="onnx", num_threads=1)
+    assert ref.backend == "torch" and fast.backend == "onnx"
+    for batch in (x[:1], x[:8], x):
+        np.testing.assert_allclose(fast.predict(batch), ref.predict(batch), atol=1e-5, rtol=0)
+    assert fast.stream(hop=200).push_batch(x[3].T) == pytest.approx(float(ref.predict(x[3:4])[0]), abs=1e-5)
+
+
+def test_onnx_export_is_cached_per_checkpoint_file(ckpt_path) -> None:
+    runtime._cached_onnx.cache_clear()
+    for _ in range(2):
+        StabilityEstimator.from_checkpoint(ckpt_path, backend="onnx").predict(_raw(1))
+    info = runtime._cached_onnx.cache_info()
+    assert (info.misses, info.hits) == (1, 1)
+
+
+def test_a_batch_is_one_forward_pass(est, monkeypatch) -> None:
+    calls = []
+    forward = est._forward
+    monkeypatch.setattr(est, "_forward", lambda x: calls.append(x.shape) or forward(x))
+    assert est.predict(_raw(8)).shape == (8,)
+    assert calls == [(8, 8, 200)]
+
+
+def test_unknown_or_missing_backend(ckpt_path, monkeypatch) -> None:
+    from stability_nav.errors import ConfigError
+
+    with pytest.raises(ConfigError, match="Unknown backend 'tvm'; use one of"):
+        StabilityEstimator.from_checkpoint(ckpt_path, backend="tvm")
+    monkeypatch.setattr(runtime.importlib.util, "find_spec", lambda name: None)
+    with pytest.raises(ConfigError, match="backend='onnx' needs onnxruntime: pip install onnxruntime"):
+        StabilityEstimator.from_checkpoint(ckpt_path, backend="onnx")
+    assert StabilityEstimator.from_checkpoint(ckpt_path).backend == "torch"  # auto falls back
+
+
+def test_estimator_pickles_without_its_session(ckpt_path) -> None:
+    import pickle
+
+    est = StabilityEstimator.from_checkpoint(ckpt_path, backend="onnx")
+    x = _raw(2)
+    before = est.predict(x)
+    np.testing.assert_allclose(pickle.loads(pickle.dumps(est)).predict(x), before, atol=1e-7)
