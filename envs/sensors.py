@@ -11,9 +11,9 @@ import os
 from dataclasses import dataclass
 
 import numpy as np
-import pymap3d
 
 from stability_nav.errors import RenderError
+from stability_nav.geo import enu_to_geodetic
 
 
 @dataclass(frozen=True)
@@ -80,8 +80,8 @@ class GpsModel:
     def fix(self, enu_m: np.ndarray) -> tuple[float, float, float]:
         """(lat_deg, lon_deg, alt_m) of a noisy fix at true ENU position ``enu_m`` (3,)."""
         n = self._noise
-        e, no, u = enu_m + self._rng.normal(0.0, 1.0, 3) * (n.horizontal_std_m, n.horizontal_std_m, n.vertical_std_m)
-        lat, lon, alt = pymap3d.enu2geodetic(e, no, u, n.origin_lat_deg, n.origin_lon_deg, n.origin_alt_m)
+        enu = enu_m + self._rng.normal(0.0, 1.0, 3) * (n.horizontal_std_m, n.horizontal_std_m, n.vertical_std_m)
+        lat, lon, alt = enu_to_geodetic(enu, (n.origin_lat_deg, n.origin_lon_deg, n.origin_alt_m))
         return float(lat), float(lon), float(alt)
 
     def covariance(self) -> np.ndarray:

@@ -3,7 +3,7 @@
 
 Velocity sources (``velocity_source``):
 
-* ``"gps"`` (the paper's): NavSatFix -> local ENU metres (``pymap3d.geodetic2enu`` around
+* ``"gps"`` (the paper's): NavSatFix -> local ENU metres (:func:`stability_nav.geo.gps_to_enu` around
   ``metadata["geodetic_origin"]`` when present, else the first fix). The track is split where fixes are more
   than ``GpsVelocityConfig.max_gap_s`` apart; each piece is resampled onto a uniform grid at its median fix
   interval and differentiated with a Savitzky-Golay filter (``polyorder`` 2) whose window spans
@@ -38,11 +38,11 @@ from dataclasses import dataclass
 from typing import Callable, Protocol
 
 import numpy as np
-import pymap3d
 from scipy.ndimage import uniform_filter1d
 from scipy.signal import savgol_filter
 
 from stability_nav.errors import ConfigError, RecordingError
+from stability_nav.geo import gps_to_enu
 from stability_nav.recording import GpsStream, Recording
 
 #: Velocity sources :func:`make_windows` accepts.
@@ -159,35 +159,6 @@ def _forward_fill(values: np.ndarray, valid: np.ndarray) -> np.ndarray:
 # --------------------------------------------------------------------------------------------------------
 # GPS
 # --------------------------------------------------------------------------------------------------------
-
-
-def gps_to_enu(gps: GpsStream, origin: dict | None = None) -> np.ndarray:
-    """Convert fixes to local ENU coordinates.
-
-    Args:
-        gps: The fixes.
-        origin: ``{"lat_deg", "lon_deg", "alt_m"}``; default the first fix.
-
-    Returns:
-        (K, 3) east, north, up (m).
-    """
-    if origin is None:
-        origin = {"lat_deg": gps.lat_deg[0], "lon_deg": gps.lon_deg[0], "alt_m": gps.alt_m[0]}
-    try:
-        lat0, lon0, alt0 = float(origin["lat_deg"]), float(origin["lon_deg"]), float(origin.get("alt_m", 0.0))
-    except (KeyError, TypeError, ValueError) as err:
-        raise RecordingError(
-            f"metadata['geodetic_origin'] {origin!r} is malformed; it needs numeric 'lat_deg', 'lon_deg', 'alt_m'."
-        ) from err
-    e, n, u = pymap3d.geodetic2enu(
-        np.asarray(gps.lat_deg, float),
-        np.asarray(gps.lon_deg, float),
-        np.asarray(gps.alt_m, float),
-        lat0,
-        lon0,
-        alt0,
-    )
-    return np.column_stack([e, n, u])
 
 
 def _savgol_length(dt: float, cfg: GpsVelocityConfig) -> int:
