@@ -26,7 +26,7 @@ from dataclasses import dataclass
 
 import cv2
 import numpy as np
-from stability_nav.estimator.labels.aruco import MarkerDetector, get_dictionary, render_marker_view
+from stability_nav.estimator.labels.aruco import MarkerDetector, render_marker_view
 from stability_nav.estimator.labels.c3 import (
     DistanceInputs,
     FrameDetections,
@@ -35,6 +35,7 @@ from stability_nav.estimator.labels.c3 import (
     labels_from_detections,
 )
 
+from stability_nav.marker import get_dictionary
 from stability_nav.recording import CameraInfo
 
 K = np.array([[600.0, 0.0, 320.0], [0.0, 600.0, 240.0], [0.0, 0.0, 1.0]])

@@ -25,10 +25,11 @@ os.environ.setdefault("MUJOCO_GL", "egl")
 
 import mujoco  # noqa: E402
 import numpy as np  # noqa: E402
-from stability_nav.envs.model import CameraSpec  # noqa: E402
-from stability_nav.envs.record import record_trial  # noqa: E402
-from stability_nav.envs.trial import PAPER_SPEEDS_MPS, MemorySink, TrialConfig, _Trial, run_trial  # noqa: E402
 
+from stability_nav.envs.record import record_trial  # noqa: E402
+from stability_nav.envs.sim import MemorySink  # noqa: E402
+from stability_nav.envs.trial import PAPER_SPEEDS_MPS, TrialConfig, run_trial  # noqa: E402
+from stability_nav.envs.world import CameraSpec  # noqa: E402
 from stability_nav.spec import WINDOW_SPEC  # noqa: E402
 from stability_nav.terrain import TERRAIN_CLASSES  # noqa: E402
 
@@ -38,12 +39,12 @@ def physics_ratio(terrain: str = "dirt_rocks", speed: float = 1.0) -> dict:
     t0 = time.perf_counter()
     summary = run_trial(cfg, MemorySink())
     wall_trial = time.perf_counter() - t0
-    trial = _Trial(cfg)
-    n = int(round((summary.duration_s + cfg.settle_s) / trial.model.opt.timestep))
-    trial.data.ctrl[:] = 0.0
+    sim = cfg.sim()
+    n = int(round((summary.duration_s + cfg.settle_s) / sim.dt))
+    sim.data.ctrl[:] = 0.0
     t0 = time.perf_counter()
     for _ in range(n):
-        mujoco.mj_step(trial.model, trial.data)
+        mujoco.mj_step(sim.model, sim.data)
     wall_raw = time.perf_counter() - t0
     return {
         "sim_s": summary.duration_s,

@@ -10,49 +10,48 @@ from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
 from dataclasses import asdict, dataclass, replace
 from pathlib import Path
 
-from stability_nav.envs.model import CameraSpec
-from stability_nav.envs.trial import SENSOR_RATES_HZ, TrialConfig, TrialSummary, run_trial
-
 from stability_nav import __version__
+from stability_nav.envs.sim import SENSOR_RATES_HZ
+from stability_nav.envs.trial import TrialConfig, TrialSummary, run_trial
+from stability_nav.envs.world import CameraSpec
 from stability_nav.errors import OutputExistsError, RenderError
 from stability_nav.io.bag_writer import PARTIAL_PREFIX, BagSink, commit_bag, discard_partial, partial_path
+from stability_nav.io.trial_meta import CameraMeta, GeodeticOrigin, MarkerPlacement, Schedule, StartPose, TrialMeta
 from stability_nav.terrain import TerrainSpec
 from stability_nav.topics import DEFAULT_TOPICS
 
 
-def trial_metadata(cfg: TrialConfig, summary: TrialSummary) -> dict:
-    """The ``trial.json`` content of a finished trial (see :mod:`stability_nav.io.trial_meta`)."""
+def trial_metadata(cfg: TrialConfig, summary: TrialSummary) -> TrialMeta:
+    """The ``trial.json`` record of a finished trial (see :mod:`stability_nav.io.trial_meta`)."""
     m, cam, gps = cfg.marker, cfg.camera, cfg.gps_noise
-    return {
-        "package_version": __version__,
-        "trial_id": cfg.trial_id,
-        "terrain": cfg.terrain.to_dict(),
-        "speed_mps": cfg.speed_mps,
-        "seed": cfg.seed,
-        "run": cfg.run,
-        "marker": {
-            "position_m": [m.distance_m, 0.0, m.center_height_m],
-            "normal": [-1.0, 0.0, 0.0],
-            "size_m": m.size_m,
-            "dictionary": m.dictionary,
-            "id": m.marker_id,
-        },
-        "robot": cfg.robot.to_dict(),
-        "start_pose": {"position_m": [0.0, 0.0, 0.0], "yaw_deg": 0.0},
-        "geodetic_origin": {"lat_deg": gps.origin_lat_deg, "lon_deg": gps.origin_lon_deg, "alt_m": gps.origin_alt_m},
-        "world_frame": "ENU",
-        "camera": {"width": cam.width, "height": cam.height, "K": cam.K().tolist(), "rate_hz": cam.rate_hz},
-        "rates_hz": {**SENSOR_RATES_HZ, "camera": cam.rate_hz},
-        "topics": DEFAULT_TOPICS.to_dict(),
-        "noise": {"imu": asdict(cfg.imu_noise), "gps": asdict(gps)},
-        "schedule": {
-            "idle_s": cfg.idle_s,
-            "drive_start_s": summary.drive_start_s,
-            "drive_end_s": summary.drive_end_s,
-            "stop_distance_m": cfg.stop_distance_m,
-        },
-        "summary": asdict(summary),
-    }
+    return TrialMeta(
+        package_version=__version__,
+        trial_id=cfg.trial_id,
+        terrain=cfg.terrain.to_dict(),
+        speed_mps=cfg.speed_mps,
+        seed=cfg.seed,
+        run=cfg.run,
+        marker=MarkerPlacement(
+            position_m=m.position_m, size_m=m.size_m, dictionary=m.dictionary, marker_id=m.marker_id
+        ),
+        robot=cfg.robot.to_dict(),
+        start_pose=StartPose(),
+        geodetic_origin=GeodeticOrigin(gps.origin_lat_deg, gps.origin_lon_deg, gps.origin_alt_m),
+        world_frame="ENU",
+        camera=CameraMeta(
+            width=cam.width, height=cam.height, K=tuple(map(tuple, cam.K().tolist())), rate_hz=cam.rate_hz
+        ),
+        rates_hz={**SENSOR_RATES_HZ, "camera": cam.rate_hz},
+        topics=DEFAULT_TOPICS.to_dict(),
+        noise={"imu": asdict(cfg.imu_noise), "gps": asdict(gps)},
+        schedule=Schedule(
+            idle_s=cfg.idle_s,
+            drive_start_s=summary.drive_start_s,
+            drive_end_s=summary.drive_end_s,
+            stop_distance_m=cfg.stop_distance_m,
+        ),
+        summary=asdict(summary),
+    )
 
 
 def record_trial(
@@ -101,6 +100,7 @@ def check_output(out_dir: str | Path, overwrite: bool) -> list[Path]:
 def check_rendering() -> None:
     """Fail early with a :class:`RenderError` when no OpenGL backend works."""
     import mujoco
+
     from stability_nav.envs.sensors import make_renderer
 
     model = mujoco.MjModel.from_xml_string("<mujoco><worldbody><geom size='1' type='sphere'/></worldbody></mujoco>")

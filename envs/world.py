@@ -1,4 +1,8 @@
-"""The MuJoCo world of a field trial, generated from the robot, terrain, marker and camera dataclasses.
+"""The MuJoCo world (MJCF) of the simulated robot, generated from the robot, terrain, marker and camera specs.
+
+A world is a rectangular terrain field (:attr:`WorldSpec.field_x_m` x :attr:`WorldSpec.field_y_m`), the robot
+at the origin facing +x, and optionally an ArUco board (:attr:`WorldSpec.marker`; field trials have one,
+free drives and navigation maps have none).
 
 Geom groups (so the camera renders only what it must see):
 
@@ -23,53 +27,14 @@ from dataclasses import dataclass, field
 import cv2
 import mujoco
 import numpy as np
-from stability_nav.envs.terrain import Heightfield
-from stability_nav.estimator.labels.aruco import get_dictionary
 
+from stability_nav.envs.heightfield import Heightfield
 from stability_nav.errors import ConfigError
+from stability_nav.marker import MarkerSpec
 from stability_nav.robot import RobotParams
 from stability_nav.terrain import TerrainSpec
 
 GRAVITY_MPS2 = 9.81
-
-
-@dataclass(frozen=True)
-class MarkerSpec:
-    """An ArUco marker on a board facing the robot's start.
-
-    Attributes:
-        dictionary: cv2.aruco predefined dictionary name.
-        marker_id: Marker id in that dictionary.
-        size_m: Side of the black marker square (m); the paper's marker is 1 m.
-        distance_m: Distance from the robot's start (base_link) to the board along x (m).
-        center_height_m: Height of the marker centre above the start ground (m).
-        margin_m: White quiet zone around the marker on the board (m).
-    """
-
-    dictionary: str = "DICT_6X6_250"
-    marker_id: int = 23
-    size_m: float = 1.0
-    distance_m: float = 12.0
-    center_height_m: float = 0.7
-    margin_m: float = 0.15
-
-    @property
-    def board_m(self) -> float:
-        return self.size_m + 2 * self.margin_m
-
-    def board_image(self, px_per_cell: int = 32) -> np.ndarray:
-        """Board texture (H, W, 3) uint8 RGB: the marker with its white margin."""
-        d = get_dictionary(self.dictionary)
-        cells = d.markerSize + 2
-        if not 0 <= self.marker_id < d.bytesList.shape[0]:
-            raise ConfigError(
-                f"Marker id {self.marker_id} is outside {self.dictionary} (0..{d.bytesList.shape[0] - 1})."
-            )
-        side = cells * px_per_cell
-        marker = cv2.aruco.generateImageMarker(d, self.marker_id, side, borderBits=1)
-        pad = int(round(self.margin_m / self.size_m * side))
-        board = cv2.copyMakeBorder(marker, pad, pad, pad, pad, cv2.BORDER_CONSTANT, value=255)
-        return np.repeat(board[:, :, None], 3, axis=2)
 
 
 @dataclass(frozen=True)
@@ -111,24 +76,30 @@ class WorldSpec:
     """Everything the world is made of (the robot starts at the origin facing +x, ENU).
 
     Attributes:
-        robot, terrain, marker, camera: Component specs.
+        robot, terrain, camera: Component specs.
+        marker: The ArUco board, or None for a world without one (free drives, navigation maps).
         timestep_s: Physics step (s). 1/600 s divides the 200 Hz IMU, 60 Hz camera and 10 Hz GPS periods.
-        field_margin_m: Terrain extent beyond start and marker (m).
-        field_half_width_m: Terrain half-width across the driving direction (m).
+        field_x_m: Terrain extent along x, (min, max) in m.
+        field_y_m: Terrain extent along y, (min, max) in m.
     """
 
     robot: RobotParams = field(default_factory=RobotParams)
     terrain: TerrainSpec | None = None
-    marker: MarkerSpec = field(default_factory=MarkerSpec)
+    marker: MarkerSpec | None = None
     camera: CameraSpec = field(default_factory=CameraSpec)
     timestep_s: float = 1.0 / 600.0
-    field_margin_m: float = 2.0
-    field_half_width_m: float = 3.0
+    field_x_m: tuple[float, float] = (-2.0, 13.0)
+    field_y_m: tuple[float, float] = (-3.0, 3.0)
+
+    def __post_init__(self) -> None:
+        for name in ("field_x_m", "field_y_m"):
+            lo, hi = getattr(self, name)
+            if not hi > lo:
+                raise ConfigError(f"WorldSpec.{name} {(lo, hi)!r} must be (min, max) with max > min, in m.")
 
     def field_ranges(self) -> tuple[tuple[float, float], tuple[float, float]]:
         """Terrain (x_range, y_range) in m."""
-        m = self.field_margin_m
-        return (-m, self.marker.distance_m + m / 2), (-self.field_half_width_m, self.field_half_width_m)
+        return self.field_x_m, self.field_y_m
 
 
 def _v(a) -> str:
@@ -173,7 +144,16 @@ def _robot_xml(robot: RobotParams, camera: CameraSpec, z0: float) -> str:
     </body>"""
 
 
-def _marker_xml(marker: MarkerSpec) -> str:
+def _marker_assets_xml(marker: MarkerSpec | None) -> str:
+    if marker is None:
+        return ""
+    return """<texture name="aruco" type="2d" file="aruco.png"/>
+    <material name="aruco" texture="aruco" specular="0" shininess="0"/>"""
+
+
+def _marker_xml(marker: MarkerSpec | None) -> str:
+    if marker is None:
+        return ""
     b = marker.board_m / 2
     x, zc = marker.distance_m, marker.center_height_m
     return f"""
@@ -217,8 +197,7 @@ def build_world_xml(world: WorldSpec, hf: Heightfield) -> str:
   </visual>
   <asset>
     <hfield name="terrain" nrow="{nrow}" ncol="{ncol}" size="{_v((lx / 2, ly / 2, elev, 0.5))}"/>
-    <texture name="aruco" type="2d" file="aruco.png"/>
-    <material name="aruco" texture="aruco" specular="0" shininess="0"/>
+    {_marker_assets_xml(world.marker)}
     <texture name="sky" type="skybox" builtin="gradient" rgb1=".75 .85 .95" rgb2=".35 .5 .7" width="64" height="64"/>
     <texture name="ground" type="2d" builtin="checker" rgb1=".45 .4 .3" rgb2=".4 .36 .28" width="64" height="64"/>
     <material name="ground" texture="ground" texrepeat="40 40"/>
@@ -246,9 +225,11 @@ def build_world_xml(world: WorldSpec, hf: Heightfield) -> str:
 
 def build_model(world: WorldSpec, hf: Heightfield) -> mujoco.MjModel:
     """Compile the world and upload the heightfield samples (normalised to [0, 1])."""
-    # MuJoCo maps a 2-D texture onto the box's -x face mirrored left-right: pre-flip so cv2.aruco reads it as is.
-    png = cv2.imencode(".png", world.marker.board_image()[:, ::-1])[1].tobytes()
-    model = mujoco.MjModel.from_xml_string(build_world_xml(world, hf), assets={"aruco.png": png})
+    assets = {}
+    if world.marker is not None:
+        # MuJoCo maps a 2-D texture onto the box's -x face mirrored left-right: pre-flip so cv2.aruco reads it.
+        assets["aruco.png"] = cv2.imencode(".png", world.marker.board_image()[:, ::-1])[1].tobytes()
+    model = mujoco.MjModel.from_xml_string(build_world_xml(world, hf), assets=assets)
     h = hf.heights_m.astype(np.float64)
     span = max(float(h.max() - h.min()), 1e-4)
     model.hfield_data[:] = ((h - h.min()) / span).ravel().astype(np.float32)

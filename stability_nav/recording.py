@@ -7,11 +7,13 @@ reader. Quaternions are ``(x, y, z, w)`` as in ROS messages.
 
 from __future__ import annotations
 
-from collections.abc import Iterator
+from collections.abc import Iterator, Mapping
 from dataclasses import dataclass, field
-from typing import Protocol
+from typing import Any, Protocol
 
 import numpy as np
+
+from stability_nav.io.trial_meta import TrialMeta
 
 
 @dataclass(frozen=True)
@@ -126,7 +128,9 @@ class Recording:
         velocity: Body velocity from another source (wheels).
         images: Camera frames.
         camera_info: Camera intrinsics.
-        metadata: Trial metadata (``trial.json`` of a simulated trial) or an empty dict.
+        metadata: Trial metadata: the :class:`~stability_nav.io.trial_meta.TrialMeta` of a simulated trial
+            (``trial.json``), empty (``== {}``) when the recording has none. A plain mapping with the same
+            JSON layout is accepted too.
     """
 
     source: str
@@ -136,4 +140,4 @@ class Recording:
     velocity: VelocityStream | None = None
     images: ImageSource | None = None
     camera_info: CameraInfo | None = None
-    metadata: dict = field(default_factory=dict)
+    metadata: Mapping[str, Any] = field(default_factory=TrialMeta)

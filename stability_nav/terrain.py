@@ -1,6 +1,6 @@
 """Terrain classes: physical parameters, defined once.
 
-A :class:`TerrainSpec` describes a terrain class physically; ``stability_nav.envs.terrain`` turns it and a
+A :class:`TerrainSpec` describes a terrain class physically; ``stability_nav.envs.heightfield`` turns it and a
 seed into a MuJoCo heightfield. The four classes of the paper are in :data:`TERRAIN_CLASSES`. Users define
 their own with the same dataclass, or with a YAML/TOML/JSON file whose keys are the dataclass fields (see
 :func:`load_terrain`, the README's "Terrain spec files" and ``experiments/terrains/gravel.yaml``).

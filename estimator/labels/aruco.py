@@ -3,7 +3,7 @@
 The C3 label (paper Sec. III-B, :mod:`stability_nav.estimator.labels.c3`) tracks the centre of one static ArUco
 marker across camera frames. This module holds the OpenCV side of that:
 
-* :data:`ARUCO_DICTIONARIES` - the predefined dictionary names, resolved with :func:`get_dictionary`;
+* dictionary names and lookup (:func:`~stability_nav.marker.get_dictionary`) live in :mod:`stability_nav.marker`;
 * :class:`DetectorConfig` - the few ``cv2.aruco.DetectorParameters`` that matter, plus a passthrough;
 * :class:`MarkerDetector` - a ``cv2.aruco.ArucoDetector`` built once, ``detect(image) -> Detection | None``;
 * :func:`marker_distance_pnp` - camera-to-marker distance (m) from the four corners by ``cv2.solvePnP``;
@@ -21,34 +21,7 @@ import cv2
 import numpy as np
 
 from stability_nav.errors import ConfigError, RecordingError
-
-#: Predefined ArUco / AprilTag dictionaries by name (the names of the ``cv2.aruco.DICT_*`` constants).
-ARUCO_DICTIONARIES: dict[str, int] = {
-    "DICT_4X4_50": cv2.aruco.DICT_4X4_50,
-    "DICT_4X4_100": cv2.aruco.DICT_4X4_100,
-    "DICT_4X4_250": cv2.aruco.DICT_4X4_250,
-    "DICT_4X4_1000": cv2.aruco.DICT_4X4_1000,
-    "DICT_5X5_50": cv2.aruco.DICT_5X5_50,
-    "DICT_5X5_100": cv2.aruco.DICT_5X5_100,
-    "DICT_5X5_250": cv2.aruco.DICT_5X5_250,
-    "DICT_5X5_1000": cv2.aruco.DICT_5X5_1000,
-    "DICT_6X6_50": cv2.aruco.DICT_6X6_50,
-    "DICT_6X6_100": cv2.aruco.DICT_6X6_100,
-    "DICT_6X6_250": cv2.aruco.DICT_6X6_250,
-    "DICT_6X6_1000": cv2.aruco.DICT_6X6_1000,
-    "DICT_7X7_50": cv2.aruco.DICT_7X7_50,
-    "DICT_7X7_100": cv2.aruco.DICT_7X7_100,
-    "DICT_7X7_250": cv2.aruco.DICT_7X7_250,
-    "DICT_7X7_1000": cv2.aruco.DICT_7X7_1000,
-    "DICT_ARUCO_ORIGINAL": cv2.aruco.DICT_ARUCO_ORIGINAL,
-    "DICT_APRILTAG_16h5": cv2.aruco.DICT_APRILTAG_16h5,
-    "DICT_APRILTAG_25h9": cv2.aruco.DICT_APRILTAG_25h9,
-    "DICT_APRILTAG_36h10": cv2.aruco.DICT_APRILTAG_36h10,
-    "DICT_APRILTAG_36h11": cv2.aruco.DICT_APRILTAG_36h11,
-}
-
-#: The paper's marker dictionary (and the simulator's default).
-DEFAULT_DICTIONARY = "DICT_6X6_250"
+from stability_nav.marker import DEFAULT_DICTIONARY, dictionary_size, get_dictionary
 
 #: Corner refinement methods by name (``DetectorParameters.cornerRefinementMethod``).
 CORNER_REFINEMENT: dict[str, int] = {
@@ -57,24 +30,6 @@ CORNER_REFINEMENT: dict[str, int] = {
     "contour": cv2.aruco.CORNER_REFINE_CONTOUR,
     "apriltag": cv2.aruco.CORNER_REFINE_APRILTAG,
 }
-
-
-def get_dictionary(name: str) -> cv2.aruco.Dictionary:
-    """Return the predefined dictionary called ``name`` (e.g. ``"DICT_6X6_250"``).
-
-    Raises:
-        ConfigError: ``name`` is not one of :data:`ARUCO_DICTIONARIES`.
-    """
-    if name not in ARUCO_DICTIONARIES:
-        raise ConfigError(
-            f"Unknown ArUco dictionary {name!r}; use one of {', '.join(ARUCO_DICTIONARIES)} (--dictionary)."
-        )
-    return cv2.aruco.getPredefinedDictionary(ARUCO_DICTIONARIES[name])
-
-
-def dictionary_size(name: str) -> int:
-    """Number of marker ids in dictionary ``name`` (valid ids are ``0 .. size-1``)."""
-    return int(get_dictionary(name).bytesList.shape[0])
 
 
 @dataclass(frozen=True)
@@ -170,7 +125,7 @@ class MarkerDetector:
     """Detects one marker id of one dictionary; the ``cv2.aruco.ArucoDetector`` is built once.
 
     Args:
-        dictionary: Dictionary name, one of :data:`ARUCO_DICTIONARIES`.
+        dictionary: Dictionary name, one of :data:`stability_nav.marker.ARUCO_DICTIONARIES`.
         marker_id: The id of the static reference marker.
         config: Detector parameters; OpenCV's defaults when None.
 

@@ -31,7 +31,7 @@ from pathlib import Path
 os.environ.setdefault("MUJOCO_GL", "egl")
 
 import numpy as np  # noqa: E402
-from stability_nav.envs.drives import DriveConfig, run_drive, velocity_windows  # noqa: E402
+from stability_nav.envs.drives import DriveConfig, run_drive  # noqa: E402
 from stability_nav.envs.record import GridSpec, simulate_grid  # noqa: E402
 from stability_nav.envs.trial import PAPER_SPEEDS_MPS  # noqa: E402
 from stability_nav.estimator import protocol  # noqa: E402
@@ -41,6 +41,7 @@ from stability_nav.estimator.labels.dataset import Dataset, DatasetConfig, frame
 from stability_nav.estimator.metrics import regression_metrics  # noqa: E402
 from stability_nav.estimator.runtime import StabilityEstimator  # noqa: E402
 from stability_nav.estimator.labels.stats import format_table1, plot_ground_truth, table1  # noqa: E402
+from stability_nav.estimator.labels.windows import WindowConfig, make_windows  # noqa: E402
 from stability_nav.estimator.train import TrainConfig, pretrain_velocity  # noqa: E402
 
 from stability_nav import __version__  # noqa: E402
@@ -96,7 +97,9 @@ def stage_dataset(args, work: Path, bags: list[Path]) -> Dataset:
 
 
 def _drive(cfg: DriveConfig) -> tuple[np.ndarray, np.ndarray]:
-    return velocity_windows(run_drive(cfg), stride=50)
+    """IMU windows (N, 6, 200) and their mean body (vx, vy) (N, 2) from odometry, cut as bags are cut."""
+    w = make_windows(run_drive(cfg).recording(), WindowConfig(stride=50), velocity_source="odom")
+    return w.X[:, :6], w.X[:, 6:].mean(axis=2)
 
 
 def stage_pretrain(args, work: Path):

@@ -17,7 +17,7 @@ import numpy as np
 from rosbags.rosbag2 import StoragePlugin, Writer
 from rosbags.typesys import Stores, get_typestore
 
-from stability_nav.io.trial_meta import write_trial_meta
+from stability_nav.io.trial_meta import TrialMeta, write_trial_meta
 from stability_nav.topics import DEFAULT_TOPICS, Topics
 
 TYPESTORE = get_typestore(Stores.ROS2_HUMBLE)
@@ -54,7 +54,7 @@ def _quat(q) -> object:
 
 
 class BagSink:
-    """A :class:`~stability_nav.envs.trial.TrialSink` that serialises messages into a rosbag2 Writer.
+    """A :class:`~stability_nav.envs.sim.SensorSink` that serialises messages into a rosbag2 Writer.
 
     Args:
         path: Bag folder to create (must not exist).
@@ -158,7 +158,7 @@ def partial_path(final: Path) -> Path:
     return final.parent / f"{PARTIAL_PREFIX}{os.getpid()}" / final.name
 
 
-def commit_bag(tmp: Path, final: Path, meta: dict) -> Path:
+def commit_bag(tmp: Path, final: Path, meta: TrialMeta) -> Path:
     """Add ``trial.json`` to a finished bag folder and move it into place atomically."""
     write_trial_meta(tmp, meta)
     if final.exists():

@@ -5,10 +5,11 @@ from dataclasses import replace
 import cv2
 import numpy as np
 import pytest
-from stability_nav.envs.model import MarkerSpec
-from stability_nav.envs.trial import MemorySink, TrialConfig, run_trial
 
+from stability_nav.envs.sim import MemorySink
+from stability_nav.envs.trial import TrialConfig, run_trial
 from stability_nav.errors import ConfigError
+from stability_nav.marker import MarkerSpec
 from stability_nav.terrain import TERRAIN_CLASSES
 
 

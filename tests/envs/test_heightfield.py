@@ -2,8 +2,8 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-from stability_nav.envs.terrain import generate_heightfield, iso8608_profile_psd, profile_psd
 
+from stability_nav.envs.heightfield import generate_heightfield, iso8608_profile_psd, profile_psd
 from stability_nav.errors import ConfigError
 from stability_nav.terrain import TERRAIN_CLASSES, TERRAIN_NAMES, TerrainSpec, load_terrain
 

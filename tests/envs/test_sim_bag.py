@@ -6,13 +6,13 @@ from pathlib import Path
 import numpy as np
 import pytest
 from rosbags.highlevel import AnyReader
-from stability_nav.envs import record
-from stability_nav.envs.model import MarkerSpec
-from stability_nav.envs.record import record_trial
-from stability_nav.envs.trial import TrialConfig
 
 from stability_nav.cli import main
+from stability_nav.envs import record
+from stability_nav.envs.record import record_trial
+from stability_nav.envs.trial import TrialConfig
 from stability_nav.io.bag_writer import TYPESTORE
+from stability_nav.marker import MarkerSpec
 from stability_nav.terrain import TERRAIN_CLASSES
 from stability_nav.topics import DEFAULT_TOPICS
 

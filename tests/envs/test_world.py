@@ -2,9 +2,9 @@ from __future__ import annotations
 
 import mujoco
 import numpy as np
-from stability_nav.envs.model import WorldSpec, build_model
-from stability_nav.envs.terrain import generate_heightfield
 
+from stability_nav.envs.heightfield import generate_heightfield
+from stability_nav.envs.world import WorldSpec, build_model
 from stability_nav.robot import SCOUT2
 from stability_nav.terrain import TERRAIN_CLASSES
 

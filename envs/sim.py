@@ -1,0 +1,497 @@
+"""The simulation core: one robot in one MuJoCo world, driven by a body-frame command, with its sensors.
+
+:class:`RobotSim` owns the model and data built from a :class:`~stability_nav.envs.world.WorldSpec`, the
+body-frame command ``(v, omega)`` with the robot's acceleration limit, stepping, and the sensors: a 200 Hz
+IMU (gyro and accelerometer averaged over the physics substeps of each sample period, then noise), 10 Hz
+GNSS fixes, 50 Hz ground-truth odometry and, when rendering, camera frames at the camera's rate. Sensor
+messages go in time order to an optional :class:`SensorSink` (a ROS 2 bag writer,
+``stability_nav.io.bag_writer.BagSink``, or :class:`MemorySink`).
+
+Field trials (:mod:`stability_nav.envs.trial`), free drives (:mod:`stability_nav.envs.drives`), the
+Gymnasium environment and closed-loop planner drives are thin users::
+
+    sim = RobotSim(world, seed=(seed, run), sink=MemorySink())
+    sim.settle(0.5)                  # let the suspension settle, unrecorded
+    sim.command(1.0, 0.2)            # v (m/s), omega (rad/s), held until the next command
+    sim.advance(0.1)                 # 0.1 s of physics at 600 Hz, sensors emitted on the way
+    x, y, z = sim.position_m
+
+Time: the recorded clock counts physics steps since the last reset (``n_steps``); message stamps are
+``start_time_ns + n_steps * 1e9 // steps_per_s`` (ns). :meth:`RobotSim.settle` steps physics without
+advancing the clock or emitting anything.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Iterator, Sequence
+from dataclasses import dataclass, field
+from typing import Protocol
+
+import cv2
+import mujoco
+import numpy as np
+
+from stability_nav.envs.heightfield import Heightfield, generate_heightfield
+from stability_nav.envs.sensors import GpsModel, GpsNoise, ImuModel, ImuNoise, make_renderer
+from stability_nav.envs.world import WorldSpec, build_model
+from stability_nav.errors import ConfigError
+from stability_nav.io.trial_meta import TrialMeta
+from stability_nav.io.validate import check_stream
+from stability_nav.recording import CameraInfo, GpsStream, ImuStream, OdomStream, Recording
+from stability_nav.robot import RobotParams
+from stability_nav.spec import WINDOW_SPEC
+
+#: Sample rates of the simulated sensors (Hz): the paper's Duro IMU/GNSS and the ground-truth odometry.
+#: The camera runs at ``WorldSpec.camera.rate_hz``.
+SENSOR_RATES_HZ: dict[str, float] = {"imu": WINDOW_SPEC.rate_hz, "gps": 10.0, "odom": 50.0}
+
+#: Names of the MuJoCo sensors of the IMU site, in ``RobotSim.sensor_adr``.
+IMU_SENSORS: tuple[str, ...] = ("imu_gyro", "imu_accel", "imu_quat")
+
+
+class SensorSink(Protocol):
+    """Receives the simulator's messages in time order (stamps in ns, SI units, body-frame IMU)."""
+
+    def imu(self, t_ns: int, gyro: np.ndarray, accel: np.ndarray, quat_xyzw: np.ndarray) -> None: ...
+
+    def gps(self, t_ns: int, lat_deg: float, lon_deg: float, alt_m: float, cov: np.ndarray) -> None: ...
+
+    def odom(
+        self, t_ns: int, pos: np.ndarray, quat_xyzw: np.ndarray, lin_body: np.ndarray, ang_body: np.ndarray
+    ) -> None: ...
+
+    def image(self, t_ns: int, jpeg: bytes, K: np.ndarray, width: int, height: int) -> None: ...
+
+
+class _MemoryImages:
+    """JPEG frames kept in memory, as a :class:`~stability_nav.recording.ImageSource` (decoded lazily)."""
+
+    def __init__(self, t_ns: np.ndarray, jpegs: list[bytes]) -> None:
+        self._t_ns = t_ns
+        self._jpegs = jpegs
+
+    def __len__(self) -> int:
+        return len(self._jpegs)
+
+    def frames(self) -> Iterator[tuple[int, np.ndarray]]:
+        for t, jpeg in zip(self._t_ns, self._jpegs, strict=True):
+            yield int(t), cv2.imdecode(np.frombuffer(jpeg, np.uint8), cv2.IMREAD_COLOR)
+
+    def stamps(self) -> np.ndarray:
+        return self._t_ns.copy()
+
+
+@dataclass
+class MemorySink:
+    """Keeps the messages as lists; :meth:`arrays` gives numpy arrays, :meth:`recording` a Recording."""
+
+    imu_t: list = field(default_factory=list)
+    imu_gyro: list = field(default_factory=list)
+    imu_accel: list = field(default_factory=list)
+    imu_quat: list = field(default_factory=list)
+    gps_t: list = field(default_factory=list)
+    gps_lla: list = field(default_factory=list)
+    odom_t: list = field(default_factory=list)
+    odom_pos: list = field(default_factory=list)
+    odom_quat: list = field(default_factory=list)
+    odom_lin: list = field(default_factory=list)
+    odom_ang: list = field(default_factory=list)
+    image_t: list = field(default_factory=list)
+    images: list = field(default_factory=list)
+    camera_info: CameraInfo | None = None
+
+    def imu(self, t_ns, gyro, accel, quat_xyzw) -> None:
+        self.imu_t.append(t_ns)
+        self.imu_gyro.append(gyro)
+        self.imu_accel.append(accel)
+        self.imu_quat.append(quat_xyzw)
+
+    def gps(self, t_ns, lat_deg, lon_deg, alt_m, cov) -> None:
+        self.gps_t.append(t_ns)
+        self.gps_lla.append((lat_deg, lon_deg, alt_m))
+
+    def odom(self, t_ns, pos, quat_xyzw, lin_body, ang_body) -> None:
+        self.odom_t.append(t_ns)
+        self.odom_pos.append(pos)
+        self.odom_quat.append(quat_xyzw)
+        self.odom_lin.append(lin_body)
+        self.odom_ang.append(ang_body)
+
+    def image(self, t_ns, jpeg, K, width, height) -> None:
+        self.image_t.append(t_ns)
+        self.images.append(jpeg)
+        if self.camera_info is None:
+            self.camera_info = CameraInfo(width=int(width), height=int(height), K=np.asarray(K, np.float64))
+
+    def arrays(self) -> dict[str, np.ndarray]:
+        """All sample streams as numpy arrays (stamps int64 ns; JPEGs stay in :attr:`images`)."""
+        names = [n for n in self.__dataclass_fields__ if n not in ("images", "camera_info")]
+        out = {n: np.asarray(getattr(self, n)) for n in names}
+        for n in ("imu_t", "gps_t", "odom_t", "image_t"):
+            out[n] = out[n].astype(np.int64)
+        return out
+
+    def recording(self, source: str = "memory", metadata: TrialMeta | None = None) -> Recording:
+        """The messages as the same validated :class:`~stability_nav.recording.Recording` a bag reader returns.
+
+        Streams without messages are None; every sample stream passes ``stability_nav.io.validate``'s checks.
+        The IMU is already in the body frame at 200 Hz; camera frames are decoded lazily (BGR).
+
+        Args:
+            source: Description of where the recording came from.
+            metadata: Trial metadata (:class:`~stability_nav.io.trial_meta.TrialMeta`); None = none.
+        """
+        a = self.arrays()
+        imu = gps = odom = None
+        if len(a["imu_t"]):
+            imu = ImuStream(
+                t_ns=a["imu_t"], gyro=a["imu_gyro"], accel=a["imu_accel"], orientation=a["imu_quat"].astype(float)
+            )
+        if len(a["gps_t"]):
+            lla = a["gps_lla"].astype(np.float64)
+            gps = GpsStream(t_ns=a["gps_t"], lat_deg=lla[:, 0], lon_deg=lla[:, 1], alt_m=lla[:, 2])
+        if len(a["odom_t"]):
+            odom = OdomStream(
+                t_ns=a["odom_t"],
+                position=a["odom_pos"],
+                orientation=a["odom_quat"],
+                linear=a["odom_lin"],
+                angular=a["odom_ang"],
+            )
+        streams = {n: s for n, s in (("imu", imu), ("gps", gps), ("odom", odom)) if s is not None}
+        checked = {n: check_stream(n, s, source=source) for n, s in streams.items()}
+        images = _MemoryImages(a["image_t"], list(self.images)) if self.images else None
+        return Recording(
+            source=source,
+            images=images,
+            camera_info=self.camera_info,
+            metadata=metadata if metadata is not None else TrialMeta(),
+            **checked,
+        )
+
+
+def _steps_per(rate_hz: float, dt: float) -> int:
+    n = 1.0 / (rate_hz * dt)
+    if abs(n - round(n)) > 1e-6:
+        raise ConfigError(f"Physics step {dt} s does not divide the {rate_hz} Hz sensor period.")
+    return int(round(n))
+
+
+def wheel_targets(robot: RobotParams, v_mps: float, w_radps: float) -> np.ndarray:
+    """Wheel spin targets (rad/s) fl, fr, rl, rr for a body command (v m/s, w rad/s), clamped to the limits."""
+    v = float(np.clip(v_mps, -robot.max_linear_speed_mps, robot.max_linear_speed_mps))
+    w = float(np.clip(w_radps, -robot.max_angular_speed_radps, robot.max_angular_speed_radps))
+    half = robot.track_multiplier * robot.track_m / 2
+    left, right = (v - w * half) / robot.wheel_radius_m, (v + w * half) / robot.wheel_radius_m
+    return np.array([left, right, left, right])
+
+
+def _quat_xyzw(q_wxyz: np.ndarray) -> np.ndarray:
+    return np.array([q_wxyz[1], q_wxyz[2], q_wxyz[3], q_wxyz[0]])
+
+
+class RobotSim:
+    """One robot in one MuJoCo world with its command, stepping and sensors.
+
+    Args:
+        world: The world (robot, terrain, field extent, optional marker board, camera, physics step).
+        seed: Seed of the world's random draws; ``np.random.SeedSequence(seed).spawn(3)`` gives the
+            generators of the surface, the IMU noise and the GNSS noise, in that order.
+        heightfield: The surface; None synthesises one from ``world.terrain`` over ``world.field_x_m`` x
+            ``world.field_y_m`` with the first generator.
+        imu_noise, gps_noise: Sensor noise (defaults: :class:`ImuNoise`, :class:`GpsNoise`).
+        render: Render camera frames (needs a working ``MUJOCO_GL``); frames are emitted only to a sink.
+        sink: Receiver of sensor messages, or None (sensors are still sampled, see :attr:`last_imu`).
+        start_time_ns: Stamp of the first recorded instant after a reset (ns).
+        start_xy_m, start_yaw_rad: Start pose of ``base_link`` (m, rad; yaw counter-clockwise from +x). The
+            robot is spawned at the MJCF height above z = 0, so keep the start on level ground near 0 m.
+
+    Raises:
+        ConfigError: No terrain in ``world``, or a physics step that does not divide the sensor periods.
+    """
+
+    def __init__(
+        self,
+        world: WorldSpec,
+        *,
+        seed: int | Sequence[int] | np.random.SeedSequence = 0,
+        heightfield: Heightfield | None = None,
+        imu_noise: ImuNoise | None = None,
+        gps_noise: GpsNoise | None = None,
+        render: bool = False,
+        sink: SensorSink | None = None,
+        start_time_ns: int = 0,
+        start_xy_m: tuple[float, float] = (0.0, 0.0),
+        start_yaw_rad: float = 0.0,
+    ) -> None:
+        if world.terrain is None:
+            raise ConfigError("WorldSpec.terrain is not set; pass a TerrainSpec (see stability_nav.terrain).")
+        self.world = world
+        self.robot = world.robot
+        self.imu_noise = imu_noise or ImuNoise()
+        self.gps_noise = gps_noise or GpsNoise()
+        self.sink = sink
+        self.start_time_ns = int(start_time_ns)
+        rng_terrain, rng_imu, rng_gps = self._generators(seed)
+        xr, yr = world.field_ranges()
+        self.heightfield = heightfield or generate_heightfield(world.terrain, rng_terrain, x_range_m=xr, y_range_m=yr)
+        self.model = build_model(world, self.heightfield)
+        self.data = mujoco.MjData(self.model)
+        self.dt = float(self.model.opt.timestep)
+        self.steps_per_s = int(round(1.0 / self.dt))
+        if abs(self.steps_per_s * self.dt - 1.0) > 1e-6:
+            raise ConfigError(f"Physics step {self.dt} s must divide one second exactly (e.g. 1/600 s).")
+        self.sensor_every: dict[str, int] = {k: _steps_per(r, self.dt) for k, r in SENSOR_RATES_HZ.items()}
+        self.sensor_every["camera"] = _steps_per(world.camera.rate_hz, self.dt)
+        self.sensor_adr: dict[str, int] = {n: int(self.model.sensor(n).adr[0]) for n in IMU_SENSORS}
+        self.camera_K = world.camera.K()
+        self._renderer, self._scene_opt = (
+            make_renderer(self.model, world.camera.width, world.camera.height) if render else (None, None)
+        )
+        self._imu = ImuModel(self.imu_noise, rng_imu)
+        self._gps = GpsModel(self.gps_noise, rng_gps)
+        self._start = (tuple(start_xy_m), float(start_yaw_rad))
+        self._clear_state()
+        self._place(*self._start)
+
+    # ------------------------------------------------------------------ lifecycle
+
+    @staticmethod
+    def _generators(seed) -> list[np.random.Generator]:
+        ss = seed if isinstance(seed, np.random.SeedSequence) else np.random.SeedSequence(seed)
+        return [np.random.default_rng(s) for s in ss.spawn(3)]
+
+    def _clear_state(self) -> None:
+        self._v_base = 0.0  # applied forward speed of the last physics step (m/s)
+        self._v_cmd = 0.0  # applied forward speed of the next physics step (m/s)
+        self._target = (0.0, 0.0)
+        self._k = 0
+        self._acc = np.zeros(6)
+        self.last_imu: tuple[np.ndarray, np.ndarray] | None = None
+        self.data.ctrl[:] = 0.0
+
+    def _place(self, xy_m: tuple[float, float], yaw_rad: float) -> None:
+        d = self.data
+        d.qpos[0:2] = xy_m
+        if yaw_rad:
+            d.qpos[3:7] = (np.cos(yaw_rad / 2), 0.0, 0.0, np.sin(yaw_rad / 2))
+        mujoco.mj_forward(self.model, d)
+
+    def reset(
+        self,
+        *,
+        seed: int | Sequence[int] | np.random.SeedSequence | None = None,
+        heightfield: Heightfield | None = None,
+        start_xy_m: tuple[float, float] | None = None,
+        start_yaw_rad: float | None = None,
+        start_time_ns: int | None = None,
+    ) -> None:
+        """Back to the start without rebuilding the model: physics state, command, clock and IMU averaging.
+
+        Args:
+            seed: Re-draw the sensor noise (IMU bias and white noise, GNSS noise) from this seed, as the
+                constructor would; None keeps the noise generators running on.
+            heightfield: A new surface on the same grid (same shape and extent), uploaded in place.
+            start_xy_m, start_yaw_rad, start_time_ns: A new start (None keeps the previous one).
+
+        Raises:
+            ConfigError: ``heightfield`` does not match the model's grid (build a new RobotSim instead).
+        """
+        if heightfield is not None:
+            self._set_heightfield(heightfield)
+        if seed is not None:
+            _, rng_imu, rng_gps = self._generators(seed)
+            self._imu = ImuModel(self.imu_noise, rng_imu)
+            self._gps = GpsModel(self.gps_noise, rng_gps)
+        if start_time_ns is not None:
+            self.start_time_ns = int(start_time_ns)
+        xy, yaw = self._start
+        self._start = (
+            tuple(start_xy_m) if start_xy_m is not None else xy,
+            yaw if start_yaw_rad is None else start_yaw_rad,
+        )
+        mujoco.mj_resetData(self.model, self.data)
+        self._clear_state()
+        self._place(*self._start)
+
+    def _set_heightfield(self, hf: Heightfield) -> None:
+        old = self.heightfield
+        if hf.heights_m.shape != old.heights_m.shape or not np.allclose(
+            (hf.x0_m, hf.y0_m, hf.cell_m), (old.x0_m, old.y0_m, old.cell_m)
+        ):
+            raise ConfigError(
+                f"Heightfield of shape {hf.heights_m.shape} at ({hf.x0_m}, {hf.y0_m}) m does not match the "
+                f"model's {old.heights_m.shape} at ({old.x0_m}, {old.y0_m}) m; build a new RobotSim for it."
+            )
+        h = hf.heights_m.astype(np.float64)
+        hmin, span = float(h.min()), max(float(h.max() - h.min()), 1e-4)
+        m = self.model
+        m.hfield_data[:] = ((h - hmin) / span).ravel().astype(np.float32)
+        m.hfield_size[0, 2] = span
+        m.geom_pos[m.geom("terrain").id, 2] = hmin
+        if self._renderer is not None:
+            mujoco.mjr_uploadHField(m, self._renderer._mjr_context, 0)
+        self.heightfield = hf
+
+    def close(self) -> None:
+        """Release the renderer (if any)."""
+        if self._renderer is not None:
+            self._renderer.close()
+            self._renderer = None
+
+    def __enter__(self) -> RobotSim:
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
+
+    # ------------------------------------------------------------------ command and stepping
+
+    def command(self, v_mps: float, w_radps: float = 0.0) -> None:
+        """Set the body-frame command: forward speed ``v_mps`` (m/s) and yaw rate ``w_radps`` (rad/s).
+
+        The command holds until the next call. Each physics step the applied forward speed moves toward
+        ``v_mps`` by at most ``robot.max_linear_accel_mps2 * dt`` (a motor driver's ramp); speed and yaw rate
+        are clamped to the robot's limits when turned into wheel servo targets. Calling ``command`` again
+        before stepping replaces the command (the ramp starts from the last stepped speed).
+        """
+        self._target = (float(v_mps), float(w_radps))
+        self._apply()
+
+    def _apply(self) -> None:
+        v, w = self._target
+        dv = self.robot.max_linear_accel_mps2 * self.dt
+        self._v_cmd = self._v_base + float(np.clip(v - self._v_base, -dv, dv))
+        self.data.ctrl[:] = wheel_targets(self.robot, self._v_cmd, w)
+
+    @property
+    def applied_speed_mps(self) -> float:
+        """Forward speed (m/s) the next physics step applies: the command after the acceleration ramp."""
+        return self._v_cmd
+
+    @property
+    def target(self) -> tuple[float, float]:
+        """The current command ``(v_mps, w_radps)`` as given to :meth:`command`."""
+        return self._target
+
+    def settle(self, duration_s: float) -> None:
+        """Step physics for ``duration_s`` (s) under the current command without recording: the clock stays,
+        no message is emitted and no IMU sample is averaged."""
+        m, d = self.model, self.data
+        for _ in range(int(round(duration_s / self.dt))):
+            self._apply()
+            mujoco.mj_step(m, d)
+            self._v_base = self._v_cmd
+
+    def step(self, n: int = 1) -> None:
+        """Advance ``n`` physics steps under the current command, emitting the sensor messages that fall due."""
+        m, d, sd = self.model, self.data, self.data.sensordata
+        g, a = self.sensor_adr["imu_gyro"], self.sensor_adr["imu_accel"]
+        for _ in range(n):
+            self._apply()
+            mujoco.mj_step(m, d)
+            self._v_base = self._v_cmd
+            self._k += 1
+            self._acc[:3] += sd[g : g + 3]
+            self._acc[3:] += sd[a : a + 3]
+            self._emit()
+
+    def advance(self, duration_s: float) -> int:
+        """Advance ``round(duration_s / dt)`` physics steps (see :meth:`step`); returns that number."""
+        n = int(round(duration_s / self.dt))
+        self.step(n)
+        return n
+
+    def _emit(self) -> None:
+        """Sample the sensors due after physics step ``n_steps`` and send them to the sink."""
+        k, ev, sink, t_ns = self._k, self.sensor_every, self.sink, self.t_ns
+        if k % ev["imu"] == 0:
+            n = ev["imu"]
+            self.last_imu = self._imu.sample(self._acc[:3] / n, self._acc[3:] / n)
+            self._acc[:] = 0.0
+            if sink is not None:
+                qa = self.sensor_adr["imu_quat"]
+                sink.imu(t_ns, *self.last_imu, _quat_xyzw(self.data.sensordata[qa : qa + 4]))
+        if k % ev["odom"] == 0 or k % ev["gps"] == 0:
+            pos, q, lin, ang = self.body_state()
+            if k % ev["odom"] == 0 and sink is not None:
+                sink.odom(t_ns, pos, _quat_xyzw(q), lin, ang)
+            if k % ev["gps"] == 0:
+                fix = self._gps.fix(pos)
+                if sink is not None:
+                    sink.gps(t_ns, *fix, self._gps.covariance())
+        if self._renderer is not None and sink is not None and k % ev["camera"] == 0:
+            cam = self.world.camera
+            sink.image(t_ns, self.frame_jpeg(), self.camera_K, cam.width, cam.height)
+
+    # ------------------------------------------------------------------ state
+
+    @property
+    def n_steps(self) -> int:
+        """Recorded physics steps since the last reset."""
+        return self._k
+
+    @property
+    def time_s(self) -> float:
+        """Recorded time since the last reset (s)."""
+        return self._k * self.dt
+
+    @property
+    def t_ns(self) -> int:
+        """Stamp of the current state (ns)."""
+        return self.start_time_ns + self._k * 1_000_000_000 // self.steps_per_s
+
+    def body_state(self) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """``(position (3,) m, quaternion wxyz (4,), body linear velocity (3,) m/s, body angular velocity
+        (3,) rad/s)`` of ``base_link``; velocities in the body frame (x forward, y left, z up)."""
+        d = self.data
+        q = d.qpos[3:7].copy()
+        R = np.empty(9)
+        mujoco.mju_quat2Mat(R, q)
+        return d.qpos[0:3].copy(), q, R.reshape(3, 3).T @ d.qvel[0:3], d.qvel[3:6].copy()
+
+    @property
+    def position_m(self) -> np.ndarray:
+        """(3,) world position of ``base_link`` (m, ENU)."""
+        return self.data.qpos[0:3].copy()
+
+    @property
+    def quat_wxyz(self) -> np.ndarray:
+        """(4,) orientation of ``base_link`` (w, x, y, z)."""
+        return self.data.qpos[3:7].copy()
+
+    @property
+    def yaw_rad(self) -> float:
+        """Heading of ``base_link`` (rad, counter-clockwise from +x)."""
+        w, x, y, z = self.data.qpos[3:7]
+        return float(np.arctan2(2 * (w * z + x * y), 1 - 2 * (y * y + z * z)))
+
+    @property
+    def roll_pitch_rad(self) -> tuple[float, float]:
+        """(roll, pitch) of ``base_link`` (rad; ZYX Euler angles, pitch positive nose down)."""
+        w, x, y, z = self.data.qpos[3:7]
+        roll = np.arctan2(2 * (w * x + y * z), 1 - 2 * (x * x + y * y))
+        pitch = np.arcsin(np.clip(2 * (w * y - z * x), -1.0, 1.0))
+        return float(roll), float(pitch)
+
+    @property
+    def body_velocity(self) -> tuple[np.ndarray, np.ndarray]:
+        """(linear (3,) m/s, angular (3,) rad/s) velocity of ``base_link`` in the body frame."""
+        _, _, lin, ang = self.body_state()
+        return lin, ang
+
+    def frame_rgb(self) -> np.ndarray:
+        """Render the front camera: (H, W, 3) uint8 RGB. Needs ``render=True``."""
+        if self._renderer is None:
+            raise ConfigError("RobotSim was built with render=False; pass render=True to render camera frames.")
+        self._renderer.update_scene(self.data, camera="front_color", scene_option=self._scene_opt)
+        return self._renderer.render()
+
+    def frame_jpeg(self) -> bytes:
+        """Render the front camera as JPEG bytes (quality ``world.camera.jpeg_quality``)."""
+        rgb = self.frame_rgb()
+        _, buf = cv2.imencode(".jpg", rgb[:, :, ::-1], [cv2.IMWRITE_JPEG_QUALITY, self.world.camera.jpeg_quality])
+        return buf.tobytes()
+
+
+__all__ = ["IMU_SENSORS", "SENSOR_RATES_HZ", "MemorySink", "RobotSim", "SensorSink", "wheel_targets"]
