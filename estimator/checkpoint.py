@@ -31,10 +31,10 @@ from pathlib import Path
 
 import numpy as np
 import torch
-from stability_nav.estimator.models import ARCHITECTURES, EstimatorNet, build_model
 
 from stability_nav import __version__
 from stability_nav.errors import ModelError
+from stability_nav.estimator.models import ARCHITECTURES, EstimatorNet, build_model
 from stability_nav.io.atomic import atomic_open
 from stability_nav.spec import IMU_CHANNELS, WINDOW_SPEC, WindowSpec
 

@@ -26,15 +26,15 @@ from typing import TYPE_CHECKING
 import numpy as np
 import torch
 import torch.nn.functional as F
-from stability_nav.estimator.models import DSBlock, IMUNet, NormalizedModel
 from torch import nn
 
 from stability_nav.errors import ModelError
+from stability_nav.estimator.models import DSBlock, IMUNet, NormalizedModel
+from stability_nav.io.atomic import atomic_path
+from stability_nav.spec import WINDOW_SPEC
 
 if TYPE_CHECKING:
     from stability_nav.estimator.runtime import StabilityEstimator
-from stability_nav.io.atomic import atomic_path
-from stability_nav.spec import WINDOW_SPEC
 
 #: Input/output names of exported graphs.
 INPUT_NAME, OUTPUT_NAME = "windows", "score"

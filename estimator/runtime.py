@@ -31,11 +31,11 @@ from pathlib import Path
 
 import numpy as np
 import torch
-from stability_nav.estimator.checkpoint import Checkpoint, InputTransform, load_checkpoint
-from stability_nav.estimator.models import NormalizedModel, validate_windows
 from torch import nn
 
 from stability_nav.errors import ConfigError, ModelError
+from stability_nav.estimator.checkpoint import Checkpoint, InputTransform, load_checkpoint
+from stability_nav.estimator.models import NormalizedModel, validate_windows
 from stability_nav.spec import WINDOW_SPEC, WindowSpec
 
 #: Shipped weights, relative to the ``stability_nav.estimator`` package.

@@ -6,12 +6,12 @@ import numpy as np
 import onnx
 import pytest
 import torch
-from stability_nav.estimator.export import INPUT_NAME, export_onnx, export_torchscript, onnx_session
-from stability_nav.estimator.models import ARCHITECTURES, NormalizedModel, build_model
-from stability_nav.estimator.runtime import StabilityEstimator
 from torch import nn
 
 from stability_nav.errors import ModelError
+from stability_nav.estimator.export import INPUT_NAME, export_onnx, export_torchscript, onnx_session
+from stability_nav.estimator.models import ARCHITECTURES, NormalizedModel, build_model
+from stability_nav.estimator.runtime import StabilityEstimator
 
 MEAN = np.array([0.0, 0.0, 0.0, 0.1, 0.0, 9.81, 1.0, 0.0], np.float32)
 STD = np.array([0.2, 0.2, 0.1, 1.0, 1.0, 2.0, 0.4, 0.1], np.float32)

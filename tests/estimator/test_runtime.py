@@ -9,6 +9,10 @@ import functools
 import numpy as np
 import pytest
 import torch
+from torch import nn
+
+from stability_nav import __version__
+from stability_nav.errors import ModelError
 from stability_nav.estimator import runtime
 from stability_nav.estimator.checkpoint import (
     CHECKPOINT_SCHEMA,
@@ -21,10 +25,6 @@ from stability_nav.estimator.checkpoint import (
 )
 from stability_nav.estimator.models import build_model
 from stability_nav.estimator.runtime import StabilityEstimator, load_default
-from torch import nn
-
-from stability_nav import __version__
-from stability_nav.errors import ModelError
 from stability_nav.spec import CHANNELS, WINDOW_SPEC
 
 MEAN = np.array([0.0, 0.0, 0.0, 0.1, 0.0, 9.81, 1.0, 0.0], np.float32)
