@@ -20,9 +20,9 @@ import scipy.integrate
 import scipy.signal
 import scipy.stats
 from sklearn.ensemble import GradientBoostingRegressor, RandomForestRegressor
-from stability_nav.estimator.models import validate_windows
 
 from stability_nav.errors import ConfigError, DatasetError, ModelError
+from stability_nav.estimator.models import validate_windows
 from stability_nav.spec import WINDOW_SPEC
 
 
@@ -223,9 +223,10 @@ class FeatureBaseline:
         return (np.clip(pred, 0.0, 1.0) if self.clip else pred).astype(np.float32)
 
 
-#: Baselines by name (factories with default settings), for CLI/evaluation loops.
-BASELINES: dict[str, Callable[[], object]] = {
-    "constant": ConstantBaseline,
-    "band_power": BandPowerBaseline,
-    "features": FeatureBaseline,
+#: Baselines by name: ``factory(seed=0)`` -> an unfitted baseline with default settings (the names are those
+#: of the evaluation tables; :func:`stability_nav.estimator.protocol.fit_baselines` fits them all).
+BASELINES: dict[str, Callable[..., object]] = {
+    "constant": lambda seed=0: ConstantBaseline(),
+    "bandpower": lambda seed=0: BandPowerBaseline(),
+    "features": lambda seed=0: FeatureBaseline(seed=seed),
 }

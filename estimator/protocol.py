@@ -1,6 +1,6 @@
 """The paper's evaluation protocol: train on all terrains but one, test on the unseen one.
 
-Train set: every terrain except ``test_terrain``, balanced to equal dataframes per speed level within each
+Train set: every terrain except ``test_terrain``, balanced to equal windows per speed level within each
 terrain (paper IV-D), then split 85/15 into train/validation, stratified by binned ground truth. Test set: all
 windows of ``test_terrain`` (all speeds, unbalanced). Models: the IMUNet estimator (pretrained on velocity
 regression or from scratch; optionally with the velocity channels zeroed as an ablation) and the baselines of
@@ -9,16 +9,20 @@ regression or from scratch; optionally with the velocity channels zeroed as an a
 
 from __future__ import annotations
 
+import json
+from collections.abc import Callable
 from dataclasses import dataclass, field, replace
 from pathlib import Path
 
 import numpy as np
-from stability_nav.estimator.baselines import BandPowerBaseline, ConstantBaseline, FeatureBaseline
-from stability_nav.estimator.checkpoint import NO_VELOCITY, InputTransform
+
+from stability_nav.errors import DatasetError
+from stability_nav.estimator.baselines import BASELINES
+from stability_nav.estimator.checkpoint import NO_VELOCITY, Checkpoint, InputTransform
 from stability_nav.estimator.labels.dataset import Dataset, balance_speeds, leave_one_terrain_out, stratified_split
 from stability_nav.estimator.metrics import group_table, regression_metrics
+from stability_nav.estimator.runtime import StabilityEstimator
 from stability_nav.estimator.train import Pretrained, TrainConfig, TrainResult, finetune_c3
-
 from stability_nav.io.atomic import atomic_open
 
 
@@ -107,13 +111,9 @@ def train_estimator(
 
 
 def fit_baselines(parts: Split, seed: int = 0) -> dict[str, object]:
-    """The baselines, fitted on the training split: constant, band power (Castro et al.), IMU features."""
+    """Every baseline of :data:`~stability_nav.estimator.baselines.BASELINES`, fitted on the training split."""
     X, y = parts.train.X, parts.train.y
-    return {
-        "constant": ConstantBaseline().fit(X, y),
-        "bandpower": BandPowerBaseline().fit(X, y),
-        "features": FeatureBaseline(seed=seed).fit(X, y),
-    }
+    return {name: make(seed).fit(X, y) for name, make in BASELINES.items()}
 
 
 def evaluate(predictions: dict[str, np.ndarray], test: Dataset) -> dict:
@@ -141,14 +141,14 @@ def plot_errors(y_true: np.ndarray, y_pred: np.ndarray, path: str | Path, title:
     fig, ax = plt.subplots(figsize=(5, 3.2))
     ax.hist(np.asarray(y_pred) - np.asarray(y_true), bins=40, color="tab:blue", alpha=0.8)
     ax.axvline(0, color="k", lw=0.8)
-    ax.set(xlabel="prediction - ground truth", ylabel="dataframes", title=title or "Stability score errors")
+    ax.set(xlabel="prediction - ground truth", ylabel="windows", title=title or "Stability score errors")
     return _save(fig, path)
 
 
 def plot_predictions(
     y_true: np.ndarray, y_pred: np.ndarray, speed: np.ndarray, path: str | Path, title: str = ""
 ) -> Path:
-    """The paper's prediction figure: predicted and ground-truth score per test dataframe, sorted by speed."""
+    """The paper's prediction figure: predicted and ground-truth score per test window, sorted by speed."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -159,7 +159,7 @@ def plot_predictions(
     ax.plot(np.asarray(y_true)[order], ".", ms=3, label="ground truth (C3 / C3_max)")
     ax.plot(np.asarray(y_pred)[order], ".", ms=3, label="predicted")
     ax.set(
-        xlabel="test dataframe (sorted by commanded speed)",
+        xlabel="test window (sorted by commanded speed)",
         ylabel="stability score",
         title=title or "Stability score on the unseen terrain",
     )
@@ -175,3 +175,107 @@ def _save(fig, path: str | Path) -> Path:
         fig.savefig(fh, format="png", dpi=120)
     plt.close(fig)
     return Path(path)
+
+
+# --------------------------------------------------------------------------------------------------------
+# Train and evaluate from a dataset (what ``stability-nav train`` / ``evaluate`` and the demo run)
+# --------------------------------------------------------------------------------------------------------
+
+
+def train_checkpoint(
+    data: Dataset,
+    cfg: ProtocolConfig,
+    pretrained: Pretrained = None,
+    *,
+    zero_velocity: bool = False,
+    arch: str = "imunet",
+    training_data: dict | None = None,
+    log: Callable[[str], None] = print,
+) -> tuple[Checkpoint, TrainResult]:
+    """Split ``data`` by the protocol, train the estimator and return its checkpoint (``c3_max`` of ``data``).
+
+    ``training_data`` is recorded in the checkpoint beside the train terrains, the held-out terrain, the
+    architecture, the ablation and the balancing.
+    """
+    parts = split(data, cfg)
+    log(
+        f"train {len(parts.train)} / validation {len(parts.val)} windows from "
+        f"{', '.join(sorted(set(parts.train.terrain)))}; held out: {cfg.test_terrain} ({len(parts.test)})"
+    )
+    res = train_estimator(parts, cfg, pretrained, zero_velocity=zero_velocity, arch=arch, progress=True)
+    info = {
+        **(training_data or {}),
+        "train_terrains": sorted(set(parts.train.terrain)),
+        "test_terrain": cfg.test_terrain,
+        "arch": res.model.arch,
+        "zero_velocity": zero_velocity,
+        "balance": parts.balance_summary,
+    }
+    return res.to_checkpoint(c3_max=data.c3_max, training_data=info), res
+
+
+@dataclass(frozen=True)
+class Evaluation:
+    """An estimator scored on one terrain: the split, the predictions per model and the metrics."""
+
+    terrain: str
+    parts: Split
+    predictions: dict[str, np.ndarray]
+    metrics: dict
+
+
+def evaluate_estimator(
+    est: StabilityEstimator,
+    data: Dataset,
+    terrain: str,
+    *,
+    baselines: bool = True,
+    seed: int = 0,
+    log: Callable[[str], None] = print,
+) -> Evaluation:
+    """Score ``est`` on ``terrain``'s windows (relabelled with the model's C3_max), beside the baselines.
+
+    Raises:
+        DatasetError: The dataset's C3 exceeds the model's C3_max, or ``terrain`` is not in the dataset.
+    """
+    if est.c3_max is not None and float(data.c3.max()) > est.c3_max * (1 + 1e-9):
+        raise DatasetError(
+            f"Dataset has C3 up to {float(data.c3.max()):.4g}, above the model's C3_max "
+            f"{est.c3_max:.4g}: its labels do not fit the model's [0, 1] scale; train a model that saw such data."
+        )
+    if est.c3_max is not None and abs(est.c3_max - data.c3_max) > 1e-9 * max(1.0, data.c3_max):
+        log(f"note: relabelling the dataset with the model's C3_max {est.c3_max:.4f} (dataset: {data.c3_max:.4f})")
+        data = data.with_c3_max(est.c3_max)
+    parts = split(data, ProtocolConfig(test_terrain=terrain, seed=seed))
+    preds = {"model": est.predict(parts.test.X)}  # the checkpoint's input transform is applied inside
+    if baselines:
+        preds.update({k: m.predict(parts.test.X) for k, m in fit_baselines(parts, seed).items()})
+    return Evaluation(terrain, parts, preds, evaluate(preds, parts.test))
+
+
+def write_evaluation(ev: Evaluation, out: str | Path, title: str) -> str:
+    """Write ``metrics.md``, ``metrics.json`` and the paper's two figures into ``out``; return the Markdown."""
+    from stability_nav.estimator.metrics import format_markdown
+
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    rows = [
+        {"model": k, **{m: v[m] for m in ("n", "mse", "mae", "r2", "spearman", "bias")}}
+        for k, v in ev.metrics["metrics"].items()
+    ]
+    per = [
+        {k: r[k] for k in ("terrain", "speed", "n", "mse", "mae", "mean_true", "mean_pred")}
+        for r in ev.metrics["per_group"]["model"]
+    ]
+    text = f"# {title} on {ev.terrain}\n\n{format_markdown(rows)}\n\n## Per terrain x speed\n\n{format_markdown(per)}\n"
+    _write_text(out / "metrics.md", text)
+    _write_text(out / "metrics.json", json.dumps({"terrain": ev.terrain, **ev.metrics}, indent=2, default=float))
+    test, pred = ev.parts.test, ev.predictions["model"]
+    plot_errors(test.y, pred, out / "prediction_errors.png")
+    plot_predictions(test.y, pred, test.speed, out / "predictions.png")
+    return text
+
+
+def _write_text(path: Path, text: str) -> None:
+    with atomic_open(path, "w") as fh:
+        fh.write(text)

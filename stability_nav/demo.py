@@ -1,54 +1,84 @@
-"""``stability-nav demo``: the main job on embedded simulated defaults, one stage per capability.
+"""The demo: the main job on embedded simulated defaults, one stage per capability, each a library call.
 
-1. simulate a 4 terrain x 3 speed grid of field trials (ROS 2 bags);
-2. label them with C3, build the balanced dataset and print the paper's Table I;
+1. simulate a 4 terrain x 3 speed grid of field trials (ROS 2 bags; :func:`~stability_nav.envs.record.simulate_grid`);
+2. label them with C3, build the balanced dataset (:func:`~stability_nav.estimator.labels.build.build_dataset`)
+   and print the paper's Table I;
 3. fine-tune the shipped estimator for a few epochs on pavement, dirt and dirt_rocks and evaluate it on the
-   held-out grass trials beside the baselines.
+   held-out grass trials beside the baselines (:mod:`stability_nav.estimator.protocol`).
+
+Run it with ``stability-nav demo`` (which first prepares OpenGL for the simulated camera).
 """
 
 from __future__ import annotations
 
 import importlib.resources
-import os
 from pathlib import Path
-from typing import Annotated
-
-import typer
 
 
-def _shipped_weights() -> bool:
+def _shipped_weights() -> str | None:
     from stability_nav.estimator.runtime import DEFAULT_WEIGHTS
 
-    return importlib.resources.files("stability_nav.estimator").joinpath(DEFAULT_WEIGHTS).is_file()
+    ref = importlib.resources.files("stability_nav.estimator").joinpath(DEFAULT_WEIGHTS)
+    return str(ref) if ref.is_file() else None
 
 
-def demo(
-    out: Annotated[Path, typer.Option(help="Working folder of the demo (replaced on every run).")] = Path("runs/demo"),
-    seed: Annotated[int, typer.Option(help="Seed of the simulated trial grid.")] = 0,
-    jobs: Annotated[int, typer.Option(min=1, help="Parallel processes.")] = max(1, min(2, os.cpu_count() or 1)),
-    epochs: Annotated[int, typer.Option(min=1, help="Fine-tuning epochs of the training stage.")] = 3,
-) -> None:
-    """Simulate a trial grid, label it with C3, print Table I, fine-tune and evaluate on unseen grass."""
-    from stability_nav.envs.cli import simulate
-    from stability_nav.estimator.cli import dataset, dataset_stats
-    from stability_nav.estimator.cli_model import evaluate, train
+def simulate_stage(bags: Path, seed: int, jobs: int) -> None:
+    from stability_nav.cli.simulate import format_summary, run_grid
+    from stability_nav.envs.record import GridSpec, check_rendering
+    from stability_nav.envs.trial import PAPER_SPEEDS_MPS
+    from stability_nav.terrain import TERRAIN_CLASSES
 
-    bags, data = out / "bags", out / "dataset.npz"
     print(f"[1/3] simulate: 4 terrains x 3 speeds, 1 run each, seed {seed} -> {bags}")
-    simulate(
-        out=bags, terrain=["all"], speed=["all"], runs=1, seed=seed, jobs=jobs, resolution="640x480", overwrite=True
-    )
-    print(f"\n[2/3] label + dataset: C3 labels, 8x200 dataframes, speed-balanced -> {data}")
-    dataset(inputs=[bags], out=data, jobs=jobs, overwrite=True, seed=seed)
-    dataset_stats(path=data, figure=out / "ground_truth.png", test_terrain=["grass"])
-    init = "default" if _shipped_weights() else "none"
+    check_rendering()
+    grid = GridSpec(terrains=list(TERRAIN_CLASSES.values()), speeds_mps=list(PAPER_SPEEDS_MPS), runs=1, seed=seed)
+    print(format_summary(run_grid(grid, bags, overwrite=True, jobs=jobs)))
+
+
+def dataset_stage(bags: Path, data_path: Path, figure: Path, seed: int, jobs: int):
+    from stability_nav.estimator.labels.build import build_dataset, format_dataset_report
+    from stability_nav.estimator.labels.dataset import save_dataset
+    from stability_nav.estimator.labels.inputs import expand_inputs
+    from stability_nav.estimator.labels.stats import format_table1, plot_ground_truth, table1
+
+    print(f"\n[2/3] label + dataset: C3 labels, 8x200 windows, speed-balanced -> {data_path}")
+    sources = expand_inputs([bags])
+    config = {"inputs": [str(s) for s in sources], "balance": True, "seed": seed}
+    data, report = build_dataset(sources, balance=True, seed=seed, jobs=jobs, config=config, log=print)
+    save_dataset(data, data_path)
+    print(format_dataset_report(data, report, data_path))
+    print(format_table1(table1(data), "text", test_terrains=("grass",)), end="")
+    plot_ground_truth(data, figure)
+    print(f"{len(data)} windows, {len(data.terrains)} terrain(s), C3_max {data.c3_max:.6g}; figure -> {figure}")
+    return data
+
+
+def model_stage(data, out: Path, seed: int, epochs: int) -> None:
+    from stability_nav.estimator import protocol
+    from stability_nav.estimator.checkpoint import save_checkpoint
+    from stability_nav.estimator.runtime import StabilityEstimator
+    from stability_nav.estimator.train import TrainConfig
+
+    init = _shipped_weights()
     print(
-        f"\n[3/3] train ({epochs} epochs from {'the shipped weights' if init == 'default' else 'scratch'}) on "
+        f"\n[3/3] train ({epochs} epochs from {'the shipped weights' if init else 'scratch'}) on "
         "pavement, dirt, dirt_rocks; evaluate on unseen grass"
     )
-    train(dataset=data, out=out / "model.pt", test_terrain="grass", init=init, epochs=epochs, seed=seed)
-    evaluate(model=out / "model.pt", dataset=data, out=out / "evaluation", terrain="grass", seed=seed)
+    cfg = protocol.ProtocolConfig(test_terrain="grass", seed=seed, train=TrainConfig(epochs=epochs, seed=seed))
+    info = {"dataset": str(out / "dataset.npz"), "init": "default" if init else "none"}
+    ckpt, res = protocol.train_checkpoint(data, cfg, init, training_data=info)
+    save_checkpoint(out / "model.pt", ckpt)
+    print(
+        f"best validation MSE {res.best_val_loss:.5f} at epoch {res.best_epoch + 1}/{len(res.val_losses)} "
+        f"({res.seconds:.0f} s) -> {out / 'model.pt'}"
+    )
+    est = StabilityEstimator.from_checkpoint(out / "model.pt")
+    ev = protocol.evaluate_estimator(est, data, "grass", seed=seed)
+    print(protocol.write_evaluation(ev, out / "evaluation", "model.pt"))
 
 
-def register(app: typer.Typer) -> None:
-    app.command("demo")(demo)
+def run_demo(out: Path = Path("runs/demo"), *, seed: int = 0, jobs: int = 1, epochs: int = 3) -> None:
+    """Simulate, label, build the dataset, print Table I, fine-tune and evaluate; everything under ``out``."""
+    out = Path(out)
+    simulate_stage(out / "bags", seed, jobs)
+    data = dataset_stage(out / "bags", out / "dataset.npz", out / "ground_truth.png", seed, jobs)
+    model_stage(data, out, seed, epochs)

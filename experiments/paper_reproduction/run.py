@@ -24,28 +24,26 @@ import shutil
 import sys
 import time
 from concurrent.futures import ProcessPoolExecutor
-from dataclasses import replace
 from multiprocessing import get_context
 from pathlib import Path
 
 os.environ.setdefault("MUJOCO_GL", "egl")
 
 import numpy as np  # noqa: E402
+
+from stability_nav import __version__  # noqa: E402
 from stability_nav.envs.drives import DriveConfig, run_drive  # noqa: E402
 from stability_nav.envs.record import GridSpec, simulate_grid  # noqa: E402
 from stability_nav.envs.trial import PAPER_SPEEDS_MPS  # noqa: E402
 from stability_nav.estimator import protocol  # noqa: E402
 from stability_nav.estimator.checkpoint import save_checkpoint  # noqa: E402
-from stability_nav.estimator.cli import assemble_dataset  # noqa: E402
-from stability_nav.estimator.labels.dataset import Dataset, DatasetConfig, frames_from_recording, save_dataset  # noqa: E402
-from stability_nav.estimator.metrics import regression_metrics  # noqa: E402
-from stability_nav.estimator.runtime import StabilityEstimator  # noqa: E402
+from stability_nav.estimator.labels.build import build_dataset  # noqa: E402
+from stability_nav.estimator.labels.dataset import Dataset, save_dataset  # noqa: E402
 from stability_nav.estimator.labels.stats import format_table1, plot_ground_truth, table1  # noqa: E402
 from stability_nav.estimator.labels.windows import WindowConfig, make_windows  # noqa: E402
+from stability_nav.estimator.metrics import regression_metrics  # noqa: E402
+from stability_nav.estimator.runtime import StabilityEstimator  # noqa: E402
 from stability_nav.estimator.train import TrainConfig, pretrain_velocity  # noqa: E402
-
-from stability_nav import __version__  # noqa: E402
-from stability_nav.io.readers import read_recording  # noqa: E402
 from stability_nav.terrain import TERRAIN_CLASSES  # noqa: E402
 
 HERE = Path(__file__).resolve().parent
@@ -73,16 +71,10 @@ def stage_simulate(args, work: Path) -> list[Path]:
     return [p for p, _ in results]
 
 
-def _frames(path: str):
-    return frames_from_recording(read_recording(path), cfg=DatasetConfig())
-
-
 def stage_dataset(args, work: Path, bags: list[Path]) -> Dataset:
     t0 = time.time()
-    with ProcessPoolExecutor(args.jobs, mp_context=get_context("spawn")) as pool:
-        results = list(pool.map(_frames, [str(p) for p in bags]))
-    data, _ = assemble_dataset(results, balance=False, seed=args.seed)  # balanced later, by the protocol
-    data = replace(data, metadata={"build": [report.to_dict() for _, report in results]})
+    # Not balanced here: the protocol balances the training terrains (the test terrain keeps every window).
+    data, _ = build_dataset(bags, jobs=args.jobs, config={"inputs": [str(p) for p in bags], "balance": False})
     save_dataset(data, work / "dataset.npz")
     rows = table1(data)
     (HERE / "table1.md").write_text(format_table1(rows, "markdown", test_terrains=(args.test_terrain,)) + "\n")
@@ -91,7 +83,7 @@ def stage_dataset(args, work: Path, bags: list[Path]) -> Dataset:
     from table1_vs_paper import compare
 
     (HERE / "table1_vs_paper.md").write_text(compare(work / "dataset.npz"))
-    log(f"dataset: {len(data)} dataframes, C3_max {data.c3_max:.3f}, in {time.time() - t0:.0f} s")
+    log(f"dataset: {len(data)} windows, C3_max {data.c3_max:.3f}, in {time.time() - t0:.0f} s")
     print(format_table1(rows, "text", test_terrains=(args.test_terrain,)))
     return data
 
@@ -238,9 +230,9 @@ def results_markdown(r: dict) -> str:
             f"--epochs {c['epochs']} "
             f"--pretrain-epochs {c['pretrain_epochs']} --drives {c['drives']}` (stability-nav {r['package_version']}).",
             "",
-            f"Train: pavement, dirt, dirt_rocks ({r['n_train']} train + {r['n_val']} validation dataframes, "
+            f"Train: pavement, dirt, dirt_rocks ({r['n_train']} train + {r['n_val']} validation windows, "
             "speed-balanced); "
-            f"test: unseen **{r['test_terrain']}**, all speeds ({r['n_test']} dataframes). C3_max = {r['c3_max']:.3f}.",
+            f"test: unseen **{r['test_terrain']}**, all speeds ({r['n_test']} windows). C3_max = {r['c3_max']:.3f}.",
             "",
             "## Models on the unseen terrain",
             "",
@@ -287,14 +279,14 @@ training dataset). Load it with `stability_nav.estimator.runtime.load_default()`
 robot driving straight at 0.5 / 1.0 / 1.5 m/s toward a 1 m ArUco marker on four terrain classes; {c["runs"]}
 trials per terrain x speed, seed {c["seed"]}. Labels from the camera frames with the paper's Algorithm 1; velocity
 channels from the simulated 10 Hz RTK-like GNSS. Trained on pavement, dirt and dirt_rocks ({r["n_train"]} train +
-{r["n_val"]} validation dataframes, balanced per speed, stratified split); grass held out.
+{r["n_val"]} validation windows, balanced per speed, stratified split); grass held out.
 
 **Protocol.** Pretrained on IMUNet's own task (mean body velocity from 6-channel IMU windows) on {c["drives"]}
 free drives per training terrain ({r["pretrain"]["n_windows"]} windows, {r["pretrain"]["epochs"]} epochs; IMUNet's
 published weights cannot be obtained), then fine-tuned with the paper's settings: {c["epochs"]} epochs, batch 32,
 Adam 1e-4, MSE, best-validation checkpoint.
 
-**Metrics on unseen grass** ({r["n_test"]} dataframes, all speeds): MSE {m["mse"]:.4f} (the paper reports 0.0074
+**Metrics on unseen grass** ({r["n_test"]} windows, all speeds): MSE {m["mse"]:.4f} (the paper reports 0.0074
 on its real data), MAE {m["mae"]:.4f}, R^2 {m["r2"]:.3f}, Spearman {m["spearman"]:.3f}, bias {m["bias"]:+.4f}.
 Ablations (MSE): {ablations}. Baselines on the same split (MSE): {base}; the feature baseline beats this
 model on simulated grass, whose ground truth is mostly 0. Full tables: `experiments/paper_reproduction/results.md`.

@@ -2,7 +2,7 @@
 
     python experiments/paper_reproduction/table1_vs_paper.py [runs/paper_reproduction/dataset.npz]
 
-Writes ``table1_vs_paper.md`` beside this file: per terrain_speed the number of dataframes, mean and 75th
+Writes ``table1_vs_paper.md`` beside this file: per terrain_speed the number of windows, mean and 75th
 percentile of the normalised ground truth here and in the paper, and whether the mean rises with speed within
 each terrain and with roughness at each speed, as it does in the paper.
 """
@@ -17,7 +17,7 @@ from stability_nav.estimator.labels.stats import table1
 
 HERE = Path(__file__).resolve().parent
 
-#: The paper's Table I: terrain_speed -> (#dataframes, mean, 75th percentile). "dirt+rocks" is dirt_rocks.
+#: The paper's Table I: terrain_speed -> (#windows, mean, 75th percentile). "dirt+rocks" is dirt_rocks.
 PAPER_TABLE1: dict[str, tuple[int, float, float]] = {
     "pavement_0.5": (123, 0.000253, 0.0),
     "pavement_1.0": (82, 0.000548, 0.0),

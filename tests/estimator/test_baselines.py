@@ -5,6 +5,8 @@ from __future__ import annotations
 import numpy as np
 import pytest
 import scipy.stats
+
+from stability_nav.errors import ConfigError, DatasetError, ModelError
 from stability_nav.estimator.baselines import (
     BASELINES,
     FEATURE_NAMES,
@@ -23,8 +25,6 @@ from stability_nav.estimator.metrics import (
     regression_metrics,
     spearman,
 )
-
-from stability_nav.errors import ConfigError, DatasetError, ModelError
 
 RATE = 200.0
 T = np.arange(200) / RATE
@@ -115,7 +115,7 @@ def test_baseline_errors() -> None:
             factory().predict(x)
         with pytest.raises(DatasetError, match=r"X must have shape \(N, 8, 200\)"):
             factory().fit(x[:, :6], y)
-        if name != "band_power":
+        if name != "bandpower":
             with pytest.raises(DatasetError, match=r"y must be a finite \(4,\) array"):
                 factory().fit(x, y[:2])
     with pytest.raises(ConfigError, match="Unknown regressor 'svm'"):

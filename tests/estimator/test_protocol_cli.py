@@ -4,11 +4,11 @@ import json
 
 import numpy as np
 import pytest
+
+from stability_nav.cli import main
 from stability_nav.estimator import protocol
 from stability_nav.estimator.labels.dataset import Dataset, save_dataset
 from stability_nav.estimator.runtime import StabilityEstimator
-
-from stability_nav.cli import main
 
 
 def synthetic_dataset(n_per_cell: int = 12, seed: int = 0) -> Dataset:

@@ -1,0 +1,95 @@
+"""``stability-nav train`` and ``evaluate``: thin commands over :mod:`stability_nav.estimator.protocol`."""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Annotated, Optional
+
+import typer
+
+from stability_nav.errors import ConfigError
+
+
+def init_source(init: str) -> str | None:
+    """``default`` (the shipped estimator), ``none`` (from scratch) or a checkpoint path -> path or None."""
+    import importlib.resources
+
+    from stability_nav.estimator.runtime import DEFAULT_WEIGHTS
+
+    if init == "none":
+        return None
+    if init == "default":
+        ref = importlib.resources.files("stability_nav.estimator").joinpath(DEFAULT_WEIGHTS)
+        if not ref.is_file():
+            raise ConfigError("--init default: the package ships no default weights; pass --init none or a checkpoint.")
+        return str(ref)
+    if not Path(init).is_file():
+        raise ConfigError(f"--init {init!r}: no such checkpoint; use 'default', 'none' or a checkpoint path.")
+    return init
+
+
+def train(
+    dataset: Annotated[Path, typer.Argument(help="Dataset .npz from `stability-nav dataset`.")],
+    out: Annotated[Path, typer.Option(help="Checkpoint to write (.pt).")],
+    test_terrain: Annotated[str, typer.Option(help="Terrain held out of training (the paper: grass).")] = "grass",
+    init: Annotated[
+        str, typer.Option(help="'default' (shipped weights), 'none' (scratch) or a checkpoint.")
+    ] = "default",
+    epochs: Annotated[int, typer.Option(min=1)] = 100,
+    batch_size: Annotated[int, typer.Option(min=1)] = 32,
+    lr: Annotated[float, typer.Option()] = 1e-4,
+    seed: Annotated[int, typer.Option()] = 0,
+    threads: Annotated[Optional[int], typer.Option(min=1, help="torch CPU threads.")] = None,
+    balance: Annotated[bool, typer.Option(help="Balance speed levels within each terrain.")] = True,
+    no_velocity: Annotated[bool, typer.Option("--no-velocity", help="Ablation: zero the vx, vy channels.")] = False,
+    arch: Annotated[
+        str, typer.Option(help="Architecture with --init none: imunet, imunet2022 or resnet1d.")
+    ] = "imunet",
+) -> None:
+    """Train the stability estimator on every terrain except --test-terrain (paper settings by default)."""
+    from stability_nav.estimator import protocol
+    from stability_nav.estimator.checkpoint import save_checkpoint
+    from stability_nav.estimator.labels.dataset import load_dataset
+    from stability_nav.estimator.models import ARCHITECTURES
+    from stability_nav.estimator.train import TrainConfig
+
+    data = load_dataset(dataset)
+    if arch not in ARCHITECTURES:
+        raise ConfigError(f"Unknown --arch {arch!r}; choose one of {', '.join(ARCHITECTURES)}.")
+    cfg = protocol.ProtocolConfig(
+        test_terrain=test_terrain,
+        balance=balance,
+        seed=seed,
+        train=TrainConfig(epochs=epochs, batch_size=batch_size, lr=lr, seed=seed, num_threads=threads),
+    )
+    ckpt, res = protocol.train_checkpoint(
+        data,
+        cfg,
+        init_source(init),
+        zero_velocity=no_velocity,
+        arch=arch,
+        training_data={"dataset": str(dataset), "init": init},
+    )
+    save_checkpoint(out, ckpt)
+    print(
+        f"best validation MSE {res.best_val_loss:.5f} at epoch {res.best_epoch + 1}/{len(res.val_losses)} "
+        f"({res.seconds:.0f} s) -> {out}"
+    )
+
+
+def evaluate(
+    model: Annotated[Path, typer.Argument(help="Checkpoint from `stability-nav train`.")],
+    dataset: Annotated[Path, typer.Argument(help="Dataset .npz.")],
+    out: Annotated[Path, typer.Option(help="Folder for metrics.json, metrics.md and the figures.")],
+    terrain: Annotated[str, typer.Option(help="Terrain to evaluate on (unseen in training).")] = "grass",
+    baselines: Annotated[bool, typer.Option(help="Also fit and score the baselines on the other terrains.")] = True,
+    seed: Annotated[int, typer.Option()] = 0,
+) -> None:
+    """Score a checkpoint on one terrain's windows, beside the baselines, and draw the paper's figures."""
+    from stability_nav.estimator import protocol
+    from stability_nav.estimator.labels.dataset import load_dataset
+    from stability_nav.estimator.runtime import StabilityEstimator
+
+    est = StabilityEstimator.from_checkpoint(model)
+    ev = protocol.evaluate_estimator(est, load_dataset(dataset), terrain, baselines=baselines, seed=seed)
+    print(protocol.write_evaluation(ev, out, model.name))

@@ -1,0 +1,112 @@
+"""``stability-nav simulate``: record simulated field trials as ROS 2 bags (``envs.record.simulate_grid``)."""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Annotated
+
+import typer
+
+from stability_nav.errors import ConfigError
+
+RESOLUTIONS: dict[str, tuple[int, int]] = {"640x480": (640, 480), "424x240": (424, 240)}
+
+
+def parse_terrains(values: list[str]) -> list:
+    """``all``, class names or spec-file paths (each may be comma-separated) -> terrain specs."""
+    from stability_nav.terrain import TERRAIN_CLASSES, load_terrain
+
+    names = [v for item in values for v in item.split(",") if v]
+    if names == ["all"]:
+        return list(TERRAIN_CLASSES.values())
+    return [load_terrain(n) for n in names]
+
+
+def parse_speeds(values: list[str]) -> list[float]:
+    """``all`` (the paper's 0.5/1.0/1.5) or numbers in m/s, checked against the robot's limit."""
+    from stability_nav.envs.trial import PAPER_SPEEDS_MPS
+    from stability_nav.robot import SCOUT2
+
+    items = [v for item in values for v in item.split(",") if v]
+    if items == ["all"]:
+        return list(PAPER_SPEEDS_MPS)
+    try:
+        speeds = [float(v) for v in items]
+    except ValueError as err:
+        raise ConfigError(f"Speed must be a number in m/s or 'all', got {items!r}.") from err
+    vmax = SCOUT2.max_linear_speed_mps
+    bad = [v for v in speeds if not 0 < v <= vmax]
+    if bad:
+        raise ConfigError(f"Speed {bad[0]!r} m/s is beyond the robot's limit (0, {vmax}] m/s; choose up to {vmax}.")
+    return speeds
+
+
+def parse_resolution(value: str) -> tuple[int, int]:
+    if value not in RESOLUTIONS:
+        raise ConfigError(f"Resolution {value!r} is not supported; choose one of {', '.join(RESOLUTIONS)}.")
+    return RESOLUTIONS[value]
+
+
+def simulate(
+    out: Annotated[Path, typer.Option(help="Output folder; one sub-folder (bag + trial.json) per trial.")],
+    terrain: Annotated[list[str], typer.Option(help="Terrain class, 'all', or a .yaml/.toml spec file.")] = ["dirt"],  # noqa: B006
+    speed: Annotated[list[str], typer.Option(help="Commanded speed in m/s, or 'all' (0.5, 1.0, 1.5).")] = ["1.0"],  # noqa: B006
+    runs: Annotated[int, typer.Option(min=1, help="Trials per terrain x speed cell.")] = 1,
+    seed: Annotated[int, typer.Option(help="Grid seed; the same seed gives the same recordings.")] = 0,
+    jobs: Annotated[int, typer.Option(min=1, help="Parallel processes.")] = 1,
+    resolution: Annotated[str, typer.Option(help="Camera resolution: 640x480 or 424x240.")] = "640x480",
+    marker_distance: Annotated[float, typer.Option(help="Start distance to the marker board (m).")] = 12.0,
+    dictionary: Annotated[str | None, typer.Option(help="ArUco dictionary name; default: the marker default.")] = None,
+    marker_id: Annotated[int | None, typer.Option(help="ArUco marker id; default: the marker default.")] = None,
+    overwrite: Annotated[bool, typer.Option(help="Replace bags already in --out.")] = False,
+) -> None:
+    """Simulate field trials (Scout 2.0 on MuJoCo terrain) and write each as a ROS 2 mcap bag."""
+    from stability_nav.cli.gl import prepare_gl
+
+    prepare_gl()
+    from stability_nav.envs.record import GridSpec, check_output, check_rendering
+    from stability_nav.envs.trial import TrialConfig
+    from stability_nav.envs.world import CameraSpec
+    from stability_nav.marker import DEFAULT_DICTIONARY, DEFAULT_MARKER_ID, MarkerSpec
+
+    width, height = parse_resolution(resolution)
+    terrains, speeds = parse_terrains(terrain), parse_speeds(speed)
+    marker = MarkerSpec(
+        dictionary=dictionary or DEFAULT_DICTIONARY,
+        marker_id=DEFAULT_MARKER_ID if marker_id is None else marker_id,
+        distance_m=marker_distance,
+    )
+    marker.board_image()  # validates dictionary and id before any work
+    base = TrialConfig(terrain=terrains[0], marker=marker, camera=CameraSpec(width=width, height=height))
+    grid = GridSpec(terrains=terrains, speeds_mps=speeds, runs=runs, seed=seed, base=base)
+    check_output(out, overwrite)
+    check_rendering()
+    print(format_summary(run_grid(grid, out, overwrite=overwrite, jobs=jobs)))
+
+
+def run_grid(grid, out: Path, *, overwrite: bool, jobs: int) -> list:
+    """:func:`~stability_nav.envs.record.simulate_grid` with a progress bar (one tick per trial)."""
+    from tqdm import tqdm
+
+    from stability_nav.envs.record import simulate_grid
+
+    with tqdm(total=len(grid.trials()), desc="trials", unit="trial") as bar:
+
+        def tick(summary) -> None:
+            bar.set_postfix_str(f"{summary.trial_id} {summary.distance_m:.1f} m {summary.n_frames} frames")
+            bar.update(1)
+
+        return simulate_grid(grid, out, overwrite=overwrite, jobs=jobs, progress=tick)
+
+
+def format_summary(results) -> str:
+    """A plain-text table of recorded trials."""
+    rows = ["trial                     drive_s  dist_m  v_mean  lat_m  yaw_deg    imu   gps  frames  bag_MB"]
+    for path, s in results:
+        size = sum(f.stat().st_size for f in Path(path).iterdir()) / 1e6
+        rows.append(
+            f"{s.trial_id:<25} {s.drive_end_s - s.drive_start_s:7.1f} {s.distance_m:7.2f} "
+            f"{s.mean_drive_speed_mps:7.2f} {s.final_lateral_offset_m:6.2f} {s.final_yaw_deg:8.2f} "
+            f"{s.n_imu:6d} {s.n_gps:5d} {s.n_frames:7d} {size:7.1f}"
+        )
+    return "\n".join(rows)
