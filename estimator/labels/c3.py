@@ -27,22 +27,19 @@ from __future__ import annotations
 import warnings
 from collections.abc import Callable, Iterable
 from dataclasses import dataclass, field
-from pathlib import Path
 
 import numpy as np
+
+from stability_nav.errors import ConfigError, LabelError, RecordingError
 from stability_nav.estimator.labels.aruco import (
     DEFAULT_DICTIONARY,
     DetectorConfig,
     MarkerDetector,
     marker_distance_pnp,
 )
-
-from stability_nav.errors import ConfigError, LabelError, RecordingError
-from stability_nav.io.atomic import atomic_open
+from stability_nav.geo import gps_to_enu
 from stability_nav.recording import CameraInfo, Recording
-
-#: Default minimum fraction of a window's frames that must have a CC for the window to get a label.
-DEFAULT_COVERAGE_MIN = 0.8
+from stability_nav.spec import COVERAGE_MIN
 
 #: How far (ns) outside a position stream's time span a frame may lie and still take the edge position.
 POSITION_TOLERANCE_NS = 100_000_000
@@ -81,9 +78,7 @@ class CircleSpec:
         return np.linspace(float(self.r_min), float(self.r_max), int(self.n))
 
 
-def circles_crossed_many(
-    prev_uv: np.ndarray, cur_uv: np.ndarray, spec: CircleSpec | None = None
-) -> np.ndarray:
+def circles_crossed_many(prev_uv: np.ndarray, cur_uv: np.ndarray, spec: CircleSpec | None = None) -> np.ndarray:
     """Vectorised CC: circles around each previous centre that the current centre lies strictly beyond.
 
     Args:
@@ -246,9 +241,7 @@ def detect_frames(frames: Iterable[tuple[int, np.ndarray]], detector: MarkerDete
         stamps.append(int(t_ns))
         corners.append(nan_corners if hit is None else hit.corners)
     if not stamps:
-        raise LabelError(
-            "The recording has no camera frames; record the camera topic or pass the image topic."
-        )
+        raise LabelError("The recording has no camera frames; record the camera topic or pass the image topic.")
     corner_arr = np.stack(corners)
     detected = np.isfinite(corner_arr[:, 0, 0])
     if not detected.any():
@@ -348,7 +341,7 @@ class FrameLabels:
     dictionary: str
     marker_id: int
     circles: CircleSpec = field(default_factory=CircleSpec)
-    coverage_min: float = DEFAULT_COVERAGE_MIN
+    coverage_min: float = COVERAGE_MIN
     ids_seen: tuple[int, ...] = ()
 
     @property
@@ -380,7 +373,7 @@ def labels_from_detections(
     *,
     circles: CircleSpec | None = None,
     distance: DistanceInputs | None = None,
-    coverage_min: float = DEFAULT_COVERAGE_MIN,
+    coverage_min: float = COVERAGE_MIN,
 ) -> FrameLabels:
     """Turn detections into the per-frame C3 table (CC, distance scale, scaled CC)."""
     circles = circles if circles is not None else CircleSpec()
@@ -415,7 +408,7 @@ def label_frames(
     *,
     circles: CircleSpec | None = None,
     distance: DistanceInputs | None = None,
-    coverage_min: float = DEFAULT_COVERAGE_MIN,
+    coverage_min: float = COVERAGE_MIN,
 ) -> FrameLabels:
     """Detect the marker in every ``(t_ns, image)`` frame and build the per-frame C3 table.
 
@@ -431,9 +424,7 @@ def label_frames(
         LabelError: No frames or the marker never detected (lists the ids seen and the fix).
     """
     det = detect_frames(frames, detector)
-    return labels_from_detections(
-        det, detector, circles=circles, distance=distance, coverage_min=coverage_min
-    )
+    return labels_from_detections(det, detector, circles=circles, distance=distance, coverage_min=coverage_min)
 
 
 def _gps_track(recording: Recording) -> PositionTrack | None:
@@ -441,17 +432,7 @@ def _gps_track(recording: Recording) -> PositionTrack | None:
     gps = recording.gps
     if gps is None or origin is None or len(gps.t_ns) == 0:
         return None
-    import pymap3d
-
-    e, n, u = pymap3d.geodetic2enu(
-        np.asarray(gps.lat_deg, np.float64),
-        np.asarray(gps.lon_deg, np.float64),
-        np.asarray(gps.alt_m, np.float64),
-        float(origin["lat_deg"]),
-        float(origin["lon_deg"]),
-        float(origin["alt_m"]),
-    )
-    return PositionTrack(np.asarray(gps.t_ns, np.int64), np.column_stack([e, n, u]), "gps")
+    return PositionTrack(np.asarray(gps.t_ns, np.int64), gps_to_enu(gps, origin), "gps")
 
 
 def _odom_track(recording: Recording) -> PositionTrack | None:
@@ -461,9 +442,7 @@ def _odom_track(recording: Recording) -> PositionTrack | None:
     return PositionTrack(np.asarray(odom.t_ns, np.int64), np.asarray(odom.position, np.float64), "odom")
 
 
-def distance_inputs_from_recording(
-    recording: Recording, marker_size_m: float | None = None
-) -> DistanceInputs:
+def distance_inputs_from_recording(recording: Recording, marker_size_m: float | None = None) -> DistanceInputs:
     """Collect what a recording offers for the distance scaling.
 
     Positions: ``/odom`` if present, else GPS fixes in ENU around ``metadata["geodetic_origin"]``; both need
@@ -490,7 +469,7 @@ def label_recording(
     dictionary: str | None = None,
     marker_id: int | None = None,
     circles: CircleSpec | None = None,
-    coverage_min: float = DEFAULT_COVERAGE_MIN,
+    coverage_min: float = COVERAGE_MIN,
     marker_size_m: float | None = None,
     detector_config: DetectorConfig | None = None,
 ) -> FrameLabels:
@@ -510,9 +489,7 @@ def label_recording(
         ConfigError: No marker id given or in the metadata; unknown dictionary.
     """
     if recording.images is None:
-        raise LabelError(
-            f"Recording {recording.source!r} has no camera images; pass the image topic (--image-topic)."
-        )
+        raise LabelError(f"Recording {recording.source!r} has no camera images; pass the image topic (--image-topic).")
     marker = recording.metadata.get("marker", {})
     dictionary = dictionary or marker.get("dictionary") or DEFAULT_DICTIONARY
     marker_id = marker_id if marker_id is not None else marker.get("id")
@@ -569,9 +546,7 @@ class WindowC3:
 
 def _check_coverage_min(coverage_min: float) -> None:
     if not 0.0 <= coverage_min <= 1.0:
-        raise ConfigError(
-            f"Coverage threshold {coverage_min!r} must be in [0, 1] (default {DEFAULT_COVERAGE_MIN})."
-        )
+        raise ConfigError(f"Coverage threshold {coverage_min!r} must be in [0, 1] (default {COVERAGE_MIN}).")
 
 
 def _skip_reasons(
@@ -588,8 +563,7 @@ def _skip_reasons(
         reason = (
             "no camera frames in window"
             if n_frames[i] == 0
-            else f"coverage {coverage[i]:.3f} < {coverage_min:.3f} "
-            f"({n_valid[i]}/{n_frames[i]} frames with a CC)"
+            else f"coverage {coverage[i]:.3f} < {coverage_min:.3f} ({n_valid[i]}/{n_frames[i]} frames with a CC)"
         )
         skipped.append(SkippedWindow(int(i), int(t_start[i]), int(t_end[i]), float(coverage[i]), reason))
     return skipped
@@ -615,14 +589,11 @@ def window_labels(
     t_start, t_end = np.asarray(t_start_ns, np.int64), np.asarray(t_end_ns, np.int64)
     if t_start.shape != t_end.shape or t_start.ndim != 1:
         raise ValueError(
-            "Window starts and ends must be (N,) arrays of one shape, "
-            f"found {t_start.shape} and {t_end.shape}"
+            f"Window starts and ends must be (N,) arrays of one shape, found {t_start.shape} and {t_end.shape}"
         )
     if np.any(t_end < t_start):
         j = int(np.flatnonzero(t_end < t_start)[0])
-        raise ValueError(
-            f"Window {j} ends at {int(t_end[j])!r} ns before it starts at {int(t_start[j])!r} ns."
-        )
+        raise ValueError(f"Window {j} ends at {int(t_end[j])!r} ns before it starts at {int(t_start[j])!r} ns.")
     valid = frame_labels.valid
     cum_valid = np.concatenate([[0], np.cumsum(valid)])
     cum_cc = np.concatenate([[0.0], np.cumsum(np.where(valid, frame_labels.cc_scaled, 0.0))])
@@ -661,36 +632,6 @@ def dataset_c3_max(c3_per_trial: Iterable[np.ndarray]) -> float:
     return float(values.max())
 
 
-def normalise_c3(c3: np.ndarray, c3_max: float, *, clip: bool = False) -> np.ndarray:
-    """Paper's target ``GT = C3 / C3_max``, in [0, 1] when ``c3_max`` is the dataset-wide maximum.
-
-    Args:
-        c3: Window C3 values (any shape); NaN stays NaN.
-        c3_max: Dataset-wide maximum (see :func:`dataset_c3_max`), stored by the caller.
-        clip: Clip to [0, 1] (for new data whose C3 exceeds a stored ``c3_max``); values above 1 are kept
-            otherwise, so such data is visible.
-
-    Raises:
-        LabelError: ``c3_max`` not positive and finite.
-    """
-    if not (np.isfinite(c3_max) and c3_max > 0):
-        raise LabelError(f"C3_max {c3_max!r} must be positive and finite; compute it with dataset_c3_max().")
-    gt = np.asarray(c3, np.float64) / float(c3_max)
-    return np.clip(gt, 0.0, 1.0) if clip else gt
-
-
-def write_frame_labels_csv(labels: FrameLabels, path: str | Path) -> Path:
-    """Write the per-frame table as CSV atomically (temp file in the same folder, then ``os.replace``)."""
-    path = Path(path)
-    cols = labels.columns()
-    table = np.column_stack([np.asarray(c, np.float64) for c in cols.values()])
-    with atomic_open(path, "w") as fh:
-        fh.write(",".join(cols) + "\n")
-        for t, row in zip(labels.t_ns, table, strict=True):
-            fh.write(f"{int(t)}," + ",".join(f"{x:.6g}" for x in row[1:]) + "\n")
-    return path
-
-
 @dataclass(frozen=True)
 class C3Labeller:
     """A picklable ``label_fn(recording, t_start_ns (N,), t_end_ns (N,)) -> (c3 (N,), coverage (N,))``.
@@ -707,7 +648,7 @@ class C3Labeller:
     dictionary: str | None = None
     marker_id: int | None = None
     circles: CircleSpec | None = None
-    coverage_min: float = DEFAULT_COVERAGE_MIN
+    coverage_min: float = COVERAGE_MIN
     marker_size_m: float | None = None
     detector_config: DetectorConfig | None = None
 

@@ -1,22 +1,12 @@
-"""The labelled dataset: dataframes + normalised C3 ground truth (paper Sec. IV-C, IV-D).
+"""The labelled dataset: windows + normalised C3 ground truth (paper Sec. IV-C, IV-D), its file and splits.
 
-Pipeline per recording (:func:`frames_from_recording`): cut windows (:func:`~.dataframes.make_windows`),
-drop outliers (:func:`~.dataframes.find_outliers`), label every remaining window with a ``label_fn`` that
-returns the raw C3 score and the fraction of the window's camera frames that had a usable marker
-detection, and drop windows whose coverage is below ``DatasetConfig.coverage_min`` (counted as
-``unlabeled``). :func:`build_dataset` does this over many recordings and normalises
-``y = c3 / c3_max`` with ``c3_max`` the largest C3 over all terrains (the paper's ``C3_max``), so
-``y`` lies in [0, 1].
-
-A recording's terrain is ``metadata["terrain"]["name"]`` and its commanded speed ``metadata["speed_mps"]``
-when present, else the ``terrain`` / ``speed_mps`` arguments; without either speed it is the median
-measured window speed rounded to the nearest ``DatasetConfig.speed_round_mps`` (0.5 m/s). Its run id is
-``metadata["trial_id"]`` else the last part of ``recording.source``.
+A :class:`Dataset` holds N windows (8 x 200) with their labels and provenance; it is built from recordings
+by :func:`~stability_nav.estimator.labels.build.build_dataset`. ``y = c3 / c3_max`` with ``c3_max`` the
+largest C3 over all terrains (the paper's ``C3_max``), so ``y`` lies in [0, 1].
 
 Balancing (:func:`balance_speeds`) downsamples every speed level of a terrain to the smallest level's count;
 :func:`stratified_split` keeps the ground-truth distribution equal in train and validation;
 :func:`leave_one_terrain_out` holds out one terrain for testing.
-
 File format (:func:`save_dataset` / :func:`load_dataset`): one ``np.savez_compressed`` archive, written
 atomically and readable with ``allow_pickle=False``. Keys: ``X`` (N, 8, 200) float32, ``y`` (N,) float32,
 ``c3`` (N,) float64 raw C3, ``coverage`` (N,) float64, ``terrain`` (N,) unicode, ``speed`` (N,) float64
@@ -29,35 +19,28 @@ from __future__ import annotations
 
 import json
 import zipfile
-from collections.abc import Iterable, Sequence
-from dataclasses import dataclass, field, fields, replace
+from collections.abc import Sequence
+from dataclasses import dataclass, field, replace
 from pathlib import Path
-from typing import Callable
 
 import numpy as np
-from stability_nav.estimator.labels.outliers import OutlierConfig, find_outliers
-from stability_nav.estimator.labels.windows import WindowConfig, Windows, make_windows
 
-from stability_nav.errors import ConfigError, DatasetError, LabelError
+from stability_nav.errors import ConfigError, DatasetError
 from stability_nav.io.atomic import atomic_open
-from stability_nav.recording import Recording
 from stability_nav.spec import WINDOW_SPEC, WindowSpec
 
 #: Version of the dataset file layout; bump on any incompatible change.
 SCHEMA_VERSION = 1
 
-#: ``label_fn(recording, t_start_ns (N,), t_end_ns (N,)) -> (c3 (N,), coverage (N,) in [0, 1])``.
-LabelFn = Callable[[Recording, np.ndarray, np.ndarray], tuple[np.ndarray, np.ndarray]]
-
-_PER_FRAME = ("X", "y", "c3", "coverage", "terrain", "speed", "run_id", "t_start_ns", "t_end_ns", "pose")
+_PER_WINDOW = ("X", "y", "c3", "coverage", "terrain", "speed", "run_id", "t_start_ns", "t_end_ns", "pose")
 
 
 @dataclass(frozen=True)
 class Dataset:
-    """Labelled dataframes. Per-frame arrays share their first dimension N.
+    """Labelled windows. Per-window arrays share their first dimension N.
 
     Attributes:
-        X: (N, 8, 200) float32 dataframes (channels ``spec.channels``).
+        X: (N, 8, 200) float32 windows (channels ``spec.channels``).
         y: (N,) float32 normalised ground truth ``c3 / c3_max`` in [0, 1] (NaN while ``c3_max`` is NaN).
         c3: (N,) float64 raw C3 score.
         coverage: (N,) float64 fraction of the window's frames with a marker detection.
@@ -92,7 +75,7 @@ class Dataset:
                 f"Dataset X has shape {self.X.shape}, expected (N, {self.spec.n_channels}, "
                 f"{self.spec.length}); rebuild the dataset with this version."
             )
-        bad = [name for name in _PER_FRAME[1:] if getattr(self, name).shape[:1] != (n,)]
+        bad = [name for name in _PER_WINDOW[1:] if getattr(self, name).shape[:1] != (n,)]
         if bad:
             raise DatasetError(f"Dataset arrays {bad} do not have N={n} rows like X; rebuild the dataset.")
         if not np.isfinite(self.X).all():
@@ -113,7 +96,7 @@ class Dataset:
 
     def subset(self, mask: np.ndarray) -> Dataset:
         """Frames selected by a boolean mask (N,) or an index array; ``c3_max`` and metadata are kept."""
-        return replace(self, **{name: getattr(self, name)[mask] for name in _PER_FRAME})
+        return replace(self, **{name: getattr(self, name)[mask] for name in _PER_WINDOW})
 
     def with_c3_max(self, c3_max: float) -> Dataset:
         """Renormalise: ``y = c3 / c3_max``.
@@ -153,10 +136,8 @@ class Dataset:
                 "with ds.with_c3_max(max(c3_max))."
             )
         if any(d.spec != first.spec for d in datasets):
-            raise DatasetError(
-                f"Cannot merge datasets with different window specs {[d.spec for d in datasets]!r}."
-            )
-        arrays = {name: np.concatenate([getattr(d, name) for d in datasets]) for name in _PER_FRAME}
+            raise DatasetError(f"Cannot merge datasets with different window specs {[d.spec for d in datasets]!r}.")
+        arrays = {name: np.concatenate([getattr(d, name) for d in datasets]) for name in _PER_WINDOW}
         return Dataset(**arrays, c3_max=first.c3_max, spec=first.spec, metadata=dict(first.metadata))
 
 
@@ -165,7 +146,7 @@ def _same_c3_max(a: float, b: float) -> bool:
 
 
 def empty_dataset(spec: WindowSpec = WINDOW_SPEC) -> Dataset:
-    """A dataset with no frames (for accumulating)."""
+    """A dataset with no windows (for accumulating)."""
     z = np.zeros(0)
     return Dataset(
         X=np.zeros((0,) + spec.shape, np.float32),
@@ -184,276 +165,13 @@ def empty_dataset(spec: WindowSpec = WINDOW_SPEC) -> Dataset:
 
 
 # --------------------------------------------------------------------------------------------------------
-# Building
-# --------------------------------------------------------------------------------------------------------
-
-
-@dataclass(frozen=True)
-class DatasetConfig:
-    """How recordings become labelled frames.
-
-    Attributes:
-        window: Window settings.
-        outliers: Outlier rules.
-        velocity_source: ``"gps"`` (paper), ``"odom"`` or ``"wheel"``.
-        coverage_min: Windows whose label coverage is below this fraction are dropped as unlabeled.
-        speed_round_mps: Step to round the measured speed to when no commanded speed is known (m/s).
-        skip_empty: In :func:`build_dataset`, skip (and report) recordings that give no frames or cannot be
-            labelled (DatasetError, LabelError) instead of raising.
-    """
-
-    window: WindowConfig = field(default_factory=WindowConfig)
-    outliers: OutlierConfig = field(default_factory=OutlierConfig)
-    velocity_source: str = "gps"
-    coverage_min: float = 0.8
-    speed_round_mps: float = 0.5
-    skip_empty: bool = False
-
-    def __post_init__(self) -> None:
-        if not 0 <= self.coverage_min <= 1:
-            raise ConfigError(f"DatasetConfig.coverage_min must lie in [0, 1], got {self.coverage_min!r}.")
-        if not self.speed_round_mps > 0:
-            raise ConfigError(f"DatasetConfig.speed_round_mps must be > 0, got {self.speed_round_mps!r}.")
-
-
-@dataclass
-class RecordingReport:
-    """What happened to one recording's windows.
-
-    Attributes:
-        run_id, source, terrain, speed_mps: Identity of the recording.
-        n_candidates: Windows that fit in the recording.
-        dropped: Windows dropped while cutting (``imu_gap``, ``non_finite``, ``no_velocity``).
-        outliers: Windows each outlier rule flagged.
-        n_unlabeled: Windows dropped for label coverage below ``coverage_min``.
-        n_frames: Frames kept.
-        error: Why the recording gave no frames (with ``skip_empty``), else None.
-    """
-
-    run_id: str
-    source: str
-    terrain: str = ""
-    speed_mps: float = float("nan")
-    n_candidates: int = 0
-    dropped: dict[str, int] = field(default_factory=dict)
-    outliers: dict[str, int] = field(default_factory=dict)
-    n_unlabeled: int = 0
-    n_frames: int = 0
-    error: str | None = None
-
-    def summary(self) -> str:
-        """One line per recording."""
-        if self.error:
-            return f"{self.run_id}: skipped ({self.error})"
-        drops = ", ".join(f"{k} {v}" for k, v in {**self.dropped, **self.outliers}.items() if v)
-        return (
-            f"{self.run_id} [{self.terrain} {self.speed_mps:g} m/s]: {self.n_frames}/{self.n_candidates} "
-            f"frames (dropped: {drops or 'none'}; unlabeled {self.n_unlabeled})"
-        )
-
-    def to_dict(self) -> dict:
-        return {f.name: getattr(self, f.name) for f in fields(self)}
-
-
-@dataclass
-class BuildReport:
-    """Per-recording reports of :func:`build_dataset` and the normaliser used."""
-
-    recordings: list[RecordingReport] = field(default_factory=list)
-    c3_max: float = float("nan")
-
-    @property
-    def n_frames(self) -> int:
-        return sum(r.n_frames for r in self.recordings)
-
-    def summary(self) -> str:
-        lines = [r.summary() for r in self.recordings]
-        return "\n".join(lines + [f"total {self.n_frames} frames, c3_max {self.c3_max:g}"])
-
-
-def _meta_terrain(recording: Recording, terrain: str | None) -> str:
-    t = recording.metadata.get("terrain")
-    name = t.get("name") if isinstance(t, dict) else t
-    name = name or terrain
-    if not name:
-        raise DatasetError(
-            f"Recording {recording.source!r} has no metadata['terrain']['name']; pass terrain=... "
-            "(e.g. 'grass')."
-        )
-    return str(name)
-
-
-def _meta_speed(recording: Recording, speed_mps: float | None, windows: Windows, step: float) -> float:
-    s = recording.metadata.get("speed_mps", speed_mps)
-    if s is not None:
-        return float(s)
-    return float(np.round(np.median(windows.speed) / step) * step)
-
-
-def _run_id(recording: Recording, run_id: str | None) -> str:
-    return str(run_id or recording.metadata.get("trial_id") or Path(str(recording.source)).name or "run")
-
-
-def _labels(recording: Recording, w: Windows, label_fn: LabelFn, cfg: DatasetConfig) -> tuple:
-    """Call ``label_fn`` and check its output; returns ``(c3, coverage, labelled mask)``."""
-    c3, cov = label_fn(recording, w.t_start_ns, w.t_end_ns)
-    c3, cov = np.asarray(c3, np.float64), np.asarray(cov, np.float64)
-    if c3.shape != (len(w),) or cov.shape != (len(w),):
-        raise DatasetError(
-            f"label_fn returned shapes {c3.shape} and {cov.shape} for {len(w)} windows of "
-            f"{recording.source!r}; it must return (c3 (N,), coverage (N,))."
-        )
-    labelled = np.nan_to_num(cov, nan=0.0) >= cfg.coverage_min
-    bad = labelled & ~(np.isfinite(c3) & (c3 >= 0))
-    if bad.any():
-        raise DatasetError(
-            f"label_fn returned {int(bad.sum())} NaN or negative C3 values for labelled windows of "
-            f"{recording.source!r} (e.g. {c3[bad][0]!r}); fix the labeller."
-        )
-    return c3, cov, labelled
-
-
-def frames_from_recording(
-    recording: Recording,
-    label_fn: LabelFn | None = None,
-    cfg: DatasetConfig | None = None,
-    *,
-    terrain: str | None = None,
-    speed_mps: float | None = None,
-    run_id: str | None = None,
-) -> tuple[Dataset, RecordingReport]:
-    """Windows, outlier removal and labels of one recording (not yet normalised: ``c3_max`` is NaN).
-
-    Args:
-        recording: The recording.
-        label_fn: C3 labeller (default :func:`default_label_fn` with ``cfg.coverage_min``).
-        cfg: Build settings.
-        terrain, speed_mps, run_id: Used when the recording's metadata does not say.
-
-    Raises:
-        DatasetError: no frame survives (says how many windows each rule dropped), no terrain known,
-            bad labeller output.
-        LabelError: the labeller cannot label the recording (no images, marker never seen).
-    """
-    cfg = cfg or DatasetConfig()
-    label_fn = label_fn or default_label_fn(cfg.coverage_min)
-    rid, name = _run_id(recording, run_id), _meta_terrain(recording, terrain)
-    w = make_windows(recording, cfg.window, cfg.velocity_source)
-    out = find_outliers(w, cfg.outliers)
-    report = RecordingReport(
-        rid,
-        str(recording.source),
-        name,
-        n_candidates=w.n_candidates,
-        dropped=dict(w.dropped),
-        outliers=dict(out.counts),
-    )
-    if out.n_kept == 0:
-        raise DatasetError(
-            f"All {out.n_total} windows of {recording.source!r} are outliers ({out.summary()}); "
-            "relax the OutlierConfig thresholds if the recording is valid."
-        )
-    w = w.subset(out.keep)
-    report.speed_mps = _meta_speed(recording, speed_mps, w, cfg.speed_round_mps)
-    c3, cov, labelled = _labels(recording, w, label_fn, cfg)
-    report.n_unlabeled, report.n_frames = int((~labelled).sum()), int(labelled.sum())
-    if not labelled.any():
-        raise DatasetError(
-            f"No window of {recording.source!r} has label coverage >= {cfg.coverage_min:g} "
-            f"(max {np.nanmax(cov, initial=0.0):.2f}); check the marker is visible or lower coverage_min."
-        )
-    return _frames(w.subset(labelled), c3[labelled], cov[labelled], name, report.speed_mps, rid), report
-
-
-def _frames(w: Windows, c3: np.ndarray, cov: np.ndarray, terrain: str, speed: float, run_id: str) -> Dataset:
-    n = len(w)
-    return Dataset(
-        X=w.X,
-        y=np.full(n, np.nan, np.float32),
-        c3=c3,
-        coverage=cov,
-        terrain=np.full(n, terrain),
-        speed=np.full(n, speed),
-        run_id=np.full(n, run_id),
-        t_start_ns=w.t_start_ns,
-        t_end_ns=w.t_end_ns,
-        pose=w.pose,
-        c3_max=float("nan"),
-    )
-
-
-def build_dataset(
-    recordings: Iterable[Recording],
-    label_fn: LabelFn | None = None,
-    cfg: DatasetConfig | None = None,
-    *,
-    terrains: Sequence[str | None] | None = None,
-    speeds: Sequence[float | None] | None = None,
-    c3_max: float | None = None,
-) -> tuple[Dataset, BuildReport]:
-    """Label many recordings and normalise ``y = c3 / c3_max``.
-
-    Args:
-        recordings: Recordings (an iterator is fine: each is processed and released in turn).
-        label_fn: C3 labeller (default :func:`default_label_fn` with ``cfg.coverage_min``).
-        cfg: Build settings.
-        terrains, speeds: Per-recording fallbacks, aligned with ``recordings``, for recordings whose metadata
-            lacks them.
-        c3_max: Normaliser; default the largest C3 in the data (all terrains). Pass the training set's value
-            when building a separate test set.
-
-    Raises:
-        DatasetError: a recording gives no frame (unless ``cfg.skip_empty``), or none does.
-    """
-    cfg = cfg or DatasetConfig()
-    parts, report = [], BuildReport()
-    for i, rec in enumerate(recordings):
-        terrain = terrains[i] if terrains is not None else None
-        speed = speeds[i] if speeds is not None else None
-        try:
-            part, rep = frames_from_recording(rec, label_fn, cfg, terrain=terrain, speed_mps=speed)
-        except (DatasetError, LabelError) as err:
-            if not cfg.skip_empty:
-                raise
-            report.recordings.append(RecordingReport(_run_id(rec, None), str(rec.source), error=str(err)))
-            continue
-        parts.append(part)
-        report.recordings.append(rep)
-    if not parts:
-        raise DatasetError(
-            "No frames from any recording: "
-            + ("; ".join(r.error or "" for r in report.recordings) or "no recordings were given")
-            + "."
-        )
-    data = Dataset.concat(parts)
-    data = data.with_c3_max(float(data.c3.max()) if c3_max is None else c3_max)
-    report.c3_max = data.c3_max
-    meta = {
-        "build": [r.to_dict() for r in report.recordings],
-        "velocity_source": cfg.velocity_source,
-        "coverage_min": cfg.coverage_min,
-    }
-    return replace(data, metadata=meta), report
-
-
-def default_label_fn(coverage_min: float = 0.8) -> LabelFn:
-    """The paper's labeller: ArUco detection, CC per frame and C3 per window (:mod:`.c3`'s ``C3Labeller``).
-
-    Marker dictionary and id come from ``metadata["marker"]``; windows below ``coverage_min`` come back NaN.
-    """
-    from stability_nav.estimator.labels.c3 import C3Labeller  # imported lazily: it pulls in OpenCV
-
-    return C3Labeller(coverage_min=coverage_min)
-
-
-# --------------------------------------------------------------------------------------------------------
 # Balancing and splits
 # --------------------------------------------------------------------------------------------------------
 
 
 @dataclass(frozen=True)
 class BalanceReport:
-    """Frames per ``(terrain, speed)`` before and after :func:`balance_speeds`."""
+    """Windows per ``(terrain, speed)`` before and after :func:`balance_speeds`."""
 
     before: dict[tuple[str, float], int]
     after: dict[tuple[str, float], int]
@@ -463,26 +181,26 @@ class BalanceReport:
 
 
 def _group_counts(terrain: np.ndarray, speed: np.ndarray) -> dict[tuple[str, float], int]:
-    """Frames per ``(terrain, speed)``, terrains sorted, speeds ascending."""
+    """Windows per ``(terrain, speed)``, terrains sorted, speeds ascending."""
     out: dict[tuple[str, float], int] = {}
-    for t in sorted({str(v) for v in terrain}):  # loop over terrains, not frames
+    for t in sorted({str(v) for v in terrain}):  # loop over terrains, not windows
         levels, counts = np.unique(speed[terrain == t], return_counts=True)
         out.update({(t, float(s)): int(c) for s, c in zip(levels, counts, strict=True)})
     return out
 
 
 def balance_speeds(data: Dataset, rng: np.random.Generator) -> tuple[Dataset, BalanceReport]:
-    """Equal frame counts per speed level within each terrain (paper Sec. IV-D).
+    """Equal window counts per speed level within each terrain (paper Sec. IV-D).
 
     Every ``(terrain, speed)`` group is randomly downsampled to the size of the smallest speed group of the
-    same terrain; the kept frames stay in their original order.
+    same terrain; the kept windows stay in their original order.
 
     Args:
         data: Dataset.
         rng: Seeded generator.
     """
     keep = np.zeros(len(data), bool)
-    for terrain in data.terrains:  # loop over groups, not frames
+    for terrain in data.terrains:  # loop over groups, not windows
         in_t = data.terrain == terrain
         levels = np.unique(data.speed[in_t])
         idx = [np.flatnonzero(in_t & (data.speed == s)) for s in levels]
@@ -536,7 +254,7 @@ def stratified_split(
 
 
 def leave_one_terrain_out(data: Dataset, test_terrain: str) -> tuple[Dataset, Dataset]:
-    """``(train, test)``: test holds every frame of ``test_terrain``, train the others.
+    """``(train, test)``: test holds every window of ``test_terrain``, train the others.
 
     Raises:
         DatasetError: ``test_terrain`` is not in the dataset (lists the terrains present).
@@ -567,7 +285,7 @@ def save_dataset(data: Dataset, path: str | Path) -> Path:
     """
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
-    arrays = {name: getattr(data, name) for name in _PER_FRAME}
+    arrays = {name: getattr(data, name) for name in _PER_WINDOW}
     arrays.update(terrain=_as_unicode(data.terrain), run_id=_as_unicode(data.run_id))
     arrays.update(
         channels=np.asarray(data.spec.channels, dtype=str),
@@ -589,7 +307,7 @@ def _json_default(obj: object) -> object:
     raise TypeError(f"{type(obj).__name__} is not JSON serialisable")
 
 
-_REQUIRED = _PER_FRAME + ("channels", "window_spec", "c3_max", "schema_version", "metadata")
+_REQUIRED = _PER_WINDOW + ("channels", "window_spec", "c3_max", "schema_version", "metadata")
 
 
 def load_dataset(path: str | Path, expect_spec: WindowSpec | None = WINDOW_SPEC) -> Dataset:
@@ -618,6 +336,8 @@ def load_dataset(path: str | Path, expect_spec: WindowSpec | None = WINDOW_SPEC)
             if missing:
                 raise DatasetError(f"Dataset {str(path)!r} lacks {missing}; rebuild it.")
             raw = {k: npz[k] for k in _REQUIRED}
+    except DatasetError:
+        raise
     except (OSError, ValueError, zipfile.BadZipFile, EOFError) as err:
         raise DatasetError(
             f"Dataset file {str(path)!r} is corrupt or not an .npz ({type(err).__name__}: {err}); rebuild it."
@@ -630,13 +350,11 @@ def _from_arrays(raw: dict, path: Path, expect_spec: WindowSpec | None) -> Datas
         spec = WindowSpec.from_dict(json.loads(str(raw["window_spec"])))
         metadata = json.loads(str(raw["metadata"]))
     except (json.JSONDecodeError, KeyError, TypeError) as err:
-        raise DatasetError(
-            f"Dataset {str(path)!r} has a malformed window_spec/metadata entry; rebuild it."
-        ) from err
+        raise DatasetError(f"Dataset {str(path)!r} has a malformed window_spec/metadata entry; rebuild it.") from err
     if expect_spec is not None and spec != expect_spec:
         raise DatasetError(
             f"Dataset {str(path)!r} has window spec {spec.to_dict()!r}, expected "
             f"{expect_spec.to_dict()!r}; rebuild it with the current window spec."
         )
-    per_frame = {k: raw[k] for k in _PER_FRAME}
-    return Dataset(**per_frame, c3_max=float(raw["c3_max"]), spec=spec, metadata=metadata)
+    per_window = {k: raw[k] for k in _PER_WINDOW}
+    return Dataset(**per_window, c3_max=float(raw["c3_max"]), spec=spec, metadata=metadata)

@@ -11,9 +11,9 @@ from dataclasses import dataclass, fields
 from typing import Callable
 
 import numpy as np
-from stability_nav.estimator.labels.windows import Windows
 
 from stability_nav.errors import ConfigError
+from stability_nav.estimator.labels.windows import Windows
 
 
 @dataclass(frozen=True)

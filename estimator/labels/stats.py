@@ -1,7 +1,7 @@
 """Ground-truth statistics of a dataset: the paper's Table I and its per-terrain ground-truth figure.
 
-Table I has one row per ``<terrain>_<commanded speed>`` with the number of dataframes and the mean, sample
-standard deviation (``ddof=1``, as ``pandas.DataFrame.describe``; NaN for a single frame), min, 25th
+Table I has one row per ``<terrain>_<commanded speed>`` with the number of windows (the paper's "dataframes") and the
+mean, sample standard deviation (``ddof=1``, as ``pandas.DataFrame.describe``; NaN for a single window), min, 25th
 percentile, median, 75th percentile and max of the normalised ground truth ``y`` (numpy's default linear
 percentile interpolation). Rows are ordered by terrain (the paper's classes first, in
 :data:`~stability_nav.terrain.TERRAIN_NAMES` order, then others alphabetically) and then by speed.
@@ -18,16 +18,16 @@ import numpy as np
 from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.figure import Figure
 from matplotlib.ticker import MaxNLocator
-from stability_nav.estimator.labels.dataset import Dataset
 
 from stability_nav.errors import ConfigError, DatasetError
+from stability_nav.estimator.labels.dataset import Dataset
 from stability_nav.io.atomic import atomic_open
 from stability_nav.terrain import TERRAIN_NAMES
 
 #: Column headers of Table I, in order.
 TABLE1_COLUMNS: tuple[str, ...] = (
     "Terrain_Velocity",
-    "# dataframes",
+    "# windows",
     "Mean",
     "Std dev",
     "Min",
@@ -95,9 +95,7 @@ def table1(data: Dataset) -> list[StatsRow]:
     if len(data) == 0:
         raise DatasetError("Cannot compute Table I of an empty dataset; build it from recordings first.")
     if not np.isfinite(data.y).all():
-        raise DatasetError(
-            "Dataset y is not normalised (NaN); build it with build_dataset or call with_c3_max."
-        )
+        raise DatasetError("Dataset y is not normalised (NaN); build it with build_dataset or call with_c3_max.")
     rows = []
     y = data.y.astype(np.float64)
     for terrain in terrain_order(data.terrains):  # loop over groups, not frames
@@ -111,18 +109,12 @@ def _cells(row: StatsRow, digits: int) -> list[str]:
     return [row.name, str(row.n)] + [f"{v:.{digits}f}" for v in row.values()]
 
 
-def _sections(
-    rows: Sequence[StatsRow], test_terrains: Sequence[str]
-) -> list[tuple[str | None, list[StatsRow]]]:
+def _sections(rows: Sequence[StatsRow], test_terrains: Sequence[str]) -> list[tuple[str | None, list[StatsRow]]]:
     if not test_terrains:
         return [(None, list(rows))]
     train = [r for r in rows if r.terrain not in test_terrains]
     test = [r for r in rows if r.terrain in test_terrains]
-    return [
-        (title, part)
-        for title, part in (("Training Data", train), ("Test Data (unseen terrain)", test))
-        if part
-    ]
+    return [(title, part) for title, part in (("Training Data", train), ("Test Data (unseen terrain)", test)) if part]
 
 
 def _fmt_markdown(rows: Sequence[StatsRow], test_terrains: Sequence[str], digits: int) -> str:
@@ -139,9 +131,7 @@ def _fmt_text(rows: Sequence[StatsRow], test_terrains: Sequence[str], digits: in
     widths = [max(len(r[i]) for r in table) for i in range(len(TABLE1_COLUMNS))]
 
     def fmt(cells: list[str]) -> str:
-        return "  ".join(
-            [cells[0].ljust(widths[0])] + [c.rjust(w) for c, w in zip(cells[1:], widths[1:], strict=True)]
-        )
+        return "  ".join([cells[0].ljust(widths[0])] + [c.rjust(w) for c, w in zip(cells[1:], widths[1:], strict=True)])
 
     rule = "-" * len(fmt(table[0]))
     lines = [fmt(table[0]), rule]
@@ -184,7 +174,7 @@ def _panel(ax, data: Dataset, terrain: str) -> None:
         sel = data.speed[idx] == speed
         ax.scatter(x[sel], data.y[idx][sel], s=6, label=f"{speed:g} m/s")
     ax.set_title(terrain)
-    ax.set_xlabel("dataframe (sorted by input velocity)")
+    ax.set_xlabel("window (sorted by input velocity)")
     ax.xaxis.set_major_locator(MaxNLocator(integer=True))
     ax.set_ylim(-0.05, 1.05)
     ax.grid(alpha=0.3)
@@ -192,7 +182,7 @@ def _panel(ax, data: Dataset, terrain: str) -> None:
 
 
 def plot_ground_truth(data: Dataset, path: str | Path, *, dpi: int = 120) -> Path:
-    """PNG of the normalised ground truth per dataframe, one panel per terrain (paper Fig. "Normalized
+    """PNG of the normalised ground truth per window, one panel per terrain (paper Fig. "Normalized
     Ground Truth values for each terrain class"), written atomically.
 
     Args:
@@ -204,9 +194,7 @@ def plot_ground_truth(data: Dataset, path: str | Path, *, dpi: int = 120) -> Pat
         The path written.
     """
     if len(data) == 0 or not np.isfinite(data.y).all():
-        raise DatasetError(
-            "Cannot plot the ground truth of an empty or unnormalised dataset; build it first."
-        )
+        raise DatasetError("Cannot plot the ground truth of an empty or unnormalised dataset; build it first.")
     terrains = terrain_order(data.terrains)
     fig = Figure(figsize=(3.2 * len(terrains), 3.0), layout="constrained")
     FigureCanvasAgg(fig)

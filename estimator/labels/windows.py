@@ -19,16 +19,16 @@ from dataclasses import dataclass, field, fields
 
 import numpy as np
 from numpy.lib.stride_tricks import sliding_window_view
+
+from stability_nav.errors import ConfigError, DatasetError, RecordingError
 from stability_nav.estimator.labels.velocity import (
     GpsVelocityConfig,
     check_velocity_source,
     seconds_since,
     velocity_on_imu,
 )
-
-from stability_nav.errors import ConfigError, DatasetError, RecordingError
 from stability_nav.recording import Recording
-from stability_nav.spec import WINDOW_SPEC
+from stability_nav.spec import RATE_TOLERANCE, WINDOW_SPEC, WINDOW_STRIDE
 
 #: Reasons :func:`make_windows` drops a candidate window for (a window may have several).
 DROP_REASONS: tuple[str, ...] = ("imu_gap", "non_finite", "no_velocity")
@@ -39,16 +39,17 @@ class WindowConfig:
     """How windows are cut. The window shape itself is :data:`stability_nav.spec.WINDOW_SPEC`.
 
     Attributes:
-        stride: Samples between window starts (default 100 = 0.5 s at 200 Hz).
-        rate_tol: Relative tolerance of the IMU's median rate against ``WINDOW_SPEC.rate_hz``; a window whose
+        stride: Samples between window starts (default :data:`~stability_nav.spec.WINDOW_STRIDE`, 100 = 0.5 s).
+        rate_tol: Relative tolerance of the IMU's median rate against ``WINDOW_SPEC.rate_hz`` (default
+            :data:`~stability_nav.spec.RATE_TOLERANCE`, 2 %, as the readers use); a window whose
             first-to-last span exceeds the nominal ``(length - 1) / rate_hz`` by more than this fraction
             contains an IMU dropout and is dropped (``"imu_gap"``).
         max_gap_s: Odometry / wheel samples further apart than this (s) are not interpolated between.
         gps: GPS velocity settings.
     """
 
-    stride: int = 100
-    rate_tol: float = 0.05
+    stride: int = WINDOW_STRIDE
+    rate_tol: float = RATE_TOLERANCE
     max_gap_s: float = 0.5
     gps: GpsVelocityConfig = field(default_factory=GpsVelocityConfig)
 
@@ -56,7 +57,9 @@ class WindowConfig:
         if not (isinstance(self.stride, (int, np.integer)) and self.stride >= 1):
             raise ConfigError(f"WindowConfig.stride must be an integer >= 1 sample, got {self.stride!r}.")
         if not 0 < self.rate_tol < 1:
-            raise ConfigError(f"WindowConfig.rate_tol must lie in (0, 1), got {self.rate_tol!r}; use e.g. 0.05.")
+            raise ConfigError(
+                f"WindowConfig.rate_tol must lie in (0, 1), got {self.rate_tol!r}; use e.g. {RATE_TOLERANCE}."
+            )
 
 
 @dataclass(frozen=True)
@@ -64,7 +67,7 @@ class Windows:
     """Dataframes cut from one recording, with per-window quantities for the outlier rules.
 
     Attributes:
-        X: (N, 8, 200) float32 dataframes, channels in ``WINDOW_SPEC.channels`` order.
+        X: (N, 8, 200) float32 windows, channels in ``WINDOW_SPEC.channels`` order.
         t_start_ns, t_end_ns: (N,) int64 first / last IMU stamp of each window (ns).
         pose: (N, 3) pose at window start: x, y in the local ENU frame (m; from GPS, else odometry, else
             NaN) and yaw (rad, ENU, counter-clockwise from east; NaN when no yaw source exists).
@@ -140,15 +143,15 @@ def _window_sums(flags: np.ndarray, starts: np.ndarray, length: int) -> np.ndarr
 # --------------------------------------------------------------------------------------------------------
 
 
-def _check_imu(recording: Recording, rate_tol: float = 0.05):
+def _check_imu(recording: Recording, rate_tol: float = RATE_TOLERANCE):
     """Return the recording's IMU stream, refusing a missing one or one not at ``WINDOW_SPEC.rate_hz``."""
     imu = recording.imu
     if imu is None or len(imu.t_ns) == 0:
-        raise RecordingError(f"Recording {recording.source!r} has no IMU samples; dataframes need a 200 Hz IMU.")
+        raise RecordingError(f"Recording {recording.source!r} has no IMU samples; windows need a 200 Hz IMU.")
     rate = imu.rate_hz
     if len(imu.t_ns) > 1 and abs(rate - WINDOW_SPEC.rate_hz) > rate_tol * WINDOW_SPEC.rate_hz:
         raise RecordingError(
-            f"IMU of {recording.source!r} runs at {rate:.1f} Hz but dataframes need "
+            f"IMU of {recording.source!r} runs at {rate:.1f} Hz but windows need "
             f"{WINDOW_SPEC.rate_hz:g} Hz; "
             f"resample it to {WINDOW_SPEC.rate_hz:g} Hz when reading (--resample)."
         )
@@ -190,7 +193,7 @@ def _empty_windows_error(recording: Recording, n: int, counts: dict[str, int]) -
 
 
 def make_windows(recording: Recording, cfg: WindowConfig | None = None, velocity_source: str = "gps") -> Windows:
-    """Cut a recording into dataframes.
+    """Cut a recording into windows.
 
     Args:
         recording: Recording with a 200 Hz body-frame IMU and the chosen velocity source.

@@ -15,8 +15,8 @@ import cv2
 import numpy as np
 from rosbags.highlevel import AnyReader
 from rosbags.rosbag2 import StoragePlugin, Writer
-from stability_nav.estimator.labels.aruco import render_marker_view
 
+from stability_nav.estimator.labels.aruco import render_marker_view
 from stability_nav.io.bag_writer import TYPESTORE
 from stability_nav.topics import DEFAULT_TOPICS
 

@@ -1,4 +1,4 @@
-"""Synthetic recordings for the dataframe / dataset tests (a helper, not a test module)."""
+"""Synthetic recordings for the window / dataset tests (a helper, not a test module)."""
 
 from __future__ import annotations
 

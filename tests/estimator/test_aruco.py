@@ -8,14 +8,14 @@ from pathlib import Path
 import cv2
 import numpy as np
 import pytest
+
+from stability_nav.errors import ConfigError, RecordingError
 from stability_nav.estimator.labels.aruco import (
     DetectorConfig,
     MarkerDetector,
     marker_distance_pnp,
     render_marker_view,
 )
-
-from stability_nav.errors import ConfigError, RecordingError
 from stability_nav.marker import ARUCO_DICTIONARIES, get_dictionary
 
 ARUCO_DATA = Path(__file__).resolve().parents[2] / ".." / "shared" / "testdata" / "aruco"

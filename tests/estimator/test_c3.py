@@ -8,6 +8,8 @@ from collections.abc import Iterator
 import numpy as np
 import pymap3d
 import pytest
+
+from stability_nav.errors import ConfigError, LabelError, RecordingError
 from stability_nav.estimator.labels.aruco import MarkerDetector, render_marker_view
 from stability_nav.estimator.labels.c3 import (
     C3Labeller,
@@ -22,13 +24,9 @@ from stability_nav.estimator.labels.c3 import (
     frame_cc,
     label_frames,
     label_recording,
-    normalise_c3,
     window_c3,
     window_labels,
-    write_frame_labels_csv,
 )
-
-from stability_nav.errors import ConfigError, LabelError, RecordingError
 from stability_nav.recording import CameraInfo, GpsStream, OdomStream, Recording
 
 K_SYN = np.array([[600.0, 0.0, 320.0], [0.0, 600.0, 240.0], [0.0, 0.0, 1.0]])
@@ -36,9 +34,7 @@ Z_M = 5.0  # synthetic marker distance; 1 px of image motion = Z_M / 600 m of si
 DT_NS = 16_666_667  # 60 Hz
 
 
-def _frames(
-    du_px: list[float], marker_id: int = 23, blank: tuple[int, ...] = ()
-) -> list[tuple[int, np.ndarray]]:
+def _frames(du_px: list[float], marker_id: int = 23, blank: tuple[int, ...] = ()) -> list[tuple[int, np.ndarray]]:
     """Synthetic 60 Hz frames of a 1 m marker Z_M ahead whose centre sits at u = 320 + cumsum(du_px)."""
     u = 320.0 + np.cumsum(np.concatenate([[0.0], du_px]))
     frames = []
@@ -290,16 +286,10 @@ def test_window_input_errors() -> None:
         window_c3(labels, np.array([0]), np.array([3]), coverage_min=1.5)
 
 
-def test_normalise_with_dataset_max() -> None:
+def test_dataset_c3_max_over_all_terrains() -> None:
     per_terrain = [np.array([2.0, np.nan, 5.0]), np.array([10.0, 0.0]), np.array([np.nan])]
     c3_max = dataset_c3_max(per_terrain)
     assert c3_max == 10.0
-    gt = normalise_c3(per_terrain[0], c3_max)
-    np.testing.assert_allclose(gt, [0.2, np.nan, 0.5])
-    assert normalise_c3(np.array([12.0]), c3_max)[0] == pytest.approx(1.2)
-    assert normalise_c3(np.array([12.0]), c3_max, clip=True)[0] == 1.0
-    with pytest.raises(LabelError, match=r"C3_max 0.0 must be positive"):
-        normalise_c3(gt, 0.0)
     with pytest.raises(LabelError, match="from 0 labelled windows"):
         dataset_c3_max([np.array([np.nan])])
 
@@ -341,9 +331,7 @@ def test_label_recording_prefers_odom_then_gps_then_pnp_then_none() -> None:
     assert by_gps.distance_source == "gps"
     np.testing.assert_allclose(by_gps.scale, expected_scale, rtol=1e-6)
 
-    by_pnp = label_recording(
-        _recording(frames, camera_info=cam, metadata={"marker": {"size_m": 1.0, "id": 23}})
-    )
+    by_pnp = label_recording(_recording(frames, camera_info=cam, metadata={"marker": {"size_m": 1.0, "id": 23}}))
     assert by_pnp.distance_source == "pnp"
     np.testing.assert_allclose(by_pnp.d_marker_m, np.hypot(Z_M, (by_pnp.u - 320) * Z_M / 600), rtol=0.03)
 
@@ -363,15 +351,6 @@ def test_label_recording_errors() -> None:
         label_recording(Recording(source="synthetic"), marker_id=23)
     with pytest.raises(ConfigError, match="'DICT_FOO'"):
         label_recording(_recording(_frames([1.0])), marker_id=23, dictionary="DICT_FOO")
-
-
-def test_write_frame_labels_csv(tmp_path) -> None:
-    labels = label_frames(_frames([5.0, 13.0]), MarkerDetector())
-    path = write_frame_labels_csv(labels, tmp_path / "labels.csv")
-    lines = path.read_text().splitlines()
-    assert lines[0] == "t_ns,u,v,detected,cc,scale,cc_scaled"
-    assert lines[1].startswith("1000000000,") and lines[3].split(",")[4] == "6"
-    assert [p.name for p in tmp_path.iterdir()] == ["labels.csv"]
 
 
 def test_labeller_is_a_picklable_label_fn() -> None:

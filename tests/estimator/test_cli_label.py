@@ -19,11 +19,11 @@ from _cli_bags import (
     nan_imu,
     rewrite_bag,
 )
-from stability_nav.estimator.labels.inputs import expand_inputs
-from stability_nav.estimator.labels.tables import FRAME_COLUMNS, WINDOW_COLUMNS, label_outputs
 
 from stability_nav.cli import main
 from stability_nav.errors import ConfigError
+from stability_nav.estimator.labels.inputs import expand_inputs
+from stability_nav.estimator.labels.tables import FRAME_COLUMNS, WINDOW_COLUMNS, label_outputs
 
 
 def read_csv(path: Path) -> tuple[list[str], dict[str, np.ndarray]]:

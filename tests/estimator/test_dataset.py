@@ -1,4 +1,4 @@
-"""Tests of stability_nav.estimator.labels.dataset: assembly, normalisation, balancing, splits and the file."""
+"""Tests of stability_nav.estimator.labels.dataset and .build: assembly, normalisation, balancing, the file."""
 
 from __future__ import annotations
 
@@ -8,22 +8,19 @@ from pathlib import Path
 import numpy as np
 import pytest
 from _window_synth import T0_NS, straight_line
-from stability_nav.estimator.labels.outliers import OutlierConfig
+
+from stability_nav.errors import ConfigError, DatasetError, LabelError
+from stability_nav.estimator.labels.build import DatasetConfig, build_dataset, default_label_fn, windows_from_recording
 from stability_nav.estimator.labels.dataset import (
     SCHEMA_VERSION,
     Dataset,
-    DatasetConfig,
     balance_speeds,
-    build_dataset,
-    default_label_fn,
-    frames_from_recording,
     leave_one_terrain_out,
     load_dataset,
     save_dataset,
     stratified_split,
 )
-
-from stability_nav.errors import ConfigError, DatasetError, LabelError
+from stability_nav.estimator.labels.outliers import OutlierConfig
 from stability_nav.spec import WINDOW_SPEC, WindowSpec
 
 
@@ -40,7 +37,7 @@ def label_by_time(recording, t_start_ns, t_end_ns):
 
 
 def make_ds(terrain, speed, y, c3_max: float = 2.0) -> Dataset:
-    """A small dataset with the given per-frame terrain, speed and y (X encodes the frame index)."""
+    """A small dataset with the given per-window terrain, speed and y (X encodes the window index)."""
     n = len(y)
     X = np.broadcast_to(np.arange(n, dtype=np.float32)[:, None, None], (n, 8, 200)).copy()
     y = np.asarray(y, np.float32)
@@ -62,17 +59,17 @@ def make_ds(terrain, speed, y, c3_max: float = 2.0) -> Dataset:
 # ---------------------------------------------------------------- assembly
 
 
-def test_frames_from_recording_uses_metadata_and_reports_drops(rng):
+def test_windows_from_recording_uses_metadata_and_reports_drops(rng):
     rec = straight_line(
         rng,
         duration_s=20.0,
         metadata={"terrain": {"name": "dirt"}, "speed_mps": 1.5, "trial_id": "dirt_1.5_r000"},
     )
-    part, rep = frames_from_recording(rec, label_by_time, DatasetConfig(outliers=OutlierConfig(boot_s=3.0)))
+    part, rep = windows_from_recording(rec, label_by_time, DatasetConfig(outliers=OutlierConfig(boot_s=3.0)))
     assert rep.terrain == "dirt" and rep.speed_mps == 1.5 and rep.run_id == "dirt_1.5_r000"
     assert rep.outliers["boot"] == 6  # starts 0, 0.5, ..., 2.5 s
     assert rep.n_unlabeled == 2  # starts 8.0 and 8.5 s
-    assert rep.n_frames == len(part) == rep.n_candidates - rep.dropped["no_velocity"] - 6 - 2
+    assert rep.n_windows == len(part) == rep.n_candidates - rep.dropped["no_velocity"] - 6 - 2
     t = (part.t_start_ns - T0_NS) * 1e-9
     assert t.min() >= 3.0 and not np.any((t >= 8.0) & (t < 9.0))
     np.testing.assert_allclose(part.c3, t)
@@ -82,26 +79,24 @@ def test_frames_from_recording_uses_metadata_and_reports_drops(rng):
 
 def test_terrain_and_speed_fall_back_to_arguments_then_measurement(rng):
     rec = straight_line(rng, speed_mps=0.9, metadata={})
-    _, rep = frames_from_recording(rec, label_by_time, terrain="grass", speed_mps=1.0, run_id="a")
+    _, rep = windows_from_recording(rec, label_by_time, terrain="grass", speed_mps=1.0, run_id="a")
     assert (rep.terrain, rep.speed_mps) == ("grass", 1.0)
-    _, rep = frames_from_recording(rec, label_by_time, terrain="grass")
+    _, rep = windows_from_recording(rec, label_by_time, terrain="grass")
     assert rep.speed_mps == 1.0  # measured 0.9 m/s rounded to the 0.5 m/s grid
     with pytest.raises(DatasetError, match="no metadata\\['terrain'\\]\\['name'\\]; pass terrain="):
-        frames_from_recording(rec, label_by_time)
+        windows_from_recording(rec, label_by_time)
 
 
 def test_build_dataset_normalises_by_the_max_over_all_terrains(rng):
     recs = [
-        straight_line(
-            rng, metadata={"terrain": {"name": "pavement"}, "speed_mps": 0.5, "gain": 1.0}, source="a"
-        ),
+        straight_line(rng, metadata={"terrain": {"name": "pavement"}, "speed_mps": 0.5, "gain": 1.0}, source="a"),
         straight_line(rng, metadata={"terrain": {"name": "dirt"}, "speed_mps": 1.0, "gain": 3.0}, source="b"),
     ]
     data, rep = build_dataset(recs, label_by_time)
     assert data.c3_max == pytest.approx(data.c3.max()) == rep.c3_max
     assert data.y.dtype == np.float32 and data.y.max() == pytest.approx(1.0) and data.y.min() >= 0
     np.testing.assert_allclose(data.y, data.c3 / data.c3_max, rtol=1e-6)
-    assert data.terrains == ["dirt", "pavement"] and rep.n_frames == len(data)
+    assert data.terrains == ["dirt", "pavement"] and rep.n_windows == len(data)
     assert data.c3[data.terrain == "dirt"].max() == data.c3_max
     assert [r["run_id"] for r in data.metadata["build"]] == ["a", "b"]
     fixed, _ = build_dataset(recs, label_by_time, c3_max=100.0)
@@ -113,16 +108,16 @@ def test_build_dataset_normalises_by_the_max_over_all_terrains(rng):
 def test_all_outliers_and_unlabeled_are_errors_with_counts(rng):
     rec = straight_line(rng, speed_mps=0.1, metadata={"terrain": {"name": "grass"}, "speed_mps": 0.5})
     with pytest.raises(DatasetError, match=r"All 38 windows .* are outliers .*stationary 38"):
-        frames_from_recording(rec, label_by_time)
+        windows_from_recording(rec, label_by_time)
     rec = straight_line(rng, metadata={"terrain": {"name": "grass"}, "speed_mps": 0.5})
     with pytest.raises(DatasetError, match="No window .* has label coverage >= 0.8"):
-        frames_from_recording(rec, lambda r, a, b: (np.zeros(len(a)), np.full(len(a), 0.5)))
+        windows_from_recording(rec, lambda r, a, b: (np.zeros(len(a)), np.full(len(a), 0.5)))
     data, rep = build_dataset(
         [rec, straight_line(rng, speed_mps=0.1, metadata={"terrain": {"name": "grass"}})],
         label_by_time,
         DatasetConfig(skip_empty=True),
     )
-    assert len(data) == rep.recordings[0].n_frames and "are outliers" in rep.recordings[1].error
+    assert len(data) == rep.recordings[0].n_windows and "are outliers" in rep.recordings[1].error
 
 
 def test_default_labeller_is_the_c3_module(rng):
@@ -132,17 +127,17 @@ def test_default_labeller_is_the_c3_module(rng):
     assert isinstance(fn, C3Labeller) and fn.coverage_min == 0.6
     rec = straight_line(rng, metadata={"terrain": {"name": "grass"}, "speed_mps": 0.5})
     with pytest.raises(LabelError, match="no camera images"):
-        frames_from_recording(rec)  # the default labeller needs camera frames
-    with pytest.raises(DatasetError, match="No frames from any recording: .*no camera images"):
+        windows_from_recording(rec)  # the default labeller needs camera frames
+    with pytest.raises(DatasetError, match="No windows from any recording: .*no camera images"):
         build_dataset([rec], cfg=DatasetConfig(skip_empty=True))
 
 
 def test_bad_labeller_output_is_rejected(rng):
     rec = straight_line(rng, metadata={"terrain": {"name": "grass"}, "speed_mps": 0.5})
     with pytest.raises(DatasetError, match="NaN or negative C3 values"):
-        frames_from_recording(rec, lambda r, a, b: (np.full(len(a), np.nan), np.ones(len(a))))
+        windows_from_recording(rec, lambda r, a, b: (np.full(len(a), np.nan), np.ones(len(a))))
     with pytest.raises(DatasetError, match="label_fn returned shapes"):
-        frames_from_recording(rec, lambda r, a, b: (np.zeros(3), np.ones(3)))
+        windows_from_recording(rec, lambda r, a, b: (np.zeros(3), np.ones(3)))
 
 
 def test_concat_checks_c3_max_and_nan_inputs():
@@ -183,7 +178,7 @@ def test_balance_gives_equal_counts_per_speed_within_each_terrain():
         ("grass", 0.5): 5,
         ("grass", 1.0): 5,
     }
-    assert len(out) == 22 and np.all(np.diff(out.X[:, 0, 0]) > 0)  # kept frames stay in order
+    assert len(out) == 22 and np.all(np.diff(out.X[:, 0, 0]) > 0)  # kept windows stay in order
     again, _ = balance_speeds(data, np.random.default_rng(0))
     np.testing.assert_array_equal(again.X, out.X)
     assert "dirt_0.5: 10 -> 4" in rep.summary()
@@ -208,9 +203,7 @@ def test_leave_one_terrain_out():
     train, test = leave_one_terrain_out(data, "grass")
     assert train.terrains == ["dirt", "pavement"] and test.terrains == ["grass"]
     assert len(train) == 3 and len(test) == 2 and test.c3_max == data.c3_max
-    with pytest.raises(
-        DatasetError, match="'snow' is not in the dataset; terrains present: dirt, grass, pavement"
-    ):
+    with pytest.raises(DatasetError, match="'snow' is not in the dataset; terrains present: dirt, grass, pavement"):
         leave_one_terrain_out(data, "snow")
 
 
@@ -257,17 +250,20 @@ def test_load_rejects_bad_files(tmp_path: Path):
 
 def test_simulated_trial_to_dataset_file(sim_bag, tmp_path):
     from stability_nav.estimator.labels.stats import table1
-
     from stability_nav.io.readers import read_recording
 
     rec = read_recording(sim_bag)
     data, rep = build_dataset([rec])  # default labeller: ArUco detection on the trial's camera frames
     r = rep.recordings[0]
     assert (r.terrain, r.speed_mps, r.run_id) == ("dirt_rocks", 1.5, "dirt_rocks_1.5_r000")
-    assert r.n_frames == len(data) >= 3 and data.y.max() == pytest.approx(1.0)
+    assert r.n_windows == len(data) >= 3 and data.y.max() == pytest.approx(1.0)
     gps_vx = data.X[:, 6].mean(axis=1)  # GPS-derived body vx per window
-    odom_vx = np.array([rec.odom.linear[(rec.odom.t_ns >= a) & (rec.odom.t_ns <= b), 0].mean()
-                        for a, b in zip(data.t_start_ns, data.t_end_ns, strict=True)])  # ground truth
+    odom_vx = np.array(
+        [
+            rec.odom.linear[(rec.odom.t_ns >= a) & (rec.odom.t_ns <= b), 0].mean()
+            for a, b in zip(data.t_start_ns, data.t_end_ns, strict=True)
+        ]
+    )  # ground truth
     assert np.median(np.abs(gps_vx - odom_vx)) < 0.1 and gps_vx.max() == pytest.approx(1.5, rel=0.1)
     assert np.abs(data.X[:, 7].mean(axis=1)).max() < 0.15
     back = load_dataset(save_dataset(data, tmp_path / "sim.npz"))

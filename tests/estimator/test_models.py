@@ -5,6 +5,9 @@ from __future__ import annotations
 import numpy as np
 import pytest
 import torch
+from torch import nn
+
+from stability_nav.errors import DatasetError, ModelError
 from stability_nav.estimator.models import (
     ARCHITECTURES,
     NormalizedModel,
@@ -15,9 +18,6 @@ from stability_nav.estimator.models import (
     validate_windows,
     widen_stem,
 )
-from torch import nn
-
-from stability_nav.errors import DatasetError, ModelError
 from stability_nav.spec import WINDOW_SPEC
 
 

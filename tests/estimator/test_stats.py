@@ -6,10 +6,10 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from stability_nav.estimator.labels.dataset import Dataset
-from stability_nav.estimator.labels.stats import format_table1, plot_ground_truth, table1
 
 from stability_nav.errors import ConfigError, DatasetError
+from stability_nav.estimator.labels.dataset import Dataset
+from stability_nav.estimator.labels.stats import format_table1, plot_ground_truth, table1
 
 
 def tiny() -> Dataset:
@@ -51,7 +51,7 @@ def test_formatters():
     rows = table1(tiny())
     md = format_table1(rows, "markdown", test_terrains=["grass"], digits=3)
     lines = md.splitlines()
-    assert lines[0].startswith("| Terrain_Velocity | # dataframes | Mean |")
+    assert lines[0].startswith("| Terrain_Velocity | # windows | Mean |")
     assert "| pavement_1.5 | 4 | 0.325 |" in md
     assert (
         md.index("Training Data") < md.index("pavement_0.5") < md.index("Test Data") < md.index("grass_1.0")

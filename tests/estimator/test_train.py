@@ -7,6 +7,8 @@ import dataclasses
 import numpy as np
 import pytest
 import torch
+
+from stability_nav.errors import ConfigError, DatasetError
 from stability_nav.estimator.checkpoint import load_checkpoint, save_checkpoint
 from stability_nav.estimator.models import NormalizedModel, build_model
 from stability_nav.estimator.train import (
@@ -20,8 +22,6 @@ from stability_nav.estimator.train import (
     random_split,
     training_summary,
 )
-
-from stability_nav.errors import ConfigError, DatasetError
 
 FAST = TrainConfig(epochs=4, batch_size=16, lr=1e-3, seed=0, num_threads=1)
 
