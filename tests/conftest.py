@@ -26,7 +26,7 @@ def testdata() -> Path:
 def sim_bag(tmp_path_factory) -> Path:
     """One small simulated field trial, recorded once per session: a ROS 2 bag folder with ``trial.json``.
 
-    dirt_rocks at 1.5 m/s, marker 5 m ahead, 424x240 camera (a few seconds of simulation). Its parent folder
+    dirt_rocks at 1.5 m/s, marker 7 m ahead, 424x240 camera (a few seconds of simulation). Its parent folder
     holds only this bag. Tests read or copy it and never write into it. Skips when no offscreen OpenGL works.
     """
     from stability_nav.envs.record import record_trial
@@ -39,7 +39,7 @@ def sim_bag(tmp_path_factory) -> Path:
     cfg = TrialConfig(
         terrain=TERRAIN_CLASSES["dirt_rocks"],
         speed_mps=1.5,
-        marker=MarkerSpec(distance_m=5.0),
+        marker=MarkerSpec(distance_m=7.0),
         camera=CameraSpec(width=424, height=240),
     )
     try:
