@@ -197,7 +197,7 @@ class StabilityMeter:
                 )
             wheel_of_geom[gid] = k
         self._wheel_of_geom = wheel_of_geom
-        self._right = [y < 0 for _n, _x, y, _z in wheels]
+        self._right_idx = [k for k, (_n, _x, y, _z) in enumerate(wheels) if y < 0]
         self._n_wheels = len(wheels)
         self._f6 = np.zeros(6)
         self._gravity_frame: tuple[Vec, tuple[Vec, Vec, Vec]] | None = None
@@ -235,8 +235,8 @@ class StabilityMeter:
 
     def __call__(self, data: mujoco.MjData) -> StabilityMetrics:
         normal, force, weighted = self._wheel_forces(data)
-        f_sum = sum(normal)
-        f_right = sum(f for f, right in zip(normal, self._right, strict=True) if right)
+        f_sum = normal[0] + normal[1] + normal[2] + normal[3] if self._n_wheels == 4 else sum(normal)
+        f_right = sum([normal[k] for k in self._right_idx])
         ltr = 0.0 if f_sum <= 0 else (2.0 * f_right - f_sum) / f_sum
         support = [k for k in range(self._n_wheels) if normal[k] > self.min_force_n]
         if len(support) < 2:
@@ -251,13 +251,17 @@ class StabilityMeter:
             return StabilityMetrics(0.0, 0.0, 0.0, 0.0, ltr, len(support))
         poly = [flat[k] for k in hull]
         ssm = _polygon_margin((_dot(com, e1), _dot(com, e2)), poly)
-        f_wheels = (sum(f[0] for f in forces), sum(f[1] for f in forces), sum(f[2] for f in forces))
-        origin = _scale((sum(p[0] for p in pts), sum(p[1] for p in pts), sum(p[2] for p in pts)), 1.0 / len(pts))
-        m_c, m_o = (0.0, 0.0, 0.0), (0.0, 0.0, 0.0)
-        for p, f in zip(pts, forces, strict=True):
-            mc, mo = _cross(_sub(p, com), f), _cross(_sub(p, origin), f)
-            m_c = (m_c[0] + mc[0], m_c[1] + mc[1], m_c[2] + mc[2])
-            m_o = (m_o[0] + mo[0], m_o[1] + mo[1], m_o[2] + mo[2])
+        n = len(pts)
+        ox, oy, oz = (sum(p[0] for p in pts) / n, sum(p[1] for p in pts) / n, sum(p[2] for p in pts) / n)
+        cx, cy, cz = com
+        fwx = fwy = fwz = mcx = mcy = mcz = mox = moy = moz = 0.0
+        for (px, py, pz), (fx, fy, fz) in zip(pts, forces, strict=True):
+            fwx, fwy, fwz = fwx + fx, fwy + fy, fwz + fz
+            rx, ry, rz = px - cx, py - cy, pz - cz  # moment about the CoM
+            mcx, mcy, mcz = mcx + ry * fz - rz * fy, mcy + rz * fx - rx * fz, mcz + rx * fy - ry * fx
+            rx, ry, rz = px - ox, py - oy, pz - oz  # moment about the support-plane origin
+            mox, moy, moz = mox + ry * fz - rz * fy, moy + rz * fx - rx * fz, moz + rx * fy - ry * fx
+        origin, f_wheels, m_c, m_o = (ox, oy, oz), (fwx, fwy, fwz), (mcx, mcy, mcz), (mox, moy, moz)
         f_r, n_r = _scale(f_wheels, -1.0), _scale(m_c, -1.0)  # net non-support force and moment at the CoM
         fasm_rad, fasm_nm = _force_angle([pts[k] for k in reversed(hull)], com, f_r, n_r)
         denom = _dot(up, f_r)  # f_gi = m (g - c'') = f_r when only the wheels touch
