@@ -1,15 +1,21 @@
-"""Benchmark of the stability estimator networks (issue: estimator models, runtime and export).
+"""Benchmark of the stability estimator networks (issue: estimator models, runtime and export; issue 8, item 2).
 
 Measures, in one run on this machine, per architecture (8 x 200 windows, 1 output):
 1. Parameters and Conv1d/Linear multiply-accumulates per window.
-2. Inference latency per call at batch 1 and 64 on 1 and 2 threads, PyTorch (eval, inference_mode, the
-   normalisation inside) vs ONNX Runtime (the exported graph), as the median of repeated calls.
-3. The compute floor: ``2 * MACs * batch / peak``, where ``peak`` is the FLOP rate of a large float32
-   ``torch.matmul`` measured in this run at the same thread count; the table prints latency / floor.
-4. Training time per epoch (Adam, MSE, batch 32) on synthetic windows, 1 and 2 threads.
+2. Latency per ``predict`` call at batch 1 and 8 (what an env step asks for; ``--batches``), as the median of
+   repeated calls, for the runtime's back ends: ``StabilityEstimator(backend="torch")`` (PyTorch eager, the
+   reference), ONNX Runtime on the plain export (``export_onnx``), and ``backend="onnx"`` (ONNX Runtime on
+   the fused graph, the runtime's default where onnxruntime is installed).
+3. The compute floor ``2 * MACs * batch / peak``, with ``peak`` the FLOP rate of a large float32
+   ``torch.matmul`` measured in this run at the same thread count; the table prints latency / floor. Beside it
+   a memory floor: the weights' bytes / the read bandwidth of an array of the same size (``numpy.sum``) in
+   this run (at batch 1 every weight is used only L <= 50 times, so the call is bound by reading them).
+4. Optionally (``--train-windows N``, default 0 = skipped) training time per epoch (Adam, MSE, batch 32).
 
-Usage: ``python benchmarks/bench_inference.py [--archs imunet,imunet2022,resnet1d] [--train-windows 1000]
-[--repeats 30] [--out benchmarks/results/inference.md]``
+The machine's load average is printed before and after: other processes share the CPUs.
+
+Usage: ``python benchmarks/bench_inference.py [--archs imunet] [--batches 1,8] [--threads 1] [--repeats 30]
+[--train-windows 0] [--out benchmarks/results/inference.md]``
 """
 
 from __future__ import annotations
@@ -17,17 +23,16 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import os
-import tempfile
 import time
 from pathlib import Path
 
 import numpy as np
 import torch
-from stability_nav.estimator.export import INPUT_NAME, export_onnx, onnx_session
+
+from stability_nav.estimator.export import INPUT_NAME, onnx_bytes, onnx_session
 from stability_nav.estimator.models import ARCHITECTURES, build_model, count_macs, count_params
 from stability_nav.estimator.runtime import StabilityEstimator
 from stability_nav.estimator.train import TrainConfig, fit
-
 from stability_nav.spec import WINDOW_SPEC
 
 
@@ -40,32 +45,44 @@ def peak_gemm_flops(threads: int, n: int = 2048, repeats: int = 5) -> float:
     return 2.0 * n**3 / best
 
 
-def _timed(fn) -> float:  # noqa: ANN001
+def _timed(fn) -> float:
     t0 = time.perf_counter()
     fn()
     return time.perf_counter() - t0
 
 
-def _median_latency(fn, repeats: int) -> float:  # noqa: ANN001
+def _median_latency(fn, repeats: int) -> float:
     for _ in range(3):
         fn()
     return float(np.median([_timed(fn) for _ in range(repeats)]))
 
 
-def latency_rows(arch: str, repeats: int, peaks: dict[int, float], tmp: Path) -> list[dict]:
+def read_bandwidth(n_bytes: int, repeats: int = 20) -> float:
+    """Best bytes/s of ``numpy.sum`` over a float32 array of ``n_bytes`` (read once per call)."""
+    a = np.ones(n_bytes // 4, np.float32)
+    a.sum()
+    return n_bytes / min(_timed(a.sum) for _ in range(repeats))
+
+
+def latency_rows(arch: str, repeats: int, peaks: dict[int, float], batches: list[int]) -> list[dict]:
     torch.manual_seed(0)
     model = build_model(arch).eval()
-    est = StabilityEstimator(model, np.zeros(8, np.float32), np.ones(8, np.float32))
+    mean, std = np.zeros(8, np.float32), np.ones(8, np.float32)
     macs = count_macs(model, WINDOW_SPEC.shape)
-    onnx_path = export_onnx(est, tmp / f"{arch}.onnx")
+    weight_bytes = 4 * sum(t.numel() for t in model.state_dict().values())
+    plain = onnx_bytes(StabilityEstimator(model, mean, std, backend="torch"))
     rows = []
-    for threads in (1, 2):
-        torch.set_num_threads(threads)
-        session = onnx_session(onnx_path, num_threads=threads)
-        for batch in (1, 64):
+    for threads in peaks:
+        ref = StabilityEstimator(model, mean, std, backend="torch", num_threads=threads)
+        fast = StabilityEstimator(model, mean, std, backend="onnx", num_threads=threads)
+        session = onnx_session(plain, num_threads=threads)
+        bandwidth = read_bandwidth(weight_bytes)
+        for batch in batches:
             x = np.random.default_rng(0).normal(size=(batch, *WINDOW_SPEC.shape)).astype(np.float32)
-            t_torch = _median_latency(lambda x=x: est.predict(x), repeats)
-            t_ort = _median_latency(lambda x=x, s=session: s.run(None, {INPUT_NAME: x}), repeats)
+            err = float(np.abs(fast.predict(x) - ref.predict(x)).max())
+            t_torch = _median_latency(lambda x=x, e=ref: e.predict(x), repeats)
+            t_plain = _median_latency(lambda x=x, s=session: s.run(None, {INPUT_NAME: x}), repeats)
+            t_fast = _median_latency(lambda x=x, e=fast: e.predict(x), repeats)
             floor = 2.0 * macs * batch / peaks[threads]
             rows.append(
                 {
@@ -73,11 +90,15 @@ def latency_rows(arch: str, repeats: int, peaks: dict[int, float], tmp: Path) ->
                     "threads": threads,
                     "batch": batch,
                     "torch_ms": 1e3 * t_torch,
-                    "ort_ms": 1e3 * t_ort,
+                    "ort_plain_ms": 1e3 * t_plain,
+                    "runtime_onnx_ms": 1e3 * t_fast,
                     "floor_ms": 1e3 * floor,
+                    "mem_floor_ms": 1e3 * weight_bytes / bandwidth,
                     "torch/floor": t_torch / floor,
-                    "ort/floor": t_ort / floor,
-                    "torch/ort": t_torch / t_ort,
+                    "ort_plain/floor": t_plain / floor,
+                    "runtime_onnx/floor": t_fast / floor,
+                    "torch/runtime_onnx": t_torch / t_fast,
+                    "max_abs_diff": err,
                 }
             )
     return rows
@@ -106,11 +127,15 @@ LATENCY_COLS = [
     "threads",
     "batch",
     "torch_ms",
-    "ort_ms",
+    "ort_plain_ms",
+    "runtime_onnx_ms",
     "floor_ms",
+    "mem_floor_ms",
     "torch/floor",
-    "ort/floor",
-    "torch/ort",
+    "ort_plain/floor",
+    "runtime_onnx/floor",
+    "torch/runtime_onnx",
+    "max_abs_diff",
 ]
 
 
@@ -136,33 +161,48 @@ def train_rows(archs: list[str], n_windows: int) -> list[dict]:
     ]
 
 
-def run(archs: list[str], repeats: int, n_train_windows: int) -> str:
+def run(archs: list[str], repeats: int, n_train_windows: int, batches: list[int], threads: list[int]) -> str:
     """All measurements as markdown."""
-    peaks = {t: peak_gemm_flops(t) for t in (1, 2)}
-    with tempfile.TemporaryDirectory() as tmp:
-        lat_rows = [row for a in archs for row in latency_rows(a, repeats, peaks, Path(tmp))]
+    load_before = os.getloadavg()
+    peaks = {t: peak_gemm_flops(t) for t in threads}
+    lat_rows = [row for a in archs for row in latency_rows(a, repeats, peaks, batches)]
+    load_after = os.getloadavg()
+    peak_text = ", ".join(f"{peaks[t] / 1e9:.1f} GFLOP/s ({t} thread{'s' if t > 1 else ''})" for t in threads)
     header = (
-        f"Machine: {os.cpu_count()} CPUs, torch {torch.__version__}; peak float32 GEMM "
-        f"{peaks[1] / 1e9:.1f} GFLOP/s (1 thread), {peaks[2] / 1e9:.1f} GFLOP/s (2 threads); "
-        f"load average {os.getloadavg()[0]:.1f} after the latency runs "
-        "(other processes share the CPUs: 2-thread rows suffer most)."
+        f"Machine: {os.cpu_count()} CPUs, torch {torch.__version__}, onnxruntime {_ort_version()}; peak float32 "
+        f"GEMM {peak_text}; load average (1, 5, 15 min) {_load(load_before)} before and {_load(load_after)} "
+        "after the latency runs (other processes share the CPUs)."
     )
     tables = [
         _markdown(size_rows(archs), ["arch", "params_M", "MMACs/window"]),
         _markdown(lat_rows, LATENCY_COLS),
-        _markdown(train_rows(archs, n_train_windows), ["arch", "threads", "windows", "batch", "s/epoch"]),
     ]
+    if n_train_windows > 0:
+        tables.append(_markdown(train_rows(archs, n_train_windows), ["arch", "threads", "windows", "batch", "s/epoch"]))
     return "\n\n".join([header, *tables])
+
+
+def _load(avg: tuple[float, float, float]) -> str:
+    return "(" + ", ".join(f"{v:.1f}" for v in avg) + ")"
+
+
+def _ort_version() -> str:
+    import onnxruntime
+
+    return onnxruntime.__version__
 
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--archs", default=",".join(ARCHITECTURES))
+    parser.add_argument("--archs", default="imunet", help=f"comma-separated, of {','.join(ARCHITECTURES)}")
+    parser.add_argument("--batches", default="1,8")
+    parser.add_argument("--threads", default="1")
     parser.add_argument("--repeats", type=int, default=30)
-    parser.add_argument("--train-windows", type=int, default=1000)
+    parser.add_argument("--train-windows", type=int, default=0)
     parser.add_argument("--out", type=Path, default=None, help="also write the tables to this markdown file")
     args = parser.parse_args()
-    text = run(args.archs.split(","), args.repeats, args.train_windows)
+    batches, threads = ([int(v) for v in text.split(",")] for text in (args.batches, args.threads))
+    text = run(args.archs.split(","), args.repeats, args.train_windows, batches, threads)
     print(text)
     if args.out is not None:
         args.out.parent.mkdir(parents=True, exist_ok=True)
