@@ -69,3 +69,30 @@ def test_a_wrong_window_shape_is_a_value_error():
 
     with pytest.raises(ValueError, match=r"must have shape \(N, 8, 200\).*found \(3, 200, 8\)"):
         validate_windows(np.zeros((3, 200, 8)), (8, 200))
+
+
+def test_missing_dataset_checkpoint_and_terrain_file_are_file_not_found(tmp_path):
+    from stability_nav.estimator.checkpoint import load_checkpoint
+    from stability_nav.estimator.labels.dataset import load_dataset
+    from stability_nav.terrain import load_terrain
+
+    for load, domain in (
+        (lambda: load_dataset(tmp_path / "gone.npz"), errors.DatasetError),
+        (lambda: load_checkpoint(tmp_path / "gone.pt"), errors.ModelError),
+        (lambda: load_terrain(str(tmp_path / "gone.yaml")), errors.ConfigError),
+    ):
+        with pytest.raises(FileNotFoundError, match="does not exist") as info:
+            load()
+        assert isinstance(info.value, domain)
+
+
+def test_a_folder_where_a_file_is_expected_is_not_reported_missing(tmp_path):
+    from stability_nav.estimator.checkpoint import load_checkpoint
+    from stability_nav.estimator.labels.dataset import load_dataset
+
+    with pytest.raises(errors.DatasetError, match="is a folder, not a dataset file") as info:
+        load_dataset(tmp_path)
+    assert not isinstance(info.value, FileNotFoundError)
+    with pytest.raises(errors.ModelError, match="is a folder") as info:
+        load_checkpoint(tmp_path)
+    assert not isinstance(info.value, FileNotFoundError)
