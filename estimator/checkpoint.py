@@ -33,7 +33,7 @@ import numpy as np
 import torch
 
 from stability_nav import __version__
-from stability_nav.errors import ModelError
+from stability_nav.errors import CheckpointNotFoundError, ModelError
 from stability_nav.estimator.models import ARCHITECTURES, EstimatorNet, build_model
 from stability_nav.io.atomic import atomic_open
 from stability_nav.spec import IMU_CHANNELS, WINDOW_SPEC, WindowSpec
@@ -261,8 +261,10 @@ def save_checkpoint(path: str | os.PathLike, ckpt: Checkpoint) -> Path:
 
 
 def _read(path: Path) -> dict:
+    if not path.exists():
+        raise CheckpointNotFoundError(f"Checkpoint {str(path)!r} does not exist; pass the path of a trained .pt file.")
     if not path.is_file():
-        raise ModelError(f"Checkpoint {str(path)!r} does not exist; pass the path of a trained .pt file.")
+        raise ModelError(f"Checkpoint path {str(path)!r} is a folder; pass the path of a trained .pt file.")
     try:
         raw = torch.load(path, map_location="cpu", weights_only=True)
     except (pickle.UnpicklingError, zipfile.BadZipFile, RuntimeError, EOFError, OSError, ValueError) as err:

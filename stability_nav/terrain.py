@@ -28,7 +28,7 @@ from pathlib import Path
 import tomllib
 import yaml
 
-from stability_nav.errors import ConfigError
+from stability_nav.errors import ConfigError, ConfigFileNotFoundError
 
 #: ISO 8608 reference spatial frequency (cycles/m).
 ISO8608_N0 = 0.1
@@ -210,7 +210,7 @@ def load_terrain(name_or_path: str | Path) -> TerrainSpec:
             "or give the path of a .yaml/.toml/.json terrain spec file."
         )
     if not path.is_file():
-        raise ConfigError(f"Terrain spec file {key!r} does not exist.")
+        raise ConfigFileNotFoundError(f"Terrain spec file {key!r} does not exist.")
     try:
         data = _READERS[path.suffix.lower()](path.read_text())
     except (yaml.YAMLError, tomllib.TOMLDecodeError, json.JSONDecodeError, UnicodeDecodeError) as err:

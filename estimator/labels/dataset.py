@@ -25,7 +25,7 @@ from pathlib import Path
 
 import numpy as np
 
-from stability_nav.errors import ConfigError, DatasetError
+from stability_nav.errors import ConfigError, DatasetError, DatasetNotFoundError
 from stability_nav.io.atomic import atomic_open
 from stability_nav.spec import WINDOW_SPEC, WindowSpec
 
@@ -322,8 +322,10 @@ def load_dataset(path: str | Path, expect_spec: WindowSpec | None = WINDOW_SPEC)
             or a window spec other than ``expect_spec``.
     """
     path = Path(path)
+    if not path.exists():
+        raise DatasetNotFoundError(f"Dataset file {str(path)!r} does not exist; build it first.")
     if not path.is_file():
-        raise DatasetError(f"Dataset file {str(path)!r} does not exist; build it first.")
+        raise DatasetError(f"Dataset path {str(path)!r} is a folder, not a dataset file; pass the dataset's .npz file.")
     try:
         with np.load(path, allow_pickle=False) as npz:
             found = int(npz["schema_version"]) if "schema_version" in npz.files else None
