@@ -2,11 +2,10 @@
 
 from __future__ import annotations
 
-import multiprocessing as mp
+import functools
 import os
 import shutil
 from collections.abc import Callable, Sequence
-from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
 from dataclasses import asdict, dataclass, replace
 from pathlib import Path
 
@@ -17,6 +16,7 @@ from stability_nav.envs.world import CameraSpec
 from stability_nav.errors import OutputExistsError, RenderError
 from stability_nav.io.bag_writer import PARTIAL_PREFIX, BagSink, commit_bag, discard_partial, partial_path
 from stability_nav.io.trial_meta import CameraMeta, GeodeticOrigin, MarkerPlacement, Schedule, StartPose, TrialMeta
+from stability_nav.parallel import in_process, run_tasks
 from stability_nav.terrain import TerrainSpec
 from stability_nav.topics import DEFAULT_TOPICS
 
@@ -174,29 +174,19 @@ def simulate_grid(
 
 
 def _run_all(trials, out: Path, jobs: int, progress) -> list[tuple[Path, TrialSummary]]:
-    results: dict[str, tuple[Path, TrialSummary]] = {}
-    if jobs <= 1:
-        for cfg in trials:
-            path, summary = record_trial(cfg, out)
-            results[cfg.trial_id] = (path, summary)
-            progress and progress(summary)
-        return [results[c.trial_id] for c in trials]
-    ctx = mp.get_context("spawn")
-    os.environ.setdefault("MUJOCO_GL", "egl")
-    with ProcessPoolExecutor(max_workers=jobs, mp_context=ctx) as pool:
-        pending = {pool.submit(_worker, cfg, str(out)) for cfg in trials}
-        try:
-            while pending:
-                done, pending = wait(pending, return_when=FIRST_COMPLETED)
-                for fut in done:
-                    path, summary = fut.result()  # re-raises a worker's error here
-                    results[summary.trial_id] = (Path(path), summary)
-                    progress and progress(summary)
-        except BaseException:
-            for fut in pending:
-                fut.cancel()
-            raise
-    return [results[c.trial_id] for c in trials]
+    if not in_process(jobs, len(trials)):
+        os.environ.setdefault("MUJOCO_GL", "egl")  # the spawned workers import mujoco: headless by default
+    results = run_tasks(
+        functools.partial(_worker, out_dir=str(out)),
+        trials,
+        jobs=jobs,
+        desc=None,
+        label=lambda cfg: cfg.trial_id,
+        catch=(),  # a failed trial stops the grid, as before
+        capture_warnings=False,
+        on_result=None if progress is None else lambda r: progress(r.value[1]),
+    )
+    return [(Path(r.value[0]), r.value[1]) for r in results]
 
 
 __all__ = ["GridSpec", "RenderError", "check_rendering", "record_trial", "simulate_grid", "trial_metadata"]
