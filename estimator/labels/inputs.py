@@ -14,7 +14,7 @@ from pathlib import Path
 
 import numpy as np
 
-from stability_nav.errors import ConfigError, OutputExistsError, RecordingError
+from stability_nav.errors import ConfigError, OutputExistsError, RecordingError, RecordingNotFoundError
 from stability_nav.io.mounting import parse_mounting
 from stability_nav.io.readers import read_recording
 from stability_nav.io.video import VIDEO_SUFFIXES
@@ -133,7 +133,7 @@ def expand_one(path: Path) -> list[Path]:
         RecordingError: ``path`` does not exist, or is a folder without recordings.
     """
     if not path.exists():
-        raise RecordingError(f"Input {str(path)!r} does not exist; check the path.")
+        raise RecordingNotFoundError(f"Input {str(path)!r} does not exist; check the path.")
     if path.is_file() or _is_bag_folder(path):
         return [path]
     runs = _csv_runs(path)

@@ -19,8 +19,6 @@ frames get scale 1 and the command prints a note saying the C3 is not distance-s
 from __future__ import annotations
 
 import dataclasses
-import os
-import tempfile
 from collections.abc import Sequence
 from pathlib import Path
 
@@ -35,6 +33,7 @@ from stability_nav.estimator.labels.c3 import (
 )
 from stability_nav.estimator.labels.inputs import MarkerOptions, ReadOptions, input_stem
 from stability_nav.estimator.labels.tasks import FrameProgress, Log, run_tasks, settle, with_progress
+from stability_nav.io.atomic import atomic_write_texts
 from stability_nav.io.validate import one_line
 from stability_nav.recording import Recording
 from stability_nav.spec import COVERAGE_MIN, WINDOW_SPEC, WINDOW_STRIDE
@@ -71,9 +70,6 @@ WINDOW_COLUMNS: dict[str, str] = {
     "labelled": "%d",
     "skip_reason": "%s",
 }
-
-#: Permissions of written CSV files (``mkstemp`` would leave them readable by the owner only).
-READ_MODE = 0o644
 
 #: Suffix of the per-window file beside a per-frame ``.csv``.
 WINDOWS_SUFFIX = ".windows.csv"
@@ -137,28 +133,11 @@ def write_texts_atomic(files: Sequence[tuple[Path, str]]) -> None:
         ConfigError: A file cannot be written (no permission, disk full, a folder in the way).
     """
     try:
-        _write_texts(files)
+        atomic_write_texts(files)
     except OSError as err:
         raise ConfigError(
             f"Cannot write {str(files[0][0].parent)!r} ({type(err).__name__}: {one_line(err)}); choose another --out."
         ) from err
-
-
-def _write_texts(files: Sequence[tuple[Path, str]]) -> None:
-    done: list[tuple[str, Path]] = []
-    try:
-        for path, text in files:
-            path.parent.mkdir(parents=True, exist_ok=True)
-            fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
-            done.append((tmp, path))
-            os.chmod(tmp, READ_MODE)
-            with os.fdopen(fd, "w") as fh:
-                fh.write(text)
-        for tmp, path in done:
-            os.replace(tmp, path)
-    finally:
-        for tmp, _ in done:
-            Path(tmp).unlink(missing_ok=True)
 
 
 def frame_table(labels: FrameLabels, t0_ns: int) -> dict[str, np.ndarray]:
