@@ -33,7 +33,7 @@ import numpy as np
 
 from stability_nav.envs.heightfield import Heightfield, generate_heightfield
 from stability_nav.envs.sensors import GpsModel, GpsNoise, ImuModel, ImuNoise, make_renderer
-from stability_nav.envs.world import WorldSpec, build_model
+from stability_nav.envs.world import WorldSpec, build_model, replace_heightfield
 from stability_nav.errors import ConfigError
 from stability_nav.io.trial_meta import TrialMeta
 from stability_nav.io.validate import check_stream
@@ -315,22 +315,9 @@ class RobotSim:
         self._place(*self._start)
 
     def _set_heightfield(self, hf: Heightfield) -> None:
-        old = self.heightfield
-        if hf.heights_m.shape != old.heights_m.shape or not np.allclose(
-            (hf.x0_m, hf.y0_m, hf.cell_m), (old.x0_m, old.y0_m, old.cell_m)
-        ):
-            raise ConfigError(
-                f"Heightfield of shape {hf.heights_m.shape} at ({hf.x0_m}, {hf.y0_m}) m does not match the "
-                f"model's {old.heights_m.shape} at ({old.x0_m}, {old.y0_m}) m; build a new RobotSim for it."
-            )
-        h = hf.heights_m.astype(np.float64)
-        hmin, span = float(h.min()), max(float(h.max() - h.min()), 1e-4)
-        m = self.model
-        m.hfield_data[:] = ((h - hmin) / span).ravel().astype(np.float32)
-        m.hfield_size[0, 2] = span
-        m.geom_pos[m.geom("terrain").id, 2] = hmin
+        replace_heightfield(self.model, self.heightfield, hf)
         if self._renderer is not None:
-            mujoco.mjr_uploadHField(m, self._renderer._mjr_context, 0)
+            mujoco.mjr_uploadHField(self.model, self._renderer._mjr_context, 0)
         self.heightfield = hf
 
     def close(self) -> None:

@@ -230,7 +230,32 @@ def build_model(world: WorldSpec, hf: Heightfield) -> mujoco.MjModel:
         # MuJoCo maps a 2-D texture onto the box's -x face mirrored left-right: pre-flip so cv2.aruco reads it.
         assets["aruco.png"] = cv2.imencode(".png", world.marker.board_image()[:, ::-1])[1].tobytes()
     model = mujoco.MjModel.from_xml_string(build_world_xml(world, hf), assets=assets)
+    _upload_samples(model, hf)
+    return model
+
+
+def _upload_samples(model: mujoco.MjModel, hf: Heightfield) -> None:
     h = hf.heights_m.astype(np.float64)
     span = max(float(h.max() - h.min()), 1e-4)
     model.hfield_data[:] = ((h - h.min()) / span).ravel().astype(np.float32)
-    return model
+
+
+def replace_heightfield(model: mujoco.MjModel, old: Heightfield, new: Heightfield) -> None:
+    """Swap the terrain of a compiled model in place for ``new`` on the same grid as ``old``.
+
+    The result equals :func:`build_model` on ``new`` (elevation and base height rounded as the MJCF text
+    rounds them). A renderer needs ``mujoco.mjr_uploadHField`` afterwards.
+
+    Raises:
+        ConfigError: ``new`` has another shape, origin or cell size than ``old``.
+    """
+    grid = (new.x0_m, new.y0_m, new.cell_m)
+    if new.heights_m.shape != old.heights_m.shape or not np.allclose(grid, (old.x0_m, old.y0_m, old.cell_m)):
+        raise ConfigError(
+            f"Heightfield of shape {new.heights_m.shape} at ({new.x0_m}, {new.y0_m}) m does not match the "
+            f"model's {old.heights_m.shape} at ({old.x0_m}, {old.y0_m}) m; build a new model for it."
+        )
+    hmin, hmax = float(new.heights_m.min()), float(new.heights_m.max())
+    model.hfield_size[0, 2] = float(_v(max(hmax - hmin, 1e-4)))
+    model.geom_pos[model.geom("terrain").id, 2] = float(_v(hmin))
+    _upload_samples(model, new)

@@ -112,3 +112,23 @@ def test_memory_recording_equals_the_bag_reader_and_windows_like_it(tmp_path):
     a, b = (make_windows(r, WindowConfig(stride=50), velocity_source="odom") for r in (rec, ref))
     np.testing.assert_array_equal(a.X, b.X)
     assert len(a) > 0
+
+
+def test_reset_with_a_new_surface_equals_a_sim_built_on_it():
+    rough = WorldSpec(terrain=TERRAIN_CLASSES["dirt_rocks"], field_x_m=(-3.0, 8.0), field_y_m=(-3.0, 3.0))
+    other = RobotSim(rough, seed=9).heightfield
+
+    def imu(sim: RobotSim) -> np.ndarray:
+        sim.sink = MemorySink()
+        sim.command(1.5)
+        sim.advance(1.0)
+        return np.asarray(sim.sink.imu_accel)
+
+    reused = RobotSim(rough, seed=1)
+    first = imu(reused)
+    reused.reset(seed=1, heightfield=other)
+    np.testing.assert_array_equal(imu(reused), imu(RobotSim(rough, seed=1, heightfield=other)))
+    assert not np.array_equal(imu(RobotSim(rough, seed=1)), imu(RobotSim(rough, seed=1, heightfield=other)))
+    assert first.shape == (200, 3)
+    with pytest.raises(ConfigError, match="does not match the model's"):
+        reused.reset(heightfield=RobotSim(WORLD).heightfield.__class__(other.heights_m[:-1], -3.0, -3.0, 0.05))
