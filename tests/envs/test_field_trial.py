@@ -64,6 +64,7 @@ def test_vibration_rises_with_roughness_from_physics_alone():
     assert stds == sorted(stds), stds
 
 
+@pytest.mark.slow  # renders and detects every camera frame of a trial: about 30 s
 def test_marker_detected_in_95_percent_of_frames_on_pavement():
     cfg = TrialConfig(terrain=TERRAIN_CLASSES["pavement"], speed_mps=1.5)
     sink = MemorySink()

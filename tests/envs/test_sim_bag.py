@@ -135,6 +135,7 @@ def _imu_accel(bag: Path) -> np.ndarray:
     return np.array([[m.linear_acceleration.x, m.linear_acceleration.y, m.linear_acceleration.z] for m in msgs])
 
 
+@pytest.mark.slow  # four rendered trials: 40-60 s; the runner itself is covered by tests/test_parallel.py
 def test_parallel_grid_equals_serial_grid(tmp_path, capsys):
     args = [
         "simulate",
