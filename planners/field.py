@@ -153,14 +153,15 @@ class CostField:
         t, total = 0.0, 0.0
         for _ in range(abs(i_end - i) + abs(j_end - j)):
             val = values[j * w + i]
-            if stop_at_inf and val == math.inf:
-                return math.inf
             if j == j_end or (i != i_end and ti < tj):
                 t_next, i, ti = min(ti, 1.0), i + si, ti + tdi
             else:
                 t_next, j, tj = min(tj, 1.0), j + sj, tj + tdj
-            total += val * (t_next - t)
-            t = t_next
+            if t_next > t:  # a cell touched only at a corner contributes nothing (as in segment_cells_grid)
+                if stop_at_inf and val == math.inf:
+                    return math.inf
+                total += val * (t_next - t)
+                t = t_next
         val = values[j * w + i]
         if stop_at_inf and val == math.inf:
             return math.inf
@@ -183,9 +184,9 @@ class CostField:
         rows = np.concatenate([p[0] for p in parts])
         cols = np.concatenate([p[1] for p in parts])
         lengths = np.concatenate([p[2] for p in parts])
-        valid = all(p[3] for p in parts) and bool(self.traversable[rows, cols].all())
-        keep = lengths > 0
+        keep = lengths > 0  # cells touched only at a corner do not count (as in the grid walk)
         rows, cols, lengths = rows[keep], cols[keep], lengths[keep]
+        valid = all(p[3] for p in parts) and bool(self.traversable[rows, cols].all())
         return lengths, self.speed_limit[rows, cols].astype(float), self.instability[rows, cols].astype(float), valid
 
     def polyline_cost(self, xy: np.ndarray) -> float:
