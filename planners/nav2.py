@@ -96,7 +96,7 @@ def plan_figure(
     from matplotlib.figure import Figure
 
     v, r = costmap.limit_fields(threshold, unknown)
-    fig = Figure(figsize=(7.2, 5.6))
+    fig = Figure(figsize=(6.8, 7.0))
     ax = fig.add_subplot()
     cmap = colormaps["YlOrRd"].copy()
     cmap.set_bad("black")
@@ -113,7 +113,14 @@ def plan_figure(
             vmax=2,
             alpha=0.8,
         )
-    fig.colorbar(im, ax=ax, label="predicted instability at the speed limit", fraction=0.046)
+    fig.colorbar(
+        im,
+        ax=ax,
+        label="predicted instability at the speed limit (black: untraversable)",
+        orientation="horizontal",
+        fraction=0.05,
+        pad=0.1,
+    )
     if waypoints is not None and len(waypoints) > 1:
         xy = np.asarray(waypoints)[:, :2]
         speed = np.asarray(velocity_mps if velocity_mps is not None else np.asarray(waypoints)[:, 3], dtype=float)
@@ -122,7 +129,7 @@ def plan_figure(
         lc.set_array(0.5 * (speed[:-1] + speed[1:]))
         lc.set_clim(0, max(costmap.top_speed_mps, float(speed.max())))
         ax.add_collection(lc)
-        fig.colorbar(lc, ax=ax, label="speed (m/s)", fraction=0.046)
+        fig.colorbar(lc, ax=ax, label="path speed (m/s)", fraction=0.046, pad=0.03)
         ax.plot(*xy[0], "o", color="tab:blue", mec="w", ms=8)
         ax.plot(*xy[-1], "*", color="tab:red", mec="w", ms=12)
     ax.set(xlabel="x (m)", ylabel="y (m)", title=title or f"Stability cost map, threshold {threshold:g}")

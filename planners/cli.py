@@ -1,0 +1,100 @@
+"""``stability-nav plan`` and ``stability-nav costmap build``: thin typer adapters over :mod:`.run`.
+
+Wire them into the application with ``register(app)``. Only typer is imported at import time; the planner,
+OMPL, numpy and matplotlib load inside the commands.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Annotated
+
+import typer
+
+
+def plan(
+    costmap: Annotated[Path, typer.Option(help="Cost map npz (see stability_nav.planners.costmap).")],
+    start: Annotated[str, typer.Option(help="Start x,y[,yaw] in m, m, rad.")],
+    goal: Annotated[str, typer.Option(help="Goal x,y[,yaw] in m, m, rad.")],
+    out: Annotated[Path, typer.Option(help="Output folder (plan.json, Nav2 exports, plan.png).")],
+    threshold: Annotated[float, typer.Option(help="Instability threshold in (0, 1] of the velocity limit.")] = 0.3,
+    planner: Annotated[str, typer.Option(help="bitstar, informed_rrtstar, rrtstar or sorrtstar.")] = "bitstar",
+    time_limit: Annotated[float, typer.Option(help="Planning time budget (s).")] = 2.0,
+    state_space: Annotated[str, typer.Option(help="r2, dubins or reeds_shepp.")] = "r2",
+    turning_radius: Annotated[float, typer.Option(help="Turning radius of dubins/reeds_shepp (m).")] = 1.0,
+    weight: Annotated[float, typer.Option(help="Weight of the instability integral against time.")] = 1.0,
+    unknown: Annotated[str, typer.Option(help="Unknown cells: untraversable, optimistic, pessimistic or 0..1.")] = (
+        "untraversable"
+    ),
+    overwrite: Annotated[bool, typer.Option(help="Replace existing outputs in --out.")] = False,
+) -> None:
+    """Plan a velocity-limited path that trades travel time against predicted instability."""
+    from stability_nav.planners.plan import PlannerConfig
+    from stability_nav.planners.run import check_out_dir, plan_to_folder
+
+    check_out_dir(out, overwrite)
+    policy: str | float = unknown
+    try:
+        policy = float(unknown)
+    except ValueError:
+        pass
+    cfg = PlannerConfig(
+        planner=planner,
+        time_limit_s=time_limit,
+        state_space=state_space,
+        turning_radius_m=turning_radius,
+        weight=weight,
+        unknown=policy,
+    )
+    res = plan_to_folder(costmap, start, goal, threshold, out, cfg, overwrite=overwrite)
+    if res.solved:
+        typer.echo(
+            f"solved ({res.planner}): {res.length_m:.1f} m, {res.time_s:.1f} s, instability integral "
+            f"{res.instability_integral:.3f} s, {len(res.waypoints)} waypoints -> {out}"
+        )
+    else:
+        typer.echo(f"not solved ({res.planner}): {res.status} -> {out}")
+
+
+def costmap_build(
+    out: Annotated[Path, typer.Option(help="Output cost map npz.")],
+    terrain_map: Annotated[Path | None, typer.Option(help="Terrain map npz (stability_nav.maps).")] = None,
+    labels: Annotated[Path | None, typer.Option(help="Path-label grid npz with instability_mean_<k> layers.")] = None,
+    speeds: Annotated[str | None, typer.Option(help="Speeds of the label layers, e.g. 0.5,1.0,1.5 (m/s).")] = None,
+    table: Annotated[Path | None, typer.Option(help="Instability table JSON (default: the shipped one).")] = None,
+    random_map: Annotated[int | None, typer.Option(help="Generate a terrain map with this seed instead.")] = None,
+    size: Annotated[float, typer.Option(help="Side of a generated map (m).")] = 30.0,
+    resolution: Annotated[float, typer.Option(help="Cell size of a generated map (m).")] = 0.1,
+    overwrite: Annotated[bool, typer.Option(help="Replace an existing --out.")] = False,
+) -> None:
+    """Make a stability cost map from a terrain map and an instability table, or from path labels."""
+    from stability_nav.planners.errors import CostmapError
+    from stability_nav.planners.run import build_costmap
+
+    speed_list = None
+    if speeds is not None:
+        try:
+            speed_list = [float(s) for s in speeds.split(",") if s.strip()]
+        except ValueError as err:
+            raise CostmapError(f"--speeds must be comma-separated numbers (m/s), got {speeds!r}.") from err
+    cm = build_costmap(
+        out,
+        terrain_map=terrain_map,
+        labels=labels,
+        speeds=speed_list,
+        table=table,
+        random_map_seed=random_map,
+        size_m=size,
+        resolution_m=resolution,
+        overwrite=overwrite,
+    )
+    h, w = cm.shape
+    typer.echo(f"cost map {w} x {h} cells at {cm.resolution_m:g} m, speeds {cm.speeds_mps.tolist()} m/s -> {out}")
+
+
+def register(app: typer.Typer) -> None:
+    """Add ``plan`` and the ``costmap`` group (``costmap build``) to the application."""
+    app.command("plan")(plan)
+    costmap_app = typer.Typer(help="Stability cost maps.", no_args_is_help=True, rich_markup_mode=None)
+    costmap_app.command("build")(costmap_build)
+    app.add_typer(costmap_app, name="costmap")

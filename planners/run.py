@@ -1,0 +1,132 @@
+"""What the ``plan`` and ``costmap build`` commands do, as library functions (outputs checked before any work).
+
+``plan_to_folder`` writes into ``out_dir``:
+
+==========================  ==================================================================================
+file                        content
+==========================  ==================================================================================
+``plan.json``               ``solved``, ``waypoints`` ([x, y, yaw, speed_limit] rows; m, m, rad, m/s),
+                            ``velocity_mps``, ``time_s``, ``length_m``, ``instability_integral``, ``planner``,
+                            and the request, status, cost, planning time and callback counts
+``nav2_costmap.pgm/.yaml``  Nav2 cost values (:func:`~stability_nav.planners.nav2.write_nav2_costmap`)
+``speed_mask.pgm/.yaml``    Nav2 speed-filter mask, percent of the robot's maximum speed
+``plan.png``                the cost map with the path coloured by speed
+==========================  ==================================================================================
+"""
+
+from __future__ import annotations
+
+import json
+import os
+from pathlib import Path
+
+from stability_nav.errors import OutputExistsError
+from stability_nav.io.atomic import atomic_path
+from stability_nav.planners.costmap import StabilityCostmap
+from stability_nav.planners.errors import CostmapError
+
+PLAN_OUTPUTS = (
+    "plan.json",
+    "nav2_costmap.yaml",
+    "nav2_costmap.pgm",
+    "speed_mask.yaml",
+    "speed_mask.pgm",
+    "plan.png",
+)
+
+
+def check_out_dir(out_dir: str | os.PathLike, overwrite: bool, names=PLAN_OUTPUTS) -> Path:
+    """Refuse an output folder that already holds any of ``names`` unless ``overwrite``; returns the folder."""
+    out = Path(out_dir)
+    if out.exists() and not out.is_dir():
+        raise OutputExistsError(f"Output {str(out)!r} exists and is not a folder; choose another --out.")
+    clash = [n for n in names if (out / n).exists()]
+    if clash and not overwrite:
+        raise OutputExistsError(f"{str(out)!r} already holds {', '.join(clash)}; pass --overwrite or another --out.")
+    return out
+
+
+def check_out_file(path: str | os.PathLike, overwrite: bool) -> Path:
+    path = Path(path)
+    if path.exists() and not overwrite:
+        raise OutputExistsError(f"{str(path)!r} exists; pass --overwrite or another --out.")
+    return path
+
+
+def _json_rows(payload: dict) -> str:
+    """JSON with one top-level key per line (waypoint rows stay compact)."""
+    body = ",\n".join(f" {json.dumps(k)}: {json.dumps(v)}" for k, v in payload.items())
+    return "{\n" + body + "\n}\n"
+
+
+def plan_to_folder(costmap_path, start, goal, threshold: float, out_dir, config=None, overwrite: bool = False):
+    """Load a cost map, plan, and write plan.json, the Nav2 exports and the figure; returns the PlanResult."""
+    from stability_nav.planners.nav2 import plan_figure, write_nav2_costmap, write_speed_mask
+    from stability_nav.planners.plan import PlannerConfig, plan
+
+    out = check_out_dir(out_dir, overwrite)
+    cfg = config or PlannerConfig()
+    costmap = StabilityCostmap.load(costmap_path)
+    result = plan(costmap, start, goal, threshold, cfg)
+    out.mkdir(parents=True, exist_ok=True)
+    payload = result.to_json_dict()
+    payload["costmap"] = str(costmap_path)
+    with atomic_path(out / "plan.json") as tmp:
+        tmp.write_text(_json_rows(payload))
+    write_nav2_costmap(out / "nav2_costmap.yaml", costmap, threshold, cfg.unknown)
+    write_speed_mask(out / "speed_mask.yaml", costmap, threshold, cfg.robot.max_linear_speed_mps, cfg.unknown)
+    title = f"{result.planner}: {'%.1f s' % result.time_s if result.solved else 'not solved'}, threshold {threshold:g}"
+    plan_figure(
+        out / "plan.png",
+        costmap,
+        threshold,
+        result.waypoints if result.solved else None,
+        result.velocity_mps if result.solved else None,
+        cfg.unknown,
+        title=title,
+    )
+    return result
+
+
+def build_costmap(
+    out_path,
+    *,
+    terrain_map=None,
+    labels=None,
+    speeds=None,
+    table=None,
+    random_map_seed: int | None = None,
+    size_m: float = 30.0,
+    resolution_m: float = 0.1,
+    overwrite: bool = False,
+) -> StabilityCostmap:
+    """Build and save a cost map from a terrain map file (or a generated one) and a table, or from a label grid.
+
+    Exactly one of ``terrain_map``, ``labels`` and ``random_map_seed`` is given. A generated map is saved beside
+    the cost map as ``<stem>_terrain.npz`` and ``<stem>_terrain.png``.
+    """
+    from stability_nav.grid import Grid
+    from stability_nav.maps import TerrainMap, generate_terrain_map
+    from stability_nav.planners.table import InstabilityTable, provisional_table
+
+    sources = [s for s in (terrain_map, labels, random_map_seed) if s is not None]
+    if len(sources) != 1:
+        raise CostmapError("Give exactly one of --terrain-map, --labels or --random-map.")
+    out = check_out_file(out_path, overwrite)
+    if labels is not None:
+        if speeds is None:
+            raise CostmapError("--labels needs --speeds (the speed level of each instability_mean_<k> layer).")
+        cm = StabilityCostmap.from_grid(Grid.load(labels), speeds)
+    else:
+        if random_map_seed is not None:
+            tmap = generate_terrain_map(random_map_seed, size_m=size_m, resolution_m=resolution_m)
+            stem = out.with_suffix("")
+            tmap.save(f"{stem}_terrain.npz")
+            tmap.save_png(f"{stem}_terrain.png")
+        else:
+            tmap = TerrainMap.load(terrain_map)
+        tab = InstabilityTable.load(table) if table is not None else provisional_table()
+        cm = StabilityCostmap.from_terrain_map(tmap, tab)
+        cm.provenance["start"], cm.provenance["goal"] = list(tmap.start), list(tmap.goal)
+    cm.save(out)
+    return cm
