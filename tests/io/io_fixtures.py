@@ -126,9 +126,7 @@ class MsgFactory:
     def camera_info(self, t_ns: int) -> Any:
         T = self.T
         up = str.upper if self.ros1 else str
-        roi = T["sensor_msgs/msg/RegionOfInterest"](
-            x_offset=0, y_offset=0, height=0, width=0, do_rectify=False
-        )
+        roi = T["sensor_msgs/msg/RegionOfInterest"](x_offset=0, y_offset=0, height=0, width=0, do_rectify=False)
         arrays = {
             up("d"): np.array([0.1, 0.0, 0.0, 0.0, 0.0]),
             up("k"): CAMERA_K.ravel(),
@@ -147,9 +145,7 @@ class MsgFactory:
         )
 
     def serialize(self, msg: Any, msgtype: str) -> bytes:
-        return bytes(
-            self.ts.serialize_ros1(msg, msgtype) if self.ros1 else self.ts.serialize_cdr(msg, msgtype)
-        )
+        return bytes(self.ts.serialize_ros1(msg, msgtype) if self.ros1 else self.ts.serialize_cdr(msg, msgtype))
 
 
 def sample_topics(f: MsgFactory) -> Topics:
@@ -196,10 +192,7 @@ def write_bag(path: Path, fmt: str, topics: Topics, f: MsgFactory) -> Path:
         )
     )
     with writer:
-        conns = {
-            topic: writer.add_connection(topic, msgtype, typestore=f.ts)
-            for topic, (msgtype, _) in topics.items()
-        }
+        conns = {topic: writer.add_connection(topic, msgtype, typestore=f.ts) for topic, (msgtype, _) in topics.items()}
         records = sorted(
             ((t + 1_000_000, topic, msg) for topic, (_, msgs) in topics.items() for t, msg in msgs),
             key=lambda r: r[0],

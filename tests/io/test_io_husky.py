@@ -33,9 +33,7 @@ def test_counts_and_rates(husky):
     assert 1e9 / np.median(np.diff(husky.odom.t_ns)) == pytest.approx(10.0, rel=0.02)
     assert 1e9 / np.median(np.diff(husky.gps.t_ns)) == pytest.approx(2.5, rel=0.01)
     assert (husky.imu.t_ns[-1] - husky.imu.t_ns[0]) / 1e9 == pytest.approx(395, abs=1)
-    np.testing.assert_allclose(
-        [husky.gps.lat_deg.mean(), husky.gps.lon_deg.mean()], [42.3765, -71.1474], atol=2e-3
-    )
+    np.testing.assert_allclose([husky.gps.lat_deg.mean(), husky.gps.lon_deg.mean()], [42.3765, -71.1474], atol=2e-3)
     assert husky.odom.linear[:, 0].mean() == pytest.approx(0.9, abs=0.1)
     assert husky.imu.orientation is not None and husky.images is None and husky.metadata == {}
 
@@ -73,9 +71,7 @@ def test_auto_alignment_is_gravity_alignment_of_raw(husky):
 
 def test_30hz_refused_then_resampled_to_200hz():
     path = require_shared(HUSKY_BAG)
-    with pytest.raises(
-        RecordingError, match=r"runs at 30.01 Hz, expected 200 Hz.*resample=True \(CLI --resample\)"
-    ):
+    with pytest.raises(RecordingError, match=r"runs at 30.01 Hz, expected 200 Hz.*resample=True \(CLI --resample\)"):
         read_recording(path, topics=HUSKY_TOPICS)
     rec = read_recording(path, topics=HUSKY_TOPICS, resample=True, imu_to_body=HUSKY_OUTDOOR_MOUNTING)
     assert rec.imu.rate_hz == pytest.approx(200.0)

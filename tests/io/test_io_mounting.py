@@ -93,9 +93,7 @@ def test_rotate_imu_vectors_and_orientation():
 
 
 def _gravity_on_y(topics, f):
-    msgs = [
-        (T0 + i * 5_000_000, f.imu(T0 + i * 5_000_000, (0.0, 0.2, 0.0), (0.1, 9.81, 0.0))) for i in range(200)
-    ]
+    msgs = [(T0 + i * 5_000_000, f.imu(T0 + i * 5_000_000, (0.0, 0.2, 0.0), (0.1, 9.81, 0.0))) for i in range(200)]
     topics["/imu/data"] = ("sensor_msgs/msg/Imu", msgs)
 
 

@@ -49,9 +49,7 @@ def test_resample_slerps_orientation():
     t_ns = np.array([0, 100_000_000], np.int64)
     q = Rotation.from_euler("z", [[0], [90]], degrees=True).as_quat()
     out = resample_imu(_linear_imu(t_ns, orientation=q), 20.0)  # 0, 50, 100 ms
-    np.testing.assert_allclose(
-        Rotation.from_quat(out.orientation).as_euler("xyz", degrees=True)[:, 2], [0, 45, 90]
-    )
+    np.testing.assert_allclose(Rotation.from_quat(out.orientation).as_euler("xyz", degrees=True)[:, 2], [0, 45, 90])
 
 
 def test_resample_warns_about_gaps_and_needs_two_samples():
@@ -64,10 +62,7 @@ def test_resample_warns_about_gaps_and_needs_two_samples():
 
 def _slow_imu(topics, f):
     """Replace the fixture IMU by 60 samples at 50 Hz."""
-    msgs = [
-        (T0 + i * 20_000_000, f.imu(T0 + i * 20_000_000, (0.1, 0.0, 0.0), (0.0, 0.0, 9.81)))
-        for i in range(60)
-    ]
+    msgs = [(T0 + i * 20_000_000, f.imu(T0 + i * 20_000_000, (0.1, 0.0, 0.0), (0.0, 0.0, 9.81))) for i in range(60)]
     topics["/imu/data"] = ("sensor_msgs/msg/Imu", msgs)
 
 

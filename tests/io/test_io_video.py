@@ -20,9 +20,7 @@ def test_video_frames_and_container_times(video_file):
     rec = read_recording(video_file)
     assert detect_kind(video_file) == "video"
     assert rec.imu is None and rec.gps is None and len(rec.images) == 10
-    np.testing.assert_array_equal(
-        rec.images.stamps(), np.rint(np.arange(10) * FRAME_MS * 1e6).astype(np.int64)
-    )
+    np.testing.assert_array_equal(rec.images.stamps(), np.rint(np.arange(10) * FRAME_MS * 1e6).astype(np.int64))
     frames = list(rec.images.frames())
     assert [t for t, _ in frames] == list(rec.images.stamps())
     grey = [int(np.median(img)) for _, img in frames]
