@@ -26,6 +26,9 @@ import numpy as np
 from stability_nav.planners.costmap import StabilityCostmap, UnknownPolicy
 from stability_nav.planners.errors import PlanningError
 
+#: Pieces of a segment shorter than this fraction of it (rounding at cell corners) are ignored.
+_T_EPS = 1e-9
+
 
 @dataclass(frozen=True, eq=False)
 class CostField:
@@ -157,7 +160,7 @@ class CostField:
                 t_next, i, ti = min(ti, 1.0), i + si, ti + tdi
             else:
                 t_next, j, tj = min(tj, 1.0), j + sj, tj + tdj
-            if t_next > t:  # a cell touched only at a corner contributes nothing (as in segment_cells_grid)
+            if t_next > t + _T_EPS:  # a cell touched only at a corner (up to rounding) contributes nothing
                 if stop_at_inf and val == math.inf:
                     return math.inf
                 total += val * (t_next - t)
@@ -184,7 +187,7 @@ class CostField:
         rows = np.concatenate([p[0] for p in parts])
         cols = np.concatenate([p[1] for p in parts])
         lengths = np.concatenate([p[2] for p in parts])
-        keep = lengths > 0  # cells touched only at a corner do not count (as in the grid walk)
+        keep = lengths > _T_EPS * self.resolution_m  # cells touched only at a corner do not count (as in _walk)
         rows, cols, lengths = rows[keep], cols[keep], lengths[keep]
         valid = all(p[3] for p in parts) and bool(self.traversable[rows, cols].all())
         return lengths, self.speed_limit[rows, cols].astype(float), self.instability[rows, cols].astype(float), valid

@@ -1,8 +1,9 @@
 """Exports for ROS 2 Nav2 and a figure of a plan.
 
 * :func:`costmap_values` / :func:`write_nav2_costmap`: the instability at the velocity limit as Nav2 cost values
-  (``nav2_costmap_2d``): ``round(1 + 251 r)`` (1..252) on traversable cells, 254 (lethal) on untraversable ones,
-  255 (no information) on unknown cells, as a map_server PGM + YAML (``mode: raw``: the pixel is the value).
+  (``nav2_costmap_2d``): ``round(1 + 251 r)`` (half up; 1..252) on traversable cells, 254 (lethal) on
+  untraversable ones, 255 (no information) on unknown cells, as a map_server PGM + YAML (``mode: raw``: the pixel
+  is the value).
   Note that map_server's raw mode maps 0..100 to occupancy and anything above to unknown, so these are cost values
   for a costmap layer or tool that reads them as such, not an occupancy map.
 * :func:`speed_mask_values` / :func:`write_speed_mask`: a Nav2 speed-filter mask, ``mode: raw``, value = speed
@@ -38,7 +39,7 @@ def costmap_values(costmap: StabilityCostmap, threshold: float, unknown: Unknown
     unknown_cells = np.isnan(costmap.instability).all(axis=0)
     out = np.full(v.shape, NAV2_LETHAL, dtype=np.uint8)
     trav = v > 0
-    out[trav] = np.round(1 + 251 * np.clip(r[trav], 0, 1)).astype(np.uint8)
+    out[trav] = np.floor(1.5 + 251 * np.clip(r[trav], 0, 1)).astype(np.uint8)  # round half up
     out[unknown_cells] = NAV2_NO_INFORMATION
     return out
 
@@ -50,7 +51,7 @@ def speed_mask_values(
     if not max_speed_mps > 0:
         raise PlanningError(f"max_speed_mps must be > 0, got {max_speed_mps!r}.")
     v = costmap.speed_limit(threshold, unknown)
-    pct = np.clip(np.round(100.0 * v / max_speed_mps), 1, 100).astype(np.uint8)
+    pct = np.clip(np.floor(0.5 + 100.0 * v / max_speed_mps), 1, 100).astype(np.uint8)
     pct[np.isnan(costmap.instability).all(axis=0) & (v == 0)] = 0
     return pct
 
@@ -98,8 +99,7 @@ def plan_figure(
     v, r = costmap.limit_fields(threshold, unknown)
     fig = Figure(figsize=(6.8, 7.0))
     ax = fig.add_subplot()
-    cmap = colormaps["YlOrRd"].copy()
-    cmap.set_bad("black")
+    cmap = colormaps["YlOrRd"].with_extremes(bad="black")
     shown = np.where(v > 0, r, np.nan)
     im = ax.imshow(shown, origin="lower", extent=costmap.extent_m, cmap=cmap, vmin=0, vmax=threshold)
     unknown_cells = np.isnan(costmap.instability).all(axis=0)

@@ -47,7 +47,7 @@ def _edge_weights(dens: np.ndarray, di: int, dj: int, res: float) -> np.ndarray:
     j0, j1 = max(0, -dj), min(w, w - dj)
     valid[i0:i1, j0:j1] = True
     for r, c, ln in zip(rows, cols, lengths, strict=True):
-        if ln <= 0:
+        if ln <= 1e-9 * res:
             continue
         shifted = np.full((h, w), np.inf)
         shifted[max(0, -r) : min(h, h - r), max(0, -c) : min(w, w - c)] = dens[

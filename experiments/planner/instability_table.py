@@ -17,8 +17,8 @@ import sys
 import time
 
 import numpy as np
-from stability_nav.planners.table import table_from_windows, windows_from_stream
 
+from stability_nav.planners.table import table_from_windows, windows_from_stream
 from stability_nav.terrain import TERRAIN_CLASSES
 
 SPEEDS_MPS = (0.25, 0.5, 0.75, 1.0, 1.25, 1.5)

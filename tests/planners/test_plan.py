@@ -1,0 +1,102 @@
+"""plan(): detours, untraversable cells, unreachable goals, bad requests, velocity profile."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+from conftest import block_costmap
+
+from stability_nav.planners.errors import PlanningError
+from stability_nav.planners.field import CostField
+from stability_nav.planners.plan import PlannerConfig, plan, velocity_profile
+
+FAST = PlannerConfig(time_limit_s=0.6, simplify_time_s=0.2)
+
+
+def _in_block(xy):
+    return (xy[:, 0] > 8.0) & (xy[:, 0] < 12.0) & (xy[:, 1] > 4.0) & (xy[:, 1] < 16.0)
+
+
+def test_path_takes_the_cheaper_detour_around_a_slow_block(block):
+    res = plan(block, (2.0, 10.0), (18.0, 10.0), 0.3, FAST)
+    assert res.solved, res.status
+    cf = CostField.from_costmap(block, 0.3)
+    straight = cf.segment_cost(2.0, 10.0, 18.0, 10.0)
+    assert res.cost < straight
+    assert res.time_at_limit_s < 12 / 1.5 + 4 / 0.5  # faster than straight through the block at 0.5 m/s
+    assert not _in_block(res.waypoints[:, :2]).any()
+    np.testing.assert_allclose(res.waypoints[0, :2], [2.0, 10.0])
+    np.testing.assert_allclose(res.waypoints[-1, :2], [18.0, 10.0])
+    assert res.length_m > 16.0 and res.planner == "bitstar"
+
+
+def test_path_never_crosses_untraversable_cells():
+    cm = block_costmap(block_r=(1.0, 1.0, 1.0), wall=True)
+    res = plan(cm, (2.0, 2.0), (18.0, 2.0), 0.3, FAST)
+    assert res.solved, res.status
+    cf = CostField.from_costmap(cm, 0.3)
+    xy = res.waypoints[:, :2]
+    assert all(cf.segment_valid(*xy[i], *xy[i + 1]) for i in range(len(xy) - 1))
+    assert xy[:, 1].max() > 16.0  # around the block, over the top
+    assert np.all(res.waypoints[:, 3] > 0)
+
+
+def test_unreachable_goal_is_not_solved_and_not_an_exception():
+    cm = block_costmap(block_r=(1.0, 1.0, 1.0), wall=True, gap=False)
+    res = plan(cm, (2.0, 2.0), (18.0, 2.0), 0.3, FAST)
+    assert not res.solved and "unreachable" in res.status
+    d = res.to_json_dict()
+    assert d["solved"] is False and d["waypoints"] == [] and d["time_s"] is None
+
+
+@pytest.mark.parametrize(
+    ("start", "goal", "thr", "match"),
+    [
+        ((-1.0, 10.0), (18.0, 10.0), 0.3, "Start .* outside the cost map"),
+        ((2.0, 10.0), (10.0, 10.0), 0.1, "Goal .* untraversable cell \\(instability 0.200 at 0.5 m/s"),
+        ((2.0, 10.0), (18.0, 10.0), 1.5, "threshold must lie in \\(0, 1\\]"),
+        ((2.0, 10.0), (18.0, 10.0), 0.0, "threshold must lie in \\(0, 1\\]"),
+        ((2.0,), (18.0, 10.0), 0.3, "Start must be 2 or 3"),
+        ("2,x", (18.0, 10.0), 0.3, "Start must be x,y"),
+    ],
+)
+def test_bad_requests_are_one_line_errors(block, start, goal, thr, match):
+    with pytest.raises(PlanningError, match=match) as info:
+        plan(block, start, goal, thr, FAST)
+    assert "\n" not in str(info.value)
+
+
+def test_bad_config():
+    with pytest.raises(PlanningError, match="Unknown planner 'prm'"):
+        PlannerConfig(planner="prm")
+    with pytest.raises(PlanningError, match="Dubins"):
+        PlannerConfig(planner="bitstar", state_space="dubins")
+    with pytest.raises(PlanningError, match="time_limit_s"):
+        PlannerConfig(time_limit_s=0)
+
+
+def test_velocity_profile_respects_limits_and_acceleration():
+    lengths = np.array([0.5, 3.0, 0.2, 2.0, 0.1, 4.0])
+    limits = np.array([1.5, 1.5, 0.5, 1.0, 1.5, 1.5])
+    v, t = velocity_profile(lengths, limits, 1.0)
+    assert v[0] == 0.0 and v[-1] == 0.0
+    assert np.all(v[1:-1] <= np.minimum(limits[:-1], limits[1:]) + 1e-12)
+    assert np.all(np.abs(np.diff(v**2)) <= 2 * 1.0 * lengths + 1e-9)
+    assert np.all(t >= lengths / limits - 1e-12)
+    # one long piece: accelerate to 1.5 over 1.125 m, cruise, brake
+    v1, t1 = velocity_profile(np.array([10.0]), np.array([1.5]), 1.0)
+    assert t1[0] == pytest.approx(1.5 + 1.5 + (10 - 2.25) / 1.5)
+
+
+def test_result_profile_and_reeds_shepp_space(block):
+    cfg = PlannerConfig(state_space="reeds_shepp", turning_radius_m=1.0, time_limit_s=0.8, simplify=False)
+    res = plan(block, (2.0, 18.0, 0.0), (18.0, 18.5, 0.0), 0.3, cfg)
+    assert res.solved, res.status
+    wp = res.waypoints
+    assert wp.shape[1] == 4 and abs(wp[-1, 2]) < 0.05 and np.all(np.isfinite(wp))
+    assert res.velocity_mps[0] == 0 and res.velocity_mps[-1] == pytest.approx(0, abs=1e-9)
+    assert np.all(res.velocity_mps <= wp[:, 3] + 1e-9)
+    assert res.time_s >= res.time_at_limit_s > 0 and math.isfinite(res.cost)
+    assert res.callbacks["total_s"] > 0 and res.callbacks["calls"]["motionCost"] > 0
