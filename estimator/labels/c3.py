@@ -38,6 +38,7 @@ from stability_nav.estimator.labels.aruco import (
     marker_distance_pnp,
 )
 from stability_nav.geo import gps_to_enu
+from stability_nav.io.trial_meta import TrialMeta
 from stability_nav.recording import CameraInfo, Recording
 from stability_nav.spec import COVERAGE_MIN
 
@@ -428,7 +429,7 @@ def label_frames(
 
 
 def _gps_track(recording: Recording) -> PositionTrack | None:
-    origin = recording.metadata.get("geodetic_origin")
+    origin = TrialMeta.of(recording.metadata).geodetic_origin
     gps = recording.gps
     if gps is None or origin is None or len(gps.t_ns) == 0:
         return None
@@ -449,12 +450,12 @@ def distance_inputs_from_recording(recording: Recording, marker_size_m: float | 
     ``metadata["marker"]["position_m"]``. PnP: ``recording.camera_info`` and a marker size (``marker_size_m``
     wins over ``metadata["marker"]["size_m"]``).
     """
-    marker = recording.metadata.get("marker", {})
-    position = marker.get("position_m")
+    marker = TrialMeta.of(recording.metadata).marker
+    position = None if marker is None else marker.position_m
     track = None
     if position is not None:
         track = _odom_track(recording) or _gps_track(recording)
-    size = marker_size_m if marker_size_m is not None else marker.get("size_m")
+    size = marker_size_m if marker_size_m is not None or marker is None else marker.size_m
     return DistanceInputs(
         track=track,
         marker_position_m=None if position is None else np.asarray(position, np.float64),
@@ -490,9 +491,9 @@ def label_recording(
     """
     if recording.images is None:
         raise LabelError(f"Recording {recording.source!r} has no camera images; pass the image topic (--image-topic).")
-    marker = recording.metadata.get("marker", {})
-    dictionary = dictionary or marker.get("dictionary") or DEFAULT_DICTIONARY
-    marker_id = marker_id if marker_id is not None else marker.get("id")
+    marker = TrialMeta.of(recording.metadata).marker
+    dictionary = dictionary or (marker.dictionary if marker else None) or DEFAULT_DICTIONARY
+    marker_id = marker_id if marker_id is not None or marker is None else marker.marker_id
     if marker_id is None:
         raise ConfigError(f"No marker id for {recording.source!r} (no trial metadata); pass --marker-id.")
     detector = MarkerDetector(dictionary, int(marker_id), detector_config)

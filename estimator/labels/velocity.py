@@ -43,6 +43,7 @@ from scipy.signal import savgol_filter
 
 from stability_nav.errors import ConfigError, RecordingError
 from stability_nav.geo import gps_to_enu
+from stability_nav.io.trial_meta import TrialMeta
 from stability_nav.recording import GpsStream, Recording
 
 #: Velocity sources :func:`make_windows` accepts.
@@ -257,7 +258,7 @@ def _gps_track(recording: Recording, t_s: np.ndarray, t0_ns: int, cfg: GpsVeloci
     if len(gps.t_ns) < 2:
         nan2 = np.full((len(t_s), 2), np.nan)
         return nan2, nan2, np.full(len(t_s), np.nan)
-    enu = gps_to_enu(gps, recording.metadata.get("geodetic_origin"))
+    enu = gps_to_enu(gps, TrialMeta.of(recording.metadata).geodetic_origin)
     t_grid, pos, vel = gps_velocity_enu(seconds_since(gps.t_ns, t0_ns), enu, cfg)
     course = _course_over_ground(vel, cfg.course_min_speed_mps)
     track = [interp_bounded(t_grid, a, t_s, cfg.max_gap_s) for a in (pos, vel, course)]

@@ -43,14 +43,14 @@ class MarkerPlacement:
     """The marker board of a trial (JSON key ``"marker"``).
 
     Attributes:
-        position_m: Marker centre in the world frame (m).
+        position_m: Marker centre in the world frame (m), or None when unknown (no distance scaling by position).
         normal: Unit normal of the board, pointing toward the start (world frame).
         size_m: Side of the black marker square (m).
         dictionary: ArUco dictionary name.
         marker_id: Marker id (JSON key ``"id"``).
     """
 
-    position_m: tuple[float, float, float]
+    position_m: tuple[float, float, float] | None = None
     normal: tuple[float, float, float] = (-1.0, 0.0, 0.0)
     size_m: float = DEFAULT_MARKER_SIZE_M
     dictionary: str = DEFAULT_DICTIONARY
@@ -216,6 +216,16 @@ class TrialMeta(Mapping):
                 kw[key] = value
         kw["extra"] = {k: v for k, v in raw.items() if k not in names}
         return cls(**kw)
+
+    @classmethod
+    def of(cls, metadata: Mapping[str, Any] | None, where: str = "recording metadata") -> TrialMeta:
+        """``metadata`` as a :class:`TrialMeta` (itself when it is one; parsed from the JSON layout otherwise).
+
+        Readers of ``Recording.metadata`` call this and then use the attributes, never string keys.
+        """
+        if isinstance(metadata, TrialMeta):
+            return metadata
+        return cls() if not metadata else cls.from_dict(metadata, where=where)
 
     def stamped(self) -> TrialMeta:
         """This record with the current ``schema_version`` (what :func:`write_trial_meta` writes)."""
