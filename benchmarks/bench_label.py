@@ -26,6 +26,7 @@ from dataclasses import dataclass
 
 import cv2
 import numpy as np
+
 from stability_nav.estimator.labels.aruco import MarkerDetector, render_marker_view
 from stability_nav.estimator.labels.c3 import (
     DistanceInputs,
@@ -34,7 +35,6 @@ from stability_nav.estimator.labels.c3 import (
     label_frames,
     labels_from_detections,
 )
-
 from stability_nav.marker import get_dictionary
 from stability_nav.recording import CameraInfo
 

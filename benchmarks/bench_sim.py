@@ -23,15 +23,15 @@ from pathlib import Path
 
 os.environ.setdefault("MUJOCO_GL", "egl")
 
-import mujoco  # noqa: E402
-import numpy as np  # noqa: E402
+import mujoco
+import numpy as np
 
-from stability_nav.envs.record import record_trial  # noqa: E402
-from stability_nav.envs.sim import MemorySink  # noqa: E402
-from stability_nav.envs.trial import PAPER_SPEEDS_MPS, TrialConfig, run_trial  # noqa: E402
-from stability_nav.envs.world import CameraSpec  # noqa: E402
-from stability_nav.spec import WINDOW_SPEC  # noqa: E402
-from stability_nav.terrain import TERRAIN_CLASSES  # noqa: E402
+from stability_nav.envs.record import record_trial
+from stability_nav.envs.sim import MemorySink
+from stability_nav.envs.trial import PAPER_SPEEDS_MPS, TrialConfig, run_trial
+from stability_nav.envs.world import CameraSpec
+from stability_nav.spec import WINDOW_SPEC
+from stability_nav.terrain import TERRAIN_CLASSES
 
 
 def physics_ratio(terrain: str = "dirt_rocks", speed: float = 1.0) -> dict:

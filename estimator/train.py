@@ -29,6 +29,11 @@ from dataclasses import dataclass, field
 
 import numpy as np
 import torch
+from torch import nn
+from torch.utils.data import DataLoader, TensorDataset
+from tqdm.auto import tqdm
+
+from stability_nav.errors import ConfigError, DatasetError
 from stability_nav.estimator.checkpoint import (
     PRETRAIN_SPEC,
     Checkpoint,
@@ -43,11 +48,6 @@ from stability_nav.estimator.models import (
     validate_windows,
     widen_stem,
 )
-from torch import nn
-from torch.utils.data import DataLoader, TensorDataset
-from tqdm.auto import tqdm
-
-from stability_nav.errors import ConfigError, DatasetError
 from stability_nav.spec import WINDOW_SPEC
 
 #: Channel std below this is treated as constant: the channel is only centred (std set to 1).

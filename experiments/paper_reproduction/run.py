@@ -29,22 +29,22 @@ from pathlib import Path
 
 os.environ.setdefault("MUJOCO_GL", "egl")
 
-import numpy as np  # noqa: E402
+import numpy as np
 
-from stability_nav import __version__  # noqa: E402
-from stability_nav.envs.drives import DriveConfig, run_drive  # noqa: E402
-from stability_nav.envs.record import GridSpec, simulate_grid  # noqa: E402
-from stability_nav.envs.trial import PAPER_SPEEDS_MPS  # noqa: E402
-from stability_nav.estimator import protocol  # noqa: E402
-from stability_nav.estimator.checkpoint import save_checkpoint  # noqa: E402
-from stability_nav.estimator.labels.build import build_dataset  # noqa: E402
-from stability_nav.estimator.labels.dataset import Dataset, save_dataset  # noqa: E402
-from stability_nav.estimator.labels.stats import format_table1, plot_ground_truth, table1  # noqa: E402
-from stability_nav.estimator.labels.windows import WindowConfig, make_windows  # noqa: E402
-from stability_nav.estimator.metrics import regression_metrics  # noqa: E402
-from stability_nav.estimator.runtime import StabilityEstimator  # noqa: E402
-from stability_nav.estimator.train import TrainConfig, pretrain_velocity  # noqa: E402
-from stability_nav.terrain import TERRAIN_CLASSES  # noqa: E402
+from stability_nav import __version__
+from stability_nav.envs.drives import DriveConfig, run_drive
+from stability_nav.envs.record import GridSpec, simulate_grid
+from stability_nav.envs.trial import PAPER_SPEEDS_MPS
+from stability_nav.estimator import protocol
+from stability_nav.estimator.checkpoint import save_checkpoint
+from stability_nav.estimator.labels.build import build_dataset
+from stability_nav.estimator.labels.dataset import Dataset, save_dataset
+from stability_nav.estimator.labels.stats import format_table1, plot_ground_truth, table1
+from stability_nav.estimator.labels.windows import WindowConfig, make_windows
+from stability_nav.estimator.metrics import regression_metrics
+from stability_nav.estimator.runtime import StabilityEstimator
+from stability_nav.estimator.train import TrainConfig, pretrain_velocity
+from stability_nav.terrain import TERRAIN_CLASSES
 
 HERE = Path(__file__).resolve().parent
 REPO = HERE.parents[1]

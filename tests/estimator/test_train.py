@@ -44,21 +44,21 @@ def data() -> tuple[np.ndarray, ...]:
 
 
 @pytest.fixture(scope="module")
-def fast_result(data: tuple[np.ndarray, ...]):  # noqa: ANN201
+def fast_result(data: tuple[np.ndarray, ...]):
     return finetune_c3(None, *data[:2], FAST, X_val=data[2], y_val=data[3], arch="imunet2022")
 
 
-def _val_mse(result, X: np.ndarray, y: np.ndarray) -> float:  # noqa: ANN001
+def _val_mse(result, X: np.ndarray, y: np.ndarray) -> float:
     net = NormalizedModel(result.model, result.mean, result.std)
     return evaluate_mse(net, torch.from_numpy(X), torch.from_numpy(y[:, None]))
 
 
-def test_training_reduces_loss(fast_result) -> None:  # noqa: ANN001
+def test_training_reduces_loss(fast_result) -> None:
     assert len(fast_result.train_losses) == FAST.epochs == len(fast_result.val_losses)
     assert fast_result.train_losses[-1] < 0.5 * fast_result.train_losses[0]
 
 
-def test_best_validation_epoch_is_restored(data) -> None:  # noqa: ANN001
+def test_best_validation_epoch_is_restored(data) -> None:
     x_tr, y_tr, x_val, y_val = data
     anti = 1.0 - y_val  # validation labels contradict the training relation: learning makes val worse
     r = fit(build_model("imunet2022"), x_tr, y_tr, x_val, anti, FAST)
@@ -70,7 +70,7 @@ def test_best_validation_epoch_is_restored(data) -> None:  # noqa: ANN001
     assert not r.model.training
 
 
-def test_fit_is_deterministic_and_seed_matters(data) -> None:  # noqa: ANN001
+def test_fit_is_deterministic_and_seed_matters(data) -> None:
     cfg = dataclasses.replace(FAST, epochs=2)
     runs = [
         finetune_c3(
@@ -84,7 +84,7 @@ def test_fit_is_deterministic_and_seed_matters(data) -> None:  # noqa: ANN001
     assert runs[0].train_losses != runs[2].train_losses
 
 
-def test_fit_leaves_global_rng_and_threads_alone(data) -> None:  # noqa: ANN001
+def test_fit_leaves_global_rng_and_threads_alone(data) -> None:
     threads = torch.get_num_threads()
     state = torch.get_rng_state()
     finetune_c3(
@@ -99,7 +99,7 @@ def test_fit_leaves_global_rng_and_threads_alone(data) -> None:  # noqa: ANN001
     assert torch.get_num_threads() == threads
 
 
-def test_normalisation_comes_from_training_set_only(data) -> None:  # noqa: ANN001
+def test_normalisation_comes_from_training_set_only(data) -> None:
     x_tr, y_tr, x_val, y_val = data
     shifted = x_val + 100.0  # would move the mean a lot if validation leaked into the statistics
     r = fit(build_model("imunet2022"), x_tr, y_tr, shifted, y_val, dataclasses.replace(FAST, epochs=1))
@@ -117,7 +117,7 @@ def test_channel_stats_constant_channel_gets_unit_std() -> None:
     assert std[7] == 1.0 and mean[7] == pytest.approx(0.25)
 
 
-def test_progress_callback_gets_every_epoch(data) -> None:  # noqa: ANN001
+def test_progress_callback_gets_every_epoch(data) -> None:
     logs: list[EpochLog] = []
     r = fit(build_model("imunet2022"), *data, dataclasses.replace(FAST, epochs=2), progress=logs.append)
     assert [log.epoch for log in logs] == [0, 1]
@@ -125,7 +125,7 @@ def test_progress_callback_gets_every_epoch(data) -> None:  # noqa: ANN001
     assert logs[r.best_epoch].is_best
 
 
-def test_pretrain_then_finetune_starts_from_pretrained_weights(data) -> None:  # noqa: ANN001
+def test_pretrain_then_finetune_starts_from_pretrained_weights(data) -> None:
     x_tr, y_tr, x_val, y_val = data
     v = np.stack([x_tr[:, 6].mean(axis=1), np.zeros(len(x_tr))], axis=1)
     cfg = dataclasses.replace(FAST, epochs=1)
@@ -140,7 +140,7 @@ def test_pretrain_then_finetune_starts_from_pretrained_weights(data) -> None:  #
     assert pre.model.in_channels == 6  # the pretrained model itself is not modified
 
 
-def test_finetune_from_checkpoint_file(tmp_path, data) -> None:  # noqa: ANN001
+def test_finetune_from_checkpoint_file(tmp_path, data) -> None:
     x_tr, y_tr, x_val, y_val = data
     v = np.stack([x_tr[:, 6].mean(axis=1), np.zeros(len(x_tr))], axis=1)
     cfg = dataclasses.replace(FAST, epochs=1)
@@ -153,7 +153,7 @@ def test_finetune_from_checkpoint_file(tmp_path, data) -> None:  # noqa: ANN001
     assert ckpt.metrics["best_val_mse"] == pytest.approx(tuned.best_val_loss)
 
 
-def test_input_errors(data) -> None:  # noqa: ANN001
+def test_input_errors(data) -> None:
     x_tr, y_tr, x_val, y_val = data
     with pytest.raises(DatasetError, match=r"y must lie in \[0, 1\]"):
         finetune_c3(None, x_tr, y_tr * 5, FAST, X_val=x_val, y_val=y_val)
@@ -180,7 +180,7 @@ def test_paper_defaults() -> None:
     assert (cfg.epochs, cfg.batch_size, cfg.lr, cfg.val_fraction, cfg.device) == (100, 32, 1e-4, 0.15, "cpu")
 
 
-def test_finetune_default_split_is_the_datasets_stratified_split(data) -> None:  # noqa: ANN001
+def test_finetune_default_split_is_the_datasets_stratified_split(data) -> None:
     from stability_nav.estimator.labels.dataset import stratified_split
 
     x_tr, y_tr = data[:2]
