@@ -10,6 +10,7 @@ command            module                                       library
 ``train``          :mod:`stability_nav.cli.model`               ``estimator.protocol.train_checkpoint``
 ``evaluate``       :mod:`stability_nav.cli.model`               ``estimator.protocol.evaluate_estimator``
 ``demo``           :mod:`stability_nav.cli.demo`                ``stability_nav.demo.run_demo``
+``label-path``     :mod:`stability_nav.cli.path_labels`         ``estimator.path_labels.pipeline.label_paths``
 =================  ===========================================  ==============================================
 
 Command modules import only typer and light core modules at import time; every heavy library (numpy, torch,
@@ -25,7 +26,7 @@ import sys
 
 import typer
 
-from stability_nav.cli import demo, labels, model, simulate
+from stability_nav.cli import demo, labels, model, path_labels, simulate
 from stability_nav.errors import StabilityNavError
 
 app = typer.Typer(
@@ -43,6 +44,7 @@ app.command("dataset-stats")(labels.dataset_stats)
 app.command("train")(model.train)
 app.command("evaluate")(model.evaluate)
 app.command("demo")(demo.demo)
+app.command("label-path")(path_labels.label_path)
 
 
 def _click_exceptions():
