@@ -23,8 +23,6 @@ import os
 import shutil
 import sys
 import time
-from concurrent.futures import ProcessPoolExecutor
-from multiprocessing import get_context
 from pathlib import Path
 
 os.environ.setdefault("MUJOCO_GL", "egl")
@@ -44,6 +42,7 @@ from stability_nav.estimator.labels.windows import WindowConfig, make_windows
 from stability_nav.estimator.metrics import regression_metrics
 from stability_nav.estimator.runtime import StabilityEstimator
 from stability_nav.estimator.train import TrainConfig, pretrain_velocity
+from stability_nav.parallel import run_tasks
 from stability_nav.terrain import TERRAIN_CLASSES
 
 HERE = Path(__file__).resolve().parent
@@ -102,8 +101,8 @@ def stage_pretrain(args, work: Path):
         for r in range(args.drives)
     ]
     t0 = time.time()
-    with ProcessPoolExecutor(args.jobs, mp_context=get_context("spawn")) as pool:
-        parts = list(pool.map(_drive, drives))
+    results = run_tasks(_drive, drives, jobs=args.jobs, desc="pretrain drives", unit="drive", catch=())
+    parts = [r.value for r in results]
     X6 = np.concatenate([p[0] for p in parts])
     v = np.concatenate([p[1] for p in parts])
     log(
