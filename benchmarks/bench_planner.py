@@ -104,10 +104,31 @@ def planner_arena_log(size: float, seed: int, budget: float, runs: int, args, pa
         planners = [_PLANNER_CLASSES[name](prob.si) for name in args.planners]
         for p in planners:
             bench.addPlanner(p)
-        bench.benchmark(ot.Request(budget, 8192.0, runs, 0.1, False, True, False))
+        bench.benchmark(ot.Request(budget, 8192.0, runs, 0.1, False, False, False))  # no .console files
         bench.saveResultsToFile(str(path))
         del bench, ss, planners
     gc.collect()
+
+
+def dispatch_overhead(n: int = 20000) -> dict:
+    """Per-call cost of OMPL calling a Python callback, beyond the callback's own body (us)."""
+    from stability_nav.planners.ompl_setup import problem
+
+    cf = CostField.from_costmap(StabilityCostmap([1.0], np.zeros((1, 100, 100), np.float32), 0.1), 0.3)
+    with problem(cf, (1.0, 1.0, None), (9.0, 9.0, None)) as prob:
+        s1, s2 = prob.space.allocState(), prob.space.allocState()
+        s1[0], s1[1], s2[0], s2[1] = 1.0, 1.0, 1.3, 1.2
+        t = time.perf_counter()
+        for _ in range(n):
+            prob.si.distance(s1, s2)
+        plain = (time.perf_counter() - t) / n
+        t = time.perf_counter()
+        for _ in range(n):
+            prob.objective.motionCostHeuristic(s1, s2)
+        via = (time.perf_counter() - t) / n
+        body = prob.stats.seconds["motionCostHeuristic"] / n
+    gc.collect()
+    return {"python_to_cpp_us": 1e6 * plain, "heuristic_call_us": 1e6 * via, "heuristic_body_us": 1e6 * body}
 
 
 def _fmt(x, spec=".3f") -> str:
@@ -167,6 +188,14 @@ def write_report(rows: list[dict], args, wall_s: float, logs: list[str]) -> str:
                 f"{p['callback_s']:.2f} | {p['calls'].get('motionCost', 0)} | "
                 f"{p['calls'].get('motionCostHeuristic', 0)} |"
             )
+    d = args.dispatch
+    lines += [
+        "",
+        f"Dispatch: a Python call of the C++ distance takes {d['python_to_cpp_us']:.1f} us; calling the objective's "
+        f"Python heuristic through the binding {d['heuristic_call_us']:.1f} us, of which {d['heuristic_body_us']:.1f} "
+        "us inside its body. The crossings not counted in the callback share cost roughly the difference per call, "
+        "so with BIT*'s heuristic counts the real Python-side share is higher than the table says.",
+    ]
     lines += ["", "## Planner Arena logs (ompl.tools.Benchmark)", ""] + [f"- `{log}`" for log in logs]
     lines += [
         "",
@@ -176,6 +205,20 @@ def write_report(rows: list[dict], args, wall_s: float, logs: list[str]) -> str:
         "",
     ]
     return "\n".join(lines)
+
+
+def report_only(args) -> int:
+    """Rewrite planner.md from a finished run's planner.json (measuring the dispatch overhead now)."""
+    saved = json.loads((args.out / "planner.json").read_text())
+    for key, value in saved["args"].items():
+        setattr(args, key, value)
+    args.dispatch = dispatch_overhead()
+    logs = sorted(str(p.relative_to(Path.cwd())) for p in args.out.glob("planner_arena_*m.log"))
+    sys.argv = saved.get("argv", sys.argv)
+    report = write_report(saved["rows"], args, saved.get("wall_s", float("nan")), logs)
+    (args.out / "planner.md").write_text(report)
+    print(report)
+    return 0
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -190,7 +233,10 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--max-16-size", type=float, default=100.0, help="largest size with a 16-connected grid (m)")
     ap.add_argument("--arena-runs", type=int, default=3, help="runs per planner in the Planner Arena log (0: none)")
     ap.add_argument("--out", type=Path, default=RESULTS)
+    ap.add_argument("--report-only", action="store_true", help="rewrite planner.md from planner.json")
     args = ap.parse_args(argv)
+    if args.report_only:
+        return report_only(args)
     default_budget = {50.0: 2.0, 100.0: 5.0, 200.0: 10.0}
     args.budgets = args.budgets or [default_budget.get(s, 5.0) for s in args.sizes]
     args.out.mkdir(parents=True, exist_ok=True)
@@ -204,9 +250,10 @@ def main(argv: list[str] | None = None) -> int:
             planner_arena_log(size, args.seeds[0], budget, args.arena_runs, args, log)
             logs.append(str(log.relative_to(args.out.parent.parent)) if log.is_relative_to(Path.cwd()) else str(log))
     wall = time.perf_counter() - t0
-    (args.out / "planner.json").write_text(
-        json.dumps({"args": {k: v for k, v in vars(args).items() if k != "out"}, "rows": rows}, indent=1, default=str)
-    )
+    args.dispatch = dispatch_overhead()
+    saved_args = {k: v for k, v in vars(args).items() if k not in ("out", "dispatch", "report_only")}
+    payload = {"args": saved_args, "rows": rows, "wall_s": wall, "argv": sys.argv}
+    (args.out / "planner.json").write_text(json.dumps(payload, indent=1, default=str))
     report = write_report(rows, args, wall, logs)
     (args.out / "planner.md").write_text(report)
     print(report)

@@ -100,3 +100,22 @@ def test_result_profile_and_reeds_shepp_space(block):
     assert np.all(res.velocity_mps <= wp[:, 3] + 1e-9)
     assert res.time_s >= res.time_at_limit_s > 0 and math.isfinite(res.cost)
     assert res.callbacks["total_s"] > 0 and res.callbacks["calls"]["motionCost"] > 0
+
+
+def test_process_exits_cleanly_without_binding_leak_reports(tmp_path):
+    import subprocess
+    import sys
+
+    code = (
+        "from conftest import block_costmap\n"
+        "from stability_nav.planners.plan import PlannerConfig, plan\n"
+        "r = plan(block_costmap(), (2, 10), (18, 10), 0.3, PlannerConfig(time_limit_s=0.3, simplify_time_s=0.1))\n"
+        "r2 = plan(block_costmap(), (2, 10, 0), (18, 10, 0), 0.3, "
+        "PlannerConfig(state_space='reeds_shepp', time_limit_s=0.3))\n"
+        "print('solved', r.solved)\n"
+    )
+    here = str(__import__("pathlib").Path(__file__).parent)
+    out = subprocess.run([sys.executable, "-c", code], cwd=here, capture_output=True, text=True, timeout=120)
+    assert out.returncode == 0, out.stderr
+    assert "solved True" in out.stdout
+    assert "leaked" not in out.stderr
