@@ -15,11 +15,27 @@ Public API (imported lazily, so ``import stability_nav.envs`` does not pull in m
 - :class:`TrialConfig`, :func:`run_trial`: field trials (:mod:`stability_nav.envs.trial`);
   :func:`record_trial`, :class:`GridSpec`, :func:`simulate_grid`: as ROS 2 bags (:mod:`stability_nav.envs.record`).
 - :class:`DriveConfig`, :func:`run_drive`: free drives (:mod:`stability_nav.envs.drives`).
+- :class:`RoughTerrainNavEnv`: the Gymnasium environment (:mod:`stability_nav.envs.nav_env`), registered as
+  ``stability_nav/RoughTerrainNav-v0`` on import (the entry point is a string, so only ``gym.make`` loads
+  MuJoCo); :func:`realise_map`, :class:`ContactSelector`: a terrain map as a world
+  (:mod:`stability_nav.envs.terrain_world`); :class:`StabilityCost`, :class:`StabilityCostVector`,
+  :class:`StabilityCostVecEnv`: the cost wrappers (:mod:`stability_nav.envs.wrappers`).
 """
 
 from __future__ import annotations
 
 import importlib
+
+import gymnasium
+
+#: Id of the navigation environment.
+NAV_ENV_ID = "stability_nav/RoughTerrainNav-v0"
+#: The same id with its module, for processes that have not imported stability_nav.envs (e.g. SB3's
+#: SubprocVecEnv workers under forkserver/spawn): ``gym.make`` imports the module first.
+NAV_ENV_IMPORT_ID = f"stability_nav.envs:{NAV_ENV_ID}"
+
+if NAV_ENV_ID not in gymnasium.registry:
+    gymnasium.register(id=NAV_ENV_ID, entry_point="stability_nav.envs.nav_env:RoughTerrainNavEnv")
 
 #: Public name -> the submodule that defines it.
 _EXPORTS: dict[str, str] = {
@@ -42,6 +58,13 @@ _EXPORTS: dict[str, str] = {
     "simulate_grid": "record",
     "DriveConfig": "drives",
     "run_drive": "drives",
+    "RoughTerrainNavEnv": "nav_env",
+    "realise_map": "terrain_world",
+    "ContactSelector": "terrain_world",
+    "TerrainWorld": "terrain_world",
+    "StabilityCost": "wrappers",
+    "StabilityCostVector": "wrappers",
+    "StabilityCostVecEnv": "wrappers",
 }
 
 __all__ = sorted(_EXPORTS)

@@ -179,11 +179,21 @@ def _steps_per(rate_hz: float, dt: float) -> int:
 
 def wheel_targets(robot: RobotParams, v_mps: float, w_radps: float) -> np.ndarray:
     """Wheel spin targets (rad/s) fl, fr, rl, rr for a body command (v m/s, w rad/s), clamped to the limits."""
-    v = float(np.clip(v_mps, -robot.max_linear_speed_mps, robot.max_linear_speed_mps))
-    w = float(np.clip(w_radps, -robot.max_angular_speed_radps, robot.max_angular_speed_radps))
-    half = robot.track_multiplier * robot.track_m / 2
-    left, right = (v - w * half) / robot.wheel_radius_m, (v + w * half) / robot.wheel_radius_m
+    left, right = _wheel_speeds(robot, v_mps, w_radps)
     return np.array([left, right, left, right])
+
+
+def _clip(x: float, lo: float, hi: float) -> float:
+    """``np.clip`` on one float, without numpy's per-call overhead (the same value, NaN stays NaN)."""
+    return min(max(x, lo), hi)
+
+
+def _wheel_speeds(robot: RobotParams, v_mps: float, w_radps: float) -> tuple[float, float]:
+    """(left, right) wheel spin targets (rad/s) of a body command, clamped to the robot's limits."""
+    v = _clip(float(v_mps), -robot.max_linear_speed_mps, robot.max_linear_speed_mps)
+    w = _clip(float(w_radps), -robot.max_angular_speed_radps, robot.max_angular_speed_radps)
+    half = robot.track_multiplier * robot.track_m / 2
+    return (v - w * half) / robot.wheel_radius_m, (v + w * half) / robot.wheel_radius_m
 
 
 def _quat_xyzw(q_wxyz: np.ndarray) -> np.ndarray:
@@ -348,8 +358,9 @@ class RobotSim:
     def _apply(self) -> None:
         v, w = self._target
         dv = self.robot.max_linear_accel_mps2 * self.dt
-        self._v_cmd = self._v_base + float(np.clip(v - self._v_base, -dv, dv))
-        self.data.ctrl[:] = wheel_targets(self.robot, self._v_cmd, w)
+        self._v_cmd = self._v_base + _clip(v - self._v_base, -dv, dv)
+        left, right = _wheel_speeds(self.robot, self._v_cmd, w)
+        self.data.ctrl[:] = (left, right, left, right)
 
     @property
     def applied_speed_mps(self) -> float:

@@ -1,0 +1,169 @@
+"""Benchmark of RoughTerrainNav-v0 (issue 8): env steps per second against raw ``mj_step`` of the same physics.
+
+Measured in one run, interleaved in rounds (median over rounds) because other processes share the CPU:
+
+1. raw ``mj_step`` of the env's own model (and of a field-trial world) -> equivalent env steps/s
+   (``physics_hz / control_hz`` = 60 physics steps per env step);
+2. 1 env: cost off (``estimator=None``), cost per env (the env's own estimator);
+3. 8 envs in one process (``SyncVectorEnv``): cost off, cost per env (8 estimator calls per step), batched
+   cost (:class:`~stability_nav.envs.wrappers.StabilityCostVector`, one forward pass of 8 per step).
+
+Overhead ratio = (time of the env steps) / (time of the same number of raw physics steps).
+
+Usage: ``python benchmarks/bench_env.py [--steps 100] [--rounds 3] [--size 30] [--out benchmarks/results/env.md]``
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import platform
+import statistics
+import time
+from pathlib import Path
+
+os.environ.setdefault("MUJOCO_GL", "egl")
+os.environ.setdefault("OMP_NUM_THREADS", "1")
+
+import gymnasium as gym
+import mujoco
+import numpy as np
+
+from stability_nav.envs import NAV_ENV_ID, RobotSim, WorldSpec
+from stability_nav.envs.nav_env import RoughTerrainNavEnv
+from stability_nav.envs.wrappers import StabilityCostVector
+from stability_nav.estimator import load_default
+from stability_nav.terrain import TERRAIN_CLASSES
+
+
+def raw_steps_per_s(model: mujoco.MjModel, data: mujoco.MjData, n: int) -> float:
+    """Raw ``mj_step`` rate (steps/s) on a copy of the state under the current controls."""
+    d = mujoco.MjData(model)
+    d.qpos[:], d.qvel[:], d.ctrl[:] = data.qpos, data.qvel, data.ctrl
+    mujoco.mj_forward(model, d)
+    t = time.perf_counter()
+    for _ in range(n):
+        mujoco.mj_step(model, d)
+    return n / (time.perf_counter() - t)
+
+
+def _action(i: int, k: int | None = None) -> np.ndarray:
+    a = np.array([0.8, 0.3 * np.sin(0.05 * i)], np.float32)
+    return a if k is None else np.tile(a, (k, 1))
+
+
+def single_env_rate(env: gym.Env, steps: int, seed: int) -> float:
+    env.reset(seed=seed)
+    for i in range(12):  # past the first full window, so the cost runs
+        env.step(_action(i))
+    t = time.perf_counter()
+    for i in range(steps):
+        _, _, term, trunc, _ = env.step(_action(i))
+        if term or trunc:
+            env.reset()
+    return steps / (time.perf_counter() - t)
+
+
+def vector_env_rate(venv, steps: int, seed: int) -> float:
+    """Env steps/s summed over the sub-envs (vector steps/s times num_envs)."""
+    venv.reset(seed=seed)
+    for i in range(12):
+        venv.step(_action(i, venv.num_envs))
+    t = time.perf_counter()
+    for i in range(steps):
+        venv.step(_action(i, venv.num_envs))
+    return steps * venv.num_envs / (time.perf_counter() - t)
+
+
+def _trial_world_rate(n: int) -> float:
+    sim = RobotSim(WorldSpec(terrain=TERRAIN_CLASSES["dirt_rocks"]), seed=0)
+    sim.settle(0.5)
+    sim.command(1.0, 0.0)
+    sim.step(60)
+    return raw_steps_per_s(sim.model, sim.data, n)
+
+
+def run(steps: int, rounds: int, size_m: float, n_envs: int = 8) -> dict:
+    kw = {"map_size_m": size_m, "max_episode_seconds": 1e6}
+    est = load_default(num_threads=1)
+    t0 = time.perf_counter()
+    off = RoughTerrainNavEnv(**kw, estimator=None)
+    build_s = time.perf_counter() - t0
+    own = RoughTerrainNavEnv(**kw, estimator=est)
+    per_action = off._steps_per_action
+    vec_kw = {**kw, "estimator": None}
+    v_off = gym.make_vec(NAV_ENV_ID, n_envs, vectorization_mode="sync", **vec_kw)
+    v_own = gym.make_vec(NAV_ENV_ID, n_envs, vectorization_mode="sync", **{**kw, "estimator": est})
+    v_bat = StabilityCostVector(
+        gym.make_vec(NAV_ENV_ID, n_envs, vectorization_mode="sync", **vec_kw, window_in_info=True), estimator=est
+    )
+    rows: dict[str, list[float]] = {}
+    for r in range(rounds):
+        off.reset(seed=r)
+        off.step(_action(0))
+        res = {
+            "raw mj_step, nav world (equiv. env steps/s)": raw_steps_per_s(off.sim.model, off.sim.data, steps * 30)
+            / per_action,
+            "raw mj_step, field-trial world (equiv.)": _trial_world_rate(steps * 30) / per_action,
+            "1 env, cost off": single_env_rate(off, steps, r),
+            "1 env, cost per env": single_env_rate(own, steps, r),
+            f"{n_envs} envs sync, cost off": vector_env_rate(v_off, steps // 4, r),
+            f"{n_envs} envs sync, cost per env": vector_env_rate(v_own, steps // 4, r),
+            f"{n_envs} envs sync, batched cost": vector_env_rate(v_bat, steps // 4, r),
+        }
+        for k, v in res.items():
+            rows.setdefault(k, []).append(v)
+        print(f"round {r + 1}/{rounds}: " + ", ".join(f"{k}: {v:.1f}" for k, v in res.items()), flush=True)
+    for e in (off, own, v_off, v_own, v_bat):
+        e.close()
+    return {
+        "median": {k: statistics.median(v) for k, v in rows.items()},
+        "build_s": build_s,
+        "per_action": per_action,
+    }
+
+
+def write(res: dict, out: Path, steps: int, rounds: int, size_m: float, load: tuple) -> None:
+    med = res["median"]
+    raw = med["raw mj_step, nav world (equiv. env steps/s)"]
+    lines = [
+        "# RoughTerrainNav-v0 speed (benchmarks/bench_env.py)",
+        "",
+        f"Machine: {platform.processor() or platform.machine()}, {os.cpu_count()} cores shared with other agents; "
+        f"load average before / after: {load[0]:.2f} / {load[1]:.2f}. Map {size_m:g} m x {size_m:g} m, 5 cm "
+        f"heightfield, control 10 Hz = {res['per_action']} physics steps per env step; median of {rounds} "
+        f"interleaved rounds of {steps} env steps (vector: {steps // 4} vector steps). Building one env (map, "
+        f"surface, model): {res['build_s']:.1f} s.",
+        "",
+        "| configuration | env steps/s | overhead vs raw mj_step |",
+        "|---|---|---|",
+    ]
+    for k, v in med.items():
+        lines.append(f"| {k} | {v:.1f} | {raw / v:.2f}x |")
+    lines += [
+        "",
+        "Overhead = (raw physics steps/s / 60) / env steps/s: 1.00x would be the env costing nothing beyond "
+        "`mj_step`. The env's own work per step is the sensors of RobotSim (200 Hz IMU, GNSS, odometry), the "
+        "per-tyre terrain-class contact update (100 Hz), the observation (patch lookup), the stability metrics "
+        "and the cost. 'batched cost' runs the estimator once per vector step on all 8 windows.",
+        "",
+    ]
+    out.parent.mkdir(parents=True, exist_ok=True)
+    out.write_text("\n".join(lines))
+    print("\n".join(lines))
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--steps", type=int, default=100)
+    ap.add_argument("--rounds", type=int, default=3)
+    ap.add_argument("--size", type=float, default=30.0)
+    ap.add_argument("--out", type=Path, default=Path("benchmarks/results/env.md"))
+    a = ap.parse_args()
+    load0 = os.getloadavg()[0]
+    res = run(a.steps, a.rounds, a.size)
+    write(res, a.out, a.steps, a.rounds, a.size, (load0, os.getloadavg()[0]))
+
+
+if __name__ == "__main__":
+    main()

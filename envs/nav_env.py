@@ -1,0 +1,753 @@
+"""``stability_nav/RoughTerrainNav-v0``: drive to a goal across a terrain map, paying for predicted instability."""
+
+from __future__ import annotations
+
+import math
+import os
+from collections.abc import Sequence
+from dataclasses import dataclass
+
+import gymnasium as gym
+import mujoco
+import numpy as np
+from gymnasium import spaces
+from scipy.ndimage import map_coordinates
+
+from stability_nav.envs.metrics import StabilityMeter
+from stability_nav.envs.sim import SENSOR_RATES_HZ, MemorySink, RobotSim
+from stability_nav.envs.terrain_world import ContactSelector, TerrainWorld, marker_pose, realise_map
+from stability_nav.envs.world import CameraSpec
+from stability_nav.errors import ConfigError, RenderError
+from stability_nav.maps import TerrainMap, generate_terrain_map
+from stability_nav.marker import MarkerSpec
+from stability_nav.spec import WINDOW_SPEC
+
+#: Observation layout: name -> size (the patch and window parts depend on the arguments).
+OBS_HEAD: tuple[tuple[str, int], ...] = (
+    ("goal_bearing_cos_sin", 2),
+    ("goal_distance_m", 1),
+    ("body_velocity", 3),
+    ("roll_pitch_rad", 2),
+    ("imu_mean", 6),
+    ("imu_std", 6),
+    ("last_action", 2),
+)
+HEAD_SIZE = sum(n for _, n in OBS_HEAD)
+
+#: Observation bounds: distance (m), speeds (m/s, rad/s), IMU values (rad/s, m/s^2), patch heights (m).
+OBS_DISTANCE_MAX_M = 1000.0
+OBS_SPEED_MAX = 20.0
+OBS_IMU_MAX = 200.0
+OBS_HEIGHT_MAX_M = 10.0
+
+#: MuJoCo warnings that mean the physics diverged (MuJoCo resets the state when it sees them).
+PHYSICS_WARNINGS: tuple[tuple[str, int], ...] = (
+    ("bad qacc (NaN/inf acceleration)", int(mujoco.mjtWarning.mjWARN_BADQACC)),
+    ("bad qpos", int(mujoco.mjtWarning.mjWARN_BADQPOS)),
+    ("bad qvel", int(mujoco.mjtWarning.mjWARN_BADQVEL)),
+)
+
+#: Keys of the physics stability metrics in ``info`` (from :class:`~stability_nav.envs.metrics.StabilityMeter`).
+METRIC_KEYS: tuple[str, ...] = ("ssm_m", "fasm_rad", "fasm_nm", "zmp_margin_m", "ltr", "n_support")
+
+
+class WindowSink:
+    """Keeps the last ``length`` IMU samples with the body velocity as an 8-channel ring (WINDOW_SPEC order).
+
+    The velocity channels ``vx``, ``vy`` are the simulated body-frame velocity of ``base_link`` at each IMU
+    sample (the field data's GNSS-derived velocity without its noise). Other messages go to ``inner``
+    (a :class:`MemorySink` in camera mode) or nowhere.
+    """
+
+    def __init__(self, length: int, inner: MemorySink | None = None) -> None:
+        self.length = int(length)
+        self.inner = inner
+        self._buf = np.zeros((self.length, 8), np.float32)
+        self.count = 0
+        self.data: mujoco.MjData | None = None
+        self.body_id = 1  # base_link; set by the env from the model
+
+    def clear(self) -> None:
+        self._buf[:] = 0.0
+        self.count = 0
+
+    def imu(self, t_ns, gyro, accel, quat_xyzw) -> None:
+        d = self.data
+        R = d.xmat[self.body_id].reshape(3, 3)
+        v = R.T @ d.qvel[0:3]
+        row = self._buf[self.count % self.length]
+        row[0:3], row[3:6], row[6], row[7] = gyro, accel, v[0], v[1]
+        self.count += 1
+        if self.inner is not None:
+            self.inner.imu(t_ns, gyro, accel, quat_xyzw)
+
+    def gps(self, *args) -> None:
+        if self.inner is not None:
+            self.inner.gps(*args)
+
+    def odom(self, *args) -> None:
+        if self.inner is not None:
+            self.inner.odom(*args)
+
+    def image(self, *args) -> None:
+        if self.inner is not None:
+            self.inner.image(*args)
+
+    def last(self, n: int) -> np.ndarray:
+        """(min(n, count), 8) latest samples, oldest first."""
+        n = min(n, self.count, self.length)
+        idx = np.arange(self.count - n, self.count) % self.length
+        return self._buf[idx]
+
+    def window(self) -> np.ndarray | None:
+        """(8, length) float32 window of the latest samples, or None before ``length`` samples."""
+        if self.count < self.length:
+            return None
+        return np.ascontiguousarray(self.last(self.length).T)
+
+
+@dataclass(frozen=True)
+class EpisodeRecording:
+    """What camera mode recorded in one episode, for labelling with the real C3.
+
+    Attributes:
+        sink: Frames (JPEG), odometry, IMU and GNSS of the episode.
+        marker: The board and ``marker_position_m`` its centre in the world frame (m).
+        window_end_ns: (N,) stamps (ns) of the ends of the windows scored as ``info["cost"]`` (one per step
+            with a full window); each window spans ``WINDOW_SPEC.duration_s`` before its end.
+        predicted: (N,) the predicted instability of those windows (NaN where no estimator ran).
+    """
+
+    sink: MemorySink
+    marker: MarkerSpec
+    marker_position_m: tuple[float, float, float]
+    window_end_ns: np.ndarray
+    predicted: np.ndarray
+
+
+def _load_estimator(estimator):
+    if estimator is None:
+        return None
+    from stability_nav.estimator.runtime import StabilityEstimator, load_default
+
+    if isinstance(estimator, str) and estimator == "default":
+        est = load_default(num_threads=1)
+    elif isinstance(estimator, str | os.PathLike):
+        est = StabilityEstimator.from_checkpoint(estimator, num_threads=1)
+    elif isinstance(estimator, StabilityEstimator) or (hasattr(estimator, "predict") and hasattr(estimator, "spec")):
+        est = estimator  # a StabilityEstimator, or any object with its predict((N, 8, 200)) -> (N,) and spec
+    else:
+        raise ConfigError(
+            f"estimator must be 'default', a checkpoint path, a StabilityEstimator or None, got {estimator!r}."
+        )
+    check_estimator_spec(est.spec)
+    return est
+
+
+def check_estimator_spec(spec) -> None:
+    """Refuse an estimator whose window spec does not match the env's IMU (rate, channels, length)."""
+    rate = SENSOR_RATES_HZ["imu"]
+    if abs(spec.rate_hz - rate) > 1e-9 or tuple(spec.channels) != WINDOW_SPEC.channels:
+        raise ConfigError(
+            f"Estimator expects windows at {spec.rate_hz} Hz with channels {list(spec.channels)}; the env's IMU "
+            f"gives {rate} Hz windows of {list(WINDOW_SPEC.channels)}: use a checkpoint trained on WINDOW_SPEC."
+        )
+
+
+def _finite(name: str, value: float, lo: float | None = None) -> float:
+    v = float(value)
+    if not math.isfinite(v) or (lo is not None and v < lo):
+        bound = "" if lo is None else f" and >= {lo}"
+        raise ConfigError(f"{name} must be finite{bound}, got {value!r}.")
+    return v
+
+
+class RoughTerrainNavEnv(gym.Env):
+    r"""Drive a Scout 2.0-like skid-steer robot to a goal across a terrain map; the cost is its predicted instability.
+
+    ## Description
+    The arena is a :class:`~stability_nav.maps.TerrainMap` (default: a generated 30 m x 30 m map whose straight
+    start-goal line crosses ``dirt_rocks`` with a ``dirt`` rim while a ``grass``/``pavement`` detour goes
+    around) realised in MuJoCo by :func:`~stability_nav.envs.terrain_world.realise_map`: one blended surface,
+    friction and contact softness per patch class. Robot, 600 Hz physics, the 200 Hz IMU and the terrain
+    classes are those of the field trials (:class:`~stability_nav.envs.sim.RobotSim`). The cost is the stability
+    estimator's predicted instability of the latest 1 s IMU + velocity window.
+
+    ## Action Space
+    ``Box(-1, 1, (2,), float32)``; actions outside are clipped, NaN/inf or a wrong shape raise ``ValueError``.
+
+    | Num | Action                                   | Min | Max | Unit (after scaling)                  |
+    |-----|------------------------------------------|-----|-----|---------------------------------------|
+    | 0   | forward speed command / ``max_linear``   | -1  | 1   | m/s (``robot.max_linear_speed_mps``)  |
+    | 1   | yaw rate command / ``max_angular``       | -1  | 1   | rad/s (``robot.max_angular_speed_radps``) |
+
+    The command holds for one control period (``1 / control_hz`` s); the forward speed reaches it through the
+    robot's acceleration ramp (``robot.max_linear_accel_mps2``), exactly as in the field trials.
+
+    ## Observation Space
+    ``Box(low, high, (22 + 2 P^2 [+ 1600],), float32)`` with ``P = patch_cells``; body frame x forward, y left.
+    The bounds are wide physical limits (distance 0..1000 m, speeds +-20, IMU values +-200, heights +-10 m,
+    classes -1..K-1); the observation is clipped into them (NaN -> 0), which only a diverged state reaches.
+
+    | Index               | Observation                                                   | Unit        |
+    |---------------------|---------------------------------------------------------------|-------------|
+    | 0, 1                | cos, sin of the goal bearing in the body frame                | -           |
+    | 2                   | distance to the goal (horizontal)                             | m           |
+    | 3, 4                | body velocity vx, vy of ``base_link``                         | m/s         |
+    | 5                   | yaw rate wz                                                   | rad/s       |
+    | 6, 7                | roll, pitch (ZYX Euler, pitch positive nose down)             | rad         |
+    | 8-10, 11-13         | mean gyro xyz, mean accel xyz (gravity included) of the IMU   | rad/s, m/s^2 |
+    |                     | samples of the last control period (20 at 10 Hz)              |             |
+    | 14-16, 17-19        | their standard deviations                                     | rad/s, m/s^2 |
+    | 20, 21              | the previous action (clipped)                                 | -           |
+    | 22 .. 22+P^2-1      | patch heights: surface height at P x P points ahead, minus    | m           |
+    |                     | the height under the robot; row-major, rows forward           |             |
+    |                     | ``(i + 0.5) * patch_cell_m``, columns left to right           |             |
+    | 22+P^2 .. 22+2P^2-1 | terrain class index of the same points (-1 outside the map)   | index       |
+    | (+1600)             | with ``include_imu_window``: the raw 8 x 200 window, channels | SI          |
+    |                     | first (WINDOW_SPEC order), zeros before the first full window |             |
+
+    ## Rewards
+    ``reward = reward_progress + reward_time + reward_goal + reward_cost + reward_out_of_arena + reward_rollover``:
+
+    - ``reward_progress = progress_weight * (d_{t-1} - d_t)``, d the goal distance (m);
+    - ``reward_time = -time_weight / control_hz`` (time_weight per second);
+    - ``reward_goal = goal_bonus`` on the step that reaches the goal, else 0;
+    - ``reward_cost = -cost_weight * cost``, ``cost = info["cost"]`` in [0, 1];
+    - ``reward_out_of_arena = -out_of_arena_penalty`` when the robot leaves the arena, else 0;
+    - ``reward_rollover = -rollover_penalty`` on rollover, else 0.
+
+    ``info["cost"]`` is the estimator's prediction for the latest 8 x 200 window (the 200 newest IMU samples,
+    velocity channels from the simulated body velocity); it is 0.0 with ``info["cost_valid"] = False`` before
+    the first full window (1 s after reset) or without an estimator (``estimator=None``: wrap the env in
+    :class:`~stability_nav.envs.wrappers.StabilityCost` for a batched cost).
+
+    ## Info
+    Every ``reward_*`` term, ``cost``, ``cost_valid``, ``x_position``, ``y_position`` (m), ``distance_to_goal``
+    (m), ``time_s`` (s since reset), ``is_success``, the physics stability metrics ``ssm_m``, ``fasm_rad``,
+    ``fasm_nm``, ``zmp_margin_m``, ``ltr``, ``n_support`` (:mod:`stability_nav.envs.metrics`, from the tyre
+    contacts at the end of the step), ``terrain_class`` (index under ``base_link``) and ``terrain_name``, and
+    ``physics_error`` ("" unless the physics diverged). With ``window_in_info`` also ``imu_window`` ((8, 200)
+    float32, zeros before the first full window) and ``imu_window_full``.
+
+    ## Starting State
+    ``base_link`` at the map's start facing the goal, yaw perturbed by ``U(-reset_noise_scale,
+    reset_noise_scale)`` rad, on the level start pad; 0.5 s of unrecorded settling. With a sequence of map seeds
+    each reset picks one map (uniformly, from ``np_random``). IMU and GNSS noise are re-drawn from ``np_random``.
+
+    ## Episode End
+    Terminates on reaching the goal (``distance_to_goal <= goal_radius_m``), on rollover (``|roll|`` or
+    ``|pitch|`` above ``rollover_limit_rad``) and on leaving the arena (``base_link`` within 0.5 m of the map
+    edge). Truncates at ``max_episode_seconds`` (the env counts it itself, so it follows ``control_hz``; the
+    registration sets no ``max_episode_steps``) and when the physics diverges (NaN state or a MuJoCo bad
+    qpos/qvel/qacc warning; ``info["physics_error"]`` says which), never raising mid-episode.
+
+    ## Arguments
+    | Argument               | Default                    | Meaning                                               |
+    |------------------------|----------------------------|-------------------------------------------------------|
+    | ``terrain_map``        | None                       | a TerrainMap or its npz path; None = generated        |
+    | ``map_seed``           | 0                          | seed, or sequence of seeds (one per reset) of the map |
+    | ``map_size_m``         | 30.0                       | side of a generated map (m, >= 10)                    |
+    | ``map_resolution_m``   | 0.1                        | class cell size of a generated map (m)                |
+    | ``rough_classes``      | ("dirt_rocks", "dirt")     | (core, rim) of the rough band (names/files/specs)     |
+    | ``smooth_classes``     | ("grass", "pavement")      | (background, detour) classes                          |
+    | ``surface_cell_m``     | 0.05                       | heightfield sample spacing (m)                        |
+    | ``blend_m``            | 0.3                        | border smoothing of the surface (m)                   |
+    | ``control_hz``         | 10.0                       | control rate (Hz); must divide 600 Hz physics         |
+    | ``cost_weight``        | 1.0                        | weight of the cost in the reward (finite, >= 0)       |
+    | ``estimator``          | "default"                  | "default", checkpoint path, StabilityEstimator, None  |
+    | ``max_episode_seconds``| 60.0                       | time limit (s)                                        |
+    | ``goal_radius_m``      | 1.0                        | goal reached within this distance (m)                 |
+    | ``progress_weight``    | 1.0                        | reward per metre of progress (1/m)                    |
+    | ``time_weight``        | 0.1                        | penalty per second (1/s)                              |
+    | ``goal_bonus``         | 10.0                       | reward on reaching the goal                           |
+    | ``out_of_arena_penalty``| 10.0                      | penalty for leaving the arena                         |
+    | ``rollover_penalty``   | 10.0                       | penalty for rolling over                              |
+    | ``rollover_limit_rad`` | 0.785 (45 deg)             | roll/pitch limit of rollover (rad)                    |
+    | ``patch_cells``        | 8                          | P: the local patch is P x P points                    |
+    | ``patch_cell_m``       | 0.5                        | spacing of the patch points (m)                       |
+    | ``include_imu_window`` | False                      | append the raw 8 x 200 window to the observation      |
+    | ``window_in_info``     | False                      | put the window in ``info["imu_window"]``              |
+    | ``reset_noise_scale``  | 0.1                        | start-yaw noise half-range (rad)                      |
+    | ``contact_hz``         | 100.0                      | rate of the per-tyre terrain-class contact update (Hz)|
+    | ``camera``             | False                      | render the 60 Hz label camera, marker behind the goal |
+    | ``render_mode``        | None                       | "rgb_array" (chase view) or "human" (needs a display) |
+    | ``width``, ``height``  | 480, 360                   | chase-view image size (px)                            |
+
+    ## Version History
+    - v0: first version.
+    """
+
+    metadata = {"render_modes": ["human", "rgb_array"], "render_fps": 10}
+
+    def __init__(
+        self,
+        terrain_map: TerrainMap | str | os.PathLike | None = None,
+        map_seed: int | Sequence[int] = 0,
+        map_size_m: float = 30.0,
+        map_resolution_m: float = 0.1,
+        rough_classes: tuple = ("dirt_rocks", "dirt"),
+        smooth_classes: tuple = ("grass", "pavement"),
+        surface_cell_m: float = 0.05,
+        blend_m: float = 0.3,
+        control_hz: float = 10.0,
+        cost_weight: float = 1.0,
+        estimator="default",
+        max_episode_seconds: float = 60.0,
+        goal_radius_m: float = 1.0,
+        progress_weight: float = 1.0,
+        time_weight: float = 0.1,
+        goal_bonus: float = 10.0,
+        out_of_arena_penalty: float = 10.0,
+        rollover_penalty: float = 10.0,
+        rollover_limit_rad: float = math.radians(45.0),
+        patch_cells: int = 8,
+        patch_cell_m: float = 0.5,
+        include_imu_window: bool = False,
+        window_in_info: bool = False,
+        reset_noise_scale: float = 0.1,
+        contact_hz: float = 100.0,
+        camera: bool = False,
+        render_mode: str | None = None,
+        width: int = 480,
+        height: int = 360,
+    ) -> None:
+        self._cost_weight = _finite("cost_weight", cost_weight, 0.0)
+        for name, value in (
+            ("max_episode_seconds", max_episode_seconds),
+            ("goal_radius_m", goal_radius_m),
+            ("patch_cell_m", patch_cell_m),
+            ("rollover_limit_rad", rollover_limit_rad),
+        ):
+            if _finite(name, value) <= 0:
+                raise ConfigError(f"{name} must be > 0, got {value!r}.")
+        self._weights = {
+            n: _finite(n, v)
+            for n, v in (
+                ("progress_weight", progress_weight),
+                ("time_weight", time_weight),
+                ("goal_bonus", goal_bonus),
+                ("out_of_arena_penalty", out_of_arena_penalty),
+                ("rollover_penalty", rollover_penalty),
+                ("reset_noise_scale", reset_noise_scale),
+            )
+        }
+        if render_mode is not None and render_mode not in self.metadata["render_modes"]:
+            raise ConfigError(f"render_mode {render_mode!r} is not one of {self.metadata['render_modes']} or None.")
+        if render_mode == "human" and not (os.environ.get("DISPLAY") or os.environ.get("WAYLAND_DISPLAY")):
+            raise RenderError("render_mode='human' needs a display (DISPLAY is unset); use render_mode='rgb_array'.")
+        if int(patch_cells) < 1:
+            raise ConfigError(f"patch_cells must be >= 1, got {patch_cells!r}.")
+        self._max_s, self._goal_r = float(max_episode_seconds), float(goal_radius_m)
+        self._roll_limit = float(rollover_limit_rad)
+        self._patch, self._patch_m = int(patch_cells), float(patch_cell_m)
+        self._include_window, self._window_in_info = bool(include_imu_window), bool(window_in_info)
+        self._camera = bool(camera)
+        self.render_mode, self._size = render_mode, (int(width), int(height))
+        self._estimator = _load_estimator(estimator)
+        self._worlds = self._make_worlds(
+            terrain_map,
+            map_seed,
+            map_size_m,
+            map_resolution_m,
+            rough_classes,
+            smooth_classes,
+            surface_cell_m,
+            blend_m,
+        )
+        tw = self._worlds[self._seeds[0]]
+        self._tw = tw
+        self._sink = WindowSink(WINDOW_SPEC.length, MemorySink() if self._camera else None)
+        self.sim = RobotSim(
+            tw.world,
+            heightfield=tw.heightfield,
+            render=self._camera,
+            sink=self._sink,
+            start_xy_m=tw.start_xy_m,
+            start_yaw_rad=tw.start_yaw_rad,
+        )
+        self._sink.data = self.sim.data
+        self._sink.body_id = self.sim.model.body("base_link").id
+        self._physics_hz = self.sim.steps_per_s
+        self._steps_per_action = self._divisor("control_hz", control_hz)
+        self._steps_per_contact = self._divisor("contact_hz", contact_hz)
+        if self._steps_per_action % self._steps_per_contact:
+            self._steps_per_contact = math.gcd(self._steps_per_action, self._steps_per_contact)
+        self.control_hz = self._physics_hz / self._steps_per_action
+        self.metadata = {**self.metadata, "render_fps": int(round(self.control_hz))}
+        self.dt = 1.0 / self.control_hz
+        self._imu_per_action = int(round(SENSOR_RATES_HZ["imu"] / self.control_hz))
+        self.contacts = ContactSelector(self.sim.model, tw.terrain_map)
+        self.meter = StabilityMeter(self.sim.model, tw.world.robot)
+        self._base_id = self.sim.model.body("base_link").id
+        self._viewer = self._renderer = None
+        self._warnings = np.zeros(len(PHYSICS_WARNINGS), dtype=np.int64)
+        n = HEAD_SIZE + 2 * self._patch**2 + (8 * WINDOW_SPEC.length if self._include_window else 0)
+        low, high = self._bounds(len(tw.terrain_map.terrains))
+        assert low.size == n
+        self.observation_space = spaces.Box(low, high, (n,), np.float32)
+        self.action_space = spaces.Box(-1.0, 1.0, (2,), np.float32)
+        self.observation_structure = self._structure()
+        self._last_action = np.zeros(2, np.float32)
+        self._episode = None
+
+    # ------------------------------------------------------------------ construction helpers
+
+    def _divisor(self, name: str, rate_hz: float) -> int:
+        rate = _finite(name, rate_hz)
+        n = self._physics_hz / rate if rate > 0 else 0.0
+        if rate <= 0 or abs(n - round(n)) > 1e-6 or round(n) < 1:
+            raise ConfigError(
+                f"{name} must divide the {self._physics_hz} Hz physics rate (e.g. 10, 20), got {rate_hz!r}."
+            )
+        return int(round(n))
+
+    def _make_worlds(self, terrain_map, map_seed, size_m, res_m, rough, smooth, cell_m, blend_m):
+        marker = MarkerSpec(size_m=2.0) if self._camera else None
+        cam = CameraSpec(width=640, height=480)
+        if terrain_map is not None:
+            tmap = terrain_map if isinstance(terrain_map, TerrainMap) else TerrainMap.load(terrain_map)
+            seed = tmap.seed if tmap.seed is not None else 0
+            self._seeds = (seed,)
+            return {seed: realise_map(tmap, seed=seed, cell_m=cell_m, blend_m=blend_m, marker=marker, camera=cam)}
+        seeds = (map_seed,) if isinstance(map_seed, int | np.integer) else tuple(map_seed)
+        if not seeds or not all(isinstance(s, int | np.integer) and s >= 0 for s in seeds):
+            raise ConfigError(f"map_seed must be an int >= 0 or a non-empty sequence of them, got {map_seed!r}.")
+        self._seeds = tuple(int(s) for s in seeds)
+        worlds: dict[int, TerrainWorld] = {}
+        for s in dict.fromkeys(self._seeds):
+            tmap = generate_terrain_map(s, size_m, res_m, rough=tuple(rough), smooth=tuple(smooth))
+            worlds[s] = realise_map(tmap, seed=s, cell_m=cell_m, blend_m=blend_m, marker=marker, camera=cam)
+        return worlds
+
+    def _bounds(self, n_classes: int) -> tuple[np.ndarray, np.ndarray]:
+        """Observation bounds (the observation is clipped into them; physical values stay well inside)."""
+        p2 = self._patch**2
+        parts = [  # (low, high, size) per part of OBS_HEAD, then the patch and window
+            (-1.0, 1.0, 2),
+            (0.0, OBS_DISTANCE_MAX_M, 1),
+            (-OBS_SPEED_MAX, OBS_SPEED_MAX, 3),
+            (-math.pi, math.pi, 2),
+            (-OBS_IMU_MAX, OBS_IMU_MAX, 6),
+            (0.0, OBS_IMU_MAX, 6),
+            (-1.0, 1.0, 2),
+            (-OBS_HEIGHT_MAX_M, OBS_HEIGHT_MAX_M, p2),
+            (-1.0, float(n_classes - 1), p2),
+        ]
+        if self._include_window:
+            parts.append((-OBS_IMU_MAX, OBS_IMU_MAX, 8 * WINDOW_SPEC.length))
+        low = np.concatenate([np.full(k, lo, np.float32) for lo, _, k in parts])
+        high = np.concatenate([np.full(k, hi, np.float32) for _, hi, k in parts])
+        return low, high
+
+    def _structure(self) -> dict[str, int]:
+        s = dict(OBS_HEAD)
+        s["patch_heights_m"] = self._patch**2
+        s["patch_classes"] = self._patch**2
+        if self._include_window:
+            s["imu_window"] = 8 * WINDOW_SPEC.length
+        return s
+
+    # ------------------------------------------------------------------ public helpers
+
+    @property
+    def terrain_map(self) -> TerrainMap:
+        """The map of the current episode."""
+        return self._tw.terrain_map
+
+    @property
+    def estimator(self):
+        return self._estimator
+
+    def imu_window(self) -> np.ndarray | None:
+        """(8, 200) float32 latest window (WINDOW_SPEC order and units), or None before the first full one."""
+        return self._sink.window()
+
+    def episode_recording(self) -> EpisodeRecording | None:
+        """With ``camera=True``: the frames, odometry and scored windows of the current episode."""
+        return self._episode_recording() if self._camera else None
+
+    # ------------------------------------------------------------------ Gymnasium API
+
+    def reset(self, *, seed: int | None = None, options: dict | None = None):
+        super().reset(seed=seed)
+        rng = self.np_random
+        map_seed = self._seeds[int(rng.integers(len(self._seeds)))] if len(self._seeds) > 1 else self._seeds[0]
+        yaw_noise = rng.uniform(-1.0, 1.0) * self._weights["reset_noise_scale"]
+        noise_seed = int(rng.integers(2**63 - 1))
+        self._switch_world(self._worlds[map_seed])
+        tw = self._tw
+        self.sim.reset(seed=noise_seed, start_xy_m=tw.start_xy_m, start_yaw_rad=tw.start_yaw_rad + yaw_noise)
+        self.contacts.set_map(tw.terrain_map)
+        self.contacts.update(self.sim.data)
+        self.sim.settle(0.5)
+        self._sink.clear()
+        if self._sink.inner is not None:
+            self._sink.inner = MemorySink()
+        self._windows_t, self._windows_pred = [], []
+        self._warnings[:] = [self.sim.data.warning[i].number for _, i in PHYSICS_WARNINGS]
+        self._last_action = np.zeros(2, np.float32)
+        self._distance = self._goal_distance()
+        self._last_obs = self._obs()
+        info = self._info(self._zero_terms(), 0.0, False, "")
+        return self._last_obs, info
+
+    def step(self, action):
+        a = self._check_action(action)
+        robot = self.sim.robot
+        self.sim.command(float(a[0]) * robot.max_linear_speed_mps, float(a[1]) * robot.max_angular_speed_radps)
+        self._last_action = a
+        error = self._advance()
+        if error:
+            terms = self._zero_terms()
+            info = self._info(terms, 0.0, False, error)
+            return self._last_obs, 0.0, False, True, info
+        cost, valid = self._cost()
+        d_prev, self._distance = self._distance, self._goal_distance()
+        reached = self._distance <= self._goal_r
+        rolled = max(abs(x) for x in self.sim.roll_pitch_rad) > self._roll_limit
+        out = self._out_of_arena()
+        terms = self._reward_terms(d_prev, cost, reached, rolled, out)
+        reward = float(sum(terms.values()))
+        terminated = bool(reached or rolled or out)
+        truncated = bool(not terminated and self.sim.time_s >= self._max_s - 1e-9)
+        self._last_obs = self._obs()
+        info = self._info(terms, cost, valid, "")
+        if self.render_mode == "human":
+            self.render()
+        return self._last_obs, reward, terminated, truncated, info
+
+    def render(self):
+        if self.render_mode is None:
+            gym.logger.warn("render() called without a render_mode; pass render_mode='rgb_array' to gym.make.")
+            return None
+        if self.render_mode == "human":
+            return self._render_human()
+        return self._render_rgb()
+
+    def close(self) -> None:
+        if self._renderer is not None:
+            self._renderer.close()
+            self._renderer = None
+        if self._viewer is not None:
+            self._viewer.close()
+            self._viewer = None
+        self.sim.close()
+
+    # ------------------------------------------------------------------ stepping
+
+    def _check_action(self, action) -> np.ndarray:
+        a = np.asarray(action, dtype=np.float32)
+        if a.shape != (2,):
+            raise ValueError(f"Action dimension mismatch. Expected {(2,)}, found {a.shape}.")
+        if not np.all(np.isfinite(a)):
+            raise ValueError(f"Action must be finite, got {action!r}.")
+        return np.clip(a, -1.0, 1.0)
+
+    def _advance(self) -> str:
+        """Step one control period; returns "" or what diverged."""
+        sim, n, k = self.sim, self._steps_per_action, self._steps_per_contact
+        for _ in range(n // k):
+            self.contacts.update(sim.data)
+            sim.step(k)
+            error = self._physics_error()
+            if error:
+                return error
+        return ""
+
+    def _physics_error(self) -> str:
+        d = self.sim.data
+        for j, (what, i) in enumerate(PHYSICS_WARNINGS):
+            if d.warning[i].number > self._warnings[j]:
+                self._warnings[j] = d.warning[i].number
+                return f"MuJoCo warning: {what} at t = {self.sim.time_s:.3f} s"
+        if not (np.all(np.isfinite(d.qpos)) and np.all(np.isfinite(d.qvel))):
+            return f"non-finite state at t = {self.sim.time_s:.3f} s"
+        return ""
+
+    def _cost(self) -> tuple[float, bool]:
+        window = self._sink.window()
+        if window is None:
+            return 0.0, False
+        pred = float("nan")
+        if self._estimator is not None:
+            pred = float(self._estimator.predict(window[None])[0])
+        if self._camera:
+            self._windows_t.append(self.sim.t_ns)
+            self._windows_pred.append(pred)
+        return (0.0, False) if math.isnan(pred) else (pred, True)
+
+    def _reward_terms(self, d_prev: float, cost: float, reached: bool, rolled: bool, out: bool) -> dict[str, float]:
+        w = self._weights
+        return {
+            "reward_progress": w["progress_weight"] * (d_prev - self._distance),
+            "reward_time": -w["time_weight"] * self.dt,
+            "reward_goal": w["goal_bonus"] if reached else 0.0,
+            "reward_cost": -self._cost_weight * cost,
+            "reward_out_of_arena": -w["out_of_arena_penalty"] if out else 0.0,
+            "reward_rollover": -w["rollover_penalty"] if rolled else 0.0,
+        }
+
+    @staticmethod
+    def _zero_terms() -> dict[str, float]:
+        names = ("progress", "time", "goal", "cost", "out_of_arena", "rollover")
+        return {f"reward_{n}": 0.0 for n in names}
+
+    def _goal_distance(self) -> float:
+        x, y, _ = self.sim.data.qpos[0:3]
+        gx, gy, _ = self._tw.terrain_map.goal
+        return float(math.hypot(gx - x, gy - y))
+
+    def _out_of_arena(self) -> bool:
+        x, y = self.sim.data.qpos[0:2]
+        xmin, xmax, ymin, ymax = self._tw.terrain_map.extent_m
+        m = 0.5
+        return not (xmin + m <= x <= xmax - m and ymin + m <= y <= ymax - m)
+
+    # ------------------------------------------------------------------ observation and info
+
+    def _obs(self) -> np.ndarray:
+        sim = self.sim
+        pos, _, lin, ang = sim.body_state()
+        yaw = sim.yaw_rad
+        gx, gy, _ = self._tw.terrain_map.goal
+        bearing = math.atan2(gy - pos[1], gx - pos[0]) - yaw
+        samples = self._sink.last(self._imu_per_action)
+        if len(samples):
+            mean, std = samples[:, :6].mean(axis=0), samples[:, :6].std(axis=0)
+        else:
+            mean, std = np.zeros(6, np.float32), np.zeros(6, np.float32)
+        heights, classes = self._patch_obs(pos, yaw)
+        parts = [
+            [math.cos(bearing), math.sin(bearing)],  # 2
+            [self._goal_distance()],  # 1
+            [lin[0], lin[1], ang[2]],  # 3
+            list(sim.roll_pitch_rad),  # 2
+            mean,  # 6
+            std,  # 6
+            self._last_action,  # 2
+            heights,  # P^2
+            classes,  # P^2
+        ]
+        if self._include_window:
+            w = self._sink.window()
+            parts.append(np.zeros(8 * WINDOW_SPEC.length) if w is None else w.ravel())  # 1600
+        obs = np.concatenate([np.asarray(p, np.float32).ravel() for p in parts]).astype(np.float32)
+        space = self.observation_space
+        return np.clip(np.nan_to_num(obs), space.low, space.high).astype(np.float32)
+
+    def _patch_points(self, pos: np.ndarray, yaw: float) -> tuple[np.ndarray, np.ndarray]:
+        p, c = self._patch, self._patch_m
+        fwd = (np.arange(p) + 0.5) * c
+        left = ((p - 1) / 2 - np.arange(p)) * c
+        f, lft = np.meshgrid(fwd, left, indexing="ij")
+        cy, sy = math.cos(yaw), math.sin(yaw)
+        return pos[0] + cy * f - sy * lft, pos[1] + sy * f + cy * lft
+
+    def _patch_obs(self, pos: np.ndarray, yaw: float) -> tuple[np.ndarray, np.ndarray]:
+        x, y = self._patch_points(pos, yaw)
+        hf = self._tw.heightfield
+        xs = np.append(x.ravel(), pos[0])
+        ys = np.append(y.ravel(), pos[1])
+        rows, cols = (ys - hf.y0_m) / hf.cell_m, (xs - hf.x0_m) / hf.cell_m
+        h = map_coordinates(hf.heights_m, [rows, cols], order=1, mode="nearest")
+        classes = self._tw.terrain_map.class_at(x.ravel(), y.ravel())
+        return h[:-1] - h[-1], classes.astype(np.float32)
+
+    def _info(self, terms: dict[str, float], cost: float, valid: bool, error: str) -> dict:
+        x, y = (float(v) for v in self.sim.data.qpos[0:2])
+        cls = int(self._tw.terrain_map.class_at(x, y))
+        metrics = self.meter.info(self.sim.data) if not error else {k: 0.0 for k in METRIC_KEYS}
+        info = {
+            **terms,
+            "cost": float(cost),
+            "cost_valid": bool(valid),
+            "x_position": x,
+            "y_position": y,
+            "distance_to_goal": self._distance,
+            "time_s": self.sim.time_s,
+            "is_success": bool(self._distance <= self._goal_r),
+            **{k: float(metrics[k]) for k in METRIC_KEYS},
+            "terrain_class": cls,
+            "terrain_name": self._tw.terrain_map.class_names[cls] if cls >= 0 else "",
+            "physics_error": error,
+        }
+        if self._window_in_info:
+            w = self._sink.window()
+            info["imu_window"] = np.zeros(WINDOW_SPEC.shape, np.float32) if w is None else w
+            info["imu_window_full"] = w is not None
+        return info
+
+    # ------------------------------------------------------------------ maps, recording, rendering
+
+    def _switch_world(self, tw: TerrainWorld) -> None:
+        if tw is self._tw:
+            return
+        self._tw = tw
+        self.sim.reset(heightfield=tw.heightfield)
+        m = self.sim.model
+        if tw.world.marker is not None:
+            x, y, z, yaw = marker_pose(tw.terrain_map, tw.heightfield, 3.0)
+            bid = m.body("marker_board").id
+            m.body_pos[bid] = (x, y, z + tw.world.marker.center_height_m)
+            m.body_quat[bid] = (math.cos(yaw / 2), 0.0, 0.0, math.sin(yaw / 2))
+        if tw.world.terrain_texture_png is not None and m.ntex:
+            self._upload_texture(tw)
+
+    def _upload_texture(self, tw: TerrainWorld) -> None:
+        import cv2
+
+        m = self.sim.model
+        tid = m.texture("terrain_classes").id
+        img = cv2.imdecode(np.frombuffer(tw.world.terrain_texture_png, np.uint8), cv2.IMREAD_COLOR)[:, :, ::-1]
+        nch, adr = int(m.tex_nchannel[tid]), int(m.tex_adr[tid])
+        size = int(m.tex_height[tid] * m.tex_width[tid] * nch)
+        if img.shape[0] * img.shape[1] * 3 == m.tex_height[tid] * m.tex_width[tid] * 3 and nch >= 3:
+            flat = np.concatenate([img, np.full(img.shape[:2] + (nch - 3,), 255, np.uint8)], axis=2).ravel()
+            m.tex_data[adr : adr + size] = flat
+            if self._renderer is not None:
+                mujoco.mjr_uploadTexture(m, self._renderer._mjr_context, tid)
+        if self._renderer is not None:
+            mujoco.mjr_uploadHField(m, self._renderer._mjr_context, 0)
+
+    def _episode_recording(self) -> EpisodeRecording:
+        tw = self._tw
+        marker = tw.world.marker
+        x, y, z, _ = marker_pose(tw.terrain_map, tw.heightfield, 3.0)
+        return EpisodeRecording(
+            sink=self._sink.inner,
+            marker=marker,
+            marker_position_m=(x, y, z + marker.center_height_m),
+            window_end_ns=np.asarray(self._windows_t, np.int64),
+            predicted=np.asarray(self._windows_pred, np.float64),
+        )
+
+    def _chase_camera(self) -> mujoco.MjvCamera:
+        cam = mujoco.MjvCamera()
+        cam.type = mujoco.mjtCamera.mjCAMERA_TRACKING
+        cam.trackbodyid = self._base_id
+        cam.distance, cam.elevation = 5.0, -25.0
+        cam.azimuth = math.degrees(self.sim.yaw_rad)
+        return cam
+
+    def _render_rgb(self) -> np.ndarray:
+        if self._renderer is None:
+            from stability_nav.envs.sensors import make_renderer
+
+            w, h = self._size
+            self._renderer, _ = make_renderer(self.sim.model, w, h)
+            self._scene = mujoco.MjvOption()
+            self._scene.geomgroup[:] = 0
+            self._scene.geomgroup[1:4] = 1
+        self._renderer.update_scene(self.sim.data, camera=self._chase_camera(), scene_option=self._scene)
+        return self._renderer.render()
+
+    def _render_human(self) -> None:
+        if self._viewer is None:
+            import mujoco.viewer
+
+            self._viewer = mujoco.viewer.launch_passive(self.sim.model, self.sim.data)
+        self._viewer.sync()
+
+
+__all__ = ["METRIC_KEYS", "OBS_HEAD", "EpisodeRecording", "RoughTerrainNavEnv", "WindowSink", "check_estimator_spec"]
