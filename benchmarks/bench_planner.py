@@ -16,6 +16,7 @@ from __future__ import annotations
 import argparse
 import gc
 import json
+import os
 import platform
 import sys
 import time
@@ -145,12 +146,22 @@ def write_report(rows: list[dict], args, wall_s: float, logs: list[str]) -> str:
         f"Maps: `generate_terrain_map(seed, size_m, {args.resolution})`; cost map from the shipped instability table; "
         f"threshold {args.threshold}, weight {args.weight}. Objective = v_top x (time at the cell limits + weight x "
         "integral of r dt) in m. Grid optimum: scipy Dijkstra on the cell graph (16-connected up to "
-        f"{args.max_16_size:.0f} m, 8-connected above) with the same exact edge integrals; a continuous path can beat "
+        f"{args.max_16_size:.0f} m, 8-connected above) with the same exact edge integrals (200 m: 64 M edges, about "
+        "3.1 GB peak, 24 s); a continuous path can beat "
         "it slightly (16-connected grids are up to 2.7 % longer than the continuum on uniform ground, 8-connected "
         "8.2 %). Ratios are OMPL / grid (objective; travel time at the limits). OMPL paths are simplified "
         "(validated). Callback share = seconds inside the Python callbacks (state validity, motion validity, "
         "motion cost, heuristic) / planner solve wall time; it excludes the C++-to-Python dispatch itself.",
         "",
+        *(
+            [
+                "Grid optima first computed 8-connected were recomputed 16-connected on the same maps afterwards "
+                "(`--report-only --regrid-16`); the planner runs are unchanged.",
+                "",
+            ]
+            if getattr(args, "regridded_16", False)
+            else []
+        ),
         "## Per map size (mean over seeds; min-max in brackets)",
         "",
         "| size | cells | planner | budget s | solved | cost ratio | time ratio | callback share | grid solve s |",
@@ -207,11 +218,37 @@ def write_report(rows: list[dict], args, wall_s: float, logs: list[str]) -> str:
     return "\n".join(lines)
 
 
+def regrid_16(rows: list[dict], args) -> None:
+    """Recompute 8-connected grid optima 16-connected (same maps) and the planners' ratios to them."""
+    for r in rows:
+        if r["grid_connectivity"] == 16:
+            continue
+        _, cf, start, goal = _case(r["size_m"], r["seed"], args)
+        grid = grid_optimal_path(cf, start, goal, 16)
+        old_time = r["grid_time_s"]
+        r.update(grid_cost=grid.cost, grid_time_s=_time_at_limit(cf, grid.xy), grid_solve_s=grid.seconds)
+        r["grid_connectivity"] = 16
+        for p in r["planners"].values():
+            if p["solved"]:
+                p["cost_ratio"] = p["cost"] / grid.cost
+                p["time_ratio"] = p["time_ratio"] * old_time / r["grid_time_s"]
+        print(f"{r['size_m']:.0f} m seed {r['seed']}: 16-connected grid cost {grid.cost:.1f} in {grid.seconds:.1f} s")
+        del cf
+        gc.collect()
+    args.max_16_size = max(r["size_m"] for r in rows)
+
+
 def report_only(args) -> int:
     """Rewrite planner.md from a finished run's planner.json (measuring the dispatch overhead now)."""
     saved = json.loads((args.out / "planner.json").read_text())
+    regrid = args.regrid_16
     for key, value in saved["args"].items():
         setattr(args, key, value)
+    if regrid:
+        regrid_16(saved["rows"], args)
+        saved["args"]["max_16_size"] = args.max_16_size
+        saved["args"]["regridded_16"] = args.regridded_16 = True
+        (args.out / "planner.json").write_text(json.dumps(saved, indent=1, default=str))
     args.dispatch = dispatch_overhead()
     logs = sorted(str(p.relative_to(Path.cwd())) for p in args.out.glob("planner_arena_*m.log"))
     sys.argv = saved.get("argv", sys.argv)
@@ -230,10 +267,13 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--resolution", type=float, default=0.1)
     ap.add_argument("--threshold", type=float, default=0.1)
     ap.add_argument("--weight", type=float, default=1.0)
-    ap.add_argument("--max-16-size", type=float, default=100.0, help="largest size with a 16-connected grid (m)")
+    ap.add_argument(
+        "--max-16-size", type=float, default=200.0, help="largest size with a 16-connected grid (m; 200 m: 3.1 GB)"
+    )
     ap.add_argument("--arena-runs", type=int, default=3, help="runs per planner in the Planner Arena log (0: none)")
     ap.add_argument("--out", type=Path, default=RESULTS)
     ap.add_argument("--report-only", action="store_true", help="rewrite planner.md from planner.json")
+    ap.add_argument("--regrid-16", action="store_true", help="with --report-only: 16-connected optima everywhere")
     args = ap.parse_args(argv)
     if args.report_only:
         return report_only(args)
@@ -261,4 +301,9 @@ def main(argv: list[str] | None = None) -> int:
 
 
 if __name__ == "__main__":
-    raise SystemExit(main())
+    code = main()
+    # ompl.tools.Benchmark keeps a SpaceInformation <-> Python motion validator cycle alive across the binding,
+    # which nanobind reports as "leaked" at interpreter exit; results are written, so skip the finalisation.
+    sys.stdout.flush()
+    sys.stderr.flush()
+    os._exit(code)

@@ -117,6 +117,10 @@ class StabilityObjective(ob.PathLengthOptimizationObjective):
         self._stats = stats
         self._distance = geometry.space.distance
 
+    def release(self) -> None:
+        """Drop the references to other bound objects (C++ keeps this object alive; no cycles at exit)."""
+        self._geo = self._distance = None
+
     def stateCost(self, s):  # noqa: N802 - OMPL's name
         t = time.perf_counter()
         c = ob.Cost(self._geo.field.density_at(*self._geo.xy(s)))
@@ -143,6 +147,10 @@ class StabilityMotionValidator(ob.MotionValidator):
         super().__init__(si)
         self._geo = geometry
         self._stats = stats
+
+    def release(self) -> None:
+        """Drop the reference to the geometry (and through it the state space)."""
+        self._geo = None
 
     def checkMotion(self, s1, s2, *last_valid):  # noqa: N802
         t = time.perf_counter()

@@ -116,6 +116,8 @@ def problem(cf: CostField, start, goal, state_space: str = "r2", turning_radius_
         yield prob
     finally:
         pdef.clearSolutionPaths()
+        obj.release()  # the C++ side may outlive this block (e.g. in ompl.tools.Benchmark): break the cycles
+        mv.release()
         del prob, obj, pdef, mv, checker, si, s0, s1, geo, bounds, space
         gc.collect()
 
