@@ -9,7 +9,7 @@ import typer
 from conftest import block_costmap
 
 from stability_nav.errors import OutputExistsError
-from stability_nav.planners.cli import register
+from stability_nav.cli.plan import register
 
 
 def _app():

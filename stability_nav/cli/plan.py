@@ -1,4 +1,4 @@
-"""``stability-nav plan`` and ``stability-nav costmap build``: thin typer adapters over :mod:`.run`.
+"""``stability-nav plan`` and ``stability-nav costmap build``: thin typer adapters over :mod:`stability_nav.planners.run`.
 
 Wire them into the application with ``register(app)``. Only typer is imported at import time; the planner,
 OMPL, numpy and matplotlib load inside the commands.
