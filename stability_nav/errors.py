@@ -16,6 +16,7 @@ class                        built-in                raised for
 :class:`ModelError`          ``ValueError``          a model, checkpoint or window batch of the wrong shape/spec
 :class:`MissingFileError`    ``FileNotFoundError``   a path the caller named does not exist
 :class:`OutputExistsError`   ``FileExistsError``     the output already holds results and no overwrite was asked
+:class:`OutputBusyError`     ``BlockingIOError``     another run is writing into the same output (its lock is held)
 :class:`RenderError`         ``RuntimeError``        no working OpenGL backend for offscreen rendering
 ===========================  ======================  ==========================================================
 
@@ -49,6 +50,10 @@ class RecordingNotFoundError(RecordingError, MissingFileError):
 
 class OutputExistsError(StabilityNavError, FileExistsError):
     """The output location already holds results and overwriting was not requested."""
+
+
+class OutputBusyError(StabilityNavError, BlockingIOError):
+    """Another run holds the lock of the output location (two runs into one ``--out``)."""
 
 
 class RenderError(StabilityNavError, RuntimeError):

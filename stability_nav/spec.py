@@ -24,6 +24,11 @@ CHANNELS: tuple[str, ...] = ("gyro_x", "gyro_y", "gyro_z", "accel_x", "accel_y",
 #: The six IMU channels (the first six of :data:`CHANNELS`).
 IMU_CHANNELS: tuple[str, ...] = CHANNELS[:6]
 
+#: Largest physically possible magnitude per channel of :data:`CHANNELS`, in its unit: 50 rad/s gyro,
+#: 50 g = 490.3 m/s^2 accel (gravity included), 50 m/s velocity. A window beyond them is not an IMU reading
+#: of a ground robot (wrong units, a corrupt stream, a test array) and is refused by the estimator.
+CHANNEL_LIMITS: tuple[float, ...] = (50.0, 50.0, 50.0, 490.3, 490.3, 490.3, 50.0, 50.0)
+
 
 @dataclass(frozen=True)
 class WindowSpec:

@@ -1,0 +1,124 @@
+"""Checked ranges and memory budgets: the one way a numeric setting or a work size is validated.
+
+Every numeric command-line option and library argument with a meaning in physical or computer units has a
+documented closed range ``[lo, hi]`` and is checked with :func:`check_range` before any work starts: the
+value must be a real, finite number (not complex, NaN or inf; integral where ``integer``) inside the range.
+Work whose memory grows with a setting (resampling to a rate, a grid over a distance) is estimated first and
+refused with the estimate by :func:`check_memory` when it exceeds :data:`MEMORY_BUDGET_BYTES`.
+
+The CLI declares an option's range once with :func:`stability_nav.cli.options.ranged` (a typer callback that
+calls :func:`check_range` with the option's name), so the message names ``--epochs``; the library checks the
+same bounds (the constants live beside the setting) with its own argument name.
+"""
+
+from __future__ import annotations
+
+import math
+import numbers
+from typing import NamedTuple
+
+from stability_nav.errors import ConfigError
+
+#: Largest memory (bytes) one piece of work may ask for before it is refused up front (4 GB).
+MEMORY_BUDGET_BYTES: int = 4 * 10**9
+
+#: The largest seed (numpy's ``default_rng`` and torch take seeds in [0, 2**32 - 1] here).
+SEED_MAX: int = 2**32 - 1
+
+#: Worker processes any command may start.
+JOBS_MAX: int = 256
+
+
+def _fmt(x: float) -> str:
+    return f"{x:g}" if isinstance(x, float) else str(x)
+
+
+def check_range(
+    name: str,
+    value: object,
+    lo: float,
+    hi: float,
+    unit: str = "",
+    *,
+    integer: bool = False,
+    error: type[Exception] = ConfigError,
+) -> float | int:
+    """Return ``value`` (as int when ``integer``, else float) if it is a real finite number in ``[lo, hi]``.
+
+    Args:
+        name: What the value is, as the caller knows it (``"--epochs"``, ``"TrainConfig.epochs"``).
+        value: The value to check (Python or numpy number).
+        lo, hi: Inclusive bounds.
+        unit: Unit for the message (``"m"``, ``"Hz"``), or ``""``.
+        integer: The value must be a whole number.
+        error: Exception type (a StabilityNavError that is a ValueError).
+
+    Raises:
+        error: Not a number, complex, NaN/inf, not whole (with ``integer``) or outside ``[lo, hi]``.
+    """
+    span = f"[{_fmt(lo)}, {_fmt(hi)}]{' ' + unit if unit else ''}"
+    if isinstance(value, bool) or not isinstance(value, numbers.Number):
+        raise error(f"{name} = {value!r} is not a number; pass a number in {span}.")
+    if isinstance(value, numbers.Complex) and not isinstance(value, numbers.Real):
+        raise error(f"{name} = {value!r} is complex; pass a real number in {span}.")
+    x = float(value) if not isinstance(value, numbers.Integral) else int(value)
+    if isinstance(x, float) and not math.isfinite(x):
+        raise error(f"{name} = {value!r} is not a finite number; pass a number in {span}.")
+    if integer and not float(x).is_integer():
+        raise error(f"{name} = {value!r} is not a whole number; pass an integer in {span}.")
+    if not lo <= x <= hi:
+        raise error(f"{name} = {value!r} is out of range {span}; pass a value in that range.")
+    return int(x) if integer else float(x)
+
+
+def check_memory(what: str, n_bytes: float, fix: str, budget: int = MEMORY_BUDGET_BYTES) -> None:
+    """Refuse work estimated to need more than ``budget`` bytes, with the estimate and a fix.
+
+    Raises:
+        ConfigError: ``n_bytes > budget``.
+    """
+    if n_bytes > budget:
+        raise ConfigError(
+            f"{what} would need about {n_bytes / 1e9:.3g} GB of memory, above the {budget / 1e9:g} GB budget; {fix}."
+        )
+
+
+class Range(NamedTuple):
+    """An inclusive range ``[lo, hi]`` of a setting, its unit and whether it is a whole number."""
+
+    lo: float
+    hi: float
+    unit: str = ""
+    integer: bool = False
+
+    @property
+    def text(self) -> str:
+        """``[1, 100000]`` or ``[1, 100] m``, for help texts and the README."""
+        return f"[{_fmt(self.lo)}, {_fmt(self.hi)}]{' ' + self.unit if self.unit else ''}"
+
+
+#: The documented range of every numeric setting, by name (CLI option and library argument alike).
+RANGES: dict[str, Range] = {
+    "seed": Range(0, SEED_MAX, integer=True),
+    "jobs": Range(1, JOBS_MAX, integer=True),
+    "threads": Range(1, 256, integer=True),
+    "runs": Range(1, 1000, integer=True),
+    "marker_distance": Range(1.0, 100.0, "m"),
+    "marker_size": Range(0.01, 10.0, "m"),
+    "marker_id": Range(0, 1023, integer=True),
+    "speed": Range(0.01, 20.0, "m/s"),
+    "stride": Range(1, 720_000, "samples", integer=True),
+    "coverage_min": Range(0.0, 1.0),
+    "epochs": Range(1, 100_000, integer=True),
+    "batch_size": Range(1, 65_536, integer=True),
+    "lr": Range(1e-15, 1.0),
+    "weight_decay": Range(0.0, 1.0),
+    "val_fraction": Range(0.01, 0.99),
+    "rate_hz": Range(1.0, 100_000.0, "Hz"),
+}
+
+
+def check_setting(name: str, value: object, key: str, error: type[Exception] = ConfigError) -> float | int:
+    """:func:`check_range` with the documented range ``RANGES[key]``; ``name`` is how the caller calls it."""
+    lo, hi, unit, integer = RANGES[key]
+    return check_range(name, value, lo, hi, unit, integer=integer, error=error)
