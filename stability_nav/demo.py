@@ -77,8 +77,22 @@ def model_stage(data, out: Path, seed: int, epochs: int) -> None:
 
 
 def run_demo(out: Path = Path("runs/demo"), *, seed: int = 0, jobs: int = 1, epochs: int = 3) -> None:
-    """Simulate, label, build the dataset, print Table I, fine-tune and evaluate; everything under ``out``."""
-    out = Path(out)
-    simulate_stage(out / "bags", seed, jobs)
-    data = dataset_stage(out / "bags", out / "dataset.npz", out / "ground_truth.png", seed, jobs)
-    model_stage(data, out, seed, epochs)
+    """Simulate, label, build the dataset, print Table I, fine-tune and evaluate; everything under ``out``.
+
+    ``out`` is locked for the run (:func:`~stability_nav.io.outputs.prepare_output`; a second demo into it is
+    refused) and its earlier contents are replaced stage by stage.
+
+    Raises:
+        ConfigError: ``out`` is a file or cannot be written, or ``seed`` / ``jobs`` / ``epochs`` are out of
+            their documented ranges (:data:`stability_nav.limits.RANGES`).
+        OutputBusyError: Another run holds ``out``.
+    """
+    from stability_nav.io.outputs import prepare_output
+    from stability_nav.limits import check_setting
+
+    seed, jobs = check_setting("seed", seed, "seed"), check_setting("jobs", jobs, "jobs")
+    epochs = check_setting("epochs", epochs, "epochs")
+    with prepare_output(out, kind="dir", overwrite=True) as out:
+        simulate_stage(out / "bags", seed, jobs)
+        data = dataset_stage(out / "bags", out / "dataset.npz", out / "ground_truth.png", seed, jobs)
+        model_stage(data, out, seed, epochs)

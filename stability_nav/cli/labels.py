@@ -28,6 +28,7 @@ from typing import Annotated, Optional
 
 import typer
 
+from stability_nav.cli.options import ranged
 from stability_nav.errors import ConfigError
 from stability_nav.spec import COVERAGE_MIN, WINDOW_STRIDE
 from stability_nav.topics import DEFAULT_TOPICS
@@ -40,9 +41,9 @@ Inputs = Annotated[
 Dictionary = Annotated[
     Optional[str], typer.Option(help="ArUco dictionary; default: trial metadata, else DICT_6X6_250.")
 ]
-MarkerId = Annotated[Optional[int], typer.Option(help="ArUco marker id; default: from the trial metadata.")]
+MarkerId = Annotated[Optional[int], ranged("marker_id", "ArUco marker id; default: from the trial metadata.")]
 MarkerSize = Annotated[
-    Optional[float], typer.Option(help="Marker side (m) for PnP distances; default: trial metadata.")
+    Optional[float], ranged("marker_size", "Marker side (m) for PnP distances; default: trial metadata.")
 ]
 ImageTopic = Annotated[Optional[str], typer.Option(help=f"Image topic (default {DEFAULT_TOPICS.image}).")]
 ImuTopic = Annotated[Optional[str], typer.Option(help=f"IMU topic (default {DEFAULT_TOPICS.imu}); '' skips it.")]
@@ -55,12 +56,15 @@ ImuToBody = Annotated[
     Optional[str], typer.Option(help="IMU mounting: axis map 'x,-z,y', 'rpy:90,0,0' (deg) or 'auto'.")
 ]
 CoverageMin = Annotated[
-    float, typer.Option(min=0.0, max=1.0, help="Least fraction of a window's camera frames with a circle count.")
+    float, ranged("coverage_min", "Least fraction of a window's camera frames with a circle count.")
 ]
-Stride = Annotated[int, typer.Option(min=1, help="IMU samples between window starts (100 = 0.5 s).")]
+Stride = Annotated[int, ranged("stride", "IMU samples between window starts (100 = 0.5 s).")]
 Resample = Annotated[bool, typer.Option(help="Interpolate an IMU not at 200 Hz onto a 200 Hz grid.")]
 Sort = Annotated[bool, typer.Option(help="Sort samples by stamp and drop duplicates instead of refusing.")]
-Jobs = Annotated[int, typer.Option(min=1, help="Parallel processes (one recording each).")]
+Jobs = Annotated[int, ranged("jobs", "Parallel processes (one recording each).")]
+PoseSource = Annotated[
+    Optional[Path], typer.Option(help="Bag/CSV run with odometry, GPS, IMU, camera info for a video.")
+]
 Strict = Annotated[bool, typer.Option(help="Fail when any input fails, instead of skipping it.")]
 Overwrite = Annotated[bool, typer.Option(help="Replace output files that exist.")]
 
@@ -82,9 +86,7 @@ def label(
     dictionary: Dictionary = None,
     marker_id: MarkerId = None,
     marker_size: MarkerSize = None,
-    pose_source: Annotated[
-        Optional[Path], typer.Option(help="Bag/CSV run with odometry, GPS, IMU, camera info for a video.")
-    ] = None,
+    pose_source: PoseSource = None,
     image_topic: ImageTopic = None,
     imu_topic: ImuTopic = None,
     gps_topic: GpsTopic = None,
@@ -100,19 +102,23 @@ def label(
     overwrite: Overwrite = False,
 ) -> None:
     """Per-frame C3 table (marker centre, circles crossed, distance scale) and per-window C3 of recordings."""
-    from stability_nav.estimator.labels.inputs import check_outputs, expand_inputs
+    from stability_nav.estimator.labels.inputs import expand_inputs
     from stability_nav.estimator.labels.tables import LabelTask, label_outputs, label_recordings
+    from stability_nav.io.outputs import prepare_output
 
     topics = dict(image=image_topic, imu=imu_topic, gps=gps_topic, odom=odom_topic, camera_info=camera_info_topic)
     read, marker = _options(topics, imu_to_body, resample, sort, dictionary, marker_id, marker_size)
     sources = expand_inputs(inputs)
     pairs = label_outputs(sources, out)
-    check_outputs([p for pair in pairs for p in pair], overwrite)
+    kind = "file" if out.suffix.lower() == ".csv" else "dir"
+    results = [p for pair in pairs for p in pair]
     tasks = [
         LabelTask(src, f, w, read, marker, coverage_min, stride, pose_source)
         for src, (f, w) in zip(sources, pairs, strict=True)
     ]
-    for line in label_recordings(tasks, jobs=jobs, strict=strict or len(tasks) == 1, log=print):
+    with prepare_output(out, kind=kind, overwrite=overwrite, results=results):
+        lines = label_recordings(tasks, jobs=jobs, strict=strict or len(tasks) == 1, log=print)
+    for line in lines:
         print(line)
 
 
@@ -123,9 +129,10 @@ def dataset(
     velocity_source: Annotated[str, typer.Option(help="Body velocity from gps (paper), odom or wheel.")] = "gps",
     stride: Stride = WINDOW_STRIDE,
     coverage_min: CoverageMin = COVERAGE_MIN,
-    seed: Annotated[int, typer.Option(help="Seed of the speed balancing.")] = 0,
+    seed: Annotated[int, ranged("seed", "Seed of the speed balancing.")] = 0,
     terrain: Annotated[Optional[str], typer.Option(help="Terrain of recordings without trial metadata.")] = None,
-    speed: Annotated[Optional[float], typer.Option(help="Commanded speed (m/s) if metadata lacks it.")] = None,
+    speed: Annotated[Optional[float], ranged("speed", "Commanded speed (m/s) if metadata lacks it.")] = None,
+    pose_source: PoseSource = None,
     dictionary: Dictionary = None,
     marker_id: MarkerId = None,
     marker_size: MarkerSize = None,
@@ -144,9 +151,10 @@ def dataset(
     """Labelled dataset (8 x 200 windows, y = C3 / C3_max) from recordings, with a build report."""
     from stability_nav.estimator.labels.build import DatasetConfig, build_dataset, format_dataset_report
     from stability_nav.estimator.labels.dataset import save_dataset
-    from stability_nav.estimator.labels.inputs import check_outputs, expand_inputs
+    from stability_nav.estimator.labels.inputs import expand_inputs
     from stability_nav.estimator.labels.velocity import VELOCITY_SOURCES
     from stability_nav.estimator.labels.windows import WindowConfig
+    from stability_nav.io.outputs import prepare_output
 
     if velocity_source not in VELOCITY_SOURCES:
         raise ConfigError(
@@ -156,8 +164,7 @@ def dataset(
     read, marker = _options(topics, imu_to_body, resample, sort, dictionary, marker_id, marker_size)
     sources = expand_inputs(inputs)
     if out.suffix.lower() != ".npz" or out.is_dir():
-        raise ConfigError(f"--out {str(out)!r} must name an .npz file, e.g. --out dataset.npz.")
-    check_outputs([out], overwrite)
+        raise ConfigError(f"--out {str(out)!r} must name an .npz file (not a folder), e.g. --out dataset.npz.")
     cfg = DatasetConfig(
         window=WindowConfig(stride=stride),
         velocity_source=velocity_source,
@@ -170,26 +177,31 @@ def dataset(
         "balance": balance,
         "seed": seed,
         "resample": resample,
+        "pose_source": None if pose_source is None else str(pose_source),
         **dataclasses.asdict(read.topics),
         **dataclasses.asdict(marker),
     }
-    data, report = build_dataset(
-        sources,
-        cfg=cfg,
-        terrains=[terrain] * len(sources),
-        speeds=[speed] * len(sources),
-        balance=balance,
-        seed=seed,
-        read=read,
-        marker=marker,
-        jobs=jobs,
-        config=config,
-        log=print,
-    )
-    try:
-        save_dataset(data, out)
-    except OSError as err:
-        raise ConfigError(f"Cannot write {str(out)!r} ({type(err).__name__}: {err}); choose another --out.") from err
+    with prepare_output(out, kind="file", overwrite=overwrite):
+        data, report = build_dataset(
+            sources,
+            cfg=cfg,
+            terrains=[terrain] * len(sources),
+            speeds=[speed] * len(sources),
+            balance=balance,
+            seed=seed,
+            read=read,
+            marker=marker,
+            pose_source=pose_source,
+            jobs=jobs,
+            config=config,
+            log=print,
+        )
+        try:
+            save_dataset(data, out)
+        except OSError as err:
+            raise ConfigError(
+                f"Cannot write {str(out)!r} ({type(err).__name__}: {err}); choose another --out."
+            ) from err
     print(format_dataset_report(data, report, out))
 
 
@@ -206,14 +218,18 @@ def dataset_stats(
     """Table I of the paper (ground-truth statistics per terrain and speed) and the ground-truth figure."""
     from stability_nav.estimator.labels.dataset import load_dataset
     from stability_nav.estimator.labels.stats import format_table1, plot_ground_truth, table1
+    from stability_nav.io.outputs import check_location, prepare_output
 
+    fig = figure if figure is not None else path.with_name(f"{path.stem}_gt.png")
+    check_location(fig, "file", "--figure")
     data = load_dataset(path)
     unknown = sorted(set(test_terrain or ()) - set(data.terrains))
     if unknown:
         raise ConfigError(
             f"--test-terrain {unknown[0]!r} is not in the dataset; terrains present: {', '.join(data.terrains)}."
         )
-    print(format_table1(table1(data), "markdown" if markdown else "text", test_terrains=test_terrain or ()), end="")
-    fig = figure if figure is not None else path.with_name(f"{path.stem}_gt.png")
-    plot_ground_truth(data, fig)
+    rows = table1(data)
+    with prepare_output(fig, kind="file", overwrite=True, option="--figure"):  # the figure is replaced if present
+        plot_ground_truth(data, fig)
+    print(format_table1(rows, "markdown" if markdown else "text", test_terrains=test_terrain or ()), end="")
     print(f"{len(data)} windows, {len(data.terrains)} terrain(s), C3_max {data.c3_max:.6g}; figure -> {fig}")

@@ -7,6 +7,7 @@ from typing import Annotated, Optional
 
 import typer
 
+from stability_nav.cli.options import ranged
 from stability_nav.errors import ConfigError
 
 
@@ -28,6 +29,10 @@ def init_source(init: str) -> str | None:
     return init
 
 
+#: What ``evaluate`` writes into its ``--out`` folder (earlier results: refused without ``--overwrite``).
+EVALUATION_FILES: tuple[str, ...] = ("metrics.md", "metrics.json", "prediction_errors.png", "predictions.png")
+
+
 def train(
     dataset: Annotated[Path, typer.Argument(help="Dataset .npz from `stability-nav dataset`.")],
     out: Annotated[Path, typer.Option(help="Checkpoint to write (.pt).")],
@@ -35,18 +40,23 @@ def train(
     init: Annotated[
         str, typer.Option(help="'default' (shipped weights), 'none' (scratch) or a checkpoint.")
     ] = "default",
-    epochs: Annotated[int, typer.Option(min=1)] = 100,
-    batch_size: Annotated[int, typer.Option(min=1)] = 32,
-    lr: Annotated[float, typer.Option()] = 1e-4,
-    seed: Annotated[int, typer.Option()] = 0,
-    threads: Annotated[Optional[int], typer.Option(min=1, help="torch CPU threads.")] = None,
+    epochs: Annotated[int, ranged("epochs", "Passes over the training set.")] = 100,
+    batch_size: Annotated[int, ranged("batch_size", "Windows per mini-batch.")] = 32,
+    lr: Annotated[float, ranged("lr", "Adam learning rate.")] = 1e-4,
+    seed: Annotated[int, ranged("seed", "Seeds initialisation, dropout, shuffling and the split.")] = 0,
+    threads: Annotated[Optional[int], ranged("threads", "torch CPU threads.")] = None,
     balance: Annotated[bool, typer.Option(help="Balance speed levels within each terrain.")] = True,
     no_velocity: Annotated[bool, typer.Option("--no-velocity", help="Ablation: zero the vx, vy channels.")] = False,
     arch: Annotated[
         str, typer.Option(help="Architecture with --init none: imunet, imunet2022 or resnet1d.")
     ] = "imunet",
+    overwrite: Annotated[bool, typer.Option(help="Replace an existing checkpoint at --out.")] = False,
 ) -> None:
     """Train the stability estimator on every terrain except --test-terrain (paper settings by default)."""
+    from stability_nav.io.outputs import check_location, check_results, prepare_output
+
+    check_location(out, "file")
+    check_results([out], overwrite)
     from stability_nav.estimator import protocol
     from stability_nav.estimator.checkpoint import save_checkpoint
     from stability_nav.estimator.labels.dataset import load_dataset
@@ -62,15 +72,18 @@ def train(
         seed=seed,
         train=TrainConfig(epochs=epochs, batch_size=batch_size, lr=lr, seed=seed, num_threads=threads),
     )
-    ckpt, res = protocol.train_checkpoint(
-        data,
-        cfg,
-        init_source(init),
-        zero_velocity=no_velocity,
-        arch=arch,
-        training_data={"dataset": str(dataset), "init": init},
-    )
-    save_checkpoint(out, ckpt)
+    protocol.split(data, cfg)  # the held-out terrain exists and leaves terrains to train on, before training
+    source = init_source(init)
+    with prepare_output(out, kind="file", overwrite=overwrite):
+        ckpt, res = protocol.train_checkpoint(
+            data,
+            cfg,
+            source,
+            zero_velocity=no_velocity,
+            arch=arch,
+            training_data={"dataset": str(dataset), "init": init},
+        )
+        save_checkpoint(out, ckpt)
     print(
         f"best validation MSE {res.best_val_loss:.5f} at epoch {res.best_epoch + 1}/{len(res.val_losses)} "
         f"({res.seconds:.0f} s) -> {out}"
@@ -83,13 +96,22 @@ def evaluate(
     out: Annotated[Path, typer.Option(help="Folder for metrics.json, metrics.md and the figures.")],
     terrain: Annotated[str, typer.Option(help="Terrain to evaluate on (unseen in training).")] = "grass",
     baselines: Annotated[bool, typer.Option(help="Also fit and score the baselines on the other terrains.")] = True,
-    seed: Annotated[int, typer.Option()] = 0,
+    seed: Annotated[int, ranged("seed", "Seeds the baselines' split.")] = 0,
+    overwrite: Annotated[bool, typer.Option(help="Replace the results of an earlier evaluation in --out.")] = False,
 ) -> None:
     """Score a checkpoint on one terrain's windows, beside the baselines, and draw the paper's figures."""
+    from stability_nav.io.outputs import check_location, check_results, prepare_output
+
+    results = [out / name for name in EVALUATION_FILES]
+    check_location(out, "dir")
+    check_results(results, overwrite)
     from stability_nav.estimator import protocol
     from stability_nav.estimator.labels.dataset import load_dataset
     from stability_nav.estimator.runtime import StabilityEstimator
 
     est = StabilityEstimator.from_checkpoint(model)
-    ev = protocol.evaluate_estimator(est, load_dataset(dataset), terrain, baselines=baselines, seed=seed)
-    print(protocol.write_evaluation(ev, out, model.name))
+    data = load_dataset(dataset)
+    with prepare_output(out, kind="dir", overwrite=overwrite, results=results):
+        ev = protocol.evaluate_estimator(est, data, terrain, baselines=baselines, seed=seed)
+        text = protocol.write_evaluation(ev, out, model.name)
+    print(text)

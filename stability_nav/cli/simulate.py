@@ -7,6 +7,7 @@ from typing import Annotated
 
 import typer
 
+from stability_nav.cli.options import ranged
 from stability_nav.errors import ConfigError
 
 RESOLUTIONS: dict[str, tuple[int, int]] = {"640x480": (640, 480), "424x240": (424, 240)}
@@ -51,16 +52,21 @@ def simulate(
     out: Annotated[Path, typer.Option(help="Output folder; one sub-folder (bag + trial.json) per trial.")],
     terrain: Annotated[list[str], typer.Option(help="Terrain class, 'all', or a .yaml/.toml spec file.")] = ["dirt"],  # noqa: B006
     speed: Annotated[list[str], typer.Option(help="Commanded speed in m/s, or 'all' (0.5, 1.0, 1.5).")] = ["1.0"],  # noqa: B006
-    runs: Annotated[int, typer.Option(min=1, help="Trials per terrain x speed cell.")] = 1,
-    seed: Annotated[int, typer.Option(help="Grid seed; the same seed gives the same recordings.")] = 0,
-    jobs: Annotated[int, typer.Option(min=1, help="Parallel processes.")] = 1,
+    runs: Annotated[int, ranged("runs", "Trials per terrain x speed cell.")] = 1,
+    seed: Annotated[int, ranged("seed", "Grid seed; the same seed gives the same recordings.")] = 0,
+    jobs: Annotated[int, ranged("jobs", "Parallel processes.")] = 1,
     resolution: Annotated[str, typer.Option(help="Camera resolution: 640x480 or 424x240.")] = "640x480",
-    marker_distance: Annotated[float, typer.Option(help="Start distance to the marker board (m).")] = 12.0,
+    marker_distance: Annotated[float, ranged("marker_distance", "Start distance to the marker board (m).")] = 12.0,
     dictionary: Annotated[str | None, typer.Option(help="ArUco dictionary name; default: the marker default.")] = None,
-    marker_id: Annotated[int | None, typer.Option(help="ArUco marker id; default: the marker default.")] = None,
+    marker_id: Annotated[int | None, ranged("marker_id", "ArUco marker id; default: the marker default.")] = None,
     overwrite: Annotated[bool, typer.Option(help="Replace bags already in --out.")] = False,
 ) -> None:
     """Simulate field trials (Scout 2.0 on MuJoCo terrain) and write each as a ROS 2 mcap bag."""
+    from stability_nav.io.outputs import check_location, prepare_output
+
+    check_location(out, "dir")
+    width, height = parse_resolution(resolution)
+    terrains, speeds = parse_terrains(terrain), parse_speeds(speed)
     from stability_nav.cli.gl import prepare_gl
 
     prepare_gl()
@@ -69,8 +75,6 @@ def simulate(
     from stability_nav.envs.world import CameraSpec
     from stability_nav.marker import DEFAULT_DICTIONARY, DEFAULT_MARKER_ID, MarkerSpec
 
-    width, height = parse_resolution(resolution)
-    terrains, speeds = parse_terrains(terrain), parse_speeds(speed)
     marker = MarkerSpec(
         dictionary=dictionary or DEFAULT_DICTIONARY,
         marker_id=DEFAULT_MARKER_ID if marker_id is None else marker_id,
@@ -81,7 +85,9 @@ def simulate(
     grid = GridSpec(terrains=terrains, speeds_mps=speeds, runs=runs, seed=seed, base=base)
     check_output(out, overwrite)
     check_rendering()
-    print(format_summary(run_grid(grid, out, overwrite=overwrite, jobs=jobs)))
+    with prepare_output(out, kind="dir", overwrite=True):  # earlier bags: check_output above
+        results = run_grid(grid, out, overwrite=overwrite, jobs=jobs)
+    print(format_summary(results))
 
 
 def run_grid(grid, out: Path, *, overwrite: bool, jobs: int) -> list:
