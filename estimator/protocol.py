@@ -60,6 +60,11 @@ class Split:
 def split(data: Dataset, cfg: ProtocolConfig) -> Split:
     """Leave ``cfg.test_terrain`` out, balance the rest, and split it stratified by ground truth."""
     rest, test = leave_one_terrain_out(data, cfg.test_terrain)
+    if len(rest) == 0:
+        raise DatasetError(
+            f"Holding out {cfg.test_terrain!r} leaves nothing to train on: it is the dataset's only terrain; "
+            "build the dataset from several terrains (train on the others, test on this one)."
+        )
     summary = ""
     if cfg.balance:
         rest, report = balance_speeds(rest, np.random.default_rng(cfg.seed))
@@ -246,11 +251,32 @@ def evaluate_estimator(
     if est.c3_max is not None and abs(est.c3_max - data.c3_max) > 1e-9 * max(1.0, data.c3_max):
         log(f"note: relabelling the dataset with the model's C3_max {est.c3_max:.4f} (dataset: {data.c3_max:.4f})")
         data = data.with_c3_max(est.c3_max)
-    parts = split(data, ProtocolConfig(test_terrain=terrain, seed=seed))
+    seen = trained_on(est)
+    if terrain in seen:
+        log(
+            f"note: leakage: the checkpoint was trained on {terrain!r} (its training terrains: {', '.join(seen)}); "
+            "these scores measure fit, not generalisation to an unseen terrain"
+        )
+    if baselines and set(data.terrains) == {terrain}:
+        raise DatasetError(
+            f"{terrain!r} is the dataset's only terrain: the baselines have no other terrain to be fitted on; "
+            "pass baselines=False (CLI --no-baselines) or a dataset with more terrains."
+        )
+    if baselines:
+        parts = split(data, ProtocolConfig(test_terrain=terrain, seed=seed))
+    else:
+        rest, test = leave_one_terrain_out(data, terrain)
+        parts = Split(train=rest, val=rest.subset(np.zeros(len(rest), bool)), test=test, balance_summary="")
     preds = {"model": est.predict(parts.test.X)}  # the checkpoint's input transform is applied inside
     if baselines:
         preds.update({k: m.predict(parts.test.X) for k, m in fit_baselines(parts, seed).items()})
-    return Evaluation(terrain, parts, preds, evaluate(preds, parts.test))
+    return Evaluation(terrain, parts, preds, {**evaluate(preds, parts.test), "seen_in_training": terrain in seen})
+
+
+def trained_on(est: StabilityEstimator) -> list[str]:
+    """Terrains the estimator's checkpoint was trained on (its ``training_data["train_terrains"]``), or []."""
+    ckpt = est.checkpoint
+    return [str(t) for t in (ckpt.training_data.get("train_terrains") or [])] if ckpt is not None else []
 
 
 def write_evaluation(ev: Evaluation, out: str | Path, title: str) -> str:

@@ -36,7 +36,7 @@ from torch import nn
 from stability_nav.errors import ConfigError, ModelError
 from stability_nav.estimator.checkpoint import Checkpoint, InputTransform, load_checkpoint
 from stability_nav.estimator.models import NormalizedModel, validate_windows
-from stability_nav.spec import WINDOW_SPEC, WindowSpec
+from stability_nav.spec import CHANNEL_LIMITS, WINDOW_SPEC, WindowSpec
 
 #: Shipped weights, relative to the ``stability_nav.estimator`` package.
 DEFAULT_WEIGHTS = "weights/default.pt"
@@ -209,9 +209,10 @@ class StabilityEstimator:
             (N,) float32 scores in [0, 1].
 
         Raises:
-            ModelError: Wrong shape/channel count (the message gives the spec) or NaN/inf values.
+            ModelError: Wrong shape/channel count (the message gives the spec), complex, NaN/inf values, or
+                values beyond :data:`~stability_nav.spec.CHANNEL_LIMITS` (not a physical IMU reading).
         """
-        x = validate_windows(windows, self.spec.shape, ModelError, "windows")
+        x = check_physical(windows, self.spec)
         if len(x) <= self.batch_size:
             return np.clip(self._forward(x), 0.0, 1.0)
         out = np.empty(len(x), np.float32)
@@ -319,6 +320,28 @@ class StreamingEstimator:
         if len(s) > self._length:
             s, start = s[-self._length :], start + len(s) - self._length
         self._buf[np.arange(start, start + len(s)) % self._length] = s
+
+
+def check_physical(windows: np.ndarray, spec: WindowSpec = WINDOW_SPEC) -> np.ndarray:
+    """A real, finite ``(N, C, L)`` float32 batch within :data:`~stability_nav.spec.CHANNEL_LIMITS`.
+
+    Raises:
+        ModelError: Complex input, wrong shape, NaN/inf, or a value no ground robot's IMU reads.
+    """
+    arr = np.asarray(windows)
+    if np.iscomplexobj(arr):
+        raise ModelError(f"windows are complex ({arr.dtype}); pass real float windows (N, 8, 200).")
+    x = validate_windows(arr, spec.shape, ModelError, "windows")
+    if spec.channels == WINDOW_SPEC.channels:
+        over = np.abs(x).max(axis=(0, 2)) > np.asarray(CHANNEL_LIMITS, np.float32)
+        if over.any():
+            c = int(np.argmax(over))
+            raise ModelError(
+                f"windows hold {spec.channels[c]} values up to {float(np.abs(x[:, c]).max()):.3g}, beyond the "
+                f"physically possible {CHANNEL_LIMITS[c]:g} (CHANNEL_LIMITS, SI units): not an IMU reading of "
+                "a ground robot; check the units (rad/s, m/s^2, m/s) and the channel order."
+            )
+    return x
 
 
 def _resolve_backend(backend: str) -> str:

@@ -48,6 +48,7 @@ from stability_nav.estimator.models import (
     validate_windows,
     widen_stem,
 )
+from stability_nav.limits import check_setting
 from stability_nav.spec import WINDOW_SPEC
 
 #: Channel std below this is treated as constant: the channel is only centred (std set to 1).
@@ -82,25 +83,21 @@ class TrainConfig:
 
     def validate(self) -> None:
         """Raise ConfigError on an unusable setting."""
-        checks = {
-            "epochs": self.epochs >= 1,
-            "batch_size": self.batch_size >= 1,
-            "lr": self.lr > 0,
-            "weight_decay": self.weight_decay >= 0,
-            "val_fraction": 0 < self.val_fraction < 1,
-            "eval_batch_size": self.eval_batch_size >= 1,
-            "num_threads": self.num_threads is None or self.num_threads >= 1,
+        ranges = {
+            "epochs": "epochs",
+            "batch_size": "batch_size",
+            "lr": "lr",
+            "weight_decay": "weight_decay",
+            "val_fraction": "val_fraction",
+            "seed": "seed",
+            "eval_batch_size": "batch_size",
+            "num_threads": "threads",
         }
+        for name, key in ranges.items():
+            if getattr(self, name) is not None:
+                check_setting(f"TrainConfig.{name}", getattr(self, name), key)
         if self.device.startswith("cuda") and not torch.cuda.is_available():
-            raise ConfigError(
-                f"TrainConfig.device = {self.device!r} but no CUDA device is available; use 'cpu'."
-            )
-        for name, ok in checks.items():
-            if not ok:
-                raise ConfigError(
-                    f"TrainConfig.{name} = {getattr(self, name)!r} is out of range; "
-                    "use a positive value (val_fraction in (0, 1))."
-                )
+            raise ConfigError(f"TrainConfig.device = {self.device!r} but no CUDA device is available; use 'cpu'.")
 
 
 @dataclass(frozen=True)
@@ -230,9 +227,7 @@ def training_summary(
         ``{"n_windows", "terrains", "speeds_mps", "counts": {"terrain@speed": n}, ...}``.
     """
     terrain, speed = np.asarray(terrain).astype(str), np.asarray(speed, np.float64)
-    keys, counts = np.unique(
-        np.char.add(np.char.add(terrain, "@"), np.round(speed, 3).astype(str)), return_counts=True
-    )
+    keys, counts = np.unique(np.char.add(np.char.add(terrain, "@"), np.round(speed, 3).astype(str)), return_counts=True)
     out: dict = {
         "n_windows": int(terrain.size),
         "terrains": sorted(set(terrain.tolist())),
@@ -319,9 +314,7 @@ def _reporter(progress: Progress, epochs: int) -> tuple[Callable[[EpochLog], Non
     bar = tqdm(total=epochs, desc="train", unit="epoch")
 
     def report(log: EpochLog) -> None:
-        bar.set_postfix(
-            train=f"{log.train_loss:.4g}", val=f"{log.val_loss:.4g}", best=f"{log.best_val_loss:.4g}"
-        )
+        bar.set_postfix(train=f"{log.train_loss:.4g}", val=f"{log.val_loss:.4g}", best=f"{log.best_val_loss:.4g}")
         bar.update(1)
 
     return report, bar.close
@@ -416,9 +409,7 @@ def _run_epochs(
                 best_state = {k: v.detach().clone() for k, v in model.state_dict().items()}
             result.train_losses.append(train_loss)
             result.val_losses.append(val_loss)
-            report(
-                EpochLog(epoch, train_loss, val_loss, result.best_val_loss, is_best, time.perf_counter() - t0)
-            )
+            report(EpochLog(epoch, train_loss, val_loss, result.best_val_loss, is_best, time.perf_counter() - t0))
     finally:
         close()
     if best_state:
@@ -488,9 +479,7 @@ def pretrain_velocity(
     Xt, yt, Xv, yv = _split_or_given(X6, v_xy, X_val, v_val, cfg, _random_splitter)
     with torch.random.fork_rng(devices=[]):
         torch.manual_seed(cfg.seed)
-        model = build_model(
-            arch, PRETRAIN_SPEC.n_channels, 2, output_activation="identity", **(arch_kwargs or {})
-        )
+        model = build_model(arch, PRETRAIN_SPEC.n_channels, 2, output_activation="identity", **(arch_kwargs or {}))
     return fit(model, Xt, yt, Xv, yv, cfg, progress)
 
 

@@ -39,6 +39,7 @@ from stability_nav.estimator.labels.outliers import OUTLIER_RULES, OutlierConfig
 from stability_nav.estimator.labels.tasks import FrameProgress, Log, TaskResult, run_tasks, settle, with_progress
 from stability_nav.estimator.labels.velocity import check_velocity_source
 from stability_nav.estimator.labels.windows import DROP_REASONS, WindowConfig, Windows, make_windows
+from stability_nav.limits import check_setting
 from stability_nav.recording import Recording
 from stability_nav.spec import COVERAGE_MIN
 
@@ -71,10 +72,9 @@ class DatasetConfig:
     skip_empty: bool = False
 
     def __post_init__(self) -> None:
-        if not 0 <= self.coverage_min <= 1:
-            raise ConfigError(f"DatasetConfig.coverage_min must lie in [0, 1], got {self.coverage_min!r}.")
-        if not self.speed_round_mps > 0:
-            raise ConfigError(f"DatasetConfig.speed_round_mps must be > 0, got {self.speed_round_mps!r}.")
+        check_setting("DatasetConfig.coverage_min", self.coverage_min, "coverage_min")
+        check_setting("DatasetConfig.speed_round_mps", self.speed_round_mps, "speed")
+        check_setting("DatasetConfig.window.stride", self.window.stride, "stride")
 
 
 @dataclass
@@ -285,6 +285,7 @@ class DatasetTask:
     marker: MarkerOptions = field(default_factory=MarkerOptions)
     terrain: str | None = None
     speed_mps: float | None = None
+    pose_source: Path | None = None
 
 
 def _require_images(rec: Recording, task: DatasetTask) -> None:
@@ -320,7 +321,7 @@ def dataset_part(task: DatasetTask, progress: FrameProgress | None = None) -> tu
     if isinstance(task.source, Recording):
         rec = task.source
     else:
-        rec = task.read.read(Path(task.source), require=("imu",))
+        rec = task.read.read(Path(task.source), require=("imu",), pose_source=task.pose_source)
         if task.label_fn is None:
             _require_images(rec, task)
         _require_terrain(rec, task)
@@ -398,6 +399,7 @@ def build_dataset(
     seed: int = 0,
     read: ReadOptions | None = None,
     marker: MarkerOptions | None = None,
+    pose_source: str | os.PathLike | None = None,
     jobs: int = 1,
     config: dict | None = None,
     log: Log | None = None,
@@ -413,7 +415,9 @@ def build_dataset(
         balance: Balance the speed levels of each terrain (seeded by ``seed``).
         read: How paths are read (topics, IMU mounting, resampling).
         marker: The tracked marker (None fields: from the trial metadata).
-        jobs: Worker processes (one source each).
+        pose_source: A bag or CSV run whose IMU, GPS, odometry and camera info fill in what path sources
+            lack (a video has frames only; see :func:`~stability_nav.io.readers.read_recording`).
+        jobs: Worker processes (one source each, at most :data:`~stability_nav.limits.JOBS_MAX`).
         config: Extra settings recorded in ``metadata["config"]``.
         log: Receives ``note: ...`` and ``skipped ...: ...`` lines (default: notes re-issued as warnings).
 
@@ -426,10 +430,15 @@ def build_dataset(
     """
     cfg = cfg or DatasetConfig()
     check_velocity_source(cfg.velocity_source)
+    check_setting("jobs", jobs, "jobs")
+    check_setting("seed", seed, "seed")
+    pose = None if pose_source is None else Path(pose_source)
     n = len(sources)
     per_t, per_s = _per_source(terrains, n, "terrains"), _per_source(speeds, n, "speeds")
     read, marker = read or ReadOptions(), marker or MarkerOptions()
-    tasks = [DatasetTask(s, cfg, label_fn, read, marker, t, v) for s, t, v in zip(sources, per_t, per_s, strict=True)]
+    tasks = [
+        DatasetTask(s, cfg, label_fn, read, marker, t, v, pose) for s, t, v in zip(sources, per_t, per_s, strict=True)
+    ]
     results = run_tasks(dataset_part, tasks, jobs, "dataset")
     report = BuildReport(notes=[note for r in results for note in r.notes])
     done = settle(results, not cfg.skip_empty, log or _warn)

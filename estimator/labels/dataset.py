@@ -341,9 +341,8 @@ def load_dataset(path: str | Path, expect_spec: WindowSpec | None = WINDOW_SPEC)
     except DatasetError:
         raise
     except (OSError, ValueError, zipfile.BadZipFile, EOFError) as err:
-        raise DatasetError(
-            f"Dataset file {str(path)!r} is corrupt or not an .npz ({type(err).__name__}: {err}); rebuild it."
-        ) from err
+        why = "not an .npz archive" if "allow_pickle" in str(err) else f"{type(err).__name__}: {err}"
+        raise DatasetError(f"Dataset file {str(path)!r} is corrupt or not an .npz ({why}); rebuild it.") from err
     return _from_arrays(raw, path, expect_spec)
 
 

@@ -12,12 +12,11 @@ import dataclasses
 from collections.abc import Sequence
 from pathlib import Path
 
-import numpy as np
-
-from stability_nav.errors import ConfigError, OutputExistsError, RecordingError, RecordingNotFoundError
+from stability_nav.errors import RecordingError, RecordingNotFoundError
 from stability_nav.io.mounting import parse_mounting
 from stability_nav.io.readers import read_recording
 from stability_nav.io.video import VIDEO_SUFFIXES
+from stability_nav.limits import check_setting
 from stability_nav.recording import Recording
 from stability_nav.spec import WINDOW_SPEC
 from stability_nav.topics import DEFAULT_TOPICS, Topics
@@ -77,8 +76,8 @@ class MarkerOptions:
             get_dictionary(self.dictionary)
         if self.marker_id is not None:
             MarkerDetector(self.dictionary or "DICT_6X6_250", self.marker_id)
-        if self.marker_size_m is not None and not (np.isfinite(self.marker_size_m) and self.marker_size_m > 0):
-            raise ConfigError(f"--marker-size {self.marker_size_m!r} m must be positive; pass the printed side.")
+        if self.marker_size_m is not None:
+            check_setting("marker_size_m", self.marker_size_m, "marker_size")
 
     def labeller(self, coverage_min: float):
         """The C3 labeller (a ``LabelFn``) for this marker; None fields come from each trial's metadata."""
@@ -162,13 +161,3 @@ def input_stem(path: Path) -> str:
     if path.is_file() and (path.parent / "metadata.yaml").is_file():
         return path.parent.name
     return path.stem if path.suffix.lower() in (*RECORDING_SUFFIXES, ".csv") else path.name
-
-
-def check_outputs(paths: Sequence[Path], overwrite: bool) -> None:
-    """Raise OutputExistsError if any of ``paths`` exists and ``overwrite`` is False."""
-    existing = [p for p in paths if p.exists()]
-    if existing and not overwrite:
-        raise OutputExistsError(
-            f"Output {str(existing[0])!r} already exists ({len(existing)} of {len(paths)} outputs do); "
-            "pass --overwrite to replace it or choose another --out."
-        )

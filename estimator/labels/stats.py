@@ -63,6 +63,17 @@ class StatsRow:
         return (self.mean, self.std, self.min, self.q25, self.median, self.q75, self.max)
 
 
+def check_normalised(data: Dataset, tol: float = 1e-6) -> None:
+    """Raise DatasetError unless every label ``y = C3 / C3_max`` lies in [0, 1] (within ``tol``)."""
+    y = np.asarray(data.y, np.float64)
+    lo, hi = float(np.nanmin(y, initial=0.0)), float(np.nanmax(y, initial=0.0))
+    if lo < -tol or hi > 1 + tol:
+        raise DatasetError(
+            f"Dataset labels y = C3 / C3_max lie in [{lo:.4g}, {hi:.4g}], {'above 1' if hi > 1 + tol else 'below 0'}: "
+            "they must lie in [0, 1] (C3_max is the largest C3); rebuild the dataset with `stability-nav dataset`."
+        )
+
+
 def terrain_order(names: Sequence[str]) -> list[str]:
     """Paper classes first (roughness order), then any others alphabetically."""
     known = [t for t in TERRAIN_NAMES if t in set(names)]
@@ -96,6 +107,7 @@ def table1(data: Dataset) -> list[StatsRow]:
         raise DatasetError("Cannot compute Table I of an empty dataset; build it from recordings first.")
     if not np.isfinite(data.y).all():
         raise DatasetError("Dataset y is not normalised (NaN); build it with build_dataset or call with_c3_max.")
+    check_normalised(data)
     rows = []
     y = data.y.astype(np.float64)
     for terrain in terrain_order(data.terrains):  # loop over groups, not frames

@@ -35,6 +35,7 @@ from stability_nav.estimator.labels.inputs import MarkerOptions, ReadOptions, in
 from stability_nav.estimator.labels.tasks import FrameProgress, Log, run_tasks, settle, with_progress
 from stability_nav.io.atomic import atomic_write_texts
 from stability_nav.io.validate import one_line
+from stability_nav.limits import check_setting
 from stability_nav.recording import Recording
 from stability_nav.spec import COVERAGE_MIN, WINDOW_SPEC, WINDOW_STRIDE
 
@@ -87,6 +88,10 @@ class LabelTask:
     coverage_min: float = COVERAGE_MIN
     stride: int = WINDOW_STRIDE
     pose_source: Path | None = None
+
+    def __post_init__(self) -> None:
+        check_setting("LabelTask.coverage_min", self.coverage_min, "coverage_min")
+        check_setting("LabelTask.stride", self.stride, "stride")
 
 
 def windows_csv_for(frames_csv: Path) -> Path:
@@ -249,6 +254,7 @@ def label_recordings(tasks: Sequence[LabelTask], *, jobs: int = 1, strict: bool 
     Raises:
         StabilityNavError: With ``strict`` the first failure; else when every recording failed.
     """
+    check_setting("jobs", jobs, "jobs")
     results = run_tasks(label_one, tasks, jobs, "label")
     done = settle(results, strict, log)
     if not done:

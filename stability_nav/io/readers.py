@@ -200,7 +200,8 @@ def _check_require(rec: Recording, require: Collection[str]) -> None:
         have = [name for name in RECORDING_STREAMS if getattr(rec, name) is not None] or "none"
         raise RecordingError(
             f"{rec.source}: no {', '.join(missing)} stream (it has {have}); "
-            "point at a recording that has it, or give pose_source / velocity_source"
+            "point at a recording that has it, or read it from a pose source (a bag or CSV run with the IMU, GPS "
+            "and odometry: read_recording(pose_source=...), CLI --pose-source)"
         )
 
 

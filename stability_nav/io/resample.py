@@ -15,6 +15,7 @@ Method (explicit, so a reviewer can judge what the estimator sees):
 
 from __future__ import annotations
 
+import math
 import warnings
 
 import numpy as np
@@ -23,10 +24,15 @@ from scipy.spatial.transform import Rotation, Slerp
 
 from stability_nav.errors import RecordingError
 from stability_nav.io.validate import RecordingWarning
+from stability_nav.limits import check_memory, check_range, check_setting
 from stability_nav.recording import ImuStream
 
 #: A gap between samples longer than this many median periods is reported when resampling across it.
 GAP_FACTOR = 5.0
+
+#: Memory one output sample costs while resampling (grid, interpolated gyro+accel and orientation, float64,
+#: with the interpolator's temporaries): the estimate :func:`resample_imu` checks against the budget.
+BYTES_PER_SAMPLE = 8 * (1 + 2 * 6 + 2 * 4)
 
 
 def uniform_grid(t0_ns: int, t1_ns: int, rate_hz: float) -> np.ndarray:
@@ -57,6 +63,14 @@ def resample_imu(imu: ImuStream, rate_hz: float, *, source: str = "IMU") -> ImuS
     """
     if len(imu.t_ns) < 2:
         raise RecordingError(f"{source}: cannot resample an IMU stream of {len(imu.t_ns)} sample(s)")
+    rate = check_range("rate_hz", rate_hz, 0.0, math.inf, "Hz")  # real and finite first
+    n_out = (int(imu.t_ns[-1]) - int(imu.t_ns[0])) * rate / 1e9 + 1
+    check_memory(
+        f"{source}: resampling the IMU at {rate:g} Hz ({n_out:.3g} samples)",
+        n_out * BYTES_PER_SAMPLE,
+        "resample at the window rate (200 Hz for the estimator)",
+    )
+    check_setting("rate_hz", rate, "rate_hz")
     _warn_gaps(imu.t_ns, source)
     grid = uniform_grid(int(imu.t_ns[0]), int(imu.t_ns[-1]), rate_hz)
     t_src = (imu.t_ns - imu.t_ns[0]).astype(np.float64)
