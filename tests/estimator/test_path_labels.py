@@ -374,3 +374,16 @@ def test_husky_dataset_rows_and_patches(husky_out):
     assert patch.shape == (2, 5, 5) and float(patch[1, 2, 2]) >= 1  # the pose's own cell was driven over
     with pytest.raises(ConfigError, match="needs a grid"):
         PathLabelDataset(read_labels(husky_out / "labels.parquet"), mode="patches")
+
+
+@pytest.mark.slow
+def test_simulated_trial_bag_gets_c3_where_the_marker_was_seen(sim_bag, tmp_path):
+    out = tmp_path / "labels"
+    assert main(["label-path", str(sim_bag), "--velocity-source", "gps", "--out", str(out)]) == 0
+    table = read_labels(out / "labels.parquet")
+    has_c3 = np.isfinite(table["c3"])
+    assert has_c3.any() and np.isfinite(table["instability"]).all()
+    from stability_nav.estimator import load_default
+
+    c3_max = load_default().c3_max
+    np.testing.assert_allclose(table["c3_norm"][has_c3], table["c3"][has_c3] / c3_max, rtol=1e-6)
