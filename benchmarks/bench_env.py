@@ -8,7 +8,9 @@ Measured in one run, interleaved in rounds (median over rounds) because other pr
 3. 8 envs in one process (``SyncVectorEnv``): cost off, cost per env (8 estimator calls per step), batched
    cost (:class:`~stability_nav.envs.wrappers.StabilityCostVector`, one forward pass of 8 per step).
 
-Overhead ratio = (time of the env steps) / (time of the same number of raw physics steps).
+Overhead ratio = (time of the env steps) / (time of the same number of raw physics steps), from the process's
+CPU time (``time.process_time``), which other processes on the shared cores disturb far less than wall time;
+steps/s are given from both.
 
 Usage: ``python benchmarks/bench_env.py [--steps 100] [--rounds 3] [--size 30] [--out benchmarks/results/env.md]``
 """
@@ -36,15 +38,26 @@ from stability_nav.estimator import load_default
 from stability_nav.terrain import TERRAIN_CLASSES
 
 
-def raw_steps_per_s(model: mujoco.MjModel, data: mujoco.MjData, n: int) -> float:
-    """Raw ``mj_step`` rate (steps/s) on a copy of the state under the current controls."""
+class Clock:
+    """Wall and CPU time of a block: ``with Clock() as c: ...`` then ``c.wall``, ``c.cpu`` (s)."""
+
+    def __enter__(self) -> Clock:
+        self._w, self._c = time.perf_counter(), time.process_time()
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.wall, self.cpu = time.perf_counter() - self._w, time.process_time() - self._c
+
+
+def raw_steps_per_s(model: mujoco.MjModel, data: mujoco.MjData, n: int) -> tuple[float, float]:
+    """Raw ``mj_step`` rate (wall, CPU steps/s) on a copy of the state under the current controls."""
     d = mujoco.MjData(model)
     d.qpos[:], d.qvel[:], d.ctrl[:] = data.qpos, data.qvel, data.ctrl
     mujoco.mj_forward(model, d)
-    t = time.perf_counter()
-    for _ in range(n):
-        mujoco.mj_step(model, d)
-    return n / (time.perf_counter() - t)
+    with Clock() as c:
+        for _ in range(n):
+            mujoco.mj_step(model, d)
+    return n / c.wall, n / c.cpu
 
 
 def _action(i: int, k: int | None = None) -> np.ndarray:
@@ -52,35 +65,38 @@ def _action(i: int, k: int | None = None) -> np.ndarray:
     return a if k is None else np.tile(a, (k, 1))
 
 
-def single_env_rate(env: gym.Env, steps: int, seed: int) -> float:
+def single_env_rate(env: gym.Env, steps: int, seed: int) -> tuple[float, float]:
     env.reset(seed=seed)
     for i in range(12):  # past the first full window, so the cost runs
         env.step(_action(i))
-    t = time.perf_counter()
-    for i in range(steps):
-        _, _, term, trunc, _ = env.step(_action(i))
-        if term or trunc:
-            env.reset()
-    return steps / (time.perf_counter() - t)
+    with Clock() as c:
+        for i in range(steps):
+            _, _, term, trunc, _ = env.step(_action(i))
+            if term or trunc:
+                env.reset()
+    return steps / c.wall, steps / c.cpu
 
 
-def vector_env_rate(venv, steps: int, seed: int) -> float:
-    """Env steps/s summed over the sub-envs (vector steps/s times num_envs)."""
+def vector_env_rate(venv, steps: int, seed: int) -> tuple[float, float]:
+    """Env steps/s summed over the sub-envs (vector steps/s times num_envs), wall and CPU."""
     venv.reset(seed=seed)
     for i in range(12):
         venv.step(_action(i, venv.num_envs))
-    t = time.perf_counter()
-    for i in range(steps):
-        venv.step(_action(i, venv.num_envs))
-    return steps * venv.num_envs / (time.perf_counter() - t)
+    with Clock() as c:
+        for i in range(steps):
+            venv.step(_action(i, venv.num_envs))
+    return steps * venv.num_envs / c.wall, steps * venv.num_envs / c.cpu
 
 
-def _trial_world_rate(n: int) -> float:
+def _trial_world_rate(n: int) -> tuple[float, float]:
     sim = RobotSim(WorldSpec(terrain=TERRAIN_CLASSES["dirt_rocks"]), seed=0)
     sim.settle(0.5)
     sim.command(1.0, 0.0)
     sim.step(60)
     return raw_steps_per_s(sim.model, sim.data, n)
+
+
+RAW = "raw mj_step, nav world (equiv. env steps/s)"
 
 
 def run(steps: int, rounds: int, size_m: float, n_envs: int = 8) -> dict:
@@ -97,14 +113,15 @@ def run(steps: int, rounds: int, size_m: float, n_envs: int = 8) -> dict:
     v_bat = StabilityCostVector(
         gym.make_vec(NAV_ENV_ID, n_envs, vectorization_mode="sync", **vec_kw, window_in_info=True), estimator=est
     )
-    rows: dict[str, list[float]] = {}
+    rows: dict[str, list[tuple[float, float]]] = {}
     for r in range(rounds):
         off.reset(seed=r)
         off.step(_action(0))
+        raw_nav = raw_steps_per_s(off.sim.model, off.sim.data, steps * 30)
+        raw_trial = _trial_world_rate(steps * 30)
         res = {
-            "raw mj_step, nav world (equiv. env steps/s)": raw_steps_per_s(off.sim.model, off.sim.data, steps * 30)
-            / per_action,
-            "raw mj_step, field-trial world (equiv.)": _trial_world_rate(steps * 30) / per_action,
+            RAW: (raw_nav[0] / per_action, raw_nav[1] / per_action),
+            "raw mj_step, field-trial world (equiv.)": (raw_trial[0] / per_action, raw_trial[1] / per_action),
             "1 env, cost off": single_env_rate(off, steps, r),
             "1 env, cost per env": single_env_rate(own, steps, r),
             f"{n_envs} envs sync, cost off": vector_env_rate(v_off, steps // 4, r),
@@ -113,19 +130,20 @@ def run(steps: int, rounds: int, size_m: float, n_envs: int = 8) -> dict:
         }
         for k, v in res.items():
             rows.setdefault(k, []).append(v)
-        print(f"round {r + 1}/{rounds}: " + ", ".join(f"{k}: {v:.1f}" for k, v in res.items()), flush=True)
+        done = ", ".join(f"{k}: {v[0]:.1f}/{v[1]:.1f}" for k, v in res.items())
+        print(f"round {r + 1}/{rounds} (wall/CPU steps/s): {done}", flush=True)
     for e in (off, own, v_off, v_own, v_bat):
         e.close()
     return {
-        "median": {k: statistics.median(v) for k, v in rows.items()},
+        "wall": {k: statistics.median(w for w, _ in v) for k, v in rows.items()},
+        "cpu": {k: statistics.median(c for _, c in v) for k, v in rows.items()},
         "build_s": build_s,
         "per_action": per_action,
     }
 
 
 def write(res: dict, out: Path, steps: int, rounds: int, size_m: float, load: tuple) -> None:
-    med = res["median"]
-    raw = med["raw mj_step, nav world (equiv. env steps/s)"]
+    wall, cpu = res["wall"], res["cpu"]
     lines = [
         "# RoughTerrainNav-v0 speed (benchmarks/bench_env.py)",
         "",
@@ -135,17 +153,18 @@ def write(res: dict, out: Path, steps: int, rounds: int, size_m: float, load: tu
         f"interleaved rounds of {steps} env steps (vector: {steps // 4} vector steps). Building one env (map, "
         f"surface, model): {res['build_s']:.1f} s.",
         "",
-        "| configuration | env steps/s | overhead vs raw mj_step |",
-        "|---|---|---|",
+        "| configuration | env steps/s (wall) | env steps/s (CPU time) | overhead vs raw mj_step (CPU time) |",
+        "|---|---|---|---|",
     ]
-    for k, v in med.items():
-        lines.append(f"| {k} | {v:.1f} | {raw / v:.2f}x |")
+    for k in wall:
+        lines.append(f"| {k} | {wall[k]:.1f} | {cpu[k]:.1f} | {cpu[RAW] / cpu[k]:.2f}x |")
     lines += [
         "",
-        "Overhead = (raw physics steps/s / 60) / env steps/s: 1.00x would be the env costing nothing beyond "
-        "`mj_step`. The env's own work per step is the sensors of RobotSim (200 Hz IMU, GNSS, odometry), the "
-        "per-tyre terrain-class contact update (100 Hz), the observation (patch lookup), the stability metrics "
-        "and the cost. 'batched cost' runs the estimator once per vector step on all 8 windows.",
+        "Overhead = (raw physics steps/s / 60) / env steps/s, both in CPU time of this process: 1.00x would be "
+        "the env costing nothing beyond `mj_step`. The env's own work per step is the sensors of RobotSim "
+        "(200 Hz IMU, GNSS, odometry), the per-tyre terrain-class contact update (100 Hz), the observation "
+        "(patch lookup), the stability metrics and the cost. 'batched cost' runs the estimator once per vector "
+        "step on all 8 windows.",
         "",
     ]
     out.parent.mkdir(parents=True, exist_ok=True)

@@ -403,7 +403,7 @@ class RoughTerrainNavEnv(gym.Env):
         return int(round(n))
 
     def _make_worlds(self, terrain_map, map_seed, size_m, res_m, rough, smooth, cell_m, blend_m):
-        marker = MarkerSpec(size_m=2.0) if self._camera else None
+        marker = MarkerSpec(size_m=2.0, center_height_m=1.5) if self._camera else None  # whole board above ground
         cam = CameraSpec(width=640, height=480)
         if terrain_map is not None:
             tmap = terrain_map if isinstance(terrain_map, TerrainMap) else TerrainMap.load(terrain_map)
@@ -738,7 +738,7 @@ class RoughTerrainNavEnv(gym.Env):
             self._renderer, _ = make_renderer(self.sim.model, w, h)
             self._scene = mujoco.MjvOption()
             self._scene.geomgroup[:] = 0
-            self._scene.geomgroup[1:4] = 1
+            self._scene.geomgroup[1] = self._scene.geomgroup[3] = 1  # robot and terrain (not the label-camera set)
         self._renderer.update_scene(self.sim.data, camera=self._chase_camera(), scene_option=self._scene)
         return self._renderer.render()
 

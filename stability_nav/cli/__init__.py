@@ -11,6 +11,8 @@ command            module                                       library
 ``evaluate``       :mod:`stability_nav.cli.model`               ``estimator.protocol.evaluate_estimator``
 ``demo``           :mod:`stability_nav.cli.demo`                ``stability_nav.demo.run_demo``
 ``label-path``     :mod:`stability_nav.cli.path_labels`         ``estimator.path_labels.pipeline.label_paths``
+``plan``           :mod:`stability_nav.cli.plan`                ``stability_nav.planners.run.plan_to_folder``
+``costmap build``  :mod:`stability_nav.cli.plan`                ``stability_nav.planners.costmap``
 =================  ===========================================  ==============================================
 
 Command modules import only typer and light core modules at import time; every heavy library (numpy, torch,
@@ -26,7 +28,7 @@ import sys
 
 import typer
 
-from stability_nav.cli import demo, labels, model, path_labels, simulate
+from stability_nav.cli import demo, labels, model, path_labels, plan, rl, simulate
 from stability_nav.errors import StabilityNavError
 
 app = typer.Typer(
@@ -44,7 +46,9 @@ app.command("dataset-stats")(labels.dataset_stats)
 app.command("train")(model.train)
 app.command("evaluate")(model.evaluate)
 app.command("demo")(demo.demo)
+app.add_typer(rl.app, name="rl")
 app.command("label-path")(path_labels.label_path)
+plan.register(app)
 
 
 def _click_exceptions():

@@ -182,3 +182,23 @@ def test_sb3_subproc_vec_env():
         _, _, dones, infos = venv.step(np.zeros((2, 2), np.float32))
     assert dones.all() and all("terminal_observation" in i for i in infos)
     venv.close()
+
+
+def test_rgb_array_chase_view_shows_the_terrain():
+    e = RoughTerrainNavEnv(**{**SMALL, "render_mode": "rgb_array", "width": 96, "height": 72})
+    e.reset(seed=0)
+    e.step(np.zeros(2, np.float32))
+    img = e.render()
+    e.close()
+    assert img.shape == (72, 96, 3) and img.dtype == np.uint8
+    assert img.reshape(-1, 3).std(axis=0).max() > 5  # not a blank frame
+    assert e.metadata["render_fps"] == 10
+
+
+def test_human_render_mode_needs_a_display(monkeypatch):
+    from stability_nav.errors import RenderError
+
+    monkeypatch.delenv("DISPLAY", raising=False)
+    monkeypatch.delenv("WAYLAND_DISPLAY", raising=False)
+    with pytest.raises(RenderError, match="display"):
+        RoughTerrainNavEnv(**{**SMALL, "render_mode": "human"})

@@ -1,0 +1,233 @@
+"""PPO with cost_weight 0 against a positive weight on RoughTerrainNav-v0, several seeds, held-out evaluation.
+
+Question: does minimising the *predicted* instability (the shipped estimator's score of the latest 8 x 200
+window, the env's ``info["cost"]``) lower the *measured* instability (camera C3 of the frames, physics
+stability metrics), and what does it cost in time to goal?
+
+One command reruns everything (resumable: finished runs are skipped)::
+
+    python experiments/rl/run.py                  # train + evaluate every (weight, seed), then the report
+    python experiments/rl/run.py --report-only    # rebuild results.json / results.md / learning_curves.png
+
+Per run ``runs/w<weight>_s<seed>/``: ``policy.zip``, ``config.json``, ``curves.csv`` (one row per training
+episode), ``logs/`` (SB3 CSV; TensorBoard too where installed) and ``eval.json``; the policy is also copied to
+``policies/w<weight>_s<seed>.zip``. Two worker processes at most (the machine has 2 cores).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import resource
+import shutil
+import sys
+import time
+from concurrent.futures import ProcessPoolExecutor, as_completed
+from pathlib import Path
+
+os.environ.setdefault("MUJOCO_GL", "egl")
+os.environ.setdefault("OMP_NUM_THREADS", "1")
+
+import numpy as np
+
+HERE = Path(__file__).resolve().parent
+WEIGHTS = ("0.0", "1.0")
+SEEDS = (0, 1, 2)
+TRAIN_MAPS = tuple(range(8))
+EVAL_MAPS = (1000, 1001, 1002, 1003)
+CAMERA_MAPS = (1000,)
+MAP_SIZE_M = 15.0
+EPISODE_S = 25.0
+PHYSICS_KEYS = ("mean_ssm_m", "min_ssm_m", "mean_fasm_rad", "mean_zmp_margin_m", "mean_abs_ltr")
+
+
+def run_dir(weight: str, seed: int) -> Path:
+    return HERE / "runs" / f"w{weight}_s{seed}"
+
+
+def train_and_evaluate(weight: str, seed: int, timesteps: int) -> dict:
+    """One (weight, seed): train, evaluate on held-out maps (camera C3 on CAMERA_MAPS), write eval.json."""
+    import torch
+
+    torch.set_num_threads(1)
+    from stability_nav.envs.rl import TrainConfig, default_c3_max, episode_c3, evaluate_policy, train_policy
+
+    out = run_dir(weight, seed)
+    t0 = time.perf_counter()
+    if not (out / "policy.zip").is_file():
+        cfg = TrainConfig(
+            cost_weight=float(weight),
+            timesteps=timesteps,
+            seed=seed,
+            map_seeds=TRAIN_MAPS,
+            map_size_m=MAP_SIZE_M,
+            max_episode_seconds=EPISODE_S,
+            n_steps=512,
+            batch_size=64,
+            n_epochs=10,
+        )
+        train_policy(cfg, out)
+    train_s = time.perf_counter() - t0
+    peak_train_mb = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
+    plain = evaluate_policy(out, EVAL_MAPS)
+    c3_max = default_c3_max()
+    cam = evaluate_policy(out, CAMERA_MAPS, camera=True, label_fn=lambda rec: episode_c3(rec, c3_max))
+    res = {
+        "weight": weight,
+        "seed": seed,
+        "timesteps": timesteps,
+        "train_wall_s": round(train_s, 1),
+        "eval_wall_s": round(time.perf_counter() - t0 - train_s, 1),
+        "peak_rss_mb": round(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024, 1),
+        "peak_rss_after_training_mb": round(peak_train_mb, 1),
+        "eval": plain,
+        "camera_eval": cam,
+    }
+    (out / "eval.json").write_text(json.dumps(res, indent=2))
+    policies = HERE / "policies"
+    policies.mkdir(exist_ok=True)
+    shutil.copy2(out / "policy.zip", policies / f"w{weight}_s{seed}.zip")
+    return res
+
+
+def _per_seed(evals: list[dict], key: str, camera: bool = False) -> list[float]:
+    part = "camera_eval" if camera else "eval"
+    return [round(float(e[part]["summary"].get(key, float("nan"))), 4) for e in evals]
+
+
+def aggregate(timesteps: int) -> dict:
+    """results.json: per weight, per-seed lists of every reported quantity (seed order in ``seeds``)."""
+    out = {}
+    for w in WEIGHTS:
+        evals = [json.loads(p.read_text()) for s in SEEDS if (p := run_dir(w, s) / "eval.json").is_file()]
+        if not evals:
+            continue
+        entry = {
+            "seeds": [e["seed"] for e in evals],
+            "timesteps": timesteps,
+            "success_rate": _per_seed(evals, "success_rate"),
+            "time_to_goal_s": _per_seed(evals, "time_to_goal_s"),
+            "predicted_instability": _per_seed(evals, "predicted_instability"),
+            "measured_c3": _per_seed(evals, "measured_c3", camera=True),
+            "camera_predicted_instability": _per_seed(evals, "predicted_instability", camera=True),
+            **{k: _per_seed(evals, k) for k in PHYSICS_KEYS},
+            "physics_error_rate": _per_seed(evals, "physics_error"),
+            "train_wall_s": [e["train_wall_s"] for e in evals],
+            "peak_rss_mb": [e["peak_rss_mb"] for e in evals],
+            "eval_maps": list(EVAL_MAPS),
+            "camera_maps": list(CAMERA_MAPS),
+        }
+        out[w] = entry
+    (HERE / "results.json").write_text(json.dumps(out, indent=2))
+    return out
+
+
+def _fmt(values: list[float]) -> str:
+    v = np.array(values, float)
+    v = v[np.isfinite(v)]
+    if v.size == 0:
+        return "n/a"
+    return f"{v.mean():.3f} ± {v.std():.3f} (n={v.size})"
+
+
+def learning_curves(path: Path) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, axes = plt.subplots(1, 3, figsize=(14, 4))
+    colours = {"0.0": "tab:blue", "1.0": "tab:red"}
+    for w in WEIGHTS:
+        for s in SEEDS:
+            f = run_dir(w, s) / "curves.csv"
+            if not f.is_file():
+                continue
+            data = np.genfromtxt(f, delimiter=",", names=True)
+            if data.size < 2:
+                continue
+            k = max(1, min(20, data.size // 5))
+            smooth = lambda x, k=k: np.convolve(x, np.ones(k) / k, mode="valid")  # noqa: E731
+            t = data["timesteps"][k - 1 :]
+            label = f"cost_weight {w}" if s == SEEDS[0] else None
+            for ax, col in zip(axes, ("episode_return", "mean_cost", "success"), strict=True):
+                ax.plot(t, smooth(data[col]), color=colours[w], alpha=0.7, label=label)
+    for ax, title in zip(axes, ("episode return", "mean predicted instability", "success rate"), strict=True):
+        ax.set(xlabel="timesteps", title=f"{title} (moving mean)")
+        ax.grid(alpha=0.3)
+    axes[0].legend()
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+
+
+def report(results: dict, timesteps: int) -> None:
+    rows = [
+        ("success rate (held-out maps)", "success_rate"),
+        ("time to goal (s, successful episodes)", "time_to_goal_s"),
+        ("mean predicted instability", "predicted_instability"),
+        ("measured C3 / C3_max (camera, map 1000)", "measured_c3"),
+        ("predicted instability, same camera episode", "camera_predicted_instability"),
+        ("mean static stability margin (m)", "mean_ssm_m"),
+        ("min static stability margin (m)", "min_ssm_m"),
+        ("mean force-angle margin (rad)", "mean_fasm_rad"),
+        ("mean ZMP margin (m)", "mean_zmp_margin_m"),
+        ("mean abs(LTR)", "mean_abs_ltr"),
+        ("physics errors per episode", "physics_error_rate"),
+        ("training wall time (s)", "train_wall_s"),
+        ("peak RSS of the run's process (MB)", "peak_rss_mb"),
+    ]
+    ws = [w for w in WEIGHTS if w in results]
+    lines = [
+        "# PPO on RoughTerrainNav-v0: cost_weight 0 vs 1 (experiments/rl/run.py)",
+        "",
+        f"SB3 PPO (MlpPolicy 64x64, n_steps 512, batch 64, 10 epochs, lr 3e-4), **{timesteps} env steps per run** "
+        f"({timesteps / 10:.0f} s of simulated driving), seeds {list(SEEDS)}; training maps: generated "
+        f"{MAP_SIZE_M:g} m x {MAP_SIZE_M:g} m arenas with seeds {TRAIN_MAPS[0]}..{TRAIN_MAPS[-1]} (one per "
+        f"episode), {EPISODE_S:g} s episodes. Evaluation: deterministic policy, one episode on each held-out map "
+        f"{list(EVAL_MAPS)}; camera C3 from the 60 Hz label camera (640x480, 2 m ArUco board 3 m behind the goal) "
+        f"on map {list(CAMERA_MAPS)}, window C3 of the paper divided by the shipped estimator's C3_max. Both arms "
+        "compute the cost with the shipped estimator; weight 0 only leaves it out of the reward. "
+        "Values: mean ± std over seeds (n = seeds with a finite value).",
+        "",
+        "| quantity | " + " | ".join(f"cost_weight {w}" for w in ws) + " |",
+        "|---|" + "---|" * len(ws),
+    ]
+    for label, key in rows:
+        lines.append(f"| {label} | " + " | ".join(_fmt(results[w][key]) for w in ws) + " |")
+    lines += ["", "![learning curves](learning_curves.png)", ""]
+    notes = HERE / "notes.md"
+    if notes.is_file():
+        lines += [notes.read_text()]
+    (HERE / "results.md").write_text("\n".join(lines))
+    print("\n".join(lines))
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--timesteps", type=int, default=20_000, help="Env steps per run (budget: ~1 h on 2 cores).")
+    ap.add_argument("--workers", type=int, default=2, choices=(1, 2))
+    ap.add_argument("--report-only", action="store_true")
+    a = ap.parse_args()
+    if not a.report_only:
+        jobs = [(w, s) for s in SEEDS for w in WEIGHTS if not (run_dir(w, s) / "eval.json").is_file()]
+        with ProcessPoolExecutor(max_workers=a.workers) as pool:
+            futures = {pool.submit(train_and_evaluate, w, s, a.timesteps): (w, s) for w, s in jobs}
+            for fut in as_completed(futures):
+                w, s = futures[fut]
+                try:
+                    r = fut.result()
+                    print(f"done w={w} s={s}: {r['eval']['summary']}", flush=True)
+                except Exception as err:  # one failed run must not lose the others
+                    print(f"FAILED w={w} s={s}: {err!r}", file=sys.stderr, flush=True)
+                results = aggregate(a.timesteps)
+                if results:
+                    learning_curves(HERE / "learning_curves.png")
+                    report(results, a.timesteps)
+    results = aggregate(a.timesteps)
+    learning_curves(HERE / "learning_curves.png")
+    report(results, a.timesteps)
+
+
+if __name__ == "__main__":
+    main()

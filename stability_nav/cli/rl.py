@@ -1,0 +1,73 @@
+"""``stability-nav rl train`` and ``rl evaluate``: PPO on RoughTerrainNav-v0 (:mod:`stability_nav.envs.rl`)."""
+
+from __future__ import annotations
+
+import json
+import math
+from pathlib import Path
+from typing import Annotated, Optional
+
+import typer
+
+from stability_nav.errors import ConfigError
+
+app = typer.Typer(
+    help="Reinforcement learning on RoughTerrainNav-v0 (SB3 PPO).",
+    no_args_is_help=True,
+    add_completion=False,
+    rich_markup_mode=None,
+)
+
+
+@app.command("train")
+def train(
+    out: Annotated[Path, typer.Option(help="Run folder to write (policy.zip, config.json, curves.csv, logs/).")],
+    cost_weight: Annotated[float, typer.Option(help="Weight of the predicted instability in the reward.")] = 0.0,
+    timesteps: Annotated[int, typer.Option(min=1, help="Env steps of training (10 per simulated second).")] = 30_000,
+    seed: Annotated[int, typer.Option(min=0)] = 0,
+    maps: Annotated[int, typer.Option(min=1, help="Training maps: seeds 0..maps-1.")] = 8,
+    map_size: Annotated[float, typer.Option(help="Side of the generated maps (m).")] = 15.0,
+    episode_seconds: Annotated[float, typer.Option(help="Episode time limit (s).")] = 30.0,
+) -> None:
+    """Train a PPO policy on RoughTerrainNav-v0 (progress on stdout; CSV and, if installed, TensorBoard logs)."""
+    from stability_nav.envs.rl import TrainConfig, train_policy
+
+    if not math.isfinite(cost_weight) or cost_weight < 0:
+        raise ConfigError(f"--cost-weight must be finite and >= 0, got {cost_weight!r}.")
+    cfg = TrainConfig(
+        cost_weight=cost_weight,
+        timesteps=timesteps,
+        seed=seed,
+        map_seeds=tuple(range(maps)),
+        map_size_m=map_size,
+        max_episode_seconds=episode_seconds,
+    )
+    path = train_policy(cfg, out)
+    print(f"policy: {path}")
+
+
+@app.command("evaluate")
+def evaluate(
+    run: Annotated[Path, typer.Argument(help="Run folder written by `stability-nav rl train`.")],
+    map_seeds: Annotated[str, typer.Option(help="Held-out map seeds, comma-separated.")] = "1000,1001,1002,1003",
+    camera: Annotated[bool, typer.Option(help="Render the label camera and measure the real C3 (slow).")] = False,
+    out: Annotated[Optional[Path], typer.Option(help="Write the result as JSON here.")] = None,  # noqa: UP045
+) -> None:
+    """Evaluate a trained policy on held-out maps: success, time to goal, predicted and measured instability."""
+    from stability_nav.envs.rl import evaluate_policy
+
+    try:
+        seeds = [int(s) for s in map_seeds.split(",") if s.strip()]
+    except ValueError as err:
+        raise ConfigError(f"--map-seeds must be comma-separated integers, got {map_seeds!r}.") from err
+    label_fn = None
+    if camera:
+        from stability_nav.envs.rl import default_c3_max, episode_c3
+
+        c3_max = default_c3_max()
+        label_fn = lambda rec: episode_c3(rec, c3_max)  # noqa: E731
+    res = evaluate_policy(run, seeds, camera=camera, label_fn=label_fn)
+    text = json.dumps(res, indent=2)
+    if out is not None:
+        out.write_text(text)
+    print(json.dumps(res["summary"], indent=2))
