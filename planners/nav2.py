@@ -20,13 +20,10 @@ from pathlib import Path
 
 import numpy as np
 
-from stability_nav.grid import write_map_server
+from stability_nav.grid import nav2_cost_values, write_map_server
 from stability_nav.io.atomic import atomic_path
 from stability_nav.planners.costmap import StabilityCostmap, UnknownPolicy
 from stability_nav.planners.errors import PlanningError
-
-NAV2_LETHAL = 254
-NAV2_NO_INFORMATION = 255
 
 
 def costmap_values(costmap: StabilityCostmap, threshold: float, unknown: UnknownPolicy = "untraversable") -> np.ndarray:
@@ -37,11 +34,7 @@ def costmap_values(costmap: StabilityCostmap, threshold: float, unknown: Unknown
     """
     v, r = costmap.limit_fields(threshold, unknown)
     unknown_cells = np.isnan(costmap.instability).all(axis=0)
-    out = np.full(v.shape, NAV2_LETHAL, dtype=np.uint8)
-    trav = v > 0
-    out[trav] = np.floor(1.5 + 251 * np.clip(r[trav], 0, 1)).astype(np.uint8)  # round half up
-    out[unknown_cells] = NAV2_NO_INFORMATION
-    return out
+    return nav2_cost_values(np.where(unknown_cells, np.nan, r), lethal=(v <= 0) & ~unknown_cells)
 
 
 def speed_mask_values(

@@ -178,6 +178,28 @@ def _read_npz(path: str | os.PathLike, what: str) -> dict:
         raise ConfigError(f"{str(path)!r} is not a readable npz {what} file: {err}.") from err
 
 
+#: Nav2 costmap values (nav2_costmap_2d): 0 free, 1..252 graded, 253 inscribed, 254 lethal, 255 no information.
+NAV2_GRADED_MIN, NAV2_GRADED_MAX, NAV2_LETHAL, NAV2_NO_INFORMATION = 1, 252, 254, 255
+
+
+def nav2_cost_values(instability: np.ndarray, lethal: np.ndarray | None = None) -> np.ndarray:
+    """Nav2 cost values of an instability layer: the one mapping used by cost maps and path-label grids.
+
+    Args:
+        instability: (H, W) instability r in [0, 1] (row = y index); NaN = never observed.
+        lethal: Optional (H, W) bool mask of untraversable cells (254); it wins over NaN.
+
+    Returns:
+        (H, W) uint8: ``round_half_up(1 + 251 r)`` (1..252) where observed, 254 where lethal, 255 where NaN.
+    """
+    r = np.asarray(instability, dtype=np.float64)
+    graded = np.floor(NAV2_GRADED_MIN + 0.5 + (NAV2_GRADED_MAX - NAV2_GRADED_MIN) * np.clip(np.nan_to_num(r), 0, 1))
+    out = np.where(np.isnan(r), NAV2_NO_INFORMATION, graded).astype(np.uint8)
+    if lethal is not None:
+        out[np.asarray(lethal, dtype=bool)] = NAV2_LETHAL
+    return out
+
+
 def write_map_server(
     yaml_path: str | os.PathLike,
     image: np.ndarray,

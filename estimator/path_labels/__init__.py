@@ -9,7 +9,7 @@ Public API (by module; this package imports nothing at import time beyond numpy-
   ``count``, ``instability_mean``, ``instability_max``, ``speed_mean``; NaN = unobserved).
 - :mod:`~stability_nav.estimator.path_labels.outputs`: the output folder (``labels.parquet`` / ``.csv``,
   ``grid.npz``, Nav2 costmap PGM + YAML, ``path.png``, ``meta.json``), :func:`read_labels`,
-  :func:`nav2_costmap_image`, :func:`check_out_dir`.
+  :func:`check_out_dir`.
 - :mod:`~stability_nav.estimator.path_labels.pipeline`: :func:`label_paths` (what ``stability-nav label-path``
   runs), :func:`grid_speed_levels`.
 

@@ -32,7 +32,7 @@ import numpy as np
 
 from stability_nav.errors import ConfigError, OutputExistsError
 from stability_nav.estimator.path_labels.table import COLUMNS, PathLabels
-from stability_nav.grid import Grid, write_map_server
+from stability_nav.grid import Grid, nav2_cost_values, write_map_server
 
 #: Files a label-path output folder may hold.
 OUTPUT_FILES: tuple[str, ...] = (
@@ -47,7 +47,6 @@ OUTPUT_FILES: tuple[str, ...] = (
 )
 
 #: Nav2 cost values (conventions.md): 1..252 graded by instability, 255 no information.
-NAV2_MIN, NAV2_MAX, NAV2_UNKNOWN = 1, 252, 255
 
 
 def check_out_dir(out: Path, overwrite: bool) -> None:
@@ -150,13 +149,6 @@ def read_labels(path: str | os.PathLike) -> dict[str, np.ndarray]:
     return {n: np.asarray(raw[n]) for n in raw.dtype.names}
 
 
-def nav2_costmap_image(instability: np.ndarray) -> np.ndarray:
-    """(H, W) uint8 Nav2 costs of an instability layer: ``round(1 + 251 r)`` for r in [0, 1], 255 where NaN."""
-    r = np.asarray(instability, dtype=np.float64)
-    cost = np.clip(np.round(NAV2_MIN + (NAV2_MAX - NAV2_MIN) * np.clip(np.nan_to_num(r), 0, 1)), NAV2_MIN, NAV2_MAX)
-    return np.where(np.isnan(r), NAV2_UNKNOWN, cost).astype(np.uint8)
-
-
 def plot_path(grid: Grid, labels: Sequence[PathLabels], path: Path, dpi: int = 120) -> None:
     """PNG of the ``instability_mean`` grid with the window centres coloured by their instability."""
     from matplotlib.backends.backend_agg import FigureCanvasAgg
@@ -220,7 +212,7 @@ def write_outputs(
         grid.save(tmp / "grid.npz")
         write_map_server(
             tmp / "nav2_costmap.yaml",
-            nav2_costmap_image(grid.layers["instability_mean"]),
+            nav2_cost_values(grid.layers["instability_mean"]),
             grid.resolution_m,
             grid.origin_m,
             mode="raw",

@@ -15,13 +15,7 @@ from stability_nav.cli import main
 from stability_nav.errors import ConfigError, LabelError, ModelError, OutputExistsError, RecordingError
 from stability_nav.estimator.path_dataset import PathLabelDataset
 from stability_nav.estimator.path_labels.grid import GridConfig, build_grid
-from stability_nav.estimator.path_labels.outputs import (
-    NAV2_UNKNOWN,
-    check_out_dir,
-    nav2_costmap_image,
-    read_labels,
-    write_outputs,
-)
+from stability_nav.estimator.path_labels.outputs import check_out_dir, read_labels, write_outputs
 from stability_nav.estimator.path_labels.table import (
     COLUMNS,
     PathLabelConfig,
@@ -30,7 +24,7 @@ from stability_nav.estimator.path_labels.table import (
     concat_columns,
     label_drive,
 )
-from stability_nav.grid import Grid, read_map_server
+from stability_nav.grid import NAV2_NO_INFORMATION, Grid, nav2_cost_values, read_map_server
 from stability_nav.recording import GpsStream, ImuStream, OdomStream, Recording, VelocityStream
 from stability_nav.spec import WINDOW_SPEC, WindowSpec
 
@@ -216,8 +210,8 @@ def test_grid_follows_the_costmap_layout_and_loads_as_stability_costmap(tmp_path
 
 
 def test_nav2_cost_values():
-    img = nav2_costmap_image(np.array([[0.0, 1.0], [0.25, np.nan]], np.float32))
-    np.testing.assert_array_equal(img, [[1, 252], [64, NAV2_UNKNOWN]])  # round(1 + 251 r); 255 unknown
+    img = nav2_cost_values(np.array([[0.0, 1.0], [0.25, np.nan]], np.float32))
+    np.testing.assert_array_equal(img, [[1, 252], [64, NAV2_NO_INFORMATION]])  # round(1 + 251 r); 255 unknown
     assert img.dtype == np.uint8
 
 
@@ -357,7 +351,7 @@ def test_husky_bag_end_to_end(husky_out):
     seen = grid.layers["count"] > 0
     assert 0.02 < seen.mean() < 0.5 and np.isnan(grid.layers["instability_mean"][~seen]).all()
     img, meta = read_map_server(husky_out / "nav2_costmap.yaml")
-    np.testing.assert_array_equal(img, nav2_costmap_image(grid.layers["instability_mean"]))
+    np.testing.assert_array_equal(img, nav2_cost_values(grid.layers["instability_mean"]))
     assert meta["resolution"] == 0.5 and meta["origin"][:2] == list(grid.origin_m) and meta["mode"] == "raw"
     cm = StabilityCostmap.load(husky_out / "costmap.npz")
     np.testing.assert_array_equal(cm.instability[0], grid.layers["instability_mean"])
