@@ -53,12 +53,24 @@ def train(
     overwrite: Annotated[bool, typer.Option(help="Replace an existing checkpoint at --out.")] = False,
 ) -> None:
     """Train the stability estimator on every terrain except --test-terrain (paper settings by default)."""
-    from stability_nav.io.outputs import check_location, check_results, prepare_output
+    from stability_nav.io.outputs import prepare_output
 
-    check_location(out, "file")
-    check_results([out], overwrite)
+    with prepare_output(out, kind="file", overwrite=overwrite):  # checked and locked before the dataset is read
+        ckpt, res = _train(
+            dataset, init, arch, no_velocity, balance, test_terrain, epochs, batch_size, lr, seed, threads
+        )
+        from stability_nav.estimator.checkpoint import save_checkpoint
+
+        save_checkpoint(out, ckpt)
+    print(
+        f"best validation MSE {res.best_val_loss:.5f} at epoch {res.best_epoch + 1}/{len(res.val_losses)} "
+        f"({res.seconds:.0f} s) -> {out}"
+    )
+
+
+def _train(dataset, init, arch, no_velocity, balance, test_terrain, epochs, batch_size, lr, seed, threads):
+    """``train``'s library calls: read the dataset, check the split, train; returns ``(checkpoint, result)``."""
     from stability_nav.estimator import protocol
-    from stability_nav.estimator.checkpoint import save_checkpoint
     from stability_nav.estimator.labels.dataset import load_dataset
     from stability_nav.estimator.models import ARCHITECTURES
     from stability_nav.estimator.train import TrainConfig
@@ -73,20 +85,13 @@ def train(
         train=TrainConfig(epochs=epochs, batch_size=batch_size, lr=lr, seed=seed, num_threads=threads),
     )
     protocol.split(data, cfg)  # the held-out terrain exists and leaves terrains to train on, before training
-    source = init_source(init)
-    with prepare_output(out, kind="file", overwrite=overwrite):
-        ckpt, res = protocol.train_checkpoint(
-            data,
-            cfg,
-            source,
-            zero_velocity=no_velocity,
-            arch=arch,
-            training_data={"dataset": str(dataset), "init": init},
-        )
-        save_checkpoint(out, ckpt)
-    print(
-        f"best validation MSE {res.best_val_loss:.5f} at epoch {res.best_epoch + 1}/{len(res.val_losses)} "
-        f"({res.seconds:.0f} s) -> {out}"
+    return protocol.train_checkpoint(
+        data,
+        cfg,
+        init_source(init),
+        zero_velocity=no_velocity,
+        arch=arch,
+        training_data={"dataset": str(dataset), "init": init},
     )
 
 
@@ -100,18 +105,15 @@ def evaluate(
     overwrite: Annotated[bool, typer.Option(help="Replace the results of an earlier evaluation in --out.")] = False,
 ) -> None:
     """Score a checkpoint on one terrain's windows, beside the baselines, and draw the paper's figures."""
-    from stability_nav.io.outputs import check_location, check_results, prepare_output
+    from stability_nav.io.outputs import prepare_output
 
     results = [out / name for name in EVALUATION_FILES]
-    check_location(out, "dir")
-    check_results(results, overwrite)
-    from stability_nav.estimator import protocol
-    from stability_nav.estimator.labels.dataset import load_dataset
-    from stability_nav.estimator.runtime import StabilityEstimator
+    with prepare_output(out, kind="dir", overwrite=overwrite, results=results):  # before the model is loaded
+        from stability_nav.estimator import protocol
+        from stability_nav.estimator.labels.dataset import load_dataset
+        from stability_nav.estimator.runtime import StabilityEstimator
 
-    est = StabilityEstimator.from_checkpoint(model)
-    data = load_dataset(dataset)
-    with prepare_output(out, kind="dir", overwrite=overwrite, results=results):
-        ev = protocol.evaluate_estimator(est, data, terrain, baselines=baselines, seed=seed)
+        est = StabilityEstimator.from_checkpoint(model)
+        ev = protocol.evaluate_estimator(est, load_dataset(dataset), terrain, baselines=baselines, seed=seed)
         text = protocol.write_evaluation(ev, out, model.name)
     print(text)

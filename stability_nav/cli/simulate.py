@@ -62,11 +62,19 @@ def simulate(
     overwrite: Annotated[bool, typer.Option(help="Replace bags already in --out.")] = False,
 ) -> None:
     """Simulate field trials (Scout 2.0 on MuJoCo terrain) and write each as a ROS 2 mcap bag."""
-    from stability_nav.io.outputs import check_location, prepare_output
+    from stability_nav.io.outputs import prepare_output
 
-    check_location(out, "dir")
     width, height = parse_resolution(resolution)
     terrains, speeds = parse_terrains(terrain), parse_speeds(speed)
+    with prepare_output(out, kind="dir", overwrite=True):  # locked before MuJoCo loads; bags: check_output
+        results = _simulate(
+            out, terrains, speeds, runs, seed, jobs, (width, height), marker_distance, dictionary, marker_id, overwrite
+        )
+    print(format_summary(results))
+
+
+def _simulate(out, terrains, speeds, runs, seed, jobs, size, marker_distance, dictionary, marker_id, overwrite):
+    """``simulate``'s library calls inside the locked output folder."""
     from stability_nav.cli.gl import prepare_gl
 
     prepare_gl()
@@ -81,13 +89,11 @@ def simulate(
         distance_m=marker_distance,
     )
     marker.board_image()  # validates dictionary and id before any work
-    base = TrialConfig(terrain=terrains[0], marker=marker, camera=CameraSpec(width=width, height=height))
+    base = TrialConfig(terrain=terrains[0], marker=marker, camera=CameraSpec(width=size[0], height=size[1]))
     grid = GridSpec(terrains=terrains, speeds_mps=speeds, runs=runs, seed=seed, base=base)
     check_output(out, overwrite)
     check_rendering()
-    with prepare_output(out, kind="dir", overwrite=True):  # earlier bags: check_output above
-        results = run_grid(grid, out, overwrite=overwrite, jobs=jobs)
-    print(format_summary(results))
+    return run_grid(grid, out, overwrite=overwrite, jobs=jobs)
 
 
 def run_grid(grid, out: Path, *, overwrite: bool, jobs: int) -> list:
