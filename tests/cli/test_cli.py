@@ -34,11 +34,13 @@ def test_help_imports_no_heavy_library_and_lists_every_command():
 
 def test_every_command_is_registered_once():
     names = [c.name for c in app.registered_commands]
+    groups = [g.name for g in app.registered_groups]
     assert (
         sorted(names)
         == sorted(set(names))
-        == sorted(["simulate", "label", "dataset", "dataset-stats", "train", "evaluate", "demo"])
+        == sorted(["simulate", "label", "dataset", "dataset-stats", "train", "evaluate", "demo", "label-path", "plan"])
     )
+    assert sorted(groups) == sorted(set(groups)) == ["costmap", "rl"]
 
 
 @pytest.mark.parametrize(
