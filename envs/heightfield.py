@@ -14,6 +14,7 @@ from dataclasses import dataclass
 import numpy as np
 from scipy import signal
 
+from stability_nav.limits import check_memory
 from stability_nav.terrain import ISO8608_N0, TerrainSpec
 
 
@@ -122,6 +123,10 @@ def _add_rocks(
         np.maximum(patch, base + bump, out=patch)
 
 
+#: Peak bytes per heightfield cell during synthesis (complex FFT field, its spectrum and float copies).
+HEIGHTFIELD_BYTES_PER_CELL = 80
+
+
 def generate_heightfield(
     spec: TerrainSpec,
     rng: np.random.Generator,
@@ -142,10 +147,19 @@ def generate_heightfield(
 
     Returns:
         The heightfield, mean height 0 at the start pad.
+
+    Raises:
+        ConfigError: The field would need more memory than ``stability_nav.limits.MEMORY_BUDGET_BYTES``.
     """
     cell = spec.cell_size_m
     ncol = int(np.ceil((x_range_m[1] - x_range_m[0]) / cell)) + 1
     nrow = int(np.ceil((y_range_m[1] - y_range_m[0]) / cell)) + 1
+    check_memory(
+        f"A {nrow} x {ncol} heightfield ({x_range_m[1] - x_range_m[0]:g} x {y_range_m[1] - y_range_m[0]:g} m at "
+        f"{cell:g} m cells)",
+        HEIGHTFIELD_BYTES_PER_CELL * nrow * ncol,
+        "use a smaller field (e.g. a marker distance or arena size of at most 100 m)",
+    )
     h = _scale_to_class(_random_field((nrow, ncol), cell, spec.waviness, rng), spec)
     xs = x_range_m[0] + np.arange(ncol) * cell
     ys = y_range_m[0] + np.arange(nrow) * cell

@@ -80,3 +80,10 @@ def test_documented_example_terrain_file_loads():
 
     spec = load_terrain(Path(__file__).resolve().parents[2] / "experiments" / "terrains" / "gravel.yaml")
     assert spec.name == "gravel" and spec.roughness_gd0_m3 == 1024e-6 and spec.rocks.height_range_m == (0.02, 0.06)
+
+
+def test_a_field_beyond_the_memory_budget_is_refused_up_front_with_the_estimate():
+    with pytest.raises(ConfigError, match=r"heightfield .* would need about .* GB of memory"):
+        generate_heightfield(
+            TERRAIN_CLASSES["dirt"], np.random.default_rng(0), x_range_m=(-2.0, 1e9), y_range_m=(-3.0, 3.0)
+        )
