@@ -27,6 +27,7 @@ import numpy as np
 
 from stability_nav.io.atomic import atomic_path
 from stability_nav.planners.errors import CostmapError
+from stability_nav.spec import WINDOW_SPEC
 
 TABLE_FORMAT = "stability_nav.instability_table/1"
 
@@ -146,7 +147,9 @@ def table_from_windows(windows: dict[tuple[str, float], np.ndarray], estimator=N
 
     Args:
         windows: ``(class_name, speed_mps) -> (N, 8, 200)`` raw windows in WINDOW_SPEC order and units, recorded
-            while driving that class at that speed. Every class needs every speed.
+            while driving that class at that speed, cut by the estimator's own windowing
+            (``stability_nav.estimator.labels.windows.make_windows(recording).X``; see
+            ``experiments/planner/instability_table.py``). Every class needs every speed.
         estimator: Anything with ``predict((N, 8, 200)) -> (N,)`` in [0, 1]; default
             ``stability_nav.estimator.runtime.load_default(num_threads=1)``.
         **provenance: Extra provenance (data source, seed, command) stored with the table.
@@ -166,7 +169,7 @@ def table_from_windows(windows: dict[tuple[str, float], np.ndarray], estimator=N
     mean, std, count = (np.zeros((len(classes), len(speeds))) for _ in range(3))
     for (c, v), x in windows.items():
         x = np.asarray(x, dtype=np.float32)
-        if x.ndim != 3 or x.shape[0] == 0:
+        if x.ndim != 3 or x.shape[0] == 0 or x.shape[1:] != WINDOW_SPEC.shape:
             raise CostmapError(f"Windows for ({c!r}, {v} m/s) must be a non-empty (N, 8, 200) array, got {x.shape}.")
         pred = np.asarray(estimator.predict(x), dtype=np.float64)
         i, k = classes.index(c), speeds.index(float(v))
@@ -177,12 +180,3 @@ def table_from_windows(windows: dict[tuple[str, float], np.ndarray], estimator=N
         est_info = {"c3_max": getattr(estimator, "c3_max", None)}
     prov = {"method": "mean estimator prediction per (class, speed)", "estimator": est_info, **provenance}
     return InstabilityTable(tuple(classes), speeds, np.clip(mean, 0, 1), std, count.astype(int), prov)
-
-
-def windows_from_stream(samples: np.ndarray, length: int = 200, stride: int = 50) -> np.ndarray:
-    """Cut (N, C, length) windows from a (T, C) stream of samples (e.g. 200 Hz IMU + velocity), no padding."""
-    s = np.asarray(samples, dtype=np.float32)
-    if s.ndim != 2 or s.shape[0] < length:
-        raise CostmapError(f"Stream must be (T >= {length}, C) samples, got shape {s.shape}.")
-    starts = np.arange(0, s.shape[0] - length + 1, stride)
-    return np.ascontiguousarray(s[starts[:, None] + np.arange(length)[None]].transpose(0, 2, 1))

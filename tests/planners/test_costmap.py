@@ -10,7 +10,7 @@ import pytest
 from stability_nav.maps import generate_terrain_map
 from stability_nav.planners.costmap import StabilityCostmap
 from stability_nav.planners.errors import CostmapError, PlanningError
-from stability_nav.planners.table import InstabilityTable, provisional_table, table_from_windows, windows_from_stream
+from stability_nav.planners.table import InstabilityTable, provisional_table, table_from_windows
 
 
 def _cm(inst, speeds=(0.5, 1.0, 1.5)):
@@ -137,9 +137,3 @@ def test_table_from_windows_averages_predictions_and_round_trips(tmp_path):
     del w[("dirt", 1.0)]
     with pytest.raises(CostmapError, match="missing \\[\\('dirt', 1.0\\)\\]"):
         table_from_windows(w, _FakeEstimator())
-
-
-def test_windows_from_stream():
-    s = np.arange(500 * 8, dtype=np.float32).reshape(500, 8)
-    w = windows_from_stream(s, stride=100)
-    assert w.shape == (4, 8, 200) and w[1, 0, 0] == s[100, 0] and w[0, 7, 199] == s[199, 7]
