@@ -85,6 +85,11 @@ class Dataset:
             )
         if np.isfinite(self.c3_max) and not np.isfinite(self.y).all():
             raise DatasetError("Dataset y holds NaN/inf values; relabel the recordings.")
+        if np.isfinite(self.c3_max) and self.y.size and not (self.y.min() >= 0.0 and self.y.max() <= 1.0 + 1e-6):
+            raise DatasetError(
+                f"Dataset y spans [{float(self.y.min()):.4g}, {float(self.y.max()):.4g}], but y = C3 / C3_max must lie "
+                "in [0, 1]; rebuild the dataset (stability-nav dataset) so C3_max is the largest C3."
+            )
 
     def __len__(self) -> int:
         return int(self.X.shape[0])

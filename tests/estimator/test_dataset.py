@@ -154,6 +154,8 @@ def test_concat_checks_c3_max_and_nan_inputs():
     X[0, 3, 7] = np.nan
     with pytest.raises(DatasetError, match="X holds 1 NaN/inf"):
         Dataset(**{**a.__dict__, "X": X})
+    with pytest.raises(DatasetError, match=r"y = C3 / C3_max must lie in \[0, 1\]"):
+        Dataset(**{**a.__dict__, "y": a.y + 2.0})
 
 
 # ---------------------------------------------------------------- balancing and splits
