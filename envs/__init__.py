@@ -24,9 +24,9 @@ Public API (imported lazily, so ``import stability_nav.envs`` does not pull in m
 
 from __future__ import annotations
 
-import importlib
-
 import gymnasium
+
+from stability_nav.lazy import attach
 
 #: Id of the navigation environment.
 NAV_ENV_ID = "stability_nav/RoughTerrainNav-v0"
@@ -67,16 +67,4 @@ _EXPORTS: dict[str, str] = {
     "StabilityCostVecEnv": "wrappers",
 }
 
-__all__ = sorted(_EXPORTS)
-
-
-def __getattr__(name: str) -> object:
-    if name not in _EXPORTS:
-        raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
-    value = getattr(importlib.import_module(f"{__name__}.{_EXPORTS[name]}"), name)
-    globals()[name] = value  # later look-ups skip __getattr__
-    return value
-
-
-def __dir__() -> list[str]:
-    return sorted(set(globals()) | set(__all__))
+__getattr__, __dir__, __all__ = attach(__name__, _EXPORTS)

@@ -16,7 +16,7 @@ until one of these names is used):
 
 from __future__ import annotations
 
-import importlib
+from stability_nav.lazy import attach
 
 #: Public name -> the submodule that defines it.
 _EXPORTS: dict[str, str] = {
@@ -31,16 +31,4 @@ _EXPORTS: dict[str, str] = {
     "export_torchscript": "export",
 }
 
-__all__ = sorted(_EXPORTS)
-
-
-def __getattr__(name: str) -> object:
-    if name not in _EXPORTS:
-        raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
-    value = getattr(importlib.import_module(f"{__name__}.{_EXPORTS[name]}"), name)
-    globals()[name] = value  # later look-ups skip __getattr__
-    return value
-
-
-def __dir__() -> list[str]:
-    return sorted(set(globals()) | set(__all__))
+__getattr__, __dir__, __all__ = attach(__name__, _EXPORTS)
