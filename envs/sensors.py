@@ -10,6 +10,7 @@ from __future__ import annotations
 import os
 from dataclasses import dataclass
 
+import cv2
 import numpy as np
 
 from stability_nav.errors import RenderError
@@ -93,25 +94,92 @@ class GpsModel:
 #: MUJOCO_GL values MuJoCo accepts for offscreen rendering.
 GL_BACKENDS = ("egl", "osmesa", "glfw")
 
+#: Render cells per side of a visual plane in the label camera's GL context. MuJoCo tessellates a plane into
+#: cells of its third size (0.1 m: MuJoCo's maximum 200 x 200 grid on the 120 m ground); under the headlight
+#: (directional, per-vertex lighting) a flat plane shades the same on a coarse grid, within 1 grey level, and
+#: Mesa's software rasteriser renders a 640x480 frame in about half the time.
+PLANE_RENDER_CELLS = 12
+
+
+class LabelRenderer:
+    """Offscreen renderer of a label camera: a ``mujoco.Renderer`` whose GL context draws planes coarsely.
+
+    The pixels are those of a plain ``mujoco.Renderer`` with shadows and reflections off (within 1 grey level,
+    where the fine plane grid rounds differently). The visual planes' meshes are built with
+    :data:`PLANE_RENDER_CELLS` cells per side; the model itself is left unchanged. The skybox stays: replacing
+    it with flat bands saved only a fifth of a frame's cost at a visibly stepped sky.
+
+    The interface is ``mujoco.Renderer``'s: ``update_scene``, ``render``, ``close``, ``scene`` and
+    ``_mjr_context`` (for ``mjr_uploadHField``/``mjr_uploadTexture``).
+    """
+
+    def __init__(self, model, height: int, width: int) -> None:
+        import mujoco
+
+        planes = np.flatnonzero(model.geom_type == mujoco.mjtGeom.mjGEOM_PLANE)
+        grid = model.geom_size[planes, 2].copy()
+        coarse = 2 * model.geom_size[planes, :2].max(axis=1) / PLANE_RENDER_CELLS
+        model.geom_size[planes, 2] = np.maximum(grid, coarse)
+        try:  # the GL context builds the plane meshes now; the model gets its own values back
+            self._r = mujoco.Renderer(model, height, width)
+        finally:
+            model.geom_size[planes, 2] = grid
+        self._gl_rgb = np.empty((height, width, 3), dtype=np.uint8)
+        flags = self._r.scene.flags
+        flags[mujoco.mjtRndFlag.mjRND_SHADOW] = False
+        flags[mujoco.mjtRndFlag.mjRND_REFLECTION] = False
+
+    @property
+    def scene(self):
+        return self._r.scene
+
+    @property
+    def _mjr_context(self):
+        return self._r._mjr_context
+
+    def update_scene(self, data, camera=-1, scene_option=None) -> None:
+        """``mujoco.Renderer.update_scene``."""
+        self._r.update_scene(data, camera=camera, scene_option=scene_option)
+
+    def render(self) -> np.ndarray:
+        """(H, W, 3) uint8 RGB of the last ``update_scene``, as a view of a BGR image.
+
+        The pixels are in a C-contiguous (H, W, 3) BGR array; the RGB result is its channel-reversed view, so
+        ``rgb[:, :, ::-1]`` (what ``cv2.imencode`` wants) costs nothing, where a channel-reversed copy costs
+        more than encoding the JPEG. ``np.ascontiguousarray(rgb)`` gives a plain RGB copy.
+        """
+        import mujoco
+
+        r = self._r
+        if r._mjr_context is None:
+            raise RuntimeError("render cannot be called after close.")
+        if r._gl_context:
+            r._gl_context.make_current()
+        mujoco.mjr_render(r._rect, r.scene, r._mjr_context)
+        mujoco.mjr_readPixels(self._gl_rgb, None, r._rect, r._mjr_context)  # bottom row first
+        bgr = cv2.cvtColor(cv2.flip(self._gl_rgb, 0), cv2.COLOR_RGB2BGR)
+        return bgr[:, :, ::-1]
+
+    def close(self) -> None:
+        self._r.close()
+
 
 def make_renderer(model, width: int, height: int):
-    """A ``mujoco.Renderer`` for the label camera, or a one-line :class:`RenderError` with the fix.
+    """A :class:`LabelRenderer` for the label camera and its scene option, or a one-line :class:`RenderError`.
 
-    The renderer shows geom group 2 only (marker board, post, ground visual) without shadows or reflections.
+    The scene option shows geom group 2 only (marker board, post, ground visual); no shadows or reflections.
     """
     import mujoco
 
     backend = os.environ.get("MUJOCO_GL", "(unset)")
     try:
-        renderer = mujoco.Renderer(model, height, width)
+        renderer = LabelRenderer(model, height, width)
     except Exception as err:  # mujoco raises plain Exceptions from the GL layer
         first = str(err).splitlines()[0] if str(err) else type(err).__name__
         raise RenderError(
             f"No working OpenGL backend for offscreen rendering (MUJOCO_GL={backend}: {first}); "
             f"set MUJOCO_GL to one of {', '.join(GL_BACKENDS)} (egl works on CPU-only machines with Mesa)."
         ) from err
-    renderer.scene.flags[mujoco.mjtRndFlag.mjRND_SHADOW] = False
-    renderer.scene.flags[mujoco.mjtRndFlag.mjRND_REFLECTION] = False
     opt = mujoco.MjvOption()
     opt.geomgroup[:] = 0
     opt.geomgroup[2] = 1

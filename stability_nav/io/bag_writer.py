@@ -5,12 +5,19 @@ Topics (``stability_nav.topics.Topics``): ``/imu/data`` sensor_msgs/Imu, ``/gps/
 (JPEG) and ``/camera/color/camera_info`` sensor_msgs/CameraInfo (one per frame, as camera drivers publish).
 The bag is written into a hidden temporary folder and renamed into place only once complete, together with
 its ``trial.json`` (:mod:`stability_nav.io.trial_meta`), so an interrupted write never leaves a bag behind.
+
+:class:`BagSink` serialises and writes on a writer thread fed by a bounded queue, in the order the messages
+arrive, so building CDR messages overlaps the simulation's GIL-free work (``mj_step``, rendering, JPEG
+encoding) and the bag is the same, byte for byte, as one written in line.
 """
 
 from __future__ import annotations
 
 import os
+import queue
 import shutil
+import threading
+from collections.abc import Callable
 from pathlib import Path
 
 import numpy as np
@@ -56,14 +63,25 @@ def _quat(q) -> object:
 class BagSink:
     """A :class:`~stability_nav.envs.sim.SensorSink` that serialises messages into a rosbag2 Writer.
 
+    Messages are queued (copied) and written by one writer thread in arrival order; :meth:`close` drains the
+    queue and closes the bag. An error of the writer thread is raised by the next call (or :meth:`close`).
+
     Args:
         path: Bag folder to create (must not exist).
         topics: Topic names.
         imu_cov: (gyro_var, accel_var) for the Imu covariance diagonals.
+        queue_size: Messages waiting at most for the writer (bounds memory: ~60 frames of JPEG at 512).
+        threaded: Write on a writer thread (False: write in the caller's thread, the same bytes).
     """
 
     def __init__(
-        self, path: str | Path, topics: Topics = DEFAULT_TOPICS, imu_cov: tuple[float, float] = (4e-6, 6.25e-4)
+        self,
+        path: str | Path,
+        topics: Topics = DEFAULT_TOPICS,
+        imu_cov: tuple[float, float] = (4e-6, 6.25e-4),
+        *,
+        queue_size: int = 512,
+        threaded: bool = True,
     ) -> None:
         self._writer = Writer(Path(path), version=9, storage_plugin=StoragePlugin.MCAP)
         self._writer.open()
@@ -74,12 +92,64 @@ class BagSink:
         self._gyro_cov = np.diag([g] * 3).ravel()
         self._accel_cov = np.diag([a] * 3).ravel()
         self._quat_cov = np.diag([1e-6] * 3).ravel()
-        self._caminfo_cache: tuple | None = None
+        self._error: BaseException | None = None
+        self._queue: queue.Queue[tuple[Callable[..., None], tuple] | None] | None = None
+        self._thread: threading.Thread | None = None
+        if threaded:
+            self._queue = queue.Queue(maxsize=queue_size)
+            self._thread = threading.Thread(target=self._drain, name="bag-writer", daemon=True)
+            self._thread.start()
+
+    # ------------------------------------------------------------------ queue
+
+    def _put(self, fn: Callable[..., None], *args) -> None:
+        if self._error is not None:
+            raise self._error
+        if self._queue is None:
+            fn(*args)
+        else:
+            self._queue.put((fn, args))
+
+    def _drain(self) -> None:
+        assert self._queue is not None
+        while (item := self._queue.get()) is not None:
+            if self._error is None:  # after an error keep draining, so the producer never blocks
+                fn, args = item
+                try:
+                    fn(*args)
+                except BaseException as err:  # noqa: BLE001 - handed to the producer thread
+                    self._error = err
+
+    def close(self) -> None:
+        """Write what is queued, close the bag; raises the writer thread's error, if any."""
+        if self._thread is not None and self._queue is not None:
+            self._queue.put(None)
+            self._thread.join()
+            self._thread = None
+        self._writer.close()
+        if self._error is not None:
+            raise self._error
+
+    # ------------------------------------------------------------------ SensorSink
+
+    def imu(self, t_ns, gyro, accel, quat_xyzw) -> None:
+        self._put(self._imu, int(t_ns), _copy(gyro), _copy(accel), _copy(quat_xyzw))
+
+    def gps(self, t_ns, lat_deg, lon_deg, alt_m, cov) -> None:
+        self._put(self._gps, int(t_ns), float(lat_deg), float(lon_deg), float(alt_m), _copy(cov))
+
+    def odom(self, t_ns, pos, quat_xyzw, lin_body, ang_body) -> None:
+        self._put(self._odom, int(t_ns), _copy(pos), _copy(quat_xyzw), _copy(lin_body), _copy(ang_body))
+
+    def image(self, t_ns, jpeg, K, width, height) -> None:
+        self._put(self._image, int(t_ns), bytes(jpeg), _copy(K), int(width), int(height))
+
+    # ------------------------------------------------------------------ serialisation (writer thread)
 
     def _write(self, key: str, t_ns: int, msg) -> None:
         self._writer.write(self._conn[key], t_ns, TYPESTORE.serialize_cdr(msg, MSGTYPES[key]))
 
-    def imu(self, t_ns, gyro, accel, quat_xyzw) -> None:
+    def _imu(self, t_ns, gyro, accel, quat_xyzw) -> None:
         msg = _T[MSGTYPES["imu"]](
             header=_header(t_ns, FRAMES["imu"]),
             orientation=_quat(quat_xyzw),
@@ -91,7 +161,7 @@ class BagSink:
         )
         self._write("imu", t_ns, msg)
 
-    def gps(self, t_ns, lat_deg, lon_deg, alt_m, cov) -> None:
+    def _gps(self, t_ns, lat_deg, lon_deg, alt_m, cov) -> None:
         fix_t = _T[MSGTYPES["gps"]]
         status = _T["sensor_msgs/msg/NavSatStatus"](status=2, service=1)  # GBAS (RTK) fix, GPS
         msg = fix_t(
@@ -105,7 +175,7 @@ class BagSink:
         )
         self._write("gps", t_ns, msg)
 
-    def odom(self, t_ns, pos, quat_xyzw, lin_body, ang_body) -> None:
+    def _odom(self, t_ns, pos, quat_xyzw, lin_body, ang_body) -> None:
         pose = _T["geometry_msgs/msg/Pose"](
             position=_T["geometry_msgs/msg/Point"](x=float(pos[0]), y=float(pos[1]), z=float(pos[2])),
             orientation=_quat(quat_xyzw),
@@ -120,7 +190,7 @@ class BagSink:
         )
         self._write("odom", t_ns, msg)
 
-    def image(self, t_ns, jpeg, K, width, height) -> None:
+    def _image(self, t_ns, jpeg, K, width, height) -> None:
         header = _header(t_ns, FRAMES["camera"])
         msg = _T[MSGTYPES["image"]](header=header, format="jpeg", data=np.frombuffer(jpeg, dtype=np.uint8))
         self._write("image", t_ns, msg)
@@ -142,8 +212,10 @@ class BagSink:
         )
         self._write("camera_info", t_ns, info)
 
-    def close(self) -> None:
-        self._writer.close()
+
+def _copy(x) -> np.ndarray:
+    """A float64 copy the writer thread owns (the caller may reuse its array)."""
+    return np.array(x, dtype=np.float64)
 
 
 PARTIAL_PREFIX = ".partial-"
