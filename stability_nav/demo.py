@@ -269,8 +269,10 @@ def simulate_stage(bags: Path, cfg: DemoConfig, log: Log = print) -> dict:
     return {"trials": len(results), "drive_s": round(drive_s, 1)}
 
 
-def dataset_stage(bags: Path, out: Path, cfg: DemoConfig, log: Log = print):
+def dataset_stage(bags: Path, out: Path, cfg: DemoConfig, log: Log = print, shown: Path | None = None):
     """C3-label the bags, build and save the balanced dataset, Table I and the ground-truth figure.
+
+    ``shown`` is the folder the log names as the dataset's (the final ``--out``; default ``out``).
 
     Returns:
         ``(dataset, table1 rows)``.
@@ -284,7 +286,7 @@ def dataset_stage(bags: Path, out: Path, cfg: DemoConfig, log: Log = print):
     config = {"inputs": [str(s) for s in sources], "balance": True, "seed": cfg.seed}
     data, report = build_dataset(sources, balance=True, seed=cfg.seed, jobs=cfg.jobs, config=config, log=log)
     save_dataset(data, out / "dataset.npz")
-    log(format_dataset_report(data, report, out / "dataset.npz"))
+    log(format_dataset_report(data, report, (shown or out) / "dataset.npz"))
     rows = table1(data)
     log(format_table1(rows, "text", test_terrains=(cfg.test_terrain,)).rstrip())
     plot_ground_truth(data, out / "ground_truth.png")
@@ -502,7 +504,7 @@ def rl_stage(tmap, planned, out: Path, cfg: DemoConfig, estimator, log: Log = pr
         "policy_timesteps": pcfg.get("timesteps"),
         "success": success,
         "time_s": float(info["time_s"]),
-        "end": "goal" if success else ("physics error" if info["physics_error"] else "time limit or left arena"),
+        "end": _episode_end(info, trunc),
         "distance_to_goal_m": float(info["distance_to_goal"]),
         "predicted_mean": float(np.mean(costs)) if costs else float("nan"),
         "predicted_max": float(np.max(costs)) if costs else float("nan"),
@@ -511,11 +513,24 @@ def rl_stage(tmap, planned, out: Path, cfg: DemoConfig, estimator, log: Log = pr
     _write_json(out / "rl" / "rollout.json", {**res, "path_xy": np.round(np.asarray(xy), 3).tolist()})
     rollout_figure(tmap, np.asarray(xy), planned, out / "rl" / "rollout.png")
     log(
-        f"policy (cost weight {res['policy_cost_weight']:g}): {'reached the goal' if success else res['end']} after "
+        f"policy (cost weight {res['policy_cost_weight']:g}): {res['end']} after "
         f"{res['time_s']:.1f} s, {res['distance_to_goal_m']:.1f} m from the goal, predicted instability mean "
         f"{res['predicted_mean']:.3f}"
     )
     return res
+
+
+def _episode_end(info: dict, truncated: bool) -> str:
+    """Why a RoughTerrainNav episode ended, from its last ``info``."""
+    if info["is_success"]:
+        return "reached the goal"
+    if info["physics_error"]:
+        return f"physics error ({info['physics_error']})"
+    if info["reward_rollover"] != 0:
+        return "rolled over"
+    if info["reward_out_of_arena"] != 0:
+        return "left the arena"
+    return "time limit" if truncated else "terminated"
 
 
 def rollout_figure(tmap, xy, planned, path: Path) -> Path:
@@ -730,7 +745,7 @@ def write_report(path: Path, cfg: DemoConfig, r: dict, seconds: dict[str, float]
 STAGE_COUNT = 8
 
 
-def _run_stages(stage: Path, cfg: DemoConfig, st: Stages, log: Log) -> dict:
+def _run_stages(stage: Path, out: Path, cfg: DemoConfig, st: Stages, log: Log) -> dict:
     from stability_nav.estimator.runtime import load_default
 
     r: dict = {}
@@ -740,7 +755,7 @@ def _run_stages(stage: Path, cfg: DemoConfig, st: Stages, log: Log) -> dict:
     with st.stage("simulate", f"{what}, seed {cfg.seed}"):
         r["simulate"] = simulate_stage(stage / "bags", cfg, log)
     with st.stage("dataset", "C3 labels, 8 x 200 windows, speed-balanced; Table I"):
-        data, r["table1"] = dataset_stage(stage / "bags", stage, cfg, log)
+        data, r["table1"] = dataset_stage(stage / "bags", stage, cfg, log, shown=out)
     with st.stage("estimator", f"fine-tune {cfg.epochs} epoch(s), evaluate on unseen {cfg.test_terrain}"):
         ev, res, init = estimator_stage(data, stage, cfg, log)
         r["estimator"] = {"evaluation": ev, "train": res, "init": init}
@@ -794,7 +809,7 @@ def run_demo(
         check_demo_out(out, overwrite)  # again under the lock: another run may have finished meanwhile
         st = Stages(STAGE_COUNT, log)
         with staged_folder(out) as stage:
-            r = _run_stages(stage, cfg, st, log)
+            r = _run_stages(stage, out, cfg, st, log)
             with st.stage("report", "report.md"):
                 seconds = dict(st.seconds)
                 _write_json(stage / "demo.json", _demo_json(cfg, r, seconds))
