@@ -59,6 +59,9 @@ SAMPLE_KEYS: tuple[str, ...] = (
     "xte_m",
 )
 
+#: A window whose mean |yaw rate| (rad/s, from the 10 Hz samples over its 1 s) exceeds this counts as turning.
+TURN_RATE_RADPS = 0.1
+
 #: Label camera and marker board of camera drives (the board of ``RoughTerrainNav-v0``, a smaller camera).
 CAMERA_SIZE_PX: tuple[int, int] = (424, 240)
 MARKER_SIZE_M = 2.0
@@ -257,8 +260,24 @@ class DriveResult:
     seed: int
     wall_s: float = 0.0
 
+    def window_yaw_rate(self) -> np.ndarray:
+        """(W,) mean |yaw rate| (rad/s) of each window, from the 10 Hz samples within 0.5 s of its centre."""
+        t, yaw = self.samples["t_s"], np.unwrap(self.samples["yaw"])
+        if len(t) < 2 or len(self.window_t_s) == 0:
+            return np.zeros(len(self.window_t_s))
+        rate = np.abs(np.gradient(yaw, t))
+        c = np.concatenate([[0.0], np.cumsum(rate)])
+        lo = np.searchsorted(t, self.window_t_s - 0.5, side="left")
+        hi = np.searchsorted(t, self.window_t_s + 0.5, side="right")
+        return (c[hi] - c[lo]) / np.maximum(hi - lo, 1)
+
+    def turning_windows(self) -> np.ndarray:
+        """(W,) bool: windows whose mean |yaw rate| exceeds :data:`TURN_RATE_RADPS`."""
+        return self.window_yaw_rate() > TURN_RATE_RADPS
+
     def summary(self) -> dict[str, float | bool | str | None]:
-        """Scalar results: time, predicted instability (mean, max over windows), C3 (raw and / C3_max: mean, max,
+        """Scalar results: time, predicted instability (mean, max over windows; also over the straight and the
+        turning windows, see :meth:`turning_windows`), C3 (raw and / C3_max: mean, max,
         labelled windows), physics metrics over the 10 Hz samples (min, 5th percentile and mean of SSM, FASM and
         ZMP margin; max, 95th percentile and mean of |LTR|; ``lifted_share``: share of samples with fewer than four
         tyres in contact), cross-track error (max, mean) and mean speed. NaN where nothing was measured."""
@@ -270,6 +289,7 @@ class DriveResult:
             a = a[np.isfinite(a)]
             return float(fn(a)) if a.size else float("nan")
 
+        turning = self.turning_windows()
         return {
             "reached": self.reached,
             "status": self.status,
@@ -280,6 +300,10 @@ class DriveResult:
             "windows": int(len(self.predicted)),
             "predicted_mean": stat(np.mean, self.predicted),
             "predicted_max": stat(np.max, self.predicted),
+            "turning_windows": int(turning.sum()),
+            "predicted_mean_straight": stat(np.mean, self.predicted[~turning]),
+            "predicted_max_straight": stat(np.max, self.predicted[~turning]),
+            "predicted_mean_turning": stat(np.mean, self.predicted[turning]),
             "c3_windows": int(c3_ok.sum()),
             "c3_mean": stat(np.mean, self.c3),
             "c3_max": stat(np.max, self.c3),
@@ -555,6 +579,7 @@ def drive_plan(
 
 __all__ = [
     "SAMPLE_KEYS",
+    "TURN_RATE_RADPS",
     "DriveResult",
     "PathTracker",
     "TrackerConfig",

@@ -9,8 +9,8 @@ physics metrics at 10 Hz.
 
     MUJOCO_GL=egl python experiments/planner/closed_loop.py            # seeds 0 1 2, threshold 0.1, camera on
 
-Writes ``closed_loop_results.md``, ``closed_loop_results.json`` and ``closed_loop.png`` beside this file (or
-``--out``).
+Writes ``<name>_results.md``, ``<name>_results.json`` and ``<name>.png`` (``--name``, default ``closed_loop``)
+beside this file (or in ``--out``).
 """
 
 from __future__ import annotations
@@ -36,6 +36,10 @@ COLUMNS: tuple[tuple[str, str, str], ...] = (
     ("path_length_m", "length m", "{:.1f}"),
     ("predicted_mean", "pred. mean", "{:.3f}"),
     ("predicted_max", "pred. max", "{:.3f}"),
+    ("predicted_mean_straight", "pred. mean straight", "{:.3f}"),
+    ("predicted_max_straight", "pred. max straight", "{:.3f}"),
+    ("predicted_mean_turning", "pred. mean turning", "{:.3f}"),
+    ("turning_windows", "turning win.", "{:d}"),
     ("c3_mean", "C3 mean", "{:.2f}"),
     ("c3_max", "C3 max", "{:.1f}"),
     ("c3_norm_mean", "C3/C3max mean", "{:.3f}"),
@@ -137,7 +141,7 @@ def figure(records: list[dict], path: Path, vmax: float) -> None:
     from matplotlib.patches import Patch
 
     n = len(records)
-    fig = Figure(figsize=(5.2 * n + 1.2, 5.6))
+    fig = Figure(figsize=(4.6 * n + 1.0, 4.8), layout="constrained")
     axes = fig.subplots(1, n, squeeze=False)[0]
     cmap = colormaps["viridis"]
     lc = None
@@ -172,11 +176,36 @@ def figure(records: list[dict], path: Path, vmax: float) -> None:
         ax.set_ylabel("y (m)")
     handles = [Patch(color=c, label=name) for name, c in zip(tmap.class_names, tmap.colours(), strict=True)]
     axes[0].legend(handles=handles, loc="lower left", fontsize=7)
-    fig.colorbar(lc, ax=list(axes), label="measured forward speed (m/s); solid: planned, dashed: straight 1.5 m/s")
+    fig.colorbar(lc, ax=list(axes), label="measured forward speed (m/s)")
+    fig.suptitle("driven tracks: solid = stability-planned, dashed = straight at 1.5 m/s; dotted = planned waypoints")
     fig.savefig(path, dpi=110)
 
 
-def write_md(path: Path, records: list[dict], meta: dict) -> None:
+def _findings(records: list[dict]) -> str:
+    """One data-driven paragraph: the planned drive against the straight one, means over maps."""
+
+    def mean(name: str, key: str) -> float:
+        vals = [rec["drives"][name]["summary"].get(key) for rec in records]
+        vals = [v for v in vals if isinstance(v, int | float) and math.isfinite(v)]
+        return float(np.mean(vals)) if vals else float("nan")
+
+    def pair(key: str, fmt: str) -> str:
+        return f"{fmt.format(mean('planned', key))} vs {fmt.format(mean('straight', key))}"
+
+    t_p, t_s = mean("planned", "time_to_goal_s"), mean("straight", "time_to_goal_s")
+    return (
+        f"Mean over the {len(records)} maps, planned vs straight: time to goal {t_p:.1f} vs {t_s:.1f} s "
+        f"({t_p / t_s - 1:+.0%}); predicted instability mean {pair('predicted_mean', '{:.3f}')}, max "
+        f"{pair('predicted_max', '{:.3f}')}; over straight windows only mean "
+        f"{pair('predicted_mean_straight', '{:.3f}')}, max {pair('predicted_max_straight', '{:.3f}')} (the planned "
+        f"drives' turning windows average {mean('planned', 'predicted_mean_turning'):.3f}); C3 mean over labelled "
+        f"windows {pair('c3_mean', '{:.2f}')}; FASM p5 {pair('fasm_p5_rad', '{:.3f}')} rad; ZMP p5 "
+        f"{pair('zmp_p5_m', '{:.3f}')} m; |LTR| p95 {pair('ltr_abs_p95', '{:.2f}')}; lifted "
+        f"{pair('lifted_share', '{:.1%}')}."
+    )
+
+
+def write_md(path: Path, records: list[dict], meta: dict, png: str) -> None:
     lines = [
         "# Closed loop: stability-planned path vs. the straight path at full speed",
         "",
@@ -192,15 +221,21 @@ def write_md(path: Path, records: list[dict], meta: dict) -> None:
         f"same realised map, sensor-noise seed {meta['drive_seed']}; goal reached within 0.5 m.",
         "",
         "Measures: *pred.* = the shipped estimator over the drive's 8 x 200 windows (stride 100, velocity from the "
-        "simulated odometry, as the table was measured). *C3* = the paper's C3 of each window from the label camera "
-        f"({meta['camera']}), board 3 m behind the goal; raw sum of distance-scaled circle crossings, and C3/C3max "
-        f"with C3max = {meta['c3_max']} of the shipped checkpoint (the estimator's scale); windows with under 80 % "
-        "marker coverage get none (*C3 win.* counts the labelled ones: the detour turns the camera away from the "
-        "board). Physics at 10 Hz (`stability_nav.envs.metrics`): static stability margin (SSM), force-angle margin "
-        "(FASM), ZMP margin, lateral load transfer LTR; 5th percentiles (p5) instead of minima because each margin "
-        "falls to 0 (ZMP by construction) whenever a wheel unloads over a bump, which happens on both paths "
-        "(minima in the JSON); *lifted %* = samples with fewer than four tyres in contact; *xte* = cross-track "
-        "error to the planned path.",
+        "simulated odometry, as the table was measured); *straight* / *turning* = the windows whose mean yaw rate "
+        "magnitude is at most / above 0.1 rad/s (the estimator was trained on straight drives only). *C3* = the "
+        f"paper's C3 of each window from the label camera ({meta['camera']}) with the ArUco board 3 m behind the "
+        "goal (`C3Labeller`): the raw sum of distance-scaled circle crossings of the marker centre, and C3/C3max "
+        f"with C3max = {meta['c3_max']:.2f} of the shipped checkpoint. That checkpoint's C3max comes from 640 x 480 "
+        "frames of a 1 m board at most 12 m away on straight trials; here the frames are 424 x 240 (focal length "
+        "212 px instead of 383 px, so the same shake moves the marker about half as many pixels) and the board is "
+        "2 m at up to 30 m: C3/C3max is therefore not on the estimator's calibrated scale, and only the two drives "
+        "of one map compare. Windows with under 80 % of their frames showing the marker get no C3 (*C3 win.* counts "
+        "the labelled ones): the detour turns the camera away from the board for most of its length, and C3 also "
+        "counts the board's image motion from turning (the planned drives' first windows). Physics at 10 Hz "
+        "(`stability_nav.envs.metrics`): static stability margin (SSM), force-angle margin (FASM), ZMP margin, "
+        "lateral load transfer LTR; 5th percentiles (p5) instead of minima because each margin falls to 0 (ZMP by "
+        "construction) whenever a wheel unloads over a bump, which happens on both paths (minima in the JSON); "
+        "*lifted %* = samples with fewer than four tyres in contact; *xte* = cross-track error to the planned path.",
         "",
         "| map | drive | reached | " + " | ".join(h for _, h, _ in COLUMNS) + " |",
         "|---|---|---|" + "---|" * len(COLUMNS),
@@ -219,7 +254,7 @@ def write_md(path: Path, records: list[dict], meta: dict) -> None:
             vals = [v for v in vals if v is not None and not isinstance(v, str)]
             cells.append(_fmt(f if "d}" not in f else "{:.1f}", float(np.mean(vals)) if vals else None))
         lines.append(f"| {name} | " + " | ".join(cells) + " |")
-    lines += ["", "![maps and driven paths](closed_loop.png)", ""]
+    lines += ["", _findings(records), "", f"![maps and driven paths]({png})", ""]
     path.write_text("\n".join(lines) + "\n")
 
 
@@ -233,6 +268,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--drive-seed", type=int, default=0, help="sensor-noise seed of the drives")
     ap.add_argument("--no-camera", dest="camera", action="store_false", help="skip the camera and C3 (fast)")
     ap.add_argument("--out", type=Path, default=HERE, help="output folder")
+    ap.add_argument("--name", default="closed_loop", help="output stem: <name>_results.md/.json, <name>.png")
     args = ap.parse_args(argv)
     os.environ.setdefault("MUJOCO_GL", "egl")
     from ompl import util as ou
@@ -247,9 +283,9 @@ def main(argv: list[str] | None = None) -> int:
     estimator = load_default(num_threads=1)
     records = [run_map(s, args, table, estimator) for s in args.seeds]
     args.out.mkdir(parents=True, exist_ok=True)
-    figure(records, args.out / "closed_loop.png", vmax=1.5)
+    figure(records, args.out / f"{args.name}.png", vmax=1.5)
     meta = {
-        "command": "python experiments/planner/closed_loop.py " + " ".join(sys.argv[1:]),
+        "command": " ".join(["python experiments/planner/closed_loop.py", *sys.argv[1:]]),
         "git_commit": _git_commit(),
         "machine": f"{platform.node()} ({platform.machine()}, {os.cpu_count()} shared cores)",
         "seeds": args.seeds,
@@ -264,12 +300,12 @@ def main(argv: list[str] | None = None) -> int:
         "table_provenance": table.provenance,
         "wall_s": round(time.perf_counter() - t0, 1),
     }
-    write_md(args.out / "closed_loop_results.md", records, meta)
+    write_md(args.out / f"{args.name}_results.md", records, meta, f"{args.name}.png")
     for rec in records:
         del rec["_tmap"]
     payload = {"meta": meta, "maps": records}
-    (args.out / "closed_loop_results.json").write_text(json.dumps(payload, default=_clean) + "\n")
-    print(f"wrote {args.out / 'closed_loop_results.md'} ({meta['wall_s'] / 60:.1f} min)")
+    (args.out / f"{args.name}_results.json").write_text(json.dumps(payload, default=_clean) + "\n")
+    print(f"wrote {args.out / (args.name + '_results.md')} ({meta['wall_s'] / 60:.1f} min)")
     return 0
 
 

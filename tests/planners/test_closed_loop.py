@@ -122,3 +122,34 @@ def test_unsolved_plan_is_refused(rough):
     tmap, _, world = rough
     with pytest.raises(PlanningError, match="unsolved"):
         drive_plan(tmap, PlanResult(solved=False, planner="x", status="no path"), world=world)
+
+
+def test_turning_windows_follow_the_yaw_rate():
+    from stability_nav.planners.closed_loop import SAMPLE_KEYS, DriveResult
+
+    t = np.arange(0.0, 10.0, 0.1)
+    samples = {k: np.zeros_like(t) for k in SAMPLE_KEYS}
+    samples["t_s"] = t
+    samples["yaw"] = np.angle(np.exp(1j * np.where(t < 5, 0.0, 0.3 * (t - 5))))  # turns at 0.3 rad/s after 5 s
+    wt = np.array([2.0, 3.0, 7.0, 8.0])
+    res = DriveResult(
+        True,
+        9.0,
+        10.0,
+        "reached",
+        9.0,
+        10.0,
+        samples,
+        wt,
+        np.array([0.1, 0.1, 0.5, 0.7]),
+        np.full(4, np.nan),
+        np.full(4, np.nan),
+        None,
+        "camera off",
+        0,
+        0,
+    )
+    np.testing.assert_allclose(res.window_yaw_rate(), [0.0, 0.0, 0.3, 0.3], atol=1e-9)
+    s = res.summary()
+    assert s["turning_windows"] == 2
+    assert s["predicted_mean_straight"] == pytest.approx(0.1) and s["predicted_mean_turning"] == pytest.approx(0.6)
