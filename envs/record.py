@@ -16,7 +16,7 @@ from stability_nav.envs.world import CameraSpec
 from stability_nav.errors import OutputExistsError, RenderError
 from stability_nav.io.bag_writer import PARTIAL_PREFIX, BagSink, commit_bag, discard_partial, partial_path
 from stability_nav.io.trial_meta import CameraMeta, GeodeticOrigin, MarkerPlacement, Schedule, StartPose, TrialMeta
-from stability_nav.parallel import in_process, run_tasks
+from stability_nav.parallel import check_cluster, in_process, run_tasks
 from stability_nav.terrain import TerrainSpec
 from stability_nav.topics import DEFAULT_TOPICS
 
@@ -151,13 +151,20 @@ def simulate_grid(
     overwrite: bool = False,
     jobs: int = 1,
     progress: Callable[[TrialSummary], None] | None = None,
+    cluster: str | None = None,
 ) -> list[tuple[Path, TrialSummary]]:
-    """Record every trial of ``grid`` under ``out_dir``, over ``jobs`` processes.
+    """Record every trial of ``grid`` under ``out_dir``, over ``jobs`` processes or on a Ray ``cluster``.
+
+    ``cluster`` (``"auto"`` or a Ray address, see :func:`stability_nav.parallel.run_tasks`) runs each trial
+    as a Ray task; the bags are the same, byte for byte, as a local run's (``out_dir`` must be on a file
+    system the cluster's nodes share).
 
     Raises:
         OutputExistsError: ``out_dir`` already holds bags and ``overwrite`` is False.
         RenderError: no OpenGL backend (checked before any trial starts).
+        ConfigError: ``cluster`` given and Ray not installed.
     """
+    check_cluster(cluster)
     out = Path(out_dir)
     old = check_output(out, overwrite)
     trials = grid.trials()
@@ -168,13 +175,13 @@ def simulate_grid(
         for p in old:
             shutil.rmtree(p) if p.is_dir() else p.unlink()
     try:
-        return _run_all(trials, out, jobs, progress)
+        return _run_all(trials, out, jobs, progress, cluster)
     finally:
         _clean_partials(out)
 
 
-def _run_all(trials, out: Path, jobs: int, progress) -> list[tuple[Path, TrialSummary]]:
-    if not in_process(jobs, len(trials)):
+def _run_all(trials, out: Path, jobs: int, progress, cluster: str | None) -> list[tuple[Path, TrialSummary]]:
+    if cluster is not None or not in_process(jobs, len(trials)):
         os.environ.setdefault("MUJOCO_GL", "egl")  # the spawned workers import mujoco: headless by default
     results = run_tasks(
         functools.partial(_worker, out_dir=str(out)),
@@ -185,6 +192,7 @@ def _run_all(trials, out: Path, jobs: int, progress) -> list[tuple[Path, TrialSu
         catch=(),  # a failed trial stops the grid, as before
         capture_warnings=False,
         on_result=None if progress is None else lambda r: progress(r.value[1]),
+        cluster=cluster,
     )
     return [(Path(r.value[0]), r.value[1]) for r in results]
 

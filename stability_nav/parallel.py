@@ -1,4 +1,4 @@
-"""One task runner for every batch job (simulate, label, dataset): in this process or over a process pool.
+"""One task runner for every batch job (simulate, label, dataset): in this process, a process pool or Ray.
 
 :func:`run_tasks` calls ``fn(task)`` for each task and returns one :class:`TaskResult` per task, **in task
 order** whatever order they finish in::
@@ -20,11 +20,19 @@ order** whatever order they finish in::
   them on stderr.
 * Progress: a tqdm bar over the tasks on stderr named ``desc`` (``None``: no bar; tqdm hides it when
   stderr is not a terminal), and ``on_result(result)`` called in this process as each task finishes.
+* ``cluster="auto"`` or a Ray address (``host:port``, ``ray://host:port``) runs each task as a Ray task
+  (1 CPU each, all submitted at once; ``jobs`` is not used) instead: the same ordered results, captured
+  errors and notes. ``"auto"`` joins the cluster of ``RAY_ADDRESS`` or of ``ray start`` on this machine, else
+  starts a local instance for the run; a Ray session already initialised in this process is used as it is.
+  Ray is the optional extra ``pip install 'stability-nav[cluster]'``; every node needs stability-nav
+  installed, and tasks that write files need the output folder on a file system all nodes share. Worker
+  processes get this process's :data:`FORWARDED_ENV` variables.
 """
 
 from __future__ import annotations
 
 import multiprocessing as mp
+import os
 import warnings
 from collections.abc import Callable, Sequence
 from concurrent.futures import Future, ProcessPoolExecutor, as_completed
@@ -33,7 +41,7 @@ from typing import Any, Generic, TypeVar
 
 from tqdm import tqdm
 
-from stability_nav.errors import StabilityNavError
+from stability_nav.errors import ConfigError, StabilityNavError
 from stability_nav.io.validate import one_line
 
 T = TypeVar("T")
@@ -41,6 +49,12 @@ R = TypeVar("R")
 
 #: Start method of worker processes (``fork`` is unsafe with OpenGL contexts and threaded libraries).
 START_METHOD = "spawn"
+
+#: Environment variables a Ray instance started here hands to its workers (headless rendering, threads).
+FORWARDED_ENV = ("MUJOCO_GL", "PYOPENGL_PLATFORM", "OMP_NUM_THREADS")
+
+#: How to get Ray, in the error when it is missing.
+RAY_INSTALL_HINT = "pip install 'stability-nav[cluster]' (or pip install 'ray>=2.9')"
 
 
 @dataclass(frozen=True)
@@ -99,8 +113,9 @@ def run_tasks(
     catch: tuple[type[BaseException], ...] = (StabilityNavError,),
     capture_warnings: bool = True,
     on_result: Callable[[TaskResult[R]], None] | None = None,
+    cluster: str | None = None,
 ) -> list[TaskResult[R]]:
-    """Run ``fn(task)`` for every task, here or over ``jobs`` processes; results in task order.
+    """Run ``fn(task)`` for every task, here, over ``jobs`` processes or on Ray; results in task order.
 
     Args:
         fn: The work for one task (module-level, or a ``functools.partial`` of one, when ``jobs > 1``).
@@ -112,14 +127,17 @@ def run_tasks(
         catch: Exception types captured per task; others stop the run and are re-raised here.
         capture_warnings: Return warnings as :attr:`TaskResult.notes` instead of letting them through.
         on_result: Called with each result as its task finishes (in finishing order), in this process.
+        cluster: ``"auto"`` or a Ray address: run the tasks on Ray (see the module docstring); None: locally.
 
     Returns:
         One result per task, in the order of ``tasks``.
 
     Raises:
         Exception: The first exception of a type not in ``catch``, after cancelling the tasks not started.
+        ConfigError: ``cluster`` is given and Ray is not installed, or the cluster cannot be reached.
     """
     tasks = list(tasks)
+    ray = check_cluster(cluster)
     results: list[TaskResult[R] | None] = [None] * len(tasks)
     with tqdm(total=len(tasks), desc=desc, unit=unit, disable=None if desc else True) as bar:
 
@@ -131,7 +149,9 @@ def run_tasks(
             if on_result is not None:
                 on_result(result)
 
-        if in_process(jobs, len(tasks)):
+        if ray is not None:
+            _run_ray(ray, cluster, fn, tasks, catch, capture_warnings, finish)
+        elif in_process(jobs, len(tasks)):
             for i, task in enumerate(tasks):
                 finish(i, _call(fn, task, catch, capture_warnings))
         else:
@@ -156,3 +176,72 @@ def _run_pool(
             finish(futures[fut], fut.result())  # re-raises an uncaught worker error here
     finally:
         pool.shutdown(wait=True, cancel_futures=True)
+
+
+def check_cluster(cluster: str | None):
+    """The ``ray`` module when ``cluster`` is given (checked before any work), else None.
+
+    Raises:
+        ConfigError: ``cluster`` is empty, or Ray is not installed (with :data:`RAY_INSTALL_HINT`).
+    """
+    if cluster is None:
+        return None
+    if not str(cluster).strip():
+        raise ConfigError("--ray needs 'auto' or a Ray cluster address (host:port or ray://host:port).")
+    try:
+        import ray
+    except ImportError as err:
+        raise ConfigError(f"--ray {cluster} needs Ray, which is not installed; {RAY_INSTALL_HINT}.") from err
+    return ray
+
+
+def _connect(ray, cluster: str) -> bool:
+    """Initialise Ray for ``cluster`` unless this process already is; whether this call initialised it."""
+    if ray.is_initialized():
+        return False
+    env = {k: os.environ[k] for k in FORWARDED_ENV if k in os.environ}
+    try:
+        ray.init(
+            address=None if cluster == "auto" else cluster,
+            runtime_env={"env_vars": env} if env else None,
+            include_dashboard=False,
+            logging_level="WARNING",
+            log_to_driver=True,
+        )
+    except (ConnectionError, ValueError, RuntimeError) as err:
+        raise ConfigError(
+            f"Cannot reach the Ray cluster {cluster!r} ({one_line(err)}); start one with `ray start --head` "
+            "or pass --ray auto for a local instance."
+        ) from err
+    return True
+
+
+def _run_ray(
+    ray,
+    cluster: str,
+    fn: Callable[[Any], Any],
+    tasks: Sequence[Any],
+    catch: tuple[type[BaseException], ...],
+    capture_warnings: bool,
+    finish: Callable[[int, tuple], None],
+) -> None:
+    started = _connect(ray, cluster)
+    try:
+        remote = ray.remote(num_cpus=1, max_retries=0)(_call)
+        fn_ref = ray.put(fn)
+        pending = {remote.remote(fn_ref, task, catch, capture_warnings): i for i, task in enumerate(tasks)}
+        try:
+            while pending:
+                (ref,), _ = ray.wait(list(pending), num_returns=1)
+                i = pending.pop(ref)
+                try:
+                    outcome = ray.get(ref)
+                except ray.exceptions.RayTaskError as err:  # an error outside ``catch``: the task's own
+                    raise (err.cause if isinstance(err.cause, BaseException) else err) from None
+                finish(i, outcome)
+        finally:
+            for ref in pending:
+                ray.cancel(ref, force=True)
+    finally:
+        if started:
+            ray.shutdown()

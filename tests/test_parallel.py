@@ -73,3 +73,34 @@ def test_catch_selects_the_captured_types():
 
 def test_in_process_rule():
     assert in_process(1, 10) and in_process(4, 1) and in_process(0, 3) and not in_process(2, 2)
+
+
+def test_a_cluster_without_ray_installed_is_one_config_error_with_the_install_hint(monkeypatch):
+    import sys
+
+    from stability_nav.parallel import RAY_INSTALL_HINT, check_cluster
+
+    monkeypatch.setitem(sys.modules, "ray", None)  # import ray -> ImportError
+    with pytest.raises(ConfigError, match="needs Ray, which is not installed") as err:
+        run_tasks(_work, [1, 2], desc=None, cluster="auto")
+    assert RAY_INSTALL_HINT in str(err.value) and "\n" not in str(err.value)
+    assert check_cluster(None) is None
+    with pytest.raises(ConfigError, match="'auto' or a Ray cluster address"):
+        check_cluster(" ")
+
+
+def test_cli_ray_without_ray_is_one_error_line(monkeypatch, tmp_path, capsys):
+    import sys
+
+    from stability_nav.cli import main
+
+    monkeypatch.setitem(sys.modules, "ray", None)
+    for argv in (
+        ["label", str(tmp_path / "missing"), "--out", str(tmp_path / "out"), "--ray", "auto"],
+        ["dataset", str(tmp_path / "missing"), "--out", str(tmp_path / "d.npz"), "--ray", "auto"],
+        ["simulate", "--out", str(tmp_path / "bags"), "--ray", "auto"],
+    ):
+        assert main(argv) == 2
+        err = capsys.readouterr().err.strip().splitlines()
+        assert len(err) == 1 and err[0].startswith("ERROR:") and "stability-nav[cluster]" in err[0], err
+    assert not (tmp_path / "out").exists() and not (tmp_path / "bags").exists()

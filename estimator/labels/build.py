@@ -403,6 +403,7 @@ def build_dataset(
     jobs: int = 1,
     config: dict | None = None,
     log: Log | None = None,
+    cluster: str | None = None,
 ) -> tuple[Dataset, BuildReport]:
     """Build one labelled, normalised dataset from recordings or recording paths.
 
@@ -420,6 +421,8 @@ def build_dataset(
         jobs: Worker processes (one source each, at most :data:`~stability_nav.limits.JOBS_MAX`).
         config: Extra settings recorded in ``metadata["config"]``.
         log: Receives ``note: ...`` and ``skipped ...: ...`` lines (default: notes re-issued as warnings).
+        cluster: ``"auto"`` or a Ray address: the per-source work runs on Ray
+            (:func:`stability_nav.parallel.run_tasks`); None: here or over ``jobs`` processes.
 
     Returns:
         The dataset (``metadata``: build reports, skipped sources, settings, balancing) and the report.
@@ -439,7 +442,7 @@ def build_dataset(
     tasks = [
         DatasetTask(s, cfg, label_fn, read, marker, t, v, pose) for s, t, v in zip(sources, per_t, per_s, strict=True)
     ]
-    results = run_tasks(dataset_part, tasks, jobs, "dataset")
+    results = run_tasks(dataset_part, tasks, jobs, "dataset", cluster)
     report = BuildReport(notes=[note for r in results for note in r.notes])
     done = settle(results, not cfg.skip_empty, log or _warn)
     ok = {id(r) for r in done}

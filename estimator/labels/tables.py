@@ -248,14 +248,17 @@ def label_one(task: LabelTask, progress: FrameProgress | None = None) -> str:
     return _label_summary(task, labels, res, basis)
 
 
-def label_recordings(tasks: Sequence[LabelTask], *, jobs: int = 1, strict: bool = True, log: Log = print) -> list[str]:
-    """Label every task (:func:`label_one`, over ``jobs`` processes); one summary line per recording and a total.
+def label_recordings(
+    tasks: Sequence[LabelTask], *, jobs: int = 1, strict: bool = True, log: Log = print, cluster: str | None = None
+) -> list[str]:
+    """Label every task (:func:`label_one`, over ``jobs`` processes or on the Ray ``cluster``); one summary line
+    per recording and a total.
 
     Raises:
         StabilityNavError: With ``strict`` the first failure; else when every recording failed.
     """
     check_setting("jobs", jobs, "jobs")
-    results = run_tasks(label_one, tasks, jobs, "label")
+    results = run_tasks(label_one, tasks, jobs, "label", cluster)
     done = settle(results, strict, log)
     if not done:
         first = results[0].error

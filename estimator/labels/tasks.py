@@ -73,18 +73,21 @@ def with_progress(recording: Recording, progress: FrameProgress | None) -> Recor
     return dataclasses.replace(recording, images=TickingImages(recording.images, progress.tick))
 
 
-def run_tasks(fn: Callable[..., Any], tasks: Sequence[Any], jobs: int, desc: str) -> list[TaskResult]:
+def run_tasks(
+    fn: Callable[..., Any], tasks: Sequence[Any], jobs: int, desc: str, cluster: str | None = None
+) -> list[TaskResult]:
     """``fn(task, progress)`` for every task over :func:`stability_nav.parallel.run_tasks`; results in task order.
 
     A StabilityNavError and the warnings of a task come back in its result; ``progress`` is a frame-level bar
     when the tasks run in this process, None in worker processes.
     """
-    progress = FrameProgress() if in_process(jobs, len(tasks)) else None
+    progress = FrameProgress() if cluster is None and in_process(jobs, len(tasks)) else None
     try:
         return parallel.run_tasks(
             functools.partial(fn, progress=progress),
             tasks,
             jobs=jobs,
+            cluster=cluster,
             desc=desc,
             unit="recording",
             label=lambda task: source_name(task.source),

@@ -28,7 +28,7 @@ from typing import Annotated, Optional
 
 import typer
 
-from stability_nav.cli.options import ranged
+from stability_nav.cli.options import RayCluster, ranged
 from stability_nav.errors import ConfigError
 from stability_nav.spec import COVERAGE_MIN, WINDOW_STRIDE
 from stability_nav.topics import DEFAULT_TOPICS
@@ -100,12 +100,15 @@ def label(
     jobs: Jobs = 1,
     strict: Strict = False,
     overwrite: Overwrite = False,
+    ray: RayCluster = None,
 ) -> None:
     """Per-frame C3 table (marker centre, circles crossed, distance scale) and per-window C3 of recordings."""
     from stability_nav.estimator.labels.inputs import expand_inputs
     from stability_nav.estimator.labels.tables import LabelTask, label_outputs, label_recordings
     from stability_nav.io.outputs import prepare_output
+    from stability_nav.parallel import check_cluster
 
+    check_cluster(ray)
     topics = dict(image=image_topic, imu=imu_topic, gps=gps_topic, odom=odom_topic, camera_info=camera_info_topic)
     read, marker = _options(topics, imu_to_body, resample, sort, dictionary, marker_id, marker_size)
     sources = expand_inputs(inputs)
@@ -117,7 +120,7 @@ def label(
         for src, (f, w) in zip(sources, pairs, strict=True)
     ]
     with prepare_output(out, kind=kind, overwrite=overwrite, results=results):
-        lines = label_recordings(tasks, jobs=jobs, strict=strict or len(tasks) == 1, log=print)
+        lines = label_recordings(tasks, jobs=jobs, strict=strict or len(tasks) == 1, log=print, cluster=ray)
     for line in lines:
         print(line)
 
@@ -147,6 +150,7 @@ def dataset(
     jobs: Jobs = 1,
     strict: Strict = False,
     overwrite: Overwrite = False,
+    ray: RayCluster = None,
 ) -> None:
     """Labelled dataset (8 x 200 windows, y = C3 / C3_max) from recordings, with a build report."""
     from stability_nav.estimator.labels.build import DatasetConfig, build_dataset, format_dataset_report
@@ -155,7 +159,9 @@ def dataset(
     from stability_nav.estimator.labels.velocity import VELOCITY_SOURCES
     from stability_nav.estimator.labels.windows import WindowConfig
     from stability_nav.io.outputs import prepare_output
+    from stability_nav.parallel import check_cluster
 
+    check_cluster(ray)
     if velocity_source not in VELOCITY_SOURCES:
         raise ConfigError(
             f"--velocity-source {velocity_source!r} is not known; use one of {', '.join(VELOCITY_SOURCES)}."
@@ -195,6 +201,7 @@ def dataset(
             jobs=jobs,
             config=config,
             log=print,
+            cluster=ray,
         )
         try:
             save_dataset(data, out)

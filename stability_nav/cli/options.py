@@ -9,7 +9,7 @@ numbers are refused here too (``nan``, ``inf``).
 
 from __future__ import annotations
 
-from typing import Any
+from typing import Annotated, Any, Optional
 
 import typer
 
@@ -24,6 +24,18 @@ def _callback(key: str):
         return check_setting(name, value, key)
 
     return check
+
+
+#: ``--ray auto|ADDRESS`` of the batch commands: checked by :func:`stability_nav.parallel.check_cluster`.
+RayCluster = Annotated[
+    Optional[str],  # noqa: UP045 - typer resolves Optional in string annotations
+    typer.Option(
+        "--ray",
+        metavar="auto|ADDRESS",
+        help="Run the per-input work on a Ray cluster: 'auto' (RAY_ADDRESS, a `ray start` cluster here, else a "
+        "local instance) or its address (host:port, ray://host:port). Needs pip install 'stability-nav[cluster]'.",
+    ),
+]
 
 
 def ranged(key: str, help: str, *param_decls: str) -> Any:

@@ -7,7 +7,7 @@ from typing import Annotated
 
 import typer
 
-from stability_nav.cli.options import ranged
+from stability_nav.cli.options import RayCluster, ranged
 from stability_nav.errors import ConfigError
 
 RESOLUTIONS: dict[str, tuple[int, int]] = {"640x480": (640, 480), "424x240": (424, 240)}
@@ -60,20 +60,35 @@ def simulate(
     dictionary: Annotated[str | None, typer.Option(help="ArUco dictionary name; default: the marker default.")] = None,
     marker_id: Annotated[int | None, ranged("marker_id", "ArUco marker id; default: the marker default.")] = None,
     overwrite: Annotated[bool, typer.Option(help="Replace bags already in --out.")] = False,
+    ray: RayCluster = None,
 ) -> None:
     """Simulate field trials (Scout 2.0 on MuJoCo terrain) and write each as a ROS 2 mcap bag."""
     from stability_nav.io.outputs import prepare_output
+    from stability_nav.parallel import check_cluster
+
+    check_cluster(ray)
 
     width, height = parse_resolution(resolution)
     terrains, speeds = parse_terrains(terrain), parse_speeds(speed)
     with prepare_output(out, kind="dir", overwrite=True):  # locked before MuJoCo loads; bags: check_output
         results = _simulate(
-            out, terrains, speeds, runs, seed, jobs, (width, height), marker_distance, dictionary, marker_id, overwrite
+            out,
+            terrains,
+            speeds,
+            runs,
+            seed,
+            jobs,
+            (width, height),
+            marker_distance,
+            dictionary,
+            marker_id,
+            overwrite,
+            ray,
         )
     print(format_summary(results))
 
 
-def _simulate(out, terrains, speeds, runs, seed, jobs, size, marker_distance, dictionary, marker_id, overwrite):
+def _simulate(out, terrains, speeds, runs, seed, jobs, size, marker_distance, dictionary, marker_id, overwrite, ray):
     """``simulate``'s library calls inside the locked output folder."""
     from stability_nav.cli.gl import prepare_gl
 
@@ -93,11 +108,11 @@ def _simulate(out, terrains, speeds, runs, seed, jobs, size, marker_distance, di
     grid = GridSpec(terrains=terrains, speeds_mps=speeds, runs=runs, seed=seed, base=base)
     check_output(out, overwrite)
     check_rendering()
-    return run_grid(grid, out, overwrite=overwrite, jobs=jobs)
+    return run_grid(grid, out, overwrite=overwrite, jobs=jobs, cluster=ray)
 
 
-def run_grid(grid, out: Path, *, overwrite: bool, jobs: int) -> list:
-    """:func:`~stability_nav.envs.record.simulate_grid` with a progress bar (one tick per trial)."""
+def run_grid(grid, out: Path, *, overwrite: bool, jobs: int, cluster: str | None = None) -> list:
+    """:func:`~stability_nav.envs.record.simulate_grid` with a progress bar (one tick per trial); ``cluster``: Ray."""
     from tqdm import tqdm
 
     from stability_nav.envs.record import simulate_grid
@@ -108,7 +123,7 @@ def run_grid(grid, out: Path, *, overwrite: bool, jobs: int) -> list:
             bar.set_postfix_str(f"{summary.trial_id} {summary.distance_m:.1f} m {summary.n_frames} frames")
             bar.update(1)
 
-        return simulate_grid(grid, out, overwrite=overwrite, jobs=jobs, progress=tick)
+        return simulate_grid(grid, out, overwrite=overwrite, jobs=jobs, progress=tick, cluster=cluster)
 
 
 def format_summary(results) -> str:
