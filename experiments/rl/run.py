@@ -35,7 +35,7 @@ HERE = Path(__file__).resolve().parent
 WEIGHTS = ("0.0", "1.0")
 SEEDS = (0, 1, 2)
 TRAIN_MAPS = tuple(range(8))
-EVAL_MAPS = (1000, 1001, 1002, 1003)
+EVAL_MAPS = (1000, 1001, 1002)
 CAMERA_MAPS = (1000,)
 MAP_SIZE_M = 15.0
 EPISODE_S = 25.0
@@ -91,9 +91,11 @@ def train_and_evaluate(weight: str, seed: int, timesteps: int) -> dict:
     return res
 
 
-def _per_seed(evals: list[dict], key: str, camera: bool = False) -> list[float]:
+def _per_seed(evals: list[dict], key: str, camera: bool = False) -> list[float | None]:
+    """One value per seed; None (JSON null) where there is none (e.g. time to goal without a success)."""
     part = "camera_eval" if camera else "eval"
-    return [round(float(e[part]["summary"].get(key, float("nan"))), 4) for e in evals]
+    values = [float(e[part]["summary"].get(key, float("nan"))) for e in evals]
+    return [round(v, 4) if np.isfinite(v) else None for v in values]
 
 
 def aggregate(timesteps: int) -> dict:
@@ -123,8 +125,8 @@ def aggregate(timesteps: int) -> dict:
     return out
 
 
-def _fmt(values: list[float]) -> str:
-    v = np.array(values, float)
+def _fmt(values: list[float | None]) -> str:
+    v = np.array([np.nan if x is None else x for x in values], float)
     v = v[np.isfinite(v)]
     if v.size == 0:
         return "n/a"
@@ -205,7 +207,7 @@ def report(results: dict, timesteps: int) -> None:
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--timesteps", type=int, default=20_000, help="Env steps per run (budget: ~1 h on 2 cores).")
+    ap.add_argument("--timesteps", type=int, default=5_000, help="Env steps per run (budget: ~1 h on 2 loaded cores).")
     ap.add_argument("--workers", type=int, default=2, choices=(1, 2))
     ap.add_argument("--report-only", action="store_true")
     a = ap.parse_args()

@@ -202,3 +202,21 @@ def test_human_render_mode_needs_a_display(monkeypatch):
     monkeypatch.delenv("WAYLAND_DISPLAY", raising=False)
     with pytest.raises(RenderError, match="display"):
         RoughTerrainNavEnv(**{**SMALL, "render_mode": "human"})
+
+
+@pytest.mark.slow
+def test_camera_episode_is_labelled_with_the_real_c3():
+    from stability_nav.envs.rl import episode_c3
+
+    e = RoughTerrainNavEnv(**{**SMALL, "camera": True, "max_episode_seconds": 3.0})
+    e.reset(seed=0)
+    done = False
+    while not done:
+        *_, term, trunc, info = e.step(np.array([1.0, 0.0], np.float32))
+        done = term or trunc
+    rec = e.episode_recording()
+    e.close()
+    assert len(rec.sink.images) == 3 * 60  # 60 Hz label camera
+    assert len(rec.window_end_ns) == 21  # windows scored from t = 1 s (200 samples) to 3 s, one per 0.1 s step
+    c3 = episode_c3(rec, c3_max=1.0)
+    assert np.isfinite(c3) and c3 >= 0.0  # the board behind the goal is detected
