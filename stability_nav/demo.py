@@ -378,7 +378,8 @@ def drive_stage(tmap, costmap, planned, out: Path, cfg: DemoConfig, estimator, l
         drives[name] = {**d.summary(), "planned_instability_integral": p.instability_integral}
         log(
             f"{name}: {d.status}, {d.time_to_goal_s:.1f} s (planned {p.time_s:.1f} s), predicted instability "
-            f"mean {drives[name]['predicted_mean']:.3f}, SSM min {drives[name]['ssm_min_m']:.3f} m ({d.wall_s:.0f} s)"
+            f"mean {drives[name]['predicted_mean']:.3f}, lifted tyre {drives[name]['lifted_share']:.0%} of the time "
+            f"({d.wall_s:.0f} s)"
         )
     _write_json(out / "drive" / "closed_loop.json", drives)
     return drives
@@ -508,7 +509,7 @@ def rl_stage(tmap, planned, out: Path, cfg: DemoConfig, estimator, log: Log = pr
         "distance_to_goal_m": float(info["distance_to_goal"]),
         "predicted_mean": float(np.mean(costs)) if costs else float("nan"),
         "predicted_max": float(np.max(costs)) if costs else float("nan"),
-        "ssm_min_m": float(np.min(ssm)) if ssm else float("nan"),
+        "ssm_p5_m": float(np.percentile(ssm, 5)) if ssm else float("nan"),
     }
     _write_json(out / "rl" / "rollout.json", {**res, "path_xy": np.round(np.asarray(xy), 3).tolist()})
     rollout_figure(tmap, np.asarray(xy), planned, out / "rl" / "rollout.png")
@@ -596,8 +597,10 @@ DRIVE_ROWS: tuple[tuple[str, str, str], ...] = (
     ("planned_instability_integral", "planned instability integral (s)", "{:.3f}"),
     ("predicted_mean", "predicted instability, mean", "{:.3f}"),
     ("predicted_max", "predicted instability, max", "{:.3f}"),
-    ("ssm_min_m", "static stability margin, min (m)", "{:.3f}"),
-    ("ltr_abs_max", "load transfer ratio (abs.), max", "{:.2f}"),
+    ("predicted_mean_turning", "predicted instability, mean while turning", "{:.3f}"),
+    ("ssm_p5_m", "static stability margin, 5th percentile (m)", "{:.3f}"),
+    ("ltr_abs_p95", "load transfer ratio (abs.), 95th percentile", "{:.2f}"),
+    ("lifted_share", "share of samples with a lifted tyre", "{:.1%}"),
     ("xte_max_m", "cross-track error, max (m)", "{:.2f}"),
 )
 
@@ -674,7 +677,7 @@ def _report_rl(r: dict) -> list[str]:
         ["distance left to the goal (m)", _num(r["distance_to_goal_m"], "{:.1f}")],
         ["predicted instability, mean", _num(r["predicted_mean"])],
         ["predicted instability, max", _num(r["predicted_max"])],
-        ["static stability margin, min (m)", _num(r["ssm_min_m"])],
+        ["static stability margin, 5th percentile (m)", _num(r["ssm_p5_m"])],
     ]
     return [
         f"The shipped PPO policy (cost weight {r['policy_cost_weight']:g}, {r['policy_timesteps']} training steps) "
