@@ -199,6 +199,7 @@ def run_episode(
             metrics[k].append(abs(info[k]) if k == "ltr" else info[k])
     success = bool(info["is_success"])
     out = {
+        "end": episode_end(info, term),
         "success": float(success),
         "time_to_goal_s": info["time_s"] if success else float("nan"),
         "episode_s": info["time_s"],
@@ -210,6 +211,19 @@ def run_episode(
     if label_fn is not None:
         out["measured_c3"] = float(label_fn(env.episode_recording()))
     return out
+
+
+def episode_end(info: dict, terminated: bool) -> str:
+    """Why an episode ended: goal, rollover, out_of_arena, physics_error or time_limit."""
+    if info["is_success"]:
+        return "goal"
+    if info["reward_rollover"] < 0:
+        return "rollover"
+    if info["reward_out_of_arena"] < 0:
+        return "out_of_arena"
+    if info["physics_error"]:
+        return "physics_error"
+    return "time_limit" if not terminated else "terminated"
 
 
 def episode_c3(rec, c3_max: float | None = None) -> float:
@@ -252,6 +266,13 @@ def default_c3_max() -> float | None:
     return load_default().c3_max
 
 
+def _finite_mean(values: Sequence[float]) -> float:
+    """Mean of the finite values; NaN (without numpy's empty-slice warning) when there are none."""
+    v = np.asarray(values, np.float64)
+    v = v[np.isfinite(v)]
+    return float(v.mean()) if v.size else float("nan")
+
+
 def evaluate_policy(
     run_dir: str | Path,
     map_seeds: Sequence[int] = (1000, 1001, 1002, 1003),
@@ -276,11 +297,13 @@ def evaluate_policy(
         for k in range(episodes_per_map):
             episodes.append({"map_seed": int(ms), **run_episode(env, model, seed=k, label_fn=label_fn)})
         env.close()
-    keys = [k for k in episodes[0] if k != "map_seed"]
-    summary = {k: float(np.nanmean([e.get(k, np.nan) for e in episodes])) for k in keys if k != "time_to_goal_s"}
+    keys = [k for k in episodes[0] if k not in ("map_seed", "end")]
+    summary = {k: _finite_mean([e.get(k, np.nan) for e in episodes]) for k in keys if k != "time_to_goal_s"}
     ttg = [e["time_to_goal_s"] for e in episodes if e["success"]]
     summary["time_to_goal_s"] = float(np.mean(ttg)) if ttg else float("nan")
     summary["success_rate"] = summary.pop("success")
+    ends = [e["end"] for e in episodes]
+    summary.update({f"end_{k}": ends.count(k) / len(ends) for k in ("goal", "rollover", "out_of_arena", "time_limit")})
     return {"episodes": episodes, "summary": summary}
 
 

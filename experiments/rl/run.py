@@ -91,6 +91,29 @@ def train_and_evaluate(weight: str, seed: int, timesteps: int) -> dict:
     return res
 
 
+def episode_ends(weight: str, seed: int) -> dict:
+    """Re-run the (deterministic) held-out evaluation to record why each episode ended -> ``ends.json``."""
+    import torch
+
+    torch.set_num_threads(1)
+    from stability_nav.envs.rl import evaluate_policy
+
+    res = evaluate_policy(run_dir(weight, seed), EVAL_MAPS)
+    ends = {k: v for k, v in res["summary"].items() if k.startswith("end_")}
+    out = {"ends": ends, "episodes": [(e["map_seed"], e["end"], e["episode_s"]) for e in res["episodes"]]}
+    (run_dir(weight, seed) / "ends.json").write_text(json.dumps(out, indent=2))
+    return out
+
+
+def _ends(weight: str, key: str) -> list[float | None]:
+    vals = []
+    for s in SEEDS:
+        f = run_dir(weight, s) / "ends.json"
+        if (run_dir(weight, s) / "eval.json").is_file():
+            vals.append(json.loads(f.read_text())["ends"].get(key) if f.is_file() else None)
+    return vals
+
+
 def _per_seed(evals: list[dict], key: str, camera: bool = False) -> list[float | None]:
     """One value per seed; None (JSON null) where there is none (e.g. time to goal without a success)."""
     part = "camera_eval" if camera else "eval"
@@ -115,6 +138,7 @@ def aggregate(timesteps: int) -> dict:
             "camera_predicted_instability": _per_seed(evals, "predicted_instability", camera=True),
             **{k: _per_seed(evals, k) for k in PHYSICS_KEYS},
             "physics_error_rate": _per_seed(evals, "physics_error"),
+            **{k: _ends(w, k) for k in ("end_goal", "end_rollover", "end_out_of_arena", "end_time_limit")},
             "train_wall_s": [e["train_wall_s"] for e in evals],
             "peak_rss_mb": [e["peak_rss_mb"] for e in evals],
             "eval_maps": list(EVAL_MAPS),
@@ -176,6 +200,9 @@ def report(results: dict, timesteps: int) -> None:
         ("mean ZMP margin (m)", "mean_zmp_margin_m"),
         ("mean abs(LTR)", "mean_abs_ltr"),
         ("physics errors per episode", "physics_error_rate"),
+        ("episodes ending: rollover", "end_rollover"),
+        ("episodes ending: left the arena", "end_out_of_arena"),
+        ("episodes ending: time limit", "end_time_limit"),
         ("training wall time (s)", "train_wall_s"),
         ("peak RSS of the run's process (MB)", "peak_rss_mb"),
     ]
@@ -210,8 +237,14 @@ def main() -> None:
     ap.add_argument("--timesteps", type=int, default=5_000, help="Env steps per run (budget: ~1 h on 2 loaded cores).")
     ap.add_argument("--workers", type=int, default=2, choices=(1, 2))
     ap.add_argument("--report-only", action="store_true")
+    ap.add_argument("--episode-ends", action="store_true", help="Re-run the held-out evaluation for end reasons.")
     a = ap.parse_args()
-    if not a.report_only:
+    if a.episode_ends:
+        jobs = [(w, s) for s in SEEDS for w in WEIGHTS if (run_dir(w, s) / "policy.zip").is_file()]
+        with ProcessPoolExecutor(max_workers=a.workers) as pool:
+            for (w, s), r in zip(jobs, pool.map(episode_ends, *zip(*jobs, strict=True)), strict=True):
+                print(f"ends w={w} s={s}: {r['ends']}", flush=True)
+    elif not a.report_only:
         jobs = [(w, s) for s in SEEDS for w in WEIGHTS if not (run_dir(w, s) / "eval.json").is_file()]
         with ProcessPoolExecutor(max_workers=a.workers) as pool:
             futures = {pool.submit(train_and_evaluate, w, s, a.timesteps): (w, s) for w, s in jobs}

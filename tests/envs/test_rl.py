@@ -1,0 +1,42 @@
+"""PPO training and evaluation on RoughTerrainNav-v0 (envs/rl.py), tiny budgets."""
+
+from __future__ import annotations
+
+import json
+import math
+
+import pytest
+
+from stability_nav.envs.rl import TrainConfig, evaluate_policy, load_run, train_policy
+from stability_nav.errors import ConfigError, MissingFileError
+
+
+def test_train_then_evaluate_a_tiny_policy(tmp_path):
+    cfg = TrainConfig(
+        timesteps=64,
+        n_steps=32,
+        batch_size=32,
+        n_epochs=1,
+        map_seeds=(0, 1),
+        map_size_m=10.0,
+        max_episode_seconds=1.5,
+        env_kwargs={"estimator": None},
+    )
+    path = train_policy(cfg, tmp_path / "run")
+    assert path.is_file() and (tmp_path / "run" / "logs" / "progress.csv").is_file()
+    rows = (tmp_path / "run" / "curves.csv").read_text().splitlines()
+    assert rows[0].startswith("timesteps,episode_return") and len(rows) > 1  # 1.5 s episodes finished
+    assert json.loads((tmp_path / "run" / "config.json").read_text())["timesteps"] == 64
+    model, _ = load_run(tmp_path / "run")
+    res = evaluate_policy(tmp_path / "run", map_seeds=(1000,))
+    summary = res["summary"]
+    assert res["episodes"][0]["end"] in ("goal", "rollover", "out_of_arena", "time_limit")
+    assert summary["episode_s"] == pytest.approx(1.5) or res["episodes"][0]["end"] != "time_limit"
+    assert {"success_rate", "time_to_goal_s", "mean_ssm_m", "mean_fasm_rad", "mean_zmp_margin_m"} <= set(summary)
+
+
+def test_bad_training_settings_and_missing_runs(tmp_path):
+    with pytest.raises(ConfigError, match="cost_weight"):
+        TrainConfig(cost_weight=math.nan)
+    with pytest.raises(MissingFileError, match="policy.zip"):
+        load_run(tmp_path)
