@@ -8,21 +8,32 @@ Frames are made by warping a generated DICT_6X6_250 marker into 640x480 BGR fram
 (c) the labelling path (:func:`stability_nav.estimator.labels.c3.label_frames` with PnP distance scaling) on the
     same decoded frames;
 (c') the labelling path minus the detection (on cached detections), i.e. the overhead (c) adds to (b);
-(d) decode + label in 1 and in 2 worker processes (OpenCV limited to one thread per worker).
+(d) decode + label in 1 and in 2 worker processes (OpenCV limited to one thread per worker);
+(e) on a simulated bag (``--bag``, else a 640x480 trial recorded for the run): raw read + decode +
+    ``detectMarkers`` of its camera frames in this process (rosbags ``AnyReader``, ``cv2.imdecode``, one
+    detector), against (f) the whole ``stability-nav label BAG --out ...`` command in a fresh process
+    (start-up, imports, IMU, windows, CSVs included). The figure of merit is (e)/(f) (aim >= 0.8), timed
+    interleaved, best of ``--bag-repeats``.
 
-Prints a markdown table; the figure of merit is the throughput ratio (c)/(b) (aim >= 0.9). On a loaded
-machine (b) and (c) wander by several percent between repeats; (b)/((b)+(c')) is the steadier estimate.
+Prints a markdown table and the machine load (``os.getloadavg``); the figures of merit are the ratios
+(c)/(b) (aim >= 0.9) and (e)/(f). On a loaded machine (b) and (c) wander by several percent between repeats;
+(b)/((b)+(c')) is the steadier estimate.
 
-Usage: ``.venv/bin/python benchmarks/bench_label.py --frames 300``
+Usage: ``.venv/bin/python benchmarks/bench_label.py --frames 300 [--bag BAG] [--out benchmarks/results/label.md]``
 """
 
 from __future__ import annotations
 
 import argparse
 import multiprocessing as mp
+import os
+import subprocess
+import sys
+import tempfile
 import time
 from collections.abc import Callable
 from dataclasses import dataclass
+from pathlib import Path
 
 import cv2
 import numpy as np
@@ -149,6 +160,68 @@ def process_throughput(jpegs: list[bytes], processes: int, repeats: int) -> floa
     return len(jpegs) / seconds
 
 
+def record_bag(folder: Path) -> Path:
+    """A 640x480 simulated trial (dirt, 1.5 m/s, marker 7 m ahead) as a bag under ``folder``."""
+    os.environ.setdefault("MUJOCO_GL", "egl")
+    from stability_nav.envs.record import record_trial
+    from stability_nav.envs.trial import TrialConfig
+    from stability_nav.marker import MarkerSpec
+    from stability_nav.terrain import TERRAIN_CLASSES
+
+    cfg = TrialConfig(terrain=TERRAIN_CLASSES["dirt"], speed_mps=1.5, marker=MarkerSpec(distance_m=7.0))
+    return record_trial(cfg, folder)[0]
+
+
+def raw_bag_pass(bag: Path) -> tuple[float, int, int]:
+    """(e): seconds to read, decode and ``detectMarkers`` every camera frame of ``bag``; (s, frames, found)."""
+    from rosbags.highlevel import AnyReader
+    from rosbags.typesys import Stores, get_typestore
+
+    from stability_nav.marker import DEFAULT_DICTIONARY
+    from stability_nav.topics import DEFAULT_TOPICS
+
+    t0 = time.perf_counter()
+    detector = cv2.aruco.ArucoDetector(get_dictionary(DEFAULT_DICTIONARY), cv2.aruco.DetectorParameters())
+    n = found = 0
+    with AnyReader([bag], default_typestore=get_typestore(Stores.ROS2_HUMBLE)) as reader:
+        conns = [c for c in reader.connections if c.topic == DEFAULT_TOPICS.image]
+        for conn, _, raw in reader.messages(conns):
+            msg = reader.deserialize(raw, conn.msgtype)
+            img = cv2.imdecode(np.frombuffer(msg.data, np.uint8), cv2.IMREAD_UNCHANGED)
+            found += detector.detectMarkers(img)[1] is not None
+            n += 1
+    return time.perf_counter() - t0, n, found
+
+
+def label_command(bag: Path, out: Path) -> float:
+    """(f): wall seconds of ``stability-nav label BAG --out OUT --overwrite`` in a fresh process."""
+    exe = Path(sys.executable).with_name("stability-nav")
+    t0 = time.perf_counter()
+    subprocess.run([str(exe), "label", str(bag), "--out", str(out), "--overwrite"], check=True, capture_output=True)
+    return time.perf_counter() - t0
+
+
+def bag_rows(bag: Path | None, repeats: int) -> list[tuple[str, float, str]]:
+    """Rows (e) and (f), timed interleaved on the same bag."""
+    with tempfile.TemporaryDirectory() as tmp:
+        bag = bag or record_bag(Path(tmp) / "bags")
+        raw_bag_pass(bag)  # warm-up: imports, page cache
+        t_raw, t_cmd = [], []
+        for _ in range(repeats):
+            t, n, found = raw_bag_pass(bag)
+            t_raw.append(t)
+            t_cmd.append(label_command(bag, Path(tmp) / "labels"))
+    ratio = min(t_raw) / min(t_cmd)
+    return [
+        ("(e) raw read+decode+detect, bag", n / min(t_raw), f"{n} frames of {bag.name}, marker in {found}; in-process"),
+        (
+            "(f) `stability-nav label` command",
+            n / min(t_cmd),
+            f"whole command, fresh process; **(e)/(f) = {ratio:.3f}**",
+        ),
+    ]
+
+
 def run(cfg: BenchConfig) -> list[tuple[str, float, str]]:
     """Run every measurement; rows of (what, frames/s, note)."""
     jpegs = make_jpeg_frames(cfg.frames, np.random.default_rng(cfg.seed), cfg.quality)
@@ -188,14 +261,34 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--repeats", type=int, default=BenchConfig.repeats)
     parser.add_argument("--quality", type=int, default=BenchConfig.quality)
     parser.add_argument("--seed", type=int, default=BenchConfig.seed)
+    parser.add_argument("--bag", type=Path, default=None, help="Bag for (e)/(f); default: record one.")
+    parser.add_argument("--bag-repeats", type=int, default=3)
+    parser.add_argument("--out", type=Path, default=None, help="Also write the report here (markdown).")
     args = parser.parse_args(argv)
     cfg = BenchConfig(frames=args.frames, repeats=args.repeats, quality=args.quality, seed=args.seed)
-    rows = run(cfg)
-    print(f"C3 labelling throughput, {cfg.frames} JPEG frames 640x480, best of {cfg.repeats}\n")
-    print("| stage | frames/s | note |\n|---|---:|---|")
-    for what, fps, note in rows:
-        print(f"| {what} | {fps:.1f} | {note} |")
+    load0 = os.getloadavg()
+    rows = run(cfg) + bag_rows(args.bag, args.bag_repeats)
+    load1 = os.getloadavg()
+    lines = [
+        "# C3 labelling throughput (`python benchmarks/bench_label.py`)",
+        "",
+        f"{cfg.frames} synthetic JPEG frames 640x480, best of {cfg.repeats}; bag rows best of {args.bag_repeats}. "
+        f"Machine: {os.cpu_count()} CPU(s), load average (1, 5, 15 min) {_load(load0)} at the start and "
+        f"{_load(load1)} at the end (other agents share the cores).",
+        "",
+        "| stage | frames/s | note |",
+        "|---|---:|---|",
+        *[f"| {what} | {fps:.1f} | {note} |" for what, fps, note in rows],
+    ]
+    text = "\n".join(lines) + "\n"
+    print(text)
+    if args.out is not None:
+        args.out.write_text(text)
     return 0
+
+
+def _load(avg: tuple[float, float, float]) -> str:
+    return ", ".join(f"{x:.1f}" for x in avg)
 
 
 if __name__ == "__main__":

@@ -3,12 +3,19 @@
 Measures, in one run on this machine:
 1. Physics throughput of a trial (sensors, controller, no camera) against raw ``mj_step`` of the same model
    for the same number of steps (ratio), and the real-time factor.
-2. Recording throughput (simulated s per wall s) with the camera on, writing the mcap bag, at 424x240 and
-   640x480, with the peak resident memory of the recording process.
-3. Per terrain x speed (N trials each, physics only): std of vertical acceleration and of angular rate per
-   1 s window while driving (mean over windows).
+2. Recording throughput with the camera on, writing the mcap bag (a short trial: dirt, 1.5 m/s, marker
+   ``--marker-distance`` m ahead), at 424x240 and 640x480, each in a fresh process: real-time factor (sim s
+   per wall s, and per CPU s of the process, all threads), the raw ``mj_step`` real-time factor of the same
+   model and steps measured in the same process (the baseline), and peak resident memory.
+3. One 640x480 label-camera frame: the project's renderer (``envs.sensors.LabelRenderer``) against a plain
+   ``mujoco.Renderer`` with shadows and reflections off (the renderer before), CPU ms per frame, same process.
+4. Per terrain x speed (N trials each, physics only): std of vertical acceleration and of angular rate per
+   1 s window while driving (mean over windows); ``--no-vibration`` keeps the previous run's table.
 
-Usage: ``python benchmarks/bench_sim.py [--runs 3] [--out benchmarks/results/sim.md]``
+The machine's load average is recorded; on shared cores wall-clock factors fall with the load, CPU-time
+factors much less.
+
+Usage: ``python benchmarks/bench_sim.py [--runs 3] [--no-vibration] [--out benchmarks/results/sim.md]``
 """
 
 from __future__ import annotations
@@ -19,6 +26,7 @@ import os
 import resource
 import tempfile
 import time
+from dataclasses import replace
 from pathlib import Path
 
 os.environ.setdefault("MUJOCO_GL", "egl")
@@ -30,6 +38,7 @@ from stability_nav.envs.record import record_trial
 from stability_nav.envs.sim import MemorySink
 from stability_nav.envs.trial import PAPER_SPEEDS_MPS, TrialConfig, run_trial
 from stability_nav.envs.world import CameraSpec
+from stability_nav.marker import MarkerSpec
 from stability_nav.spec import WINDOW_SPEC
 from stability_nav.terrain import TERRAIN_CLASSES
 
@@ -57,33 +66,86 @@ def physics_ratio(terrain: str = "dirt_rocks", speed: float = 1.0) -> dict:
     }
 
 
-def _record(args: tuple[int, int]) -> dict:
-    width, height = args
-    cfg = TrialConfig(terrain=TERRAIN_CLASSES["dirt"], speed_mps=1.0, camera=CameraSpec(width=width, height=height))
+def _raw_steps(cfg: TrialConfig, n: int) -> float:
+    """Wall seconds of ``n`` raw ``mj_step`` calls on ``cfg``'s model (no sensors, no rendering)."""
+    sim = replace(cfg, render=False).sim()
+    sim.data.ctrl[:] = 0.0
+    t0 = time.perf_counter()
+    for _ in range(n):
+        mujoco.mj_step(sim.model, sim.data)
+    return time.perf_counter() - t0
+
+
+def _cpu_s() -> float:
+    r = resource.getrusage(resource.RUSAGE_SELF)
+    return r.ru_utime + r.ru_stime
+
+
+def _record(args: tuple[int, int, float]) -> dict:
+    width, height, distance = args
+    cfg = TrialConfig(
+        terrain=TERRAIN_CLASSES["dirt"],
+        speed_mps=1.5,
+        marker=MarkerSpec(distance_m=distance),
+        camera=CameraSpec(width=width, height=height),
+    )
     with tempfile.TemporaryDirectory() as tmp:
-        t0 = time.perf_counter()
+        t0, c0 = time.perf_counter(), _cpu_s()
         path, summary = record_trial(cfg, tmp)
-        wall = time.perf_counter() - t0
+        wall, cpu = time.perf_counter() - t0, _cpu_s() - c0
         size = sum(f.stat().st_size for f in path.iterdir())
     rss_mb = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
+    raw = _raw_steps(cfg, int(round((summary.duration_s + cfg.settle_s) * 600)))
     return {
         "res": f"{width}x{height}",
         "sim_s": summary.duration_s,
         "wall_s": wall,
+        "cpu_s": cpu,
         "frames": summary.n_frames,
-        "sim_per_wall": summary.duration_s / wall,
+        "rtf_wall": summary.duration_s / wall,
+        "rtf_cpu": summary.duration_s / cpu,
+        "rtf_raw": summary.duration_s / raw,
         "bag_mb": size / 1e6,
         "peak_rss_mb": rss_mb,
     }
 
 
-def recording_throughput() -> list[dict]:
+def recording_throughput(distance: float) -> list[dict]:
     ctx = mp.get_context("spawn")
     out = []
-    for res in ((424, 240), (640, 480)):
+    for w, h in ((424, 240), (640, 480)):
         with ctx.Pool(1) as pool:  # a fresh process each, so peak memory is per trial
-            out.append(pool.apply(_record, (res,)))
+            out.append(pool.apply(_record, ((w, h, distance),)))
     return out
+
+
+def frame_cost(frames: int = 60) -> dict:
+    """CPU ms per 640x480 label-camera frame: LabelRenderer against a plain mujoco.Renderer, interleaved."""
+    cfg = TrialConfig(terrain=TERRAIN_CLASSES["dirt"], speed_mps=1.5)
+    sim = cfg.sim()
+    sim.settle(0.3)
+    plain = mujoco.Renderer(sim.model, 480, 640)
+    plain.scene.flags[mujoco.mjtRndFlag.mjRND_SHADOW] = False
+    plain.scene.flags[mujoco.mjtRndFlag.mjRND_REFLECTION] = False
+    cpu = {"plain": 0.0, "label": 0.0}
+    worst = 0
+    sim.command(1.5)
+    for block in range(frames // 10):
+        sim.step(60)
+        for name in ("plain", "label") if block % 2 else ("label", "plain"):  # blocks of 10: no context ping-pong
+            c0 = time.process_time()
+            for _ in range(10):
+                if name == "plain":
+                    plain.update_scene(sim.data, camera="front_color", scene_option=sim._scene_opt)
+                    a = plain.render()
+                else:
+                    b = sim.frame_rgb()
+            cpu[name] += time.process_time() - c0
+        worst = max(worst, int((np.abs(a.astype(int) - b.astype(int)).max(axis=2) > 1).sum()))
+    plain.close()
+    sim.close()
+    n = frames // 10 * 10
+    return {"plain_ms": 1e3 * cpu["plain"] / n, "label_ms": 1e3 * cpu["label"] / n, "px_off": worst, "n": n}
 
 
 def vibration_table(runs: int) -> list[dict]:
@@ -116,11 +178,17 @@ def vibration_table(runs: int) -> list[dict]:
     return rows
 
 
-def report(phys: dict, rec: list[dict], vib: list[dict], runs: int) -> str:
+def _load(avg) -> str:
+    return ", ".join(f"{x:.1f}" for x in avg)
+
+
+def report(phys: dict, rec: list[dict], frame: dict, vib: list[dict] | str, runs: int, loads) -> str:
     lines = [
         "# Simulated field trials: benchmark",
         "",
-        f"Machine: {os.cpu_count()} CPU(s), MuJoCo {mujoco.__version__}, MUJOCO_GL={os.environ.get('MUJOCO_GL')}.",
+        f"Machine: {os.cpu_count()} CPU(s), MuJoCo {mujoco.__version__}, MUJOCO_GL={os.environ.get('MUJOCO_GL')}; "
+        f"load average (1, 5, 15 min) {_load(loads[0])} at the start, {_load(loads[1])} at the end "
+        "(other agents share the cores).",
         "",
         "## 1. Physics throughput (dirt_rocks, 1.0 m/s, no camera)",
         "",
@@ -129,37 +197,68 @@ def report(phys: dict, rec: list[dict], vib: list[dict], runs: int) -> str:
         f"| {phys['sim_s']:.1f} | {phys['steps']} | {phys['wall_trial_s']:.2f} | {phys['wall_raw_s']:.2f} | "
         f"{phys['ratio']:.2f} | {phys['rtf_trial']:.1f} | {phys['rtf_raw']:.1f} |",
         "",
-        "## 2. Recording throughput (dirt, 1.0 m/s, camera on, mcap bag written)",
+        "## 2. Recording throughput (dirt, 1.5 m/s, camera on, mcap bag written; fresh process each)",
         "",
-        "| resolution | sim s | wall s | frames | sim s / wall s | bag MB | peak RSS MB |",
-        "|---|---|---|---|---|---|---|",
+        "RTF = simulated s per s. Baseline: raw `mj_step` RTF of the same model and steps in the same process.",
+        "",
+        "| resolution | sim s | frames | wall s | CPU s | RTF wall | RTF CPU | raw mj_step RTF | RTF wall / raw | "
+        "bag MB | peak RSS MB |",
+        "|---|---|---|---|---|---|---|---|---|---|---|",
     ]
     lines += [
-        f"| {r['res']} | {r['sim_s']:.1f} | {r['wall_s']:.1f} | {r['frames']} | {r['sim_per_wall']:.2f} | "
+        f"| {r['res']} | {r['sim_s']:.1f} | {r['frames']} | {r['wall_s']:.1f} | {r['cpu_s']:.1f} | "
+        f"{r['rtf_wall']:.2f} | {r['rtf_cpu']:.2f} | {r['rtf_raw']:.1f} | {r['rtf_wall'] / r['rtf_raw']:.3f} | "
         f"{r['bag_mb']:.1f} | {r['peak_rss_mb']:.0f} |"
         for r in rec
     ]
     lines += [
         "",
-        f"## 3. Vibration per 1 s window while driving ({runs} trials per cell, physics only)",
+        "## 3. One 640x480 label-camera frame (CPU ms, render + read back, interleaved blocks)",
         "",
-        "| terrain_speed | windows | std accel_z (m/s^2) mean ± sd | std gyro norm (rad/s) mean ± sd |",
+        "| plain mujoco.Renderer | LabelRenderer | speed-up | pixels off by > 1 grey level (worst frame) |",
         "|---|---|---|---|",
+        f"| {frame['plain_ms']:.1f} | {frame['label_ms']:.1f} | {frame['plain_ms'] / frame['label_ms']:.2f}x | "
+        f"{frame['px_off']} (of {frame['n']} frames) |",
+        "",
     ]
-    lines += [
-        f"| {r['cell']} | {r['windows']} | {r['std_az']:.3f} ± {r['std_az_sd']:.3f} | "
-        f"{r['std_gyro']:.4f} ± {r['std_gyro_sd']:.4f} |"
-        for r in vib
-    ]
+    if isinstance(vib, str):
+        lines.append(vib.rstrip("\n"))
+    else:
+        lines += [
+            f"## 4. Vibration per 1 s window while driving ({runs} trials per cell, physics only)",
+            "",
+            "| terrain_speed | windows | std accel_z (m/s^2) mean ± sd | std gyro norm (rad/s) mean ± sd |",
+            "|---|---|---|---|",
+        ]
+        lines += [
+            f"| {r['cell']} | {r['windows']} | {r['std_az']:.3f} ± {r['std_az_sd']:.3f} | "
+            f"{r['std_gyro']:.4f} ± {r['std_gyro_sd']:.4f} |"
+            for r in vib
+        ]
     return "\n".join(lines) + "\n"
+
+
+def previous_vibration(path: Path) -> str:
+    """The vibration section of an earlier results file (for ``--no-vibration``), marked as such."""
+    text = path.read_text() if path.exists() else ""
+    at = max(text.find("## 3. Vibration"), text.find("## 4. Vibration"))
+    if at < 0:
+        return "## 4. Vibration: not measured (--no-vibration).\n"
+    heading, body = text[at:].split("\n", 1)
+    return f"## 4.{heading.split('.', 1)[1]} - from the previous run, not re-measured\n{body}"
 
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--runs", type=int, default=3)
+    ap.add_argument("--marker-distance", type=float, default=7.0, help="Recording trials' marker distance (m).")
+    ap.add_argument("--no-vibration", action="store_true", help="Skip table 4 (keep the previous run's).")
     ap.add_argument("--out", type=Path, default=Path(__file__).parent / "results" / "sim.md")
     args = ap.parse_args()
-    text = report(physics_ratio(), recording_throughput(), vibration_table(args.runs), args.runs)
+    load0 = os.getloadavg()
+    phys, rec, frame = physics_ratio(), recording_throughput(args.marker_distance), frame_cost()
+    vib = previous_vibration(args.out) if args.no_vibration else vibration_table(args.runs)
+    text = report(phys, rec, frame, vib, args.runs, (load0, os.getloadavg()))
     print(text)
     args.out.parent.mkdir(parents=True, exist_ok=True)
     args.out.write_text(text)

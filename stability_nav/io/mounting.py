@@ -22,7 +22,6 @@ from __future__ import annotations
 import dataclasses
 
 import numpy as np
-from scipy.spatial.transform import Rotation
 
 from stability_nav.errors import ConfigError, RecordingError
 from stability_nav.recording import ImuStream
@@ -72,6 +71,8 @@ def rotation_from_rpy(roll_deg: float, pitch_deg: float, yaw_deg: float) -> np.n
     Returns:
         (3, 3) float64 rotation, IMU frame -> body frame.
     """
+    from scipy.spatial.transform import Rotation  # scipy loads in ~0.3 s: only where a rotation is built
+
     return Rotation.from_euler("xyz", [roll_deg, pitch_deg, yaw_deg], degrees=True).as_matrix()
 
 
@@ -134,6 +135,8 @@ def gravity_alignment_rotation(accel: np.ndarray) -> np.ndarray:
     s, c = float(np.linalg.norm(axis)), float(a @ z)
     if s < 1e-12:
         return np.eye(3) if c > 0 else np.diag([1.0, -1.0, -1.0])
+    from scipy.spatial.transform import Rotation
+
     return Rotation.from_rotvec(axis / s * np.arctan2(s, c)).as_matrix()
 
 
@@ -142,5 +145,7 @@ def rotate_imu(imu: ImuStream, imu_to_body: np.ndarray) -> ImuStream:
     R = check_rotation(imu_to_body)
     orientation = imu.orientation
     if orientation is not None:
+        from scipy.spatial.transform import Rotation
+
         orientation = (Rotation.from_quat(orientation) * Rotation.from_matrix(R.T)).as_quat()
     return dataclasses.replace(imu, gyro=imu.gyro @ R.T, accel=imu.accel @ R.T, orientation=orientation)

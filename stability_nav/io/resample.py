@@ -19,8 +19,6 @@ import math
 import warnings
 
 import numpy as np
-from scipy.interpolate import interp1d
-from scipy.spatial.transform import Rotation, Slerp
 
 from stability_nav.errors import RecordingError
 from stability_nav.io.validate import RecordingWarning
@@ -75,6 +73,9 @@ def resample_imu(imu: ImuStream, rate_hz: float, *, source: str = "IMU") -> ImuS
     grid = uniform_grid(int(imu.t_ns[0]), int(imu.t_ns[-1]), rate_hz)
     t_src = (imu.t_ns - imu.t_ns[0]).astype(np.float64)
     t_dst = (grid - imu.t_ns[0]).astype(np.float64)
+    from scipy.interpolate import interp1d  # scipy loads in ~0.3 s: only when resampling
+    from scipy.spatial.transform import Rotation, Slerp
+
     both = np.hstack([imu.gyro, imu.accel])  # (N, 6): gyro 3 | accel 3
     vals = interp1d(t_src, both, kind="linear", axis=0, assume_sorted=True)(t_dst)
     orientation = None
