@@ -29,7 +29,7 @@ from stability_nav.robot import RobotParams
 #: Left out: PRM* (its roadmap thread calls the Python callbacks without the GIL and deadlocks), AORRTC ("Invalid
 #: goal" with a single goal state in OMPL 2.0.1), FMT* / BFMT* (not anytime: a fixed sample count that Python-side
 #: motion costs do not reach within typical budgets).
-PLANNERS: tuple[str, ...] = ("bitstar", "informed_rrtstar", "rrtstar", "sorrtstar")
+PLANNERS: tuple[str, ...] = ("auto", "bitstar", "informed_rrtstar", "rrtstar", "sorrtstar")
 STATE_SPACES: tuple[str, ...] = ("r2", "dubins", "reeds_shepp")
 
 
@@ -38,7 +38,8 @@ class PlannerConfig:
     """How to plan.
 
     Attributes:
-        planner: One of :data:`PLANNERS`.
+        planner: One of :data:`PLANNERS`; ``"auto"`` is BIT* on ``r2`` and Informed RRT* on the SE(2) spaces
+            (BIT* crashes the process on Dubins and, intermittently, on Reeds-Shepp spaces in OMPL 2.0.1).
         time_limit_s: Planning time budget (s); optimising planners use all of it.
         state_space: ``"r2"`` (position only), ``"dubins"`` (forward only) or ``"reeds_shepp"`` (forward and back).
         turning_radius_m: Minimum turning radius of the SE(2) spaces (m).
@@ -51,7 +52,7 @@ class PlannerConfig:
         verbose: Let OMPL print its information messages.
     """
 
-    planner: str = "bitstar"
+    planner: str = "auto"
     time_limit_s: float = 2.0
     state_space: str = "r2"
     turning_radius_m: float = 1.0
@@ -68,11 +69,17 @@ class PlannerConfig:
             raise PlanningError(f"Unknown planner {self.planner!r}; choose one of {', '.join(PLANNERS)}.")
         if self.state_space not in STATE_SPACES:
             raise PlanningError(f"Unknown state space {self.state_space!r}; choose one of {', '.join(STATE_SPACES)}.")
-        if self.planner == "bitstar" and self.state_space == "dubins":
+        if self.planner == "auto":
+            object.__setattr__(self, "planner", "bitstar" if self.state_space == "r2" else "informed_rrtstar")
+        if self.planner == "bitstar" and self.state_space != "r2":
             raise PlanningError(
-                "BIT* crashes on the asymmetric Dubins space in OMPL 2.0.1; use planner informed_rrtstar with "
-                "dubins, or reeds_shepp with bitstar."
+                f"BIT* crashes on the {self.state_space} space in OMPL 2.0.1 (a segfault inside the bindings); "
+                f"use planner informed_rrtstar (or auto) with {self.state_space}, or bitstar with r2."
             )
+        for name in ("time_limit_s", "turning_radius_m", "simplify_time_s", "waypoint_spacing_m", "weight"):
+            value = getattr(self, name)
+            if isinstance(value, int) and not isinstance(value, bool):
+                object.__setattr__(self, name, float(value))  # OMPL's solve() takes a double, not an int
         checks = {
             "time_limit_s": self.time_limit_s > 0,
             "turning_radius_m": self.turning_radius_m > 0,

@@ -1,4 +1,4 @@
-"""``stability-nav plan`` and ``stability-nav costmap build``: thin typer adapters over :mod:`stability_nav.planners.run`.
+"""``stability-nav plan`` and ``stability-nav costmap build``: thin typer adapters over the planner library.
 
 Wire them into the application with ``register(app)``. Only typer is imported at import time; the planner,
 OMPL, numpy and matplotlib load inside the commands.
@@ -18,7 +18,12 @@ def plan(
     goal: Annotated[str, typer.Option(help="Goal x,y[,yaw] in m, m, rad.")],
     out: Annotated[Path, typer.Option(help="Output folder (plan.json, Nav2 exports, plan.png).")],
     threshold: Annotated[float, typer.Option(help="Instability threshold in (0, 1] of the velocity limit.")] = 0.3,
-    planner: Annotated[str, typer.Option(help="bitstar, informed_rrtstar, rrtstar or sorrtstar.")] = "bitstar",
+    planner: Annotated[
+        str,
+        typer.Option(
+            help="auto (bitstar on r2, informed_rrtstar on SE(2)), bitstar, informed_rrtstar, rrtstar, sorrtstar."
+        ),
+    ] = "auto",
     time_limit: Annotated[float, typer.Option(help="Planning time budget (s).")] = 2.0,
     state_space: Annotated[str, typer.Option(help="r2, dubins or reeds_shepp.")] = "r2",
     turning_radius: Annotated[float, typer.Option(help="Turning radius of dubins/reeds_shepp (m).")] = 1.0,

@@ -71,8 +71,12 @@ def test_bad_requests_are_one_line_errors(block, start, goal, thr, match):
 def test_bad_config():
     with pytest.raises(PlanningError, match="Unknown planner 'prm'"):
         PlannerConfig(planner="prm")
-    with pytest.raises(PlanningError, match="Dubins"):
-        PlannerConfig(planner="bitstar", state_space="dubins")
+    for space in ("dubins", "reeds_shepp"):  # both segfault the bindings (Reeds-Shepp intermittently)
+        with pytest.raises(PlanningError, match=f"BIT\\* crashes on the {space} space"):
+            PlannerConfig(planner="bitstar", state_space=space)
+    assert PlannerConfig().planner == "bitstar"
+    assert PlannerConfig(state_space="reeds_shepp").planner == "informed_rrtstar"
+    assert isinstance(PlannerConfig(time_limit_s=2).time_limit_s, float)  # an int crashed OMPL's solve()
     with pytest.raises(PlanningError, match="time_limit_s"):
         PlannerConfig(time_limit_s=0)
 
@@ -91,7 +95,7 @@ def test_velocity_profile_respects_limits_and_acceleration():
 
 
 def test_result_profile_and_reeds_shepp_space(block):
-    cfg = PlannerConfig(state_space="reeds_shepp", turning_radius_m=1.0, time_limit_s=0.8, simplify=False)
+    cfg = PlannerConfig(state_space="reeds_shepp", turning_radius_m=1.0, time_limit_s=3.0, simplify=False)
     res = plan(block, (2.0, 18.0, 0.0), (18.0, 18.5, 0.0), 0.3, cfg)
     assert res.solved, res.status
     wp = res.waypoints
