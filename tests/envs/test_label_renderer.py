@@ -1,0 +1,41 @@
+"""The label camera's renderer: the pixels of a plain mujoco.Renderer (shadows and reflections off) within one
+grey level, the model left as it was, and an RGB view whose BGR reverse is contiguous for cv2.imencode."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from stability_nav.envs.trial import TrialConfig
+from stability_nav.envs.world import CameraSpec
+from stability_nav.errors import RenderError
+from stability_nav.marker import MarkerSpec
+from stability_nav.terrain import TERRAIN_CLASSES
+
+
+def test_label_renderer_matches_a_plain_renderer_within_one_grey_level():
+    import mujoco
+
+    cfg = TrialConfig(
+        terrain=TERRAIN_CLASSES["dirt"], marker=MarkerSpec(distance_m=4.0), camera=CameraSpec(width=424, height=240)
+    )
+    try:
+        sim = cfg.sim()
+    except RenderError as err:
+        pytest.skip(str(err))
+    sizes = sim.model.geom_size.copy()
+    plain = mujoco.Renderer(sim.model, 240, 424)
+    plain.scene.flags[mujoco.mjtRndFlag.mjRND_SHADOW] = False
+    plain.scene.flags[mujoco.mjtRndFlag.mjRND_REFLECTION] = False
+    sim.command(1.5, 0.4)
+    for _ in range(3):
+        sim.advance(0.4)
+        plain.update_scene(sim.data, camera="front_color", scene_option=sim._scene_opt)
+        want, got = plain.render(), sim.frame_rgb()
+        assert got.shape == want.shape == (240, 424, 3) and got.dtype == np.uint8
+        off = np.abs(want.astype(int) - got.astype(int)).max(axis=2) > 1
+        assert off.sum() <= 5  # the fine plane grid's single-pixel cracks, nothing else
+        assert got[:, :, ::-1].flags.c_contiguous  # BGR for imencode without a copy
+    plain.close()
+    sim.close()
+    np.testing.assert_array_equal(sim.model.geom_size, sizes)  # the coarse planes live in the GL context only
