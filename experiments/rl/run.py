@@ -168,10 +168,10 @@ def learning_curves(path: Path) -> None:
     for w in WEIGHTS:
         for s in SEEDS:
             f = run_dir(w, s) / "curves.csv"
-            if not f.is_file():
-                continue
-            data = np.genfromtxt(f, delimiter=",", names=True)
-            if data.size < 2:
+            if not f.is_file() or not (run_dir(w, s) / "eval.json").is_file():
+                continue  # only finished runs (a running job's file may be empty or end mid-row)
+            data = np.atleast_1d(np.genfromtxt(f, delimiter=",", names=True))
+            if data.size < 2 or data.dtype.names is None:
                 continue
             k = max(1, min(20, data.size // 5))
             smooth = lambda x, k=k: np.convolve(x, np.ones(k) / k, mode="valid")  # noqa: E731
@@ -255,10 +255,13 @@ def main() -> None:
                     print(f"done w={w} s={s}: {r['eval']['summary']}", flush=True)
                 except Exception as err:  # one failed run must not lose the others
                     print(f"FAILED w={w} s={s}: {err!r}", file=sys.stderr, flush=True)
-                results = aggregate(a.timesteps)
-                if results:
-                    learning_curves(HERE / "learning_curves.png")
-                    report(results, a.timesteps)
+                try:  # a partial report must never stop the remaining runs
+                    results = aggregate(a.timesteps)
+                    if results:
+                        learning_curves(HERE / "learning_curves.png")
+                        report(results, a.timesteps)
+                except Exception as err:
+                    print(f"partial report failed: {err!r}", file=sys.stderr, flush=True)
     results = aggregate(a.timesteps)
     learning_curves(HERE / "learning_curves.png")
     report(results, a.timesteps)
