@@ -42,6 +42,7 @@ from stability_nav.maps import TerrainMap
 from stability_nav.planners.costmap import StabilityCostmap
 from stability_nav.planners.errors import PlanningError
 from stability_nav.planners.plan import PlannerConfig, PlanResult
+from stability_nav.recording import Recording
 from stability_nav.robot import RobotParams
 
 #: Keys of the physics samples of a drive (per control step), in :attr:`DriveResult.samples`.
@@ -241,6 +242,8 @@ class DriveResult:
         n_frames: Camera frames recorded.
         seed: Seed of the sensor noise.
         wall_s: Wall time of the drive and its labelling (s).
+        recording: The drive's sensor streams in memory (IMU, GNSS, odometry, camera frames when recorded), e.g.
+            for :func:`stability_nav.estimator.path_labels.table.label_drive`; not part of :meth:`summary`.
     """
 
     reached: bool
@@ -259,6 +262,7 @@ class DriveResult:
     n_frames: int
     seed: int
     wall_s: float = 0.0
+    recording: Recording | None = field(default=None, repr=False, compare=False)
 
     def window_yaw_rate(self) -> np.ndarray:
         """(W,) mean |yaw rate| (rad/s) of each window, from the 10 Hz samples within 0.5 s of its centre."""
@@ -574,6 +578,7 @@ def drive_plan(
         n_frames=len(sink.images),
         seed=int(seed),
         wall_s=time.perf_counter() - t0,
+        recording=recording,
     )
 
 

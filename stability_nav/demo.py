@@ -63,6 +63,7 @@ import time
 from collections.abc import Callable, Iterator
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
+from typing import Any
 
 from stability_nav.errors import ConfigError, OutputExistsError
 
@@ -361,71 +362,33 @@ def _plan_line(r) -> str:
     )
 
 
-def drive_stage(tmap, costmap, planned, out: Path, cfg: DemoConfig, estimator, log: Log = print) -> dict:
-    """Drive the plan and the straight top-speed line in MuJoCo; returns ``{"planned": ..., "straight": ...}``
-    of :meth:`~stability_nav.planners.closed_loop.DriveResult.summary` dicts and writes ``closed_loop.json``."""
+def drive_stage(tmap, costmap, planned, out: Path, cfg: DemoConfig, estimator, log: Log = print) -> tuple[dict, Any]:
+    """Drive the plan and the straight top-speed line in MuJoCo and write ``closed_loop.json``.
+
+    Returns:
+        ``{"planned": ..., "straight": ...}`` of :meth:`~stability_nav.planners.closed_loop.DriveResult.summary`
+        dicts, and the planned drive's in-memory ``Recording`` (None when there was no plan to drive).
+    """
     from stability_nav.planners.closed_loop import drive_plan, realise_for_drive, straight_plan
 
     (out / "drive").mkdir()
     world = realise_for_drive(tmap)
     plans = {"planned": planned, "straight": straight_plan(costmap, tmap.start, tmap.goal)}
-    drives = {}
+    drives, recording = {}, None
     for name, p in plans.items():
         if not p.solved:
             log(f"{name}: no plan to drive ({p.status})")
             continue
         d = drive_plan(tmap, p, seed=cfg.seed, estimator=estimator, world=world)
         drives[name] = {**d.summary(), "planned_instability_integral": p.instability_integral}
+        recording = d.recording if name == "planned" else recording
         log(
             f"{name}: {d.status}, {d.time_to_goal_s:.1f} s (planned {p.time_s:.1f} s), predicted instability "
             f"mean {drives[name]['predicted_mean']:.3f}, lifted tyre {drives[name]['lifted_share']:.0%} of the time "
             f"({d.wall_s:.0f} s)"
         )
     _write_json(out / "drive" / "closed_loop.json", drives)
-    return drives
-
-
-def record_drive(tmap, plan_result, seed: int, world=None):
-    """Drive a plan with the closed loop's pure-pursuit tracker and return the drive's in-memory recording.
-
-    The :class:`~stability_nav.planners.closed_loop.DriveResult` of ``drive_plan`` keeps no recording, so the
-    path labeller gets its own drive of the same plan, map and seed (the same tracker and contact update).
-    """
-    from stability_nav.envs.sim import MemorySink, RobotSim
-    from stability_nav.envs.terrain_world import ContactSelector
-    from stability_nav.planners.closed_loop import PathTracker, TrackerConfig, realise_for_drive
-
-    tw = world if world is not None else realise_for_drive(tmap)
-    cfg = TrackerConfig()
-    tracker, sink = PathTracker(plan_result.waypoints, cfg), MemorySink()
-    sim = RobotSim(
-        tw.world,
-        seed=seed,
-        heightfield=tw.heightfield,
-        sink=sink,
-        start_xy_m=tw.start_xy_m,
-        start_yaw_rad=tw.start_yaw_rad,
-    )
-    try:
-        contacts = ContactSelector(sim.model, tw.terrain_map)
-        contacts.update(sim.data)
-        sim.command(0.0, 0.0)
-        sim.settle(0.5)
-        n_ctrl, n_cont = sim.steps_per_s // int(cfg.control_hz), sim.steps_per_s // int(cfg.contact_hz)
-        goal, t_end = tracker.xy[-1], 2.5 * plan_result.time_s + 20.0
-        while sim.time_s < t_end:
-            pos, _, lin, _ = sim.body_state()
-            if math.hypot(goal[0] - pos[0], goal[1] - pos[1]) <= cfg.goal_radius_m:
-                break
-            sim.command(*tracker.command(float(pos[0]), float(pos[1]), sim.yaw_rad, float(lin[0])))
-            for _ in range(n_ctrl // n_cont):
-                contacts.update(sim.data)
-                sim.step(n_cont)
-        sim.command(0.0, 0.0)
-        sim.step(sim.steps_per_s)  # 1 s to stop, recorded
-    finally:
-        sim.close()
-    return sink.recording(source=f"demo drive ({plan_result.planner}, seed {seed})")
+    return drives, recording
 
 
 def labels_stage(recording, tmap, out: Path, estimator, log: Log = print) -> dict:
@@ -766,9 +729,13 @@ def _run_stages(stage: Path, out: Path, cfg: DemoConfig, st: Stages, log: Log) -
     with st.stage("plan", f"{cfg.map_size_m:g} m terrain map, stability cost map, velocity-limited BIT* plan"):
         tmap, costmap, r["plan"] = plan_stage(stage, cfg, log)
     with st.stage("drive", "planned path and straight line driven in MuJoCo"):
-        r["drive"] = drive_stage(tmap, costmap, r["plan"], stage, cfg, shipped, log) if r["plan"].solved else {}
-    with st.stage("labels", "the planned path driven and labelled in memory (path labels, grid, figure)"):
-        r["labels"] = labels_stage(record_drive(tmap, r["plan"], cfg.seed), tmap, stage, shipped, log)
+        r["drive"], planned_drive = (
+            drive_stage(tmap, costmap, r["plan"], stage, cfg, shipped, log) if r["plan"].solved else ({}, None)
+        )
+    with st.stage("labels", "the planned drive labelled in memory (path labels, grid, figure)"):
+        if planned_drive is None:
+            raise ConfigError("The demo map's plan was not solved, so there is no drive to label; rerun with --seed.")
+        r["labels"] = labels_stage(planned_drive, tmap, stage, shipped, log)
     with st.stage("rl", "shipped PPO policy rolled out on the same map"):
         r["rl"] = rl_stage(tmap, r["plan"], stage, cfg, shipped, log)
     return r
