@@ -553,15 +553,19 @@ class RoughTerrainNavEnv(gym.Env):
             error = self._physics_error()
             if error:
                 return error
-        return ""
+        return self._state_error()
 
     def _physics_error(self) -> str:
         d = self.sim.data
         for j, (what, i) in enumerate(PHYSICS_WARNINGS):
-            if d.warning[i].number > self._warnings[j]:
+            if d.warning[i].number != self._warnings[j]:
                 self._warnings[j] = d.warning[i].number
                 return f"MuJoCo warning: {what} at t = {self.sim.time_s:.3f} s"
-        if not (np.all(np.isfinite(d.qpos)) and np.all(np.isfinite(d.qvel))):
+        return ""
+
+    def _state_error(self) -> str:
+        d = self.sim.data
+        if not (np.isfinite(d.qpos).all() and np.isfinite(d.qvel).all()):
             return f"non-finite state at t = {self.sim.time_s:.3f} s"
         return ""
 

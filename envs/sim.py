@@ -279,6 +279,7 @@ class RobotSim:
         self._acc = np.zeros(6)
         self.last_imu: tuple[np.ndarray, np.ndarray] | None = None
         self.data.ctrl[:] = 0.0
+        self._applied: tuple[float, float] | None = None  # (speed, yaw rate) the servo targets were set for
 
     def _place(self, xy_m: tuple[float, float], yaw_rad: float) -> None:
         d = self.data
@@ -359,8 +360,10 @@ class RobotSim:
         v, w = self._target
         dv = self.robot.max_linear_accel_mps2 * self.dt
         self._v_cmd = self._v_base + _clip(v - self._v_base, -dv, dv)
-        left, right = _wheel_speeds(self.robot, self._v_cmd, w)
-        self.data.ctrl[:] = (left, right, left, right)
+        if (self._v_cmd, w) != self._applied:  # after the ramp the servo targets stay: skip rewriting them
+            left, right = _wheel_speeds(self.robot, self._v_cmd, w)
+            self.data.ctrl[:] = (left, right, left, right)
+            self._applied = (self._v_cmd, w)
 
     @property
     def applied_speed_mps(self) -> float:
@@ -402,7 +405,8 @@ class RobotSim:
 
     def _emit(self) -> None:
         """Sample the sensors due after physics step ``n_steps`` and send them to the sink."""
-        k, ev, sink, t_ns = self._k, self.sensor_every, self.sink, self.t_ns
+        k, ev, sink = self._k, self.sensor_every, self.sink
+        t_ns = self.t_ns if sink is not None else 0  # stamps only matter to a sink
         if k % ev["imu"] == 0:
             n = ev["imu"]
             self.last_imu = self._imu.sample(self._acc[:3] / n, self._acc[3:] / n)

@@ -187,10 +187,17 @@ class ContactSelector:
         self.current[:] = -1
 
     def classes_under_tyres(self, data: mujoco.MjData) -> np.ndarray:
-        """(4,) class index under each tyre centre (class 0 outside the map)."""
+        """(4,) class index under each tyre centre (the nearest edge cell outside the map).
+
+        The same cells as ``TerrainMap.class_at`` inside the map, without its general-purpose checks (this
+        runs at ``contact_hz`` in the env's inner loop).
+        """
         xy = data.geom_xpos[self._tyres, :2]
-        cls = self.tmap.class_at(xy[:, 0], xy[:, 1])
-        return np.where(cls < 0, 0, cls)
+        m = self.tmap
+        h, w = m.shape
+        cols = np.clip(np.floor((xy[:, 0] - m.origin_m[0]) / m.resolution_m), 0, w - 1).astype(np.intp)
+        rows = np.clip(np.floor((xy[:, 1] - m.origin_m[1]) / m.resolution_m), 0, h - 1).astype(np.intp)
+        return m.classes[rows, cols]
 
     def update(self, data: mujoco.MjData) -> None:
         """Route each tyre's contact to its class's geom (writes ``model.geom_conaffinity`` when it changes)."""
