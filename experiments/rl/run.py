@@ -32,7 +32,7 @@ os.environ.setdefault("OMP_NUM_THREADS", "1")
 import numpy as np
 
 HERE = Path(__file__).resolve().parent
-WEIGHTS = ("0.0", "1.0")
+WEIGHTS = ("0.0", "0.2", "1.0")
 SEEDS = (0, 1, 2)
 TRAIN_MAPS = tuple(range(8))
 EVAL_MAPS = (1000, 1001, 1002)
@@ -164,7 +164,7 @@ def learning_curves(path: Path) -> None:
     import matplotlib.pyplot as plt
 
     fig, axes = plt.subplots(1, 3, figsize=(14, 4))
-    colours = {"0.0": "tab:blue", "1.0": "tab:red"}
+    colours = {"0.0": "tab:blue", "0.2": "tab:green", "1.0": "tab:red"}
     for w in WEIGHTS:
         for s in SEEDS:
             f = run_dir(w, s) / "curves.csv"
@@ -208,7 +208,7 @@ def report(results: dict, timesteps: int) -> None:
     ]
     ws = [w for w in WEIGHTS if w in results]
     lines = [
-        "# PPO on RoughTerrainNav-v0: cost_weight 0 vs 1 (experiments/rl/run.py)",
+        "# PPO on RoughTerrainNav-v0: cost_weight 0 vs 0.2 vs 1 (experiments/rl/run.py)",
         "",
         f"SB3 PPO (MlpPolicy 64x64, n_steps 512, batch 64, 10 epochs, lr 3e-4), **{timesteps} env steps per run** "
         f"({timesteps / 10:.0f} s of simulated driving), seeds {list(SEEDS)}; training maps: generated "
