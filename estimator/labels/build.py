@@ -39,6 +39,7 @@ from stability_nav.estimator.labels.outliers import OUTLIER_RULES, OutlierConfig
 from stability_nav.estimator.labels.tasks import FrameProgress, Log, TaskResult, run_tasks, settle, with_progress
 from stability_nav.estimator.labels.velocity import check_velocity_source
 from stability_nav.estimator.labels.windows import DROP_REASONS, WindowConfig, Windows, make_windows
+from stability_nav.io.trial_meta import TrialMeta
 from stability_nav.limits import check_setting
 from stability_nav.recording import Recording
 from stability_nav.spec import COVERAGE_MIN
@@ -151,10 +152,14 @@ class BuildReport:
         return "\n".join(lines + [f"total {self.n_windows} windows, c3_max {self.c3_max:g}"])
 
 
+def _trial_terrain(recording: Recording) -> str | None:
+    """The terrain name its trial metadata gives (a ``TerrainSpec`` dict or a bare name), or None."""
+    t = TrialMeta.of(recording.metadata).terrain
+    return t.get("name") if isinstance(t, dict) else t
+
+
 def _meta_terrain(recording: Recording, terrain: str | None) -> str:
-    t = recording.metadata.get("terrain")
-    name = t.get("name") if isinstance(t, dict) else t
-    name = name or terrain
+    name = _trial_terrain(recording) or terrain
     if not name:
         raise DatasetError(
             f"Recording {recording.source!r} has no metadata['terrain']['name']; pass terrain=... (e.g. 'grass')."
@@ -163,14 +168,16 @@ def _meta_terrain(recording: Recording, terrain: str | None) -> str:
 
 
 def _meta_speed(recording: Recording, speed_mps: float | None, windows: Windows, step: float) -> float:
-    s = recording.metadata.get("speed_mps", speed_mps)
+    s = TrialMeta.of(recording.metadata).speed_mps
+    s = speed_mps if s is None else s
     if s is not None:
         return float(s)
     return float(np.round(np.median(windows.speed) / step) * step)
 
 
 def _run_id(recording: Recording, run_id: str | None) -> str:
-    return str(run_id or recording.metadata.get("trial_id") or Path(str(recording.source)).name or "run")
+    trial_id = TrialMeta.of(recording.metadata).trial_id
+    return str(run_id or trial_id or Path(str(recording.source)).name or "run")
 
 
 def _labels(recording: Recording, w: Windows, label_fn: LabelFn, cfg: DatasetConfig) -> tuple:
@@ -303,7 +310,7 @@ def _require_images(rec: Recording, task: DatasetTask) -> None:
 
 
 def _require_terrain(rec: Recording, task: DatasetTask) -> None:
-    if task.terrain is None and not (rec.metadata.get("terrain") or {}).get("name"):
+    if task.terrain is None and not _trial_terrain(rec):
         raise DatasetError(
             f"{task.source}: no trial metadata says the terrain; pass --terrain NAME (e.g. --terrain grass)."
         )

@@ -45,6 +45,7 @@ from stability_nav.estimator.labels.velocity import (
 )
 from stability_nav.estimator.labels.windows import WindowConfig, Windows, make_windows
 from stability_nav.geo import Origin, enu_to_geodetic, geodetic_to_enu, parse_origin
+from stability_nav.io.trial_meta import TrialMeta
 from stability_nav.recording import Recording
 from stability_nav.spec import WINDOW_SPEC, WINDOW_STRIDE
 
@@ -198,7 +199,7 @@ class PathLabels:
 def recording_origin(recording: Recording) -> Origin | None:
     """The geodetic origin of a recording's ENU frame: ``metadata["geodetic_origin"]``, else its first finite
     fix (as :mod:`~stability_nav.estimator.labels.velocity` uses), else None."""
-    meta = recording.metadata.get("geodetic_origin")
+    meta = TrialMeta.of(recording.metadata).geodetic_origin
     if meta is not None:
         return parse_origin(meta)
     gps = recording.gps
@@ -274,7 +275,7 @@ def pose_track(
         src_t = seconds_since(odom.t_ns, t0)
         xy = interp_bounded(src_t, odom.position[:, :2], t_s, wcfg.max_gap_s)
         heading = interp_bounded(src_t, np.unwrap(quat_yaw(odom.orientation)), t_s, wcfg.max_gap_s)
-        geo = recording.metadata.get("geodetic_origin")
+        geo = TrialMeta.of(recording.metadata).geodetic_origin
         return PoseTrack(t_ns, xy, heading), source, None if geo is None else parse_origin(geo)
     bv = velocity_on_imu(recording, t_s, t0, wcfg, cfg.velocity_source)
     if source == "dead_reckoning":
