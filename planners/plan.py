@@ -251,7 +251,6 @@ def _densify(xy: np.ndarray, spacing: float) -> tuple[np.ndarray, np.ndarray]:
 def result_from_path(xy: np.ndarray, cf: CostField, cfg: PlannerConfig, yaw=None, goal_yaw=None) -> dict:
     """Waypoints, profile and totals of a path given as an (N, 2) polyline (dense for curved spaces)."""
     lengths, limits, inst, _ = cf.polyline_pieces(xy)
-    node_v, piece_t = velocity_profile(lengths, limits, cfg.robot.max_linear_accel_mps2)
     s_nodes = np.concatenate([[0.0], np.cumsum(lengths)])
     if yaw is None:  # straight segments: points every `spacing`, heading of the next segment
         wp, s_wp = _densify(xy, cfg.waypoint_spacing_m)
@@ -265,15 +264,29 @@ def result_from_path(xy: np.ndarray, cf: CostField, cfg: PlannerConfig, yaw=None
             np.append(np.searchsorted(s_all, np.arange(0.0, s_all[-1], cfg.waypoint_spacing_m)), len(xy) - 1)
         )
         wp, s_wp, yaw = xy[keep], s_all[keep], np.asarray(yaw)[keep]
-    piece_of = np.clip(np.searchsorted(s_nodes, s_wp, side="right") - 1, 0, len(limits) - 1)
-    nxt = np.append(piece_of[1:], piece_of[-1])
-    seg_lim = np.array([limits[a : b + 1].min() for a, b in zip(piece_of, np.maximum(nxt, piece_of), strict=True)])
+    # split the cell pieces at the waypoints, so every sub-piece lies in one cell and one waypoint segment; a
+    # waypoint's limit is the lowest cell limit until the next waypoint, and the profile honours it from the
+    # waypoint on (a follower that caps its speed at the waypoint's limit can drive it)
+    s_wp = np.clip(s_wp, 0.0, s_nodes[-1])
+    s_wp[-1] = s_nodes[-1]  # the last waypoint is the path's end (arc lengths differ by rounding)
+    j = np.clip(np.searchsorted(s_wp, s_nodes), 1, len(s_wp) - 1) if len(s_wp) > 1 else np.zeros(len(s_nodes), int)
+    gap = np.minimum(np.abs(s_nodes - s_wp[j]), np.abs(s_nodes - s_wp[j - 1]))
+    cuts = np.unique(np.concatenate([s_nodes[gap > 1e-9], s_wp]))  # no sliver pieces next to a waypoint
+    sub_len = np.diff(cuts)
+    mid = 0.5 * (cuts[:-1] + cuts[1:])
+    cell = np.clip(np.searchsorted(s_nodes, mid, side="right") - 1, 0, len(limits) - 1)
+    seg = np.clip(np.searchsorted(s_wp, mid, side="right") - 1, 0, len(s_wp) - 1)
+    seg_lim = np.full(len(s_wp), np.inf)
+    np.minimum.at(seg_lim, seg, limits[cell])
+    last_cell = np.clip(np.searchsorted(s_nodes, s_wp, side="right") - 1, 0, len(limits) - 1)
+    seg_lim = np.where(np.isfinite(seg_lim), seg_lim, limits[last_cell])  # waypoints with no length after them
+    node_v, piece_t = velocity_profile(sub_len, seg_lim[seg], cfg.robot.max_linear_accel_mps2)
     return {
         "waypoints": np.column_stack([wp, yaw, seg_lim]),
-        "velocity_mps": np.interp(s_wp, s_nodes, node_v),
+        "velocity_mps": np.interp(s_wp, cuts, node_v),
         "time_s": float(piece_t.sum()),
         "time_at_limit_s": float(np.sum(lengths / limits)),
         "length_m": float(lengths.sum()),
-        "instability_integral": float(np.sum(inst * piece_t)),
+        "instability_integral": float(np.sum(inst[cell] * piece_t)),
         "cost": float(np.sum(lengths * cf.v_top / limits * (1 + cf.weight * inst))),
     }

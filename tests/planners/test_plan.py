@@ -94,6 +94,24 @@ def test_velocity_profile_respects_limits_and_acceleration():
     assert t1[0] == pytest.approx(1.5 + 1.5 + (10 - 2.25) / 1.5)
 
 
+def test_profile_honours_each_waypoints_limit_when_a_slow_cell_starts_between_waypoints(block):
+    """The block starts at x = 8 m, between waypoints 7.75 and 8.25 m: the profile is slow from 7.75 m on."""
+    from stability_nav.planners.plan import result_from_path
+
+    cf = CostField.from_costmap(block, 1.0)  # every level allowed: the block's limit is 1.5 m/s, r = 0.9
+    cf05 = CostField.from_costmap(block, 0.3)  # only 0.5 m/s stays under 0.3 in the block
+    cfg = PlannerConfig(waypoint_spacing_m=0.5)
+    for field_ in (cf, cf05):
+        res = result_from_path(np.array([[0.25, 10.0], [10.25, 10.0]]), field_, cfg)
+        wp, v = res["waypoints"], res["velocity_mps"]
+        assert np.all(v <= wp[:, 3] + 1e-9)
+        assert np.all(np.abs(np.diff(v**2)) <= 2 * cfg.robot.max_linear_accel_mps2 * 0.5 + 1e-9)
+        assert v[0] == 0.0 and v[-1] == 0.0
+    slow = np.flatnonzero(res["waypoints"][:, 3] < 1.0)
+    assert res["waypoints"][slow[0], 0] == pytest.approx(7.75)  # the waypoint before the block's edge
+    assert res["time_s"] > 2.0 / 0.5  # 2.25 m at 0.5 m/s at least
+
+
 def test_result_profile_and_reeds_shepp_space(block):
     cfg = PlannerConfig(state_space="reeds_shepp", turning_radius_m=1.0, time_limit_s=3.0, simplify=False)
     res = plan(block, (2.0, 18.0, 0.0), (18.0, 18.5, 0.0), 0.3, cfg)
