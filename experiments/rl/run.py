@@ -32,13 +32,16 @@ os.environ.setdefault("OMP_NUM_THREADS", "1")
 import numpy as np
 
 HERE = Path(__file__).resolve().parent
-WEIGHTS = ("0.0", "0.2", "1.0")
+WEIGHTS = ("0.0", "0.2")
 SEEDS = (0, 1, 2)
 TRAIN_MAPS = tuple(range(8))
 EVAL_MAPS = (1000, 1001, 1002)
 CAMERA_MAPS = (1000,)
 MAP_SIZE_M = 15.0
 EPISODE_S = 25.0
+#: Leaving the arena or rolling over must never be cheaper than driving on: the penalty is at least the largest
+#: cost an episode can accumulate at the largest weight (0.2 x 250 steps x instability 1.0 = 50).
+ENV_KWARGS = {"out_of_arena_penalty": 50.0, "rollover_penalty": 50.0}
 PHYSICS_KEYS = ("mean_ssm_m", "min_ssm_m", "mean_fasm_rad", "mean_zmp_margin_m", "mean_abs_ltr")
 
 
@@ -66,6 +69,7 @@ def train_and_evaluate(weight: str, seed: int, timesteps: int) -> dict:
             n_steps=512,
             batch_size=64,
             n_epochs=10,
+            env_kwargs=dict(ENV_KWARGS),
         )
         train_policy(cfg, out)
     train_s = time.perf_counter() - t0
@@ -89,29 +93,6 @@ def train_and_evaluate(weight: str, seed: int, timesteps: int) -> dict:
     policies.mkdir(exist_ok=True)
     shutil.copy2(out / "policy.zip", policies / f"w{weight}_s{seed}.zip")
     return res
-
-
-def episode_ends(weight: str, seed: int) -> dict:
-    """Re-run the (deterministic) held-out evaluation to record why each episode ended -> ``ends.json``."""
-    import torch
-
-    torch.set_num_threads(1)
-    from stability_nav.envs.rl import evaluate_policy
-
-    res = evaluate_policy(run_dir(weight, seed), EVAL_MAPS)
-    ends = {k: v for k, v in res["summary"].items() if k.startswith("end_")}
-    out = {"ends": ends, "episodes": [(e["map_seed"], e["end"], e["episode_s"]) for e in res["episodes"]]}
-    (run_dir(weight, seed) / "ends.json").write_text(json.dumps(out, indent=2))
-    return out
-
-
-def _ends(weight: str, key: str) -> list[float | None]:
-    vals = []
-    for s in SEEDS:
-        f = run_dir(weight, s) / "ends.json"
-        if (run_dir(weight, s) / "eval.json").is_file():
-            vals.append(json.loads(f.read_text())["ends"].get(key) if f.is_file() else None)
-    return vals
 
 
 def _per_seed(evals: list[dict], key: str, camera: bool = False) -> list[float | None]:
@@ -138,7 +119,7 @@ def aggregate(timesteps: int) -> dict:
             "camera_predicted_instability": _per_seed(evals, "predicted_instability", camera=True),
             **{k: _per_seed(evals, k) for k in PHYSICS_KEYS},
             "physics_error_rate": _per_seed(evals, "physics_error"),
-            **{k: _ends(w, k) for k in ("end_goal", "end_rollover", "end_out_of_arena", "end_time_limit")},
+            **{k: _per_seed(evals, k) for k in ("end_goal", "end_rollover", "end_out_of_arena", "end_time_limit")},
             "train_wall_s": [e["train_wall_s"] for e in evals],
             "peak_rss_mb": [e["peak_rss_mb"] for e in evals],
             "eval_maps": list(EVAL_MAPS),
@@ -208,13 +189,14 @@ def report(results: dict, timesteps: int) -> None:
     ]
     ws = [w for w in WEIGHTS if w in results]
     lines = [
-        "# PPO on RoughTerrainNav-v0: cost_weight 0 vs 0.2 vs 1 (experiments/rl/run.py)",
+        "# PPO on RoughTerrainNav-v0: cost_weight " + " vs ".join(WEIGHTS) + " (experiments/rl/run.py)",
         "",
         f"SB3 PPO (MlpPolicy 64x64, n_steps 512, batch 64, 10 epochs, lr 3e-4), **{timesteps} env steps per run** "
         f"({timesteps / 10:.0f} s of simulated driving), seeds {list(SEEDS)}; training maps: generated "
         f"{MAP_SIZE_M:g} m x {MAP_SIZE_M:g} m arenas with seeds {TRAIN_MAPS[0]}..{TRAIN_MAPS[-1]} (one per "
         f"episode), {EPISODE_S:g} s episodes. Evaluation: deterministic policy, one episode on each held-out map "
-        f"{list(EVAL_MAPS)}; camera C3 from the 60 Hz label camera (640x480, 2 m ArUco board 3 m behind the goal) "
+        f"{list(EVAL_MAPS)}; leaving the arena and rolling over cost {ENV_KWARGS['out_of_arena_penalty']:g}; "
+        "camera C3 from the 60 Hz label camera (640x480, 2 m ArUco board 3 m behind the goal) "
         f"on map {list(CAMERA_MAPS)}, window C3 of the paper divided by the shipped estimator's C3_max. Both arms "
         "compute the cost with the shipped estimator; weight 0 only leaves it out of the reward. "
         "Values: mean ± std over seeds (n = seeds with a finite value).",
@@ -234,17 +216,11 @@ def report(results: dict, timesteps: int) -> None:
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--timesteps", type=int, default=5_000, help="Env steps per run (budget: ~1 h on 2 loaded cores).")
+    ap.add_argument("--timesteps", type=int, default=25_000, help="Env steps per run (budget: ~1 h on 2 cores).")
     ap.add_argument("--workers", type=int, default=2, choices=(1, 2))
     ap.add_argument("--report-only", action="store_true")
-    ap.add_argument("--episode-ends", action="store_true", help="Re-run the held-out evaluation for end reasons.")
     a = ap.parse_args()
-    if a.episode_ends:
-        jobs = [(w, s) for s in SEEDS for w in WEIGHTS if (run_dir(w, s) / "policy.zip").is_file()]
-        with ProcessPoolExecutor(max_workers=a.workers) as pool:
-            for (w, s), r in zip(jobs, pool.map(episode_ends, *zip(*jobs, strict=True)), strict=True):
-                print(f"ends w={w} s={s}: {r['ends']}", flush=True)
-    elif not a.report_only:
+    if not a.report_only:
         jobs = [(w, s) for s in SEEDS for w in WEIGHTS if not (run_dir(w, s) / "eval.json").is_file()]
         with ProcessPoolExecutor(max_workers=a.workers) as pool:
             futures = {pool.submit(train_and_evaluate, w, s, a.timesteps): (w, s) for w, s in jobs}
