@@ -35,6 +35,7 @@ from stability_nav.envs.heightfield import Heightfield, generate_heightfield
 from stability_nav.envs.sensors import GpsModel, GpsNoise, ImuModel, ImuNoise, make_renderer
 from stability_nav.envs.world import WorldSpec, build_model, replace_heightfield
 from stability_nav.errors import ConfigError
+from stability_nav.io.images import encode_jpeg
 from stability_nav.io.trial_meta import TrialMeta
 from stability_nav.io.validate import check_stream
 from stability_nav.recording import CameraInfo, GpsStream, ImuStream, OdomStream, Recording
@@ -61,6 +62,11 @@ class SensorSink(Protocol):
     ) -> None: ...
 
     def image(self, t_ns: int, jpeg: bytes, K: np.ndarray, width: int, height: int) -> None: ...
+
+    # Optional: a sink with ``image_rgb(t_ns, rgb, jpeg_quality, K, width, height)`` receives the rendered
+    # (H, W, 3) uint8 RGB frame (which it then owns) instead of JPEG bytes, to encode it off the stepping thread
+    # (:class:`~stability_nav.io.bag_writer.BagSink` does; the bytes are those of
+    # :func:`~stability_nav.io.images.encode_jpeg`).
 
 
 class _MemoryImages:
@@ -424,7 +430,10 @@ class RobotSim:
                     sink.gps(t_ns, *fix, self._gps.covariance())
         if self._renderer is not None and sink is not None and k % ev["camera"] == 0:
             cam = self.world.camera
-            sink.image(t_ns, self.frame_jpeg(), self.camera_K, cam.width, cam.height)
+            if hasattr(sink, "image_rgb"):  # the sink encodes (e.g. on its writer thread, overlapping stepping)
+                sink.image_rgb(t_ns, self.frame_rgb(), cam.jpeg_quality, self.camera_K, cam.width, cam.height)
+            else:
+                sink.image(t_ns, self.frame_jpeg(), self.camera_K, cam.width, cam.height)
 
     # ------------------------------------------------------------------ state
 
@@ -491,9 +500,7 @@ class RobotSim:
 
     def frame_jpeg(self) -> bytes:
         """Render the front camera as JPEG bytes (quality ``world.camera.jpeg_quality``)."""
-        rgb = self.frame_rgb()
-        _, buf = cv2.imencode(".jpg", rgb[:, :, ::-1], [cv2.IMWRITE_JPEG_QUALITY, self.world.camera.jpeg_quality])
-        return buf.tobytes()
+        return encode_jpeg(self.frame_rgb(), self.world.camera.jpeg_quality)
 
 
 __all__ = ["IMU_SENSORS", "SENSOR_RATES_HZ", "MemorySink", "RobotSim", "SensorSink", "wheel_targets"]

@@ -24,6 +24,7 @@ import numpy as np
 from rosbags.rosbag2 import StoragePlugin, Writer
 from rosbags.typesys import Stores, get_typestore
 
+from stability_nav.io.images import encode_jpeg
 from stability_nav.io.trial_meta import TrialMeta, write_trial_meta
 from stability_nav.topics import DEFAULT_TOPICS, Topics
 
@@ -70,7 +71,8 @@ class BagSink:
         path: Bag folder to create (must not exist).
         topics: Topic names.
         imu_cov: (gyro_var, accel_var) for the Imu covariance diagonals.
-        queue_size: Messages waiting at most for the writer (bounds memory: ~60 frames of JPEG at 512).
+        queue_size: Messages waiting at most for the writer (bounds memory: at 512 about 100 raw 640x480 frames
+            from :meth:`image_rgb`, ~90 MB).
         threaded: Write on a writer thread (False: write in the caller's thread, the same bytes).
     """
 
@@ -144,6 +146,11 @@ class BagSink:
     def image(self, t_ns, jpeg, K, width, height) -> None:
         self._put(self._image, int(t_ns), bytes(jpeg), _copy(K), int(width), int(height))
 
+    def image_rgb(self, t_ns, rgb, jpeg_quality, K, width, height) -> None:
+        """A rendered (H, W, 3) uint8 RGB frame (the sink owns it): JPEG-encoded on the writer thread, so the
+        encoding overlaps the simulation of the next frame (``cv2.imencode`` releases the GIL)."""
+        self._put(self._image_rgb, int(t_ns), rgb, int(jpeg_quality), _copy(K), int(width), int(height))
+
     # ------------------------------------------------------------------ serialisation (writer thread)
 
     def _write(self, key: str, t_ns: int, msg) -> None:
@@ -189,6 +196,9 @@ class BagSink:
             twist=_T["geometry_msgs/msg/TwistWithCovariance"](twist=twist, covariance=zero36),
         )
         self._write("odom", t_ns, msg)
+
+    def _image_rgb(self, t_ns, rgb, jpeg_quality, K, width, height) -> None:
+        self._image(t_ns, encode_jpeg(rgb, jpeg_quality), K, width, height)
 
     def _image(self, t_ns, jpeg, K, width, height) -> None:
         header = _header(t_ns, FRAMES["camera"])
