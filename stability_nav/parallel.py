@@ -33,8 +33,10 @@ from __future__ import annotations
 
 import multiprocessing as mp
 import os
+import queue
+import threading
 import warnings
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Iterable, Iterator, Sequence
 from concurrent.futures import Future, ProcessPoolExecutor, as_completed
 from dataclasses import dataclass
 from typing import Any, Generic, TypeVar
@@ -245,3 +247,61 @@ def _run_ray(
     finally:
         if started:
             ray.shutdown()
+
+
+_END = object()
+
+
+class _Producer(threading.Thread):
+    """Iterates a source into a bounded queue until it ends, fails or :attr:`stop` is set."""
+
+    def __init__(self, items: Iterable, depth: int) -> None:
+        super().__init__(name="prefetch", daemon=True)
+        self.items, self.queue, self.stop = items, queue.Queue(maxsize=depth), threading.Event()
+
+    def put(self, item) -> bool:
+        while not self.stop.is_set():
+            try:
+                self.queue.put(item, timeout=0.05)
+                return True
+            except queue.Full:
+                continue
+        return False
+
+    def run(self) -> None:
+        it = iter(self.items)
+        try:
+            for item in it:
+                if not self.put((True, item)):
+                    return
+            self.put((True, _END))
+        except BaseException as err:  # noqa: BLE001 - handed to the consumer
+            self.put((False, err))
+        finally:
+            if hasattr(it, "close"):
+                it.close()
+
+
+def prefetch(items: Iterable[T], depth: int = 4) -> Iterator[T]:
+    """Iterate ``items`` on a background thread, ``depth`` items ahead of the caller, in the same order.
+
+    For I/O-bound sources whose work releases the GIL (bag reads, ``cv2.imdecode``) consumed by work that also
+    releases it (``detectMarkers``): the two overlap. An exception raised by the source is re-raised here, at
+    the position where it happened; closing this iterator early (``break``, an error in the caller) stops the
+    thread and closes the source's generator.
+    """
+    if depth < 1:
+        raise ValueError(f"prefetch depth must be >= 1, got {depth!r}.")
+    producer = _Producer(items, depth)
+    producer.start()
+    try:
+        while True:
+            ok, item = producer.queue.get()
+            if not ok:
+                raise item
+            if item is _END:
+                return
+            yield item
+    finally:
+        producer.stop.set()
+        producer.join()

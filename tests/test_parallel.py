@@ -104,3 +104,41 @@ def test_cli_ray_without_ray_is_one_error_line(monkeypatch, tmp_path, capsys):
         err = capsys.readouterr().err.strip().splitlines()
         assert len(err) == 1 and err[0].startswith("ERROR:") and "stability-nav[cluster]" in err[0], err
     assert not (tmp_path / "out").exists() and not (tmp_path / "bags").exists()
+
+
+def test_prefetch_keeps_order_reraises_where_the_source_failed_and_closes_it_early():
+    import threading
+
+    from stability_nav.parallel import prefetch
+
+    assert list(prefetch(range(50), depth=3)) == list(range(50))
+
+    def failing():
+        yield 1
+        yield 2
+        raise RuntimeError("frame 3 is corrupt")
+
+    got = []
+    with pytest.raises(RuntimeError, match="frame 3 is corrupt"):
+        for x in prefetch(failing()):
+            got.append(x)
+    assert got == [1, 2]  # everything before the failure arrives first
+
+    closed = threading.Event()
+
+    def endless():
+        try:
+            i = 0
+            while True:
+                yield i
+                i += 1
+        finally:
+            closed.set()
+
+    it = prefetch(endless(), depth=2)
+    assert [next(it) for _ in range(5)] == [0, 1, 2, 3, 4]
+    it.close()  # the caller stops early: the producer stops and the source generator is closed
+    assert closed.is_set()
+    assert not any(t.name == "prefetch" and t.is_alive() for t in threading.enumerate())
+    with pytest.raises(ValueError, match="depth"):
+        next(prefetch([1], depth=0))

@@ -39,6 +39,7 @@ from stability_nav.estimator.labels.aruco import (
 )
 from stability_nav.geo import gps_to_enu
 from stability_nav.io.trial_meta import TrialMeta
+from stability_nav.parallel import prefetch
 from stability_nav.recording import CameraInfo, Recording
 from stability_nav.spec import COVERAGE_MIN
 
@@ -227,6 +228,9 @@ def _check_stamps(t_ns: np.ndarray) -> None:
 def detect_frames(frames: Iterable[tuple[int, np.ndarray]], detector: MarkerDetector) -> FrameDetections:
     """Run ``detector`` over ``(t_ns, image)`` frames (e.g. ``ImageSource.frames()``).
 
+    The frames are read and decoded on a background thread a few frames ahead (:func:`~stability_nav.parallel.
+    prefetch`), so reading and decoding overlap the detection.
+
     Raises:
         LabelError: No frames, or the marker id is never detected (the message lists the ids seen).
         RecordingError: Stamps not strictly increasing, or a frame that is not a uint8 image.
@@ -235,7 +239,7 @@ def detect_frames(frames: Iterable[tuple[int, np.ndarray]], detector: MarkerDete
     corners: list[np.ndarray] = []
     ids_seen: set[int] = set()
     nan_corners = np.full((4, 2), np.nan, np.float32)
-    for t_ns, image in frames:
+    for t_ns, image in prefetch(frames):
         all_corners, ids = detector.detect_all(image)
         ids_seen.update(ids.tolist())
         hit = detector.select(all_corners, ids)
