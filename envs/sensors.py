@@ -100,20 +100,33 @@ GL_BACKENDS = ("egl", "osmesa", "glfw")
 #: Mesa's software rasteriser renders a 640x480 frame in about half the time.
 PLANE_RENDER_CELLS = 12
 
+#: Largest difference (grey levels) of the synthesised sky from the rasterised skybox (bin rounding, JPEG-sized).
+SKY_TOLERANCE = 6
+
+#: Bins of the sky colour table over sin(elevation) in [-1, 1], and the coarse ray grid (px) of the sky colours.
+_SKY_BINS = 1025
+_SKY_GRID_PX = 8
+
 
 class LabelRenderer:
     """Offscreen renderer of a label camera: a ``mujoco.Renderer`` whose GL context draws planes coarsely.
 
-    The pixels are those of a plain ``mujoco.Renderer`` with shadows and reflections off (within 1 grey level,
-    where the fine plane grid rounds differently). The visual planes' meshes are built with
-    :data:`PLANE_RENDER_CELLS` cells per side; the model itself is left unchanged. The skybox stays: replacing
-    it with flat bands saved only a fifth of a frame's cost at a visibly stepped sky.
+    The pixels are those of a plain ``mujoco.Renderer`` with shadows and reflections off: the scene within
+    1 grey level (where the fine plane grid rounds differently), the sky within :data:`SKY_TOLERANCE` grey
+    levels. Two things make a frame cheap under Mesa's software rasteriser:
+
+    - the visual planes' meshes are built with :data:`PLANE_RENDER_CELLS` cells per side (the model itself is
+      left unchanged);
+    - the skybox is not rasterised (about half of a 640x480 frame's cost): the pixels nothing was drawn on
+      (depth buffer at its clear value) are filled with the skybox's own colours, looked up by each pixel's
+      elevation angle in a table measured from one frame rendered with the skybox on (the gradient skybox
+      depends on elevation only). ``synthetic_sky=False`` rasterises the skybox.
 
     The interface is ``mujoco.Renderer``'s: ``update_scene``, ``render``, ``close``, ``scene`` and
     ``_mjr_context`` (for ``mjr_uploadHField``/``mjr_uploadTexture``).
     """
 
-    def __init__(self, model, height: int, width: int) -> None:
+    def __init__(self, model, height: int, width: int, *, synthetic_sky: bool = True) -> None:
         import mujoco
 
         planes = np.flatnonzero(model.geom_type == mujoco.mjtGeom.mjGEOM_PLANE)
@@ -128,6 +141,14 @@ class LabelRenderer:
         flags = self._r.scene.flags
         flags[mujoco.mjtRndFlag.mjRND_SHADOW] = False
         flags[mujoco.mjtRndFlag.mjRND_REFLECTION] = False
+        has_sky = bool(np.any(model.tex_type == mujoco.mjtTexture.mjTEXTURE_SKYBOX))
+        self._synthetic_sky = synthetic_sky and has_sky
+        self._depth = np.empty((height, width), dtype=np.float32) if self._synthetic_sky else None
+        self._sky_table: np.ndarray | None = None  # (bins, 3) RGB per elevation bin, from the first frame
+        self._ray_grids: dict[tuple, tuple[np.ndarray, np.ndarray, np.ndarray]] = {}
+        self._zero = np.zeros((height, width), dtype=np.float32)
+        if self._synthetic_sky:
+            flags[mujoco.mjtRndFlag.mjRND_SKYBOX] = False
 
     @property
     def scene(self):
@@ -155,10 +176,77 @@ class LabelRenderer:
             raise RuntimeError("render cannot be called after close.")
         if r._gl_context:
             r._gl_context.make_current()
-        mujoco.mjr_render(r._rect, r.scene, r._mjr_context)
-        mujoco.mjr_readPixels(self._gl_rgb, None, r._rect, r._mjr_context)  # bottom row first
+        if self._synthetic_sky:
+            if self._sky_table is None:
+                self._sky_table = self._measure_sky()
+            mujoco.mjr_render(r._rect, r.scene, r._mjr_context)
+            mujoco.mjr_readPixels(self._gl_rgb, self._depth, r._rect, r._mjr_context)  # bottom row first
+            cv2.copyTo(self._sky_rgb(), cv2.compare(self._depth, self._zero, cv2.CMP_LE), self._gl_rgb)
+        else:
+            mujoco.mjr_render(r._rect, r.scene, r._mjr_context)
+            mujoco.mjr_readPixels(self._gl_rgb, None, r._rect, r._mjr_context)  # bottom row first
         bgr = cv2.cvtColor(cv2.flip(self._gl_rgb, 0), cv2.COLOR_RGB2BGR)
         return bgr[:, :, ::-1]
+
+    # ------------------------------------------------------------------ synthesised sky
+
+    def _sin_elevation(self, step: int) -> np.ndarray:
+        """Sine of the elevation angle of the view ray of every ``step``-th pixel, GL row order (bottom first).
+
+        The camera's forward, up and right vectors are orthonormal, so a ray ``n f + x r + y u`` through the
+        near plane has the length ``sqrt(n^2 + x^2 + y^2)`` whatever the pose: three fixed grids per frustum,
+        weighted by the world z components of ``f``, ``r`` and ``u``.
+        """
+        cam = self._r.scene.camera[0]
+        key = (step, cam.frustum_center, cam.frustum_width, cam.frustum_bottom, cam.frustum_top, cam.frustum_near)
+        if key not in self._ray_grids:
+            h, w = self._gl_rgb.shape[:2]
+            x = cam.frustum_center + cam.frustum_width * (2 * (np.arange(0, w, step) + step / 2) / w - 1)
+            y = cam.frustum_bottom + (cam.frustum_top - cam.frustum_bottom) * (np.arange(0, h, step) + step / 2) / h
+            xx, yy = np.meshgrid(x, y)
+            norm = np.sqrt(cam.frustum_near**2 + xx**2 + yy**2)
+            self._ray_grids[key] = (cam.frustum_near / norm, xx / norm, yy / norm)
+        a, xg, yg = self._ray_grids[key]
+        fwd, up = np.asarray(cam.forward, float), np.asarray(cam.up, float)
+        right_z = fwd[0] * up[1] - fwd[1] * up[0]  # (forward x up)_z
+        return fwd[2] * a + right_z * xg + up[2] * yg
+
+    def _measure_sky(self) -> np.ndarray:
+        """(bins, 3) uint8 skybox colour per sin(elevation) bin, from this frame rendered once with the skybox on."""
+        import mujoco
+
+        r, flags = self._r, self._r.scene.flags
+        mujoco.mjr_render(r._rect, r.scene, r._mjr_context)
+        mujoco.mjr_readPixels(self._gl_rgb, self._depth, r._rect, r._mjr_context)
+        sky = self._depth <= 0.0
+        flags[mujoco.mjtRndFlag.mjRND_SKYBOX] = True
+        try:
+            mujoco.mjr_render(r._rect, r.scene, r._mjr_context)
+            mujoco.mjr_readPixels(self._gl_rgb, None, r._rect, r._mjr_context)
+        finally:
+            flags[mujoco.mjtRndFlag.mjRND_SKYBOX] = False
+        if not sky.any():  # no sky in view: a neutral table (never used until the sky shows)
+            return np.tile(self._gl_rgb.reshape(-1, 3).mean(axis=0), (_SKY_BINS, 1)).astype(np.uint8)
+        b = self._bin(self._sin_elevation(1)[sky])
+        counts = np.bincount(b, minlength=_SKY_BINS)
+        pixels = self._gl_rgb[sky].astype(float)
+        sums = np.stack([np.bincount(b, pixels[:, c], minlength=_SKY_BINS) for c in range(3)], axis=1)
+        seen = counts > 0
+        table = np.empty((_SKY_BINS, 3))
+        for c in range(3):  # bins the first frame did not see: the nearest seen elevation's colour
+            table[:, c] = np.interp(np.arange(_SKY_BINS), np.flatnonzero(seen), sums[seen, c] / counts[seen])
+        return np.clip(table + 0.5, 0, 255).astype(np.uint8)
+
+    @staticmethod
+    def _bin(sin_elevation: np.ndarray) -> np.ndarray:
+        return np.clip(((sin_elevation + 1) * 0.5 * (_SKY_BINS - 1) + 0.5).astype(np.intp), 0, _SKY_BINS - 1)
+
+    def _sky_rgb(self) -> np.ndarray:
+        """(H, W, 3) uint8 sky colours of this frame's view rays, GL row order."""
+        assert self._sky_table is not None
+        grid = self._sky_table[self._bin(self._sin_elevation(_SKY_GRID_PX))]
+        h, w = self._gl_rgb.shape[:2]
+        return cv2.resize(grid, (w, h), interpolation=cv2.INTER_LINEAR)
 
     def close(self) -> None:
         self._r.close()

@@ -1,5 +1,6 @@
 """The label camera's renderer: the pixels of a plain mujoco.Renderer (shadows and reflections off) within one
-grey level, the model left as it was, and an RGB view whose BGR reverse is contiguous for cv2.imencode."""
+grey level on the scene and SKY_TOLERANCE on the synthesised sky, the model left as it was, and an RGB view whose
+BGR reverse is contiguous for cv2.imencode."""
 
 from __future__ import annotations
 
@@ -14,7 +15,10 @@ from stability_nav.terrain import TERRAIN_CLASSES
 
 
 def test_label_renderer_matches_a_plain_renderer_within_one_grey_level():
+    import cv2
     import mujoco
+
+    from stability_nav.envs.sensors import SKY_TOLERANCE
 
     cfg = TrialConfig(
         terrain=TERRAIN_CLASSES["dirt"], marker=MarkerSpec(distance_m=4.0), camera=CameraSpec(width=424, height=240)
@@ -33,8 +37,11 @@ def test_label_renderer_matches_a_plain_renderer_within_one_grey_level():
         plain.update_scene(sim.data, camera="front_color", scene_option=sim._scene_opt)
         want, got = plain.render(), sim.frame_rgb()
         assert got.shape == want.shape == (240, 424, 3) and got.dtype == np.uint8
-        off = np.abs(want.astype(int) - got.astype(int)).max(axis=2) > 1
-        assert off.sum() <= 5  # the fine plane grid's single-pixel cracks, nothing else
+        diff = np.abs(want.astype(int) - got.astype(int)).max(axis=2)
+        sky = cv2.flip(sim._renderer._depth, 0) <= 0  # nothing drawn: the synthesised sky
+        assert 0.2 < sky.mean() < 0.8  # the view has sky and scene
+        assert (diff[~sky] > 1).sum() <= 5  # the fine plane grid's single-pixel cracks, nothing else
+        assert diff[sky].max() <= SKY_TOLERANCE
         assert got[:, :, ::-1].flags.c_contiguous  # BGR for imencode without a copy
     plain.close()
     sim.close()
