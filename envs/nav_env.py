@@ -469,6 +469,19 @@ class RoughTerrainNavEnv(gym.Env):
 
     # ------------------------------------------------------------------ Gymnasium API
 
+    @property
+    def cost_weight(self) -> float:
+        """Weight of the predicted instability in the reward (``reward_cost = -cost_weight * cost``)."""
+        return self._cost_weight
+
+    def set_cost_weight(self, cost_weight: float) -> None:
+        """Change the cost weight from the next step on (e.g. a warm-up schedule during training).
+
+        Raises:
+            ConfigError: The weight is not finite or is negative.
+        """
+        self._cost_weight = _finite("cost_weight", cost_weight, 0.0)
+
     def reset(self, *, seed: int | None = None, options: dict | None = None):
         super().reset(seed=seed)
         rng = self.np_random

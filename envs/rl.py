@@ -38,6 +38,9 @@ class TrainConfig:
 
     Attributes:
         cost_weight: The env's ``cost_weight`` (reward minus weight x predicted instability).
+        cost_warmup: Fraction of ``timesteps`` over which the weight rises linearly from 0 to ``cost_weight``
+            (set at the start of each rollout); 0 = the full weight from the first step. A warm-up lets the
+            policy first learn to reach the goal before the cost shapes how.
         timesteps: Env steps of training (10 Hz control: 10 steps = 1 s driven).
         seed: Seed of PPO and of the envs.
         map_seeds: Training maps (one drawn per episode); evaluate on other seeds.
@@ -49,6 +52,7 @@ class TrainConfig:
     """
 
     cost_weight: float = 0.0
+    cost_warmup: float = 0.0
     timesteps: int = 30_000
     seed: int = 0
     map_seeds: tuple[int, ...] = tuple(range(8))
@@ -66,6 +70,8 @@ class TrainConfig:
     def __post_init__(self) -> None:
         if not math.isfinite(self.cost_weight) or self.cost_weight < 0:
             raise ConfigError(f"cost_weight must be finite and >= 0, got {self.cost_weight!r}.")
+        if not (math.isfinite(self.cost_warmup) and 0.0 <= self.cost_warmup <= 1.0):
+            raise ConfigError(f"cost_warmup must be a fraction in [0, 1], got {self.cost_warmup!r}.")
         if self.timesteps < 1 or self.n_envs < 1:
             raise ConfigError(f"timesteps and n_envs must be >= 1, got {self.timesteps!r}, {self.n_envs!r}.")
 
@@ -77,6 +83,22 @@ class TrainConfig:
             "max_episode_seconds": self.max_episode_seconds,
             **self.env_kwargs,
         }
+
+
+def _warmup_callback(cost_weight: float, warmup_steps: float):
+    """Sets every sub-env's cost weight to ``cost_weight * min(1, timesteps / warmup_steps)`` per rollout."""
+    from stable_baselines3.common.callbacks import BaseCallback
+
+    class CostWarmup(BaseCallback):
+        def _on_rollout_start(self) -> None:
+            w = cost_weight * min(1.0, self.num_timesteps / warmup_steps)
+            self.training_env.env_method("set_cost_weight", w)
+            self.logger.record("train/cost_weight", w)
+
+        def _on_step(self) -> bool:
+            return True
+
+    return CostWarmup()
 
 
 def _episode_callback(curves_path: Path):
@@ -159,7 +181,10 @@ def train_policy(cfg: TrainConfig, out_dir: str | Path) -> Path:
     model.set_logger(configure(str(out / "logs"), log_formats()))
     (out / CONFIG_FILE).write_text(json.dumps({**asdict(cfg), "log_formats": log_formats()}, indent=2))
     t0 = time.perf_counter()
-    model.learn(total_timesteps=cfg.timesteps, callback=_episode_callback(out / CURVES_FILE))
+    callbacks = [_episode_callback(out / CURVES_FILE)]
+    if cfg.cost_warmup > 0 and cfg.cost_weight > 0:
+        callbacks.append(_warmup_callback(cfg.cost_weight, cfg.cost_warmup * cfg.timesteps))
+    model.learn(total_timesteps=cfg.timesteps, callback=callbacks)
     model.save(out / POLICY_FILE)
     venv.close()
     meta = json.loads((out / CONFIG_FILE).read_text())

@@ -28,6 +28,9 @@ def train(
     maps: Annotated[int, typer.Option(min=1, help="Training maps: seeds 0..maps-1.")] = 8,
     map_size: Annotated[float, typer.Option(help="Side of the generated maps (m).")] = 15.0,
     episode_seconds: Annotated[float, typer.Option(help="Episode time limit (s).")] = 30.0,
+    cost_warmup: Annotated[
+        float, typer.Option(help="Fraction of the timesteps over which the cost weight rises from 0 (0: none).")
+    ] = 0.0,
 ) -> None:
     """Train a PPO policy on RoughTerrainNav-v0 (progress on stdout; CSV and, if installed, TensorBoard logs)."""
     from stability_nav.envs.rl import TrainConfig, train_policy
@@ -36,6 +39,7 @@ def train(
         raise ConfigError(f"--cost-weight must be finite and >= 0, got {cost_weight!r}.")
     cfg = TrainConfig(
         cost_weight=cost_weight,
+        cost_warmup=cost_warmup,
         timesteps=timesteps,
         seed=seed,
         map_seeds=tuple(range(maps)),

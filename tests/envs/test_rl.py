@@ -35,8 +35,32 @@ def test_train_then_evaluate_a_tiny_policy(tmp_path):
     assert {"success_rate", "time_to_goal_s", "mean_ssm_m", "mean_fasm_rad", "mean_zmp_margin_m"} <= set(summary)
 
 
+def test_cost_warmup_raises_the_weight_linearly_per_rollout(tmp_path):
+    import csv
+
+    cfg = TrainConfig(
+        cost_weight=0.4,
+        cost_warmup=0.5,
+        timesteps=128,
+        n_steps=32,
+        batch_size=32,
+        n_epochs=1,
+        map_seeds=(0,),
+        map_size_m=10.0,
+        max_episode_seconds=1.0,
+        env_kwargs={"estimator": None},
+    )
+    train_policy(cfg, tmp_path / "run")
+    with open(tmp_path / "run" / "logs" / "progress.csv") as fh:
+        weights = [float(r["train/cost_weight"]) for r in csv.DictReader(fh)]
+    # rollouts start at 0, 32, 64, 96 steps; the warm-up ends at 64 steps
+    assert weights == pytest.approx([0.0, 0.2, 0.4, 0.4])
+
+
 def test_bad_training_settings_and_missing_runs(tmp_path):
     with pytest.raises(ConfigError, match="cost_weight"):
         TrainConfig(cost_weight=math.nan)
+    with pytest.raises(ConfigError, match="cost_warmup"):
+        TrainConfig(cost_weight=1.0, cost_warmup=1.5)
     with pytest.raises(MissingFileError, match="policy.zip"):
         load_run(tmp_path)
