@@ -420,14 +420,12 @@ class RobotSim:
             if sink is not None:
                 qa = self.sensor_adr["imu_quat"]
                 sink.imu(t_ns, *self.last_imu, _quat_xyzw(self.data.sensordata[qa : qa + 4]))
-        if k % ev["odom"] == 0 or k % ev["gps"] == 0:
+        if sink is not None and (k % ev["odom"] == 0 or k % ev["gps"] == 0):  # nobody sees them without a sink
             pos, q, lin, ang = self.body_state()
-            if k % ev["odom"] == 0 and sink is not None:
+            if k % ev["odom"] == 0:
                 sink.odom(t_ns, pos, _quat_xyzw(q), lin, ang)
-            if k % ev["gps"] == 0:
-                fix = self._gps.fix(pos)
-                if sink is not None:
-                    sink.gps(t_ns, *fix, self._gps.covariance())
+            if k % ev["gps"] == 0:  # the GNSS noise has its own generator: skipping it changes no other draw
+                sink.gps(t_ns, *self._gps.fix(pos), self._gps.covariance())
         if self._renderer is not None and sink is not None and k % ev["camera"] == 0:
             cam = self.world.camera
             if hasattr(sink, "image_rgb"):  # the sink encodes (e.g. on its writer thread, overlapping stepping)
