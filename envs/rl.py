@@ -47,6 +47,10 @@ class TrainConfig:
         map_size_m: Side of the generated maps (m).
         max_episode_seconds: Episode time limit (s).
         n_envs: Sub-envs of the DummyVecEnv (one process).
+        normalize: Train on running-mean-normalised observations and rewards (SB3 ``VecNormalize``, as the RL
+            Zoo does for MuJoCo tasks; the map patch's heights are centimetres beside goal distances of metres).
+            The observation statistics are frozen into ``config.json`` (``obs_norm``) and applied by
+            :class:`NavPolicy` wherever the policy runs.
         n_steps, batch_size, n_epochs, learning_rate, gamma, ent_coef: PPO settings.
         env_kwargs: Further keyword arguments of the env.
     """
@@ -59,6 +63,7 @@ class TrainConfig:
     map_size_m: float = 15.0
     max_episode_seconds: float = 30.0
     n_envs: int = 1
+    normalize: bool = True
     n_steps: int = 1024
     batch_size: int = 64
     n_epochs: int = 10
@@ -165,6 +170,10 @@ def train_policy(cfg: TrainConfig, out_dir: str | Path) -> Path:
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     venv = make_vec_env(NAV_ENV_IMPORT_ID, n_envs=cfg.n_envs, seed=cfg.seed, env_kwargs=cfg.env_config())
+    if cfg.normalize:
+        from stable_baselines3.common.vec_env import VecNormalize
+
+        venv = VecNormalize(venv, norm_obs=True, norm_reward=True, gamma=cfg.gamma)
     model = PPO(
         "MlpPolicy",
         venv,
@@ -189,12 +198,56 @@ def train_policy(cfg: TrainConfig, out_dir: str | Path) -> Path:
     venv.close()
     meta = json.loads((out / CONFIG_FILE).read_text())
     meta["train_wall_s"] = round(time.perf_counter() - t0, 1)
+    if cfg.normalize:
+        rms = venv.obs_rms
+        meta["obs_norm"] = {
+            "mean": rms.mean.tolist(),
+            "var": rms.var.tolist(),
+            "clip": float(venv.clip_obs),
+            "epsilon": float(venv.epsilon),
+        }
     (out / CONFIG_FILE).write_text(json.dumps(meta, indent=2))
     return out / POLICY_FILE
 
 
-def load_run(run_dir: str | Path) -> tuple[object, dict]:
-    """``(PPO model, config dict)`` of a training run folder.
+class NavPolicy:
+    """A trained PPO policy with the observation normalisation it was trained with.
+
+    ``predict(obs, deterministic=True) -> (action, None)`` as SB3's, on the env's raw observations: with
+    ``config["obs_norm"]`` (``TrainConfig.normalize``) each observation becomes
+    ``clip((obs - mean) / sqrt(var + epsilon), -clip, clip)`` first.
+
+    Args:
+        model: The SB3 model.
+        config: The run's ``config.json`` (or the shipped policy's JSON).
+    """
+
+    def __init__(self, model, config: dict) -> None:
+        self.model, self.config = model, config
+        norm = config.get("obs_norm")
+        self._norm = None
+        if norm is not None:
+            mean, var = np.asarray(norm["mean"], np.float64), np.asarray(norm["var"], np.float64)
+            self._norm = (mean, np.sqrt(var + float(norm["epsilon"])), float(norm["clip"]))
+
+    @classmethod
+    def load(cls, policy_zip: str | Path, config: dict) -> NavPolicy:
+        from stable_baselines3 import PPO
+
+        return cls(PPO.load(policy_zip, device="cpu"), config)
+
+    def normalize(self, obs: np.ndarray) -> np.ndarray:
+        if self._norm is None:
+            return obs
+        mean, std, clip = self._norm
+        return np.clip((obs - mean) / std, -clip, clip).astype(np.float32)
+
+    def predict(self, obs: np.ndarray, deterministic: bool = True):
+        return self.model.predict(self.normalize(obs), deterministic=deterministic)
+
+
+def load_run(run_dir: str | Path) -> tuple[NavPolicy, dict]:
+    """``(NavPolicy, config dict)`` of a training run folder.
 
     Raises:
         MissingFileError: No ``policy.zip`` / ``config.json`` in ``run_dir``.
@@ -205,7 +258,8 @@ def load_run(run_dir: str | Path) -> tuple[object, dict]:
     for name in (POLICY_FILE, CONFIG_FILE):
         if not (run / name).is_file():
             raise MissingFileError(f"{str(run / name)!r} not found; train a policy first (stability-nav rl train).")
-    return PPO.load(run / POLICY_FILE, device="cpu"), json.loads((run / CONFIG_FILE).read_text())
+    cfg = json.loads((run / CONFIG_FILE).read_text())
+    return NavPolicy(PPO.load(run / POLICY_FILE, device="cpu"), cfg), cfg
 
 
 def run_episode(
@@ -333,6 +387,7 @@ def evaluate_policy(
 
 
 __all__ = [
+    "NavPolicy",
     "TrainConfig",
     "default_c3_max",
     "episode_c3",

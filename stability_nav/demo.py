@@ -425,10 +425,10 @@ def shipped_policy() -> tuple[Path, dict] | None:
 def rl_stage(tmap, planned, out: Path, cfg: DemoConfig, estimator, log: Log = print) -> dict:
     """Roll the shipped policy out (deterministic) on the demo map; writes ``rl/rollout.json`` and the figure."""
     import numpy as np
-    from stable_baselines3 import PPO
     from tqdm import tqdm
 
     from stability_nav.envs.nav_env import RoughTerrainNavEnv
+    from stability_nav.envs.rl import NavPolicy
 
     (out / "rl").mkdir()
     found = shipped_policy()
@@ -438,7 +438,7 @@ def rl_stage(tmap, planned, out: Path, cfg: DemoConfig, estimator, log: Log = pr
         _write_json(out / "rl" / "rollout.json", {"skipped": note})
         return {"skipped": note}
     path, pcfg = found
-    model = PPO.load(path, device="cpu")
+    model = NavPolicy.load(path, pcfg)
     env = RoughTerrainNavEnv(
         terrain_map=tmap,
         cost_weight=float(pcfg["cost_weight"]),

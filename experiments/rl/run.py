@@ -32,7 +32,11 @@ os.environ.setdefault("OMP_NUM_THREADS", "1")
 import numpy as np
 
 HERE = Path(__file__).resolve().parent
-WEIGHTS = ("0.0", "0.2")
+#: Arms: key (the cost weight, as results.json is keyed) -> (cost weight, warm-up fraction, run-folder prefix).
+#: The positive weight rises from 0 over the first 30 % of the budget (TrainConfig.cost_warmup), so the policy
+#: learns to reach the goal before the cost shapes how (see notes.md for the pilot without it).
+ARMS = {"0.0": (0.0, 0.0, "w0.0"), "0.2": (0.2, 0.3, "w0.2")}
+WEIGHTS = tuple(ARMS)
 SEEDS = (0, 1, 2)
 TRAIN_MAPS = tuple(range(8))
 EVAL_MAPS = (1000, 1001, 1002)
@@ -45,12 +49,12 @@ ENV_KWARGS = {"out_of_arena_penalty": 50.0, "rollover_penalty": 50.0}
 PHYSICS_KEYS = ("mean_ssm_m", "min_ssm_m", "mean_fasm_rad", "mean_zmp_margin_m", "mean_abs_ltr")
 
 
-def run_dir(weight: str, seed: int) -> Path:
-    return HERE / "runs" / f"w{weight}_s{seed}"
+def run_dir(arm: str, seed: int) -> Path:
+    return HERE / "runs" / f"{ARMS[arm][2]}_s{seed}"
 
 
 def train_and_evaluate(weight: str, seed: int, timesteps: int) -> dict:
-    """One (weight, seed): train, evaluate on held-out maps (camera C3 on CAMERA_MAPS), write eval.json."""
+    """One (arm, seed): train, evaluate on held-out maps (camera C3 on CAMERA_MAPS), write eval.json."""
     import torch
 
     torch.set_num_threads(1)
@@ -60,7 +64,8 @@ def train_and_evaluate(weight: str, seed: int, timesteps: int) -> dict:
     t0 = time.perf_counter()
     if not (out / "policy.zip").is_file():
         cfg = TrainConfig(
-            cost_weight=float(weight),
+            cost_weight=ARMS[weight][0],
+            cost_warmup=ARMS[weight][1],
             timesteps=timesteps,
             seed=seed,
             map_seeds=TRAIN_MAPS,
@@ -91,7 +96,7 @@ def train_and_evaluate(weight: str, seed: int, timesteps: int) -> dict:
     (out / "eval.json").write_text(json.dumps(res, indent=2))
     policies = HERE / "policies"
     policies.mkdir(exist_ok=True)
-    shutil.copy2(out / "policy.zip", policies / f"w{weight}_s{seed}.zip")
+    shutil.copy2(out / "policy.zip", policies / f"{out.name}.zip")
     return res
 
 
@@ -103,7 +108,7 @@ def _per_seed(evals: list[dict], key: str, camera: bool = False) -> list[float |
 
 
 def aggregate(timesteps: int) -> dict:
-    """results.json: per weight, per-seed lists of every reported quantity (seed order in ``seeds``)."""
+    """results.json: per cost weight, per-seed lists of every reported quantity (seed order in ``seeds``)."""
     out = {}
     for w in WEIGHTS:
         evals = [json.loads(p.read_text()) for s in SEEDS if (p := run_dir(w, s) / "eval.json").is_file()]
@@ -124,6 +129,8 @@ def aggregate(timesteps: int) -> dict:
             "peak_rss_mb": [e["peak_rss_mb"] for e in evals],
             "eval_maps": list(EVAL_MAPS),
             "camera_maps": list(CAMERA_MAPS),
+            "cost_weight": ARMS[w][0],
+            "cost_warmup": ARMS[w][1],
         }
         out[w] = entry
     (HERE / "results.json").write_text(json.dumps(out, indent=2))
@@ -145,7 +152,7 @@ def learning_curves(path: Path) -> None:
     import matplotlib.pyplot as plt
 
     fig, axes = plt.subplots(1, 3, figsize=(14, 4))
-    colours = {"0.0": "tab:blue", "0.2": "tab:green", "1.0": "tab:red"}
+    colours = {"0.0": "tab:blue", "0.2": "tab:green"}
     for w in WEIGHTS:
         for s in SEEDS:
             f = run_dir(w, s) / "curves.csv"
@@ -157,7 +164,7 @@ def learning_curves(path: Path) -> None:
             k = max(1, min(20, data.size // 5))
             smooth = lambda x, k=k: np.convolve(x, np.ones(k) / k, mode="valid")  # noqa: E731
             t = data["timesteps"][k - 1 :]
-            label = f"cost_weight {w}" if s == SEEDS[0] else None
+            label = _arm_label(w) if s == SEEDS[0] else None
             for ax, col in zip(axes, ("episode_return", "mean_cost", "success"), strict=True):
                 ax.plot(t, smooth(data[col]), color=colours[w], alpha=0.7, label=label)
     for ax, title in zip(axes, ("episode return", "mean predicted instability", "success rate"), strict=True):
@@ -166,6 +173,11 @@ def learning_curves(path: Path) -> None:
     axes[0].legend()
     fig.tight_layout()
     fig.savefig(path, dpi=110)
+
+
+def _arm_label(arm: str) -> str:
+    weight, warmup, _ = ARMS[arm]
+    return f"cost_weight {weight:g}" + (f" (warm-up {warmup:g})" if warmup else "")
 
 
 def report(results: dict, timesteps: int) -> None:
@@ -189,19 +201,20 @@ def report(results: dict, timesteps: int) -> None:
     ]
     ws = [w for w in WEIGHTS if w in results]
     lines = [
-        "# PPO on RoughTerrainNav-v0: cost_weight " + " vs ".join(WEIGHTS) + " (experiments/rl/run.py)",
+        "# PPO on RoughTerrainNav-v0: " + " vs ".join(_arm_label(w) for w in WEIGHTS) + " (experiments/rl/run.py)",
         "",
-        f"SB3 PPO (MlpPolicy 64x64, n_steps 512, batch 64, 10 epochs, lr 3e-4), **{timesteps} env steps per run** "
+        "SB3 PPO (MlpPolicy 64x64, n_steps 512, batch 64, 10 epochs, lr 3e-4, VecNormalize on observations and "
+        f"rewards), **{timesteps} env steps per run** "
         f"({timesteps / 10:.0f} s of simulated driving), seeds {list(SEEDS)}; training maps: generated "
         f"{MAP_SIZE_M:g} m x {MAP_SIZE_M:g} m arenas with seeds {TRAIN_MAPS[0]}..{TRAIN_MAPS[-1]} (one per "
         f"episode), {EPISODE_S:g} s episodes. Evaluation: deterministic policy, one episode on each held-out map "
         f"{list(EVAL_MAPS)}; leaving the arena and rolling over cost {ENV_KWARGS['out_of_arena_penalty']:g}; "
         "camera C3 from the 60 Hz label camera (640x480, 2 m ArUco board 3 m behind the goal) "
-        f"on map {list(CAMERA_MAPS)}, window C3 of the paper divided by the shipped estimator's C3_max. Both arms "
+        f"on map {list(CAMERA_MAPS)}, window C3 of the paper divided by the shipped estimator's C3_max. Every arm "
         "compute the cost with the shipped estimator; weight 0 only leaves it out of the reward. "
         "Values: mean ± std over seeds (n = seeds with a finite value).",
         "",
-        "| quantity | " + " | ".join(f"cost_weight {w}" for w in ws) + " |",
+        "| quantity | " + " | ".join(_arm_label(w) for w in ws) + " |",
         "|---|" + "---|" * len(ws),
     ]
     for label, key in rows:

@@ -5,9 +5,11 @@ from __future__ import annotations
 import json
 import math
 
+import numpy as np
 import pytest
 
-from stability_nav.envs.rl import TrainConfig, evaluate_policy, load_run, train_policy
+from stability_nav.envs.nav_env import RoughTerrainNavEnv
+from stability_nav.envs.rl import NavPolicy, TrainConfig, evaluate_policy, load_run, train_policy
 from stability_nav.errors import ConfigError, MissingFileError
 
 
@@ -27,7 +29,15 @@ def test_train_then_evaluate_a_tiny_policy(tmp_path):
     rows = (tmp_path / "run" / "curves.csv").read_text().splitlines()
     assert rows[0].startswith("timesteps,episode_return") and len(rows) > 1  # 1.5 s episodes finished
     assert json.loads((tmp_path / "run" / "config.json").read_text())["timesteps"] == 64
-    model, _ = load_run(tmp_path / "run")
+    policy, meta = load_run(tmp_path / "run")
+    norm = meta["obs_norm"]  # frozen VecNormalize statistics, applied by NavPolicy wherever the policy runs
+    env = RoughTerrainNavEnv(map_seed=0, map_size_m=10.0, estimator=None)
+    obs, _ = env.reset(seed=0)
+    env.close()
+    assert len(norm["mean"]) == len(norm["var"]) == obs.shape[0]
+    want = np.clip((obs - np.array(norm["mean"])) / np.sqrt(np.array(norm["var"]) + norm["epsilon"]), -10, 10)
+    np.testing.assert_allclose(policy.normalize(obs), want, rtol=1e-6, atol=1e-6)
+    assert NavPolicy(policy.model, {}).normalize(obs) is obs  # a run trained without normalisation
     res = evaluate_policy(tmp_path / "run", map_seeds=(1000,))
     summary = res["summary"]
     assert res["episodes"][0]["end"] in ("goal", "rollover", "out_of_arena", "time_limit")
