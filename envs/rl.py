@@ -168,8 +168,8 @@ def train_policy(cfg: TrainConfig, out_dir: str | Path) -> Path:
     from stable_baselines3.common.logger import configure
 
     out = Path(out_dir)
-    out.mkdir(parents=True, exist_ok=True)
     venv = make_vec_env(NAV_ENV_IMPORT_ID, n_envs=cfg.n_envs, seed=cfg.seed, env_kwargs=cfg.env_config())
+    out.mkdir(parents=True, exist_ok=True)  # after the envs: bad env settings leave no folder behind
     if cfg.normalize:
         from stable_baselines3.common.vec_env import VecNormalize
 

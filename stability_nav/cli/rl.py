@@ -31,6 +31,9 @@ def train(
     cost_warmup: Annotated[
         float, typer.Option(help="Fraction of the timesteps over which the cost weight rises from 0 (0: none).")
     ] = 0.0,
+    end_penalty: Annotated[
+        float, typer.Option(help="Penalty for leaving the arena or rolling over (experiments/rl uses 50).")
+    ] = 10.0,
 ) -> None:
     """Train a PPO policy on RoughTerrainNav-v0 (progress on stdout; CSV and, if installed, TensorBoard logs)."""
     from stability_nav.envs.rl import TrainConfig, train_policy
@@ -45,6 +48,7 @@ def train(
         map_seeds=tuple(range(maps)),
         map_size_m=map_size,
         max_episode_seconds=episode_seconds,
+        env_kwargs={"out_of_arena_penalty": end_penalty, "rollover_penalty": end_penalty},
     )
     path = train_policy(cfg, out)
     print(f"policy: {path}")

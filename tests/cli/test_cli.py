@@ -50,6 +50,8 @@ def test_every_command_is_registered_once():
         (["no-such-command"], "No such command 'no-such-command'"),
         (["train", "d.npz", "--out", "m.pt", "--epochs", "abc"], "Invalid value for '--epochs'"),
         (["dataset-stats", "missing.npz"], "Dataset file 'missing.npz' does not exist"),
+        (["rl", "train", "--out", "r", "--cost-weight", "0.2", "--cost-warmup", "2"], "cost_warmup must be a fraction"),
+        (["rl", "train", "--out", "r", "--end-penalty", "nan"], "out_of_arena_penalty"),
     ],
 )
 def test_errors_are_one_line_and_exit_2(args, message, capsys, tmp_path, monkeypatch):
@@ -57,6 +59,7 @@ def test_errors_are_one_line_and_exit_2(args, message, capsys, tmp_path, monkeyp
     assert main(args) == 2
     err = capsys.readouterr().err
     assert err.startswith("ERROR: ") and message in err and err.count("\n") == 1
+    assert not (tmp_path / "r").exists()  # nothing written for a refused run
 
 
 def test_dataset_command_runs_the_library_pipeline(monkeypatch, tmp_path, capsys):
