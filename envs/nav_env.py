@@ -14,7 +14,7 @@ from gymnasium import spaces
 from scipy.ndimage import map_coordinates
 
 from stability_nav.envs.metrics import StabilityMeter
-from stability_nav.envs.sim import SENSOR_RATES_HZ, MemorySink, RobotSim
+from stability_nav.envs.sim import SENSOR_RATES_HZ, SINK_STREAMS, MemorySink, RobotSim
 from stability_nav.envs.terrain_world import ContactSelector, TerrainWorld, marker_pose, realise_map
 from stability_nav.envs.world import CameraSpec
 from stability_nav.errors import ConfigError, RenderError
@@ -66,6 +66,11 @@ class WindowSink:
         self.count = 0
         self.data: mujoco.MjData | None = None
         self.body_id = 1  # base_link; set by the env from the model
+
+    @property
+    def streams(self) -> frozenset[str]:
+        """What the simulator needs to sample for this sink: the IMU only, unless an inner sink records all."""
+        return SINK_STREAMS if self.inner is not None else frozenset({"imu"})
 
     def clear(self) -> None:
         self._buf[:] = 0.0

@@ -55,20 +55,31 @@ class GpsNoise:
 
 
 class ImuModel:
-    """Turns averaged gyro/accel substeps into noisy samples."""
+    """Turns averaged gyro/accel substeps into noisy samples.
+
+    The white noise is drawn from ``rng`` in blocks of :attr:`BLOCK` samples (6 standard normals each: gyro xyz,
+    then accel xyz), the same values in the same order as one draw per sample, at a fraction of the cost.
+    """
+
+    BLOCK = 256
 
     def __init__(self, noise: ImuNoise, rng: np.random.Generator) -> None:
         self._noise = noise
         self._rng = rng
         self._gyro_bias = rng.normal(0.0, noise.gyro_bias_std_radps, 3)
         self._accel_bias = rng.normal(0.0, noise.accel_bias_std_mps2, 3)
+        self._scale = np.repeat([noise.gyro_std_radps, noise.accel_std_mps2], 3)
+        self._white = np.empty((0, 6))
+        self._i = 0
 
     def sample(self, gyro_mean: np.ndarray, accel_mean: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Noisy (gyro (3,) rad/s, accel (3,) m/s^2) from the true means over the sample period."""
-        n = self._noise
-        gyro = gyro_mean + self._gyro_bias + self._rng.normal(0.0, n.gyro_std_radps, 3)
-        accel = accel_mean + self._accel_bias + self._rng.normal(0.0, n.accel_std_mps2, 3)
-        return gyro, accel
+        if self._i == len(self._white):
+            self._white = self._rng.standard_normal((self.BLOCK, 6)) * self._scale
+            self._i = 0
+        w = self._white[self._i]
+        self._i += 1
+        return gyro_mean + self._gyro_bias + w[:3], accel_mean + self._accel_bias + w[3:]
 
 
 class GpsModel:

@@ -23,6 +23,7 @@ advancing the clock or emitting anything.
 
 from __future__ import annotations
 
+import math
 from collections.abc import Iterator, Sequence
 from dataclasses import dataclass, field
 from typing import Protocol
@@ -50,6 +51,17 @@ SENSOR_RATES_HZ: dict[str, float] = {"imu": WINDOW_SPEC.rate_hz, "gps": 10.0, "o
 IMU_SENSORS: tuple[str, ...] = ("imu_gyro", "imu_accel", "imu_quat")
 
 
+#: The message streams a :class:`SensorSink` can receive.
+SINK_STREAMS = frozenset({"imu", "gps", "odom", "image"})
+
+
+def _sink_streams(sink) -> frozenset[str] | set[str]:
+    """The streams ``sink`` declares in ``streams`` (a set of :data:`SINK_STREAMS` names), else all of them;
+    proxies whose ``__getattr__`` answers every name count as declaring nothing."""
+    wants = getattr(sink, "streams", SINK_STREAMS)
+    return wants if isinstance(wants, (set, frozenset)) else SINK_STREAMS
+
+
 class SensorSink(Protocol):
     """Receives the simulator's messages in time order (stamps in ns, SI units, body-frame IMU)."""
 
@@ -63,9 +75,10 @@ class SensorSink(Protocol):
 
     def image(self, t_ns: int, jpeg: bytes, K: np.ndarray, width: int, height: int) -> None: ...
 
-    # Optional: a sink with ``image_rgb(t_ns, rgb, jpeg_quality, K, width, height)`` receives the rendered
-    # (H, W, 3) uint8 RGB frame (which it then owns) instead of JPEG bytes, to encode it off the stepping thread
-    # (:class:`~stability_nav.io.bag_writer.BagSink` does; the bytes are those of
+    # Optional: ``streams``, the names (of SINK_STREAMS) the sink records; the simulator samples only those
+    # (default: all). Optional: ``image_rgb(t_ns, rgb, jpeg_quality, K, width, height)`` receives the rendered
+    # (H, W, 3) uint8 RGB frame (which the sink then owns) instead of JPEG bytes, to encode it off the stepping
+    # thread (:class:`~stability_nav.io.bag_writer.BagSink` does; the bytes are those of
     # :func:`~stability_nav.io.images.encode_jpeg`).
 
 
@@ -259,6 +272,14 @@ class RobotSim:
             raise ConfigError(f"Physics step {self.dt} s must divide one second exactly (e.g. 1/600 s).")
         self.sensor_every: dict[str, int] = {k: _steps_per(r, self.dt) for k, r in SENSOR_RATES_HZ.items()}
         self.sensor_every["camera"] = _steps_per(world.camera.rate_hz, self.dt)
+        # whether any stream falls due at a physics step, over one common period of all rates (the step's own
+        # check decides otherwise)
+        period = math.lcm(*self.sensor_every.values())
+        self._due: tuple[bool, ...] = (
+            tuple(any(k % e == 0 for e in self.sensor_every.values()) for k in range(period))
+            if period <= 100_000
+            else (True,)
+        )
         self.sensor_adr: dict[str, int] = {n: int(self.model.sensor(n).adr[0]) for n in IMU_SENSORS}
         self.camera_K = world.camera.K()
         self._renderer, self._scene_opt = (
@@ -394,6 +415,7 @@ class RobotSim:
         """Advance ``n`` physics steps under the current command, emitting the sensor messages that fall due."""
         m, d, sd = self.model, self.data, self.data.sensordata
         g, a = self.sensor_adr["imu_gyro"], self.sensor_adr["imu_accel"]
+        due, period = self._due, len(self._due)
         for _ in range(n):
             self._apply()
             mujoco.mj_step(m, d)
@@ -401,7 +423,8 @@ class RobotSim:
             self._k += 1
             self._acc[:3] += sd[g : g + 3]
             self._acc[3:] += sd[a : a + 3]
-            self._emit()
+            if due[self._k % period]:  # most physics steps: no sensor due
+                self._emit()
 
     def advance(self, duration_s: float) -> int:
         """Advance ``round(duration_s / dt)`` physics steps (see :meth:`step`); returns that number."""
@@ -421,17 +444,24 @@ class RobotSim:
                 qa = self.sensor_adr["imu_quat"]
                 sink.imu(t_ns, *self.last_imu, _quat_xyzw(self.data.sensordata[qa : qa + 4]))
         if sink is not None and (k % ev["odom"] == 0 or k % ev["gps"] == 0):  # nobody sees them without a sink
-            pos, q, lin, ang = self.body_state()
-            if k % ev["odom"] == 0:
-                sink.odom(t_ns, pos, _quat_xyzw(q), lin, ang)
-            if k % ev["gps"] == 0:  # the GNSS noise has its own generator: skipping it changes no other draw
-                sink.gps(t_ns, *self._gps.fix(pos), self._gps.covariance())
-        if self._renderer is not None and sink is not None and k % ev["camera"] == 0:
+            wants = _sink_streams(sink)
+            odom, gps = k % ev["odom"] == 0 and "odom" in wants, k % ev["gps"] == 0 and "gps" in wants
+            if odom or gps:
+                pos, q, lin, ang = self.body_state()
+                if odom:
+                    sink.odom(t_ns, pos, _quat_xyzw(q), lin, ang)
+                if gps:  # the GNSS noise has its own generator: skipping it changes no other draw
+                    sink.gps(t_ns, *self._gps.fix(pos), self._gps.covariance())
+        if self._renderer is not None and sink is not None and k % ev["camera"] == 0 and self._wants_images(sink):
             cam = self.world.camera
-            if hasattr(sink, "image_rgb"):  # the sink encodes (e.g. on its writer thread, overlapping stepping)
+            if getattr(type(sink), "image_rgb", None) is not None:  # it encodes (e.g. on its writer thread)
                 sink.image_rgb(t_ns, self.frame_rgb(), cam.jpeg_quality, self.camera_K, cam.width, cam.height)
             else:
                 sink.image(t_ns, self.frame_jpeg(), self.camera_K, cam.width, cam.height)
+
+    @staticmethod
+    def _wants_images(sink) -> bool:
+        return "image" in _sink_streams(sink)
 
     # ------------------------------------------------------------------ state
 
@@ -501,4 +531,4 @@ class RobotSim:
         return encode_jpeg(self.frame_rgb(), self.world.camera.jpeg_quality)
 
 
-__all__ = ["IMU_SENSORS", "SENSOR_RATES_HZ", "MemorySink", "RobotSim", "SensorSink", "wheel_targets"]
+__all__ = ["IMU_SENSORS", "SENSOR_RATES_HZ", "SINK_STREAMS", "MemorySink", "RobotSim", "SensorSink", "wheel_targets"]
