@@ -13,17 +13,14 @@ from stability_nav.envs.rl import NavPolicy, TrainConfig, evaluate_policy, load_
 from stability_nav.errors import ConfigError, MissingFileError
 
 
+def _tiny(**kw) -> TrainConfig:
+    """A few PPO updates of 32 steps on 10 m maps without the estimator."""
+    base = {"n_steps": 32, "batch_size": 32, "n_epochs": 1, "map_size_m": 10.0, "env_kwargs": {"estimator": None}}
+    return TrainConfig(**{**base, **kw})
+
+
 def test_train_then_evaluate_a_tiny_policy(tmp_path):
-    cfg = TrainConfig(
-        timesteps=64,
-        n_steps=32,
-        batch_size=32,
-        n_epochs=1,
-        map_seeds=(0, 1),
-        map_size_m=10.0,
-        max_episode_seconds=1.5,
-        env_kwargs={"estimator": None},
-    )
+    cfg = _tiny(timesteps=64, map_seeds=(0, 1), max_episode_seconds=1.5)
     path = train_policy(cfg, tmp_path / "run")
     assert path.is_file() and (tmp_path / "run" / "logs" / "progress.csv").is_file()
     rows = (tmp_path / "run" / "curves.csv").read_text().splitlines()
@@ -48,18 +45,7 @@ def test_train_then_evaluate_a_tiny_policy(tmp_path):
 def test_cost_warmup_raises_the_weight_linearly_per_rollout(tmp_path):
     import csv
 
-    cfg = TrainConfig(
-        cost_weight=0.4,
-        cost_warmup=0.5,
-        timesteps=128,
-        n_steps=32,
-        batch_size=32,
-        n_epochs=1,
-        map_seeds=(0,),
-        map_size_m=10.0,
-        max_episode_seconds=1.0,
-        env_kwargs={"estimator": None},
-    )
+    cfg = _tiny(cost_weight=0.4, cost_warmup=0.5, timesteps=128, map_seeds=(0,), max_episode_seconds=1.0)
     train_policy(cfg, tmp_path / "run")
     with open(tmp_path / "run" / "logs" / "progress.csv") as fh:
         weights = [float(r["train/cost_weight"]) for r in csv.DictReader(fh)]
