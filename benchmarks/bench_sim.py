@@ -128,7 +128,7 @@ def frame_cost(frames: int = 60) -> dict:
     plain.scene.flags[mujoco.mjtRndFlag.mjRND_SHADOW] = False
     plain.scene.flags[mujoco.mjtRndFlag.mjRND_REFLECTION] = False
     cpu = {"plain": 0.0, "label": 0.0}
-    worst = 0
+    worst, worst_sky = 0, 0
     sim.command(1.5)
     for block in range(frames // 10):
         sim.step(60)
@@ -141,11 +141,20 @@ def frame_cost(frames: int = 60) -> dict:
                 else:
                     b = sim.frame_rgb()
             cpu[name] += time.process_time() - c0
-        worst = max(worst, int((np.abs(a.astype(int) - b.astype(int)).max(axis=2) > 1).sum()))
+        diff = np.abs(a.astype(int) - b.astype(int)).max(axis=2)
+        sky = np.flipud(sim._renderer._depth <= 0) if sim._renderer._depth is not None else np.zeros_like(diff, bool)
+        worst = max(worst, int((diff[~sky] > 1).sum()))
+        worst_sky = max(worst_sky, int(diff[sky].max()) if sky.any() else 0)
     plain.close()
     sim.close()
     n = frames // 10 * 10
-    return {"plain_ms": 1e3 * cpu["plain"] / n, "label_ms": 1e3 * cpu["label"] / n, "px_off": worst, "n": n}
+    return {
+        "plain_ms": 1e3 * cpu["plain"] / n,
+        "label_ms": 1e3 * cpu["label"] / n,
+        "px_off": worst,
+        "sky_off": worst_sky,
+        "n": n,
+    }
 
 
 def vibration_table(runs: int) -> list[dict]:
@@ -215,10 +224,11 @@ def report(phys: dict, rec: list[dict], frame: dict, vib: list[dict] | str, runs
         "",
         "## 3. One 640x480 label-camera frame (CPU ms, render + read back, interleaved blocks)",
         "",
-        "| plain mujoco.Renderer | LabelRenderer | speed-up | pixels off by > 1 grey level (worst frame) |",
-        "|---|---|---|---|",
+        "| plain mujoco.Renderer | LabelRenderer | speed-up | scene pixels off by > 1 grey level (worst frame) "
+        "| synthesised sky: largest difference (grey levels) |",
+        "|---|---|---|---|---|",
         f"| {frame['plain_ms']:.1f} | {frame['label_ms']:.1f} | {frame['plain_ms'] / frame['label_ms']:.2f}x | "
-        f"{frame['px_off']} (of {frame['n']} frames) |",
+        f"{frame['px_off']} (of {frame['n']} frames) | {frame['sky_off']} |",
         "",
     ]
     if isinstance(vib, str):

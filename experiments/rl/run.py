@@ -219,6 +219,21 @@ def report(results: dict, timesteps: int) -> None:
     ]
     for label, key in rows:
         lines.append(f"| {label} | " + " | ".join(_fmt(results[w][key]) for w in ws) + " |")
+    pairs = [
+        (p, c)
+        for w in ws
+        for p, c in zip(results[w]["camera_predicted_instability"], results[w]["measured_c3"], strict=True)
+        if p is not None and c is not None
+    ]
+    if len(pairs) >= 3:
+        from scipy.stats import pearsonr, spearmanr
+
+        p, c = np.array(pairs).T
+        lines += [
+            "",
+            f"Across the {len(pairs)} policies' camera episodes (every arm and seed), the mean predicted instability "
+            f"and the measured C3 / C3_max: Spearman {spearmanr(p, c)[0]:.2f}, Pearson {pearsonr(p, c)[0]:.2f}.",
+        ]
     lines += ["", "![learning curves](learning_curves.png)", ""]
     notes = HERE / "notes.md"
     if notes.is_file():
