@@ -211,7 +211,7 @@ def report(results: dict, timesteps: int) -> None:
         f"{list(EVAL_MAPS)}; leaving the arena and rolling over cost {ENV_KWARGS['out_of_arena_penalty']:g}; "
         "camera C3 from the 60 Hz label camera (640x480, 2 m ArUco board 3 m behind the goal) "
         f"on map {list(CAMERA_MAPS)}, window C3 of the paper divided by the shipped estimator's C3_max. Every arm "
-        "compute the cost with the shipped estimator; weight 0 only leaves it out of the reward. "
+        "computes the cost with the shipped estimator; weight 0 only leaves it out of the reward. "
         "Values: mean ± std over seeds (n = seeds with a finite value).",
         "",
         "| quantity | " + " | ".join(_arm_label(w) for w in ws) + " |",
