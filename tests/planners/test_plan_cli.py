@@ -8,8 +8,8 @@ import pytest
 import typer
 from conftest import block_costmap
 
-from stability_nav.errors import OutputExistsError
 from stability_nav.cli.plan import register
+from stability_nav.errors import OutputExistsError
 
 
 def _app():
