@@ -46,6 +46,7 @@ PHYSICS_WARNINGS: tuple[tuple[str, int], ...] = (
     ("bad qpos", int(mujoco.mjtWarning.mjWARN_BADQPOS)),
     ("bad qvel", int(mujoco.mjtWarning.mjWARN_BADQVEL)),
 )
+_WARNING_IDS = np.array([i for _, i in PHYSICS_WARNINGS], dtype=np.intp)
 
 #: Keys of the physics stability metrics in ``info`` (from :class:`~stability_nav.envs.metrics.StabilityMeter`).
 METRIC_KEYS: tuple[str, ...] = ("ssm_m", "fasm_rad", "fasm_nm", "zmp_margin_m", "ltr", "n_support")
@@ -503,7 +504,7 @@ class RoughTerrainNavEnv(gym.Env):
         if self._sink.inner is not None:
             self._sink.inner = MemorySink()
         self._windows_t, self._windows_pred = [], []
-        self._warnings[:] = [self.sim.data.warning[i].number for _, i in PHYSICS_WARNINGS]
+        self._warnings[:] = self.sim.data.warning.number[_WARNING_IDS]
         self._last_action = np.zeros(2, np.float32)
         self._distance = self._goal_distance()
         self._last_obs = self._obs()
@@ -574,12 +575,12 @@ class RoughTerrainNavEnv(gym.Env):
         return self._state_error()
 
     def _physics_error(self) -> str:
-        d = self.sim.data
-        for j, (what, i) in enumerate(PHYSICS_WARNINGS):
-            if d.warning[i].number != self._warnings[j]:
-                self._warnings[j] = d.warning[i].number
-                return f"MuJoCo warning: {what} at t = {self.sim.time_s:.3f} s"
-        return ""
+        counts = self.sim.data.warning.number[_WARNING_IDS]  # one read of the watched warning counters
+        if np.array_equal(counts, self._warnings):
+            return ""
+        j = int(np.flatnonzero(counts != self._warnings)[0])
+        self._warnings[:] = counts
+        return f"MuJoCo warning: {PHYSICS_WARNINGS[j][0]} at t = {self.sim.time_s:.3f} s"
 
     def _state_error(self) -> str:
         d = self.sim.data

@@ -192,17 +192,16 @@ class ContactSelector:
         The same cells as ``TerrainMap.class_at`` inside the map, without its general-purpose checks (this
         runs at ``contact_hz`` in the env's inner loop).
         """
-        xy = data.geom_xpos[self._tyres, :2]
         m = self.tmap
-        h, w = m.shape
-        cols = np.clip(np.floor((xy[:, 0] - m.origin_m[0]) / m.resolution_m), 0, w - 1).astype(np.intp)
-        rows = np.clip(np.floor((xy[:, 1] - m.origin_m[1]) / m.resolution_m), 0, h - 1).astype(np.intp)
-        return m.classes[rows, cols]
+        cell = np.floor((data.geom_xpos[self._tyres, :2] - m.origin_m) / m.resolution_m)  # (4, 2) col, row
+        np.clip(cell, 0, (m.shape[1] - 1, m.shape[0] - 1), out=cell)
+        ij = cell.astype(np.intp)
+        return m.classes[ij[:, 1], ij[:, 0]]
 
     def update(self, data: mujoco.MjData) -> None:
         """Route each tyre's contact to its class's geom (writes ``model.geom_conaffinity`` when it changes)."""
         cls = self.classes_under_tyres(data)
-        if np.array_equal(cls, self.current):
+        if (cls == self.current).all():
             return
         self.current = cls
         aff = np.full(len(self._geoms), TERRAIN_BASE_AFFINITY, dtype=np.int32)
