@@ -157,7 +157,7 @@ class LabelRenderer:
         self._depth = np.empty((height, width), dtype=np.float32) if self._synthetic_sky else None
         self._sky_table: np.ndarray | None = None  # (bins, 3) RGB per elevation bin, from the first frame
         self._ray_grids: dict[tuple, tuple[np.ndarray, np.ndarray, np.ndarray]] = {}
-        self._zero = np.zeros((height, width), dtype=np.float32)
+        self._zero = np.zeros((height, width), dtype=np.float32) if self._synthetic_sky else None
         if self._synthetic_sky:
             flags[mujoco.mjtRndFlag.mjRND_SKYBOX] = False
 
@@ -187,15 +187,12 @@ class LabelRenderer:
             raise RuntimeError("render cannot be called after close.")
         if r._gl_context:
             r._gl_context.make_current()
+        if self._synthetic_sky and self._sky_table is None:
+            self._sky_table = self._measure_sky()
+        mujoco.mjr_render(r._rect, r.scene, r._mjr_context)
+        mujoco.mjr_readPixels(self._gl_rgb, self._depth, r._rect, r._mjr_context)  # bottom row first; depth: sky
         if self._synthetic_sky:
-            if self._sky_table is None:
-                self._sky_table = self._measure_sky()
-            mujoco.mjr_render(r._rect, r.scene, r._mjr_context)
-            mujoco.mjr_readPixels(self._gl_rgb, self._depth, r._rect, r._mjr_context)  # bottom row first
             cv2.copyTo(self._sky_rgb(), cv2.compare(self._depth, self._zero, cv2.CMP_LE), self._gl_rgb)
-        else:
-            mujoco.mjr_render(r._rect, r.scene, r._mjr_context)
-            mujoco.mjr_readPixels(self._gl_rgb, None, r._rect, r._mjr_context)  # bottom row first
         bgr = cv2.cvtColor(cv2.flip(self._gl_rgb, 0), cv2.COLOR_RGB2BGR)
         return bgr[:, :, ::-1]
 

@@ -452,16 +452,12 @@ class RobotSim:
                     sink.odom(t_ns, pos, _quat_xyzw(q), lin, ang)
                 if gps:  # the GNSS noise has its own generator: skipping it changes no other draw
                     sink.gps(t_ns, *self._gps.fix(pos), self._gps.covariance())
-        if self._renderer is not None and sink is not None and k % ev["camera"] == 0 and self._wants_images(sink):
+        if self._renderer is not None and sink is not None and k % ev["camera"] == 0 and "image" in _sink_streams(sink):
             cam = self.world.camera
             if getattr(type(sink), "image_rgb", None) is not None:  # it encodes (e.g. on its writer thread)
                 sink.image_rgb(t_ns, self.frame_rgb(), cam.jpeg_quality, self.camera_K, cam.width, cam.height)
             else:
                 sink.image(t_ns, self.frame_jpeg(), self.camera_K, cam.width, cam.height)
-
-    @staticmethod
-    def _wants_images(sink) -> bool:
-        return "image" in _sink_streams(sink)
 
     # ------------------------------------------------------------------ state
 
