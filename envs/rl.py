@@ -51,6 +51,14 @@ class TrainConfig:
             Zoo does for MuJoCo tasks; the map patch's heights are centimetres beside goal distances of metres).
             The observation statistics are frozen into ``config.json`` (``obs_norm``) and applied by
             :class:`NavPolicy` wherever the policy runs.
+        warm_start: Before PPO, clone :class:`~stability_nav.envs.warm_start.GoalSeeker` (a scripted go-to-goal
+            controller) into the policy and fit the critic to its returns at ``cost_weight``
+            (:func:`~stability_nav.envs.warm_start.warm_start`), from ``demo_episodes`` noisy teacher episodes on
+            the training maps (their env steps are extra to ``timesteps`` and recorded as ``demo_steps``). With a
+            warm start the rewards are not normalised (the critic is fitted to raw returns); observations are.
+        demo_episodes: Teacher episodes of the warm start.
+        demo_action_noise: Std of the Gaussian noise on the teacher's executed actions (DART).
+        warm_start_log_std: The policy's log std after cloning (-1: std 0.37 in action units).
         n_steps, batch_size, n_epochs, learning_rate, gamma, ent_coef: PPO settings.
         env_kwargs: Further keyword arguments of the env.
     """
@@ -64,6 +72,10 @@ class TrainConfig:
     max_episode_seconds: float = 30.0
     n_envs: int = 1
     normalize: bool = True
+    warm_start: bool = False
+    demo_episodes: int = 24
+    demo_action_noise: float = 0.3
+    warm_start_log_std: float = -1.0
     n_steps: int = 1024
     batch_size: int = 64
     n_epochs: int = 10
@@ -79,6 +91,12 @@ class TrainConfig:
             raise ConfigError(f"cost_warmup must be a fraction in [0, 1], got {self.cost_warmup!r}.")
         if self.timesteps < 1 or self.n_envs < 1:
             raise ConfigError(f"timesteps and n_envs must be >= 1, got {self.timesteps!r}, {self.n_envs!r}.")
+        if self.warm_start and self.demo_episodes < 1:
+            raise ConfigError(f"demo_episodes must be >= 1 with warm_start, got {self.demo_episodes!r}.")
+        if not (math.isfinite(self.demo_action_noise) and self.demo_action_noise >= 0):
+            raise ConfigError(f"demo_action_noise must be finite and >= 0, got {self.demo_action_noise!r}.")
+        if not math.isfinite(self.warm_start_log_std):
+            raise ConfigError(f"warm_start_log_std must be finite, got {self.warm_start_log_std!r}.")
 
     def env_config(self) -> dict:
         return {
@@ -173,7 +191,7 @@ def train_policy(cfg: TrainConfig, out_dir: str | Path) -> Path:
     if cfg.normalize:
         from stable_baselines3.common.vec_env import VecNormalize
 
-        venv = VecNormalize(venv, norm_obs=True, norm_reward=True, gamma=cfg.gamma)
+        venv = VecNormalize(venv, norm_obs=True, norm_reward=not cfg.warm_start, gamma=cfg.gamma)
     model = PPO(
         "MlpPolicy",
         venv,
@@ -190,6 +208,7 @@ def train_policy(cfg: TrainConfig, out_dir: str | Path) -> Path:
     model.set_logger(configure(str(out / "logs"), log_formats()))
     (out / CONFIG_FILE).write_text(json.dumps({**asdict(cfg), "log_formats": log_formats()}, indent=2))
     t0 = time.perf_counter()
+    warm = _warm_start(cfg, model, venv) if cfg.warm_start else None
     callbacks = [_episode_callback(out / CURVES_FILE)]
     if cfg.cost_warmup > 0 and cfg.cost_weight > 0:
         callbacks.append(_warmup_callback(cfg.cost_weight, cfg.cost_warmup * cfg.timesteps))
@@ -198,6 +217,9 @@ def train_policy(cfg: TrainConfig, out_dir: str | Path) -> Path:
     venv.close()
     meta = json.loads((out / CONFIG_FILE).read_text())
     meta["train_wall_s"] = round(time.perf_counter() - t0, 1)
+    if warm is not None:
+        meta["warm_start_fit"] = warm
+        meta["demo_steps"] = warm["demo_steps"]
     if cfg.normalize:
         rms = venv.obs_rms
         meta["obs_norm"] = {
@@ -208,6 +230,23 @@ def train_policy(cfg: TrainConfig, out_dir: str | Path) -> Path:
         }
     (out / CONFIG_FILE).write_text(json.dumps(meta, indent=2))
     return out / POLICY_FILE
+
+
+def _warm_start(cfg: TrainConfig, model, venv) -> dict:
+    """Clone GoalSeeker into ``model`` from demonstrations on the training maps (TrainConfig.warm_start)."""
+    from stability_nav.envs.warm_start import GoalSeeker, collect_demonstrations, warm_start
+
+    env = RoughTerrainNavEnv(**cfg.env_config())
+    rng = np.random.default_rng(np.random.SeedSequence([cfg.seed, 0x5EED]))
+    try:
+        demos = collect_demonstrations(env, GoalSeeker(), cfg.demo_episodes, rng, cfg.demo_action_noise)
+    finally:
+        env.close()
+    rms = getattr(venv, "obs_rms", None) if cfg.normalize else None
+    fit = warm_start(
+        model, demos, cfg.cost_weight, cfg.gamma, obs_rms=rms, log_std=cfg.warm_start_log_std, seed=cfg.seed
+    )
+    return {**fit, "demo_steps": len(demos), "demo_terminated_fraction": float(demos.terminal.sum() / demos.episode_end.sum())}
 
 
 class NavPolicy:
