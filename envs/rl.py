@@ -246,7 +246,11 @@ def _warm_start(cfg: TrainConfig, model, venv) -> dict:
     fit = warm_start(
         model, demos, cfg.cost_weight, cfg.gamma, obs_rms=rms, log_std=cfg.warm_start_log_std, seed=cfg.seed
     )
-    return {**fit, "demo_steps": len(demos), "demo_terminated_fraction": float(demos.terminal.sum() / demos.episode_end.sum())}
+    return {
+        **fit,
+        "demo_steps": len(demos),
+        "demo_terminated_fraction": float(demos.terminal.sum() / demos.episode_end.sum()),
+    }
 
 
 class NavPolicy:
@@ -398,7 +402,39 @@ def evaluate_policy(
     camera: bool = False,
     label_fn: Callable[[EpisodeRecording], float] | None = None,
 ) -> dict:
-    """Evaluate a trained run on held-out maps (deterministic policy).
+    """Evaluate a trained run on held-out maps (deterministic policy, the run's env settings).
+
+    Returns:
+        See :func:`evaluate_controller`.
+    """
+    model, cfg = load_run(run_dir)
+    return evaluate_controller(model, run_env_kwargs(cfg), map_seeds, episodes_per_map, camera, label_fn)
+
+
+def run_env_kwargs(cfg: dict) -> dict:
+    """The env keyword arguments of a run's ``config.json`` (without its map seeds)."""
+    kw = {**cfg.get("env_kwargs", {}), "map_size_m": cfg["map_size_m"], "cost_weight": cfg["cost_weight"]}
+    kw["max_episode_seconds"] = cfg["max_episode_seconds"]
+    return kw
+
+
+def evaluate_controller(
+    policy,
+    env_kwargs: dict,
+    map_seeds: Sequence[int] = (1000, 1001, 1002, 1003),
+    episodes_per_map: int = 1,
+    camera: bool = False,
+    label_fn: Callable[[EpisodeRecording], float] | None = None,
+) -> dict:
+    """Evaluate any ``policy`` with SB3's ``predict(obs, deterministic)`` (a :class:`NavPolicy`, a
+    :class:`~stability_nav.envs.warm_start.GoalSeeker`) on the maps ``map_seeds`` of RoughTerrainNav-v0.
+
+    Args:
+        policy: The controller, on raw observations.
+        env_kwargs: Env keyword arguments (without ``map_seed`` and ``camera``).
+        map_seeds: Held-out map seeds, one env each.
+        episodes_per_map: Episodes per map (reset seeds 0, 1, ...).
+        camera: Render the label camera; needs ``label_fn`` (EpisodeRecording -> C3).
 
     Returns:
         ``{"episodes": [per-episode dicts], "summary": {metric: mean over episodes}}``; ``time_to_goal_s`` is the
@@ -406,14 +442,11 @@ def evaluate_policy(
     """
     if camera and label_fn is None:
         raise ConfigError("camera=True needs a label_fn (EpisodeRecording -> C3) to turn frames into C3.")
-    model, cfg = load_run(run_dir)
-    kw = {**cfg.get("env_kwargs", {}), "map_size_m": cfg["map_size_m"], "cost_weight": cfg["cost_weight"]}
-    kw["max_episode_seconds"] = cfg["max_episode_seconds"]
     episodes = []
     for ms in map_seeds:
-        env = RoughTerrainNavEnv(map_seed=int(ms), camera=camera, **kw)
+        env = RoughTerrainNavEnv(map_seed=int(ms), camera=camera, **env_kwargs)
         for k in range(episodes_per_map):
-            episodes.append({"map_seed": int(ms), **run_episode(env, model, seed=k, label_fn=label_fn)})
+            episodes.append({"map_seed": int(ms), **run_episode(env, policy, seed=k, label_fn=label_fn)})
         env.close()
     keys = [k for k in episodes[0] if k not in ("map_seed", "end")]
     summary = {k: _finite_mean([e.get(k, np.nan) for e in episodes]) for k in keys if k != "time_to_goal_s"}
@@ -430,9 +463,11 @@ __all__ = [
     "TrainConfig",
     "default_c3_max",
     "episode_c3",
+    "evaluate_controller",
     "evaluate_policy",
     "load_run",
     "log_formats",
+    "run_env_kwargs",
     "run_episode",
     "train_policy",
 ]

@@ -9,6 +9,12 @@ One command reruns everything (resumable: finished runs are skipped)::
     python experiments/rl/run.py                  # train + evaluate every (weight, seed), then the report
     python experiments/rl/run.py --report-only    # rebuild results.json / results.md / learning_curves.png
 
+Design: both arms start from the same kind of policy, a behaviour-cloned copy of a scripted go-to-goal controller
+(:class:`~stability_nav.envs.warm_start.GoalSeeker`, ``TrainConfig.warm_start``), so the PPO budget goes into
+learning how the cost changes the driving rather than into learning to reach a goal at all (from a random
+initialisation 25 000 steps were not enough: ``archive_25k_vecnormalize/``). The scripted controller itself is
+evaluated the same way at full and at a third of the top speed, as no-learning references (``reference.json``).
+
 Per run ``runs/w<weight>_s<seed>/``: ``policy.zip``, ``config.json``, ``curves.csv`` (one row per training
 episode), ``logs/`` (SB3 CSV; TensorBoard too where installed) and ``eval.json``; the policy is also copied to
 ``policies/w<weight>_s<seed>.zip``. Two worker processes at most (the machine has 2 cores).
@@ -33,19 +39,25 @@ import numpy as np
 
 HERE = Path(__file__).resolve().parent
 #: Arms: key (the cost weight, as results.json is keyed) -> (cost weight, warm-up fraction, run-folder prefix).
-#: The positive weight rises from 0 over the first 30 % of the budget (TrainConfig.cost_warmup), so the policy
-#: learns to reach the goal before the cost shapes how (see notes.md for the pilot without it).
-ARMS = {"0.0": (0.0, 0.0, "w0.0"), "0.2": (0.2, 0.3, "w0.2")}
+#: Weight 1 with gamma 0.995: along the scripted controller's episodes, driving the 11 m at a third of the top
+#: speed has a higher discounted return than at full speed (predicted instability ~0.04 against ~0.2 per step),
+#: and standing still a lower one, so the weight rewards driving more gently, not stopping (notes.md).
+ARMS = {"0.0": (0.0, 0.0, "w0.0"), "1.0": (1.0, 0.0, "w1.0")}
 WEIGHTS = tuple(ARMS)
 SEEDS = (0, 1, 2)
-TRAIN_MAPS = tuple(range(8))
-EVAL_MAPS = (1000, 1001, 1002)
-CAMERA_MAPS = (1000,)
+TRAIN_MAPS = tuple(range(32))
+EVAL_MAPS = tuple(range(1000, 1006))
+CAMERA_MAPS = (1000, 1001, 1002)
 MAP_SIZE_M = 15.0
 EPISODE_S = 25.0
-#: Leaving the arena or rolling over must never be cheaper than driving on: the penalty is at least the largest
-#: cost an episode can accumulate at the largest weight (0.2 x 250 steps x instability 1.0 = 50).
+GAMMA = 0.995
+LEARNING_RATE = 3e-4
+DEMO_EPISODES = 64
+#: Leaving the arena or rolling over must never be cheaper than driving on: 50 is more than the cost an episode
+#: collects at weight 1 when it drives to the goal (about 80 steps x 0.2 at full speed).
 ENV_KWARGS = {"out_of_arena_penalty": 50.0, "rollover_penalty": 50.0}
+#: No-learning references: the scripted go-to-goal controller at these fractions of the top speed.
+REFERENCES = {"goal_seeker_full_speed": 1.0, "goal_seeker_third_speed": 1.0 / 3.0}
 PHYSICS_KEYS = ("mean_ssm_m", "min_ssm_m", "mean_fasm_rad", "mean_zmp_margin_m", "mean_abs_ltr")
 
 
@@ -74,6 +86,10 @@ def train_and_evaluate(weight: str, seed: int, timesteps: int) -> dict:
             n_steps=512,
             batch_size=64,
             n_epochs=10,
+            learning_rate=LEARNING_RATE,
+            gamma=GAMMA,
+            warm_start=True,
+            demo_episodes=DEMO_EPISODES,
             env_kwargs=dict(ENV_KWARGS),
         )
         train_policy(cfg, out)
@@ -97,6 +113,30 @@ def train_and_evaluate(weight: str, seed: int, timesteps: int) -> dict:
     policies = HERE / "policies"
     policies.mkdir(exist_ok=True)
     shutil.copy2(out / "policy.zip", policies / f"{out.name}.zip")
+    return res
+
+
+def evaluate_reference(name: str) -> dict:
+    """The scripted controller at REFERENCES[name] x top speed, evaluated like a trained policy."""
+    from stability_nav.envs.rl import default_c3_max, episode_c3, evaluate_controller
+    from stability_nav.envs.warm_start import GoalSeeker
+
+    t0 = time.perf_counter()
+    kw = {**ENV_KWARGS, "map_size_m": MAP_SIZE_M, "max_episode_seconds": EPISODE_S, "cost_weight": 0.0}
+    ctrl = GoalSeeker(speed=REFERENCES[name])
+    c3_max = default_c3_max()
+    res = {
+        "name": name,
+        "speed_fraction": REFERENCES[name],
+        "eval": evaluate_controller(ctrl, kw, EVAL_MAPS),
+        "camera_eval": evaluate_controller(
+            ctrl, kw, CAMERA_MAPS, camera=True, label_fn=lambda rec: episode_c3(rec, c3_max)
+        ),
+    }
+    res["eval_wall_s"] = round(time.perf_counter() - t0, 1)
+    out = HERE / "references"
+    out.mkdir(exist_ok=True)
+    (out / f"{name}.json").write_text(json.dumps(res, indent=2))
     return res
 
 
@@ -134,7 +174,35 @@ def aggregate(timesteps: int) -> dict:
         }
         out[w] = entry
     (HERE / "results.json").write_text(json.dumps(out, indent=2))
+    refs = {}
+    for name in REFERENCES:
+        f = HERE / "references" / f"{name}.json"
+        if f.is_file():
+            r = json.loads(f.read_text())
+            refs[name] = {k: _per_seed([r], k) for k in _REF_KEYS}
+            refs[name].update(
+                {
+                    "measured_c3": _per_seed([r], "measured_c3", camera=True),
+                    "camera_predicted_instability": _per_seed([r], "predicted_instability", camera=True),
+                    "speed_fraction": r["speed_fraction"],
+                }
+            )
+    (HERE / "reference.json").write_text(json.dumps(refs, indent=2))
     return out
+
+
+#: The summary keys of a reference (one value each, as one-element lists like a single seed).
+_REF_KEYS = (
+    "success_rate",
+    "time_to_goal_s",
+    "predicted_instability",
+    *PHYSICS_KEYS,
+    "physics_error",
+    "end_goal",
+    "end_rollover",
+    "end_out_of_arena",
+    "end_time_limit",
+)
 
 
 def _fmt(values: list[float | None]) -> str:
@@ -152,7 +220,7 @@ def learning_curves(path: Path) -> None:
     import matplotlib.pyplot as plt
 
     fig, axes = plt.subplots(1, 3, figsize=(14, 4))
-    colours = {"0.0": "tab:blue", "0.2": "tab:green"}
+    colours = {"0.0": "tab:blue", "1.0": "tab:red"}
     for w in WEIGHTS:
         for s in SEEDS:
             f = run_dir(w, s) / "curves.csv"
@@ -180,6 +248,24 @@ def _arm_label(arm: str) -> str:
     return f"cost_weight {weight:g}" + (f" (warm-up {warmup:g})" if warmup else "")
 
 
+def _camera_episode_pairs() -> list[tuple[float, float]]:
+    """(predicted instability, measured C3) of every finished camera episode, runs and references."""
+    files = [run_dir(w, s) / "eval.json" for w in WEIGHTS for s in SEEDS]
+    files += [HERE / "references" / f"{n}.json" for n in REFERENCES]
+    pairs = []
+    for f in files:
+        if f.is_file():
+            for e in json.loads(f.read_text())["camera_eval"]["episodes"]:
+                p, c = e.get("predicted_instability", np.nan), e.get("measured_c3", np.nan)
+                if np.isfinite(p) and np.isfinite(c):
+                    pairs.append((p, c))
+    return pairs
+
+
+def _ref_label(name: str) -> str:
+    return f"GoalSeeker at {REFERENCES[name]:.2g} x top speed (no learning)"
+
+
 def report(results: dict, timesteps: int) -> None:
     rows = [
         ("success rate (held-out maps)", "success_rate"),
@@ -200,25 +286,35 @@ def report(results: dict, timesteps: int) -> None:
         ("peak RSS of the run's process (MB)", "peak_rss_mb"),
     ]
     ws = [w for w in WEIGHTS if w in results]
+    ref_file = HERE / "reference.json"
+    refs = json.loads(ref_file.read_text()) if ref_file.is_file() else {}
+    ref_names = [n for n in REFERENCES if n in refs]
+    for n in ref_names:
+        refs[n].setdefault("physics_error_rate", refs[n].get("physics_error"))
     lines = [
         "# PPO on RoughTerrainNav-v0: " + " vs ".join(_arm_label(w) for w in WEIGHTS) + " (experiments/rl/run.py)",
         "",
-        "SB3 PPO (MlpPolicy 64x64, n_steps 512, batch 64, 10 epochs, lr 3e-4, VecNormalize on observations and "
-        f"rewards), **{timesteps} env steps per run** "
+        "SB3 PPO (MlpPolicy 64x64, n_steps 512, batch 64, 10 epochs, lr "
+        f"{LEARNING_RATE:g}, gamma {GAMMA:g}, VecNormalize on observations), warm-started by behaviour cloning of "
+        f"the scripted GoalSeeker ({DEMO_EPISODES} noisy demonstration episodes per run on the training maps; actor, "
+        f"critic at the arm's weight and observation statistics), then **{timesteps} PPO env steps per run** "
         f"({timesteps / 10:.0f} s of simulated driving), seeds {list(SEEDS)}; training maps: generated "
         f"{MAP_SIZE_M:g} m x {MAP_SIZE_M:g} m arenas with seeds {TRAIN_MAPS[0]}..{TRAIN_MAPS[-1]} (one per "
         f"episode), {EPISODE_S:g} s episodes. Evaluation: deterministic policy, one episode on each held-out map "
         f"{list(EVAL_MAPS)}; leaving the arena and rolling over cost {ENV_KWARGS['out_of_arena_penalty']:g}; "
         "camera C3 from the 60 Hz label camera (640x480, 2 m ArUco board 3 m behind the goal) "
-        f"on map {list(CAMERA_MAPS)}, window C3 of the paper divided by the shipped estimator's C3_max. Every arm "
-        "computes the cost with the shipped estimator; weight 0 only leaves it out of the reward. "
+        f"on maps {list(CAMERA_MAPS)}, window C3 of the paper divided by the shipped estimator's C3_max. Every arm "
+        "computes the cost with the shipped estimator; weight 0 only leaves it out of the reward. The GoalSeeker "
+        "columns are the scripted controller itself (no learning), evaluated on the same maps. "
         "Values: mean ± std over seeds (n = seeds with a finite value).",
         "",
-        "| quantity | " + " | ".join(_arm_label(w) for w in ws) + " |",
-        "|---|" + "---|" * len(ws),
+        "| quantity | " + " | ".join([_arm_label(w) for w in ws] + [_ref_label(n) for n in ref_names]) + " |",
+        "|---|" + "---|" * (len(ws) + len(ref_names)),
     ]
     for label, key in rows:
-        lines.append(f"| {label} | " + " | ".join(_fmt(results[w][key]) for w in ws) + " |")
+        cells = [_fmt(results[w][key]) for w in ws]
+        cells += [_fmt(refs[n][key]) if key in refs[n] else "" for n in ref_names]
+        lines.append(f"| {label} | " + " | ".join(cells) + " |")
     pairs = [
         (p, c)
         for w in ws
@@ -234,6 +330,16 @@ def report(results: dict, timesteps: int) -> None:
             f"Across the {len(pairs)} policies' camera episodes (every arm and seed), the mean predicted instability "
             f"and the measured C3 / C3_max: Spearman {spearmanr(p, c)[0]:.2f}, Pearson {pearsonr(p, c)[0]:.2f}.",
         ]
+    ep_pairs = _camera_episode_pairs()
+    if len(ep_pairs) >= 3:
+        from scipy.stats import spearmanr
+
+        p, c = np.array(ep_pairs).T
+        lines += [
+            "",
+            f"Per camera episode ({len(ep_pairs)} episodes: every policy and reference on maps {list(CAMERA_MAPS)}), "
+            f"mean predicted instability against measured C3 / C3_max: Spearman {spearmanr(p, c)[0]:.2f}.",
+        ]
     lines += ["", "![learning curves](learning_curves.png)", ""]
     notes = HERE / "notes.md"
     if notes.is_file():
@@ -244,14 +350,16 @@ def report(results: dict, timesteps: int) -> None:
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--timesteps", type=int, default=25_000, help="Env steps per run (budget: ~1 h on 2 cores).")
+    ap.add_argument("--timesteps", type=int, default=20_000, help="PPO env steps per run (budget: ~1 h on 2 cores).")
     ap.add_argument("--workers", type=int, default=2, choices=(1, 2))
     ap.add_argument("--report-only", action="store_true")
     a = ap.parse_args()
     if not a.report_only:
         jobs = [(w, s) for s in SEEDS for w in WEIGHTS if not (run_dir(w, s) / "eval.json").is_file()]
+        refs = [n for n in REFERENCES if not (HERE / "references" / f"{n}.json").is_file()]
         with ProcessPoolExecutor(max_workers=a.workers) as pool:
-            futures = {pool.submit(train_and_evaluate, w, s, a.timesteps): (w, s) for w, s in jobs}
+            futures = {pool.submit(evaluate_reference, n): (n, None) for n in refs}  # short: first
+            futures.update({pool.submit(train_and_evaluate, w, s, a.timesteps): (w, s) for w, s in jobs})
             for fut in as_completed(futures):
                 w, s = futures[fut]
                 try:

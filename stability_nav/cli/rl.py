@@ -34,6 +34,12 @@ def train(
     end_penalty: Annotated[
         float, typer.Option(help="Penalty for leaving the arena or rolling over (experiments/rl uses 50).")
     ] = 10.0,
+    warm_start: Annotated[
+        bool,
+        typer.Option(help="Clone the scripted go-to-goal controller into the policy before PPO (experiments/rl)."),
+    ] = False,
+    demo_episodes: Annotated[int, typer.Option(min=1, help="Demonstration episodes of --warm-start.")] = 24,
+    gamma: Annotated[float, typer.Option(min=0.0, max=1.0, help="Discount factor (experiments/rl uses 0.995).")] = 0.99,
 ) -> None:
     """Train a PPO policy on RoughTerrainNav-v0 (progress on stdout; CSV and, if installed, TensorBoard logs)."""
     from stability_nav.envs.rl import TrainConfig, train_policy
@@ -48,6 +54,9 @@ def train(
         map_seeds=tuple(range(maps)),
         map_size_m=map_size,
         max_episode_seconds=episode_seconds,
+        warm_start=warm_start,
+        demo_episodes=demo_episodes,
+        gamma=gamma,
         env_kwargs={"out_of_arena_penalty": end_penalty, "rollover_penalty": end_penalty},
     )
     path = train_policy(cfg, out)

@@ -52,6 +52,7 @@ def test_every_command_is_registered_once():
         (["dataset-stats", "missing.npz"], "Dataset file 'missing.npz' does not exist"),
         (["rl", "train", "--out", "r", "--cost-weight", "0.2", "--cost-warmup", "2"], "cost_warmup must be a fraction"),
         (["rl", "train", "--out", "r", "--end-penalty", "nan"], "out_of_arena_penalty"),
+        (["rl", "train", "--out", "r", "--warm-start", "--demo-episodes", "0"], "Invalid value for '--demo-episodes'"),
     ],
 )
 def test_errors_are_one_line_and_exit_2(args, message, capsys, tmp_path, monkeypatch):
