@@ -39,11 +39,14 @@ import numpy as np
 
 HERE = Path(__file__).resolve().parent
 #: Arms: key (the cost weight, as results.json is keyed) -> (cost weight, warm-up fraction, run-folder prefix).
-#: Weight 1 with gamma 0.995: along the scripted controller's episodes, driving the 11 m at a third of the top
-#: speed has a higher discounted return than at full speed (predicted instability ~0.04 against ~0.2 per step),
-#: and standing still a lower one, so the weight rewards driving more gently, not stopping (notes.md).
-ARMS = {"0.0": (0.0, 0.0, "w0.0"), "1.0": (1.0, 0.0, "w1.0")}
+#: Why 3 (notes.md): with gamma 0.995 and the scripted controller's held-out episodes (full speed: 76 steps at
+#: predicted 0.118; a third of it: 206 steps at 0.029; standing still: 0.0025), the discounted return of driving
+#: at a third of the top speed beats full speed only above weight ~1.7, and at weight 3 standing still is still
+#: worse than driving slowly; weight 1 (run too, ``--arms 0.0,1.0``) leaves full speed the better choice.
+ARMS = {"0.0": (0.0, 0.0, "w0.0"), "1.0": (1.0, 0.0, "w1.0"), "3.0": (3.0, 0.0, "w3.0")}
 WEIGHTS = tuple(ARMS)
+#: The arms one plain command trains (within an hour on 2 cores); results cover every arm with finished runs.
+DEFAULT_ARMS = ("0.0", "3.0")
 SEEDS = (0, 1, 2)
 TRAIN_MAPS = tuple(range(32))
 EVAL_MAPS = tuple(range(1000, 1006))
@@ -213,6 +216,12 @@ def _fmt(values: list[float | None]) -> str:
     return f"{v.mean():.3f} ± {v.std():.3f} (n={v.size})"
 
 
+def _fmt_single(values: list[float | None]) -> str:
+    """A reference's one value (a deterministic controller: no spread over seeds)."""
+    v = values[0] if values else None
+    return "n/a" if v is None or not np.isfinite(v) else f"{v:.3f}"
+
+
 def learning_curves(path: Path) -> None:
     import matplotlib
 
@@ -220,7 +229,7 @@ def learning_curves(path: Path) -> None:
     import matplotlib.pyplot as plt
 
     fig, axes = plt.subplots(1, 3, figsize=(14, 4))
-    colours = {"0.0": "tab:blue", "1.0": "tab:red"}
+    colours = {"0.0": "tab:blue", "1.0": "tab:orange", "3.0": "tab:red"}
     for w in WEIGHTS:
         for s in SEEDS:
             f = run_dir(w, s) / "curves.csv"
@@ -271,7 +280,7 @@ def report(results: dict, timesteps: int) -> None:
         ("success rate (held-out maps)", "success_rate"),
         ("time to goal (s, successful episodes)", "time_to_goal_s"),
         ("mean predicted instability", "predicted_instability"),
-        ("measured C3 / C3_max (camera, map 1000)", "measured_c3"),
+        ("measured C3 / C3_max (camera maps)", "measured_c3"),
         ("predicted instability, same camera episode", "camera_predicted_instability"),
         ("mean static stability margin (m)", "mean_ssm_m"),
         ("min static stability margin (m)", "min_ssm_m"),
@@ -286,13 +295,15 @@ def report(results: dict, timesteps: int) -> None:
         ("peak RSS of the run's process (MB)", "peak_rss_mb"),
     ]
     ws = [w for w in WEIGHTS if w in results]
+    if not ws:
+        return
     ref_file = HERE / "reference.json"
     refs = json.loads(ref_file.read_text()) if ref_file.is_file() else {}
     ref_names = [n for n in REFERENCES if n in refs]
     for n in ref_names:
         refs[n].setdefault("physics_error_rate", refs[n].get("physics_error"))
     lines = [
-        "# PPO on RoughTerrainNav-v0: " + " vs ".join(_arm_label(w) for w in WEIGHTS) + " (experiments/rl/run.py)",
+        "# PPO on RoughTerrainNav-v0: " + " vs ".join(_arm_label(w) for w in ws) + " (experiments/rl/run.py)",
         "",
         "SB3 PPO (MlpPolicy 64x64, n_steps 512, batch 64, 10 epochs, lr "
         f"{LEARNING_RATE:g}, gamma {GAMMA:g}, VecNormalize on observations), warm-started by behaviour cloning of "
@@ -313,7 +324,7 @@ def report(results: dict, timesteps: int) -> None:
     ]
     for label, key in rows:
         cells = [_fmt(results[w][key]) for w in ws]
-        cells += [_fmt(refs[n][key]) if key in refs[n] else "" for n in ref_names]
+        cells += [_fmt_single(refs[n][key]) if key in refs[n] else "" for n in ref_names]
         lines.append(f"| {label} | " + " | ".join(cells) + " |")
     pairs = [
         (p, c)
@@ -348,14 +359,47 @@ def report(results: dict, timesteps: int) -> None:
     print("\n".join(lines))
 
 
+def ship(run_name: str) -> Path:
+    """Copy ``runs/<run_name>/policy.zip`` to the package's demo policy, with its config, source and sha256."""
+    import hashlib
+
+    src = HERE / "runs" / run_name
+    cfg = json.loads((src / "config.json").read_text())
+    dest = HERE.parents[1] / "envs" / "policies"
+    data = (src / "policy.zip").read_bytes()
+    meta = {
+        "description": (
+            f"SB3 PPO (MlpPolicy 64x64) on stability_nav/RoughTerrainNav-v0 with cost weight {cfg['cost_weight']:g} "
+            f"(reward minus {cfg['cost_weight']:g} x the shipped estimator's predicted instability), warm-started "
+            f"from the behaviour-cloned GoalSeeker, {cfg['timesteps']} PPO steps; copied from "
+            f"experiments/rl/runs/{run_name}/policy.zip (python experiments/rl/run.py --ship {run_name})."
+        ),
+        "source": f"experiments/rl/runs/{run_name}/policy.zip",
+        "sha256": hashlib.sha256(data).hexdigest(),
+        **cfg,
+    }
+    (dest / "ppo_rough_terrain_nav.zip").write_bytes(data)
+    (dest / "ppo_rough_terrain_nav.json").write_text(json.dumps(meta, indent=2))
+    return dest / "ppo_rough_terrain_nav.zip"
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--timesteps", type=int, default=20_000, help="PPO env steps per run (budget: ~1 h on 2 cores).")
     ap.add_argument("--workers", type=int, default=2, choices=(1, 2))
     ap.add_argument("--report-only", action="store_true")
+    ap.add_argument("--arms", default=",".join(DEFAULT_ARMS), help=f"Cost-weight arms to train, of {list(ARMS)}.")
+    ap.add_argument("--ship", metavar="RUN", help="Ship runs/RUN/policy.zip as the package's demo policy and exit.")
     a = ap.parse_args()
+    if a.ship:
+        print(f"shipped: {ship(a.ship)}")
+        return
     if not a.report_only:
-        jobs = [(w, s) for s in SEEDS for w in WEIGHTS if not (run_dir(w, s) / "eval.json").is_file()]
+        arms = [w.strip() for w in a.arms.split(",") if w.strip()]
+        unknown = [w for w in arms if w not in ARMS]
+        if unknown:
+            ap.error(f"--arms: unknown arm(s) {unknown}; choose from {list(ARMS)}")
+        jobs = [(w, s) for s in SEEDS for w in arms if not (run_dir(w, s) / "eval.json").is_file()]
         refs = [n for n in REFERENCES if not (HERE / "references" / f"{n}.json").is_file()]
         with ProcessPoolExecutor(max_workers=a.workers) as pool:
             futures = {pool.submit(evaluate_reference, n): (n, None) for n in refs}  # short: first

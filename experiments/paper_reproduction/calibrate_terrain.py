@@ -1,0 +1,108 @@
+"""Probe candidate terrain parameters against the paper's Table I before retuning the world (issue 11).
+
+Table I's means are C3 / C3_max with C3_max taken over all terrains, so what a terrain's parameters decide is its
+C3 *relative to the others*. For each candidate :class:`~stability_nav.terrain.TerrainSpec` (sourced values
+only, see ``CANDIDATES``) and speed, this records ``--runs`` trials of the default grid's kind (same trial
+settings, camera, marker) as bags, labels them with the dataset pipeline (``build_dataset``, raw C3), and
+prints each cell's mean window C3 divided by the mean C3 of ``dirt_rocks`` (unchanged) at the same speed,
+beside the paper's ratio::
+
+    python experiments/paper_reproduction/calibrate_terrain.py --runs 2 --jobs 2 [--speeds 1.0,1.5]
+
+Writes ``calibration.md`` here (and the bags under ``--work``).
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import json
+import os
+import time
+from pathlib import Path
+
+os.environ.setdefault("MUJOCO_GL", "egl")
+
+import numpy as np
+
+from stability_nav.envs.record import GridSpec, simulate_grid
+from stability_nav.estimator.labels.build import build_dataset
+from stability_nav.terrain import ISO8608_CLASSES, TERRAIN_CLASSES
+
+HERE = Path(__file__).resolve().parent
+REPO = HERE.parents[1]
+
+#: Paper Table I means (C3 / C3_max) per terrain and speed.
+PAPER_MEAN = {
+    ("pavement", 0.5): 0.0003, ("pavement", 1.0): 0.0005, ("pavement", 1.5): 0.0069,
+    ("grass", 0.5): 0.0009, ("grass", 1.0): 0.0536, ("grass", 1.5): 0.1306,
+    ("dirt", 0.5): 0.0150, ("dirt", 1.0): 0.1100, ("dirt", 1.5): 0.2380,
+    ("dirt_rocks", 0.5): 0.0322, ("dirt_rocks", 1.0): 0.2158, ("dirt_rocks", 1.5): 0.3390,
+}  # fmt: skip
+
+_G, _D = TERRAIN_CLASSES["grass"], TERRAIN_CLASSES["dirt"]
+#: name -> (paper class it stands for, spec). Sources: ../shared/reference/terrain.md (ISO 8608 class ranges:
+#: D 512-2048e-6 m^3 "grass field", E 2048-8192e-6 m^3 "rough dirt track"; friction grass 0.36 +- 0.07,
+#: dirt 0.6 +- 0.1; grass softer than pavement, time constant >= 2 physics steps).
+CANDIDATES = {
+    "grass": ("grass", _G),
+    "grass_D_upper": ("grass", dataclasses.replace(_G, name="grass_D_upper", roughness_gd0_m3=2048e-6)),
+    "grass_D_upper_firm": (
+        "grass",
+        dataclasses.replace(
+            _G, name="grass_D_upper_firm", roughness_gd0_m3=2048e-6, solref_timeconst_s=0.03, solref_dampratio=1.0
+        ),
+    ),
+    "dirt": ("dirt", _D),
+    "dirt_E_upper": ("dirt", dataclasses.replace(_D, name="dirt_E_upper", roughness_gd0_m3=ISO8608_CLASSES["F"] / 2)),
+    "dirt_rocks": ("dirt_rocks", TERRAIN_CLASSES["dirt_rocks"]),
+}
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--runs", type=int, default=2)
+    ap.add_argument("--jobs", type=int, default=2)
+    ap.add_argument("--speeds", default="1.0,1.5")
+    ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--only", default="", help="comma-separated candidate names (default: all)")
+    ap.add_argument("--work", type=Path, default=REPO / "runs" / "calibrate_terrain")
+    a = ap.parse_args()
+    speeds = tuple(float(s) for s in a.speeds.split(","))
+    names = [n for n in (a.only.split(",") if a.only else CANDIDATES) if n]
+    if "dirt_rocks" not in names:
+        names.append("dirt_rocks")  # the reference of every ratio
+    t0 = time.time()
+    grid = GridSpec(terrains=[CANDIDATES[n][1] for n in names], speeds_mps=speeds, runs=a.runs, seed=a.seed)
+    results = simulate_grid(grid, a.work / "bags", overwrite=True, jobs=a.jobs)
+    data, _ = build_dataset([p for p, _ in results], jobs=a.jobs)
+    mean = {(t, v): float(np.mean(data.c3[(data.terrain == t) & (data.speed == v)])) for t in names for v in speeds}
+    lines = [
+        "# Terrain calibration probe (experiments/paper_reproduction/calibrate_terrain.py)",
+        "",
+        f"{a.runs} trials per cell, seed {a.seed}; raw window C3 mean, and its ratio to dirt_rocks at the same speed "
+        f"beside the paper's (Table I means). Wall time {time.time() - t0:.0f} s.",
+        "",
+        "| candidate | speed (m/s) | windows | mean C3 | / dirt_rocks (sim) | / dirt_rocks (paper) | sim / paper |",
+        "|---|---:|---:|---:|---:|---:|---:|",
+    ]
+    for n in names:
+        cls = CANDIDATES[n][0]
+        for v in speeds:
+            k = int(np.sum((data.terrain == n) & (data.speed == v)))
+            r_sim = mean[(n, v)] / mean[("dirt_rocks", v)]
+            r_paper = PAPER_MEAN[(cls, v)] / PAPER_MEAN[("dirt_rocks", v)]
+            lines.append(
+                f"| {n} | {v:g} | {k} | {mean[(n, v)]:.4g} | {r_sim:.3f} | {r_paper:.3f} | {r_sim / r_paper:.2f} |"
+            )
+    lines += ["", "Candidates:", ""]
+    for n in names:
+        spec = CANDIDATES[n][1]
+        lines.append(f"- `{n}`: " + json.dumps({k: v for k, v in spec.to_dict().items() if k != "description"}))
+    text = "\n".join(lines) + "\n"
+    (HERE / "calibration.md").write_text(text)
+    print(text)
+
+
+if __name__ == "__main__":
+    main()
