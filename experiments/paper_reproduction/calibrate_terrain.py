@@ -9,7 +9,7 @@ beside the paper's ratio::
 
     python experiments/paper_reproduction/calibrate_terrain.py --runs 2 --jobs 2 [--speeds 1.0,1.5]
 
-Writes ``calibration.md`` here (and the bags under ``--work``).
+Writes ``--out`` (default ``calibration.md`` here) and the bags under ``--work``.
 """
 
 from __future__ import annotations
@@ -18,6 +18,7 @@ import argparse
 import dataclasses
 import json
 import os
+import sys
 import time
 from pathlib import Path
 
@@ -67,6 +68,7 @@ def main() -> None:
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--only", default="", help="comma-separated candidate names (default: all)")
     ap.add_argument("--work", type=Path, default=REPO / "runs" / "calibrate_terrain")
+    ap.add_argument("--out", type=Path, default=HERE / "calibration.md")
     a = ap.parse_args()
     speeds = tuple(float(s) for s in a.speeds.split(","))
     names = [n for n in (a.only.split(",") if a.only else CANDIDATES) if n]
@@ -80,6 +82,7 @@ def main() -> None:
     lines = [
         "# Terrain calibration probe (experiments/paper_reproduction/calibrate_terrain.py)",
         "",
+        f"`python experiments/paper_reproduction/calibrate_terrain.py {' '.join(sys.argv[1:])}`: "
         f"{a.runs} trials per cell, seed {a.seed}; raw window C3 mean, and its ratio to dirt_rocks at the same speed "
         f"beside the paper's (Table I means). Wall time {time.time() - t0:.0f} s.",
         "",
@@ -100,7 +103,7 @@ def main() -> None:
         spec = CANDIDATES[n][1]
         lines.append(f"- `{n}`: " + json.dumps({k: v for k, v in spec.to_dict().items() if k != "description"}))
     text = "\n".join(lines) + "\n"
-    (HERE / "calibration.md").write_text(text)
+    a.out.write_text(text)
     print(text)
 
 
