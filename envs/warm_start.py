@@ -157,11 +157,12 @@ def warm_start(
     """Clone the teacher into an SB3 PPO ``model`` in place: actor mean, critic, exploration and obs statistics.
 
     The actor's Gaussian mean is fitted to the teacher's actions and the critic to the demonstrations' discounted
-    returns at ``cost_weight`` (mean-squared errors, AdamW with ``weight_decay``, minibatches); then the policy's log standard deviation
-    is set to ``log_std`` (-1: std 0.37 of the [-1, 1] action range), small enough not to destroy the clone in
-    PPO's first rollouts. With ``obs_rms`` (a ``VecNormalize``'s running statistics) the statistics are first
-    set to the demonstrations' mean and variance, and the networks are fitted on the observations normalised
-    the way ``VecNormalize`` will normalise them during training.
+    returns at ``cost_weight`` (mean-squared errors, AdamW with ``weight_decay``, minibatches of ``batch_size``
+    for ``epochs`` passes); then the policy's log standard deviation is set to ``log_std`` (-1: std 0.37 of the
+    [-1, 1] action range), small enough not to destroy the clone in PPO's first rollouts. With ``obs_rms`` (a
+    ``VecNormalize``'s running statistics) the statistics are first set to the demonstrations' mean and variance
+    (variance floored at 1e-4), and the networks are fitted on the observations normalised the way
+    ``VecNormalize`` will normalise them during training.
 
     Returns:
         ``{"actor_mse": ..., "critic_mse": ..., "return_std": ...}`` after fitting.
