@@ -271,6 +271,20 @@ def _camera_episode_pairs() -> list[tuple[float, float]]:
     return pairs
 
 
+def _correlation(pairs: list[tuple[float, float]], what: str) -> list[str]:
+    """Report lines: Spearman and Pearson of (predicted instability, measured C3) pairs; none below 3 pairs."""
+    if len(pairs) < 3:
+        return []
+    from scipy.stats import pearsonr, spearmanr
+
+    p, c = np.array(pairs).T
+    return [
+        "",
+        f"{what}, mean predicted instability against measured C3 / C3_max: Spearman {spearmanr(p, c)[0]:.2f}, "
+        f"Pearson {pearsonr(p, c)[0]:.2f}.",
+    ]
+
+
 def _ref_label(name: str) -> str:
     return f"GoalSeeker at {REFERENCES[name]:.2g} x top speed (no learning)"
 
@@ -332,25 +346,12 @@ def report(results: dict, timesteps: int) -> None:
         for p, c in zip(results[w]["camera_predicted_instability"], results[w]["measured_c3"], strict=True)
         if p is not None and c is not None
     ]
-    if len(pairs) >= 3:
-        from scipy.stats import pearsonr, spearmanr
-
-        p, c = np.array(pairs).T
-        lines += [
-            "",
-            f"Across the {len(pairs)} policies' camera episodes (every arm and seed), the mean predicted instability "
-            f"and the measured C3 / C3_max: Spearman {spearmanr(p, c)[0]:.2f}, Pearson {pearsonr(p, c)[0]:.2f}.",
-        ]
+    lines += _correlation(pairs, f"Across the {len(pairs)} policies' camera episodes (every arm and seed), per policy")
     ep_pairs = _camera_episode_pairs()
-    if len(ep_pairs) >= 3:
-        from scipy.stats import spearmanr
-
-        p, c = np.array(ep_pairs).T
-        lines += [
-            "",
-            f"Per camera episode ({len(ep_pairs)} episodes: every policy and reference on maps {list(CAMERA_MAPS)}), "
-            f"mean predicted instability against measured C3 / C3_max: Spearman {spearmanr(p, c)[0]:.2f}.",
-        ]
+    lines += _correlation(
+        ep_pairs,
+        f"Per camera episode ({len(ep_pairs)} episodes: every policy and reference on maps {list(CAMERA_MAPS)})",
+    )
     lines += ["", "![learning curves](learning_curves.png)", ""]
     notes = HERE / "notes.md"
     if notes.is_file():
