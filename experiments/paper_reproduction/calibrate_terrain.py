@@ -54,6 +54,17 @@ CANDIDATES = {
             _G, name="grass_D_upper_firm", roughness_gd0_m3=2048e-6, solref_timeconst_s=0.03, solref_dampratio=1.0
         ),
     ),
+    "grass_D_upper_firm_grip": (
+        "grass",
+        dataclasses.replace(
+            _G,
+            name="grass_D_upper_firm_grip",
+            roughness_gd0_m3=2048e-6,
+            solref_timeconst_s=0.03,
+            solref_dampratio=1.0,
+            friction=0.43,  # grass prior 0.36 + 1 sd
+        ),
+    ),
     "dirt": ("dirt", _D),
     "dirt_E_upper": ("dirt", dataclasses.replace(_D, name="dirt_E_upper", roughness_gd0_m3=ISO8608_CLASSES["F"] / 2)),
     "dirt_rocks": ("dirt_rocks", TERRAIN_CLASSES["dirt_rocks"]),
