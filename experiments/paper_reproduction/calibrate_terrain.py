@@ -67,6 +67,10 @@ CANDIDATES = {
     ),
     "dirt": ("dirt", _D),
     "dirt_E_upper": ("dirt", dataclasses.replace(_D, name="dirt_E_upper", roughness_gd0_m3=ISO8608_CLASSES["F"] / 2)),
+    "dirt_E_upper_half": (  # geometric centre of E's upper half, sqrt(4096e-6 * 8192e-6)
+        "dirt",
+        dataclasses.replace(_D, name="dirt_E_upper_half", roughness_gd0_m3=float(np.sqrt(4096e-6 * 8192e-6))),
+    ),
     "dirt_rocks": ("dirt_rocks", TERRAIN_CLASSES["dirt_rocks"]),
 }
 
