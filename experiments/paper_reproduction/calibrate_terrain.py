@@ -65,6 +65,12 @@ CANDIDATES = {
             friction=0.43,  # grass prior 0.36 + 1 sd
         ),
     ),
+    # ISO 8608's waviness is 2 for most surfaces; a smaller w keeps more short-wavelength roughness (tufts).
+    # Informative only: ../shared/reference/terrain.md gives no other w for grass.
+    "grass_D_upper_w18": (
+        "grass",
+        dataclasses.replace(_G, name="grass_D_upper_w18", roughness_gd0_m3=2048e-6, waviness=1.8),
+    ),
     "dirt": ("dirt", _D),
     "dirt_E_upper": ("dirt", dataclasses.replace(_D, name="dirt_E_upper", roughness_gd0_m3=ISO8608_CLASSES["F"] / 2)),
     "dirt_E_upper_half": (  # geometric centre of E's upper half, sqrt(4096e-6 * 8192e-6)
