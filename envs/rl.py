@@ -242,9 +242,9 @@ def _warm_start(cfg: TrainConfig, model, venv) -> dict:
         demos = collect_demonstrations(env, GoalSeeker(), cfg.demo_episodes, rng, cfg.demo_action_noise)
     finally:
         env.close()
-    rms = getattr(venv, "obs_rms", None) if cfg.normalize else None
+    norm = venv if cfg.normalize else None  # the VecNormalize wrapper
     fit = warm_start(
-        model, demos, cfg.cost_weight, cfg.gamma, obs_rms=rms, log_std=cfg.warm_start_log_std, seed=cfg.seed
+        model, demos, cfg.cost_weight, cfg.gamma, vec_normalize=norm, log_std=cfg.warm_start_log_std, seed=cfg.seed
     )
     return {
         **fit,

@@ -6,7 +6,7 @@ experiment therefore start from the same kind of policy: one that already drives
 :class:`GoalSeeker`. PPO then only has to learn how the cost changes *how* it drives (speed, route).
 
 >>> demos = collect_demonstrations(env, GoalSeeker(), episodes=24, rng=np.random.default_rng(0))
->>> warm_start(model, demos, cost_weight=0.2, gamma=0.99, obs_rms=venv.obs_rms)   # actor + critic + obs stats
+>>> warm_start(model, demos, cost_weight=0.2, gamma=0.99, vec_normalize=venv)   # actor + critic + obs stats
 
 The demonstrations follow DART (Laskey et al., 2017): the executed action is the teacher's plus Gaussian noise,
 the recorded label is the teacher's clean action, so the clone also sees, and learns to recover from, states off
@@ -146,7 +146,7 @@ def warm_start(
     demos: Demonstrations,
     cost_weight: float,
     gamma: float,
-    obs_rms=None,
+    vec_normalize=None,
     epochs: int = 40,
     batch_size: int = 256,
     learning_rate: float = 1e-3,
@@ -159,10 +159,10 @@ def warm_start(
     The actor's Gaussian mean is fitted to the teacher's actions and the critic to the demonstrations' discounted
     returns at ``cost_weight`` (mean-squared errors, AdamW with ``weight_decay``, minibatches of ``batch_size``
     for ``epochs`` passes); then the policy's log standard deviation is set to ``log_std`` (-1: std 0.37 of the
-    [-1, 1] action range), small enough not to destroy the clone in PPO's first rollouts. With ``obs_rms`` (a
-    ``VecNormalize``'s running statistics) the statistics are first set to the demonstrations' mean and variance
-    (variance floored at 1e-4), and the networks are fitted on the observations normalised the way
-    ``VecNormalize`` will normalise them during training.
+    [-1, 1] action range), small enough not to destroy the clone in PPO's first rollouts. With ``vec_normalize`` (the
+    training env's ``VecNormalize``) its observation statistics are first set to the demonstrations' mean and
+    variance (variance floored at 1e-4), and the networks are fitted on the demonstrations as its
+    ``normalize_obs`` will hand observations to the policy during training.
 
     Returns:
         ``{"actor_mse": ..., "critic_mse": ..., "return_std": ...}`` after fitting.
@@ -170,10 +170,11 @@ def warm_start(
     import torch
 
     x = demos.obs.astype(np.float64)
-    if obs_rms is not None:
+    if vec_normalize is not None:
+        rms = vec_normalize.obs_rms
         # a floor on the variance: a feature constant in the demonstrations must not blow up later ones
-        obs_rms.mean, obs_rms.var, obs_rms.count = x.mean(axis=0), np.maximum(x.var(axis=0), 1e-4), float(len(x))
-        x = np.clip((x - obs_rms.mean) / np.sqrt(obs_rms.var + 1e-8), -10.0, 10.0)
+        rms.mean, rms.var, rms.count = x.mean(axis=0), np.maximum(x.var(axis=0), 1e-4), float(len(x))
+        x = vec_normalize.normalize_obs(demos.obs)
     policy = model.policy
     dev = policy.device
     obs_t = torch.as_tensor(x, dtype=torch.float32, device=dev)

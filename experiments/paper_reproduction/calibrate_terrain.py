@@ -33,13 +33,14 @@ from stability_nav.terrain import ISO8608_CLASSES, TERRAIN_CLASSES
 HERE = Path(__file__).resolve().parent
 REPO = HERE.parents[1]
 
-#: Paper Table I means (C3 / C3_max) per terrain and speed.
-PAPER_MEAN = {
-    ("pavement", 0.5): 0.0003, ("pavement", 1.0): 0.0005, ("pavement", 1.5): 0.0069,
-    ("grass", 0.5): 0.0009, ("grass", 1.0): 0.0536, ("grass", 1.5): 0.1306,
-    ("dirt", 0.5): 0.0150, ("dirt", 1.0): 0.1100, ("dirt", 1.5): 0.2380,
-    ("dirt_rocks", 0.5): 0.0322, ("dirt_rocks", 1.0): 0.2158, ("dirt_rocks", 1.5): 0.3390,
-}  # fmt: skip
+sys.path.insert(0, str(HERE))
+from table1_vs_paper import PAPER_TABLE1  # noqa: E402  (the paper's Table I, defined once beside run.py)
+
+
+def paper_mean(terrain: str, speed_mps: float) -> float:
+    """The paper's Table I mean (C3 / C3_max) of a terrain class at a speed."""
+    return PAPER_TABLE1[f"{terrain}_{speed_mps:.1f}"][1]
+
 
 _G, _D = TERRAIN_CLASSES["grass"], TERRAIN_CLASSES["dirt"]
 #: name -> (paper class it stands for, spec). Sources: ../shared/reference/terrain.md (ISO 8608 class ranges:
@@ -115,7 +116,7 @@ def main() -> None:
         for v in speeds:
             k = int(np.sum((data.terrain == n) & (data.speed == v)))
             r_sim = mean[(n, v)] / mean[("dirt_rocks", v)]
-            r_paper = PAPER_MEAN[(cls, v)] / PAPER_MEAN[("dirt_rocks", v)]
+            r_paper = paper_mean(cls, v) / paper_mean("dirt_rocks", v)
             lines.append(
                 f"| {n} | {v:g} | {k} | {mean[(n, v)]:.4g} | {r_sim:.3f} | {r_paper:.3f} | {r_sim / r_paper:.2f} |"
             )

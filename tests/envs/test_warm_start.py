@@ -66,7 +66,7 @@ def test_demonstrations_and_warm_start_clone_the_teacher():
     np.testing.assert_allclose(demos.actions, GoalSeeker().action(demos.obs), atol=1e-6)  # clean labels
     venv = VecNormalize(make_vec_env(NAV_ENV_IMPORT_ID, n_envs=1, seed=0, env_kwargs=kw), norm_reward=False)
     model = PPO("MlpPolicy", venv, seed=0, device="cpu")
-    fit = warm_start(model, demos, cost_weight=0.0, gamma=0.99, obs_rms=venv.obs_rms, epochs=200, log_std=-1.5)
+    fit = warm_start(model, demos, cost_weight=0.0, gamma=0.99, vec_normalize=venv, epochs=200, log_std=-1.5)
     venv.close()
     assert fit["actor_mse"] < 0.01
     np.testing.assert_allclose(venv.obs_rms.mean, demos.obs.mean(axis=0), rtol=1e-5, atol=1e-6)
