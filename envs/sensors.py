@@ -158,6 +158,7 @@ class LabelRenderer:
         self._sky_table: np.ndarray | None = None  # (bins, 3) RGB per elevation bin, from the first frame
         self._ray_grids: dict[tuple, tuple[np.ndarray, np.ndarray, np.ndarray]] = {}
         self._zero = np.zeros((height, width), dtype=np.float32) if self._synthetic_sky else None
+        self._begun = False  # a begin() not yet finished
         if self._synthetic_sky:
             flags[mujoco.mjtRndFlag.mjRND_SKYBOX] = False
 
@@ -180,6 +181,13 @@ class LabelRenderer:
         ``rgb[:, :, ::-1]`` (what ``cv2.imencode`` wants) costs nothing, where a channel-reversed copy costs
         more than encoding the JPEG. ``np.ascontiguousarray(rgb)`` gives a plain RGB copy.
         """
+        self.begin()
+        return self.finish()
+
+    def begin(self) -> None:
+        """Start rendering the last ``update_scene``: the draw calls are issued and flushed, so Mesa's
+        rasteriser threads draw the frame while the caller goes on (e.g. steps the physics); :meth:`finish`
+        reads it back. ``begin(); finish()`` gives exactly :meth:`render`'s pixels."""
         import mujoco
 
         r = self._r
@@ -190,6 +198,19 @@ class LabelRenderer:
         if self._synthetic_sky and self._sky_table is None:
             self._sky_table = self._measure_sky()
         mujoco.mjr_render(r._rect, r.scene, r._mjr_context)
+        _gl_flush()
+        self._begun = True
+
+    def finish(self) -> np.ndarray:
+        """The frame :meth:`begin` started, as :meth:`render` returns it (waits for the rasteriser)."""
+        import mujoco
+
+        if not self._begun:
+            raise RuntimeError("LabelRenderer.finish() needs a begin() first.")
+        self._begun = False
+        r = self._r
+        if r._gl_context:
+            r._gl_context.make_current()
         mujoco.mjr_readPixels(self._gl_rgb, self._depth, r._rect, r._mjr_context)  # bottom row first; depth: sky
         if self._synthetic_sky:
             cv2.copyTo(self._sky_rgb(), cv2.compare(self._depth, self._zero, cv2.CMP_LE), self._gl_rgb)
@@ -258,6 +279,13 @@ class LabelRenderer:
 
     def close(self) -> None:
         self._r.close()
+
+
+def _gl_flush() -> None:
+    """``glFlush`` on the current context: hands the queued draw calls to the rasteriser without waiting."""
+    from OpenGL import GL  # PyOpenGL: a dependency of mujoco's Python bindings
+
+    GL.glFlush()
 
 
 def make_renderer(model, width: int, height: int):

@@ -234,6 +234,10 @@ class RobotSim:
         start_time_ns: Stamp of the first recorded instant after a reset (ns).
         start_xy_m, start_yaw_rad: Start pose of ``base_link`` (m, rad; yaw counter-clockwise from +x). The
             robot is spawned at the MJCF height above z = 0, so keep the start on level ground near 0 m.
+        overlap_camera: Let the rasteriser draw each camera frame while the physics steps on: a frame is
+            rendered at its stamp (the same pixels) but reaches the sink when the next frame falls due, or at
+            :meth:`flush`, :meth:`reset` or :meth:`close`; so until then the sink lacks the latest frame (a
+            bag records it after a few later IMU messages, with its own stamp). For recording whole trials.
 
     Raises:
         ConfigError: No terrain in ``world``, or a physics step that does not divide the sensor periods.
@@ -252,6 +256,7 @@ class RobotSim:
         start_time_ns: int = 0,
         start_xy_m: tuple[float, float] = (0.0, 0.0),
         start_yaw_rad: float = 0.0,
+        overlap_camera: bool = False,
     ) -> None:
         if world.terrain is None:
             raise ConfigError("WorldSpec.terrain is not set; pass a TerrainSpec (see stability_nav.terrain).")
@@ -287,6 +292,8 @@ class RobotSim:
         )
         self._imu = ImuModel(self.imu_noise, rng_imu)
         self._gps = GpsModel(self.gps_noise, rng_gps)
+        self._overlap_camera = bool(overlap_camera)
+        self._pending_frame: tuple[SensorSink, int] | None = None  # (sink, stamp ns) of a begun frame
         self._start = (tuple(start_xy_m), float(start_yaw_rad))
         self._clear_state()
         self._place(*self._start)
@@ -335,6 +342,7 @@ class RobotSim:
         Raises:
             ConfigError: ``heightfield`` does not match the model's grid (build a new RobotSim instead).
         """
+        self.flush()
         if heightfield is not None:
             self._set_heightfield(heightfield)
         if seed is not None:
@@ -358,8 +366,21 @@ class RobotSim:
             mujoco.mjr_uploadHField(self.model, self._renderer._mjr_context, 0)
         self.heightfield = hf
 
+    def flush(self) -> None:
+        """Send a camera frame still being drawn (``overlap_camera``) to its sink; nothing otherwise."""
+        if self._pending_frame is not None and self._renderer is not None:
+            sink, t_ns = self._pending_frame
+            self._pending_frame = None
+            self._send_frame(sink, t_ns, self._renderer.finish())
+
     def close(self) -> None:
-        """Release the renderer (if any)."""
+        """Send a frame still being drawn (see :meth:`flush`), then release the renderer (if any)."""
+        try:
+            self.flush()
+        finally:
+            self._close_renderer()
+
+    def _close_renderer(self) -> None:
         if self._renderer is not None:
             self._renderer.close()
             self._renderer = None
@@ -367,8 +388,12 @@ class RobotSim:
     def __enter__(self) -> RobotSim:
         return self
 
-    def __exit__(self, *exc) -> None:
-        self.close()
+    def __exit__(self, exc_type, *exc) -> None:
+        if exc_type is None:
+            self.close()
+        else:  # the trial failed: its last frame is not worth sending
+            self._pending_frame = None
+            self._close_renderer()
 
     # ------------------------------------------------------------------ command and stepping
 
@@ -453,11 +478,20 @@ class RobotSim:
                 if gps:  # the GNSS noise has its own generator: skipping it changes no other draw
                     sink.gps(t_ns, *self._gps.fix(pos), self._gps.covariance())
         if self._renderer is not None and sink is not None and k % ev["camera"] == 0 and "image" in _sink_streams(sink):
-            cam = self.world.camera
-            if getattr(type(sink), "image_rgb", None) is not None:  # it encodes (e.g. on its writer thread)
-                sink.image_rgb(t_ns, self.frame_rgb(), cam.jpeg_quality, self.camera_K, cam.width, cam.height)
+            if self._overlap_camera:
+                self.flush()
+                self._renderer.update_scene(self.data, camera="front_color", scene_option=self._scene_opt)
+                self._renderer.begin()
+                self._pending_frame = (sink, t_ns)
             else:
-                sink.image(t_ns, self.frame_jpeg(), self.camera_K, cam.width, cam.height)
+                self._send_frame(sink, t_ns, self.frame_rgb())
+
+    def _send_frame(self, sink: SensorSink, t_ns: int, rgb: np.ndarray) -> None:
+        cam = self.world.camera
+        if getattr(type(sink), "image_rgb", None) is not None:  # it encodes (e.g. on its writer thread)
+            sink.image_rgb(t_ns, rgb, cam.jpeg_quality, self.camera_K, cam.width, cam.height)
+        else:
+            sink.image(t_ns, encode_jpeg(rgb, cam.jpeg_quality), self.camera_K, cam.width, cam.height)
 
     # ------------------------------------------------------------------ state
 
@@ -519,6 +553,7 @@ class RobotSim:
         """Render the front camera: (H, W, 3) uint8 RGB. Needs ``render=True``."""
         if self._renderer is None:
             raise ConfigError("RobotSim was built with render=False; pass render=True to render camera frames.")
+        self.flush()
         self._renderer.update_scene(self.data, camera="front_color", scene_option=self._scene_opt)
         return self._renderer.render()
 

@@ -100,8 +100,11 @@ class TrialConfig:
             field_y_m=(-w, w),
         )
 
-    def sim(self, sink: SensorSink | None = None, heightfield: Heightfield | None = None) -> RobotSim:
-        """A :class:`RobotSim` of this trial: seed ``(seed, run)``, its noise, camera and start time."""
+    def sim(
+        self, sink: SensorSink | None = None, heightfield: Heightfield | None = None, *, overlap_camera: bool = False
+    ) -> RobotSim:
+        """A :class:`RobotSim` of this trial: seed ``(seed, run)``, its noise, camera and start time
+        (``overlap_camera``: see :class:`RobotSim`)."""
         return RobotSim(
             self.world(),
             seed=(self.seed, self.run),
@@ -111,6 +114,7 @@ class TrialConfig:
             render=self.render,
             sink=sink,
             start_time_ns=self.start_time_ns,
+            overlap_camera=overlap_camera,
         )
 
 
@@ -151,7 +155,7 @@ def run_trial(
     Returns:
         A summary of the drive.
     """
-    with cfg.sim(sink, heightfield) as sim:
+    with cfg.sim(sink, heightfield, overlap_camera=True) as sim:  # the last frame reaches the sink at exit
         return _drive(cfg, sim, on_step)
 
 

@@ -15,6 +15,7 @@ Corners come in OpenCV's order: top-left, top-right, bottom-right, bottom-left (
 
 from __future__ import annotations
 
+import threading
 from dataclasses import dataclass, field
 
 import cv2
@@ -145,10 +146,22 @@ class MarkerDetector:
         self.dictionary = dictionary
         self.marker_id = int(marker_id)
         self.config = config if config is not None else DetectorConfig()
-        self._detector = cv2.aruco.ArucoDetector(get_dictionary(dictionary), self.config.to_cv())
+        self._detector = self._new_cv_detector()
+        self._per_thread = threading.local()  # one cv2 detector per thread: detect_all may run on several
+
+    def _new_cv_detector(self) -> cv2.aruco.ArucoDetector:
+        return cv2.aruco.ArucoDetector(get_dictionary(self.dictionary), self.config.to_cv())
+
+    def _cv_detector(self) -> cv2.aruco.ArucoDetector:
+        if threading.current_thread() is threading.main_thread():
+            return self._detector
+        det = getattr(self._per_thread, "detector", None)
+        if det is None:
+            det = self._per_thread.detector = self._new_cv_detector()
+        return det
 
     def detect_all(self, image: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """Detect every marker of the dictionary.
+        """Detect every marker of the dictionary (safe to call from several threads at once).
 
         Args:
             image: (H, W) grey or (H, W, 3) BGR uint8 frame.
@@ -156,7 +169,7 @@ class MarkerDetector:
         Returns:
             ``(corners, ids)``: (M, 4, 2) float32 corners (px) and (M,) int32 ids; M may be 0.
         """
-        corners, ids, _ = self._detector.detectMarkers(_check_image(image))
+        corners, ids, _ = self._cv_detector().detectMarkers(_check_image(image))
         if ids is None or len(corners) == 0:
             return np.empty((0, 4, 2), np.float32), np.empty(0, np.int32)
         return np.asarray(corners, np.float32).reshape(-1, 4, 2), np.asarray(ids, np.int32).reshape(-1)

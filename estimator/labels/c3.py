@@ -24,9 +24,13 @@ intrinsics and the marker size; else no scaling (scale 1, ``distance_source == "
 
 from __future__ import annotations
 
+import os
 import warnings
-from collections.abc import Callable, Iterable
+from collections import deque
+from collections.abc import Callable, Iterable, Iterator
+from concurrent.futures import Future, ThreadPoolExecutor
 from dataclasses import dataclass, field
+from typing import Any
 
 import numpy as np
 
@@ -45,6 +49,9 @@ from stability_nav.spec import COVERAGE_MIN
 
 #: How far (ns) outside a position stream's time span a frame may lie and still take the edge position.
 POSITION_TOLERANCE_NS = 100_000_000
+
+#: Upper bound of the default number of detection threads (:func:`detection_threads`).
+MAX_DETECTION_THREADS = 4
 
 #: Centre jumps are rounded to this many decimals (px) before being compared with the radii.
 DIST_DECIMALS = 9
@@ -225,22 +232,43 @@ def _check_stamps(t_ns: np.ndarray) -> None:
         )
 
 
-def detect_frames(frames: Iterable[tuple[int, np.ndarray]], detector: MarkerDetector) -> FrameDetections:
+def detection_threads() -> int:
+    """Default number of detection threads: the machine's CPUs, at most :data:`MAX_DETECTION_THREADS`."""
+    return max(1, min(MAX_DETECTION_THREADS, os.cpu_count() or 1))
+
+
+def detect_frames(
+    frames: Iterable[tuple[int, np.ndarray | Callable[[], np.ndarray]]],
+    detector: MarkerDetector,
+    *,
+    threads: int | None = None,
+) -> FrameDetections:
     """Run ``detector`` over ``(t_ns, image)`` frames (e.g. ``ImageSource.frames()``).
 
-    The frames are read and decoded on a background thread a few frames ahead (:func:`~stability_nav.parallel.
-    prefetch`), so reading and decoding overlap the detection.
+    The frames are read on a background thread a few frames ahead (:func:`~stability_nav.parallel.prefetch`)
+    and detected on ``threads`` worker threads (``detectMarkers`` and ``cv2.imdecode`` release the GIL), in
+    order; the result does not depend on ``threads``. An image may also be a zero-argument callable that
+    returns it (e.g. ``BagImageSource.lazy_frames()``): the worker decodes it, so decoding runs in parallel too.
+
+    Args:
+        frames: ``(t_ns, image or decode)`` in time order.
+        detector: The marker detector.
+        threads: Worker threads; :func:`detection_threads` when None, 1 for no threads.
 
     Raises:
         LabelError: No frames, or the marker id is never detected (the message lists the ids seen).
         RecordingError: Stamps not strictly increasing, or a frame that is not a uint8 image.
     """
+    threads = detection_threads() if threads is None else int(threads)
+    if threads < 1:
+        raise ConfigError(f"Detection threads must be >= 1, got {threads!r}.")
     stamps: list[int] = []
     corners: list[np.ndarray] = []
     ids_seen: set[int] = set()
     nan_corners = np.full((4, 2), np.nan, np.float32)
-    for t_ns, image in prefetch(frames):
-        all_corners, ids = detector.detect_all(image)
+    if threads == 1:
+        frames = ((t, image() if callable(image) else image) for t, image in frames)
+    for t_ns, (all_corners, ids) in _detect_all(prefetch(frames), detector, threads):
         ids_seen.update(ids.tolist())
         hit = detector.select(all_corners, ids)
         stamps.append(int(t_ns))
@@ -255,6 +283,35 @@ def detect_frames(frames: Iterable[tuple[int, np.ndarray]], detector: MarkerDete
     _check_stamps(t)
     centres = corner_arr.astype(np.float64).mean(axis=1)
     return FrameDetections(t, centres, corner_arr, detected, tuple(sorted(ids_seen)))
+
+
+def _detect_one(detector: MarkerDetector, image) -> tuple[np.ndarray, np.ndarray]:
+    return detector.detect_all(image() if callable(image) else image)
+
+
+def _detect_all(
+    frames: Iterator[tuple[int, Any]], detector: MarkerDetector, threads: int
+) -> Iterator[tuple[int, tuple[np.ndarray, np.ndarray]]]:
+    """``(t_ns, detector.detect_all(image))`` per frame, in order, over ``threads`` threads (at most
+    ``2 * threads`` frames in flight)."""
+    if threads == 1:  # the prefetch thread decodes, this one detects
+        for t_ns, image in frames:
+            yield t_ns, detector.detect_all(image)
+        return
+    with ThreadPoolExecutor(threads, thread_name_prefix="detect") as pool:
+        pending: deque[tuple[int, Future]] = deque()
+        try:
+            for t_ns, image in frames:
+                pending.append((t_ns, pool.submit(_detect_one, detector, image)))
+                if len(pending) >= 2 * threads:
+                    t, fut = pending.popleft()
+                    yield t, fut.result()
+            while pending:
+                t, fut = pending.popleft()
+                yield t, fut.result()
+        finally:
+            for _, fut in pending:
+                fut.cancel()
 
 
 @dataclass(frozen=True)
@@ -408,7 +465,7 @@ def labels_from_detections(
 
 
 def label_frames(
-    frames: Iterable[tuple[int, np.ndarray]],
+    frames: Iterable[tuple[int, np.ndarray | Callable[[], np.ndarray]]],
     detector: MarkerDetector,
     *,
     circles: CircleSpec | None = None,
@@ -419,7 +476,7 @@ def label_frames(
 
     Args:
         frames: Frames in time order, e.g. ``recording.images.frames()``; images (H, W) grey or
-            (H, W, 3) BGR uint8.
+            (H, W, 3) BGR uint8, or zero-argument callables returning them (see :func:`detect_frames`).
         detector: The marker detector (built once, reused for every frame).
         circles: The circles; the paper's when None.
         distance: Inputs for the distance scaling; no scaling (flagged) when None.
@@ -510,8 +567,15 @@ def label_recording(
             stacklevel=2,
         )
     return label_frames(
-        recording.images.frames(), detector, circles=circles, distance=distance, coverage_min=coverage_min
+        image_frames(recording.images), detector, circles=circles, distance=distance, coverage_min=coverage_min
     )
+
+
+def image_frames(images) -> Iterator[tuple[int, Any]]:
+    """``images.lazy_frames()`` where the source has it (decoding left to the detection threads), else
+    ``images.frames()``: what :func:`detect_frames` takes."""
+    lazy = getattr(images, "lazy_frames", None)
+    return lazy() if lazy is not None else images.frames()
 
 
 @dataclass(frozen=True)

@@ -170,17 +170,22 @@ def window_table(res: WindowC3, t_start: np.ndarray, t_end: np.ndarray, t0_ns: i
     }
 
 
-def window_clock(recording: Recording, frame_t_ns: np.ndarray) -> tuple[np.ndarray, str]:
-    """Stamps (M,) int64 ns that windows count samples of: the IMU's, else a 200 Hz clock over the frames."""
+def window_clock(recording: Recording, frame_t_ns: np.ndarray | None) -> tuple[np.ndarray, str]:
+    """Stamps (M,) int64 ns that windows count samples of: the IMU's, else a 200 Hz clock over the frames
+    (``frame_t_ns`` (N,) ns, needed only when the recording has no IMU)."""
     if recording.imu is not None:
         return np.asarray(recording.imu.t_ns, np.int64), "IMU"
+    if frame_t_ns is None:
+        raise ValueError("window_clock needs the frame stamps of a recording without IMU.")
     span_ns = int(frame_t_ns[-1] - frame_t_ns[0])
     n = int(span_ns * WINDOW_SPEC.rate_hz // 1e9) + 1
     step = np.arange(n, dtype=np.float64) * (1e9 / WINDOW_SPEC.rate_hz)
     return int(frame_t_ns[0]) + np.rint(step).astype(np.int64), "frame-time"
 
 
-def label_windows(recording: Recording, frame_t_ns: np.ndarray, stride: int) -> tuple[np.ndarray, np.ndarray, str]:
+def label_windows(
+    recording: Recording, frame_t_ns: np.ndarray | None, stride: int
+) -> tuple[np.ndarray, np.ndarray, str]:
     """``(t_start_ns (W,), t_end_ns (W,), basis)`` of the windows of the module docstring.
 
     Raises:
@@ -227,7 +232,8 @@ def label_one(task: LabelTask, progress: FrameProgress | None = None) -> str:
         StabilityNavError: Any problem with the recording (see the module docstring).
     """
     rec = task.read.read(task.source, require=("images",), pose_source=task.pose_source)
-    frame_t = np.asarray(rec.images.stamps(), np.int64)  # type: ignore[union-attr]
+    # windows on the IMU clock need no frame stamps: the image topic is then read once, by the labelling
+    frame_t = None if rec.imu is not None else np.asarray(rec.images.stamps(), np.int64)  # type: ignore[union-attr]
     t_start, t_end, basis = label_windows(rec, frame_t, task.stride)
     m = task.marker
     labels = label_recording(
@@ -238,7 +244,7 @@ def label_one(task: LabelTask, progress: FrameProgress | None = None) -> str:
         marker_size_m=m.marker_size_m,
     )
     res = window_labels(labels, t_start, t_end, task.coverage_min)
-    t0 = int(min(frame_t[0], t_start[0]))
+    t0 = int(min(labels.t_ns[0], t_start[0]))
     write_texts_atomic(
         [
             (task.frames_csv, csv_text(frame_table(labels, t0), FRAME_COLUMNS)),

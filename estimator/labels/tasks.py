@@ -18,6 +18,7 @@ import numpy as np
 from tqdm import tqdm
 
 from stability_nav import parallel
+from stability_nav.estimator.labels.c3 import image_frames
 from stability_nav.parallel import TaskResult, in_process
 from stability_nav.recording import ImageSource, Recording
 
@@ -62,6 +63,12 @@ class TickingImages:
 
     def frames(self) -> Iterator[tuple[int, np.ndarray]]:
         for item in self._inner.frames():
+            yield item
+            self._tick()
+
+    def lazy_frames(self) -> Iterator[tuple[int, Any]]:
+        """The inner source's ``lazy_frames()`` (or ``frames()``), ticking as each frame is read."""
+        for item in image_frames(self._inner):
             yield item
             self._tick()
 

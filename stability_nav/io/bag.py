@@ -19,6 +19,7 @@ unvalidated); :func:`stability_nav.io.readers.read_recording` validates, rotates
 
 from __future__ import annotations
 
+import functools
 import warnings
 from collections.abc import Callable, Collection, Iterator
 from contextlib import contextmanager
@@ -70,6 +71,19 @@ RAW_ENCODINGS: dict[str, tuple[int, int | None]] = {
 }
 
 
+class _DefaultTypestore:
+    """The :data:`DEFAULT_TYPESTORE` for ``AnyReader(default_typestore=...)``, built on first use.
+
+    ``AnyReader`` reads a store's ``fielddefs`` only for a bag with no message definitions of its own (older
+    ROS 2 bags); bags that carry them (ROS 1, mcap, rosbag2 since Iron) never build it, which saves importing
+    rosbags' chain of ROS 2 distribution stores (about 70 ms of every command that reads a bag).
+    """
+
+    @functools.cached_property
+    def fielddefs(self):
+        return get_typestore(DEFAULT_TYPESTORE).fielddefs
+
+
 @contextmanager
 def open_bag(path: str | Path) -> Iterator[AnyReader]:
     """Open a bag with ``AnyReader``; any error while reading it becomes a one-line RecordingError.
@@ -80,7 +94,7 @@ def open_bag(path: str | Path) -> Iterator[AnyReader]:
     project's own errors (a missing topic, NaN samples, ...) pass through unchanged.
     """
     try:
-        with AnyReader([Path(path)], default_typestore=get_typestore(DEFAULT_TYPESTORE)) as reader:
+        with AnyReader([Path(path)], default_typestore=_DefaultTypestore()) as reader:  # type: ignore[arg-type]
             yield reader
     except StabilityNavError:
         raise
@@ -353,8 +367,20 @@ class BagImageSource:
 
     def frames(self) -> Iterator[tuple[int, np.ndarray]]:
         """Yield ``(t_ns, image)`` in bag order, decoding one frame at a time (BGR or grey uint8)."""
+        for t_ns, decode in self.lazy_frames():
+            yield t_ns, decode()
+
+    def lazy_frames(self) -> Iterator[tuple[int, Callable[[], np.ndarray]]]:
+        """Yield ``(t_ns, decode)`` in bag order: ``decode()`` returns the image (as :meth:`frames` yields it).
+
+        The message is read and deserialised here; the decoding is left to whoever calls ``decode``, e.g. a
+        worker thread (``cv2.imdecode`` releases the GIL), so frames decode in parallel.
+        """
         for t_ns, msgtype, msg in self._messages():
-            try:
-                yield t_ns, IMAGE_DECODERS[msgtype](msg)
-            except RecordingError as err:
-                raise RecordingError(f"{self._path}: {self._topic} frame at t = {t_ns} ns: {err}") from err
+            yield t_ns, functools.partial(self._decode, t_ns, IMAGE_DECODERS[msgtype], msg)
+
+    def _decode(self, t_ns: int, decoder: Callable[[Any], np.ndarray], msg: Any) -> np.ndarray:
+        try:
+            return decoder(msg)
+        except RecordingError as err:
+            raise RecordingError(f"{self._path}: {self._topic} frame at t = {t_ns} ns: {err}") from err

@@ -46,3 +46,28 @@ def test_label_renderer_matches_a_plain_renderer_within_one_grey_level():
     plain.close()
     sim.close()
     np.testing.assert_array_equal(sim.model.geom_size, sizes)  # the coarse planes live in the GL context only
+
+
+def test_overlapped_camera_frames_equal_the_synchronous_ones_and_the_last_arrives_at_close():
+    """RobotSim(overlap_camera=True) renders each frame at its stamp and hands it over one frame later: the same
+    stamps and pixels as the synchronous path, the last frame delivered by close()."""
+    from stability_nav.envs.sim import MemorySink
+
+    cfg = TrialConfig(
+        terrain=TERRAIN_CLASSES["dirt"], marker=MarkerSpec(distance_m=4.0), camera=CameraSpec(width=160, height=120)
+    )
+    frames = {}
+    for overlap in (False, True):
+        sink = MemorySink()
+        try:
+            sim = cfg.sim(sink, overlap_camera=overlap)
+        except RenderError as err:
+            pytest.skip(str(err))
+        sim.command(1.0, 0.3)
+        sim.advance(0.25)  # 15 frames at 60 Hz
+        before_close = len(sink.images)
+        sim.close()
+        frames[overlap] = (before_close, list(sink.image_t), list(sink.images))
+    (n_sync, t_sync, img_sync), (n_lap, t_lap, img_lap) = frames[False], frames[True]
+    assert n_sync == 15 and n_lap == 14  # one frame still being drawn until close()
+    assert t_lap == t_sync and img_lap == img_sync

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import functools
 import pickle
 from collections.abc import Iterator
 
@@ -20,6 +21,7 @@ from stability_nav.estimator.labels.c3 import (
     circles_crossed,
     circles_crossed_many,
     dataset_c3_max,
+    detect_frames,
     distance_scale,
     frame_cc,
     label_frames,
@@ -217,6 +219,32 @@ def test_missed_detection_masks_two_ccs() -> None:
     np.testing.assert_array_equal(labels.detected, [True, True, False, True, True])
     np.testing.assert_array_equal(labels.cc, [np.nan, 2, np.nan, np.nan, 2])
     assert np.isnan(labels.u[2])
+
+
+def test_detection_threads_and_lazy_decoding_change_nothing() -> None:
+    frames = _frames([0.0, 5.0, -13.0, 25.0, 50.0, 1.0, 0.0, 3.0, 7.0], blank=(4,))
+    detector = MarkerDetector("DICT_6X6_250", 23)
+    want = detect_frames(frames, detector, threads=1)
+    lazy = [(t, functools.partial(np.copy, img)) for t, img in frames]  # a decode the worker runs
+    for threads in (2, 3):
+        for items in (frames, lazy):
+            got = detect_frames(items, detector, threads=threads)
+            np.testing.assert_array_equal(got.t_ns, want.t_ns)
+            np.testing.assert_array_equal(got.corners, want.corners)
+            np.testing.assert_array_equal(got.detected, want.detected)
+    assert want.detected.sum() == len(frames) - 1
+    with pytest.raises(ConfigError, match="threads must be >= 1"):
+        detect_frames(frames, detector, threads=0)
+
+
+def test_a_decode_error_on_a_detection_thread_reaches_the_caller() -> None:
+    def corrupt() -> np.ndarray:
+        raise RecordingError("frame 3 cannot be decoded: corrupt data?")
+
+    frames: list = list(_frames([1.0, 1.0, 1.0, 1.0]))
+    frames[3] = (frames[3][0], corrupt)
+    with pytest.raises(RecordingError, match="frame 3 cannot be decoded"):
+        detect_frames(frames, MarkerDetector(), threads=2)
 
 
 def test_never_detected_marker_names_id_dictionary_seen_ids_and_fix() -> None:

@@ -65,6 +65,50 @@ def test_compressed_images_lazy_and_exact(make_bag, fmt, monkeypatch):
     np.testing.assert_array_equal(rest[-1][1], shifted(4))
 
 
+def test_a_ros2_bag_without_message_definitions_is_read_with_the_humble_typestore(tmp_path):
+    """Older rosbag2 bags (before Iron) carry no message definitions: their types come from ROS2_HUMBLE."""
+    from rosbags.rosbag2 import Reader as Reader2
+    from rosbags.rosbag2 import StoragePlugin
+    from rosbags.rosbag2 import Writer as Writer2
+    from rosbags.typesys import Stores, get_typestore
+
+    ts = get_typestore(Stores.ROS2_HUMBLE)
+    imu_t = ts.types["sensor_msgs/msg/Imu"]
+    path = tmp_path / "humble"
+    with Writer2(path, version=8, storage_plugin=StoragePlugin.SQLITE3) as writer:
+        conn = writer.add_connection("/imu/data", imu_t.__msgtype__, typestore=ts)
+        for i in range(3):
+            msg = imu_t(
+                header=ts.types["std_msgs/msg/Header"](
+                    stamp=ts.types["builtin_interfaces/msg/Time"](sec=1, nanosec=i * 5_000_000), frame_id="imu"
+                ),
+                orientation=ts.types["geometry_msgs/msg/Quaternion"](x=0.0, y=0.0, z=0.0, w=1.0),
+                orientation_covariance=np.zeros(9),
+                angular_velocity=ts.types["geometry_msgs/msg/Vector3"](x=0.1 * i, y=0.0, z=0.0),
+                angular_velocity_covariance=np.zeros(9),
+                linear_acceleration=ts.types["geometry_msgs/msg/Vector3"](x=0.0, y=0.0, z=9.81),
+                linear_acceleration_covariance=np.zeros(9),
+            )
+            writer.write(conn, 1_000_000_000 + i * 5_000_000, ts.serialize_cdr(msg, imu_t.__msgtype__))
+    with sqlite3.connect(next(path.glob("*.db3"))) as db:  # as a Humble recorder writes it: no definitions
+        db.execute("DELETE FROM message_definitions")
+    with Reader2(path) as reader:
+        assert all(c.msgdef.data == "" for c in reader.connections)
+    rec = bagmod.read_bag(path, required=("imu",))
+    np.testing.assert_allclose(rec.imu.gyro[:, 0], [0.0, 0.1, 0.2])
+
+
+def test_lazy_frames_leave_the_decoding_to_the_caller(make_bag, monkeypatch):
+    rec = _read(make_bag("mcap"))
+    calls = []
+    real = bagmod.IMAGE_DECODERS["sensor_msgs/msg/CompressedImage"]
+    monkeypatch.setitem(bagmod.IMAGE_DECODERS, "sensor_msgs/msg/CompressedImage", lambda m: calls.append(1) or real(m))
+    lazy = list(rec.images.lazy_frames())
+    assert calls == [] and [t for t, _ in lazy] == list(T0 + 100_000_000 * np.arange(5))
+    np.testing.assert_array_equal(lazy[4][1](), shifted(4))
+    assert len(calls) == 1
+
+
 @pytest.mark.parametrize("encoding", ["rgb8", "bgr8", "mono8"])
 def test_raw_image_encodings(make_bag, encoding):
     grey = FRAME_BGR[..., 1].copy()
