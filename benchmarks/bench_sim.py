@@ -4,7 +4,8 @@ Measures, in one run on this machine:
 1. Physics throughput of a trial (sensors, controller, no camera) against raw ``mj_step`` of the same model
    for the same number of steps (ratio), and the real-time factor.
 2. Recording throughput with the camera on, writing the mcap bag (a short trial: dirt, 1.5 m/s, marker
-   ``--marker-distance`` m ahead), at 424x240 and 640x480, each in a fresh process: real-time factor (sim s
+   ``--marker-distance`` m ahead), at 424x240 and 640x480, each in a fresh process (its first trial, which
+   pays for the GL context, and the next run of the cell, as a grid worker records it): real-time factor (sim s
    per wall s, and per CPU s of the process, all threads), the raw ``mj_step`` real-time factor of the same
    model and steps measured in the same process (the baseline), and peak resident memory.
 3. One 640x480 label-camera frame: the project's renderer (``envs.sensors.LabelRenderer``) against a plain
@@ -81,11 +82,17 @@ def _cpu_s() -> float:
     return r.ru_utime + r.ru_stime
 
 
-def _record(args: tuple[int, int, float]) -> dict:
+def _record(args: tuple[int, int, float]) -> list[dict]:
+    """The trial in this (fresh) process, then the next run of the same cell (what a grid worker sees next)."""
+    return [_record_one(args, run, "first trial of the process" if run == 0 else "next trial") for run in (0, 1)]
+
+
+def _record_one(args: tuple[int, int, float], run: int, what: str) -> dict:
     width, height, distance = args
     cfg = TrialConfig(
         terrain=TERRAIN_CLASSES["dirt"],
         speed_mps=1.5,
+        run=run,
         marker=MarkerSpec(distance_m=distance),
         camera=CameraSpec(width=width, height=height),
     )
@@ -97,7 +104,7 @@ def _record(args: tuple[int, int, float]) -> dict:
     rss_mb = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
     raw = _raw_steps(cfg, int(round((summary.duration_s + cfg.settle_s) * 600)))
     return {
-        "res": f"{width}x{height}",
+        "res": f"{width}x{height} ({what})",
         "sim_s": summary.duration_s,
         "wall_s": wall,
         "cpu_s": cpu,
@@ -115,7 +122,7 @@ def recording_throughput(distance: float) -> list[dict]:
     out = []
     for w, h in ((424, 240), (640, 480)):
         with ctx.Pool(1) as pool:  # a fresh process each, so peak memory is per trial
-            out.append(pool.apply(_record, ((w, h, distance),)))
+            out += pool.apply(_record, ((w, h, distance),))
     return out
 
 
@@ -206,7 +213,8 @@ def report(phys: dict, rec: list[dict], frame: dict, vib: list[dict] | str, runs
         f"| {phys['sim_s']:.1f} | {phys['steps']} | {phys['wall_trial_s']:.2f} | {phys['wall_raw_s']:.2f} | "
         f"{phys['ratio']:.2f} | {phys['rtf_trial']:.1f} | {phys['rtf_raw']:.1f} |",
         "",
-        "## 2. Recording throughput (dirt, 1.5 m/s, camera on, mcap bag written; fresh process each)",
+        "## 2. Recording throughput (dirt, 1.5 m/s, camera on, mcap bag written; a fresh process per resolution, "
+        "two trials in it)",
         "",
         "RTF = simulated s per s. Baseline: raw `mj_step` RTF of the same model and steps in the same process.",
         "",
@@ -255,7 +263,8 @@ def previous_vibration(path: Path) -> str:
     if at < 0:
         return "## 4. Vibration: not measured (--no-vibration).\n"
     heading, body = text[at:].split("\n", 1)
-    return f"## 4.{heading.split('.', 1)[1]} - from the previous run, not re-measured\n{body}"
+    note = " - from the previous run, not re-measured"
+    return f"## 4.{heading.split('.', 1)[1].replace(note, '')}{note}\n{body}"
 
 
 def main() -> None:

@@ -16,6 +16,15 @@ out split of each fold (seed 0); the feature baseline is fitted on the same spli
 * ``centred``: each window's IMU channels minus their own mean over the window (the network sees only the
   vibration, not the gravity direction, biases or tilt, which differ between terrains and are not stability).
 
+A second round (``--variants`` from :data:`RECIPE_VARIANTS`) starts from the recipe ``run.py`` ships (pretrained,
+``TrainConfig(mirror=True)``, lr 3e-4) and changes one more thing:
+
+* ``recipe``: that recipe;
+* ``recipe_2x_epochs``: twice the epochs (is the budget still short?);
+* ``recipe_wd``: Adam weight decay 1e-3 (does the 1600-wide head overfit the training terrains?);
+* ``recipe_shift``: the training set (with its mirror images) plus a copy of each window circularly shifted by a
+  random 50-150 samples (the label of a window does not depend on where in it a bump falls).
+
 Writes ``diagnose.md`` and ``diagnose.json`` beside this file; checkpoints to ``--work``.
 """
 
@@ -43,6 +52,14 @@ HERE = Path(__file__).resolve().parent
 REPO = HERE.parents[1]
 IMU = slice(0, 6)
 VARIANTS = ("paper", "no_pretrain", "lr3e-4", "half_data", "mirror", "centred")
+RECIPE_VARIANTS = ("recipe", "recipe_2x_epochs", "recipe_wd", "recipe_shift")
+
+
+def shifted(X: np.ndarray, rng: np.random.Generator) -> np.ndarray:
+    """(N, C, L) windows, each rolled along time by its own random 50-150 samples."""
+    shift = rng.integers(50, 151, len(X))
+    idx = (np.arange(X.shape[2])[None, :] - shift[:, None]) % X.shape[2]
+    return np.take_along_axis(X, idx[:, None, :], axis=2)
 
 
 def centred(X: np.ndarray) -> np.ndarray:
@@ -72,12 +89,22 @@ class Task:
 
 def run(task: Task) -> dict:
     data = load_dataset(task.dataset)
-    lr = 3e-4 if task.variant == "lr3e-4" else 1e-4
-    cfg = protocol.ProtocolConfig(
-        test_terrain=task.fold, seed=0, train=TrainConfig(epochs=task.epochs, lr=lr, seed=0, num_threads=1)
+    recipe = task.variant.startswith("recipe")
+    train = TrainConfig(
+        epochs=task.epochs * (2 if task.variant == "recipe_2x_epochs" else 1),
+        lr=3e-4 if task.variant == "lr3e-4" or recipe else 1e-4,
+        weight_decay=1e-3 if task.variant == "recipe_wd" else 0.0,
+        mirror=recipe and task.variant != "recipe_shift",  # recipe_shift mirrors below, before shifting
+        seed=0,
+        num_threads=1,
     )
+    cfg = protocol.ProtocolConfig(test_terrain=task.fold, seed=0, train=train)
     parts = protocol.split(data, cfg)
     test_X = parts.test.X
+    if task.variant == "recipe_shift":
+        both = Dataset.concat([parts.train, _with(parts.train, mirror_windows(parts.train.X))])
+        train_set = Dataset.concat([both, _with(both, shifted(both.X, np.random.default_rng(0)))])
+        parts = replace(parts, train=train_set)
     if task.variant == "half_data":
         keep = np.random.default_rng(0).permutation(len(parts.train))[: len(parts.train) // 2]
         parts = replace(parts, train=_with(parts.train, parts.train.X, keep))
@@ -103,7 +130,7 @@ def run(task: Task) -> dict:
         "test": regression_metrics(parts.test.y, est.predict(test_X)),
         "val": regression_metrics(parts.val.y, est.predict(parts.val.X)),  # centred already for "centred"
     }
-    if task.variant == "paper":
+    if task.variant in ("paper", "recipe"):
         feat = FeatureBaseline(seed=0).fit(parts.train.X, parts.train.y)
         out["features_test"] = regression_metrics(parts.test.y, feat.predict(parts.test.X))
     return out

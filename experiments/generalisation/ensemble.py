@@ -1,0 +1,104 @@
+"""Does averaging the seeds' IMUNets close the gap to the feature baseline? (a variant beside the default)
+
+    python experiments/generalisation/ensemble.py [--work runs/generalisation]
+
+Reads the checkpoints ``run.py`` saved (``WORK/<fold>_s<seed>/imunet.pt``, the paper's architecture with the
+generalisation recipe) and, per held-out terrain, compares the MSE of each single network (mean ± sd over seeds)
+with the MSE of the mean of the seeds' predictions (an ensemble of the same networks, no training), against the
+feature baseline's mean MSE from ``results.json`` (same folds, same test windows). Writes ``ensemble.md`` and
+``ensemble.json`` here. Inference only: about a minute on 2 cores.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from pathlib import Path
+
+import numpy as np
+
+from stability_nav.estimator.labels.dataset import load_dataset
+from stability_nav.estimator.metrics import regression_metrics
+from stability_nav.estimator.runtime import StabilityEstimator
+
+HERE = Path(__file__).resolve().parent
+REPO = HERE.parents[1]
+ALL = "none (terrain files)"
+
+
+def fold_slug(held_out: str) -> str:
+    return "all" if held_out == ALL else held_out
+
+
+def test_sets(dataset: Path, unseen: Path, held_out: str) -> dict[str, tuple[np.ndarray, np.ndarray]]:
+    """terrain -> (X (N, 8, 200), y (N,)) of the fold's test windows (as ``protocol.split`` takes them)."""
+    data = load_dataset(unseen if held_out == ALL else dataset)
+    names = sorted(set(data.terrain)) if held_out == ALL else [held_out]
+    return {t: (data.X[data.terrain == t], data.y[data.terrain == t]) for t in names}
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--work", type=Path, default=REPO / "runs" / "generalisation")
+    ap.add_argument("--dataset", type=Path, default=REPO / "runs" / "paper_reproduction" / "dataset.npz")
+    ap.add_argument("--results", type=Path, default=HERE / "results.json")
+    args = ap.parse_args(argv)
+    unseen = args.work / "unseen.npz"
+    inputs = ((args.results, "run.py's results"), (args.dataset, "the dataset"), (unseen, "the unseen recordings"))
+    for p, what in inputs:
+        if not p.is_file():
+            print(f"ERROR: {what} not found at {str(p)!r}; run python experiments/generalisation/run.py first.")
+            return 2
+    results = json.loads(args.results.read_text())
+    seeds = [int(s) for s in str(results["config"]["seeds"]).split(",")]
+    table = results["summary"]
+    rows = []
+    for held_out in sorted({e["fold"] for e in table.values()}):
+        ckpts = [args.work / f"{fold_slug(held_out)}_s{s}" / "imunet.pt" for s in seeds]
+        missing = [str(c) for c in ckpts if not c.is_file()]
+        if missing:
+            print(f"ERROR: checkpoint {missing[0]!r} not found; rerun python experiments/generalisation/run.py.")
+            return 2
+        nets = [StabilityEstimator.from_checkpoint(c) for c in ckpts]
+        for terrain, (X, y) in test_sets(args.dataset, args.work / "unseen.npz", held_out).items():
+            preds = np.stack([n.predict(X) for n in nets])
+            single = [regression_metrics(y, p) for p in preds]
+            ens = regression_metrics(y, preds.mean(axis=0))
+            feat = float(np.mean(table[terrain]["models"]["features"]["mse"][0]))
+            rows.append(
+                {
+                    "terrain": terrain,
+                    "held_out": held_out,
+                    "n": int(len(y)),
+                    "label_std": float(y.std()),
+                    "single_mse": [m["mse"] for m in single],
+                    "ensemble": ens,
+                    "features_mse": feat,
+                }
+            )
+    (HERE / "ensemble.json").write_text(json.dumps({"seeds": seeds, "rows": rows}, indent=2))
+    lines = [
+        "# Seed ensemble of IMUNet against the feature baseline",
+        "",
+        f"`python experiments/generalisation/ensemble.py`: the {len(seeds)} seeds' networks of each fold of "
+        "`run.py` (results.json), their predictions averaged. Ratios are MSE / the feature baseline's mean MSE.",
+        "",
+        "| held-out terrain | label sd | single IMUNet MSE (mean ± sd) | ratio | ensemble MSE | ratio | ensemble R^2 | "
+        "ensemble Spearman |",
+        "|---|---:|---:|---:|---:|---:|---:|---:|",
+    ]
+    for r in rows:
+        s = np.asarray(r["single_mse"])
+        e, f = r["ensemble"], r["features_mse"]
+        lines.append(
+            f"| {r['terrain']} | {r['label_std']:.3f} | {s.mean():.3g} ± {s.std():.2g} | {s.mean() / f:.2f} | "
+            f"{e['mse']:.3g} | {e['mse'] / f:.2f} | {e['r2']:.3f} | {e['spearman']:.3f} |"
+        )
+    (HERE / "ensemble.md").write_text("\n".join(lines) + "\n")
+    print("\n".join(lines))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
