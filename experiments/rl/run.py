@@ -233,8 +233,8 @@ def learning_curves(path: Path) -> None:
     for w in WEIGHTS:
         for s in SEEDS:
             f = run_dir(w, s) / "curves.csv"
-            if not f.is_file() or not (run_dir(w, s) / "eval.json").is_file():
-                continue  # only finished runs (a running job's file may be empty or end mid-row)
+            if not f.is_file() or not (run_dir(w, s) / "eval.json").is_file() or f.stat().st_size == 0:
+                continue  # only finished runs with a curve (a running job's file may be empty or end mid-row)
             data = np.atleast_1d(np.genfromtxt(f, delimiter=",", names=True))
             if data.size < 2 or data.dtype.names is None:
                 continue
