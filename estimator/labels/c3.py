@@ -534,6 +534,7 @@ def label_recording(
     coverage_min: float = COVERAGE_MIN,
     marker_size_m: float | None = None,
     detector_config: DetectorConfig | None = None,
+    detections: FrameDetections | None = None,
 ) -> FrameLabels:
     """Label every camera frame of a recording (detection, CC, distance scaling).
 
@@ -545,6 +546,8 @@ def label_recording(
         coverage_min: Default window coverage threshold stored in the result.
         marker_size_m: Marker side (m) for PnP; overrides ``metadata["marker"]["size_m"]``.
         detector_config: ArUco detector parameters.
+        detections: The recording's frames already run through :func:`detect_frames` with the detector
+            :func:`recording_detector` gives (e.g. while its other streams were read); detected here when None.
 
     Raises:
         LabelError: No images, or the marker never detected.
@@ -552,12 +555,7 @@ def label_recording(
     """
     if recording.images is None:
         raise LabelError(f"Recording {recording.source!r} has no camera images; pass the image topic (--image-topic).")
-    marker = TrialMeta.of(recording.metadata).marker
-    dictionary = dictionary or (marker.dictionary if marker else None) or DEFAULT_DICTIONARY
-    marker_id = marker_id if marker_id is not None or marker is None else marker.marker_id
-    if marker_id is None:
-        raise ConfigError(f"No marker id for {recording.source!r} (no trial metadata); pass --marker-id.")
-    detector = MarkerDetector(dictionary, int(marker_id), detector_config)
+    detector = recording_detector(recording, dictionary, marker_id, detector_config)
     distance = distance_inputs_from_recording(recording, marker_size_m)
     if distance.method() == "none":
         warnings.warn(
@@ -566,9 +564,29 @@ def label_recording(
             "not distance-scaled (scale 1); pass --marker-size or record camera_info / odometry.",
             stacklevel=2,
         )
-    return label_frames(
-        image_frames(recording.images), detector, circles=circles, distance=distance, coverage_min=coverage_min
-    )
+    if detections is None:
+        detections = detect_frames(image_frames(recording.images), detector)
+    return labels_from_detections(detections, detector, circles=circles, distance=distance, coverage_min=coverage_min)
+
+
+def recording_detector(
+    recording: Recording,
+    dictionary: str | None = None,
+    marker_id: int | None = None,
+    detector_config: DetectorConfig | None = None,
+) -> MarkerDetector:
+    """The marker detector :func:`label_recording` uses: ``dictionary`` / ``marker_id`` where given, else the
+    trial metadata's marker (dictionary ``DICT_6X6_250`` when neither says).
+
+    Raises:
+        ConfigError: No marker id given or in the metadata; unknown dictionary or id outside it.
+    """
+    marker = TrialMeta.of(recording.metadata).marker
+    dictionary = dictionary or (marker.dictionary if marker else None) or DEFAULT_DICTIONARY
+    marker_id = marker_id if marker_id is not None or marker is None else marker.marker_id
+    if marker_id is None:
+        raise ConfigError(f"No marker id for {recording.source!r} (no trial metadata); pass --marker-id.")
+    return MarkerDetector(dictionary, int(marker_id), detector_config)
 
 
 def image_frames(images) -> Iterator[tuple[int, Any]]:

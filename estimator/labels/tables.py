@@ -20,20 +20,27 @@ from __future__ import annotations
 
 import dataclasses
 from collections.abc import Sequence
+from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 
 import numpy as np
 
 from stability_nav.errors import ConfigError, RecordingError
 from stability_nav.estimator.labels.c3 import (
+    FrameDetections,
     FrameLabels,
     WindowC3,
+    detect_frames,
+    image_frames,
     label_recording,
+    recording_detector,
     window_labels,
 )
 from stability_nav.estimator.labels.inputs import MarkerOptions, ReadOptions, input_stem
 from stability_nav.estimator.labels.tasks import FrameProgress, Log, run_tasks, settle, with_progress
 from stability_nav.io.atomic import atomic_write_texts
+from stability_nav.io.bag import read_bag
+from stability_nav.io.readers import bag_path
 from stability_nav.io.validate import one_line
 from stability_nav.limits import check_setting
 from stability_nav.recording import Recording
@@ -225,23 +232,43 @@ def _label_summary(task: LabelTask, labels: FrameLabels, res: WindowC3, basis: s
     )
 
 
+def _detect_early(task: LabelTask, progress: FrameProgress | None) -> FrameDetections | None:
+    """Detect the marker in a bag's frames while :func:`label_one` reads its other streams (the detection runs
+    in C on worker threads, the stream reading in Python on this one's caller).
+
+    Reads the image topic alone. Returns None when that fails in any way: the full read then reports the
+    problem (or the frames are detected after it, as without this head start).
+    """
+    try:
+        topics = dataclasses.replace(task.read.topics, imu="", gps="", odom="", camera_info="")
+        images = read_bag(bag_path(task.source), topics=topics, required=("image",))  # type: ignore[arg-type]
+        detector = recording_detector(images, task.marker.dictionary, task.marker.marker_id)
+        return detect_frames(image_frames(with_progress(images, progress).images), detector)
+    except Exception:  # noqa: BLE001 - the full read and labelling raise the real error, once
+        return None
+
+
 def label_one(task: LabelTask, progress: FrameProgress | None = None) -> str:
     """Label one input and write its two CSV files; returns the summary line.
 
     Raises:
         StabilityNavError: Any problem with the recording (see the module docstring).
     """
-    rec = task.read.read(task.source, require=("images",), pose_source=task.pose_source)
+    m = task.marker
+    with ThreadPoolExecutor(1, thread_name_prefix="early-detection") as pool:
+        early = pool.submit(_detect_early, task, progress) if bag_path(task.source) is not None else None
+        rec = task.read.read(task.source, require=("images",), pose_source=task.pose_source)
+        detections = early.result() if early is not None else None
     # windows on the IMU clock need no frame stamps: the image topic is then read once, by the labelling
     frame_t = None if rec.imu is not None else np.asarray(rec.images.stamps(), np.int64)  # type: ignore[union-attr]
     t_start, t_end, basis = label_windows(rec, frame_t, task.stride)
-    m = task.marker
     labels = label_recording(
-        with_progress(rec, progress),
+        rec if detections is not None else with_progress(rec, progress),
         dictionary=m.dictionary,
         marker_id=m.marker_id,
         coverage_min=task.coverage_min,
         marker_size_m=m.marker_size_m,
+        detections=detections,
     )
     res = window_labels(labels, t_start, t_end, task.coverage_min)
     t0 = int(min(labels.t_ns[0], t_start[0]))

@@ -72,6 +72,12 @@ def _is_ros1(path: Path) -> bool:
     return path.is_file() and path.suffix == ".bag"
 
 
+def bag_path(path: str | Path) -> Path | None:
+    """The path :func:`read_recording` reads if ``path`` is a ROS 1 or ROS 2 bag, else None."""
+    p = _normalize(Path(path))
+    return p if p.exists() and (_is_ros2(p) or _is_ros1(p)) else None
+
+
 def _is_video(path: Path) -> bool:
     return path.is_file() and path.suffix.lower() in VIDEO_SUFFIXES
 

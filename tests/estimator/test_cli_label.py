@@ -67,6 +67,23 @@ def test_label_writes_frame_and_window_tables(sim_bag, tmp_path, capsys):
         assert np.nansum(frames["cc_scaled"][inside]) == pytest.approx(c3, rel=1e-9, abs=1e-9)
 
 
+def test_detecting_while_the_streams_are_read_changes_no_byte(sim_bag, tmp_path, capsys, monkeypatch):
+    """label_one detects a bag's frames on a thread while it reads the IMU/odometry/GPS; without that head start
+    (the detection after the read, as for videos) the CSVs are the same, byte for byte."""
+    from stability_nav.estimator.labels import tables
+
+    calls = []
+    real = tables._detect_early
+    monkeypatch.setattr(tables, "_detect_early", lambda *a: calls.append(1) or real(*a))
+    assert run(["label", sim_bag, "--out", tmp_path / "early.csv"], capsys)[0] == 0
+    assert calls == [1]
+    monkeypatch.setattr(tables, "_detect_early", lambda *a: None)  # what a failed head start falls back to
+    assert run(["label", sim_bag, "--out", tmp_path / "late.csv"], capsys)[0] == 0
+    for name in ("{}.csv", "{}.windows.csv"):
+        early, late = (tmp_path / name.format(k) for k in ("early", "late"))
+        assert early.read_bytes() == late.read_bytes()
+
+
 def test_low_coverage_windows_are_reported_not_scored(sim_bag, tmp_path, capsys):
     rc, stdout, err = run(["label", sim_bag, "--out", tmp_path / "strict.csv", "--coverage-min", "1.0"], capsys)
     assert rc == 0, err
