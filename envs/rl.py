@@ -208,7 +208,9 @@ def train_policy(cfg: TrainConfig, out_dir: str | Path) -> Path:
     model.set_logger(configure(str(out / "logs"), log_formats()))
     (out / CONFIG_FILE).write_text(json.dumps({**asdict(cfg), "log_formats": log_formats()}, indent=2))
     t0 = time.perf_counter()
+    model.set_random_seed(cfg.seed)  # global RNGs as the seed says, whatever this process ran before
     warm = _warm_start(cfg, model, venv) if cfg.warm_start else None
+    model.set_random_seed(cfg.seed)
     callbacks = [_episode_callback(out / CURVES_FILE)]
     if cfg.cost_warmup > 0 and cfg.cost_weight > 0:
         callbacks.append(_warmup_callback(cfg.cost_weight, cfg.cost_warmup * cfg.timesteps))

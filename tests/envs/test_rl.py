@@ -60,3 +60,33 @@ def test_bad_training_settings_and_missing_runs(tmp_path):
         TrainConfig(cost_weight=1.0, cost_warmup=1.5)
     with pytest.raises(MissingFileError, match="policy.zip"):
         load_run(tmp_path)
+
+
+def test_the_same_seed_trains_the_same_policy_whatever_ran_before_in_the_process(tmp_path):
+    """A reference evaluation before training once changed the trained policy (global RNG state at learn)."""
+    import hashlib
+    import zipfile
+
+    from stability_nav.envs.rl import evaluate_controller
+    from stability_nav.envs.warm_start import GoalSeeker
+
+    cfg = TrainConfig(  # with the shipped estimator as the cost: its first use in a process was part of the bug
+        n_steps=64,
+        batch_size=32,
+        n_epochs=2,
+        map_size_m=10.0,
+        timesteps=128,
+        map_seeds=(0, 1),
+        max_episode_seconds=3.0,
+        seed=3,
+        warm_start=True,
+        demo_episodes=2,
+    )
+
+    def weights(name: str) -> str:
+        with zipfile.ZipFile(train_policy(cfg, tmp_path / name)) as z:
+            return hashlib.sha256(z.read("policy.pth")).hexdigest()
+
+    first = weights("first")
+    evaluate_controller(GoalSeeker(), {"map_size_m": 10.0, "max_episode_seconds": 3.0}, (1000,))
+    assert weights("second") == first
