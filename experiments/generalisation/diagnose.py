@@ -4,7 +4,7 @@
 
 Each variant changes one thing against the paper's recipe (velocity-pretrained IMUNet, Adam 1e-4, batch 32,
 per-channel normalisation over the training set, MSE on C3 / C3_max) and is trained on the leave-one-terrain-
-out split of each fold (seed 0); the feature baseline is fitted on the same split. Variants:
+out split of each fold (seed 0, or ``--seeds``); the feature baseline is fitted on the same split. Variants:
 
 * ``paper``: the recipe;
 * ``no_pretrain``: from scratch (does the velocity pretraining help or hurt?);
@@ -85,6 +85,7 @@ class Task:
     pretrained: Path
     epochs: int
     out: Path
+    seed: int = 0
 
 
 def run(task: Task) -> dict:
@@ -95,18 +96,18 @@ def run(task: Task) -> dict:
         lr=3e-4 if task.variant == "lr3e-4" or recipe else 1e-4,
         weight_decay=1e-3 if task.variant == "recipe_wd" else 0.0,
         mirror=recipe and task.variant != "recipe_shift",  # recipe_shift mirrors below, before shifting
-        seed=0,
+        seed=task.seed,
         num_threads=1,
     )
-    cfg = protocol.ProtocolConfig(test_terrain=task.fold, seed=0, train=train)
+    cfg = protocol.ProtocolConfig(test_terrain=task.fold, seed=task.seed, train=train)
     parts = protocol.split(data, cfg)
     test_X = parts.test.X
     if task.variant == "recipe_shift":
         both = Dataset.concat([parts.train, _with(parts.train, mirror_windows(parts.train.X))])
-        train_set = Dataset.concat([both, _with(both, shifted(both.X, np.random.default_rng(0)))])
+        train_set = Dataset.concat([both, _with(both, shifted(both.X, np.random.default_rng(task.seed)))])
         parts = replace(parts, train=train_set)
     if task.variant == "half_data":
-        keep = np.random.default_rng(0).permutation(len(parts.train))[: len(parts.train) // 2]
+        keep = np.random.default_rng(task.seed).permutation(len(parts.train))[: len(parts.train) // 2]
         parts = replace(parts, train=_with(parts.train, parts.train.X, keep))
     elif task.variant == "mirror":
         train = Dataset.concat([parts.train, _with(parts.train, mirror_windows(parts.train.X))])
@@ -118,12 +119,13 @@ def run(task: Task) -> dict:
         test_X = centred(test_X)
     pre = None if task.variant == "no_pretrain" else task.pretrained
     res = protocol.train_estimator(parts, cfg, pre)
-    path = task.out / f"{task.fold}_{task.variant}.pt"
+    path = task.out / f"{task.fold}_{task.variant}{'' if task.seed == 0 else f'_s{task.seed}'}.pt"
     save_checkpoint(path, res.to_checkpoint(c3_max=data.c3_max, training_data={"variant": task.variant}))
     est = StabilityEstimator.from_checkpoint(path)
     out = {
         "fold": task.fold,
         "variant": task.variant,
+        "seed": task.seed,
         "n_train": len(parts.train),
         "best_epoch": res.best_epoch + 1,
         "seconds": res.seconds,
@@ -131,7 +133,7 @@ def run(task: Task) -> dict:
         "val": regression_metrics(parts.val.y, est.predict(parts.val.X)),  # centred already for "centred"
     }
     if task.variant in ("paper", "recipe"):
-        feat = FeatureBaseline(seed=0).fit(parts.train.X, parts.train.y)
+        feat = FeatureBaseline(seed=task.seed).fit(parts.train.X, parts.train.y)
         out["features_test"] = regression_metrics(parts.test.y, feat.predict(parts.test.X))
     return out
 
@@ -141,6 +143,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--folds", default="grass,dirt_rocks")
     ap.add_argument("--variants", default=",".join(VARIANTS))
     ap.add_argument("--epochs", type=int, default=30)
+    ap.add_argument("--seeds", default="0", help="training seeds (split, initialisation, batches), e.g. 0,1,2")
     ap.add_argument("--jobs", type=int, default=2)
     ap.add_argument("--dataset", type=Path, default=REPO / "runs" / "paper_reproduction" / "dataset.npz")
     ap.add_argument("--work", type=Path, default=REPO / "runs" / "generalisation")
@@ -152,7 +155,8 @@ def main(argv: list[str] | None = None) -> int:
     t0 = time.time()
     out = args.work / "diagnose"
     tasks = [
-        Task(f, v, args.dataset, (args.pretrained or args.work) / f"pretrained_{f}.pt", args.epochs, out)
+        Task(f, v, args.dataset, (args.pretrained or args.work) / f"pretrained_{f}.pt", args.epochs, out, seed)
+        for seed in (int(x) for x in args.seeds.split(","))
         for f in args.folds.split(",")
         for v in args.variants.split(",")
     ]
@@ -170,22 +174,25 @@ def main(argv: list[str] | None = None) -> int:
     lines = [
         "# IMUNet on unseen terrain: one change at a time",
         "",
-        f"`python experiments/generalisation/diagnose.py {' '.join(sys.argv[1:])}` (seed 0); "
+        f"`python experiments/generalisation/diagnose.py {' '.join(sys.argv[1:])}` (seeds {args.seeds}); "
         f"wall time {(time.time() - t0) / 60:.0f} min.",
         "",
-        "| held out | variant | n train | best epoch | test MSE | test R^2 | test Spearman | test bias | val R^2 |",
-        "|---|---|---:|---:|---:|---:|---:|---:|---:|",
+        "| held out | variant | seed | n train | best epoch | test MSE | test R^2 | test Spearman | test bias "
+        "| val R^2 |",
+        "|---|---|---:|---:|---:|---:|---:|---:|---:|---:|",
     ]
     for r in rows:
         t = r["test"]
         lines.append(
-            f"| {r['fold']} | {r['variant']} | {r['n_train']} | {r['best_epoch']} | {t['mse']:.5f} | {t['r2']:.3f} | "
+            f"| {r['fold']} | {r['variant']} | {r['seed']} | {r['n_train']} | {r['best_epoch']} | {t['mse']:.5f} | "
+            f"{t['r2']:.3f} | "
             f"{t['spearman']:.3f} | {t['bias']:+.4f} | {r['val']['r2']:.3f} |"
         )
         if "features_test" in r:
             f = r["features_test"]
             lines.append(
-                f"| {r['fold']} | features baseline | {r['n_train']} | | {f['mse']:.5f} | {f['r2']:.3f} | "
+                f"| {r['fold']} | features baseline | {r['seed']} | {r['n_train']} | | {f['mse']:.5f} | "
+                f"{f['r2']:.3f} | "
                 f"{f['spearman']:.3f} | {f['bias']:+.4f} | |"
             )
     args.out.with_suffix(".json").write_text(json.dumps(rows, indent=2, default=float) + "\n")
