@@ -24,11 +24,8 @@ from stability_nav.estimator.runtime import StabilityEstimator
 
 HERE = Path(__file__).resolve().parent
 REPO = HERE.parents[1]
-ALL = "none (terrain files)"
-
-
-def fold_slug(held_out: str) -> str:
-    return "all" if held_out == ALL else held_out
+sys.path.insert(0, str(HERE))
+from run import ALL, slug  # noqa: E402 - the study's own fold names and folder names
 
 
 def test_sets(dataset: Path, unseen: Path, held_out: str) -> dict[str, tuple[np.ndarray, np.ndarray]]:
@@ -55,7 +52,7 @@ def main(argv: list[str] | None = None) -> int:
     table = results["summary"]
     rows = []
     for held_out in sorted({e["fold"] for e in table.values()}):
-        ckpts = [args.work / f"{fold_slug(held_out)}_s{s}" / "imunet.pt" for s in seeds]
+        ckpts = [args.work / f"{slug(held_out)}_s{s}" / "imunet.pt" for s in seeds]
         missing = [str(c) for c in ckpts if not c.is_file()]
         if missing:
             print(f"ERROR: checkpoint {missing[0]!r} not found; rerun python experiments/generalisation/run.py.")
