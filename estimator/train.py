@@ -2,7 +2,10 @@
 
 The paper's settings are :class:`TrainConfig`'s defaults: 100 epochs, batch 32, Adam with lr 1e-4, MSE
 loss, dropout 0.5 (in the model), 15 % validation. ``TrainConfig(mirror=True)`` adds each training window's
-left-right mirror image (:func:`mirror_windows`; the label is unchanged, since terrain has no handedness).
+left-right mirror image (:func:`mirror_windows`; the label is unchanged, since terrain has no handedness);
+``TrainConfig(time_shift=True)`` then adds a copy of every such window rolled circularly along time by a random
+quarter to three quarters of its length (:func:`time_shift_windows`; a window's C3 does not depend on where in it
+a bump falls). Both keep the normalisation statistics of the real windows, the ones the runtime sees.
 :func:`fit` keeps the weights of the epoch with the lowest validation loss (in memory) and restores them at the end.
 
 Normalisation: per-channel mean/std over all samples and time steps of the *training* windows only
@@ -68,6 +71,31 @@ def mirror_windows(X: np.ndarray, channels: tuple[str, ...] = WINDOW_SPEC.channe
     return out
 
 
+#: Circular time shifts of :func:`time_shift_windows`, as fractions of the window length (both ends included).
+TIME_SHIFT_RANGE = (0.25, 0.75)
+
+
+def time_shift_windows(
+    X: np.ndarray, rng: np.random.Generator, shift_range: tuple[float, float] = TIME_SHIFT_RANGE
+) -> np.ndarray:
+    """A copy of windows ``(N, C, L)``, each rolled circularly along time by its own random number of samples.
+
+    Shifts are drawn uniformly from ``round(shift_range[0] * L) .. round(shift_range[1] * L)`` samples (50..150
+    for the 200-sample window, 0.25-0.75 s); every channel of a window moves together.
+
+    Args:
+        X: (N, C, L) windows.
+        rng: Seeded generator for the shifts (one draw of N integers).
+        shift_range: (low, high) fractions of L, 0 <= low <= high <= 1.
+    """
+    X = np.asarray(X)
+    n, length = X.shape[0], X.shape[-1]
+    low, high = (round(f * length) for f in shift_range)
+    shift = rng.integers(low, high + 1, n)
+    idx = (np.arange(length)[None, :] - shift[:, None]) % length
+    return np.take_along_axis(X, idx[:, None, :], axis=-1)
+
+
 @dataclass
 class TrainConfig:
     """Training settings (defaults: the paper's).
@@ -85,6 +113,9 @@ class TrainConfig:
         mirror: Train on the training windows plus their left-right mirror images (:func:`mirror_windows`),
             with the normalisation of the original windows (C3 fine-tuning only; ``n_train`` counts the
             original windows); validation windows are left as they are.
+        time_shift: Also add a circularly time-shifted copy of every training window (after mirroring, when
+            ``mirror``), shifts drawn by ``numpy.random.default_rng(seed)`` (:func:`time_shift_windows`); same
+            normalisation and ``n_train`` rule as ``mirror``.
     """
 
     epochs: int = 100
@@ -97,6 +128,7 @@ class TrainConfig:
     device: str = "cpu"
     eval_batch_size: int = 256
     mirror: bool = False
+    time_shift: bool = False
 
     def validate(self) -> None:
         """Raise ConfigError on an unusable setting."""
@@ -177,6 +209,7 @@ class TrainResult:
             "seed": self.config.seed,
             "lr": self.config.lr,
             "batch_size": self.config.batch_size,
+            "augmentation": [a for a in ("mirror", "time_shift") if getattr(self.config, a)],
             **(training_data or {}),
         }
         scores = {
@@ -566,9 +599,23 @@ def finetune_c3(
             )
     Xt, yt, Xv, yv = _split_or_given(X8, y, X_val, y_val, cfg, _stratified_splitter)
     model = _start_model(pretrained, arch, arch_kwargs, cfg.seed)
-    if not cfg.mirror:
+    if not (cfg.mirror or cfg.time_shift):
         return fit(model, Xt, yt, Xv, yv, cfg, progress)
     norm = channel_stats(Xt)  # the statistics of real windows, which the runtime will see
-    result = fit(model, np.concatenate([Xt, mirror_windows(Xt)]), np.concatenate([yt, yt]), Xv, yv, cfg, progress, norm)
+    Xa, ya = augmented(Xt, yt, cfg)
+    result = fit(model, Xa, ya, Xv, yv, cfg, progress, norm)
     result.n_train = len(Xt)
     return result
+
+
+def augmented(X: np.ndarray, y: np.ndarray, cfg: TrainConfig) -> tuple[np.ndarray, np.ndarray]:
+    """The training set ``(N, C, L), (N,)`` with ``cfg``'s augmentations: mirror images, then time shifts.
+
+    Returns ``(M, C, L), (M,)`` with M = N x (2 if ``mirror``) x (2 if ``time_shift``); the originals come first.
+    """
+    if cfg.mirror:
+        X, y = np.concatenate([X, mirror_windows(X)]), np.concatenate([y, y])
+    if cfg.time_shift:
+        X = np.concatenate([X, time_shift_windows(X, np.random.default_rng(cfg.seed))])
+        y = np.concatenate([y, y])
+    return X, y

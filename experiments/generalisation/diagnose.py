@@ -23,7 +23,9 @@ A second round (``--variants`` from :data:`RECIPE_VARIANTS`) starts from the rec
 * ``recipe_2x_epochs``: twice the epochs (is the budget still short?);
 * ``recipe_wd``: Adam weight decay 1e-3 (does the 1600-wide head overfit the training terrains?);
 * ``recipe_shift``: the training set (with its mirror images) plus a copy of each window circularly shifted by a
-  random 50-150 samples (the label of a window does not depend on where in it a bump falls).
+  random 50-150 samples (the label of a window does not depend on where in it a bump falls); normalised with the
+  statistics of that whole augmented set. The library's ``TrainConfig(mirror=True, time_shift=True)``, which the
+  shipped recipe now uses, draws the same shifts but normalises with the real windows' statistics.
 
 Writes ``diagnose.md`` and ``diagnose.json`` beside this file; checkpoints to ``--work``.
 """
@@ -45,7 +47,7 @@ from stability_nav.estimator.checkpoint import save_checkpoint
 from stability_nav.estimator.labels.dataset import Dataset, load_dataset
 from stability_nav.estimator.metrics import regression_metrics
 from stability_nav.estimator.runtime import StabilityEstimator
-from stability_nav.estimator.train import TrainConfig, mirror_windows
+from stability_nav.estimator.train import TrainConfig, mirror_windows, time_shift_windows
 from stability_nav.parallel import run_tasks
 
 HERE = Path(__file__).resolve().parent
@@ -53,13 +55,6 @@ REPO = HERE.parents[1]
 IMU = slice(0, 6)
 VARIANTS = ("paper", "no_pretrain", "lr3e-4", "half_data", "mirror", "centred")
 RECIPE_VARIANTS = ("recipe", "recipe_2x_epochs", "recipe_wd", "recipe_shift")
-
-
-def shifted(X: np.ndarray, rng: np.random.Generator) -> np.ndarray:
-    """(N, C, L) windows, each rolled along time by its own random 50-150 samples."""
-    shift = rng.integers(50, 151, len(X))
-    idx = (np.arange(X.shape[2])[None, :] - shift[:, None]) % X.shape[2]
-    return np.take_along_axis(X, idx[:, None, :], axis=2)
 
 
 def centred(X: np.ndarray) -> np.ndarray:
@@ -104,7 +99,7 @@ def run(task: Task) -> dict:
     test_X = parts.test.X
     if task.variant == "recipe_shift":
         both = Dataset.concat([parts.train, _with(parts.train, mirror_windows(parts.train.X))])
-        train_set = Dataset.concat([both, _with(both, shifted(both.X, np.random.default_rng(task.seed)))])
+        train_set = Dataset.concat([both, _with(both, time_shift_windows(both.X, np.random.default_rng(task.seed)))])
         parts = replace(parts, train=train_set)
     if task.variant == "half_data":
         keep = np.random.default_rng(task.seed).permutation(len(parts.train))[: len(parts.train) // 2]

@@ -7,9 +7,10 @@ Folds: each of the four terrain classes held out in turn (train on the other thr
 terrain files that no fold trains on (``--unseen``, default ``experiments/terrains/gravel.yaml`` and
 ``rock.yaml``). Every fold and seed fits every model on the same split: IMUNet (the paper's architecture,
 pretrained on velocity regression over the fold's training terrains only, fine-tuned with the recipe that
-``diagnose.py`` found: left-right mirror augmentation and lr 3e-4, ``--epochs`` epochs, best validation epoch
-kept) and the baselines (constant, band power, features + gradient boosting). Seeds vary the balancing, the
-split, the initialisation and the batch order; the velocity pretraining is one per fold (seed 0).
+``diagnose.py`` found: left-right mirror and circular time-shift augmentation, lr 3e-4, ``--epochs`` epochs, best
+validation epoch kept) and the baselines (constant, band power, features + gradient boosting). Seeds vary the
+balancing, the split, the initialisation, the time shifts and the batch order; the velocity pretraining is one per
+fold (seed 0).
 
 ``--install-default`` ships the IMUNet of the fold trained on all four classes (seed 0) as the package's
 default estimator (``estimator/weights/default.pt``) with its model card.
@@ -104,6 +105,7 @@ class FoldTask:
     epochs: int
     lr: float
     mirror: bool
+    time_shift: bool
     out: Path
 
 
@@ -153,7 +155,14 @@ def fit_fold(task: FoldTask) -> dict:
     cfg = protocol.ProtocolConfig(
         test_terrain=task.held_out,
         seed=task.seed,
-        train=TrainConfig(epochs=task.epochs, lr=task.lr, mirror=task.mirror, seed=task.seed, num_threads=1),
+        train=TrainConfig(
+            epochs=task.epochs,
+            lr=task.lr,
+            mirror=task.mirror,
+            time_shift=task.time_shift,
+            seed=task.seed,
+            num_threads=1,
+        ),
     )
     if task.held_out == ALL:
         parts = protocol.split_given_test(data, load_dataset(task.unseen), cfg)
@@ -167,7 +176,13 @@ def fit_fold(task: FoldTask) -> dict:
         "held_out": task.held_out,
         "train_terrains": sorted(set(parts.train.terrain)),
         "windows": len(parts.train),
-        "recipe": {"epochs": task.epochs, "lr": task.lr, "mirror": task.mirror, "pretrained": True},
+        "recipe": {
+            "epochs": task.epochs,
+            "lr": task.lr,
+            "mirror": task.mirror,
+            "time_shift": task.time_shift,
+            "pretrained": True,
+        },
     }
     save_checkpoint(path, res.to_checkpoint(c3_max=data.c3_max, training_data=info))
     preds["imunet"] = StabilityEstimator.from_checkpoint(path).predict(parts.test.X)
@@ -228,7 +243,8 @@ def markdown(table: dict, args, wall_s: float) -> str:
         "# Generalisation to unseen terrain (leave-one-terrain-out and terrain files)",
         "",
         f"`python experiments/generalisation/run.py --seeds {seeds} --epochs {args.epochs} --lr {args.lr:g}"
-        f"{' --no-mirror' if args.no_mirror else ''} --jobs {args.jobs}` "
+        f"{' --no-mirror' if args.no_mirror else ''}{' --no-time-shift' if args.no_time_shift else ''}"
+        f" --jobs {args.jobs}` "
         f"(stability-nav {__version__}); wall time {wall_s / 60:.0f} min on this machine. Mean ± sd over "
         f"{len(seeds.split(','))} seeds. Dataset: `{_shown(args.dataset)}`.",
         "",
@@ -279,8 +295,10 @@ Table I in `experiments/paper_reproduction/table1_vs_paper.md`). Labels from the
 **Recipe.** Pretrained on IMUNet's own task (mean body velocity from 6-channel IMU windows) on
 {args.drives} free drives of {args.drive_s:g} s per terrain class ({args.pretrain_epochs} epochs), then fine-tuned on
 C3 with MSE, batch 32, Adam lr {args.lr:g}, {args.epochs} epochs, best validation epoch kept, and each training
-window's left-right mirror image added (`TrainConfig(mirror=True)`). The paper's lr 1e-4 without augmentation
-under-trains on this data: `experiments/generalisation/diagnose.md`.
+window's left-right mirror image added and then a copy of every window rolled circularly by 50-150 samples
+(`TrainConfig(mirror=True, time_shift=True)`). The paper's lr 1e-4 without augmentation under-trains on this
+data (`experiments/generalisation/diagnose.md`); the time shift halves the error on held-out grass
+(`diagnose_recipe.md`, `diagnose_recipe_seeds.md`).
 
 **Generalisation** (`experiments/generalisation/results.md`; IMUNet mean ± sd over seeds {args.seeds}, each
 class held out in turn; the terrain files gravel and rock are never trained on, scored by the all-classes
@@ -304,6 +322,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--epochs", type=int, default=25, help="fine-tuning epochs (best validation epoch kept)")
     ap.add_argument("--lr", type=float, default=3e-4, help="fine-tuning learning rate (paper: 1e-4)")
     ap.add_argument("--no-mirror", action="store_true", help="no left-right mirror augmentation")
+    ap.add_argument("--no-time-shift", action="store_true", help="no circular time-shift augmentation")
     ap.add_argument("--install-default", action="store_true", help="ship the all-classes IMUNet (seed 0)")
     ap.add_argument("--pretrain-epochs", type=int, default=15)
     ap.add_argument("--drives", type=int, default=3, help="pretraining drives per terrain class")
@@ -349,7 +368,8 @@ def main(argv: list[str] | None = None) -> int:
         for s in seeds:
             out = args.work / f"{slug(f)}_s{s}"
             out.mkdir(exist_ok=True)
-            tasks.append(FoldTask(f, s, args.dataset, unseen, p.out, args.epochs, args.lr, not args.no_mirror, out))
+            recipe = (args.epochs, args.lr, not args.no_mirror, not args.no_time_shift)
+            tasks.append(FoldTask(f, s, args.dataset, unseen, p.out, *recipe, out))
     rows = [r.value for r in run_tasks(fit_fold, tasks, jobs=args.jobs, desc="folds", unit="fold", catch=())]
     table = summarise(rows)
     wall = time.time() - t0

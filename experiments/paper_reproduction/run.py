@@ -234,8 +234,8 @@ def results_markdown(r: dict) -> str:
             f"test: unseen **{r['test_terrain']}**, all speeds ({r['n_test']} windows). C3_max = {r['c3_max']:.3f}.",
             "",
             "IMUNet here is trained with the paper's recipe (Adam 1e-4, no augmentation). The shipped default uses the "
-            "recipe of `experiments/generalisation/` (mirror augmentation, lr 3e-4), where every terrain is held out "
-            "in turn with 3 seeds (`results.md` there).",
+            "recipe of `experiments/generalisation/` (mirror and time-shift augmentation, lr 3e-4), where every "
+            "terrain is held out in turn with 3 seeds (`results.md` there).",
             "",
             "## Models on the unseen terrain",
             "",

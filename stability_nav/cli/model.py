@@ -50,6 +50,12 @@ def train(
     mirror: Annotated[
         bool, typer.Option("--mirror", help="Add each training window's left-right mirror image (augmentation).")
     ] = False,
+    time_shift: Annotated[
+        bool,
+        typer.Option(
+            "--time-shift", help="Add a copy of each training window rolled 0.25-0.75 of its length (augmentation)."
+        ),
+    ] = False,
     arch: Annotated[
         str, typer.Option(help="Architecture with --init none: imunet, imunet2022 or resnet1d.")
     ] = "imunet",
@@ -60,7 +66,8 @@ def train(
 
     with prepare_output(out, kind="file", overwrite=overwrite):  # checked and locked before the dataset is read
         ckpt, res = _train(
-            dataset, init, arch, no_velocity, balance, test_terrain, epochs, batch_size, lr, seed, threads, mirror
+            dataset, init, arch, no_velocity, balance, test_terrain, epochs, batch_size, lr, seed, threads, mirror,
+            time_shift,
         )
         from stability_nav.estimator.checkpoint import save_checkpoint
 
@@ -71,7 +78,9 @@ def train(
     )
 
 
-def _train(dataset, init, arch, no_velocity, balance, test_terrain, epochs, batch_size, lr, seed, threads, mirror):
+def _train(
+    dataset, init, arch, no_velocity, balance, test_terrain, epochs, batch_size, lr, seed, threads, mirror, time_shift
+):
     """``train``'s library calls: read the dataset, check the split, train; returns ``(checkpoint, result)``."""
     from stability_nav.estimator import protocol
     from stability_nav.estimator.labels.dataset import load_dataset
@@ -85,7 +94,15 @@ def _train(dataset, init, arch, no_velocity, balance, test_terrain, epochs, batc
         test_terrain=test_terrain,
         balance=balance,
         seed=seed,
-        train=TrainConfig(epochs=epochs, batch_size=batch_size, lr=lr, seed=seed, num_threads=threads, mirror=mirror),
+        train=TrainConfig(
+            epochs=epochs,
+            batch_size=batch_size,
+            lr=lr,
+            seed=seed,
+            num_threads=threads,
+            mirror=mirror,
+            time_shift=time_shift,
+        ),
     )
     protocol.split(data, cfg)  # the held-out terrain exists and leaves terrains to train on, before training
     return protocol.train_checkpoint(

@@ -138,3 +138,16 @@ def test_evaluate_refuses_data_beyond_the_models_c3_max(tmp_path, capsys):
     path2 = save_dataset(hot, tmp_path / "hot.npz")
     assert main(["evaluate", str(ckpt), str(path2), "--out", str(tmp_path / "e")]) == 2
     assert "above the model's C3_max" in capsys.readouterr().err
+
+
+def test_train_cli_augmentations_are_recorded_in_the_checkpoint(tmp_path):
+    from stability_nav.estimator.checkpoint import load_checkpoint
+
+    path = save_dataset(synthetic_dataset(n_per_cell=4), tmp_path / "d.npz")
+    base = ["train", str(path), "--init", "none", "--epochs", "1", "--threads", "1"]
+    assert main([*base, "--out", str(tmp_path / "plain.pt")]) == 0
+    assert main([*base, "--out", str(tmp_path / "aug.pt"), "--mirror", "--time-shift"]) == 0
+    plain, aug = (load_checkpoint(tmp_path / f"{n}.pt") for n in ("plain", "aug"))
+    assert plain.training_data["augmentation"] == [] and aug.training_data["augmentation"] == ["mirror", "time_shift"]
+    assert aug.training_data["n_train"] == plain.training_data["n_train"]
+    assert aug.metrics["train_losses"] != plain.metrics["train_losses"]

@@ -225,3 +225,34 @@ def test_finetune_with_mirror_trains_on_both_images_with_the_real_windows_statis
     )
     np.testing.assert_allclose(r.mean, channel_stats(x_tr)[0])  # not the doubled set's (gyro_x mean etc. -> 0)
     assert r.n_train == len(x_tr) and r.train_losses != plain.train_losses
+
+
+def test_time_shift_windows_rolls_every_channel_of_a_window_together_within_the_range() -> None:
+    from stability_nav.estimator.train import time_shift_windows
+
+    x = np.random.default_rng(0).normal(size=(64, 8, 200)).astype(np.float32)
+    s = time_shift_windows(x, np.random.default_rng(3))
+    shifts = []
+    for i in range(len(x)):
+        k = next(k for k in range(200) if np.array_equal(np.roll(x[i], k, axis=-1), s[i]))
+        shifts.append(k)
+    assert min(shifts) >= 50 and max(shifts) <= 150 and len(set(shifts)) > 20
+    np.testing.assert_array_equal(time_shift_windows(x, np.random.default_rng(3)), s)  # seeded
+    assert not np.array_equal(time_shift_windows(x, np.random.default_rng(4)), s)
+
+
+def test_finetune_with_time_shift_adds_shifted_copies_after_the_mirror_images(data) -> None:
+    from stability_nav.estimator.train import augmented, mirror_windows, time_shift_windows
+
+    x_tr, y_tr, x_va, y_va = data
+    cfg = dataclasses.replace(FAST, epochs=1, mirror=True, time_shift=True)
+    Xa, ya = augmented(x_tr, y_tr, cfg)
+    both = np.concatenate([x_tr, mirror_windows(x_tr)])
+    np.testing.assert_array_equal(Xa, np.concatenate([both, time_shift_windows(both, np.random.default_rng(cfg.seed))]))
+    np.testing.assert_array_equal(ya, np.tile(y_tr, 4))
+    r = finetune_c3(None, x_tr, y_tr, cfg, X_val=x_va, y_val=y_va, arch="imunet2022")
+    mirrored = finetune_c3(
+        None, x_tr, y_tr, dataclasses.replace(cfg, time_shift=False), X_val=x_va, y_val=y_va, arch="imunet2022"
+    )
+    np.testing.assert_allclose(r.mean, channel_stats(x_tr)[0])
+    assert r.n_train == len(x_tr) and r.train_losses != mirrored.train_losses
