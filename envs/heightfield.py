@@ -1,7 +1,8 @@
 """Heightfield synthesis from a :class:`~stability_nav.terrain.TerrainSpec` and a seeded generator.
 
 The surface is an isotropic Gaussian random field whose 1-D profile PSD along the driving direction follows
-ISO 8608 (``G_d(n) = G_d(n0) (n/n0)^-w``), plus half-ellipsoid rock bumps. Synthesis shapes white noise in the
+ISO 8608 (``G_d(n) = G_d(n0) (n/n0)^-w``), plus half-ellipsoid rock bumps and, for jointed concrete, a
+height offset per slab (joint faulting). Synthesis shapes white noise in the
 Fourier domain, then rescales so that the measured profile PSD (Welch, averaged over rows) matches the class
 level over the band the field resolves. A circular pad around the start pose is kept free of rocks so each
 trial starts level, as real trials start on a cleared spot.
@@ -123,6 +124,16 @@ def _add_rocks(
         np.maximum(patch, base + bump, out=patch)
 
 
+def _slab_offsets(xs: np.ndarray, ys: np.ndarray, spec: TerrainSpec, rng: np.random.Generator) -> np.ndarray:
+    """(nrow, ncol) height offsets (m): one uniform draw in +-fault/2 per slab of a randomly placed square grid."""
+    length, fault = spec.slabs.length_m, spec.slabs.fault_m
+    phase = rng.uniform(0.0, length, 2)
+    col = np.floor((xs - xs[0] + phase[0]) / length).astype(int)
+    row = np.floor((ys - ys[0] + phase[1]) / length).astype(int)
+    lift = rng.uniform(-fault / 2, fault / 2, (row[-1] + 1, col[-1] + 1))
+    return lift[row[:, None], col[None, :]]
+
+
 #: Peak bytes per heightfield cell during synthesis (complex FFT field, its spectrum and float copies).
 HEIGHTFIELD_BYTES_PER_CELL = 80
 
@@ -165,6 +176,8 @@ def generate_heightfield(
     ys = y_range_m[0] + np.arange(nrow) * cell
     d = np.hypot(xs[None, :] - start_xy_m[0], ys[:, None] - start_xy_m[1])
     pad = np.clip((d - start_pad_m) / start_pad_m, 0.0, 1.0)  # 0 on the pad, ramps to 1 over one radius
+    if spec.slabs.length_m > 0 and spec.slabs.fault_m > 0:
+        h = h + _slab_offsets(xs, ys, spec, rng)
     h = h - h[d <= start_pad_m].mean() if np.any(d <= start_pad_m) else h
     h = h * pad
     if spec.rocks.density_per_m2 > 0:

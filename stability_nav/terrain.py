@@ -69,6 +69,26 @@ class RockSpec:
 
 
 @dataclass(frozen=True)
+class SlabSpec:
+    """Jointed concrete slabs: square slabs whose edges sit at slightly different heights (joint faulting).
+
+    Each slab is lifted by its own uniform draw from ``[-fault_m / 2, fault_m / 2]``, so the step across a joint
+    is at most ``fault_m`` (on average a third of it). Joints are not grooves: at heightfield resolution a step
+    between neighbouring slabs is what a wheel meets.
+
+    Attributes:
+        length_m: Slab edge length (m); 0 = no slabs. Sidewalk contraction joints are cut at about the walk's
+            width, 1.2-1.8 m (4-6 ft); road slabs are 4.5 m or longer.
+        fault_m: Largest step between neighbouring slabs (m). Faulting of jointed concrete is a few mm
+            (rehabilitation triggers around 2.5-4 mm); 6 mm (1/4 in) is the largest level change ADA standard
+            303.2 lets a walking surface keep without bevelling.
+    """
+
+    length_m: float = 0.0
+    fault_m: float = 0.0
+
+
+@dataclass(frozen=True)
 class TerrainSpec:
     """Physical parameters of one terrain class.
 
@@ -80,6 +100,7 @@ class TerrainSpec:
         solref_timeconst_s: Contact time constant (s); larger is softer.
         solref_dampratio: Contact damping ratio.
         rocks: Rock field (density 0 = none).
+        slabs: Concrete slab joints (length 0 = none).
         cell_size_m: Heightfield cell size (m); 0.05 or finer resolves rocks.
         description: What the class stands for and why its values are plausible.
     """
@@ -91,6 +112,7 @@ class TerrainSpec:
     solref_timeconst_s: float = 0.02
     solref_dampratio: float = 1.0
     rocks: RockSpec = field(default_factory=RockSpec)
+    slabs: SlabSpec = field(default_factory=SlabSpec)
     cell_size_m: float = 0.05
     description: str = ""
 
@@ -103,6 +125,11 @@ class TerrainSpec:
             (self.solref_dampratio > 0, f"solref_dampratio must be > 0, got {self.solref_dampratio!r}"),
             (0.005 <= self.cell_size_m <= 0.05, f"cell_size_m must lie in [0.005, 0.05], got {self.cell_size_m!r}"),
             (self.rocks.density_per_m2 >= 0, "rocks.density_per_m2 must be >= 0"),
+            (
+                self.slabs.length_m == 0 or 4 * self.cell_size_m <= self.slabs.length_m <= 50,
+                f"slabs.length_m must be 0 (none) or lie in [4 cells, 50 m], got {self.slabs.length_m!r}",
+            ),
+            (0 <= self.slabs.fault_m <= 0.05, f"slabs.fault_m must lie in [0, 0.05] m, got {self.slabs.fault_m!r}"),
         ]
         for ok, msg in checks:
             if not ok:
@@ -130,17 +157,25 @@ class TerrainSpec:
             raise ConfigError("Terrain spec needs 'name' and 'roughness_gd0_m3' (or 'iso_class').")
         for key in _FLOAT_KEYS & set(d):
             d[key] = _as_float(key, d[key])
-        rocks = d.pop("rocks", None) or {}
-        if not isinstance(rocks, dict):
-            raise ConfigError("Terrain spec 'rocks' must be a mapping.")
-        rock_known = {f.name for f in fields(RockSpec)}
-        if set(rocks) - rock_known:
-            raise ConfigError(f"Terrain spec 'rocks' has unknown keys {sorted(set(rocks) - rock_known)}.")
+        parts = {key: _part(d.pop(key, None), key, kind) for key, kind in (("rocks", RockSpec), ("slabs", SlabSpec))}
         try:
-            rock = RockSpec(**{k: (tuple(v) if isinstance(v, list) else v) for k, v in rocks.items()})
-            return cls(rocks=rock, **d)
+            return cls(**parts, **d)
         except TypeError as err:
             raise ConfigError(f"Terrain spec is malformed: {err}.") from err
+
+
+def _part(value, key: str, kind: type) -> RockSpec | SlabSpec:
+    """A nested spec (``rocks``, ``slabs``) from a mapping, or a ConfigError naming the key."""
+    value = value or {}
+    if not isinstance(value, dict):
+        raise ConfigError(f"Terrain spec {key!r} must be a mapping.")
+    known = {f.name for f in fields(kind)}
+    if set(value) - known:
+        raise ConfigError(f"Terrain spec {key!r} has unknown keys {sorted(set(value) - known)}.")
+    try:
+        return kind(**{k: (tuple(v) if isinstance(v, list) else v) for k, v in value.items()})
+    except TypeError as err:
+        raise ConfigError(f"Terrain spec {key!r} is malformed: {err}.") from err
 
 
 _FLOAT_KEYS = {"roughness_gd0_m3", "waviness", "friction", "solref_timeconst_s", "solref_dampratio", "cell_size_m"}

@@ -28,7 +28,7 @@ import numpy as np
 
 from stability_nav.envs.record import GridSpec, simulate_grid
 from stability_nav.estimator.labels.build import build_dataset
-from stability_nav.terrain import DIRT_GD0_M3, ISO8608_CLASSES, PASTURE_WAVINESS, TERRAIN_CLASSES
+from stability_nav.terrain import DIRT_GD0_M3, ISO8608_CLASSES, PASTURE_WAVINESS, TERRAIN_CLASSES, SlabSpec
 
 HERE = Path(__file__).resolve().parent
 REPO = HERE.parents[1]
@@ -95,6 +95,17 @@ CANDIDATES = {
         "pavement",
         dataclasses.replace(TERRAIN_CLASSES["pavement"], name="pavement_B_upper", roughness_gd0_m3=128e-6),
     ),
+    # Pavement as a jointed concrete walk: class B plus 1.5 m slabs (sidewalk joints at about the walk's width)
+    # whose edges are up to 3 mm (typical faulting) or 6 mm (the ADA 303.2 limit without a bevel) apart.
+    **{
+        f"pavement_slabs_{mm}mm": (
+            "pavement",
+            dataclasses.replace(
+                TERRAIN_CLASSES["pavement"], name=f"pavement_slabs_{mm}mm", slabs=SlabSpec(1.5, mm / 1000)
+            ),
+        )
+        for mm in (3, 6)
+    },
     "dirt": ("dirt", _D),
     "dirt_E_upper": ("dirt", dataclasses.replace(_D, name="dirt_E_upper", roughness_gd0_m3=ISO8608_CLASSES["F"] / 2)),
     "dirt_E_upper_half": (  # geometric centre of E's upper half, sqrt(4096e-6 * 8192e-6)

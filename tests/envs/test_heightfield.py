@@ -66,6 +66,9 @@ def test_user_terrain_from_yaml_and_toml(tmp_path):
         ("name: x\nroughness_gd0_m3: 1e-4\nfrictionn: 0.3\n", "unknown keys"),
         ("name: x\nroughness_gd0_m3: 1e-4\nfriction: -1\n", "friction must lie"),
         ("friction: 0.3\n", "needs 'name'"),
+        ("name: x\nroughness_gd0_m3: 1e-4\nslabs:\n  length: 1.5\n", "'slabs' has unknown keys"),
+        ("name: x\nroughness_gd0_m3: 1e-4\nslabs: 1.5\n", "'slabs' must be a mapping"),
+        ("name: x\nroughness_gd0_m3: 1e-4\nslabs:\n  length_m: 1.5\n  fault_m: 0.5\n", "slabs.fault_m must lie"),
     ],
 )
 def test_malformed_terrain_file(tmp_path, text, match):
@@ -87,3 +90,21 @@ def test_a_field_beyond_the_memory_budget_is_refused_up_front_with_the_estimate(
         generate_heightfield(
             TERRAIN_CLASSES["dirt"], np.random.default_rng(0), x_range_m=(-2.0, 1e9), y_range_m=(-3.0, 3.0)
         )
+
+
+def test_slab_joints_step_the_surface_by_at_most_the_fault():
+    import dataclasses
+
+    from stability_nav.terrain import SlabSpec
+
+    flat = TerrainSpec(name="flat", roughness_gd0_m3=0.0)
+    slabs = dataclasses.replace(flat, slabs=SlabSpec(length_m=1.5, fault_m=0.006))
+    hf = generate_heightfield(slabs, np.random.default_rng(5), **RANGES)
+    away = hf.heights_m[:, hf.heights_m.shape[1] // 2 :]  # beyond the start pad's ramp
+    steps = np.abs(np.diff(away, axis=1))
+    assert 0.003 < steps.max() <= 0.006 + 1e-7  # joints step the surface, never by more than the fault
+    assert np.mean(steps > 1e-6) < 0.1  # and only at joints: a slab is flat (30 cells of 5 cm per 1.5 m)
+    assert len(np.unique(np.round(away[away.shape[0] // 2], 7))) >= 4  # a row crosses several slabs
+    assert not generate_heightfield(flat, np.random.default_rng(5), **RANGES).heights_m.any()
+    t = TerrainSpec.from_dict({"name": "walk", "iso_class": "B", "slabs": {"length_m": 1.5, "fault_m": 0.004}})
+    assert t.slabs == SlabSpec(1.5, 0.004) and TerrainSpec.from_dict(t.to_dict()) == t
