@@ -19,18 +19,12 @@ Command modules import only typer and light core modules at import time; every h
 MuJoCo, OpenCV) is imported inside the command, and only the commands that render (``simulate``, ``demo``)
 probe OpenGL, so ``stability-nav --help`` answers at once. Every command returns None; :func:`main` returns
 the exit status: 0 on success, 2 with one ``ERROR: ...`` line on stderr for a user error (a
-:class:`~stability_nav.errors.StabilityNavError` or a bad command line), 130 when interrupted. For the
-labelling commands :func:`main` starts importing their heavy modules (``labels.PRELOAD``) on a thread before
-typer parses the command line, which takes a while (typer builds a pydantic adapter per parameter): the two
-overlap.
+:class:`~stability_nav.errors.StabilityNavError` or a bad command line), 130 when interrupted.
 """
 
 from __future__ import annotations
 
-import importlib
 import sys
-import threading
-from collections.abc import Sequence
 
 import typer
 
@@ -66,36 +60,9 @@ def _click_exceptions():
     return exceptions
 
 
-#: Command -> modules to import on a thread while the command line is parsed.
-PRELOADS = {"label": labels.PRELOAD, "dataset": labels.PRELOAD}
-
-
-def preload(argv: Sequence[str]) -> threading.Thread | None:
-    """Start importing the modules of ``PRELOADS[command]`` on a thread; None for other commands and ``--help``.
-
-    An import that fails here is left for the command to raise, with its own message, when it imports the module.
-    """
-    command = next((a for a in argv if not a.startswith("-")), None)
-    names = () if {"--help", "-h"} & set(argv) else PRELOADS.get(command, ())
-    if not names or all(n in sys.modules for n in names):
-        return None
-
-    def load() -> None:
-        for name in names:
-            try:
-                importlib.import_module(name)
-            except Exception:  # noqa: BLE001 - reported by the command's own import
-                return
-
-    thread = threading.Thread(target=load, name="stability-nav-preload")
-    thread.start()
-    return thread
-
-
 def main(argv: list[str] | None = None) -> int:
     """Entry point; returns the process exit code (0 success, 2 user error, 130 interrupted)."""
     exc = _click_exceptions()
-    preload(sys.argv[1:] if argv is None else argv)
     try:
         code = app(args=argv, prog_name="stability-nav", standalone_mode=False)
     except StabilityNavError as err:
@@ -119,4 +86,4 @@ def _error(message: str, code: int = 2) -> int:
     return code
 
 
-__all__ = ["app", "main", "preload"]
+__all__ = ["app", "main"]

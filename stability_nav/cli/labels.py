@@ -33,10 +33,6 @@ from stability_nav.errors import ConfigError
 from stability_nav.spec import COVERAGE_MIN, WINDOW_STRIDE
 from stability_nav.topics import DEFAULT_TOPICS
 
-#: Modules ``label`` and ``dataset`` import first (numpy, OpenCV, rosbags and the labeller, about 0.3 s):
-#: :func:`stability_nav.cli.main` starts importing them while typer still builds the command line.
-PRELOAD = ("cv2", "stability_nav.estimator.labels.tables")
-
 # Shared option types (module level so typer resolves them from the string annotations).
 Inputs = Annotated[
     list[Path],

@@ -32,25 +32,6 @@ def test_help_imports_no_heavy_library_and_lists_every_command():
         assert f"  {command} " in out
 
 
-def test_labelling_commands_import_their_modules_on_a_thread_while_the_command_line_is_parsed():
-    code = (
-        "import sys, stability_nav.cli as c\n"
-        "assert c.preload(['train', 'd.npz']) is None and c.preload(['label', '--help']) is None\n"
-        "assert 'cv2' not in sys.modules\n"
-        "t = c.preload(['label', 'run.mcap', '--out', 'o'])\n"
-        "t.join(); print(all(m in sys.modules for m in c.PRELOADS['label']), 'rosbags.highlevel' in sys.modules)"
-    )
-    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout
-    assert out.split() == ["True", "True"]
-    code = (
-        "import sys, contextlib, io, stability_nav.cli as c\n"
-        "with contextlib.redirect_stdout(io.StringIO()): rc = c.main(['label', '--help'])\n"
-        f"print(rc, sorted(m for m in {HEAVY!r} if m in sys.modules))"
-    )
-    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout
-    assert out.strip() == "0 []"
-
-
 def test_every_command_is_registered_once():
     names = [c.name for c in app.registered_commands]
     groups = [g.name for g in app.registered_groups]
