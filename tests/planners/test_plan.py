@@ -137,7 +137,10 @@ def test_process_exits_cleanly_without_binding_leak_reports(tmp_path):
         "print('solved', r.solved)\n"
     )
     here = str(__import__("pathlib").Path(__file__).parent)
-    out = subprocess.run([sys.executable, "-c", code], cwd=here, capture_output=True, text=True, timeout=120)
+    # -X faulthandler: a crash (a segfault in about 2 of 100 runs, not yet reproduced outside pytest) prints the
+    # Python stack of every thread into out.stderr, which the assertion shows.
+    cmd = [sys.executable, "-X", "faulthandler", "-c", code]
+    out = subprocess.run(cmd, cwd=here, capture_output=True, text=True, timeout=120)
     assert out.returncode == 0, out.stderr
     assert "solved True" in out.stdout
     assert "leaked" not in out.stderr
