@@ -156,6 +156,10 @@ def _simplified(prob: Problem, path, time_s: float):
     return candidate if ok else None
 
 
+#: Length of each further solve() call while :attr:`PlannerConfig.extra_time_s` runs (s).
+EXTRA_SLICE_S = 0.25
+
+
 def solve(cf: CostField, start, goal, cfg) -> SolveOutput:
     """Plan with ``cfg`` (a :class:`~stability_nav.planners.plan.PlannerConfig`); returns plain numpy output."""
     ou.setLogLevel(ou.LOG_INFO if cfg.verbose else ou.LOG_WARN)
@@ -163,6 +167,12 @@ def solve(cf: CostField, start, goal, cfg) -> SolveOutput:
         planner = prob.make_planner(cfg.planner)
         t0 = time.perf_counter()
         status = planner.solve(cfg.time_limit_s)
+        # The tree is kept between solve() calls: search on in short slices until an exact solution or the extra
+        # budget ends (RRT* hands its path to the problem definition only when solve() returns, so an
+        # exact-solution termination condition would never fire inside one long call).
+        extra_end = time.perf_counter() + cfg.extra_time_s
+        while not prob.pdef.hasExactSolution() and (left := extra_end - time.perf_counter()) > 0:
+            status = planner.solve(min(left, EXTRA_SLICE_S))
         elapsed = time.perf_counter() - t0
         exact = bool(prob.pdef.hasExactSolution()) and str(status) == "Exact solution"
         out = SolveOutput(exact, str(status), planning_time_s=elapsed, callbacks=prob.stats.to_dict())

@@ -41,6 +41,8 @@ class PlannerConfig:
         planner: One of :data:`PLANNERS`; ``"auto"`` is BIT* on ``r2`` and Informed RRT* on the SE(2) spaces
             (BIT* crashes the process on Dubins and, intermittently, on Reeds-Shepp spaces in OMPL 2.0.1).
         time_limit_s: Planning time budget (s); optimising planners use all of it.
+        extra_time_s: Further time (s) the planner searches on, keeping its tree, when ``time_limit_s`` ends without
+            an exact solution; it stops at the first exact solution. 0 returns what ``time_limit_s`` found.
         state_space: ``"r2"`` (position only), ``"dubins"`` (forward only) or ``"reeds_shepp"`` (forward and back).
         turning_radius_m: Minimum turning radius of the SE(2) spaces (m).
         weight: Weight of the instability integral against travel time (s per instability-second).
@@ -54,6 +56,7 @@ class PlannerConfig:
 
     planner: str = "auto"
     time_limit_s: float = 2.0
+    extra_time_s: float = 0.0
     state_space: str = "r2"
     turning_radius_m: float = 1.0
     weight: float = 1.0
@@ -76,13 +79,15 @@ class PlannerConfig:
                 f"BIT* crashes on the {self.state_space} space in OMPL 2.0.1 (a segfault inside the bindings); "
                 f"use planner informed_rrtstar (or auto) with {self.state_space}, or bitstar with r2."
             )
-        for name in ("time_limit_s", "turning_radius_m", "simplify_time_s", "waypoint_spacing_m", "weight"):
+        floats = ("time_limit_s", "extra_time_s", "turning_radius_m", "simplify_time_s", "waypoint_spacing_m", "weight")
+        for name in floats:
             value = getattr(self, name)
             if isinstance(value, int) and not isinstance(value, bool):
                 object.__setattr__(self, name, float(value))  # OMPL's solve() takes a double, not an int
         checks = {
             "time_limit_s": self.time_limit_s > 0,
             "turning_radius_m": self.turning_radius_m > 0,
+            "extra_time_s": self.extra_time_s >= 0,
             "simplify_time_s": self.simplify_time_s >= 0,
             "waypoint_spacing_m": self.waypoint_spacing_m > 0,
         }

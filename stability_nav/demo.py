@@ -85,6 +85,8 @@ DEMO_ENTRIES: tuple[str, ...] = (
 #: The shipped PPO policy (package data of ``stability_nav.envs``) and its training settings.
 SHIPPED_POLICY = "policies/ppo_rough_terrain_nav.zip"
 SHIPPED_POLICY_CONFIG = "policies/ppo_rough_terrain_nav.json"
+#: Further planning time (s) if BIT*'s budget ends without an exact path (a loaded machine); it stops at the first.
+PLAN_EXTRA_TIME_S = 30.0
 
 Log = Callable[[str], None]
 
@@ -347,7 +349,7 @@ def plan_stage(out: Path, cfg: DemoConfig, log: Log = print):
     log(f"map {cfg.map_size_m:g} m x {cfg.map_size_m:g} m at {cfg.map_resolution_m:g} m, seed {cfg.seed}: {fractions}")
     costmap = StabilityCostmap.from_terrain_map(tmap, provisional_table())
     costmap.save(out / "map" / "costmap.npz")
-    pcfg = PlannerConfig(planner="bitstar", time_limit_s=cfg.plan_time_s)
+    pcfg = PlannerConfig(planner="bitstar", time_limit_s=cfg.plan_time_s, extra_time_s=PLAN_EXTRA_TIME_S)
     result = plan_to_folder(out / "map" / "costmap.npz", tmap.start, tmap.goal, cfg.threshold, out / "plan", pcfg)
     log(_plan_line(result))
     return tmap, costmap, result

@@ -91,7 +91,7 @@ def run_map(seed: int, args, table, estimator) -> dict:
     t0 = time.perf_counter()
     tmap = generate_terrain_map(seed, args.size, 0.1)
     costmap = StabilityCostmap.from_terrain_map(tmap, table)
-    cfg = PlannerConfig(planner="bitstar", time_limit_s=float(args.budget))
+    cfg = PlannerConfig(planner="bitstar", time_limit_s=float(args.budget), extra_time_s=30.0)
     planned = plan(costmap, tmap.start, tmap.goal, args.threshold, cfg)
     if not planned.solved:
         raise SystemExit(f"map {seed}: planning failed ({planned.status})")

@@ -25,6 +25,9 @@ def plan(
         ),
     ] = "auto",
     time_limit: Annotated[float, typer.Option(help="Planning time budget (s).")] = 2.0,
+    extra_time: Annotated[
+        float, typer.Option(help="Search on up to this long (s) if the budget ends without an exact solution.")
+    ] = 0.0,
     state_space: Annotated[str, typer.Option(help="r2, dubins or reeds_shepp.")] = "r2",
     turning_radius: Annotated[float, typer.Option(help="Turning radius of dubins/reeds_shepp (m).")] = 1.0,
     weight: Annotated[float, typer.Option(help="Weight of the instability integral against time.")] = 1.0,
@@ -46,6 +49,7 @@ def plan(
     cfg = PlannerConfig(
         planner=planner,
         time_limit_s=time_limit,
+        extra_time_s=extra_time,
         state_space=state_space,
         turning_radius_m=turning_radius,
         weight=weight,

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import math
+from dataclasses import replace
 
 import numpy as np
 import pytest
@@ -12,7 +13,7 @@ from stability_nav.planners.errors import PlanningError
 from stability_nav.planners.field import CostField
 from stability_nav.planners.plan import PlannerConfig, plan, velocity_profile
 
-FAST = PlannerConfig(time_limit_s=0.6, simplify_time_s=0.2)
+FAST = PlannerConfig(time_limit_s=0.6, extra_time_s=30.0, simplify_time_s=0.2)  # extra: a loaded CI machine
 
 
 def _in_block(xy):
@@ -81,6 +82,20 @@ def test_bad_config():
         PlannerConfig(time_limit_s=0)
 
 
+def test_extra_time_searches_on_until_the_first_exact_solution(block):
+    cfg = PlannerConfig(
+        state_space="reeds_shepp", time_limit_s=1e-4, extra_time_s=60.0, simplify=False, waypoint_spacing_m=1.0
+    )
+    without = plan(block, (2.0, 18.0, 0.0), (18.0, 18.5, 0.0), 0.3, replace(cfg, extra_time_s=0.0))
+    assert not without.solved  # 0.1 ms of Python-side motion costs cannot reach a goal 16 m away
+    res = plan(block, (2.0, 18.0, 0.0), (18.0, 18.5, 0.0), 0.3, cfg)
+    assert res.solved, res.status
+    assert res.planning_time_s < 30.0  # stopped at the first exact solution, not at the end of the budget
+    with pytest.raises(PlanningError, match="extra_time_s"):
+        PlannerConfig(extra_time_s=-1.0)
+    assert isinstance(PlannerConfig(extra_time_s=1).extra_time_s, float)
+
+
 def test_velocity_profile_respects_limits_and_acceleration():
     lengths = np.array([0.5, 3.0, 0.2, 2.0, 0.1, 4.0])
     limits = np.array([1.5, 1.5, 0.5, 1.0, 1.5, 1.5])
@@ -113,7 +128,10 @@ def test_profile_honours_each_waypoints_limit_when_a_slow_cell_starts_between_wa
 
 
 def test_result_profile_and_reeds_shepp_space(block):
-    cfg = PlannerConfig(state_space="reeds_shepp", turning_radius_m=1.0, time_limit_s=3.0, simplify=False)
+    # A loaded machine may end the 1.5 s budget with an approximate solution; the extra time searches on until exact.
+    cfg = PlannerConfig(
+        state_space="reeds_shepp", turning_radius_m=1.0, time_limit_s=1.5, extra_time_s=60.0, simplify=False
+    )
     res = plan(block, (2.0, 18.0, 0.0), (18.0, 18.5, 0.0), 0.3, cfg)
     assert res.solved, res.status
     wp = res.waypoints

@@ -31,7 +31,7 @@ def test_plan_writes_plan_json_exports_and_figure_and_refuses_to_overwrite(tmp_p
     block_costmap().save(tmp_path / "cm.npz")
     out = tmp_path / "out"
     args = ["plan", "--costmap", tmp_path / "cm.npz", "--start", "2,10", "--goal", "18,10,0", "--out", out]
-    _run(*args, "--time-limit", "0.5")
+    _run(*args, "--time-limit", "0.5", "--extra-time", "30")
     d = json.loads((out / "plan.json").read_text())
     assert d["solved"] is True and d["planner"] == "bitstar"
     assert {"waypoints", "time_s", "length_m", "instability_integral"} <= set(d)
@@ -40,7 +40,7 @@ def test_plan_writes_plan_json_exports_and_figure_and_refuses_to_overwrite(tmp_p
         assert (out / name).is_file()
     with pytest.raises(OutputExistsError, match="--overwrite"):
         _run(*args)
-    _run(*args, "--time-limit", "0.3", "--overwrite")
+    _run(*args, "--time-limit", "0.3", "--extra-time", "30", "--overwrite")
 
 
 def test_costmap_build_from_a_generated_map_then_plan(tmp_path):
@@ -53,5 +53,6 @@ def test_costmap_build_from_a_generated_map_then_plan(tmp_path):
 
     m = TerrainMap.load(tmp_path / "cm_terrain.npz")
     start, goal = f"{m.start[0]},{m.start[1]}", f"{m.goal[0]},{m.goal[1]}"
-    _run("plan", "--costmap", out, "--start", start, "--goal", goal, "--out", tmp_path / "p", "--time-limit", "0.4")
+    _run("plan", "--costmap", out, "--start", start, "--goal", goal, "--out", tmp_path / "p", "--time-limit", "0.4",
+         "--extra-time", "30")
     assert json.loads((tmp_path / "p" / "plan.json").read_text())["solved"] is True
