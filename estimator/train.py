@@ -116,6 +116,8 @@ class TrainConfig:
         time_shift: Also add a circularly time-shifted copy of every training window (after mirroring, when
             ``mirror``), shifts drawn by ``numpy.random.default_rng(seed)`` (:func:`time_shift_windows`); same
             normalisation and ``n_train`` rule as ``mirror``.
+        time_shift_copies: How many shifted copies of every window ``time_shift`` adds (each with its own shifts,
+            drawn one after the other from the same generator; 1 is the shipped recipe).
     """
 
     epochs: int = 100
@@ -129,6 +131,7 @@ class TrainConfig:
     eval_batch_size: int = 256
     mirror: bool = False
     time_shift: bool = False
+    time_shift_copies: int = 1
 
     def validate(self) -> None:
         """Raise ConfigError on an unusable setting."""
@@ -141,6 +144,7 @@ class TrainConfig:
             "seed": "seed",
             "eval_batch_size": "batch_size",
             "num_threads": "threads",
+            "time_shift_copies": "time_shift_copies",
         }
         for name, key in ranges.items():
             if getattr(self, name) is not None:
@@ -210,6 +214,7 @@ class TrainResult:
             "lr": self.config.lr,
             "batch_size": self.config.batch_size,
             "augmentation": [a for a in ("mirror", "time_shift") if getattr(self.config, a)],
+            **({"time_shift_copies": self.config.time_shift_copies} if self.config.time_shift_copies != 1 else {}),
             **(training_data or {}),
         }
         scores = {
@@ -611,11 +616,14 @@ def finetune_c3(
 def augmented(X: np.ndarray, y: np.ndarray, cfg: TrainConfig) -> tuple[np.ndarray, np.ndarray]:
     """The training set ``(N, C, L), (N,)`` with ``cfg``'s augmentations: mirror images, then time shifts.
 
-    Returns ``(M, C, L), (M,)`` with M = N x (2 if ``mirror``) x (2 if ``time_shift``); the originals come first.
+    Returns ``(M, C, L), (M,)`` with M = N x (2 if ``mirror``) x (1 + ``time_shift_copies`` if ``time_shift``);
+    the originals come first.
     """
     if cfg.mirror:
         X, y = np.concatenate([X, mirror_windows(X)]), np.concatenate([y, y])
     if cfg.time_shift:
-        X = np.concatenate([X, time_shift_windows(X, np.random.default_rng(cfg.seed))])
-        y = np.concatenate([y, y])
+        rng = np.random.default_rng(cfg.seed)
+        copies = cfg.time_shift_copies
+        X = np.concatenate([X, *(time_shift_windows(X, rng) for _ in range(copies))])
+        y = np.tile(y, 1 + copies)
     return X, y

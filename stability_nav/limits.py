@@ -114,6 +114,7 @@ RANGES: dict[str, Range] = {
     "lr": Range(1e-15, 1.0),
     "weight_decay": Range(0.0, 1.0),
     "val_fraction": Range(0.01, 0.99),
+    "time_shift_copies": Range(1, 64, integer=True),
     "rate_hz": Range(1.0, 100_000.0, "Hz"),
 }
 

@@ -27,6 +27,17 @@ A second round (``--variants`` from :data:`RECIPE_VARIANTS`) starts from the rec
   statistics of that whole augmented set. The library's ``TrainConfig(mirror=True, time_shift=True)``, which the
   shipped recipe now uses, draws the same shifts but normalises with the real windows' statistics.
 
+A third round (``--variants`` from :data:`SHIPPED_VARIANTS`) starts from the recipe ``run.py`` ships now
+(pretrained, lr 3e-4, ``TrainConfig(mirror=True, time_shift=True)``, the paper's speed balancing) and changes one
+more thing:
+
+* ``shipped``: that recipe (the same training as ``run.py``'s fold with that seed);
+* ``shipped_2x_epochs``: twice the epochs (its best epochs were 27-30 of 30: is it still learning?);
+* ``shipped_no_balance``: no speed balancing (balancing keeps as many windows per speed as the fastest level
+  has, dropping ~40 % of the slower levels' windows: does the lost data matter more than the balance?);
+* ``shipped_3_shifts``: three shifted copies of every window instead of one (``time_shift_copies=3``: more of
+  what worked).
+
 Writes ``diagnose.md`` and ``diagnose.json`` beside this file; checkpoints to ``--work``.
 """
 
@@ -55,6 +66,7 @@ REPO = HERE.parents[1]
 IMU = slice(0, 6)
 VARIANTS = ("paper", "no_pretrain", "lr3e-4", "half_data", "mirror", "centred")
 RECIPE_VARIANTS = ("recipe", "recipe_2x_epochs", "recipe_wd", "recipe_shift")
+SHIPPED_VARIANTS = ("shipped", "shipped_2x_epochs", "shipped_no_balance", "shipped_3_shifts")
 
 
 def centred(X: np.ndarray) -> np.ndarray:
@@ -86,15 +98,19 @@ class Task:
 def run(task: Task) -> dict:
     data = load_dataset(task.dataset)
     recipe = task.variant.startswith("recipe")
+    shipped = task.variant.startswith("shipped")
     train = TrainConfig(
-        epochs=task.epochs * (2 if task.variant == "recipe_2x_epochs" else 1),
-        lr=3e-4 if task.variant == "lr3e-4" or recipe else 1e-4,
+        epochs=task.epochs * (2 if task.variant in ("recipe_2x_epochs", "shipped_2x_epochs") else 1),
+        lr=3e-4 if task.variant == "lr3e-4" or recipe or shipped else 1e-4,
         weight_decay=1e-3 if task.variant == "recipe_wd" else 0.0,
-        mirror=recipe and task.variant != "recipe_shift",  # recipe_shift mirrors below, before shifting
+        mirror=shipped or (recipe and task.variant != "recipe_shift"),  # recipe_shift mirrors below, then shifts
+        time_shift=shipped,
+        time_shift_copies=3 if task.variant == "shipped_3_shifts" else 1,
         seed=task.seed,
         num_threads=1,
     )
-    cfg = protocol.ProtocolConfig(test_terrain=task.fold, seed=task.seed, train=train)
+    balance = task.variant != "shipped_no_balance"
+    cfg = protocol.ProtocolConfig(test_terrain=task.fold, seed=task.seed, train=train, balance=balance)
     parts = protocol.split(data, cfg)
     test_X = parts.test.X
     if task.variant == "recipe_shift":
@@ -127,7 +143,7 @@ def run(task: Task) -> dict:
         "test": regression_metrics(parts.test.y, est.predict(test_X)),
         "val": regression_metrics(parts.val.y, est.predict(parts.val.X)),  # centred already for "centred"
     }
-    if task.variant in ("paper", "recipe"):
+    if task.variant in ("paper", "recipe", "shipped", "shipped_no_balance"):
         feat = FeatureBaseline(seed=task.seed).fit(parts.train.X, parts.train.y)
         out["features_test"] = regression_metrics(parts.test.y, feat.predict(parts.test.X))
     return out

@@ -256,3 +256,20 @@ def test_finetune_with_time_shift_adds_shifted_copies_after_the_mirror_images(da
     )
     np.testing.assert_allclose(r.mean, channel_stats(x_tr)[0])
     assert r.n_train == len(x_tr) and r.train_losses != mirrored.train_losses
+
+
+def test_time_shift_copies_add_independently_shifted_copies_from_one_generator(data) -> None:
+    from stability_nav.estimator.train import augmented, time_shift_windows
+
+    x_tr, y_tr, _, _ = data
+    cfg = dataclasses.replace(FAST, time_shift=True, time_shift_copies=3)
+    Xa, ya = augmented(x_tr, y_tr, cfg)
+    rng = np.random.default_rng(cfg.seed)
+    expected = [x_tr, *(time_shift_windows(x_tr, rng) for _ in range(3))]
+    np.testing.assert_array_equal(Xa, np.concatenate(expected))
+    np.testing.assert_array_equal(ya, np.tile(y_tr, 4))
+    assert not np.array_equal(expected[1], expected[2])  # each copy draws its own shifts
+    one, _ = augmented(x_tr, y_tr, dataclasses.replace(cfg, time_shift_copies=1))
+    np.testing.assert_array_equal(one, np.concatenate(expected[:2]))  # 1 copy: the shipped recipe, bit for bit
+    with pytest.raises(ConfigError, match="time_shift_copies"):
+        dataclasses.replace(cfg, time_shift_copies=0).validate()
