@@ -56,6 +56,9 @@ def train(
             "--time-shift", help="Add a copy of each training window rolled 0.25-0.75 of its length (augmentation)."
         ),
     ] = False,
+    time_shift_copies: Annotated[
+        int, ranged("time_shift_copies", "Shifted copies per window with --time-shift, each with its own shifts.")
+    ] = 1,
     arch: Annotated[
         str, typer.Option(help="Architecture with --init none: imunet, imunet2022 or resnet1d.")
     ] = "imunet",
@@ -67,7 +70,7 @@ def train(
     with prepare_output(out, kind="file", overwrite=overwrite):  # checked and locked before the dataset is read
         ckpt, res = _train(
             dataset, init, arch, no_velocity, balance, test_terrain, epochs, batch_size, lr, seed, threads, mirror,
-            time_shift,
+            time_shift, time_shift_copies,
         )
         from stability_nav.estimator.checkpoint import save_checkpoint
 
@@ -79,7 +82,8 @@ def train(
 
 
 def _train(
-    dataset, init, arch, no_velocity, balance, test_terrain, epochs, batch_size, lr, seed, threads, mirror, time_shift
+    dataset, init, arch, no_velocity, balance, test_terrain, epochs, batch_size, lr, seed, threads, mirror, time_shift,
+    time_shift_copies=1,
 ):
     """``train``'s library calls: read the dataset, check the split, train; returns ``(checkpoint, result)``."""
     from stability_nav.estimator import protocol
@@ -102,6 +106,7 @@ def _train(
             num_threads=threads,
             mirror=mirror,
             time_shift=time_shift,
+            time_shift_copies=time_shift_copies,
         ),
     )
     protocol.split(data, cfg)  # the held-out terrain exists and leaves terrains to train on, before training

@@ -151,3 +151,8 @@ def test_train_cli_augmentations_are_recorded_in_the_checkpoint(tmp_path):
     assert plain.training_data["augmentation"] == [] and aug.training_data["augmentation"] == ["mirror", "time_shift"]
     assert aug.training_data["n_train"] == plain.training_data["n_train"]
     assert aug.metrics["train_losses"] != plain.metrics["train_losses"]
+    three = ["--out", str(tmp_path / "three.pt"), "--mirror", "--time-shift", "--time-shift-copies", "3"]
+    assert main([*base, *three]) == 0
+    assert load_checkpoint(tmp_path / "three.pt").training_data["time_shift_copies"] == 3
+    assert main([*base, "--out", str(tmp_path / "bad.pt"), "--time-shift-copies", "0"]) == 2
+    assert not (tmp_path / "bad.pt").exists()

@@ -149,7 +149,8 @@ def test_process_exits_cleanly_without_binding_leak_reports(tmp_path):
     code = (
         "from conftest import block_costmap\n"
         "from stability_nav.planners.plan import PlannerConfig, plan\n"
-        "r = plan(block_costmap(), (2, 10), (18, 10), 0.3, PlannerConfig(time_limit_s=0.3, simplify_time_s=0.1))\n"
+        "cfg = PlannerConfig(time_limit_s=0.3, extra_time_s=30.0, simplify_time_s=0.1)\n"
+        "r = plan(block_costmap(), (2, 10), (18, 10), 0.3, cfg)\n"
         "r2 = plan(block_costmap(), (2, 10, 0), (18, 10, 0), 0.3, "
         "PlannerConfig(state_space='reeds_shepp', time_limit_s=0.3))\n"
         "print('solved', r.solved)\n"
