@@ -1,7 +1,7 @@
 """Estimator checkpoints: one ``.pt`` file holding everything needed to run a trained model.
 
 The file is a ``torch.save`` of a dict made only of plain types and tensors, so it loads with
-``torch.load(weights_only=True)``. Schema (``schema_version`` 2):
+``torch.load(weights_only=True)``. Schema (``schema_version`` 3):
 
 ```
 {"format": "stability_nav.estimator.checkpoint", "schema_version": 2, "package_version": "0.1.0",
@@ -9,8 +9,12 @@ The file is a ``torch.save`` of a dict made only of plain types and tensors, so 
  "state_dict": {name: tensor}, "task": "stability" | "velocity",
  "window_spec": WINDOW_SPEC.to_dict(), "normalization": {"mean": [C floats], "std": [C floats]},
  "input_transform": {"zero_channels": ["vx", "vy"] | [], "velocity_source": "gps" | "odom" | "wheel" | None},
- "c3_max": float | None, "training_data": {...}, "metrics": {...}}
+ "c3_max": float | None, "training_data": {...}, "metrics": {...}, "members": [member dict, ...]}
 ```
+``members`` (schema 3; empty for one network) makes the file a deep ensemble (:func:`ensemble_checkpoint`): each
+member is a whole checkpoint dict of its own (architecture, weights, normalisation, input transform); the
+ensemble's score is the mean of its members' scores. An ensemble's own ``state_dict`` is empty, its
+normalisation the identity (mean 0, std 1) and its input transform the identity: each member applies its own.
 ``input_transform`` says what was done to raw windows before normalisation in training (see
 :class:`InputTransform`); every runtime applies it, so callers always pass raw windows. Schema 1 files
 (no ``input_transform``) load with the identity transform: they were all written before the field
@@ -34,14 +38,15 @@ import torch
 
 from stability_nav import __version__
 from stability_nav.errors import CheckpointNotFoundError, ModelError
-from stability_nav.estimator.models import ARCHITECTURES, EstimatorNet, build_model
+from stability_nav.estimator.models import ARCHITECTURES, EstimatorNet, MeanEnsemble, build_model
 from stability_nav.io.atomic import atomic_open
 from stability_nav.spec import IMU_CHANNELS, WINDOW_SPEC, WindowSpec
 
 CHECKPOINT_FORMAT = "stability_nav.estimator.checkpoint"
-CHECKPOINT_SCHEMA = 2
-#: Schemas this version reads (1: before ``input_transform``, read as the identity transform).
-READABLE_SCHEMAS = (1, 2)
+CHECKPOINT_SCHEMA = 3
+#: Schemas this version reads (1: before ``input_transform``, read as the identity transform; 2: before
+#: ``members``, read as one network).
+READABLE_SCHEMAS = (1, 2, 3)
 
 #: Spec of 6-channel IMU-only windows used for velocity pretraining (WINDOW_SPEC minus vx, vy).
 PRETRAIN_SPEC = dataclasses.replace(WINDOW_SPEC, channels=IMU_CHANNELS)
@@ -128,6 +133,7 @@ class Checkpoint:
         package_version: stability-nav version that wrote it.
         schema_version: Schema of the file it was read from (files are always written with
             :data:`CHECKPOINT_SCHEMA`).
+        members: The networks of a deep ensemble (see :func:`ensemble_checkpoint`); empty for one network.
     """
 
     arch: str
@@ -143,13 +149,28 @@ class Checkpoint:
     metrics: dict = field(default_factory=dict)
     package_version: str = __version__
     schema_version: int = CHECKPOINT_SCHEMA
+    members: tuple[Checkpoint, ...] = ()
 
-    def build_model(self) -> EstimatorNet:
+    @property
+    def is_ensemble(self) -> bool:
+        """True for a deep ensemble (``members`` not empty)."""
+        return bool(self.members)
+
+    def build_model(self) -> EstimatorNet | MeanEnsemble:
         """Rebuild the network, load the weights and return it in eval mode.
+
+        For an ensemble, a :class:`~stability_nav.estimator.models.MeanEnsemble` of the members, each on raw
+        windows (its own input transform and normalisation inside).
 
         Raises:
             ModelError: The weights do not fit the architecture.
         """
+        if self.members:
+            from stability_nav.estimator.runtime import input_module
+
+            return MeanEnsemble(
+                [input_module(m.build_model(), m.mean, m.std, m.input_transform, m.spec) for m in self.members]
+            ).eval()
         model = build_model(self.arch, **self.arch_kwargs)
         try:
             model.load_state_dict(self.state_dict, strict=True)
@@ -188,6 +209,59 @@ def checkpoint_from_model(
     )
 
 
+def ensemble_checkpoint(
+    members: list[Checkpoint], training_data: dict | None = None, metrics: dict | None = None
+) -> Checkpoint:
+    """A deep-ensemble checkpoint: the mean score of ``members`` (e.g. one network per training seed).
+
+    Args:
+        members: Two or more single-network checkpoints of one architecture, window spec, task and ``c3_max``
+            (the same label scale); each keeps its own normalisation and input transform.
+        training_data: Summary of the ensemble (the members keep theirs).
+        metrics: Evaluation results of the ensemble.
+
+    Raises:
+        ModelError: Fewer than two members, a member that is an ensemble itself, or members that disagree.
+    """
+    members = list(members)
+    if len(members) < 2:
+        raise ModelError(f"An ensemble needs at least 2 member checkpoints, got {len(members)}.")
+    first = members[0]
+    for i, m in enumerate(members):
+        if m.is_ensemble:
+            raise ModelError(f"Ensemble member {i} is an ensemble itself; pass its members instead.")
+        same = {
+            "architecture": (m.arch, first.arch),
+            "window spec": (m.spec, first.spec),
+            "task": (m.task, first.task),
+            "c3_max": (m.c3_max, first.c3_max),
+        }
+        for what, (found, expected) in same.items():
+            if found != expected:
+                raise ModelError(
+                    f"Ensemble member {i} has {what} {found!r} but member 0 has {expected!r}; "
+                    "an ensemble's members must share architecture, window spec, task and C3 scale."
+                )
+    n = first.spec.n_channels
+    return Checkpoint(
+        arch=first.arch,
+        arch_kwargs=dict(first.arch_kwargs),
+        state_dict={},
+        mean=np.zeros(n, np.float32),
+        std=np.ones(n, np.float32),
+        spec=first.spec,
+        task=first.task,
+        c3_max=first.c3_max,
+        training_data={
+            "ensemble_of": len(members),
+            "train_terrains": sorted({str(t) for m in members for t in m.training_data.get("train_terrains") or []}),
+            **(training_data or {}),
+        },
+        metrics=dict(metrics or {}),
+        members=tuple(members),
+    )
+
+
 def _plain(value: object) -> object:
     """Convert numpy scalars/arrays, tuples and Paths to JSON-like plain types (weights_only-safe)."""
     if isinstance(value, dict):
@@ -222,10 +296,23 @@ def _to_dict(ckpt: Checkpoint) -> dict:
         "c3_max": None if ckpt.c3_max is None else float(ckpt.c3_max),
         "training_data": _plain(ckpt.training_data),
         "metrics": _plain(ckpt.metrics),
+        "members": [_to_dict(m) for m in ckpt.members],
     }
 
 
 def _check_consistent(ckpt: Checkpoint) -> None:
+    for i, m in enumerate(ckpt.members):
+        if m.is_ensemble or (m.arch, m.spec, m.task, m.c3_max) != (ckpt.arch, ckpt.spec, ckpt.task, ckpt.c3_max):
+            raise ModelError(
+                f"Ensemble member {i} is an ensemble or disagrees with the ensemble on architecture, window spec, "
+                "task or c3_max; rebuild it with ensemble_checkpoint."
+            )
+        _check_consistent(m)
+    if ckpt.members and (np.any(ckpt.mean != 0) or np.any(ckpt.std != 1) or not ckpt.input_transform.is_identity):
+        raise ModelError(
+            "An ensemble checkpoint's own normalisation and input transform must be the identity (each member "
+            "has its own); rebuild it with ensemble_checkpoint."
+        )
     n = ckpt.spec.n_channels
     for name, vec in (("mean", ckpt.mean), ("std", ckpt.std)):
         if np.shape(vec) != (n,):
@@ -302,6 +389,7 @@ def _from_dict(raw: dict, path: Path) -> Checkpoint:
             metrics=dict(raw.get("metrics") or {}),
             package_version=str(raw.get("package_version")),
             schema_version=int(raw["schema_version"]),
+            members=tuple(_from_dict(m, path) for m in raw.get("members") or ()),
         )
     except (KeyError, TypeError, ValueError) as err:
         raise ModelError(f"Checkpoint {str(path)!r} lacks or mangles field {err!s}; re-train it.") from err
@@ -340,7 +428,7 @@ def load_checkpoint(
     """
     path = Path(path)
     ckpt = _from_dict(_read(path), path)
-    if ckpt.arch not in ARCHITECTURES:
+    if any(m.arch not in ARCHITECTURES for m in (ckpt, *ckpt.members)):
         raise ModelError(
             f"Checkpoint {str(path)!r} uses architecture {ckpt.arch!r}, which this version does not "
             f"know (known: {sorted(ARCHITECTURES)}); upgrade stability-nav or re-train."

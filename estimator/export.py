@@ -29,7 +29,7 @@ import torch.nn.functional as F
 from torch import nn
 
 from stability_nav.errors import ModelError
-from stability_nav.estimator.models import DSBlock, IMUNet, NormalizedModel
+from stability_nav.estimator.models import DSBlock, IMUNet, MeanEnsemble, NormalizedModel
 from stability_nav.io.atomic import atomic_path
 from stability_nav.spec import WINDOW_SPEC
 
@@ -286,12 +286,16 @@ class FusedIMUNet(nn.Module):
 
 
 def fused_module(module: NormalizedModel) -> nn.Module:
-    """:class:`FusedIMUNet` of an IMUNet's module; any other architecture's module unchanged.
+    """:class:`FusedIMUNet` of an IMUNet's module; any other architecture's module unchanged; an ensemble's
+    (:class:`~stability_nav.estimator.models.MeanEnsemble`) with each member fused.
 
     Raises:
         ModelError: The IMUNet layout differs from the one the fused graph knows (e.g. ``head_kernel`` != 1).
     """
     net = getattr(module, "model", None)
+    if isinstance(net, MeanEnsemble):
+        members = MeanEnsemble([fused_module(m) for m in net.members])
+        return NormalizedModel(members, module.mean.reshape(-1).numpy(), module.std.reshape(-1).numpy()).eval()
     if not isinstance(net, IMUNet):
         return module
     if net.head_kernel != 1 or net.training or module.training:

@@ -402,6 +402,31 @@ class NormalizedModel(nn.Module):
         return self.model((x - self.mean) / self.std)
 
 
+class MeanEnsemble(nn.Module):
+    """Mean of several models' outputs, each clipped to [0, 1] first: a deep ensemble on raw windows.
+
+    Args:
+        members: Modules on raw windows ``(B, C, L) -> (B, n_outputs)`` (e.g. :class:`NormalizedModel`), all with
+            the same number of outputs.
+    """
+
+    def __init__(self, members: list[nn.Module]) -> None:
+        super().__init__()
+        if len(members) < 1:
+            raise ValueError("MeanEnsemble needs at least one member.")
+        self.members = nn.ModuleList(members)
+
+    @property
+    def n_outputs(self) -> int:
+        """Outputs per window (those of the members)."""
+        first = self.members[0]
+        return int(getattr(first, "n_outputs", None) or getattr(getattr(first, "model", None), "n_outputs", 1))
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        """``(B, C, L)`` raw windows -> ``(B, n_outputs)``, the mean of the members' clipped outputs."""
+        return torch.stack([m(x).clamp(0.0, 1.0) for m in self.members]).mean(dim=0)
+
+
 def count_params(model: nn.Module, trainable_only: bool = False) -> int:
     """Number of parameters (BatchNorm running statistics excluded: they are buffers)."""
     return int(sum(p.numel() for p in model.parameters() if p.requires_grad or not trainable_only))

@@ -546,7 +546,8 @@ def _start_model(pretrained: Pretrained, arch: str, arch_kwargs: dict | None, se
     if isinstance(pretrained, (str, os.PathLike)):
         pretrained = load_checkpoint(pretrained, expected_spec=None)
     if isinstance(pretrained, Checkpoint):
-        model = pretrained.build_model()
+        # An ensemble starts from its first member: fine-tuning makes one network.
+        model = (pretrained.members[0] if pretrained.is_ensemble else pretrained).build_model()
     elif isinstance(pretrained, TrainResult):
         model = copy.deepcopy(pretrained.model)
     elif isinstance(pretrained, EstimatorNet):

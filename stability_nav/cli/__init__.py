@@ -9,6 +9,7 @@ command            module                                       library
 ``dataset-stats``  :mod:`stability_nav.cli.labels`              ``estimator.labels.stats.table1``
 ``train``          :mod:`stability_nav.cli.model`               ``estimator.protocol.train_checkpoint``
 ``evaluate``       :mod:`stability_nav.cli.model`               ``estimator.protocol.evaluate_estimator``
+``ensemble``       :mod:`stability_nav.cli.model`               ``estimator.checkpoint.ensemble_checkpoint``
 ``demo``           :mod:`stability_nav.cli.demo`                ``stability_nav.demo.run_demo``
 ``label-path``     :mod:`stability_nav.cli.path_labels`         ``estimator.path_labels.pipeline.label_paths``
 ``plan``           :mod:`stability_nav.cli.plan`                ``stability_nav.planners.run.plan_to_folder``
@@ -45,6 +46,7 @@ app.command("dataset")(labels.dataset)
 app.command("dataset-stats")(labels.dataset_stats)
 app.command("train")(model.train)
 app.command("evaluate")(model.evaluate)
+app.command("ensemble")(model.ensemble)
 app.command("demo")(demo.demo)
 app.add_typer(rl.app, name="rl")
 app.command("label-path")(path_labels.label_path)

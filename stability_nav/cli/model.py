@@ -120,8 +120,27 @@ def _train(
     )
 
 
+def ensemble(
+    members: Annotated[
+        list[Path],
+        typer.Argument(help="Two or more stability checkpoints of one architecture and C3 scale (e.g. one per seed)."),
+    ],
+    out: Annotated[Path, typer.Option(help="Ensemble checkpoint to write (.pt).")],
+    overwrite: Annotated[bool, typer.Option(help="Replace an existing checkpoint at --out.")] = False,
+) -> None:
+    """Combine checkpoints into one deep-ensemble checkpoint that scores the mean of their scores."""
+    from stability_nav.io.outputs import prepare_output
+
+    with prepare_output(out, kind="file", overwrite=overwrite):
+        from stability_nav.estimator.checkpoint import ensemble_checkpoint, load_checkpoint, save_checkpoint
+
+        ckpts = [load_checkpoint(p, expected_task="stability") for p in members]
+        save_checkpoint(out, ensemble_checkpoint(ckpts, training_data={"members": [str(p) for p in members]}))
+    print(f"ensemble of {len(members)} {ckpts[0].arch} networks -> {out}")
+
+
 def evaluate(
-    model: Annotated[Path, typer.Argument(help="Checkpoint from `stability-nav train`.")],
+    model: Annotated[Path, typer.Argument(help="Checkpoint from `stability-nav train` or `ensemble`.")],
     dataset: Annotated[Path, typer.Argument(help="Dataset .npz.")],
     out: Annotated[Path, typer.Option(help="Folder for metrics.json, metrics.md and the figures.")],
     terrain: Annotated[str, typer.Option(help="Terrain to evaluate on (unseen in training).")] = "grass",

@@ -101,3 +101,19 @@ def test_fused_graph_equals_the_reference(keep_velocity: bool, tmp_path) -> None
     assert got.shape == (5, 1) and np.abs(got - _reference(ref, x)).max() <= TOL
     other = NormalizedModel(_model("imunet2022"), MEAN, STD).eval()
     assert fused_module(other) is other  # architectures without a fused form export as they are
+
+
+def test_fused_graph_of_an_ensemble_fuses_every_member(tmp_path) -> None:
+    from stability_nav.estimator.export import FusedIMUNet, fused_module
+    from stability_nav.estimator.models import MeanEnsemble
+
+    members = [NormalizedModel(_model("imunet"), MEAN, STD * s).eval() for s in (1.0, 2.0)]
+    ref = NormalizedModel(MeanEnsemble(members), np.zeros(8), np.ones(8)).eval()
+    fused = fused_module(ref)
+    assert all(isinstance(m, FusedIMUNet) for m in fused.model.members)
+    x = _raw(6, 3)
+    expected = np.mean([np.clip(_reference(m, x), 0, 1) for m in members], axis=0)
+    assert np.abs(_reference(fused, x) - expected).max() <= TOL
+    path = export_onnx(ref, tmp_path / "ensemble.onnx", fused=True)
+    got = onnx_session(path, num_threads=1).run(None, {INPUT_NAME: x})[0]
+    assert got.shape == (6, 1) and np.abs(got - expected).max() <= TOL

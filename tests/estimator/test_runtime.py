@@ -98,7 +98,7 @@ def test_checkpoint_mismatches_are_model_errors(ckpt_path, tmp_path) -> None:
         load_checkpoint(ckpt_path, expected_spec=other_rate)
     with pytest.raises(ModelError, match="holds architecture 'imunet2022', expected 'imunet'"):
         load_checkpoint(ckpt_path, expected_arch="imunet")
-    with pytest.raises(ModelError, match=r"has schema 99, expected one of \[1, 2\]"):
+    with pytest.raises(ModelError, match=r"has schema 99, expected one of \[1, 2, 3\]"):
         load_checkpoint(_resave(ckpt_path, tmp_path, schema_version=99))
     with pytest.raises(ModelError, match="architecture 'transformer'"):
         load_checkpoint(_resave(ckpt_path, tmp_path, architecture={"name": "transformer", "kwargs": {}}))
@@ -407,3 +407,88 @@ def test_estimator_pickles_without_its_session(ckpt_path) -> None:
     x = _raw(2)
     before = est.predict(x)
     np.testing.assert_allclose(pickle.loads(pickle.dumps(est)).predict(x), before, atol=1e-7)
+
+
+# ------------------------------------------------------------------------------------------- ensembles
+
+
+@pytest.fixture(scope="module")
+def ensemble_path(ckpt_path, no_velocity_path, tmp_path_factory):
+    from stability_nav.estimator.checkpoint import ensemble_checkpoint
+
+    second = dataclasses.replace(load_checkpoint(no_velocity_path), c3_max=37.5)  # another input transform too
+    second = dataclasses.replace(second, state_dict=checkpoint_from_model(_model(seed=1), MEAN, STD).state_dict)
+    ens = ensemble_checkpoint([load_checkpoint(ckpt_path), second], training_data={"note": "two seeds"})
+    return save_checkpoint(tmp_path_factory.mktemp("ensemble") / "ensemble.pt", ens)
+
+
+@pytest.mark.parametrize("backend", ["torch", "onnx"])
+def test_ensemble_scores_the_mean_of_its_members(ensemble_path, ckpt_path, backend) -> None:
+    ens = load_checkpoint(ensemble_path)
+    assert ens.is_ensemble and len(ens.members) == 2 and ens.c3_max == 37.5
+    assert ens.training_data["ensemble_of"] == 2 and ens.training_data["note"] == "two seeds"
+    assert ens.members[1].input_transform == NO_VELOCITY and ens.state_dict == {}
+    x = _raw(40, seed=5)
+    expected = np.mean(
+        [np.clip(_reference_scores(ckpt_path, x, InputTransform()), 0, 1),
+         np.clip(_reference_scores_of(ens.members[1], x), 0, 1)],
+        axis=0,
+    )
+    est = StabilityEstimator.from_checkpoint(ensemble_path, backend=backend)
+    np.testing.assert_allclose(est.predict(x), expected, atol=1e-5)
+    assert est.predict_one(x[3]) == pytest.approx(float(expected[3]), abs=1e-5)
+    member = StabilityEstimator.from_checkpoint(ckpt_path, backend=backend).predict(x)
+    assert np.abs(member - expected).max() > 1e-3  # the second member matters
+
+
+def _reference_scores_of(ckpt, x: np.ndarray) -> np.ndarray:
+    model = ckpt.build_model()
+    z = (ckpt.input_transform.apply(x) - ckpt.mean[None, :, None]) / ckpt.std[None, :, None]
+    with torch.no_grad():
+        return model(torch.from_numpy(z.astype(np.float32)))[:, 0].numpy()
+
+
+def test_ensemble_members_must_agree(ckpt_path, ensemble_path, tmp_path) -> None:
+    from stability_nav.estimator.checkpoint import ensemble_checkpoint
+
+    one = load_checkpoint(ckpt_path)
+    with pytest.raises(ModelError, match="at least 2 member"):
+        ensemble_checkpoint([one])
+    with pytest.raises(ModelError, match="member 1 has c3_max 2.0 but member 0 has 37.5"):
+        ensemble_checkpoint([one, dataclasses.replace(one, c3_max=2.0)])
+    with pytest.raises(ModelError, match="member 1 has architecture 'imunet'"):
+        other = checkpoint_from_model(build_model("imunet", 8, 1), MEAN, STD, c3_max=37.5)
+        ensemble_checkpoint([one, other])
+    with pytest.raises(ModelError, match="member 0 is an ensemble itself"):
+        ensemble_checkpoint([load_checkpoint(ensemble_path), one])
+    raw = torch.load(ensemble_path, weights_only=True)
+    raw["normalization"]["std"] = [2.0] * 8  # an ensemble's own normalisation must be the identity
+    torch.save(raw, tmp_path / "bad.pt")
+    with pytest.raises(ModelError, match="own normalisation and input transform must be the identity"):
+        load_checkpoint(tmp_path / "bad.pt")
+
+
+def test_finetuning_an_ensemble_starts_from_its_first_member(ensemble_path, ckpt_path) -> None:
+    from stability_nav.estimator.train import _start_model
+
+    model = _start_model(load_checkpoint(ensemble_path), "imunet2022", None, seed=0)
+    first = load_checkpoint(ckpt_path).build_model()
+    for (name, a), b in zip(model.state_dict().items(), first.state_dict().values(), strict=True):
+        assert torch.equal(a, b), name
+
+
+def test_ensemble_cli(ckpt_path, ensemble_path, tmp_path, capsys) -> None:
+    from stability_nav.cli import main
+
+    second = tmp_path / "second.pt"
+    save_checkpoint(second, load_checkpoint(ensemble_path).members[1])
+    out = tmp_path / "e.pt"
+    assert main(["ensemble", str(ckpt_path), str(second), "--out", str(out)]) == 0
+    assert "ensemble of 2 imunet2022 networks" in capsys.readouterr().out
+    assert load_checkpoint(out).training_data["members"] == [str(ckpt_path), str(second)]
+    assert main(["ensemble", str(ckpt_path), str(second), "--out", str(out)]) == 2  # exists, no --overwrite
+    assert "--overwrite" in capsys.readouterr().err
+    assert main(["ensemble", str(ckpt_path), "--out", str(tmp_path / "one.pt")]) == 2
+    err = capsys.readouterr().err
+    assert err.startswith("ERROR:") and "at least 2 member" in err and err.count("\n") == 1
+    assert not (tmp_path / "one.pt").exists()
