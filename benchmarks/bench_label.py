@@ -13,7 +13,9 @@ Frames are made by warping a generated DICT_6X6_250 marker into 640x480 BGR fram
     ``detectMarkers`` of its camera frames in this process (rosbags ``AnyReader``, ``cv2.imdecode``, one
     detector), against (f) the whole ``stability-nav label BAG --out ...`` command in a fresh process
     (start-up, imports, IMU, windows, CSVs included). The figure of merit is (e)/(f) (aim >= 0.8), timed
-    interleaved, best of ``--bag-repeats``.
+    interleaved, best of ``--bag-repeats``. The command decodes JPEG frames straight to grey (the detector's
+    input; about 4x cheaper than a colour decode), so (e') gives the raw pass that decoding too, and (e')/(f)
+    is the stricter ratio.
 
 Prints a markdown table and the machine load (``os.getloadavg``); the figures of merit are the ratios
 (c)/(b) (aim >= 0.9) and (e)/(f). On a loaded machine (b) and (c) wander by several percent between repeats;
@@ -172,8 +174,9 @@ def record_bag(folder: Path) -> Path:
     return record_trial(cfg, folder)[0]
 
 
-def raw_bag_pass(bag: Path) -> tuple[float, int, int]:
-    """(e): seconds to read, decode and ``detectMarkers`` every camera frame of ``bag``; (s, frames, found)."""
+def raw_bag_pass(bag: Path, flag: int = cv2.IMREAD_UNCHANGED) -> tuple[float, int, int]:
+    """(e): seconds to read, decode (``cv2.imdecode`` with ``flag``) and ``detectMarkers`` every camera frame of
+    ``bag``; (s, frames, found). (e') decodes straight to grey (``cv2.IMREAD_GRAYSCALE``), as the command does."""
     from rosbags.highlevel import AnyReader
     from rosbags.typesys import Stores, get_typestore
 
@@ -187,7 +190,7 @@ def raw_bag_pass(bag: Path) -> tuple[float, int, int]:
         conns = [c for c in reader.connections if c.topic == DEFAULT_TOPICS.image]
         for conn, _, raw in reader.messages(conns):
             msg = reader.deserialize(raw, conn.msgtype)
-            img = cv2.imdecode(np.frombuffer(msg.data, np.uint8), cv2.IMREAD_UNCHANGED)
+            img = cv2.imdecode(np.frombuffer(msg.data, np.uint8), flag)
             found += detector.detectMarkers(img)[1] is not None
             n += 1
     return time.perf_counter() - t0, n, found
@@ -202,22 +205,24 @@ def label_command(bag: Path, out: Path) -> float:
 
 
 def bag_rows(bag: Path | None, repeats: int) -> list[tuple[str, float, str]]:
-    """Rows (e) and (f), timed interleaved on the same bag."""
+    """Rows (e), (e') and (f), timed interleaved on the same bag."""
     with tempfile.TemporaryDirectory() as tmp:
         bag = bag or record_bag(Path(tmp) / "bags")
         raw_bag_pass(bag)  # warm-up: imports, page cache
-        t_raw, t_cmd = [], []
+        t_raw, t_grey, t_cmd = [], [], []
         for _ in range(repeats):
             t, n, found = raw_bag_pass(bag)
             t_raw.append(t)
+            t_grey.append(raw_bag_pass(bag, cv2.IMREAD_GRAYSCALE)[0])
             t_cmd.append(label_command(bag, Path(tmp) / "labels"))
-    ratio = min(t_raw) / min(t_cmd)
+    ratio, ratio_grey = min(t_raw) / min(t_cmd), min(t_grey) / min(t_cmd)
     return [
         ("(e) raw read+decode+detect, bag", n / min(t_raw), f"{n} frames of {bag.name}, marker in {found}; in-process"),
+        ("(e') the same, JPEG decoded to grey", n / min(t_grey), "`cv2.IMREAD_GRAYSCALE`, as the command decodes"),
         (
             "(f) `stability-nav label` command",
             n / min(t_cmd),
-            f"whole command, fresh process; **(e)/(f) = {ratio:.3f}**",
+            f"whole command, fresh process; **(e)/(f) = {ratio:.3f}, (e')/(f) = {ratio_grey:.3f}**",
         ),
     ]
 

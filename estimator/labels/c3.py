@@ -589,11 +589,12 @@ def recording_detector(
     return MarkerDetector(dictionary, int(marker_id), detector_config)
 
 
-def image_frames(images) -> Iterator[tuple[int, Any]]:
-    """``images.lazy_frames()`` where the source has it (decoding left to the detection threads), else
-    ``images.frames()``: what :func:`detect_frames` takes."""
+def image_frames(images, grey: bool = True) -> Iterator[tuple[int, Any]]:
+    """``images.lazy_frames(grey)`` where the source has it (decoding left to the detection threads; JPEG frames
+    straight to grey, which is what the detector works on), else ``images.frames()``: what :func:`detect_frames`
+    takes."""
     lazy = getattr(images, "lazy_frames", None)
-    return lazy() if lazy is not None else images.frames()
+    return lazy(grey=grey) if lazy is not None else images.frames()
 
 
 @dataclass(frozen=True)

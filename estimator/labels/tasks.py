@@ -66,9 +66,9 @@ class TickingImages:
             yield item
             self._tick()
 
-    def lazy_frames(self) -> Iterator[tuple[int, Any]]:
-        """The inner source's ``lazy_frames()`` (or ``frames()``), ticking as each frame is read."""
-        for item in image_frames(self._inner):
+    def lazy_frames(self, grey: bool = False) -> Iterator[tuple[int, Any]]:
+        """The inner source's ``lazy_frames(grey)`` (or ``frames()``), ticking as each frame is read."""
+        for item in image_frames(self._inner, grey):
             yield item
             self._tick()
 

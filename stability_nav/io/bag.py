@@ -294,9 +294,15 @@ def read_bag(path: str | Path, *, topics: Topics = DEFAULT_TOPICS, required: Col
     return Recording(source=source, images=images, camera_info=camera_info, metadata=meta, **streams)
 
 
-def decode_compressed(msg: Any) -> np.ndarray:
-    """Decode a sensor_msgs/CompressedImage (JPEG, PNG, ...) to BGR (H, W, 3) or grey (H, W) uint8."""
-    img = cv2.imdecode(np.frombuffer(msg.data, dtype=np.uint8), cv2.IMREAD_UNCHANGED)
+def decode_compressed(msg: Any, grey: bool = False) -> np.ndarray:
+    """Decode a sensor_msgs/CompressedImage (JPEG, PNG, ...) to BGR (H, W, 3) or grey (H, W) uint8.
+
+    With ``grey``, a JPEG is decoded straight to its luma (H, W), what a marker detector works on: libjpeg
+    skips the chroma upsampling and colour conversion, about 4x faster than a colour decode of a 640x480 frame.
+    Other formats decode as they are.
+    """
+    jpeg = grey and any(tag in str(msg.format).lower() for tag in ("jpeg", "jpg"))
+    img = cv2.imdecode(np.frombuffer(msg.data, dtype=np.uint8), cv2.IMREAD_GRAYSCALE if jpeg else cv2.IMREAD_UNCHANGED)
     if img is None:
         raise RecordingError(f"compressed image (format {msg.format!r}) cannot be decoded: corrupt data?")
     if img.dtype != np.uint8:
@@ -304,8 +310,12 @@ def decode_compressed(msg: Any) -> np.ndarray:
     return cv2.cvtColor(img, cv2.COLOR_BGRA2BGR) if img.ndim == 3 and img.shape[2] == 4 else img
 
 
-def decode_raw(msg: Any) -> np.ndarray:
-    """Convert a sensor_msgs/Image to BGR (H, W, 3) or grey (H, W) uint8 (``step`` row padding removed)."""
+def decode_raw(msg: Any, grey: bool = False) -> np.ndarray:
+    """Convert a sensor_msgs/Image to BGR (H, W, 3) or grey (H, W) uint8 (``step`` row padding removed).
+
+    ``grey`` is accepted for symmetry with :func:`decode_compressed` and changes nothing: a raw image costs
+    nothing to decode.
+    """
     enc = msg.encoding.lower()
     if enc not in RAW_ENCODINGS:
         raise RecordingError(f"image encoding {msg.encoding!r} is not supported; use one of {sorted(RAW_ENCODINGS)}")
@@ -370,17 +380,18 @@ class BagImageSource:
         for t_ns, decode in self.lazy_frames():
             yield t_ns, decode()
 
-    def lazy_frames(self) -> Iterator[tuple[int, Callable[[], np.ndarray]]]:
+    def lazy_frames(self, grey: bool = False) -> Iterator[tuple[int, Callable[[], np.ndarray]]]:
         """Yield ``(t_ns, decode)`` in bag order: ``decode()`` returns the image (as :meth:`frames` yields it).
 
         The message is read and deserialised here; the decoding is left to whoever calls ``decode``, e.g. a
-        worker thread (``cv2.imdecode`` releases the GIL), so frames decode in parallel.
+        worker thread (``cv2.imdecode`` releases the GIL), so frames decode in parallel. ``grey`` decodes JPEG
+        frames straight to grey (:func:`decode_compressed`), for a marker detector.
         """
         for t_ns, msgtype, msg in self._messages():
-            yield t_ns, functools.partial(self._decode, t_ns, IMAGE_DECODERS[msgtype], msg)
+            yield t_ns, functools.partial(self._decode, t_ns, IMAGE_DECODERS[msgtype], msg, grey)
 
-    def _decode(self, t_ns: int, decoder: Callable[[Any], np.ndarray], msg: Any) -> np.ndarray:
+    def _decode(self, t_ns: int, decoder: Callable[..., np.ndarray], msg: Any, grey: bool = False) -> np.ndarray:
         try:
-            return decoder(msg)
+            return decoder(msg, grey=True) if grey else decoder(msg)
         except RecordingError as err:
             raise RecordingError(f"{self._path}: {self._topic} frame at t = {t_ns} ns: {err}") from err

@@ -322,3 +322,35 @@ def test_project_errors_raised_while_the_bag_is_open_pass_through(make_bag):
     with pytest.raises(RecordingError, match=r"the imu topic '/nope' is not in the bag") as info:
         read_recording(make_bag("mcap"), topics=Topics(imu="/nope"))
     assert "not a readable" not in str(info.value)
+
+
+def test_grey_decoding_reads_a_jpeg_as_its_luma_and_leaves_other_formats_as_they_are():
+    from types import SimpleNamespace
+
+    import cv2
+
+    rng = np.random.default_rng(0)
+    img = cv2.GaussianBlur(rng.integers(0, 255, (48, 64, 3), dtype=np.uint8), (5, 5), 0)
+    jpeg = SimpleNamespace(format="rgb8; jpeg compressed bgr8", data=cv2.imencode(".jpg", img)[1].tobytes())
+    grey = bagmod.decode_compressed(jpeg, grey=True)
+    assert grey.shape == (48, 64) and grey.dtype == np.uint8
+    np.testing.assert_array_equal(grey, cv2.imdecode(np.frombuffer(jpeg.data, np.uint8), cv2.IMREAD_GRAYSCALE))
+    colour = bagmod.decode_compressed(jpeg)
+    assert colour.shape == (48, 64, 3)  # luma of the JPEG, within rounding of the colour decode's grey
+    assert np.abs(cv2.cvtColor(colour, cv2.COLOR_BGR2GRAY).astype(int) - grey).max() <= 2
+    png = SimpleNamespace(format="png", data=cv2.imencode(".png", img)[1].tobytes())
+    np.testing.assert_array_equal(bagmod.decode_compressed(png, grey=True), img)  # not a JPEG: as it is
+
+
+def test_the_labeller_asks_the_bag_for_grey_frames(make_bag, monkeypatch):
+    from stability_nav.estimator.labels.c3 import image_frames
+
+    rec = _read(make_bag("mcap"))
+    flags = []
+    real = bagmod.IMAGE_DECODERS["sensor_msgs/msg/CompressedImage"]
+    monkeypatch.setitem(
+        bagmod.IMAGE_DECODERS, "sensor_msgs/msg/CompressedImage", lambda m, grey=False: flags.append(grey) or real(m)
+    )
+    _, decode = next(iter(image_frames(rec.images)))
+    decode()
+    assert flags == [True]
