@@ -1,12 +1,15 @@
-"""Does averaging the seeds' IMUNets close the gap to the feature baseline? (a variant beside the default)
+"""Does averaging the seeds' IMUNets close the gap to the feature baseline? Seed ensembles of every fold.
 
-    python experiments/generalisation/ensemble.py [--work runs/generalisation]
+    python experiments/generalisation/ensemble.py [--work runs/generalisation] [--install-default]
 
 Reads the checkpoints ``run.py`` saved (``WORK/<fold>_s<seed>/imunet.pt``, the paper's architecture with the
-generalisation recipe) and, per held-out terrain, compares the MSE of each single network (mean ± sd over seeds)
-with the MSE of the mean of the seeds' predictions (an ensemble of the same networks, no training), against the
-feature baseline's mean MSE from ``results.json`` (same folds, same test windows). Writes ``ensemble.md`` and
-``ensemble.json`` here. Inference only: about a minute on 2 cores.
+generalisation recipe), joins each fold's seeds into one deep-ensemble checkpoint
+(:func:`~stability_nav.estimator.checkpoint.ensemble_checkpoint`, ``WORK/<fold>_ensemble.pt``: the mean of the
+networks' scores, no training) and, per held-out terrain, compares the MSE of each single network (mean ± sd over
+seeds) with the ensemble's (scored through :class:`~stability_nav.estimator.runtime.StabilityEstimator`, as users
+run it), against the feature baseline's mean MSE from ``results.json`` (same folds, same test windows). Writes
+``ensemble.md`` and ``ensemble.json`` here. ``--install-default`` ships the ensemble of the fold trained on all
+four classes as the package's default estimator, with its model card. Inference only: a few minutes on 2 cores.
 """
 
 from __future__ import annotations
@@ -18,6 +21,7 @@ from pathlib import Path
 
 import numpy as np
 
+from stability_nav.estimator.checkpoint import ensemble_checkpoint, load_checkpoint, save_checkpoint
 from stability_nav.estimator.labels.dataset import load_dataset
 from stability_nav.estimator.metrics import regression_metrics
 from stability_nav.estimator.runtime import StabilityEstimator
@@ -25,7 +29,8 @@ from stability_nav.estimator.runtime import StabilityEstimator
 HERE = Path(__file__).resolve().parent
 REPO = HERE.parents[1]
 sys.path.insert(0, str(HERE))
-from run import ALL, slug  # noqa: E402 - the study's own fold names and folder names
+import run as study  # noqa: E402 - the study's fold names, folder names and model card
+from run import ALL, slug  # noqa: E402
 
 
 def test_sets(dataset: Path, unseen: Path, held_out: str) -> dict[str, tuple[np.ndarray, np.ndarray]]:
@@ -40,6 +45,9 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--work", type=Path, default=REPO / "runs" / "generalisation")
     ap.add_argument("--dataset", type=Path, default=REPO / "runs" / "paper_reproduction" / "dataset.npz")
     ap.add_argument("--results", type=Path, default=HERE / "results.json")
+    ap.add_argument(
+        "--install-default", action="store_true", help="ship the all-classes fold's seed ensemble as the default"
+    )
     args = ap.parse_args(argv)
     unseen = args.work / "unseen.npz"
     inputs = ((args.results, "run.py's results"), (args.dataset, "the dataset"), (unseen, "the unseen recordings"))
@@ -58,10 +66,14 @@ def main(argv: list[str] | None = None) -> int:
             print(f"ERROR: checkpoint {missing[0]!r} not found; rerun python experiments/generalisation/run.py.")
             return 2
         nets = [StabilityEstimator.from_checkpoint(c) for c in ckpts]
+        members = [load_checkpoint(c) for c in ckpts]
+        info = {"held_out": held_out, "seeds": seeds, "members": [study._shown(c) for c in ckpts]}
+        ens_path = save_checkpoint(args.work / f"{slug(held_out)}_ensemble.pt", ensemble_checkpoint(members, info))
+        ensemble = StabilityEstimator.from_checkpoint(ens_path)
         for terrain, (X, y) in test_sets(args.dataset, args.work / "unseen.npz", held_out).items():
             preds = np.stack([n.predict(X) for n in nets])
             single = [regression_metrics(y, p) for p in preds]
-            ens = regression_metrics(y, preds.mean(axis=0))
+            ens = regression_metrics(y, ensemble.predict(X))
             feat = float(np.mean(table[terrain]["models"]["features"]["mse"][0]))
             rows.append(
                 {
@@ -94,6 +106,9 @@ def main(argv: list[str] | None = None) -> int:
         )
     (HERE / "ensemble.md").write_text("\n".join(lines) + "\n")
     print("\n".join(lines))
+    if args.install_default:
+        card = study.model_card(table, results["rows"], study.config_from_results(results), ensemble_rows=rows)
+        study.install_default(args.work / f"{slug(ALL)}_ensemble.pt", card)
     return 0
 
 

@@ -265,24 +265,73 @@ def markdown(table: dict, args, wall_s: float) -> str:
     return "\n".join(lines) + "\n"
 
 
-def model_card(table: dict, rows: list[dict], args) -> str:
-    """The shipped estimator's model card: what it was trained on and how every fold of the study scored."""
+def config_from_results(results: dict) -> argparse.Namespace:
+    """The study's settings as ``main`` parsed them, from ``results.json`` (its ``config`` holds strings)."""
+    c = results["config"]
+    return argparse.Namespace(
+        seeds=c["seeds"],
+        epochs=int(c["epochs"]),
+        lr=float(c["lr"]),
+        drives=int(c["drives"]),
+        drive_s=float(c["drive_s"]),
+        pretrain_epochs=int(c["pretrain_epochs"]),
+        dataset=Path(c["dataset"]),
+    )
+
+
+def model_card(table: dict, rows: list[dict], args, ensemble_rows: list[dict] | None = None) -> str:
+    """The shipped estimator's model card: what it was trained on and how every fold of the study scored.
+
+    With ``ensemble_rows`` (``ensemble.py``'s rows), the card describes the seed ensemble of the all-classes fold
+    and gives every fold's seed-ensemble MSE beside the single networks'.
+    """
     rep = _reproduction()
     data = load_dataset(args.dataset)
-    row = next(r for r in rows if r["held_out"] == ALL and r["seed"] == int(args.seeds.split(",")[0]))
+    seeds = [int(s) for s in args.seeds.split(",")]
+    row = next(r for r in rows if r["held_out"] == ALL and r["seed"] == seeds[0])
+    ens = {r["terrain"]: r for r in ensemble_rows or []}
     lines = []
     for terrain, e in table.items():
         im, ft = e["models"]["imunet"], e["models"]["features"]
+        extra = f" {ens[terrain]['ensemble']['mse']:.3g} |" if ens else ""
         lines.append(
             f"| {terrain} | {e['fold']} | {e['n']} | {im['r2'][0]:.2f} ± {im['r2'][1]:.2f} | "
-            f"{im['spearman'][0]:.2f} ± {im['spearman'][1]:.2f} | {im['mse'][0]:.4f} | {ft['mse'][0]:.4f} |"
+            f"{im['spearman'][0]:.2f} ± {im['spearman'][1]:.2f} | {im['mse'][0]:.3g} |{extra} {ft['mse'][0]:.3g} |"
         )
     counts = ", ".join(f"{t} {int((data.terrain == t).sum())}" for t in TERRAIN_NAMES)
+    if ens:
+        what = (
+            f"A deep ensemble (`ensemble_checkpoint`, checkpoint schema 3) of {len(seeds)} IMUNets, one per training "
+            f"seed ({args.seeds}: balancing, split, initialisation, time shifts and batch order differ); its score "
+            "is the mean of theirs (inference costs about as much as that many single networks). Each IMUNet "
+            "(2024 layout, written afresh; noise block removed, k1 head conv, "
+            "dropout 0.5, sigmoid output) maps"
+        )
+        header = (
+            "| test terrain | held out | windows | R^2 | Spearman | MSE | seed-ensemble MSE | feature baseline MSE |"
+        )
+        rule = "|---|---|---:|---:|---:|---:|---:|---:|"
+        scope = (
+            f"the study's IMUNet mean ± sd over seeds {args.seeds} and, beside it, the mean of those seeds' networks "
+            "(`ensemble.py`, `ensemble.md`), each class held out in turn; the terrain files gravel and rock are "
+            "never trained on, scored by the all-classes fold, whose seed ensemble this checkpoint is"
+        )
+    else:
+        what = (
+            "IMUNet (2024 layout, written afresh; noise block removed, k1 head conv, dropout 0.5, sigmoid output) "
+            "mapping"
+        )
+        header = "| test terrain | held out | windows | R^2 | Spearman | MSE | feature baseline MSE |"
+        rule = "|---|---|---:|---:|---:|---:|---:|"
+        scope = (
+            f"IMUNet mean ± sd over seeds {args.seeds}, each class held out in turn; the terrain files gravel and "
+            f"rock are never trained on, scored by the all-classes model, of which this checkpoint is seed "
+            f"{row['seed']}"
+        )
     return f"""# Model card: stability-nav default estimator (`estimator/weights/default.pt`)
 
-**What it is.** IMUNet (2024 layout, written afresh; noise block removed, k1 head conv, dropout 0.5, sigmoid
-output) mapping an 8 x 200 window (gyro xyz rad/s, accel xyz m/s^2 with gravity, body vx vy m/s; 200 Hz, 1 s)
-to a stability score in [0, 1]: the window's C3 divided by C3_max = {data.c3_max:.4f} (the largest C3 of its
+**What it is.** {what} an 8 x 200 window (gyro xyz rad/s, accel xyz m/s^2 with gravity, body vx vy m/s; 200 Hz,
+1 s) to a stability score in [0, 1]: the window's C3 divided by C3_max = {data.c3_max:.4f} (the largest C3 of its
 training dataset). Load it with `stability_nav.estimator.runtime.load_default()`.
 
 **Data.** Simulated field trials only (stability-nav {__version__}, MuJoCo): an AgileX Scout 2.0-like robot
@@ -290,7 +339,7 @@ driving straight at 0.5 / 1.0 / 1.5 m/s toward a 1 m ArUco marker on all four te
 `stability_nav.terrain` ({len(data)} labelled windows: {counts}; `experiments/paper_reproduction/run.py --runs 7`,
 Table I in `experiments/paper_reproduction/table1_vs_paper.md`). Labels from the rendered camera frames through
 `cv2.aruco` with the paper's Algorithm 1; velocity channels from the simulated 10 Hz GNSS. Trained on
-{row["n_train"]} windows (speed-balanced per terrain, 85/15 stratified split).
+{row["n_train"]} windows{" per seed" if ens else ""} (speed-balanced per terrain, 85/15 stratified split).
 
 **Recipe.** Pretrained on IMUNet's own task (mean body velocity from 6-channel IMU windows) on
 {args.drives} free drives of {args.drive_s:g} s per terrain class ({args.pretrain_epochs} epochs), then fine-tuned on
@@ -300,20 +349,18 @@ window's left-right mirror image added and then a copy of every window rolled ci
 data (`experiments/generalisation/diagnose.md`); the time shift halves the error on held-out grass
 (`diagnose_recipe.md`, `diagnose_recipe_seeds.md`).
 
-**Generalisation** (`experiments/generalisation/results.md`; IMUNet mean ± sd over seeds {args.seeds}, each
-class held out in turn; the terrain files gravel and rock are never trained on, scored by the all-classes
-model, of which this checkpoint is seed {row["seed"]}):
+**Generalisation** (`experiments/generalisation/results.md`; {scope}):
 
-| test terrain | held out | windows | R^2 | Spearman | MSE | feature baseline MSE |
-|---|---|---:|---:|---:|---:|---:|
+{header}
+{rule}
 {chr(10).join(lines)}
 
 {rep.USE_AND_LIMITS}"""
 
 
-def install_default(ckpt: Path, table: dict, rows: list[dict], args) -> None:
+def install_default(ckpt: Path, card: str) -> None:
     """Ship ``ckpt`` as the package's default estimator with its model card."""
-    _reproduction().ship_default(ckpt, model_card(table, rows, args))
+    _reproduction().ship_default(ckpt, card)
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -384,7 +431,7 @@ def main(argv: list[str] | None = None) -> int:
     (HERE / "results.md").write_text(markdown(table, args, wall))
     print((HERE / "results.md").read_text())
     if args.install_default:
-        install_default(args.work / f"{slug(ALL)}_s{seeds[0]}" / "imunet.pt", table, rows, args)
+        install_default(args.work / f"{slug(ALL)}_s{seeds[0]}" / "imunet.pt", model_card(table, rows, args))
     return 0
 
 
