@@ -46,6 +46,7 @@ from stability_nav.estimator.checkpoint import (
     load_checkpoint,
 )
 from stability_nav.estimator.models import (
+    OUTPUT_ACTIVATIONS,
     EstimatorNet,
     build_model,
     replace_head,
@@ -118,6 +119,10 @@ class TrainConfig:
             normalisation and ``n_train`` rule as ``mirror``.
         time_shift_copies: How many shifted copies of every window ``time_shift`` adds (each with its own shifts,
             drawn one after the other from the same generator; 1 is the shipped recipe).
+        output_activation: Output of the C3 head during fine-tuning (a key of
+            :data:`~stability_nav.estimator.models.OUTPUT_ACTIVATIONS`): ``"sigmoid"`` (the paper's range) or
+            ``"identity"`` (plain regression; the runtime clips scores to [0, 1]). The sigmoid's gradient vanishes
+            as a prediction nears 0, where many C3 labels lie, so the identity head learns the zeros faster.
     """
 
     epochs: int = 100
@@ -132,9 +137,14 @@ class TrainConfig:
     mirror: bool = False
     time_shift: bool = False
     time_shift_copies: int = 1
+    output_activation: str = "sigmoid"
 
     def validate(self) -> None:
         """Raise ConfigError on an unusable setting."""
+        if self.output_activation not in OUTPUT_ACTIVATIONS:
+            raise ConfigError(
+                f"TrainConfig.output_activation = {self.output_activation!r}; use one of {sorted(OUTPUT_ACTIVATIONS)}."
+            )
         ranges = {
             "epochs": "epochs",
             "batch_size": "batch_size",
@@ -541,8 +551,11 @@ def pretrain_velocity(
 Pretrained = EstimatorNet | TrainResult | Checkpoint | str | os.PathLike | None
 
 
-def _start_model(pretrained: Pretrained, arch: str, arch_kwargs: dict | None, seed: int) -> EstimatorNet:
-    """A fresh 8-channel stability model, or a copy of a pretrained one widened and re-headed."""
+def _start_model(
+    pretrained: Pretrained, arch: str, arch_kwargs: dict | None, seed: int, activation: str = "sigmoid"
+) -> EstimatorNet:
+    """A fresh 8-channel stability model, or a copy of a pretrained one widened and re-headed (one output with
+    ``activation``; a head with another activation is re-initialised)."""
     if isinstance(pretrained, (str, os.PathLike)):
         pretrained = load_checkpoint(pretrained, expected_spec=None)
     if isinstance(pretrained, Checkpoint):
@@ -555,11 +568,11 @@ def _start_model(pretrained: Pretrained, arch: str, arch_kwargs: dict | None, se
     else:
         with torch.random.fork_rng(devices=[]):
             torch.manual_seed(seed)
-            return build_model(arch, WINDOW_SPEC.n_channels, 1, **(arch_kwargs or {}))
+            return build_model(arch, WINDOW_SPEC.n_channels, 1, output_activation=activation, **(arch_kwargs or {}))
     if model.in_channels < WINDOW_SPEC.n_channels:
         widen_stem(model, WINDOW_SPEC.n_channels, seed=seed)
-    if model.n_outputs != 1 or model.output_activation != "sigmoid":
-        replace_head(model, 1, "sigmoid", seed=seed)
+    if model.n_outputs != 1 or model.output_activation != activation:
+        replace_head(model, 1, activation, seed=seed)
     return model.train()
 
 
@@ -604,7 +617,8 @@ def finetune_c3(
                 f"[{np.nanmin(labels)!r}, {np.nanmax(labels)!r}]; normalise by c3_max first."
             )
     Xt, yt, Xv, yv = _split_or_given(X8, y, X_val, y_val, cfg, _stratified_splitter)
-    model = _start_model(pretrained, arch, arch_kwargs, cfg.seed)
+    cfg.validate()
+    model = _start_model(pretrained, arch, arch_kwargs, cfg.seed, cfg.output_activation)
     if not (cfg.mirror or cfg.time_shift):
         return fit(model, Xt, yt, Xv, yv, cfg, progress)
     norm = channel_stats(Xt)  # the statistics of real windows, which the runtime will see

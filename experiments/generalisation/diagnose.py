@@ -36,7 +36,12 @@ more thing:
 * ``shipped_no_balance``: no speed balancing (balancing keeps as many windows per speed as the fastest level
   has, dropping ~40 % of the slower levels' windows: does the lost data matter more than the balance?);
 * ``shipped_3_shifts``: three shifted copies of every window instead of one (``time_shift_copies=3``: more of
-  what worked).
+  what worked);
+* ``shipped_linear_head``: an identity output instead of the sigmoid (``output_activation="identity"``; scores
+  clipped to [0, 1] at run time). Many C3 labels are ~0, where the sigmoid's gradient vanishes: IMUNet predicts
+  0.012 on average for held-out grass windows labelled ~0 (the feature baseline 0.004).
+
+``--resume`` scores a variant's checkpoint already in ``--work`` instead of training it again.
 
 Writes ``diagnose.md`` and ``diagnose.json`` beside this file; checkpoints to ``--work``.
 """
@@ -54,7 +59,7 @@ import numpy as np
 
 from stability_nav.estimator import protocol
 from stability_nav.estimator.baselines import FeatureBaseline
-from stability_nav.estimator.checkpoint import save_checkpoint
+from stability_nav.estimator.checkpoint import load_checkpoint, save_checkpoint
 from stability_nav.estimator.labels.dataset import Dataset, load_dataset
 from stability_nav.estimator.metrics import regression_metrics
 from stability_nav.estimator.runtime import StabilityEstimator
@@ -66,7 +71,7 @@ REPO = HERE.parents[1]
 IMU = slice(0, 6)
 VARIANTS = ("paper", "no_pretrain", "lr3e-4", "half_data", "mirror", "centred")
 RECIPE_VARIANTS = ("recipe", "recipe_2x_epochs", "recipe_wd", "recipe_shift")
-SHIPPED_VARIANTS = ("shipped", "shipped_2x_epochs", "shipped_no_balance", "shipped_3_shifts")
+SHIPPED_VARIANTS = ("shipped", "shipped_2x_epochs", "shipped_no_balance", "shipped_3_shifts", "shipped_linear_head")
 
 
 def centred(X: np.ndarray) -> np.ndarray:
@@ -93,6 +98,7 @@ class Task:
     epochs: int
     out: Path
     seed: int = 0
+    resume: bool = False
 
 
 def run(task: Task) -> dict:
@@ -106,6 +112,7 @@ def run(task: Task) -> dict:
         mirror=shipped or (recipe and task.variant != "recipe_shift"),  # recipe_shift mirrors below, then shifts
         time_shift=shipped,
         time_shift_copies=3 if task.variant == "shipped_3_shifts" else 1,
+        output_activation="identity" if task.variant == "shipped_linear_head" else "sigmoid",
         seed=task.seed,
         num_threads=1,
     )
@@ -129,17 +136,23 @@ def run(task: Task) -> dict:
         )
         test_X = centred(test_X)
     pre = None if task.variant == "no_pretrain" else task.pretrained
-    res = protocol.train_estimator(parts, cfg, pre)
     path = task.out / f"{task.fold}_{task.variant}{'' if task.seed == 0 else f'_s{task.seed}'}.pt"
-    save_checkpoint(path, res.to_checkpoint(c3_max=data.c3_max, training_data={"variant": task.variant}))
+    if task.resume and path.is_file():
+        summary = load_checkpoint(path).training_data
+        best_epoch, seconds = summary["best_epoch"], summary.get("seconds")
+    else:
+        res = protocol.train_estimator(parts, cfg, pre)
+        info = {"variant": task.variant, "seconds": res.seconds}
+        save_checkpoint(path, res.to_checkpoint(c3_max=data.c3_max, training_data=info))
+        best_epoch, seconds = res.best_epoch, res.seconds
     est = StabilityEstimator.from_checkpoint(path)
     out = {
         "fold": task.fold,
         "variant": task.variant,
         "seed": task.seed,
         "n_train": len(parts.train),
-        "best_epoch": res.best_epoch + 1,
-        "seconds": res.seconds,
+        "best_epoch": best_epoch + 1,
+        "seconds": seconds,
         "test": regression_metrics(parts.test.y, est.predict(test_X)),
         "val": regression_metrics(parts.val.y, est.predict(parts.val.X)),  # centred already for "centred"
     }
@@ -162,11 +175,15 @@ def main(argv: list[str] | None = None) -> int:
         "--pretrained", type=Path, default=None, help="folder of run.py's pretrained_<fold>.pt (default: --work)"
     )
     ap.add_argument("--out", type=Path, default=HERE / "diagnose.md", help="report (.md; the .json beside it)")
+    ap.add_argument("--resume", action="store_true", help="score checkpoints already in --work, train the rest")
     args = ap.parse_args(argv)
     t0 = time.time()
     out = args.work / "diagnose"
     tasks = [
-        Task(f, v, args.dataset, (args.pretrained or args.work) / f"pretrained_{f}.pt", args.epochs, out, seed)
+        Task(
+            f, v, args.dataset, (args.pretrained or args.work) / f"pretrained_{f}.pt", args.epochs, out, seed,
+            args.resume,
+        )
         for seed in (int(x) for x in args.seeds.split(","))
         for f in args.folds.split(",")
         for v in args.variants.split(",")

@@ -273,3 +273,23 @@ def test_time_shift_copies_add_independently_shifted_copies_from_one_generator(d
     np.testing.assert_array_equal(one, np.concatenate(expected[:2]))  # 1 copy: the shipped recipe, bit for bit
     with pytest.raises(ConfigError, match="time_shift_copies"):
         dataclasses.replace(cfg, time_shift_copies=0).validate()
+
+
+def test_identity_output_head_trains_unbounded_and_the_runtime_clips(data, tmp_path) -> None:
+    from stability_nav.estimator.runtime import StabilityEstimator
+
+    x_tr, y_tr, x_va, y_va = data
+    cfg = dataclasses.replace(FAST, epochs=2, output_activation="identity")
+    res = finetune_c3(None, x_tr, y_tr, cfg, X_val=x_va, y_val=y_va, arch="imunet2022")
+    assert res.model.output_activation == "identity" and isinstance(res.model.out_act, torch.nn.Identity)
+    path = save_checkpoint(tmp_path / "linear.pt", res.to_checkpoint(c3_max=1.0))
+    assert load_checkpoint(path).arch_kwargs["output_activation"] == "identity"
+    with torch.no_grad():  # a big bias pushes the raw output above 1: the runtime clips the score
+        res.model.head.bias += 5.0
+    raw = NormalizedModel(res.model, res.mean, res.std)(torch.as_tensor(x_va)).detach().numpy()[:, 0]
+    assert raw.min() > 1.0
+    for backend in ("torch", "onnx"):
+        est = StabilityEstimator(res.model, res.mean, res.std, backend=backend)
+        np.testing.assert_array_equal(est.predict(x_va), 1.0)
+    with pytest.raises(ConfigError, match="output_activation = 'relu'"):
+        finetune_c3(None, x_tr, y_tr, dataclasses.replace(cfg, output_activation="relu"), arch="imunet2022")
