@@ -123,6 +123,11 @@ class TrainConfig:
             :data:`~stability_nav.estimator.models.OUTPUT_ACTIVATIONS`): ``"sigmoid"`` (the paper's range) or
             ``"identity"`` (plain regression; the runtime clips scores to [0, 1]). The sigmoid's gradient vanishes
             as a prediction nears 0, where many C3 labels lie, so the identity head learns the zeros faster.
+        average_from_epoch: If given (1-based), the result is the equal-weight average of the weights at the end
+            of this epoch and of every later one (stochastic weight averaging, Izmailov et al. 2018; averaging
+            over a training run is what SWAD, Cha et al. 2021, found to generalise to unseen domains), with the
+            BatchNorm statistics recomputed on the training set, instead of the best-validation epoch. The
+            validation loss of single epochs is noisy (a few hundred windows): it can pick an early epoch.
     """
 
     epochs: int = 100
@@ -138,9 +143,15 @@ class TrainConfig:
     time_shift: bool = False
     time_shift_copies: int = 1
     output_activation: str = "sigmoid"
+    average_from_epoch: int | None = None
 
     def validate(self) -> None:
         """Raise ConfigError on an unusable setting."""
+        if self.average_from_epoch is not None and self.average_from_epoch > self.epochs:
+            raise ConfigError(
+                f"TrainConfig.average_from_epoch = {self.average_from_epoch} is after the last epoch "
+                f"({self.epochs}); average from an epoch <= epochs."
+            )
         if self.output_activation not in OUTPUT_ACTIVATIONS:
             raise ConfigError(
                 f"TrainConfig.output_activation = {self.output_activation!r}; use one of {sorted(OUTPUT_ACTIVATIONS)}."
@@ -155,6 +166,7 @@ class TrainConfig:
             "eval_batch_size": "batch_size",
             "num_threads": "threads",
             "time_shift_copies": "time_shift_copies",
+            "average_from_epoch": "epochs",
         }
         for name, key in ranges.items():
             if getattr(self, name) is not None:
@@ -185,8 +197,9 @@ class TrainResult:
         std: (C,) float32 training-set channel std.
         train_losses: Mean training MSE per epoch (train mode, with dropout).
         val_losses: Validation MSE per epoch (eval mode).
-        best_epoch: 0-based index of the restored epoch (``argmin(val_losses)``).
-        best_val_loss: ``val_losses[best_epoch]``.
+        best_epoch: 0-based index of the restored epoch (``argmin(val_losses)``; the last one when
+            ``average_from_epoch`` averages the weights).
+        best_val_loss: ``val_losses[best_epoch]`` (the averaged weights' validation loss when averaging).
         n_train: Training windows.
         n_val: Validation windows.
         seconds: Wall time of the whole fit (s).
@@ -225,6 +238,7 @@ class TrainResult:
             "batch_size": self.config.batch_size,
             "augmentation": [a for a in ("mirror", "time_shift") if getattr(self.config, a)],
             **({"time_shift_copies": self.config.time_shift_copies} if self.config.time_shift_copies != 1 else {}),
+            **({"average_from_epoch": a} if (a := self.config.average_from_epoch) is not None else {}),
             **(training_data or {}),
         }
         scores = {
@@ -463,11 +477,14 @@ def _run_epochs(
     opt = torch.optim.Adam(model.parameters(), lr=cfg.lr, weight_decay=cfg.weight_decay)
     report, close = _reporter(progress, cfg.epochs)
     best_state: dict[str, torch.Tensor] = {}
+    average = None if cfg.average_from_epoch is None else torch.optim.swa_utils.AveragedModel(model)
     try:
         for epoch in range(cfg.epochs):
             t0 = time.perf_counter()
             train_loss = _train_epoch(model, loader, opt, cfg.device)
             val_loss = evaluate_mse(model, Xv, yv, cfg.eval_batch_size, cfg.device)
+            if average is not None and epoch + 1 >= cfg.average_from_epoch:
+                average.update_parameters(model)
             is_best = val_loss < result.best_val_loss
             if is_best:
                 result.best_epoch, result.best_val_loss = epoch, val_loss
@@ -477,7 +494,12 @@ def _run_epochs(
             report(EpochLog(epoch, train_loss, val_loss, result.best_val_loss, is_best, time.perf_counter() - t0))
     finally:
         close()
-    if best_state:
+    if average is not None:
+        model = average.module
+        torch.optim.swa_utils.update_bn(loader, model, device=cfg.device)  # statistics of the averaged weights
+        result.best_epoch = cfg.epochs - 1
+        result.best_val_loss = evaluate_mse(model, Xv, yv, cfg.eval_batch_size, cfg.device)
+    elif best_state:
         model.load_state_dict(best_state)
     result.model = model.cpu().eval()
 

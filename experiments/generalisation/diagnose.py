@@ -41,6 +41,11 @@ more thing:
   clipped to [0, 1] at run time). Many C3 labels are ~0, where the sigmoid's gradient vanishes: IMUNet predicts
   0.012 on average for held-out grass windows labelled ~0 (the feature baseline 0.004).
 
+* ``shipped_swa``: the mean of the weights of epochs 11-30 (``average_from_epoch=11``, stochastic weight
+  averaging) instead of the best-validation epoch: the validation loss of one epoch is noisy (dirt's seed 2 kept
+  epoch 3 of 30 and scored 3.5x the feature baseline), and weight averaging is what generalised to unseen domains
+  in SWAD (Cha et al. 2021).
+
 ``--resume`` scores a variant's checkpoint already in ``--work`` instead of training it again.
 
 Writes ``diagnose.md`` and ``diagnose.json`` beside this file; checkpoints to ``--work``.
@@ -71,7 +76,14 @@ REPO = HERE.parents[1]
 IMU = slice(0, 6)
 VARIANTS = ("paper", "no_pretrain", "lr3e-4", "half_data", "mirror", "centred")
 RECIPE_VARIANTS = ("recipe", "recipe_2x_epochs", "recipe_wd", "recipe_shift")
-SHIPPED_VARIANTS = ("shipped", "shipped_2x_epochs", "shipped_no_balance", "shipped_3_shifts", "shipped_linear_head")
+SHIPPED_VARIANTS = (
+    "shipped",
+    "shipped_2x_epochs",
+    "shipped_no_balance",
+    "shipped_3_shifts",
+    "shipped_linear_head",
+    "shipped_swa",
+)
 
 
 def centred(X: np.ndarray) -> np.ndarray:
@@ -113,6 +125,7 @@ def run(task: Task) -> dict:
         time_shift=shipped,
         time_shift_copies=3 if task.variant == "shipped_3_shifts" else 1,
         output_activation="identity" if task.variant == "shipped_linear_head" else "sigmoid",
+        average_from_epoch=11 if task.variant == "shipped_swa" else None,
         seed=task.seed,
         num_threads=1,
     )

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import copy
 import dataclasses
 
 import numpy as np
@@ -293,3 +294,31 @@ def test_identity_output_head_trains_unbounded_and_the_runtime_clips(data, tmp_p
         np.testing.assert_array_equal(est.predict(x_va), 1.0)
     with pytest.raises(ConfigError, match="output_activation = 'relu'"):
         finetune_c3(None, x_tr, y_tr, dataclasses.replace(cfg, output_activation="relu"), arch="imunet2022")
+
+
+def test_weight_averaging_returns_the_mean_of_the_last_epochs_weights(data) -> None:
+    x_tr, y_tr, x_va, y_va = data
+    model = build_model("imunet2022", 8, 1)
+    start = copy.deepcopy(model)
+    seen: list[dict[str, torch.Tensor]] = []
+
+    def keep(log: EpochLog) -> None:  # the weights at the end of every epoch
+        seen.append({k: v.detach().clone() for k, v in model.named_parameters()})
+
+    cfg = dataclasses.replace(FAST, average_from_epoch=2)
+    res = fit(model, x_tr, y_tr, x_va, y_va, cfg, progress=keep)
+    assert len(seen) == 4 and res.best_epoch == 3
+    for name, p in res.model.named_parameters():
+        torch.testing.assert_close(p, torch.stack([s[name] for s in seen[1:]]).mean(0), rtol=1e-5, atol=1e-6)
+    bn = next(m for m in res.model.modules() if isinstance(m, torch.nn.BatchNorm1d))
+    assert bn.running_var.abs().sum() > 0  # statistics recomputed for the averaged weights
+    assert res.best_val_loss == pytest.approx(evaluate_mse(res.model, *_normalised(x_va, y_va, res)), rel=1e-5)
+    plain = fit(start, x_tr, y_tr, x_va, y_va, FAST)
+    assert plain.train_losses == res.train_losses  # averaging only reads the trajectory
+    with pytest.raises(ConfigError, match="average_from_epoch = 5 is after the last epoch"):
+        dataclasses.replace(FAST, average_from_epoch=5).validate()
+
+
+def _normalised(x: np.ndarray, y: np.ndarray, res) -> tuple[torch.Tensor, torch.Tensor]:
+    z = (x - res.mean[None, :, None]) / res.std[None, :, None]
+    return torch.as_tensor(z, dtype=torch.float32), torch.as_tensor(y, dtype=torch.float32).reshape(-1, 1)
