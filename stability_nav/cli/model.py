@@ -59,6 +59,13 @@ def train(
     time_shift_copies: Annotated[
         int, ranged("time_shift_copies", "Shifted copies per window with --time-shift, each with its own shifts.")
     ] = 1,
+    output_activation: Annotated[
+        str, typer.Option(help="C3 head output: sigmoid (the paper) or identity (scores clipped at run time).")
+    ] = "sigmoid",
+    average_from_epoch: Annotated[
+        Optional[int],
+        ranged("epochs", "Average the weights of this epoch and every later one (SWA) instead of the best epoch."),
+    ] = None,
     arch: Annotated[
         str, typer.Option(help="Architecture with --init none: imunet, imunet2022 or resnet1d.")
     ] = "imunet",
@@ -67,48 +74,47 @@ def train(
     """Train the stability estimator on every terrain except --test-terrain (paper settings by default)."""
     from stability_nav.io.outputs import prepare_output
 
+    settings = {
+        "epochs": epochs,
+        "batch_size": batch_size,
+        "lr": lr,
+        "seed": seed,
+        "num_threads": threads,
+        "mirror": mirror,
+        "time_shift": time_shift,
+        "time_shift_copies": time_shift_copies,
+        "output_activation": output_activation,
+        "average_from_epoch": average_from_epoch,
+    }
     with prepare_output(out, kind="file", overwrite=overwrite):  # checked and locked before the dataset is read
-        ckpt, res = _train(
-            dataset, init, arch, no_velocity, balance, test_terrain, epochs, batch_size, lr, seed, threads, mirror,
-            time_shift, time_shift_copies,
-        )
+        ckpt, res = _train(dataset, init, arch, no_velocity, balance, test_terrain, settings)
         from stability_nav.estimator.checkpoint import save_checkpoint
 
         save_checkpoint(out, ckpt)
     print(
-        f"best validation MSE {res.best_val_loss:.5f} at epoch {res.best_epoch + 1}/{len(res.val_losses)} "
-        f"({res.seconds:.0f} s) -> {out}"
+        (
+            f"validation MSE {res.best_val_loss:.5f} of the weights averaged over epochs {average_from_epoch}-"
+            f"{len(res.val_losses)} "
+            if average_from_epoch is not None
+            else f"best validation MSE {res.best_val_loss:.5f} at epoch {res.best_epoch + 1}/{len(res.val_losses)} "
+        )
+        + f"({res.seconds:.0f} s) -> {out}"
     )
 
 
-def _train(
-    dataset, init, arch, no_velocity, balance, test_terrain, epochs, batch_size, lr, seed, threads, mirror, time_shift,
-    time_shift_copies=1,
-):
+def _train(dataset, init, arch, no_velocity, balance, test_terrain, settings: dict):
     """``train``'s library calls: read the dataset, check the split, train; returns ``(checkpoint, result)``."""
     from stability_nav.estimator import protocol
     from stability_nav.estimator.labels.dataset import load_dataset
     from stability_nav.estimator.models import ARCHITECTURES
     from stability_nav.estimator.train import TrainConfig
 
-    data = load_dataset(dataset)
+    train = TrainConfig(**settings)
+    train.validate()  # bad combinations (e.g. averaging after the last epoch) stop before any work
     if arch not in ARCHITECTURES:
         raise ConfigError(f"Unknown --arch {arch!r}; choose one of {', '.join(ARCHITECTURES)}.")
-    cfg = protocol.ProtocolConfig(
-        test_terrain=test_terrain,
-        balance=balance,
-        seed=seed,
-        train=TrainConfig(
-            epochs=epochs,
-            batch_size=batch_size,
-            lr=lr,
-            seed=seed,
-            num_threads=threads,
-            mirror=mirror,
-            time_shift=time_shift,
-            time_shift_copies=time_shift_copies,
-        ),
-    )
+    data = load_dataset(dataset)
+    cfg = protocol.ProtocolConfig(test_terrain=test_terrain, balance=balance, seed=settings["seed"], train=train)
     protocol.split(data, cfg)  # the held-out terrain exists and leaves terrains to train on, before training
     return protocol.train_checkpoint(
         data,

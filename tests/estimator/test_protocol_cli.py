@@ -156,3 +156,10 @@ def test_train_cli_augmentations_are_recorded_in_the_checkpoint(tmp_path):
     assert load_checkpoint(tmp_path / "three.pt").training_data["time_shift_copies"] == 3
     assert main([*base, "--out", str(tmp_path / "bad.pt"), "--time-shift-copies", "0"]) == 2
     assert not (tmp_path / "bad.pt").exists()
+    swa = ["--out", str(tmp_path / "swa.pt"), "--epochs", "2", "--average-from-epoch", "1"]
+    assert main([*base[:-4], "--threads", "1", *swa, "--output-activation", "identity"]) == 0
+    ckpt = load_checkpoint(tmp_path / "swa.pt")
+    assert ckpt.training_data["average_from_epoch"] == 1 and ckpt.arch_kwargs["output_activation"] == "identity"
+    late = ["--out", str(tmp_path / "late.pt"), "--epochs", "1", "--average-from-epoch", "2"]
+    assert main([*base[:-4], *late]) == 2 and not (tmp_path / "late.pt").exists()
+    assert main([*base, "--out", str(tmp_path / "relu.pt"), "--output-activation", "relu"]) == 2
