@@ -276,7 +276,9 @@ def test_cli_refuses_model_of_another_rate_and_data_of_another_rate(tmp_path, ca
     from stability_nav.estimator.runtime import DEFAULT_WEIGHTS
 
     ckpt = load_checkpoint(Path(__file__).parents[2] / "estimator" / DEFAULT_WEIGHTS)
-    save_checkpoint(tmp_path / "100hz.pt", dataclasses.replace(ckpt, spec=WindowSpec(rate_hz=100.0)))
+    spec = WindowSpec(rate_hz=100.0)  # an ensemble's members carry the spec too
+    members = tuple(dataclasses.replace(m, spec=spec) for m in ckpt.members)
+    save_checkpoint(tmp_path / "100hz.pt", dataclasses.replace(ckpt, spec=spec, members=members))
     snow = str(testdata / "borealtc" / "SNOW")
     base = [snow, "--velocity-source", "wheel", "--pose-source", "dead_reckoning", "--out", str(tmp_path / "o")]
     assert main(["label-path", *base, "--model", str(tmp_path / "100hz.pt"), "--resample"]) == 2
