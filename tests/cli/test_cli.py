@@ -28,7 +28,7 @@ def test_help_imports_no_heavy_library_and_lists_every_command():
     )
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout
     assert out.startswith("0 []")
-    for command in ("simulate", "label", "dataset", "dataset-stats", "train", "evaluate", "demo"):
+    for command in ("simulate", "label", "dataset", "dataset-stats", "train", "evaluate", "ensemble", "demo"):
         assert f"  {command} " in out
 
 
@@ -38,7 +38,10 @@ def test_every_command_is_registered_once():
     assert (
         sorted(names)
         == sorted(set(names))
-        == sorted(["simulate", "label", "dataset", "dataset-stats", "train", "evaluate", "demo", "label-path", "plan"])
+        == sorted(
+            ["simulate", "label", "dataset", "dataset-stats", "train", "evaluate", "ensemble", "demo"]
+            + ["label-path", "plan"]
+        )
     )
     assert sorted(groups) == sorted(set(groups)) == ["costmap", "rl"]
 
