@@ -137,7 +137,8 @@ class StabilityEstimator:
         batch_size: int = 256,
         backend: str = "auto",
     ) -> StabilityEstimator:
-        """Load a stability checkpoint (validated against WINDOW_SPEC).
+        """Load a stability checkpoint (validated against WINDOW_SPEC): one network, or a deep ensemble
+        (:func:`~stability_nav.estimator.checkpoint.ensemble_checkpoint`) that scores the mean of its members.
 
         Args:
             path: Checkpoint written by :func:`~stability_nav.estimator.checkpoint.save_checkpoint`.
