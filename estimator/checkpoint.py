@@ -4,7 +4,7 @@ The file is a ``torch.save`` of a dict made only of plain types and tensors, so 
 ``torch.load(weights_only=True)``. Schema (``schema_version`` 3):
 
 ```
-{"format": "stability_nav.estimator.checkpoint", "schema_version": 2, "package_version": "0.1.0",
+{"format": "stability_nav.estimator.checkpoint", "schema_version": 3, "package_version": "0.1.0",
  "architecture": {"name": "imunet", "kwargs": {"in_channels": 8, "n_outputs": 1, ...}},
  "state_dict": {name: tensor}, "task": "stability" | "velocity",
  "window_spec": WINDOW_SPEC.to_dict(), "normalization": {"mean": [C floats], "std": [C floats]},
@@ -226,22 +226,8 @@ def ensemble_checkpoint(
     members = list(members)
     if len(members) < 2:
         raise ModelError(f"An ensemble needs at least 2 member checkpoints, got {len(members)}.")
+    _check_members(members)
     first = members[0]
-    for i, m in enumerate(members):
-        if m.is_ensemble:
-            raise ModelError(f"Ensemble member {i} is an ensemble itself; pass its members instead.")
-        same = {
-            "architecture": (m.arch, first.arch),
-            "window spec": (m.spec, first.spec),
-            "task": (m.task, first.task),
-            "c3_max": (m.c3_max, first.c3_max),
-        }
-        for what, (found, expected) in same.items():
-            if found != expected:
-                raise ModelError(
-                    f"Ensemble member {i} has {what} {found!r} but member 0 has {expected!r}; "
-                    "an ensemble's members must share architecture, window spec, task and C3 scale."
-                )
     n = first.spec.n_channels
     return Checkpoint(
         arch=first.arch,
@@ -300,13 +286,35 @@ def _to_dict(ckpt: Checkpoint) -> dict:
     }
 
 
-def _check_consistent(ckpt: Checkpoint) -> None:
-    for i, m in enumerate(ckpt.members):
-        if m.is_ensemble or (m.arch, m.spec, m.task, m.c3_max) != (ckpt.arch, ckpt.spec, ckpt.task, ckpt.c3_max):
+def _shared(ckpt: Checkpoint) -> dict[str, object]:
+    """What every member of an ensemble, and the ensemble itself, must agree on."""
+    return {"architecture": ckpt.arch, "window spec": ckpt.spec, "task": ckpt.task, "c3_max": ckpt.c3_max}
+
+
+def _check_members(members: list[Checkpoint] | tuple[Checkpoint, ...], ensemble: Checkpoint | None = None) -> None:
+    """Raise ModelError if a member is an ensemble itself or disagrees with member 0 (or with ``ensemble``)."""
+    expected = _shared(members[0])
+    for i, m in enumerate(members):
+        if m.is_ensemble:
+            raise ModelError(f"Ensemble member {i} is an ensemble itself; pass its members instead.")
+        for what, found in _shared(m).items():
+            if found != expected[what]:
+                raise ModelError(
+                    f"Ensemble member {i} has {what} {found!r} but member 0 has {expected[what]!r}; "
+                    "an ensemble's members must share architecture, window spec, task and C3 scale."
+                )
+    for what, found in ({} if ensemble is None else _shared(ensemble)).items():
+        if found != expected[what]:
             raise ModelError(
-                f"Ensemble member {i} is an ensemble or disagrees with the ensemble on architecture, window spec, "
-                "task or c3_max; rebuild it with ensemble_checkpoint."
+                f"The ensemble has {what} {found!r} but its members {expected[what]!r}; rebuild it with "
+                "ensemble_checkpoint."
             )
+
+
+def _check_consistent(ckpt: Checkpoint) -> None:
+    if ckpt.members:
+        _check_members(ckpt.members, ckpt)
+    for m in ckpt.members:
         _check_consistent(m)
     if ckpt.members and (np.any(ckpt.mean != 0) or np.any(ckpt.std != 1) or not ckpt.input_transform.is_identity):
         raise ModelError(

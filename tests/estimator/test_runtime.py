@@ -461,6 +461,9 @@ def test_ensemble_members_must_agree(ckpt_path, ensemble_path, tmp_path) -> None
         ensemble_checkpoint([one, other])
     with pytest.raises(ModelError, match="member 0 is an ensemble itself"):
         ensemble_checkpoint([load_checkpoint(ensemble_path), one])
+    with pytest.raises(ModelError, match="The ensemble has c3_max 9.0 but its members 37.5"):
+        save_checkpoint(tmp_path / "scale.pt", dataclasses.replace(load_checkpoint(ensemble_path), c3_max=9.0))
+    assert not (tmp_path / "scale.pt").exists()
     raw = torch.load(ensemble_path, weights_only=True)
     raw["normalization"]["std"] = [2.0] * 8  # an ensemble's own normalisation must be the identity
     torch.save(raw, tmp_path / "bad.pt")
