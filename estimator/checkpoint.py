@@ -6,7 +6,7 @@ The file is a ``torch.save`` of a dict made only of plain types and tensors, so 
 ```
 {"format": "stability_nav.estimator.checkpoint", "schema_version": 3, "package_version": "0.1.0",
  "architecture": {"name": "imunet", "kwargs": {"in_channels": 8, "n_outputs": 1, ...}},
- "state_dict": {name: tensor}, "task": "stability" | "velocity",
+ "state_dict": {name: tensor}, "task": "stability" | "velocity" | "velocity_stats",
  "window_spec": WINDOW_SPEC.to_dict(), "normalization": {"mean": [C floats], "std": [C floats]},
  "input_transform": {"zero_channels": ["vx", "vy"] | [], "velocity_source": "gps" | "odom" | "wheel" | None},
  "c3_max": float | None, "training_data": {...}, "metrics": {...}, "members": [member dict, ...]}
@@ -52,7 +52,7 @@ READABLE_SCHEMAS = (1, 2, 3)
 PRETRAIN_SPEC = dataclasses.replace(WINDOW_SPEC, channels=IMU_CHANNELS)
 
 #: Tasks a checkpoint can be trained for.
-TASKS = ("stability", "velocity")
+TASKS = ("stability", "velocity", "velocity_stats")
 
 #: The velocity channels of a window (zeroed by the no-velocity ablation).
 VELOCITY_CHANNEL_NAMES: tuple[str, ...] = ("vx", "vy")
@@ -126,7 +126,9 @@ class Checkpoint:
         std: (C,) float32 per-channel normalisation std (input units, > 0).
         spec: Window spec the model was trained on.
         input_transform: What is done to raw windows before normalisation (identity by default).
-        task: ``"stability"`` (one score in [0, 1]) or ``"velocity"`` (vx, vy in m/s).
+        task: ``"stability"`` (one score in [0, 1]), ``"velocity"`` (vx, vy in m/s) or ``"velocity_stats"``
+            (vx, vy in m/s, then the standardised log IMU statistics of
+            :func:`stability_nav.estimator.train.imu_statistics`; a pretraining model).
         c3_max: C3 value that maps to 1.0, or None.
         training_data: Summary of the training data (counts, terrains, source files...).
         metrics: Evaluation results (validation loss, test MSE...).

@@ -38,6 +38,7 @@ from torch.utils.data import DataLoader, TensorDataset
 from tqdm.auto import tqdm
 
 from stability_nav.errors import ConfigError, DatasetError
+from stability_nav.estimator.baselines import FEATURE_NAMES, window_features
 from stability_nav.estimator.checkpoint import (
     PRETRAIN_SPEC,
     Checkpoint,
@@ -535,6 +536,31 @@ def _split_or_given(
     return X[tr], y[tr], X[va], y[va]
 
 
+#: Per-channel :func:`~stability_nav.estimator.baselines.window_features` whose logarithms are the self-supervised
+#: targets of ``pretrain_velocity(statistics=True)``: the window's vibration energy, overall and per frequency band.
+STAT_FEATURES: tuple[str, ...] = ("std", *(n for n in FEATURE_NAMES if n.startswith("bp_")))
+
+#: Added to each statistic before its logarithm (a constant channel has std and band power 0).
+STAT_EPS = 1e-8
+
+
+def imu_statistics(X6: np.ndarray, rate_hz: float = PRETRAIN_SPEC.rate_hz) -> np.ndarray:
+    """Log vibration statistics of each IMU channel: ``log(s + STAT_EPS)`` for each ``s`` of :data:`STAT_FEATURES`.
+
+    Computed from the window itself (no label), so any unlabelled IMU log can be pretraining data.
+
+    Args:
+        X6: (N, 6, L) IMU windows (rad/s, m/s^2), channel order ``IMU_CHANNELS``.
+        rate_hz: Sample rate (Hz).
+
+    Returns:
+        (N, 6 * len(STAT_FEATURES)) float32, channel-major (log of rad/s, (rad/s)^2, m/s^2, (m/s^2)^2).
+    """
+    feats = window_features(X6, rate_hz).reshape(len(X6), np.shape(X6)[1], len(FEATURE_NAMES))
+    cols = [FEATURE_NAMES.index(n) for n in STAT_FEATURES]
+    return np.log(np.maximum(feats[..., cols], 0.0) + STAT_EPS).reshape(len(X6), -1).astype(np.float32)
+
+
 def pretrain_velocity(
     X6: np.ndarray,
     v_xy: np.ndarray,
@@ -544,11 +570,15 @@ def pretrain_velocity(
     X_val: np.ndarray | None = None,
     v_val: np.ndarray | None = None,
     arch_kwargs: dict | None = None,
+    statistics: bool = False,
     progress: Progress = False,
 ) -> TrainResult:
     """IMUNet's own task: regress mean body-frame (vx, vy) from 6-channel IMU windows.
 
     Velocity is the target here, so it is not an input (the windows hold gyro xyz and accel xyz only).
+    With ``statistics=True`` the network also regresses each window's log vibration statistics
+    (:func:`imu_statistics`, each standardised over ``X6``), a self-supervised task that teaches the
+    backbone the vibration energy per band that the feature baseline is built on.
 
     Args:
         X6: (N, 6, L) IMU windows (rad/s, m/s^2), channel order ``IMU_CHANNELS``.
@@ -557,16 +587,30 @@ def pretrain_velocity(
         arch: Architecture name.
         X_val, v_val: Explicit validation set, or None for a seeded random split of ``cfg.val_fraction``.
         arch_kwargs: Extra :func:`build_model` arguments.
+        statistics: Add the :func:`imu_statistics` targets (outputs 2 onwards).
         progress: See :func:`fit`.
 
     Returns:
-        :class:`TrainResult` with a 6-in, 2-out unbounded model (save with ``task="velocity"``).
+        :class:`TrainResult` with a 6-in, unbounded model of 2 outputs (save with ``task="velocity"``) or, with
+        ``statistics``, 2 + 6 x len(STAT_FEATURES) outputs (save with ``task="velocity_stats"``).
     """
     cfg = cfg or TrainConfig()
+    if statistics:
+        X6 = validate_windows(X6, PRETRAIN_SPEC.shape, DatasetError, "X6")
+        stats = imu_statistics(X6)
+        centre, scale = stats.mean(0), np.maximum(stats.std(0), MIN_STD)
+        v_xy = np.concatenate([np.asarray(v_xy, np.float32).reshape(len(X6), -1), (stats - centre) / scale], 1)
+        if X_val is not None and v_val is not None:
+            X_val = validate_windows(X_val, PRETRAIN_SPEC.shape, DatasetError, "X_val")
+            extra = (imu_statistics(X_val) - centre) / scale
+            v_val = np.concatenate([np.asarray(v_val, np.float32).reshape(len(X_val), -1), extra], 1)
     Xt, yt, Xv, yv = _split_or_given(X6, v_xy, X_val, v_val, cfg, _random_splitter)
+    n_out = 2 + (6 * len(STAT_FEATURES) if statistics else 0)
     with torch.random.fork_rng(devices=[]):
         torch.manual_seed(cfg.seed)
-        model = build_model(arch, PRETRAIN_SPEC.n_channels, 2, output_activation="identity", **(arch_kwargs or {}))
+        model = build_model(
+            arch, PRETRAIN_SPEC.n_channels, n_out, output_activation="identity", **(arch_kwargs or {})
+        )
     return fit(model, Xt, yt, Xv, yv, cfg, progress)
 
 

@@ -46,6 +46,16 @@ more thing:
   epoch 3 of 30 and scored 3.5x the feature baseline), and weight averaging is what generalised to unseen domains
   in SWAD (Cha et al. 2021).
 
+A fourth round (:data:`PRETRAIN_VARIANTS`) changes the pretraining task of the shipped recipe:
+
+* ``shipped_stats_pretrain``: the velocity pretraining also regresses each drive window's log vibration
+  statistics (std and Welch band powers of every IMU channel, :func:`~stability_nav.estimator.train.imu_statistics`,
+  standardised; ``pretrain_velocity(statistics=True)``, built by ``run.py --pretrain-statistics --stop-after
+  pretrain`` as ``pretrained_stats_<fold>.pt``, on the fold's training terrains only). The feature baseline wins
+  with exactly these quantities; 800 labelled windows may be too few for the network to find them from the C3
+  label alone, while every unlabelled IMU window teaches them;
+* ``shipped_stats_swa``: that pretraining and the weight averaging of ``shipped_swa``.
+
 ``--resume`` scores a variant's checkpoint already in ``--work`` instead of training it again.
 
 Writes ``diagnose.md`` and ``diagnose.json`` beside this file; checkpoints to ``--work``.
@@ -84,6 +94,7 @@ SHIPPED_VARIANTS = (
     "shipped_linear_head",
     "shipped_swa",
 )
+PRETRAIN_VARIANTS = ("shipped_stats_pretrain", "shipped_stats_swa")
 
 
 def centred(X: np.ndarray) -> np.ndarray:
@@ -125,7 +136,7 @@ def run(task: Task) -> dict:
         time_shift=shipped,
         time_shift_copies=3 if task.variant == "shipped_3_shifts" else 1,
         output_activation="identity" if task.variant == "shipped_linear_head" else "sigmoid",
-        average_from_epoch=11 if task.variant == "shipped_swa" else None,
+        average_from_epoch=11 if task.variant in ("shipped_swa", "shipped_stats_swa") else None,
         seed=task.seed,
         num_threads=1,
     )
@@ -194,7 +205,13 @@ def main(argv: list[str] | None = None) -> int:
     out = args.work / "diagnose"
     tasks = [
         Task(
-            f, v, args.dataset, (args.pretrained or args.work) / f"pretrained_{f}.pt", args.epochs, out, seed,
+            f,
+            v,
+            args.dataset,
+            (args.pretrained or args.work) / f"pretrained_{'stats_' if 'stats' in v else ''}{f}.pt",
+            args.epochs,
+            out,
+            seed,
             args.resume,
         )
         for seed in (int(x) for x in args.seeds.split(","))

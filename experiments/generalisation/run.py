@@ -91,6 +91,7 @@ class PretrainTask:
     drives: Path
     out: Path
     epochs: int
+    statistics: bool = False
 
 
 @dataclass(frozen=True)
@@ -107,6 +108,7 @@ class FoldTask:
     mirror: bool
     time_shift: bool
     out: Path
+    average_from_epoch: int | None = None
 
 
 def record_drives(terrains: list[str], n: int, drive_s: float, seed: int, jobs: int, work: Path) -> Path:
@@ -132,8 +134,11 @@ def pretrain(task: PretrainTask) -> Path:
         return task.out
     d = np.load(task.drives)
     keep = np.isin(d["terrain"], task.terrains)
-    res = pretrain_velocity(d["X6"][keep], d["v"][keep], TrainConfig(epochs=task.epochs, seed=0, num_threads=1))
-    save_checkpoint(task.out, res.to_checkpoint(task="velocity", training_data={"terrains": list(task.terrains)}))
+    cfg = TrainConfig(epochs=task.epochs, seed=0, num_threads=1)
+    res = pretrain_velocity(d["X6"][keep], d["v"][keep], cfg, statistics=task.statistics)
+    info = {"terrains": list(task.terrains), "statistics": task.statistics}
+    kind = "velocity_stats" if task.statistics else "velocity"
+    save_checkpoint(task.out, res.to_checkpoint(task=kind, training_data=info))
     return task.out
 
 
@@ -160,6 +165,7 @@ def fit_fold(task: FoldTask) -> dict:
             lr=task.lr,
             mirror=task.mirror,
             time_shift=task.time_shift,
+            average_from_epoch=task.average_from_epoch,
             seed=task.seed,
             num_threads=1,
         ),
@@ -181,6 +187,7 @@ def fit_fold(task: FoldTask) -> dict:
             "lr": task.lr,
             "mirror": task.mirror,
             "time_shift": task.time_shift,
+            "average_from_epoch": task.average_from_epoch,
             "pretrained": True,
         },
     }
@@ -372,6 +379,17 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--no-time-shift", action="store_true", help="no circular time-shift augmentation")
     ap.add_argument("--install-default", action="store_true", help="ship the all-classes IMUNet (seed 0)")
     ap.add_argument("--pretrain-epochs", type=int, default=15)
+    ap.add_argument(
+        "--pretrain-statistics",
+        action="store_true",
+        help="pretrain on velocity and the windows' log vibration statistics (pretrained_stats_<fold>.pt)",
+    )
+    ap.add_argument(
+        "--average-from-epoch",
+        type=int,
+        default=None,
+        help="fine-tune with weight averaging from this epoch (1-based) to the last instead of the best epoch",
+    )
     ap.add_argument("--drives", type=int, default=3, help="pretraining drives per terrain class")
     ap.add_argument("--drive-s", type=float, default=60.0)
     ap.add_argument("--unseen", default="experiments/terrains/gravel.yaml,experiments/terrains/rock.yaml")
@@ -401,8 +419,9 @@ def main(argv: list[str] | None = None) -> int:
         PretrainTask(
             terrains=tuple(t for t in TERRAIN_NAMES if t != f),
             drives=drives,
-            out=args.work / f"pretrained_{slug(f)}.pt",
+            out=args.work / f"pretrained_{'stats_' if args.pretrain_statistics else ''}{slug(f)}.pt",
             epochs=args.pretrain_epochs,
+            statistics=args.pretrain_statistics,
         )
         for f in folds
     ]
@@ -416,7 +435,7 @@ def main(argv: list[str] | None = None) -> int:
             out = args.work / f"{slug(f)}_s{s}"
             out.mkdir(exist_ok=True)
             recipe = (args.epochs, args.lr, not args.no_mirror, not args.no_time_shift)
-            tasks.append(FoldTask(f, s, args.dataset, unseen, p.out, *recipe, out))
+            tasks.append(FoldTask(f, s, args.dataset, unseen, p.out, *recipe, out, args.average_from_epoch))
     rows = [r.value for r in run_tasks(fit_fold, tasks, jobs=args.jobs, desc="folds", unit="fold", catch=())]
     table = summarise(rows)
     wall = time.time() - t0

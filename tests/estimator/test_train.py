@@ -13,12 +13,14 @@ from stability_nav.errors import ConfigError, DatasetError
 from stability_nav.estimator.checkpoint import load_checkpoint, save_checkpoint
 from stability_nav.estimator.models import NormalizedModel, build_model
 from stability_nav.estimator.train import (
+    STAT_FEATURES,
     EpochLog,
     TrainConfig,
     channel_stats,
     evaluate_mse,
     finetune_c3,
     fit,
+    imu_statistics,
     pretrain_velocity,
     random_split,
     training_summary,
@@ -150,6 +152,33 @@ def test_finetune_from_checkpoint_file(tmp_path, data) -> None:
     assert ckpt.arch == "imunet2022" and ckpt.c3_max == 42.0
     assert ckpt.training_data["n_train"] == len(x_tr)
     assert ckpt.metrics["best_val_mse"] == pytest.approx(tuned.best_val_loss)
+
+
+def test_imu_statistics_are_log_energy_per_channel_and_band() -> None:
+    rng = np.random.default_rng(3)
+    x = np.zeros((2, 6, 200), np.float32)
+    x[0, 5] = rng.normal(0.0, 1.0, 200)
+    x[1, 5] = 10.0 * x[0, 5]  # ten times the amplitude: log std + log(10), log power + log(100)
+    s = imu_statistics(x).reshape(2, 6, len(STAT_FEATURES))
+    assert np.isfinite(s).all()  # constant channels: log(eps), not -inf
+    np.testing.assert_allclose(s[1, 5, 0] - s[0, 5, 0], np.log(10.0), atol=1e-5)
+    np.testing.assert_allclose(s[1, 5, 1:] - s[0, 5, 1:], np.log(100.0), atol=1e-3)
+    assert s[0, 5, 0] == pytest.approx(np.log(x[0, 5].std() + 1e-8), abs=1e-6)
+
+
+def test_statistics_pretraining_learns_the_statistics_and_fine_tunes(tmp_path, data) -> None:
+    x_tr, y_tr, x_val, y_val = data
+    v = np.stack([x_tr[:, 6].mean(axis=1), np.zeros(len(x_tr))], axis=1)
+    cfg = dataclasses.replace(FAST, epochs=6)
+    pre = pretrain_velocity(x_tr[:, :6], v, cfg, arch="imunet2022", statistics=True)
+    assert pre.model.n_outputs == 2 + 6 * len(STAT_FEATURES)
+    assert pre.train_losses[-1] < pre.train_losses[0]  # the statistics are learnable from the window itself
+    path = save_checkpoint(tmp_path / "pre.pt", pre.to_checkpoint(task="velocity_stats"))
+    assert load_checkpoint(path, expected_spec=None).task == "velocity_stats"
+    tuned = finetune_c3(path, x_tr, y_tr, dataclasses.replace(FAST, epochs=1), X_val=x_val, y_val=y_val)
+    assert (tuned.model.in_channels, tuned.model.n_outputs, tuned.model.output_activation) == (8, 1, "sigmoid")
+    with pytest.raises(DatasetError, match=r"X6 must have shape \(N, 6, 200\)"):
+        pretrain_velocity(x_tr, v, cfg, statistics=True)
 
 
 def test_input_errors(data) -> None:
