@@ -46,6 +46,12 @@ class DetectorConfig:
         max_marker_perimeter_rate: Largest marker perimeter as a fraction of the image's larger side.
         corner_refinement: One of :data:`CORNER_REFINEMENT` (``"none"``, ``"subpix"``, ...).
         use_aruco3_detection: Use the faster ArUco3 detection (downscaled candidate search).
+        search_margin_px: Tracking over a frame sequence (:func:`~stability_nav.estimator.labels.c3.detect_frames`):
+            each frame is first searched only within this margin (px) around the marker's corners in the previous
+            frame, and searched whole when the marker is not found there (or was not found in the previous frame).
+            The perimeter limits are rescaled to the searched region, so a marker found there has the corners that
+            a whole-frame search gives (tested on every frame of simulated trials). None: every frame whole.
+            Not used with ``use_aruco3_detection`` (whose limits are relative to the whole frame).
         extra: Any other ``DetectorParameters`` attribute by its OpenCV name, e.g.
             ``{"errorCorrectionRate": 0.4}`` (passthrough, validated against OpenCV's attribute list).
     """
@@ -58,26 +64,36 @@ class DetectorConfig:
     max_marker_perimeter_rate: float = 4.0
     corner_refinement: str = "none"
     use_aruco3_detection: bool = False
+    search_margin_px: int | None = 64
     extra: dict[str, float | int | bool] = field(default_factory=dict)
 
-    def to_cv(self) -> cv2.aruco.DetectorParameters:
+    def to_cv(self, perimeter_scale: float = 1.0) -> cv2.aruco.DetectorParameters:
         """Build the OpenCV parameter object.
 
+        Args:
+            perimeter_scale: Factor on both perimeter rates: ``max(H, W)`` of the whole frame over that of the
+                region searched, so the limits stay the same in pixels.
+
         Raises:
-            ConfigError: Unknown ``corner_refinement`` or an ``extra`` key OpenCV does not have.
+            ConfigError: Unknown ``corner_refinement``, an ``extra`` key OpenCV does not have, or a negative
+                ``search_margin_px``.
         """
+        if self.search_margin_px is not None and int(self.search_margin_px) < 0:
+            raise ConfigError(
+                f"DetectorConfig.search_margin_px = {self.search_margin_px!r} is negative; use a margin >= 0 px "
+                "or None to search every frame whole."
+            )
         if self.corner_refinement not in CORNER_REFINEMENT:
             raise ConfigError(
-                f"Unknown corner refinement {self.corner_refinement!r}; "
-                f"use one of {', '.join(CORNER_REFINEMENT)}."
+                f"Unknown corner refinement {self.corner_refinement!r}; use one of {', '.join(CORNER_REFINEMENT)}."
             )
         params = cv2.aruco.DetectorParameters()
         params.adaptiveThreshWinSizeMin = int(self.adaptive_thresh_win_size_min)
         params.adaptiveThreshWinSizeMax = int(self.adaptive_thresh_win_size_max)
         params.adaptiveThreshWinSizeStep = int(self.adaptive_thresh_win_size_step)
         params.adaptiveThreshConstant = float(self.adaptive_thresh_constant)
-        params.minMarkerPerimeterRate = float(self.min_marker_perimeter_rate)
-        params.maxMarkerPerimeterRate = float(self.max_marker_perimeter_rate)
+        params.minMarkerPerimeterRate = float(self.min_marker_perimeter_rate) * perimeter_scale
+        params.maxMarkerPerimeterRate = float(self.max_marker_perimeter_rate) * perimeter_scale
         params.cornerRefinementMethod = CORNER_REFINEMENT[self.corner_refinement]
         params.useAruco3Detection = bool(self.use_aruco3_detection)
         for key, value in self.extra.items():
@@ -107,11 +123,7 @@ class Detection:
 
 def _check_image(image: np.ndarray) -> np.ndarray:
     """Return ``image`` if it is a uint8 grey (H, W) or BGR (H, W, 3) array; convert BGRA; else raise."""
-    if (
-        image.dtype != np.uint8
-        or image.ndim not in (2, 3)
-        or (image.ndim == 3 and image.shape[2] not in (1, 3, 4))
-    ):
+    if image.dtype != np.uint8 or image.ndim not in (2, 3) or (image.ndim == 3 and image.shape[2] not in (1, 3, 4)):
         raise RecordingError(
             f"Camera frame has dtype {str(image.dtype)!r} and shape {image.shape!r}; "
             "expected uint8 (H, W) grey "
@@ -134,14 +146,11 @@ class MarkerDetector:
         ConfigError: Unknown dictionary, id outside the dictionary, or bad detector parameters.
     """
 
-    def __init__(
-        self, dictionary: str = DEFAULT_DICTIONARY, marker_id: int = 23, config: DetectorConfig | None = None
-    ):
+    def __init__(self, dictionary: str = DEFAULT_DICTIONARY, marker_id: int = 23, config: DetectorConfig | None = None):
         n_ids = dictionary_size(dictionary)
         if not 0 <= int(marker_id) < n_ids:
             raise ConfigError(
-                f"Marker id {marker_id!r} is not in {dictionary!r} (ids 0..{n_ids - 1}); "
-                "pass a valid --marker-id."
+                f"Marker id {marker_id!r} is not in {dictionary!r} (ids 0..{n_ids - 1}); pass a valid --marker-id."
             )
         self.dictionary = dictionary
         self.marker_id = int(marker_id)
@@ -160,19 +169,83 @@ class MarkerDetector:
             det = self._per_thread.detector = self._new_cv_detector()
         return det
 
-    def detect_all(self, image: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    def _region_detector(self, perimeter_scale: float) -> cv2.aruco.ArucoDetector:
+        """This thread's detector for searching a region (its own, so the whole-frame one keeps its limits)."""
+        det = getattr(self._per_thread, "region", None)
+        if det is None:
+            det = self._per_thread.region = cv2.aruco.ArucoDetector(get_dictionary(self.dictionary))
+        det.setDetectorParameters(self.config.to_cv(perimeter_scale))
+        return det
+
+    def detect_all(
+        self, image: np.ndarray, region: tuple[int, int, int, int] | None = None
+    ) -> tuple[np.ndarray, np.ndarray]:
         """Detect every marker of the dictionary (safe to call from several threads at once).
 
         Args:
             image: (H, W) grey or (H, W, 3) BGR uint8 frame.
+            region: ``(u0, v0, u1, v1)`` px, search only ``image[v0:v1, u0:u1]`` (e.g. :meth:`search_region`);
+                corners are still in whole-image pixels. None: the whole image.
 
         Returns:
             ``(corners, ids)``: (M, 4, 2) float32 corners (px) and (M,) int32 ids; M may be 0.
         """
-        corners, ids, _ = self._cv_detector().detectMarkers(_check_image(image))
+        img = _check_image(image)
+        offset = None
+        if region is None:
+            corners, ids, _ = self._cv_detector().detectMarkers(img)
+        else:
+            u0, v0, u1, v1 = (int(x) for x in region)
+            crop = img[v0:v1, u0:u1]
+            scale = max(img.shape[:2]) / max(1, *crop.shape[:2])
+            corners, ids, _ = self._region_detector(scale).detectMarkers(crop)
+            offset = np.array([u0, v0], np.float32)
         if ids is None or len(corners) == 0:
             return np.empty((0, 4, 2), np.float32), np.empty(0, np.int32)
-        return np.asarray(corners, np.float32).reshape(-1, 4, 2), np.asarray(ids, np.int32).reshape(-1)
+        out = np.asarray(corners, np.float32).reshape(-1, 4, 2)
+        return (out if offset is None else out + offset), np.asarray(ids, np.int32).reshape(-1)
+
+    @property
+    def tracks(self) -> bool:
+        """Whether a frame sequence is searched near the previous frame's marker first (see :class:`DetectorConfig`)."""
+        return self.config.search_margin_px is not None and not self.config.use_aruco3_detection
+
+    def search_region(self, corners: np.ndarray, shape: tuple[int, ...]) -> tuple[int, int, int, int] | None:
+        """The region ``(u0, v0, u1, v1)`` (px) to search first in the frame after one with these corners.
+
+        The corners' bounding box grown by ``config.search_margin_px`` and clipped to the image ``shape``;
+        None when tracking is off (``search_margin_px`` None, or ArUco3 detection).
+        """
+        if not self.tracks:
+            return None
+        margin = int(self.config.search_margin_px)
+        lo = np.floor(corners.min(axis=0) - margin).astype(int)
+        hi = np.ceil(corners.max(axis=0) + margin).astype(int) + 1
+        h, w = shape[:2]
+        u0, v0 = max(int(lo[0]), 0), max(int(lo[1]), 0)
+        u1, v1 = min(int(hi[0]), w), min(int(hi[1]), h)
+        return None if u1 <= u0 or v1 <= v0 else (u0, v0, u1, v1)
+
+    def detect_tracked(
+        self, image: np.ndarray, previous: np.ndarray | None
+    ) -> tuple[np.ndarray, np.ndarray, Detection | None]:
+        """Detect this marker in the frame after one where it had the corners ``previous`` ((4, 2) px, or None).
+
+        Searches :meth:`search_region` first and the whole frame when the marker is not found there.
+
+        Returns:
+            ``(corners, ids, detection)``: every marker found in the area searched last (as :meth:`detect_all`)
+            and this detector's marker among them (None if absent).
+        """
+        img = _check_image(image)
+        region = None if previous is None else self.search_region(previous, img.shape)
+        if region is not None:
+            corners, ids = self.detect_all(img, region)
+            hit = self.select(corners, ids)
+            if hit is not None:
+                return corners, ids, hit
+        corners, ids = self.detect_all(img)
+        return corners, ids, self.select(corners, ids)
 
     def select(self, corners: np.ndarray, ids: np.ndarray) -> Detection | None:
         """Pick this detector's marker out of :meth:`detect_all`'s output.
@@ -218,9 +291,7 @@ def marker_distance_pnp(corners: np.ndarray, K: np.ndarray, D: np.ndarray | None
         ConfigError: ``size_m`` is not a positive finite number.
     """
     if not (np.isfinite(size_m) and size_m > 0):
-        raise ConfigError(
-            f"Marker size {size_m!r} m must be positive; pass the printed side length (--marker-size)."
-        )
+        raise ConfigError(f"Marker size {size_m!r} m must be positive; pass the printed side length (--marker-size).")
     img = np.ascontiguousarray(np.asarray(corners, np.float64).reshape(4, 1, 2))
     dist = np.zeros(5) if D is None else np.asarray(D, np.float64).reshape(-1)
     ok, _, tvec = cv2.solvePnP(
@@ -239,9 +310,7 @@ def pose_homography(K: np.ndarray, rvec: np.ndarray, tvec: np.ndarray) -> np.nda
     ``H = K [r1 r2 t]`` with ``r1, r2`` the first two columns of ``Rodrigues(rvec)``.
     """
     R, _ = cv2.Rodrigues(np.asarray(rvec, np.float64).reshape(3))
-    return np.asarray(K, np.float64) @ np.column_stack(
-        [R[:, 0], R[:, 1], np.asarray(tvec, np.float64).reshape(3)]
-    )
+    return np.asarray(K, np.float64) @ np.column_stack([R[:, 0], R[:, 1], np.asarray(tvec, np.float64).reshape(3)])
 
 
 def render_marker_view(

@@ -37,6 +37,7 @@ import numpy as np
 from stability_nav.errors import ConfigError, LabelError, RecordingError
 from stability_nav.estimator.labels.aruco import (
     DEFAULT_DICTIONARY,
+    Detection,
     DetectorConfig,
     MarkerDetector,
     marker_distance_pnp,
@@ -245,10 +246,13 @@ def detect_frames(
 ) -> FrameDetections:
     """Run ``detector`` over ``(t_ns, image)`` frames (e.g. ``ImageSource.frames()``).
 
-    The frames are read on a background thread a few frames ahead (:func:`~stability_nav.parallel.prefetch`)
-    and detected on ``threads`` worker threads (``detectMarkers`` and ``cv2.imdecode`` release the GIL), in
-    order; the result does not depend on ``threads``. An image may also be a zero-argument callable that
-    returns it (e.g. ``BagImageSource.lazy_frames()``): the worker decodes it, so decoding runs in parallel too.
+    The frames are read on a background thread a few frames ahead (:func:`~stability_nav.parallel.prefetch`).
+    With tracking (``detector.config.search_margin_px``, the default) they are decoded on ``threads`` worker
+    threads and detected in turn, each first within a margin around the marker of the frame before
+    (:meth:`MarkerDetector.detect_tracked`); without it they are decoded and detected whole on ``threads``
+    worker threads (``detectMarkers`` and ``cv2.imdecode`` release the GIL). Either way in order, and the result
+    does not depend on ``threads``. An image may also be a zero-argument callable that returns it (e.g.
+    ``BagImageSource.lazy_frames()``): a worker decodes it, so decoding runs in parallel.
 
     Args:
         frames: ``(t_ns, image or decode)`` in time order.
@@ -268,9 +272,9 @@ def detect_frames(
     nan_corners = np.full((4, 2), np.nan, np.float32)
     if threads == 1:
         frames = ((t, image() if callable(image) else image) for t, image in frames)
-    for t_ns, (all_corners, ids) in _detect_all(prefetch(frames), detector, threads):
+    detect = _detect_in_turn if detector.tracks else _detect_all
+    for t_ns, (_, ids, hit) in detect(prefetch(frames), detector, threads):
         ids_seen.update(ids.tolist())
-        hit = detector.select(all_corners, ids)
         stamps.append(int(t_ns))
         corners.append(nan_corners if hit is None else hit.corners)
     if not stamps:
@@ -285,24 +289,31 @@ def detect_frames(
     return FrameDetections(t, centres, corner_arr, detected, tuple(sorted(ids_seen)))
 
 
-def _detect_one(detector: MarkerDetector, image) -> tuple[np.ndarray, np.ndarray]:
-    return detector.detect_all(image() if callable(image) else image)
+#: What a frame's detection yields: every marker's corners (M, 4, 2), their ids (M,) and this marker's detection.
+Found = tuple[np.ndarray, np.ndarray, Detection | None]
 
 
-def _detect_all(
-    frames: Iterator[tuple[int, Any]], detector: MarkerDetector, threads: int
-) -> Iterator[tuple[int, tuple[np.ndarray, np.ndarray]]]:
-    """``(t_ns, detector.detect_all(image))`` per frame, in order, over ``threads`` threads (at most
-    ``2 * threads`` frames in flight)."""
-    if threads == 1:  # the prefetch thread decodes, this one detects
+def _detect_one(detector: MarkerDetector, image) -> Found:
+    corners, ids = detector.detect_all(image() if callable(image) else image)
+    return corners, ids, detector.select(corners, ids)
+
+
+def _decode_one(image):
+    return image() if callable(image) else image
+
+
+def _in_order(frames: Iterator[tuple[int, Any]], fn: Callable, threads: int, *args) -> Iterator[tuple[int, Any]]:
+    """``(t_ns, fn(*args, image))`` per frame, in order; over ``threads`` threads (at most ``2 * threads`` frames
+    in flight), or in this thread when ``threads`` is 1."""
+    if threads == 1:
         for t_ns, image in frames:
-            yield t_ns, detector.detect_all(image)
+            yield t_ns, fn(*args, image)
         return
     with ThreadPoolExecutor(threads, thread_name_prefix="detect") as pool:
         pending: deque[tuple[int, Future]] = deque()
         try:
             for t_ns, image in frames:
-                pending.append((t_ns, pool.submit(_detect_one, detector, image)))
+                pending.append((t_ns, pool.submit(fn, *args, image)))
                 if len(pending) >= 2 * threads:
                     t, fut = pending.popleft()
                     yield t, fut.result()
@@ -312,6 +323,26 @@ def _detect_all(
         finally:
             for _, fut in pending:
                 fut.cancel()
+
+
+def _detect_all(
+    frames: Iterator[tuple[int, Any]], detector: MarkerDetector, threads: int
+) -> Iterator[tuple[int, Found]]:
+    """Whole-frame detection of every frame, decoded and detected on ``threads`` threads (threads = 1: the
+    prefetch thread decodes, this one detects)."""
+    return _in_order(frames, _detect_one, threads, detector)
+
+
+def _detect_in_turn(
+    frames: Iterator[tuple[int, Any]], detector: MarkerDetector, threads: int
+) -> Iterator[tuple[int, Found]]:
+    """Tracking: frames decoded on ``threads`` threads, detected here one after the other, each first near the
+    marker of the frame before."""
+    previous = None
+    for t_ns, image in _in_order(frames, _decode_one, threads):
+        corners, ids, hit = detector.detect_tracked(image, previous)
+        previous = None if hit is None else hit.corners
+        yield t_ns, (corners, ids, hit)
 
 
 @dataclass(frozen=True)

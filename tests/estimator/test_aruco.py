@@ -53,6 +53,11 @@ def test_real_photo_centres_match_gold_corners(grey: bool) -> None:
         assert det.corners.shape == (4, 2)
         np.testing.assert_allclose(det.centre, np.mean(corners, axis=0), atol=gold["tolerance_px"])
         np.testing.assert_allclose(det.corners, corners, atol=gold["tolerance_px"])
+        # Tracked from a frame where it sat 20 px to the left: searched near there, the same corners.
+        moved = np.asarray(corners, np.float32) - np.float32([20.0, 0.0])
+        found, region_ids, hit = MarkerDetector(gold["dictionary"], int(key)).detect_tracked(image, moved)
+        assert hit is not None and len(region_ids) < len(ids)  # a local search: not every marker of the photo
+        np.testing.assert_array_equal(hit.corners, det.corners)
 
 
 @needs_photo

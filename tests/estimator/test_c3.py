@@ -11,7 +11,7 @@ import pymap3d
 import pytest
 
 from stability_nav.errors import ConfigError, LabelError, RecordingError
-from stability_nav.estimator.labels.aruco import MarkerDetector, render_marker_view
+from stability_nav.estimator.labels.aruco import DetectorConfig, MarkerDetector, render_marker_view
 from stability_nav.estimator.labels.c3 import (
     C3Labeller,
     CircleSpec,
@@ -235,6 +235,31 @@ def test_detection_threads_and_lazy_decoding_change_nothing() -> None:
     assert want.detected.sum() == len(frames) - 1
     with pytest.raises(ConfigError, match="threads must be >= 1"):
         detect_frames(frames, detector, threads=0)
+
+
+def test_tracking_finds_the_corners_a_whole_frame_search_finds() -> None:
+    # Small steps (found near the last marker), a 150 px jump past the 64 px margin (whole-frame fallback), a
+    # blank frame (nothing to track from: the next frame is searched whole) and a jump back.
+    frames = _frames([0.0, 3.0, -7.0, 150.0, 2.0, 1.0, -260.0, 4.0, 5.0, 120.0, 90.0], blank=(5,))
+    tracked = MarkerDetector()
+    whole = MarkerDetector(config=DetectorConfig(search_margin_px=None))
+    assert tracked.tracks and not whole.tracks
+    for threads in (1, 2):
+        got, want = detect_frames(frames, tracked, threads=threads), detect_frames(frames, whole, threads=threads)
+        np.testing.assert_array_equal(got.detected, want.detected)
+        np.testing.assert_array_equal(got.corners, want.corners)  # bit for bit, NaN where not detected
+    assert want.detected.sum() == len(frames) - 1
+    region = tracked.search_region(want.corners[1], frames[2][1].shape)
+    u0, v0, u1, v1 = region
+    assert (u1 - u0) * (v1 - v0) < 0.5 * 640 * 480  # the search is local...
+    corners, ids = tracked.detect_all(frames[2][1], region)
+    np.testing.assert_array_equal(corners[ids == 23][0], want.corners[2])  # ...and finds the same corners
+    # The region: the corners' box grown by the margin, clipped to the frame.
+    corners = np.array([[600.0, 10.0], [630.0, 10.0], [630.0, 40.0], [600.0, 40.0]], np.float32)
+    assert tracked.search_region(corners, (480, 640)) == (536, 0, 640, 105)
+    assert MarkerDetector(config=DetectorConfig(use_aruco3_detection=True)).search_region(corners, (480, 640)) is None
+    with pytest.raises(ConfigError, match="search_margin_px = -1 is negative"):
+        MarkerDetector(config=DetectorConfig(search_margin_px=-1))
 
 
 def test_a_decode_error_on_a_detection_thread_reaches_the_caller() -> None:
