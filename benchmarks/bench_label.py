@@ -6,13 +6,16 @@ Frames are made by warping a generated DICT_6X6_250 marker into 640x480 BGR fram
 (a) JPEG decoding alone (``cv2.imdecode``);
 (b) raw ``ArucoDetector.detectMarkers`` on the decoded frames (detector built once);
 (c) the labelling path (:func:`stability_nav.estimator.labels.c3.label_frames` with PnP distance scaling) on the
-    same decoded frames;
+    same decoded frames, each searched whole (the frames are independent poses, so there is no marker to track;
+    tracking, the default, is in the bag rows);
 (c') the labelling path minus the detection (on cached detections), i.e. the overhead (c) adds to (b);
 (d) decode + label in 1 and in 2 worker processes (OpenCV limited to one thread per worker);
 (e) on a simulated bag (``--bag``, else a 640x480 trial recorded for the run): raw read + decode +
     ``detectMarkers`` of its camera frames in this process (rosbags ``AnyReader``, ``cv2.imdecode``, one
-    detector), against (f) the whole ``stability-nav label BAG --out ...`` command in a fresh process
-    (start-up, imports, IMU, windows, CSVs included). The figure of merit is (e)/(f) (aim >= 0.8), timed
+    detector, every frame searched whole), against (f) the whole ``stability-nav label BAG --out ...`` command
+    in a fresh process (start-up, imports, IMU, windows, CSVs included), which tracks the marker
+    (``DetectorConfig.search_margin_px``: each frame searched near the previous frame's marker first; the same
+    corners, bit for bit). The figure of merit is (e)/(f) (aim >= 0.8), timed
     interleaved, best of ``--bag-repeats``. The command decodes JPEG frames straight to grey (the detector's
     input; about 4x cheaper than a colour decode), so (e') gives the raw pass that decoding too, and (e')/(f)
     is the stricter ratio.
@@ -40,7 +43,7 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-from stability_nav.estimator.labels.aruco import MarkerDetector, render_marker_view
+from stability_nav.estimator.labels.aruco import DetectorConfig, MarkerDetector, render_marker_view
 from stability_nav.estimator.labels.c3 import (
     DistanceInputs,
     FrameDetections,
@@ -121,7 +124,7 @@ def label_path(images: list[np.ndarray]) -> int:
     cam = CameraInfo(640, 480, K, np.zeros(5))
     labels = label_frames(
         zip(stamps.tolist(), images, strict=True),
-        MarkerDetector(DICTIONARY, MARKER_ID),
+        MarkerDetector(DICTIONARY, MARKER_ID, DetectorConfig(search_margin_px=None)),
         distance=DistanceInputs(camera=cam, marker_size_m=1.0),
     )
     return int(labels.detected.sum())

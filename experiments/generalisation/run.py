@@ -7,8 +7,9 @@ Folds: each of the four terrain classes held out in turn (train on the other thr
 terrain files that no fold trains on (``--unseen``, default ``experiments/terrains/gravel.yaml`` and
 ``rock.yaml``). Every fold and seed fits every model on the same split: IMUNet (the paper's architecture,
 pretrained on velocity regression over the fold's training terrains only, fine-tuned with the recipe that
-``diagnose.py`` found: left-right mirror and circular time-shift augmentation, lr 3e-4, ``--epochs`` epochs, best
-validation epoch kept) and the baselines (constant, band power, features + gradient boosting). Seeds vary the
+``diagnose.py`` found: left-right mirror and circular time-shift augmentation, lr 3e-4, ``--epochs`` epochs, the
+mean of the weights from epoch ``--average-from-epoch`` on kept (stochastic weight averaging; 0: the best
+validation epoch)) and the baselines (constant, band power, features + gradient boosting). Seeds vary the
 balancing, the split, the initialisation, the time shifts and the batch order; the velocity pretraining is one per
 fold (seed 0).
 
@@ -145,11 +146,13 @@ def pretrain(task: PretrainTask) -> Path:
 def record_unseen(files: list[str], runs: int, seed: int, c3_max: float, jobs: int, work: Path) -> Path:
     """Trials on the terrain files at the paper's speeds, labelled on the dataset's C3 scale."""
     path = work / "unseen.npz"
-    if path.is_file():
+    if path.is_file() and load_dataset(path).c3_max == c3_max:
         return path
     grid = GridSpec(terrains=[load_terrain(f) for f in files], speeds_mps=PAPER_SPEEDS_MPS, runs=runs, seed=seed)
-    results = simulate_grid(grid, work / "unseen_bags", overwrite=True, jobs=jobs)
-    data, _ = build_dataset([p for p, _ in results], jobs=jobs, c3_max=c3_max)
+    bags = [work / "unseen_bags" / t.trial_id for t in grid.trials()]
+    if not all((b / "trial.json").is_file() for b in bags):  # else only the C3 scale changed: relabel
+        bags = [p for p, _ in simulate_grid(grid, work / "unseen_bags", overwrite=True, jobs=jobs)]
+    data, _ = build_dataset(bags, jobs=jobs, c3_max=c3_max)
     save_dataset(data, path)
     return path
 
@@ -250,6 +253,7 @@ def markdown(table: dict, args, wall_s: float) -> str:
         "# Generalisation to unseen terrain (leave-one-terrain-out and terrain files)",
         "",
         f"`python experiments/generalisation/run.py --seeds {seeds} --epochs {args.epochs} --lr {args.lr:g}"
+        f" --average-from-epoch {args.average_from_epoch or 0}"
         f"{' --no-mirror' if args.no_mirror else ''}{' --no-time-shift' if args.no_time_shift else ''}"
         f" --jobs {args.jobs}` "
         f"(stability-nav {__version__}); wall time {wall_s / 60:.0f} min on this machine. Mean ± sd over "
@@ -283,6 +287,7 @@ def config_from_results(results: dict) -> argparse.Namespace:
         drive_s=float(c["drive_s"]),
         pretrain_epochs=int(c["pretrain_epochs"]),
         dataset=Path(c["dataset"]),
+        average_from_epoch=int(c.get("average_from_epoch") or 0),
     )
 
 
@@ -306,6 +311,8 @@ def model_card(table: dict, rows: list[dict], args, ensemble_rows: list[dict] | 
             f"{im['spearman'][0]:.2f} ± {im['spearman'][1]:.2f} | {im['mse'][0]:.3g} |{extra} {ft['mse'][0]:.3g} |"
         )
     counts = ", ".join(f"{t} {int((data.terrain == t).sum())}" for t in TERRAIN_NAMES)
+    avg = getattr(args, "average_from_epoch", 0)
+    kept = f"the mean of the weights of epochs {avg}-{args.epochs} kept" if avg else "best validation epoch kept"
     if ens:
         what = (
             f"A deep ensemble (`ensemble_checkpoint`, checkpoint schema 3) of {len(seeds)} IMUNets, one per training "
@@ -343,14 +350,14 @@ training dataset). Load it with `stability_nav.estimator.runtime.load_default()`
 
 **Data.** Simulated field trials only (stability-nav {__version__}, MuJoCo): an AgileX Scout 2.0-like robot
 driving straight at 0.5 / 1.0 / 1.5 m/s toward a 1 m ArUco marker on all four terrain classes of
-`stability_nav.terrain` ({len(data)} labelled windows: {counts}; `experiments/paper_reproduction/run.py --runs 7`,
+`stability_nav.terrain` ({len(data)} labelled windows: {counts}; `experiments/paper_reproduction/run.py`,
 Table I in `experiments/paper_reproduction/table1_vs_paper.md`). Labels from the rendered camera frames through
 `cv2.aruco` with the paper's Algorithm 1; velocity channels from the simulated 10 Hz GNSS. Trained on
 {row["n_train"]} windows{" per seed" if ens else ""} (speed-balanced per terrain, 85/15 stratified split).
 
 **Recipe.** Pretrained on IMUNet's own task (mean body velocity from 6-channel IMU windows) on
 {args.drives} free drives of {args.drive_s:g} s per terrain class ({args.pretrain_epochs} epochs), then fine-tuned on
-C3 with MSE, batch 32, Adam lr {args.lr:g}, {args.epochs} epochs, best validation epoch kept, and each training
+C3 with MSE, batch 32, Adam lr {args.lr:g}, {args.epochs} epochs, {kept}, and each training
 window's left-right mirror image added and then a copy of every window rolled circularly by 50-150 samples
 (`TrainConfig(mirror=True, time_shift=True)`). The paper's lr 1e-4 without augmentation under-trains on this
 data (`experiments/generalisation/diagnose.md`); the time shift halves the error on held-out grass
@@ -373,7 +380,7 @@ def install_default(ckpt: Path, card: str) -> None:
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--seeds", default="0,1,2")
-    ap.add_argument("--epochs", type=int, default=25, help="fine-tuning epochs (best validation epoch kept)")
+    ap.add_argument("--epochs", type=int, default=20, help="fine-tuning epochs")
     ap.add_argument("--lr", type=float, default=3e-4, help="fine-tuning learning rate (paper: 1e-4)")
     ap.add_argument("--no-mirror", action="store_true", help="no left-right mirror augmentation")
     ap.add_argument("--no-time-shift", action="store_true", help="no circular time-shift augmentation")
@@ -387,8 +394,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument(
         "--average-from-epoch",
         type=int,
-        default=None,
-        help="fine-tune with weight averaging from this epoch (1-based) to the last instead of the best epoch",
+        default=9,
+        help="keep the mean of the weights from this epoch (1-based) to the last; 0: the best validation epoch",
     )
     ap.add_argument("--drives", type=int, default=3, help="pretraining drives per terrain class")
     ap.add_argument("--drive-s", type=float, default=60.0)
@@ -435,7 +442,7 @@ def main(argv: list[str] | None = None) -> int:
             out = args.work / f"{slug(f)}_s{s}"
             out.mkdir(exist_ok=True)
             recipe = (args.epochs, args.lr, not args.no_mirror, not args.no_time_shift)
-            tasks.append(FoldTask(f, s, args.dataset, unseen, p.out, *recipe, out, args.average_from_epoch))
+            tasks.append(FoldTask(f, s, args.dataset, unseen, p.out, *recipe, out, args.average_from_epoch or None))
     rows = [r.value for r in run_tasks(fit_fold, tasks, jobs=args.jobs, desc="folds", unit="fold", catch=())]
     table = summarise(rows)
     wall = time.time() - t0

@@ -1,6 +1,6 @@
 """Reproduce the paper's study end to end with one command and a seed.
 
-    python experiments/paper_reproduction/run.py --seed 0 [--runs 7] [--epochs 100] [--jobs 2]
+    python experiments/paper_reproduction/run.py --seed 0 [--runs 14] [--epochs 100] [--jobs 2]
 
 Stages (each prints what it did):
 1. simulate the 4 terrains x 3 speeds grid (``--runs`` trials per cell) as ROS 2 bags;
@@ -322,7 +322,9 @@ with 3 seeds: `experiments/generalisation/results.md`.
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--seed", type=int, default=0)
-    ap.add_argument("--runs", type=int, default=7, help="trials per terrain x speed cell (7: a paper-sized dataset)")
+    ap.add_argument(
+        "--runs", type=int, default=14, help="trials per terrain x speed cell (7: a paper-sized dataset; 14: twice)"
+    )
     ap.add_argument("--epochs", type=int, default=100, help="fine-tuning epochs (paper: 100)")
     ap.add_argument("--pretrain-epochs", type=int, default=30)
     ap.add_argument("--drives", type=int, default=4, help="pretraining drives per training terrain")

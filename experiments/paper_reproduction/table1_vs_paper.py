@@ -12,6 +12,7 @@ from __future__ import annotations
 import sys
 from pathlib import Path
 
+import numpy as np
 from scipy.stats import spearmanr
 
 from stability_nav.estimator.labels.dataset import load_dataset
@@ -52,6 +53,21 @@ def _orderings(means: dict[str, float]) -> list[str]:
     return lines
 
 
+def _scale_note(rows: dict, fast: list[str]) -> str:
+    """How much of the gap is the one number every cell is divided by (C3_max, the single largest window)."""
+    moving = [k for k in fast if not k.startswith("pavement")]  # pavement is ~0 in both: no scale to fit
+    ratios = np.array([rows[k].mean / PAPER_TABLE1[k][1] for k in moving])
+    g = float(np.exp(np.log(ratios).mean()))
+    within = sum(0.5 <= rows[k].mean / PAPER_TABLE1[k][1] / g <= 2 for k in fast)
+    top = sorted((r.max for r in rows.values()), reverse=True)
+    return (
+        f"Scale: every cell is divided by C3_max, the single largest window's C3; the second-largest cell maximum "
+        f"here is {top[1]:.2f} (the paper's cells reach 0.97-1.00 three times). The non-pavement 1.0/1.5 m/s means "
+        f"are {g:.2f}x the paper's on geometric average; on a scale {1 / g:.2f}x this one, {within} of {len(fast)} "
+        "would be within a factor of 2 (a diagnostic, not the criterion)."
+    )
+
+
 def compare(dataset: Path) -> str:
     rows = {r.name: r for r in table1(load_dataset(dataset))}
     out = [
@@ -80,6 +96,7 @@ def compare(dataset: Path) -> str:
         f"{n_paper} in the paper.",
         f"Means at 1.0 and 1.5 m/s within a factor of 2 of the paper's: {len(fast) - len(off)} of {len(fast)}"
         + (f"; outside: {', '.join(off)}." if off else "."),
+        _scale_note(rows, fast),
         "",
         "Orderings in the simulated grid (the paper's hold in every line):",
         *_orderings(means),
