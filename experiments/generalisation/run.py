@@ -361,7 +361,9 @@ C3 with MSE, batch 32, Adam lr {args.lr:g}, {args.epochs} epochs, {kept}, and ea
 window's left-right mirror image added and then a copy of every window rolled circularly by 50-150 samples
 (`TrainConfig(mirror=True, time_shift=True)`). The paper's lr 1e-4 without augmentation under-trains on this
 data (`experiments/generalisation/diagnose.md`); the time shift halves the error on held-out grass
-(`diagnose_recipe.md`, `diagnose_recipe_seeds.md`).
+(`diagnose_recipe.md`, `diagnose_recipe_seeds.md`), and so does twice the data (14 trials per cell instead of
+7, `diagnose_x2_data.md`); weight averaging keeps one noisy validation epoch from choosing the model
+(`diagnose_shipped.md`, `diagnose_swa_dirt_s2.md`).
 
 **Generalisation** (`experiments/generalisation/results.md`; {scope}):
 
