@@ -67,12 +67,8 @@ class DetectorConfig:
     search_margin_px: int | None = 64
     extra: dict[str, float | int | bool] = field(default_factory=dict)
 
-    def to_cv(self, perimeter_scale: float = 1.0) -> cv2.aruco.DetectorParameters:
+    def to_cv(self) -> cv2.aruco.DetectorParameters:
         """Build the OpenCV parameter object.
-
-        Args:
-            perimeter_scale: Factor on both perimeter rates: ``max(H, W)`` of the whole frame over that of the
-                region searched, so the limits stay the same in pixels.
 
         Raises:
             ConfigError: Unknown ``corner_refinement``, an ``extra`` key OpenCV does not have, or a negative
@@ -92,8 +88,8 @@ class DetectorConfig:
         params.adaptiveThreshWinSizeMax = int(self.adaptive_thresh_win_size_max)
         params.adaptiveThreshWinSizeStep = int(self.adaptive_thresh_win_size_step)
         params.adaptiveThreshConstant = float(self.adaptive_thresh_constant)
-        params.minMarkerPerimeterRate = float(self.min_marker_perimeter_rate) * perimeter_scale
-        params.maxMarkerPerimeterRate = float(self.max_marker_perimeter_rate) * perimeter_scale
+        params.minMarkerPerimeterRate = float(self.min_marker_perimeter_rate)
+        params.maxMarkerPerimeterRate = float(self.max_marker_perimeter_rate)
         params.cornerRefinementMethod = CORNER_REFINEMENT[self.corner_refinement]
         params.useAruco3Detection = bool(self.use_aruco3_detection)
         for key, value in self.extra.items():
@@ -170,12 +166,17 @@ class MarkerDetector:
         return det
 
     def _region_detector(self, perimeter_scale: float) -> cv2.aruco.ArucoDetector:
-        """This thread's detector for searching a region (its own, so the whole-frame one keeps its limits)."""
-        det = getattr(self._per_thread, "region", None)
-        if det is None:
-            det = self._per_thread.region = cv2.aruco.ArucoDetector(get_dictionary(self.dictionary))
-        det.setDetectorParameters(self.config.to_cv(perimeter_scale))
-        return det
+        """This thread's detector for searching a region (its own, so the whole-frame one keeps its limits), its
+        perimeter rates scaled by ``perimeter_scale``; the parameters are built once per thread."""
+        local = self._per_thread
+        if getattr(local, "region", None) is None:
+            local.region = cv2.aruco.ArucoDetector(get_dictionary(self.dictionary))
+            local.region_params = params = self.config.to_cv()
+            local.region_rates = (params.minMarkerPerimeterRate, params.maxMarkerPerimeterRate)  # extra included
+        params, (lo, hi) = local.region_params, local.region_rates
+        params.minMarkerPerimeterRate, params.maxMarkerPerimeterRate = lo * perimeter_scale, hi * perimeter_scale
+        local.region.setDetectorParameters(params)
+        return local.region
 
     def detect_all(
         self, image: np.ndarray, region: tuple[int, int, int, int] | None = None

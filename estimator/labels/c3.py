@@ -271,7 +271,7 @@ def detect_frames(
     ids_seen: set[int] = set()
     nan_corners = np.full((4, 2), np.nan, np.float32)
     if threads == 1:
-        frames = ((t, image() if callable(image) else image) for t, image in frames)
+        frames = ((t, _decode_one(image)) for t, image in frames)
     detect = _detect_in_turn if detector.tracks else _detect_all
     for t_ns, (_, ids, hit) in detect(prefetch(frames), detector, threads):
         ids_seen.update(ids.tolist())
@@ -293,13 +293,13 @@ def detect_frames(
 Found = tuple[np.ndarray, np.ndarray, Detection | None]
 
 
-def _detect_one(detector: MarkerDetector, image) -> Found:
-    corners, ids = detector.detect_all(image() if callable(image) else image)
-    return corners, ids, detector.select(corners, ids)
-
-
 def _decode_one(image):
     return image() if callable(image) else image
+
+
+def _detect_one(detector: MarkerDetector, image) -> Found:
+    corners, ids = detector.detect_all(_decode_one(image))
+    return corners, ids, detector.select(corners, ids)
 
 
 def _in_order(frames: Iterator[tuple[int, Any]], fn: Callable, threads: int, *args) -> Iterator[tuple[int, Any]]:
