@@ -23,6 +23,7 @@ import os
 import shutil
 import sys
 import time
+from dataclasses import dataclass, replace
 from pathlib import Path
 
 os.environ.setdefault("MUJOCO_GL", "egl")
@@ -132,27 +133,69 @@ VARIANTS = {
 }
 
 
+@dataclass(frozen=True)
+class VariantTask:
+    """One IMUNet variant to fine-tune (picklable: ``stage_train`` runs these on ``--jobs`` processes)."""
+
+    name: str
+    parts: protocol.Split
+    pcfg: protocol.ProtocolConfig
+    pretrained: object  # the velocity-pretraining TrainResult, or None to train from scratch
+    zero_velocity: bool
+    c3_max: float
+    out: Path  # checkpoint written here
+    progress: bool
+
+
+def train_variant(task: VariantTask) -> tuple[np.ndarray, np.ndarray, dict, str]:
+    """Fine-tune one variant, save its checkpoint; returns (test predictions (N,), validation predictions, timing
+    row, log line)."""
+    parts = task.parts
+    res = protocol.train_estimator(
+        parts, task.pcfg, task.pretrained, zero_velocity=task.zero_velocity, progress=task.progress
+    )
+    info = {"train_terrains": sorted(set(parts.train.terrain)), "variant": task.name, **VARIANTS[task.name]}
+    save_checkpoint(task.out, res.to_checkpoint(c3_max=task.c3_max, training_data=info))
+    est = StabilityEstimator.from_checkpoint(task.out)  # the input transform is applied inside
+    timing = {
+        "seconds": res.seconds,
+        "epochs": len(res.val_losses),
+        "best_epoch": res.best_epoch + 1,
+        "seconds_per_epoch": res.seconds / max(1, len(res.val_losses)),
+    }
+    line = f"train {task.name}: best val MSE {res.best_val_loss:.5f} at epoch {res.best_epoch + 1}, {res.seconds:.0f} s"
+    return est.predict(parts.test.X), est.predict(parts.val.X), timing, line
+
+
 def stage_train(args, work: Path, parts: protocol.Split, pcfg: protocol.ProtocolConfig, pretrained, c3_max):
-    preds, val_preds, results, timings = {}, {}, {}, {}
-    for name, v in VARIANTS.items():
-        res = protocol.train_estimator(
-            parts, pcfg, pretrained if v["pretrained"] else None, zero_velocity=v["zero_velocity"], progress=True
+    """The three variants of ``VARIANTS``, on ``args.jobs`` processes (one torch thread each unless
+    ``--threads``); returns (test predictions, validation predictions, timings), keyed by variant."""
+    jobs = min(args.jobs, len(VARIANTS))
+    if jobs > 1 and args.threads is None:
+        pcfg = replace(pcfg, train=replace(pcfg.train, num_threads=1))
+    tasks = [
+        VariantTask(
+            name,
+            parts,
+            pcfg,
+            pretrained if v["pretrained"] else None,
+            v["zero_velocity"],
+            c3_max,
+            work / f"{name}.pt",
+            progress=jobs <= 1,
         )
-        ckpt = res.to_checkpoint(
-            c3_max=c3_max, training_data={"train_terrains": sorted(set(parts.train.terrain)), "variant": name, **v}
-        )
-        save_checkpoint(work / f"{name}.pt", ckpt)
-        est = StabilityEstimator.from_checkpoint(work / f"{name}.pt")
-        preds[name], val_preds[name] = est.predict(parts.test.X), est.predict(parts.val.X)  # transform inside
-        results[name] = res
-        timings[name] = {
-            "seconds": res.seconds,
-            "epochs": len(res.val_losses),
-            "best_epoch": res.best_epoch + 1,
-            "seconds_per_epoch": res.seconds / max(1, len(res.val_losses)),
-        }
-        log(f"train {name}: best val MSE {res.best_val_loss:.5f} at epoch {res.best_epoch + 1}, {res.seconds:.0f} s")
-    return preds, val_preds, results, timings
+        for name, v in VARIANTS.items()
+    ]
+    t0 = time.time()
+    results = run_tasks(
+        train_variant, tasks, jobs=jobs, desc="fine-tuning", unit="model", label=lambda t: t.name, catch=()
+    )
+    preds, val_preds, timings = {}, {}, {}
+    for task, r in zip(tasks, results, strict=True):
+        preds[task.name], val_preds[task.name], timings[task.name], line = r.value
+        log(line)
+    log(f"train: {len(tasks)} models on {jobs} process(es) in {time.time() - t0:.0f} s")
+    return preds, val_preds, timings
 
 
 def write_results(args, data: Dataset, parts, preds, val_preds, timings, pretrain_res) -> dict:
@@ -357,7 +400,7 @@ def main(argv: list[str] | None = None) -> int:
         f"split: {len(parts.train)} train, {len(parts.val)} val, {len(parts.test)} test; "
         f"balance:\n{parts.balance_summary}"
     )
-    preds, val_preds, _, timings = stage_train(args, args.work, parts, pcfg, pretrain_res, data.c3_max)
+    preds, val_preds, timings = stage_train(args, args.work, parts, pcfg, pretrain_res, data.c3_max)
     for name, model in protocol.fit_baselines(parts, args.seed).items():
         preds[name], val_preds[name] = model.predict(parts.test.X), model.predict(parts.val.X)
     out = write_results(args, data, parts, preds, val_preds, timings, pretrain_res)
