@@ -140,8 +140,7 @@ class VariantTask:
     name: str
     parts: protocol.Split
     pcfg: protocol.ProtocolConfig
-    pretrained: object  # the velocity-pretraining TrainResult, or None to train from scratch
-    zero_velocity: bool
+    pretrained: object  # the velocity-pretraining TrainResult (used where VARIANTS[name] says so)
     c3_max: float
     out: Path  # checkpoint written here
     progress: bool
@@ -150,11 +149,12 @@ class VariantTask:
 def train_variant(task: VariantTask) -> tuple[np.ndarray, np.ndarray, dict, str]:
     """Fine-tune one variant, save its checkpoint; returns (test predictions (N,), validation predictions, timing
     row, log line)."""
-    parts = task.parts
+    parts, variant = task.parts, VARIANTS[task.name]
+    pretrained = task.pretrained if variant["pretrained"] else None
     res = protocol.train_estimator(
-        parts, task.pcfg, task.pretrained, zero_velocity=task.zero_velocity, progress=task.progress
+        parts, task.pcfg, pretrained, zero_velocity=variant["zero_velocity"], progress=task.progress
     )
-    info = {"train_terrains": sorted(set(parts.train.terrain)), "variant": task.name, **VARIANTS[task.name]}
+    info = {"train_terrains": sorted(set(parts.train.terrain)), "variant": task.name, **variant}
     save_checkpoint(task.out, res.to_checkpoint(c3_max=task.c3_max, training_data=info))
     est = StabilityEstimator.from_checkpoint(task.out)  # the input transform is applied inside
     timing = {
@@ -174,17 +174,7 @@ def stage_train(args, work: Path, parts: protocol.Split, pcfg: protocol.Protocol
     if jobs > 1 and args.threads is None:
         pcfg = replace(pcfg, train=replace(pcfg.train, num_threads=1))
     tasks = [
-        VariantTask(
-            name,
-            parts,
-            pcfg,
-            pretrained if v["pretrained"] else None,
-            v["zero_velocity"],
-            c3_max,
-            work / f"{name}.pt",
-            progress=jobs <= 1,
-        )
-        for name, v in VARIANTS.items()
+        VariantTask(name, parts, pcfg, pretrained, c3_max, work / f"{name}.pt", progress=jobs <= 1) for name in VARIANTS
     ]
     t0 = time.time()
     results = run_tasks(
