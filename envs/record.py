@@ -9,6 +9,8 @@ from collections.abc import Callable, Sequence
 from dataclasses import asdict, dataclass, replace
 from pathlib import Path
 
+import mujoco
+
 from stability_nav import __version__
 from stability_nav.envs.sim import SENSOR_RATES_HZ
 from stability_nav.envs.trial import TrialConfig, TrialSummary, run_trial
@@ -26,6 +28,7 @@ def trial_metadata(cfg: TrialConfig, summary: TrialSummary) -> TrialMeta:
     m, cam, gps = cfg.marker, cfg.camera, cfg.gps_noise
     return TrialMeta(
         package_version=__version__,
+        mujoco_version=mujoco.__version__,
         trial_id=cfg.trial_id,
         terrain=cfg.terrain.to_dict(),
         speed_mps=cfg.speed_mps,

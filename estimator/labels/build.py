@@ -90,6 +90,7 @@ class RecordingReport:
         n_unlabeled: Windows dropped for label coverage below ``coverage_min``.
         n_windows: Windows kept.
         error: Why the recording gave no windows (with ``skip_empty``), else None.
+        mujoco_version: MuJoCo version that simulated it (from ``trial.json``; None for a real robot's run).
     """
 
     run_id: str
@@ -102,6 +103,7 @@ class RecordingReport:
     n_unlabeled: int = 0
     n_windows: int = 0
     error: str | None = None
+    mujoco_version: str | None = None
 
     def summary(self) -> str:
         """One line per recording."""
@@ -233,6 +235,7 @@ def windows_from_recording(
         n_candidates=w.n_candidates,
         dropped=dict(w.dropped),
         outliers=dict(out.counts),
+        mujoco_version=TrialMeta.of(recording.metadata).mujoco_version,
     )
     if out.n_kept == 0:
         raise DatasetError(
@@ -380,8 +383,14 @@ def _failed_report(result: TaskResult) -> RecordingReport:
     return RecordingReport(run_id, source, error=str(result.error))
 
 
+def simulator_versions(reports: Sequence[RecordingReport]) -> list[str]:
+    """The sorted distinct MuJoCo versions that simulated the recordings (real runs have none)."""
+    return sorted({r.mujoco_version for r in reports if r.mujoco_version})
+
+
 def _metadata(report: BuildReport, cfg: DatasetConfig, config: dict | None) -> dict:
-    """The dataset's ``metadata``: per-recording build reports, skipped sources, settings, balancing."""
+    """The dataset's ``metadata``: per-recording build reports, skipped sources, settings, balancing, and the
+    MuJoCo versions that simulated the recordings (``mujoco_versions``; empty for real runs)."""
     bal = report.balance
     balance = None if bal is None else {f"{t}_{s:g}": [n, bal.after[(t, s)]] for (t, s), n in bal.before.items()}
     settings = {"velocity_source": cfg.velocity_source, "coverage_min": cfg.coverage_min}
@@ -391,6 +400,7 @@ def _metadata(report: BuildReport, cfg: DatasetConfig, config: dict | None) -> d
         **settings,
         "config": {**(config or {}), **settings},
         "balance": balance,
+        "mujoco_versions": simulator_versions(report.built),
     }
 
 
@@ -454,6 +464,14 @@ def build_dataset(
     done = settle(results, not cfg.skip_empty, log or _warn)
     ok = {id(r) for r in done}
     report.recordings = [r.value[1] if id(r) in ok else _failed_report(r) for r in results]
+    versions = simulator_versions(report.built)
+    if len(versions) > 1:
+        note = (
+            f"the recordings were simulated by {len(versions)} MuJoCo versions ({', '.join(versions)}), "
+            "whose physics differ; re-simulate them with one (constraints.txt pins the results' version)."
+        )
+        report.notes.append(note)
+        (log or _warn)(f"note: {note}")
     if not done:
         raise DatasetError(
             "No windows from any recording: "

@@ -50,6 +50,7 @@ from stability_nav.estimator.metrics import regression_metrics
 from stability_nav.estimator.runtime import StabilityEstimator
 from stability_nav.estimator.train import TrainConfig, pretrain_velocity
 from stability_nav.parallel import run_tasks
+from stability_nav.provenance import pin_warning, software_versions
 from stability_nav.terrain import TERRAIN_CLASSES, TERRAIN_NAMES, load_terrain
 
 HERE = Path(__file__).resolve().parent
@@ -408,6 +409,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--work", type=Path, default=REPO / "runs" / "generalisation")
     ap.add_argument("--stop-after", choices=("pretrain",), default=None, help="stop after the pretraining stage")
     args = ap.parse_args(argv)
+    if warning := pin_warning(REPO / "constraints.txt"):
+        print(warning, file=sys.stderr)
     if not args.dataset.is_file():
         print(
             f"ERROR: dataset {args.dataset} does not exist; build it with "
@@ -450,7 +453,13 @@ def main(argv: list[str] | None = None) -> int:
     wall = time.time() - t0
     (HERE / "results.json").write_text(
         json.dumps(
-            {"config": {k: str(v) for k, v in vars(args).items()}, "rows": rows, "summary": table, "wall_s": wall},
+            {
+                "config": {k: str(v) for k, v in vars(args).items()},
+                "rows": rows,
+                "summary": table,
+                "wall_s": wall,
+                "software": software_versions(),
+            },
             indent=2,
             default=float,
         )

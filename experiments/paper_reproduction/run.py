@@ -44,6 +44,7 @@ from stability_nav.estimator.metrics import regression_metrics
 from stability_nav.estimator.runtime import StabilityEstimator
 from stability_nav.estimator.train import TrainConfig, pretrain_velocity
 from stability_nav.parallel import run_tasks
+from stability_nav.provenance import pin_warning, software_versions
 from stability_nav.terrain import TERRAIN_CLASSES
 
 HERE = Path(__file__).resolve().parent
@@ -209,6 +210,7 @@ def write_results(args, data: Dataset, parts, preds, val_preds, timings, pretrai
         },
         "config": {k: v for k, v in vars(args).items() if k not in ("work",)},
         "package_version": __version__,
+        "software": software_versions(),
         "balance": parts.balance_summary,
     }
     (HERE / "results.json").write_text(json.dumps(out, indent=2, default=float) + "\n")
@@ -372,6 +374,8 @@ def main(argv: list[str] | None = None) -> int:
         "--stop-after", choices=("simulate", "dataset"), default=None, help="stop after this stage (e.g. to grow data)"
     )
     args = ap.parse_args(argv)
+    if warning := pin_warning(REPO / "constraints.txt"):
+        print(warning, file=sys.stderr)
     args.work.mkdir(parents=True, exist_ok=True)
     bags = stage_simulate(args, args.work)
     if args.stop_after == "simulate":

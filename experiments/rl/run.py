@@ -37,6 +37,8 @@ os.environ.setdefault("OMP_NUM_THREADS", "1")
 
 import numpy as np
 
+from stability_nav.provenance import pin_warning
+
 HERE = Path(__file__).resolve().parent
 #: Arms: key (the cost weight, as results.json is keyed) -> (cost weight, warm-up fraction, run-folder prefix).
 #: Why 3 (notes.md): with gamma 0.995 and the scripted controller's held-out episodes (full speed: 76 steps at
@@ -392,6 +394,8 @@ def main() -> None:
     ap.add_argument("--arms", default=",".join(DEFAULT_ARMS), help=f"Cost-weight arms to train, of {list(ARMS)}.")
     ap.add_argument("--ship", metavar="RUN", help="Ship runs/RUN/policy.zip as the package's demo policy and exit.")
     a = ap.parse_args()
+    if not a.report_only and (warning := pin_warning(HERE.parents[1] / "constraints.txt")):
+        print(warning, file=sys.stderr)
     if a.ship:
         print(f"shipped: {ship(a.ship)}")
         return

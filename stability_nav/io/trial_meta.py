@@ -4,7 +4,7 @@ The recorder (``stability_nav.envs.record``) builds it, :func:`write_trial_meta`
 gets it back from :func:`read_trial_meta` as ``Recording.metadata``. JSON layout (``schema_version`` 1; all
 lengths in m, angles in deg; keys of unset fields are left out)::
 
-    {"schema_version": 1, "package_version": "0.1.0", "trial_id": "dirt_1.0_r000",
+    {"schema_version": 1, "package_version": "0.1.0", "mujoco_version": "4.1.0", "trial_id": "dirt_1.0_r000",
      "terrain": {TerrainSpec fields}, "speed_mps": 1.0, "seed": 0, "run": 0,
      "marker": {"position_m": [x, y, z], "normal": [nx, ny, nz], "size_m": 1.0,
                 "dictionary": "DICT_6X6_250", "id": 23},
@@ -140,6 +140,8 @@ class TrialMeta(Mapping):
     Attributes:
         schema_version: Schema of the file it came from (None for a record not read from a file).
         package_version: stability-nav version that recorded it.
+        mujoco_version: MuJoCo version that simulated it (releases change the physics bit for bit; None in
+            trials recorded before it was kept).
         trial_id: ``<terrain>_<speed>_r<run>``.
         terrain: ``TerrainSpec.to_dict()`` of the terrain class.
         speed_mps: Commanded forward speed (m/s).
@@ -160,6 +162,7 @@ class TrialMeta(Mapping):
 
     schema_version: int | None = None
     package_version: str | None = None
+    mujoco_version: str | None = None
     trial_id: str | None = None
     terrain: dict | None = None
     speed_mps: float | None = None

@@ -105,6 +105,22 @@ def test_build_dataset_normalises_by_the_max_over_all_terrains(rng):
         build_dataset(recs, label_by_time, c3_max=1.0)
 
 
+def test_build_dataset_names_the_mujoco_versions_and_notes_a_mix(rng):
+    def rec(version, source):
+        meta = {"terrain": {"name": "dirt"}, "speed_mps": 1.0, "mujoco_version": version}
+        return straight_line(rng, metadata=meta, source=source)
+
+    lines = []
+    data, rep = build_dataset([rec("4.1.0", "a"), rec("4.1.0", "b")], label_by_time, log=lines.append)
+    assert data.metadata["mujoco_versions"] == ["4.1.0"] and lines == [] and rep.notes == []
+    data, rep = build_dataset([rec("4.1.0", "a"), rec("4.2.0", "b")], label_by_time, log=lines.append)
+    assert data.metadata["mujoco_versions"] == ["4.1.0", "4.2.0"] and len(data) > 0
+    assert lines == [f"note: {rep.notes[0]}"] and "2 MuJoCo versions (4.1.0, 4.2.0)" in lines[0]
+    real = straight_line(rng, metadata={"terrain": {"name": "dirt"}, "speed_mps": 1.0}, source="c")
+    data, _ = build_dataset([real], label_by_time)
+    assert data.metadata["mujoco_versions"] == []  # a real robot's run has no simulator
+
+
 def test_all_outliers_and_unlabeled_are_errors_with_counts(rng):
     rec = straight_line(rng, speed_mps=0.1, metadata={"terrain": {"name": "grass"}, "speed_mps": 0.5})
     with pytest.raises(DatasetError, match=r"All 38 windows .* are outliers .*stationary 38"):

@@ -1,0 +1,100 @@
+"""Which software made a result: installed versions, and how they differ from a pinned constraints file.
+
+The repository's ``constraints.txt`` holds the exact versions its committed results were made with; MuJoCo
+releases change the simulation bit for bit, so the experiments print :func:`pin_mismatches` before they start
+and keep :func:`software_versions` in their ``results.json``.
+
+>>> software_versions()["mujoco"]
+'4.1.0'
+>>> pin_mismatches("constraints.txt")   # [] when the installed versions are the pinned ones
+[]
+"""
+
+from __future__ import annotations
+
+import importlib.metadata
+import platform
+import re
+from collections.abc import Sequence
+from pathlib import Path
+
+from stability_nav.errors import ConfigError
+
+#: Distributions whose versions decide the numbers of a result (physics, detector, learning, numerics).
+RESULT_PACKAGES: tuple[str, ...] = (
+    "stability-nav",
+    "mujoco",
+    "opencv-python-headless",
+    "torch",
+    "numpy",
+    "scipy",
+    "scikit-learn",
+    "stable-baselines3",
+    "gymnasium",
+    "ompl",
+    "onnxruntime",
+)
+
+_PIN = re.compile(r"^\s*([A-Za-z0-9][A-Za-z0-9._-]*)\s*==\s*([^\s;#]+)")
+
+
+def _canonical(name: str) -> str:
+    return re.sub(r"[-_.]+", "-", name).lower()
+
+
+def installed_version(name: str) -> str | None:
+    """The installed version of distribution ``name`` (without a local label such as ``+cpu``), or None."""
+    try:
+        return importlib.metadata.version(name).split("+", 1)[0]
+    except importlib.metadata.PackageNotFoundError:
+        return None
+
+
+def software_versions(packages: Sequence[str] = RESULT_PACKAGES) -> dict[str, str | None]:
+    """``{distribution: installed version or None}`` for ``packages``, plus ``"python"``."""
+    return {"python": platform.python_version(), **{p: installed_version(p) for p in packages}}
+
+
+def read_pins(path: str | Path) -> dict[str, str]:
+    """``{canonical name: version}`` of the ``name==version`` lines of a pip constraints file.
+
+    Raises:
+        ConfigError: The file does not exist or cannot be read.
+    """
+    try:
+        text = Path(path).read_text()
+    except OSError as err:
+        raise ConfigError(f"Cannot read constraints file {str(path)!r}: {err.strerror or err}.") from None
+    pins = {}
+    for line in text.splitlines():
+        m = _PIN.match(line)
+        if m:
+            pins[_canonical(m.group(1))] = m.group(2)
+    return pins
+
+
+def pin_mismatches(path: str | Path, packages: Sequence[str] = RESULT_PACKAGES) -> list[str]:
+    """One line per package of ``packages`` that ``path`` pins to another version than the installed one.
+
+    Returns:
+        e.g. ``["mujoco 4.2.0 is installed, constraints.txt pins 4.1.0"]``; empty when all match (packages the
+        file does not pin, or that are not installed, are not compared).
+    """
+    pins = read_pins(path)
+    lines = []
+    for name in packages:
+        pinned, have = pins.get(_canonical(name)), installed_version(name)
+        if pinned is not None and have is not None and have != pinned.split("+", 1)[0]:
+            lines.append(f"{name} {have} is installed, {Path(path).name} pins {pinned}")
+    return lines
+
+
+def pin_warning(path: str | Path) -> str | None:
+    """A one-line warning for an experiment's log when the installed versions are not ``path``'s, else None."""
+    lines = pin_mismatches(path) if Path(path).is_file() else []
+    if not lines:
+        return None
+    return (
+        f"warning: {'; '.join(lines)}: the results will differ from the committed ones; "
+        f"reproduce them in an environment made with `pip install -c {Path(path).name} -e .` (`make install`)."
+    )
