@@ -1,6 +1,7 @@
 """Does the estimator generalise to terrain it never saw? Leave-one-terrain-out, plus terrain files.
 
-    python experiments/generalisation/run.py [--seeds 0,1,2] [--epochs 40] [--jobs 2]
+    python experiments/generalisation/run.py [--seeds 0,1,2] [--epochs 40] [--jobs 2] [--folds grass,all]
+        [--out DIR] [--overwrite]
 
 Folds: each of the four terrain classes held out in turn (train on the other three, the paper's protocol of
 ``stability_nav.estimator.protocol``), and a fifth fold trained on all four classes and tested on recordings of
@@ -20,7 +21,9 @@ Inputs: the paper reproduction's dataset (``--dataset``, built by
 ``experiments/paper_reproduction/run.py --stop-after dataset`` or a full run). The unseen terrains are
 recorded here through the same pipeline (bags, ArUco detection on rendered frames, ``build_dataset``) and
 normalised with the dataset's C3_max, so their labels share its scale. Intermediate data goes to ``--work``;
-``results.json`` and ``results.md`` to this folder.
+``results.json`` and ``results.md`` to ``--out`` (default this folder; an existing ``results.json`` there is
+replaced only with ``--overwrite``, checked before any work starts). ``--folds`` runs some folds only (held-out
+class names, ``all`` for the terrain-file fold).
 """
 
 from __future__ import annotations
@@ -248,6 +251,21 @@ def _shown(path: Path) -> str:
         return str(path)
 
 
+def _extra_options(args) -> str:
+    """The command-line options a results page names beyond the recipe's (folds, data and output folders)."""
+    out = ""
+    if getattr(args, "folds", None) and args.folds != ",".join([*TERRAIN_NAMES, "all"]):
+        out += f" --folds {args.folds}"
+    default_dataset = REPO / "runs" / "paper_reproduction" / "dataset.npz"
+    if getattr(args, "dataset", None) and Path(args.dataset).resolve() != default_dataset:
+        out += f" --dataset {_shown(args.dataset)}"
+    if getattr(args, "work", None) and Path(args.work).resolve() != REPO / "runs" / "generalisation":
+        out += f" --work {_shown(args.work)}"
+    if getattr(args, "out", None) and Path(args.out).resolve() != HERE:
+        out += f" --out {_shown(args.out)}"
+    return out
+
+
 def markdown(table: dict, args, wall_s: float) -> str:
     seeds = args.seeds
     lines = [
@@ -256,7 +274,7 @@ def markdown(table: dict, args, wall_s: float) -> str:
         f"`python experiments/generalisation/run.py --seeds {seeds} --epochs {args.epochs} --lr {args.lr:g}"
         f" --average-from-epoch {args.average_from_epoch or 0}"
         f"{' --no-mirror' if args.no_mirror else ''}{' --no-time-shift' if args.no_time_shift else ''}"
-        f" --jobs {args.jobs}` "
+        f"{_extra_options(args)} --jobs {args.jobs}` "
         f"(stability-nav {__version__}); wall time {wall_s / 60:.0f} min on this machine. Mean ± sd over "
         f"{len(seeds.split(','))} seeds. Dataset: `{_shown(args.dataset)}`.",
         "",
@@ -408,7 +426,26 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--dataset", type=Path, default=REPO / "runs" / "paper_reproduction" / "dataset.npz")
     ap.add_argument("--work", type=Path, default=REPO / "runs" / "generalisation")
     ap.add_argument("--stop-after", choices=("pretrain",), default=None, help="stop after the pretraining stage")
+    ap.add_argument(
+        "--folds", default=",".join([*TERRAIN_NAMES, "all"]), help="folds to run: held-out classes and/or 'all'"
+    )
+    ap.add_argument("--out", type=Path, default=HERE, help="folder for results.json / results.md")
+    ap.add_argument("--overwrite", action="store_true", help="replace the results.json already in --out")
     args = ap.parse_args(argv)
+    folds = [ALL if f.strip() == "all" else f.strip() for f in args.folds.split(",") if f.strip()]
+    bad = [f for f in folds if f != ALL and f not in TERRAIN_NAMES]
+    if bad or not folds:
+        print(
+            f"ERROR: unknown fold {bad[0] if bad else args.folds!r}; use {', '.join(TERRAIN_NAMES)} or all.",
+            file=sys.stderr,
+        )
+        return 2
+    if (args.out / "results.json").exists() and not args.overwrite and args.stop_after is None:
+        print(
+            f"ERROR: {args.out / 'results.json'} exists; pass --overwrite to replace it, or --out another folder.",
+            file=sys.stderr,
+        )
+        return 2
     if warning := pin_warning(REPO / "constraints.txt"):
         print(warning, file=sys.stderr)
     if not args.dataset.is_file():
@@ -426,7 +463,6 @@ def main(argv: list[str] | None = None) -> int:
     log(f"unseen terrains: {len(load_dataset(unseen))} windows in {unseen}")
     drives = record_drives(list(TERRAIN_NAMES), args.drives, args.drive_s, 0, args.jobs, args.work)
     log(f"pretraining drives: {drives}")
-    folds = [*TERRAIN_NAMES, ALL]
     ptasks = [
         PretrainTask(
             terrains=tuple(t for t in TERRAIN_NAMES if t != f),
@@ -451,7 +487,8 @@ def main(argv: list[str] | None = None) -> int:
     rows = [r.value for r in run_tasks(fit_fold, tasks, jobs=args.jobs, desc="folds", unit="fold", catch=())]
     table = summarise(rows)
     wall = time.time() - t0
-    (HERE / "results.json").write_text(
+    args.out.mkdir(parents=True, exist_ok=True)
+    (args.out / "results.json").write_text(
         json.dumps(
             {
                 "config": {k: str(v) for k, v in vars(args).items()},
@@ -465,8 +502,8 @@ def main(argv: list[str] | None = None) -> int:
         )
         + "\n"
     )
-    (HERE / "results.md").write_text(markdown(table, args, wall))
-    print((HERE / "results.md").read_text())
+    (args.out / "results.md").write_text(markdown(table, args, wall))
+    print((args.out / "results.md").read_text())
     if args.install_default:
         install_default(args.work / f"{slug(ALL)}_s{seeds[0]}" / "imunet.pt", model_card(table, rows, args))
     return 0
