@@ -15,7 +15,7 @@ from stability_nav import __version__
 from stability_nav.envs.sim import SENSOR_RATES_HZ
 from stability_nav.envs.trial import TrialConfig, TrialSummary, run_trial
 from stability_nav.envs.world import CameraSpec
-from stability_nav.errors import OutputExistsError, RenderError
+from stability_nav.errors import ConfigError, OutputExistsError, RenderError
 from stability_nav.io.bag_writer import PARTIAL_PREFIX, BagSink, commit_bag, discard_partial, partial_path
 from stability_nav.io.trial_meta import CameraMeta, GeodeticOrigin, MarkerPlacement, Schedule, StartPose, TrialMeta
 from stability_nav.parallel import check_cluster, in_process, run_tasks
@@ -120,6 +120,9 @@ class GridSpec:
         speeds_mps: Commanded speeds (m/s).
         runs: Runs per cell.
         seed: Grid seed (each trial uses ``(seed, run)``).
+        first_run: Index of the first run (runs ``first_run .. runs - 1`` are the grid's): a grid grows by
+            recording ``GridSpec(..., runs=28, first_run=14)`` beside the trials of ``runs=14``, the same trials
+            as ``runs=28`` would record.
         camera: Camera spec for all trials.
         base: Template for all other trial settings (its terrain/speed/seed/run are replaced).
     """
@@ -130,6 +133,11 @@ class GridSpec:
     seed: int = 0
     camera: CameraSpec | None = None
     base: TrialConfig | None = None
+    first_run: int = 0
+
+    def __post_init__(self) -> None:
+        if not 0 <= self.first_run < self.runs:
+            raise ConfigError(f"GridSpec.first_run = {self.first_run} must lie in [0, runs = {self.runs}).")
 
     def trials(self) -> list[TrialConfig]:
         base = self.base or TrialConfig(terrain=self.terrains[0])
@@ -138,7 +146,7 @@ class GridSpec:
             replace(base, terrain=t, speed_mps=float(v), seed=self.seed, run=r, camera=cam)
             for t in self.terrains
             for v in self.speeds_mps
-            for r in range(self.runs)
+            for r in range(self.first_run, self.runs)
         ]
 
 

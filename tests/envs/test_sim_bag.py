@@ -158,3 +158,17 @@ def test_parallel_grid_equals_serial_grid(tmp_path, capsys):
             _imu_accel(tmp_path / "serial" / trial), _imu_accel(tmp_path / "parallel" / trial)
         )
     assert not list((tmp_path / "parallel").glob(".partial-*"))
+
+
+def test_grid_grows_by_first_run_with_the_same_trials():
+    from stability_nav.envs.record import GridSpec
+    from stability_nav.envs.trial import PAPER_SPEEDS_MPS
+    from stability_nav.errors import ConfigError
+    from stability_nav.terrain import TERRAIN_CLASSES
+
+    terrains = [TERRAIN_CLASSES["grass"], TERRAIN_CLASSES["dirt"]]
+    whole = GridSpec(terrains=terrains, speeds_mps=PAPER_SPEEDS_MPS, runs=4, seed=3).trials()
+    grown = GridSpec(terrains=terrains, speeds_mps=PAPER_SPEEDS_MPS, runs=4, seed=3, first_run=2).trials()
+    assert grown == [t for t in whole if t.run >= 2] and len(grown) == 12
+    with pytest.raises(ConfigError, match="first_run = 4 must lie in"):
+        GridSpec(terrains=terrains, speeds_mps=PAPER_SPEEDS_MPS, runs=4, first_run=4)
