@@ -102,8 +102,6 @@ def check_output(out_dir: str | Path, overwrite: bool) -> list[Path]:
 
 def check_rendering() -> None:
     """Fail early with a :class:`RenderError` when no OpenGL backend works."""
-    import mujoco
-
     from stability_nav.envs.sensors import make_renderer
 
     model = mujoco.MjModel.from_xml_string("<mujoco><worldbody><geom size='1' type='sphere'/></worldbody></mujoco>")

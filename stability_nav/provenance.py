@@ -4,10 +4,8 @@ The repository's ``constraints.txt`` holds the exact versions its committed resu
 releases change the simulation bit for bit, so the experiments print :func:`pin_mismatches` before they start
 and keep :func:`software_versions` in their ``results.json``.
 
->>> software_versions()["mujoco"]
-'4.1.0'
->>> pin_mismatches("constraints.txt")   # [] when the installed versions are the pinned ones
-[]
+    software_versions()["mujoco"]        # e.g. '4.1.0'
+    pin_mismatches("constraints.txt")     # [] when the installed versions are the pinned ones
 """
 
 from __future__ import annotations

@@ -68,6 +68,11 @@ def slug(fold: str) -> str:
 
 MODELS = ("imunet", "constant", "bandpower", "features")
 
+#: ``--folds`` default (every fold), ``--dataset`` and ``--work`` defaults.
+ALL_FOLDS = ",".join([*TERRAIN_NAMES, "all"])
+DEFAULT_DATASET = REPO / "runs" / "paper_reproduction" / "dataset.npz"
+DEFAULT_WORK = REPO / "runs" / "generalisation"
+
 
 def _reproduction():
     """experiments/paper_reproduction/run.py as a module (its pretraining drives are reused, not copied)."""
@@ -254,12 +259,11 @@ def _shown(path: Path) -> str:
 def _extra_options(args) -> str:
     """The command-line options a results page names beyond the recipe's (folds, data and output folders)."""
     out = ""
-    if getattr(args, "folds", None) and args.folds != ",".join([*TERRAIN_NAMES, "all"]):
+    if getattr(args, "folds", None) and args.folds != ALL_FOLDS:
         out += f" --folds {args.folds}"
-    default_dataset = REPO / "runs" / "paper_reproduction" / "dataset.npz"
-    if getattr(args, "dataset", None) and Path(args.dataset).resolve() != default_dataset:
+    if getattr(args, "dataset", None) and Path(args.dataset).resolve() != DEFAULT_DATASET:
         out += f" --dataset {_shown(args.dataset)}"
-    if getattr(args, "work", None) and Path(args.work).resolve() != REPO / "runs" / "generalisation":
+    if getattr(args, "work", None) and Path(args.work).resolve() != DEFAULT_WORK:
         out += f" --work {_shown(args.work)}"
     if getattr(args, "out", None) and Path(args.out).resolve() != HERE:
         out += f" --out {_shown(args.out)}"
@@ -423,12 +427,10 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--unseen", default="experiments/terrains/gravel.yaml,experiments/terrains/rock.yaml")
     ap.add_argument("--unseen-runs", type=int, default=3)
     ap.add_argument("--jobs", type=int, default=2)
-    ap.add_argument("--dataset", type=Path, default=REPO / "runs" / "paper_reproduction" / "dataset.npz")
-    ap.add_argument("--work", type=Path, default=REPO / "runs" / "generalisation")
+    ap.add_argument("--dataset", type=Path, default=DEFAULT_DATASET)
+    ap.add_argument("--work", type=Path, default=DEFAULT_WORK)
     ap.add_argument("--stop-after", choices=("pretrain",), default=None, help="stop after the pretraining stage")
-    ap.add_argument(
-        "--folds", default=",".join([*TERRAIN_NAMES, "all"]), help="folds to run: held-out classes and/or 'all'"
-    )
+    ap.add_argument("--folds", default=ALL_FOLDS, help="folds to run: held-out classes and/or 'all'")
     ap.add_argument("--out", type=Path, default=HERE, help="folder for results.json / results.md")
     ap.add_argument("--overwrite", action="store_true", help="replace the results.json already in --out")
     args = ap.parse_args(argv)
