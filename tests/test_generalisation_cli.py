@@ -44,3 +44,38 @@ def test_results_page_names_non_default_options(tmp_path):
         folds="grass,all", dataset=tmp_path / "d.npz", work=study.REPO / "runs" / "generalisation", out=study.HERE
     )
     assert study._extra_options(args) == f" --folds grass,all --dataset {tmp_path / 'd.npz'}"
+
+
+def _task(study, tmp_path, **kw):
+    for name in ("d.npz", "u.npz", "p.pt"):
+        if not (tmp_path / name).exists():
+            (tmp_path / name).write_bytes(name.encode())
+    out = tmp_path / "grass_s0"
+    out.mkdir(exist_ok=True)
+    args = dict(held_out="grass", seed=0, dataset=tmp_path / "d.npz", unseen=tmp_path / "u.npz")
+    args |= dict(pretrained=tmp_path / "p.pt", epochs=20, lr=3e-4, mirror=True, time_shift=True, out=out)
+    return study.FoldTask(**(args | kw))
+
+
+def test_fold_result_is_reused_only_for_the_same_inputs_and_options(tmp_path):
+    import json
+
+    import pytest
+
+    from stability_nav.errors import DatasetError
+
+    study = _study()
+    task = _task(study, tmp_path)
+    (task.out / "imunet.pt").write_bytes(b"weights")
+    row = {"held_out": "grass", "seed": 0, "test": {}}
+    (task.out / "row.json").write_text(json.dumps({"key": study.fold_key(task), "row": row}))
+    assert study.fit_fold(task) == row  # same key: nothing is trained (the dataset is not even a dataset)
+    assert study.fold_key(_task(study, tmp_path, lr=1e-4)) != study.fold_key(task)
+    assert study.fold_key(_task(study, tmp_path, seed=1)) != study.fold_key(task)
+    (tmp_path / "p.pt").write_bytes(b"other pretraining")
+    with pytest.raises(DatasetError, match="corrupt"):  # other pretraining: stale cache, trains
+        study.fit_fold(task)
+    (tmp_path / "p.pt").write_bytes(b"p.pt")
+    with pytest.raises(DatasetError, match="corrupt"):  # --retrain ignores a valid cache
+        study.fit_fold(_task(study, tmp_path, reuse=False))
+    assert study.fit_fold(task) == row

@@ -23,12 +23,15 @@ recorded here through the same pipeline (bags, ArUco detection on rendered frame
 normalised with the dataset's C3_max, so their labels share its scale. Intermediate data goes to ``--work``;
 ``results.json`` and ``results.md`` to ``--out`` (default this folder; an existing ``results.json`` there is
 replaced only with ``--overwrite``, checked before any work starts). ``--folds`` runs some folds only (held-out
-class names, ``all`` for the terrain-file fold).
+class names, ``all`` for the terrain-file fold). Each fold x seed keeps its result in ``WORK/<fold>_s<seed>/row.json``
+with the hashes of its inputs and its options; a later run with the same ones reuses it (a study stopped part-way
+resumes, a study grown by a seed trains only the new one); ``--retrain`` trains everything again.
 """
 
 from __future__ import annotations
 
 import argparse
+import hashlib
 import importlib.util
 import json
 import os
@@ -106,7 +109,7 @@ class PretrainTask:
 
 @dataclass(frozen=True)
 class FoldTask:
-    """One fold x seed: fit every model, return its predictions on the fold's test set."""
+    """One fold x seed: fit every model, return its metrics on the fold's test set (cached in ``out/row.json``)."""
 
     held_out: str
     seed: int
@@ -119,6 +122,34 @@ class FoldTask:
     time_shift: bool
     out: Path
     average_from_epoch: int | None = None
+    reuse: bool = True
+
+
+def _sha256(path: Path) -> str:
+    h = hashlib.sha256()
+    with path.open("rb") as f:
+        for block in iter(lambda: f.read(1 << 20), b""):
+            h.update(block)
+    return h.hexdigest()
+
+
+def fold_key(task: FoldTask) -> dict:
+    """What a fold x seed's result depends on: the recipe and the bytes of its dataset, unseen set and pretraining.
+
+    A cached ``row.json`` is reused only when its key is this one (same files, same options, same software)."""
+    return {
+        "held_out": task.held_out,
+        "seed": task.seed,
+        "epochs": task.epochs,
+        "lr": task.lr,
+        "mirror": task.mirror,
+        "time_shift": task.time_shift,
+        "average_from_epoch": task.average_from_epoch,
+        "dataset_sha256": _sha256(task.dataset),
+        "unseen_sha256": _sha256(task.unseen) if task.held_out == ALL else None,
+        "pretrained_sha256": _sha256(task.pretrained),
+        "software": software_versions(("torch", "numpy", "scikit-learn")),
+    }
 
 
 def record_drives(terrains: list[str], n: int, drive_s: float, seed: int, jobs: int, work: Path) -> Path:
@@ -167,7 +198,20 @@ def record_unseen(files: list[str], runs: int, seed: int, c3_max: float, jobs: i
 
 
 def fit_fold(task: FoldTask) -> dict:
-    """Every model on one fold x seed; returns per-model metrics on the test set (and per speed)."""
+    """Every model on one fold x seed; returns per-model metrics on the test set.
+
+    The result is kept in ``task.out / "row.json"`` with its :func:`fold_key`; a later run with the same key (a
+    study resumed, or grown by seeds or folds) reuses it and the saved ``imunet.pt`` instead of training again."""
+    cache = task.out / "row.json"
+    key = fold_key(task)
+    if task.reuse and cache.is_file() and (task.out / "imunet.pt").is_file():
+        try:
+            saved = json.loads(cache.read_text())
+        except (OSError, ValueError):
+            saved = {}
+        if saved.get("key") == key:
+            log(f"{slug(task.held_out)} seed {task.seed}: reusing {cache}")
+            return saved["row"]
     data = load_dataset(task.dataset)
     cfg = protocol.ProtocolConfig(
         test_terrain=task.held_out,
@@ -219,6 +263,9 @@ def fit_fold(task: FoldTask) -> dict:
             "label_std": float(y.std()),
             "metrics": {k: regression_metrics(y, p[m]) for k, p in preds.items()},
         }
+    tmp = cache.with_suffix(".json.tmp")
+    tmp.write_text(json.dumps({"key": key, "row": out}, indent=1, default=float) + "\n")
+    tmp.replace(cache)
     return out
 
 
@@ -433,6 +480,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--folds", default=ALL_FOLDS, help="folds to run: held-out classes and/or 'all'")
     ap.add_argument("--out", type=Path, default=HERE, help="folder for results.json / results.md")
     ap.add_argument("--overwrite", action="store_true", help="replace the results.json already in --out")
+    ap.add_argument("--retrain", action="store_true", help="train every fold x seed again, ignoring WORK/*/row.json")
     args = ap.parse_args(argv)
     folds = [ALL if f.strip() == "all" else f.strip() for f in args.folds.split(",") if f.strip()]
     bad = [f for f in folds if f != ALL and f not in TERRAIN_NAMES]
@@ -485,7 +533,11 @@ def main(argv: list[str] | None = None) -> int:
             out = args.work / f"{slug(f)}_s{s}"
             out.mkdir(exist_ok=True)
             recipe = (args.epochs, args.lr, not args.no_mirror, not args.no_time_shift)
-            tasks.append(FoldTask(f, s, args.dataset, unseen, p.out, *recipe, out, args.average_from_epoch or None))
+            tasks.append(
+                FoldTask(
+                    f, s, args.dataset, unseen, p.out, *recipe, out, args.average_from_epoch or None, not args.retrain
+                )
+            )
     rows = [r.value for r in run_tasks(fit_fold, tasks, jobs=args.jobs, desc="folds", unit="fold", catch=())]
     table = summarise(rows)
     wall = time.time() - t0
