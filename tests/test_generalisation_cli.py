@@ -79,3 +79,32 @@ def test_fold_result_is_reused_only_for_the_same_inputs_and_options(tmp_path):
     with pytest.raises(DatasetError, match="corrupt"):  # --retrain ignores a valid cache
         study.fit_fold(_task(study, tmp_path, reuse=False))
     assert study.fit_fold(task) == row
+
+
+def _ensemble():
+    _study()  # ensemble.py imports run.py as `run`
+    name = "generalisation_ensemble_under_test"
+    if name not in sys.modules:
+        spec = importlib.util.spec_from_file_location(name, SCRIPT.with_name("ensemble.py"))
+        sys.modules[name] = importlib.util.module_from_spec(spec)
+        spec.loader.exec_module(sys.modules[name])
+    return sys.modules[name]
+
+
+def test_ensemble_refuses_to_replace_its_page_and_needs_two_seeds(tmp_path, capsys):
+    import json
+
+    ens = _ensemble()
+    (tmp_path / "ensemble.json").write_text("{}")
+    assert ens.main(["--out", str(tmp_path)]) == 2
+    assert "pass --overwrite" in capsys.readouterr().err
+    results, work = tmp_path / "results.json", tmp_path / "work"
+    work.mkdir()
+    for name in ("d.npz", "work/unseen.npz"):
+        (tmp_path / name).write_bytes(b"x")
+    results.write_text(json.dumps({"config": {"seeds": "0"}, "summary": {}}))
+    args = ["--out", str(tmp_path), "--overwrite", "--results", str(results), "--work", str(work)]
+    assert ens.main([*args, "--dataset", str(tmp_path / "d.npz")]) == 2
+    err = capsys.readouterr().err.strip()
+    assert "has one seed (0); an ensemble needs run.py --seeds with 2 or more" in err and "\n" not in err
+    assert (tmp_path / "ensemble.json").read_text() == "{}"
