@@ -69,7 +69,7 @@ def test_fold_result_is_reused_only_for_the_same_inputs_and_options(tmp_path):
     (task.out / "imunet.pt").write_bytes(b"weights")
     row = {"held_out": "grass", "seed": 0, "test": {}}
     (task.out / "row.json").write_text(json.dumps({"key": study.fold_key(task), "row": row}))
-    assert study.fit_fold(task) == row  # same key: nothing is trained (the dataset is not even a dataset)
+    assert study.fit_fold(task) == row | {"reused": True}  # same key: nothing trained (d.npz is no dataset)
     assert study.fold_key(_task(study, tmp_path, lr=1e-4)) != study.fold_key(task)
     assert study.fold_key(_task(study, tmp_path, seed=1)) != study.fold_key(task)
     (tmp_path / "p.pt").write_bytes(b"other pretraining")
@@ -78,7 +78,7 @@ def test_fold_result_is_reused_only_for_the_same_inputs_and_options(tmp_path):
     (tmp_path / "p.pt").write_bytes(b"p.pt")
     with pytest.raises(DatasetError, match="corrupt"):  # --retrain ignores a valid cache
         study.fit_fold(_task(study, tmp_path, reuse=False))
-    assert study.fit_fold(task) == row
+    assert study.fit_fold(task)["reused"]
 
 
 def _ensemble():

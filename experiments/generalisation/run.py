@@ -211,7 +211,7 @@ def fit_fold(task: FoldTask) -> dict:
             saved = {}
         if saved.get("key") == key:
             log(f"{slug(task.held_out)} seed {task.seed}: reusing {cache}")
-            return saved["row"]
+            return saved["row"] | {"reused": True}
     data = load_dataset(task.dataset)
     cfg = protocol.ProtocolConfig(
         test_terrain=task.held_out,
@@ -317,8 +317,17 @@ def _extra_options(args) -> str:
     return out
 
 
-def markdown(table: dict, args, wall_s: float) -> str:
+def markdown(table: dict, args, wall_s: float, rows: list[dict] | None = None) -> str:
     seeds = args.seeds
+    rows = rows or []
+    reused = sum(bool(r.get("reused")) for r in rows)
+    timing = f"wall time {wall_s / 60:.0f} min on this machine"
+    if reused:
+        train_min = sum(r["seconds"]["imunet"] for r in rows) / 60
+        timing += (
+            f" ({reused} of {len(rows)} fold x seeds reused from earlier runs in `--work`; IMUNet training of all"
+            f" {len(rows)}: {train_min:.0f} min, one core each)"
+        )
     lines = [
         "# Generalisation to unseen terrain (leave-one-terrain-out and terrain files)",
         "",
@@ -326,7 +335,7 @@ def markdown(table: dict, args, wall_s: float) -> str:
         f" --average-from-epoch {args.average_from_epoch or 0}"
         f"{' --no-mirror' if args.no_mirror else ''}{' --no-time-shift' if args.no_time_shift else ''}"
         f"{_extra_options(args)} --jobs {args.jobs}` "
-        f"(stability-nav {__version__}); wall time {wall_s / 60:.0f} min on this machine. Mean ± sd over "
+        f"(stability-nav {__version__}); {timing}. Mean ± sd over "
         f"{len(seeds.split(','))} seeds. Dataset: `{_shown(args.dataset)}`.",
         "",
         "| held-out terrain | n | label sd | model | MSE | R^2 | Spearman | bias |",
@@ -556,7 +565,7 @@ def main(argv: list[str] | None = None) -> int:
         )
         + "\n"
     )
-    (args.out / "results.md").write_text(markdown(table, args, wall))
+    (args.out / "results.md").write_text(markdown(table, args, wall, rows))
     print((args.out / "results.md").read_text())
     if args.install_default:
         install_default(args.work / f"{slug(ALL)}_s{seeds[0]}" / "imunet.pt", model_card(table, rows, args))
