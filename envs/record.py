@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import functools
+import json
 import os
 import shutil
 from collections.abc import Callable, Sequence
@@ -15,9 +16,17 @@ from stability_nav import __version__
 from stability_nav.envs.sim import SENSOR_RATES_HZ
 from stability_nav.envs.trial import TrialConfig, TrialSummary, run_trial
 from stability_nav.envs.world import CameraSpec
-from stability_nav.errors import ConfigError, OutputExistsError, RenderError
+from stability_nav.errors import ConfigError, OutputExistsError, RecordingError, RenderError
 from stability_nav.io.bag_writer import PARTIAL_PREFIX, BagSink, commit_bag, discard_partial, partial_path
-from stability_nav.io.trial_meta import CameraMeta, GeodeticOrigin, MarkerPlacement, Schedule, StartPose, TrialMeta
+from stability_nav.io.trial_meta import (
+    CameraMeta,
+    GeodeticOrigin,
+    MarkerPlacement,
+    Schedule,
+    StartPose,
+    TrialMeta,
+    read_trial_meta,
+)
 from stability_nav.parallel import check_cluster, in_process, run_tasks
 from stability_nav.terrain import TerrainSpec
 from stability_nav.topics import DEFAULT_TOPICS
@@ -100,6 +109,26 @@ def check_output(out_dir: str | Path, overwrite: bool) -> list[Path]:
     return old
 
 
+def recorded_summary(cfg: TrialConfig, out_dir: str | Path) -> TrialSummary | None:
+    """The summary of ``out_dir/<trial_id>`` if that bag was recorded from ``cfg`` itself, else None.
+
+    "Itself": its ``trial.json`` equals the one ``cfg`` would write (terrain, speed, seed, run, marker, robot,
+    camera, noise, rates, topics, MuJoCo version; the package version may differ), so re-recording it would
+    give the same bag. A missing, unreadable or different record gives None.
+    """
+    bag = Path(out_dir) / cfg.trial_id
+    if not (bag / "metadata.yaml").is_file():
+        return None
+    try:
+        raw = read_trial_meta(bag).to_dict()
+        summary = TrialSummary(**raw["summary"])
+    except (RecordingError, KeyError, TypeError):
+        return None
+    expected = json.loads(json.dumps(trial_metadata(cfg, summary).stamped().to_dict()))
+    same = {k: v for k, v in raw.items() if k != "package_version"}
+    return summary if same == {k: v for k, v in expected.items() if k != "package_version"} else None
+
+
 def check_rendering() -> None:
     """Fail early with a :class:`RenderError` when no OpenGL backend works."""
     from stability_nav.envs.sensors import make_renderer
@@ -158,11 +187,16 @@ def simulate_grid(
     out_dir: str | Path,
     *,
     overwrite: bool = False,
+    resume: bool = False,
     jobs: int = 1,
     progress: Callable[[TrialSummary], None] | None = None,
     cluster: str | None = None,
 ) -> list[tuple[Path, TrialSummary]]:
     """Record every trial of ``grid`` under ``out_dir``, over ``jobs`` processes or on a Ray ``cluster``.
+
+    ``resume`` keeps each bag in ``out_dir`` that :func:`recorded_summary` finds was recorded from the grid's very
+    trial (same settings, same MuJoCo version) and records only the others (a grid stopped part-way, or grown by
+    runs); other bags in ``out_dir`` are left alone. Returns every trial's ``(bag, summary)`` in grid order.
 
     ``cluster`` (``"auto"`` or a Ray address, see :func:`stability_nav.parallel.run_tasks`) runs each trial
     as a Ray task; the bags are the same, byte for byte, as a local run's (``out_dir`` must be on a file
@@ -175,8 +209,20 @@ def simulate_grid(
     """
     check_cluster(cluster)
     out = Path(out_dir)
-    old = check_output(out, overwrite)
     trials = grid.trials()
+    if resume:
+        kept = {t.trial_id: (out / t.trial_id, s) for t in trials if (s := recorded_summary(t, out)) is not None}
+        todo = [t for t in trials if t.trial_id not in kept]
+        if todo and any(t.render for t in todo):
+            check_rendering()
+        out.mkdir(parents=True, exist_ok=True)
+        try:
+            done = _run_all(todo, out, jobs, progress, cluster) if todo else []
+            new = dict(zip((t.trial_id for t in todo), done, strict=True))
+        finally:
+            _clean_partials(out)
+        return [kept.get(t.trial_id) or new[t.trial_id] for t in trials]
+    old = check_output(out, overwrite)
     if any(t.render for t in trials):
         check_rendering()
     out.mkdir(parents=True, exist_ok=True)
@@ -206,4 +252,12 @@ def _run_all(trials, out: Path, jobs: int, progress, cluster: str | None) -> lis
     return [(Path(r.value[0]), r.value[1]) for r in results]
 
 
-__all__ = ["GridSpec", "RenderError", "check_rendering", "record_trial", "simulate_grid", "trial_metadata"]
+__all__ = [
+    "GridSpec",
+    "RenderError",
+    "check_rendering",
+    "record_trial",
+    "recorded_summary",
+    "simulate_grid",
+    "trial_metadata",
+]

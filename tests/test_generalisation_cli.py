@@ -85,9 +85,15 @@ def _ensemble():
     _study()  # ensemble.py imports run.py as `run`
     name = "generalisation_ensemble_under_test"
     if name not in sys.modules:
+        path, had_run = list(sys.path), "run" in sys.modules
         spec = importlib.util.spec_from_file_location(name, SCRIPT.with_name("ensemble.py"))
         sys.modules[name] = importlib.util.module_from_spec(spec)
         spec.loader.exec_module(sys.modules[name])
+        # ensemble.py puts its folder on sys.path and imports run.py as `run`: undo both, or another script's
+        # `import run` in this session (tests/test_paper_reproduction.py) would get this one
+        sys.path[:] = path
+        if not had_run:
+            sys.modules.pop("run", None)
     return sys.modules[name]
 
 
@@ -108,3 +114,32 @@ def test_ensemble_refuses_to_replace_its_page_and_needs_two_seeds(tmp_path, caps
     err = capsys.readouterr().err.strip()
     assert "has one seed (0); an ensemble needs run.py --seeds with 2 or more" in err and "\n" not in err
     assert (tmp_path / "ensemble.json").read_text() == "{}"
+
+
+def test_a_grown_test_set_is_scored_with_the_saved_network_not_a_retrained_one(tmp_path, monkeypatch):
+    import dataclasses
+
+    from stability_nav.estimator.labels.dataset import save_dataset
+
+    monkeypatch.syspath_prepend(str(Path(__file__).parent / "estimator"))
+    from test_protocol_cli import synthetic_dataset
+
+    study = _study()
+    save_dataset(synthetic_dataset(), tmp_path / "d.npz")
+    unseen = synthetic_dataset(n_per_cell=6, seed=1)
+    save_dataset(unseen.subset(unseen.terrain == "dirt"), tmp_path / "u.npz")  # stands in for a terrain file
+    (tmp_path / "all_s0").mkdir()
+    task = study.FoldTask(
+        study.ALL, 0, tmp_path / "d.npz", tmp_path / "u.npz", None, 1, 3e-4, True, True, tmp_path / "all_s0"
+    )
+    first = study.fit_fold(task)
+    assert set(first["test"]) == {"dirt"} and not first.get("reused") and not first.get("reused_network")
+    weights = (task.out / "imunet.pt").read_bytes()
+    assert study.fit_fold(task)["reused"]
+    grown = synthetic_dataset(n_per_cell=9, seed=2)
+    save_dataset(grown.subset(grown.terrain == "dirt"), tmp_path / "u.npz")
+    again = study.fit_fold(task)
+    assert again["reused_network"] and again["test"]["dirt"]["n"] == 27 and first["test"]["dirt"]["n"] == 18
+    assert again["seconds"] == first["seconds"] and (task.out / "imunet.pt").read_bytes() == weights
+    retrained = study.fit_fold(dataclasses.replace(task, lr=1e-3))  # another recipe: trains again
+    assert not retrained.get("reused_network") and (task.out / "imunet.pt").read_bytes() != weights

@@ -115,7 +115,7 @@ class FoldTask:
     seed: int
     dataset: Path
     unseen: Path
-    pretrained: Path
+    pretrained: Path | None
     epochs: int
     lr: float
     mirror: bool
@@ -147,7 +147,7 @@ def fold_key(task: FoldTask) -> dict:
         "average_from_epoch": task.average_from_epoch,
         "dataset_sha256": _sha256(task.dataset),
         "unseen_sha256": _sha256(task.unseen) if task.held_out == ALL else None,
-        "pretrained_sha256": _sha256(task.pretrained),
+        "pretrained_sha256": _sha256(task.pretrained) if task.pretrained is not None else None,
         "software": software_versions(("torch", "numpy", "scikit-learn")),
     }
 
@@ -184,15 +184,19 @@ def pretrain(task: PretrainTask) -> Path:
 
 
 def record_unseen(files: list[str], runs: int, seed: int, c3_max: float, jobs: int, work: Path) -> Path:
-    """Trials on the terrain files at the paper's speeds, labelled on the dataset's C3 scale."""
+    """Trials on the terrain files at the paper's speeds, labelled on the dataset's C3 scale.
+
+    ``work/unseen.npz`` is reused when it holds these very trials on this scale; bags already in
+    ``work/unseen_bags`` that were recorded from the same trials are kept (only missing ones are recorded)."""
     path = work / "unseen.npz"
-    if path.is_file() and load_dataset(path).c3_max == c3_max:
-        return path
     grid = GridSpec(terrains=[load_terrain(f) for f in files], speeds_mps=PAPER_SPEEDS_MPS, runs=runs, seed=seed)
-    bags = [work / "unseen_bags" / t.trial_id for t in grid.trials()]
-    if not all((b / "trial.json").is_file() for b in bags):  # else only the C3 scale changed: relabel
-        bags = [p for p, _ in simulate_grid(grid, work / "unseen_bags", overwrite=True, jobs=jobs)]
-    data, _ = build_dataset(bags, jobs=jobs, c3_max=c3_max)
+    trials = [t.trial_id for t in grid.trials()]
+    if path.is_file():
+        old = load_dataset(path)
+        if old.c3_max == c3_max and old.metadata.get("config", {}).get("unseen_trials") == trials:
+            return path
+    bags = [p for p, _ in simulate_grid(grid, work / "unseen_bags", resume=True, jobs=jobs)]
+    data, _ = build_dataset(bags, jobs=jobs, c3_max=c3_max, config={"unseen_trials": trials})
     save_dataset(data, path)
     return path
 
@@ -202,16 +206,12 @@ def fit_fold(task: FoldTask) -> dict:
 
     The result is kept in ``task.out / "row.json"`` with its :func:`fold_key`; a later run with the same key (a
     study resumed, or grown by seeds or folds) reuses it and the saved ``imunet.pt`` instead of training again."""
-    cache = task.out / "row.json"
+    cache, trained, path = task.out / "row.json", task.out / "train.json", task.out / "imunet.pt"
     key = fold_key(task)
-    if task.reuse and cache.is_file() and (task.out / "imunet.pt").is_file():
-        try:
-            saved = json.loads(cache.read_text())
-        except (OSError, ValueError):
-            saved = {}
-        if saved.get("key") == key:
-            log(f"{slug(task.held_out)} seed {task.seed}: reusing {cache}")
-            return saved["row"] | {"reused": True}
+    train_key = {k: v for k, v in key.items() if k != "unseen_sha256"}  # training never sees the test set
+    if task.reuse and path.is_file() and _cached(cache).get("key") == key:
+        log(f"{slug(task.held_out)} seed {task.seed}: reusing {cache}")
+        return _cached(cache)["row"] | {"reused": True}
     data = load_dataset(task.dataset)
     cfg = protocol.ProtocolConfig(
         test_terrain=task.held_out,
@@ -232,8 +232,50 @@ def fit_fold(task: FoldTask) -> dict:
         parts = protocol.split(data, cfg)
     preds: dict[str, np.ndarray] = {}
     seconds: dict[str, float] = {}
+    reuse_training = task.reuse and path.is_file() and _cached(trained).get("key") == train_key
+    if reuse_training:  # e.g. the unseen test set grew: evaluate the saved network again, do not retrain
+        log(f"{slug(task.held_out)} seed {task.seed}: reusing the network of {trained}")
+        seconds["imunet"] = float(_cached(trained)["seconds"])
+    else:
+        seconds["imunet"] = _train(task, parts, cfg, data.c3_max, path)
+        _write_json(trained, {"key": train_key, "seconds": seconds["imunet"]})
+    preds["imunet"] = StabilityEstimator.from_checkpoint(path).predict(parts.test.X)
+    for name, model in protocol.fit_baselines(parts, task.seed).items():
+        preds[name] = model.predict(parts.test.X)
+    out = {"held_out": task.held_out, "seed": task.seed, "n_train": len(parts.train), "seconds": seconds}
+    if reuse_training:
+        out["reused_network"] = True
+    out["test"] = {}
+    for terrain in sorted(set(parts.test.terrain)):
+        m = parts.test.terrain == terrain
+        y = parts.test.y[m]
+        out["test"][terrain] = {
+            "n": int(m.sum()),
+            "label_mean": float(y.mean()),
+            "label_std": float(y.std()),
+            "metrics": {k: regression_metrics(y, p[m]) for k, p in preds.items()},
+        }
+    _write_json(cache, {"key": key, "row": out})
+    return out
+
+
+def _cached(path: Path) -> dict:
+    """A cache file's content, or {} when it is missing or unreadable."""
+    try:
+        return json.loads(path.read_text())
+    except (OSError, ValueError):
+        return {}
+
+
+def _write_json(path: Path, content: dict) -> None:
+    tmp = path.with_suffix(".json.tmp")
+    tmp.write_text(json.dumps(content, indent=1, default=float) + "\n")
+    tmp.replace(path)
+
+
+def _train(task: FoldTask, parts: protocol.Split, cfg: protocol.ProtocolConfig, c3_max: float, path: Path) -> float:
+    """Fine-tune IMUNet on the fold's training split, save it to ``path``; returns the training seconds."""
     res = protocol.train_estimator(parts, cfg, task.pretrained)
-    path = task.out / "imunet.pt"
     info = {
         "held_out": task.held_out,
         "train_terrains": sorted(set(parts.train.terrain)),
@@ -247,26 +289,8 @@ def fit_fold(task: FoldTask) -> dict:
             "pretrained": True,
         },
     }
-    save_checkpoint(path, res.to_checkpoint(c3_max=data.c3_max, training_data=info))
-    preds["imunet"] = StabilityEstimator.from_checkpoint(path).predict(parts.test.X)
-    seconds["imunet"] = res.seconds
-    for name, model in protocol.fit_baselines(parts, task.seed).items():
-        preds[name] = model.predict(parts.test.X)
-    out = {"held_out": task.held_out, "seed": task.seed, "n_train": len(parts.train), "seconds": seconds}
-    out["test"] = {}
-    for terrain in sorted(set(parts.test.terrain)):
-        m = parts.test.terrain == terrain
-        y = parts.test.y[m]
-        out["test"][terrain] = {
-            "n": int(m.sum()),
-            "label_mean": float(y.mean()),
-            "label_std": float(y.std()),
-            "metrics": {k: regression_metrics(y, p[m]) for k, p in preds.items()},
-        }
-    tmp = cache.with_suffix(".json.tmp")
-    tmp.write_text(json.dumps({"key": key, "row": out}, indent=1, default=float) + "\n")
-    tmp.replace(cache)
-    return out
+    save_checkpoint(path, res.to_checkpoint(c3_max=c3_max, training_data=info))
+    return float(res.seconds)
 
 
 def summarise(rows: list[dict]) -> dict:
@@ -320,7 +344,7 @@ def _extra_options(args) -> str:
 def markdown(table: dict, args, wall_s: float, rows: list[dict] | None = None) -> str:
     seeds = args.seeds
     rows = rows or []
-    reused = sum(bool(r.get("reused")) for r in rows)
+    reused = sum(bool(r.get("reused") or r.get("reused_network")) for r in rows)
     timing = f"wall time {wall_s / 60:.0f} min on this machine"
     if reused:
         train_min = sum(r["seconds"]["imunet"] for r in rows) / 60
@@ -481,7 +505,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--drives", type=int, default=3, help="pretraining drives per terrain class")
     ap.add_argument("--drive-s", type=float, default=60.0)
     ap.add_argument("--unseen", default="experiments/terrains/gravel.yaml,experiments/terrains/rock.yaml")
-    ap.add_argument("--unseen-runs", type=int, default=3)
+    ap.add_argument("--unseen-runs", type=int, default=14, help="trials per terrain file x speed (test set)")
     ap.add_argument("--jobs", type=int, default=2)
     ap.add_argument("--dataset", type=Path, default=DEFAULT_DATASET)
     ap.add_argument("--work", type=Path, default=DEFAULT_WORK)

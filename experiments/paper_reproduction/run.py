@@ -62,13 +62,14 @@ def stage_simulate(args, work: Path) -> list[Path]:
     grid = GridSpec(
         terrains=list(TERRAIN_CLASSES.values()), speeds_mps=PAPER_SPEEDS_MPS, runs=args.runs, seed=args.seed
     )
-    paths = [bags / t.trial_id for t in grid.trials()]
-    if args.reuse and all((p / "trial.json").is_file() for p in paths):
-        log(f"simulate: reusing the {len(paths)} trials in {bags}")
-        return paths
-    t0 = time.time()
-    results = simulate_grid(grid, bags, overwrite=True, jobs=args.jobs)
-    log(f"simulate: {len(results)} trials in {time.time() - t0:.0f} s -> {bags}")
+    t0, recorded = time.time(), []
+    # --reuse keeps every bag recorded from the grid's very trial (same settings and MuJoCo version) and records
+    # the rest (a grid stopped part-way or grown by --runs); without it the folder is simulated afresh.
+    results = simulate_grid(
+        grid, bags, overwrite=not args.reuse, resume=args.reuse, jobs=args.jobs, progress=recorded.append
+    )
+    kept = f", {len(results) - len(recorded)} reused" if args.reuse else ""
+    log(f"simulate: {len(recorded)} trials recorded in {time.time() - t0:.0f} s{kept} -> {bags}")
     return [p for p, _ in results]
 
 
@@ -368,7 +369,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--jobs", type=int, default=2)
     ap.add_argument("--threads", type=int, default=None, help="torch threads for training")
     ap.add_argument("--work", type=Path, default=REPO / "runs" / "paper_reproduction")
-    ap.add_argument("--reuse", action="store_true", help="reuse bags already simulated in --work")
+    ap.add_argument("--reuse", action="store_true", help="keep the bags in --work recorded from the grid's own trials; record the rest")
     ap.add_argument("--install-default", action="store_true", help="ship the IMUNet checkpoint as the default")
     ap.add_argument(
         "--stop-after", choices=("simulate", "dataset"), default=None, help="stop after this stage (e.g. to grow data)"

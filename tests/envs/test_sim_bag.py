@@ -172,3 +172,29 @@ def test_grid_grows_by_first_run_with_the_same_trials():
     assert grown == [t for t in whole if t.run >= 2] and len(grown) == 12
     with pytest.raises(ConfigError, match="first_run = 4 must lie in"):
         GridSpec(terrains=terrains, speeds_mps=PAPER_SPEEDS_MPS, runs=4, first_run=4)
+
+
+def test_grid_resume_records_only_the_missing_or_changed_trials(tmp_path):
+    from dataclasses import replace
+
+    from stability_nav.envs.record import GridSpec, recorded_summary, simulate_grid
+    from stability_nav.envs.sensors import ImuNoise
+    from stability_nav.envs.trial import TrialConfig
+    from stability_nav.marker import MarkerSpec
+    from stability_nav.terrain import TERRAIN_CLASSES
+
+    base = TrialConfig(terrain=TERRAIN_CLASSES["dirt"], marker=MarkerSpec(distance_m=3.0), render=False)
+    one = GridSpec(terrains=[TERRAIN_CLASSES["dirt"]], speeds_mps=[1.5], runs=1, base=base)
+    first = simulate_grid(one, tmp_path)
+    stamp = (tmp_path / "dirt_1.5_r000" / "trial.json").stat().st_mtime_ns
+    recorded = []
+    grown = simulate_grid(replace(one, runs=2), tmp_path, resume=True, progress=recorded.append)
+    assert [t.trial_id for t in recorded] == ["dirt_1.5_r001"]  # run 0 kept, run 1 recorded
+    assert [p.name for p, _ in grown] == ["dirt_1.5_r000", "dirt_1.5_r001"] and grown[0] == first[0]
+    assert (tmp_path / "dirt_1.5_r000" / "trial.json").stat().st_mtime_ns == stamp
+    noisier = replace(base, imu_noise=ImuNoise(gyro_std_radps=0.01))
+    assert recorded_summary(replace(one, base=noisier).trials()[0], tmp_path) is None  # other noise: stale
+    assert recorded_summary(one.trials()[0], tmp_path) == first[0][1]
+    recorded.clear()
+    simulate_grid(replace(one, runs=2, base=noisier), tmp_path, resume=True, progress=recorded.append)
+    assert [t.trial_id for t in recorded] == ["dirt_1.5_r000", "dirt_1.5_r001"]
