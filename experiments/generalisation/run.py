@@ -75,6 +75,9 @@ MODELS = ("imunet", "constant", "bandpower", "features")
 ALL_FOLDS = ",".join([*TERRAIN_NAMES, "all"])
 DEFAULT_DATASET = REPO / "runs" / "paper_reproduction" / "dataset.npz"
 DEFAULT_WORK = REPO / "runs" / "generalisation"
+#: ``--unseen-runs`` default: trials per terrain file x speed in the terrain-file fold's test set (was 3 until the
+#: 28-run study: 45 windows of gravel at 1.5 m/s, too few for a stable MSE ratio).
+UNSEEN_RUNS = 14
 
 
 def _reproduction():
@@ -338,6 +341,8 @@ def _extra_options(args) -> str:
         out += f" --work {_shown(args.work)}"
     if getattr(args, "out", None) and Path(args.out).resolve() != HERE:
         out += f" --out {_shown(args.out)}"
+    if getattr(args, "unseen_runs", UNSEEN_RUNS) != UNSEEN_RUNS:
+        out += f" --unseen-runs {args.unseen_runs}"
     return out
 
 
@@ -391,6 +396,7 @@ def config_from_results(results: dict) -> argparse.Namespace:
         pretrain_epochs=int(c["pretrain_epochs"]),
         dataset=Path(c["dataset"]),
         average_from_epoch=int(c.get("average_from_epoch") or 0),
+        unseen_runs=int(c.get("unseen_runs", 3)),  # 3: the default of the studies made before it was recorded
     )
 
 
@@ -505,7 +511,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--drives", type=int, default=3, help="pretraining drives per terrain class")
     ap.add_argument("--drive-s", type=float, default=60.0)
     ap.add_argument("--unseen", default="experiments/terrains/gravel.yaml,experiments/terrains/rock.yaml")
-    ap.add_argument("--unseen-runs", type=int, default=14, help="trials per terrain file x speed (test set)")
+    ap.add_argument("--unseen-runs", type=int, default=UNSEEN_RUNS, help="trials per terrain file x speed (test set)")
     ap.add_argument("--jobs", type=int, default=2)
     ap.add_argument("--dataset", type=Path, default=DEFAULT_DATASET)
     ap.add_argument("--work", type=Path, default=DEFAULT_WORK)
