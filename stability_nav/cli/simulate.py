@@ -60,6 +60,9 @@ def simulate(
     dictionary: Annotated[str | None, typer.Option(help="ArUco dictionary name; default: the marker default.")] = None,
     marker_id: Annotated[int | None, ranged("marker_id", "ArUco marker id; default: the marker default.")] = None,
     overwrite: Annotated[bool, typer.Option(help="Replace bags already in --out.")] = False,
+    resume: Annotated[
+        bool, typer.Option(help="Keep the bags in --out recorded from these very trials; record only the rest.")
+    ] = False,
     ray: RayCluster = None,
 ) -> None:
     """Simulate field trials (Scout 2.0 on MuJoCo terrain) and write each as a ROS 2 mcap bag."""
@@ -67,6 +70,8 @@ def simulate(
     from stability_nav.parallel import check_cluster
 
     check_cluster(ray)
+    if overwrite and resume:
+        raise ConfigError("--overwrite and --resume exclude each other: replace every bag, or keep the matching ones.")
 
     width, height = parse_resolution(resolution)
     terrains, speeds = parse_terrains(terrain), parse_speeds(speed)
@@ -84,11 +89,14 @@ def simulate(
             marker_id,
             overwrite,
             ray,
+            resume,
         )
     print(format_summary(results))
 
 
-def _simulate(out, terrains, speeds, runs, seed, jobs, size, marker_distance, dictionary, marker_id, overwrite, ray):
+def _simulate(
+    out, terrains, speeds, runs, seed, jobs, size, marker_distance, dictionary, marker_id, overwrite, ray, resume=False
+):
     """``simulate``'s library calls inside the locked output folder."""
     from stability_nav.cli.gl import prepare_gl
 
@@ -106,24 +114,28 @@ def _simulate(out, terrains, speeds, runs, seed, jobs, size, marker_distance, di
     marker.board_image()  # validates dictionary and id before any work
     base = TrialConfig(terrain=terrains[0], marker=marker, camera=CameraSpec(width=size[0], height=size[1]))
     grid = GridSpec(terrains=terrains, speeds_mps=speeds, runs=runs, seed=seed, base=base)
-    check_output(out, overwrite)
+    check_output(out, overwrite or resume)
     check_rendering()
-    return run_grid(grid, out, overwrite=overwrite, jobs=jobs, cluster=ray)
+    return run_grid(grid, out, overwrite=overwrite, jobs=jobs, cluster=ray, resume=resume)
 
 
-def run_grid(grid, out: Path, *, overwrite: bool, jobs: int, cluster: str | None = None) -> list:
-    """:func:`~stability_nav.envs.record.simulate_grid` with a progress bar (one tick per trial); ``cluster``: Ray."""
+def run_grid(grid, out: Path, *, overwrite: bool, jobs: int, cluster: str | None = None, resume: bool = False) -> list:
+    """:func:`~stability_nav.envs.record.simulate_grid` with a progress bar (one tick per trial); ``cluster``: Ray.
+
+    ``resume``: keep the bags recorded from the grid's own trials (they count as done), record the rest."""
     from tqdm import tqdm
 
-    from stability_nav.envs.record import simulate_grid
+    from stability_nav.envs.record import recorded_summary, simulate_grid
 
-    with tqdm(total=len(grid.trials()), desc="trials", unit="trial") as bar:
+    trials = grid.trials()
+    done = sum(recorded_summary(t, out) is not None for t in trials) if resume else 0
+    with tqdm(total=len(trials), initial=done, desc="trials", unit="trial") as bar:
 
         def tick(summary) -> None:
             bar.set_postfix_str(f"{summary.trial_id} {summary.distance_m:.1f} m {summary.n_frames} frames")
             bar.update(1)
 
-        return simulate_grid(grid, out, overwrite=overwrite, jobs=jobs, progress=tick, cluster=cluster)
+        return simulate_grid(grid, out, overwrite=overwrite, resume=resume, jobs=jobs, progress=tick, cluster=cluster)
 
 
 def format_summary(results) -> str:

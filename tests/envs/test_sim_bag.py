@@ -125,7 +125,14 @@ def test_cli_simulate_writes_bags(tmp_path, capsys):
     assert "pavement_1.5_r000" in capsys.readouterr().out
     meta = json.loads(Path(out / "pavement_1.5_r000" / "trial.json").read_text())
     assert meta["camera"]["width"] == 424
+    stamp = (out / "pavement_1.5_r000" / "trial.json").stat().st_mtime_ns
+    assert _cli(args + ["--resume"]) == 0  # the same trial: kept, nothing recorded
+    assert "pavement_1.5_r000" in capsys.readouterr().out
+    assert (out / "pavement_1.5_r000" / "trial.json").stat().st_mtime_ns == stamp
+    assert _cli(args + ["--resume", "--overwrite"]) == 2
+    assert "exclude each other" in capsys.readouterr().err
     assert _cli(args + ["--overwrite"]) == 0
+    assert (out / "pavement_1.5_r000" / "trial.json").stat().st_mtime_ns != stamp
 
 
 def _imu_accel(bag: Path) -> np.ndarray:
