@@ -46,10 +46,22 @@ def test_results_page_names_non_default_options(tmp_path):
     assert study._extra_options(args) == f" --folds grass,all --dataset {tmp_path / 'd.npz'}"
 
 
+def _synthetic(**kw):
+    sys.path.insert(0, str(Path(__file__).parent / "estimator"))
+    try:
+        from test_protocol_cli import synthetic_dataset
+    finally:
+        sys.path.pop(0)
+    return synthetic_dataset(**kw)
+
+
 def _task(study, tmp_path, **kw):
-    for name in ("d.npz", "u.npz", "p.pt"):
-        if not (tmp_path / name).exists():
-            (tmp_path / name).write_bytes(name.encode())
+    from stability_nav.estimator.labels.dataset import save_dataset
+
+    if not (tmp_path / "d.npz").exists():
+        save_dataset(_synthetic(), tmp_path / "d.npz")
+        save_dataset(_synthetic(n_per_cell=4, seed=1), tmp_path / "u.npz")
+        (tmp_path / "p.pt").write_bytes(b"not a checkpoint")  # training would fail at once: proves none ran
     out = tmp_path / "grass_s0"
     out.mkdir(exist_ok=True)
     args = dict(held_out="grass", seed=0, dataset=tmp_path / "d.npz", unseen=tmp_path / "u.npz")
@@ -58,25 +70,30 @@ def _task(study, tmp_path, **kw):
 
 
 def test_fold_result_is_reused_only_for_the_same_inputs_and_options(tmp_path):
+    import dataclasses
     import json
 
     import pytest
 
-    from stability_nav.errors import DatasetError
+    from stability_nav.errors import StabilityNavError
+    from stability_nav.estimator.labels.dataset import load_dataset, save_dataset
 
     study = _study()
     task = _task(study, tmp_path)
     (task.out / "imunet.pt").write_bytes(b"weights")
     row = {"held_out": "grass", "seed": 0, "test": {}}
     (task.out / "row.json").write_text(json.dumps({"key": study.fold_key(task), "row": row}))
-    assert study.fit_fold(task) == row | {"reused": True}  # same key: nothing trained (d.npz is no dataset)
+    assert study.fit_fold(task) == row | {"reused": True}  # same key: nothing trained
     assert study.fold_key(_task(study, tmp_path, lr=1e-4)) != study.fold_key(task)
     assert study.fold_key(_task(study, tmp_path, seed=1)) != study.fold_key(task)
+    data = load_dataset(tmp_path / "d.npz")
+    save_dataset(dataclasses.replace(data, metadata={"moved": True}), tmp_path / "d.npz")
+    assert study.fit_fold(task)["reused"]  # rebuilt elsewhere, same windows and labels: still reused
     (tmp_path / "p.pt").write_bytes(b"other pretraining")
-    with pytest.raises(DatasetError, match="corrupt"):  # other pretraining: stale cache, trains
+    with pytest.raises(StabilityNavError):  # other pretraining: stale cache, so it trains (and fails on p.pt)
         study.fit_fold(task)
-    (tmp_path / "p.pt").write_bytes(b"p.pt")
-    with pytest.raises(DatasetError, match="corrupt"):  # --retrain ignores a valid cache
+    (tmp_path / "p.pt").write_bytes(b"not a checkpoint")
+    with pytest.raises(StabilityNavError):  # --retrain ignores a valid cache
         study.fit_fold(_task(study, tmp_path, reuse=False))
     assert study.fit_fold(task)["reused"]
 
@@ -116,14 +133,12 @@ def test_ensemble_refuses_to_replace_its_page_and_needs_two_seeds(tmp_path, caps
     assert (tmp_path / "ensemble.json").read_text() == "{}"
 
 
-def test_a_grown_test_set_is_scored_with_the_saved_network_not_a_retrained_one(tmp_path, monkeypatch):
+def test_a_grown_test_set_is_scored_with_the_saved_network_not_a_retrained_one(tmp_path):
     import dataclasses
 
     from stability_nav.estimator.labels.dataset import save_dataset
 
-    monkeypatch.syspath_prepend(str(Path(__file__).parent / "estimator"))
-    from test_protocol_cli import synthetic_dataset
-
+    synthetic_dataset = _synthetic
     study = _study()
     save_dataset(synthetic_dataset(), tmp_path / "d.npz")
     unseen = synthetic_dataset(n_per_cell=6, seed=1)

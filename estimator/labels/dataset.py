@@ -17,6 +17,7 @@ float64 (x m, y m, yaw rad; ENU at window start), ``channels`` (8,) unicode, ``w
 
 from __future__ import annotations
 
+import hashlib
 import json
 import zipfile
 from collections.abc import Sequence
@@ -98,6 +99,22 @@ class Dataset:
     def terrains(self) -> list[str]:
         """Sorted terrain names present."""
         return sorted({str(t) for t in self.terrain})
+
+    def content_digest(self) -> str:
+        """SHA-256 (hex) of the windows, labels and per-window fields, the window spec and C3_max.
+
+        Not of ``metadata`` (input paths, build settings): two datasets with the same digest hold the same
+        windows and labels, so they train and test the same, wherever and however they were built.
+        """
+        h = hashlib.sha256()
+        for name in _PER_WINDOW:
+            a = np.ascontiguousarray(getattr(self, name))
+            a = _as_unicode(a) if a.dtype.kind in "OU" else a
+            h.update(f"{name}:{a.dtype.str}:{a.shape}".encode())
+            h.update(a.tobytes())
+        h.update(json.dumps(self.spec.to_dict(), sort_keys=True).encode())
+        h.update(np.float64(self.c3_max).tobytes())
+        return h.hexdigest()
 
     def subset(self, mask: np.ndarray) -> Dataset:
         """Frames selected by a boolean mask (N,) or an index array; ``c3_max`` and metadata are kept."""

@@ -137,9 +137,11 @@ def _sha256(path: Path) -> str:
 
 
 def fold_key(task: FoldTask) -> dict:
-    """What a fold x seed's result depends on: the recipe and the bytes of its dataset, unseen set and pretraining.
+    """What a fold x seed's result depends on: the recipe, the content of its dataset and unseen set
+    (:meth:`~stability_nav.estimator.labels.dataset.Dataset.content_digest`: windows and labels, not where or how
+    the file was built), the bytes of its pretraining and the numeric libraries' versions.
 
-    A cached ``row.json`` is reused only when its key is this one (same files, same options, same software)."""
+    A cached ``row.json`` is reused only when its key is this one."""
     return {
         "held_out": task.held_out,
         "seed": task.seed,
@@ -148,8 +150,8 @@ def fold_key(task: FoldTask) -> dict:
         "mirror": task.mirror,
         "time_shift": task.time_shift,
         "average_from_epoch": task.average_from_epoch,
-        "dataset_sha256": _sha256(task.dataset),
-        "unseen_sha256": _sha256(task.unseen) if task.held_out == ALL else None,
+        "dataset_digest": load_dataset(task.dataset).content_digest(),
+        "unseen_digest": load_dataset(task.unseen).content_digest() if task.held_out == ALL else None,
         "pretrained_sha256": _sha256(task.pretrained) if task.pretrained is not None else None,
         "software": software_versions(("torch", "numpy", "scikit-learn")),
     }
@@ -211,7 +213,7 @@ def fit_fold(task: FoldTask) -> dict:
     study resumed, or grown by seeds or folds) reuses it and the saved ``imunet.pt`` instead of training again."""
     cache, trained, path = task.out / "row.json", task.out / "train.json", task.out / "imunet.pt"
     key = fold_key(task)
-    train_key = {k: v for k, v in key.items() if k != "unseen_sha256"}  # training never sees the test set
+    train_key = {k: v for k, v in key.items() if k != "unseen_digest"}  # training never sees the test set
     if task.reuse and path.is_file() and _cached(cache).get("key") == key:
         log(f"{slug(task.held_out)} seed {task.seed}: reusing {cache}")
         return _cached(cache)["row"] | {"reused": True}

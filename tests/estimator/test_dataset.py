@@ -287,3 +287,17 @@ def test_simulated_trial_to_dataset_file(sim_bag, tmp_path):
     back = load_dataset(save_dataset(data, tmp_path / "sim.npz"))
     np.testing.assert_array_equal(back.X, data.X)
     assert table1(back)[0].name == "dirt_rocks_1.5" and table1(back)[0].n == len(data)
+
+
+def test_content_digest_ignores_metadata_and_file_but_not_labels(tmp_path):
+    from dataclasses import replace
+
+    data = make_ds(["grass", "dirt", "dirt", "grass"], [0.5, 1.0, 1.5, 1.0], [0.1, 0.2, 0.3, 0.4])
+    back = load_dataset(save_dataset(replace(data, metadata={"config": {"inputs": ["a"]}}), tmp_path / "a.npz"))
+    assert back.content_digest() == data.content_digest()
+    assert replace(data, terrain=data.terrain.astype(object)).content_digest() == data.content_digest()
+    y = data.y.copy()
+    y[2] = 0.31
+    assert replace(data, y=y).content_digest() != data.content_digest()
+    assert data.with_c3_max(4.0).content_digest() != data.content_digest()
+    assert data.subset(np.array([0, 1, 2])).content_digest() != data.content_digest()
