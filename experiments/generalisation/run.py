@@ -24,8 +24,9 @@ normalised with the dataset's C3_max, so their labels share its scale. Intermedi
 ``results.json`` and ``results.md`` to ``--out`` (default this folder; an existing ``results.json`` there is
 replaced only with ``--overwrite``, checked before any work starts). ``--folds`` runs some folds only (held-out
 class names, ``all`` for the terrain-file fold). Each fold x seed keeps its result in ``WORK/<fold>_s<seed>/row.json``
-with the hashes of its inputs and its options; a later run with the same ones reuses it (a study stopped part-way
-resumes, a study grown by a seed trains only the new one); ``--retrain`` trains everything again.
+and its network's in ``train.json``, keyed by :func:`fold_key` (options, inputs' digests, library versions); a later
+run with the same key reuses them (a study stopped part-way resumes, one grown by a seed trains only the new one, a
+grown test set rescores the saved networks); ``--retrain`` trains everything again.
 """
 
 from __future__ import annotations
