@@ -210,29 +210,22 @@ def simulate_grid(
     check_cluster(cluster)
     out = Path(out_dir)
     trials = grid.trials()
+    kept = {}
     if resume:
         kept = {t.trial_id: (out / t.trial_id, s) for t in trials if (s := recorded_summary(t, out)) is not None}
-        todo = [t for t in trials if t.trial_id not in kept]
-        if todo and any(t.render for t in todo):
-            check_rendering()
-        out.mkdir(parents=True, exist_ok=True)
-        try:
-            done = _run_all(todo, out, jobs, progress, cluster) if todo else []
-            new = dict(zip((t.trial_id for t in todo), done, strict=True))
-        finally:
-            _clean_partials(out)
-        return [kept.get(t.trial_id) or new[t.trial_id] for t in trials]
-    old = check_output(out, overwrite)
-    if any(t.render for t in trials):
+    todo = [t for t in trials if t.trial_id not in kept]
+    old = [] if resume else check_output(out, overwrite)
+    if any(t.render for t in todo):
         check_rendering()
     out.mkdir(parents=True, exist_ok=True)
-    if overwrite:
-        for p in old:
-            shutil.rmtree(p) if p.is_dir() else p.unlink()
+    for p in old if overwrite else []:
+        shutil.rmtree(p) if p.is_dir() else p.unlink()
     try:
-        return _run_all(trials, out, jobs, progress, cluster)
+        done = _run_all(todo, out, jobs, progress, cluster) if todo else []
     finally:
         _clean_partials(out)
+    new = dict(zip((t.trial_id for t in todo), done, strict=True))
+    return [kept.get(t.trial_id) or new[t.trial_id] for t in trials]
 
 
 def _run_all(trials, out: Path, jobs: int, progress, cluster: str | None) -> list[tuple[Path, TrialSummary]]:

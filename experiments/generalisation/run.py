@@ -52,7 +52,7 @@ from stability_nav.envs.trial import PAPER_SPEEDS_MPS
 from stability_nav.estimator import protocol
 from stability_nav.estimator.checkpoint import save_checkpoint
 from stability_nav.estimator.labels.build import build_dataset
-from stability_nav.estimator.labels.dataset import load_dataset, save_dataset
+from stability_nav.estimator.labels.dataset import Dataset, load_dataset, save_dataset
 from stability_nav.estimator.metrics import regression_metrics
 from stability_nav.estimator.runtime import StabilityEstimator
 from stability_nav.estimator.train import TrainConfig, pretrain_velocity
@@ -137,12 +137,15 @@ def _sha256(path: Path) -> str:
     return h.hexdigest()
 
 
-def fold_key(task: FoldTask) -> dict:
+def fold_key(task: FoldTask, data: Dataset | None = None, unseen: Dataset | None = None) -> dict:
     """What a fold x seed's result depends on: the recipe, the content of its dataset and unseen set
     (:meth:`~stability_nav.estimator.labels.dataset.Dataset.content_digest`: windows and labels, not where or how
     the file was built), the bytes of its pretraining and the numeric libraries' versions.
 
-    A cached ``row.json`` is reused only when its key is this one."""
+    A cached ``row.json`` is reused only when its key is this one. ``data`` / ``unseen``: the task's datasets when
+    already loaded (else read from ``task.dataset`` / ``task.unseen``)."""
+    if task.held_out == ALL and unseen is None:
+        unseen = load_dataset(task.unseen)
     return {
         "held_out": task.held_out,
         "seed": task.seed,
@@ -151,8 +154,8 @@ def fold_key(task: FoldTask) -> dict:
         "mirror": task.mirror,
         "time_shift": task.time_shift,
         "average_from_epoch": task.average_from_epoch,
-        "dataset_digest": load_dataset(task.dataset).content_digest(),
-        "unseen_digest": load_dataset(task.unseen).content_digest() if task.held_out == ALL else None,
+        "dataset_digest": (data if data is not None else load_dataset(task.dataset)).content_digest(),
+        "unseen_digest": unseen.content_digest() if task.held_out == ALL else None,
         "pretrained_sha256": _sha256(task.pretrained) if task.pretrained is not None else None,
         "software": software_versions(("torch", "numpy", "scikit-learn")),
     }
@@ -213,12 +216,13 @@ def fit_fold(task: FoldTask) -> dict:
     The result is kept in ``task.out / "row.json"`` with its :func:`fold_key`; a later run with the same key (a
     study resumed, or grown by seeds or folds) reuses it and the saved ``imunet.pt`` instead of training again."""
     cache, trained, path = task.out / "row.json", task.out / "train.json", task.out / "imunet.pt"
-    key = fold_key(task)
+    data = load_dataset(task.dataset)
+    unseen = load_dataset(task.unseen) if task.held_out == ALL else None
+    key = fold_key(task, data, unseen)
     train_key = {k: v for k, v in key.items() if k != "unseen_digest"}  # training never sees the test set
     if task.reuse and path.is_file() and _cached(cache).get("key") == key:
         log(f"{slug(task.held_out)} seed {task.seed}: reusing {cache}")
         return _cached(cache)["row"] | {"reused": True}
-    data = load_dataset(task.dataset)
     cfg = protocol.ProtocolConfig(
         test_terrain=task.held_out,
         seed=task.seed,
@@ -233,7 +237,7 @@ def fit_fold(task: FoldTask) -> dict:
         ),
     )
     if task.held_out == ALL:
-        parts = protocol.split_given_test(data, load_dataset(task.unseen), cfg)
+        parts = protocol.split_given_test(data, unseen, cfg)
     else:
         parts = protocol.split(data, cfg)
     preds: dict[str, np.ndarray] = {}

@@ -369,7 +369,9 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--jobs", type=int, default=2)
     ap.add_argument("--threads", type=int, default=None, help="torch threads for training")
     ap.add_argument("--work", type=Path, default=REPO / "runs" / "paper_reproduction")
-    ap.add_argument("--reuse", action="store_true", help="keep the bags in --work recorded from the grid's own trials; record the rest")
+    ap.add_argument(
+        "--reuse", action="store_true", help="keep the bags in --work recorded from the grid's trials, record the rest"
+    )
     ap.add_argument("--install-default", action="store_true", help="ship the IMUNet checkpoint as the default")
     ap.add_argument(
         "--stop-after", choices=("simulate", "dataset"), default=None, help="stop after this stage (e.g. to grow data)"
