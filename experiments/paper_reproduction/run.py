@@ -1,6 +1,6 @@
 """Reproduce the paper's study end to end with one command and a seed.
 
-    python experiments/paper_reproduction/run.py --seed 0 [--runs 14] [--epochs 100] [--jobs 2]
+    python experiments/paper_reproduction/run.py --seed 0 [--runs 28] [--epochs 100] [--jobs 2]
 
 Stages (each prints what it did):
 1. simulate the 4 terrains x 3 speeds grid (``--runs`` trials per cell) as ROS 2 bags;
@@ -359,7 +359,7 @@ def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument(
-        "--runs", type=int, default=14, help="trials per terrain x speed cell (7: a paper-sized dataset; 14: twice)"
+        "--runs", type=int, default=28, help="trials per terrain x speed cell (7: a paper-sized dataset; 28: four times)"
     )
     ap.add_argument("--epochs", type=int, default=100, help="fine-tuning epochs (paper: 100)")
     ap.add_argument("--pretrain-epochs", type=int, default=30)

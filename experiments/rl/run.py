@@ -7,6 +7,7 @@ stability metrics), and what does it cost in time to goal?
 One command reruns everything (resumable: finished runs are skipped)::
 
     python experiments/rl/run.py                  # train + evaluate every (weight, seed), then the report
+    python experiments/rl/run.py --overwrite      # also retrain the runs made with another shipped estimator
     python experiments/rl/run.py --report-only    # rebuild results.json / results.md / learning_curves.png
 
 Design: both arms start from the same kind of policy, a behaviour-cloned copy of a scripted go-to-goal controller
@@ -17,12 +18,16 @@ evaluated the same way at full and at a third of the top speed, as no-learning r
 
 Per run ``runs/w<weight>_s<seed>/``: ``policy.zip``, ``config.json``, ``curves.csv`` (one row per training
 episode), ``logs/`` (SB3 CSV; TensorBoard too where installed) and ``eval.json``; the policy is also copied to
-``policies/w<weight>_s<seed>.zip``. Two worker processes at most (the machine has 2 cores).
+``policies/w<weight>_s<seed>.zip``. Two worker processes at most (the machine has 2 cores). Every ``eval.json`` and
+reference records the sha256 of the shipped estimator it was made with (its score is the cost, the predicted
+instability and the C3 scale); a run made with another estimator is stale: the command stops and names it, and
+``--overwrite`` retrains it (archive the folder first to keep it).
 """
 
 from __future__ import annotations
 
 import argparse
+import hashlib
 import json
 import os
 import resource
@@ -70,7 +75,26 @@ def run_dir(arm: str, seed: int) -> Path:
     return HERE / "runs" / f"{ARMS[arm][2]}_s{seed}"
 
 
-def train_and_evaluate(weight: str, seed: int, timesteps: int) -> dict:
+def estimator_sha256() -> str:
+    """sha256 of the shipped estimator's weights (``stability_nav/estimator/weights/default.pt``)."""
+    from importlib.resources import files
+
+    from stability_nav.estimator.runtime import DEFAULT_WEIGHTS
+
+    return hashlib.sha256((files("stability_nav.estimator") / DEFAULT_WEIGHTS).read_bytes()).hexdigest()
+
+
+def made_with(result: Path, sha256: str) -> bool | None:
+    """None if ``result`` (an eval.json / reference json) is missing, else whether the estimator ``sha256`` made it."""
+    if not result.is_file():
+        return None
+    try:
+        return json.loads(result.read_text()).get("estimator_sha256") == sha256
+    except (OSError, ValueError):
+        return False
+
+
+def train_and_evaluate(weight: str, seed: int, timesteps: int, estimator: str) -> dict:
     """One (arm, seed): train, evaluate on held-out maps (camera C3 on CAMERA_MAPS), write eval.json."""
     import torch
 
@@ -107,6 +131,7 @@ def train_and_evaluate(weight: str, seed: int, timesteps: int) -> dict:
         "weight": weight,
         "seed": seed,
         "timesteps": timesteps,
+        "estimator_sha256": estimator,
         "train_wall_s": round(train_s, 1),
         "eval_wall_s": round(time.perf_counter() - t0 - train_s, 1),
         "peak_rss_mb": round(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024, 1),
@@ -121,7 +146,7 @@ def train_and_evaluate(weight: str, seed: int, timesteps: int) -> dict:
     return res
 
 
-def evaluate_reference(name: str) -> dict:
+def evaluate_reference(name: str, estimator: str) -> dict:
     """The scripted controller at REFERENCES[name] x top speed, evaluated like a trained policy."""
     from stability_nav.envs.rl import default_c3_max, episode_c3, evaluate_controller
     from stability_nav.envs.warm_start import GoalSeeker
@@ -133,6 +158,7 @@ def evaluate_reference(name: str) -> dict:
     res = {
         "name": name,
         "speed_fraction": REFERENCES[name],
+        "estimator_sha256": estimator,
         "eval": evaluate_controller(ctrl, kw, EVAL_MAPS),
         "camera_eval": evaluate_controller(
             ctrl, kw, CAMERA_MAPS, camera=True, label_fn=lambda rec: episode_c3(rec, c3_max)
@@ -386,12 +412,38 @@ def ship(run_name: str) -> Path:
     return dest / "ppo_rough_terrain_nav.zip"
 
 
+def pending(arms: list[str], overwrite: bool) -> tuple[list[tuple[str, int]], list[str], str]:
+    """(arm, seed) runs and references still to make with the shipped estimator, and its sha256.
+
+    Results made with another estimator are stale: a one-line error names them, or with ``overwrite`` they are
+    removed here and made again.
+    """
+    sha = estimator_sha256()
+    state = {run_dir(w, s): made_with(run_dir(w, s) / "eval.json", sha) for s in SEEDS for w in arms}
+    state.update({(p := HERE / "references" / f"{n}.json"): made_with(p, sha) for n in REFERENCES})
+    stale = [p for p, ok in state.items() if ok is False]
+    if stale and not overwrite:
+        names = ", ".join(p.relative_to(HERE).as_posix() for p in stale)
+        sys.exit(
+            f"ERROR: {names} made with another estimator than the shipped one (sha256 {sha[:12]}); pass "
+            "--overwrite to retrain them (archive them first to keep them), or --report-only."
+        )
+    for p in stale:
+        shutil.rmtree(p) if p.is_dir() else p.unlink()
+    jobs = [(w, s) for s in SEEDS for w in arms if not state[run_dir(w, s)]]
+    refs = [n for n in REFERENCES if not state[HERE / "references" / f"{n}.json"]]
+    return jobs, refs, sha
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--timesteps", type=int, default=20_000, help="PPO env steps per run (budget: ~1 h on 2 cores).")
     ap.add_argument("--workers", type=int, default=2, choices=(1, 2))
     ap.add_argument("--report-only", action="store_true")
     ap.add_argument("--arms", default=",".join(DEFAULT_ARMS), help=f"Cost-weight arms to train, of {list(ARMS)}.")
+    ap.add_argument(
+        "--overwrite", action="store_true", help="retrain the runs made with another estimator (stale ones)"
+    )
     ap.add_argument("--ship", metavar="RUN", help="Ship runs/RUN/policy.zip as the package's demo policy and exit.")
     a = ap.parse_args()
     if not a.report_only and (warning := pin_warning(HERE.parents[1] / "constraints.txt")):
@@ -404,11 +456,10 @@ def main() -> None:
         unknown = [w for w in arms if w not in ARMS]
         if unknown:
             ap.error(f"--arms: unknown arm(s) {unknown}; choose from {list(ARMS)}")
-        jobs = [(w, s) for s in SEEDS for w in arms if not (run_dir(w, s) / "eval.json").is_file()]
-        refs = [n for n in REFERENCES if not (HERE / "references" / f"{n}.json").is_file()]
+        jobs, refs, sha = pending(arms, a.overwrite)
         with ProcessPoolExecutor(max_workers=a.workers) as pool:
-            futures = {pool.submit(evaluate_reference, n): (n, None) for n in refs}  # short: first
-            futures.update({pool.submit(train_and_evaluate, w, s, a.timesteps): (w, s) for w, s in jobs})
+            futures = {pool.submit(evaluate_reference, n, sha): (n, None) for n in refs}  # short: first
+            futures.update({pool.submit(train_and_evaluate, w, s, a.timesteps, sha): (w, s) for w, s in jobs})
             for fut in as_completed(futures):
                 w, s = futures[fut]
                 try:
