@@ -68,6 +68,22 @@ def _scale_note(rows: dict, fast: list[str]) -> str:
     )
 
 
+def _speed_note(means: dict[str, float]) -> str:
+    """Scale-free: how much each terrain's mean grows from 0.5 to 1.0 and 1.5 m/s, here and in the paper."""
+    parts = []
+    for terrain in ("grass", "dirt", "dirt_rocks"):
+        keys = [f"{terrain}_{v}" for v in ("0.5", "1.0", "1.5")]
+        if all(k in means and means[k] > 0 for k in keys):
+            sim = [means[k] / means[keys[0]] for k in keys[1:]]
+            paper = [PAPER_TABLE1[k][1] / PAPER_TABLE1[keys[0]][1] for k in keys[1:]]
+            parts.append(f"{terrain} {sim[0]:.1f}x / {sim[1]:.1f}x (paper {paper[0]:.1f}x / {paper[1]:.1f}x)")
+    return (
+        "Growth with speed (mean at 1.0 and 1.5 m/s over the mean at 0.5 m/s, independent of C3_max): "
+        + "; ".join(parts)
+        + ". The paper's 0.5 m/s cells are mostly zero (75th percentile 0), the simulated ones are not."
+    )
+
+
 def compare(dataset: Path) -> str:
     rows = {r.name: r for r in table1(load_dataset(dataset))}
     out = [
@@ -97,6 +113,7 @@ def compare(dataset: Path) -> str:
         f"Means at 1.0 and 1.5 m/s within a factor of 2 of the paper's: {len(fast) - len(off)} of {len(fast)}"
         + (f"; outside: {', '.join(off)}." if off else "."),
         _scale_note(rows, fast),
+        _speed_note(means),
         "",
         "Orderings in the simulated grid (the paper's hold in every line):",
         *_orderings(means),

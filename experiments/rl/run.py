@@ -50,10 +50,17 @@ HERE = Path(__file__).resolve().parent
 #: predicted 0.118; a third of it: 206 steps at 0.029; standing still: 0.0025), the discounted return of driving
 #: at a third of the top speed beats full speed only above weight ~1.7, and at weight 3 standing still is still
 #: worse than driving slowly; weight 1 (run too, ``--arms 0.0,1.0``) leaves full speed the better choice.
-ARMS = {"0.0": (0.0, 0.0, "w0.0"), "1.0": (1.0, 0.0, "w1.0"), "3.0": (3.0, 0.0, "w3.0")}
+#: Weight 4.2 is weight 3 in raw C3: the score is C3 / C3_max, and the 28-run grid's C3_max (148.8) is 1.41x the
+#: 14-run grid's (105.6) that weight 3 was chosen on, so 3 x 1.41 keeps the penalty per unit of camera shake.
+ARMS = {
+    "0.0": (0.0, 0.0, "w0.0"),
+    "1.0": (1.0, 0.0, "w1.0"),
+    "3.0": (3.0, 0.0, "w3.0"),
+    "4.2": (4.2, 0.0, "w4.2"),
+}
 WEIGHTS = tuple(ARMS)
-#: The arms one plain command trains (within an hour on 2 cores); results cover every arm with finished runs.
-DEFAULT_ARMS = ("0.0", "3.0")
+#: The arms one plain command trains (about 45 min on 2 cores); results cover every arm with finished runs.
+DEFAULT_ARMS = ("0.0", "3.0", "4.2")
 SEEDS = (0, 1, 2)
 TRAIN_MAPS = tuple(range(32))
 EVAL_MAPS = tuple(range(1000, 1006))
@@ -257,7 +264,7 @@ def learning_curves(path: Path) -> None:
     import matplotlib.pyplot as plt
 
     fig, axes = plt.subplots(1, 3, figsize=(14, 4))
-    colours = {"0.0": "tab:blue", "1.0": "tab:orange", "3.0": "tab:red"}
+    colours = {"0.0": "tab:blue", "1.0": "tab:orange", "3.0": "tab:red", "4.2": "tab:purple"}
     for w in WEIGHTS:
         for s in SEEDS:
             f = run_dir(w, s) / "curves.csv"
