@@ -3,9 +3,10 @@
     python experiments/paper_reproduction/probe_envelope.py [--runs 2] [--lengths 0,0.15] [--speeds 0.5,1.0,1.5]
         [--terrains grass,dirt,dirt_rocks] [--out probe_envelope.md]
 
-The wheels of the simulated Scout 2.0 meet the height field at a point, so roughness shorter than a tyre's
-contact patch reaches the body undamped; a pneumatic tyre envelops it (Pacejka, *Tire and Vehicle Dynamics*,
-ch. 10: the effective road profile). This probe smooths the generated roughness field with a square moving
+At walking speed the simulated body shakes at 2-5 Hz, i.e. 0.1-0.25 m wavelengths of the ground, which the
+paper's robot does not show (its 0.5 m/s C3 is almost always 0); a pneumatic tyre swallows short bumps (Pacejka,
+*Tire and Vehicle Dynamics*, ch. 10: enveloping), while the simulated tyres are rigid ellipsoids. This
+probe smooths the generated roughness field with a square moving
 average of side L (m) before the rocks are placed (L = 0: today's world), records ``--runs`` trials per
 terrain and speed per L (same seeds, so the variants compare paired), labels them with the dataset
 pipeline and prints each cell's mean raw window C3, the growth from the lowest to the highest speed beside the
