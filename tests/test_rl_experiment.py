@@ -58,3 +58,14 @@ def test_stale_results_stop_the_command_and_overwrite_remakes_them(rl, tmp_path,
     jobs, refs, _ = rl.pending(["3.0"], overwrite=True)
     assert ("3.0", 1) in jobs and ref.stem in refs
     assert not run.exists() and not ref.exists()  # the old policy is not reused for the new estimator
+
+
+def test_an_unevaluated_policy_is_reused_only_with_its_estimator(rl):
+    run = rl.run_dir("3.0", 2)
+    run.mkdir(parents=True)
+    (run / "policy.zip").write_bytes(b"policy")
+    assert not rl.reusable_policy(run, "new")  # no record of the estimator it was trained with
+    (run / "estimator.sha256").write_text("old\n")
+    assert not rl.reusable_policy(run, "new")
+    (run / "estimator.sha256").write_text("new\n")
+    assert rl.reusable_policy(run, "new")

@@ -359,7 +359,7 @@ def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument(
-        "--runs", type=int, default=28, help="trials per terrain x speed cell (7: a paper-sized dataset; 28: four times)"
+        "--runs", type=int, default=28, help="trials per terrain x speed cell (7: a paper-sized dataset; 28: 4x that)"
     )
     ap.add_argument("--epochs", type=int, default=100, help="fine-tuning epochs (paper: 100)")
     ap.add_argument("--pretrain-epochs", type=int, default=30)

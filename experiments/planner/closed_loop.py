@@ -214,8 +214,9 @@ def write_md(path: Path, records: list[dict], meta: dict, png: str) -> None:
         "",
         f"Maps: `generate_terrain_map(seed, {meta['size_m']:g}, 0.1)`, seeds {meta['seeds']}. Cost map from the "
         f"shipped instability table (`planners/tables/provisional.json`, {meta['table_measured']}); plan: BIT*, R^2, "
-        f"{meta['budget_s']:g} s, weight 1, threshold {meta['threshold']:g} (C3 {meta['threshold'] * meta['c3_max']:.1f} "
-        f"on the checkpoint's scale: the score is C3 / C3max; OMPL RNG seed {meta['ompl_seed']}; the "
+        f"{meta['budget_s']:g} s, weight 1, threshold {meta['threshold']:g} "
+        f"(C3 {meta['threshold'] * meta['c3_max']:.1f} on the checkpoint's scale: the score is C3 / C3max; "
+        f"OMPL RNG seed {meta['ompl_seed']}; the "
         "time budget still makes BIT* runs differ slightly: the waypoints driven are in the JSON). Baseline: the "
         "straight start-goal line at 1.5 m/s. Both driven with the pure-pursuit tracker "
         "(`stability_nav.planners.closed_loop.drive_plan`, 10 Hz commands, per-tyre contact class at 100 Hz) on the "

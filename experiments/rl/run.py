@@ -101,6 +101,15 @@ def made_with(result: Path, sha256: str) -> bool | None:
         return False
 
 
+def reusable_policy(out: Path, sha256: str) -> bool:
+    """Whether ``out/policy.zip`` (a run whose evaluation did not finish) was trained with the estimator ``sha256``.
+
+    Training writes ``estimator.sha256`` beside the policy; a policy without it, or with another, is trained again.
+    """
+    marker = out / "estimator.sha256"
+    return (out / "policy.zip").is_file() and marker.is_file() and marker.read_text().strip() == sha256
+
+
 def train_and_evaluate(weight: str, seed: int, timesteps: int, estimator: str) -> dict:
     """One (arm, seed): train, evaluate on held-out maps (camera C3 on CAMERA_MAPS), write eval.json."""
     import torch
@@ -110,7 +119,7 @@ def train_and_evaluate(weight: str, seed: int, timesteps: int, estimator: str) -
 
     out = run_dir(weight, seed)
     t0 = time.perf_counter()
-    if not (out / "policy.zip").is_file():
+    if not reusable_policy(out, estimator):
         cfg = TrainConfig(
             cost_weight=ARMS[weight][0],
             cost_warmup=ARMS[weight][1],
@@ -129,6 +138,7 @@ def train_and_evaluate(weight: str, seed: int, timesteps: int, estimator: str) -
             env_kwargs=dict(ENV_KWARGS),
         )
         train_policy(cfg, out)
+        (out / "estimator.sha256").write_text(estimator + "\n")
     train_s = time.perf_counter() - t0
     peak_train_mb = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
     plain = evaluate_policy(out, EVAL_MAPS)

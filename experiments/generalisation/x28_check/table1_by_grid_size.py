@@ -1,6 +1,6 @@
 """Table I's 1.0 / 1.5 m/s means against the paper's for the first k runs of every cell of the 28-run grid.
 
-    python experiments/generalisation/x28_check/table1_by_grid_size.py [runs/paper_x28/dataset.npz]
+    python experiments/generalisation/x28_check/table1_by_grid_size.py [runs/paper_reproduction/dataset.npz]
 
 Each subset is normalised by its own C3_max (the single largest window among its trials, the paper's Algorithm 1
 normaliser), so this shows how the paper's normaliser ties Table I to the number of trials. Writes
@@ -24,9 +24,12 @@ FAST = [k for k in PAPER_TABLE1 if not k.endswith("_0.5")]
 
 
 def main(argv: list[str]) -> int:
-    path = Path(argv[0]) if argv else HERE.parents[2] / "runs" / "paper_x28" / "dataset.npz"
+    path = Path(argv[0]) if argv else HERE.parents[2] / "runs" / "paper_reproduction" / "dataset.npz"
     if not path.is_file():
-        print(f"ERROR: {path} not found; build it with grow_grid.py.", file=sys.stderr)
+        print(
+            f"ERROR: {path} not found; build it with experiments/paper_reproduction/run.py --stop-after dataset.",
+            file=sys.stderr,
+        )
         return 2
     d = load_dataset(path)
     run = np.array([int(str(r).rsplit("_r", 1)[1]) for r in d.run_id])
