@@ -1,7 +1,8 @@
 """Heightfield synthesis from a :class:`~stability_nav.terrain.TerrainSpec` and a seeded generator.
 
 The surface is an isotropic Gaussian random field whose 1-D profile PSD along the driving direction follows
-ISO 8608 (``G_d(n) = G_d(n0) (n/n0)^-w``), plus half-ellipsoid rock bumps and, for jointed concrete, a
+ISO 8608 (``G_d(n) = G_d(n0) (n/n0)^-w``) up to ``TerrainSpec.roughness_max_cpm`` (by default the standard's
+fit range, wavelengths >= 0.35 m), plus half-ellipsoid rock bumps and, for jointed concrete, a
 height offset per slab (joint faulting). Synthesis shapes white noise in the
 Fourier domain, then rescales so that the measured profile PSD (Welch, averaged over rows) matches the class
 level over the band the field resolves. A circular pad around the start pose is kept free of rocks so each
@@ -66,28 +67,33 @@ def profile_psd(heights_m: np.ndarray, cell_m: float) -> tuple[np.ndarray, np.nd
     return n, g.mean(axis=0)
 
 
-def _random_field(shape: tuple[int, int], cell_m: float, waviness: float, rng: np.random.Generator) -> np.ndarray:
+def _random_field(
+    shape: tuple[int, int], cell_m: float, waviness: float, max_cpm: float, rng: np.random.Generator
+) -> np.ndarray:
     nrow, ncol = shape
     ky = np.fft.fftfreq(nrow, d=cell_m)
     kx = np.fft.rfftfreq(ncol, d=cell_m)
     k = np.hypot(ky[:, None], kx[None, :])
     k[0, 0] = np.inf
-    # Isotropic 2-D PSD ~ k^-(w+1) gives 1-D profile PSD ~ n^-w.
-    amp = k ** (-(waviness + 1) / 2)
+    # Isotropic 2-D PSD ~ k^-(w+1) gives 1-D profile PSD ~ n^-w; nothing above max_cpm.
+    amp = np.where(k <= max_cpm, k ** (-(waviness + 1) / 2), 0.0)
     noise = rng.standard_normal((nrow, kx.size)) + 1j * rng.standard_normal((nrow, kx.size))
     return np.fft.irfft2(noise * amp, s=shape)
 
 
-def _band(cell_m: float, ncol: int) -> tuple[float, float]:
+def _band(cell_m: float, ncol: int, max_cpm: float) -> tuple[float, float]:
+    """Spatial frequencies (cycles/m) over which the profile PSD is matched to the class: from 4 cycles per field
+    length to half the Nyquist frequency or half the roughness' upper limit (below it, the rows' PSD is the
+    isotropic field's full one)."""
     length = ncol * cell_m
-    return 4.0 / length, 0.25 / cell_m
+    return 4.0 / length, min(0.25 / cell_m, 0.5 * max_cpm)
 
 
 def _scale_to_class(field: np.ndarray, spec: TerrainSpec) -> np.ndarray:
     if spec.roughness_gd0_m3 == 0:
         return np.zeros_like(field)
     n, g = profile_psd(field, spec.cell_size_m)
-    lo, hi = _band(spec.cell_size_m, field.shape[1])
+    lo, hi = _band(spec.cell_size_m, field.shape[1], spec.roughness_max_cpm)
     sel = (n >= lo) & (n <= hi)
     ratio = np.median(iso8608_profile_psd(n[sel], spec.roughness_gd0_m3, spec.waviness) / g[sel])
     return field * np.sqrt(ratio)
@@ -171,7 +177,7 @@ def generate_heightfield(
         HEIGHTFIELD_BYTES_PER_CELL * nrow * ncol,
         "use a smaller field (e.g. a marker distance or arena size of at most 100 m)",
     )
-    h = _scale_to_class(_random_field((nrow, ncol), cell, spec.waviness, rng), spec)
+    h = _scale_to_class(_random_field((nrow, ncol), cell, spec.waviness, spec.roughness_max_cpm, rng), spec)
     xs = x_range_m[0] + np.arange(ncol) * cell
     ys = y_range_m[0] + np.arange(nrow) * cell
     d = np.hypot(xs[None, :] - start_xy_m[0], ys[:, None] - start_xy_m[1])

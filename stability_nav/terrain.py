@@ -7,17 +7,22 @@ their own with the same dataclass, or with a YAML/TOML/JSON file whose keys are 
 
 Why the default values are plausible (sources: ../shared/reference/terrain.md):
 
-* Roughness follows ISO 8608: displacement PSD ``G_d(n) = G_d(n0) (n/n0)^-w`` with ``n0 = 0.1`` cycles/m.
-  ``pavement`` is class B (64e-6 m^3, "good road, pavement", ISO's w = 2). ``grass`` is class D's centre
-  (1024e-6 m^3, "grass field") with the waviness measured on pasture, w = 1.6 (Wong, *Theory of Ground
-  Vehicles*, table of terrain PSDs ``S = C_sp * Omega^-N`` after Van Deusen: pasture and ploughed field
-  N = 1.6, highways N = 2.1): a field keeps more short-wavelength roughness (tufts, hummocks) than a road.
-  ``dirt`` is 5793e-6 m^3, ``sqrt(4096e-6 * 8192e-6)``, the geometric centre of the upper half of class E
-  ("very poor, rough dirt track", 2048-8192e-6 m^3). ``dirt_rocks`` is class-E-centre dirt (4096e-6 m^3)
-  plus rocks. Grass and dirt were placed inside these sourced ranges by
-  ``experiments/paper_reproduction/calibrate_terrain.py``: each one's C3 relative to dirt_rocks at the same
-  speed against the same ratio of the paper's Table I (``calibration_notes.md``). Within its sourced range,
-  roughness moves C3; friction and contact softness barely do.
+* Roughness follows ISO 8608: displacement PSD ``G_d(n) = G_d(n0) (n/n0)^-w`` with ``n0 = 0.1`` cycles/m, over
+  the standard's usual fit range up to 2.83 cycles/m (wavelengths >= 0.35 m, ``roughness_max_cpm``): the class
+  level describes nothing finer, and a tyre envelops shorter undulations (Pacejka, *Tire and Vehicle
+  Dynamics*, ch. 10). Extending the spectrum to the 5 cm grid's 10 cycles/m shook the simulated robot at
+  walking speed as the paper's robot is not shaken (its 0.5 m/s C3 is almost always 0; see
+  ``experiments/paper_reproduction/calibration_notes.md``, probe_band). ``pavement`` is class B (64e-6 m^3,
+  "good road, pavement", ISO's w = 2). ``grass`` is the top of class D (2048e-6 m^3, "grass field",
+  512-2048e-6 m^3) with the waviness measured on pasture, w = 1.6 (Wong, *Theory of Ground Vehicles*, table of
+  terrain PSDs ``S = C_sp * Omega^-N`` after Van Deusen: pasture and ploughed field N = 1.6, highways
+  N = 2.1): a field keeps more short-wavelength roughness (tufts, hummocks) than a road. ``dirt`` is the top
+  of class E (8192e-6 m^3, "very poor, rough dirt track", 2048-8192e-6 m^3). ``dirt_rocks`` is
+  class-E-centre dirt (4096e-6 m^3) plus rocks. Grass and dirt were placed inside these sourced ranges by
+  ``experiments/paper_reproduction/probe_band.py`` (and ``calibrate_terrain.py`` before the band limit): each
+  one's C3 relative to dirt_rocks at the same speed against the same ratio of the paper's Table I
+  (``calibration_notes.md``). Within its sourced range, roughness moves C3; friction and contact softness
+  barely do.
 * Rocks: scattered stones 3-12 cm high (about a fifth to three quarters of the 0.165 m wheel radius),
   5-15 cm in radius, 1.5 per m^2 ("a few per square metre in rocky patches"), as heightfield bumps.
 * Coulomb friction priors (tyre on surface): concrete 0.85, dirt 0.6, grass 0.36.
@@ -39,6 +44,8 @@ from stability_nav.errors import ConfigError, ConfigFileNotFoundError
 
 #: ISO 8608 reference spatial frequency (cycles/m).
 ISO8608_N0 = 0.1
+#: Upper end of ISO 8608's usual fit range (cycles/m): wavelengths >= 0.35 m; the class level says nothing finer.
+ISO8608_MAX_CPM = 2.83
 
 #: Geometric-mean G_d(n0) per ISO 8608 class, in m^3.
 ISO8608_CLASSES: dict[str, float] = {
@@ -96,6 +103,9 @@ class TerrainSpec:
         name: Class name (used in file names, datasets and CLI).
         roughness_gd0_m3: ISO 8608 displacement PSD at n0 = 0.1 cycles/m (m^3).
         waviness: ISO 8608 PSD exponent w (2 for most surfaces).
+        roughness_max_cpm: Highest spatial frequency of the roughness (cycles/m); the field has no
+            content above it. Default: ISO 8608's fit range, 2.83 cycles/m (wavelengths >= 0.35 m). Values
+            above the cell's Nyquist frequency (0.5 / cell_size_m) keep the whole band the grid resolves.
         friction: Coulomb friction of tyre on surface.
         solref_timeconst_s: Contact time constant (s); larger is softer.
         solref_dampratio: Contact damping ratio.
@@ -108,6 +118,7 @@ class TerrainSpec:
     name: str
     roughness_gd0_m3: float
     waviness: float = 2.0
+    roughness_max_cpm: float = ISO8608_MAX_CPM
     friction: float = 0.8
     solref_timeconst_s: float = 0.02
     solref_dampratio: float = 1.0
@@ -120,6 +131,10 @@ class TerrainSpec:
         checks = [
             (self.roughness_gd0_m3 >= 0, f"roughness_gd0_m3 must be >= 0, got {self.roughness_gd0_m3!r}"),
             (0 < self.waviness < 5, f"waviness must lie in (0, 5), got {self.waviness!r}"),
+            (
+                0.1 <= self.roughness_max_cpm <= 1000,
+                f"roughness_max_cpm must lie in [0.1, 1000] cycles/m, got {self.roughness_max_cpm!r}",
+            ),
             (0 < self.friction <= 3, f"friction must lie in (0, 3], got {self.friction!r}"),
             (self.solref_timeconst_s > 0, f"solref_timeconst_s must be > 0, got {self.solref_timeconst_s!r}"),
             (self.solref_dampratio > 0, f"solref_dampratio must be > 0, got {self.solref_dampratio!r}"),
@@ -178,7 +193,15 @@ def _part(value, key: str, kind: type) -> RockSpec | SlabSpec:
         raise ConfigError(f"Terrain spec {key!r} is malformed: {err}.") from err
 
 
-_FLOAT_KEYS = {"roughness_gd0_m3", "waviness", "friction", "solref_timeconst_s", "solref_dampratio", "cell_size_m"}
+_FLOAT_KEYS = {
+    "roughness_gd0_m3",
+    "waviness",
+    "roughness_max_cpm",
+    "friction",
+    "solref_timeconst_s",
+    "solref_dampratio",
+    "cell_size_m",
+}
 
 
 def _as_float(key: str, value) -> float:
@@ -191,8 +214,10 @@ def _as_float(key: str, value) -> float:
 
 #: PSD exponent measured on pasture (Wong, Theory of Ground Vehicles, after Van Deusen): N = 1.6.
 PASTURE_WAVINESS = 1.6
-#: Dirt roughness: geometric centre of ISO 8608 class E's upper half, sqrt(4096e-6 * 8192e-6) m^3.
-DIRT_GD0_M3 = float((ISO8608_CLASSES["E"] * 2 * ISO8608_CLASSES["E"]) ** 0.5)
+#: Grass roughness: the top of ISO 8608 class D ("grass field", 512-2048e-6 m^3).
+GRASS_GD0_M3 = 2 * ISO8608_CLASSES["D"]
+#: Dirt roughness: the top of ISO 8608 class E ("very poor, rough dirt track", 2048-8192e-6 m^3).
+DIRT_GD0_M3 = 2 * ISO8608_CLASSES["E"]
 
 TERRAIN_CLASSES: dict[str, TerrainSpec] = {
     "pavement": TerrainSpec(
@@ -205,12 +230,12 @@ TERRAIN_CLASSES: dict[str, TerrainSpec] = {
     ),
     "grass": TerrainSpec(
         name="grass",
-        roughness_gd0_m3=ISO8608_CLASSES["D"],
+        roughness_gd0_m3=GRASS_GD0_M3,
         waviness=PASTURE_WAVINESS,
         friction=0.36,
         solref_timeconst_s=0.05,
         solref_dampratio=1.2,
-        description="Grass field: ISO 8608 class D, pasture waviness 1.6, grass friction 0.36, soft and damped.",
+        description="Grass field: top of ISO 8608 class D, pasture waviness 1.6, grass friction 0.36, soft and damped.",
     ),
     "dirt": TerrainSpec(
         name="dirt",
@@ -218,7 +243,7 @@ TERRAIN_CLASSES: dict[str, TerrainSpec] = {
         friction=0.6,
         solref_timeconst_s=0.03,
         solref_dampratio=1.0,
-        description="Rough dirt track: upper half of ISO 8608 class E, dirt friction 0.6, somewhat soft.",
+        description="Rough dirt track: top of ISO 8608 class E, dirt friction 0.6, somewhat soft.",
     ),
     "dirt_rocks": TerrainSpec(
         name="dirt_rocks",

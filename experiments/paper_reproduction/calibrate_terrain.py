@@ -28,7 +28,7 @@ import numpy as np
 
 from stability_nav.envs.record import GridSpec, simulate_grid
 from stability_nav.estimator.labels.build import build_dataset
-from stability_nav.terrain import DIRT_GD0_M3, ISO8608_CLASSES, PASTURE_WAVINESS, TERRAIN_CLASSES, SlabSpec
+from stability_nav.terrain import ISO8608_CLASSES, PASTURE_WAVINESS, TERRAIN_CLASSES, SlabSpec
 
 HERE = Path(__file__).resolve().parent
 REPO = HERE.parents[1]
@@ -110,7 +110,7 @@ CANDIDATES = {
     "dirt_E_upper": ("dirt", dataclasses.replace(_D, name="dirt_E_upper", roughness_gd0_m3=ISO8608_CLASSES["F"] / 2)),
     "dirt_E_upper_half": (  # geometric centre of E's upper half, sqrt(4096e-6 * 8192e-6)
         "dirt",
-        dataclasses.replace(_D, name="dirt_E_upper_half", roughness_gd0_m3=DIRT_GD0_M3),
+        dataclasses.replace(_D, name="dirt_E_upper_half", roughness_gd0_m3=5793e-6),
     ),
     "dirt_rocks": ("dirt_rocks", TERRAIN_CLASSES["dirt_rocks"]),
 }

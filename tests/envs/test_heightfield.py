@@ -1,5 +1,7 @@
 from __future__ import annotations
 
+import dataclasses
+
 import numpy as np
 import pytest
 
@@ -15,9 +17,31 @@ def test_profile_psd_matches_iso8608_class(name):
     spec = TERRAIN_CLASSES[name]
     hf = generate_heightfield(spec, np.random.default_rng(1), **RANGES)
     n, g = profile_psd(hf.heights_m, hf.cell_m)
-    band = (n > 0.5) & (n < 4.0)
+    band = (n > 0.3) & (n < 0.5 * spec.roughness_max_cpm)
     ratio = np.median(g[band] / iso8608_profile_psd(n[band], spec.roughness_gd0_m3, spec.waviness))
     assert 0.7 < ratio < 1.4
+
+
+@pytest.mark.parametrize("max_cpm", [2.83, 1000.0])
+def test_roughness_stops_at_its_upper_spatial_frequency(max_cpm):
+    """Default: ISO 8608's fit range (nothing shorter than 0.35 m); 1000 keeps the grid's whole band."""
+    spec = dataclasses.replace(TERRAIN_CLASSES["dirt"], roughness_max_cpm=max_cpm)
+    assert TERRAIN_CLASSES["dirt"].roughness_max_cpm == 2.83
+    hf = generate_heightfield(spec, np.random.default_rng(1), **RANGES)
+    n, g = profile_psd(hf.heights_m, hf.cell_m)
+    iso = iso8608_profile_psd(n[1:], spec.roughness_gd0_m3, spec.waviness)
+    below = np.median((g[1:] / iso)[(n[1:] > 0.3) & (n[1:] < 1.4)])
+    above = np.median((g[1:] / iso)[(n[1:] > 4.0) & (n[1:] < 8.0)])
+    assert 0.7 < below < 1.4
+    if max_cpm < 4:
+        assert above < 1e-3  # no content between 4 and 8 cycles/m (0.125-0.25 m wavelengths)
+    else:
+        assert 0.5 < above < 2.0
+
+
+def test_roughness_limit_is_validated():
+    with pytest.raises(ConfigError, match="roughness_max_cpm"):
+        TerrainSpec(name="x", roughness_gd0_m3=1e-4, roughness_max_cpm=0.0)
 
 
 def test_cells_resolve_rocks_and_rocks_raise_the_surface():
