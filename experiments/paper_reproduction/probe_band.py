@@ -74,7 +74,7 @@ def main(argv: list[str] | None = None) -> int:
         results = simulate_grid(grid, a.work / f"max{max_cpm:g}{tag}", overwrite=True, jobs=a.jobs)
         data, _ = build_dataset([p for p, _ in results], jobs=a.jobs)
 
-        def mean(terrain: str, v: float) -> float:
+        def mean(terrain: str, v: float, data=data) -> float:
             return float(data.c3[(data.terrain == terrain) & np.isclose(data.speed, v)].mean())
 
         for spec in terrains:
