@@ -1,4 +1,5 @@
-"""The paper reproduction's fine-tuning stage gives the same models on one process and on two."""
+"""The paper reproduction: its fine-tuning stage gives the same models on one process and on two; Table I at the
+paper's sample size."""
 
 from __future__ import annotations
 
@@ -36,3 +37,37 @@ def test_stage_train_on_two_processes_matches_one(tmp_path, monkeypatch):
     for name in run.VARIANTS:
         np.testing.assert_array_equal(out[1][0][name], out[2][0][name])
         np.testing.assert_array_equal(out[1][1][name], out[2][1][name])
+
+
+def _table1_module():
+    import importlib.util
+
+    path = Path(__file__).resolve().parents[1] / "experiments" / "paper_reproduction" / "table1_vs_paper.py"
+    spec = importlib.util.spec_from_file_location("table1_vs_paper", path)
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    return mod
+
+
+def test_paper_sized_means_divide_each_draw_by_its_own_largest_window():
+    """A cell with exactly the paper's count is drawn whole; one 10x the paper's is subsampled, so its rare
+    largest window sets the scale only in some draws, and the median mean exceeds the whole-grid one."""
+    from types import SimpleNamespace
+
+    t1 = _table1_module()
+    n_dirt, n_rocks = t1.PAPER_TABLE1["dirt_1.5"][0], t1.PAPER_TABLE1["dirt_rocks_1.5"][0]
+    rng = np.random.default_rng(0)
+    rocks = rng.uniform(0.0, 1.0, 10 * n_rocks)
+    rocks[0] = 50.0  # one extreme window among ten paper-sized cells' worth
+    c3 = np.concatenate([np.full(n_dirt, 2.0), rocks])
+    data = SimpleNamespace(
+        c3=c3,
+        terrain=np.array(["dirt"] * n_dirt + ["dirt_rocks"] * rocks.size),
+        speed=np.full(c3.size, 1.5),
+    )
+    means = t1.paper_sized_means(data, draws=200, seed=1)
+    assert set(means) == {"dirt_1.5", "dirt_rocks_1.5"}
+    whole_scale = c3.max()
+    assert np.median(means["dirt_1.5"]) > 2.0 / whole_scale * 5  # the extreme window is missing from most draws
+    assert np.all(means["dirt_1.5"] <= 1.0) and np.all(means["dirt_rocks_1.5"] <= 1.0)
+    assert np.array_equal(means["dirt_1.5"], t1.paper_sized_means(data, draws=200, seed=1)["dirt_1.5"])

@@ -84,8 +84,46 @@ def _speed_note(means: dict[str, float]) -> str:
     )
 
 
+def paper_sized_means(data, draws: int = 1000, seed: int = 0) -> dict[str, np.ndarray]:
+    """Table I's means at the paper's sample size: ``terrain_speed -> (draws,)`` cell means.
+
+    Each draw takes, without replacement, as many windows from every cell as the paper's Table I has (all of a
+    cell when it has fewer) and divides by the largest C3 of the draw, as the paper divides by the largest of
+    its 1800 windows. The largest of n windows grows with n, so a grid several times the paper's size has
+    smaller normalised means for the same world; these draws compare like with like.
+    """
+    rng = np.random.default_rng(seed)
+    cells = {
+        k: np.flatnonzero((data.terrain == k.rsplit("_", 1)[0]) & np.isclose(data.speed, float(k.rsplit("_", 1)[1])))
+        for k in PAPER_TABLE1
+    }
+    cells = {k: i for k, i in cells.items() if i.size}
+    out = {k: np.empty(draws) for k in cells}
+    for d in range(draws):
+        picks = {k: rng.choice(i, size=min(PAPER_TABLE1[k][0], i.size), replace=False) for k, i in cells.items()}
+        c3_max = max(float(data.c3[i].max()) for i in picks.values())
+        for k, i in picks.items():
+            out[k][d] = data.c3[i].mean() / c3_max if c3_max > 0 else 0.0
+    return out
+
+
+def _paper_sized_note(data, fast: list[str]) -> str:
+    means = paper_sized_means(data)
+    ratio = {k: np.median(v) / PAPER_TABLE1[k][1] for k, v in means.items()}
+    inside = [k for k in fast if k in ratio and 0.5 <= ratio[k] <= 2]
+    shared = [k for k in PAPER_TABLE1 if k in means]
+    rho = spearmanr([np.median(means[k]) for k in shared], [PAPER_TABLE1[k][1] for k in shared]).statistic
+    cells = ", ".join(f"{k} {ratio[k]:.2f}x" for k in fast if k in ratio)
+    return (
+        f"At the paper's sample size (`paper_sized_means`: 1000 seeded draws of each cell's Table I count, each "
+        f"divided by its own largest window; median over draws): {len(inside)} of {len(fast)} means at 1.0 and "
+        f"1.5 m/s within a factor of 2 of the paper's ({cells}); Spearman {rho:.3f}."
+    )
+
+
 def compare(dataset: Path) -> str:
-    rows = {r.name: r for r in table1(load_dataset(dataset))}
+    data = load_dataset(dataset)
+    rows = {r.name: r for r in table1(data)}
     out = [
         "# Table I: simulated grid vs the paper",
         "",
@@ -113,6 +151,7 @@ def compare(dataset: Path) -> str:
         f"Means at 1.0 and 1.5 m/s within a factor of 2 of the paper's: {len(fast) - len(off)} of {len(fast)}"
         + (f"; outside: {', '.join(off)}." if off else "."),
         _scale_note(rows, fast),
+        _paper_sized_note(data, fast),
         _speed_note(means),
         "",
         "Orderings in the simulated grid (the paper's hold in every line):",
