@@ -3,6 +3,7 @@
 name: gravel
 iso_class: D                 # ISO 8608 class A..H, or give roughness_gd0_m3 (G_d(n0) in m^3) directly
 waviness: 2.0                # ISO 8608 PSD exponent w
+roughness_max_cpm: 2.83      # highest spatial frequency (cycles/m); 2.83 = ISO 8608's fit range, the default
 friction: 0.55               # tyre-surface Coulomb friction (gravel prior 0.55 +- 0.1)
 solref_timeconst_s: 0.025    # contact time constant: larger = softer ground
 solref_dampratio: 1.0
