@@ -18,6 +18,7 @@ import dataclasses
 import os
 import sys
 import time
+from functools import partial
 from pathlib import Path
 
 os.environ.setdefault("MUJOCO_GL", "egl")
@@ -31,6 +32,7 @@ from stability_nav.terrain import TERRAIN_CLASSES
 HERE = Path(__file__).resolve().parent
 REPO = HERE.parents[1]
 sys.path.insert(0, str(HERE))
+from probe_envelope import _cell_mean  # noqa: E402
 from table1_vs_paper import PAPER_TABLE1  # noqa: E402
 
 NAMES = ("grass", "dirt", "dirt_rocks")
@@ -74,9 +76,7 @@ def main(argv: list[str] | None = None) -> int:
         results = simulate_grid(grid, a.work / f"max{max_cpm:g}{tag}", overwrite=True, jobs=a.jobs)
         data, _ = build_dataset([p for p, _ in results], jobs=a.jobs)
 
-        def mean(terrain: str, v: float, data=data) -> float:
-            return float(data.c3[(data.terrain == terrain) & np.isclose(data.speed, v)].mean())
-
+        mean = partial(_cell_mean, data)
         for spec in terrains:
             t = spec.name
             m_lo, m_hi = mean(t, 0.5), mean(t, 1.5)
