@@ -1,16 +1,19 @@
 """Estimator checkpoints: one ``.pt`` file holding everything needed to run a trained model.
 
 The file is a ``torch.save`` of a dict made only of plain types and tensors, so it loads with
-``torch.load(weights_only=True)``. Schema (``schema_version`` 3):
+``torch.load(weights_only=True)``. Schema (``schema_version`` 4):
 
 ```
 {"format": "stability_nav.estimator.checkpoint", "schema_version": 3, "package_version": "0.1.0",
  "architecture": {"name": "imunet", "kwargs": {"in_channels": 8, "n_outputs": 1, ...}},
  "state_dict": {name: tensor}, "task": "stability" | "velocity" | "velocity_stats",
  "window_spec": WINDOW_SPEC.to_dict(), "normalization": {"mean": [C floats], "std": [C floats]},
- "input_transform": {"zero_channels": ["vx", "vy"] | [], "velocity_source": "gps" | "odom" | "wheel" | None},
+ "input_transform": {"zero_channels": ["vx", "vy"] | [], "velocity_source": "gps" | "odom" | "wheel" | None,
+                     "clip_low": [C floats] | None, "clip_high": [C floats] | None},
  "c3_max": float | None, "training_data": {...}, "metrics": {...}, "members": [member dict, ...]}
 ```
+``input_transform`` also holds, since schema 4, ``"clip_low"`` / ``"clip_high"``: [C floats] or None, the bounds
+raw windows are clamped to at run time (:attr:`InputTransform.clip_low`).
 ``members`` (schema 3; empty for one network) makes the file a deep ensemble (:func:`ensemble_checkpoint`): each
 member is a whole checkpoint dict of its own (architecture, weights, normalisation, input transform); the
 ensemble's score is the mean of its members' scores. An ensemble's own ``state_dict`` is empty, its
@@ -43,10 +46,10 @@ from stability_nav.io.atomic import atomic_open
 from stability_nav.spec import IMU_CHANNELS, WINDOW_SPEC, WindowSpec
 
 CHECKPOINT_FORMAT = "stability_nav.estimator.checkpoint"
-CHECKPOINT_SCHEMA = 3
+CHECKPOINT_SCHEMA = 4
 #: Schemas this version reads (1: before ``input_transform``, read as the identity transform; 2: before
-#: ``members``, read as one network).
-READABLE_SCHEMAS = (1, 2, 3)
+#: ``members``, read as one network; 3: before the input clamp, read as no clamp).
+READABLE_SCHEMAS = (1, 2, 3, 4)
 
 #: Spec of 6-channel IMU-only windows used for velocity pretraining (WINDOW_SPEC minus vx, vy).
 PRETRAIN_SPEC = dataclasses.replace(WINDOW_SPEC, channels=IMU_CHANNELS)
@@ -68,15 +71,50 @@ class InputTransform:
         velocity_source: How the training windows' vx, vy were measured (``"gps"``, ``"odom"``, ``"wheel"``
             of :data:`stability_nav.estimator.labels.windows.VELOCITY_SOURCES`), or None when unknown or
             zeroed. Informational: feed velocities measured the same way.
+        clip_low: (C,) per-channel lower bounds (input units) that windows are clamped to after zeroing, or
+            empty for no clamp; with ``clip_high``, the robust range of the training windows
+            (:func:`~stability_nav.estimator.train.input_range`), so the network is not asked to extrapolate
+            far beyond the IMU amplitudes it was trained on (e.g. rock impacts after training on grass and
+            dirt). A run-time guard: the training windows themselves are not clamped.
+        clip_high: (C,) per-channel upper bounds (input units), empty with ``clip_low``.
     """
 
     zero_channels: tuple[str, ...] = ()
     velocity_source: str | None = None
+    clip_low: tuple[float, ...] = ()
+    clip_high: tuple[float, ...] = ()
 
     @property
     def is_identity(self) -> bool:
         """True when windows go to the normalisation unchanged."""
-        return not self.zero_channels
+        return not self.zero_channels and not self.clips
+
+    @property
+    def clips(self) -> bool:
+        """True when windows are clamped to per-channel bounds."""
+        return bool(self.clip_low) or bool(self.clip_high)
+
+    def clip_bounds(self, spec: WindowSpec = WINDOW_SPEC) -> tuple[np.ndarray, np.ndarray]:
+        """(C,) float32 lower and upper bounds (``-inf`` / ``inf`` without a clamp).
+
+        Raises:
+            ModelError: Bounds of the wrong length, not finite, or low > high.
+        """
+        n = spec.n_channels
+        if not self.clips:
+            return np.full(n, -np.inf, np.float32), np.full(n, np.inf, np.float32)
+        low, high = np.asarray(self.clip_low, np.float32), np.asarray(self.clip_high, np.float32)
+        if low.shape != (n,) or high.shape != (n,):
+            raise ModelError(
+                f"Input clamp bounds have {low.size} and {high.size} values for a window spec of {n} channels "
+                f"({list(spec.channels)}); the checkpoint is inconsistent, re-train it."
+            )
+        if not (np.all(np.isfinite(low)) and np.all(np.isfinite(high)) and np.all(low <= high)):
+            raise ModelError(
+                f"Input clamp bounds low {low.tolist()!r} / high {high.tolist()!r} must be finite with low <= high; "
+                "the checkpoint is inconsistent, re-train it."
+            )
+        return low, high
 
     def keep_mask(self, spec: WindowSpec = WINDOW_SPEC) -> np.ndarray:
         """(C,) float32: 1 for channels passed through, 0 for zeroed ones.
@@ -93,13 +131,17 @@ class InputTransform:
         return np.array([0.0 if c in self.zero_channels else 1.0 for c in spec.channels], np.float32)
 
     def apply(self, windows: np.ndarray, spec: WindowSpec = WINDOW_SPEC) -> np.ndarray:
-        """A transformed copy of (N, C, L) raw windows (zeroed channels set to 0)."""
+        """A transformed copy of (N, C, L) raw windows (zeroed channels set to 0, then clamped)."""
         out = np.array(windows, copy=True)
         out[:, self.keep_mask(spec) == 0, :] = 0.0
+        if self.clips:
+            low, high = self.clip_bounds(spec)
+            np.clip(out, low[None, :, None], high[None, :, None], out=out)
         return out
 
     def to_dict(self) -> dict:
-        return {"zero_channels": list(self.zero_channels), "velocity_source": self.velocity_source}
+        clip = {k: [float(v) for v in getattr(self, k)] if self.clips else None for k in ("clip_low", "clip_high")}
+        return {"zero_channels": list(self.zero_channels), "velocity_source": self.velocity_source} | clip
 
     @classmethod
     def from_dict(cls, raw: dict | None) -> InputTransform:
@@ -107,7 +149,13 @@ class InputTransform:
         if raw is None:
             return cls()
         source = raw.get("velocity_source")
-        return cls(tuple(str(c) for c in raw["zero_channels"]), None if source is None else str(source))
+        low, high = raw.get("clip_low"), raw.get("clip_high")  # absent before schema 4
+        return cls(
+            tuple(str(c) for c in raw["zero_channels"]),
+            None if source is None else str(source),
+            () if low is None else tuple(float(v) for v in low),
+            () if high is None else tuple(float(v) for v in high),
+        )
 
 
 #: The no-velocity ablation: vx, vy zeroed.
@@ -340,6 +388,7 @@ def _check_consistent(ckpt: Checkpoint) -> None:
     if ckpt.task not in TASKS:
         raise ModelError(f"Checkpoint task {ckpt.task!r} is unknown; use one of {list(TASKS)}.")
     ckpt.input_transform.keep_mask(ckpt.spec)
+    ckpt.input_transform.clip_bounds(ckpt.spec)
 
 
 def save_checkpoint(path: str | os.PathLike, ckpt: Checkpoint) -> Path:

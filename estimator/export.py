@@ -244,6 +244,11 @@ class FusedIMUNet(nn.Module):
         super().__init__()
         net: IMUNet = module.model
         keep = getattr(module, "keep", torch.ones_like(module.mean))
+        self.clips = bool(getattr(module, "clips", False))
+        if self.clips:  # clamp(x * keep, low, high) first; else keep folds into the scale
+            for name in ("keep", "low", "high"):
+                self.register_buffer(name, getattr(module, name).clone())
+            keep = torch.ones_like(module.mean)
         self.register_buffer("scale", (keep / module.std).reshape(1, 1, -1).clone())
         self.register_buffer("shift", (-module.mean / module.std).reshape(1, 1, -1).clone())
         conv, (scale, shift) = net.stem[0], _folded_bn(net.stem[1])
@@ -271,6 +276,8 @@ class FusedIMUNet(nn.Module):
         self.sigmoid = net.output_activation == "sigmoid"
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
+        if self.clips:
+            x = torch.minimum(torch.maximum(x * self.keep, self.low), self.high)
         h = x.transpose(1, 2) * self.scale + self.shift  # (B, L, C), transformed and normalised
         cols = F.pad(h, (0, 0, self.pad_stem, self.pad_stem))[:, self.stem_idx]
         h = torch.relu(

@@ -22,7 +22,7 @@ from stability_nav.estimator.checkpoint import NO_VELOCITY, Checkpoint, InputTra
 from stability_nav.estimator.labels.dataset import Dataset, balance_speeds, leave_one_terrain_out, stratified_split
 from stability_nav.estimator.metrics import group_table, regression_metrics
 from stability_nav.estimator.runtime import StabilityEstimator
-from stability_nav.estimator.train import Pretrained, TrainConfig, TrainResult, finetune_c3
+from stability_nav.estimator.train import Pretrained, TrainConfig, TrainResult, finetune_c3, input_range
 from stability_nav.io.atomic import atomic_open
 
 
@@ -103,16 +103,18 @@ def train_estimator(
 ) -> TrainResult:
     """Fine-tune (or train from scratch) the estimator on the protocol's train/validation split.
 
-    The result records its input transform (zeroed vx, vy with ``zero_velocity``, and the training set's
-    velocity source), so its checkpoint scores raw windows correctly everywhere.
+    The result records its input transform (zeroed vx, vy with ``zero_velocity``, the training set's velocity
+    source, and with ``cfg.train.input_clip_percentile`` the clamp to the training windows' robust range), so
+    its checkpoint scores raw windows correctly everywhere.
     """
     source = parts.train.metadata.get("velocity_source")
     transform = InputTransform(
         NO_VELOCITY.zero_channels if zero_velocity else (), None if source is None else str(source)
     )
+    X_train = transform.apply(parts.train.X)
     res = finetune_c3(
         pretrained,
-        transform.apply(parts.train.X),
+        X_train,
         parts.train.y,
         cfg.train,
         X_val=transform.apply(parts.val.X),
@@ -120,7 +122,16 @@ def train_estimator(
         arch=arch,
         progress=progress,
     )
-    return replace(res, input_transform=transform)
+    return replace(res, input_transform=clamped(transform, X_train, cfg.train.input_clip_percentile))
+
+
+def clamped(transform: InputTransform, X_train: np.ndarray, percentile: float | None) -> InputTransform:
+    """``transform`` with the run-time clamp to :func:`~stability_nav.estimator.train.input_range` of the
+    (transformed) training windows ``X_train`` (N, C, L); ``transform`` itself when ``percentile`` is None."""
+    if percentile is None:
+        return transform
+    low, high = input_range(X_train, percentile)
+    return replace(transform, clip_low=tuple(low.tolist()), clip_high=tuple(high.tolist()))
 
 
 def fit_baselines(parts: Split, seed: int = 0) -> dict[str, object]:

@@ -47,22 +47,41 @@ BACKENDS: tuple[str, ...] = ("auto", "torch", "onnx")
 
 
 class TransformedModel(NormalizedModel):
-    """``model((x * keep - mean) / std)``: a checkpoint's input transform and normalisation in the graph.
+    """``model((clamp(x * keep, low, high) - mean) / std)``: a checkpoint's input transform and normalisation in
+    the graph.
 
     Args:
         model: Network on normalised windows.
         mean: (C,) per-channel mean in input units.
         std: (C,) per-channel std (> 0) in input units.
         keep: (C,) 1 for channels passed through, 0 for channels the model was trained with zeroed.
+        low: (C,) per-channel lower clamp bound in input units (None: ``-inf``, no clamp).
+        high: (C,) per-channel upper clamp bound in input units (None: ``inf``).
     """
 
-    def __init__(self, model: nn.Module, mean: np.ndarray, std: np.ndarray, keep: np.ndarray) -> None:
+    def __init__(
+        self,
+        model: nn.Module,
+        mean: np.ndarray,
+        std: np.ndarray,
+        keep: np.ndarray,
+        low: np.ndarray | None = None,
+        high: np.ndarray | None = None,
+    ) -> None:
         super().__init__(model, mean, std)
-        self.register_buffer("keep", torch.as_tensor(np.asarray(keep, np.float32)).reshape(1, -1, 1).clone())
+        n = len(np.asarray(keep))
+        self.clips = low is not None or high is not None
+        low = np.full(n, -np.inf) if low is None else low
+        high = np.full(n, np.inf) if high is None else high
+        for name, vec in (("keep", keep), ("low", low), ("high", high)):
+            self.register_buffer(name, torch.as_tensor(np.asarray(vec, np.float32)).reshape(1, -1, 1).clone())
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
         """``(B, C, L)`` raw windows -> ``(B, n_outputs)``."""
-        return self.model((x * self.keep - self.mean) / self.std)
+        x = x * self.keep
+        if self.clips:
+            x = torch.minimum(torch.maximum(x, self.low), self.high)
+        return self.model((x - self.mean) / self.std)
 
 
 def input_module(
@@ -71,7 +90,8 @@ def input_module(
     """The module on raw windows: a :class:`NormalizedModel`, or a :class:`TransformedModel` when needed."""
     if transform.is_identity:
         return NormalizedModel(model, mean, std).eval()
-    return TransformedModel(model, mean, std, transform.keep_mask(spec)).eval()
+    low, high = transform.clip_bounds(spec) if transform.clips else (None, None)
+    return TransformedModel(model, mean, std, transform.keep_mask(spec), low, high).eval()
 
 
 class StabilityEstimator:

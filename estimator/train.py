@@ -129,6 +129,12 @@ class TrainConfig:
             over a training run is what SWAD, Cha et al. 2021, found to generalise to unseen domains), with the
             BatchNorm statistics recomputed on the training set, instead of the best-validation epoch. The
             validation loss of single epochs is noisy (a few hundred windows): it can pick an early epoch.
+        input_clip_percentile: If given (in [50, 100] %), the checkpoint clamps run-time windows to the training
+            windows' per-channel ``100 - p`` .. ``p`` percentiles (:func:`input_range`, recorded in its
+            :class:`~stability_nav.estimator.checkpoint.InputTransform`); None (the paper's) clamps nothing.
+            Training itself is unchanged. A network that learned "more shaking, higher C3" on grass and dirt
+            extrapolates that line to the 2-3x larger accelerations of rock impacts; clamped at 99.9 % it
+            over-predicts held-out dirt with rocks far less (``experiments/generalisation``).
     """
 
     epochs: int = 100
@@ -145,6 +151,7 @@ class TrainConfig:
     time_shift_copies: int = 1
     output_activation: str = "sigmoid"
     average_from_epoch: int | None = None
+    input_clip_percentile: float | None = None
 
     def validate(self) -> None:
         """Raise ConfigError on an unusable setting."""
@@ -168,6 +175,7 @@ class TrainConfig:
             "num_threads": "threads",
             "time_shift_copies": "time_shift_copies",
             "average_from_epoch": "epochs",
+            "input_clip_percentile": "clip_percentile",
         }
         for name, key in ranges.items():
             if getattr(self, name) is not None:
@@ -240,6 +248,7 @@ class TrainResult:
             "augmentation": [a for a in ("mirror", "time_shift") if getattr(self.config, a)],
             **({"time_shift_copies": self.config.time_shift_copies} if self.config.time_shift_copies != 1 else {}),
             **({"average_from_epoch": a} if (a := self.config.average_from_epoch) is not None else {}),
+            **({"input_clip_percentile": c} if (c := self.config.input_clip_percentile) is not None else {}),
             **(training_data or {}),
         }
         scores = {
@@ -276,6 +285,19 @@ def channel_stats(X: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     std = x.std(axis=(0, 2))
     std = np.where(std < MIN_STD, 1.0, std)
     return mean.astype(np.float32), std.astype(np.float32)
+
+
+def input_range(X: np.ndarray, percentile: float) -> tuple[np.ndarray, np.ndarray]:
+    """Per-channel robust range of windows ``(N, C, L)``: the ``100 - percentile`` and ``percentile``
+    percentiles over N and L (``percentile`` 100: the minimum and maximum).
+
+    Returns:
+        ``(low, high)``, each (C,) float32, in input units.
+    """
+    check_setting("percentile", percentile, "clip_percentile")
+    x = np.asarray(X, np.float64)
+    low, high = np.percentile(x, [100.0 - percentile, percentile], axis=(0, 2))
+    return low.astype(np.float32), high.astype(np.float32)
 
 
 def random_split(n: int, val_fraction: float, seed: int) -> tuple[np.ndarray, np.ndarray]:
@@ -608,9 +630,7 @@ def pretrain_velocity(
     n_out = 2 + (6 * len(STAT_FEATURES) if statistics else 0)
     with torch.random.fork_rng(devices=[]):
         torch.manual_seed(cfg.seed)
-        model = build_model(
-            arch, PRETRAIN_SPEC.n_channels, n_out, output_activation="identity", **(arch_kwargs or {})
-        )
+        model = build_model(arch, PRETRAIN_SPEC.n_channels, n_out, output_activation="identity", **(arch_kwargs or {}))
     return fit(model, Xt, yt, Xv, yv, cfg, progress)
 
 

@@ -115,6 +115,7 @@ RANGES: dict[str, Range] = {
     "weight_decay": Range(0.0, 1.0),
     "val_fraction": Range(0.01, 0.99),
     "time_shift_copies": Range(1, 64, integer=True),
+    "clip_percentile": Range(50.0, 100.0, "%"),
     "rate_hz": Range(1.0, 100_000.0, "Hz"),
 }
 

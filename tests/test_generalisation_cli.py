@@ -158,3 +158,34 @@ def test_a_grown_test_set_is_scored_with_the_saved_network_not_a_retrained_one(t
     assert again["seconds"] == first["seconds"] and (task.out / "imunet.pt").read_bytes() == weights
     retrained = study.fit_fold(dataclasses.replace(task, lr=1e-3))  # another recipe: trains again
     assert not retrained.get("reused_network") and (task.out / "imunet.pt").read_bytes() != weights
+
+
+def test_input_clip_option_and_the_clamp_of_a_reused_network(tmp_path, capsys):
+    """``--input-clip`` is checked before any work; a network trained before the clamp existed gets it from its
+    own training split (its weights do not depend on it), and the clamp is part of the result's key only."""
+    import numpy as np
+    import pytest
+
+    from stability_nav.estimator import protocol
+    from stability_nav.estimator.checkpoint import checkpoint_from_model, load_checkpoint, save_checkpoint
+    from stability_nav.estimator.models import build_model
+
+    study = _study()
+    with pytest.raises(SystemExit):
+        study.main(["--input-clip", "20", "--out", str(tmp_path)])
+    assert "20 is outside [50, 100]" in capsys.readouterr().err
+    assert study._clip_arg("none") is None and study._clip_arg("99.9") == 99.9
+    task = _task(study, tmp_path, input_clip=99.9)
+    key = study.fold_key(task)
+    assert key["input_clip"] == 99.9 and key != study.fold_key(_task(study, tmp_path, input_clip=None))
+    data = _synthetic()
+    parts = protocol.split(data, protocol.ProtocolConfig(test_terrain="grass"))
+    path = save_checkpoint(
+        tmp_path / "net.pt", checkpoint_from_model(build_model("imunet2022"), np.zeros(8), np.ones(8))
+    )
+    study._set_clamp(path, parts, 100.0)
+    low, high = load_checkpoint(path).input_transform.clip_bounds()
+    np.testing.assert_allclose(low, parts.train.X.min(axis=(0, 2)), rtol=1e-6)
+    np.testing.assert_allclose(high, parts.train.X.max(axis=(0, 2)), rtol=1e-6)
+    study._set_clamp(path, parts, None)
+    assert not load_checkpoint(path).input_transform.clips

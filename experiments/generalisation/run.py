@@ -10,9 +10,11 @@ terrain files that no fold trains on (``--unseen``, default ``experiments/terrai
 pretrained on velocity regression over the fold's training terrains only, fine-tuned with the recipe that
 ``diagnose.py`` found: left-right mirror and circular time-shift augmentation, lr 3e-4, ``--epochs`` epochs, the
 mean of the weights from epoch ``--average-from-epoch`` on kept (stochastic weight averaging; 0: the best
-validation epoch)) and the baselines (constant, band power, features + gradient boosting). Seeds vary the
-balancing, the split, the initialisation, the time shifts and the batch order; the velocity pretraining is one per
-fold (seed 0).
+validation epoch), and clamping run-time windows to the 0.1-99.9 percentile range of the fold's training windows,
+per channel (``--input-clip``, :attr:`~stability_nav.estimator.train.TrainConfig.input_clip_percentile`: held-out
+dirt with rocks shakes 2-3x harder than anything in its training terrains)) and the baselines (constant, band
+power, features + gradient boosting). Seeds vary the balancing, the split, the initialisation, the time shifts
+and the batch order; the velocity pretraining is one per fold (seed 0).
 
 ``--install-default`` ships the IMUNet of the fold trained on all four classes (seed 0) as the package's
 default estimator (``estimator/weights/default.pt``) with its model card.
@@ -38,7 +40,7 @@ import json
 import os
 import sys
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 
 os.environ.setdefault("MUJOCO_GL", "egl")
@@ -50,7 +52,7 @@ from stability_nav.envs.drives import DriveConfig
 from stability_nav.envs.record import GridSpec, simulate_grid
 from stability_nav.envs.trial import PAPER_SPEEDS_MPS
 from stability_nav.estimator import protocol
-from stability_nav.estimator.checkpoint import save_checkpoint
+from stability_nav.estimator.checkpoint import CHECKPOINT_SCHEMA, load_checkpoint, save_checkpoint
 from stability_nav.estimator.labels.build import build_dataset
 from stability_nav.estimator.labels.dataset import Dataset, load_dataset, save_dataset
 from stability_nav.estimator.metrics import regression_metrics
@@ -79,6 +81,9 @@ DEFAULT_WORK = REPO / "runs" / "generalisation"
 #: ``--unseen-runs`` default: trials per terrain file x speed in the terrain-file fold's test set (was 3 until the
 #: 28-run study: 45 windows of gravel at 1.5 m/s, too few for a stable MSE ratio).
 UNSEEN_RUNS = 14
+#: ``--input-clip`` default: the 0.1 / 99.9 percentiles of every channel over the training windows (a robust
+#: maximum: the single largest sample of 640 000 is one rock hit; ``clamp_sensitivity.md`` compares 99.5-100).
+DEFAULT_INPUT_CLIP = 99.9
 
 
 def _reproduction():
@@ -127,6 +132,7 @@ class FoldTask:
     out: Path
     average_from_epoch: int | None = None
     reuse: bool = True
+    input_clip: float | None = None
 
 
 def _sha256(path: Path) -> str:
@@ -154,6 +160,7 @@ def fold_key(task: FoldTask, data: Dataset | None = None, unseen: Dataset | None
         "mirror": task.mirror,
         "time_shift": task.time_shift,
         "average_from_epoch": task.average_from_epoch,
+        "input_clip": task.input_clip,
         "dataset_digest": (data if data is not None else load_dataset(task.dataset)).content_digest(),
         "unseen_digest": unseen.content_digest() if task.held_out == ALL else None,
         "pretrained_sha256": _sha256(task.pretrained) if task.pretrained is not None else None,
@@ -219,7 +226,8 @@ def fit_fold(task: FoldTask) -> dict:
     data = load_dataset(task.dataset)
     unseen = load_dataset(task.unseen) if task.held_out == ALL else None
     key = fold_key(task, data, unseen)
-    train_key = {k: v for k, v in key.items() if k != "unseen_digest"}  # training never sees the test set
+    # training never sees the test set, and the run-time clamp is computed after training (set on reuse below)
+    train_key = {k: v for k, v in key.items() if k not in ("unseen_digest", "input_clip")}
     if task.reuse and path.is_file() and _cached(cache).get("key") == key:
         log(f"{slug(task.held_out)} seed {task.seed}: reusing {cache}")
         return _cached(cache)["row"] | {"reused": True}
@@ -232,6 +240,7 @@ def fit_fold(task: FoldTask) -> dict:
             mirror=task.mirror,
             time_shift=task.time_shift,
             average_from_epoch=task.average_from_epoch,
+            input_clip_percentile=task.input_clip,
             seed=task.seed,
             num_threads=1,
         ),
@@ -246,6 +255,7 @@ def fit_fold(task: FoldTask) -> dict:
     if reuse_training:  # e.g. the unseen test set grew: evaluate the saved network again, do not retrain
         log(f"{slug(task.held_out)} seed {task.seed}: reusing the network of {trained}")
         seconds["imunet"] = float(_cached(trained)["seconds"])
+        _set_clamp(path, parts, task.input_clip)
     else:
         seconds["imunet"] = _train(task, parts, cfg, data.c3_max, path)
         _write_json(trained, {"key": train_key, "seconds": seconds["imunet"]})
@@ -267,6 +277,17 @@ def fit_fold(task: FoldTask) -> dict:
         }
     _write_json(cache, {"key": key, "row": out})
     return out
+
+
+def _set_clamp(path: Path, parts: protocol.Split, percentile: float | None) -> None:
+    """Give the saved network at ``path`` the run-time clamp of ``percentile`` over its training split (the one
+    :func:`~stability_nav.estimator.protocol.train_estimator` records; the weights do not depend on it)."""
+    ckpt = load_checkpoint(path, expected_task="stability")
+    plain = replace(ckpt.input_transform, clip_low=(), clip_high=())
+    wanted = protocol.clamped(plain, plain.apply(parts.train.X), percentile)
+    if wanted != ckpt.input_transform:
+        ckpt.input_transform = wanted
+        save_checkpoint(path, ckpt)
 
 
 def _cached(path: Path) -> dict:
@@ -370,7 +391,7 @@ def markdown(table: dict, args, wall_s: float, rows: list[dict] | None = None) -
         f"`python experiments/generalisation/run.py --seeds {seeds} --epochs {args.epochs} --lr {args.lr:g}"
         f" --average-from-epoch {args.average_from_epoch or 0}"
         f"{' --no-mirror' if args.no_mirror else ''}{' --no-time-shift' if args.no_time_shift else ''}"
-        f"{_extra_options(args)} --jobs {args.jobs}` "
+        f" --input-clip {_clip_text(args.input_clip)}{_extra_options(args)} --jobs {args.jobs}` "
         f"(stability-nav {__version__}); {timing}. Mean ± sd over "
         f"{len(seeds.split(','))} seeds. Dataset: `{_shown(args.dataset)}`.",
         "",
@@ -391,6 +412,23 @@ def markdown(table: dict, args, wall_s: float, rows: list[dict] | None = None) -
     return "\n".join(lines) + "\n"
 
 
+def _clip_text(percentile: float | None) -> str:
+    return "none" if percentile is None else f"{percentile:g}"
+
+
+def _clip_arg(text: str) -> float | None:
+    """``--input-clip``: a percentile in [50, 100] or ``none``."""
+    if text.strip().lower() == "none":
+        return None
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r} is not a percentile; pass e.g. 99.9, or none") from None
+    if not 50.0 <= value <= 100.0:
+        raise argparse.ArgumentTypeError(f"{value:g} is outside [50, 100]; pass e.g. 99.9, or none")
+    return value
+
+
 def config_from_results(results: dict) -> argparse.Namespace:
     """The study's settings as ``main`` parsed them, from ``results.json`` (its ``config`` holds strings)."""
     c = results["config"]
@@ -404,6 +442,7 @@ def config_from_results(results: dict) -> argparse.Namespace:
         dataset=Path(c["dataset"]),
         average_from_epoch=int(c.get("average_from_epoch") or 0),
         unseen_runs=int(c.get("unseen_runs", 3)),  # 3: the default of the studies made before it was recorded
+        input_clip=_clip_arg(c.get("input_clip", "None").replace("None", "none")),
     )
 
 
@@ -429,12 +468,21 @@ def model_card(table: dict, rows: list[dict], args, ensemble_rows: list[dict] | 
     counts = ", ".join(f"{t} {int((data.terrain == t).sum())}" for t in TERRAIN_NAMES)
     avg = getattr(args, "average_from_epoch", 0)
     kept = f"the mean of the weights of epochs {avg}-{args.epochs} kept" if avg else "best validation epoch kept"
+    clip = getattr(args, "input_clip", None)
+    clamp = (
+        ""
+        if clip is None
+        else f" At run time every channel is clamped to the {100 - clip:g}-{clip:g} percentile range of the training "
+        f"windows (`TrainConfig(input_clip_percentile={clip:g})`, recorded in the checkpoint's input transform): "
+        "the network is not asked to extrapolate beyond the accelerations it was trained on"
+        " (`experiments/generalisation/clamp_sensitivity.md`)."
+    )
     if ens:
         what = (
-            f"A deep ensemble (`ensemble_checkpoint`, checkpoint schema 3) of {len(seeds)} IMUNets, one per training "
-            f"seed ({args.seeds}: balancing, split, initialisation, time shifts and batch order differ); its score "
-            "is the mean of theirs (inference costs about as much as that many single networks). Each IMUNet "
-            "(2024 layout, written afresh; noise block removed, k1 head conv, "
+            f"A deep ensemble (`ensemble_checkpoint`, checkpoint schema {CHECKPOINT_SCHEMA}) of {len(seeds)} IMUNets, "
+            f"one per training seed ({args.seeds}: balancing, split, initialisation, time shifts and batch order "
+            "differ); its score is the mean of theirs (inference costs about as much as that many single "
+            "networks). Each IMUNet (2024 layout, written afresh; noise block removed, k1 head conv, "
             "dropout 0.5, sigmoid output) maps"
         )
         header = (
@@ -475,7 +523,7 @@ Table I in `experiments/paper_reproduction/table1_vs_paper.md`). Labels from the
 {args.drives} free drives of {args.drive_s:g} s per terrain class ({args.pretrain_epochs} epochs), then fine-tuned on
 C3 with MSE, batch 32, Adam lr {args.lr:g}, {args.epochs} epochs, {kept}, and each training
 window's left-right mirror image added and then a copy of every window rolled circularly by 50-150 samples
-(`TrainConfig(mirror=True, time_shift=True)`). The paper's lr 1e-4 without augmentation under-trains on this
+(`TrainConfig(mirror=True, time_shift=True)`).{clamp} The paper's lr 1e-4 without augmentation under-trains on this
 data (`experiments/generalisation/diagnose.md`); the time shift halves the error on held-out grass
 (`diagnose_recipe.md`, `diagnose_recipe_seeds.md`), and so does twice the data (14 trials per cell instead of
 7, `diagnose_x2_data.md`); weight averaging keeps one noisy validation epoch from choosing the model
@@ -514,6 +562,12 @@ def main(argv: list[str] | None = None) -> int:
         type=int,
         default=9,
         help="keep the mean of the weights from this epoch (1-based) to the last; 0: the best validation epoch",
+    )
+    ap.add_argument(
+        "--input-clip",
+        type=_clip_arg,
+        default=DEFAULT_INPUT_CLIP,
+        help="clamp run-time windows to this percentile range of the training windows per channel, or none",
     )
     ap.add_argument("--drives", type=int, default=3, help="pretraining drives per terrain class")
     ap.add_argument("--drive-s", type=float, default=60.0)
@@ -581,7 +635,16 @@ def main(argv: list[str] | None = None) -> int:
             recipe = (args.epochs, args.lr, not args.no_mirror, not args.no_time_shift)
             tasks.append(
                 FoldTask(
-                    f, s, args.dataset, unseen, p.out, *recipe, out, args.average_from_epoch or None, not args.retrain
+                    f,
+                    s,
+                    args.dataset,
+                    unseen,
+                    p.out,
+                    *recipe,
+                    out,
+                    args.average_from_epoch or None,
+                    not args.retrain,
+                    args.input_clip,
                 )
             )
     rows = [r.value for r in run_tasks(fit_fold, tasks, jobs=args.jobs, desc="folds", unit="fold", catch=())]

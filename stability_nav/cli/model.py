@@ -66,6 +66,13 @@ def train(
         Optional[int],
         ranged("epochs", "Average the weights of this epoch and every later one (SWA) instead of the best epoch."),
     ] = None,
+    input_clip: Annotated[
+        Optional[float],
+        ranged(
+            "clip_percentile",
+            "Clamp run-time windows to this percentile range of the training windows, per channel (e.g. 99.9).",
+        ),
+    ] = None,
     arch: Annotated[
         str, typer.Option(help="Architecture with --init none: imunet, imunet2022 or resnet1d.")
     ] = "imunet",
@@ -85,6 +92,7 @@ def train(
         "time_shift_copies": time_shift_copies,
         "output_activation": output_activation,
         "average_from_epoch": average_from_epoch,
+        "input_clip_percentile": input_clip,
     }
     with prepare_output(out, kind="file", overwrite=overwrite):  # checked and locked before the dataset is read
         ckpt, res = _train(dataset, init, arch, no_velocity, balance, test_terrain, settings)

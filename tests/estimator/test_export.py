@@ -82,14 +82,15 @@ def test_export_errors(tmp_path) -> None:
     assert not list(tmp_path.iterdir())
 
 
-@pytest.mark.parametrize("keep_velocity", [True, False])
-def test_fused_graph_equals_the_reference(keep_velocity: bool, tmp_path) -> None:
+@pytest.mark.parametrize(("keep_velocity", "clamp"), [(True, False), (False, False), (True, True), (False, True)])
+def test_fused_graph_equals_the_reference(keep_velocity: bool, clamp: bool, tmp_path) -> None:
     from stability_nav.estimator.export import FusedIMUNet, fused_module
     from stability_nav.estimator.runtime import TransformedModel
 
     model = _model("imunet", "identity")
     keep = np.ones(8, np.float32) if keep_velocity else np.array([1, 1, 1, 1, 1, 1, 0, 0], np.float32)
-    ref = TransformedModel(model, MEAN, STD, keep).eval()
+    bounds = (MEAN - STD, MEAN + STD) if clamp else (None, None)  # zeroed vx (0) lies below its bound 0.6
+    ref = TransformedModel(model, MEAN, STD, keep, *bounds).eval()
     fused = fused_module(ref)
     assert isinstance(fused, FusedIMUNet)
     x = _raw(5, 7)

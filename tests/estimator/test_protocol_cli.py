@@ -163,3 +163,10 @@ def test_train_cli_augmentations_are_recorded_in_the_checkpoint(tmp_path):
     late = ["--out", str(tmp_path / "late.pt"), "--epochs", "1", "--average-from-epoch", "2"]
     assert main([*base[:-4], *late]) == 2 and not (tmp_path / "late.pt").exists()
     assert main([*base, "--out", str(tmp_path / "relu.pt"), "--output-activation", "relu"]) == 2
+    assert main([*base, "--out", str(tmp_path / "clip.pt"), "--input-clip", "99.9"]) == 0
+    clip = load_checkpoint(tmp_path / "clip.pt")
+    assert clip.input_transform.clips and clip.training_data["input_clip_percentile"] == 99.9
+    assert not plain.input_transform.clips and "input_clip_percentile" not in plain.training_data
+    assert (
+        main([*base, "--out", str(tmp_path / "c.pt"), "--input-clip", "10"]) == 2 and not (tmp_path / "c.pt").exists()
+    )

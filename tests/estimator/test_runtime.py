@@ -98,7 +98,7 @@ def test_checkpoint_mismatches_are_model_errors(ckpt_path, tmp_path) -> None:
         load_checkpoint(ckpt_path, expected_spec=other_rate)
     with pytest.raises(ModelError, match="holds architecture 'imunet2022', expected 'imunet'"):
         load_checkpoint(ckpt_path, expected_arch="imunet")
-    with pytest.raises(ModelError, match=r"has schema 99, expected one of \[1, 2, 3\]"):
+    with pytest.raises(ModelError, match=r"has schema 99, expected one of \[1, 2, 3, 4\]"):
         load_checkpoint(_resave(ckpt_path, tmp_path, schema_version=99))
     with pytest.raises(ModelError, match="architecture 'transformer'"):
         load_checkpoint(_resave(ckpt_path, tmp_path, architecture={"name": "transformer", "kwargs": {}}))
@@ -281,7 +281,12 @@ def no_velocity_path(tmp_path_factory):
 def test_input_transform_round_trips_and_old_files_read_as_identity(no_velocity_path, ckpt_path, tmp_path) -> None:
     assert load_checkpoint(no_velocity_path).input_transform == NO_VELOCITY
     raw = torch.load(no_velocity_path, weights_only=True)
-    assert raw["input_transform"] == {"zero_channels": ["vx", "vy"], "velocity_source": None}
+    assert raw["input_transform"] == {
+        "zero_channels": ["vx", "vy"],
+        "velocity_source": None,
+        "clip_low": None,
+        "clip_high": None,
+    }
     del raw["input_transform"]
     raw["schema_version"] = 1  # a file written before the field existed
     old = tmp_path / "schema1.pt"
@@ -290,6 +295,47 @@ def test_input_transform_round_trips_and_old_files_read_as_identity(no_velocity_
     bad = _resave(ckpt_path, tmp_path, input_transform={"zero_channels": ["speed"], "velocity_source": None})
     with pytest.raises(ModelError, match=r"zeroes channels \['speed'\] that the window spec lacks"):
         load_checkpoint(bad)
+
+
+#: A clamp at the mean +- 2 std of each channel (the raw test windows reach +- 9 std).
+CLAMP = InputTransform(clip_low=tuple((MEAN - 2 * STD).tolist()), clip_high=tuple((MEAN + 2 * STD).tolist()))
+
+
+def test_clamped_checkpoint_scores_out_of_range_windows_at_the_bound(tmp_path) -> None:
+    """A window beyond the training range scores as if it stopped at the range (the run-time clamp)."""
+    path = save_checkpoint(
+        tmp_path / "clamp.pt", checkpoint_from_model(_model("imunet"), MEAN, STD, input_transform=CLAMP)
+    )
+    assert load_checkpoint(path).input_transform == CLAMP and not CLAMP.is_identity and CLAMP.clips
+    est = StabilityEstimator.from_checkpoint(path, backend="torch")
+    x = _raw(6, seed=13)
+    expected = _reference_scores(path, x, CLAMP)
+    assert np.abs(expected - _reference_scores(path, x, InputTransform())).max() > 1e-3  # the clamp matters here
+    np.testing.assert_allclose(est.predict(x), expected, atol=1e-6)
+    low, high = CLAMP.clip_bounds()
+    wild = x.copy()
+    wild[:, 3:6] *= 10.0  # accelerations far beyond anything trained on
+    np.testing.assert_allclose(est.predict(wild), est.predict(np.clip(wild, low[:, None], high[:, None])), atol=1e-6)
+    raw = torch.load(path, weights_only=True)
+    for key in ("clip_low", "clip_high"):
+        del raw["input_transform"][key]
+    raw["schema_version"] = 3  # a file written before the clamp existed
+    torch.save(raw, tmp_path / "schema3.pt")
+    assert not load_checkpoint(tmp_path / "schema3.pt").input_transform.clips
+
+
+@pytest.mark.parametrize(
+    ("low", "high", "match"),
+    [
+        (MEAN[:6].tolist(), (MEAN[:6] + 1).tolist(), "have 6 and 6 values for a window spec of 8 channels"),
+        ((MEAN + 1).tolist(), MEAN.tolist(), "must be finite with low <= high"),
+        ([float("nan")] * 8, MEAN.tolist(), "must be finite with low <= high"),
+    ],
+)
+def test_inconsistent_clamp_bounds_are_model_errors(ckpt_path, tmp_path, low, high, match) -> None:
+    transform = {"zero_channels": [], "velocity_source": None, "clip_low": low, "clip_high": high}
+    with pytest.raises(ModelError, match=match):
+        load_checkpoint(_resave(ckpt_path, tmp_path, input_transform=transform))
 
 
 def test_no_velocity_checkpoint_scores_raw_windows_as_trained(no_velocity_path) -> None:
@@ -337,6 +383,12 @@ def test_training_with_zeroed_velocity_records_it_in_the_checkpoint(tmp_path) ->
     np.testing.assert_allclose(est.predict(x), _reference_scores(path, x, NO_VELOCITY), atol=1e-6)
     plain = protocol.train_estimator(parts, cfg, None, arch="imunet2022").to_checkpoint()
     assert plain.input_transform == InputTransform(velocity_source="odom")
+    clip_cfg = dataclasses.replace(cfg, train=dataclasses.replace(cfg.train, input_clip_percentile=100.0))
+    clamped = protocol.train_estimator(parts, clip_cfg, None, zero_velocity=True, arch="imunet2022").input_transform
+    low, high = clamped.clip_bounds()  # the training windows' range, after zeroing vx, vy
+    np.testing.assert_allclose(low, np.r_[x[:, :6].min(axis=(0, 2)), 0, 0], rtol=1e-6)
+    np.testing.assert_allclose(high, np.r_[x[:, :6].max(axis=(0, 2)), 0, 0], rtol=1e-6)
+    assert clamped.zero_channels == ("vx", "vy")
 
 
 # ----------------------------------------------------------------------------------------- package API
@@ -360,7 +412,16 @@ def test_package_names_its_public_api_lazily() -> None:
 # ----------------------------------------------------------------------------------------- back ends
 
 
-@pytest.mark.parametrize(("arch", "transform"), [("imunet", NO_VELOCITY), ("imunet", None), ("imunet2022", None)])
+@pytest.mark.parametrize(
+    ("arch", "transform"),
+    [
+        ("imunet", NO_VELOCITY),
+        ("imunet", None),
+        ("imunet2022", None),
+        ("imunet", CLAMP),
+        ("imunet", dataclasses.replace(CLAMP, zero_channels=("vx", "vy"))),
+    ],
+)
 def test_onnx_backend_gives_the_torch_scores(arch: str, transform, tmp_path) -> None:
     ckpt = checkpoint_from_model(_model(arch), MEAN, STD, input_transform=transform or InputTransform())
     path = save_checkpoint(tmp_path / "m.pt", ckpt)
@@ -430,8 +491,10 @@ def test_ensemble_scores_the_mean_of_its_members(ensemble_path, ckpt_path, backe
     assert ens.members[1].input_transform == NO_VELOCITY and ens.state_dict == {}
     x = _raw(40, seed=5)
     expected = np.mean(
-        [np.clip(_reference_scores(ckpt_path, x, InputTransform()), 0, 1),
-         np.clip(_reference_scores_of(ens.members[1], x), 0, 1)],
+        [
+            np.clip(_reference_scores(ckpt_path, x, InputTransform()), 0, 1),
+            np.clip(_reference_scores_of(ens.members[1], x), 0, 1),
+        ],
         axis=0,
     )
     est = StabilityEstimator.from_checkpoint(ensemble_path, backend=backend)

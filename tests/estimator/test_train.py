@@ -21,6 +21,7 @@ from stability_nav.estimator.train import (
     finetune_c3,
     fit,
     imu_statistics,
+    input_range,
     pretrain_velocity,
     random_split,
     training_summary,
@@ -193,6 +194,22 @@ def test_input_errors(data) -> None:
         finetune_c3(None, x_tr, y_tr, FAST, X_val=x_val)
     with pytest.raises(ConfigError, match=r"TrainConfig.lr = -1.0"):
         fit(build_model("imunet2022"), *data, dataclasses.replace(FAST, lr=-1.0))
+
+
+def test_input_range_is_the_per_channel_percentile_range() -> None:
+    rng = np.random.default_rng(5)
+    x = (rng.normal(size=(30, 8, 200)) * np.arange(1, 9)[None, :, None]).astype(np.float32)
+    low, high = input_range(x, 100.0)
+    np.testing.assert_array_equal(low, x.min(axis=(0, 2)))
+    np.testing.assert_array_equal(high, x.max(axis=(0, 2)))
+    low, high = input_range(x, 99.0)
+    inside = ((x >= low[None, :, None]) & (x <= high[None, :, None])).mean(axis=(0, 2))
+    assert low.shape == high.shape == (8,) and low.dtype == np.float32 and np.all(np.abs(inside - 0.98) < 0.002)
+    with pytest.raises(ConfigError, match=r"percentile = 20.0 .*\[50, 100\] %"):
+        input_range(x, 20.0)
+    with pytest.raises(ConfigError, match=r"TrainConfig.input_clip_percentile = 120"):
+        TrainConfig(input_clip_percentile=120).validate()
+    assert TrainConfig().input_clip_percentile is None  # the paper's recipe clamps nothing
 
 
 def test_random_split_is_seeded_and_disjoint() -> None:
