@@ -99,11 +99,16 @@ def test_fold_result_is_reused_only_for_the_same_inputs_and_options(tmp_path):
 
 
 def _ensemble():
-    _study()  # ensemble.py imports run.py as `run`
-    name = "generalisation_ensemble_under_test"
+    return _sibling("ensemble.py")
+
+
+def _sibling(filename: str):
+    """A script beside run.py that imports it as ``run`` (ensemble.py, clamp_sensitivity.py), loaded once."""
+    _study()
+    name = f"generalisation_{Path(filename).stem}_under_test"
     if name not in sys.modules:
         path, had_run = list(sys.path), "run" in sys.modules
-        spec = importlib.util.spec_from_file_location(name, SCRIPT.with_name("ensemble.py"))
+        spec = importlib.util.spec_from_file_location(name, SCRIPT.with_name(filename))
         sys.modules[name] = importlib.util.module_from_spec(spec)
         spec.loader.exec_module(sys.modules[name])
         # ensemble.py puts its folder on sys.path and imports run.py as `run`: undo both, or another script's
@@ -189,3 +194,15 @@ def test_input_clip_option_and_the_clamp_of_a_reused_network(tmp_path, capsys):
     np.testing.assert_allclose(high, parts.train.X.max(axis=(0, 2)), rtol=1e-6)
     study._set_clamp(path, parts, None)
     assert not load_checkpoint(path).input_transform.clips
+
+
+def test_clamp_sensitivity_checks_its_options_before_any_work(tmp_path, capsys):
+    mod = _sibling("clamp_sensitivity.py")
+    assert mod.main(["--percentiles", "99.9,5", "--out", str(tmp_path)]) == 2
+    assert "--percentiles: 5 is outside [50, 100]" in capsys.readouterr().err
+    (tmp_path / "clamp_sensitivity.json").write_text("{}")
+    assert mod.main(["--out", str(tmp_path)]) == 2
+    assert "pass --overwrite" in capsys.readouterr().err
+    args = ["--out", str(tmp_path), "--overwrite", "--results", str(tmp_path / "none.json")]
+    assert mod.main(args) == 2 and "run.py's results not found" in capsys.readouterr().err
+    assert (tmp_path / "clamp_sensitivity.json").read_text() == "{}"
