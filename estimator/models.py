@@ -115,9 +115,7 @@ class EstimatorNet(nn.Module):
 
     arch: str = ""
 
-    def __init__(
-        self, in_channels: int, n_outputs: int, output_activation: str | None, window_length: int
-    ) -> None:
+    def __init__(self, in_channels: int, n_outputs: int, output_activation: str | None, window_length: int) -> None:
         super().__init__()
         if in_channels < 1 or n_outputs < 1:
             raise ModelError(f"in_channels and n_outputs must be >= 1, got {in_channels!r}, {n_outputs!r}.")
@@ -311,9 +309,7 @@ def build_model(arch: str, in_channels: int = 8, n_outputs: int = 1, **kwargs: o
         raise ModelError(f"Bad arguments for architecture {arch!r}: {err}; see its class docstring.") from err
 
 
-def widen_stem(
-    model: EstimatorNet, new_in_channels: int, init_std: float = 1e-3, seed: int = 0
-) -> EstimatorNet:
+def widen_stem(model: EstimatorNet, new_in_channels: int, init_std: float = 1e-3, seed: int = 0) -> EstimatorNet:
     """Widen the input conv in place so a pretrained model accepts more channels.
 
     The trained weights of the existing input channels are copied; the new channels' weights are drawn
@@ -344,9 +340,7 @@ def widen_stem(
         bias=old.bias is not None,
     ).to(old.weight.device, old.weight.dtype)
     gen = torch.Generator(device="cpu").manual_seed(seed)
-    extra = torch.randn(
-        (old.out_channels, new_in_channels - old.in_channels, old.kernel_size[0]), generator=gen
-    )
+    extra = torch.randn((old.out_channels, new_in_channels - old.in_channels, old.kernel_size[0]), generator=gen)
     with torch.no_grad():
         new.weight[:, : old.in_channels] = old.weight
         new.weight[:, old.in_channels :] = extra.to(new.weight) * init_std
@@ -410,6 +404,9 @@ class MeanEnsemble(nn.Module):
             the same number of outputs.
     """
 
+    #: Python-side metadata, not part of the TorchScript graph (``export_torchscript`` of an ensemble).
+    __jit_unused_properties__ = ["n_outputs"]
+
     def __init__(self, members: list[nn.Module]) -> None:
         super().__init__()
         if len(members) < 1:
@@ -457,9 +454,7 @@ def count_macs(model: nn.Module, input_shape: tuple[int, int]) -> int:
         else:
             total[0] += int(out.numel() // out.shape[0]) * mod.in_features
 
-    handles = [
-        m.register_forward_hook(hook) for m in model.modules() if isinstance(m, (nn.Conv1d, nn.Linear))
-    ]
+    handles = [m.register_forward_hook(hook) for m in model.modules() if isinstance(m, (nn.Conv1d, nn.Linear))]
     was_training = model.training
     try:
         model.eval()
@@ -497,7 +492,5 @@ def validate_windows(
     arr = np.ascontiguousarray(arr, dtype=np.float32)
     if not np.isfinite(arr).all():
         bad = int((~np.isfinite(arr)).any(axis=(1, 2)).sum())
-        raise error(
-            f"{name} contains NaN/inf in {bad!r} of {arr.shape[0]} windows; drop or repair them first."
-        )
+        raise error(f"{name} contains NaN/inf in {bad!r} of {arr.shape[0]} windows; drop or repair them first.")
     return arr

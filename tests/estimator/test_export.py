@@ -118,3 +118,21 @@ def test_fused_graph_of_an_ensemble_fuses_every_member(tmp_path) -> None:
     path = export_onnx(ref, tmp_path / "ensemble.onnx", fused=True)
     got = onnx_session(path, num_threads=1).run(None, {INPUT_NAME: x})[0]
     assert got.shape == (6, 1) and np.abs(got - expected).max() <= TOL
+
+
+def test_torchscript_of_an_ensemble_of_clamped_members(tmp_path) -> None:
+    """The shipped default's form: an ensemble whose members clamp their inputs; TorchScript and ONNX alike."""
+    from stability_nav.estimator.models import MeanEnsemble
+    from stability_nav.estimator.runtime import TransformedModel
+
+    keep = np.ones(8, np.float32)
+    members = [TransformedModel(_model("imunet"), MEAN, STD * s, keep, MEAN - STD, MEAN + STD).eval() for s in (1, 2)]
+    ref = NormalizedModel(MeanEnsemble(members), np.zeros(8), np.ones(8)).eval()
+    x = _raw(4, 5)
+    x[:, 5] *= 4.0  # far beyond the clamp
+    expected = _reference(ref, x)
+    assert np.abs(expected - _reference(ref, np.clip(x, (MEAN - STD)[:, None], (MEAN + STD)[:, None]))).max() < 1e-6
+    scripted = torch.jit.load(str(export_torchscript(ref, tmp_path / "ensemble.ts")))
+    np.testing.assert_allclose(scripted(torch.from_numpy(x)).detach().numpy(), expected, atol=TOL)
+    got = onnx_session(export_onnx(ref, tmp_path / "e.onnx", fused=True), num_threads=1).run(None, {INPUT_NAME: x})[0]
+    np.testing.assert_allclose(got, expected, atol=TOL)
