@@ -46,13 +46,13 @@ from stability_nav.provenance import pin_warning
 
 HERE = Path(__file__).resolve().parent
 #: Arms: key (the cost weight, as results.json is keyed) -> (cost weight, warm-up fraction, run-folder prefix).
-#: Why 3 (notes.md): with gamma 0.995 and the scripted controller's held-out episodes (full speed: 76 steps at
-#: predicted 0.118; a third of it: 206 steps at 0.029; standing still: 0.0025), the discounted return of driving
-#: at a third of the top speed beats full speed only above weight ~1.7, and at weight 3 standing still is still
-#: worse than driving slowly; weight 1 (run too, ``--arms 0.0,1.0``) leaves full speed the better choice.
-#: Weight 4.2 is weight 3 in raw C3: the score is C3 / C3_max, and the 28-run grid's C3_max (148.8; 149.6 with the
-#: roughness band-limited) is 1.41x the 14-run grid's (105.6) that weight 3 was chosen on, so 3 x 1.41 keeps the
-#: penalty per unit of camera shake.
+#: Why 3 (notes.md): with gamma 0.995 and the scripted controller's held-out episodes under the estimator the
+#: weights were chosen on (full speed: 76 steps at predicted 0.118; a third of it: 206 steps at 0.029; standing
+#: still: 0.0025), the discounted return of driving at a third of the top speed beats full speed only above weight
+#: ~1.7, and at weight 3 standing still is still worse than driving slowly; weight 1 (run too, ``--arms 0.0,1.0``)
+#: leaves full speed the better choice there. Weight 4.2 is weight 3 in raw C3: the score is C3 / C3_max, and the
+#: shipped grid's C3_max (149.6) is 1.42x the 14-run grid's (105.6) that weight 3 was chosen on, so 3 x 1.42 keeps
+#: the penalty per unit of camera shake.
 ARMS = {
     "0.0": (0.0, 0.0, "w0.0"),
     "1.0": (1.0, 0.0, "w1.0"),
