@@ -51,7 +51,11 @@ def trial_metadata(cfg: TrialConfig, summary: TrialSummary) -> TrialMeta:
         geodetic_origin=GeodeticOrigin(gps.origin_lat_deg, gps.origin_lon_deg, gps.origin_alt_m),
         world_frame="ENU",
         camera=CameraMeta(
-            width=cam.width, height=cam.height, K=tuple(map(tuple, cam.K().tolist())), rate_hz=cam.rate_hz
+            width=cam.width,
+            height=cam.height,
+            K=tuple(map(tuple, cam.K().tolist())),
+            rate_hz=cam.rate_hz,
+            exposure_s=cam.exposure_s,
         ),
         rates_hz={**SENSOR_RATES_HZ, "camera": cam.rate_hz},
         topics=DEFAULT_TOPICS.to_dict(),

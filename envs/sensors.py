@@ -102,6 +102,76 @@ class GpsModel:
         return np.diag([n.horizontal_std_m**2, n.horizontal_std_m**2, n.vertical_std_m**2]).ravel()
 
 
+# ---------------------------------------------------------------------- exposure motion blur
+
+#: Blurs shorter than this (px) are not applied: the frame is the sharp render.
+BLUR_MIN_PX = 0.5
+
+
+def motion_blur_kernel(shift_px: np.ndarray) -> np.ndarray | None:
+    """Correlation kernel of a linear motion blur: the image content moved by ``shift_px`` during the exposure.
+
+    ``cv2.filter2D(frame_at_exposure_end, -1, kernel)`` averages the frame shifted back along the path, i.e.
+    the content at ``s * shift_px`` ahead for ``s`` in [0, 1], so the smear runs from where the content was when
+    the shutter opened to where it is at the end (a global shutter with a box exposure profile).
+
+    Args:
+        shift_px: (2,) image motion (du right, dv down) in px over the exposure.
+
+    Returns:
+        (k, k) float32 kernel summing to 1 (k odd, ``k >= 2 |shift| + 1``), or None below :data:`BLUR_MIN_PX`.
+    """
+    shift = np.asarray(shift_px, np.float64).reshape(2)
+    length = float(np.hypot(*shift))
+    if not np.isfinite(length) or length < BLUR_MIN_PX:
+        return None
+    half = int(np.ceil(np.abs(shift).max()))
+    k = 2 * half + 1
+    n = max(2, int(np.ceil(length * 4)))  # samples along the path, bilinearly splatted onto the grid
+    s = np.linspace(0.0, 1.0, n)
+    u, v = half + s * shift[0], half + s * shift[1]
+    u0, v0 = np.floor(u).astype(int), np.floor(v).astype(int)
+    fu, fv = u - u0, v - v0
+    kernel = np.zeros((k, k), np.float64)
+    for du, dv, w in ((0, 0, (1 - fu) * (1 - fv)), (1, 0, fu * (1 - fv)), (0, 1, (1 - fu) * fv), (1, 1, fu * fv)):
+        np.add.at(kernel, (np.clip(v0 + dv, 0, k - 1), np.clip(u0 + du, 0, k - 1)), w)
+    return (kernel / kernel.sum()).astype(np.float32)
+
+
+def apply_motion_blur(image: np.ndarray, shift_px: np.ndarray) -> np.ndarray:
+    """``image`` ((H, W) or (H, W, C) uint8) blurred by :func:`motion_blur_kernel`; the image itself when the
+    blur is below :data:`BLUR_MIN_PX`. Borders replicate the edge pixels."""
+    kernel = motion_blur_kernel(shift_px)
+    if kernel is None:
+        return image
+    base = image
+    flipped = image.ndim == 3 and image.strides[2] < 0  # e.g. LabelRenderer's RGB view of a BGR buffer
+    if flipped:
+        base = image[:, :, ::-1]
+    out = cv2.filter2D(np.ascontiguousarray(base), -1, kernel, borderType=cv2.BORDER_REPLICATE)
+    return out[:, :, ::-1] if flipped else out
+
+
+def rotation_blur_px(R_open: np.ndarray, R_close: np.ndarray, K: np.ndarray) -> np.ndarray:
+    """(2,) image motion (du right, dv down) in px at the principal point over an exposure.
+
+    Args:
+        R_open, R_close: (3, 3) camera-to-world rotations when the shutter opens and closes, in MuJoCo's camera
+            convention (x right, y up, looking along -z).
+        K: (3, 3) intrinsics (px).
+
+    A camera turned by the small rotation vector ``r`` (its own axes) moves a fixed point at the principal point
+    by ``(fx r_y, fy r_x)`` px; the camera's translation, which moves the image by f v / distance (a few px/s
+    for a marker metres away), and the roll about the optical axis, which is zero at the principal point, are
+    left out.
+    """
+    R = np.asarray(R_open, np.float64).reshape(3, 3).T @ np.asarray(R_close, np.float64).reshape(3, 3)
+    angle = float(np.arccos(np.clip((np.trace(R) - 1) / 2, -1.0, 1.0)))
+    axis = np.array([R[2, 1] - R[1, 2], R[0, 2] - R[2, 0], R[1, 0] - R[0, 1]])
+    r = axis * (0.5 if angle < 1e-9 else angle / (2 * np.sin(angle)))
+    return np.array([K[0, 0] * r[1], K[1, 1] * r[0]])
+
+
 #: MUJOCO_GL values MuJoCo accepts for offscreen rendering.
 GL_BACKENDS = ("egl", "osmesa", "glfw")
 

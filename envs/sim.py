@@ -33,7 +33,15 @@ import mujoco
 import numpy as np
 
 from stability_nav.envs.heightfield import Heightfield, generate_heightfield
-from stability_nav.envs.sensors import GpsModel, GpsNoise, ImuModel, ImuNoise, make_renderer
+from stability_nav.envs.sensors import (
+    GpsModel,
+    GpsNoise,
+    ImuModel,
+    ImuNoise,
+    apply_motion_blur,
+    make_renderer,
+    rotation_blur_px,
+)
 from stability_nav.envs.world import WorldSpec, build_model, replace_heightfield
 from stability_nav.errors import ConfigError
 from stability_nav.io.images import encode_jpeg
@@ -280,8 +288,11 @@ class RobotSim:
         # whether any stream falls due at a physics step, over one common period of all rates (the step's own
         # check decides otherwise)
         period = math.lcm(*self.sensor_every.values())
+        #: Physics steps of a frame's exposure (0: sharp frames); the shutter opens that many steps before.
+        self._exposure_steps = int(round(world.camera.exposure_s / self.dt))
+        self._exposure_steps = min(self._exposure_steps, self.sensor_every["camera"])
         self._due: tuple[bool, ...] = (
-            tuple(any(k % e == 0 for e in self.sensor_every.values()) for k in range(period))
+            tuple(any(k % e == 0 for e in self.sensor_every.values()) or self._shutter_opens(k) for k in range(period))
             if period <= 100_000
             else (True,)
         )
@@ -293,7 +304,8 @@ class RobotSim:
         self._imu = ImuModel(self.imu_noise, rng_imu)
         self._gps = GpsModel(self.gps_noise, rng_gps)
         self._overlap_camera = bool(overlap_camera)
-        self._pending_frame: tuple[SensorSink, int] | None = None  # (sink, stamp ns) of a begun frame
+        self._pending_frame: tuple[SensorSink, int, np.ndarray] | None = None  # (sink, stamp ns, blur px)
+        self._camera_id = int(self.model.camera("front_color").id)
         self._start = (tuple(start_xy_m), float(start_yaw_rad))
         self._clear_state()
         self._place(*self._start)
@@ -311,6 +323,7 @@ class RobotSim:
         self._target = (0.0, 0.0)
         self._k = 0
         self._acc = np.zeros(6)
+        self._shutter_xmat = None  # camera orientation (3x3 flat) when the current frame's shutter opened
         self.last_imu: tuple[np.ndarray, np.ndarray] | None = None
         self.data.ctrl[:] = 0.0
         self._applied: tuple[float, float] | None = None  # (speed, yaw rate) the servo targets were set for
@@ -369,9 +382,9 @@ class RobotSim:
     def flush(self) -> None:
         """Send a camera frame still being drawn (``overlap_camera``) to its sink; nothing otherwise."""
         if self._pending_frame is not None and self._renderer is not None:
-            sink, t_ns = self._pending_frame
+            sink, t_ns, blur = self._pending_frame
             self._pending_frame = None
-            self._send_frame(sink, t_ns, self._renderer.finish())
+            self._send_frame(sink, t_ns, self._renderer.finish(), blur)
 
     def close(self) -> None:
         """Send a frame still being drawn (see :meth:`flush`), then release the renderer (if any)."""
@@ -478,16 +491,34 @@ class RobotSim:
                 if gps:  # the GNSS noise has its own generator: skipping it changes no other draw
                     sink.gps(t_ns, *self._gps.fix(pos), self._gps.covariance())
         if self._renderer is not None and sink is not None and k % ev["camera"] == 0 and "image" in _sink_streams(sink):
+            blur = self._exposure_blur_px()
             if self._overlap_camera:
                 self.flush()
                 self._renderer.update_scene(self.data, camera="front_color", scene_option=self._scene_opt)
                 self._renderer.begin()
-                self._pending_frame = (sink, t_ns)
+                self._pending_frame = (sink, t_ns, blur)
             else:
-                self._send_frame(sink, t_ns, self.frame_rgb())
+                self._send_frame(sink, t_ns, self.frame_rgb(), blur)
+        if self._shutter_opens(k):  # after the frame: at the longest exposure it opens as the last one closes
+            self._shutter_xmat = self.data.cam_xmat[self._camera_id].copy()
 
-    def _send_frame(self, sink: SensorSink, t_ns: int, rgb: np.ndarray) -> None:
+    def _shutter_opens(self, k: int) -> bool:
+        """Whether a frame's exposure starts after physics step ``k`` (never for sharp frames)."""
+        return self._exposure_steps > 0 and (k + self._exposure_steps) % self.sensor_every["camera"] == 0
+
+    def _exposure_blur_px(self) -> np.ndarray:
+        """(2,) px the image moved while the shutter was open (zeros for sharp frames or a frame whose shutter
+        opened before the last reset)."""
+        if self._exposure_steps == 0 or self._shutter_xmat is None:
+            return np.zeros(2)
+        blur = rotation_blur_px(self._shutter_xmat, self.data.cam_xmat[self._camera_id], self.camera_K)
+        self._shutter_xmat = None
+        return blur
+
+    def _send_frame(self, sink: SensorSink, t_ns: int, rgb: np.ndarray, blur_px: np.ndarray | None = None) -> None:
         cam = self.world.camera
+        if blur_px is not None:
+            rgb = apply_motion_blur(rgb, blur_px)
         if getattr(type(sink), "image_rgb", None) is not None:  # it encodes (e.g. on its writer thread)
             sink.image_rgb(t_ns, rgb, cam.jpeg_quality, self.camera_K, cam.width, cam.height)
         else:

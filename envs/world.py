@@ -56,6 +56,11 @@ class CameraSpec:
         fx_px, fy_px: Focal lengths (px); None -> the D455 colour preset for the size.
         rate_hz: Frame rate (Hz).
         jpeg_quality: JPEG quality of the recorded frames.
+        exposure_s: Exposure time (s), 0 .. 1 / ``rate_hz``. 0 (default) renders each frame at one instant (sharp);
+            above 0 each frame is blurred by the camera's rotation while its global shutter is open, the
+            exposure ending at the frame's stamp (:func:`~stability_nav.envs.sensors.rotation_blur_px`). The
+            D455's colour sensor (OV9782, global shutter) exposes for at most one frame period, 16.7 ms at 60 Hz;
+            in auto-exposure the time follows the light. Rounded to whole physics steps (1/600 s by default).
     """
 
     width: int = 640
@@ -64,6 +69,15 @@ class CameraSpec:
     fy_px: float | None = None
     rate_hz: float = 60.0
     jpeg_quality: int = 90
+    exposure_s: float = 0.0
+
+    def __post_init__(self) -> None:
+        limit = 1.0 / self.rate_hz if self.rate_hz > 0 else 0.0
+        if not (np.isfinite(self.exposure_s) and 0.0 <= self.exposure_s <= limit + 1e-4):
+            raise ConfigError(
+                f"CameraSpec.exposure_s {self.exposure_s!r} s must lie in [0, 1 / rate_hz] = [0, {limit:.4g}] s "
+                "(0 = sharp frames)."
+            )
 
     def focal_px(self) -> tuple[float, float]:
         """(fx, fy) in px; the D455 colour presets: ~382 px at 640x480, ~212 px at 424x240 (90 deg HFOV)."""

@@ -104,6 +104,7 @@ RANGES: dict[str, Range] = {
     "threads": Range(1, 256, integer=True),
     "runs": Range(1, 1000, integer=True),
     "marker_distance": Range(1.0, 100.0, "m"),
+    "exposure_ms": Range(0.0, 16.7, "ms"),
     "marker_size": Range(0.01, 10.0, "m"),
     "marker_id": Range(0, 1023, integer=True),
     "speed": Range(0.01, 20.0, "m/s"),

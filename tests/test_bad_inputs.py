@@ -148,6 +148,8 @@ CLI_CASES: list[tuple[str, str, tuple[str, ...], str, str | None]] = [
     ("simulate-marker-distance-huge", "simulate --out {w}/o --marker-distance 1e9", (), r"--marker-distance", None),
     ("simulate-marker-distance-nan", "simulate --out {w}/o --marker-distance nan", (), r"--marker-distance", None),
     ("simulate-marker-distance-neg", "simulate --out {w}/o --marker-distance -1", (), r"--marker-distance", None),
+    ("simulate-exposure-long", "simulate --out {w}/o --exposure-ms 20", (), r"--exposure-ms", None),
+    ("simulate-exposure-nan", "simulate --out {w}/o --exposure-ms nan", (), r"--exposure-ms", None),
     ("simulate-speed-nan", "simulate --out {w}/o --speed nan", (), r"[Ss]peed", None),
     ("simulate-seed-negative", "simulate --out {w}/o --seed -1", (), r"--seed", None),
     ("label-stride-huge", "label {video} --out {w}/o --stride " + "1" + "0" * 23, (), r"--stride", None),

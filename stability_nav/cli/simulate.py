@@ -56,6 +56,14 @@ def simulate(
     seed: Annotated[int, ranged("seed", "Grid seed; the same seed gives the same recordings.")] = 0,
     jobs: Annotated[int, ranged("jobs", "Parallel processes.")] = 1,
     resolution: Annotated[str, typer.Option(help="Camera resolution: 640x480 or 424x240.")] = "640x480",
+    exposure_ms: Annotated[
+        float,
+        ranged(
+            "exposure_ms",
+            "Camera exposure (ms, at most one 60 Hz frame): each frame blurred by the camera's rotation while the "
+            "shutter is open; 0 = sharp frames.",
+        ),
+    ] = 0.0,
     marker_distance: Annotated[float, ranged("marker_distance", "Start distance to the marker board (m).")] = 12.0,
     dictionary: Annotated[str | None, typer.Option(help="ArUco dictionary name; default: the marker default.")] = None,
     marker_id: Annotated[int | None, ranged("marker_id", "ArUco marker id; default: the marker default.")] = None,
@@ -83,7 +91,7 @@ def simulate(
             runs,
             seed,
             jobs,
-            (width, height),
+            (width, height, exposure_ms / 1000.0),
             marker_distance,
             dictionary,
             marker_id,
@@ -95,9 +103,21 @@ def simulate(
 
 
 def _simulate(
-    out, terrains, speeds, runs, seed, jobs, size, marker_distance, dictionary, marker_id, overwrite, ray, resume=False
+    out,
+    terrains,
+    speeds,
+    runs,
+    seed,
+    jobs,
+    camera,
+    marker_distance,
+    dictionary,
+    marker_id,
+    overwrite,
+    ray,
+    resume=False,
 ):
-    """``simulate``'s library calls inside the locked output folder."""
+    """``simulate``'s library calls inside the locked output folder; ``camera`` = (width px, height px, exposure s)."""
     from stability_nav.cli.gl import prepare_gl
 
     prepare_gl()
@@ -112,7 +132,10 @@ def _simulate(
         distance_m=marker_distance,
     )
     marker.board_image()  # validates dictionary and id before any work
-    base = TrialConfig(terrain=terrains[0], marker=marker, camera=CameraSpec(width=size[0], height=size[1]))
+    width, height, exposure_s = camera
+    base = TrialConfig(
+        terrain=terrains[0], marker=marker, camera=CameraSpec(width=width, height=height, exposure_s=exposure_s)
+    )
     grid = GridSpec(terrains=terrains, speeds_mps=speeds, runs=runs, seed=seed, base=base)
     check_output(out, overwrite or resume)
     check_rendering()

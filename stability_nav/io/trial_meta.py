@@ -76,12 +76,14 @@ class GeodeticOrigin:
 
 @dataclass(frozen=True)
 class CameraMeta:
-    """The recorded camera stream (JSON key ``"camera"``): size (px), (3, 3) intrinsics ``K`` (px), rate (Hz)."""
+    """The recorded camera stream (JSON key ``"camera"``): size (px), (3, 3) intrinsics ``K`` (px), rate (Hz) and
+    exposure (s; 0 = sharp frames, what files without the key were rendered with)."""
 
     width: int
     height: int
     K: tuple[tuple[float, float, float], ...]
     rate_hz: float
+    exposure_s: float = 0.0
 
 
 @dataclass(frozen=True)
