@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Annotated
 
@@ -84,40 +85,25 @@ def simulate(
     width, height = parse_resolution(resolution)
     terrains, speeds = parse_terrains(terrain), parse_speeds(speed)
     with prepare_output(out, kind="dir", overwrite=True):  # locked before MuJoCo loads; bags: check_output
-        results = _simulate(
-            out,
-            terrains,
-            speeds,
-            runs,
-            seed,
-            jobs,
-            (width, height, exposure_ms / 1000.0),
-            marker_distance,
-            dictionary,
-            marker_id,
-            overwrite,
-            ray,
-            resume,
-        )
+        rec = _Recording(width, height, exposure_ms / 1000.0, marker_distance, dictionary, marker_id)
+        results = _simulate(out, terrains, speeds, runs, seed, jobs, rec, overwrite, ray, resume)
     print(format_summary(results))
 
 
-def _simulate(
-    out,
-    terrains,
-    speeds,
-    runs,
-    seed,
-    jobs,
-    camera,
-    marker_distance,
-    dictionary,
-    marker_id,
-    overwrite,
-    ray,
-    resume=False,
-):
-    """``simulate``'s library calls inside the locked output folder; ``camera`` = (width px, height px, exposure s)."""
+@dataclass(frozen=True)
+class _Recording:
+    """What each trial records: the camera (px, px, exposure in s) and the marker (distance m, dictionary, id)."""
+
+    width: int
+    height: int
+    exposure_s: float
+    marker_distance_m: float
+    dictionary: str | None
+    marker_id: int | None
+
+
+def _simulate(out, terrains, speeds, runs, seed, jobs, rec: _Recording, overwrite, ray, resume=False):
+    """``simulate``'s library calls inside the locked output folder."""
     from stability_nav.cli.gl import prepare_gl
 
     prepare_gl()
@@ -127,15 +113,13 @@ def _simulate(
     from stability_nav.marker import DEFAULT_DICTIONARY, DEFAULT_MARKER_ID, MarkerSpec
 
     marker = MarkerSpec(
-        dictionary=dictionary or DEFAULT_DICTIONARY,
-        marker_id=DEFAULT_MARKER_ID if marker_id is None else marker_id,
-        distance_m=marker_distance,
+        dictionary=rec.dictionary or DEFAULT_DICTIONARY,
+        marker_id=DEFAULT_MARKER_ID if rec.marker_id is None else rec.marker_id,
+        distance_m=rec.marker_distance_m,
     )
     marker.board_image()  # validates dictionary and id before any work
-    width, height, exposure_s = camera
-    base = TrialConfig(
-        terrain=terrains[0], marker=marker, camera=CameraSpec(width=width, height=height, exposure_s=exposure_s)
-    )
+    camera = CameraSpec(width=rec.width, height=rec.height, exposure_s=rec.exposure_s)
+    base = TrialConfig(terrain=terrains[0], marker=marker, camera=camera)
     grid = GridSpec(terrains=terrains, speeds_mps=speeds, runs=runs, seed=seed, base=base)
     check_output(out, overwrite or resume)
     check_rendering()
