@@ -82,19 +82,19 @@ def _cpu_s() -> float:
     return r.ru_utime + r.ru_stime
 
 
-def _record(args: tuple[int, int, float]) -> list[dict]:
+def _record(args: tuple[int, int, float, float]) -> list[dict]:
     """The trial in this (fresh) process, then the next run of the same cell (what a grid worker sees next)."""
     return [_record_one(args, run, "first trial of the process" if run == 0 else "next trial") for run in (0, 1)]
 
 
-def _record_one(args: tuple[int, int, float], run: int, what: str) -> dict:
-    width, height, distance = args
+def _record_one(args: tuple[int, int, float, float], run: int, what: str) -> dict:
+    width, height, distance, exposure_s = args
     cfg = TrialConfig(
         terrain=TERRAIN_CLASSES["dirt"],
         speed_mps=1.5,
         run=run,
         marker=MarkerSpec(distance_m=distance),
-        camera=CameraSpec(width=width, height=height),
+        camera=CameraSpec(width=width, height=height, exposure_s=exposure_s),
     )
     with tempfile.TemporaryDirectory() as tmp:
         t0, c0 = time.perf_counter(), _cpu_s()
@@ -104,7 +104,7 @@ def _record_one(args: tuple[int, int, float], run: int, what: str) -> dict:
     rss_mb = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
     raw = _raw_steps(cfg, int(round((summary.duration_s + cfg.settle_s) * 600)))
     return {
-        "res": f"{width}x{height} ({what})",
+        "res": f"{width}x{height}{f', {exposure_s * 1e3:.1f} ms exposure' if exposure_s else ''} ({what})",
         "sim_s": summary.duration_s,
         "wall_s": wall,
         "cpu_s": cpu,
@@ -120,9 +120,10 @@ def _record_one(args: tuple[int, int, float], run: int, what: str) -> dict:
 def recording_throughput(distance: float) -> list[dict]:
     ctx = mp.get_context("spawn")
     out = []
-    for w, h in ((424, 240), (640, 480)):
+    # sharp frames at both sizes, then 640x480 with the longest exposure of a 60 Hz camera (frames blurred)
+    for w, h, exposure_s in ((424, 240, 0.0), (640, 480, 0.0), (640, 480, 1 / 60)):
         with ctx.Pool(1) as pool:  # a fresh process each, so peak memory is per trial
-            out += pool.apply(_record, ((w, h, distance),))
+            out += pool.apply(_record, ((w, h, distance, exposure_s),))
     return out
 
 
@@ -213,8 +214,8 @@ def report(phys: dict, rec: list[dict], frame: dict, vib: list[dict] | str, runs
         f"| {phys['sim_s']:.1f} | {phys['steps']} | {phys['wall_trial_s']:.2f} | {phys['wall_raw_s']:.2f} | "
         f"{phys['ratio']:.2f} | {phys['rtf_trial']:.1f} | {phys['rtf_raw']:.1f} |",
         "",
-        "## 2. Recording throughput (dirt, 1.5 m/s, camera on, mcap bag written; a fresh process per resolution, "
-        "two trials in it)",
+        "## 2. Recording throughput (dirt, 1.5 m/s, camera on, mcap bag written; a fresh process per row group, "
+        "two trials in it; the exposure rows blur each frame by the camera's rotation, `CameraSpec.exposure_s`)",
         "",
         "RTF = simulated s per s. Baseline: raw `mj_step` RTF of the same model and steps in the same process.",
         "",
