@@ -218,6 +218,11 @@ def _connect(ray, cluster: str) -> bool:
     return True
 
 
+#: Longest wait (s) for force-cancelled Ray tasks to end after a failure, so a following call does not race
+#: the killing of their workers (Ray's cancel is asynchronous).
+CANCEL_SETTLE_S = 10.0
+
+
 def _run_ray(
     ray,
     cluster: str,
@@ -244,6 +249,8 @@ def _run_ray(
         finally:
             for ref in pending:
                 ray.cancel(ref, force=True)
+            if pending:  # let the kills land before the caller schedules more work on the same workers
+                ray.wait(list(pending), num_returns=len(pending), timeout=CANCEL_SETTLE_S)
     finally:
         if started:
             ray.shutdown()
