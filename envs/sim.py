@@ -304,7 +304,7 @@ class RobotSim:
         self._imu = ImuModel(self.imu_noise, rng_imu)
         self._gps = GpsModel(self.gps_noise, rng_gps)
         self._overlap_camera = bool(overlap_camera)
-        self._pending_frame: tuple[SensorSink, int, np.ndarray] | None = None  # (sink, stamp ns, blur px)
+        self._pending_frame: tuple[SensorSink, int, np.ndarray | None] | None = None  # (sink, stamp ns, blur px)
         self._camera_id = int(self.model.camera("front_color").id)
         self._start = (tuple(start_xy_m), float(start_yaw_rad))
         self._clear_state()
@@ -506,16 +506,16 @@ class RobotSim:
         """Whether a frame's exposure starts after physics step ``k`` (never for sharp frames)."""
         return self._exposure_steps > 0 and (k + self._exposure_steps) % self.sensor_every["camera"] == 0
 
-    def _exposure_blur_px(self) -> np.ndarray:
-        """(2,) px the image moved while the shutter was open (zeros for sharp frames or a frame whose shutter
-        opened before the last reset)."""
+    def _exposure_blur_px(self) -> np.ndarray | None:
+        """(2,) px the image moved while the shutter was open; None for sharp frames or a frame whose shutter
+        opened before the last reset (no blur work at all)."""
         if self._exposure_steps == 0 or self._shutter_xmat is None:
-            return np.zeros(2)
+            return None
         blur = rotation_blur_px(self._shutter_xmat, self.data.cam_xmat[self._camera_id], self.camera_K)
         self._shutter_xmat = None
         return blur
 
-    def _send_frame(self, sink: SensorSink, t_ns: int, rgb: np.ndarray, blur_px: np.ndarray | None = None) -> None:
+    def _send_frame(self, sink: SensorSink, t_ns: int, rgb: np.ndarray, blur_px: np.ndarray | None) -> None:
         cam = self.world.camera
         if blur_px is not None:
             rgb = apply_motion_blur(rgb, blur_px)
