@@ -117,13 +117,32 @@ def _record_one(args: tuple[int, int, float, float], run: int, what: str) -> dic
     }
 
 
-def recording_throughput(distance: float) -> list[dict]:
+def recording_throughput(distance: float, rounds: int = 3) -> list[dict]:
+    """Each row's median over ``rounds`` rounds (the row groups' order rotated each round, so a burst of load
+    on the shared cores does not land on one row), with the range of its wall RTF."""
     ctx = mp.get_context("spawn")
-    out = []
     # sharp frames at both sizes, then 640x480 with the longest exposure of a 60 Hz camera (frames blurred)
-    for w, h, exposure_s in ((424, 240, 0.0), (640, 480, 0.0), (640, 480, 1 / 60)):
-        with ctx.Pool(1) as pool:  # a fresh process each, so peak memory is per trial
-            out += pool.apply(_record, ((w, h, distance, exposure_s),))
+    groups = [(424, 240, 0.0), (640, 480, 0.0), (640, 480, 1 / 60)]
+    runs: dict[str, list[dict]] = {}
+    for k in range(rounds):
+        for g in groups[k % len(groups) :] + groups[: k % len(groups)]:
+            with ctx.Pool(1) as pool:  # a fresh process each, so peak memory is per trial
+                for r in pool.apply(_record, ((*g[:2], distance, g[2]),)):
+                    runs.setdefault(r["res"], []).append(r)
+    order = [f"{w}x{h}{f', {e * 1e3:.1f} ms exposure' if e else ''}" for w, h, e in groups]
+    out = []
+    for res in sorted(runs, key=lambda r: (order.index(r.split(" (")[0]), r)):
+        rs = runs[res]
+        row = {key: float(np.median([r[key] for r in rs])) for key in rs[0] if key != "res"}
+        row["frames"] = int(row["frames"])
+        row.update(
+            res=res,
+            rounds=len(rs),
+            rtf_wall_min=min(r["rtf_wall"] for r in rs),
+            rtf_wall_max=max(r["rtf_wall"] for r in rs),
+            peak_rss_mb=max(r["peak_rss_mb"] for r in rs),
+        )
+        out.append(row)
     return out
 
 
@@ -219,14 +238,17 @@ def report(phys: dict, rec: list[dict], frame: dict, vib: list[dict] | str, runs
         "",
         "RTF = simulated s per s. Baseline: raw `mj_step` RTF of the same model and steps in the same process.",
         "",
-        "| resolution | sim s | frames | wall s | CPU s | RTF wall | RTF CPU | raw mj_step RTF | RTF wall / raw | "
-        "bag MB | peak RSS MB |",
+        f"Each row: the median of {rec[0]['rounds']} rounds (row groups in rotated order), the range of the wall "
+        "RTF beside it; peak RSS is the largest.",
+        "",
+        "| resolution | sim s | frames | wall s | CPU s | RTF wall (range) | RTF CPU | raw mj_step RTF | "
+        "RTF wall / raw | bag MB | peak RSS MB |",
         "|---|---|---|---|---|---|---|---|---|---|---|",
     ]
     lines += [
         f"| {r['res']} | {r['sim_s']:.1f} | {r['frames']} | {r['wall_s']:.1f} | {r['cpu_s']:.1f} | "
-        f"{r['rtf_wall']:.2f} | {r['rtf_cpu']:.2f} | {r['rtf_raw']:.1f} | {r['rtf_wall'] / r['rtf_raw']:.3f} | "
-        f"{r['bag_mb']:.1f} | {r['peak_rss_mb']:.0f} |"
+        f"{r['rtf_wall']:.2f} ({r['rtf_wall_min']:.2f}-{r['rtf_wall_max']:.2f}) | {r['rtf_cpu']:.2f} | "
+        f"{r['rtf_raw']:.1f} | {r['rtf_wall'] / r['rtf_raw']:.3f} | {r['bag_mb']:.1f} | {r['peak_rss_mb']:.0f} |"
         for r in rec
     ]
     lines += [
@@ -273,10 +295,11 @@ def main() -> None:
     ap.add_argument("--runs", type=int, default=3)
     ap.add_argument("--marker-distance", type=float, default=7.0, help="Recording trials' marker distance (m).")
     ap.add_argument("--no-vibration", action="store_true", help="Skip table 4 (keep the previous run's).")
+    ap.add_argument("--rounds", type=int, default=3, help="Rounds of the recording rows (each row: the median).")
     ap.add_argument("--out", type=Path, default=Path(__file__).parent / "results" / "sim.md")
     args = ap.parse_args()
     load0 = os.getloadavg()
-    phys, rec, frame = physics_ratio(), recording_throughput(args.marker_distance), frame_cost()
+    phys, rec, frame = physics_ratio(), recording_throughput(args.marker_distance, args.rounds), frame_cost()
     vib = previous_vibration(args.out) if args.no_vibration else vibration_table(args.runs)
     text = report(phys, rec, frame, vib, args.runs, (load0, os.getloadavg()))
     print(text)

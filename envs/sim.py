@@ -23,6 +23,7 @@ advancing the clock or emitting anything.
 
 from __future__ import annotations
 
+import functools
 import math
 from collections.abc import Iterator, Sequence
 from dataclasses import dataclass, field
@@ -87,7 +88,9 @@ class SensorSink(Protocol):
     # (default: all). Optional: ``image_rgb(t_ns, rgb, jpeg_quality, K, width, height)`` receives the rendered
     # (H, W, 3) uint8 RGB frame (which the sink then owns) instead of JPEG bytes, to encode it off the stepping
     # thread (:class:`~stability_nav.io.bag_writer.BagSink` does; the bytes are those of
-    # :func:`~stability_nav.io.images.encode_jpeg`).
+    # :func:`~stability_nav.io.images.encode_jpeg`). A frame exposed while the camera turned
+    # (``CameraSpec.exposure_s``) comes with ``prepare=``, a callable (rgb -> rgb, the motion blur) the sink
+    # applies before encoding, so the blur too runs off the stepping thread.
 
 
 class _MemoryImages:
@@ -517,11 +520,15 @@ class RobotSim:
 
     def _send_frame(self, sink: SensorSink, t_ns: int, rgb: np.ndarray, blur_px: np.ndarray | None) -> None:
         cam = self.world.camera
-        if blur_px is not None:
-            rgb = apply_motion_blur(rgb, blur_px)
-        if getattr(type(sink), "image_rgb", None) is not None:  # it encodes (e.g. on its writer thread)
-            sink.image_rgb(t_ns, rgb, cam.jpeg_quality, self.camera_K, cam.width, cam.height)
+        if getattr(type(sink), "image_rgb", None) is not None:  # it blurs and encodes (e.g. on its writer thread)
+            if blur_px is None:
+                sink.image_rgb(t_ns, rgb, cam.jpeg_quality, self.camera_K, cam.width, cam.height)
+            else:
+                prepare = functools.partial(apply_motion_blur, shift_px=blur_px)
+                sink.image_rgb(t_ns, rgb, cam.jpeg_quality, self.camera_K, cam.width, cam.height, prepare=prepare)
         else:
+            if blur_px is not None:
+                rgb = apply_motion_blur(rgb, blur_px)
             sink.image(t_ns, encode_jpeg(rgb, cam.jpeg_quality), self.camera_K, cam.width, cam.height)
 
     # ------------------------------------------------------------------ state

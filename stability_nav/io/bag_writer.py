@@ -146,10 +146,11 @@ class BagSink:
     def image(self, t_ns, jpeg, K, width, height) -> None:
         self._put(self._image, int(t_ns), bytes(jpeg), _copy(K), int(width), int(height))
 
-    def image_rgb(self, t_ns, rgb, jpeg_quality, K, width, height) -> None:
+    def image_rgb(self, t_ns, rgb, jpeg_quality, K, width, height, prepare=None) -> None:
         """A rendered (H, W, 3) uint8 RGB frame (the sink owns it): JPEG-encoded on the writer thread, so the
-        encoding overlaps the simulation of the next frame (``cv2.imencode`` releases the GIL)."""
-        self._put(self._image_rgb, int(t_ns), rgb, int(jpeg_quality), _copy(K), int(width), int(height))
+        encoding overlaps the simulation of the next frame (``cv2.imencode`` releases the GIL). ``prepare``
+        (rgb -> rgb, e.g. the exposure's motion blur) is applied first, on the writer thread too."""
+        self._put(self._image_rgb, int(t_ns), rgb, int(jpeg_quality), _copy(K), int(width), int(height), prepare)
 
     # ------------------------------------------------------------------ serialisation (writer thread)
 
@@ -197,7 +198,9 @@ class BagSink:
         )
         self._write("odom", t_ns, msg)
 
-    def _image_rgb(self, t_ns, rgb, jpeg_quality, K, width, height) -> None:
+    def _image_rgb(self, t_ns, rgb, jpeg_quality, K, width, height, prepare) -> None:
+        if prepare is not None:
+            rgb = prepare(rgb)
         self._image(t_ns, encode_jpeg(rgb, jpeg_quality), K, width, height)
 
     def _image(self, t_ns, jpeg, K, width, height) -> None:

@@ -69,15 +69,12 @@ def test_exposure_outside_one_frame_period_is_refused(exposure_s):
     assert CameraSpec(exposure_s=1 / 60).exposure_s == pytest.approx(1 / 60)
 
 
-def _frames(exposure_s: float, overlap: bool):
-    from stability_nav.envs.sim import MemorySink
-
+def _drive(exposure_s: float, overlap: bool, sink) -> None:
     cfg = TrialConfig(
         terrain=TERRAIN_CLASSES["dirt"],
         marker=MarkerSpec(distance_m=4.0),
         camera=CameraSpec(width=424, height=240, exposure_s=exposure_s),
     )
-    sink = MemorySink()
     try:
         sim = cfg.sim(sink, overlap_camera=overlap)
     except RenderError as err:
@@ -85,6 +82,13 @@ def _frames(exposure_s: float, overlap: bool):
     sim.command(0.3, 1.5)  # turning hard: ~1.5 rad/s of yaw, ~5 px of blur over 16.7 ms at f = 212 px
     sim.advance(0.5)
     sim.close()
+
+
+def _frames(exposure_s: float, overlap: bool):
+    from stability_nav.envs.sim import MemorySink
+
+    sink = MemorySink()
+    _drive(exposure_s, overlap, sink)
     grey = [cv2.imdecode(np.frombuffer(b, np.uint8), cv2.IMREAD_GRAYSCALE) for b in sink.images]
     return list(sink.image_t), grey
 
@@ -104,3 +108,22 @@ def test_a_camera_with_an_exposure_records_blurred_frames_at_the_same_stamps():
     t_lap, overlapped = _frames(1 / 60, overlap=True)
     assert t_lap == t_blur
     assert all(np.array_equal(a, b) for a, b in zip(overlapped, blurred, strict=True))
+
+
+def test_a_bag_blurs_on_its_writer_thread_to_the_same_jpeg_bytes(tmp_path):
+    """BagSink gets the blur as ``prepare`` and applies it off the stepping thread: the bag's JPEG bytes are
+    those the stepping thread makes for a sink that takes encoded frames."""
+    from stability_nav.envs.sim import MemorySink
+    from stability_nav.io.bag import open_bag
+    from stability_nav.io.bag_writer import BagSink
+
+    mem = MemorySink()
+    _drive(1 / 60, True, mem)
+    bag = BagSink(tmp_path / "trial")
+    _drive(1 / 60, True, bag)
+    bag.close()
+    with open_bag(tmp_path / "trial") as reader:
+        conns = [c for c in reader.connections if c.msgtype == "sensor_msgs/msg/CompressedImage"]
+        msgs = [reader.deserialize(raw, c.msgtype) for c, _, raw in reader.messages(connections=conns)]
+    assert len(msgs) == len(mem.images) == 30
+    assert all(bytes(m.data) == b for m, b in zip(msgs, mem.images, strict=True))
