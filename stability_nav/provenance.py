@@ -10,6 +10,7 @@ and keep :func:`software_versions` in their ``results.json``.
 
 from __future__ import annotations
 
+import hashlib
 import importlib.metadata
 import platform
 import re
@@ -46,6 +47,15 @@ def installed_version(name: str) -> str | None:
         return importlib.metadata.version(name).split("+", 1)[0]
     except importlib.metadata.PackageNotFoundError:
         return None
+
+
+def file_sha256(path: str | Path) -> str:
+    """SHA-256 (hex) of a file's bytes, read in 1 MiB blocks (checkpoints, datasets)."""
+    h = hashlib.sha256()
+    with Path(path).open("rb") as f:
+        for block in iter(lambda: f.read(1 << 20), b""):
+            h.update(block)
+    return h.hexdigest()
 
 
 def software_versions(packages: Sequence[str] = RESULT_PACKAGES) -> dict[str, str | None]:

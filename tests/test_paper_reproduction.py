@@ -5,9 +5,11 @@ from __future__ import annotations
 
 import argparse
 import importlib
+import sys
 from pathlib import Path
 
 import numpy as np
+import pytest
 
 from stability_nav.estimator import protocol
 from stability_nav.estimator.train import TrainConfig
@@ -15,10 +17,18 @@ from stability_nav.estimator.train import TrainConfig
 SCRIPT_DIR = Path(__file__).resolve().parents[1] / "experiments" / "paper_reproduction"
 
 
-def test_stage_train_on_two_processes_matches_one(tmp_path, monkeypatch):
+@pytest.fixture
+def run(monkeypatch):
+    """The reproduction script as module ``run`` (as its spawned workers import it), taken out of
+    ``sys.modules`` afterwards so the generalisation study's own ``run`` can be imported by later tests."""
     monkeypatch.syspath_prepend(str(SCRIPT_DIR))  # spawned workers import the script as `run` too
     monkeypatch.syspath_prepend(str(Path(__file__).parent / "estimator"))
-    run = importlib.import_module("run")
+    sys.modules.pop("run", None)
+    yield importlib.import_module("run")
+    sys.modules.pop("run", None)
+
+
+def test_stage_train_on_two_processes_matches_one(tmp_path, run):
     synthetic_dataset = importlib.import_module("test_protocol_cli").synthetic_dataset
     assert Path(run.__file__).parent == SCRIPT_DIR
     data = synthetic_dataset()
@@ -37,6 +47,27 @@ def test_stage_train_on_two_processes_matches_one(tmp_path, monkeypatch):
     for name in run.VARIANTS:
         np.testing.assert_array_equal(out[1][0][name], out[2][0][name])
         np.testing.assert_array_equal(out[1][1][name], out[2][1][name])
+
+
+def test_stage_train_reuses_a_variant_made_from_the_same_inputs_and_retrains_on_a_change(tmp_path, run):
+    """A reproduction stopped part-way resumes: a second run scores the saved networks (same predictions) instead
+    of training; another recipe, or --retrain, trains again."""
+    data = importlib.import_module("test_protocol_cli").synthetic_dataset()
+    pcfg = protocol.ProtocolConfig(test_terrain="grass", train=TrainConfig(epochs=1, batch_size=16, num_threads=1))
+    parts = protocol.split(data, pcfg)
+    args = argparse.Namespace(jobs=1, threads=None, retrain=False)
+    first, _, t_first = run.stage_train(args, tmp_path, parts, pcfg, None, data.c3_max)
+    assert not any(t.get("reused") for t in t_first.values())
+    again, _, t_again = run.stage_train(args, tmp_path, parts, pcfg, None, data.c3_max)
+    assert all(t["reused"] for t in t_again.values())
+    for name in run.VARIANTS:
+        np.testing.assert_array_equal(first[name], again[name])
+    longer = protocol.ProtocolConfig(test_terrain="grass", train=TrainConfig(epochs=2, batch_size=16, num_threads=1))
+    _, _, t_longer = run.stage_train(args, tmp_path, parts, longer, None, data.c3_max)
+    assert all(t["epochs"] == 2 and not t.get("reused") for t in t_longer.values())
+    forced = argparse.Namespace(jobs=1, threads=None, retrain=True)
+    _, _, t_forced = run.stage_train(forced, tmp_path, parts, longer, None, data.c3_max)
+    assert not any(t.get("reused") for t in t_forced.values())
 
 
 def _table1_module():

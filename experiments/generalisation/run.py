@@ -34,7 +34,6 @@ grown test set rescores the saved networks); ``--retrain`` trains everything aga
 from __future__ import annotations
 
 import argparse
-import hashlib
 import importlib.util
 import json
 import os
@@ -59,7 +58,7 @@ from stability_nav.estimator.metrics import regression_metrics
 from stability_nav.estimator.runtime import StabilityEstimator
 from stability_nav.estimator.train import TrainConfig, pretrain_velocity
 from stability_nav.parallel import run_tasks
-from stability_nav.provenance import pin_warning, software_versions
+from stability_nav.provenance import file_sha256, pin_warning, software_versions
 from stability_nav.terrain import TERRAIN_CLASSES, TERRAIN_NAMES, load_terrain
 
 HERE = Path(__file__).resolve().parent
@@ -135,14 +134,6 @@ class FoldTask:
     input_clip: float | None = None
 
 
-def _sha256(path: Path) -> str:
-    h = hashlib.sha256()
-    with path.open("rb") as f:
-        for block in iter(lambda: f.read(1 << 20), b""):
-            h.update(block)
-    return h.hexdigest()
-
-
 def fold_key(task: FoldTask, data: Dataset | None = None, unseen: Dataset | None = None) -> dict:
     """What a fold x seed's result depends on: the recipe, the content of its dataset and unseen set
     (:meth:`~stability_nav.estimator.labels.dataset.Dataset.content_digest`: windows and labels, not where or how
@@ -163,7 +154,7 @@ def fold_key(task: FoldTask, data: Dataset | None = None, unseen: Dataset | None
         "input_clip": task.input_clip,
         "dataset_digest": (data if data is not None else load_dataset(task.dataset)).content_digest(),
         "unseen_digest": unseen.content_digest() if task.held_out == ALL else None,
-        "pretrained_sha256": _sha256(task.pretrained) if task.pretrained is not None else None,
+        "pretrained_sha256": file_sha256(task.pretrained) if task.pretrained is not None else None,
         "software": software_versions(("torch", "numpy", "scikit-learn")),
     }
 

@@ -12,7 +12,11 @@ Stages (each prints what it did):
    ``results.json``, ``results.md``; with ``--install-default`` the IMUNet checkpoint becomes the package's
    shipped default estimator (``estimator/weights/default.pt``).
 
-Intermediate data (bags, dataset, checkpoints) goes to ``--work``; results to this folder.
+Intermediate data (bags, dataset, checkpoints) goes to ``--work``; results to this folder. The pretraining and
+each fine-tuned variant keep a record of what they were made from beside their checkpoint
+(``<checkpoint>.key.json``: settings, the split's content digests, the pretraining's bytes, library versions); a
+later run whose inputs are the same reuses them, so a reproduction stopped part-way resumes (``--retrain``
+trains everything again).
 """
 
 from __future__ import annotations
@@ -23,7 +27,7 @@ import os
 import shutil
 import sys
 import time
-from dataclasses import dataclass, replace
+from dataclasses import asdict, dataclass, replace
 from pathlib import Path
 
 os.environ.setdefault("MUJOCO_GL", "egl")
@@ -44,7 +48,7 @@ from stability_nav.estimator.metrics import regression_metrics
 from stability_nav.estimator.runtime import StabilityEstimator
 from stability_nav.estimator.train import TrainConfig, pretrain_velocity
 from stability_nav.parallel import run_tasks
-from stability_nav.provenance import pin_warning, software_versions
+from stability_nav.provenance import file_sha256, pin_warning, software_versions
 from stability_nav.terrain import TERRAIN_CLASSES
 
 HERE = Path(__file__).resolve().parent
@@ -96,13 +100,71 @@ def _drive(cfg: DriveConfig) -> tuple[np.ndarray, np.ndarray]:
     return w.X[:, :6], w.X[:, 6:].mean(axis=2)
 
 
-def stage_pretrain(args, work: Path):
+#: What a cached stage's result depends on besides its own settings: the numeric libraries (and, for drives, the
+#: physics engine).
+_KEY_SOFTWARE = ("mujoco", "torch", "numpy")
+
+
+def _jsonable(obj) -> object:
+    """``obj`` (a dataclass or a dict of them) as plain JSON values, for cache keys."""
+    return json.loads(json.dumps(asdict(obj) if hasattr(obj, "__dataclass_fields__") else obj, default=str))
+
+
+def _key_path(path: Path) -> Path:
+    return path.with_name(path.name + ".key.json")
+
+
+def cached_record(path: Path, key: dict, retrain: bool = False) -> dict | None:
+    """The record saved beside ``path`` (``<path>.key.json``) when ``path`` exists and was made with ``key``;
+    None otherwise (or with ``retrain``), so the stage runs again."""
+    if retrain or not path.is_file() or not _key_path(path).is_file():
+        return None
+    try:
+        rec = json.loads(_key_path(path).read_text())
+    except (OSError, ValueError):
+        return None
+    return rec if rec.get("key") == key else None
+
+
+def save_record(path: Path, key: dict, **fields) -> None:
+    _key_path(path).write_text(json.dumps({"key": key, **fields}, indent=1))
+
+
+@dataclass(frozen=True)
+class PretrainSummary:
+    """What the results keep of the velocity pretraining (fresh or reused)."""
+
+    best_val_loss: float
+    best_epoch: int
+    epochs: int
+    n_windows: int
+    seconds: float
+    reused: bool = False
+
+
+def stage_pretrain(args, work: Path) -> tuple[Path, PretrainSummary]:
+    """Velocity pretraining on free drives over the training terrains; (checkpoint path, summary). A checkpoint in
+    ``work`` made with the same drives, settings and libraries is reused (``--retrain``: train again)."""
     terrains = [t for n, t in TERRAIN_CLASSES.items() if n != args.test_terrain]
     drives = [
         DriveConfig(terrain=t, duration_s=args.drive_s, seed=args.seed, run=r)
         for t in terrains
         for r in range(args.drives)
     ]
+    cfg = TrainConfig(epochs=args.pretrain_epochs, seed=args.seed, num_threads=args.threads)
+    path = work / "pretrained_velocity.pt"
+    key = {
+        "drives": [_jsonable(d) for d in drives],
+        "train": _jsonable(cfg),
+        "software": software_versions(_KEY_SOFTWARE),
+    }
+    if (rec := cached_record(path, key, getattr(args, "retrain", False))) is not None:
+        summary = PretrainSummary(**{**rec["summary"], "reused": True})
+        log(
+            f"pretrain: reusing {path} (best val MSE {summary.best_val_loss:.4f} (m/s)^2, "
+            f"trained in {summary.seconds:.0f} s)"
+        )
+        return path, summary
     t0 = time.time()
     results = run_tasks(_drive, drives, jobs=args.jobs, desc="pretrain drives", unit="drive", catch=())
     parts = [r.value for r in results]
@@ -112,20 +174,27 @@ def stage_pretrain(args, work: Path):
         f"pretrain: {len(drives)} drives on {[t.name for t in terrains]} -> {len(X6)} windows "
         f"in {time.time() - t0:.0f} s"
     )
-    cfg = TrainConfig(epochs=args.pretrain_epochs, seed=args.seed, num_threads=args.threads)
     result = pretrain_velocity(X6, v, cfg, progress=True)
     save_checkpoint(
-        work / "pretrained_velocity.pt",
+        path,
         result.to_checkpoint(
             task="velocity",
             training_data={"drives": len(drives), "terrains": [t.name for t in terrains], "windows": int(len(X6))},
         ),
     )
+    summary = PretrainSummary(
+        best_val_loss=float(result.best_val_loss),
+        best_epoch=int(result.best_epoch),
+        epochs=len(result.val_losses),
+        n_windows=int(result.n_train + result.n_val),
+        seconds=float(result.seconds),
+    )
+    save_record(path, key, summary={k: v for k, v in asdict(summary).items() if k != "reused"})
     log(
         f"pretrain: best val MSE {result.best_val_loss:.4f} (m/s)^2 at epoch {result.best_epoch + 1}, "
         f"{result.seconds:.0f} s"
     )
-    return result
+    return path, summary
 
 
 VARIANTS = {
@@ -142,16 +211,39 @@ class VariantTask:
     name: str
     parts: protocol.Split
     pcfg: protocol.ProtocolConfig
-    pretrained: object  # the velocity-pretraining TrainResult (used where VARIANTS[name] says so)
+    pretrained: Path | None  # the velocity-pretraining checkpoint (used where VARIANTS[name] says so)
     c3_max: float
     out: Path  # checkpoint written here
     progress: bool
+    retrain: bool = False
+
+
+def variant_key(task: VariantTask) -> dict:
+    """What a variant's network depends on: its settings, the split's content (windows and labels), C3_max, the
+    bytes of the pretraining it starts from, and the numeric libraries."""
+    variant = VARIANTS[task.name]
+    return {
+        "variant": task.name,
+        **variant,
+        "protocol": _jsonable(task.pcfg),
+        "split": {k: getattr(task.parts, k).content_digest() for k in ("train", "val", "test")},
+        "c3_max": float(task.c3_max),
+        "pretrained_sha256": file_sha256(task.pretrained) if variant["pretrained"] and task.pretrained else None,
+        "software": software_versions(_KEY_SOFTWARE),
+    }
 
 
 def train_variant(task: VariantTask) -> tuple[np.ndarray, np.ndarray, dict, str]:
     """Fine-tune one variant, save its checkpoint; returns (test predictions (N,), validation predictions, timing
-    row, log line)."""
+    row, log line). A checkpoint at ``task.out`` made from this very :func:`variant_key` is scored instead of
+    trained again (a reproduction stopped part-way resumes)."""
     parts, variant = task.parts, VARIANTS[task.name]
+    key = variant_key(task)
+    if (rec := cached_record(task.out, key, task.retrain)) is not None:
+        est = StabilityEstimator.from_checkpoint(task.out)
+        timing = {**rec["timing"], "reused": True}
+        line = f"train {task.name}: reusing {task.out} (trained in {timing['seconds']:.0f} s)"
+        return est.predict(parts.test.X), est.predict(parts.val.X), timing, line
     pretrained = task.pretrained if variant["pretrained"] else None
     res = protocol.train_estimator(
         parts, task.pcfg, pretrained, zero_velocity=variant["zero_velocity"], progress=task.progress
@@ -165,6 +257,7 @@ def train_variant(task: VariantTask) -> tuple[np.ndarray, np.ndarray, dict, str]
         "best_epoch": res.best_epoch + 1,
         "seconds_per_epoch": res.seconds / max(1, len(res.val_losses)),
     }
+    save_record(task.out, key, timing=timing)
     line = f"train {task.name}: best val MSE {res.best_val_loss:.5f} at epoch {res.best_epoch + 1}, {res.seconds:.0f} s"
     return est.predict(parts.test.X), est.predict(parts.val.X), timing, line
 
@@ -176,7 +269,10 @@ def stage_train(args, work: Path, parts: protocol.Split, pcfg: protocol.Protocol
     if jobs > 1 and args.threads is None:
         pcfg = replace(pcfg, train=replace(pcfg.train, num_threads=1))
     tasks = [
-        VariantTask(name, parts, pcfg, pretrained, c3_max, work / f"{name}.pt", progress=jobs <= 1) for name in VARIANTS
+        VariantTask(
+            name, parts, pcfg, pretrained, c3_max, work / f"{name}.pt", jobs <= 1, getattr(args, "retrain", False)
+        )
+        for name in VARIANTS
     ]
     t0 = time.time()
     results = run_tasks(
@@ -206,8 +302,9 @@ def write_results(args, data: Dataset, parts, preds, val_preds, timings, pretrai
         "timings": timings,
         "pretrain": {
             "best_val_mse": pretrain_res.best_val_loss,
-            "epochs": len(pretrain_res.val_losses),
-            "n_windows": pretrain_res.n_train + pretrain_res.n_val,
+            "epochs": pretrain_res.epochs,
+            "n_windows": pretrain_res.n_windows,
+            "reused": pretrain_res.reused,
         },
         "config": {k: v for k, v in vars(args).items() if k not in ("work",)},
         "package_version": __version__,
@@ -374,6 +471,11 @@ def main(argv: list[str] | None = None) -> int:
     )
     ap.add_argument("--install-default", action="store_true", help="ship the IMUNet checkpoint as the default")
     ap.add_argument(
+        "--retrain",
+        action="store_true",
+        help="train the pretraining and every variant again, even where --work holds one made from the same inputs",
+    )
+    ap.add_argument(
         "--stop-after", choices=("simulate", "dataset"), default=None, help="stop after this stage (e.g. to grow data)"
     )
     args = ap.parse_args(argv)
@@ -386,7 +488,7 @@ def main(argv: list[str] | None = None) -> int:
     data = stage_dataset(args, args.work, bags)
     if args.stop_after == "dataset":
         return 0
-    pretrain_res = stage_pretrain(args, args.work)
+    pretrained, pretrain_res = stage_pretrain(args, args.work)
     pcfg = protocol.ProtocolConfig(
         test_terrain=args.test_terrain,
         seed=args.seed,
@@ -397,7 +499,7 @@ def main(argv: list[str] | None = None) -> int:
         f"split: {len(parts.train)} train, {len(parts.val)} val, {len(parts.test)} test; "
         f"balance:\n{parts.balance_summary}"
     )
-    preds, val_preds, timings = stage_train(args, args.work, parts, pcfg, pretrain_res, data.c3_max)
+    preds, val_preds, timings = stage_train(args, args.work, parts, pcfg, pretrained, data.c3_max)
     for name, model in protocol.fit_baselines(parts, args.seed).items():
         preds[name], val_preds[name] = model.predict(parts.test.X), model.predict(parts.val.X)
     out = write_results(args, data, parts, preds, val_preds, timings, pretrain_res)
