@@ -82,6 +82,10 @@ def _cpu_s() -> float:
     return r.ru_utime + r.ru_stime
 
 
+def _row_name(width: int, height: int, exposure_s: float) -> str:
+    return f"{width}x{height}" + (f", {exposure_s * 1e3:.1f} ms exposure" if exposure_s else "")
+
+
 def _record(args: tuple[int, int, float, float]) -> list[dict]:
     """The trial in this (fresh) process, then the next run of the same cell (what a grid worker sees next)."""
     return [_record_one(args, run, "first trial of the process" if run == 0 else "next trial") for run in (0, 1)]
@@ -104,7 +108,7 @@ def _record_one(args: tuple[int, int, float, float], run: int, what: str) -> dic
     rss_mb = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
     raw = _raw_steps(cfg, int(round((summary.duration_s + cfg.settle_s) * 600)))
     return {
-        "res": f"{width}x{height}{f', {exposure_s * 1e3:.1f} ms exposure' if exposure_s else ''} ({what})",
+        "res": f"{_row_name(width, height, exposure_s)} ({what})",
         "sim_s": summary.duration_s,
         "wall_s": wall,
         "cpu_s": cpu,
@@ -129,7 +133,7 @@ def recording_throughput(distance: float, rounds: int = 3) -> list[dict]:
             with ctx.Pool(1) as pool:  # a fresh process each, so peak memory is per trial
                 for r in pool.apply(_record, ((*g[:2], distance, g[2]),)):
                     runs.setdefault(r["res"], []).append(r)
-    order = [f"{w}x{h}{f', {e * 1e3:.1f} ms exposure' if e else ''}" for w, h, e in groups]
+    order = [_row_name(w, h, e) for w, h, e in groups]
     out = []
     for res in sorted(runs, key=lambda r: (order.index(r.split(" (")[0]), r)):
         rs = runs[res]

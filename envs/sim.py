@@ -521,11 +521,9 @@ class RobotSim:
     def _send_frame(self, sink: SensorSink, t_ns: int, rgb: np.ndarray, blur_px: np.ndarray | None) -> None:
         cam = self.world.camera
         if getattr(type(sink), "image_rgb", None) is not None:  # it blurs and encodes (e.g. on its writer thread)
-            if blur_px is None:
-                sink.image_rgb(t_ns, rgb, cam.jpeg_quality, self.camera_K, cam.width, cam.height)
-            else:
-                prepare = functools.partial(apply_motion_blur, shift_px=blur_px)
-                sink.image_rgb(t_ns, rgb, cam.jpeg_quality, self.camera_K, cam.width, cam.height, prepare=prepare)
+            # sharp frames pass no ``prepare``, so a sink written before the exposure existed keeps working
+            blur = {} if blur_px is None else {"prepare": functools.partial(apply_motion_blur, shift_px=blur_px)}
+            sink.image_rgb(t_ns, rgb, cam.jpeg_quality, self.camera_K, cam.width, cam.height, **blur)
         else:
             if blur_px is not None:
                 rgb = apply_motion_blur(rgb, blur_px)

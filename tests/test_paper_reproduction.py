@@ -38,7 +38,7 @@ def test_stage_train_on_two_processes_matches_one(tmp_path, run):
     for jobs in (1, 2):
         work = tmp_path / f"jobs{jobs}"
         work.mkdir()
-        args = argparse.Namespace(jobs=jobs, threads=None)
+        args = argparse.Namespace(jobs=jobs, threads=None, retrain=False)
         preds, val_preds, timings = run.stage_train(args, work, parts, pcfg, None, data.c3_max)
         assert set(preds) == set(run.VARIANTS) == {p.stem for p in work.glob("*.pt")}
         assert all(p.shape == (len(parts.test),) for p in preds.values())

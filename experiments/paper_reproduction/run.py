@@ -158,7 +158,7 @@ def stage_pretrain(args, work: Path) -> tuple[Path, PretrainSummary]:
         "train": _jsonable(cfg),
         "software": software_versions(_KEY_SOFTWARE),
     }
-    if (rec := cached_record(path, key, getattr(args, "retrain", False))) is not None:
+    if (rec := cached_record(path, key, args.retrain)) is not None:
         summary = PretrainSummary(**{**rec["summary"], "reused": True})
         log(
             f"pretrain: reusing {path} (best val MSE {summary.best_val_loss:.4f} (m/s)^2, "
@@ -269,9 +269,7 @@ def stage_train(args, work: Path, parts: protocol.Split, pcfg: protocol.Protocol
     if jobs > 1 and args.threads is None:
         pcfg = replace(pcfg, train=replace(pcfg.train, num_threads=1))
     tasks = [
-        VariantTask(
-            name, parts, pcfg, pretrained, c3_max, work / f"{name}.pt", jobs <= 1, getattr(args, "retrain", False)
-        )
+        VariantTask(name, parts, pcfg, pretrained, c3_max, work / f"{name}.pt", jobs <= 1, args.retrain)
         for name in VARIANTS
     ]
     t0 = time.time()
