@@ -8,6 +8,7 @@ trial) and white noise. The GNSS reports the antenna (base_link origin) in WGS-8
 from __future__ import annotations
 
 import os
+import threading
 from dataclasses import dataclass
 
 import cv2
@@ -189,37 +190,95 @@ _SKY_BINS = 1025
 _SKY_GRID_PX = 8
 
 
+@dataclass(frozen=True)
+class RawFrame:
+    """A label-camera frame as read back from GL, not yet developed (see :meth:`develop`).
+
+    Attributes:
+        gl_rgb: (H, W, 3) uint8 RGB in GL row order (bottom row first), the sky not yet filled in.
+        sky_mask: (H, W) uint8, 255 where nothing was drawn (the depth buffer at its clear value); None when
+            the renderer rasterises the skybox.
+        sky_grid: (ceil(H / 8), ceil(W / 8), 3) uint8 sky colours of the frame's view rays on a coarse grid,
+            GL row order; None with ``sky_mask``.
+    """
+
+    gl_rgb: np.ndarray
+    sky_mask: np.ndarray | None = None
+    sky_grid: np.ndarray | None = None
+
+    def develop(self) -> np.ndarray:
+        """(H, W, 3) uint8 RGB, as :meth:`LabelRenderer.render` returns it: the sky filled in, top row first,
+        a channel-reversed view of a new BGR array. Uses nothing but this frame, so any thread may call it
+        (the bag's writer thread does, beside the JPEG encoding)."""
+        gl = self.gl_rgb
+        if self.sky_mask is not None:
+            h, w = gl.shape[:2]
+            cv2.copyTo(cv2.resize(self.sky_grid, (w, h), interpolation=cv2.INTER_LINEAR), self.sky_mask, gl)
+        return cv2.cvtColor(cv2.flip(gl, 0), cv2.COLOR_RGB2BGR)[:, :, ::-1]
+
+
 class LabelRenderer:
-    """Offscreen renderer of a label camera: a ``mujoco.Renderer`` whose GL context draws planes coarsely.
+    """Offscreen renderer of a label camera: ``mujoco.Renderer``'s pixels, drawn cheaply.
 
     The pixels are those of a plain ``mujoco.Renderer`` with shadows and reflections off: the scene within
     1 grey level (where the fine plane grid rounds differently), the sky within :data:`SKY_TOLERANCE` grey
-    levels. Two things make a frame cheap under Mesa's software rasteriser:
+    levels. Three things make a frame cheap under Mesa's software rasteriser:
 
     - the visual planes' meshes are built with :data:`PLANE_RENDER_CELLS` cells per side (the model itself is
       left unchanged);
     - the skybox is not rasterised (about half of a 640x480 frame's cost): the pixels nothing was drawn on
       (depth buffer at its clear value) are filled with the skybox's own colours, looked up by each pixel's
       elevation angle in a table measured from one frame rendered with the skybox on (the gradient skybox
-      depends on elevation only). ``synthetic_sky=False`` rasterises the skybox.
+      depends on elevation only). ``synthetic_sky=False`` rasterises the skybox;
+    - a GL context may be borrowed (``gl_context``, e.g. :func:`thread_gl_context`): Mesa then compiles its
+      shaders once for all the renderers made on it, instead of once per renderer (about 0.3 s each), which a
+      worker recording trial after trial pays otherwise.
+
+    Args:
+        model: The model (its ``visual/global`` offscreen buffer must hold ``width`` x ``height``).
+        height, width: Image size (px).
+        synthetic_sky: Fill the sky in instead of rasterising the skybox.
+        gl_context: A current-able ``mujoco.gl_context.GLContext`` to draw on, left open by :meth:`close`;
+            None: the renderer makes its own and frees it on :meth:`close`.
 
     The interface is ``mujoco.Renderer``'s: ``update_scene``, ``render``, ``close``, ``scene`` and
-    ``_mjr_context`` (for ``mjr_uploadHField``/``mjr_uploadTexture``).
+    ``_mjr_context`` (for ``mjr_uploadHField``/``mjr_uploadTexture``); :meth:`begin` / :meth:`finish` split a
+    frame so the rasteriser draws while the caller steps the physics.
     """
 
-    def __init__(self, model, height: int, width: int, *, synthetic_sky: bool = True) -> None:
+    def __init__(self, model, height: int, width: int, *, synthetic_sky: bool = True, gl_context=None) -> None:
         import mujoco
+        from mujoco import gl_context as gl
 
+        if width > model.vis.global_.offwidth or height > model.vis.global_.offheight:
+            raise ValueError(
+                f"Image {width}x{height} exceeds the model's offscreen buffer "
+                f"{model.vis.global_.offwidth}x{model.vis.global_.offheight} (<visual><global offwidth offheight>)."
+            )
+        self._model = model
+        self._rect = mujoco.MjrRect(0, 0, width, height)
+        self._scene = mujoco.MjvScene(model=model, maxgeom=10000)
+        self._cameras: dict[int | str, mujoco.MjvCamera] = {}
+        self._mjr_context = None
+        self._owns_gl = gl_context is None and gl.GLContext is not None
+        self._gl_context = gl.GLContext(width, height) if self._owns_gl else gl_context
         planes = np.flatnonzero(model.geom_type == mujoco.mjtGeom.mjGEOM_PLANE)
         grid = model.geom_size[planes, 2].copy()
         coarse = 2 * model.geom_size[planes, :2].max(axis=1) / PLANE_RENDER_CELLS
         model.geom_size[planes, 2] = np.maximum(grid, coarse)
         try:  # the GL context builds the plane meshes now; the model gets its own values back
-            self._r = mujoco.Renderer(model, height, width)
+            if self._gl_context is not None:
+                self._gl_context.make_current()
+            self._mjr_context = mujoco.MjrContext(model, mujoco.mjtFontScale.mjFONTSCALE_150.value)
+            mujoco.mjr_setBuffer(mujoco.mjtFramebuffer.mjFB_OFFSCREEN.value, self._mjr_context)
+            self._mjr_context.readDepthMap = mujoco.mjtDepthMap.mjDEPTH_ZEROFAR
+        except BaseException:
+            self.close()
+            raise
         finally:
             model.geom_size[planes, 2] = grid
         self._gl_rgb = np.empty((height, width, 3), dtype=np.uint8)
-        flags = self._r.scene.flags
+        flags = self._scene.flags
         flags[mujoco.mjtRndFlag.mjRND_SHADOW] = False
         flags[mujoco.mjtRndFlag.mjRND_REFLECTION] = False
         has_sky = bool(np.any(model.tex_type == mujoco.mjtTexture.mjTEXTURE_SKYBOX))
@@ -227,22 +286,55 @@ class LabelRenderer:
         self._depth = np.empty((height, width), dtype=np.float32) if self._synthetic_sky else None
         self._sky_table: np.ndarray | None = None  # (bins, 3) RGB per elevation bin, from the first frame
         self._ray_grids: dict[tuple, tuple[np.ndarray, np.ndarray, np.ndarray]] = {}
-        self._zero = np.zeros((height, width), dtype=np.float32) if self._synthetic_sky else None
         self._begun = False  # a begin() not yet finished
         if self._synthetic_sky:
             flags[mujoco.mjtRndFlag.mjRND_SKYBOX] = False
 
     @property
     def scene(self):
-        return self._r.scene
+        return self._scene
 
-    @property
-    def _mjr_context(self):
-        return self._r._mjr_context
+    def _make_current(self) -> None:
+        """Make the GL context current on this thread with this renderer's offscreen buffer bound (another
+        renderer on a borrowed context may have bound its own)."""
+        import mujoco
+
+        if self._gl_context is not None:
+            self._gl_context.make_current()
+        if not self._owns_gl:
+            mujoco.mjr_setBuffer(mujoco.mjtFramebuffer.mjFB_OFFSCREEN.value, self._mjr_context)
+
+    def _camera(self, camera):
+        """The ``MjvCamera`` of a camera id or name (-1: the free camera), made once per camera."""
+        import mujoco
+
+        if isinstance(camera, mujoco.MjvCamera):
+            return camera
+        cam = self._cameras.get(camera)
+        if cam is None:
+            m = self._model
+            cid = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_CAMERA, camera) if isinstance(camera, str) else int(camera)
+            if isinstance(camera, str) and cid == -1:
+                raise ValueError(f'The camera "{camera}" does not exist.')
+            if not -1 <= cid < m.ncam:
+                raise ValueError(f"The camera id {cid} is out of range [-1, {m.ncam}).")
+            cam = self._cameras[camera] = mujoco.MjvCamera()
+            cam.fixedcamid = cid
+            if cid == -1:
+                cam.type = mujoco.mjtCamera.mjCAMERA_FREE
+                mujoco.mjv_defaultFreeCamera(m, cam)
+            else:
+                cam.type = mujoco.mjtCamera.mjCAMERA_FIXED
+        return cam
 
     def update_scene(self, data, camera=-1, scene_option=None) -> None:
-        """``mujoco.Renderer.update_scene``."""
-        self._r.update_scene(data, camera=camera, scene_option=scene_option)
+        """``mujoco.Renderer.update_scene``: ``camera`` an id, a name or an ``MjvCamera``."""
+        import mujoco
+
+        opt = scene_option if scene_option is not None else mujoco.MjvOption()
+        mujoco.mjv_updateScene(
+            self._model, data, opt, None, self._camera(camera), mujoco.mjtCatBit.mjCAT_ALL.value, self._scene
+        )
 
     def render(self) -> np.ndarray:
         """(H, W, 3) uint8 RGB of the last ``update_scene``, as a view of a BGR image.
@@ -260,32 +352,35 @@ class LabelRenderer:
         reads it back. ``begin(); finish()`` gives exactly :meth:`render`'s pixels."""
         import mujoco
 
-        r = self._r
-        if r._mjr_context is None:
+        if self._mjr_context is None:
             raise RuntimeError("render cannot be called after close.")
-        if r._gl_context:
-            r._gl_context.make_current()
+        self._make_current()
         if self._synthetic_sky and self._sky_table is None:
             self._sky_table = self._measure_sky()
-        mujoco.mjr_render(r._rect, r.scene, r._mjr_context)
+        mujoco.mjr_render(self._rect, self._scene, self._mjr_context)
         _gl_flush()
         self._begun = True
 
     def finish(self) -> np.ndarray:
         """The frame :meth:`begin` started, as :meth:`render` returns it (waits for the rasteriser)."""
+        return self.finish_raw().develop()
+
+    def finish_raw(self) -> RawFrame:
+        """The frame :meth:`begin` started, read back but not developed: ``finish_raw().develop()`` is
+        :meth:`finish`'s image. The read-back waits for the rasteriser; developing (sky, flip, channel order,
+        about 1 ms of a 640x480 frame) can then run on another thread."""
         import mujoco
 
         if not self._begun:
             raise RuntimeError("LabelRenderer.finish() needs a begin() first.")
         self._begun = False
-        r = self._r
-        if r._gl_context:
-            r._gl_context.make_current()
-        mujoco.mjr_readPixels(self._gl_rgb, self._depth, r._rect, r._mjr_context)  # bottom row first; depth: sky
-        if self._synthetic_sky:
-            cv2.copyTo(self._sky_rgb(), cv2.compare(self._depth, self._zero, cv2.CMP_LE), self._gl_rgb)
-        bgr = cv2.cvtColor(cv2.flip(self._gl_rgb, 0), cv2.COLOR_RGB2BGR)
-        return bgr[:, :, ::-1]
+        self._make_current()
+        gl_rgb = np.empty_like(self._gl_rgb)  # the frame's own: it may be developed after the next read-back
+        mujoco.mjr_readPixels(gl_rgb, self._depth, self._rect, self._mjr_context)  # bottom row first; depth: sky
+        if not self._synthetic_sky:
+            return RawFrame(gl_rgb)
+        sky_grid = self._sky_table[self._bin(self._sin_elevation(_SKY_GRID_PX))]
+        return RawFrame(gl_rgb, cv2.compare(self._depth, 0.0, cv2.CMP_LE), sky_grid)
 
     # ------------------------------------------------------------------ synthesised sky
 
@@ -296,7 +391,7 @@ class LabelRenderer:
         near plane has the length ``sqrt(n^2 + x^2 + y^2)`` whatever the pose: three fixed grids per frustum,
         weighted by the world z components of ``f``, ``r`` and ``u``.
         """
-        cam = self._r.scene.camera[0]
+        cam = self._scene.camera[0]
         key = (step, cam.frustum_center, cam.frustum_width, cam.frustum_bottom, cam.frustum_top, cam.frustum_near)
         if key not in self._ray_grids:
             h, w = self._gl_rgb.shape[:2]
@@ -314,14 +409,14 @@ class LabelRenderer:
         """(bins, 3) uint8 skybox colour per sin(elevation) bin, from this frame rendered once with the skybox on."""
         import mujoco
 
-        r, flags = self._r, self._r.scene.flags
-        mujoco.mjr_render(r._rect, r.scene, r._mjr_context)
-        mujoco.mjr_readPixels(self._gl_rgb, self._depth, r._rect, r._mjr_context)
+        flags, rect, ctx = self._scene.flags, self._rect, self._mjr_context
+        mujoco.mjr_render(rect, self._scene, ctx)
+        mujoco.mjr_readPixels(self._gl_rgb, self._depth, rect, ctx)
         sky = self._depth <= 0.0
         flags[mujoco.mjtRndFlag.mjRND_SKYBOX] = True
         try:
-            mujoco.mjr_render(r._rect, r.scene, r._mjr_context)
-            mujoco.mjr_readPixels(self._gl_rgb, None, r._rect, r._mjr_context)
+            mujoco.mjr_render(rect, self._scene, ctx)
+            mujoco.mjr_readPixels(self._gl_rgb, None, rect, ctx)
         finally:
             flags[mujoco.mjtRndFlag.mjRND_SKYBOX] = False
         if not sky.any():  # no sky in view: a neutral table (never used until the sky shows)
@@ -340,15 +435,22 @@ class LabelRenderer:
     def _bin(sin_elevation: np.ndarray) -> np.ndarray:
         return np.clip(((sin_elevation + 1) * 0.5 * (_SKY_BINS - 1) + 0.5).astype(np.intp), 0, _SKY_BINS - 1)
 
-    def _sky_rgb(self) -> np.ndarray:
-        """(H, W, 3) uint8 sky colours of this frame's view rays, GL row order."""
-        assert self._sky_table is not None
-        grid = self._sky_table[self._bin(self._sin_elevation(_SKY_GRID_PX))]
-        h, w = self._gl_rgb.shape[:2]
-        return cv2.resize(grid, (w, h), interpolation=cv2.INTER_LINEAR)
-
     def close(self) -> None:
-        self._r.close()
+        """Free the GL resources (and the GL context, unless it was borrowed); safe to call twice."""
+        ctx, self._mjr_context = self._mjr_context, None
+        if ctx is not None:
+            if self._gl_context is not None:
+                self._gl_context.make_current()
+            ctx.free()
+        if self._owns_gl and self._gl_context is not None:
+            self._gl_context.free()
+        self._gl_context = None
+
+    def __del__(self) -> None:
+        try:
+            self.close()
+        except Exception:  # interpreter shutdown: the GL library may be gone already
+            pass
 
 
 def _gl_flush() -> None:
@@ -358,16 +460,39 @@ def _gl_flush() -> None:
     GL.glFlush()
 
 
-def make_renderer(model, width: int, height: int):
+def thread_gl_context(width: int = 640, height: int = 480):
+    """This thread's offscreen GL context of at least ``width`` x ``height`` px, made on first use and kept for
+    the thread's life, for :class:`LabelRenderer` to borrow (None where MuJoCo makes no context, as
+    ``mujoco.Renderer``). A process that renders trial after trial (a grid worker) then compiles Mesa's shaders
+    once; the pixels are the same as on a context of their own (tested). A GL context is current on one thread
+    at a time, hence one per thread."""
+    from mujoco import gl_context as gl
+
+    if gl.GLContext is None:
+        return None
+    contexts = _THREAD_GL.__dict__.setdefault("contexts", {})
+    key = (int(width), int(height))
+    if key not in contexts:
+        contexts[key] = gl.GLContext(*key)
+    return contexts[key]
+
+
+#: Per-thread offscreen GL contexts of :func:`thread_gl_context` (a cache of a resource: it changes no pixel).
+_THREAD_GL = threading.local()
+
+
+def make_renderer(model, width: int, height: int, *, share_gl_context: bool = True):
     """A :class:`LabelRenderer` for the label camera and its scene option, or a one-line :class:`RenderError`.
 
     The scene option shows geom group 2 only (marker board, post, ground visual); no shadows or reflections.
+    ``share_gl_context``: draw on this thread's :func:`thread_gl_context` (False: a context of its own).
     """
     import mujoco
 
     backend = os.environ.get("MUJOCO_GL", "(unset)")
     try:
-        renderer = LabelRenderer(model, height, width)
+        ctx = thread_gl_context(width, height) if share_gl_context else None
+        renderer = LabelRenderer(model, height, width, gl_context=ctx)
     except Exception as err:  # mujoco raises plain Exceptions from the GL layer
         first = str(err).splitlines()[0] if str(err) else type(err).__name__
         raise RenderError(

@@ -25,9 +25,9 @@ from __future__ import annotations
 
 import functools
 import math
-from collections.abc import Iterator, Sequence
+from collections.abc import Callable, Iterator, Sequence
 from dataclasses import dataclass, field
-from typing import Protocol
+from typing import Any, Protocol
 
 import cv2
 import mujoco
@@ -39,6 +39,7 @@ from stability_nav.envs.sensors import (
     GpsNoise,
     ImuModel,
     ImuNoise,
+    RawFrame,
     apply_motion_blur,
     make_renderer,
     rotation_blur_px,
@@ -71,6 +72,17 @@ def _sink_streams(sink) -> frozenset[str] | set[str]:
     return wants if isinstance(wants, (set, frozenset)) else SINK_STREAMS
 
 
+def _compose(steps: Sequence[Callable[[Any], np.ndarray]]) -> Callable[[Any], np.ndarray]:
+    """``steps`` applied in order (none: the identity)."""
+
+    def apply(frame):
+        for step in steps:
+            frame = step(frame)
+        return frame
+
+    return apply
+
+
 class SensorSink(Protocol):
     """Receives the simulator's messages in time order (stamps in ns, SI units, body-frame IMU)."""
 
@@ -85,12 +97,13 @@ class SensorSink(Protocol):
     def image(self, t_ns: int, jpeg: bytes, K: np.ndarray, width: int, height: int) -> None: ...
 
     # Optional: ``streams``, the names (of SINK_STREAMS) the sink records; the simulator samples only those
-    # (default: all). Optional: ``image_rgb(t_ns, rgb, jpeg_quality, K, width, height)`` receives the rendered
-    # (H, W, 3) uint8 RGB frame (which the sink then owns) instead of JPEG bytes, to encode it off the stepping
-    # thread (:class:`~stability_nav.io.bag_writer.BagSink` does; the bytes are those of
-    # :func:`~stability_nav.io.images.encode_jpeg`). A frame exposed while the camera turned
-    # (``CameraSpec.exposure_s``) comes with ``prepare=``, a callable (rgb -> rgb, the motion blur) the sink
-    # applies before encoding, so the blur too runs off the stepping thread.
+    # (default: all). Optional: ``image_rgb(t_ns, frame, jpeg_quality, K, width, height, prepare)`` receives the
+    # rendered frame instead of JPEG bytes, to develop and encode it off the stepping thread
+    # (:class:`~stability_nav.io.bag_writer.BagSink` does; the bytes are those of
+    # :func:`~stability_nav.io.images.encode_jpeg`): the sink owns ``frame`` and encodes ``prepare(frame)``, an
+    # (H, W, 3) uint8 RGB image. ``prepare`` develops the renderer's read-back
+    # (:meth:`~stability_nav.envs.sensors.RawFrame.develop`) and, for a frame exposed while the camera turned
+    # (``CameraSpec.exposure_s``), applies the motion blur.
 
 
 class _MemoryImages:
@@ -301,6 +314,7 @@ class RobotSim:
         )
         self.sensor_adr: dict[str, int] = {n: int(self.model.sensor(n).adr[0]) for n in IMU_SENSORS}
         self.camera_K = world.camera.K()
+        self._camera_id = int(self.model.camera("front_color").id)
         self._renderer, self._scene_opt = (
             make_renderer(self.model, world.camera.width, world.camera.height) if render else (None, None)
         )
@@ -308,7 +322,6 @@ class RobotSim:
         self._gps = GpsModel(self.gps_noise, rng_gps)
         self._overlap_camera = bool(overlap_camera)
         self._pending_frame: tuple[SensorSink, int, np.ndarray | None] | None = None  # (sink, stamp ns, blur px)
-        self._camera_id = int(self.model.camera("front_color").id)
         self._start = (tuple(start_xy_m), float(start_yaw_rad))
         self._clear_state()
         self._place(*self._start)
@@ -387,7 +400,7 @@ class RobotSim:
         if self._pending_frame is not None and self._renderer is not None:
             sink, t_ns, blur = self._pending_frame
             self._pending_frame = None
-            self._send_frame(sink, t_ns, self._renderer.finish(), blur)
+            self._send_frame(sink, t_ns, self._renderer.finish_raw(), blur)
 
     def close(self) -> None:
         """Send a frame still being drawn (see :meth:`flush`), then release the renderer (if any)."""
@@ -497,7 +510,7 @@ class RobotSim:
             blur = self._exposure_blur_px()
             if self._overlap_camera:
                 self.flush()
-                self._renderer.update_scene(self.data, camera="front_color", scene_option=self._scene_opt)
+                self._renderer.update_scene(self.data, camera=self._camera_id, scene_option=self._scene_opt)
                 self._renderer.begin()
                 self._pending_frame = (sink, t_ns, blur)
             else:
@@ -518,16 +531,19 @@ class RobotSim:
         self._shutter_xmat = None
         return blur
 
-    def _send_frame(self, sink: SensorSink, t_ns: int, rgb: np.ndarray, blur_px: np.ndarray | None) -> None:
+    def _send_frame(
+        self, sink: SensorSink, t_ns: int, frame: RawFrame | np.ndarray, blur_px: np.ndarray | None
+    ) -> None:
+        """Send a camera frame (a renderer's read-back, or an RGB image) to ``sink``, blurred by ``blur_px``."""
         cam = self.world.camera
-        if getattr(type(sink), "image_rgb", None) is not None:  # it blurs and encodes (e.g. on its writer thread)
-            # sharp frames pass no ``prepare``, so a sink written before the exposure existed keeps working
-            blur = {} if blur_px is None else {"prepare": functools.partial(apply_motion_blur, shift_px=blur_px)}
-            sink.image_rgb(t_ns, rgb, cam.jpeg_quality, self.camera_K, cam.width, cam.height, **blur)
+        steps = ([RawFrame.develop] if isinstance(frame, RawFrame) else []) + (
+            [] if blur_px is None else [functools.partial(apply_motion_blur, shift_px=blur_px)]
+        )
+        if getattr(type(sink), "image_rgb", None) is not None:  # it develops, blurs and encodes on its own thread
+            sink.image_rgb(t_ns, frame, cam.jpeg_quality, self.camera_K, cam.width, cam.height, _compose(steps))
         else:
-            if blur_px is not None:
-                rgb = apply_motion_blur(rgb, blur_px)
-            sink.image(t_ns, encode_jpeg(rgb, cam.jpeg_quality), self.camera_K, cam.width, cam.height)
+            jpeg = encode_jpeg(_compose(steps)(frame), cam.jpeg_quality)
+            sink.image(t_ns, jpeg, self.camera_K, cam.width, cam.height)
 
     # ------------------------------------------------------------------ state
 
@@ -590,7 +606,7 @@ class RobotSim:
         if self._renderer is None:
             raise ConfigError("RobotSim was built with render=False; pass render=True to render camera frames.")
         self.flush()
-        self._renderer.update_scene(self.data, camera="front_color", scene_option=self._scene_opt)
+        self._renderer.update_scene(self.data, camera=self._camera_id, scene_option=self._scene_opt)
         return self._renderer.render()
 
     def frame_jpeg(self) -> bytes:

@@ -72,7 +72,7 @@ class BagSink:
         topics: Topic names.
         imu_cov: (gyro_var, accel_var) for the Imu covariance diagonals.
         queue_size: Messages waiting at most for the writer (bounds memory: at 512 about 100 raw 640x480 frames
-            from :meth:`image_rgb`, ~90 MB).
+            from :meth:`image_rgb`, ~120 MB with their sky masks).
         threaded: Write on a writer thread (False: write in the caller's thread, the same bytes).
     """
 
@@ -146,11 +146,12 @@ class BagSink:
     def image(self, t_ns, jpeg, K, width, height) -> None:
         self._put(self._image, int(t_ns), bytes(jpeg), _copy(K), int(width), int(height))
 
-    def image_rgb(self, t_ns, rgb, jpeg_quality, K, width, height, prepare=None) -> None:
-        """A rendered (H, W, 3) uint8 RGB frame (the sink owns it): JPEG-encoded on the writer thread, so the
-        encoding overlaps the simulation of the next frame (``cv2.imencode`` releases the GIL). ``prepare``
-        (rgb -> rgb, e.g. the exposure's motion blur) is applied first, on the writer thread too."""
-        self._put(self._image_rgb, int(t_ns), rgb, int(jpeg_quality), _copy(K), int(width), int(height), prepare)
+    def image_rgb(self, t_ns, frame, jpeg_quality, K, width, height, prepare=None) -> None:
+        """A rendered frame (the sink owns it): ``prepare(frame)`` (or ``frame`` itself when ``prepare`` is None),
+        an (H, W, 3) uint8 RGB image, is JPEG-encoded on the writer thread, so developing, blurring and encoding
+        overlap the simulation of the next frame (``cv2`` releases the GIL). ``prepare``: e.g. the label
+        renderer's :meth:`~stability_nav.envs.sensors.RawFrame.develop`, then the exposure's motion blur."""
+        self._put(self._image_rgb, int(t_ns), frame, int(jpeg_quality), _copy(K), int(width), int(height), prepare)
 
     # ------------------------------------------------------------------ serialisation (writer thread)
 
@@ -198,9 +199,8 @@ class BagSink:
         )
         self._write("odom", t_ns, msg)
 
-    def _image_rgb(self, t_ns, rgb, jpeg_quality, K, width, height, prepare) -> None:
-        if prepare is not None:
-            rgb = prepare(rgb)
+    def _image_rgb(self, t_ns, frame, jpeg_quality, K, width, height, prepare) -> None:
+        rgb = frame if prepare is None else prepare(frame)
         self._image(t_ns, encode_jpeg(rgb, jpeg_quality), K, width, height)
 
     def _image(self, t_ns, jpeg, K, width, height) -> None:

@@ -71,3 +71,77 @@ def test_overlapped_camera_frames_equal_the_synchronous_ones_and_the_last_arrive
     (n_sync, t_sync, img_sync), (n_lap, t_lap, img_lap) = frames[False], frames[True]
     assert n_sync == 15 and n_lap == 14  # one frame still being drawn until close()
     assert t_lap == t_sync and img_lap == img_sync
+
+
+def test_renderers_sharing_this_threads_gl_context_draw_what_renderers_with_their_own_draw():
+    """Label renderers of two different trials on this thread's GL context, interleaved frame by frame and one
+    closed half-way, give the pixels (bit for bit) of renderers with contexts of their own; the context
+    outlives them."""
+    from stability_nav.envs.sensors import LabelRenderer, thread_gl_context
+
+    sims = []
+    for terrain, run in (("dirt", 0), ("grass", 1)):
+        cfg = TrialConfig(
+            terrain=TERRAIN_CLASSES[terrain],
+            run=run,
+            marker=MarkerSpec(distance_m=4.0),
+            camera=CameraSpec(width=160, height=120),
+        )
+        try:
+            sims.append(cfg.sim())
+        except RenderError as err:
+            pytest.skip(str(err))
+    shared = thread_gl_context(160, 120)
+    assert thread_gl_context(160, 120) is shared
+    own = [LabelRenderer(s.model, 120, 160) for s in sims]
+    borrowing = [LabelRenderer(s.model, 120, 160, gl_context=shared) for s in sims]
+    for s in sims:
+        s.command(1.5, 0.4)
+    for step in range(4):
+        for k in (0, 1) if step < 2 else (1,):  # the first trial ends after two frames, the second goes on
+            sims[k].advance(0.2)
+            _assert_same_frame(sims[k], borrowing[k], own[k])
+        if step == 1:
+            borrowing[0].close()
+    # the next trial of a worker on the same context (the sky table comes from a renderer's first frame, so the
+    # renderer it is compared with starts at the same frame)
+    _assert_same_frame(
+        sims[0], LabelRenderer(sims[0].model, 120, 160, gl_context=shared), LabelRenderer(sims[0].model, 120, 160)
+    )
+    for r in [borrowing[1], *own]:
+        r.close()
+    for s in sims:
+        s.close()
+
+
+def _assert_same_frame(sim, theirs, mine) -> None:
+    for r in (mine, theirs):
+        r.update_scene(sim.data, camera="front_color", scene_option=sim._scene_opt)
+    np.testing.assert_array_equal(theirs.render(), mine.render())
+
+
+def test_a_raw_frame_develops_to_the_rendered_image_on_another_thread():
+    from concurrent.futures import ThreadPoolExecutor
+
+    cfg = TrialConfig(
+        terrain=TERRAIN_CLASSES["dirt"], marker=MarkerSpec(distance_m=4.0), camera=CameraSpec(width=160, height=120)
+    )
+    try:
+        sim = cfg.sim()
+    except RenderError as err:
+        pytest.skip(str(err))
+    sim.command(1.0, 0.5)
+    r = sim._renderer
+    raws, images = [], []
+    for _ in range(3):
+        sim.advance(0.3)
+        r.update_scene(sim.data, camera="front_color", scene_option=sim._scene_opt)
+        images.append(np.ascontiguousarray(r.render()))
+        r.begin()
+        raws.append(r.finish_raw())  # each its own buffers: developed after the next frames were read back
+    with ThreadPoolExecutor(1) as pool:
+        developed = list(pool.map(lambda raw: np.ascontiguousarray(raw.develop()), raws))
+    for want, got in zip(images, developed, strict=True):
+        np.testing.assert_array_equal(got, want)
+    assert not np.array_equal(images[0], images[-1])  # the camera moved
+    sim.close()
