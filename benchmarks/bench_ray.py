@@ -16,6 +16,7 @@ import argparse
 import hashlib
 import importlib.util
 import os
+import resource
 import tempfile
 import time
 from pathlib import Path
@@ -38,10 +39,16 @@ def _digests(folder: Path) -> dict[str, str]:
     }
 
 
-def _run(grid: GridSpec, out: Path, jobs: int, cluster: str | None) -> float:
-    t0 = time.perf_counter()
+def _run(grid: GridSpec, out: Path, jobs: int, cluster: str | None) -> tuple[float, float]:
+    """(wall s, CPU s of this process and its finished children, all threads)."""
+    t0, c0 = time.perf_counter(), _cpu_s()
     simulate_grid(grid, out, jobs=jobs, cluster=cluster)
-    return time.perf_counter() - t0
+    return time.perf_counter() - t0, _cpu_s() - c0
+
+
+def _cpu_s() -> float:
+    own, kids = resource.getrusage(resource.RUSAGE_SELF), resource.getrusage(resource.RUSAGE_CHILDREN)
+    return own.ru_utime + own.ru_stime + kids.ru_utime + kids.ru_stime
 
 
 def main() -> None:
@@ -61,7 +68,7 @@ def main() -> None:
     with tempfile.TemporaryDirectory() as tmp:
         for jobs in (1, 2):
             out = Path(tmp) / f"pool{jobs}"
-            rows.append((f"process pool, jobs={jobs}", _run(grid, out, jobs, None)))
+            rows.append((f"process pool, jobs={jobs}", *_run(grid, out, jobs, None)))
             ref = ref or _digests(out)
             assert _digests(out) == ref, "pool outputs differ"
         if importlib.util.find_spec("ray") is not None:
@@ -71,7 +78,7 @@ def main() -> None:
                 ray.init(num_cpus=cpus, include_dashboard=False, log_to_driver=False)
                 try:
                     out = Path(tmp) / f"ray{cpus}"
-                    rows.append((f"local Ray, num_cpus={cpus}", _run(grid, out, 1, "auto")))
+                    rows.append((f"local Ray, num_cpus={cpus}", *_run(grid, out, 1, "auto")))
                 finally:
                     ray.shutdown()
                 assert _digests(out) == ref, "Ray outputs differ from the local run"
@@ -85,10 +92,15 @@ def main() -> None:
         f"{tuple(round(x, 1) for x in load1)} at the end. Every run's bags and trial.json are byte-identical "
         "to the first run's (checked).",
         "",
+        f"One worker alone keeps {rows[0][2] / rows[0][1]:.1f} cores busy (the pool's jobs=1 run, in-process: CPU s "
+        "of all its threads over wall s; Mesa rasterises on its own threads, the bag's writer thread develops, "
+        "encodes and writes the frames), so on a machine of 2 cores a second worker can add little: the scaling "
+        "of per-trial work shows where there are more cores than one worker fills.",
+        "",
         "| backend | wall s | speed-up over 1 worker |",
         "|---|---:|---:|",
     ]
-    for i, (name, t) in enumerate(rows):
+    for i, (name, t, _) in enumerate(rows):
         one = rows[i - 1][1] if i % 2 else t
         lines.append(f"| {name} | {t:.1f} | {one / t:.2f}x |")
     a.out.parent.mkdir(parents=True, exist_ok=True)
