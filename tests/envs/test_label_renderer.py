@@ -14,19 +14,27 @@ from stability_nav.marker import MarkerSpec
 from stability_nav.terrain import TERRAIN_CLASSES
 
 
+def _sim(width: int, height: int, terrain: str = "dirt", run: int = 0):
+    """A rendering RobotSim of one trial (marker 4 m ahead), or the test skipped where no GL backend works."""
+    cfg = TrialConfig(
+        terrain=TERRAIN_CLASSES[terrain],
+        run=run,
+        marker=MarkerSpec(distance_m=4.0),
+        camera=CameraSpec(width=width, height=height),
+    )
+    try:
+        return cfg.sim()
+    except RenderError as err:
+        pytest.skip(str(err))
+
+
 def test_label_renderer_matches_a_plain_renderer_within_one_grey_level():
     import cv2
     import mujoco
 
     from stability_nav.envs.sensors import SKY_TOLERANCE
 
-    cfg = TrialConfig(
-        terrain=TERRAIN_CLASSES["dirt"], marker=MarkerSpec(distance_m=4.0), camera=CameraSpec(width=424, height=240)
-    )
-    try:
-        sim = cfg.sim()
-    except RenderError as err:
-        pytest.skip(str(err))
+    sim = _sim(424, 240)
     sizes = sim.model.geom_size.copy()
     plain = mujoco.Renderer(sim.model, 240, 424)
     plain.scene.flags[mujoco.mjtRndFlag.mjRND_SHADOW] = False
@@ -79,18 +87,7 @@ def test_renderers_sharing_this_threads_gl_context_draw_what_renderers_with_thei
     outlives them."""
     from stability_nav.envs.sensors import LabelRenderer, thread_gl_context
 
-    sims = []
-    for terrain, run in (("dirt", 0), ("grass", 1)):
-        cfg = TrialConfig(
-            terrain=TERRAIN_CLASSES[terrain],
-            run=run,
-            marker=MarkerSpec(distance_m=4.0),
-            camera=CameraSpec(width=160, height=120),
-        )
-        try:
-            sims.append(cfg.sim())
-        except RenderError as err:
-            pytest.skip(str(err))
+    sims = [_sim(160, 120, terrain, run) for terrain, run in (("dirt", 0), ("grass", 1))]
     shared = thread_gl_context(160, 120)
     assert thread_gl_context(160, 120) is shared
     own = [LabelRenderer(s.model, 120, 160) for s in sims]
@@ -123,13 +120,7 @@ def _assert_same_frame(sim, theirs, mine) -> None:
 def test_a_raw_frame_develops_to_the_rendered_image_on_another_thread():
     from concurrent.futures import ThreadPoolExecutor
 
-    cfg = TrialConfig(
-        terrain=TERRAIN_CLASSES["dirt"], marker=MarkerSpec(distance_m=4.0), camera=CameraSpec(width=160, height=120)
-    )
-    try:
-        sim = cfg.sim()
-    except RenderError as err:
-        pytest.skip(str(err))
+    sim = _sim(160, 120)
     sim.command(1.0, 0.5)
     r = sim._renderer
     raws, images = [], []
