@@ -729,9 +729,9 @@ class RoughTerrainNavEnv(gym.Env):
             flat = np.concatenate([img, np.full(img.shape[:2] + (nch - 3,), 255, np.uint8)], axis=2).ravel()
             m.tex_data[adr : adr + size] = flat
             if self._renderer is not None:
-                mujoco.mjr_uploadTexture(m, self._renderer._mjr_context, tid)
+                self._renderer.upload_texture(tid)
         if self._renderer is not None:
-            mujoco.mjr_uploadHField(m, self._renderer._mjr_context, 0)
+            self._renderer.upload_hfield(0)
 
     def _episode_recording(self) -> EpisodeRecording:
         tw = self._tw

@@ -241,9 +241,9 @@ class LabelRenderer:
         gl_context: A current-able ``mujoco.gl_context.GLContext`` to draw on, left open by :meth:`close`;
             None: the renderer makes its own and frees it on :meth:`close`.
 
-    The interface is ``mujoco.Renderer``'s: ``update_scene``, ``render``, ``close``, ``scene`` and
-    ``_mjr_context`` (for ``mjr_uploadHField``/``mjr_uploadTexture``); :meth:`begin` / :meth:`finish` split a
-    frame so the rasteriser draws while the caller steps the physics.
+    The interface is ``mujoco.Renderer``'s (``update_scene``, ``render``, ``close``, ``scene``), with
+    :meth:`upload_hfield` / :meth:`upload_texture` for model data changed after construction, and
+    :meth:`begin` / :meth:`finish` to split a frame so the rasteriser draws while the caller steps the physics.
     """
 
     def __init__(self, model, height: int, width: int, *, synthetic_sky: bool = True, gl_context=None) -> None:
@@ -303,6 +303,20 @@ class LabelRenderer:
             self._gl_context.make_current()
         if not self._owns_gl:
             mujoco.mjr_setBuffer(mujoco.mjtFramebuffer.mjFB_OFFSCREEN.value, self._mjr_context)
+
+    def upload_hfield(self, hfield_id: int = 0) -> None:
+        """Upload the model's height field ``hfield_id`` (after its data changed) to this renderer's GL context."""
+        import mujoco
+
+        self._make_current()
+        mujoco.mjr_uploadHField(self._model, self._mjr_context, int(hfield_id))
+
+    def upload_texture(self, tex_id: int) -> None:
+        """Upload the model's texture ``tex_id`` (after its data changed) to this renderer's GL context."""
+        import mujoco
+
+        self._make_current()
+        mujoco.mjr_uploadTexture(self._model, self._mjr_context, int(tex_id))
 
     def _camera(self, camera):
         """The ``MjvCamera`` of a camera id or name (-1: the free camera), made once per camera."""

@@ -392,7 +392,7 @@ class RobotSim:
     def _set_heightfield(self, hf: Heightfield) -> None:
         replace_heightfield(self.model, self.heightfield, hf)
         if self._renderer is not None:
-            mujoco.mjr_uploadHField(self.model, self._renderer._mjr_context, 0)
+            self._renderer.upload_hfield(0)
         self.heightfield = hf
 
     def flush(self) -> None:

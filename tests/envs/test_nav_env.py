@@ -220,3 +220,29 @@ def test_camera_episode_is_labelled_with_the_real_c3():
     assert len(rec.window_end_ns) == 21  # windows scored from t = 1 s (200 samples) to 3 s, one per 0.1 s step
     c3 = episode_c3(rec, c3_max=1.0)
     assert np.isfinite(c3) and c3 >= 0.0  # the board behind the goal is detected
+
+
+def test_chase_view_after_a_map_change_shows_the_new_map_whatever_context_was_current():
+    """The next reset's map (height field and class texture) is uploaded to the env's own renderer even when
+    another GL context was made current on this thread in between: the same frames as without that context."""
+    from stability_nav.envs.sensors import thread_gl_context
+
+    kw = {**SMALL, "render_mode": "rgb_array", "width": 96, "height": 72, "map_seed": [0, 1]}
+    frames = []
+    for other in (False, True):
+        e = RoughTerrainNavEnv(**kw)
+        e.reset(seed=0)
+        first = e.render()
+        if other:
+            thread_gl_context(32, 24).make_current()  # another renderer's context is current now
+        world = e._tw
+        for seed in range(1, 50):  # the map of a reset is drawn from its seed: go on until the other one comes
+            e.reset(seed=seed)
+            if e._tw is not world:
+                break
+        frames.append((first, e.render()))
+        e.close()
+    (first, want), (first_other, got) = frames
+    np.testing.assert_array_equal(first_other, first)
+    assert np.abs(want.astype(int) - first).max() > 20  # the map changed in view
+    np.testing.assert_array_equal(got, want)
