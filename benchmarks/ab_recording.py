@@ -66,7 +66,8 @@ def _one(root: Path, width: int, height: int) -> list[dict]:
     cmd = [sys.executable, "-c", _CHILD, str(root), str(HERE), str(width), str(height)]
     done = subprocess.run(cmd, capture_output=True, text=True, env=env, cwd=tempfile.gettempdir(), check=False)
     if done.returncode != 0:
-        sys.exit(f"ab_recording: the child for {root} failed: {(done.stderr or done.stdout).strip().splitlines()[-1]}")
+        last = ((done.stderr or done.stdout).strip().splitlines() or [f"exit status {done.returncode}"])[-1]
+        sys.exit(f"ab_recording: the child for {root} failed: {last}")
     return json.loads(done.stdout.strip().splitlines()[-1])
 
 

@@ -475,7 +475,7 @@ def _gl_flush() -> None:
 
 
 def thread_gl_context(width: int = 640, height: int = 480):
-    """This thread's offscreen GL context of at least ``width`` x ``height`` px, made on first use and kept for
+    """This thread's offscreen GL context of ``width`` x ``height`` px, made on first use and kept for
     the thread's life, for :class:`LabelRenderer` to borrow (None where MuJoCo makes no context, as
     ``mujoco.Renderer``). A process that renders trial after trial (a grid worker) then compiles Mesa's shaders
     once; the pixels are the same as on a context of their own (tested). A GL context is current on one thread

@@ -25,9 +25,9 @@ from __future__ import annotations
 
 import functools
 import math
-from collections.abc import Callable, Iterator, Sequence
+from collections.abc import Iterator, Sequence
 from dataclasses import dataclass, field
-from typing import Any, Protocol
+from typing import Protocol
 
 import cv2
 import mujoco
@@ -72,15 +72,10 @@ def _sink_streams(sink) -> frozenset[str] | set[str]:
     return wants if isinstance(wants, (set, frozenset)) else SINK_STREAMS
 
 
-def _compose(steps: Sequence[Callable[[Any], np.ndarray]]) -> Callable[[Any], np.ndarray]:
-    """``steps`` applied in order (none: the identity)."""
-
-    def apply(frame):
-        for step in steps:
-            frame = step(frame)
-        return frame
-
-    return apply
+def _develop(frame: RawFrame | np.ndarray, blur_px: np.ndarray | None = None) -> np.ndarray:
+    """(H, W, 3) uint8 RGB of a camera frame: a renderer's read-back developed, then blurred by ``blur_px``."""
+    rgb = frame.develop() if isinstance(frame, RawFrame) else frame
+    return rgb if blur_px is None else apply_motion_blur(rgb, blur_px)
 
 
 class SensorSink(Protocol):
@@ -536,13 +531,11 @@ class RobotSim:
     ) -> None:
         """Send a camera frame (a renderer's read-back, or an RGB image) to ``sink``, blurred by ``blur_px``."""
         cam = self.world.camera
-        steps = ([RawFrame.develop] if isinstance(frame, RawFrame) else []) + (
-            [] if blur_px is None else [functools.partial(apply_motion_blur, shift_px=blur_px)]
-        )
         if getattr(type(sink), "image_rgb", None) is not None:  # it develops, blurs and encodes on its own thread
-            sink.image_rgb(t_ns, frame, cam.jpeg_quality, self.camera_K, cam.width, cam.height, _compose(steps))
+            prepare = functools.partial(_develop, blur_px=blur_px)
+            sink.image_rgb(t_ns, frame, cam.jpeg_quality, self.camera_K, cam.width, cam.height, prepare)
         else:
-            jpeg = encode_jpeg(_compose(steps)(frame), cam.jpeg_quality)
+            jpeg = encode_jpeg(_develop(frame, blur_px), cam.jpeg_quality)
             sink.image(t_ns, jpeg, self.camera_K, cam.width, cam.height)
 
     # ------------------------------------------------------------------ state
