@@ -2,8 +2,8 @@
 
 The surface is an isotropic Gaussian random field whose 1-D profile PSD along the driving direction follows
 ISO 8608 (``G_d(n) = G_d(n0) (n/n0)^-w``) up to ``TerrainSpec.roughness_max_cpm`` (by default the standard's
-fit range, wavelengths >= 0.35 m), plus half-ellipsoid rock bumps and, for jointed concrete, a
-height offset per slab (joint faulting). Synthesis shapes white noise in the
+fit range, wavelengths >= 0.35 m), plus half-ellipsoid rock bumps, half-ellipsoid pits for potholes and, for
+jointed concrete, a height offset per slab (joint faulting). Synthesis shapes white noise in the
 Fourier domain, then rescales so that the measured profile PSD (Welch, averaged over rows) matches the class
 level over the band the field resolves. A circular pad around the start pose is kept free of rocks so each
 trial starts level, as real trials start on a cleared spot.
@@ -130,6 +130,31 @@ def _add_rocks(
         np.maximum(patch, base + bump, out=patch)
 
 
+def _add_potholes(
+    h: np.ndarray, xs: np.ndarray, ys: np.ndarray, spec: TerrainSpec, rng: np.random.Generator, keep_clear: tuple
+) -> None:
+    """Cut half-ellipsoid pits (``spec.potholes``) into ``h`` in place, none within ``keep_clear`` (x, y, r)."""
+    holes = spec.potholes
+    area = (xs[-1] - xs[0]) * (ys[-1] - ys[0])
+    count = rng.poisson(holes.density_per_m2 * area)
+    cx = rng.uniform(xs[0], xs[-1], count)
+    cy = rng.uniform(ys[0], ys[-1], count)
+    depth = rng.uniform(*holes.depth_range_m, count)
+    radius = rng.uniform(*holes.diameter_range_m, count) / 2
+    sx, sy, r_clear = keep_clear
+    far = np.hypot(cx - sx, cy - sy) > r_clear + radius
+    ground = h.copy()  # each pit's depth counts from the surface before any pit, so overlaps are no deeper
+    for x, y, dp, rr in zip(cx[far], cy[far], depth[far], radius[far], strict=True):
+        c0, c1 = np.searchsorted(xs, [x - rr, x + rr])
+        r0, r1 = np.searchsorted(ys, [y - rr, y + rr])
+        dx = (xs[c0:c1] - x)[None, :]
+        dy = (ys[r0:r1] - y)[:, None]
+        pit = dp * np.sqrt(np.clip(1.0 - (dx**2 + dy**2) / rr**2, 0.0, None))
+        patch = h[r0:r1, c0:c1]
+        base = ground[r0:r1, c0:c1].mean() if patch.size else 0.0
+        np.minimum(patch, base - pit, out=patch, where=pit > 0)
+
+
 def _slab_offsets(xs: np.ndarray, ys: np.ndarray, spec: TerrainSpec, rng: np.random.Generator) -> np.ndarray:
     """(nrow, ncol) height offsets (m): one uniform draw in +-fault/2 per slab of a randomly placed square grid."""
     length, fault = spec.slabs.length_m, spec.slabs.fault_m
@@ -188,4 +213,6 @@ def generate_heightfield(
     h = h * pad
     if spec.rocks.density_per_m2 > 0:
         _add_rocks(h, x_range_m[0], y_range_m[0], spec, rng, (*start_xy_m, start_pad_m))
+    if spec.potholes.density_per_m2 > 0:
+        _add_potholes(h, xs, ys, spec, rng, (*start_xy_m, start_pad_m))
     return Heightfield(heights_m=h.astype(np.float32), x0_m=x_range_m[0], y0_m=y_range_m[0], cell_m=cell)

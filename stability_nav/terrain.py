@@ -25,6 +25,10 @@ Why the default values are plausible (sources: ../shared/reference/terrain.md):
   barely do.
 * Rocks: scattered stones 3-12 cm high (about a fifth to three quarters of the 0.165 m wheel radius),
   5-15 cm in radius, 1.5 per m^2 ("a few per square metre in rocky patches"), as heightfield bumps.
+* Potholes (:class:`PotholeSpec`, off in the four classes): bowl-shaped pits sized by ASTM D6433's severity
+  table (diameter 0.1-0.75 m, depth 13-50 mm at low and medium severity), at a density that is the site's.
+  Plain class B pavement keeps C3 at 0, as do jointed slabs (``calibration_notes.md``); potholes are the
+  sourced pavement defect that moves the marker (``experiments/terrains/pavement_potholes.yaml``).
 * Coulomb friction priors (tyre on surface): concrete 0.85, dirt 0.6, grass 0.36.
 * Compliance: MuJoCo contact ``solref = (timeconst, dampratio)`` on the terrain geom. Pavement keeps
   MuJoCo's default stiffness (0.02 s); loose dirt is softer (0.03 s); grass softest (0.05 s) with more
@@ -96,6 +100,32 @@ class SlabSpec:
 
 
 @dataclass(frozen=True)
+class PotholeSpec:
+    """Scattered potholes: bowl-shaped holes in a paved surface, modelled as half-ellipsoid pits in the heightfield.
+
+    The size ranges follow the pothole severity table of ASTM D6433 (road and parking-lot pavement condition
+    index surveys): average diameter 100-200, 200-450 and 450-750 mm, maximum depth 13-25 mm (low severity),
+    25-50 mm (medium) and over 50 mm (high); the FHWA Distress Identification Manual for the LTPP (2003) rates
+    potholes by the same depths and calls a hole a pothole from 150 mm across. How many a surface has is a
+    property of the site; no standard gives a typical density.
+
+    Attributes:
+        density_per_m2: Mean number of potholes per square metre (Poisson); 0 = none.
+        depth_range_m: Uniform range of the depth at a pothole's centre (m).
+        diameter_range_m: Uniform range of pothole diameters (m).
+    """
+
+    density_per_m2: float = 0.0
+    depth_range_m: tuple[float, float] = (0.013, 0.025)
+    diameter_range_m: tuple[float, float] = (0.1, 0.45)
+
+
+#: Nested parts that are left out of :meth:`TerrainSpec.to_dict` while they are off, so the spec (and the trial
+#: metadata of every bag that records it) reads the same as before the part existed.
+_OPTIONAL_PARTS = ("potholes",)
+
+
+@dataclass(frozen=True)
 class TerrainSpec:
     """Physical parameters of one terrain class.
 
@@ -111,6 +141,7 @@ class TerrainSpec:
         solref_dampratio: Contact damping ratio.
         rocks: Rock field (density 0 = none).
         slabs: Concrete slab joints (length 0 = none).
+        potholes: Potholes in a paved surface (density 0 = none).
         cell_size_m: Heightfield cell size (m); 0.05 or finer resolves rocks.
         description: What the class stands for and why its values are plausible.
     """
@@ -124,6 +155,7 @@ class TerrainSpec:
     solref_dampratio: float = 1.0
     rocks: RockSpec = field(default_factory=RockSpec)
     slabs: SlabSpec = field(default_factory=SlabSpec)
+    potholes: PotholeSpec = field(default_factory=PotholeSpec)
     cell_size_m: float = 0.05
     description: str = ""
 
@@ -145,13 +177,29 @@ class TerrainSpec:
                 f"slabs.length_m must be 0 (none) or lie in [4 cells, 50 m], got {self.slabs.length_m!r}",
             ),
             (0 <= self.slabs.fault_m <= 0.05, f"slabs.fault_m must lie in [0, 0.05] m, got {self.slabs.fault_m!r}"),
+            (self.potholes.density_per_m2 >= 0, "potholes.density_per_m2 must be >= 0"),
+            (
+                _is_range(self.potholes.depth_range_m, 1e-9, 0.3),
+                f"potholes.depth_range_m must be (low, high) with 0 < low <= high <= 0.3 m, "
+                f"got {self.potholes.depth_range_m!r}",
+            ),
+            (
+                _is_range(self.potholes.diameter_range_m, 2 * self.cell_size_m, 5.0),
+                f"potholes.diameter_range_m must be (low, high) with 2 cells <= low <= high <= 5 m, "
+                f"got {self.potholes.diameter_range_m!r}",
+            ),
         ]
         for ok, msg in checks:
             if not ok:
                 raise ConfigError(f"Terrain {self.name!r}: {msg}.")
 
     def to_dict(self) -> dict:
-        return asdict(self)
+        """The spec as plain data; a part in ``_OPTIONAL_PARTS`` is left out while it is off (its defaults)."""
+        d = asdict(self)
+        for key in _OPTIONAL_PARTS:
+            if getattr(self, key) == type(getattr(self, key))():
+                del d[key]
+        return d
 
     @classmethod
     def from_dict(cls, d: dict) -> TerrainSpec:
@@ -172,15 +220,27 @@ class TerrainSpec:
             raise ConfigError("Terrain spec needs 'name' and 'roughness_gd0_m3' (or 'iso_class').")
         for key in _FLOAT_KEYS & set(d):
             d[key] = _as_float(key, d[key])
-        parts = {key: _part(d.pop(key, None), key, kind) for key, kind in (("rocks", RockSpec), ("slabs", SlabSpec))}
+        parts = {
+            key: _part(d.pop(key, None), key, kind)
+            for key, kind in (("rocks", RockSpec), ("slabs", SlabSpec), ("potholes", PotholeSpec))
+        }
         try:
             return cls(**parts, **d)
         except TypeError as err:
             raise ConfigError(f"Terrain spec is malformed: {err}.") from err
 
 
-def _part(value, key: str, kind: type) -> RockSpec | SlabSpec:
-    """A nested spec (``rocks``, ``slabs``) from a mapping, or a ConfigError naming the key."""
+def _is_range(r, lo: float, hi: float) -> bool:
+    """Whether ``r`` is a pair of numbers ``(a, b)`` with ``lo <= a <= b <= hi``."""
+    try:
+        a, b = (float(x) for x in r)
+    except (TypeError, ValueError):
+        return False
+    return lo <= a <= b <= hi
+
+
+def _part(value, key: str, kind: type) -> RockSpec | SlabSpec | PotholeSpec:
+    """A nested spec (``rocks``, ``slabs``, ``potholes``) from a mapping, or a ConfigError naming the key."""
     value = value or {}
     if not isinstance(value, dict):
         raise ConfigError(f"Terrain spec {key!r} must be a mapping.")

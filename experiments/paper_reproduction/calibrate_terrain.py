@@ -28,7 +28,7 @@ import numpy as np
 
 from stability_nav.envs.record import GridSpec, simulate_grid
 from stability_nav.estimator.labels.build import build_dataset
-from stability_nav.terrain import ISO8608_CLASSES, PASTURE_WAVINESS, TERRAIN_CLASSES, SlabSpec
+from stability_nav.terrain import ISO8608_CLASSES, PASTURE_WAVINESS, TERRAIN_CLASSES, PotholeSpec, SlabSpec
 
 HERE = Path(__file__).resolve().parent
 REPO = HERE.parents[1]
@@ -90,6 +90,7 @@ CANDIDATES = {
             waviness=PASTURE_WAVINESS,
         ),
     ),
+    "pavement": ("pavement", TERRAIN_CLASSES["pavement"]),
     # Pavement at the top of ISO 8608 class B ("good road, pavement", 32-128e-6 m^3).
     "pavement_B_upper": (
         "pavement",
@@ -106,6 +107,28 @@ CANDIDATES = {
         )
         for mm in (3, 6)
     },
+    # Pavement with potholes, sized by ASTM D6433's severity table (diameter 100-450 mm at low severity, depth
+    # 13-25 mm; 200-750 mm and 25-50 mm at medium). Their density is the site's: 0.2, 0.1 and 0.05 per m^2 (one
+    # in 5, 10 or 20 m^2 of a worn path or parking lot) are probes, not sourced values.
+    **{
+        f"pavement_potholes_low{suffix}": (
+            "pavement",
+            dataclasses.replace(
+                TERRAIN_CLASSES["pavement"],
+                name=f"pavement_potholes_low{suffix}",
+                potholes=PotholeSpec(density, depth_range_m=(0.013, 0.025), diameter_range_m=(0.1, 0.45)),
+            ),
+        )
+        for suffix, density in (("", 0.1), ("_dense", 0.2))
+    },
+    "pavement_potholes_medium": (
+        "pavement",
+        dataclasses.replace(
+            TERRAIN_CLASSES["pavement"],
+            name="pavement_potholes_medium",
+            potholes=PotholeSpec(density_per_m2=0.05, depth_range_m=(0.025, 0.05), diameter_range_m=(0.2, 0.75)),
+        ),
+    ),
     "dirt": ("dirt", _D),
     "dirt_E_upper": ("dirt", dataclasses.replace(_D, name="dirt_E_upper", roughness_gd0_m3=ISO8608_CLASSES["F"] / 2)),
     "dirt_E_upper_half": (  # geometric centre of E's upper half, sqrt(4096e-6 * 8192e-6)
@@ -142,17 +165,19 @@ def main() -> None:
         f"{a.runs} trials per cell, seed {a.seed}; raw window C3 mean, and its ratio to dirt_rocks at the same speed "
         f"beside the paper's (Table I means). Wall time {time.time() - t0:.0f} s.",
         "",
-        "| candidate | speed (m/s) | windows | mean C3 | / dirt_rocks (sim) | / dirt_rocks (paper) | sim / paper |",
-        "|---|---:|---:|---:|---:|---:|---:|",
+        "| candidate | speed (m/s) | windows | share C3 > 0 | max C3 | mean C3 | / dirt_rocks (sim) "
+        "| / dirt_rocks (paper) | sim / paper |",
+        "|---|---:|---:|---:|---:|---:|---:|---:|---:|",
     ]
     for n in names:
         cls = CANDIDATES[n][0]
         for v in speeds:
-            k = int(np.sum((data.terrain == n) & (data.speed == v)))
+            cell = data.c3[(data.terrain == n) & (data.speed == v)]
             r_sim = mean[(n, v)] / mean[("dirt_rocks", v)]
             r_paper = paper_mean(cls, v) / paper_mean("dirt_rocks", v)
             lines.append(
-                f"| {n} | {v:g} | {k} | {mean[(n, v)]:.4g} | {r_sim:.3f} | {r_paper:.3f} | {r_sim / r_paper:.2f} |"
+                f"| {n} | {v:g} | {cell.size} | {np.mean(cell > 0):.2f} | {cell.max():.4g} | {mean[(n, v)]:.4g} "
+                f"| {r_sim:.3f} | {r_paper:.3f} | {r_sim / r_paper:.2f} |"
             )
     lines += ["", "Candidates:", ""]
     for n in names:

@@ -1,6 +1,7 @@
 from __future__ import annotations
 
 import dataclasses
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -103,7 +104,6 @@ def test_malformed_terrain_file(tmp_path, text, match):
 
 
 def test_documented_example_terrain_file_loads():
-    from pathlib import Path
 
     spec = load_terrain(Path(__file__).resolve().parents[2] / "experiments" / "terrains" / "gravel.yaml")
     assert spec.name == "gravel" and spec.roughness_gd0_m3 == 1024e-6 and spec.rocks.height_range_m == (0.02, 0.06)
@@ -132,3 +132,48 @@ def test_slab_joints_step_the_surface_by_at_most_the_fault():
     assert not generate_heightfield(flat, np.random.default_rng(5), **RANGES).heights_m.any()
     t = TerrainSpec.from_dict({"name": "walk", "iso_class": "B", "slabs": {"length_m": 1.5, "fault_m": 0.004}})
     assert t.slabs == SlabSpec(1.5, 0.004) and TerrainSpec.from_dict(t.to_dict()) == t
+
+
+def test_potholes_cut_bowls_of_their_depth_and_size_away_from_the_start_pad():
+    from stability_nav.terrain import PotholeSpec
+
+    flat = TerrainSpec(name="flat", roughness_gd0_m3=0.0)
+    holes = PotholeSpec(density_per_m2=0.3, depth_range_m=(0.02, 0.04), diameter_range_m=(0.2, 0.5))
+    hf = generate_heightfield(dataclasses.replace(flat, potholes=holes), np.random.default_rng(3), **RANGES)
+    h = hf.heights_m
+    assert h.max() == 0.0 and -0.04 - 1e-6 <= h.min() < -0.03  # pits only, as deep as the deepest drawn
+    xs = hf.x0_m + np.arange(h.shape[1]) * hf.cell_m
+    ys = hf.y0_m + np.arange(h.shape[0]) * hf.cell_m
+    on_pad = np.hypot(xs[None, :], ys[:, None]) <= 0.8
+    assert not h[on_pad].any()  # the start pad stays level
+    pitted = np.mean(h < 0)  # 0.3 per m^2 of 0.2-0.5 m bowls: about 3 % of the surface
+    assert 0.01 < pitted < 0.08
+
+
+def test_a_terrain_without_potholes_serialises_as_before_the_part_existed():
+    from stability_nav.terrain import PotholeSpec
+
+    example = load_terrain(Path(__file__).resolve().parents[2] / "experiments" / "terrains" / "pavement_potholes.yaml")
+    assert example.potholes == PotholeSpec(0.05, (0.025, 0.05), (0.2, 0.75))
+
+    pavement = TERRAIN_CLASSES["pavement"]
+    assert "potholes" not in pavement.to_dict()  # so bags recorded before the part keep their metadata
+    pitted = dataclasses.replace(pavement, potholes=PotholeSpec(density_per_m2=0.05))
+    assert pitted.to_dict()["potholes"]["density_per_m2"] == 0.05
+    for t in (pavement, pitted):
+        assert TerrainSpec.from_dict(t.to_dict()) == t
+
+
+@pytest.mark.parametrize(
+    ("potholes", "match"),
+    [
+        ({"depth_range_m": [0.05, 0.01]}, "potholes.depth_range_m must be"),
+        ({"depth_range_m": [0.01]}, "potholes.depth_range_m must be"),
+        ({"diameter_range_m": [0.01, 0.2]}, "potholes.diameter_range_m must be"),
+        ({"density_per_m2": -1}, "potholes.density_per_m2 must be >= 0"),
+        ({"width": 1}, "'potholes' has unknown keys"),
+    ],
+)
+def test_malformed_potholes_name_the_key(potholes, match):
+    with pytest.raises(ConfigError, match=match):
+        TerrainSpec.from_dict({"name": "lot", "iso_class": "B", "potholes": potholes})
