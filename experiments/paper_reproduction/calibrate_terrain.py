@@ -136,6 +136,12 @@ CANDIDATES = {
         dataclasses.replace(_D, name="dirt_E_upper_half", roughness_gd0_m3=5793e-6),
     ),
     "dirt_rocks": ("dirt_rocks", TERRAIN_CLASSES["dirt_rocks"]),
+    # The same rocks on 2.5 cm cells: at 5 cm a rock of 5 cm radius is one raised grid point, a pyramid 10 cm
+    # wide; a resolution check of the rock model, not a new parameter.
+    "dirt_rocks_fine": (
+        "dirt_rocks",
+        dataclasses.replace(TERRAIN_CLASSES["dirt_rocks"], name="dirt_rocks_fine", cell_size_m=0.025),
+    ),
 }
 
 
@@ -165,9 +171,9 @@ def main() -> None:
         f"{a.runs} trials per cell, seed {a.seed}; raw window C3 mean, and its ratio to dirt_rocks at the same speed "
         f"beside the paper's (Table I means). Wall time {time.time() - t0:.0f} s.",
         "",
-        "| candidate | speed (m/s) | windows | share C3 > 0 | max C3 | mean C3 | / dirt_rocks (sim) "
+        "| candidate | speed (m/s) | windows | share C3 > 0 | 75 % C3 | max C3 | mean C3 | / dirt_rocks (sim) "
         "| / dirt_rocks (paper) | sim / paper |",
-        "|---|---:|---:|---:|---:|---:|---:|---:|---:|",
+        "|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|",
     ]
     for n in names:
         cls = CANDIDATES[n][0]
@@ -176,7 +182,8 @@ def main() -> None:
             r_sim = mean[(n, v)] / mean[("dirt_rocks", v)]
             r_paper = paper_mean(cls, v) / paper_mean("dirt_rocks", v)
             lines.append(
-                f"| {n} | {v:g} | {cell.size} | {np.mean(cell > 0):.2f} | {cell.max():.4g} | {mean[(n, v)]:.4g} "
+                f"| {n} | {v:g} | {cell.size} | {np.mean(cell > 0):.2f} | {np.percentile(cell, 75):.4g} "
+                f"| {cell.max():.4g} | {mean[(n, v)]:.4g} "
                 f"| {r_sim:.3f} | {r_paper:.3f} | {r_sim / r_paper:.2f} |"
             )
     lines += ["", "Candidates:", ""]
