@@ -195,14 +195,16 @@ class RawFrame:
     """A label-camera frame as read back from GL, not yet developed (see :meth:`develop`).
 
     Attributes:
-        gl_rgb: (H, W, 3) uint8 RGB in GL row order (bottom row first), the sky not yet filled in.
-        sky_mask: (H, W) uint8, 255 where nothing was drawn (the depth buffer at its clear value); None when
-            the renderer rasterises the skybox.
-        sky_grid: (ceil(H / 8), ceil(W / 8), 3) uint8 sky colours of the frame's view rays on a coarse grid,
-            GL row order; None with ``sky_mask``.
+        gl_pixels: GL row order (bottom row first), the sky not yet filled in: (H, W, 4) uint8 BGRA, alpha 0
+            where nothing was drawn (what the renderer reads back from a single-sample buffer, in one call), or
+            (H, W, 3) uint8 RGB with ``sky_mask`` (``mjr_readPixels``, for a multisampled buffer).
+        sky_mask: (H, W) uint8, 255 where nothing was drawn (the depth buffer at its clear value), with RGB
+            pixels and a synthesised sky; else None.
+        sky_grid: (ceil(H / 8), ceil(W / 8), 3) uint8 RGB sky colours of the frame's view rays on a coarse grid,
+            GL row order; None when the renderer rasterises the skybox.
     """
 
-    gl_rgb: np.ndarray
+    gl_pixels: np.ndarray
     sky_mask: np.ndarray | None = None
     sky_grid: np.ndarray | None = None
 
@@ -210,11 +212,17 @@ class RawFrame:
         """(H, W, 3) uint8 RGB, as :meth:`LabelRenderer.render` returns it: the sky filled in, top row first,
         a channel-reversed view of a new BGR array. Uses nothing but this frame, so any thread may call it
         (the bag's writer thread does, beside the JPEG encoding)."""
-        gl = self.gl_rgb
+        px = self.gl_pixels
+        h, w = px.shape[:2]
+        if px.shape[2] == 4:
+            bgr = cv2.cvtColor(px, cv2.COLOR_BGRA2BGR)
+            if self.sky_grid is not None:
+                sky = cv2.cvtColor(cv2.resize(self.sky_grid, (w, h), interpolation=cv2.INTER_LINEAR), cv2.COLOR_RGB2BGR)
+                cv2.copyTo(sky, cv2.compare(cv2.extractChannel(px, 3), 0, cv2.CMP_EQ), bgr)
+            return cv2.flip(bgr, 0)[:, :, ::-1]
         if self.sky_mask is not None:
-            h, w = gl.shape[:2]
-            cv2.copyTo(cv2.resize(self.sky_grid, (w, h), interpolation=cv2.INTER_LINEAR), self.sky_mask, gl)
-        return cv2.cvtColor(cv2.flip(gl, 0), cv2.COLOR_RGB2BGR)[:, :, ::-1]
+            cv2.copyTo(cv2.resize(self.sky_grid, (w, h), interpolation=cv2.INTER_LINEAR), self.sky_mask, px)
+        return cv2.cvtColor(cv2.flip(px, 0), cv2.COLOR_RGB2BGR)[:, :, ::-1]
 
 
 class LabelRenderer:
@@ -227,9 +235,12 @@ class LabelRenderer:
     - the visual planes' meshes are built with :data:`PLANE_RENDER_CELLS` cells per side (the model itself is
       left unchanged);
     - the skybox is not rasterised (about half of a 640x480 frame's cost): the pixels nothing was drawn on
-      (depth buffer at its clear value) are filled with the skybox's own colours, looked up by each pixel's
-      elevation angle in a table measured from one frame rendered with the skybox on (the gradient skybox
-      depends on elevation only). ``synthetic_sky=False`` rasterises the skybox;
+      (alpha 0, or the depth buffer at its clear value) are filled with the skybox's own colours, looked up by
+      each pixel's elevation angle in a table measured from one frame rendered with the skybox on (the
+      gradient skybox depends on elevation only). ``synthetic_sky=False`` rasterises the skybox;
+    - a single-sample offscreen buffer is read back in one ``glReadPixels`` call as BGRA, the rasteriser's
+      own layout, whose alpha is 0 exactly where nothing was drawn: no depth read-back and no conversion to RGB
+      on the stepping thread (0.9 ms of a 640x480 frame's 2.6 ms of render and read-back);
     - a GL context may be borrowed (``gl_context``, e.g. :func:`thread_gl_context`): Mesa then compiles its
       shaders once for all the renderers made on it, instead of once per renderer (about 0.3 s each), which a
       worker recording trial after trial pays otherwise.
@@ -389,11 +400,21 @@ class LabelRenderer:
             raise RuntimeError("LabelRenderer.finish() needs a begin() first.")
         self._begun = False
         self._make_current()
-        gl_rgb = np.empty_like(self._gl_rgb)  # the frame's own: it may be developed after the next read-back
-        mujoco.mjr_readPixels(gl_rgb, self._depth, self._rect, self._mjr_context)  # bottom row first; depth: sky
+        sky_grid = self._sky_table[self._bin(self._sin_elevation(_SKY_GRID_PX))] if self._synthetic_sky else None
+        ctx = self._mjr_context
+        h, w = self._gl_rgb.shape[:2]
+        if ctx.offSamples == 0:  # one BGRA read: the rasteriser's own layout, its alpha 0 where nothing was drawn
+            from OpenGL import GL
+
+            bgra = np.empty((h, w, 4), dtype=np.uint8)  # the frame's own: it may develop after the next read-back
+            GL.glBindFramebuffer(GL.GL_READ_FRAMEBUFFER, ctx.offFBO)
+            GL.glReadBuffer(GL.GL_COLOR_ATTACHMENT0)
+            GL.glReadPixels(0, 0, w, h, GL.GL_BGRA, GL.GL_UNSIGNED_BYTE, bgra)
+            return RawFrame(bgra, None, sky_grid)
+        gl_rgb = np.empty_like(self._gl_rgb)  # multisampled: mjr_readPixels resolves the samples first
+        mujoco.mjr_readPixels(gl_rgb, self._depth, self._rect, ctx)  # bottom row first; depth: sky
         if not self._synthetic_sky:
             return RawFrame(gl_rgb)
-        sky_grid = self._sky_table[self._bin(self._sin_elevation(_SKY_GRID_PX))]
         return RawFrame(gl_rgb, cv2.compare(self._depth, 0.0, cv2.CMP_LE), sky_grid)
 
     # ------------------------------------------------------------------ synthesised sky

@@ -28,6 +28,17 @@ def _sim(width: int, height: int, terrain: str = "dirt", run: int = 0):
         pytest.skip(str(err))
 
 
+def _depth_of_last_frame(renderer) -> np.ndarray:
+    """(H, W) float32 depth buffer (0 where nothing was drawn, GL row order) of the renderer's last frame."""
+    import mujoco
+
+    h, w = renderer._gl_rgb.shape[:2]
+    rgb, depth = np.empty((h, w, 3), np.uint8), np.empty((h, w), np.float32)
+    renderer._make_current()
+    mujoco.mjr_readPixels(rgb, depth, renderer._rect, renderer._mjr_context)
+    return depth
+
+
 def test_label_renderer_matches_a_plain_renderer_within_one_grey_level():
     import cv2
     import mujoco
@@ -46,7 +57,7 @@ def test_label_renderer_matches_a_plain_renderer_within_one_grey_level():
         want, got = plain.render(), sim.frame_rgb()
         assert got.shape == want.shape == (240, 424, 3) and got.dtype == np.uint8
         diff = np.abs(want.astype(int) - got.astype(int)).max(axis=2)
-        sky = cv2.flip(sim._renderer._depth, 0) <= 0  # nothing drawn: the synthesised sky
+        sky = cv2.flip(_depth_of_last_frame(sim._renderer), 0) <= 0  # nothing drawn: the synthesised sky
         assert 0.2 < sky.mean() < 0.8  # the view has sky and scene
         assert (diff[~sky] > 1).sum() <= 5  # the fine plane grid's single-pixel cracks, nothing else
         assert diff[sky].max() <= SKY_TOLERANCE
@@ -135,4 +146,32 @@ def test_a_raw_frame_develops_to_the_rendered_image_on_another_thread():
     for want, got in zip(images, developed, strict=True):
         np.testing.assert_array_equal(got, want)
     assert not np.array_equal(images[0], images[-1])  # the camera moved
+    sim.close()
+
+
+def test_the_bgra_read_back_develops_to_the_rgb_and_depth_read_backs_image_bit_for_bit():
+    """One BGRA read (alpha 0 where nothing was drawn) gives exactly the image of the RGB + depth reads it
+    replaced, sky fill included, over frames with sky and ground."""
+    import cv2
+    import mujoco
+
+    from stability_nav.envs.sensors import RawFrame
+
+    sim = _sim(424, 240)
+    r = sim._renderer
+    sim.command(1.5, 0.4)
+    for _ in range(3):
+        sim.advance(0.4)
+        r.update_scene(sim.data, sim._camera_id, sim._scene_opt)
+        r.begin()
+        raw = r.finish_raw()
+        assert raw.gl_pixels.shape == (240, 424, 4) and raw.sky_mask is None
+        h, w = 240, 424
+        rgb, depth = np.empty((h, w, 3), np.uint8), np.empty((h, w), np.float32)
+        r._make_current()
+        mujoco.mjr_readPixels(rgb, depth, r._rect, r._mjr_context)
+        sky = cv2.compare(depth, 0.0, cv2.CMP_LE)
+        assert 0.2 < np.mean(sky > 0) < 0.8  # the view has sky and scene
+        legacy = RawFrame(rgb, sky, raw.sky_grid)
+        np.testing.assert_array_equal(raw.develop(), legacy.develop())
     sim.close()
