@@ -120,14 +120,20 @@ def _add_rocks(
     xs = hf_x0 + np.arange(ncol) * spec.cell_size_m
     ys = hf_y0 + np.arange(nrow) * spec.cell_size_m
     for x, y, hr, rr in zip(cx[far], cy[far], height[far], radius[far], strict=True):
-        c0, c1 = np.searchsorted(xs, [x - rr, x + rr])
-        r0, r1 = np.searchsorted(ys, [y - rr, y + rr])
-        dx = (xs[c0:c1] - x)[None, :]
-        dy = (ys[r0:r1] - y)[:, None]
-        bump = hr * np.sqrt(np.clip(1.0 - (dx**2 + dy**2) / rr**2, 0.0, None))
-        patch = h[r0:r1, c0:c1]
+        cells, bump = _dome(xs, ys, x, y, rr, hr)
+        patch = h[cells]
         base = patch.mean() if patch.size else 0.0
         np.maximum(patch, base + bump, out=patch)
+
+
+def _dome(xs: np.ndarray, ys: np.ndarray, x: float, y: float, radius: float, height: float) -> tuple:
+    """The cells (row and column slices) under a half-ellipsoid of ``radius`` and ``height`` (m) centred at
+    (x, y), and its height over each of them (m, 0 outside its footprint)."""
+    c0, c1 = np.searchsorted(xs, [x - radius, x + radius])
+    r0, r1 = np.searchsorted(ys, [y - radius, y + radius])
+    dx = (xs[c0:c1] - x)[None, :]
+    dy = (ys[r0:r1] - y)[:, None]
+    return (slice(r0, r1), slice(c0, c1)), height * np.sqrt(np.clip(1.0 - (dx**2 + dy**2) / radius**2, 0.0, None))
 
 
 def _add_potholes(
@@ -145,13 +151,9 @@ def _add_potholes(
     far = np.hypot(cx - sx, cy - sy) > r_clear + radius
     ground = h.copy()  # each pit's depth counts from the surface before any pit, so overlaps are no deeper
     for x, y, dp, rr in zip(cx[far], cy[far], depth[far], radius[far], strict=True):
-        c0, c1 = np.searchsorted(xs, [x - rr, x + rr])
-        r0, r1 = np.searchsorted(ys, [y - rr, y + rr])
-        dx = (xs[c0:c1] - x)[None, :]
-        dy = (ys[r0:r1] - y)[:, None]
-        pit = dp * np.sqrt(np.clip(1.0 - (dx**2 + dy**2) / rr**2, 0.0, None))
-        patch = h[r0:r1, c0:c1]
-        base = ground[r0:r1, c0:c1].mean() if patch.size else 0.0
+        cells, pit = _dome(xs, ys, x, y, rr, dp)
+        patch = h[cells]
+        base = ground[cells].mean() if patch.size else 0.0
         np.minimum(patch, base - pit, out=patch, where=pit > 0)
 
 
