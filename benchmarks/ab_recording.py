@@ -63,7 +63,8 @@ print(json.dumps(out))
 
 def _one(root: Path, width: int, height: int) -> list[dict]:
     env = {**os.environ, "OMP_NUM_THREADS": os.environ.get("OMP_NUM_THREADS", "1")}
-    cmd = [sys.executable, "-c", _CHILD, str(root), str(HERE), str(width), str(height)]
+    # -u -X faulthandler: a child that crashes shows where (and what it printed) instead of a bare exit status
+    cmd = [sys.executable, "-u", "-X", "faulthandler", "-c", _CHILD, str(root), str(HERE), str(width), str(height)]
     done = subprocess.run(cmd, capture_output=True, text=True, env=env, cwd=tempfile.gettempdir(), check=False)
     if done.returncode != 0:
         last = ((done.stderr or done.stdout).strip().splitlines() or [f"exit status {done.returncode}"])[-1]

@@ -191,6 +191,36 @@ _SKY_GRID_PX = 8
 
 
 @dataclass(frozen=True)
+class SkyView:
+    """What a frame's synthesised sky is made of: the renderer's colour table and the frame's view rays.
+
+    Attributes:
+        table: (bins, 3) uint8 RGB skybox colour per sin(elevation) bin.
+        rays: Three (rows, cols) grids (near-plane, right and up weights of each coarse pixel's unit view ray),
+            fixed per frustum.
+        axes_z: World z components of the camera's forward, right and up vectors at the frame.
+    """
+
+    table: np.ndarray
+    rays: tuple[np.ndarray, np.ndarray, np.ndarray]
+    axes_z: tuple[float, float, float]
+
+    def sin_elevation(self) -> np.ndarray:
+        """(rows, cols) sine of the elevation angle of each view ray, GL row order (bottom first)."""
+        a, xg, yg = self.rays
+        fwd_z, right_z, up_z = self.axes_z
+        return fwd_z * a + right_z * xg + up_z * yg
+
+    def colours(self) -> np.ndarray:
+        """(rows, cols, 3) uint8 RGB sky colour of each view ray."""
+        return self.table[_sky_bin(self.sin_elevation())]
+
+
+def _sky_bin(sin_elevation: np.ndarray) -> np.ndarray:
+    return np.clip(((sin_elevation + 1) * 0.5 * (_SKY_BINS - 1) + 0.5).astype(np.intp), 0, _SKY_BINS - 1)
+
+
+@dataclass(frozen=True)
 class RawFrame:
     """A label-camera frame as read back from GL, not yet developed (see :meth:`develop`).
 
@@ -200,13 +230,13 @@ class RawFrame:
             (H, W, 3) uint8 RGB with ``sky_mask`` (``mjr_readPixels``, for a multisampled buffer).
         sky_mask: (H, W) uint8, 255 where nothing was drawn (the depth buffer at its clear value), with RGB
             pixels and a synthesised sky; else None.
-        sky_grid: (ceil(H / 8), ceil(W / 8), 3) uint8 RGB sky colours of the frame's view rays on a coarse grid,
-            GL row order; None when the renderer rasterises the skybox.
+        sky: The frame's sky colours on a coarse grid of its view rays (every 8th pixel; :class:`SkyView`, looked
+            up when the frame develops); None when the renderer rasterises the skybox.
     """
 
     gl_pixels: np.ndarray
     sky_mask: np.ndarray | None = None
-    sky_grid: np.ndarray | None = None
+    sky: SkyView | None = None
 
     def develop(self) -> np.ndarray:
         """(H, W, 3) uint8 RGB, as :meth:`LabelRenderer.render` returns it: the sky filled in, top row first,
@@ -214,14 +244,16 @@ class RawFrame:
         (the bag's writer thread does, beside the JPEG encoding)."""
         px = self.gl_pixels
         h, w = px.shape[:2]
+        sky = None if self.sky is None else cv2.resize(self.sky.colours(), (w, h), interpolation=cv2.INTER_LINEAR)
         if px.shape[2] == 4:
             bgr = cv2.cvtColor(px, cv2.COLOR_BGRA2BGR)
-            if self.sky_grid is not None:
-                sky = cv2.cvtColor(cv2.resize(self.sky_grid, (w, h), interpolation=cv2.INTER_LINEAR), cv2.COLOR_RGB2BGR)
-                cv2.copyTo(sky, cv2.compare(cv2.extractChannel(px, 3), 0, cv2.CMP_EQ), bgr)
+            if sky is not None:
+                cv2.copyTo(
+                    cv2.cvtColor(sky, cv2.COLOR_RGB2BGR), cv2.compare(cv2.extractChannel(px, 3), 0, cv2.CMP_EQ), bgr
+                )
             return cv2.flip(bgr, 0)[:, :, ::-1]
-        if self.sky_mask is not None:
-            cv2.copyTo(cv2.resize(self.sky_grid, (w, h), interpolation=cv2.INTER_LINEAR), self.sky_mask, px)
+        if sky is not None and self.sky_mask is not None:
+            cv2.copyTo(sky, self.sky_mask, px)
         return cv2.cvtColor(cv2.flip(px, 0), cv2.COLOR_RGB2BGR)[:, :, ::-1]
 
 
@@ -400,7 +432,7 @@ class LabelRenderer:
             raise RuntimeError("LabelRenderer.finish() needs a begin() first.")
         self._begun = False
         self._make_current()
-        sky_grid = self._sky_table[self._bin(self._sin_elevation(_SKY_GRID_PX))] if self._synthetic_sky else None
+        sky = self._sky_view(_SKY_GRID_PX) if self._synthetic_sky else None
         ctx = self._mjr_context
         h, w = self._gl_rgb.shape[:2]
         if ctx.offSamples == 0:  # one BGRA read: the rasteriser's own layout, its alpha 0 where nothing was drawn
@@ -410,17 +442,18 @@ class LabelRenderer:
             GL.glBindFramebuffer(GL.GL_READ_FRAMEBUFFER, ctx.offFBO)
             GL.glReadBuffer(GL.GL_COLOR_ATTACHMENT0)
             GL.glReadPixels(0, 0, w, h, GL.GL_BGRA, GL.GL_UNSIGNED_BYTE, bgra)
-            return RawFrame(bgra, None, sky_grid)
+            return RawFrame(bgra, None, sky)
         gl_rgb = np.empty_like(self._gl_rgb)  # multisampled: mjr_readPixels resolves the samples first
         mujoco.mjr_readPixels(gl_rgb, self._depth, self._rect, ctx)  # bottom row first; depth: sky
         if not self._synthetic_sky:
             return RawFrame(gl_rgb)
-        return RawFrame(gl_rgb, cv2.compare(self._depth, 0.0, cv2.CMP_LE), sky_grid)
+        return RawFrame(gl_rgb, cv2.compare(self._depth, 0.0, cv2.CMP_LE), sky)
 
     # ------------------------------------------------------------------ synthesised sky
 
-    def _sin_elevation(self, step: int) -> np.ndarray:
-        """Sine of the elevation angle of the view ray of every ``step``-th pixel, GL row order (bottom first).
+    def _sky_view(self, step: int, table: np.ndarray | None = None) -> SkyView:
+        """The view rays of every ``step``-th pixel of the current frame, GL row order (bottom first), with the
+        sky colour table (``table``, default the renderer's).
 
         The camera's forward, up and right vectors are orthonormal, so a ray ``n f + x r + y u`` through the
         near plane has the length ``sqrt(n^2 + x^2 + y^2)`` whatever the pose: three fixed grids per frustum,
@@ -435,10 +468,9 @@ class LabelRenderer:
             xx, yy = np.meshgrid(x, y)
             norm = np.sqrt(cam.frustum_near**2 + xx**2 + yy**2)
             self._ray_grids[key] = (cam.frustum_near / norm, xx / norm, yy / norm)
-        a, xg, yg = self._ray_grids[key]
         fwd, up = np.asarray(cam.forward, float), np.asarray(cam.up, float)
         right_z = fwd[0] * up[1] - fwd[1] * up[0]  # (forward x up)_z
-        return fwd[2] * a + right_z * xg + up[2] * yg
+        return SkyView(self._sky_table if table is None else table, self._ray_grids[key], (fwd[2], right_z, up[2]))
 
     def _measure_sky(self) -> np.ndarray:
         """(bins, 3) uint8 skybox colour per sin(elevation) bin, from this frame rendered once with the skybox on."""
@@ -456,7 +488,7 @@ class LabelRenderer:
             flags[mujoco.mjtRndFlag.mjRND_SKYBOX] = False
         if not sky.any():  # no sky in view: a neutral table (never used until the sky shows)
             return np.tile(self._gl_rgb.reshape(-1, 3).mean(axis=0), (_SKY_BINS, 1)).astype(np.uint8)
-        b = self._bin(self._sin_elevation(1)[sky])
+        b = _sky_bin(self._sky_view(1, np.empty((0, 3), np.uint8)).sin_elevation()[sky])
         counts = np.bincount(b, minlength=_SKY_BINS)
         pixels = self._gl_rgb[sky].astype(float)
         sums = np.stack([np.bincount(b, pixels[:, c], minlength=_SKY_BINS) for c in range(3)], axis=1)
@@ -465,10 +497,6 @@ class LabelRenderer:
         for c in range(3):  # bins the first frame did not see: the nearest seen elevation's colour
             table[:, c] = np.interp(np.arange(_SKY_BINS), np.flatnonzero(seen), sums[seen, c] / counts[seen])
         return np.clip(table + 0.5, 0, 255).astype(np.uint8)
-
-    @staticmethod
-    def _bin(sin_elevation: np.ndarray) -> np.ndarray:
-        return np.clip(((sin_elevation + 1) * 0.5 * (_SKY_BINS - 1) + 0.5).astype(np.intp), 0, _SKY_BINS - 1)
 
     def close(self) -> None:
         """Free the GL resources (and the GL context, unless it was borrowed); safe to call twice."""

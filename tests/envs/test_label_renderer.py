@@ -172,6 +172,6 @@ def test_the_bgra_read_back_develops_to_the_rgb_and_depth_read_backs_image_bit_f
         mujoco.mjr_readPixels(rgb, depth, r._rect, r._mjr_context)
         sky = cv2.compare(depth, 0.0, cv2.CMP_LE)
         assert 0.2 < np.mean(sky > 0) < 0.8  # the view has sky and scene
-        legacy = RawFrame(rgb, sky, raw.sky_grid)
+        legacy = RawFrame(rgb, sky, raw.sky)
         np.testing.assert_array_equal(raw.develop(), legacy.develop())
     sim.close()
