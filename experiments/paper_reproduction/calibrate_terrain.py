@@ -27,6 +27,7 @@ os.environ.setdefault("MUJOCO_GL", "egl")
 import numpy as np
 
 from stability_nav.envs.record import GridSpec, simulate_grid
+from stability_nav.envs.world import CameraSpec
 from stability_nav.estimator.labels.build import build_dataset
 from stability_nav.terrain import ISO8608_CLASSES, PASTURE_WAVINESS, TERRAIN_CLASSES, PotholeSpec, SlabSpec
 
@@ -108,8 +109,8 @@ CANDIDATES = {
         for mm in (3, 6)
     },
     # Pavement with potholes, sized by ASTM D6433's severity table (diameter 100-450 mm at low severity, depth
-    # 13-25 mm; 200-750 mm and 25-50 mm at medium). Their density is the site's: 0.2, 0.1 and 0.05 per m^2 (one
-    # in 5, 10 or 20 m^2 of a worn path or parking lot) are probes, not sourced values.
+    # 13-25 mm; 200-750 mm and 25-50 mm at medium). Their density is the site's: 0.2, 0.1, 0.05 and 0.03 per m^2
+    # (one in 5, 10, 20 or 33 m^2 of a worn path or parking lot) are probes, not sourced values.
     **{
         f"pavement_potholes_low{suffix}": (
             "pavement",
@@ -121,14 +122,17 @@ CANDIDATES = {
         )
         for suffix, density in (("", 0.1), ("_dense", 0.2))
     },
-    "pavement_potholes_medium": (
-        "pavement",
-        dataclasses.replace(
-            TERRAIN_CLASSES["pavement"],
-            name="pavement_potholes_medium",
-            potholes=PotholeSpec(density_per_m2=0.05, depth_range_m=(0.025, 0.05), diameter_range_m=(0.2, 0.75)),
-        ),
-    ),
+    **{
+        f"pavement_potholes_medium{suffix}": (
+            "pavement",
+            dataclasses.replace(
+                TERRAIN_CLASSES["pavement"],
+                name=f"pavement_potholes_medium{suffix}",
+                potholes=PotholeSpec(density, depth_range_m=(0.025, 0.05), diameter_range_m=(0.2, 0.75)),
+            ),
+        )
+        for suffix, density in (("", 0.05), ("_sparse", 0.03))
+    },
     "dirt": ("dirt", _D),
     "dirt_E_upper": ("dirt", dataclasses.replace(_D, name="dirt_E_upper", roughness_gd0_m3=ISO8608_CLASSES["F"] / 2)),
     "dirt_E_upper_half": (  # geometric centre of E's upper half, sqrt(4096e-6 * 8192e-6)
@@ -152,6 +156,7 @@ def main() -> None:
     ap.add_argument("--speeds", default="1.0,1.5")
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--only", default="", help="comma-separated candidate names (default: all)")
+    ap.add_argument("--exposure-ms", type=float, default=0.0, help="label camera exposure (ms); 0 = sharp frames")
     ap.add_argument("--work", type=Path, default=REPO / "runs" / "calibrate_terrain")
     ap.add_argument("--out", type=Path, default=HERE / "calibration.md")
     a = ap.parse_args()
@@ -160,7 +165,10 @@ def main() -> None:
     if "dirt_rocks" not in names:
         names.append("dirt_rocks")  # the reference of every ratio
     t0 = time.time()
-    grid = GridSpec(terrains=[CANDIDATES[n][1] for n in names], speeds_mps=speeds, runs=a.runs, seed=a.seed)
+    camera = CameraSpec(exposure_s=a.exposure_ms / 1000.0) if a.exposure_ms else None
+    grid = GridSpec(
+        terrains=[CANDIDATES[n][1] for n in names], speeds_mps=speeds, runs=a.runs, seed=a.seed, camera=camera
+    )
     results = simulate_grid(grid, a.work / "bags", overwrite=True, jobs=a.jobs)
     data, _ = build_dataset([p for p, _ in results], jobs=a.jobs)
     mean = {(t, v): float(np.mean(data.c3[(data.terrain == t) & (data.speed == v)])) for t in names for v in speeds}
