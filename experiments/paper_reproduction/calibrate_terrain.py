@@ -112,26 +112,20 @@ CANDIDATES = {
     # 13-25 mm; 200-750 mm and 25-50 mm at medium). Their density is the site's: 0.2, 0.1, 0.05 and 0.03 per m^2
     # (one in 5, 10, 20 or 33 m^2 of a worn path or parking lot) are probes, not sourced values.
     **{
-        f"pavement_potholes_low{suffix}": (
+        f"pavement_potholes_{severity}{suffix}": (
             "pavement",
             dataclasses.replace(
                 TERRAIN_CLASSES["pavement"],
-                name=f"pavement_potholes_low{suffix}",
-                potholes=PotholeSpec(density, depth_range_m=(0.013, 0.025), diameter_range_m=(0.1, 0.45)),
+                name=f"pavement_potholes_{severity}{suffix}",
+                potholes=PotholeSpec(density, depth_range_m=depth, diameter_range_m=diameter),
             ),
         )
-        for suffix, density in (("", 0.1), ("_dense", 0.2))
-    },
-    **{
-        f"pavement_potholes_medium{suffix}": (
-            "pavement",
-            dataclasses.replace(
-                TERRAIN_CLASSES["pavement"],
-                name=f"pavement_potholes_medium{suffix}",
-                potholes=PotholeSpec(density, depth_range_m=(0.025, 0.05), diameter_range_m=(0.2, 0.75)),
-            ),
+        for severity, suffix, density, depth, diameter in (
+            ("low", "", 0.1, (0.013, 0.025), (0.1, 0.45)),
+            ("low", "_dense", 0.2, (0.013, 0.025), (0.1, 0.45)),
+            ("medium", "", 0.05, (0.025, 0.05), (0.2, 0.75)),
+            ("medium", "_sparse", 0.03, (0.025, 0.05), (0.2, 0.75)),
         )
-        for suffix, density in (("", 0.05), ("_sparse", 0.03))
     },
     "dirt": ("dirt", _D),
     "dirt_E_upper": ("dirt", dataclasses.replace(_D, name="dirt_E_upper", roughness_gd0_m3=ISO8608_CLASSES["F"] / 2)),
