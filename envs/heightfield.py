@@ -100,25 +100,19 @@ def _scale_to_class(field: np.ndarray, spec: TerrainSpec) -> np.ndarray:
 
 
 def _add_rocks(
-    h: np.ndarray,
-    hf_x0: float,
-    hf_y0: float,
-    spec: TerrainSpec,
-    rng: np.random.Generator,
-    keep_clear: tuple[float, float, float],
+    h: np.ndarray, xs: np.ndarray, ys: np.ndarray, spec: TerrainSpec, rng: np.random.Generator, keep_clear: tuple
 ) -> None:
+    """Raise half-ellipsoid rocks (``spec.rocks``) on ``h`` in place, none within ``keep_clear`` (x, y, r)."""
     rocks = spec.rocks
     nrow, ncol = h.shape
     area = (nrow - 1) * (ncol - 1) * spec.cell_size_m**2
     count = rng.poisson(rocks.density_per_m2 * area)
-    cx = hf_x0 + rng.uniform(0, (ncol - 1) * spec.cell_size_m, count)
-    cy = hf_y0 + rng.uniform(0, (nrow - 1) * spec.cell_size_m, count)
+    cx = xs[0] + rng.uniform(0, (ncol - 1) * spec.cell_size_m, count)
+    cy = ys[0] + rng.uniform(0, (nrow - 1) * spec.cell_size_m, count)
     height = rng.uniform(*rocks.height_range_m, count)
     radius = rng.uniform(*rocks.radius_range_m, count)
     sx, sy, r_clear = keep_clear
     far = np.hypot(cx - sx, cy - sy) > r_clear + radius
-    xs = hf_x0 + np.arange(ncol) * spec.cell_size_m
-    ys = hf_y0 + np.arange(nrow) * spec.cell_size_m
     for x, y, hr, rr in zip(cx[far], cy[far], height[far], radius[far], strict=True):
         cells, bump = _dome(xs, ys, x, y, rr, hr)
         patch = h[cells]
@@ -214,7 +208,7 @@ def generate_heightfield(
     h = h - h[d <= start_pad_m].mean() if np.any(d <= start_pad_m) else h
     h = h * pad
     if spec.rocks.density_per_m2 > 0:
-        _add_rocks(h, x_range_m[0], y_range_m[0], spec, rng, (*start_xy_m, start_pad_m))
+        _add_rocks(h, xs, ys, spec, rng, (*start_xy_m, start_pad_m))
     if spec.potholes.density_per_m2 > 0:
         _add_potholes(h, xs, ys, spec, rng, (*start_xy_m, start_pad_m))
     return Heightfield(heights_m=h.astype(np.float32), x0_m=x_range_m[0], y0_m=y_range_m[0], cell_m=cell)

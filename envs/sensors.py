@@ -205,15 +205,16 @@ class SkyView:
     rays: tuple[np.ndarray, np.ndarray, np.ndarray]
     axes_z: tuple[float, float, float]
 
-    def sin_elevation(self) -> np.ndarray:
-        """(rows, cols) sine of the elevation angle of each view ray, GL row order (bottom first)."""
-        a, xg, yg = self.rays
-        fwd_z, right_z, up_z = self.axes_z
-        return fwd_z * a + right_z * xg + up_z * yg
-
     def colours(self) -> np.ndarray:
-        """(rows, cols, 3) uint8 RGB sky colour of each view ray."""
-        return self.table[_sky_bin(self.sin_elevation())]
+        """(rows, cols, 3) uint8 RGB sky colour of each view ray, GL row order (bottom first)."""
+        return self.table[_sky_bin(_sin_elevation(self.rays, self.axes_z))]
+
+
+def _sin_elevation(rays: tuple[np.ndarray, np.ndarray, np.ndarray], axes_z: tuple[float, float, float]) -> np.ndarray:
+    """(rows, cols) sine of the elevation angle of each view ray (see :class:`SkyView`)."""
+    a, xg, yg = rays
+    fwd_z, right_z, up_z = axes_z
+    return fwd_z * a + right_z * xg + up_z * yg
 
 
 def _sky_bin(sin_elevation: np.ndarray) -> np.ndarray:
@@ -432,7 +433,7 @@ class LabelRenderer:
             raise RuntimeError("LabelRenderer.finish() needs a begin() first.")
         self._begun = False
         self._make_current()
-        sky = self._sky_view(_SKY_GRID_PX) if self._synthetic_sky else None
+        sky = SkyView(self._sky_table, *self._view_rays(_SKY_GRID_PX)) if self._synthetic_sky else None
         ctx = self._mjr_context
         h, w = self._gl_rgb.shape[:2]
         if ctx.offSamples == 0:  # one BGRA read: the rasteriser's own layout, its alpha 0 where nothing was drawn
@@ -451,9 +452,9 @@ class LabelRenderer:
 
     # ------------------------------------------------------------------ synthesised sky
 
-    def _sky_view(self, step: int, table: np.ndarray | None = None) -> SkyView:
-        """The view rays of every ``step``-th pixel of the current frame, GL row order (bottom first), with the
-        sky colour table (``table``, default the renderer's).
+    def _view_rays(self, step: int) -> tuple[tuple[np.ndarray, np.ndarray, np.ndarray], tuple[float, float, float]]:
+        """The view rays of every ``step``-th pixel of the current frame, GL row order (bottom first): the ray
+        grids of its frustum and the world z of the camera's forward, right and up vectors (:class:`SkyView`).
 
         The camera's forward, up and right vectors are orthonormal, so a ray ``n f + x r + y u`` through the
         near plane has the length ``sqrt(n^2 + x^2 + y^2)`` whatever the pose: three fixed grids per frustum,
@@ -470,7 +471,7 @@ class LabelRenderer:
             self._ray_grids[key] = (cam.frustum_near / norm, xx / norm, yy / norm)
         fwd, up = np.asarray(cam.forward, float), np.asarray(cam.up, float)
         right_z = fwd[0] * up[1] - fwd[1] * up[0]  # (forward x up)_z
-        return SkyView(self._sky_table if table is None else table, self._ray_grids[key], (fwd[2], right_z, up[2]))
+        return self._ray_grids[key], (fwd[2], right_z, up[2])
 
     def _measure_sky(self) -> np.ndarray:
         """(bins, 3) uint8 skybox colour per sin(elevation) bin, from this frame rendered once with the skybox on."""
@@ -488,7 +489,7 @@ class LabelRenderer:
             flags[mujoco.mjtRndFlag.mjRND_SKYBOX] = False
         if not sky.any():  # no sky in view: a neutral table (never used until the sky shows)
             return np.tile(self._gl_rgb.reshape(-1, 3).mean(axis=0), (_SKY_BINS, 1)).astype(np.uint8)
-        b = _sky_bin(self._sky_view(1, np.empty((0, 3), np.uint8)).sin_elevation()[sky])
+        b = _sky_bin(_sin_elevation(*self._view_rays(1))[sky])
         counts = np.bincount(b, minlength=_SKY_BINS)
         pixels = self._gl_rgb[sky].astype(float)
         sums = np.stack([np.bincount(b, pixels[:, c], minlength=_SKY_BINS) for c in range(3)], axis=1)

@@ -72,7 +72,7 @@ class BagSink:
         topics: Topic names.
         imu_cov: (gyro_var, accel_var) for the Imu covariance diagonals.
         queue_size: Messages waiting at most for the writer (bounds memory: at 512 about 100 raw 640x480 frames
-            from :meth:`image_rgb`, ~120 MB with their sky masks).
+            from :meth:`image_rgb`, ~125 MB as 4-byte BGRA read-backs).
         threaded: Write on a writer thread (False: write in the caller's thread, the same bytes).
     """
 
