@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import importlib.util
 import sys
+from dataclasses import replace
 from pathlib import Path
 
 SCRIPT = Path(__file__).resolve().parents[1] / "experiments" / "generalisation" / "run.py"
@@ -206,3 +207,41 @@ def test_clamp_sensitivity_checks_its_options_before_any_work(tmp_path, capsys):
     args = ["--out", str(tmp_path), "--overwrite", "--results", str(tmp_path / "none.json")]
     assert mod.main(args) == 2 and "run.py's results not found" in capsys.readouterr().err
     assert (tmp_path / "clamp_sensitivity.json").read_text() == "{}"
+
+
+def _trial_dir(root: Path, name: str, terrain, exposure_s: float) -> str:
+    import json
+
+    d = root / name
+    d.mkdir()
+    camera = {"width": 640, "height": 480, "K": [[1, 0, 0], [0, 1, 0], [0, 0, 1]], "rate_hz": 60.0}
+    (d / "trial.json").write_text(
+        json.dumps({"terrain": terrain.to_dict(), "camera": {**camera, "exposure_s": exposure_s}})
+    )
+    return str(d)
+
+
+def test_the_study_records_in_the_world_its_dataset_was_recorded_in(tmp_path):
+    """Unseen trials take the dataset's camera exposure and pretraining drives its class terrains (a pavement with
+    potholes here); a dataset without bags gives the package's defaults; two exposures in one dataset are refused."""
+    from types import SimpleNamespace
+
+    import pytest
+
+    from stability_nav.errors import ConfigError
+    from stability_nav.terrain import TERRAIN_CLASSES, PotholeSpec
+
+    study = _study()
+    potholed = replace(TERRAIN_CLASSES["pavement"], potholes=PotholeSpec(0.03, (0.025, 0.05), (0.2, 0.75)))
+    build = [
+        {"terrain": "pavement", "source": _trial_dir(tmp_path, "pavement_1.0_r000", potholed, 0.0167)},
+        {"terrain": "dirt", "source": _trial_dir(tmp_path, "dirt_1.0_r000", TERRAIN_CLASSES["dirt"], 0.0167)},
+        {"terrain": "grass", "source": str(tmp_path / "gone")},
+    ]
+    world = study.dataset_world(SimpleNamespace(metadata={"build": build}))
+    assert world.exposure_s == 0.0167 and world.terrains["pavement"] == potholed
+    assert world.terrains["grass"] == TERRAIN_CLASSES["grass"] and world.terrains["dirt"] == TERRAIN_CLASSES["dirt"]
+    assert study.dataset_world(SimpleNamespace(metadata={})).exposure_s == 0.0
+    build.append({"terrain": "dirt", "source": _trial_dir(tmp_path, "dirt_1.0_r001", TERRAIN_CLASSES["dirt"], 0.0)})
+    with pytest.raises(ConfigError, match="exposures"):
+        study.dataset_world(SimpleNamespace(metadata={"build": build}))

@@ -50,6 +50,8 @@ from stability_nav import __version__
 from stability_nav.envs.drives import DriveConfig
 from stability_nav.envs.record import GridSpec, simulate_grid
 from stability_nav.envs.trial import PAPER_SPEEDS_MPS
+from stability_nav.envs.world import CameraSpec
+from stability_nav.errors import ConfigError
 from stability_nav.estimator import protocol
 from stability_nav.estimator.checkpoint import CHECKPOINT_SCHEMA, load_checkpoint, save_checkpoint
 from stability_nav.estimator.labels.build import build_dataset
@@ -57,9 +59,10 @@ from stability_nav.estimator.labels.dataset import Dataset, load_dataset, save_d
 from stability_nav.estimator.metrics import regression_metrics
 from stability_nav.estimator.runtime import StabilityEstimator
 from stability_nav.estimator.train import TrainConfig, pretrain_velocity
+from stability_nav.io.trial_meta import TRIAL_META_FILE, read_trial_meta
 from stability_nav.parallel import run_tasks
 from stability_nav.provenance import file_sha256, pin_warning, software_versions
-from stability_nav.terrain import TERRAIN_CLASSES, TERRAIN_NAMES, load_terrain
+from stability_nav.terrain import TERRAIN_CLASSES, TERRAIN_NAMES, TerrainSpec, load_terrain
 
 HERE = Path(__file__).resolve().parent
 REPO = HERE.parents[1]
@@ -159,21 +162,66 @@ def fold_key(task: FoldTask, data: Dataset | None = None, unseen: Dataset | None
     }
 
 
-def record_drives(terrains: list[str], n: int, drive_s: float, seed: int, jobs: int, work: Path) -> Path:
-    """Physics-only pretraining drives per terrain class (IMU windows and odometry velocity), cached."""
+@dataclass(frozen=True)
+class DatasetWorld:
+    """The simulated world a dataset was recorded in, read from its trials' ``trial.json``.
+
+    Attributes:
+        exposure_s: The label camera's exposure (s; 0: sharp frames); the unseen terrain files are recorded with it.
+        terrains: Terrain spec of each class as its trials drove it (a class whose bags are absent keeps the
+            package's :data:`~stability_nav.terrain.TERRAIN_CLASSES` entry); the pretraining drives use them.
+        source: Where it was read from (for the log).
+    """
+
+    exposure_s: float
+    terrains: dict[str, TerrainSpec]
+    source: str
+
+
+def dataset_world(data: Dataset) -> DatasetWorld:
+    """The camera exposure and class terrains of ``data``'s simulated trials (the first readable bag of each class).
+
+    A dataset whose bags are gone (or a real robot's, without ``trial.json``) gives the package defaults.
+
+    Raises:
+        ConfigError: its trials were recorded with more than one exposure (the study would mix two cameras)."""
+    exposures: set[float] = set()
+    terrains = dict(TERRAIN_CLASSES)
+    seen: set[str] = set()
+    for rec in data.metadata.get("build", []):
+        src, name = rec.get("source"), rec.get("terrain")
+        if not src or not (Path(src) / TRIAL_META_FILE).is_file():
+            continue
+        meta = read_trial_meta(src)
+        exposures.add(float(meta.camera.exposure_s) if meta.camera is not None else 0.0)
+        if name in TERRAIN_CLASSES and name not in seen and meta.terrain:
+            terrains[name] = TerrainSpec.from_dict(dict(meta.terrain))
+            seen.add(name)
+    if len(exposures) > 1:
+        raise ConfigError(
+            f"the dataset's trials were recorded with camera exposures {sorted(exposures)} s; "
+            "rebuild it from one grid (`stability-nav simulate --exposure-ms ...`)."
+        )
+    source = f"{len(seen)} of {len(TERRAIN_CLASSES)} classes' trial.json" if seen else "package defaults (no bags)"
+    return DatasetWorld(exposures.pop() if exposures else 0.0, terrains, source)
+
+
+def record_drives(terrains: list[TerrainSpec], n: int, drive_s: float, seed: int, jobs: int, work: Path) -> Path:
+    """Physics-only pretraining drives per terrain (IMU windows and odometry velocity), cached.
+
+    The cache holds the terrains' specs; drives recorded on other specs are recorded again."""
     path = work / "drives.npz"
+    specs = json.dumps([t.to_dict() for t in terrains], sort_keys=True)
     if path.is_file():
-        return path
-    cfgs = [
-        DriveConfig(terrain=TERRAIN_CLASSES[t], duration_s=drive_s, seed=seed, run=r)
-        for t in terrains
-        for r in range(n)
-    ]
+        with np.load(path) as old:
+            if "specs" in old and str(old["specs"]) == specs:
+                return path
+    cfgs = [DriveConfig(terrain=t, duration_s=drive_s, seed=seed, run=r) for t in terrains for r in range(n)]
     res = run_tasks(_drive, cfgs, jobs=jobs, desc="pretrain drives", unit="drive", catch=())
     X6 = np.concatenate([r.value[0] for r in res])
     v = np.concatenate([r.value[1] for r in res])
     names = np.concatenate([np.full(len(r.value[0]), c.terrain.name) for r, c in zip(res, cfgs, strict=True)])
-    np.savez(path, X6=X6, v=v, terrain=names)
+    np.savez(path, X6=X6, v=v, terrain=names, specs=np.array(specs))
     return path
 
 
@@ -190,20 +238,34 @@ def pretrain(task: PretrainTask) -> Path:
     return task.out
 
 
-def record_unseen(files: list[str], runs: int, seed: int, c3_max: float, jobs: int, work: Path) -> Path:
-    """Trials on the terrain files at the paper's speeds, labelled on the dataset's C3 scale.
+def record_unseen(
+    files: list[str], runs: int, seed: int, c3_max: float, jobs: int, work: Path, exposure_s: float = 0.0
+) -> Path:
+    """Trials on the terrain files at the paper's speeds, labelled on the dataset's C3 scale, with the camera
+    exposure of the dataset's trials (``exposure_s``).
 
     ``work/unseen.npz`` is reused when it holds these very trials on this scale; bags already in
     ``work/unseen_bags`` that were recorded from the same trials are kept (only missing ones are recorded)."""
     path = work / "unseen.npz"
-    grid = GridSpec(terrains=[load_terrain(f) for f in files], speeds_mps=PAPER_SPEEDS_MPS, runs=runs, seed=seed)
+    camera = CameraSpec(exposure_s=exposure_s)
+    grid = GridSpec(
+        terrains=[load_terrain(f) for f in files], speeds_mps=PAPER_SPEEDS_MPS, runs=runs, seed=seed, camera=camera
+    )
     trials = [t.trial_id for t in grid.trials()]
+    config = {"unseen_trials": trials, **({"exposure_s": exposure_s} if exposure_s else {})}
     if path.is_file():
         old = load_dataset(path)
-        if old.c3_max == c3_max and old.metadata.get("config", {}).get("unseen_trials") == trials:
+        if old.c3_max == c3_max and {k: old.metadata.get("config", {}).get(k) for k in config} == config:
             return path
-    bags = [p for p, _ in simulate_grid(grid, work / "unseen_bags", resume=True, jobs=jobs)]
-    data, _ = build_dataset(bags, jobs=jobs, c3_max=c3_max, config={"unseen_trials": trials})
+    bags_dir = work / "unseen_bags"
+    if bags_dir.is_dir() and any(
+        read_trial_meta(b).camera.exposure_s != exposure_s
+        for b in bags_dir.iterdir()
+        if (b / TRIAL_META_FILE).is_file()
+    ):
+        raise ConfigError(f"{bags_dir} holds trials recorded with another camera exposure; pass another --work folder.")
+    bags = [p for p, _ in simulate_grid(grid, bags_dir, resume=True, jobs=jobs)]
+    data, _ = build_dataset(bags, jobs=jobs, c3_max=c3_max, config=config)
     save_dataset(data, path)
     return path
 
@@ -600,9 +662,19 @@ def main(argv: list[str] | None = None) -> int:
     args.work.mkdir(parents=True, exist_ok=True)
     seeds = [int(s) for s in args.seeds.split(",")]
     data = load_dataset(args.dataset)
-    unseen = record_unseen(args.unseen.split(","), args.unseen_runs, 100, data.c3_max, args.jobs, args.work)
+    try:
+        world = dataset_world(data)
+        log(f"world of the dataset ({world.source}): exposure {world.exposure_s * 1e3:g} ms")
+        unseen = record_unseen(
+            args.unseen.split(","), args.unseen_runs, 100, data.c3_max, args.jobs, args.work, world.exposure_s
+        )
+    except ConfigError as err:
+        print(f"ERROR: {err}", file=sys.stderr)
+        return 2
     log(f"unseen terrains: {len(load_dataset(unseen))} windows in {unseen}")
-    drives = record_drives(list(TERRAIN_NAMES), args.drives, args.drive_s, 0, args.jobs, args.work)
+    drives = record_drives(
+        [world.terrains[t] for t in TERRAIN_NAMES], args.drives, args.drive_s, 0, args.jobs, args.work
+    )
     log(f"pretraining drives: {drives}")
     ptasks = [
         PretrainTask(
