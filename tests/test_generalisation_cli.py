@@ -137,6 +137,30 @@ def test_ensemble_refuses_to_replace_its_page_and_needs_two_seeds(tmp_path, caps
     err = capsys.readouterr().err.strip()
     assert "has one seed (0); an ensemble needs run.py --seeds with 2 or more" in err and "\n" not in err
     assert (tmp_path / "ensemble.json").read_text() == "{}"
+    results.write_text(json.dumps({"config": {"seeds": "0,1"}, "summary": {}}))
+    assert ens.main([*args, "--dataset", str(tmp_path / "d.npz"), "--bootstrap", "-5"]) == 2
+    assert "--bootstrap -5 must lie in 0..100000" in capsys.readouterr().err
+    assert (tmp_path / "ensemble.json").read_text() == "{}"
+
+
+def test_ratio_interval_resamples_whole_recordings():
+    """The ratio's interval: a point where every recording has the same ratio, wide where one recording holds
+    all of the model's error; feature seeds are averaged."""
+    import numpy as np
+
+    ens = _ensemble()
+    rng = np.random.default_rng(1)
+    run_id = np.repeat([f"r{i}" for i in range(10)], 20)
+    y = rng.uniform(0, 0.2, run_id.size)
+    feature_err = rng.normal(0, 0.01, run_id.size)
+    features = np.stack([y + feature_err, y - feature_err])  # two seeds, the same squared errors
+    lo, hi = ens.ratio_interval(y, y + np.sqrt(2.0) * feature_err, features, run_id, 500)
+    assert np.isclose(lo, 2.0) and np.isclose(hi, 2.0)
+    one_bad = y + np.where(run_id == "r3", 0.05, 0.0)
+    lo, hi = ens.ratio_interval(y, one_bad, features, run_id, 500)
+    point = np.mean((one_bad - y) ** 2) / np.mean(feature_err**2)
+    assert lo == 0.0 and hi > 1.5 * point  # resamples without r3 have no error; those with it twice or more
+    assert ens.ratio_interval(y, one_bad, features, run_id, 500) == [lo, hi]  # seeded
 
 
 def test_a_grown_test_set_is_scored_with_the_saved_network_not_a_retrained_one(tmp_path):

@@ -270,20 +270,9 @@ def record_unseen(
     return path
 
 
-def fit_fold(task: FoldTask) -> dict:
-    """Every model on one fold x seed; returns per-model metrics on the test set.
-
-    The result is kept in ``task.out / "row.json"`` with its :func:`fold_key`; a later run with the same key (a
-    study resumed, or grown by seeds or folds) reuses it and the saved ``imunet.pt`` instead of training again."""
-    cache, trained, path = task.out / "row.json", task.out / "train.json", task.out / "imunet.pt"
-    data = load_dataset(task.dataset)
-    unseen = load_dataset(task.unseen) if task.held_out == ALL else None
-    key = fold_key(task, data, unseen)
-    # training never sees the test set, and the run-time clamp is computed after training (set on reuse below)
-    train_key = {k: v for k, v in key.items() if k not in ("unseen_digest", "input_clip")}
-    if task.reuse and path.is_file() and _cached(cache).get("key") == key:
-        log(f"{slug(task.held_out)} seed {task.seed}: reusing {cache}")
-        return _cached(cache)["row"] | {"reused": True}
+def fold_split(task: FoldTask, data: Dataset, unseen: Dataset | None) -> tuple[protocol.ProtocolConfig, protocol.Split]:
+    """The protocol settings and the train / validation / test split of one fold x seed (``unseen``: the
+    terrain-file fold's test set, ``None`` for a held-out class)."""
     cfg = protocol.ProtocolConfig(
         test_terrain=task.held_out,
         seed=task.seed,
@@ -298,10 +287,25 @@ def fit_fold(task: FoldTask) -> dict:
             num_threads=1,
         ),
     )
-    if task.held_out == ALL:
-        parts = protocol.split_given_test(data, unseen, cfg)
-    else:
-        parts = protocol.split(data, cfg)
+    parts = protocol.split_given_test(data, unseen, cfg) if task.held_out == ALL else protocol.split(data, cfg)
+    return cfg, parts
+
+
+def fit_fold(task: FoldTask) -> dict:
+    """Every model on one fold x seed; returns per-model metrics on the test set.
+
+    The result is kept in ``task.out / "row.json"`` with its :func:`fold_key`; a later run with the same key (a
+    study resumed, or grown by seeds or folds) reuses it and the saved ``imunet.pt`` instead of training again."""
+    cache, trained, path = task.out / "row.json", task.out / "train.json", task.out / "imunet.pt"
+    data = load_dataset(task.dataset)
+    unseen = load_dataset(task.unseen) if task.held_out == ALL else None
+    key = fold_key(task, data, unseen)
+    # training never sees the test set, and the run-time clamp is computed after training (set on reuse below)
+    train_key = {k: v for k, v in key.items() if k not in ("unseen_digest", "input_clip")}
+    if task.reuse and path.is_file() and _cached(cache).get("key") == key:
+        log(f"{slug(task.held_out)} seed {task.seed}: reusing {cache}")
+        return _cached(cache)["row"] | {"reused": True}
+    cfg, parts = fold_split(task, data, unseen)
     preds: dict[str, np.ndarray] = {}
     seconds: dict[str, float] = {}
     reuse_training = task.reuse and path.is_file() and _cached(trained).get("key") == train_key
