@@ -91,7 +91,8 @@ def _options(args: argparse.Namespace) -> str:
     """The non-default input options, as the results page's command shows them."""
     defaults = {"work": study.DEFAULT_WORK, "dataset": study.DEFAULT_DATASET, "results": HERE / "results.json"}
     defaults["out"] = HERE
-    return "".join(f" --{k} {study._shown(getattr(args, k))}" for k, v in defaults.items() if getattr(args, k) != v)
+    shown = "".join(f" --{k} {study._shown(getattr(args, k))}" for k, v in defaults.items() if getattr(args, k) != v)
+    return shown + (f" --bootstrap {args.bootstrap}" if getattr(args, "bootstrap", 0) else "")
 
 
 def _page(rows: list[dict], args: argparse.Namespace, seeds: list[int]) -> list[str]:
