@@ -41,6 +41,7 @@ import numpy as np
 from stability_nav.envs.heightfield import Heightfield
 from stability_nav.errors import ConfigError
 from stability_nav.marker import MarkerSpec
+from stability_nav.robot import LABEL_CAMERA_EXPOSURE_S
 from stability_nav.robot import RobotParams
 from stability_nav.terrain import TerrainSpec
 
@@ -56,8 +57,9 @@ class CameraSpec:
         fx_px, fy_px: Focal lengths (px); None -> the D455 colour preset for the size.
         rate_hz: Frame rate (Hz).
         jpeg_quality: JPEG quality of the recorded frames.
-        exposure_s: Exposure time (s), 0 .. 1 / ``rate_hz``. 0 (default) renders each frame at one instant (sharp);
-            above 0 each frame is blurred by the camera's rotation while its global shutter is open, the
+        exposure_s: Exposure time (s), 0 .. 1 / ``rate_hz``; default
+            :data:`~stability_nav.robot.LABEL_CAMERA_EXPOSURE_S` (16.7 ms). 0 renders each frame at one instant
+            (sharp); above 0 each frame is blurred by the camera's rotation while its global shutter is open, the
             exposure ending at the frame's stamp (:func:`~stability_nav.envs.sensors.rotation_blur_px`). The
             D455's colour sensor (OV9782, global shutter) exposes for at most one frame period, 16.7 ms at 60 Hz;
             in auto-exposure the time follows the light. Rounded to whole physics steps (1/600 s by default).
@@ -69,7 +71,7 @@ class CameraSpec:
     fy_px: float | None = None
     rate_hz: float = 60.0
     jpeg_quality: int = 90
-    exposure_s: float = 0.0
+    exposure_s: float = LABEL_CAMERA_EXPOSURE_S
 
     def __post_init__(self) -> None:
         limit = 1.0 / self.rate_hz if self.rate_hz > 0 else 0.0

@@ -286,7 +286,8 @@ TERRAIN_CLASSES: dict[str, TerrainSpec] = {
         friction=0.85,
         solref_timeconst_s=0.02,
         solref_dampratio=1.0,
-        description="Asphalt/concrete: ISO 8608 class B, concrete friction 0.85, MuJoCo default stiffness.",
+        potholes=PotholeSpec(density_per_m2=0.03, depth_range_m=(0.025, 0.05), diameter_range_m=(0.2, 0.75)),
+        description="Asphalt/concrete: ISO 8608 class B with medium potholes (ASTM D6433), 0.03 per m^2.",
     ),
     "grass": TerrainSpec(
         name="grass",

@@ -10,6 +10,7 @@ import typer
 
 from stability_nav.cli.options import RayCluster, ranged
 from stability_nav.errors import ConfigError
+from stability_nav.robot import LABEL_CAMERA_EXPOSURE_S
 
 RESOLUTIONS: dict[str, tuple[int, int]] = {"640x480": (640, 480), "424x240": (424, 240)}
 
@@ -64,7 +65,7 @@ def simulate(
             "Camera exposure (ms, at most one 60 Hz frame): each frame blurred by the camera's rotation while the "
             "shutter is open; 0 = sharp frames.",
         ),
-    ] = 0.0,
+    ] = LABEL_CAMERA_EXPOSURE_S * 1000.0,
     marker_distance: Annotated[float, ranged("marker_distance", "Start distance to the marker board (m).")] = 12.0,
     dictionary: Annotated[str | None, typer.Option(help="ArUco dictionary name; default: the marker default.")] = None,
     marker_id: Annotated[int | None, ranged("marker_id", "ArUco marker id; default: the marker default.")] = None,
