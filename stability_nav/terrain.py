@@ -25,10 +25,11 @@ Why the default values are plausible (sources: ../shared/reference/terrain.md):
   barely do.
 * Rocks: scattered stones 3-12 cm high (about a fifth to three quarters of the 0.165 m wheel radius),
   5-15 cm in radius, 1.5 per m^2 ("a few per square metre in rocky patches"), as heightfield bumps.
-* Potholes (:class:`PotholeSpec`, off in the four classes): bowl-shaped pits sized by ASTM D6433's severity
-  table (diameter 0.1-0.75 m, depth 13-50 mm at low and medium severity), at a density that is the site's.
-  Plain class B pavement keeps C3 at 0, as do jointed slabs (``calibration_notes.md``); potholes are the
-  sourced pavement defect that moves the marker (``experiments/terrains/pavement_potholes.yaml``).
+* Potholes (:class:`PotholeSpec`): bowl-shaped pits sized by ASTM D6433's severity table (diameter 0.1-0.75 m,
+  depth 13-50 mm at low and medium severity), at a density that is the site's. Plain class B pavement keeps C3
+  at 0, as do jointed slabs (``calibration_notes.md``); potholes are the sourced pavement defect that moves the
+  marker. The pavement class has medium ones at 0.03 per m^2, the density whose Table I lies closest to the
+  paper's (``table1_exposure_potholes_vs_paper.md``); the other classes have none.
 * Coulomb friction priors (tyre on surface): concrete 0.85, dirt 0.6, grass 0.36.
 * Compliance: MuJoCo contact ``solref = (timeconst, dampratio)`` on the terrain geom. Pavement keeps
   MuJoCo's default stiffness (0.02 s); loose dirt is softer (0.03 s); grass softest (0.05 s) with more

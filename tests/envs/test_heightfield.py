@@ -156,7 +156,8 @@ def test_a_terrain_without_potholes_serialises_as_before_the_part_existed():
     example = load_terrain(Path(__file__).resolve().parents[2] / "experiments" / "terrains" / "pavement_potholes.yaml")
     assert example.potholes == PotholeSpec(0.05, (0.025, 0.05), (0.2, 0.75))
 
-    pavement = TERRAIN_CLASSES["pavement"]
+    assert TERRAIN_CLASSES["pavement"].to_dict()["potholes"]["density_per_m2"] == 0.03  # the class has them
+    pavement = dataclasses.replace(TERRAIN_CLASSES["pavement"], potholes=PotholeSpec())  # density 0: none
     assert "potholes" not in pavement.to_dict()  # so bags recorded before the part keep their metadata
     pitted = dataclasses.replace(pavement, potholes=PotholeSpec(density_per_m2=0.05))
     assert pitted.to_dict()["potholes"]["density_per_m2"] == 0.05

@@ -47,7 +47,7 @@ def test_a_robot_straddling_a_border_uses_both_classes(tw):
 
 
 def test_no_artificial_step_at_patch_borders():
-    tmap = _two_class_map()
+    tmap = _two_class_map(left="grass")  # not pavement: its potholes are real steps, near a border or not
     cell = 0.05
     col = int(round(10.0 / cell))  # the border column
     smooth = blended_surface(tmap, 0, cell, blend_m=0.3).heights_m
