@@ -80,6 +80,9 @@ def stage_simulate(args, work: Path) -> list[Path]:
 def stage_dataset(args, work: Path, bags: list[Path]) -> Dataset:
     t0 = time.time()
     # Not balanced here: the protocol balances the training terrains (the test terrain keeps every window).
+    # Bags in name order, as `stability-nav dataset BAGS_FOLDER` takes them: both give the same dataset, bit for bit
+    # (content digest), so a study trained on the command's dataset is reused by this one.
+    bags = sorted(bags, key=lambda p: p.name)
     data, _ = build_dataset(bags, jobs=args.jobs, config={"inputs": [str(p) for p in bags], "balance": False})
     save_dataset(data, work / "dataset.npz")
     rows = table1(data)
