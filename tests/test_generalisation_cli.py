@@ -269,3 +269,29 @@ def test_the_study_records_in_the_world_its_dataset_was_recorded_in(tmp_path):
     build.append({"terrain": "dirt", "source": _trial_dir(tmp_path, "dirt_1.0_r001", TERRAIN_CLASSES["dirt"], 0.0)})
     with pytest.raises(ConfigError, match="exposures"):
         study.dataset_world(SimpleNamespace(metadata={"build": build}))
+
+
+def test_the_bootstraps_refitted_feature_baseline_is_the_studys_own(tmp_path):
+    """ensemble.py --bootstrap refits the feature baseline on the split that run.py scored (same fold, same seed):
+    the same MSE as the study's row (another seed's balancing gives another)."""
+    import argparse
+
+    import numpy as np
+
+    from stability_nav.estimator.labels.dataset import load_dataset, save_dataset
+
+    study, ens = _study(), _ensemble()
+    save_dataset(_synthetic(), tmp_path / "d.npz")
+    save_dataset(_synthetic(n_per_cell=6, seed=1), tmp_path / "unseen.npz")
+    args = argparse.Namespace(dataset=tmp_path / "d.npz", work=tmp_path, epochs=1, lr=3e-4, no_mirror=False)
+    args = argparse.Namespace(**vars(args), no_time_shift=False, average_from_epoch=0, input_clip=None)
+    task = study.fold_task(args, "grass", 0, tmp_path / "unseen.npz", None)
+    task.out.mkdir()
+    mse = study.fit_fold(task)["test"]["grass"]["metrics"]["features"]["mse"]
+    config = {"seeds": "0", "epochs": "1", "lr": "0.0003", "drives": "3", "drive_s": "60.0", "dataset": "d.npz"}
+    config |= {"pretrain_epochs": "15", "average_from_epoch": "0", "input_clip": "None", "no_mirror": "False"}
+    data, unseen = load_dataset(tmp_path / "d.npz"), load_dataset(tmp_path / "unseen.npz")
+    refit = ens._feature_predictions({"config": config}, args, "grass", [0, 1], data, unseen)
+    y = data.y[data.terrain == "grass"]
+    assert np.isclose(np.mean((refit[0]["grass"] - y) ** 2), mse)
+    assert not np.isclose(np.mean((refit[1]["grass"] - y) ** 2), mse)

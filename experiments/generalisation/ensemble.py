@@ -27,7 +27,7 @@ from pathlib import Path
 import numpy as np
 
 from stability_nav.estimator.checkpoint import ensemble_checkpoint, load_checkpoint, save_checkpoint
-from stability_nav.estimator.labels.dataset import load_dataset
+from stability_nav.estimator.labels.dataset import Dataset, load_dataset
 from stability_nav.estimator.metrics import regression_metrics
 from stability_nav.estimator.runtime import StabilityEstimator
 
@@ -45,23 +45,19 @@ def test_sets(dataset: Path, unseen: Path, held_out: str) -> dict[str, tuple[np.
     return {t: (data.X[data.terrain == t], data.y[data.terrain == t], data.run_id[data.terrain == t]) for t in names}
 
 
-def _feature_predictions(results: dict, args: argparse.Namespace, held_out: str, seeds: list[int]) -> list[dict]:
+def _feature_predictions(
+    results: dict, args: argparse.Namespace, held_out: str, seeds: list[int], data: Dataset, unseen: Dataset
+) -> list[dict]:
     """Per seed, terrain -> the feature baseline's predictions on the fold's test windows, refitted on the
     study's split (gradient boosting with the seed: the numbers of ``results.json``)."""
     from stability_nav.estimator import protocol
 
-    c = results["config"]
-    data = load_dataset(args.dataset)
-    unseen = load_dataset(args.work / "unseen.npz") if held_out == ALL else None
     cfg = study.config_from_results(results)
+    cfg.dataset, cfg.work = args.dataset, args.work
     out = []
     for s in seeds:
-        task = study.FoldTask(
-            held_out, s, args.dataset, args.work / "unseen.npz", None, cfg.epochs, cfg.lr,
-            c.get("no_mirror") != "True", c.get("no_time_shift") != "True", args.work,
-            cfg.average_from_epoch or None, True, cfg.input_clip,
-        )  # fmt: skip
-        _, parts = study.fold_split(task, data, unseen)
+        task = study.fold_task(cfg, held_out, s, args.work / "unseen.npz", None)
+        _, parts = study.fold_split(task, data, unseen if held_out == ALL else None)
         pred = protocol.fit_baselines(parts, s)["features"].predict(parts.test.X)
         out.append({t: pred[parts.test.terrain == t] for t in sorted(set(parts.test.terrain))})
     return out
@@ -97,6 +93,8 @@ def _options(args: argparse.Namespace) -> str:
 
 def _page(rows: list[dict], args: argparse.Namespace, seeds: list[int]) -> list[str]:
     """The lines of ``ensemble.md``."""
+    columns = ["held-out terrain", "label sd", "single IMUNet MSE (mean ± sd)", "ratio", "ensemble MSE", "ratio"]
+    columns += [*(["95 % interval"] if args.bootstrap else []), "ensemble R^2", "ensemble Spearman"]
     lines = [
         "# Seed ensemble of IMUNet against the feature baseline",
         "",
@@ -104,13 +102,9 @@ def _page(rows: list[dict], args: argparse.Namespace, seeds: list[int]) -> list[
         "fold of "
         "`run.py` (results.json), their predictions averaged. Ratios are MSE / the feature baseline's mean MSE.",
         "",
-        "| held-out terrain | label sd | single IMUNet MSE (mean ± sd) | ratio | ensemble MSE | ratio | ensemble R^2 | "
-        "ensemble Spearman |",
-        "|---|---:|---:|---:|---:|---:|---:|---:|",
+        "| " + " | ".join(columns) + " |",
+        "|---|" + "---:|" * (len(columns) - 1),
     ]
-    if args.bootstrap:
-        lines[-2] = lines[-2].replace("| ratio | ensemble R^2", "| ratio | 95 % interval | ensemble R^2")
-        lines[-1] += "---:|"
     for r in rows:
         s = np.asarray(r["single_mse"])
         e, f = r["ensemble"], r["features_mse"]
@@ -180,6 +174,8 @@ def main(argv: list[str] | None = None) -> int:
     results, seeds = checked
     table = results["summary"]
     rows = []
+    if args.bootstrap:  # read once for every fold's refits
+        data, unseen = load_dataset(args.dataset), load_dataset(args.work / "unseen.npz")
     for held_out in sorted({e["fold"] for e in table.values()}):
         ckpts = [args.work / f"{slug(held_out)}_s{s}" / "imunet.pt" for s in seeds]
         missing = [str(c) for c in ckpts if not c.is_file()]
@@ -191,7 +187,7 @@ def main(argv: list[str] | None = None) -> int:
         info = {"held_out": held_out, "seeds": seeds, "members": [study._shown(c) for c in ckpts]}
         ens_path = save_checkpoint(args.work / f"{slug(held_out)}_ensemble.pt", ensemble_checkpoint(members, info))
         ensemble = StabilityEstimator.from_checkpoint(ens_path)
-        feature_preds = _feature_predictions(results, args, held_out, seeds) if args.bootstrap else None
+        feature_preds = _feature_predictions(results, args, held_out, seeds, data, unseen) if args.bootstrap else None
         for terrain, (X, y, run_id) in test_sets(args.dataset, args.work / "unseen.npz", held_out).items():
             preds = np.stack([n.predict(X) for n in nets])
             single = [regression_metrics(y, p) for p in preds]

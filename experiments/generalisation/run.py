@@ -137,6 +137,28 @@ class FoldTask:
     input_clip: float | None = None
 
 
+def fold_task(
+    args: argparse.Namespace, held_out: str, seed: int, unseen: Path, pretrained: Path | None, reuse: bool = True
+) -> FoldTask:
+    """One fold x seed of the study whose settings are ``args`` (``main``'s, or :func:`config_from_results`'),
+    its results in ``args.work / <fold>_s<seed>``."""
+    return FoldTask(
+        held_out,
+        seed,
+        args.dataset,
+        unseen,
+        pretrained,
+        args.epochs,
+        args.lr,
+        not args.no_mirror,
+        not args.no_time_shift,
+        args.work / f"{slug(held_out)}_s{seed}",
+        args.average_from_epoch or None,
+        reuse and not getattr(args, "retrain", False),
+        args.input_clip,
+    )
+
+
 def fold_key(task: FoldTask, data: Dataset | None = None, unseen: Dataset | None = None) -> dict:
     """What a fold x seed's result depends on: the recipe, the content of its dataset and unseen set
     (:meth:`~stability_nav.estimator.labels.dataset.Dataset.content_digest`: windows and labels, not where or how
@@ -244,8 +266,8 @@ def record_unseen(
     """Trials on the terrain files at the paper's speeds, labelled on the dataset's C3 scale, with the camera
     exposure of the dataset's trials (``exposure_s``).
 
-    ``work/unseen.npz`` is reused when it holds these very trials on this scale; bags already in
-    ``work/unseen_bags`` that were recorded from the same trials are kept (only missing ones are recorded)."""
+    ``work/unseen.npz`` is reused when it holds these very trials on this scale and exposure; bags already in
+    ``work/unseen_bags`` that were recorded from the same trials (camera included) are kept, the others recorded."""
     path = work / "unseen.npz"
     camera = CameraSpec(exposure_s=exposure_s)
     grid = GridSpec(
@@ -257,14 +279,7 @@ def record_unseen(
         old = load_dataset(path)
         if old.c3_max == c3_max and {k: old.metadata.get("config", {}).get(k) for k in config} == config:
             return path
-    bags_dir = work / "unseen_bags"
-    if bags_dir.is_dir() and any(
-        read_trial_meta(b).camera.exposure_s != exposure_s
-        for b in bags_dir.iterdir()
-        if (b / TRIAL_META_FILE).is_file()
-    ):
-        raise ConfigError(f"{bags_dir} holds trials recorded with another camera exposure; pass another --work folder.")
-    bags = [p for p, _ in simulate_grid(grid, bags_dir, resume=True, jobs=jobs)]
+    bags = [p for p, _ in simulate_grid(grid, work / "unseen_bags", resume=True, jobs=jobs)]
     data, _ = build_dataset(bags, jobs=jobs, c3_max=c3_max, config=config)
     save_dataset(data, path)
     return path
@@ -500,6 +515,8 @@ def config_from_results(results: dict) -> argparse.Namespace:
         average_from_epoch=int(c.get("average_from_epoch") or 0),
         unseen_runs=int(c.get("unseen_runs", 3)),  # 3: the default of the studies made before it was recorded
         input_clip=_clip_arg(c.get("input_clip", "None").replace("None", "none")),
+        no_mirror=c.get("no_mirror") == "True",
+        no_time_shift=c.get("no_time_shift") == "True",
     )
 
 
@@ -694,26 +711,9 @@ def main(argv: list[str] | None = None) -> int:
     log("pretraining done")
     if args.stop_after == "pretrain":
         return 0
-    tasks = []
-    for f, p in zip(folds, ptasks, strict=True):
-        for s in seeds:
-            out = args.work / f"{slug(f)}_s{s}"
-            out.mkdir(exist_ok=True)
-            recipe = (args.epochs, args.lr, not args.no_mirror, not args.no_time_shift)
-            tasks.append(
-                FoldTask(
-                    f,
-                    s,
-                    args.dataset,
-                    unseen,
-                    p.out,
-                    *recipe,
-                    out,
-                    args.average_from_epoch or None,
-                    not args.retrain,
-                    args.input_clip,
-                )
-            )
+    tasks = [fold_task(args, f, s, unseen, p.out) for f, p in zip(folds, ptasks, strict=True) for s in seeds]
+    for t in tasks:
+        t.out.mkdir(exist_ok=True)
     rows = [r.value for r in run_tasks(fit_fold, tasks, jobs=args.jobs, desc="folds", unit="fold", catch=())]
     table = summarise(rows)
     wall = time.time() - t0
