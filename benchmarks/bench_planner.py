@@ -94,7 +94,7 @@ def planner_arena_log(size: float, seed: int, budget: float, runs: int, args, pa
     from ompl import geometric as og
     from ompl import tools as ot
 
-    from stability_nav.planners.ompl_setup import _PLANNER_CLASSES, problem
+    from stability_nav.planners.ompl_setup import new_planner, problem
 
     _, cf, start, goal = _case(size, seed, args)
     with problem(cf, (*start, None), (*goal, None)) as prob:
@@ -102,7 +102,7 @@ def planner_arena_log(size: float, seed: int, budget: float, runs: int, args, pa
         ss.setStartAndGoalStates(prob.keep[3], prob.keep[4])
         ss.setOptimizationObjective(prob.objective)
         bench = ot.Benchmark(ss, f"stability_costmap_{size:.0f}m_seed{seed}")
-        planners = [_PLANNER_CLASSES[name](prob.si) for name in args.planners]
+        planners = [new_planner(prob.si, name) for name in args.planners]
         for p in planners:
             bench.addPlanner(p)
         bench.benchmark(ot.Request(budget, 8192.0, runs, 0.1, False, False, False))  # no .console files

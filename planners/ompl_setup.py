@@ -59,10 +59,22 @@ class Problem:
     keep: list = field(default_factory=list)
 
     def make_planner(self, name: str):
-        planner = _PLANNER_CLASSES[name](self.si)
+        planner = new_planner(self.si, name)
         planner.setProblemDefinition(self.pdef)
         planner.setup()
         return planner
+
+
+def new_planner(si, name: str):
+    """A configured OMPL planner of :data:`_PLANNER_CLASSES` on ``si`` (no problem definition set)."""
+    planner = _PLANNER_CLASSES[name](si)
+    if name == "bitstar":
+        # BIT*'s graph pruning can disconnect a vertex of the current best path; publishSolution() then follows a
+        # null parent and the process dies with SIGSEGV (ompl/ompl#1317, still in 2.0.1: 5 crashes in about 600 plans
+        # of tests/planners' block map at 0.3 s, none in 2200 without pruning). Unpruned BIT* keeps its samples, so
+        # it stays asymptotically optimal; only its nearest-neighbour look-ups grow.
+        planner.setPruning(False)
+    return planner
 
 
 def _space(cf: CostField, kind: str, turning_radius_m: float):

@@ -169,3 +169,15 @@ def test_process_exits_cleanly_without_binding_leak_reports(tmp_path):
     assert out.returncode == 0, out.stderr
     assert "solved True" in out.stdout
     assert "leaked" not in out.stderr
+
+
+def test_bit_star_runs_without_graph_pruning(block):
+    """Pruning crashes OMPL 2.0.1's BIT* now and then (ompl/ompl#1317; SIGSEGV in publishSolution), killing CI."""
+    from stability_nav.planners.ompl_setup import new_planner, problem
+
+    cf = CostField.from_costmap(block, 0.3)
+    with problem(cf, (2.0, 10.0, None), (18.0, 10.0, None)) as prob:
+        bit, rrt = prob.make_planner("bitstar"), new_planner(prob.si, "informed_rrtstar")
+        assert bit.getPruning() is False
+        assert rrt.getName() == "InformedRRTstar"
+        del bit, rrt
