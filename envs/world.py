@@ -41,8 +41,7 @@ import numpy as np
 from stability_nav.envs.heightfield import Heightfield
 from stability_nav.errors import ConfigError
 from stability_nav.marker import MarkerSpec
-from stability_nav.robot import LABEL_CAMERA_EXPOSURE_S
-from stability_nav.robot import RobotParams
+from stability_nav.robot import LABEL_CAMERA_EXPOSURE_S, RobotParams
 from stability_nav.terrain import TerrainSpec
 
 GRAVITY_MPS2 = 9.81
