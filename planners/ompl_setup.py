@@ -70,9 +70,11 @@ def new_planner(si, name: str):
     planner = _PLANNER_CLASSES[name](si)
     if name == "bitstar":
         # BIT*'s graph pruning can disconnect a vertex of the current best path; publishSolution() then follows a
-        # null parent and the process dies with SIGSEGV (ompl/ompl#1317, still in 2.0.1: 5 crashes in about 600 plans
-        # of tests/planners' block map at 0.3 s, none in 2200 without pruning). Unpruned BIT* keeps its samples, so
-        # it stays asymptotically optimal; only its nearest-neighbour look-ups grow.
+        # null parent and the process dies with SIGSEGV (ompl/ompl#1317, still in 2.0.1: 5 crashes in about 600
+        # plans of tests/planners' block map at 0.3 s, none in 2200 without pruning). On a Dubins space pruned BIT*
+        # crashes in its first plan of that map; unpruned it solved 150 of 150 there, and 150 of 150 on Reeds-Shepp.
+        # Unpruned BIT* keeps its samples, so it stays asymptotically optimal; only its nearest-neighbour look-ups
+        # grow.
         planner.setPruning(False)
     return planner
 

@@ -38,8 +38,9 @@ class PlannerConfig:
     """How to plan.
 
     Attributes:
-        planner: One of :data:`PLANNERS`; ``"auto"`` is BIT* on ``r2`` and Informed RRT* on the SE(2) spaces
-            (BIT* crashes the process on Dubins and, intermittently, on Reeds-Shepp spaces in OMPL 2.0.1).
+        planner: One of :data:`PLANNERS`; ``"auto"`` is BIT* on ``r2`` and Informed RRT* on the SE(2) spaces.
+            BIT* runs without graph pruning (:func:`~stability_nav.planners.ompl_setup.new_planner`), which is
+            also what lets it plan on Dubins and Reeds-Shepp spaces: pruned, it crashes there in OMPL 2.0.1.
         time_limit_s: Planning time budget (s); optimising planners use all of it.
         extra_time_s: Further time (s) the planner searches on, keeping its tree, when ``time_limit_s`` ends without
             an exact solution; it stops at the first exact solution. 0 returns what ``time_limit_s`` found.
@@ -74,11 +75,6 @@ class PlannerConfig:
             raise PlanningError(f"Unknown state space {self.state_space!r}; choose one of {', '.join(STATE_SPACES)}.")
         if self.planner == "auto":
             object.__setattr__(self, "planner", "bitstar" if self.state_space == "r2" else "informed_rrtstar")
-        if self.planner == "bitstar" and self.state_space != "r2":
-            raise PlanningError(
-                f"BIT* crashes on the {self.state_space} space in OMPL 2.0.1 (a segfault inside the bindings); "
-                f"use planner informed_rrtstar (or auto) with {self.state_space}, or bitstar with r2."
-            )
         floats = ("time_limit_s", "extra_time_s", "turning_radius_m", "simplify_time_s", "waypoint_spacing_m", "weight")
         for name in floats:
             value = getattr(self, name)

@@ -78,9 +78,6 @@ def test_bad_requests_are_one_line_errors(block, start, goal, thr, match):
 def test_bad_config():
     with pytest.raises(PlanningError, match="Unknown planner 'prm'"):
         PlannerConfig(planner="prm")
-    for space in ("dubins", "reeds_shepp"):  # both segfault the bindings (Reeds-Shepp intermittently)
-        with pytest.raises(PlanningError, match=f"BIT\\* crashes on the {space} space"):
-            PlannerConfig(planner="bitstar", state_space=space)
     assert PlannerConfig().planner == "bitstar"
     assert PlannerConfig(state_space="reeds_shepp").planner == "informed_rrtstar"
     assert isinstance(PlannerConfig(time_limit_s=2).time_limit_s, float)  # an int crashed OMPL's solve()
@@ -162,7 +159,7 @@ def test_process_exits_cleanly_without_binding_leak_reports(tmp_path):
         "print('solved', r.solved)\n"
     )
     here = str(__import__("pathlib").Path(__file__).parent)
-    # -X faulthandler: a crash (a segfault in about 2 of 100 runs, not yet reproduced outside pytest) prints the
+    # -X faulthandler: a crash (BIT*'s pruning crashed about 2 of 100 runs before it was switched off) prints the
     # Python stack of every thread into out.stderr, which the assertion shows.
     cmd = [sys.executable, "-X", "faulthandler", "-c", code]
     out = subprocess.run(cmd, cwd=here, capture_output=True, text=True, timeout=120)
@@ -172,7 +169,8 @@ def test_process_exits_cleanly_without_binding_leak_reports(tmp_path):
 
 
 def test_bit_star_runs_without_graph_pruning(block):
-    """Pruning crashes OMPL 2.0.1's BIT* now and then (ompl/ompl#1317; SIGSEGV in publishSolution), killing CI."""
+    """Pruning crashes OMPL 2.0.1's BIT* now and then on R^2 (ompl/ompl#1317; SIGSEGV in publishSolution) and at
+    once on Dubins spaces; unpruned it plans on all three spaces."""
     from stability_nav.planners.ompl_setup import new_planner, problem
 
     cf = CostField.from_costmap(block, 0.3)
@@ -181,3 +179,7 @@ def test_bit_star_runs_without_graph_pruning(block):
         assert bit.getPruning() is False
         assert rrt.getName() == "InformedRRTstar"
         del bit, rrt
+    for space in ("dubins", "reeds_shepp"):
+        cfg = PlannerConfig(planner="bitstar", state_space=space, time_limit_s=0.3, extra_time_s=30.0)
+        res = plan(block, (2.0, 10.0, 0.0), (18.0, 10.0, 0.0), 0.3, cfg)
+        assert res.solved and res.planner == "bitstar", res.status
