@@ -37,16 +37,18 @@ import run as study  # noqa: E402 - the study's fold names, folder names and mod
 from run import ALL, slug  # noqa: E402
 
 
-def test_sets(dataset: Path, unseen: Path, held_out: str) -> dict[str, tuple[np.ndarray, np.ndarray, np.ndarray]]:
+def test_sets(
+    dataset: Dataset, unseen: Dataset | None, held_out: str
+) -> dict[str, tuple[np.ndarray, np.ndarray, np.ndarray]]:
     """terrain -> (X (N, 8, 200), y (N,), run_id (N,)) of the fold's test windows (as ``protocol.split`` takes
-    them)."""
-    data = load_dataset(unseen if held_out == ALL else dataset)
+    them); ``unseen`` is needed only for the terrain-file fold."""
+    data = unseen if held_out == ALL else dataset
     names = sorted(set(data.terrain)) if held_out == ALL else [held_out]
     return {t: (data.X[data.terrain == t], data.y[data.terrain == t], data.run_id[data.terrain == t]) for t in names}
 
 
 def _feature_predictions(
-    results: dict, args: argparse.Namespace, held_out: str, seeds: list[int], data: Dataset, unseen: Dataset
+    results: dict, args: argparse.Namespace, held_out: str, seeds: list[int], data: Dataset, unseen: Dataset | None
 ) -> list[dict]:
     """Per seed, terrain -> the feature baseline's predictions on the fold's test windows, refitted on the
     study's split (gradient boosting with the seed: the numbers of ``results.json``)."""
@@ -174,9 +176,10 @@ def main(argv: list[str] | None = None) -> int:
     results, seeds = checked
     table = results["summary"]
     rows = []
-    if args.bootstrap:  # read once for every fold's refits
-        data, unseen = load_dataset(args.dataset), load_dataset(args.work / "unseen.npz")
-    for held_out in sorted({e["fold"] for e in table.values()}):
+    folds = sorted({e["fold"] for e in table.values()})
+    data = load_dataset(args.dataset)  # read once: every fold's test windows and the bootstrap's refits
+    unseen = load_dataset(args.work / "unseen.npz") if ALL in folds else None
+    for held_out in folds:
         ckpts = [args.work / f"{slug(held_out)}_s{s}" / "imunet.pt" for s in seeds]
         missing = [str(c) for c in ckpts if not c.is_file()]
         if missing:
@@ -188,7 +191,7 @@ def main(argv: list[str] | None = None) -> int:
         ens_path = save_checkpoint(args.work / f"{slug(held_out)}_ensemble.pt", ensemble_checkpoint(members, info))
         ensemble = StabilityEstimator.from_checkpoint(ens_path)
         feature_preds = _feature_predictions(results, args, held_out, seeds, data, unseen) if args.bootstrap else None
-        for terrain, (X, y, run_id) in test_sets(args.dataset, args.work / "unseen.npz", held_out).items():
+        for terrain, (X, y, run_id) in test_sets(data, unseen, held_out).items():
             preds = np.stack([n.predict(X) for n in nets])
             single = [regression_metrics(y, p) for p in preds]
             ens_pred = ensemble.predict(X)

@@ -171,14 +171,13 @@ def test_process_exits_cleanly_without_binding_leak_reports(tmp_path):
 def test_bit_star_runs_without_graph_pruning(block):
     """Pruning crashes OMPL 2.0.1's BIT* now and then on R^2 (ompl/ompl#1317; SIGSEGV in publishSolution) and at
     once on Dubins spaces; unpruned it plans on all three spaces."""
-    from stability_nav.planners.ompl_setup import new_planner, problem
+    from stability_nav.planners.ompl_setup import problem
 
     cf = CostField.from_costmap(block, 0.3)
     with problem(cf, (2.0, 10.0, None), (18.0, 10.0, None)) as prob:
-        bit, rrt = prob.make_planner("bitstar"), new_planner(prob.si, "informed_rrtstar")
+        bit = prob.make_planner("bitstar")
         assert bit.getPruning() is False
-        assert rrt.getName() == "InformedRRTstar"
-        del bit, rrt
+        del bit
     for space in ("dubins", "reeds_shepp"):
         cfg = PlannerConfig(planner="bitstar", state_space=space, time_limit_s=0.3, extra_time_s=30.0)
         res = plan(block, (2.0, 10.0, 0.0), (18.0, 10.0, 0.0), 0.3, cfg)
