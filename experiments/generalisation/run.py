@@ -540,6 +540,14 @@ def model_card(table: dict, rows: list[dict], args, ensemble_rows: list[dict] | 
             f"{im['spearman'][0]:.2f} ± {im['spearman'][1]:.2f} | {im['mse'][0]:.3g} |{extra} {ft['mse'][0]:.3g} |"
         )
     counts = ", ".join(f"{t} {int((data.terrain == t).sum())}" for t in TERRAIN_NAMES)
+    world = dataset_world(data)
+    exposure = f"{world.exposure_s * 1e3:.1f} ms exposure" if world.exposure_s else "sharp frames (no exposure)"
+    pits = "".join(
+        f"{name} with potholes, {t.potholes.density_per_m2:g} per m^2, {t.potholes.depth_range_m[0] * 100:g}-"
+        f"{t.potholes.depth_range_m[1] * 100:g} cm deep; "
+        for name, t in world.terrains.items()
+        if t.potholes is not None and t.potholes.density_per_m2 > 0
+    )
     avg = getattr(args, "average_from_epoch", 0)
     kept = f"the mean of the weights of epochs {avg}-{args.epochs} kept" if avg else "best validation epoch kept"
     clip = getattr(args, "input_clip", None)
@@ -587,11 +595,12 @@ def model_card(table: dict, rows: list[dict], args, ensemble_rows: list[dict] | 
 training dataset). Load it with `stability_nav.estimator.runtime.load_default()`.
 
 **Data.** Simulated field trials only (stability-nav {__version__}, MuJoCo): an AgileX Scout 2.0-like robot
-driving straight at 0.5 / 1.0 / 1.5 m/s toward a 1 m ArUco marker on all four terrain classes of
-`stability_nav.terrain` ({len(data)} labelled windows: {counts}; `experiments/paper_reproduction/run.py`,
-Table I in `experiments/paper_reproduction/table1_vs_paper.md`). Labels from the rendered camera frames through
-`cv2.aruco` with the paper's Algorithm 1; velocity channels from the simulated 10 Hz GNSS. Trained on
-{row["n_train"]} windows{" per seed" if ens else ""} (speed-balanced per terrain, 85/15 stratified split).
+driving straight at 0.5 / 1.0 / 1.5 m/s toward a 1 m ArUco marker (label camera at 60 Hz, {exposure}) on all
+four terrain classes of `stability_nav.terrain` ({pits}{len(data)} labelled windows: {counts};
+`experiments/paper_reproduction/run.py`, Table I in `experiments/paper_reproduction/table1_vs_paper.md`). Labels
+from the rendered camera frames through `cv2.aruco` with the paper's Algorithm 1; velocity channels from the
+simulated 10 Hz GNSS. Trained on {row["n_train"]} windows{" per seed" if ens else ""} (speed-balanced per terrain,
+85/15 stratified split).
 
 **Recipe.** Pretrained on IMUNet's own task (mean body velocity from 6-channel IMU windows) on
 {args.drives} free drives of {args.drive_s:g} s per terrain class ({args.pretrain_epochs} epochs), then fine-tuned on
