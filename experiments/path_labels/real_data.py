@@ -216,14 +216,20 @@ def interpretation(results: list[TerrainResult]) -> list[str]:
     vib = sorted(results, key=lambda r: r.vibration.mean())
     same = [r.name for r in pred] == [r.name for r in vib]
     dv = max(abs(r.no_velocity.mean() - r.instability.mean()) for r in results)
+    rho = _spearman(np.array([r.instability.mean() for r in results]), np.array([r.vibration.mean() for r in results]))
     out = [
         f"- Highest predicted instability: {pred[-1].name} ({pred[-1].instability.mean():.3f}); lowest: "
         f"{pred[0].name} ({pred[0].instability.mean():.3f}), on a score in [0, 1] where 1 is the largest C3 of "
         "the simulated training set.",
         "- The order of the terrain means "
-        + ("is" if same else "is not")
-        + " the order of their vertical vibration std(accel_z): the IMU-only estimator rates what shakes the "
-        "IMU vertically.",
+        + (
+            "is the order of their vertical vibration std(accel_z): the IMU-only estimator rates what shakes the "
+            "IMU vertically."
+            if same
+            else "is not the order of their vertical vibration std(accel_z) (Spearman over the terrain means "
+            f"{rho:+.2f}"
+            "): vertical shaking is most of what the IMU-only estimator rates, not all of it."
+        ),
         "- Within each run the score follows vertical vibration (Pearson "
         + ", ".join(f"{r.name} {_corr(r.instability, r.vibration):+.2f}" for r in results)
         + ") and turning, mean abs(gyro_z) ("
