@@ -435,11 +435,11 @@ def _extra_options(args) -> str:
     out = ""
     if getattr(args, "folds", None) and args.folds != ALL_FOLDS:
         out += f" --folds {args.folds}"
-    if getattr(args, "dataset", None) and Path(args.dataset).resolve() != DEFAULT_DATASET:
+    if getattr(args, "dataset", None) and Path(args.dataset).resolve() != DEFAULT_DATASET.resolve():
         out += f" --dataset {_shown(args.dataset)}"
-    if getattr(args, "work", None) and Path(args.work).resolve() != DEFAULT_WORK:
+    if getattr(args, "work", None) and Path(args.work).resolve() != DEFAULT_WORK.resolve():
         out += f" --work {_shown(args.work)}"
-    if getattr(args, "out", None) and Path(args.out).resolve() != HERE:
+    if getattr(args, "out", None) and Path(args.out).resolve() != HERE.resolve():
         out += f" --out {_shown(args.out)}"
     if getattr(args, "unseen_runs", UNSEEN_RUNS) != UNSEEN_RUNS:
         out += f" --unseen-runs {args.unseen_runs}"
