@@ -253,6 +253,7 @@ def test_the_study_records_in_the_world_its_dataset_was_recorded_in(tmp_path):
     import pytest
 
     from stability_nav.errors import ConfigError
+    from stability_nav.robot import LABEL_CAMERA_EXPOSURE_S
     from stability_nav.terrain import TERRAIN_CLASSES, PotholeSpec
 
     study = _study()
@@ -265,7 +266,8 @@ def test_the_study_records_in_the_world_its_dataset_was_recorded_in(tmp_path):
     world = study.dataset_world(SimpleNamespace(metadata={"build": build}))
     assert world.exposure_s == 0.0167 and world.terrains["pavement"] == potholed
     assert world.terrains["grass"] == TERRAIN_CLASSES["grass"] and world.terrains["dirt"] == TERRAIN_CLASSES["dirt"]
-    assert study.dataset_world(SimpleNamespace(metadata={})).exposure_s == 0.0
+    no_bags = study.dataset_world(SimpleNamespace(metadata={}))  # a real robot's dataset, or its bags are gone
+    assert no_bags.exposure_s == LABEL_CAMERA_EXPOSURE_S and not no_bags.read and world.read
     build.append({"terrain": "dirt", "source": _trial_dir(tmp_path, "dirt_1.0_r001", TERRAIN_CLASSES["dirt"], 0.0)})
     with pytest.raises(ConfigError, match="exposures"):
         study.dataset_world(SimpleNamespace(metadata={"build": build}))

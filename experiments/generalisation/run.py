@@ -190,14 +190,17 @@ class DatasetWorld:
 
     Attributes:
         exposure_s: The label camera's exposure (s; 0: sharp frames); the unseen terrain files are recorded with it.
+            Without any readable ``trial.json`` it is the package's default (:class:`CameraSpec`).
         terrains: Terrain spec of each class as its trials drove it (a class whose bags are absent keeps the
             package's :data:`~stability_nav.terrain.TERRAIN_CLASSES` entry); the pretraining drives use them.
         source: Where it was read from (for the log).
+        read: Whether any trial's ``trial.json`` was read (False: every field is the package's default).
     """
 
     exposure_s: float
     terrains: dict[str, TerrainSpec]
     source: str
+    read: bool = True
 
 
 def dataset_world(data: Dataset) -> DatasetWorld:
@@ -225,7 +228,9 @@ def dataset_world(data: Dataset) -> DatasetWorld:
             "rebuild it from one grid (`stability-nav simulate --exposure-ms ...`)."
         )
     source = f"{len(seen)} of {len(TERRAIN_CLASSES)} classes' trial.json" if seen else "package defaults (no bags)"
-    return DatasetWorld(exposures.pop() if exposures else 0.0, terrains, source)
+    if not exposures:
+        return DatasetWorld(CameraSpec().exposure_s, terrains, source, read=False)
+    return DatasetWorld(exposures.pop(), terrains, source)
 
 
 def record_drives(terrains: list[TerrainSpec], n: int, drive_s: float, seed: int, jobs: int, work: Path) -> Path:
@@ -541,7 +546,10 @@ def model_card(table: dict, rows: list[dict], args, ensemble_rows: list[dict] | 
         )
     counts = ", ".join(f"{t} {int((data.terrain == t).sum())}" for t in TERRAIN_NAMES)
     world = dataset_world(data)
-    exposure = f"{world.exposure_s * 1e3:.1f} ms exposure" if world.exposure_s else "sharp frames (no exposure)"
+    if not world.read:
+        exposure = "exposure not recorded with the dataset"
+    else:
+        exposure = f"{world.exposure_s * 1e3:.1f} ms exposure" if world.exposure_s else "sharp frames (no exposure)"
     pits = "".join(
         f"{name} with potholes, {t.potholes.density_per_m2:g} per m^2, {t.potholes.depth_range_m[0] * 100:g}-"
         f"{t.potholes.depth_range_m[1] * 100:g} cm deep; "
