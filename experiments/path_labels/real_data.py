@@ -228,7 +228,7 @@ def interpretation(results: list[TerrainResult]) -> list[str]:
             if same
             else "is not the order of their vertical vibration std(accel_z) (Spearman over the terrain means "
             f"{rho:+.2f}"
-            "): vertical shaking is most of what the IMU-only estimator rates, not all of it."
+            "): vertical shaking is not all that the IMU-only estimator rates."
         ),
         "- Within each run the score follows vertical vibration (Pearson "
         + ", ".join(f"{r.name} {_corr(r.instability, r.vibration):+.2f}" for r in results)
