@@ -102,3 +102,35 @@ def test_paper_sized_means_divide_each_draw_by_its_own_largest_window():
     assert np.median(means["dirt_1.5"]) > 2.0 / whole_scale * 5  # the extreme window is missing from most draws
     assert np.all(means["dirt_1.5"] <= 1.0) and np.all(means["dirt_rocks_1.5"] <= 1.0)
     assert np.array_equal(means["dirt_1.5"], t1.paper_sized_means(data, draws=200, seed=1)["dirt_1.5"])
+
+
+def test_run_bootstrap_interval_resamples_runs_not_windows():
+    """One run of four holds every event: resampling runs gives draws without it (low end 0), where resampling
+    the 400 windows one by one would almost never miss all 10 events. A cell of equal runs has no spread."""
+    from types import SimpleNamespace
+
+    t1 = _table1_module()
+    y_rocks = np.zeros(400)
+    y_rocks[:10] = 0.5  # run r0's first windows
+    y = np.concatenate([y_rocks, np.full(400, 0.2)])
+    data = SimpleNamespace(
+        y=y,
+        terrain=np.array(["dirt_rocks"] * 400 + ["dirt"] * 400),
+        speed=np.full(y.size, 1.0),
+        run_id=np.array([f"r{i // 100}" for i in range(400)] * 2),
+    )
+    iv = t1.run_bootstrap_intervals(data, draws=500, seed=3)
+    assert set(iv) == {"dirt_rocks_1.0", "dirt_1.0"}
+    lo, hi = iv["dirt_rocks_1.0"]
+    assert lo == 0.0 and hi > y_rocks.mean()
+    assert iv["dirt_1.0"] == pytest.approx((0.2, 0.2))
+    assert iv == t1.run_bootstrap_intervals(data, draws=500, seed=3)
+
+
+def test_paper_interval_is_mean_plus_minus_standard_errors_clipped_at_zero():
+    t1 = _table1_module()
+    lo, hi = t1.paper_interval("pavement_1.5")
+    half = 1.96 * 0.025879 / np.sqrt(115)
+    assert (lo, hi) == pytest.approx((0.006886 - half, 0.006886 + half))
+    assert t1.paper_interval("pavement_1.0")[0] == 0.0  # 0.000548 - 1.96 * 0.004274 / sqrt(82) < 0
+    assert set(t1.PAPER_TABLE1_SD) == set(t1.PAPER_TABLE1)

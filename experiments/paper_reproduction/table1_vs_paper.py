@@ -3,8 +3,9 @@
     python experiments/paper_reproduction/table1_vs_paper.py [runs/paper_reproduction/dataset.npz]
 
 Writes ``table1_vs_paper.md`` beside this file: per terrain_speed the number of windows, mean and 75th
-percentile of the normalised ground truth here and in the paper, and whether the mean rises with speed within
-each terrain and with roughness at each speed, as it does in the paper.
+percentile of the normalised ground truth here and in the paper, a 95 % interval of each mean (here: resampling
+the cell's runs; the paper's: its Table I standard deviation over sqrt(n)), and whether the mean rises with speed
+within each terrain and with roughness at each speed, as it does in the paper.
 """
 
 from __future__ import annotations
@@ -34,6 +35,21 @@ PAPER_TABLE1: dict[str, tuple[int, float, float]] = {
     "dirt_rocks_0.5": (357, 0.032166, 0.0),
     "dirt_rocks_1.0": (166, 0.215782, 0.353867),
     "dirt_rocks_1.5": (47, 0.338978, 0.545717),
+}
+#: The paper's Table I standard deviation per terrain_speed.
+PAPER_TABLE1_SD: dict[str, float] = {
+    "pavement_0.5": 0.001719,
+    "pavement_1.0": 0.004274,
+    "pavement_1.5": 0.025879,
+    "grass_0.5": 0.004865,
+    "grass_1.0": 0.056334,
+    "grass_1.5": 0.145167,
+    "dirt_0.5": 0.051415,
+    "dirt_1.0": 0.148408,
+    "dirt_1.5": 0.245232,
+    "dirt_rocks_0.5": 0.093634,
+    "dirt_rocks_1.0": 0.238787,
+    "dirt_rocks_1.5": 0.288741,
 }
 TERRAINS = ("pavement", "grass", "dirt", "dirt_rocks")
 SPEEDS = ("0.5", "1.0", "1.5")
@@ -107,6 +123,60 @@ def paper_sized_means(data, draws: int = 1000, seed: int = 0) -> dict[str, np.nd
     return out
 
 
+def run_bootstrap_intervals(data, draws: int = 2000, seed: int = 0, level: float = 0.95) -> dict[str, tuple]:
+    """``terrain_speed -> (low, high)``: a ``level`` interval of each cell's mean normalised ground truth.
+
+    Resamples the cell's runs (``data.run_id``) with replacement, ``draws`` times, and takes the mean over the
+    windows of the drawn runs: the windows of one run share its terrain patch and overlap in time, so they are
+    not independent draws. C3_max stays the dataset's (``data.y``), so the interval is the spread of the mean
+    over which runs the grid happened to drive, not of the scale.
+    """
+    rng = np.random.default_rng(seed)
+    out = {}
+    for k in PAPER_TABLE1:
+        terrain, speed = k.rsplit("_", 1)
+        cell = (data.terrain == terrain) & np.isclose(data.speed, float(speed))
+        if not cell.any():
+            continue
+        runs, inverse = np.unique(data.run_id[cell], return_inverse=True)
+        sums = np.bincount(inverse, weights=data.y[cell], minlength=runs.size)
+        counts = np.bincount(inverse, minlength=runs.size)
+        pick = rng.integers(0, runs.size, size=(draws, runs.size))
+        means = sums[pick].sum(axis=1) / counts[pick].sum(axis=1)
+        tail = 100 * (1 - level) / 2
+        out[k] = tuple(float(v) for v in np.percentile(means, [tail, 100 - tail]))
+    return out
+
+
+def paper_interval(name: str, z: float = 1.96) -> tuple[float, float]:
+    """The paper's cell mean +- ``z`` standard errors from its Table I (sd / sqrt(n)), the low end clipped at 0.
+
+    It treats the paper's windows as independent; overlapping windows of one run are not, so the true interval
+    is wider: this is the narrowest reading of the paper's own sampling error.
+    """
+    n, mean, _ = PAPER_TABLE1[name]
+    half = z * PAPER_TABLE1_SD[name] / np.sqrt(n)
+    return max(mean - half, 0.0), mean + half
+
+
+def _interval_note(intervals: dict[str, tuple], off: list[str]) -> str:
+    if not off:
+        return "Every 1.0 / 1.5 m/s mean is within a factor of 2 of the paper's."
+    parts = []
+    for k in off:
+        lo, hi = intervals[k]
+        p_lo, p_hi = paper_interval(k)
+        overlap = lo <= p_hi and p_lo <= hi
+        parts.append(
+            f"{k}: here [{lo:.4f}, {hi:.4f}], the paper's [{p_lo:.4f}, {p_hi:.4f}], "
+            + ("overlapping" if overlap else "not overlapping")
+        )
+    return (
+        "95 % intervals of the cells outside a factor of 2 (here: resampled runs; the paper's: +-1.96 sd / sqrt(n), "
+        "which treats its overlapping windows as independent, so the narrowest reading): " + "; ".join(parts) + "."
+    )
+
+
 def _paper_sized_note(data, fast: list[str]) -> str:
     means = paper_sized_means(data)
     ratio = {k: np.median(v) / PAPER_TABLE1[k][1] for k, v in means.items()}
@@ -127,22 +197,27 @@ def compare(dataset: Path) -> str:
     out = [
         "# Table I: simulated grid vs the paper",
         "",
-        "| terrain_speed | n (sim) | n (paper) | mean (sim) | mean (paper) | sim / paper | 75% (sim) | 75% (paper) |",
-        "|---|---:|---:|---:|---:|---:|---:|---:|",
+        "| terrain_speed | n (sim) | n (paper) | mean (sim) | 95 % interval (sim, runs) | mean (paper) | "
+        "95 % interval (paper) | sim / paper | 75% (sim) | 75% (paper) |",
+        "|---|---:|---:|---:|---|---:|---|---:|---:|---:|",
     ]
+    intervals = run_bootstrap_intervals(data)
     for name, (n_p, mean_p, q75_p) in PAPER_TABLE1.items():
         r = rows.get(name)
         if r is None:
             continue
+        lo, hi = intervals[name]
+        p_lo, p_hi = paper_interval(name)
         out.append(
-            f"| {name} | {r.n} | {n_p} | {r.mean:.4f} | {mean_p:.4f} | {r.mean / mean_p:.2f} | {r.q75:.4f} | "
-            f"{q75_p:.4f} |"
+            f"| {name} | {r.n} | {n_p} | {r.mean:.4f} | [{lo:.4f}, {hi:.4f}] | {mean_p:.4f} | "
+            f"[{p_lo:.4f}, {p_hi:.4f}] | {r.mean / mean_p:.2f} | {r.q75:.4f} | {q75_p:.4f} |"
         )
     means = {k: r.mean for k, r in rows.items()}
     shared = [k for k in PAPER_TABLE1 if k in means]
     rho = spearmanr([means[k] for k in shared], [PAPER_TABLE1[k][1] for k in shared]).statistic
     fast = [k for k in shared if not k.endswith("_0.5")]
-    off = [f"{k} ({means[k] / PAPER_TABLE1[k][1]:.2f}x)" for k in fast if not 0.5 <= means[k] / PAPER_TABLE1[k][1] <= 2]
+    off_keys = [k for k in fast if not 0.5 <= means[k] / PAPER_TABLE1[k][1] <= 2]
+    off = [f"{k} ({means[k] / PAPER_TABLE1[k][1]:.2f}x)" for k in off_keys]
     n_sim, n_paper = sum(rows[k].n for k in shared), sum(PAPER_TABLE1[k][0] for k in shared)
     out += [
         "",
@@ -150,6 +225,7 @@ def compare(dataset: Path) -> str:
         f"{n_paper} in the paper.",
         f"Means at 1.0 and 1.5 m/s within a factor of 2 of the paper's: {len(fast) - len(off)} of {len(fast)}"
         + (f"; outside: {', '.join(off)}." if off else "."),
+        _interval_note(intervals, off_keys),
         _scale_note(rows, fast),
         _paper_sized_note(data, fast),
         _speed_note(means),
