@@ -19,9 +19,7 @@ def _pair(y_true: np.ndarray, y_pred: np.ndarray) -> tuple[np.ndarray, np.ndarra
     t = np.asarray(y_true, np.float64).ravel()
     p = np.asarray(y_pred, np.float64).ravel()
     if t.shape != p.shape or t.size == 0:
-        raise DatasetError(
-            f"y_true and y_pred must be non-empty and equally long, found {t.shape!r} and {p.shape!r}."
-        )
+        raise DatasetError(f"y_true and y_pred must be non-empty and equally long, found {t.shape!r} and {p.shape!r}.")
     return t, p
 
 
@@ -68,6 +66,24 @@ METRICS: dict[str, Callable[[np.ndarray, np.ndarray], float]] = {
     "spearman": spearman,
     "bias": bias,
 }
+
+
+def resample_runs(run_id: np.ndarray, n: int, rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray]:
+    """Bootstrap over whole recordings: windows of one run share its terrain and overlap, so runs are drawn.
+
+    Args:
+        run_id: (N,) recording of each window.
+        n: Number of resamples.
+        rng: The seeded generator every draw comes from.
+
+    Returns:
+        ``inverse`` (N,): each window's run index in ``0..R-1``, and ``draws`` (n, R): how often each run is
+        drawn in each resample (R runs drawn with replacement). A per-window sum over one resample is
+        ``draws @ np.bincount(inverse, weights=w, minlength=R)``.
+    """
+    runs, inverse = np.unique(np.asarray(run_id), return_inverse=True)
+    draws = rng.multinomial(len(runs), np.full(len(runs), 1.0 / len(runs)), size=n)
+    return inverse, draws
 
 
 def regression_metrics(y_true: np.ndarray, y_pred: np.ndarray) -> dict[str, float]:

@@ -28,7 +28,7 @@ import numpy as np
 
 from stability_nav.estimator.checkpoint import ensemble_checkpoint, load_checkpoint, save_checkpoint
 from stability_nav.estimator.labels.dataset import Dataset, load_dataset
-from stability_nav.estimator.metrics import regression_metrics
+from stability_nav.estimator.metrics import regression_metrics, resample_runs
 from stability_nav.estimator.runtime import StabilityEstimator
 
 HERE = Path(__file__).resolve().parent
@@ -75,12 +75,11 @@ def ratio_interval(
         feature_preds: (S, N) the feature baseline's predictions, one row per seed.
         run_id: (N,) recording of each window; recordings are drawn with replacement, ``n`` times.
     """
-    rng = np.random.default_rng(seed)
-    runs, inverse = np.unique(run_id, return_inverse=True)
-    # per-recording sums of squared errors and counts: a resample is a weighted sum over recordings
-    sse = np.bincount(inverse, weights=(pred - y) ** 2, minlength=len(runs))
-    fsse = np.stack([np.bincount(inverse, weights=(f - y) ** 2, minlength=len(runs)) for f in feature_preds])
-    draws = rng.multinomial(len(runs), np.full(len(runs), 1.0 / len(runs)), size=n)  # (n, runs) multiplicities
+    inverse, draws = resample_runs(run_id, n, np.random.default_rng(seed))
+    n_runs = draws.shape[1]
+    # per-recording sums of squared errors: a resample is a weighted sum over recordings
+    sse = np.bincount(inverse, weights=(pred - y) ** 2, minlength=n_runs)
+    fsse = np.stack([np.bincount(inverse, weights=(f - y) ** 2, minlength=n_runs) for f in feature_preds])
     ratios = (draws @ sse) / (draws @ fsse.T).mean(axis=1)
     return [float(q) for q in np.percentile(ratios, [2.5, 97.5])]
 

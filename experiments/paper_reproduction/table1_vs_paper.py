@@ -18,6 +18,7 @@ from scipy.stats import spearmanr
 
 from stability_nav.estimator.labels.dataset import load_dataset
 from stability_nav.estimator.labels.stats import table1
+from stability_nav.estimator.metrics import resample_runs
 
 HERE = Path(__file__).resolve().parent
 
@@ -100,6 +101,17 @@ def _speed_note(means: dict[str, float]) -> str:
     )
 
 
+def _cells(data) -> dict[str, np.ndarray]:
+    """``terrain_speed -> window indices`` of every cell of the paper's Table I that the dataset has."""
+    cells = {}
+    for k in PAPER_TABLE1:
+        terrain, speed = k.rsplit("_", 1)
+        idx = np.flatnonzero((data.terrain == terrain) & np.isclose(data.speed, float(speed)))
+        if idx.size:
+            cells[k] = idx
+    return cells
+
+
 def paper_sized_means(data, draws: int = 1000, seed: int = 0) -> dict[str, np.ndarray]:
     """Table I's means at the paper's sample size: ``terrain_speed -> (draws,)`` cell means.
 
@@ -109,11 +121,7 @@ def paper_sized_means(data, draws: int = 1000, seed: int = 0) -> dict[str, np.nd
     smaller normalised means for the same world; these draws compare like with like.
     """
     rng = np.random.default_rng(seed)
-    cells = {
-        k: np.flatnonzero((data.terrain == k.rsplit("_", 1)[0]) & np.isclose(data.speed, float(k.rsplit("_", 1)[1])))
-        for k in PAPER_TABLE1
-    }
-    cells = {k: i for k, i in cells.items() if i.size}
+    cells = _cells(data)
     out = {k: np.empty(draws) for k in cells}
     for d in range(draws):
         picks = {k: rng.choice(i, size=min(PAPER_TABLE1[k][0], i.size), replace=False) for k, i in cells.items()}
@@ -132,18 +140,14 @@ def run_bootstrap_intervals(data, draws: int = 2000, seed: int = 0, level: float
     over which runs the grid happened to drive, not of the scale.
     """
     rng = np.random.default_rng(seed)
+    tail = 100 * (1 - level) / 2
     out = {}
-    for k in PAPER_TABLE1:
-        terrain, speed = k.rsplit("_", 1)
-        cell = (data.terrain == terrain) & np.isclose(data.speed, float(speed))
-        if not cell.any():
-            continue
-        runs, inverse = np.unique(data.run_id[cell], return_inverse=True)
-        sums = np.bincount(inverse, weights=data.y[cell], minlength=runs.size)
-        counts = np.bincount(inverse, minlength=runs.size)
-        pick = rng.integers(0, runs.size, size=(draws, runs.size))
-        means = sums[pick].sum(axis=1) / counts[pick].sum(axis=1)
-        tail = 100 * (1 - level) / 2
+    for k, idx in _cells(data).items():
+        inverse, counts_drawn = resample_runs(data.run_id[idx], draws, rng)
+        n_runs = counts_drawn.shape[1]
+        sums = np.bincount(inverse, weights=data.y[idx], minlength=n_runs)
+        windows = np.bincount(inverse, minlength=n_runs)
+        means = (counts_drawn @ sums) / (counts_drawn @ windows)
         out[k] = tuple(float(v) for v in np.percentile(means, [tail, 100 - tail]))
     return out
 

@@ -23,6 +23,7 @@ from stability_nav.estimator.metrics import (
     mse,
     r2,
     regression_metrics,
+    resample_runs,
     spearman,
 )
 
@@ -152,8 +153,16 @@ def test_group_table_per_terrain_and_speed() -> None:
     assert rows[0]["n"] == 2 and rows[0]["mse"] == pytest.approx(0.01 / 2)
     assert rows[-1]["mse"] == pytest.approx(mse(t, p))
     table = format_markdown(rows)
-    assert (
-        table.splitlines()[0].startswith("| terrain | speed | n | mse |") and "| rocks | 1.5 | 2 |" in table
-    )
+    assert table.splitlines()[0].startswith("| terrain | speed | n | mse |") and "| rocks | 1.5 | 2 |" in table
     with pytest.raises(DatasetError, match="Group column 'speed' has shape"):
         group_table(t, p, {"speed": speed[:3]})
+
+
+def test_resample_runs_draws_whole_runs_with_replacement() -> None:
+    run_id = np.array(["b", "a", "b", "c", "a", "b"])
+    inverse, draws = resample_runs(run_id, 300, np.random.default_rng(0))
+    assert inverse.tolist() == [1, 0, 1, 2, 0, 1]  # runs in sorted order: a, b, c
+    assert draws.shape == (300, 3) and np.all(draws.sum(axis=1) == 3)
+    assert np.any(draws == 0) and np.any(draws == 3)  # some resamples miss a run, some repeat one
+    again = resample_runs(run_id, 300, np.random.default_rng(0))[1]
+    assert np.array_equal(draws, again)
