@@ -40,7 +40,7 @@ if not finders:
 finder = importlib.import_module(finders[0])
 for key, path in list(finder.MAPPING.items()):
     finder.MAPPING[key] = os.path.join(root, os.path.relpath(path, here))
-from stability_nav.envs.record import record_trial
+from stability_nav.envs.trial_bags import record_trial
 from stability_nav.envs.trial import TrialConfig
 from stability_nav.envs.world import CameraSpec
 from stability_nav.marker import MarkerSpec

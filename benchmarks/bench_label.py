@@ -168,8 +168,8 @@ def process_throughput(jpegs: list[bytes], processes: int, repeats: int) -> floa
 def record_bag(folder: Path) -> Path:
     """A 640x480 simulated trial (dirt, 1.5 m/s, marker 7 m ahead) as a bag under ``folder``."""
     os.environ.setdefault("MUJOCO_GL", "egl")
-    from stability_nav.envs.record import record_trial
     from stability_nav.envs.trial import TrialConfig
+    from stability_nav.envs.trial_bags import record_trial
     from stability_nav.marker import MarkerSpec
     from stability_nav.terrain import TERRAIN_CLASSES
 

@@ -34,9 +34,9 @@ from pathlib import Path
 from stability_nav.estimator import load_default
 from stability_nav.estimator.labels.inputs import ReadOptions, make_topics
 from stability_nav.estimator.labels.windows import WindowConfig, make_windows
-from stability_nav.estimator.path_labels.grid import GridConfig, build_grid
-from stability_nav.estimator.path_labels.outputs import write_outputs
+from stability_nav.estimator.path_labels.label_files import write_outputs
 from stability_nav.estimator.path_labels.pipeline import label_paths
+from stability_nav.estimator.path_labels.rasterise import GridConfig, build_grid
 from stability_nav.estimator.path_labels.table import PathLabelConfig, concat_columns, label_drive
 
 REPO = Path(__file__).resolve().parents[1]

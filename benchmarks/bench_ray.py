@@ -24,8 +24,8 @@ from pathlib import Path
 os.environ.setdefault("MUJOCO_GL", "egl")
 os.environ.setdefault("OMP_NUM_THREADS", "1")
 
-from stability_nav.envs.record import GridSpec, simulate_grid
 from stability_nav.envs.trial import TrialConfig
+from stability_nav.envs.trial_bags import GridSpec, simulate_grid
 from stability_nav.envs.world import CameraSpec
 from stability_nav.marker import MarkerSpec
 from stability_nav.terrain import TERRAIN_CLASSES

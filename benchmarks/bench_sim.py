@@ -35,9 +35,9 @@ os.environ.setdefault("MUJOCO_GL", "egl")
 import mujoco
 import numpy as np
 
-from stability_nav.envs.record import record_trial
 from stability_nav.envs.sim import MemorySink
 from stability_nav.envs.trial import PAPER_SPEEDS_MPS, TrialConfig, run_trial
+from stability_nav.envs.trial_bags import record_trial
 from stability_nav.envs.world import CameraSpec
 from stability_nav.marker import MarkerSpec
 from stability_nav.spec import WINDOW_SPEC

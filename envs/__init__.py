@@ -13,7 +13,7 @@ Public API (imported lazily, so ``import stability_nav.envs`` does not pull in m
 - :class:`Heightfield`, :func:`generate_heightfield`: surface synthesis (:mod:`stability_nav.envs.heightfield`).
 - :class:`ImuNoise`, :class:`GpsNoise`: sensor noise (:mod:`stability_nav.envs.sensors`).
 - :class:`TrialConfig`, :func:`run_trial`: field trials (:mod:`stability_nav.envs.trial`);
-  :func:`record_trial`, :class:`GridSpec`, :func:`simulate_grid`: as ROS 2 bags (:mod:`stability_nav.envs.record`).
+  :func:`record_trial`, :class:`GridSpec`, :func:`simulate_grid`: as ROS 2 bags (:mod:`stability_nav.envs.trial_bags`).
 - :class:`DriveConfig`, :func:`run_drive`: free drives (:mod:`stability_nav.envs.drives`).
 - :class:`RoughTerrainNavEnv`: the Gymnasium environment (:mod:`stability_nav.envs.nav_env`), registered as
   ``stability_nav/RoughTerrainNav-v0`` on import (the entry point is a string, so only ``gym.make`` loads
@@ -53,9 +53,9 @@ _EXPORTS: dict[str, str] = {
     "TrialConfig": "trial",
     "TrialSummary": "trial",
     "run_trial": "trial",
-    "record_trial": "record",
-    "GridSpec": "record",
-    "simulate_grid": "record",
+    "record_trial": "trial_bags",
+    "GridSpec": "trial_bags",
+    "simulate_grid": "trial_bags",
     "DriveConfig": "drives",
     "run_drive": "drives",
     "RoughTerrainNavEnv": "nav_env",

@@ -13,7 +13,7 @@ import numpy as np
 from gymnasium import spaces
 from scipy.ndimage import map_coordinates
 
-from stability_nav.envs.metrics import StabilityMeter
+from stability_nav.envs.physics_metrics import StabilityMeter
 from stability_nav.envs.sim import SENSOR_RATES_HZ, SINK_STREAMS, MemorySink, RobotSim
 from stability_nav.envs.terrain_world import ContactSelector, TerrainWorld, marker_pose, realise_map
 from stability_nav.envs.world import CameraSpec
@@ -48,7 +48,7 @@ PHYSICS_WARNINGS: tuple[tuple[str, int], ...] = (
 )
 _WARNING_IDS = np.array([i for _, i in PHYSICS_WARNINGS], dtype=np.intp)
 
-#: Keys of the physics stability metrics in ``info`` (from :class:`~stability_nav.envs.metrics.StabilityMeter`).
+#: Keys of the physics stability metrics in ``info`` (from :class:`~stability_nav.envs.physics_metrics.StabilityMeter`).
 METRIC_KEYS: tuple[str, ...] = ("ssm_m", "fasm_rad", "fasm_nm", "zmp_margin_m", "ltr", "n_support")
 
 
@@ -131,35 +131,6 @@ class EpisodeRecording:
     predicted: np.ndarray
 
 
-def _load_estimator(estimator):
-    if estimator is None:
-        return None
-    from stability_nav.estimator.runtime import StabilityEstimator, load_default
-
-    if isinstance(estimator, str) and estimator == "default":
-        est = load_default(num_threads=1)
-    elif isinstance(estimator, str | os.PathLike):
-        est = StabilityEstimator.from_checkpoint(estimator, num_threads=1)
-    elif isinstance(estimator, StabilityEstimator) or (hasattr(estimator, "predict") and hasattr(estimator, "spec")):
-        est = estimator  # a StabilityEstimator, or any object with its predict((N, 8, 200)) -> (N,) and spec
-    else:
-        raise ConfigError(
-            f"estimator must be 'default', a checkpoint path, a StabilityEstimator or None, got {estimator!r}."
-        )
-    check_estimator_spec(est.spec)
-    return est
-
-
-def check_estimator_spec(spec) -> None:
-    """Refuse an estimator whose window spec does not match the env's IMU (rate, channels, length)."""
-    rate = SENSOR_RATES_HZ["imu"]
-    if abs(spec.rate_hz - rate) > 1e-9 or tuple(spec.channels) != WINDOW_SPEC.channels:
-        raise ConfigError(
-            f"Estimator expects windows at {spec.rate_hz} Hz with channels {list(spec.channels)}; the env's IMU "
-            f"gives {rate} Hz windows of {list(WINDOW_SPEC.channels)}: use a checkpoint trained on WINDOW_SPEC."
-        )
-
-
 def _finite(name: str, value: float, lo: float | None = None) -> float:
     v = float(value)
     if not math.isfinite(v) or (lo is not None and v < lo):
@@ -231,7 +202,7 @@ class RoughTerrainNavEnv(gym.Env):
     ## Info
     Every ``reward_*`` term, ``cost``, ``cost_valid``, ``x_position``, ``y_position`` (m), ``distance_to_goal``
     (m), ``time_s`` (s since reset), ``is_success``, the physics stability metrics ``ssm_m``, ``fasm_rad``,
-    ``fasm_nm``, ``zmp_margin_m``, ``ltr``, ``n_support`` (:mod:`stability_nav.envs.metrics`, from the tyre
+    ``fasm_nm``, ``zmp_margin_m``, ``ltr``, ``n_support`` (:mod:`stability_nav.envs.physics_metrics`, from the tyre
     contacts at the end of the step), ``terrain_class`` (index under ``base_link``) and ``terrain_name``, and
     ``physics_error`` ("" unless the physics diverged). With ``window_in_info`` also ``imu_window`` ((8, 200)
     float32, zeros before the first full window) and ``imu_window_full``.
@@ -350,7 +321,9 @@ class RoughTerrainNavEnv(gym.Env):
         self._include_window, self._window_in_info = bool(include_imu_window), bool(window_in_info)
         self._camera = bool(camera)
         self.render_mode, self._size = render_mode, (int(width), int(height))
-        self._estimator = _load_estimator(estimator)
+        from stability_nav.estimator.runtime import resolve_estimator
+
+        self._estimator = resolve_estimator(estimator, num_threads=1)
         self._worlds = self._make_worlds(
             terrain_map,
             map_seed,
@@ -773,4 +746,4 @@ class RoughTerrainNavEnv(gym.Env):
         self._viewer.sync()
 
 
-__all__ = ["METRIC_KEYS", "OBS_HEAD", "EpisodeRecording", "RoughTerrainNavEnv", "WindowSink", "check_estimator_spec"]
+__all__ = ["METRIC_KEYS", "OBS_HEAD", "EpisodeRecording", "RoughTerrainNavEnv", "WindowSink"]

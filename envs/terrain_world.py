@@ -29,7 +29,7 @@ import numpy as np
 from scipy import ndimage
 
 from stability_nav.envs.heightfield import Heightfield, generate_heightfield
-from stability_nav.envs.metrics import TYRE_GEOM_PREFIX
+from stability_nav.envs.physics_metrics import TYRE_GEOM_PREFIX
 from stability_nav.envs.world import TERRAIN_BASE_AFFINITY, CameraSpec, WorldSpec, terrain_geom_name, tyre_contype
 from stability_nav.errors import ConfigError
 from stability_nav.grid import world_to_cell

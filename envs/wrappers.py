@@ -26,8 +26,8 @@ import gymnasium as gym
 import numpy as np
 from stable_baselines3.common.vec_env import VecEnv, VecEnvWrapper
 
-from stability_nav.envs.nav_env import _load_estimator
 from stability_nav.errors import ConfigError
+from stability_nav.estimator.runtime import resolve_estimator
 from stability_nav.spec import WINDOW_SPEC
 
 WINDOW_KEY = "imu_window"
@@ -68,7 +68,7 @@ class StabilityCost(gym.Wrapper):
         self.cost_weight = _weight(cost_weight)
         if estimator is None:
             raise ConfigError("StabilityCost needs an estimator ('default', a checkpoint path or an estimator).")
-        self.estimator = _load_estimator(estimator)
+        self.estimator = resolve_estimator(estimator, num_threads=1)
 
     def _window(self, info: dict) -> np.ndarray | None:
         if WINDOW_KEY in info:
@@ -97,7 +97,7 @@ class StabilityCostVector(gym.vector.VectorWrapper):
     def __init__(self, env: gym.vector.VectorEnv, estimator="default", cost_weight: float = 0.0) -> None:
         super().__init__(env)
         self.cost_weight = _weight(cost_weight)
-        self.estimator = _load_estimator(estimator)
+        self.estimator = resolve_estimator(estimator, num_threads=1)
         if self.estimator is None:
             raise ConfigError("StabilityCostVector needs an estimator ('default', a checkpoint path or an estimator).")
 
@@ -134,7 +134,7 @@ class StabilityCostVecEnv(VecEnvWrapper):
     def __init__(self, venv: VecEnv, estimator="default", cost_weight: float = 0.0) -> None:
         super().__init__(venv)
         self.cost_weight = _weight(cost_weight)
-        self.estimator = _load_estimator(estimator)
+        self.estimator = resolve_estimator(estimator, num_threads=1)
         if self.estimator is None:
             raise ConfigError("StabilityCostVecEnv needs an estimator ('default', a checkpoint path or an estimator).")
 

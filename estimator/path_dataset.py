@@ -107,7 +107,7 @@ class PathLabelDataset(Dataset):
     def from_folder(cls, folder: str | os.PathLike, **kwargs) -> PathLabelDataset:
         """A dataset from a ``label-path`` output folder (``labels.parquet``, and ``grid.npz`` for patches unless
         ``grid=`` is given)."""
-        from stability_nav.estimator.path_labels.outputs import read_labels
+        from stability_nav.estimator.path_labels.label_files import read_labels
 
         folder = Path(folder)
         table = folder / "labels.parquet"

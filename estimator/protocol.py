@@ -20,7 +20,7 @@ from stability_nav.errors import DatasetError
 from stability_nav.estimator.baselines import BASELINES
 from stability_nav.estimator.checkpoint import NO_VELOCITY, Checkpoint, InputTransform
 from stability_nav.estimator.labels.dataset import Dataset, balance_speeds, leave_one_terrain_out, stratified_split
-from stability_nav.estimator.metrics import group_table, regression_metrics
+from stability_nav.estimator.regression_metrics import group_table, regression_metrics
 from stability_nav.estimator.runtime import StabilityEstimator
 from stability_nav.estimator.train import Pretrained, TrainConfig, TrainResult, finetune_c3, input_range
 from stability_nav.io.atomic import atomic_open
@@ -300,7 +300,7 @@ def trained_on(est: StabilityEstimator) -> list[str]:
 
 def write_evaluation(ev: Evaluation, out: str | Path, title: str) -> str:
     """Write ``metrics.md``, ``metrics.json`` and the paper's two figures into ``out``; return the Markdown."""
-    from stability_nav.estimator.metrics import format_markdown
+    from stability_nav.estimator.regression_metrics import format_markdown
 
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)

@@ -398,3 +398,47 @@ def load_default(num_threads: int | None = None, backend: str = "auto") -> Stabi
         )
     with importlib.resources.as_file(ref) as path:
         return StabilityEstimator.from_checkpoint(path, num_threads=num_threads, backend=backend)
+def check_window_spec(spec: WindowSpec, expected: WindowSpec = WINDOW_SPEC, where: str = "the simulated IMU") -> None:
+    """Refuse an estimator whose window spec (rate, channels) differs from the windows ``where`` gives.
+
+    Raises:
+        ConfigError: A different rate or channel list.
+    """
+    if abs(spec.rate_hz - expected.rate_hz) > 1e-9 or tuple(spec.channels) != tuple(expected.channels):
+        raise ConfigError(
+            f"Estimator expects windows at {spec.rate_hz} Hz with channels {list(spec.channels)}; {where} "
+            f"gives {expected.rate_hz} Hz windows of {list(expected.channels)}: use a checkpoint trained on "
+            "WINDOW_SPEC."
+        )
+
+
+def resolve_estimator(estimator, num_threads: int | None = 1, expected_spec: WindowSpec | None = WINDOW_SPEC):
+    """The estimator an ``estimator=`` argument names: ``"default"`` (the shipped weights), a checkpoint path, an
+    object with ``predict((N, 8, 200)) -> (N,)`` and ``spec`` (returned as it is), or None (None).
+
+    Args:
+        estimator: What the caller was given.
+        num_threads: Torch threads of a loaded estimator.
+        expected_spec: The window spec the caller feeds it; None skips the check.
+
+    Raises:
+        ConfigError: Anything else, or an estimator for another window spec.
+        ModelError: A missing or corrupt checkpoint.
+    """
+    if estimator is None:
+        return None
+    if isinstance(estimator, str) and estimator == "default":
+        est = load_default(num_threads=num_threads)
+    elif isinstance(estimator, str | os.PathLike):
+        est = StabilityEstimator.from_checkpoint(estimator, num_threads=num_threads)
+    elif hasattr(estimator, "predict") and hasattr(estimator, "spec"):
+        est = estimator
+    else:
+        raise ConfigError(
+            f"estimator must be 'default', a checkpoint path, a StabilityEstimator or None, got {estimator!r}."
+        )
+    if expected_spec is not None:
+        check_window_spec(est.spec, expected_spec)
+    return est
+
+

@@ -11,7 +11,7 @@ module                            holds
 ``planners.plan``                 :func:`plan`, :class:`PlannerConfig`, :class:`PlanResult`
 ``planners.reference``            grid-optimal Dijkstra reference
 ``planners.nav2``                 Nav2 costmap / speed-filter exports, plan figure
-``planners.run``                  what ``stability-nav plan`` and ``costmap build`` do (``stability_nav.cli.plan``)
+``planners.run``                  what ``stability-nav plan`` and ``costmap build`` do (``stability_nav.app.cli.plan``)
 ``planners.closed_loop``          :func:`drive_plan`: a plan driven in MuJoCo by a pure-pursuit tracker, measured
 ================================  ===================================================================
 

@@ -11,7 +11,7 @@ sensors in memory (:class:`~stability_nav.envs.sim.MemorySink`) and reports:
   channels from the simulated odometry, as the instability table was measured), through the path labeller
   :func:`~stability_nav.estimator.path_labels.table.label_drive`;
 * physics metrics sampled at the control rate (10 Hz): SSM, FASM, ZMP margin, |LTR|
-  (:class:`~stability_nav.envs.metrics.StabilityMeter`) and the cross-track error to the path;
+  (:class:`~stability_nav.envs.physics_metrics.StabilityMeter`) and the cross-track error to the path;
 * with ``camera=True``: the paper's C3 of each window from the label camera, with an ArUco board behind the goal
   as in ``RoughTerrainNav-v0`` (:class:`~stability_nav.estimator.labels.c3.C3Labeller`: circles crossed by the
   marker centre between frames, distance-scaled by ``d_i / d_max`` of the drive, summed per window, windows with
@@ -32,8 +32,9 @@ cost map's predicted instability integral at that speed.
 from __future__ import annotations
 
 import math
-import os
+from collections.abc import Callable
 from dataclasses import dataclass, field
+from typing import Any
 
 import numpy as np
 
@@ -378,18 +379,6 @@ def straight_plan(
     )
 
 
-def _load_estimator(estimator):
-    if estimator is None or hasattr(estimator, "predict"):
-        return estimator
-    from stability_nav.estimator.runtime import StabilityEstimator, load_default
-
-    if isinstance(estimator, str) and estimator == "default":
-        return load_default(num_threads=1)
-    if isinstance(estimator, str | os.PathLike):
-        return StabilityEstimator.from_checkpoint(estimator, num_threads=1)
-    raise ConfigError(f"estimator must be 'default', a checkpoint path, a StabilityEstimator or None: {estimator!r}.")
-
-
 def realise_for_drive(tmap: TerrainMap, *, camera: bool = False, surface_seed: int | None = None):
     """The map as a MuJoCo world for :func:`drive_plan` (surface of ``surface_seed``, default the map's seed); with
     ``camera`` the 424 x 240 label camera and an ArUco board 3 m behind the goal (the env's board)."""
@@ -459,17 +448,12 @@ def _run(sim, contacts, meter, tracker: PathTracker, cfg: TrackerConfig, max_tim
     return rows, reached, t_goal, status
 
 
-def _label(recording, estimator, camera: bool):
-    """Windows of the drive through the path labeller: (t_s centre, predicted, c3, c3_norm, c3_max, note)."""
-    from stability_nav.estimator.labels.c3 import C3Labeller
-    from stability_nav.estimator.path_labels.table import PathLabelConfig, label_drive
-
-    cfg = PathLabelConfig(velocity_source="odom", pose_source="odom")
-    labels = label_drive(recording, estimator, cfg, c3_fn=C3Labeller() if camera else None)
+def _label(recording, label_fn):
+    """Windows of the drive through ``label_fn``: (t_s centre, predicted, c3, c3_norm, c3_max, note)."""
+    labels = label_fn(recording)
     c = labels.columns
     t_s = (c["t_ns"] - int(recording.imu.t_ns[0])) * 1e-9
-    note = labels.c3_note if camera else "camera off"
-    return t_s, c["instability"], c["c3"], c["c3_norm"], getattr(estimator, "c3_max", None), note
+    return t_s, c["instability"], c["c3"], c["c3_norm"], getattr(label_fn, "c3_max", None), labels.c3_note
 
 
 def drive_plan(
@@ -478,7 +462,7 @@ def drive_plan(
     *,
     seed: int = 0,
     camera: bool = False,
-    estimator="default",
+    label_fn: Callable[[Recording], Any] | None = None,
     tracker: TrackerConfig | None = None,
     world=None,
     settle_s: float = 0.5,
@@ -492,8 +476,9 @@ def drive_plan(
         seed: Seed of the sensor noise (IMU, GNSS); the same seed gives the same result.
         camera: Render the 60 Hz label camera (424 x 240, slow) with an ArUco board behind the goal and label the
             windows with the real C3.
-        estimator: ``"default"``, a checkpoint path, a StabilityEstimator (reused across drives) or None (no
-            predictions).
+        label_fn: The path labeller of the drive's recording, ``label_fn(Recording) -> PathLabels`` (columns
+            ``t_ns``, ``instability``, ``c3``, ``c3_norm``; ``c3_note``; an optional ``c3_max`` attribute), e.g.
+            :class:`~stability_nav.estimator.path_labels.table.DriveLabeller`; None: no predictions.
         tracker: Tracker settings (default :class:`TrackerConfig`).
         world: A :class:`~stability_nav.envs.terrain_world.TerrainWorld` of this map from :func:`realise_for_drive`
             (with a board if ``camera``), to reuse it across drives; None builds one.
@@ -505,7 +490,7 @@ def drive_plan(
     """
     import time
 
-    from stability_nav.envs.metrics import StabilityMeter
+    from stability_nav.envs.physics_metrics import StabilityMeter
     from stability_nav.envs.sim import MemorySink, RobotSim
     from stability_nav.envs.terrain_world import ContactSelector
     from stability_nav.io.trial_meta import MarkerPlacement, TrialMeta
@@ -515,7 +500,6 @@ def drive_plan(
         raise PlanningError(f"Cannot drive an unsolved plan ({plan_result.status}); plan again or raise the budget.")
     cfg = tracker or TrackerConfig()
     path = PathTracker(plan_result.waypoints, cfg)
-    est = _load_estimator(estimator)
     tw = world if world is not None else realise_for_drive(tmap, camera=camera)
     if camera and tw.world.marker is None:
         raise ConfigError("A camera drive needs a world with the marker board: realise_for_drive(tmap, camera=True).")
@@ -558,8 +542,8 @@ def drive_plan(
     recording = sink.recording(source=f"closed-loop drive ({plan_result.planner}, seed {seed})", metadata=meta)
     nan = np.zeros(0)
     window_t, pred, c3, c3n, c3_max, note = nan, nan, nan, nan, None, "no estimator"
-    if est is not None:
-        window_t, pred, c3, c3n, c3_max, note = _label(recording, est, camera)
+    if label_fn is not None:
+        window_t, pred, c3, c3n, c3_max, note = _label(recording, label_fn)
     xy = np.column_stack([samples["x"], samples["y"]])
     return DriveResult(
         reached=reached,

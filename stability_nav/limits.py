@@ -6,7 +6,7 @@ value must be a real, finite number (not complex, NaN or inf; integral where ``i
 Work whose memory grows with a setting (resampling to a rate, a grid over a distance) is estimated first and
 refused with the estimate by :func:`check_memory` when it exceeds :data:`MEMORY_BUDGET_BYTES`.
 
-The CLI declares an option's range once with :func:`stability_nav.cli.options.ranged` (a typer callback that
+The CLI declares an option's range once with :func:`stability_nav.app.cli.options.ranged` (a typer callback that
 calls :func:`check_range` with the option's name), so the message names ``--epochs``; the library checks the
 same bounds (the constants live beside the setting) with its own argument name.
 """

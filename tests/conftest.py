@@ -29,8 +29,8 @@ def sim_bag(tmp_path_factory) -> Path:
     dirt_rocks at 1.5 m/s, marker 7 m ahead, 424x240 camera (a few seconds of simulation). Its parent folder
     holds only this bag. Tests read or copy it and never write into it. Skips when no offscreen OpenGL works.
     """
-    from stability_nav.envs.record import record_trial
     from stability_nav.envs.trial import TrialConfig
+    from stability_nav.envs.trial_bags import record_trial
     from stability_nav.envs.world import CameraSpec
     from stability_nav.errors import RenderError
     from stability_nav.marker import MarkerSpec

@@ -22,8 +22,8 @@ import numpy as np
 from stability_nav.errors import ConfigError, LabelError
 from stability_nav.estimator.labels.inputs import ReadOptions
 from stability_nav.estimator.labels.tasks import Log, run_tasks, settle, with_progress
-from stability_nav.estimator.path_labels.grid import GridConfig, build_grid
-from stability_nav.estimator.path_labels.outputs import check_out_dir, write_outputs
+from stability_nav.estimator.path_labels.label_files import check_out_dir, write_outputs
+from stability_nav.estimator.path_labels.rasterise import GridConfig, build_grid
 from stability_nav.estimator.path_labels.table import (
     C3Fn,
     PathLabelConfig,

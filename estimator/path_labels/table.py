@@ -422,3 +422,33 @@ def with_recording_index(labels: PathLabels, index: int) -> PathLabels:
     """A copy whose ``recording`` column is ``index``."""
     cols = {**labels.columns, "recording": np.full(len(labels), int(index), np.int64)}
     return dataclasses.replace(labels, columns=cols)
+
+
+class DriveLabeller:
+    """``label_fn(Recording) -> PathLabels`` of a simulated drive (odometry velocity and poses), the labelling
+    function the closed loop is given.
+
+    Args:
+        estimator: ``"default"``, a checkpoint path or a StabilityEstimator (reused across drives).
+        camera: Label the windows with the real C3 (:class:`~stability_nav.estimator.labels.c3.C3Labeller`) where
+            the recording has camera frames; False: no C3 (``c3_note`` "camera off").
+
+    Attributes:
+        c3_max: The estimator's C3_max (what a predicted 1.0 stands for), or None.
+    """
+
+    def __init__(self, estimator="default", camera: bool = False) -> None:
+        from stability_nav.estimator.runtime import resolve_estimator
+
+        self.estimator = resolve_estimator(estimator, num_threads=1)
+        self.camera = bool(camera)
+        self.c3_max = getattr(self.estimator, "c3_max", None)
+
+    def __call__(self, recording: Recording) -> PathLabels:
+        from stability_nav.estimator.labels.c3 import C3Labeller
+
+        cfg = PathLabelConfig(velocity_source="odom", pose_source="odom")
+        labels = label_drive(recording, self.estimator, cfg, c3_fn=C3Labeller() if self.camera else None)
+        if not self.camera:
+            labels = dataclasses.replace(labels, c3_note="camera off")
+        return labels

@@ -76,7 +76,7 @@ from stability_nav.estimator import protocol
 from stability_nav.estimator.baselines import FeatureBaseline
 from stability_nav.estimator.checkpoint import load_checkpoint, save_checkpoint
 from stability_nav.estimator.labels.dataset import Dataset, load_dataset
-from stability_nav.estimator.metrics import regression_metrics
+from stability_nav.estimator.regression_metrics import regression_metrics
 from stability_nav.estimator.runtime import StabilityEstimator
 from stability_nav.estimator.train import TrainConfig, mirror_windows, time_shift_windows
 from stability_nav.parallel import run_tasks

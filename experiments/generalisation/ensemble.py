@@ -28,7 +28,7 @@ import numpy as np
 
 from stability_nav.estimator.checkpoint import ensemble_checkpoint, load_checkpoint, save_checkpoint
 from stability_nav.estimator.labels.dataset import Dataset, load_dataset
-from stability_nav.estimator.metrics import regression_metrics, resample_runs
+from stability_nav.estimator.regression_metrics import regression_metrics, resample_runs
 from stability_nav.estimator.runtime import StabilityEstimator
 
 HERE = Path(__file__).resolve().parent

@@ -48,15 +48,15 @@ import numpy as np
 
 from stability_nav import __version__
 from stability_nav.envs.drives import DriveConfig
-from stability_nav.envs.record import GridSpec, simulate_grid
 from stability_nav.envs.trial import PAPER_SPEEDS_MPS
+from stability_nav.envs.trial_bags import GridSpec, simulate_grid
 from stability_nav.envs.world import CameraSpec
 from stability_nav.errors import ConfigError
 from stability_nav.estimator import protocol
 from stability_nav.estimator.checkpoint import CHECKPOINT_SCHEMA, load_checkpoint, save_checkpoint
 from stability_nav.estimator.labels.build import build_dataset
 from stability_nav.estimator.labels.dataset import Dataset, load_dataset, save_dataset
-from stability_nav.estimator.metrics import regression_metrics
+from stability_nav.estimator.regression_metrics import regression_metrics
 from stability_nav.estimator.runtime import StabilityEstimator
 from stability_nav.estimator.train import TrainConfig, pretrain_velocity
 from stability_nav.io.trial_meta import TRIAL_META_FILE, read_trial_meta

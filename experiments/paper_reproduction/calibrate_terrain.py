@@ -26,7 +26,7 @@ os.environ.setdefault("MUJOCO_GL", "egl")
 
 import numpy as np
 
-from stability_nav.envs.record import GridSpec, simulate_grid
+from stability_nav.envs.trial_bags import GridSpec, simulate_grid
 from stability_nav.envs.world import CameraSpec
 from stability_nav.estimator.labels.build import build_dataset
 from stability_nav.terrain import ISO8608_CLASSES, PASTURE_WAVINESS, TERRAIN_CLASSES, PotholeSpec, SlabSpec

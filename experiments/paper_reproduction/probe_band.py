@@ -25,7 +25,7 @@ os.environ.setdefault("MUJOCO_GL", "egl")
 
 import numpy as np
 
-from stability_nav.envs.record import GridSpec, simulate_grid
+from stability_nav.envs.trial_bags import GridSpec, simulate_grid
 from stability_nav.estimator.labels.build import build_dataset
 from stability_nav.terrain import TERRAIN_CLASSES
 

@@ -31,7 +31,7 @@ import numpy as np
 from scipy.ndimage import uniform_filter
 
 from stability_nav.envs import heightfield
-from stability_nav.envs.record import GridSpec, simulate_grid
+from stability_nav.envs.trial_bags import GridSpec, simulate_grid
 from stability_nav.estimator.labels.build import build_dataset
 from stability_nav.terrain import TERRAIN_CLASSES
 

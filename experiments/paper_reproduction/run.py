@@ -36,15 +36,15 @@ import numpy as np
 
 from stability_nav import __version__
 from stability_nav.envs.drives import DriveConfig, run_drive
-from stability_nav.envs.record import GridSpec, simulate_grid
 from stability_nav.envs.trial import PAPER_SPEEDS_MPS
+from stability_nav.envs.trial_bags import GridSpec, simulate_grid
 from stability_nav.estimator import protocol
 from stability_nav.estimator.checkpoint import save_checkpoint
 from stability_nav.estimator.labels.build import build_dataset
 from stability_nav.estimator.labels.dataset import Dataset, save_dataset
 from stability_nav.estimator.labels.stats import format_table1, plot_ground_truth, table1
 from stability_nav.estimator.labels.windows import WindowConfig, make_windows
-from stability_nav.estimator.metrics import regression_metrics
+from stability_nav.estimator.regression_metrics import regression_metrics
 from stability_nav.estimator.runtime import StabilityEstimator
 from stability_nav.estimator.train import TrainConfig, pretrain_velocity
 from stability_nav.parallel import run_tasks
@@ -331,7 +331,7 @@ def write_results(args, data: Dataset, parts, preds, val_preds, timings, pretrai
 
 
 def results_markdown(r: dict) -> str:
-    from stability_nav.estimator.metrics import format_markdown
+    from stability_nav.estimator.regression_metrics import format_markdown
 
     rows = [
         {"model": k, **{m: v[m] for m in ("mse", "mae", "r2", "spearman", "bias")}} for k, v in r["metrics"].items()

@@ -18,7 +18,7 @@ from scipy.stats import spearmanr
 
 from stability_nav.estimator.labels.dataset import load_dataset
 from stability_nav.estimator.labels.stats import table1
-from stability_nav.estimator.metrics import resample_runs
+from stability_nav.estimator.regression_metrics import resample_runs
 
 HERE = Path(__file__).resolve().parent
 

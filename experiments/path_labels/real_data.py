@@ -33,8 +33,8 @@ import numpy as np
 from stability_nav.estimator import load_default
 from stability_nav.estimator.labels.inputs import ReadOptions, make_topics
 from stability_nav.estimator.labels.windows import WindowConfig, make_windows
-from stability_nav.estimator.path_labels.grid import GridConfig
 from stability_nav.estimator.path_labels.pipeline import label_paths
+from stability_nav.estimator.path_labels.rasterise import GridConfig
 from stability_nav.estimator.path_labels.table import PathLabelConfig, label_drive
 
 HERE = Path(__file__).resolve().parent

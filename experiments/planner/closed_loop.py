@@ -83,6 +83,7 @@ def _clean(v):
 
 def run_map(seed: int, args, table, estimator) -> dict:
     """Plan and drive one map; returns its JSON record (with the driven tracks)."""
+    from stability_nav.estimator.path_labels.table import DriveLabeller
     from stability_nav.maps import generate_terrain_map
     from stability_nav.planners.closed_loop import drive_plan, realise_for_drive, straight_plan
     from stability_nav.planners.costmap import StabilityCostmap
@@ -97,9 +98,10 @@ def run_map(seed: int, args, table, estimator) -> dict:
         raise SystemExit(f"map {seed}: planning failed ({planned.status})")
     straight = straight_plan(costmap, tmap.start, tmap.goal, config=cfg)
     world = realise_for_drive(tmap, camera=args.camera)
+    label_fn = DriveLabeller(estimator, camera=args.camera)
     rec = {"seed": seed, "start": list(tmap.start), "goal": list(tmap.goal), "drives": {}}
     for name, p in (("planned", planned), ("straight", straight)):
-        d = drive_plan(tmap, p, seed=args.drive_seed, camera=args.camera, estimator=estimator, world=world)
+        d = drive_plan(tmap, p, seed=args.drive_seed, camera=args.camera, label_fn=label_fn, world=world)
         summary = d.summary()
         print(
             f"map {seed} {name}: {summary['status']} in {summary['time_to_goal_s']:.1f} s "
@@ -234,7 +236,7 @@ def write_md(path: Path, records: list[dict], meta: dict, png: str) -> None:
         "of one map compare. Windows with under 80 % of their frames showing the marker get no C3 (*C3 win.* counts "
         "the labelled ones): the detour turns the camera away from the board for most of its length, and C3 also "
         "counts the board's image motion from turning (the planned drives' first windows). Physics at 10 Hz "
-        "(`stability_nav.envs.metrics`): static stability margin (SSM), force-angle margin (FASM), ZMP margin, "
+        "(`stability_nav.envs.physics_metrics`): static stability margin (SSM), force-angle margin (FASM), ZMP margin, "
         "lateral load transfer LTR; 5th percentiles (p5) instead of minima because each margin falls to 0 (ZMP by "
         "construction) whenever a wheel unloads over a bump, which happens on both paths (minima in the JSON); "
         "*lifted %* = samples with fewer than four tyres in contact; *xte* = cross-track error to the planned path.",

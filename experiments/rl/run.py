@@ -11,7 +11,7 @@ One command reruns everything (resumable: finished runs are skipped)::
     python experiments/rl/run.py --report-only    # rebuild results.json / results.md / learning_curves.png
 
 Design: both arms start from the same kind of policy, a behaviour-cloned copy of a scripted go-to-goal controller
-(:class:`~stability_nav.envs.warm_start.GoalSeeker`, ``TrainConfig.warm_start``), so the PPO budget goes into
+(:class:`~stability_nav.rl.controllers.GoalSeeker`, ``TrainConfig.warm_start``), so the PPO budget goes into
 learning how the cost changes the driving rather than into learning to reach a goal at all (from a random
 initialisation 25 000 steps were not enough: ``archive_25k_vecnormalize/``). The scripted controller itself is
 evaluated the same way at full and at a third of the top speed, as no-learning references (``reference.json``).
@@ -116,7 +116,9 @@ def train_and_evaluate(weight: str, seed: int, timesteps: int, estimator: str) -
     import torch
 
     torch.set_num_threads(1)
-    from stability_nav.envs.rl import TrainConfig, default_c3_max, episode_c3, evaluate_policy, train_policy
+    from stability_nav.estimator.labels.episodes import episode_c3
+    from stability_nav.rl.evaluation import default_c3_max, evaluate_policy
+    from stability_nav.rl.training import TrainConfig, train_policy
 
     out = run_dir(weight, seed)
     t0 = time.perf_counter()
@@ -166,8 +168,9 @@ def train_and_evaluate(weight: str, seed: int, timesteps: int, estimator: str) -
 
 def evaluate_reference(name: str, estimator: str) -> dict:
     """The scripted controller at REFERENCES[name] x top speed, evaluated like a trained policy."""
-    from stability_nav.envs.rl import default_c3_max, episode_c3, evaluate_controller
-    from stability_nav.envs.warm_start import GoalSeeker
+    from stability_nav.estimator.labels.episodes import episode_c3
+    from stability_nav.rl.controllers import GoalSeeker
+    from stability_nav.rl.evaluation import default_c3_max, evaluate_controller
 
     t0 = time.perf_counter()
     kw = {**ENV_KWARGS, "map_size_m": MAP_SIZE_M, "max_episode_seconds": EPISODE_S, "cost_weight": 0.0}

@@ -1,6 +1,6 @@
 """Trial metadata: one typed record, :class:`TrialMeta`, stored beside a simulated trial's bag as ``trial.json``.
 
-The recorder (``stability_nav.envs.record``) builds it, :func:`write_trial_meta` writes it, and every reader
+The recorder (``stability_nav.envs.trial_bags``) builds it, :func:`write_trial_meta` writes it, and every reader
 gets it back from :func:`read_trial_meta` as ``Recording.metadata``. JSON layout (``schema_version`` 1; all
 lengths in m, angles in deg; keys of unset fields are left out)::
 

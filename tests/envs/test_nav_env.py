@@ -206,7 +206,7 @@ def test_human_render_mode_needs_a_display(monkeypatch):
 
 @pytest.mark.slow
 def test_camera_episode_is_labelled_with_the_real_c3():
-    from stability_nav.envs.rl import episode_c3
+    from stability_nav.estimator.labels.episodes import episode_c3
 
     e = RoughTerrainNavEnv(**{**SMALL, "camera": True, "max_episode_seconds": 3.0})
     e.reset(seed=0)

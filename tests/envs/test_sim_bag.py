@@ -7,10 +7,10 @@ import numpy as np
 import pytest
 from rosbags.highlevel import AnyReader
 
-from stability_nav.cli import main
-from stability_nav.envs import record
-from stability_nav.envs.record import record_trial
+from stability_nav.app.cli import main
+from stability_nav.envs import trial_bags as record
 from stability_nav.envs.trial import TrialConfig
+from stability_nav.envs.trial_bags import record_trial
 from stability_nav.io.bag_writer import TYPESTORE
 from stability_nav.marker import MarkerSpec
 from stability_nav.terrain import TERRAIN_CLASSES
@@ -168,8 +168,8 @@ def test_parallel_grid_equals_serial_grid(tmp_path, capsys):
 
 
 def test_grid_grows_by_first_run_with_the_same_trials():
-    from stability_nav.envs.record import GridSpec
     from stability_nav.envs.trial import PAPER_SPEEDS_MPS
+    from stability_nav.envs.trial_bags import GridSpec
     from stability_nav.errors import ConfigError
     from stability_nav.terrain import TERRAIN_CLASSES
 
@@ -184,9 +184,9 @@ def test_grid_grows_by_first_run_with_the_same_trials():
 def test_grid_resume_records_only_the_missing_or_changed_trials(tmp_path):
     from dataclasses import replace
 
-    from stability_nav.envs.record import GridSpec, recorded_summary, simulate_grid
     from stability_nav.envs.sensors import ImuNoise
     from stability_nav.envs.trial import TrialConfig
+    from stability_nav.envs.trial_bags import GridSpec, recorded_summary, simulate_grid
     from stability_nav.marker import MarkerSpec
     from stability_nav.terrain import TERRAIN_CLASSES
 

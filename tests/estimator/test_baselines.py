@@ -16,7 +16,7 @@ from stability_nav.estimator.baselines import (
     band_power,
     window_features,
 )
-from stability_nav.estimator.metrics import (
+from stability_nav.estimator.regression_metrics import (
     format_markdown,
     group_table,
     mae,

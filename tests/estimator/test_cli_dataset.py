@@ -12,11 +12,11 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from _cli_bags import HUSKY_BAG, corrupt_bag, first_600ms, nan_imu, rewrite_bag
 
-from stability_nav.cli import main
+from stability_nav.app.cli import main
 from stability_nav.estimator.labels.dataset import load_dataset
 from stability_nav.estimator.labels.stats import TABLE1_COLUMNS
+from tests.support.cli_bags import HUSKY_BAG, corrupt_bag, first_600ms, nan_imu, rewrite_bag
 
 PNG_MAGIC = b"\x89PNG\r\n\x1a\n"
 

@@ -10,7 +10,12 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from _cli_bags import (
+
+from stability_nav.app.cli import main
+from stability_nav.errors import ConfigError
+from stability_nav.estimator.labels.inputs import expand_inputs
+from stability_nav.estimator.labels.tables import FRAME_COLUMNS, WINDOW_COLUMNS, label_outputs
+from tests.support.cli_bags import (
     HUSKY_BAG,
     corrupt_bag,
     duplicate_imu,
@@ -19,11 +24,6 @@ from _cli_bags import (
     nan_imu,
     rewrite_bag,
 )
-
-from stability_nav.cli import main
-from stability_nav.errors import ConfigError
-from stability_nav.estimator.labels.inputs import expand_inputs
-from stability_nav.estimator.labels.tables import FRAME_COLUMNS, WINDOW_COLUMNS, label_outputs
 
 
 def read_csv(path: Path) -> tuple[list[str], dict[str, np.ndarray]]:

@@ -7,7 +7,6 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from _window_synth import T0_NS, straight_line
 
 from stability_nav.errors import ConfigError, DatasetError, LabelError
 from stability_nav.estimator.labels.build import DatasetConfig, build_dataset, default_label_fn, windows_from_recording
@@ -22,6 +21,7 @@ from stability_nav.estimator.labels.dataset import (
 )
 from stability_nav.estimator.labels.outliers import OutlierConfig
 from stability_nav.spec import WINDOW_SPEC, WindowSpec
+from tests.support.window_synth import T0_NS, straight_line
 
 
 @pytest.fixture

@@ -11,11 +11,11 @@ import numpy as np
 import pymap3d
 import pytest
 
-from stability_nav.cli import main
+from stability_nav.app.cli import main
 from stability_nav.errors import ConfigError, LabelError, ModelError, OutputExistsError, RecordingError
 from stability_nav.estimator.path_dataset import PathLabelDataset
-from stability_nav.estimator.path_labels.grid import GridConfig, build_grid
-from stability_nav.estimator.path_labels.outputs import check_out_dir, read_labels, write_outputs
+from stability_nav.estimator.path_labels.label_files import check_out_dir, read_labels, write_outputs
+from stability_nav.estimator.path_labels.rasterise import GridConfig, build_grid
 from stability_nav.estimator.path_labels.table import (
     COLUMNS,
     PathLabelConfig,

@@ -5,7 +5,7 @@ import json
 import numpy as np
 import pytest
 
-from stability_nav.cli import main
+from stability_nav.app.cli import main
 from stability_nav.estimator import protocol
 from stability_nav.estimator.labels.dataset import Dataset, save_dataset
 from stability_nav.estimator.runtime import StabilityEstimator

@@ -544,7 +544,7 @@ def test_finetuning_an_ensemble_starts_from_its_first_member(ensemble_path, ckpt
 
 
 def test_ensemble_cli(ckpt_path, ensemble_path, tmp_path, capsys) -> None:
-    from stability_nav.cli import main
+    from stability_nav.app.cli import main
 
     second = tmp_path / "second.pt"
     save_checkpoint(second, load_checkpoint(ensemble_path).members[1])

@@ -7,7 +7,6 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from _window_synth import T0_NS, stamps, straight_line, yaw_quat
 
 from stability_nav.errors import ConfigError, DatasetError, RecordingError
 from stability_nav.estimator.labels.outliers import OutlierConfig, find_outliers
@@ -15,6 +14,7 @@ from stability_nav.estimator.labels.velocity import GpsVelocityConfig, interp_bo
 from stability_nav.estimator.labels.windows import WindowConfig, Windows, body_velocity, make_windows
 from stability_nav.recording import GpsStream, ImuStream, VelocityStream
 from stability_nav.spec import CHANNELS, WINDOW_SPEC
+from tests.support.window_synth import T0_NS, stamps, straight_line, yaw_quat
 
 
 @pytest.fixture

@@ -8,6 +8,7 @@ import numpy as np
 import pytest
 
 from stability_nav.errors import ConfigError
+from stability_nav.estimator.path_labels.table import DriveLabeller
 from stability_nav.maps import TerrainMap, generate_terrain_map
 from stability_nav.planners.closed_loop import (
     PathTracker,
@@ -69,7 +70,7 @@ def test_tracker_refuses_degenerate_waypoints():
 def test_straight_path_on_pavement_is_followed(pavement):
     tmap, world = pavement
     xy = np.column_stack([np.linspace(2, 8, 13), np.full(13, 3.0)])
-    res = drive_plan(tmap, _plan(xy, 1.5), seed=0, world=world, estimator=None)
+    res = drive_plan(tmap, _plan(xy, 1.5), seed=0, world=world)
     s = res.summary()
     assert res.reached and res.status == "reached"
     assert s["xte_max_m"] < 0.1
@@ -82,7 +83,7 @@ def test_curved_path_on_pavement_is_followed(pavement):
     th = np.linspace(-math.pi / 2, 0.0, 25)  # quarter circle of radius 3 m from (2, 3), heading +x, turning left
     xy = np.column_stack([2.0 + 3.0 * np.cos(th), 6.0 + 3.0 * np.sin(th)])
     xy = np.vstack([xy, [[5.0, 8.0]]])  # then 2 m straight up
-    res = drive_plan(tmap, _plan(xy, 1.0), seed=0, world=world, estimator=None)
+    res = drive_plan(tmap, _plan(xy, 1.0), seed=0, world=world)
     s = res.summary()
     assert res.reached
     assert s["xte_max_m"] < 0.35, s["xte_max_m"]
@@ -96,7 +97,7 @@ def test_drive_plan_metrics_are_finite_and_baseline_runs(rough):
     base = straight_plan(costmap, tmap.start, tmap.goal)
     assert base.waypoints[:, 3].max() == pytest.approx(1.5) and np.allclose(base.velocity_mps[[0, -1]], 0.0)
     assert base.instability_integral > 0
-    res = drive_plan(tmap, base, seed=1, world=world)
+    res = drive_plan(tmap, base, seed=1, world=world, label_fn=DriveLabeller())
     s = res.summary()
     assert res.reached
     for k in ("time_to_goal_s", "predicted_mean", "predicted_max", "ssm_min_m", "fasm_mean_rad", "zmp_min_m"):
@@ -110,8 +111,9 @@ def test_same_seed_same_drive(rough):
     tmap, costmap, world = rough
     base = straight_plan(costmap, tmap.start, tmap.goal, speed_mps=1.0)
     cfg = TrackerConfig(max_time_s=4.0)  # a part of the drive is enough
-    a = drive_plan(tmap, base, seed=2, world=world, tracker=cfg)
-    b = drive_plan(tmap, base, seed=2, world=world, tracker=cfg)
+    label_fn = DriveLabeller()
+    a = drive_plan(tmap, base, seed=2, world=world, tracker=cfg, label_fn=label_fn)
+    b = drive_plan(tmap, base, seed=2, world=world, tracker=cfg, label_fn=label_fn)
     assert a.status == b.status == "timeout"
     for k in a.samples:
         np.testing.assert_array_equal(a.samples[k], b.samples[k])

@@ -8,7 +8,7 @@ import pytest
 import typer
 from conftest import block_costmap
 
-from stability_nav.cli.plan import register
+from stability_nav.app.cli.plan import register
 from stability_nav.errors import OutputExistsError
 
 

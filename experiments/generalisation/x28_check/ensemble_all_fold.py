@@ -10,7 +10,7 @@ from pathlib import Path
 import numpy as np
 
 from stability_nav.estimator.labels.dataset import load_dataset
-from stability_nav.estimator.metrics import regression_metrics
+from stability_nav.estimator.regression_metrics import regression_metrics
 from stability_nav.estimator.runtime import StabilityEstimator
 
 HERE = Path(__file__).resolve().parent

@@ -18,8 +18,8 @@ from pathlib import Path
 
 os.environ.setdefault("MUJOCO_GL", "egl")
 
-from stability_nav.envs.record import GridSpec, simulate_grid
 from stability_nav.envs.trial import PAPER_SPEEDS_MPS
+from stability_nav.envs.trial_bags import GridSpec, simulate_grid
 from stability_nav.estimator.labels.build import build_dataset
 from stability_nav.estimator.labels.dataset import save_dataset
 from stability_nav.terrain import TERRAIN_CLASSES

@@ -1,0 +1,15 @@
+"""Reinforcement learning on RoughTerrainNav-v0: training, scripted controllers, warm start and evaluation.
+
+================================  ===================================================================
+module                            holds
+================================  ===================================================================
+``rl.training``                   :class:`TrainConfig`, :func:`train_policy` (SB3 PPO, logs, curves)
+``rl.controllers``                :class:`GoalSeeker`, the scripted go-to-goal controller
+``rl.warm_start``                 behaviour cloning of a scripted controller into PPO (DART demonstrations)
+``rl.evaluation``                 :class:`NavPolicy`, :func:`run_episode`, :func:`episode_end`,
+                                  :func:`evaluate_policy`, :func:`evaluate_controller`
+``rl.policies``                   the shipped policy (``ppo_rough_terrain_nav.zip`` and its JSON)
+================================  ===================================================================
+
+Nothing is imported here, so ``import stability_nav.rl`` stays cheap (SB3 and torch load with training).
+"""

@@ -1,0 +1,204 @@
+"""Running a controller on RoughTerrainNav-v0: a trained run's policy, one episode, why it ended, and the
+evaluation over held-out maps.
+
+>>> ev = evaluate_policy("runs/w1_s0", map_seeds=(1000, 1001), label_fn=None)
+
+Camera C3 of an episode needs the labeller, which this package does not import: the caller passes
+``label_fn(EpisodeRecording) -> float`` (e.g. :func:`stability_nav.estimator.labels.episodes.episode_c3`).
+"""
+
+from __future__ import annotations
+
+import json
+from collections.abc import Callable, Sequence
+from pathlib import Path
+
+import numpy as np
+
+from stability_nav.envs.nav_env import METRIC_KEYS, EpisodeRecording, RoughTerrainNavEnv
+from stability_nav.errors import ConfigError, MissingFileError
+from stability_nav.rl.training import CONFIG_FILE, POLICY_FILE
+
+
+class NavPolicy:
+    """A trained PPO policy with the observation normalisation it was trained with.
+
+    ``predict(obs, deterministic=True) -> (action, None)`` as SB3's, on the env's raw observations: with
+    ``config["obs_norm"]`` (``TrainConfig.normalize``) each observation becomes
+    ``clip((obs - mean) / sqrt(var + epsilon), -clip, clip)`` first.
+
+    Args:
+        model: The SB3 model.
+        config: The run's ``config.json`` (or the shipped policy's JSON).
+    """
+
+    def __init__(self, model, config: dict) -> None:
+        self.model, self.config = model, config
+        norm = config.get("obs_norm")
+        self._norm = None
+        if norm is not None:
+            mean, var = np.asarray(norm["mean"], np.float64), np.asarray(norm["var"], np.float64)
+            self._norm = (mean, np.sqrt(var + float(norm["epsilon"])), float(norm["clip"]))
+
+    @classmethod
+    def load(cls, policy_zip: str | Path, config: dict) -> NavPolicy:
+        from stable_baselines3 import PPO
+
+        return cls(PPO.load(policy_zip, device="cpu"), config)
+
+    def normalize(self, obs: np.ndarray) -> np.ndarray:
+        if self._norm is None:
+            return obs
+        mean, std, clip = self._norm
+        return np.clip((obs - mean) / std, -clip, clip).astype(np.float32)
+
+    def predict(self, obs: np.ndarray, deterministic: bool = True):
+        return self.model.predict(self.normalize(obs), deterministic=deterministic)
+
+
+def load_run(run_dir: str | Path) -> tuple[NavPolicy, dict]:
+    """``(NavPolicy, config dict)`` of a training run folder.
+
+    Raises:
+        MissingFileError: No ``policy.zip`` / ``config.json`` in ``run_dir``.
+    """
+    from stable_baselines3 import PPO
+
+    run = Path(run_dir)
+    for name in (POLICY_FILE, CONFIG_FILE):
+        if not (run / name).is_file():
+            raise MissingFileError(f"{str(run / name)!r} not found; train a policy first (stability-nav rl train).")
+    cfg = json.loads((run / CONFIG_FILE).read_text())
+    return NavPolicy(PPO.load(run / POLICY_FILE, device="cpu"), cfg), cfg
+
+
+def run_episode(
+    env: RoughTerrainNavEnv, policy, seed: int, label_fn: Callable[[EpisodeRecording], float] | None = None
+) -> dict[str, float]:
+    """One deterministic episode; per-episode means of the cost and of the physics metrics."""
+    obs, _ = env.reset(seed=seed)
+    costs, metrics, done, info = [], {k: [] for k in METRIC_KEYS}, False, {}
+    while not done:
+        action, _ = policy.predict(obs, deterministic=True)
+        obs, _, term, trunc, info = env.step(action)
+        done = term or trunc
+        if info["cost_valid"]:
+            costs.append(info["cost"])
+        for k in METRIC_KEYS:
+            metrics[k].append(abs(info[k]) if k == "ltr" else info[k])
+    success = bool(info["is_success"])
+    out = {
+        "end": episode_end(info, term),
+        "success": float(success),
+        "time_to_goal_s": info["time_s"] if success else float("nan"),
+        "episode_s": info["time_s"],
+        "predicted_instability": float(np.mean(costs)) if costs else float("nan"),
+        "physics_error": float(bool(info["physics_error"])),
+        **{f"mean_{'abs_ltr' if k == 'ltr' else k}": float(np.mean(v)) for k, v in metrics.items() if v},
+        "min_ssm_m": float(np.min(metrics["ssm_m"])) if metrics["ssm_m"] else float("nan"),
+    }
+    if label_fn is not None:
+        out["measured_c3"] = float(label_fn(env.episode_recording()))
+    return out
+
+
+def episode_end(info: dict, terminated: bool) -> str:
+    """Why an episode ended: goal, rollover, out_of_arena, physics_error or time_limit."""
+    if info["is_success"]:
+        return "goal"
+    if info["reward_rollover"] < 0:
+        return "rollover"
+    if info["reward_out_of_arena"] < 0:
+        return "out_of_arena"
+    if info["physics_error"]:
+        return "physics_error"
+    return "time_limit" if not terminated else "terminated"
+
+
+def default_c3_max() -> float | None:
+    """C3_max of the shipped estimator's training data (what a predicted 1.0 stands for)."""
+    from stability_nav.estimator.runtime import load_default
+
+    return load_default().c3_max
+
+
+def _finite_mean(values: Sequence[float]) -> float:
+    """Mean of the finite values; NaN (without numpy's empty-slice warning) when there are none."""
+    v = np.asarray(values, np.float64)
+    v = v[np.isfinite(v)]
+    return float(v.mean()) if v.size else float("nan")
+
+
+def evaluate_policy(
+    run_dir: str | Path,
+    map_seeds: Sequence[int] = (1000, 1001, 1002, 1003),
+    episodes_per_map: int = 1,
+    camera: bool = False,
+    label_fn: Callable[[EpisodeRecording], float] | None = None,
+) -> dict:
+    """Evaluate a trained run on held-out maps (deterministic policy, the run's env settings).
+
+    Returns:
+        See :func:`evaluate_controller`.
+    """
+    model, cfg = load_run(run_dir)
+    return evaluate_controller(model, run_env_kwargs(cfg), map_seeds, episodes_per_map, camera, label_fn)
+
+
+def run_env_kwargs(cfg: dict) -> dict:
+    """The env keyword arguments of a run's ``config.json`` (without its map seeds)."""
+    kw = {**cfg.get("env_kwargs", {}), "map_size_m": cfg["map_size_m"], "cost_weight": cfg["cost_weight"]}
+    kw["max_episode_seconds"] = cfg["max_episode_seconds"]
+    return kw
+
+
+def evaluate_controller(
+    policy,
+    env_kwargs: dict,
+    map_seeds: Sequence[int] = (1000, 1001, 1002, 1003),
+    episodes_per_map: int = 1,
+    camera: bool = False,
+    label_fn: Callable[[EpisodeRecording], float] | None = None,
+) -> dict:
+    """Evaluate any ``policy`` with SB3's ``predict(obs, deterministic)`` (a :class:`NavPolicy`, a
+    :class:`~stability_nav.rl.controllers.GoalSeeker`) on the maps ``map_seeds`` of RoughTerrainNav-v0.
+
+    Args:
+        policy: The controller, on raw observations.
+        env_kwargs: Env keyword arguments (without ``map_seed`` and ``camera``).
+        map_seeds: Held-out map seeds, one env each.
+        episodes_per_map: Episodes per map (reset seeds 0, 1, ...).
+        camera: Render the label camera; needs ``label_fn`` (EpisodeRecording -> C3).
+
+    Returns:
+        ``{"episodes": [per-episode dicts], "summary": {metric: mean over episodes}}``; ``time_to_goal_s`` is the
+        mean over successful episodes (NaN if none).
+    """
+    if camera and label_fn is None:
+        raise ConfigError("camera=True needs a label_fn (EpisodeRecording -> C3) to turn frames into C3.")
+    episodes = []
+    for ms in map_seeds:
+        env = RoughTerrainNavEnv(map_seed=int(ms), camera=camera, **env_kwargs)
+        for k in range(episodes_per_map):
+            episodes.append({"map_seed": int(ms), **run_episode(env, policy, seed=k, label_fn=label_fn)})
+        env.close()
+    keys = [k for k in episodes[0] if k not in ("map_seed", "end")]
+    summary = {k: _finite_mean([e.get(k, np.nan) for e in episodes]) for k in keys if k != "time_to_goal_s"}
+    ttg = [e["time_to_goal_s"] for e in episodes if e["success"]]
+    summary["time_to_goal_s"] = float(np.mean(ttg)) if ttg else float("nan")
+    summary["success_rate"] = summary.pop("success")
+    ends = [e["end"] for e in episodes]
+    summary.update({f"end_{k}": ends.count(k) / len(ends) for k in ("goal", "rollover", "out_of_arena", "time_limit")})
+    return {"episodes": episodes, "summary": summary}
+
+
+__all__ = [
+    "NavPolicy",
+    "default_c3_max",
+    "episode_end",
+    "evaluate_controller",
+    "evaluate_policy",
+    "load_run",
+    "run_env_kwargs",
+    "run_episode",
+]

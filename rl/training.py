@@ -1,0 +1,264 @@
+"""PPO (stable-baselines3) on RoughTerrainNav-v0: training with logs and learning curves.
+
+>>> cfg = TrainConfig(cost_weight=1.0, timesteps=30_000, seed=0)
+>>> train_policy(cfg, "runs/w1_s0")                 # policy.zip, config.json, curves.csv, logs/ (CSV, TB)
+>>> ev = evaluate_policy("runs/w1_s0", map_seeds=(1000, 1001), label_fn=None)
+
+The env computes its cost with the shipped estimator in both arms (``cost_weight`` 0 only takes it out of the
+reward), so ``predicted_instability`` is measured the same way for every policy. Evaluation:
+:mod:`stability_nav.rl.evaluation`.
+"""
+
+from __future__ import annotations
+
+import csv
+import importlib.util
+import json
+import math
+import time
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from stability_nav.envs import NAV_ENV_IMPORT_ID
+from stability_nav.envs.nav_env import RoughTerrainNavEnv
+from stability_nav.errors import ConfigError
+
+POLICY_FILE = "policy.zip"
+CONFIG_FILE = "config.json"
+CURVES_FILE = "curves.csv"
+
+
+@dataclass(frozen=True)
+class TrainConfig:
+    """One PPO run.
+
+    Attributes:
+        cost_weight: The env's ``cost_weight`` (reward minus weight x predicted instability).
+        cost_warmup: Fraction of ``timesteps`` over which the weight rises linearly from 0 to ``cost_weight``
+            (set at the start of each rollout); 0 = the full weight from the first step. A warm-up lets the
+            policy first learn to reach the goal before the cost shapes how.
+        timesteps: Env steps of training (10 Hz control: 10 steps = 1 s driven).
+        seed: Seed of PPO and of the envs.
+        map_seeds: Training maps (one drawn per episode); evaluate on other seeds.
+        map_size_m: Side of the generated maps (m).
+        max_episode_seconds: Episode time limit (s).
+        n_envs: Sub-envs of the DummyVecEnv (one process).
+        normalize: Train on running-mean-normalised observations and rewards (SB3 ``VecNormalize``, as the RL
+            Zoo does for MuJoCo tasks; the map patch's heights are centimetres beside goal distances of metres).
+            The observation statistics are frozen into ``config.json`` (``obs_norm``) and applied by
+            :class:`NavPolicy` wherever the policy runs.
+        warm_start: Before PPO, clone :class:`~stability_nav.rl.controllers.GoalSeeker` (a scripted go-to-goal
+            controller) into the policy and fit the critic to its returns at ``cost_weight``
+            (:func:`~stability_nav.rl.warm_start.warm_start`), from ``demo_episodes`` noisy teacher episodes on
+            the training maps (their env steps are extra to ``timesteps`` and recorded as ``demo_steps``). With a
+            warm start the rewards are not normalised (the critic is fitted to raw returns); observations are.
+        demo_episodes: Teacher episodes of the warm start.
+        demo_action_noise: Std of the Gaussian noise on the teacher's executed actions (DART).
+        warm_start_log_std: The policy's log std after cloning (-1: std 0.37 in action units).
+        n_steps, batch_size, n_epochs, learning_rate, gamma, ent_coef: PPO settings.
+        env_kwargs: Further keyword arguments of the env.
+    """
+
+    cost_weight: float = 0.0
+    cost_warmup: float = 0.0
+    timesteps: int = 30_000
+    seed: int = 0
+    map_seeds: tuple[int, ...] = tuple(range(8))
+    map_size_m: float = 15.0
+    max_episode_seconds: float = 30.0
+    n_envs: int = 1
+    normalize: bool = True
+    warm_start: bool = False
+    demo_episodes: int = 24
+    demo_action_noise: float = 0.3
+    warm_start_log_std: float = -1.0
+    n_steps: int = 1024
+    batch_size: int = 64
+    n_epochs: int = 10
+    learning_rate: float = 3e-4
+    gamma: float = 0.99
+    ent_coef: float = 0.0
+    env_kwargs: dict = field(default_factory=dict)
+
+    def __post_init__(self) -> None:
+        if not math.isfinite(self.cost_weight) or self.cost_weight < 0:
+            raise ConfigError(f"cost_weight must be finite and >= 0, got {self.cost_weight!r}.")
+        if not (math.isfinite(self.cost_warmup) and 0.0 <= self.cost_warmup <= 1.0):
+            raise ConfigError(f"cost_warmup must be a fraction in [0, 1], got {self.cost_warmup!r}.")
+        if self.timesteps < 1 or self.n_envs < 1:
+            raise ConfigError(f"timesteps and n_envs must be >= 1, got {self.timesteps!r}, {self.n_envs!r}.")
+        if self.warm_start and self.demo_episodes < 1:
+            raise ConfigError(f"demo_episodes must be >= 1 with warm_start, got {self.demo_episodes!r}.")
+        if not (math.isfinite(self.demo_action_noise) and self.demo_action_noise >= 0):
+            raise ConfigError(f"demo_action_noise must be finite and >= 0, got {self.demo_action_noise!r}.")
+        if not math.isfinite(self.warm_start_log_std):
+            raise ConfigError(f"warm_start_log_std must be finite, got {self.warm_start_log_std!r}.")
+
+    def env_config(self) -> dict:
+        return {
+            "map_seed": list(self.map_seeds),
+            "map_size_m": self.map_size_m,
+            "cost_weight": self.cost_weight,
+            "max_episode_seconds": self.max_episode_seconds,
+            **self.env_kwargs,
+        }
+
+
+def _warmup_callback(cost_weight: float, warmup_steps: float):
+    """Sets every sub-env's cost weight to ``cost_weight * min(1, timesteps / warmup_steps)`` per rollout."""
+    from stable_baselines3.common.callbacks import BaseCallback
+
+    class CostWarmup(BaseCallback):
+        def _on_rollout_start(self) -> None:
+            w = cost_weight * min(1.0, self.num_timesteps / warmup_steps)
+            self.training_env.env_method("set_cost_weight", w)
+            self.logger.record("train/cost_weight", w)
+
+        def _on_step(self) -> bool:
+            return True
+
+    return CostWarmup()
+
+
+def _episode_callback(curves_path: Path):
+    from stable_baselines3.common.callbacks import BaseCallback
+
+    class EpisodeStats(BaseCallback):
+        """Per finished episode: return, length, mean predicted instability, success -> curves.csv and logger."""
+
+        def _on_training_start(self) -> None:
+            n = self.training_env.num_envs
+            self._ret, self._cost, self._nc, self._len = (np.zeros(n) for _ in range(4))
+            self._fh = open(curves_path, "w", newline="")  # noqa: SIM115 (closed in _on_training_end)
+            self._w = csv.writer(self._fh)
+            self._w.writerow(["timesteps", "episode_return", "episode_steps", "mean_cost", "success", "wall_s"])
+            self._t0 = time.perf_counter()
+            self._recent: list[tuple[float, float, float]] = []
+
+        def _on_step(self) -> bool:
+            rewards, dones, infos = self.locals["rewards"], self.locals["dones"], self.locals["infos"]
+            for i, info in enumerate(infos):
+                self._ret[i] += rewards[i]
+                self._len[i] += 1
+                if info.get("cost_valid"):
+                    self._cost[i] += info["cost"]
+                    self._nc[i] += 1
+                if dones[i]:
+                    mean_cost = self._cost[i] / self._nc[i] if self._nc[i] else 0.0
+                    ok = float(info.get("is_success", False))
+                    row = [self.num_timesteps, self._ret[i], int(self._len[i]), mean_cost, ok]
+                    self._w.writerow([*row, round(time.perf_counter() - self._t0, 1)])
+                    self._recent = [*self._recent[-19:], (self._ret[i], mean_cost, ok)]
+                    self._ret[i] = self._cost[i] = self._nc[i] = self._len[i] = 0.0
+            if self._recent:
+                r = np.array(self._recent)
+                self.logger.record("episode/return_mean20", float(r[:, 0].mean()))
+                self.logger.record("episode/cost_mean20", float(r[:, 1].mean()))
+                self.logger.record("episode/success_rate20", float(r[:, 2].mean()))
+            return True
+
+        def _on_training_end(self) -> None:
+            self._fh.close()
+
+    return EpisodeStats()
+
+
+def log_formats() -> list[str]:
+    """SB3 logger formats: stdout (progress) and CSV, plus TensorBoard where the package is installed."""
+    fmts = ["stdout", "csv"]
+    if importlib.util.find_spec("tensorboard") is not None:
+        fmts.append("tensorboard")
+    return fmts
+
+
+def train_policy(cfg: TrainConfig, out_dir: str | Path) -> Path:
+    """Train PPO; writes ``policy.zip``, ``config.json``, ``curves.csv`` and ``logs/`` in ``out_dir``.
+
+    Returns:
+        The path of ``policy.zip``.
+    """
+    from stable_baselines3 import PPO
+    from stable_baselines3.common.env_util import make_vec_env
+    from stable_baselines3.common.logger import configure
+
+    out = Path(out_dir)
+    venv = make_vec_env(NAV_ENV_IMPORT_ID, n_envs=cfg.n_envs, seed=cfg.seed, env_kwargs=cfg.env_config())
+    out.mkdir(parents=True, exist_ok=True)  # after the envs: bad env settings leave no folder behind
+    if cfg.normalize:
+        from stable_baselines3.common.vec_env import VecNormalize
+
+        venv = VecNormalize(venv, norm_obs=True, norm_reward=not cfg.warm_start, gamma=cfg.gamma)
+    model = PPO(
+        "MlpPolicy",
+        venv,
+        n_steps=cfg.n_steps,
+        batch_size=cfg.batch_size,
+        n_epochs=cfg.n_epochs,
+        learning_rate=cfg.learning_rate,
+        gamma=cfg.gamma,
+        ent_coef=cfg.ent_coef,
+        seed=cfg.seed,
+        device="cpu",
+        verbose=0,
+    )
+    model.set_logger(configure(str(out / "logs"), log_formats()))
+    (out / CONFIG_FILE).write_text(json.dumps({**asdict(cfg), "log_formats": log_formats()}, indent=2))
+    t0 = time.perf_counter()
+    model.set_random_seed(cfg.seed)  # global RNGs as the seed says, whatever this process ran before
+    warm = _warm_start(cfg, model, venv) if cfg.warm_start else None
+    model.set_random_seed(cfg.seed)
+    callbacks = [_episode_callback(out / CURVES_FILE)]
+    if cfg.cost_warmup > 0 and cfg.cost_weight > 0:
+        callbacks.append(_warmup_callback(cfg.cost_weight, cfg.cost_warmup * cfg.timesteps))
+    model.learn(total_timesteps=cfg.timesteps, callback=callbacks)
+    model.save(out / POLICY_FILE)
+    venv.close()
+    meta = json.loads((out / CONFIG_FILE).read_text())
+    meta["train_wall_s"] = round(time.perf_counter() - t0, 1)
+    if warm is not None:
+        meta["warm_start_fit"] = warm
+        meta["demo_steps"] = warm["demo_steps"]
+    if cfg.normalize:
+        rms = venv.obs_rms
+        meta["obs_norm"] = {
+            "mean": rms.mean.tolist(),
+            "var": rms.var.tolist(),
+            "clip": float(venv.clip_obs),
+            "epsilon": float(venv.epsilon),
+        }
+    (out / CONFIG_FILE).write_text(json.dumps(meta, indent=2))
+    return out / POLICY_FILE
+
+
+def _warm_start(cfg: TrainConfig, model, venv) -> dict:
+    """Clone GoalSeeker into ``model`` from demonstrations on the training maps (TrainConfig.warm_start)."""
+    from stability_nav.rl.controllers import GoalSeeker
+    from stability_nav.rl.warm_start import collect_demonstrations, warm_start
+
+    env = RoughTerrainNavEnv(**cfg.env_config())
+    rng = np.random.default_rng(np.random.SeedSequence([cfg.seed, 0x5EED]))
+    try:
+        demos = collect_demonstrations(env, GoalSeeker(), cfg.demo_episodes, rng, cfg.demo_action_noise)
+    finally:
+        env.close()
+    norm = venv if cfg.normalize else None  # the VecNormalize wrapper
+    fit = warm_start(
+        model, demos, cfg.cost_weight, cfg.gamma, vec_normalize=norm, log_std=cfg.warm_start_log_std, seed=cfg.seed
+    )
+    return {
+        **fit,
+        "demo_steps": len(demos),
+        "demo_terminated_fraction": float(demos.terminal.sum() / demos.episode_end.sum()),
+    }
+
+
+__all__ = [
+    "CONFIG_FILE",
+    "CURVES_FILE",
+    "POLICY_FILE",
+    "TrainConfig",
+    "log_formats",
+    "train_policy",
+]

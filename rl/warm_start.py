@@ -1,0 +1,171 @@
+"""Warm-starting PPO from demonstrations of a scripted go-to-goal controller (behaviour cloning).
+
+PPO from a random initialisation needs of the order of 10^5 env steps before it reliably reaches goals on
+RoughTerrainNav-v0 (experiments/rl/notes.md), which is hours per run on one CPU core. Both arms of the RL
+experiment therefore start from the same kind of policy: one that already drives to the goal, cloned from
+:class:`GoalSeeker`. PPO then only has to learn how the cost changes *how* it drives (speed, route).
+
+>>> demos = collect_demonstrations(env, GoalSeeker(), episodes=24, rng=np.random.default_rng(0))
+>>> warm_start(model, demos, cost_weight=0.2, gamma=0.99, vec_normalize=venv)   # actor + critic + obs stats
+
+The demonstrations follow DART (Laskey et al., 2017): the executed action is the teacher's plus Gaussian noise,
+the recorded label is the teacher's clean action, so the clone also sees, and learns to recover from, states off
+the teacher's own path.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+from scipy.signal import lfilter
+
+from stability_nav.errors import ConfigError
+from stability_nav.rl.controllers import GoalSeeker
+
+
+@dataclass(frozen=True)
+class Demonstrations:
+    """Teacher episodes on RoughTerrainNav-v0, one row per env step.
+
+    Attributes:
+        obs: (N, D) float32 raw observations the teacher acted on.
+        actions: (N, 2) float32 the teacher's clean actions (the labels).
+        base_reward: (N,) the env's reward without the cost term (``reward - reward_cost``).
+        cost: (N,) ``info["cost"]``, the predicted instability (0 before the first full window).
+        episode_end: (N,) bool, True on the last step of an episode.
+        terminal: (N,) bool, True where that last step terminated (goal, rollover, left the arena): no bootstrap.
+    """
+
+    obs: np.ndarray
+    actions: np.ndarray
+    base_reward: np.ndarray
+    cost: np.ndarray
+    episode_end: np.ndarray
+    terminal: np.ndarray
+
+    def __len__(self) -> int:
+        return int(self.obs.shape[0])
+
+    def returns(self, cost_weight: float, gamma: float) -> np.ndarray:
+        """(N,) discounted return from each step to its episode's end, reward = base - cost_weight x cost.
+
+        A time-limit end is treated as terminal (no value to bootstrap from); demonstrations end at the goal.
+        """
+        r = self.base_reward - float(cost_weight) * self.cost
+        out = np.empty_like(r)
+        ends = np.flatnonzero(self.episode_end)
+        starts = np.concatenate([[0], ends[:-1] + 1])
+        for a, b in zip(starts, ends + 1, strict=True):  # per episode: G_t = r_t + gamma G_{t+1}, reversed IIR
+            out[a:b] = lfilter([1.0], [1.0, -gamma], r[a:b][::-1])[::-1]
+        return out
+
+
+def collect_demonstrations(
+    env, teacher: GoalSeeker, episodes: int, rng: np.random.Generator, action_noise: float = 0.3
+) -> Demonstrations:
+    """Run ``episodes`` noisy teacher episodes (DART) in ``env`` (a RoughTerrainNav-v0 instance).
+
+    Args:
+        env: The environment (its own map seeds; each reset is seeded from ``rng``).
+        teacher: The controller whose clean actions are recorded.
+        episodes: Number of episodes (>= 1).
+        rng: Draws the reset seeds and the action noise.
+        action_noise: Standard deviation of the Gaussian noise added to the executed action (action units).
+    """
+    if episodes < 1:
+        raise ConfigError(f"episodes must be >= 1, got {episodes!r}.")
+    if not (math.isfinite(action_noise) and action_noise >= 0):
+        raise ConfigError(f"action_noise must be finite and >= 0, got {action_noise!r}.")
+    rows: dict[str, list] = {k: [] for k in ("obs", "actions", "base_reward", "cost", "episode_end", "terminal")}
+    for _ in range(int(episodes)):
+        obs, _ = env.reset(seed=int(rng.integers(2**31 - 1)))
+        done = False
+        while not done:
+            clean = teacher.action(obs)
+            executed = np.clip(clean + rng.normal(0.0, action_noise, 2), -1.0, 1.0).astype(np.float32)
+            next_obs, reward, term, trunc, info = env.step(executed)
+            done = bool(term or trunc)
+            for k, v in (
+                ("obs", obs),
+                ("actions", clean),
+                ("base_reward", reward - info["reward_cost"]),
+                ("cost", info["cost"]),
+                ("episode_end", done),
+                ("terminal", bool(term)),
+            ):
+                rows[k].append(v)
+            obs = next_obs
+    return Demonstrations(
+        obs=np.asarray(rows["obs"], np.float32),
+        actions=np.asarray(rows["actions"], np.float32),
+        base_reward=np.asarray(rows["base_reward"], np.float64),
+        cost=np.asarray(rows["cost"], np.float64),
+        episode_end=np.asarray(rows["episode_end"], bool),
+        terminal=np.asarray(rows["terminal"], bool),
+    )
+
+
+def warm_start(
+    model,
+    demos: Demonstrations,
+    cost_weight: float,
+    gamma: float,
+    vec_normalize=None,
+    epochs: int = 40,
+    batch_size: int = 256,
+    learning_rate: float = 1e-3,
+    log_std: float = -1.0,
+    weight_decay: float = 1e-4,
+    seed: int = 0,
+) -> dict[str, float]:
+    """Clone the teacher into an SB3 PPO ``model`` in place: actor mean, critic, exploration and obs statistics.
+
+    The actor's Gaussian mean is fitted to the teacher's actions and the critic to the demonstrations' discounted
+    returns at ``cost_weight`` (mean-squared errors, AdamW with ``weight_decay``, minibatches of ``batch_size``
+    for ``epochs`` passes); then the policy's log standard deviation is set to ``log_std`` (-1: std 0.37 of the
+    [-1, 1] action range), small enough not to destroy the clone in PPO's first rollouts. With ``vec_normalize`` (the
+    training env's ``VecNormalize``) its observation statistics are first set to the demonstrations' mean and
+    variance (variance floored at 1e-4), and the networks are fitted on the demonstrations as its
+    ``normalize_obs`` will hand observations to the policy during training.
+
+    Returns:
+        ``{"actor_mse": ..., "critic_mse": ..., "return_std": ...}`` after fitting.
+    """
+    import torch
+
+    x = demos.obs.astype(np.float64)
+    if vec_normalize is not None:
+        rms = vec_normalize.obs_rms
+        # a floor on the variance: a feature constant in the demonstrations must not blow up later ones
+        rms.mean, rms.var, rms.count = x.mean(axis=0), np.maximum(x.var(axis=0), 1e-4), float(len(x))
+        x = vec_normalize.normalize_obs(demos.obs)
+    policy = model.policy
+    dev = policy.device
+    obs_t = torch.as_tensor(x, dtype=torch.float32, device=dev)
+    act_t = torch.as_tensor(demos.actions, dtype=torch.float32, device=dev)
+    ret = demos.returns(cost_weight, gamma)
+    ret_t = torch.as_tensor(ret, dtype=torch.float32, device=dev).unsqueeze(1)
+    params = [p for name, p in policy.named_parameters() if name != "log_std"]
+    opt = torch.optim.AdamW(params, lr=learning_rate, weight_decay=weight_decay)
+    gen = torch.Generator().manual_seed(int(seed))
+    n = len(demos)
+    policy.set_training_mode(True)
+    for _ in range(int(epochs)):
+        for idx in torch.randperm(n, generator=gen).split(int(batch_size)):
+            mean = policy.get_distribution(obs_t[idx]).distribution.mean
+            loss = torch.nn.functional.mse_loss(mean, act_t[idx])
+            loss = loss + torch.nn.functional.mse_loss(policy.predict_values(obs_t[idx]), ret_t[idx])
+            opt.zero_grad()
+            loss.backward()
+            opt.step()
+    policy.set_training_mode(False)
+    with torch.no_grad():
+        policy.log_std.fill_(float(log_std))
+        actor = torch.nn.functional.mse_loss(policy.get_distribution(obs_t).distribution.mean, act_t).item()
+        critic = torch.nn.functional.mse_loss(policy.predict_values(obs_t), ret_t).item()
+    return {"actor_mse": actor, "critic_mse": critic, "return_std": float(ret.std())}
+
+
+__all__ = ["Demonstrations", "GoalSeeker", "collect_demonstrations", "warm_start"]

@@ -1,0 +1,91 @@
+"""The ``stability-nav`` command line: one typer app whose commands are thin adapters over library functions.
+
+=================  ===========================================  ==============================================
+command            module                                       library
+=================  ===========================================  ==============================================
+``simulate``       :mod:`stability_nav.app.cli.simulate`            ``stability_nav.envs.trial_bags.simulate_grid``
+``label``          :mod:`stability_nav.app.cli.labels`              ``estimator.labels.tables.label_recordings``
+``dataset``        :mod:`stability_nav.app.cli.labels`              ``estimator.labels.build.build_dataset``
+``dataset-stats``  :mod:`stability_nav.app.cli.labels`              ``estimator.labels.stats.table1``
+``train``          :mod:`stability_nav.app.cli.model`               ``estimator.protocol.train_checkpoint``
+``evaluate``       :mod:`stability_nav.app.cli.model`               ``estimator.protocol.evaluate_estimator``
+``ensemble``       :mod:`stability_nav.app.cli.model`               ``estimator.checkpoint.ensemble_checkpoint``
+``demo``           :mod:`stability_nav.app.cli.demo`                ``stability_nav.app.demo.run_demo``
+``label-path``     :mod:`stability_nav.app.cli.path_labels`         ``estimator.path_labels.pipeline.label_paths``
+``plan``           :mod:`stability_nav.app.cli.plan`                ``stability_nav.planners.run.plan_to_folder``
+``costmap build``  :mod:`stability_nav.app.cli.plan`                ``stability_nav.planners.costmap``
+=================  ===========================================  ==============================================
+
+Command modules import only typer and light core modules at import time; every heavy library (numpy, torch,
+MuJoCo, OpenCV) is imported inside the command, and only the commands that render (``simulate``, ``demo``)
+probe OpenGL, so ``stability-nav --help`` answers at once. Every command returns None; :func:`main` returns
+the exit status: 0 on success, 2 with one ``ERROR: ...`` line on stderr for a user error (a
+:class:`~stability_nav.errors.StabilityNavError` or a bad command line), 130 when interrupted.
+"""
+
+from __future__ import annotations
+
+import sys
+
+import typer
+
+from stability_nav.app.cli import demo, labels, model, path_labels, plan, rl, simulate
+from stability_nav.errors import StabilityNavError
+
+app = typer.Typer(
+    name="stability-nav",
+    help="Stability-aware navigation for wheeled off-road robots (C3 labels, IMUNet estimator, MuJoCo trials).",
+    no_args_is_help=True,
+    add_completion=False,
+    pretty_exceptions_enable=False,
+    rich_markup_mode=None,  # plain help: rendering it with rich costs more than the rest of --help
+)
+app.command("simulate")(simulate.simulate)
+app.command("label")(labels.label)
+app.command("dataset")(labels.dataset)
+app.command("dataset-stats")(labels.dataset_stats)
+app.command("train")(model.train)
+app.command("evaluate")(model.evaluate)
+app.command("ensemble")(model.ensemble)
+app.command("demo")(demo.demo)
+app.add_typer(rl.app, name="rl")
+app.command("label-path")(path_labels.label_path)
+plan.register(app)
+
+
+def _click_exceptions():
+    """The click exception module typer raises from (vendored as ``typer._click`` since typer 0.2x)."""
+    try:
+        from typer._click import exceptions
+    except ImportError:  # typer releases that depend on click itself
+        from click import exceptions
+    return exceptions
+
+
+def main(argv: list[str] | None = None) -> int:
+    """Entry point; returns the process exit code (0 success, 2 user error, 130 interrupted)."""
+    exc = _click_exceptions()
+    try:
+        code = app(args=argv, prog_name="stability-nav", standalone_mode=False)
+    except StabilityNavError as err:
+        return _error(str(err))
+    except (KeyboardInterrupt, typer.Abort):
+        return _error("interrupted.", 130)
+    except exc.UsageError as err:
+        if type(err).__name__ == "NoArgsIsHelpError":  # bare `stability-nav`: the help, as click prints it
+            print(err.format_message())
+            return 2
+        where = f"stability-nav {err.ctx.info_name} --help" if err.ctx and err.ctx.parent else "stability-nav --help"
+        return _error(f"{err.format_message().rstrip('.')} (see {where!r}).")
+    except exc.ClickException as err:
+        return _error(err.format_message())
+    return code if isinstance(code, int) else 0
+
+
+def _error(message: str, code: int = 2) -> int:
+    """Print one ``ERROR:`` line on stderr; return ``code``."""
+    print(f"ERROR: {' '.join(message.split())}", file=sys.stderr)
+    return code
+
+
+__all__ = ["app", "main"]

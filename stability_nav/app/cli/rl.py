@@ -1,0 +1,91 @@
+"""``stability-nav rl train`` and ``rl evaluate``: PPO on RoughTerrainNav-v0 (:mod:`stability_nav.rl.training`)."""
+
+from __future__ import annotations
+
+import json
+import math
+from pathlib import Path
+from typing import Annotated, Optional
+
+import typer
+
+from stability_nav.errors import ConfigError
+
+app = typer.Typer(
+    help="Reinforcement learning on RoughTerrainNav-v0 (SB3 PPO).",
+    no_args_is_help=True,
+    add_completion=False,
+    rich_markup_mode=None,
+)
+
+
+@app.command("train")
+def train(
+    out: Annotated[Path, typer.Option(help="Run folder to write (policy.zip, config.json, curves.csv, logs/).")],
+    cost_weight: Annotated[float, typer.Option(help="Weight of the predicted instability in the reward.")] = 0.0,
+    timesteps: Annotated[int, typer.Option(min=1, help="Env steps of training (10 per simulated second).")] = 30_000,
+    seed: Annotated[int, typer.Option(min=0)] = 0,
+    maps: Annotated[int, typer.Option(min=1, help="Training maps: seeds 0..maps-1.")] = 8,
+    map_size: Annotated[float, typer.Option(help="Side of the generated maps (m).")] = 15.0,
+    episode_seconds: Annotated[float, typer.Option(help="Episode time limit (s).")] = 30.0,
+    cost_warmup: Annotated[
+        float, typer.Option(help="Fraction of the timesteps over which the cost weight rises from 0 (0: none).")
+    ] = 0.0,
+    end_penalty: Annotated[
+        float, typer.Option(help="Penalty for leaving the arena or rolling over (experiments/rl uses 50).")
+    ] = 10.0,
+    warm_start: Annotated[
+        bool,
+        typer.Option(help="Clone the scripted go-to-goal controller into the policy before PPO (experiments/rl)."),
+    ] = False,
+    demo_episodes: Annotated[int, typer.Option(min=1, help="Demonstration episodes of --warm-start.")] = 24,
+    gamma: Annotated[float, typer.Option(min=0.0, max=1.0, help="Discount factor (experiments/rl uses 0.995).")] = 0.99,
+) -> None:
+    """Train a PPO policy on RoughTerrainNav-v0 (progress on stdout; CSV and, if installed, TensorBoard logs)."""
+    from stability_nav.rl.training import TrainConfig, train_policy
+
+    if not math.isfinite(cost_weight) or cost_weight < 0:
+        raise ConfigError(f"--cost-weight must be finite and >= 0, got {cost_weight!r}.")
+    cfg = TrainConfig(
+        cost_weight=cost_weight,
+        cost_warmup=cost_warmup,
+        timesteps=timesteps,
+        seed=seed,
+        map_seeds=tuple(range(maps)),
+        map_size_m=map_size,
+        max_episode_seconds=episode_seconds,
+        warm_start=warm_start,
+        demo_episodes=demo_episodes,
+        gamma=gamma,
+        env_kwargs={"out_of_arena_penalty": end_penalty, "rollover_penalty": end_penalty},
+    )
+    path = train_policy(cfg, out)
+    print(f"policy: {path}")
+
+
+@app.command("evaluate")
+def evaluate(
+    run: Annotated[Path, typer.Argument(help="Run folder written by `stability-nav rl train`.")],
+    map_seeds: Annotated[str, typer.Option(help="Held-out map seeds, comma-separated.")] = "1000,1001,1002,1003",
+    camera: Annotated[bool, typer.Option(help="Render the label camera and measure the real C3 (slow).")] = False,
+    out: Annotated[Optional[Path], typer.Option(help="Write the result as JSON here.")] = None,  # noqa: UP045
+) -> None:
+    """Evaluate a trained policy on held-out maps: success, time to goal, predicted and measured instability."""
+    from stability_nav.rl.evaluation import evaluate_policy
+
+    try:
+        seeds = [int(s) for s in map_seeds.split(",") if s.strip()]
+    except ValueError as err:
+        raise ConfigError(f"--map-seeds must be comma-separated integers, got {map_seeds!r}.") from err
+    label_fn = None
+    if camera:
+        from stability_nav.estimator.labels.episodes import episode_c3
+        from stability_nav.rl.evaluation import default_c3_max
+
+        c3_max = default_c3_max()
+        label_fn = lambda rec: episode_c3(rec, c3_max)  # noqa: E731
+    res = evaluate_policy(run, seeds, camera=camera, label_fn=label_fn)
+    text = json.dumps(res, indent=2)
+    if out is not None:
+        out.write_text(text)
+    print(json.dumps(res["summary"], indent=2))

@@ -1,0 +1,93 @@
+"""PPO training and evaluation on RoughTerrainNav-v0 (rl/training.py), tiny budgets."""
+
+from __future__ import annotations
+
+import json
+import math
+
+import numpy as np
+import pytest
+
+from stability_nav.envs.nav_env import RoughTerrainNavEnv
+from stability_nav.errors import ConfigError, MissingFileError
+from stability_nav.rl.evaluation import NavPolicy, evaluate_policy, load_run
+from stability_nav.rl.training import TrainConfig, train_policy
+
+
+def _tiny(**kw) -> TrainConfig:
+    """A few PPO updates of 32 steps on 10 m maps without the estimator."""
+    base = {"n_steps": 32, "batch_size": 32, "n_epochs": 1, "map_size_m": 10.0, "env_kwargs": {"estimator": None}}
+    return TrainConfig(**{**base, **kw})
+
+
+def test_train_then_evaluate_a_tiny_policy(tmp_path):
+    cfg = _tiny(timesteps=64, map_seeds=(0, 1), max_episode_seconds=1.5)
+    path = train_policy(cfg, tmp_path / "run")
+    assert path.is_file() and (tmp_path / "run" / "logs" / "progress.csv").is_file()
+    rows = (tmp_path / "run" / "curves.csv").read_text().splitlines()
+    assert rows[0].startswith("timesteps,episode_return") and len(rows) > 1  # 1.5 s episodes finished
+    assert json.loads((tmp_path / "run" / "config.json").read_text())["timesteps"] == 64
+    policy, meta = load_run(tmp_path / "run")
+    norm = meta["obs_norm"]  # frozen VecNormalize statistics, applied by NavPolicy wherever the policy runs
+    env = RoughTerrainNavEnv(map_seed=0, map_size_m=10.0, estimator=None)
+    obs, _ = env.reset(seed=0)
+    env.close()
+    assert len(norm["mean"]) == len(norm["var"]) == obs.shape[0]
+    want = np.clip((obs - np.array(norm["mean"])) / np.sqrt(np.array(norm["var"]) + norm["epsilon"]), -10, 10)
+    np.testing.assert_allclose(policy.normalize(obs), want, rtol=1e-6, atol=1e-6)
+    assert NavPolicy(policy.model, {}).normalize(obs) is obs  # a run trained without normalisation
+    res = evaluate_policy(tmp_path / "run", map_seeds=(1000,))
+    summary = res["summary"]
+    assert res["episodes"][0]["end"] in ("goal", "rollover", "out_of_arena", "time_limit")
+    assert summary["episode_s"] == pytest.approx(1.5) or res["episodes"][0]["end"] != "time_limit"
+    assert {"success_rate", "time_to_goal_s", "mean_ssm_m", "mean_fasm_rad", "mean_zmp_margin_m"} <= set(summary)
+
+
+def test_cost_warmup_raises_the_weight_linearly_per_rollout(tmp_path):
+    import csv
+
+    cfg = _tiny(cost_weight=0.4, cost_warmup=0.5, timesteps=128, map_seeds=(0,), max_episode_seconds=1.0)
+    train_policy(cfg, tmp_path / "run")
+    with open(tmp_path / "run" / "logs" / "progress.csv") as fh:
+        weights = [float(r["train/cost_weight"]) for r in csv.DictReader(fh)]
+    # rollouts start at 0, 32, 64, 96 steps; the warm-up ends at 64 steps
+    assert weights == pytest.approx([0.0, 0.2, 0.4, 0.4])
+
+
+def test_bad_training_settings_and_missing_runs(tmp_path):
+    with pytest.raises(ConfigError, match="cost_weight"):
+        TrainConfig(cost_weight=math.nan)
+    with pytest.raises(ConfigError, match="cost_warmup"):
+        TrainConfig(cost_weight=1.0, cost_warmup=1.5)
+    with pytest.raises(MissingFileError, match="policy.zip"):
+        load_run(tmp_path)
+
+
+def test_the_same_seed_trains_the_same_policy_whatever_ran_before_in_the_process(tmp_path):
+    """A reference evaluation before training once changed the trained policy (global RNG state at learn)."""
+    import hashlib
+    import zipfile
+
+    from stability_nav.rl.controllers import GoalSeeker
+    from stability_nav.rl.evaluation import evaluate_controller
+
+    cfg = TrainConfig(  # with the shipped estimator as the cost: its first use in a process was part of the bug
+        n_steps=64,
+        batch_size=32,
+        n_epochs=2,
+        map_size_m=10.0,
+        timesteps=128,
+        map_seeds=(0, 1),
+        max_episode_seconds=3.0,
+        seed=3,
+        warm_start=True,
+        demo_episodes=2,
+    )
+
+    def weights(name: str) -> str:
+        with zipfile.ZipFile(train_policy(cfg, tmp_path / name)) as z:
+            return hashlib.sha256(z.read("policy.pth")).hexdigest()
+
+    first = weights("first")
+    evaluate_controller(GoalSeeker(), {"map_size_m": 10.0, "max_episode_seconds": 3.0}, (1000,))
+    assert weights("second") == first

@@ -1,0 +1,1 @@
+"""Helpers shared by several test modules (synthetic windows, bag fixtures and rewriters)."""
