@@ -4,7 +4,7 @@ VENV ?= .venv
 BIN := $(VENV)/bin
 export MUJOCO_GL ?= egl
 
-.PHONY: demo test install install-test bench clean
+.PHONY: demo test lint install install-test bench clean
 
 $(BIN)/python:
 	$(PYTHON) -m venv $(VENV)
@@ -24,7 +24,7 @@ $(VENV)/.installed: pyproject.toml constraints.txt $(VENV)/.torch
 	touch $@
 
 $(VENV)/.installed-test: pyproject.toml constraints.txt $(VENV)/.installed
-	$(BIN)/python -m pip install -q -c constraints.txt -e ".[test,cluster]"
+	$(BIN)/python -m pip install -q -c constraints.txt -e ".[test,cluster,docs]"
 	touch $@
 
 install: $(VENV)/.installed
@@ -35,6 +35,11 @@ demo: install
 
 test: install-test
 	$(BIN)/python -m pytest -q
+
+# The house rules: ruff (style, imports, complexity <= 10) and the import-linter layer contracts.
+lint: install-test
+	$(BIN)/ruff check .
+	$(BIN)/python .ci/lint_imports.py
 
 bench: install
 	$(BIN)/python benchmarks/bench_sim.py
