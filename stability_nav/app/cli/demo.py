@@ -1,4 +1,4 @@
-"""``stability-nav demo``: the end-to-end demo on embedded simulated defaults (:func:`~stability_nav.app.demo.run_demo`)."""
+"""``stability-nav demo``: the end-to-end demo on embedded simulated defaults (``stability_nav.app.demo``)."""
 
 from __future__ import annotations
 
