@@ -6,8 +6,8 @@ module                            holds
 ``rl.training``                   :class:`TrainConfig`, :func:`train_policy` (SB3 PPO, logs, curves)
 ``rl.controllers``                :class:`GoalSeeker`, the scripted go-to-goal controller
 ``rl.warm_start``                 behaviour cloning of a scripted controller into PPO (DART demonstrations)
-``rl.evaluation``                 :class:`NavPolicy`, :func:`run_episode`, :func:`episode_end`,
-                                  :func:`evaluate_policy`, :func:`evaluate_controller`
+``rl.evaluation``                 :class:`NavPolicy`, :func:`rollout`, :func:`run_episode`, :func:`episode_end`,
+                                  :func:`describe_end`, :func:`evaluate_policy`, :func:`evaluate_controller`
 ``rl.policies``                   the shipped policy (``ppo_rough_terrain_nav.zip`` and its JSON)
 ================================  ===================================================================
 

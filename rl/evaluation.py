@@ -1,4 +1,4 @@
-"""Running a controller on RoughTerrainNav-v0: a trained run's policy, one episode, why it ended, and the
+"""Running a controller on RoughTerrainNav-v0: a trained run's policy, one rollout, why an episode ended, and the
 evaluation over held-out maps.
 
 >>> ev = evaluate_policy("runs/w1_s0", map_seeds=(1000, 1001), label_fn=None)
@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import json
 from collections.abc import Callable, Sequence
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
@@ -72,23 +73,78 @@ def load_run(run_dir: str | Path) -> tuple[NavPolicy, dict]:
     return NavPolicy(PPO.load(run / POLICY_FILE, device="cpu"), cfg), cfg
 
 
+#: The words of each :func:`episode_end` reason in reports (the demo's ``rl/rollout.json``).
+END_WORDS: dict[str, str] = {
+    "goal": "reached the goal",
+    "rollover": "rolled over",
+    "out_of_arena": "left the arena",
+    "physics_error": "physics error",
+    "time_limit": "time limit",
+    "terminated": "terminated",
+}
+
+
+@dataclass(frozen=True, eq=False)
+class Rollout:
+    """One deterministic episode of a policy on RoughTerrainNav-v0.
+
+    Attributes:
+        info: The ``info`` of the last step.
+        terminated: Whether the last step terminated (goal, rollover, out of the arena) rather than truncated.
+        costs: Predicted instability of each step whose cost was valid (``info["cost_valid"]``), in step order.
+        steps: Number of steps taken.
+    """
+
+    info: dict
+    terminated: bool
+    costs: list[float]
+    steps: int
+
+    @property
+    def end(self) -> str:
+        """Why the episode ended (:func:`episode_end`)."""
+        return episode_end(self.info, self.terminated)
+
+
+def rollout(env: RoughTerrainNavEnv, policy, seed: int, on_step: Callable[[dict], None] | None = None) -> Rollout:
+    """Reset ``env`` with ``seed`` and step the deterministic ``policy`` until the episode terminates or truncates.
+
+    Args:
+        env: The env.
+        policy: Any controller with SB3's ``predict(obs, deterministic) -> (action, state)``, on raw observations.
+        seed: Reset seed.
+        on_step: Called with each step's ``info`` after the step (e.g. to record the path or advance a progress bar).
+    """
+    obs, info = env.reset(seed=seed)
+    costs: list[float] = []
+    term = trunc = False
+    steps = 0
+    while not (term or trunc):
+        action, _ = policy.predict(obs, deterministic=True)
+        obs, _, term, trunc, info = env.step(action)
+        steps += 1
+        if info["cost_valid"]:
+            costs.append(info["cost"])
+        if on_step is not None:
+            on_step(info)
+    return Rollout(info=info, terminated=bool(term), costs=costs, steps=steps)
+
+
 def run_episode(
     env: RoughTerrainNavEnv, policy, seed: int, label_fn: Callable[[EpisodeRecording], float] | None = None
 ) -> dict[str, float]:
-    """One deterministic episode; per-episode means of the cost and of the physics metrics."""
-    obs, _ = env.reset(seed=seed)
-    costs, metrics, done, info = [], {k: [] for k in METRIC_KEYS}, False, {}
-    while not done:
-        action, _ = policy.predict(obs, deterministic=True)
-        obs, _, term, trunc, info = env.step(action)
-        done = term or trunc
-        if info["cost_valid"]:
-            costs.append(info["cost"])
+    """One deterministic episode (:func:`rollout`); per-episode means of the cost and of the physics metrics."""
+    metrics: dict[str, list[float]] = {k: [] for k in METRIC_KEYS}
+
+    def record(info: dict) -> None:
         for k in METRIC_KEYS:
             metrics[k].append(abs(info[k]) if k == "ltr" else info[k])
+
+    ro = rollout(env, policy, seed, on_step=record)
+    info, costs = ro.info, ro.costs
     success = bool(info["is_success"])
     out = {
-        "end": episode_end(info, term),
+        "end": ro.end,
         "success": float(success),
         "time_to_goal_s": info["time_s"] if success else float("nan"),
         "episode_s": info["time_s"],
@@ -103,16 +159,29 @@ def run_episode(
 
 
 def episode_end(info: dict, terminated: bool) -> str:
-    """Why an episode ended: goal, rollover, out_of_arena, physics_error or time_limit."""
+    """Why an episode ended, from its last ``info``: one of the keys of :data:`END_WORDS`.
+
+    ``goal``, ``rollover`` (a rollover penalty was paid), ``out_of_arena`` (an out-of-arena penalty was paid),
+    ``physics_error`` (the simulation failed; the step truncates with zero reward terms), else ``time_limit`` when
+    the step truncated or ``terminated``.
+    """
     if info["is_success"]:
         return "goal"
-    if info["reward_rollover"] < 0:
+    if info["reward_rollover"] != 0:
         return "rollover"
-    if info["reward_out_of_arena"] < 0:
+    if info["reward_out_of_arena"] != 0:
         return "out_of_arena"
     if info["physics_error"]:
         return "physics_error"
-    return "time_limit" if not terminated else "terminated"
+    return "terminated" if terminated else "time_limit"
+
+
+def describe_end(info: dict, terminated: bool) -> str:
+    """:func:`episode_end` in words (:data:`END_WORDS`); a physics error quotes its message."""
+    end = episode_end(info, terminated)
+    if end == "physics_error":
+        return f"{END_WORDS[end]} ({info['physics_error']})"
+    return END_WORDS[end]
 
 
 def default_c3_max() -> float | None:
@@ -193,12 +262,16 @@ def evaluate_controller(
 
 
 __all__ = [
+    "END_WORDS",
     "NavPolicy",
+    "Rollout",
     "default_c3_max",
+    "describe_end",
     "episode_end",
     "evaluate_controller",
     "evaluate_policy",
     "load_run",
     "run_env_kwargs",
+    "rollout",
     "run_episode",
 ]

@@ -432,7 +432,7 @@ def rl_stage(tmap, planned, out: Path, cfg: DemoConfig, estimator, log: Log = pr
     from tqdm import tqdm
 
     from stability_nav.envs.nav_env import RoughTerrainNavEnv
-    from stability_nav.rl.evaluation import NavPolicy
+    from stability_nav.rl.evaluation import NavPolicy, describe_end, rollout
 
     (out / "rl").mkdir()
     found = shipped_policy()
@@ -450,21 +450,19 @@ def rl_stage(tmap, planned, out: Path, cfg: DemoConfig, estimator, log: Log = pr
         max_episode_seconds=cfg.rl_seconds,
         **pcfg.get("env_kwargs", {}),
     )
+    xy, ssm = [tmap.start[:2]], []
     try:
-        obs, info = env.reset(seed=cfg.seed)
-        xy, costs, ssm, done = [tmap.start[:2]], [], [], False
         with tqdm(total=int(cfg.rl_seconds * 10), desc="rollout", unit="step") as bar:
-            while not done:
-                action, _ = model.predict(obs, deterministic=True)
-                obs, _, term, trunc, info = env.step(action)
-                done = term or trunc
+
+            def record(info: dict) -> None:
                 xy.append((info["x_position"], info["y_position"]))
                 ssm.append(info["ssm_m"])
-                if info["cost_valid"]:
-                    costs.append(info["cost"])
                 bar.update(1)
+
+            ro = rollout(env, model, cfg.seed, on_step=record)
     finally:
         env.close()
+    info, costs = ro.info, ro.costs
     success = bool(info["is_success"])
     res = {
         "policy": f"stability_nav.rl/{SHIPPED_POLICY}",
@@ -472,7 +470,7 @@ def rl_stage(tmap, planned, out: Path, cfg: DemoConfig, estimator, log: Log = pr
         "policy_timesteps": pcfg.get("timesteps"),
         "success": success,
         "time_s": float(info["time_s"]),
-        "end": _episode_end(info, trunc),
+        "end": describe_end(info, ro.terminated),
         "distance_to_goal_m": float(info["distance_to_goal"]),
         "predicted_mean": float(np.mean(costs)) if costs else float("nan"),
         "predicted_max": float(np.max(costs)) if costs else float("nan"),
@@ -486,19 +484,6 @@ def rl_stage(tmap, planned, out: Path, cfg: DemoConfig, estimator, log: Log = pr
         f"{res['predicted_mean']:.3f}"
     )
     return res
-
-
-def _episode_end(info: dict, truncated: bool) -> str:
-    """Why a RoughTerrainNav episode ended, from its last ``info``."""
-    if info["is_success"]:
-        return "reached the goal"
-    if info["physics_error"]:
-        return f"physics error ({info['physics_error']})"
-    if info["reward_rollover"] != 0:
-        return "rolled over"
-    if info["reward_out_of_arena"] != 0:
-        return "left the arena"
-    return "time limit" if truncated else "terminated"
 
 
 def rollout_figure(tmap, xy, planned, path: Path) -> Path:
