@@ -15,7 +15,7 @@ from scipy.ndimage import map_coordinates
 
 from stability_nav.envs.physics_metrics import StabilityMeter
 from stability_nav.envs.sim import SENSOR_RATES_HZ, SINK_STREAMS, MemorySink, RobotSim
-from stability_nav.envs.terrain_world import ContactSelector, TerrainWorld, marker_pose, realise_map
+from stability_nav.envs.terrain_world import GOAL_BOARD, ContactSelector, TerrainWorld, realise_map
 from stability_nav.envs.world import CameraSpec
 from stability_nav.errors import ConfigError, RenderError
 from stability_nav.maps import TerrainMap, generate_terrain_map
@@ -382,13 +382,13 @@ class RoughTerrainNavEnv(gym.Env):
         return int(round(n))
 
     def _make_worlds(self, terrain_map, map_seed, size_m, res_m, rough, smooth, cell_m, blend_m):
-        marker = MarkerSpec(size_m=2.0, center_height_m=1.5) if self._camera else None  # whole board above ground
+        board = GOAL_BOARD if self._camera else None
         cam = CameraSpec(width=640, height=480)
         if terrain_map is not None:
             tmap = terrain_map if isinstance(terrain_map, TerrainMap) else TerrainMap.load(terrain_map)
             seed = tmap.seed if tmap.seed is not None else 0
             self._seeds = (seed,)
-            return {seed: realise_map(tmap, seed=seed, cell_m=cell_m, blend_m=blend_m, marker=marker, camera=cam)}
+            return {seed: realise_map(tmap, seed=seed, cell_m=cell_m, blend_m=blend_m, board=board, camera=cam)}
         seeds = (map_seed,) if isinstance(map_seed, int | np.integer) else tuple(map_seed)
         if not seeds or not all(isinstance(s, int | np.integer) and s >= 0 for s in seeds):
             raise ConfigError(f"map_seed must be an int >= 0 or a non-empty sequence of them, got {map_seed!r}.")
@@ -396,7 +396,7 @@ class RoughTerrainNavEnv(gym.Env):
         worlds: dict[int, TerrainWorld] = {}
         for s in dict.fromkeys(self._seeds):
             tmap = generate_terrain_map(s, size_m, res_m, rough=tuple(rough), smooth=tuple(smooth))
-            worlds[s] = realise_map(tmap, seed=s, cell_m=cell_m, blend_m=blend_m, marker=marker, camera=cam)
+            worlds[s] = realise_map(tmap, seed=s, cell_m=cell_m, blend_m=blend_m, board=board, camera=cam)
         return worlds
 
     def _bounds(self, n_classes: int) -> tuple[np.ndarray, np.ndarray]:
@@ -683,9 +683,9 @@ class RoughTerrainNavEnv(gym.Env):
         self.sim.reset(heightfield=tw.heightfield)
         m = self.sim.model
         if tw.world.marker is not None:
-            x, y, z, yaw = marker_pose(tw.terrain_map, tw.heightfield, 3.0)
+            _, _, _, yaw = tw.world.marker_pose
             bid = m.body("marker_board").id
-            m.body_pos[bid] = (x, y, z + tw.world.marker.center_height_m)
+            m.body_pos[bid] = tw.marker_position_m
             m.body_quat[bid] = (math.cos(yaw / 2), 0.0, 0.0, math.sin(yaw / 2))
         if tw.world.terrain_texture_png is not None and m.ntex:
             self._upload_texture(tw)
@@ -708,12 +708,10 @@ class RoughTerrainNavEnv(gym.Env):
 
     def _episode_recording(self) -> EpisodeRecording:
         tw = self._tw
-        marker = tw.world.marker
-        x, y, z, _ = marker_pose(tw.terrain_map, tw.heightfield, 3.0)
         return EpisodeRecording(
             sink=self._sink.inner,
-            marker=marker,
-            marker_position_m=(x, y, z + marker.center_height_m),
+            marker=tw.world.marker,
+            marker_position_m=tw.marker_position_m,
             window_end_ns=np.asarray(self._windows_t, np.int64),
             predicted=np.asarray(self._windows_pred, np.float64),
         )

@@ -38,6 +38,32 @@ from stability_nav.marker import MarkerSpec
 from stability_nav.robot import RobotParams
 
 
+@dataclass(frozen=True)
+class GoalBoard:
+    """The ArUco board behind the goal of a navigation map, facing the start (camera C3 labels of episodes and
+    drives); the paper's dictionary and id (:class:`~stability_nav.marker.MarkerSpec`'s defaults).
+
+    Attributes:
+        size_m: Side of the black marker square (m).
+        center_height_m: Height of the marker centre above the ground under the board (m); the whole board is
+            above ground.
+        behind_goal_m: Distance of the board beyond the goal along the start-goal heading (m).
+    """
+
+    size_m: float = 2.0
+    center_height_m: float = 1.5
+    behind_goal_m: float = 3.0
+
+    @property
+    def marker(self) -> MarkerSpec:
+        """The marker on the board."""
+        return MarkerSpec(size_m=self.size_m, center_height_m=self.center_height_m)
+
+
+#: The board of ``RoughTerrainNav-v0`` camera episodes and of the planner's camera drives.
+GOAL_BOARD = GoalBoard()
+
+
 @dataclass(frozen=True, eq=False)
 class TerrainWorld:
     """A terrain map made into a world.
@@ -59,6 +85,14 @@ class TerrainWorld:
     @property
     def start_yaw_rad(self) -> float:
         return self.terrain_map.start[2]
+
+    @property
+    def marker_position_m(self) -> tuple[float, float, float] | None:
+        """Centre of the goal board's marker in the world frame (m), or None for a world without a board."""
+        if self.world.marker is None or self.world.marker_pose is None:
+            return None
+        x, y, z, _ = self.world.marker_pose
+        return (x, y, z + self.world.marker.center_height_m)
 
 
 def blended_surface(tmap: TerrainMap, seed: int | np.random.SeedSequence, cell_m: float, blend_m: float) -> Heightfield:
@@ -111,8 +145,7 @@ def realise_map(
     blend_m: float = 0.3,
     robot: RobotParams | None = None,
     camera: CameraSpec | None = None,
-    marker: MarkerSpec | None = None,
-    marker_behind_goal_m: float = 3.0,
+    board: GoalBoard | None = None,
     texture: bool = True,
 ) -> TerrainWorld:
     """Realise a terrain map as a world and its surface.
@@ -123,20 +156,17 @@ def realise_map(
         cell_m: Heightfield sample spacing (m); 0.05 resolves the rocks of ``dirt_rocks``.
         blend_m: Border smoothing (m), see :func:`blended_surface`.
         robot, camera: Robot and label camera (defaults: Scout 2.0, the D455-like camera).
-        marker: An ArUco board placed ``marker_behind_goal_m`` behind the goal, facing the start (for camera
-            C3 labels); None = no board.
-        marker_behind_goal_m: Distance of the board beyond the goal along the start-goal heading (m).
+        board: An ArUco board behind the goal, facing the start (for camera C3 labels; e.g. :data:`GOAL_BOARD`);
+            None = no board.
         texture: Paint the class colours on the heightfield for viewers.
     """
     hf = blended_surface(tmap, seed, cell_m, blend_m)
-    pose = None
-    if marker is not None:
-        pose = marker_pose(tmap, hf, marker_behind_goal_m)
+    pose = None if board is None else marker_pose(tmap, hf, board.behind_goal_m)
     xmin, xmax, ymin, ymax = tmap.extent_m
     world = WorldSpec(
         robot=robot or RobotParams(),
         terrain=tmap.terrains[0],
-        marker=marker,
+        marker=None if board is None else board.marker,
         camera=camera or CameraSpec(),
         field_x_m=(xmin, xmax),
         field_y_m=(ymin, ymax),
@@ -209,4 +239,13 @@ class ContactSelector:
         self.model.geom_conaffinity[self._geoms] = aff
 
 
-__all__ = ["ContactSelector", "TerrainWorld", "blended_surface", "class_texture_png", "marker_pose", "realise_map"]
+__all__ = [
+    "GOAL_BOARD",
+    "ContactSelector",
+    "GoalBoard",
+    "TerrainWorld",
+    "blended_surface",
+    "class_texture_png",
+    "marker_pose",
+    "realise_map",
+]

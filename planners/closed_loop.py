@@ -64,11 +64,8 @@ SAMPLE_KEYS: tuple[str, ...] = (
 #: A window whose mean |yaw rate| (rad/s, from the 10 Hz samples over its 1 s) exceeds this counts as turning.
 TURN_RATE_RADPS = 0.1
 
-#: Label camera and marker board of camera drives (the board of ``RoughTerrainNav-v0``, a smaller camera).
+#: Label camera of camera drives (smaller than ``RoughTerrainNav-v0``'s; the board is the env's, ``GOAL_BOARD``).
 CAMERA_SIZE_PX: tuple[int, int] = (424, 240)
-MARKER_SIZE_M = 2.0
-MARKER_CENTER_HEIGHT_M = 1.5
-MARKER_BEHIND_GOAL_M = 3.0
 
 
 @dataclass(frozen=True)
@@ -381,15 +378,14 @@ def straight_plan(
 
 def realise_for_drive(tmap: TerrainMap, *, camera: bool = False, surface_seed: int | None = None):
     """The map as a MuJoCo world for :func:`drive_plan` (surface of ``surface_seed``, default the map's seed); with
-    ``camera`` the 424 x 240 label camera and an ArUco board 3 m behind the goal (the env's board)."""
-    from stability_nav.envs.terrain_world import realise_map
+    ``camera`` the 424 x 240 label camera and the env's ArUco board behind the goal
+    (:data:`~stability_nav.envs.terrain_world.GOAL_BOARD`)."""
+    from stability_nav.envs.terrain_world import GOAL_BOARD, realise_map
     from stability_nav.envs.world import CameraSpec
-    from stability_nav.marker import MarkerSpec
 
     seed = surface_seed if surface_seed is not None else (tmap.seed if tmap.seed is not None else 0)
-    marker = MarkerSpec(size_m=MARKER_SIZE_M, center_height_m=MARKER_CENTER_HEIGHT_M) if camera else None
     cam = CameraSpec(width=CAMERA_SIZE_PX[0], height=CAMERA_SIZE_PX[1])
-    return realise_map(tmap, seed=seed, marker=marker, camera=cam, marker_behind_goal_m=MARKER_BEHIND_GOAL_M)
+    return realise_map(tmap, seed=seed, board=GOAL_BOARD if camera else None, camera=cam)
 
 
 def _divisor(name: str, rate_hz: float, physics_hz: int) -> int:
@@ -527,13 +523,10 @@ def drive_plan(
     samples = {k: np.asarray(v, dtype=np.float64) for k, v in rows.items()}
     meta = TrialMeta()
     if camera:
-        from stability_nav.envs.terrain_world import marker_pose
-
         mk = tw.world.marker
-        x, y, z, _ = marker_pose(tw.terrain_map, tw.heightfield, MARKER_BEHIND_GOAL_M)
         meta = TrialMeta(
             marker=MarkerPlacement(
-                position_m=(x, y, z + mk.center_height_m),
+                position_m=tw.marker_position_m,
                 size_m=mk.size_m,
                 dictionary=mk.dictionary,
                 marker_id=mk.marker_id,

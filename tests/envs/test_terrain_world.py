@@ -66,3 +66,20 @@ def test_same_seed_same_surface():
     assert not np.array_equal(a, blended_surface(tmap, 5, 0.05, 0.3).heights_m)
     start = blended_surface(tmap, 4, 0.05, 0.3).height_at(np.array([3.0]), np.array([10.0]))
     assert start == pytest.approx(0.0, abs=1e-3)  # level start pad
+
+
+def test_the_goal_board_stands_behind_the_goal_facing_the_start_in_the_env_and_the_drive_worlds():
+    from stability_nav.envs.terrain_world import GOAL_BOARD
+    from stability_nav.planners.closed_loop import realise_for_drive
+
+    tmap = _two_class_map()
+    assert realise_map(tmap, seed=0, texture=False).marker_position_m is None
+    board = realise_map(tmap, seed=0, board=GOAL_BOARD, texture=False)
+    assert board.world.marker.size_m == GOAL_BOARD.size_m == 2.0 and GOAL_BOARD.behind_goal_m == 3.0
+    x, y, z = board.marker_position_m
+    ground = float(board.heightfield.height_at(np.array([20.0]), np.array([10.0]))[0])
+    assert (x, y) == pytest.approx((17.0 + 3.0, 10.0)) and z == pytest.approx(ground + 1.5)
+    drive = realise_for_drive(tmap, camera=True)
+    assert drive.world.marker == board.world.marker and drive.marker_position_m == pytest.approx((x, y, z))
+    sim = RobotSim(board.world, heightfield=board.heightfield, start_xy_m=(3.0, 10.0))
+    np.testing.assert_allclose(sim.model.body("marker_board").pos, (x, y, z), atol=1e-5)
