@@ -25,6 +25,7 @@ from pathlib import Path
 import numpy as np
 
 from stability_nav.maps import generate_terrain_map
+from stability_nav.planners import DEFAULT_THRESHOLD
 from stability_nav.planners.costmap import StabilityCostmap
 from stability_nav.planners.field import CostField
 from stability_nav.planners.plan import PlannerConfig, plan
@@ -32,6 +33,10 @@ from stability_nav.planners.reference import grid_optimal_path
 from stability_nav.planners.table import provisional_table
 
 RESULTS = Path(__file__).resolve().parent / "results"
+
+#: Threshold of the recorded results (results/planner.md), deliberately stricter than the library's
+#: DEFAULT_THRESHOLD (0.3): lower speed limits on rough cells; ``--threshold`` measures another.
+THRESHOLD = 0.1
 
 
 def _time_at_limit(cf: CostField, xy: np.ndarray) -> float:
@@ -115,7 +120,7 @@ def dispatch_overhead(n: int = 20000) -> dict:
     """Per-call cost of OMPL calling a Python callback, beyond the callback's own body (us)."""
     from stability_nav.planners.ompl_setup import problem
 
-    cf = CostField.from_costmap(StabilityCostmap([1.0], np.zeros((1, 100, 100), np.float32), 0.1), 0.3)
+    cf = CostField.from_costmap(StabilityCostmap([1.0], np.zeros((1, 100, 100), np.float32), 0.1), DEFAULT_THRESHOLD)
     with problem(cf, (1.0, 1.0, None), (9.0, 9.0, None)) as prob:
         s1, s2 = prob.space.allocState(), prob.space.allocState()
         s1[0], s1[1], s2[0], s2[1] = 1.0, 1.0, 1.3, 1.2
@@ -265,7 +270,12 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--seeds", type=int, nargs="+", default=[0, 1, 2, 3, 4])
     ap.add_argument("--planners", nargs="+", default=["bitstar", "informed_rrtstar"])
     ap.add_argument("--resolution", type=float, default=0.1)
-    ap.add_argument("--threshold", type=float, default=0.1)
+    ap.add_argument(
+        "--threshold",
+        type=float,
+        default=THRESHOLD,
+        help=f"instability threshold of the velocity limit (the library's default is {DEFAULT_THRESHOLD:g})",
+    )
     ap.add_argument("--weight", type=float, default=1.0)
     ap.add_argument(
         "--max-16-size", type=float, default=200.0, help="largest size with a 16-connected grid (m; 200 m: 3.1 GB)"

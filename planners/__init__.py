@@ -15,5 +15,12 @@ module                            holds
 ``planners.closed_loop``          :func:`drive_plan`: a plan driven in MuJoCo by a pure-pursuit tracker, measured
 ================================  ===================================================================
 
-Nothing is imported here, so ``import stability_nav.planners`` stays cheap (OMPL loads with ``plan``).
+Nothing is imported here, so ``import stability_nav.planners`` stays cheap (OMPL loads with ``plan``); the
+package holds only :data:`DEFAULT_THRESHOLD`, which the command line reads at import.
 """
+
+#: Instability threshold in (0, 1] of the velocity limit when a caller names none: a cell is not driven at a speed
+#: whose predicted instability exceeds it (``plan``, ``stability-nav plan``, the demo).
+DEFAULT_THRESHOLD = 0.3
+
+__all__ = ["DEFAULT_THRESHOLD"]

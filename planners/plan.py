@@ -20,6 +20,7 @@ from dataclasses import asdict, dataclass, field
 import numpy as np
 from scipy import ndimage
 
+from stability_nav.planners import DEFAULT_THRESHOLD
 from stability_nav.planners.costmap import StabilityCostmap, UnknownPolicy, check_threshold
 from stability_nav.planners.errors import PlanningError
 from stability_nav.planners.field import CostField
@@ -175,7 +176,7 @@ def _connected(cf: CostField, start, goal) -> bool:
 
 
 def plan(
-    costmap: StabilityCostmap, start, goal, threshold: float = 0.3, config: PlannerConfig | None = None
+    costmap: StabilityCostmap, start, goal, threshold: float = DEFAULT_THRESHOLD, config: PlannerConfig | None = None
 ) -> PlanResult:
     """Plan a velocity-limited path from ``start`` to ``goal`` (``(x, y[, yaw])`` in m, m, rad).
 

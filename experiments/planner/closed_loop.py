@@ -27,7 +27,13 @@ from pathlib import Path
 
 import numpy as np
 
+from stability_nav.planners import DEFAULT_THRESHOLD
+
 HERE = Path(__file__).resolve().parent
+
+#: Threshold of the recorded runs (closed_loop_results.*), deliberately stricter than the library's DEFAULT_THRESHOLD
+#: (0.3): lower speed limits on rough cells; closed_loop_thr0.3_results.md is the run at the default.
+THRESHOLD = 0.1
 
 #: Summary columns of the results table: (key in DriveResult.summary(), header, format).
 COLUMNS: tuple[tuple[str, str, str], ...] = (
@@ -266,7 +272,12 @@ def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--seeds", type=int, nargs="+", default=[0, 1, 2], help="terrain map seeds")
     ap.add_argument("--size", type=float, default=30.0, help="map side (m)")
-    ap.add_argument("--threshold", type=float, default=0.1, help="instability threshold of the velocity limit")
+    ap.add_argument(
+        "--threshold",
+        type=float,
+        default=THRESHOLD,
+        help=f"instability threshold of the velocity limit (the library's default is {DEFAULT_THRESHOLD:g})",
+    )
     ap.add_argument("--budget", type=float, default=2.0, help="BIT* time budget (s)")
     ap.add_argument("--ompl-seed", type=int, default=1, help="OMPL RNG seed")
     ap.add_argument("--drive-seed", type=int, default=0, help="sensor-noise seed of the drives")

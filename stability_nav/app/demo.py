@@ -66,6 +66,7 @@ from pathlib import Path
 from typing import Any
 
 from stability_nav.errors import ConfigError, OutputExistsError
+from stability_nav.planners import DEFAULT_THRESHOLD
 
 #: Top-level entries the demo writes into its folder (anything else there is not the demo's).
 DEMO_ENTRIES: tuple[str, ...] = (
@@ -120,7 +121,7 @@ class DemoConfig:
     test_terrain: str = "grass"
     map_size_m: float = 15.0
     map_resolution_m: float = 0.1
-    threshold: float = 0.3
+    threshold: float = DEFAULT_THRESHOLD
     plan_time_s: float = 2.0
     rl_seconds: float = 30.0
     quick: bool = False

@@ -182,3 +182,17 @@ def test_bit_star_runs_without_graph_pruning(block):
         cfg = PlannerConfig(planner="bitstar", state_space=space, time_limit_s=0.3, extra_time_s=30.0)
         res = plan(block, (2.0, 10.0, 0.0), (18.0, 10.0, 0.0), 0.3, cfg)
         assert res.solved and res.planner == "bitstar", res.status
+
+
+def test_the_library_the_command_line_and_the_demo_share_one_default_threshold():
+    import inspect
+
+    from stability_nav.app.cli import plan as plan_cli
+    from stability_nav.app.demo import DemoConfig
+    from stability_nav.planners import DEFAULT_THRESHOLD
+    from stability_nav.planners import plan as plan_module
+
+    assert DEFAULT_THRESHOLD == 0.3
+    assert inspect.signature(plan_module.plan).parameters["threshold"].default == DEFAULT_THRESHOLD
+    assert inspect.signature(plan_cli.plan).parameters["threshold"].default == DEFAULT_THRESHOLD
+    assert DemoConfig().threshold == DEFAULT_THRESHOLD

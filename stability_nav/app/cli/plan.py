@@ -1,7 +1,8 @@
 """``stability-nav plan`` and ``stability-nav costmap build``: thin typer adapters over the planner library.
 
-Wire them into the application with ``register(app)``. Only typer is imported at import time; the planner,
-OMPL, numpy and matplotlib load inside the commands.
+Wire them into the application with ``register(app)``. Only typer and the planner package's
+``DEFAULT_THRESHOLD`` (its ``__init__`` imports nothing) are imported at import time; the planner, OMPL, numpy and
+matplotlib load inside the commands.
 """
 
 from __future__ import annotations
@@ -11,13 +12,17 @@ from typing import Annotated
 
 import typer
 
+from stability_nav.planners import DEFAULT_THRESHOLD
+
 
 def plan(
     costmap: Annotated[Path, typer.Option(help="Cost map npz (see stability_nav.planners.costmap).")],
     start: Annotated[str, typer.Option(help="Start x,y[,yaw] in m, m, rad.")],
     goal: Annotated[str, typer.Option(help="Goal x,y[,yaw] in m, m, rad.")],
     out: Annotated[Path, typer.Option(help="Output folder (plan.json, Nav2 exports, plan.png).")],
-    threshold: Annotated[float, typer.Option(help="Instability threshold in (0, 1] of the velocity limit.")] = 0.3,
+    threshold: Annotated[float, typer.Option(help="Instability threshold in (0, 1] of the velocity limit.")] = (
+        DEFAULT_THRESHOLD
+    ),
     planner: Annotated[
         str,
         typer.Option(
