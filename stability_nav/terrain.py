@@ -2,8 +2,9 @@
 
 A :class:`TerrainSpec` describes a terrain class physically; ``stability_nav.envs.heightfield`` turns it and a
 seed into a MuJoCo heightfield. The four classes of the paper are in :data:`TERRAIN_CLASSES`. Users define
-their own with the same dataclass, or with a YAML/TOML/JSON file whose keys are the dataclass fields (see
-:func:`load_terrain`, the README's "Terrain spec files" and ``experiments/terrains/gravel.yaml``).
+their own with the same dataclass, or with a YAML/TOML/JSON file whose keys are the dataclass fields, or a class
+(``base: pavement``) and the fields that differ from it (see :func:`load_terrain`, the README's "Terrain spec
+files", ``experiments/terrains/gravel.yaml`` and ``pavement_potholes.yaml``).
 
 Why the default values are plausible (sources: ../shared/reference/terrain.md):
 
@@ -204,14 +205,21 @@ class TerrainSpec:
 
     @classmethod
     def from_dict(cls, d: dict) -> TerrainSpec:
-        """Build a spec from a mapping (as read from JSON/YAML/TOML); rejects unknown keys."""
+        """Build a spec from a mapping (as read from JSON/YAML/TOML); rejects unknown keys.
+
+        ``base: <class name>`` starts from that class of :data:`TERRAIN_CLASSES`: the other keys replace its fields,
+        a nested part (``rocks``, ``slabs``, ``potholes``) key by key, and ``iso_class`` its roughness.
+        """
         if not isinstance(d, dict):
             raise ConfigError(f"Terrain spec must be a mapping, got {type(d).__name__}.")
         d = dict(d)
         known = {f.name for f in fields(cls)}
-        unknown = sorted(set(d) - known - {"iso_class"})
+        unknown = sorted(set(d) - known - {"iso_class", "base"})
         if unknown:
-            raise ConfigError(f"Terrain spec has unknown keys {unknown}; valid keys: {sorted(known | {'iso_class'})}.")
+            valid = sorted(known | {"iso_class", "base"})
+            raise ConfigError(f"Terrain spec has unknown keys {unknown}; valid keys: {valid}.")
+        if "base" in d:
+            d = _over_base(d)
         if "iso_class" in d:
             iso = str(d.pop("iso_class")).upper()
             if iso not in ISO8608_CLASSES:
@@ -223,12 +231,30 @@ class TerrainSpec:
             d[key] = _as_float(key, d[key])
         parts = {
             key: _part(d.pop(key, None), key, kind)
-            for key, kind in (("rocks", RockSpec), ("slabs", SlabSpec), ("potholes", PotholeSpec))
+            for key, kind in zip(_PART_KEYS, (RockSpec, SlabSpec, PotholeSpec), strict=True)
         }
         try:
             return cls(**parts, **d)
         except TypeError as err:
             raise ConfigError(f"Terrain spec is malformed: {err}.") from err
+
+
+_PART_KEYS = ("rocks", "slabs", "potholes")
+
+
+def _over_base(d: dict) -> dict:
+    """The fields of the terrain class named by ``d["base"]`` with ``d``'s keys over them (parts key by key)."""
+    d = dict(d)
+    base = d.pop("base")
+    if base not in TERRAIN_CLASSES:
+        names = ", ".join(TERRAIN_CLASSES)
+        raise ConfigError(f"Terrain spec base {base!r} is not a terrain class; use one of {names}.")
+    merged = asdict(TERRAIN_CLASSES[base])
+    if "iso_class" in d:
+        merged.pop("roughness_gd0_m3")
+    for key, value in d.items():
+        merged[key] = {**merged[key], **value} if key in _PART_KEYS and isinstance(value, dict) else value
+    return merged
 
 
 def _is_range(r, lo: float, hi: float) -> bool:

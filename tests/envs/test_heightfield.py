@@ -178,3 +178,27 @@ def test_a_terrain_without_potholes_serialises_as_before_the_part_existed():
 def test_malformed_potholes_name_the_key(potholes, match):
     with pytest.raises(ConfigError, match=match):
         TerrainSpec.from_dict({"name": "lot", "iso_class": "B", "potholes": potholes})
+
+
+def test_the_potholed_pavement_files_load_the_pavement_class_and_change_only_what_they_say():
+    from stability_nav.terrain import PotholeSpec
+
+    root = Path(__file__).resolve().parents[2] / "experiments"
+    pavement = TERRAIN_CLASSES["pavement"]
+    assert pavement.potholes == PotholeSpec(0.03, (0.025, 0.05), (0.2, 0.75))  # the default world's pavement
+    assert load_terrain(root / "paper_reproduction" / "pavement_with_potholes.yaml") == pavement
+    denser = load_terrain(root / "terrains" / "pavement_potholes.yaml")
+    expected = dataclasses.replace(
+        pavement,
+        name="pavement_potholes",
+        potholes=dataclasses.replace(pavement.potholes, density_per_m2=0.05),
+        description="Worn asphalt with medium-severity potholes, one per 20 m^2.",
+    )
+    assert denser == expected
+    grass_b = TerrainSpec.from_dict({"base": "grass", "name": "grass_b", "iso_class": "B"})
+    assert grass_b.roughness_gd0_m3 == TERRAIN_CLASSES["pavement"].roughness_gd0_m3
+    assert grass_b.friction == TERRAIN_CLASSES["grass"].friction
+    with pytest.raises(ConfigError, match="base 'gravel' is not a terrain class"):
+        TerrainSpec.from_dict({"base": "gravel", "name": "g"})
+    with pytest.raises(ConfigError, match="'potholes' has unknown keys"):
+        TerrainSpec.from_dict({"base": "pavement", "potholes": {"width": 1}})
