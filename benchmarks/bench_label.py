@@ -51,12 +51,12 @@ from stability_nav.estimator.labels.c3 import (
     label_frames,
     labels_from_detections,
 )
-from stability_nav.marker import get_dictionary
+from stability_nav.marker import DEFAULT_DICTIONARY, DEFAULT_MARKER_ID, get_dictionary
 from stability_nav.recording import CameraInfo
 
 K = np.array([[600.0, 0.0, 320.0], [0.0, 600.0, 240.0], [0.0, 0.0, 1.0]])
-DICTIONARY = "DICT_6X6_250"
-MARKER_ID = 23
+DICTIONARY = DEFAULT_DICTIONARY
+MARKER_ID = DEFAULT_MARKER_ID
 DT_NS = 16_666_667  # 60 Hz
 
 
@@ -183,7 +183,6 @@ def raw_bag_pass(bag: Path, flag: int = cv2.IMREAD_UNCHANGED) -> tuple[float, in
     from rosbags.highlevel import AnyReader
     from rosbags.typesys import Stores, get_typestore
 
-    from stability_nav.marker import DEFAULT_DICTIONARY
     from stability_nav.topics import DEFAULT_TOPICS
 
     t0 = time.perf_counter()

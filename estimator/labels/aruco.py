@@ -22,7 +22,7 @@ import cv2
 import numpy as np
 
 from stability_nav.errors import ConfigError, RecordingError
-from stability_nav.marker import DEFAULT_DICTIONARY, dictionary_size, get_dictionary
+from stability_nav.marker import DEFAULT_DICTIONARY, DEFAULT_MARKER_ID, dictionary_size, get_dictionary
 
 #: Corner refinement methods by name (``DetectorParameters.cornerRefinementMethod``).
 CORNER_REFINEMENT: dict[str, int] = {
@@ -142,7 +142,12 @@ class MarkerDetector:
         ConfigError: Unknown dictionary, id outside the dictionary, or bad detector parameters.
     """
 
-    def __init__(self, dictionary: str = DEFAULT_DICTIONARY, marker_id: int = 23, config: DetectorConfig | None = None):
+    def __init__(
+        self,
+        dictionary: str = DEFAULT_DICTIONARY,
+        marker_id: int = DEFAULT_MARKER_ID,
+        config: DetectorConfig | None = None,
+    ):
         n_ids = dictionary_size(dictionary)
         if not 0 <= int(marker_id) < n_ids:
             raise ConfigError(

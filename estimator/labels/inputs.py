@@ -70,12 +70,12 @@ class MarkerOptions:
     def check(self) -> None:
         """Raise ConfigError for an unknown dictionary or an id outside it (before any work)."""
         from stability_nav.estimator.labels.aruco import MarkerDetector  # OpenCV
-        from stability_nav.marker import get_dictionary
+        from stability_nav.marker import DEFAULT_DICTIONARY, get_dictionary
 
         if self.dictionary is not None:
             get_dictionary(self.dictionary)
         if self.marker_id is not None:
-            MarkerDetector(self.dictionary or "DICT_6X6_250", self.marker_id)
+            MarkerDetector(self.dictionary or DEFAULT_DICTIONARY, self.marker_id)
         if self.marker_size_m is not None:
             check_setting("marker_size_m", self.marker_size_m, "marker_size")
 

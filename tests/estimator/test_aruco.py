@@ -154,3 +154,16 @@ def test_detector_config_reaches_opencv() -> None:
     assert params.errorCorrectionRate == pytest.approx(0.3)
     image = render_marker_view("DICT_6X6_250", 23, K_SYN, (np.pi + 0.2, 0.1, 0), (0.2, 0, 5.0), 1.0)
     assert MarkerDetector(config=cfg).detect(image) is not None
+
+
+def test_the_labeller_finds_the_marker_the_world_paints_by_default():
+    """The world's board texture (MarkerSpec) and the detector share the core's dictionary and id."""
+    from stability_nav.marker import DEFAULT_DICTIONARY, DEFAULT_MARKER_ID, MarkerSpec
+
+    spec, detector = MarkerSpec(), MarkerDetector()
+    assert (spec.dictionary, spec.marker_id) == (detector.dictionary, detector.marker_id)
+    assert (detector.dictionary, detector.marker_id) == (DEFAULT_DICTIONARY, DEFAULT_MARKER_ID)
+    board = cv2.cvtColor(spec.board_image(px_per_cell=16), cv2.COLOR_RGB2GRAY)
+    frame = cv2.copyMakeBorder(board, 40, 40, 40, 40, cv2.BORDER_CONSTANT, value=255)
+    corners, ids, _ = cv2.aruco.ArucoDetector(get_dictionary(detector.dictionary)).detectMarkers(frame)
+    assert ids is not None and ids.ravel().tolist() == [detector.marker_id]
