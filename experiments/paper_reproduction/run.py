@@ -4,7 +4,7 @@
 
 Stages (each prints what it did):
 1. simulate the 4 terrains x 3 speeds grid (``--runs`` trials per cell) as ROS 2 bags;
-2. label them with C3 and build the balanced dataset (Table I, ground-truth figure);
+2. label them with C3 and build the dataset (Table I, against the paper's too; ground-truth figure);
 3. pretrain IMUNet on its own task (velocity regression) on free drives over the *training* terrains only;
 4. fine-tune on C3 (train on pavement, dirt, dirt_rocks; test on unseen grass): IMUNet, IMUNet without
    pretraining, IMUNet without the velocity channels; fit the baselines on the same split;
@@ -12,7 +12,8 @@ Stages (each prints what it did):
    ``results.json``, ``results.md``; with ``--install-default`` the IMUNet checkpoint becomes the package's
    shipped default estimator (``estimator/weights/default.pt``).
 
-Intermediate data (bags, dataset, checkpoints) goes to ``--work``; results to this folder. The pretraining and
+Intermediate data (bags, dataset, checkpoints, the Table I pieces of the page) goes to ``--work``; results to this
+folder (``results.md``, whose first line names the world, the estimator and the command). The pretraining and
 each fine-tuned variant keep a record of what they were made from beside their checkpoint
 (``<checkpoint>.key.json``: settings, the split's content digests, the pretraining's bytes, library versions); a
 later run whose inputs are the same reuses them, so a reproduction stopped part-way resumes (``--retrain``
@@ -42,6 +43,7 @@ from stability_nav.estimator import protocol
 from stability_nav.estimator.checkpoint import save_checkpoint
 from stability_nav.estimator.labels.build import build_dataset
 from stability_nav.estimator.labels.dataset import Dataset, save_dataset
+from stability_nav.estimator.labels.paper_table1 import compare
 from stability_nav.estimator.labels.stats import format_table1, plot_ground_truth, table1
 from stability_nav.estimator.labels.windows import WindowConfig, make_windows
 from stability_nav.estimator.regression_metrics import regression_metrics
@@ -49,6 +51,7 @@ from stability_nav.estimator.runtime import StabilityEstimator
 from stability_nav.estimator.train import TrainConfig, pretrain_velocity
 from stability_nav.parallel import run_tasks
 from stability_nav.provenance import file_sha256, pin_warning, software_versions
+from stability_nav.robot import LABEL_CAMERA_EXPOSURE_S
 from stability_nav.terrain import TERRAIN_CLASSES
 
 HERE = Path(__file__).resolve().parent
@@ -86,12 +89,9 @@ def stage_dataset(args, work: Path, bags: list[Path]) -> Dataset:
     data, _ = build_dataset(bags, jobs=args.jobs, config={"inputs": [str(p) for p in bags], "balance": False})
     save_dataset(data, work / "dataset.npz")
     rows = table1(data)
-    (HERE / "table1.md").write_text(format_table1(rows, "markdown", test_terrains=(args.test_terrain,)) + "\n")
+    (work / "table1.md").write_text(format_table1(rows, "markdown", test_terrains=(args.test_terrain,)) + "\n")
+    (work / "table1_vs_paper.md").write_text(compare(data, title="## Table I against the paper"))
     plot_ground_truth(data, HERE / "ground_truth_per_terrain.png")
-    sys.path.insert(0, str(HERE))
-    from table1_vs_paper import compare
-
-    (HERE / "table1_vs_paper.md").write_text(compare(work / "dataset.npz"))
     log(f"dataset: {len(data)} windows, C3_max {data.c3_max:.3f}, in {time.time() - t0:.0f} s")
     print(format_table1(rows, "text", test_terrains=(args.test_terrain,)))
     return data
@@ -326,11 +326,65 @@ def write_results(args, data: Dataset, parts, preds, val_preds, timings, pretrai
         HERE / "predictions.png",
         title=f"IMUNet on unseen {args.test_terrain}",
     )
-    (HERE / "results.md").write_text(results_markdown(out))
+    tables = [(args.work / name).read_text() for name in ("table1.md", "table1_vs_paper.md")]
+    (HERE / "results.md").write_text(results_markdown(out, *tables, command=command_line(args)))
     return out
 
 
-def results_markdown(r: dict) -> str:
+def world_text() -> str:
+    """The simulated world the grid is recorded in: the package's default camera exposure and pavement."""
+    pits = TERRAIN_CLASSES["pavement"].potholes.density_per_m2 > 0
+    exposure = f"{LABEL_CAMERA_EXPOSURE_S * 1e3:.1f} ms exposure" if LABEL_CAMERA_EXPOSURE_S else "sharp frames"
+    return f"default ({exposure}, {'potholed' if pits else 'plain'} pavement)"
+
+
+def command_line(args) -> str:
+    """The command that made the results: the grid's seed and size, and the options off their defaults."""
+    defaults = {"epochs": 100, "pretrain_epochs": 30, "drives": 4, "drive_s": 60.0, "test_terrain": "grass"}
+    shown = f"--seed {args.seed} --runs {args.runs}"
+    shown += "".join(
+        f" --{k.replace('_', '-')} {getattr(args, k):g}"
+        if isinstance(v, float)
+        else f" --{k.replace('_', '-')} {getattr(args, k)}"
+        for k, v in defaults.items()
+        if getattr(args, k) != v
+    )
+    work = Path(args.work).resolve()
+    if work != (REPO / "runs" / "paper_reproduction").resolve():
+        shown += f" --work {work.relative_to(REPO) if work.is_relative_to(REPO) else work}"
+    shown += " --reuse" if args.reuse else ""
+    return f"python experiments/paper_reproduction/run.py {shown} --jobs {args.jobs}"
+
+
+#: What the page says about the world besides the numbers (the camera's exposure, the potholes, C3_max).
+WORLD_NOTES = """\
+## The world
+
+- The label camera exposes each frame for 16.7 ms, one frame period at 60 Hz, the longest a RealSense D455's
+  colour sensor (OV9782, global shutter) takes (`LABEL_CAMERA_EXPOSURE_S`); frames are blurred by the camera's
+  rotation while the shutter is open. The paper does not give its exposure. With sharp frames the marker stayed
+  in the most violent frames, one window set a C3_max of 149.6, and every rough cell sat at 0.40-0.46x of the
+  paper's (0 of 8 cells at 1.0 / 1.5 m/s within 2x).
+- Pavement (ISO 8608 class B) has medium potholes (ASTM D6433: 2.5-5 cm deep, 0.2-0.75 m across), 0.03 per m^2:
+  plain class B and jointed slabs keep every pavement window at C3 = 0. No density fits both pavement cells: from
+  1.0 to 1.5 m/s a pothole's C3 grows 1.4-3.5x, the paper's pavement 12.6x, and the paper's pavement means are a
+  few rare events (1.2 and 2.9 standard errors from 0).
+- The roughness ends at ISO 8608's fit range (wavelengths >= 0.35 m, `TerrainSpec.roughness_max_cpm` 2.83
+  cycles/m; a tyre envelops shorter ones). Over the whole band to the 5 cm grid's limit the robot shook at
+  walking speed and C3 grew 3x from 0.5 to 1.5 m/s instead of the paper's 10-145x.
+- C3_max is set by the tallest rocks (9-12 cm) that the grid's trials meet at 1.5 m/s: whole-body pitch swings
+  as the front and then the rear wheels climb a rock, not impacts (the rock model is resolved: on 2.5 cm cells the
+  tail keeps its shape). The largest of n windows grows with n, so a grid several times the paper's size has
+  smaller normalised means for the same world; `paper_sized_means` compares like with like.
+
+The pages of earlier worlds (sharp frames; roughness over the whole band; 7- and 14-run grids) and the terrain
+calibration probes are in git at commit 28fa881 (`experiments/paper_reproduction/`).
+"""
+
+
+def results_markdown(r: dict, table1_md: str = "", vs_paper_md: str = "", command: str | None = None) -> str:
+    """``results.md``: its first line names the world, the estimator and ``command``; then the models on the unseen
+    terrain, Table I (``table1_md``) and Table I against the paper's (``vs_paper_md``)."""
     from stability_nav.estimator.regression_metrics import format_markdown
 
     rows = [
@@ -355,9 +409,10 @@ def results_markdown(r: dict) -> str:
         for k, v in r.get("validation", {}).items()
     ]
     c = r["config"]
+    command = command or f"python experiments/paper_reproduction/run.py --seed {c['seed']} --runs {c['runs']}"
     return "\n".join(
         [
-            "# Paper reproduction (simulated field trials)",
+            f"# Paper reproduction — world: {world_text()}; estimator: IMUNet, paper recipe; command: `{command}`",
             "",
             f"`python experiments/paper_reproduction/run.py --seed {c['seed']} --runs {c['runs']} "
             f"--epochs {c['epochs']} "
@@ -385,10 +440,12 @@ def results_markdown(r: dict) -> str:
             "",
             "## Ground truth (Table I)",
             "",
-            (HERE / "table1.md").read_text(),
+            table1_md,
             "",
             "Figures: `ground_truth_per_terrain.png`, `prediction_errors.png`, `predictions.png`.",
             "",
+            vs_paper_md,
+            WORLD_NOTES,
         ]
     )
 

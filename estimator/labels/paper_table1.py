@@ -1,26 +1,27 @@
-"""Table I of the simulated grid side by side with the paper's Table I (real Scout 2.0 field trials).
+"""The paper's Table I (real Scout 2.0 field trials) as reference data, and the comparisons against it.
 
-    python experiments/paper_reproduction/table1_vs_paper.py [runs/paper_reproduction/dataset.npz]
+:data:`PAPER_TABLE1` holds, per ``<terrain>_<speed>`` cell, the paper's number of windows, mean and 75th
+percentile of the normalised ground truth, :data:`PAPER_TABLE1_SD` its standard deviations ("dirt+rocks" is
+``dirt_rocks``). A dataset's cells (:func:`cells`) are compared with them by:
 
-Writes ``table1_vs_paper.md`` beside this file: per terrain_speed the number of windows, mean and 75th
-percentile of the normalised ground truth here and in the paper, a 95 % interval of each mean (here: resampling
-the cell's runs; the paper's: its Table I standard deviation over sqrt(n)), and whether the mean rises with speed
-within each terrain and with roughness at each speed, as it does in the paper.
+- :func:`compare`: the markdown page of the paper reproduction's "Table I against the paper" (per cell n, mean
+  with a 95 % interval, the paper's mean with its interval, the ratio, the 75th percentiles; Spearman between the
+  cell means, the cells within a factor of 2, growth with speed, the orderings the paper's table holds);
+- :func:`run_bootstrap_intervals`: each cell mean's interval, resampling whole runs;
+- :func:`paper_interval`: the paper's mean +- z standard errors;
+- :func:`paper_sized_means`: the cell means at the paper's sample size, each draw divided by its own largest C3.
 """
 
 from __future__ import annotations
 
-import sys
 from pathlib import Path
 
 import numpy as np
 from scipy.stats import spearmanr
 
-from stability_nav.estimator.labels.dataset import load_dataset
+from stability_nav.estimator.labels.dataset import Dataset, load_dataset
 from stability_nav.estimator.labels.stats import table1
 from stability_nav.estimator.regression_metrics import resample_runs
-
-HERE = Path(__file__).resolve().parent
 
 #: The paper's Table I: terrain_speed -> (#windows, mean, 75th percentile). "dirt+rocks" is dirt_rocks.
 PAPER_TABLE1: dict[str, tuple[int, float, float]] = {
@@ -101,7 +102,7 @@ def _speed_note(means: dict[str, float]) -> str:
     )
 
 
-def _cells(data) -> dict[str, np.ndarray]:
+def cells(data: Dataset) -> dict[str, np.ndarray]:
     """``terrain_speed -> window indices`` of every cell of the paper's Table I that the dataset has."""
     cells = {}
     for k in PAPER_TABLE1:
@@ -121,10 +122,10 @@ def paper_sized_means(data, draws: int = 1000, seed: int = 0) -> dict[str, np.nd
     smaller normalised means for the same world; these draws compare like with like.
     """
     rng = np.random.default_rng(seed)
-    cells = _cells(data)
-    out = {k: np.empty(draws) for k in cells}
+    picked = cells(data)
+    out = {k: np.empty(draws) for k in picked}
     for d in range(draws):
-        picks = {k: rng.choice(i, size=min(PAPER_TABLE1[k][0], i.size), replace=False) for k, i in cells.items()}
+        picks = {k: rng.choice(i, size=min(PAPER_TABLE1[k][0], i.size), replace=False) for k, i in picked.items()}
         c3_max = max(float(data.c3[i].max()) for i in picks.values())
         for k, i in picks.items():
             out[k][d] = data.c3[i].mean() / c3_max if c3_max > 0 else 0.0
@@ -142,7 +143,7 @@ def run_bootstrap_intervals(data, draws: int = 2000, seed: int = 0, level: float
     rng = np.random.default_rng(seed)
     tail = 100 * (1 - level) / 2
     out = {}
-    for k, idx in _cells(data).items():
+    for k, idx in cells(data).items():
         inverse, counts_drawn = resample_runs(data.run_id[idx], draws, rng)
         n_runs = counts_drawn.shape[1]
         sums = np.bincount(inverse, weights=data.y[idx], minlength=n_runs)
@@ -195,11 +196,12 @@ def _paper_sized_note(data, fast: list[str]) -> str:
     )
 
 
-def compare(dataset: Path) -> str:
-    data = load_dataset(dataset)
+def compare(dataset: Dataset | Path, title: str = "# Table I: simulated grid vs the paper") -> str:
+    """The Table I comparison (markdown, headed ``title``) of ``dataset`` (a :class:`Dataset` or its ``.npz``)."""
+    data = load_dataset(dataset) if isinstance(dataset, (str, Path)) else dataset
     rows = {r.name: r for r in table1(data)}
     out = [
-        "# Table I: simulated grid vs the paper",
+        title,
         "",
         "| terrain_speed | n (sim) | n (paper) | mean (sim) | 95 % interval (sim, runs) | mean (paper) | "
         "95 % interval (paper) | sim / paper | 75% (sim) | 75% (paper) |",
@@ -239,15 +241,3 @@ def compare(dataset: Path) -> str:
         "",
     ]
     return "\n".join(out)
-
-
-def main(argv: list[str]) -> int:
-    dataset = Path(argv[0]) if argv else HERE.parents[1] / "runs" / "paper_reproduction" / "dataset.npz"
-    text = compare(dataset)
-    (HERE / "table1_vs_paper.md").write_text(text)
-    print(text)
-    return 0
-
-
-if __name__ == "__main__":
-    sys.exit(main(sys.argv[1:]))
