@@ -5,19 +5,34 @@
 
 Folds: each of the four terrain classes held out in turn (train on the other three, the paper's protocol of
 ``stability_nav.estimator.protocol``), and a fifth fold trained on all four classes and tested on recordings of
-terrain files that no fold trains on (``--unseen``, default ``experiments/terrains/gravel.yaml`` and
-``rock.yaml``). Every fold and seed fits every model on the same split: IMUNet (the paper's architecture,
-pretrained on velocity regression over the fold's training terrains only, fine-tuned with the recipe that
-``diagnose.py`` found: left-right mirror and circular time-shift augmentation, lr 3e-4, ``--epochs`` epochs, the
-mean of the weights from epoch ``--average-from-epoch`` on kept (stochastic weight averaging; 0: the best
-validation epoch), and clamping run-time windows to the 0.1-99.9 percentile range of the fold's training windows,
-per channel (``--input-clip``, :attr:`~stability_nav.estimator.train.TrainConfig.input_clip_percentile`: held-out
-dirt with rocks shakes 2-3x harder than anything in its training terrains)) and the baselines (constant, band
-power, features + gradient boosting). Seeds vary the balancing, the split, the initialisation, the time shifts
-and the batch order; the velocity pretraining is one per fold (seed 0).
+terrain files that no fold trains on (``--unseen``, default ``experiments/terrains/gravel.yaml`` and ``rock.yaml``).
+Every fold and seed fits every model on the same split: IMUNet (the paper's architecture, pretrained on velocity
+regression over the fold's training terrains only, fine-tuned with the recipe that diagnosis runs found
+(``results.md``, "How the recipe was chosen"): left-right mirror and circular time-shift augmentation, lr 3e-4,
+``--epochs`` epochs, the mean of the weights from epoch ``--average-from-epoch`` on kept (stochastic weight averaging;
+0: the best validation epoch), and clamping run-time windows to the 0.1-99.9 percentile range of the fold's training
+windows, per channel (``--input-clip``, :attr:`~stability_nav.estimator.train.TrainConfig.input_clip_percentile`:
+held-out dirt with rocks shakes 2-3x harder than anything in its training terrains)) and the baselines (constant, band
+power, features + gradient boosting). Seeds vary the balancing, the split, the initialisation, the time shifts and the
+batch order; the velocity pretraining is one per fold (seed 0).
 
 ``--install-default`` ships the IMUNet of the fold trained on all four classes (seed 0) as the package's
 default estimator (``estimator/weights/default.pt``) with its model card.
+
+    python experiments/generalisation/run.py ensemble [--work runs/generalisation] [--dataset D] [--results R]
+        [--out DIR] [--overwrite] [--install-default] [--bootstrap N]
+
+joins each fold's seeds into one deep-ensemble checkpoint
+(:func:`~stability_nav.estimator.checkpoint.ensemble_checkpoint`, ``WORK/<fold>_ensemble.pt``: the mean of the
+networks' scores, no training) and, per held-out terrain, compares the MSE of each single network (mean ± sd over
+seeds) with the ensemble's (scored through :class:`~stability_nav.estimator.runtime.StabilityEstimator`, as users
+run it), against the feature baseline's mean MSE from ``results.json`` (same folds, same test windows). It writes
+``ensemble.json`` and the page's "Seed ensemble" section (the end of ``results.md``) in ``--out`` (an existing
+``ensemble.json`` is replaced only with ``--overwrite``). ``--bootstrap N`` adds a 95 % interval to each ensemble
+ratio: the test windows resampled by recording (whole trials, N times; windows of one trial overlap and share its
+events), the feature baseline refitted per seed on the study's own split (:func:`fold_split`, same seed, same
+windows) so both models are scored on each resample. ``--install-default`` ships the ensemble of the fold trained on
+all four classes as the package's default estimator, with its model card. Inference only: a few minutes on 2 cores.
 
 Inputs: the paper reproduction's dataset (``--dataset``, built by
 ``experiments/paper_reproduction/run.py --stop-after dataset`` or a full run). The unseen terrains are
@@ -34,9 +49,9 @@ grown test set rescores the saved networks); ``--retrain`` trains everything aga
 from __future__ import annotations
 
 import argparse
-import importlib.util
 import json
 import os
+import shutil
 import sys
 import time
 from dataclasses import dataclass, replace
@@ -47,21 +62,28 @@ os.environ.setdefault("MUJOCO_GL", "egl")
 import numpy as np
 
 from stability_nav import __version__
-from stability_nav.envs.drives import DriveConfig
+from stability_nav.envs.drives import DriveConfig, run_drive
 from stability_nav.envs.trial import PAPER_SPEEDS_MPS
 from stability_nav.envs.trial_bags import GridSpec, simulate_grid
 from stability_nav.envs.world import CameraSpec
 from stability_nav.errors import ConfigError
 from stability_nav.estimator import protocol
-from stability_nav.estimator.checkpoint import CHECKPOINT_SCHEMA, load_checkpoint, save_checkpoint
+from stability_nav.estimator.checkpoint import (
+    CHECKPOINT_SCHEMA,
+    ensemble_checkpoint,
+    load_checkpoint,
+    save_checkpoint,
+)
 from stability_nav.estimator.labels.build import build_dataset
 from stability_nav.estimator.labels.dataset import Dataset, load_dataset, save_dataset
-from stability_nav.estimator.regression_metrics import regression_metrics
+from stability_nav.estimator.labels.windows import WindowConfig, make_windows
+from stability_nav.estimator.regression_metrics import regression_metrics, resample_runs
 from stability_nav.estimator.runtime import StabilityEstimator
 from stability_nav.estimator.train import TrainConfig, pretrain_velocity
 from stability_nav.io.trial_meta import TRIAL_META_FILE, read_trial_meta
 from stability_nav.parallel import run_tasks
 from stability_nav.provenance import file_sha256, pin_warning, software_versions
+from stability_nav.robot import LABEL_CAMERA_EXPOSURE_S
 from stability_nav.terrain import TERRAIN_CLASSES, TERRAIN_NAMES, TerrainSpec, load_terrain
 
 HERE = Path(__file__).resolve().parent
@@ -84,23 +106,15 @@ DEFAULT_WORK = REPO / "runs" / "generalisation"
 #: 28-run study: 45 windows of gravel at 1.5 m/s, too few for a stable MSE ratio).
 UNSEEN_RUNS = 14
 #: ``--input-clip`` default: the 0.1 / 99.9 percentiles of every channel over the training windows (a robust
-#: maximum: the single largest sample of 640 000 is one rock hit; ``clamp_sensitivity.md`` compares 99.5-100).
+#: maximum: the single largest sample of 640 000 is one rock hit; ``results.md`` compares 99.5-100).
 DEFAULT_INPUT_CLIP = 99.9
 
 
-def _reproduction():
-    """experiments/paper_reproduction/run.py as a module (its pretraining drives are reused, not copied)."""
-    name = "paper_reproduction_run"
-    if name not in sys.modules:
-        spec = importlib.util.spec_from_file_location(name, HERE.parent / "paper_reproduction" / "run.py")
-        sys.modules[name] = importlib.util.module_from_spec(spec)
-        spec.loader.exec_module(sys.modules[name])
-    return sys.modules[name]
-
-
 def _drive(cfg: DriveConfig) -> tuple[np.ndarray, np.ndarray]:
-    """The reproduction's pretraining drive (a module-level function, so spawned workers can run it)."""
-    return _reproduction()._drive(cfg)
+    """IMU windows (N, 6, 200) and their mean body (vx, vy) (N, 2) from odometry, cut as bags are cut (the paper
+    reproduction's pretraining drive; a module-level function, so spawned workers can run it)."""
+    w = make_windows(run_drive(cfg).recording(), WindowConfig(stride=50), velocity_source="odom")
+    return w.X[:, :6], w.X[:, 6:].mean(axis=2)
 
 
 def log(msg: str) -> None:
@@ -231,6 +245,17 @@ def dataset_world(data: Dataset) -> DatasetWorld:
     if not exposures:
         return DatasetWorld(CameraSpec().exposure_s, terrains, source, read=False)
     return DatasetWorld(exposures.pop(), terrains, source)
+
+
+def world_text(world: DatasetWorld) -> str:
+    """The world of a results page's first line: ``default (16.7 ms exposure, potholed pavement)`` when the dataset
+    was recorded in the package's default world, else its exposure and pavement."""
+    if not world.read:
+        return "not recorded with the dataset (package defaults assumed)"
+    exposure = f"{world.exposure_s * 1e3:.1f} ms exposure" if world.exposure_s else "sharp frames"
+    pits = world.terrains["pavement"].potholes.density_per_m2 > 0
+    default = world.exposure_s == LABEL_CAMERA_EXPOSURE_S and world.terrains == dict(TERRAIN_CLASSES)
+    return f"{'default' if default else 'not the default'} ({exposure}, {'potholed' if pits else 'plain'} pavement)"
 
 
 def record_drives(terrains: list[TerrainSpec], n: int, drive_s: float, seed: int, jobs: int, work: Path) -> Path:
@@ -451,7 +476,51 @@ def _extra_options(args) -> str:
     return out
 
 
-def markdown(table: dict, args, wall_s: float, rows: list[dict] | None = None) -> str:
+def command_line(args) -> str:
+    """The command that made the study's page (the recipe's options, then those off their defaults)."""
+    return (
+        f"python experiments/generalisation/run.py --seeds {args.seeds} --epochs {args.epochs} --lr {args.lr:g}"
+        f" --average-from-epoch {args.average_from_epoch or 0}"
+        f"{' --no-mirror' if args.no_mirror else ''}{' --no-time-shift' if args.no_time_shift else ''}"
+        f" --input-clip {_clip_text(args.input_clip)}{_extra_options(args)} --jobs {args.jobs}"
+    )
+
+
+def _recipe(args) -> str:
+    augment = [a for a, off in (("mirror", args.no_mirror), ("time shift", args.no_time_shift)) if not off]
+    clip = "" if args.input_clip is None else f", input clamp {_clip_text(args.input_clip)}"
+    return f"IMUNet, velocity-pretrained, {' + '.join(augment) or 'no augmentation'}, lr {args.lr:g}{clip}"
+
+
+#: What the page says besides the numbers: how the recipe and its input clamp were chosen, and where earlier
+#: worlds' pages are. Kept by every regeneration of the page.
+NOTES = """\
+## How the recipe was chosen
+
+- **Data size** above all: half the data costs 0.4-0.8 in R^2; twice the data (14 trials per cell instead of 7)
+  took the same recipe from 2.5x to 1.54x the features' MSE on grass and from 1.9x to 1.23x on dirt, and twice that
+  again (28) to the table above, while the feature baseline gains much less; so the default grid is 28 runs.
+- Not normalisation (per-window centring hurts); velocity pretraining helps, pretraining on IMU statistics as well
+  does not. Mirror augmentation, a 3x learning rate and circular time shifts (a window's C3 does not depend on where
+  in it a bump falls) each helped and are in the recipe; twice the epochs, three shifted copies, an identity output
+  head, dropping the speed balancing change nothing or little; weight averaging keeps one noisy validation epoch
+  from choosing the model.
+- **The input clamp** (measured in the sharp-frame world, whose held-out dirt_rocks windows reach vertical
+  accelerations 2-3x those of the three training terrains): with no clamp IMUNet extrapolates its "more shaking,
+  more C3" line and over-predicts, 2.58x the features' MSE on dirt_rocks (seed ensemble 2.24x, R^2 0.59); clamping
+  every channel at run time to the 0.1-99.9 percentile range of the network's own training windows gives 1.42x
+  (1.37x, R^2 0.75), 100 / 99.99 / 99.5 give 1.81x / 1.61x / 1.72x, and grass, dirt and pavement change by less
+  than 1 %. 99.9 was chosen on these held-out folds, so that measurement is the evidence for the choice rather than
+  an independent test of it.
+
+The pages of earlier worlds (sharp frames; roughness over the whole band; 7-, 14- and 28-run grids), the diagnosis
+runs behind the recipe and the input-clamp sensitivity are in git at commit 28fa881 (`experiments/generalisation/`).
+"""
+
+
+def markdown(table: dict, args, wall_s: float, rows: list[dict] | None = None, world: str | None = None) -> str:
+    """``results.md``: its first line names the world (``world``, :func:`world_text`), the estimator and the
+    command; then every fold's models, IMUNet's goals and :data:`NOTES`."""
     seeds = args.seeds
     rows = rows or []
     reused = sum(bool(r.get("reused") or r.get("reused_network")) for r in rows)
@@ -463,13 +532,10 @@ def markdown(table: dict, args, wall_s: float, rows: list[dict] | None = None) -
             f" {len(rows)}: {train_min:.0f} min, one core each)"
         )
     lines = [
-        "# Generalisation to unseen terrain (leave-one-terrain-out and terrain files)",
+        f"# Generalisation to unseen terrain — world: {world or 'not recorded'}; estimator: {_recipe(args)}; "
+        f"command: `{command_line(args)}`",
         "",
-        f"`python experiments/generalisation/run.py --seeds {seeds} --epochs {args.epochs} --lr {args.lr:g}"
-        f" --average-from-epoch {args.average_from_epoch or 0}"
-        f"{' --no-mirror' if args.no_mirror else ''}{' --no-time-shift' if args.no_time_shift else ''}"
-        f" --input-clip {_clip_text(args.input_clip)}{_extra_options(args)} --jobs {args.jobs}` "
-        f"(stability-nav {__version__}); {timing}. Mean ± sd over "
+        f"Leave-one-terrain-out and terrain files (stability-nav {__version__}); {timing}. Mean ± sd over "
         f"{len(seeds.split(','))} seeds. Dataset: `{_shown(args.dataset)}`.",
         "",
         "| held-out terrain | n | label sd | model | MSE | R^2 | Spearman | bias |",
@@ -481,12 +547,12 @@ def markdown(table: dict, args, wall_s: float, rows: list[dict] | None = None) -
             head = f"| {terrain} | {e['n']} | {e['label_std']:.3f} " if i == 0 else "| | | "
             cells = " | ".join(f"{m[k][0]:.4g} ± {m[k][1]:.2g}" for k in ("mse", "r2", "spearman", "bias"))
             lines.append(f"{head}| {model} | {cells} |")
-    lines += ["", "## IMUNet's goals per held-out terrain (issue 11)", ""]
+    lines += ["", "## IMUNet's goals per held-out terrain", ""]
     names = list(next(iter(table.values()))["goals"])
     lines += ["| terrain | " + " | ".join(names) + " |", "|---|" + "---|" * len(names)]
     for terrain, e in table.items():
         lines.append(f"| {terrain} | " + " | ".join("yes" if e["goals"][n] else "no" for n in names) + " |")
-    return "\n".join(lines) + "\n"
+    return "\n".join(lines) + "\n\n" + NOTES
 
 
 def _clip_text(percentile: float | None) -> str:
@@ -528,10 +594,9 @@ def config_from_results(results: dict) -> argparse.Namespace:
 def model_card(table: dict, rows: list[dict], args, ensemble_rows: list[dict] | None = None) -> str:
     """The shipped estimator's model card: what it was trained on and how every fold of the study scored.
 
-    With ``ensemble_rows`` (``ensemble.py``'s rows), the card describes the seed ensemble of the all-classes fold
+    With ``ensemble_rows`` (``run.py ensemble``'s rows), the card describes the seed ensemble of the all-classes fold
     and gives every fold's seed-ensemble MSE beside the single networks'.
     """
-    rep = _reproduction()
     data = load_dataset(args.dataset)
     seeds = [int(s) for s in args.seeds.split(",")]
     row = next(r for r in rows if r["held_out"] == ALL and r["seed"] == seeds[0])
@@ -565,7 +630,7 @@ def model_card(table: dict, rows: list[dict], args, ensemble_rows: list[dict] | 
         else f" At run time every channel is clamped to the {100 - clip:g}-{clip:g} percentile range of the training "
         f"windows (`TrainConfig(input_clip_percentile={clip:g})`, recorded in the checkpoint's input transform): "
         "the network is not asked to extrapolate beyond the accelerations it was trained on"
-        " (`experiments/generalisation/clamp_sensitivity.md`)."
+        " (`experiments/generalisation/results.md`)."
     )
     if ens:
         what = (
@@ -581,8 +646,9 @@ def model_card(table: dict, rows: list[dict], args, ensemble_rows: list[dict] | 
         rule = "|---|---|---:|---:|---:|---:|---:|---:|"
         scope = (
             f"the study's IMUNet mean ± sd over seeds {args.seeds} and, beside it, the mean of those seeds' networks "
-            "(`ensemble.py`, `ensemble.md`), each class held out in turn; the terrain files gravel and rock are "
-            "never trained on, scored by the all-classes fold, whose seed ensemble this checkpoint is"
+            '(`run.py ensemble`, the page\'s "Seed ensemble" section), each class held out in turn; the terrain '
+            "files gravel and rock are never trained on, scored by the all-classes fold, whose seed ensemble this "
+            "checkpoint is"
         )
     else:
         what = (
@@ -605,20 +671,19 @@ training dataset). Load it with `stability_nav.estimator.runtime.load_default()`
 **Data.** Simulated field trials only (stability-nav {__version__}, MuJoCo): an AgileX Scout 2.0-like robot
 driving straight at 0.5 / 1.0 / 1.5 m/s toward a 1 m ArUco marker (label camera at 60 Hz, {exposure}) on all
 four terrain classes of `stability_nav.terrain` ({pits}{len(data)} labelled windows: {counts};
-`experiments/paper_reproduction/run.py`, Table I in `experiments/paper_reproduction/table1_vs_paper.md`). Labels
-from the rendered camera frames through `cv2.aruco` with the paper's Algorithm 1; velocity channels from the
-simulated 10 Hz GNSS. Trained on {row["n_train"]} windows{" per seed" if ens else ""} (speed-balanced per terrain,
-85/15 stratified split).
+`experiments/paper_reproduction/run.py`, Table I against the paper's in
+`experiments/paper_reproduction/results.md`). Labels from the rendered camera frames through `cv2.aruco` with
+the paper's Algorithm 1; velocity channels from the simulated 10 Hz GNSS. Trained on {row["n_train"]}
+windows{" per seed" if ens else ""} (speed-balanced per terrain, 85/15 stratified split).
 
 **Recipe.** Pretrained on IMUNet's own task (mean body velocity from 6-channel IMU windows) on
 {args.drives} free drives of {args.drive_s:g} s per terrain class ({args.pretrain_epochs} epochs), then fine-tuned on
 C3 with MSE, batch 32, Adam lr {args.lr:g}, {args.epochs} epochs, {kept}, and each training
 window's left-right mirror image added and then a copy of every window rolled circularly by 50-150 samples
 (`TrainConfig(mirror=True, time_shift=True)`).{clamp} The paper's lr 1e-4 without augmentation under-trains on this
-data (`experiments/generalisation/diagnose.md`); the time shift halves the error on held-out grass
-(`diagnose_recipe.md`, `diagnose_recipe_seeds.md`), and so does twice the data (14 trials per cell instead of
-7, `diagnose_x2_data.md`); weight averaging keeps one noisy validation epoch from choosing the model
-(`diagnose_shipped.md`, `diagnose_swa_dirt_s2.md`).
+data; the time shift halves the error on held-out grass, and so does twice the data (14 trials per cell instead of
+7); weight averaging keeps one noisy validation epoch from choosing the model
+(`experiments/generalisation/results.md`, "How the recipe was chosen").
 
 **Generalisation** (`experiments/generalisation/results.md`; {scope}):
 
@@ -626,15 +691,241 @@ data (`experiments/generalisation/diagnose.md`); the time shift halves the error
 {rule}
 {chr(10).join(lines)}
 
-{rep.USE_AND_LIMITS}"""
+{USE_AND_LIMITS}"""
+
+
+#: The model card's closing paragraphs.
+USE_AND_LIMITS = """\
+**Intended use.** A proprioceptive stability score for research: gating sensing or actuation, retrospective
+labelling of traversed paths, a cost term in RL or planning, on robots of Scout 2.0's size with the same window
+spec. Recompute C3_max and fine-tune on your own labelled trials before trusting absolute values.
+
+**Limits.** Trained in simulation only: terrain, tyre, suspension and camera models are approximations
+(ISO 8608 random surfaces, heightfield rocks, rigid ellipsoid tyres). Straight constant-speed drives only; no
+slopes, turns or manoeuvres in the fine-tuning data. The score is relative to this dataset's C3_max. Not a
+safety-rated tip-over detector.
+"""
 
 
 def install_default(ckpt: Path, card: str) -> None:
-    """Ship ``ckpt`` as the package's default estimator with its model card."""
-    _reproduction().ship_default(ckpt, card)
+    """Ship ``ckpt`` as the package's default estimator (``estimator/weights/default.pt``) with its model card."""
+    dst = REPO / "estimator" / "weights" / "default.pt"
+    shutil.copyfile(ckpt, dst)
+    (dst.parent / "MODEL_CARD.md").write_text(card)
+    log(f"installed {ckpt} as the default estimator: {dst} (+ MODEL_CARD.md)")
+
+
+#: The heading of the page's seed-ensemble section, written by ``run.py ensemble`` at the end of ``results.md``.
+ENSEMBLE_HEADING = "## Seed ensemble of IMUNet against the feature baseline"
+
+
+def write_ensemble_section(page: Path, lines: list[str]) -> None:
+    """Put ``lines`` (headed :data:`ENSEMBLE_HEADING`) at the end of ``page`` in place of an earlier such section."""
+    head = page.read_text().split("\n" + ENSEMBLE_HEADING)[0].rstrip("\n") + "\n\n" if page.is_file() else ""
+    page.write_text(head + "\n".join(lines) + "\n")
+
+
+def test_sets(
+    dataset: Dataset, unseen: Dataset | None, held_out: str
+) -> dict[str, tuple[np.ndarray, np.ndarray, np.ndarray]]:
+    """terrain -> (X (N, 8, 200), y (N,), run_id (N,)) of the fold's test windows (as ``protocol.split`` takes
+    them); ``unseen`` is needed only for the terrain-file fold."""
+    data = unseen if held_out == ALL else dataset
+    names = sorted(set(data.terrain)) if held_out == ALL else [held_out]
+    return {t: (data.X[data.terrain == t], data.y[data.terrain == t], data.run_id[data.terrain == t]) for t in names}
+
+
+def _feature_predictions(
+    results: dict, args: argparse.Namespace, held_out: str, seeds: list[int], data: Dataset, unseen: Dataset | None
+) -> list[dict]:
+    """Per seed, terrain -> the feature baseline's predictions on the fold's test windows, refitted on the
+    study's split (gradient boosting with the seed: the numbers of ``results.json``)."""
+    from stability_nav.estimator import protocol
+
+    cfg = config_from_results(results)
+    cfg.dataset, cfg.work = args.dataset, args.work
+    out = []
+    for s in seeds:
+        task = fold_task(cfg, held_out, s, args.work / "unseen.npz", None)
+        _, parts = fold_split(task, data, unseen if held_out == ALL else None)
+        pred = protocol.fit_baselines(parts, s)["features"].predict(parts.test.X)
+        out.append({t: pred[parts.test.terrain == t] for t in sorted(set(parts.test.terrain))})
+    return out
+
+
+def ratio_interval(
+    y: np.ndarray, pred: np.ndarray, feature_preds: np.ndarray, run_id: np.ndarray, n: int, seed: int = 0
+) -> list[float]:
+    """95 % interval of MSE(pred) / mean over seeds of MSE(feature_preds), resampling whole recordings.
+
+    Args:
+        y, pred: (N,) labels and predictions.
+        feature_preds: (S, N) the feature baseline's predictions, one row per seed.
+        run_id: (N,) recording of each window; recordings are drawn with replacement, ``n`` times.
+    """
+    inverse, draws = resample_runs(run_id, n, np.random.default_rng(seed))
+    n_runs = draws.shape[1]
+    # per-recording sums of squared errors: a resample is a weighted sum over recordings
+    sse = np.bincount(inverse, weights=(pred - y) ** 2, minlength=n_runs)
+    fsse = np.stack([np.bincount(inverse, weights=(f - y) ** 2, minlength=n_runs) for f in feature_preds])
+    ratios = (draws @ sse) / (draws @ fsse.T).mean(axis=1)
+    return [float(q) for q in np.percentile(ratios, [2.5, 97.5])]
+
+
+def _ensemble_options(args: argparse.Namespace) -> str:
+    """The non-default input options, as the results page's command shows them."""
+    defaults = {"work": DEFAULT_WORK, "dataset": DEFAULT_DATASET, "results": HERE / "results.json"}
+    defaults["out"] = HERE
+    shown = "".join(f" --{k} {_shown(getattr(args, k))}" for k, v in defaults.items() if getattr(args, k) != v)
+    return shown + (f" --bootstrap {args.bootstrap}" if getattr(args, "bootstrap", 0) else "")
+
+
+def _ensemble_page(rows: list[dict], args: argparse.Namespace, seeds: list[int]) -> list[str]:
+    """The lines of the page's "Seed ensemble" section."""
+    columns = ["held-out terrain", "label sd", "single IMUNet MSE (mean ± sd)", "ratio", "ensemble MSE", "ratio"]
+    columns += [*(["95 % interval"] if args.bootstrap else []), "ensemble R^2", "ensemble Spearman"]
+    lines = [
+        ENSEMBLE_HEADING,
+        "",
+        f"`python experiments/generalisation/run.py ensemble{_ensemble_options(args)}`: the {len(seeds)} seeds' "
+        "networks of each fold of the study (results.json), their predictions averaged. Ratios are MSE / the feature "
+        "baseline's mean MSE.",
+        "",
+        "| " + " | ".join(columns) + " |",
+        "|---|" + "---:|" * (len(columns) - 1),
+    ]
+    for r in rows:
+        s = np.asarray(r["single_mse"])
+        e, f = r["ensemble"], r["features_mse"]
+        interval = f" [{r['ratio_interval'][0]:.2f}, {r['ratio_interval'][1]:.2f}] |" if args.bootstrap else ""
+        lines.append(
+            f"| {r['terrain']} | {r['label_std']:.3f} | {s.mean():.3g} ± {s.std():.2g} | {s.mean() / f:.2f} | "
+            f"{e['mse']:.3g} | {e['mse'] / f:.2f} |{interval} {e['r2']:.3f} | {e['spearman']:.3f} |"
+        )
+    if args.bootstrap:
+        lines += [
+            "",
+            f"Intervals: {args.bootstrap} resamples of the test recordings (whole trials, with replacement), the "
+            "ensemble against the feature baseline refitted per seed on the same split.",
+        ]
+    return lines
+
+
+def _ensemble_inputs(args: argparse.Namespace) -> tuple[dict, list[int]] | None:
+    """``results.json`` and its seeds, once every input is checked (``None`` after a one-line error)."""
+    if (args.out / "ensemble.json").exists() and not args.overwrite:
+        print(
+            f"ERROR: {args.out / 'ensemble.json'} exists; pass --overwrite to replace it, or --out another folder.",
+            file=sys.stderr,
+        )
+        return None
+    unseen = args.work / "unseen.npz"
+    inputs = ((args.results, "the study's results"), (args.dataset, "the dataset"), (unseen, "the unseen recordings"))
+    for p, what in inputs:
+        if not p.is_file():
+            print(
+                f"ERROR: {what} not found at {str(p)!r}; run experiments/generalisation/run.py first.", file=sys.stderr
+            )
+            return None
+    results = json.loads(args.results.read_text())
+    seeds = [int(s) for s in str(results["config"]["seeds"]).split(",")]
+    if len(seeds) < 2:
+        print(
+            f"ERROR: {args.results} has one seed ({seeds[0]}); an ensemble needs run.py --seeds with 2 or more.",
+            file=sys.stderr,
+        )
+        return None
+    if args.bootstrap < 0 or args.bootstrap > 100_000:
+        print(f"ERROR: --bootstrap {args.bootstrap} must lie in 0..100000 resamples.", file=sys.stderr)
+        return None
+    return results, seeds
+
+
+def ensemble_main(argv: list[str] | None = None) -> int:
+    """``run.py ensemble``: the seed ensembles of every fold (the module docstring)."""
+    ap = argparse.ArgumentParser(prog="run.py ensemble", description="Seed ensembles of every fold of the study.")
+    ap.add_argument("--work", type=Path, default=DEFAULT_WORK)
+    ap.add_argument("--dataset", type=Path, default=DEFAULT_DATASET)
+    ap.add_argument("--results", type=Path, default=HERE / "results.json")
+    ap.add_argument(
+        "--out", type=Path, default=HERE, help="folder of results.md (its Seed ensemble section) and ensemble.json"
+    )
+    ap.add_argument("--overwrite", action="store_true", help="replace the ensemble.json already in --out")
+    ap.add_argument(
+        "--install-default", action="store_true", help="ship the all-classes fold's seed ensemble as the default"
+    )
+    ap.add_argument(
+        "--bootstrap",
+        type=int,
+        default=0,
+        metavar="N",
+        help="resamples (by recording) for a 95%% interval of each ensemble ratio; 0: none",
+    )
+    args = ap.parse_args(argv)
+    checked = _ensemble_inputs(args)
+    if checked is None:
+        return 2
+    results, seeds = checked
+    table = results["summary"]
+    rows = []
+    folds = sorted({e["fold"] for e in table.values()})
+    data = load_dataset(args.dataset)  # read once: every fold's test windows and the bootstrap's refits
+    unseen = load_dataset(args.work / "unseen.npz") if ALL in folds else None
+    for held_out in folds:
+        ckpts = [args.work / f"{slug(held_out)}_s{s}" / "imunet.pt" for s in seeds]
+        missing = [str(c) for c in ckpts if not c.is_file()]
+        if missing:
+            print(
+                f"ERROR: checkpoint {missing[0]!r} is missing; rerun experiments/generalisation/run.py first.",
+                file=sys.stderr,
+            )
+            return 2
+        nets = [StabilityEstimator.from_checkpoint(c) for c in ckpts]
+        members = [load_checkpoint(c) for c in ckpts]
+        info = {"held_out": held_out, "seeds": seeds, "members": [_shown(c) for c in ckpts]}
+        ens_path = save_checkpoint(args.work / f"{slug(held_out)}_ensemble.pt", ensemble_checkpoint(members, info))
+        ensemble = StabilityEstimator.from_checkpoint(ens_path)
+        feature_preds = _feature_predictions(results, args, held_out, seeds, data, unseen) if args.bootstrap else None
+        for terrain, (X, y, run_id) in test_sets(data, unseen, held_out).items():
+            preds = np.stack([n.predict(X) for n in nets])
+            single = [regression_metrics(y, p) for p in preds]
+            ens_pred = ensemble.predict(X)
+            ens = regression_metrics(y, ens_pred)
+            feat = float(np.mean(table[terrain]["models"]["features"]["mse"][0]))
+            row = {
+                "terrain": terrain,
+                "held_out": held_out,
+                "n": int(len(y)),
+                "label_std": float(y.std()),
+                "single_mse": [m["mse"] for m in single],
+                "ensemble": ens,
+                "features_mse": feat,
+            }
+            if feature_preds is not None:
+                fp = np.stack([f[terrain] for f in feature_preds])
+                row["ratio_interval"] = ratio_interval(y, ens_pred, fp, run_id, args.bootstrap, seed=0)
+                row["features_mse_refit"] = float(np.mean((fp - y) ** 2))
+            rows.append(row)
+    args.out.mkdir(parents=True, exist_ok=True)
+    (args.out / "ensemble.json").write_text(json.dumps({"seeds": seeds, "rows": rows}, indent=2))
+    lines = _ensemble_page(rows, args, seeds)
+    write_ensemble_section(args.out / "results.md", lines)
+    print("\n".join(lines))
+    if args.install_default:
+        card = model_card(table, results["rows"], config_from_results(results), ensemble_rows=rows)
+        install_default(args.work / f"{slug(ALL)}_ensemble.pt", card)
+    return 0
 
 
 def main(argv: list[str] | None = None) -> int:
+    """The study (``run.py [options]``) or its seed ensembles (``run.py ensemble [options]``)."""
+    argv = sys.argv[1:] if argv is None else list(argv)
+    if argv[:1] == ["ensemble"]:
+        return ensemble_main(argv[1:])
+    return study_main(argv)
+
+
+def study_main(argv: list[str]) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--seeds", default="0,1,2")
     ap.add_argument("--epochs", type=int, default=20, help="fine-tuning epochs")
@@ -749,7 +1040,7 @@ def main(argv: list[str] | None = None) -> int:
         )
         + "\n"
     )
-    (args.out / "results.md").write_text(markdown(table, args, wall, rows))
+    (args.out / "results.md").write_text(markdown(table, args, wall, rows, world_text(world)))
     print((args.out / "results.md").read_text())
     if args.install_default:
         install_default(args.work / f"{slug(ALL)}_s{seeds[0]}" / "imunet.pt", model_card(table, rows, args))

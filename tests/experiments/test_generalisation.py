@@ -1,4 +1,5 @@
-"""The generalisation study's command refuses bad folds and never replaces a results page without --overwrite."""
+"""The generalisation study's command refuses bad folds and never replaces a results page without --overwrite; its
+seed ensembles (``run.py ensemble``)."""
 
 from __future__ import annotations
 
@@ -96,33 +97,12 @@ def test_fold_result_is_reused_only_for_the_same_inputs_and_options(tmp_path):
     assert study.fit_fold(task)["reused"]
 
 
-def _ensemble():
-    return _sibling("ensemble.py")
-
-
-def _sibling(filename: str):
-    """A script beside run.py that imports it as ``run`` (ensemble.py, clamp_sensitivity.py), loaded once."""
-    _study()
-    name = f"generalisation_{Path(filename).stem}_under_test"
-    if name not in sys.modules:
-        path, had_run = list(sys.path), "run" in sys.modules
-        spec = importlib.util.spec_from_file_location(name, SCRIPT.with_name(filename))
-        sys.modules[name] = importlib.util.module_from_spec(spec)
-        spec.loader.exec_module(sys.modules[name])
-        # ensemble.py puts its folder on sys.path and imports run.py as `run`: undo both, or another script's
-        # `import run` in this session (tests/test_paper_reproduction.py) would get this one
-        sys.path[:] = path
-        if not had_run:
-            sys.modules.pop("run", None)
-    return sys.modules[name]
-
-
 def test_ensemble_refuses_to_replace_its_page_and_needs_two_seeds(tmp_path, capsys):
     import json
 
-    ens = _ensemble()
+    ens = _study()
     (tmp_path / "ensemble.json").write_text("{}")
-    assert ens.main(["--out", str(tmp_path)]) == 2
+    assert ens.ensemble_main(["--out", str(tmp_path)]) == 2
     assert "pass --overwrite" in capsys.readouterr().err
     results, work = tmp_path / "results.json", tmp_path / "work"
     work.mkdir()
@@ -130,12 +110,12 @@ def test_ensemble_refuses_to_replace_its_page_and_needs_two_seeds(tmp_path, caps
         (tmp_path / name).write_bytes(b"x")
     results.write_text(json.dumps({"config": {"seeds": "0"}, "summary": {}}))
     args = ["--out", str(tmp_path), "--overwrite", "--results", str(results), "--work", str(work)]
-    assert ens.main([*args, "--dataset", str(tmp_path / "d.npz")]) == 2
+    assert ens.ensemble_main([*args, "--dataset", str(tmp_path / "d.npz")]) == 2
     err = capsys.readouterr().err.strip()
     assert "has one seed (0); an ensemble needs run.py --seeds with 2 or more" in err and "\n" not in err
     assert (tmp_path / "ensemble.json").read_text() == "{}"
     results.write_text(json.dumps({"config": {"seeds": "0,1"}, "summary": {}}))
-    assert ens.main([*args, "--dataset", str(tmp_path / "d.npz"), "--bootstrap", "-5"]) == 2
+    assert ens.ensemble_main([*args, "--dataset", str(tmp_path / "d.npz"), "--bootstrap", "-5"]) == 2
     assert "--bootstrap -5 must lie in 0..100000" in capsys.readouterr().err
     assert (tmp_path / "ensemble.json").read_text() == "{}"
 
@@ -145,7 +125,7 @@ def test_ratio_interval_resamples_whole_recordings():
     all of the model's error; feature seeds are averaged."""
     import numpy as np
 
-    ens = _ensemble()
+    ens = _study()
     rng = np.random.default_rng(1)
     run_id = np.repeat([f"r{i}" for i in range(10)], 20)
     y = rng.uniform(0, 0.2, run_id.size)
@@ -218,18 +198,6 @@ def test_input_clip_option_and_the_clamp_of_a_reused_network(tmp_path, capsys):
     assert not load_checkpoint(path).input_transform.clips
 
 
-def test_clamp_sensitivity_checks_its_options_before_any_work(tmp_path, capsys):
-    mod = _sibling("clamp_sensitivity.py")
-    assert mod.main(["--percentiles", "99.9,5", "--out", str(tmp_path)]) == 2
-    assert "--percentiles: 5 is outside [50, 100]" in capsys.readouterr().err
-    (tmp_path / "clamp_sensitivity.json").write_text("{}")
-    assert mod.main(["--out", str(tmp_path)]) == 2
-    assert "pass --overwrite" in capsys.readouterr().err
-    args = ["--out", str(tmp_path), "--overwrite", "--results", str(tmp_path / "none.json")]
-    assert mod.main(args) == 2 and "run.py's results not found" in capsys.readouterr().err
-    assert (tmp_path / "clamp_sensitivity.json").read_text() == "{}"
-
-
 def _trial_dir(root: Path, name: str, terrain, exposure_s: float) -> str:
     import json
 
@@ -271,7 +239,7 @@ def test_the_study_records_in_the_world_its_dataset_was_recorded_in(tmp_path):
 
 
 def test_the_bootstraps_refitted_feature_baseline_is_the_studys_own(tmp_path):
-    """ensemble.py --bootstrap refits the feature baseline on the split that run.py scored (same fold, same seed):
+    """run.py ensemble --bootstrap refits the feature baseline on the split that run.py scored (same fold, same seed):
     the same MSE as the study's row (another seed's balancing gives another)."""
     import argparse
 
@@ -279,7 +247,7 @@ def test_the_bootstraps_refitted_feature_baseline_is_the_studys_own(tmp_path):
 
     from stability_nav.estimator.labels.dataset import load_dataset, save_dataset
 
-    study, ens = _study(), _ensemble()
+    study = ens = _study()
     save_dataset(_synthetic(), tmp_path / "d.npz")
     save_dataset(_synthetic(n_per_cell=6, seed=1), tmp_path / "unseen.npz")
     args = argparse.Namespace(dataset=tmp_path / "d.npz", work=tmp_path, epochs=1, lr=3e-4, no_mirror=False)
@@ -294,3 +262,31 @@ def test_the_bootstraps_refitted_feature_baseline_is_the_studys_own(tmp_path):
     y = data.y[data.terrain == "grass"]
     assert np.isclose(np.mean((refit[0]["grass"] - y) ** 2), mse)
     assert not np.isclose(np.mean((refit[1]["grass"] - y) ** 2), mse)
+
+
+def test_results_page_first_line_names_the_world_the_estimator_and_the_command():
+    """The committed page's first line is the one the study writes from its results.json."""
+    import json
+
+    study = _study()
+    results = json.loads((SCRIPT.with_name("results.json")).read_text())
+    args = study.config_from_results(results)
+    args.folds, args.jobs = results["config"]["folds"], int(results["config"]["jobs"])
+    args.work, args.out = study.REPO / results["config"]["work"], study.HERE
+    args.dataset = study.REPO / args.dataset
+    table = results["summary"]
+    page = study.markdown(table, args, 0.0, results["rows"], "default (16.7 ms exposure, potholed pavement)")
+    committed = SCRIPT.with_name("results.md").read_text()
+    assert page.splitlines()[0] == committed.splitlines()[0]
+    assert committed.startswith(page.split("\n\n", 1)[0] + "\n\nLeave-one-terrain-out")
+    assert study.ENSEMBLE_HEADING in committed and study.ENSEMBLE_HEADING not in page
+
+
+def test_the_ensemble_section_replaces_the_old_one_at_the_end_of_the_page(tmp_path):
+    study = _study()
+    page = tmp_path / "results.md"
+    study.write_ensemble_section(page, [study.ENSEMBLE_HEADING, "", "first rows"])
+    assert page.read_text() == f"{study.ENSEMBLE_HEADING}\n\nfirst rows\n"
+    page.write_text(f"# page\n\ntext\n\n{study.ENSEMBLE_HEADING}\n\nold rows\n")
+    study.write_ensemble_section(page, [study.ENSEMBLE_HEADING, "", "new rows"])
+    assert page.read_text() == f"# page\n\ntext\n\n{study.ENSEMBLE_HEADING}\n\nnew rows\n"
