@@ -13,15 +13,18 @@ One command reruns everything (resumable: finished runs are skipped)::
 Design: both arms start from the same kind of policy, a behaviour-cloned copy of a scripted go-to-goal controller
 (:class:`~stability_nav.rl.controllers.GoalSeeker`, ``TrainConfig.warm_start``), so the PPO budget goes into
 learning how the cost changes the driving rather than into learning to reach a goal at all (from a random
-initialisation 25 000 steps were not enough: ``archive_25k_vecnormalize/``). The scripted controller itself is
+initialisation 25 000 steps were not enough: ``results.md``, "Reading these numbers"). The scripted controller itself is
 evaluated the same way at full and at a third of the top speed, as no-learning references (``reference.json``).
 
-Per run ``runs/w<weight>_s<seed>/``: ``policy.zip``, ``config.json``, ``curves.csv`` (one row per training
-episode), ``logs/`` (SB3 CSV; TensorBoard too where installed) and ``eval.json``; the policy is also copied to
-``policies/w<weight>_s<seed>.zip``. Two worker processes at most (the machine has 2 cores). Every ``eval.json`` and
-reference records the sha256 of the shipped estimator it was made with (its score is the cost, the predicted
-instability and the C3 scale); a run made with another estimator is stale: the command stops and names it, and
-``--overwrite`` retrains it (archive the folder first to keep it).
+Per run ``runs/w<weight>_s<seed>/``: ``policy.zip``, ``config.json``, ``curves.csv`` (one row per training episode),
+``logs/`` (SB3 CSV; TensorBoard too where installed) and ``eval.json``: the run folder is the one place a policy is
+kept (``--ship RUN`` copies one into the package). Two worker processes at most (the machine has 2 cores). Every
+``eval.json`` and reference records the sha256 of the shipped estimator it was made with (its score is the cost, the
+predicted instability and the C3 scale); a run made with another estimator is stale: the command stops and names it,
+and ``--overwrite`` retrains it (copy the folder elsewhere first to keep it).
+
+``results.md``'s first line names the world, the estimator and the command; its hand-written section "Reading these
+numbers" is kept when the page is rebuilt.
 """
 
 from __future__ import annotations
@@ -46,13 +49,13 @@ from stability_nav.provenance import pin_warning
 
 HERE = Path(__file__).resolve().parent
 #: Arms: key (the cost weight, as results.json is keyed) -> (cost weight, warm-up fraction, run-folder prefix).
-#: Why 3 (notes.md): with gamma 0.995 and the scripted controller's held-out episodes under the estimator the
-#: weights were chosen on (full speed: 76 steps at predicted 0.118; a third of it: 206 steps at 0.029; standing
-#: still: 0.0025), the discounted return of driving at a third of the top speed beats full speed only above weight
-#: ~1.7, and at weight 3 standing still is still worse than driving slowly; weight 1 (run too, ``--arms 0.0,1.0``)
-#: leaves full speed the better choice there. Weight 4.2 is weight 3 in raw C3: the score is C3 / C3_max, and the
-#: shipped grid's C3_max (149.6) is 1.42x the 14-run grid's (105.6) that weight 3 was chosen on, so 3 x 1.42 keeps
-#: the penalty per unit of camera shake.
+#: Why 3 (results.md, "Reading these numbers"): with gamma 0.995 and the scripted controller's held-out episodes
+#: under the estimator the weights were chosen on (full speed: 76 steps at predicted 0.118; a third of it: 206 steps
+#: at 0.029; standing still: 0.0025), the discounted return of driving at a third of the top speed beats full speed
+#: only above weight ~1.7, and at weight 3 standing still is still worse than driving slowly; weight 1 (run too,
+#: ``--arms 0.0,1.0``) leaves full speed the better choice there. Weight 4.2 is weight 3 in raw C3: the score is C3 /
+#: C3_max, and the shipped grid's C3_max (149.6) is 1.42x the 14-run grid's (105.6) that weight 3 was chosen on, so 3
+#: x 1.42 keeps the penalty per unit of camera shake.
 ARMS = {
     "0.0": (0.0, 0.0, "w0.0"),
     "1.0": (1.0, 0.0, "w1.0"),
@@ -160,9 +163,6 @@ def train_and_evaluate(weight: str, seed: int, timesteps: int, estimator: str) -
         "camera_eval": cam,
     }
     (out / "eval.json").write_text(json.dumps(res, indent=2))
-    policies = HERE / "policies"
-    policies.mkdir(exist_ok=True)
-    shutil.copy2(out / "policy.zip", policies / f"{out.name}.zip")
     return res
 
 
@@ -338,7 +338,28 @@ def _ref_label(name: str) -> str:
     return f"GoalSeeker at {REFERENCES[name]:.2g} x top speed (no learning)"
 
 
-def report(results: dict, timesteps: int) -> None:
+def world_text() -> str:
+    """The world the env realises its maps in: the package's default camera exposure and pavement."""
+    from stability_nav.robot import LABEL_CAMERA_EXPOSURE_S
+    from stability_nav.terrain import TERRAIN_CLASSES
+
+    pits = TERRAIN_CLASSES["pavement"].potholes.density_per_m2 > 0
+    exposure = f"{LABEL_CAMERA_EXPOSURE_S * 1e3:.1f} ms exposure" if LABEL_CAMERA_EXPOSURE_S else "sharp frames"
+    return f"default ({exposure}, {'potholed' if pits else 'plain'} pavement)"
+
+
+#: The hand-written section of ``results.md`` that a rebuilt page keeps (everything from this heading on).
+READING_HEADING = "## Reading these numbers"
+
+
+def kept_reading(page: Path) -> str | None:
+    """The section of ``page`` from :data:`READING_HEADING` to its end, or None when it has none."""
+    text = page.read_text() if page.is_file() else ""
+    at = text.find(READING_HEADING)
+    return text[at:] if at >= 0 else None
+
+
+def report(results: dict, timesteps: int, command: str | None = None) -> None:
     rows = [
         ("success rate (held-out maps)", "success_rate"),
         ("time to goal (s, successful episodes)", "time_to_goal_s"),
@@ -366,7 +387,9 @@ def report(results: dict, timesteps: int) -> None:
     for n in ref_names:
         refs[n].setdefault("physics_error_rate", refs[n].get("physics_error"))
     lines = [
-        "# PPO on RoughTerrainNav-v0: " + " vs ".join(_arm_label(w) for w in ws) + " (experiments/rl/run.py)",
+        f"# PPO on RoughTerrainNav-v0: {' vs '.join(_arm_label(w) for w in ws)} — world: {world_text()}; estimator: "
+        f"the shipped default (`estimator/weights/default.pt`, sha256 {estimator_sha256()[:12]}); command: "
+        f"`{command or 'python experiments/rl/run.py'}`",
         "",
         "SB3 PPO (MlpPolicy 64x64, n_steps 512, batch 64, 10 epochs, lr "
         f"{LEARNING_RATE:g}, gamma {GAMMA:g}, VecNormalize on observations), warm-started by behaviour cloning of "
@@ -402,9 +425,8 @@ def report(results: dict, timesteps: int) -> None:
         f"Per camera episode ({len(ep_pairs)} episodes: every policy and reference on maps {list(CAMERA_MAPS)})",
     )
     lines += ["", "![learning curves](learning_curves.png)", ""]
-    notes = HERE / "notes.md"
-    if notes.is_file():
-        lines += [notes.read_text()]
+    if (reading := kept_reading(HERE / "results.md")) is not None:
+        lines += [reading]
     (HERE / "results.md").write_text("\n".join(lines))
     print("\n".join(lines))
 
@@ -415,7 +437,7 @@ def ship(run_name: str) -> Path:
 
     src = HERE / "runs" / run_name
     cfg = json.loads((src / "config.json").read_text())
-    dest = HERE.parents[1] / "envs" / "policies"
+    dest = HERE.parents[1] / "rl" / "policies"
     data = (src / "policy.zip").read_bytes()
     meta = {
         "description": (
@@ -456,6 +478,14 @@ def pending(arms: list[str], overwrite: bool) -> tuple[list[tuple[str, int]], li
     return jobs, refs, sha
 
 
+def command_line(a: argparse.Namespace) -> str:
+    """The command of the results page: ``python experiments/rl/run.py`` and the options off their defaults."""
+    shown = f" --timesteps {a.timesteps}" if a.timesteps != 20_000 else ""
+    shown += f" --arms {a.arms}" if a.arms != ",".join(DEFAULT_ARMS) else ""
+    shown += f" --workers {a.workers}" if a.workers != 2 else ""
+    return "python experiments/rl/run.py" + shown
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--timesteps", type=int, default=20_000, help="PPO env steps per run (budget: ~1 h on 2 cores).")
@@ -492,12 +522,12 @@ def main() -> None:
                     results = aggregate(a.timesteps)
                     if results:
                         learning_curves(HERE / "learning_curves.png")
-                        report(results, a.timesteps)
+                        report(results, a.timesteps, command_line(a))
                 except Exception as err:
                     print(f"partial report failed: {err!r}", file=sys.stderr, flush=True)
     results = aggregate(a.timesteps)
     learning_curves(HERE / "learning_curves.png")
-    report(results, a.timesteps)
+    report(results, a.timesteps, command_line(a))
 
 
 if __name__ == "__main__":

@@ -69,3 +69,25 @@ def test_an_unevaluated_policy_is_reused_only_with_its_estimator(rl):
     assert not rl.reusable_policy(run, "new")
     (run / "estimator.sha256").write_text("new\n")
     assert rl.reusable_policy(run, "new")
+
+
+def test_the_page_names_world_estimator_command_and_keeps_its_reading(rl, tmp_path):
+    """A rebuilt page keeps the committed first line's form and the hand-written reading section."""
+    import argparse
+    import shutil
+
+    here = SCRIPT.parent
+    for name in ("reference.json", "results.md"):
+        shutil.copy(here / name, tmp_path / name)
+    shutil.copytree(here / "references", tmp_path / "references")
+    shutil.copytree(here / "runs", tmp_path / "runs", ignore=shutil.ignore_patterns("*.zip", "logs"))
+    rl.estimator_sha256 = lambda: "6bfdc2e9f78dc73390706f6d75cc7de250e0f162df1b739cd92613ad49a20ee0"
+    results = json.loads((here / "results.json").read_text())
+    timesteps = json.loads((here / "runs" / "w0.0_s0" / "config.json").read_text())["timesteps"]
+    args = argparse.Namespace(timesteps=timesteps, arms=",".join(rl.DEFAULT_ARMS), workers=2)
+    rl.report(results, timesteps, rl.command_line(args))
+    page, committed = (tmp_path / "results.md").read_text(), (here / "results.md").read_text()
+    assert page.splitlines()[0] == committed.splitlines()[0]
+    assert page.count(rl.READING_HEADING) == 1 and rl.kept_reading(tmp_path / "results.md") == rl.kept_reading(
+        here / "results.md"
+    )
