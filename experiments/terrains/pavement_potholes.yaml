@@ -2,7 +2,7 @@
 # Keys are the fields of stability_nav.terrain.TerrainSpec (SI units); unknown keys are refused.
 # Pothole sizes: ASTM D6433's severity table (medium: diameter 200-450 mm, or 450-750 mm at low-to-medium depth;
 # depth 25-50 mm). How many a surface has is the site's; 0.05 per m^2 is one in 20 m^2 of a worn path.
-# experiments/paper_reproduction/calibration_notes.md ("Potholes") has what it does to C3.
+# experiments/paper_reproduction/results.md ("The world") has what potholes do to C3; the default pavement has 0.03 per m^2.
 name: pavement_potholes
 iso_class: B                 # "good road, pavement" between the holes
 friction: 0.85               # concrete / asphalt
