@@ -3,7 +3,7 @@
 # medium ASTM D6433 potholes: depth 25-50 mm, diameter 0.2-0.75 m, 0.03 per m^2); the keys below replace its
 # fields (SI units; unknown keys are refused), a nested part such as `potholes` key by key.
 # How many potholes a surface has is the site's; 0.05 per m^2 is one in 20 m^2 of a worn path.
-# experiments/paper_reproduction/calibration_notes.md ("Potholes") has what they do to C3.
+# experiments/paper_reproduction/results.md ("The world") has what potholes do to C3.
 base: pavement
 name: pavement_potholes
 potholes:

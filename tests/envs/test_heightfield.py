@@ -186,7 +186,6 @@ def test_the_potholed_pavement_files_load_the_pavement_class_and_change_only_wha
     root = Path(__file__).resolve().parents[2] / "experiments"
     pavement = TERRAIN_CLASSES["pavement"]
     assert pavement.potholes == PotholeSpec(0.03, (0.025, 0.05), (0.2, 0.75))  # the default world's pavement
-    assert load_terrain(root / "paper_reproduction" / "pavement_with_potholes.yaml") == pavement
     denser = load_terrain(root / "terrains" / "pavement_potholes.yaml")
     expected = dataclasses.replace(
         pavement,
