@@ -131,6 +131,9 @@ class Recording:
         metadata: Trial metadata: the :class:`~stability_nav.io.trial_meta.TrialMeta` of a simulated trial
             (``trial.json``), empty (``== {}``) when the recording has none. A plain mapping with the same
             JSON layout is accepted too.
+        topics: Topics of the bag it was read from and their message types (``{"/fix":
+            "sensor_msgs/msg/NavSatFix", ...}``), read or not; empty for a video or CSV run. Error messages use
+            it to name the option that reads a stream left out.
     """
 
     source: str
@@ -141,3 +144,4 @@ class Recording:
     images: ImageSource | None = None
     camera_info: CameraInfo | None = None
     metadata: Mapping[str, Any] = field(default_factory=TrialMeta)
+    topics: Mapping[str, str] = field(default_factory=dict)

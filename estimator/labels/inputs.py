@@ -30,7 +30,8 @@ class ReadOptions:
     """How recordings are read (see :func:`~stability_nav.io.readers.read_recording`).
 
     Attributes:
-        topics: Topic per stream.
+        topics: Topic per stream (a default name the bag lacks falls back to the bag's only topic of the
+            stream's type; see :mod:`stability_nav.topics`).
         imu_to_body: IMU mounting text, or None for the IMU's own frame.
         resample: Resample the IMU onto 200 Hz.
         sort: Sort samples by stamp instead of refusing unsorted ones.
@@ -92,8 +93,12 @@ class MarkerOptions:
 
 
 def make_topics(**overrides: str | None) -> Topics:
-    """Default topics with the given (non-None) overrides, e.g. ``make_topics(image="/cam")``."""
-    return dataclasses.replace(DEFAULT_TOPICS, **{k: v for k, v in overrides.items() if v is not None})
+    """Default topics with the given (non-None) overrides, e.g. ``make_topics(image="/cam")``.
+
+    The overrides are the topics the user named (``Topics.named``): the readers never replace them, even when
+    one is a default name (see :mod:`stability_nav.topics`).
+    """
+    return Topics.named(**{k: v for k, v in overrides.items() if v is not None})
 
 
 def _is_bag_folder(path: Path) -> bool:

@@ -45,6 +45,7 @@ from stability_nav.errors import ConfigError, RecordingError
 from stability_nav.geo import gps_to_enu
 from stability_nav.io.trial_meta import TrialMeta
 from stability_nav.recording import GpsStream, Recording
+from stability_nav.topics import unread_topic_hint
 
 #: Velocity sources :func:`make_windows` accepts.
 VELOCITY_SOURCES: tuple[str, ...] = ("gps", "odom", "wheel")
@@ -275,6 +276,47 @@ def _has_gps(recording: Recording) -> bool:
     return recording.gps is not None and len(recording.gps.t_ns) >= 2
 
 
+#: Velocity source -> (what a recording without it lacks, the ``Topics`` stream that carries it or None).
+_SOURCE_NEEDS: dict[str, tuple[str, str | None]] = {
+    "gps": ("GPS fixes", "gps"),
+    "odom": ("odometry", "odom"),
+    "wheel": ("wheel velocity stream (a BorealTC CSV run has one)", None),
+}
+
+
+def usable_velocity_sources(recording: Recording) -> list[str]:
+    """The velocity sources of :data:`VELOCITY_SOURCES` that ``recording`` has data for (two samples or more)."""
+    have = {
+        "gps": _has_gps(recording),
+        "odom": recording.odom is not None and len(recording.odom.t_ns) >= 2,
+        "wheel": recording.velocity is not None and len(recording.velocity.t_ns) >= 2,
+    }
+    return [s for s in VELOCITY_SOURCES if have[s]]
+
+
+def missing_velocity_source(recording: Recording, source: str) -> RecordingError:
+    """The error for a recording that lacks velocity source ``source``, with the fixes that exist.
+
+    First the topic option that reads the stream when the bag has a topic of its type that was not read
+    (``--odom-topic /jackal_velocity_controller/odom``), then the other velocity sources the recording has;
+    only what would work is suggested.
+    """
+    what, stream = _SOURCE_NEEDS[source]
+    topics = getattr(recording, "topics", {})
+    hint = unread_topic_hint(topics, stream) if stream and getattr(recording, stream) is None else ""
+    others = [s for s in usable_velocity_sources(recording) if s != source]
+    use = " or ".join(f"velocity_source={s!r} (CLI --velocity-source {s})" for s in others)
+    text = f"Recording {recording.source!r} has no {what}"
+    if hint:
+        return RecordingError(f"{text}: {hint}" + (f"; or use {use}." if use else "."))
+    if use:
+        return RecordingError(f"{text}; use {use} instead.")
+    return RecordingError(
+        f"{text}, and no other velocity source either (GPS fixes, odometry or wheel velocity for velocity_source "
+        f"{', '.join(map(repr, VELOCITY_SOURCES))}); record one of them."
+    )
+
+
 def _gps_pose(recording: Recording, t_s: np.ndarray, t0_ns: int, cfg: VelocitySettings) -> tuple:
     """GPS position (M, 2), ENU velocity (M, 2), yaw (M,), yaw source and heading offset on the IMU stamps.
 
@@ -297,9 +339,7 @@ def _gps_pose(recording: Recording, t_s: np.ndarray, t0_ns: int, cfg: VelocitySe
 def _velocity_from_gps(recording: Recording, t_s: np.ndarray, t0_ns: int, cfg: VelocitySettings) -> BodyVelocity:
     """Body velocity from GNSS fixes rotated by the yaw rule of the module docstring."""
     if not _has_gps(recording):
-        raise RecordingError(
-            f"Recording {recording.source!r} has no GPS fixes; use velocity_source='odom' or 'wheel' instead."
-        )
+        raise missing_velocity_source(recording, "gps")
     xy, v_enu, yaw, src, offset = _gps_pose(recording, t_s, t0_ns, cfg)
     return BodyVelocity(_rotate_to_body(v_enu, yaw), yaw, src, offset, xy)
 
@@ -326,9 +366,7 @@ def _velocity_from_odom(recording: Recording, t_s: np.ndarray, t0_ns: int, cfg: 
     """Body velocity from the odometry twist (already in the body frame)."""
     odom = recording.odom
     if odom is None or len(odom.t_ns) < 2:
-        raise RecordingError(
-            f"Recording {recording.source!r} has no odometry; use velocity_source='gps' or 'wheel' instead."
-        )
+        raise missing_velocity_source(recording, "odom")
     v = interp_bounded(seconds_since(odom.t_ns, t0_ns), odom.linear[:, :2], t_s, cfg.max_gap_s)
     xy, yaw, src, offset = _pose_without_gps_velocity(recording, t_s, t0_ns, cfg)
     return BodyVelocity(v, yaw, src, offset, xy)
@@ -338,9 +376,7 @@ def _velocity_from_wheel(recording: Recording, t_s: np.ndarray, t0_ns: int, cfg:
     """Body velocity from ``Recording.velocity`` (wheel speeds)."""
     vel = recording.velocity
     if vel is None or len(vel.t_ns) < 2:
-        raise RecordingError(
-            f"Recording {recording.source!r} has no wheel velocity stream; use velocity_source='gps' or 'odom'."
-        )
+        raise missing_velocity_source(recording, "wheel")
     v = interp_bounded(seconds_since(vel.t_ns, t0_ns), vel.v_body[:, :2], t_s, cfg.max_gap_s)
     xy, yaw, src, offset = _pose_without_gps_velocity(recording, t_s, t0_ns, cfg)
     return BodyVelocity(v, yaw, src, offset, xy)

@@ -48,6 +48,7 @@ from stability_nav.geo import Origin, enu_to_geodetic, geodetic_to_enu, parse_or
 from stability_nav.io.trial_meta import TrialMeta
 from stability_nav.recording import Recording
 from stability_nav.spec import WINDOW_SPEC, WINDOW_STRIDE
+from stability_nav.topics import unread_topic_hint
 
 #: Pose sources :class:`PathLabelConfig` accepts.
 POSE_SOURCES: tuple[str, ...] = ("auto", "gps", "odom", "dead_reckoning")
@@ -220,18 +221,27 @@ def resolve_pose_source(recording: Recording, pose_source: str) -> str:
             return "gps"
         if _has(recording.odom):
             return "odom"
+        hints = "; ".join(h for h in (_topic_hint(recording, "gps"), _topic_hint(recording, "odom")) if h)
+        fix = f"{hints}; or pass" if hints else "pass"
         raise RecordingError(
             f"Recording {recording.source!r} has no pose source (no GPS fixes, no odometry), so its windows "
-            "cannot be placed on a map; name the topics (--gps-topic / --odom-topic) or pass "
-            "--pose-source dead_reckoning."
+            f"cannot be placed on a map: {fix} --pose-source dead_reckoning."
         )
-    stream = {"gps": recording.gps, "odom": recording.odom}.get(pose_source)
-    if pose_source in ("gps", "odom") and not _has(stream):
+    if pose_source in ("gps", "odom") and not _has(getattr(recording, pose_source)):
+        other = "odom" if pose_source == "gps" else "gps"
+        fixes = [_topic_hint(recording, pose_source)]
+        fixes.append(f"or use --pose-source {other}" if _has(getattr(recording, other)) else "")
         raise RecordingError(
-            f"Recording {recording.source!r} has no {pose_source} stream for --pose-source {pose_source}; "
-            "use --pose-source auto or name the topic."
+            f"Recording {recording.source!r} has no {pose_source} stream for --pose-source {pose_source}"
+            + "".join(f"; {f}" for f in fixes if f)
+            + "."
         )
     return pose_source
+
+
+def _topic_hint(recording: Recording, stream: str) -> str:
+    """The option that reads ``stream`` when it was not read but the bag has a topic of its type, else ``""``."""
+    return unread_topic_hint(recording.topics, stream) if getattr(recording, stream) is None else ""
 
 
 def _dead_reckoning(v_body: np.ndarray, gyro_z: np.ndarray, t_s: np.ndarray) -> tuple[np.ndarray, np.ndarray]:

@@ -1,9 +1,15 @@
 """ROS 1 (``.bag``) and ROS 2 (folder with ``metadata.yaml``, sqlite3 or mcap) bags via ``rosbags.AnyReader``.
 
-Streams and the message types each accepts (:data:`STREAM_MSGTYPES`): ``imu`` sensor_msgs/Imu, ``gps``
-sensor_msgs/NavSatFix, ``odom`` nav_msgs/Odometry, ``image`` sensor_msgs/CompressedImage (JPEG/PNG, decoded
-with ``cv2.imdecode``) or sensor_msgs/Image (encodings in :data:`RAW_ENCODINGS`), ``camera_info``
+Streams and the message types each accepts (:data:`stability_nav.topics.STREAM_MSGTYPES`): ``imu``
+sensor_msgs/Imu, ``gps`` sensor_msgs/NavSatFix, ``odom`` nav_msgs/Odometry, ``image`` sensor_msgs/CompressedImage
+(JPEG/PNG, decoded with ``cv2.imdecode``) or sensor_msgs/Image (encodings in :data:`RAW_ENCODINGS`), ``camera_info``
 sensor_msgs/CameraInfo (the first message).
+
+Topics (:func:`resolve_topics`, the rules of :mod:`stability_nav.topics`): each stream reads its
+:class:`~stability_nav.topics.Topics` topic; when a default name is not in the bag and exactly one topic of the
+stream's type is, that one is read, with a note (``no /gps/fix in run.bag; reading the only
+sensor_msgs/msg/NavSatFix topic, /fix (--gps-topic sets it)``); several candidates are an error listing them;
+a topic named explicitly is never replaced.
 
 Time: every sample is stamped with its ``header.stamp`` (the sensor's measurement time, which is what
 aligns IMU, wheel and camera data); a message whose header stamp is 0 (publisher never set it) falls back
@@ -36,28 +42,17 @@ from stability_nav.errors import RecordingError, StabilityNavError
 from stability_nav.io.trial_meta import read_trial_meta
 from stability_nav.io.validate import RecordingWarning, check_stamps, one_line
 from stability_nav.recording import CameraInfo, GpsStream, ImuStream, OdomStream, Recording
-from stability_nav.topics import DEFAULT_TOPICS, Topics
+from stability_nav.topics import (  # noqa: F401 - STREAM_MSGTYPES, TOPIC_OPTIONS re-exported
+    DEFAULT_TOPICS,
+    STREAM_MSGTYPES,
+    TOPIC_OPTIONS,
+    Topics,
+    stream_types,
+    topics_of_stream,
+)
 
 #: Typestore for ROS 2 bags that carry no message definitions.
 DEFAULT_TYPESTORE = Stores.ROS2_HUMBLE
-
-#: Message types accepted per stream (``Topics`` field name -> types).
-STREAM_MSGTYPES: dict[str, tuple[str, ...]] = {
-    "imu": ("sensor_msgs/msg/Imu",),
-    "gps": ("sensor_msgs/msg/NavSatFix",),
-    "odom": ("nav_msgs/msg/Odometry",),
-    "image": ("sensor_msgs/msg/CompressedImage", "sensor_msgs/msg/Image"),
-    "camera_info": ("sensor_msgs/msg/CameraInfo",),
-}
-
-#: CLI option that sets each stream's topic (quoted in error messages).
-TOPIC_OPTIONS: dict[str, str] = {
-    "imu": "--imu-topic",
-    "gps": "--gps-topic",
-    "odom": "--odom-topic",
-    "image": "--image-topic",
-    "camera_info": "--camera-info-topic",
-}
 
 #: sensor_msgs/Image encodings read: encoding -> (channels, cv2 conversion to BGR or None).
 RAW_ENCODINGS: dict[str, tuple[int, int | None]] = {
@@ -121,54 +116,98 @@ def format_topics(available: dict[str, str]) -> str:
 
 
 def explicit_streams(topics: Topics) -> set[str]:
-    """Names of the streams whose topic the user set (differs from the default in ``DEFAULT_TOPICS``)."""
-    return {f.name for f in fields(topics) if getattr(topics, f.name) not in ("", getattr(DEFAULT_TOPICS, f.name))}
+    """Streams whose topic the user named: a name other than the default, or listed in ``topics.explicit``."""
+    named = {f.name for f in fields(topics) if f.name in STREAM_MSGTYPES and getattr(topics, f.name)}
+    return {n for n in named if n in topics.explicit or getattr(topics, n) != getattr(DEFAULT_TOPICS, n)}
+
+
+def _choice(name: str) -> str:
+    """How the user picks the topic of stream ``name``, for messages."""
+    return f"{TOPIC_OPTIONS[name]} TOPIC (Topics({name}=...))"
+
+
+def _check_type(available: dict[str, str], name: str, topic: str, source: str) -> None:
+    if available[topic] not in STREAM_MSGTYPES[name]:
+        raise RecordingError(
+            f"{source}: topic {topic!r} is {available[topic]}, but the {name} stream needs {stream_types(name)}; "
+            f"set {_choice(name)} to another topic"
+        )
+
+
+def _absent(name: str, topic: str, available: dict[str, str], source: str, required: bool) -> RecordingError:
+    """The error for a topic the stream must read but the bag lacks (named explicitly, or required)."""
+    found = topics_of_stream(available, name)
+    if found:
+        return RecordingError(
+            f"{source}: the {name} topic {topic!r} is not in the bag, which has {stream_types(name)} "
+            f"topic(s) {', '.join(map(repr, found))}; set {_choice(name)} to one of them"
+        )
+    fix = "record it, or read it from another recording" if required else f"set {TOPIC_OPTIONS[name]} '' to skip it"
+    return RecordingError(
+        f"{source}: the {name} topic {topic!r} is not in the bag, which has no {stream_types(name)} topic "
+        f"(its topics: {format_topics(available)}); {fix}"
+    )
+
+
+def _stand_in(name: str, topic: str, available: dict[str, str], source: str, required: bool) -> str | None:
+    """The bag's only topic of the stream's type, for a default ``topic`` the bag lacks (with a note).
+
+    None when the bag has no such topic and the stream is optional.
+
+    Raises:
+        RecordingError: Several topics of the type (listing them), or none for a required stream.
+    """
+    found = topics_of_stream(available, name)
+    if len(found) == 1:
+        warnings.warn(
+            f"no {topic} in {Path(source).name}; reading the only {available[found[0]]} topic, {found[0]} "
+            f"({TOPIC_OPTIONS[name]} sets it)",
+            RecordingWarning,
+            stacklevel=4,
+        )
+        return found[0]
+    if found:
+        skip = "" if required else f", or {TOPIC_OPTIONS[name]} '' to read without it"
+        raise RecordingError(
+            f"{source}: no {name} topic {topic!r}, and the bag has several {stream_types(name)} topics: "
+            f"{', '.join(map(repr, found))}; pick one with {_choice(name)}{skip}"
+        )
+    if required:
+        raise _absent(name, topic, available, source, required)
+    return None
 
 
 def resolve_topics(available: dict[str, str], topics: Topics, required: Collection[str], source: str) -> dict[str, str]:
-    """Pick the topic of each stream present in the bag.
+    """Pick the topic of each stream in the bag (the rules of :mod:`stability_nav.topics`).
 
-    A stream whose topic is ``""`` is skipped. A missing topic is an error when the stream is in ``required``
-    or was set explicitly (differs from the default); otherwise the stream is left out, with a warning
-    when another topic of the right type exists.
+    A stream whose topic is ``""`` is skipped. A topic the bag has is read (it must have the stream's type).
+    A topic named explicitly (:func:`explicit_streams`) that the bag lacks is an error. A default topic the
+    bag lacks is replaced by the bag's only topic of the stream's type, with a note (a
+    :class:`~stability_nav.io.validate.RecordingWarning`); several such topics are an error; with none, the
+    stream is left out, or it is an error when the stream is in ``required``.
 
     Returns:
         ``Topics`` field name -> topic, for the streams to read.
 
     Raises:
-        RecordingError: A needed topic is missing (listing the bag's topics and the option to set) or has
-            the wrong message type.
+        RecordingError: A needed topic is missing (listing the bag's topics of its type and the option to
+            set), has the wrong message type, or several topics could stand in for a missing default one.
     """
-    needed = set(required) | explicit_streams(topics)
+    explicit = explicit_streams(topics)
     chosen: dict[str, str] = {}
-    for name, msgtypes in STREAM_MSGTYPES.items():
+    for name in STREAM_MSGTYPES:
         topic = getattr(topics, name)
         if not topic:
             continue
         if topic in available:
-            if available[topic] not in msgtypes:
-                raise RecordingError(
-                    f"{source}: topic {topic!r} is {available[topic]}, but the {name} stream needs "
-                    f"{' or '.join(msgtypes)}; set Topics({name}=...) (CLI {TOPIC_OPTIONS[name]}) "
-                    "to another topic"
-                )
+            _check_type(available, name, topic, source)
             chosen[name] = topic
-            continue
-        candidates = [t for t, m in available.items() if m in msgtypes]
-        if name in needed:
-            raise RecordingError(
-                f"{source}: the {name} topic {topic!r} is not in the bag, which has "
-                f"{format_topics(available)}; set Topics({name}=...) (CLI {TOPIC_OPTIONS[name]}) "
-                "to the right one"
-            )
-        if candidates:
-            warnings.warn(
-                f"{source}: no {name} topic {topic!r}; skipping the {name} stream although "
-                f"{', '.join(map(repr, candidates))} has the right type: set Topics({name}=...) "
-                f"(CLI {TOPIC_OPTIONS[name]}) to read it",
-                RecordingWarning,
-                stacklevel=3,
-            )
+        elif name in explicit:
+            raise _absent(name, topic, available, source, name in required)
+        else:
+            picked = _stand_in(name, topic, available, source, name in required)
+            if picked is not None:
+                chosen[name] = picked
     return chosen
 
 
@@ -271,14 +310,17 @@ def read_bag(path: str | Path, *, topics: Topics = DEFAULT_TOPICS, required: Col
 
     Args:
         path: ``.bag`` file, ROS 2 bag folder, or a bare ``.mcap`` / ``.db3`` file.
-        topics: Topic of each stream; ``""`` skips a stream.
+        topics: Topic of each stream; ``""`` skips a stream. A default topic the bag lacks is replaced by the
+            bag's only topic of that type (see :func:`resolve_topics`).
         required: ``Topics`` field names that must be present (besides those set explicitly).
 
     Returns:
-        The recording; ``metadata`` holds the folder's ``trial.json`` (``{}`` when none).
+        The recording; ``metadata`` holds the folder's ``trial.json`` (``{}`` when none), ``topics`` the
+        bag's topics and their types.
 
     Raises:
-        RecordingError: Unreadable bag, missing or mistyped topic, empty topic, or no GPS fix at all.
+        RecordingError: Unreadable bag, missing or mistyped topic, several candidates for a missing default
+            topic, empty topic, or no GPS fix at all.
     """
     path = Path(path)
     source = str(path)
@@ -291,7 +333,7 @@ def read_bag(path: str | Path, *, topics: Topics = DEFAULT_TOPICS, required: Col
         if "image" in chosen:
             images = BagImageSource(path, chosen["image"], reader.topics[chosen["image"]].msgcount)
     meta = read_trial_meta(path) if path.is_dir() else {}
-    return Recording(source=source, images=images, camera_info=camera_info, metadata=meta, **streams)
+    return Recording(source=source, images=images, camera_info=camera_info, metadata=meta, topics=available, **streams)
 
 
 def decode_compressed(msg: Any, grey: bool = False) -> np.ndarray:

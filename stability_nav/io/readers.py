@@ -228,8 +228,11 @@ def read_recording(
 
     Args:
         path: The recording.
-        topics: Topic per stream for bags. A topic that differs from the default, or a stream in
-            ``require``, must exist; other missing topics just leave their stream out. ``""`` skips a stream.
+        topics: Topic per stream for bags. A topic named explicitly (a non-default name, or
+            ``Topics.named(...)``) must exist. A default topic the bag lacks is replaced by the bag's only topic
+            of the stream's message type, with a note (a RecordingWarning); several such topics are an error;
+            with none, the stream is left out (an error for a stream in ``require``). ``""`` skips a stream.
+            See :mod:`stability_nav.topics`.
         imu_to_body: (3, 3) rotation IMU frame -> body frame, or text: an axis mapping ``"-z,-x,y"``,
             ``"rpy:90,0,-90"`` (degrees) or ``"auto"`` (align the mean accel with +z; roll and pitch only);
             None keeps the IMU frame. See :mod:`stability_nav.io.mounting`.
@@ -250,8 +253,8 @@ def read_recording(
     Raises:
         RecordingNotFoundError: ``path`` (or a pose / velocity source) does not exist.
         RecordingError: Unreadable or corrupt input (any back-end exception, with the file named), missing
-            topic or stream, NaN/inf samples or stamps, unsorted stamps, or an IMU rate off ``rate_hz``
-            without ``resample``.
+            topic or stream, several candidate topics for a missing default one, NaN/inf samples or stamps,
+            unsorted stamps, or an IMU rate off ``rate_hz`` without ``resample``.
         ConfigError: Malformed ``imu_to_body`` or unknown names in ``require``.
     """
     path = Path(path)
@@ -262,7 +265,8 @@ def read_recording(
     required = frozenset(_TOPIC_FIELD[n] for n in require if n in _TOPIC_FIELD and pose is None)
     rec = _read_raw(path, _Request(topics, required, video_start_ns), sort)
     if pose is not None:
-        rec = dataclasses.replace(rec, **{n: getattr(pose, n) for n in POSE_STREAMS if getattr(rec, n) is None})
+        filled = {n: getattr(pose, n) for n in POSE_STREAMS if getattr(rec, n) is None}
+        rec = dataclasses.replace(rec, **filled, topics={**pose.topics, **rec.topics})
     if velocity_source is not None:
         vel = _read_raw(Path(velocity_source), _Request(dataclasses.replace(secondary, camera_info="")), sort)
         rec = dataclasses.replace(rec, velocity=_velocity_of(vel))

@@ -75,7 +75,7 @@ def main(argv: list[str] | None = None) -> int:
         if type(err).__name__ == "NoArgsIsHelpError":  # bare `stability-nav`: the help, as click prints it
             print(err.format_message())
             return 2
-        where = f"stability-nav {err.ctx.info_name} --help" if err.ctx and err.ctx.parent else "stability-nav --help"
+        where = f"{err.ctx.command_path} --help" if err.ctx else "stability-nav --help"  # 'stability-nav rl train'
         return _error(f"{err.format_message().rstrip('.')} (see {where!r}).")
     except exc.ClickException as err:
         return _error(err.format_message())

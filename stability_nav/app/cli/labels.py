@@ -11,6 +11,11 @@ dataset (:func:`~stability_nav.estimator.labels.build.build_dataset`), prints th
 ``.npz`` atomically. ``dataset-stats dataset.npz`` prints the paper's Table I and writes the ground-truth figure
 (``--figure``, default ``<dataset stem>_gt.png`` beside the dataset; replaced if present).
 
+Topics (``--imu-topic``, ``--gps-topic``, ``--odom-topic``, ``--image-topic``, ``--camera-info-topic``): a
+bag's default topic (``/imu/data``, ``/gps/fix``, ``/odom``, ...) that is absent falls back to the bag's only
+topic of the stream's message type, with a ``note:`` naming it; several candidates are an ``ERROR:`` listing
+them; a topic named on the command line is never replaced (see :mod:`stability_nav.topics`).
+
 Bad input. Problems with the options or the output (unknown dictionary, ``--out`` exists without
 ``--overwrite``, clashing stems) stop the command before any work with one ``ERROR:`` line. A problem with
 one recording (unreadable or corrupt bag/video, missing topic, NaN samples, unsorted stamps, marker never
@@ -45,12 +50,29 @@ MarkerId = Annotated[Optional[int], ranged("marker_id", "ArUco marker id; defaul
 MarkerSize = Annotated[
     Optional[float], ranged("marker_size", "Marker side (m) for PnP distances; default: trial metadata.")
 ]
-ImageTopic = Annotated[Optional[str], typer.Option(help=f"Image topic (default {DEFAULT_TOPICS.image}).")]
-ImuTopic = Annotated[Optional[str], typer.Option(help=f"IMU topic (default {DEFAULT_TOPICS.imu}); '' skips it.")]
-GpsTopic = Annotated[Optional[str], typer.Option(help=f"GPS topic (default {DEFAULT_TOPICS.gps}); '' skips it.")]
-OdomTopic = Annotated[Optional[str], typer.Option(help=f"Odometry topic (default {DEFAULT_TOPICS.odom}); '' skips it.")]
+#: How a topic option's help ends: the fallback of a default topic the bag lacks (stability_nav.topics).
+_FALLBACK = "or, without it, the bag's only {} topic"
+ImageTopic = Annotated[
+    Optional[str],
+    typer.Option(help=f"Image topic (default {DEFAULT_TOPICS.image}, {_FALLBACK.format('image')}); '' skips it."),
+]
+ImuTopic = Annotated[
+    Optional[str],
+    typer.Option(help=f"IMU topic (default {DEFAULT_TOPICS.imu}, {_FALLBACK.format('Imu')}); '' skips it."),
+]
+GpsTopic = Annotated[
+    Optional[str],
+    typer.Option(help=f"GPS topic (default {DEFAULT_TOPICS.gps}, {_FALLBACK.format('NavSatFix')}); '' skips it."),
+]
+OdomTopic = Annotated[
+    Optional[str],
+    typer.Option(help=f"Odometry topic (default {DEFAULT_TOPICS.odom}, {_FALLBACK.format('Odometry')}); '' skips it."),
+]
 CameraInfoTopic = Annotated[
-    Optional[str], typer.Option(help=f"Camera info topic (default {DEFAULT_TOPICS.camera_info}); '' skips it.")
+    Optional[str],
+    typer.Option(
+        help=f"Camera info topic (default {DEFAULT_TOPICS.camera_info}, {_FALLBACK.format('CameraInfo')}); '' skips it."
+    ),
 ]
 ImuToBody = Annotated[
     Optional[str], typer.Option(help="IMU mounting: axis map 'x,-z,y', 'rpy:90,0,0' (deg) or 'auto'.")
@@ -184,7 +206,7 @@ def dataset(
         "seed": seed,
         "resample": resample,
         "pose_source": None if pose_source is None else str(pose_source),
-        **dataclasses.asdict(read.topics),
+        **read.topics.to_dict(),
         **dataclasses.asdict(marker),
     }
     with prepare_output(out, kind="file", overwrite=overwrite):

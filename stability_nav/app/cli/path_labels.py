@@ -1,7 +1,8 @@
 """``stability-nav label-path``: a thin command over :func:`stability_nav.estimator.path_labels.pipeline.label_paths`.
 
 ``label-path INPUT... --model default|PATH --out DIR`` reads each recording (the reader options of
-``dataset``: topics, ``--imu-to-body``, ``--resample``), slides the estimator along the drive (every
+``dataset``: topics, ``--imu-to-body``, ``--resample``; a default topic the bag lacks falls back to its only
+topic of that type, with a ``note:``, e.g. ``/fix`` for ``/gps/fix``), slides the estimator along the drive (every
 ``--stride`` IMU samples, scored in batches), and writes into ``DIR`` (all files appear together, or none):
 ``labels.parquet`` and ``labels.csv`` (one row per window: ``t, lat, lon, x, y, heading, speed, instability``,
 ``c3`` where a camera saw the marker; a window's pose is taken at its centre time), ``grid.npz`` (layers
@@ -11,7 +12,8 @@
 
 Bad input is one ``ERROR:`` line and nothing written: ``DIR`` holding results without ``--overwrite``, a model
 whose window spec is not 8 x 200 at 200 Hz, an IMU at another rate without ``--resample``, a recording with no
-pose source (GPS or odometry; ``--pose-source dead_reckoning`` for wheel-only runs), a drive in which the
+pose source (GPS or odometry; the error names the topic option that reads one the bag has, else
+``--pose-source dead_reckoning`` for wheel-only runs), a drive in which the
 robot never moved. With several inputs a failing recording is skipped (``skipped <input>: <reason>``) unless
 ``--strict``.
 """
