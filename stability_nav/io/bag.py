@@ -142,7 +142,8 @@ def _absent(name: str, topic: str, available: dict[str, str], source: str, requi
             f"{source}: the {name} topic {topic!r} is not in the bag, which has {stream_types(name)} "
             f"topic(s) {', '.join(map(repr, found))}; set {_choice(name)} to one of them"
         )
-    fix = "record it, or read it from another recording" if required else f"set {TOPIC_OPTIONS[name]} '' to skip it"
+    option = TOPIC_OPTIONS[name]
+    fix = f"this reading needs the {name} stream ({option} names its topic)" if required else f"{option} '' skips it"
     return RecordingError(
         f"{source}: the {name} topic {topic!r} is not in the bag, which has no {stream_types(name)} topic "
         f"(its topics: {format_topics(available)}); {fix}"

@@ -184,7 +184,7 @@ def _garbage_video(tmp: Path) -> Path:
 BAD_INPUTS: dict[str, tuple[Callable[[Path, Path], list], str]] = {
     "missing_topic": (
         lambda b, t: [b, "--imu-topic", "/nope"],
-        "'/nope' is not in the bag, which has '/camera/",
+        "'/nope' is not in the bag, which has sensor_msgs/msg/Imu topic(s) '/imu/data'",
     ),
     "marker_never_seen": (
         lambda b, t: [b, "--marker-id", "7"],

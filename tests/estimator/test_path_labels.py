@@ -257,6 +257,29 @@ def test_no_pose_source():
         label_drive(rec, FakeEstimator(), PathLabelConfig(velocity_source="wheel"))
 
 
+def test_no_pose_source_names_the_option_that_reads_an_unread_odometry_topic():
+    rec = drive(odom=False, wheel=True)
+    rec.topics = {"/jackal_velocity_controller/odom": "nav_msgs/msg/Odometry", "/imu/data": "sensor_msgs/msg/Imu"}
+    with pytest.raises(RecordingError, match=r"--odom-topic /jackal_velocity_controller/odom reads it\); or pass"):
+        label_drive(rec, FakeEstimator(), PathLabelConfig(velocity_source="wheel"))
+
+
+def test_missing_velocity_source_offers_only_what_the_recording_has():
+    from stability_nav.estimator.labels.velocity import missing_velocity_source
+
+    rec = drive(odom=True)
+    rec.topics = {"/fix": "sensor_msgs/msg/NavSatFix", "/odom": "nav_msgs/msg/Odometry"}
+    gps = str(missing_velocity_source(rec, "gps"))
+    assert "no GPS fixes: its sensor_msgs/msg/NavSatFix topic '/fix' was not read (--gps-topic /fix reads it)" in gps
+    assert "or use velocity_source='odom' (CLI --velocity-source odom)" in gps and "wheel" not in gps
+    rec = drive(odom=False, gps=True)
+    rec.topics = {"/jackal_velocity_controller/odom": "nav_msgs/msg/Odometry"}
+    odom = str(missing_velocity_source(rec, "odom"))
+    assert "--odom-topic /jackal_velocity_controller/odom reads it" in odom and "--velocity-source gps" in odom
+    bare = str(missing_velocity_source(drive(odom=False), "odom"))
+    assert "has no odometry, and no other velocity source either" in bare and "use velocity_source" not in bare
+
+
 def test_empty_drive():
     rec = drive(speed=0.0)
     with pytest.raises(LabelError, match="empty drive: the robot never moved"):

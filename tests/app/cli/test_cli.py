@@ -102,3 +102,16 @@ def test_dataset_command_runs_the_library_pipeline(monkeypatch, tmp_path, capsys
     assert len(calls) == 1 and sources == [rec] and cfg.window.stride == 50
     assert kw["balance"] is False and kw["seed"] == 3 and kw["config"]["stride"] == 50
     assert len(load_dataset(out)) == 2 and "wrote 2 windows" in capsys.readouterr().out
+
+
+@pytest.mark.parametrize(
+    ("args", "where"),
+    [
+        (["label-path", "--bogus"], "stability-nav label-path --help"),
+        (["costmap", "build", "--bogus"], "stability-nav costmap build --help"),
+        (["rl", "train", "--bogus"], "stability-nav rl train --help"),  # not the top-level `train`
+    ],
+)
+def test_usage_errors_point_at_the_help_of_the_command_that_failed(args, where, capsys):
+    assert main(args) == 2
+    assert f"(see {where!r})" in capsys.readouterr().err

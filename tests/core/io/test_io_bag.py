@@ -187,25 +187,26 @@ def test_explicit_missing_topic_lists_bag_topics(make_bag):
     path = make_bag("mcap")
     with pytest.raises(
         RecordingError,
-        match=r"imu topic '/imu/other' is not in the bag.*'/imu/data' \(sensor_msgs/msg/Imu\).*--imu-topic",
+        match=r"imu topic '/imu/other' is not in the bag, which has sensor_msgs/msg/Imu topic\(s\) '/imu/data'.*--imu",
     ):
         read_recording(path, topics=Topics(imu="/imu/other"))
 
 
 def test_required_default_topic_missing(make_bag):
     path = make_bag("mcap", lambda topics, f: topics.pop("/odom"))
-    with pytest.raises(RecordingError, match=r"odom topic '/odom' is not in the bag.*Topics\(odom=\.\.\.\)"):
+    with pytest.raises(RecordingError, match=r"odom topic '/odom' is not in the bag, which has no nav_msgs/.*--odom"):
         read_recording(path, require=["odom"])
 
 
-def test_default_topic_missing_is_optional_with_hint(make_bag):
+@pytest.mark.filterwarnings("ignore:.*dropped 2 of 10 GPS")
+def test_default_topic_missing_falls_back_to_the_only_topic_of_its_type(make_bag):
     def tweak(topics, f):
         topics["/fix"] = topics.pop("/gps/fix")
 
     path = make_bag("ros1", tweak)
-    with pytest.warns(RecordingWarning, match=r"no gps topic '/gps/fix'.*'/fix' has the right type"):
+    with pytest.warns(RecordingWarning, match=r"no /gps/fix in bag\d+\.bag; reading the only .*NavSatFix topic, /fix"):
         rec = read_recording(path)
-    assert rec.gps is None and rec.imu is not None
+    assert len(rec.gps.t_ns) == 8 and rec.imu is not None
     assert len(_read(path, topics=Topics(gps="/fix")).gps.t_ns) == 8
 
 
