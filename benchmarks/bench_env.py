@@ -1,4 +1,4 @@
-"""Benchmark of RoughTerrainNav-v0 (issue 8): env steps per second against raw ``mj_step`` of the same physics.
+"""Benchmark of RoughTerrainNav-v0: env steps per second against raw ``mj_step`` of the same physics.
 
 Measured in one run, interleaved in rounds (median over rounds) because other processes share the CPU:
 

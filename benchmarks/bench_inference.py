@@ -1,4 +1,4 @@
-"""Benchmark of the stability estimator networks (issue: estimator models, runtime and export; issue 8, item 2).
+"""Benchmark of the stability estimator networks, runtimes and exported graphs.
 
 Measures, in one run on this machine, per architecture (8 x 200 windows, 1 output):
 1. Parameters and Conv1d/Linear multiply-accumulates per window.

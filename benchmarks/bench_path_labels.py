@@ -1,4 +1,4 @@
-"""Benchmark of path labelling (issue 10): throughput on the real Husky bag.
+"""Benchmark of path labelling: throughput on the real Husky bag.
 
 The bag (``../shared/testdata/rosbag/husky_outdoor_gps.bag``) is a 394.5 s drive: 30 Hz IMU (resampled to
 200 Hz and rotated ``-z,-x,y``), 10 Hz odometry, 2.5 Hz GPS. Measured in one process, each stage as the

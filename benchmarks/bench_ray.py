@@ -1,4 +1,4 @@
-"""Scaling of the per-trial work from 1 to 2 workers: local process pool and a local Ray instance (issue 11).
+"""Scaling of the per-trial work from 1 to 2 workers: local process pool and a local Ray instance.
 
 One small grid (4 terrains x 1 speed x 1 run, 424x240 camera, marker ``--marker-distance`` m ahead) is recorded
 with ``simulate_grid`` four times, into fresh folders: ``jobs=1`` and ``jobs=2`` (process pool), then on a local

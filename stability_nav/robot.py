@@ -11,7 +11,7 @@ from dataclasses import asdict, dataclass, field, fields
 #: Exposure of the label camera (s): one frame period at 60 Hz, rounded to 0.1 ms. The D455's colour sensor
 #: (OV9782, global shutter) exposes for up to 1 / fps in auto-exposure (Luxonis' OV9782 page); the paper does
 #: not give its exposure. The longest one is the default because it is the one whose Table I lies closest to
-#: the paper's (experiments/paper_reproduction/calibration_notes.md, "The camera's exposure").
+#: the paper's (experiments/paper_reproduction/results.md, "The world").
 LABEL_CAMERA_EXPOSURE_S: float = 0.0167
 
 

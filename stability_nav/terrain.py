@@ -13,24 +13,22 @@ Why the default values are plausible (sources: ../shared/reference/terrain.md):
   level describes nothing finer, and a tyre envelops shorter undulations (Pacejka, *Tire and Vehicle
   Dynamics*, ch. 10). Extending the spectrum to the 5 cm grid's 10 cycles/m shook the simulated robot at
   walking speed as the paper's robot is not shaken (its 0.5 m/s C3 is almost always 0; see
-  ``experiments/paper_reproduction/calibration_notes.md``, probe_band). ``pavement`` is class B (64e-6 m^3,
+  ``experiments/paper_reproduction/results.md``, "The world"). ``pavement`` is class B (64e-6 m^3,
   "good road, pavement", ISO's w = 2). ``grass`` is the top of class D (2048e-6 m^3, "grass field",
   512-2048e-6 m^3) with the waviness measured on pasture, w = 1.6 (Wong, *Theory of Ground Vehicles*, table of
   terrain PSDs ``S = C_sp * Omega^-N`` after Van Deusen: pasture and ploughed field N = 1.6, highways
   N = 2.1): a field keeps more short-wavelength roughness (tufts, hummocks) than a road. ``dirt`` is the top
   of class E (8192e-6 m^3, "very poor, rough dirt track", 2048-8192e-6 m^3). ``dirt_rocks`` is
-  class-E-centre dirt (4096e-6 m^3) plus rocks. Grass and dirt were placed inside these sourced ranges by
-  ``experiments/paper_reproduction/probe_band.py`` (and ``calibrate_terrain.py`` before the band limit): each
-  one's C3 relative to dirt_rocks at the same speed against the same ratio of the paper's Table I
-  (``calibration_notes.md``). Within its sourced range, roughness moves C3; friction and contact softness
+  class-E-centre dirt (4096e-6 m^3) plus rocks. Grass and dirt sit inside these sourced ranges where each
+  one's C3 relative to dirt_rocks at the same speed matches the same ratio of the paper's Table I. Within its sourced range, roughness moves C3; friction and contact softness
   barely do.
 * Rocks: scattered stones 3-12 cm high (about a fifth to three quarters of the 0.165 m wheel radius),
   5-15 cm in radius, 1.5 per m^2 ("a few per square metre in rocky patches"), as heightfield bumps.
 * Potholes (:class:`PotholeSpec`): bowl-shaped pits sized by ASTM D6433's severity table (diameter 0.1-0.75 m,
   depth 13-50 mm at low and medium severity), at a density that is the site's. Plain class B pavement keeps C3
-  at 0, as do jointed slabs (``calibration_notes.md``); potholes are the sourced pavement defect that moves the
+  at 0, as do jointed slabs; potholes are the sourced pavement defect that moves the
   marker. The pavement class has medium ones at 0.03 per m^2, the density whose Table I lies closest to the
-  paper's (``table1_exposure_potholes_vs_paper.md``); the other classes have none.
+  paper's (``experiments/paper_reproduction/results.md``); the other classes have none.
 * Coulomb friction priors (tyre on surface): concrete 0.85, dirt 0.6, grass 0.36.
 * Compliance: MuJoCo contact ``solref = (timeconst, dampratio)`` on the terrain geom. Pavement keeps
   MuJoCo's default stiffness (0.02 s); loose dirt is softer (0.03 s); grass softest (0.05 s) with more

@@ -1,4 +1,4 @@
-"""The bad-input battery (issue 12): hostile but realistic misuse of every command and of the Python API.
+"""The bad-input battery: hostile but realistic misuse of every command and of the Python API.
 
 Every CLI case asserts exit status 2, exactly one ``ERROR:`` line naming the real problem, no traceback and
 nothing written (the working folder is as before, no empty folder left). Every API case asserts the

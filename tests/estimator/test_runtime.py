@@ -339,7 +339,7 @@ def test_inconsistent_clamp_bounds_are_model_errors(ckpt_path, tmp_path, low, hi
 
 
 def test_no_velocity_checkpoint_scores_raw_windows_as_trained(no_velocity_path) -> None:
-    """predict, predict_one and the stream apply the checkpoint's ablation themselves (issue 7)."""
+    """predict, predict_one and the stream apply the checkpoint's ablation themselves."""
     est = StabilityEstimator.from_checkpoint(no_velocity_path)
     x = _raw(6, seed=11)
     expected = _reference_scores(no_velocity_path, x, NO_VELOCITY)
