@@ -1,9 +1,10 @@
 """Warm-starting PPO from demonstrations of a scripted go-to-goal controller (behaviour cloning).
 
 PPO from a random initialisation needs of the order of 10^5 env steps before it reliably reaches goals on
-RoughTerrainNav-v0 (experiments/rl/results.md, "Reading these numbers"), which is hours per run on one CPU core. Both arms of the RL
-experiment therefore start from the same kind of policy: one that already drives to the goal, cloned from
-:class:`GoalSeeker`. PPO then only has to learn how the cost changes *how* it drives (speed, route).
+RoughTerrainNav-v0 (experiments/rl/results.md, "Reading these numbers"), which is hours per run on one CPU
+core. Both arms of the RL experiment therefore start from the same kind of policy: one that already drives to
+the goal, cloned from :class:`GoalSeeker`. PPO then only has to learn how the cost changes *how* it drives
+(speed, route).
 
 >>> demos = collect_demonstrations(env, GoalSeeker(), episodes=24, rng=np.random.default_rng(0))
 >>> warm_start(model, demos, cost_weight=0.2, gamma=0.99, vec_normalize=venv)   # actor + critic + obs stats

@@ -20,8 +20,8 @@ Why the default values are plausible (sources: ../shared/reference/terrain.md):
   N = 2.1): a field keeps more short-wavelength roughness (tufts, hummocks) than a road. ``dirt`` is the top
   of class E (8192e-6 m^3, "very poor, rough dirt track", 2048-8192e-6 m^3). ``dirt_rocks`` is
   class-E-centre dirt (4096e-6 m^3) plus rocks. Grass and dirt sit inside these sourced ranges where each
-  one's C3 relative to dirt_rocks at the same speed matches the same ratio of the paper's Table I. Within its sourced range, roughness moves C3; friction and contact softness
-  barely do.
+  one's C3 relative to dirt_rocks at the same speed matches the same ratio of the paper's Table I. Within its
+  sourced range, roughness moves C3; friction and contact softness barely do.
 * Rocks: scattered stones 3-12 cm high (about a fifth to three quarters of the 0.165 m wheel radius),
   5-15 cm in radius, 1.5 per m^2 ("a few per square metre in rocky patches"), as heightfield bumps.
 * Potholes (:class:`PotholeSpec`): bowl-shaped pits sized by ASTM D6433's severity table (diameter 0.1-0.75 m,
