@@ -9,8 +9,9 @@ until one of these names is used):
 
 - :class:`StabilityEstimator`, :class:`StreamingEstimator`, :func:`load_default`: running a model
   (:mod:`stability_nav.estimator.runtime`).
-- :class:`Checkpoint`, :class:`InputTransform`, :func:`load_checkpoint`, :func:`save_checkpoint`: the
-  checkpoint file and its input contract (:mod:`stability_nav.estimator.checkpoint`).
+- :class:`Checkpoint`, :func:`load_checkpoint`, :func:`save_checkpoint`: the checkpoint file
+  (:mod:`stability_nav.estimator.checkpoint`); :class:`InputTransform`, its input contract
+  (:mod:`stability_nav.estimator.transform`).
 - :func:`export_onnx`, :func:`export_torchscript`: exported graphs (:mod:`stability_nav.estimator.export`).
 """
 
@@ -24,7 +25,7 @@ _EXPORTS: dict[str, str] = {
     "StreamingEstimator": "runtime",
     "load_default": "runtime",
     "Checkpoint": "checkpoint",
-    "InputTransform": "checkpoint",
+    "InputTransform": "transform",
     "load_checkpoint": "checkpoint",
     "save_checkpoint": "checkpoint",
     "export_onnx": "export",

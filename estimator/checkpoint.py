@@ -42,6 +42,7 @@ import torch
 from stability_nav import __version__
 from stability_nav.errors import CheckpointNotFoundError, ModelError
 from stability_nav.estimator.models import ARCHITECTURES, EstimatorNet, MeanEnsemble, build_model
+from stability_nav.estimator.transform import InputTransform, input_module
 from stability_nav.io.atomic import atomic_open
 from stability_nav.spec import IMU_CHANNELS, WINDOW_SPEC, WindowSpec
 
@@ -56,110 +57,6 @@ PRETRAIN_SPEC = dataclasses.replace(WINDOW_SPEC, channels=IMU_CHANNELS)
 
 #: Tasks a checkpoint can be trained for.
 TASKS = ("stability", "velocity", "velocity_stats")
-
-#: The velocity channels of a window (zeroed by the no-velocity ablation).
-VELOCITY_CHANNEL_NAMES: tuple[str, ...] = ("vx", "vy")
-
-
-@dataclass(frozen=True)
-class InputTransform:
-    """What a model's training windows were made of, applied to raw windows before normalisation.
-
-    Attributes:
-        zero_channels: Names of channels set to 0 before normalisation (the no-velocity ablation:
-            ``("vx", "vy")``); empty for none.
-        velocity_source: How the training windows' vx, vy were measured (``"gps"``, ``"odom"``, ``"wheel"``
-            of :data:`stability_nav.estimator.labels.windows.VELOCITY_SOURCES`), or None when unknown or
-            zeroed. Informational: feed velocities measured the same way.
-        clip_low: (C,) per-channel lower bounds (input units) that windows are clamped to after zeroing, or
-            empty for no clamp; with ``clip_high``, the robust range of the training windows
-            (:func:`~stability_nav.estimator.train.input_range`), so the network is not asked to extrapolate
-            far beyond the IMU amplitudes it was trained on (e.g. rock impacts after training on grass and
-            dirt). A run-time guard: the training windows themselves are not clamped.
-        clip_high: (C,) per-channel upper bounds (input units), empty with ``clip_low``.
-    """
-
-    zero_channels: tuple[str, ...] = ()
-    velocity_source: str | None = None
-    clip_low: tuple[float, ...] = ()
-    clip_high: tuple[float, ...] = ()
-
-    @property
-    def is_identity(self) -> bool:
-        """True when windows go to the normalisation unchanged."""
-        return not self.zero_channels and not self.clips
-
-    @property
-    def clips(self) -> bool:
-        """True when windows are clamped to per-channel bounds."""
-        return bool(self.clip_low) or bool(self.clip_high)
-
-    def clip_bounds(self, spec: WindowSpec = WINDOW_SPEC) -> tuple[np.ndarray, np.ndarray]:
-        """(C,) float32 lower and upper bounds (``-inf`` / ``inf`` without a clamp).
-
-        Raises:
-            ModelError: Bounds of the wrong length, not finite, or low > high.
-        """
-        n = spec.n_channels
-        if not self.clips:
-            return np.full(n, -np.inf, np.float32), np.full(n, np.inf, np.float32)
-        low, high = np.asarray(self.clip_low, np.float32), np.asarray(self.clip_high, np.float32)
-        if low.shape != (n,) or high.shape != (n,):
-            raise ModelError(
-                f"Input clamp bounds have {low.size} and {high.size} values for a window spec of {n} channels "
-                f"({list(spec.channels)}); the checkpoint is inconsistent, re-train it."
-            )
-        if not (np.all(np.isfinite(low)) and np.all(np.isfinite(high)) and np.all(low <= high)):
-            raise ModelError(
-                f"Input clamp bounds low {low.tolist()!r} / high {high.tolist()!r} must be finite with low <= high; "
-                "the checkpoint is inconsistent, re-train it."
-            )
-        return low, high
-
-    def keep_mask(self, spec: WindowSpec = WINDOW_SPEC) -> np.ndarray:
-        """(C,) float32: 1 for channels passed through, 0 for zeroed ones.
-
-        Raises:
-            ModelError: A zeroed channel is not in ``spec``.
-        """
-        unknown = [c for c in self.zero_channels if c not in spec.channels]
-        if unknown:
-            raise ModelError(
-                f"Input transform zeroes channels {unknown!r} that the window spec lacks "
-                f"({list(spec.channels)}); the checkpoint is inconsistent, re-train it."
-            )
-        return np.array([0.0 if c in self.zero_channels else 1.0 for c in spec.channels], np.float32)
-
-    def apply(self, windows: np.ndarray, spec: WindowSpec = WINDOW_SPEC) -> np.ndarray:
-        """A transformed copy of (N, C, L) raw windows (zeroed channels set to 0, then clamped)."""
-        out = np.array(windows, copy=True)
-        out[:, self.keep_mask(spec) == 0, :] = 0.0
-        if self.clips:
-            low, high = self.clip_bounds(spec)
-            np.clip(out, low[None, :, None], high[None, :, None], out=out)
-        return out
-
-    def to_dict(self) -> dict:
-        clip = {k: [float(v) for v in getattr(self, k)] if self.clips else None for k in ("clip_low", "clip_high")}
-        return {"zero_channels": list(self.zero_channels), "velocity_source": self.velocity_source} | clip
-
-    @classmethod
-    def from_dict(cls, raw: dict | None) -> InputTransform:
-        """Read :meth:`to_dict` output; None (a schema-1 checkpoint) is the identity transform."""
-        if raw is None:
-            return cls()
-        source = raw.get("velocity_source")
-        low, high = raw.get("clip_low"), raw.get("clip_high")  # absent before schema 4
-        return cls(
-            tuple(str(c) for c in raw["zero_channels"]),
-            None if source is None else str(source),
-            () if low is None else tuple(float(v) for v in low),
-            () if high is None else tuple(float(v) for v in high),
-        )
-
-
-#: The no-velocity ablation: vx, vy zeroed.
-NO_VELOCITY = InputTransform(zero_channels=VELOCITY_CHANNEL_NAMES)
 
 
 @dataclass
@@ -216,8 +113,6 @@ class Checkpoint:
             ModelError: The weights do not fit the architecture.
         """
         if self.members:
-            from stability_nav.estimator.runtime import input_module
-
             return MeanEnsemble(
                 [input_module(m.build_model(), m.mean, m.std, m.input_transform, m.spec) for m in self.members]
             ).eval()

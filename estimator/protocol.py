@@ -18,11 +18,12 @@ import numpy as np
 
 from stability_nav.errors import DatasetError
 from stability_nav.estimator.baselines import BASELINES
-from stability_nav.estimator.checkpoint import NO_VELOCITY, Checkpoint, InputTransform
+from stability_nav.estimator.checkpoint import Checkpoint
 from stability_nav.estimator.labels.dataset import Dataset, balance_speeds, leave_one_terrain_out, stratified_split
 from stability_nav.estimator.regression_metrics import group_table, regression_metrics
 from stability_nav.estimator.runtime import StabilityEstimator
 from stability_nav.estimator.train import Pretrained, TrainConfig, TrainResult, finetune_c3, input_range
+from stability_nav.estimator.transform import NO_VELOCITY, InputTransform
 from stability_nav.io.atomic import atomic_open
 
 

@@ -7,7 +7,7 @@
 ...     score = stream.push(sample)          # None until the first full window
 
 Inputs are raw windows in WINDOW_SPEC units and order; the checkpoint's input transform (e.g. the zeroed
-velocity channels of the no-velocity ablation, :class:`~stability_nav.estimator.checkpoint.InputTransform`)
+velocity channels of the no-velocity ablation, :class:`~stability_nav.estimator.transform.InputTransform`)
 and its normalisation are applied inside, by every method and by the exported graphs.
 Back ends (``backend=``): ``"torch"`` runs the PyTorch module (the reference); ``"onnx"`` exports it once,
 in memory, to the fused graph of :mod:`stability_nav.estimator.export` and runs ONNX Runtime (same scores to
@@ -34,8 +34,9 @@ import torch
 from torch import nn
 
 from stability_nav.errors import ConfigError, ModelError
-from stability_nav.estimator.checkpoint import Checkpoint, InputTransform, load_checkpoint
-from stability_nav.estimator.models import NormalizedModel, validate_windows
+from stability_nav.estimator.checkpoint import Checkpoint, load_checkpoint
+from stability_nav.estimator.models import validate_windows
+from stability_nav.estimator.transform import InputTransform, input_module
 from stability_nav.spec import CHANNEL_LIMITS, WINDOW_SPEC, WindowSpec
 
 #: Shipped weights, relative to the ``stability_nav.estimator`` package.
@@ -44,54 +45,6 @@ DEFAULT_WEIGHTS = "weights/default.pt"
 #: Inference back ends: ``"torch"`` (PyTorch eager, the reference), ``"onnx"`` (ONNX Runtime on the fused
 #: graph of :mod:`stability_nav.estimator.export`), ``"auto"`` (``"onnx"`` where onnxruntime is installed).
 BACKENDS: tuple[str, ...] = ("auto", "torch", "onnx")
-
-
-class TransformedModel(NormalizedModel):
-    """``model((clamp(x * keep, low, high) - mean) / std)``: a checkpoint's input transform and normalisation in
-    the graph.
-
-    Args:
-        model: Network on normalised windows.
-        mean: (C,) per-channel mean in input units.
-        std: (C,) per-channel std (> 0) in input units.
-        keep: (C,) 1 for channels passed through, 0 for channels the model was trained with zeroed.
-        low: (C,) per-channel lower clamp bound in input units (None: ``-inf``, no clamp).
-        high: (C,) per-channel upper clamp bound in input units (None: ``inf``).
-    """
-
-    def __init__(
-        self,
-        model: nn.Module,
-        mean: np.ndarray,
-        std: np.ndarray,
-        keep: np.ndarray,
-        low: np.ndarray | None = None,
-        high: np.ndarray | None = None,
-    ) -> None:
-        super().__init__(model, mean, std)
-        n = len(np.asarray(keep))
-        self.clips = low is not None or high is not None
-        low = np.full(n, -np.inf) if low is None else low
-        high = np.full(n, np.inf) if high is None else high
-        for name, vec in (("keep", keep), ("low", low), ("high", high)):
-            self.register_buffer(name, torch.as_tensor(np.asarray(vec, np.float32)).reshape(1, -1, 1).clone())
-
-    def forward(self, x: torch.Tensor) -> torch.Tensor:
-        """``(B, C, L)`` raw windows -> ``(B, n_outputs)``."""
-        x = x * self.keep
-        if self.clips:
-            x = torch.minimum(torch.maximum(x, self.low), self.high)
-        return self.model((x - self.mean) / self.std)
-
-
-def input_module(
-    model: nn.Module, mean: np.ndarray, std: np.ndarray, transform: InputTransform, spec: WindowSpec = WINDOW_SPEC
-) -> NormalizedModel:
-    """The module on raw windows: a :class:`NormalizedModel`, or a :class:`TransformedModel` when needed."""
-    if transform.is_identity:
-        return NormalizedModel(model, mean, std).eval()
-    low, high = transform.clip_bounds(spec) if transform.clips else (None, None)
-    return TransformedModel(model, mean, std, transform.keep_mask(spec), low, high).eval()
 
 
 class StabilityEstimator:
@@ -398,6 +351,8 @@ def load_default(num_threads: int | None = None, backend: str = "auto") -> Stabi
         )
     with importlib.resources.as_file(ref) as path:
         return StabilityEstimator.from_checkpoint(path, num_threads=num_threads, backend=backend)
+
+
 def check_window_spec(spec: WindowSpec, expected: WindowSpec = WINDOW_SPEC, where: str = "the simulated IMU") -> None:
     """Refuse an estimator whose window spec (rate, channels) differs from the windows ``where`` gives.
 
@@ -440,5 +395,3 @@ def resolve_estimator(estimator, num_threads: int | None = 1, expected_spec: Win
     if expected_spec is not None:
         check_window_spec(est.spec, expected_spec)
     return est
-
-

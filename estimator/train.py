@@ -42,7 +42,6 @@ from stability_nav.estimator.baselines import FEATURE_NAMES, window_features
 from stability_nav.estimator.checkpoint import (
     PRETRAIN_SPEC,
     Checkpoint,
-    InputTransform,
     checkpoint_from_model,
     load_checkpoint,
 )
@@ -54,6 +53,7 @@ from stability_nav.estimator.models import (
     validate_windows,
     widen_stem,
 )
+from stability_nav.estimator.transform import InputTransform
 from stability_nav.limits import check_setting
 from stability_nav.spec import MIRROR_CHANNELS, WINDOW_SPEC
 
@@ -131,7 +131,7 @@ class TrainConfig:
             validation loss of single epochs is noisy (a few hundred windows): it can pick an early epoch.
         input_clip_percentile: If given (in [50, 100] %), the checkpoint clamps run-time windows to the training
             windows' per-channel ``100 - p`` .. ``p`` percentiles (:func:`input_range`, recorded in its
-            :class:`~stability_nav.estimator.checkpoint.InputTransform`); None (the paper's) clamps nothing.
+            :class:`~stability_nav.estimator.transform.InputTransform`); None (the paper's) clamps nothing.
             Training itself is unchanged. A network that learned "more shaking, higher C3" on grass and dirt
             extrapolates that line to the 2-3x larger accelerations of rock impacts; clamped at 99.9 % it
             over-predicts held-out dirt with rocks far less (``experiments/generalisation``).

@@ -85,7 +85,7 @@ def test_export_errors(tmp_path) -> None:
 @pytest.mark.parametrize(("keep_velocity", "clamp"), [(True, False), (False, False), (True, True), (False, True)])
 def test_fused_graph_equals_the_reference(keep_velocity: bool, clamp: bool, tmp_path) -> None:
     from stability_nav.estimator.export import FusedIMUNet, fused_module
-    from stability_nav.estimator.runtime import TransformedModel
+    from stability_nav.estimator.transform import TransformedModel
 
     model = _model("imunet", "identity")
     keep = np.ones(8, np.float32) if keep_velocity else np.array([1, 1, 1, 1, 1, 1, 0, 0], np.float32)
@@ -123,7 +123,7 @@ def test_fused_graph_of_an_ensemble_fuses_every_member(tmp_path) -> None:
 def test_torchscript_of_an_ensemble_of_clamped_members(tmp_path) -> None:
     """The shipped default's form: an ensemble whose members clamp their inputs; TorchScript and ONNX alike."""
     from stability_nav.estimator.models import MeanEnsemble
-    from stability_nav.estimator.runtime import TransformedModel
+    from stability_nav.estimator.transform import TransformedModel
 
     keep = np.ones(8, np.float32)
     members = [TransformedModel(_model("imunet"), MEAN, STD * s, keep, MEAN - STD, MEAN + STD).eval() for s in (1, 2)]

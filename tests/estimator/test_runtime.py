@@ -16,15 +16,14 @@ from stability_nav.errors import ModelError
 from stability_nav.estimator import runtime
 from stability_nav.estimator.checkpoint import (
     CHECKPOINT_SCHEMA,
-    NO_VELOCITY,
     PRETRAIN_SPEC,
-    InputTransform,
     checkpoint_from_model,
     load_checkpoint,
     save_checkpoint,
 )
 from stability_nav.estimator.models import build_model
 from stability_nav.estimator.runtime import StabilityEstimator, load_default
+from stability_nav.estimator.transform import NO_VELOCITY, InputTransform
 from stability_nav.spec import CHANNELS, WINDOW_SPEC
 from stability_nav.terrain import TERRAIN_NAMES
 
