@@ -38,10 +38,9 @@ from typing import Any
 
 import numpy as np
 
-from stability_nav.errors import ConfigError
+from stability_nav.errors import ConfigError, PlanningError
 from stability_nav.maps import TerrainMap
 from stability_nav.planners.costmap import StabilityCostmap
-from stability_nav.planners.errors import PlanningError
 from stability_nav.planners.plan import PlannerConfig, PlanResult
 from stability_nav.recording import Recording
 from stability_nav.robot import RobotParams

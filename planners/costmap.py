@@ -29,11 +29,10 @@ from pathlib import Path
 
 import numpy as np
 
-from stability_nav.errors import ConfigError
+from stability_nav.errors import ConfigError, CostmapError, PlanningError
 from stability_nav.grid import Grid, check_frame, world_to_cell
 from stability_nav.io.atomic import atomic_open
 from stability_nav.maps import TerrainMap
-from stability_nav.planners.errors import CostmapError, PlanningError
 from stability_nav.planners.table import InstabilityTable
 
 UNKNOWN_POLICIES = ("untraversable", "optimistic", "pessimistic")

@@ -23,8 +23,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from stability_nav.errors import PlanningError
 from stability_nav.planners.costmap import StabilityCostmap, UnknownPolicy
-from stability_nav.planners.errors import PlanningError
 
 #: Pieces of a segment shorter than this fraction of it (rounding at cell corners) are ignored.
 _T_EPS = 1e-9

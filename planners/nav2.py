@@ -20,10 +20,10 @@ from pathlib import Path
 
 import numpy as np
 
+from stability_nav.errors import PlanningError
 from stability_nav.grid import nav2_cost_values, write_map_server
 from stability_nav.io.atomic import atomic_path
 from stability_nav.planners.costmap import StabilityCostmap, UnknownPolicy
-from stability_nav.planners.errors import PlanningError
 
 
 def costmap_values(costmap: StabilityCostmap, threshold: float, unknown: UnknownPolicy = "untraversable") -> np.ndarray:

@@ -20,8 +20,8 @@ from dataclasses import asdict, dataclass, field
 import numpy as np
 from scipy import ndimage
 
+from stability_nav.errors import PlanningError
 from stability_nav.planners.costmap import StabilityCostmap, UnknownPolicy, check_threshold
-from stability_nav.planners.errors import PlanningError
 from stability_nav.planners.field import CostField
 from stability_nav.robot import RobotParams
 

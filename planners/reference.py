@@ -17,7 +17,7 @@ import numpy as np
 from scipy.sparse import csr_matrix
 from scipy.sparse.csgraph import dijkstra
 
-from stability_nav.planners.errors import PlanningError
+from stability_nav.errors import PlanningError
 from stability_nav.planners.field import CostField, segment_cells_grid
 
 _OFFSETS = {

@@ -20,10 +20,9 @@ import json
 import os
 from pathlib import Path
 
-from stability_nav.errors import OutputExistsError
+from stability_nav.errors import CostmapError, OutputExistsError
 from stability_nav.io.atomic import atomic_path
 from stability_nav.planners.costmap import StabilityCostmap
-from stability_nav.planners.errors import CostmapError
 
 PLAN_OUTPUTS = (
     "plan.json",

@@ -25,8 +25,8 @@ from pathlib import Path
 
 import numpy as np
 
+from stability_nav.errors import CostmapError
 from stability_nav.io.atomic import atomic_path
-from stability_nav.planners.errors import CostmapError
 from stability_nav.spec import WINDOW_SPEC
 
 TABLE_FORMAT = "stability_nav.instability_table/1"

@@ -1,6 +1,7 @@
 """Error types of stability-nav.
 
-Every user-facing error derives from :class:`StabilityNavError`; the CLI catches exactly these, prints
+Every user-facing error derives from :class:`StabilityNavError` and is defined here, whichever layer raises it
+(the planners' :class:`CostmapError` and :class:`PlanningError` too); the CLI catches exactly these, prints
 ``ERROR: <message>`` on one line and exits non-zero. Messages name the problem and the fix.
 
 Each class also derives from the built-in exception of the same meaning, so code that knows nothing of
@@ -14,6 +15,8 @@ class                        built-in                raised for
 :class:`LabelError`          ``ValueError``          C3 labelling cannot proceed on this input
 :class:`DatasetError`        ``ValueError``          a dataset that cannot be built or read (shape, schema)
 :class:`ModelError`          ``ValueError``          a model, checkpoint or window batch of the wrong shape/spec
+:class:`CostmapError`        ``ValueError``          a cost map or instability table that is invalid (a ConfigError)
+:class:`PlanningError`       ``ValueError``          a planning request that cannot be planned (a ConfigError)
 :class:`MissingFileError`    ``FileNotFoundError``   a path the caller named does not exist
 :class:`OutputExistsError`   ``FileExistsError``     the output already holds results and no overwrite was asked
 :class:`OutputBusyError`     ``BlockingIOError``     another run is writing into the same output (its lock is held)
@@ -82,3 +85,11 @@ class CheckpointNotFoundError(ModelError, MissingFileError):
 
 class ConfigFileNotFoundError(ConfigError, MissingFileError):
     """A configuration file named (e.g. a terrain spec) does not exist."""
+
+
+class CostmapError(ConfigError):
+    """A cost map (file or array) or an instability table is invalid: shapes, ranges, speeds, classes."""
+
+
+class PlanningError(ConfigError):
+    """A planning request is invalid: start or goal outside the map or untraversable, bad threshold or planner."""

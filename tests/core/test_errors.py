@@ -2,7 +2,9 @@
 
 from __future__ import annotations
 
+import ast
 import pickle
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -20,6 +22,8 @@ BUILTIN = {
     errors.MissingFileError: FileNotFoundError,
     errors.OutputExistsError: FileExistsError,
     errors.RenderError: RuntimeError,
+    errors.CostmapError: ValueError,
+    errors.PlanningError: ValueError,
 }
 
 #: Missing-file errors: each is its domain's error and a FileNotFoundError.
@@ -96,3 +100,23 @@ def test_a_folder_where_a_file_is_expected_is_not_reported_missing(tmp_path):
     with pytest.raises(errors.ModelError, match="is a folder") as info:
         load_checkpoint(tmp_path)
     assert not isinstance(info.value, FileNotFoundError)
+
+
+def _exception_classes(path: Path) -> list[str]:
+    """Names of the classes in ``path`` whose bases name an error or exception."""
+    tree = ast.parse(path.read_text())
+    return [
+        node.name
+        for node in ast.walk(tree)
+        if isinstance(node, ast.ClassDef) and any(ast.unparse(b).endswith(("Error", "Exception")) for b in node.bases)
+    ]
+
+
+def test_every_project_error_is_defined_in_the_core_errors_module() -> None:
+    root = Path(__file__).parents[2]
+    sources = [p for d in ("stability_nav", "estimator", "envs", "planners", "rl") for p in (root / d).rglob("*.py")]
+    core = root / "stability_nav" / "errors.py"
+    elsewhere = {str(p.relative_to(root)): _exception_classes(p) for p in sources if p != core}
+    assert {k: v for k, v in elsewhere.items() if v} == {}
+    for name in _exception_classes(core):
+        assert issubclass(getattr(errors, name), errors.StabilityNavError), name

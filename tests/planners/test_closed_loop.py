@@ -7,7 +7,7 @@ import math
 import numpy as np
 import pytest
 
-from stability_nav.errors import ConfigError
+from stability_nav.errors import ConfigError, PlanningError
 from stability_nav.estimator.path_labels.table import DriveLabeller
 from stability_nav.maps import TerrainMap, generate_terrain_map
 from stability_nav.planners.closed_loop import (
@@ -18,7 +18,6 @@ from stability_nav.planners.closed_loop import (
     straight_plan,
 )
 from stability_nav.planners.costmap import StabilityCostmap
-from stability_nav.planners.errors import PlanningError
 from stability_nav.planners.plan import PlanResult
 from stability_nav.planners.table import provisional_table
 

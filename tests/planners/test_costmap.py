@@ -7,9 +7,9 @@ import json
 import numpy as np
 import pytest
 
+from stability_nav.errors import CostmapError, PlanningError
 from stability_nav.maps import generate_terrain_map
 from stability_nav.planners.costmap import StabilityCostmap
-from stability_nav.planners.errors import CostmapError, PlanningError
 from stability_nav.planners.table import InstabilityTable, provisional_table, table_from_windows
 
 

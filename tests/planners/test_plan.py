@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 from conftest import block_costmap
 
-from stability_nav.planners.errors import PlanningError
+from stability_nav.errors import PlanningError
 from stability_nav.planners.field import CostField
 from stability_nav.planners.plan import PlannerConfig, plan, velocity_profile
 

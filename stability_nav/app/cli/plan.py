@@ -77,7 +77,7 @@ def costmap_build(
     overwrite: Annotated[bool, typer.Option(help="Replace an existing --out.")] = False,
 ) -> None:
     """Make a stability cost map from a terrain map and an instability table, or from path labels."""
-    from stability_nav.planners.errors import CostmapError
+    from stability_nav.errors import CostmapError
     from stability_nav.planners.run import build_costmap
 
     speed_list = None
