@@ -7,7 +7,8 @@ until one of these names is used):
 >>> est = load_default()                      # the shipped weights
 >>> scores = est.predict(windows)             # (N, 8, 200) raw windows -> (N,) float32 in [0, 1]
 
-- :class:`StabilityEstimator`, :class:`StreamingEstimator`, :func:`load_default`: running a model
+- :class:`StabilityEstimator`, :class:`StreamingEstimator`, :func:`load_default`, :func:`default_weights_path`,
+  :func:`resolve_estimator`: running a model, the shipped weights and what an ``estimator=`` argument names
   (:mod:`stability_nav.estimator.runtime`).
 - :class:`Checkpoint`, :func:`load_checkpoint`, :func:`save_checkpoint`: the checkpoint file
   (:mod:`stability_nav.estimator.checkpoint`); :class:`InputTransform`, its input contract
@@ -24,6 +25,8 @@ _EXPORTS: dict[str, str] = {
     "StabilityEstimator": "runtime",
     "StreamingEstimator": "runtime",
     "load_default": "runtime",
+    "default_weights_path": "runtime",
+    "resolve_estimator": "runtime",
     "Checkpoint": "checkpoint",
     "InputTransform": "transform",
     "load_checkpoint": "checkpoint",

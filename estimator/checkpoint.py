@@ -44,6 +44,7 @@ from stability_nav.errors import CheckpointNotFoundError, ModelError
 from stability_nav.estimator.models import ARCHITECTURES, EstimatorNet, MeanEnsemble, build_model
 from stability_nav.estimator.transform import InputTransform, input_module
 from stability_nav.io.atomic import atomic_open
+from stability_nav.io.jsonio import to_jsonable
 from stability_nav.spec import IMU_CHANNELS, WINDOW_SPEC, WindowSpec
 
 CHECKPOINT_FORMAT = "stability_nav.estimator.checkpoint"
@@ -194,20 +195,18 @@ def ensemble_checkpoint(
 
 
 def _plain(value: object) -> object:
-    """Convert numpy scalars/arrays, tuples and Paths to JSON-like plain types (weights_only-safe)."""
-    if isinstance(value, dict):
-        return {str(k): _plain(v) for k, v in value.items()}
-    if isinstance(value, (list, tuple)):
-        return [_plain(v) for v in value]
-    if isinstance(value, np.ndarray):
-        return value.tolist()
-    if isinstance(value, np.generic):
-        return value.item()
-    if isinstance(value, Path):
-        return str(value)
-    if value is None or isinstance(value, (bool, int, float, str)):
-        return value
-    raise ModelError(f"Checkpoint metadata value {value!r} is not a plain type; pass numbers, strings, lists or dicts.")
+    """``value`` as plain types (weights_only-safe): :func:`~stability_nav.io.jsonio.to_jsonable`.
+
+    Raises:
+        ModelError: A value that is not a number, string, list, dict, numpy value or Path.
+    """
+    try:
+        return to_jsonable(value)
+    except TypeError as err:
+        raise ModelError(
+            f"Checkpoint metadata holds a value that is not a plain type ({err}); pass numbers, strings, lists "
+            "or dicts."
+        ) from err
 
 
 def _to_dict(ckpt: Checkpoint) -> dict:

@@ -337,20 +337,32 @@ def _cached_onnx(path: str, mtime_ns: int, size: int) -> bytes:
     return export.onnx_bytes(module, fused=True)
 
 
-def load_default(num_threads: int | None = None, backend: str = "auto") -> StabilityEstimator:
-    """Load the shipped weights ``stability_nav/estimator/weights/default.pt``.
+def default_weights_path(must_exist: bool = True) -> Path:
+    """The file of the shipped weights, ``stability_nav/estimator/weights/default.pt`` (:data:`DEFAULT_WEIGHTS` in
+    the installed package folder; the package installs as files, not as a zip).
+
+    Args:
+        must_exist: Refuse a package without the file (False: where it goes, for shipping).
 
     Raises:
-        ModelError: The package ships no trained weights yet (or they are invalid).
+        ModelError: The package ships no trained weights yet (with ``must_exist``).
     """
     ref = importlib.resources.files("stability_nav.estimator").joinpath(DEFAULT_WEIGHTS)
-    if not ref.is_file():
+    if must_exist and not ref.is_file():
         raise ModelError(
             f"No default weights at {str(ref)!r}: they have not been trained yet; run the "
             "training pipeline (stability-nav train) or pass a checkpoint path."
         )
-    with importlib.resources.as_file(ref) as path:
-        return StabilityEstimator.from_checkpoint(path, num_threads=num_threads, backend=backend)
+    return Path(str(ref))
+
+
+def load_default(num_threads: int | None = None, backend: str = "auto") -> StabilityEstimator:
+    """Load the shipped weights (:func:`default_weights_path`).
+
+    Raises:
+        ModelError: The package ships no trained weights yet (or they are invalid).
+    """
+    return StabilityEstimator.from_checkpoint(default_weights_path(), num_threads=num_threads, backend=backend)
 
 
 def check_window_spec(spec: WindowSpec, expected: WindowSpec = WINDOW_SPEC, where: str = "the simulated IMU") -> None:

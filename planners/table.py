@@ -150,17 +150,18 @@ def table_from_windows(windows: dict[tuple[str, float], np.ndarray], estimator=N
             while driving that class at that speed, cut by the estimator's own windowing
             (``stability_nav.estimator.labels.windows.make_windows(recording).X``; see
             ``experiments/planner/instability_table.py``). Every class needs every speed.
-        estimator: Anything with ``predict((N, 8, 200)) -> (N,)`` in [0, 1]; default
-            ``stability_nav.estimator.runtime.load_default(num_threads=1)``.
+        estimator: Anything with ``predict((N, 8, 200)) -> (N,)`` in [0, 1], or what
+            :func:`~stability_nav.estimator.runtime.resolve_estimator` resolves (``"default"``, a checkpoint path);
+            None: the shipped weights.
         **provenance: Extra provenance (data source, seed, command) stored with the table.
 
     Raises:
         CostmapError: an empty cell or a (class, speed) grid with holes.
     """
-    if estimator is None:
-        from stability_nav.estimator.runtime import load_default
+    if estimator is None or isinstance(estimator, str | os.PathLike):
+        from stability_nav.estimator.runtime import resolve_estimator
 
-        estimator = load_default(num_threads=1)
+        estimator = resolve_estimator("default" if estimator is None else estimator, num_threads=1)
     classes = list(dict.fromkeys(c for c, _ in windows))
     speeds = sorted({float(v) for _, v in windows})
     holes = [(c, v) for c in classes for v in speeds if (c, v) not in {(a, float(b)) for a, b in windows}]

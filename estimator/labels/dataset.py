@@ -28,6 +28,7 @@ import numpy as np
 
 from stability_nav.errors import ConfigError, DatasetError, DatasetNotFoundError
 from stability_nav.io.atomic import atomic_open
+from stability_nav.io.jsonio import json_default
 from stability_nav.spec import WINDOW_SPEC, WindowSpec
 
 #: Version of the dataset file layout; bump on any incompatible change.
@@ -314,19 +315,11 @@ def save_dataset(data: Dataset, path: str | Path) -> Path:
         window_spec=np.asarray(json.dumps(data.spec.to_dict())),
         c3_max=np.float64(data.c3_max),
         schema_version=np.int64(SCHEMA_VERSION),
-        metadata=np.asarray(json.dumps(data.metadata, default=_json_default)),
+        metadata=np.asarray(json.dumps(data.metadata, default=json_default)),
     )
     with atomic_open(path) as fh:
         np.savez_compressed(fh, **arrays)
     return path
-
-
-def _json_default(obj: object) -> object:
-    if isinstance(obj, np.generic):
-        return obj.item()
-    if isinstance(obj, np.ndarray):
-        return obj.tolist()
-    raise TypeError(f"{type(obj).__name__} is not JSON serialisable")
 
 
 _REQUIRED = _PER_WINDOW + ("channels", "window_spec", "c3_max", "schema_version", "metadata")

@@ -33,6 +33,7 @@ import numpy as np
 from stability_nav.errors import ConfigError, OutputExistsError
 from stability_nav.estimator.path_labels.table import COLUMNS, PathLabels
 from stability_nav.grid import Grid, nav2_cost_values, write_map_server
+from stability_nav.io.jsonio import json_default
 
 #: Files a label-path output folder may hold.
 OUTPUT_FILES: tuple[str, ...] = (
@@ -218,18 +219,8 @@ def write_outputs(
             mode="raw",
         )
         plot_path(grid, labels, tmp / "path.png")
-        (tmp / "meta.json").write_text(json.dumps(meta, indent=2, default=_json_default) + "\n")
+        (tmp / "meta.json").write_text(json.dumps(meta, indent=2, default=json_default) + "\n")
         if extra is not None:
             extra(tmp)
         written = sorted(p.name for p in tmp.iterdir())
     return [Path(out) / n for n in written]
-
-
-def _json_default(value):
-    if isinstance(value, np.generic):
-        return value.item()
-    if isinstance(value, np.ndarray):
-        return value.tolist()
-    if isinstance(value, Path):
-        return str(value)
-    raise TypeError(f"not JSON serialisable: {type(value).__name__}")

@@ -85,11 +85,9 @@ def run_dir(arm: str, seed: int) -> Path:
 
 def estimator_sha256() -> str:
     """sha256 of the shipped estimator's weights (``stability_nav/estimator/weights/default.pt``)."""
-    from importlib.resources import files
+    from stability_nav.estimator.runtime import default_weights_path
 
-    from stability_nav.estimator.runtime import DEFAULT_WEIGHTS
-
-    return hashlib.sha256((files("stability_nav.estimator") / DEFAULT_WEIGHTS).read_bytes()).hexdigest()
+    return hashlib.sha256(default_weights_path().read_bytes()).hexdigest()
 
 
 def made_with(result: Path, sha256: str) -> bool | None:

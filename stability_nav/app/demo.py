@@ -246,10 +246,13 @@ class Stages:
 
 
 def _shipped_weights() -> str | None:
-    from stability_nav.estimator.runtime import DEFAULT_WEIGHTS
+    from stability_nav.errors import ModelError
+    from stability_nav.estimator.runtime import default_weights_path
 
-    ref = importlib.resources.files("stability_nav.estimator").joinpath(DEFAULT_WEIGHTS)
-    return str(ref) if ref.is_file() else None
+    try:
+        return str(default_weights_path())
+    except ModelError:
+        return None
 
 
 def simulate_stage(bags: Path, cfg: DemoConfig, log: Log = print) -> dict:
@@ -524,17 +527,10 @@ def rollout_figure(tmap, xy, planned, path: Path) -> Path:
 
 def _write_json(path: Path, payload) -> None:
     from stability_nav.io.atomic import atomic_path
+    from stability_nav.io.jsonio import json_default
 
     with atomic_path(path) as tmp:
-        tmp.write_text(json.dumps(payload, indent=2, default=_json_default, allow_nan=True) + "\n")
-
-
-def _json_default(value):
-    if hasattr(value, "item"):
-        return value.item()
-    if hasattr(value, "tolist"):
-        return value.tolist()
-    return str(value)
+        tmp.write_text(json.dumps(payload, indent=2, default=json_default, allow_nan=True) + "\n")
 
 
 # --------------------------------------------------------------------------------------------------------

@@ -5,7 +5,6 @@ from __future__ import annotations
 
 import dataclasses
 import os
-from pathlib import Path
 
 import numpy as np
 import pymap3d
@@ -273,9 +272,9 @@ def test_model_whose_window_spec_does_not_fit():
 
 def test_cli_refuses_model_of_another_rate_and_data_of_another_rate(tmp_path, capsys, testdata):
     from stability_nav.estimator.checkpoint import load_checkpoint, save_checkpoint
-    from stability_nav.estimator.runtime import DEFAULT_WEIGHTS
+    from stability_nav.estimator.runtime import default_weights_path
 
-    ckpt = load_checkpoint(Path(__file__).parents[2] / "estimator" / DEFAULT_WEIGHTS)
+    ckpt = load_checkpoint(default_weights_path())
     spec = WindowSpec(rate_hz=100.0)  # an ensemble's members carry the spec too
     members = tuple(dataclasses.replace(m, spec=spec) for m in ckpt.members)
     save_checkpoint(tmp_path / "100hz.pt", dataclasses.replace(ckpt, spec=spec, members=members))

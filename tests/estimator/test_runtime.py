@@ -5,6 +5,7 @@ from __future__ import annotations
 import copy
 import dataclasses
 import functools
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -241,6 +242,18 @@ def test_load_default_without_weights(monkeypatch) -> None:
     monkeypatch.setattr(runtime, "DEFAULT_WEIGHTS", "weights/not_trained_yet.pt")
     with pytest.raises(ModelError, match="No default weights .*not_trained_yet.pt.*have not been trained yet"):
         load_default()
+
+
+def test_checkpoint_metadata_must_be_plain_types(tmp_path) -> None:
+    ckpt = checkpoint_from_model(_model(), MEAN, STD, training_data={"when": object()})
+    with pytest.raises(ModelError, match="not a plain type .*type object is not JSON serialisable"):
+        save_checkpoint(tmp_path / "m.pt", ckpt)
+
+
+def test_default_weights_path_is_the_shipped_file_every_lookup_uses() -> None:
+    path = runtime.default_weights_path()
+    assert path.is_file() and path == Path(runtime.__file__).parent / runtime.DEFAULT_WEIGHTS
+    assert runtime.resolve_estimator("default").checkpoint.metrics == load_default().checkpoint.metrics
 
 
 def test_shipped_default_estimator_loads_and_predicts() -> None:

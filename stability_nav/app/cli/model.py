@@ -13,17 +13,18 @@ from stability_nav.errors import ConfigError
 
 def init_source(init: str) -> str | None:
     """``default`` (the shipped estimator), ``none`` (from scratch) or a checkpoint path -> path or None."""
-    import importlib.resources
-
-    from stability_nav.estimator.runtime import DEFAULT_WEIGHTS
+    from stability_nav.errors import ModelError
+    from stability_nav.estimator.runtime import default_weights_path
 
     if init == "none":
         return None
     if init == "default":
-        ref = importlib.resources.files("stability_nav.estimator").joinpath(DEFAULT_WEIGHTS)
-        if not ref.is_file():
-            raise ConfigError("--init default: the package ships no default weights; pass --init none or a checkpoint.")
-        return str(ref)
+        try:
+            return str(default_weights_path())
+        except ModelError as err:
+            raise ConfigError(
+                "--init default: the package ships no default weights; pass --init none or a checkpoint."
+            ) from err
     if not Path(init).is_file():
         raise ConfigError(f"--init {init!r}: no such checkpoint; use 'default', 'none' or a checkpoint path.")
     return init

@@ -60,11 +60,9 @@ def parse_floats(text: str, option: str, n: int | None = None) -> tuple[float, .
 
 def load_model(model: str):
     """The estimator for ``--model``: the shipped weights for ``default``, else a checkpoint file (one thread)."""
-    from stability_nav.estimator import StabilityEstimator, load_default
+    from stability_nav.estimator.runtime import resolve_estimator
 
-    if model == "default":
-        return load_default(num_threads=1)
-    return StabilityEstimator.from_checkpoint(Path(model), num_threads=1)
+    return resolve_estimator(model, num_threads=1)
 
 
 def write_costmap(folder: Path, grid, meta: dict) -> None:
