@@ -1,4 +1,5 @@
-"""Which software made a result: installed versions, and how they differ from a pinned constraints file.
+"""Which software made a result: installed versions, how they differ from a pinned constraints file, and the
+records that let a step reuse its result.
 
 The repository's ``constraints.txt`` holds the exact versions its committed results were made with; MuJoCo
 releases change the simulation bit for bit, so the experiments print :func:`pin_mismatches` before they start
@@ -6,18 +7,29 @@ and keep :func:`software_versions` in their ``results.json``.
 
     software_versions()["mujoco"]        # e.g. '4.1.0'
     pin_mismatches("constraints.txt")     # [] when the installed versions are the pinned ones
+
+A step that takes long (pretraining, fine-tuning a fold) keeps a *record* beside its result: a JSON file
+``{"key": key, **fields}`` whose key holds everything the result depends on (its settings, the content digests of
+its inputs, the versions of the libraries that compute it). :func:`read_record` gives the record back only while
+the result exists and the key is the very same, so a result is reused exactly when the step would compute it
+again from the same inputs; anything else (no record, an unreadable one, another key) runs the step again.
+
+    rec = read_record(record_path(ckpt), key, [ckpt])     # None: train, then write_record(record_path(ckpt), key, ...)
 """
 
 from __future__ import annotations
 
 import hashlib
 import importlib.metadata
+import json
 import platform
 import re
 from collections.abc import Sequence
 from pathlib import Path
 
 from stability_nav.errors import ConfigError
+from stability_nav.io.atomic import atomic_path
+from stability_nav.io.jsonio import json_default
 
 #: Distributions whose versions decide the numbers of a result (physics, detector, learning, numerics).
 RESULT_PACKAGES: tuple[str, ...] = (
@@ -106,3 +118,34 @@ def pin_warning(path: str | Path) -> str | None:
         f"warning: {'; '.join(lines)}: the results will differ from the committed ones; "
         f"reproduce them in an environment made with `pip install -c {Path(path).name} -e .` (`make install`)."
     )
+
+
+def record_path(result: str | Path) -> Path:
+    """Where the record of ``result`` lives by default: ``<result>.key.json`` beside it."""
+    result = Path(result)
+    return result.with_name(result.name + ".key.json")
+
+
+def read_record(record: str | Path, key: dict, results: Sequence[str | Path] = ()) -> dict | None:
+    """The record in ``record`` (written by :func:`write_record`) when its key equals ``key`` and every file of
+    ``results`` exists; None otherwise (no record, an unreadable one, another key, a result gone), so the step runs
+    again.
+    """
+    if not all(Path(r).is_file() for r in results):
+        return None
+    try:
+        rec = json.loads(Path(record).read_text())
+    except (OSError, ValueError):
+        return None
+    return rec if isinstance(rec, dict) and rec.get("key") == key else None
+
+
+def write_record(record: str | Path, key: dict, **fields: object) -> Path:
+    """Write ``{"key": key, **fields}`` to ``record`` atomically (JSON; numpy values and Paths converted).
+
+    Returns:
+        The written path.
+    """
+    with atomic_path(record) as tmp:
+        tmp.write_text(json.dumps({"key": key, **fields}, indent=1, default=json_default) + "\n")
+    return Path(record)

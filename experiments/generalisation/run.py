@@ -58,10 +58,11 @@ from stability_nav.estimator.labels.build import build_dataset
 from stability_nav.estimator.labels.dataset import Dataset, load_dataset, save_dataset
 from stability_nav.estimator.regression_metrics import regression_metrics
 from stability_nav.estimator.runtime import StabilityEstimator
+from stability_nav.estimator.shipping import CardFacts, ship_default
 from stability_nav.estimator.train import TrainConfig, pretrain_velocity
 from stability_nav.io.trial_meta import TRIAL_META_FILE, read_trial_meta
 from stability_nav.parallel import run_tasks
-from stability_nav.provenance import file_sha256, pin_warning, software_versions
+from stability_nav.provenance import file_sha256, pin_warning, read_record, software_versions, write_record
 from stability_nav.terrain import TERRAIN_CLASSES, TERRAIN_NAMES, TerrainSpec, load_terrain
 
 HERE = Path(__file__).resolve().parent
@@ -322,20 +323,21 @@ def fit_fold(task: FoldTask) -> dict:
     key = fold_key(task, data, unseen)
     # training never sees the test set, and the run-time clamp is computed after training (set on reuse below)
     train_key = {k: v for k, v in key.items() if k not in ("unseen_digest", "input_clip")}
-    if task.reuse and path.is_file() and _cached(cache).get("key") == key:
+    if task.reuse and (rec := read_record(cache, key, [path])) is not None:
         log(f"{slug(task.held_out)} seed {task.seed}: reusing {cache}")
-        return _cached(cache)["row"] | {"reused": True}
+        return rec["row"] | {"reused": True}
     cfg, parts = fold_split(task, data, unseen)
     preds: dict[str, np.ndarray] = {}
     seconds: dict[str, float] = {}
-    reuse_training = task.reuse and path.is_file() and _cached(trained).get("key") == train_key
+    trained_rec = read_record(trained, train_key, [path]) if task.reuse else None
+    reuse_training = trained_rec is not None
     if reuse_training:  # e.g. the unseen test set grew: evaluate the saved network again, do not retrain
         log(f"{slug(task.held_out)} seed {task.seed}: reusing the network of {trained}")
-        seconds["imunet"] = float(_cached(trained)["seconds"])
+        seconds["imunet"] = float(trained_rec["seconds"])
         _set_clamp(path, parts, task.input_clip)
     else:
         seconds["imunet"] = _train(task, parts, cfg, data.c3_max, path)
-        _write_json(trained, {"key": train_key, "seconds": seconds["imunet"]})
+        write_record(trained, train_key, seconds=seconds["imunet"])
     preds["imunet"] = StabilityEstimator.from_checkpoint(path).predict(parts.test.X)
     for name, model in protocol.fit_baselines(parts, task.seed).items():
         preds[name] = model.predict(parts.test.X)
@@ -352,7 +354,7 @@ def fit_fold(task: FoldTask) -> dict:
             "label_std": float(y.std()),
             "metrics": {k: regression_metrics(y, p[m]) for k, p in preds.items()},
         }
-    _write_json(cache, {"key": key, "row": out})
+    write_record(cache, key, row=out)
     return out
 
 
@@ -365,20 +367,6 @@ def _set_clamp(path: Path, parts: protocol.Split, percentile: float | None) -> N
     if wanted != ckpt.input_transform:
         ckpt.input_transform = wanted
         save_checkpoint(path, ckpt)
-
-
-def _cached(path: Path) -> dict:
-    """A cache file's content, or {} when it is missing or unreadable."""
-    try:
-        return json.loads(path.read_text())
-    except (OSError, ValueError):
-        return {}
-
-
-def _write_json(path: Path, content: dict) -> None:
-    tmp = path.with_suffix(".json.tmp")
-    tmp.write_text(json.dumps(content, indent=1, default=float) + "\n")
-    tmp.replace(path)
 
 
 def _train(task: FoldTask, parts: protocol.Split, cfg: protocol.ProtocolConfig, c3_max: float, path: Path) -> float:
@@ -525,13 +513,12 @@ def config_from_results(results: dict) -> argparse.Namespace:
     )
 
 
-def model_card(table: dict, rows: list[dict], args, ensemble_rows: list[dict] | None = None) -> str:
+def model_card(table: dict, rows: list[dict], args, ensemble_rows: list[dict] | None = None) -> CardFacts:
     """The shipped estimator's model card: what it was trained on and how every fold of the study scored.
 
     With ``ensemble_rows`` (``ensemble.py``'s rows), the card describes the seed ensemble of the all-classes fold
     and gives every fold's seed-ensemble MSE beside the single networks'.
     """
-    rep = _reproduction()
     data = load_dataset(args.dataset)
     seeds = [int(s) for s in args.seeds.split(",")]
     row = next(r for r in rows if r["held_out"] == ALL and r["seed"] == seeds[0])
@@ -596,21 +583,14 @@ def model_card(table: dict, rows: list[dict], args, ensemble_rows: list[dict] | 
             f"rock are never trained on, scored by the all-classes model, of which this checkpoint is seed "
             f"{row['seed']}"
         )
-    return f"""# Model card: stability-nav default estimator (`estimator/weights/default.pt`)
-
-**What it is.** {what} an 8 x 200 window (gyro xyz rad/s, accel xyz m/s^2 with gravity, body vx vy m/s; 200 Hz,
-1 s) to a stability score in [0, 1]: the window's C3 divided by C3_max = {data.c3_max:.4f} (the largest C3 of its
-training dataset). Load it with `stability_nav.estimator.runtime.load_default()`.
-
-**Data.** Simulated field trials only (stability-nav {__version__}, MuJoCo): an AgileX Scout 2.0-like robot
+    data_text = f"""Simulated field trials only (stability-nav {__version__}, MuJoCo): an AgileX Scout 2.0-like robot
 driving straight at 0.5 / 1.0 / 1.5 m/s toward a 1 m ArUco marker (label camera at 60 Hz, {exposure}) on all
 four terrain classes of `stability_nav.terrain` ({pits}{len(data)} labelled windows: {counts};
 `experiments/paper_reproduction/run.py`, Table I in `experiments/paper_reproduction/table1_vs_paper.md`). Labels
 from the rendered camera frames through `cv2.aruco` with the paper's Algorithm 1; velocity channels from the
 simulated 10 Hz GNSS. Trained on {row["n_train"]} windows{" per seed" if ens else ""} (speed-balanced per terrain,
-85/15 stratified split).
-
-**Recipe.** Pretrained on IMUNet's own task (mean body velocity from 6-channel IMU windows) on
+85/15 stratified split)."""
+    recipe = f"""Pretrained on IMUNet's own task (mean body velocity from 6-channel IMU windows) on
 {args.drives} free drives of {args.drive_s:g} s per terrain class ({args.pretrain_epochs} epochs), then fine-tuned on
 C3 with MSE, batch 32, Adam lr {args.lr:g}, {args.epochs} epochs, {kept}, and each training
 window's left-right mirror image added and then a copy of every window rolled circularly by 50-150 samples
@@ -618,20 +598,19 @@ window's left-right mirror image added and then a copy of every window rolled ci
 data (`experiments/generalisation/diagnose.md`); the time shift halves the error on held-out grass
 (`diagnose_recipe.md`, `diagnose_recipe_seeds.md`), and so does twice the data (14 trials per cell instead of
 7, `diagnose_x2_data.md`); weight averaging keeps one noisy validation epoch from choosing the model
-(`diagnose_shipped.md`, `diagnose_swa_dirt_s2.md`).
-
-**Generalisation** (`experiments/generalisation/results.md`; {scope}):
+(`diagnose_shipped.md`, `diagnose_swa_dirt_s2.md`)."""
+    results = f"""(`experiments/generalisation/results.md`; {scope}):
 
 {header}
 {rule}
-{chr(10).join(lines)}
+{chr(10).join(lines)}"""
+    return CardFacts(what, data.c3_max, data_text, ("Recipe", recipe), ("Generalisation", results))
 
-{rep.USE_AND_LIMITS}"""
 
-
-def install_default(ckpt: Path, card: str) -> None:
+def install_default(ckpt: Path, card: CardFacts) -> None:
     """Ship ``ckpt`` as the package's default estimator with its model card."""
-    _reproduction().ship_default(ckpt, card)
+    dst = ship_default(ckpt, card)
+    log(f"installed {ckpt} as the default estimator: {dst} (+ MODEL_CARD.md)")
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -24,7 +24,6 @@ from __future__ import annotations
 import argparse
 import json
 import os
-import shutil
 import sys
 import time
 from dataclasses import asdict, dataclass, replace
@@ -46,9 +45,17 @@ from stability_nav.estimator.labels.stats import format_table1, plot_ground_trut
 from stability_nav.estimator.labels.windows import WindowConfig, make_windows
 from stability_nav.estimator.regression_metrics import regression_metrics
 from stability_nav.estimator.runtime import StabilityEstimator
+from stability_nav.estimator.shipping import CardFacts, ship_default
 from stability_nav.estimator.train import TrainConfig, pretrain_velocity
 from stability_nav.parallel import run_tasks
-from stability_nav.provenance import file_sha256, pin_warning, software_versions
+from stability_nav.provenance import (
+    file_sha256,
+    pin_warning,
+    read_record,
+    record_path,
+    software_versions,
+    write_record,
+)
 from stability_nav.terrain import TERRAIN_CLASSES
 
 HERE = Path(__file__).resolve().parent
@@ -113,26 +120,6 @@ def _jsonable(obj) -> object:
     return json.loads(json.dumps(asdict(obj) if hasattr(obj, "__dataclass_fields__") else obj, default=str))
 
 
-def _key_path(path: Path) -> Path:
-    return path.with_name(path.name + ".key.json")
-
-
-def cached_record(path: Path, key: dict, retrain: bool = False) -> dict | None:
-    """The record saved beside ``path`` (``<path>.key.json``) when ``path`` exists and was made with ``key``;
-    None otherwise (or with ``retrain``), so the stage runs again."""
-    if retrain or not path.is_file() or not _key_path(path).is_file():
-        return None
-    try:
-        rec = json.loads(_key_path(path).read_text())
-    except (OSError, ValueError):
-        return None
-    return rec if rec.get("key") == key else None
-
-
-def save_record(path: Path, key: dict, **fields) -> None:
-    _key_path(path).write_text(json.dumps({"key": key, **fields}, indent=1))
-
-
 @dataclass(frozen=True)
 class PretrainSummary:
     """What the results keep of the velocity pretraining (fresh or reused)."""
@@ -161,7 +148,7 @@ def stage_pretrain(args, work: Path) -> tuple[Path, PretrainSummary]:
         "train": _jsonable(cfg),
         "software": software_versions(_KEY_SOFTWARE),
     }
-    if (rec := cached_record(path, key, args.retrain)) is not None:
+    if not args.retrain and (rec := read_record(record_path(path), key, [path])) is not None:
         summary = PretrainSummary(**{**rec["summary"], "reused": True})
         log(
             f"pretrain: reusing {path} (best val MSE {summary.best_val_loss:.4f} (m/s)^2, "
@@ -192,7 +179,7 @@ def stage_pretrain(args, work: Path) -> tuple[Path, PretrainSummary]:
         n_windows=int(result.n_train + result.n_val),
         seconds=float(result.seconds),
     )
-    save_record(path, key, summary={k: v for k, v in asdict(summary).items() if k != "reused"})
+    write_record(record_path(path), key, summary={k: v for k, v in asdict(summary).items() if k != "reused"})
     log(
         f"pretrain: best val MSE {result.best_val_loss:.4f} (m/s)^2 at epoch {result.best_epoch + 1}, "
         f"{result.seconds:.0f} s"
@@ -242,7 +229,7 @@ def train_variant(task: VariantTask) -> tuple[np.ndarray, np.ndarray, dict, str]
     trained again (a reproduction stopped part-way resumes)."""
     parts, variant = task.parts, VARIANTS[task.name]
     key = variant_key(task)
-    if (rec := cached_record(task.out, key, task.retrain)) is not None:
+    if not task.retrain and (rec := read_record(record_path(task.out), key, [task.out])) is not None:
         est = StabilityEstimator.from_checkpoint(task.out)
         timing = {**rec["timing"], "reused": True}
         line = f"train {task.name}: reusing {task.out} (trained in {timing['seconds']:.0f} s)"
@@ -260,7 +247,7 @@ def train_variant(task: VariantTask) -> tuple[np.ndarray, np.ndarray, dict, str]
         "best_epoch": res.best_epoch + 1,
         "seconds_per_epoch": res.seconds / max(1, len(res.val_losses)),
     }
-    save_record(task.out, key, timing=timing)
+    write_record(record_path(task.out), key, timing=timing)
     line = f"train {task.name}: best val MSE {res.best_val_loss:.5f} at epoch {res.best_epoch + 1}, {res.seconds:.0f} s"
     return est.predict(parts.test.X), est.predict(parts.val.X), timing, line
 
@@ -393,64 +380,36 @@ def results_markdown(r: dict) -> str:
     )
 
 
-#: The model card's closing paragraphs, shared by every script that ships a default estimator.
-USE_AND_LIMITS = """\
-**Intended use.** A proprioceptive stability score for research: gating sensing or actuation, retrospective
-labelling of traversed paths, a cost term in RL or planning, on robots of Scout 2.0's size with the same window
-spec. Recompute C3_max and fine-tune on your own labelled trials before trusting absolute values.
-
-**Limits.** Trained in simulation only: terrain, tyre, suspension and camera models are approximations
-(ISO 8608 random surfaces, heightfield rocks, rigid ellipsoid tyres). Straight constant-speed drives only; no
-slopes, turns or manoeuvres in the fine-tuning data. The score is relative to this dataset's C3_max. Not a
-safety-rated tip-over detector.
-"""
-
-
 def install_default(work: Path, out: dict) -> None:
-    ship_default(work / "imunet.pt", model_card(out))
+    dst = ship_default(work / "imunet.pt", model_card(out))
+    log(f"installed {work / 'imunet.pt'} as the default estimator: {dst} (+ MODEL_CARD.md)")
 
 
-def ship_default(checkpoint: Path, card: str) -> Path:
-    """Copy ``checkpoint`` to the package's default estimator and write its model card beside it."""
-    dst = REPO / "estimator" / "weights" / "default.pt"
-    shutil.copyfile(checkpoint, dst)
-    (dst.parent / "MODEL_CARD.md").write_text(card)
-    log(f"installed {checkpoint} as the default estimator: {dst} (+ MODEL_CARD.md)")
-    return dst
-
-
-def model_card(r: dict) -> str:
+def model_card(r: dict) -> CardFacts:
     """The shipped estimator's model card, from the run's results."""
     m, c = r["metrics"]["imunet"], r["config"]
     ablations = ", ".join(f"{k} {v:.4f}" for k, v in r["mse"].items() if k.startswith("imunet_"))
     base = ", ".join(f"{k} {v:.4f}" for k, v in r["mse"].items() if not k.startswith("imunet"))
     better = [k for k, v in r["mse"].items() if not k.startswith("imunet") and v < m["mse"]]
     verdict = f"lower MSE than this model: {', '.join(better)}" if better else "this model has the lowest MSE"
-    return f"""# Model card: stability-nav default estimator (`estimator/weights/default.pt`)
-
-**What it is.** IMUNet (2024 layout, written afresh; noise block removed, k1 head conv, dropout 0.5, sigmoid
-output) mapping an 8 x 200 window (gyro xyz rad/s, accel xyz m/s^2 with gravity, body vx vy m/s; 200 Hz, 1 s)
-to a stability score in [0, 1]: the window's C3 divided by C3_max = {r["c3_max"]:.4f} (the largest C3 of its
-training dataset). Load it with `stability_nav.estimator.runtime.load_default()`.
-
-**Data.** Simulated field trials only (stability-nav {r["package_version"]}, MuJoCo): an AgileX Scout 2.0-like
+    model = (
+        "IMUNet (2024 layout, written afresh; noise block removed, k1 head conv, dropout 0.5, sigmoid\noutput) mapping"
+    )
+    data = f"""Simulated field trials only (stability-nav {r["package_version"]}, MuJoCo): an AgileX Scout 2.0-like
 robot driving straight at 0.5 / 1.0 / 1.5 m/s toward a 1 m ArUco marker on four terrain classes; {c["runs"]}
 trials per terrain x speed, seed {c["seed"]}. Labels from the camera frames with the paper's Algorithm 1; velocity
 channels from the simulated 10 Hz RTK-like GNSS. Trained on pavement, dirt and dirt_rocks ({r["n_train"]} train +
-{r["n_val"]} validation windows, balanced per speed, stratified split); grass held out.
-
-**Protocol.** Pretrained on IMUNet's own task (mean body velocity from 6-channel IMU windows) on {c["drives"]}
+{r["n_val"]} validation windows, balanced per speed, stratified split); grass held out."""
+    protocol_text = f"""Pretrained on IMUNet's own task (mean body velocity from 6-channel IMU windows) on {c["drives"]}
 free drives per training terrain ({r["pretrain"]["n_windows"]} windows, {r["pretrain"]["epochs"]} epochs; IMUNet's
 published weights cannot be obtained), then fine-tuned with the paper's settings: {c["epochs"]} epochs, batch 32,
-Adam 1e-4, MSE, best-validation checkpoint.
-
-**Metrics on unseen grass** ({r["n_test"]} windows, all speeds): MSE {m["mse"]:.4f} (the paper reports 0.0074
+Adam 1e-4, MSE, best-validation checkpoint."""
+    metrics = f"""({r["n_test"]} windows, all speeds): MSE {m["mse"]:.4f} (the paper reports 0.0074
 on its real data), MAE {m["mae"]:.4f}, R^2 {m["r2"]:.3f}, Spearman {m["spearman"]:.3f}, bias {m["bias"]:+.4f}.
 Ablations (MSE): {ablations}. Baselines on the same split (MSE): {base}; {verdict}. Full tables:
 `experiments/paper_reproduction/results.md`; every terrain held out in turn, and terrain files never trained on,
-with 3 seeds: `experiments/generalisation/results.md`.
-
-{USE_AND_LIMITS}"""
+with 3 seeds: `experiments/generalisation/results.md`."""
+    return CardFacts(model, r["c3_max"], data, ("Protocol", protocol_text), ("Metrics on unseen grass", metrics))
 
 
 def main(argv: list[str] | None = None) -> int:

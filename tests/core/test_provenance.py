@@ -3,6 +3,7 @@
 from pathlib import Path
 
 import mujoco
+import numpy as np
 import pytest
 
 from stability_nav.errors import ConfigError
@@ -46,3 +47,21 @@ def test_recorded_trial_names_its_mujoco_version(tmp_path):
     meta = read_trial_meta(tmp_path)
     assert meta.mujoco_version == mujoco.__version__ and meta["mujoco_version"] == mujoco.__version__
     assert TrialMeta.from_dict({"trial_id": "old"}).mujoco_version is None  # recorded before it was kept
+
+
+def test_a_record_is_reused_only_for_the_same_key_while_the_result_exists(tmp_path) -> None:
+    from stability_nav.provenance import read_record, record_path, write_record
+
+    result = tmp_path / "model.pt"
+    result.write_bytes(b"weights")
+    key = {"train": {"lr": 1e-4, "seed": 0}, "data_sha256": "ab12", "software": {"torch": "2.13.0"}}
+    record = record_path(result)
+    assert record.name == "model.pt.key.json" and read_record(record, key, [result]) is None
+    write_record(record, key, timing={"seconds": np.float32(2.5)})
+    assert read_record(record, key, [result]) == {"key": key, "timing": {"seconds": 2.5}}
+    assert read_record(record, {**key, "data_sha256": "cd34"}, [result]) is None  # other inputs: run again
+    assert read_record(record, {**key, "train": {"lr": 3e-4, "seed": 0}}, [result]) is None  # other settings
+    result.unlink()
+    assert read_record(record, key, [result]) is None  # the result is gone
+    record.write_text("{not json")
+    assert read_record(record, key) is None
