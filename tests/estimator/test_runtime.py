@@ -5,6 +5,7 @@ from __future__ import annotations
 import copy
 import dataclasses
 import functools
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -16,15 +17,14 @@ from stability_nav.errors import ModelError
 from stability_nav.estimator import runtime
 from stability_nav.estimator.checkpoint import (
     CHECKPOINT_SCHEMA,
-    NO_VELOCITY,
     PRETRAIN_SPEC,
-    InputTransform,
     checkpoint_from_model,
     load_checkpoint,
     save_checkpoint,
 )
 from stability_nav.estimator.models import build_model
 from stability_nav.estimator.runtime import StabilityEstimator, load_default
+from stability_nav.estimator.transform import NO_VELOCITY, InputTransform
 from stability_nav.spec import CHANNELS, WINDOW_SPEC
 from stability_nav.terrain import TERRAIN_NAMES
 
@@ -242,6 +242,18 @@ def test_load_default_without_weights(monkeypatch) -> None:
     monkeypatch.setattr(runtime, "DEFAULT_WEIGHTS", "weights/not_trained_yet.pt")
     with pytest.raises(ModelError, match="No default weights .*not_trained_yet.pt.*have not been trained yet"):
         load_default()
+
+
+def test_checkpoint_metadata_must_be_plain_types(tmp_path) -> None:
+    ckpt = checkpoint_from_model(_model(), MEAN, STD, training_data={"when": object()})
+    with pytest.raises(ModelError, match="not a plain type .*type object is not JSON serialisable"):
+        save_checkpoint(tmp_path / "m.pt", ckpt)
+
+
+def test_default_weights_path_is_the_shipped_file_every_lookup_uses() -> None:
+    path = runtime.default_weights_path()
+    assert path.is_file() and path == Path(runtime.__file__).parent / runtime.DEFAULT_WEIGHTS
+    assert runtime.resolve_estimator("default").checkpoint.metrics == load_default().checkpoint.metrics
 
 
 def test_shipped_default_estimator_loads_and_predicts() -> None:
