@@ -32,11 +32,22 @@ import numpy as np
 from stability_nav.errors import ConfigError
 from stability_nav.grid import Grid, check_frame, world_to_cell
 from stability_nav.io.atomic import atomic_open
+from stability_nav.io.npz import Field, Schema, load_npz
 from stability_nav.maps import TerrainMap
 from stability_nav.planners.errors import CostmapError, PlanningError
 from stability_nav.planners.table import InstabilityTable
 
 UNKNOWN_POLICIES = ("untraversable", "optimistic", "pessimistic")
+
+#: The members of a cost map file (the module docstring's table).
+COSTMAP_SCHEMA: Schema = {
+    "resolution": Field("number", "scalar"),
+    "origin": Field("number", (2,)),
+    "speeds": Field("number"),
+    "instability": Field("number"),
+    "frame_id": Field("text", "scalar", required=False),
+    "provenance": Field("text", "scalar", required=False),
+}
 UnknownPolicy = str | float
 
 
@@ -241,17 +252,9 @@ class StabilityCostmap:
         Raises:
             CostmapError: missing file or keys, wrong shapes, values outside [0, 1], speeds not ascending.
         """
-        path = Path(path)
-        if not path.is_file():
-            raise CostmapError(f"No cost map file at {str(path)!r}; build one with `stability-nav costmap build`.")
-        try:
-            with np.load(path, allow_pickle=False) as z:
-                data = {k: z[k] for k in z.files}
-        except (OSError, ValueError, EOFError) as err:
-            raise CostmapError(f"{str(path)!r} is not a readable npz cost map: {err}.") from err
-        missing = [k for k in ("resolution", "origin", "speeds", "instability") if k not in data]
-        if missing:
-            raise CostmapError(f"Cost map {str(path)!r} lacks {missing}; it holds {sorted(data)}.")
+        data = load_npz(
+            path, COSTMAP_SCHEMA, "cost map", error=CostmapError, fix="build one with `stability-nav costmap build`"
+        )
         try:
             prov = json.loads(str(data["provenance"])) if "provenance" in data else {}
         except json.JSONDecodeError:

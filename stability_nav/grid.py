@@ -29,6 +29,7 @@ import yaml
 
 from stability_nav.errors import ConfigError
 from stability_nav.io.atomic import atomic_open, atomic_path
+from stability_nav.io.npz import Field, Schema, load_npz
 
 GRID_FORMAT = "stability_nav.grid/1"
 _LAYER_NAME = re.compile(r"^[A-Za-z_][A-Za-z0-9_]*$")
@@ -133,13 +134,13 @@ class Grid:
         Raises:
             ConfigError: missing file, not a grid npz, or invalid contents.
         """
-        data = _read_npz(path, "grid")
-        fmt = str(data.get("format", ""))
-        if fmt != GRID_FORMAT:
-            raise ConfigError(f"{str(path)!r} is not a grid file (format {fmt!r}, expected {GRID_FORMAT!r}).")
-        missing = [k for k in ("resolution", "origin", "layer_names") if k not in data]
-        if missing:
-            raise ConfigError(f"Grid file {str(path)!r} lacks {missing}.")
+        data = load_npz(
+            path,
+            GRID_SCHEMA,
+            "grid",
+            fix="write it with Grid.save or `stability-nav label-path`",
+            file_format=("format", GRID_FORMAT),
+        )
         names = [str(n) for n in data["layer_names"]]
         absent = [n for n in names if f"layer_{n}" not in data]
         if absent:
@@ -166,16 +167,15 @@ def world_to_cell(x, y, resolution_m: float, origin_m, shape) -> tuple[np.ndarra
     return rows, cols, inside
 
 
-def _read_npz(path: str | os.PathLike, what: str) -> dict:
-    """All arrays of an npz file (no pickles), or a ConfigError naming the problem."""
-    path = Path(path)
-    if not path.is_file():
-        raise ConfigError(f"No {what} file at {str(path)!r}.")
-    try:
-        with np.load(path, allow_pickle=False) as z:
-            return {k: z[k] for k in z.files}
-    except (OSError, ValueError, EOFError) as err:
-        raise ConfigError(f"{str(path)!r} is not a readable npz {what} file: {err}.") from err
+#: The members of a grid file (:meth:`Grid.save`).
+GRID_SCHEMA: Schema = {
+    "format": Field("text", "scalar"),
+    "resolution": Field("number", "scalar"),
+    "origin": Field("number", (2,)),
+    "layer_names": Field("text", (None,)),
+    "frame_id": Field("text", "scalar", required=False),
+    "layer_*": Field("number", (None, None), required=False),
+}
 
 
 #: Nav2 costmap values (nav2_costmap_2d): 0 free, 1..252 graded, 253 inscribed, 254 lethal, 255 no information.

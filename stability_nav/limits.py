@@ -4,7 +4,8 @@ Every numeric command-line option and library argument with a meaning in physica
 documented closed range ``[lo, hi]`` and is checked with :func:`check_range` before any work starts: the
 value must be a real, finite number (not complex, NaN or inf; integral where ``integer``) inside the range.
 Work whose memory grows with a setting (resampling to a rate, a grid over a distance) is estimated first and
-refused with the estimate by :func:`check_memory` when it exceeds :data:`MEMORY_BUDGET_BYTES`.
+refused with the estimate by :func:`check_allocation` when it exceeds :data:`MEMORY_BUDGET_BYTES`, before anything
+is allocated.
 
 The CLI declares an option's range once with :func:`stability_nav.app.cli.options.ranged` (a typer callback that
 calls :func:`check_range` with the option's name), so the message names ``--epochs``; the library checks the
@@ -24,6 +25,9 @@ MEMORY_BUDGET_BYTES: int = 4 * 10**9
 
 #: The largest seed (numpy's ``default_rng`` and torch take seeds in [0, 2**32 - 1] here).
 SEED_MAX: int = 2**32 - 1
+
+#: Longest planning budget (s) of one request (``--time-limit``, ``--extra-time``): one hour.
+PLAN_TIME_MAX_S: float = 3600.0
 
 #: Worker processes any command may start.
 JOBS_MAX: int = 256
@@ -71,16 +75,46 @@ def check_range(
     return int(x) if integer else float(x)
 
 
+def format_bytes(n_bytes: float) -> str:
+    """``n_bytes`` in decimal units with three significant digits: ``"512 kB"``, ``"4 GB"``, ``"466 TB"``."""
+    units = ("B", "kB", "MB", "GB", "TB", "PB", "EB")
+    x, k = float(n_bytes), 0
+    while abs(x) >= 1000 and k < len(units) - 1:
+        x, k = x / 1000, k + 1
+    return f"{x:.3g} {units[k]}"
+
+
+def check_allocation(what: str, n_bytes: float, hint: str, budget: int = MEMORY_BUDGET_BYTES) -> None:
+    """Refuse an allocation estimated to need more than ``budget`` bytes, before it is made.
+
+    The one size check of the package: every size-bearing setting (map side by resolution, footprint by
+    resolution, patch cells, heightfield samples, the arrays an npz file declares) is turned into a byte
+    estimate and passed here first.
+
+    Args:
+        what: What would be allocated, with the settings that size it (``"A 20000 x 20000 terrain map (2000 m
+            at 0.1 m cells)"``).
+        n_bytes: The estimate (bytes); NaN or inf count as too large.
+        hint: A fix that exists (``"use a coarser --resolution"``).
+        budget: The budget (bytes), :data:`MEMORY_BUDGET_BYTES` by default.
+
+    Raises:
+        ConfigError: ``n_bytes > budget``, with the estimate, the budget and the hint in one line.
+    """
+    if not n_bytes <= budget:  # NaN too
+        raise ConfigError(
+            f"{what} would need about {format_bytes(n_bytes)} of memory, above the {format_bytes(budget)} budget; "
+            f"{hint}."
+        )
+
+
 def check_memory(what: str, n_bytes: float, fix: str, budget: int = MEMORY_BUDGET_BYTES) -> None:
-    """Refuse work estimated to need more than ``budget`` bytes, with the estimate and a fix.
+    """:func:`check_allocation` under its earlier name.
 
     Raises:
         ConfigError: ``n_bytes > budget``.
     """
-    if n_bytes > budget:
-        raise ConfigError(
-            f"{what} would need about {n_bytes / 1e9:.3g} GB of memory, above the {budget / 1e9:g} GB budget; {fix}."
-        )
+    check_allocation(what, n_bytes, fix, budget)
 
 
 class Range(NamedTuple):
@@ -118,6 +152,8 @@ RANGES: dict[str, Range] = {
     "time_shift_copies": Range(1, 64, integer=True),
     "clip_percentile": Range(50.0, 100.0, "%"),
     "rate_hz": Range(1.0, 100_000.0, "Hz"),
+    "plan_time_s": Range(0.001, PLAN_TIME_MAX_S, "s"),
+    "plan_extra_time_s": Range(0.0, PLAN_TIME_MAX_S, "s"),
 }
 
 

@@ -40,11 +40,26 @@ import numpy as np
 from scipy import ndimage
 
 from stability_nav.errors import ConfigError
-from stability_nav.grid import Grid, _read_npz, check_frame, world_to_cell
+from stability_nav.grid import Grid, check_frame, world_to_cell
 from stability_nav.io.atomic import atomic_open, atomic_path
+from stability_nav.io.npz import Field, Schema, load_npz
 from stability_nav.terrain import TerrainSpec, load_terrain
 
 MAP_FORMAT = "stability_nav.terrain_map/1"
+
+#: The members of a terrain map file (:meth:`TerrainMap.save`).
+MAP_SCHEMA: Schema = {
+    "format": Field("text", "scalar"),
+    "classes": Field("integer", (None, None)),
+    "class_names": Field("text", (None,)),
+    "terrain_specs": Field("text", "scalar", required=False),
+    "resolution": Field("number", "scalar"),
+    "origin": Field("number", (2,)),
+    "start": Field("number", (None,)),
+    "goal": Field("number", (None,)),
+    "frame_id": Field("text", "scalar", required=False),
+    "seed": Field("integer", "scalar", required=False),
+}
 
 #: Picture colours of the built-in classes (RGB in [0, 1]); other classes take colours from ``_EXTRA_COLOURS``.
 CLASS_COLOURS: dict[str, tuple[float, float, float]] = {
@@ -208,14 +223,13 @@ class TerrainMap:
         Raises:
             ConfigError: missing or foreign file, missing keys, unknown or malformed terrain classes.
         """
-        data = _read_npz(path, "terrain map")
-        fmt = str(data.get("format", ""))
-        if fmt != MAP_FORMAT:
-            raise ConfigError(f"{str(path)!r} is not a terrain map file (format {fmt!r}, expected {MAP_FORMAT!r}).")
-        need = ("classes", "class_names", "resolution", "origin", "start", "goal")
-        missing = [k for k in need if k not in data]
-        if missing:
-            raise ConfigError(f"Terrain map file {str(path)!r} lacks {missing}.")
+        data = load_npz(
+            path,
+            MAP_SCHEMA,
+            "terrain map",
+            fix="write it with TerrainMap.save or `stability-nav costmap build --random-map`",
+            file_format=("format", MAP_FORMAT),
+        )
         names = [str(n) for n in data["class_names"]]
         if "terrain_specs" in data:
             try:

@@ -19,7 +19,6 @@ from __future__ import annotations
 
 import hashlib
 import json
-import zipfile
 from collections.abc import Sequence
 from dataclasses import dataclass, field, replace
 from pathlib import Path
@@ -28,6 +27,7 @@ import numpy as np
 
 from stability_nav.errors import ConfigError, DatasetError, DatasetNotFoundError
 from stability_nav.io.atomic import atomic_open
+from stability_nav.io.npz import Field, Schema, load_npz
 from stability_nav.spec import WINDOW_SPEC, WindowSpec
 
 #: Version of the dataset file layout; bump on any incompatible change.
@@ -331,6 +331,18 @@ def _json_default(obj: object) -> object:
 
 _REQUIRED = _PER_WINDOW + ("channels", "window_spec", "c3_max", "schema_version", "metadata")
 
+#: Kinds and shapes of a dataset file's members; presence and the schema version are checked after reading, so an
+#: older file is told to be rebuilt.
+DATASET_SCHEMA: Schema = {
+    **{k: Field("number", required=False) for k in ("X", "y", "c3", "coverage", "speed", "pose")},
+    **{k: Field("text", required=False) for k in ("terrain", "run_id", "channels")},
+    **{k: Field("integer", required=False) for k in ("t_start_ns", "t_end_ns")},
+    "window_spec": Field("text", "scalar", required=False),
+    "metadata": Field("text", "scalar", required=False),
+    "c3_max": Field("number", "scalar", required=False),
+    "schema_version": Field("integer", "scalar", required=False),
+}
+
 
 def load_dataset(path: str | Path, expect_spec: WindowSpec | None = WINDOW_SPEC) -> Dataset:
     """Read a dataset written by :func:`save_dataset`.
@@ -344,27 +356,24 @@ def load_dataset(path: str | Path, expect_spec: WindowSpec | None = WINDOW_SPEC)
             or a window spec other than ``expect_spec``.
     """
     path = Path(path)
-    if not path.exists():
-        raise DatasetNotFoundError(f"Dataset file {str(path)!r} does not exist; build it first.")
-    if not path.is_file():
-        raise DatasetError(f"Dataset path {str(path)!r} is a folder, not a dataset file; pass the dataset's .npz file.")
-    try:
-        with np.load(path, allow_pickle=False) as npz:
-            found = int(npz["schema_version"]) if "schema_version" in npz.files else None
-            if found != SCHEMA_VERSION:
-                raise DatasetError(
-                    f"Dataset {str(path)!r} has schema version {found!r}, expected {SCHEMA_VERSION}; "
-                    "rebuild it with this version."
-                )
-            missing = [k for k in _REQUIRED if k not in npz.files]
-            if missing:
-                raise DatasetError(f"Dataset {str(path)!r} lacks {missing}; rebuild it.")
-            raw = {k: npz[k] for k in _REQUIRED}
-    except DatasetError:
-        raise
-    except (OSError, ValueError, zipfile.BadZipFile, EOFError) as err:
-        why = "not an .npz archive" if "allow_pickle" in str(err) else f"{type(err).__name__}: {err}"
-        raise DatasetError(f"Dataset file {str(path)!r} is corrupt or not an .npz ({why}); rebuild it.") from err
+    npz = load_npz(
+        path,
+        DATASET_SCHEMA,
+        "dataset",
+        error=DatasetError,
+        missing_error=DatasetNotFoundError,
+        fix="build it with `stability-nav dataset`",
+    )
+    found = int(npz["schema_version"].reshape(-1)[0]) if "schema_version" in npz else None
+    if found != SCHEMA_VERSION:
+        raise DatasetError(
+            f"Dataset {str(path)!r} has schema version {found!r}, expected {SCHEMA_VERSION}; "
+            "rebuild it with this version."
+        )
+    missing = [k for k in _REQUIRED if k not in npz]
+    if missing:
+        raise DatasetError(f"Dataset {str(path)!r} lacks {missing}; rebuild it.")
+    raw = {k: npz[k] for k in _REQUIRED}
     return _from_arrays(raw, path, expect_spec)
 
 

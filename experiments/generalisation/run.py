@@ -59,6 +59,7 @@ from stability_nav.estimator.labels.dataset import Dataset, load_dataset, save_d
 from stability_nav.estimator.regression_metrics import regression_metrics
 from stability_nav.estimator.runtime import StabilityEstimator
 from stability_nav.estimator.train import TrainConfig, pretrain_velocity
+from stability_nav.io.npz import Field, Schema, load_npz
 from stability_nav.io.trial_meta import TRIAL_META_FILE, read_trial_meta
 from stability_nav.parallel import run_tasks
 from stability_nav.provenance import file_sha256, pin_warning, software_versions
@@ -233,6 +234,15 @@ def dataset_world(data: Dataset) -> DatasetWorld:
     return DatasetWorld(exposures.pop(), terrains, source)
 
 
+#: The members of the pretraining drives cache (``drives.npz``).
+DRIVES_SCHEMA: Schema = {
+    "X6": Field("number", (None, None, None)),
+    "v": Field("number"),
+    "terrain": Field("text", (None,)),
+    "specs": Field("text", "scalar"),
+}
+
+
 def record_drives(terrains: list[TerrainSpec], n: int, drive_s: float, seed: int, jobs: int, work: Path) -> Path:
     """Physics-only pretraining drives per terrain (IMU windows and odometry velocity), cached.
 
@@ -240,9 +250,12 @@ def record_drives(terrains: list[TerrainSpec], n: int, drive_s: float, seed: int
     path = work / "drives.npz"
     specs = json.dumps([t.to_dict() for t in terrains], sort_keys=True)
     if path.is_file():
-        with np.load(path) as old:
-            if "specs" in old and str(old["specs"]) == specs:
-                return path
+        try:
+            old = load_npz(path, DRIVES_SCHEMA, "drives cache", fix="delete it to record the drives again")
+        except ConfigError:
+            old = {}  # a corrupt or foreign cache is recorded again
+        if "specs" in old and str(old["specs"]) == specs:
+            return path
     cfgs = [DriveConfig(terrain=t, duration_s=drive_s, seed=seed, run=r) for t in terrains for r in range(n)]
     res = run_tasks(_drive, cfgs, jobs=jobs, desc="pretrain drives", unit="drive", catch=())
     X6 = np.concatenate([r.value[0] for r in res])
@@ -255,7 +268,7 @@ def record_drives(terrains: list[TerrainSpec], n: int, drive_s: float, seed: int
 def pretrain(task: PretrainTask) -> Path:
     if task.out.is_file():
         return task.out
-    d = np.load(task.drives)
+    d = load_npz(task.drives, DRIVES_SCHEMA, "drives cache", fix="delete it to record the drives again")
     keep = np.isin(d["terrain"], task.terrains)
     cfg = TrainConfig(epochs=task.epochs, seed=0, num_threads=1)
     res = pretrain_velocity(d["X6"][keep], d["v"][keep], cfg, statistics=task.statistics)

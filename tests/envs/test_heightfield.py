@@ -110,7 +110,7 @@ def test_documented_example_terrain_file_loads():
 
 
 def test_a_field_beyond_the_memory_budget_is_refused_up_front_with_the_estimate():
-    with pytest.raises(ConfigError, match=r"heightfield .* would need about .* GB of memory"):
+    with pytest.raises(ConfigError, match=r"heightfield .* would need about .* of memory"):
         generate_heightfield(
             TERRAIN_CLASSES["dirt"], np.random.default_rng(0), x_range_m=(-2.0, 1e9), y_range_m=(-3.0, 3.0)
         )

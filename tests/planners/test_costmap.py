@@ -63,7 +63,7 @@ def test_missing_keys_and_missing_file(tmp_path):
     np.savez(tmp_path / "m.npz", resolution=0.1, speeds=[1.0])
     with pytest.raises(CostmapError, match="lacks \\['origin', 'instability'\\]"):
         StabilityCostmap.load(tmp_path / "m.npz")
-    with pytest.raises(CostmapError, match="No cost map file"):
+    with pytest.raises(CostmapError, match="Cost map file .* does not exist"):
         StabilityCostmap.load(tmp_path / "none.npz")
 
 
