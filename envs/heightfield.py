@@ -16,7 +16,7 @@ from dataclasses import dataclass
 import numpy as np
 from scipy import signal
 
-from stability_nav.limits import check_memory
+from stability_nav.limits import check_allocation
 from stability_nav.terrain import ISO8608_N0, TerrainSpec
 
 
@@ -165,6 +165,28 @@ def _slab_offsets(xs: np.ndarray, ys: np.ndarray, spec: TerrainSpec, rng: np.ran
 HEIGHTFIELD_BYTES_PER_CELL = 80
 
 
+def check_heightfield_size(
+    x_range_m: tuple[float, float],
+    y_range_m: tuple[float, float],
+    cell_m: float,
+    hint: str = "use a smaller field (e.g. a marker distance or arena size of at most 100 m)",
+) -> tuple[int, int]:
+    """``(rows, columns)`` of a heightfield over the ranges at ``cell_m``, refused first if it would not fit.
+
+    Raises:
+        ConfigError: The field would need more memory than ``stability_nav.limits.MEMORY_BUDGET_BYTES``.
+    """
+    ncol = int(np.ceil((x_range_m[1] - x_range_m[0]) / cell_m)) + 1
+    nrow = int(np.ceil((y_range_m[1] - y_range_m[0]) / cell_m)) + 1
+    check_allocation(
+        f"A {nrow} x {ncol} heightfield ({x_range_m[1] - x_range_m[0]:g} x {y_range_m[1] - y_range_m[0]:g} m at "
+        f"{cell_m:g} m cells)",
+        HEIGHTFIELD_BYTES_PER_CELL * nrow * ncol,
+        hint,
+    )
+    return nrow, ncol
+
+
 def generate_heightfield(
     spec: TerrainSpec,
     rng: np.random.Generator,
@@ -190,14 +212,7 @@ def generate_heightfield(
         ConfigError: The field would need more memory than ``stability_nav.limits.MEMORY_BUDGET_BYTES``.
     """
     cell = spec.cell_size_m
-    ncol = int(np.ceil((x_range_m[1] - x_range_m[0]) / cell)) + 1
-    nrow = int(np.ceil((y_range_m[1] - y_range_m[0]) / cell)) + 1
-    check_memory(
-        f"A {nrow} x {ncol} heightfield ({x_range_m[1] - x_range_m[0]:g} x {y_range_m[1] - y_range_m[0]:g} m at "
-        f"{cell:g} m cells)",
-        HEIGHTFIELD_BYTES_PER_CELL * nrow * ncol,
-        "use a smaller field (e.g. a marker distance or arena size of at most 100 m)",
-    )
+    nrow, ncol = check_heightfield_size(x_range_m, y_range_m, cell)
     h = _scale_to_class(_random_field((nrow, ncol), cell, spec.waviness, spec.roughness_max_cpm, rng), spec)
     xs = x_range_m[0] + np.arange(ncol) * cell
     ys = y_range_m[0] + np.arange(nrow) * cell

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import math
 import os
-from collections.abc import Sequence
+from collections.abc import Iterable, Sequence
 from dataclasses import dataclass
 
 import gymnasium as gym
@@ -13,12 +13,14 @@ import numpy as np
 from gymnasium import spaces
 from scipy.ndimage import map_coordinates
 
+from stability_nav.envs.heightfield import check_heightfield_size
 from stability_nav.envs.physics_metrics import StabilityMeter
 from stability_nav.envs.sim import SENSOR_RATES_HZ, SINK_STREAMS, MemorySink, RobotSim
 from stability_nav.envs.terrain_world import ContactSelector, TerrainWorld, marker_pose, realise_map
 from stability_nav.envs.world import CameraSpec
 from stability_nav.errors import ConfigError, RenderError
-from stability_nav.maps import TerrainMap, generate_terrain_map
+from stability_nav.limits import check_allocation, check_range, check_seed
+from stability_nav.maps import TerrainMap, check_map_size, generate_terrain_map
 from stability_nav.marker import MarkerSpec
 from stability_nav.spec import WINDOW_SPEC
 
@@ -131,6 +133,54 @@ class EpisodeRecording:
     predicted: np.ndarray
 
 
+#: Bytes per patch point of the observation: its bounds, the per-step point, height and class arrays.
+PATCH_BYTES_PER_POINT = 64
+
+
+def check_patch_cells(patch_cells: object) -> int:
+    """``patch_cells`` as an int >= 1, refused first if the P x P patch of every observation would not fit.
+
+    Raises:
+        ConfigError: not a whole number >= 1, or ``PATCH_BYTES_PER_POINT * P**2`` above the memory budget.
+    """
+    p = int(check_range("patch_cells", patch_cells, 1, math.inf, integer=True))
+    check_allocation(
+        f"An observation patch of patch_cells={p} ({p} x {p} points)",
+        PATCH_BYTES_PER_POINT * p * p,
+        "use a smaller patch_cells (8 by default)",
+    )
+    return p
+
+
+def check_arena(map_size_m: float, map_resolution_m: float, surface_cell_m: float) -> None:
+    """Refuse a generated arena whose map or surface would not fit in the memory budget, before either is drawn.
+
+    Raises:
+        ConfigError: the terrain map or its heightfield is estimated above the memory budget.
+    """
+    size = check_range("map_size_m", map_size_m, 10.0, math.inf, "m")
+    res = check_range("map_resolution_m", map_resolution_m, 0.0, math.inf, "m")
+    cell = check_range("surface_cell_m", surface_cell_m, 0.0, math.inf, "m")
+    if res > 0:
+        check_map_size(size, res)
+    if cell > 0:
+        check_heightfield_size((0.0, size), (0.0, size), cell, "use a smaller map_size_m (--map-size), e.g. 30 m")
+
+
+def observation_size(patch_cells: int = 8, include_imu_window: bool = False) -> int:
+    """Length of the observation vector for these arguments: ``22 + 2 P^2 [+ 1600]`` (see the env's docstring)."""
+    return HEAD_SIZE + 2 * int(patch_cells) ** 2 + (8 * WINDOW_SPEC.length if include_imu_window else 0)
+
+
+def _seeds(map_seed) -> tuple[int, ...]:
+    if isinstance(map_seed, str | bytes) or not isinstance(map_seed, Iterable):
+        return (check_seed("map_seed", map_seed),)
+    seeds = tuple(check_seed("map_seed", s) for s in map_seed)
+    if not seeds:
+        raise ConfigError("map_seed is an empty sequence; pass a seed or a non-empty sequence of seeds.")
+    return seeds
+
+
 def _finite(name: str, value: float, lo: float | None = None) -> float:
     v = float(value)
     if not math.isfinite(v) or (lo is not None and v < lo):
@@ -151,7 +201,9 @@ class RoughTerrainNavEnv(gym.Env):
     estimator's predicted instability of the latest 1 s IMU + velocity window.
 
     ## Action Space
-    ``Box(-1, 1, (2,), float32)``; actions outside are clipped, NaN/inf or a wrong shape raise ``ValueError``.
+    ``Box(-1, 1, (2,), float32)``. Real actions outside [-1, 1] are clipped into it; complex, non-numeric or
+    NaN/inf actions and a wrong shape raise :class:`~stability_nav.errors.ConfigError` (a ``ValueError``), never
+    clipped or cast.
 
     | Num | Action                                   | Min | Max | Unit (after scaling)                  |
     |-----|------------------------------------------|-----|-----|---------------------------------------|
@@ -223,8 +275,10 @@ class RoughTerrainNavEnv(gym.Env):
     | Argument               | Default                    | Meaning                                               |
     |------------------------|----------------------------|-------------------------------------------------------|
     | ``terrain_map``        | None                       | a TerrainMap or its npz path; None = generated        |
-    | ``map_seed``           | 0                          | seed, or sequence of seeds (one per reset) of the map |
-    | ``map_size_m``         | 30.0                       | side of a generated map (m, >= 10)                    |
+    | ``map_seed``           | 0                          | seed, or sequence of seeds (one per reset) of the map;|
+    |                        |                            | integers in [0, 2**32 - 1]                            |
+    | ``map_size_m``         | 30.0                       | side of a generated map (m, >= 10; map and surface    |
+    |                        |                            | are estimated against the memory budget first)        |
     | ``map_resolution_m``   | 0.1                        | class cell size of a generated map (m)                |
     | ``rough_classes``      | ("dirt_rocks", "dirt")     | (core, rim) of the rough band (names/files/specs)     |
     | ``smooth_classes``     | ("grass", "pavement")      | (background, detour) classes                          |
@@ -241,7 +295,8 @@ class RoughTerrainNavEnv(gym.Env):
     | ``out_of_arena_penalty``| 10.0                      | penalty for leaving the arena                         |
     | ``rollover_penalty``   | 10.0                       | penalty for rolling over                              |
     | ``rollover_limit_rad`` | 0.785 (45 deg)             | roll/pitch limit of rollover (rad)                    |
-    | ``patch_cells``        | 8                          | P: the local patch is P x P points                    |
+    | ``patch_cells``        | 8                          | P: the local patch is P x P points (whole number >= 1,|
+    |                        |                            | estimated against the memory budget)                  |
     | ``patch_cell_m``       | 0.5                        | spacing of the patch points (m)                       |
     | ``include_imu_window`` | False                      | append the raw 8 x 200 window to the observation      |
     | ``window_in_info``     | False                      | put the window in ``info["imu_window"]``              |
@@ -313,8 +368,9 @@ class RoughTerrainNavEnv(gym.Env):
             raise ConfigError(f"render_mode {render_mode!r} is not one of {self.metadata['render_modes']} or None.")
         if render_mode == "human" and not (os.environ.get("DISPLAY") or os.environ.get("WAYLAND_DISPLAY")):
             raise RenderError("render_mode='human' needs a display (DISPLAY is unset); use render_mode='rgb_array'.")
-        if int(patch_cells) < 1:
-            raise ConfigError(f"patch_cells must be >= 1, got {patch_cells!r}.")
+        patch_cells = check_patch_cells(patch_cells)
+        if terrain_map is None:
+            check_arena(map_size_m, map_resolution_m, surface_cell_m)
         self._max_s, self._goal_r = float(max_episode_seconds), float(goal_radius_m)
         self._roll_limit = float(rollover_limit_rad)
         self._patch, self._patch_m = int(patch_cells), float(patch_cell_m)
@@ -361,7 +417,7 @@ class RoughTerrainNavEnv(gym.Env):
         self._base_id = self.sim.model.body("base_link").id
         self._viewer = self._renderer = None
         self._warnings = np.zeros(len(PHYSICS_WARNINGS), dtype=np.int64)
-        n = HEAD_SIZE + 2 * self._patch**2 + (8 * WINDOW_SPEC.length if self._include_window else 0)
+        n = observation_size(self._patch, self._include_window)
         low, high = self._bounds(len(tw.terrain_map.terrains))
         assert low.size == n
         self.observation_space = spaces.Box(low, high, (n,), np.float32)
@@ -389,10 +445,7 @@ class RoughTerrainNavEnv(gym.Env):
             seed = tmap.seed if tmap.seed is not None else 0
             self._seeds = (seed,)
             return {seed: realise_map(tmap, seed=seed, cell_m=cell_m, blend_m=blend_m, marker=marker, camera=cam)}
-        seeds = (map_seed,) if isinstance(map_seed, int | np.integer) else tuple(map_seed)
-        if not seeds or not all(isinstance(s, int | np.integer) and s >= 0 for s in seeds):
-            raise ConfigError(f"map_seed must be an int >= 0 or a non-empty sequence of them, got {map_seed!r}.")
-        self._seeds = tuple(int(s) for s in seeds)
+        self._seeds = _seeds(map_seed)
         worlds: dict[int, TerrainWorld] = {}
         for s in dict.fromkeys(self._seeds):
             tmap = generate_terrain_map(s, size_m, res_m, rough=tuple(rough), smooth=tuple(smooth))
@@ -529,11 +582,15 @@ class RoughTerrainNavEnv(gym.Env):
     # ------------------------------------------------------------------ stepping
 
     def _check_action(self, action) -> np.ndarray:
-        a = np.asarray(action, dtype=np.float32)
+        raw = np.asarray(action)
+        if raw.dtype.kind not in "biuf":
+            what = "complex" if raw.dtype.kind == "c" else f"not numbers ({raw.dtype})"
+            raise ConfigError(f"Action {action!r} is {what}; pass two real numbers in [-1, 1].")
+        a = raw.astype(np.float32)
         if a.shape != (2,):
-            raise ValueError(f"Action dimension mismatch. Expected {(2,)}, found {a.shape}.")
+            raise ConfigError(f"Action dimension mismatch. Expected {(2,)}, found {a.shape}.")
         if not np.all(np.isfinite(a)):
-            raise ValueError(f"Action must be finite, got {action!r}.")
+            raise ConfigError(f"Action must be finite, got {action!r}; pass two real numbers in [-1, 1].")
         return np.clip(a, -1.0, 1.0)
 
     def _advance(self) -> str:

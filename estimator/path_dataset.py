@@ -27,6 +27,7 @@ left out; ``len(dataset)`` counts the kept rows.
 
 from __future__ import annotations
 
+import math
 import os
 from collections.abc import Sequence
 from pathlib import Path
@@ -37,9 +38,16 @@ from torch.utils.data import Dataset
 
 from stability_nav.errors import ConfigError, DatasetError
 from stability_nav.grid import Grid
+from stability_nav.limits import check_allocation, check_range
 
 #: Dataset modes.
 MODES: tuple[str, ...] = ("rows", "patches")
+
+#: Columns every dataset needs besides its label (pose and speed).
+REQUIRED_COLUMNS: tuple[str, ...] = ("x", "y", "heading", "speed")
+
+#: Peak bytes per patch value while patches are cut: the gathered float64 values, the mask and the float32 output.
+PATCH_BYTES_PER_VALUE = 24
 
 #: Label columns a dataset may serve.
 LABEL_COLUMNS: tuple[str, ...] = ("instability", "c3_norm", "c3")
@@ -52,13 +60,14 @@ class PathLabelDataset(Dataset):
         columns: Per-window columns (``read_labels`` of ``labels.parquet``, or ``concat_columns``).
         mode: ``"rows"`` or ``"patches"``.
         label: Column served as the label: ``instability`` (default), ``c3_norm`` or ``c3``.
-        grid: Grid the patches are cut from (``mode="patches"`` only).
+        grid: Grid the patches are cut from, or its ``.npz`` path (``mode="patches"`` only).
         layers: Grid layers stacked into a patch, in order; default ``("instability_mean", "count")``.
         patch_cells: Patch side ``P`` in cells (odd keeps the pose's cell in the middle).
 
     Raises:
-        ConfigError: an unknown mode or label, a missing grid or layer, a patch size < 1.
-        DatasetError: no row has both a pose and the label.
+        ConfigError: an unknown mode or label, a missing grid or layer, a patch size < 1 or one whose patches
+            would not fit in the memory budget, a bad grid file.
+        DatasetError: columns without the pose, speed or time columns; no row has both a pose and the label.
     """
 
     def __init__(
@@ -67,7 +76,7 @@ class PathLabelDataset(Dataset):
         *,
         mode: str = "rows",
         label: str = "instability",
-        grid: Grid | None = None,
+        grid: Grid | str | os.PathLike | None = None,
         layers: Sequence[str] = ("instability_mean", "count"),
         patch_cells: int = 15,
     ) -> None:
@@ -75,6 +84,15 @@ class PathLabelDataset(Dataset):
             raise ConfigError(f"PathLabelDataset mode must be one of {MODES}, got {mode!r}.")
         if label not in LABEL_COLUMNS or label not in columns:
             raise ConfigError(f"PathLabelDataset label must be a column of {LABEL_COLUMNS}, got {label!r}.")
+        missing = [k for k in REQUIRED_COLUMNS if k not in columns]
+        if missing:
+            raise DatasetError(
+                f"Path-label columns lack {missing} (they hold {sorted(columns)}); pass the columns of a "
+                "`stability-nav label-path` labels.parquet (read_labels)."
+            )
+        if mode == "patches":
+            grid = _as_grid(grid)
+            check_patch_size(patch_cells, len(columns["x"]), len(layers), grid)
         x, y, target = (np.asarray(columns[k], np.float64) for k in ("x", "y", label))
         keep = np.isfinite(x) & np.isfinite(y) & np.isfinite(target)
         if not keep.any():
@@ -116,6 +134,31 @@ class PathLabelDataset(Dataset):
         if kwargs.get("mode") == "patches" and kwargs.get("grid") is None:
             kwargs["grid"] = Grid.load(folder / "grid.npz")
         return cls(read_labels(table), **kwargs)
+
+
+def _as_grid(grid) -> Grid | None:
+    """A Grid, or one loaded from a grid npz path (``Grid.load`` checks it)."""
+    if grid is None or isinstance(grid, Grid):
+        return grid
+    if isinstance(grid, str | os.PathLike):
+        return Grid.load(grid)
+    raise ConfigError(f"PathLabelDataset grid must be a Grid or a grid .npz path, got {type(grid).__name__}.")
+
+
+def check_patch_size(patch_cells: object, n_rows: int, n_layers: int, grid: Grid | None) -> int:
+    """``patch_cells`` as an int >= 1, refused first if the (N, C, P, P) patches would not fit in the budget.
+
+    Raises:
+        ConfigError: not a whole number >= 1, or the estimate above ``stability_nav.limits.MEMORY_BUDGET_BYTES``.
+    """
+    p = int(check_range("patch_cells", patch_cells, 1, math.inf, integer=True))
+    h, w = grid.shape if grid is not None else (0, 0)
+    check_allocation(
+        f"Cutting {n_rows} patches of {n_layers} layers at patch_cells={p} ({p} x {p} cells)",
+        PATCH_BYTES_PER_VALUE * n_rows * n_layers * p * p + 4 * n_layers * (h + p) * (w + p),
+        "use a smaller patch_cells (15 by default)",
+    )
+    return p
 
 
 def _cut_patches(grid: Grid | None, layers: Sequence[str], patch_cells: int, columns: dict) -> np.ndarray:

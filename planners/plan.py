@@ -20,6 +20,7 @@ from dataclasses import asdict, dataclass, field
 import numpy as np
 from scipy import ndimage
 
+from stability_nav.limits import check_setting
 from stability_nav.planners.costmap import StabilityCostmap, UnknownPolicy, check_threshold
 from stability_nav.planners.errors import PlanningError
 from stability_nav.planners.field import CostField
@@ -41,9 +42,10 @@ class PlannerConfig:
         planner: One of :data:`PLANNERS`; ``"auto"`` is BIT* on ``r2`` and Informed RRT* on the SE(2) spaces.
             BIT* runs without graph pruning (:func:`~stability_nav.planners.ompl_setup.new_planner`), which is
             also what lets it plan on Dubins and Reeds-Shepp spaces: pruned, it crashes there in OMPL 2.0.1.
-        time_limit_s: Planning time budget (s); optimising planners use all of it.
-        extra_time_s: Further time (s) the planner searches on, keeping its tree, when ``time_limit_s`` ends without
-            an exact solution; it stops at the first exact solution. 0 returns what ``time_limit_s`` found.
+        time_limit_s: Planning time budget (s) in [0.001, 3600]; optimising planners use all of it.
+        extra_time_s: Further time (s, in [0, 3600]) the planner searches on, keeping its tree, when
+            ``time_limit_s`` ends without an exact solution; it stops at the first exact solution. 0 returns what
+            ``time_limit_s`` found.
         state_space: ``"r2"`` (position only), ``"dubins"`` (forward only) or ``"reeds_shepp"`` (forward and back).
         turning_radius_m: Minimum turning radius of the SE(2) spaces (m).
         weight: Weight of the instability integral against travel time (s per instability-second).
@@ -80,6 +82,8 @@ class PlannerConfig:
             value = getattr(self, name)
             if isinstance(value, int) and not isinstance(value, bool):
                 object.__setattr__(self, name, float(value))  # OMPL's solve() takes a double, not an int
+        check_setting("PlannerConfig.time_limit_s", self.time_limit_s, "plan_time_s", error=PlanningError)
+        check_setting("PlannerConfig.extra_time_s", self.extra_time_s, "plan_extra_time_s", error=PlanningError)
         checks = {
             "time_limit_s": self.time_limit_s > 0,
             "turning_radius_m": self.turning_radius_m > 0,
@@ -167,6 +171,29 @@ def _check_endpoint(cf: CostField, costmap: StabilityCostmap, pose, what: str) -
         )
 
 
+def check_speed_levels(costmap: StabilityCostmap, robot: RobotParams) -> None:
+    """Refuse a cost map whose speed levels exceed what the robot can drive (``robot.max_linear_speed_mps``).
+
+    Raises:
+        PlanningError: The top speed level lies above the robot's top speed (the plan's profile would follow it).
+    """
+    top = robot.max_linear_speed_mps
+    above = [float(v) for v in costmap.speeds_mps if v > top * (1 + 1e-9)]
+    if above:
+        raise PlanningError(
+            f"Cost map speed levels {above} m/s exceed the robot's top speed {top:g} m/s "
+            f"(RobotParams.max_linear_speed_mps of {robot.name!r}); build the cost map with levels up to {top:g} m/s."
+        )
+
+
+def _check_distinct(start, goal) -> None:
+    if math.hypot(goal[0] - start[0], goal[1] - start[1]) < 1e-9:
+        raise PlanningError(
+            f"Start and goal are the same point ({start[0]:g}, {start[1]:g}) m; there is nothing to plan: "
+            "give a goal elsewhere."
+        )
+
+
 def _connected(cf: CostField, start, goal) -> bool:
     """Start and goal cells in the same 8-connected traversable region."""
     labels, _ = ndimage.label(cf.traversable, structure=np.ones((3, 3), bool))
@@ -180,11 +207,14 @@ def plan(
     """Plan a velocity-limited path from ``start`` to ``goal`` (``(x, y[, yaw])`` in m, m, rad).
 
     Raises:
-        PlanningError: start or goal outside the map or untraversable, threshold outside (0, 1], bad config.
+        PlanningError: start or goal outside the map or untraversable, start and goal at the same point, speed
+            levels above the robot's top speed, threshold outside (0, 1], bad config.
     """
     cfg = config or PlannerConfig()
     thr = check_threshold(threshold)
     start, goal = parse_pose(start, "Start"), parse_pose(goal, "Goal")
+    _check_distinct(start, goal)
+    check_speed_levels(costmap, cfg.robot)
     cf = CostField.from_costmap(costmap, thr, cfg.weight, cfg.unknown)
     _check_endpoint(cf, costmap, start, "Start")
     _check_endpoint(cf, costmap, goal, "Goal")

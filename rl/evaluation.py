@@ -10,13 +10,15 @@ Camera C3 of an episode needs the labeller, which this package does not import: 
 from __future__ import annotations
 
 import json
+import zipfile
 from collections.abc import Callable, Sequence
 from pathlib import Path
 
 import numpy as np
 
-from stability_nav.envs.nav_env import METRIC_KEYS, EpisodeRecording, RoughTerrainNavEnv
-from stability_nav.errors import ConfigError, MissingFileError
+from stability_nav.envs.nav_env import METRIC_KEYS, EpisodeRecording, RoughTerrainNavEnv, observation_size
+from stability_nav.errors import ConfigError, MissingFileError, ModelError
+from stability_nav.limits import check_seed
 from stability_nav.rl.training import CONFIG_FILE, POLICY_FILE
 
 
@@ -56,20 +58,99 @@ class NavPolicy:
         return self.model.predict(self.normalize(obs), deterministic=deterministic)
 
 
-def load_run(run_dir: str | Path) -> tuple[NavPolicy, dict]:
-    """``(NavPolicy, config dict)`` of a training run folder.
+#: Keys every run configuration needs, with their JSON types (``config.json`` of a run, the shipped policy's JSON).
+RUN_CONFIG_KEYS: dict[str, tuple[type, ...]] = {
+    "map_size_m": (int, float),
+    "cost_weight": (int, float),
+    "max_episode_seconds": (int, float),
+}
+_OPTIONAL_KEYS: dict[str, tuple[type, ...]] = {"env_kwargs": (dict,), "obs_norm": (dict, type(None))}
+_OBS_NORM_KEYS = ("mean", "var", "epsilon", "clip")
 
-    Raises:
-        MissingFileError: No ``policy.zip`` / ``config.json`` in ``run_dir``.
-    """
+
+def _read_config(path: Path) -> dict:
+    """A run configuration, its keys and types checked; ConfigError names the file and the key."""
+    try:
+        cfg = json.loads(path.read_text())
+    except (json.JSONDecodeError, UnicodeDecodeError) as err:
+        raise ConfigError(f"Run configuration {str(path)!r} is not JSON ({err}); train the run again.") from err
+    if not isinstance(cfg, dict):
+        raise ConfigError(f"Run configuration {str(path)!r} is not a JSON object; train the run again.")
+    missing = [k for k in RUN_CONFIG_KEYS if k not in cfg]
+    if missing:
+        raise ConfigError(f"Run configuration {str(path)!r} lacks {missing}; train the run again.")
+    for key, types in {**RUN_CONFIG_KEYS, **_OPTIONAL_KEYS}.items():
+        value = cfg.get(key)
+        if key in cfg and (isinstance(value, bool) or not isinstance(value, types)):
+            want = " or ".join("null" if t is type(None) else t.__name__ for t in types)
+            raise ConfigError(f"Run configuration {str(path)!r}: {key} = {value!r} is not {want}; train the run again.")
+    norm = cfg.get("obs_norm")
+    if norm is not None and any(k not in norm for k in _OBS_NORM_KEYS):
+        raise ConfigError(f"Run configuration {str(path)!r}: obs_norm lacks one of {list(_OBS_NORM_KEYS)}.")
+    return cfg
+
+
+def _load_policy(path: Path):
     from stable_baselines3 import PPO
 
+    if not zipfile.is_zipfile(path):
+        raise ModelError(f"Policy {str(path)!r} is not an SB3 policy zip (truncated or another file); train again.")
+    try:
+        return PPO.load(path, device="cpu")
+    except Exception as err:  # SB3 raises whatever its zip, pickle or torch reader raised
+        raise ModelError(
+            f"Policy {str(path)!r} is not a readable SB3 PPO policy ({type(err).__name__}: {err}); train again."
+        ) from err
+
+
+def _check_layout(model, cfg: dict, config_path: Path, policy_path: Path) -> None:
+    """The policy's observation length, the normalisation's and the env's (from the run's env_kwargs) agree."""
+    kw = cfg.get("env_kwargs", {})
+    n_env = observation_size(kw.get("patch_cells", 8), bool(kw.get("include_imu_window", False)))
+    n_policy = int(np.prod(model.observation_space.shape))
+    if n_policy != n_env:
+        raise ModelError(
+            f"Policy {str(policy_path)!r} takes observations of {n_policy} values but the env of "
+            f"{str(config_path)!r} gives {n_env} (another observation layout: patch_cells, include_imu_window); "
+            "evaluate it with the configuration it was trained with."
+        )
+    norm = cfg.get("obs_norm")
+    for key in ("mean", "var") if norm is not None else ():
+        n = len(norm[key]) if isinstance(norm[key], list) else -1
+        if n != n_env:
+            raise ConfigError(
+                f"Run configuration {str(config_path)!r}: obs_norm.{key} has {n} values, the observation {n_env}; "
+                "train the run again."
+            )
+
+
+def load_run(
+    run_dir: str | Path, *, policy_file: str = POLICY_FILE, config_file: str = CONFIG_FILE
+) -> tuple[NavPolicy, dict]:
+    """``(NavPolicy, config dict)`` of a training run folder (or the shipped policy), checked before use.
+
+    Checks, in order: both files exist; the configuration is a JSON object with :data:`RUN_CONFIG_KEYS` (and
+    ``env_kwargs`` / ``obs_norm`` of the right types); the policy is a readable SB3 PPO zip; its observation
+    length is the one the configured env gives (and that of ``obs_norm``).
+
+    Args:
+        run_dir: The folder.
+        policy_file, config_file: File names inside it (a run's ``policy.zip`` / ``config.json`` by default).
+
+    Raises:
+        MissingFileError: A file is missing.
+        ConfigError: The configuration is not JSON, lacks a key or holds a wrong type.
+        ModelError: The policy file is not a readable SB3 zip, or takes another observation layout.
+    """
     run = Path(run_dir)
-    for name in (POLICY_FILE, CONFIG_FILE):
-        if not (run / name).is_file():
-            raise MissingFileError(f"{str(run / name)!r} not found; train a policy first (stability-nav rl train).")
-    cfg = json.loads((run / CONFIG_FILE).read_text())
-    return NavPolicy(PPO.load(run / POLICY_FILE, device="cpu"), cfg), cfg
+    policy_path, config_path = run / policy_file, run / config_file
+    for path in (policy_path, config_path):
+        if not path.is_file():
+            raise MissingFileError(f"{str(path)!r} not found; train a policy first (stability-nav rl train).")
+    cfg = _read_config(config_path)
+    model = _load_policy(policy_path)
+    _check_layout(model, cfg, config_path, policy_path)
+    return NavPolicy(model, cfg), cfg
 
 
 def run_episode(
@@ -174,6 +255,9 @@ def evaluate_controller(
         ``{"episodes": [per-episode dicts], "summary": {metric: mean over episodes}}``; ``time_to_goal_s`` is the
         mean over successful episodes (NaN if none).
     """
+    seeds = [check_seed("map_seeds", s) for s in map_seeds]
+    if not seeds:
+        raise ConfigError("map_seeds is empty; pass at least one held-out map seed.")
     if camera and label_fn is None:
         raise ConfigError("camera=True needs a label_fn (EpisodeRecording -> C3) to turn frames into C3.")
     episodes = []
@@ -198,6 +282,7 @@ __all__ = [
     "episode_end",
     "evaluate_controller",
     "evaluate_policy",
+    "RUN_CONFIG_KEYS",
     "load_run",
     "run_env_kwargs",
     "run_episode",

@@ -22,8 +22,9 @@ from pathlib import Path
 import numpy as np
 
 from stability_nav.envs import NAV_ENV_IMPORT_ID
-from stability_nav.envs.nav_env import RoughTerrainNavEnv
+from stability_nav.envs.nav_env import RoughTerrainNavEnv, check_arena
 from stability_nav.errors import ConfigError
+from stability_nav.limits import check_seed
 
 POLICY_FILE = "policy.zip"
 CONFIG_FILE = "config.json"
@@ -95,6 +96,10 @@ class TrainConfig:
             raise ConfigError(f"demo_action_noise must be finite and >= 0, got {self.demo_action_noise!r}.")
         if not math.isfinite(self.warm_start_log_std):
             raise ConfigError(f"warm_start_log_std must be finite, got {self.warm_start_log_std!r}.")
+        for s in self.map_seeds:
+            check_seed("map_seeds", s)
+        kw = self.env_kwargs
+        check_arena(self.map_size_m, kw.get("map_resolution_m", 0.1), kw.get("surface_cell_m", 0.05))
 
     def env_config(self) -> dict:
         return {

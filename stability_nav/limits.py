@@ -75,6 +75,22 @@ def check_range(
     return int(x) if integer else float(x)
 
 
+def check_seed(name: str, value: object, error: type[Exception] = ConfigError) -> int:
+    """``value`` as an int if it is a whole-number type (Python or numpy int, not bool or float) in
+    ``[0, SEED_MAX]``, the range every generator of the package (numpy, torch) and every file that records a
+    seed (int64) can hold.
+
+    Raises:
+        error: A float, a bool, a non-number, a negative seed or one above :data:`SEED_MAX`; the range is named.
+    """
+    span = f"[0, {SEED_MAX}]"
+    if isinstance(value, bool) or not isinstance(value, numbers.Integral):
+        raise error(f"{name} = {value!r} is not an integer seed; pass a whole number in {span}.")
+    if not 0 <= int(value) <= SEED_MAX:
+        raise error(f"{name} = {value!r} is out of range {span}; pass a seed in that range.")
+    return int(value)
+
+
 def format_bytes(n_bytes: float) -> str:
     """``n_bytes`` in decimal units with three significant digits: ``"512 kB"``, ``"4 GB"``, ``"466 TB"``."""
     units = ("B", "kB", "MB", "GB", "TB", "PB", "EB")

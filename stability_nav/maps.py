@@ -43,6 +43,7 @@ from stability_nav.errors import ConfigError
 from stability_nav.grid import Grid, check_frame, world_to_cell
 from stability_nav.io.atomic import atomic_open, atomic_path
 from stability_nav.io.npz import Field, Schema, load_npz
+from stability_nav.limits import check_allocation, check_seed
 from stability_nav.terrain import TerrainSpec, load_terrain
 
 MAP_FORMAT = "stability_nav.terrain_map/1"
@@ -306,9 +307,9 @@ def _smooth_noise(n: int, res: float, size_m: float, sigma_m: float, rng: np.ran
 def _rng(seed: int | np.random.Generator | None) -> tuple[np.random.Generator, int | None]:
     if isinstance(seed, np.random.Generator):
         return seed, None
-    if seed is not None and (not isinstance(seed, int | np.integer) or seed < 0):
-        raise ConfigError(f"Terrain map seed must be an int >= 0, a numpy Generator or None, got {seed!r}.")
-    return np.random.default_rng(seed), None if seed is None else int(seed)
+    if seed is not None:
+        seed = check_seed("Terrain map seed", seed)
+    return np.random.default_rng(seed), seed
 
 
 @dataclass(frozen=True)
@@ -342,6 +343,25 @@ def _draw_layout(rng: np.random.Generator, size_m: float, margin_m: float) -> _L
     )
 
 
+#: Peak bytes per cell while :func:`generate_terrain_map` draws a map (coordinate, distance and noise fields).
+MAP_BYTES_PER_CELL = 100
+
+
+def check_map_size(size_m: float, resolution_m: float) -> int:
+    """Cells a side of a generated map, refused first if drawing it would not fit in the memory budget.
+
+    Raises:
+        ConfigError: ``MAP_BYTES_PER_CELL * n**2`` above ``stability_nav.limits.MEMORY_BUDGET_BYTES``.
+    """
+    n = int(round(size_m / resolution_m))
+    check_allocation(
+        f"A {n} x {n} terrain map ({size_m:g} m at {resolution_m:g} m cells)",
+        MAP_BYTES_PER_CELL * n * n,
+        "use a smaller map side (--size, --map-size, map_size_m) or coarser cells (--resolution, map_resolution_m)",
+    )
+    return n
+
+
 def generate_terrain_map(
     seed: int | np.random.Generator | None = 0,
     size_m: float = 30.0,
@@ -361,7 +381,8 @@ def generate_terrain_map(
     perturbed by smooth noise. The same seed gives the same map.
 
     Args:
-        seed: Seed (int >= 0), a numpy Generator, or None (fresh entropy).
+        seed: Seed (an int in [0, 2**32 - 1], ``stability_nav.limits.SEED_MAX``), a numpy Generator, or None
+            (fresh entropy).
         size_m: Side of the square (m), at least 10.
         resolution_m: Cell size (m).
         rough: (core, rim) classes: names, spec files or specs.
@@ -370,7 +391,8 @@ def generate_terrain_map(
         frame_id: TF frame recorded in the map.
 
     Raises:
-        ConfigError: unknown terrain class, size below 10 m, bad resolution or seed.
+        ConfigError: unknown terrain class, size below 10 m, bad resolution or seed, or a map that would need
+            more memory than ``stability_nav.limits.MEMORY_BUDGET_BYTES`` (refused before it is drawn).
     """
     if not (math.isfinite(size_m) and size_m >= 10.0):
         raise ConfigError(f"Terrain map size_m must be at least 10 m, got {size_m!r}.")
@@ -379,10 +401,10 @@ def generate_terrain_map(
         raise ConfigError(
             f"Terrain map of {size_m} m at {res} m has over 20000 cells a side; use a coarser resolution."
         )
+    n = check_map_size(size_m, res)
     rng, seed_int = _rng(seed)
     terrains = resolve_terrains([*smooth, *rough])
     background, paving, core, rim = range(4)
-    n = int(round(size_m / res))
     margin = max(2.0, 0.07 * size_m) if margin_m is None else float(margin_m)
     lay = _draw_layout(rng, size_m, margin)
     centres = (np.arange(n) + 0.5) * res

@@ -21,6 +21,7 @@ cost-map layer per level (``instability_mean_<k>``, what
 
 from __future__ import annotations
 
+import math
 from collections.abc import Sequence
 from dataclasses import dataclass
 
@@ -29,6 +30,7 @@ import numpy as np
 from stability_nav.errors import ConfigError, LabelError
 from stability_nav.estimator.path_labels.table import PathLabels
 from stability_nav.grid import Grid, check_frame, world_to_cell
+from stability_nav.limits import check_allocation
 from stability_nav.robot import SCOUT2
 
 #: Default footprint: the Scout 2.0's chassis length by its outer wheel width (m).
@@ -62,6 +64,7 @@ class GridConfig:
         fp = np.asarray(self.footprint_m, dtype=float).reshape(-1)
         if fp.shape != (2,) or not np.all(np.isfinite(fp)) or np.any(fp <= 0):
             raise ConfigError(f"footprint must be two lengths > 0 (length, width) in m, got {self.footprint_m!r}.")
+        check_footprint(tuple(fp), self.resolution_m, 1)
         if self.speed_levels_mps is not None:
             s = np.asarray(self.speed_levels_mps, dtype=float)
             if s.ndim != 1 or s.size == 0 or np.any(s <= 0) or np.any(np.diff(s) <= 0) or not np.all(np.isfinite(s)):
@@ -72,6 +75,35 @@ class GridConfig:
             b = np.asarray(self.bounds_m, dtype=float)
             if b.shape != (4,) or not np.all(np.isfinite(b)) or b[2] <= b[0] or b[3] <= b[1]:
                 raise ConfigError(f"grid bounds must be xmin, ymin, xmax, ymax with max > min, got {self.bounds_m!r}.")
+
+
+#: Peak bytes per footprint point and pose while a drive's footprints are placed (rotated and world xy, windows).
+FOOTPRINT_BYTES_PER_POINT = 56
+
+#: Peak bytes per grid cell while the statistics are aggregated (four float64 layers and their temporaries).
+GRID_BYTES_PER_CELL_LAYER = 16
+
+
+def _footprint_count(footprint_m: tuple[float, float], spacing_m: float) -> int:
+    """Points :func:`footprint_points` gives for the square of the footprint's long side (the larger cloud)."""
+    side = max(footprint_m)
+    return (max(2, math.ceil(side / spacing_m) + 1)) ** 2
+
+
+def check_footprint(footprint_m: tuple[float, float], resolution_m: float, n_poses: int) -> None:
+    """Refuse footprints that ``n_poses`` poses cannot place within the memory budget, before placing any.
+
+    Raises:
+        ConfigError: ``FOOTPRINT_BYTES_PER_POINT * points * n_poses`` above the memory budget.
+    """
+    n = _footprint_count(footprint_m, resolution_m / 2.0)
+    per = "one pose's" if n_poses == 1 else f"{n_poses} poses'"
+    check_allocation(
+        f"Placing {per} {footprint_m[0]:g} x {footprint_m[1]:g} m footprint at {resolution_m:g} m cells "
+        f"({n:.3g} points each)",
+        FOOTPRINT_BYTES_PER_POINT * n * n_poses,
+        "use a coarser --resolution or a smaller --footprint (the robot's length,width in m)",
+    )
 
 
 def footprint_points(footprint_m: tuple[float, float], spacing_m: float) -> np.ndarray:
@@ -99,6 +131,7 @@ def _footprint_cloud(labels: PathLabels, cfg: GridConfig) -> tuple[np.ndarray, n
     """``(window (Q,), world xy (Q, 2))`` of the footprint points of every window span."""
     spacing = cfg.resolution_m / 2.0
     win, xy, heading = _span_poses(labels, spacing)
+    check_footprint(cfg.footprint_m, cfg.resolution_m, len(xy))
     ok = np.isfinite(xy).all(axis=1)
     # Unknown heading: a square of the long side, which covers the footprint at any heading.
     side = max(cfg.footprint_m)
@@ -172,6 +205,12 @@ def build_grid(labels: Sequence[PathLabels], cfg: GridConfig | None = None) -> G
     if len(pts) == 0:
         raise LabelError("No labelled window has a pose, so nothing can be put on a grid; check the pose source.")
     origin, shape = grid_frame(pts, cfg)
+    n_layers = len(LAYERS) * (1 + len(cfg.speed_levels_mps or ()))
+    check_allocation(
+        f"A {shape[0]} x {shape[1]} path-label grid of {n_layers} layers at {cfg.resolution_m:g} m cells",
+        GRID_BYTES_PER_CELL_LAYER * shape[0] * shape[1] * n_layers,
+        "use a coarser --resolution (or smaller grid bounds)",
+    )
     rows, cols, inside = world_to_cell(pts[:, 0], pts[:, 1], cfg.resolution_m, origin, shape)
     n_cells = shape[0] * shape[1]
     pairs = np.unique(wins[inside].astype(np.int64) * n_cells + rows[inside] * shape[1] + cols[inside])

@@ -432,7 +432,7 @@ def rl_stage(tmap, planned, out: Path, cfg: DemoConfig, estimator, log: Log = pr
     from tqdm import tqdm
 
     from stability_nav.envs.nav_env import RoughTerrainNavEnv
-    from stability_nav.rl.evaluation import NavPolicy
+    from stability_nav.rl.evaluation import load_run
 
     (out / "rl").mkdir()
     found = shipped_policy()
@@ -441,8 +441,8 @@ def rl_stage(tmap, planned, out: Path, cfg: DemoConfig, estimator, log: Log = pr
         log(f"skipped: {note}")
         _write_json(out / "rl" / "rollout.json", {"skipped": note})
         return {"skipped": note}
-    path, pcfg = found
-    model = NavPolicy.load(path, pcfg)
+    base = Path(str(importlib.resources.files("stability_nav.rl")))  # the folder SHIPPED_POLICY is relative to
+    model, pcfg = load_run(base, policy_file=SHIPPED_POLICY, config_file=SHIPPED_POLICY_CONFIG)
     env = RoughTerrainNavEnv(
         terrain_map=tmap,
         cost_weight=float(pcfg["cost_weight"]),

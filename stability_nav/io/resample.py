@@ -22,7 +22,7 @@ import numpy as np
 
 from stability_nav.errors import RecordingError
 from stability_nav.io.validate import RecordingWarning
-from stability_nav.limits import check_memory, check_range, check_setting
+from stability_nav.limits import check_allocation, check_range, check_setting
 from stability_nav.recording import ImuStream
 
 #: A gap between samples longer than this many median periods is reported when resampling across it.
@@ -63,7 +63,7 @@ def resample_imu(imu: ImuStream, rate_hz: float, *, source: str = "IMU") -> ImuS
         raise RecordingError(f"{source}: cannot resample an IMU stream of {len(imu.t_ns)} sample(s)")
     rate = check_range("rate_hz", rate_hz, 0.0, math.inf, "Hz")  # real and finite first
     n_out = (int(imu.t_ns[-1]) - int(imu.t_ns[0])) * rate / 1e9 + 1
-    check_memory(
+    check_allocation(
         f"{source}: resampling the IMU at {rate:g} Hz ({n_out:.3g} samples)",
         n_out * BYTES_PER_SAMPLE,
         "resample at the window rate (200 Hz for the estimator)",

@@ -11,6 +11,8 @@ from typing import Annotated
 
 import typer
 
+from stability_nav.app.cli.options import ranged
+
 
 def plan(
     costmap: Annotated[Path, typer.Option(help="Cost map npz (see stability_nav.planners.costmap).")],
@@ -24,9 +26,10 @@ def plan(
             help="auto (bitstar on r2, informed_rrtstar on SE(2)), bitstar, informed_rrtstar, rrtstar, sorrtstar."
         ),
     ] = "auto",
-    time_limit: Annotated[float, typer.Option(help="Planning time budget (s).")] = 2.0,
+    time_limit: Annotated[float, ranged("plan_time_s", "Planning time budget (s).")] = 2.0,
     extra_time: Annotated[
-        float, typer.Option(help="Search on up to this long (s) if the budget ends without an exact solution.")
+        float,
+        ranged("plan_extra_time_s", "Search on up to this long (s) if the budget ends without an exact solution."),
     ] = 0.0,
     state_space: Annotated[str, typer.Option(help="r2, dubins or reeds_shepp.")] = "r2",
     turning_radius: Annotated[float, typer.Option(help="Turning radius of dubins/reeds_shepp (m).")] = 1.0,
@@ -71,7 +74,7 @@ def costmap_build(
     labels: Annotated[Path | None, typer.Option(help="Path-label grid npz with instability_mean_<k> layers.")] = None,
     speeds: Annotated[str | None, typer.Option(help="Speeds of the label layers, e.g. 0.5,1.0,1.5 (m/s).")] = None,
     table: Annotated[Path | None, typer.Option(help="Instability table JSON (default: the shipped one).")] = None,
-    random_map: Annotated[int | None, typer.Option(help="Generate a terrain map with this seed instead.")] = None,
+    random_map: Annotated[int | None, ranged("seed", "Generate a terrain map with this seed instead.")] = None,
     size: Annotated[float, typer.Option(help="Side of a generated map (m).")] = 30.0,
     resolution: Annotated[float, typer.Option(help="Cell size of a generated map (m).")] = 0.1,
     overwrite: Annotated[bool, typer.Option(help="Replace an existing --out.")] = False,

@@ -19,6 +19,19 @@ app = typer.Typer(
 )
 
 
+def parse_seeds(text: str, option: str) -> list[int]:
+    """Comma-separated seeds, each a whole number in ``[0, SEED_MAX]``; at least one."""
+    from stability_nav.limits import SEED_MAX, check_seed
+
+    try:
+        seeds = [int(s) for s in text.split(",") if s.strip()]
+    except ValueError as err:
+        raise ConfigError(f"{option} must be comma-separated integers in [0, {SEED_MAX}], got {text!r}.") from err
+    if not seeds:
+        raise ConfigError(f"{option} is empty; pass at least one seed, e.g. 1000,1001.")
+    return [check_seed(option, s) for s in seeds]
+
+
 @app.command("train")
 def train(
     out: Annotated[Path, typer.Option(help="Run folder to write (policy.zip, config.json, curves.csv, logs/).")],
@@ -73,10 +86,7 @@ def evaluate(
     """Evaluate a trained policy on held-out maps: success, time to goal, predicted and measured instability."""
     from stability_nav.rl.evaluation import evaluate_policy
 
-    try:
-        seeds = [int(s) for s in map_seeds.split(",") if s.strip()]
-    except ValueError as err:
-        raise ConfigError(f"--map-seeds must be comma-separated integers, got {map_seeds!r}.") from err
+    seeds = parse_seeds(map_seeds, "--map-seeds")
     label_fn = None
     if camera:
         from stability_nav.estimator.labels.episodes import episode_c3
