@@ -42,7 +42,7 @@ class PlannerConfig:
         planner: One of :data:`PLANNERS`; ``"auto"`` is BIT* on ``r2`` and Informed RRT* on the SE(2) spaces.
             BIT* runs without graph pruning (:func:`~stability_nav.planners.ompl_setup.new_planner`), which is
             also what lets it plan on Dubins and Reeds-Shepp spaces: pruned, it crashes there in OMPL 2.0.1.
-        time_limit_s: Planning time budget (s) in [0.001, 3600]; optimising planners use all of it.
+        time_limit_s: Planning time budget (s) in [1e-6, 3600]; optimising planners use all of it.
         extra_time_s: Further time (s, in [0, 3600]) the planner searches on, keeping its tree, when
             ``time_limit_s`` ends without an exact solution; it stops at the first exact solution. 0 returns what
             ``time_limit_s`` found.

@@ -168,7 +168,7 @@ RANGES: dict[str, Range] = {
     "time_shift_copies": Range(1, 64, integer=True),
     "clip_percentile": Range(50.0, 100.0, "%"),
     "rate_hz": Range(1.0, 100_000.0, "Hz"),
-    "plan_time_s": Range(0.001, PLAN_TIME_MAX_S, "s"),
+    "plan_time_s": Range(1e-6, PLAN_TIME_MAX_S, "s"),
     "plan_extra_time_s": Range(0.0, PLAN_TIME_MAX_S, "s"),
 }
 

@@ -79,7 +79,9 @@ def _read_header(zf: zipfile.ZipFile, info: zipfile.ZipInfo) -> _Header:
             else:  # 2.0 and 3.0 share the layout (3.0 allows utf-8 field names)
                 shape, _, dtype = np.lib.format.read_array_header_2_0(fh)
             held = info.file_size - fh.tell()
-    except (ValueError, OSError, EOFError, zipfile.BadZipFile, zlib.error) as err:
+    except (OSError, EOFError, zipfile.BadZipFile, zlib.error) as err:
+        raise _Bad(f"member {name!r} is corrupt ({err})") from err
+    except ValueError as err:
         raise _Bad(f"member {name!r} has no valid .npy header ({err})") from err
     return _Header(name, tuple(int(n) for n in shape), dtype, held)
 
