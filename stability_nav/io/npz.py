@@ -216,4 +216,4 @@ def load_npz(
     except _Bad as err:
         raise error(f"{where}: {err}; {fix}.") from None
     except (zipfile.BadZipFile, zlib.error, EOFError, OSError) as err:
-        raise error(f"{where} is corrupt or not an npz archive (truncated, or not a zip: {err}); {fix}.") from None
+        raise error(f"{where} is corrupt or not an .npz archive (truncated, or not a zip: {err}); {fix}.") from None

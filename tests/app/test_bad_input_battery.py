@@ -122,7 +122,7 @@ def test_load_npz_gives_what_numpy_gives_for_a_good_file(files):
 @pytest.mark.parametrize(
     ("name", "schema", "pattern"),
     [
-        ("truncated", {}, r"corrupt or not an npz archive"),
+        ("truncated", {}, r"corrupt or not an .npz archive"),
         ("crc", {}, r"member 'instability' is corrupt \(Bad CRC-32"),
         ("huge", {}, r"declares arrays that would need about 40 GB of memory, above the 4 GB budget"),
         ("strres", SCHEMA | {"values": Field(required=False)}, r"'resolution' is of dtype <U3, expected numbers"),
@@ -179,7 +179,7 @@ def _plan(costmap, *extra, start="2,2", goal="8,8"):
 
 
 CLI_CASES = [
-    ("plan-truncated", lambda f: _plan(f.truncated), r"corrupt or not an npz archive"),
+    ("plan-truncated", lambda f: _plan(f.truncated), r"corrupt or not an .npz archive"),
     ("plan-crc", lambda f: _plan(f.crc), r"Bad CRC-32"),
     ("plan-string-resolution", lambda f: _plan(f.strres), r"'resolution' is of dtype <U3"),
     ("plan-empty-resolution", lambda f: _plan(f.emptyres), r"'resolution' holds 0 values"),
@@ -242,9 +242,9 @@ def test_costmap_load_and_the_env_refuse_a_corrupt_npz(files):
     from stability_nav.planners.costmap import StabilityCostmap
     from stability_nav.planners.errors import CostmapError
 
-    with pytest.raises(CostmapError, match=r"corrupt or not an npz archive"):
+    with pytest.raises(CostmapError, match=r"corrupt or not an .npz archive"):
         StabilityCostmap.load(files.truncated)
-    with pytest.raises(ConfigError, match=r"Terrain map file .* corrupt or not an npz archive"):
+    with pytest.raises(ConfigError, match=r"Terrain map file .* corrupt or not an .npz archive"):
         RoughTerrainNavEnv(terrain_map=files.truncated, estimator=None)
 
 
