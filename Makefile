@@ -36,13 +36,15 @@ demo: install
 test: install-test
 	$(BIN)/python -m pytest -q
 
-# The house rules: ruff (style, imports, complexity <= 10) and the import-linter layer contracts.
+# The house rules: ruff (style, imports, complexity <= 10), the import-linter layer contracts and the docs
+# site (MkDocs with the API reference from the docstrings; warnings fail it).
 lint: install-test
 	$(BIN)/ruff check .
 	$(BIN)/python .ci/lint_imports.py
+	$(BIN)/mkdocs build --strict -q
 
 bench: install
 	$(BIN)/python benchmarks/bench_sim.py
 
 clean:
-	rm -rf $(VENV) runs
+	rm -rf $(VENV) runs site build/api_mirror
