@@ -109,9 +109,7 @@ class Workspace:
         return self.results[cmd.index]
 
 
-@pytest.fixture(scope="session")
-def workspaces(tmp_path_factory) -> dict[str, Workspace]:
-    return {}
+WORKSPACES: dict[str, Workspace] = {}
 
 
 def _report(cmd: Command, res: subprocess.CompletedProcess) -> str:
@@ -125,17 +123,17 @@ def test_pages_show_commands():
 
 
 @pytest.mark.parametrize("cmd", [_param(cmd) for cmd in COMMANDS])
-def test_command_runs(cmd: Command, workspaces, tmp_path_factory):
+def test_command_runs(cmd: Command, tmp_path_factory):
     if cmd.setup:
         pytest.skip("a set-up command: CI runs it itself")
     if "../shared/" in cmd.text and not SHARED.is_dir():
         pytest.skip(f"shared test data not found at {SHARED}")
-    if cmd.page not in workspaces:
-        workspaces[cmd.page] = Workspace(tmp_path_factory.mktemp(Path(cmd.page).stem))
-    ws = workspaces[cmd.page]
-    for before in COMMANDS:
-        if before.page == cmd.page and before.index < cmd.index and not (before.slow or before.setup):
-            res = ws.run(before)
-            assert res.returncode == 0, "a command above it on the page failed: " + _report(before, res)
+    if cmd.page not in WORKSPACES:
+        WORKSPACES[cmd.page] = Workspace(tmp_path_factory.mktemp(Path(cmd.page).stem))
+    ws = WORKSPACES[cmd.page]
+    for prior in COMMANDS:
+        if prior.page == cmd.page and prior.index < cmd.index and not (prior.slow or prior.setup):
+            res = ws.run(prior)
+            assert res.returncode == 0, "a command above it on the page failed: " + _report(prior, res)
     res = ws.run(cmd)
     assert res.returncode == 0, _report(cmd, res)
