@@ -13,6 +13,7 @@ import shutil
 from pathlib import Path
 
 import tomllib
+from mkdocs.plugins import event_priority
 
 ROOT = Path(__file__).resolve().parents[2]
 MIRROR = ROOT / "build" / "api_mirror"
@@ -33,6 +34,7 @@ def build_mirror(root: Path = ROOT, mirror: Path = MIRROR) -> Path:
     return mirror
 
 
+@event_priority(100)  # before mkdocstrings' on_config, which drops search paths that do not exist
 def on_config(config):
     build_mirror()
     return config
