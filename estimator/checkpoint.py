@@ -178,7 +178,8 @@ class Checkpoint:
             (vx, vy in m/s, then the standardised log IMU statistics of
             :func:`stability_nav.estimator.train.imu_statistics`; a pretraining model).
         c3_max: C3 value that maps to 1.0, or None.
-        training_data: Summary of the training data (counts, terrains, source files...).
+        training_data: Summary of the training data (counts, terrains, source files, the C3 variant of the labels
+            under ``"c3"``: the dataset's ``metadata["c3"]``, see :attr:`c3_method`...).
         metrics: Evaluation results (validation loss, test MSE...).
         package_version: stability-nav version that wrote it.
         schema_version: Schema of the file it was read from (files are always written with
@@ -200,6 +201,13 @@ class Checkpoint:
     package_version: str = __version__
     schema_version: int = CHECKPOINT_SCHEMA
     members: tuple[Checkpoint, ...] = ()
+
+    @property
+    def c3_method(self) -> str:
+        """How the training labels were counted: ``training_data["c3"]["method"]`` (``"paper"`` or
+        ``"compensated"``); ``"paper"`` for files written before the choice was recorded (the only one then)."""
+        c3 = self.training_data.get("c3")
+        return str(c3.get("method", "paper")) if isinstance(c3, dict) else "paper"
 
     @property
     def is_ensemble(self) -> bool:
@@ -277,6 +285,12 @@ def ensemble_checkpoint(
     if len(members) < 2:
         raise ModelError(f"An ensemble needs at least 2 member checkpoints, got {len(members)}.")
     _check_members(members)
+    methods = [m.c3_method for m in members]
+    if len(set(methods)) > 1:
+        raise ModelError(
+            f"Ensemble members were trained on different C3 labels ({', '.join(methods)}); "
+            "an ensemble's members must share one label."
+        )
     first = members[0]
     n = first.spec.n_channels
     return Checkpoint(
@@ -290,6 +304,7 @@ def ensemble_checkpoint(
         c3_max=first.c3_max,
         training_data={
             "ensemble_of": len(members),
+            "c3": dict(first.training_data.get("c3") or {"method": "paper"}),
             "train_terrains": sorted({str(t) for m in members for t in m.training_data.get("train_terrains") or []}),
             **(training_data or {}),
         },

@@ -219,7 +219,8 @@ def train_checkpoint(
     """Split ``data`` by the protocol, train the estimator and return its checkpoint (``c3_max`` of ``data``).
 
     ``training_data`` is recorded in the checkpoint beside the train terrains, the held-out terrain, the
-    architecture, the ablation and the balancing.
+    architecture, the ablation, the balancing and the dataset's C3 variant (``"c3"``; ``{"method": "paper"}``
+    for a dataset that does not record one).
     """
     parts = split(data, cfg)
     log(
@@ -234,6 +235,7 @@ def train_checkpoint(
         "arch": res.model.arch,
         "zero_velocity": zero_velocity,
         "balance": parts.balance_summary,
+        "c3": dict(data.metadata.get("c3") or {"method": "paper"}),
     }
     return res.to_checkpoint(c3_max=data.c3_max, training_data=info), res
 

@@ -6,6 +6,7 @@ The frame convention is ROS REP-103: ``base_link`` x forward, y left, z up.
 
 from __future__ import annotations
 
+import math
 from dataclasses import asdict, dataclass, field, fields
 
 #: Exposure of the label camera (s): one frame period at 60 Hz, rounded to 0.1 ms. The D455's colour sensor
@@ -82,6 +83,16 @@ class RobotParams:
         x, y, z = self.wheelbase_m / 2, self.track_m / 2, -self.axle_below_base_m
         return [("fl", x, y, z), ("fr", x, -y, z), ("rl", -x, y, z), ("rr", -x, -y, z)]
 
+    def camera_optical_to_body(self) -> list[list[float]]:
+        """Rotation optical frame -> ``base_link`` of the front camera (rows of a 3x3 matrix).
+
+        The optical frame is the pinhole's (x image right, y image down, z viewing direction); the camera looks
+        along ``base_link`` x pitched up by :attr:`camera_pitch_deg`: columns ``x = -y_body``,
+        ``y = (sin p, 0, -cos p)``, ``z = (cos p, 0, sin p)``, as the MuJoCo camera of
+        ``stability_nav.envs.world`` is built.
+        """
+        return camera_optical_to_body(self.camera_pitch_deg)
+
     def to_dict(self) -> dict:
         return asdict(self)
 
@@ -90,6 +101,14 @@ class RobotParams:
         names = {f.name for f in fields(cls)}
         kw = {k: (tuple(v) if isinstance(v, list) else v) for k, v in d.items() if k in names}
         return cls(**kw)
+
+
+def camera_optical_to_body(pitch_deg: float) -> list[list[float]]:
+    """Rows of the rotation optical frame -> ``base_link`` of a front camera pitched up by ``pitch_deg``
+    (see :meth:`RobotParams.camera_optical_to_body`)."""
+    p = math.radians(float(pitch_deg))
+    s, c = math.sin(p), math.cos(p)
+    return [[0.0, s, c], [-1.0, 0.0, 0.0], [0.0, -c, s]]
 
 
 SCOUT2 = RobotParams()

@@ -388,9 +388,19 @@ def simulator_versions(reports: Sequence[RecordingReport]) -> list[str]:
     return sorted({r.mujoco_version for r in reports if r.mujoco_version})
 
 
-def _metadata(report: BuildReport, cfg: DatasetConfig, config: dict | None) -> dict:
-    """The dataset's ``metadata``: per-recording build reports, skipped sources, settings, balancing, and the
-    MuJoCo versions that simulated the recordings (``mujoco_versions``; empty for real runs)."""
+def c3_record(label_fn: LabelFn | None, marker: MarkerOptions) -> dict:
+    """How a dataset's labels are counted (its ``metadata["c3"]``): the labeller's ``c3_record()``
+    (``{"method": "paper"}`` or ``{"method": "compensated", "cutoff_hz": ..., "order": ...}``), or
+    ``{"method": "custom"}`` for a labelling function that does not say."""
+    fn = label_fn if label_fn is not None else marker.labeller(COVERAGE_MIN)
+    record = getattr(fn, "c3_record", None)
+    return dict(record()) if callable(record) else {"method": "custom"}
+
+
+def _metadata(report: BuildReport, cfg: DatasetConfig, config: dict | None, c3: dict | None = None) -> dict:
+    """The dataset's ``metadata``: per-recording build reports, skipped sources, settings, balancing, the C3
+    variant (``c3``, see :func:`c3_record`) and the MuJoCo versions that simulated the recordings
+    (``mujoco_versions``; empty for real runs)."""
     bal = report.balance
     balance = None if bal is None else {f"{t}_{s:g}": [n, bal.after[(t, s)]] for (t, s), n in bal.before.items()}
     settings = {"velocity_source": cfg.velocity_source, "coverage_min": cfg.coverage_min}
@@ -400,6 +410,7 @@ def _metadata(report: BuildReport, cfg: DatasetConfig, config: dict | None) -> d
         **settings,
         "config": {**(config or {}), **settings},
         "balance": balance,
+        "c3": c3 or {"method": "paper"},
         "mujoco_versions": simulator_versions(report.built),
     }
 
@@ -480,7 +491,7 @@ def build_dataset(
         )
     data, report.balance = assemble_dataset([r.value[0] for r in done], c3_max=c3_max, balance=balance, seed=seed)
     report.c3_max = data.c3_max
-    return replace(data, metadata=_metadata(report, cfg, config)), report
+    return replace(data, metadata=_metadata(report, cfg, config, c3_record(label_fn, marker))), report
 
 
 def _warn(line: str) -> None:

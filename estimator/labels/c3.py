@@ -12,6 +12,9 @@ For every camera frame ``i`` whose predecessor ``i-1`` also shows the marker:
 4. the C3 of a window is the sum of the scaled CCs of the frames stamped inside it (both ends inclusive);
 5. the network's target is ``GT = C3 / C3_max`` with ``C3_max`` the largest window C3 over all terrains.
 
+The steering-compensated variant (:mod:`.compensation`, ``c3="compensated"``) changes step 2 only: the
+circles are drawn around the previous centre moved by the low-frequency yaw of the robot between the frames.
+
 Frames without a CC (marker missing in ``i`` or ``i-1``, the first frame, no distance) are NaN in the
 per-frame table. They count against a window's *coverage* (frames with a CC / frames stamped inside);
 windows below ``coverage_min`` get no label (NaN) and are listed with the reason, never silently 0.
@@ -24,13 +27,14 @@ intrinsics and the marker size; else no scaling (scale 1, ``distance_source == "
 
 from __future__ import annotations
 
+import functools
 import os
 import warnings
 from collections import deque
 from collections.abc import Callable, Iterable, Iterator
 from concurrent.futures import Future, ThreadPoolExecutor
 from dataclasses import dataclass, field
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
@@ -47,6 +51,9 @@ from stability_nav.io.trial_meta import TrialMeta
 from stability_nav.parallel import prefetch
 from stability_nav.recording import CameraInfo, Recording
 from stability_nav.spec import COVERAGE_MIN
+
+if TYPE_CHECKING:
+    from stability_nav.estimator.labels.compensation import Compensation
 
 #: How far (ns) outside a position stream's time span a frame may lie and still take the edge position.
 POSITION_TOLERANCE_NS = 100_000_000
@@ -419,6 +426,8 @@ class FrameLabels:
         circles: The circles used.
         coverage_min: Default coverage threshold for :func:`window_c3`.
         ids_seen: Every marker id seen in the recording.
+        c3_method: ``"paper"`` (Algorithm 1) or ``"compensated"`` (:mod:`.compensation`: ``cc`` counted from the
+            previous centre moved by the low-frequency yaw).
     """
 
     t_ns: np.ndarray
@@ -436,6 +445,7 @@ class FrameLabels:
     circles: CircleSpec = field(default_factory=CircleSpec)
     coverage_min: float = COVERAGE_MIN
     ids_seen: tuple[int, ...] = ()
+    c3_method: str = "paper"
 
     @property
     def scaled(self) -> bool:
@@ -467,12 +477,22 @@ def labels_from_detections(
     circles: CircleSpec | None = None,
     distance: DistanceInputs | None = None,
     coverage_min: float = COVERAGE_MIN,
+    steering: np.ndarray | None = None,
 ) -> FrameLabels:
-    """Turn detections into the per-frame C3 table (CC, distance scale, scaled CC)."""
+    """Turn detections into the per-frame C3 table (CC, distance scale, scaled CC).
+
+    ``steering``: (N, 3, 3) homographies of frame ``i-1`` -> ``i`` for the steering-compensated count
+    (:func:`~stability_nav.estimator.labels.compensation.steering_homographies`); None: the paper's count.
+    """
     circles = circles if circles is not None else CircleSpec()
     distance = distance if distance is not None else DistanceInputs()
     _check_coverage_min(coverage_min)
-    cc = frame_cc(det.centres, det.detected, circles)
+    if steering is None:
+        cc = frame_cc(det.centres, det.detected, circles)
+    else:
+        from stability_nav.estimator.labels.compensation import compensated_frame_cc
+
+        cc, _ = compensated_frame_cc(det.centres, det.detected, steering, circles)
     method = distance.method()
     d = _DISTANCE_METHODS[method](det, distance)
     scale, d_max = distance_scale(d) if method != "none" else (d, float("nan"))
@@ -492,6 +512,7 @@ def labels_from_detections(
         circles=circles,
         coverage_min=coverage_min,
         ids_seen=det.ids_seen,
+        c3_method="paper" if steering is None else "compensated",
     )
 
 
@@ -566,6 +587,8 @@ def label_recording(
     marker_size_m: float | None = None,
     detector_config: DetectorConfig | None = None,
     detections: FrameDetections | None = None,
+    c3: str = "paper",
+    compensation: Compensation | None = None,
 ) -> FrameLabels:
     """Label every camera frame of a recording (detection, CC, distance scaling).
 
@@ -579,11 +602,17 @@ def label_recording(
         detector_config: ArUco detector parameters.
         detections: The recording's frames already run through :func:`detect_frames` with the detector
             :func:`recording_detector` gives (e.g. while its other streams were read); detected here when None.
+        c3: ``"paper"`` (Algorithm 1) or ``"compensated"`` (steering-compensated, :mod:`.compensation`).
+        compensation: Settings of the compensated count; the defaults when None.
 
     Raises:
-        LabelError: No images, or the marker never detected.
-        ConfigError: No marker id given or in the metadata; unknown dictionary.
+        LabelError: No images, or the marker never detected; for ``"compensated"``, no IMU gyro, camera
+            intrinsics or camera mounting.
+        ConfigError: No marker id given or in the metadata; unknown dictionary or ``c3`` method.
     """
+    from stability_nav.estimator.labels.compensation import Compensation, check_c3_method, steering_homographies
+
+    check_c3_method(c3)
     if recording.images is None:
         raise LabelError(f"Recording {recording.source!r} has no camera images; pass the image topic (--image-topic).")
     detector = recording_detector(recording, dictionary, marker_id, detector_config)
@@ -595,9 +624,20 @@ def label_recording(
             "not distance-scaled (scale 1); pass --marker-size or record camera_info / odometry.",
             stacklevel=2,
         )
+    steering = None
+    if c3 == "compensated":  # the streams are checked before the frames are detected
+        steering = functools.partial(steering_homographies, recording, comp=compensation or Compensation())
+        steering(np.asarray(recording.images.stamps(), np.int64)[:2])
     if detections is None:
         detections = detect_frames(image_frames(recording.images), detector)
-    return labels_from_detections(detections, detector, circles=circles, distance=distance, coverage_min=coverage_min)
+    return labels_from_detections(
+        detections,
+        detector,
+        circles=circles,
+        distance=distance,
+        coverage_min=coverage_min,
+        steering=None if steering is None else steering(detections.t_ns),
+    )
 
 
 def recording_detector(
@@ -760,7 +800,8 @@ class C3Labeller:
     threshold: windows under it come back NaN.
 
     Attributes:
-        dictionary, marker_id, circles, marker_size_m, detector_config: As in :func:`label_recording`.
+        dictionary, marker_id, circles, marker_size_m, detector_config, c3, compensation: As in
+            :func:`label_recording`.
         coverage_min: Window coverage threshold.
     """
 
@@ -770,6 +811,17 @@ class C3Labeller:
     coverage_min: float = COVERAGE_MIN
     marker_size_m: float | None = None
     detector_config: DetectorConfig | None = None
+    c3: str = "paper"
+    compensation: Compensation | None = None
+
+    def c3_record(self) -> dict:
+        """How the labels are counted, for dataset metadata: ``{"method": "paper"}`` or the compensation's
+        settings (``method``, ``cutoff_hz``, ``order``)."""
+        if self.c3 == "paper":
+            return {"method": "paper"}
+        from stability_nav.estimator.labels.compensation import Compensation
+
+        return (self.compensation or Compensation()).record()
 
     def __call__(
         self, recording: Recording, t_start_ns: np.ndarray, t_end_ns: np.ndarray
@@ -782,5 +834,7 @@ class C3Labeller:
             coverage_min=self.coverage_min,
             marker_size_m=self.marker_size_m,
             detector_config=self.detector_config,
+            c3=self.c3,
+            compensation=self.compensation,
         )
         return window_c3(labels, t_start_ns, t_end_ns)

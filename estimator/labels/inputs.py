@@ -61,11 +61,20 @@ class ReadOptions:
 
 @dataclasses.dataclass(frozen=True)
 class MarkerOptions:
-    """The tracked marker; None fields come from the trial metadata."""
+    """The tracked marker and the C3 variant; None fields come from the trial metadata.
+
+    Attributes:
+        dictionary, marker_id, marker_size_m: The marker (``--dictionary``, ``--marker-id``, ``--marker-size``).
+        c3: ``"paper"`` (Algorithm 1) or ``"compensated"`` (steering-compensated,
+            :mod:`~stability_nav.estimator.labels.compensation`).
+        camera_mount: Camera mounting text for the compensated C3 (``--camera-mount``); None: trial metadata.
+    """
 
     dictionary: str | None = None
     marker_id: int | None = None
     marker_size_m: float | None = None
+    c3: str = "paper"
+    camera_mount: str | None = None
 
     def check(self) -> None:
         """Raise ConfigError for an unknown dictionary or an id outside it (before any work)."""
@@ -78,6 +87,18 @@ class MarkerOptions:
             MarkerDetector(self.dictionary or "DICT_6X6_250", self.marker_id)
         if self.marker_size_m is not None:
             check_setting("marker_size_m", self.marker_size_m, "marker_size")
+        self.compensation()
+
+    def compensation(self):
+        """The :class:`~.compensation.Compensation` of ``c3="compensated"``, else None.
+
+        Raises:
+            ConfigError: Unknown ``c3`` method or malformed ``camera_mount``.
+        """
+        from stability_nav.estimator.labels.compensation import Compensation, check_c3_method
+
+        check_c3_method(self.c3)
+        return Compensation(camera_mount=self.camera_mount) if self.c3 == "compensated" else None
 
     def labeller(self, coverage_min: float):
         """The C3 labeller (a ``LabelFn``) for this marker; None fields come from each trial's metadata."""
@@ -88,6 +109,8 @@ class MarkerOptions:
             marker_id=self.marker_id,
             coverage_min=coverage_min,
             marker_size_m=self.marker_size_m,
+            c3=self.c3,
+            compensation=self.compensation(),
         )
 
 

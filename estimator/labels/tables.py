@@ -225,6 +225,8 @@ def _label_summary(task: LabelTask, labels: FrameLabels, res: WindowC3, basis: s
         if labels.scaled
         else "scale 1 (not distance-scaled)"
     )
+    if labels.c3_method != "paper":
+        dist += f"; {labels.c3_method} C3"
     return (
         f"{input_stem(task.source)}: {n} frames, marker in {int(labels.detected.sum())}, "
         f"{int(labels.valid.sum())} with a circle count; {dist}; {len(res.c3)} {basis} windows, "
@@ -269,6 +271,8 @@ def label_one(task: LabelTask, progress: FrameProgress | None = None) -> str:
         coverage_min=task.coverage_min,
         marker_size_m=m.marker_size_m,
         detections=detections,
+        c3=m.c3,
+        compensation=m.compensation(),
     )
     res = window_labels(labels, t_start, t_end, task.coverage_min)
     t0 = int(min(labels.t_ns[0], t_start[0]))

@@ -55,6 +55,13 @@ CameraInfoTopic = Annotated[
 ImuToBody = Annotated[
     Optional[str], typer.Option(help="IMU mounting: axis map 'x,-z,y', 'rpy:90,0,0' (deg) or 'auto'.")
 ]
+C3Method = Annotated[
+    str, typer.Option("--c3", help="C3 label: paper (Algorithm 1) or compensated (steering taken out).")
+]
+CameraMount = Annotated[
+    Optional[str],
+    typer.Option(help="Camera mounting for --c3 compensated: axis map 'z,-x,-y' (forward) or 'rpy:-90,0,-90'."),
+]
 CoverageMin = Annotated[
     float, ranged("coverage_min", "Least fraction of a window's camera frames with a circle count.")
 ]
@@ -69,12 +76,12 @@ Strict = Annotated[bool, typer.Option(help="Fail when any input fails, instead o
 Overwrite = Annotated[bool, typer.Option(help="Replace output files that exist.")]
 
 
-def _options(topics: dict, imu_to_body, resample, sort, dictionary, marker_id, marker_size):
+def _options(topics: dict, imu_to_body, resample, sort, dictionary, marker_id, marker_size, c3, camera_mount):
     """``(ReadOptions, MarkerOptions)``, both checked before any work."""
     from stability_nav.estimator.labels.inputs import MarkerOptions, ReadOptions, make_topics
 
     read = ReadOptions(make_topics(**topics), imu_to_body, resample, sort)
-    marker = MarkerOptions(dictionary, marker_id, marker_size)
+    marker = MarkerOptions(dictionary, marker_id, marker_size, c3, camera_mount)
     marker.check()
     read.check()
     return read, marker
@@ -86,6 +93,8 @@ def label(
     dictionary: Dictionary = None,
     marker_id: MarkerId = None,
     marker_size: MarkerSize = None,
+    c3: C3Method = "paper",
+    camera_mount: CameraMount = None,
     pose_source: PoseSource = None,
     image_topic: ImageTopic = None,
     imu_topic: ImuTopic = None,
@@ -110,7 +119,7 @@ def label(
 
     check_cluster(ray)
     topics = dict(image=image_topic, imu=imu_topic, gps=gps_topic, odom=odom_topic, camera_info=camera_info_topic)
-    read, marker = _options(topics, imu_to_body, resample, sort, dictionary, marker_id, marker_size)
+    read, marker = _options(topics, imu_to_body, resample, sort, dictionary, marker_id, marker_size, c3, camera_mount)
     sources = expand_inputs(inputs)
     pairs = label_outputs(sources, out)
     kind = "file" if out.suffix.lower() == ".csv" else "dir"
@@ -139,6 +148,8 @@ def dataset(
     dictionary: Dictionary = None,
     marker_id: MarkerId = None,
     marker_size: MarkerSize = None,
+    c3: C3Method = "paper",
+    camera_mount: CameraMount = None,
     image_topic: ImageTopic = None,
     imu_topic: ImuTopic = None,
     gps_topic: GpsTopic = None,
@@ -167,7 +178,7 @@ def dataset(
             f"--velocity-source {velocity_source!r} is not known; use one of {', '.join(VELOCITY_SOURCES)}."
         )
     topics = dict(image=image_topic, imu=imu_topic, gps=gps_topic, odom=odom_topic, camera_info=camera_info_topic)
-    read, marker = _options(topics, imu_to_body, resample, sort, dictionary, marker_id, marker_size)
+    read, marker = _options(topics, imu_to_body, resample, sort, dictionary, marker_id, marker_size, c3, camera_mount)
     sources = expand_inputs(inputs)
     if out.suffix.lower() != ".npz" or out.is_dir():
         raise ConfigError(f"--out {str(out)!r} must name an .npz file (not a folder), e.g. --out dataset.npz.")

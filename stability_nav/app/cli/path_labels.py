@@ -25,6 +25,7 @@ import typer
 
 from stability_nav.app.cli.labels import (
     CameraInfoTopic,
+    CameraMount,
     CoverageMin,
     Dictionary,
     GpsTopic,
@@ -100,7 +101,11 @@ def label_path(
     speed_levels: Annotated[
         Optional[str], typer.Option(help="Comma-separated speed levels (m/s) for per-level layers; default one.")
     ] = None,
-    c3: Annotated[bool, typer.Option(help="Add a c3 column where the camera saw the marker.")] = True,
+    c3: Annotated[
+        str, typer.Option("--c3", help="c3 column where the camera saw the marker: paper, compensated or none.")
+    ] = "paper",
+    no_c3: Annotated[bool, typer.Option("--no-c3", help="No c3 column (same as --c3 none).")] = False,
+    camera_mount: CameraMount = None,
     dictionary: Dictionary = None,
     marker_id: MarkerId = None,
     marker_size: MarkerSize = None,
@@ -134,8 +139,9 @@ def label_path(
     )
     read = ReadOptions(topics, imu_to_body, resample, sort)
     read.check()
-    marker = MarkerOptions(dictionary, marker_id, marker_size)
-    if c3:
+    with_c3 = not no_c3 and c3 != "none"
+    marker = MarkerOptions(dictionary, marker_id, marker_size, c3 if with_c3 else "paper", camera_mount)
+    if with_c3:
         marker.check()
     check_out_dir(out, overwrite)
     _check_parquet()
@@ -148,7 +154,7 @@ def label_path(
         read=read,
         cfg=cfg,
         grid_cfg=grid_cfg,
-        c3_fn=marker.labeller(coverage_min) if c3 else None,
+        c3_fn=marker.labeller(coverage_min) if with_c3 else None,
         overwrite=overwrite,
         strict=strict,
         model_name=model,
