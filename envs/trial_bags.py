@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import functools
 import json
+import math
 import os
 import shutil
 from collections.abc import Callable, Sequence
@@ -44,7 +45,11 @@ def trial_metadata(cfg: TrialConfig, summary: TrialSummary) -> TrialMeta:
         seed=cfg.seed,
         run=cfg.run,
         marker=MarkerPlacement(
-            position_m=m.position_m, size_m=m.size_m, dictionary=m.dictionary, marker_id=m.marker_id
+            position_m=cfg.marker_position_m,
+            normal=_board_normal(cfg),
+            size_m=m.size_m,
+            dictionary=m.dictionary,
+            marker_id=m.marker_id,
         ),
         robot=cfg.robot.to_dict(),
         start_pose=StartPose(),
@@ -67,7 +72,31 @@ def trial_metadata(cfg: TrialConfig, summary: TrialSummary) -> TrialMeta:
             stop_distance_m=cfg.stop_distance_m,
         ),
         summary=asdict(summary),
+        extra={CAMERA_MOUNT_KEY: camera_mount(cfg), **cfg.path_record()},
     )
+
+
+def _board_normal(cfg: TrialConfig) -> tuple[float, float, float]:
+    """Unit normal of the board toward the robot: ``(-1, 0, 0)`` on straight trials, the placed board's on curved."""
+    if not cfg.path.curved:
+        return (-1.0, 0.0, 0.0)
+    yaw = cfg.board().yaw_rad
+    return (-math.cos(yaw), -math.sin(yaw), 0.0)
+
+
+#: ``trial.json`` key of the camera's mounting on ``base_link`` (what the steering-compensated C3 needs).
+CAMERA_MOUNT_KEY = "camera_mount"
+
+
+def camera_mount(cfg: TrialConfig) -> dict:
+    """The ``camera_mount`` record: parent frame, position (m) and ``R_body_optical`` (rows; optical frame
+    x right, y down, z forward -> ``base_link``)."""
+    robot = cfg.robot
+    return {
+        "frame": "base_link",
+        "position_m": [float(x) for x in robot.camera_pos_m],
+        "R_body_optical": robot.camera_optical_to_body(),
+    }
 
 
 def record_trial(
@@ -129,6 +158,8 @@ def recorded_summary(cfg: TrialConfig, out_dir: str | Path) -> TrialSummary | No
     except (RecordingError, KeyError, TypeError):
         return None
     expected = json.loads(json.dumps(trial_metadata(cfg, summary).stamped().to_dict()))
+    if CAMERA_MOUNT_KEY not in raw:  # trials recorded before the mounting was written: it follows from "robot"
+        expected.pop(CAMERA_MOUNT_KEY, None)
     same = {k: v for k, v in raw.items() if k != "package_version"}
     return summary if same == {k: v for k, v in expected.items() if k != "package_version"} else None
 
