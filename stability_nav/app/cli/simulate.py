@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Annotated
 
@@ -50,6 +50,24 @@ def parse_resolution(value: str) -> tuple[int, int]:
     return RESOLUTIONS[value]
 
 
+def parse_path(kind: str, yaw_rate: float, duration: float | None, period: float):
+    """``--path`` (a kind, or a ``.json`` file of :class:`~stability_nav.envs.paths.PathSpec` fields) and its
+    options -> the path spec, checked before any work."""
+    import json
+
+    from stability_nav.envs.paths import PathSpec
+
+    if kind.lower().endswith(".json"):
+        try:
+            fields = json.loads(Path(kind).read_text())
+            if "speed_factors" in fields:
+                fields["speed_factors"] = tuple(fields["speed_factors"])
+            return PathSpec(**fields)
+        except (OSError, json.JSONDecodeError, TypeError) as err:
+            raise ConfigError(f"--path {kind!r} is not a readable JSON file of path fields ({err}).") from err
+    return PathSpec(kind=kind, yaw_rate_radps=yaw_rate, duration_s=duration, period_s=period)
+
+
 def simulate(
     out: Annotated[Path, typer.Option(help="Output folder; one sub-folder (bag + trial.json) per trial.")],
     terrain: Annotated[list[str], typer.Option(help="Terrain class, 'all', or a .yaml/.toml spec file.")] = ["dirt"],  # noqa: B006
@@ -67,6 +85,15 @@ def simulate(
         ),
     ] = LABEL_CAMERA_EXPOSURE_S * 1000.0,
     marker_distance: Annotated[float, ranged("marker_distance", "Start distance to the marker board (m).")] = 12.0,
+    path: Annotated[
+        str,
+        typer.Option(help="Driven path: straight (paper), arc, s_curve, slalom, speed_steps, or a .json path spec."),
+    ] = "straight",
+    yaw_rate: Annotated[float, typer.Option(help="Yaw rate of arc / peak of s_curve and slalom (rad/s).")] = 0.25,
+    duration: Annotated[
+        float | None, typer.Option(help="Driving time of a curved path (s); default: the path kind's.")
+    ] = None,
+    period: Annotated[float, typer.Option(help="Slalom period (s).")] = 8.0,
     dictionary: Annotated[str | None, typer.Option(help="ArUco dictionary name; default: the marker default.")] = None,
     marker_id: Annotated[int | None, ranged("marker_id", "ArUco marker id; default: the marker default.")] = None,
     overwrite: Annotated[bool, typer.Option(help="Replace bags already in --out.")] = False,
@@ -86,15 +113,17 @@ def simulate(
 
     width, height = parse_resolution(resolution)
     terrains, speeds = parse_terrains(terrain), parse_speeds(speed)
+    driven = parse_path(path, yaw_rate, duration, period)
     with prepare_output(out, kind="dir", overwrite=True):  # locked before MuJoCo loads; bags: check_output
-        rec = _Recording(width, height, exposure_ms / 1000.0, marker_distance, dictionary, marker_id)
+        rec = _Recording(width, height, exposure_ms / 1000.0, marker_distance, dictionary, marker_id, driven)
         results = _simulate(out, terrains, speeds, runs, seed, jobs, rec, overwrite, ray, resume)
     print(format_summary(results))
 
 
 @dataclass(frozen=True)
 class _Recording:
-    """What each trial records: the camera (px, px, exposure in s) and the marker (distance m, dictionary, id)."""
+    """What each trial records: the camera (px, px, exposure in s), the marker (distance m, dictionary, id) and
+    the driven path (a ``PathSpec``; None: straight)."""
 
     width: int
     height: int
@@ -102,6 +131,7 @@ class _Recording:
     marker_distance_m: float
     dictionary: str | None
     marker_id: int | None
+    path: object = None
 
 
 def _simulate(out, terrains, speeds, runs, seed, jobs, rec: _Recording, overwrite, ray, resume=False):
@@ -122,8 +152,11 @@ def _simulate(out, terrains, speeds, runs, seed, jobs, rec: _Recording, overwrit
     )
     marker.board_image()  # validates dictionary and id before any work
     camera = CameraSpec(width=rec.width, height=rec.height, exposure_s=rec.exposure_s)
-    base = TrialConfig(terrain=terrains[0], marker=marker, camera=camera)
+    base = TrialConfig(terrain=terrains[0], marker=marker, camera=camera, **({"path": rec.path} if rec.path else {}))
     grid = GridSpec(terrains=terrains, speeds_mps=speeds, runs=runs, seed=seed, base=base)
+    if base.path.curved:  # the board must fit each speed's path (else one ConfigError before any trial)
+        for v in speeds:
+            replace(base, speed_mps=v).board()
     check_output(out, overwrite or resume)
     check_rendering()
     return run_grid(grid, out, overwrite=overwrite, jobs=jobs, cluster=ray, resume=resume)
