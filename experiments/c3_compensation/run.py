@@ -46,7 +46,12 @@ def spectra(runs: int, distance_m: float) -> dict:
         psds, stds, rp = [], [], []
         for run in range(runs):
             cfg = TrialConfig(
-                TERRAIN_CLASSES[name], speed_mps=1.0, seed=0, run=run, render=False, marker=MarkerSpec(distance_m=distance_m)
+                TERRAIN_CLASSES[name],
+                speed_mps=1.0,
+                seed=0,
+                run=run,
+                render=False,
+                marker=MarkerSpec(distance_m=distance_m),
             )
             sink = MemorySink()
             s = run_trial(cfg, sink)

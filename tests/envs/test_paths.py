@@ -107,3 +107,12 @@ def test_short_arc_trial_keeps_the_marker_in_view():
     meta = trial_metadata(cfg, summary).to_dict()
     b = cfg.board()
     assert meta["path"]["kind"] == "arc" and meta["marker"]["position_m"] == [b.x_m, b.y_m, 0.7]
+
+
+def test_simulate_refuses_a_path_the_board_cannot_follow(tmp_path, capsys):
+    from stability_nav.app.cli import main
+
+    rc = main(["simulate", "--out", str(tmp_path / "o"), "--path", "arc", "--yaw-rate", "0.5", "--duration", "9"])
+    err = capsys.readouterr().err
+    assert rc != 0 and "keeps the marker in view" in err and err.count("ERROR") == 1
+    assert not list((tmp_path / "o").glob("*/metadata.yaml"))
