@@ -139,6 +139,8 @@ def label_path(
     )
     read = ReadOptions(topics, imu_to_body, resample, sort)
     read.check()
+    if c3 not in ("paper", "compensated", "none"):
+        raise ConfigError(f"--c3 {c3!r} is not known; use one of paper, compensated, none.")
     with_c3 = not no_c3 and c3 != "none"
     marker = MarkerOptions(dictionary, marker_id, marker_size, c3 if with_c3 else "paper", camera_mount)
     if with_c3:
