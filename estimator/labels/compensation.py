@@ -13,21 +13,27 @@ adds to it. The compensated variant removes only that part before counting:
    (optical frame -> ``base_link``; optical x right, y down, z forward): a static point's bearing seen at frame
    ``i-1`` is where it would be at frame ``i`` if the robot had only turned;
 3. the predicted previous centre ``p' = H c_{i-1}`` replaces ``c_{i-1}``: ``CC_comp = #{k : r_k < |c_i - p'|}``,
-   then distance scaling and window sums as in the paper.
+   then distance scaling and window sums as in the paper. Centres detected without corner refinement (the
+   default) lie on a 1/4 px lattice, so jumps of exactly a circle's radius (2.0 px) are common and the strict
+   comparison makes them knife edges: a predicted shift of a hundredth of a pixel would flip them. The shift
+   ``p' - c_{i-1}`` is therefore rounded to the centres' lattice (:func:`centre_grid_px`; continuous centres
+   are left as they are): a rotation below an eighth of a pixel per frame changes no count, one of several
+   pixels is removed to within an eighth.
 
 What stays in the count: roll and pitch (not compensated at all), bounce and translation (a pure rotation
 model), and the part of yaw above the cut-off. Only the low-frequency yaw is taken out, never the whole
 measured rotation.
 
-The cut-off (:data:`DEFAULT_CUTOFF_HZ` = 0.3 Hz) comes from the gyro_z spectra of straight simulated trials,
-where every yaw motion is unintended (``experiments/c3_compensation/results.md``; Welch PSD, 1.0 m/s, 40 s of
-straight driving per run, 0.05 Hz bins). Their shake is broadband from about 0.4 Hz up: the spectra peak at
-0.6-0.8 Hz on grass and dirt and 0.4-0.8 Hz on dirt_rocks, with most of the power above 1 Hz on pavement;
-the share of gyro_z variance below 0.3 Hz is what heading wander leaves there (see the results page for the
-numbers per terrain), and it moves the marker by well under a pixel per frame. The deliberate manoeuvres of
-the curved trials (``stability_nav.envs.paths``) live below it: constant arcs (0 Hz), S-curves and speed steps
-(one change in several seconds) and slaloms with periods of 8 s and more (0.125 Hz and below). The filter's
--6 dB point is the cut-off (``sosfiltfilt`` squares the order-2 magnitude response).
+The cut-off (:data:`DEFAULT_CUTOFF_HZ` = 0.3 Hz) comes from the gyro-z spectra of straight simulated trials,
+where every yaw motion is unintended (``experiments/c3_compensation/results.md``: Welch PSD, 1.0 m/s, two
+30 m runs per terrain, 0.049 Hz bins). Their shake sits from about 0.5 Hz up: PSD peak / median 20 / 48 Hz on
+pavement, 1.7 / 1.6 Hz on grass, 0.54 / 1.6 Hz on dirt, 0.29 / 1.4 Hz on dirt_rocks. The share of the gyro-z
+variance below 0.3 Hz is 0.3 % (pavement), 4.9 % (grass), 4.6 % (dirt) and 16 % (dirt_rocks, rocks deflecting
+the heading; 9.5 % below 0.2 Hz, 21 % below 0.5 Hz): heading wander, which moves the marker by about 0.2 px per
+frame on dirt_rocks and far less elsewhere. The deliberate manoeuvres of the curved trials
+(``stability_nav.envs.paths``) lie below it: constant arcs (0 Hz), S-curves and speed steps (one change in
+several seconds) and slaloms of 8 s period (0.125 Hz; 97 % of it compensated). The filter's -6 dB point is
+the cut-off (``sosfiltfilt`` squares the order-2 magnitude response).
 
 Streams it needs: the IMU gyro and the camera intrinsics (``camera_info``, else ``trial.json``'s camera ``K``),
 and the camera mounting: the ``camera_mount`` text given by the caller (CLI ``--camera-mount``), else
@@ -59,6 +65,9 @@ DEFAULT_CUTOFF_HZ = 0.3
 
 #: Butterworth order of the low-pass (applied forward and backward by ``sosfiltfilt``).
 FILTER_ORDER = 2
+
+#: Lattice of marker centres detected without corner refinement (px): corners at whole pixels, centre = their mean.
+CENTRE_GRID_PX = 0.25
 
 #: Key of the camera mounting record in ``trial.json`` (beside ``camera``): ``{"frame": "base_link",
 #: "position_m": [x, y, z], "R_body_optical": 3x3 rows}``, written by ``stability_nav.envs.trial_bags``.
@@ -237,9 +246,20 @@ def compensated_frame_cc(
     predicted = np.full_like(c, np.nan)
     cc = np.full(len(c), np.nan)
     if len(c) > 1:
-        predicted[1:] = apply_homographies(np.asarray(H)[1:], c[:-1])
+        shift = apply_homographies(np.asarray(H)[1:], c[:-1]) - c[:-1]
+        q = centre_grid_px(c)
+        predicted[1:] = c[:-1] + (np.round(shift / q) * q if q > 0 else shift)
         cc[1:] = circles_crossed_many(predicted[1:], c[1:], spec)
     return cc, predicted
+
+
+def centre_grid_px(centres: np.ndarray) -> float:
+    """The lattice the detected centres lie on (px): :data:`CENTRE_GRID_PX` when every finite centre is a multiple
+    of it (corners at whole pixels, no corner refinement: the mean of 4 corners), else 0 (continuous centres)."""
+    c = np.asarray(centres, np.float64)
+    c = c[np.isfinite(c)]
+    on_grid = c.size > 0 and np.allclose(c / CENTRE_GRID_PX, np.round(c / CENTRE_GRID_PX), rtol=0, atol=1e-6)
+    return CENTRE_GRID_PX if on_grid else 0.0
 
 
 def steering_homographies(recording: Recording, frame_t_ns: np.ndarray, comp: Compensation) -> np.ndarray:
@@ -263,11 +283,13 @@ def steering_homographies(recording: Recording, frame_t_ns: np.ndarray, comp: Co
 __all__ = [
     "C3_METHODS",
     "CAMERA_MOUNT_KEY",
+    "CENTRE_GRID_PX",
     "DEFAULT_CUTOFF_HZ",
     "FILTER_ORDER",
     "FORWARD_CAMERA_MOUNT",
     "Compensation",
     "apply_homographies",
+    "centre_grid_px",
     "check_c3_method",
     "compensated_frame_cc",
     "lowpass_yaw_rate",

@@ -193,11 +193,13 @@ def write_page(res: dict, command: str) -> str:
     lines += [
         "",
         "Reading: on straight trials every yaw motion is unintended. What lies below the cut-off is taken out of the "
-        "count, so the cut-off sits below the band where this shake has its power (the peak and the median above) "
-        "and above the deliberate manoeuvres of the curved trials (arcs 0 Hz, S-curves and speed steps one change "
-        "in several seconds, slaloms of 8 s period: 0.125 Hz). The share below the cut-off is heading wander "
-        "(slow drift of a few degrees over the run), which moves the marker by a small fraction of a pixel per "
-        "frame and so hardly enters the count either way.",
+        "count, so the cut-off sits below the band where this shake has its power (peaks and medians from 0.5 Hz "
+        "up, except dirt_rocks' peak at 0.3 Hz) and above the deliberate manoeuvres of the curved trials (arcs "
+        "0 Hz, S-curves and speed steps one change in several seconds, slaloms of 8 s period: 0.125 Hz, 97 % "
+        "compensated by the order-2 zero-phase filter at 0.3 Hz). Below 0.3 Hz lies under 5 % of the yaw variance "
+        "on pavement, grass and dirt (heading wander) and 16 % on dirt_rocks (rocks deflecting the heading); "
+        "that part moves the marker by about 0.2 px per frame on dirt_rocks and far less elsewhere, under the "
+        "1/4 px lattice the compensation rounds its shift to, so it hardly enters either count.",
         "",
         "## Agreement on straight trials (1.0 m/s, 424x240, marker 8 m ahead)",
         "",
@@ -233,7 +235,12 @@ def main(argv: list[str] | None = None) -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--runs", type=int, default=3)
     ap.add_argument("--spectra-distance", type=float, default=42.0, help="Marker distance of the spectra trials (m).")
+    ap.add_argument("--page-only", action="store_true", help="Rewrite results.md from results.json.")
     args = ap.parse_args(argv)
+    if args.page_only:
+        res = json.loads((HERE / "results.json").read_text())
+        (HERE / "results.md").write_text(write_page(res, res["command"]))
+        return
     import mujoco
 
     res = {"runs": args.runs, "spectra_distance_m": args.spectra_distance, "mujoco": mujoco.__version__}
@@ -243,6 +250,7 @@ def main(argv: list[str] | None = None) -> None:
         res["turning"] = turning(Path(tmp))
     given = sys.argv[1:] if argv is None else argv
     command = "MUJOCO_GL=egl python experiments/c3_compensation/run.py " + shlex.join(given)
+    res["command"] = command.strip()
     (HERE / "results.json").write_text(json.dumps(res, indent=2) + "\n")
     (HERE / "results.md").write_text(write_page(res, command.strip()))
     print((HERE / "results.md").read_text())

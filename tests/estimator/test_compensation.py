@@ -178,3 +178,17 @@ def test_checkpoint_c3_method_reads_old_files():
         training_data={"c3": {"method": "compensated"}},
     )
     assert new.c3_method == "compensated"
+
+
+def test_lattice_centres_keep_their_knife_edge_counts():
+    # centres on the 1/4 px lattice of unrefined corners, jumping exactly one radius (2.0 px): CC 0 in the paper;
+    # a slow drift of a hundredth of a pixel per frame must not push them over the first circle
+    centres = np.array([[100.0, 50.0], [102.0, 50.0], [102.0, 52.0], [100.25, 52.0]])
+    detected = np.ones(4, bool)
+    H = rotation_homographies(K, R_BO, np.full(4, 2e-5))
+    paper = frame_cc(centres, detected)
+    comp, predicted = compensated_frame_cc(centres, detected, H)
+    np.testing.assert_array_equal(comp, paper)
+    np.testing.assert_array_equal(predicted[1:], centres[:-1])
+    continuous = centres + 0.1234
+    assert not np.array_equal(compensated_frame_cc(continuous, detected, H)[1][1:], continuous[:-1])
