@@ -215,7 +215,14 @@ def write_page(res: dict, command: str) -> str:
         )
     lines += [
         "",
+        "Where the two differ (dirt_rocks), the compensated count is the lower: rocks deflect the heading in the "
+        "band below the cut-off (16 % of its yaw variance), which the compensation takes for steering.",
+        "",
         "## Turning: 0.5 rad/s arc at 1.0 m/s (seed 3)",
+        "",
+        "The board stands where `stability_nav.envs.paths.place_board` keeps it in view along the planned arc "
+        "(1 rad of commanded heading change; the skid-steer robot turns less). At 424x240 a 0.5 rad/s turn moves "
+        "the marker 1.8 px per frame, under the first circle (2 px); at 640x480, 3.2 px.",
         "",
         "| trial | camera | drive (s) | final yaw (deg) | marker seen (drive) | mean CC/frame paper | "
         "mean CC/frame comp. | mean window C3 paper | mean window C3 comp. |",
