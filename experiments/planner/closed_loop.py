@@ -27,6 +27,7 @@ from pathlib import Path
 
 import numpy as np
 
+from stability_nav.io.jsonio import to_jsonable
 from stability_nav.planners import DEFAULT_THRESHOLD
 
 HERE = Path(__file__).resolve().parent
@@ -78,13 +79,8 @@ def _git_commit() -> str:
 
 
 def _clean(v):
-    if isinstance(v, float) and not math.isfinite(v):
-        return None
-    if isinstance(v, np.ndarray):
-        return [_clean(float(x)) for x in v.ravel()]
-    if isinstance(v, np.floating | np.integer):
-        return _clean(v.item())
-    return v
+    """``v`` as JSON values, NaN / inf as null (the page's JSON reads them as missing)."""
+    return to_jsonable(v, nan="null")
 
 
 def run_map(seed: int, args, table, estimator) -> dict:
