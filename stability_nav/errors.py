@@ -93,3 +93,11 @@ class CostmapError(ConfigError):
 
 class PlanningError(ConfigError):
     """A planning request is invalid: start or goal outside the map or untraversable, bad threshold or planner."""
+
+
+class NpzContentError(StabilityNavError, ValueError):
+    """An ``.npz`` file whose content does not fit what its loader expects (members, headers, dtypes, shapes).
+
+    Raised inside :func:`stability_nav.io.npz.load_npz` and re-raised as the loader's own error type, with the
+    file's name and the fix.
+    """

@@ -28,7 +28,7 @@ from pathlib import Path
 
 import numpy as np
 
-from stability_nav.errors import ConfigError
+from stability_nav.errors import ConfigError, NpzContentError
 from stability_nav.limits import check_allocation
 
 #: dtype kinds of each :class:`Field` kind.
@@ -65,10 +65,6 @@ class _Header:
     data_bytes: int  # bytes the member holds after its header
 
 
-class _Bad(Exception):
-    """A problem found in the file (turned into the caller's error with the file's name)."""
-
-
 def _read_header(zf: zipfile.ZipFile, info: zipfile.ZipInfo) -> _Header:
     name = info.filename[:-4]
     try:
@@ -80,9 +76,9 @@ def _read_header(zf: zipfile.ZipFile, info: zipfile.ZipInfo) -> _Header:
                 shape, _, dtype = np.lib.format.read_array_header_2_0(fh)
             held = info.file_size - fh.tell()
     except (OSError, EOFError, zipfile.BadZipFile, zlib.error) as err:
-        raise _Bad(f"member {name!r} is corrupt ({err})") from err
+        raise NpzContentError(f"member {name!r} is corrupt ({err})") from err
     except ValueError as err:
-        raise _Bad(f"member {name!r} has no valid .npy header ({err})") from err
+        raise NpzContentError(f"member {name!r} has no valid .npy header ({err})") from err
     return _Header(name, tuple(int(n) for n in shape), dtype, held)
 
 
@@ -94,10 +90,10 @@ def _headers(zf: zipfile.ZipFile) -> list[_Header]:
     out = []
     for info in zf.infolist():
         if not info.filename.endswith(".npy"):
-            raise _Bad(f"it holds {info.filename!r}, which is not an .npy array")
+            raise NpzContentError(f"it holds {info.filename!r}, which is not an .npy array")
         h = _read_header(zf, info)
         if h.dtype.hasobject:
-            raise _Bad(f"member {h.name!r} holds Python objects ({h.dtype}), which are never unpickled")
+            raise NpzContentError(f"member {h.name!r} holds Python objects ({h.dtype}), which are never unpickled")
         out.append(h)
     return out
 
@@ -126,16 +122,16 @@ def _check_schema(headers: list[_Header], schema: Schema) -> None:
     names = [h.name for h in headers]
     missing = [k for k, f in schema.items() if f.required and not k.endswith("*") and k not in names]
     if missing:
-        raise _Bad(f"it lacks {missing} (it holds {sorted(names)})")
+        raise NpzContentError(f"it lacks {missing} (it holds {sorted(names)})")
     for h in headers:
         f = _field_for(schema, h.name)
         if f is None:
             continue
         if h.dtype.kind not in KINDS[f.kind]:
-            raise _Bad(f"member {h.name!r} is of dtype {h.dtype}, expected {_KIND_TEXT[f.kind]}")
+            raise NpzContentError(f"member {h.name!r} is of dtype {h.dtype}, expected {_KIND_TEXT[f.kind]}")
         problem = _shape_problem(h, f.shape)
         if problem:
-            raise _Bad(problem)
+            raise NpzContentError(problem)
 
 
 def _read_members(zf: zipfile.ZipFile) -> dict[str, np.ndarray]:
@@ -147,7 +143,7 @@ def _read_members(zf: zipfile.ZipFile) -> dict[str, np.ndarray]:
                 out[name] = np.lib.format.read_array(fh, allow_pickle=False)
                 fh.read(1)  # reach the member's end, where the zip checks its CRC-32
         except (ValueError, OSError, EOFError, zipfile.BadZipFile, zlib.error) as err:
-            raise _Bad(f"member {name!r} is corrupt ({err})") from err
+            raise NpzContentError(f"member {name!r} is corrupt ({err})") from err
     return out
 
 
@@ -158,7 +154,7 @@ def _check_format(zf: zipfile.ZipFile, headers: list[_Header], key: str, expecte
         with zf.open(f"{key}.npy") as fh:
             found = str(np.lib.format.read_array(fh, allow_pickle=False).reshape(-1)[0])
     if found != expected:
-        raise _Bad(f"it is not a {what} file (format {found!r}, expected {expected!r})")
+        raise NpzContentError(f"it is not a {what} file (format {found!r}, expected {expected!r})")
 
 
 def load_npz(
@@ -205,7 +201,7 @@ def load_npz(
                 raise error(str(err)) from None
             for h in headers:
                 if _declared_bytes(h) > h.data_bytes:
-                    raise _Bad(
+                    raise NpzContentError(
                         f"member {h.name!r} declares {h.shape} {h.dtype} ({_declared_bytes(h)} bytes) but holds "
                         f"{h.data_bytes} bytes (truncated)"
                     )
@@ -213,7 +209,7 @@ def load_npz(
                 _check_format(zf, headers, *file_format, what)
             _check_schema(headers, schema)
             return _read_members(zf)
-    except _Bad as err:
+    except NpzContentError as err:
         raise error(f"{where}: {err}; {fix}.") from None
     except (zipfile.BadZipFile, zlib.error, EOFError, OSError) as err:
         raise error(f"{where} is corrupt or not an .npz archive (truncated, or not a zip: {err}); {fix}.") from None
