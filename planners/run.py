@@ -1,4 +1,4 @@
-"""What the ``plan`` and ``costmap build`` commands do, as library functions (outputs checked before any work).
+"""What the ``plan`` and ``costmap build`` commands do, as library functions (outputs staged: all or nothing).
 
 ``plan_to_folder`` writes into ``out_dir``:
 
@@ -20,8 +20,8 @@ import json
 import os
 from pathlib import Path
 
-from stability_nav.errors import OutputExistsError
 from stability_nav.io.atomic import atomic_path
+from stability_nav.io.outputs import staged_output
 from stability_nav.planners.costmap import StabilityCostmap
 from stability_nav.planners.errors import CostmapError
 
@@ -35,22 +35,10 @@ PLAN_OUTPUTS = (
 )
 
 
-def check_out_dir(out_dir: str | os.PathLike, overwrite: bool, names=PLAN_OUTPUTS) -> Path:
-    """Refuse an output folder that already holds any of ``names`` unless ``overwrite``; returns the folder."""
-    out = Path(out_dir)
-    if out.exists() and not out.is_dir():
-        raise OutputExistsError(f"Output {str(out)!r} exists and is not a folder; choose another --out.")
-    clash = [n for n in names if (out / n).exists()]
-    if clash and not overwrite:
-        raise OutputExistsError(f"{str(out)!r} already holds {', '.join(clash)}; pass --overwrite or another --out.")
-    return out
-
-
-def check_out_file(path: str | os.PathLike, overwrite: bool) -> Path:
-    path = Path(path)
-    if path.exists() and not overwrite:
-        raise OutputExistsError(f"{str(path)!r} exists; pass --overwrite or another --out.")
-    return path
+def terrain_files(out_path: str | os.PathLike) -> list[Path]:
+    """``<stem>_terrain.npz`` and ``<stem>_terrain.png``: the generated map saved beside a cost map."""
+    stem = Path(out_path).with_suffix("")
+    return [Path(f"{stem}_terrain.npz"), Path(f"{stem}_terrain.png")]
 
 
 def _json_rows(payload: dict) -> str:
@@ -61,14 +49,18 @@ def _json_rows(payload: dict) -> str:
 
 def plan_to_folder(costmap_path, start, goal, threshold: float, out_dir, config=None, overwrite: bool = False):
     """Load a cost map, plan, and write plan.json, the Nav2 exports and the figure; returns the PlanResult."""
-    from stability_nav.planners.nav2 import plan_figure, write_nav2_costmap, write_speed_mask
     from stability_nav.planners.plan import PlannerConfig, plan
 
-    out = check_out_dir(out_dir, overwrite)
-    cfg = config or PlannerConfig()
+    results = [Path(out_dir) / n for n in PLAN_OUTPUTS]
+    with staged_output(out_dir, kind="dir", overwrite=overwrite, results=results) as out:
+        return _plan_into(out, costmap_path, start, goal, threshold, config or PlannerConfig(), plan)
+
+
+def _plan_into(out: Path, costmap_path, start, goal, threshold: float, cfg, plan):
+    from stability_nav.planners.nav2 import plan_figure, write_nav2_costmap, write_speed_mask
+
     costmap = StabilityCostmap.load(costmap_path)
     result = plan(costmap, start, goal, threshold, cfg)
-    out.mkdir(parents=True, exist_ok=True)
     payload = result.to_json_dict()
     payload["costmap"] = str(costmap_path)
     with atomic_path(out / "plan.json") as tmp:
@@ -103,16 +95,24 @@ def build_costmap(
     """Build and save a cost map from a terrain map file (or a generated one) and a table, or from a label grid.
 
     Exactly one of ``terrain_map``, ``labels`` and ``random_map_seed`` is given. A generated map is saved beside
-    the cost map as ``<stem>_terrain.npz`` and ``<stem>_terrain.png``.
+    the cost map as ``<stem>_terrain.npz`` and ``<stem>_terrain.png``. The cost map and these side files are
+    one output (:func:`~stability_nav.io.outputs.staged_output`): checked, and written all or none.
     """
+    sources = [s for s in (terrain_map, labels, random_map_seed) if s is not None]
+    if len(sources) != 1:
+        raise CostmapError("Give exactly one of --terrain-map, --labels or --random-map.")
+    side = terrain_files(out_path) if random_map_seed is not None else []
+    with staged_output(out_path, kind="file", overwrite=overwrite, results=[Path(out_path), *side]) as out:
+        cm = _costmap(out, terrain_map, labels, speeds, table, random_map_seed, size_m, resolution_m)
+        cm.save(out)
+    return cm
+
+
+def _costmap(out: Path, terrain_map, labels, speeds, table, random_map_seed, size_m, resolution_m):
     from stability_nav.grid import Grid
     from stability_nav.maps import TerrainMap, generate_terrain_map
     from stability_nav.planners.table import InstabilityTable, provisional_table
 
-    sources = [s for s in (terrain_map, labels, random_map_seed) if s is not None]
-    if len(sources) != 1:
-        raise CostmapError("Give exactly one of --terrain-map, --labels or --random-map.")
-    out = check_out_file(out_path, overwrite)
     if labels is not None:
         if speeds is None:
             raise CostmapError("--labels needs --speeds (the speed level of each instability_mean_<k> layer).")
@@ -120,13 +120,12 @@ def build_costmap(
     else:
         if random_map_seed is not None:
             tmap = generate_terrain_map(random_map_seed, size_m=size_m, resolution_m=resolution_m)
-            stem = out.with_suffix("")
-            tmap.save(f"{stem}_terrain.npz")
-            tmap.save_png(f"{stem}_terrain.png")
+            npz, png = terrain_files(out)
+            tmap.save(npz)
+            tmap.save_png(png)
         else:
             tmap = TerrainMap.load(terrain_map)
         tab = InstabilityTable.load(table) if table is not None else provisional_table()
         cm = StabilityCostmap.from_terrain_map(tmap, tab)
         cm.provenance["start"], cm.provenance["goal"] = list(tmap.start), list(tmap.goal)
-    cm.save(out)
     return cm

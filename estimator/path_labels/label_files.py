@@ -13,19 +13,17 @@ file                              content
 ``costmap.npz``                   (written by the CLI) the grid as a ``StabilityCostmap`` file
 ================================  ==========================================================================
 
-Everything is written into a temporary folder beside ``out`` and renamed into place at the end, so an
-interrupted or failing run leaves ``out`` as it was. ``out`` must be absent, empty or (with ``overwrite``) an
-earlier label-path output; a folder holding other files is refused, as :func:`check_out_dir` says.
+Everything is written into a staging folder beside ``out`` and renamed into place at the end
+(:func:`stability_nav.io.outputs.staged_output`), so an interrupted or failing run leaves ``out`` as it was.
+``out`` must be absent, empty or (with ``overwrite``) an earlier label-path output; a folder holding other
+files is refused, as :func:`check_out_dir` says.
 """
 
 from __future__ import annotations
 
 import json
 import os
-import shutil
-import tempfile
-from collections.abc import Callable, Iterator, Sequence
-from contextlib import contextmanager
+from collections.abc import Callable, Sequence
 from pathlib import Path
 
 import numpy as np
@@ -33,6 +31,7 @@ import numpy as np
 from stability_nav.errors import ConfigError, OutputExistsError
 from stability_nav.estimator.path_labels.table import COLUMNS, PathLabels
 from stability_nav.grid import Grid, nav2_cost_values, write_map_server
+from stability_nav.io.outputs import final_path, staged_output
 
 #: Files a label-path output folder may hold.
 OUTPUT_FILES: tuple[str, ...] = (
@@ -73,39 +72,6 @@ def check_out_dir(out: Path, overwrite: bool) -> None:
             f"--out {str(out)!r} already holds label-path results ({', '.join(names[:3])}"
             f"{', ...' if len(names) > 3 else ''}); pass --overwrite to replace them or choose another --out."
         )
-
-
-@contextmanager
-def staged_dir(out: Path) -> Iterator[Path]:
-    """Yield a temporary folder beside ``out``; on success it replaces ``out`` (a rename), else it is removed."""
-    out = Path(out)
-    try:
-        out.parent.mkdir(parents=True, exist_ok=True)
-        tmp = Path(tempfile.mkdtemp(prefix=f".{out.name}.", suffix=".tmp", dir=out.parent))
-    except OSError as err:
-        raise ConfigError(f"Cannot write beside --out {str(out)!r} ({type(err).__name__}: {err}).") from err
-    try:
-        yield tmp
-        os.chmod(tmp, 0o755)
-        _replace_dir(tmp, out)
-    finally:
-        shutil.rmtree(tmp, ignore_errors=True)
-
-
-def _replace_dir(tmp: Path, out: Path) -> None:
-    """Rename ``tmp`` to ``out``; an existing ``out`` is moved aside first and removed after."""
-    if not out.exists():
-        os.rename(tmp, out)
-        return
-    old = Path(tempfile.mkdtemp(prefix=f".{out.name}.", suffix=".old", dir=out.parent))
-    os.rmdir(old)
-    os.rename(out, old)
-    try:
-        os.rename(tmp, out)
-    except OSError:
-        os.rename(old, out)
-        raise
-    shutil.rmtree(old, ignore_errors=True)
 
 
 # --------------------------------------------------------------------------------------------------------
@@ -193,7 +159,7 @@ def write_outputs(
     *,
     extra: Callable[[Path], None] | None = None,
 ) -> list[Path]:
-    """Write every output file into a staged folder, then rename it to ``out`` (see the module docstring).
+    """Write every output file into a staged folder, then swap it in as ``out`` (see the module docstring).
 
     Args:
         out: Output folder (checked with :func:`check_out_dir` by the caller, before any work).
@@ -206,7 +172,7 @@ def write_outputs(
     Returns:
         The paths written, inside ``out``.
     """
-    with staged_dir(out) as tmp:
+    with staged_output(out, kind="dir", overwrite=True, check=check_out_dir, replace_all=True) as tmp:
         write_labels_parquet(tmp / "labels.parquet", columns)
         write_labels_csv(tmp / "labels.csv", columns)
         grid.save(tmp / "grid.npz")
@@ -222,7 +188,7 @@ def write_outputs(
         if extra is not None:
             extra(tmp)
         written = sorted(p.name for p in tmp.iterdir())
-    return [Path(out) / n for n in written]
+    return [final_path(out) / n for n in written]
 
 
 def _json_default(value):

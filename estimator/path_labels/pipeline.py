@@ -34,6 +34,7 @@ from stability_nav.estimator.path_labels.table import (
     reframe_enu,
     with_recording_index,
 )
+from stability_nav.io.outputs import final_path
 
 #: The pose convention, as written into ``meta.json``.
 POSE_CONVENTION = (
@@ -197,7 +198,7 @@ def label_paths(
     meta = _meta(labels, [t.source for t in tasks], cfg, grid_cfg, grid, model_name, _c3_max(estimator), run)
     files = write_outputs(out, labels, columns, grid, meta, extra=None if extra is None else _staged(extra, grid, meta))
     skipped = [(str(r.task.source), str(r.error)) for r in results if r.error is not None]
-    return LabelPathReport(Path(out), files, labels, len(columns["t_ns"]), drive_s, label_s, skipped)
+    return LabelPathReport(final_path(out), files, labels, len(columns["t_ns"]), drive_s, label_s, skipped)
 
 
 def _bind(estimator, cfg, c3_fn):

@@ -1,40 +1,89 @@
-"""Output locations: checked before the work starts, locked while it runs, no empty folder left on failure.
+"""Output locations: one policy for every writer, checked before the work, locked, staged, swapped in on success.
 
-Every command that writes (``simulate``, ``label``, ``dataset``, ``dataset-stats --figure``, ``train``,
-``evaluate``, ``demo``) enters :func:`prepare_output` before any work:
+Every command that writes goes through :func:`writes_output` (applied to the command where it is defined, and
+required by the CLI's registration for every command with an ``--out`` option); library functions that write
+a folder or a file set go through :func:`staged_output` themselves, which is a no-op when the CLI has already
+staged their output. The steps, in order, all before any work:
 
 1. **Location.** ``kind="file"``: the path must not be a folder; ``kind="dir"``: it must not be a file. The
-   nearest existing ancestor must be a folder (not a file) that can be written. Else :class:`ConfigError`.
-2. **Earlier results.** Without ``overwrite``, an existing file target, or any of ``results`` that exists,
-   is an :class:`OutputExistsError` ("pass --overwrite").
-3. **Lock.** Folders that do not exist yet are created, then an exclusive ``fcntl.flock`` is taken on a
-   lock file (``OUT/.stability-nav.lock`` for a folder, ``.<name>.stability-nav.lock`` beside a file). A second
-   run into the same output is refused at once with :class:`OutputBusyError`, naming the holder's pid. The
-   kernel releases the lock when the holder exits or is killed; the lock file is removed on exit.
-4. **Failure.** When the block raises (or is interrupted), the folders this run created are removed again
-   if they are empty, so a failed run leaves nothing behind. Files are written atomically
-   (:mod:`stability_nav.io.atomic`), so no half-written file remains either.
+   nearest existing ancestor must be a folder (not a file) that can be written, and not on a virtual file
+   system (``/proc``, ``/sys``, ``/dev``). Else :class:`ConfigError`.
+2. **Earlier results.** Without ``overwrite``, any result that exists is an :class:`OutputExistsError`
+   ("pass --overwrite"): for a file its path and its side files (``costmap build``'s ``<stem>_terrain.npz``),
+   for a folder the ``results`` named (default: any entry in it).
+3. **Lock.** Missing parent folders are created, then an exclusive ``fcntl.flock`` is taken on
+   ``.<name>.stability-nav.lock`` beside the output. A second run into the same output is refused at once with
+   :class:`OutputBusyError`, naming the holder's pid. The kernel releases the lock when the holder exits or is
+   killed; the lock file is removed on exit.
+4. **Staging.** The run writes into a hidden folder beside the output (``.<name>.<random>.stage``): a folder
+   output is created there under its own name; a file output and its side files are written there.
+5. **Swap-in on success.** The staged entries are renamed into place (same file system: each is one rename).
+   A folder that did not exist is renamed whole; into an existing folder the staged entries are moved, and
+   with ``overwrite`` earlier results the run did not write again are removed (``replace_all``: every earlier
+   entry is). ``required`` names entries that must exist for a run to count as done (``rl train``'s
+   ``policy.zip``).
+6. **Failure or interrupt.** The staging folder, and the parent folders this run created, are removed: the
+   output and its parent are as they were.
+
+``stage=False`` (``simulate``, whose bags are each committed atomically and kept for ``--resume``) runs steps
+1-3 and 6 and writes in place. :func:`prepare_output` is that unstaged form as a context manager.
+
+Set :data:`PAUSE_ENV` to a number of seconds to make the staging step wait that long before the swap-in
+(the tests interrupt a run there).
 """
 
 from __future__ import annotations
 
 import contextlib
 import fcntl
+import functools
+import inspect
 import os
-from collections.abc import Iterator, Sequence
+import shutil
+import tempfile
+import time
+from collections.abc import Callable, Iterator, Sequence
+from dataclasses import dataclass
 from pathlib import Path
+from typing import Any
 
 from stability_nav.errors import ConfigError, OutputBusyError, OutputExistsError
 
-#: Name of the lock file inside a locked output folder.
+#: Suffix of the lock file beside a locked output (``.<name>.stability-nav.lock``).
 LOCK_NAME = ".stability-nav.lock"
+
+#: Seconds the staging step waits before the swap-in when set (a point at which tests interrupt a run).
+PAUSE_ENV = "STABILITY_NAV_PAUSE_BEFORE_SWAP"
 
 KINDS = ("file", "dir")
 
+#: File systems no output may be written to.
+VIRTUAL_ROOTS = ("/proc", "/sys", "/dev")
 
-def lock_path_for(path: Path, kind: str) -> Path:
-    """Where the lock of output ``path`` lives."""
-    return path / LOCK_NAME if kind == "dir" else path.parent / f".{path.name}{LOCK_NAME}"
+_STAGED: dict[Path, Path] = {}  # staged path -> final path, while a staged run is active in this process
+
+
+def lock_path_for(path: Path, kind: str = "dir") -> Path:
+    """Where the lock of output ``path`` lives (beside it, for files and folders alike)."""
+    path = Path(path)
+    return path.parent / f".{path.name}{LOCK_NAME}"
+
+
+def final_path(path: str | os.PathLike) -> Path:
+    """The output a staged path will become (``path`` itself when it is not staged): for messages."""
+    path = Path(path)
+    if path in _STAGED:
+        return _STAGED[path]
+    for staged, final in _STAGED.items():  # a file inside a staged folder, or a side file beside a staged file
+        base = staged if staged.is_dir() else staged.parent
+        if path.is_relative_to(base):
+            return (final if staged.is_dir() else final.parent) / path.relative_to(base)
+    return path
+
+
+def is_staged(path: str | os.PathLike) -> bool:
+    """Whether ``path`` is an output staged by :func:`staged_output` in this process."""
+    return Path(path) in _STAGED
 
 
 def _nearest_existing(path: Path) -> Path:
@@ -56,7 +105,12 @@ def check_location(path: str | os.PathLike, kind: str = "file", option: str = "-
         raise ConfigError(
             f"{option} {str(path)!r} is a folder, but {want} is expected here; name a file, e.g. {str(path / 'out')!r}."
         )
-    base = _nearest_existing(path if kind == "dir" else path.parent)
+    real = os.path.realpath(path)
+    if any(real == root or real.startswith(root + os.sep) for root in VIRTUAL_ROOTS):
+        raise ConfigError(
+            f"{option} {str(path)!r} is on a virtual file system ({real.split(os.sep)[1]!r}); choose a folder on disk."
+        )
+    base = _nearest_existing(path.parent)
     if not base.is_dir():
         raise ConfigError(
             f"{option} {str(path)!r} cannot be created: {str(base)!r} is a file, not a folder; choose another {option}."
@@ -73,6 +127,16 @@ def check_results(results: Sequence[Path], overwrite: bool, option: str = "--out
         raise OutputExistsError(
             f"Output {str(existing[0])!r} already exists ({len(existing)} of {len(results)} outputs do); "
             f"pass --overwrite to replace it or choose another {option}."
+        )
+
+
+def _folder_results(path: Path, overwrite: bool, option: str) -> None:
+    """Default results of a folder output: every entry in it."""
+    names = sorted(p.name for p in path.iterdir()) if path.is_dir() else []
+    if names and not overwrite:
+        raise OutputExistsError(
+            f"{option} {str(path)!r} already holds results ({', '.join(names[:3])}{', ...' if len(names) > 3 else ''}"
+            f"); pass --overwrite to replace them or choose another {option}."
         )
 
 
@@ -130,6 +194,175 @@ def _acquire(lock: Path, target: Path, option: str) -> int:
 
 
 @contextlib.contextmanager
+def _locked(path: Path, option: str) -> Iterator[list[Path]]:
+    """Create the missing parents of ``path`` and hold its lock; yields the folders created."""
+    created = _make_dirs(path.parent, option)
+    lock = lock_path_for(path)
+    try:
+        fd = _acquire(lock, path, option)
+    except BaseException:
+        _remove_empty(created)
+        raise
+    try:
+        yield created
+    finally:
+        with contextlib.suppress(OSError):
+            lock.unlink()
+        os.close(fd)
+
+
+def _make_stage(path: Path, kind: str, option: str) -> tuple[Path, Path]:
+    """``(stage folder, staged output)`` beside ``path``."""
+    try:
+        stage = Path(tempfile.mkdtemp(prefix=f".{path.name}.", suffix=".stage", dir=path.parent))
+    except OSError as err:
+        raise ConfigError(
+            f"{option} {str(path)!r} cannot be written ({type(err).__name__}: {err}); choose another {option}."
+        ) from err
+    staged = stage / path.name
+    if kind == "dir":
+        staged.mkdir()
+    return stage, staged
+
+
+def _move(src: Path, dst: Path, trash: Path) -> None:
+    """Rename ``src`` to ``dst``; an existing folder ``dst`` is moved into ``trash`` first."""
+    if dst.is_dir() and not dst.is_symlink():
+        os.rename(dst, trash / f"{dst.name}.{len(os.listdir(trash))}")
+    os.replace(src, dst)
+
+
+def _discard(path: Path, trash: Path) -> None:
+    if os.path.lexists(path):
+        os.rename(path, trash / f"{path.name}.{len(os.listdir(trash))}")
+
+
+@dataclass(frozen=True)
+class _Swap:
+    kind: str
+    overwrite: bool
+    results: tuple[Path, ...] | None
+    replace_all: bool
+    required: tuple[str, ...]
+
+
+def _ready(staged: Path, path: Path, how: _Swap) -> None:
+    """Wait :data:`PAUSE_ENV` seconds if set; raise ConfigError if a ``required`` entry is missing."""
+    pause = os.environ.get(PAUSE_ENV)
+    if pause:
+        time.sleep(float(pause))
+    missing = [n for n in how.required if not (staged / n).exists()]
+    if missing:
+        raise ConfigError(f"The run wrote no {missing[0]}, so {str(path)!r} was left as it was; run it again.")
+
+
+def _swap_in(stage: Path, staged: Path, path: Path, how: _Swap) -> None:
+    """Rename the staged output into place (step 5 of the module docstring)."""
+    _ready(staged, path, how)
+    trash = stage / ".trash"
+    trash.mkdir()
+    if how.kind == "file":
+        for p in sorted(stage.iterdir(), key=lambda p: p == staged):  # side files first, the output last
+            if p != trash:
+                _move(p, path.parent / p.name, trash)
+        return
+    if not path.exists():
+        os.rename(staged, path)
+        return
+    written = {p.name for p in staged.iterdir()}
+    if how.overwrite:
+        old = list(path.iterdir()) if how.replace_all or how.results is None else list(how.results)
+        for p in old:
+            if p.name not in written:
+                _discard(p, trash)
+    for p in sorted(staged.iterdir()):
+        _move(p, path / p.name, trash)
+
+
+@contextlib.contextmanager
+def staged_output(
+    path: str | os.PathLike,
+    *,
+    kind: str = "file",
+    overwrite: bool = False,
+    results: Sequence[str | os.PathLike] | None = None,
+    option: str = "--out",
+    check: Callable[[Path, bool], Any] | None = None,
+    replace_all: bool = False,
+    required: Sequence[str] = (),
+    stage: bool = True,
+) -> Iterator[Path]:
+    """Check, lock and stage one output; yields the path to write to (see the module docstring).
+
+    Args:
+        path: The output file or folder.
+        kind: ``"file"`` or ``"dir"``.
+        overwrite: Replace earlier results instead of refusing.
+        results: Paths that count as earlier results (default: the file and nothing else; for a folder, any
+            entry in it). For a file, its side files belong here too.
+        option: How the caller names the location in messages (``"--out"``, ``"--figure"``).
+        check: ``check(path, overwrite)`` runs before the lock and again under it (a command's own rule).
+        replace_all: With ``overwrite``, the run's folder replaces every earlier entry.
+        required: Entries of a folder output without which the run is not done (nothing is swapped in).
+        stage: False writes in place (steps 1-3 and 6 only).
+
+    Yields:
+        The staged path (``path`` itself with ``stage=False``, or when ``path`` is already staged).
+
+    Raises:
+        ConfigError: A file where a folder is expected (or the reverse), or a place that cannot be written.
+        OutputExistsError: Earlier results exist and ``overwrite`` is False.
+        OutputBusyError: Another run holds the output's lock.
+    """
+    if is_staged(path):
+        yield Path(path)
+        return
+    path = _check(path, kind, overwrite, results, option, check)
+    with _locked(path, option) as created:
+        ok = False
+        try:
+            if check is not None:
+                check(path, overwrite)  # again under the lock: another run may have finished meanwhile
+            if not stage:
+                yield path
+            else:
+                how = _Swap(kind, overwrite, _paths(results), replace_all, tuple(required))
+                yield from _staged(path, kind, option, how)
+            ok = True
+        finally:
+            if not ok:
+                _remove_empty(created)
+
+
+def _paths(results) -> tuple[Path, ...] | None:
+    return None if results is None else tuple(Path(p) for p in results)
+
+
+def _check(path, kind, overwrite, results, option, check) -> Path:
+    path = check_location(path, kind, option)
+    if check is not None:
+        check(path, overwrite)
+    if results is not None:
+        check_results([Path(p) for p in results], overwrite, option)
+    elif kind == "file":
+        check_results([path], overwrite, option)
+    else:
+        _folder_results(path, overwrite, option)
+    return path
+
+
+def _staged(path: Path, kind: str, option: str, how: _Swap) -> Iterator[Path]:
+    stage, staged = _make_stage(path, kind, option)
+    _STAGED[staged] = path
+    try:
+        yield staged
+        _swap_in(stage, staged, path, how)
+    finally:
+        _STAGED.pop(staged, None)
+        shutil.rmtree(stage, ignore_errors=True)
+
+
+@contextlib.contextmanager
 def prepare_output(
     path: str | os.PathLike,
     *,
@@ -138,36 +371,100 @@ def prepare_output(
     results: Sequence[str | os.PathLike] | None = None,
     option: str = "--out",
 ) -> Iterator[Path]:
-    """Check, lock and (on failure) clean up one output location; yields ``path`` as a Path.
+    """The unstaged policy (check, lock, clean up created folders on failure); yields ``path`` as a Path."""
+    if results is None and kind == "dir":
+        results = []
+    with staged_output(path, kind=kind, overwrite=overwrite, results=results, option=option, stage=False) as p:
+        yield p
 
-    Args:
-        path: The output file or folder.
-        kind: ``"file"`` or ``"dir"``.
-        overwrite: Replace earlier results instead of refusing.
-        results: Paths that count as earlier results (default: ``[path]`` for a file, none for a folder).
-        option: How the caller names the location in messages (``"--out"``, ``"--figure"``).
 
-    Raises:
-        ConfigError: A file where a folder is expected (or the reverse), or a place that cannot be written.
-        OutputExistsError: Earlier results exist and ``overwrite`` is False.
-        OutputBusyError: Another run holds the output's lock.
+# --------------------------------------------------------------------------------------------------------
+# The command wrapper
+# --------------------------------------------------------------------------------------------------------
+
+
+Params = dict[str, Any]
+
+
+@dataclass(frozen=True)
+class OutputSpec:
+    """How a command's output is checked and staged (see :func:`writes_output`)."""
+
+    kind: str | Callable[[Path], str]
+    option: str = "out"
+    results: Sequence[str] | Callable[[Path, Params], Sequence[Path]] | None = None
+    side_files: Callable[[Path, Params], Sequence[Path]] | None = None
+    default: Callable[[Params], Path] | None = None
+    check: Callable[[Path, bool], Any] | None = None
+    replace_all: bool = False
+    required: Sequence[str] = ()
+    stage: bool = True
+    overwrite: bool | None = None
+
+    def flag(self) -> str:
+        return "--" + self.option.replace("_", "-")
+
+    def resolve(self, p: Params) -> tuple[Path | None, dict]:
+        """The output path of a call and the keywords of :func:`staged_output` for it."""
+        out = p.get(self.option)
+        if out is None and self.default is not None:
+            out = self.default(p)
+        if out is None:
+            return None, {}
+        out = Path(out)
+        kind = self.kind(out) if callable(self.kind) else self.kind
+        results: list[Path] | None = None
+        if callable(self.results):
+            results = list(self.results(out, p))
+        elif self.results is not None:
+            results = [out / n for n in self.results] if kind == "dir" else [out, *map(Path, self.results)]
+        if self.side_files is not None:
+            results = [*(results if results is not None else [out] * (kind == "file")), *self.side_files(out, p)]
+        overwrite = self.overwrite if self.overwrite is not None else bool(p.get("overwrite", False))
+        return out, dict(
+            kind=kind,
+            overwrite=overwrite,
+            results=results,
+            option=self.flag(),
+            check=self.check,
+            replace_all=self.replace_all,
+            required=self.required,
+            stage=self.stage,
+        )
+
+
+def writes_output(kind: str | Callable[[Path], str] = "dir", **spec: Any) -> Callable:
+    """Wrap a command so its output goes through :func:`staged_output` before the command body runs.
+
+    The wrapped command gets the staged path in place of its output parameter (``out``, or ``option``) and
+    writes there; it is swapped in when the command returns. Keywords are the fields of :class:`OutputSpec`
+    (``results``/``side_files`` callables get the output path and the command's arguments by name).
     """
-    path = check_location(path, kind, option)
-    check_results([Path(p) for p in (results if results is not None else [path] * (kind == "file"))], overwrite, option)
-    created = _make_dirs(path if kind == "dir" else path.parent, option)
-    lock = lock_path_for(path, kind)
-    try:
-        fd = _acquire(lock, path, option)
-    except BaseException:
-        _remove_empty(created)
-        raise
-    ok = False
-    try:
-        yield path
-        ok = True
-    finally:
-        with contextlib.suppress(OSError):
-            lock.unlink()
-        os.close(fd)
-        if not ok:
-            _remove_empty(created)
+    output = OutputSpec(kind, **spec)
+
+    def wrap(func: Callable) -> Callable:
+        sig = inspect.signature(func)
+        if output.option not in sig.parameters:
+            raise TypeError(f"{func.__name__} has no parameter {output.option!r} to write to")
+
+        @functools.wraps(func)
+        def command(*args: Any, **kwargs: Any) -> Any:
+            bound = sig.bind(*args, **kwargs)
+            bound.apply_defaults()
+            p = dict(bound.arguments)
+            out, how = output.resolve(p)
+            if out is None:  # an optional output not asked for
+                return func(**p)
+            with staged_output(out, **how) as staged:
+                p[output.option] = staged
+                return func(**p)
+
+        command.__output_spec__ = output  # type: ignore[attr-defined]
+        return command
+
+    return wrap
+
+
+def output_spec(func: Callable) -> OutputSpec | None:
+    """The :class:`OutputSpec` of a command wrapped by :func:`writes_output`, else None."""
+    return getattr(func, "__output_spec__", None)

@@ -42,6 +42,7 @@ from stability_nav.app.cli.labels import (
     Stride,
 )
 from stability_nav.errors import ConfigError
+from stability_nav.io.outputs import writes_output
 from stability_nav.spec import COVERAGE_MIN, WINDOW_STRIDE
 
 Model = Annotated[str, typer.Option(help="'default' (shipped weights) or a stability checkpoint (.pt).")]
@@ -84,6 +85,14 @@ def _check_parquet() -> None:
         raise ConfigError("labels.parquet needs pyarrow: pip install pyarrow (it is a stability-nav dependency).")
 
 
+def check_out_dir(out: Path, overwrite: bool) -> None:
+    """label-path's own rule on top of the output policy: a folder of other files is never taken over."""
+    from stability_nav.estimator.path_labels.label_files import check_out_dir
+
+    check_out_dir(out, overwrite)
+
+
+@writes_output("dir", check=check_out_dir, replace_all=True)
 def label_path(
     inputs: Inputs,
     out: Annotated[Path, typer.Option(help="Output folder (created; replaced only with --overwrite).")],
@@ -118,7 +127,6 @@ def label_path(
 ) -> None:
     """Per-window labels, grid layers and a cost map of the paths driven, from the stability estimator."""
     from stability_nav.estimator.labels.inputs import MarkerOptions, ReadOptions, expand_inputs, make_topics
-    from stability_nav.estimator.path_labels.label_files import check_out_dir
     from stability_nav.estimator.path_labels.pipeline import label_paths
     from stability_nav.estimator.path_labels.rasterise import DEFAULT_FOOTPRINT_M, GridConfig
     from stability_nav.estimator.path_labels.table import PathLabelConfig
@@ -137,7 +145,6 @@ def label_path(
     marker = MarkerOptions(dictionary, marker_id, marker_size)
     if c3:
         marker.check()
-    check_out_dir(out, overwrite)
     _check_parquet()
     sources = expand_inputs(inputs)
     estimator = load_model(model)

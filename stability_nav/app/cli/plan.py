@@ -11,7 +11,21 @@ from typing import Annotated
 
 import typer
 
+from stability_nav.io.outputs import final_path, writes_output
 
+#: What ``plan`` writes into its ``--out`` folder (earlier results: refused without ``--overwrite``).
+PLAN_FILES = ("plan.json", "nav2_costmap.yaml", "nav2_costmap.pgm", "speed_mask.yaml", "speed_mask.pgm", "plan.png")
+
+
+def terrain_side_files(out: Path, params: dict) -> list[Path]:
+    """``<stem>_terrain.npz`` and ``.png`` beside the cost map, written with ``--random-map``."""
+    if params.get("random_map") is None:
+        return []
+    stem = out.with_suffix("")
+    return [Path(f"{stem}_terrain.npz"), Path(f"{stem}_terrain.png")]
+
+
+@writes_output("dir", results=PLAN_FILES)
 def plan(
     costmap: Annotated[Path, typer.Option(help="Cost map npz (see stability_nav.planners.costmap).")],
     start: Annotated[str, typer.Option(help="Start x,y[,yaw] in m, m, rad.")],
@@ -38,9 +52,8 @@ def plan(
 ) -> None:
     """Plan a velocity-limited path that trades travel time against predicted instability."""
     from stability_nav.planners.plan import PlannerConfig
-    from stability_nav.planners.run import check_out_dir, plan_to_folder
+    from stability_nav.planners.run import plan_to_folder
 
-    check_out_dir(out, overwrite)
     policy: str | float = unknown
     try:
         policy = float(unknown)
@@ -59,12 +72,13 @@ def plan(
     if res.solved:
         typer.echo(
             f"solved ({res.planner}): {res.length_m:.1f} m, {res.time_s:.1f} s, instability integral "
-            f"{res.instability_integral:.3f} s, {len(res.waypoints)} waypoints -> {out}"
+            f"{res.instability_integral:.3f} s, {len(res.waypoints)} waypoints -> {final_path(out)}"
         )
     else:
-        typer.echo(f"not solved ({res.planner}): {res.status} -> {out}")
+        typer.echo(f"not solved ({res.planner}): {res.status} -> {final_path(out)}")
 
 
+@writes_output("file", side_files=terrain_side_files)
 def costmap_build(
     out: Annotated[Path, typer.Option(help="Output cost map npz.")],
     terrain_map: Annotated[Path | None, typer.Option(help="Terrain map npz (stability_nav.maps).")] = None,
@@ -98,12 +112,15 @@ def costmap_build(
         overwrite=overwrite,
     )
     h, w = cm.shape
-    typer.echo(f"cost map {w} x {h} cells at {cm.resolution_m:g} m, speeds {cm.speeds_mps.tolist()} m/s -> {out}")
+    speeds_text = f"speeds {cm.speeds_mps.tolist()} m/s"
+    typer.echo(f"cost map {w} x {h} cells at {cm.resolution_m:g} m, {speeds_text} -> {final_path(out)}")
 
 
 def register(app: typer.Typer) -> None:
     """Add ``plan`` and the ``costmap`` group (``costmap build``) to the application."""
-    app.command("plan")(plan)
-    costmap_app = typer.Typer(help="Stability cost maps.", no_args_is_help=True, rich_markup_mode=None)
-    costmap_app.command("build")(costmap_build)
+    from stability_nav.app.cli.registry import add_command, new_group
+
+    add_command(app, "plan", plan)
+    costmap_app = new_group("Stability cost maps.")
+    add_command(costmap_app, "build", costmap_build)
     app.add_typer(costmap_app, name="costmap")
