@@ -24,10 +24,13 @@ import numpy as np
 from stability_nav.envs import NAV_ENV_IMPORT_ID
 from stability_nav.envs.nav_env import RoughTerrainNavEnv
 from stability_nav.errors import ConfigError
+from stability_nav.io.outputs import staged_output
 
 POLICY_FILE = "policy.zip"
 CONFIG_FILE = "config.json"
 CURVES_FILE = "curves.csv"
+#: Entries of a run folder (its earlier results, replaced by a new run).
+RUN_FILES = (POLICY_FILE, CONFIG_FILE, CURVES_FILE, "logs")
 
 
 @dataclass(frozen=True)
@@ -176,16 +179,25 @@ def log_formats() -> list[str]:
 def train_policy(cfg: TrainConfig, out_dir: str | Path) -> Path:
     """Train PPO; writes ``policy.zip``, ``config.json``, ``curves.csv`` and ``logs/`` in ``out_dir``.
 
+    The run is written into a staging folder and swapped in as ``out_dir`` only once ``policy.zip`` exists
+    (:func:`~stability_nav.io.outputs.staged_output`): a failed or interrupted run leaves ``out_dir`` as it was.
+    Earlier results in ``out_dir`` are replaced.
+
     Returns:
         The path of ``policy.zip``.
     """
+    results = [Path(out_dir) / n for n in RUN_FILES]
+    with staged_output(out_dir, kind="dir", overwrite=True, results=results, required=(POLICY_FILE,)) as out:
+        _train_into(cfg, out)
+    return Path(out_dir) / POLICY_FILE
+
+
+def _train_into(cfg: TrainConfig, out: Path) -> None:
     from stable_baselines3 import PPO
     from stable_baselines3.common.env_util import make_vec_env
     from stable_baselines3.common.logger import configure
 
-    out = Path(out_dir)
     venv = make_vec_env(NAV_ENV_IMPORT_ID, n_envs=cfg.n_envs, seed=cfg.seed, env_kwargs=cfg.env_config())
-    out.mkdir(parents=True, exist_ok=True)  # after the envs: bad env settings leave no folder behind
     if cfg.normalize:
         from stable_baselines3.common.vec_env import VecNormalize
 
@@ -229,7 +241,6 @@ def train_policy(cfg: TrainConfig, out_dir: str | Path) -> Path:
             "epsilon": float(venv.epsilon),
         }
     (out / CONFIG_FILE).write_text(json.dumps(meta, indent=2))
-    return out / POLICY_FILE
 
 
 def _warm_start(cfg: TrainConfig, model, venv) -> dict:

@@ -31,9 +31,11 @@ order** whatever order they finish in::
 
 from __future__ import annotations
 
+import contextlib
 import multiprocessing as mp
 import os
 import queue
+import signal
 import threading
 import warnings
 from collections.abc import Callable, Iterable, Iterator, Sequence
@@ -169,15 +171,41 @@ def _run_pool(
     capture_warnings: bool,
     finish: Callable[[int, tuple], None],
 ) -> None:
-    pool = ProcessPoolExecutor(max_workers=workers, mp_context=mp.get_context(START_METHOD))
+    pool = ProcessPoolExecutor(
+        max_workers=workers, mp_context=mp.get_context(START_METHOD), initializer=_ignore_interrupt
+    )
     try:
-        futures: dict[Future, int] = {
-            pool.submit(_call, fn, task, catch, capture_warnings): i for i, task in enumerate(tasks)
-        }
+        with _interrupt_ignored():  # the workers start here and inherit it: no traceback of theirs on Ctrl-C
+            futures: dict[Future, int] = {
+                pool.submit(_call, fn, task, catch, capture_warnings): i for i, task in enumerate(tasks)
+            }
         for fut in as_completed(futures):
             finish(futures[fut], fut.result())  # re-raises an uncaught worker error here
+    except KeyboardInterrupt:  # Ctrl-C: the workers (which ignore it) are stopped, not waited for
+        for proc in list((getattr(pool, "_processes", None) or {}).values()):
+            proc.terminate()
+        pool.shutdown(wait=False, cancel_futures=True)
+        raise
     finally:
         pool.shutdown(wait=True, cancel_futures=True)
+
+
+@contextlib.contextmanager
+def _interrupt_ignored() -> Iterator[None]:
+    """SIGINT blocked for the block (processes started in it inherit the mask); a Ctrl-C meanwhile comes after."""
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+    signal.pthread_sigmask(signal.SIG_BLOCK, {signal.SIGINT})
+    try:
+        yield
+    finally:
+        signal.pthread_sigmask(signal.SIG_UNBLOCK, {signal.SIGINT})
+
+
+def _ignore_interrupt() -> None:
+    """Pool worker set-up: Ctrl-C reaches the whole process group, but only the parent handles it."""
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
 
 
 def check_cluster(cluster: str | None):

@@ -25,9 +25,10 @@ Stages 4-7 use the shipped estimator (what the instability table and the RL cost
 cost map, the drives, the path labels and the policy's cost share one scale. ``quick`` runs fewer trials (one
 speed), one epoch, a smaller map and a shorter planning budget (:meth:`DemoConfig.quick`).
 
-Output folder (``out``): checked before any work (:func:`check_demo_out`), locked while the demo runs
-(:func:`~stability_nav.io.outputs.prepare_output`), written into a hidden staging folder beside it and renamed
-into place only when every stage succeeded, so a failed or interrupted demo leaves ``out`` as it was.
+Output folder (``out``): the output policy of :func:`~stability_nav.io.outputs.staged_output` (checked before
+any work, locked while the demo runs, written into a hidden staging folder beside it and swapped in only when
+every stage succeeded, so a failed or interrupted demo leaves ``out`` as it was), with the demo's own rule on
+top (:func:`check_demo_out`: a folder holding anything but an earlier demo's results is refused).
 
 Layout of ``out``:
 
@@ -57,8 +58,6 @@ import importlib.resources
 import json
 import math
 import os
-import shutil
-import tempfile
 import time
 from collections.abc import Callable, Iterator
 from dataclasses import asdict, dataclass, field
@@ -154,7 +153,7 @@ class DemoResult:
 
 
 # --------------------------------------------------------------------------------------------------------
-# Output folder: checked before work, staged beside it, renamed into place
+# Output folder: the demo's own rule on top of the output policy
 # --------------------------------------------------------------------------------------------------------
 
 
@@ -166,12 +165,12 @@ def check_demo_out(out: str | os.PathLike, overwrite: bool) -> Path:
             whole folder, so it never takes over a folder of other files, with or without ``overwrite``).
         OutputExistsError: ``out`` holds demo results and ``overwrite`` is False.
     """
-    from stability_nav.io.outputs import LOCK_NAME, check_location
+    from stability_nav.io.outputs import check_location
 
     out = check_location(out, "dir")
     if not out.exists():
         return out
-    names = sorted(p.name for p in out.iterdir() if p.name != LOCK_NAME)
+    names = sorted(p.name for p in out.iterdir())
     foreign = [n for n in names if n not in DEMO_ENTRIES]
     if foreign:
         raise ConfigError(
@@ -185,36 +184,6 @@ def check_demo_out(out: str | os.PathLike, overwrite: bool) -> Path:
             f"{', ...' if len(names) > 3 else ''}); pass --overwrite to replace them or choose another --out."
         )
     return out
-
-
-@contextlib.contextmanager
-def staged_folder(out: Path) -> Iterator[Path]:
-    """A hidden folder beside ``out`` to build the results in; on success it replaces ``out``'s contents.
-
-    ``out`` itself (locked by the caller) keeps its lock file; its earlier entries are moved aside, the staged
-    entries renamed in (same file system, so each is one rename), the old ones then deleted. On failure or
-    interruption the staging folder is removed and ``out`` is untouched.
-    """
-    stage = Path(tempfile.mkdtemp(prefix=f".{out.name}.", suffix=".partial", dir=out.parent))
-    try:
-        yield stage
-        _publish(stage, out)
-    finally:
-        shutil.rmtree(stage, ignore_errors=True)
-
-
-def _publish(stage: Path, out: Path) -> None:
-    from stability_nav.io.outputs import LOCK_NAME
-
-    old = Path(tempfile.mkdtemp(prefix=f".{out.name}.", suffix=".old", dir=out.parent))
-    try:
-        for p in out.iterdir():
-            if p.name != LOCK_NAME:
-                os.rename(p, old / p.name)
-        for p in sorted(stage.iterdir()):
-            os.rename(p, out / p.name)
-    finally:
-        shutil.rmtree(old, ignore_errors=True)
 
 
 # --------------------------------------------------------------------------------------------------------
@@ -771,23 +740,21 @@ def run_demo(
         OutputExistsError: ``out`` holds demo results and ``overwrite`` is False.
         OutputBusyError: Another run holds ``out``.
     """
-    from stability_nav.io.outputs import prepare_output
+    from stability_nav.io.outputs import final_path, staged_output
     from stability_nav.limits import check_setting
 
     seed, jobs = check_setting("seed", seed, "seed"), check_setting("jobs", jobs, "jobs")
     epochs = check_setting("epochs", epochs if epochs is not None else (1 if quick else 3), "epochs")
     cfg = DemoConfig.quick_config(seed, jobs, epochs) if quick else DemoConfig(seed=seed, jobs=jobs, epochs=epochs)
-    out = check_demo_out(out, overwrite)
     t0 = time.perf_counter()
-    with prepare_output(out, kind="dir", overwrite=True) as out:
-        check_demo_out(out, overwrite)  # again under the lock: another run may have finished meanwhile
-        st = Stages(STAGE_COUNT, log)
-        with staged_folder(out) as stage:
-            r = _run_stages(stage, out, cfg, st, log)
-            with st.stage("report", "report.md"):
-                seconds = dict(st.seconds)
-                _write_json(stage / "demo.json", _demo_json(cfg, r, seconds))
-                write_report(stage / "report.md", cfg, r, seconds)
+    st = Stages(STAGE_COUNT, log)
+    with staged_output(out, kind="dir", overwrite=overwrite, check=check_demo_out, replace_all=True) as stage:
+        out = final_path(stage)
+        r = _run_stages(stage, out, cfg, st, log)
+        with st.stage("report", "report.md"):
+            seconds = dict(st.seconds)
+            _write_json(stage / "demo.json", _demo_json(cfg, r, seconds))
+            write_report(stage / "report.md", cfg, r, seconds)
     log(_closing(out, time.perf_counter() - t0))
     return DemoResult(out=out, report=out / "report.md", results=r, seconds=st.seconds)
 

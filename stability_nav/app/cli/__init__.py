@@ -20,7 +20,13 @@ Command modules import only typer and light core modules at import time; every h
 MuJoCo, OpenCV) is imported inside the command, and only the commands that render (``simulate``, ``demo``)
 probe OpenGL, so ``stability-nav --help`` answers at once. Every command returns None; :func:`main` returns
 the exit status: 0 on success, 2 with one ``ERROR: ...`` line on stderr for a user error (a
-:class:`~stability_nav.errors.StabilityNavError` or a bad command line), 130 when interrupted.
+:class:`~stability_nav.errors.StabilityNavError` or a bad command line, whose hint names the full command:
+``stability-nav rl train --help``), 130 with ``ERROR: interrupted.`` when interrupted.
+
+Every command that writes is registered through :func:`~stability_nav.app.cli.registry.add_command`, which
+refuses one with an ``--out`` (or ``--figure``) option that does not carry the output policy of
+:func:`stability_nav.io.outputs.writes_output` (checked before any work, ``--overwrite``, the lock, staging
+and swap-in, nothing left on failure or interrupt).
 """
 
 from __future__ import annotations
@@ -30,6 +36,7 @@ import sys
 import typer
 
 from stability_nav.app.cli import demo, labels, model, path_labels, plan, rl, simulate
+from stability_nav.app.cli.registry import add_command
 from stability_nav.errors import StabilityNavError
 
 app = typer.Typer(
@@ -40,16 +47,16 @@ app = typer.Typer(
     pretty_exceptions_enable=False,
     rich_markup_mode=None,  # plain help: rendering it with rich costs more than the rest of --help
 )
-app.command("simulate")(simulate.simulate)
-app.command("label")(labels.label)
-app.command("dataset")(labels.dataset)
-app.command("dataset-stats")(labels.dataset_stats)
-app.command("train")(model.train)
-app.command("evaluate")(model.evaluate)
-app.command("ensemble")(model.ensemble)
-app.command("demo")(demo.demo)
+add_command(app, "simulate", simulate.simulate)
+add_command(app, "label", labels.label)
+add_command(app, "dataset", labels.dataset)
+add_command(app, "dataset-stats", labels.dataset_stats)
+add_command(app, "train", model.train)
+add_command(app, "evaluate", model.evaluate)
+add_command(app, "ensemble", model.ensemble)
+add_command(app, "demo", demo.demo)
 app.add_typer(rl.app, name="rl")
-app.command("label-path")(path_labels.label_path)
+add_command(app, "label-path", path_labels.label_path)
 plan.register(app)
 
 
@@ -75,7 +82,7 @@ def main(argv: list[str] | None = None) -> int:
         if type(err).__name__ == "NoArgsIsHelpError":  # bare `stability-nav`: the help, as click prints it
             print(err.format_message())
             return 2
-        where = f"stability-nav {err.ctx.info_name} --help" if err.ctx and err.ctx.parent else "stability-nav --help"
+        where = f"{err.ctx.command_path} --help" if err.ctx and err.ctx.parent else "stability-nav --help"
         return _error(f"{err.format_message().rstrip('.')} (see {where!r}).")
     except exc.ClickException as err:
         return _error(err.format_message())

@@ -9,8 +9,17 @@ from typing import Annotated
 import typer
 
 from stability_nav.app.cli.options import ranged
+from stability_nav.io.outputs import writes_output
 
 
+def check_demo_out(out: Path, overwrite: bool) -> None:
+    """The demo's own rule on top of the output policy (:func:`stability_nav.app.demo.check_demo_out`)."""
+    from stability_nav.app.demo import check_demo_out
+
+    check_demo_out(out, overwrite)
+
+
+@writes_output("dir", check=check_demo_out, replace_all=True)
 def demo(
     out: Annotated[
         Path, typer.Option(help="Folder of the demo's results; refused when it holds an earlier demo's.")
@@ -28,9 +37,7 @@ def demo(
 ) -> None:
     """Simulate trials, label C3, fine-tune and evaluate on unseen grass, plan, drive, label the drive, run RL."""
     from stability_nav.app.cli.gl import prepare_gl
-    from stability_nav.app.demo import check_demo_out
 
-    check_demo_out(out, overwrite)  # before OpenGL and the heavy imports
     prepare_gl()
     from stability_nav.app.demo import run_demo
 

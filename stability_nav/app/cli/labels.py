@@ -30,6 +30,7 @@ import typer
 
 from stability_nav.app.cli.options import RayCluster, ranged
 from stability_nav.errors import ConfigError
+from stability_nav.io.outputs import final_path, writes_output
 from stability_nav.spec import COVERAGE_MIN, WINDOW_STRIDE
 from stability_nav.topics import DEFAULT_TOPICS
 
@@ -80,6 +81,26 @@ def _options(topics: dict, imu_to_body, resample, sort, dictionary, marker_id, m
     return read, marker
 
 
+def label_kind(out: Path) -> str:
+    """``label --out labels.csv`` writes a file (and its window table beside it), any other --out a folder."""
+    return "file" if out.suffix.lower() == ".csv" else "dir"
+
+
+def label_results(out: Path, params: dict) -> list[Path]:
+    """The tables ``label`` writes for its inputs (what counts as earlier results)."""
+    from stability_nav.estimator.labels.inputs import expand_inputs
+    from stability_nav.estimator.labels.tables import label_outputs
+
+    return [p for pair in label_outputs(expand_inputs(params["inputs"]), out) for p in pair]
+
+
+def figure_default(params: dict) -> Path:
+    """``dataset-stats``' figure when ``--figure`` is not given: ``<dataset stem>_gt.png`` beside the dataset."""
+    path = Path(params["path"])
+    return path.with_name(f"{path.stem}_gt.png")
+
+
+@writes_output(label_kind, results=label_results)
 def label(
     inputs: Inputs,
     out: Annotated[Path, typer.Option(help="labels.csv (one input) or a folder (<stem>.csv per input).")],
@@ -105,7 +126,6 @@ def label(
     """Per-frame C3 table (marker centre, circles crossed, distance scale) and per-window C3 of recordings."""
     from stability_nav.estimator.labels.inputs import expand_inputs
     from stability_nav.estimator.labels.tables import LabelTask, label_outputs, label_recordings
-    from stability_nav.io.outputs import prepare_output
     from stability_nav.parallel import check_cluster
 
     check_cluster(ray)
@@ -113,18 +133,16 @@ def label(
     read, marker = _options(topics, imu_to_body, resample, sort, dictionary, marker_id, marker_size)
     sources = expand_inputs(inputs)
     pairs = label_outputs(sources, out)
-    kind = "file" if out.suffix.lower() == ".csv" else "dir"
-    results = [p for pair in pairs for p in pair]
     tasks = [
         LabelTask(src, f, w, read, marker, coverage_min, stride, pose_source)
         for src, (f, w) in zip(sources, pairs, strict=True)
     ]
-    with prepare_output(out, kind=kind, overwrite=overwrite, results=results):
-        lines = label_recordings(tasks, jobs=jobs, strict=strict or len(tasks) == 1, log=print, cluster=ray)
+    lines = label_recordings(tasks, jobs=jobs, strict=strict or len(tasks) == 1, log=print, cluster=ray)
     for line in lines:
         print(line)
 
 
+@writes_output("file")
 def dataset(
     inputs: Inputs,
     out: Annotated[Path, typer.Option(help="Dataset file (.npz), written atomically.")],
@@ -158,7 +176,6 @@ def dataset(
     from stability_nav.estimator.labels.inputs import expand_inputs
     from stability_nav.estimator.labels.velocity import VELOCITY_SOURCES
     from stability_nav.estimator.labels.windows import WindowConfig
-    from stability_nav.io.outputs import prepare_output
     from stability_nav.parallel import check_cluster
 
     check_cluster(ray)
@@ -187,31 +204,31 @@ def dataset(
         **dataclasses.asdict(read.topics),
         **dataclasses.asdict(marker),
     }
-    with prepare_output(out, kind="file", overwrite=overwrite):
-        data, report = build_dataset(
-            sources,
-            cfg=cfg,
-            terrains=[terrain] * len(sources),
-            speeds=[speed] * len(sources),
-            balance=balance,
-            seed=seed,
-            read=read,
-            marker=marker,
-            pose_source=pose_source,
-            jobs=jobs,
-            config=config,
-            log=print,
-            cluster=ray,
-        )
-        try:
-            save_dataset(data, out)
-        except OSError as err:
-            raise ConfigError(
-                f"Cannot write {str(out)!r} ({type(err).__name__}: {err}); choose another --out."
-            ) from err
-    print(format_dataset_report(data, report, out))
+    data, report = build_dataset(
+        sources,
+        cfg=cfg,
+        terrains=[terrain] * len(sources),
+        speeds=[speed] * len(sources),
+        balance=balance,
+        seed=seed,
+        read=read,
+        marker=marker,
+        pose_source=pose_source,
+        jobs=jobs,
+        config=config,
+        log=print,
+        cluster=ray,
+    )
+    try:
+        save_dataset(data, out)
+    except OSError as err:
+        raise ConfigError(
+            f"Cannot write {str(final_path(out))!r} ({type(err).__name__}: {err}); choose another --out."
+        ) from err
+    print(format_dataset_report(data, report, final_path(out)))
 
 
+@writes_output("file", option="figure", default=figure_default, overwrite=True)  # the figure is replaced
 def dataset_stats(
     path: Annotated[Path, typer.Argument(help="Dataset file (.npz) written by `stability-nav dataset`.")],
     figure: Annotated[
@@ -225,10 +242,8 @@ def dataset_stats(
     """Table I of the paper (ground-truth statistics per terrain and speed) and the ground-truth figure."""
     from stability_nav.estimator.labels.dataset import load_dataset
     from stability_nav.estimator.labels.stats import format_table1, plot_ground_truth, table1
-    from stability_nav.io.outputs import check_location, prepare_output
 
-    fig = figure if figure is not None else path.with_name(f"{path.stem}_gt.png")
-    check_location(fig, "file", "--figure")
+    fig = figure if figure is not None else figure_default({"path": path})
     data = load_dataset(path)
     unknown = sorted(set(test_terrain or ()) - set(data.terrains))
     if unknown:
@@ -236,7 +251,8 @@ def dataset_stats(
             f"--test-terrain {unknown[0]!r} is not in the dataset; terrains present: {', '.join(data.terrains)}."
         )
     rows = table1(data)
-    with prepare_output(fig, kind="file", overwrite=True, option="--figure"):  # the figure is replaced if present
-        plot_ground_truth(data, fig)
+    plot_ground_truth(data, fig)
     print(format_table1(rows, "markdown" if markdown else "text", test_terrains=test_terrain or ()), end="")
-    print(f"{len(data)} windows, {len(data.terrains)} terrain(s), C3_max {data.c3_max:.6g}; figure -> {fig}")
+    print(
+        f"{len(data)} windows, {len(data.terrains)} terrain(s), C3_max {data.c3_max:.6g}; figure -> {final_path(fig)}"
+    )

@@ -9,6 +9,7 @@ import typer
 
 from stability_nav.app.cli.options import ranged
 from stability_nav.errors import ConfigError
+from stability_nav.io.outputs import final_path, writes_output
 
 
 def init_source(init: str) -> str | None:
@@ -33,6 +34,7 @@ def init_source(init: str) -> str | None:
 EVALUATION_FILES: tuple[str, ...] = ("metrics.md", "metrics.json", "prediction_errors.png", "predictions.png")
 
 
+@writes_output("file")
 def train(
     dataset: Annotated[Path, typer.Argument(help="Dataset .npz from `stability-nav dataset`.")],
     out: Annotated[Path, typer.Option(help="Checkpoint to write (.pt).")],
@@ -79,8 +81,6 @@ def train(
     overwrite: Annotated[bool, typer.Option(help="Replace an existing checkpoint at --out.")] = False,
 ) -> None:
     """Train the stability estimator on every terrain except --test-terrain (paper settings by default)."""
-    from stability_nav.io.outputs import prepare_output
-
     settings = {
         "epochs": epochs,
         "batch_size": batch_size,
@@ -94,11 +94,10 @@ def train(
         "average_from_epoch": average_from_epoch,
         "input_clip_percentile": input_clip,
     }
-    with prepare_output(out, kind="file", overwrite=overwrite):  # checked and locked before the dataset is read
-        ckpt, res = _train(dataset, init, arch, no_velocity, balance, test_terrain, settings)
-        from stability_nav.estimator.checkpoint import save_checkpoint
+    ckpt, res = _train(dataset, init, arch, no_velocity, balance, test_terrain, settings)
+    from stability_nav.estimator.checkpoint import save_checkpoint
 
-        save_checkpoint(out, ckpt)
+    save_checkpoint(out, ckpt)
     print(
         (
             f"validation MSE {res.best_val_loss:.5f} of the weights averaged over epochs {average_from_epoch}-"
@@ -106,7 +105,7 @@ def train(
             if average_from_epoch is not None
             else f"best validation MSE {res.best_val_loss:.5f} at epoch {res.best_epoch + 1}/{len(res.val_losses)} "
         )
-        + f"({res.seconds:.0f} s) -> {out}"
+        + f"({res.seconds:.0f} s) -> {final_path(out)}"
     )
 
 
@@ -134,6 +133,7 @@ def _train(dataset, init, arch, no_velocity, balance, test_terrain, settings: di
     )
 
 
+@writes_output("file")
 def ensemble(
     members: Annotated[
         list[Path],
@@ -143,16 +143,14 @@ def ensemble(
     overwrite: Annotated[bool, typer.Option(help="Replace an existing checkpoint at --out.")] = False,
 ) -> None:
     """Combine checkpoints into one deep-ensemble checkpoint that scores the mean of their scores."""
-    from stability_nav.io.outputs import prepare_output
+    from stability_nav.estimator.checkpoint import ensemble_checkpoint, load_checkpoint, save_checkpoint
 
-    with prepare_output(out, kind="file", overwrite=overwrite):
-        from stability_nav.estimator.checkpoint import ensemble_checkpoint, load_checkpoint, save_checkpoint
-
-        ckpts = [load_checkpoint(p, expected_task="stability") for p in members]
-        save_checkpoint(out, ensemble_checkpoint(ckpts, training_data={"members": [str(p) for p in members]}))
-    print(f"ensemble of {len(members)} {ckpts[0].arch} networks -> {out}")
+    ckpts = [load_checkpoint(p, expected_task="stability") for p in members]
+    save_checkpoint(out, ensemble_checkpoint(ckpts, training_data={"members": [str(p) for p in members]}))
+    print(f"ensemble of {len(members)} {ckpts[0].arch} networks -> {final_path(out)}")
 
 
+@writes_output("dir", results=EVALUATION_FILES)
 def evaluate(
     model: Annotated[Path, typer.Argument(help="Checkpoint from `stability-nav train` or `ensemble`.")],
     dataset: Annotated[Path, typer.Argument(help="Dataset .npz.")],
@@ -163,15 +161,10 @@ def evaluate(
     overwrite: Annotated[bool, typer.Option(help="Replace the results of an earlier evaluation in --out.")] = False,
 ) -> None:
     """Score a checkpoint on one terrain's windows, beside the baselines, and draw the paper's figures."""
-    from stability_nav.io.outputs import prepare_output
+    from stability_nav.estimator import protocol
+    from stability_nav.estimator.labels.dataset import load_dataset
+    from stability_nav.estimator.runtime import StabilityEstimator
 
-    results = [out / name for name in EVALUATION_FILES]
-    with prepare_output(out, kind="dir", overwrite=overwrite, results=results):  # before the model is loaded
-        from stability_nav.estimator import protocol
-        from stability_nav.estimator.labels.dataset import load_dataset
-        from stability_nav.estimator.runtime import StabilityEstimator
-
-        est = StabilityEstimator.from_checkpoint(model)
-        ev = protocol.evaluate_estimator(est, load_dataset(dataset), terrain, baselines=baselines, seed=seed)
-        text = protocol.write_evaluation(ev, out, model.name)
-    print(text)
+    est = StabilityEstimator.from_checkpoint(model)
+    ev = protocol.evaluate_estimator(est, load_dataset(dataset), terrain, baselines=baselines, seed=seed)
+    print(protocol.write_evaluation(ev, out, model.name))

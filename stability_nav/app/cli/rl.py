@@ -9,17 +9,15 @@ from typing import Annotated, Optional
 
 import typer
 
+from stability_nav.app.cli.registry import add_command, new_group
 from stability_nav.errors import ConfigError
+from stability_nav.io.outputs import final_path, writes_output
 
-app = typer.Typer(
-    help="Reinforcement learning on RoughTerrainNav-v0 (SB3 PPO).",
-    no_args_is_help=True,
-    add_completion=False,
-    rich_markup_mode=None,
-)
+#: What ``rl train`` writes into its run folder (policy.zip last: a run folder without it is never swapped in).
+RUN_FILES = ("policy.zip", "config.json", "curves.csv", "logs")
 
 
-@app.command("train")
+@writes_output("dir", results=RUN_FILES, required=("policy.zip",))
 def train(
     out: Annotated[Path, typer.Option(help="Run folder to write (policy.zip, config.json, curves.csv, logs/).")],
     cost_weight: Annotated[float, typer.Option(help="Weight of the predicted instability in the reward.")] = 0.0,
@@ -40,6 +38,7 @@ def train(
     ] = False,
     demo_episodes: Annotated[int, typer.Option(min=1, help="Demonstration episodes of --warm-start.")] = 24,
     gamma: Annotated[float, typer.Option(min=0.0, max=1.0, help="Discount factor (experiments/rl uses 0.995).")] = 0.99,
+    overwrite: Annotated[bool, typer.Option(help="Replace the results of an earlier run in --out.")] = False,
 ) -> None:
     """Train a PPO policy on RoughTerrainNav-v0 (progress on stdout; CSV and, if installed, TensorBoard logs)."""
     from stability_nav.rl.training import TrainConfig, train_policy
@@ -60,15 +59,16 @@ def train(
         env_kwargs={"out_of_arena_penalty": end_penalty, "rollover_penalty": end_penalty},
     )
     path = train_policy(cfg, out)
-    print(f"policy: {path}")
+    print(f"policy: {final_path(path)}")
 
 
-@app.command("evaluate")
+@writes_output("file")
 def evaluate(
     run: Annotated[Path, typer.Argument(help="Run folder written by `stability-nav rl train`.")],
     map_seeds: Annotated[str, typer.Option(help="Held-out map seeds, comma-separated.")] = "1000,1001,1002,1003",
     camera: Annotated[bool, typer.Option(help="Render the label camera and measure the real C3 (slow).")] = False,
     out: Annotated[Optional[Path], typer.Option(help="Write the result as JSON here.")] = None,  # noqa: UP045
+    overwrite: Annotated[bool, typer.Option(help="Replace an existing --out file.")] = False,
 ) -> None:
     """Evaluate a trained policy on held-out maps: success, time to goal, predicted and measured instability."""
     from stability_nav.rl.evaluation import evaluate_policy
@@ -89,3 +89,8 @@ def evaluate(
     if out is not None:
         out.write_text(text)
     print(json.dumps(res["summary"], indent=2))
+
+
+app = new_group("Reinforcement learning on RoughTerrainNav-v0 (SB3 PPO).")
+add_command(app, "train", train)
+add_command(app, "evaluate", evaluate)

@@ -10,6 +10,7 @@ import typer
 
 from stability_nav.app.cli.options import RayCluster, ranged
 from stability_nav.errors import ConfigError
+from stability_nav.io.outputs import writes_output
 from stability_nav.robot import LABEL_CAMERA_EXPOSURE_S
 
 RESOLUTIONS: dict[str, tuple[int, int]] = {"640x480": (640, 480), "424x240": (424, 240)}
@@ -50,6 +51,15 @@ def parse_resolution(value: str) -> tuple[int, int]:
     return RESOLUTIONS[value]
 
 
+def earlier_bags(out: Path, params: dict) -> list[Path]:
+    """Bags already in ``out`` (earlier results, unless ``--resume`` keeps the matching ones)."""
+    if params.get("resume") or not out.is_dir():
+        return []
+    return sorted([p.parent for p in out.glob("*/metadata.yaml")] + list(out.glob("*.bag")))
+
+
+# Bags are committed one by one (each atomically) and kept for --resume, so the folder is not staged.
+@writes_output("dir", results=earlier_bags, stage=False)
 def simulate(
     out: Annotated[Path, typer.Option(help="Output folder; one sub-folder (bag + trial.json) per trial.")],
     terrain: Annotated[list[str], typer.Option(help="Terrain class, 'all', or a .yaml/.toml spec file.")] = ["dirt"],  # noqa: B006
@@ -77,7 +87,6 @@ def simulate(
 ) -> None:
     """Simulate field trials (Scout 2.0 on MuJoCo terrain) and write each as a ROS 2 mcap bag."""
     from stability_nav.app.progress import format_summary
-    from stability_nav.io.outputs import prepare_output
     from stability_nav.parallel import check_cluster
 
     check_cluster(ray)
@@ -86,9 +95,8 @@ def simulate(
 
     width, height = parse_resolution(resolution)
     terrains, speeds = parse_terrains(terrain), parse_speeds(speed)
-    with prepare_output(out, kind="dir", overwrite=True):  # locked before MuJoCo loads; bags: check_output
-        rec = _Recording(width, height, exposure_ms / 1000.0, marker_distance, dictionary, marker_id)
-        results = _simulate(out, terrains, speeds, runs, seed, jobs, rec, overwrite, ray, resume)
+    rec = _Recording(width, height, exposure_ms / 1000.0, marker_distance, dictionary, marker_id)
+    results = _simulate(out, terrains, speeds, runs, seed, jobs, rec, overwrite, ray, resume)
     print(format_summary(results))
 
 
