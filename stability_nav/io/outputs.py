@@ -194,17 +194,13 @@ def _acquire(lock: Path, target: Path, option: str) -> int:
 
 
 @contextlib.contextmanager
-def _locked(path: Path, option: str) -> Iterator[list[Path]]:
-    """Create the missing parents of ``path`` and hold its lock; yields the folders created."""
-    created = _make_dirs(path.parent, option)
+def _locked(path: Path, option: str, created: list[Path]) -> Iterator[None]:
+    """Create the missing parents of ``path`` (appended to ``created``) and hold its lock."""
+    created.extend(_make_dirs(path.parent, option))
     lock = lock_path_for(path)
+    fd = _acquire(lock, path, option)
     try:
-        fd = _acquire(lock, path, option)
-    except BaseException:
-        _remove_empty(created)
-        raise
-    try:
-        yield created
+        yield
     finally:
         with contextlib.suppress(OSError):
             lock.unlink()
@@ -318,9 +314,10 @@ def staged_output(
         yield Path(path)
         return
     path = _check(path, kind, overwrite, results, option, check)
-    with _locked(path, option) as created:
-        ok = False
-        try:
+    created: list[Path] = []
+    ok = False
+    try:
+        with _locked(path, option, created):
             if check is not None:
                 check(path, overwrite)  # again under the lock: another run may have finished meanwhile
             if not stage:
@@ -328,10 +325,10 @@ def staged_output(
             else:
                 how = _Swap(kind, overwrite, _paths(results), replace_all, tuple(required))
                 yield from _staged(path, kind, option, how)
-            ok = True
-        finally:
-            if not ok:
-                _remove_empty(created)
+        ok = True
+    finally:
+        if not ok:  # after the lock file is gone
+            _remove_empty(created)
 
 
 def _paths(results) -> tuple[Path, ...] | None:

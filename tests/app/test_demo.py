@@ -95,10 +95,12 @@ def test_failed_stage_leaves_nothing_and_keeps_earlier_results(tmp_path, monkeyp
     assert sorted(p.name for p in tmp_path.iterdir()) == ["demo"]
 
 
-def test_staged_folder_replaces_contents_on_success(tmp_path):
+def test_staged_demo_folder_replaces_contents_on_success(tmp_path):
+    from stability_nav.io.outputs import staged_output
+
     out = _earlier_demo(tmp_path)
-    with demo.staged_folder(out) as stage:
-        assert stage.parent == tmp_path and stage.name.startswith(".demo.")
+    with staged_output(out, kind="dir", overwrite=True, check=demo.check_demo_out, replace_all=True) as stage:
+        assert stage.parent.parent == tmp_path and stage.parent.name.startswith(".demo.")
         (stage / "report.md").write_text("# new\n")
     assert _snapshot(out) == {"report.md": b"# new\n"}
     assert sorted(p.name for p in tmp_path.iterdir()) == ["demo"]
