@@ -321,6 +321,8 @@ def staged_output(
             if check is not None:
                 check(path, overwrite)  # again under the lock: another run may have finished meanwhile
             if not stage:
+                if kind == "dir":  # written in place: the folder is this run's to remove again if left empty
+                    created.extend(_make_dirs(path, option))
                 yield path
             else:
                 how = _Swap(kind, overwrite, _paths(results), replace_all, tuple(required))

@@ -60,6 +60,10 @@ add_command(app, "label-path", path_labels.label_path)
 plan.register(app)
 
 
+#: Exit status of an interrupted run (128 + SIGINT).
+INTERRUPTED = 130
+
+
 def _click_exceptions():
     """The click exception module typer raises from (vendored as ``typer._click`` since typer 0.2x)."""
     try:
@@ -77,7 +81,7 @@ def main(argv: list[str] | None = None) -> int:
     except StabilityNavError as err:
         return _error(str(err))
     except (KeyboardInterrupt, typer.Abort):
-        return _error("interrupted.", 130)
+        return _error("interrupted.", INTERRUPTED)
     except exc.UsageError as err:
         if type(err).__name__ == "NoArgsIsHelpError":  # bare `stability-nav`: the help, as click prints it
             print(err.format_message())
@@ -86,6 +90,8 @@ def main(argv: list[str] | None = None) -> int:
         return _error(f"{err.format_message().rstrip('.')} (see {where!r}).")
     except exc.ClickException as err:
         return _error(err.format_message())
+    if code == INTERRUPTED:  # typer turns a KeyboardInterrupt in a command into this exit status, silently
+        return _error("interrupted.", INTERRUPTED)
     return code if isinstance(code, int) else 0
 
 

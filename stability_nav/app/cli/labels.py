@@ -87,11 +87,18 @@ def label_kind(out: Path) -> str:
 
 
 def label_results(out: Path, params: dict) -> list[Path]:
-    """The tables ``label`` writes for its inputs (what counts as earlier results)."""
+    """The tables ``label`` writes for its inputs (what counts as earlier results); none for bad inputs.
+
+    Bad inputs (missing, clashing stems) are the command's to report, after its option checks.
+    """
+    from stability_nav.errors import StabilityNavError
     from stability_nav.estimator.labels.inputs import expand_inputs
     from stability_nav.estimator.labels.tables import label_outputs
 
-    return [p for pair in label_outputs(expand_inputs(params["inputs"]), out) for p in pair]
+    try:
+        return [p for pair in label_outputs(expand_inputs(params["inputs"]), out) for p in pair]
+    except StabilityNavError:
+        return []
 
 
 def figure_default(params: dict) -> Path:
