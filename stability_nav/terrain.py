@@ -3,8 +3,8 @@
 A :class:`TerrainSpec` describes a terrain class physically; ``stability_nav.envs.heightfield`` turns it and a
 seed into a MuJoCo heightfield. The four classes of the paper are in :data:`TERRAIN_CLASSES`. Users define
 their own with the same dataclass, or with a YAML/TOML/JSON file whose keys are the dataclass fields, or a class
-(``base: pavement``) and the fields that differ from it (see :func:`load_terrain`, the README's "Terrain spec
-files", ``experiments/terrains/gravel.yaml`` and ``pavement_potholes.yaml``).
+(``base: pavement``) and the fields that differ from it (see :func:`load_terrain`, "Terrain spec files" in
+``docs/simulation.md``, ``experiments/terrains/gravel.yaml`` and ``pavement_potholes.yaml``).
 
 Why the default values are plausible (sources: ../shared/reference/terrain.md):
 
