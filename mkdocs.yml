@@ -8,6 +8,8 @@ exclude_docs: |
 
 hooks:
   - docs/_hooks/api_mirror.py
+  # API pages (one per package, every module on disk) and the command reference of cli.md, generated.
+  - docs/_hooks/reference.py
 
 theme:
   name: material
@@ -62,13 +64,5 @@ nav:
   - Path labels: path_labels.md
   - Command line: cli.md
   - Results: results.md
-  - API reference:
-      - Core (stability_nav): api/core.md
-      - I/O (stability_nav.io): api/io.md
-      - Application (stability_nav.app): api/app.md
-      - Simulation (stability_nav.envs): api/envs.md
-      - Estimator (stability_nav.estimator): api/estimator.md
-      - Labels (stability_nav.estimator.labels): api/labels.md
-      - Path labels (stability_nav.estimator.path_labels): api/path_labels.md
-      - Planners (stability_nav.planners): api/planners.md
-      - RL (stability_nav.rl): api/rl.md
+  # One page per package of [tool.setuptools] packages, filled in by docs/_hooks/reference.py.
+  - API reference: []
