@@ -4,8 +4,16 @@ Each line of a fenced ```bash block is one case (lines ending in a backslash are
 the real ``stability-nav`` CLI and this interpreter's ``python`` on PATH, from a scratch copy of the repository
 root: a temporary folder whose entries link to the repository's (so ``experiments/...`` and
 ``../shared/testdata/...`` resolve as they do in the repository) but with its own, empty ``runs/``, so every
-``runs/...`` output lands in the temporary folder. Commands of one page share that folder, in page order: a case
-first runs the fast commands above it on its page that have not run yet, so ``-k`` can pick any one case.
+``runs/...`` output lands in the temporary folder.
+
+All pages share that one folder, so the simulate -> dataset -> train chain that several pages show runs once: a
+command is run once per test session, keyed by its text, and every case with the same text reports that one
+result. The selected pages' fast commands start in the background, two pages at a time (``DOCS_COMMAND_JOBS``),
+each page's in its order, and every case waits for its own command's result; a case's page runs the fast
+commands above it first, so ``-k`` can pick any one case, and a page's command finds what another page's
+commands wrote when the whole file runs. Two different commands never write the same ``--out`` (a test checks
+it), so a shared output is always the same command's. A failing command fails its own cases and, as "a command
+above it on the page failed", the cases below it.
 
 A trailing ``# slow`` comment marks a command that does not fit CI's time (the full demo, trial grids, long
 training, experiments): it gets ``pytest.mark.slow`` and runs only with ``-m slow``. The set-up commands (``make``,
@@ -18,6 +26,8 @@ import os
 import re
 import subprocess
 import sys
+import threading
+from concurrent.futures import Future, ThreadPoolExecutor
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -30,6 +40,8 @@ SLOW = re.compile(r"#\s*slow\s*$")
 SETUP = ("make ", ".ci/run", "pip ", "python -m pip ")
 NOT_LINKED = {"runs", ".git", "site", "build", "__pycache__", ".pytest_cache"}
 TIMEOUT_S = 900
+#: Pages whose commands run at the same time (the machine has 2 cores); DOCS_COMMAND_JOBS sets it.
+JOBS = int(os.environ.get("DOCS_COMMAND_JOBS", "2"))
 
 
 @dataclass(frozen=True)
@@ -88,7 +100,12 @@ def _param(cmd: Command):
 
 
 class Workspace:
-    """The scratch repository root of one page and which of its commands have run (and how)."""
+    """The scratch repository root shared by every page, and the commands run in it (once each, by text).
+
+    :meth:`start` runs the pages' fast commands in the background, :data:`JOBS` pages at a time, each page's in
+    its order (a page stops at its first failure); :meth:`run` returns a command's result, waiting for it when
+    another thread is running it and running it here when none has started it.
+    """
 
     def __init__(self, root: Path):
         self.repo = root / "repo"
@@ -97,23 +114,84 @@ class Workspace:
             if entry.name not in NOT_LINKED:
                 (self.repo / entry.name).symlink_to(entry, target_is_directory=entry.is_dir())
         (root / "shared").symlink_to(SHARED, target_is_directory=True)
-        self.results: dict[int, subprocess.CompletedProcess] = {}
+        self._results: dict[str, Future] = {}
+        self._lock = threading.Lock()
+        self._pool = ThreadPoolExecutor(max_workers=JOBS, thread_name_prefix="docs-commands")
 
     def run(self, cmd: Command) -> subprocess.CompletedProcess:
-        if cmd.index not in self.results:
+        with self._lock:
+            owner = cmd.text not in self._results
+            if owner:
+                self._results[cmd.text] = Future()
+            future = self._results[cmd.text]
+        if owner:
             env = dict(os.environ, MUJOCO_GL=os.environ.get("MUJOCO_GL", "egl"))
             env["PATH"] = f"{Path(sys.executable).parent}{os.pathsep}{env.get('PATH', '')}"
-            self.results[cmd.index] = subprocess.run(
-                ["bash", "-c", cmd.text], cwd=self.repo, env=env, capture_output=True, text=True, timeout=TIMEOUT_S
-            )
-        return self.results[cmd.index]
+            try:
+                res = subprocess.run(
+                    ["bash", "-c", cmd.text], cwd=self.repo, env=env, capture_output=True, text=True, timeout=TIMEOUT_S
+                )
+                future.set_result(res)
+            except BaseException as err:  # a timeout: every case of this command reports it
+                future.set_exception(err)
+        return future.result()
+
+    def _run_page(self, cmds: list[Command]) -> None:
+        for cmd in cmds:
+            if self.run(cmd).returncode != 0:
+                return
+
+    def start(self, pages: list[list[Command]]) -> None:
+        for cmds in pages:
+            self._pool.submit(self._run_page, cmds)
+
+    def close(self) -> None:
+        self._pool.shutdown(wait=True, cancel_futures=True)
 
 
-WORKSPACES: dict[str, Workspace] = {}
+def _runnable(cmd: Command) -> bool:
+    return not (cmd.slow or cmd.setup or ("../shared/" in cmd.text and not SHARED.is_dir()))
+
+
+def _schedule(pages: list[list[Command]]) -> list[list[Command]]:
+    """The pages in the order to start them: the longest first, then each time the one with the most commands
+    no page before it has, so a worker seldom waits for a command another worker is running."""
+    rest = sorted(pages, key=len, reverse=True)
+    order: list[list[Command]] = []
+    seen: set[str] = set()
+    while rest:
+        page = rest[0] if not order else max(rest, key=lambda cmds: len({c.text for c in cmds} - seen))
+        rest.remove(page)
+        order.append(page)
+        seen |= {c.text for c in page}
+    return order
+
+
+@pytest.fixture(scope="session")
+def workspace(request, tmp_path_factory):
+    ws = Workspace(tmp_path_factory.mktemp("docs_commands"))
+    params = (getattr(item, "callspec", None) for item in request.session.items)
+    selected = {p.params["cmd"] for p in params if p is not None and isinstance(p.params.get("cmd"), Command)}
+    last: dict[str, int] = {}  # page -> index of its last selected case
+    for cmd in selected:
+        if _runnable(cmd):
+            last[cmd.page] = max(last.get(cmd.page, -1), cmd.index)
+    pages = [[c for c in COMMANDS if c.page == page and c.index <= n and _runnable(c)] for page, n in last.items()]
+    ws.start(_schedule(pages))
+    yield ws
+    ws.close()
 
 
 def _report(cmd: Command, res: subprocess.CompletedProcess) -> str:
     return f"`{cmd.text}` exited {res.returncode}\n--- stdout\n{res.stdout[-3000:]}\n--- stderr\n{res.stderr[-3000:]}"
+
+
+def _outputs(text: str) -> list[str]:
+    """The ``--out`` values of a command line."""
+    words = text.split("#")[0].split()
+    return [words[i + 1] for i, w in enumerate(words[:-1]) if w == "--out"] + [
+        w.split("=", 1)[1] for w in words if w.startswith("--out=")
+    ]
 
 
 def test_pages_show_commands():
@@ -122,18 +200,28 @@ def test_pages_show_commands():
     assert any(not cmd.slow and not cmd.setup for cmd in COMMANDS)
 
 
+def test_outputs_not_shared_between_commands():
+    """In the one shared folder, an ``--out`` is written by one command text only (``--resume`` and
+    ``--overwrite`` say they mean to write over an earlier command's output, so they are left out)."""
+    writers: dict[str, set[str]] = {}
+    for cmd in COMMANDS:
+        if "--resume" in cmd.text.split() or "--overwrite" in cmd.text.split():
+            continue
+        for out in _outputs(cmd.text):
+            writers.setdefault(out, set()).add(cmd.text.split("#")[0].strip())
+    shared = {out: sorted(texts) for out, texts in writers.items() if len(texts) > 1}
+    assert not shared, f"different commands write the same --out (give each its own): {shared}"
+
+
 @pytest.mark.parametrize("cmd", [_param(cmd) for cmd in COMMANDS])
-def test_command_runs(cmd: Command, tmp_path_factory):
+def test_command_runs(cmd: Command, workspace: Workspace):
     if cmd.setup:
         pytest.skip("a set-up command: CI runs it itself")
     if "../shared/" in cmd.text and not SHARED.is_dir():
         pytest.skip(f"shared test data not found at {SHARED}")
-    if cmd.page not in WORKSPACES:
-        WORKSPACES[cmd.page] = Workspace(tmp_path_factory.mktemp(Path(cmd.page).stem))
-    ws = WORKSPACES[cmd.page]
     for prior in COMMANDS:
-        if prior.page == cmd.page and prior.index < cmd.index and not (prior.slow or prior.setup):
-            res = ws.run(prior)
+        if prior.page == cmd.page and prior.index < cmd.index and _runnable(prior):
+            res = workspace.run(prior)
             assert res.returncode == 0, "a command above it on the page failed: " + _report(prior, res)
-    res = ws.run(cmd)
+    res = workspace.run(cmd)
     assert res.returncode == 0, _report(cmd, res)
