@@ -41,7 +41,7 @@ test: install-test
 lint: install-test
 	$(BIN)/ruff check .
 	$(BIN)/python .ci/lint_imports.py
-	$(BIN)/mkdocs build --strict -q
+	NO_MKDOCS_2_WARNING=1 $(BIN)/mkdocs build --strict -q
 
 bench: install
 	$(BIN)/python benchmarks/bench_sim.py
