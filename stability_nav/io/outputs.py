@@ -124,9 +124,11 @@ def check_results(results: Sequence[Path], overwrite: bool, option: str = "--out
     """Raise OutputExistsError if any of ``results`` exists and ``overwrite`` is False."""
     existing = [p for p in results if os.path.lexists(p)]
     if existing and not overwrite:
+        names = ", ".join(repr(p.name) for p in existing[:3]) + (", ..." if len(existing) > 3 else "")
+        n = len(existing)
         raise OutputExistsError(
-            f"Output {str(existing[0])!r} already exists ({len(existing)} of {len(results)} outputs do); "
-            f"pass --overwrite to replace it or choose another {option}."
+            f"{option} would replace {n} earlier result{'s' if n > 1 else ''} in {str(existing[0].parent)!r} "
+            f"({names}); pass --overwrite to replace {'them' if n > 1 else 'it'} or choose another {option}."
         )
 
 

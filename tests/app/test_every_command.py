@@ -144,7 +144,7 @@ def test_a_second_run_while_the_lock_is_held_is_one_line(command, inputs, tmp_pa
 # SIGINT mid-run, in a subprocess (its own process group, as a terminal's Ctrl-C reaches all of it)
 # --------------------------------------------------------------------------------------------------------
 
-_MAIN = "import sys; from stability_nav.app.cli import main; sys.exit(main(sys.argv[1:]))"
+_MAIN = "import sys; from stability_nav.app.cli import run; sys.argv[0] = 'stability-nav'; run()"
 
 
 def _staged_files(parent: Path, name: str) -> bool:

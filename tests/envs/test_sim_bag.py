@@ -102,7 +102,8 @@ def test_cli_refuses_folder_with_bags_unless_overwrite(tmp_path, capsys):
     (out / "old").mkdir(parents=True)
     (out / "old" / "metadata.yaml").write_text("rosbag2_bagfile_information: {}\n")
     assert _cli(["simulate", "--out", str(out)]) == 2
-    assert "already holds 1 bag" in capsys.readouterr().err
+    err = capsys.readouterr().err
+    assert "would replace 1 earlier result in" in err and "'old'" in err and "--overwrite" in err
     assert (out / "old").exists()
 
 

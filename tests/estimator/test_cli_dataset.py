@@ -120,6 +120,17 @@ def test_stats_print_table1_and_write_the_figure(built, tmp_path, capsys):
     assert figure.read_bytes()[:8] == PNG_MAGIC
 
 
+def test_stats_refuse_to_replace_a_figure_without_overwrite(built, tmp_path, capsys):
+    path, _ = built
+    figure = tmp_path / "gt.png"
+    figure.write_bytes(b"a user's figure")
+    rc, _, err = run(["dataset-stats", path, "--figure", figure], capsys)
+    assert rc == 2 and "--overwrite" in err and figure.read_bytes() == b"a user's figure"
+    rc, _, err = run(["dataset-stats", path, "--figure", figure, "--overwrite"], capsys)
+    assert rc == 0, err
+    assert figure.read_bytes()[:8] == PNG_MAGIC
+
+
 def test_stats_markdown_and_figure_path(built, tmp_path, capsys):
     path, _ = built
     figure = tmp_path / "figs" / "gt.png"
@@ -190,5 +201,5 @@ def test_stats_of_a_bad_file_is_one_error_line(make, fragment, tmp_path, capsys)
 
 
 def test_stats_unknown_test_terrain(built, capsys):
-    rc, _, err = run(["dataset-stats", built[0], "--test-terrain", "ice"], capsys)
+    rc, _, err = run(["dataset-stats", built[0], "--test-terrain", "ice", "--overwrite"], capsys)
     assert rc == 2 and "--test-terrain 'ice' is not in the dataset; terrains present: dirt_rocks" in err

@@ -31,6 +31,8 @@ and swap-in, nothing left on failure or interrupt).
 
 from __future__ import annotations
 
+import atexit
+import os
 import sys
 
 import typer
@@ -95,10 +97,26 @@ def main(argv: list[str] | None = None) -> int:
     return code if isinstance(code, int) else 0
 
 
+def run() -> None:
+    """The console script: :func:`main` on ``sys.argv``, then exit with its status.
+
+    After an interrupt (status 130) the exit handlers run (worker pools and their semaphores are released) and
+    the process then ends without the interpreter's own teardown (``os._exit``): a native thread a library left
+    running (OMPL's planner threads, torch's pools) cannot then crash it.
+    """
+    code = main()
+    if code == 130:
+        atexit._run_exitfuncs()
+        sys.stdout.flush()
+        sys.stderr.flush()
+        os._exit(code)
+    sys.exit(code)
+
+
 def _error(message: str, code: int = 2) -> int:
     """Print one ``ERROR:`` line on stderr; return ``code``."""
     print(f"ERROR: {' '.join(message.split())}", file=sys.stderr)
     return code
 
 
-__all__ = ["app", "main"]
+__all__ = ["app", "main", "run"]

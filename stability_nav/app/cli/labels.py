@@ -268,7 +268,7 @@ def dataset(
     print(format_dataset_report(data, report, final_path(out)))
 
 
-@writes_output("file", option="figure", default=figure_default, overwrite=True)  # the figure is replaced
+@writes_output("file", option="figure", default=figure_default)
 def dataset_stats(
     path: Annotated[Path, typer.Argument(help="Dataset file (.npz) written by `stability-nav dataset`.")],
     figure: Annotated[
@@ -278,6 +278,7 @@ def dataset_stats(
     test_terrain: Annotated[
         Optional[list[str]], typer.Option(help="Terrain held out for testing (Table I sections); repeatable.")
     ] = None,
+    overwrite: Annotated[bool, typer.Option(help="Replace an existing figure.")] = False,
 ) -> None:
     """Table I of the paper (ground-truth statistics per terrain and speed) and the ground-truth figure."""
     from stability_nav.estimator.labels.dataset import load_dataset
