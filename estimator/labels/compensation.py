@@ -51,7 +51,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from stability_nav.errors import ConfigError, LabelError
-from stability_nav.estimator.labels.c3 import CircleSpec, circles_crossed_many
+from stability_nav.estimator.labels.circles import CircleSpec, circles_crossed_many
 from stability_nav.io.mounting import check_rotation, parse_mounting
 from stability_nav.io.trial_meta import TrialMeta
 from stability_nav.recording import Recording
