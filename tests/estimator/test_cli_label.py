@@ -220,7 +220,7 @@ def test_existing_output_needs_overwrite(sim_bag, tmp_path, capsys):
     out = tmp_path / "labels.csv"
     out.write_text("keep me")
     rc, _, err = run(["label", sim_bag, "--out", out], capsys)
-    assert rc == 2 and err.startswith("ERROR: Output") and "--overwrite" in err
+    assert rc == 2 and err.startswith("ERROR: --out would replace 1 earlier result") and "--overwrite" in err
     assert out.read_text() == "keep me"
     assert run(["label", sim_bag, "--out", out, "--overwrite"], capsys)[0] == 0
     assert out.read_text().startswith("t,t_ns,")
