@@ -54,6 +54,25 @@ class DriveConfig:
     idle_s: float = 1.0
     start_time_ns: int = 1_700_000_000_000_000_000
 
+    @classmethod
+    def constant(
+        cls, terrain: TerrainSpec, speed_mps: float, yaw_rate_radps: float = 0.0, duration_s: float = 12.0, **kw
+    ) -> DriveConfig:
+        """A drive holding one command ``(speed_mps, yaw_rate_radps)`` from the end of the idle to the end.
+
+        The hold outlasts the drive and the arena (``speed_mps * duration_s + 3`` m unless given) holds its
+        whole track, so the turn-back never steers. Other fields as keywords (``seed``, ``run``, ...).
+        """
+        kw.setdefault("arena_radius_m", abs(speed_mps) * duration_s + 3.0)
+        return cls(
+            terrain,
+            duration_s=duration_s,
+            segment_s=(duration_s + 1.0, duration_s + 1.0),
+            speed_range_mps=(speed_mps, speed_mps),
+            yaw_rate_range_radps=(yaw_rate_radps, yaw_rate_radps),
+            **kw,
+        )
+
     @property
     def field_half_m(self) -> float:
         """Half-side of the square terrain field around the origin (m): ``2 (arena_radius_m + 3)``."""

@@ -226,6 +226,7 @@ def run_trial(
     *,
     on_step: Callable[[float], None] | None = None,
     heightfield: Heightfield | None = None,
+    after_step: Callable[[RobotSim], None] | None = None,
 ) -> TrialSummary:
     """Simulate one trial and send its messages to ``sink``.
 
@@ -234,12 +235,27 @@ def run_trial(
         sink: Receiver of messages (bag writer or memory).
         on_step: Called with the recorded sim time (s) every 0.5 s, for progress bars.
         heightfield: Reuse a surface (else generated from ``cfg.seed, cfg.run``).
+        after_step: Called with the sim after every recorded physics step (600 Hz), e.g. to sample
+            :class:`~stability_nav.envs.physics_metrics.StabilityMeter` on the IMU stamps
+            (``sim.n_steps % sim.sensor_every["imu"] == 0``, stamp ``sim.t_ns``). It must only read the sim:
+            the trial is then the same as without it.
 
     Returns:
         A summary of the drive.
     """
     with cfg.sim(sink, heightfield, overlap_camera=True) as sim:  # the last frame reaches the sink at exit
-        return _drive_path(cfg, sim, on_step) if cfg.path.curved else _drive(cfg, sim, on_step)
+        step = sim.step if after_step is None else _stepper(sim, after_step)
+        return _drive_path(cfg, sim, on_step, step) if cfg.path.curved else _drive(cfg, sim, on_step, step)
+
+
+def _stepper(sim: RobotSim, after_step: Callable[[RobotSim], None]) -> Callable[[], None]:
+    """One physics step of ``sim``, then ``after_step(sim)``."""
+
+    def step() -> None:
+        sim.step()
+        after_step(sim)
+
+    return step
 
 
 def _heading_rate(cfg: TrialConfig, sim: RobotSim) -> float:
@@ -251,7 +267,7 @@ def _heading_rate(cfg: TrialConfig, sim: RobotSim) -> float:
     return cfg.heading_gain * float(np.angle(np.exp(1j * (bearing - sim.yaw_rad))))
 
 
-def _drive(cfg: TrialConfig, sim: RobotSim, on_step) -> TrialSummary:
+def _drive(cfg: TrialConfig, sim: RobotSim, on_step, step: Callable[[], None]) -> TrialSummary:
     dt, a_max = sim.dt, cfg.robot.max_linear_accel_mps2
     sim.command(0.0)
     sim.settle(cfg.settle_s)
@@ -270,14 +286,14 @@ def _drive(cfg: TrialConfig, sim: RobotSim, on_step) -> TrialSummary:
             stop_k, reached = k, bool(sim.data.qpos[0] >= brake_x)
         if stop_k is not None and k - stop_k >= stop_steps:
             break
-        sim.step()
+        step()
         k += 1
         if on_step is not None and k % 300 == 0:
             on_step(k * dt)
     return _summary(cfg, sim, x0, idle_steps, stop_k, reached)
 
 
-def _drive_path(cfg: TrialConfig, sim: RobotSim, on_step) -> TrialSummary:
+def _drive_path(cfg: TrialConfig, sim: RobotSim, on_step, step: Callable[[], None]) -> TrialSummary:
     """A curved path: idle, the path's (v, w) command over its duration, then stop and stand ``stop_s``."""
     dt, a_max = sim.dt, cfg.robot.max_linear_accel_mps2
     sim.command(0.0)
@@ -291,7 +307,7 @@ def _drive_path(cfg: TrialConfig, sim: RobotSim, on_step) -> TrialSummary:
     for k in range(end):
         t = np.array([(k - idle_steps) * dt])
         sim.command(float(cfg.path.speed_target(t, cfg.speed_mps, vmax)[0]), ramp(float(cfg.path.yaw_target(t)[0])))
-        sim.step()
+        step()
         xy = np.array(sim.data.qpos[0:2])
         length, last = length + float(np.hypot(*(xy - last))), xy
         if on_step is not None and (k + 1) % 300 == 0:

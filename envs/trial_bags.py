@@ -14,7 +14,7 @@ from pathlib import Path
 import mujoco
 
 from stability_nav import __version__
-from stability_nav.envs.sim import SENSOR_RATES_HZ
+from stability_nav.envs.sim import SENSOR_RATES_HZ, RobotSim
 from stability_nav.envs.trial import TrialConfig, TrialSummary, run_trial
 from stability_nav.envs.world import CameraSpec
 from stability_nav.errors import ConfigError, OutputExistsError, RecordingError, RenderError
@@ -100,9 +100,14 @@ def camera_mount(cfg: TrialConfig) -> dict:
 
 
 def record_trial(
-    cfg: TrialConfig, out_dir: str | Path, *, on_step: Callable[[float], None] | None = None
+    cfg: TrialConfig,
+    out_dir: str | Path,
+    *,
+    on_step: Callable[[float], None] | None = None,
+    after_step: Callable[[RobotSim], None] | None = None,
 ) -> tuple[Path, TrialSummary]:
-    """Simulate ``cfg`` and write ``out_dir/<trial_id>/`` (mcap bag + ``trial.json``) atomically."""
+    """Simulate ``cfg`` and write ``out_dir/<trial_id>/`` (mcap bag + ``trial.json``) atomically
+    (``on_step``, ``after_step``: as :func:`~stability_nav.envs.trial.run_trial`'s)."""
     final = Path(out_dir) / cfg.trial_id
     tmp = partial_path(final)
     discard_partial(tmp)
@@ -110,7 +115,7 @@ def record_trial(
     try:
         sink = BagSink(tmp)
         try:
-            summary = run_trial(cfg, sink, on_step=on_step)
+            summary = run_trial(cfg, sink, on_step=on_step, after_step=after_step)
         finally:
             sink.close()
         return commit_bag(tmp, final, trial_metadata(cfg, summary)), summary
