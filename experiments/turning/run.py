@@ -1,0 +1,371 @@
+"""Turning and the stability label: what the estimator predicts while steering, what the paper's and the
+steering-compensated C3 count on curved trials, and how the compensated C3 follows the contact physics.
+Writes ``results.md`` and ``results.json`` in ``--out`` (default: beside this file).
+
+    MUJOCO_GL=egl python experiments/turning/run.py [--runs 2] [--jobs 2] [--estimator PATH] [--speeds 1.0]
+
+1. Turning table: free drives holding one command (``DriveConfig.constant``: 12 s, seed 3, no turn-back),
+   windows of 8 x 200 (stride 100) with the odometry velocity, mean predicted instability of the estimator
+   (default: the shipped one) per terrain x speed x commanded yaw rate; again with each window's mean gyro z
+   subtracted from its gyro z channel before predicting.
+2. Ground truth by |yaw rate| band: curved trials (``stability_nav.envs.paths``: straight, arc 0.25, arc 0.5,
+   slalom 0.5 rad/s peak), 424x240 camera, ``--runs`` runs, each labelled with the paper's C3 and the
+   compensated C3 (``stability_nav.estimator.labels``); moving windows binned by |mean window gyro z|.
+3. Physics check: on the same windows, the compensated C3 against the mean |LTR|, the 5th percentile of the
+   SSM (``StabilityMeter`` sampled on the IMU stamps via ``run_trial(after_step=...)``) and the RMS of accel z
+   less its window mean: Spearman and Pearson per terrain.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import shlex
+import sys
+import tempfile
+from dataclasses import dataclass
+from functools import partial
+from pathlib import Path
+
+import numpy as np
+from scipy.stats import pearsonr, spearmanr
+
+from stability_nav.envs.drives import DriveConfig, run_drive
+from stability_nav.envs.paths import PathSpec
+from stability_nav.envs.physics_metrics import StabilityMeter
+from stability_nav.envs.trial import TrialConfig
+from stability_nav.envs.trial_bags import record_trial
+from stability_nav.envs.world import CameraSpec
+from stability_nav.estimator.labels.c3 import label_recording, window_labels
+from stability_nav.estimator.labels.windows import make_windows
+from stability_nav.estimator.runtime import StabilityEstimator, default_weights_path, load_default
+from stability_nav.io.readers import read_recording
+from stability_nav.marker import MarkerSpec
+from stability_nav.parallel import run_tasks
+from stability_nav.terrain import TERRAIN_CLASSES
+
+HERE = Path(__file__).resolve().parent
+DRIVE_CELLS = (("pavement", 0.5), ("pavement", 1.0), ("pavement", 1.5), ("grass", 1.0), ("dirt", 1.0),
+               ("dirt_rocks", 1.0))
+YAW_RATES = (0.0, 0.25, 0.5)
+TERRAINS = ("pavement", "grass", "dirt", "dirt_rocks")
+PATHS = {
+    "straight": PathSpec(),
+    "arc0.25": PathSpec("arc", yaw_rate_radps=0.25),
+    "arc0.50": PathSpec("arc", yaw_rate_radps=0.5),
+    "slalom0.50": PathSpec("slalom", yaw_rate_radps=0.5),
+}
+BANDS = ((0.0, 0.1), (0.1, 0.3), (0.3, np.inf))
+PHYSICS = ("ltr_abs_mean", "ssm_p5_m", "accel_z_rms")
+
+
+# ---------------------------------------------------------------------------------------------- 1. turning table
+
+
+@dataclass(frozen=True)
+class DriveTask:
+    terrain: str
+    speed_mps: float
+    yaw_rate_radps: float
+    seed: int = 3
+    duration_s: float = 12.0
+
+    def __str__(self) -> str:
+        return f"{self.terrain} {self.speed_mps:g} m/s {self.yaw_rate_radps:g} rad/s"
+
+
+def drive_windows(task: DriveTask) -> np.ndarray:
+    """(N, 8, 200) windows of one constant-command drive (odometry velocity)."""
+    cfg = DriveConfig.constant(
+        TERRAIN_CLASSES[task.terrain], task.speed_mps, task.yaw_rate_radps, task.duration_s, seed=task.seed
+    )
+    return make_windows(run_drive(cfg).recording(), velocity_source="odom").X
+
+
+def without_mean_yaw(X: np.ndarray) -> np.ndarray:
+    """Windows with each one's mean gyro z taken off its gyro z channel."""
+    out = np.array(X, np.float32, copy=True)
+    out[:, 2, :] -= out[:, 2, :].mean(axis=1, keepdims=True)
+    return out
+
+
+def turning_table(estimator: StabilityEstimator, jobs: int = 1, cells=DRIVE_CELLS, yaw_rates=YAW_RATES) -> list:
+    """Mean predicted instability per (terrain, speed, yaw rate) cell, raw and with the mean gyro z removed."""
+    tasks = [DriveTask(t, v, w) for t, v in cells for w in yaw_rates]
+    results = run_tasks(drive_windows, tasks, jobs=jobs, desc="drives", unit="drive", catch=())
+    rows = []
+    for task, r in zip(tasks, results, strict=True):
+        X = r.value
+        rows.append(
+            {
+                "terrain": task.terrain,
+                "speed_mps": task.speed_mps,
+                "yaw_rate_radps": task.yaw_rate_radps,
+                "windows": int(len(X)),
+                "measured_yaw_rate_radps": float(X[:, 2, :].mean()),
+                "mean_prediction": float(estimator.predict(X).mean()),
+                "mean_prediction_yaw_removed": float(estimator.predict(without_mean_yaw(X)).mean()),
+            }
+        )
+    return rows
+
+
+# ------------------------------------------------------------------------------------------- 2./3. curved trials
+
+
+@dataclass(frozen=True)
+class TrialTask:
+    terrain: str
+    speed_mps: float
+    path: str
+    run: int
+    seed: int = 0
+
+    def __str__(self) -> str:
+        return f"{self.terrain} {self.speed_mps:g} m/s {self.path} r{self.run}"
+
+    def config(self) -> TrialConfig:
+        return TrialConfig(
+            TERRAIN_CLASSES[self.terrain],
+            speed_mps=self.speed_mps,
+            seed=self.seed,
+            run=self.run,
+            marker=MarkerSpec(distance_m=8.0),
+            camera=CameraSpec(width=424, height=240),
+            path=PATHS[self.path],
+        )
+
+
+class MeterLog:
+    """``after_step`` hook: the stability metrics on every IMU stamp."""
+
+    def __init__(self) -> None:
+        self.meter: StabilityMeter | None = None
+        self.t_ns: list[int] = []
+        self.rows: list[tuple[float, float]] = []
+
+    def __call__(self, sim) -> None:
+        if sim.n_steps % sim.sensor_every["imu"]:
+            return
+        if self.meter is None:
+            self.meter = StabilityMeter(sim.model, sim.world.robot)
+        m = self.meter(sim.data)
+        self.t_ns.append(sim.t_ns)
+        self.rows.append((m.ltr, m.ssm_m))
+
+
+def window_physics(log: MeterLog, t_start: np.ndarray, t_end: np.ndarray) -> dict[str, np.ndarray]:
+    """Mean |LTR| and 5th-percentile SSM of each window ``[t_start, t_end]`` from the logged samples."""
+    t, v = np.asarray(log.t_ns, np.int64), np.asarray(log.rows, np.float64)
+    lo, hi = np.searchsorted(t, t_start, "left"), np.searchsorted(t, t_end, "right")
+    ltr = np.array([np.abs(v[a:b, 0]).mean() if b > a else np.nan for a, b in zip(lo, hi, strict=True)])
+    ssm = np.array([np.percentile(v[a:b, 1], 5) if b > a else np.nan for a, b in zip(lo, hi, strict=True)])
+    return {"ltr_abs_mean": ltr, "ssm_p5_m": ssm}
+
+
+def curved_trial(task: TrialTask, folder: str) -> dict:
+    """Per moving window of one trial: |mean gyro z|, both C3, physics metrics."""
+    cfg, log = task.config(), MeterLog()
+    bag, summary = record_trial(cfg, Path(folder) / f"{task.terrain}_{task.speed_mps:g}", after_step=log)
+    rec = read_recording(bag)
+    W = make_windows(rec, velocity_source="odom")
+    t0 = int(rec.imu.t_ns[0])
+    moving = (W.t_start_ns >= t0 + int(summary.drive_start_s * 1e9)) & (W.speed >= 0.5 * task.speed_mps)
+    W = W.subset(moving)
+    out = {"yaw_rate_abs": np.abs(W.yaw_rate), **window_physics(log, W.t_start_ns, W.t_end_ns)}
+    az = W.X[:, 5, :].astype(np.float64)
+    out["accel_z_rms"] = np.sqrt(((az - az.mean(axis=1, keepdims=True)) ** 2).mean(axis=1))
+    for method in ("paper", "compensated"):
+        out[f"c3_{method}"] = window_labels(label_recording(rec, c3=method), W.t_start_ns, W.t_end_ns).c3
+    return {k: np.asarray(v, np.float64).tolist() for k, v in out.items()}
+
+
+def curved_windows(runs: int, speeds, jobs: int, folder: str) -> list[dict]:
+    tasks = [TrialTask(t, v, p, r) for t in TERRAINS for v in speeds for p in PATHS for r in range(runs)]
+    results = run_tasks(partial(curved_trial, folder=folder), tasks, jobs=jobs, desc="trials", unit="trial")
+    out = []
+    for task, r in zip(tasks, results, strict=True):
+        entry = {"terrain": task.terrain, "speed_mps": task.speed_mps, "path": task.path, "run": task.run}
+        out.append({**entry, **(r.value if r.ok else {"error": str(r.error)})})
+    return out
+
+
+def _pooled(trials: list[dict], keep) -> dict[str, np.ndarray]:
+    keys = ("yaw_rate_abs", "c3_paper", "c3_compensated", *PHYSICS)
+    chosen = [t for t in trials if "error" not in t and keep(t)]
+    return {k: np.asarray(sum((t[k] for t in chosen), []), np.float64) for k in keys}
+
+
+def band_table(trials: list[dict], c3_max: float | None) -> list[dict]:
+    rows = []
+    for terrain in TERRAINS:
+        for speed in sorted({t["speed_mps"] for t in trials}):
+            w = _pooled(trials, lambda t, a=terrain, b=speed: t["terrain"] == a and t["speed_mps"] == b)
+            for lo, hi in BANDS:
+                sel = (w["yaw_rate_abs"] >= lo) & (w["yaw_rate_abs"] < hi) & np.isfinite(w["c3_compensated"])
+                sel &= np.isfinite(w["c3_paper"])
+                paper, comp = w["c3_paper"][sel], w["c3_compensated"][sel]
+                rows.append(
+                    {
+                        "terrain": terrain,
+                        "speed_mps": speed,
+                        "band_radps": [lo, None if np.isinf(hi) else hi],
+                        "windows": int(sel.sum()),
+                        "mean_c3_paper": float(paper.mean()) if sel.any() else None,
+                        "mean_c3_compensated": float(comp.mean()) if sel.any() else None,
+                        "mean_c3_compensated_norm": float(comp.mean() / c3_max) if sel.any() and c3_max else None,
+                    }
+                )
+    return rows
+
+
+def _corr(x: np.ndarray, y: np.ndarray) -> tuple[float | None, float | None]:
+    ok = np.isfinite(x) & np.isfinite(y)
+    if ok.sum() < 3 or x[ok].std() == 0 or y[ok].std() == 0:
+        return None, None
+    return float(spearmanr(x[ok], y[ok]).statistic), float(pearsonr(x[ok], y[ok]).statistic)
+
+
+def physics_table(trials: list[dict]) -> list[dict]:
+    rows = []
+    for terrain in TERRAINS:
+        w = _pooled(trials, lambda t, a=terrain: t["terrain"] == a)
+        row = {"terrain": terrain, "windows": int(np.isfinite(w["c3_compensated"]).sum())}
+        for name in PHYSICS:
+            row[name] = dict(zip(("spearman", "pearson"), _corr(w["c3_compensated"], w[name]), strict=True))
+            row[f"{name}_mean"] = float(np.nanmean(w[name])) if len(w[name]) else None
+        rows.append(row)
+    return rows
+
+
+# -------------------------------------------------------------------------------------------------------- page
+
+
+def _f(x, digits: int = 3) -> str:
+    return "n/a" if x is None else f"{x:.{digits}f}"
+
+
+def _band(b) -> str:
+    lo, hi = b
+    return f">= {lo:g}" if hi is None else (f"< {hi:g}" if lo == 0 else f"{lo:g}-{hi:g}")
+
+
+def _turning_lines(rows: list[dict]) -> list[str]:
+    lines = [
+        "## 1. Predicted instability while holding one command",
+        "",
+        "Free drives of 12 s (seed 3, 1 s standstill first), one constant (v, omega) command, every window of "
+        "8 x 200 (stride 100) with the odometry velocity; mean score over the windows. Right: the same windows "
+        "with each window's mean gyro z subtracted from its gyro z channel.",
+        "",
+        "| terrain | speed (m/s) | " + " | ".join(f"omega {w:g}" for w in YAW_RATES) + " | "
+        + " | ".join(f"omega {w:g}, mean gyro z removed" for w in YAW_RATES) + " |",
+        "|---|---|" + "---|" * (2 * len(YAW_RATES)),
+    ]
+    cells = sorted({(r["terrain"], r["speed_mps"]) for r in rows}, key=lambda c: (TERRAINS.index(c[0]), c[1]))
+    for terrain, speed in cells:
+        by_w = {r["yaw_rate_radps"]: r for r in rows if r["terrain"] == terrain and r["speed_mps"] == speed}
+        raw = [_f(by_w[w]["mean_prediction"]) if w in by_w else "n/a" for w in YAW_RATES]
+        flat = [_f(by_w[w]["mean_prediction_yaw_removed"]) if w in by_w else "n/a" for w in YAW_RATES]
+        lines.append(f"| {terrain} | {speed:g} | " + " | ".join(raw + flat) + " |")
+    return lines
+
+
+def _band_lines(rows: list[dict], res: dict) -> list[str]:
+    lines = [
+        "",
+        "## 2. Ground truth by |yaw rate| band (curved trials)",
+        "",
+        f"Trials: {', '.join(PATHS)} ({res['runs']} run(s) each, seed 0, 424x240, straight marker 8 m ahead); "
+        "windows (200 IMU samples, stride 100) starting after the drive starts with mean odometry speed at least "
+        "half the commanded speed, labelled windows only (coverage >= 80 %), binned by |mean window gyro z| "
+        f"(rad/s). Normalised: compensated C3 / C3_max of the estimator ({_f(res['c3_max'], 2)}).",
+        "",
+        "| terrain | speed (m/s) | |yaw rate| band | windows | mean C3 paper | mean C3 compensated | "
+        "compensated / C3_max |",
+        "|---|---|---|---|---|---|---|",
+    ]
+    for r in rows:
+        lines.append(
+            f"| {r['terrain']} | {r['speed_mps']:g} | {_band(r['band_radps'])} | {r['windows']} | "
+            f"{_f(r['mean_c3_paper'], 2)} | {_f(r['mean_c3_compensated'], 2)} | {_f(r['mean_c3_compensated_norm'])} |"
+        )
+    return lines
+
+
+def _physics_lines(rows: list[dict]) -> list[str]:
+    lines = [
+        "",
+        "## 3. Compensated C3 against the contact physics (same windows)",
+        "",
+        "Per window: mean |LTR|, 5th percentile of the SSM (m), RMS of accel z less its window mean (m/s^2); "
+        "StabilityMeter on every IMU stamp. Spearman rho / Pearson r of the compensated C3 with each, all windows "
+        "of the terrain pooled; the metric's mean in brackets.",
+        "",
+        "| terrain | windows | " + " | ".join(f"{n} (rho / r)" for n in PHYSICS) + " |",
+        "|---|---|" + "---|" * len(PHYSICS),
+    ]
+    for r in rows:
+        cells = [
+            f"{_f(r[n]['spearman'], 2)} / {_f(r[n]['pearson'], 2)} ({_f(r[f'{n}_mean'])})" for n in PHYSICS
+        ]
+        lines.append(f"| {r['terrain']} | {r['windows']} | " + " | ".join(cells) + " |")
+    return lines
+
+
+def write_page(res: dict) -> str:
+    lines = [
+        f"# Turning and the stability label — world: default (16.7 ms exposure, potholed pavement); "
+        f"estimator: {res['estimator']}; command: `{res['command']}`",
+        "",
+    ]
+    lines += _turning_lines(res["turning"])
+    if res.get("bands") is not None:
+        lines += _band_lines(res["bands"], res)
+    if res.get("physics") is not None:
+        lines += _physics_lines(res["physics"])
+    failed = [t for t in res.get("trials", []) if "error" in t]
+    if failed:
+        lines += ["", "Failed trials: " + "; ".join(f"{t['terrain']} {t['path']} r{t['run']}: {t['error']}"
+                                                    for t in failed)]
+    return "\n".join(lines) + "\n"
+
+
+def _estimator(path: str | None) -> tuple[StabilityEstimator, str]:
+    if path is None:
+        weights = default_weights_path()
+        return load_default(num_threads=1), f"the shipped default (estimator/weights/{weights.name})"
+    return StabilityEstimator.from_checkpoint(path, num_threads=1), f"`{path}`"
+
+
+def main(argv: list[str] | None = None) -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--runs", type=int, default=2, help="Runs per curved-trial cell.")
+    ap.add_argument("--jobs", type=int, default=2)
+    ap.add_argument("--out", type=Path, default=HERE)
+    ap.add_argument("--estimator", default=None, help="Checkpoint to measure (default: the shipped one).")
+    ap.add_argument("--speeds", type=float, nargs="+", default=[1.0], help="Speeds of the curved trials (m/s).")
+    ap.add_argument("--table-only", action="store_true", help="Only the turning table (part 1).")
+    args = ap.parse_args(argv)
+    given = sys.argv[1:] if argv is None else argv
+    estimator, name = _estimator(args.estimator)
+    res = {
+        "command": ("MUJOCO_GL=egl python experiments/turning/run.py " + shlex.join(given)).strip(),
+        "estimator": name,
+        "c3_max": estimator.c3_max,
+        "runs": args.runs,
+        "turning": turning_table(estimator, args.jobs),
+    }
+    if not args.table_only:
+        with tempfile.TemporaryDirectory() as tmp:
+            res["trials"] = curved_windows(args.runs, args.speeds, args.jobs, tmp)
+        res["bands"] = band_table(res["trials"], estimator.c3_max)
+        res["physics"] = physics_table(res["trials"])
+    args.out.mkdir(parents=True, exist_ok=True)
+    (args.out / "results.json").write_text(json.dumps(res, indent=1) + "\n")
+    (args.out / "results.md").write_text(write_page(res))
+    print((args.out / "results.md").read_text())
+
+
+if __name__ == "__main__":
+    main()
