@@ -2,7 +2,7 @@
 steering-compensated C3 count on curved trials, and how the compensated C3 follows the contact physics.
 Writes ``results.md`` and ``results.json`` in ``--out`` (default: beside this file).
 
-    MUJOCO_GL=egl python experiments/turning/run.py [--runs 2] [--jobs 2] [--estimator PATH] [--speeds 1.0]
+    MUJOCO_GL=egl python experiments/turning/run.py [--runs 2] [--jobs 2] [--estimator PATH] [--speeds 0.5 1.0 1.5]
 
 1. Turning table: free drives holding one command (``DriveConfig.constant``: 12 s, seed 3, no turn-back),
    windows of 8 x 200 (stride 100) with the odometry velocity, mean predicted instability of the estimator
@@ -202,14 +202,15 @@ def band_table(trials: list[dict], c3_max: float | None) -> list[dict]:
         for speed in sorted({t["speed_mps"] for t in trials}):
             w = _pooled(trials, lambda t, a=terrain, b=speed: t["terrain"] == a and t["speed_mps"] == b)
             for lo, hi in BANDS:
-                sel = (w["yaw_rate_abs"] >= lo) & (w["yaw_rate_abs"] < hi) & np.isfinite(w["c3_compensated"])
-                sel &= np.isfinite(w["c3_paper"])
+                band = (w["yaw_rate_abs"] >= lo) & (w["yaw_rate_abs"] < hi)
+                sel = band & np.isfinite(w["c3_compensated"]) & np.isfinite(w["c3_paper"])
                 paper, comp = w["c3_paper"][sel], w["c3_compensated"][sel]
                 rows.append(
                     {
                         "terrain": terrain,
                         "speed_mps": speed,
                         "band_radps": [lo, None if np.isinf(hi) else hi],
+                        "moving_windows": int(band.sum()),
                         "windows": int(sel.sum()),
                         "mean_c3_paper": float(paper.mean()) if sel.any() else None,
                         "mean_c3_compensated": float(comp.mean()) if sel.any() else None,
@@ -227,14 +228,17 @@ def _corr(x: np.ndarray, y: np.ndarray) -> tuple[float | None, float | None]:
 
 
 def physics_table(trials: list[dict]) -> list[dict]:
+    """Correlations per terrain: all speeds pooled (``speed_mps`` None), then each speed alone."""
     rows = []
+    speeds = sorted({t["speed_mps"] for t in trials})
     for terrain in TERRAINS:
-        w = _pooled(trials, lambda t, a=terrain: t["terrain"] == a)
-        row = {"terrain": terrain, "windows": int(np.isfinite(w["c3_compensated"]).sum())}
-        for name in PHYSICS:
-            row[name] = dict(zip(("spearman", "pearson"), _corr(w["c3_compensated"], w[name]), strict=True))
-            row[f"{name}_mean"] = float(np.nanmean(w[name])) if len(w[name]) else None
-        rows.append(row)
+        for speed in [None, *speeds] if len(speeds) > 1 else [None]:
+            w = _pooled(trials, lambda t, a=terrain, b=speed: t["terrain"] == a and b in (None, t["speed_mps"]))
+            row = {"terrain": terrain, "speed_mps": speed, "windows": int(np.isfinite(w["c3_compensated"]).sum())}
+            for name in PHYSICS:
+                row[name] = dict(zip(("spearman", "pearson"), _corr(w["c3_compensated"], w[name]), strict=True))
+                row[f"{name}_mean"] = float(np.nanmean(w[name])) if len(w[name]) else None
+            rows.append(row)
     return rows
 
 
@@ -256,18 +260,22 @@ def _turning_lines(rows: list[dict]) -> list[str]:
         "",
         "Free drives of 12 s (seed 3, 1 s standstill first), one constant (v, omega) command, every window of "
         "8 x 200 (stride 100) with the odometry velocity; mean score over the windows. Right: the same windows "
-        "with each window's mean gyro z subtracted from its gyro z channel.",
+        "with each window's mean gyro z subtracted from its gyro z channel. The arena holds the whole track "
+        "(`DriveConfig.constant`), so the command never changes; last columns: mean gyro z over the windows "
+        "(rad/s; a skid-steer turns less than commanded, the standstill second included).",
         "",
         "| terrain | speed (m/s) | " + " | ".join(f"omega {w:g}" for w in YAW_RATES) + " | "
-        + " | ".join(f"omega {w:g}, mean gyro z removed" for w in YAW_RATES) + " |",
-        "|---|---|" + "---|" * (2 * len(YAW_RATES)),
+        + " | ".join(f"omega {w:g}, mean gyro z removed" for w in YAW_RATES) + " | "
+        + " | ".join(f"measured gyro z at omega {w:g}" for w in YAW_RATES[1:]) + " |",
+        "|---|---|" + "---|" * (3 * len(YAW_RATES) - 1),
     ]
     cells = sorted({(r["terrain"], r["speed_mps"]) for r in rows}, key=lambda c: (TERRAINS.index(c[0]), c[1]))
     for terrain, speed in cells:
         by_w = {r["yaw_rate_radps"]: r for r in rows if r["terrain"] == terrain and r["speed_mps"] == speed}
         raw = [_f(by_w[w]["mean_prediction"]) if w in by_w else "n/a" for w in YAW_RATES]
         flat = [_f(by_w[w]["mean_prediction_yaw_removed"]) if w in by_w else "n/a" for w in YAW_RATES]
-        lines.append(f"| {terrain} | {speed:g} | " + " | ".join(raw + flat) + " |")
+        yaw = [_f(by_w[w]["measured_yaw_rate_radps"]) if w in by_w else "n/a" for w in YAW_RATES[1:]]
+        lines.append(f"| {terrain} | {speed:g} | " + " | ".join(raw + flat + yaw) + " |")
     return lines
 
 
@@ -281,13 +289,14 @@ def _band_lines(rows: list[dict], res: dict) -> list[str]:
         "half the commanded speed, labelled windows only (coverage >= 80 %), binned by |mean window gyro z| "
         f"(rad/s). Normalised: compensated C3 / C3_max of the estimator ({_f(res['c3_max'], 2)}).",
         "",
-        "| terrain | speed (m/s) | |yaw rate| band | windows | mean C3 paper | mean C3 compensated | "
-        "compensated / C3_max |",
-        "|---|---|---|---|---|---|---|",
+        "| terrain | speed (m/s) | abs. yaw rate band (rad/s) | moving windows | labelled | mean C3 paper | "
+        "mean C3 compensated | compensated / C3_max |",
+        "|---|---|---|---|---|---|---|---|",
     ]
     for r in rows:
         lines.append(
-            f"| {r['terrain']} | {r['speed_mps']:g} | {_band(r['band_radps'])} | {r['windows']} | "
+            f"| {r['terrain']} | {r['speed_mps']:g} | {_band(r['band_radps'])} | {r['moving_windows']} | "
+            f"{r['windows']} | "
             f"{_f(r['mean_c3_paper'], 2)} | {_f(r['mean_c3_compensated'], 2)} | {_f(r['mean_c3_compensated_norm'])} |"
         )
     return lines
@@ -300,16 +309,19 @@ def _physics_lines(rows: list[dict]) -> list[str]:
         "",
         "Per window: mean |LTR|, 5th percentile of the SSM (m), RMS of accel z less its window mean (m/s^2); "
         "StabilityMeter on every IMU stamp. Spearman rho / Pearson r of the compensated C3 with each, all windows "
-        "of the terrain pooled; the metric's mean in brackets.",
+        "of the terrain (and speed) pooled; the metric's mean in brackets; rows of all speeds mix the speed "
+        "effect in. The SSM drops to about 0 or below while a tyre is unloaded (three support points, or two), "
+        "so its 5th percentile reads wheel lift. n/a: the compensated C3 is the same (0) in every window.",
         "",
-        "| terrain | windows | " + " | ".join(f"{n} (rho / r)" for n in PHYSICS) + " |",
-        "|---|---|" + "---|" * len(PHYSICS),
+        "| terrain | speed (m/s) | windows | " + " | ".join(f"{n} (rho / r)" for n in PHYSICS) + " |",
+        "|---|---|---|" + "---|" * len(PHYSICS),
     ]
     for r in rows:
         cells = [
             f"{_f(r[n]['spearman'], 2)} / {_f(r[n]['pearson'], 2)} ({_f(r[f'{n}_mean'])})" for n in PHYSICS
         ]
-        lines.append(f"| {r['terrain']} | {r['windows']} | " + " | ".join(cells) + " |")
+        speed = "all" if r.get("speed_mps") is None else f"{r['speed_mps']:g}"
+        lines.append(f"| {r['terrain']} | {speed} | {r['windows']} | " + " | ".join(cells) + " |")
     return lines
 
 
@@ -344,9 +356,17 @@ def main(argv: list[str] | None = None) -> None:
     ap.add_argument("--jobs", type=int, default=2)
     ap.add_argument("--out", type=Path, default=HERE)
     ap.add_argument("--estimator", default=None, help="Checkpoint to measure (default: the shipped one).")
-    ap.add_argument("--speeds", type=float, nargs="+", default=[1.0], help="Speeds of the curved trials (m/s).")
+    ap.add_argument("--speeds", type=float, nargs="+", default=[0.5, 1.0, 1.5], help="Curved-trial speeds (m/s).")
     ap.add_argument("--table-only", action="store_true", help="Only the turning table (part 1).")
+    ap.add_argument("--page-only", action="store_true", help="Rewrite results.md from --out's results.json.")
     args = ap.parse_args(argv)
+    if args.page_only:
+        res = json.loads((args.out / "results.json").read_text())
+        if "trials" in res:  # the tables from the stored windows
+            res["bands"], res["physics"] = band_table(res["trials"], res["c3_max"]), physics_table(res["trials"])
+            (args.out / "results.json").write_text(json.dumps(res, indent=1) + "\n")
+        (args.out / "results.md").write_text(write_page(res))
+        return
     given = sys.argv[1:] if argv is None else argv
     estimator, name = _estimator(args.estimator)
     res = {
