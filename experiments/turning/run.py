@@ -364,7 +364,7 @@ def main(argv: list[str] | None = None) -> None:
         res = json.loads((args.out / "results.json").read_text())
         if "trials" in res:  # the tables from the stored windows
             res["bands"], res["physics"] = band_table(res["trials"], res["c3_max"]), physics_table(res["trials"])
-            (args.out / "results.json").write_text(json.dumps(res, indent=1) + "\n")
+            _write_results(args.out, res)
         (args.out / "results.md").write_text(write_page(res))
         return
     given = sys.argv[1:] if argv is None else argv
@@ -382,9 +382,19 @@ def main(argv: list[str] | None = None) -> None:
         res["bands"] = band_table(res["trials"], estimator.c3_max)
         res["physics"] = physics_table(res["trials"])
     args.out.mkdir(parents=True, exist_ok=True)
-    (args.out / "results.json").write_text(json.dumps(res, indent=1) + "\n")
+    _write_results(args.out, res)
     (args.out / "results.md").write_text(write_page(res))
     print((args.out / "results.md").read_text())
+
+
+def _write_results(out: Path, res: dict) -> None:
+    """``results.json``: the tables indented, the per-window records one per line."""
+    head = {k: v for k, v in res.items() if k != "trials"}
+    text = json.dumps(head, indent=1)
+    if "trials" in res:
+        rows = ",\n  ".join(json.dumps(t, separators=(",", ":")) for t in res["trials"])
+        text = text[:-2] + ',\n "trials": [\n  ' + rows + "\n ]\n}"
+    (out / "results.json").write_text(text + "\n")
 
 
 if __name__ == "__main__":
