@@ -124,14 +124,6 @@ def check_allocation(what: str, n_bytes: float, hint: str, budget: int = MEMORY_
         )
 
 
-def check_memory(what: str, n_bytes: float, fix: str, budget: int = MEMORY_BUDGET_BYTES) -> None:
-    """:func:`check_allocation` under its earlier name.
-
-    Raises:
-        ConfigError: ``n_bytes > budget``.
-    """
-    check_allocation(what, n_bytes, fix, budget)
-
 
 class Range(NamedTuple):
     """An inclusive range ``[lo, hi]`` of a setting, its unit and whether it is a whole number."""

@@ -28,11 +28,11 @@ from pathlib import Path
 
 import numpy as np
 
-from stability_nav.errors import ConfigError, OutputExistsError
+from stability_nav.errors import ConfigError
 from stability_nav.estimator.path_labels.table import COLUMNS, PathLabels
 from stability_nav.grid import Grid, nav2_cost_values, write_map_server
 from stability_nav.io.jsonio import json_default
-from stability_nav.io.outputs import final_path, staged_output
+from stability_nav.io.outputs import check_owned_folder, final_path, staged_output
 
 #: Files a label-path output folder may hold.
 OUTPUT_FILES: tuple[str, ...] = (
@@ -59,20 +59,7 @@ def check_out_dir(out: Path, overwrite: bool) -> None:
     out = Path(out)
     if out.exists() and not out.is_dir():
         raise ConfigError(f"--out {str(out)!r} is a file; label-path writes a folder, so name a new or empty one.")
-    if not out.exists():
-        return
-    names = sorted(p.name for p in out.iterdir())
-    foreign = [n for n in names if n not in OUTPUT_FILES]
-    if foreign:
-        raise ConfigError(
-            f"--out {str(out)!r} holds files label-path did not write ({', '.join(foreign[:3])}"
-            f"{', ...' if len(foreign) > 3 else ''}); it replaces the whole folder, so choose a new or empty --out."
-        )
-    if names and not overwrite:
-        raise OutputExistsError(
-            f"--out {str(out)!r} already holds label-path results ({', '.join(names[:3])}"
-            f"{', ...' if len(names) > 3 else ''}); pass --overwrite to replace them or choose another --out."
-        )
+    check_owned_folder(out, OUTPUT_FILES, "label-path", "label-path results", overwrite)
 
 
 # --------------------------------------------------------------------------------------------------------

@@ -64,7 +64,7 @@ from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Any
 
-from stability_nav.errors import ConfigError, OutputExistsError
+from stability_nav.errors import ConfigError
 from stability_nav.planners import DEFAULT_THRESHOLD
 
 #: Top-level entries the demo writes into its folder (anything else there is not the demo's).
@@ -166,24 +166,10 @@ def check_demo_out(out: str | os.PathLike, overwrite: bool) -> Path:
             whole folder, so it never takes over a folder of other files, with or without ``overwrite``).
         OutputExistsError: ``out`` holds demo results and ``overwrite`` is False.
     """
-    from stability_nav.io.outputs import check_location
+    from stability_nav.io.outputs import check_location, check_owned_folder
 
     out = check_location(out, "dir")
-    if not out.exists():
-        return out
-    names = sorted(p.name for p in out.iterdir())
-    foreign = [n for n in names if n not in DEMO_ENTRIES]
-    if foreign:
-        raise ConfigError(
-            f"--out {str(out)!r} holds files the demo did not write ({', '.join(foreign[:3])}"
-            f"{', ...' if len(foreign) > 3 else ''}); the demo replaces the whole folder, so choose a new or "
-            "empty --out."
-        )
-    if names and not overwrite:
-        raise OutputExistsError(
-            f"--out {str(out)!r} already holds demo results ({', '.join(names[:3])}"
-            f"{', ...' if len(names) > 3 else ''}); pass --overwrite to replace them or choose another --out."
-        )
+    check_owned_folder(out, DEMO_ENTRIES, "the demo", "demo results", overwrite)
     return out
 
 

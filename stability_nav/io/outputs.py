@@ -132,13 +132,49 @@ def check_results(results: Sequence[Path], overwrite: bool, option: str = "--out
         )
 
 
+def _names(names: Sequence[str]) -> str:
+    return ", ".join(names[:3]) + (", ..." if len(names) > 3 else "")
+
+
 def _folder_results(path: Path, overwrite: bool, option: str) -> None:
     """Default results of a folder output: every entry in it."""
     names = sorted(p.name for p in path.iterdir()) if path.is_dir() else []
     if names and not overwrite:
         raise OutputExistsError(
-            f"{option} {str(path)!r} already holds results ({', '.join(names[:3])}{', ...' if len(names) > 3 else ''}"
-            f"); pass --overwrite to replace them or choose another {option}."
+            f"{option} {str(path)!r} already holds results ({_names(names)}); pass --overwrite to replace them or "
+            f"choose another {option}."
+        )
+
+
+def check_owned_folder(
+    path: Path, owned: Sequence[str], writer: str, results: str, overwrite: bool, option: str = "--out"
+) -> None:
+    """Refuse a folder output that a command replaces whole: entries it does not write (always), or its own
+    earlier results without ``overwrite``.
+
+    Args:
+        path: The output folder (it may not exist yet).
+        owned: The names of the entries ``writer`` writes.
+        writer: Who writes it, for the messages (e.g. ``"the demo"``).
+        results: What its results are called (e.g. ``"demo results"``).
+
+    Raises:
+        ConfigError: The folder holds entries ``writer`` did not write.
+        OutputExistsError: It holds ``writer``'s results and ``overwrite`` is False.
+    """
+    if not path.is_dir():
+        return
+    names = sorted(p.name for p in path.iterdir())
+    foreign = [n for n in names if n not in owned]
+    if foreign:
+        raise ConfigError(
+            f"{option} {str(path)!r} holds files {writer} did not write ({_names(foreign)}); {writer} replaces the "
+            f"whole folder, so choose a new or empty {option}."
+        )
+    if names and not overwrite:
+        raise OutputExistsError(
+            f"{option} {str(path)!r} already holds {results} ({_names(names)}); pass --overwrite to replace "
+            f"them or choose another {option}."
         )
 
 

@@ -71,9 +71,9 @@ def parse_path(kind: str, yaw_rate: float, duration: float | None, period: float
 
 def earlier_bags(out: Path, params: dict) -> list[Path]:
     """Bags already in ``out`` (earlier results, unless ``--resume`` keeps the matching ones)."""
-    if params.get("resume") or not out.is_dir():
-        return []
-    return sorted([p.parent for p in out.glob("*/metadata.yaml")] + list(out.glob("*.bag")))
+    from stability_nav.envs.trial_bags import existing_bags
+
+    return [] if params.get("resume") else existing_bags(out)
 
 
 # Bags are committed one by one (each atomically) and kept for --resume, so the folder is not staged.
@@ -149,7 +149,7 @@ def _simulate(out, terrains, speeds, runs, seed, jobs, rec: _Recording, overwrit
 
     prepare_gl()
     from stability_nav.envs.trial import TrialConfig
-    from stability_nav.envs.trial_bags import GridSpec, check_output, check_rendering
+    from stability_nav.envs.trial_bags import GridSpec, check_rendering
     from stability_nav.envs.world import CameraSpec
     from stability_nav.marker import DEFAULT_DICTIONARY, DEFAULT_MARKER_ID, MarkerSpec
 
@@ -165,6 +165,5 @@ def _simulate(out, terrains, speeds, runs, seed, jobs, rec: _Recording, overwrit
     if base.path.curved:  # the board must fit each speed's path (else one ConfigError before any trial)
         for v in speeds:
             replace(base, speed_mps=v).board()
-    check_output(out, overwrite or resume)
     check_rendering()
     return run_grid(grid, out, overwrite=overwrite, jobs=jobs, cluster=ray, resume=resume)
