@@ -146,6 +146,22 @@ class PathSpec:
         return d
 
 
+#: The curved part of the default training grid: arcs at four yaw rates up to the robot's limit (both senses),
+#: two S-curves, two slaloms and speed steps; each keeps the board in view at 0.5, 1.0 and 1.5 m/s
+#: (:func:`place_board`). ``stability-nav simulate --path curved`` records every one per terrain x speed x run.
+CURVED_GRID: tuple[PathSpec, ...] = (
+    PathSpec("arc", 0.15, duration_s=6.0),
+    PathSpec("arc", 0.25),
+    PathSpec("arc", -0.375),
+    PathSpec("arc", -0.5),
+    PathSpec("s_curve", 0.35),
+    PathSpec("s_curve", -0.5),
+    PathSpec("slalom", 0.3),
+    PathSpec("slalom", 0.4, period_s=6.0),
+    PathSpec("speed_steps"),
+)
+
+
 class YawRamp:
     """The yaw-rate command after the ramp: moves toward the target by at most ``accel * dt`` per step."""
 
@@ -289,6 +305,7 @@ def place_board(
 
 
 __all__ = [
+    "CURVED_GRID",
     "MAX_INCIDENCE_DEG",
     "MIN_MARGIN_DEG",
     "PATH_KINDS",

@@ -14,6 +14,7 @@ from pathlib import Path
 import mujoco
 
 from stability_nav import __version__
+from stability_nav.envs.paths import PathSpec
 from stability_nav.envs.sim import SENSOR_RATES_HZ, RobotSim
 from stability_nav.envs.trial import TrialConfig, TrialSummary, run_trial
 from stability_nav.envs.world import CameraSpec
@@ -192,6 +193,9 @@ class GridSpec:
             as ``runs=28`` would record.
         camera: Camera spec for all trials.
         base: Template for all other trial settings (its terrain/speed/seed/run are replaced).
+        paths: Driven paths; each cell is recorded once per path (empty: the base trial's path only), e.g.
+            :data:`~stability_nav.envs.paths.CURVED_GRID`. A trial's id names its path, so the trials of one
+            grid share a folder.
     """
 
     terrains: Sequence[TerrainSpec]
@@ -201,6 +205,7 @@ class GridSpec:
     camera: CameraSpec | None = None
     base: TrialConfig | None = None
     first_run: int = 0
+    paths: Sequence[PathSpec] = ()
 
     def __post_init__(self) -> None:
         if not 0 <= self.first_run < self.runs:
@@ -209,10 +214,12 @@ class GridSpec:
     def trials(self) -> list[TrialConfig]:
         base = self.base or TrialConfig(terrain=self.terrains[0])
         cam = self.camera or base.camera
+        paths = list(self.paths) or [base.path]
         return [
-            replace(base, terrain=t, speed_mps=float(v), seed=self.seed, run=r, camera=cam)
+            replace(base, terrain=t, speed_mps=float(v), seed=self.seed, run=r, camera=cam, path=p)
             for t in self.terrains
             for v in self.speeds_mps
+            for p in paths
             for r in range(self.first_run, self.runs)
         ]
 

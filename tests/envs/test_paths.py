@@ -116,3 +116,42 @@ def test_simulate_refuses_a_path_the_board_cannot_follow(tmp_path, capsys):
     err = capsys.readouterr().err
     assert rc != 0 and "keeps the marker in view" in err and err.count("ERROR") == 1
     assert not list((tmp_path / "o").glob("*/metadata.yaml"))
+
+
+def test_the_curved_grid_keeps_every_board_in_view_at_every_paper_speed():
+    from dataclasses import replace
+
+    from stability_nav.envs.paths import CURVED_GRID
+    from stability_nav.envs.trial import PAPER_SPEEDS_MPS
+
+    base = TrialConfig(terrain=TERRAIN_CLASSES["dirt"])
+    assert len({p.tag for p in CURVED_GRID}) == len(CURVED_GRID)  # trial ids stay unique in one folder
+    assert max(abs(p.yaw_rate_radps) for p in CURVED_GRID if p.kind == "arc") <= SCOUT2.max_angular_speed_radps
+    for p in CURVED_GRID:
+        for v in PAPER_SPEEDS_MPS:
+            assert replace(base, path=p, speed_mps=v).board().margin_deg > 0
+
+
+def test_a_grid_of_paths_records_each_path_per_cell_and_run():
+    from stability_nav.envs.paths import CURVED_GRID
+    from stability_nav.envs.trial_bags import GridSpec
+
+    grid = GridSpec(terrains=[TERRAIN_CLASSES["grass"]], speeds_mps=[0.5, 1.0], runs=2, paths=CURVED_GRID)
+    trials = grid.trials()
+    assert len(trials) == 2 * 2 * len(CURVED_GRID) and len({t.trial_id for t in trials}) == len(trials)
+    assert {t.path for t in trials} == set(CURVED_GRID)
+    plain = GridSpec(terrains=[TERRAIN_CLASSES["grass"]], speeds_mps=[0.5], runs=1).trials()
+    assert [t.trial_id for t in plain] == ["grass_0.5_r000"] and not plain[0].path.curved
+
+
+def test_simulate_path_curved_is_the_whole_curved_grid():
+    from stability_nav.app.cli.simulate import parse_path, parse_terrains
+    from stability_nav.envs.paths import CURVED_GRID
+
+    assert parse_path("curved", 0.25, None, 8.0) == list(CURVED_GRID)
+    assert parse_path("arc", 0.3, None, 8.0) == [PathSpec("arc", 0.3)]
+    from pathlib import Path
+
+    gravel = Path(__file__).resolve().parents[2] / "experiments" / "terrains" / "gravel.yaml"
+    names = [t.name for t in parse_terrains(["all", str(gravel)])]
+    assert names == [*TERRAIN_CLASSES, "gravel"]

@@ -17,13 +17,11 @@ RESOLUTIONS: dict[str, tuple[int, int]] = {"640x480": (640, 480), "424x240": (42
 
 
 def parse_terrains(values: list[str]) -> list:
-    """``all``, class names or spec-file paths (each may be comma-separated) -> terrain specs."""
+    """``all`` (every class), class names or spec-file paths (each may be comma-separated) -> terrain specs."""
     from stability_nav.terrain import TERRAIN_CLASSES, load_terrain
 
     names = [v for item in values for v in item.split(",") if v]
-    if names == ["all"]:
-        return list(TERRAIN_CLASSES.values())
-    return [load_terrain(n) for n in names]
+    return [t for n in names for t in (TERRAIN_CLASSES.values() if n == "all" else [load_terrain(n)])]
 
 
 def parse_speeds(values: list[str]) -> list[float]:
@@ -51,9 +49,17 @@ def parse_resolution(value: str) -> tuple[int, int]:
     return RESOLUTIONS[value]
 
 
-def parse_path(kind: str, yaw_rate: float, duration: float | None, period: float):
-    """``--path`` (a kind, or a ``.json`` file of :class:`~stability_nav.envs.paths.PathSpec` fields) and its
-    options -> the path spec, checked before any work."""
+def parse_path(kind: str, yaw_rate: float, duration: float | None, period: float) -> list:
+    """``--path`` (a kind, ``curved`` for :data:`~stability_nav.envs.paths.CURVED_GRID`, or a ``.json`` file of
+    :class:`~stability_nav.envs.paths.PathSpec` fields) and its options -> the path specs, checked before any work."""
+    from stability_nav.envs.paths import CURVED_GRID
+
+    if kind == "curved":
+        return list(CURVED_GRID)
+    return [_one_path(kind, yaw_rate, duration, period)]
+
+
+def _one_path(kind: str, yaw_rate: float, duration: float | None, period: float):
     import json
 
     from stability_nav.envs.paths import PathSpec
@@ -97,7 +103,10 @@ def simulate(
     marker_distance: Annotated[float, ranged("marker_distance", "Start distance to the marker board (m).")] = 12.0,
     path: Annotated[
         str,
-        typer.Option(help="Driven path: straight (paper), arc, s_curve, slalom, speed_steps, or a .json path spec."),
+        typer.Option(
+            help="Driven path: straight (paper), arc, s_curve, slalom, speed_steps, curved (every path of the "
+            "default grid's curved part), or a .json path spec."
+        ),
     ] = "straight",
     yaw_rate: Annotated[float, typer.Option(help="Yaw rate of arc / peak of s_curve and slalom (rad/s).")] = 0.25,
     duration: Annotated[
@@ -123,7 +132,7 @@ def simulate(
     width, height = parse_resolution(resolution)
     terrains, speeds = parse_terrains(terrain), parse_speeds(speed)
     driven = parse_path(path, yaw_rate, duration, period)
-    rec = _Recording(width, height, exposure_ms / 1000.0, marker_distance, dictionary, marker_id, driven)
+    rec = _Recording(width, height, exposure_ms / 1000.0, marker_distance, dictionary, marker_id, tuple(driven))
     results = _simulate(out, terrains, speeds, runs, seed, jobs, rec, overwrite, ray, resume)
     print(format_summary(results))
 
@@ -131,7 +140,7 @@ def simulate(
 @dataclass(frozen=True)
 class _Recording:
     """What each trial records: the camera (px, px, exposure in s), the marker (distance m, dictionary, id) and
-    the driven path (a ``PathSpec``; None: straight)."""
+    the driven paths (``PathSpec``s, one trial each per cell and run)."""
 
     width: int
     height: int
@@ -139,7 +148,7 @@ class _Recording:
     marker_distance_m: float
     dictionary: str | None
     marker_id: int | None
-    path: object = None
+    paths: tuple = ()
 
 
 def _simulate(out, terrains, speeds, runs, seed, jobs, rec: _Recording, overwrite, ray, resume=False):
@@ -160,10 +169,10 @@ def _simulate(out, terrains, speeds, runs, seed, jobs, rec: _Recording, overwrit
     )
     marker.board_image()  # validates dictionary and id before any work
     camera = CameraSpec(width=rec.width, height=rec.height, exposure_s=rec.exposure_s)
-    base = TrialConfig(terrain=terrains[0], marker=marker, camera=camera, **({"path": rec.path} if rec.path else {}))
-    grid = GridSpec(terrains=terrains, speeds_mps=speeds, runs=runs, seed=seed, base=base)
-    if base.path.curved:  # the board must fit each speed's path (else one ConfigError before any trial)
-        for v in speeds:
-            replace(base, speed_mps=v).board()
+    base = TrialConfig(terrain=terrains[0], marker=marker, camera=camera, path=rec.paths[0])
+    grid = GridSpec(terrains=terrains, speeds_mps=speeds, runs=runs, seed=seed, base=base, paths=rec.paths)
+    for p in rec.paths:  # the board must fit each speed's path (else one ConfigError before any trial)
+        for v in speeds if p.curved else ():
+            replace(base, path=p, speed_mps=v).board()
     check_rendering()
     return run_grid(grid, out, overwrite=overwrite, jobs=jobs, cluster=ray, resume=resume)
