@@ -16,11 +16,11 @@ held-out dirt with rocks shakes 2-3x harder than anything in its training terrai
 power, features + gradient boosting). Seeds vary the balancing, the split, the initialisation, the time shifts and the
 batch order; the velocity pretraining is one per fold (seed 0).
 
-``--install-default`` ships the IMUNet of the fold trained on all four classes (seed 0) as the package's
-default estimator (``estimator/weights/default.pt``) with its model card.
+The recipe found here trains the package's default estimator (``experiments/default_estimator/run.py``, which
+ships it).
 
     python experiments/generalisation/run.py ensemble [--work runs/generalisation] [--dataset D] [--results R]
-        [--out DIR] [--overwrite] [--install-default] [--bootstrap N]
+        [--out DIR] [--overwrite] [--bootstrap N]
 
 joins each fold's seeds into one deep-ensemble checkpoint
 (:func:`~stability_nav.estimator.checkpoint.ensemble_checkpoint`, ``WORK/<fold>_ensemble.pt``: the mean of the
@@ -31,8 +31,7 @@ run it), against the feature baseline's mean MSE from ``results.json`` (same fol
 ``ensemble.json`` is replaced only with ``--overwrite``). ``--bootstrap N`` adds a 95 % interval to each ensemble
 ratio: the test windows resampled by recording (whole trials, N times; windows of one trial overlap and share its
 events), the feature baseline refitted per seed on the study's own split (:func:`fold_split`, same seed, same
-windows) so both models are scored on each resample. ``--install-default`` ships the ensemble of the fold trained on
-all four classes as the package's default estimator, with its model card. Inference only: a few minutes on 2 cores.
+windows) so both models are scored on each resample. Inference only: a few minutes on 2 cores.
 
 Inputs: the paper reproduction's dataset (``--dataset``, built by
 ``experiments/paper_reproduction/run.py --stop-after dataset`` or a full run). The unseen terrains are
@@ -68,7 +67,6 @@ from stability_nav.envs.world import CameraSpec
 from stability_nav.errors import ConfigError
 from stability_nav.estimator import protocol
 from stability_nav.estimator.checkpoint import (
-    CHECKPOINT_SCHEMA,
     ensemble_checkpoint,
     load_checkpoint,
     save_checkpoint,
@@ -78,7 +76,6 @@ from stability_nav.estimator.labels.dataset import Dataset, load_dataset, save_d
 from stability_nav.estimator.labels.windows import WindowConfig, make_windows
 from stability_nav.estimator.regression_metrics import regression_metrics, resample_runs
 from stability_nav.estimator.runtime import StabilityEstimator
-from stability_nav.estimator.shipping import CardFacts, ship_default
 from stability_nav.estimator.train import TrainConfig, pretrain_velocity
 from stability_nav.io.npz import Field, Schema, load_npz
 from stability_nav.io.trial_meta import TRIAL_META_FILE, read_trial_meta
@@ -591,106 +588,6 @@ def config_from_results(results: dict) -> argparse.Namespace:
     )
 
 
-def model_card(table: dict, rows: list[dict], args, ensemble_rows: list[dict] | None = None) -> CardFacts:
-    """The shipped estimator's model card: what it was trained on and how every fold of the study scored.
-
-    With ``ensemble_rows`` (``run.py ensemble``'s rows), the card describes the seed ensemble of the all-classes fold
-    and gives every fold's seed-ensemble MSE beside the single networks'.
-    """
-    data = load_dataset(args.dataset)
-    seeds = [int(s) for s in args.seeds.split(",")]
-    row = next(r for r in rows if r["held_out"] == ALL and r["seed"] == seeds[0])
-    ens = {r["terrain"]: r for r in ensemble_rows or []}
-    lines = []
-    for terrain, e in table.items():
-        im, ft = e["models"]["imunet"], e["models"]["features"]
-        extra = f" {ens[terrain]['ensemble']['mse']:.3g} |" if ens else ""
-        lines.append(
-            f"| {terrain} | {e['fold']} | {e['n']} | {im['r2'][0]:.2f} ± {im['r2'][1]:.2f} | "
-            f"{im['spearman'][0]:.2f} ± {im['spearman'][1]:.2f} | {im['mse'][0]:.3g} |{extra} {ft['mse'][0]:.3g} |"
-        )
-    counts = ", ".join(f"{t} {int((data.terrain == t).sum())}" for t in TERRAIN_NAMES)
-    world = dataset_world(data)
-    if not world.read:
-        exposure = "exposure not recorded with the dataset"
-    else:
-        exposure = f"{world.exposure_s * 1e3:.1f} ms exposure" if world.exposure_s else "sharp frames (no exposure)"
-    pits = "".join(
-        f"{name} with potholes, {t.potholes.density_per_m2:g} per m^2, {t.potholes.depth_range_m[0] * 100:g}-"
-        f"{t.potholes.depth_range_m[1] * 100:g} cm deep; "
-        for name, t in world.terrains.items()
-        if t.potholes is not None and t.potholes.density_per_m2 > 0
-    )
-    avg = getattr(args, "average_from_epoch", 0)
-    kept = f"the mean of the weights of epochs {avg}-{args.epochs} kept" if avg else "best validation epoch kept"
-    clip = getattr(args, "input_clip", None)
-    clamp = (
-        ""
-        if clip is None
-        else f" At run time every channel is clamped to the {100 - clip:g}-{clip:g} percentile range of the training "
-        f"windows (`TrainConfig(input_clip_percentile={clip:g})`, recorded in the checkpoint's input transform): "
-        "the network is not asked to extrapolate beyond the accelerations it was trained on"
-        " (`experiments/generalisation/results.md`)."
-    )
-    if ens:
-        what = (
-            f"A deep ensemble (`ensemble_checkpoint`, checkpoint schema {CHECKPOINT_SCHEMA}) of {len(seeds)} IMUNets, "
-            f"one per training seed ({args.seeds}: balancing, split, initialisation, time shifts and batch order "
-            "differ); its score is the mean of theirs (inference costs about as much as that many single "
-            "networks). Each IMUNet (2024 layout, written afresh; noise block removed, k1 head conv, "
-            "dropout 0.5, sigmoid output) maps"
-        )
-        header = (
-            "| test terrain | held out | windows | R^2 | Spearman | MSE | seed-ensemble MSE | feature baseline MSE |"
-        )
-        rule = "|---|---|---:|---:|---:|---:|---:|---:|"
-        scope = (
-            f"the study's IMUNet mean ± sd over seeds {args.seeds} and, beside it, the mean of those seeds' networks "
-            '(`run.py ensemble`, the page\'s "Seed ensemble" section), each class held out in turn; the terrain '
-            "files gravel and rock are never trained on, scored by the all-classes fold, whose seed ensemble this "
-            "checkpoint is"
-        )
-    else:
-        what = (
-            "IMUNet (2024 layout, written afresh; noise block removed, k1 head conv, dropout 0.5, sigmoid output) "
-            "mapping"
-        )
-        header = "| test terrain | held out | windows | R^2 | Spearman | MSE | feature baseline MSE |"
-        rule = "|---|---|---:|---:|---:|---:|---:|"
-        scope = (
-            f"IMUNet mean ± sd over seeds {args.seeds}, each class held out in turn; the terrain files gravel and "
-            f"rock are never trained on, scored by the all-classes model, of which this checkpoint is seed "
-            f"{row['seed']}"
-        )
-    data_text = f"""Simulated field trials only (stability-nav {__version__}, MuJoCo): an AgileX Scout 2.0-like robot
-driving straight at 0.5 / 1.0 / 1.5 m/s toward a 1 m ArUco marker (label camera at 60 Hz, {exposure}) on all
-four terrain classes of `stability_nav.terrain` ({pits}{len(data)} labelled windows: {counts};
-`experiments/paper_reproduction/run.py`, Table I against the paper's in
-`experiments/paper_reproduction/results.md`). Labels from the rendered camera frames through `cv2.aruco` with
-the paper's Algorithm 1; velocity channels from the simulated 10 Hz GNSS. Trained on {row["n_train"]}
-windows{" per seed" if ens else ""} (speed-balanced per terrain, 85/15 stratified split)."""
-    recipe = f"""Pretrained on IMUNet's own task (mean body velocity from 6-channel IMU windows) on
-{args.drives} free drives of {args.drive_s:g} s per terrain class ({args.pretrain_epochs} epochs), then fine-tuned on
-C3 with MSE, batch 32, Adam lr {args.lr:g}, {args.epochs} epochs, {kept}, and each training
-window's left-right mirror image added and then a copy of every window rolled circularly by 50-150 samples
-(`TrainConfig(mirror=True, time_shift=True)`).{clamp} The paper's lr 1e-4 without augmentation under-trains on this
-data; the time shift halves the error on held-out grass, and so does twice the data (14 trials per cell instead of
-7); weight averaging keeps one noisy validation epoch from choosing the model
-(`experiments/generalisation/results.md`, "How the recipe was chosen")."""
-    results = f"""(`experiments/generalisation/results.md`; {scope}):
-
-{header}
-{rule}
-{chr(10).join(lines)}"""
-    return CardFacts(what, data.c3_max, data_text, ("Recipe", recipe), ("Generalisation", results))
-
-
-def install_default(ckpt: Path, card: CardFacts) -> None:
-    """Ship ``ckpt`` as the package's default estimator with its model card."""
-    dst = ship_default(ckpt, card)
-    log(f"installed {ckpt} as the default estimator: {dst} (+ MODEL_CARD.md)")
-
-
 #: The heading of the page's seed-ensemble section, written by ``run.py ensemble`` at the end of ``results.md``.
 ENSEMBLE_HEADING = "## Seed ensemble of IMUNet against the feature baseline"
 
@@ -828,9 +725,6 @@ def ensemble_main(argv: list[str] | None = None) -> int:
     )
     ap.add_argument("--overwrite", action="store_true", help="replace the ensemble.json already in --out")
     ap.add_argument(
-        "--install-default", action="store_true", help="ship the all-classes fold's seed ensemble as the default"
-    )
-    ap.add_argument(
         "--bootstrap",
         type=int,
         default=0,
@@ -887,9 +781,6 @@ def ensemble_main(argv: list[str] | None = None) -> int:
     lines = _ensemble_page(rows, args, seeds)
     write_ensemble_section(args.out / "results.md", lines)
     print("\n".join(lines))
-    if args.install_default:
-        card = model_card(table, results["rows"], config_from_results(results), ensemble_rows=rows)
-        install_default(args.work / f"{slug(ALL)}_ensemble.pt", card)
     return 0
 
 
@@ -908,7 +799,6 @@ def study_main(argv: list[str]) -> int:
     ap.add_argument("--lr", type=float, default=3e-4, help="fine-tuning learning rate (paper: 1e-4)")
     ap.add_argument("--no-mirror", action="store_true", help="no left-right mirror augmentation")
     ap.add_argument("--no-time-shift", action="store_true", help="no circular time-shift augmentation")
-    ap.add_argument("--install-default", action="store_true", help="ship the all-classes IMUNet (seed 0)")
     ap.add_argument("--pretrain-epochs", type=int, default=15)
     ap.add_argument(
         "--pretrain-statistics",
@@ -1018,8 +908,6 @@ def study_main(argv: list[str]) -> int:
     )
     (args.out / "results.md").write_text(markdown(table, args, wall, rows, world_text(world)))
     print((args.out / "results.md").read_text())
-    if args.install_default:
-        install_default(args.work / f"{slug(ALL)}_s{seeds[0]}" / "imunet.pt", model_card(table, rows, args))
     return 0
 
 

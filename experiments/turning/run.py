@@ -45,8 +45,14 @@ from stability_nav.parallel import run_tasks
 from stability_nav.terrain import TERRAIN_CLASSES
 
 HERE = Path(__file__).resolve().parent
-DRIVE_CELLS = (("pavement", 0.5), ("pavement", 1.0), ("pavement", 1.5), ("grass", 1.0), ("dirt", 1.0),
-               ("dirt_rocks", 1.0))
+DRIVE_CELLS = (
+    ("pavement", 0.5),
+    ("pavement", 1.0),
+    ("pavement", 1.5),
+    ("grass", 1.0),
+    ("dirt", 1.0),
+    ("dirt_rocks", 1.0),
+)
 YAW_RATES = (0.0, 0.25, 0.5)
 TERRAINS = ("pavement", "grass", "dirt", "dirt_rocks")
 PATHS = {
@@ -264,9 +270,13 @@ def _turning_lines(rows: list[dict]) -> list[str]:
         "(`DriveConfig.constant`), so the command never changes; last columns: mean gyro z over the windows "
         "(rad/s; a skid-steer turns less than commanded, the standstill second included).",
         "",
-        "| terrain | speed (m/s) | " + " | ".join(f"omega {w:g}" for w in YAW_RATES) + " | "
-        + " | ".join(f"omega {w:g}, mean gyro z removed" for w in YAW_RATES) + " | "
-        + " | ".join(f"measured gyro z at omega {w:g}" for w in YAW_RATES[1:]) + " |",
+        "| terrain | speed (m/s) | "
+        + " | ".join(f"omega {w:g}" for w in YAW_RATES)
+        + " | "
+        + " | ".join(f"omega {w:g}, mean gyro z removed" for w in YAW_RATES)
+        + " | "
+        + " | ".join(f"measured gyro z at omega {w:g}" for w in YAW_RATES[1:])
+        + " |",
         "|---|---|" + "---|" * (3 * len(YAW_RATES) - 1),
     ]
     cells = sorted({(r["terrain"], r["speed_mps"]) for r in rows}, key=lambda c: (TERRAINS.index(c[0]), c[1]))
@@ -317,9 +327,7 @@ def _physics_lines(rows: list[dict]) -> list[str]:
         "|---|---|---|" + "---|" * len(PHYSICS),
     ]
     for r in rows:
-        cells = [
-            f"{_f(r[n]['spearman'], 2)} / {_f(r[n]['pearson'], 2)} ({_f(r[f'{n}_mean'])})" for n in PHYSICS
-        ]
+        cells = [f"{_f(r[n]['spearman'], 2)} / {_f(r[n]['pearson'], 2)} ({_f(r[f'{n}_mean'])})" for n in PHYSICS]
         speed = "all" if r.get("speed_mps") is None else f"{r['speed_mps']:g}"
         lines.append(f"| {r['terrain']} | {speed} | {r['windows']} | " + " | ".join(cells) + " |")
     return lines
@@ -331,6 +339,8 @@ def write_page(res: dict) -> str:
         f"estimator: {res['estimator']}; command: `{res['command']}`",
         "",
     ]
+    if res.get("trials_from"):
+        lines += [f"Curved-trial windows (parts 2 and 3) as recorded by `{res['trials_from']}`.", ""]
     lines += _turning_lines(res["turning"])
     if res.get("bands") is not None:
         lines += _band_lines(res["bands"], res)
@@ -338,8 +348,10 @@ def write_page(res: dict) -> str:
         lines += _physics_lines(res["physics"])
     failed = [t for t in res.get("trials", []) if "error" in t]
     if failed:
-        lines += ["", "Failed trials: " + "; ".join(f"{t['terrain']} {t['path']} r{t['run']}: {t['error']}"
-                                                    for t in failed)]
+        lines += [
+            "",
+            "Failed trials: " + "; ".join(f"{t['terrain']} {t['path']} r{t['run']}: {t['error']}" for t in failed),
+        ]
     return "\n".join(lines) + "\n"
 
 
@@ -357,7 +369,11 @@ def main(argv: list[str] | None = None) -> None:
     ap.add_argument("--out", type=Path, default=HERE)
     ap.add_argument("--estimator", default=None, help="Checkpoint to measure (default: the shipped one).")
     ap.add_argument("--speeds", type=float, nargs="+", default=[0.5, 1.0, 1.5], help="Curved-trial speeds (m/s).")
-    ap.add_argument("--table-only", action="store_true", help="Only the turning table (part 1).")
+    ap.add_argument(
+        "--table-only",
+        action="store_true",
+        help="Only the turning table (part 1); the curved-trial windows already in --out's results.json are kept.",
+    )
     ap.add_argument("--page-only", action="store_true", help="Rewrite results.md from --out's results.json.")
     args = ap.parse_args(argv)
     if args.page_only:
@@ -376,9 +392,14 @@ def main(argv: list[str] | None = None) -> None:
         "runs": args.runs,
         "turning": turning_table(estimator, args.jobs),
     }
-    if not args.table_only:
+    stored = args.out / "results.json"
+    if args.table_only and stored.is_file() and "trials" in (old := json.loads(stored.read_text())):
+        res["trials"], res["runs"] = old["trials"], old["runs"]  # the labels do not depend on the estimator
+        res["trials_from"] = old.get("trials_from") or old["command"]
+    elif not args.table_only:
         with tempfile.TemporaryDirectory() as tmp:
             res["trials"] = curved_windows(args.runs, args.speeds, args.jobs, tmp)
+    if "trials" in res:
         res["bands"] = band_table(res["trials"], estimator.c3_max)
         res["physics"] = physics_table(res["trials"])
     args.out.mkdir(parents=True, exist_ok=True)
