@@ -268,6 +268,32 @@ def evaluate(est: StabilityEstimator, tests: dict[str, Dataset]) -> dict:
     return out
 
 
+#: |mean window yaw rate| bands (rad/s) of the ground-truth table.
+YAW_BANDS = ((0.0, 0.1), (0.1, 0.3), (0.3, np.inf))
+
+
+def yaw_bands(data: Dataset) -> list[dict]:
+    """The training set's compensated label by terrain, speed and |mean window gyro z| band (every window)."""
+    yaw = np.abs(data.X[:, GYRO_Z].mean(axis=1))
+    rows = []
+    for terrain in sorted(set(data.terrain)):
+        for v in sorted(set(data.speed[data.terrain == terrain])):
+            for lo, hi in YAW_BANDS:
+                m = (data.terrain == terrain) & (data.speed == v) & (yaw >= lo) & (yaw < hi)
+                if m.any():
+                    rows.append(
+                        {
+                            "terrain": str(terrain),
+                            "speed_mps": float(v),
+                            "band_radps": [lo, hi if np.isfinite(hi) else None],
+                            "windows": int(m.sum()),
+                            "label_mean": float(data.y[m].mean()),
+                            "label_p90": float(np.quantile(data.y[m], 0.9)),
+                        }
+                    )
+    return rows
+
+
 def latency_ms(est: StabilityEstimator, repeats: int = 50) -> float:
     """Median batch-1 ``predict`` time (ms)."""
     x = np.zeros((1, 8, 200), np.float32)
@@ -333,6 +359,25 @@ def markdown(results: dict, command: str) -> str:
                 f"| {terrain} | {name} | {q['yaw_removal_shift_median']:.4f} | {q['yaw_removal_shift_p90']:.4f} | "
                 f"{q['turning_windows']} | {lab} | {pr} |"
             )
+    lines += [
+        "",
+        "## Ground truth by |yaw rate| band (training set)",
+        "",
+        "Every training window (straight and curved trials, grid seed 0), binned by |mean window gyro z|; label: "
+        "compensated C3 / C3_max. The paper's Table I (straight grid, paper label) is "
+        "`experiments/paper_reproduction/results.md`; both labels per band on curved trials: "
+        "`experiments/turning/results.md`.",
+        "",
+        "| terrain | speed (m/s) | abs. yaw rate band (rad/s) | windows | label mean | label p90 |",
+        "|---|---:|---|---:|---:|---:|",
+    ]
+    for r in results["yaw_bands"]:
+        lo, hi = r["band_radps"]
+        band = f"< {hi:g}" if lo == 0 else (f">= {lo:g}" if hi is None else f"{lo:g}-{hi:g}")
+        lines.append(
+            f"| {r['terrain']} | {r['speed_mps']:g} | {band} | {r['windows']} | {r['label_mean']:.4f} | "
+            f"{r['label_p90']:.4f} |"
+        )
     lines += [
         "",
         "## Size and speed",
@@ -448,6 +493,7 @@ def main(argv: list[str] | None = None) -> int:
         "epochs": args.epochs,
         "c3_max": float(train.c3_max),
         "train": summary,
+        "yaw_bands": yaw_bands(train),
         "after": evaluate(StabilityEstimator.from_checkpoint(ckpt), tests),
         "before": evaluate(StabilityEstimator.from_checkpoint(before_copy), tests),
         "after_size": size_facts(ckpt),
