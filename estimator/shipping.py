@@ -35,9 +35,9 @@ labelling of traversed paths, a cost term in RL or planning, on robots of Scout 
 spec. Recompute C3_max and fine-tune on your own labelled trials before trusting absolute values.
 
 **Limits.** Trained in simulation only: terrain, tyre, suspension and camera models are approximations
-(ISO 8608 random surfaces, heightfield rocks, rigid ellipsoid tyres). Straight constant-speed drives only; no
-slopes, turns or manoeuvres in the fine-tuning data. The score is relative to this dataset's C3_max. Not a
-safety-rated tip-over detector.
+(ISO 8608 random surfaces, heightfield rocks, rigid ellipsoid tyres). Fine-tuned on straight drives, arcs up to
+0.5 rad/s, S-curves, slaloms and speed steps at up to 1.5 m/s on level ground; no slopes, no manoeuvres at the
+handling limits. The score is relative to this dataset's C3_max. Not a safety-rated tip-over detector.
 """
 
 #: The card's layout; ``{...}`` are the fields of :class:`CardFacts` (``c3_max`` with 4 decimals).

@@ -183,7 +183,7 @@ def recipe(args: argparse.Namespace) -> protocol.ProtocolConfig:
             lr=3e-4,
             mirror=True,
             time_shift=True,
-            average_from_epoch=9,
+            average_from_epoch=min(9, args.epochs),
             input_clip_percentile=99.9,
             seed=args.seed,
             num_threads=args.jobs,
@@ -213,7 +213,13 @@ def stage_train(args: argparse.Namespace, train: Dataset, test: Dataset, pretrai
         "curved_windows": int(np.sum([_is_curved(r) for r in parts.train.run_id])),
         "balance": parts.balance_summary,
         "c3": dict(train.metadata.get("c3") or {"method": "paper"}),
-        "recipe": {"epochs": args.epochs, "lr": 3e-4, "mirror": True, "time_shift": True, "average_from_epoch": 9},
+        "recipe": {
+            "epochs": args.epochs,
+            "lr": 3e-4,
+            "mirror": True,
+            "time_shift": True,
+            "average_from_epoch": min(9, args.epochs),
+        },
     }
     save_checkpoint(path, res.to_checkpoint(c3_max=train.c3_max, training_data=info))
     summary = {"seconds": float(res.seconds), "n_train": len(parts.train), "n_val": len(parts.val), **info}
