@@ -214,7 +214,8 @@ def rollout(env: RoughTerrainNavEnv, policy, seed: int, on_step: Callable[[dict]
 def run_episode(
     env: RoughTerrainNavEnv, policy, seed: int, label_fn: Callable[[EpisodeRecording], float] | None = None
 ) -> dict[str, float]:
-    """One deterministic episode (:func:`rollout`); per-episode means of the cost and of the physics metrics."""
+    """One deterministic episode (:func:`rollout`); per-episode means of the cost and of the physics metrics, and
+    ``episode_cost``, the sum of the valid costs (what a PPO-Lagrangian cost limit bounds)."""
     metrics: dict[str, list[float]] = {k: [] for k in METRIC_KEYS}
 
     def record(info: dict) -> None:
@@ -230,6 +231,7 @@ def run_episode(
         "time_to_goal_s": info["time_s"] if success else float("nan"),
         "episode_s": info["time_s"],
         "predicted_instability": float(np.mean(costs)) if costs else float("nan"),
+        "episode_cost": float(np.sum(costs)),
         "physics_error": float(bool(info["physics_error"])),
         **{f"mean_{'abs_ltr' if k == 'ltr' else k}": float(np.mean(v)) for k, v in metrics.items() if v},
         "min_ssm_m": float(np.min(metrics["ssm_m"])) if metrics["ssm_m"] else float("nan"),

@@ -1,11 +1,16 @@
-"""PPO (stable-baselines3) on RoughTerrainNav-v0: training with logs and learning curves.
+"""PPO (stable-baselines3) and PPO-Lagrangian on RoughTerrainNav-v0: training with logs and learning curves.
 
 >>> cfg = TrainConfig(cost_weight=1.0, timesteps=30_000, seed=0)
 >>> train_policy(cfg, "runs/w1_s0")                 # policy.zip, config.json, curves.csv, logs/ (CSV, TB)
+>>> cfg = TrainConfig(lagrangian=LagrangianConfig(cost_limit=6.0), timesteps=30_000, seed=0)
+>>> train_policy(cfg, "runs/limit6_s0")             # ... and lagrangian.csv (the multiplier per rollout)
 >>> ev = evaluate_policy("runs/w1_s0", map_seeds=(1000, 1001), label_fn=None)
 
-The env computes its cost with the shipped estimator in both arms (``cost_weight`` 0 only takes it out of the
-reward), so ``predicted_instability`` is measured the same way for every policy. Evaluation:
+Two ways the cost enters: a fixed weight in the reward (``cost_weight``: SB3's PPO on ``reward - weight x
+cost``) or a limit on the mean episode cost (``lagrangian``:
+:class:`~stability_nav.rl.lagrangian.PPOLagrangian` on the reward alone, its multiplier learnt). The env
+computes its cost with the shipped estimator in every arm (``cost_weight`` 0 only takes it out of the reward),
+so ``predicted_instability`` is measured the same way for every policy. Evaluation:
 :mod:`stability_nav.rl.evaluation`.
 """
 
@@ -18,6 +23,7 @@ import math
 import time
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
 
@@ -27,11 +33,18 @@ from stability_nav.errors import ConfigError
 from stability_nav.io.outputs import staged_output
 from stability_nav.limits import check_seed
 
+if TYPE_CHECKING:
+    from stability_nav.rl.lagrangian import LagrangianConfig
+
 POLICY_FILE = "policy.zip"
 CONFIG_FILE = "config.json"
 CURVES_FILE = "curves.csv"
+#: The multiplier and the mean episode cost per rollout of a PPO-Lagrangian run.
+LAGRANGIAN_FILE = "lagrangian.csv"
 #: Entries of a run folder (its earlier results, replaced by a new run).
-RUN_FILES = (POLICY_FILE, CONFIG_FILE, CURVES_FILE, "logs")
+RUN_FILES = (POLICY_FILE, CONFIG_FILE, CURVES_FILE, LAGRANGIAN_FILE, "logs")
+#: How the sub-envs of a run are vectorised: SB3's ``DummyVecEnv`` (one process) or ``SubprocVecEnv``.
+VEC_ENVS = ("dummy", "subproc")
 
 
 @dataclass(frozen=True)
@@ -40,6 +53,9 @@ class TrainConfig:
 
     Attributes:
         cost_weight: The env's ``cost_weight`` (reward minus weight x predicted instability).
+        lagrangian: Train :class:`~stability_nav.rl.lagrangian.PPOLagrangian` with this constraint (a limit on
+            the mean episode sum of the predicted instability, ``cost_limit``) instead of PPO; needs
+            ``cost_weight`` 0 (the cost enters through the constraint only). None: SB3's PPO.
         cost_warmup: Fraction of ``timesteps`` over which the weight rises linearly from 0 to ``cost_weight``
             (set at the start of each rollout); 0 = the full weight from the first step. A warm-up lets the
             policy first learn to reach the goal before the cost shapes how.
@@ -48,14 +64,18 @@ class TrainConfig:
         map_seeds: Training maps (one drawn per episode); evaluate on other seeds.
         map_size_m: Side of the generated maps (m).
         max_episode_seconds: Episode time limit (s).
-        n_envs: Sub-envs of the DummyVecEnv (one process).
+        n_envs: Sub-envs (env ``i`` seeded ``seed + i``).
+        vec_env: ``"dummy"``: the sub-envs step one after another in this process; ``"subproc"``: one process
+            each (SB3 ``SubprocVecEnv``, started with ``spawn``), the same run as ``"dummy"`` for the same seed
+            and ``n_envs``.
         normalize: Train on running-mean-normalised observations and rewards (SB3 ``VecNormalize``, as the RL
             Zoo does for MuJoCo tasks; the map patch's heights are centimetres beside goal distances of metres).
             The observation statistics are frozen into ``config.json`` (``obs_norm``) and applied by
             :class:`NavPolicy` wherever the policy runs.
         warm_start: Before PPO, clone :class:`~stability_nav.rl.controllers.GoalSeeker` (a scripted go-to-goal
             controller) into the policy and fit the critic to its returns at ``cost_weight``
-            (:func:`~stability_nav.rl.warm_start.warm_start`), from ``demo_episodes`` noisy teacher episodes on
+            (:func:`~stability_nav.rl.warm_start.warm_start`; with ``lagrangian`` also the cost critic to their
+            discounted costs), from ``demo_episodes`` noisy teacher episodes on
             the training maps (their env steps are extra to ``timesteps`` and recorded as ``demo_steps``). With a
             warm start the rewards are not normalised (the critic is fitted to raw returns); observations are.
         demo_episodes: Teacher episodes of the warm start.
@@ -66,6 +86,7 @@ class TrainConfig:
     """
 
     cost_weight: float = 0.0
+    lagrangian: LagrangianConfig | None = None
     cost_warmup: float = 0.0
     timesteps: int = 30_000
     seed: int = 0
@@ -73,6 +94,7 @@ class TrainConfig:
     map_size_m: float = 15.0
     max_episode_seconds: float = 30.0
     n_envs: int = 1
+    vec_env: str = "dummy"
     normalize: bool = True
     warm_start: bool = False
     demo_episodes: int = 24
@@ -93,6 +115,10 @@ class TrainConfig:
             raise ConfigError(f"cost_warmup must be a fraction in [0, 1], got {self.cost_warmup!r}.")
         if self.timesteps < 1 or self.n_envs < 1:
             raise ConfigError(f"timesteps and n_envs must be >= 1, got {self.timesteps!r}, {self.n_envs!r}.")
+        if self.vec_env not in VEC_ENVS:
+            raise ConfigError(f"vec_env must be one of {VEC_ENVS}, got {self.vec_env!r}.")
+        if self.lagrangian is not None:
+            self._check_lagrangian()
         if self.warm_start and self.demo_episodes < 1:
             raise ConfigError(f"demo_episodes must be >= 1 with warm_start, got {self.demo_episodes!r}.")
         if not (math.isfinite(self.demo_action_noise) and self.demo_action_noise >= 0):
@@ -103,6 +129,17 @@ class TrainConfig:
             check_seed("map_seeds", s)
         kw = self.env_kwargs
         check_arena(self.map_size_m, kw.get("map_resolution_m", 0.1), kw.get("surface_cell_m", 0.05))
+
+    def _check_lagrangian(self) -> None:
+        from stability_nav.rl.lagrangian import LagrangianConfig
+
+        if not isinstance(self.lagrangian, LagrangianConfig):
+            raise ConfigError(f"lagrangian must be a LagrangianConfig or None, got {type(self.lagrangian).__name__}.")
+        if self.cost_weight != 0:
+            raise ConfigError(
+                f"A cost limit and a cost weight exclude each other (cost_weight {self.cost_weight!r} with "
+                f"cost_limit {self.lagrangian.cost_limit!r}); set the cost weight to 0."
+            )
 
     def env_config(self) -> dict:
         return {
@@ -182,7 +219,8 @@ def log_formats() -> list[str]:
 
 
 def train_policy(cfg: TrainConfig, out_dir: str | Path) -> Path:
-    """Train PPO; writes ``policy.zip``, ``config.json``, ``curves.csv`` and ``logs/`` in ``out_dir``.
+    """Train PPO (or PPO-Lagrangian); writes ``policy.zip``, ``config.json``, ``curves.csv``, ``logs/`` and, for
+    PPO-Lagrangian, ``lagrangian.csv`` (:func:`write_lagrangian_history`) in ``out_dir``.
 
     The run is written into a staging folder and swapped in as ``out_dir`` only once ``policy.zip`` exists
     (:func:`~stability_nav.io.outputs.staged_output`): a failed or interrupted run leaves ``out_dir`` as it was.
@@ -197,17 +235,71 @@ def train_policy(cfg: TrainConfig, out_dir: str | Path) -> Path:
     return Path(out_dir) / POLICY_FILE
 
 
-def _train_into(cfg: TrainConfig, out: Path) -> None:
-    from stable_baselines3 import PPO
+def make_training_env(cfg: TrainConfig):
+    """The run's SB3 vector env: ``n_envs`` sub-envs (``vec_env``), VecNormalize'd with ``normalize``."""
     from stable_baselines3.common.env_util import make_vec_env
+    from stable_baselines3.common.vec_env import DummyVecEnv, SubprocVecEnv, VecNormalize
+
+    subproc = cfg.vec_env == "subproc"
+    venv = make_vec_env(
+        NAV_ENV_IMPORT_ID,  # the package's id: spawned workers import stability_nav.envs before making it
+        n_envs=cfg.n_envs,
+        seed=cfg.seed,
+        env_kwargs=cfg.env_config(),
+        vec_env_cls=SubprocVecEnv if subproc else DummyVecEnv,
+        vec_env_kwargs={"start_method": "spawn"} if subproc else None,
+    )
+    if subproc:
+        venv = _float32_rewards(venv)
+    if cfg.normalize:
+        venv = VecNormalize(venv, norm_obs=True, norm_reward=not cfg.warm_start, gamma=cfg.gamma)
+    return venv
+
+
+def _float32_rewards(venv):
+    """``venv`` handing rewards on as float32, as ``DummyVecEnv`` does (``SubprocVecEnv``: float64), so that the
+    reward normalisation, and with it the run, is the same bit for bit in both."""
+    from stable_baselines3.common.vec_env import VecEnvWrapper
+
+    class Float32Rewards(VecEnvWrapper):
+        def reset(self):
+            return self.venv.reset()
+
+        def step_wait(self):
+            obs, rewards, dones, infos = self.venv.step_wait()
+            return obs, np.asarray(rewards, np.float32), dones, infos
+
+    return Float32Rewards(venv)
+
+
+def _algorithm(cfg: TrainConfig):
+    """SB3's PPO, or PPOLagrangian with the run's constraint."""
+    from stable_baselines3 import PPO
+
+    if cfg.lagrangian is None:
+        return PPO
+    from functools import partial
+
+    from stability_nav.rl.lagrangian import PPOLagrangian
+
+    return partial(PPOLagrangian, lagrangian=cfg.lagrangian)
+
+
+def write_lagrangian_history(history: list[dict], path: Path) -> None:
+    """The multiplier per rollout as CSV: ``timesteps, lambda, ep_cost, episodes`` (ep_cost empty: no episode)."""
+    with open(path, "w", newline="") as fh:
+        w = csv.writer(fh)
+        w.writerow(["timesteps", "lambda", "ep_cost", "episodes"])
+        for h in history:
+            cost = "" if math.isnan(h["ep_cost"]) else h["ep_cost"]
+            w.writerow([h["timesteps"], h["lambda"], cost, h["episodes"]])
+
+
+def _train_into(cfg: TrainConfig, out: Path) -> None:
     from stable_baselines3.common.logger import configure
 
-    venv = make_vec_env(NAV_ENV_IMPORT_ID, n_envs=cfg.n_envs, seed=cfg.seed, env_kwargs=cfg.env_config())
-    if cfg.normalize:
-        from stable_baselines3.common.vec_env import VecNormalize
-
-        venv = VecNormalize(venv, norm_obs=True, norm_reward=not cfg.warm_start, gamma=cfg.gamma)
-    model = PPO(
+    venv = make_training_env(cfg)
+    model = _algorithm(cfg)(
         "MlpPolicy",
         venv,
         n_steps=cfg.n_steps,
@@ -234,6 +326,9 @@ def _train_into(cfg: TrainConfig, out: Path) -> None:
     venv.close()
     meta = json.loads((out / CONFIG_FILE).read_text())
     meta["train_wall_s"] = round(time.perf_counter() - t0, 1)
+    if cfg.lagrangian is not None:
+        write_lagrangian_history(model.lagrangian_history, out / LAGRANGIAN_FILE)
+        meta["lagrangian_multiplier"] = model.lagrangian_multiplier
     if warm is not None:
         meta["warm_start_fit"] = warm
         meta["demo_steps"] = warm["demo_steps"]
@@ -273,8 +368,12 @@ def _warm_start(cfg: TrainConfig, model, venv) -> dict:
 __all__ = [
     "CONFIG_FILE",
     "CURVES_FILE",
+    "LAGRANGIAN_FILE",
     "POLICY_FILE",
+    "VEC_ENVS",
     "TrainConfig",
     "log_formats",
+    "make_training_env",
     "train_policy",
+    "write_lagrangian_history",
 ]

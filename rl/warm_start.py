@@ -54,7 +54,15 @@ class Demonstrations:
 
         A time-limit end is treated as terminal (no value to bootstrap from); demonstrations end at the goal.
         """
-        r = self.base_reward - float(cost_weight) * self.cost
+        return self.discounted(self.base_reward - float(cost_weight) * self.cost, gamma)
+
+    def cost_returns(self, gamma: float) -> np.ndarray:
+        """(N,) discounted sum of the cost from each step to its episode's end (as :meth:`returns`)."""
+        return self.discounted(self.cost, gamma)
+
+    def discounted(self, r: np.ndarray, gamma: float) -> np.ndarray:
+        """(N,) ``G_t = r_t + gamma G_{t+1}`` of per-step values ``r`` (N,) within each episode."""
+        r = np.asarray(r, np.float64)
         out = np.empty_like(r)
         ends = np.flatnonzero(self.episode_end)
         starts = np.concatenate([[0], ends[:-1] + 1])
@@ -129,10 +137,13 @@ def warm_start(
     [-1, 1] action range), small enough not to destroy the clone in PPO's first rollouts. With ``vec_normalize`` (the
     training env's ``VecNormalize``) its observation statistics are first set to the demonstrations' mean and
     variance (variance floored at 1e-4), and the networks are fitted on the demonstrations as its
-    ``normalize_obs`` will hand observations to the policy during training.
+    ``normalize_obs`` will hand observations to the policy during training. A policy with a cost critic
+    (:class:`~stability_nav.rl.lagrangian.CostActorCriticPolicy`: ``predict_costs``) has it fitted as well, to the
+    discounted costs (:meth:`Demonstrations.cost_returns`).
 
     Returns:
-        ``{"actor_mse": ..., "critic_mse": ..., "return_std": ...}`` after fitting.
+        ``{"actor_mse": ..., "critic_mse": ..., "return_std": ...}`` after fitting, and ``cost_critic_mse``,
+        ``cost_return_std`` with a cost critic.
     """
     import torch
 
@@ -148,6 +159,9 @@ def warm_start(
     act_t = torch.as_tensor(demos.actions, dtype=torch.float32, device=dev)
     ret = demos.returns(cost_weight, gamma)
     ret_t = torch.as_tensor(ret, dtype=torch.float32, device=dev).unsqueeze(1)
+    predict_costs = getattr(policy, "predict_costs", None)
+    cost_ret = demos.cost_returns(gamma)
+    cost_t = torch.as_tensor(cost_ret, dtype=torch.float32, device=dev).unsqueeze(1)
     params = [p for name, p in policy.named_parameters() if name != "log_std"]
     opt = torch.optim.AdamW(params, lr=learning_rate, weight_decay=weight_decay)
     gen = torch.Generator().manual_seed(int(seed))
@@ -158,6 +172,8 @@ def warm_start(
             mean = policy.get_distribution(obs_t[idx]).distribution.mean
             loss = torch.nn.functional.mse_loss(mean, act_t[idx])
             loss = loss + torch.nn.functional.mse_loss(policy.predict_values(obs_t[idx]), ret_t[idx])
+            if predict_costs is not None:
+                loss = loss + torch.nn.functional.mse_loss(predict_costs(obs_t[idx]), cost_t[idx])
             opt.zero_grad()
             loss.backward()
             opt.step()
@@ -166,7 +182,11 @@ def warm_start(
         policy.log_std.fill_(float(log_std))
         actor = torch.nn.functional.mse_loss(policy.get_distribution(obs_t).distribution.mean, act_t).item()
         critic = torch.nn.functional.mse_loss(policy.predict_values(obs_t), ret_t).item()
-    return {"actor_mse": actor, "critic_mse": critic, "return_std": float(ret.std())}
+        fit = {"actor_mse": actor, "critic_mse": critic, "return_std": float(ret.std())}
+        if predict_costs is not None:
+            fit["cost_critic_mse"] = torch.nn.functional.mse_loss(predict_costs(obs_t), cost_t).item()
+            fit["cost_return_std"] = float(cost_ret.std())
+    return fit
 
 
 __all__ = ["Demonstrations", "GoalSeeker", "collect_demonstrations", "warm_start"]

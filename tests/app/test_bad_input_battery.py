@@ -209,6 +209,16 @@ CLI_CASES = [
         r"at 0.0001 m cells .* GB of memory, above the 4 GB budget",
     ),
     ("rl-train-map-size", lambda f: ["rl", "train", "--map-size", "1000"], r"terrain map \(1000 m at 0.1 m cells\)"),
+    (
+        "rl-train-limit-and-weight",
+        lambda f: ["rl", "train", "--cost-limit", "5", "--cost-weight", "1"],
+        r"--cost-limit and --cost-weight exclude each other",
+    ),
+    (
+        "rl-train-negative-limit",
+        lambda f: ["rl", "train", "--cost-limit", "-1"],
+        r"--cost-limit must be finite and >= 0",
+    ),
     ("rl-evaluate-not-json", lambda f: ["rl", "evaluate", str(f.run_not_json)], r"config.json' is not JSON"),
     ("rl-evaluate-no-key", lambda f: ["rl", "evaluate", str(f.run_no_size)], r"lacks \['map_size_m'\]"),
     ("rl-evaluate-layout", lambda f: ["rl", "evaluate", str(f.run_layout)], r"observations of 150 values .* gives 54"),

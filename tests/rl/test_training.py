@@ -91,3 +91,59 @@ def test_the_same_seed_trains_the_same_policy_whatever_ran_before_in_the_process
     first = weights("first")
     evaluate_controller(GoalSeeker(), {"map_size_m": 10.0, "max_episode_seconds": 3.0}, (1000,))
     assert weights("second") == first
+
+
+def _policy_sha(run) -> str:
+    import hashlib
+    import zipfile
+
+    with zipfile.ZipFile(run / "policy.zip") as z:
+        return hashlib.sha256(z.read("policy.pth")).hexdigest()
+
+
+def test_a_cost_limit_trains_ppo_lagrangian_with_its_multiplier_history(tmp_path):
+    import csv
+
+    from stability_nav.rl.lagrangian import LagrangianConfig
+
+    cfg = TrainConfig(  # the shipped estimator as the cost, so the episodes have one
+        lagrangian=LagrangianConfig(cost_limit=0.0, lambda_lr=0.5, lambda_optimizer="sgd"),
+        n_steps=32,
+        batch_size=32,
+        n_epochs=1,
+        map_size_m=10.0,
+        timesteps=64,
+        map_seeds=(0,),
+        max_episode_seconds=1.6,
+        warm_start=True,
+        demo_episodes=1,
+    )
+    train_policy(cfg, tmp_path / "run")
+    meta = json.loads((tmp_path / "run" / "config.json").read_text())
+    assert meta["lagrangian"]["cost_limit"] == 0.0 and meta["cost_weight"] == 0.0
+    assert "cost_critic_mse" in meta["warm_start_fit"]
+    with open(tmp_path / "run" / "lagrangian.csv") as fh:
+        rows = list(csv.DictReader(fh))
+    assert [int(r["timesteps"]) for r in rows] == [32, 64]
+    assert int(rows[0]["episodes"]) == 2 and float(rows[0]["ep_cost"]) > 0  # 16-step episodes, costs from 1 s
+    # limit 0: every episode's cost is above it, so lambda rises by 0.5 x the mean episode cost per rollout
+    assert float(rows[0]["lambda"]) == pytest.approx(0.001 + 0.5 * float(rows[0]["ep_cost"]))
+    assert meta["lagrangian_multiplier"] == pytest.approx(float(rows[-1]["lambda"])) and float(rows[-1]["lambda"]) > 0
+    with open(tmp_path / "run" / "logs" / "progress.csv") as fh:
+        logged = list(csv.DictReader(fh))
+    assert float(logged[-1]["lagrangian/lambda"]) == pytest.approx(float(rows[-1]["lambda"]))
+    res = evaluate_policy(tmp_path / "run", map_seeds=(1000,))  # loads as any run
+    assert res["episodes"][0]["end"] in ("goal", "rollover", "out_of_arena", "time_limit")
+    with pytest.raises(ConfigError, match="exclude each other"):
+        TrainConfig(cost_weight=1.0, lagrangian=LagrangianConfig(cost_limit=5.0))
+    with pytest.raises(ConfigError, match="vec_env"):
+        TrainConfig(vec_env="ray")
+
+
+def test_subprocess_envs_train_the_same_policy_as_one_process(tmp_path):
+    kw = {"n_envs": 2, "timesteps": 64, "map_seeds": (0, 1), "max_episode_seconds": 1.0, "seed": 5}
+    train_policy(_tiny(vec_env="dummy", **kw), tmp_path / "dummy")
+    train_policy(_tiny(vec_env="subproc", **kw), tmp_path / "subproc")
+    assert _policy_sha(tmp_path / "dummy") == _policy_sha(tmp_path / "subproc")
+    curves = [(tmp_path / n / "curves.csv").read_text().splitlines() for n in ("dummy", "subproc")]
+    assert [r.rsplit(",", 1)[0] for r in curves[0]] == [r.rsplit(",", 1)[0] for r in curves[1]]  # but wall_s

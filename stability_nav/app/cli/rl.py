@@ -14,7 +14,7 @@ from stability_nav.errors import ConfigError
 from stability_nav.io.outputs import final_path, writes_output
 
 #: What ``rl train`` writes into its run folder (policy.zip last: a run folder without it is never swapped in).
-RUN_FILES = ("policy.zip", "config.json", "curves.csv", "logs")
+RUN_FILES = ("policy.zip", "config.json", "curves.csv", "lagrangian.csv", "logs")
 
 
 def parse_seeds(text: str, option: str) -> list[int]:
@@ -34,6 +34,16 @@ def parse_seeds(text: str, option: str) -> list[int]:
 def train(
     out: Annotated[Path, typer.Option(help="Run folder to write (policy.zip, config.json, curves.csv, logs/).")],
     cost_weight: Annotated[float, typer.Option(help="Weight of the predicted instability in the reward.")] = 0.0,
+    cost_limit: Annotated[
+        Optional[float],  # noqa: UP045 (typer reads the annotation)
+        typer.Option(
+            help="Train PPO-Lagrangian: limit on the mean episode sum of the predicted instability "
+            "(instead of --cost-weight)."
+        ),
+    ] = None,
+    lambda_lr: Annotated[
+        float, typer.Option(help="Step size of the Lagrange multiplier's Adam update (with --cost-limit).")
+    ] = 0.035,
     timesteps: Annotated[int, typer.Option(min=1, help="Env steps of training (10 per simulated second).")] = 30_000,
     seed: Annotated[int, typer.Option(min=0)] = 0,
     maps: Annotated[int, typer.Option(min=1, help="Training maps: seeds 0..maps-1.")] = 8,
@@ -51,15 +61,34 @@ def train(
     ] = False,
     demo_episodes: Annotated[int, typer.Option(min=1, help="Demonstration episodes of --warm-start.")] = 24,
     gamma: Annotated[float, typer.Option(min=0.0, max=1.0, help="Discount factor (experiments/rl uses 0.995).")] = 0.99,
+    n_envs: Annotated[int, typer.Option(min=1, help="Parallel sub-envs (env i seeded seed + i).")] = 1,
+    subproc: Annotated[
+        bool, typer.Option(help="One process per sub-env (SB3 SubprocVecEnv); the same run as without it.")
+    ] = False,
     overwrite: Annotated[bool, typer.Option(help="Replace the results of an earlier run in --out.")] = False,
 ) -> None:
-    """Train a PPO policy on RoughTerrainNav-v0 (progress on stdout; CSV and, if installed, TensorBoard logs)."""
+    """Train a PPO (or, with --cost-limit, PPO-Lagrangian) policy on RoughTerrainNav-v0 (progress on stdout; CSV
+    and, if installed, TensorBoard logs)."""
     from stability_nav.rl.training import TrainConfig, train_policy
 
     if not math.isfinite(cost_weight) or cost_weight < 0:
         raise ConfigError(f"--cost-weight must be finite and >= 0, got {cost_weight!r}.")
+    lagrangian = None
+    if cost_limit is not None:
+        from stability_nav.rl.lagrangian import LagrangianConfig
+
+        if cost_weight:
+            raise ConfigError("--cost-limit and --cost-weight exclude each other; pass one of them.")
+        if not math.isfinite(cost_limit) or cost_limit < 0:
+            raise ConfigError(f"--cost-limit must be finite and >= 0, got {cost_limit!r}.")
+        if not math.isfinite(lambda_lr) or lambda_lr <= 0:
+            raise ConfigError(f"--lambda-lr must be finite and > 0, got {lambda_lr!r}.")
+        lagrangian = LagrangianConfig(cost_limit=cost_limit, lambda_lr=lambda_lr)
     cfg = TrainConfig(
         cost_weight=cost_weight,
+        lagrangian=lagrangian,
+        n_envs=n_envs,
+        vec_env="subproc" if subproc else "dummy",
         cost_warmup=cost_warmup,
         timesteps=timesteps,
         seed=seed,
