@@ -1,27 +1,39 @@
-"""PPO with cost_weight 0 against a positive weight on RoughTerrainNav-v0, several seeds, held-out evaluation.
+"""PPO with cost_weight 0 against a positive weight and against a cost limit (PPO-Lagrangian) on RoughTerrainNav-v0,
+several seeds, held-out evaluation, beside scripted references.
 
 Question: does minimising the *predicted* instability (the shipped estimator's score of the latest 8 x 200
 window, the env's ``info["cost"]``) lower the *measured* instability (camera C3 of the frames, physics
-stability metrics), and what does it cost in time to goal?
+stability metrics), what does it cost in time to goal, and does a learnt policy beat driving at a constant speed?
 
 One command reruns everything (resumable: finished runs are skipped)::
 
-    python experiments/rl/run.py                  # train + evaluate every (weight, seed), then the report
+    python experiments/rl/run.py                  # train + evaluate every (arm, seed) and reference, the report
     python experiments/rl/run.py --overwrite      # also retrain the runs made with another shipped estimator
     python experiments/rl/run.py --report-only    # rebuild results.json / results.md / learning_curves.png
+    python experiments/rl/run.py --ray auto       # the same runs as tasks on Ray (a cluster or a local instance)
+    python experiments/rl/run.py --references-only --eval-maps 1000 --camera-maps 1000 --out /tmp/rl  # a small check
 
-Design: both arms start from the same kind of policy, a behaviour-cloned copy of a scripted go-to-goal controller
-(:class:`~stability_nav.rl.controllers.GoalSeeker`, ``TrainConfig.warm_start``), so the PPO budget goes into
-learning how the cost changes the driving rather than into learning to reach a goal at all (from a random
-initialisation 25 000 steps were not enough: ``results.md``, "Reading these numbers"). The scripted controller itself is
-evaluated the same way at full and at a third of the top speed, as no-learning references (``reference.json``).
+Arms (:data:`ARMS`): a cost weight (SB3 PPO on ``reward - weight x cost``) or a cost limit (PPO-Lagrangian,
+:mod:`stability_nav.rl.lagrangian`: the mean episode sum of the predicted instability at most the limit, the env's
+reward without the cost). Design: every arm starts from the same kind of policy, a behaviour-cloned copy of a
+scripted go-to-goal controller (:class:`~stability_nav.rl.controllers.GoalSeeker`, ``TrainConfig.warm_start``), so
+the PPO budget goes into learning how the cost changes the driving rather than into learning to reach a goal at all
+(from a random initialisation 25 000 steps were not enough: ``results.md``, "Reading these numbers"). The
+no-learning references (:data:`REFERENCES`, ``reference.json``) are evaluated the same way: GoalSeeker at five
+constant fractions of the top speed, whose points (time to goal, camera C3) make the front a policy has to beat
+(:mod:`stability_nav.rl.front`), and the terrain-aware scripted controller
+(:class:`~stability_nav.rl.controllers.TerrainAwareSeeker`, slowing by the height patch's roughness ahead).
 
-Per run ``runs/w<weight>_s<seed>/``: ``policy.zip``, ``config.json``, ``curves.csv`` (one row per training episode),
-``logs/`` (SB3 CSV; TensorBoard too where installed) and ``eval.json``: the run folder is the one place a policy is
-kept (``--ship RUN`` copies one into the package). Two worker processes at most (the machine has 2 cores). Every
-``eval.json`` and reference records the sha256 of the shipped estimator it was made with (its score is the cost, the
-predicted instability and the C3 scale); a run made with another estimator is stale: the command stops and names it,
-and ``--overwrite`` retrains it (copy the folder elsewhere first to keep it).
+Per run ``runs/<arm>_s<seed>/`` (``w3.0_s0``, ``limit5.0_s1``): ``policy.zip``, ``config.json``, ``curves.csv`` (one
+row per training episode), ``lagrangian.csv`` (cost-limit arms: the multiplier per rollout), ``logs/`` (SB3 CSV;
+TensorBoard too where installed) and ``eval.json``: the run folder is the one place a policy is kept (``--ship RUN``
+copies one into the package). The (arm, seed) runs and the references are tasks of
+:func:`stability_nav.parallel.run_tasks`: ``--workers`` processes here (two at most: the machine has 2 cores), or
+Ray tasks with ``--ray auto|ADDRESS`` (the results folder must then be on a file system every node shares); every
+task is seeded, so both give the same results. Every ``eval.json`` and reference records the sha256 of the shipped
+estimator it was made with (its score is the cost, the predicted instability and the C3 scale); a run made with
+another estimator is stale: the command stops and names it, and ``--overwrite`` retrains it (copy the folder
+elsewhere first to keep it).
 
 ``results.md``'s first line names the world, the estimator and the command; its hand-written section "Reading these
 numbers" is kept when the page is rebuilt.
@@ -32,12 +44,13 @@ from __future__ import annotations
 import argparse
 import hashlib
 import json
+import math
 import os
 import resource
 import shutil
 import sys
 import time
-from concurrent.futures import ProcessPoolExecutor, as_completed
+from dataclasses import dataclass
 from pathlib import Path
 
 os.environ.setdefault("MUJOCO_GL", "egl")
@@ -48,42 +61,130 @@ import numpy as np
 from stability_nav.provenance import pin_warning
 
 HERE = Path(__file__).resolve().parent
-#: Arms: key (the cost weight, as results.json is keyed) -> (cost weight, warm-up fraction, run-folder prefix).
-#: Why 3 (results.md, "Reading these numbers"): with gamma 0.995 and the scripted controller's held-out episodes
-#: under the estimator the weights were chosen on (full speed: 76 steps at predicted 0.118; a third of it: 206 steps
-#: at 0.029; standing still: 0.0025), the discounted return of driving at a third of the top speed beats full speed
-#: only above weight ~1.7, and at weight 3 standing still is still worse than driving slowly; weight 1 (run too,
-#: ``--arms 0.0,1.0``) leaves full speed the better choice there. Weight 4.2 is weight 3 in raw C3: the score is C3 /
-#: C3_max, and the shipped grid's C3_max (149.6) is 1.42x the 14-run grid's (105.6) that weight 3 was chosen on, so 3
-#: x 1.42 keeps the penalty per unit of camera shake.
+
+
+@dataclass(frozen=True)
+class Arm:
+    """One arm: how the cost enters training.
+
+    Attributes:
+        prefix: Run folders are ``runs/<prefix>_s<seed>``.
+        cost_weight: The env's cost weight (reward minus weight x predicted instability), for SB3's PPO.
+        cost_warmup: Fraction of the timesteps over which the weight rises from 0.
+        cost_limit: A limit on the mean episode cost instead (PPO-Lagrangian; the weight is then 0).
+    """
+
+    prefix: str
+    cost_weight: float = 0.0
+    cost_warmup: float = 0.0
+    cost_limit: float | None = None
+
+    @property
+    def label(self) -> str:
+        if self.cost_limit is not None:
+            return f"cost_limit {self.cost_limit:g} (PPO-Lagrangian)"
+        return f"cost_weight {self.cost_weight:g}" + (f" (warm-up {self.cost_warmup:g})" if self.cost_warmup else "")
+
+
+#: Arms: key (as results.json is keyed) -> Arm.
+#: Why weight 3 (results.md, "Reading these numbers"): with gamma 0.995 and the scripted controller's held-out
+#: episodes under the estimator the weights were chosen on (full speed: 76 steps at predicted 0.118; a third of it:
+#: 206 steps at 0.029; standing still: 0.0025), the discounted return of driving at a third of the top speed beats
+#: full speed only above weight ~1.7, and at weight 3 standing still is still worse than driving slowly; weight 1
+#: (run too, ``--arms 0.0,1.0``) leaves full speed the better choice there. Weight 4.2 is weight 3 in raw C3: the
+#: score is C3 / C3_max, and the shipped grid's C3_max (149.6) is 1.42x the 14-run grid's (105.6) that weight 3 was
+#: chosen on, so 3 x 1.42 keeps the penalty per unit of camera shake.
+#: Why limits 5 and 2.5: with the shipped estimator GoalSeeker's held-out episodes sum to about 10 at full speed
+#: (76 steps at a mean 0.149, the first 10 without a full window) and 2 at a third of it (206 steps at 0.010):
+#: limit 5 asks for half the full-speed drive's predicted instability, limit 2.5 for about the slow drive's.
 ARMS = {
-    "0.0": (0.0, 0.0, "w0.0"),
-    "1.0": (1.0, 0.0, "w1.0"),
-    "3.0": (3.0, 0.0, "w3.0"),
-    "4.2": (4.2, 0.0, "w4.2"),
+    "0.0": Arm("w0.0"),
+    "1.0": Arm("w1.0", cost_weight=1.0),
+    "3.0": Arm("w3.0", cost_weight=3.0),
+    "4.2": Arm("w4.2", cost_weight=4.2),
+    "limit5.0": Arm("limit5.0", cost_limit=5.0),
+    "limit2.5": Arm("limit2.5", cost_limit=2.5),
 }
-WEIGHTS = tuple(ARMS)
-#: The arms one plain command trains (about 45 min on 2 cores); results cover every arm with finished runs.
-DEFAULT_ARMS = ("0.0", "3.0", "4.2")
+#: The arms one plain command trains (about 75 min on 2 cores); results cover every arm with finished runs.
+DEFAULT_ARMS = ("0.0", "3.0", "4.2", "limit5.0", "limit2.5")
 SEEDS = (0, 1, 2)
 TRAIN_MAPS = tuple(range(32))
 EVAL_MAPS = tuple(range(1000, 1006))
 CAMERA_MAPS = (1000, 1001, 1002)
 MAP_SIZE_M = 15.0
 EPISODE_S = 25.0
+TIMESTEPS = 20_000
 GAMMA = 0.995
 LEARNING_RATE = 3e-4
+N_STEPS = 512
 DEMO_EPISODES = 64
+#: The multiplier's Adam step: OmniSafe's 0.035 is sized for hundreds of updates; 20 000 steps are 39 rollouts
+#: of 512, and 0.1 lets lambda move by up to about 4 in them.
+LAMBDA_LR = 0.1
 #: Leaving the arena or rolling over must never be cheaper than driving on: 50 is more than the cost an episode
 #: collects at weight 1 when it drives to the goal (about 80 steps x 0.2 at full speed).
 ENV_KWARGS = {"out_of_arena_penalty": 50.0, "rollover_penalty": 50.0}
-#: No-learning references: the scripted go-to-goal controller at these fractions of the top speed.
-REFERENCES = {"goal_seeker_full_speed": 1.0, "goal_seeker_third_speed": 1.0 / 3.0}
+#: No-learning references: GoalSeeker at constant fractions of the top speed (``speed_fraction``; the front) and
+#: the terrain-aware scripted controller (``controller``).
+REFERENCES: dict[str, dict] = {
+    "goal_seeker_full_speed": {"speed_fraction": 1.0},
+    "goal_seeker_five_sixths_speed": {"speed_fraction": 5.0 / 6.0},
+    "goal_seeker_two_thirds_speed": {"speed_fraction": 2.0 / 3.0},
+    "goal_seeker_half_speed": {"speed_fraction": 0.5},
+    "goal_seeker_third_speed": {"speed_fraction": 1.0 / 3.0},
+    "terrain_aware": {"controller": "terrain_aware"},
+}
 PHYSICS_KEYS = ("mean_ssm_m", "min_ssm_m", "mean_fasm_rad", "mean_zmp_margin_m", "mean_abs_ltr")
 
 
-def run_dir(arm: str, seed: int) -> Path:
-    return HERE / "runs" / f"{ARMS[arm][2]}_s{seed}"
+@dataclass(frozen=True)
+class Setup:
+    """Where the results go and how large the evaluation is (the defaults are the experiment's).
+
+    Attributes:
+        root: The results folder (None: this script's folder, ``experiments/rl``).
+        timesteps: PPO env steps per run.
+        eval_maps: Held-out maps of the evaluation.
+        camera_maps: Held-out maps of the camera C3 evaluation.
+        episode_s: Episode time limit (s), in training and evaluation.
+    """
+
+    root: Path | None = None
+    timesteps: int = TIMESTEPS
+    eval_maps: tuple[int, ...] = EVAL_MAPS
+    camera_maps: tuple[int, ...] = CAMERA_MAPS
+    episode_s: float = EPISODE_S
+
+    @property
+    def folder(self) -> Path:
+        return HERE if self.root is None else Path(self.root)
+
+
+@dataclass(frozen=True)
+class Task:
+    """One task of the run: ``kind`` ``"train"`` (arm ``name``, ``seed``) or ``"reference"`` (``name``)."""
+
+    kind: str
+    name: str
+    seed: int | None
+    estimator: str
+    setup: Setup
+
+    @property
+    def label(self) -> str:
+        return self.name if self.seed is None else f"{self.name} s{self.seed}"
+
+
+def _root(root: Path | None) -> Path:
+    return HERE if root is None else Path(root)
+
+
+def run_dir(arm: str, seed: int, root: Path | None = None) -> Path:
+    return _root(root) / "runs" / f"{ARMS[arm].prefix}_s{seed}"
+
+
+def reference_path(name: str, root: Path | None = None) -> Path:
+    return _root(root) / "references" / f"{name}.json"
 
 
 def estimator_sha256() -> str:
@@ -112,46 +213,69 @@ def reusable_policy(out: Path, sha256: str) -> bool:
     return (out / "policy.zip").is_file() and marker.is_file() and marker.read_text().strip() == sha256
 
 
-def train_and_evaluate(weight: str, seed: int, timesteps: int, estimator: str) -> dict:
-    """One (arm, seed): train, evaluate on held-out maps (camera C3 on CAMERA_MAPS), write eval.json."""
+def train_config(arm: str, seed: int, setup: Setup):
+    """The TrainConfig of one (arm, seed)."""
+    from stability_nav.rl.training import TrainConfig
+
+    a = ARMS[arm]
+    lagrangian = None
+    if a.cost_limit is not None:
+        from stability_nav.rl.lagrangian import LagrangianConfig
+
+        lagrangian = LagrangianConfig(cost_limit=a.cost_limit, lambda_lr=LAMBDA_LR)
+    return TrainConfig(
+        cost_weight=a.cost_weight,
+        cost_warmup=a.cost_warmup,
+        lagrangian=lagrangian,
+        timesteps=setup.timesteps,
+        seed=seed,
+        map_seeds=TRAIN_MAPS,
+        map_size_m=MAP_SIZE_M,
+        max_episode_seconds=setup.episode_s,
+        n_steps=N_STEPS,
+        batch_size=64,
+        n_epochs=10,
+        learning_rate=LEARNING_RATE,
+        gamma=GAMMA,
+        warm_start=True,
+        demo_episodes=DEMO_EPISODES,
+        env_kwargs=dict(ENV_KWARGS),
+    )
+
+
+def _c3_label():
+    """``label_fn`` of a camera evaluation: an episode's camera C3 / the shipped estimator's C3_max."""
+    from stability_nav.estimator.labels.episodes import episode_c3
+    from stability_nav.rl.evaluation import default_c3_max
+
+    c3_max = default_c3_max()
+    return lambda rec: episode_c3(rec, c3_max)
+
+
+def train_and_evaluate(arm: str, seed: int, estimator: str, setup: Setup | None = None) -> dict:
+    """One (arm, seed): train, evaluate on held-out maps (camera C3 on the camera maps), write eval.json."""
     import torch
 
     torch.set_num_threads(1)
-    from stability_nav.estimator.labels.episodes import episode_c3
-    from stability_nav.rl.evaluation import default_c3_max, evaluate_policy
-    from stability_nav.rl.training import TrainConfig, train_policy
+    from stability_nav.rl.evaluation import evaluate_policy
+    from stability_nav.rl.training import train_policy
 
-    out = run_dir(weight, seed)
+    setup = Setup() if setup is None else setup
+    out = run_dir(arm, seed, setup.folder)
     t0 = time.perf_counter()
     if not reusable_policy(out, estimator):
-        cfg = TrainConfig(
-            cost_weight=ARMS[weight][0],
-            cost_warmup=ARMS[weight][1],
-            timesteps=timesteps,
-            seed=seed,
-            map_seeds=TRAIN_MAPS,
-            map_size_m=MAP_SIZE_M,
-            max_episode_seconds=EPISODE_S,
-            n_steps=512,
-            batch_size=64,
-            n_epochs=10,
-            learning_rate=LEARNING_RATE,
-            gamma=GAMMA,
-            warm_start=True,
-            demo_episodes=DEMO_EPISODES,
-            env_kwargs=dict(ENV_KWARGS),
-        )
-        train_policy(cfg, out)
+        train_policy(train_config(arm, seed, setup), out)
         (out / "estimator.sha256").write_text(estimator + "\n")
     train_s = time.perf_counter() - t0
     peak_train_mb = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
-    plain = evaluate_policy(out, EVAL_MAPS)
-    c3_max = default_c3_max()
-    cam = evaluate_policy(out, CAMERA_MAPS, camera=True, label_fn=lambda rec: episode_c3(rec, c3_max))
+    plain = evaluate_policy(out, setup.eval_maps)
+    cam = evaluate_policy(out, setup.camera_maps, camera=True, label_fn=_c3_label())
+    meta = json.loads((out / "config.json").read_text())
     res = {
-        "weight": weight,
+        "arm": arm,
+        **({"weight": arm} if ARMS[arm].cost_limit is None else {"cost_limit": ARMS[arm].cost_limit}),
         "seed": seed,
-        "timesteps": timesteps,
+        "timesteps": setup.timesteps,
         "estimator_sha256": estimator,
         "train_wall_s": round(train_s, 1),
         "eval_wall_s": round(time.perf_counter() - t0 - train_s, 1),
@@ -160,34 +284,52 @@ def train_and_evaluate(weight: str, seed: int, timesteps: int, estimator: str) -
         "eval": plain,
         "camera_eval": cam,
     }
+    if "lagrangian_multiplier" in meta:
+        res["lagrangian_multiplier"] = meta["lagrangian_multiplier"]
     (out / "eval.json").write_text(json.dumps(res, indent=2))
     return res
 
 
-def evaluate_reference(name: str, estimator: str) -> dict:
-    """The scripted controller at REFERENCES[name] x top speed, evaluated like a trained policy."""
-    from stability_nav.estimator.labels.episodes import episode_c3
-    from stability_nav.rl.controllers import GoalSeeker
-    from stability_nav.rl.evaluation import default_c3_max, evaluate_controller
+def reference_controller(name: str):
+    """The controller of a reference: GoalSeeker at its speed fraction, or the terrain-aware controller."""
+    from stability_nav.rl.controllers import GoalSeeker, TerrainAwareSeeker
 
+    spec = REFERENCES[name]
+    if spec.get("controller") == "terrain_aware":
+        return TerrainAwareSeeker()
+    return GoalSeeker(speed=spec["speed_fraction"])
+
+
+def evaluate_reference(name: str, estimator: str, setup: Setup | None = None) -> dict:
+    """The scripted controller of ``REFERENCES[name]``, evaluated like a trained policy; writes its JSON."""
+    from stability_nav.rl.evaluation import evaluate_controller
+
+    setup = Setup() if setup is None else setup
     t0 = time.perf_counter()
-    kw = {**ENV_KWARGS, "map_size_m": MAP_SIZE_M, "max_episode_seconds": EPISODE_S, "cost_weight": 0.0}
-    ctrl = GoalSeeker(speed=REFERENCES[name])
-    c3_max = default_c3_max()
+    kw = {**ENV_KWARGS, "map_size_m": MAP_SIZE_M, "max_episode_seconds": setup.episode_s, "cost_weight": 0.0}
+    ctrl = reference_controller(name)
+    spec = dict(REFERENCES[name])
+    if "controller" in spec:
+        spec["controller_params"] = ctrl.params()
     res = {
         "name": name,
-        "speed_fraction": REFERENCES[name],
+        **spec,
         "estimator_sha256": estimator,
-        "eval": evaluate_controller(ctrl, kw, EVAL_MAPS),
-        "camera_eval": evaluate_controller(
-            ctrl, kw, CAMERA_MAPS, camera=True, label_fn=lambda rec: episode_c3(rec, c3_max)
-        ),
+        "eval": evaluate_controller(ctrl, kw, setup.eval_maps),
+        "camera_eval": evaluate_controller(ctrl, kw, setup.camera_maps, camera=True, label_fn=_c3_label()),
     }
     res["eval_wall_s"] = round(time.perf_counter() - t0, 1)
-    out = HERE / "references"
-    out.mkdir(exist_ok=True)
-    (out / f"{name}.json").write_text(json.dumps(res, indent=2))
+    path = reference_path(name, setup.folder)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    path.write_text(json.dumps(res, indent=2))
     return res
+
+
+def run_task(task: Task) -> dict:
+    """Run one :class:`Task` (in a worker process or a Ray task)."""
+    if task.kind == "reference":
+        return evaluate_reference(task.name, task.estimator, task.setup)
+    return train_and_evaluate(task.name, task.seed, task.estimator, task.setup)
 
 
 def _per_seed(evals: list[dict], key: str, camera: bool = False) -> list[float | None]:
@@ -197,62 +339,104 @@ def _per_seed(evals: list[dict], key: str, camera: bool = False) -> list[float |
     return [round(v, 4) if np.isfinite(v) else None for v in values]
 
 
-def aggregate(timesteps: int) -> dict:
-    """results.json: per cost weight, per-seed lists of every reported quantity (seed order in ``seeds``)."""
-    out = {}
-    for w in WEIGHTS:
-        evals = [json.loads(p.read_text()) for s in SEEDS if (p := run_dir(w, s) / "eval.json").is_file()]
-        if not evals:
-            continue
-        entry = {
-            "seeds": [e["seed"] for e in evals],
-            "timesteps": timesteps,
-            "success_rate": _per_seed(evals, "success_rate"),
-            "time_to_goal_s": _per_seed(evals, "time_to_goal_s"),
-            "predicted_instability": _per_seed(evals, "predicted_instability"),
-            "measured_c3": _per_seed(evals, "measured_c3", camera=True),
-            "camera_predicted_instability": _per_seed(evals, "predicted_instability", camera=True),
-            **{k: _per_seed(evals, k) for k in PHYSICS_KEYS},
-            "physics_error_rate": _per_seed(evals, "physics_error"),
-            **{k: _per_seed(evals, k) for k in ("end_goal", "end_rollover", "end_out_of_arena", "end_time_limit")},
-            "train_wall_s": [e["train_wall_s"] for e in evals],
-            "peak_rss_mb": [e["peak_rss_mb"] for e in evals],
-            "eval_maps": list(EVAL_MAPS),
-            "camera_maps": list(CAMERA_MAPS),
-            "cost_weight": ARMS[w][0],
-            "cost_warmup": ARMS[w][1],
-        }
-        out[w] = entry
-    (HERE / "results.json").write_text(json.dumps(out, indent=2))
-    refs = {}
-    for name in REFERENCES:
-        f = HERE / "references" / f"{name}.json"
-        if f.is_file():
-            r = json.loads(f.read_text())
-            refs[name] = {k: _per_seed([r], k) for k in _REF_KEYS}
-            refs[name].update(
-                {
-                    "measured_c3": _per_seed([r], "measured_c3", camera=True),
-                    "camera_predicted_instability": _per_seed([r], "predicted_instability", camera=True),
-                    "speed_fraction": r["speed_fraction"],
-                }
-            )
-    (HERE / "reference.json").write_text(json.dumps(refs, indent=2))
-    return out
-
-
-#: The summary keys of a reference (one value each, as one-element lists like a single seed).
-_REF_KEYS = (
+#: The evaluation summaries' keys of results.json and reference.json, with the camera evaluation's under names of
+#: their own.
+_EVAL_KEYS = (
     "success_rate",
     "time_to_goal_s",
     "predicted_instability",
+    "episode_cost",
     *PHYSICS_KEYS,
-    "physics_error",
-    "end_goal",
-    "end_rollover",
-    "end_out_of_arena",
-    "end_time_limit",
 )
+_END_KEYS = ("end_goal", "end_rollover", "end_out_of_arena", "end_time_limit")
+
+
+def _camera_entries(evals: list[dict]) -> dict:
+    return {
+        "measured_c3": _per_seed(evals, "measured_c3", camera=True),
+        "camera_predicted_instability": _per_seed(evals, "predicted_instability", camera=True),
+        "camera_time_to_goal_s": _per_seed(evals, "time_to_goal_s", camera=True),
+    }
+
+
+def _arm_entry(arm: str, evals: list[dict], setup: Setup) -> dict:
+    a = ARMS[arm]
+    entry = {
+        "seeds": [e["seed"] for e in evals],
+        "timesteps": setup.timesteps,
+        **{k: _per_seed(evals, k) for k in _EVAL_KEYS[:3]},
+        **_camera_entries(evals),
+        **{k: _per_seed(evals, k) for k in _EVAL_KEYS[3:]},
+        "physics_error_rate": _per_seed(evals, "physics_error"),
+        **{k: _per_seed(evals, k) for k in _END_KEYS},
+        "train_wall_s": [e["train_wall_s"] for e in evals],
+        "peak_rss_mb": [e["peak_rss_mb"] for e in evals],
+        "eval_maps": list(setup.eval_maps),
+        "camera_maps": list(setup.camera_maps),
+        "cost_weight": a.cost_weight,
+        "cost_warmup": a.cost_warmup,
+    }
+    if a.cost_limit is not None:
+        entry["cost_limit"] = a.cost_limit
+        entry["lagrangian_multiplier"] = [e.get("lagrangian_multiplier") for e in evals]
+    return entry
+
+
+def _reference_entry(r: dict) -> dict:
+    entry = {k: _per_seed([r], k) for k in (*_EVAL_KEYS, "physics_error", *_END_KEYS)}
+    entry.update(_camera_entries([r]))
+    for k in ("speed_fraction", "controller", "controller_params"):
+        if k in r:
+            entry[k] = r[k]
+    return entry
+
+
+def aggregate(timesteps: int = TIMESTEPS, setup: Setup | None = None) -> dict:
+    """results.json (per arm, per-seed lists of every reported quantity, seed order in ``seeds``) and
+    reference.json (per reference, one-element lists like a single seed); ``below_front`` in both is the fraction
+    by which each (camera time to goal, measured C3) lies below the constant-speed front
+    (:func:`constant_speed_front`)."""
+    setup = Setup(timesteps=timesteps) if setup is None else setup
+    root = setup.folder
+    out = {}
+    for arm in ARMS:
+        evals = [json.loads(p.read_text()) for s in SEEDS if (p := run_dir(arm, s, root) / "eval.json").is_file()]
+        if evals:
+            out[arm] = _arm_entry(arm, evals, setup)
+    refs = {
+        n: _reference_entry(json.loads(p.read_text())) for n in REFERENCES if (p := reference_path(n, root)).is_file()
+    }
+    front = constant_speed_front(refs)
+    for entry in (*out.values(), *refs.values()):
+        entry["below_front"] = below_front(front, entry)
+    (root / "results.json").write_text(json.dumps(out, indent=2))
+    (root / "reference.json").write_text(json.dumps(refs, indent=2))
+    return out
+
+
+def constant_speed_front(refs: dict):
+    """The front of reference.json's constant-speed references (camera time to goal, measured C3), or None."""
+    from stability_nav.errors import ConfigError
+    from stability_nav.rl.front import speed_front
+
+    points = [
+        (r.get("camera_time_to_goal_s", [None])[0], r["measured_c3"][0]) for r in refs.values() if "speed_fraction" in r
+    ]
+    if not points:
+        return None
+    try:
+        return speed_front(*zip(*points, strict=True))
+    except ConfigError:  # no reference with both values
+        return None
+
+
+def below_front(front, entry: dict) -> list[float | None]:
+    """Per seed, the fraction by which (camera time to goal, measured C3) lies below ``front`` (None: undefined)."""
+    if front is None or "camera_time_to_goal_s" not in entry:
+        return [None] * len(entry.get("measured_c3", []))
+    t = [np.nan if v is None else v for v in entry["camera_time_to_goal_s"]]
+    c = [np.nan if v is None else v for v in entry["measured_c3"]]
+    return [round(float(v), 4) if np.isfinite(v) else None for v in np.atleast_1d(front.below(t, c))]
 
 
 def _fmt(values: list[float | None]) -> str:
@@ -269,45 +453,67 @@ def _fmt_single(values: list[float | None]) -> str:
     return "n/a" if v is None or not np.isfinite(v) else f"{v:.3f}"
 
 
-def learning_curves(path: Path) -> None:
+def _read_curve(path: Path):
+    """The rows of a finished run's CSV (a running job's file may be empty or end mid-row), or None."""
+    if not path.is_file() or path.stat().st_size == 0:
+        return None
+    data = np.atleast_1d(np.genfromtxt(path, delimiter=",", names=True))
+    return None if data.size < 2 or data.dtype.names is None else data
+
+
+#: Line colours of the arms in learning_curves.png.
+COLOURS = {
+    "0.0": "tab:blue",
+    "1.0": "tab:orange",
+    "3.0": "tab:red",
+    "4.2": "tab:purple",
+    "limit5.0": "tab:green",
+    "limit2.5": "tab:olive",
+}
+
+
+def learning_curves(path: Path, root: Path | None = None) -> None:
+    """Training curves of the finished runs (moving means); a fourth panel with lambda when a cost-limit run has
+    finished; nothing without a finished run."""
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    fig, axes = plt.subplots(1, 3, figsize=(14, 4))
-    colours = {"0.0": "tab:blue", "1.0": "tab:orange", "3.0": "tab:red", "4.2": "tab:purple"}
-    for w in WEIGHTS:
-        for s in SEEDS:
-            f = run_dir(w, s) / "curves.csv"
-            if not f.is_file() or not (run_dir(w, s) / "eval.json").is_file() or f.stat().st_size == 0:
-                continue  # only finished runs with a curve (a running job's file may be empty or end mid-row)
-            data = np.atleast_1d(np.genfromtxt(f, delimiter=",", names=True))
-            if data.size < 2 or data.dtype.names is None:
-                continue
-            k = max(1, min(20, data.size // 5))
-            smooth = lambda x, k=k: np.convolve(x, np.ones(k) / k, mode="valid")  # noqa: E731
-            t = data["timesteps"][k - 1 :]
-            label = _arm_label(w) if s == SEEDS[0] else None
-            for ax, col in zip(axes, ("episode_return", "mean_cost", "success"), strict=True):
-                ax.plot(t, smooth(data[col]), color=colours[w], alpha=0.7, label=label)
-    for ax, title in zip(axes, ("episode return", "mean predicted instability", "success rate"), strict=True):
+    finished = [(a, s) for a in ARMS for s in SEEDS if (run_dir(a, s, root) / "eval.json").is_file()]
+    if not finished:
+        return
+    lag = [(a, s) for a, s in finished if (run_dir(a, s, root) / "lagrangian.csv").is_file()]
+    fig, axes = plt.subplots(1, 4 if lag else 3, figsize=(18 if lag else 14, 4))
+    for arm, seed in finished:
+        data = _read_curve(run_dir(arm, seed, root) / "curves.csv")
+        if data is None:
+            continue
+        k = max(1, min(20, data.size // 5))
+        smooth = lambda x, k=k: np.convolve(x, np.ones(k) / k, mode="valid")  # noqa: E731
+        label = ARMS[arm].label if seed == SEEDS[0] else None
+        for ax, col in zip(axes, ("episode_return", "mean_cost", "success"), strict=False):
+            ax.plot(data["timesteps"][k - 1 :], smooth(data[col]), color=COLOURS[arm], alpha=0.7, label=label)
+    for arm, seed in lag:
+        data = _read_curve(run_dir(arm, seed, root) / "lagrangian.csv")
+        if data is not None:
+            axes[3].plot(data["timesteps"], data["lambda"], color=COLOURS[arm], alpha=0.7)
+    titles = ["episode return", "mean predicted instability", "success rate"]
+    for ax, title in zip(axes, titles, strict=False):
         ax.set(xlabel="timesteps", title=f"{title} (moving mean)")
+    if lag:
+        axes[3].set(xlabel="timesteps", title="Lagrange multiplier lambda (per rollout)")
+    for ax in axes:
         ax.grid(alpha=0.3)
     axes[0].legend()
     fig.tight_layout()
     fig.savefig(path, dpi=110)
 
 
-def _arm_label(arm: str) -> str:
-    weight, warmup, _ = ARMS[arm]
-    return f"cost_weight {weight:g}" + (f" (warm-up {warmup:g})" if warmup else "")
-
-
-def _camera_episode_pairs() -> list[tuple[float, float]]:
+def _camera_episode_pairs(root: Path | None = None) -> list[tuple[float, float]]:
     """(predicted instability, measured C3) of every finished camera episode, runs and references."""
-    files = [run_dir(w, s) / "eval.json" for w in WEIGHTS for s in SEEDS]
-    files += [HERE / "references" / f"{n}.json" for n in REFERENCES]
+    files = [run_dir(a, s, root) / "eval.json" for a in ARMS for s in SEEDS]
+    files += [reference_path(n, root) for n in REFERENCES]
     pairs = []
     for f in files:
         if f.is_file():
@@ -333,7 +539,10 @@ def _correlation(pairs: list[tuple[float, float]], what: str) -> list[str]:
 
 
 def _ref_label(name: str) -> str:
-    return f"GoalSeeker at {REFERENCES[name]:.2g} x top speed (no learning)"
+    spec = REFERENCES[name]
+    if spec.get("controller") == "terrain_aware":
+        return "terrain-aware scripted controller (no learning)"
+    return f"GoalSeeker at {spec['speed_fraction']:.2g} x top speed (no learning)"
 
 
 def world_text() -> str:
@@ -357,91 +566,133 @@ def kept_reading(page: Path) -> str | None:
     return text[at:] if at >= 0 else None
 
 
-def report(results: dict, timesteps: int, command: str | None = None) -> None:
-    rows = [
-        ("success rate (held-out maps)", "success_rate"),
-        ("time to goal (s, successful episodes)", "time_to_goal_s"),
-        ("mean predicted instability", "predicted_instability"),
-        ("measured C3 / C3_max (camera maps)", "measured_c3"),
-        ("predicted instability, same camera episode", "camera_predicted_instability"),
-        ("mean static stability margin (m)", "mean_ssm_m"),
-        ("min static stability margin (m)", "min_ssm_m"),
-        ("mean force-angle margin (rad)", "mean_fasm_rad"),
-        ("mean ZMP margin (m)", "mean_zmp_margin_m"),
-        ("mean abs(LTR)", "mean_abs_ltr"),
-        ("physics errors per episode", "physics_error_rate"),
-        ("episodes ending: rollover", "end_rollover"),
-        ("episodes ending: left the arena", "end_out_of_arena"),
-        ("episodes ending: time limit", "end_time_limit"),
-        ("training wall time (s)", "train_wall_s"),
-        ("peak RSS of the run's process (MB)", "peak_rss_mb"),
-    ]
-    ws = [w for w in WEIGHTS if w in results]
-    if not ws:
-        return
-    ref_file = HERE / "reference.json"
-    refs = json.loads(ref_file.read_text()) if ref_file.is_file() else {}
-    ref_names = [n for n in REFERENCES if n in refs]
-    for n in ref_names:
-        refs[n].setdefault("physics_error_rate", refs[n].get("physics_error"))
-    lines = [
-        f"# PPO on RoughTerrainNav-v0: {' vs '.join(_arm_label(w) for w in ws)} — world: {world_text()}; estimator: "
-        f"the shipped default (`estimator/weights/default.pt`, sha256 {estimator_sha256()[:12]}); command: "
-        f"`{command or 'python experiments/rl/run.py'}`",
-        "",
+#: The table of results.md: (row label, key of results.json / reference.json).
+REPORT_ROWS = (
+    ("success rate (held-out maps)", "success_rate"),
+    ("time to goal (s, successful episodes)", "time_to_goal_s"),
+    ("mean predicted instability", "predicted_instability"),
+    ("episode cost (sum of the predicted instability per episode)", "episode_cost"),
+    ("measured C3 / C3_max (camera maps)", "measured_c3"),
+    ("time to goal on the camera maps (s)", "camera_time_to_goal_s"),
+    ("measured C3 below the constant-speed front (fraction)", "below_front"),
+    ("predicted instability, same camera episode", "camera_predicted_instability"),
+    ("mean static stability margin (m)", "mean_ssm_m"),
+    ("min static stability margin (m)", "min_ssm_m"),
+    ("mean force-angle margin (rad)", "mean_fasm_rad"),
+    ("mean ZMP margin (m)", "mean_zmp_margin_m"),
+    ("mean abs(LTR)", "mean_abs_ltr"),
+    ("physics errors per episode", "physics_error_rate"),
+    ("episodes ending: rollover", "end_rollover"),
+    ("episodes ending: left the arena", "end_out_of_arena"),
+    ("episodes ending: time limit", "end_time_limit"),
+    ("final Lagrange multiplier", "lagrangian_multiplier"),
+    ("training wall time (s)", "train_wall_s"),
+    ("peak RSS of the run's process (MB)", "peak_rss_mb"),
+)
+
+
+def _setup_text(setup: Setup) -> str:
+    return (
         "SB3 PPO (MlpPolicy 64x64, n_steps 512, batch 64, 10 epochs, lr "
         f"{LEARNING_RATE:g}, gamma {GAMMA:g}, VecNormalize on observations), warm-started by behaviour cloning of "
         f"the scripted GoalSeeker ({DEMO_EPISODES} noisy demonstration episodes per run on the training maps; actor, "
-        f"critic at the arm's weight and observation statistics), then **{timesteps} PPO env steps per run** "
-        f"({timesteps / 10:.0f} s of simulated driving), seeds {list(SEEDS)}; training maps: generated "
+        f"critic at the arm's weight and observation statistics), then **{setup.timesteps} PPO env steps per run** "
+        f"({setup.timesteps / 10:.0f} s of simulated driving), seeds {list(SEEDS)}; training maps: generated "
         f"{MAP_SIZE_M:g} m x {MAP_SIZE_M:g} m arenas with seeds {TRAIN_MAPS[0]}..{TRAIN_MAPS[-1]} (one per "
-        f"episode), {EPISODE_S:g} s episodes. Evaluation: deterministic policy, one episode on each held-out map "
-        f"{list(EVAL_MAPS)}; leaving the arena and rolling over cost {ENV_KWARGS['out_of_arena_penalty']:g}; "
-        "camera C3 from the 60 Hz label camera (640x480, 2 m ArUco board 3 m behind the goal) "
-        f"on maps {list(CAMERA_MAPS)}, window C3 of the paper divided by the shipped estimator's C3_max. Every arm "
-        "computes the cost with the shipped estimator; weight 0 only leaves it out of the reward. The GoalSeeker "
-        "columns are the scripted controller itself (no learning), evaluated on the same maps. "
-        "Values: mean ± std over seeds (n = seeds with a finite value).",
-        "",
-        "| quantity | " + " | ".join([_arm_label(w) for w in ws] + [_ref_label(n) for n in ref_names]) + " |",
-        "|---|" + "---|" * (len(ws) + len(ref_names)),
+        f"episode), {setup.episode_s:g} s episodes. Cost-limit arms: PPO-Lagrangian on the same PPO (a cost critic, "
+        f"the advantage (A_r - lambda A_c) / (1 + lambda), lambda from 0.001 by one Adam step of {LAMBDA_LR:g} per "
+        "rollout on the mean episode cost minus the limit; the cost critic is warm-started too). Evaluation: "
+        f"deterministic policy, one episode on each held-out map {list(setup.eval_maps)}; leaving the arena and "
+        f"rolling over cost {ENV_KWARGS['out_of_arena_penalty']:g}; camera C3 from the 60 Hz label camera (640x480, "
+        f"2 m ArUco board 3 m behind the goal) on maps {list(setup.camera_maps)}, window C3 of the paper divided by "
+        "the shipped estimator's C3_max. Every arm computes the cost with the shipped estimator; weight 0 only "
+        "leaves it out of the reward. The reference columns are scripted controllers (no learning), evaluated on the "
+        "same maps; the constant-speed front joins the GoalSeeker references no other beats in both camera time to "
+        "goal and measured C3, and a point's fraction below it is (front C3 - its C3) / front C3 at its own time "
+        "(`stability_nav.rl.front`). Values: mean ± std over seeds (n = seeds with a finite value)."
+    )
+
+
+def _front_text(front) -> list[str]:
+    if front is None:
+        return []
+    corners = ", ".join(f"({t:.1f} s, {c:.3f})" for t, c in zip(front.time_s, front.c3, strict=True))
+    return ["", f"Constant-speed front (camera time to goal, measured C3 / C3_max): {corners}."]
+
+
+def _table(results: dict, refs: dict) -> list[str]:
+    arms, ref_names = [a for a in ARMS if a in results], [n for n in REFERENCES if n in refs]
+    front = constant_speed_front(refs)
+    results, refs = ({k: dict(v) for k, v in d.items()} for d in (results, refs))
+    for entry in (*results.values(), *refs.values()):
+        entry.setdefault("below_front", below_front(front, entry))
+        entry.setdefault("physics_error_rate", entry.get("physics_error"))
+    lines = [
+        "| quantity | " + " | ".join([ARMS[a].label for a in arms] + [_ref_label(n) for n in ref_names]) + " |",
+        "|---|" + "---|" * (len(arms) + len(ref_names)),
     ]
-    for label, key in rows:
-        cells = [_fmt(results[w][key]) for w in ws]
+    for label, key in REPORT_ROWS:
+        cells = [_fmt(results[a][key]) if key in results[a] else "" for a in arms]
         cells += [_fmt_single(refs[n][key]) if key in refs[n] else "" for n in ref_names]
-        lines.append(f"| {label} | " + " | ".join(cells) + " |")
+        if any(cells):
+            lines.append(f"| {label} | " + " | ".join(cells) + " |")
+    return lines + _front_text(front)
+
+
+def report(results: dict, timesteps: int, command: str | None = None, setup: Setup | None = None) -> None:
+    setup = Setup(timesteps=timesteps) if setup is None else setup
+    root = setup.folder
+    arms = [a for a in ARMS if a in results]
+    ref_file = root / "reference.json"
+    refs = json.loads(ref_file.read_text()) if ref_file.is_file() else {}
+    if not arms and not refs:
+        return
+    what = f"PPO on RoughTerrainNav-v0: {' vs '.join(ARMS[a].label for a in arms)}" if arms else "Scripted references"
+    lines = [
+        f"# {what} — world: {world_text()}; "
+        f"estimator: the shipped default (`estimator/weights/default.pt`, sha256 {estimator_sha256()[:12]}); "
+        f"command: `{command or 'python experiments/rl/run.py'}`",
+        "",
+        _setup_text(setup),
+        "",
+        *_table(results, refs),
+    ]
     pairs = [
         (p, c)
-        for w in ws
-        for p, c in zip(results[w]["camera_predicted_instability"], results[w]["measured_c3"], strict=True)
+        for a in arms
+        for p, c in zip(results[a]["camera_predicted_instability"], results[a]["measured_c3"], strict=True)
         if p is not None and c is not None
     ]
     lines += _correlation(pairs, f"Across the {len(pairs)} policies' camera episodes (every arm and seed), per policy")
-    ep_pairs = _camera_episode_pairs()
+    ep_pairs = _camera_episode_pairs(root)
     lines += _correlation(
         ep_pairs,
-        f"Per camera episode ({len(ep_pairs)} episodes: every policy and reference on maps {list(CAMERA_MAPS)})",
+        f"Per camera episode ({len(ep_pairs)} episodes: every policy and reference on maps {list(setup.camera_maps)})",
     )
-    lines += ["", "![learning curves](learning_curves.png)", ""]
-    if (reading := kept_reading(HERE / "results.md")) is not None:
+    lines += ["", "![learning curves](learning_curves.png)", ""] if (root / "learning_curves.png").is_file() else [""]
+    if (reading := kept_reading(root / "results.md")) is not None:
         lines += [reading]
-    (HERE / "results.md").write_text("\n".join(lines))
+    (root / "results.md").write_text("\n".join(lines))
     print("\n".join(lines))
 
 
 def ship(run_name: str) -> Path:
     """Copy ``runs/<run_name>/policy.zip`` to the package's demo policy, with its config, source and sha256."""
-    import hashlib
-
     src = HERE / "runs" / run_name
     cfg = json.loads((src / "config.json").read_text())
     dest = HERE.parents[1] / "rl" / "policies"
     data = (src / "policy.zip").read_bytes()
+    how = (
+        f"cost weight {cfg['cost_weight']:g} (reward minus {cfg['cost_weight']:g} x the shipped estimator's predicted "
+        "instability)"
+        if not cfg.get("lagrangian")
+        else f"PPO-Lagrangian, cost limit {cfg['lagrangian']['cost_limit']:g} on the mean episode sum of the shipped "
+        "estimator's predicted instability"
+    )
     meta = {
         "description": (
-            f"SB3 PPO (MlpPolicy 64x64) on stability_nav/RoughTerrainNav-v0 with cost weight {cfg['cost_weight']:g} "
-            f"(reward minus {cfg['cost_weight']:g} x the shipped estimator's predicted instability), warm-started "
-            f"from the behaviour-cloned GoalSeeker, {cfg['timesteps']} PPO steps; copied from "
+            f"SB3 PPO (MlpPolicy 64x64) on stability_nav/RoughTerrainNav-v0 with {how}, warm-started from the "
+            f"behaviour-cloned GoalSeeker, {cfg['timesteps']} PPO steps; copied from "
             f"experiments/rl/runs/{run_name}/policy.zip (python experiments/rl/run.py --ship {run_name})."
         ),
         "source": f"experiments/rl/runs/{run_name}/policy.zip",
@@ -453,79 +704,140 @@ def ship(run_name: str) -> Path:
     return dest / "ppo_rough_terrain_nav.zip"
 
 
-def pending(arms: list[str], overwrite: bool) -> tuple[list[tuple[str, int]], list[str], str]:
+def pending(
+    arms: list[str], overwrite: bool, root: Path | None = None, references: bool = True
+) -> tuple[list[tuple[str, int]], list[str], str]:
     """(arm, seed) runs and references still to make with the shipped estimator, and its sha256.
 
     Results made with another estimator are stale: a one-line error names them, or with ``overwrite`` they are
-    removed here and made again.
+    removed here and made again. ``references=False`` leaves the references out.
     """
+    root = _root(root)
     sha = estimator_sha256()
-    state = {run_dir(w, s): made_with(run_dir(w, s) / "eval.json", sha) for s in SEEDS for w in arms}
-    state.update({(p := HERE / "references" / f"{n}.json"): made_with(p, sha) for n in REFERENCES})
+    state = {run_dir(a, s, root): made_with(run_dir(a, s, root) / "eval.json", sha) for s in SEEDS for a in arms}
+    names = list(REFERENCES) if references else []
+    state.update({(p := reference_path(n, root)): made_with(p, sha) for n in names})
     stale = [p for p, ok in state.items() if ok is False]
     if stale and not overwrite:
-        names = ", ".join(p.relative_to(HERE).as_posix() for p in stale)
+        listed = ", ".join(p.relative_to(root).as_posix() for p in stale)
         sys.exit(
-            f"ERROR: {names} made with another estimator than the shipped one (sha256 {sha[:12]}); pass "
+            f"ERROR: {listed} made with another estimator than the shipped one (sha256 {sha[:12]}); pass "
             "--overwrite to retrain them (archive them first to keep them), or --report-only."
         )
     for p in stale:
         shutil.rmtree(p) if p.is_dir() else p.unlink()
-    jobs = [(w, s) for s in SEEDS for w in arms if not state[run_dir(w, s)]]
-    refs = [n for n in REFERENCES if not state[HERE / "references" / f"{n}.json"]]
+    jobs = [(a, s) for s in SEEDS for a in arms if not state[run_dir(a, s, root)]]
+    refs = [n for n in names if not state[reference_path(n, root)]]
     return jobs, refs, sha
 
 
 def command_line(a: argparse.Namespace) -> str:
     """The command of the results page: ``python experiments/rl/run.py`` and the options off their defaults."""
-    shown = f" --timesteps {a.timesteps}" if a.timesteps != 20_000 else ""
+    shown = f" --timesteps {a.timesteps}" if a.timesteps != TIMESTEPS else ""
     shown += f" --arms {a.arms}" if a.arms != ",".join(DEFAULT_ARMS) else ""
     shown += f" --workers {a.workers}" if a.workers != 2 else ""
-    return "python experiments/rl/run.py" + shown
+    for option, default in (("eval_maps", EVAL_MAPS), ("camera_maps", CAMERA_MAPS)):
+        value = getattr(a, option, default)
+        if tuple(value) != default:
+            shown += f" --{option.replace('_', '-')} {','.join(map(str, value))}"
+    if getattr(a, "episode_seconds", EPISODE_S) != EPISODE_S:
+        shown += f" --episode-seconds {a.episode_seconds:g}"
+    return "python experiments/rl/run.py" + shown + (" --references-only" if getattr(a, "references_only", 0) else "")
 
 
-def main() -> None:
+def _seeds(text: str) -> tuple[int, ...]:
+    try:
+        seeds = tuple(int(s) for s in text.split(",") if s.strip())
+    except ValueError as err:
+        raise argparse.ArgumentTypeError(f"comma-separated map seeds, got {text!r}") from err
+    if not seeds:
+        raise argparse.ArgumentTypeError("at least one map seed")
+    return seeds
+
+
+def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--timesteps", type=int, default=20_000, help="PPO env steps per run (budget: ~1 h on 2 cores).")
-    ap.add_argument("--workers", type=int, default=2, choices=(1, 2))
+    ap.add_argument("--timesteps", type=int, default=TIMESTEPS, help="PPO env steps per run (~8 min on one core).")
+    ap.add_argument("--workers", type=int, default=2, choices=(1, 2), help="Worker processes (without --ray).")
+    ap.add_argument("--ray", metavar="auto|ADDRESS", help="Run the tasks on Ray ('auto': RAY_ADDRESS or local).")
     ap.add_argument("--report-only", action="store_true")
-    ap.add_argument("--arms", default=",".join(DEFAULT_ARMS), help=f"Cost-weight arms to train, of {list(ARMS)}.")
+    ap.add_argument("--references-only", action="store_true", help="Evaluate the references only (no training).")
+    ap.add_argument("--arms", default=",".join(DEFAULT_ARMS), help=f"Arms to train, of {list(ARMS)}.")
+    ap.add_argument("--eval-maps", type=_seeds, default=EVAL_MAPS, help="Held-out maps (comma-separated seeds).")
+    ap.add_argument("--camera-maps", type=_seeds, default=CAMERA_MAPS, help="Held-out maps of the camera C3.")
+    ap.add_argument("--episode-seconds", type=float, default=EPISODE_S, help="Episode time limit (s).")
+    ap.add_argument("--out", type=Path, default=None, help="Results folder (default: experiments/rl).")
     ap.add_argument(
         "--overwrite", action="store_true", help="retrain the runs made with another estimator (stale ones)"
     )
     ap.add_argument("--ship", metavar="RUN", help="Ship runs/RUN/policy.zip as the package's demo policy and exit.")
-    a = ap.parse_args()
+    a = ap.parse_args(argv)
+    a.arm_list = [w.strip() for w in a.arms.split(",") if w.strip()]
+    if unknown := [w for w in a.arm_list if w not in ARMS]:
+        ap.error(f"--arms: unknown arm(s) {unknown}; choose from {list(ARMS)}")
+    if not (math.isfinite(a.episode_seconds) and a.episode_seconds > 0):
+        ap.error(f"--episode-seconds must be finite and > 0, got {a.episode_seconds!r}")
+    return a
+
+
+def _refresh(setup: Setup, command: str) -> None:
+    """results.json, reference.json, the curves and results.md from what has finished."""
+    results = aggregate(setup.timesteps, setup)
+    learning_curves(setup.folder / "learning_curves.png", setup.folder)
+    report(results, setup.timesteps, command, setup)
+
+
+def run_all(tasks: list[Task], workers: int, cluster: str | None, command: str) -> None:
+    """Run the tasks (references first: they are short), refreshing the report as each finishes."""
+    from stability_nav.parallel import run_tasks
+
+    def finished(result) -> None:
+        if result.ok:
+            print(f"done {result.label}: {result.value['eval']['summary']}", flush=True)
+        else:
+            print(f"FAILED {result.label}: {result.error!r}", file=sys.stderr, flush=True)
+        try:  # a partial report must never stop the remaining runs
+            _refresh(result.task.setup, command)
+        except Exception as err:
+            print(f"partial report failed: {err!r}", file=sys.stderr, flush=True)
+
+    run_tasks(
+        run_task,
+        tasks,
+        jobs=workers,
+        cluster=cluster,
+        desc="rl",
+        unit="task",
+        label=lambda t: t.label,
+        catch=(Exception,),  # one failed run must not lose the others
+        on_result=finished,
+    )
+
+
+def main(argv: list[str] | None = None) -> None:
+    a = parse_args(argv)
+    setup = Setup(a.out, a.timesteps, tuple(a.eval_maps), tuple(a.camera_maps), a.episode_seconds)
+    command = command_line(a)
     if not a.report_only and (warning := pin_warning(HERE.parents[1] / "constraints.txt")):
         print(warning, file=sys.stderr)
     if a.ship:
         print(f"shipped: {ship(a.ship)}")
         return
     if not a.report_only:
-        arms = [w.strip() for w in a.arms.split(",") if w.strip()]
-        unknown = [w for w in arms if w not in ARMS]
-        if unknown:
-            ap.error(f"--arms: unknown arm(s) {unknown}; choose from {list(ARMS)}")
-        jobs, refs, sha = pending(arms, a.overwrite)
-        with ProcessPoolExecutor(max_workers=a.workers) as pool:
-            futures = {pool.submit(evaluate_reference, n, sha): (n, None) for n in refs}  # short: first
-            futures.update({pool.submit(train_and_evaluate, w, s, a.timesteps, sha): (w, s) for w, s in jobs})
-            for fut in as_completed(futures):
-                w, s = futures[fut]
-                try:
-                    r = fut.result()
-                    print(f"done w={w} s={s}: {r['eval']['summary']}", flush=True)
-                except Exception as err:  # one failed run must not lose the others
-                    print(f"FAILED w={w} s={s}: {err!r}", file=sys.stderr, flush=True)
-                try:  # a partial report must never stop the remaining runs
-                    results = aggregate(a.timesteps)
-                    if results:
-                        learning_curves(HERE / "learning_curves.png")
-                        report(results, a.timesteps, command_line(a))
-                except Exception as err:
-                    print(f"partial report failed: {err!r}", file=sys.stderr, flush=True)
-    results = aggregate(a.timesteps)
-    learning_curves(HERE / "learning_curves.png")
-    report(results, a.timesteps, command_line(a))
+        from stability_nav.errors import ConfigError
+        from stability_nav.parallel import check_cluster
+
+        try:
+            check_cluster(a.ray)
+        except ConfigError as err:
+            sys.exit(f"ERROR: {err}")
+        setup.folder.mkdir(parents=True, exist_ok=True)
+        arms = [] if a.references_only else a.arm_list
+        jobs, refs, sha = pending(arms, a.overwrite, setup.folder)
+        tasks = [Task("reference", n, None, sha, setup) for n in refs]
+        tasks += [Task("train", arm, s, sha, setup) for arm, s in jobs]
+        run_all(tasks, a.workers, a.ray, command)
+    _refresh(setup, command)
 
 
 if __name__ == "__main__":

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import importlib.util
 import json
+import sys
 from pathlib import Path
 
 import pytest
@@ -11,11 +12,18 @@ import pytest
 SCRIPT = Path(__file__).resolve().parents[2] / "experiments" / "rl" / "run.py"
 
 
+def _load(name: str, monkeypatch):
+    """The script as module ``name`` (registered while the test runs: its dataclasses look their module up)."""
+    spec = importlib.util.spec_from_file_location(name, SCRIPT)
+    module = importlib.util.module_from_spec(spec)
+    monkeypatch.setitem(sys.modules, name, module)
+    spec.loader.exec_module(module)
+    return module
+
+
 @pytest.fixture
 def rl(tmp_path, monkeypatch):
-    spec = importlib.util.spec_from_file_location("rl_experiment", SCRIPT)
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
+    module = _load("rl_experiment", monkeypatch)
     monkeypatch.setattr(module, "HERE", tmp_path)
     monkeypatch.setattr(module, "estimator_sha256", lambda: "new")
     return module
@@ -26,10 +34,8 @@ def _result(path: Path, sha: str | None) -> None:
     path.write_text(json.dumps({} if sha is None else {"estimator_sha256": sha}))
 
 
-def test_estimator_sha256_is_the_shipped_weights():
-    spec = importlib.util.spec_from_file_location("rl_experiment_real", SCRIPT)
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
+def test_estimator_sha256_is_the_shipped_weights(monkeypatch):
+    module = _load("rl_experiment_real", monkeypatch)
     sha = module.estimator_sha256()
     assert len(sha) == 64 and sha == module.estimator_sha256()
 
