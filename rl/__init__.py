@@ -1,10 +1,16 @@
-"""Reinforcement learning on RoughTerrainNav-v0: training, scripted controllers, warm start and evaluation.
+"""Reinforcement learning on RoughTerrainNav-v0: training, the constrained learner, scripted controllers, warm
+start and evaluation.
 
 ================================  ===================================================================
 module                            holds
 ================================  ===================================================================
-``rl.training``                   :class:`TrainConfig`, :func:`train_policy` (SB3 PPO, logs, curves)
-``rl.controllers``                :class:`GoalSeeker`, the scripted go-to-goal controller
+``rl.training``                   :class:`TrainConfig`, :func:`train_policy` (SB3 PPO or PPO-Lagrangian, logs,
+                                  curves)
+``rl.lagrangian``                 :class:`PPOLagrangian` (a limit on the episode cost), :class:`LagrangianConfig`
+``rl.controllers``                :class:`GoalSeeker` (constant speed, the warm start's teacher) and
+                                  :class:`TerrainAwareSeeker` (slows by the height patch's roughness)
+``rl.front``                      :func:`speed_front`: the constant-speed references' front, a point's fraction
+                                  below it
 ``rl.warm_start``                 behaviour cloning of a scripted controller into PPO (DART demonstrations)
 ``rl.evaluation``                 :class:`NavPolicy`, :func:`rollout`, :func:`run_episode`, :func:`episode_end`,
                                   :func:`describe_end`, :func:`evaluate_policy`, :func:`evaluate_controller`

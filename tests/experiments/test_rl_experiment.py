@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import importlib.util
 import json
+import math
 import sys
 from pathlib import Path
 
@@ -97,3 +98,66 @@ def test_the_page_names_world_estimator_command_and_keeps_its_reading(rl, tmp_pa
     assert page.count(rl.READING_HEADING) == 1 and rl.kept_reading(tmp_path / "results.md") == rl.kept_reading(
         here / "results.md"
     )
+
+
+def _eval(summary: dict, camera: dict, **extra) -> dict:
+    return {"estimator_sha256": "new", "eval": {"summary": summary}, "camera_eval": {"summary": camera}, **extra}
+
+
+def test_cost_limit_arms_and_references_aggregate_with_their_keys_and_the_front(rl, tmp_path):
+    for seed, (t, c3) in enumerate([(9.0, 0.10), (12.0, 0.02)]):
+        run = rl.run_dir("limit5.0", seed)
+        run.mkdir(parents=True)
+        summary = {"success_rate": 1.0, "episode_cost": 4.0 + seed}
+        extra = {"seed": seed, "train_wall_s": 1.0, "peak_rss_mb": 1.0, "lagrangian_multiplier": 0.5 + seed}
+        (run / "eval.json").write_text(json.dumps(_eval(summary, {"time_to_goal_s": t, "measured_c3": c3}, **extra)))
+    refs = {"goal_seeker_full_speed": (8.0, 0.20), "goal_seeker_half_speed": (14.0, 0.05), "terrain_aware": (10.0, 0.2)}
+    for name, (t, c3) in refs.items():
+        path = rl.reference_path(name)
+        path.parent.mkdir(parents=True, exist_ok=True)
+        spec = {"name": name, **rl.REFERENCES[name]}
+        path.write_text(json.dumps(_eval({}, {"time_to_goal_s": t, "measured_c3": c3}, **spec)))
+    results = rl.aggregate(rl.TIMESTEPS)
+    arm = json.loads((tmp_path / "results.json").read_text())["limit5.0"]
+    assert arm == results["limit5.0"] and arm["cost_limit"] == 5.0 and arm["cost_weight"] == 0.0
+    assert arm["timesteps"] == rl.TIMESTEPS and arm["seeds"] == [0, 1] and arm["episode_cost"] == [4.0, 5.0]
+    assert arm["lagrangian_multiplier"] == [0.5, 1.5]
+    # front (8 s, 0.20) -> (14 s, 0.05): at 9 s 0.175, so 0.10 lies 3/7 below; 12 s: 0.10, so 0.02 lies 0.8 below
+    assert arm["below_front"] == pytest.approx([3 / 7, 0.8], abs=1e-4)
+    ref = json.loads((tmp_path / "reference.json").read_text())
+    half = ref["goal_seeker_half_speed"]
+    assert half["speed_fraction"] == 0.5 and half["below_front"] == [0.0]
+    aware = ref["terrain_aware"]
+    assert aware["controller"] == "terrain_aware" and "speed_fraction" not in aware
+    assert aware["time_to_goal_s"] == [None] and aware["camera_time_to_goal_s"] == [10.0]
+    assert aware["below_front"] == pytest.approx([-1 / 3], abs=1e-4)  # front at 10 s: 0.15, and 0.2 lies above it
+    cfg = rl.train_config("limit5.0", 1, rl.Setup())
+    assert cfg.lagrangian.cost_limit == 5.0 and cfg.lagrangian.lambda_lr == rl.LAMBDA_LR and cfg.cost_weight == 0.0
+    assert rl.train_config("3.0", 1, rl.Setup()).lagrangian is None
+
+
+def test_the_references_are_five_constant_speeds_and_the_terrain_aware_controller(rl):
+    from stability_nav.rl.controllers import GoalSeeker, TerrainAwareSeeker
+
+    speeds = sorted(s["speed_fraction"] for s in rl.REFERENCES.values() if "speed_fraction" in s)
+    assert len(speeds) >= 5 and speeds[-1] == 1.0 and speeds[0] == pytest.approx(1 / 3)
+    for name, spec in rl.REFERENCES.items():
+        ctrl = rl.reference_controller(name)
+        if "speed_fraction" in spec:
+            assert type(ctrl) is GoalSeeker and ctrl.speed == spec["speed_fraction"]
+        else:
+            assert isinstance(ctrl, TerrainAwareSeeker) and spec["controller"] == "terrain_aware"
+
+
+def test_a_small_reference_run_goes_through_the_task_runner_to_the_page(rl, tmp_path):
+    """One reference on one map with 2 s episodes (camera C3 included), through run_tasks, then the page."""
+    setup = rl.Setup(root=tmp_path / "small", eval_maps=(1000,), camera_maps=(1000,), episode_s=2.0)
+    task = rl.Task("reference", "terrain_aware", None, "new", setup)
+    rl.run_all([task], workers=1, cluster=None, command="python experiments/rl/run.py --references-only")
+    res = json.loads(rl.reference_path("terrain_aware", setup.folder).read_text())
+    assert res["controller"] == "terrain_aware" and res["controller_params"]["smooth_m"] == 0.05
+    assert [e["map_seed"] for e in res["camera_eval"]["episodes"]] == [1000]
+    assert math.isfinite(res["camera_eval"]["summary"]["measured_c3"])
+    assert res["eval"]["episodes"][0]["end"] == "time_limit" and res["eval"]["summary"]["episode_s"] == 2.0
+    page = (setup.folder / "results.md").read_text()
+    assert page.startswith("# Scripted references") and "terrain-aware scripted controller" in page
