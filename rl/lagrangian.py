@@ -30,7 +30,7 @@ and the cost critic; a plain ``PPO.load`` of the zip also works (for prediction)
 only random draws besides SB3's are the cost critic's minibatches, from a generator seeded with the model's
 seed (re-seeded by ``set_random_seed``).
 
->>> model = PPOLagrangian("MlpPolicy", venv, lagrangian=LagrangianConfig(cost_limit=6.0), seed=0)
+>>> model = PPOLagrangian("MlpPolicy", venv, lagrangian=LagrangianConfig(cost_limit=10.0), seed=0)
 >>> model.learn(20_000)
 >>> model.lagrangian_multiplier, model.lagrangian_history[-1]["ep_cost"]
 """

@@ -2,8 +2,8 @@
 
 >>> cfg = TrainConfig(cost_weight=1.0, timesteps=30_000, seed=0)
 >>> train_policy(cfg, "runs/w1_s0")                 # policy.zip, config.json, curves.csv, logs/ (CSV, TB)
->>> cfg = TrainConfig(lagrangian=LagrangianConfig(cost_limit=6.0), timesteps=30_000, seed=0)
->>> train_policy(cfg, "runs/limit6_s0")             # ... and lagrangian.csv (the multiplier per rollout)
+>>> cfg = TrainConfig(lagrangian=LagrangianConfig(cost_limit=10.0), timesteps=30_000, seed=0)
+>>> train_policy(cfg, "runs/limit10_s0")            # ... and lagrangian.csv (the multiplier per rollout)
 >>> ev = evaluate_policy("runs/w1_s0", map_seeds=(1000, 1001), label_fn=None)
 
 Two ways the cost enters: a fixed weight in the reward (``cost_weight``: SB3's PPO on ``reward - weight x

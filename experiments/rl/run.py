@@ -24,7 +24,7 @@ constant fractions of the top speed, whose points (time to goal, camera C3) make
 (:mod:`stability_nav.rl.front`), and the terrain-aware scripted controller
 (:class:`~stability_nav.rl.controllers.TerrainAwareSeeker`, slowing by the height patch's roughness ahead).
 
-Per run ``runs/<arm>_s<seed>/`` (``w3.0_s0``, ``limit5.0_s1``): ``policy.zip``, ``config.json``, ``curves.csv`` (one
+Per run ``runs/<arm>_s<seed>/`` (``w3.0_s0``, ``limit10.0_s1``): ``policy.zip``, ``config.json``, ``curves.csv`` (one
 row per training episode), ``lagrangian.csv`` (cost-limit arms: the multiplier per rollout), ``logs/`` (SB3 CSV;
 TensorBoard too where installed) and ``eval.json``: the run folder is the one place a policy is kept (``--ship RUN``
 copies one into the package). The (arm, seed) runs and the references are tasks of
@@ -94,19 +94,21 @@ class Arm:
 #: (run too, ``--arms 0.0,1.0``) leaves full speed the better choice there. Weight 4.2 is weight 3 in raw C3: the
 #: score is C3 / C3_max, and the shipped grid's C3_max (149.6) is 1.42x the 14-run grid's (105.6) that weight 3 was
 #: chosen on, so 3 x 1.42 keeps the penalty per unit of camera shake.
-#: Why limits 5 and 2.5: with the shipped estimator GoalSeeker's held-out episodes sum to about 10 at full speed
-#: (76 steps at a mean 0.149, the first 10 without a full window) and 2 at a third of it (206 steps at 0.010):
-#: limit 5 asks for half the full-speed drive's predicted instability, limit 2.5 for about the slow drive's.
+#: Why limits 15 and 10: the limit bounds the training episodes of the stochastic policy on the training maps, and
+#: with the shipped estimator the warm-started clones' first 20 such episodes summed 17.7-23.1 (about 20; the weight
+#: arms' curves.csv, mean cost x steps with a full window), the weight-3 and 4.2 runs' last 20 14.3-19.5. Limit 15
+#: asks for what the cost weights reached (a quarter below the start), limit 10 for half the start (about what the
+#: deterministic GoalSeeker's held-out episodes sum to at full speed: 76 steps at a mean 0.149).
 ARMS = {
     "0.0": Arm("w0.0"),
     "1.0": Arm("w1.0", cost_weight=1.0),
     "3.0": Arm("w3.0", cost_weight=3.0),
     "4.2": Arm("w4.2", cost_weight=4.2),
-    "limit5.0": Arm("limit5.0", cost_limit=5.0),
-    "limit2.5": Arm("limit2.5", cost_limit=2.5),
+    "limit15.0": Arm("limit15.0", cost_limit=15.0),
+    "limit10.0": Arm("limit10.0", cost_limit=10.0),
 }
-#: The arms one plain command trains (about 75 min on 2 cores); results cover every arm with finished runs.
-DEFAULT_ARMS = ("0.0", "3.0", "4.2", "limit5.0", "limit2.5")
+#: The arms one plain command trains (15 runs, about 70 min on 2 cores); results cover every arm with finished runs.
+DEFAULT_ARMS = ("0.0", "3.0", "4.2", "limit15.0", "limit10.0")
 SEEDS = (0, 1, 2)
 TRAIN_MAPS = tuple(range(32))
 EVAL_MAPS = tuple(range(1000, 1006))
@@ -467,8 +469,8 @@ COLOURS = {
     "1.0": "tab:orange",
     "3.0": "tab:red",
     "4.2": "tab:purple",
-    "limit5.0": "tab:green",
-    "limit2.5": "tab:olive",
+    "limit15.0": "tab:green",
+    "limit10.0": "tab:olive",
 }
 
 

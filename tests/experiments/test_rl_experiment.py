@@ -106,7 +106,7 @@ def _eval(summary: dict, camera: dict, **extra) -> dict:
 
 def test_cost_limit_arms_and_references_aggregate_with_their_keys_and_the_front(rl, tmp_path):
     for seed, (t, c3) in enumerate([(9.0, 0.10), (12.0, 0.02)]):
-        run = rl.run_dir("limit5.0", seed)
+        run = rl.run_dir("limit10.0", seed)
         run.mkdir(parents=True)
         summary = {"success_rate": 1.0, "episode_cost": 4.0 + seed}
         extra = {"seed": seed, "train_wall_s": 1.0, "peak_rss_mb": 1.0, "lagrangian_multiplier": 0.5 + seed}
@@ -118,8 +118,8 @@ def test_cost_limit_arms_and_references_aggregate_with_their_keys_and_the_front(
         spec = {"name": name, **rl.REFERENCES[name]}
         path.write_text(json.dumps(_eval({}, {"time_to_goal_s": t, "measured_c3": c3}, **spec)))
     results = rl.aggregate(rl.TIMESTEPS)
-    arm = json.loads((tmp_path / "results.json").read_text())["limit5.0"]
-    assert arm == results["limit5.0"] and arm["cost_limit"] == 5.0 and arm["cost_weight"] == 0.0
+    arm = json.loads((tmp_path / "results.json").read_text())["limit10.0"]
+    assert arm == results["limit10.0"] and arm["cost_limit"] == 10.0 and arm["cost_weight"] == 0.0
     assert arm["timesteps"] == rl.TIMESTEPS and arm["seeds"] == [0, 1] and arm["episode_cost"] == [4.0, 5.0]
     assert arm["lagrangian_multiplier"] == [0.5, 1.5]
     # front (8 s, 0.20) -> (14 s, 0.05): at 9 s 0.175, so 0.10 lies 3/7 below; 12 s: 0.10, so 0.02 lies 0.8 below
@@ -131,8 +131,8 @@ def test_cost_limit_arms_and_references_aggregate_with_their_keys_and_the_front(
     assert aware["controller"] == "terrain_aware" and "speed_fraction" not in aware
     assert aware["time_to_goal_s"] == [None] and aware["camera_time_to_goal_s"] == [10.0]
     assert aware["below_front"] == pytest.approx([-1 / 3], abs=1e-4)  # front at 10 s: 0.15, and 0.2 lies above it
-    cfg = rl.train_config("limit5.0", 1, rl.Setup())
-    assert cfg.lagrangian.cost_limit == 5.0 and cfg.lagrangian.lambda_lr == rl.LAMBDA_LR and cfg.cost_weight == 0.0
+    cfg = rl.train_config("limit10.0", 1, rl.Setup())
+    assert cfg.lagrangian.cost_limit == 10.0 and cfg.lagrangian.lambda_lr == rl.LAMBDA_LR and cfg.cost_weight == 0.0
     assert rl.train_config("3.0", 1, rl.Setup()).lagrangian is None
 
 
