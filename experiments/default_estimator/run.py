@@ -128,9 +128,17 @@ def _cached_dataset(path: Path, bags: list[Path], c3_max: float | None, jobs: in
     return data
 
 
+def merged(parts: list[Dataset]) -> Dataset:
+    """One dataset of ``parts`` normalised by their largest C3 (their build records joined)."""
+    top = max(p.c3_max for p in parts)
+    data = Dataset.concat([p.with_c3_max(top) for p in parts])
+    data.metadata["build"] = [b for p in parts for b in p.metadata.get("build", [])]
+    return data
+
+
 def stage_dataset(args: argparse.Namespace, bags: dict[str, list[Path]]) -> tuple[Dataset, dict[str, Dataset]]:
     t0 = time.time()
-    train = _cached_dataset(args.work / "dataset.npz", bags["straight"] + bags["curved"], None, args.jobs)
+    train = merged([_cached_dataset(args.work / f"{g}.npz", bags[g], None, args.jobs) for g in ("straight", "curved")])
     tests = {
         name: _cached_dataset(args.work / f"{name}.npz", bags[name], train.c3_max, args.jobs)
         for name in ("test_curved", "test_straight")
