@@ -209,7 +209,7 @@ def ensemble_checkpoint(
     )
 
 
-def _plain(value: object) -> object:
+def plain_metadata(value: object) -> object:
     """``value`` as plain types (weights_only-safe): :func:`~stability_nav.io.jsonio.to_jsonable`.
 
     Raises:
@@ -229,18 +229,18 @@ def _to_dict(ckpt: Checkpoint) -> dict:
         "format": CHECKPOINT_FORMAT,
         "schema_version": CHECKPOINT_SCHEMA,
         "package_version": str(ckpt.package_version),
-        "architecture": {"name": ckpt.arch, "kwargs": _plain(ckpt.arch_kwargs)},
+        "architecture": {"name": ckpt.arch, "kwargs": plain_metadata(ckpt.arch_kwargs)},
         "state_dict": dict(ckpt.state_dict),
         "task": ckpt.task,
         "window_spec": ckpt.spec.to_dict(),
         "normalization": {
-            "mean": _plain(np.asarray(ckpt.mean, np.float64)),
-            "std": _plain(np.asarray(ckpt.std, np.float64)),
+            "mean": plain_metadata(np.asarray(ckpt.mean, np.float64)),
+            "std": plain_metadata(np.asarray(ckpt.std, np.float64)),
         },
         "input_transform": ckpt.input_transform.to_dict(),
         "c3_max": None if ckpt.c3_max is None else float(ckpt.c3_max),
-        "training_data": _plain(ckpt.training_data),
-        "metrics": _plain(ckpt.metrics),
+        "training_data": plain_metadata(ckpt.training_data),
+        "metrics": plain_metadata(ckpt.metrics),
         "members": [_to_dict(m) for m in ckpt.members],
     }
 
@@ -315,7 +315,25 @@ def save_checkpoint(path: str | os.PathLike, ckpt: Checkpoint) -> Path:
     return path
 
 
-def _read(path: Path) -> dict:
+def read_payload(
+    path: Path,
+    file_format: str = CHECKPOINT_FORMAT,
+    readable: tuple[int, ...] = READABLE_SCHEMAS,
+    writer: str = "save_checkpoint",
+) -> dict:
+    """The dict of a tagged ``.pt`` file, read with ``torch.load(weights_only=True)`` and checked.
+
+    Args:
+        path: The file.
+        file_format: The ``"format"`` tag it must carry.
+        readable: The ``"schema_version"`` values this version reads.
+        writer: The function that writes such files, for the message.
+
+    Raises:
+        CheckpointNotFoundError: no such file.
+        ModelError: a folder, an unreadable file, another tag or an unreadable schema.
+    """
+    path = Path(path)
     if not path.exists():
         raise CheckpointNotFoundError(f"Checkpoint {str(path)!r} does not exist; pass the path of a trained .pt file.")
     if not path.is_file():
@@ -327,15 +345,15 @@ def _read(path: Path) -> dict:
             f"File {str(path)!r} is not a readable stability-nav checkpoint (torch.load with "
             f"weights_only=True failed: {type(err).__name__}); re-train or re-save it."
         ) from err
-    if not isinstance(raw, dict) or raw.get("format") != CHECKPOINT_FORMAT:
+    if not isinstance(raw, dict) or raw.get("format") != file_format:
         raise ModelError(
-            f"File {str(path)!r} is not a stability-nav checkpoint (no {CHECKPOINT_FORMAT!r} "
-            "format tag); pass a file written by save_checkpoint."
+            f"File {str(path)!r} is not a stability-nav checkpoint (no {file_format!r} "
+            f"format tag); pass a file written by {writer}."
         )
-    if raw.get("schema_version") not in READABLE_SCHEMAS:
+    if raw.get("schema_version") not in readable:
         raise ModelError(
             f"Checkpoint {str(path)!r} has schema {raw.get('schema_version')!r}, expected one of "
-            f"{list(READABLE_SCHEMAS)}; re-train it with stability-nav {__version__}."
+            f"{list(readable)}; re-train it with stability-nav {__version__}."
         )
     return raw
 
@@ -395,7 +413,7 @@ def load_checkpoint(
         ModelError: Missing/corrupt file, foreign file, schema/spec/channel/architecture/task mismatch.
     """
     path = Path(path)
-    ckpt = _from_dict(_read(path), path)
+    ckpt = _from_dict(read_payload(path), path)
     if any(m.arch not in ARCHITECTURES for m in (ckpt, *ckpt.members)):
         raise ModelError(
             f"Checkpoint {str(path)!r} uses architecture {ckpt.arch!r}, which this version does not "

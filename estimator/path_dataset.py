@@ -37,7 +37,7 @@ import torch
 from torch.utils.data import Dataset
 
 from stability_nav.errors import ConfigError, DatasetError
-from stability_nav.grid import Grid
+from stability_nav.grid import Grid, cut_patches
 from stability_nav.limits import check_allocation, check_range
 
 #: Dataset modes.
@@ -165,28 +165,4 @@ def _cut_patches(grid: Grid | None, layers: Sequence[str], patch_cells: int, col
     """(N, C, P, P) float32 patches of ``layers`` centred on the rows' cells; NaN outside the grid."""
     if grid is None:
         raise ConfigError("PathLabelDataset(mode='patches') needs a grid to cut patches from (grid=...).")
-    missing = [n for n in layers if n not in grid.layers]
-    if missing or not layers:
-        raise ConfigError(f"Grid lacks layers {missing or list(layers)}; it has {sorted(grid.layers)}.")
-    if int(patch_cells) < 1:
-        raise ConfigError(f"patch_cells must be >= 1, got {patch_cells!r}.")
-    p, half = int(patch_cells), int(patch_cells) // 2
-    stack = np.stack([grid.layers[n] for n in layers])  # (C, H, W)
-    padded = np.pad(stack, ((0, 0), (half, p - half), (half, p - half)), constant_values=np.nan)
-    r, (x0, y0) = grid.resolution_m, grid.origin_m
-    cols = np.floor((columns["x"] - x0) / r).astype(np.int64)
-    rows = np.floor((columns["y"] - y0) / r).astype(np.int64)
-    h, w = grid.shape
-    # Poses beyond the padding get all-NaN patches: clip into the padded frame's NaN border.
-    rows, cols = np.clip(rows, -half - 1, h + half), np.clip(cols, -half - 1, w + half)
-    out = np.full((len(rows), len(layers), p, p), np.nan, np.float32)
-    offs = np.arange(p) - half
-    rr = rows[:, None] + offs[None, :] + half  # (N, P) in padded coordinates
-    cc = cols[:, None] + offs[None, :] + half
-    valid_r = (rr >= 0) & (rr < padded.shape[1])
-    valid_c = (cc >= 0) & (cc < padded.shape[2])
-    rr_c, cc_c = np.clip(rr, 0, padded.shape[1] - 1), np.clip(cc, 0, padded.shape[2] - 1)
-    vals = padded[:, rr_c[:, :, None], cc_c[:, None, :]]  # (C, N, P, P)
-    ok = valid_r[:, :, None] & valid_c[:, None, :]
-    out[:] = np.where(ok[None], vals, np.nan).transpose(1, 0, 2, 3)
-    return out
+    return cut_patches(grid, layers, columns["x"], columns["y"], patch_cells)

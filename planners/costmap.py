@@ -17,6 +17,11 @@ The velocity limit at a cell is the highest speed level ``v_k`` such that every 
 instability at or below a threshold (a robot passes through the lower speeds to reach a higher one); a cell whose
 lowest level already exceeds the threshold is untraversable (limit 0). Unknown (NaN) cells follow a policy:
 ``"untraversable"`` (default), ``"optimistic"`` (r = 0), ``"pessimistic"`` (r = 1) or a number in [0, 1].
+
+Layers (:func:`layered`, as Nav2's layered costmaps combine a static prior with observation layers): a prior map
+(e.g. the near-to-far model's prediction from sensed elevation) under an observed map (the path labels of ground
+already driven); at every speed level the observed value overrides the prior wherever it is known, and the prior
+stays elsewhere. Both must be in one frame.
 """
 
 from __future__ import annotations
@@ -269,3 +274,46 @@ class StabilityCostmap:
             )
         except CostmapError as err:
             raise CostmapError(f"Cost map {str(path)!r}: {err}") from err
+
+
+def layered(prior: StabilityCostmap, observed: StabilityCostmap) -> StabilityCostmap:
+    """The prior with the observed map on top: observed cells override the prior, level by level.
+
+    The result has the prior's grid and speed levels. Each observed level is matched to the prior level of the
+    same speed; the observed map is looked up at the prior's cell centres (the observed cell that holds each
+    centre, so the two may have different cell sizes and origins); where that value is known (not NaN) it
+    replaces the prior's, elsewhere (unobserved, outside the observed map, a level it lacks) the prior stays.
+
+    Raises:
+        CostmapError: an observed speed level the prior does not have.
+    """
+    unmatched = [float(v) for v in observed.speeds_mps if not np.any(np.isclose(prior.speeds_mps, v, rtol=1e-6))]
+    if unmatched:
+        raise CostmapError(
+            f"The observed map has speed levels {unmatched} m/s that the prior (levels "
+            f"{prior.speeds_mps.tolist()} m/s) lacks; label the drives at the prior's levels "
+            f"(label-path --speed-levels {','.join(f'{v:g}' for v in prior.speeds_mps)})."
+        )
+    h, w = prior.shape
+    xs = prior.origin_m[0] + (np.arange(w) + 0.5) * prior.resolution_m
+    ys = prior.origin_m[1] + (np.arange(h) + 0.5) * prior.resolution_m
+    rows, cols, inside = world_to_cell(
+        xs[None, :], ys[:, None], observed.resolution_m, observed.origin_m, observed.shape
+    )
+    out = prior.instability.copy()
+    counts = {}
+    for j, v in enumerate(observed.speeds_mps):
+        k = int(np.flatnonzero(np.isclose(prior.speeds_mps, v, rtol=1e-6))[0])
+        seen = np.where(inside, observed.instability[j][rows, cols], np.nan)
+        known = np.isfinite(seen)
+        out[k][known] = seen[known]
+        counts[f"{v:g}"] = int(known.sum())
+    prov = {
+        "source": "layered",
+        "rule": "observed cells override the prior, per speed level",
+        "prior": prior.provenance,
+        "observed": observed.provenance,
+        "observed_frame_id": observed.frame_id,
+        "observed_cells_per_level": counts,
+    }
+    return StabilityCostmap(prior.speeds_mps, out, prior.resolution_m, prior.origin_m, prior.frame_id, prov)

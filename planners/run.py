@@ -20,10 +20,12 @@ import json
 import os
 from pathlib import Path
 
+import numpy as np
+
 from stability_nav.errors import CostmapError
 from stability_nav.io.atomic import atomic_path
 from stability_nav.io.outputs import staged_output
-from stability_nav.planners.costmap import StabilityCostmap
+from stability_nav.planners.costmap import StabilityCostmap, layered
 
 PLAN_OUTPUTS = (
     "plan.json",
@@ -90,22 +92,73 @@ def build_costmap(
     random_map_seed: int | None = None,
     size_m: float = 30.0,
     resolution_m: float = 0.1,
+    near2far=None,
+    elevation=None,
+    path_labels=None,
     overwrite: bool = False,
 ) -> StabilityCostmap:
-    """Build and save a cost map from a terrain map file (or a generated one) and a table, or from a label grid.
+    """Build and save a cost map from a terrain map file (or a generated one) and a table, from a label grid, or
+    from a near-to-far model over a sensed elevation map; optionally with path labels layered on top.
 
-    Exactly one of ``terrain_map``, ``labels`` and ``random_map_seed`` is given. A generated map is saved beside
-    the cost map as ``<stem>_terrain.npz`` and ``<stem>_terrain.png``. The cost map and these side files are
-    one output (:func:`~stability_nav.io.outputs.staged_output`): checked, and written all or none.
+    Exactly one of ``terrain_map``, ``labels``, ``random_map_seed`` and ``near2far`` is given. A generated map is
+    saved beside the cost map as ``<stem>_terrain.npz`` and ``<stem>_terrain.png``. ``near2far`` (a near-to-far
+    checkpoint) needs ``elevation`` (a grid npz with an ``elevation`` layer at the model's cell size) and fills
+    every level of ``speeds`` (default: the model's training levels), NaN where the elevation is unknown.
+    ``path_labels`` (a cost map npz, or a ``label-path`` output folder holding ``costmap.npz``) is layered over the
+    result with :func:`~stability_nav.planners.costmap.layered`: observed cells override it. The cost map and its
+    side files are one output (:func:`~stability_nav.io.outputs.staged_output`): checked, and written all or none.
     """
-    sources = [s for s in (terrain_map, labels, random_map_seed) if s is not None]
+    sources = [s for s in (terrain_map, labels, random_map_seed, near2far) if s is not None]
     if len(sources) != 1:
-        raise CostmapError("Give exactly one of --terrain-map, --labels or --random-map.")
+        raise CostmapError("Give exactly one of --terrain-map, --labels, --random-map or --near2far.")
+    if (near2far is None) != (elevation is None):
+        raise CostmapError("--near2far and --elevation go together: the model and the elevation map it reads.")
     side = terrain_files(out_path) if random_map_seed is not None else []
     with staged_output(out_path, kind="file", overwrite=overwrite, results=[Path(out_path), *side]) as out:
-        cm = _costmap(out, terrain_map, labels, speeds, table, random_map_seed, size_m, resolution_m)
+        observed = _path_label_costmap(path_labels) if path_labels is not None else None
+        if near2far is not None:
+            cm = near2far_costmap(near2far, elevation, speeds)
+        else:
+            cm = _costmap(out, terrain_map, labels, speeds, table, random_map_seed, size_m, resolution_m)
+        if observed is not None:
+            cm = layered(cm, observed)
         cm.save(out)
     return cm
+
+
+def near2far_costmap(model_path, elevation_path, speeds=None) -> StabilityCostmap:
+    """The near-to-far model's prediction over an elevation map, as a cost map of its speed levels."""
+    from stability_nav.estimator.near2far.model import load_near2far
+    from stability_nav.grid import Grid
+
+    model = load_near2far(model_path)
+    grid = Grid.load(elevation_path)
+    pred = model.predict_grid(grid, speeds)
+    levels = speeds if speeds is not None else model.spec.speed_levels_mps
+    cm = StabilityCostmap.from_grid(pred, levels, prefix="instability")
+    cm.provenance.update(
+        {
+            "source": "near2far",
+            "model": str(model_path),
+            "elevation": str(elevation_path),
+            "training_data": {k: model.training_data.get(k) for k in ("samples", "drives", "map_seeds", "classes")},
+            "known_share": float(np.isfinite(cm.instability[0]).mean()),
+        }
+    )
+    return cm
+
+
+def _path_label_costmap(path) -> StabilityCostmap:
+    """A cost map npz, or the ``costmap.npz`` of a ``label-path`` output folder."""
+    path = Path(path)
+    if path.is_dir():
+        if not (path / "costmap.npz").is_file():
+            raise CostmapError(
+                f"--path-labels {str(path)!r} is a folder without costmap.npz; pass a `stability-nav label-path` "
+                "output folder or a cost map npz."
+            )
+        path = path / "costmap.npz"
+    return StabilityCostmap.load(path)
 
 
 def _costmap(out: Path, terrain_map, labels, speeds, table, random_map_seed, size_m, resolution_m):

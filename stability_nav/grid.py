@@ -167,6 +167,43 @@ def world_to_cell(x, y, resolution_m: float, origin_m, shape) -> tuple[np.ndarra
     return rows, cols, inside
 
 
+def cut_patches(grid: Grid, layers, x, y, patch_cells: int) -> np.ndarray:
+    """(N, C, P, P) float32 patches of ``layers`` around points ``(x, y)`` (N,) m; NaN outside the grid.
+
+    Patch ``[n, :, a, b]`` is grid cell ``[r_n + a - P // 2, c_n + b - P // 2]`` with ``(r_n, c_n)`` the cell
+    holding point ``n`` (an odd ``P`` keeps that cell in the middle); points beyond the grid give NaN patches.
+
+    Raises:
+        ConfigError: a layer the grid lacks, no layer, or ``patch_cells < 1``.
+    """
+    layers = list(layers)
+    missing = [n for n in layers if n not in grid.layers]
+    if missing or not layers:
+        raise ConfigError(f"Grid lacks layers {missing or layers}; it has {sorted(grid.layers)}.")
+    if int(patch_cells) < 1:
+        raise ConfigError(f"patch_cells must be >= 1, got {patch_cells!r}.")
+    p, half = int(patch_cells), int(patch_cells) // 2
+    stack = np.stack([grid.layers[n] for n in layers])  # (C, H, W)
+    padded = np.pad(stack, ((0, 0), (half, p - half), (half, p - half)), constant_values=np.nan)
+    r, (x0, y0) = grid.resolution_m, grid.origin_m
+    cols = np.floor((np.asarray(x, np.float64).reshape(-1) - x0) / r).astype(np.int64)
+    rows = np.floor((np.asarray(y, np.float64).reshape(-1) - y0) / r).astype(np.int64)
+    h, w = grid.shape
+    # Points beyond the padding get all-NaN patches: clip into the padded frame's NaN border.
+    rows, cols = np.clip(rows, -half - 1, h + half), np.clip(cols, -half - 1, w + half)
+    out = np.full((len(rows), len(layers), p, p), np.nan, np.float32)
+    offs = np.arange(p) - half
+    rr = rows[:, None] + offs[None, :] + half  # (N, P) in padded coordinates
+    cc = cols[:, None] + offs[None, :] + half
+    valid_r = (rr >= 0) & (rr < padded.shape[1])
+    valid_c = (cc >= 0) & (cc < padded.shape[2])
+    rr_c, cc_c = np.clip(rr, 0, padded.shape[1] - 1), np.clip(cc, 0, padded.shape[2] - 1)
+    vals = padded[:, rr_c[:, :, None], cc_c[:, None, :]]  # (C, N, P, P)
+    ok = valid_r[:, :, None] & valid_c[:, None, :]
+    out[:] = np.where(ok[None], vals, np.nan).transpose(1, 0, 2, 3)
+    return out
+
+
 #: The members of a grid file (:meth:`Grid.save`).
 GRID_SCHEMA: Schema = {
     "format": Field("text", "scalar"),
