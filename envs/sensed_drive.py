@@ -37,7 +37,7 @@ from stability_nav.envs.range_sensor import ElevationMapper, RangeSensor, RangeS
 from stability_nav.envs.sensors import ImuNoise
 from stability_nav.errors import ConfigError
 from stability_nav.grid import Grid
-from stability_nav.limits import check_allocation, check_range, check_seed
+from stability_nav.limits import check_allocation, check_range, check_seed, check_setting
 from stability_nav.maps import TerrainMap
 from stability_nav.recording import Recording
 from stability_nav.robot import RobotParams
@@ -96,7 +96,7 @@ class SensedDriveConfig:
 
     def __post_init__(self) -> None:
         name = type(self).__name__
-        check_range(f"{name}.duration_s", self.duration_s, 1.0, 36_000.0, "s")
+        check_setting(f"{name}.duration_s", self.duration_s, "drive_s")
         check_seed(f"{name}.seed", self.seed)
         speeds = np.asarray(self.speeds_mps, dtype=float).reshape(-1)
         top = self.robot.max_linear_speed_mps

@@ -162,6 +162,9 @@ RANGES: dict[str, Range] = {
     "rate_hz": Range(1.0, 100_000.0, "Hz"),
     "plan_time_s": Range(1e-6, PLAN_TIME_MAX_S, "s"),
     "plan_extra_time_s": Range(0.0, PLAN_TIME_MAX_S, "s"),
+    "drive_s": Range(1.0, 36_000.0, "s"),
+    "lookahead_m": Range(0.0, 100.0, "m"),
+    "patch_cells": Range(3, 255, "cells", integer=True),
 }
 
 

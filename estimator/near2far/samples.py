@@ -50,12 +50,12 @@ from pathlib import Path
 
 import numpy as np
 
-from stability_nav.elevation import HitLog, check_patch_cells, patches_before
+from stability_nav.elevation import HitLog, patches_before
 from stability_nav.errors import DatasetError
 from stability_nav.io.atomic import atomic_open
 from stability_nav.io.jsonio import to_jsonable
 from stability_nav.io.npz import Field, Schema, load_npz
-from stability_nav.limits import check_range
+from stability_nav.limits import check_range, check_setting
 
 SAMPLES_FORMAT = "stability_nav.near2far.samples/1"
 
@@ -105,8 +105,8 @@ class PairConfig:
     label: str = "instability"
 
     def __post_init__(self) -> None:
-        check_patch_cells(self.patch_cells)
-        check_range("PairConfig.lookahead_m", self.lookahead_m, 0.0, 100.0, "m")
+        check_setting("PairConfig.patch_cells", self.patch_cells, "patch_cells")
+        check_setting("PairConfig.lookahead_m", self.lookahead_m, "lookahead_m")
         check_range("PairConfig.min_speed_mps", self.min_speed_mps, 0.0, 10.0, "m/s")
         check_range("PairConfig.max_yaw_rate_radps", self.max_yaw_rate_radps, 0.0, 100.0, "rad/s")
         check_range("PairConfig.min_known_fraction", self.min_known_fraction, 0.0, 1.0)

@@ -5,8 +5,9 @@
 label, starting from the output bias that predicts the mean label (labels are mostly small: from 0.5 a first
 step pushes the network into saturation). Patches are axis-aligned while the robot crosses a cell in any
 direction, so each mini-batch is turned by one of the eight rotations and reflections of the square
-(``augment``), drawn from the seeded generator. ``slope_scale`` is the standard deviation of the training patches' slopes (so the network sees them
-near unit scale); the unknown rule (``min_known_fraction``) and the speed levels come from the samples' meta.
+(``augment``), drawn from the seeded generator. ``slope_scale`` is the standard deviation of the training
+patches' slopes (so the network sees them near unit scale); the unknown rule (``min_known_fraction``) and the
+speed levels come from the samples' meta.
 
 Determinism: for a given seed, data and thread count the run is repeatable on CPU. ``torch.manual_seed(seed)``
 inside :func:`torch.random.fork_rng` draws the initial weights (the caller's global generator is left as it

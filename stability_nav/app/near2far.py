@@ -13,6 +13,7 @@ from __future__ import annotations
 
 from collections.abc import Sequence
 from dataclasses import dataclass
+from pathlib import Path
 
 from stability_nav.maps import TerrainMap, generate_terrain_map
 
@@ -89,3 +90,136 @@ def drive_path_labels(drive, speeds_mps: Sequence[float]):
     cm = StabilityCostmap.from_grid(grid, speeds_mps)
     cm.provenance.update({"source": "path_labels", "drive": drive.recording.source})
     return cm
+
+
+# --------------------------------------------------------------------------------------------------------
+# What the commands write
+# --------------------------------------------------------------------------------------------------------
+
+#: ``near2far predict``'s output folder.
+PREDICT_FILES: tuple[str, ...] = ("prediction.npz", "prediction.png", "meta.json")
+
+
+def collect_to_folder(
+    out, maps: Sequence[TerrainMap], drive_cfgs: Sequence, pair_cfg, *, model: str = "default", log=print
+) -> dict:
+    """Drive every ``(map, drive config)`` pair, label, pair and write the ``near2far collect`` folder.
+
+    ``out`` (already staged by the caller's output policy) receives ``samples.npz`` (all drives' pairs,
+    :class:`~stability_nav.estimator.near2far.samples.Near2FarSamples`), per drive ``elevation_<i>.npz`` (its
+    sensed elevation map, a :class:`~stability_nav.grid.Grid`) and ``path_labels_<i>.npz`` (its path labels as a
+    cost map of the drive's speed levels, :func:`drive_path_labels`), and ``meta.json``. Returns the meta.
+    """
+    import json
+
+    from stability_nav.estimator.near2far.samples import concat_samples
+    from stability_nav.estimator.path_labels.table import DriveLabeller
+    from stability_nav.io.jsonio import json_default
+
+    labeller = DriveLabeller(model)
+    parts, drives = [], []
+    for i, (tmap, cfg) in enumerate(zip(maps, drive_cfgs, strict=True)):
+        samples, drive = collect_drive(tmap, cfg, labeller, pair_cfg, model=model)
+        drive.elevation.save(out / f"elevation_{i}.npz")
+        drive_path_labels(drive, cfg.speeds_mps).save(out / f"path_labels_{i}.npz")
+        parts.append(samples)
+        drives.append({**samples.meta["drives"][0], "index": i})
+        log(
+            f"drive {i}: map seed {tmap.seed}, {drive.drive_s:.0f} s ({drive.status}) in {drive.wall_s:.1f} s, "
+            f"{len(samples)} pairs of {samples.meta['drives'][0]['windows']} windows"
+        )
+    samples = concat_samples(parts)
+    samples.save(out / "samples.npz")
+    meta = {"format": "stability_nav.near2far.collect/1", "samples": len(samples), "meta": samples.meta}
+    (out / "meta.json").write_text(json.dumps(meta, indent=1, default=json_default) + "\n")
+    return meta
+
+
+def load_samples(paths: Sequence):
+    """Samples from ``samples.npz`` files or ``near2far collect`` folders, joined."""
+    from stability_nav.estimator.near2far.samples import Near2FarSamples, concat_samples
+
+    files = [Path(p) / "samples.npz" if Path(p).is_dir() else Path(p) for p in paths]
+    return concat_samples([Near2FarSamples.load(f) for f in files])
+
+
+def card_path(model_path) -> Path:
+    """``<stem>.md`` beside a checkpoint: its model card."""
+    return Path(model_path).with_suffix(".md")
+
+
+def train_to_file(data: Sequence, out, cfg, *, log=print):
+    """Train on the samples of ``data`` and write the checkpoint ``out`` and its card (:func:`card_path`)."""
+    from stability_nav.estimator.near2far.card import render_card
+    from stability_nav.estimator.near2far.model import save_near2far
+    from stability_nav.estimator.near2far.train import fit_near2far
+    from stability_nav.io.outputs import final_path
+
+    samples = load_samples(data)
+    model = fit_near2far(samples, cfg, progress=lambda e, loss: log(f"epoch {e + 1}: training MSE {loss:.5f}"))
+    model.training_data["inputs"] = [str(p) for p in data]
+    save_near2far(out, model)
+    card_path(out).write_text(render_card(model, final_path(out).name))
+    return model
+
+
+def predict_to_folder(model_path, elevation_path, out, speeds=None) -> dict:
+    """Predict over an elevation map; write ``prediction.npz``, ``prediction.png`` and ``meta.json`` into ``out``."""
+    import json
+    import time
+
+    import numpy as np
+
+    from stability_nav.estimator.near2far.model import load_near2far
+    from stability_nav.grid import Grid
+
+    model = load_near2far(model_path)
+    grid = Grid.load(elevation_path)
+    t0 = time.perf_counter()
+    pred = model.predict_grid(grid, speeds)
+    wall = time.perf_counter() - t0
+    levels = list(speeds if speeds is not None else model.spec.speed_levels_mps)
+    pred.add_layer("elevation", grid.layers["elevation"])
+    pred.save(out / "prediction.npz")
+    _figure(pred, levels, out / "prediction.png")
+    known = np.isfinite(pred.layers["instability_0"])
+    meta = {
+        "format": "stability_nav.near2far.prediction/1",
+        "model": str(model_path),
+        "elevation": str(elevation_path),
+        "speed_levels_mps": levels,
+        "layers": {f"instability_{k}": v for k, v in enumerate(levels)},
+        "shape": list(pred.shape),
+        "resolution_m": pred.resolution_m,
+        "known_share": float(known.mean()),
+        "predict_s": wall,
+    }
+    (out / "meta.json").write_text(json.dumps(meta, indent=1) + "\n")
+    return meta
+
+
+def _figure(pred, levels, path) -> None:
+    """Elevation and one panel per speed level."""
+    import numpy as np
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+    from matplotlib.figure import Figure
+
+    x0, y0 = pred.origin_m
+    w, h = pred.size_m
+    extent = (x0, x0 + w, y0, y0 + h)
+    n = 1 + len(levels)
+    fig = Figure(figsize=(3.6 * n, 3.4), layout="constrained")
+    FigureCanvasAgg(fig)
+    axes = fig.subplots(1, n, squeeze=False)[0]
+    im = axes[0].imshow(np.ma.masked_invalid(pred.layers["elevation"]), origin="lower", extent=extent, cmap="terrain")
+    fig.colorbar(im, ax=axes[0], label="sensed elevation (m)")
+    for k, (ax, v) in enumerate(zip(axes[1:], levels, strict=True)):
+        layer = np.ma.masked_invalid(pred.layers[f"instability_{k}"])
+        im = ax.imshow(layer, origin="lower", extent=extent, cmap="magma", vmin=0.0, vmax=1.0)
+        ax.set_title(f"{v:g} m/s")
+    fig.colorbar(im, ax=axes[-1], label="predicted instability")
+    for ax in axes:
+        ax.set_xlabel("x (m)")
+        ax.set_aspect("equal")
+    axes[0].set_ylabel("y (m)")
+    fig.savefig(path, format="png", dpi=110)

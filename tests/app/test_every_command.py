@@ -68,6 +68,13 @@ ARGS: dict[str, tuple[Callable[[dict], list[str]], str, str]] = {
     "costmap build": (lambda i: ["--random-map", "5", "--size", "10"], "c.npz", "c_terrain.npz"),
     "rl train": (lambda i: ["--timesteps", "64", "--maps", "1", "--map-size", "10"], "run", "run/policy.zip"),
     "rl evaluate": (lambda i: [str(i["root"] / "run"), "--map-seeds", "1000"], "r.json", "r.json"),
+    "near2far collect": (lambda i: ["--map-seeds", "1", "--size", "12", "--duration", "5"], "col", "col/samples.npz"),
+    "near2far train": (lambda i: ["--data", str(i["root"] / "ds.npz")], "n.pt", "n.md"),
+    "near2far predict": (
+        lambda i: ["--model", str(i["root"] / "a.pt"), "--elevation", str(i["costmap"])],
+        "pred",
+        "pred/prediction.npz",
+    ),
 }
 
 

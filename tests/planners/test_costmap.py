@@ -137,3 +137,34 @@ def test_table_from_windows_averages_predictions_and_round_trips(tmp_path):
     del w[("dirt", 1.0)]
     with pytest.raises(CostmapError, match="missing \\[\\('dirt', 1.0\\)\\]"):
         table_from_windows(w, _FakeEstimator())
+
+
+def test_layered_observed_cells_override_the_prior_level_by_level():
+    from stability_nav.planners.costmap import layered
+
+    prior = StabilityCostmap([0.5, 1.0, 1.5], np.full((3, 10, 20), 0.2, np.float32), 0.1, (0.0, 0.0), "odom")
+    prior.instability[:, :, 15:] = np.nan  # never sensed
+    obs = np.full((2, 2, 4), np.nan, np.float32)  # 0.2 m cells over x 0.5..1.3 m, y 0..0.4 m
+    obs[0, 0, 0] = 0.9  # x 0.5..0.7, y 0..0.2 at 0.5 m/s
+    obs[1, 1, 3] = 0.7  # x 1.1..1.3, y 0.2..0.4 at 1.5 m/s
+    observed = StabilityCostmap([0.5, 1.5], obs, 0.2, (0.5, 0.0), "map", {"source": "path_labels"})
+    out = layered(prior, observed)
+    assert out.shape == prior.shape and out.speeds_mps.tolist() == [0.5, 1.0, 1.5] and out.frame_id == "odom"
+    expected = prior.instability.copy()
+    expected[0, 0:2, 5:7] = 0.9  # prior cells whose centres lie in the observed cell
+    expected[2, 2:4, 11:13] = 0.7
+    np.testing.assert_array_equal(out.instability, expected)  # the rest, unknown cells included, is the prior
+    assert out.provenance["observed_cells_per_level"] == {"0.5": 4, "1.5": 4}
+    assert out.provenance["prior"] == {} and out.provenance["observed"]["source"] == "path_labels"
+    # an observed value over a never-sensed prior cell fills it
+    obs2 = StabilityCostmap([1.0], np.full((1, 1, 1), 0.4, np.float32), 0.5, (1.5, 0.0))
+    assert np.all(layered(prior, obs2).instability[1, 0:5, 15:20] == np.float32(0.4))
+
+
+def test_layered_refuses_levels_the_prior_lacks():
+    from stability_nav.planners.costmap import layered
+
+    prior = StabilityCostmap([0.5, 1.0], np.zeros((2, 4, 4), np.float32), 0.1)
+    observed = StabilityCostmap([0.8], np.zeros((1, 4, 4), np.float32), 0.1)
+    with pytest.raises(CostmapError, match=r"levels \[0.8\] m/s .* --speed-levels 0.5,1"):
+        layered(prior, observed)

@@ -13,7 +13,9 @@ command            module                                       library
 ``demo``           :mod:`stability_nav.app.cli.demo`                ``stability_nav.app.demo.run_demo``
 ``label-path``     :mod:`stability_nav.app.cli.path_labels`         ``estimator.path_labels.pipeline.label_paths``
 ``plan``           :mod:`stability_nav.app.cli.plan`                ``stability_nav.planners.run.plan_to_folder``
-``costmap build``  :mod:`stability_nav.app.cli.plan`                ``stability_nav.planners.costmap``
+``costmap build``  :mod:`stability_nav.app.cli.plan`                ``stability_nav.planners.run.build_costmap``
+``near2far ...``   :mod:`stability_nav.app.cli.near2far`            ``stability_nav.app.near2far`` (collect, train,
+                                                                predict)
 =================  ===========================================  ==============================================
 
 Command modules import only typer and light core modules at import time; every heavy library (numpy, torch,
@@ -37,7 +39,7 @@ import sys
 
 import typer
 
-from stability_nav.app.cli import demo, labels, model, path_labels, plan, rl, simulate
+from stability_nav.app.cli import demo, labels, model, near2far, path_labels, plan, rl, simulate
 from stability_nav.app.cli.registry import add_command
 from stability_nav.errors import StabilityNavError
 
@@ -60,6 +62,7 @@ add_command(app, "demo", demo.demo)
 app.add_typer(rl.app, name="rl")
 add_command(app, "label-path", path_labels.label_path)
 plan.register(app)
+near2far.register(app)
 
 
 #: Exit status of an interrupted run (128 + SIGINT).

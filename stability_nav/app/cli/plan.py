@@ -89,14 +89,26 @@ def costmap_build(
     out: Annotated[Path, typer.Option(help="Output cost map npz.")],
     terrain_map: Annotated[Path | None, typer.Option(help="Terrain map npz (stability_nav.maps).")] = None,
     labels: Annotated[Path | None, typer.Option(help="Path-label grid npz with instability_mean_<k> layers.")] = None,
-    speeds: Annotated[str | None, typer.Option(help="Speeds of the label layers, e.g. 0.5,1.0,1.5 (m/s).")] = None,
+    speeds: Annotated[
+        str | None,
+        typer.Option(help="Speeds of the label layers, or the levels --near2far fills, e.g. 0.5,1.0,1.5 (m/s)."),
+    ] = None,
     table: Annotated[Path | None, typer.Option(help="Instability table JSON (default: the shipped one).")] = None,
     random_map: Annotated[int | None, ranged("seed", "Generate a terrain map with this seed instead.")] = None,
     size: Annotated[float, typer.Option(help="Side of a generated map (m).")] = 30.0,
     resolution: Annotated[float, typer.Option(help="Cell size of a generated map (m).")] = 0.1,
+    near2far: Annotated[Path | None, typer.Option(help="Near-to-far model (.pt) predicting over --elevation.")] = None,
+    elevation: Annotated[Path | None, typer.Option(help="Elevation grid npz the --near2far model reads.")] = None,
+    path_labels: Annotated[
+        Path | None,
+        typer.Option(help="Path labels layered on top (a label-path folder or a cost map npz): observed cells win."),
+    ] = None,
     overwrite: Annotated[bool, typer.Option(help="Replace an existing --out.")] = False,
 ) -> None:
-    """Make a stability cost map from a terrain map and an instability table, or from path labels."""
+    """Make a stability cost map from a terrain map and an instability table, from path labels, or from a
+    near-to-far model over sensed elevation (with path labels layered on top)."""
+    import numpy as np
+
     from stability_nav.errors import CostmapError
     from stability_nav.planners.run import build_costmap
 
@@ -115,11 +127,17 @@ def costmap_build(
         random_map_seed=random_map,
         size_m=size,
         resolution_m=resolution,
+        near2far=near2far,
+        elevation=elevation,
+        path_labels=path_labels,
         overwrite=overwrite,
     )
     h, w = cm.shape
     speeds_text = f"speeds {cm.speeds_mps.tolist()} m/s"
-    typer.echo(f"cost map {w} x {h} cells at {cm.resolution_m:g} m, {speeds_text} -> {final_path(out)}")
+    known = f", {float(np.isfinite(cm.instability).mean()):.0%} known" if near2far is not None else ""
+    observed = cm.provenance.get("observed_cells_per_level")
+    layered = f", observed cells per level {observed}" if observed is not None else ""
+    typer.echo(f"cost map {w} x {h} cells at {cm.resolution_m:g} m, {speeds_text}{known}{layered} -> {final_path(out)}")
 
 
 def register(app: typer.Typer) -> None:
