@@ -15,6 +15,8 @@ Public API (imported lazily, so ``import stability_nav.envs`` does not pull in m
 - :class:`TrialConfig`, :func:`run_trial`: field trials (:mod:`stability_nav.envs.trial`);
   :func:`record_trial`, :class:`GridSpec`, :func:`simulate_grid`: as ROS 2 bags (:mod:`stability_nav.envs.trial_bags`).
 - :class:`DriveConfig`, :func:`run_drive`: free drives (:mod:`stability_nav.envs.drives`).
+- :class:`SensedDriveConfig`, :func:`sensed_drive`: drives over a terrain map with the range sensor building an
+  elevation map (:mod:`stability_nav.envs.sensed_drive`; the sensor: :mod:`stability_nav.envs.range_sensor`).
 - :class:`RoughTerrainNavEnv`: the Gymnasium environment (:mod:`stability_nav.envs.nav_env`), registered as
   ``stability_nav/RoughTerrainNav-v0`` on import (the entry point is a string, so only ``gym.make`` loads
   MuJoCo); :func:`realise_map`, :class:`ContactSelector`: a terrain map as a world
@@ -58,6 +60,9 @@ _EXPORTS: dict[str, str] = {
     "simulate_grid": "trial_bags",
     "DriveConfig": "drives",
     "run_drive": "drives",
+    "SensedDriveConfig": "sensed_drive",
+    "SensedDrive": "sensed_drive",
+    "sensed_drive": "sensed_drive",
     "RoughTerrainNavEnv": "nav_env",
     "realise_map": "terrain_world",
     "ContactSelector": "terrain_world",

@@ -43,7 +43,7 @@ def test_every_command_is_registered_once():
             + ["label-path", "plan"]
         )
     )
-    assert sorted(groups) == sorted(set(groups)) == ["costmap", "rl"]
+    assert sorted(groups) == sorted(set(groups)) == ["costmap", "near2far", "rl"]
 
 
 @pytest.mark.parametrize(

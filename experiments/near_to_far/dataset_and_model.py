@@ -1,0 +1,290 @@
+"""Near to far: drives with the range sensor on training and held-out maps, the model, and its baselines per cell.
+
+Drives (``stability_nav.app.near2far.collect_drive``): MuJoCo drives through seeded waypoints at 0.5 / 1.0 / 1.5
+m/s on generated terrain maps (``generate_terrain_map``), the range sensor building the elevation map, every
+window labelled by the shipped stability estimator and paired with the elevation sensed ahead of it. Splits:
+
+* ``train``: ``--train-maps`` map seeds (0, 1, ...), the four built-in classes in the class mixes of :data:`MIXES`
+  (cycled by seed), ``--drives`` drives each;
+* ``held-out maps``: ``--test-maps`` other seeds (1000, 1001, ...), the same classes and mixes;
+* ``unseen terrain``: ``--unseen-maps`` seeds (2000, ...) whose rough core is a terrain file never trained on
+  (``--unseen-terrain``, default ``experiments/terrains/rock.yaml``).
+
+The near-to-far model is trained on ``train`` only; so are the baselines: the constant (mean training label),
+the roughness of the patch (std about its plane) through an isotonic map per speed level, and two class-table
+oracles that know each cell's true terrain class, which no other predictor sees: the planner's shipped table
+(``planners/tables/provisional.json``: the estimator's mean prediction on straight constant-speed trials,
+interpolated at the window's speed) and the mean training label per (class, speed level). Oracles have no value
+for a class they lack (the unseen terrain). Every split gets MSE, R^2, Spearman and the AUROC of cells above
+the planner's threshold (``stability_nav.planners.DEFAULT_THRESHOLD``) per cell (window-centre cell at its speed).
+It also times ``predict_grid`` on a 100 m x 100 m map at 0.1 m.
+
+    MUJOCO_GL=egl python experiments/near_to_far/dataset_and_model.py            # slow: the full size
+    MUJOCO_GL=egl python experiments/near_to_far/dataset_and_model.py --train-maps 2 --test-maps 1 \\
+        --unseen-maps 1 --size 12 --duration 15 --epochs 5 --out /tmp/n2f_tiny  # about two minutes
+
+Writes ``results.md`` and ``results.json`` into ``--out`` (default: beside this file).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import platform
+import sys
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from stability_nav.app.near2far import MapRecipe, collect_drive
+from stability_nav.envs.sensed_drive import SensedDriveConfig
+from stability_nav.estimator.near2far.evaluate import ConstantPrior, RoughnessPrior, cell_metrics
+from stability_nav.estimator.near2far.samples import Near2FarSamples, PairConfig, concat_samples
+from stability_nav.estimator.near2far.train import Near2FarConfig, fit_near2far
+from stability_nav.estimator.path_labels.rasterise import speed_level_index
+from stability_nav.estimator.regression_metrics import format_markdown
+from stability_nav.io.jsonio import to_jsonable
+from stability_nav.parallel import run_tasks
+from stability_nav.planners import DEFAULT_THRESHOLD
+
+HERE = Path(__file__).resolve().parent
+REPO = HERE.parents[1]
+
+#: Class mixes of generated maps: (rough core, rough rim), (smooth background, paving); cycled by map seed.
+MIXES: tuple[tuple[tuple[str, str], tuple[str, str]], ...] = (
+    (("dirt_rocks", "dirt"), ("grass", "pavement")),
+    (("dirt_rocks", "grass"), ("pavement", "dirt")),
+    (("dirt", "dirt_rocks"), ("grass", "pavement")),
+    (("dirt_rocks", "pavement"), ("dirt", "grass")),
+)
+
+SPEEDS_MPS = (0.5, 1.0, 1.5)
+SPLITS = ("train", "held-out maps", "unseen terrain")
+
+
+@dataclass(frozen=True)
+class DriveTask:
+    """One drive: its split, map and drive settings (picklable for the worker pool)."""
+
+    split: str
+    recipe: MapRecipe
+    drive: SensedDriveConfig
+    pair: PairConfig
+
+    def __str__(self) -> str:
+        return f"{self.split} map {self.recipe.seed} drive {self.drive.seed}"
+
+
+def drive_task(task: DriveTask):
+    """Drive, label and pair one task (a worker's job): ``(samples, drive summary, sensed elevation grid)``."""
+    from stability_nav.estimator.path_labels.table import DriveLabeller
+
+    samples, drive = collect_drive(task.recipe.build(), task.drive, DriveLabeller("default"), task.pair)
+    return samples, {**drive.summary(), "split": task.split, "pairs": len(samples)}, drive.elevation
+
+
+def make_tasks(args) -> list[DriveTask]:
+    """Every drive of the study, split by split."""
+    pair = PairConfig()
+    seeds = {
+        "train": list(range(args.train_maps)),
+        "held-out maps": list(range(1000, 1000 + args.test_maps)),
+        "unseen terrain": list(range(2000, 2000 + args.unseen_maps)),
+    }
+    tasks = []
+    for split, map_seeds in seeds.items():
+        for s in map_seeds:
+            rough, smooth = MIXES[s % len(MIXES)]
+            if split == "unseen terrain":
+                rough, smooth = (str(args.unseen_terrain), "dirt"), ("grass", "pavement")
+            recipe = MapRecipe(s, args.size, 0.1, rough, smooth)
+            for j in range(args.drives):
+                cfg = SensedDriveConfig(duration_s=args.duration, seed=1000 * s + j, speeds_mps=SPEEDS_MPS)
+                tasks.append(DriveTask(split, recipe, cfg, pair))
+    return tasks
+
+
+def class_names(samples: Near2FarSamples, tasks: list[DriveTask]) -> np.ndarray:
+    """(N,) true terrain class name under each sample (for the oracles only; no model input holds it)."""
+    out = np.empty(len(samples), dtype=object)
+    drive = samples.columns["drive"]
+    for i in np.unique(drive):
+        tmap = tasks[int(i)].recipe.build()
+        sel = drive == i
+        idx = tmap.class_at(samples.columns["x"][sel], samples.columns["y"][sel])
+        out[sel] = np.array(tmap.class_names, dtype=object)[idx]
+    return out
+
+
+def table_oracle(names: np.ndarray, speed: np.ndarray) -> np.ndarray:
+    """The planner's shipped per-class table at each sample's class, interpolated at its speed (NaN: no row)."""
+    from stability_nav.planners.table import provisional_table
+
+    table = provisional_table()
+    out = np.full(len(names), np.nan)
+    for c in set(names) & set(table.classes):
+        sel = names == c
+        out[sel] = np.interp(speed[sel], table.speeds_mps, table.instability[table.classes.index(c)])
+    return out
+
+
+def class_means(train_names, train: Near2FarSamples, names, samples: Near2FarSamples) -> np.ndarray:
+    """Mean training label per (class, speed level), looked up for ``samples`` (NaN: a class training lacks)."""
+    lt, ls = speed_level_index(train.speed, SPEEDS_MPS), speed_level_index(samples.speed, SPEEDS_MPS)
+    out = np.full(len(samples), np.nan)
+    for c in set(train_names):
+        for k in range(len(SPEEDS_MPS)):
+            ref = (train_names == c) & (lt == k)
+            if ref.any():
+                out[(names == c) & (ls == k)] = float(train.label[ref].mean())
+    return out
+
+
+def evaluate(model, splits: dict[str, Near2FarSamples], names: dict[str, np.ndarray]) -> list[dict]:
+    """Rows of the results table: every predictor on every split."""
+    train = splits["train"]
+    constant, rough = ConstantPrior().fit(train), RoughnessPrior(SPEEDS_MPS).fit(train)
+    rows = []
+    for split, s in splits.items():
+        if len(s) == 0:
+            continue
+        preds = {
+            "constant": constant.predict(s),
+            "roughness + isotonic": rough.predict(s),
+            "near-to-far model": model.predict(s.elevation, s.speed),
+            "oracle: shipped class table": table_oracle(names[split], s.speed),
+            "oracle: class x speed means (train)": class_means(names["train"], train, names[split], s),
+        }
+        for name, p in preds.items():
+            m = cell_metrics(s.label, p, DEFAULT_THRESHOLD)
+            rows.append({"split": split, "predictor": name, **m})
+    return rows
+
+
+def time_predict_grid(model, elevation) -> dict:
+    """Wall time of ``predict_grid`` at the three levels on a 1000 x 1000 map (a sensed map tiled)."""
+    from stability_nav.grid import Grid
+
+    e = elevation.layers["elevation"]
+    reps = (int(np.ceil(1000 / e.shape[0])), int(np.ceil(1000 / e.shape[1])))
+    big = Grid(0.1, (0.0, 0.0), {"elevation": np.tile(e, reps)[:1000, :1000]})
+    t0 = time.perf_counter()
+    pred = model.predict_grid(big, SPEEDS_MPS)
+    return {
+        "cells": 1_000_000,
+        "map_m": 100.0,
+        "levels": len(SPEEDS_MPS),
+        "wall_s": time.perf_counter() - t0,
+        "known_share": float(np.isfinite(pred.layers["instability_0"]).mean()),
+    }
+
+
+def collect(tasks: list[DriveTask], jobs: int):
+    """``(samples per drive, drive summaries, the elevation map of the first held-out drive)``."""
+    results = run_tasks(drive_task, tasks, jobs=jobs, desc="drives", unit="drive", catch=())
+    held_out = next((r.value[2] for r in results if r.task.split != "train"), results[0].value[2])
+    return [r.value[0] for r in results], [r.value[1] for r in results], held_out
+
+
+def page(rows: list[dict], info: dict) -> str:
+    """The results page."""
+    d = info["drives"]
+    lines = [
+        "# Near to far: the model against its baselines, per cell",
+        "",
+        f"Command: `{info['command']}`",
+        "",
+        f"{d['count']} drives of {info['args']['duration']:g} s on {info['args']['size']:g} m maps "
+        f"({d['pairs']} pairs of {d['windows']} windows; left out: {d['dropped']}); "
+        f"{d['wall_s_mean']:.1f} s per drive ({d['real_time_factor']:.1f}x real time), {info['jobs']} job(s).",
+        f"Threshold of the AUROC: {DEFAULT_THRESHOLD} (the planner's default).",
+        "",
+        format_markdown(rows, digits=3),
+        "",
+        f"`predict_grid` on a 100 m x 100 m map at 0.1 m (10^6 cells), 3 speed levels: "
+        f"{info['predict_grid']['wall_s']:.2f} s.",
+        "",
+        f"The default study ({info['full_size_estimate']['drives']} drives of {parse([]).duration:g} s on "
+        f"{parse([]).size:g} m maps) at this run's rate: about "
+        f"{info['full_size_estimate']['wall_s_one_job'] / 60:.0f} min of drives on one job, plus training.",
+        "",
+    ]
+    return "\n".join(lines)
+
+
+def summarise(drives: list[dict], samples: list[Near2FarSamples], wall_s: float) -> dict:
+    windows = sum(s.meta["drives"][0]["windows"] for s in samples)
+    dropped = {k: sum(s.meta["dropped"][k] for s in samples) for k in samples[0].meta["dropped"]}
+    drive_s = sum(d["drive_s"] for d in drives)
+    sim_s = sum(d["wall_s"] + d["label_s"] for d in drives)
+    return {
+        "count": len(drives),
+        "windows": windows,
+        "pairs": int(sum(len(s) for s in samples)),
+        "dropped": dropped,
+        "wall_s_mean": sim_s / len(drives),
+        "real_time_factor": drive_s / sim_s,
+        "collect_wall_s": wall_s,
+        "per_drive": drives,
+    }
+
+
+def parse(argv=None) -> argparse.Namespace:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("--train-maps", type=int, default=12, help="training map seeds 0..N-1")
+    ap.add_argument("--test-maps", type=int, default=4, help="held-out map seeds 1000..")
+    ap.add_argument("--unseen-maps", type=int, default=2, help="maps with the unseen terrain, seeds 2000..")
+    ap.add_argument("--unseen-terrain", type=Path, default=REPO / "experiments" / "terrains" / "rock.yaml")
+    ap.add_argument("--drives", type=int, default=2, help="drives per map")
+    ap.add_argument("--size", type=float, default=30.0, help="map side (m)")
+    ap.add_argument("--duration", type=float, default=120.0, help="drive duration (s)")
+    ap.add_argument("--epochs", type=int, default=40)
+    ap.add_argument("--seed", type=int, default=0, help="training seed")
+    ap.add_argument("--jobs", type=int, default=1, help="drives in parallel (worker processes)")
+    ap.add_argument("--out", type=Path, default=HERE)
+    return ap.parse_args(argv)
+
+
+def main(argv=None) -> int:
+    args = parse(argv)
+    tasks = make_tasks(args)
+    t0 = time.perf_counter()
+    parts, drives, held_out = collect(tasks, args.jobs)
+    collect_s = time.perf_counter() - t0
+    all_samples = concat_samples(parts)
+    split_of = np.array([t.split for t in tasks])[all_samples.columns["drive"]]
+    splits = {s: all_samples.subset(split_of == s) for s in SPLITS}
+    model = fit_near2far(splits["train"], Near2FarConfig(epochs=args.epochs, seed=args.seed))
+    names = {s: class_names(splits[s], tasks) for s in SPLITS}
+    rows = evaluate(model, splits, names)
+    info = {
+        "command": " ".join(["python", "experiments/near_to_far/dataset_and_model.py", *(argv or sys.argv[1:])]),
+        "args": {k: str(v) if isinstance(v, Path) else v for k, v in vars(args).items()},
+        "jobs": args.jobs,
+        "drives": summarise(drives, parts, collect_s),
+        "training": {k: model.training[k] for k in ("epochs", "final_loss", "train_s", "loss_history")},
+        "predict_grid": time_predict_grid(model, held_out),
+        "full_size_estimate": full_size_estimate(parse([]), drives),
+        "machine": platform.platform(),
+        "threshold": DEFAULT_THRESHOLD,
+    }
+    args.out.mkdir(parents=True, exist_ok=True)
+    (args.out / "results.json").write_text(json.dumps(to_jsonable({"rows": rows, **info}, nan="null"), indent=1))
+    text = page(rows, info)
+    (args.out / "results.md").write_text(text)
+    print(text)
+    return 0
+
+
+def full_size_estimate(defaults: argparse.Namespace, drives: list[dict]) -> dict:
+    """Drive time of the default study and its wall time at the measured drives' rate (one job)."""
+    n = (defaults.train_maps + defaults.test_maps + defaults.unseen_maps) * defaults.drives
+    drive_s = n * defaults.duration
+    rate = sum(d["drive_s"] for d in drives) / sum(d["wall_s"] + d["label_s"] for d in drives)
+    return {"drives": n, "drive_s": drive_s, "wall_s_one_job": drive_s / rate}
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
