@@ -8,8 +8,10 @@ its absolute height, so a patch and the same patch lifted by a metre give the sa
 enters the head as ``v / 1.5`` and its square.
 
 Network (:class:`Near2FarNet`): valid (unpadded) 3 x 3 convolutions with dilations 1, 1, 2, 2 and a last
-convolution over what remains, ``channels`` wide with ELU, shrink the ``(P - 1)`` square to one cell; a 1 x 1
-head (``hidden`` units, ELU, sigmoid) adds the speed. Being fully convolutional, the same weights slide over a
+convolution over what remains, ``channels`` wide with ELU, shrink the ``(P - 1)`` square to one cell; beside them
+two patch statistics, ``log(1 + mean squared slope)`` along x and along y over the patch's sensed pairs (an
+average pool, so a roughness measure the network need not learn); a 1 x 1 head (``hidden`` units, ELU, sigmoid)
+adds the speed. Being fully convolutional, the same weights slide over a
 whole map: :meth:`Near2FarModel.predict_grid` pads the elevation map by ``P // 2`` NaN cells, computes the
 channels once and runs the trunk in row tiles, then the head once per speed level, with the same numbers as
 :meth:`Near2FarModel.predict` on each cell's patch. A cell whose patch has fewer than ``min_known_fraction``
@@ -55,6 +57,9 @@ SPEED_SCALE_MPS = 1.5
 
 #: Channels of :func:`patch_channels`.
 N_CHANNELS = 5
+
+#: Patch statistics the head sees beside the convolutions: the log mean squared slope along x and along y.
+N_STATS = 2
 
 #: Layer name of speed level ``k`` in :meth:`Near2FarModel.predict_grid`'s grid.
 LAYER = "instability_{k}"
@@ -134,8 +139,17 @@ class Near2FarNet(nn.Module):
             layers += [nn.Conv2d(c_in, channels, k, dilation=d), nn.ELU()]
             c_in, size = channels, size - span
         layers += [nn.Conv2d(c_in, channels, size), nn.ELU()]
-        self.trunk = nn.Sequential(*layers)
-        self.head = nn.Sequential(nn.Conv2d(channels + 2, hidden, 1), nn.ELU(), nn.Conv2d(hidden, 1, 1))
+        self.convs = nn.Sequential(*layers)
+        self.pool = nn.AvgPool2d(self.patch_cells - 1, stride=1)
+        self.head = nn.Sequential(nn.Conv2d(channels + N_STATS + 2, hidden, 1), nn.ELU(), nn.Conv2d(hidden, 1, 1))
+
+    def trunk(self, channels: torch.Tensor) -> torch.Tensor:
+        """``(B, C + 2, h, w)`` features of patch channels ``(B, 5, h + P - 2, w + P - 2)``: the convolutions' and the
+        log mean squared slope along x and along y over each patch's sensed pairs."""
+        gx, gy, kx, ky = channels[:, 0:1], channels[:, 1:2], channels[:, 2:3], channels[:, 3:4]
+        sx = self.pool(gx * gx) / (self.pool(kx) + 1e-6)
+        sy = self.pool(gy * gy) / (self.pool(ky) + 1e-6)
+        return torch.cat([self.convs(channels), torch.log1p(sx), torch.log1p(sy)], dim=1)
 
     def config(self) -> dict:
         return {"patch_cells": self.patch_cells, "channels": self.channels, "hidden": self.hidden}

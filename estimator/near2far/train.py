@@ -51,7 +51,7 @@ class Near2FarConfig:
 
     channels: int = 16
     hidden: int = 32
-    epochs: int = 40
+    epochs: int = 60
     batch_size: int = 64
     lr: float = 3e-3
     weight_decay: float = 1e-4

@@ -240,7 +240,7 @@ def parse(argv=None) -> argparse.Namespace:
     ap.add_argument("--drives", type=int, default=2, help="drives per map")
     ap.add_argument("--size", type=float, default=30.0, help="map side (m)")
     ap.add_argument("--duration", type=float, default=120.0, help="drive duration (s)")
-    ap.add_argument("--epochs", type=int, default=40)
+    ap.add_argument("--epochs", type=int, default=60)
     ap.add_argument("--seed", type=int, default=0, help="training seed")
     ap.add_argument("--jobs", type=int, default=1, help="drives in parallel (worker processes)")
     ap.add_argument("--out", type=Path, default=HERE)

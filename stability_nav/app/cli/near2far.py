@@ -117,7 +117,7 @@ def _card_file(out: Path, params: dict) -> list[Path]:
 def train(
     data: Annotated[list[Path], typer.Option(help="samples.npz or a collect folder (repeat for several).")],
     out: Annotated[Path, typer.Option(help="Checkpoint to write (.pt); its model card goes beside it (.md).")],
-    epochs: Annotated[int, ranged("epochs", "Passes over the samples.")] = 40,
+    epochs: Annotated[int, ranged("epochs", "Passes over the samples.")] = 60,
     batch_size: Annotated[int, ranged("batch_size", "Samples per mini-batch.")] = 64,
     lr: Annotated[float, ranged("lr", "Adam learning rate.")] = 3e-3,
     seed: Annotated[int, ranged("seed", "Seeds the initial weights, the order and the augmentation.")] = 0,
