@@ -140,7 +140,8 @@ class Near2FarNet(nn.Module):
             c_in, size = channels, size - span
         layers += [nn.Conv2d(c_in, channels, size), nn.ELU()]
         self.convs = nn.Sequential(*layers)
-        self.pool = nn.AvgPool2d(self.patch_cells - 1, stride=1)
+        side = self.patch_cells - 1  # the patch mean as two passes of a separable box filter
+        self.pool = nn.Sequential(nn.AvgPool2d((side, 1), stride=1), nn.AvgPool2d((1, side), stride=1))
         self.head = nn.Sequential(nn.Conv2d(channels + N_STATS + 2, hidden, 1), nn.ELU(), nn.Conv2d(hidden, 1, 1))
 
     def trunk(self, channels: torch.Tensor) -> torch.Tensor:
