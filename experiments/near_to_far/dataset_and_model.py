@@ -21,9 +21,10 @@ It also times ``predict_grid`` on a 100 m x 100 m map at 0.1 m.
 
     MUJOCO_GL=egl python experiments/near_to_far/dataset_and_model.py            # slow: the full size
     MUJOCO_GL=egl python experiments/near_to_far/dataset_and_model.py --train-maps 2 --test-maps 1 \\
-        --unseen-maps 1 --size 12 --duration 15 --epochs 5 --out /tmp/n2f_tiny  # about two minutes
+        --unseen-maps 1 --drives 1 --size 12 --duration 15 --epochs 5 --out /tmp/n2f_tiny  # under a minute
 
-Writes ``results.md`` and ``results.json`` into ``--out`` (default: beside this file).
+Writes ``results.md`` and ``results.json`` into ``--out`` (default: beside this file); earlier ones are replaced
+only with ``--overwrite`` (checked before any drive).
 """
 
 from __future__ import annotations
@@ -40,14 +41,17 @@ import numpy as np
 
 from stability_nav.app.near2far import MapRecipe, collect_drive
 from stability_nav.envs.sensed_drive import SensedDriveConfig
+from stability_nav.errors import StabilityNavError
 from stability_nav.estimator.near2far.evaluate import ConstantPrior, RoughnessPrior, cell_metrics
 from stability_nav.estimator.near2far.samples import Near2FarSamples, PairConfig, concat_samples
 from stability_nav.estimator.near2far.train import Near2FarConfig, fit_near2far
 from stability_nav.estimator.path_labels.rasterise import speed_level_index
 from stability_nav.estimator.regression_metrics import format_markdown
 from stability_nav.io.jsonio import to_jsonable
+from stability_nav.io.outputs import staged_output
 from stability_nav.parallel import run_tasks
 from stability_nav.planners import DEFAULT_THRESHOLD
+from stability_nav.provenance import pin_warning, software_versions
 
 HERE = Path(__file__).resolve().parent
 REPO = HERE.parents[1]
@@ -62,6 +66,9 @@ MIXES: tuple[tuple[tuple[str, str], tuple[str, str]], ...] = (
 
 SPEEDS_MPS = (0.5, 1.0, 1.5)
 SPLITS = ("train", "held-out maps", "unseen terrain")
+
+#: What the study writes into ``--out`` (refused, before any work, where they exist without ``--overwrite``).
+RESULT_FILES = ("results.md", "results.json")
 
 
 @dataclass(frozen=True)
@@ -244,11 +251,27 @@ def parse(argv=None) -> argparse.Namespace:
     ap.add_argument("--seed", type=int, default=0, help="training seed")
     ap.add_argument("--jobs", type=int, default=1, help="drives in parallel (worker processes)")
     ap.add_argument("--out", type=Path, default=HERE)
+    ap.add_argument("--overwrite", action="store_true", help="replace results.md and results.json in --out")
     return ap.parse_args(argv)
 
 
 def main(argv=None) -> int:
     args = parse(argv)
+    if warning := pin_warning(REPO / "constraints.txt"):
+        print(warning, file=sys.stderr)
+    results = [args.out / n for n in RESULT_FILES]
+    try:
+        with staged_output(args.out, kind="dir", overwrite=args.overwrite, results=results) as out:
+            text = run(args, out, argv)
+    except StabilityNavError as err:
+        print(f"ERROR: {err}", file=sys.stderr)
+        return 2
+    print(text)
+    return 0
+
+
+def run(args: argparse.Namespace, out: Path, argv) -> str:
+    """The study; writes ``results.json`` and ``results.md`` into ``out`` and returns the page."""
     tasks = make_tasks(args)
     t0 = time.perf_counter()
     parts, drives, held_out = collect(tasks, args.jobs)
@@ -268,14 +291,13 @@ def main(argv=None) -> int:
         "predict_grid": time_predict_grid(model, held_out),
         "full_size_estimate": full_size_estimate(parse([]), drives),
         "machine": platform.platform(),
+        "software": software_versions(),
         "threshold": DEFAULT_THRESHOLD,
     }
-    args.out.mkdir(parents=True, exist_ok=True)
-    (args.out / "results.json").write_text(json.dumps(to_jsonable({"rows": rows, **info}, nan="null"), indent=1))
+    (out / "results.json").write_text(json.dumps(to_jsonable({"rows": rows, **info}, nan="null"), indent=1) + "\n")
     text = page(rows, info)
-    (args.out / "results.md").write_text(text)
-    print(text)
-    return 0
+    (out / "results.md").write_text(text)
+    return text
 
 
 def full_size_estimate(defaults: argparse.Namespace, drives: list[dict]) -> dict:

@@ -1,0 +1,68 @@
+"""The near-to-far study's splits, its class-table oracles and its refusal to replace results without --overwrite
+(the drives themselves are covered by tests/envs and tests/estimator; the study runs end to end at a tiny size
+in a few tens of seconds, too long for here)."""
+
+from __future__ import annotations
+
+import importlib.util
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+SCRIPT = Path(__file__).resolve().parents[2] / "experiments" / "near_to_far" / "dataset_and_model.py"
+
+
+def _study():
+    name = "near_to_far_study_under_test"
+    if name not in sys.modules:
+        spec = importlib.util.spec_from_file_location(name, SCRIPT)
+        sys.modules[name] = importlib.util.module_from_spec(spec)
+        spec.loader.exec_module(sys.modules[name])
+    return sys.modules[name]
+
+
+def test_splits_seeds_and_the_unseen_terrain():
+    study = _study()
+    args = study.parse(["--train-maps", "3", "--test-maps", "2", "--unseen-maps", "1", "--drives", "2"])
+    tasks = study.make_tasks(args)
+    by = {s: [t for t in tasks if t.split == s] for s in study.SPLITS}
+    assert [len(by[s]) for s in study.SPLITS] == [6, 4, 2]
+    assert {t.recipe.seed for t in by["train"]} == {0, 1, 2} and {t.recipe.seed for t in by["held-out maps"]} == {
+        1000,
+        1001,
+    }
+    assert len({t.drive.seed for t in tasks}) == len(tasks)  # every drive its own seed
+    train_classes = {c for t in by["train"] + by["held-out maps"] for c in (*t.recipe.rough, *t.recipe.smooth)}
+    assert train_classes == {"pavement", "grass", "dirt", "dirt_rocks"}
+    unseen = by["unseen terrain"][0].recipe
+    assert Path(unseen.rough[0]).name == "rock.yaml" and "rock" in unseen.build().class_names
+
+
+def test_oracles_know_the_classes_they_were_given():
+    from stability_nav.estimator.near2far.samples import COLUMNS, Near2FarSamples
+    from stability_nav.planners.table import provisional_table
+
+    study = _study()
+    names = np.array(["dirt_rocks", "grass", "rock"], dtype=object)
+    speed = np.array([1.0, 0.75, 1.0])
+    table = provisional_table()
+    got = study.table_oracle(names, speed)
+    assert got[0] == pytest.approx(table.instability[table.classes.index("dirt_rocks"), 3])  # 1.0 m/s column
+    assert table.speeds_mps[3] == 1.0 and np.isnan(got[2])  # no row for a terrain the table lacks
+    cols = {k: np.zeros(4) for k in COLUMNS}
+    cols["speed"], cols["label"] = np.array([0.5, 0.5, 1.5, 0.5]), np.array([0.1, 0.3, 0.4, 0.05])
+    train = Near2FarSamples(np.zeros((4, 5, 5), np.float32), cols, 0.1)
+    train_names = np.array(["dirt", "dirt", "dirt", "grass"], dtype=object)
+    means = study.class_means(train_names, train, names[[0, 1]], train.subset(np.array([0, 3])))
+    assert np.isnan(means[0]) and means[1] == pytest.approx(0.05)  # no dirt_rocks in training; grass at 0.5
+
+
+def test_earlier_results_need_overwrite_before_any_drive(tmp_path, capsys):
+    (tmp_path / "results.md").write_text("earlier\n")
+    assert _study().main(["--out", str(tmp_path), "--train-maps", "1"]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert err[-1].startswith("ERROR: ") and "--overwrite" in err[-1]
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["results.md"]
+    assert (tmp_path / "results.md").read_text() == "earlier\n"
