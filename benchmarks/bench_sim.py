@@ -1,10 +1,11 @@
-"""Benchmark of the simulated field trials (issue: simulated field trials).
+"""Benchmark of the simulated field trials.
 
 Measures, in one run on this machine:
 1. Physics throughput of a trial (sensors, controller, no camera) against raw ``mj_step`` of the same model
    for the same number of steps (ratio), and the real-time factor.
 2. Recording throughput with the camera on, writing the mcap bag (a short trial: dirt, 1.5 m/s, marker
-   ``--marker-distance`` m ahead), at 424x240 and 640x480, each in a fresh process (its first trial, which
+   ``--marker-distance`` m ahead), at 424x240 and 640x480, and a curved 640x480 trial (the default training grid's
+   slalom at 1.0 m/s, its board placed to stay in view), each in a fresh process (its first trial, which
    pays for the GL context, and the next run of the cell, as a grid worker records it): real-time factor (sim s
    per wall s, and per CPU s of the process, all threads), the raw ``mj_step`` real-time factor of the same
    model and steps measured in the same process (the baseline), and peak resident memory.
@@ -35,6 +36,7 @@ os.environ.setdefault("MUJOCO_GL", "egl")
 import mujoco
 import numpy as np
 
+from stability_nav.envs.paths import CURVED_GRID
 from stability_nav.envs.sim import MemorySink
 from stability_nav.envs.trial import PAPER_SPEEDS_MPS, TrialConfig, run_trial
 from stability_nav.envs.trial_bags import record_trial
@@ -82,23 +84,30 @@ def _cpu_s() -> float:
     return r.ru_utime + r.ru_stime
 
 
-def _row_name(width: int, height: int, exposure_s: float) -> str:
-    return f"{width}x{height}" + (f", {exposure_s * 1e3:.1f} ms exposure" if exposure_s else "")
+#: The curved row's path (a slalom of the default training grid, its board placed to stay in view) and speed (m/s).
+CURVED_PATH = CURVED_GRID[6]
+CURVED_SPEED_MPS = 1.0
 
 
-def _record(args: tuple[int, int, float, float]) -> list[dict]:
+def _row_name(width: int, height: int, exposure_s: float, curved: bool = False) -> str:
+    name = f"{width}x{height}" + (f", {exposure_s * 1e3:.1f} ms exposure" if exposure_s else "")
+    return name + (f", {CURVED_PATH.tag} at {CURVED_SPEED_MPS:g} m/s with its board" if curved else "")
+
+
+def _record(args: tuple[int, int, float, float, bool]) -> list[dict]:
     """The trial in this (fresh) process, then the next run of the same cell (what a grid worker sees next)."""
     return [_record_one(args, run, "first trial of the process" if run == 0 else "next trial") for run in (0, 1)]
 
 
-def _record_one(args: tuple[int, int, float, float], run: int, what: str) -> dict:
-    width, height, distance, exposure_s = args
+def _record_one(args: tuple[int, int, float, float, bool], run: int, what: str) -> dict:
+    width, height, distance, exposure_s, curved = args
     cfg = TrialConfig(
         terrain=TERRAIN_CLASSES["dirt"],
-        speed_mps=1.5,
+        speed_mps=CURVED_SPEED_MPS if curved else 1.5,
         run=run,
         marker=MarkerSpec(distance_m=distance),
         camera=CameraSpec(width=width, height=height, exposure_s=exposure_s),
+        **({"path": CURVED_PATH} if curved else {}),
     )
     with tempfile.TemporaryDirectory() as tmp:
         t0, c0 = time.perf_counter(), _cpu_s()
@@ -108,7 +117,7 @@ def _record_one(args: tuple[int, int, float, float], run: int, what: str) -> dic
     rss_mb = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
     raw = _raw_steps(cfg, int(round((summary.duration_s + cfg.settle_s) * 600)))
     return {
-        "res": f"{_row_name(width, height, exposure_s)} ({what})",
+        "res": f"{_row_name(width, height, exposure_s, curved)} ({what})",
         "sim_s": summary.duration_s,
         "wall_s": wall,
         "cpu_s": cpu,
@@ -125,15 +134,16 @@ def recording_throughput(distance: float, rounds: int = 3) -> list[dict]:
     """Each row's median over ``rounds`` rounds (the row groups' order rotated each round, so a burst of load
     on the shared cores does not land on one row), with the range of its wall RTF."""
     ctx = mp.get_context("spawn")
-    # sharp frames at both sizes, then 640x480 with the longest exposure of a 60 Hz camera (frames blurred)
-    groups = [(424, 240, 0.0), (640, 480, 0.0), (640, 480, 1 / 60)]
+    # sharp frames at both sizes, 640x480 with the longest exposure of a 60 Hz camera (frames blurred), and that
+    # camera on a curved trial (the default training grid's slalom, the board placed to stay in view)
+    groups = [(424, 240, 0.0, False), (640, 480, 0.0, False), (640, 480, 1 / 60, False), (640, 480, 1 / 60, True)]
     runs: dict[str, list[dict]] = {}
     for k in range(rounds):
         for g in groups[k % len(groups) :] + groups[: k % len(groups)]:
             with ctx.Pool(1) as pool:  # a fresh process each, so peak memory is per trial
-                for r in pool.apply(_record, ((*g[:2], distance, g[2]),)):
+                for r in pool.apply(_record, ((*g[:2], distance, *g[2:]),)):
                     runs.setdefault(r["res"], []).append(r)
-    order = [_row_name(w, h, e) for w, h, e in groups]
+    order = [_row_name(*g) for g in groups]
     out = []
     for res in sorted(runs, key=lambda r: (order.index(r.split(" (")[0]), r)):
         rs = runs[res]
@@ -237,8 +247,9 @@ def report(phys: dict, rec: list[dict], frame: dict, vib: list[dict] | str, runs
         f"| {phys['sim_s']:.1f} | {phys['steps']} | {phys['wall_trial_s']:.2f} | {phys['wall_raw_s']:.2f} | "
         f"{phys['ratio']:.2f} | {phys['rtf_trial']:.1f} | {phys['rtf_raw']:.1f} |",
         "",
-        "## 2. Recording throughput (dirt, 1.5 m/s, camera on, mcap bag written; a fresh process per row group, "
-        "two trials in it; the exposure rows blur each frame by the camera's rotation, `CameraSpec.exposure_s`)",
+        "## 2. Recording throughput (dirt, 1.5 m/s straight toward the marker, or the curved row's slalom at "
+        "1.0 m/s; camera on, mcap bag written; a fresh process per row group, two trials in it; the exposure rows "
+        "blur each frame by the camera's rotation, `CameraSpec.exposure_s`)",
         "",
         "RTF = simulated s per s. Baseline: raw `mj_step` RTF of the same model and steps in the same process.",
         "",

@@ -8,9 +8,9 @@ Stages (each reuses what ``--work`` already holds from the very same inputs):
 1. **simulate** four grids of ROS 2 bags (:func:`~stability_nav.envs.trial_bags.simulate_grid`, ``resume``):
    the paper's straight grid (4 classes x 0.5 / 1.0 / 1.5 m/s x ``--runs`` runs, seed 0), the curved grid
    (:data:`~stability_nav.envs.paths.CURVED_GRID`: arcs up to 0.5 rad/s, S-curves, slaloms, speed steps; the same
-   cells x ``--curved-runs``, seed 0), and two test grids on grid seed 1 (other terrain realisations): every curved
-   path once per cell on the four classes and on the terrain files ``gravel`` and ``rock`` (never trained on),
-   and straight trials on the terrain files (``--test-runs`` per cell);
+   cells x ``--curved-runs``, seed 0), and two test grids on grid seed 1 (other terrain realisations): four curved
+   paths (:data:`TEST_PATHS`) once per cell on the four classes and on the terrain files ``gravel`` and ``rock``
+   (never trained on), and straight trials on the terrain files (``--test-runs`` per cell);
 2. **dataset**: every bag labelled with the steering-compensated C3
    (:mod:`~stability_nav.estimator.labels.compensation`) through the one dataset pipeline; C3_max is the training
    grids' largest C3, the test sets are normalised by it;
@@ -64,6 +64,8 @@ from stability_nav.terrain import TERRAIN_CLASSES, load_terrain
 HERE = Path(__file__).resolve().parent
 REPO = HERE.parents[1]
 UNSEEN_FILES = ("experiments/terrains/gravel.yaml", "experiments/terrains/rock.yaml")
+#: The curved paths of the test grid (one arc each way, an S-curve, a slalom of :data:`CURVED_GRID`).
+TEST_PATHS = (CURVED_GRID[1], CURVED_GRID[3], CURVED_GRID[4], CURVED_GRID[6])
 #: Index of gyro z in a window (``spec.channels``).
 GYRO_Z = WINDOW_SPEC.channels.index("gyro_z")
 #: Windows whose |mean gyro z| reaches this (rad/s) count as turning in the label comparison.
@@ -91,7 +93,7 @@ def grids(args: argparse.Namespace) -> Grids:
     return Grids(
         straight=GridSpec(terrains=classes, speeds_mps=speeds, runs=args.runs, seed=0),
         curved=GridSpec(terrains=classes, speeds_mps=speeds, runs=args.curved_runs, seed=0, paths=CURVED_GRID),
-        test_curved=GridSpec(terrains=classes + files, speeds_mps=speeds, runs=1, seed=1, paths=CURVED_GRID),
+        test_curved=GridSpec(terrains=classes + files, speeds_mps=speeds, runs=1, seed=1, paths=TEST_PATHS),
         test_straight=GridSpec(terrains=files, speeds_mps=speeds, runs=args.test_runs, seed=1),
     )
 
@@ -330,7 +332,8 @@ def markdown(results: dict, command: str) -> str:
         f"({results['train']['curved_windows']} from curved trials) of the straight grid ({results['runs']} runs per "
         f"terrain x speed) and the curved grid ({results['curved_runs']} runs of each of {len(CURVED_GRID)} paths), "
         f"grid seed 0; C3_max {results['c3_max']:.3f}; trained in {results['train']['seconds'] / 60:.0f} min. "
-        "Tests: grid seed 1 (other terrain realisations), every curved path once per cell on the four classes and "
+        "Tests: grid seed 1 (other terrain realisations), four curved paths (arcs at 0.25 and -0.5 rad/s, an S-curve, "
+        "a slalom) once per cell on the four classes and "
         "on the terrain files gravel and rock (never trained on), and straight trials on the terrain files. Labels: "
         "the steering-compensated C3 / C3_max of the training set.",
         "",
@@ -479,7 +482,7 @@ def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--work", type=Path, default=REPO / "runs" / "default")
     ap.add_argument("--runs", type=int, default=28, help="straight runs per terrain x speed")
-    ap.add_argument("--curved-runs", type=int, default=3, help="runs of each curved path per terrain x speed")
+    ap.add_argument("--curved-runs", type=int, default=2, help="runs of each curved path per terrain x speed")
     ap.add_argument("--test-runs", type=int, default=1, help="straight test runs per terrain file x speed")
     ap.add_argument("--drives", type=int, default=3, help="pretraining drives per class")
     ap.add_argument("--epochs", type=int, default=20)
