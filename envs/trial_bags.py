@@ -92,12 +92,7 @@ CAMERA_MOUNT_KEY = "camera_mount"
 def camera_mount(cfg: TrialConfig) -> dict:
     """The ``camera_mount`` record: parent frame, position (m) and ``R_body_optical`` (rows; optical frame
     x right, y down, z forward -> ``base_link``)."""
-    robot = cfg.robot
-    return {
-        "frame": "base_link",
-        "position_m": [float(x) for x in robot.camera_pos_m],
-        "R_body_optical": robot.camera_optical_to_body(),
-    }
+    return cfg.robot.camera_mount_record()
 
 
 def record_trial(

@@ -17,6 +17,12 @@ sensors in memory (:class:`~stability_nav.envs.sim.MemorySink`) and reports:
   marker centre between frames, distance-scaled by ``d_i / d_max`` of the drive, summed per window, windows with
   under 80 % of frames showing the marker get none). ``c3`` is that raw sum; ``c3_norm = c3 / C3_max`` with
   ``C3_max`` the shipped checkpoint's (the largest window C3 of its training data), i.e. the estimator's scale.
+  The recording's metadata holds the board and the camera's mounting (``camera_mount``), so a labeller may count
+  the steering-compensated C3 as well;
+* with ``sensor`` (a :class:`~stability_nav.envs.range_sensor.RangeSensorConfig`): the range sensor scanning at
+  its rate, every scan in a :class:`~stability_nav.elevation.HitLog` stamped on the recording's clock and in an
+  elevation map over the terrain map's extent and cells (:attr:`DriveResult.hits`, :attr:`DriveResult.elevation`),
+  as :func:`stability_nav.envs.sensed_drive.sensed_drive` senses.
 
 Tracking (:class:`TrackerConfig`): the robot heads for the point ``L = lookahead_m + lookahead_gain_s * v`` ahead of
 its projection on the path; the yaw rate is ``v * 2 sin(alpha) / L`` (pure pursuit), clamped to the robot's limit,
@@ -241,6 +247,10 @@ class DriveResult:
         wall_s: Wall time of the drive and its labelling (s).
         recording: The drive's sensor streams in memory (IMU, GNSS, odometry, camera frames when recorded), e.g.
             for :func:`stability_nav.estimator.path_labels.table.label_drive`; not part of :meth:`summary`.
+        labels: What ``label_fn`` returned (e.g. the drive's ``PathLabels``), None without one.
+        hits: The range scans of a drive with ``sensor``, else None.
+        elevation: Its elevation map (``elevation``, ``elevation_count``; NaN unknown) over the terrain map, else
+            None.
     """
 
     reached: bool
@@ -260,6 +270,9 @@ class DriveResult:
     seed: int
     wall_s: float = 0.0
     recording: Recording | None = field(default=None, repr=False, compare=False)
+    labels: Any = field(default=None, repr=False, compare=False)
+    hits: Any = field(default=None, repr=False, compare=False)
+    elevation: Any = field(default=None, repr=False, compare=False)
 
     def window_yaw_rate(self) -> np.ndarray:
         """(W,) mean |yaw rate| (rad/s) of each window, from the 10 Hz samples within 0.5 s of its centre."""
@@ -394,7 +407,26 @@ def _divisor(name: str, rate_hz: float, physics_hz: int) -> int:
     return int(round(n))
 
 
-def _run(sim, contacts, meter, tracker: PathTracker, cfg: TrackerConfig, max_time_s: float):
+class _Sensing:
+    """The range sensor of a drive: scans at its rate into a hit log and an elevation map of the terrain map."""
+
+    def __init__(self, model, tmap: TerrainMap, config, seed: int) -> None:
+        from stability_nav.elevation import HitLog
+        from stability_nav.envs.range_sensor import ElevationMapper, RangeSensor
+
+        rng = np.random.default_rng(np.random.SeedSequence([int(seed), 0x5E]))
+        self.sensor = RangeSensor(model, config, rng)
+        self.hits = HitLog()
+        self.mapper = ElevationMapper(tmap.origin_m, tmap.size_m, tmap.resolution_m, frame_id=tmap.frame_id)
+
+    def __call__(self, sim) -> None:
+        pts = self.sensor.scan_if_due(sim.data, sim.time_s)
+        if pts is not None:
+            self.hits.add(sim.t_ns, pts)
+            self.mapper.integrate(pts)
+
+
+def _run(sim, contacts, meter, tracker: PathTracker, cfg: TrackerConfig, max_time_s: float, sensing=None):
     """The control loop; returns (samples dict of lists, reached, time_to_goal_s, status)."""
     n_ctrl = _divisor("control_hz", cfg.control_hz, sim.steps_per_s)
     n_cont = math.gcd(n_ctrl, _divisor("contact_hz", cfg.contact_hz, sim.steps_per_s))
@@ -424,6 +456,8 @@ def _run(sim, contacts, meter, tracker: PathTracker, cfg: TrackerConfig, max_tim
             strict=True,
         ):
             rows[k].append(val)
+        if sensing is not None:
+            sensing(sim)
         if not reached and math.hypot(goal[0] - x, goal[1] - y) <= cfg.goal_radius_m:
             reached, t_goal, status = True, sim.time_s, "reached"
             stop_at = sim.time_s + sim.applied_speed_mps / cfg.robot.max_linear_accel_mps2 + 0.25
@@ -444,11 +478,30 @@ def _run(sim, contacts, meter, tracker: PathTracker, cfg: TrackerConfig, max_tim
 
 
 def _label(recording, label_fn):
-    """Windows of the drive through ``label_fn``: (t_s centre, predicted, c3, c3_norm, c3_max, note)."""
+    """Windows of the drive through ``label_fn``: (t_s centre, predicted, c3, c3_norm, c3_max, note, labels)."""
     labels = label_fn(recording)
     c = labels.columns
     t_s = (c["t_ns"] - int(recording.imu.t_ns[0])) * 1e-9
-    return t_s, c["instability"], c["c3"], c["c3_norm"], getattr(label_fn, "c3_max", None), labels.c3_note
+    return t_s, c["instability"], c["c3"], c["c3_norm"], getattr(label_fn, "c3_max", None), labels.c3_note, labels
+
+
+def _metadata(tw, camera: bool):
+    """The recording's metadata: for a camera drive the board and the camera's mounting."""
+    from stability_nav.envs.trial_bags import CAMERA_MOUNT_KEY
+    from stability_nav.io.trial_meta import MarkerPlacement, TrialMeta
+
+    if not camera:
+        return TrialMeta()
+    mk = tw.world.marker
+    return TrialMeta(
+        marker=MarkerPlacement(
+            position_m=tw.marker_position_m,
+            size_m=mk.size_m,
+            dictionary=mk.dictionary,
+            marker_id=mk.marker_id,
+        ),
+        extra={CAMERA_MOUNT_KEY: tw.world.robot.camera_mount_record()},
+    )
 
 
 def drive_plan(
@@ -461,6 +514,7 @@ def drive_plan(
     tracker: TrackerConfig | None = None,
     world=None,
     settle_s: float = 0.5,
+    sensor=None,
 ) -> DriveResult:
     """Drive a planned path on the terrain map in MuJoCo and measure time, predicted instability, C3 and physics.
 
@@ -478,6 +532,8 @@ def drive_plan(
         world: A :class:`~stability_nav.envs.terrain_world.TerrainWorld` of this map from :func:`realise_for_drive`
             (with a board if ``camera``), to reuse it across drives; None builds one.
         settle_s: Unrecorded settling at the start (s).
+        sensor: A :class:`~stability_nav.envs.range_sensor.RangeSensorConfig`: scan the ground while driving
+            (noise seeded from ``seed``; :attr:`DriveResult.hits`, :attr:`DriveResult.elevation`); None: no scans.
 
     Raises:
         PlanningError: an unsolved plan or waypoints without speed limits.
@@ -488,7 +544,6 @@ def drive_plan(
     from stability_nav.envs.physics_metrics import StabilityMeter
     from stability_nav.envs.sim import MemorySink, RobotSim
     from stability_nav.envs.terrain_world import ContactSelector
-    from stability_nav.io.trial_meta import MarkerPlacement, TrialMeta
 
     t0 = time.perf_counter()
     if not plan_result.solved:
@@ -512,30 +567,22 @@ def drive_plan(
         contacts = ContactSelector(sim.model, tw.terrain_map)
         contacts.update(sim.data)
         meter = StabilityMeter(sim.model, tw.world.robot)
+        sensing = _Sensing(sim.model, tmap, sensor, seed) if sensor is not None else None
         sim.command(0.0, 0.0)
         sim.settle(settle_s)
         planned = plan_result.time_s if math.isfinite(plan_result.time_s) else path.length_m
         max_time = cfg.max_time_s if cfg.max_time_s is not None else 2.5 * planned + 20.0
-        rows, reached, t_goal, status = _run(sim, contacts, meter, path, cfg, max_time)
+        rows, reached, t_goal, status = _run(sim, contacts, meter, path, cfg, max_time, sensing)
     finally:
         sim.close()
     samples = {k: np.asarray(v, dtype=np.float64) for k, v in rows.items()}
-    meta = TrialMeta()
-    if camera:
-        mk = tw.world.marker
-        meta = TrialMeta(
-            marker=MarkerPlacement(
-                position_m=tw.marker_position_m,
-                size_m=mk.size_m,
-                dictionary=mk.dictionary,
-                marker_id=mk.marker_id,
-            )
-        )
-    recording = sink.recording(source=f"closed-loop drive ({plan_result.planner}, seed {seed})", metadata=meta)
+    recording = sink.recording(
+        source=f"closed-loop drive ({plan_result.planner}, seed {seed})", metadata=_metadata(tw, camera)
+    )
     nan = np.zeros(0)
-    window_t, pred, c3, c3n, c3_max, note = nan, nan, nan, nan, None, "no estimator"
+    window_t, pred, c3, c3n, c3_max, note, labels = nan, nan, nan, nan, None, "no estimator", None
     if label_fn is not None:
-        window_t, pred, c3, c3n, c3_max, note = _label(recording, label_fn)
+        window_t, pred, c3, c3n, c3_max, note, labels = _label(recording, label_fn)
     xy = np.column_stack([samples["x"], samples["y"]])
     return DriveResult(
         reached=reached,
@@ -555,6 +602,9 @@ def drive_plan(
         seed=int(seed),
         wall_s=time.perf_counter() - t0,
         recording=recording,
+        labels=labels,
+        hits=None if sensing is None else sensing.hits,
+        elevation=None if sensing is None else sensing.mapper.grid(),
     )
 
 

@@ -11,10 +11,16 @@ cell's elevation is the *mean* z of the hits that fell into it (as
 ``P`` around a point covers grid rows ``r - P // 2 .. r - P // 2 + P - 1`` and the same columns around ``c``,
 with ``(r, c)`` the cell holding the point; patch row = y index, patch column = x index. Cells outside the frame
 are NaN. :func:`stability_nav.grid.cut_patches` cuts the same patches from a finished grid.
+
+:func:`merge_elevation` joins the elevation maps of several drives over one frame (each a grid with
+``elevation`` and ``elevation_count`` layers): the mean of all their hits per cell, as one mapper fed every
+drive's scans would give.
 """
 
 from __future__ import annotations
 
+import math
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -153,4 +159,49 @@ def patches_before(
     return elev.astype(np.float32), count.astype(np.float32)
 
 
-__all__ = ["HitLog", "check_patch_cells", "frame_of", "patch_cells_of", "patches_before"]
+def merge_elevation(grids: Sequence[Grid]) -> Grid:
+    """The elevation maps of several drives over one frame as one: per cell the mean z of all their hits.
+
+    Args:
+        grids: Grids with ``elevation`` (m, NaN unknown) and ``elevation_count`` (hits) layers, all of one frame
+            (cell size, origin, shape); e.g. :meth:`stability_nav.envs.range_sensor.ElevationMapper.grid` of each
+            drive on a map.
+
+    Returns:
+        A grid of that frame (the first grid's ``frame_id``): ``elevation`` the count-weighted mean (NaN where no
+        grid has a hit) and ``elevation_count`` the summed hits.
+
+    Raises:
+        ConfigError: no grid, a grid without the two layers, or grids of different frames.
+    """
+    grids = list(grids)
+    if not grids:
+        raise ConfigError("merge_elevation: no elevation map to merge; give at least one.")
+    first = grids[0]
+    total = np.zeros(first.shape, np.float64)
+    count = np.zeros(first.shape, np.float64)
+    for g in grids:
+        missing = [k for k in ("elevation", "elevation_count") if k not in g.layers]
+        if missing:
+            raise ConfigError(f"merge_elevation: an elevation map lacks layers {missing} (it has {sorted(g.layers)}).")
+        same = g.shape == first.shape and math.isclose(g.resolution_m, first.resolution_m, rel_tol=1e-9)
+        if not (same and np.allclose(g.origin_m, first.origin_m, rtol=0.0, atol=1e-9)):
+            raise ConfigError(
+                f"merge_elevation: maps of different frames ({g.shape} cells of {g.resolution_m:g} m at "
+                f"{g.origin_m} vs {first.shape} of {first.resolution_m:g} m at {first.origin_m}); map every drive "
+                "over the same extent and cell size."
+            )
+        n = np.asarray(g.layers["elevation_count"], np.float64)
+        total += np.where(n > 0, np.nan_to_num(np.asarray(g.layers["elevation"], np.float64)) * n, 0.0)
+        count += n
+    with np.errstate(invalid="ignore", divide="ignore"):
+        elev = np.where(count > 0, total / np.maximum(count, 1.0), np.nan)
+    return Grid(
+        first.resolution_m,
+        first.origin_m,
+        {"elevation": elev, "elevation_count": count},
+        frame_id=first.frame_id,
+    )
+
+
+__all__ = ["HitLog", "check_patch_cells", "frame_of", "merge_elevation", "patch_cells_of", "patches_before"]

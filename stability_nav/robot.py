@@ -93,6 +93,15 @@ class RobotParams:
         """
         return camera_optical_to_body(self.camera_pitch_deg)
 
+    def camera_mount_record(self) -> dict:
+        """The front camera's mounting as recordings keep it (``trial.json``'s ``camera_mount``): parent frame,
+        position (m) and ``R_body_optical`` (rows of :meth:`camera_optical_to_body`)."""
+        return {
+            "frame": "base_link",
+            "position_m": [float(x) for x in self.camera_pos_m],
+            "R_body_optical": self.camera_optical_to_body(),
+        }
+
     def to_dict(self) -> dict:
         return asdict(self)
 

@@ -442,14 +442,22 @@ class DriveLabeller:
         estimator: ``"default"``, a checkpoint path or a StabilityEstimator (reused across drives).
         camera: Label the windows with the real C3 (:class:`~stability_nav.estimator.labels.c3.C3Labeller`) where
             the recording has camera frames; False: no C3 (``c3_note`` "camera off").
+        c3: How the C3 is counted: ``"paper"`` (Algorithm 1) or ``"compensated"`` (the marker motion of deliberate
+            steering taken out, :mod:`~stability_nav.estimator.labels.compensation`; the recording must say how its
+            camera is mounted, as closed-loop camera drives do).
 
     Attributes:
         c3_max: The estimator's C3_max (what a predicted 1.0 stands for), or None.
+
+    Raises:
+        ConfigError: an unknown ``c3`` method.
     """
 
-    def __init__(self, estimator="default", camera: bool = False) -> None:
+    def __init__(self, estimator="default", camera: bool = False, c3: str = "paper") -> None:
+        from stability_nav.estimator.labels.compensation import check_c3_method
         from stability_nav.estimator.runtime import resolve_estimator
 
+        self.c3 = check_c3_method(c3)
         self.estimator = resolve_estimator(estimator, num_threads=1)
         self.camera = bool(camera)
         self.c3_max = getattr(self.estimator, "c3_max", None)
@@ -458,7 +466,7 @@ class DriveLabeller:
         from stability_nav.estimator.labels.c3 import C3Labeller
 
         cfg = PathLabelConfig(velocity_source="odom", pose_source="odom")
-        labels = label_drive(recording, self.estimator, cfg, c3_fn=C3Labeller() if self.camera else None)
+        labels = label_drive(recording, self.estimator, cfg, c3_fn=C3Labeller(c3=self.c3) if self.camera else None)
         if not self.camera:
             labels = dataclasses.replace(labels, c3_note="camera off")
         return labels

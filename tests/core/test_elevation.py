@@ -79,3 +79,36 @@ def test_bad_input_is_refused():
         patches_before(log, FRAME, np.zeros((2, 2)), np.zeros(1, np.int64), patch_cells=5)
     with pytest.raises(ConfigError, match="budget"):
         patches_before(log, FRAME, np.zeros((2000, 2)), np.zeros(2000, np.int64), patch_cells=255)
+
+
+def test_merged_maps_are_the_mean_of_every_drive_s_hits():
+    from stability_nav.elevation import merge_elevation
+    from stability_nav.envs.range_sensor import ElevationMapper
+
+    rng = np.random.default_rng(3)
+    parts = [np.column_stack([rng.uniform(0, 4, n), rng.uniform(0, 3, n), rng.normal(0, 0.2, n)]) for n in (300, 50)]
+    one, drives = ElevationMapper((0.0, 0.0), (4.0, 3.0), 0.25), []
+    for pts in parts:
+        m = ElevationMapper((0.0, 0.0), (4.0, 3.0), 0.25)
+        m.integrate(pts)
+        one.integrate(pts)
+        drives.append(m.grid())
+    merged, expected = merge_elevation(drives), one.grid()
+    assert merged.shape == expected.shape and merged.frame_id == "odom"
+    np.testing.assert_allclose(merged.layers["elevation"], expected.layers["elevation"], rtol=1e-5, equal_nan=True)
+    np.testing.assert_array_equal(merged.layers["elevation_count"], expected.layers["elevation_count"])
+    known = np.isfinite(drives[1].layers["elevation"])
+    assert np.isnan(drives[1].layers["elevation"]).any() and np.isfinite(merged.layers["elevation"][known]).all()
+
+
+def test_merging_refuses_other_frames_and_nothing():
+    from stability_nav.elevation import merge_elevation
+
+    a = Grid(0.1, (0.0, 0.0), {"elevation": np.zeros((4, 5)), "elevation_count": np.ones((4, 5))})
+    b = Grid(0.1, (0.5, 0.0), {"elevation": np.zeros((4, 5)), "elevation_count": np.ones((4, 5))})
+    with pytest.raises(ConfigError, match="different frames"):
+        merge_elevation([a, b])
+    with pytest.raises(ConfigError, match="no elevation map"):
+        merge_elevation([])
+    with pytest.raises(ConfigError, match="lacks layers"):
+        merge_elevation([Grid(0.1, (0.0, 0.0), {"elevation": np.zeros((4, 5))})])

@@ -154,3 +154,39 @@ def test_turning_windows_follow_the_yaw_rate():
     s = res.summary()
     assert s["turning_windows"] == 2
     assert s["predicted_mean_straight"] == pytest.approx(0.1) and s["predicted_mean_turning"] == pytest.approx(0.6)
+
+
+def test_a_drive_with_the_range_sensor_maps_the_ground_ahead_and_keeps_its_labels(rough):
+    from stability_nav.envs.range_sensor import RangeSensorConfig
+
+    tmap, costmap, world = rough
+    base = straight_plan(costmap, tmap.start, tmap.goal, speed_mps=1.0)
+    cfg = TrackerConfig(max_time_s=4.0)
+    res = drive_plan(tmap, base, seed=3, world=world, tracker=cfg, label_fn=DriveLabeller(), sensor=RangeSensorConfig())
+    assert len(res.hits) >= 35 and res.hits.n_hits > 1000  # 10 Hz scans over about 4 s
+    imu_t = res.recording.imu.t_ns
+    # on the recording's clock: the first scan at the instant the drive starts, one physics step before the first IMU
+    assert 0 <= imu_t[0] - res.hits.scan_t_ns[0] <= 10_000_000 and res.hits.scan_t_ns[-1] <= imu_t[-1]
+    g = res.elevation
+    assert g.shape == tmap.shape and g.resolution_m == tmap.resolution_m and g.origin_m == tmap.origin_m
+    (sx, sy, _), known = tmap.start, np.isfinite(g.layers["elevation"])
+    rows, cols, _ = g.world_to_cell(np.array([sx + 3.0, sx - 1.5]), np.array([sy, sy]))
+    assert known[rows[0], cols[0]] and not known[rows[1], cols[1]]  # ahead of the start sensed, behind it not
+    assert len(res.labels) == len(res.predicted) and np.array_equal(res.labels.columns["instability"], res.predicted)
+    plain = drive_plan(tmap, base, seed=3, world=world, tracker=cfg)
+    assert plain.hits is None and plain.elevation is None and plain.labels is None
+    np.testing.assert_array_equal(plain.samples["x"], res.samples["x"])  # sensing changes nothing of the drive
+
+
+def test_a_camera_drive_says_how_its_camera_is_mounted_so_the_compensated_c3_counts():
+    tmap = TerrainMap(np.zeros((80, 120), np.int16), ("pavement",), 0.1, (2.0, 4.0, 0.0), (10.0, 4.0, 0.0), seed=5)
+    xy = np.column_stack([np.linspace(2, 10, 17), np.full(17, 4.0)])
+    from stability_nav.robot import RobotParams
+
+    cfg = TrackerConfig(max_time_s=2.6)
+    res = drive_plan(tmap, _plan(xy, 1.0), seed=0, camera=True, tracker=cfg, label_fn=DriveLabeller(camera=True, c3="compensated"))
+    assert res.n_frames > 120 and res.c3_note == ""  # "" : counted, no "no C3 (camera mounting unknown)"
+    assert res.recording.metadata["camera_mount"] == RobotParams().camera_mount_record()
+    assert np.isfinite(res.c3).sum() >= 2 and np.all(res.c3[np.isfinite(res.c3)] >= 0)
+    with pytest.raises(ConfigError, match="not known"):
+        DriveLabeller(c3="median")
