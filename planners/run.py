@@ -127,20 +127,34 @@ def build_costmap(
 
 
 def near2far_costmap(model_path, elevation_path, speeds=None) -> StabilityCostmap:
-    """The near-to-far model's prediction over an elevation map, as a cost map of its speed levels."""
+    """The near-to-far model's prediction over an elevation map, as a cost map of its speed levels (files)."""
     from stability_nav.estimator.near2far.model import load_near2far
     from stability_nav.grid import Grid
 
-    model = load_near2far(model_path)
-    grid = Grid.load(elevation_path)
-    pred = model.predict_grid(grid, speeds)
+    model, grid = load_near2far(model_path), Grid.load(elevation_path)
+    return predicted_costmap(model, grid, speeds, model=str(model_path), elevation=str(elevation_path))
+
+
+def predicted_costmap(model, elevation, speeds=None, **provenance) -> StabilityCostmap:
+    """A near-to-far model's prediction over an elevation map as a cost map.
+
+    Args:
+        model: A :class:`~stability_nav.estimator.near2far.model.Near2FarModel`.
+        elevation: A :class:`~stability_nav.grid.Grid` with an ``elevation`` layer (m, NaN unknown) at the model's
+            cell size.
+        speeds: Speed levels (m/s); None: the model's training levels.
+        **provenance: Kept in the cost map's provenance (e.g. the files it came from).
+
+    Returns:
+        The cost map in the elevation's frame, NaN where a cell's patch is under the model's sensed share.
+    """
+    pred = model.predict_grid(elevation, speeds)
     levels = speeds if speeds is not None else model.spec.speed_levels_mps
     cm = StabilityCostmap.from_grid(pred, levels, prefix="instability")
     cm.provenance.update(
         {
             "source": "near2far",
-            "model": str(model_path),
-            "elevation": str(elevation_path),
+            **provenance,
             "training_data": {k: model.training_data.get(k) for k in ("samples", "drives", "map_seeds", "classes")},
             "known_share": float(np.isfinite(cm.instability[0]).mean()),
         }

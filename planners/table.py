@@ -181,3 +181,54 @@ def table_from_windows(windows: dict[tuple[str, float], np.ndarray], estimator=N
         est_info = {"c3_max": getattr(estimator, "c3_max", None)}
     prov = {"method": "mean estimator prediction per (class, speed)", "estimator": est_info, **provenance}
     return InstabilityTable(tuple(classes), speeds, np.clip(mean, 0, 1), std, count.astype(int), prov)
+
+
+def table_from_labels(
+    class_names, speed_mps, label, speeds_mps, *, min_count: int = 1, **provenance
+) -> InstabilityTable:
+    """A table from labelled positions: the mean label of each (class, speed level) cell.
+
+    For a class-table oracle on the labels another predictor learns from (e.g. the path labels of drives on
+    terrain maps, each window at the true class under its position): the same estimator and speed levels as that
+    predictor, whatever the shipped table was measured with. Each sample joins the level nearest to its speed
+    (ties to the lower level), as path-label grids assign them.
+
+    Args:
+        class_names: (N,) terrain class under each sample.
+        speed_mps: (N,) its speed (m/s).
+        label: (N,) its label (instability in [0, 1]).
+        speeds_mps: (K,) ascending speed levels (m/s).
+        min_count: Samples a cell needs (at least 1).
+        **provenance: Extra provenance stored with the table.
+
+    Raises:
+        CostmapError: arrays of different lengths, labels outside [0, 1], or a (class, level) cell with fewer than
+            ``min_count`` samples (naming them: drive more, or use a measured table).
+    """
+    names = np.asarray(class_names, dtype=object).reshape(-1)
+    v = np.asarray(speed_mps, dtype=np.float64).reshape(-1)
+    y = np.asarray(label, dtype=np.float64).reshape(-1)
+    if not (len(names) == len(v) == len(y)):
+        raise CostmapError(f"table_from_labels: {len(names)} classes, {len(v)} speeds and {len(y)} labels differ.")
+    if not np.all(np.isfinite(y)) or np.any((y < 0) | (y > 1)):
+        raise CostmapError("table_from_labels: labels must be finite and lie in [0, 1].")
+    if isinstance(min_count, bool) or not isinstance(min_count, int) or min_count < 1:
+        raise CostmapError(f"table_from_labels: min_count must be a whole number >= 1, got {min_count!r}.")
+    levels = np.asarray(speeds_mps, dtype=np.float64).reshape(-1)
+    k = np.argmin(np.abs(v[:, None] - levels[None, :]), axis=1) if len(v) else np.zeros(0, int)
+    classes = sorted({str(c) for c in names})
+    mean, std, count = (np.zeros((len(classes), len(levels))) for _ in range(3))
+    for i, c in enumerate(classes):
+        for j in range(len(levels)):
+            sel = y[(names == c) & (k == j)]
+            count[i, j] = sel.size
+            mean[i, j], std[i, j] = (sel.mean(), sel.std()) if sel.size else (np.nan, np.nan)
+    rows, cols = np.nonzero(count < min_count)
+    holes = [(classes[i], float(levels[j])) for i, j in zip(rows, cols, strict=True)]
+    if holes or not classes:
+        raise CostmapError(
+            f"table_from_labels: cells with fewer than {min_count} samples: {holes or 'every cell (no samples)'}; "
+            "label longer or more drives, or use a measured table."
+        )
+    prov = {"method": "mean label per (class, nearest speed level)", "samples": int(len(y)), **provenance}
+    return InstabilityTable(tuple(classes), levels, mean, std, count.astype(int), prov)

@@ -244,6 +244,41 @@ def lookahead_instants(track, xy: np.ndarray, t_ns: np.ndarray, distance_m: floa
     return out
 
 
+def _window_stages(labels, cfg: PairConfig) -> tuple[dict[str, np.ndarray], np.ndarray]:
+    """``({reason: (N,) bool window passes}, (N,) mean |yaw rate|)`` of the rules that look at a window alone."""
+    c = labels.columns
+    if cfg.label not in c:
+        raise DatasetError(f"Path labels have no {cfg.label!r} column; they hold {sorted(c)}.")
+    xy = np.column_stack([c["x"], c["y"]]).astype(np.float64)
+    yaw_rate = window_yaw_rate(labels.track, np.asarray(c["t_start_ns"]), np.asarray(c["t_end_ns"]))
+    stages = {
+        "no_pose": np.isfinite(xy).all(axis=1) & np.isfinite(np.asarray(c[cfg.label], np.float64)),
+        "slow": np.asarray(c["speed"], np.float64) >= cfg.min_speed_mps,
+        "turning": yaw_rate <= cfg.max_yaw_rate_radps,
+    }
+    return stages, yaw_rate
+
+
+def straight_windows(labels, cfg: PairConfig | None = None):
+    """The windows of a drive's path labels that the pairing's own rules keep: with a pose and a label, at least
+    ``min_speed_mps`` and turning at most ``max_yaw_rate_radps`` (the look-ahead and sensing rules aside).
+
+    For the observed layer of a cost map (``stability_nav.app.near2far.path_labels_costmap``): the cost of a cell
+    is that of driving over it, and the estimator reads a turn or a turn on the spot as instability the ground does
+    not explain.
+
+    Args:
+        labels: A drive's :class:`~stability_nav.estimator.path_labels.table.PathLabels`.
+        cfg: The rules (default :class:`PairConfig`).
+
+    Returns:
+        The same labels with only those windows (the pose track unchanged).
+    """
+    stages, _ = _window_stages(labels, cfg or PairConfig())
+    keep = np.logical_and.reduce(list(stages.values()))
+    return dataclasses.replace(labels, columns={k: np.asarray(v)[keep] for k, v in labels.columns.items()})
+
+
 def pair_drive(
     hits: HitLog, labels, frame, cfg: PairConfig | None = None, drive_meta: dict | None = None
 ) -> Near2FarSamples:
@@ -263,20 +298,12 @@ def pair_drive(
     """
     cfg = cfg or PairConfig()
     c = labels.columns
-    if cfg.label not in c:
-        raise DatasetError(f"Path labels have no {cfg.label!r} column; they hold {sorted(c)}.")
     xy = np.column_stack([c["x"], c["y"]]).astype(np.float64)
     t_ns = np.asarray(c["t_ns"], np.int64)
     speed = np.asarray(c["speed"], np.float64)
-    yaw_rate = window_yaw_rate(labels.track, np.asarray(c["t_start_ns"]), np.asarray(c["t_end_ns"]))
-    has_pose = np.isfinite(xy).all(axis=1) & np.isfinite(np.asarray(c[cfg.label], np.float64))
-    cut = lookahead_instants(labels.track, np.where(has_pose[:, None], xy, 0.0), t_ns, cfg.lookahead_m)
-    stages = {
-        "no_pose": has_pose,
-        "slow": speed >= cfg.min_speed_mps,
-        "turning": yaw_rate <= cfg.max_yaw_rate_radps,
-        "no_lookahead": cut >= 0,
-    }
+    stages, yaw_rate = _window_stages(labels, cfg)
+    cut = lookahead_instants(labels.track, np.where(stages["no_pose"][:, None], xy, 0.0), t_ns, cfg.lookahead_m)
+    stages["no_lookahead"] = cut >= 0
     keep, dropped = np.ones(len(t_ns), bool), {}
     for reason, ok in stages.items():
         dropped[reason] = int((keep & ~ok).sum())

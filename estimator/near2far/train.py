@@ -9,6 +9,12 @@ direction, so each mini-batch is turned by one of the eight rotations and reflec
 patches' slopes (so the network sees them near unit scale); the unknown rule (``min_known_fraction``) and the
 speed levels come from the samples' meta.
 
+Fine-tuning (``init=``, e.g. on the drives of a new map): training starts from a trained model's weights and keeps
+its input contract (:class:`~stability_nav.estimator.near2far.model.InputSpec`: cell size, slope scale, unknown
+rule, speed levels), so its predictions stay on the scale it was trained on; the network's width comes from
+``init`` too (``channels`` and ``hidden`` of the config are not used). The copy is trained; ``init`` is left as it
+was.
+
 Determinism: for a given seed, data and thread count the run is repeatable on CPU. ``torch.manual_seed(seed)``
 inside :func:`torch.random.fork_rng` draws the initial weights (the caller's global generator is left as it
 was) and ``numpy.random.default_rng(seed)`` the order of the samples and the augmentation.
@@ -111,6 +117,29 @@ def _input_spec(samples: Near2FarSamples, cfg: Near2FarConfig) -> InputSpec:
     )
 
 
+def _check_init(init: Near2FarModel, samples: Near2FarSamples) -> InputSpec:
+    """The input contract of the model to fine-tune, if the samples fit it."""
+    if samples.patch_cells != init.patch_cells or not math.isclose(
+        samples.resolution_m, init.spec.resolution_m, rel_tol=1e-6
+    ):
+        raise DatasetError(
+            f"Samples of {samples.patch_cells}-cell patches at {samples.resolution_m:g} m cannot fine-tune a model of "
+            f"{init.patch_cells}-cell patches at {init.spec.resolution_m:g} m; pair the drives as its training was."
+        )
+    return init.spec
+
+
+def _start_net(samples: Near2FarSamples, cfg: Near2FarConfig, init: Near2FarModel | None) -> Near2FarNet:
+    """A new network starting at the mean label, or a copy of ``init``'s."""
+    if init is None:
+        net = Near2FarNet(samples.patch_cells, cfg.channels, cfg.hidden)
+        net.start_at(float(samples.label.mean()))
+        return net
+    net = Near2FarNet(**init.net.config())
+    net.load_state_dict(init.net.state_dict())
+    return net
+
+
 def training_summary(samples: Near2FarSamples) -> dict:
     """What the samples are, for the checkpoint and its card (JSON-ready)."""
     drives = samples.meta.get("drives") or []
@@ -134,25 +163,28 @@ def fit_near2far(
     samples: Near2FarSamples,
     cfg: Near2FarConfig | None = None,
     *,
+    init: Near2FarModel | None = None,
     progress: Callable[[int, float], None] | None = None,
 ) -> Near2FarModel:
-    """Train a near-to-far model (see the module docstring).
+    """Train a near-to-far model, or fine-tune one (see the module docstring).
 
     Args:
         samples: Training pairs (at least 2).
         cfg: Network and training settings.
+        init: A trained model to start from (fine-tuning); None trains from seeded initial weights.
         progress: ``progress(epoch, mean_loss)`` after every epoch.
 
     Returns:
-        The model; ``training["loss_history"]`` holds the mean training MSE of every epoch.
+        The model; ``training["loss_history"]`` holds the mean training MSE of every epoch (with ``init``,
+        ``training["fine_tuned_from"]`` what ``init`` was trained on and ``training_data`` these samples).
 
     Raises:
-        DatasetError: fewer than two samples.
+        DatasetError: fewer than two samples, or samples of another patch size or cell size than ``init``'s.
     """
     cfg = cfg or Near2FarConfig()
     if len(samples) < 2:
         raise DatasetError(f"Near-to-far training needs at least 2 samples, got {len(samples)}; collect more drives.")
-    spec = _input_spec(samples, cfg)
+    spec = _input_spec(samples, cfg) if init is None else _check_init(init, samples)
     e_all = torch.from_numpy(samples.elevation)
     v_all = torch.from_numpy(samples.speed.astype(np.float32))
     y_all = torch.from_numpy(samples.label.astype(np.float32))
@@ -161,8 +193,7 @@ def fit_near2far(
     t0 = time.perf_counter()
     with _threads(cfg.num_threads), torch.random.fork_rng(devices=[]):
         torch.manual_seed(cfg.seed)
-        net = Near2FarNet(samples.patch_cells, cfg.channels, cfg.hidden)
-        net.start_at(float(samples.label.mean()))
+        net = _start_net(samples, cfg, init)
         opt = torch.optim.Adam(net.parameters(), lr=cfg.lr, weight_decay=cfg.weight_decay)
         net.train()
         for epoch in range(cfg.epochs):
@@ -186,6 +217,8 @@ def fit_near2far(
         "final_loss": history[-1],
         "train_s": time.perf_counter() - t0,
     }
+    if init is not None:
+        training.update(channels=net.channels, hidden=net.hidden, fine_tuned_from=init.training_data)
     if not all(math.isfinite(x) for x in history):
         raise DatasetError("Near-to-far training diverged (a non-finite loss); lower the learning rate.")
     return Near2FarModel(net.eval(), spec, training, training_summary(samples))

@@ -39,7 +39,7 @@ from pathlib import Path
 
 import numpy as np
 
-from stability_nav.app.near2far import MapRecipe, collect_drive
+from stability_nav.app.near2far import CLASS_MIXES, MapRecipe, collect_drive
 from stability_nav.envs.sensed_drive import SensedDriveConfig
 from stability_nav.errors import StabilityNavError
 from stability_nav.estimator.near2far.evaluate import ConstantPrior, RoughnessPrior, cell_metrics
@@ -57,12 +57,7 @@ HERE = Path(__file__).resolve().parent
 REPO = HERE.parents[1]
 
 #: Class mixes of generated maps: (rough core, rough rim), (smooth background, paving); cycled by map seed.
-MIXES: tuple[tuple[tuple[str, str], tuple[str, str]], ...] = (
-    (("dirt_rocks", "dirt"), ("grass", "pavement")),
-    (("dirt_rocks", "grass"), ("pavement", "dirt")),
-    (("dirt", "dirt_rocks"), ("grass", "pavement")),
-    (("dirt_rocks", "pavement"), ("dirt", "grass")),
-)
+MIXES = CLASS_MIXES
 
 SPEEDS_MPS = (0.5, 1.0, 1.5)
 SPLITS = ("train", "held-out maps", "unseen terrain")

@@ -6,16 +6,33 @@ sensor, elevation map) with the path labeller as its ``label_fn``
 odometry poses and velocity), then :func:`~stability_nav.estimator.near2far.samples.pair_drive` (the elevation
 sensed ahead of each labelled cell). :func:`drive_path_labels` rasterises the same labels into a cost map of the
 drive's speed levels on the elevation map's cells (what ``label-path --speed-levels`` would give), the observed
-layer of a layered map. ``stability-nav near2far collect`` and the near-to-far experiment both use them.
+layer of a layered map (:func:`path_labels_costmap` for several drives). ``stability-nav near2far collect`` and
+the near-to-far experiments use them.
+
+The closed loop on one map: :class:`MapKnowledge` gathers what the drives on a map gave (each drive's elevation
+map, its training pairs and its path labels; e.g. closed-loop drives with the range sensor,
+``stability_nav.planners.closed_loop.drive_plan(sensor=..., label_fn=DriveLabeller(...))``) and
+:func:`learned_costmap` turns it into the cost map of the next traverse: the near-to-far model (fine-tuned on the
+map's pairs, or as trained) over all the elevation sensed so far, with the path labels of the ground driven so far
+layered on top.
 """
 
 from __future__ import annotations
 
 from collections.abc import Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 
 from stability_nav.maps import TerrainMap, generate_terrain_map
+
+#: Class mixes of generated maps: ((rough core, rough rim), (smooth background, paving)), all four built-in classes
+#: in each; the near-to-far experiments cycle through them by map.
+CLASS_MIXES: tuple[tuple[tuple[str, str], tuple[str, str]], ...] = (
+    (("dirt_rocks", "dirt"), ("grass", "pavement")),
+    (("dirt_rocks", "grass"), ("pavement", "dirt")),
+    (("dirt", "dirt_rocks"), ("grass", "pavement")),
+    (("dirt_rocks", "pavement"), ("dirt", "grass")),
+)
 
 
 @dataclass(frozen=True)
@@ -74,22 +91,122 @@ def label_source(model: str, labeller) -> str:
 
 def drive_path_labels(drive, speeds_mps: Sequence[float]):
     """The drive's path labels as a cost map of ``speeds_mps`` on its elevation map's cells (NaN undriven)."""
+    cm = path_labels_costmap([drive.labels], drive.elevation, speeds_mps)
+    cm.provenance["drive"] = drive.recording.source
+    return cm
+
+
+def path_labels_costmap(labels: Sequence, grid, speeds_mps: Sequence[float], pair_cfg=None):
+    """The path labels of one or more drives in one frame as a cost map of ``speeds_mps`` on ``grid``'s cells.
+
+    Args:
+        labels: The drives' :class:`~stability_nav.estimator.path_labels.table.PathLabels`.
+        grid: A grid of the frame (its cell size, origin and extent), e.g. the map's elevation map.
+        speeds_mps: Ascending speed levels (m/s); each window joins the nearest.
+        pair_cfg: A :class:`~stability_nav.estimator.near2far.samples.PairConfig`: only the windows its rules keep
+            for their own sake (:func:`~stability_nav.estimator.near2far.samples.straight_windows`: no turns, no
+            crawling), so the cells hold the instability of driving over them; None: every window.
+
+    Returns:
+        The cost map (NaN where no kept window's footprint passed).
+    """
+    import numpy as np
+
+    from stability_nav.estimator.near2far.samples import straight_windows
     from stability_nav.estimator.path_labels.rasterise import GridConfig, build_grid
     from stability_nav.planners.costmap import StabilityCostmap
 
-    g = drive.elevation
-    xmin, ymin = g.origin_m
-    sx, sy = g.size_m
+    xmin, ymin = grid.origin_m
+    sx, sy = grid.size_m
     cfg = GridConfig(
-        resolution_m=g.resolution_m,
+        resolution_m=grid.resolution_m,
         speed_levels_mps=tuple(float(s) for s in speeds_mps),
         bounds_m=(xmin, ymin, xmin + sx, ymin + sy),
-        frame_id=g.frame_id,
+        frame_id=grid.frame_id,
     )
-    grid = build_grid([drive.labels], cfg)
-    cm = StabilityCostmap.from_grid(grid, speeds_mps)
-    cm.provenance.update({"source": "path_labels", "drive": drive.recording.source})
+    kept = [lab if pair_cfg is None else straight_windows(lab, pair_cfg) for lab in labels]
+    kept = [k for k in kept if len(k)]
+    if kept:
+        cm = StabilityCostmap.from_grid(build_grid(kept, cfg), speeds_mps)
+    else:  # nothing driven (or nothing straight): every cell unknown
+        nan = np.full((len(speeds_mps), *grid.shape), np.nan, np.float32)
+        cm = StabilityCostmap.from_array(nan, speeds_mps, grid.resolution_m, grid.origin_m, grid.frame_id)
+    cm.provenance.update({"source": "path_labels", "drives": len(labels), "windows": int(sum(len(k) for k in kept))})
     return cm
+
+
+@dataclass(eq=False)
+class MapKnowledge:
+    """What the drives on one map have given, in the map's frame.
+
+    Attributes:
+        elevation: Each drive's elevation map (``elevation``, ``elevation_count``), all over the same extent.
+        samples: Each drive's training pairs (:class:`~stability_nav.estimator.near2far.samples.Near2FarSamples`).
+        labels: Each drive's path labels.
+    """
+
+    elevation: list = field(default_factory=list)
+    samples: list = field(default_factory=list)
+    labels: list = field(default_factory=list)
+
+    def add(self, hits, elevation, labels, pair_cfg=None, drive_meta: dict | None = None):
+        """Take in one drive: its range scans, elevation map and path labels (e.g. of a ``DriveResult``); returns
+        its training pairs (:func:`~stability_nav.estimator.near2far.samples.pair_drive`)."""
+        from stability_nav.elevation import frame_of
+        from stability_nav.estimator.near2far.samples import pair_drive
+
+        pairs = pair_drive(hits, labels, frame_of(elevation), pair_cfg, drive_meta=drive_meta)
+        self.elevation.append(elevation)
+        self.samples.append(pairs)
+        self.labels.append(labels)
+        return pairs
+
+    def __len__(self) -> int:
+        """Drives taken in."""
+        return len(self.labels)
+
+    def pairs(self):
+        """Every drive's training pairs in one set."""
+        from stability_nav.estimator.near2far.samples import concat_samples
+
+        return concat_samples(self.samples)
+
+
+def learned_costmap(model, known: MapKnowledge, *, fine_tune=None, layer: bool = False, pair_cfg=None):
+    """The cost map of the next traverse from what the drives on a map gave, and the model that made it.
+
+    Args:
+        model: The trained :class:`~stability_nav.estimator.near2far.model.Near2FarModel` (left as it is).
+        known: The map's drives so far (at least one).
+        fine_tune: A :class:`~stability_nav.estimator.near2far.train.Near2FarConfig`: fine-tune a copy of ``model``
+            on every pair of ``known`` first (``fit_near2far(init=model)``; skipped with fewer than 2 pairs);
+            None: the model as it is.
+        layer: Layer the path labels of every drive so far (their straight windows,
+            :func:`path_labels_costmap` with ``pair_cfg``) over the prediction
+            (:func:`~stability_nav.planners.costmap.layered`: driven cells override it).
+        pair_cfg: The pairing's rules for the layered path labels (default
+            :class:`~stability_nav.estimator.near2far.samples.PairConfig`).
+
+    Returns:
+        ``(cost map at the model's speed levels over the merged elevation, NaN where unknown; the model used)``.
+
+    Raises:
+        ConfigError: no drive in ``known``.
+    """
+    from stability_nav.elevation import merge_elevation
+    from stability_nav.estimator.near2far.samples import PairConfig
+    from stability_nav.estimator.near2far.train import fit_near2far
+    from stability_nav.planners.costmap import layered
+    from stability_nav.planners.run import predicted_costmap
+
+    elevation = merge_elevation(known.elevation)
+    pairs = known.pairs() if fine_tune is not None else None
+    used = model if pairs is None or len(pairs) < 2 else fit_near2far(pairs, fine_tune, init=model)
+    levels = model.spec.speed_levels_mps
+    cm = predicted_costmap(used, elevation, levels, drives=len(known), fine_tuned_on=0 if used is model else len(pairs))
+    if layer:
+        cm = layered(cm, path_labels_costmap(known.labels, elevation, levels, pair_cfg or PairConfig()))
+    return cm, used
 
 
 # --------------------------------------------------------------------------------------------------------

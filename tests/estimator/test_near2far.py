@@ -91,6 +91,20 @@ def test_each_patch_is_what_was_sensed_before_the_robot_got_there(drives):
     assert np.isfinite(final).sum() > np.isfinite(s.elevation).sum()
 
 
+def test_straight_windows_are_the_windows_the_pairing_keeps_for_their_own_sake(drives):
+    from stability_nav.estimator.near2far.samples import straight_windows, window_yaw_rate
+
+    d, s = drives[0]
+    kept = straight_windows(d.labels, PAIR)
+    dropped = s.meta["dropped"]
+    assert len(kept) == len(d.labels) - dropped["no_pose"] - dropped["slow"] - dropped["turning"] < len(d.labels)
+    c = kept.columns
+    assert np.all(c["speed"] >= PAIR.min_speed_mps)
+    assert np.all(window_yaw_rate(kept.track, c["t_start_ns"], c["t_end_ns"]) <= PAIR.max_yaw_rate_radps)
+    assert set(c) == set(d.labels.columns) and kept.track is d.labels.track
+    assert set(s.columns["t_ns"]) <= set(c["t_ns"])  # every training pair is among them
+
+
 def test_no_input_holds_a_terrain_class(samples, tmp_path):
     path = samples.save(tmp_path / "s.npz")
     with np.load(path) as z:
@@ -135,6 +149,24 @@ def test_training_is_seeded(samples, model):
     before = torch.random.get_rng_state()
     fit_near2far(samples, Near2FarConfig(epochs=1, seed=5))
     assert torch.equal(before, torch.random.get_rng_state())  # the caller's generator is left alone
+
+
+def test_fine_tuning_starts_from_the_model_keeps_its_contract_and_leaves_it_alone(drives, model):
+    _, s = drives[1]
+    before = {k: v.clone() for k, v in model.net.state_dict().items()}
+    err0 = float(np.mean((model.predict(s.elevation, s.speed) - s.label) ** 2))
+    tuned = fit_near2far(s, Near2FarConfig(epochs=15, lr=1e-3, seed=0, channels=4), init=model)
+    assert tuned.spec == model.spec and tuned.net.config() == model.net.config()  # width and scaling from init
+    assert tuned.training["fine_tuned_from"] == model.training_data and tuned.training["channels"] == 16
+    assert float(np.mean((tuned.predict(s.elevation, s.speed) - s.label) ** 2)) < err0
+    for k, v in model.net.state_dict().items():
+        assert torch.equal(v, before[k]), k
+    # the first step starts where the model is, not from the mean label: its first loss is the model's error
+    one = fit_near2far(s, Near2FarConfig(epochs=1, lr=1e-12, augment=False, batch_size=len(s)), init=model)
+    assert one.training["loss_history"][0] == pytest.approx(err0, rel=1e-4)
+    small = Near2FarSamples(s.elevation[:, :9, :9], s.columns, s.resolution_m, s.meta)
+    with pytest.raises(DatasetError, match="cannot fine-tune"):
+        fit_near2far(small, init=model)
 
 
 def test_training_needs_samples(samples):

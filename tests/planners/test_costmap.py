@@ -10,7 +10,7 @@ import pytest
 from stability_nav.errors import CostmapError, PlanningError
 from stability_nav.maps import generate_terrain_map
 from stability_nav.planners.costmap import StabilityCostmap
-from stability_nav.planners.table import InstabilityTable, provisional_table, table_from_windows
+from stability_nav.planners.table import InstabilityTable, provisional_table, table_from_labels, table_from_windows
 
 
 def _cm(inst, speeds=(0.5, 1.0, 1.5)):
@@ -119,6 +119,22 @@ def test_provisional_table_is_monotone_in_speed_and_ordered_by_roughness():
 class _FakeEstimator:
     def predict(self, windows):
         return windows[:, 0].mean(axis=1)
+
+
+def test_table_from_labels_averages_each_class_at_its_nearest_speed_level():
+    names = np.array(["dirt", "dirt", "dirt", "grass", "grass", "dirt", "grass"], dtype=object)
+    speed = np.array([0.45, 0.75, 1.6, 0.5, 1.2, 0.9, 1.4])  # 0.75 ties to 0.5; 1.2 and 0.9 join 1.0
+    label = np.array([0.1, 0.3, 0.6, 0.02, 0.07, 0.5, 0.2])
+    t = table_from_labels(names, speed, label, [0.5, 1.0, 1.5], source="test")
+    assert t.classes == ("dirt", "grass") and t.speeds_mps.tolist() == [0.5, 1.0, 1.5]
+    np.testing.assert_allclose(t.instability, [[0.2, 0.5, 0.6], [0.02, 0.07, 0.2]])
+    assert t.n_windows.tolist() == [[2, 1, 1], [1, 1, 1]] and t.provenance["source"] == "test"
+    with pytest.raises(CostmapError, match=r"\[\('dirt', 1.0\), \('dirt', 1.5\), \('grass', 0.5\)"):
+        table_from_labels(names, speed, label, [0.5, 1.0, 1.5], min_count=2)
+    with pytest.raises(CostmapError, match=r"\[\('grass', 1.5\)\]"):
+        table_from_labels(names[:-1], speed[:-1], label[:-1], [0.5, 1.0, 1.5])
+    with pytest.raises(CostmapError, match="lie in"):
+        table_from_labels(names, speed, label * 3, [0.5, 1.0, 1.5])
 
 
 def test_table_from_windows_averages_predictions_and_round_trips(tmp_path):
