@@ -184,7 +184,8 @@ def test_a_camera_drive_says_how_its_camera_is_mounted_so_the_compensated_c3_cou
     from stability_nav.robot import RobotParams
 
     cfg = TrackerConfig(max_time_s=2.6)
-    res = drive_plan(tmap, _plan(xy, 1.0), seed=0, camera=True, tracker=cfg, label_fn=DriveLabeller(camera=True, c3="compensated"))
+    label_fn = DriveLabeller(camera=True, c3="compensated")
+    res = drive_plan(tmap, _plan(xy, 1.0), seed=0, camera=True, tracker=cfg, label_fn=label_fn)
     assert res.n_frames > 120 and res.c3_note == ""  # "" : counted, no "no C3 (camera mounting unknown)"
     assert res.recording.metadata["camera_mount"] == RobotParams().camera_mount_record()
     assert np.isfinite(res.c3).sum() >= 2 and np.all(res.c3[np.isfinite(res.c3)] >= 0)
