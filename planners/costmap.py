@@ -81,6 +81,22 @@ def _unknown_fill(policy: UnknownPolicy) -> float:
     return value
 
 
+def check_unknown_policy(policy: UnknownPolicy | str) -> UnknownPolicy:
+    """An unknown-cell policy as the planner takes it: one of :data:`UNKNOWN_POLICIES`, or a fill value in [0, 1]
+    (a number, or its text such as ``"0.2"``).
+
+    Raises:
+        CostmapError: anything else.
+    """
+    if isinstance(policy, str) and policy not in UNKNOWN_POLICIES:
+        try:
+            policy = float(policy)
+        except ValueError:
+            pass
+    _unknown_fill(policy)
+    return policy
+
+
 def _check_speeds(speeds) -> np.ndarray:
     s = np.asarray(speeds, dtype=np.float64).reshape(-1) if np.ndim(speeds) <= 1 else None
     if s is None or s.size == 0:

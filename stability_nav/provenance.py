@@ -75,6 +75,18 @@ def software_versions(packages: Sequence[str] = RESULT_PACKAGES) -> dict[str, st
     return {"python": platform.python_version(), **{p: installed_version(p) for p in packages}}
 
 
+def default_world_text() -> str:
+    """How the package's default simulated world renders and paves, for the first line of a results page, e.g.
+    ``"default (16.7 ms exposure, potholed pavement)"``: the label camera's exposure
+    (:data:`stability_nav.robot.LABEL_CAMERA_EXPOSURE_S`) and whether the built-in pavement has potholes."""
+    from stability_nav.robot import LABEL_CAMERA_EXPOSURE_S
+    from stability_nav.terrain import TERRAIN_CLASSES
+
+    pits = TERRAIN_CLASSES["pavement"].potholes.density_per_m2 > 0
+    exposure = f"{LABEL_CAMERA_EXPOSURE_S * 1e3:.1f} ms exposure" if LABEL_CAMERA_EXPOSURE_S else "sharp frames"
+    return f"default ({exposure}, {'potholed' if pits else 'plain'} pavement)"
+
+
 def read_pins(path: str | Path) -> dict[str, str]:
     """``{canonical name: version}`` of the ``name==version`` lines of a pip constraints file.
 

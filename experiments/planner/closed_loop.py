@@ -29,6 +29,7 @@ import numpy as np
 
 from stability_nav.io.jsonio import to_jsonable
 from stability_nav.planners import DEFAULT_THRESHOLD
+from stability_nav.provenance import default_world_text
 
 HERE = Path(__file__).resolve().parent
 
@@ -209,21 +210,11 @@ def _findings(records: list[dict]) -> str:
     )
 
 
-def world_text() -> str:
-    """The world the maps are realised in: the package's default camera exposure and pavement."""
-    from stability_nav.robot import LABEL_CAMERA_EXPOSURE_S
-    from stability_nav.terrain import TERRAIN_CLASSES
-
-    pits = TERRAIN_CLASSES["pavement"].potholes.density_per_m2 > 0
-    exposure = f"{LABEL_CAMERA_EXPOSURE_S * 1e3:.1f} ms exposure" if LABEL_CAMERA_EXPOSURE_S else "sharp frames"
-    return f"default ({exposure}, {'potholed' if pits else 'plain'} pavement)"
-
-
 def write_md(path: Path, records: list[dict], meta: dict, png: str) -> None:
     """The results page; its first line names the world, the estimator and the command."""
     lines = [
         "# Closed loop: stability-planned path vs. the straight path at full speed — world: "
-        f"{world_text()}; estimator: the shipped default (`estimator/weights/default.pt`; cost map from "
+        f"{default_world_text()}; estimator: the shipped default (`estimator/weights/default.pt`; cost map from "
         f"`planners/tables/provisional.json`); command: `{meta['command']}`",
         "",
         f"`{meta['command']}` on {meta['machine']}, {meta['wall_s'] / 60:.1f} min in all (commit "

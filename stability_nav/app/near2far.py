@@ -172,7 +172,7 @@ class MapKnowledge:
         return concat_samples(self.samples)
 
 
-def learned_costmap(model, known: MapKnowledge, *, fine_tune=None, layer: bool = False, pair_cfg=None):
+def learned_costmap(model, known: MapKnowledge, *, fine_tune=None, replay=None, layer: bool = False, pair_cfg=None):
     """The cost map of the next traverse from what the drives on a map gave, and the model that made it.
 
     Args:
@@ -181,6 +181,9 @@ def learned_costmap(model, known: MapKnowledge, *, fine_tune=None, layer: bool =
         fine_tune: A :class:`~stability_nav.estimator.near2far.train.Near2FarConfig`: fine-tune a copy of ``model``
             on every pair of ``known`` first (``fit_near2far(init=model)``; skipped with fewer than 2 pairs);
             None: the model as it is.
+        replay: Pairs the fine-tuning sees beside the map's (e.g. a seeded subset of the model's own training
+            pairs): the drives of one map, often at one speed, would otherwise pull the whole model toward them,
+            its speed dependence included.
         layer: Layer the path labels of every drive so far (their straight windows,
             :func:`path_labels_costmap` with ``pair_cfg``) over the prediction
             (:func:`~stability_nav.planners.costmap.layered`: driven cells override it).
@@ -188,22 +191,34 @@ def learned_costmap(model, known: MapKnowledge, *, fine_tune=None, layer: bool =
             :class:`~stability_nav.estimator.near2far.samples.PairConfig`).
 
     Returns:
-        ``(cost map at the model's speed levels over the merged elevation, NaN where unknown; the model used)``.
+        ``(cost map at the model's speed levels over the merged elevation, NaN where unknown; the model used)``;
+        the cost map's provenance counts the map's pairs the model was fine-tuned on and the replayed ones.
 
     Raises:
         ConfigError: no drive in ``known``.
     """
     from stability_nav.elevation import merge_elevation
-    from stability_nav.estimator.near2far.samples import PairConfig
+    from stability_nav.estimator.near2far.samples import PairConfig, concat_samples
     from stability_nav.estimator.near2far.train import fit_near2far
     from stability_nav.planners.costmap import layered
     from stability_nav.planners.run import predicted_costmap
 
     elevation = merge_elevation(known.elevation)
     pairs = known.pairs() if fine_tune is not None else None
-    used = model if pairs is None or len(pairs) < 2 else fit_near2far(pairs, fine_tune, init=model)
+    if pairs is None or len(pairs) < 2:
+        used = model
+    else:
+        used = fit_near2far(pairs if replay is None else concat_samples([replay, pairs]), fine_tune, init=model)
     levels = model.spec.speed_levels_mps
-    cm = predicted_costmap(used, elevation, levels, drives=len(known), fine_tuned_on=0 if used is model else len(pairs))
+    tuned = used is not model
+    cm = predicted_costmap(
+        used,
+        elevation,
+        levels,
+        drives=len(known),
+        fine_tuned_on=len(pairs) if tuned else 0,
+        replayed=len(replay) if tuned and replay is not None else 0,
+    )
     if layer:
         cm = layered(cm, path_labels_costmap(known.labels, elevation, levels, pair_cfg or PairConfig()))
     return cm, used

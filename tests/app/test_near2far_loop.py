@@ -76,6 +76,10 @@ def test_fine_tuning_adapts_a_copy_to_the_map(setting):
     assert all(np.array_equal(v.numpy(), before[k].numpy()) for k, v in model.net.state_dict().items())
     again, _ = learned_costmap(model, known, fine_tune=cfg)
     np.testing.assert_array_equal(again.instability, cm.instability)  # seeded
+    replay = known.samples[0]
+    with_replay, _ = learned_costmap(model, known, fine_tune=cfg, replay=replay)
+    assert with_replay.provenance["replayed"] == len(replay) and cm.provenance["replayed"] == 0
+    assert not np.array_equal(with_replay.instability, cm.instability, equal_nan=True)
 
 
 def test_no_drive_no_cost_map(setting):

@@ -65,3 +65,14 @@ def test_a_record_is_reused_only_for_the_same_key_while_the_result_exists(tmp_pa
     assert read_record(record, key, [result]) is None  # the result is gone
     record.write_text("{not json")
     assert read_record(record, key) is None
+
+
+def test_the_default_world_says_its_exposure_and_pavement(monkeypatch):
+    import stability_nav.robot
+    from stability_nav.provenance import default_world_text
+    from stability_nav.terrain import TERRAIN_CLASSES
+
+    pits = TERRAIN_CLASSES["pavement"].potholes.density_per_m2 > 0
+    assert default_world_text() == f"default (16.7 ms exposure, {'potholed' if pits else 'plain'} pavement)"
+    monkeypatch.setattr(stability_nav.robot, "LABEL_CAMERA_EXPOSURE_S", 0.0)
+    assert default_world_text().startswith("default (sharp frames, ")

@@ -184,3 +184,13 @@ def test_layered_refuses_levels_the_prior_lacks():
     observed = StabilityCostmap([0.8], np.zeros((1, 4, 4), np.float32), 0.1)
     with pytest.raises(CostmapError, match=r"levels \[0.8\] m/s .* --speed-levels 0.5,1"):
         layered(prior, observed)
+
+
+def test_unknown_policies_are_checked_and_fill_values_read_from_text():
+    from stability_nav.planners.costmap import check_unknown_policy
+
+    assert check_unknown_policy("optimistic") == "optimistic" and check_unknown_policy("0.25") == 0.25
+    assert check_unknown_policy(1) == 1
+    for bad in ("hopeful", "1.5", "nan", -0.1):
+        with pytest.raises(CostmapError, match="Unknown-cell"):
+            check_unknown_policy(bad)
