@@ -132,10 +132,10 @@ def near2far_costmap(model_path, elevation_path, speeds=None) -> StabilityCostma
     from stability_nav.grid import Grid
 
     model, grid = load_near2far(model_path), Grid.load(elevation_path)
-    return predicted_costmap(model, grid, speeds, model=str(model_path), elevation=str(elevation_path))
+    return predicted_costmap(model, grid, speeds, {"model": str(model_path), "elevation": str(elevation_path)})
 
 
-def predicted_costmap(model, elevation, speeds=None, **provenance) -> StabilityCostmap:
+def predicted_costmap(model, elevation, speeds=None, provenance: dict | None = None) -> StabilityCostmap:
     """A near-to-far model's prediction over an elevation map as a cost map.
 
     Args:
@@ -143,7 +143,7 @@ def predicted_costmap(model, elevation, speeds=None, **provenance) -> StabilityC
         elevation: A :class:`~stability_nav.grid.Grid` with an ``elevation`` layer (m, NaN unknown) at the model's
             cell size.
         speeds: Speed levels (m/s); None: the model's training levels.
-        **provenance: Kept in the cost map's provenance (e.g. the files it came from).
+        provenance: Kept in the cost map's provenance (e.g. the files it came from).
 
     Returns:
         The cost map in the elevation's frame, NaN where a cell's patch is under the model's sensed share.
@@ -154,7 +154,7 @@ def predicted_costmap(model, elevation, speeds=None, **provenance) -> StabilityC
     cm.provenance.update(
         {
             "source": "near2far",
-            **provenance,
+            **(provenance or {}),
             "training_data": {k: model.training_data.get(k) for k in ("samples", "drives", "map_seeds", "classes")},
             "known_share": float(np.isfinite(cm.instability[0]).mean()),
         }

@@ -211,14 +211,12 @@ def learned_costmap(model, known: MapKnowledge, *, fine_tune=None, replay=None, 
         used = fit_near2far(pairs if replay is None else concat_samples([replay, pairs]), fine_tune, init=model)
     levels = model.spec.speed_levels_mps
     tuned = used is not model
-    cm = predicted_costmap(
-        used,
-        elevation,
-        levels,
-        drives=len(known),
-        fine_tuned_on=len(pairs) if tuned else 0,
-        replayed=len(replay) if tuned and replay is not None else 0,
-    )
+    counts = {
+        "drives": len(known),
+        "fine_tuned_on": len(pairs) if tuned else 0,
+        "replayed": len(replay) if tuned and replay is not None else 0,
+    }
+    cm = predicted_costmap(used, elevation, levels, counts)
     if layer:
         cm = layered(cm, path_labels_costmap(known.labels, elevation, levels, pair_cfg or PairConfig()))
     return cm, used
