@@ -175,6 +175,11 @@ def map_recipe(seed: int, index: int, size_m: float) -> MapRecipe:
     return MapRecipe(seed, size_m, 0.1, rough, smooth)
 
 
+def record_key(key: dict) -> dict:
+    """``key`` as a record's JSON reads back (tuples as lists, NaN as null), so a record compares equal to it."""
+    return json.loads(json.dumps(to_jsonable(key, nan="null")))
+
+
 def estimator_digest(estimator: str) -> str:
     """SHA-256 of the stability estimator's weights (``"default"``: the shipped file)."""
     from stability_nav.estimator.runtime import default_weights_path
@@ -196,7 +201,8 @@ def train_tasks(args, work: Path, est_digest: str) -> list[TrainTask]:
                 "estimator_sha256": est_digest,
                 "software": software_versions(),
             }
-            tasks.append(TrainTask(recipe, cfg, pair, args.estimator, key, work / "train" / f"map{s}_drive{j}.npz"))
+            path = work / "train" / f"map{s}_drive{j}.npz"
+            tasks.append(TrainTask(recipe, cfg, pair, args.estimator, record_key(key), path))
     return tasks
 
 
@@ -217,7 +223,7 @@ def map_tasks(args, work: Path, settings: LoopSettings, model: Path, replay: Pat
             "software": software_versions(),
         }
         path = work / "maps" / f"map{recipe.seed}.npz"
-        tasks.append(MapTask(recipe, settings, model, replay, table.to_dict(), args.estimator, key, path))
+        tasks.append(MapTask(recipe, settings, model, replay, table.to_dict(), args.estimator, record_key(key), path))
     return tasks
 
 
@@ -226,13 +232,28 @@ def map_tasks(args, work: Path, settings: LoopSettings, model: Path, replay: Pat
 # --------------------------------------------------------------------------------------------------------
 
 
+def cached(task, field: str) -> dict | None:
+    """``field`` of the task's record (marked ``reused``) while its result exists under the same key, else None."""
+    rec = read_record(record_path(task.path), task.key, [task.path])
+    return None if rec is None else rec[field] | {"reused": True}
+
+
+def run_uncached(fn, tasks: list, field: str, **kw) -> list[dict]:
+    """``fn(task)`` of every task (``parallel.run_tasks``, errors stop the run), the cached ones read here."""
+    out = [cached(t, field) for t in tasks]
+    todo = [i for i, v in enumerate(out) if v is None]
+    for i, r in zip(todo, run_tasks(fn, [tasks[i] for i in todo], catch=(), **kw), strict=True):
+        out[i] = r.value
+    return out
+
+
 def train_drive(task: TrainTask) -> dict:
     """One training drive's pairs (reused from ``task.path`` when its record's key matches)."""
     from stability_nav.app.near2far import collect_drive
     from stability_nav.estimator.path_labels.table import DriveLabeller
 
-    if (rec := read_record(record_path(task.path), task.key, [task.path])) is not None:
-        return rec["summary"] | {"reused": True}
+    if (rec := cached(task, "summary")) is not None:
+        return rec
     samples, drive = collect_drive(task.recipe.build(), task.drive, DriveLabeller(task.estimator), task.pair)
     task.path.parent.mkdir(parents=True, exist_ok=True)
     samples.save(task.path)
@@ -245,13 +266,13 @@ def training_pairs(tasks: list[TrainTask], jobs: int) -> tuple[Near2FarSamples, 
     """Every training drive's pairs in one set, and the drives' summaries."""
     from stability_nav.estimator.near2far.samples import concat_samples
 
-    results = run_tasks(train_drive, tasks, jobs=jobs, desc="training drives", unit="drive", catch=())
+    summaries = run_uncached(train_drive, tasks, "summary", jobs=jobs, desc="training drives", unit="drive")
     parts = []
     for t in tasks:
         s = Near2FarSamples.load(t.path)
         s.meta["speed_levels_mps"] = list(SPEEDS_MPS)
         parts.append(s)
-    return concat_samples(parts), [r.value for r in results]
+    return concat_samples(parts), summaries
 
 
 def base_model(samples: Near2FarSamples, tasks: list[TrainTask], args, work: Path) -> Path:
@@ -261,11 +282,13 @@ def base_model(samples: Near2FarSamples, tasks: list[TrainTask], args, work: Pat
 
     path = work / "near2far.pt"
     cfg = Near2FarConfig(epochs=args.epochs, seed=args.seed)
-    key = {
-        "pairs_sha256": [file_sha256(t.path) for t in tasks],
-        "config": dataclasses.asdict(cfg),
-        "software": software_versions(),
-    }
+    key = record_key(
+        {
+            "pairs_sha256": [file_sha256(t.path) for t in tasks],
+            "config": dataclasses.asdict(cfg),
+            "software": software_versions(),
+        }
+    )
     if read_record(record_path(path), key, [path]) is None:
         model = fit_near2far(samples, cfg)
         model.training_data["map_seeds"] = sorted({t.recipe.seed for t in tasks})
@@ -328,8 +351,8 @@ def oracle_table(args, samples: Near2FarSamples, tasks: list[TrainTask]):
 
 def run_map(task: MapTask) -> dict:
     """Every arm on one map (reused from ``task.path`` when its record's key matches); the map's record."""
-    if (rec := read_record(record_path(task.path), task.key, [task.path])) is not None:
-        return rec["result"] | {"reused": True}
+    if (rec := cached(task, "result")) is not None:
+        return rec
     t0 = time.perf_counter()
     result, arrays = drive_map(task)
     result["wall_s"] = time.perf_counter() - t0
@@ -657,7 +680,8 @@ def page(results: dict, records: list[dict], info: dict) -> str:
         f"{default_world_text()}; estimator: `{est['name']}` (sha256 {est['sha256'][:12]}); command: "
         f"`{info['command']}`",
         "",
-        f"{info['machine']}, {info['wall_s'] / 60:.1f} min in all ({info['reused']}).",
+        f"{info['machine']}: {info['wall_s'] / 60:.1f} min this run ({info['reused']}); the drives, the fitting and "
+        f"the maps took {info['compute_s'] / 60:.1f} min when they were computed (summed over jobs).",
         "",
         f"Near-to-far model: {info['model']['samples']} pairs from {a['train_maps']} x {a['drives']} drives of "
         f"{a['duration']:g} s on {a['size']:g} m training maps (seeds 0..{a['train_maps'] - 1}), {a['epochs']} "
@@ -801,7 +825,7 @@ def run(args, settings: LoopSettings, out: Path, argv) -> str:
     table = oracle_table(args, samples, tasks)
     replay = replay_pairs(samples, tasks, settings.replay, args.seed, work)
     mtasks = map_tasks(args, work, settings, model, replay, table, est_digest)
-    records = [r.value for r in run_tasks(run_map, mtasks, jobs=args.jobs, desc="maps", unit="map", catch=())]
+    records = run_uncached(run_map, mtasks, "result", jobs=args.jobs, desc="maps", unit="map")
     results = arm_results(records, settings.traverses)
     train_rec = json.loads(record_path(model).read_text())
     info = {
@@ -822,6 +846,9 @@ def run(args, settings: LoopSettings, out: Path, argv) -> str:
         f"{sum(bool(r.get('reused')) for r in records)} maps reused from {work}",
     }
     info["wall_s"] = time.perf_counter() - t0
+    info["compute_s"] = (
+        sum(d["wall_s"] + d["label_s"] for d in drives) + train_rec["train_s"] + sum(r["wall_s"] for r in records)
+    )
     arrays = [dict(np.load(t.path)) for t in mtasks]
     figure(records, arrays, out / "closed_loop.png")
     payload = {

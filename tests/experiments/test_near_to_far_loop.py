@@ -73,6 +73,12 @@ def test_unseen_maps_never_use_a_training_seed_and_cycle_the_class_mixes(tmp_pat
     assert {r.seed for r in unseen} == {7, 8, 9, 10} and not {r.seed for r in unseen} & {t.recipe.seed for t in train}
     assert len({(r.rough, r.smooth) for r in unseen}) == 4  # every class mix once
     assert settings.unknown == "optimistic" and settings.layer and settings.fine_tune().epochs == 10
+    from stability_nav.provenance import read_record, record_path, write_record
+
+    train[0].path.parent.mkdir(parents=True)
+    train[0].path.write_bytes(b"pairs")
+    write_record(record_path(train[0].path), train[0].key)
+    assert read_record(record_path(train[0].path), train[0].key, [train[0].path]) is not None  # reused next time
     assert study.LoopSettings(update="layer").fine_tune() is None and not study.LoopSettings(update="finetune").layer
 
 
@@ -175,6 +181,7 @@ def test_the_page_and_the_figure_are_made_from_the_records(tmp_path):
         "machine": "test",
         "reused": "nothing reused",
         "wall_s": 60.0,
+        "compute_s": 600.0,
     }
     text = study.page(res, records, info)
     first = text.splitlines()[0]
