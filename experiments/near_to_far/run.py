@@ -40,6 +40,7 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
+import functools
 import json
 import math
 import os
@@ -374,10 +375,6 @@ class _Map:
 
 def drive_map(task: MapTask) -> tuple[dict, dict]:
     """The straight look, the oracle and the loop on one map: ``(record, arrays for the figure)``."""
-    import functools
-
-    from ompl import util as ou
-
     from stability_nav.estimator.near2far.model import load_near2far
     from stability_nav.estimator.path_labels.table import DriveLabeller
     from stability_nav.planners.closed_loop import drive_plan, realise_for_drive, straight_plan
@@ -385,7 +382,7 @@ def drive_map(task: MapTask) -> tuple[dict, dict]:
     from stability_nav.planners.table import InstabilityTable
 
     s = task.settings
-    ou.RNG.setSeed(s.ompl_seed)
+    seed_ompl(s.ompl_seed)
     tmap = task.recipe.build()
     world = realise_for_drive(tmap, camera=s.camera)
     labeller = DriveLabeller(task.estimator, camera=s.camera, c3=s.c3)
@@ -414,6 +411,14 @@ def drive_map(task: MapTask) -> tuple[dict, dict]:
         "extent_m": np.asarray(tmap.extent_m),
     }
     return record, arrays
+
+
+@functools.cache
+def seed_ompl(seed: int) -> None:
+    """Seed OMPL's process-wide generator once per process (OMPL refuses a new seed once it has drawn)."""
+    from ompl import util as ou
+
+    ou.RNG.setSeed(seed)
 
 
 def loop(model, replay, known: MapKnowledge, m: _Map) -> tuple[list[dict], list]:
@@ -671,6 +676,16 @@ def goal_lines(g: dict) -> list[str]:
     ]
 
 
+def unknown_text(policy) -> str:
+    """What the planner does with a cell nothing was sensed on, under ``policy``."""
+    texts = {
+        "optimistic": "planned as free ground, r = 0, so a plan may cross ground never sensed",
+        "pessimistic": "r = 1, so never entered below a threshold of 1",
+        "untraversable": "never entered",
+    }
+    return texts.get(policy, f"r = {policy} at every speed level")
+
+
 def page(results: dict, records: list[dict], info: dict) -> str:
     """The results page; its first line names the world, the estimator and the command."""
     a, s = info["args"], info["settings"]
@@ -686,10 +701,12 @@ def page(results: dict, records: list[dict], info: dict) -> str:
         f"Near-to-far model: {info['model']['samples']} pairs from {a['train_maps']} x {a['drives']} drives of "
         f"{a['duration']:g} s on {a['size']:g} m training maps (seeds 0..{a['train_maps'] - 1}), {a['epochs']} "
         f"epochs. Unseen maps: seeds {info['map_seeds']} ({a['size']:g} m, class mixes cycled). Oracle table: "
-        f"{info['table']}. Plans: BIT*, R^2, {s['budget_s']:g} s (+ up to {s['extra_time_s']:g} s until solved), "
+        f"{info['table']} (levels {info['table_values']['speeds_mps']} m/s; the near-to-far maps have "
+        f"{list(SPEEDS_MPS)}). Plans: BIT*, R^2, {s['budget_s']:g} s (+ up to {s['extra_time_s']:g} s until solved), "
         f"weight {s['weight']:g}, threshold {s['threshold']:g}, unknown cells **{s['unknown']}** (the planner's "
-        f"policy), OMPL seed {s['ompl_seed']}. Drives: pure pursuit, sensor-noise seed {s['drive_seed']}, camera "
-        f"{'on' if s['camera'] else 'off'}. Loop: {s['traverses']} traverses, update `{s['update']}` (fine-tune "
+        f"policy: {unknown_text(s['unknown'])}), OMPL seed {s['ompl_seed']}. Drives: pure pursuit, sensor-noise "
+        f"seed {s['drive_seed']}, camera {'on' if s['camera'] else 'off'}. Loop: {s['traverses']} traverses, "
+        f"update `{s['update']}` (fine-tune "
         f"{s['finetune_epochs']} epochs at lr {s['finetune_lr']:g} from the trained weights on all of the map's "
         f"pairs and {s['replay']} of the training pairs, and/or the straight windows' path labels layered over the "
         "prediction).",

@@ -175,6 +175,7 @@ def test_the_page_and_the_figure_are_made_from_the_records(tmp_path):
         "estimator": {"name": "default", "sha256": "ab" * 32},
         "model": {"samples": 100},
         "table": "mean training label per (class, speed level)",
+        "table_values": {"speeds_mps": [0.5, 1.0, 1.5]},
         "map_seeds": [5000, 5001],
         "goals": study.goals(res),
         "full_size": {"total_s": 3600.0, "training_drives_s": 600.0, "training_fit_s": 600.0, "maps_s": 2400.0},
@@ -187,7 +188,12 @@ def test_the_page_and_the_figure_are_made_from_the_records(tmp_path):
     first = text.splitlines()[0]
     assert "world: default" in first and "estimator: `default`" in first and "command: `python experiments" in first
     assert "| loop | 13.5 | 100% |" in text and "| 3 | 13.5 | 100% | 0.050 | 2.00 |" in text
-    assert "not met" in text and "75%" in text and math.isfinite(info["goals"]["oracle_reduction"])
+    assert (
+        "not met" in text
+        and "75%" in text
+        and "planned as free ground" in text
+        and math.isfinite(info["goals"]["oracle_reduction"])
+    )
 
 
 @pytest.mark.slow
