@@ -866,7 +866,10 @@ def run(args, settings: LoopSettings, out: Path, argv) -> str:
     info["compute_s"] = (
         sum(d["wall_s"] + d["label_s"] for d in drives) + train_rec["train_s"] + sum(r["wall_s"] for r in records)
     )
-    arrays = [dict(np.load(t.path)) for t in mtasks]
+    arrays = []
+    for t in mtasks:
+        with np.load(t.path) as z:
+            arrays.append(dict(z))
     figure(records, arrays, out / "closed_loop.png")
     payload = {
         **results,
