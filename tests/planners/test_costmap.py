@@ -10,7 +10,7 @@ import pytest
 from stability_nav.errors import CostmapError, PlanningError
 from stability_nav.maps import generate_terrain_map
 from stability_nav.planners.costmap import StabilityCostmap
-from stability_nav.planners.table import InstabilityTable, provisional_table, table_from_windows
+from stability_nav.planners.table import InstabilityTable, provisional_table, table_from_labels, table_from_windows
 
 
 def _cm(inst, speeds=(0.5, 1.0, 1.5)):
@@ -121,6 +121,22 @@ class _FakeEstimator:
         return windows[:, 0].mean(axis=1)
 
 
+def test_table_from_labels_averages_each_class_at_its_nearest_speed_level():
+    names = np.array(["dirt", "dirt", "dirt", "grass", "grass", "dirt", "grass"], dtype=object)
+    speed = np.array([0.45, 0.75, 1.6, 0.5, 1.2, 0.9, 1.4])  # 0.75 ties to 0.5; 1.2 and 0.9 join 1.0
+    label = np.array([0.1, 0.3, 0.6, 0.02, 0.07, 0.5, 0.2])
+    t = table_from_labels(names, speed, label, [0.5, 1.0, 1.5], source="test")
+    assert t.classes == ("dirt", "grass") and t.speeds_mps.tolist() == [0.5, 1.0, 1.5]
+    np.testing.assert_allclose(t.instability, [[0.2, 0.5, 0.6], [0.02, 0.07, 0.2]])
+    assert t.n_windows.tolist() == [[2, 1, 1], [1, 1, 1]] and t.provenance["source"] == "test"
+    with pytest.raises(CostmapError, match=r"\[\('dirt', 1.0\), \('dirt', 1.5\), \('grass', 0.5\)"):
+        table_from_labels(names, speed, label, [0.5, 1.0, 1.5], min_count=2)
+    with pytest.raises(CostmapError, match=r"\[\('grass', 1.5\)\]"):
+        table_from_labels(names[:-1], speed[:-1], label[:-1], [0.5, 1.0, 1.5])
+    with pytest.raises(CostmapError, match="lie in"):
+        table_from_labels(names, speed, label * 3, [0.5, 1.0, 1.5])
+
+
 def test_table_from_windows_averages_predictions_and_round_trips(tmp_path):
     w = {
         (c, v): np.full((4, 8, 200), lvl * v, np.float32)
@@ -168,3 +184,13 @@ def test_layered_refuses_levels_the_prior_lacks():
     observed = StabilityCostmap([0.8], np.zeros((1, 4, 4), np.float32), 0.1)
     with pytest.raises(CostmapError, match=r"levels \[0.8\] m/s .* --speed-levels 0.5,1"):
         layered(prior, observed)
+
+
+def test_unknown_policies_are_checked_and_fill_values_read_from_text():
+    from stability_nav.planners.costmap import check_unknown_policy
+
+    assert check_unknown_policy("optimistic") == "optimistic" and check_unknown_policy("0.25") == 0.25
+    assert check_unknown_policy(1) == 1
+    for bad in ("hopeful", "1.5", "nan", -0.1):
+        with pytest.raises(CostmapError, match="Unknown-cell"):
+            check_unknown_policy(bad)
