@@ -16,8 +16,9 @@ Stages (each reuses what ``--work`` already holds from the very same inputs):
    grids' largest C3, the test sets are normalised by it;
 3. **pretrain** IMUNet on its own task (mean body velocity) on free drives over the four classes;
 4. **train** one network (not an ensemble) with the recipe of ``experiments/generalisation`` (mirror and time-shift
-   augmentation, lr 3e-4, 20 epochs, the mean of the weights from epoch 9 on, run-time clamp at the 99.9th
-   percentile of the training windows);
+   augmentation, lr 3e-4, the mean of the weights of the later epochs, run-time clamp at the 99.9th percentile of
+   the training windows), ``--epochs`` 12 (the training set is 1.5x the straight grid's, so 12 epochs take about as
+   many steps as that study's 20) averaged from ``--average-from-epoch`` 7;
 5. **evaluate** it and the estimator shipped before it (``--before``, default the package's current default) on
    the test sets: per terrain and path family Spearman, R^2 and MSE against the compensated label; the shift of each
    curved test window's prediction when the window's mean yaw rate is taken out of its gyro z channel (beside the
@@ -193,7 +194,7 @@ def recipe(args: argparse.Namespace) -> protocol.ProtocolConfig:
             lr=3e-4,
             mirror=True,
             time_shift=True,
-            average_from_epoch=min(9, args.epochs),
+            average_from_epoch=args.average_from_epoch,
             input_clip_percentile=99.9,
             seed=args.seed,
             num_threads=args.jobs,
@@ -228,7 +229,7 @@ def stage_train(args: argparse.Namespace, train: Dataset, test: Dataset, pretrai
             "lr": 3e-4,
             "mirror": True,
             "time_shift": True,
-            "average_from_epoch": min(9, args.epochs),
+            "average_from_epoch": args.average_from_epoch,
         },
     }
     save_checkpoint(path, res.to_checkpoint(c3_max=train.c3_max, training_data=info))
@@ -465,7 +466,8 @@ def card(results: dict) -> CardFacts:
             "Recipe",
             "Pretrained on IMUNet's own task (mean body velocity from 6-channel IMU windows) on 3 free drives of "
             "60 s per terrain class (15 epochs), then fine-tuned on C3 with MSE, batch 32, Adam lr 0.0003, "
-            f"{results['epochs']} epochs, the mean of the weights of epochs 9-{results['epochs']} kept, each training "
+            f"{results['epochs']} epochs, the mean of the weights of epochs {results['average_from_epoch']}-"
+            f"{results['epochs']} kept, each training "
             "window's left-right mirror image and a copy rolled circularly by 50-150 samples added "
             "(`TrainConfig(mirror=True, time_shift=True)`); at run time every channel is clamped to the 0.1-99.9 "
             "percentile range of the training windows (`experiments/generalisation/results.md` chose the recipe).",
@@ -485,7 +487,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--curved-runs", type=int, default=2, help="runs of each curved path per terrain x speed")
     ap.add_argument("--test-runs", type=int, default=1, help="straight test runs per terrain file x speed")
     ap.add_argument("--drives", type=int, default=3, help="pretraining drives per class")
-    ap.add_argument("--epochs", type=int, default=20)
+    ap.add_argument("--epochs", type=int, default=12)
+    ap.add_argument("--average-from-epoch", type=int, default=7, help="keep the mean of the weights from this epoch")
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--jobs", type=int, default=2)
     ap.add_argument("--before", type=Path, default=None, help="estimator to compare with (default: the shipped one)")
@@ -508,6 +511,7 @@ def main(argv: list[str] | None = None) -> int:
         "runs": args.runs,
         "curved_runs": args.curved_runs,
         "epochs": args.epochs,
+        "average_from_epoch": args.average_from_epoch,
         "c3_max": float(train.c3_max),
         "train": summary,
         "yaw_bands": yaw_bands(train),

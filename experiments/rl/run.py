@@ -619,7 +619,14 @@ def _front_text(front) -> list[str]:
     if front is None:
         return []
     corners = ", ".join(f"({t:.1f} s, {c:.3f})" for t, c in zip(front.time_s, front.c3, strict=True))
-    return ["", f"Constant-speed front (camera time to goal, measured C3 / C3_max): {corners}."]
+    line = f"Constant-speed front (camera time to goal, measured C3 / C3_max): {corners}."
+    if len(front.time_s) < 5:
+        line += (
+            f" Only {len(front.time_s)} constant-speed references are recorded here: the front joins them by straight "
+            "lines; on a held-out map driven at five speeds (1, 5/6, 2/3, 1/2, 1/3) the intermediate speeds lay below "
+            "such lines, so these fractions overstate how far a point lies below a front of five or more speeds."
+        )
+    return ["", line]
 
 
 def _table(results: dict, refs: dict) -> list[str]:
