@@ -15,6 +15,7 @@ from scipy.ndimage import map_coordinates
 
 from stability_nav.envs.heightfield import check_heightfield_size
 from stability_nav.envs.physics_metrics import StabilityMeter
+from stability_nav.envs.sensed_obs import SensedObsConfig, SensedTerrain, check_terrain_obs, sensed_parts
 from stability_nav.envs.sim import SENSOR_RATES_HZ, SINK_STREAMS, MemorySink, RobotSim
 from stability_nav.envs.terrain_world import GOAL_BOARD, ContactSelector, TerrainWorld, realise_map
 from stability_nav.envs.world import CameraSpec
@@ -167,9 +168,52 @@ def check_arena(map_size_m: float, map_resolution_m: float, surface_cell_m: floa
         check_heightfield_size((0.0, size), (0.0, size), cell, "use a smaller map_size_m (--map-size), e.g. 30 m")
 
 
-def observation_size(patch_cells: int = 8, include_imu_window: bool = False) -> int:
-    """Length of the observation vector for these arguments: ``22 + 2 P^2 [+ 1600]`` (see the env's docstring)."""
-    return HEAD_SIZE + 2 * int(patch_cells) ** 2 + (8 * WINDOW_SPEC.length if include_imu_window else 0)
+#: Bounds (low, high) of the parts of :data:`OBS_HEAD`, in its order.
+OBS_HEAD_BOUNDS: tuple[tuple[float, float], ...] = (
+    (-1.0, 1.0),
+    (0.0, OBS_DISTANCE_MAX_M),
+    (-OBS_SPEED_MAX, OBS_SPEED_MAX),
+    (-math.pi, math.pi),
+    (-OBS_IMU_MAX, OBS_IMU_MAX),
+    (0.0, OBS_IMU_MAX),
+    (-1.0, 1.0),
+)
+
+
+def observation_parts(
+    patch_cells: int = 8,
+    include_imu_window: bool = False,
+    terrain_obs: str = "oracle",
+    near2far: bool = False,
+    n_classes: int | None = None,
+) -> tuple[tuple[str, float, float, int], ...]:
+    """``(name, low, high, size)`` of every part of the observation for these arguments, in order.
+
+    ``n_classes`` sets the class ids' upper bound (``terrain_obs="oracle"``); None leaves it NaN (a bound that
+    depends on the map), e.g. to compare layouts without building a map.
+
+    Raises:
+        ConfigError: an unknown ``terrain_obs``, or ``near2far`` without ``terrain_obs="sensed"``.
+    """
+    p2 = int(patch_cells) ** 2
+    head = tuple((name, lo, hi, n) for (name, n), (lo, hi) in zip(OBS_HEAD, OBS_HEAD_BOUNDS, strict=True))
+    if check_terrain_obs(terrain_obs) == "sensed":
+        terrain = sensed_parts(patch_cells, near2far, OBS_HEIGHT_MAX_M)
+    elif near2far:
+        raise ConfigError("near2far needs terrain_obs='sensed' (it predicts from the sensed elevation).")
+    else:
+        top = math.nan if n_classes is None else float(n_classes - 1)
+        terrain = (("patch_heights_m", -OBS_HEIGHT_MAX_M, OBS_HEIGHT_MAX_M, p2), ("patch_classes", -1.0, top, p2))
+    window = (("imu_window", -OBS_IMU_MAX, OBS_IMU_MAX, 8 * WINDOW_SPEC.length),) if include_imu_window else ()
+    return head + terrain + window
+
+
+def observation_size(
+    patch_cells: int = 8, include_imu_window: bool = False, terrain_obs: str = "oracle", near2far: bool = False
+) -> int:
+    """Length of the observation vector for these arguments: ``22 + 2 P^2 [+ P^2] [+ 1600]`` (the env's
+    docstring)."""
+    return sum(n for *_, n in observation_parts(patch_cells, include_imu_window, terrain_obs, near2far))
 
 
 def _seeds(map_seed) -> tuple[int, ...]:
@@ -214,27 +258,45 @@ class RoughTerrainNavEnv(gym.Env):
     robot's acceleration ramp (``robot.max_linear_accel_mps2``), exactly as in the field trials.
 
     ## Observation Space
-    ``Box(low, high, (22 + 2 P^2 [+ 1600],), float32)`` with ``P = patch_cells``; body frame x forward, y left.
-    The bounds are wide physical limits (distance 0..1000 m, speeds +-20, IMU values +-200, heights +-10 m,
-    classes -1..K-1); the observation is clipped into them (NaN -> 0), which only a diverged state reaches.
+    ``Box(low, high, (22 + 2 P^2 [+ P^2] [+ 1600],), float32)`` with ``P = patch_cells``; body frame x forward,
+    y left. The bounds are wide physical limits (distance 0..1000 m, speeds +-20, IMU values +-200, heights +-10 m,
+    classes -1..K-1, masks 0..1, predictions -1..1); the observation is clipped into them (NaN -> 0), which only a
+    diverged state reaches. ``terrain_obs`` chooses the terrain part (22 onwards): ``"oracle"`` (the default, which
+    the shipped policy was trained on) reads the map's truth, which no robot has; ``"sensed"`` what the range
+    sensor has seen (:mod:`stability_nav.envs.sensed_obs`). The last column says where a real robot gets each input.
 
-    | Index               | Observation                                                   | Unit        |
-    |---------------------|---------------------------------------------------------------|-------------|
-    | 0, 1                | cos, sin of the goal bearing in the body frame                | -           |
-    | 2                   | distance to the goal (horizontal)                             | m           |
-    | 3, 4                | body velocity vx, vy of ``base_link``                         | m/s         |
-    | 5                   | yaw rate wz                                                   | rad/s       |
-    | 6, 7                | roll, pitch (ZYX Euler, pitch positive nose down)             | rad         |
-    | 8-10, 11-13         | mean gyro xyz, mean accel xyz (gravity included) of the IMU   | rad/s, m/s^2 |
-    |                     | samples of the last control period (20 at 10 Hz)              |             |
-    | 14-16, 17-19        | their standard deviations                                     | rad/s, m/s^2 |
-    | 20, 21              | the previous action (clipped)                                 | -           |
-    | 22 .. 22+P^2-1      | patch heights: surface height at P x P points ahead, minus    | m           |
-    |                     | the height under the robot; row-major, rows forward           |             |
-    |                     | ``(i + 0.5) * patch_cell_m``, columns left to right           |             |
-    | 22+P^2 .. 22+2P^2-1 | terrain class index of the same points (-1 outside the map)   | index       |
-    | (+1600)             | with ``include_imu_window``: the raw 8 x 200 window, channels | SI          |
-    |                     | first (WINDOW_SPEC order), zeros before the first full window |             |
+    | Index               | Observation                                          | Unit         | Real robot       |
+    |---------------------|------------------------------------------------------|--------------|------------------|
+    | 0, 1                | cos, sin of the goal bearing in the body frame       | -            | yes: goal, GNSS, |
+    |                     |                                                      |              | odometry         |
+    | 2                   | distance to the goal (horizontal)                    | m            | yes: the same    |
+    | 3, 4                | body velocity vx, vy of ``base_link`` (noise-free    | m/s          | yes: odometry    |
+    |                     | here)                                                |              |                  |
+    | 5                   | yaw rate wz                                          | rad/s        | yes: IMU         |
+    | 6, 7                | roll, pitch (ZYX Euler, pitch positive nose down)    | rad          | yes: IMU         |
+    | 8-10, 11-13         | mean gyro xyz, mean accel xyz (gravity included) of  | rad/s, m/s^2 | yes: IMU         |
+    |                     | the IMU samples of the last control period (20 at 10 |              |                  |
+    |                     | Hz)                                                  |              |                  |
+    | 14-16, 17-19        | their standard deviations                            | rad/s, m/s^2 | yes: IMU         |
+    | 20, 21              | the previous action (clipped)                        | -            | yes              |
+    | ``"oracle"``:       |                                                      |              |                  |
+    | 22 .. 22+P^2-1      | patch heights: true surface height at P x P points   | m            | **no**: the true |
+    |                     | ahead minus the true height under the robot; row-    |              | heightfield      |
+    |                     | major, rows forward ``(i + 0.5) * patch_cell_m``,    |              |                  |
+    |                     | columns left to right                                |              |                  |
+    | 22+P^2 .. 22+2P^2-1 | terrain class index of the same points (-1 outside   | index        | **no**: the      |
+    |                     | the map)                                             |              | map's class ids  |
+    | ``"sensed"``:       |                                                      |              |                  |
+    | 22 .. 22+P^2-1      | sensed heights at the same points: mean range-sensor | m            | yes: range       |
+    |                     | hit z of the episode so far minus the odometry       |              | sensor, odometry |
+    |                     | ground height under the robot; 0 where unknown       |              |                  |
+    | 22+P^2 .. 22+2P^2-1 | known mask: 1 where sensed, 0 where unknown          | -            | yes: the same    |
+    | 22+2P^2 .. 21+3P^2  | with ``near2far``: its predicted instability (0..1)  | -            | yes: from the    |
+    |                     | of driving over each point at the current speed; -1  |              | sensed heights   |
+    |                     | where none                                           |              |                  |
+    | (+1600)             | with ``include_imu_window``: the raw 8 x 200 window, | SI           | yes: IMU,        |
+    |                     | channels first (WINDOW_SPEC order), zeros before the |              | odometry         |
+    |                     | first full window                                    |              |                  |
 
     ## Rewards
     ``reward = reward_progress + reward_time + reward_goal + reward_cost + reward_out_of_arena + reward_rollover``:
@@ -298,6 +360,12 @@ class RoughTerrainNavEnv(gym.Env):
     | ``patch_cells``        | 8                          | P: the local patch is P x P points (whole number >= 1,|
     |                        |                            | estimated against the memory budget)                  |
     | ``patch_cell_m``       | 0.5                        | spacing of the patch points (m)                       |
+    | ``terrain_obs``        | "oracle"                   | terrain part: "oracle" (true heights, class ids) or   |
+    |                        |                            | "sensed" (range-sensor elevation and known mask)      |
+    | ``sensed_obs``         | None                       | SensedObsConfig (or a dict of its fields): sensor,    |
+    |                        |                            | map cell size, sampling; None = the defaults          |
+    | ``near2far``           | None                       | near-to-far model or checkpoint path: add its         |
+    |                        |                            | predictions to the sensed part                        |
     | ``include_imu_window`` | False                      | append the raw 8 x 200 window to the observation      |
     | ``window_in_info``     | False                      | put the window in ``info["imu_window"]``              |
     | ``reset_noise_scale``  | 0.1                        | start-yaw noise half-range (rad)                      |
@@ -307,7 +375,7 @@ class RoughTerrainNavEnv(gym.Env):
     | ``width``, ``height``  | 480, 360                   | chase-view image size (px)                            |
 
     ## Version History
-    - v0: first version.
+    - v0: first version; ``terrain_obs="sensed"`` added later (the default observation is unchanged).
     """
 
     metadata = {"render_modes": ["human", "rgb_array"], "render_fps": 10}
@@ -335,6 +403,9 @@ class RoughTerrainNavEnv(gym.Env):
         rollover_limit_rad: float = math.radians(45.0),
         patch_cells: int = 8,
         patch_cell_m: float = 0.5,
+        terrain_obs: str = "oracle",
+        sensed_obs: SensedObsConfig | dict | None = None,
+        near2far=None,
         include_imu_window: bool = False,
         window_in_info: bool = False,
         reset_noise_scale: float = 0.1,
@@ -369,6 +440,9 @@ class RoughTerrainNavEnv(gym.Env):
         if render_mode == "human" and not (os.environ.get("DISPLAY") or os.environ.get("WAYLAND_DISPLAY")):
             raise RenderError("render_mode='human' needs a display (DISPLAY is unset); use render_mode='rgb_array'.")
         patch_cells = check_patch_cells(patch_cells)
+        self._terrain_obs = check_terrain_obs(terrain_obs)
+        observation_parts(patch_cells, terrain_obs=self._terrain_obs, near2far=near2far is not None)  # checks both
+        sensed_cfg = SensedObsConfig.of(sensed_obs)
         if terrain_map is None:
             check_arena(map_size_m, map_resolution_m, surface_cell_m)
         self._max_s, self._goal_r = float(max_episode_seconds), float(goal_radius_m)
@@ -414,12 +488,19 @@ class RoughTerrainNavEnv(gym.Env):
         self._imu_per_action = int(round(SENSOR_RATES_HZ["imu"] / self.control_hz))
         self.contacts = ContactSelector(self.sim.model, tw.terrain_map)
         self.meter = StabilityMeter(self.sim.model, tw.world.robot)
+        self._sensed = (
+            SensedTerrain(self.sim.model, sensed_cfg, self._patch, tw.world.robot, near2far)
+            if self._terrain_obs == "sensed"
+            else None
+        )
         self._base_id = self.sim.model.body("base_link").id
         self._viewer = self._renderer = None
         self._warnings = np.zeros(len(PHYSICS_WARNINGS), dtype=np.int64)
-        n = observation_size(self._patch, self._include_window)
-        low, high = self._bounds(len(tw.terrain_map.terrains))
-        assert low.size == n
+        self._parts = observation_parts(
+            self._patch, self._include_window, self._terrain_obs, near2far is not None, len(tw.terrain_map.terrains)
+        )
+        low, high = self._bounds()
+        n = low.size
         self.observation_space = spaces.Box(low, high, (n,), np.float32)
         self.action_space = spaces.Box(-1.0, 1.0, (2,), np.float32)
         self.observation_structure = self._structure()
@@ -452,33 +533,14 @@ class RoughTerrainNavEnv(gym.Env):
             worlds[s] = realise_map(tmap, seed=s, cell_m=cell_m, blend_m=blend_m, board=board, camera=cam)
         return worlds
 
-    def _bounds(self, n_classes: int) -> tuple[np.ndarray, np.ndarray]:
+    def _bounds(self) -> tuple[np.ndarray, np.ndarray]:
         """Observation bounds (the observation is clipped into them; physical values stay well inside)."""
-        p2 = self._patch**2
-        parts = [  # (low, high, size) per part of OBS_HEAD, then the patch and window
-            (-1.0, 1.0, 2),
-            (0.0, OBS_DISTANCE_MAX_M, 1),
-            (-OBS_SPEED_MAX, OBS_SPEED_MAX, 3),
-            (-math.pi, math.pi, 2),
-            (-OBS_IMU_MAX, OBS_IMU_MAX, 6),
-            (0.0, OBS_IMU_MAX, 6),
-            (-1.0, 1.0, 2),
-            (-OBS_HEIGHT_MAX_M, OBS_HEIGHT_MAX_M, p2),
-            (-1.0, float(n_classes - 1), p2),
-        ]
-        if self._include_window:
-            parts.append((-OBS_IMU_MAX, OBS_IMU_MAX, 8 * WINDOW_SPEC.length))
-        low = np.concatenate([np.full(k, lo, np.float32) for lo, _, k in parts])
-        high = np.concatenate([np.full(k, hi, np.float32) for _, hi, k in parts])
+        low = np.concatenate([np.full(k, lo, np.float32) for _, lo, _, k in self._parts])
+        high = np.concatenate([np.full(k, hi, np.float32) for _, _, hi, k in self._parts])
         return low, high
 
     def _structure(self) -> dict[str, int]:
-        s = dict(OBS_HEAD)
-        s["patch_heights_m"] = self._patch**2
-        s["patch_classes"] = self._patch**2
-        if self._include_window:
-            s["imu_window"] = 8 * WINDOW_SPEC.length
-        return s
+        return {name: k for name, *_, k in self._parts}
 
     # ------------------------------------------------------------------ public helpers
 
@@ -526,6 +588,8 @@ class RoughTerrainNavEnv(gym.Env):
         self.contacts.set_map(tw.terrain_map)
         self.contacts.update(self.sim.data)
         self.sim.settle(0.5)
+        if self._sensed is not None:
+            self._sensed.reset(tw.terrain_map, noise_seed)
         self._sink.clear()
         if self._sink.inner is not None:
             self._sink.inner = MemorySink()
@@ -670,7 +734,10 @@ class RoughTerrainNavEnv(gym.Env):
             mean, std = samples[:, :6].mean(axis=0), samples[:, :6].std(axis=0)
         else:
             mean, std = np.zeros(6, np.float32), np.zeros(6, np.float32)
-        heights, classes = self._patch_obs(pos, yaw)
+        if self._sensed is None:
+            terrain = self._patch_obs(pos, yaw)  # true heights, class ids
+        else:
+            terrain = self._sensed.observe(sim.data, sim.time_s, *self._patch_points(pos, yaw), pos[2], lin[0])
         parts = [
             [math.cos(bearing), math.sin(bearing)],  # 2
             [self._goal_distance()],  # 1
@@ -679,8 +746,7 @@ class RoughTerrainNavEnv(gym.Env):
             mean,  # 6
             std,  # 6
             self._last_action,  # 2
-            heights,  # P^2
-            classes,  # P^2
+            *terrain,  # P^2 heights, P^2 class ids or known mask (sensed with near2far: + P^2 predictions)
         ]
         if self._include_window:
             w = self._sink.window()
@@ -801,4 +867,13 @@ class RoughTerrainNavEnv(gym.Env):
         self._viewer.sync()
 
 
-__all__ = ["METRIC_KEYS", "OBS_HEAD", "EpisodeRecording", "RoughTerrainNavEnv", "WindowSink"]
+__all__ = [
+    "METRIC_KEYS",
+    "OBS_HEAD",
+    "OBS_HEAD_BOUNDS",
+    "EpisodeRecording",
+    "RoughTerrainNavEnv",
+    "WindowSink",
+    "observation_parts",
+    "observation_size",
+]

@@ -245,6 +245,11 @@ class ElevationMapper:
         """(H, W) cells."""
         return self._frame.shape
 
+    def clear(self) -> None:
+        """Forget every hit (a new drive on the same extent)."""
+        self._sum[:] = 0.0
+        self._count[:] = 0.0
+
     def integrate(self, points: np.ndarray) -> int:
         """Add hits (N, 3) m, world frame; points outside the extent or not finite are ignored.
 
@@ -255,10 +260,61 @@ class ElevationMapper:
         p = p[np.all(np.isfinite(p), axis=1)]
         rows, cols, inside = self._frame.world_to_cell(p[:, 0], p[:, 1])
         flat = rows[inside] * self.shape[1] + cols[inside]
-        n = self._sum.size
-        self._sum += np.bincount(flat, weights=p[inside, 2], minlength=n)
-        self._count += np.bincount(flat, minlength=n)
+        # per touched cell, the scan's sum in hit order, then onto the map: no pass over the whole map per scan
+        cells, inverse = np.unique(flat, return_inverse=True)
+        self._sum[cells] += np.bincount(inverse, weights=p[inside, 2], minlength=cells.size)
+        self._count[cells] += np.bincount(inverse, minlength=cells.size)
         return int(flat.size)
+
+    def _cells(self, x, y, offsets: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """``(flat (N, K, K) cell indices, valid (N, K, K))`` of the cells at ``offsets`` (K,) around each point's."""
+        res, (x0, y0) = self._frame.resolution_m, self._frame.origin_m
+        h, w = self.shape
+        fc = np.nan_to_num((np.asarray(x, np.float64).reshape(-1) - x0) / res, nan=-1e9)
+        fr = np.nan_to_num((np.asarray(y, np.float64).reshape(-1) - y0) / res, nan=-1e9)
+        cols = np.floor(np.clip(fc, -2.0 * w - 2, 2.0 * w + 2)).astype(np.int64)
+        rows = np.floor(np.clip(fr, -2.0 * h - 2, 2.0 * h + 2)).astype(np.int64)
+        rr = rows[:, None, None] + offsets[None, :, None]
+        cc = cols[:, None, None] + offsets[None, None, :]
+        valid = (rr >= 0) & (rr < h) & (cc >= 0) & (cc < w)
+        return np.where(valid, rr * w + cc, 0), valid
+
+    def sample(self, x, y, cells: int = 1) -> tuple[np.ndarray, np.ndarray]:
+        """The elevation at points: the mean z of every hit in the ``cells x cells`` block of cells centred on the
+        cell holding each point (``cells`` odd; 1: that cell alone).
+
+        Args:
+            x, y: (N,) points (m, world frame).
+            cells: Side of the block (cells, odd, >= 1).
+
+        Returns:
+            ``(elevation (N,) float64 m, NaN where the block holds no hit or lies outside the map;
+            count (N,) float64 hits in the block)``.
+
+        Raises:
+            ConfigError: ``cells`` is not an odd whole number >= 1.
+        """
+        k = int(check_range("ElevationMapper.sample cells", cells, 1, 255, integer=True))
+        if k % 2 == 0:
+            raise ConfigError(f"ElevationMapper.sample: cells must be odd (a block centred on a cell), got {cells!r}.")
+        flat, valid = self._cells(x, y, np.arange(k) - k // 2)
+        count = np.where(valid, self._count[flat], 0.0).sum(axis=(1, 2))
+        total = np.where(valid, self._sum[flat], 0.0).sum(axis=(1, 2))
+        with np.errstate(invalid="ignore", divide="ignore"):
+            return np.where(count > 0, total / count, np.nan), count
+
+    def patches(self, x, y, patch_cells: int) -> np.ndarray:
+        """(N, P, P) float32 elevation patches around points ``(x, y)`` (N,) m, NaN where unknown or outside the map.
+
+        The same cells as :func:`stability_nav.grid.cut_patches` cuts from :meth:`grid`: patch ``[n, a, b]`` is
+        cell ``[r_n + a - P // 2, c_n + b - P // 2]``, ``(r_n, c_n)`` the cell holding point ``n``; only the
+        patches' cells are read, not the whole map.
+        """
+        p = int(check_range("ElevationMapper.patches patch_cells", patch_cells, 1, 255, integer=True))
+        flat, valid = self._cells(x, y, np.arange(p) - p // 2)
+        count = np.where(valid, self._count[flat], 0.0)
+        with np.errstate(invalid="ignore", divide="ignore"):
+            return np.where(count > 0, self._sum[flat] / count, np.nan).astype(np.float32)
 
     def grid(self) -> Grid:
         """The map as a :class:`Grid`: ``elevation`` (H, W) mean hit z (m; NaN where never observed) and

@@ -2,7 +2,8 @@
 
 - :class:`GoalSeeker`: steer to the goal at a constant fraction of the top speed, blind to the ground.
 - :class:`TerrainAwareSeeker`: the same steering, its speed set by the roughness of the height patch ahead
-  (:func:`patch_roughness_m`), from the observation alone (never the patch's terrain class ids).
+  (:func:`patch_roughness_m`), from the observation alone (never the patch's terrain class ids): the true heights
+  (``terrain_obs="oracle"``) or the range sensor's (``"sensed"``, unknown points left out).
 """
 
 from __future__ import annotations
@@ -13,6 +14,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from stability_nav.envs.nav_env import HEAD_SIZE, OBS_HEAD
+from stability_nav.envs.sensed_obs import check_terrain_obs
 from stability_nav.errors import ConfigError
 
 #: Index of the previous forward command in the observation (the first value of ``last_action``).
@@ -90,23 +92,43 @@ class RoughnessWindow:
             )
 
 
-def patch_roughness_m(obs: np.ndarray, window: RoughnessWindow | None = None) -> np.ndarray:
+def _mean_curvature(h: np.ndarray, known: np.ndarray | None, axis: int) -> np.ndarray:
+    """Mean absolute second difference of ``h`` (..., R, C) along ``axis``, over the triples of known points
+    (all of them without ``known``); NaN where there is none."""
+    d2 = np.abs(np.diff(h, 2, axis=axis))
+    if known is None:
+        return d2.mean(axis=(-2, -1))
+    m = h.shape[axis] - 2
+    valid = np.logical_and.reduce([np.take(known, np.arange(i, i + m), axis=axis) for i in range(3)])
+    count = valid.sum(axis=(-2, -1))
+    with np.errstate(invalid="ignore", divide="ignore"):
+        return np.where(count > 0, np.where(valid, d2, 0.0).sum(axis=(-2, -1)) / count, np.nan)
+
+
+def patch_roughness_m(
+    obs: np.ndarray, window: RoughnessWindow | None = None, terrain_obs: str = "oracle"
+) -> np.ndarray:
     """() or (N,) roughness (m) of the ground ahead from raw RoughTerrainNav-v0 observations (D,) or (N, D).
 
     The mean absolute second difference of the patch heights along the driving direction plus that across it,
     over the points of ``window`` (default :class:`RoughnessWindow`): a plane (a slope, a ramp) scores 0, bumps
     and hollows of about a patch spacing score their curvature. Only the patch heights are read (observation
-    indices ``22 .. 22 + P^2 - 1``).
+    indices ``22 .. 22 + P^2 - 1``) and, with ``terrain_obs="sensed"``, the known mask after them: a second
+    difference counts only where its three points are sensed, and the roughness is NaN (unknown) where either
+    direction has none.
     """
     window = RoughnessWindow() if window is None else window
     obs = np.asarray(obs, np.float64)
     p = window.patch_cells
-    heights = obs[..., HEAD_SIZE : HEAD_SIZE + p * p].reshape(*obs.shape[:-1], p, p)
     c0 = (p - window.cols) // 2
-    h = heights[..., : window.rows, c0 : c0 + window.cols]
-    along = np.abs(np.diff(h, 2, axis=-2)).mean(axis=(-2, -1))
-    across = np.abs(np.diff(h, 2, axis=-1)).mean(axis=(-2, -1))
-    return along + across
+
+    def block(k: int) -> np.ndarray:
+        part = obs[..., HEAD_SIZE + k * p * p : HEAD_SIZE + (k + 1) * p * p].reshape(*obs.shape[:-1], p, p)
+        return part[..., : window.rows, c0 : c0 + window.cols]
+
+    known = block(1) > 0.5 if check_terrain_obs(terrain_obs) == "sensed" else None
+    h = block(0)
+    return _mean_curvature(h, known, -2) + _mean_curvature(h, known, -1)
 
 
 class TerrainAwareSeeker(GoalSeeker):
@@ -117,7 +139,9 @@ class TerrainAwareSeeker(GoalSeeker):
     fall at once but rise by at most ``rise_per_step`` (fraction of the top speed per control step) above the
     previous command, which the observation holds (``last_action``): a smooth point inside a rough band does not
     speed the robot up, and the controller keeps no state of its own. It reads the observation's height patch,
-    never its terrain class ids.
+    never its terrain class ids: with ``terrain_obs="oracle"`` the true heights, with ``"sensed"`` the range
+    sensor's and their known mask, where ground too little of which is sensed for the statistic (NaN) counts as
+    rough (``min_speed``).
 
     Where the defaults come from (GoalSeeker drives at half the top speed on training maps 0-5, 15 m arenas, the
     RL experiment's world; no held-out map): the statistic's median ahead of grass was 4.5 cm, of ``dirt_rocks``
@@ -125,7 +149,10 @@ class TerrainAwareSeeker(GoalSeeker):
     ``rough_m = 0.07`` is about the upper quartile of ``dirt``; ``rise_per_step = 0.05`` (0.75 m/s^2 at 10 Hz)
     takes a third of the top speed back to full in 1.3 s. 0.5 m between patch points cannot resolve single
     rocks: the statistic tells the rough band from grass only loosely (AUROC about 0.7 for "rough ground under the
-    robot within 0.8 s" on those drives, the best of the simple patch statistics tried).
+    robot within 0.8 s" on those drives, the best of the simple patch statistics tried). The sensed heights
+    (one 0.1 m map cell per point) give the statistic about the same scale: on training maps 0-2 at half speed its
+    median was 4.7 cm against 4.6 cm from the true heights, correlation 0.88 where the window was all sensed (73 %
+    of the steps); so the same thresholds serve both.
 
     Args:
         max_speed: Speed fraction on smooth ground, in (0, 1].
@@ -135,6 +162,7 @@ class TerrainAwareSeeker(GoalSeeker):
         window: The patch points read (default :class:`RoughnessWindow`; its ``patch_cells`` must be the env's).
         rise_per_step: Largest rise of the forward command per control step (fraction of the top speed, > 0).
         full_turn_rad: As in :class:`GoalSeeker`.
+        terrain_obs: The env's ``terrain_obs`` (``"oracle"`` or ``"sensed"``): which patch the observation holds.
     """
 
     def __init__(
@@ -146,8 +174,10 @@ class TerrainAwareSeeker(GoalSeeker):
         window: RoughnessWindow | None = None,
         rise_per_step: float = 0.05,
         full_turn_rad: float = 0.5,
+        terrain_obs: str = "oracle",
     ) -> None:
         super().__init__(speed=max_speed, full_turn_rad=full_turn_rad)
+        self.terrain_obs = check_terrain_obs(terrain_obs)
         self.min_speed = _check_fraction("min_speed", min_speed)
         if self.min_speed > self.speed:
             raise ConfigError(f"min_speed ({min_speed!r}) must not exceed max_speed ({max_speed!r}).")
@@ -170,6 +200,7 @@ class TerrainAwareSeeker(GoalSeeker):
             "rise_per_step": self.rise_per_step,
             "window": {"patch_cells": w.patch_cells, "rows": w.rows, "cols": w.cols},
             "full_turn_rad": self.full_turn_rad,
+            "terrain_obs": self.terrain_obs,
         }
 
     def action(self, obs: np.ndarray) -> np.ndarray:
@@ -180,9 +211,9 @@ class TerrainAwareSeeker(GoalSeeker):
         return a
 
     def speed_fraction(self, obs: np.ndarray) -> np.ndarray:
-        """() or (N,) speed fraction from the roughness ahead (before the bearing factor)."""
-        rough = patch_roughness_m(obs, self.window)
-        t = np.clip((rough - self.smooth_m) / (self.rough_m - self.smooth_m), 0.0, 1.0)
+        """() or (N,) speed fraction from the roughness ahead (before the bearing factor); unknown ground: rough."""
+        rough = patch_roughness_m(obs, self.window, self.terrain_obs)
+        t = np.clip(np.nan_to_num((rough - self.smooth_m) / (self.rough_m - self.smooth_m), nan=1.0), 0.0, 1.0)
         return self.speed - t * (self.speed - self.min_speed)
 
 

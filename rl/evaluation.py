@@ -17,7 +17,7 @@ from pathlib import Path
 
 import numpy as np
 
-from stability_nav.envs.nav_env import METRIC_KEYS, EpisodeRecording, RoughTerrainNavEnv, observation_size
+from stability_nav.envs.nav_env import METRIC_KEYS, EpisodeRecording, RoughTerrainNavEnv, observation_parts
 from stability_nav.errors import ConfigError, MissingFileError, ModelError
 from stability_nav.limits import check_seed
 from stability_nav.rl.training import CONFIG_FILE, POLICY_FILE
@@ -104,16 +104,63 @@ def _load_policy(path: Path):
         ) from err
 
 
-def _check_layout(model, cfg: dict, config_path: Path, policy_path: Path) -> None:
-    """The policy's observation length, the normalisation's and the env's (from the run's env_kwargs) agree."""
+def run_observation_parts(cfg: dict, config_path: str | Path = "the run configuration") -> tuple:
+    """``(name, low, high, size)`` of the observation the env of a run's configuration gives
+    (:func:`~stability_nav.envs.nav_env.observation_parts`; the class ids' upper bound, which depends on the map, NaN).
+
+    Raises:
+        ConfigError: ``env_kwargs`` name an unknown ``terrain_obs``, or ``near2far`` without the sensed observation.
+    """
     kw = cfg.get("env_kwargs", {})
-    n_env = observation_size(kw.get("patch_cells", 8), bool(kw.get("include_imu_window", False)))
+    try:
+        return observation_parts(
+            kw.get("patch_cells", 8),
+            bool(kw.get("include_imu_window", False)),
+            kw.get("terrain_obs", "oracle"),
+            kw.get("near2far") is not None,
+        )
+    except ConfigError as err:
+        raise ConfigError(f"Run configuration {str(config_path)!r}: env_kwargs: {err}") from err
+
+
+def _layout_mismatch(space, parts: tuple) -> str | None:
+    """Where a policy's observation bounds differ from the env's parts (NaN bounds are not compared), or None."""
+    low, high = np.asarray(space.low, np.float64).ravel(), np.asarray(space.high, np.float64).ravel()
+    at = 0
+    for name, lo, hi, n in parts:
+        got_lo, got_hi = low[at : at + n], high[at : at + n]
+        ok_lo = np.isnan(lo) or np.allclose(got_lo, lo, rtol=1e-6, atol=1e-6)
+        ok_hi = np.isnan(hi) or np.allclose(got_hi, hi, rtol=1e-6, atol=1e-6)
+        if not (ok_lo and ok_hi):
+            env = f"[{_bound(lo)}, {_bound(hi)}]"
+            policy = f"[{got_lo.min():g}, {got_hi.max():g}]"
+            return f"values {at}..{at + n - 1} ({name}) lie in {env} for the env, in {policy} for the policy"
+        at += n
+    return None
+
+
+def _bound(value: float) -> str:
+    return "K-1" if np.isnan(value) else f"{value:g}"
+
+
+def _check_layout(model, cfg: dict, config_path: Path, policy_path: Path) -> None:
+    """The policy's observation layout (length and bounds), the normalisation's and the env's (from the run's
+    env_kwargs: patch_cells, include_imu_window, terrain_obs, near2far) agree."""
+    parts = run_observation_parts(cfg, config_path)
+    n_env = sum(n for *_, n in parts)
     n_policy = int(np.prod(model.observation_space.shape))
+    terrain = cfg.get("env_kwargs", {}).get("terrain_obs", "oracle")
     if n_policy != n_env:
         raise ModelError(
             f"Policy {str(policy_path)!r} takes observations of {n_policy} values but the env of "
-            f"{str(config_path)!r} gives {n_env} (another observation layout: patch_cells, include_imu_window); "
-            "evaluate it with the configuration it was trained with."
+            f"{str(config_path)!r} gives {n_env} (another observation layout: patch_cells, include_imu_window, "
+            "terrain_obs, near2far); evaluate it with the configuration it was trained with."
+        )
+    if (where := _layout_mismatch(model.observation_space, parts)) is not None:
+        raise ModelError(
+            f"Policy {str(policy_path)!r} was trained on another observation layout than the env of "
+            f"{str(config_path)!r} (terrain_obs {terrain!r}) gives: {where}; evaluate it with the configuration it "
+            "was trained with (env_kwargs.terrain_obs, near2far)."
         )
     norm = cfg.get("obs_norm")
     for key in ("mean", "var") if norm is not None else ():
@@ -132,7 +179,8 @@ def load_run(
 
     Checks, in order: both files exist; the configuration is a JSON object with :data:`RUN_CONFIG_KEYS` (and
     ``env_kwargs`` / ``obs_norm`` of the right types); the policy is a readable SB3 PPO zip; its observation
-    length is the one the configured env gives (and that of ``obs_norm``).
+    layout is the one the configured env gives (its length, and that of ``obs_norm``; the bounds of each part,
+    which tell the true class ids of ``terrain_obs="oracle"`` from the known mask of ``"sensed"``).
 
     Args:
         run_dir: The folder.
@@ -140,7 +188,7 @@ def load_run(
 
     Raises:
         MissingFileError: A file is missing.
-        ConfigError: The configuration is not JSON, lacks a key or holds a wrong type.
+        ConfigError: The configuration is not JSON, lacks a key, holds a wrong type or an unknown terrain_obs.
         ModelError: The policy file is not a readable SB3 zip, or takes another observation layout.
     """
     run = Path(run_dir)
@@ -359,6 +407,7 @@ __all__ = [
     "RUN_CONFIG_KEYS",
     "load_run",
     "run_env_kwargs",
+    "run_observation_parts",
     "rollout",
     "run_episode",
 ]
