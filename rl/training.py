@@ -28,7 +28,7 @@ from typing import TYPE_CHECKING
 import numpy as np
 
 from stability_nav.envs import NAV_ENV_IMPORT_ID
-from stability_nav.envs.nav_env import RoughTerrainNavEnv, check_arena
+from stability_nav.envs.nav_env import RoughTerrainNavEnv, check_arena, observation_parts
 from stability_nav.errors import ConfigError
 from stability_nav.io.outputs import staged_output
 from stability_nav.limits import check_seed
@@ -82,7 +82,9 @@ class TrainConfig:
         demo_action_noise: Std of the Gaussian noise on the teacher's executed actions (DART).
         warm_start_log_std: The policy's log std after cloning (-1: std 0.37 in action units).
         n_steps, batch_size, n_epochs, learning_rate, gamma, ent_coef: PPO settings.
-        env_kwargs: Further keyword arguments of the env.
+        env_kwargs: Further keyword arguments of the env, e.g. ``terrain_obs="sensed"`` (the range sensor's view of
+            the terrain instead of the map's truth; a near-to-far model as its checkpoint path, so the run's
+            ``config.json`` can hold it).
     """
 
     cost_weight: float = 0.0
@@ -129,6 +131,7 @@ class TrainConfig:
             check_seed("map_seeds", s)
         kw = self.env_kwargs
         check_arena(self.map_size_m, kw.get("map_resolution_m", 0.1), kw.get("surface_cell_m", 0.05))
+        observation_parts(terrain_obs=kw.get("terrain_obs", "oracle"), near2far=kw.get("near2far") is not None)
 
     def _check_lagrangian(self) -> None:
         from stability_nav.rl.lagrangian import LagrangianConfig

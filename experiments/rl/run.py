@@ -12,6 +12,14 @@ One command reruns everything (resumable: finished runs are skipped)::
     python experiments/rl/run.py --report-only    # rebuild results.json / results.md / learning_curves.png
     python experiments/rl/run.py --ray auto       # the same runs as tasks on Ray (a cluster or a local instance)
     python experiments/rl/run.py --references-only --eval-maps 1000 --camera-maps 1000 --out /tmp/rl  # a small check
+    python experiments/rl/run.py --terrain-obs oracle   # the committed results: policies that see the map's truth
+
+Observation (``--terrain-obs``, :data:`TERRAIN_OBS_DEFAULT`): every arm and reference sees the terrain as a robot
+can, ``sensed`` (the env's ``terrain_obs="sensed"``: the range sensor's elevation ahead with its known mask, no
+class ids), or as the map knows it, ``oracle`` (the true heights and class ids of the patch ahead, what the
+committed results in this folder were made with). Each has its own results folder: ``experiments/rl`` for
+``oracle``, ``experiments/rl/sensed`` for ``sensed`` (``--out`` chooses another); every ``eval.json`` and reference
+records its observation, and a result made with another is stale like one of another estimator.
 
 Arms (:data:`ARMS`): a cost weight (SB3 PPO on ``reward - weight x cost``) or a cost limit (PPO-Lagrangian,
 :mod:`stability_nav.rl.lagrangian`: the mean episode sum of the predicted instability at most the limit, the env's
@@ -137,6 +145,15 @@ REFERENCES: dict[str, dict] = {
     "terrain_aware": {"controller": "terrain_aware"},
 }
 PHYSICS_KEYS = ("mean_ssm_m", "min_ssm_m", "mean_fasm_rad", "mean_zmp_margin_m", "mean_abs_ltr")
+#: The observation of a plain command's arms and references (the env's ``terrain_obs``).
+TERRAIN_OBS_DEFAULT = "sensed"
+#: The observations to choose from, with the words of the results page.
+TERRAIN_OBS_WORDS = {
+    "sensed": "sensed (range-sensor elevation ahead and its known mask, no class ids)",
+    "oracle": "oracle (the true heights and terrain class ids ahead)",
+}
+#: A result without a recorded observation was made before there was a choice: with the map's truth.
+UNRECORDED_TERRAIN_OBS = "oracle"
 
 
 @dataclass(frozen=True)
@@ -149,6 +166,7 @@ class Setup:
         eval_maps: Held-out maps of the evaluation.
         camera_maps: Held-out maps of the camera C3 evaluation.
         episode_s: Episode time limit (s), in training and evaluation.
+        terrain_obs: The env's ``terrain_obs`` of every arm and reference (:data:`TERRAIN_OBS_WORDS`).
     """
 
     root: Path | None = None
@@ -156,10 +174,14 @@ class Setup:
     eval_maps: tuple[int, ...] = EVAL_MAPS
     camera_maps: tuple[int, ...] = CAMERA_MAPS
     episode_s: float = EPISODE_S
+    terrain_obs: str = TERRAIN_OBS_DEFAULT
 
     @property
     def folder(self) -> Path:
-        return HERE if self.root is None else Path(self.root)
+        """``root``, else this script's folder for ``oracle`` and its ``sensed/`` for ``sensed``."""
+        if self.root is not None:
+            return Path(self.root)
+        return HERE if self.terrain_obs == "oracle" else HERE / self.terrain_obs
 
 
 @dataclass(frozen=True)
@@ -185,6 +207,11 @@ def run_dir(arm: str, seed: int, root: Path | None = None) -> Path:
     return _root(root) / "runs" / f"{ARMS[arm].prefix}_s{seed}"
 
 
+def run_dir_named(name: str, root: Path | None = None) -> Path:
+    """The run folder ``runs/<name>`` (e.g. ``w4.2_s0``)."""
+    return _root(root) / "runs" / name
+
+
 def reference_path(name: str, root: Path | None = None) -> Path:
     return _root(root) / "references" / f"{name}.json"
 
@@ -196,23 +223,33 @@ def estimator_sha256() -> str:
     return hashlib.sha256(default_weights_path().read_bytes()).hexdigest()
 
 
-def made_with(result: Path, sha256: str) -> bool | None:
-    """None if ``result`` (an eval.json / reference json) is missing, else whether the estimator ``sha256`` made it."""
+def made_with(result: Path, sha256: str, terrain_obs: str = TERRAIN_OBS_DEFAULT) -> bool | None:
+    """None if ``result`` (an eval.json / reference json) is missing, else whether the estimator ``sha256`` made it
+    with the observation ``terrain_obs`` (none recorded: :data:`UNRECORDED_TERRAIN_OBS`)."""
     if not result.is_file():
         return None
     try:
-        return json.loads(result.read_text()).get("estimator_sha256") == sha256
+        made = json.loads(result.read_text())
     except (OSError, ValueError):
         return False
+    obs = made.get("terrain_obs", UNRECORDED_TERRAIN_OBS)
+    return made.get("estimator_sha256") == sha256 and obs == terrain_obs
 
 
-def reusable_policy(out: Path, sha256: str) -> bool:
-    """Whether ``out/policy.zip`` (a run whose evaluation did not finish) was trained with the estimator ``sha256``.
+def reusable_policy(out: Path, sha256: str, terrain_obs: str = TERRAIN_OBS_DEFAULT) -> bool:
+    """Whether ``out/policy.zip`` (a run whose evaluation did not finish) was trained with the estimator ``sha256``
+    and the observation ``terrain_obs`` (its ``config.json``'s ``env_kwargs``).
 
     Training writes ``estimator.sha256`` beside the policy; a policy without it, or with another, is trained again.
     """
-    marker = out / "estimator.sha256"
-    return (out / "policy.zip").is_file() and marker.is_file() and marker.read_text().strip() == sha256
+    marker, config = out / "estimator.sha256", out / "config.json"
+    if not ((out / "policy.zip").is_file() and marker.is_file() and marker.read_text().strip() == sha256):
+        return False
+    try:
+        kw = json.loads(config.read_text()).get("env_kwargs", {})
+    except (OSError, ValueError, AttributeError):
+        return False
+    return kw.get("terrain_obs", UNRECORDED_TERRAIN_OBS) == terrain_obs
 
 
 def train_config(arm: str, seed: int, setup: Setup):
@@ -241,7 +278,7 @@ def train_config(arm: str, seed: int, setup: Setup):
         gamma=GAMMA,
         warm_start=True,
         demo_episodes=DEMO_EPISODES,
-        env_kwargs=dict(ENV_KWARGS),
+        env_kwargs={**ENV_KWARGS, "terrain_obs": setup.terrain_obs},
     )
 
 
@@ -265,7 +302,7 @@ def train_and_evaluate(arm: str, seed: int, estimator: str, setup: Setup | None 
     setup = Setup() if setup is None else setup
     out = run_dir(arm, seed, setup.folder)
     t0 = time.perf_counter()
-    if not reusable_policy(out, estimator):
+    if not reusable_policy(out, estimator, setup.terrain_obs):
         train_policy(train_config(arm, seed, setup), out)
         (out / "estimator.sha256").write_text(estimator + "\n")
     train_s = time.perf_counter() - t0
@@ -279,6 +316,7 @@ def train_and_evaluate(arm: str, seed: int, estimator: str, setup: Setup | None 
         "seed": seed,
         "timesteps": setup.timesteps,
         "estimator_sha256": estimator,
+        "terrain_obs": setup.terrain_obs,
         "train_wall_s": round(train_s, 1),
         "eval_wall_s": round(time.perf_counter() - t0 - train_s, 1),
         "peak_rss_mb": round(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024, 1),
@@ -292,13 +330,14 @@ def train_and_evaluate(arm: str, seed: int, estimator: str, setup: Setup | None 
     return res
 
 
-def reference_controller(name: str):
-    """The controller of a reference: GoalSeeker at its speed fraction, or the terrain-aware controller."""
+def reference_controller(name: str, terrain_obs: str = TERRAIN_OBS_DEFAULT):
+    """The controller of a reference: GoalSeeker at its speed fraction, or the terrain-aware controller reading
+    the patch of ``terrain_obs``."""
     from stability_nav.rl.controllers import GoalSeeker, TerrainAwareSeeker
 
     spec = REFERENCES[name]
     if spec.get("controller") == "terrain_aware":
-        return TerrainAwareSeeker()
+        return TerrainAwareSeeker(terrain_obs=terrain_obs)
     return GoalSeeker(speed=spec["speed_fraction"])
 
 
@@ -309,7 +348,8 @@ def evaluate_reference(name: str, estimator: str, setup: Setup | None = None) ->
     setup = Setup() if setup is None else setup
     t0 = time.perf_counter()
     kw = {**ENV_KWARGS, "map_size_m": MAP_SIZE_M, "max_episode_seconds": setup.episode_s, "cost_weight": 0.0}
-    ctrl = reference_controller(name)
+    kw["terrain_obs"] = setup.terrain_obs
+    ctrl = reference_controller(name, setup.terrain_obs)
     spec = dict(REFERENCES[name])
     if "controller" in spec:
         spec["controller_params"] = ctrl.params()
@@ -317,6 +357,7 @@ def evaluate_reference(name: str, estimator: str, setup: Setup | None = None) ->
         "name": name,
         **spec,
         "estimator_sha256": estimator,
+        "terrain_obs": setup.terrain_obs,
         "eval": evaluate_controller(ctrl, kw, setup.eval_maps),
         "camera_eval": evaluate_controller(ctrl, kw, setup.camera_maps, camera=True, label_fn=_c3_label()),
     }
@@ -397,23 +438,37 @@ def aggregate(timesteps: int = TIMESTEPS, setup: Setup | None = None) -> dict:
     """results.json (per arm, per-seed lists of every reported quantity, seed order in ``seeds``) and
     reference.json (per reference, one-element lists like a single seed); ``below_front`` in both is the fraction
     by which each (camera time to goal, measured C3) lies below the constant-speed front
-    (:func:`constant_speed_front`)."""
+    (:func:`constant_speed_front`). Only results made with ``setup.terrain_obs`` count."""
     setup = Setup(timesteps=timesteps) if setup is None else setup
     root = setup.folder
     out = {}
     for arm in ARMS:
-        evals = [json.loads(p.read_text()) for s in SEEDS if (p := run_dir(arm, s, root) / "eval.json").is_file()]
-        if evals:
+        found = (_result_with(run_dir(arm, s, root) / "eval.json", setup.terrain_obs) for s in SEEDS)
+        if evals := [e for e in found if e is not None]:
             out[arm] = _arm_entry(arm, evals, setup)
-    refs = {
-        n: _reference_entry(json.loads(p.read_text())) for n in REFERENCES if (p := reference_path(n, root)).is_file()
-    }
+    found = {n: _result_with(reference_path(n, root), setup.terrain_obs) for n in REFERENCES}
+    refs = {n: _reference_entry(r) for n, r in found.items() if r is not None}
     front = constant_speed_front(refs)
     for entry in (*out.values(), *refs.values()):
         entry["below_front"] = below_front(front, entry)
     (root / "results.json").write_text(json.dumps(out, indent=2))
     (root / "reference.json").write_text(json.dumps(refs, indent=2))
     return out
+
+
+def _result_with(path: Path, terrain_obs: str) -> dict | None:
+    """The eval.json / reference json at ``path`` if it exists and was made with ``terrain_obs``, else None."""
+    if not path.is_file():
+        return None
+    res = json.loads(path.read_text())
+    return res if res.get("terrain_obs", UNRECORDED_TERRAIN_OBS) == terrain_obs else None
+
+
+def has_results(setup: Setup) -> bool:
+    """Whether ``setup.folder`` holds a run or reference made with ``setup.terrain_obs``."""
+    paths = [run_dir(a, s, setup.folder) / "eval.json" for a in ARMS for s in SEEDS]
+    paths += [reference_path(n, setup.folder) for n in REFERENCES]
+    return any(_result_with(p, setup.terrain_obs) is not None for p in paths)
 
 
 def constant_speed_front(refs: dict):
@@ -601,7 +656,8 @@ def _setup_text(setup: Setup) -> str:
         f"critic at the arm's weight and observation statistics), then **{setup.timesteps} PPO env steps per run** "
         f"({setup.timesteps / 10:.0f} s of simulated driving), seeds {list(SEEDS)}; training maps: generated "
         f"{MAP_SIZE_M:g} m x {MAP_SIZE_M:g} m arenas with seeds {TRAIN_MAPS[0]}..{TRAIN_MAPS[-1]} (one per "
-        f"episode), {setup.episode_s:g} s episodes. Cost-limit arms: PPO-Lagrangian on the same PPO (a cost critic, "
+        f"episode), {setup.episode_s:g} s episodes; the observation's terrain part (arms and references): "
+        f"{TERRAIN_OBS_WORDS[setup.terrain_obs]}. Cost-limit arms: PPO-Lagrangian on the same PPO (a cost critic, "
         f"the advantage (A_r - lambda A_c) / (1 + lambda), lambda from 0.001 by one Adam step of {LAMBDA_LR:g} per "
         "rollout on the mean episode cost minus the limit; the cost critic is warm-started too). Evaluation: "
         f"deterministic policy, one episode on each held-out map {list(setup.eval_maps)}; leaving the arena and "
@@ -651,7 +707,7 @@ def report(results: dict, timesteps: int, command: str | None = None, setup: Set
         return
     what = f"PPO on RoughTerrainNav-v0: {' vs '.join(ARMS[a].label for a in arms)}" if arms else "Scripted references"
     lines = [
-        f"# {what} — world: {world_text()}; "
+        f"# {what} — world: {world_text()}; observation: {setup.terrain_obs}; "
         f"estimator: the shipped default (`estimator/weights/default.pt`, sha256 {estimator_sha256()[:12]}); "
         f"command: `{command or 'python experiments/rl/run.py'}`",
         "",
@@ -678,9 +734,10 @@ def report(results: dict, timesteps: int, command: str | None = None, setup: Set
     print("\n".join(lines))
 
 
-def ship(run_name: str) -> Path:
-    """Copy ``runs/<run_name>/policy.zip`` to the package's demo policy, with its config, source and sha256."""
-    src = HERE / "runs" / run_name
+def ship(run_name: str, root: Path | None = None) -> Path:
+    """Copy ``<root>/runs/<run_name>/policy.zip`` (root: this script's folder) to the package's demo policy, with its
+    config, source and sha256."""
+    src = run_dir_named(run_name, root)
     cfg = json.loads((src / "config.json").read_text())
     dest = HERE.parents[1] / "rl" / "policies"
     data = (src / "policy.zip").read_bytes()
@@ -691,13 +748,15 @@ def ship(run_name: str) -> Path:
         else f"PPO-Lagrangian, cost limit {cfg['lagrangian']['cost_limit']:g} on the mean episode sum of the shipped "
         "estimator's predicted instability"
     )
+    terrain = cfg.get("env_kwargs", {}).get("terrain_obs", UNRECORDED_TERRAIN_OBS)
+    source = _shown_path(src / "policy.zip")
     meta = {
         "description": (
             f"SB3 PPO (MlpPolicy 64x64) on stability_nav/RoughTerrainNav-v0 with {how}, warm-started from the "
-            f"behaviour-cloned GoalSeeker, {cfg['timesteps']} PPO steps; copied from "
-            f"experiments/rl/runs/{run_name}/policy.zip (python experiments/rl/run.py --ship {run_name})."
+            f"behaviour-cloned GoalSeeker, {cfg['timesteps']} PPO steps, observation {terrain}; copied from "
+            f"{source} (python experiments/rl/run.py --terrain-obs {terrain} --ship {run_name})."
         ),
-        "source": f"experiments/rl/runs/{run_name}/policy.zip",
+        "source": source,
         "sha256": hashlib.sha256(data).hexdigest(),
         **cfg,
     }
@@ -706,25 +765,41 @@ def ship(run_name: str) -> Path:
     return dest / "ppo_rough_terrain_nav.zip"
 
 
-def pending(
-    arms: list[str], overwrite: bool, root: Path | None = None, references: bool = True
-) -> tuple[list[tuple[str, int]], list[str], str]:
-    """(arm, seed) runs and references still to make with the shipped estimator, and its sha256.
+def _shown_path(path: Path) -> str:
+    """``path`` relative to the repository when it lies inside it, else as it is."""
+    try:
+        return path.resolve().relative_to(HERE.parents[1]).as_posix()
+    except ValueError:
+        return str(path)
 
-    Results made with another estimator are stale: a one-line error names them, or with ``overwrite`` they are
-    removed here and made again. ``references=False`` leaves the references out.
+
+def pending(
+    arms: list[str],
+    overwrite: bool,
+    root: Path | None = None,
+    references: bool = True,
+    terrain_obs: str = TERRAIN_OBS_DEFAULT,
+) -> tuple[list[tuple[str, int]], list[str], str]:
+    """(arm, seed) runs and references still to make with the shipped estimator and ``terrain_obs``, and the
+    estimator's sha256.
+
+    Results made with another estimator or another observation are stale: a one-line error names them, or with
+    ``overwrite`` they are removed here and made again. ``references=False`` leaves the references out.
     """
     root = _root(root)
     sha = estimator_sha256()
-    state = {run_dir(a, s, root): made_with(run_dir(a, s, root) / "eval.json", sha) for s in SEEDS for a in arms}
+    state = {
+        run_dir(a, s, root): made_with(run_dir(a, s, root) / "eval.json", sha, terrain_obs) for s in SEEDS for a in arms
+    }
     names = list(REFERENCES) if references else []
-    state.update({(p := reference_path(n, root)): made_with(p, sha) for n in names})
+    state.update({(p := reference_path(n, root)): made_with(p, sha, terrain_obs) for n in names})
     stale = [p for p, ok in state.items() if ok is False]
     if stale and not overwrite:
         listed = ", ".join(p.relative_to(root).as_posix() for p in stale)
         sys.exit(
-            f"ERROR: {listed} made with another estimator than the shipped one (sha256 {sha[:12]}); pass "
-            "--overwrite to retrain them (archive them first to keep them), or --report-only."
+            f"ERROR: {listed} made with another estimator than the shipped one (sha256 {sha[:12]}) or another "
+            f"observation than --terrain-obs {terrain_obs}; pass --overwrite to retrain them (archive them first to "
+            "keep them), another --out or --terrain-obs, or --report-only."
         )
     for p in stale:
         shutil.rmtree(p) if p.is_dir() else p.unlink()
@@ -744,6 +819,8 @@ def command_line(a: argparse.Namespace) -> str:
             shown += f" --{option.replace('_', '-')} {','.join(map(str, value))}"
     if getattr(a, "episode_seconds", EPISODE_S) != EPISODE_S:
         shown += f" --episode-seconds {a.episode_seconds:g}"
+    if getattr(a, "terrain_obs", TERRAIN_OBS_DEFAULT) != TERRAIN_OBS_DEFAULT:
+        shown += f" --terrain-obs {a.terrain_obs}"
     return "python experiments/rl/run.py" + shown + (" --references-only" if getattr(a, "references_only", 0) else "")
 
 
@@ -768,6 +845,14 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     ap.add_argument("--eval-maps", type=_seeds, default=EVAL_MAPS, help="Held-out maps (comma-separated seeds).")
     ap.add_argument("--camera-maps", type=_seeds, default=CAMERA_MAPS, help="Held-out maps of the camera C3.")
     ap.add_argument("--episode-seconds", type=float, default=EPISODE_S, help="Episode time limit (s).")
+    ap.add_argument(
+        "--terrain-obs",
+        choices=tuple(TERRAIN_OBS_WORDS),
+        default=TERRAIN_OBS_DEFAULT,
+        help="What the arms and references see of the terrain ahead: 'sensed' (range sensor) or 'oracle' (the map's "
+        "true heights and class ids; the committed results). Default results folder: experiments/rl/sensed or "
+        "experiments/rl.",
+    )
     ap.add_argument("--out", type=Path, default=None, help="Results folder (default: experiments/rl).")
     ap.add_argument(
         "--overwrite", action="store_true", help="retrain the runs made with another estimator (stale ones)"
@@ -818,13 +903,20 @@ def run_all(tasks: list[Task], workers: int, cluster: str | None, command: str) 
 
 def main(argv: list[str] | None = None) -> None:
     a = parse_args(argv)
-    setup = Setup(a.out, a.timesteps, tuple(a.eval_maps), tuple(a.camera_maps), a.episode_seconds)
+    setup = Setup(a.out, a.timesteps, tuple(a.eval_maps), tuple(a.camera_maps), a.episode_seconds, a.terrain_obs)
     command = command_line(a)
     if not a.report_only and (warning := pin_warning(HERE.parents[1] / "constraints.txt")):
         print(warning, file=sys.stderr)
     if a.ship:
-        print(f"shipped: {ship(a.ship)}")
+        if not (run := run_dir_named(a.ship, setup.folder) / "policy.zip").is_file():
+            sys.exit(f"ERROR: {run} not found; pass a run of {setup.folder / 'runs'} (--terrain-obs, --out choose it).")
+        print(f"shipped: {ship(a.ship, setup.folder)}")
         return
+    if a.report_only and not has_results(setup):
+        sys.exit(
+            f"ERROR: {setup.folder} holds no results made with --terrain-obs {setup.terrain_obs}; run without "
+            "--report-only first, or pass the --terrain-obs (and --out) the results were made with."
+        )
     if not a.report_only:
         from stability_nav.errors import ConfigError
         from stability_nav.parallel import check_cluster
@@ -835,7 +927,7 @@ def main(argv: list[str] | None = None) -> None:
             sys.exit(f"ERROR: {err}")
         setup.folder.mkdir(parents=True, exist_ok=True)
         arms = [] if a.references_only else a.arm_list
-        jobs, refs, sha = pending(arms, a.overwrite, setup.folder)
+        jobs, refs, sha = pending(arms, a.overwrite, setup.folder, terrain_obs=setup.terrain_obs)
         tasks = [Task("reference", n, None, sha, setup) for n in refs]
         tasks += [Task("train", arm, s, sha, setup) for arm, s in jobs]
         run_all(tasks, a.workers, a.ray, command)

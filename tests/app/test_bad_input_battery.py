@@ -219,6 +219,11 @@ CLI_CASES = [
         lambda f: ["rl", "train", "--cost-limit", "-1"],
         r"--cost-limit must be finite and >= 0",
     ),
+    (
+        "rl-train-terrain-obs",
+        lambda f: ["rl", "train", "--terrain-obs", "lidar"],
+        r"--terrain-obs must be one of oracle, sensed, got 'lidar'",
+    ),
     ("rl-evaluate-not-json", lambda f: ["rl", "evaluate", str(f.run_not_json)], r"config.json' is not JSON"),
     ("rl-evaluate-no-key", lambda f: ["rl", "evaluate", str(f.run_no_size)], r"lacks \['map_size_m'\]"),
     ("rl-evaluate-layout", lambda f: ["rl", "evaluate", str(f.run_layout)], r"observations of 150 values .* gives 54"),

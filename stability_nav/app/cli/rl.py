@@ -65,14 +65,24 @@ def train(
     subproc: Annotated[
         bool, typer.Option(help="One process per sub-env (SB3 SubprocVecEnv); the same run as without it.")
     ] = False,
+    terrain_obs: Annotated[
+        str,
+        typer.Option(
+            help="What the policy sees of the terrain ahead: 'oracle' (the map's true heights and class ids) or "
+            "'sensed' (the range sensor's elevation and its known mask)."
+        ),
+    ] = "oracle",
     overwrite: Annotated[bool, typer.Option(help="Replace the results of an earlier run in --out.")] = False,
 ) -> None:
     """Train a PPO (or, with --cost-limit, PPO-Lagrangian) policy on RoughTerrainNav-v0 (progress on stdout; CSV
     and, if installed, TensorBoard logs)."""
+    from stability_nav.envs.sensed_obs import TERRAIN_OBS
     from stability_nav.rl.training import TrainConfig, train_policy
 
     if not math.isfinite(cost_weight) or cost_weight < 0:
         raise ConfigError(f"--cost-weight must be finite and >= 0, got {cost_weight!r}.")
+    if terrain_obs not in TERRAIN_OBS:
+        raise ConfigError(f"--terrain-obs must be one of {', '.join(TERRAIN_OBS)}, got {terrain_obs!r}.")
     lagrangian = None
     if cost_limit is not None:
         from stability_nav.rl.lagrangian import LagrangianConfig
@@ -98,7 +108,7 @@ def train(
         warm_start=warm_start,
         demo_episodes=demo_episodes,
         gamma=gamma,
-        env_kwargs={"out_of_arena_penalty": end_penalty, "rollover_penalty": end_penalty},
+        env_kwargs={"out_of_arena_penalty": end_penalty, "rollover_penalty": end_penalty, "terrain_obs": terrain_obs},
     )
     path = train_policy(cfg, out)
     print(f"policy: {final_path(path)}")
