@@ -6,13 +6,17 @@ Measured in one run, interleaved in rounds (median over rounds) because other pr
    (``physics_hz / control_hz`` = 60 physics steps per env step);
 2. 1 env: cost off (``estimator=None``), cost per env (the env's own estimator);
 3. 8 envs in one process (``SyncVectorEnv``): cost off, cost per env (8 estimator calls per step), batched
-   cost (:class:`~stability_nav.envs.wrappers.StabilityCostVector`, one forward pass of 8 per step).
+   cost (:class:`~stability_nav.envs.wrappers.StabilityCostVector`, one forward pass of 8 per step);
+4. the sensed terrain observation (``terrain_obs="sensed"``: the range sensor's rays every control step, or every
+   second one at 5 Hz; with ``--near2far CKPT`` also the near-to-far prediction), 1 env with the cost off and 8
+   envs with the batched cost: what the rays add to a step.
 
 Overhead ratio = (time of the env steps) / (time of the same number of raw physics steps), from the process's
 CPU time (``time.process_time``), which other processes on the shared cores disturb far less than wall time;
 steps/s are given from both.
 
-Usage: ``python benchmarks/bench_env.py [--steps 100] [--rounds 3] [--size 30] [--out benchmarks/results/env.md]``
+Usage: ``python benchmarks/bench_env.py [--steps 100] [--rounds 3] [--size 30] [--near2far CKPT]
+[--out benchmarks/results/env.md]``
 """
 
 from __future__ import annotations
@@ -27,12 +31,15 @@ from pathlib import Path
 os.environ.setdefault("MUJOCO_GL", "egl")
 os.environ.setdefault("OMP_NUM_THREADS", "1")
 
+import dataclasses
+
 import gymnasium as gym
 import mujoco
 import numpy as np
 
 from stability_nav.envs import NAV_ENV_ID, RobotSim, WorldSpec
 from stability_nav.envs.nav_env import RoughTerrainNavEnv
+from stability_nav.envs.sensed_obs import ENV_SENSOR, SensedObsConfig
 from stability_nav.envs.wrappers import StabilityCostVector
 from stability_nav.estimator import load_default
 from stability_nav.terrain import TERRAIN_CLASSES
@@ -97,9 +104,34 @@ def _trial_world_rate(n: int) -> tuple[float, float]:
 
 
 RAW = "raw mj_step, nav world (equiv. env steps/s)"
+SENSED = f"sensed terrain ({ENV_SENSOR.n_rays} rays"
 
 
-def run(steps: int, rounds: int, size_m: float, n_envs: int = 8) -> dict:
+def sensed_kwargs(rate_hz: float, near2far: str | None = None) -> dict:
+    """Env keyword arguments of the sensed observation with the default sensor scanning at ``rate_hz``."""
+    cfg = SensedObsConfig(sensor=dataclasses.replace(ENV_SENSOR, rate_hz=rate_hz))
+    return {"terrain_obs": "sensed", "sensed_obs": cfg, "near2far": near2far}
+
+
+def sensed_envs(kw: dict, est, n_envs: int, near2far: str | None) -> dict[str, object]:
+    """The sensed-observation configurations: label -> env or vector env."""
+    envs: dict[str, object] = {}
+    for rate in (10.0, 5.0):
+        envs[f"1 env, cost off, {SENSED} at {rate:g} Hz)"] = RoughTerrainNavEnv(
+            **kw, estimator=None, **sensed_kwargs(rate)
+        )
+    if near2far is not None:
+        envs[f"1 env, cost off, {SENSED} at 10 Hz) + near-to-far"] = RoughTerrainNavEnv(
+            **kw, estimator=None, **sensed_kwargs(10.0, near2far)
+        )
+    vec = gym.make_vec(
+        NAV_ENV_ID, n_envs, vectorization_mode="sync", **kw, estimator=None, window_in_info=True, **sensed_kwargs(10.0)
+    )
+    envs[f"{n_envs} envs sync, batched cost, {SENSED} at 10 Hz)"] = StabilityCostVector(vec, estimator=est)
+    return envs
+
+
+def run(steps: int, rounds: int, size_m: float, n_envs: int = 8, near2far: str | None = None) -> dict:
     kw = {"map_size_m": size_m, "max_episode_seconds": 1e6}
     est = load_default(num_threads=1)
     t0 = time.perf_counter()
@@ -113,6 +145,7 @@ def run(steps: int, rounds: int, size_m: float, n_envs: int = 8) -> dict:
     v_bat = StabilityCostVector(
         gym.make_vec(NAV_ENV_ID, n_envs, vectorization_mode="sync", **vec_kw, window_in_info=True), estimator=est
     )
+    sensed = sensed_envs(kw, est, n_envs, near2far)
     rows: dict[str, list[tuple[float, float]]] = {}
     for r in range(rounds):
         off.reset(seed=r)
@@ -128,11 +161,14 @@ def run(steps: int, rounds: int, size_m: float, n_envs: int = 8) -> dict:
             f"{n_envs} envs sync, cost per env": vector_env_rate(v_own, steps // 4, r),
             f"{n_envs} envs sync, batched cost": vector_env_rate(v_bat, steps // 4, r),
         }
+        for label, e in sensed.items():
+            rate = vector_env_rate if label.startswith(f"{n_envs} envs") else single_env_rate
+            res[label] = rate(e, steps // 4 if rate is vector_env_rate else steps, r)
         for k, v in res.items():
             rows.setdefault(k, []).append(v)
         done = ", ".join(f"{k}: {v[0]:.1f}/{v[1]:.1f}" for k, v in res.items())
         print(f"round {r + 1}/{rounds} (wall/CPU steps/s): {done}", flush=True)
-    for e in (off, own, v_off, v_own, v_bat):
+    for e in (off, own, v_off, v_own, v_bat, *sensed.values()):
         e.close()
     return {
         "wall": {k: statistics.median(w for w, _ in v) for k, v in rows.items()},
@@ -164,7 +200,10 @@ def write(res: dict, out: Path, steps: int, rounds: int, size_m: float, load: tu
         "the env costing nothing beyond `mj_step`. The env's own work per step is the sensors of RobotSim "
         "(200 Hz IMU, GNSS, odometry), the per-tyre terrain-class contact update (100 Hz), the observation "
         "(patch lookup), the stability metrics and the cost. 'batched cost' runs the estimator once per vector "
-        "step on all 8 windows.",
+        "step on all 8 windows. 'sensed terrain' rows add the range sensor (`terrain_obs=\"sensed\"`: "
+        f"{ENV_SENSOR.n_horizontal} x {ENV_SENSOR.n_vertical} rays of `mj_multiRay` per scan, every control step "
+        "at 10 Hz or every second one at 5 Hz), the elevation map and its lookup; compare each with the row "
+        "without it ('1 env, cost off', '8 envs sync, batched cost').",
         "",
     ]
     out.parent.mkdir(parents=True, exist_ok=True)
@@ -177,10 +216,11 @@ def main() -> None:
     ap.add_argument("--steps", type=int, default=100)
     ap.add_argument("--rounds", type=int, default=3)
     ap.add_argument("--size", type=float, default=30.0)
+    ap.add_argument("--near2far", default=None, help="A near-to-far checkpoint: also time its prediction.")
     ap.add_argument("--out", type=Path, default=Path("benchmarks/results/env.md"))
     a = ap.parse_args()
     load0 = os.getloadavg()[0]
-    res = run(a.steps, a.rounds, a.size)
+    res = run(a.steps, a.rounds, a.size, near2far=a.near2far)
     write(res, a.out, a.steps, a.rounds, a.size, (load0, os.getloadavg()[0]))
 
 

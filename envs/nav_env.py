@@ -288,8 +288,9 @@ class RoughTerrainNavEnv(gym.Env):
     |                     | the map)                                             |              | map's class ids  |
     | ``"sensed"``:       |                                                      |              |                  |
     | 22 .. 22+P^2-1      | sensed heights at the same points: mean range-sensor | m            | yes: range       |
-    |                     | hit z of the episode so far minus the odometry       |              | sensor, odometry |
-    |                     | ground height under the robot; 0 where unknown       |              |                  |
+    |                     | hit z of the episode so far in the sensed map cell   |              | sensor, odometry |
+    |                     | nearest each, minus the odometry ground height under |              |                  |
+    |                     | the robot; 0 where unknown                           |              |                  |
     | 22+P^2 .. 22+2P^2-1 | known mask: 1 where sensed, 0 where unknown          | -            | yes: the same    |
     | 22+2P^2 .. 21+3P^2  | with ``near2far``: its predicted instability (0..1)  | -            | yes: from the    |
     |                     | of driving over each point at the current speed; -1  |              | sensed heights   |

@@ -280,16 +280,19 @@ class ElevationMapper:
         return np.where(valid, rr * w + cc, 0), valid
 
     def sample(self, x, y, cells: int = 1) -> tuple[np.ndarray, np.ndarray]:
-        """The elevation at points: the mean z of every hit in the ``cells x cells`` block of cells centred on the
-        cell holding each point (``cells`` odd; 1: that cell alone).
+        """The elevation at points: the mean hit z of the sensed cell nearest each point within the
+        ``cells x cells`` block of cells centred on the cell holding it (``cells`` odd; 1: that cell alone).
+
+        A point's own cell wins when it is sensed; else the sensed cell of the block whose centre lies nearest the
+        point (ties: the first in row-major order). No cells are averaged: the value is one cell's.
 
         Args:
             x, y: (N,) points (m, world frame).
-            cells: Side of the block (cells, odd, >= 1).
+            cells: Side of the block searched (cells, odd, >= 1).
 
         Returns:
-            ``(elevation (N,) float64 m, NaN where the block holds no hit or lies outside the map;
-            count (N,) float64 hits in the block)``.
+            ``(elevation (N,) float64 m, NaN where no cell of the block is sensed or it lies outside the map;
+            count (N,) float64 hits of the cell read, 0 there)``.
 
         Raises:
             ConfigError: ``cells`` is not an odd whole number >= 1.
@@ -297,11 +300,22 @@ class ElevationMapper:
         k = int(check_range("ElevationMapper.sample cells", cells, 1, 255, integer=True))
         if k % 2 == 0:
             raise ConfigError(f"ElevationMapper.sample: cells must be odd (a block centred on a cell), got {cells!r}.")
-        flat, valid = self._cells(x, y, np.arange(k) - k // 2)
-        count = np.where(valid, self._count[flat], 0.0).sum(axis=(1, 2))
-        total = np.where(valid, self._sum[flat], 0.0).sum(axis=(1, 2))
+        offs = np.arange(k) - k // 2
+        flat, valid = self._cells(x, y, offs)
+        count = np.where(valid, self._count[flat], 0.0).reshape(len(flat), -1)  # (N, K*K)
+        res, (x0, y0) = self._frame.resolution_m, self._frame.origin_m
+        fx = (np.asarray(x, np.float64).reshape(-1) - x0) / res  # the point in cell units
+        fy = (np.asarray(y, np.float64).reshape(-1) - y0) / res
+        dx = (np.floor(fx)[:, None] + offs[None, :] + 0.5) - fx[:, None]  # (N, K) to the block's cell centres
+        dy = (np.floor(fy)[:, None] + offs[None, :] + 0.5) - fy[:, None]
+        d2 = (dy[:, :, None] ** 2 + dx[:, None, :] ** 2).reshape(len(flat), -1)
+        d2[:, (k * k) // 2] = -1.0  # the point's own cell first
+        best = np.argmin(np.where(count > 0, d2, np.inf), axis=1)
+        rows = np.arange(len(flat))
+        n = count[rows, best]
+        cell = flat.reshape(len(flat), -1)[rows, best]
         with np.errstate(invalid="ignore", divide="ignore"):
-            return np.where(count > 0, total / count, np.nan), count
+            return np.where(n > 0, self._sum[cell] / np.maximum(n, 1.0), np.nan), n
 
     def patches(self, x, y, patch_cells: int) -> np.ndarray:
         """(N, P, P) float32 elevation patches around points ``(x, y)`` (N,) m, NaN where unknown or outside the map.

@@ -7,12 +7,13 @@ map knows, no robot does) by what a real robot can have:
   ``mujoco.mj_multiRay`` against the simulated world) scans at its ``rate_hz`` at the env's observation instants;
   every scan's hits (world = odometry frame) accumulate in an
   :class:`~stability_nav.envs.range_sensor.ElevationMapper` over the arena for the whole episode, so ground seen
-  metres ahead stays known when the robot reaches it. Each of the ``P x P`` patch points reads the mean hit z of
-  the ``sample_cells x sample_cells`` map cells around it, minus the ground height under the robot as odometry
-  gives it (``base_link`` z minus the robot's ride height on level ground, ``wheel_radius_m +
-  axle_below_base_m``); 0 where nothing was sensed;
-- **known mask**: 1 where the point's cells hold a hit, 0 where the ground is unknown (never seen, occluded,
-  beyond the range, outside the map);
+  metres ahead stays known when the robot reaches it. Each of the ``P x P`` patch points reads one map cell, the
+  mean hit z of the sensed cell nearest the point within ``sample_cells x sample_cells`` cells around it
+  (:meth:`~stability_nav.envs.range_sensor.ElevationMapper.sample`; its own cell when sensed), minus the ground
+  height under the robot as odometry gives it (``base_link`` z minus the robot's ride height on level ground,
+  ``wheel_radius_m + axle_below_base_m``); 0 where nothing was sensed;
+- **known mask**: 1 where such a cell holds a hit, 0 where the ground is unknown (never seen, occluded, beyond the
+  range, outside the map);
 - optionally the **near-to-far prediction** (``near2far``: a
   :class:`~stability_nav.estimator.near2far.model.Near2FarModel` or its checkpoint path): the predicted
   instability in [0, 1] of driving over each patch point, from the ``17 x 17``-cell sensed elevation around it,
@@ -31,6 +32,7 @@ with and without it.
 
 from __future__ import annotations
 
+import dataclasses
 import math
 import os
 from collections.abc import Mapping
@@ -79,7 +81,9 @@ class SensedObsConfig:
             control step).
         map_resolution_m: Cell size of the episode's elevation map (m, [0.01, 1]; a near-to-far model needs the
             cell size it was trained on, 0.1 m).
-        sample_cells: Side of the square of map cells each patch point averages (odd; 1: the cell holding it).
+        sample_cells: Side of the square of map cells searched for each patch point's sensed cell (odd; 1: only
+            the cell holding it). 3 reads a point within 0.1 m at 0.1 m cells: on training maps 0-2 (GoalSeeker at
+            half speed) 79-100 % of each patch row known against 26-90 % with 1, with the same roughness scale.
 
     Raises:
         ConfigError: a value outside its range.
@@ -87,7 +91,7 @@ class SensedObsConfig:
 
     sensor: RangeSensorConfig = field(default_factory=lambda: ENV_SENSOR)
     map_resolution_m: float = 0.1
-    sample_cells: int = 1
+    sample_cells: int = 3
 
     def __post_init__(self) -> None:
         name = type(self).__name__
@@ -100,7 +104,8 @@ class SensedObsConfig:
 
     @classmethod
     def of(cls, value: SensedObsConfig | Mapping[str, Any] | None) -> SensedObsConfig:
-        """A config from None (the defaults), a config, or its fields as a mapping (a run's ``config.json``).
+        """A config from None (the defaults), a config, or its fields as a mapping (a run's ``config.json``); a
+        mapping's ``sensor`` may be a mapping of the fields that differ from :data:`ENV_SENSOR`.
 
         Raises:
             ConfigError: another type or an unknown field.
@@ -127,7 +132,7 @@ def _sensor(value: Mapping[str, Any]) -> dict[str, RangeSensorConfig]:
         return {} if s is None else {"sensor": s}
     if not isinstance(s, Mapping):
         raise ConfigError(f"sensed_obs.sensor must be a RangeSensorConfig or a dict of its fields, got {s!r}.")
-    return {"sensor": RangeSensorConfig(**_fields(RangeSensorConfig, s, "sensed_obs.sensor"))}
+    return {"sensor": dataclasses.replace(ENV_SENSOR, **_fields(RangeSensorConfig, s, "sensed_obs.sensor"))}
 
 
 def sensed_parts(patch_cells: int, near2far: bool, height_max_m: float) -> tuple[tuple[str, float, float, int], ...]:

@@ -143,3 +143,49 @@ def test_a_bad_or_oversized_map_is_refused():
         ElevationMapper((0.0, 0.0), (10.0, 10.0), resolution_m=0.0)
     with pytest.raises(ConfigError, match="budget"):
         ElevationMapper((0.0, 0.0), (1e5, 1e5), resolution_m=0.01)
+
+
+def _hits() -> np.ndarray:
+    """Hits on a 1 m x 1 m map at 0.1 m cells: cell (2, 3) twice, (2, 4) once, (7, 7) once."""
+    return np.array([[0.35, 0.25, 1.0], [0.31, 0.22, 3.0], [0.45, 0.25, 5.0], [0.75, 0.75, 7.0]])
+
+
+def test_integrate_sums_per_cell_and_clear_forgets():
+    mapper = ElevationMapper((0.0, 0.0), (1.0, 1.0), resolution_m=0.1)
+    assert mapper.integrate(np.vstack([_hits(), [[5.0, 5.0, 1.0], [np.nan, 0.5, 1.0]]])) == 4  # outside, NaN
+    mapper.integrate(_hits()[:1])
+    g = mapper.grid()
+    assert g.layers["elevation"][2, 3] == pytest.approx((1.0 + 3.0 + 1.0) / 3)
+    assert g.layers["elevation_count"][2, 3] == 3 and g.layers["elevation"][7, 7] == 7.0
+    assert np.isfinite(g.layers["elevation"]).sum() == 3
+    mapper.clear()
+    assert not np.isfinite(mapper.grid().layers["elevation"]).any()
+
+
+def test_sample_reads_the_sensed_cell_nearest_the_point():
+    mapper = ElevationMapper((0.0, 0.0), (1.0, 1.0), resolution_m=0.1)
+    mapper.integrate(_hits())
+    x = np.array([0.35, 0.46, 0.55, 0.39, 0.75, 0.95, -0.5])
+    y = np.array([0.25, 0.25, 0.25, 0.25, 0.95, 0.95, 0.25])
+    elev, count = mapper.sample(x, y, cells=1)  # the cell holding the point only
+    np.testing.assert_allclose(elev, [2.0, 5.0, np.nan, 2.0, np.nan, np.nan, np.nan])
+    np.testing.assert_array_equal(count, [2, 1, 0, 2, 0, 0, 0])
+    elev3, count3 = mapper.sample(x, y, cells=3)
+    # its own cell first; else the nearest sensed cell within one cell; nothing beyond
+    np.testing.assert_allclose(elev3, [2.0, 5.0, 5.0, 2.0, np.nan, np.nan, np.nan])
+    np.testing.assert_array_equal(count3, [2, 1, 1, 2, 0, 0, 0])
+    elev5, _ = mapper.sample(np.array([0.41]), np.array([0.45]), cells=5)  # (4, 4): (2, 4) is nearer than (2, 3)
+    assert elev5[0] == 5.0
+    with pytest.raises(ConfigError, match="odd"):
+        mapper.sample(x, y, cells=2)
+
+
+def test_patches_are_the_cells_cut_patches_cuts_from_the_grid():
+    from stability_nav.grid import cut_patches
+
+    mapper = ElevationMapper((0.0, 0.0), (1.0, 1.0), resolution_m=0.1)
+    mapper.integrate(_hits())
+    x, y = np.array([0.35, 0.05, 0.95, 3.0]), np.array([0.25, 0.05, 0.95, 3.0])
+    for p in (1, 4, 5):
+        want = cut_patches(mapper.grid(), ["elevation"], x, y, p)[:, 0]
+        np.testing.assert_array_equal(mapper.patches(x, y, p), want)

@@ -1,4 +1,4 @@
-"""experiments/rl/run.py: runs made with another shipped estimator are stale, never silently reused."""
+"""experiments/rl/run.py: runs made with another shipped estimator or observation are stale, never silently reused."""
 
 from __future__ import annotations
 
@@ -30,9 +30,10 @@ def rl(tmp_path, monkeypatch):
     return module
 
 
-def _result(path: Path, sha: str | None) -> None:
+def _result(path: Path, sha: str | None, terrain_obs: str | None = "sensed") -> None:
     path.parent.mkdir(parents=True, exist_ok=True)
-    path.write_text(json.dumps({} if sha is None else {"estimator_sha256": sha}))
+    made = {} if sha is None else {"estimator_sha256": sha}
+    path.write_text(json.dumps(made if terrain_obs is None else {**made, "terrain_obs": terrain_obs}))
 
 
 def test_estimator_sha256_is_the_shipped_weights(monkeypatch):
@@ -67,15 +68,47 @@ def test_stale_results_stop_the_command_and_overwrite_remakes_them(rl, tmp_path,
     assert not run.exists() and not ref.exists()  # the old policy is not reused for the new estimator
 
 
-def test_an_unevaluated_policy_is_reused_only_with_its_estimator(rl):
+def test_results_of_another_observation_are_stale(rl, tmp_path, capsys):
+    """Results without a recorded observation were made with the map's truth (oracle): stale for the sensed one."""
+    run = rl.run_dir("0.0", 0)
+    _result(run / "eval.json", "new", terrain_obs=None)
+    for name in rl.REFERENCES:
+        _result(tmp_path / "references" / f"{name}.json", "new", terrain_obs="oracle")
+    jobs, refs, _ = rl.pending(["0.0"], overwrite=False, terrain_obs="oracle")
+    assert ("0.0", 0) not in jobs and refs == []  # current for --terrain-obs oracle
+    with pytest.raises(SystemExit) as err:
+        rl.pending(["0.0"], overwrite=False, terrain_obs="sensed")
+    assert "runs/w0.0_s0" in str(err.value) and "--terrain-obs sensed" in str(err.value)
+    assert rl.made_with(run / "eval.json", "new", "oracle") and not rl.made_with(run / "eval.json", "new", "sensed")
+
+
+def test_each_observation_has_its_results_folder_and_its_env(rl, tmp_path):
+    assert rl.TERRAIN_OBS_DEFAULT == "sensed" and rl.Setup().terrain_obs == "sensed"
+    assert rl.Setup().folder == tmp_path / "sensed" and rl.Setup(terrain_obs="oracle").folder == tmp_path
+    assert rl.Setup(root=tmp_path / "x").folder == tmp_path / "x"
+    for obs in ("sensed", "oracle"):
+        cfg = rl.train_config("4.2", 0, rl.Setup(terrain_obs=obs))
+        assert cfg.env_kwargs == {**rl.ENV_KWARGS, "terrain_obs": obs}
+        assert rl.reference_controller("terrain_aware", obs).terrain_obs == obs
+    args = rl.parse_args([])
+    assert args.terrain_obs == "sensed" and "--terrain-obs" not in rl.command_line(args)
+    assert rl.command_line(rl.parse_args(["--terrain-obs", "oracle"])).endswith(" --terrain-obs oracle")
+    with pytest.raises(SystemExit) as err:  # nothing made with the sensed observation yet
+        rl.main(["--report-only"])
+    assert "holds no results made with --terrain-obs sensed" in str(err.value)
+
+
+def test_an_unevaluated_policy_is_reused_only_with_its_estimator_and_observation(rl):
     run = rl.run_dir("3.0", 2)
     run.mkdir(parents=True)
     (run / "policy.zip").write_bytes(b"policy")
+    (run / "config.json").write_text(json.dumps({"env_kwargs": {"terrain_obs": "sensed"}}))
     assert not rl.reusable_policy(run, "new")  # no record of the estimator it was trained with
     (run / "estimator.sha256").write_text("old\n")
     assert not rl.reusable_policy(run, "new")
     (run / "estimator.sha256").write_text("new\n")
-    assert rl.reusable_policy(run, "new")
+    assert rl.reusable_policy(run, "new") and rl.reusable_policy(run, "new", "sensed")
+    assert not rl.reusable_policy(run, "new", "oracle")
 
 
 def test_the_page_names_world_estimator_command_and_keeps_its_reading(rl, tmp_path):
@@ -91,8 +124,8 @@ def test_the_page_names_world_estimator_command_and_keeps_its_reading(rl, tmp_pa
     rl.estimator_sha256 = lambda: "6bfdc2e9f78dc73390706f6d75cc7de250e0f162df1b739cd92613ad49a20ee0"
     results = json.loads((here / "results.json").read_text())
     timesteps = json.loads((here / "runs" / "w0.0_s0" / "config.json").read_text())["timesteps"]
-    args = argparse.Namespace(timesteps=timesteps, arms=",".join(rl.DEFAULT_ARMS), workers=2)
-    rl.report(results, timesteps, rl.command_line(args))
+    args = argparse.Namespace(timesteps=timesteps, arms=",".join(rl.DEFAULT_ARMS), workers=2, terrain_obs="oracle")
+    rl.report(results, timesteps, rl.command_line(args), rl.Setup(timesteps=timesteps, terrain_obs="oracle"))
     page, committed = (tmp_path / "results.md").read_text(), (here / "results.md").read_text()
     assert page.splitlines()[0] == committed.splitlines()[0]
     assert page.count(rl.READING_HEADING) == 1 and rl.kept_reading(tmp_path / "results.md") == rl.kept_reading(
@@ -117,7 +150,8 @@ def test_cost_limit_arms_and_references_aggregate_with_their_keys_and_the_front(
         path.parent.mkdir(parents=True, exist_ok=True)
         spec = {"name": name, **rl.REFERENCES[name]}
         path.write_text(json.dumps(_eval({}, {"time_to_goal_s": t, "measured_c3": c3}, **spec)))
-    results = rl.aggregate(rl.TIMESTEPS)
+    assert rl.aggregate(rl.TIMESTEPS, rl.Setup(root=tmp_path, terrain_obs="sensed")) == {}  # not the sensed one's
+    results = rl.aggregate(rl.TIMESTEPS, rl.Setup(terrain_obs="oracle"))  # none recorded: made with the truth
     arm = json.loads((tmp_path / "results.json").read_text())["limit10.0"]
     assert arm == results["limit10.0"] and arm["cost_limit"] == 10.0 and arm["cost_weight"] == 0.0
     assert arm["timesteps"] == rl.TIMESTEPS and arm["seeds"] == [0, 1] and arm["episode_cost"] == [4.0, 5.0]
@@ -156,6 +190,7 @@ def test_a_small_reference_run_goes_through_the_task_runner_to_the_page(rl, tmp_
     rl.run_all([task], workers=1, cluster=None, command="python experiments/rl/run.py --references-only")
     res = json.loads(rl.reference_path("terrain_aware", setup.folder).read_text())
     assert res["controller"] == "terrain_aware" and res["controller_params"]["smooth_m"] == 0.05
+    assert res["terrain_obs"] == "sensed" == res["controller_params"]["terrain_obs"]  # the default observation
     assert [e["map_seed"] for e in res["camera_eval"]["episodes"]] == [1000]
     assert math.isfinite(res["camera_eval"]["summary"]["measured_c3"])
     assert res["eval"]["episodes"][0]["end"] == "time_limit" and res["eval"]["summary"]["episode_s"] == 2.0

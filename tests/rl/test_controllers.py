@@ -83,9 +83,32 @@ def test_bad_settings_are_config_errors():
         RoughnessWindow(rows=2)
 
 
-def test_terrain_aware_seeker_reaches_the_goal_of_a_generated_map():
-    env_kwargs = {"map_size_m": 10.0, "max_episode_seconds": 20.0, "estimator": None}
-    res = evaluate_controller(TerrainAwareSeeker(), env_kwargs, map_seeds=(1000,))
+def test_on_the_sensed_patch_only_known_points_count_and_unknown_ground_is_rough():
+    bumps = _bumps(0.01)
+    full = _obs(bumps, classes=1.0)  # the second block is the known mask: all sensed
+    assert patch_roughness_m(full, terrain_obs="sensed") == pytest.approx(patch_roughness_m(full))
+    known = np.ones((P, P))
+    known[1, 3] = 0.0  # one unknown point of the window, its height the fill value 0
+    flat = np.zeros((P, P))
+    flat[1, 3] = 0.3  # even a 30 cm value there is not read
+    masked = _obs(flat)
+    masked[HEAD_SIZE + P * P :] = known.ravel()
+    assert patch_roughness_m(masked, terrain_obs="sensed") == pytest.approx(0.0, abs=1e-9)
+    assert patch_roughness_m(masked) > 0.1  # read as an oracle patch, the point would count
+    unknown = _obs(np.zeros((P, P)), classes=0.0)  # nothing sensed
+    assert np.isnan(patch_roughness_m(unknown, terrain_obs="sensed"))
+    ctrl = TerrainAwareSeeker(terrain_obs="sensed")
+    assert ctrl.action(unknown)[0] == pytest.approx(ctrl.min_speed)  # unknown ground: driven as rough
+    assert ctrl.action(_obs(np.zeros((P, P)), classes=1.0))[0] == pytest.approx(1.0)  # sensed and flat: full speed
+    assert ctrl.params()["terrain_obs"] == "sensed"
+    with pytest.raises(ConfigError, match="terrain_obs"):
+        TerrainAwareSeeker(terrain_obs="camera")
+
+
+@pytest.mark.parametrize("terrain_obs", ["oracle", "sensed"])
+def test_terrain_aware_seeker_reaches_the_goal_of_a_generated_map(terrain_obs):
+    env_kwargs = {"map_size_m": 10.0, "max_episode_seconds": 20.0, "estimator": None, "terrain_obs": terrain_obs}
+    res = evaluate_controller(TerrainAwareSeeker(terrain_obs=terrain_obs), env_kwargs, map_seeds=(1000,))
     fast = evaluate_controller(GoalSeeker(), env_kwargs, map_seeds=(1000,))
     assert res["episodes"][0]["end"] == "goal"
     assert res["summary"]["time_to_goal_s"] >= fast["summary"]["time_to_goal_s"]  # never faster than full speed

@@ -58,3 +58,44 @@ def test_rollout_steps_to_the_end_collects_valid_costs_and_calls_back_each_step(
     np.testing.assert_allclose(seen, [0.25, 0.5, 0.75, 1.0])
     np.testing.assert_allclose(ro.costs, [0.2, 0.3, 0.4])
     assert ro.info["is_success"]
+
+
+def _shipped(tmp_path, **env_kwargs):
+    """The shipped policy in a run folder of its own, its configuration's env_kwargs updated."""
+    import json
+    import shutil
+    from pathlib import Path
+
+    import stability_nav.rl
+
+    base = Path(stability_nav.rl.__file__).parent / "policies"
+    run = tmp_path / f"run{len(list(tmp_path.iterdir()))}"
+    run.mkdir()
+    shutil.copy(base / "ppo_rough_terrain_nav.zip", run / "policy.zip")
+    cfg = json.loads((base / "ppo_rough_terrain_nav.json").read_text())
+    cfg["env_kwargs"] = {**cfg.get("env_kwargs", {}), **env_kwargs}
+    (run / "config.json").write_text(json.dumps(cfg))
+    return run
+
+
+def test_the_shipped_policy_keeps_its_oracle_observation_and_other_layouts_are_refused(tmp_path):
+    from stability_nav.envs.nav_env import RoughTerrainNavEnv
+    from stability_nav.errors import ConfigError, ModelError
+    from stability_nav.rl.evaluation import load_run, run_env_kwargs
+
+    policy, cfg = load_run(_shipped(tmp_path))
+    assert "terrain_obs" not in cfg["env_kwargs"]  # trained before the choice: the env's default, the oracle
+    env = RoughTerrainNavEnv(**{**run_env_kwargs(cfg), "map_size_m": 10.0, "estimator": None})
+    obs, _ = env.reset(seed=0)
+    space = env.observation_space
+    env.close()
+    assert policy.model.observation_space == space
+    action, _ = policy.predict(obs)
+    assert action.shape == (2,) and np.all(np.isfinite(action))
+    layout = r"another observation layout .* \(sensed_known\) lie in \[0, 1\] for the env, in \[-1, 3\]"
+    with pytest.raises(ModelError, match=layout):
+        load_run(_shipped(tmp_path, terrain_obs="sensed"))
+    with pytest.raises(ModelError, match="observations of 150 values .* gives 214"):
+        load_run(_shipped(tmp_path, terrain_obs="sensed", near2far="n2f.pt"))
+    with pytest.raises(ConfigError, match="env_kwargs: terrain_obs must be one of"):
+        load_run(_shipped(tmp_path, terrain_obs="lidar"))

@@ -147,3 +147,23 @@ def test_subprocess_envs_train_the_same_policy_as_one_process(tmp_path):
     assert _policy_sha(tmp_path / "dummy") == _policy_sha(tmp_path / "subproc")
     curves = [(tmp_path / n / "curves.csv").read_text().splitlines() for n in ("dummy", "subproc")]
     assert [r.rsplit(",", 1)[0] for r in curves[0]] == [r.rsplit(",", 1)[0] for r in curves[1]]  # but wall_s
+
+
+def test_a_policy_trained_on_the_sensed_observation_evaluates_with_it_and_is_refused_without(tmp_path):
+    from stability_nav.errors import ModelError
+
+    kw = {"estimator": None, "terrain_obs": "sensed"}
+    cfg = _tiny(timesteps=32, map_seeds=(0,), max_episode_seconds=1.0, env_kwargs=kw)
+    train_policy(cfg, tmp_path / "run")
+    policy, meta = load_run(tmp_path / "run")
+    assert meta["env_kwargs"]["terrain_obs"] == "sensed"
+    assert policy.model.observation_space.low[-1] == 0.0  # the known mask, not a class id (-1)
+    res = evaluate_policy(tmp_path / "run", map_seeds=(1000,))
+    assert res["episodes"][0]["end"] in ("goal", "rollover", "out_of_arena", "time_limit")
+    config = tmp_path / "run" / "config.json"
+    oracle = {**meta, "env_kwargs": {**meta["env_kwargs"], "terrain_obs": "oracle"}}
+    config.write_text(json.dumps(oracle))
+    with pytest.raises(ModelError, match=r"\(patch_classes\) lie in \[-1, K-1\] for the env, in \[0, 1\] for the"):
+        load_run(tmp_path / "run")
+    with pytest.raises(ConfigError, match="terrain_obs must be one of"):
+        _tiny(env_kwargs={"terrain_obs": "sonar"})
