@@ -8,8 +8,8 @@ Measured in one run, interleaved in rounds (median over rounds) because other pr
 3. 8 envs in one process (``SyncVectorEnv``): cost off, cost per env (8 estimator calls per step), batched
    cost (:class:`~stability_nav.envs.wrappers.StabilityCostVector`, one forward pass of 8 per step);
 4. the sensed terrain observation (``terrain_obs="sensed"``: the range sensor's rays every control step, or every
-   second one at 5 Hz; with ``--near2far CKPT`` also the near-to-far prediction), 1 env with the cost off and 8
-   envs with the batched cost: what the rays add to a step.
+   second one at 5 Hz, the default; with ``--near2far CKPT`` also the near-to-far prediction), 1 env with the cost
+   off and 8 envs with the batched cost, each also as a ratio to the same configuration without it.
 
 Overhead ratio = (time of the env steps) / (time of the same number of raw physics steps), from the process's
 CPU time (``time.process_time``), which other processes on the shared cores disturb far less than wall time;
@@ -113,21 +113,21 @@ def sensed_kwargs(rate_hz: float, near2far: str | None = None) -> dict:
     return {"terrain_obs": "sensed", "sensed_obs": cfg, "near2far": near2far}
 
 
-def sensed_envs(kw: dict, est, n_envs: int, near2far: str | None) -> dict[str, object]:
-    """The sensed-observation configurations: label -> env or vector env."""
-    envs: dict[str, object] = {}
-    for rate in (10.0, 5.0):
-        envs[f"1 env, cost off, {SENSED} at {rate:g} Hz)"] = RoughTerrainNavEnv(
-            **kw, estimator=None, **sensed_kwargs(rate)
-        )
+def sensed_envs(kw: dict, est, n_envs: int, near2far: str | None) -> dict[str, tuple[object, str]]:
+    """The sensed-observation configurations: label -> (env or vector env, label of the same without the sensor)."""
+    one, vec = "1 env, cost off", f"{n_envs} envs sync, batched cost"
+    rate = ENV_SENSOR.rate_hz  # the default
+    envs: dict[str, tuple[object, str]] = {}
+    for hz in (10.0, rate):
+        label = f"{one}, {SENSED} at {hz:g} Hz{', the default' if hz == rate else ''})"
+        envs[label] = (RoughTerrainNavEnv(**kw, estimator=None, **sensed_kwargs(hz)), one)
     if near2far is not None:
-        envs[f"1 env, cost off, {SENSED} at 10 Hz) + near-to-far"] = RoughTerrainNavEnv(
-            **kw, estimator=None, **sensed_kwargs(10.0, near2far)
-        )
-    vec = gym.make_vec(
-        NAV_ENV_ID, n_envs, vectorization_mode="sync", **kw, estimator=None, window_in_info=True, **sensed_kwargs(10.0)
+        label = f"{one}, {SENSED} at {rate:g} Hz) + near-to-far"
+        envs[label] = (RoughTerrainNavEnv(**kw, estimator=None, **sensed_kwargs(rate, near2far)), one)
+    sub = gym.make_vec(
+        NAV_ENV_ID, n_envs, vectorization_mode="sync", **kw, estimator=None, window_in_info=True, **sensed_kwargs(rate)
     )
-    envs[f"{n_envs} envs sync, batched cost, {SENSED} at 10 Hz)"] = StabilityCostVector(vec, estimator=est)
+    envs[f"{vec}, {SENSED} at {rate:g} Hz)"] = (StabilityCostVector(sub, estimator=est), vec)
     return envs
 
 
@@ -147,6 +147,7 @@ def run(steps: int, rounds: int, size_m: float, n_envs: int = 8, near2far: str |
     )
     sensed = sensed_envs(kw, est, n_envs, near2far)
     rows: dict[str, list[tuple[float, float]]] = {}
+    relative: dict[str, list[float]] = {}  # sensed rows: CPU steps/s over the same round's row without the sensor
     for r in range(rounds):
         off.reset(seed=r)
         off.step(_action(0))
@@ -161,18 +162,21 @@ def run(steps: int, rounds: int, size_m: float, n_envs: int = 8, near2far: str |
             f"{n_envs} envs sync, cost per env": vector_env_rate(v_own, steps // 4, r),
             f"{n_envs} envs sync, batched cost": vector_env_rate(v_bat, steps // 4, r),
         }
-        for label, e in sensed.items():
-            rate = vector_env_rate if label.startswith(f"{n_envs} envs") else single_env_rate
-            res[label] = rate(e, steps // 4 if rate is vector_env_rate else steps, r)
+        for label, (e, base) in sensed.items():
+            res[label] = (
+                vector_env_rate(e, steps // 4, r) if base.startswith(f"{n_envs}") else single_env_rate(e, steps, r)
+            )
+            relative.setdefault(label, []).append(res[label][1] / res[base][1])
         for k, v in res.items():
             rows.setdefault(k, []).append(v)
         done = ", ".join(f"{k}: {v[0]:.1f}/{v[1]:.1f}" for k, v in res.items())
         print(f"round {r + 1}/{rounds} (wall/CPU steps/s): {done}", flush=True)
-    for e in (off, own, v_off, v_own, v_bat, *sensed.values()):
+    for e in (off, own, v_off, v_own, v_bat, *(e for e, _ in sensed.values())):
         e.close()
     return {
         "wall": {k: statistics.median(w for w, _ in v) for k, v in rows.items()},
         "cpu": {k: statistics.median(c for _, c in v) for k, v in rows.items()},
+        "relative": {k: statistics.median(v) for k, v in relative.items()},
         "build_s": build_s,
         "per_action": per_action,
     }
@@ -202,8 +206,14 @@ def write(res: dict, out: Path, steps: int, rounds: int, size_m: float, load: tu
         "(patch lookup), the stability metrics and the cost. 'batched cost' runs the estimator once per vector "
         "step on all 8 windows. 'sensed terrain' rows add the range sensor (`terrain_obs=\"sensed\"`: "
         f"{ENV_SENSOR.n_horizontal} x {ENV_SENSOR.n_vertical} rays of `mj_multiRay` per scan, every control step "
-        "at 10 Hz or every second one at 5 Hz), the elevation map and its lookup; compare each with the row "
-        "without it ('1 env, cost off', '8 envs sync, batched cost').",
+        f"at 10 Hz or, the default, at {ENV_SENSOR.rate_hz:g} Hz), the elevation map and its lookup.",
+        "",
+        "The sensed observation's cost: its steps/s over those of the same configuration without it, in the same "
+        "round (CPU time; median over rounds, which the shared machine disturbs less than the rates themselves):",
+        "",
+        "| configuration | steps/s relative to it without the sensor |",
+        "|---|---|",
+        *(f"| {k} | {v:.2f} |" for k, v in res["relative"].items()),
         "",
     ]
     out.parent.mkdir(parents=True, exist_ok=True)

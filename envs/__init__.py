@@ -21,7 +21,8 @@ Public API (imported lazily, so ``import stability_nav.envs`` does not pull in m
   ``stability_nav/RoughTerrainNav-v0`` on import (the entry point is a string, so only ``gym.make`` loads
   MuJoCo); :func:`realise_map`, :class:`ContactSelector`: a terrain map as a world
   (:mod:`stability_nav.envs.terrain_world`); :class:`StabilityCost`, :class:`StabilityCostVector`,
-  :class:`StabilityCostVecEnv`: the cost wrappers (:mod:`stability_nav.envs.wrappers`).
+  :class:`StabilityCostVecEnv`: the cost wrappers (:mod:`stability_nav.envs.wrappers`); its observation of the
+  terrain as the range sensor sees it (``terrain_obs="sensed"``): :mod:`stability_nav.envs.sensed_obs`.
 """
 
 from __future__ import annotations

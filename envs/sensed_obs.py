@@ -24,10 +24,14 @@ Nothing here reads the true heightfield or a class id: the sensor sees the simul
 The sensor's range noise comes from a generator seeded by the episode's noise seed, so one reset seed gives one
 episode.
 
-Cost. Ray casting against a heightfield is the expensive part (about 12-16 us per ray on the development machine,
-against roughly 15-20 ms of physics per 10 Hz control step): :data:`ENV_SENSOR` casts 256 rays (32 x 8) aimed at
-the patch (6-30 deg below the horizon, 5 m range) every control step; ``benchmarks/bench_env.py`` measures the env
-with and without it.
+Cost. Ray casting against a heightfield is the expensive part: MuJoCo tests every heightfield triangle under the
+stretch of a ray that lies within the heightfield's height range (not only up to ``max_range_m``), so a shallow ray
+costs more, the more so across the grid's diagonal and the taller the terrain (about 3-40 us per ray here).
+:data:`ENV_SENSOR` casts 256 rays (32 x 8) aimed at the patch (6-30 deg below the horizon) every second 10 Hz control
+step: on training maps 0-2 (15 m, GoalSeeker at half speed) every point the patch reads holds a sensed cell about as
+often as when it scans every step (67-99 % of each row against 79-100 %, the roughness of
+:func:`~stability_nav.rl.controllers.patch_roughness_m` correlating 0.80 against 0.82 with the true heights'), for
+half the rays. ``benchmarks/bench_env.py`` measures the env with and without it (``benchmarks/results/``).
 """
 
 from __future__ import annotations
@@ -52,9 +56,9 @@ TERRAIN_OBS = ("oracle", "sensed")
 
 #: The range sensor of the sensed observation: 32 x 8 rays over 90 deg x 24 deg, pitched 18 deg down (rays 6-30
 #: deg below the horizon: on level ground from about 0.9 m to 4.6 m ahead of the mount, the patch's reach),
-#: 5 m range, 1 cm range noise, a scan every 10 Hz control step.
+#: 5 m range, 1 cm range noise, 5 Hz (a scan every second 10 Hz control step).
 ENV_SENSOR = RangeSensorConfig(
-    pitch_deg=18.0, hfov_deg=90.0, vfov_deg=24.0, n_horizontal=32, n_vertical=8, max_range_m=5.0, rate_hz=10.0
+    pitch_deg=18.0, hfov_deg=90.0, vfov_deg=24.0, n_horizontal=32, n_vertical=8, max_range_m=5.0, rate_hz=5.0
 )
 
 #: The near-to-far part's value where the model has no prediction (its predictions lie in [0, 1]).
@@ -83,7 +87,8 @@ class SensedObsConfig:
             cell size it was trained on, 0.1 m).
         sample_cells: Side of the square of map cells searched for each patch point's sensed cell (odd; 1: only
             the cell holding it). 3 reads a point within 0.1 m at 0.1 m cells: on training maps 0-2 (GoalSeeker at
-            half speed) 79-100 % of each patch row known against 26-90 % with 1, with the same roughness scale.
+            half speed, :data:`ENV_SENSOR`) 67-99 % of each patch row known against 16-81 % with 1, the roughness
+            statistic's scale unchanged.
 
     Raises:
         ConfigError: a value outside its range.

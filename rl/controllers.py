@@ -151,8 +151,8 @@ class TerrainAwareSeeker(GoalSeeker):
     rocks: the statistic tells the rough band from grass only loosely (AUROC about 0.7 for "rough ground under the
     robot within 0.8 s" on those drives, the best of the simple patch statistics tried). The sensed heights
     (one 0.1 m map cell per point, the env's default sensor) give the statistic about the same scale: on training
-    maps 0-2 (GoalSeeker at half speed, 20 s) it was defined on 98 % of the steps, its median 4.7 cm against 4.6 cm
-    from the true heights, correlation 0.82; so the same thresholds serve both.
+    maps 0-2 (GoalSeeker at half speed, 20 s) it was defined on 98 % of the steps, its median 4.8 cm against 4.6 cm
+    from the true heights, correlation 0.80; so the same thresholds serve both.
 
     Args:
         max_speed: Speed fraction on smooth ground, in (0, 1].
