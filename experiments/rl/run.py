@@ -115,7 +115,9 @@ ARMS = {
     "limit15.0": Arm("limit15.0", cost_limit=15.0),
     "limit10.0": Arm("limit10.0", cost_limit=10.0),
 }
-#: The arms one plain command trains (15 runs, about 70 min on 2 cores); results cover every arm with finished runs.
+#: The arms one plain command trains (15 runs, about 70 min on 2 cores with ``--terrain-obs oracle``; with the
+#: sensed default an estimated 80 min, its env steps running at about 0.8 of the rate:
+#: ``benchmarks/results/env_sensed_15m.md``); results cover every arm with finished runs.
 DEFAULT_ARMS = ("0.0", "3.0", "4.2", "limit15.0", "limit10.0")
 SEEDS = (0, 1, 2)
 TRAIN_MAPS = tuple(range(32))
