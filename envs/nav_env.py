@@ -68,7 +68,15 @@ class WindowSink:
         self._buf = np.zeros((self.length, 8), np.float32)
         self.count = 0
         self.data: mujoco.MjData | None = None
-        self.body_id = 1  # base_link; set by the env from the model
+        self.body_id = 1  # base_link; set by the env from the model (attach)
+        self._RT: np.ndarray | None = None  # (3, 3) transposed view of the body's rotation in ``data.xmat``
+        self._qvel: np.ndarray | None = None  # (3,) view of the free joint's linear velocity in ``data.qvel``
+
+    def attach(self, data: mujoco.MjData, body_id: int) -> None:
+        """Read the body velocity of body ``body_id`` (a free body, e.g. ``base_link``) from ``data``."""
+        self.data, self.body_id = data, int(body_id)
+        self._RT = data.xmat[self.body_id].reshape(3, 3).T
+        self._qvel = data.qvel[0:3]
 
     @property
     def streams(self) -> frozenset[str]:
@@ -80,11 +88,10 @@ class WindowSink:
         self.count = 0
 
     def imu(self, t_ns, gyro, accel, quat_xyzw) -> None:
-        d = self.data
-        R = d.xmat[self.body_id].reshape(3, 3)
-        v = R.T @ d.qvel[0:3]
-        row = self._buf[self.count % self.length]
-        row[0:3], row[3:6], row[6], row[7] = gyro, accel, v[0], v[1]
+        v = self._RT @ self._qvel  # world -> body frame
+        i = self.count % self.length
+        buf = self._buf
+        buf[i, 0:3], buf[i, 3:6], buf[i, 6:8] = gyro, accel, v[0:2]
         self.count += 1
         if self.inner is not None:
             self.inner.imu(t_ns, gyro, accel, quat_xyzw)
@@ -401,8 +408,7 @@ class RoughTerrainNavEnv(gym.Env):
             start_xy_m=tw.start_xy_m,
             start_yaw_rad=tw.start_yaw_rad,
         )
-        self._sink.data = self.sim.data
-        self._sink.body_id = self.sim.model.body("base_link").id
+        self._sink.attach(self.sim.data, self.sim.model.body("base_link").id)
         self._physics_hz = self.sim.steps_per_s
         self._steps_per_action = self._divisor("control_hz", control_hz)
         self._steps_per_contact = self._divisor("contact_hz", contact_hz)
@@ -417,6 +423,9 @@ class RoughTerrainNavEnv(gym.Env):
         self._base_id = self.sim.model.body("base_link").id
         self._viewer = self._renderer = None
         self._warnings = np.zeros(len(PHYSICS_WARNINGS), dtype=np.int64)
+        self._warning_counts = self.sim.data.warning.number  # (mjNWARNING,) view, read after each physics chunk
+        self._warning_raw = self._warning_counts.tobytes()
+        self._patch_offsets = self._patch_grid()
         n = observation_size(self._patch, self._include_window)
         low, high = self._bounds(len(tw.terrain_map.terrains))
         assert low.size == n
@@ -530,11 +539,12 @@ class RoughTerrainNavEnv(gym.Env):
         if self._sink.inner is not None:
             self._sink.inner = MemorySink()
         self._windows_t, self._windows_pred = [], []
-        self._warnings[:] = self.sim.data.warning.number[_WARNING_IDS]
+        self._warnings[:] = self._warning_counts[_WARNING_IDS]
+        self._warning_raw = self._warning_counts.tobytes()
         self._last_action = np.zeros(2, np.float32)
         self._distance = self._goal_distance()
-        self._last_obs = self._obs()
-        info = self._info(self._zero_terms(), 0.0, False, "")
+        self._last_obs, here = self._obs(self.sim.roll_pitch_rad)
+        info = self._info(self._zero_terms(), 0.0, False, "", here)
         return self._last_obs, info
 
     def step(self, action):
@@ -550,14 +560,15 @@ class RoughTerrainNavEnv(gym.Env):
         cost, valid = self._cost()
         d_prev, self._distance = self._distance, self._goal_distance()
         reached = self._distance <= self._goal_r
-        rolled = max(abs(x) for x in self.sim.roll_pitch_rad) > self._roll_limit
+        roll_pitch = self.sim.roll_pitch_rad
+        rolled = max(abs(x) for x in roll_pitch) > self._roll_limit
         out = self._out_of_arena()
         terms = self._reward_terms(d_prev, cost, reached, rolled, out)
         reward = float(sum(terms.values()))
         terminated = bool(reached or rolled or out)
         truncated = bool(not terminated and self.sim.time_s >= self._max_s - 1e-9)
-        self._last_obs = self._obs()
-        info = self._info(terms, cost, valid, "")
+        self._last_obs, here = self._obs(roll_pitch)
+        info = self._info(terms, cost, valid, "", here)
         if self.render_mode == "human":
             self.render()
         return self._last_obs, reward, terminated, truncated, info
@@ -589,9 +600,9 @@ class RoughTerrainNavEnv(gym.Env):
         a = raw.astype(np.float32)
         if a.shape != (2,):
             raise ConfigError(f"Action dimension mismatch. Expected {(2,)}, found {a.shape}.")
-        if not np.all(np.isfinite(a)):
+        if not np.isfinite(a).all():
             raise ConfigError(f"Action must be finite, got {action!r}; pass two real numbers in [-1, 1].")
-        return np.clip(a, -1.0, 1.0)
+        return np.minimum(np.maximum(a, -1.0), 1.0)  # np.clip's values for finite numbers
 
     def _advance(self) -> str:
         """Step one control period; returns "" or what diverged."""
@@ -605,8 +616,12 @@ class RoughTerrainNavEnv(gym.Env):
         return self._state_error()
 
     def _physics_error(self) -> str:
-        counts = self.sim.data.warning.number[_WARNING_IDS]  # one read of the watched warning counters
-        if np.array_equal(counts, self._warnings):
+        raw = self._warning_counts.tobytes()  # all counters: most chunks change none of them
+        if raw == self._warning_raw:
+            return ""
+        self._warning_raw = raw
+        counts = self._warning_counts[_WARNING_IDS]
+        if not (counts != self._warnings).any():
             return ""
         j = int(np.flatnonzero(counts != self._warnings)[0])
         self._warnings[:] = counts
@@ -619,6 +634,8 @@ class RoughTerrainNavEnv(gym.Env):
         return ""
 
     def _cost(self) -> tuple[float, bool]:
+        if self._estimator is None and not self._camera:  # no score to make or record
+            return 0.0, False
         window = self._sink.window()
         if window is None:
             return 0.0, False
@@ -659,57 +676,66 @@ class RoughTerrainNavEnv(gym.Env):
 
     # ------------------------------------------------------------------ observation and info
 
-    def _obs(self) -> np.ndarray:
+    def _obs(self, roll_pitch: tuple[float, float]) -> tuple[np.ndarray, int]:
+        """The observation (see the class docstring) and the terrain class under ``base_link``; ``roll_pitch``
+        is ``sim.roll_pitch_rad`` of the current state."""
         sim = self.sim
         pos, _, lin, ang = sim.body_state()
         yaw = sim.yaw_rad
         gx, gy, _ = self._tw.terrain_map.goal
         bearing = math.atan2(gy - pos[1], gx - pos[0]) - yaw
         samples = self._sink.last(self._imu_per_action)
+        heights, classes, here = self._patch_obs(pos, yaw)
+        p2 = self._patch**2
+        obs = np.empty(self.observation_space.shape, np.float32)  # filled in OBS_HEAD order, cast part by part
+        obs[0:3] = math.cos(bearing), math.sin(bearing), self._distance  # 2 + 1
+        obs[3:6] = lin[0], lin[1], ang[2]  # 3
+        obs[6:8] = roll_pitch  # 2
         if len(samples):
-            mean, std = samples[:, :6].mean(axis=0), samples[:, :6].std(axis=0)
+            obs[8:14], obs[14:20] = samples[:, :6].mean(axis=0), samples[:, :6].std(axis=0)  # 6 + 6
         else:
-            mean, std = np.zeros(6, np.float32), np.zeros(6, np.float32)
-        heights, classes = self._patch_obs(pos, yaw)
-        parts = [
-            [math.cos(bearing), math.sin(bearing)],  # 2
-            [self._goal_distance()],  # 1
-            [lin[0], lin[1], ang[2]],  # 3
-            list(sim.roll_pitch_rad),  # 2
-            mean,  # 6
-            std,  # 6
-            self._last_action,  # 2
-            heights,  # P^2
-            classes,  # P^2
-        ]
+            obs[8:20] = 0.0
+        obs[20:22] = self._last_action  # 2
+        obs[HEAD_SIZE : HEAD_SIZE + p2] = heights  # P^2
+        obs[HEAD_SIZE + p2 : HEAD_SIZE + 2 * p2] = classes  # P^2
         if self._include_window:
             w = self._sink.window()
-            parts.append(np.zeros(8 * WINDOW_SPEC.length) if w is None else w.ravel())  # 1600
-        obs = np.concatenate([np.asarray(p, np.float32).ravel() for p in parts]).astype(np.float32)
+            obs[HEAD_SIZE + 2 * p2 :] = 0.0 if w is None else w.ravel()  # 1600
         space = self.observation_space
-        return np.clip(np.nan_to_num(obs), space.low, space.high).astype(np.float32)
+        # clipped, then NaN -> 0 (0 lies inside every bound): what clipping np.nan_to_num(obs) gives
+        np.clip(obs, space.low, space.high, out=obs)
+        nan = np.isnan(obs)
+        if nan.any():  # only a diverged state
+            obs[nan] = 0.0
+        return obs, here
 
-    def _patch_points(self, pos: np.ndarray, yaw: float) -> tuple[np.ndarray, np.ndarray]:
+    def _patch_grid(self) -> tuple[np.ndarray, np.ndarray]:
+        """(P, P) forward and left offsets (m) of the patch points in the body frame."""
         p, c = self._patch, self._patch_m
         fwd = (np.arange(p) + 0.5) * c
         left = ((p - 1) / 2 - np.arange(p)) * c
-        f, lft = np.meshgrid(fwd, left, indexing="ij")
+        return np.meshgrid(fwd, left, indexing="ij")
+
+    def _patch_points(self, pos: np.ndarray, yaw: float) -> tuple[np.ndarray, np.ndarray]:
+        f, lft = self._patch_offsets
         cy, sy = math.cos(yaw), math.sin(yaw)
         return pos[0] + cy * f - sy * lft, pos[1] + sy * f + cy * lft
 
-    def _patch_obs(self, pos: np.ndarray, yaw: float) -> tuple[np.ndarray, np.ndarray]:
+    def _patch_obs(self, pos: np.ndarray, yaw: float) -> tuple[np.ndarray, np.ndarray, int]:
+        """(P^2,) patch heights (m), (P^2,) float32 patch classes, and the class index under ``pos``."""
         x, y = self._patch_points(pos, yaw)
         hf = self._tw.heightfield
         xs = np.append(x.ravel(), pos[0])
         ys = np.append(y.ravel(), pos[1])
         rows, cols = (ys - hf.y0_m) / hf.cell_m, (xs - hf.x0_m) / hf.cell_m
         h = map_coordinates(hf.heights_m, [rows, cols], order=1, mode="nearest")
-        classes = self._tw.terrain_map.class_at(x.ravel(), y.ravel())
-        return h[:-1] - h[-1], classes.astype(np.float32)
+        classes = self._tw.terrain_map.class_at(xs, ys)  # the patch points, then base_link
+        return h[:-1] - h[-1], classes[:-1].astype(np.float32), int(classes[-1])
 
-    def _info(self, terms: dict[str, float], cost: float, valid: bool, error: str) -> dict:
+    def _info(self, terms: dict[str, float], cost: float, valid: bool, error: str, here: int | None = None) -> dict:
+        """The step's info; ``here``: the terrain class under ``base_link`` if already known."""
         x, y = (float(v) for v in self.sim.data.qpos[0:2])
-        cls = int(self._tw.terrain_map.class_at(x, y))
+        cls = int(self._tw.terrain_map.class_at(x, y)) if here is None else here
         metrics = self.meter.info(self.sim.data) if not error else {k: 0.0 for k in METRIC_KEYS}
         info = {
             **terms,

@@ -31,7 +31,7 @@ tyre carries load: values are always finite (Gymnasium's env checker compares ``
 from __future__ import annotations
 
 import math
-from dataclasses import asdict, dataclass
+from dataclasses import dataclass, fields
 
 import mujoco
 import numpy as np
@@ -67,8 +67,11 @@ class StabilityMetrics:
 
     def as_dict(self) -> dict[str, float]:
         """All fields as plain floats (``n_support`` too), e.g. for a Gymnasium ``info``."""
-        return {k: float(v) for k, v in asdict(self).items()}
+        return {k: float(getattr(self, k)) for k in _METRIC_FIELDS}
 
+
+#: Field names of :class:`StabilityMetrics`, in order.
+_METRIC_FIELDS: tuple[str, ...] = tuple(f.name for f in fields(StabilityMetrics))
 
 Vec = tuple[float, float, float]
 

@@ -69,18 +69,30 @@ class ImuModel:
         self._rng = rng
         self._gyro_bias = rng.normal(0.0, noise.gyro_bias_std_radps, 3)
         self._accel_bias = rng.normal(0.0, noise.accel_bias_std_mps2, 3)
+        self._bias = np.concatenate([self._gyro_bias, self._accel_bias])
         self._scale = np.repeat([noise.gyro_std_radps, noise.accel_std_mps2], 3)
         self._white = np.empty((0, 6))
         self._i = 0
 
-    def sample(self, gyro_mean: np.ndarray, accel_mean: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """Noisy (gyro (3,) rad/s, accel (3,) m/s^2) from the true means over the sample period."""
+    def _next_white(self) -> np.ndarray:
+        """(6,) white noise of the next sample."""
         if self._i == len(self._white):
             self._white = self._rng.standard_normal((self.BLOCK, 6)) * self._scale
             self._i = 0
         w = self._white[self._i]
         self._i += 1
+        return w
+
+    def sample(self, gyro_mean: np.ndarray, accel_mean: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Noisy (gyro (3,) rad/s, accel (3,) m/s^2) from the true means over the sample period."""
+        w = self._next_white()
         return gyro_mean + self._gyro_bias + w[:3], accel_mean + self._accel_bias + w[3:]
+
+    def sample_mean(self, mean: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """:meth:`sample` of the (6,) true means (gyro xyz, accel xyz) in one array: the same values; the two
+        results are views of one new array."""
+        s = mean + self._bias + self._next_white()
+        return s[:3], s[3:]
 
 
 class GpsModel:

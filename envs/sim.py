@@ -64,6 +64,13 @@ IMU_SENSORS: tuple[str, ...] = ("imu_gyro", "imu_accel", "imu_quat")
 #: The message streams a :class:`SensorSink` can receive.
 SINK_STREAMS = frozenset({"imu", "gps", "odom", "image"})
 
+# What falls due after a physics step, as bits of one int (RobotSim._due_flags).
+_IMU, _ODOM, _GPS, _CAMERA, _SHUTTER = 1, 2, 4, 8, 16
+
+#: Longest common period of the sensor rates (physics steps) tabulated in RobotSim; longer ones are worked out
+#: step by step.
+_DUE_TABLE_MAX = 100_000
+
 
 def _sink_streams(sink) -> frozenset[str] | set[str]:
     """The streams ``sink`` declares in ``streams`` (a set of :data:`SINK_STREAMS` names), else all of them;
@@ -296,18 +303,20 @@ class RobotSim:
             raise ConfigError(f"Physics step {self.dt} s must divide one second exactly (e.g. 1/600 s).")
         self.sensor_every: dict[str, int] = {k: _steps_per(r, self.dt) for k, r in SENSOR_RATES_HZ.items()}
         self.sensor_every["camera"] = _steps_per(world.camera.rate_hz, self.dt)
-        # whether any stream falls due at a physics step, over one common period of all rates (the step's own
-        # check decides otherwise)
-        period = math.lcm(*self.sensor_every.values())
         #: Physics steps of a frame's exposure (0: sharp frames); the shutter opens that many steps before.
         self._exposure_steps = int(round(world.camera.exposure_s / self.dt))
         self._exposure_steps = min(self._exposure_steps, self.sensor_every["camera"])
-        self._due: tuple[bool, ...] = (
-            tuple(any(k % e == 0 for e in self.sensor_every.values()) or self._shutter_opens(k) for k in range(period))
-            if period <= 100_000
-            else (True,)
+        # what falls due at each physics step of one common period of all rates (None: worked out per step)
+        period = math.lcm(*self.sensor_every.values())
+        self._due: tuple[int, ...] | None = (
+            tuple(self._due_flags(k) for k in range(period)) if period <= _DUE_TABLE_MAX else None
         )
         self.sensor_adr: dict[str, int] = {n: int(self.model.sensor(n).adr[0]) for n in IMU_SENSORS}
+        g, a, q = (self.sensor_adr[n] for n in IMU_SENSORS)
+        sd = self.data.sensordata  # views of MjData's arrays stay valid: its buffers live as long as the data
+        #: (6,) views of gyro xyz then accel xyz in ``sensordata`` (one when they are adjacent, as built)
+        self._imu_src = (sd[g : g + 6],) if a == g + 3 else (sd[g : g + 3], sd[a : a + 3])
+        self._quat_xyzw_idx = np.array([q + 1, q + 2, q + 3, q], dtype=np.intp)
         self.camera_K = world.camera.K()
         self._camera_id = int(self.model.camera("front_color").id)
         self._renderer, self._scene_opt = (
@@ -451,29 +460,50 @@ class RobotSim:
         """The current command ``(v_mps, w_radps)`` as given to :meth:`command`."""
         return self._target
 
+    def _apply_steady(self) -> bool:
+        """:meth:`_apply`, then whether the ramp has come to rest: the applied speed did not change (bit for bit),
+        so every later ``_apply`` under the same command would compute the same values and write nothing."""
+        self._apply()
+        a, b = self._v_cmd, self._v_base
+        return a == b and math.copysign(1.0, a) == math.copysign(1.0, b)
+
     def settle(self, duration_s: float) -> None:
         """Step physics for ``duration_s`` (s) under the current command without recording: the clock stays,
         no message is emitted and no IMU sample is averaged."""
         m, d = self.model, self.data
-        for _ in range(int(round(duration_s / self.dt))):
-            self._apply()
+        n = int(round(duration_s / self.dt))
+        while n > 0:
+            n -= 1
+            steady = self._apply_steady()
             mujoco.mj_step(m, d)
             self._v_base = self._v_cmd
+            if steady and n > 0:  # the ramp is over: nothing between the physics steps changes any more
+                mujoco.mj_step(m, d, nstep=n)
+                n = 0
 
     def step(self, n: int = 1) -> None:
         """Advance ``n`` physics steps under the current command, emitting the sensor messages that fall due."""
-        m, d, sd = self.model, self.data, self.data.sensordata
-        g, a = self.sensor_adr["imu_gyro"], self.sensor_adr["imu_accel"]
-        due, period = self._due, len(self._due)
+        m, d, mj_step, acc = self.model, self.data, mujoco.mj_step, self._acc
+        src = self._imu_src[0] if len(self._imu_src) == 1 else None
+        due, due_flags = self._due, self._due_flags
+        period = len(due) if due is not None else 0
+        steady = False
         for _ in range(n):
-            self._apply()
-            mujoco.mj_step(m, d)
-            self._v_base = self._v_cmd
-            self._k += 1
-            self._acc[:3] += sd[g : g + 3]
-            self._acc[3:] += sd[a : a + 3]
-            if due[self._k % period]:  # most physics steps: no sensor due
-                self._emit()
+            if not steady:  # the command ramp; after it the servo targets and applied speed stay as they are
+                steady = self._apply_steady()
+                mj_step(m, d)
+                self._v_base = self._v_cmd
+            else:
+                mj_step(m, d)
+            self._k = k = self._k + 1
+            if src is not None:  # sum of the IMU substeps of the sample period
+                acc += src
+            else:
+                acc[:3] += self._imu_src[0]
+                acc[3:] += self._imu_src[1]
+            flags = due[k % period] if due is not None else due_flags(k)
+            if flags:  # most physics steps: no sensor due
+                self._emit(flags)
 
     def advance(self, duration_s: float) -> int:
         """Advance ``round(duration_s / dt)`` physics steps (see :meth:`step`); returns that number."""
@@ -481,27 +511,36 @@ class RobotSim:
         self.step(n)
         return n
 
-    def _emit(self) -> None:
-        """Sample the sensors due after physics step ``n_steps`` and send them to the sink."""
-        k, ev, sink = self._k, self.sensor_every, self.sink
+    def _due_flags(self, k: int) -> int:
+        """What falls due after physics step ``k``: the ``_IMU`` ... ``_SHUTTER`` bits (0: nothing)."""
+        ev = self.sensor_every
+        flags = 0
+        for bit, name in ((_IMU, "imu"), (_ODOM, "odom"), (_GPS, "gps"), (_CAMERA, "camera")):
+            if k % ev[name] == 0:
+                flags |= bit
+        return flags | (_SHUTTER if self._shutter_opens(k) else 0)
+
+    def _emit(self, flags: int) -> None:
+        """Sample the sensors due after physics step ``n_steps`` (``flags``: :meth:`_due_flags`) and send them to
+        the sink."""
+        sink = self.sink
         t_ns = self.t_ns if sink is not None else 0  # stamps only matter to a sink
-        if k % ev["imu"] == 0:
-            n = ev["imu"]
-            self.last_imu = self._imu.sample(self._acc[:3] / n, self._acc[3:] / n)
-            self._acc[:] = 0.0
+        if flags & _IMU:
+            acc = self._acc
+            self.last_imu = gyro, accel = self._imu.sample_mean(acc / self.sensor_every["imu"])
+            acc.fill(0.0)
             if sink is not None:
-                qa = self.sensor_adr["imu_quat"]
-                sink.imu(t_ns, *self.last_imu, _quat_xyzw(self.data.sensordata[qa : qa + 4]))
-        if sink is not None and (k % ev["odom"] == 0 or k % ev["gps"] == 0):  # nobody sees them without a sink
+                sink.imu(t_ns, gyro, accel, self.data.sensordata[self._quat_xyzw_idx])
+        if sink is not None and flags & (_ODOM | _GPS):  # nobody sees them without a sink
             wants = _sink_streams(sink)
-            odom, gps = k % ev["odom"] == 0 and "odom" in wants, k % ev["gps"] == 0 and "gps" in wants
+            odom, gps = bool(flags & _ODOM) and "odom" in wants, bool(flags & _GPS) and "gps" in wants
             if odom or gps:
                 pos, q, lin, ang = self.body_state()
                 if odom:
                     sink.odom(t_ns, pos, _quat_xyzw(q), lin, ang)
                 if gps:  # the GNSS noise has its own generator: skipping it changes no other draw
                     sink.gps(t_ns, *self._gps.fix(pos), self._gps.covariance())
-        if self._renderer is not None and sink is not None and k % ev["camera"] == 0 and "image" in _sink_streams(sink):
+        if flags & _CAMERA and self._renderer is not None and sink is not None and "image" in _sink_streams(sink):
             blur = self._exposure_blur_px()
             if self._overlap_camera:
                 self.flush()
@@ -510,7 +549,7 @@ class RobotSim:
                 self._pending_frame = (sink, t_ns, blur)
             else:
                 self._send_frame(sink, t_ns, self.frame_rgb(), blur)
-        if self._shutter_opens(k):  # after the frame: at the longest exposure it opens as the last one closes
+        if flags & _SHUTTER:  # after the frame: at the longest exposure it opens as the last one closes
             self._shutter_xmat = self.data.cam_xmat[self._camera_id].copy()
 
     def _shutter_opens(self, k: int) -> bool:

@@ -21,6 +21,7 @@ driving), so friction and contact softness follow the patch a wheel is on.
 from __future__ import annotations
 
 import dataclasses
+import math
 from dataclasses import dataclass
 
 import cv2
@@ -206,14 +207,20 @@ class ContactSelector:
                 f"Model has no per-class terrain geoms for the map's {k} classes; build it from realise_map()."
             ) from err
         self._bits = np.array([tyre_contype(i) for i in range(len(names))])
-        self.tmap = tmap
         self.current = np.full(len(names), -1)
+        self._use(tmap)
+
+    def _use(self, tmap: TerrainMap) -> None:
+        self.tmap = tmap
+        h, w = tmap.shape
+        self._last_cell = (float(w - 1), float(h - 1))  # (col, row) of the last cell
+        self._current_key: tuple | None = None  # ``current`` as a tuple, None before the first update
 
     def set_map(self, tmap: TerrainMap) -> None:
         """Decide by another map with the same classes (e.g. after swapping the surface in place)."""
         if len(tmap.terrains) != len(self._geoms):
             raise ConfigError(f"Map has {len(tmap.terrains)} classes; this world has {len(self._geoms)}.")
-        self.tmap = tmap
+        self._use(tmap)
         self.current[:] = -1
 
     def classes_under_tyres(self, data: mujoco.MjData) -> np.ndarray:
@@ -222,15 +229,27 @@ class ContactSelector:
         The same cells as ``TerrainMap.class_at`` inside the map, without its general-purpose checks (this
         runs at ``contact_hz`` in the env's inner loop).
         """
+        return np.array(self._classes(data), dtype=self.tmap.classes.dtype)
+
+    def _classes(self, data: mujoco.MjData) -> tuple:
+        """:meth:`classes_under_tyres` as a tuple, in plain float arithmetic on four points (numpy's per-call
+        overhead would dominate): the same cells as flooring, then clipping into the map."""
         m = self.tmap
-        cell = np.floor((data.geom_xpos[self._tyres, :2] - m.origin_m) / m.resolution_m)  # (4, 2) col, row
-        np.clip(cell, 0, (m.shape[1] - 1, m.shape[0] - 1), out=cell)
-        ij = cell.astype(np.intp)
-        return m.classes[ij[:, 1], ij[:, 0]]
+        (ox, oy), res, (col_max, row_max), classes = m.origin_m, m.resolution_m, self._last_cell, m.classes
+        out = []
+        for x, y, _ in data.geom_xpos[self._tyres].tolist():
+            col = math.floor(min(max((x - ox) / res, 0.0), col_max))
+            row = math.floor(min(max((y - oy) / res, 0.0), row_max))
+            out.append(classes[row, col])
+        return tuple(out)
 
     def update(self, data: mujoco.MjData) -> None:
         """Route each tyre's contact to its class's geom (writes ``model.geom_conaffinity`` when it changes)."""
-        cls = self.classes_under_tyres(data)
+        key = self._classes(data)
+        if key == self._current_key:
+            return
+        self._current_key = key
+        cls = np.array(key, dtype=self.tmap.classes.dtype)
         if (cls == self.current).all():
             return
         self.current = cls

@@ -162,8 +162,9 @@ def world_to_cell(x, y, resolution_m: float, origin_m, shape) -> tuple[np.ndarra
     fc = (np.asarray(x, dtype=float) - origin_m[0]) / resolution_m
     fr = (np.asarray(y, dtype=float) - origin_m[1]) / resolution_m
     inside = (fc >= 0) & (fc < w) & (fr >= 0) & (fr < h)
-    cols = np.clip(np.floor(np.nan_to_num(fc, nan=-1.0)), 0, w - 1).astype(np.intp)
-    rows = np.clip(np.floor(np.nan_to_num(fr, nan=-1.0)), 0, h - 1).astype(np.intp)
+    # floor, then into [0, n - 1]; NaN goes to 0 (fmax ignores it), +-inf to the last / first cell
+    cols = np.minimum(np.fmax(np.floor(fc), 0.0), w - 1).astype(np.intp)
+    rows = np.minimum(np.fmax(np.floor(fr), 0.0), h - 1).astype(np.intp)
     return rows, cols, inside
 
 
