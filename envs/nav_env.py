@@ -96,6 +96,23 @@ class WindowSink:
         if self.inner is not None:
             self.inner.imu(t_ns, gyro, accel, quat_xyzw)
 
+    def imu_batch(self, t_ns, gyro, accel, quat_xyzw, lin_body) -> None:
+        """``m`` samples at once (see :class:`~stability_nav.envs.sim.SensorSink`): the rows :meth:`imu` would
+        write, the velocity channels from ``lin_body`` (m, 3)."""
+        m = len(gyro)
+        if self.inner is not None:
+            for i in range(m):
+                self.inner.imu(int(t_ns[i]), gyro[i], accel[i], quat_xyzw[i])
+        buf, n = self._buf, self.length
+        first = max(0, m - n)  # older samples would be overwritten within this batch
+        j = (self.count + first) % n
+        split = min(m, first + n - j)  # samples [first, split) fill the rows from j on, the rest those from 0 on
+        for a, b, r in ((first, split, j), (split, m, 0)):
+            if b > a:
+                rows = buf[r : r + b - a]
+                rows[:, 0:3], rows[:, 3:6], rows[:, 6:8] = gyro[a:b], accel[a:b], lin_body[a:b, 0:2]
+        self.count += m
+
     def gps(self, *args) -> None:
         if self.inner is not None:
             self.inner.gps(*args)
@@ -607,12 +624,15 @@ class RoughTerrainNavEnv(gym.Env):
     def _advance(self) -> str:
         """Step one control period; returns "" or what diverged."""
         sim, n, k = self.sim, self._steps_per_action, self._steps_per_contact
-        for _ in range(n // k):
-            self.contacts.update(sim.data)
-            sim.step(k)
-            error = self._physics_error()
-            if error:
-                return error
+        try:
+            for _ in range(n // k):
+                self.contacts.update(sim.data)
+                sim.step(k)
+                error = self._physics_error()
+                if error:
+                    return error
+        finally:
+            sim.flush()  # the IMU samples held back for the window sink
         return self._state_error()
 
     def _physics_error(self) -> str:
@@ -716,20 +736,24 @@ class RoughTerrainNavEnv(gym.Env):
         left = ((p - 1) / 2 - np.arange(p)) * c
         return np.meshgrid(fwd, left, indexing="ij")
 
-    def _patch_points(self, pos: np.ndarray, yaw: float) -> tuple[np.ndarray, np.ndarray]:
+    def _patch_points(self, pos: np.ndarray, yaw: float) -> np.ndarray:
+        """(2, P^2 + 1) world x, y (m) of the patch points (row-major), then of ``pos`` itself."""
         f, lft = self._patch_offsets
         cy, sy = math.cos(yaw), math.sin(yaw)
-        return pos[0] + cy * f - sy * lft, pos[1] + sy * f + cy * lft
+        p2 = f.size
+        pts = np.empty((2, p2 + 1))
+        # x = pos_x + cy f - sy l, y = pos_y + sy f + cy l (= pos_y + sy f - (-cy) l, the same numbers)
+        pts[:, :p2] = pos[:2, None] + np.array([[cy], [sy]]) * f.ravel() - np.array([[sy], [-cy]]) * lft.ravel()
+        pts[:, p2] = pos[:2]
+        return pts
 
     def _patch_obs(self, pos: np.ndarray, yaw: float) -> tuple[np.ndarray, np.ndarray, int]:
         """(P^2,) patch heights (m), (P^2,) float32 patch classes, and the class index under ``pos``."""
-        x, y = self._patch_points(pos, yaw)
+        pts = self._patch_points(pos, yaw)  # the patch points, then base_link
         hf = self._tw.heightfield
-        xs = np.append(x.ravel(), pos[0])
-        ys = np.append(y.ravel(), pos[1])
-        rows, cols = (ys - hf.y0_m) / hf.cell_m, (xs - hf.x0_m) / hf.cell_m
-        h = map_coordinates(hf.heights_m, [rows, cols], order=1, mode="nearest")
-        classes = self._tw.terrain_map.class_at(xs, ys)  # the patch points, then base_link
+        cells = (pts - np.array([[hf.x0_m], [hf.y0_m]])) / hf.cell_m  # (col, row) coordinates
+        h = map_coordinates(hf.heights_m, cells[::-1], order=1, mode="nearest")
+        classes = self._tw.terrain_map.class_at(pts[0], pts[1])
         return h[:-1] - h[-1], classes[:-1].astype(np.float32), int(classes[-1])
 
     def _info(self, terms: dict[str, float], cost: float, valid: bool, error: str, here: int | None = None) -> dict:

@@ -77,11 +77,14 @@ class ImuModel:
     def _next_white(self) -> np.ndarray:
         """(6,) white noise of the next sample."""
         if self._i == len(self._white):
-            self._white = self._rng.standard_normal((self.BLOCK, 6)) * self._scale
-            self._i = 0
+            self._refill()
         w = self._white[self._i]
         self._i += 1
         return w
+
+    def _refill(self) -> None:
+        self._white = self._rng.standard_normal((self.BLOCK, 6)) * self._scale
+        self._i = 0
 
     def sample(self, gyro_mean: np.ndarray, accel_mean: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Noisy (gyro (3,) rad/s, accel (3,) m/s^2) from the true means over the sample period."""
@@ -93,6 +96,21 @@ class ImuModel:
         results are views of one new array."""
         s = mean + self._bias + self._next_white()
         return s[:3], s[3:]
+
+    def sample_means(self, means: np.ndarray) -> np.ndarray:
+        """(m, 6) noisy samples of (m, 6) true means, one row per sample in time order: the values of ``m``
+        :meth:`sample_mean` calls."""
+        m = len(means)
+        rows = []
+        while m > 0:
+            if self._i == len(self._white):
+                self._refill()
+            take = min(m, len(self._white) - self._i)
+            rows.append(self._white[self._i : self._i + take])
+            self._i += take
+            m -= take
+        white = rows[0] if len(rows) == 1 else np.concatenate(rows)
+        return means + self._bias + white
 
 
 class GpsModel:

@@ -71,6 +71,9 @@ _IMU, _ODOM, _GPS, _CAMERA, _SHUTTER = 1, 2, 4, 8, 16
 #: step by step.
 _DUE_TABLE_MAX = 100_000
 
+#: IMU samples RobotSim holds back at most for a sink that takes them in batches (``imu_batch``) or for no sink.
+IMU_BATCH = 64
+
 
 def _sink_streams(sink) -> frozenset[str] | set[str]:
     """The streams ``sink`` declares in ``streams`` (a set of :data:`SINK_STREAMS` names), else all of them;
@@ -98,6 +101,13 @@ class SensorSink(Protocol):
 
     def image(self, t_ns: int, jpeg: bytes, K: np.ndarray, width: int, height: int) -> None: ...
 
+    # Optional: ``imu_batch(t_ns, gyro, accel, quat_xyzw, lin_body)``, the IMU samples of a stretch of physics steps
+    # in one call: (m,) int64 stamps, (m, 3) gyro, (m, 3) accel, (m, 4) orientation, and (m, 3) the linear velocity
+    # of ``base_link`` in its body frame at each sample (``data.xmat`` transposed times ``data.qvel[0:3]`` as
+    # they stand after the sample's physics step); the sink owns the arrays. A sink that records the IMU only
+    # (``streams == {"imu"}``) and has it receives every IMU sample through it instead of ``imu``: the simulator
+    # holds up to IMU_BATCH samples back and sends them at :meth:`RobotSim.flush`, ``reset`` and ``close``, and
+    # when that many are held, numbers identical to those ``imu`` would have had.
     # Optional: ``streams``, the names (of SINK_STREAMS) the sink records; the simulator samples only those
     # (default: all). Optional: ``image_rgb(t_ns, frame, jpeg_quality, K, width, height, prepare)`` receives the
     # rendered frame instead of JPEG bytes, to develop and encode it off the stepping thread
@@ -215,6 +225,37 @@ class MemorySink:
         )
 
 
+class _HeldImu:
+    """IMU samples held back for one vectorised delivery to ``sink`` (a batch sink or None): per sample the physics
+    step, the sum of the gyro and accel substeps, and what the sample's step left in ``data`` (orientation sensor,
+    body-frame velocity).
+
+    Args:
+        quat, rot_T, qvel: Views of ``data``: the orientation sensor (4,) wxyz, ``base_link``'s (3, 3) rotation
+            transposed and the free joint's (3,) linear velocity.
+    """
+
+    def __init__(self, quat: np.ndarray, rot_T: np.ndarray, qvel: np.ndarray) -> None:
+        self._quat, self._rot_T, self._qvel = quat, rot_T, qvel
+        self.k = np.empty(IMU_BATCH, np.int64)
+        self.acc = np.empty((IMU_BATCH, 6))
+        self.quat = np.empty((IMU_BATCH, 4))
+        self.lin_body = np.empty((IMU_BATCH, 3))
+        self.n = 0
+        self.sink: SensorSink | None = None  # whom the held samples are for
+
+    def add(self, k: int, acc: np.ndarray) -> bool:
+        """Hold the sample of physics step ``k`` (``acc``: its substep sums, zeroed here); True when full."""
+        i = self.n
+        self.k[i] = k
+        self.acc[i] = acc
+        acc.fill(0.0)
+        self.quat[i] = self._quat
+        self.lin_body[i] = self._rot_T @ self._qvel  # world -> body frame, as a sink reading ``data`` computes it
+        self.n = i + 1
+        return self.n == IMU_BATCH
+
+
 def _steps_per(rate_hz: float, dt: float) -> int:
     n = 1.0 / (rate_hz * dt)
     if abs(n - round(n)) > 1e-6:
@@ -313,10 +354,12 @@ class RobotSim:
         )
         self.sensor_adr: dict[str, int] = {n: int(self.model.sensor(n).adr[0]) for n in IMU_SENSORS}
         g, a, q = (self.sensor_adr[n] for n in IMU_SENSORS)
-        sd = self.data.sensordata  # views of MjData's arrays stay valid: its buffers live as long as the data
+        d, sd = self.data, self.data.sensordata  # views of MjData's arrays stay valid as long as the data
         #: (6,) views of gyro xyz then accel xyz in ``sensordata`` (one when they are adjacent, as built)
         self._imu_src = (sd[g : g + 6],) if a == g + 3 else (sd[g : g + 3], sd[a : a + 3])
         self._quat_xyzw_idx = np.array([q + 1, q + 2, q + 3, q], dtype=np.intp)
+        base = int(self.model.body("base_link").id)
+        self._held = _HeldImu(sd[q : q + 4], d.xmat[base].reshape(3, 3).T, d.qvel[0:3])
         self.camera_K = world.camera.K()
         self._camera_id = int(self.model.camera("front_color").id)
         self._renderer, self._scene_opt = (
@@ -344,7 +387,8 @@ class RobotSim:
         self._k = 0
         self._acc = np.zeros(6)
         self._shutter_xmat = None  # camera orientation (3x3 flat) when the current frame's shutter opened
-        self.last_imu: tuple[np.ndarray, np.ndarray] | None = None
+        self._last_imu: tuple[np.ndarray, np.ndarray] | None = None
+        self._held.n = 0
         self.data.ctrl[:] = 0.0
         self._applied: tuple[float, float] | None = None  # (speed, yaw rate) the servo targets were set for
 
@@ -400,7 +444,12 @@ class RobotSim:
         self.heightfield = hf
 
     def flush(self) -> None:
-        """Send a camera frame still being drawn (``overlap_camera``) to its sink; nothing otherwise."""
+        """Send what is held back to the sink: IMU samples for a batch sink (see :class:`SensorSink`) and a camera
+        frame still being drawn (``overlap_camera``); nothing otherwise."""
+        self._send_held_imu()
+        self._flush_frame()
+
+    def _flush_frame(self) -> None:
         if self._pending_frame is not None and self._renderer is not None:
             sink, t_ns, blur = self._pending_frame
             self._pending_frame = None
@@ -481,12 +530,36 @@ class RobotSim:
                 mujoco.mj_step(m, d, nstep=n)
                 n = 0
 
+    @property
+    def last_imu(self) -> tuple[np.ndarray, np.ndarray] | None:
+        """(gyro (3,) rad/s, accel (3,) m/s^2) of the latest IMU sample, None before the first after a reset
+        (samples held back for a batch sink are sent first)."""
+        self._send_held_imu()
+        return self._last_imu
+
+    def _holding(self) -> _HeldImu | None:
+        """Where the next IMU samples are held back: for no sink, or one that takes batches and records nothing
+        else; None: they go out one by one. Samples held for another sink go to it first."""
+        sink, held = self.sink, self._held
+        batching = sink is None or (
+            getattr(type(sink), "imu_batch", None) is not None and _sink_streams(sink) == {"imu"}
+        )
+        if held.n and not (batching and held.sink is sink):
+            self._send_held_imu()
+        held.sink = sink
+        return held if batching else None
+
     def step(self, n: int = 1) -> None:
-        """Advance ``n`` physics steps under the current command, emitting the sensor messages that fall due."""
+        """Advance ``n`` physics steps under the current command, emitting the sensor messages that fall due
+        (IMU samples for a batch sink or no sink are held back, see :class:`SensorSink`)."""
         m, d, mj_step, acc = self.model, self.data, mujoco.mj_step, self._acc
         src = self._imu_src[0] if len(self._imu_src) == 1 else None
         due, due_flags = self._due, self._due_flags
         period = len(due) if due is not None else 0
+        held = self._holding()
+        # what can do anything: holding samples back, odometry, GNSS and frames go nowhere (no sink, or one that
+        # records the IMU only); the shutter matters to a renderer only
+        mask = (_IMU | (_SHUTTER if self._renderer is not None else 0)) if held is not None else -1
         steady = False
         for _ in range(n):
             if not steady:  # the command ramp; after it the servo targets and applied speed stay as they are
@@ -501,8 +574,14 @@ class RobotSim:
             else:
                 acc[:3] += self._imu_src[0]
                 acc[3:] += self._imu_src[1]
-            flags = due[k % period] if due is not None else due_flags(k)
-            if flags:  # most physics steps: no sensor due
+            flags = (due[k % period] if due is not None else due_flags(k)) & mask
+            if not flags:  # most physics steps: no sensor due
+                continue
+            if held is not None and flags & _IMU:
+                if held.add(k, acc):
+                    self._send_held_imu()
+                flags &= ~_IMU
+            if flags:
                 self._emit(flags)
 
     def advance(self, duration_s: float) -> int:
@@ -510,6 +589,20 @@ class RobotSim:
         n = int(round(duration_s / self.dt))
         self.step(n)
         return n
+
+    def _send_held_imu(self) -> None:
+        """Turn the held-back IMU sums into samples (the noise drawn in order) and send them to a batch sink."""
+        held = self._held
+        m = held.n
+        if m == 0:
+            return
+        held.n = 0
+        s = self._imu.sample_means(held.acc[:m] / self.sensor_every["imu"])  # (m, 6)
+        self._last_imu = (s[m - 1, :3], s[m - 1, 3:])
+        if held.sink is not None:
+            t_ns = self.start_time_ns + held.k[:m] * 1_000_000_000 // self.steps_per_s
+            quat_xyzw = held.quat[:m][:, [1, 2, 3, 0]]
+            held.sink.imu_batch(t_ns, s[:, :3], s[:, 3:], quat_xyzw, held.lin_body[:m].copy())
 
     def _due_flags(self, k: int) -> int:
         """What falls due after physics step ``k``: the ``_IMU`` ... ``_SHUTTER`` bits (0: nothing)."""
@@ -527,7 +620,7 @@ class RobotSim:
         t_ns = self.t_ns if sink is not None else 0  # stamps only matter to a sink
         if flags & _IMU:
             acc = self._acc
-            self.last_imu = gyro, accel = self._imu.sample_mean(acc / self.sensor_every["imu"])
+            self._last_imu = gyro, accel = self._imu.sample_mean(acc / self.sensor_every["imu"])
             acc.fill(0.0)
             if sink is not None:
                 sink.imu(t_ns, gyro, accel, self.data.sensordata[self._quat_xyzw_idx])
@@ -543,7 +636,7 @@ class RobotSim:
         if flags & _CAMERA and self._renderer is not None and sink is not None and "image" in _sink_streams(sink):
             blur = self._exposure_blur_px()
             if self._overlap_camera:
-                self.flush()
+                self._flush_frame()
                 self._renderer.update_scene(self.data, camera=self._camera_id, scene_option=self._scene_opt)
                 self._renderer.begin()
                 self._pending_frame = (sink, t_ns, blur)

@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from stability_nav.errors import ConfigError
-from stability_nav.grid import Grid, read_map_server, write_map_server
+from stability_nav.grid import Grid, read_map_server, world_to_cell, write_map_server
 from stability_nav.maps import TerrainMap, generate_terrain_map
 from stability_nav.terrain import TerrainSpec
 
@@ -75,6 +75,17 @@ def test_grid_round_trip_keeps_nan_and_frame(tmp_path):
         g.add_layer("bad", np.zeros((4, 3)))
     with pytest.raises(ConfigError, match="resolution"):
         Grid(0.0, (0, 0))
+
+
+def test_world_to_cell_clips_into_the_grid_and_sends_nan_to_the_first_cell():
+    x = [0.0, -0.0, 0.49999, 0.5, 1.99, 2.0, -1e-12, 1e300, np.inf, -np.inf, np.nan, 0.7]
+    y = [0.0, 0.3, np.nan, np.inf, -np.inf, 0.74, 0.75, 0.0, 0.1, 0.2, 0.3, -3.0]
+    rows, cols, inside = world_to_cell(x, y, 0.5, (0.0, 0.0), (3, 4))  # 3 rows of 0.5 m along y, 4 columns
+    assert cols.tolist() == [0, 0, 0, 1, 3, 3, 0, 3, 3, 0, 0, 1]
+    assert rows.tolist() == [0, 0, 0, 2, 0, 1, 1, 0, 0, 0, 0, 0]
+    assert inside.tolist() == [True, True, False, False, False, False, False, False, False, False, False, False]
+    r, c, i = world_to_cell(1.3, 0.2, 0.5, (0.0, 0.0), (3, 4))  # scalars stay scalars
+    assert (int(r), int(c), bool(i)) == (0, 2, True) and np.ndim(r) == 0
 
 
 def test_map_server_pgm_is_flipped_and_round_trips_whitespace_bytes(tmp_path):

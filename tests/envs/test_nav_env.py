@@ -246,3 +246,77 @@ def test_chase_view_after_a_map_change_shows_the_new_map_whatever_context_was_cu
     np.testing.assert_array_equal(first_other, first)
     assert np.abs(want.astype(int) - first).max() > 20  # the map changed in view
     np.testing.assert_array_equal(got, want)
+
+
+def _obvious_obs(e: RoughTerrainNavEnv) -> np.ndarray:
+    """The observation of the env's current state by the obvious path: every part of the docstring's table as
+    its own array, concatenated, NaN -> 0, clipped into the bounds."""
+    from scipy.ndimage import map_coordinates
+
+    sim, tmap, hf = e.sim, e.terrain_map, e._tw.heightfield
+    pos, _, lin, ang = sim.body_state()
+    yaw = sim.yaw_rad
+    bearing = math.atan2(tmap.goal[1] - pos[1], tmap.goal[0] - pos[0]) - yaw
+    samples = e._sink.last(e._imu_per_action)[:, :6]
+    p, c = e._patch, e._patch_m
+    f, lft = np.meshgrid((np.arange(p) + 0.5) * c, ((p - 1) / 2 - np.arange(p)) * c, indexing="ij")
+    x = (pos[0] + math.cos(yaw) * f - math.sin(yaw) * lft).ravel()
+    y = (pos[1] + math.sin(yaw) * f + math.cos(yaw) * lft).ravel()
+    coords = [(np.append(y, pos[1]) - hf.y0_m) / hf.cell_m, (np.append(x, pos[0]) - hf.x0_m) / hf.cell_m]
+    h = map_coordinates(hf.heights_m, coords, order=1, mode="nearest")
+    parts = [
+        [math.cos(bearing), math.sin(bearing), math.hypot(tmap.goal[0] - pos[0], tmap.goal[1] - pos[1])],
+        [lin[0], lin[1], ang[2]],
+        list(sim.roll_pitch_rad),
+        samples.mean(axis=0) if len(samples) else np.zeros(6),
+        samples.std(axis=0) if len(samples) else np.zeros(6),
+        e._last_action,
+        h[:-1] - h[-1],
+        tmap.class_at(x, y),
+    ]
+    if e._include_window:
+        w = e.imu_window()
+        parts.append(np.zeros(8 * WINDOW_SPEC.length) if w is None else w.ravel())
+    obs = np.concatenate([np.asarray(q, np.float32).ravel() for q in parts])
+    return np.clip(np.nan_to_num(obs), e.observation_space.low, e.observation_space.high)
+
+
+def test_observation_equals_the_obvious_assembly_bit_for_bit():
+    e = RoughTerrainNavEnv(**{**SMALL, "include_imu_window": True, "patch_cells": 5, "max_episode_seconds": 1.5})
+    rng = np.random.default_rng(0)
+    obs, info = e.reset(seed=4)
+    for i in range(30):
+        assert obs.tobytes() == _obvious_obs(e).tobytes(), i
+        assert info["terrain_class"] == int(e.terrain_map.class_at(*e.sim.position_m[:2]))
+        obs, _, term, trunc, info = e.step(rng.uniform(-1.5, 1.5, 2).astype(np.float32))
+        if term or trunc:
+            obs, info = e.reset()
+    e.close()
+
+
+def test_held_back_imu_samples_give_the_episode_of_one_message_per_sample(monkeypatch):
+    """The window sink takes the IMU in batches; without that path (one message per sample, the velocity read
+    off the MuJoCo data at each) every observation, reward and info is the same, bit for bit."""
+    from stability_nav.envs.nav_env import WindowSink
+
+    kw = {**SMALL, "estimator": CountingEstimator(), "window_in_info": True, "max_episode_seconds": 2.0}
+    runs = []
+    for batch in (True, False):
+        if not batch:
+            monkeypatch.setattr(WindowSink, "imu_batch", None)
+        e = RoughTerrainNavEnv(**kw)
+        rng, out = np.random.default_rng(1), [e.reset(seed=3)]
+        for _ in range(45):  # past the first full window and a reset (2 s episodes)
+            out.append(e.step(rng.uniform(-1, 1, 2).astype(np.float32)))
+            if out[-1][2] or out[-1][3]:
+                out.append(e.reset())
+        runs.append(out)
+        e.close()
+    for x, y in zip(*runs, strict=True):
+        for u, v in zip(x, y, strict=True):
+            if isinstance(u, dict):
+                assert u.keys() == v.keys()
+                for k in u:
+                    assert np.asarray(u[k]).tobytes() == np.asarray(v[k]).tobytes(), k
+            else:
+                assert np.asarray(u).tobytes() == np.asarray(v).tobytes()

@@ -132,3 +132,107 @@ def test_reset_with_a_new_surface_equals_a_sim_built_on_it():
     assert first.shape == (200, 3)
     with pytest.raises(ConfigError, match="does not match the model's"):
         reused.reset(heightfield=RobotSim(WORLD).heightfield.__class__(other.heights_m[:-1], -3.0, -3.0, 0.05))
+
+
+class _BatchSink:
+    """Records the IMU only, in batches (``imu_batch``): the fast path of RobotSim."""
+
+    streams = frozenset({"imu"})
+
+    def __init__(self) -> None:
+        self.batches: list[tuple] = []
+
+    def imu_batch(self, t_ns, gyro, accel, quat_xyzw, lin_body) -> None:
+        self.batches.append((t_ns, gyro, accel, quat_xyzw, lin_body))
+
+    def rows(self) -> list[tuple]:
+        return [tuple(part[i] for part in b) for b in self.batches for i in range(len(b[0]))]
+
+
+class _MessageSink:
+    """Records the IMU only, one message at a time, the velocity read off ``data`` at each: the obvious path."""
+
+    streams = frozenset({"imu"})
+
+    def __init__(self, sim: RobotSim) -> None:
+        self.data, self.base = sim.data, sim.model.body("base_link").id
+        self.messages: list[tuple] = []
+
+    def imu(self, t_ns, gyro, accel, quat_xyzw) -> None:
+        lin = self.data.xmat[self.base].reshape(3, 3).T @ self.data.qvel[0:3]
+        self.messages.append((t_ns, gyro.copy(), accel.copy(), quat_xyzw.copy(), lin))
+
+
+#: (v m/s, w rad/s, physics steps) per command: ramps, a stretch at rest, IMU periods split across calls, and more
+#: samples at once than RobotSim holds back (IMU_BATCH).
+COMMANDS = ((1.2, 0.3, 250), (1.2, 0.3, 100), (0.4, -0.5, 7), (-0.3, 0.0, 2), (0.0, 0.0, 61))
+
+
+def _plain_loop(seed: int) -> tuple[np.ndarray, np.ndarray, list[tuple]]:
+    """The drive of COMMANDS after 0.2 s of settling, stepped one ``mj_step`` at a time on a fresh RobotSim's model
+    and data: the ramp and wheel targets per step, the IMU mean of 3 substeps and its noise drawn per sample from
+    the generator the seed's ``SeedSequence`` spawns for it. Returns qpos, qvel and (step, gyro, accel, quat xyzw,
+    body velocity) per sample."""
+    from stability_nav.envs.sensors import ImuModel
+
+    sim = RobotSim(WORLD, seed=seed)
+    m, d, robot = sim.model, sim.data, sim.robot
+    imu = ImuModel(ImuNoise(), np.random.default_rng(np.random.SeedSequence(seed).spawn(3)[1]))
+    g, a, q = (sim.sensor_adr[n] for n in ("imu_gyro", "imu_accel", "imu_quat"))
+    base = m.body("base_link").id
+    for _ in range(120):  # settle(0.2) at rest
+        mujoco.mj_step(m, d)
+    dv, v_base, k, acc, samples = robot.max_linear_accel_mps2 * sim.dt, 0.0, 0, np.zeros(6), []
+    for v, w, n in COMMANDS:
+        for _ in range(n):
+            v_cmd = v_base + min(max(v - v_base, -dv), dv)
+            d.ctrl[:] = wheel_targets(robot, v_cmd, w)
+            mujoco.mj_step(m, d)
+            v_base, k = v_cmd, k + 1
+            acc[:3] += d.sensordata[g : g + 3]
+            acc[3:] += d.sensordata[a : a + 3]
+            if k % 3 == 0:
+                gyro, accel = imu.sample(acc[:3] / 3, acc[3:] / 3)
+                acc[:] = 0.0
+                lin = d.xmat[base].reshape(3, 3).T @ d.qvel[0:3]
+                samples.append((k, gyro, accel, d.sensordata[[q + 1, q + 2, q + 3, q]], lin))
+    return d.qpos.copy(), d.qvel.copy(), samples
+
+
+@pytest.mark.parametrize("kind", ["batch", "message", "none"])
+def test_stepping_equals_one_mj_step_at_a_time_bit_for_bit(kind):
+    want_qpos, want_qvel, want = _plain_loop(seed=5)
+    sim = RobotSim(WORLD, seed=5, start_time_ns=7)
+    sink = {"batch": _BatchSink(), "message": _MessageSink(sim), "none": None}[kind]
+    sim.sink = sink
+    sim.settle(0.2)
+    for v, w, n in COMMANDS:
+        sim.command(v, w)
+        sim.step(n)
+    sim.flush()
+    np.testing.assert_array_equal(sim.data.qpos, want_qpos)
+    np.testing.assert_array_equal(sim.data.qvel, want_qvel)
+    np.testing.assert_array_equal(np.concatenate(sim.last_imu), np.concatenate(want[-1][1:3]))
+    if sink is None:
+        return
+    got = sink.rows() if kind == "batch" else sink.messages
+    assert len(got) == len(want) == 140 and (kind != "batch" or len(sink.batches) > 1)
+    for (t_ns, *values), (k, *ref) in zip(got, want, strict=True):
+        assert t_ns == 7 + k * 1_000_000_000 // 600
+        for x, y in zip(values, ref, strict=True):
+            np.testing.assert_array_equal(x, y)
+
+
+def test_samples_held_for_no_sink_go_nowhere_when_a_sink_comes():
+    sim = RobotSim(WORLD, seed=2)
+    sim.command(0.5)
+    sim.step(30)  # 10 samples held for no sink
+    sim.sink = sink = MemorySink()  # one message at a time from here on
+    sim.step(30)
+    assert len(sink.imu_t) == 10 and sink.imu_t[0] == 33 * 1_000_000_000 // 600
+    batch = _BatchSink()
+    sim.sink = batch
+    sim.step(3)
+    assert not batch.batches  # held until a flush
+    sim.reset()
+    assert len(batch.rows()) == 1 and sim.last_imu is None

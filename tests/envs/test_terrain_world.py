@@ -83,3 +83,29 @@ def test_the_goal_board_stands_behind_the_goal_facing_the_start_in_the_env_and_t
     assert drive.world.marker == board.world.marker and drive.marker_position_m == pytest.approx((x, y, z))
     sim = RobotSim(board.world, heightfield=board.heightfield, start_xy_m=(3.0, 10.0))
     np.testing.assert_allclose(sim.model.body("marker_board").pos, (x, y, z), atol=1e-5)
+
+
+def test_classes_under_tyres_are_the_floored_cells_clipped_into_the_map():
+    from stability_nav.envs.world import TERRAIN_BASE_AFFINITY, terrain_geom_name, tyre_contype
+
+    rng = np.random.default_rng(0)
+    classes = rng.integers(0, 3, (6, 8)).astype(np.int16)  # rows along y, columns along x
+    names = ("pavement", "dirt", "grass")
+    tmap = TerrainMap(classes, names, 0.5, start=(0.0, 3.0), goal=(2.5, 4.5), origin_m=(-1.0, 2.0))
+    sim = RobotSim(realise_map(tmap, seed=0, texture=False).world, start_xy_m=(0.0, 3.0))
+    contacts = ContactSelector(sim.model, tmap)
+    tyres = [sim.model.geom(f"tyre_{n}").id for n in ("fl", "fr", "rl", "rr")]
+    terrain_geoms = [sim.model.geom(terrain_geom_name(i)).id for i in range(3)]
+    edges = [[-1.0, 2.0], [3.0, 5.0], [2.999999, 4.999999], [-1.0000001, 1.9999999], [0.5, 3.5], [1e9, -1e9]]
+    points = np.concatenate([rng.uniform([-3.0, 0.0], [5.0, 6.0], (202, 2)), edges])  # in and outside the map
+    for xy in points.reshape(-1, 4, 2):
+        sim.data.geom_xpos[tyres, :2] = xy
+        col = np.clip(np.floor((xy[:, 0] + 1.0) / 0.5), 0, 7).astype(int)
+        row = np.clip(np.floor((xy[:, 1] - 2.0) / 0.5), 0, 5).astype(int)
+        np.testing.assert_array_equal(contacts.classes_under_tyres(sim.data), classes[row, col])
+        contacts.update(sim.data)
+        aff = np.full(3, TERRAIN_BASE_AFFINITY)
+        for tyre, c in enumerate(classes[row, col]):
+            aff[c] += tyre_contype(tyre)
+        np.testing.assert_array_equal(sim.model.geom_conaffinity[terrain_geoms], aff)
+        np.testing.assert_array_equal(contacts.current, classes[row, col])
