@@ -443,6 +443,7 @@ class RoughTerrainNavEnv(gym.Env):
         self._warning_counts = self.sim.data.warning.number  # (mjNWARNING,) view, read after each physics chunk
         self._warning_raw = self._warning_counts.tobytes()
         self._patch_offsets = self._patch_grid()
+        self._heights_out = np.empty(self._patch**2 + 1, np.float32)  # map_coordinates' output (the surface's dtype)
         n = observation_size(self._patch, self._include_window)
         low, high = self._bounds(len(tw.terrain_map.terrains))
         assert low.size == n
@@ -752,7 +753,9 @@ class RoughTerrainNavEnv(gym.Env):
         pts = self._patch_points(pos, yaw)  # the patch points, then base_link
         hf = self._tw.heightfield
         cells = (pts - np.array([[hf.x0_m], [hf.y0_m]])) / hf.cell_m  # (col, row) coordinates
-        h = map_coordinates(hf.heights_m, cells[::-1], order=1, mode="nearest")
+        if self._heights_out.dtype != hf.heights_m.dtype:
+            self._heights_out = np.empty(pts.shape[1], hf.heights_m.dtype)
+        h = map_coordinates(hf.heights_m, cells[::-1], output=self._heights_out, order=1, mode="nearest")
         classes = self._tw.terrain_map.class_at(pts[0], pts[1])
         return h[:-1] - h[-1], classes[:-1].astype(np.float32), int(classes[-1])
 
