@@ -240,7 +240,7 @@ def write(res: dict, out: Path, steps: int, rounds: int, size_m: float, load: tu
     lines = [
         "# RoughTerrainNav-v0 speed (benchmarks/bench_env.py)",
         "",
-        f"Machine: {platform.processor() or platform.machine()}, {os.cpu_count()} cores shared with other agents; "
+        f"Machine: {platform.processor() or platform.machine()}, {os.cpu_count()} cores shared with other processes; "
         f"load average before / after: {load[0]:.2f} / {load[1]:.2f}. Map {size_m:g} m x {size_m:g} m, 5 cm "
         f"heightfield, control 10 Hz = {res['per_action']} physics steps per env step; median of {rounds} "
         f"interleaved rounds of {steps} env steps (vector: {steps // 4} vector steps; paired run: {steps // 2} "
