@@ -69,18 +69,48 @@ class ImuModel:
         self._rng = rng
         self._gyro_bias = rng.normal(0.0, noise.gyro_bias_std_radps, 3)
         self._accel_bias = rng.normal(0.0, noise.accel_bias_std_mps2, 3)
+        self._bias = np.concatenate([self._gyro_bias, self._accel_bias])
         self._scale = np.repeat([noise.gyro_std_radps, noise.accel_std_mps2], 3)
         self._white = np.empty((0, 6))
         self._i = 0
 
-    def sample(self, gyro_mean: np.ndarray, accel_mean: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """Noisy (gyro (3,) rad/s, accel (3,) m/s^2) from the true means over the sample period."""
+    def _next_white(self) -> np.ndarray:
+        """(6,) white noise of the next sample."""
         if self._i == len(self._white):
-            self._white = self._rng.standard_normal((self.BLOCK, 6)) * self._scale
-            self._i = 0
+            self._refill()
         w = self._white[self._i]
         self._i += 1
+        return w
+
+    def _refill(self) -> None:
+        self._white = self._rng.standard_normal((self.BLOCK, 6)) * self._scale
+        self._i = 0
+
+    def sample(self, gyro_mean: np.ndarray, accel_mean: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Noisy (gyro (3,) rad/s, accel (3,) m/s^2) from the true means over the sample period."""
+        w = self._next_white()
         return gyro_mean + self._gyro_bias + w[:3], accel_mean + self._accel_bias + w[3:]
+
+    def sample_mean(self, mean: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """:meth:`sample` of the (6,) true means (gyro xyz, accel xyz) in one array: the same values; the two
+        results are views of one new array."""
+        s = mean + self._bias + self._next_white()
+        return s[:3], s[3:]
+
+    def sample_means(self, means: np.ndarray) -> np.ndarray:
+        """(m, 6) noisy samples of (m, 6) true means, one row per sample in time order: the values of ``m``
+        :meth:`sample_mean` calls."""
+        m = len(means)
+        rows = []
+        while m > 0:
+            if self._i == len(self._white):
+                self._refill()
+            take = min(m, len(self._white) - self._i)
+            rows.append(self._white[self._i : self._i + take])
+            self._i += take
+            m -= take
+        white = rows[0] if len(rows) == 1 else np.concatenate(rows)
+        return means + self._bias + white
 
 
 class GpsModel:
