@@ -185,8 +185,8 @@ def test_the_near_to_far_prediction_ahead_is_the_models_on_the_sensed_map(tmp_pa
             obs, *_ = env.step(np.array([1.0, 0.0], np.float32))
     pred = obs[HEAD_SIZE + 2 * P2 :]
     pos, _, lin, _ = env.sim.body_state()
-    x, y = env._patch_points(pos, env.sim.yaw_rad)
-    patches = env._sensed.mapper.patches(x.ravel(), y.ravel(), 17)
+    x, y = env._patch_points(pos, env.sim.yaw_rad)[:, :P2]  # the patch points (the last one is base_link)
+    patches = env._sensed.mapper.patches(x, y, 17)
     v = float(np.clip(abs(lin[0]), 0.5, 1.5))
     want = model.predict(patches, np.full(P2, v, np.float32))
     env.close()
