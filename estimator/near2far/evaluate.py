@@ -151,3 +151,18 @@ class RoughnessPrior:
             if iso is not None and sel.any():
                 out[sel] = iso.predict(r[sel])
         return out
+
+
+def true_class_names(samples, terrain_map) -> np.ndarray:
+    """(N,) true terrain class name under each sample, for the oracle baselines only (no model input holds it).
+
+    ``terrain_map(i)`` gives the :class:`~stability_nav.maps.TerrainMap` of drive ``i`` (built only for the drives
+    the samples hold)."""
+    out = np.empty(len(samples), dtype=object)
+    drive = samples.columns["drive"]
+    for i in np.unique(drive):
+        tmap = terrain_map(int(i))
+        sel = drive == i
+        idx = tmap.class_at(samples.columns["x"][sel], samples.columns["y"][sel])
+        out[sel] = np.array(tmap.class_names, dtype=object)[idx]
+    return out

@@ -42,7 +42,7 @@ import numpy as np
 from stability_nav.app.near2far import CLASS_MIXES, MapRecipe, collect_drive
 from stability_nav.envs.sensed_drive import SensedDriveConfig
 from stability_nav.errors import StabilityNavError
-from stability_nav.estimator.near2far.evaluate import ConstantPrior, RoughnessPrior, cell_metrics
+from stability_nav.estimator.near2far.evaluate import ConstantPrior, RoughnessPrior, cell_metrics, true_class_names
 from stability_nav.estimator.near2far.samples import Near2FarSamples, PairConfig, concat_samples
 from stability_nav.estimator.near2far.train import Near2FarConfig, fit_near2far
 from stability_nav.estimator.path_labels.rasterise import speed_level_index
@@ -110,14 +110,7 @@ def make_tasks(args) -> list[DriveTask]:
 
 def class_names(samples: Near2FarSamples, tasks: list[DriveTask]) -> np.ndarray:
     """(N,) true terrain class name under each sample (for the oracles only; no model input holds it)."""
-    out = np.empty(len(samples), dtype=object)
-    drive = samples.columns["drive"]
-    for i in np.unique(drive):
-        tmap = tasks[int(i)].recipe.build()
-        sel = drive == i
-        idx = tmap.class_at(samples.columns["x"][sel], samples.columns["y"][sel])
-        out[sel] = np.array(tmap.class_names, dtype=object)[idx]
-    return out
+    return true_class_names(samples, lambda i: tasks[i].recipe.build())
 
 
 def table_oracle(names: np.ndarray, speed: np.ndarray) -> np.ndarray:

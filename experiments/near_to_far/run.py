@@ -56,6 +56,7 @@ from stability_nav.app.near2far import CLASS_MIXES, MapKnowledge, MapRecipe, lea
 from stability_nav.envs.range_sensor import RangeSensorConfig
 from stability_nav.envs.sensed_drive import SensedDriveConfig
 from stability_nav.errors import ConfigError, CostmapError, StabilityNavError
+from stability_nav.estimator.near2far.evaluate import true_class_names
 from stability_nav.estimator.near2far.samples import Near2FarSamples, PairConfig
 from stability_nav.estimator.near2far.train import Near2FarConfig
 from stability_nav.io.jsonio import to_jsonable
@@ -312,14 +313,7 @@ def replay_pairs(samples: Near2FarSamples, tasks: list[TrainTask], n: int, seed:
 
 def class_names(samples: Near2FarSamples, tasks: list[TrainTask]) -> np.ndarray:
     """(N,) true terrain class under each training pair (for the oracle's table only; no model input holds it)."""
-    out = np.empty(len(samples), dtype=object)
-    drive = samples.columns["drive"]
-    for i in np.unique(drive):
-        tmap = tasks[int(i)].recipe.build()
-        sel = drive == i
-        idx = tmap.class_at(samples.columns["x"][sel], samples.columns["y"][sel])
-        out[sel] = np.array(tmap.class_names, dtype=object)[idx]
-    return out
+    return true_class_names(samples, lambda i: tasks[i].recipe.build())
 
 
 def oracle_table(args, samples: Near2FarSamples, tasks: list[TrainTask]):
