@@ -149,6 +149,8 @@ class EpisodeRecording:
         window_end_ns: (N,) stamps (ns) of the ends of the windows scored as ``info["cost"]`` (one per step
             with a full window); each window spans ``WINDOW_SPEC.duration_s`` before its end.
         predicted: (N,) the predicted instability of those windows (NaN where no estimator ran).
+        camera_mount: The label camera's mounting on ``base_link`` as recordings keep it
+            (:meth:`~stability_nav.robot.RobotParams.camera_mount_record`), which the steering-compensated C3 needs.
     """
 
     sink: MemorySink
@@ -156,6 +158,7 @@ class EpisodeRecording:
     marker_position_m: tuple[float, float, float]
     window_end_ns: np.ndarray
     predicted: np.ndarray
+    camera_mount: dict | None = None
 
 
 #: Bytes per patch point of the observation: its bounds, the per-step point, height and class arrays.
@@ -340,7 +343,8 @@ class RoughTerrainNavEnv(gym.Env):
 
     ## Info
     Every ``reward_*`` term, ``cost``, ``cost_valid``, ``x_position``, ``y_position`` (m), ``distance_to_goal``
-    (m), ``time_s`` (s since reset), ``is_success``, the physics stability metrics ``ssm_m``, ``fasm_rad``,
+    (m), ``time_s`` (s since reset), ``yaw_rate_radps`` (body yaw rate at the end of the step, rad/s),
+    ``is_success``, the physics stability metrics ``ssm_m``, ``fasm_rad``,
     ``fasm_nm``, ``zmp_margin_m``, ``ltr``, ``n_support`` (:mod:`stability_nav.envs.physics_metrics`, from the tyre
     contacts at the end of the step), ``terrain_class`` (index under ``base_link``) and ``terrain_name``, and
     ``physics_error`` ("" unless the physics diverged). With ``window_in_info`` also ``imu_window`` ((8, 200)
@@ -845,6 +849,7 @@ class RoughTerrainNavEnv(gym.Env):
             "y_position": y,
             "distance_to_goal": self._distance,
             "time_s": self.sim.time_s,
+            "yaw_rate_radps": float(self.sim.data.qvel[5]),
             "is_success": bool(self._distance <= self._goal_r),
             **{k: float(metrics[k]) for k in METRIC_KEYS},
             "terrain_class": cls,
@@ -897,6 +902,7 @@ class RoughTerrainNavEnv(gym.Env):
             marker_position_m=tw.marker_position_m,
             window_end_ns=np.asarray(self._windows_t, np.int64),
             predicted=np.asarray(self._windows_pred, np.float64),
+            camera_mount=tw.world.robot.camera_mount_record(),
         )
 
     def _chase_camera(self) -> mujoco.MjvCamera:

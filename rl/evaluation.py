@@ -262,13 +262,21 @@ def rollout(env: RoughTerrainNavEnv, policy, seed: int, on_step: Callable[[dict]
 def run_episode(
     env: RoughTerrainNavEnv, policy, seed: int, label_fn: Callable[[EpisodeRecording], float] | None = None
 ) -> dict[str, float]:
-    """One deterministic episode (:func:`rollout`); per-episode means of the cost and of the physics metrics, and
-    ``episode_cost``, the sum of the valid costs (what a PPO-Lagrangian cost limit bounds)."""
+    """One deterministic episode (:func:`rollout`); per-episode means of the cost, of the physics metrics and of
+    the body's |yaw rate| (``mean_abs_yaw_rate_radps``), and ``episode_cost``, the sum of the valid costs (what a
+    PPO-Lagrangian cost limit bounds).
+
+    ``label_fn(EpisodeRecording)`` gives the camera C3: a number (``measured_c3``) or a dict of named values
+    (e.g. ``{"measured_c3": compensated, "measured_c3_paper": paper}``), added as they are.
+    """
     metrics: dict[str, list[float]] = {k: [] for k in METRIC_KEYS}
+
+    yaw: list[float] = []
 
     def record(info: dict) -> None:
         for k in METRIC_KEYS:
             metrics[k].append(abs(info[k]) if k == "ltr" else info[k])
+        yaw.append(abs(info["yaw_rate_radps"]))
 
     ro = rollout(env, policy, seed, on_step=record)
     info, costs = ro.info, ro.costs
@@ -284,8 +292,13 @@ def run_episode(
         **{f"mean_{'abs_ltr' if k == 'ltr' else k}": float(np.mean(v)) for k, v in metrics.items() if v},
         "min_ssm_m": float(np.min(metrics["ssm_m"])) if metrics["ssm_m"] else float("nan"),
     }
+    out["mean_abs_yaw_rate_radps"] = float(np.mean(yaw)) if yaw else float("nan")
     if label_fn is not None:
-        out["measured_c3"] = float(label_fn(env.episode_recording()))
+        measured = label_fn(env.episode_recording())
+        if isinstance(measured, dict):
+            out.update({k: float(v) for k, v in measured.items()})
+        else:
+            out["measured_c3"] = float(measured)
     return out
 
 

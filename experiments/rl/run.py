@@ -146,7 +146,14 @@ REFERENCES: dict[str, dict] = {
     "goal_seeker_third_speed": {"speed_fraction": 1.0 / 3.0},
     "terrain_aware": {"controller": "terrain_aware"},
 }
-PHYSICS_KEYS = ("mean_ssm_m", "min_ssm_m", "mean_fasm_rad", "mean_zmp_margin_m", "mean_abs_ltr")
+PHYSICS_KEYS = (
+    "mean_ssm_m",
+    "min_ssm_m",
+    "mean_fasm_rad",
+    "mean_zmp_margin_m",
+    "mean_abs_ltr",
+    "mean_abs_yaw_rate_radps",
+)
 #: The observation of a plain command's arms and references (the env's ``terrain_obs``).
 TERRAIN_OBS_DEFAULT = "sensed"
 #: The observations to choose from, with the words of the results page.
@@ -285,12 +292,18 @@ def train_config(arm: str, seed: int, setup: Setup):
 
 
 def _c3_label():
-    """``label_fn`` of a camera evaluation: an episode's camera C3 / the shipped estimator's C3_max."""
-    from stability_nav.estimator.labels.episodes import episode_c3
+    """``label_fn`` of a camera evaluation: an episode's camera C3 / the shipped estimator's C3_max, steering-
+    compensated (``measured_c3``, the estimator's label) and the paper's count (``measured_c3_paper``)."""
+    from stability_nav.estimator.labels.episodes import episode_c3_by_method
     from stability_nav.rl.evaluation import default_c3_max
 
     c3_max = default_c3_max()
-    return lambda rec: episode_c3(rec, c3_max)
+
+    def label(rec) -> dict[str, float]:
+        c3 = episode_c3_by_method(rec, c3_max, ("compensated", "paper"))
+        return {"measured_c3": c3["compensated"], "measured_c3_paper": c3["paper"]}
+
+    return label
 
 
 def train_and_evaluate(arm: str, seed: int, estimator: str, setup: Setup | None = None) -> dict:
@@ -399,6 +412,7 @@ _END_KEYS = ("end_goal", "end_rollover", "end_out_of_arena", "end_time_limit")
 def _camera_entries(evals: list[dict]) -> dict:
     return {
         "measured_c3": _per_seed(evals, "measured_c3", camera=True),
+        "measured_c3_paper": _per_seed(evals, "measured_c3_paper", camera=True),
         "camera_predicted_instability": _per_seed(evals, "predicted_instability", camera=True),
         "camera_time_to_goal_s": _per_seed(evals, "time_to_goal_s", camera=True),
     }
@@ -631,7 +645,8 @@ REPORT_ROWS = (
     ("time to goal (s, successful episodes)", "time_to_goal_s"),
     ("mean predicted instability", "predicted_instability"),
     ("episode cost (sum of the predicted instability per episode)", "episode_cost"),
-    ("measured C3 / C3_max (camera maps)", "measured_c3"),
+    ("measured C3 / C3_max (camera maps, steering-compensated)", "measured_c3"),
+    ("measured C3 / C3_max (camera maps, the paper's count)", "measured_c3_paper"),
     ("time to goal on the camera maps (s)", "camera_time_to_goal_s"),
     ("measured C3 below the constant-speed front (fraction)", "below_front"),
     ("predicted instability, same camera episode", "camera_predicted_instability"),
@@ -640,6 +655,7 @@ REPORT_ROWS = (
     ("mean force-angle margin (rad)", "mean_fasm_rad"),
     ("mean ZMP margin (m)", "mean_zmp_margin_m"),
     ("mean abs(LTR)", "mean_abs_ltr"),
+    ("mean abs(yaw rate) (rad/s)", "mean_abs_yaw_rate_radps"),
     ("physics errors per episode", "physics_error_rate"),
     ("episodes ending: rollover", "end_rollover"),
     ("episodes ending: left the arena", "end_out_of_arena"),
@@ -664,8 +680,9 @@ def _setup_text(setup: Setup) -> str:
         "rollout on the mean episode cost minus the limit; the cost critic is warm-started too). Evaluation: "
         f"deterministic policy, one episode on each held-out map {list(setup.eval_maps)}; leaving the arena and "
         f"rolling over cost {ENV_KWARGS['out_of_arena_penalty']:g}; camera C3 from the 60 Hz label camera (640x480, "
-        f"2 m ArUco board 3 m behind the goal) on maps {list(setup.camera_maps)}, window C3 of the paper divided by "
-        "the shipped estimator's C3_max. Every arm computes the cost with the shipped estimator; weight 0 only "
+        f"2 m ArUco board 3 m behind the goal) on maps {list(setup.camera_maps)}, window C3 divided by the shipped "
+        "estimator's C3_max, steering-compensated (the estimator's label; the front and the fraction below it use "
+        "it) and, beside it, the paper's count. Every arm computes the cost with the shipped estimator; weight 0 only "
         "leaves it out of the reward. The reference columns are scripted controllers (no learning), evaluated on the "
         "same maps; the constant-speed front joins the GoalSeeker references no other beats in both camera time to "
         "goal and measured C3, and a point's fraction below it is (front C3 - its C3) / front C3 at its own time "
