@@ -28,11 +28,13 @@ from functools import partial
 from pathlib import Path
 
 import numpy as np
+from scipy.spatial.transform import Rotation
 from scipy.stats import pearsonr, spearmanr
 
 from stability_nav.envs.drives import DriveConfig, run_drive
 from stability_nav.envs.paths import PathSpec
 from stability_nav.envs.physics_metrics import StabilityMeter
+from stability_nav.envs.sim import RobotSim
 from stability_nav.envs.trial import TrialConfig
 from stability_nav.envs.trial_bags import record_trial
 from stability_nav.envs.world import CameraSpec
@@ -80,12 +82,34 @@ class DriveTask:
         return f"{self.terrain} {self.speed_mps:g} m/s {self.yaw_rate_radps:g} rad/s"
 
 
-def drive_windows(task: DriveTask) -> np.ndarray:
-    """(N, 8, 200) windows of one constant-command drive (odometry velocity)."""
+#: A window counts as over a pothole when a wheel centre passes this far (m) below the surface's median height.
+POTHOLE_DEPTH_M = 0.01
+
+
+def drive_windows(task: DriveTask) -> dict[str, np.ndarray]:
+    """One constant-command drive: ``X`` (N, 8, 200) windows (odometry velocity) and ``dip_m`` (N,), the lowest
+    surface height (m, relative to the surface's median) under the four wheel centres during each window, read
+    from the drive's own height field along the odometry poses (the ground truth of a pothole under a wheel)."""
     cfg = DriveConfig.constant(
         TERRAIN_CLASSES[task.terrain], task.speed_mps, task.yaw_rate_radps, task.duration_s, seed=task.seed
     )
-    return make_windows(run_drive(cfg).recording(), velocity_source="odom").X
+    sink = run_drive(cfg)
+    w = make_windows(sink.recording(), velocity_source="odom")
+    with RobotSim(cfg.world(), seed=(cfg.seed, cfg.run), start_xy_m=cfg.arena_center_m) as sim:
+        hf = sim.heightfield  # the surface run_drive drove on: same world, same seed
+    t = np.asarray(sink.odom_t, np.int64)
+    pos, quat = np.asarray(sink.odom_pos, np.float64), np.asarray(sink.odom_quat, np.float64)
+    yaw = Rotation.from_quat(quat).as_euler("ZYX")[:, 0]  # quaternions x, y, z, w
+    c, s = np.cos(yaw), np.sin(yaw)
+    heights = [
+        hf.height_at(pos[:, 0] + dx * c - dy * s, pos[:, 1] + dx * s + dy * c)
+        for _, dx, dy, _ in cfg.world().robot.wheel_positions_m()
+    ]
+    under = np.min(heights, axis=0) - float(np.median(hf.heights_m))
+    lo = np.searchsorted(t, np.asarray(w.t_start_ns), "left")
+    hi = np.searchsorted(t, np.asarray(w.t_end_ns), "right")
+    dip = np.array([under[a:b].min() if b > a else np.nan for a, b in zip(lo, hi, strict=True)])
+    return {"X": w.X, "dip_m": dip}
 
 
 def without_mean_yaw(X: np.ndarray) -> np.ndarray:
@@ -101,7 +125,8 @@ def turning_table(estimator: StabilityEstimator, jobs: int = 1, cells=DRIVE_CELL
     results = run_tasks(drive_windows, tasks, jobs=jobs, desc="drives", unit="drive", catch=())
     rows = []
     for task, r in zip(tasks, results, strict=True):
-        X = r.value
+        X, pothole = r.value["X"], r.value["dip_m"] < -POTHOLE_DEPTH_M
+        pred = estimator.predict(X)
         rows.append(
             {
                 "terrain": task.terrain,
@@ -109,8 +134,11 @@ def turning_table(estimator: StabilityEstimator, jobs: int = 1, cells=DRIVE_CELL
                 "yaw_rate_radps": task.yaw_rate_radps,
                 "windows": int(len(X)),
                 "measured_yaw_rate_radps": float(X[:, 2, :].mean()),
-                "mean_prediction": float(estimator.predict(X).mean()),
+                "mean_prediction": float(pred.mean()),
                 "mean_prediction_yaw_removed": float(estimator.predict(without_mean_yaw(X)).mean()),
+                "pothole_windows": int(pothole.sum()),
+                "mean_prediction_clear": float(pred[~pothole].mean()) if (~pothole).any() else None,
+                "mean_prediction_pothole": float(pred[pothole].mean()) if pothole.any() else None,
             }
         )
     return rows
@@ -286,6 +314,40 @@ def _turning_lines(rows: list[dict]) -> list[str]:
         flat = [_f(by_w[w]["mean_prediction_yaw_removed"]) if w in by_w else "n/a" for w in YAW_RATES]
         yaw = [_f(by_w[w]["measured_yaw_rate_radps"]) if w in by_w else "n/a" for w in YAW_RATES[1:]]
         lines.append(f"| {terrain} | {speed:g} | " + " | ".join(raw + flat + yaw) + " |")
+    return lines + _pothole_lines(rows, cells)
+
+
+def _pothole_lines(rows: list[dict], cells: list[tuple[str, float]]) -> list[str]:
+    """The same windows split by whether a wheel passed over a pothole (the drive's height field)."""
+    if not all("pothole_windows" in r for r in rows):
+        return []
+    lines = [
+        "",
+        "The same windows split by the ground under the wheels: a window is over a pothole when a wheel centre "
+        f"passes more than {POTHOLE_DEPTH_M * 100:g} cm below the surface's median height during it (the drive's "
+        "own height field along the odometry poses; potholed pavement has pits of ASTM D6433 sizes, the other "
+        "classes are rough everywhere, so there the split only marks their deepest dips). Per omega: windows over "
+        "a pothole / all, mean prediction over the windows clear of potholes, and over the windows over one.",
+        "",
+        "| terrain | speed (m/s) | "
+        + " | ".join(f"omega {w:g}: pothole windows | clear | over a pothole" for w in YAW_RATES)
+        + " |",
+        "|---|---|" + "---|" * (3 * len(YAW_RATES)),
+    ]
+    for terrain, speed in cells:
+        by_w = {r["yaw_rate_radps"]: r for r in rows if r["terrain"] == terrain and r["speed_mps"] == speed}
+        parts = []
+        for w in YAW_RATES:
+            r = by_w.get(w)
+            if r is None:
+                parts += ["n/a"] * 3
+                continue
+            parts += [
+                f"{r['pothole_windows']} / {r['windows']}",
+                _f(r["mean_prediction_clear"]),
+                _f(r["mean_prediction_pothole"]),
+            ]
+        lines.append(f"| {terrain} | {speed:g} | " + " | ".join(parts) + " |")
     return lines
 
 
