@@ -11,11 +11,14 @@ Measures, in one run on this machine, per architecture (8 x 200 windows, 1 outpu
    a memory floor: the weights' bytes / the read bandwidth of an array of the same size (``numpy.sum``) in
    this run (at batch 1 every weight is used only L <= 50 times, so the call is bound by reading them).
 4. Optionally (``--train-windows N``, default 0 = skipped) training time per epoch (Adam, MSE, batch 32).
+5. The opt-in int8 back end (``backend="onnx-int8"``: int8 weights, activations quantised per call) beside them,
+   with its memory floor (a quarter of the weights' bytes); with ``--int8-windows NPZ[,NPZ]`` also the shipped
+   default's float32 and int8 scores on labelled window datasets (MSE, Spearman, largest difference).
 
 The machine's load average is printed before and after: other processes share the CPUs.
 
 Usage: ``python benchmarks/bench_inference.py [--archs imunet] [--batches 1,8] [--threads 1] [--repeats 30]
-[--train-windows 0] [--out benchmarks/results/inference.md]``
+[--train-windows 0] [--int8-windows NPZ] [--out benchmarks/results/inference.md]``
 """
 
 from __future__ import annotations
@@ -75,6 +78,7 @@ def latency_rows(arch: str, repeats: int, peaks: dict[int, float], batches: list
     for threads in peaks:
         ref = StabilityEstimator(model, mean, std, backend="torch", num_threads=threads)
         fast = StabilityEstimator(model, mean, std, backend="onnx", num_threads=threads)
+        int8 = StabilityEstimator(model, mean, std, backend="onnx-int8", num_threads=threads)
         session = onnx_session(plain, num_threads=threads)
         bandwidth = read_bandwidth(weight_bytes)
         for batch in batches:
@@ -83,6 +87,7 @@ def latency_rows(arch: str, repeats: int, peaks: dict[int, float], batches: list
             t_torch = _median_latency(lambda x=x, e=ref: e.predict(x), repeats)
             t_plain = _median_latency(lambda x=x, s=session: s.run(None, {INPUT_NAME: x}), repeats)
             t_fast = _median_latency(lambda x=x, e=fast: e.predict(x), repeats)
+            t_int8 = _median_latency(lambda x=x, e=int8: e.predict(x), repeats)
             floor = 2.0 * macs * batch / peaks[threads]
             rows.append(
                 {
@@ -99,6 +104,9 @@ def latency_rows(arch: str, repeats: int, peaks: dict[int, float], batches: list
                     "runtime_onnx/floor": t_fast / floor,
                     "torch/runtime_onnx": t_torch / t_fast,
                     "max_abs_diff": err,
+                    "runtime_int8_ms": 1e3 * t_int8,
+                    "mem_floor_int8_ms": 1e3 * weight_bytes / 4 / bandwidth,
+                    "runtime_int8/floor": t_int8 / floor,
                 }
             )
     return rows
@@ -136,7 +144,33 @@ LATENCY_COLS = [
     "runtime_onnx/floor",
     "torch/runtime_onnx",
     "max_abs_diff",
+    "runtime_int8_ms",
+    "mem_floor_int8_ms",
+    "runtime_int8/floor",
 ]
+
+
+def int8_accuracy(dataset: str) -> dict:
+    """The shipped default's float32 (``backend="onnx"``) and int8 (``backend="onnx-int8"``) scores on a labelled
+    window dataset: MSE and Spearman against its labels, and the largest and mean score difference."""
+    from scipy.stats import spearmanr
+
+    from stability_nav.estimator.labels.dataset import load_dataset
+    from stability_nav.estimator.runtime import load_default
+
+    data = load_dataset(dataset)
+    a = load_default(backend="onnx", num_threads=1).predict(data.X)
+    b = load_default(backend="onnx-int8", num_threads=1).predict(data.X)
+    return {
+        "dataset": dataset,
+        "windows": len(data),
+        "mse_float32": float(np.mean((a - data.y) ** 2)),
+        "mse_int8": float(np.mean((b - data.y) ** 2)),
+        "spearman_float32": float(spearmanr(a, data.y)[0]),
+        "spearman_int8": float(spearmanr(b, data.y)[0]),
+        "max_abs_diff": float(np.abs(a - b).max()),
+        "mean_abs_diff": float(np.abs(a - b).mean()),
+    }
 
 
 def size_rows(archs: list[str]) -> list[dict]:
@@ -161,7 +195,14 @@ def train_rows(archs: list[str], n_windows: int) -> list[dict]:
     ]
 
 
-def run(archs: list[str], repeats: int, n_train_windows: int, batches: list[int], threads: list[int]) -> str:
+def run(
+    archs: list[str],
+    repeats: int,
+    n_train_windows: int,
+    batches: list[int],
+    threads: list[int],
+    int8_windows: list[str] = (),
+) -> str:
     """All measurements as markdown."""
     load_before = os.getloadavg()
     peaks = {t: peak_gemm_flops(t) for t in threads}
@@ -179,6 +220,10 @@ def run(archs: list[str], repeats: int, n_train_windows: int, batches: list[int]
     ]
     if n_train_windows > 0:
         tables.append(_markdown(train_rows(archs, n_train_windows), ["arch", "threads", "windows", "batch", "s/epoch"]))
+    if int8_windows:
+        rows = [int8_accuracy(d) for d in int8_windows]
+        title = "The shipped default, float32 against int8, on labelled windows:"
+        tables.append(title + "\n\n" + _markdown(rows, list(rows[0])))
     return "\n\n".join([header, *tables])
 
 
@@ -200,9 +245,15 @@ def main() -> None:
     parser.add_argument("--repeats", type=int, default=30)
     parser.add_argument("--train-windows", type=int, default=0)
     parser.add_argument("--out", type=Path, default=None, help="also write the tables to this markdown file")
+    parser.add_argument(
+        "--int8-windows",
+        default="",
+        help="comma-separated window datasets (npz) on which to compare the shipped default's float32 and int8 scores",
+    )
     args = parser.parse_args()
     batches, threads = ([int(v) for v in text.split(",")] for text in (args.batches, args.threads))
-    text = run(args.archs.split(","), args.repeats, args.train_windows, batches, threads)
+    datasets = [d for d in args.int8_windows.split(",") if d]
+    text = run(args.archs.split(","), args.repeats, args.train_windows, batches, threads, datasets)
     print(text)
     if args.out is not None:
         args.out.parent.mkdir(parents=True, exist_ok=True)

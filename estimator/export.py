@@ -28,7 +28,7 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
-from stability_nav.errors import ModelError
+from stability_nav.errors import ConfigError, ModelError
 from stability_nav.estimator.models import DSBlock, IMUNet, MeanEnsemble, NormalizedModel
 from stability_nav.io.atomic import atomic_path
 from stability_nav.spec import WINDOW_SPEC
@@ -134,6 +134,33 @@ def onnx_bytes(
             dynamic_axes={INPUT_NAME: {0: "batch"}, OUTPUT_NAME: {0: "batch"}},
         )
     return buf.getvalue()
+
+
+def quantized_onnx_bytes(data: bytes) -> bytes:
+    """The ONNX graph ``data`` with its MatMul / Gemm weights stored as int8 (per output channel) and the
+    activations quantised on the fly at each call (``onnxruntime.quantization.quantize_dynamic``).
+
+    At batch 1 a call of the fused IMUNet graph is bound by reading its 13 MB of float32 weights, not by its
+    arithmetic; int8 weights read a quarter of that. Scores move by up to a few hundredths (measured against the
+    float32 graph in ``benchmarks/results/inference.md``), so it is an opt-in back end
+    (``StabilityEstimator(backend="onnx-int8")``), never the default.
+
+    Raises:
+        ConfigError: onnxruntime's quantization tools are not installed.
+    """
+    import tempfile
+
+    try:
+        from onnxruntime.quantization import QuantType, quantize_dynamic
+    except ImportError as err:  # pragma: no cover - onnxruntime ships them
+        raise ConfigError("The int8 back end needs onnxruntime's quantization tools: pip install onnxruntime.") from err
+    with tempfile.TemporaryDirectory() as tmp:
+        src, dst = Path(tmp) / "fp32.onnx", Path(tmp) / "int8.onnx"
+        src.write_bytes(data)
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")
+            quantize_dynamic(src, dst, weight_type=QuantType.QInt8, per_channel=True)
+        return dst.read_bytes()
 
 
 def export_torchscript(

@@ -12,8 +12,9 @@ and its normalisation are applied inside, by every method and by the exported gr
 Back ends (``backend=``): ``"torch"`` runs the PyTorch module (the reference); ``"onnx"`` exports it once,
 in memory, to the fused graph of :mod:`stability_nav.estimator.export` and runs ONNX Runtime (same scores to
 1e-5; several times faster at batch 1-8, see ``benchmarks/results/inference.md``); ``"auto"`` (default) is
-``"onnx"`` where onnxruntime is installed. ``predict`` on (N, 8, 200) is one forward pass for
-N <= ``batch_size``, so vector environments score all sub-envs in one call.
+``"onnx"`` where onnxruntime is installed; ``"onnx-int8"`` (opt-in, for latency-bound deployment) runs that graph
+with int8 weights (about half the batch-1 latency; scores within a few hundredths). ``predict`` on (N, 8, 200) is
+one forward pass for N <= ``batch_size``, so vector environments score all sub-envs in one call.
 
 ``torch.set_num_threads`` is process-wide, so ``num_threads`` / :meth:`StabilityEstimator.set_num_threads`
 affect every torch user in the process; the ONNX session uses the same count. On a small shared CPU pass
@@ -44,7 +45,10 @@ DEFAULT_WEIGHTS = "weights/default.pt"
 
 #: Inference back ends: ``"torch"`` (PyTorch eager, the reference), ``"onnx"`` (ONNX Runtime on the fused
 #: graph of :mod:`stability_nav.estimator.export`), ``"auto"`` (``"onnx"`` where onnxruntime is installed).
-BACKENDS: tuple[str, ...] = ("auto", "torch", "onnx")
+#: ``"onnx-int8"`` (opt-in): the same graph with int8 weights and dynamically quantised activations
+#: (:func:`~stability_nav.estimator.export.quantized_onnx_bytes`): about half the batch-1 latency, scores within a
+#: few hundredths of the float32 graph's.
+BACKENDS: tuple[str, ...] = ("auto", "torch", "onnx", "onnx-int8")
 
 
 class StabilityEstimator:
@@ -156,7 +160,7 @@ class StabilityEstimator:
 
     def _forward(self, x: np.ndarray) -> np.ndarray:
         """(B, C, L) float32 raw windows -> (B,) float32 raw outputs, one forward pass."""
-        if self.backend == "onnx":
+        if self.backend in ("onnx", "onnx-int8"):
             if self._session is None:
                 self._session = self._make_session()
             return self._session.run(None, {"windows": x})[0][:, 0]
@@ -167,10 +171,12 @@ class StabilityEstimator:
         from stability_nav.estimator import export
 
         threads = self._threads if self._threads is not None else torch.get_num_threads()
+        int8 = self.backend == "onnx-int8"
         if self._onnx_source is not None and self.input_transform == self.checkpoint.input_transform:
-            data = _cached_onnx(*self._onnx_source)
+            data = _cached_onnx(*self._onnx_source, int8=int8)
         else:
             data = export.onnx_bytes(self.module, fused=True)
+            data = export.quantized_onnx_bytes(data) if int8 else data
         return export.onnx_session(data, num_threads=threads)
 
     def predict(self, windows: np.ndarray) -> np.ndarray:
@@ -322,16 +328,19 @@ def _resolve_backend(backend: str) -> str:
     if backend not in BACKENDS:
         raise ConfigError(f"Unknown backend {backend!r}; use one of {list(BACKENDS)}.")
     has_ort = importlib.util.find_spec("onnxruntime") is not None
-    if backend == "onnx" and not has_ort:
-        raise ConfigError("backend='onnx' needs onnxruntime: pip install onnxruntime (or use backend='torch').")
+    if backend in ("onnx", "onnx-int8") and not has_ort:
+        raise ConfigError(f"backend={backend!r} needs onnxruntime: pip install onnxruntime (or use backend='torch').")
     return "onnx" if backend == "auto" and has_ort else ("torch" if backend == "auto" else backend)
 
 
 @functools.lru_cache(maxsize=8)
-def _cached_onnx(path: str, mtime_ns: int, size: int) -> bytes:
-    """The fused ONNX graph of a checkpoint file, exported once per file version (path, mtime, size)."""
+def _cached_onnx(path: str, mtime_ns: int, size: int, int8: bool = False) -> bytes:
+    """The fused ONNX graph of a checkpoint file (``int8``: with int8 weights), exported once per file version
+    (path, mtime, size)."""
     from stability_nav.estimator import export
 
+    if int8:
+        return export.quantized_onnx_bytes(_cached_onnx(path, mtime_ns, size))
     ckpt = load_checkpoint(path, expected_spec=WINDOW_SPEC, expected_task="stability")
     module = input_module(ckpt.build_model(), ckpt.mean, ckpt.std, ckpt.input_transform, ckpt.spec)
     return export.onnx_bytes(module, fused=True)

@@ -19,11 +19,12 @@ Writes ``results.md`` and ``results.json`` in ``--out`` (default: beside this fi
 from __future__ import annotations
 
 import argparse
+import importlib.util
 import json
 import shlex
 import sys
 import tempfile
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from functools import partial
 from pathlib import Path
 
@@ -39,6 +40,7 @@ from stability_nav.envs.trial import TrialConfig
 from stability_nav.envs.trial_bags import record_trial
 from stability_nav.envs.world import CameraSpec
 from stability_nav.estimator.labels.c3 import label_recording, window_labels
+from stability_nav.estimator.labels.dataset import load_dataset
 from stability_nav.estimator.labels.windows import make_windows
 from stability_nav.estimator.runtime import StabilityEstimator, default_weights_path, load_default
 from stability_nav.io.readers import read_recording
@@ -97,19 +99,25 @@ def drive_windows(task: DriveTask) -> dict[str, np.ndarray]:
     w = make_windows(sink.recording(), velocity_source="odom")
     with RobotSim(cfg.world(), seed=(cfg.seed, cfg.run), start_xy_m=cfg.arena_center_m) as sim:
         hf = sim.heightfield  # the surface run_drive drove on: same world, same seed
-    t = np.asarray(sink.odom_t, np.int64)
-    pos, quat = np.asarray(sink.odom_pos, np.float64), np.asarray(sink.odom_quat, np.float64)
-    yaw = Rotation.from_quat(quat).as_euler("ZYX")[:, 0]  # quaternions x, y, z, w
+    dip = wheel_dips(hf, cfg.world().robot, sink.odom_t, sink.odom_pos, sink.odom_quat, w.t_start_ns, w.t_end_ns)
+    return {"X": w.X, "dip_m": dip}
+
+
+def wheel_dips(hf, robot, t_ns: np.ndarray, pos: np.ndarray, quat_xyzw: np.ndarray, t_start_ns, t_end_ns) -> np.ndarray:
+    """(N,) lowest surface height (m, relative to the surface's median) under the four wheel centres of ``robot``
+    between each window's ``t_start_ns`` and ``t_end_ns``, from the poses (m, quaternion x, y, z, w) at ``t_ns``."""
+    yaw = Rotation.from_quat(np.asarray(quat_xyzw, np.float64)).as_euler("ZYX")[:, 0]
     c, s = np.cos(yaw), np.sin(yaw)
+    pos = np.asarray(pos, np.float64)
     heights = [
         hf.height_at(pos[:, 0] + dx * c - dy * s, pos[:, 1] + dx * s + dy * c)
-        for _, dx, dy, _ in cfg.world().robot.wheel_positions_m()
+        for _, dx, dy, _ in robot.wheel_positions_m()
     ]
     under = np.min(heights, axis=0) - float(np.median(hf.heights_m))
-    lo = np.searchsorted(t, np.asarray(w.t_start_ns), "left")
-    hi = np.searchsorted(t, np.asarray(w.t_end_ns), "right")
-    dip = np.array([under[a:b].min() if b > a else np.nan for a, b in zip(lo, hi, strict=True)])
-    return {"X": w.X, "dip_m": dip}
+    t = np.asarray(t_ns, np.int64)
+    lo = np.searchsorted(t, np.asarray(t_start_ns, np.int64), "left")
+    hi = np.searchsorted(t, np.asarray(t_end_ns, np.int64), "right")
+    return np.array([under[a:b].min() if b > a else np.nan for a, b in zip(lo, hi, strict=True)])
 
 
 def without_mean_yaw(X: np.ndarray) -> np.ndarray:
@@ -142,6 +150,103 @@ def turning_table(estimator: StabilityEstimator, jobs: int = 1, cells=DRIVE_CELL
             }
         )
     return rows
+
+
+# ------------------------------------------------------------------------------------- 4. potholes and the label
+
+
+@dataclass(frozen=True)
+class PotholeTask:
+    """One recorded pavement trial of a dataset: its bag folder, its config and its windows' stamps."""
+
+    bag: str
+    config: TrialConfig
+    t_start_ns: np.ndarray
+    t_end_ns: np.ndarray
+
+    def __str__(self) -> str:
+        return self.config.trial_id
+
+
+def trial_dips(task: PotholeTask) -> np.ndarray:
+    """(N,) wheel dips (m) of the task's windows, from the bag's odometry and the trial's own height field."""
+    rec = read_recording(task.bag)
+    odom = rec.odom
+    cfg = replace(task.config, render=False)
+    with cfg.sim() as sim:
+        hf = sim.heightfield
+    quat = np.asarray(odom.orientation, np.float64)
+    return wheel_dips(hf, cfg.robot, odom.t_ns, odom.position, quat, task.t_start_ns, task.t_end_ns)
+
+
+def pothole_table(work: Path, estimator: StabilityEstimator, jobs: int = 1) -> list[dict]:
+    """Pavement windows of the default estimator's datasets in ``work`` (``experiments/default_estimator``:
+    training grids on seed 0, test grids on seed 1), split by whether a wheel passed over a pothole: the
+    compensated label and the prediction of each part, per dataset, path kind and speed."""
+    grids = _default_grids()
+    rows = []
+    for name, grid in grids.items():
+        path = work / f"{name}.npz"
+        if not path.is_file():
+            continue
+        data = load_dataset(path)
+        configs = {c.trial_id: c for c in grid.trials() if c.terrain.name == "pavement"}
+        pav = np.flatnonzero(data.terrain == "pavement")
+        ids = sorted(set(data.run_id[pav]) & set(configs))
+        tasks = []
+        for tid in ids:
+            m = pav[data.run_id[pav] == tid]
+            tasks.append(PotholeTask(str(work / name / tid), configs[tid], data.t_start_ns[m], data.t_end_ns[m]))
+        dips = run_tasks(trial_dips, tasks, jobs=jobs, desc=f"{name} pavement trials", unit="trial", catch=())
+        idx = np.concatenate([pav[data.run_id[pav] == t] for t in ids])
+        dip = np.concatenate([r.value for r in dips])
+        y, pred = data.y[idx], estimator.predict(data.X[idx])
+        curved = np.array([len(str(r).split("_")) > 3 for r in data.run_id[idx]])
+        hole = dip < -POTHOLE_DEPTH_M
+        for kind, km in (("straight", ~curved), ("curved", curved)):
+            for v in sorted(set(data.speed[idx][km])):
+                m = km & (data.speed[idx] == v)
+                row = {"dataset": name, "paths": kind, "speed_mps": float(v), "windows": int(m.sum())}
+                for part, pm in (("clear", m & ~hole), ("pothole", m & hole)):
+                    row[f"{part}_windows"] = int(pm.sum())
+                    row[f"{part}_label"] = float(y[pm].mean()) if pm.any() else None
+                    row[f"{part}_prediction"] = float(pred[pm].mean()) if pm.any() else None
+                rows.append(row)
+    return rows
+
+
+def _default_grids() -> dict:
+    """The grids of ``experiments/default_estimator/run.py`` at its defaults, by dataset name."""
+    spec = importlib.util.spec_from_file_location("default_estimator_run", HERE.parent / "default_estimator" / "run.py")
+    module = sys.modules.setdefault(spec.name, importlib.util.module_from_spec(spec))
+    spec.loader.exec_module(module)
+    g = module.grids(argparse.Namespace(runs=28, curved_runs=2, test_runs=1))
+    return {"straight": g.straight, "curved": g.curved, "test_curved": g.test_curved}
+
+
+def _pothole_label_lines(rows: list[dict]) -> list[str]:
+    if not rows:
+        return []
+    lines = [
+        "## 4. Potholes and the label (camera, compensated C3)",
+        "",
+        "Pavement windows of the shipped default's own data (`experiments/default_estimator`: training grids on "
+        "seed 0, held-out curved test grid on seed 1), split as above by whether a wheel passed over a pothole "
+        f"(deeper than {POTHOLE_DEPTH_M * 100:g} cm; each trial's height field rebuilt from its config, the wheel "
+        "track from the bag's odometry). Label: the camera's steering-compensated C3 / C3_max; prediction: the "
+        "shipped default (it trained on the seed-0 grids, not on the test grid).",
+        "",
+        "| data | paths | speed (m/s) | windows | clear: windows | label | prediction | over a pothole: windows | "
+        "label | prediction |",
+        "|---|---|---|---:|---:|---:|---:|---:|---:|---:|",
+    ]
+    for r in rows:
+        lines.append(
+            f"| {r['dataset']} | {r['paths']} | {r['speed_mps']:g} | {r['windows']} | {r['clear_windows']} | "
+            f"{_f(r['clear_label'])} | {_f(r['clear_prediction'])} | {r['pothole_windows']} | "
+            f"{_f(r['pothole_label'])} | {_f(r['pothole_prediction'])} |"
+        )
+    return lines
 
 
 # ------------------------------------------------------------------------------------------- 2./3. curved trials
@@ -408,6 +513,8 @@ def write_page(res: dict) -> str:
         lines += _band_lines(res["bands"], res)
     if res.get("physics") is not None:
         lines += _physics_lines(res["physics"])
+    if res.get("potholes"):
+        lines += ["", *_pothole_label_lines(res["potholes"])]
     failed = [t for t in res.get("trials", []) if "error" in t]
     if failed:
         lines += [
@@ -437,6 +544,13 @@ def main(argv: list[str] | None = None) -> None:
         help="Only the turning table (part 1); the curved-trial windows already in --out's results.json are kept.",
     )
     ap.add_argument("--page-only", action="store_true", help="Rewrite results.md from --out's results.json.")
+    ap.add_argument(
+        "--pothole-data",
+        type=Path,
+        default=None,
+        help="Work folder of experiments/default_estimator (its datasets and bags) for part 4; default: the stored "
+        "part 4 is kept",
+    )
     args = ap.parse_args(argv)
     if args.page_only:
         res = json.loads((args.out / "results.json").read_text())
@@ -455,7 +569,8 @@ def main(argv: list[str] | None = None) -> None:
         "turning": turning_table(estimator, args.jobs),
     }
     stored = args.out / "results.json"
-    if args.table_only and stored.is_file() and "trials" in (old := json.loads(stored.read_text())):
+    old = json.loads(stored.read_text()) if stored.is_file() else {}
+    if args.table_only and "trials" in old:
         res["trials"], res["runs"] = old["trials"], old["runs"]  # the labels do not depend on the estimator
         res["trials_from"] = old.get("trials_from") or old["command"]
     elif not args.table_only:
@@ -464,6 +579,10 @@ def main(argv: list[str] | None = None) -> None:
     if "trials" in res:
         res["bands"] = band_table(res["trials"], estimator.c3_max)
         res["physics"] = physics_table(res["trials"])
+    if args.pothole_data is not None:
+        res["potholes"] = pothole_table(args.pothole_data, estimator, args.jobs)
+    elif old.get("potholes") and old.get("estimator") == name:
+        res["potholes"] = old["potholes"]
     args.out.mkdir(parents=True, exist_ok=True)
     _write_results(args.out, res)
     (args.out / "results.md").write_text(write_page(res))

@@ -454,6 +454,26 @@ def test_onnx_export_is_cached_per_checkpoint_file(ckpt_path) -> None:
     assert (info.misses, info.hits) == (1, 1)
 
 
+def test_int8_backend_stores_int8_weights_and_stays_close_to_the_float_scores() -> None:
+    from stability_nav.estimator import export
+
+    fp32 = load_default(backend="onnx", num_threads=1)
+    int8 = load_default(backend="onnx-int8", num_threads=1)
+    assert int8.backend == "onnx-int8"
+    from stability_nav.envs.drives import DriveConfig, run_drive
+    from stability_nav.estimator.labels.windows import make_windows
+    from stability_nav.terrain import TERRAIN_CLASSES
+
+    drive = DriveConfig.constant(TERRAIN_CLASSES["dirt_rocks"], 1.5, 0.25, 5.0, seed=0)
+    x = make_windows(run_drive(drive).recording(), velocity_source="odom").X  # real windows of a rough drive
+    a, b = fp32.predict(x), int8.predict(x)
+    assert b.shape == (len(x),) and len(x) >= 5 and np.all((b >= 0) & (b <= 1))
+    assert np.max(np.abs(a - b)) < 0.05
+    assert not np.allclose(a, b, atol=1e-6, rtol=0)  # a different graph, not the float one
+    data = export.onnx_bytes(fp32.module, fused=True)
+    assert len(export.quantized_onnx_bytes(data)) < 0.4 * len(data)
+
+
 def test_a_batch_is_one_forward_pass(est, monkeypatch) -> None:
     calls = []
     forward = est._forward
