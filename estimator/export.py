@@ -17,6 +17,7 @@ three shifted multiply-adds, the stem as one im2col ``MatMul``, and ELU as ``max
 from __future__ import annotations
 
 import io
+import logging
 import os
 import warnings
 from collections.abc import Callable
@@ -157,9 +158,14 @@ def quantized_onnx_bytes(data: bytes) -> bytes:
     with tempfile.TemporaryDirectory() as tmp:
         src, dst = Path(tmp) / "fp32.onnx", Path(tmp) / "int8.onnx"
         src.write_bytes(data)
-        with warnings.catch_warnings():
-            warnings.simplefilter("ignore")
-            quantize_dynamic(src, dst, weight_type=QuantType.QInt8, per_channel=True)
+        previous = logging.root.manager.disable
+        logging.disable(logging.WARNING)  # the quantizer logs every tensor it leaves in float on the root logger
+        try:
+            with warnings.catch_warnings():
+                warnings.simplefilter("ignore")
+                quantize_dynamic(src, dst, weight_type=QuantType.QInt8, per_channel=True)
+        finally:
+            logging.disable(previous)
         return dst.read_bytes()
 
 

@@ -49,7 +49,7 @@ from stability_nav.envs.trial_bags import GridSpec, simulate_grid
 from stability_nav.estimator import protocol
 from stability_nav.estimator.checkpoint import load_checkpoint, save_checkpoint
 from stability_nav.estimator.labels.build import build_dataset
-from stability_nav.estimator.labels.dataset import Dataset, load_dataset, save_dataset
+from stability_nav.estimator.labels.dataset import Dataset, leave_one_terrain_out, load_dataset, save_dataset
 from stability_nav.estimator.labels.inputs import MarkerOptions
 from stability_nav.estimator.labels.windows import WindowConfig, make_windows
 from stability_nav.estimator.regression_metrics import regression_metrics
@@ -160,12 +160,15 @@ def _drive(cfg: DriveConfig) -> tuple[np.ndarray, np.ndarray]:
     return w.X[:, :6], w.X[:, 6:].mean(axis=2)
 
 
-def stage_pretrain(args: argparse.Namespace) -> Path:
-    """Velocity pretraining on ``--drives`` free drives of 60 s per class (15 epochs), cached."""
-    path = args.work / "pretrained_velocity.pt"
+def stage_pretrain(args: argparse.Namespace, without: str | None = None) -> Path:
+    """Velocity pretraining on ``--drives`` free drives of 60 s per class (15 epochs), cached; ``without``: leave
+    that class's drives out (a leave-one-terrain-out fold sees nothing of its held-out class)."""
+    path = args.work / ("pretrained_velocity.pt" if without is None else f"loto/pretrained_{without}.pt")
+    path.parent.mkdir(parents=True, exist_ok=True)
     drives = [
         DriveConfig(terrain=t, duration_s=60.0, seed=0, run=r)
-        for t in TERRAIN_CLASSES.values()
+        for name, t in TERRAIN_CLASSES.items()
+        if name != without
         for r in range(args.drives)
     ]
     cfg = TrainConfig(epochs=15, seed=0, num_threads=args.jobs)
@@ -178,7 +181,7 @@ def stage_pretrain(args: argparse.Namespace) -> Path:
     parts = [r.value for r in run_tasks(_drive, drives, jobs=args.jobs, desc="pretrain drives", unit="drive", catch=())]
     X6, v = np.concatenate([p[0] for p in parts]), np.concatenate([p[1] for p in parts])
     res = pretrain_velocity(X6, v, cfg)
-    info = {"drives": len(drives), "terrains": list(TERRAIN_CLASSES), "windows": int(len(X6))}
+    info = {"drives": len(drives), "terrains": [n for n in TERRAIN_CLASSES if n != without], "windows": int(len(X6))}
     save_checkpoint(path, res.to_checkpoint(task="velocity", training_data=info))
     write_record(record_path(path), key, seconds=time.time() - t0)
     log(f"pretrain: {len(X6)} windows, best val MSE {res.best_val_loss:.4f} (m/s)^2, {time.time() - t0:.0f} s")
@@ -237,6 +240,72 @@ def stage_train(args: argparse.Namespace, train: Dataset, test: Dataset, pretrai
     write_record(record_path(path), key, summary=summary)
     log(f"train: {res.seconds:.0f} s")
     return path, summary
+
+
+#: The study the leave-one-terrain-out folds are compared with (straight trials, the paper's C3), and the C3_max
+#: its labels were divided by (the straight grid's, the previous default's card).
+LOTO_REFERENCE = REPO / "experiments" / "generalisation" / "results.json"
+LOTO_REFERENCE_C3_MAX = 106.6
+#: A fold meets the goal when its straight-trial MSE (raw C3^2) is at most this times the study's mean.
+LOTO_TOLERANCE = 1.10
+
+
+def stage_loto(args: argparse.Namespace, train: Dataset, held_out: str) -> dict:
+    """One leave-one-terrain-out fold: pretrain and train the default's recipe on every training window (straight
+    and curved) of the other classes, test on the held-out class's straight and curved windows; cached in
+    ``--work/loto``."""
+    path = args.work / "loto" / f"{held_out}.pt"
+    rest, held = leave_one_terrain_out(train, held_out)
+    curved = np.array([_is_curved(r) for r in held.run_id])
+    tests = {"straight": held.subset(~curved), "curved": held.subset(curved)}
+    pretrained = stage_pretrain(args, without=held_out)
+    cfg = recipe(args)
+    key = {
+        "dataset": train.content_digest(),
+        "held_out": held_out,
+        "train": to_jsonable(asdict(cfg)),
+        "pretrained": file_sha256(pretrained),
+        "software": software_versions(("torch", "numpy")),
+    }
+    rec = read_record(record_path(path), key, [path])
+    if rec is None:
+        parts = protocol.split_given_test(rest, tests["straight"], cfg)
+        log(f"loto {held_out}: {len(parts.train)} / validation {len(parts.val)} windows")
+        res = protocol.train_estimator(parts, cfg, pretrained, progress=True)
+        info = {"held_out": held_out, "windows": len(parts.train), "c3": dict(train.metadata.get("c3") or {})}
+        save_checkpoint(path, res.to_checkpoint(c3_max=train.c3_max, training_data=info))
+        write_record(record_path(path), key, summary={"seconds": float(res.seconds), "n_train": len(parts.train)})
+        rec = read_record(record_path(path), key, [path])
+    est = StabilityEstimator.from_checkpoint(path)
+    row: dict = {"held_out": held_out, "seconds": rec["summary"]["seconds"], "n_train": rec["summary"]["n_train"]}
+    for name, data in tests.items():
+        m = _metrics(data.y, est.predict(data.X))
+        row[name] = m | {"mse_raw_c3": m["mse"] * float(train.c3_max) ** 2}
+    row["reference"] = loto_reference(held_out)
+    if row["reference"] is not None:
+        row["meets_goal"] = bool(row["straight"]["mse_raw_c3"] <= LOTO_TOLERANCE * row["reference"]["mse_raw_c3"])
+    log(f"loto {held_out}: straight MSE {row['straight']['mse']:.3g}, curved MSE {row['curved']['mse']:.3g}")
+    return row
+
+
+def loto_reference(held_out: str) -> dict | None:
+    """The study's IMUNet on the held-out class (mean and sd over its seeds of the MSE; raw C3^2 as well)."""
+    if not LOTO_REFERENCE.is_file():
+        return None
+    entry = json.loads(LOTO_REFERENCE.read_text()).get("summary", {}).get(held_out)
+    if entry is None:
+        return None
+    mean, sd, n = entry["models"]["imunet"]["mse"]
+    scale = LOTO_REFERENCE_C3_MAX**2
+    return {"mse": mean, "mse_sd": sd, "seeds": n, "mse_raw_c3": mean * scale, "mse_raw_c3_sd": sd * scale}
+
+
+def _loto_folds(text: str) -> list[str]:
+    folds = [f for f in text.split(",") if f]
+    unknown = sorted(set(folds) - set(TERRAIN_CLASSES))
+    if unknown:
+        raise argparse.ArgumentTypeError(f"unknown class(es) {unknown}; choose from {list(TERRAIN_CLASSES)}")
+    return folds
 
 
 def _is_curved(run_id: str) -> bool:
@@ -396,6 +465,7 @@ def markdown(results: dict, command: str) -> str:
             f"| {r['terrain']} | {r['speed_mps']:g} | {band} | {r['windows']} | {r['label_mean']:.4f} | "
             f"{r['label_p90']:.4f} |"
         )
+    lines += _loto_lines(results.get("loto") or [], results["c3_max"])
     lines += [
         "",
         "## Size and speed",
@@ -416,6 +486,39 @@ def markdown(results: dict, command: str) -> str:
         "",
     ]
     return "\n".join(lines)
+
+
+def _loto_lines(rows: list[dict], c3_max: float) -> list[str]:
+    """The leave-one-terrain-out section: each fold's held-out straight and curved windows, beside the study's."""
+    missing = [c for c in TERRAIN_CLASSES if c not in {r["held_out"] for r in rows}]
+    lines = [
+        "",
+        "## Leave one terrain out",
+        "",
+        "Each fold trains the default's recipe (pretraining included, on the drives of the other classes only) on "
+        "every "
+        "training window, straight and curved, of the other three classes, and tests on the held-out class. Beside "
+        "it, IMUNet of `experiments/generalisation` on the same straight trials (paper's C3, straight training trials "
+        f"only, mean ± sd over its seeds). MSE in raw C3^2 (normalised MSE x C3_max^2; C3_max {c3_max:.2f} here, "
+        f"{LOTO_REFERENCE_C3_MAX:g} there), so the two labels' scales do not enter; goal: at most "
+        f"{LOTO_TOLERANCE:.2f} x the study's.",
+        "",
+        "| held-out class | straight windows | Spearman | R^2 | MSE (raw C3^2) | study MSE (raw C3^2) | ratio | goal | "
+        "curved windows | curved Spearman | curved R^2 | training (min) |",
+        "|---|---:|---:|---:|---:|---:|---:|---|---:|---:|---:|---:|",
+    ]
+    for r in rows:
+        st, cu, ref = r["straight"], r["curved"], r.get("reference")
+        ratio = st["mse_raw_c3"] / ref["mse_raw_c3"] if ref else None
+        lines.append(
+            f"| {r['held_out']} | {st['n']} | {_num(st['spearman'])} | {_num(st['r2'])} | {st['mse_raw_c3']:.3g} | "
+            + (f"{ref['mse_raw_c3']:.3g} ± {ref['mse_raw_c3_sd']:.2g} | {ratio:.2f} | " if ref else "- | - | ")
+            + ("met" if r.get("meets_goal") else "missed" if ref else "-")
+            + f" | {cu['n']} | {_num(cu['spearman'])} | {_num(cu['r2'])} | {r['seconds'] / 60:.0f} |"
+        )
+    if missing:
+        lines += ["", f"Folds not trained yet: {', '.join(missing)} (`--loto {','.join(missing)}`)."]
+    return lines
 
 
 def _num(x: float | None) -> str:
@@ -494,6 +597,13 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--before", type=Path, default=None, help="estimator to compare with (default: the shipped one)")
     ap.add_argument("--out", type=Path, default=HERE)
     ap.add_argument("--install-default", action="store_true", help="ship the network as the package's default")
+    ap.add_argument(
+        "--loto",
+        type=_loto_folds,
+        default=[],
+        help="leave-one-terrain-out folds to train (held-out classes, comma-separated); folds already in "
+        "--work/loto are reported too",
+    )
     args = ap.parse_args(argv)
     before = args.before or default_weights_path()
     if not before.is_file():
@@ -507,6 +617,9 @@ def main(argv: list[str] | None = None) -> int:
     train, tests = stage_dataset(args, bags)
     pretrained = stage_pretrain(args)
     ckpt, summary = stage_train(args, train, tests["test_curved"], pretrained)
+    done = [c for c in TERRAIN_CLASSES if (args.work / "loto" / f"{c}.pt").is_file()]
+    folds = [c for c in TERRAIN_CLASSES if c in args.loto or c in done]
+    loto = [stage_loto(args, train, c) for c in folds]
     results = {
         "runs": args.runs,
         "curved_runs": args.curved_runs,
@@ -519,12 +632,14 @@ def main(argv: list[str] | None = None) -> int:
         "before": evaluate(StabilityEstimator.from_checkpoint(before_copy), tests),
         "after_size": size_facts(ckpt),
         "before_size": size_facts(before_copy),
+        "loto": loto,
         "load_average": ", ".join(f"{x:.1f}" for x in os.getloadavg()),
         "wall_s": time.time() - t0,
     }
     command = "MUJOCO_GL=egl python experiments/default_estimator/run.py" + (
         " --install-default" if args.install_default else ""
     )
+    command += f" --loto {','.join(folds)}" if folds else ""
     args.out.mkdir(parents=True, exist_ok=True)
     (args.out / "results.json").write_text(json.dumps(to_jsonable(results), indent=1) + "\n")
     (args.out / "results.md").write_text(markdown(results, command))
