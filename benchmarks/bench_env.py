@@ -188,6 +188,8 @@ def _round(envs: dict, r: int, steps: int, per_action: int, n_envs: int) -> dict
         "raw mj_step, field-trial world (equiv.)": (raw_trial[0] / per_action, raw_trial[1] / per_action),
         "1 env, cost off": single_env_rate(off, steps, r),
         "1 env, cost per env": single_env_rate(own, steps, r),
+        "1 env, sensed terrain observation, cost off": single_env_rate(envs["sensed"], steps, r),
+        "1 env, sensed observation + near-to-far ahead, cost off": single_env_rate(envs["sensed_n2f"], steps, r),
         PAIRED_ENV: paired_env,
         PAIRED_RAW: paired_raw,
         f"{n_envs} envs sync, cost off": vector_env_rate(v_off, steps // 4, r),
@@ -197,6 +199,19 @@ def _round(envs: dict, r: int, steps: int, per_action: int, n_envs: int) -> dict
     for name, venv in envs["sb3"].items():
         res[name] = sb3_rate(venv, steps // 4, r)
     return res
+
+
+def _near2far_model():
+    """An untrained near-to-far model of the default size on the sensed map's cells (seeded; its forward pass
+    costs what a trained one's does)."""
+    import torch
+
+    from stability_nav.envs.sensed_obs import SensedObsConfig
+    from stability_nav.estimator.near2far.model import InputSpec, Near2FarModel, Near2FarNet
+
+    with torch.random.fork_rng():
+        torch.manual_seed(0)
+        return Near2FarModel(net=Near2FarNet(), spec=InputSpec(resolution_m=SensedObsConfig().map_resolution_m))
 
 
 def run(steps: int, rounds: int, size_m: float, n_envs: int = 8) -> dict:
@@ -215,6 +230,8 @@ def run(steps: int, rounds: int, size_m: float, n_envs: int = 8) -> dict:
             gym.make_vec(NAV_ENV_ID, n_envs, vectorization_mode="sync", **vec_kw, window_in_info=True), estimator=est
         ),
         "sb3": _training_envs(size_m),
+        "sensed": RoughTerrainNavEnv(**kw, estimator=None, terrain_obs="sensed"),
+        "sensed_n2f": RoughTerrainNavEnv(**kw, estimator=None, terrain_obs="sensed", near2far=_near2far_model()),
     }
     rows: dict[str, list[tuple[float, float]]] = {}
     for r in range(rounds):
@@ -223,7 +240,10 @@ def run(steps: int, rounds: int, size_m: float, n_envs: int = 8) -> dict:
             rows.setdefault(k, []).append(v)
         done = ", ".join(f"{k}: {v[0]:.1f}/{v[1]:.1f}" for k, v in res.items())
         print(f"round {r + 1}/{rounds} (wall/CPU steps/s): {done}", flush=True)
-    for e in (*(envs[k] for k in ("off", "own", "v_off", "v_own", "v_bat")), *envs["sb3"].values()):
+    for e in (
+        *(envs[k] for k in ("off", "own", "v_off", "v_own", "v_bat", "sensed", "sensed_n2f")),
+        *envs["sb3"].values(),
+    ):
         e.close()
     return {
         "wall": {k: statistics.median(w for w, _ in v) for k, v in rows.items()},
@@ -256,7 +276,10 @@ def write(res: dict, out: Path, steps: int, rounds: int, size_m: float, load: tu
         "Overhead = (raw physics steps/s / 60) / env steps/s, both in CPU time: 1.00x would be the env costing "
         "nothing beyond `mj_step`. The env's own work per step is the sensors of RobotSim (200 Hz IMU, held back "
         "and delivered to the window in one batch per step), the per-tyre terrain-class contact update (100 Hz), "
-        "the observation (patch lookup), the stability metrics and the cost. 'batched cost' runs the estimator "
+        "the observation (patch lookup), the stability metrics and the cost. The 'sensed' rows replace the map's true "
+        "heights and class ids ahead by the range sensor's elevation map (`terrain_obs='sensed'`; ray casts, map "
+        "update and patch every step) and, last, add an untrained default near-to-far model's prediction ahead "
+        "(its cost does not depend on its weights). 'batched cost' runs the estimator "
         "once per vector step on all 8 windows. The SB3 rows are the vector envs of training "
         "(`rl.training.make_training_env`, `vec_env` dummy / subproc) with 2 envs; their CPU time includes the "
         "worker processes', so their wall rate shows what the second process adds on this machine.",
