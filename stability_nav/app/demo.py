@@ -62,7 +62,6 @@ import time
 from collections.abc import Callable, Iterator
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
-from typing import Any
 
 from stability_nav.errors import ConfigError
 from stability_nav.planners import DEFAULT_THRESHOLD
@@ -79,6 +78,7 @@ DEMO_ENTRIES: tuple[str, ...] = (
     "map",
     "plan",
     "drive",
+    "near2far",
     "rl",
 )
 
@@ -108,6 +108,12 @@ class DemoConfig:
         threshold: Instability threshold of the plan (cells above it at a speed are not driven at that speed).
         plan_time_s: BIT* planning budget (s).
         rl_seconds: Episode time limit of the RL rollout (s).
+        near2far_maps: Training maps of the near-to-far model: generated maps of seeds ``seed + 1`` ..
+            ``seed + near2far_maps`` (never the demo map's), class mixes cycled, one sensed drive each (drive seeds
+            ``seed`` .. ``seed + near2far_maps - 1``).
+        near2far_map_size_m: Side of the training maps (m).
+        near2far_drive_s: Recorded time of each training drive (s).
+        near2far_epochs: Training epochs of the near-to-far model (seed ``seed``).
         quick: The quick variant (reported).
     """
 
@@ -123,12 +129,23 @@ class DemoConfig:
     threshold: float = DEFAULT_THRESHOLD
     plan_time_s: float = 2.0
     rl_seconds: float = 30.0
+    near2far_maps: int = 3
+    near2far_map_size_m: float = 15.0
+    near2far_drive_s: float = 40.0
+    near2far_epochs: int = 20
     quick: bool = False
+
+    def near2far_map_seeds(self) -> tuple[int, ...]:
+        """Seeds of the near-to-far training maps: the ``near2far_maps`` seeds after the demo map's."""
+        from stability_nav.limits import SEED_MAX
+
+        return tuple((self.seed + 1 + i) % (SEED_MAX + 1) for i in range(self.near2far_maps))
 
     @classmethod
     def quick_config(cls, seed: int = 0, jobs: int = 1, epochs: int = 1) -> DemoConfig:
         """The ``--quick`` variant: one speed (1 m/s), 424 x 240 frames, 5.5 m trials (marker 8 m ahead), ``epochs``
-        epochs, a 10 m map, 1 s of planning, a 20 s rollout."""
+        epochs, a 10 m map, 1 s of planning, a 20 s rollout; the near-to-far model from two 20 s drives on 12 m
+        maps, 10 epochs."""
         return cls(
             seed=seed,
             jobs=jobs,
@@ -139,6 +156,10 @@ class DemoConfig:
             map_size_m=10.0,
             plan_time_s=1.0,
             rl_seconds=20.0,
+            near2far_maps=2,
+            near2far_map_size_m=12.0,
+            near2far_drive_s=20.0,
+            near2far_epochs=10,
             quick=True,
         )
 
@@ -323,13 +344,18 @@ def _plan_line(r) -> str:
     )
 
 
-def drive_stage(tmap, costmap, planned, out: Path, cfg: DemoConfig, estimator, log: Log = print) -> tuple[dict, Any]:
+def drive_stage(tmap, costmap, planned, out: Path, cfg: DemoConfig, estimator, log: Log = print):
     """Drive the plan and the straight top-speed line in MuJoCo and write ``closed_loop.json``.
 
+    The straight line is driven with the range sensor on: it is also the robot's initial look at the map, the
+    elevation the near-to-far stage predicts from (the scans change nothing in the physics).
+
     Returns:
-        ``{"planned": ..., "straight": ...}`` of :meth:`~stability_nav.planners.closed_loop.DriveResult.summary`
-        dicts, and the planned drive's in-memory ``Recording`` (None when there was no plan to drive).
+        ``({"planned": ..., "straight": ...}`` of :meth:`~stability_nav.planners.closed_loop.DriveResult.summary`
+        dicts, the :class:`~stability_nav.planners.closed_loop.DriveResult` of each, the realised world they were
+        driven in``)``.
     """
+    from stability_nav.envs.range_sensor import RangeSensorConfig
     from stability_nav.estimator.path_labels.table import DriveLabeller
     from stability_nav.planners.closed_loop import drive_plan, realise_for_drive, straight_plan
 
@@ -337,21 +363,201 @@ def drive_stage(tmap, costmap, planned, out: Path, cfg: DemoConfig, estimator, l
     (out / "drive").mkdir()
     world = realise_for_drive(tmap)
     plans = {"planned": planned, "straight": straight_plan(costmap, tmap.start, tmap.goal)}
-    drives, recording = {}, None
+    drives, results = {}, {}
     for name, p in plans.items():
         if not p.solved:
             log(f"{name}: no plan to drive ({p.status})")
             continue
-        d = drive_plan(tmap, p, seed=cfg.seed, label_fn=label_fn, world=world)
+        sensor = RangeSensorConfig() if name == "straight" else None
+        d = results[name] = drive_plan(tmap, p, seed=cfg.seed, label_fn=label_fn, world=world, sensor=sensor)
         drives[name] = {**d.summary(), "planned_instability_integral": p.instability_integral}
-        recording = d.recording if name == "planned" else recording
-        log(
-            f"{name}: {d.status}, {d.time_to_goal_s:.1f} s (planned {p.time_s:.1f} s), predicted instability "
-            f"mean {drives[name]['predicted_mean']:.3f}, lifted tyre {drives[name]['lifted_share']:.0%} of the time "
-            f"({d.wall_s:.0f} s)"
-        )
+        log(_drive_line(name, d, p, drives[name]))
     _write_json(out / "drive" / "closed_loop.json", drives)
-    return drives, recording
+    return drives, results, world
+
+
+def _drive_line(name: str, d, p, summary: dict) -> str:
+    return (
+        f"{name}: {d.status}, {d.time_to_goal_s:.1f} s (planned {p.time_s:.1f} s), predicted instability "
+        f"mean {summary['predicted_mean']:.3f}, lifted tyre {summary['lifted_share']:.0%} of the time "
+        f"({d.wall_s:.0f} s)"
+    )
+
+
+# --------------------------------------------------------------------------------------------------------
+# Near to far: a model trained on sensed drives elsewhere, its cost map from the initial look, planned and driven
+# --------------------------------------------------------------------------------------------------------
+
+#: Speed level of the near-to-far figure (m/s): the straight line's, the robot's top speed.
+NEAR2FAR_FIGURE_SPEED_MPS = 1.5
+#: How the plan on the learned cost map treats cells the initial look never sensed (as the closed-loop
+#: experiment does): planned as free ground.
+NEAR2FAR_UNKNOWN = "optimistic"
+#: Paths of the near-to-far figure: (plan key, label, colour).
+NEAR2FAR_PLANS: tuple[tuple[str, str, str], ...] = (
+    ("oracle", "oracle-planned", "tab:cyan"),
+    ("near_to_far", "near-to-far-planned", "tab:green"),
+)
+
+
+def near2far_model(folder: Path, cfg: DemoConfig, log: Log = print):
+    """Sensed drives on the training maps, labelled by the shipped estimator (``folder / "collect"``, the
+    ``near2far collect`` layout), and the model trained on their pairs (``folder / "model.pt"``, card ``model.md``).
+
+    Returns:
+        The trained :class:`~stability_nav.estimator.near2far.model.Near2FarModel`.
+    """
+    from stability_nav.app.near2far import CLASS_MIXES, MapRecipe, collect_to_folder, train_to_file
+    from stability_nav.envs.sensed_drive import SensedDriveConfig
+    from stability_nav.estimator.near2far.samples import PairConfig
+    from stability_nav.estimator.near2far.train import Near2FarConfig
+    from stability_nav.limits import SEED_MAX
+
+    size, res = cfg.near2far_map_size_m, cfg.map_resolution_m
+    seeds = cfg.near2far_map_seeds()
+    maps = [MapRecipe(s, size, res, *CLASS_MIXES[i % len(CLASS_MIXES)]).build() for i, s in enumerate(seeds)]
+    drives = [
+        SensedDriveConfig(duration_s=cfg.near2far_drive_s, seed=(cfg.seed + i) % (SEED_MAX + 1))
+        for i in range(len(maps))
+    ]
+    (folder / "collect").mkdir()
+    collect_to_folder(folder / "collect", maps, drives, PairConfig(), log=log)
+    train = Near2FarConfig(epochs=cfg.near2far_epochs, seed=cfg.seed, num_threads=1)
+    model = train_to_file([folder / "collect"], folder / "model.pt", train, log=lambda _: None)
+    td = model.training_data
+    log(
+        f"near-to-far model: {td['samples']} pairs from {td['drives']} drives on map seeds {list(seeds)}, "
+        f"{train.epochs} epochs: training MSE {model.training['final_loss']:.5f} (label variance "
+        f"{td['label_variance']:.5f}, {model.training['train_s']:.0f} s)"
+    )
+    return model
+
+
+def _plan_learned(folder: Path, tmap, cfg: DemoConfig):
+    """BIT* on ``folder / "costmap.npz"`` into ``folder / "plan"``; a refused request as an unsolved plan."""
+    from stability_nav.errors import PlanningError
+    from stability_nav.planners.plan import PlannerConfig, PlanResult
+    from stability_nav.planners.run import plan_to_folder
+
+    pcfg = PlannerConfig(
+        planner="bitstar", time_limit_s=cfg.plan_time_s, extra_time_s=PLAN_EXTRA_TIME_S, unknown=NEAR2FAR_UNKNOWN
+    )
+    try:
+        return plan_to_folder(folder / "costmap.npz", tmap.start, tmap.goal, cfg.threshold, folder / "plan", pcfg)
+    except PlanningError as err:
+        return PlanResult(solved=False, planner="bitstar", status=f"refused: {err}")
+
+
+def near2far_stage(tmap, oracle, planned, look, world, out: Path, cfg: DemoConfig, estimator, log: Log = print):
+    """Train the near-to-far model on other maps, predict the demo map's cost map from the straight drive's look,
+    plan on it and drive the plan as the drive stage drives; writes ``out / "near2far"``.
+
+    Args:
+        tmap, oracle, planned: The demo map, its cost map from the true classes (the oracle's) and the plan on it.
+        look: The straight drive (a :class:`~stability_nav.planners.closed_loop.DriveResult` with the range scans).
+        world: The realised map the drive stage drove in.
+        estimator: The shipped estimator (labels of the training drives' paths, predictions of the drive).
+
+    Returns:
+        The stage's scalar results: ``model``, ``known_share``, ``plan``, ``drive`` (the drive's summary, empty
+        without a plan).
+    """
+    import numpy as np
+
+    from stability_nav.app.near2far import MapKnowledge, learned_costmap
+    from stability_nav.estimator.near2far.samples import PairConfig
+    from stability_nav.estimator.path_labels.table import DriveLabeller
+    from stability_nav.planners.closed_loop import drive_plan
+
+    folder = out / "near2far"
+    folder.mkdir()
+    model = near2far_model(folder, cfg, log)
+    look.elevation.save(folder / "elevation.npz")
+    known = MapKnowledge()
+    known.add(look.hits, look.elevation, look.labels, PairConfig())
+    learned, _ = learned_costmap(model, known)
+    learned.save(folder / "costmap.npz")
+    known_share = float(np.isfinite(learned.instability[0]).mean())
+    result = _plan_learned(folder, tmap, cfg)
+    log(f"learned cost map: {known_share:.0%} of the cells sensed on the look; {_plan_line(result)}")
+    drive: dict = {}
+    if result.solved:
+        d = drive_plan(tmap, result, seed=cfg.seed, label_fn=DriveLabeller(estimator), world=world)
+        drive = {**d.summary(), "planned_instability_integral": result.instability_integral}
+        log(_drive_line("near_to_far", d, result, drive))
+    _write_json(folder / "closed_loop.json", {"near_to_far": drive} if drive else {})
+    near2far_figure(
+        oracle,
+        learned,
+        {"oracle": planned, "near_to_far": result},
+        tmap,
+        NEAR2FAR_FIGURE_SPEED_MPS,
+        cfg.threshold,
+        folder / "costmaps.png",
+    )
+    tr, td = model.training, model.training_data
+    return {
+        "model": {
+            "samples": td["samples"],
+            "drives": td["drives"],
+            "map_seeds": list(cfg.near2far_map_seeds()),
+            "epochs": tr["epochs"],
+            "final_mse": tr["final_loss"],
+            "label_variance": td["label_variance"],
+            "train_s": round(tr["train_s"], 2),
+        },
+        "speed_levels_mps": list(learned.speeds_mps),
+        "known_share": known_share,
+        "plan": {k: getattr(result, k) for k in ("solved", "time_s", "length_m", "instability_integral", "status")},
+        "drive": drive,
+    }
+
+
+def _level(costmap, speed_mps: float):
+    """``(H, W)`` instability of the cost map's level nearest ``speed_mps``, and that level (m/s)."""
+    import numpy as np
+
+    k = int(np.argmin(np.abs(costmap.speeds_mps - speed_mps)))
+    return costmap.instability[k], float(costmap.speeds_mps[k])
+
+
+def near2far_figure(oracle, learned, plans: dict, tmap, speed_mps: float, vmax: float, path: Path) -> Path:
+    """PNG: the oracle's cost map and the learned one at one speed level side by side, on one colour scale from 0
+    to ``vmax`` (unknown grey), with the plans of :data:`NEAR2FAR_PLANS` drawn on both.
+
+    Args:
+        oracle, learned: The two :class:`~stability_nav.planners.costmap.StabilityCostmap` (same frame).
+        plans: ``{"oracle": PlanResult, "near_to_far": PlanResult}``; an unsolved plan is left out.
+        tmap: The map (start and goal).
+        speed_mps: The level shown (each map's nearest).
+        vmax: Top of the colour scale (e.g. the planner's threshold: brighter cells are not driven at that speed).
+    """
+    import numpy as np
+    from matplotlib import colormaps
+    from matplotlib.figure import Figure
+
+    from stability_nav.io.atomic import atomic_path
+
+    fig = Figure(figsize=(11.0, 5.0), layout="constrained")
+    axes = fig.subplots(1, 2)
+    cmap = colormaps["magma"].with_extremes(bad="0.7")
+    im = None
+    titles = ("oracle (true classes)", "near to far (initial look)")
+    for ax, cm, title in zip(axes, (oracle, learned), titles, strict=True):
+        layer, level = _level(cm, speed_mps)
+        im = ax.imshow(np.ma.masked_invalid(layer), origin="lower", extent=cm.extent_m, cmap=cmap, vmin=0.0, vmax=vmax)
+        for key, label, colour in NEAR2FAR_PLANS:
+            p = plans.get(key)
+            if p is not None and p.solved:
+                ax.plot(p.waypoints[:, 0], p.waypoints[:, 1], "-", color=colour, lw=2, label=label)
+        ax.plot(*tmap.start[:2], "o", color="w", ms=7, mec="k", label="start")
+        ax.plot(*tmap.goal[:2], "*", color="w", ms=12, mec="k", label="goal")
+        ax.set(xlabel="x (m)", ylabel="y (m)", title=f"{title} at {level:g} m/s", aspect="equal")
+    axes[0].legend(loc="upper left", fontsize=7, framealpha=0.8)
+    fig.colorbar(im, ax=list(axes), label="predicted instability (grey: unknown)", shrink=0.85)
+    with atomic_path(path) as tmp:
+        fig.savefig(tmp, dpi=110)
+    return path
 
 
 def labels_stage(recording, tmap, out: Path, estimator, log: Log = print) -> dict:
@@ -561,6 +767,44 @@ def _report_drive(drives: dict) -> list[str]:
     ]
 
 
+#: Columns of the near-to-far table: (label, where the summary is in the stage results).
+NEAR2FAR_COLUMNS: tuple[tuple[str, str], ...] = (
+    ("straight line", "straight"),
+    ("oracle-planned", "planned"),
+    ("near-to-far-planned", "near_to_far"),
+)
+
+
+def _report_near2far(n: dict, drives: dict, cfg: DemoConfig) -> list[str]:
+    m = n["model"]
+    summaries = {**drives, "near_to_far": n["drive"]}
+    cols = [(label, summaries.get(key) or {}) for label, key in NEAR2FAR_COLUMNS]
+    rows = [[label] + [_num(s.get(k), fmt or "{}") for _, s in cols] for k, label, fmt in DRIVE_ROWS]
+    plan = n["plan"]
+    planned = (
+        f"BIT\\* on it (threshold {cfg.threshold:g}, budget {cfg.plan_time_s:g} s, unknown cells planned as free "
+        f"ground) found a plan of {plan['time_s']:.1f} s over {plan['length_m']:.1f} m, driven in MuJoCo as above"
+        if plan["solved"]
+        else f"BIT\\* found no plan on it ({plan['status']}), so there is no near-to-far drive"
+    )
+    return [
+        f"A near-to-far model (elevation patch and speed to instability) trained on {m['samples']} labelled cells "
+        f"of {m['drives']} sensed drives of {cfg.near2far_drive_s:g} s on generated training maps (seeds "
+        f"{', '.join(str(v) for v in m['map_seeds'])}; never the demo map), {m['epochs']} epochs: training MSE "
+        f"{m['final_mse']:.5f} against the label variance {m['label_variance']:.5f} (`near2far/model.pt`, card "
+        "`near2far/model.md`, drives in `near2far/collect/`). The straight drive above scanned the demo map with "
+        f"the range sensor (the initial look, `near2far/elevation.npz`); the model's prediction over it is the "
+        f"learned cost map (`near2far/costmap.npz`), known on {n['known_share']:.0%} of the cells. {planned}. "
+        "The oracle's cost map is the plan's above (the shipped table at each cell's true class); planned "
+        "integrals are on each plan's own cost map:",
+        "",
+        _table([""] + [label for label, _ in cols], rows),
+        "",
+        f"![The oracle's cost map and the learned one at {NEAR2FAR_FIGURE_SPEED_MPS:g} m/s with both plans]"
+        "(near2far/costmaps.png)",
+    ]
+
+
 def _report_labels(s: dict) -> list[str]:
     return [
         f"The planned path driven once more and labelled in memory by the path labeller: {s['windows']} windows "
@@ -631,6 +875,10 @@ def write_report(path: Path, cfg: DemoConfig, r: dict, seconds: dict[str, float]
         "",
         *_report_drive(r["drive"]),
         "",
+        "## Near to far: the learned cost map against the oracle's",
+        "",
+        *_report_near2far(r["near2far"], r["drive"], cfg),
+        "",
         "## Labelled drive",
         "",
         *_report_labels(r["labels"]),
@@ -649,7 +897,7 @@ def write_report(path: Path, cfg: DemoConfig, r: dict, seconds: dict[str, float]
 # The demo
 # --------------------------------------------------------------------------------------------------------
 
-STAGE_COUNT = 8
+STAGE_COUNT = 9
 
 
 def _run_stages(stage: Path, out: Path, cfg: DemoConfig, st: Stages, log: Log) -> dict:
@@ -669,14 +917,17 @@ def _run_stages(stage: Path, out: Path, cfg: DemoConfig, st: Stages, log: Log) -
     shipped = load_default(num_threads=1)
     with st.stage("plan", f"{cfg.map_size_m:g} m terrain map, stability cost map, velocity-limited BIT* plan"):
         tmap, costmap, r["plan"] = plan_stage(stage, cfg, log)
-    with st.stage("drive", "planned path and straight line driven in MuJoCo"):
-        r["drive"], planned_drive = (
-            drive_stage(tmap, costmap, r["plan"], stage, cfg, shipped, log) if r["plan"].solved else ({}, None)
+    with st.stage("drive", "planned path and straight line (range sensor on) driven in MuJoCo"):
+        r["drive"], drives, world = (
+            drive_stage(tmap, costmap, r["plan"], stage, cfg, shipped, log) if r["plan"].solved else ({}, {}, None)
         )
+    if "planned" not in drives:
+        raise ConfigError("The demo map's plan was not solved, so there is no drive to go on with; rerun with --seed.")
+    what = f"{cfg.near2far_maps} sensed training drives, model, learned cost map from the look, plan and drive"
+    with st.stage("near2far", what):
+        r["near2far"] = near2far_stage(tmap, costmap, r["plan"], drives["straight"], world, stage, cfg, shipped, log)
     with st.stage("labels", "the planned drive labelled in memory (path labels, grid, figure)"):
-        if planned_drive is None:
-            raise ConfigError("The demo map's plan was not solved, so there is no drive to label; rerun with --seed.")
-        r["labels"] = labels_stage(planned_drive, tmap, stage, shipped, log)
+        r["labels"] = labels_stage(drives["planned"].recording, tmap, stage, shipped, log)
     with st.stage("rl", "shipped PPO policy rolled out on the same map"):
         r["rl"] = rl_stage(tmap, r["plan"], stage, cfg, shipped, log)
     return r
@@ -737,6 +988,7 @@ def _demo_json(cfg: DemoConfig, r: dict, seconds: dict) -> dict:
         "evaluation": {"terrain": ev.terrain, "metrics": ev.metrics["metrics"]},
         "plan": {k: getattr(plan, k) for k in ("solved", "time_s", "length_m", "instability_integral", "status")},
         "drive": r["drive"],
+        "near2far": r["near2far"],
         "labels": r["labels"],
         "rl": r["rl"],
     }
@@ -753,6 +1005,7 @@ def _closing(out: Path, total_s: float) -> str:
         ("terrain map, cost map", "map/"),
         ("plan, Nav2 exports, cost map with the path", "plan/"),
         ("closed-loop drives, labelled drive", "drive/"),
+        ("near-to-far model, learned cost map, its plan and drive", "near2far/"),
         ("RL rollout", "rl/"),
     ]
     width = max(len(w) for w, _ in where)
