@@ -15,15 +15,25 @@ Stages (each a small function; :func:`run_demo` composes them):
                   instability table, a velocity-limited BIT* plan and its Nav2 exports
                   (:func:`~stability_nav.planners.run.plan_to_folder`)
  5    drive       the plan and the straight full-speed line driven in MuJoCo on that map
-                  (:func:`~stability_nav.planners.closed_loop.drive_plan`)
- 6    labels      the driven path labelled by the path labeller (per-window table, grid, Nav2 costmap,
+                  (:func:`~stability_nav.planners.closed_loop.drive_plan`); the straight drive scans the ground
+                  with the range sensor: the robot's initial look at the map
+ 6    near2far    sensed drives on training maps of other seeds, labelled and paired
+                  (:func:`~stability_nav.app.near2far.collect_to_folder`), a near-to-far model trained on them
+                  (:func:`~stability_nav.app.near2far.train_to_file`), its cost map over the initial look's
+                  elevation (:func:`~stability_nav.app.near2far.learned_costmap`; unknown where unsensed),
+                  BIT* on it (unknown cells planned as free) and that plan driven as in stage 5; the learned cost
+                  map beside the oracle's (the stage 4 map, from every cell's true class)
+ 7    labels      the driven path labelled by the path labeller (per-window table, grid, Nav2 costmap,
                   figure; :func:`~stability_nav.estimator.path_labels.table.label_drive`)
- 7    rl          the shipped PPO policy rolled out on the same map in ``RoughTerrainNav-v0``
+ 8    rl          the shipped PPO policy rolled out on the same map in ``RoughTerrainNav-v0``
 ====  ==========  ========================================================================================
 
-Stages 4-7 use the shipped estimator (what the instability table and the RL cost were measured with), so the
-cost map, the drives, the path labels and the policy's cost share one scale. ``quick`` runs fewer trials (one
-speed), one epoch, a smaller map and a shorter planning budget (:meth:`DemoConfig.quick`).
+Stages 4-8 use the shipped estimator (what the instability table and the RL cost were measured with), so the
+cost map, the drives, the near-to-far labels, the path labels and the policy's cost share one scale. ``quick``
+runs fewer trials (one speed), one epoch, a smaller map, a shorter planning budget and a smaller near-to-far
+model (:meth:`DemoConfig.quick_config`). Every random draw comes from ``DemoConfig.seed`` (the near-to-far
+training maps take the seeds after the demo map's, :meth:`DemoConfig.near2far_map_seeds`); OMPL's own generator
+is left unseeded, and BIT* stops on a wall-clock budget.
 
 Output folder (``out``): the output policy of :func:`~stability_nav.io.outputs.staged_output` (checked before
 any work, locked while the demo runs, written into a hidden staging folder beside it and swapped in only when
@@ -35,8 +45,8 @@ Layout of ``out``:
 =========================  ===================================================================================
 entry                      content
 =========================  ===================================================================================
-``report.md``              Table I, the metrics table, the plan, the closed-loop comparison, the RL rollout and
-                           the figures, with the time of every stage
+``report.md``              Table I, the metrics table, the plan, the closed-loop comparison, the near-to-far
+                           comparison, the RL rollout and the figures, with the time of every stage
 ``demo.json``              settings, per-stage wall times and the scalar results
 ``bags/``                  the simulated trials (one folder each: bag + ``trial.json``)
 ``dataset.npz``            the labelled window dataset; ``ground_truth.png`` (per terrain)
@@ -45,6 +55,11 @@ entry                      content
 ``plan/``                  ``plan.json``, Nav2 costmap and speed mask (PGM + YAML), ``plan.png``
 ``drive/``                 ``closed_loop.json`` (planned vs straight) and ``labels/`` (the path-label folder:
                            ``labels.parquet`` / ``.csv``, ``grid.npz``, Nav2 costmap, ``path.png``, ``meta.json``)
+``near2far/``              ``collect/`` (the training drives: ``samples.npz``, ``elevation_<i>.npz``,
+                           ``path_labels_<i>.npz``, ``meta.json``), ``model.pt`` and its card ``model.md``,
+                           ``elevation.npz`` (the initial look), ``costmap.npz`` (the learned cost map),
+                           ``plan/`` (as ``plan/`` above), ``closed_loop.json`` (the near-to-far plan driven) and
+                           ``costmaps.png`` (the oracle's and the learned cost map at 1.5 m/s, both plans)
 ``rl/``                    ``rollout.json`` and ``rollout.png`` (the policy's path over the map)
 =========================  ===================================================================================
 
@@ -782,10 +797,10 @@ def _report_near2far(n: dict, drives: dict, cfg: DemoConfig) -> list[str]:
     rows = [[label] + [_num(s.get(k), fmt or "{}") for _, s in cols] for k, label, fmt in DRIVE_ROWS]
     plan = n["plan"]
     planned = (
-        f"BIT\\* on it (threshold {cfg.threshold:g}, budget {cfg.plan_time_s:g} s, unknown cells planned as free "
+        f"BIT* on it (threshold {cfg.threshold:g}, budget {cfg.plan_time_s:g} s, unknown cells planned as free "
         f"ground) found a plan of {plan['time_s']:.1f} s over {plan['length_m']:.1f} m, driven in MuJoCo as above"
         if plan["solved"]
-        else f"BIT\\* found no plan on it ({plan['status']}), so there is no near-to-far drive"
+        else f"BIT* found no plan on it ({plan['status']}), so there is no near-to-far drive"
     )
     return [
         f"A near-to-far model (elevation patch and speed to instability) trained on {m['samples']} labelled cells "

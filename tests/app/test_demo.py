@@ -238,7 +238,7 @@ def test_near2far_report_table_has_the_three_drives():
         "drive": {**keys, "time_to_goal_s": 10.26, "predicted_mean": 0.0421},
     }
     text = "\n".join(demo._report_near2far(n, drives, cfg))
-    assert "| | straight line | oracle-planned | near-to-far-planned |" in text
+    assert "|  | straight line | oracle-planned | near-to-far-planned |" in text
     assert "| time to goal (s) | 8.0 | 11.5 | 10.3 |" in text
     assert "| predicted instability, mean | 0.000 | 0.000 | 0.042 |" in text
     assert "321 labelled cells" in text and "seeds 1, 2" in text and "known on 31% of the cells" in text
