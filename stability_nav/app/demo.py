@@ -146,8 +146,8 @@ class DemoConfig:
     rl_seconds: float = 30.0
     near2far_maps: int = 3
     near2far_map_size_m: float = 15.0
-    near2far_drive_s: float = 40.0
-    near2far_epochs: int = 20
+    near2far_drive_s: float = 60.0
+    near2far_epochs: int = 40
     quick: bool = False
 
     def near2far_map_seeds(self) -> tuple[int, ...]:
@@ -159,8 +159,8 @@ class DemoConfig:
     @classmethod
     def quick_config(cls, seed: int = 0, jobs: int = 1, epochs: int = 1) -> DemoConfig:
         """The ``--quick`` variant: one speed (1 m/s), 424 x 240 frames, 5.5 m trials (marker 8 m ahead), ``epochs``
-        epochs, a 10 m map, 1 s of planning, a 20 s rollout; the near-to-far model from two 20 s drives on 12 m
-        maps, 10 epochs."""
+        epochs, a 10 m map, 1 s of planning, a 20 s rollout; the near-to-far model from two 45 s drives (on 15 m
+        maps), 30 epochs."""
         return cls(
             seed=seed,
             jobs=jobs,
@@ -172,9 +172,8 @@ class DemoConfig:
             plan_time_s=1.0,
             rl_seconds=20.0,
             near2far_maps=2,
-            near2far_map_size_m=12.0,
-            near2far_drive_s=20.0,
-            near2far_epochs=10,
+            near2far_drive_s=45.0,
+            near2far_epochs=30,
             quick=True,
         )
 

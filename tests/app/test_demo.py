@@ -154,7 +154,7 @@ def _check_near2far(out: Path, report: str) -> None:
     n = json.loads((out / "demo.json").read_text())["near2far"]
     assert n["model"]["samples"] > 10 and n["model"]["drives"] == 2
     assert 0 not in n["model"]["map_seeds"]  # the demo map (seed 0) is never trained on
-    assert n["model"]["final_mse"] < 1.5 * n["model"]["label_variance"]
+    assert n["model"]["final_mse"] < n["model"]["label_variance"]  # a real model: better than the mean label
     learned = StabilityCostmap.load(out / "near2far" / "costmap.npz")
     oracle = StabilityCostmap.load(out / "map" / "costmap.npz")
     assert learned.instability.shape[1:] == oracle.instability.shape[1:]
