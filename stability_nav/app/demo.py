@@ -319,7 +319,7 @@ def estimator_stage(data, out: Path, cfg: DemoConfig, log: Log = print):
 
 
 # --------------------------------------------------------------------------------------------------------
-# Stages 4-7: map and plan, closed-loop drives, path labels, RL rollout
+# Stages 4-5: map and plan, closed-loop drives
 # --------------------------------------------------------------------------------------------------------
 
 
@@ -399,7 +399,7 @@ def _drive_line(name: str, d, p, summary: dict) -> str:
 
 
 # --------------------------------------------------------------------------------------------------------
-# Near to far: a model trained on sensed drives elsewhere, its cost map from the initial look, planned and driven
+# Stage 6, near to far: a model trained on sensed drives elsewhere, its cost map from the look, planned, driven
 # --------------------------------------------------------------------------------------------------------
 
 #: Speed level of the near-to-far figure (m/s): the straight line's, the robot's top speed.
@@ -572,6 +572,11 @@ def near2far_figure(oracle, learned, plans: dict, tmap, speed_mps: float, vmax: 
     with atomic_path(path) as tmp:
         fig.savefig(tmp, dpi=110)
     return path
+
+
+# --------------------------------------------------------------------------------------------------------
+# Stages 7-8: path labels, RL rollout
+# --------------------------------------------------------------------------------------------------------
 
 
 def labels_stage(recording, tmap, out: Path, estimator, log: Log = print) -> dict:
