@@ -20,11 +20,11 @@ import numpy as np
 from stability_nav.envs.nav_env import METRIC_KEYS, EpisodeRecording, RoughTerrainNavEnv, observation_parts
 from stability_nav.errors import ConfigError, MissingFileError, ModelError
 from stability_nav.limits import check_seed
-from stability_nav.rl.training import CONFIG_FILE, POLICY_FILE
+from stability_nav.rl.training import ALGOS, CONFIG_FILE, POLICY_FILE
 
 
 class NavPolicy:
-    """A trained PPO policy with the observation normalisation it was trained with.
+    """A trained PPO or SAC policy with the observation normalisation it was trained with.
 
     ``predict(obs, deterministic=True) -> (action, None)`` as SB3's, on the env's raw observations: with
     ``config["obs_norm"]`` (``TrainConfig.normalize``) each observation becomes
@@ -45,9 +45,19 @@ class NavPolicy:
 
     @classmethod
     def load(cls, policy_zip: str | Path, config: dict) -> NavPolicy:
-        from stable_baselines3 import PPO
+        """The policy of ``policy_zip`` loaded by the SB3 class of ``config["algo"]`` (none: PPO)."""
+        return cls(sb3_class(config.get("algo", "ppo")).load(policy_zip, device="cpu"), config)
 
-        return cls(PPO.load(policy_zip, device="cpu"), config)
+
+def sb3_class(algo: str):
+    """SB3's class of a run's ``algo`` (:data:`~stability_nav.rl.training.ALGOS`): PPO (also for PPO-Lagrangian
+    zips) or SAC."""
+    from stable_baselines3 import PPO, SAC
+
+    classes = {"ppo": PPO, "sac": SAC}
+    if algo not in classes:
+        raise ConfigError(f"algo must be one of {ALGOS}, got {algo!r}; train the run again.")
+    return classes[algo]
 
     def normalize(self, obs: np.ndarray) -> np.ndarray:
         if self._norm is None:
@@ -65,7 +75,11 @@ RUN_CONFIG_KEYS: dict[str, tuple[type, ...]] = {
     "cost_weight": (int, float),
     "max_episode_seconds": (int, float),
 }
-_OPTIONAL_KEYS: dict[str, tuple[type, ...]] = {"env_kwargs": (dict,), "obs_norm": (dict, type(None))}
+_OPTIONAL_KEYS: dict[str, tuple[type, ...]] = {
+    "env_kwargs": (dict,),
+    "obs_norm": (dict, type(None)),
+    "algo": (str,),
+}
 _OBS_NORM_KEYS = ("mean", "var", "epsilon", "clip")
 
 
@@ -88,19 +102,22 @@ def _read_config(path: Path) -> dict:
     norm = cfg.get("obs_norm")
     if norm is not None and any(k not in norm for k in _OBS_NORM_KEYS):
         raise ConfigError(f"Run configuration {str(path)!r}: obs_norm lacks one of {list(_OBS_NORM_KEYS)}.")
+    if cfg.get("algo", "ppo") not in ALGOS:
+        raise ConfigError(f"Run configuration {str(path)!r}: algo = {cfg['algo']!r} is not one of {list(ALGOS)}.")
     return cfg
 
 
-def _load_policy(path: Path):
-    from stable_baselines3 import PPO
-
+def _load_policy(path: Path, algo: str = "ppo"):
+    """The SB3 model of ``path``, loaded by the class of ``algo`` (the run configuration's)."""
+    cls = sb3_class(algo)
     if not zipfile.is_zipfile(path):
         raise ModelError(f"Policy {str(path)!r} is not an SB3 policy zip (truncated or another file); train again.")
     try:
-        return PPO.load(path, device="cpu")
+        return cls.load(path, device="cpu")
     except Exception as err:  # SB3 raises whatever its zip, pickle or torch reader raised
         raise ModelError(
-            f"Policy {str(path)!r} is not a readable SB3 PPO policy ({type(err).__name__}: {err}); train again."
+            f"Policy {str(path)!r} is not a readable SB3 {algo.upper()} policy ({type(err).__name__}: {err}); the "
+            "run configuration's algo names the learner that wrote it; train again."
         ) from err
 
 
@@ -178,7 +195,8 @@ def load_run(
     """``(NavPolicy, config dict)`` of a training run folder (or the shipped policy), checked before use.
 
     Checks, in order: both files exist; the configuration is a JSON object with :data:`RUN_CONFIG_KEYS` (and
-    ``env_kwargs`` / ``obs_norm`` of the right types); the policy is a readable SB3 PPO zip; its observation
+    ``env_kwargs`` / ``obs_norm`` / ``algo`` of the right types); the policy is a readable SB3 zip of the run's
+    ``algo`` (PPO, also PPO-Lagrangian's, when none is recorded; SAC); its observation
     layout is the one the configured env gives (its length, and that of ``obs_norm``; the bounds of each part,
     which tell the true class ids of ``terrain_obs="oracle"`` from the known mask of ``"sensed"``).
 
@@ -197,7 +215,7 @@ def load_run(
         if not path.is_file():
             raise MissingFileError(f"{str(path)!r} not found; train a policy first (stability-nav rl train).")
     cfg = _read_config(config_path)
-    model = _load_policy(policy_path)
+    model = _load_policy(policy_path, cfg.get("algo", "ppo"))
     _check_layout(model, cfg, config_path, policy_path)
     return NavPolicy(model, cfg), cfg
 
@@ -423,4 +441,5 @@ __all__ = [
     "run_observation_parts",
     "rollout",
     "run_episode",
+    "sb3_class",
 ]

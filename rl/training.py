@@ -1,14 +1,15 @@
-"""PPO (stable-baselines3) and PPO-Lagrangian on RoughTerrainNav-v0: training with logs and learning curves.
+"""PPO (stable-baselines3), PPO-Lagrangian and SAC on RoughTerrainNav-v0: training with logs and learning curves.
 
 >>> cfg = TrainConfig(cost_weight=1.0, timesteps=30_000, seed=0)
 >>> train_policy(cfg, "runs/w1_s0")                 # policy.zip, config.json, curves.csv, logs/ (CSV, TB)
+>>> train_policy(TrainConfig(algo="sac", cost_weight=1.0, timesteps=30_000), "runs/sac_w1_s0")   # off-policy
 >>> cfg = TrainConfig(lagrangian=LagrangianConfig(cost_limit=10.0), timesteps=30_000, seed=0)
 >>> train_policy(cfg, "runs/limit10_s0")            # ... and lagrangian.csv (the multiplier per rollout)
 >>> ev = evaluate_policy("runs/w1_s0", map_seeds=(1000, 1001), label_fn=None)
 
 Two ways the cost enters: a fixed weight in the reward (``cost_weight``: SB3's PPO on ``reward - weight x
-cost``) or a limit on the mean episode cost (``lagrangian``:
-:class:`~stability_nav.rl.lagrangian.PPOLagrangian` on the reward alone, its multiplier learnt). The env
+cost``, or SB3's SAC on the same reward with ``algo="sac"``) or a limit on the mean episode cost (``lagrangian``:
+:class:`~stability_nav.rl.lagrangian.PPOLagrangian` on the reward alone, its multiplier learnt; PPO only). The env
 computes its cost with the shipped estimator in every arm (``cost_weight`` 0 only takes it out of the reward),
 so ``predicted_instability`` is measured the same way for every policy. Evaluation:
 :mod:`stability_nav.rl.evaluation`.
@@ -45,13 +46,18 @@ LAGRANGIAN_FILE = "lagrangian.csv"
 RUN_FILES = (POLICY_FILE, CONFIG_FILE, CURVES_FILE, LAGRANGIAN_FILE, "logs")
 #: How the sub-envs of a run are vectorised: SB3's ``DummyVecEnv`` (one process) or ``SubprocVecEnv``.
 VEC_ENVS = ("dummy", "subproc")
+#: The learners: SB3's on-policy PPO (with ``lagrangian``: PPO-Lagrangian) and its off-policy SAC.
+ALGOS = ("ppo", "sac")
 
 
 @dataclass(frozen=True)
 class TrainConfig:
-    """One PPO run.
+    """One PPO or SAC run.
 
     Attributes:
+        algo: The learner, one of :data:`ALGOS`: ``"ppo"`` (SB3 PPO; PPO-Lagrangian with ``lagrangian``) or
+            ``"sac"`` (SB3 SAC, off-policy, on the same env and reward; the ``sac_*`` settings). SAC takes the cost
+            through ``cost_weight`` only: a ``lagrangian`` constraint with SAC is refused.
         cost_weight: The env's ``cost_weight`` (reward minus weight x predicted instability).
         lagrangian: Train :class:`~stability_nav.rl.lagrangian.PPOLagrangian` with this constraint (a limit on
             the mean episode sum of the predicted instability, ``cost_limit``) instead of PPO; needs
@@ -71,22 +77,40 @@ class TrainConfig:
         normalize: Train on running-mean-normalised observations and rewards (SB3 ``VecNormalize``, as the RL
             Zoo does for MuJoCo tasks; the map patch's heights are centimetres beside goal distances of metres).
             The observation statistics are frozen into ``config.json`` (``obs_norm``) and applied by
-            :class:`NavPolicy` wherever the policy runs.
+            :class:`NavPolicy` wherever the policy runs. SAC normalises observations only (its replay buffer keeps
+            the raw observations and rewards and normalises each sampled batch with the current statistics).
         warm_start: Before PPO, clone :class:`~stability_nav.rl.controllers.GoalSeeker` (a scripted go-to-goal
             controller) into the policy and fit the critic to its returns at ``cost_weight``
             (:func:`~stability_nav.rl.warm_start.warm_start`; with ``lagrangian`` also the cost critic to their
             discounted costs), from ``demo_episodes`` noisy teacher episodes on
             the training maps (their env steps are extra to ``timesteps`` and recorded as ``demo_steps``). With a
             warm start the rewards are not normalised (the critic is fitted to raw returns); observations are.
+            With SAC: :func:`~stability_nav.rl.warm_start.warm_start_sac` (the actor's mean clones the teacher,
+            both Q critics are fitted to the returns of the executed demonstration actions, and the demonstration
+            transitions pre-fill the replay buffer, standing in for ``sac_learning_starts``: updates start at once).
         demo_episodes: Teacher episodes of the warm start.
         demo_action_noise: Std of the Gaussian noise on the teacher's executed actions (DART).
-        warm_start_log_std: The policy's log std after cloning (-1: std 0.37 in action units).
-        n_steps, batch_size, n_epochs, learning_rate, gamma, ent_coef: PPO settings.
+        warm_start_log_std: The policy's log std after cloning (-1: std 0.37 in action units; SAC: of the Gaussian
+            before its tanh squashing, the actor's log-std output fitted to it).
+        n_steps, batch_size, n_epochs, ent_coef: PPO settings.
+        learning_rate, gamma: Settings of both learners (SB3's defaults for SAC too: 3e-4; 0.99).
+        sac_buffer_size: SAC's replay buffer (transitions; about 1.2 kB each with the default observation, so
+            100 000 hold 120 MB; SB3's default 10^6 would hold 1.2 GB).
+        sac_learning_starts: Env steps of uniformly random actions before SAC's first update (SB3 default 100;
+            1000 here: an episode is up to 250 steps). Not applied with ``warm_start``.
+        sac_batch_size: Minibatch of each SAC gradient step (SB3 default 256).
+        sac_tau: Soft update of the target critics (SB3 default 0.005).
+        sac_train_freq: Env steps (per sub-env) between SAC updates (SB3 default 1).
+        sac_gradient_steps: Gradient steps per update (SB3 default 1).
+        sac_ent_coef: Entropy coefficient: ``"auto"`` (learnt from 1.0 towards the target entropy -2, SB3's
+            default), ``"auto_X"`` (learnt from X > 0) or a fixed number > 0.
+        sac_net_arch: Hidden layers of SAC's actor and of each of its two critics (SB3 default 256 x 256).
         env_kwargs: Further keyword arguments of the env, e.g. ``terrain_obs="sensed"`` (the range sensor's view of
             the terrain instead of the map's truth; a near-to-far model as its checkpoint path, so the run's
             ``config.json`` can hold it).
     """
 
+    algo: str = "ppo"
     cost_weight: float = 0.0
     lagrangian: LagrangianConfig | None = None
     cost_warmup: float = 0.0
@@ -108,6 +132,14 @@ class TrainConfig:
     learning_rate: float = 3e-4
     gamma: float = 0.99
     ent_coef: float = 0.0
+    sac_buffer_size: int = 100_000
+    sac_learning_starts: int = 1000
+    sac_batch_size: int = 256
+    sac_tau: float = 0.005
+    sac_train_freq: int = 1
+    sac_gradient_steps: int = 1
+    sac_ent_coef: str | float = "auto"
+    sac_net_arch: tuple[int, ...] = (256, 256)
     env_kwargs: dict = field(default_factory=dict)
 
     def __post_init__(self) -> None:
@@ -119,8 +151,7 @@ class TrainConfig:
             raise ConfigError(f"timesteps and n_envs must be >= 1, got {self.timesteps!r}, {self.n_envs!r}.")
         if self.vec_env not in VEC_ENVS:
             raise ConfigError(f"vec_env must be one of {VEC_ENVS}, got {self.vec_env!r}.")
-        if self.lagrangian is not None:
-            self._check_lagrangian()
+        self._check_algo()
         if self.warm_start and self.demo_episodes < 1:
             raise ConfigError(f"demo_episodes must be >= 1 with warm_start, got {self.demo_episodes!r}.")
         if not (math.isfinite(self.demo_action_noise) and self.demo_action_noise >= 0):
@@ -144,6 +175,44 @@ class TrainConfig:
                 f"cost_limit {self.lagrangian.cost_limit!r}); set the cost weight to 0."
             )
 
+    def _check_algo(self) -> None:
+        if self.algo not in ALGOS:
+            raise ConfigError(f"algo must be one of {ALGOS}, got {self.algo!r}.")
+        if self.lagrangian is not None:
+            self._check_lagrangian()
+        self._check_sac()
+
+    def _check_sac(self) -> None:
+        if self.algo == "sac" and self.lagrangian is not None:
+            raise ConfigError(
+                f"A cost limit (cost_limit {self.lagrangian.cost_limit!r}) trains PPO-Lagrangian, which SAC has no "
+                "counterpart of here; pass a cost weight with algo 'sac', or algo 'ppo' for the limit."
+            )
+        ints = {
+            "sac_buffer_size": self.sac_buffer_size,
+            "sac_batch_size": self.sac_batch_size,
+            "sac_train_freq": self.sac_train_freq,
+            "sac_gradient_steps": self.sac_gradient_steps,
+        }
+        for name, value in {**ints, "sac_learning_starts": self.sac_learning_starts}.items():
+            low = 0 if name == "sac_learning_starts" else 1
+            if isinstance(value, bool) or not isinstance(value, int) or value < low:
+                raise ConfigError(f"{name} must be a whole number >= {low}, got {value!r}.")
+        if not (isinstance(self.sac_tau, (int, float)) and 0.0 < self.sac_tau <= 1.0):
+            raise ConfigError(f"sac_tau must be in (0, 1], got {self.sac_tau!r}.")
+        if not sac_ent_coef_ok(self.sac_ent_coef):
+            raise ConfigError(
+                f"sac_ent_coef must be 'auto', 'auto_X' or a number, X and the number finite and > 0; got "
+                f"{self.sac_ent_coef!r}."
+            )
+        arch = self.sac_net_arch
+        if not (
+            isinstance(arch, (tuple, list))
+            and arch
+            and all(isinstance(n, int) and not isinstance(n, bool) and n >= 1 for n in arch)
+        ):
+            raise ConfigError(f"sac_net_arch must be a non-empty tuple of layer widths >= 1, got {arch!r}.")
+
     def env_config(self) -> dict:
         return {
             "map_seed": list(self.map_seeds),
@@ -152,6 +221,22 @@ class TrainConfig:
             "max_episode_seconds": self.max_episode_seconds,
             **self.env_kwargs,
         }
+
+
+def sac_ent_coef_ok(value) -> bool:
+    """Whether ``value`` is an entropy coefficient SB3's SAC takes: ``"auto"``, ``"auto_X"`` or a number > 0 (X too)."""
+    if isinstance(value, str):
+        if value == "auto":
+            return True
+        if not value.startswith("auto_"):
+            return False
+        try:
+            value = float(value[len("auto_") :])
+        except ValueError:
+            return False
+    if isinstance(value, bool) or not isinstance(value, (int, float)):
+        return False
+    return math.isfinite(value) and value > 0
 
 
 def _warmup_callback(cost_weight: float, warmup_steps: float):
@@ -222,8 +307,8 @@ def log_formats() -> list[str]:
 
 
 def train_policy(cfg: TrainConfig, out_dir: str | Path) -> Path:
-    """Train PPO (or PPO-Lagrangian); writes ``policy.zip``, ``config.json``, ``curves.csv``, ``logs/`` and, for
-    PPO-Lagrangian, ``lagrangian.csv`` (:func:`write_lagrangian_history`) in ``out_dir``.
+    """Train PPO, PPO-Lagrangian or SAC (``cfg.algo``); writes ``policy.zip``, ``config.json``, ``curves.csv``,
+    ``logs/`` and, for PPO-Lagrangian, ``lagrangian.csv`` (:func:`write_lagrangian_history`) in ``out_dir``.
 
     The run is written into a staging folder and swapped in as ``out_dir`` only once ``policy.zip`` exists
     (:func:`~stability_nav.io.outputs.staged_output`): a failed or interrupted run leaves ``out_dir`` as it was.
@@ -239,7 +324,8 @@ def train_policy(cfg: TrainConfig, out_dir: str | Path) -> Path:
 
 
 def make_training_env(cfg: TrainConfig):
-    """The run's SB3 vector env: ``n_envs`` sub-envs (``vec_env``), VecNormalize'd with ``normalize``."""
+    """The run's SB3 vector env: ``n_envs`` sub-envs (``vec_env``), VecNormalize'd with ``normalize`` (rewards
+    too for PPO without a warm start)."""
     from stable_baselines3.common.env_util import make_vec_env
     from stable_baselines3.common.vec_env import DummyVecEnv, SubprocVecEnv, VecNormalize
 
@@ -255,7 +341,8 @@ def make_training_env(cfg: TrainConfig):
     if subproc:
         venv = _float32_rewards(venv)
     if cfg.normalize:
-        venv = VecNormalize(venv, norm_obs=True, norm_reward=not cfg.warm_start, gamma=cfg.gamma)
+        norm_reward = cfg.algo == "ppo" and not cfg.warm_start
+        venv = VecNormalize(venv, norm_obs=True, norm_reward=norm_reward, gamma=cfg.gamma)
     return venv
 
 
@@ -298,23 +385,41 @@ def write_lagrangian_history(history: list[dict], path: Path) -> None:
             w.writerow([h["timesteps"], h["lambda"], cost, h["episodes"]])
 
 
-def _train_into(cfg: TrainConfig, out: Path) -> None:
-    from stable_baselines3.common.logger import configure
+def make_model(cfg: TrainConfig, venv):
+    """The run's untrained SB3 model on ``venv``: PPO (PPO-Lagrangian) or SAC, as ``cfg.algo`` says."""
+    common = {"learning_rate": cfg.learning_rate, "gamma": cfg.gamma, "seed": cfg.seed, "device": "cpu", "verbose": 0}
+    if cfg.algo == "sac":
+        from stable_baselines3 import SAC
 
-    venv = make_training_env(cfg)
-    model = _algorithm(cfg)(
+        return SAC(
+            "MlpPolicy",
+            venv,
+            buffer_size=cfg.sac_buffer_size,
+            learning_starts=0 if cfg.warm_start else cfg.sac_learning_starts,  # the demonstrations stand in
+            batch_size=cfg.sac_batch_size,
+            tau=cfg.sac_tau,
+            train_freq=cfg.sac_train_freq,
+            gradient_steps=cfg.sac_gradient_steps,
+            ent_coef=cfg.sac_ent_coef,
+            policy_kwargs={"net_arch": list(cfg.sac_net_arch)},
+            **common,
+        )
+    return _algorithm(cfg)(
         "MlpPolicy",
         venv,
         n_steps=cfg.n_steps,
         batch_size=cfg.batch_size,
         n_epochs=cfg.n_epochs,
-        learning_rate=cfg.learning_rate,
-        gamma=cfg.gamma,
         ent_coef=cfg.ent_coef,
-        seed=cfg.seed,
-        device="cpu",
-        verbose=0,
+        **common,
     )
+
+
+def _train_into(cfg: TrainConfig, out: Path) -> None:
+    from stable_baselines3.common.logger import configure
+
+    venv = make_training_env(cfg)
+    model = make_model(cfg, venv)
     model.set_logger(configure(str(out / "logs"), log_formats()))
     (out / CONFIG_FILE).write_text(json.dumps({**asdict(cfg), "log_formats": log_formats()}, indent=2))
     t0 = time.perf_counter()
@@ -349,7 +454,7 @@ def _train_into(cfg: TrainConfig, out: Path) -> None:
 def _warm_start(cfg: TrainConfig, model, venv) -> dict:
     """Clone GoalSeeker into ``model`` from demonstrations on the training maps (TrainConfig.warm_start)."""
     from stability_nav.rl.controllers import GoalSeeker
-    from stability_nav.rl.warm_start import collect_demonstrations, warm_start
+    from stability_nav.rl.warm_start import collect_demonstrations, warm_start, warm_start_sac
 
     env = RoughTerrainNavEnv(**cfg.env_config())
     rng = np.random.default_rng(np.random.SeedSequence([cfg.seed, 0x5EED]))
@@ -358,7 +463,7 @@ def _warm_start(cfg: TrainConfig, model, venv) -> dict:
     finally:
         env.close()
     norm = venv if cfg.normalize else None  # the VecNormalize wrapper
-    fit = warm_start(
+    fit = (warm_start_sac if cfg.algo == "sac" else warm_start)(
         model, demos, cfg.cost_weight, cfg.gamma, vec_normalize=norm, log_std=cfg.warm_start_log_std, seed=cfg.seed
     )
     return {
@@ -369,6 +474,7 @@ def _warm_start(cfg: TrainConfig, model, venv) -> dict:
 
 
 __all__ = [
+    "ALGOS",
     "CONFIG_FILE",
     "CURVES_FILE",
     "LAGRANGIAN_FILE",
@@ -376,7 +482,9 @@ __all__ = [
     "VEC_ENVS",
     "TrainConfig",
     "log_formats",
+    "make_model",
     "make_training_env",
+    "sac_ent_coef_ok",
     "train_policy",
     "write_lagrangian_history",
 ]

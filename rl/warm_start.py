@@ -1,4 +1,4 @@
-"""Warm-starting PPO from demonstrations of a scripted go-to-goal controller (behaviour cloning).
+"""Warm-starting PPO or SAC from demonstrations of a scripted go-to-goal controller (behaviour cloning).
 
 PPO from a random initialisation needs of the order of 10^5 env steps before it reliably reaches goals on
 RoughTerrainNav-v0 (experiments/rl/results.md, "Reading these numbers"), which is hours per run on one CPU
@@ -8,6 +8,7 @@ the goal, cloned from :class:`GoalSeeker`. PPO then only has to learn how the co
 
 >>> demos = collect_demonstrations(env, GoalSeeker(), episodes=24, rng=np.random.default_rng(0))
 >>> warm_start(model, demos, cost_weight=0.2, gamma=0.99, vec_normalize=venv)   # actor + critic + obs stats
+>>> warm_start_sac(sac, demos, cost_weight=0.2, gamma=0.99, vec_normalize=venv)  # ... + the replay buffer
 
 The demonstrations follow DART (Laskey et al., 2017): the executed action is the teacher's plus Gaussian noise,
 the recorded label is the teacher's clean action, so the clone also sees, and learns to recover from, states off
@@ -37,6 +38,10 @@ class Demonstrations:
         cost: (N,) ``info["cost"]``, the predicted instability (0 before the first full window).
         episode_end: (N,) bool, True on the last step of an episode.
         terminal: (N,) bool, True where that last step terminated (goal, rollover, left the arena): no bootstrap.
+        executed: (N, 2) float32 the actions executed (the teacher's plus the DART noise, clipped to [-1, 1]), or
+            None; what an off-policy learner's replay buffer needs.
+        next_obs: (N, D) float32 the raw observation after each step (the terminal one at an episode's end), or
+            None.
     """
 
     obs: np.ndarray
@@ -45,6 +50,8 @@ class Demonstrations:
     cost: np.ndarray
     episode_end: np.ndarray
     terminal: np.ndarray
+    executed: np.ndarray | None = None
+    next_obs: np.ndarray | None = None
 
     def __len__(self) -> int:
         return int(self.obs.shape[0])
@@ -87,7 +94,8 @@ def collect_demonstrations(
         raise ConfigError(f"episodes must be >= 1, got {episodes!r}.")
     if not (math.isfinite(action_noise) and action_noise >= 0):
         raise ConfigError(f"action_noise must be finite and >= 0, got {action_noise!r}.")
-    rows: dict[str, list] = {k: [] for k in ("obs", "actions", "base_reward", "cost", "episode_end", "terminal")}
+    keys = ("obs", "actions", "base_reward", "cost", "episode_end", "terminal", "executed", "next_obs")
+    rows: dict[str, list] = {k: [] for k in keys}
     for _ in range(int(episodes)):
         obs, _ = env.reset(seed=int(rng.integers(2**31 - 1)))
         done = False
@@ -103,6 +111,8 @@ def collect_demonstrations(
                 ("cost", info["cost"]),
                 ("episode_end", done),
                 ("terminal", bool(term)),
+                ("executed", executed),
+                ("next_obs", next_obs),
             ):
                 rows[k].append(v)
             obs = next_obs
@@ -113,6 +123,8 @@ def collect_demonstrations(
         cost=np.asarray(rows["cost"], np.float64),
         episode_end=np.asarray(rows["episode_end"], bool),
         terminal=np.asarray(rows["terminal"], bool),
+        executed=np.asarray(rows["executed"], np.float32),
+        next_obs=np.asarray(rows["next_obs"], np.float32),
     )
 
 
@@ -147,12 +159,7 @@ def warm_start(
     """
     import torch
 
-    x = demos.obs.astype(np.float64)
-    if vec_normalize is not None:
-        rms = vec_normalize.obs_rms
-        # a floor on the variance: a feature constant in the demonstrations must not blow up later ones
-        rms.mean, rms.var, rms.count = x.mean(axis=0), np.maximum(x.var(axis=0), 1e-4), float(len(x))
-        x = vec_normalize.normalize_obs(demos.obs)
+    x = _set_obs_stats(vec_normalize, demos)
     policy = model.policy
     dev = policy.device
     obs_t = torch.as_tensor(x, dtype=torch.float32, device=dev)
@@ -189,4 +196,116 @@ def warm_start(
     return fit
 
 
-__all__ = ["Demonstrations", "GoalSeeker", "collect_demonstrations", "warm_start"]
+def _set_obs_stats(vec_normalize, demos: Demonstrations) -> np.ndarray:
+    """Set ``vec_normalize``'s observation statistics to the demonstrations' (variance floored at 1e-4) and return
+    the demonstrations' observations as the policy will see them (float64 raw ones without ``vec_normalize``)."""
+    x = demos.obs.astype(np.float64)
+    if vec_normalize is None:
+        return x
+    rms = vec_normalize.obs_rms
+    # a floor on the variance: a feature constant in the demonstrations must not blow up later ones
+    rms.mean, rms.var, rms.count = x.mean(axis=0), np.maximum(x.var(axis=0), 1e-4), float(len(x))
+    return vec_normalize.normalize_obs(demos.obs)
+
+
+def fill_replay_buffer(buffer, demos: Demonstrations, cost_weight: float) -> int:
+    """Add the demonstrations' transitions (raw observations, executed actions, reward at ``cost_weight``) to an
+    SB3 ``ReplayBuffer`` of ``buffer.n_envs`` sub-envs, ``n_envs`` rows per ``add``; a time-limit end is stored
+    as a truncation (``TimeLimit.truncated``: bootstrapped), a terminal one as done.
+
+    Returns:
+        The number of transitions added (the demonstrations' rows, less the remainder of a division by ``n_envs``).
+    """
+    if demos.executed is None or demos.next_obs is None:
+        raise ConfigError("The demonstrations lack executed actions and next observations; collect them again.")
+    n_envs = int(buffer.n_envs)
+    n = len(demos) // n_envs * n_envs
+    reward = (demos.base_reward - float(cost_weight) * demos.cost).astype(np.float32)
+    truncated = demos.episode_end & ~demos.terminal
+    for a in range(0, n, n_envs):
+        b = a + n_envs
+        infos = [{"TimeLimit.truncated": bool(t)} for t in truncated[a:b]]
+        buffer.add(demos.obs[a:b], demos.next_obs[a:b], demos.executed[a:b], reward[a:b], demos.episode_end[a:b], infos)
+    return n
+
+
+def warm_start_sac(
+    model,
+    demos: Demonstrations,
+    cost_weight: float,
+    gamma: float,
+    vec_normalize=None,
+    epochs: int = 40,
+    batch_size: int = 256,
+    learning_rate: float = 1e-3,
+    log_std: float = -1.0,
+    weight_decay: float = 1e-4,
+    seed: int = 0,
+) -> dict[str, float]:
+    """Clone the teacher into an SB3 SAC ``model`` in place: actor, both Q critics, obs statistics, replay buffer.
+
+    The counterpart of :func:`warm_start` for an off-policy learner. The actor's squashed mean ``tanh(mu(s))`` (the
+    deterministic action) is fitted to the teacher's clean actions and its log-std output to ``log_std`` (before
+    the squashing); both critics ``Q(s, a)`` are fitted, at the *executed* noisy actions, to the demonstrations'
+    discounted returns at ``cost_weight`` (Monte-Carlo, as the PPO critic), and the target critics are set to
+    them; mean-squared errors, AdamW with ``weight_decay``, minibatches of ``batch_size`` for ``epochs`` passes.
+    ``vec_normalize`` is treated as in :func:`warm_start`. Then the demonstration transitions are added to the
+    replay buffer (:func:`fill_replay_buffer`), so SAC's first updates sample the teacher's driving.
+
+    Returns:
+        ``{"actor_mse": ..., "log_std_mse": ..., "critic_mse": ..., "return_std": ..., "buffer_transitions": ...}``
+        after fitting (``critic_mse``: the mean of the two critics').
+    """
+    import torch
+
+    x = _set_obs_stats(vec_normalize, demos)
+    if demos.executed is None:
+        raise ConfigError("The demonstrations lack executed actions; collect them again.")
+    actor, critic = model.actor, model.critic
+    dev = model.device
+    obs_t = torch.as_tensor(x, dtype=torch.float32, device=dev)
+    act_t = torch.as_tensor(demos.actions, dtype=torch.float32, device=dev)
+    exe_t = torch.as_tensor(demos.executed, dtype=torch.float32, device=dev)
+    ret = demos.returns(cost_weight, gamma)
+    ret_t = torch.as_tensor(ret, dtype=torch.float32, device=dev).unsqueeze(1)
+    params = [*actor.parameters(), *critic.parameters()]
+    opt = torch.optim.AdamW(params, lr=learning_rate, weight_decay=weight_decay)
+    gen = torch.Generator().manual_seed(int(seed))
+
+    def losses(idx) -> tuple:
+        mean, log_sd, _ = actor.get_action_dist_params(obs_t[idx])
+        act = torch.nn.functional.mse_loss(torch.tanh(mean), act_t[idx])
+        sd = torch.nn.functional.mse_loss(log_sd, torch.full_like(log_sd, float(log_std)))
+        qs = critic(obs_t[idx], exe_t[idx])
+        q = sum(torch.nn.functional.mse_loss(qi, ret_t[idx]) for qi in qs) / len(qs)
+        return act, sd, q
+
+    model.policy.set_training_mode(True)
+    for _ in range(int(epochs)):
+        for idx in torch.randperm(len(demos), generator=gen).split(int(batch_size)):
+            loss = sum(losses(idx))
+            opt.zero_grad()
+            loss.backward()
+            opt.step()
+    model.policy.set_training_mode(False)
+    model.critic_target.load_state_dict(critic.state_dict())
+    with torch.no_grad():
+        act, sd, q = (v.item() for v in losses(torch.arange(len(demos))))
+    added = fill_replay_buffer(model.replay_buffer, demos, cost_weight)
+    return {
+        "actor_mse": act,
+        "log_std_mse": sd,
+        "critic_mse": q,
+        "return_std": float(ret.std()),
+        "buffer_transitions": added,
+    }
+
+
+__all__ = [
+    "Demonstrations",
+    "GoalSeeker",
+    "collect_demonstrations",
+    "fill_replay_buffer",
+    "warm_start",
+    "warm_start_sac",
+]

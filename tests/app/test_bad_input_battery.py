@@ -224,6 +224,12 @@ CLI_CASES = [
         lambda f: ["rl", "train", "--terrain-obs", "lidar"],
         r"--terrain-obs must be one of oracle, sensed, got 'lidar'",
     ),
+    ("rl-train-algo", lambda f: ["rl", "train", "--algo", "td3"], r"--algo must be one of ppo, sac, got 'td3'"),
+    (
+        "rl-train-sac-limit",
+        lambda f: ["rl", "train", "--algo", "sac", "--cost-limit", "5"],
+        r"--cost-limit trains PPO-Lagrangian, which has no SAC counterpart",
+    ),
     ("rl-evaluate-not-json", lambda f: ["rl", "evaluate", str(f.run_not_json)], r"config.json' is not JSON"),
     ("rl-evaluate-no-key", lambda f: ["rl", "evaluate", str(f.run_no_size)], r"lacks \['map_size_m'\]"),
     ("rl-evaluate-layout", lambda f: ["rl", "evaluate", str(f.run_layout)], r"observations of 150 values .* gives 54"),

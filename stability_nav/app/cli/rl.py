@@ -1,4 +1,5 @@
-"""``stability-nav rl train`` and ``rl evaluate``: PPO on RoughTerrainNav-v0 (:mod:`stability_nav.rl.training`)."""
+"""``stability-nav rl train`` and ``rl evaluate``: PPO or SAC on RoughTerrainNav-v0
+(:mod:`stability_nav.rl.training`)."""
 
 from __future__ import annotations
 
@@ -33,6 +34,13 @@ def parse_seeds(text: str, option: str) -> list[int]:
 @writes_output("dir", results=RUN_FILES, required=("policy.zip",))
 def train(
     out: Annotated[Path, typer.Option(help="Run folder to write (policy.zip, config.json, curves.csv, logs/).")],
+    algo: Annotated[
+        str,
+        typer.Option(
+            help="Learner: 'ppo' (SB3 PPO; PPO-Lagrangian with --cost-limit) or 'sac' (SB3 SAC, off-policy, with "
+            "TrainConfig's sac_* defaults: 100 000-transition buffer, 1000 random steps, batch 256, 256x256)."
+        ),
+    ] = "ppo",
     cost_weight: Annotated[float, typer.Option(help="Weight of the predicted instability in the reward.")] = 0.0,
     cost_limit: Annotated[
         Optional[float],  # noqa: UP045 (typer reads the annotation)
@@ -57,7 +65,10 @@ def train(
     ] = 10.0,
     warm_start: Annotated[
         bool,
-        typer.Option(help="Clone the scripted go-to-goal controller into the policy before PPO (experiments/rl)."),
+        typer.Option(
+            help="Clone the scripted go-to-goal controller into the policy before PPO (experiments/rl); with SAC "
+            "also fit both critics and pre-fill the replay buffer with the demonstrations."
+        ),
     ] = False,
     demo_episodes: Annotated[int, typer.Option(min=1, help="Demonstration episodes of --warm-start.")] = 24,
     gamma: Annotated[float, typer.Option(min=0.0, max=1.0, help="Discount factor (experiments/rl uses 0.995).")] = 0.99,
@@ -74,10 +85,18 @@ def train(
     ] = "oracle",
     overwrite: Annotated[bool, typer.Option(help="Replace the results of an earlier run in --out.")] = False,
 ) -> None:
-    """Train a PPO (or, with --cost-limit, PPO-Lagrangian) policy on RoughTerrainNav-v0 (progress on stdout; CSV
-    and, if installed, TensorBoard logs)."""
+    """Train a PPO (with --cost-limit, PPO-Lagrangian; with --algo sac, SAC) policy on RoughTerrainNav-v0 (progress
+    on stdout; CSV and, if installed, TensorBoard logs)."""
     from stability_nav.envs.sensed_obs import TERRAIN_OBS
-    from stability_nav.rl.training import TrainConfig, train_policy
+    from stability_nav.rl.training import ALGOS, TrainConfig, train_policy
+
+    if algo not in ALGOS:
+        raise ConfigError(f"--algo must be one of {', '.join(ALGOS)}, got {algo!r}.")
+    if algo == "sac" and cost_limit is not None:
+        raise ConfigError(
+            "--cost-limit trains PPO-Lagrangian, which has no SAC counterpart; pass --cost-weight with "
+            "--algo sac, or --algo ppo with --cost-limit."
+        )
 
     if not math.isfinite(cost_weight) or cost_weight < 0:
         raise ConfigError(f"--cost-weight must be finite and >= 0, got {cost_weight!r}.")
@@ -95,6 +114,7 @@ def train(
             raise ConfigError(f"--lambda-lr must be finite and > 0, got {lambda_lr!r}.")
         lagrangian = LagrangianConfig(cost_limit=cost_limit, lambda_lr=lambda_lr)
     cfg = TrainConfig(
+        algo=algo,
         cost_weight=cost_weight,
         lagrangian=lagrangian,
         n_envs=n_envs,
@@ -140,6 +160,6 @@ def evaluate(
     print(json.dumps(res["summary"], indent=2))
 
 
-app = new_group("Reinforcement learning on RoughTerrainNav-v0 (SB3 PPO).")
+app = new_group("Reinforcement learning on RoughTerrainNav-v0 (SB3 PPO, PPO-Lagrangian, SAC).")
 add_command(app, "train", train)
 add_command(app, "evaluate", evaluate)
