@@ -48,6 +48,15 @@ class NavPolicy:
         """The policy of ``policy_zip`` loaded by the SB3 class of ``config["algo"]`` (none: PPO)."""
         return cls(sb3_class(config.get("algo", "ppo")).load(policy_zip, device="cpu"), config)
 
+    def normalize(self, obs: np.ndarray) -> np.ndarray:
+        if self._norm is None:
+            return obs
+        mean, std, clip = self._norm
+        return np.clip((obs - mean) / std, -clip, clip).astype(np.float32)
+
+    def predict(self, obs: np.ndarray, deterministic: bool = True):
+        return self.model.predict(self.normalize(obs), deterministic=deterministic)
+
 
 def sb3_class(algo: str):
     """SB3's class of a run's ``algo`` (:data:`~stability_nav.rl.training.ALGOS`): PPO (also for PPO-Lagrangian
@@ -58,15 +67,6 @@ def sb3_class(algo: str):
     if algo not in classes:
         raise ConfigError(f"algo must be one of {ALGOS}, got {algo!r}; train the run again.")
     return classes[algo]
-
-    def normalize(self, obs: np.ndarray) -> np.ndarray:
-        if self._norm is None:
-            return obs
-        mean, std, clip = self._norm
-        return np.clip((obs - mean) / std, -clip, clip).astype(np.float32)
-
-    def predict(self, obs: np.ndarray, deterministic: bool = True):
-        return self.model.predict(self.normalize(obs), deterministic=deterministic)
 
 
 #: Keys every run configuration needs, with their JSON types (``config.json`` of a run, the shipped policy's JSON).

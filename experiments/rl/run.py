@@ -80,15 +80,19 @@ class Arm:
         cost_weight: The env's cost weight (reward minus weight x predicted instability), for SB3's PPO.
         cost_warmup: Fraction of the timesteps over which the weight rises from 0.
         cost_limit: A limit on the mean episode cost instead (PPO-Lagrangian; the weight is then 0).
+        algo: The learner (``TrainConfig.algo``): ``"ppo"`` or ``"sac"`` (SB3 SAC, cost weight only; :data:`SAC`).
     """
 
     prefix: str
     cost_weight: float = 0.0
     cost_warmup: float = 0.0
     cost_limit: float | None = None
+    algo: str = "ppo"
 
     @property
     def label(self) -> str:
+        if self.algo == "sac":
+            return f"SAC, cost_weight {self.cost_weight:g}"
         if self.cost_limit is not None:
             return f"cost_limit {self.cost_limit:g} (PPO-Lagrangian)"
         return f"cost_weight {self.cost_weight:g}" + (f" (warm-up {self.cost_warmup:g})" if self.cost_warmup else "")
@@ -114,6 +118,7 @@ ARMS = {
     "4.2": Arm("w4.2", cost_weight=4.2),
     "limit15.0": Arm("limit15.0", cost_limit=15.0),
     "limit10.0": Arm("limit10.0", cost_limit=10.0),
+    "sac3.0": Arm("sac_w3.0", cost_weight=3.0, algo="sac"),
 }
 #: The arms one plain command trains (15 runs, about 70 min on 2 cores with ``--terrain-obs oracle``; with the
 #: sensed default an estimated 80 min, its env steps running at about 0.8 of the rate); results cover every arm
@@ -133,6 +138,19 @@ DEMO_EPISODES = 64
 #: The multiplier's Adam step: OmniSafe's 0.035 is sized for hundreds of updates; 20 000 steps are 39 rollouts
 #: of 512, and 0.1 lets lambda move by up to about 4 in them.
 LAMBDA_LR = 0.1
+#: SAC arms (``--arms sac3.0``; not among :data:`DEFAULT_ARMS`): TrainConfig's ``sac_*`` settings. The same
+#: warm start as PPO's (the actor cloned, both critics fitted to the demonstrations' returns, the demonstrations
+#: in the replay buffer, updates from the first step); the entropy coefficient learnt from 0.1 rather than SB3's
+#: 1.0, which against rewards of about 0.1 per step would first drive the clone towards uniform actions.
+SAC = {
+    "sac_buffer_size": 100_000,
+    "sac_batch_size": 256,
+    "sac_tau": 0.005,
+    "sac_train_freq": 1,
+    "sac_gradient_steps": 1,
+    "sac_ent_coef": "auto_0.1",
+    "sac_net_arch": (256, 256),
+}
 #: Leaving the arena or rolling over must never be cheaper than driving on: 50 is more than the cost an episode
 #: collects at weight 1 when it drives to the goal (about 80 steps x 0.2 at full speed).
 ENV_KWARGS = {"out_of_arena_penalty": 50.0, "rollover_penalty": 50.0}
@@ -271,7 +289,9 @@ def train_config(arm: str, seed: int, setup: Setup):
         from stability_nav.rl.lagrangian import LagrangianConfig
 
         lagrangian = LagrangianConfig(cost_limit=a.cost_limit, lambda_lr=LAMBDA_LR)
+    sac = SAC if a.algo == "sac" else {}
     return TrainConfig(
+        algo=a.algo,
         cost_weight=a.cost_weight,
         cost_warmup=a.cost_warmup,
         lagrangian=lagrangian,
@@ -288,6 +308,7 @@ def train_config(arm: str, seed: int, setup: Setup):
         warm_start=True,
         demo_episodes=DEMO_EPISODES,
         env_kwargs={**ENV_KWARGS, "terrain_obs": setup.terrain_obs},
+        **sac,
     )
 
 
@@ -341,6 +362,8 @@ def train_and_evaluate(arm: str, seed: int, estimator: str, setup: Setup | None 
     }
     if "lagrangian_multiplier" in meta:
         res["lagrangian_multiplier"] = meta["lagrangian_multiplier"]
+    if ARMS[arm].algo != "ppo":
+        res["algo"] = ARMS[arm].algo
     (out / "eval.json").write_text(json.dumps(res, indent=2))
     return res
 
@@ -438,6 +461,8 @@ def _arm_entry(arm: str, evals: list[dict], setup: Setup) -> dict:
     if a.cost_limit is not None:
         entry["cost_limit"] = a.cost_limit
         entry["lagrangian_multiplier"] = [e.get("lagrangian_multiplier") for e in evals]
+    if a.algo != "ppo":
+        entry["algo"] = a.algo
     return entry
 
 
@@ -542,6 +567,7 @@ COLOURS = {
     "4.2": "tab:purple",
     "limit15.0": "tab:green",
     "limit10.0": "tab:olive",
+    "sac3.0": "tab:brown",
 }
 
 
@@ -666,7 +692,22 @@ REPORT_ROWS = (
 )
 
 
-def _setup_text(setup: Setup) -> str:
+def _sac_text(setup: Setup) -> str:
+    """What the SAC arms were trained with (the page's setup text, when one is in the table)."""
+    return (
+        f" SAC arms: SB3 SAC (MlpPolicy {'x'.join(map(str, SAC['sac_net_arch']))} actor and two such critics, "
+        f"replay buffer {SAC['sac_buffer_size']}, batch {SAC['sac_batch_size']}, tau {SAC['sac_tau']:g}, "
+        f"{SAC['sac_gradient_steps']} gradient step per env step, lr {LEARNING_RATE:g}, gamma {GAMMA:g}, entropy "
+        f"coefficient learnt from {SAC['sac_ent_coef'].removeprefix('auto_')} towards the target entropy -2, "
+        "VecNormalize on observations only) on the arm's weighted reward, warm-started from the same "
+        f"{DEMO_EPISODES} GoalSeeker demonstration episodes (the actor's squashed mean cloned, both critics fitted to "
+        "the returns of the executed noisy actions, the demonstrations pre-filling the replay buffer; updates from the "
+        f"first step), then **{setup.timesteps} SAC env steps per run**."
+    )
+
+
+def _setup_text(setup: Setup, arms: tuple[str, ...] = ()) -> str:
+    sac = _sac_text(setup) if any(ARMS[a].algo == "sac" for a in arms) else ""
     return (
         "SB3 PPO (MlpPolicy 64x64, n_steps 512, batch 64, 10 epochs, lr "
         f"{LEARNING_RATE:g}, gamma {GAMMA:g}, VecNormalize on observations), warm-started by behaviour cloning of "
@@ -686,7 +727,7 @@ def _setup_text(setup: Setup) -> str:
         "leaves it out of the reward. The reference columns are scripted controllers (no learning), evaluated on the "
         "same maps; the constant-speed front joins the GoalSeeker references no other beats in both camera time to "
         "goal and measured C3, and a point's fraction below it is (front C3 - its C3) / front C3 at its own time "
-        "(`stability_nav.rl.front`). Values: mean ± std over seeds (n = seeds with a finite value)."
+        f"(`stability_nav.rl.front`). Values: mean ± std over seeds (n = seeds with a finite value).{sac}"
     )
 
 
@@ -731,13 +772,18 @@ def report(results: dict, timesteps: int, command: str | None = None, setup: Set
     refs = json.loads(ref_file.read_text()) if ref_file.is_file() else {}
     if not arms and not refs:
         return
-    what = f"PPO on RoughTerrainNav-v0: {' vs '.join(ARMS[a].label for a in arms)}" if arms else "Scripted references"
+    learner = "PPO and SAC" if any(ARMS[a].algo == "sac" for a in arms) else "PPO"
+    what = (
+        f"{learner} on RoughTerrainNav-v0: {' vs '.join(ARMS[a].label for a in arms)}"
+        if arms
+        else "Scripted references"
+    )
     lines = [
         f"# {what} — world: {world_text()}; observation: {setup.terrain_obs}; "
         f"estimator: the shipped default (`estimator/weights/default.pt`, sha256 {estimator_sha256()[:12]}); "
         f"command: `{command or 'python experiments/rl/run.py'}`",
         "",
-        _setup_text(setup),
+        _setup_text(setup, tuple(arms)),
         "",
         *_table(results, refs),
     ]
@@ -776,10 +822,12 @@ def ship(run_name: str, root: Path | None = None) -> Path:
     )
     terrain = cfg.get("env_kwargs", {}).get("terrain_obs", UNRECORDED_TERRAIN_OBS)
     source = _shown_path(src / "policy.zip")
+    algo = cfg.get("algo", "ppo")
+    learner = "PPO (MlpPolicy 64x64)" if algo == "ppo" else "SAC (MlpPolicy)"
     meta = {
         "description": (
-            f"SB3 PPO (MlpPolicy 64x64) on stability_nav/RoughTerrainNav-v0 with {how}, warm-started from the "
-            f"behaviour-cloned GoalSeeker, {cfg['timesteps']} PPO steps, observation {terrain}; copied from "
+            f"SB3 {learner} on stability_nav/RoughTerrainNav-v0 with {how}, warm-started from the "
+            f"behaviour-cloned GoalSeeker, {cfg['timesteps']} {algo.upper()} steps, observation {terrain}; copied from "
             f"{source} (python experiments/rl/run.py --terrain-obs {terrain} --ship {run_name})."
         ),
         "source": source,

@@ -196,3 +196,27 @@ def test_a_small_reference_run_goes_through_the_task_runner_to_the_page(rl, tmp_
     assert res["eval"]["episodes"][0]["end"] == "time_limit" and res["eval"]["summary"]["episode_s"] == 2.0
     page = (setup.folder / "results.md").read_text()
     assert page.startswith("# Scripted references") and "terrain-aware scripted controller" in page
+
+
+def test_the_sac_arm_is_opt_in_and_aggregates_with_its_algo(rl, tmp_path):
+    assert "sac3.0" in rl.ARMS and "sac3.0" not in rl.DEFAULT_ARMS
+    assert rl.parse_args(["--arms", "sac3.0"]).arm_list == ["sac3.0"]
+    cfg = rl.train_config("sac3.0", 2, rl.Setup())
+    assert cfg.algo == "sac" and cfg.cost_weight == 3.0 and cfg.warm_start and cfg.lagrangian is None
+    assert cfg.sac_ent_coef == rl.SAC["sac_ent_coef"] and cfg.gamma == rl.GAMMA and cfg.seed == 2
+    assert rl.train_config("3.0", 2, rl.Setup()).algo == "ppo"
+    run = rl.run_dir("sac3.0", 0)
+    assert run.name == "sac_w3.0_s0"
+    run.mkdir(parents=True)
+    extra = {"seed": 0, "train_wall_s": 1.0, "peak_rss_mb": 1.0, "algo": "sac"}
+    (run / "eval.json").write_text(json.dumps(_eval({"success_rate": 0.5}, {"measured_c3": 0.1}, **extra)))
+    setup = rl.Setup(terrain_obs="oracle")
+    results = rl.aggregate(rl.TIMESTEPS, setup)
+    entry = results["sac3.0"]
+    assert entry["algo"] == "sac" and entry["cost_weight"] == 3.0 and entry["success_rate"] == [0.5]
+    assert set(entry) - {"algo"} <= set(rl._arm_entry("3.0", [json.loads((run / "eval.json").read_text())], setup))
+    rl.report(results, rl.TIMESTEPS, "python experiments/rl/run.py --arms sac3.0", setup)
+    page = (tmp_path / "results.md").read_text()
+    assert page.startswith("# PPO and SAC on RoughTerrainNav-v0: SAC, cost_weight 3")
+    assert "SAC arms: SB3 SAC (MlpPolicy 256x256" in page and f"{rl.TIMESTEPS} SAC env steps per run" in page
+    assert "SAC arms" not in rl._setup_text(setup, ("3.0",))
