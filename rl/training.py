@@ -65,6 +65,7 @@ class TrainConfig:
         cost_warmup: Fraction of ``timesteps`` over which the weight rises linearly from 0 to ``cost_weight``
             (set at the start of each rollout); 0 = the full weight from the first step. A warm-up lets the
             policy first learn to reach the goal before the cost shapes how.
+            With SAC the replay buffer keeps each reward at the weight it was collected with.
         timesteps: Env steps of training (10 Hz control: 10 steps = 1 s driven).
         seed: Seed of PPO and of the envs.
         map_seeds: Training maps (one drawn per episode); evaluate on other seeds.
