@@ -205,16 +205,20 @@ def test_the_sac_arm_is_opt_in_and_aggregates_with_its_algo(rl, tmp_path):
     assert cfg.algo == "sac" and cfg.cost_weight == 3.0 and cfg.warm_start and cfg.lagrangian is None
     assert cfg.sac_ent_coef == rl.SAC["sac_ent_coef"] and cfg.gamma == rl.GAMMA and cfg.seed == 2
     assert rl.train_config("3.0", 2, rl.Setup()).algo == "ppo"
-    run = rl.run_dir("sac3.0", 0)
-    assert run.name == "sac_w3.0_s0"
-    run.mkdir(parents=True)
-    extra = {"seed": 0, "train_wall_s": 1.0, "peak_rss_mb": 1.0, "algo": "sac"}
-    (run / "eval.json").write_text(json.dumps(_eval({"success_rate": 0.5}, {"measured_c3": 0.1}, **extra)))
+    assert rl.run_dir("sac3.0", 0).name == "sac_w3.0_s0"
+    for arm, algo in (("sac3.0", {"algo": "sac"}), ("3.0", {})):
+        run = rl.run_dir(arm, 0)
+        run.mkdir(parents=True)
+        extra = {"seed": 0, "train_wall_s": 1.0, "peak_rss_mb": 1.0, **algo}
+        made = _eval({"success_rate": 0.5}, {"measured_c3": 0.1}, **extra)
+        made["camera_eval"]["episodes"] = []
+        (run / "eval.json").write_text(json.dumps(made))
     setup = rl.Setup(terrain_obs="oracle")
     results = rl.aggregate(rl.TIMESTEPS, setup)
     entry = results["sac3.0"]
     assert entry["algo"] == "sac" and entry["cost_weight"] == 3.0 and entry["success_rate"] == [0.5]
-    assert set(entry) - {"algo"} <= set(rl._arm_entry("3.0", [json.loads((run / "eval.json").read_text())], setup))
+    assert set(entry) == set(results["3.0"]) | {"algo"}  # the keys of a PPO arm, and the learner
+    results = {"sac3.0": entry}
     rl.report(results, rl.TIMESTEPS, "python experiments/rl/run.py --arms sac3.0", setup)
     page = (tmp_path / "results.md").read_text()
     assert page.startswith("# PPO and SAC on RoughTerrainNav-v0: SAC, cost_weight 3")
