@@ -121,10 +121,12 @@ def test_the_page_names_world_estimator_command_and_keeps_its_reading(rl, tmp_pa
         shutil.copy(here / name, tmp_path / name)
     shutil.copytree(here / "references", tmp_path / "references")
     shutil.copytree(here / "runs", tmp_path / "runs", ignore=shutil.ignore_patterns("*.zip", "logs"))
-    rl.estimator_sha256 = lambda: "6bfdc2e9f78dc73390706f6d75cc7de250e0f162df1b739cd92613ad49a20ee0"
+    sha = (here / "runs" / "w0.0_s0" / "estimator.sha256").read_text().strip()
+    rl.estimator_sha256 = lambda: sha  # the estimator the committed runs were made with
     results = json.loads((here / "results.json").read_text())
     timesteps = json.loads((here / "runs" / "w0.0_s0" / "config.json").read_text())["timesteps"]
-    args = argparse.Namespace(timesteps=timesteps, arms=",".join(rl.DEFAULT_ARMS), workers=2, terrain_obs="oracle")
+    arms = ",".join(results)  # the committed page's arms
+    args = argparse.Namespace(timesteps=timesteps, arms=arms, workers=2, terrain_obs="oracle")
     rl.report(results, timesteps, rl.command_line(args), rl.Setup(timesteps=timesteps, terrain_obs="oracle"))
     page, committed = (tmp_path / "results.md").read_text(), (here / "results.md").read_text()
     assert page.splitlines()[0] == committed.splitlines()[0]
