@@ -64,3 +64,38 @@ def test_bands_count_each_labelled_window_once():
     labelled = sum(sum(np.isfinite(t["c3_compensated"])) for t in res["trials"] if "error" not in t)
     assert sum(r["windows"] for r in res["bands"]) == labelled
     assert all(r["windows"] == 20 for r in res["physics"])
+
+
+def test_wheel_dips_find_the_pit_a_wheel_crosses_and_only_that_window():
+    from stability_nav.envs.heightfield import Heightfield
+    from stability_nav.robot import RobotParams
+
+    study, robot = _study(), RobotParams()
+    x = np.arange(0.0, 10.0, 0.05)
+    heights = np.zeros((len(x), len(x)), np.float32)
+    pit = (np.abs(x[None, :] - 5.0) < 0.2) & (np.abs(x[:, None] - (5.0 + robot.track_m / 2)) < 0.2)
+    heights[pit] = -0.04  # a 4 cm pit under the left wheels' track at x = 5 m
+    hf = Heightfield(heights_m=heights, x0_m=0.0, y0_m=0.0, cell_m=0.05)
+    t = np.arange(0, 8_000_000_000, 20_000_000, dtype=np.int64)  # 8 s at 50 Hz, 1 m/s along y = 5 m
+    pos = np.stack([1.0 + t / 1e9, np.full(len(t), 5.0), np.zeros(len(t))], axis=1)
+    quat = np.tile([0.0, 0.0, 0.0, 1.0], (len(t), 1))  # facing +x
+    starts = np.array([0, 3_500_000_000, 6_000_000_000])  # windows of 1 s: before, over and past the pit
+    dips = study.wheel_dips(hf, robot, t, pos, quat, starts, starts + 1_000_000_000)
+    assert dips[1] < -study.POTHOLE_DEPTH_M and dips[1] > -0.05
+    assert dips[0] == 0.0 and dips[2] == 0.0
+
+
+def test_page_shows_the_pothole_split_and_the_label_table():
+    study = _study()
+    res = _synthetic()
+    for r in res["turning"]:
+        r.update({"pothole_windows": 2, "mean_prediction_clear": 0.01, "mean_prediction_pothole": 0.05})
+    res["potholes"] = [
+        {"dataset": "test_curved", "paths": "curved", "speed_mps": 1.5, "windows": 44, "clear_windows": 41,
+         "clear_label": 0.002, "clear_prediction": 0.003, "pothole_windows": 3, "pothole_label": 0.078,
+         "pothole_prediction": 0.113}
+    ]
+    page = study.write_page(res)
+    assert "| pavement | 1.5 | 2 / 22 | 0.010 | 0.050 |" in page
+    assert "## 4. Potholes and the label" in page
+    assert "| test_curved | curved | 1.5 | 44 | 41 | 0.002 | 0.003 | 3 | 0.078 | 0.113 |" in page
