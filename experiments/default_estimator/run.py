@@ -2,6 +2,7 @@
 steering-compensated C3, and measured on trials it never trained on.
 
     MUJOCO_GL=egl python experiments/default_estimator/run.py [--work runs/default] [--jobs 2] [--install-default]
+        [--loto pavement,grass,dirt,dirt_rocks]
 
 Stages (each reuses what ``--work`` already holds from the very same inputs):
 
@@ -23,7 +24,11 @@ Stages (each reuses what ``--work`` already holds from the very same inputs):
    the test sets: per terrain and path family Spearman, R^2 and MSE against the compensated label; the shift of each
    curved test window's prediction when the window's mean yaw rate is taken out of its gyro z channel (beside the
    label's own difference between turning and straight windows); batch-1 latency and checkpoint size;
-6. ``results.json`` and ``results.md`` in this folder; ``--install-default`` ships the network with its model card.
+6. ``results.json`` and ``results.md`` in this folder; ``--install-default`` ships the network with its model card;
+7. ``--loto CLASSES``: leave-one-terrain-out folds of the same recipe (pretraining on the drives of the other
+   classes only, training on every straight and curved window of the other classes), tested on the held-out
+   class's straight and curved windows and compared with ``experiments/generalisation``'s IMUNet on the same
+   straight trials in raw C3^2 (``--work/loto``; folds already there are reported too).
 
 The turning table of the shipped default is ``experiments/turning/run.py --estimator PATH``.
 """
