@@ -84,7 +84,7 @@ def test_the_shipped_policy_keeps_its_oracle_observation_and_other_layouts_are_r
     from stability_nav.rl.evaluation import load_run, run_env_kwargs
 
     policy, cfg = load_run(_shipped(tmp_path))
-    assert "terrain_obs" not in cfg["env_kwargs"]  # trained before the choice: the env's default, the oracle
+    assert cfg["env_kwargs"].get("terrain_obs", "oracle") == "oracle"  # trained on the map's true terrain ahead
     env = RoughTerrainNavEnv(**{**run_env_kwargs(cfg), "map_size_m": 10.0, "estimator": None})
     obs, _ = env.reset(seed=0)
     space = env.observation_space
