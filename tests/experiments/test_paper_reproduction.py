@@ -28,7 +28,8 @@ def run(monkeypatch):
 
 
 def test_stage_train_on_two_processes_matches_one(tmp_path, run):
-    synthetic_dataset = importlib.import_module("test_protocol_cli").synthetic_dataset
+    from tests.estimator.test_protocol_cli import synthetic_dataset
+
     assert Path(run.__file__).parent == SCRIPT_DIR
     data = synthetic_dataset()
     pcfg = protocol.ProtocolConfig(test_terrain="grass", train=TrainConfig(epochs=1, batch_size=16, num_threads=1))
@@ -51,7 +52,9 @@ def test_stage_train_on_two_processes_matches_one(tmp_path, run):
 def test_stage_train_reuses_a_variant_made_from_the_same_inputs_and_retrains_on_a_change(tmp_path, run):
     """A reproduction stopped part-way resumes: a second run scores the saved networks (same predictions) instead
     of training; another recipe, or --retrain, trains again."""
-    data = importlib.import_module("test_protocol_cli").synthetic_dataset()
+    from tests.estimator.test_protocol_cli import synthetic_dataset
+
+    data = synthetic_dataset()
     pcfg = protocol.ProtocolConfig(test_terrain="grass", train=TrainConfig(epochs=1, batch_size=16, num_threads=1))
     parts = protocol.split(data, pcfg)
     args = argparse.Namespace(jobs=1, threads=None, retrain=False)
