@@ -7,9 +7,10 @@ peak resident memory is that map's alone):
    an unsensed share (cells outside a few sensed corridors are NaN), the input ``costmap build --near2far`` reads;
 2. the near-to-far cost map over it (:func:`stability_nav.planners.run.predicted_costmap`, what
    ``stability-nav costmap build --near2far MODEL --elevation MAP`` runs), every speed level of the model;
-3. the baseline measured in the same process: the roughness statistic of the elevation patches over the whole
-   map (:class:`~stability_nav.estimator.near2far.evaluate.RoughnessPrior`'s statistic, a sliding-window
-   standard deviation of the detrended heights, ``scipy.ndimage``), the classical cost of such a layer.
+3. the baseline measured in the same process: the plainest classical roughness layer over the whole map, the
+   sliding-window standard deviation of the heights in each cell's patch (``scipy.ndimage.uniform_filter``; not
+   detrended, unlike :func:`~stability_nav.estimator.near2far.evaluate.roughness`, whose per-patch plane fit is
+   the baseline of the model's accuracy, not of its speed).
 
 The model is an untrained :class:`~stability_nav.estimator.near2far.model.Near2FarNet` of the default size
 (seeded): the time of a forward pass does not depend on its weights. Reports wall time, cells per second, the
