@@ -162,7 +162,7 @@ def resolve_near2far(near2far, resolution_m: float):
     if near2far is None:
         return None
     if isinstance(near2far, str | os.PathLike):
-        from stability_nav.estimator.near2far.model import load_near2far
+        from stability_nav.estimator.runtime import load_near2far
 
         near2far = load_near2far(near2far)
     if not all(hasattr(near2far, a) for a in ("predict", "patch_cells", "spec")):

@@ -374,6 +374,20 @@ def load_default(num_threads: int | None = None, backend: str = "auto") -> Stabi
     return StabilityEstimator.from_checkpoint(default_weights_path(), num_threads=num_threads, backend=backend)
 
 
+def load_near2far(path: str | os.PathLike):
+    """A near-to-far checkpoint, loaded (:class:`~stability_nav.estimator.near2far.model.Near2FarModel`): the
+    runtime's door to the near-to-far model for the env's sensed observation and the planners' cost maps, as
+    :func:`resolve_estimator` is the stability estimator's.
+
+    Raises:
+        CheckpointNotFoundError: no such file.
+        ModelError: not a near-to-far checkpoint, or weights that do not fit.
+    """
+    from stability_nav.estimator.near2far.model import load_near2far as load
+
+    return load(path)
+
+
 def check_window_spec(spec: WindowSpec, expected: WindowSpec = WINDOW_SPEC, where: str = "the simulated IMU") -> None:
     """Refuse an estimator whose window spec (rate, channels) differs from the windows ``where`` gives.
 

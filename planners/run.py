@@ -128,7 +128,7 @@ def build_costmap(
 
 def near2far_costmap(model_path, elevation_path, speeds=None) -> StabilityCostmap:
     """The near-to-far model's prediction over an elevation map, as a cost map of its speed levels (files)."""
-    from stability_nav.estimator.near2far.model import load_near2far
+    from stability_nav.estimator.runtime import load_near2far
     from stability_nav.grid import Grid
 
     model, grid = load_near2far(model_path), Grid.load(elevation_path)
