@@ -9,7 +9,7 @@ One command reruns everything (resumable: finished runs are skipped)::
 
     python experiments/rl/run.py                  # train + evaluate every (arm, seed) and reference, the report
     python experiments/rl/run.py --overwrite      # also retrain the runs made with another shipped estimator
-    python experiments/rl/run.py --report-only    # rebuild results.json / results.md / learning_curves.png
+    python experiments/rl/run.py --report-only    # rebuild results.json / results.md / front.png / learning_curves.png
     python experiments/rl/run.py --ray auto       # the same runs as tasks on Ray (a cluster or a local instance)
     python experiments/rl/run.py --references-only --eval-maps 1000 --camera-maps 1000 --out /tmp/rl  # a small check
     python experiments/rl/run.py --terrain-obs oracle   # the committed results: policies that see the map's truth
@@ -609,6 +609,71 @@ def learning_curves(path: Path, root: Path | None = None) -> None:
     fig.savefig(path, dpi=110)
 
 
+def _finite(values: list[float | None]) -> np.ndarray:
+    return np.array([np.nan if v is None else v for v in values], float)
+
+
+def front_figure(path: Path, results: dict, refs: dict) -> None:
+    """Every arm and reference on the (camera time to goal, measured C3) plane: each seed's point, the arm's
+    mean with a one-sd bar over seeds on both axes, the scripted references and the constant-speed front between
+    them; nothing without a point."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    arms = [a for a in ARMS if a in results and "camera_time_to_goal_s" in results[a]]
+    points = {n: r for n, r in refs.items() if "camera_time_to_goal_s" in r}
+    if not arms and not points:
+        return
+    fig, ax = plt.subplots(figsize=(7.5, 5))
+    front = constant_speed_front(refs)
+    if front is not None:
+        t = np.linspace(min(front.time_s), max(front.time_s), 200)
+        ax.plot(t, front.at(t), color="0.5", lw=1.2, label="constant-speed front (GoalSeeker)")
+    for name, r in points.items():
+        t, c = _finite(r["camera_time_to_goal_s"])[0], _finite(r["measured_c3"])[0]
+        aware = "speed_fraction" not in r
+        ax.plot(t, c, "D" if aware else "s", color="black" if aware else "0.5", ms=6)
+        ax.annotate(
+            _ref_label(name).replace(" (no learning)", ""),
+            (t, c),
+            fontsize=7,
+            xytext=(4, 3),
+            textcoords="offset points",
+        )
+    for arm in arms:
+        t, c = _finite(results[arm]["camera_time_to_goal_s"]), _finite(results[arm]["measured_c3"])
+        ok = np.isfinite(t) & np.isfinite(c)
+        if not ok.any():
+            continue
+        colour = COLOURS.get(arm, "tab:gray")
+        ax.plot(t[ok], c[ok], "o", color=colour, alpha=0.35, ms=5)
+        ax.errorbar(
+            t[ok].mean(),
+            c[ok].mean(),
+            xerr=t[ok].std(),
+            yerr=c[ok].std(),
+            fmt="o",
+            ms=8,
+            capsize=4,
+            color=colour,
+            label=f"{ARMS[arm].label} (mean ± sd over {int(ok.sum())} seeds)",
+        )
+    ax.set(
+        xlabel="time to goal on the camera maps (s)",
+        ylabel="measured C3 / C3_max (camera, compensated)",
+        title="Policies against the scripted constant-speed front",
+    )
+    ax.set_yscale("log")
+    ax.grid(alpha=0.3, which="both")
+    if ax.get_legend_handles_labels()[0]:
+        ax.legend(fontsize=7)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
 def _camera_episode_pairs(root: Path | None = None) -> list[tuple[float, float]]:
     """(predicted instability, measured C3) of every finished camera episode, runs and references."""
     files = [run_dir(a, s, root) / "eval.json" for a in ARMS for s in SEEDS]
@@ -799,6 +864,8 @@ def report(results: dict, timesteps: int, command: str | None = None, setup: Set
         ep_pairs,
         f"Per camera episode ({len(ep_pairs)} episodes: every policy and reference on maps {list(setup.camera_maps)})",
     )
+    if (root / "front.png").is_file():
+        lines += ["", "![time to goal against measured C3](front.png)"]
     lines += ["", "![learning curves](learning_curves.png)", ""] if (root / "learning_curves.png").is_file() else [""]
     if (reading := kept_reading(root / "results.md")) is not None:
         lines += [reading]
@@ -945,6 +1012,8 @@ def _refresh(setup: Setup, command: str) -> None:
     """results.json, reference.json, the curves and results.md from what has finished."""
     results = aggregate(setup.timesteps, setup)
     learning_curves(setup.folder / "learning_curves.png", setup.folder)
+    ref_file = setup.folder / "reference.json"
+    front_figure(setup.folder / "front.png", results, json.loads(ref_file.read_text()) if ref_file.is_file() else {})
     report(results, setup.timesteps, command, setup)
 
 

@@ -172,6 +172,35 @@ def test_cost_limit_arms_and_references_aggregate_with_their_keys_and_the_front(
     assert rl.train_config("3.0", 1, rl.Setup()).lagrangian is None
 
 
+def test_the_front_figure_draws_arms_with_seed_bars_and_the_references(rl, tmp_path):
+    import matplotlib
+
+    matplotlib.use("Agg")
+    from matplotlib import pyplot as plt
+
+    results = {"3.0": {"camera_time_to_goal_s": [9.0, 10.0, None], "measured_c3": [0.10, 0.06, 0.2]}}
+    refs = {
+        "goal_seeker_full_speed": {"speed_fraction": 1.0, "camera_time_to_goal_s": [8.0], "measured_c3": [0.20]},
+        "goal_seeker_half_speed": {"speed_fraction": 0.5, "camera_time_to_goal_s": [14.0], "measured_c3": [0.05]},
+        "terrain_aware": {"controller": "terrain_aware", "camera_time_to_goal_s": [10.0], "measured_c3": [0.2]},
+    }
+    saved = []
+    real = plt.Figure.savefig
+    with pytest.MonkeyPatch.context() as mp:
+        mp.setattr(plt.Figure, "savefig", lambda fig, path, **kw: (saved.append(fig), real(fig, path, **kw))[1])
+        rl.front_figure(tmp_path / "front.png", results, refs)
+    assert (tmp_path / "front.png").stat().st_size > 0
+    ax = saved[0].axes[0]
+    bar = ax.containers[0]  # the arm's mean over its two seeds with both times, sd bars on both axes
+    assert bar.lines[0].get_xdata()[0] == pytest.approx(9.5) and bar.lines[0].get_ydata()[0] == pytest.approx(0.08)
+    labels = [t.get_text() for t in ax.texts]
+    assert len(labels) == 3 and any("terrain-aware" in t for t in labels)
+    front = ax.lines[0]
+    assert front.get_xdata()[0] == 8.0 and front.get_xdata()[-1] == 14.0
+    rl.front_figure(tmp_path / "none.png", {}, {})
+    assert not (tmp_path / "none.png").exists()
+
+
 def test_the_references_are_five_constant_speeds_and_the_terrain_aware_controller(rl):
     from stability_nav.rl.controllers import GoalSeeker, TerrainAwareSeeker
 
