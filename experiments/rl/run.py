@@ -107,10 +107,10 @@ class Arm:
 #: score is C3 / C3_max, and the shipped grid's C3_max (149.6) is 1.42x the 14-run grid's (105.6) that weight 3 was
 #: chosen on, so 3 x 1.42 keeps the penalty per unit of camera shake.
 #: Why limits 15 and 10: the limit bounds the training episodes of the stochastic policy on the training maps, and
-#: with the shipped estimator the warm-started clones' first 20 such episodes summed 17.7-23.1 (about 20; the weight
-#: arms' curves.csv, mean cost x steps with a full window), the weight-3 and 4.2 runs' last 20 14.3-19.5. Limit 15
-#: asks for what the cost weights reached (a quarter below the start), limit 10 for half the start (about what the
-#: deterministic GoalSeeker's held-out episodes sum to at full speed: 76 steps at a mean 0.149).
+#: with the shipped estimator the warm-started clones' first 20 such episodes summed 16.6-21.1 (about 19; the weight
+#: arms' curves.csv, mean cost x steps), the weight-3 and 4.2 runs' last 20 12.5-17.7. Limit 15 asks for what the
+#: cost weights reached (a fifth below the start), limit 10 for about half the start (about what the deterministic
+#: GoalSeeker's held-out episodes sum to at full speed: 9.1, reference.json's episode_cost).
 ARMS = {
     "0.0": Arm("w0.0"),
     "1.0": Arm("w1.0", cost_weight=1.0),
