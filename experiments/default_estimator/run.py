@@ -220,16 +220,17 @@ def stage_train(args: argparse.Namespace, train: Dataset, test: Dataset, pretrai
         "pretrained": file_sha256(pretrained),
         "software": software_versions(("torch", "numpy")),
     }
+    parts = protocol.split_given_test(train, test, cfg)
+    curved = int(np.sum([_is_curved(r) for r in parts.train.run_id]))
     if (rec := read_record(record_path(path), key, [path])) is not None:
         log(f"train: reusing {path} ({rec['summary']['seconds']:.0f} s to train)")
-        return path, rec["summary"]
-    parts = protocol.split_given_test(train, test, cfg)
+        return path, rec["summary"] | {"curved_windows": curved}
     log(f"train: {len(parts.train)} / validation {len(parts.val)} windows")
     res = protocol.train_estimator(parts, cfg, pretrained, progress=True)
     info = {
         "train_terrains": sorted(set(parts.train.terrain)),
         "windows": len(parts.train),
-        "curved_windows": int(np.sum([_is_curved(r) for r in parts.train.run_id])),
+        "curved_windows": curved,
         "balance": parts.balance_summary,
         "c3": dict(train.metadata.get("c3") or {"method": "paper"}),
         "recipe": {
@@ -314,8 +315,14 @@ def _loto_folds(text: str) -> list[str]:
 
 
 def _is_curved(run_id: str) -> bool:
-    """Whether a trial id (``<terrain>_<speed>[_<path>]_r<run>``) names a curved path."""
-    return len(str(run_id).split("_")) > 3
+    """Whether a trial id (``<terrain>_<speed>[_<path>]_r<run>``; terrain and path names may hold ``_``) names a
+    curved path: a straight trial's id has its speed just before the run number."""
+    parts = str(run_id).split("_")
+    try:
+        float(parts[-2])
+    except (IndexError, ValueError):
+        return True
+    return False
 
 
 def _yaw_removed(X: np.ndarray) -> np.ndarray:
