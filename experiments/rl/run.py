@@ -194,6 +194,7 @@ class Setup:
         camera_maps: Held-out maps of the camera C3 evaluation.
         episode_s: Episode time limit (s), in training and evaluation.
         terrain_obs: The env's ``terrain_obs`` of every arm and reference (:data:`TERRAIN_OBS_WORDS`).
+        seeds: The training seeds of every arm.
     """
 
     root: Path | None = None
@@ -202,6 +203,7 @@ class Setup:
     camera_maps: tuple[int, ...] = CAMERA_MAPS
     episode_s: float = EPISODE_S
     terrain_obs: str = TERRAIN_OBS_DEFAULT
+    seeds: tuple[int, ...] = SEEDS
 
     @property
     def folder(self) -> Path:
@@ -484,7 +486,7 @@ def aggregate(timesteps: int = TIMESTEPS, setup: Setup | None = None) -> dict:
     root = setup.folder
     out = {}
     for arm in ARMS:
-        found = (_result_with(run_dir(arm, s, root) / "eval.json", setup.terrain_obs) for s in SEEDS)
+        found = (_result_with(run_dir(arm, s, root) / "eval.json", setup.terrain_obs) for s in setup.seeds)
         if evals := [e for e in found if e is not None]:
             out[arm] = _arm_entry(arm, evals, setup)
     found = {n: _result_with(reference_path(n, root), setup.terrain_obs) for n in REFERENCES}
@@ -507,7 +509,7 @@ def _result_with(path: Path, terrain_obs: str) -> dict | None:
 
 def has_results(setup: Setup) -> bool:
     """Whether ``setup.folder`` holds a run or reference made with ``setup.terrain_obs``."""
-    paths = [run_dir(a, s, setup.folder) / "eval.json" for a in ARMS for s in SEEDS]
+    paths = [run_dir(a, s, setup.folder) / "eval.json" for a in ARMS for s in setup.seeds]
     paths += [reference_path(n, setup.folder) for n in REFERENCES]
     return any(_result_with(p, setup.terrain_obs) is not None for p in paths)
 
@@ -571,7 +573,7 @@ COLOURS = {
 }
 
 
-def learning_curves(path: Path, root: Path | None = None) -> None:
+def learning_curves(path: Path, root: Path | None = None, seeds: tuple[int, ...] = SEEDS) -> None:
     """Training curves of the finished runs (moving means); a fourth panel with lambda when a cost-limit run has
     finished; nothing without a finished run."""
     import matplotlib
@@ -579,7 +581,7 @@ def learning_curves(path: Path, root: Path | None = None) -> None:
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    finished = [(a, s) for a in ARMS for s in SEEDS if (run_dir(a, s, root) / "eval.json").is_file()]
+    finished = [(a, s) for a in ARMS for s in seeds if (run_dir(a, s, root) / "eval.json").is_file()]
     if not finished:
         return
     lag = [(a, s) for a, s in finished if (run_dir(a, s, root) / "lagrangian.csv").is_file()]
@@ -590,7 +592,7 @@ def learning_curves(path: Path, root: Path | None = None) -> None:
             continue
         k = max(1, min(20, data.size // 5))
         smooth = lambda x, k=k: np.convolve(x, np.ones(k) / k, mode="valid")  # noqa: E731
-        label = ARMS[arm].label if seed == SEEDS[0] else None
+        label = ARMS[arm].label if seed == seeds[0] else None
         for ax, col in zip(axes, ("episode_return", "mean_cost", "success"), strict=False):
             ax.plot(data["timesteps"][k - 1 :], smooth(data[col]), color=COLOURS[arm], alpha=0.7, label=label)
     for arm, seed in lag:
@@ -674,9 +676,9 @@ def front_figure(path: Path, results: dict, refs: dict) -> None:
     plt.close(fig)
 
 
-def _camera_episode_pairs(root: Path | None = None) -> list[tuple[float, float]]:
+def _camera_episode_pairs(root: Path | None = None, seeds: tuple[int, ...] = SEEDS) -> list[tuple[float, float]]:
     """(predicted instability, measured C3) of every finished camera episode, runs and references."""
-    files = [run_dir(a, s, root) / "eval.json" for a in ARMS for s in SEEDS]
+    files = [run_dir(a, s, root) / "eval.json" for a in ARMS for s in seeds]
     files += [reference_path(n, root) for n in REFERENCES]
     pairs = []
     for f in files:
@@ -778,7 +780,7 @@ def _setup_text(setup: Setup, arms: tuple[str, ...] = ()) -> str:
         f"{LEARNING_RATE:g}, gamma {GAMMA:g}, VecNormalize on observations), warm-started by behaviour cloning of "
         f"the scripted GoalSeeker ({DEMO_EPISODES} noisy demonstration episodes per run on the training maps; actor, "
         f"critic at the arm's weight and observation statistics), then **{setup.timesteps} PPO env steps per run** "
-        f"({setup.timesteps / 10:.0f} s of simulated driving), seeds {list(SEEDS)}; training maps: generated "
+        f"({setup.timesteps / 10:.0f} s of simulated driving), seeds {list(setup.seeds)}; training maps: generated "
         f"{MAP_SIZE_M:g} m x {MAP_SIZE_M:g} m arenas with seeds {TRAIN_MAPS[0]}..{TRAIN_MAPS[-1]} (one per "
         f"episode), {setup.episode_s:g} s episodes; the observation's terrain part (arms and references): "
         f"{TERRAIN_OBS_WORDS[setup.terrain_obs]}. Cost-limit arms: PPO-Lagrangian on the same PPO (a cost critic, "
@@ -859,7 +861,7 @@ def report(results: dict, timesteps: int, command: str | None = None, setup: Set
         if p is not None and c is not None
     ]
     lines += _correlation(pairs, f"Across the {len(pairs)} policies' camera episodes (every arm and seed), per policy")
-    ep_pairs = _camera_episode_pairs(root)
+    ep_pairs = _camera_episode_pairs(root, setup.seeds)
     lines += _correlation(
         ep_pairs,
         f"Per camera episode ({len(ep_pairs)} episodes: every policy and reference on maps {list(setup.camera_maps)})",
@@ -920,6 +922,7 @@ def pending(
     root: Path | None = None,
     references: bool = True,
     terrain_obs: str = TERRAIN_OBS_DEFAULT,
+    seeds: tuple[int, ...] = SEEDS,
 ) -> tuple[list[tuple[str, int]], list[str], str]:
     """(arm, seed) runs and references still to make with the shipped estimator and ``terrain_obs``, and the
     estimator's sha256.
@@ -930,7 +933,7 @@ def pending(
     root = _root(root)
     sha = estimator_sha256()
     state = {
-        run_dir(a, s, root): made_with(run_dir(a, s, root) / "eval.json", sha, terrain_obs) for s in SEEDS for a in arms
+        run_dir(a, s, root): made_with(run_dir(a, s, root) / "eval.json", sha, terrain_obs) for s in seeds for a in arms
     }
     names = list(REFERENCES) if references else []
     state.update({(p := reference_path(n, root)): made_with(p, sha, terrain_obs) for n in names})
@@ -944,7 +947,7 @@ def pending(
         )
     for p in stale:
         shutil.rmtree(p) if p.is_dir() else p.unlink()
-    jobs = [(a, s) for s in SEEDS for a in arms if not state[run_dir(a, s, root)]]
+    jobs = [(a, s) for s in seeds for a in arms if not state[run_dir(a, s, root)]]
     refs = [n for n in names if not state[reference_path(n, root)]]
     return jobs, refs, sha
 
@@ -954,7 +957,7 @@ def command_line(a: argparse.Namespace) -> str:
     shown = f" --timesteps {a.timesteps}" if a.timesteps != TIMESTEPS else ""
     shown += f" --arms {a.arms}" if a.arms != ",".join(DEFAULT_ARMS) else ""
     shown += f" --workers {a.workers}" if a.workers != 2 else ""
-    for option, default in (("eval_maps", EVAL_MAPS), ("camera_maps", CAMERA_MAPS)):
+    for option, default in (("seeds", SEEDS), ("eval_maps", EVAL_MAPS), ("camera_maps", CAMERA_MAPS)):
         value = getattr(a, option, default)
         if tuple(value) != default:
             shown += f" --{option.replace('_', '-')} {','.join(map(str, value))}"
@@ -969,9 +972,9 @@ def _seeds(text: str) -> tuple[int, ...]:
     try:
         seeds = tuple(int(s) for s in text.split(",") if s.strip())
     except ValueError as err:
-        raise argparse.ArgumentTypeError(f"comma-separated map seeds, got {text!r}") from err
+        raise argparse.ArgumentTypeError(f"comma-separated seeds, got {text!r}") from err
     if not seeds:
-        raise argparse.ArgumentTypeError("at least one map seed")
+        raise argparse.ArgumentTypeError("at least one seed")
     return seeds
 
 
@@ -983,6 +986,7 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     ap.add_argument("--report-only", action="store_true")
     ap.add_argument("--references-only", action="store_true", help="Evaluate the references only (no training).")
     ap.add_argument("--arms", default=",".join(DEFAULT_ARMS), help=f"Arms to train, of {list(ARMS)}.")
+    ap.add_argument("--seeds", type=_seeds, default=SEEDS, help="Training seeds of every arm (comma-separated).")
     ap.add_argument("--eval-maps", type=_seeds, default=EVAL_MAPS, help="Held-out maps (comma-separated seeds).")
     ap.add_argument("--camera-maps", type=_seeds, default=CAMERA_MAPS, help="Held-out maps of the camera C3.")
     ap.add_argument("--episode-seconds", type=float, default=EPISODE_S, help="Episode time limit (s).")
@@ -1011,7 +1015,7 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
 def _refresh(setup: Setup, command: str) -> None:
     """results.json, reference.json, the curves and results.md from what has finished."""
     results = aggregate(setup.timesteps, setup)
-    learning_curves(setup.folder / "learning_curves.png", setup.folder)
+    learning_curves(setup.folder / "learning_curves.png", setup.folder, setup.seeds)
     ref_file = setup.folder / "reference.json"
     front_figure(setup.folder / "front.png", results, json.loads(ref_file.read_text()) if ref_file.is_file() else {})
     report(results, setup.timesteps, command, setup)
@@ -1046,7 +1050,9 @@ def run_all(tasks: list[Task], workers: int, cluster: str | None, command: str) 
 
 def main(argv: list[str] | None = None) -> None:
     a = parse_args(argv)
-    setup = Setup(a.out, a.timesteps, tuple(a.eval_maps), tuple(a.camera_maps), a.episode_seconds, a.terrain_obs)
+    setup = Setup(
+        a.out, a.timesteps, tuple(a.eval_maps), tuple(a.camera_maps), a.episode_seconds, a.terrain_obs, tuple(a.seeds)
+    )
     command = command_line(a)
     if not a.report_only and (warning := pin_warning(HERE.parents[1] / "constraints.txt")):
         print(warning, file=sys.stderr)
@@ -1070,7 +1076,7 @@ def main(argv: list[str] | None = None) -> None:
             sys.exit(f"ERROR: {err}")
         setup.folder.mkdir(parents=True, exist_ok=True)
         arms = [] if a.references_only else a.arm_list
-        jobs, refs, sha = pending(arms, a.overwrite, setup.folder, terrain_obs=setup.terrain_obs)
+        jobs, refs, sha = pending(arms, a.overwrite, setup.folder, terrain_obs=setup.terrain_obs, seeds=setup.seeds)
         tasks = [Task("reference", n, None, sha, setup) for n in refs]
         tasks += [Task("train", arm, s, sha, setup) for arm, s in jobs]
         run_all(tasks, a.workers, a.ray, command)
