@@ -220,6 +220,17 @@ class TrialSummary:
     n_frames: int
 
 
+def is_curved_trial_id(trial_id: str) -> bool:
+    """Whether a :attr:`TrialConfig.trial_id` (``<terrain>_<speed>[_<path tag>]_r<run>``; terrain names and path
+    tags may hold ``_``) names a curved path: a straight trial's id has its speed just before the run number."""
+    parts = str(trial_id).split("_")
+    try:
+        float(parts[-2])
+    except (IndexError, ValueError):
+        return True
+    return False
+
+
 def run_trial(
     cfg: TrialConfig,
     sink: SensorSink,

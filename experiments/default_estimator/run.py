@@ -49,7 +49,7 @@ import numpy as np
 from stability_nav import __version__
 from stability_nav.envs.drives import DriveConfig, run_drive
 from stability_nav.envs.paths import CURVED_GRID
-from stability_nav.envs.trial import PAPER_SPEEDS_MPS
+from stability_nav.envs.trial import PAPER_SPEEDS_MPS, is_curved_trial_id
 from stability_nav.envs.trial_bags import GridSpec, simulate_grid
 from stability_nav.estimator import protocol
 from stability_nav.estimator.checkpoint import load_checkpoint, save_checkpoint
@@ -221,7 +221,7 @@ def stage_train(args: argparse.Namespace, train: Dataset, test: Dataset, pretrai
         "software": software_versions(("torch", "numpy")),
     }
     parts = protocol.split_given_test(train, test, cfg)
-    curved = int(np.sum([_is_curved(r) for r in parts.train.run_id]))
+    curved = int(np.sum([is_curved_trial_id(r) for r in parts.train.run_id]))
     if (rec := read_record(record_path(path), key, [path])) is not None:
         log(f"train: reusing {path} ({rec['summary']['seconds']:.0f} s to train)")
         return path, rec["summary"] | {"curved_windows": curved}
@@ -262,7 +262,7 @@ def stage_loto(args: argparse.Namespace, train: Dataset, held_out: str) -> dict:
     ``--work/loto``."""
     path = args.work / "loto" / f"{held_out}.pt"
     rest, held = leave_one_terrain_out(train, held_out)
-    curved = np.array([_is_curved(r) for r in held.run_id])
+    curved = np.array([is_curved_trial_id(r) for r in held.run_id])
     tests = {"straight": held.subset(~curved), "curved": held.subset(curved)}
     pretrained = stage_pretrain(args, without=held_out)
     cfg = recipe(args)
@@ -312,17 +312,6 @@ def _loto_folds(text: str) -> list[str]:
     if unknown:
         raise argparse.ArgumentTypeError(f"unknown class(es) {unknown}; choose from {list(TERRAIN_CLASSES)}")
     return folds
-
-
-def _is_curved(run_id: str) -> bool:
-    """Whether a trial id (``<terrain>_<speed>[_<path>]_r<run>``; terrain and path names may hold ``_``) names a
-    curved path: a straight trial's id has its speed just before the run number."""
-    parts = str(run_id).split("_")
-    try:
-        float(parts[-2])
-    except (IndexError, ValueError):
-        return True
-    return False
 
 
 def _yaw_removed(X: np.ndarray) -> np.ndarray:

@@ -530,17 +530,21 @@ def constant_speed_front(refs: dict):
         return None
 
 
+def _finite(values: list[float | None]) -> np.ndarray:
+    """Per-seed values as floats, None (undefined) as NaN."""
+    return np.array([np.nan if v is None else v for v in values], float)
+
+
 def below_front(front, entry: dict) -> list[float | None]:
     """Per seed, the fraction by which (camera time to goal, measured C3) lies below ``front`` (None: undefined)."""
     if front is None or "camera_time_to_goal_s" not in entry:
         return [None] * len(entry.get("measured_c3", []))
-    t = [np.nan if v is None else v for v in entry["camera_time_to_goal_s"]]
-    c = [np.nan if v is None else v for v in entry["measured_c3"]]
+    t, c = _finite(entry["camera_time_to_goal_s"]), _finite(entry["measured_c3"])
     return [round(float(v), 4) if np.isfinite(v) else None for v in np.atleast_1d(front.below(t, c))]
 
 
 def _fmt(values: list[float | None]) -> str:
-    v = np.array([np.nan if x is None else x for x in values], float)
+    v = _finite(values)
     v = v[np.isfinite(v)]
     if v.size == 0:
         return "n/a"
@@ -609,10 +613,6 @@ def learning_curves(path: Path, root: Path | None = None, seeds: tuple[int, ...]
     axes[0].legend()
     fig.tight_layout()
     fig.savefig(path, dpi=110)
-
-
-def _finite(values: list[float | None]) -> np.ndarray:
-    return np.array([np.nan if v is None else v for v in values], float)
 
 
 def front_figure(path: Path, results: dict, refs: dict) -> None:

@@ -36,7 +36,7 @@ from stability_nav.envs.drives import DriveConfig, run_drive
 from stability_nav.envs.paths import PathSpec
 from stability_nav.envs.physics_metrics import StabilityMeter
 from stability_nav.envs.sim import RobotSim
-from stability_nav.envs.trial import TrialConfig
+from stability_nav.envs.trial import TrialConfig, is_curved_trial_id
 from stability_nav.envs.trial_bags import record_trial
 from stability_nav.envs.world import CameraSpec
 from stability_nav.estimator.labels.c3 import label_recording, window_labels
@@ -201,7 +201,7 @@ def pothole_table(work: Path, estimator: StabilityEstimator, jobs: int = 1) -> l
         idx = np.concatenate([pav[data.run_id[pav] == t] for t in ids])
         dip = np.concatenate([r.value for r in dips])
         y, pred = data.y[idx], estimator.predict(data.X[idx])
-        curved = np.array([len(str(r).split("_")) > 3 for r in data.run_id[idx]])
+        curved = np.array([is_curved_trial_id(r) for r in data.run_id[idx]])
         hole = dip < -POTHOLE_DEPTH_M
         for kind, km in (("straight", ~curved), ("curved", curved)):
             for v in sorted(set(data.speed[idx][km])):

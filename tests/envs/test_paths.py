@@ -144,6 +144,20 @@ def test_a_grid_of_paths_records_each_path_per_cell_and_run():
     assert [t.trial_id for t in plain] == ["grass_0.5_r000"] and not plain[0].path.curved
 
 
+def test_a_trial_id_says_whether_its_path_is_curved_for_every_class_and_path():
+    from stability_nav.envs.paths import CURVED_GRID
+    from stability_nav.envs.trial import is_curved_trial_id
+    from stability_nav.envs.trial_bags import GridSpec
+
+    grid = GridSpec(
+        terrains=list(TERRAIN_CLASSES.values()), speeds_mps=[0.5, 1.5], runs=1, paths=(PathSpec(), *CURVED_GRID)
+    )
+    trials = grid.trials()
+    assert any("_" in t.terrain.name for t in trials) and any("_" in t.path.tag for t in trials if t.path.curved)
+    assert [is_curved_trial_id(t.trial_id) for t in trials] == [t.path.curved for t in trials]
+    assert is_curved_trial_id("dirt_rocks_0.5_speed_steps_r000") and not is_curved_trial_id("dirt_rocks_1.5_r027")
+
+
 def test_simulate_path_curved_is_the_whole_curved_grid():
     from stability_nav.app.cli.simulate import parse_path, parse_terrains
     from stability_nav.envs.paths import CURVED_GRID

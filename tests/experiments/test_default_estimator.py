@@ -52,10 +52,3 @@ def test_loto_folds_are_checked():
     assert study._loto_folds("grass,dirt") == ["grass", "dirt"]
     with pytest.raises(argparse.ArgumentTypeError, match="unknown class"):
         study._loto_folds("grass,sand")
-
-
-def test_straight_and_curved_trial_ids_are_told_apart_with_underscores_in_names():
-    study = _study()
-    assert not study._is_curved("dirt_rocks_0.5_r000") and not study._is_curved("pavement_1.5_r027")
-    assert study._is_curved("dirt_rocks_1_arc-0.38_r001") and study._is_curved("pavement_1.5_speed_steps_r000")
-    assert study._is_curved("grass_0.5_slalom_r000")
