@@ -3,22 +3,14 @@
 from __future__ import annotations
 
 import argparse
-import importlib.util
-import sys
-from pathlib import Path
 
 import pytest
 
-SCRIPT = Path(__file__).resolve().parents[2] / "experiments" / "default_estimator" / "run.py"
+from tests.support.scripts import load_script
 
 
 def _study():
-    name = "default_estimator_run_under_test"
-    if name not in sys.modules:
-        spec = importlib.util.spec_from_file_location(name, SCRIPT)
-        sys.modules[name] = importlib.util.module_from_spec(spec)
-        spec.loader.exec_module(sys.modules[name])
-    return sys.modules[name]
+    return load_script("experiments/default_estimator/run.py", "default_estimator_run_under_test")
 
 
 def test_reference_is_the_generalisation_study_on_the_raw_c3_scale():

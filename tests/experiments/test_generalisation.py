@@ -3,21 +3,14 @@ seed ensembles (``run.py ensemble``)."""
 
 from __future__ import annotations
 
-import importlib.util
-import sys
 from dataclasses import replace
 from pathlib import Path
 
-SCRIPT = Path(__file__).resolve().parents[2] / "experiments" / "generalisation" / "run.py"
+from tests.support.scripts import load_script
 
 
 def _study():
-    name = "generalisation_run_under_test"
-    if name not in sys.modules:
-        spec = importlib.util.spec_from_file_location(name, SCRIPT)
-        sys.modules[name] = importlib.util.module_from_spec(spec)
-        spec.loader.exec_module(sys.modules[name])
-    return sys.modules[name]
+    return load_script("experiments/generalisation/run.py", "generalisation_run_under_test")
 
 
 def test_unknown_fold_is_one_line_error(tmp_path, capsys):
@@ -269,14 +262,14 @@ def test_results_page_first_line_names_the_world_the_estimator_and_the_command()
     import json
 
     study = _study()
-    results = json.loads((SCRIPT.with_name("results.json")).read_text())
+    results = json.loads((study.HERE / "results.json").read_text())
     args = study.config_from_results(results)
     args.folds, args.jobs = results["config"]["folds"], int(results["config"]["jobs"])
     args.work, args.out = study.REPO / results["config"]["work"], study.HERE
     args.dataset = study.REPO / args.dataset
     table = results["summary"]
     page = study.markdown(table, args, 0.0, results["rows"], "default (16.7 ms exposure, potholed pavement)")
-    committed = SCRIPT.with_name("results.md").read_text()
+    committed = (study.HERE / "results.md").read_text()
     assert page.splitlines()[0] == committed.splitlines()[0]
     assert committed.startswith(page.split("\n\n", 1)[0] + "\n\nLeave-one-terrain-out")
     assert study.ENSEMBLE_HEADING in committed and study.ENSEMBLE_HEADING not in page

@@ -4,23 +4,16 @@ in a few tens of seconds, too long for here)."""
 
 from __future__ import annotations
 
-import importlib.util
-import sys
 from pathlib import Path
 
 import numpy as np
 import pytest
 
-SCRIPT = Path(__file__).resolve().parents[2] / "experiments" / "near_to_far" / "dataset_and_model.py"
+from tests.support.scripts import load_script
 
 
 def _study():
-    name = "near_to_far_study_under_test"
-    if name not in sys.modules:
-        spec = importlib.util.spec_from_file_location(name, SCRIPT)
-        sys.modules[name] = importlib.util.module_from_spec(spec)
-        spec.loader.exec_module(sys.modules[name])
-    return sys.modules[name]
+    return load_script("experiments/near_to_far/dataset_and_model.py", "near_to_far_study_under_test")
 
 
 def test_splits_seeds_and_the_unseen_terrain():

@@ -4,27 +4,21 @@ tests/app and tests/estimator; the tiny end-to-end run takes over a minute and i
 
 from __future__ import annotations
 
-import importlib.util
 import json
 import math
-import sys
 from pathlib import Path
 
 import numpy as np
 import pytest
 
+from tests.support.scripts import load_script
+
 REPO = Path(__file__).resolve().parents[2]
-SCRIPT = REPO / "experiments" / "near_to_far" / "run.py"
 TINY = ["--train-maps", "2", "--drives", "1", "--duration", "30", "--size", "12", "--epochs", "5", "--maps", "1"]
 
 
 def _study():
-    name = "near_to_far_loop_under_test"
-    if name not in sys.modules:
-        spec = importlib.util.spec_from_file_location(name, SCRIPT)
-        sys.modules[name] = importlib.util.module_from_spec(spec)
-        spec.loader.exec_module(sys.modules[name])
-    return sys.modules[name]
+    return load_script("experiments/near_to_far/run.py", "near_to_far_loop_under_test")
 
 
 def _refused(tmp_path, capsys, *args: str) -> str:
