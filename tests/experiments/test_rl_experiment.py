@@ -51,6 +51,17 @@ def test_current_results_are_kept_missing_ones_made(rl, tmp_path):
     assert jobs == [("0.0", s) for s in rl.SEEDS if s != 0]
 
 
+def test_seeds_choose_the_runs_made_aggregated_and_named_in_the_command(rl, tmp_path):
+    _result(rl.run_dir("0.0", 0) / "eval.json", "new")
+    jobs, _, _ = rl.pending(["0.0"], overwrite=False, references=False, seeds=(0, 5))
+    assert jobs == [("0.0", 5)]
+    args = rl.parse_args(["--seeds", "0,5"])
+    assert args.seeds == (0, 5) and rl.command_line(args).endswith(" --seeds 0,5")
+    assert "--seeds" not in rl.command_line(rl.parse_args([]))
+    assert not rl.has_results(rl.Setup(root=tmp_path, seeds=(7,), terrain_obs="sensed"))
+    assert rl.has_results(rl.Setup(root=tmp_path, seeds=(0,), terrain_obs="sensed"))
+
+
 @pytest.mark.parametrize("old", ["old", None])
 def test_stale_results_stop_the_command_and_overwrite_remakes_them(rl, tmp_path, capsys, old):
     run = rl.run_dir("3.0", 1)
