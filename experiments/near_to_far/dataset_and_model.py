@@ -32,6 +32,7 @@ from __future__ import annotations
 import argparse
 import json
 import platform
+import resource
 import sys
 import time
 from dataclasses import dataclass
@@ -47,11 +48,12 @@ from stability_nav.estimator.near2far.samples import Near2FarSamples, PairConfig
 from stability_nav.estimator.near2far.train import Near2FarConfig, fit_near2far
 from stability_nav.estimator.path_labels.rasterise import speed_level_index
 from stability_nav.estimator.regression_metrics import format_markdown
+from stability_nav.estimator.runtime import default_weights_path
 from stability_nav.io.jsonio import to_jsonable
 from stability_nav.io.outputs import staged_output
 from stability_nav.parallel import run_tasks
 from stability_nav.planners import DEFAULT_THRESHOLD
-from stability_nav.provenance import pin_warning, software_versions
+from stability_nav.provenance import default_world_text, file_sha256, pin_warning, software_versions
 
 HERE = Path(__file__).resolve().parent
 REPO = HERE.parents[1]
@@ -185,11 +187,12 @@ def collect(tasks: list[DriveTask], jobs: int):
 
 def page(rows: list[dict], info: dict) -> str:
     """The results page."""
-    d = info["drives"]
+    d, t = info["drives"], info["training"]
+    train_n = next(r["n"] for r in rows if r["split"] == "train")
     lines = [
-        "# Near to far: the model against its baselines, per cell",
-        "",
-        f"Command: `{info['command']}`",
+        "# Near to far: the model against its baselines, per cell — world: "
+        f"{default_world_text()}; estimator (the labels): the shipped default "
+        f"(`estimator/weights/default.pt`, sha256 {info['estimator_sha256'][:12]}); command: `{info['command']}`",
         "",
         f"{d['count']} drives of {info['args']['duration']:g} s on {info['args']['size']:g} m maps "
         f"({d['pairs']} pairs of {d['windows']} windows; left out: {d['dropped']}); "
@@ -197,6 +200,10 @@ def page(rows: list[dict], info: dict) -> str:
         f"Threshold of the AUROC: {DEFAULT_THRESHOLD} (the planner's default).",
         "",
         format_markdown(rows, digits=3),
+        "",
+        f"Training the near-to-far model: {t['epochs']} epochs on the {train_n} training pairs in "
+        f"{t['train_s']:.0f} s (final loss {t['final_loss']:.5f}); peak memory {info['peak_rss_gb']:.2f} GB per "
+        "process.",
         "",
         f"`predict_grid` on a 100 m x 100 m map at 0.1 m (10^6 cells), 3 speed levels: "
         f"{info['predict_grid']['wall_s']:.2f} s.",
@@ -278,6 +285,8 @@ def run(args: argparse.Namespace, out: Path, argv) -> str:
         "training": {k: model.training[k] for k in ("epochs", "final_loss", "train_s", "loss_history")},
         "predict_grid": time_predict_grid(model, held_out),
         "full_size_estimate": full_size_estimate(parse([]), drives),
+        "estimator_sha256": file_sha256(default_weights_path()),
+        "peak_rss_gb": peak_rss_gb(),
         "machine": platform.platform(),
         "software": software_versions(),
         "threshold": DEFAULT_THRESHOLD,
@@ -286,6 +295,12 @@ def run(args: argparse.Namespace, out: Path, argv) -> str:
     text = page(rows, info)
     (out / "results.md").write_text(text)
     return text
+
+
+def peak_rss_gb() -> float:
+    """Peak resident memory (GB) of this process or of any one of its workers so far."""
+    usage = (resource.getrusage(w).ru_maxrss for w in (resource.RUSAGE_SELF, resource.RUSAGE_CHILDREN))
+    return max(usage) / 1e6  # ru_maxrss is in kB on Linux
 
 
 def full_size_estimate(defaults: argparse.Namespace, drives: list[dict]) -> dict:

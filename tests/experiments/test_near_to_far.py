@@ -59,3 +59,23 @@ def test_earlier_results_need_overwrite_before_any_drive(tmp_path, capsys):
     assert err[-1].startswith("ERROR: ") and "--overwrite" in err[-1]
     assert sorted(p.name for p in tmp_path.iterdir()) == ["results.md"]
     assert (tmp_path / "results.md").read_text() == "earlier\n"
+
+
+def test_the_committed_page_names_its_world_estimator_and_command_and_is_rebuilt_from_its_json():
+    """The page is a function of ``results.json``: rebuilding it gives the committed text, whose first line names
+    the world, the labelling estimator (its weights' hash) and the command, and which states the training time."""
+    import json
+
+    from stability_nav.estimator.runtime import default_weights_path
+    from stability_nav.provenance import default_world_text, file_sha256
+
+    study = _study()
+    data = json.loads((study.HERE / "results.json").read_text())
+    rows = data.pop("rows")
+    text = study.page(rows, data)
+    assert text == (study.HERE / "results.md").read_text()
+    first = text.splitlines()[0]
+    assert default_world_text() in first and f"`{data['command']}`" in first
+    assert data["estimator_sha256"] == file_sha256(default_weights_path()) and data["estimator_sha256"][:12] in first
+    assert f"in {data['training']['train_s']:.0f} s" in text
+    assert {r["split"] for r in rows} == set(study.SPLITS)
