@@ -17,7 +17,8 @@ Stages (each reuses what ``--work`` holds from the very same inputs, so a rerun 
    * ``straight``: the straight start-goal line at 1.5 m/s. It is also the robot's **initial look**: the range
      sensor scans during this first traverse, its path is labelled;
    * ``near_to_far``: the model's prediction over the elevation sensed on that look
-     (``app.near2far.learned_costmap``), unknown cells by the planner's ``--unknown`` policy;
+     (``app.near2far.learned_costmap``); unsensed cells take the training pairs' mean label per speed level (a
+     constant layer under the prediction, ``--unknown prior``) or the planner's ``--unknown`` policy;
    * ``oracle``: ``StabilityCostmap.from_terrain_map`` with the oracle's table (the true class of every cell);
    * ``loop``: ``--traverses`` K traverses. The first plans on the ``near_to_far`` map (it is that drive);
      after each, the drive's scans, pairs and path labels join what the map has given (``MapKnowledge``), the
@@ -52,7 +53,7 @@ from pathlib import Path
 
 import numpy as np
 
-from stability_nav.app.near2far import CLASS_MIXES, MapKnowledge, MapRecipe, learned_costmap
+from stability_nav.app.near2far import CLASS_MIXES, MapKnowledge, MapRecipe, learned_costmap, level_means
 from stability_nav.envs.range_sensor import RangeSensorConfig
 from stability_nav.envs.sensed_drive import SensedDriveConfig
 from stability_nav.errors import ConfigError, CostmapError, StabilityNavError
@@ -99,13 +100,18 @@ RESULT_FILES = ("results.md", "results.json", "closed_loop.png")
 # --------------------------------------------------------------------------------------------------------
 
 
+#: ``--unknown prior``: unsensed ground takes the training pairs' mean label per speed level (a layer under the
+#: near-to-far prediction) instead of a planner policy.
+PRIOR = "prior"
+
+
 @dataclass(frozen=True)
 class LoopSettings:
     """Everything that decides a map's drives besides the map, the model and the table (all in its cache key)."""
 
     threshold: float = 0.1
     weight: float = 1.0
-    unknown: str | float = "optimistic"
+    unknown: str | float = PRIOR
     budget_s: float = 2.0
     extra_time_s: float = 30.0
     ompl_seed: int = 1
@@ -126,7 +132,8 @@ class LoopSettings:
             time_limit_s=self.budget_s,
             extra_time_s=self.extra_time_s,
             weight=self.weight,
-            unknown=self.unknown,
+            # under the prior layer no cell stays unknown: the policy only guards the map's edge
+            unknown="untraversable" if self.unknown == PRIOR else self.unknown,
         )
 
     def fine_tune(self) -> Near2FarConfig | None:
@@ -166,6 +173,7 @@ class MapTask:
     estimator: str
     key: dict
     path: Path
+    prior: tuple[float, ...] | None = None
 
     def __str__(self) -> str:
         return f"map {self.recipe.seed}"
@@ -208,8 +216,9 @@ def train_tasks(args, work: Path, est_digest: str) -> list[TrainTask]:
     return tasks
 
 
-def map_tasks(args, work: Path, settings: LoopSettings, model: Path, replay: Path, table, est_digest: str):
-    """One task per unseen map, cached in ``work/maps``."""
+def map_tasks(args, work: Path, settings: LoopSettings, model: Path, replay: Path, table, est_digest: str, prior=None):
+    """One task per unseen map, cached in ``work/maps``; ``prior``: the unknown ground's instability per speed
+    level (``--unknown prior``), or None."""
     tasks = []
     for i in range(args.maps):
         recipe = map_recipe(args.first_map_seed + i, i, args.size)
@@ -224,8 +233,12 @@ def map_tasks(args, work: Path, settings: LoopSettings, model: Path, replay: Pat
             "estimator_sha256": est_digest,
             "software": software_versions(),
         }
+        if prior is not None:
+            key["prior"] = list(prior)
         path = work / "maps" / f"map{recipe.seed}.npz"
-        tasks.append(MapTask(recipe, settings, model, replay, table.to_dict(), args.estimator, record_key(key), path))
+        tasks.append(
+            MapTask(recipe, settings, model, replay, table.to_dict(), args.estimator, record_key(key), path, prior)
+        )
     return tasks
 
 
@@ -365,6 +378,7 @@ class _Map:
     settings: LoopSettings
     drive: object  # drive_plan with this map's world, seed, camera and labeller bound
     pair: PairConfig
+    prior: tuple[float, ...] | None = None  # the unknown ground's instability per speed level, or None
 
 
 def drive_map(task: MapTask) -> tuple[dict, dict]:
@@ -381,7 +395,7 @@ def drive_map(task: MapTask) -> tuple[dict, dict]:
     world = realise_for_drive(tmap, camera=s.camera)
     labeller = DriveLabeller(task.estimator, camera=s.camera, c3=s.c3)
     bound = functools.partial(drive_plan, tmap, seed=s.drive_seed, camera=s.camera, label_fn=labeller, world=world)
-    m = _Map(tmap, s, bound, PairConfig())
+    m = _Map(tmap, s, bound, PairConfig(), task.prior)
     oracle_cm = StabilityCostmap.from_terrain_map(tmap, InstabilityTable.from_dict(task.table))
     known = MapKnowledge()
     straight = straight_plan(oracle_cm, tmap.start, tmap.goal, config=s.planner_config())
@@ -428,12 +442,13 @@ def loop(model, replay, known: MapKnowledge, m: _Map) -> tuple[list[dict], list]
             replay=replay,
             layer=s.layer and not first,
             pair_cfg=m.pair,
+            prior=m.prior,
         )
         rec = _drive(m, plan_or_fail(cm, m), known)
         rec.update(
             traverse=k + 1,
-            known_share=float(np.isfinite(cm.instability[0]).mean()),
-            fine_tuned_on=cm.provenance.get("fine_tuned_on", 0),
+            known_share=cm.provenance["known_share"],
+            fine_tuned_on=cm.provenance["fine_tuned_on"],
         )
         traverses.append(rec)
         costmaps.append(cm)
@@ -670,14 +685,23 @@ def goal_lines(g: dict) -> list[str]:
     ]
 
 
-def unknown_text(policy) -> str:
-    """What the planner does with a cell nothing was sensed on, under ``policy``."""
+def unknown_text(policy, prior=None) -> str:
+    """What the planner does with a cell nothing was sensed on, under ``policy`` (``prior``: the prior layer's
+    values per speed level, with ``--unknown prior``)."""
+    if policy == PRIOR:
+        values = " / ".join(f"{v:.3f}" for v in prior)
+        levels = " / ".join(f"{v:g}" for v in SPEEDS_MPS)
+        return (
+            f"the training pairs' mean label at each speed level, {values} at {levels} m/s, laid under the "
+            "prediction: unsensed ground is planned as ground of unknown kind, at the speed levels whose value stays "
+            "under the threshold"
+        )
     texts = {
-        "optimistic": "planned as free ground, r = 0, so a plan may cross ground never sensed",
-        "pessimistic": "r = 1, so never entered below a threshold of 1",
-        "untraversable": "never entered",
+        "optimistic": "the planner's policy: planned as free ground, r = 0, so a plan may cross ground never sensed",
+        "pessimistic": "the planner's policy: r = 1, so never entered below a threshold of 1",
+        "untraversable": "the planner's policy: never entered",
     }
-    return texts.get(policy, f"r = {policy} at every speed level")
+    return texts.get(policy, f"the planner's policy: r = {policy} at every speed level")
 
 
 def page(results: dict, records: list[dict], info: dict) -> str:
@@ -697,8 +721,9 @@ def page(results: dict, records: list[dict], info: dict) -> str:
         f"epochs. Unseen maps: seeds {info['map_seeds']} ({a['size']:g} m, class mixes cycled). Oracle table: "
         f"{info['table']} (levels {info['table_values']['speeds_mps']} m/s; the near-to-far maps have "
         f"{list(SPEEDS_MPS)}). Plans: BIT*, R^2, {s['budget_s']:g} s (+ up to {s['extra_time_s']:g} s until solved), "
-        f"weight {s['weight']:g}, threshold {s['threshold']:g}, unknown cells **{s['unknown']}** (the planner's "
-        f"policy: {unknown_text(s['unknown'])}), OMPL seed {s['ompl_seed']}. Drives: pure pursuit, sensor-noise "
+        f"weight {s['weight']:g}, threshold {s['threshold']:g}, unknown cells **{s['unknown']}** "
+        f"({unknown_text(s['unknown'], info.get('prior'))}), OMPL seed {s['ompl_seed']}. Drives: pure pursuit, "
+        "sensor-noise "
         f"seed {s['drive_seed']}, camera {'on' if s['camera'] else 'off'}. Loop: {s['traverses']} traverses, "
         f"update `{s['update']}` (fine-tune "
         f"{s['finetune_epochs']} epochs at lr {s['finetune_lr']:g} from the trained weights on all of the map's "
@@ -751,7 +776,10 @@ def parse(argv=None) -> argparse.Namespace:
     ap.add_argument("--threshold", type=float, default=0.1, help="instability threshold of the velocity limit")
     ap.add_argument("--weight", type=float, default=1.0, help="weight of the instability integral")
     ap.add_argument(
-        "--unknown", default="optimistic", help="unknown cells: untraversable, optimistic, pessimistic, 0..1"
+        "--unknown",
+        default=PRIOR,
+        help="unknown cells: prior (the training pairs' mean label per speed level) or the planner's policy: "
+        "untraversable, optimistic, pessimistic, 0..1",
     )
     ap.add_argument("--budget", type=float, default=2.0, help="BIT* time budget (s)")
     ap.add_argument("--ompl-seed", type=int, default=1)
@@ -794,7 +822,7 @@ def check_args(args) -> LoopSettings:
     return LoopSettings(
         threshold=args.threshold,
         weight=check_range("--weight", args.weight, 0.0, 1e6),
-        unknown=check_unknown_policy(args.unknown),
+        unknown=PRIOR if args.unknown == PRIOR else check_unknown_policy(args.unknown),
         budget_s=check_setting("--budget", args.budget, "plan_time_s"),
         ompl_seed=args.ompl_seed,
         drive_seed=args.drive_seed,
@@ -835,7 +863,8 @@ def run(args, settings: LoopSettings, out: Path, argv) -> str:
     model = base_model(samples, tasks, args, work)
     table = oracle_table(args, samples, tasks)
     replay = replay_pairs(samples, tasks, settings.replay, args.seed, work)
-    mtasks = map_tasks(args, work, settings, model, replay, table, est_digest)
+    prior = tuple(level_means(samples, SPEEDS_MPS).tolist()) if settings.unknown == PRIOR else None
+    mtasks = map_tasks(args, work, settings, model, replay, table, est_digest, prior)
     records = run_uncached(run_map, mtasks, "result", jobs=args.jobs, desc="maps", unit="map")
     results = arm_results(records, settings.traverses)
     train_rec = json.loads(record_path(model).read_text())
@@ -848,6 +877,7 @@ def run(args, settings: LoopSettings, out: Path, argv) -> str:
         "table": str(args.table) if args.table else "mean training label per (class, speed level)",
         "table_values": table.to_dict(),
         "map_seeds": [t.recipe.seed for t in mtasks],
+        "prior": prior,
         "training_drives": drives,
         "goals": goals(results),
         "full_size": full_size_estimate(args, drives, records, train_rec["train_s"]),

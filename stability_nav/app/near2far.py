@@ -20,10 +20,17 @@ layered on top.
 from __future__ import annotations
 
 from collections.abc import Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
+from typing import TYPE_CHECKING
 
+import numpy as np
+
+from stability_nav.errors import CostmapError, DatasetError
 from stability_nav.maps import TerrainMap, generate_terrain_map
+
+if TYPE_CHECKING:
+    from stability_nav.planners.costmap import StabilityCostmap
 
 #: Class mixes of generated maps: ((rough core, rough rim), (smooth background, paving)), all four built-in classes
 #: in each; the near-to-far experiments cycle through them by map.
@@ -172,7 +179,9 @@ class MapKnowledge:
         return concat_samples(self.samples)
 
 
-def learned_costmap(model, known: MapKnowledge, *, fine_tune=None, replay=None, layer: bool = False, pair_cfg=None):
+def learned_costmap(
+    model, known: MapKnowledge, *, fine_tune=None, replay=None, layer: bool = False, pair_cfg=None, prior=None
+):
     """The cost map of the next traverse from what the drives on a map gave, and the model that made it.
 
     Args:
@@ -189,10 +198,16 @@ def learned_costmap(model, known: MapKnowledge, *, fine_tune=None, replay=None, 
             (:func:`~stability_nav.planners.costmap.layered`: driven cells override it).
         pair_cfg: The pairing's rules for the layered path labels (default
             :class:`~stability_nav.estimator.near2far.samples.PairConfig`).
+        prior: (K,) instability per speed level of the model (``model.spec.speed_levels_mps``) expected of ground
+            nothing was sensed on, e.g. :func:`level_means` of the model's training pairs: a constant layer under
+            the prediction (and the path labels), so no cell stays unknown; None: unsensed cells stay NaN and the
+            planner's unknown-cell policy decides.
 
     Returns:
         ``(cost map at the model's speed levels over the merged elevation, NaN where unknown; the model used)``;
-        the cost map's provenance counts the map's pairs the model was fine-tuned on and the replayed ones.
+        the cost map's provenance counts the map's pairs the model was fine-tuned on (``fine_tuned_on``) and the
+        replayed ones (``replayed``), and gives the share of cells with a prediction or a path label at
+        the lowest level (``known_share``), whatever layers lie above or below.
 
     Raises:
         ConfigError: no drive in ``known``.
@@ -219,7 +234,46 @@ def learned_costmap(model, known: MapKnowledge, *, fine_tune=None, replay=None, 
     cm = predicted_costmap(used, elevation, levels, counts)
     if layer:
         cm = layered(cm, path_labels_costmap(known.labels, elevation, levels, pair_cfg or PairConfig()))
-    return cm, used
+    counts["known_share"] = float(np.isfinite(cm.instability[0]).mean())
+    if prior is not None:
+        cm = layered(constant_costmap(cm, prior), cm)
+    return replace(cm, provenance={**cm.provenance, **counts}), used
+
+
+def level_means(samples, levels_mps: Sequence[float]) -> np.ndarray:
+    """(K,) mean label of ``samples`` (near-to-far pairs) at each speed level (their speeds' nearest level): the
+    constant baseline per level, the instability expected of ground of unknown kind.
+
+    Raises:
+        DatasetError: a level that no sample is nearest to.
+    """
+    from stability_nav.estimator.path_labels.rasterise import speed_level_index
+
+    index = speed_level_index(samples.speed, levels_mps)
+    counts = np.bincount(index, minlength=len(levels_mps))
+    if (counts == 0).any():
+        empty = [float(v) for v, c in zip(levels_mps, counts, strict=True) if c == 0]
+        raise DatasetError(f"No near-to-far pair lies at speed level(s) {empty} m/s; drive at every level.")
+    return np.bincount(index, weights=samples.label, minlength=len(levels_mps)) / counts
+
+
+def constant_costmap(like, values) -> StabilityCostmap:
+    """A cost map on ``like``'s grid and speed levels holding ``values[k]`` in every cell of level ``k``.
+
+    Raises:
+        CostmapError: ``values`` is not one value in [0, 1] per speed level.
+    """
+    from stability_nav.planners.costmap import StabilityCostmap
+
+    v = np.asarray(values, np.float64).reshape(-1)
+    if v.shape != like.speeds_mps.shape or not np.all((v >= 0) & (v <= 1)):
+        raise CostmapError(
+            f"A constant layer needs one instability in [0, 1] per speed level {like.speeds_mps.tolist()} m/s, "
+            f"got {np.asarray(values).tolist()}."
+        )
+    inst = np.broadcast_to(v[:, None, None], like.instability.shape).astype(np.float32)
+    prov = {"source": "constant", "instability_per_level": v.tolist()}
+    return StabilityCostmap(like.speeds_mps, inst, like.resolution_m, like.origin_m, like.frame_id, prov)
 
 
 # --------------------------------------------------------------------------------------------------------

@@ -1,15 +1,23 @@
 """The closed near-to-far loop on one map: what its drives give (MapKnowledge) and the cost map of the next
-traverse (learned_costmap): prediction over the merged elevation, fine-tuning, path labels layered on top."""
+traverse (learned_costmap): prediction over the merged elevation, fine-tuning, path labels layered on top, the
+prior of unsensed ground underneath."""
 
 from __future__ import annotations
 
 import numpy as np
 import pytest
 
-from stability_nav.app.near2far import MapKnowledge, MapRecipe, learned_costmap, path_labels_costmap
+from stability_nav.app.near2far import (
+    MapKnowledge,
+    MapRecipe,
+    constant_costmap,
+    learned_costmap,
+    level_means,
+    path_labels_costmap,
+)
 from stability_nav.elevation import merge_elevation
 from stability_nav.envs.sensed_drive import SensedDriveConfig, sensed_drive
-from stability_nav.errors import ConfigError
+from stability_nav.errors import ConfigError, CostmapError, DatasetError
 from stability_nav.estimator.near2far.samples import PairConfig
 from stability_nav.estimator.near2far.train import Near2FarConfig, fit_near2far
 from stability_nav.estimator.path_labels.table import DriveLabeller
@@ -86,3 +94,34 @@ def test_no_drive_no_cost_map(setting):
     _, _, model = setting
     with pytest.raises(ConfigError, match="no elevation map"):
         learned_costmap(model, MapKnowledge())
+
+
+def test_the_prior_fills_only_what_nothing_else_knows_and_the_counts_survive_the_layers(setting):
+    _, known, model = setting
+    cfg = Near2FarConfig(epochs=2, lr=1e-3, seed=0)
+    bare, _ = learned_costmap(model, known, fine_tune=cfg, layer=True, pair_cfg=PAIR)
+    prior = [0.01, 0.06, 0.11]
+    cm, _ = learned_costmap(model, known, fine_tune=cfg, layer=True, pair_cfg=PAIR, prior=prior)
+    unknown = np.isnan(bare.instability)
+    assert unknown.any() and (~unknown).any() and np.isfinite(cm.instability).all()
+    np.testing.assert_array_equal(cm.instability[~unknown], bare.instability[~unknown])
+    levels = np.broadcast_to(np.asarray(prior, np.float32)[:, None, None], cm.instability.shape)
+    np.testing.assert_array_equal(cm.instability[unknown], levels[unknown])
+    for c in (bare, cm):  # layering keeps the counts where the loop reads them
+        assert c.provenance["fine_tuned_on"] == len(known.pairs()) and c.provenance["drives"] == 2
+        assert c.provenance["known_share"] == pytest.approx(1.0 - unknown[0].mean())
+
+
+def test_level_means_is_the_constant_baseline_per_speed_level(setting):
+    from stability_nav.estimator.near2far.samples import COLUMNS, Near2FarSamples
+
+    cols = {k: np.zeros(5) for k in COLUMNS}
+    cols["speed"], cols["label"] = np.array([0.45, 0.55, 1.1, 1.4, 1.6]), np.array([0.0, 0.02, 0.1, 0.2, 0.4])
+    pairs = Near2FarSamples(np.zeros((5, 5, 5), np.float32), cols, 0.1)
+    np.testing.assert_allclose(level_means(pairs, [0.5, 1.0, 1.5]), [0.01, 0.1, 0.3])
+    with pytest.raises(DatasetError, match="speed level"):
+        level_means(pairs, [0.5, 1.0, 1.5, 3.0])
+    _, known, model = setting
+    cm, _ = learned_costmap(model, known)
+    with pytest.raises(CostmapError, match="one instability in \\[0, 1\\] per speed level"):
+        constant_costmap(cm, [0.1, 0.2])

@@ -66,7 +66,8 @@ def test_unseen_maps_never_use_a_training_seed_and_cycle_the_class_mixes(tmp_pat
     unseen = [study.map_recipe(args.first_map_seed + i, i, args.size) for i in range(args.maps)]
     assert {r.seed for r in unseen} == {7, 8, 9, 10} and not {r.seed for r in unseen} & {t.recipe.seed for t in train}
     assert len({(r.rough, r.smooth) for r in unseen}) == 4  # every class mix once
-    assert settings.unknown == "optimistic" and settings.layer and settings.fine_tune().epochs == 10
+    assert settings.unknown == "prior" and settings.planner_config().unknown == "untraversable"
+    assert settings.layer and settings.fine_tune().epochs == 10
     from stability_nav.provenance import read_record, record_path, write_record
 
     train[0].path.parent.mkdir(parents=True)
@@ -171,6 +172,7 @@ def test_the_page_and_the_figure_are_made_from_the_records(tmp_path):
         "table": "mean training label per (class, speed level)",
         "table_values": {"speeds_mps": [0.5, 1.0, 1.5]},
         "map_seeds": [5000, 5001],
+        "prior": [0.01, 0.06, 0.11],
         "goals": study.goals(res),
         "full_size": {"total_s": 3600.0, "training_drives_s": 600.0, "training_fit_s": 600.0, "maps_s": 2400.0},
         "machine": "test",
@@ -185,9 +187,11 @@ def test_the_page_and_the_figure_are_made_from_the_records(tmp_path):
     assert (
         "not met" in text
         and "75%" in text
-        and "planned as free ground" in text
+        and "0.010 / 0.060 / 0.110 at 0.5 / 1 / 1.5 m/s" in text
         and math.isfinite(info["goals"]["oracle_reduction"])
     )
+    info["settings"]["unknown"] = "optimistic"
+    assert "planned as free ground" in study.page(res, records, info)
 
 
 @pytest.mark.slow
