@@ -20,9 +20,10 @@ Stages (each a small function; :func:`run_demo` composes them):
  6    near2far    sensed drives on training maps of other seeds, labelled and paired
                   (:func:`~stability_nav.app.near2far.collect_to_folder`), a near-to-far model trained on them
                   (:func:`~stability_nav.app.near2far.train_to_file`), its cost map over the initial look's
-                  elevation (:func:`~stability_nav.app.near2far.learned_costmap`; unknown where unsensed),
-                  BIT* on it (unknown cells planned as free) and that plan driven as in stage 5; the learned cost
-                  map beside the oracle's (the stage 4 map, from every cell's true class)
+                  elevation (:func:`~stability_nav.app.near2far.learned_costmap`), unsensed cells at the
+                  training pairs' mean label per speed level (:func:`~stability_nav.app.near2far.level_means`),
+                  BIT* on it and that plan driven as in stage 5; the learned cost map beside the oracle's (the
+                  stage 4 map, from every cell's true class)
  7    labels      the driven path labelled by the path labeller (per-window table, grid, Nav2 costmap,
                   figure; :func:`~stability_nav.estimator.path_labels.table.label_drive`)
  8    rl          the shipped PPO policy rolled out on the same map in ``RoughTerrainNav-v0``
@@ -404,9 +405,6 @@ def _drive_line(name: str, d, p, summary: dict) -> str:
 
 #: Speed level of the near-to-far figure (m/s): the straight line's, the robot's top speed.
 NEAR2FAR_FIGURE_SPEED_MPS = 1.5
-#: How the plan on the learned cost map treats cells the initial look never sensed (as the closed-loop
-#: experiment does): planned as free ground.
-NEAR2FAR_UNKNOWN = "optimistic"
 #: Paths of the near-to-far figure: (plan key, label, colour).
 NEAR2FAR_PLANS: tuple[tuple[str, str, str], ...] = (
     ("oracle", "oracle-planned", "tab:cyan"),
@@ -453,8 +451,9 @@ def _plan_learned(folder: Path, tmap, cfg: DemoConfig):
     from stability_nav.planners.plan import PlannerConfig, PlanResult
     from stability_nav.planners.run import plan_to_folder
 
+    # the cost map's prior layer leaves no cell unknown: the policy only guards the map's edge
     pcfg = PlannerConfig(
-        planner="bitstar", time_limit_s=cfg.plan_time_s, extra_time_s=PLAN_EXTRA_TIME_S, unknown=NEAR2FAR_UNKNOWN
+        planner="bitstar", time_limit_s=cfg.plan_time_s, extra_time_s=PLAN_EXTRA_TIME_S, unknown="untraversable"
     )
     try:
         return plan_to_folder(folder / "costmap.npz", tmap.start, tmap.goal, cfg.threshold, folder / "plan", pcfg)
@@ -473,12 +472,10 @@ def near2far_stage(tmap, oracle, planned, look, world, out: Path, cfg: DemoConfi
         estimator: The shipped estimator (labels of the training drives' paths, predictions of the drive).
 
     Returns:
-        The stage's scalar results: ``model``, ``known_share``, ``plan``, ``drive`` (the drive's summary, empty
-        without a plan).
+        The stage's scalar results: ``model``, ``prior`` (the unsensed cells' instability per speed level),
+        ``known_share``, ``plan``, ``drive`` (the drive's summary, empty without a plan).
     """
-    import numpy as np
-
-    from stability_nav.app.near2far import MapKnowledge, learned_costmap
+    from stability_nav.app.near2far import MapKnowledge, learned_costmap, level_means, load_samples
     from stability_nav.estimator.near2far.samples import PairConfig
     from stability_nav.estimator.path_labels.table import DriveLabeller
     from stability_nav.planners.closed_loop import drive_plan
@@ -489,9 +486,13 @@ def near2far_stage(tmap, oracle, planned, look, world, out: Path, cfg: DemoConfi
     look.elevation.save(folder / "elevation.npz")
     known = MapKnowledge()
     known.add(look.hits, look.elevation, look.labels, PairConfig())
+    # as the closed-loop experiment plans: ground the look never sensed is ground of unknown kind, the training
+    # pairs' mean label at each speed level, under the prediction
+    prior = level_means(load_samples([folder / "collect"]), model.spec.speed_levels_mps)
     learned, _ = learned_costmap(model, known)
-    learned.save(folder / "costmap.npz")
-    known_share = float(np.isfinite(learned.instability[0]).mean())
+    planning, _ = learned_costmap(model, known, prior=prior)
+    planning.save(folder / "costmap.npz")
+    known_share = planning.provenance["known_share"]
     result = _plan_learned(folder, tmap, cfg)
     log(f"learned cost map: {known_share:.0%} of the cells sensed on the look; {_plan_line(result)}")
     drive: dict = {}
@@ -521,6 +522,7 @@ def near2far_stage(tmap, oracle, planned, look, world, out: Path, cfg: DemoConfi
             "train_s": round(tr["train_s"], 2),
         },
         "speed_levels_mps": list(learned.speeds_mps),
+        "prior": [float(v) for v in prior],
         "known_share": known_share,
         "plan": {k: getattr(result, k) for k in ("solved", "time_s", "length_m", "instability_integral", "status")},
         "drive": drive,
@@ -794,6 +796,11 @@ NEAR2FAR_COLUMNS: tuple[tuple[str, str], ...] = (
 )
 
 
+def _levels(values) -> str:
+    """``0.012 / 0.058 / 0.112``: one value per speed level."""
+    return " / ".join(f"{v:.3f}" for v in values)
+
+
 def _report_near2far(n: dict, drives: dict, cfg: DemoConfig) -> list[str]:
     m = n["model"]
     summaries = {**drives, "near_to_far": n["drive"]}
@@ -801,8 +808,9 @@ def _report_near2far(n: dict, drives: dict, cfg: DemoConfig) -> list[str]:
     rows = [[label] + [_num(s.get(k), fmt or "{}") for _, s in cols] for k, label, fmt in DRIVE_ROWS]
     plan = n["plan"]
     planned = (
-        f"BIT* on it (threshold {cfg.threshold:g}, budget {cfg.plan_time_s:g} s, unknown cells planned as free "
-        f"ground) found a plan of {plan['time_s']:.1f} s over {plan['length_m']:.1f} m, driven in MuJoCo as above"
+        f"BIT* on it (threshold {cfg.threshold:g}, budget {cfg.plan_time_s:g} s, unsensed cells at the training "
+        f"pairs' mean label per speed level, {_levels(n['prior'])}) found a plan "
+        f"of {plan['time_s']:.1f} s over {plan['length_m']:.1f} m, driven in MuJoCo as above"
         if plan["solved"]
         else f"BIT* found no plan on it ({plan['status']}), so there is no near-to-far drive"
     )
@@ -812,8 +820,8 @@ def _report_near2far(n: dict, drives: dict, cfg: DemoConfig) -> list[str]:
         f"{', '.join(str(v) for v in m['map_seeds'])}; never the demo map), {m['epochs']} epochs: training MSE "
         f"{m['final_mse']:.5f} against the label variance {m['label_variance']:.5f} (`near2far/model.pt`, card "
         "`near2far/model.md`, drives in `near2far/collect/`). The straight drive above scanned the demo map with "
-        f"the range sensor (the initial look, `near2far/elevation.npz`); the model's prediction over it is the "
-        f"learned cost map (`near2far/costmap.npz`), known on {n['known_share']:.0%} of the cells. {planned}. "
+        f"the range sensor (the initial look, `near2far/elevation.npz`); the model's prediction over it, on "
+        f"{n['known_share']:.0%} of the cells, is the learned cost map (`near2far/costmap.npz`). {planned}. "
         "The oracle's cost map is the plan's above (the shipped table at each cell's true class); planned "
         "integrals are on each plan's own cost map:",
         "",

@@ -158,8 +158,11 @@ def _check_near2far(out: Path, report: str) -> None:
     learned = StabilityCostmap.load(out / "near2far" / "costmap.npz")
     oracle = StabilityCostmap.load(out / "map" / "costmap.npz")
     assert learned.instability.shape[1:] == oracle.instability.shape[1:]
-    known = np.isfinite(learned.instability[0])
-    assert 0.0 < known.mean() < 1.0 and n["known_share"] == pytest.approx(known.mean())  # unknown where unsensed
+    # the prediction where the look sensed the ground, the training pairs' mean label per level elsewhere
+    assert np.isfinite(learned.instability).all() and learned.provenance["prior"]["source"] == "constant"
+    assert len(n["prior"]) == len(learned.speeds_mps) and 0.0 < n["known_share"] < 1.0
+    at_prior = learned.instability == np.asarray(n["prior"], np.float32)[:, None, None]
+    assert at_prior.all(axis=0).mean() == pytest.approx(1.0 - n["known_share"], abs=0.01)
     assert n["plan"]["solved"] and n["drive"]["reached"]
     plan = json.loads((out / "near2far" / "plan" / "plan.json").read_text())
     oracle_plan = json.loads((out / "plan" / "plan.json").read_text())
@@ -170,7 +173,7 @@ def _check_near2far(out: Path, report: str) -> None:
     assert drive["time_to_goal_s"] == pytest.approx(n["drive"]["time_to_goal_s"])
     row = re.search(r"\| time to goal \(s\) \| ([\d.]+) \| ([\d.]+) \| ([\d.]+) \|", report)
     assert row and float(row[3]) == pytest.approx(drive["time_to_goal_s"], abs=0.06)
-    assert f"known on {n['known_share']:.0%} of the cells" in report
+    assert f"on {n['known_share']:.0%} of the cells, is the learned cost map" in report
 
 
 def test_near2far_map_seeds_never_the_demo_map():
@@ -233,6 +236,7 @@ def test_near2far_report_table_has_the_three_drives():
             "final_mse": 0.002,
             "label_variance": 0.004,
         },
+        "prior": [0.012, 0.058, 0.112],
         "known_share": 0.31,
         "plan": {"solved": True, "time_s": 10.0, "length_m": 8.5, "status": "Exact solution"},
         "drive": {**keys, "time_to_goal_s": 10.26, "predicted_mean": 0.0421},
@@ -241,7 +245,8 @@ def test_near2far_report_table_has_the_three_drives():
     assert "|  | straight line | oracle-planned | near-to-far-planned |" in text
     assert "| time to goal (s) | 8.0 | 11.5 | 10.3 |" in text
     assert "| predicted instability, mean | 0.000 | 0.000 | 0.042 |" in text
-    assert "321 labelled cells" in text and "seeds 1, 2" in text and "known on 31% of the cells" in text
+    assert "321 labelled cells" in text and "seeds 1, 2" in text and "on 31% of the cells, is the learned" in text
+    assert "unsensed cells at the training pairs' mean label per speed level, 0.012 / 0.058 / 0.112" in text
     assert "](near2far/costmaps.png)" in text
     unsolved = {**n, "plan": {**n["plan"], "solved": False, "status": "refused: start blocked"}, "drive": {}}
     text = "\n".join(demo._report_near2far(unsolved, drives, cfg))
