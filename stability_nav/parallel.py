@@ -118,6 +118,7 @@ def run_tasks(
     capture_warnings: bool = True,
     on_result: Callable[[TaskResult[R]], None] | None = None,
     cluster: str | None = None,
+    fresh_process: bool = False,
 ) -> list[TaskResult[R]]:
     """Run ``fn(task)`` for every task, here, over ``jobs`` processes or on Ray; results in task order.
 
@@ -132,6 +133,9 @@ def run_tasks(
         capture_warnings: Return warnings as :attr:`TaskResult.notes` instead of letting them through.
         on_result: Called with each result as its task finishes (in finishing order), in this process.
         cluster: ``"auto"`` or a Ray address: run the tasks on Ray (see the module docstring); None: locally.
+        fresh_process: Run every task in a worker process started for it alone (with ``jobs <= 1`` one worker at
+            a time), so no task sees process-wide state another left behind: e.g. OMPL's generator, which takes
+            its seed once per process, draws the same for a task whatever ran before it and whatever ``jobs``.
 
     Returns:
         One result per task, in the order of ``tasks``.
@@ -154,7 +158,9 @@ def run_tasks(
                 on_result(result)
 
         if ray is not None:
-            _run_ray(ray, cluster, fn, tasks, catch, capture_warnings, finish)
+            _run_ray(ray, cluster, fn, tasks, catch, capture_warnings, finish, fresh_process)
+        elif fresh_process:
+            _run_pool(fn, tasks, max(1, min(jobs, len(tasks))), catch, capture_warnings, finish, tasks_per_worker=1)
         elif in_process(jobs, len(tasks)):
             for i, task in enumerate(tasks):
                 finish(i, _call(fn, task, catch, capture_warnings))
@@ -170,9 +176,13 @@ def _run_pool(
     catch: tuple[type[BaseException], ...],
     capture_warnings: bool,
     finish: Callable[[int, tuple], None],
+    tasks_per_worker: int | None = None,
 ) -> None:
     pool = ProcessPoolExecutor(
-        max_workers=workers, mp_context=mp.get_context(START_METHOD), initializer=_ignore_interrupt
+        max_workers=workers,
+        mp_context=mp.get_context(START_METHOD),
+        initializer=_ignore_interrupt,
+        max_tasks_per_child=tasks_per_worker,
     )
     try:
         with _interrupt_ignored():  # the workers start here and inherit it: no traceback of theirs on Ctrl-C
@@ -259,10 +269,12 @@ def _run_ray(
     catch: tuple[type[BaseException], ...],
     capture_warnings: bool,
     finish: Callable[[int, tuple], None],
+    fresh_process: bool = False,
 ) -> None:
     started = _connect(ray, cluster)
     try:
-        remote = ray.remote(num_cpus=1, max_retries=0)(_call)
+        # max_calls=1: Ray retires the worker after the task, so the next starts in a new process
+        remote = ray.remote(num_cpus=1, max_retries=0, **({"max_calls": 1} if fresh_process else {}))(_call)
         fn_ref = ray.put(fn)
         pending = {remote.remote(fn_ref, task, catch, capture_warnings): i for i, task in enumerate(tasks)}
         try:

@@ -865,7 +865,9 @@ def run(args, settings: LoopSettings, out: Path, argv) -> str:
     replay = replay_pairs(samples, tasks, settings.replay, args.seed, work)
     prior = tuple(level_means(samples, SPEEDS_MPS).tolist()) if settings.unknown == PRIOR else None
     mtasks = map_tasks(args, work, settings, model, replay, table, est_digest, prior)
-    records = run_uncached(run_map, mtasks, "result", jobs=args.jobs, desc="maps", unit="map")
+    # a fresh process per map: OMPL's generator takes its seed once per process, so a map's plans then draw the
+    # same whatever maps ran before it and whatever --jobs
+    records = run_uncached(run_map, mtasks, "result", jobs=args.jobs, desc="maps", unit="map", fresh_process=True)
     results = arm_results(records, settings.traverses)
     train_rec = json.loads(record_path(model).read_text())
     info = {

@@ -71,6 +71,29 @@ def test_catch_selects_the_captured_types():
     assert isinstance(r.error, ConfigError) and r.value is None
 
 
+#: Process-wide state a task leaves behind (as OMPL's seeded-once generator is): set by :func:`_count_calls`.
+_CALLS_IN_THIS_PROCESS = [0]
+
+
+def _count_calls(_: int) -> tuple[int, int]:
+    """(this process's id, how many tasks this process has run, this one included)."""
+    import os
+
+    _CALLS_IN_THIS_PROCESS[0] += 1
+    return os.getpid(), _CALLS_IN_THIS_PROCESS[0]
+
+
+@pytest.mark.parametrize("jobs", [1, 2])
+def test_fresh_process_runs_every_task_in_a_process_of_its_own(jobs):
+    import os
+
+    got = [r.value for r in run_tasks(_count_calls, range(4), jobs=jobs, desc=None, fresh_process=True)]
+    assert [n for _, n in got] == [1, 1, 1, 1]  # no task sees another's state, whatever jobs
+    assert len({pid for pid, _ in got}) == 4 and os.getpid() not in {pid for pid, _ in got}
+    shared = [r.value for r in run_tasks(_count_calls, range(4), jobs=2, desc=None)]
+    assert max(n for _, n in shared) > 1  # a plain pool reuses its workers
+
+
 def test_in_process_rule():
     assert in_process(1, 10) and in_process(4, 1) and in_process(0, 3) and not in_process(2, 2)
 

@@ -196,11 +196,16 @@ def test_the_page_and_the_figure_are_made_from_the_records(tmp_path):
 
 @pytest.mark.slow
 def test_a_tiny_run_end_to_end(tmp_path):
+    """The script as a user runs it (each map in a worker process of its own, which imports the script)."""
+    import subprocess
+    import sys
+
     out, work = tmp_path / "out", tmp_path / "work"
     args = [*TINY, "--traverses", "2", "--table", str(REPO / "planners" / "tables" / "provisional.json")]
-    assert _study().main([*args, "--out", str(out), "--work", str(work)]) == 0
+    cmd = [sys.executable, str(REPO / "experiments" / "near_to_far" / "run.py"), *args, "--out", str(out)]
+    assert subprocess.run([*cmd, "--work", str(work)], capture_output=True).returncode == 0
     res = json.loads((out / "results.json").read_text())
     assert len(res["loop"]["per_traverse"]["measured_c3"]) == 2 and len(res["oracle"]["ssm_p5_m"]) == 1
     assert sorted(p.name for p in out.iterdir()) == ["closed_loop.png", "results.json", "results.md"]
-    assert _study().main([*args, "--out", str(out), "--work", str(work), "--overwrite"]) == 0  # from the caches
-    assert "1 maps reused" in (out / "results.md").read_text()
+    again = subprocess.run([*cmd, "--work", str(work), "--overwrite"], capture_output=True)  # from the caches
+    assert again.returncode == 0 and "1 maps reused" in (out / "results.md").read_text()
