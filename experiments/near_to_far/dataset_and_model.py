@@ -10,6 +10,11 @@ window labelled by the shipped stability estimator and paired with the elevation
 * ``unseen terrain``: ``--unseen-maps`` seeds (2000, ...) whose rough core is a terrain file never trained on
   (``--unseen-terrain``, default ``experiments/terrains/rock.yaml``).
 
+Turning: the drives are paired without the turning rule, and the study applies it (``--max-yaw-rate``, the
+pairing's 0.1 rad/s by default): every predictor is fitted and tested on the pairs that keep to it, and a second
+near-to-far model, trained on the training maps' turning pairs too, shows whether the rule can go (both models are
+also tested on the held-out turning pairs).
+
 The near-to-far model is trained on ``train`` only; so are the baselines: the constant (mean training label),
 the roughness of the patch (std about its plane) through an isotonic map per speed level, and two class-table
 oracles that know each cell's true terrain class, which no other predictor sees: the planner's shipped table
@@ -63,6 +68,12 @@ MIXES = CLASS_MIXES
 
 SPEEDS_MPS = (0.5, 1.0, 1.5)
 SPLITS = ("train", "held-out maps", "unseen terrain")
+#: The drives are paired without the turning rule (PairConfig's upper bound of ``max_yaw_rate_radps``); the
+#: study applies ``--max-yaw-rate`` itself, so one set of drives gives both the pairs of the rule and the turning
+#: windows it leaves out.
+NO_TURNING_RULE_RADPS = 100.0
+#: The held-out splits' turning windows (mean |yaw rate| above ``--max-yaw-rate``), for the two models only.
+TURNING_SPLITS = ("held-out maps, turning", "unseen terrain, turning")
 
 #: What the study writes into ``--out`` (refused, before any work, where they exist without ``--overwrite``).
 RESULT_FILES = ("results.md", "results.json")
@@ -91,7 +102,7 @@ def drive_task(task: DriveTask):
 
 def make_tasks(args) -> list[DriveTask]:
     """Every drive of the study, split by split."""
-    pair = PairConfig()
+    pair = PairConfig(max_yaw_rate_radps=NO_TURNING_RULE_RADPS)
     seeds = {
         "train": list(range(args.train_maps)),
         "held-out maps": list(range(1000, 1000 + args.test_maps)),
@@ -139,21 +150,27 @@ def class_means(train_names, train: Near2FarSamples, names, samples: Near2FarSam
     return out
 
 
-def evaluate(model, splits: dict[str, Near2FarSamples], names: dict[str, np.ndarray]) -> list[dict]:
-    """Rows of the results table: every predictor on every split."""
+def evaluate(
+    model, splits: dict[str, Near2FarSamples], names: dict[str, np.ndarray], turning_model=None, turning=None
+) -> list[dict]:
+    """Rows of the results table: every predictor on every split; ``turning_model`` (trained on the turning
+    windows too) beside the model, and both on the ``turning`` splits (their names: :data:`TURNING_SPLITS`)."""
     train = splits["train"]
     constant, rough = ConstantPrior().fit(train), RoughnessPrior(SPEEDS_MPS).fit(train)
     rows = []
-    for split, s in splits.items():
+    for split, s in {**splits, **(turning or {})}.items():
         if len(s) == 0:
             continue
-        preds = {
-            "constant": constant.predict(s),
-            "roughness + isotonic": rough.predict(s),
-            "near-to-far model": model.predict(s.elevation, s.speed),
-            "oracle: shipped class table": table_oracle(names[split], s.speed),
-            "oracle: class x speed means (train)": class_means(names["train"], train, names[split], s),
-        }
+        models = {"near-to-far model": model, "near-to-far model, turning windows too": turning_model}
+        preds = {name: m.predict(s.elevation, s.speed) for name, m in models.items() if m is not None}
+        if split in splits:
+            preds = {
+                "constant": constant.predict(s),
+                "roughness + isotonic": rough.predict(s),
+                **preds,
+                "oracle: shipped class table": table_oracle(names[split], s.speed),
+                "oracle: class x speed means (train)": class_means(names["train"], train, names[split], s),
+            }
         for name, p in preds.items():
             m = cell_metrics(s.label, p, DEFAULT_THRESHOLD)
             rows.append({"split": split, "predictor": name, **m})
@@ -187,22 +204,28 @@ def collect(tasks: list[DriveTask], jobs: int):
 
 def page(rows: list[dict], info: dict) -> str:
     """The results page."""
-    d, t = info["drives"], info["training"]
+    d, t, tt, tw = info["drives"], info["training"], info["training_turning_too"], info["turning_windows"]
     train_n = next(r["n"] for r in rows if r["split"] == "train")
+    dropped = {k: v for k, v in d["dropped"].items() if k != "turning"}
     lines = [
         "# Near to far: the model against its baselines, per cell — world: "
         f"{default_world_text()}; estimator (the labels): the shipped default "
         f"(`estimator/weights/default.pt`, sha256 {info['estimator_sha256'][:12]}); command: `{info['command']}`",
         "",
         f"{d['count']} drives of {info['args']['duration']:g} s on {info['args']['size']:g} m maps "
-        f"({d['pairs']} pairs of {d['windows']} windows; left out: {d['dropped']}); "
+        f"({d['pairs']} pairs of {d['windows']} windows; left out: {dropped}); "
         f"{d['wall_s_mean']:.1f} s per drive ({d['real_time_factor']:.1f}x real time), {info['jobs']} job(s).",
+        f"Turning rule: {tw['pairs']} of the pairs turn faster than {tw['max_yaw_rate_radps']:g} rad/s (mean "
+        "|yaw rate| over the window). Every predictor is fitted and tested on the others; only the model "
+        "*turning windows too* also trains on the training maps' turning pairs, and the *turning* splits test both "
+        "models on the held-out turning pairs.",
         f"Threshold of the AUROC: {DEFAULT_THRESHOLD} (the planner's default).",
         "",
         format_markdown(rows, digits=3),
         "",
         f"Training the near-to-far model: {t['epochs']} epochs on the {train_n} training pairs in "
-        f"{t['train_s']:.0f} s (final loss {t['final_loss']:.5f}); peak memory {info['peak_rss_gb']:.2f} GB per "
+        f"{t['train_s']:.0f} s (final loss {t['final_loss']:.5f}); with the turning windows too, in "
+        f"{tt['train_s']:.0f} s (final loss {tt['final_loss']:.5f}); peak memory {info['peak_rss_gb']:.2f} GB per "
         "process.",
         "",
         f"`predict_grid` on a 100 m x 100 m map at 0.1 m (10^6 cells), 3 speed levels: "
@@ -244,6 +267,13 @@ def parse(argv=None) -> argparse.Namespace:
     ap.add_argument("--duration", type=float, default=120.0, help="drive duration (s)")
     ap.add_argument("--epochs", type=int, default=60)
     ap.add_argument("--seed", type=int, default=0, help="training seed")
+    ap.add_argument(
+        "--max-yaw-rate",
+        type=float,
+        default=PairConfig().max_yaw_rate_radps,
+        help="the turning rule (rad/s): windows turning faster are left out of the pairs, except for the model "
+        "trained on the turning windows too and the turning splits",
+    )
     ap.add_argument("--jobs", type=int, default=1, help="drives in parallel (worker processes)")
     ap.add_argument("--out", type=Path, default=HERE)
     ap.add_argument("--overwrite", action="store_true", help="replace results.md and results.json in --out")
@@ -273,16 +303,22 @@ def run(args: argparse.Namespace, out: Path, argv) -> str:
     collect_s = time.perf_counter() - t0
     all_samples = concat_samples(parts)
     split_of = np.array([t.split for t in tasks])[all_samples.columns["drive"]]
-    splits = {s: all_samples.subset(split_of == s) for s in SPLITS}
-    model = fit_near2far(splits["train"], Near2FarConfig(epochs=args.epochs, seed=args.seed))
+    ruled = all_samples.columns["yaw_rate"] <= args.max_yaw_rate  # the pairing's turning rule
+    splits = {s: all_samples.subset((split_of == s) & ruled) for s in SPLITS}
+    turning = {t: all_samples.subset((split_of == s) & ~ruled) for s, t in zip(SPLITS[1:], TURNING_SPLITS, strict=True)}
+    cfg = Near2FarConfig(epochs=args.epochs, seed=args.seed)
+    model = fit_near2far(splits["train"], cfg)
+    turning_model = fit_near2far(all_samples.subset(split_of == "train"), cfg)
     names = {s: class_names(splits[s], tasks) for s in SPLITS}
-    rows = evaluate(model, splits, names)
+    rows = evaluate(model, splits, names, turning_model, turning)
     info = {
         "command": " ".join(["python", "experiments/near_to_far/dataset_and_model.py", *(argv or sys.argv[1:])]),
         "args": {k: str(v) if isinstance(v, Path) else v for k, v in vars(args).items()},
         "jobs": args.jobs,
         "drives": summarise(drives, parts, collect_s),
+        "turning_windows": {"max_yaw_rate_radps": args.max_yaw_rate, "pairs": int((~ruled).sum())},
         "training": {k: model.training[k] for k in ("epochs", "final_loss", "train_s", "loss_history")},
+        "training_turning_too": {k: turning_model.training[k] for k in ("epochs", "final_loss", "train_s")},
         "predict_grid": time_predict_grid(model, held_out),
         "full_size_estimate": full_size_estimate(parse([]), drives),
         "estimator_sha256": file_sha256(default_weights_path()),
