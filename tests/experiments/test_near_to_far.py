@@ -71,11 +71,11 @@ def test_the_committed_page_names_its_world_estimator_and_command_and_is_rebuilt
 
     study = _study()
     data = json.loads((study.HERE / "results.json").read_text())
-    rows = data.pop("rows")
+    rows = [{k: float("nan") if v is None else v for k, v in r.items()} for r in data.pop("rows")]  # JSON: NaN as null
     text = study.page(rows, data)
     assert text == (study.HERE / "results.md").read_text()
     first = text.splitlines()[0]
     assert default_world_text() in first and f"`{data['command']}`" in first
     assert data["estimator_sha256"] == file_sha256(default_weights_path()) and data["estimator_sha256"][:12] in first
     assert f"in {data['training']['train_s']:.0f} s" in text
-    assert {r["split"] for r in rows} == set(study.SPLITS)
+    assert {r["split"] for r in rows} == {*study.SPLITS, *study.TURNING_SPLITS}
