@@ -6,7 +6,9 @@ cells: MSE, R^2, Spearman (:mod:`stability_nav.estimator.regression_metrics`) an
 an instability threshold (the planner's, passed in: this layer does not import the planner) from those at or
 below it. Baselines, each fitted on training samples only:
 
-* :class:`ConstantPrior`: the mean training label everywhere (R^2 <= 0, Spearman and AUROC undefined).
+* :class:`ConstantPrior`: the mean training label everywhere (R^2 <= 0, Spearman and AUROC undefined);
+  :func:`level_means`: the mean label per speed level (the instability expected of ground of unknown kind, which
+  the closed loop lays under the prediction where nothing was sensed).
 * :class:`RoughnessPrior`: :func:`roughness` (the standard deviation of a patch's sensed heights about their
   least-squares plane, m) through a monotone (isotonic) map per speed level, fitted with scikit-learn's
   ``IsotonicRegression``; a sample joins the level nearest to its speed.
@@ -82,6 +84,21 @@ class ConstantPrior:
         if self.value_ is None:
             raise ModelError("ConstantPrior is not fitted; call fit(train_samples) first.")
         return np.full(len(samples), self.value_)
+
+
+def level_means(samples: Near2FarSamples, levels_mps: Sequence[float]) -> np.ndarray:
+    """(K,) mean label of ``samples`` (near-to-far pairs) at each speed level (their speeds' nearest level): the
+    constant baseline per level, the instability expected of ground of unknown kind.
+
+    Raises:
+        DatasetError: a level that no sample is nearest to.
+    """
+    index = speed_level_index(samples.speed, levels_mps)
+    counts = np.bincount(index, minlength=len(levels_mps))
+    if (counts == 0).any():
+        empty = [float(v) for v, c in zip(levels_mps, counts, strict=True) if c == 0]
+        raise DatasetError(f"No near-to-far pair lies at speed level(s) {empty} m/s; drive at every level.")
+    return np.bincount(index, weights=samples.label, minlength=len(levels_mps)) / counts
 
 
 def roughness(elevation: np.ndarray, resolution_m: float, min_cells: int = 4) -> np.ndarray:

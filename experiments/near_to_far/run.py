@@ -53,11 +53,11 @@ from pathlib import Path
 
 import numpy as np
 
-from stability_nav.app.near2far import CLASS_MIXES, MapKnowledge, MapRecipe, learned_costmap, level_means
+from stability_nav.app.near2far import CLASS_MIXES, MapKnowledge, MapRecipe, learned_costmap
 from stability_nav.envs.range_sensor import RangeSensorConfig
 from stability_nav.envs.sensed_drive import SensedDriveConfig
 from stability_nav.errors import ConfigError, CostmapError, StabilityNavError
-from stability_nav.estimator.near2far.evaluate import true_class_names
+from stability_nav.estimator.near2far.evaluate import level_means, true_class_names
 from stability_nav.estimator.near2far.samples import Near2FarSamples, PairConfig
 from stability_nav.estimator.near2far.train import Near2FarConfig
 from stability_nav.io.jsonio import to_jsonable

@@ -21,7 +21,7 @@ Stages (each a small function; :func:`run_demo` composes them):
                   (:func:`~stability_nav.app.near2far.collect_to_folder`), a near-to-far model trained on them
                   (:func:`~stability_nav.app.near2far.train_to_file`), its cost map over the initial look's
                   elevation (:func:`~stability_nav.app.near2far.learned_costmap`), unsensed cells at the
-                  training pairs' mean label per speed level (:func:`~stability_nav.app.near2far.level_means`),
+                  training pairs' mean label per speed level (:func:`~stability_nav.app.near2far.under_prior`),
                   BIT* on it and that plan driven as in stage 5; the learned cost map beside the oracle's (the
                   stage 4 map, from every cell's true class)
  7    labels      the driven path labelled by the path labeller (per-window table, grid, Nav2 costmap,
@@ -475,7 +475,8 @@ def near2far_stage(tmap, oracle, planned, look, world, out: Path, cfg: DemoConfi
         The stage's scalar results: ``model``, ``prior`` (the unsensed cells' instability per speed level),
         ``known_share``, ``plan``, ``drive`` (the drive's summary, empty without a plan).
     """
-    from stability_nav.app.near2far import MapKnowledge, learned_costmap, level_means, load_samples
+    from stability_nav.app.near2far import MapKnowledge, learned_costmap, load_samples, under_prior
+    from stability_nav.estimator.near2far.evaluate import level_means
     from stability_nav.estimator.near2far.samples import PairConfig
     from stability_nav.estimator.path_labels.table import DriveLabeller
     from stability_nav.planners.closed_loop import drive_plan
@@ -490,7 +491,7 @@ def near2far_stage(tmap, oracle, planned, look, world, out: Path, cfg: DemoConfi
     # pairs' mean label at each speed level, under the prediction
     prior = level_means(load_samples([folder / "collect"]), model.spec.speed_levels_mps)
     learned, _ = learned_costmap(model, known)
-    planning, _ = learned_costmap(model, known, prior=prior)
+    planning = under_prior(learned, prior)
     planning.save(folder / "costmap.npz")
     known_share = planning.provenance["known_share"]
     result = _plan_learned(folder, tmap, cfg)

@@ -26,7 +26,7 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
-from stability_nav.errors import CostmapError, DatasetError
+from stability_nav.errors import CostmapError
 from stability_nav.maps import TerrainMap, generate_terrain_map
 
 if TYPE_CHECKING:
@@ -199,7 +199,8 @@ def learned_costmap(
         pair_cfg: The pairing's rules for the layered path labels (default
             :class:`~stability_nav.estimator.near2far.samples.PairConfig`).
         prior: (K,) instability per speed level of the model (``model.spec.speed_levels_mps``) expected of ground
-            nothing was sensed on, e.g. :func:`level_means` of the model's training pairs: a constant layer under
+            nothing was sensed on, e.g. :func:`~stability_nav.estimator.near2far.evaluate.level_means` of the
+            model's training pairs (:func:`under_prior`): a constant layer under
             the prediction (and the path labels), so no cell stays unknown; None: unsensed cells stay NaN and the
             planner's unknown-cell policy decides.
 
@@ -235,26 +236,27 @@ def learned_costmap(
     if layer:
         cm = layered(cm, path_labels_costmap(known.labels, elevation, levels, pair_cfg or PairConfig()))
     counts["known_share"] = float(np.isfinite(cm.instability[0]).mean())
-    if prior is not None:
-        cm = layered(constant_costmap(cm, prior), cm)
-    return replace(cm, provenance={**cm.provenance, **counts}), used
+    cm = replace(cm, provenance={**cm.provenance, **counts})
+    return (cm if prior is None else under_prior(cm, prior)), used
 
 
-def level_means(samples, levels_mps: Sequence[float]) -> np.ndarray:
-    """(K,) mean label of ``samples`` (near-to-far pairs) at each speed level (their speeds' nearest level): the
-    constant baseline per level, the instability expected of ground of unknown kind.
+#: The provenance entries of :func:`learned_costmap` that stay at the top of a map layered over a prior.
+COUNT_KEYS: tuple[str, ...] = ("drives", "fine_tuned_on", "replayed", "known_share")
+
+
+def under_prior(cm: StabilityCostmap, prior) -> StabilityCostmap:
+    """``cm`` over a constant layer of ``prior`` (one instability per speed level of ``cm``): its unknown cells
+    take the prior, the rest stay; the provenance is :func:`~stability_nav.planners.costmap.layered`'s, with
+    ``cm``'s :data:`COUNT_KEYS` kept at the top.
 
     Raises:
-        DatasetError: a level that no sample is nearest to.
+        CostmapError: ``prior`` is not one value in [0, 1] per speed level.
     """
-    from stability_nav.estimator.path_labels.rasterise import speed_level_index
+    from stability_nav.planners.costmap import layered
 
-    index = speed_level_index(samples.speed, levels_mps)
-    counts = np.bincount(index, minlength=len(levels_mps))
-    if (counts == 0).any():
-        empty = [float(v) for v, c in zip(levels_mps, counts, strict=True) if c == 0]
-        raise DatasetError(f"No near-to-far pair lies at speed level(s) {empty} m/s; drive at every level.")
-    return np.bincount(index, weights=samples.label, minlength=len(levels_mps)) / counts
+    out = layered(constant_costmap(cm, prior), cm)
+    kept = {k: cm.provenance[k] for k in COUNT_KEYS if k in cm.provenance}
+    return replace(out, provenance={**out.provenance, **kept})
 
 
 def constant_costmap(like, values) -> StabilityCostmap:

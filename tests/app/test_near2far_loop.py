@@ -12,12 +12,12 @@ from stability_nav.app.near2far import (
     MapRecipe,
     constant_costmap,
     learned_costmap,
-    level_means,
     path_labels_costmap,
+    under_prior,
 )
 from stability_nav.elevation import merge_elevation
 from stability_nav.envs.sensed_drive import SensedDriveConfig, sensed_drive
-from stability_nav.errors import ConfigError, CostmapError, DatasetError
+from stability_nav.errors import ConfigError, CostmapError
 from stability_nav.estimator.near2far.samples import PairConfig
 from stability_nav.estimator.near2far.train import Near2FarConfig, fit_near2far
 from stability_nav.estimator.path_labels.table import DriveLabeller
@@ -112,16 +112,12 @@ def test_the_prior_fills_only_what_nothing_else_knows_and_the_counts_survive_the
         assert c.provenance["known_share"] == pytest.approx(1.0 - unknown[0].mean())
 
 
-def test_level_means_is_the_constant_baseline_per_speed_level(setting):
-    from stability_nav.estimator.near2far.samples import COLUMNS, Near2FarSamples
-
-    cols = {k: np.zeros(5) for k in COLUMNS}
-    cols["speed"], cols["label"] = np.array([0.45, 0.55, 1.1, 1.4, 1.6]), np.array([0.0, 0.02, 0.1, 0.2, 0.4])
-    pairs = Near2FarSamples(np.zeros((5, 5, 5), np.float32), cols, 0.1)
-    np.testing.assert_allclose(level_means(pairs, [0.5, 1.0, 1.5]), [0.01, 0.1, 0.3])
-    with pytest.raises(DatasetError, match="speed level"):
-        level_means(pairs, [0.5, 1.0, 1.5, 3.0])
+def test_a_prior_laid_under_the_plain_map_is_the_learned_cost_map_with_that_prior(setting):
     _, known, model = setting
-    cm, _ = learned_costmap(model, known)
+    plain, _ = learned_costmap(model, known)
+    direct, _ = learned_costmap(model, known, prior=[0.01, 0.06, 0.11])
+    later = under_prior(plain, [0.01, 0.06, 0.11])
+    np.testing.assert_array_equal(later.instability, direct.instability)
+    assert later.provenance == direct.provenance and later.provenance["known_share"] == plain.provenance["known_share"]
     with pytest.raises(CostmapError, match="one instability in \\[0, 1\\] per speed level"):
-        constant_costmap(cm, [0.1, 0.2])
+        constant_costmap(plain, [0.1, 0.2])

@@ -14,7 +14,13 @@ from stability_nav.envs.range_sensor import ElevationMapper
 from stability_nav.envs.sensed_drive import SensedDriveConfig, sensed_drive
 from stability_nav.errors import CheckpointNotFoundError, DatasetError, ModelError
 from stability_nav.estimator.near2far.card import render_card
-from stability_nav.estimator.near2far.evaluate import ConstantPrior, RoughnessPrior, cell_metrics, roughness
+from stability_nav.estimator.near2far.evaluate import (
+    ConstantPrior,
+    RoughnessPrior,
+    cell_metrics,
+    level_means,
+    roughness,
+)
 from stability_nav.estimator.near2far.model import load_near2far, save_near2far
 from stability_nav.estimator.near2far.samples import (
     SAMPLES_SCHEMA,
@@ -288,3 +294,14 @@ def test_pair_config_is_checked():
     for bad in ({"patch_cells": 1}, {"lookahead_m": -1.0}, {"min_known_fraction": 2.0}):
         with pytest.raises(ConfigError):
             dataclasses.replace(PAIR, **bad)
+
+
+def test_level_means_is_the_constant_baseline_per_speed_level():
+    from stability_nav.estimator.near2far.samples import COLUMNS
+
+    cols = {k: np.zeros(5) for k in COLUMNS}
+    cols["speed"], cols["label"] = np.array([0.45, 0.55, 1.1, 1.4, 1.6]), np.array([0.0, 0.02, 0.1, 0.2, 0.4])
+    pairs = Near2FarSamples(np.zeros((5, 5, 5), np.float32), cols, 0.1)
+    np.testing.assert_allclose(level_means(pairs, [0.5, 1.0, 1.5]), [0.01, 0.1, 0.3])
+    with pytest.raises(DatasetError, match="speed level"):
+        level_means(pairs, [0.5, 1.0, 1.5, 3.0])
