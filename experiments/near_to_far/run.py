@@ -79,6 +79,16 @@ HERE = Path(__file__).resolve().parent
 REPO = HERE.parents[1]
 
 ARMS: tuple[str, ...] = ("straight", "near_to_far", "oracle", "loop")
+#: With ``--unknown prior`` also ``prior_only``: the plan on the prior layer alone, no model (every cell the same, so
+#: the straight line at the fastest speed level whose prior stays under the threshold): what the prior gives without
+#: the near-to-far prediction.
+PRIOR_ONLY = "prior_only"
+#: Every arm a run can have, in the order of the page.
+ALL_ARMS: tuple[str, ...] = ("straight", PRIOR_ONLY, "near_to_far", "oracle", "loop")
+#: Speeds (m/s) of the straight-line front beside the straight arm's 1.5 m/s (a record's ``front``): the planning
+#: analogue of the RL experiment's constant-speed front. An arm that lowers the measured C3 only by driving slower
+#: lies on it; a cost map that knows where the ground is rough lies below it at its own time to goal.
+FRONT_SPEEDS_MPS: tuple[float, ...] = (1.25, 1.0, 0.75)
 
 #: Per-map results of each arm: results.json key -> DriveResult.summary() key.
 METRICS: dict[str, str] = {
@@ -411,6 +421,7 @@ def drive_map(task: MapTask) -> tuple[dict, dict]:
         "arms": {"straight": look, "near_to_far": traverses[0], "oracle": oracle, "loop": traverses[-1]},
         "traverses": traverses,
     }
+    record.update(extra_drives(record, m, oracle_cm))
     arrays = {
         "classes": tmap.classes,
         "colours": tmap.colours(),
@@ -453,6 +464,82 @@ def loop(model, replay, known: MapKnowledge, m: _Map) -> tuple[list[dict], list]
         traverses.append(rec)
         costmaps.append(cm)
     return traverses, costmaps
+
+
+def prior_only_speed(prior, threshold: float) -> float:
+    """The fastest speed level (m/s) of :data:`SPEEDS_MPS` whose prior instability stays under ``threshold`` (the
+    planner's velocity limit on a map of the prior alone); the slowest level if none does."""
+    ok = [v for v, r in zip(SPEEDS_MPS, prior, strict=True) if r <= threshold]
+    return max(ok) if ok else min(SPEEDS_MPS)
+
+
+def prior_only_plan(like, m: _Map):
+    """The plan of the prior layer alone: every cell holds the prior, so the least-cost path is the straight line,
+    driven at :func:`prior_only_speed` (:func:`~stability_nav.planners.closed_loop.straight_plan` on the constant
+    map, which BIT* would only approximate)."""
+    from stability_nav.app.near2far import constant_costmap
+    from stability_nav.planners.closed_loop import straight_plan
+
+    cm = constant_costmap(like, m.prior)
+    v = prior_only_speed(m.prior, m.settings.threshold)
+    return straight_plan(cm, m.tmap.start, m.tmap.goal, speed_mps=v, config=m.settings.planner_config())
+
+
+def front_key(speed_mps: float) -> str:
+    """A front drive's key in a record's ``front``: the speed in m/s (``"1.25"``)."""
+    return f"{speed_mps:g}"
+
+
+def missing_drives(rec: dict, prior) -> bool:
+    """Whether a map record lacks the :data:`PRIOR_ONLY` arm (with a prior) or a drive of the front."""
+    front = rec.get("front", {})
+    return (prior is not None and PRIOR_ONLY not in rec["arms"]) or any(
+        front_key(v) not in front for v in FRONT_SPEEDS_MPS
+    )
+
+
+def extra_drives(rec: dict, m: _Map, like) -> dict:
+    """The drives ``rec`` lacks: ``{"arms": arms with PRIOR_ONLY, "front": {speed: drive}}`` (``like``: a cost
+    map of the map's grid and speed levels, which the straight plans read their predicted cost from)."""
+    from stability_nav.planners.closed_loop import straight_plan
+
+    arms, front = dict(rec["arms"]), dict(rec.get("front", {}))
+    if m.prior is not None and PRIOR_ONLY not in arms:
+        arms[PRIOR_ONLY] = to_jsonable(_drive(m, prior_only_plan(like, m), None), nan="null")
+    cfg = m.settings.planner_config()
+    for v in FRONT_SPEEDS_MPS:
+        if front_key(v) not in front:
+            plan_v = straight_plan(like, m.tmap.start, m.tmap.goal, speed_mps=v, config=cfg)
+            front[front_key(v)] = to_jsonable(_drive(m, plan_v, None), nan="null")
+    return {"arms": arms, "front": front}
+
+
+def add_drives(task: MapTask) -> dict:
+    """The drives a map's record was made without (:func:`extra_drives`); the record, rewritten with them."""
+    from stability_nav.estimator.path_labels.table import DriveLabeller
+    from stability_nav.planners.closed_loop import drive_plan, realise_for_drive
+    from stability_nav.planners.costmap import StabilityCostmap
+    from stability_nav.planners.table import InstabilityTable
+
+    rec = dict(cached(task, "result"))
+    rec.pop("reused", None)
+    s = task.settings
+    tmap = task.recipe.build()
+    world = realise_for_drive(tmap, camera=s.camera)
+    labeller = DriveLabeller(task.estimator, camera=s.camera, c3=s.c3)
+    bound = functools.partial(drive_plan, tmap, seed=s.drive_seed, camera=s.camera, label_fn=labeller, world=world)
+    m = _Map(tmap, s, bound, PairConfig(), task.prior)
+    like = StabilityCostmap.from_terrain_map(tmap, InstabilityTable.from_dict(task.table))
+    t0 = time.perf_counter()
+    rec.update(extra_drives(rec, m, like))
+    rec["wall_s"] = rec.get("wall_s", 0.0) + time.perf_counter() - t0
+    write_record(record_path(task.path), task.key, result=rec)
+    return rec
+
+
+def arms_of(records: list[dict]) -> tuple[str, ...]:
+    """The arms every record has, in :data:`ALL_ARMS` order."""
+    return tuple(a for a in ALL_ARMS if all(a in r["arms"] for r in records))
 
 
 def plan_or_fail(costmap, m: _Map):
@@ -508,10 +595,37 @@ def drive_record(planned, drive) -> dict:
 
 def arm_results(records: list[dict], traverses: int) -> dict:
     """``{arm: {metric: per-map list}}``; the loop (its last traverse) also has ``per_traverse``."""
-    out = {arm: {k: [rec["arms"][arm]["metrics"][k] for rec in records] for k in METRICS} for arm in ARMS}
+    out = {arm: {k: [rec["arms"][arm]["metrics"][k] for rec in records] for k in METRICS} for arm in arms_of(records)}
     out["loop"]["per_traverse"] = {
         k: [[rec["traverses"][t]["metrics"][k] for rec in records] for t in range(traverses)] for k in METRICS
     }
+    return out
+
+
+def front_results(records: list[dict]) -> dict | None:
+    """The straight-line front: ``{speed m/s: {metric: per-map list}}``, the straight arm at 1.5 m/s and the
+    drives of :data:`FRONT_SPEEDS_MPS`; None unless every record has them all."""
+    if not all(all(front_key(v) in r.get("front", {}) for v in FRONT_SPEEDS_MPS) for r in records):
+        return None
+    out = {"1.5": {k: [r["arms"]["straight"]["metrics"][k] for r in records] for k in METRICS}}
+    for v in FRONT_SPEEDS_MPS:
+        out[front_key(v)] = {k: [r["front"][front_key(v)]["metrics"][k] for r in records] for k in METRICS}
+    return out
+
+
+def below_front(results: dict, front: dict) -> dict:
+    """Each arm's mean measured C3 against the straight-line front (means over maps) at its own mean time to goal:
+    ``(front C3 - arm C3) / front C3`` (:meth:`~stability_nav.rl.front.SpeedFront.below`; NaN slower than the
+    front's slowest point)."""
+    from stability_nav.rl.front import speed_front
+
+    sf = speed_front(
+        [mean(v["time_to_goal_s"]) for v in front.values()], [mean(v["measured_c3"]) for v in front.values()]
+    )
+    out = {}
+    for arm in (a for a in ALL_ARMS if a in results and a != "straight"):
+        t, c3 = mean(results[arm]["time_to_goal_s"]), mean(results[arm]["measured_c3"])
+        out[arm] = {"front_c3": float(sf.at(t)), "below": float(sf.below(t, c3))}
     return out
 
 
@@ -525,8 +639,9 @@ def mean(values) -> float:
 def goals(results: dict) -> dict:
     """The two goals on means over maps: the share of the oracle's reduction of measured C3 over the straight line
     that an arm reaches, and its time to goal against the oracle's (see the page)."""
-    c3 = {a: mean(results[a]["measured_c3"]) for a in ARMS}
-    t = {a: mean(results[a]["time_to_goal_s"]) for a in ARMS}
+    arms = [a for a in ALL_ARMS if a in results]
+    c3 = {a: mean(results[a]["measured_c3"]) for a in arms}
+    t = {a: mean(results[a]["time_to_goal_s"]) for a in arms}
     oracle_cut = c3["straight"] - c3["oracle"]
 
     def share(value: float) -> float:
@@ -538,7 +653,13 @@ def goals(results: dict) -> dict:
     loop_share = [share(v) for v in loop_c3]
     loop_time = [v / t["oracle"] for v in loop_t]
     within = [bool(a >= 0.9 and b <= 1.1) for a, b in zip(loop_share, loop_time, strict=True)]
+    extra = {}
+    if PRIOR_ONLY in c3:
+        extra["prior_only_share_of_oracle_reduction"] = share(c3[PRIOR_ONLY])
+    if "straight_front" in results:
+        extra["below_straight_front"] = below_front(results, results["straight_front"])
     return {
+        **extra,
         "measured_c3_mean": c3,
         "time_to_goal_mean_s": t,
         "oracle_reduction": oracle_cut,
@@ -578,6 +699,7 @@ def full_size_estimate(args, drives: list[dict], records: list[dict], train_s: f
 
 ARM_STYLE = {
     "straight": ("0.3", "--"),
+    PRIOR_ONLY: ("tab:purple", ":"),
     "near_to_far": ("tab:orange", "-"),
     "oracle": ("tab:blue", "-"),
     "loop": ("tab:green", "-"),
@@ -600,7 +722,7 @@ def figure(records: list[dict], arrays: list[dict], path: Path) -> None:
     for row, rec, arr in zip(axes, records, arrays, strict=True):
         extent = tuple(arr["extent_m"])
         row[0].imshow(arr["colours"][arr["classes"]], origin="lower", extent=extent, alpha=0.6)
-        for arm in ARMS:
+        for arm in arms_of([rec]):
             _track(row[0], rec["arms"][arm], *ARM_STYLE[arm], label=arm)
         row[0].legend(loc="lower left", fontsize=7)
         row[0].set_title(f"map {rec['seed']}: {', '.join(rec['classes'])}", fontsize=9)
@@ -642,7 +764,7 @@ def tables(results: dict, records: list[dict]) -> list[str]:
     head = "| {} | " + " | ".join(HEADERS) + " |"
     rule = "|---|" + "---:|" * len(HEADERS)
     lines = ["## Mean over maps", "", head.format("arm"), rule]
-    lines += [_row(arm, results[arm]) for arm in ARMS]
+    lines += [_row(arm, results[arm]) for arm in ALL_ARMS if arm in results]
     per = results["loop"]["per_traverse"]
     lines += ["", "## The loop, traverse by traverse", "", head.format("traverse"), rule]
     lines += [_row(str(k + 1), {m: per[m][k] for m in METRICS}) for k in range(len(per["time_to_goal_s"]))]
@@ -654,10 +776,30 @@ def tables(results: dict, records: list[dict]) -> list[str]:
         "|---|---|" + "---:|" * 6 + "---|",
     ]
     for rec in records:
-        for arm in ARMS:
+        for arm in arms_of(records):
             a = rec["arms"][arm]
             cells = [_f(a["metrics"][k], f) for k, f in zip(METRICS, FORMATS, strict=True)]
             lines.append(f"| {rec['seed']} | {arm} | " + " | ".join(cells) + f" | {a['plan']['status'][:60]} |")
+    return lines
+
+
+def front_lines(front: dict | None, below: dict | None) -> list[str]:
+    """The straight-line front's table and each arm against it."""
+    if front is None:
+        return []
+    lines = [
+        "## Against the straight-line front",
+        "",
+        "The straight start-goal line driven at constant speeds (1.5 m/s is the `straight` arm): what driving slower "
+        "alone gives. An arm lies below the front when it has less measured C3 than the front at the arm's own time "
+        "to goal (linear between the front's points; means over maps).",
+        "",
+        "| straight line at | " + " | ".join(HEADERS) + " |",
+        "|---|" + "---:|" * len(HEADERS),
+    ]
+    lines += [_row(f"{k} m/s", v) for k, v in sorted(front.items(), key=lambda kv: -float(kv[0]))]
+    lines += ["", "| arm | front's C3 at the arm's time | below the front |", "|---|---:|---:|"]
+    lines += [f"| {a} | {_f(b['front_c3'], '{:.2f}')} | {_f(b['below'], '{:.0%}')} |" for a, b in below.items()]
     return lines
 
 
@@ -667,6 +809,16 @@ def goal_lines(g: dict) -> list[str]:
         f"{k + 1}: {_f(a, '{:.0%}')} at {_f(b, '{:.2f}')}x"
         for k, (a, b) in enumerate(zip(g["loop_share_of_oracle_reduction"], g["loop_time_over_oracle"], strict=True))
     )
+    prior_only = []
+    if "prior_only_share_of_oracle_reduction" in g:
+        prior_only = [
+            f"- prior_only (no model, the straight line at the prior's speed): "
+            f"{_f(g['prior_only_share_of_oracle_reduction'], '{:.0%}')} of the oracle's reduction at "
+            f"{_f(t[PRIOR_ONLY], '{:.1f}')} s. The share of the reduction alone does not tell a cost map that knows "
+            "where "
+            "the rough ground is from one that only drives slower: the straight-line front below compares them at "
+            "the same time to goal."
+        ]
     return [
         "## Goals",
         "",
@@ -682,6 +834,7 @@ def goal_lines(g: dict) -> list[str]:
         f"reduction and time over the oracle's by traverse: {per}. Its measured C3 over the oracle's, by traverse: "
         f"{', '.join(_f(v, '{:.2f}') for v in g['loop_c3_over_oracle'])} (a near-zero oracle C3 makes this ratio "
         "large for small differences).",
+        *prior_only,
     ]
 
 
@@ -732,7 +885,13 @@ def page(results: dict, records: list[dict], info: dict) -> str:
         "",
         "Initial look: the `straight` drive itself (the robot's first traverse) with the range sensor on; "
         "`near_to_far` plans on the model's prediction over what it sensed, and is the loop's first traverse. "
-        "Measures: *time to goal* (reached within 0.5 m; failures left out of the mean), *success*, *predicted* = "
+        + (
+            f"`{PRIOR_ONLY}` plans on the prior layer alone (no model): every cell alike, so the straight line at the "
+            "fastest speed level whose prior stays under the threshold. "
+            if info.get("prior") is not None
+            else ""
+        )
+        + "Measures: *time to goal* (reached within 0.5 m; failures left out of the mean), *success*, *predicted* = "
         "the estimator's mean over the drive's windows, *measured C3* = mean raw window C3 "
         f"({s['c3']}, 424 x 240 label camera, 2 m ArUco board 3 m behind the goal) over the windows that saw the "
         "board at least 80 % of the time (a detour that turns the camera away leaves its windows out), *mean abs LTR* "
@@ -741,6 +900,8 @@ def page(results: dict, records: list[dict], info: dict) -> str:
         *tables(results, records),
         "",
         *goal_lines(info["goals"]),
+        "",
+        *front_lines(results.get("straight_front"), info["goals"].get("below_straight_front")),
         "",
         f"Full size (the defaults, one job) at this run's rates: about {info['full_size']['total_s'] / 3600:.1f} h "
         f"({info['full_size']['training_drives_s'] / 60:.0f} min training drives, "
@@ -868,7 +1029,22 @@ def run(args, settings: LoopSettings, out: Path, argv) -> str:
     # a fresh process per map: OMPL's generator takes its seed once per process, so a map's plans then draw the
     # same whatever maps ran before it and whatever --jobs
     records = run_uncached(run_map, mtasks, "result", jobs=args.jobs, desc="maps", unit="map", fresh_process=True)
+    if missing := [i for i, r in enumerate(records) if missing_drives(r, prior)]:
+        # maps recorded before the prior-only arm or the front existed: drive those alone, keep the rest
+        added = run_tasks(
+            add_drives,
+            [mtasks[i] for i in missing],
+            jobs=args.jobs,
+            catch=(),
+            desc="added drives",
+            unit="map",
+            fresh_process=True,
+        )
+        for i, rec in zip(missing, added, strict=True):
+            records[i] = rec.value | {"reused": True}
     results = arm_results(records, settings.traverses)
+    if (front := front_results(records)) is not None:
+        results["straight_front"] = front
     train_rec = json.loads(record_path(model).read_text())
     info = {
         "command": " ".join(["python", "experiments/near_to_far/run.py", *(sys.argv[1:] if argv is None else argv)]),

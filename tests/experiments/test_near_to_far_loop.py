@@ -141,6 +141,23 @@ def test_results_are_keyed_by_arm_with_per_map_lists_and_the_loop_by_traverse():
     assert g["loop_within_10pct"] == [False, True, True] and g["loop_goal_met"]
 
 
+def test_the_prior_only_arm_drives_the_straight_line_at_the_fastest_level_under_the_threshold():
+    study = _study()
+    assert study.prior_only_speed((0.012, 0.058, 0.112), 0.1) == 1.0
+    assert study.prior_only_speed((0.012, 0.058, 0.112), 0.2) == 1.5
+    assert study.prior_only_speed((0.2, 0.3, 0.4), 0.1) == 0.5  # none under it: the slowest level
+    records = _records()
+    assert study.arms_of(records) == ("straight", "near_to_far", "oracle", "loop")  # made without it
+    for rec, dt in zip(records, (0.0, 2.0), strict=True):
+        rec["arms"]["prior_only"] = _drive(11.0 + dt, 3.0)
+    res = study.arm_results(records, 3)
+    assert list(res) == ["straight", "prior_only", "near_to_far", "oracle", "loop"]
+    g = study.goals(res)
+    assert g["prior_only_share_of_oracle_reduction"] == pytest.approx(0.5)  # C3 4 -> 3 of the oracle's 4 -> 2
+    assert g["near_to_far_share_of_oracle_reduction"] == pytest.approx(0.75)
+    assert "prior_only (no model" in "\n".join(study.goal_lines(g))
+
+
 def test_the_page_and_the_figure_are_made_from_the_records(tmp_path):
     study = _study()
     records = _records()
