@@ -4,6 +4,8 @@
 - :class:`TerrainAwareSeeker`: the same steering, its speed set by the roughness of the height patch ahead
   (:func:`patch_roughness_m`), from the observation alone (never the patch's terrain class ids): the true heights
   (``terrain_obs="oracle"``) or the range sensor's (``"sensed"``, unknown points left out).
+- :class:`ClassSpeedSeeker`: the same steering, its speed set per terrain class from the patch's true class ids,
+  an oracle reference (no robot has the ids) that bounds what choosing the speed alone can gain.
 """
 
 from __future__ import annotations
@@ -217,4 +219,76 @@ class TerrainAwareSeeker(GoalSeeker):
         return self.speed - t * (self.speed - self.min_speed)
 
 
-__all__ = ["GoalSeeker", "RoughnessWindow", "TerrainAwareSeeker", "patch_roughness_m"]
+class ClassSpeedSeeker(GoalSeeker):
+    """:class:`GoalSeeker`'s steering with a speed fraction per terrain class, read from the patch's true class ids.
+
+    The target speed fraction is the smallest of ``speeds[c]`` over the classes ``c`` of the points of ``window``
+    (the ground the robot reaches within about 1 s at the top speed; points outside the map are left out, and
+    with none left it drives at ``max(speeds)``); times ``max(0, cos(bearing))`` as in GoalSeeker, and the forward
+    command rises by at most ``rise_per_step`` per control step, as in :class:`TerrainAwareSeeker`. It reads the
+    observation's class ids (``terrain_obs="oracle"`` only), which no robot has: it is the upper reference of
+    controllers that keep GoalSeeker's path and choose only the speed.
+
+    Args:
+        speeds: Speed fraction in (0, 1] per class index of the env's map (generated maps: grass, pavement,
+            the rough core, its rim).
+        window: The patch points read (default :class:`RoughnessWindow`; its ``patch_cells`` must be the env's).
+        rise_per_step: Largest rise of the forward command per control step (fraction of the top speed, > 0).
+        full_turn_rad: As in :class:`GoalSeeker`.
+    """
+
+    def __init__(
+        self,
+        speeds: tuple[float, ...],
+        window: RoughnessWindow | None = None,
+        rise_per_step: float = 0.05,
+        full_turn_rad: float = 0.5,
+    ) -> None:
+        table = tuple(_check_fraction("speeds[i]", float(v)) for v in speeds)
+        if not table:
+            raise ConfigError("speeds is empty; pass one speed fraction per terrain class of the map.")
+        super().__init__(speed=max(table), full_turn_rad=full_turn_rad)
+        self.speeds = table
+        self.window = RoughnessWindow() if window is None else window
+        if not (math.isfinite(rise_per_step) and rise_per_step > 0):
+            raise ConfigError(f"rise_per_step must be finite and > 0, got {rise_per_step!r}.")
+        self.rise_per_step = float(rise_per_step)
+
+    def params(self) -> dict:
+        """The settings, as JSON."""
+        w = self.window
+        return {
+            "speeds": list(self.speeds),
+            "rise_per_step": self.rise_per_step,
+            "window": {"patch_cells": w.patch_cells, "rows": w.rows, "cols": w.cols},
+            "full_turn_rad": self.full_turn_rad,
+        }
+
+    def action(self, obs: np.ndarray) -> np.ndarray:
+        """As :meth:`GoalSeeker.action`, the forward command at most ``rise_per_step`` above the previous one."""
+        a = super().action(obs)
+        last = np.asarray(obs, np.float64)[..., LAST_ACTION_INDEX]
+        a[..., 0] = np.minimum(a[..., 0], np.maximum(last, 0.0) + self.rise_per_step)
+        return a
+
+    def speed_fraction(self, obs: np.ndarray) -> np.ndarray:
+        """() or (N,) the smallest class speed over the window's points (before the bearing factor).
+
+        Raises:
+            ConfigError: a class id in the patch has no entry in ``speeds``.
+        """
+        obs = np.asarray(obs, np.float64)
+        w, p = self.window, self.window.patch_cells
+        c0 = (p - w.cols) // 2
+        ids = obs[..., HEAD_SIZE + p * p : HEAD_SIZE + 2 * p * p].reshape(*obs.shape[:-1], p, p)
+        ids = np.rint(ids[..., : w.rows, c0 : c0 + w.cols]).astype(np.intp).reshape(*obs.shape[:-1], -1)
+        if ids.size and ids.max() >= len(self.speeds):
+            raise ConfigError(
+                f"The patch holds class id {int(ids.max())} but speeds has {len(self.speeds)} entries; "
+                "pass one speed per class of the map."
+            )
+        table = np.append(np.asarray(self.speeds), max(self.speeds))  # id -1 (outside the map) -> index -1
+        return table[np.where(ids < 0, len(self.speeds), ids)].min(axis=-1)
+
+
+__all__ = ["ClassSpeedSeeker", "GoalSeeker", "RoughnessWindow", "TerrainAwareSeeker", "patch_roughness_m"]

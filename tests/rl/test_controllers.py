@@ -1,4 +1,4 @@
-"""The terrain-aware scripted controller (rl/controllers.py): speed from the height patch's roughness ahead."""
+"""The scripted controllers (rl/controllers.py): speed from the height patch's roughness ahead, or per true class."""
 
 from __future__ import annotations
 
@@ -11,6 +11,7 @@ from stability_nav.envs.nav_env import HEAD_SIZE, observation_size
 from stability_nav.errors import ConfigError
 from stability_nav.rl.controllers import (
     LAST_ACTION_INDEX,
+    ClassSpeedSeeker,
     GoalSeeker,
     RoughnessWindow,
     TerrainAwareSeeker,
@@ -112,3 +113,38 @@ def test_terrain_aware_seeker_reaches_the_goal_of_a_generated_map(terrain_obs):
     fast = evaluate_controller(GoalSeeker(), env_kwargs, map_seeds=(1000,))
     assert res["episodes"][0]["end"] == "goal"
     assert res["summary"]["time_to_goal_s"] >= fast["summary"]["time_to_goal_s"]  # never faster than full speed
+
+
+def _class_obs(ids: np.ndarray, last_speed: float = 1.0) -> np.ndarray:
+    """An oracle observation with the (P, P) class ids ``ids`` and a flat patch."""
+    obs = _obs(np.zeros((P, P)), last_speed)
+    obs[HEAD_SIZE + P * P : HEAD_SIZE + 2 * P * P] = ids.ravel()
+    return obs
+
+
+def test_class_speed_seeker_slows_for_the_slowest_class_in_its_window_only():
+    ctrl = ClassSpeedSeeker((1.0, 0.9, 0.25, 0.5))
+    ids = np.zeros((P, P))
+    assert ctrl.action(_class_obs(ids))[0] == pytest.approx(1.0)
+    rim = ids.copy()
+    rim[3, 3] = 3  # inside the window (rows 0-3, central columns 2-5)
+    assert ctrl.action(_class_obs(rim))[0] == pytest.approx(0.5)
+    far = ids.copy()
+    far[5, 3], far[0, 0] = 2, 2  # a row beyond the window, a column beside it
+    assert ctrl.action(_class_obs(far))[0] == pytest.approx(1.0)
+    outside = np.full((P, P), -1.0)  # off the map: the fastest class speed
+    assert ctrl.speed_fraction(_class_obs(outside)) == pytest.approx(1.0)
+    # the command rises at most rise_per_step above the previous one, as TerrainAwareSeeker's
+    assert ctrl.action(_class_obs(ids, last_speed=0.25))[0] == pytest.approx(0.3)
+    batch = np.stack([_class_obs(ids), _class_obs(rim)])
+    np.testing.assert_allclose(ctrl.speed_fraction(batch), [1.0, 0.5])
+
+
+def test_class_speed_seeker_refuses_bad_tables_and_unknown_class_ids():
+    with pytest.raises(ConfigError, match="empty"):
+        ClassSpeedSeeker(())
+    with pytest.raises(ConfigError, match="fraction"):
+        ClassSpeedSeeker((1.0, 0.0))
+    with pytest.raises(ConfigError, match="class id 3"):
+        ClassSpeedSeeker((1.0, 0.5)).action(_class_obs(np.full((P, P), 3.0)))
+    assert ClassSpeedSeeker((1.0, 0.5)).params()["speeds"] == [1.0, 0.5]

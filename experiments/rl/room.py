@@ -1,0 +1,422 @@
+"""How far below the constant-speed front can a controller get, by choosing its speed alone or its path too?
+
+The RL experiment's goal asks a policy to lie 30 % below the front of GoalSeeker at constant speeds
+(``reference.json``, camera C3 at the time to goal). A policy can get there by choosing *where to slow down* on
+GoalSeeker's path, or by choosing *another path*. This script measures the room each leaves, on the RL
+experiment's world and held-out maps, with the shipped estimator:
+
+1. **Per-class response.** GoalSeeker at the front's five speed fractions on the held-out maps (the oracle
+   observation, only to read the class under the robot): the mean predicted instability per 0.1 s step and the
+   steps on each terrain class.
+2. **The best speed schedule, modelled.** A power law ``cost_c(v) = a_c v^p_c`` per class, fitted to those means,
+   and the distance on each class; for each front speed, the per-class speeds that minimise the summed predicted
+   instability at the same time to goal (SciPy SLSQP), and how much lower it is than the constant speed's.
+3. **Driven with the camera.** :class:`~stability_nav.rl.controllers.ClassSpeedSeeker` (GoalSeeker's steering, a
+   speed per class read from the patch's true class ids: an oracle no robot has) at two of those optimal schedules
+   and at the plain "slower on the rough band" schedules of :data:`SELECTIVE`, evaluated exactly like the
+   references (held-out maps, camera maps, the steering-compensated camera C3): each point against the front,
+   driven on the same maps.
+4. **Choosing the path too.** The OMPL planner (BIT*, the velocity-limited cost map of each map's true classes and
+   the shipped provisional table, :mod:`stability_nav.planners`) at several thresholds, its path tracked in the env
+   by pure pursuit (:class:`~stability_nav.planners.closed_loop.PathTracker`, reading the simulator's true pose):
+   an oracle of the map, the upper reference of controllers that may leave GoalSeeker's line.
+
+Usage::
+
+    python experiments/rl/room.py             # writes room.md and room.json here
+    python experiments/rl/room.py --out /tmp/room --eval-maps 1000 --camera-maps 1000  # a small check
+
+The page's first line names the world, the estimator and the command. Run it again after the shipped default
+changes (it reads the shipped estimator and this folder's ``reference.json``).
+"""
+
+from __future__ import annotations
+
+import argparse
+import importlib.util
+import json
+import sys
+import time
+from collections import defaultdict
+from pathlib import Path
+
+import numpy as np
+from scipy.optimize import minimize
+
+from stability_nav.envs.nav_env import RoughTerrainNavEnv
+from stability_nav.rl.controllers import ClassSpeedSeeker, GoalSeeker
+from stability_nav.rl.evaluation import evaluate_controller
+from stability_nav.rl.front import speed_front
+
+HERE = Path(__file__).resolve().parent
+
+
+def _rl_experiment():
+    """The RL experiment's script (``run.py`` beside this one: its settings, references and C3 label), loaded once
+    under a name of its own (its dataclasses look their module up in ``sys.modules``)."""
+    name = "stability_nav_rl_experiment"
+    if name not in sys.modules:
+        spec = importlib.util.spec_from_file_location(name, HERE / "run.py")
+        sys.modules[name] = importlib.util.module_from_spec(spec)
+        spec.loader.exec_module(sys.modules[name])
+    return sys.modules[name]
+
+
+rl_run = _rl_experiment()
+
+#: The front's speed fractions (the GoalSeeker references of ``run.REFERENCES``), fastest first.
+FRONT_SPEEDS = tuple(
+    spec["speed_fraction"]
+    for spec in sorted(rl_run.REFERENCES.values(), key=lambda s: -s.get("speed_fraction", -1))
+    if "speed_fraction" in spec
+)
+#: Class order of a generated map (``stability_nav.maps.generate_terrain_map``).
+MAP_CLASSES = ("grass", "pavement", "dirt_rocks", "dirt")
+#: Plain selective schedules driven beside the optimal ones: (speed on grass and pavement, speed on the rough
+#: band's core and rim).
+SELECTIVE = ((1.0, 2.0 / 3.0), (1.0, 0.5), (1.0, 1.0 / 3.0), (5.0 / 6.0, 0.5), (5.0 / 6.0, 1.0 / 3.0))
+#: Front speeds whose time to goal the optimal schedule is driven at.
+DRIVEN_AT = (2.0 / 3.0, 0.5)
+#: Lowest speed fraction the optimiser may choose.
+MIN_SPEED = 0.2
+#: Velocity-limit thresholds of the planned-path references (the planner's ``threshold``: a speed level is allowed
+#: on a cell while its table instability stays at or under it).
+PLAN_THRESHOLDS = (0.3, 0.1, 0.05, 0.02)
+#: OMPL's seed (taken once per process).
+OMPL_SEED = 1
+
+
+class PlannedPath:
+    """A planned path of the env's map, tracked by pure pursuit: a reference controller with SB3's ``predict``.
+
+    Plans once, on the first call after construction, from the map's start to its goal on the cost map of the
+    map's true classes (:meth:`~stability_nav.planners.costmap.StabilityCostmap.from_terrain_map`, the shipped
+    provisional table); every step it reads the simulator's true pose and forward speed (not the observation) and
+    returns the tracker's command as the env's action (fractions of the robot's limits).
+
+    Args:
+        env: The env it drives (its map, pose and robot limits are read).
+        threshold: The planner's velocity-limit threshold.
+    """
+
+    def __init__(self, env: RoughTerrainNavEnv, threshold: float) -> None:
+        self.env, self.threshold = env, float(threshold)
+        self.tracker = None
+        self.plan = None
+
+    def _plan(self) -> None:
+        from stability_nav.planners.closed_loop import PathTracker, TrackerConfig
+        from stability_nav.planners.costmap import StabilityCostmap
+        from stability_nav.planners.plan import PlannerConfig, plan
+        from stability_nav.planners.table import provisional_table
+
+        tmap = self.env._tw.terrain_map
+        cm = StabilityCostmap.from_terrain_map(tmap, provisional_table())
+        cfg = PlannerConfig(planner="bitstar", time_limit_s=2.0, extra_time_s=30.0)
+        self.plan = plan(cm, tmap.start, tmap.goal, self.threshold, cfg)
+        if not self.plan.solved:
+            raise RuntimeError(f"no plan on map {tmap.seed}: {self.plan.status}")
+        robot = self.env.sim.robot
+        self.tracker = PathTracker(self.plan.waypoints, TrackerConfig(control_hz=self.env.control_hz, robot=robot))
+
+    def predict(self, obs: np.ndarray, deterministic: bool = True):
+        if self.tracker is None:
+            self._plan()
+        sim = self.env.sim
+        x, y = (float(c) for c in sim.position_m[:2])
+        v = float(sim.body_velocity[0][0])
+        v_cmd, w_cmd = self.tracker.command(x, y, sim.yaw_rad, v)
+        robot = sim.robot
+        a = np.array([v_cmd / robot.max_linear_speed_mps, w_cmd / robot.max_angular_speed_radps], np.float32)
+        return np.clip(a, -1.0, 1.0), None
+
+
+def planned(threshold: float, eval_maps: tuple[int, ...], camera_maps: tuple[int, ...]) -> dict:
+    """:class:`PlannedPath` at ``threshold`` on every map: the summaries of the held-out and the camera maps."""
+    from stability_nav.rl.evaluation import run_episode
+
+    out = {}
+    for part, maps, camera in (("eval", eval_maps, False), ("camera", camera_maps, True)):
+        eps = []
+        for ms in maps:
+            env = RoughTerrainNavEnv(map_seed=int(ms), camera=camera, **env_kwargs())
+            ctrl = PlannedPath(env, threshold)
+            ep = run_episode(env, ctrl, seed=0, label_fn=rl_run._c3_label() if camera else None)
+            eps.append(
+                {"map_seed": int(ms), "plan_time_s": ctrl.plan.time_s, "plan_length_m": ctrl.plan.length_m, **ep}
+            )
+            env.close()
+        out[part] = eps
+    ev, cam = out["eval"], out["camera"]
+    ok = [e for e in ev if e["success"]]
+    cam_ok = [e for e in cam if e["success"]]
+    return {
+        "threshold": threshold,
+        "success_rate": float(np.mean([e["success"] for e in ev])),
+        "time_to_goal_s": float(np.mean([e["time_to_goal_s"] for e in ok])) if ok else float("nan"),
+        "predicted_instability": float(np.mean([e["predicted_instability"] for e in ev])),
+        "episode_cost": float(np.mean([e["episode_cost"] for e in ev])),
+        "mean_abs_yaw_rate_radps": float(np.mean([e["mean_abs_yaw_rate_radps"] for e in ev])),
+        "camera_time_to_goal_s": float(np.mean([e["time_to_goal_s"] for e in cam_ok])) if cam_ok else float("nan"),
+        "measured_c3": float(np.mean([e["measured_c3"] for e in cam])),
+        "camera_success_rate": float(np.mean([e["success"] for e in cam])),
+        "episodes": out,
+    }
+
+
+def env_kwargs() -> dict:
+    """The references' env (``run.evaluate_reference``) with the oracle observation, which holds the class ids."""
+    return {
+        **rl_run.ENV_KWARGS,
+        "map_size_m": rl_run.MAP_SIZE_M,
+        "max_episode_seconds": rl_run.EPISODE_S,
+        "cost_weight": 0.0,
+        "terrain_obs": "oracle",
+    }
+
+
+def class_response(maps: tuple[int, ...], speeds: tuple[float, ...] = FRONT_SPEEDS) -> dict:
+    """Per speed fraction and class: steps with a scored window and their mean predicted instability."""
+    out: dict = {}
+    for sp in speeds:
+        ctrl, costs = GoalSeeker(speed=sp), defaultdict(list)
+        for ms in maps:
+            env = RoughTerrainNavEnv(map_seed=int(ms), **env_kwargs())
+            obs, _ = env.reset(seed=0)
+            done = False
+            while not done:
+                obs, _, term, trunc, info = env.step(ctrl.predict(obs)[0])
+                done = term or trunc
+                if info["cost_valid"] and info["terrain_name"]:
+                    costs[info["terrain_name"]].append(info["cost"])
+            env.close()
+        out[f"{sp:.4f}"] = {c: {"steps": len(v), "mean_cost": float(np.mean(v))} for c, v in sorted(costs.items())}
+    return out
+
+
+def fit(response: dict) -> dict:
+    """Per class: the power law ``log cost = log a + p log v`` (least squares over the speeds) and its distance
+    in steps at full speed (steps x speed, averaged over the speeds)."""
+    classes = sorted({c for per in response.values() for c in per})
+    out = {}
+    for c in classes:
+        pts = [(float(sp), per[c]) for sp, per in response.items() if c in per and per[c]["mean_cost"] > 0]
+        v = np.array([p[0] for p in pts])
+        y = np.array([p[1]["mean_cost"] for p in pts])
+        p_exp, log_a = np.polyfit(np.log(v), np.log(y), 1)
+        dist = float(np.mean([p[1]["steps"] * p[0] for p in pts]))
+        out[c] = {"a": float(np.exp(log_a)), "p": float(p_exp), "distance_steps": dist, "speeds": len(pts)}
+    return out
+
+
+def best_schedule(model: dict, speed: float) -> dict:
+    """The per-class speeds of least modelled summed cost at the time of constant ``speed``."""
+    names = list(model)
+    d = np.array([model[c]["distance_steps"] for c in names])
+    a = np.array([model[c]["a"] for c in names])
+    p = np.array([model[c]["p"] for c in names])
+
+    def cost(v):
+        return float(np.sum(d / v * a * v**p))
+
+    def time_(v):
+        return float(np.sum(d / v))
+
+    v0 = np.full(len(names), speed)
+    t0, c0 = time_(v0), cost(v0)
+    res = minimize(
+        cost,
+        v0,
+        bounds=[(MIN_SPEED, 1.0)] * len(names),
+        constraints=[{"type": "eq", "fun": lambda v: time_(v) - t0}],
+        method="SLSQP",
+    )
+    return {
+        "front_speed": speed,
+        "speeds": {c: float(v) for c, v in zip(names, res.x, strict=True)},
+        "modelled_cost_constant": c0,
+        "modelled_cost_best": float(res.fun),
+        "modelled_gain": 1.0 - float(res.fun) / c0,
+    }
+
+
+def drive(speeds: dict, eval_maps: tuple[int, ...], camera_maps: tuple[int, ...]) -> dict:
+    """:class:`ClassSpeedSeeker` at ``speeds`` (class name -> fraction), evaluated like a reference."""
+    ctrl = ClassSpeedSeeker(tuple(speeds.get(c, 1.0) for c in MAP_CLASSES))
+    kw = env_kwargs()
+    ev = evaluate_controller(ctrl, kw, eval_maps)["summary"]
+    cam = evaluate_controller(ctrl, kw, camera_maps, camera=True, label_fn=rl_run._c3_label())["summary"]
+    return {
+        "speeds": speeds,
+        "success_rate": ev["success_rate"],
+        "time_to_goal_s": ev["time_to_goal_s"],
+        "predicted_instability": ev["predicted_instability"],
+        "episode_cost": ev["episode_cost"],
+        "camera_time_to_goal_s": cam["time_to_goal_s"],
+        "measured_c3": cam["measured_c3"],
+        "camera_success_rate": cam["success_rate"],
+    }
+
+
+def camera_front(camera_maps: tuple[int, ...], speeds: tuple[float, ...] = FRONT_SPEEDS) -> list[dict]:
+    """GoalSeeker at each constant speed on the camera maps: (speed, camera time to goal, camera C3)."""
+    pts = []
+    for sp in speeds:
+        cam = evaluate_controller(
+            GoalSeeker(speed=sp), env_kwargs(), camera_maps, camera=True, label_fn=rl_run._c3_label()
+        )["summary"]
+        pts.append(
+            {"speed_fraction": sp, "camera_time_to_goal_s": cam["time_to_goal_s"], "measured_c3": cam["measured_c3"]}
+        )
+    return pts
+
+
+def matches_reference(points: list[dict], path: Path) -> bool | None:
+    """Whether the front's points repeat ``reference.json``'s (to 4 digits); None without the file."""
+    if not path.is_file():
+        return None
+    refs = {r["speed_fraction"]: r for r in json.loads(path.read_text()).values() if "speed_fraction" in r}
+    for p in points:
+        r = refs.get(p["speed_fraction"])
+        if r is None or any(abs(r[k][0] - p[k]) > 1e-3 for k in ("camera_time_to_goal_s", "measured_c3")):
+            return False
+    return True
+
+
+def _pct(x: float) -> str:
+    return "n/a" if not np.isfinite(x) else f"{100 * x:.0f} %"
+
+
+def report(res: dict, out: Path, command: str) -> None:
+    lines = [
+        "# How far below the constant-speed front a controller can get, by its speed alone or its path too — world: "
+        f"{rl_run.world_text()}; "
+        f"estimator: the shipped default (sha256 {res['estimator_sha256'][:12]}); command: `{command}`",
+        "",
+        f"Maps: the RL experiment's held-out maps {list(res['eval_maps'])} (camera C3 on {list(res['camera_maps'])}),"
+        f" {rl_run.MAP_SIZE_M:g} m arenas, {rl_run.EPISODE_S:g} s episodes. The front: GoalSeeker at constant speed "
+        "fractions on the camera maps, steering-compensated camera C3 / C3_max: "
+        + ", ".join(
+            f"{p['speed_fraction']:.2f}: ({p['camera_time_to_goal_s']:.2f} s, {p['measured_c3']:.3f})"
+            for p in res["front"]
+        )
+        + {
+            True: " (the points of `reference.json`)",
+            False: " (not those of `reference.json`: other maps or estimator)",
+            None: "",
+        }[res["front_matches_reference"]]
+        + ".",
+        "",
+        "## 1. Predicted instability per 0.1 s step, by the class under the robot (GoalSeeker)",
+        "",
+        "| speed fraction | " + " | ".join(f"{c} (steps)" for c in res["model"]) + " |",
+        "|---:|" + "---:|" * len(res["model"]),
+    ]
+    for sp, per in res["response"].items():
+        cells = [f"{per[c]['mean_cost']:.4f} ({per[c]['steps']})" if c in per else "-" for c in res["model"]]
+        lines.append(f"| {float(sp):.2f} | " + " | ".join(cells) + " |")
+    lines += [
+        "",
+        "## 2. Power law per class and the best speed schedule, modelled",
+        "",
+        "| class | a (cost at full speed) | exponent p | distance (steps at full speed) |",
+        "|---|---:|---:|---:|",
+    ]
+    for c, m in res["model"].items():
+        lines.append(f"| {c} | {m['a']:.4f} | {m['p']:.2f} | {m['distance_steps']:.0f} |")
+    lines += [
+        "",
+        "| at the time of constant speed | best speed per class | modelled summed cost: constant | best | lower by |",
+        "|---:|---|---:|---:|---:|",
+    ]
+    for b in res["best"]:
+        sp = ", ".join(f"{c} {v:.2f}" for c, v in b["speeds"].items())
+        lines.append(
+            f"| {b['front_speed']:.2f} | {sp} | {b['modelled_cost_constant']:.1f} | {b['modelled_cost_best']:.1f} |"
+            f" {_pct(b['modelled_gain'])} |"
+        )
+    lines += [
+        "",
+        "## 3. Driven: ClassSpeedSeeker (reads the true class ids ahead) against the front",
+        "",
+        "| schedule | success | time to goal (s) | predicted | camera time (s) | camera C3 | front at that time |"
+        " below the front |",
+        "|---|---:|---:|---:|---:|---:|---:|---:|",
+    ]
+    for d in res["driven"]:
+        sp = ", ".join(f"{c} {v:.2f}" for c, v in d["speeds"].items())
+        lines.append(
+            f"| {d['name']}: {sp} | {d['success_rate']:.2f} | {d['time_to_goal_s']:.2f} |"
+            f" {d['predicted_instability']:.3f} | {d['camera_time_to_goal_s']:.2f} | {d['measured_c3']:.3f} |"
+            f" {d['front_c3']:.3f} | {_pct(d['below_front'])} |"
+        )
+    lines += [
+        "",
+        "## 4. Choosing the path too: the planner on the map's true classes, tracked in the env",
+        "",
+        "| threshold | success | time to goal (s) | predicted | mean abs yaw rate (rad/s) | camera time (s) |"
+        " camera C3 | front at that time | below the front |",
+        "|---:|---:|---:|---:|---:|---:|---:|---:|---:|",
+    ]
+    for d in res["planned"]:
+        lines.append(
+            f"| {d['threshold']:g} | {d['success_rate']:.2f} | {d['time_to_goal_s']:.2f} |"
+            f" {d['predicted_instability']:.3f} | {d['mean_abs_yaw_rate_radps']:.3f} |"
+            f" {d['camera_time_to_goal_s']:.2f} | {d['measured_c3']:.3f} | {d['front_c3']:.3f} |"
+            f" {_pct(d['below_front'])} |"
+        )
+    lines += ["", f"Wall time {res['wall_s']:.0f} s.", ""]
+    (out / "room.md").write_text("\n".join(lines))
+
+
+def main(argv: list[str] | None = None) -> None:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("--out", type=Path, default=HERE, help="folder of room.md / .json (default: here)")
+    ap.add_argument("--eval-maps", default=",".join(map(str, rl_run.EVAL_MAPS)))
+    ap.add_argument("--camera-maps", default=",".join(map(str, rl_run.CAMERA_MAPS)))
+    ap.add_argument("--reference", type=Path, default=HERE / "reference.json", help="the front's references")
+    a = ap.parse_args(argv)
+    eval_maps = tuple(int(s) for s in a.eval_maps.split(","))
+    camera_maps = tuple(int(s) for s in a.camera_maps.split(","))
+    command = "python experiments/rl/room.py" + (" " + " ".join(argv) if argv else "")
+    t0 = time.perf_counter()
+    points = camera_front(camera_maps)
+    front = speed_front([p["camera_time_to_goal_s"] for p in points], [p["measured_c3"] for p in points])
+    response = class_response(eval_maps)
+    model = fit(response)
+    best = [best_schedule(model, sp) for sp in FRONT_SPEEDS[1:]]
+    driven = []
+    for b in best:
+        if any(abs(b["front_speed"] - s) < 1e-6 for s in DRIVEN_AT):
+            driven.append({"name": f"best at {b['front_speed']:.2f}", **drive(b["speeds"], eval_maps, camera_maps)})
+    for smooth, rough in SELECTIVE:
+        speeds = {"grass": smooth, "pavement": smooth, "dirt_rocks": rough, "dirt": rough}
+        driven.append({"name": "selective", **drive(speeds, eval_maps, camera_maps)})
+    from ompl import util as ou
+
+    ou.RNG.setSeed(OMPL_SEED)
+    plans = [planned(thr, eval_maps, camera_maps) for thr in PLAN_THRESHOLDS]
+    for d in driven + plans:
+        d["front_c3"] = float(front.at(d["camera_time_to_goal_s"]))
+        d["below_front"] = float(front.below(d["camera_time_to_goal_s"], d["measured_c3"]))
+    res = {
+        "estimator_sha256": rl_run.estimator_sha256(),
+        "eval_maps": eval_maps,
+        "camera_maps": camera_maps,
+        "front": points,
+        "front_matches_reference": matches_reference(points, a.reference),
+        "response": response,
+        "model": model,
+        "best": best,
+        "driven": driven,
+        "planned": plans,
+        "wall_s": time.perf_counter() - t0,
+    }
+    a.out.mkdir(parents=True, exist_ok=True)
+    (a.out / "room.json").write_text(json.dumps(res, indent=2))
+    report(res, a.out, command)
+    print((a.out / "room.md").read_text())
+
+
+if __name__ == "__main__":
+    main()
