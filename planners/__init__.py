@@ -13,6 +13,7 @@ module                            holds
 ``planners.nav2``                 Nav2 costmap / speed-filter exports, plan figure
 ``planners.run``                  what ``stability-nav plan`` and ``costmap build`` do (``stability_nav.app.cli.plan``)
 ``planners.closed_loop``          :func:`drive_plan`: a plan driven in MuJoCo by a pure-pursuit tracker, measured
+``planners.env_tracking``         :class:`PlannedPathController`: the planner as a controller of RoughTerrainNav-v0
 ================================  ===================================================================
 
 Nothing is imported here, so ``import stability_nav.planners`` stays cheap (OMPL loads with ``plan``); the

@@ -90,6 +90,10 @@ class TrainConfig:
             both Q critics are fitted to the returns of the executed demonstration actions, and the demonstration
             transitions pre-fill the replay buffer, standing in for ``sac_learning_starts``: updates start at once).
         demo_episodes: Teacher episodes of the warm start.
+        teacher: Name of the warm start's teacher, recorded in ``config.json``: ``"goal_seeker"`` (the default,
+            :class:`~stability_nav.rl.controllers.GoalSeeker`), or any other name for a teacher the caller builds
+            and passes to :func:`train_policy` as ``teacher_factory`` (e.g. a planner that tracks its path, which
+            the application layer composes: this package does not import the planners).
         demo_action_noise: Std of the Gaussian noise on the teacher's executed actions (DART).
         warm_start_log_std: The policy's log std after cloning (-1: std 0.37 in action units; SAC: of the Gaussian
             before its tanh squashing, the actor's log-std output fitted to it).
@@ -125,6 +129,7 @@ class TrainConfig:
     normalize: bool = True
     warm_start: bool = False
     demo_episodes: int = 24
+    teacher: str = "goal_seeker"
     demo_action_noise: float = 0.3
     warm_start_log_std: float = -1.0
     n_steps: int = 1024
@@ -307,7 +312,11 @@ def log_formats() -> list[str]:
     return fmts
 
 
-def train_policy(cfg: TrainConfig, out_dir: str | Path) -> Path:
+#: The teacher :class:`TrainConfig` names by default (built here; any other needs a ``teacher_factory``).
+DEFAULT_TEACHER = "goal_seeker"
+
+
+def train_policy(cfg: TrainConfig, out_dir: str | Path, teacher_factory=None) -> Path:
     """Train PPO, PPO-Lagrangian or SAC (``cfg.algo``); writes ``policy.zip``, ``config.json``, ``curves.csv``,
     ``logs/`` and, for PPO-Lagrangian, ``lagrangian.csv`` (:func:`write_lagrangian_history`) in ``out_dir``.
 
@@ -315,12 +324,28 @@ def train_policy(cfg: TrainConfig, out_dir: str | Path) -> Path:
     (:func:`~stability_nav.io.outputs.staged_output`): a failed or interrupted run leaves ``out_dir`` as it was.
     Earlier results in ``out_dir`` are replaced.
 
+    Args:
+        cfg: The run.
+        out_dir: The run folder.
+        teacher_factory: ``env -> controller`` (``action(obs) -> (2,)``) of the warm start's teacher, built on the
+            env the demonstrations are collected in; needed when ``cfg.teacher`` is not
+            :data:`DEFAULT_TEACHER`, refused otherwise.
+
     Returns:
         The path of ``policy.zip``.
+
+    Raises:
+        ConfigError: a teacher other than GoalSeeker without its factory, or a factory for GoalSeeker.
     """
+    if (cfg.teacher == DEFAULT_TEACHER) != (teacher_factory is None):
+        raise ConfigError(
+            f"TrainConfig.teacher {cfg.teacher!r} needs a teacher_factory that builds it"
+            if teacher_factory is None
+            else f"A teacher_factory was passed, but TrainConfig.teacher is {DEFAULT_TEACHER!r}; name its teacher."
+        )
     results = [Path(out_dir) / n for n in RUN_FILES]
     with staged_output(out_dir, kind="dir", overwrite=True, results=results, required=(POLICY_FILE,)) as out:
-        _train_into(cfg, out)
+        _train_into(cfg, out, teacher_factory)
     return Path(out_dir) / POLICY_FILE
 
 
@@ -416,7 +441,7 @@ def make_model(cfg: TrainConfig, venv):
     )
 
 
-def _train_into(cfg: TrainConfig, out: Path) -> None:
+def _train_into(cfg: TrainConfig, out: Path, teacher_factory=None) -> None:
     from stable_baselines3.common.logger import configure
 
     venv = make_training_env(cfg)
@@ -425,7 +450,7 @@ def _train_into(cfg: TrainConfig, out: Path) -> None:
     (out / CONFIG_FILE).write_text(json.dumps({**asdict(cfg), "log_formats": log_formats()}, indent=2))
     t0 = time.perf_counter()
     model.set_random_seed(cfg.seed)  # global RNGs as the seed says, whatever this process ran before
-    warm = _warm_start(cfg, model, venv) if cfg.warm_start else None
+    warm = _warm_start(cfg, model, venv, teacher_factory) if cfg.warm_start else None
     model.set_random_seed(cfg.seed)
     callbacks = [_episode_callback(out / CURVES_FILE)]
     if cfg.cost_warmup > 0 and cfg.cost_weight > 0:
@@ -452,15 +477,17 @@ def _train_into(cfg: TrainConfig, out: Path) -> None:
     (out / CONFIG_FILE).write_text(json.dumps(meta, indent=2))
 
 
-def _warm_start(cfg: TrainConfig, model, venv) -> dict:
-    """Clone GoalSeeker into ``model`` from demonstrations on the training maps (TrainConfig.warm_start)."""
+def _warm_start(cfg: TrainConfig, model, venv, teacher_factory=None) -> dict:
+    """Clone the teacher (GoalSeeker, or ``teacher_factory(env)``) into ``model`` from demonstrations on the
+    training maps (TrainConfig.warm_start)."""
     from stability_nav.rl.controllers import GoalSeeker
     from stability_nav.rl.warm_start import collect_demonstrations, warm_start, warm_start_sac
 
     env = RoughTerrainNavEnv(**cfg.env_config())
     rng = np.random.default_rng(np.random.SeedSequence([cfg.seed, 0x5EED]))
     try:
-        demos = collect_demonstrations(env, GoalSeeker(), cfg.demo_episodes, rng, cfg.demo_action_noise)
+        teacher = GoalSeeker() if teacher_factory is None else teacher_factory(env)
+        demos = collect_demonstrations(env, teacher, cfg.demo_episodes, rng, cfg.demo_action_noise)
     finally:
         env.close()
     norm = venv if cfg.normalize else None  # the VecNormalize wrapper
@@ -477,6 +504,7 @@ def _warm_start(cfg: TrainConfig, model, venv) -> dict:
 __all__ = [
     "ALGOS",
     "CONFIG_FILE",
+    "DEFAULT_TEACHER",
     "CURVES_FILE",
     "LAGRANGIAN_FILE",
     "POLICY_FILE",

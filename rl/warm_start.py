@@ -79,13 +79,13 @@ class Demonstrations:
 
 
 def collect_demonstrations(
-    env, teacher: GoalSeeker, episodes: int, rng: np.random.Generator, action_noise: float = 0.3
+    env, teacher, episodes: int, rng: np.random.Generator, action_noise: float = 0.3
 ) -> Demonstrations:
     """Run ``episodes`` noisy teacher episodes (DART) in ``env`` (a RoughTerrainNav-v0 instance).
 
     Args:
         env: The environment (its own map seeds; each reset is seeded from ``rng``).
-        teacher: The controller whose clean actions are recorded.
+        teacher: The controller whose clean actions are recorded (``action(obs) -> (2,)``, e.g. GoalSeeker).
         episodes: Number of episodes (>= 1).
         rng: Draws the reset seeds and the action noise.
         action_noise: Standard deviation of the Gaussian noise added to the executed action (action units).

@@ -44,6 +44,7 @@ import numpy as np
 from scipy.optimize import minimize
 
 from stability_nav.envs.nav_env import RoughTerrainNavEnv
+from stability_nav.planners.env_tracking import PlannedPathController
 from stability_nav.rl.controllers import ClassSpeedSeeker, GoalSeeker
 from stability_nav.rl.evaluation import evaluate_controller
 from stability_nav.rl.front import speed_front
@@ -86,53 +87,9 @@ PLAN_THRESHOLDS = (0.3, 0.1, 0.05, 0.02)
 OMPL_SEED = 1
 
 
-class PlannedPath:
-    """A planned path of the env's map, tracked by pure pursuit: a reference controller with SB3's ``predict``.
-
-    Plans once, on the first call after construction, from the map's start to its goal on the cost map of the
-    map's true classes (:meth:`~stability_nav.planners.costmap.StabilityCostmap.from_terrain_map`, the shipped
-    provisional table); every step it reads the simulator's true pose and forward speed (not the observation) and
-    returns the tracker's command as the env's action (fractions of the robot's limits).
-
-    Args:
-        env: The env it drives (its map, pose and robot limits are read).
-        threshold: The planner's velocity-limit threshold.
-    """
-
-    def __init__(self, env: RoughTerrainNavEnv, threshold: float) -> None:
-        self.env, self.threshold = env, float(threshold)
-        self.tracker = None
-        self.plan = None
-
-    def _plan(self) -> None:
-        from stability_nav.planners.closed_loop import PathTracker, TrackerConfig
-        from stability_nav.planners.costmap import StabilityCostmap
-        from stability_nav.planners.plan import PlannerConfig, plan
-        from stability_nav.planners.table import provisional_table
-
-        tmap = self.env._tw.terrain_map
-        cm = StabilityCostmap.from_terrain_map(tmap, provisional_table())
-        cfg = PlannerConfig(planner="bitstar", time_limit_s=2.0, extra_time_s=30.0)
-        self.plan = plan(cm, tmap.start, tmap.goal, self.threshold, cfg)
-        if not self.plan.solved:
-            raise RuntimeError(f"no plan on map {tmap.seed}: {self.plan.status}")
-        robot = self.env.sim.robot
-        self.tracker = PathTracker(self.plan.waypoints, TrackerConfig(control_hz=self.env.control_hz, robot=robot))
-
-    def predict(self, obs: np.ndarray, deterministic: bool = True):
-        if self.tracker is None:
-            self._plan()
-        sim = self.env.sim
-        x, y = (float(c) for c in sim.position_m[:2])
-        v = float(sim.body_velocity[0][0])
-        v_cmd, w_cmd = self.tracker.command(x, y, sim.yaw_rad, v)
-        robot = sim.robot
-        a = np.array([v_cmd / robot.max_linear_speed_mps, w_cmd / robot.max_angular_speed_radps], np.float32)
-        return np.clip(a, -1.0, 1.0), None
-
-
 def planned(threshold: float, eval_maps: tuple[int, ...], camera_maps: tuple[int, ...]) -> dict:
-    """:class:`PlannedPath` at ``threshold`` on every map: the summaries of the held-out and the camera maps."""
+    """:class:`~stability_nav.planners.env_tracking.PlannedPathController` at ``threshold`` on every map: the
+    summaries of the held-out and the camera maps."""
     from stability_nav.rl.evaluation import run_episode
 
     out = {}
@@ -140,7 +97,7 @@ def planned(threshold: float, eval_maps: tuple[int, ...], camera_maps: tuple[int
         eps = []
         for ms in maps:
             env = RoughTerrainNavEnv(map_seed=int(ms), camera=camera, **env_kwargs())
-            ctrl = PlannedPath(env, threshold)
+            ctrl = PlannedPathController(env, threshold)
             ep = run_episode(env, ctrl, seed=0, label_fn=rl_run._c3_label() if camera else None)
             eps.append(
                 {"map_seed": int(ms), "plan_time_s": ctrl.plan.time_s, "plan_length_m": ctrl.plan.length_m, **ep}
@@ -259,16 +216,44 @@ def drive(speeds: dict, eval_maps: tuple[int, ...], camera_maps: tuple[int, ...]
 
 
 def camera_front(camera_maps: tuple[int, ...], speeds: tuple[float, ...] = FRONT_SPEEDS) -> list[dict]:
-    """GoalSeeker at each constant speed on the camera maps: (speed, camera time to goal, camera C3)."""
+    """GoalSeeker at each constant speed on the camera maps: speed, camera time to goal and camera C3 (means over
+    the maps) and ``per_map`` ``{map seed: (time to goal, C3)}``."""
     pts = []
     for sp in speeds:
-        cam = evaluate_controller(
+        ev = evaluate_controller(
             GoalSeeker(speed=sp), env_kwargs(), camera_maps, camera=True, label_fn=rl_run._c3_label()
-        )["summary"]
+        )
+        cam = ev["summary"]
         pts.append(
-            {"speed_fraction": sp, "camera_time_to_goal_s": cam["time_to_goal_s"], "measured_c3": cam["measured_c3"]}
+            {
+                "speed_fraction": sp,
+                "camera_time_to_goal_s": cam["time_to_goal_s"],
+                "measured_c3": cam["measured_c3"],
+                "per_map": {str(e["map_seed"]): (e["time_to_goal_s"], e["measured_c3"]) for e in ev["episodes"]},
+            }
         )
     return pts
+
+
+def per_map_below(points: list[dict], episodes: list[dict]) -> list[dict]:
+    """Each camera episode of a controller against its own map's constant-speed front: map, time, C3, |yaw rate|,
+    the front's C3 at that time and the fraction below it."""
+    out = []
+    for e in episodes:
+        key = str(e["map_seed"])
+        f = speed_front([p["per_map"][key][0] for p in points], [p["per_map"][key][1] for p in points])
+        t, c3 = e["time_to_goal_s"], e["measured_c3"]
+        out.append(
+            {
+                "map_seed": e["map_seed"],
+                "time_to_goal_s": t,
+                "measured_c3": c3,
+                "mean_abs_yaw_rate_radps": e["mean_abs_yaw_rate_radps"],
+                "front_c3": float(f.at(t)),
+                "below_front": float(f.below(t, c3)),
+            }
+        )
+    return out
 
 
 def matches_reference(points: list[dict], path: Path) -> bool | None:
@@ -365,6 +350,20 @@ def report(res: dict, out: Path, command: str) -> None:
             f" {d['camera_time_to_goal_s']:.2f} | {d['measured_c3']:.3f} | {d['front_c3']:.3f} |"
             f" {_pct(d['below_front'])} |"
         )
+    lines += [
+        "",
+        "Per camera map, against that map's own constant-speed front:",
+        "",
+        "| threshold | map | time to goal (s) | camera C3 | mean abs yaw rate (rad/s) | front at that time |"
+        " below the front |",
+        "|---:|---:|---:|---:|---:|---:|---:|",
+    ]
+    for d in res["planned"]:
+        for e in d.get("per_map", []):
+            lines.append(
+                f"| {d['threshold']:g} | {e['map_seed']} | {e['time_to_goal_s']:.2f} | {e['measured_c3']:.3f} |"
+                f" {e['mean_abs_yaw_rate_radps']:.3f} | {e['front_c3']:.3f} | {_pct(e['below_front'])} |"
+            )
     lines += ["", f"Wall time {res['wall_s']:.0f} s.", ""]
     (out / "room.md").write_text("\n".join(lines))
 
@@ -398,6 +397,8 @@ def main(argv: list[str] | None = None) -> None:
     plans = [planned(thr, eval_maps, camera_maps) for thr in PLAN_THRESHOLDS]
     for d in driven + plans:
         d["front_c3"] = float(front.at(d["camera_time_to_goal_s"]))
+        if "episodes" in d:
+            d["per_map"] = per_map_below(points, d["episodes"]["camera"])
         d["below_front"] = float(front.below(d["camera_time_to_goal_s"], d["measured_c3"]))
     res = {
         "estimator_sha256": rl_run.estimator_sha256(),

@@ -81,6 +81,11 @@ class Arm:
         cost_warmup: Fraction of the timesteps over which the weight rises from 0.
         cost_limit: A limit on the mean episode cost instead (PPO-Lagrangian; the weight is then 0).
         algo: The learner (``TrainConfig.algo``): ``"ppo"`` or ``"sac"`` (SB3 SAC, cost weight only; :data:`SAC`).
+        teacher: The warm start's teacher: ``"goal_seeker"`` (the straight line to the goal) or ``"planner"``
+            (:data:`PLANNER_TEACHER`: the OMPL planner on the map's true classes, its path tracked by pure pursuit,
+            :class:`~stability_nav.planners.env_tracking.PlannedPathController`), which goes around the rough band.
+        patch: ``(patch_cells, patch_cell_m)`` of the observation's terrain patch, None: the env's 8 x 0.5 m (4 m
+            ahead); the planner's detours need a wider view (:data:`WIDE_PATCH`).
     """
 
     prefix: str
@@ -88,14 +93,18 @@ class Arm:
     cost_warmup: float = 0.0
     cost_limit: float | None = None
     algo: str = "ppo"
+    teacher: str = "goal_seeker"
+    patch: tuple[int, float] | None = None
 
     @property
     def label(self) -> str:
+        planned = ", planner's clone" if self.teacher == "planner" else ""
         if self.algo == "sac":
-            return f"SAC, cost_weight {self.cost_weight:g}"
+            return f"SAC, cost_weight {self.cost_weight:g}{planned}"
         if self.cost_limit is not None:
-            return f"cost_limit {self.cost_limit:g} (PPO-Lagrangian)"
-        return f"cost_weight {self.cost_weight:g}" + (f" (warm-up {self.cost_warmup:g})" if self.cost_warmup else "")
+            return f"cost_limit {self.cost_limit:g} (PPO-Lagrangian{planned})"
+        warm = f" (warm-up {self.cost_warmup:g})" if self.cost_warmup else ""
+        return f"cost_weight {self.cost_weight:g}{warm}" + (f" ({planned[2:]})" if planned else "")
 
 
 #: Arms: key (as results.json is keyed) -> Arm.
@@ -111,6 +120,13 @@ class Arm:
 #: arms' curves.csv, mean cost x steps), the weight-3 and 4.2 runs' last 20 12.5-17.7. Limit 15 asks for what the
 #: cost weights reached (a fifth below the start), limit 10 for about half the start (about what the deterministic
 #: GoalSeeker's held-out episodes sum to at full speed: 9.1, reference.json's episode_cost).
+#: The observation patch of the planner-taught arms: 16 x 16 points 0.75 m apart, 0.4-11.6 m ahead and 5.6 m either
+#: side (the 15 m arenas' rough band and the ground around it; the default patch sees 4 m ahead).
+WIDE_PATCH = (16, 0.75)
+#: The planner teacher's velocity-limit threshold: 0.3, which on the provisional table binds only on dirt_rocks
+#: above 1.25 m/s (0.34 at the top speed), so the planner chooses the route and drives it at about full speed
+#: (``room.md``: 36 % below the front; lower thresholds turned more and fell back to the front).
+PLANNER_TEACHER = {"threshold": 0.3}
 ARMS = {
     "0.0": Arm("w0.0"),
     "1.0": Arm("w1.0", cost_weight=1.0),
@@ -119,6 +135,8 @@ ARMS = {
     "limit15.0": Arm("limit15.0", cost_limit=15.0),
     "limit10.0": Arm("limit10.0", cost_limit=10.0),
     "sac3.0": Arm("sac_w3.0", cost_weight=3.0, algo="sac"),
+    "plan0.0": Arm("plan_w0.0", teacher="planner", patch=WIDE_PATCH),
+    "planlimit10.0": Arm("plan_limit10.0", cost_limit=10.0, teacher="planner", patch=WIDE_PATCH),
 }
 #: The arms one plain command trains (15 runs, about 70 min on 2 cores with ``--terrain-obs oracle``; with the
 #: sensed default an estimated 80 min, its env steps running at about 0.8 of the rate); results cover every arm
@@ -292,6 +310,7 @@ def train_config(arm: str, seed: int, setup: Setup):
 
         lagrangian = LagrangianConfig(cost_limit=a.cost_limit, lambda_lr=LAMBDA_LR)
     sac = SAC if a.algo == "sac" else {}
+    patch = {} if a.patch is None else {"patch_cells": a.patch[0], "patch_cell_m": a.patch[1]}
     return TrainConfig(
         algo=a.algo,
         cost_weight=a.cost_weight,
@@ -309,9 +328,22 @@ def train_config(arm: str, seed: int, setup: Setup):
         gamma=GAMMA,
         warm_start=True,
         demo_episodes=DEMO_EPISODES,
-        env_kwargs={**ENV_KWARGS, "terrain_obs": setup.terrain_obs},
+        teacher=a.teacher,
+        env_kwargs={**ENV_KWARGS, "terrain_obs": setup.terrain_obs, **patch},
         **sac,
     )
+
+
+def teacher_factory(arm: Arm):
+    """``env -> teacher`` of an arm's warm start: None for GoalSeeker (the training code builds it), else the
+    planner that tracks its path (:data:`PLANNER_TEACHER`)."""
+    if arm.teacher == "goal_seeker":
+        return None
+    from functools import partial
+
+    from stability_nav.planners.env_tracking import PlannedPathController
+
+    return partial(PlannedPathController, **PLANNER_TEACHER)
 
 
 def _c3_label():
@@ -341,7 +373,7 @@ def train_and_evaluate(arm: str, seed: int, estimator: str, setup: Setup | None 
     out = run_dir(arm, seed, setup.folder)
     t0 = time.perf_counter()
     if not reusable_policy(out, estimator, setup.terrain_obs):
-        train_policy(train_config(arm, seed, setup), out)
+        train_policy(train_config(arm, seed, setup), out, teacher_factory(ARMS[arm]))
         (out / "estimator.sha256").write_text(estimator + "\n")
     train_s = time.perf_counter() - t0
     peak_train_mb = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
@@ -574,6 +606,8 @@ COLOURS = {
     "limit15.0": "tab:green",
     "limit10.0": "tab:olive",
     "sac3.0": "tab:brown",
+    "plan0.0": "tab:cyan",
+    "planlimit10.0": "tab:pink",
 }
 
 
@@ -775,6 +809,17 @@ def _sac_text(setup: Setup) -> str:
 
 def _setup_text(setup: Setup, arms: tuple[str, ...] = ()) -> str:
     sac = _sac_text(setup) if any(ARMS[a].algo == "sac" for a in arms) else ""
+    if any(ARMS[a].teacher == "planner" for a in arms):
+        cells, spacing = WIDE_PATCH
+        sac += (
+            ' Planner-taught arms ("planner\'s clone"): the warm start clones the OMPL planner instead of GoalSeeker '
+            f"(BIT* on each training map's true classes and the provisional table, threshold "
+            f"{PLANNER_TEACHER['threshold']:g}, its path tracked by pure pursuit from the simulator's pose: "
+            "`stability_nav.planners.env_tracking.PlannedPathController`), which leaves the straight line around the "
+            f"rough band where that pays; their observation patch is {cells} x {cells} points {spacing:g} m apart "
+            f"({spacing / 2:.2f}-{(cells - 0.5) * spacing:.1f} m ahead, {(cells / 2 - 0.5) * spacing:.1f} m either "
+            "side) instead of 8 x 8 at 0.5 m, so that the band and the ground around it are in view."
+        )
     return (
         "SB3 PPO (MlpPolicy 64x64, n_steps 512, batch 64, 10 epochs, lr "
         f"{LEARNING_RATE:g}, gamma {GAMMA:g}, VecNormalize on observations), warm-started by behaviour cloning of "

@@ -266,3 +266,18 @@ def test_the_sac_arm_is_opt_in_and_aggregates_with_its_algo(rl, tmp_path):
     assert page.startswith("# PPO and SAC on RoughTerrainNav-v0: SAC, cost_weight 3")
     assert "SAC arms: SB3 SAC (MlpPolicy 256x256" in page and f"{rl.TIMESTEPS} SAC env steps per run" in page
     assert "SAC arms" not in rl._setup_text(setup, ("3.0",))
+
+
+def test_the_planner_taught_arms_clone_the_planner_and_see_a_wide_patch(rl):
+    assert {"plan0.0", "planlimit10.0"} <= set(rl.ARMS) and not {"plan0.0", "planlimit10.0"} & set(rl.DEFAULT_ARMS)
+    cfg = rl.train_config("planlimit10.0", 1, rl.Setup())
+    assert cfg.teacher == "planner" and cfg.lagrangian.cost_limit == 10.0 and cfg.warm_start
+    assert (cfg.env_kwargs["patch_cells"], cfg.env_kwargs["patch_cell_m"]) == rl.WIDE_PATCH
+    factory = rl.teacher_factory(rl.ARMS["planlimit10.0"])
+    assert factory.keywords == rl.PLANNER_TEACHER and factory.func.__name__ == "PlannedPathController"
+    assert rl.teacher_factory(rl.ARMS["limit10.0"]) is None  # GoalSeeker, built by the training code
+    assert "patch_cells" not in rl.train_config("limit10.0", 1, rl.Setup()).env_kwargs
+    assert rl.ARMS["planlimit10.0"].label == "cost_limit 10 (PPO-Lagrangian, planner's clone)"
+    assert rl.ARMS["plan0.0"].label == "cost_weight 0 (planner's clone)"
+    assert rl.run_dir("planlimit10.0", 0).name == "plan_limit10.0_s0"
+    assert set(rl.ARMS) <= set(rl.COLOURS)  # every arm has its colour in the figures

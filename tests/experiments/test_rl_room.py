@@ -89,7 +89,7 @@ def test_the_planned_path_reference_reaches_the_goal_of_a_small_map():
     )
     from stability_nav.rl.evaluation import run_episode
 
-    ctrl = room.PlannedPath(env, 0.3)
+    ctrl = room.PlannedPathController(env, 0.3)
     ep = run_episode(env, ctrl, seed=0)
     env.close()
     assert ctrl.plan.solved and ep["end"] == "goal"
@@ -98,3 +98,18 @@ def test_the_planned_path_reference_reaches_the_goal_of_a_small_map():
         math.isfinite(ep["time_to_goal_s"]) and 0.5 * ctrl.plan.time_s <= ep["time_to_goal_s"] <= ctrl.plan.time_s + 3
     )
     assert np.isfinite(ctrl.plan.length_m)
+
+
+def test_each_camera_episode_is_held_against_its_own_maps_front():
+    room = _room()
+    points = [
+        {"speed_fraction": 1.0, "per_map": {"1000": (8.0, 0.2), "1001": (8.0, 0.1)}},
+        {"speed_fraction": 0.5, "per_map": {"1000": (16.0, 0.04), "1001": (16.0, 0.02)}},
+    ]
+    eps = [
+        {"map_seed": 1000, "time_to_goal_s": 12.0, "measured_c3": 0.06, "mean_abs_yaw_rate_radps": 0.1},
+        {"map_seed": 1001, "time_to_goal_s": 8.0, "measured_c3": 0.12, "mean_abs_yaw_rate_radps": 0.0},
+    ]
+    out = room.per_map_below(points, eps)
+    assert out[0]["front_c3"] == pytest.approx(0.12) and out[0]["below_front"] == pytest.approx(0.5)
+    assert out[1]["front_c3"] == pytest.approx(0.1) and out[1]["below_front"] == pytest.approx(-0.2)

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 import math
+from dataclasses import replace
 
 import numpy as np
 import pytest
@@ -61,6 +62,28 @@ def test_bad_training_settings_and_missing_runs(tmp_path):
         TrainConfig(cost_weight=1.0, cost_warmup=1.5)
     with pytest.raises(MissingFileError, match="policy.zip"):
         load_run(tmp_path)
+    # a teacher other than GoalSeeker is built by the caller: named without its factory, or a factory unnamed
+    with pytest.raises(ConfigError, match="teacher_factory"):
+        train_policy(_tiny(teacher="planner", warm_start=True), tmp_path / "a")
+    with pytest.raises(ConfigError, match="name its teacher"):
+        train_policy(_tiny(warm_start=True), tmp_path / "b", teacher_factory=lambda env: None)
+    assert not (tmp_path / "a").exists() and not (tmp_path / "b").exists()
+
+
+def test_a_teacher_factory_builds_the_warm_starts_teacher_on_the_demonstration_env(tmp_path):
+    from stability_nav.rl.controllers import GoalSeeker
+
+    built = []
+
+    def factory(env):
+        built.append(env)
+        return GoalSeeker(speed=0.5)
+
+    cfg = _tiny(timesteps=32, map_seeds=(0,), max_episode_seconds=2.0, warm_start=True, demo_episodes=1)
+    train_policy(replace(cfg, teacher="half_speed"), tmp_path / "run", teacher_factory=factory)
+    assert len(built) == 1 and isinstance(built[0], RoughTerrainNavEnv)
+    meta = json.loads((tmp_path / "run" / "config.json").read_text())
+    assert meta["teacher"] == "half_speed" and meta["demo_steps"] > 0
 
 
 def test_the_same_seed_trains_the_same_policy_whatever_ran_before_in_the_process(tmp_path):
