@@ -479,8 +479,12 @@ def prior_only_plan(like, m: _Map):
     map, which BIT* would only approximate)."""
     from stability_nav.app.near2far import constant_costmap
     from stability_nav.planners.closed_loop import straight_plan
+    from stability_nav.planners.costmap import StabilityCostmap
 
-    cm = constant_costmap(like, m.prior)
+    # the prior has one value per speed level of the model, which the oracle's table need not share
+    levels = np.asarray(SPEEDS_MPS, np.float64)
+    grid = np.zeros((len(levels), *like.instability.shape[1:]), np.float32)
+    cm = constant_costmap(StabilityCostmap(levels, grid, like.resolution_m, like.origin_m, like.frame_id), m.prior)
     v = prior_only_speed(m.prior, m.settings.threshold)
     return straight_plan(cm, m.tmap.start, m.tmap.goal, speed_mps=v, config=m.settings.planner_config())
 

@@ -223,6 +223,8 @@ def test_a_tiny_run_end_to_end(tmp_path):
     assert subprocess.run([*cmd, "--work", str(work)], capture_output=True).returncode == 0
     res = json.loads((out / "results.json").read_text())
     assert len(res["loop"]["per_traverse"]["measured_c3"]) == 2 and len(res["oracle"]["ssm_p5_m"]) == 1
+    # the prior-only arm and the straight-line front, on a table whose speed levels are not the model's
+    assert len(res["prior_only"]["measured_c3"]) == 1 and set(res["straight_front"]) == {"1.5", "1.25", "1", "0.75"}
     assert sorted(p.name for p in out.iterdir()) == ["closed_loop.png", "results.json", "results.md"]
     again = subprocess.run([*cmd, "--work", str(work), "--overwrite"], capture_output=True)  # from the caches
     assert again.returncode == 0 and "1 maps reused" in (out / "results.md").read_text()
