@@ -48,6 +48,9 @@ RUN_FILES = (POLICY_FILE, CONFIG_FILE, CURVES_FILE, LAGRANGIAN_FILE, "logs")
 VEC_ENVS = ("dummy", "subproc")
 #: The learners: SB3's on-policy PPO (with ``lagrangian``: PPO-Lagrangian) and its off-policy SAC.
 ALGOS = ("ppo", "sac")
+#: The warm start's teacher :class:`TrainConfig` names by default, GoalSeeker (built by the training code; any other
+#: teacher needs a ``teacher_factory``).
+DEFAULT_TEACHER = "goal_seeker"
 
 
 @dataclass(frozen=True)
@@ -129,7 +132,7 @@ class TrainConfig:
     normalize: bool = True
     warm_start: bool = False
     demo_episodes: int = 24
-    teacher: str = "goal_seeker"
+    teacher: str = DEFAULT_TEACHER
     demo_action_noise: float = 0.3
     warm_start_log_std: float = -1.0
     n_steps: int = 1024
@@ -312,10 +315,6 @@ def log_formats() -> list[str]:
     return fmts
 
 
-#: The teacher :class:`TrainConfig` names by default (built here; any other needs a ``teacher_factory``).
-DEFAULT_TEACHER = "goal_seeker"
-
-
 def train_policy(cfg: TrainConfig, out_dir: str | Path, teacher_factory=None) -> Path:
     """Train PPO, PPO-Lagrangian or SAC (``cfg.algo``); writes ``policy.zip``, ``config.json``, ``curves.csv``,
     ``logs/`` and, for PPO-Lagrangian, ``lagrangian.csv`` (:func:`write_lagrangian_history`) in ``out_dir``.
@@ -339,7 +338,8 @@ def train_policy(cfg: TrainConfig, out_dir: str | Path, teacher_factory=None) ->
     """
     if (cfg.teacher == DEFAULT_TEACHER) != (teacher_factory is None):
         raise ConfigError(
-            f"TrainConfig.teacher {cfg.teacher!r} needs a teacher_factory that builds it"
+            f"TrainConfig.teacher {cfg.teacher!r} needs a teacher_factory that builds it; pass one, or use the "
+            f"teacher {DEFAULT_TEACHER!r}."
             if teacher_factory is None
             else f"A teacher_factory was passed, but TrainConfig.teacher is {DEFAULT_TEACHER!r}; name its teacher."
         )

@@ -23,7 +23,7 @@ experiment's world and held-out maps, with the shipped estimator:
 
 Usage::
 
-    python experiments/rl/room.py             # writes room.md and room.json here
+    python experiments/rl/room.py --overwrite  # rewrites room.md and room.json here
     python experiments/rl/room.py --out /tmp/room --eval-maps 1000 --camera-maps 1000  # a small check
 
 The page's first line names the world, the estimator and the command. Run it again after the shipped default
@@ -44,6 +44,9 @@ import numpy as np
 from scipy.optimize import minimize
 
 from stability_nav.envs.nav_env import RoughTerrainNavEnv
+from stability_nav.errors import StabilityNavError
+from stability_nav.io.outputs import staged_output
+from stability_nav.limits import check_seed
 from stability_nav.planners.env_tracking import PlannedPathController
 from stability_nav.rl.controllers import ClassSpeedSeeker, GoalSeeker
 from stability_nav.rl.evaluation import evaluate_controller
@@ -368,15 +371,35 @@ def report(res: dict, out: Path, command: str) -> None:
     (out / "room.md").write_text("\n".join(lines))
 
 
-def main(argv: list[str] | None = None) -> None:
+#: What the study writes into ``--out``.
+RESULT_FILES = ("room.md", "room.json")
+
+
+def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--out", type=Path, default=HERE, help="folder of room.md / .json (default: here)")
-    ap.add_argument("--eval-maps", default=",".join(map(str, rl_run.EVAL_MAPS)))
-    ap.add_argument("--camera-maps", default=",".join(map(str, rl_run.CAMERA_MAPS)))
+    ap.add_argument("--eval-maps", type=rl_run._seeds, default=rl_run.EVAL_MAPS, help="comma-separated map seeds")
+    ap.add_argument("--camera-maps", type=rl_run._seeds, default=rl_run.CAMERA_MAPS, help="comma-separated seeds")
     ap.add_argument("--reference", type=Path, default=HERE / "reference.json", help="the front's references")
-    a = ap.parse_args(argv)
-    eval_maps = tuple(int(s) for s in a.eval_maps.split(","))
-    camera_maps = tuple(int(s) for s in a.camera_maps.split(","))
+    ap.add_argument("--overwrite", action="store_true", help="replace room.md / room.json in --out")
+    a = ap.parse_args(sys.argv[1:] if argv is None else argv)
+    argv = sys.argv[1:] if argv is None else argv
+    try:
+        for s in (*a.eval_maps, *a.camera_maps):
+            check_seed("a map seed", s)
+        results = [a.out / n for n in RESULT_FILES]
+        with staged_output(a.out, kind="dir", overwrite=a.overwrite, results=results) as out:
+            text = study(a, out, argv)
+    except StabilityNavError as err:
+        print(f"ERROR: {err}", file=sys.stderr)
+        return 2
+    print(text)
+    return 0
+
+
+def study(a: argparse.Namespace, out: Path, argv: list[str]) -> str:
+    """Every part of the study; writes room.md and room.json into ``out`` and returns the page."""
+    eval_maps, camera_maps = tuple(a.eval_maps), tuple(a.camera_maps)
     command = "python experiments/rl/room.py" + (" " + " ".join(argv) if argv else "")
     t0 = time.perf_counter()
     points = camera_front(camera_maps)
@@ -413,11 +436,10 @@ def main(argv: list[str] | None = None) -> None:
         "planned": plans,
         "wall_s": time.perf_counter() - t0,
     }
-    a.out.mkdir(parents=True, exist_ok=True)
-    (a.out / "room.json").write_text(json.dumps(res, indent=2))
-    report(res, a.out, command)
-    print((a.out / "room.md").read_text())
+    (out / "room.json").write_text(json.dumps(res, indent=2))
+    report(res, out, command)
+    return (out / "room.md").read_text()
 
 
 if __name__ == "__main__":
-    main()
+    raise SystemExit(main())

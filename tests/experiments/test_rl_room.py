@@ -113,3 +113,18 @@ def test_each_camera_episode_is_held_against_its_own_maps_front():
     out = room.per_map_below(points, eps)
     assert out[0]["front_c3"] == pytest.approx(0.12) and out[0]["below_front"] == pytest.approx(0.5)
     assert out[1]["front_c3"] == pytest.approx(0.1) and out[1]["below_front"] == pytest.approx(-0.2)
+
+
+def test_earlier_results_and_bad_seeds_are_one_error_line_before_any_work(tmp_path, capsys):
+    room = _room()
+    (tmp_path / "room.md").write_text("earlier\n")
+    assert room.main(["--out", str(tmp_path), "--eval-maps", "1000", "--camera-maps", "1000"]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert err[-1].startswith("ERROR: ") and "--overwrite" in err[-1]
+    assert (
+        sorted(p.name for p in tmp_path.iterdir()) == ["room.md"] and (tmp_path / "room.md").read_text() == "earlier\n"
+    )
+    assert room.main(["--out", str(tmp_path / "new"), "--eval-maps", "-1", "--overwrite"]) == 2
+    assert "seed" in capsys.readouterr().err and not (tmp_path / "new").exists()
+    with pytest.raises(SystemExit):
+        room.main(["--eval-maps", "a,b"])  # argparse's own usage line
