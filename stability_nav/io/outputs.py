@@ -16,7 +16,8 @@ staged their output. The steps, in order, all before any work:
    :class:`OutputBusyError`, naming the holder's pid. The kernel releases the lock when the holder exits or is
    killed; the lock file is removed on exit.
 4. **Staging.** The run writes into a hidden folder beside the output (``.<name>.<random>.stage``): a folder
-   output is created there under its own name; a file output and its side files are written there.
+   output is created there under its own name; a file output and its side files are written there. Stage folders
+   of the same output that a killed run left behind are removed first (no live run holds the lock then).
 5. **Swap-in on success.** The staged entries are renamed into place (same file system: each is one rename).
    A folder that did not exist is renamed whole; into an existing folder the staged entries are moved, and
    with ``overwrite`` earlier results the run did not write again are removed (``replace_all``: every earlier
@@ -39,6 +40,7 @@ import fcntl
 import functools
 import inspect
 import os
+import re
 import shutil
 import tempfile
 import time
@@ -245,8 +247,20 @@ def _locked(path: Path, option: str, created: list[Path]) -> Iterator[None]:
         os.close(fd)
 
 
+def _stale_stages(path: Path) -> list[Path]:
+    """Stage folders of ``path`` left beside it by runs that were killed before they could remove them (a
+    ``SIGKILL`` or an unhandled ``SIGTERM``): called under the output's lock, which no live run of it holds then."""
+    pattern = re.compile(rf"\.{re.escape(path.name)}\.[A-Za-z0-9_]{{8}}\.stage")
+    try:
+        return [p for p in path.parent.iterdir() if pattern.fullmatch(p.name) and p.is_dir()]
+    except OSError:
+        return []
+
+
 def _make_stage(path: Path, kind: str, option: str) -> tuple[Path, Path]:
-    """``(stage folder, staged output)`` beside ``path``."""
+    """``(stage folder, staged output)`` beside ``path``, after removing stale ones (:func:`_stale_stages`)."""
+    for old in _stale_stages(path):
+        shutil.rmtree(old, ignore_errors=True)
     try:
         stage = Path(tempfile.mkdtemp(prefix=f".{path.name}.", suffix=".stage", dir=path.parent))
     except OSError as err:
