@@ -133,7 +133,50 @@ def patch_roughness_m(
     return _mean_curvature(h, known, -2) + _mean_curvature(h, known, -1)
 
 
-class TerrainAwareSeeker(GoalSeeker):
+class RampedSeeker(GoalSeeker):
+    """:class:`GoalSeeker` whose forward command may fall at once but rise by at most ``rise_per_step`` (fraction of
+    the top speed per control step) above the previous command, which the observation holds (``last_action``): the
+    base of the controllers that set their speed from the ground ahead, so that a smooth point inside rough ground
+    does not speed the robot up, while the controller keeps no state of its own.
+
+    Args:
+        speed: Forward speed fraction before the ground is read, in (0, 1].
+        window: The patch points the subclass reads (default :class:`RoughnessWindow`).
+        rise_per_step: Largest rise of the forward command per control step (fraction of the top speed, > 0).
+        full_turn_rad: As in :class:`GoalSeeker`.
+    """
+
+    def __init__(
+        self,
+        speed: float = 1.0,
+        window: RoughnessWindow | None = None,
+        rise_per_step: float = 0.05,
+        full_turn_rad: float = 0.5,
+    ) -> None:
+        super().__init__(speed=speed, full_turn_rad=full_turn_rad)
+        self.window = RoughnessWindow() if window is None else window
+        if not (math.isfinite(rise_per_step) and rise_per_step > 0):
+            raise ConfigError(f"rise_per_step must be finite and > 0, got {rise_per_step!r}.")
+        self.rise_per_step = float(rise_per_step)
+
+    def ramp_params(self) -> dict:
+        """The ramp's, the window's and the steering's settings, as JSON (the subclasses' ``params`` add theirs)."""
+        w = self.window
+        return {
+            "rise_per_step": self.rise_per_step,
+            "window": {"patch_cells": w.patch_cells, "rows": w.rows, "cols": w.cols},
+            "full_turn_rad": self.full_turn_rad,
+        }
+
+    def action(self, obs: np.ndarray) -> np.ndarray:
+        """As :meth:`GoalSeeker.action`, the forward command at most ``rise_per_step`` above the previous one."""
+        a = super().action(obs)
+        last = np.asarray(obs, np.float64)[..., LAST_ACTION_INDEX]
+        a[..., 0] = np.minimum(a[..., 0], np.maximum(last, 0.0) + self.rise_per_step)
+        return a
+
+
+class TerrainAwareSeeker(RampedSeeker):
     """:class:`GoalSeeker`'s steering with the speed set by the roughness of the sensed ground ahead.
 
     Target speed fraction: ``max_speed`` up to ``smooth_m`` of :func:`patch_roughness_m`, ``min_speed`` from
@@ -178,7 +221,7 @@ class TerrainAwareSeeker(GoalSeeker):
         full_turn_rad: float = 0.5,
         terrain_obs: str = "oracle",
     ) -> None:
-        super().__init__(speed=max_speed, full_turn_rad=full_turn_rad)
+        super().__init__(speed=max_speed, window=window, rise_per_step=rise_per_step, full_turn_rad=full_turn_rad)
         self.terrain_obs = check_terrain_obs(terrain_obs)
         self.min_speed = _check_fraction("min_speed", min_speed)
         if self.min_speed > self.speed:
@@ -186,31 +229,17 @@ class TerrainAwareSeeker(GoalSeeker):
         if not (math.isfinite(smooth_m) and math.isfinite(rough_m) and 0.0 <= smooth_m < rough_m):
             raise ConfigError(f"Need 0 <= smooth_m < rough_m (finite, m), got {smooth_m!r}, {rough_m!r}.")
         self.smooth_m, self.rough_m = float(smooth_m), float(rough_m)
-        self.window = RoughnessWindow() if window is None else window
-        if not (math.isfinite(rise_per_step) and rise_per_step > 0):
-            raise ConfigError(f"rise_per_step must be finite and > 0, got {rise_per_step!r}.")
-        self.rise_per_step = float(rise_per_step)
 
     def params(self) -> dict:
         """The settings, as JSON (the experiment's reference records them)."""
-        w = self.window
         return {
             "max_speed": self.speed,
             "min_speed": self.min_speed,
             "smooth_m": self.smooth_m,
             "rough_m": self.rough_m,
-            "rise_per_step": self.rise_per_step,
-            "window": {"patch_cells": w.patch_cells, "rows": w.rows, "cols": w.cols},
-            "full_turn_rad": self.full_turn_rad,
+            **self.ramp_params(),
             "terrain_obs": self.terrain_obs,
         }
-
-    def action(self, obs: np.ndarray) -> np.ndarray:
-        """As :meth:`GoalSeeker.action`, the forward command at most ``rise_per_step`` above the previous one."""
-        a = super().action(obs)
-        last = np.asarray(obs, np.float64)[..., LAST_ACTION_INDEX]
-        a[..., 0] = np.minimum(a[..., 0], np.maximum(last, 0.0) + self.rise_per_step)
-        return a
 
     def speed_fraction(self, obs: np.ndarray) -> np.ndarray:
         """() or (N,) speed fraction from the roughness ahead (before the bearing factor); unknown ground: rough."""
@@ -219,7 +248,7 @@ class TerrainAwareSeeker(GoalSeeker):
         return self.speed - t * (self.speed - self.min_speed)
 
 
-class ClassSpeedSeeker(GoalSeeker):
+class ClassSpeedSeeker(RampedSeeker):
     """:class:`GoalSeeker`'s steering with a speed fraction per terrain class, read from the patch's true class ids.
 
     The target speed fraction is the smallest of ``speeds[c]`` over the classes ``c`` of the points of ``window``
@@ -247,29 +276,12 @@ class ClassSpeedSeeker(GoalSeeker):
         table = tuple(_check_fraction("speeds[i]", float(v)) for v in speeds)
         if not table:
             raise ConfigError("speeds is empty; pass one speed fraction per terrain class of the map.")
-        super().__init__(speed=max(table), full_turn_rad=full_turn_rad)
+        super().__init__(speed=max(table), window=window, rise_per_step=rise_per_step, full_turn_rad=full_turn_rad)
         self.speeds = table
-        self.window = RoughnessWindow() if window is None else window
-        if not (math.isfinite(rise_per_step) and rise_per_step > 0):
-            raise ConfigError(f"rise_per_step must be finite and > 0, got {rise_per_step!r}.")
-        self.rise_per_step = float(rise_per_step)
 
     def params(self) -> dict:
         """The settings, as JSON."""
-        w = self.window
-        return {
-            "speeds": list(self.speeds),
-            "rise_per_step": self.rise_per_step,
-            "window": {"patch_cells": w.patch_cells, "rows": w.rows, "cols": w.cols},
-            "full_turn_rad": self.full_turn_rad,
-        }
-
-    def action(self, obs: np.ndarray) -> np.ndarray:
-        """As :meth:`GoalSeeker.action`, the forward command at most ``rise_per_step`` above the previous one."""
-        a = super().action(obs)
-        last = np.asarray(obs, np.float64)[..., LAST_ACTION_INDEX]
-        a[..., 0] = np.minimum(a[..., 0], np.maximum(last, 0.0) + self.rise_per_step)
-        return a
+        return {"speeds": list(self.speeds), **self.ramp_params()}
 
     def speed_fraction(self, obs: np.ndarray) -> np.ndarray:
         """() or (N,) the smallest class speed over the window's points (before the bearing factor).
@@ -291,4 +303,11 @@ class ClassSpeedSeeker(GoalSeeker):
         return table[np.where(ids < 0, len(self.speeds), ids)].min(axis=-1)
 
 
-__all__ = ["ClassSpeedSeeker", "GoalSeeker", "RoughnessWindow", "TerrainAwareSeeker", "patch_roughness_m"]
+__all__ = [
+    "ClassSpeedSeeker",
+    "GoalSeeker",
+    "RampedSeeker",
+    "RoughnessWindow",
+    "TerrainAwareSeeker",
+    "patch_roughness_m",
+]

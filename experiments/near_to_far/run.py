@@ -394,19 +394,12 @@ class _Map:
 def drive_map(task: MapTask) -> tuple[dict, dict]:
     """The straight look, the oracle and the loop on one map: ``(record, arrays for the figure)``."""
     from stability_nav.estimator.near2far.model import load_near2far
-    from stability_nav.estimator.path_labels.table import DriveLabeller
-    from stability_nav.planners.closed_loop import drive_plan, realise_for_drive, straight_plan
-    from stability_nav.planners.costmap import StabilityCostmap
-    from stability_nav.planners.table import InstabilityTable
+    from stability_nav.planners.closed_loop import straight_plan
 
     s = task.settings
     seed_ompl(s.ompl_seed)
-    tmap = task.recipe.build()
-    world = realise_for_drive(tmap, camera=s.camera)
-    labeller = DriveLabeller(task.estimator, camera=s.camera, c3=s.c3)
-    bound = functools.partial(drive_plan, tmap, seed=s.drive_seed, camera=s.camera, label_fn=labeller, world=world)
-    m = _Map(tmap, s, bound, PairConfig(), task.prior)
-    oracle_cm = StabilityCostmap.from_terrain_map(tmap, InstabilityTable.from_dict(task.table))
+    m, oracle_cm = map_context(task)
+    tmap = m.tmap
     known = MapKnowledge()
     straight = straight_plan(oracle_cm, tmap.start, tmap.goal, config=s.planner_config())
     look = _drive(m, straight, known)
@@ -518,22 +511,27 @@ def extra_drives(rec: dict, m: _Map, like) -> dict:
     return {"arms": arms, "front": front}
 
 
-def add_drives(task: MapTask) -> dict:
-    """The drives a map's record was made without (:func:`extra_drives`); the record, rewritten with them."""
+def map_context(task: MapTask) -> tuple[_Map, object]:
+    """The map of ``task`` realised for its drives (camera and labeller bound) and its oracle cost map."""
     from stability_nav.estimator.path_labels.table import DriveLabeller
     from stability_nav.planners.closed_loop import drive_plan, realise_for_drive
     from stability_nav.planners.costmap import StabilityCostmap
     from stability_nav.planners.table import InstabilityTable
 
-    rec = dict(cached(task, "result"))
-    rec.pop("reused", None)
     s = task.settings
     tmap = task.recipe.build()
     world = realise_for_drive(tmap, camera=s.camera)
     labeller = DriveLabeller(task.estimator, camera=s.camera, c3=s.c3)
     bound = functools.partial(drive_plan, tmap, seed=s.drive_seed, camera=s.camera, label_fn=labeller, world=world)
-    m = _Map(tmap, s, bound, PairConfig(), task.prior)
-    like = StabilityCostmap.from_terrain_map(tmap, InstabilityTable.from_dict(task.table))
+    oracle_cm = StabilityCostmap.from_terrain_map(tmap, InstabilityTable.from_dict(task.table))
+    return _Map(tmap, s, bound, PairConfig(), task.prior), oracle_cm
+
+
+def add_drives(task: MapTask) -> dict:
+    """The drives a map's record was made without (:func:`extra_drives`); the record, rewritten with them."""
+    rec = dict(cached(task, "result"))
+    rec.pop("reused", None)
+    m, like = map_context(task)
     t0 = time.perf_counter()
     rec.update(extra_drives(rec, m, like))
     rec["wall_s"] = rec.get("wall_s", 0.0) + time.perf_counter() - t0
