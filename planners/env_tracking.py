@@ -4,13 +4,11 @@
 table: an oracle of the map, which no robot has) and tracks the path by pure pursuit
 (:class:`~stability_nav.planners.closed_loop.PathTracker`), reading the simulator's true pose. It has SB3's
 ``predict(obs, deterministic)`` and the scripted controllers' ``action(obs)``, so it evaluates like a policy
-(:func:`~stability_nav.rl.evaluation.evaluate_controller` takes a policy, not an env, so use
-:func:`~stability_nav.rl.evaluation.run_episode` with the env this controller holds) and demonstrates like
-GoalSeeker (:func:`~stability_nav.rl.warm_start.collect_demonstrations`).
+(built on each map's env: ``evaluate_controller(None, kw, maps, policy_for_env=PlannedPathController)``) and
+demonstrates like GoalSeeker (:func:`~stability_nav.rl.warm_start.collect_demonstrations`).
 
 >>> env = RoughTerrainNavEnv(map_seed=1000)
->>> ctrl = PlannedPathController(env, threshold=0.3)
->>> run_episode(env, ctrl, seed=0)
+>>> run_episode(env, PlannedPathController(env, threshold=0.3), seed=0)
 """
 
 from __future__ import annotations
@@ -54,10 +52,6 @@ class PlannedPathController:
         self._tracker = None
         self._last_t = float("inf")
         self._map = None
-
-    @property
-    def name(self) -> str:
-        return f"planned path (threshold {self.threshold:g})"
 
     def _replan(self) -> None:
         from stability_nav.planners.closed_loop import PathTracker, TrackerConfig

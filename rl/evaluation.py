@@ -14,6 +14,7 @@ import zipfile
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
@@ -390,16 +391,19 @@ def evaluate_controller(
     episodes_per_map: int = 1,
     camera: bool = False,
     label_fn: Callable[[EpisodeRecording], float] | None = None,
+    policy_for_env: Callable[[RoughTerrainNavEnv], Any] | None = None,
 ) -> dict:
     """Evaluate any ``policy`` with SB3's ``predict(obs, deterministic)`` (a :class:`NavPolicy`, a
     :class:`~stability_nav.rl.controllers.GoalSeeker`) on the maps ``map_seeds`` of RoughTerrainNav-v0.
 
     Args:
-        policy: The controller, on raw observations.
+        policy: The controller, on raw observations; None with ``policy_for_env``.
         env_kwargs: Env keyword arguments (without ``map_seed`` and ``camera``).
         map_seeds: Held-out map seeds, one env each.
         episodes_per_map: Episodes per map (reset seeds 0, 1, ...).
         camera: Render the label camera; needs ``label_fn`` (EpisodeRecording -> C3).
+        policy_for_env: ``env -> policy``, built on each map's env instead of one ``policy`` for all: a controller
+            that reads the env itself (e.g. :class:`~stability_nav.planners.env_tracking.PlannedPathController`).
 
     Returns:
         ``{"episodes": [per-episode dicts], "summary": {metric: mean over episodes}}``; ``time_to_goal_s`` is the
@@ -410,11 +414,14 @@ def evaluate_controller(
         raise ConfigError("map_seeds is empty; pass at least one held-out map seed.")
     if camera and label_fn is None:
         raise ConfigError("camera=True needs a label_fn (EpisodeRecording -> C3) to turn frames into C3.")
+    if (policy is None) == (policy_for_env is None):
+        raise ConfigError("Pass either a policy or a policy_for_env (env -> policy), not both or neither.")
     episodes = []
     for ms in map_seeds:
         env = RoughTerrainNavEnv(map_seed=int(ms), camera=camera, **env_kwargs)
+        act = policy if policy_for_env is None else policy_for_env(env)
         for k in range(episodes_per_map):
-            episodes.append({"map_seed": int(ms), **run_episode(env, policy, seed=k, label_fn=label_fn)})
+            episodes.append({"map_seed": int(ms), **run_episode(env, act, seed=k, label_fn=label_fn)})
         env.close()
     keys = [k for k in episodes[0] if k not in ("map_seed", "end")]
     summary = {k: _finite_mean([e.get(k, np.nan) for e in episodes]) for k in keys if k != "time_to_goal_s"}

@@ -78,13 +78,14 @@ from stability_nav.provenance import (
 HERE = Path(__file__).resolve().parent
 REPO = HERE.parents[1]
 
+#: The arms every run has (the keys of ``results.json``).
 ARMS: tuple[str, ...] = ("straight", "near_to_far", "oracle", "loop")
 #: With ``--unknown prior`` also ``prior_only``: the plan on the prior layer alone, no model (every cell the same, so
 #: the straight line at the fastest speed level whose prior stays under the threshold): what the prior gives without
 #: the near-to-far prediction.
 PRIOR_ONLY = "prior_only"
 #: Every arm a run can have, in the order of the page.
-ALL_ARMS: tuple[str, ...] = ("straight", PRIOR_ONLY, "near_to_far", "oracle", "loop")
+ALL_ARMS: tuple[str, ...] = (ARMS[0], PRIOR_ONLY, *ARMS[1:])
 #: Speeds (m/s) of the straight-line front beside the straight arm's 1.5 m/s (a record's ``front``): the planning
 #: analogue of the RL experiment's constant-speed front. An arm that lowers the measured C3 only by driving slower
 #: lies on it; a cost map that knows where the ground is rough lies below it at its own time to goal.

@@ -33,6 +33,7 @@ changes (it reads the shipped estimator and this folder's ``reference.json``).
 from __future__ import annotations
 
 import argparse
+import functools
 import importlib.util
 import json
 import sys
@@ -91,36 +92,21 @@ OMPL_SEED = 1
 
 
 def planned(threshold: float, eval_maps: tuple[int, ...], camera_maps: tuple[int, ...]) -> dict:
-    """:class:`~stability_nav.planners.env_tracking.PlannedPathController` at ``threshold`` on every map: the
-    summaries of the held-out and the camera maps."""
-    from stability_nav.rl.evaluation import run_episode
-
-    out = {}
-    for part, maps, camera in (("eval", eval_maps, False), ("camera", camera_maps, True)):
-        eps = []
-        for ms in maps:
-            env = RoughTerrainNavEnv(map_seed=int(ms), camera=camera, **env_kwargs())
-            ctrl = PlannedPathController(env, threshold)
-            ep = run_episode(env, ctrl, seed=0, label_fn=rl_run._c3_label() if camera else None)
-            eps.append(
-                {"map_seed": int(ms), "plan_time_s": ctrl.plan.time_s, "plan_length_m": ctrl.plan.length_m, **ep}
-            )
-            env.close()
-        out[part] = eps
-    ev, cam = out["eval"], out["camera"]
-    ok = [e for e in ev if e["success"]]
-    cam_ok = [e for e in cam if e["success"]]
+    """:class:`~stability_nav.planners.env_tracking.PlannedPathController` at ``threshold`` on every map, evaluated
+    like the references: the summaries of the held-out and the camera maps, and their episodes."""
+    make = functools.partial(PlannedPathController, threshold=threshold)
+    kw = env_kwargs()
+    ev = evaluate_controller(None, kw, eval_maps, policy_for_env=make)
+    cam = evaluate_controller(None, kw, camera_maps, camera=True, label_fn=rl_run._c3_label(), policy_for_env=make)
+    e, c = ev["summary"], cam["summary"]
     return {
         "threshold": threshold,
-        "success_rate": float(np.mean([e["success"] for e in ev])),
-        "time_to_goal_s": float(np.mean([e["time_to_goal_s"] for e in ok])) if ok else float("nan"),
-        "predicted_instability": float(np.mean([e["predicted_instability"] for e in ev])),
-        "episode_cost": float(np.mean([e["episode_cost"] for e in ev])),
-        "mean_abs_yaw_rate_radps": float(np.mean([e["mean_abs_yaw_rate_radps"] for e in ev])),
-        "camera_time_to_goal_s": float(np.mean([e["time_to_goal_s"] for e in cam_ok])) if cam_ok else float("nan"),
-        "measured_c3": float(np.mean([e["measured_c3"] for e in cam])),
-        "camera_success_rate": float(np.mean([e["success"] for e in cam])),
-        "episodes": out,
+        **{k: e[k] for k in ("success_rate", "time_to_goal_s", "predicted_instability", "episode_cost")},
+        "mean_abs_yaw_rate_radps": e["mean_abs_yaw_rate_radps"],
+        "camera_time_to_goal_s": c["time_to_goal_s"],
+        "measured_c3": c["measured_c3"],
+        "camera_success_rate": c["success_rate"],
+        "episodes": {"eval": ev["episodes"], "camera": cam["episodes"]},
     }
 
 

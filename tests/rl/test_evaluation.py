@@ -99,3 +99,24 @@ def test_the_shipped_policy_keeps_its_oracle_observation_and_other_layouts_are_r
         load_run(_shipped(tmp_path, terrain_obs="sensed", near2far="n2f.pt"))
     with pytest.raises(ConfigError, match="env_kwargs: terrain_obs must be one of"):
         load_run(_shipped(tmp_path, terrain_obs="lidar"))
+
+
+def test_a_policy_can_be_built_on_each_maps_env_and_exactly_one_way_is_asked_for():
+    from stability_nav.errors import ConfigError
+    from stability_nav.rl.controllers import GoalSeeker
+    from stability_nav.rl.evaluation import evaluate_controller
+
+    kw = {"map_size_m": 10.0, "max_episode_seconds": 2.0, "estimator": None}
+    built = []
+
+    def make(env):
+        built.append(env.terrain_map.seed)
+        return GoalSeeker()
+
+    res = evaluate_controller(None, kw, (1000, 1001), policy_for_env=make)
+    assert built == [1000, 1001] and [e["map_seed"] for e in res["episodes"]] == [1000, 1001]
+    same = evaluate_controller(GoalSeeker(), kw, (1000, 1001))
+    assert [e["episode_s"] for e in res["episodes"]] == [e["episode_s"] for e in same["episodes"]]
+    for policy, factory in ((None, None), (GoalSeeker(), make)):
+        with pytest.raises(ConfigError, match="either a policy or a policy_for_env"):
+            evaluate_controller(policy, kw, (1000,), policy_for_env=factory)
