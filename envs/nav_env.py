@@ -20,6 +20,7 @@ from stability_nav.envs.sim import SENSOR_RATES_HZ, SINK_STREAMS, MemorySink, Ro
 from stability_nav.envs.terrain_world import GOAL_BOARD, ContactSelector, TerrainWorld, realise_map
 from stability_nav.envs.world import CameraSpec
 from stability_nav.errors import ConfigError, RenderError
+from stability_nav.grid import Grid
 from stability_nav.limits import check_allocation, check_range, check_seed
 from stability_nav.maps import TerrainMap, check_map_size, generate_terrain_map
 from stability_nav.marker import MarkerSpec
@@ -582,8 +583,20 @@ class RoughTerrainNavEnv(gym.Env):
         return self._tw.terrain_map
 
     @property
+    def terrain_obs(self) -> str:
+        """What the observation holds of the terrain ahead: ``"oracle"`` (true heights, class ids) or ``"sensed"``."""
+        return self._terrain_obs
+
+    @property
     def estimator(self):
         return self._estimator
+
+    def sensed_elevation(self) -> Grid | None:
+        """With ``terrain_obs="sensed"``: a copy of the episode's elevation map so far (what the range sensor has
+        seen since the reset, odometry frame, layers ``elevation`` (m, NaN unseen) and ``elevation_count``); None
+        with the oracle observation or before the first reset."""
+        mapper = None if self._sensed is None else self._sensed.mapper
+        return None if mapper is None else mapper.grid()
 
     def imu_window(self) -> np.ndarray | None:
         """(8, 200) float32 latest window (WINDOW_SPEC order and units), or None before the first full one."""

@@ -37,7 +37,8 @@ with `stability_nav.estimator.near2far.model.load_near2far(path)`.
 **Data.** {samples} labelled cells from {drives} simulated drives on maps {seeds} (classes {classes}); label
 `{label}` ({label_source}); each patch from the range scans taken up to the last instant the robot was
 {lookahead:g} m from the cell (look-ahead); windows slower than {min_speed:g} m/s or turning faster than
-{max_yaw:g} rad/s left out. Speed levels {levels} m/s.
+{max_yaw:g} rad/s left out. Speed levels {levels} m/s; mean label per level {level_means} (the instability to
+expect of ground of unknown kind: the prior of unsensed cells).
 
 **Recipe.** Trunk {channels} channels, head {hidden}; {epochs} epochs, batch {batch}, Adam lr {lr:g}, weight decay
 {wd:g}, seed {seed}, {augment}; slopes divided by {slope_scale:.4g} and clipped to +-{slope_clip:g}.
@@ -70,6 +71,7 @@ def render_card(model: Near2FarModel, name: str) -> str:
         min_speed=float(pairing.get("min_speed_mps", float("nan"))),
         max_yaw=float(pairing.get("max_yaw_rate_radps", float("nan"))),
         levels=list(spec.speed_levels_mps),
+        level_means=_level_means_text(td.get("label_level_means")),
         channels=model.net.channels,
         hidden=model.net.hidden,
         epochs=tr.get("epochs", "?"),
@@ -83,3 +85,9 @@ def render_card(model: Near2FarModel, name: str) -> str:
         loss=float(tr.get("final_loss", float("nan"))),
         variance=float(td.get("label_variance", float("nan"))),
     )
+
+
+def _level_means_text(means) -> str:
+    if not means:
+        return "unrecorded"
+    return " / ".join("-" if m is None else f"{m:.3f}" for m in means)

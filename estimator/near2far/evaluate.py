@@ -86,19 +86,21 @@ class ConstantPrior:
         return np.full(len(samples), self.value_)
 
 
-def level_means(samples: Near2FarSamples, levels_mps: Sequence[float]) -> np.ndarray:
+def level_means(samples: Near2FarSamples, levels_mps: Sequence[float], strict: bool = True) -> np.ndarray:
     """(K,) mean label of ``samples`` (near-to-far pairs) at each speed level (their speeds' nearest level): the
     constant baseline per level, the instability expected of ground of unknown kind.
 
     Raises:
-        DatasetError: a level that no sample is nearest to.
+        DatasetError: with ``strict``, a level that no sample is nearest to (without: NaN there).
     """
     index = speed_level_index(samples.speed, levels_mps)
     counts = np.bincount(index, minlength=len(levels_mps))
-    if (counts == 0).any():
+    if strict and (counts == 0).any():
         empty = [float(v) for v, c in zip(levels_mps, counts, strict=True) if c == 0]
         raise DatasetError(f"No near-to-far pair lies at speed level(s) {empty} m/s; drive at every level.")
-    return np.bincount(index, weights=samples.label, minlength=len(levels_mps)) / counts
+    sums = np.bincount(index, weights=samples.label, minlength=len(levels_mps))
+    with np.errstate(invalid="ignore", divide="ignore"):
+        return np.where(counts > 0, sums / np.maximum(counts, 1), np.nan)
 
 
 def roughness(elevation: np.ndarray, resolution_m: float, min_cells: int = 4) -> np.ndarray:

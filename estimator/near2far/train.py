@@ -140,8 +140,12 @@ def _start_net(samples: Near2FarSamples, cfg: Near2FarConfig, init: Near2FarMode
     return net
 
 
-def training_summary(samples: Near2FarSamples) -> dict:
-    """What the samples are, for the checkpoint and its card (JSON-ready)."""
+def training_summary(samples: Near2FarSamples, speed_levels_mps=()) -> dict:
+    """What the samples are, for the checkpoint and its card (JSON-ready). ``label_level_means``: the mean label
+    of the samples nearest each of ``speed_levels_mps`` (None for a level none is nearest to): the instability to
+    expect of ground of unknown kind, the prior of a cost map's unsensed cells."""
+    from stability_nav.estimator.near2far.evaluate import level_means
+
     drives = samples.meta.get("drives") or []
     seeds = sorted({d.get("map_seed") for d in drives if d.get("map_seed") is not None})
     classes = sorted({c for d in drives for c in d.get("classes") or []})
@@ -156,6 +160,11 @@ def training_summary(samples: Near2FarSamples) -> dict:
         "speed_mean_mps": float(samples.speed.mean()),
         "label_mean": float(samples.label.mean()),
         "label_variance": float(samples.label.var()),
+        "label_level_means": [
+            None if np.isnan(m) else float(m) for m in level_means(samples, speed_levels_mps, strict=False)
+        ]
+        if len(speed_levels_mps)
+        else [],
     }
 
 
@@ -221,4 +230,4 @@ def fit_near2far(
         training.update(channels=net.channels, hidden=net.hidden, fine_tuned_from=init.training_data)
     if not all(math.isfinite(x) for x in history):
         raise DatasetError("Near-to-far training diverged (a non-finite loss); lower the learning rate.")
-    return Near2FarModel(net.eval(), spec, training, training_summary(samples))
+    return Near2FarModel(net.eval(), spec, training, training_summary(samples, spec.speed_levels_mps))

@@ -20,10 +20,17 @@ experiment's world and held-out maps, with the shipped estimator:
    the shipped provisional table, :mod:`stability_nav.planners`) at several thresholds, its path tracked in the env
    by pure pursuit (:class:`~stability_nav.planners.closed_loop.PathTracker`, reading the simulator's true pose):
    an oracle of the map, the upper reference of controllers that may leave GoalSeeker's line.
+5. **Choosing the path from what the robot senses.**
+   :class:`~stability_nav.planners.env_tracking.SensedPlanController` on the sensed observation: every second it
+   replans (Dijkstra on the grid) on the near-to-far model's prediction over the elevation the range sensor has
+   seen so far, unsensed ground at the model's mean training label per speed level, and tracks the path the same
+   way. No class id and no true height: what a robot has. The model (``--near2far``, default
+   ``near2far/near2far.pt`` here, with its card) is the closed loop's (``experiments/near_to_far/run.py``: trained
+   on sensed drives over generated 30 m maps of seeds 0-11, none of them these maps).
 
 Usage::
 
-    python experiments/rl/room.py --overwrite  # rewrites room.md and room.json here
+    python experiments/rl/room.py --overwrite  # rewrites room.md and room.json here (sections 1-5)
     python experiments/rl/room.py --out /tmp/room --eval-maps 1000 --camera-maps 1000  # a small check
 
 The page's first line names the world, the estimator and the command. Run it again after the shipped default
@@ -45,15 +52,16 @@ import numpy as np
 from scipy.optimize import minimize
 
 from stability_nav.envs.nav_env import RoughTerrainNavEnv
-from stability_nav.errors import StabilityNavError
+from stability_nav.errors import ConfigError, StabilityNavError
 from stability_nav.io.outputs import staged_output
 from stability_nav.limits import check_seed
-from stability_nav.planners.env_tracking import PlannedPathController
+from stability_nav.planners.env_tracking import PlannedPathController, SensedPlanController
 from stability_nav.rl.controllers import ClassSpeedSeeker, GoalSeeker
 from stability_nav.rl.evaluation import evaluate_controller
 from stability_nav.rl.front import speed_front
 
 HERE = Path(__file__).resolve().parent
+REPO = HERE.parents[1]
 
 
 def _rl_experiment():
@@ -87,15 +95,24 @@ MIN_SPEED = 0.2
 #: Velocity-limit thresholds of the planned-path references (the planner's ``threshold``: a speed level is allowed
 #: on a cell while its table instability stays at or under it).
 PLAN_THRESHOLDS = (0.3, 0.1, 0.05, 0.02)
+#: Velocity-limit thresholds of the sensed planner, on the near-to-far model's scale (its mean training label is
+#: 0.012 / 0.058 / 0.112 at 0.5 / 1 / 1.5 m/s): from about GoalSeeker's full-speed time to about its half-speed time.
+SENSED_THRESHOLDS = (0.2, 0.1, 0.05)
 #: OMPL's seed (taken once per process).
 OMPL_SEED = 1
 
 
-def planned(threshold: float, eval_maps: tuple[int, ...], camera_maps: tuple[int, ...]) -> dict:
-    """:class:`~stability_nav.planners.env_tracking.PlannedPathController` at ``threshold`` on every map, evaluated
-    like the references: the summaries of the held-out and the camera maps, and their episodes."""
-    make = functools.partial(PlannedPathController, threshold=threshold)
-    kw = env_kwargs()
+def planned(threshold: float, eval_maps: tuple[int, ...], camera_maps: tuple[int, ...], near2far=None) -> dict:
+    """:class:`~stability_nav.planners.env_tracking.PlannedPathController` at ``threshold`` on every map (with
+    ``near2far``, a near-to-far model: :class:`~stability_nav.planners.env_tracking.SensedPlanController` on the
+    sensed observation instead), evaluated like the references: the summaries of the held-out and the camera maps,
+    and their episodes."""
+    if near2far is None:
+        make = functools.partial(PlannedPathController, threshold=threshold)
+        kw = env_kwargs()
+    else:
+        make = functools.partial(SensedPlanController, model=near2far, threshold=threshold)
+        kw = env_kwargs("sensed")
     ev = evaluate_controller(None, kw, eval_maps, policy_for_env=make)
     cam = evaluate_controller(None, kw, camera_maps, camera=True, label_fn=rl_run._c3_label(), policy_for_env=make)
     e, c = ev["summary"], cam["summary"]
@@ -110,14 +127,15 @@ def planned(threshold: float, eval_maps: tuple[int, ...], camera_maps: tuple[int
     }
 
 
-def env_kwargs() -> dict:
-    """The references' env (``run.evaluate_reference``) with the oracle observation, which holds the class ids."""
+def env_kwargs(terrain_obs: str = "oracle") -> dict:
+    """The references' env (``run.evaluate_reference``), by default with the oracle observation, which holds the
+    class ids."""
     return {
         **rl_run.ENV_KWARGS,
         "map_size_m": rl_run.MAP_SIZE_M,
         "max_episode_seconds": rl_run.EPISODE_S,
         "cost_weight": 0.0,
-        "terrain_obs": "oracle",
+        "terrain_obs": terrain_obs,
     }
 
 
@@ -324,15 +342,32 @@ def report(res: dict, out: Path, command: str) -> None:
             f" {d['predicted_instability']:.3f} | {d['camera_time_to_goal_s']:.2f} | {d['measured_c3']:.3f} |"
             f" {d['front_c3']:.3f} | {_pct(d['below_front'])} |"
         )
+    lines += _planned_lines(
+        "4. Choosing the path too: the planner on the map's true classes, tracked in the env", res["planned"]
+    )
+    if res.get("sensed_planned"):
+        n2f = res["near2far"]
+        lines += _planned_lines(
+            "5. Choosing the path from what the robot senses: replanning on the near-to-far map of the sensed ground",
+            res["sensed_planned"],
+            f"Model `{n2f['path']}` (sha256 {n2f['sha256'][:12]}; {n2f['samples']} pairs from {n2f['drives']} drives "
+            f"on maps {n2f['map_seeds']}), unsensed ground at {n2f['prior']} per speed level "
+            f"{n2f['levels']} m/s; a replan every {n2f['replan_period_s']:g} s (Dijkstra, 16-connected); the "
+            "sensed observation's range sensor. The threshold is on the model's scale, not the table's of 4.",
+        )
+    lines += ["", f"Wall time {res['wall_s']:.0f} s.", ""]
+    (out / "room.md").write_text("\n".join(lines))
+
+
+def _planned_lines(title: str, rows: list[dict], note: str = "") -> list[str]:
+    """A planner section: the summary per threshold, then each camera map against its own front."""
+    lines = ["", f"## {title}", ""] + ([note, ""] if note else [])
     lines += [
-        "",
-        "## 4. Choosing the path too: the planner on the map's true classes, tracked in the env",
-        "",
         "| threshold | success | time to goal (s) | predicted | mean abs yaw rate (rad/s) | camera time (s) |"
         " camera C3 | front at that time | below the front |",
         "|---:|---:|---:|---:|---:|---:|---:|---:|---:|",
     ]
-    for d in res["planned"]:
+    for d in rows:
         lines.append(
             f"| {d['threshold']:g} | {d['success_rate']:.2f} | {d['time_to_goal_s']:.2f} |"
             f" {d['predicted_instability']:.3f} | {d['mean_abs_yaw_rate_radps']:.3f} |"
@@ -347,14 +382,13 @@ def report(res: dict, out: Path, command: str) -> None:
         " below the front |",
         "|---:|---:|---:|---:|---:|---:|---:|",
     ]
-    for d in res["planned"]:
+    for d in rows:
         for e in d.get("per_map", []):
             lines.append(
                 f"| {d['threshold']:g} | {e['map_seed']} | {e['time_to_goal_s']:.2f} | {e['measured_c3']:.3f} |"
                 f" {e['mean_abs_yaw_rate_radps']:.3f} | {e['front_c3']:.3f} | {_pct(e['below_front'])} |"
             )
-    lines += ["", f"Wall time {res['wall_s']:.0f} s.", ""]
-    (out / "room.md").write_text("\n".join(lines))
+    return lines
 
 
 #: What the study writes into ``--out``.
@@ -367,15 +401,23 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--eval-maps", type=rl_run._seeds, default=rl_run.EVAL_MAPS, help="comma-separated map seeds")
     ap.add_argument("--camera-maps", type=rl_run._seeds, default=rl_run.CAMERA_MAPS, help="comma-separated seeds")
     ap.add_argument("--reference", type=Path, default=HERE / "reference.json", help="the front's references")
+    ap.add_argument(
+        "--near2far",
+        type=Path,
+        default=HERE / "near2far" / "near2far.pt",
+        help="near-to-far checkpoint of section 5 (default: the one here)",
+    )
+    ap.add_argument("--no-sensed", action="store_true", help="leave section 5 (the sensed planner) out")
     ap.add_argument("--overwrite", action="store_true", help="replace room.md / room.json in --out")
     a = ap.parse_args(sys.argv[1:] if argv is None else argv)
     argv = sys.argv[1:] if argv is None else argv
     try:
         for s in (*a.eval_maps, *a.camera_maps):
             check_seed("a map seed", s)
+        near2far = None if a.no_sensed else sensed_model(a.near2far)
         results = [a.out / n for n in RESULT_FILES]
         with staged_output(a.out, kind="dir", overwrite=a.overwrite, results=results) as out:
-            text = study(a, out, argv)
+            text = study(a, out, argv, near2far)
     except StabilityNavError as err:
         print(f"ERROR: {err}", file=sys.stderr)
         return 2
@@ -383,7 +425,44 @@ def main(argv: list[str] | None = None) -> int:
     return 0
 
 
-def study(a: argparse.Namespace, out: Path, argv: list[str]) -> str:
+def near2far_facts(path: Path, model) -> dict:
+    """What the page says of the sensed planner's model."""
+    from stability_nav.provenance import file_sha256
+
+    td = model.training_data
+    try:
+        shown = str(path.resolve().relative_to(REPO))
+    except ValueError:
+        shown = str(path)
+    return {
+        "path": shown,
+        "sha256": file_sha256(path),
+        "samples": td.get("samples"),
+        "drives": td.get("drives"),
+        "map_seeds": td.get("map_seeds"),
+        "levels": list(model.spec.speed_levels_mps),
+        "prior": " / ".join(f"{v:.3f}" for v in td["label_level_means"]),
+        "replan_period_s": SensedPlanController.replan_period_s,
+    }
+
+
+def sensed_model(path: Path):
+    """The near-to-far model of section 5, checked before any drive (its prior per speed level included)."""
+    from stability_nav.estimator.near2far.model import load_near2far
+
+    model = load_near2far(path)
+    levels = model.spec.speed_levels_mps
+    prior = model.training_data.get("label_level_means") or []
+    if len(prior) != len(levels) or any(v is None for v in prior):
+        raise ConfigError(
+            f"--near2far {str(path)!r} records no mean training label per speed level (label_level_means), the "
+            "prior of unsensed ground; use a checkpoint trained by this version (stability-nav near2far train), "
+            "or --no-sensed."
+        )
+    return model
+
+
+def study(a: argparse.Namespace, out: Path, argv: list[str], near2far=None) -> str:
     """Every part of the study; writes room.md and room.json into ``out`` and returns the page."""
     eval_maps, camera_maps = tuple(a.eval_maps), tuple(a.camera_maps)
     command = "python experiments/rl/room.py" + (" " + " ".join(argv) if argv else "")
@@ -404,7 +483,8 @@ def study(a: argparse.Namespace, out: Path, argv: list[str]) -> str:
 
     ou.RNG.setSeed(OMPL_SEED)
     plans = [planned(thr, eval_maps, camera_maps) for thr in PLAN_THRESHOLDS]
-    for d in driven + plans:
+    sensed = [] if near2far is None else [planned(t, eval_maps, camera_maps, near2far) for t in SENSED_THRESHOLDS]
+    for d in driven + plans + sensed:
         d["front_c3"] = float(front.at(d["camera_time_to_goal_s"]))
         if "episodes" in d:
             d["per_map"] = per_map_below(points, d["episodes"]["camera"])
@@ -420,6 +500,8 @@ def study(a: argparse.Namespace, out: Path, argv: list[str]) -> str:
         "best": best,
         "driven": driven,
         "planned": plans,
+        "sensed_planned": sensed,
+        "near2far": None if near2far is None else near2far_facts(a.near2far, near2far),
         "wall_s": time.perf_counter() - t0,
     }
     (out / "room.json").write_text(json.dumps(res, indent=2))

@@ -305,3 +305,13 @@ def test_level_means_is_the_constant_baseline_per_speed_level():
     np.testing.assert_allclose(level_means(pairs, [0.5, 1.0, 1.5]), [0.01, 0.1, 0.3])
     with pytest.raises(DatasetError, match="speed level"):
         level_means(pairs, [0.5, 1.0, 1.5, 3.0])
+    np.testing.assert_allclose(level_means(pairs, [0.5, 1.0, 1.5, 3.0], strict=False), [0.01, 0.1, 0.3, np.nan])
+
+
+def test_the_checkpoint_records_the_mean_label_per_speed_level(samples, model, tmp_path):
+    levels = model.spec.speed_levels_mps
+    expected = level_means(samples, levels)
+    back = load_near2far(save_near2far(tmp_path / "n2f.pt", model))
+    np.testing.assert_allclose(back.training_data["label_level_means"], expected)
+    card = " ".join(render_card(back, "n2f.pt").split())
+    assert "mean label per level " + " / ".join(f"{v:.3f}" for v in expected) in card

@@ -72,6 +72,17 @@ def test_the_page_names_the_world_the_estimator_and_the_command(tmp_path):
         "best": [room.best_schedule(model, 0.5)],
         "driven": [{"name": "selective", **point}],
         "planned": [{"threshold": 0.1, "mean_abs_yaw_rate_radps": 0.1, **point, "below_front": 0.35}],
+        "sensed_planned": [{"threshold": 0.2, "mean_abs_yaw_rate_radps": 0.05, **point, "below_front": 0.12}],
+        "near2far": {
+            "path": "experiments/rl/near2far/near2far.pt",
+            "sha256": "cd" * 32,
+            "samples": 10,
+            "drives": 2,
+            "map_seeds": [0, 1],
+            "levels": [0.5, 1.0, 1.5],
+            "prior": "0.010 / 0.050 / 0.100",
+            "replan_period_s": 1.0,
+        },
         "wall_s": 1.0,
     }
     room.report(res, tmp_path, "python experiments/rl/room.py")
@@ -80,6 +91,9 @@ def test_the_page_names_the_world_the_estimator_and_the_command(tmp_path):
     assert "world: default" in first and "sha256 abababababab" in first and "`python experiments/rl/room.py`" in first
     assert "| selective: grass 1.00, dirt_rocks 0.50 |" in text and "-20 %" in text and "35 %" in text
     assert "(the points of `reference.json`)" in text
+    sensed = text.split("## 5. ")[1]
+    assert "sha256 cdcdcdcdcdcd" in sensed and "0.010 / 0.050 / 0.100" in sensed and "| 0.2 | 1.00 |" in sensed
+    assert "12 %" in sensed
 
 
 def test_the_planned_path_reference_reaches_the_goal_of_a_small_map():
@@ -128,3 +142,23 @@ def test_earlier_results_and_bad_seeds_are_one_error_line_before_any_work(tmp_pa
     assert "seed" in capsys.readouterr().err and not (tmp_path / "new").exists()
     with pytest.raises(SystemExit):
         room.main(["--eval-maps", "a,b"])  # argparse's own usage line
+
+
+def test_a_near_to_far_checkpoint_without_its_prior_is_refused_before_any_work(tmp_path, capsys):
+    import dataclasses
+
+    from stability_nav.estimator.near2far.model import load_near2far, save_near2far
+
+    room = _room()
+    model = load_near2far(room.HERE / "near2far" / "near2far.pt")
+    older = dataclasses.replace(
+        model, training_data={k: v for k, v in model.training_data.items() if k != "label_level_means"}
+    )
+    path = save_near2far(tmp_path / "older.pt", older)
+    out = tmp_path / "out"
+    assert room.main(["--out", str(out), "--eval-maps", "1000", "--near2far", str(path)]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert err[-1].startswith("ERROR: ") and "label_level_means" in err[-1] and "--no-sensed" in err[-1]
+    assert room.main(["--out", str(out), "--eval-maps", "1000", "--near2far", str(tmp_path / "none.pt")]) == 2
+    assert capsys.readouterr().err.strip().splitlines()[-1].startswith("ERROR: ")
+    assert not out.exists()
