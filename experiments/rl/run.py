@@ -125,7 +125,7 @@ class Arm:
 WIDE_PATCH = (16, 0.75)
 #: The planner teacher's velocity-limit threshold: 0.3, which on the provisional table binds only on dirt_rocks
 #: above 1.25 m/s (0.34 at the top speed), so the planner chooses the route and drives it at about full speed
-#: (``room.md``: 31-36 % below the front in two runs; lower thresholds turned more and fell back to the front).
+#: (``room.md``: 31-36 % below the front in three runs; lower thresholds turned more and fell back to the front).
 PLANNER_TEACHER = {"threshold": 0.3}
 ARMS = {
     "0.0": Arm("w0.0"),
