@@ -81,9 +81,12 @@ class Arm:
         cost_warmup: Fraction of the timesteps over which the weight rises from 0.
         cost_limit: A limit on the mean episode cost instead (PPO-Lagrangian; the weight is then 0).
         algo: The learner (``TrainConfig.algo``): ``"ppo"`` or ``"sac"`` (SB3 SAC, cost weight only; :data:`SAC`).
-        teacher: The warm start's teacher: ``"goal_seeker"`` (the straight line to the goal) or ``"planner"``
+        teacher: The warm start's teacher: ``"goal_seeker"`` (the straight line to the goal), ``"planner"``
             (:data:`PLANNER_TEACHER`: the OMPL planner on the map's true classes, its path tracked by pure pursuit,
-            :class:`~stability_nav.planners.env_tracking.PlannedPathController`), which goes around the rough band.
+            :class:`~stability_nav.planners.env_tracking.PlannedPathController`), which goes around the rough band,
+            or ``"sensed_planner"`` (:data:`SENSED_PLANNER_TEACHER`: replanning every second on the near-to-far map
+            of what the range sensor has sensed,
+            :class:`~stability_nav.planners.env_tracking.SensedPlanController`; the sensed observation only).
         patch: ``(patch_cells, patch_cell_m)`` of the observation's terrain patch, None: the env's 8 x 0.5 m (4 m
             ahead); the planner's detours need a wider view (:data:`WIDE_PATCH`).
     """
@@ -98,7 +101,7 @@ class Arm:
 
     @property
     def label(self) -> str:
-        planned = ", planner's clone" if self.teacher == "planner" else ""
+        planned = TEACHER_WORDS.get(self.teacher, "")
         if self.algo == "sac":
             return f"SAC, cost_weight {self.cost_weight:g}{planned}"
         if self.cost_limit is not None:
@@ -127,6 +130,11 @@ WIDE_PATCH = (16, 0.75)
 #: above 1.25 m/s (0.34 at the top speed), so the planner chooses the route and drives it at about full speed
 #: (``room.md``: 31-36 % below the front in three runs; lower thresholds turned more and fell back to the front).
 PLANNER_TEACHER = {"threshold": 0.3}
+#: The sensed planner teacher: the near-to-far model tracked beside this script (the closed loop's, with its card)
+#: at threshold 0.2, where ``room.md`` finds it 24 % below the front at about GoalSeeker's full-speed time.
+SENSED_PLANNER_TEACHER = {"model": HERE / "near2far" / "near2far.pt", "threshold": 0.2}
+#: What an arm's label adds for its teacher.
+TEACHER_WORDS = {"planner": ", planner's clone", "sensed_planner": ", sensed planner's clone"}
 ARMS = {
     "0.0": Arm("w0.0"),
     "1.0": Arm("w1.0", cost_weight=1.0),
@@ -137,6 +145,8 @@ ARMS = {
     "sac3.0": Arm("sac_w3.0", cost_weight=3.0, algo="sac"),
     "plan0.0": Arm("plan_w0.0", teacher="planner", patch=WIDE_PATCH),
     "planlimit10.0": Arm("plan_limit10.0", cost_limit=10.0, teacher="planner", patch=WIDE_PATCH),
+    "splan0.0": Arm("splan_w0.0", teacher="sensed_planner"),
+    "splanlimit10.0": Arm("splan_limit10.0", cost_limit=10.0, teacher="sensed_planner"),
 }
 #: The arms one plain command trains (15 runs, about 70 min on 2 cores with ``--terrain-obs oracle``; with the
 #: sensed default an estimated 80 min, its env steps running at about 0.8 of the rate); results cover every arm
@@ -336,13 +346,18 @@ def train_config(arm: str, seed: int, setup: Setup):
 
 def teacher_factory(arm: Arm):
     """``env -> teacher`` of an arm's warm start: None for GoalSeeker (the training code builds it), else the
-    planner that tracks its path (:data:`PLANNER_TEACHER`)."""
+    planner that tracks its path (:data:`PLANNER_TEACHER`, :data:`SENSED_PLANNER_TEACHER`)."""
     if arm.teacher == "goal_seeker":
         return None
     from functools import partial
 
-    from stability_nav.planners.env_tracking import PlannedPathController
+    from stability_nav.planners.env_tracking import PlannedPathController, SensedPlanController
 
+    if arm.teacher == "sensed_planner":
+        from stability_nav.estimator.near2far.model import load_near2far
+
+        cfg = dict(SENSED_PLANNER_TEACHER)
+        return partial(SensedPlanController, model=load_near2far(cfg.pop("model")), **cfg)
     return partial(PlannedPathController, **PLANNER_TEACHER)
 
 
@@ -608,6 +623,8 @@ COLOURS = {
     "sac3.0": "tab:brown",
     "plan0.0": "tab:cyan",
     "planlimit10.0": "tab:pink",
+    "splan0.0": "tab:gray",
+    "splanlimit10.0": "black",
 }
 
 
@@ -819,6 +836,14 @@ def _setup_text(setup: Setup, arms: tuple[str, ...] = ()) -> str:
             f"rough band where that pays; their observation patch is {cells} x {cells} points {spacing:g} m apart "
             f"({spacing / 2:.2f}-{(cells - 0.5) * spacing:.1f} m ahead, {(cells / 2 - 0.5) * spacing:.1f} m either "
             "side) instead of 8 x 8 at 0.5 m, so that the band and the ground around it are in view."
+        )
+    if any(ARMS[a].teacher == "sensed_planner" for a in arms):
+        sac += (
+            ' Sensed-planner-taught arms ("sensed planner\'s clone"): the warm start clones '
+            "`stability_nav.planners.env_tracking.SensedPlanController` (a replan every second, Dijkstra on the "
+            "near-to-far map of the elevation the range sensor has sensed so far, unsensed ground at the model's "
+            f"prior, threshold {SENSED_PLANNER_TEACHER['threshold']:g}; the model `near2far/near2far.pt` beside this "
+            "page's script), which sees no more of the ground than the policy's sensor does; the default patch."
         )
     return (
         "SB3 PPO (MlpPolicy 64x64, n_steps 512, batch 64, 10 epochs, lr "
@@ -1054,6 +1079,10 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
         ap.error(f"--arms: unknown arm(s) {unknown}; choose from {list(ARMS)}")
     if not (math.isfinite(a.episode_seconds) and a.episode_seconds > 0):
         ap.error(f"--episode-seconds must be finite and > 0, got {a.episode_seconds!r}")
+    if a.terrain_obs != "sensed" and (sensed := [w for w in a.arm_list if ARMS[w].teacher == "sensed_planner"]):
+        ap.error(
+            f"--arms {','.join(sensed)}: the sensed planner plans on the range sensor's map; use --terrain-obs sensed"
+        )
     return a
 
 

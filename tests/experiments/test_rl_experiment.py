@@ -281,3 +281,27 @@ def test_the_planner_taught_arms_clone_the_planner_and_see_a_wide_patch(rl):
     assert rl.ARMS["plan0.0"].label == "cost_weight 0 (planner's clone)"
     assert rl.run_dir("planlimit10.0", 0).name == "plan_limit10.0_s0"
     assert set(rl.ARMS) <= set(rl.COLOURS)  # every arm has its colour in the figures
+
+
+def test_the_sensed_planner_taught_arms_clone_it_on_the_sensed_observation(rl):
+    arms = {"splan0.0", "splanlimit10.0"}
+    assert arms <= set(rl.ARMS) and not arms & set(rl.DEFAULT_ARMS)
+    cfg = rl.train_config("splanlimit10.0", 1, rl.Setup())
+    assert cfg.teacher == "sensed_planner" and cfg.lagrangian.cost_limit == 10.0 and cfg.warm_start
+    assert cfg.env_kwargs["terrain_obs"] == "sensed" and "patch_cells" not in cfg.env_kwargs
+    factory = rl.teacher_factory(rl.ARMS["splanlimit10.0"])
+    assert factory.func.__name__ == "SensedPlanController"
+    assert factory.keywords["threshold"] == rl.SENSED_PLANNER_TEACHER["threshold"]
+    assert factory.keywords["model"].training_data["label_level_means"]  # the tracked model, its prior recorded
+    assert rl.ARMS["splanlimit10.0"].label == "cost_limit 10 (PPO-Lagrangian, sensed planner's clone)"
+    assert rl.ARMS["splan0.0"].label == "cost_weight 0 (sensed planner's clone)"
+    assert rl.run_dir("splan0.0", 2).name == "splan_w0.0_s2"
+    assert "Sensed-planner-taught arms" in rl._setup_text(rl.Setup(), ("splan0.0",))
+    assert "Sensed-planner-taught arms" not in rl._setup_text(rl.Setup(), ("plan0.0",))
+
+
+def test_the_sensed_planner_arms_are_refused_on_the_oracle_observation(rl, capsys):
+    with pytest.raises(SystemExit):
+        rl.parse_args(["--arms", "splan0.0,0.0", "--terrain-obs", "oracle"])
+    err = capsys.readouterr().err.strip().splitlines()[-1]
+    assert "splan0.0" in err and "--terrain-obs sensed" in err and "0.0," not in err
