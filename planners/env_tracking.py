@@ -15,7 +15,7 @@ and demonstrate like GoalSeeker (:func:`~stability_nav.rl.warm_start.collect_dem
 >>> env = RoughTerrainNavEnv(map_seed=1000)
 >>> run_episode(env, PlannedPathController(env, threshold=0.3), seed=0)
 >>> env = RoughTerrainNavEnv(map_seed=1000, terrain_obs="sensed")
->>> run_episode(env, SensedPlanController(env, load_near2far("near2far.pt"), prior=(0.012, 0.058, 0.112)), seed=0)
+>>> run_episode(env, SensedPlanController(env, load_near2far("experiments/rl/near2far/near2far.pt")), seed=0)
 """
 
 from __future__ import annotations
