@@ -206,8 +206,12 @@ class SensedPlanController(_EnvTracker):
         sim, tmap = self.env.sim, self.env.terrain_map
         cf = CostField.from_costmap(self.costmap(), self.threshold, self.weight)
         here = np.asarray(sim.position_m[:2], np.float64)
+        if not cf.inside(*here):
+            raise PlanningError(
+                f"No sensed plan on map {tmap.seed}: the robot at ({here[0]:.2f}, {here[1]:.2f}) m is off the map."
+            )
         found = grid_optimal_path(cf, here, np.asarray(tmap.goal[:2], np.float64))
-        if not math.isfinite(found.cost):  # only off the map: every cell is traversable
+        if not math.isfinite(found.cost):  # every cell is traversable, so only a goal off the map gets here
             raise PlanningError(f"No sensed plan on map {tmap.seed} from ({here[0]:.2f}, {here[1]:.2f}) m.")
         res = result_from_path(found.xy, cf, PlannerConfig(weight=self.weight, robot=sim.robot))
         self.path = found.xy

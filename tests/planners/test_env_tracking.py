@@ -121,3 +121,18 @@ def test_the_oracle_env_has_no_sensed_elevation():
     env.reset(seed=0)
     assert env.terrain_obs == "oracle" and env.sensed_elevation() is None
     env.close()
+
+
+def test_a_robot_off_the_map_is_a_planning_error(near2far):
+    import mujoco
+
+    env = sensed_env()
+    env.reset(seed=0)
+    ctrl = SensedPlanController(env, near2far)
+    ctrl.action(None)  # plans from the start
+    env.sim.data.qpos[:2] = (-50.0, -50.0)
+    mujoco.mj_forward(env.sim.model, env.sim.data)
+    ctrl._next_plan_s = -1.0  # due
+    with pytest.raises(PlanningError, match="off the map"):
+        ctrl.action(None)
+    env.close()
