@@ -161,8 +161,8 @@ class SensedPlanController(_EnvTracker):
 
         levels = tuple(self.model.spec.speed_levels_mps)
         if self.prior is None:
-            self.prior = self.model.training_data.get("label_level_means") or []
-            if len(self.prior) != len(levels) or any(v is None for v in self.prior):
+            self.prior = self.model.unknown_prior()
+            if self.prior is None:
                 raise ConfigError(
                     "SensedPlanController: the near-to-far checkpoint records no mean label per speed level "
                     "(label_level_means; a model trained before it was recorded); pass prior=(...) per level."

@@ -201,6 +201,15 @@ class Near2FarModel:
     def patch_cells(self) -> int:
         return self.net.patch_cells
 
+    def unknown_prior(self) -> list[float] | None:
+        """The instability to expect of ground of unknown kind at each speed level: the training pairs' mean label
+        per level as the checkpoint records it (``training_data["label_level_means"]``); None where it records
+        none for every level (a model trained before it was recorded)."""
+        means = self.training_data.get("label_level_means") or []
+        if len(means) != len(self.spec.speed_levels_mps) or any(m is None for m in means):
+            return None
+        return [float(m) for m in means]
+
     def predict(self, elevation: np.ndarray, speed_mps: np.ndarray, batch_size: int = 2048) -> np.ndarray:
         """(N,) instability in [0, 1] of (N, P, P) elevation patches (m, NaN unknown) at speeds (N,) m/s; NaN where
         less than ``min_known_fraction`` of the patch is sensed.

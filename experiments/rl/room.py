@@ -441,7 +441,7 @@ def near2far_facts(path: Path, model) -> dict:
         "drives": td.get("drives"),
         "map_seeds": td.get("map_seeds"),
         "levels": list(model.spec.speed_levels_mps),
-        "prior": " / ".join(f"{v:.3f}" for v in td["label_level_means"]),
+        "prior": " / ".join(f"{v:.3f}" for v in model.unknown_prior()),
         "replan_period_s": SensedPlanController.replan_period_s,
     }
 
@@ -451,9 +451,7 @@ def sensed_model(path: Path):
     from stability_nav.estimator.near2far.model import load_near2far
 
     model = load_near2far(path)
-    levels = model.spec.speed_levels_mps
-    prior = model.training_data.get("label_level_means") or []
-    if len(prior) != len(levels) or any(v is None for v in prior):
+    if model.unknown_prior() is None:
         raise ConfigError(
             f"--near2far {str(path)!r} records no mean training label per speed level (label_level_means), the "
             "prior of unsensed ground; use a checkpoint trained by this version (stability-nav near2far train), "

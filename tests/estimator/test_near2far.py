@@ -313,5 +313,8 @@ def test_the_checkpoint_records_the_mean_label_per_speed_level(samples, model, t
     expected = level_means(samples, levels)
     back = load_near2far(save_near2far(tmp_path / "n2f.pt", model))
     np.testing.assert_allclose(back.training_data["label_level_means"], expected)
+    np.testing.assert_allclose(back.unknown_prior(), expected)
+    partial = dataclasses.replace(back, training_data={**back.training_data, "label_level_means": [0.1, None, 0.2]})
+    assert partial.unknown_prior() is None
     card = " ".join(render_card(back, "n2f.pt").split())
     assert "mean label per level " + " / ".join(f"{v:.3f}" for v in expected) in card
