@@ -11,6 +11,8 @@ module                            holds
                                   :class:`TerrainAwareSeeker` (slows by the height patch's roughness)
 ``rl.front``                      :func:`speed_front`: the constant-speed references' front, a point's fraction
                                   below it
+``rl.residual``                   :class:`ResidualSpeed`: a learnt speed fraction over a base controller that steers
+                                  (e.g. a planner), :class:`ResidualSpeedPolicy` to run it
 ``rl.warm_start``                 behaviour cloning of a scripted controller into PPO or SAC (DART
                                   demonstrations; SAC's replay buffer pre-filled with them)
 ``rl.evaluation``                 :class:`NavPolicy`, :func:`rollout`, :func:`run_episode`, :func:`episode_end`,

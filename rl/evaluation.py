@@ -21,6 +21,7 @@ import numpy as np
 from stability_nav.envs.nav_env import METRIC_KEYS, EpisodeRecording, RoughTerrainNavEnv, observation_parts
 from stability_nav.errors import ConfigError, MissingFileError, ModelError
 from stability_nav.limits import check_seed
+from stability_nav.rl.residual import BASE_ACTION_PART, MIN_FRACTION, ResidualSpeedPolicy
 from stability_nav.rl.training import ALGOS, CONFIG_FILE, POLICY_FILE
 
 
@@ -124,14 +125,15 @@ def _load_policy(path: Path, algo: str = "ppo"):
 
 def run_observation_parts(cfg: dict, config_path: str | Path = "the run configuration") -> tuple:
     """``(name, low, high, size)`` of the observation the env of a run's configuration gives
-    (:func:`~stability_nav.envs.nav_env.observation_parts`; the class ids' upper bound, which depends on the map, NaN).
+    (:func:`~stability_nav.envs.nav_env.observation_parts`; the class ids' upper bound, which depends on the map, NaN),
+    then, for a residual speed policy (``base``), the base's command.
 
     Raises:
         ConfigError: ``env_kwargs`` name an unknown ``terrain_obs``, or ``near2far`` without the sensed observation.
     """
     kw = cfg.get("env_kwargs", {})
     try:
-        return observation_parts(
+        parts = observation_parts(
             kw.get("patch_cells", 8),
             bool(kw.get("include_imu_window", False)),
             kw.get("terrain_obs", "oracle"),
@@ -139,6 +141,7 @@ def run_observation_parts(cfg: dict, config_path: str | Path = "the run configur
         )
     except ConfigError as err:
         raise ConfigError(f"Run configuration {str(config_path)!r}: env_kwargs: {err}") from err
+    return parts if cfg.get("base") is None else (*parts, BASE_ACTION_PART)
 
 
 def _layout_mismatch(space, parts: tuple) -> str | None:
@@ -367,14 +370,34 @@ def evaluate_policy(
     episodes_per_map: int = 1,
     camera: bool = False,
     label_fn: Callable[[EpisodeRecording], float] | None = None,
+    base_factory: Callable[[RoughTerrainNavEnv], Any] | None = None,
 ) -> dict:
     """Evaluate a trained run on held-out maps (deterministic policy, the run's env settings).
+
+    A residual speed policy (``config.json`` names its ``base``) runs on the base ``base_factory(env)`` builds on
+    each map's env (:class:`~stability_nav.rl.residual.ResidualSpeedPolicy`); other runs take no base.
 
     Returns:
         See :func:`evaluate_controller`.
     """
     model, cfg = load_run(run_dir)
-    return evaluate_controller(model, run_env_kwargs(cfg), map_seeds, episodes_per_map, camera, label_fn)
+    base = cfg.get("base")
+    if (base is None) != (base_factory is None):
+        raise ConfigError(
+            f"Run {str(run_dir)!r} is a residual speed policy on the base {base!r}; evaluate it with that base "
+            "(base_factory=..., e.g. experiments/rl/run.py for its arms)."
+            if base_factory is None
+            else f"Run {str(run_dir)!r} has no base controller (config.json: base), but a base_factory was passed."
+        )
+    kw = run_env_kwargs(cfg)
+    if base is None:
+        return evaluate_controller(model, kw, map_seeds, episodes_per_map, camera, label_fn)
+    fraction = cfg.get("min_fraction", MIN_FRACTION)
+
+    def policy_for_env(env):
+        return ResidualSpeedPolicy(model, base_factory(env), fraction)
+
+    return evaluate_controller(None, kw, map_seeds, episodes_per_map, camera, label_fn, policy_for_env)
 
 
 def run_env_kwargs(cfg: dict) -> dict:

@@ -33,6 +33,7 @@ from stability_nav.envs.nav_env import RoughTerrainNavEnv, check_arena, observat
 from stability_nav.errors import ConfigError
 from stability_nav.io.outputs import staged_output
 from stability_nav.limits import check_seed
+from stability_nav.rl.residual import MIN_FRACTION, FullSpeed, ResidualSpeed, check_min_fraction
 
 if TYPE_CHECKING:
     from stability_nav.rl.lagrangian import LagrangianConfig
@@ -51,6 +52,8 @@ ALGOS = ("ppo", "sac")
 #: The warm start's teacher :class:`TrainConfig` names by default, GoalSeeker (built by the training code; any other
 #: teacher needs a ``teacher_factory``).
 DEFAULT_TEACHER = "goal_seeker"
+#: The teacher of a residual speed policy (``TrainConfig.base``): the base controller as it is (speed fraction 1).
+BASE_TEACHER = "base"
 
 
 @dataclass(frozen=True)
@@ -113,6 +116,12 @@ class TrainConfig:
         sac_ent_coef: Entropy coefficient: ``"auto"`` (learnt from 1.0 towards the target entropy -2, SB3's
             default), ``"auto_X"`` (learnt from X > 0) or a fixed number > 0.
         sac_net_arch: Hidden layers of SAC's actor and of each of its two critics (SB3 default 256 x 256).
+        base: Name of the base controller a residual speed policy scales (:mod:`~stability_nav.rl.residual`:
+            the base steers, the policy's one action sets the speed fraction), recorded in ``config.json``; the
+            caller builds the base and passes ``base_factory`` to :func:`train_policy` (and to
+            :func:`~stability_nav.rl.evaluation.evaluate_policy`). Needs PPO and the teacher ``"base"`` (the
+            warm start clones the base at full speed). None: the policy's actions drive the env directly.
+        min_fraction: A residual speed policy's slowest speed fraction (of action -1), in (0, 1).
         env_kwargs: Further keyword arguments of the env, e.g. ``terrain_obs="sensed"`` (the range sensor's view of
             the terrain instead of the map's truth; a near-to-far model as its checkpoint path, so the run's
             ``config.json`` can hold it).
@@ -149,6 +158,8 @@ class TrainConfig:
     sac_gradient_steps: int = 1
     sac_ent_coef: str | float = "auto"
     sac_net_arch: tuple[int, ...] = (256, 256)
+    base: str | None = None
+    min_fraction: float = MIN_FRACTION
     env_kwargs: dict = field(default_factory=dict)
 
     def __post_init__(self) -> None:
@@ -161,6 +172,7 @@ class TrainConfig:
         if self.vec_env not in VEC_ENVS:
             raise ConfigError(f"vec_env must be one of {VEC_ENVS}, got {self.vec_env!r}.")
         self._check_algo()
+        self._check_base()
         if self.warm_start and self.demo_episodes < 1:
             raise ConfigError(f"demo_episodes must be >= 1 with warm_start, got {self.demo_episodes!r}.")
         if not (math.isfinite(self.demo_action_noise) and self.demo_action_noise >= 0):
@@ -183,6 +195,26 @@ class TrainConfig:
                 f"A cost limit and a cost weight exclude each other (cost_weight {self.cost_weight!r} with "
                 f"cost_limit {self.lagrangian.cost_limit!r}); set the cost weight to 0."
             )
+
+    def _check_base(self) -> None:
+        if self.base is None:
+            if self.teacher == BASE_TEACHER:
+                raise ConfigError(
+                    f"The teacher {BASE_TEACHER!r} is a residual policy's base; name the base (base=...)."
+                )
+            return
+        if not (isinstance(self.base, str) and self.base):
+            raise ConfigError(f"base must be the base controller's name or None, got {self.base!r}.")
+        if self.algo != "ppo":
+            raise ConfigError(
+                f"A residual speed policy (base {self.base!r}) trains with algo 'ppo', not {self.algo!r}."
+            )
+        if self.teacher != BASE_TEACHER:
+            raise ConfigError(
+                f"A residual speed policy (base {self.base!r}) warm-starts from its base: teacher {BASE_TEACHER!r}, "
+                f"not {self.teacher!r}."
+            )
+        check_min_fraction(self.min_fraction)
 
     def _check_algo(self) -> None:
         if self.algo not in ALGOS:
@@ -315,7 +347,7 @@ def log_formats() -> list[str]:
     return fmts
 
 
-def train_policy(cfg: TrainConfig, out_dir: str | Path, teacher_factory=None) -> Path:
+def train_policy(cfg: TrainConfig, out_dir: str | Path, teacher_factory=None, base_factory=None) -> Path:
     """Train PPO, PPO-Lagrangian or SAC (``cfg.algo``); writes ``policy.zip``, ``config.json``, ``curves.csv``,
     ``logs/`` and, for PPO-Lagrangian, ``lagrangian.csv`` (:func:`write_lagrangian_history`) in ``out_dir``.
 
@@ -327,31 +359,43 @@ def train_policy(cfg: TrainConfig, out_dir: str | Path, teacher_factory=None) ->
         cfg: The run.
         out_dir: The run folder.
         teacher_factory: ``env -> controller`` (``action(obs) -> (2,)``) of the warm start's teacher, built on the
-            env the demonstrations are collected in; needed when ``cfg.teacher`` is not
-            :data:`DEFAULT_TEACHER`, refused otherwise.
+            env the demonstrations are collected in; needed when ``cfg.teacher`` is neither
+            :data:`DEFAULT_TEACHER` nor :data:`BASE_TEACHER`, refused otherwise.
+        base_factory: ``env -> controller`` of a residual speed policy's base (``cfg.base``), built on each
+            training env (:class:`~stability_nav.rl.residual.ResidualSpeed`); needed with ``cfg.base``, refused
+            without.
 
     Returns:
         The path of ``policy.zip``.
 
     Raises:
-        ConfigError: a teacher other than GoalSeeker without its factory, or a factory for GoalSeeker.
+        ConfigError: a teacher other than GoalSeeker or the base without its factory, or a factory for either; a
+            base without its factory, or a factory without a base.
     """
-    if (cfg.teacher == DEFAULT_TEACHER) != (teacher_factory is None):
+    built_by_caller = cfg.teacher not in (DEFAULT_TEACHER, BASE_TEACHER)
+    if built_by_caller != (teacher_factory is not None):
         raise ConfigError(
             f"TrainConfig.teacher {cfg.teacher!r} needs a teacher_factory that builds it; pass one, or use the "
             f"teacher {DEFAULT_TEACHER!r}."
             if teacher_factory is None
-            else f"A teacher_factory was passed, but TrainConfig.teacher is {DEFAULT_TEACHER!r}; name its teacher."
+            else f"A teacher_factory was passed, but TrainConfig.teacher is {cfg.teacher!r}; name its teacher."
+        )
+    if (cfg.base is None) != (base_factory is None):
+        raise ConfigError(
+            f"TrainConfig.base {cfg.base!r} needs a base_factory that builds the base controller; pass one."
+            if base_factory is None
+            else "A base_factory was passed, but TrainConfig.base is None; name the base (base=...)."
         )
     results = [Path(out_dir) / n for n in RUN_FILES]
     with staged_output(out_dir, kind="dir", overwrite=True, results=results, required=(POLICY_FILE,)) as out:
-        _train_into(cfg, out, teacher_factory)
+        _train_into(cfg, out, teacher_factory, base_factory)
     return Path(out_dir) / POLICY_FILE
 
 
-def make_training_env(cfg: TrainConfig):
-    """The run's SB3 vector env: ``n_envs`` sub-envs (``vec_env``), VecNormalize'd with ``normalize`` (rewards
-    too for PPO without a warm start)."""
+def make_training_env(cfg: TrainConfig, base_factory=None):
+    """The run's SB3 vector env: ``n_envs`` sub-envs (``vec_env``), each a
+    :class:`~stability_nav.rl.residual.ResidualSpeed` on ``base_factory`` with ``cfg.base``, VecNormalize'd with
+    ``normalize`` (rewards too for PPO without a warm start)."""
     from stable_baselines3.common.env_util import make_vec_env
     from stable_baselines3.common.vec_env import DummyVecEnv, SubprocVecEnv, VecNormalize
 
@@ -361,6 +405,8 @@ def make_training_env(cfg: TrainConfig):
         n_envs=cfg.n_envs,
         seed=cfg.seed,
         env_kwargs=cfg.env_config(),
+        wrapper_class=None if cfg.base is None else ResidualSpeed,
+        wrapper_kwargs=None if cfg.base is None else {"base_factory": base_factory, "min_fraction": cfg.min_fraction},
         vec_env_cls=SubprocVecEnv if subproc else DummyVecEnv,
         vec_env_kwargs={"start_method": "spawn"} if subproc else None,
     )
@@ -441,16 +487,16 @@ def make_model(cfg: TrainConfig, venv):
     )
 
 
-def _train_into(cfg: TrainConfig, out: Path, teacher_factory=None) -> None:
+def _train_into(cfg: TrainConfig, out: Path, teacher_factory=None, base_factory=None) -> None:
     from stable_baselines3.common.logger import configure
 
-    venv = make_training_env(cfg)
+    venv = make_training_env(cfg, base_factory)
     model = make_model(cfg, venv)
     model.set_logger(configure(str(out / "logs"), log_formats()))
     (out / CONFIG_FILE).write_text(json.dumps({**asdict(cfg), "log_formats": log_formats()}, indent=2))
     t0 = time.perf_counter()
     model.set_random_seed(cfg.seed)  # global RNGs as the seed says, whatever this process ran before
-    warm = _warm_start(cfg, model, venv, teacher_factory) if cfg.warm_start else None
+    warm = _warm_start(cfg, model, venv, teacher_factory, base_factory) if cfg.warm_start else None
     model.set_random_seed(cfg.seed)
     callbacks = [_episode_callback(out / CURVES_FILE)]
     if cfg.cost_warmup > 0 and cfg.cost_weight > 0:
@@ -477,16 +523,21 @@ def _train_into(cfg: TrainConfig, out: Path, teacher_factory=None) -> None:
     (out / CONFIG_FILE).write_text(json.dumps(meta, indent=2))
 
 
-def _warm_start(cfg: TrainConfig, model, venv, teacher_factory=None) -> dict:
-    """Clone the teacher (GoalSeeker, or ``teacher_factory(env)``) into ``model`` from demonstrations on the
-    training maps (TrainConfig.warm_start)."""
+def _warm_start(cfg: TrainConfig, model, venv, teacher_factory=None, base_factory=None) -> dict:
+    """Clone the teacher (GoalSeeker, ``teacher_factory(env)``, or a residual policy's base at full speed) into
+    ``model`` from demonstrations on the training maps (TrainConfig.warm_start)."""
     from stability_nav.rl.controllers import GoalSeeker
     from stability_nav.rl.warm_start import collect_demonstrations, warm_start, warm_start_sac
 
     env = RoughTerrainNavEnv(**cfg.env_config())
+    if cfg.base is not None:
+        env = ResidualSpeed(env, base_factory, cfg.min_fraction)
     rng = np.random.default_rng(np.random.SeedSequence([cfg.seed, 0x5EED]))
     try:
-        teacher = GoalSeeker() if teacher_factory is None else teacher_factory(env)
+        if cfg.base is not None:
+            teacher = FullSpeed()
+        else:
+            teacher = GoalSeeker() if teacher_factory is None else teacher_factory(env)
         demos = collect_demonstrations(env, teacher, cfg.demo_episodes, rng, cfg.demo_action_noise)
     finally:
         env.close()
@@ -503,6 +554,7 @@ def _warm_start(cfg: TrainConfig, model, venv, teacher_factory=None) -> dict:
 
 __all__ = [
     "ALGOS",
+    "BASE_TEACHER",
     "CONFIG_FILE",
     "DEFAULT_TEACHER",
     "CURVES_FILE",

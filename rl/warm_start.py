@@ -85,7 +85,8 @@ def collect_demonstrations(
 
     Args:
         env: The environment (its own map seeds; each reset is seeded from ``rng``).
-        teacher: The controller whose clean actions are recorded (``action(obs) -> (2,)``, e.g. GoalSeeker).
+        teacher: The controller whose clean actions are recorded (``action(obs)``, the env's action shape: (2,) for
+            GoalSeeker, (1,) for a residual speed policy's :class:`~stability_nav.rl.residual.FullSpeed`).
         episodes: Number of episodes (>= 1).
         rng: Draws the reset seeds and the action noise.
         action_noise: Standard deviation of the Gaussian noise added to the executed action (action units).
@@ -101,7 +102,7 @@ def collect_demonstrations(
         done = False
         while not done:
             clean = teacher.action(obs)
-            executed = np.clip(clean + rng.normal(0.0, action_noise, 2), -1.0, 1.0).astype(np.float32)
+            executed = np.clip(clean + rng.normal(0.0, action_noise, np.shape(clean)), -1.0, 1.0).astype(np.float32)
             next_obs, reward, term, trunc, info = env.step(executed)
             done = bool(term or trunc)
             for k, v in (

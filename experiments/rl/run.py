@@ -86,7 +86,12 @@ class Arm:
             :class:`~stability_nav.planners.env_tracking.PlannedPathController`), which goes around the rough band,
             or ``"sensed_planner"`` (:data:`SENSED_PLANNER_TEACHER`: replanning every second on the near-to-far map
             of what the range sensor has sensed,
-            :class:`~stability_nav.planners.env_tracking.SensedPlanController`; the sensed observation only).
+            :class:`~stability_nav.planners.env_tracking.SensedPlanController`; the sensed observation only), or
+            ``"base"`` with ``base``.
+        base: A residual speed policy's base controller (``TrainConfig.base``): ``"sensed_planner"``
+            (:data:`SENSED_PLANNER_TEACHER`'s planner steers, the policy's one action sets the fraction of its speed
+            command, :mod:`stability_nav.rl.residual`; the warm start clones the planner as it is). None: the
+            policy drives the env's actions itself.
         patch: ``(patch_cells, patch_cell_m)`` of the observation's terrain patch, None: the env's 8 x 0.5 m (4 m
             ahead); the planner's detours need a wider view (:data:`WIDE_PATCH`).
     """
@@ -98,10 +103,11 @@ class Arm:
     algo: str = "ppo"
     teacher: str = "goal_seeker"
     patch: tuple[int, float] | None = None
+    base: str | None = None
 
     @property
     def label(self) -> str:
-        planned = TEACHER_WORDS.get(self.teacher, "")
+        planned = BASE_WORDS[self.base] if self.base is not None else TEACHER_WORDS.get(self.teacher, "")
         if self.algo == "sac":
             return f"SAC, cost_weight {self.cost_weight:g}{planned}"
         if self.cost_limit is not None:
@@ -133,8 +139,12 @@ PLANNER_TEACHER = {"threshold": 0.3}
 #: The sensed planner teacher: the near-to-far model tracked beside this script (the closed loop's, with its card)
 #: at threshold 0.2, where ``room.md`` finds it 24 % below the front at about GoalSeeker's full-speed time.
 SENSED_PLANNER_TEACHER = {"model": HERE / "near2far" / "near2far.pt", "threshold": 0.2}
+#: The residual arms' slowest speed fraction, as the page writes it (``TrainConfig.min_fraction``'s default, 1/3).
+MIN_FRACTION_TEXT = "a third"
 #: What an arm's label adds for its teacher.
 TEACHER_WORDS = {"planner": ", planner's clone", "sensed_planner": ", sensed planner's clone"}
+#: What an arm's label adds for its base (a residual speed policy).
+BASE_WORDS = {"sensed_planner": ", speed over the sensed planner"}
 ARMS = {
     "0.0": Arm("w0.0"),
     "1.0": Arm("w1.0", cost_weight=1.0),
@@ -147,6 +157,8 @@ ARMS = {
     "planlimit10.0": Arm("plan_limit10.0", cost_limit=10.0, teacher="planner", patch=WIDE_PATCH),
     "splan0.0": Arm("splan_w0.0", teacher="sensed_planner"),
     "splanlimit10.0": Arm("splan_limit10.0", cost_limit=10.0, teacher="sensed_planner"),
+    "res0.0": Arm("res_w0.0", teacher="base", base="sensed_planner"),
+    "reslimit5.0": Arm("res_limit5.0", cost_limit=5.0, teacher="base", base="sensed_planner"),
 }
 #: The arms one plain command trains (15 runs, about 70 min on 2 cores with ``--terrain-obs oracle``; with the
 #: sensed default an estimated 80 min, its env steps running at about 0.8 of the rate); results cover every arm
@@ -339,26 +351,42 @@ def train_config(arm: str, seed: int, setup: Setup):
         warm_start=True,
         demo_episodes=DEMO_EPISODES,
         teacher=a.teacher,
+        base=a.base,
         env_kwargs={**ENV_KWARGS, "terrain_obs": setup.terrain_obs, **patch},
         **sac,
     )
 
 
-def teacher_factory(arm: Arm):
-    """``env -> teacher`` of an arm's warm start: None for GoalSeeker (the training code builds it), else the
-    planner that tracks its path (:data:`PLANNER_TEACHER`, :data:`SENSED_PLANNER_TEACHER`)."""
-    if arm.teacher == "goal_seeker":
-        return None
+def _sensed_planner():
+    """``env -> SensedPlanController`` of :data:`SENSED_PLANNER_TEACHER` (its model loaded once)."""
     from functools import partial
 
-    from stability_nav.planners.env_tracking import PlannedPathController, SensedPlanController
+    from stability_nav.estimator.near2far.model import load_near2far
+    from stability_nav.planners.env_tracking import SensedPlanController
 
+    cfg = dict(SENSED_PLANNER_TEACHER)
+    return partial(SensedPlanController, model=load_near2far(cfg.pop("model")), **cfg)
+
+
+def teacher_factory(arm: Arm):
+    """``env -> teacher`` of an arm's warm start: None for GoalSeeker and for a residual policy's base (the
+    training code builds them), else the planner that tracks its path (:data:`PLANNER_TEACHER`,
+    :data:`SENSED_PLANNER_TEACHER`)."""
+    if arm.teacher in ("goal_seeker", "base"):
+        return None
     if arm.teacher == "sensed_planner":
-        from stability_nav.estimator.near2far.model import load_near2far
+        return _sensed_planner()
+    from functools import partial
 
-        cfg = dict(SENSED_PLANNER_TEACHER)
-        return partial(SensedPlanController, model=load_near2far(cfg.pop("model")), **cfg)
+    from stability_nav.planners.env_tracking import PlannedPathController
+
     return partial(PlannedPathController, **PLANNER_TEACHER)
+
+
+def base_factory(arm: Arm):
+    """``env -> controller`` of a residual speed arm's base (:data:`SENSED_PLANNER_TEACHER`'s planner), None for the
+    other arms."""
+    return None if arm.base is None else _sensed_planner()
 
 
 def _c3_label():
@@ -388,12 +416,13 @@ def train_and_evaluate(arm: str, seed: int, estimator: str, setup: Setup | None 
     out = run_dir(arm, seed, setup.folder)
     t0 = time.perf_counter()
     if not reusable_policy(out, estimator, setup.terrain_obs):
-        train_policy(train_config(arm, seed, setup), out, teacher_factory(ARMS[arm]))
+        train_policy(train_config(arm, seed, setup), out, teacher_factory(ARMS[arm]), base_factory(ARMS[arm]))
         (out / "estimator.sha256").write_text(estimator + "\n")
     train_s = time.perf_counter() - t0
     peak_train_mb = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
-    plain = evaluate_policy(out, setup.eval_maps)
-    cam = evaluate_policy(out, setup.camera_maps, camera=True, label_fn=_c3_label())
+    base = base_factory(ARMS[arm])
+    plain = evaluate_policy(out, setup.eval_maps, base_factory=base)
+    cam = evaluate_policy(out, setup.camera_maps, camera=True, label_fn=_c3_label(), base_factory=base)
     meta = json.loads((out / "config.json").read_text())
     res = {
         "arm": arm,
@@ -625,6 +654,8 @@ COLOURS = {
     "planlimit10.0": "tab:pink",
     "splan0.0": "tab:gray",
     "splanlimit10.0": "black",
+    "res0.0": "gold",
+    "reslimit5.0": "tab:red",
 }
 
 
@@ -844,6 +875,14 @@ def _setup_text(setup: Setup, arms: tuple[str, ...] = ()) -> str:
             "near-to-far map of the elevation the range sensor has sensed so far, unsensed ground at the model's "
             f"prior, threshold {SENSED_PLANNER_TEACHER['threshold']:g}; the model `near2far/near2far.pt` beside this "
             "page's script), which sees no more of the ground than the policy's sensor does; the default patch."
+        )
+    if any(ARMS[a].base is not None for a in arms):
+        sac += (
+            ' Residual arms ("speed over the sensed planner"): the same sensed planner steers (its path and yaw-rate '
+            "command), and the policy's one action in [-1, 1] sets the fraction of the planner's command it drives at, "
+            f"{MIN_FRACTION_TEXT} to 1 (speed and yaw rate scaled together, so the path keeps its curvature; "
+            "`stability_nav.rl.residual`); the policy also observes the planner's command. The warm start clones the "
+            "planner as it is (fraction 1)."
         )
     return (
         "SB3 PPO (MlpPolicy 64x64, n_steps 512, batch 64, 10 epochs, lr "
@@ -1079,7 +1118,8 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
         ap.error(f"--arms: unknown arm(s) {unknown}; choose from {list(ARMS)}")
     if not (math.isfinite(a.episode_seconds) and a.episode_seconds > 0):
         ap.error(f"--episode-seconds must be finite and > 0, got {a.episode_seconds!r}")
-    if a.terrain_obs != "sensed" and (sensed := [w for w in a.arm_list if ARMS[w].teacher == "sensed_planner"]):
+    uses_planner = [w for w in a.arm_list if "sensed_planner" in (ARMS[w].teacher, ARMS[w].base)]
+    if a.terrain_obs != "sensed" and (sensed := uses_planner):
         ap.error(
             f"--arms {','.join(sensed)}: the sensed planner plans on the range sensor's map; use --terrain-obs sensed"
         )

@@ -305,3 +305,27 @@ def test_the_sensed_planner_arms_are_refused_on_the_oracle_observation(rl, capsy
         rl.parse_args(["--arms", "splan0.0,0.0", "--terrain-obs", "oracle"])
     err = capsys.readouterr().err.strip().splitlines()[-1]
     assert "splan0.0" in err and "--terrain-obs sensed" in err and "0.0," not in err
+
+
+def test_the_residual_arms_set_the_speed_over_the_sensed_planner(rl):
+    arms = {"res0.0", "reslimit5.0"}
+    assert arms <= set(rl.ARMS) and not arms & set(rl.DEFAULT_ARMS)
+    cfg = rl.train_config("reslimit5.0", 2, rl.Setup())
+    assert cfg.base == "sensed_planner" and cfg.teacher == "base" and cfg.lagrangian.cost_limit == 5.0
+    assert cfg.env_kwargs["terrain_obs"] == "sensed" and cfg.warm_start
+    assert rl.teacher_factory(rl.ARMS["reslimit5.0"]) is None  # the training code clones the base at fraction 1
+    base = rl.base_factory(rl.ARMS["reslimit5.0"])
+    assert base.func.__name__ == "SensedPlanController"
+    assert base.keywords["threshold"] == rl.SENSED_PLANNER_TEACHER["threshold"]
+    assert rl.base_factory(rl.ARMS["splan0.0"]) is None
+    assert rl.ARMS["reslimit5.0"].label == "cost_limit 5 (PPO-Lagrangian, speed over the sensed planner)"
+    assert rl.ARMS["res0.0"].label == "cost_weight 0 (speed over the sensed planner)"
+    assert rl.run_dir("res0.0", 1).name == "res_w0.0_s1"
+    assert "Residual arms" in rl._setup_text(rl.Setup(), ("res0.0",))
+    assert "Residual arms" not in rl._setup_text(rl.Setup(), ("splan0.0",))
+
+
+def test_the_residual_arms_are_refused_on_the_oracle_observation(rl, capsys):
+    with pytest.raises(SystemExit):
+        rl.parse_args(["--arms", "reslimit5.0", "--terrain-obs", "oracle"])
+    assert "reslimit5.0" in capsys.readouterr().err.strip().splitlines()[-1]
