@@ -132,8 +132,11 @@ class SensedPlanController(_EnvTracker):
     cell's velocity limit under ``threshold``, times ``1 + weight x`` its instability) runs from the robot's position
     to the goal, and is tracked until the next replan. No cell is untraversable: ground predicted above
     ``threshold`` even at the lowest speed level is driven at that level, at the threshold's cost (the robot must
-    always have a path, also from inside rough ground). Nothing here reads the map's true classes or heights; the
-    pose is the simulator's, as for :class:`PlannedPathController`.
+    always have a path, also from inside rough ground). With ``switch_margin`` > 0 a replan keeps the rest of the
+    current path (from the robot's projection on it to the goal, re-timed on the new map) unless the new path's
+    objective is lower by more than that fraction: a route chosen on a map that grows with every second of sensing
+    otherwise flips between near-equal detours as cells are sensed, and turns with every flip. Nothing here reads
+    the map's true classes or heights; the pose is the simulator's, as for :class:`PlannedPathController`.
 
     Attributes:
         env: The env it drives, with ``terrain_obs="sensed"``.
@@ -143,7 +146,10 @@ class SensedPlanController(_EnvTracker):
         threshold: Velocity-limit threshold in (0, 1].
         weight: Weight of the instability against travel time (the planner's ``weight``, >= 0).
         replan_period_s: Simulated time between replans (s, > 0).
+        switch_margin: The fraction by which a new path must beat the rest of the current one to replace it
+            (>= 0; 0: every replan takes the new path).
         plans: Replans of the current episode.
+        switches: Replans of the current episode that took the new path (the first plan counts).
         path: The current path, (N, 2) m (None before the first plan).
     """
 
@@ -153,7 +159,9 @@ class SensedPlanController(_EnvTracker):
     threshold: float = 0.1
     weight: float = 1.0
     replan_period_s: float = 1.0
+    switch_margin: float = 0.0
     plans: int = 0
+    switches: int = 0
     path: np.ndarray | None = None
 
     def __post_init__(self) -> None:
@@ -178,6 +186,8 @@ class SensedPlanController(_EnvTracker):
             raise ConfigError(f"SensedPlanController.weight must be a finite number >= 0, got {self.weight!r}.")
         if not (math.isfinite(self.replan_period_s) and self.replan_period_s > 0):
             raise ConfigError(f"SensedPlanController.replan_period_s must be > 0 s, got {self.replan_period_s!r}.")
+        if not (math.isfinite(self.switch_margin) and self.switch_margin >= 0):
+            raise ConfigError(f"SensedPlanController.switch_margin must be >= 0, got {self.switch_margin!r}.")
         if self.env.terrain_obs != "sensed":
             raise ConfigError("SensedPlanController needs the env's sensed observation: terrain_obs='sensed'.")
         self._prior = prior
@@ -213,17 +223,33 @@ class SensedPlanController(_EnvTracker):
         found = grid_optimal_path(cf, here, np.asarray(tmap.goal[:2], np.float64))
         if not math.isfinite(found.cost):  # every cell is traversable, so only a goal off the map gets here
             raise PlanningError(f"No sensed plan on map {tmap.seed} from ({here[0]:.2f}, {here[1]:.2f}) m.")
-        res = result_from_path(found.xy, cf, PlannerConfig(weight=self.weight, robot=sim.robot))
-        self.path = found.xy
+        xy, rest = found.xy, self._rest_of_path(here)
+        if rest is not None:
+            kept = sum(cf.segment_cost(*rest[i], *rest[i + 1]) for i in range(len(rest) - 1))
+            if kept <= (1.0 + self.switch_margin) * found.cost:
+                xy = rest
+        res = result_from_path(xy, cf, PlannerConfig(weight=self.weight, robot=sim.robot))
+        self.switches += xy is found.xy
+        self.path = xy
         self.plans += 1
         self._track(res["waypoints"])
+
+    def _rest_of_path(self, here: np.ndarray) -> np.ndarray | None:
+        """(M, 2) m: the robot's position, then the current path's points ahead of its progress (None: no current
+        path this episode, no margin, or none of it left ahead)."""
+        if self.switch_margin <= 0 or self.plans == 0:
+            return None
+        tracker = self._tracker
+        tracker.project(*here)
+        ahead = tracker.xy[tracker.s > tracker.progress_m + 1e-6]
+        return None if len(ahead) == 0 else np.vstack([here, ahead])
 
     def action(self, obs: np.ndarray) -> np.ndarray:
         """(2,) float32 action in [-1, 1]: the tracker's speed and yaw-rate commands over the robot's limits.
         ``obs`` is not read (the plan reads the env's sensed elevation, the pose is the simulator's)."""
         t = self.env.sim.time_s
         if self._new_episode():
-            self.plans, self._next_plan_s = 0, -math.inf
+            self.plans, self.switches, self._next_plan_s = 0, 0, -math.inf
         if t >= self._next_plan_s:
             self._replan()
             self._next_plan_s = t + self.replan_period_s

@@ -139,6 +139,13 @@ PLANNER_TEACHER = {"threshold": 0.3}
 #: The sensed planner teacher: the near-to-far model tracked beside this script (the closed loop's, with its card)
 #: at threshold 0.2, where ``room.md`` finds it 24 % below the front at about GoalSeeker's full-speed time.
 SENSED_PLANNER_TEACHER = {"model": HERE / "near2far" / "near2far.pt", "threshold": 0.2}
+#: The residual arms' base: the sensed planner, keeping the rest of its path unless a replan beats it by 5 %. With
+#: every replan taking the new path (``switch_margin`` 0, the teacher's), driving at 0.97 of its command instead of 1
+#: turned map 1000's episode from 0.045 to 0.185 rad/s of mean |yaw rate| (episode cost 6.4 -> 9.5): the replans'
+#: near-equal detours (their objectives within about 2 % of the current path's) flip with where the robot happens to
+#: be, so a speed policy over it would learn against that noise; with the margin, 1.0 / 0.97 / 0.9 / 0.7 of the
+#: command gave 0.034 / 0.033 / 0.031 / 0.025 rad/s there, the episode cost falling with the speed.
+RESIDUAL_BASE = {**SENSED_PLANNER_TEACHER, "switch_margin": 0.05}
 #: The residual arms' slowest speed fraction, as the page writes it (``TrainConfig.min_fraction``'s default, 1/3).
 MIN_FRACTION_TEXT = "a third"
 #: What an arm's label adds for its teacher.
@@ -203,7 +210,10 @@ REFERENCES: dict[str, dict] = {
     "goal_seeker_half_speed": {"speed_fraction": 0.5},
     "goal_seeker_third_speed": {"speed_fraction": 1.0 / 3.0},
     "terrain_aware": {"controller": "terrain_aware"},
+    "sensed_planner": {"controller": "sensed_planner"},
 }
+#: References that read the range sensor's map (``terrain_obs="sensed"`` only).
+SENSED_REFERENCES = ("sensed_planner",)
 PHYSICS_KEYS = (
     "mean_ssm_m",
     "min_ssm_m",
@@ -357,14 +367,15 @@ def train_config(arm: str, seed: int, setup: Setup):
     )
 
 
-def _sensed_planner():
-    """``env -> SensedPlanController`` of :data:`SENSED_PLANNER_TEACHER` (its model loaded once)."""
+def _sensed_planner(settings: dict | None = None):
+    """``env -> SensedPlanController`` of ``settings`` (None: :data:`SENSED_PLANNER_TEACHER`; its model loaded
+    once)."""
     from functools import partial
 
     from stability_nav.estimator.near2far.model import load_near2far
     from stability_nav.planners.env_tracking import SensedPlanController
 
-    cfg = dict(SENSED_PLANNER_TEACHER)
+    cfg = dict(SENSED_PLANNER_TEACHER if settings is None else settings)
     return partial(SensedPlanController, model=load_near2far(cfg.pop("model")), **cfg)
 
 
@@ -384,9 +395,8 @@ def teacher_factory(arm: Arm):
 
 
 def base_factory(arm: Arm):
-    """``env -> controller`` of a residual speed arm's base (:data:`SENSED_PLANNER_TEACHER`'s planner), None for the
-    other arms."""
-    return None if arm.base is None else _sensed_planner()
+    """``env -> controller`` of a residual speed arm's base (:data:`RESIDUAL_BASE`), None for the other arms."""
+    return None if arm.base is None else _sensed_planner(RESIDUAL_BASE)
 
 
 def _c3_label():
@@ -446,12 +456,21 @@ def train_and_evaluate(arm: str, seed: int, estimator: str, setup: Setup | None 
     return res
 
 
+def references_for(terrain_obs: str) -> list[str]:
+    """The references a run on ``terrain_obs`` evaluates: all of :data:`REFERENCES` on the sensed observation, those
+    that do not read the range sensor's map (:data:`SENSED_REFERENCES`) on the oracle one."""
+    return [n for n in REFERENCES if terrain_obs == "sensed" or n not in SENSED_REFERENCES]
+
+
 def reference_controller(name: str, terrain_obs: str = TERRAIN_OBS_DEFAULT):
     """The controller of a reference: GoalSeeker at its speed fraction, or the terrain-aware controller reading
-    the patch of ``terrain_obs``."""
+    the patch of ``terrain_obs``; for the sensed planner, which reads its env, ``env -> controller``
+    (:data:`RESIDUAL_BASE`)."""
     from stability_nav.rl.controllers import GoalSeeker, TerrainAwareSeeker
 
     spec = REFERENCES[name]
+    if spec.get("controller") == "sensed_planner":
+        return _sensed_planner(RESIDUAL_BASE)
     if spec.get("controller") == "terrain_aware":
         return TerrainAwareSeeker(terrain_obs=terrain_obs)
     return GoalSeeker(speed=spec["speed_fraction"])
@@ -465,17 +484,23 @@ def evaluate_reference(name: str, estimator: str, setup: Setup | None = None) ->
     t0 = time.perf_counter()
     kw = {**ENV_KWARGS, "map_size_m": MAP_SIZE_M, "max_episode_seconds": setup.episode_s, "cost_weight": 0.0}
     kw["terrain_obs"] = setup.terrain_obs
-    ctrl = reference_controller(name, setup.terrain_obs)
     spec = dict(REFERENCES[name])
-    if "controller" in spec:
-        spec["controller_params"] = ctrl.params()
+    if spec.get("controller") == "sensed_planner":  # built on each map's env
+        ctrl, per_env = None, reference_controller(name, setup.terrain_obs)
+        spec["controller_params"] = {k: (v.name if isinstance(v, Path) else v) for k, v in RESIDUAL_BASE.items()}
+    else:
+        ctrl, per_env = reference_controller(name, setup.terrain_obs), None
+        if "controller" in spec:
+            spec["controller_params"] = ctrl.params()
     res = {
         "name": name,
         **spec,
         "estimator_sha256": estimator,
         "terrain_obs": setup.terrain_obs,
-        "eval": evaluate_controller(ctrl, kw, setup.eval_maps),
-        "camera_eval": evaluate_controller(ctrl, kw, setup.camera_maps, camera=True, label_fn=_c3_label()),
+        "eval": evaluate_controller(ctrl, kw, setup.eval_maps, policy_for_env=per_env),
+        "camera_eval": evaluate_controller(
+            ctrl, kw, setup.camera_maps, camera=True, label_fn=_c3_label(), policy_for_env=per_env
+        ),
     }
     res["eval_wall_s"] = round(time.perf_counter() - t0, 1)
     path = reference_path(name, setup.folder)
@@ -790,6 +815,8 @@ def _ref_label(name: str) -> str:
     spec = REFERENCES[name]
     if spec.get("controller") == "terrain_aware":
         return "terrain-aware scripted controller (no learning)"
+    if spec.get("controller") == "sensed_planner":
+        return "sensed planner, the residual arms' base (no learning)"
     return f"GoalSeeker at {spec['speed_fraction']:.2g} x top speed (no learning)"
 
 
@@ -1044,7 +1071,7 @@ def pending(
     state = {
         run_dir(a, s, root): made_with(run_dir(a, s, root) / "eval.json", sha, terrain_obs) for s in seeds for a in arms
     }
-    names = list(REFERENCES) if references else []
+    names = references_for(terrain_obs) if references else []
     state.update({(p := reference_path(n, root)): made_with(p, sha, terrain_obs) for n in names})
     stale = [p for p, ok in state.items() if ok is False]
     if stale and not overwrite:

@@ -212,7 +212,7 @@ def test_the_front_figure_draws_arms_with_seed_bars_and_the_references(rl, tmp_p
     assert not (tmp_path / "none.png").exists()
 
 
-def test_the_references_are_five_constant_speeds_and_the_terrain_aware_controller(rl):
+def test_the_references_are_five_constant_speeds_the_terrain_aware_controller_and_the_sensed_planner(rl):
     from stability_nav.rl.controllers import GoalSeeker, TerrainAwareSeeker
 
     speeds = sorted(s["speed_fraction"] for s in rl.REFERENCES.values() if "speed_fraction" in s)
@@ -221,8 +221,12 @@ def test_the_references_are_five_constant_speeds_and_the_terrain_aware_controlle
         ctrl = rl.reference_controller(name)
         if "speed_fraction" in spec:
             assert type(ctrl) is GoalSeeker and ctrl.speed == spec["speed_fraction"]
+        elif spec["controller"] == "sensed_planner":  # built on each map's env: the residual arms' base
+            assert ctrl.func.__name__ == "SensedPlanController" and ctrl.keywords["switch_margin"] == 0.05
         else:
             assert isinstance(ctrl, TerrainAwareSeeker) and spec["controller"] == "terrain_aware"
+    assert "sensed_planner" in rl.references_for("sensed") and "sensed_planner" not in rl.references_for("oracle")
+    assert set(rl.references_for("oracle")) == set(rl.REFERENCES) - {"sensed_planner"}
 
 
 def test_a_small_reference_run_goes_through_the_task_runner_to_the_page(rl, tmp_path):
@@ -317,6 +321,8 @@ def test_the_residual_arms_set_the_speed_over_the_sensed_planner(rl):
     base = rl.base_factory(rl.ARMS["reslimit5.0"])
     assert base.func.__name__ == "SensedPlanController"
     assert base.keywords["threshold"] == rl.SENSED_PLANNER_TEACHER["threshold"]
+    assert base.keywords["switch_margin"] == rl.RESIDUAL_BASE["switch_margin"] > 0  # the teacher's is 0
+    assert "switch_margin" not in rl.teacher_factory(rl.ARMS["splan0.0"]).keywords
     assert rl.base_factory(rl.ARMS["splan0.0"]) is None
     assert rl.ARMS["reslimit5.0"].label == "cost_limit 5 (PPO-Lagrangian, speed over the sensed planner)"
     assert rl.ARMS["res0.0"].label == "cost_weight 0 (speed over the sensed planner)"

@@ -74,6 +74,32 @@ def test_the_sensed_planner_replans_as_it_senses_and_reaches_the_goal(near2far):
     env.close()
 
 
+def test_a_switch_margin_keeps_the_current_path_unless_a_replan_beats_it_by_the_margin(near2far, monkeypatch):
+    from stability_nav.planners import reference
+
+    env = sensed_env()
+    env.reset(seed=0)
+    ctrl = SensedPlanController(env, near2far, threshold=0.2, switch_margin=0.05)
+    for _ in range(11):  # the first plan, then a replan at 1 s that finds no path 5 % cheaper
+        env.step(ctrl.action(None))
+    assert ctrl.plans == 2 and ctrl.switches == 1
+    kept = ctrl.path
+    np.testing.assert_allclose(kept[0], env.sim.position_m[:2], atol=0.3)  # the rest, from where the robot was
+    found = reference.grid_optimal_path
+
+    def cheaper(cf, start, goal, *args):  # a straight path whose objective is a tenth of any other
+        path = found(cf, start, goal, *args)
+        return dataclasses.replace(path, cost=path.cost / 10.0, xy=np.vstack([path.xy[0], path.xy[-1]]))
+
+    monkeypatch.setattr(reference, "grid_optimal_path", cheaper)
+    ctrl._next_plan_s = -1.0  # due
+    ctrl.action(None)
+    assert ctrl.plans == 3 and ctrl.switches == 2 and len(ctrl.path) == 2  # it took the new path
+    with pytest.raises(ConfigError, match="switch_margin"):
+        SensedPlanController(env, near2far, switch_margin=-0.1)
+    env.close()
+
+
 def test_the_sensed_cost_map_is_the_prediction_over_the_sensed_ground_and_the_prior_elsewhere(near2far):
     from stability_nav.planners.run import predicted_costmap
 
