@@ -143,8 +143,9 @@ SENSED_PLANNER_TEACHER = {"model": HERE / "near2far" / "near2far.pt", "threshold
 #: every replan taking the new path (``switch_margin`` 0, the teacher's), driving at 0.97 of its command instead of 1
 #: turned map 1000's episode from 0.045 to 0.185 rad/s of mean |yaw rate| (episode cost 6.4 -> 9.5): the replans'
 #: near-equal detours (their objectives within about 2 % of the current path's) flip with where the robot happens to
-#: be, so a speed policy over it would learn against that noise; with the margin, 1.0 / 0.97 / 0.9 / 0.7 of the
-#: command gave 0.034 / 0.033 / 0.031 / 0.025 rad/s there, the episode cost falling with the speed.
+#: be, so a speed policy over it would learn against that noise; with the margin, 1.0 / 0.97 / 0.9 of the command
+#: gave 0.034 / 0.033 / 0.031 rad/s there (at 0.7 one replan still switched: 0.108 rad/s; margins 0.1 and 0.25 kept
+#: the first route at every fraction, 0.025 rad/s at 0.7).
 RESIDUAL_BASE = {**SENSED_PLANNER_TEACHER, "switch_margin": 0.05}
 #: The residual arms' slowest speed fraction, as the page writes it (``TrainConfig.min_fraction``'s default, 1/3).
 MIN_FRACTION_TEXT = "a third"
