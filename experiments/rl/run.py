@@ -88,6 +88,8 @@ class Arm:
             of what the range sensor has sensed,
             :class:`~stability_nav.planners.env_tracking.SensedPlanController`; the sensed observation only), or
             ``"base"`` with ``base``.
+        near2far: The observation adds the near-to-far model's predicted instability over the patch (the env's
+            ``near2far`` option, :data:`SENSED_PLANNER_TEACHER`'s model; the sensed observation only).
         base: A residual speed policy's base controller (``TrainConfig.base``): ``"sensed_planner"``
             (:data:`SENSED_PLANNER_TEACHER`'s planner steers, the policy's one action sets the fraction of its speed
             command, :mod:`stability_nav.rl.residual`; the warm start clones the planner as it is). None: the
@@ -103,11 +105,13 @@ class Arm:
     algo: str = "ppo"
     teacher: str = "goal_seeker"
     patch: tuple[int, float] | None = None
+    near2far: bool = False
     base: str | None = None
 
     @property
     def label(self) -> str:
         planned = BASE_WORDS[self.base] if self.base is not None else TEACHER_WORDS.get(self.teacher, "")
+        planned += NEAR2FAR_WORDS if self.near2far else ""
         if self.algo == "sac":
             return f"SAC, cost_weight {self.cost_weight:g}{planned}"
         if self.cost_limit is not None:
@@ -153,6 +157,11 @@ MIN_FRACTION_TEXT = "a third"
 TEACHER_WORDS = {"planner": ", planner's clone", "sensed_planner": ", sensed planner's clone"}
 #: What an arm's label adds for its base (a residual speed policy).
 BASE_WORDS = {"sensed_planner": ", speed over the sensed planner"}
+#: The near-to-far model an arm's observation predicts with (``Arm.near2far``), as its ``config.json`` records it:
+#: relative to the repository root, where the experiment's commands run.
+NEAR2FAR_OBS = (HERE / "near2far" / "near2far.pt").relative_to(HERE.parents[1]).as_posix()
+#: What an arm's label adds when its observation carries the near-to-far prediction.
+NEAR2FAR_WORDS = ", near-to-far prediction observed"
 ARMS = {
     "0.0": Arm("w0.0"),
     "1.0": Arm("w1.0", cost_weight=1.0),
@@ -167,6 +176,7 @@ ARMS = {
     "splanlimit10.0": Arm("splan_limit10.0", cost_limit=10.0, teacher="sensed_planner"),
     "res0.0": Arm("res_w0.0", teacher="base", base="sensed_planner"),
     "reslimit5.0": Arm("res_limit5.0", cost_limit=5.0, teacher="base", base="sensed_planner"),
+    "resn2flimit5.0": Arm("res_n2f_limit5.0", cost_limit=5.0, teacher="base", base="sensed_planner", near2far=True),
 }
 #: The arms one plain command trains (15 runs, about 70 min on 2 cores with ``--terrain-obs oracle``; with the
 #: sensed default an estimated 80 min, its env steps running at about 0.8 of the rate); results cover every arm
@@ -344,6 +354,8 @@ def train_config(arm: str, seed: int, setup: Setup):
         lagrangian = LagrangianConfig(cost_limit=a.cost_limit, lambda_lr=LAMBDA_LR)
     sac = SAC if a.algo == "sac" else {}
     patch = {} if a.patch is None else {"patch_cells": a.patch[0], "patch_cell_m": a.patch[1]}
+    if a.near2far:
+        patch["near2far"] = NEAR2FAR_OBS
     return TrainConfig(
         algo=a.algo,
         cost_weight=a.cost_weight,
@@ -682,6 +694,7 @@ COLOURS = {
     "splanlimit10.0": "black",
     "res0.0": "gold",
     "reslimit5.0": "tab:red",
+    "resn2flimit5.0": "darkred",
 }
 
 
@@ -911,6 +924,11 @@ def _setup_text(setup: Setup, arms: tuple[str, ...] = ()) -> str:
             f"{MIN_FRACTION_TEXT} to 1 (speed and yaw rate scaled together, so the path keeps its curvature; "
             "`stability_nav.rl.residual`); the policy also observes the planner's command. The warm start clones the "
             "planner as it is (fraction 1)."
+        )
+    if any(ARMS[a].near2far for a in arms):
+        sac += (
+            ' Arms with "near-to-far prediction observed": the observation also carries the near-to-far model\'s '
+            f"predicted instability over the patch (the env's `near2far` option, `{NEAR2FAR_OBS}`)."
         )
     return (
         "SB3 PPO (MlpPolicy 64x64, n_steps 512, batch 64, 10 epochs, lr "
@@ -1146,7 +1164,7 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
         ap.error(f"--arms: unknown arm(s) {unknown}; choose from {list(ARMS)}")
     if not (math.isfinite(a.episode_seconds) and a.episode_seconds > 0):
         ap.error(f"--episode-seconds must be finite and > 0, got {a.episode_seconds!r}")
-    uses_planner = [w for w in a.arm_list if "sensed_planner" in (ARMS[w].teacher, ARMS[w].base)]
+    uses_planner = [w for w in a.arm_list if "sensed_planner" in (ARMS[w].teacher, ARMS[w].base) or ARMS[w].near2far]
     if a.terrain_obs != "sensed" and (sensed := uses_planner):
         ap.error(
             f"--arms {','.join(sensed)}: the sensed planner plans on the range sensor's map; use --terrain-obs sensed"

@@ -328,6 +328,11 @@ def test_the_residual_arms_set_the_speed_over_the_sensed_planner(rl):
     assert rl.ARMS["res0.0"].label == "cost_weight 0 (speed over the sensed planner)"
     assert rl.run_dir("res0.0", 1).name == "res_w0.0_s1"
     assert "Residual arms" in rl._setup_text(rl.Setup(), ("res0.0",))
+    seen = rl.train_config("resn2flimit5.0", 0, rl.Setup())
+    assert seen.base == "sensed_planner" and seen.env_kwargs["near2far"] == "experiments/rl/near2far/near2far.pt"
+    assert "near2far" not in cfg.env_kwargs
+    assert rl.ARMS["resn2flimit5.0"].label.endswith("speed over the sensed planner, near-to-far prediction observed)")
+    assert "near-to-far prediction observed" in rl._setup_text(rl.Setup(), ("resn2flimit5.0",))
     assert "Residual arms" not in rl._setup_text(rl.Setup(), ("splan0.0",))
 
 
