@@ -225,8 +225,7 @@ class SensedPlanController(_EnvTracker):
             raise PlanningError(f"No sensed plan on map {tmap.seed} from ({here[0]:.2f}, {here[1]:.2f}) m.")
         xy, rest = found.xy, self._rest_of_path(here)
         if rest is not None:
-            kept = sum(cf.segment_cost(*rest[i], *rest[i + 1]) for i in range(len(rest) - 1))
-            if kept <= (1.0 + self.switch_margin) * found.cost:
+            if cf.polyline_cost(rest) <= (1.0 + self.switch_margin) * found.cost:
                 xy = rest
         res = result_from_path(xy, cf, PlannerConfig(weight=self.weight, robot=sim.robot))
         self.switches += xy is found.xy

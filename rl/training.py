@@ -530,12 +530,10 @@ def _warm_start(cfg: TrainConfig, model, venv, teacher_factory=None, base_factor
     from stability_nav.rl.warm_start import collect_demonstrations, warm_start, warm_start_sac
 
     env = RoughTerrainNavEnv(**cfg.env_config())
-    if cfg.base is not None:
-        env = ResidualSpeed(env, base_factory, cfg.min_fraction)
     rng = np.random.default_rng(np.random.SeedSequence([cfg.seed, 0x5EED]))
     try:
         if cfg.base is not None:
-            teacher = FullSpeed()
+            env, teacher = ResidualSpeed(env, base_factory, cfg.min_fraction), FullSpeed()
         else:
             teacher = GoalSeeker() if teacher_factory is None else teacher_factory(env)
         demos = collect_demonstrations(env, teacher, cfg.demo_episodes, rng, cfg.demo_action_noise)

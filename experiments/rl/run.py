@@ -438,12 +438,12 @@ def train_and_evaluate(arm: str, seed: int, estimator: str, setup: Setup | None 
     setup = Setup() if setup is None else setup
     out = run_dir(arm, seed, setup.folder)
     t0 = time.perf_counter()
+    base = base_factory(ARMS[arm])  # its model loaded once, for training and evaluation
     if not reusable_policy(out, estimator, setup.terrain_obs):
-        train_policy(train_config(arm, seed, setup), out, teacher_factory(ARMS[arm]), base_factory(ARMS[arm]))
+        train_policy(train_config(arm, seed, setup), out, teacher_factory(ARMS[arm]), base)
         (out / "estimator.sha256").write_text(estimator + "\n")
     train_s = time.perf_counter() - t0
     peak_train_mb = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
-    base = base_factory(ARMS[arm])
     plain = evaluate_policy(out, setup.eval_maps, base_factory=base)
     cam = evaluate_policy(out, setup.camera_maps, camera=True, label_fn=_c3_label(), base_factory=base)
     meta = json.loads((out / "config.json").read_text())
