@@ -185,7 +185,9 @@ DEFAULT_ARMS = ("0.0", "3.0", "4.2", "limit15.0", "limit10.0")
 SEEDS = (0, 1, 2)
 TRAIN_MAPS = tuple(range(32))
 EVAL_MAPS = tuple(range(1000, 1006))
-CAMERA_MAPS = (1000, 1001, 1002)
+#: Every held-out map is a camera map: on three of them the planner-following arms scored well below the front, on
+#: all six none did (the sensed page's reading).
+CAMERA_MAPS = EVAL_MAPS
 MAP_SIZE_M = 15.0
 EPISODE_S = 25.0
 TIMESTEPS = 20_000
@@ -324,6 +326,21 @@ def made_with(result: Path, sha256: str, terrain_obs: str = TERRAIN_OBS_DEFAULT)
         return False
     obs = made.get("terrain_obs", UNRECORDED_TERRAIN_OBS)
     return made.get("estimator_sha256") == sha256 and obs == terrain_obs
+
+
+def result_maps(made: dict) -> tuple[tuple[int, ...], tuple[int, ...]]:
+    """(held-out maps, camera maps) a result's episodes were driven on, each sorted; empty where it records none."""
+
+    def maps(part: str) -> tuple[int, ...]:
+        episodes = (made.get(part) or {}).get("episodes") or []
+        return tuple(sorted({int(ep["map_seed"]) for ep in episodes if "map_seed" in ep}))
+
+    return maps("eval"), maps("camera_eval")
+
+
+def on_maps(made: dict, eval_maps: tuple[int, ...], camera_maps: tuple[int, ...]) -> bool:
+    """Whether a result was evaluated on exactly ``eval_maps`` and ``camera_maps`` (in any order)."""
+    return result_maps(made) == (tuple(sorted(set(eval_maps))), tuple(sorted(set(camera_maps))))
 
 
 def reusable_policy(out: Path, sha256: str, terrain_obs: str = TERRAIN_OBS_DEFAULT) -> bool:
@@ -600,10 +617,10 @@ def aggregate(timesteps: int = TIMESTEPS, setup: Setup | None = None) -> dict:
     root = setup.folder
     out = {}
     for arm in ARMS:
-        found = (_result_with(run_dir(arm, s, root) / "eval.json", setup.terrain_obs) for s in setup.seeds)
+        found = (_result_with(run_dir(arm, s, root) / "eval.json", setup) for s in setup.seeds)
         if evals := [e for e in found if e is not None]:
             out[arm] = _arm_entry(arm, evals, setup)
-    found = {n: _result_with(reference_path(n, root), setup.terrain_obs) for n in REFERENCES}
+    found = {n: _result_with(reference_path(n, root), setup) for n in REFERENCES}
     refs = {n: _reference_entry(r) for n, r in found.items() if r is not None}
     front = constant_speed_front(refs)
     for entry in (*out.values(), *refs.values()):
@@ -613,19 +630,22 @@ def aggregate(timesteps: int = TIMESTEPS, setup: Setup | None = None) -> dict:
     return out
 
 
-def _result_with(path: Path, terrain_obs: str) -> dict | None:
-    """The eval.json / reference json at ``path`` if it exists and was made with ``terrain_obs``, else None."""
+def _result_with(path: Path, setup: Setup) -> dict | None:
+    """The eval.json / reference json at ``path`` if it exists and was made with ``setup.terrain_obs`` on
+    ``setup``'s held-out and camera maps, else None (a page never mixes maps or observations)."""
     if not path.is_file():
         return None
     res = json.loads(path.read_text())
-    return res if res.get("terrain_obs", UNRECORDED_TERRAIN_OBS) == terrain_obs else None
+    if res.get("terrain_obs", UNRECORDED_TERRAIN_OBS) != setup.terrain_obs:
+        return None
+    return res if on_maps(res, setup.eval_maps, setup.camera_maps) else None
 
 
 def has_results(setup: Setup) -> bool:
-    """Whether ``setup.folder`` holds a run or reference made with ``setup.terrain_obs``."""
+    """Whether ``setup.folder`` holds a run or reference made with ``setup.terrain_obs`` on ``setup``'s maps."""
     paths = [run_dir(a, s, setup.folder) / "eval.json" for a in ARMS for s in setup.seeds]
     paths += [reference_path(n, setup.folder) for n in REFERENCES]
-    return any(_result_with(p, setup.terrain_obs) is not None for p in paths)
+    return any(_result_with(p, setup) is not None for p in paths)
 
 
 def constant_speed_front(refs: dict):
@@ -1071,6 +1091,33 @@ def _shown_path(path: Path) -> str:
         return str(path)
 
 
+def _stale_message(stale, other, root: Path, sha: str, terrain_obs: str, maps) -> str:
+    """The one line naming results of another estimator or observation (``stale``) or other maps (``other``)."""
+
+    def listed(paths) -> str:
+        return ", ".join(p.relative_to(root).as_posix() for p in paths)
+
+    def seeds(values) -> str:
+        return ",".join(map(str, values))
+
+    problems, fixes = [], []
+    if stale:
+        problems.append(
+            f"{listed(stale)} made with another estimator than the shipped one (sha256 {sha[:12]}) or another "
+            f"observation than --terrain-obs {terrain_obs}"
+        )
+        fixes.append("retrain those (archive them first to keep them)")
+    if other:
+        problems.append(
+            f"{listed(other)} evaluated on other maps than --eval-maps {seeds(maps[0])} --camera-maps {seeds(maps[1])}"
+        )
+        fixes.append("evaluate those again (their policies are kept)")
+    return (
+        f"ERROR: {'; '.join(problems)}; pass --overwrite to {' and '.join(fixes)}, or another --out, --terrain-obs, "
+        "the maps they were made with, or --report-only."
+    )
+
+
 def pending(
     arms: list[str],
     overwrite: bool,
@@ -1078,30 +1125,31 @@ def pending(
     references: bool = True,
     terrain_obs: str = TERRAIN_OBS_DEFAULT,
     seeds: tuple[int, ...] = SEEDS,
+    maps: tuple[tuple[int, ...], tuple[int, ...]] = (EVAL_MAPS, CAMERA_MAPS),
 ) -> tuple[list[tuple[str, int]], list[str], str]:
-    """(arm, seed) runs and references still to make with the shipped estimator and ``terrain_obs``, and the
-    estimator's sha256.
+    """(arm, seed) runs and references still to make with the shipped estimator and ``terrain_obs`` on ``maps``
+    (held-out maps, camera maps), and the estimator's sha256.
 
     Results made with another estimator or another observation are stale: a one-line error names them, or with
-    ``overwrite`` they are removed here and made again. ``references=False`` leaves the references out.
+    ``overwrite`` they are removed here and made again. Results evaluated on other maps are named the same way;
+    ``overwrite`` removes only their evaluation, so their policies are evaluated again, not retrained.
+    ``references=False`` leaves the references out.
     """
     root = _root(root)
     sha = estimator_sha256()
-    state = {
-        run_dir(a, s, root): made_with(run_dir(a, s, root) / "eval.json", sha, terrain_obs) for s in seeds for a in arms
-    }
+    results = {run_dir(a, s, root): run_dir(a, s, root) / "eval.json" for s in seeds for a in arms}
     names = references_for(terrain_obs) if references else []
-    state.update({(p := reference_path(n, root)): made_with(p, sha, terrain_obs) for n in names})
+    results.update({(p := reference_path(n, root)): p for n in names})
+    state = {key: made_with(path, sha, terrain_obs) for key, path in results.items()}
     stale = [p for p, ok in state.items() if ok is False]
-    if stale and not overwrite:
-        listed = ", ".join(p.relative_to(root).as_posix() for p in stale)
-        sys.exit(
-            f"ERROR: {listed} made with another estimator than the shipped one (sha256 {sha[:12]}) or another "
-            f"observation than --terrain-obs {terrain_obs}; pass --overwrite to retrain them (archive them first to "
-            "keep them), another --out or --terrain-obs, or --report-only."
-        )
+    other = [p for p, ok in state.items() if ok and not on_maps(json.loads(results[p].read_text()), *maps)]
+    if (stale or other) and not overwrite:
+        sys.exit(_stale_message(stale, other, root, sha, terrain_obs, maps))
     for p in stale:
         shutil.rmtree(p) if p.is_dir() else p.unlink()
+    for p in other:
+        results[p].unlink()
+        state[p] = None
     jobs = [(a, s) for s in seeds for a in arms if not state[run_dir(a, s, root)]]
     refs = [n for n in names if not state[reference_path(n, root)]]
     return jobs, refs, sha
@@ -1223,8 +1271,9 @@ def main(argv: list[str] | None = None) -> None:
         return
     if a.report_only and not has_results(setup):
         sys.exit(
-            f"ERROR: {setup.folder} holds no results made with --terrain-obs {setup.terrain_obs}; run without "
-            "--report-only first, or pass the --terrain-obs (and --out) the results were made with."
+            f"ERROR: {setup.folder} holds no results made with --terrain-obs {setup.terrain_obs} on --eval-maps "
+            f"{','.join(map(str, setup.eval_maps))} --camera-maps {','.join(map(str, setup.camera_maps))}; run "
+            "without --report-only first, or pass the --terrain-obs, maps (and --out) the results were made with."
         )
     if not a.report_only:
         from stability_nav.errors import ConfigError
@@ -1236,7 +1285,14 @@ def main(argv: list[str] | None = None) -> None:
             sys.exit(f"ERROR: {err}")
         setup.folder.mkdir(parents=True, exist_ok=True)
         arms = [] if a.references_only else a.arm_list
-        jobs, refs, sha = pending(arms, a.overwrite, setup.folder, terrain_obs=setup.terrain_obs, seeds=setup.seeds)
+        jobs, refs, sha = pending(
+            arms,
+            a.overwrite,
+            setup.folder,
+            terrain_obs=setup.terrain_obs,
+            seeds=setup.seeds,
+            maps=(setup.eval_maps, setup.camera_maps),
+        )
         tasks = [Task("reference", n, None, sha, setup) for n in refs]
         tasks += [Task("train", arm, s, sha, setup) for arm, s in jobs]
         run_all(tasks, a.workers, a.ray, command)

@@ -30,9 +30,20 @@ def rl(tmp_path, monkeypatch):
     return module
 
 
-def _result(path: Path, sha: str | None, terrain_obs: str | None = "sensed") -> None:
+def _episodes(maps) -> dict:
+    return {"episodes": [{"map_seed": m} for m in maps], "summary": {}}
+
+
+#: The experiment's held-out maps, every one of them a camera map too.
+HELD_OUT = tuple(range(1000, 1006))
+
+
+def _result(path: Path, sha: str | None, terrain_obs: str | None = "sensed", maps=(HELD_OUT, HELD_OUT)) -> None:
+    """A result file of the estimator ``sha`` and ``terrain_obs`` (None: not recorded), evaluated on ``maps``
+    (held-out maps, camera maps)."""
     path.parent.mkdir(parents=True, exist_ok=True)
-    made = {} if sha is None else {"estimator_sha256": sha}
+    made = {"eval": _episodes(maps[0]), "camera_eval": _episodes(maps[1])}
+    made.update({} if sha is None else {"estimator_sha256": sha})
     path.write_text(json.dumps(made if terrain_obs is None else {**made, "terrain_obs": terrain_obs}))
 
 
@@ -77,6 +88,48 @@ def test_stale_results_stop_the_command_and_overwrite_remakes_them(rl, tmp_path,
     jobs, refs, _ = rl.pending(["3.0"], overwrite=True)
     assert ("3.0", 1) in jobs and ref.stem in refs
     assert not run.exists() and not ref.exists()  # the old policy is not reused for the new estimator
+
+
+def test_every_held_out_map_is_a_camera_map(rl):
+    assert rl.EVAL_MAPS == rl.CAMERA_MAPS == HELD_OUT
+    assert rl.Setup().camera_maps == HELD_OUT and "--camera-maps" not in rl.command_line(rl.parse_args([]))
+
+
+def test_results_on_other_maps_are_evaluated_again_keeping_their_policies(rl, tmp_path):
+    """A run evaluated on three camera maps is named by one line; --overwrite evaluates it again, never retrains."""
+    run = rl.run_dir("res0.0", 0)
+    _result(run / "eval.json", "new", maps=(HELD_OUT, HELD_OUT[:3]))
+    (run / "policy.zip").write_bytes(b"policy")
+    (run / "estimator.sha256").write_text("new\n")
+    (run / "config.json").write_text(json.dumps({"env_kwargs": {"terrain_obs": "sensed"}}))
+    ref = tmp_path / "references" / "terrain_aware.json"
+    _result(ref, "new", maps=(HELD_OUT, HELD_OUT[:3]))
+    for name in rl.REFERENCES:
+        if name != "terrain_aware":
+            _result(tmp_path / "references" / f"{name}.json", "new")
+    with pytest.raises(SystemExit) as err:
+        rl.pending(["res0.0"], overwrite=False, seeds=(0,))
+    msg = str(err.value)
+    assert "runs/res_w0.0_s0" in msg and "terrain_aware.json" in msg and "evaluated on other maps" in msg
+    assert "--camera-maps 1000,1001,1002,1003,1004,1005" in msg and "policies are kept" in msg and "\n" not in msg
+    assert "another estimator" not in msg and (run / "eval.json").is_file()  # nothing touched without --overwrite
+    # on the maps it was made with, it is current
+    assert rl.pending(["res0.0"], False, seeds=(0,), references=False, maps=(HELD_OUT, HELD_OUT[:3]))[0] == []
+    jobs, refs, _ = rl.pending(["res0.0"], overwrite=True, seeds=(0,))
+    assert jobs == [("res0.0", 0)] and refs == ["terrain_aware"]
+    assert not (run / "eval.json").exists() and not ref.exists()
+    assert rl.reusable_policy(run, "new", "sensed")  # so it is evaluated again, not retrained
+
+
+def test_a_page_never_mixes_maps(rl, tmp_path):
+    _result(rl.run_dir("0.0", 0) / "eval.json", "new")
+    _result(rl.run_dir("0.0", 1) / "eval.json", "new", maps=(HELD_OUT, HELD_OUT[:3]))
+    three = rl.Setup(root=tmp_path, camera_maps=HELD_OUT[:3])
+    assert rl._result_with(rl.run_dir("0.0", 0) / "eval.json", rl.Setup(root=tmp_path)) is not None
+    assert rl._result_with(rl.run_dir("0.0", 1) / "eval.json", rl.Setup(root=tmp_path)) is None
+    assert rl._result_with(rl.run_dir("0.0", 1) / "eval.json", three) is not None
+    assert rl.has_results(three) and rl.has_results(rl.Setup(root=tmp_path))
+    assert not rl.has_results(rl.Setup(root=tmp_path, camera_maps=(1000,)))
 
 
 def test_results_of_another_observation_are_stale(rl, tmp_path, capsys):
@@ -147,7 +200,13 @@ def test_the_page_names_world_estimator_command_and_keeps_its_reading(rl, tmp_pa
 
 
 def _eval(summary: dict, camera: dict, **extra) -> dict:
-    return {"estimator_sha256": "new", "eval": {"summary": summary}, "camera_eval": {"summary": camera}, **extra}
+    held_out, cam = _episodes(HELD_OUT), _episodes(HELD_OUT)
+    return {
+        "estimator_sha256": "new",
+        "eval": {**held_out, "summary": summary},
+        "camera_eval": {**cam, "summary": camera},
+        **extra,
+    }
 
 
 def test_cost_limit_arms_and_references_aggregate_with_their_keys_and_the_front(rl, tmp_path):
@@ -257,7 +316,6 @@ def test_the_sac_arm_is_opt_in_and_aggregates_with_its_algo(rl, tmp_path):
         run.mkdir(parents=True)
         extra = {"seed": 0, "train_wall_s": 1.0, "peak_rss_mb": 1.0, **algo}
         made = _eval({"success_rate": 0.5}, {"measured_c3": 0.1}, **extra)
-        made["camera_eval"]["episodes"] = []
         (run / "eval.json").write_text(json.dumps(made))
     setup = rl.Setup(terrain_obs="oracle")
     results = rl.aggregate(rl.TIMESTEPS, setup)
