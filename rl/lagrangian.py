@@ -4,7 +4,13 @@ The constrained problem ``max_pi J_r(pi) s.t. J_c(pi) <= cost_limit`` (``J_c``: 
 ``info["cost"]`` over an episode; on RoughTerrainNav-v0 the predicted instability of each step) is solved as
 OmniSafe's PPOLag does, through its Lagrangian ``J_r - lambda (J_c - cost_limit)``:
 
-- **Multiplier.** ``lambda >= 0`` starts at ``lambda_init``. After each rollout, ``J_c`` is the mean cost of the
+- **Constraint** (``LagrangianConfig.constraint``). ``"episode_sum"`` (OmniSafe's): ``J_c`` is the episode's
+  summed cost. ``"step_mean"``: ``J_c`` is the episode's mean cost per step, and the cost critic and its advantage
+  see each step's cost minus the limit, ``c_t - cost_limit``, whose episode sum is <= 0 exactly when the episode's
+  mean is within the limit. Under the sum a slower, longer episode pays for every extra step even on harmless
+  ground; under the mean a step below the limit counts in the constraint's favour, so slowing where the cost is
+  high and not elsewhere is what lowers it (the mean is what a window-averaged score such as camera C3 measures).
+- **Multiplier.** ``lambda >= 0`` starts at ``lambda_init``. After each rollout, ``J_c`` is the mean over the
   episodes that ended in it, and ``lambda`` takes one step on the loss ``-lambda (J_c - cost_limit)``: with
   ``lambda_optimizer="adam"`` (OmniSafe's default) one Adam step (betas 0.9 / 0.999, eps 1e-8, as
   ``torch.optim.Adam``), with ``"sgd"`` plain gradient ascent ``lambda <- lambda + lambda_lr (J_c - cost_limit)``;
@@ -22,13 +28,13 @@ OmniSafe's PPOLag does, through its Lagrangian ``J_r - lambda (J_c - cost_limit)
   The reward critic is PPO's own, on the env's reward: give the env no cost term in its reward
   (RoughTerrainNav-v0: ``cost_weight=0``), the constraint is the only way the cost enters.
 
-The multiplier and the episode cost are logged per rollout (SB3 logger keys ``lagrangian/lambda``,
-``lagrangian/ep_cost``, ``lagrangian/episodes``, ``lagrangian/cost_limit``; ``train/cost_value_loss``) and kept in
-:attr:`PPOLagrangian.lagrangian_history` (one dict per rollout: ``timesteps``, ``lambda``, ``ep_cost``,
-``episodes``). ``save`` / ``load`` keep the configuration, the multiplier with its Adam moments, the history
-and the cost critic; a plain ``PPO.load`` of the zip also works (for prediction). Deterministic for a seed: the
-only random draws besides SB3's are the cost critic's minibatches, from a generator seeded with the model's
-seed (re-seeded by ``set_random_seed``).
+The multiplier and ``J_c`` (the mean over the rollout's ended episodes) are logged per rollout (SB3 logger keys
+``lagrangian/lambda``, ``lagrangian/ep_cost``, ``lagrangian/episodes``, ``lagrangian/cost_limit``;
+``train/cost_value_loss``) and kept in :attr:`PPOLagrangian.lagrangian_history` (one dict per rollout:
+``timesteps``, ``lambda``, ``ep_cost`` (``J_c``), ``episodes``). ``save`` / ``load`` keep the configuration,
+the multiplier with its Adam moments, the history and the cost critic; a plain ``PPO.load`` of the zip also works
+(for prediction). Deterministic for a seed: the only random draws besides SB3's are the cost critic's
+minibatches, from a generator seeded with the model's seed (re-seeded by ``set_random_seed``).
 
 >>> model = PPOLagrangian("MlpPolicy", venv, lagrangian=LagrangianConfig(cost_limit=10.0), seed=0)
 >>> model.learn(20_000)
@@ -55,6 +61,8 @@ ADAM_BETAS = (0.9, 0.999)
 ADAM_EPS = 1e-8
 #: The multiplier's optimisers: OmniSafe's Adam step, or plain gradient ascent.
 LAMBDA_OPTIMIZERS = ("adam", "sgd")
+#: What the limit bounds: each episode's summed cost (OmniSafe's), or its mean cost per step.
+CONSTRAINTS = ("episode_sum", "step_mean")
 
 
 @dataclass(frozen=True)
@@ -62,8 +70,10 @@ class LagrangianConfig:
     """The constraint and its multiplier.
 
     Attributes:
-        cost_limit: Largest allowed mean episode cost (undiscounted sum of ``info[cost_key]`` per episode; >= 0).
-            OmniSafe's default is 25.
+        cost_limit: Largest allowed mean episode cost (>= 0): with ``constraint="episode_sum"`` the undiscounted sum
+            of ``info[cost_key]`` per episode (OmniSafe's default limit is 25), with ``"step_mean"`` its mean per
+            step.
+        constraint: One of :data:`CONSTRAINTS` (see the module docstring).
         lambda_init: Initial multiplier (>= 0; OmniSafe: 0.001).
         lambda_lr: Step size of the multiplier's update (> 0; OmniSafe: 0.035 with Adam).
         lambda_optimizer: ``"adam"`` (one Adam step per rollout on ``-lambda (J_c - cost_limit)``) or ``"sgd"``
@@ -73,6 +83,7 @@ class LagrangianConfig:
     """
 
     cost_limit: float = 25.0
+    constraint: str = "episode_sum"
     lambda_init: float = 0.001
     lambda_lr: float = 0.035
     lambda_optimizer: str = "adam"
@@ -86,6 +97,8 @@ class LagrangianConfig:
                 raise ConfigError(f"{name} must be a finite number >= 0, got {v!r}.")
         if isinstance(self.lambda_lr, bool) or not (math.isfinite(self.lambda_lr) and self.lambda_lr > 0):
             raise ConfigError(f"lambda_lr must be finite and > 0, got {self.lambda_lr!r}.")
+        if self.constraint not in CONSTRAINTS:
+            raise ConfigError(f"constraint must be one of {CONSTRAINTS}, got {self.constraint!r}.")
         if self.lambda_optimizer not in LAMBDA_OPTIMIZERS:
             raise ConfigError(f"lambda_optimizer must be one of {LAMBDA_OPTIMIZERS}, got {self.lambda_optimizer!r}.")
         top = self.lambda_max
@@ -236,6 +249,7 @@ class PPOLagrangian(PPO):
         self.lagrange = LagrangeMultiplier(value=self.lagrangian.lambda_init)
         self.lagrangian_history: list[dict] = []
         self._ep_cost: np.ndarray | None = None
+        self._ep_steps: np.ndarray | None = None
         self._cost_rng: np.random.Generator | None = None
         self._cost_batch: tuple[th.Tensor, th.Tensor] | None = None
         super().__init__(policy, env, **kwargs)
@@ -260,7 +274,7 @@ class PPOLagrangian(PPO):
         self._cost_rng = np.random.default_rng(seed)
 
     def _excluded_save_params(self) -> list[str]:
-        return [*super()._excluded_save_params(), "_ep_cost", "_cost_rng", "_cost_batch"]
+        return [*super()._excluded_save_params(), "_ep_cost", "_ep_steps", "_cost_rng", "_cost_batch"]
 
     def _setup_learn(
         self, total_timesteps, callback=None, reset_num_timesteps=True, tb_log_name="run", progress_bar=False
@@ -269,6 +283,7 @@ class PPOLagrangian(PPO):
         out = super()._setup_learn(total_timesteps, callback, reset_num_timesteps, tb_log_name, progress_bar)
         if fresh:  # the envs were reset: every episode starts now
             self._ep_cost = np.zeros(self.env.num_envs)
+            self._ep_steps = np.zeros(self.env.num_envs)
         return out
 
     def collect_rollouts(self, env, callback, rollout_buffer, n_rollout_steps: int) -> bool:
@@ -278,6 +293,8 @@ class PPOLagrangian(PPO):
         costs, dones = np.stack(tap.costs), np.stack(tap.dones)
         ep_costs = self._finished_episode_costs(costs, dones)
         self._update_multiplier(ep_costs)
+        if self.lagrangian.constraint == "step_mean":
+            costs = costs - self.lagrangian.cost_limit
         adv_c = self._cost_advantages(rollout_buffer, costs, tap.timeouts)
         adv_r = rollout_buffer.advantages
         adv_r = (adv_r - adv_r.mean()) / (adv_r.std() + 1e-8)
@@ -286,12 +303,16 @@ class PPOLagrangian(PPO):
         return True
 
     def _finished_episode_costs(self, costs: np.ndarray, dones: np.ndarray) -> list[float]:
-        """Costs of the episodes that ended in this rollout; running sums carry the others to the next one."""
+        """``J_c`` of each episode that ended in this rollout (its summed cost, or its mean per step with
+        ``constraint="step_mean"``); running sums carry the others to the next one."""
         finished: list[float] = []
+        per_step = self.lagrangian.constraint == "step_mean"
         for c, d in zip(costs, dones, strict=True):
             self._ep_cost += c
-            finished.extend(self._ep_cost[d].tolist())
-            self._ep_cost[d] = 0.0
+            self._ep_steps += 1
+            ended = self._ep_cost[d] / self._ep_steps[d] if per_step else self._ep_cost[d]
+            finished.extend(ended.tolist())
+            self._ep_cost[d], self._ep_steps[d] = 0.0, 0.0
         return finished
 
     def _update_multiplier(self, ep_costs: list[float]) -> None:
@@ -349,6 +370,7 @@ class PPOLagrangian(PPO):
 __all__ = [
     "ADAM_BETAS",
     "ADAM_EPS",
+    "CONSTRAINTS",
     "LAMBDA_OPTIMIZERS",
     "CostActorCriticPolicy",
     "LagrangeMultiplier",

@@ -540,8 +540,17 @@ def _warm_start(cfg: TrainConfig, model, venv, teacher_factory=None, base_factor
     finally:
         env.close()
     norm = venv if cfg.normalize else None  # the VecNormalize wrapper
+    lag = cfg.lagrangian
+    shift = {"cost_offset": lag.cost_limit} if lag is not None and lag.constraint == "step_mean" else {}
     fit = (warm_start_sac if cfg.algo == "sac" else warm_start)(
-        model, demos, cfg.cost_weight, cfg.gamma, vec_normalize=norm, log_std=cfg.warm_start_log_std, seed=cfg.seed
+        model,
+        demos,
+        cfg.cost_weight,
+        cfg.gamma,
+        vec_normalize=norm,
+        log_std=cfg.warm_start_log_std,
+        seed=cfg.seed,
+        **shift,
     )
     return {
         **fit,

@@ -63,9 +63,10 @@ class Demonstrations:
         """
         return self.discounted(self.base_reward - float(cost_weight) * self.cost, gamma)
 
-    def cost_returns(self, gamma: float) -> np.ndarray:
-        """(N,) discounted sum of the cost from each step to its episode's end (as :meth:`returns`)."""
-        return self.discounted(self.cost, gamma)
+    def cost_returns(self, gamma: float, offset: float = 0.0) -> np.ndarray:
+        """(N,) discounted sum of the cost minus ``offset`` from each step to its episode's end (as :meth:`returns`;
+        ``offset``: a per-step limit, as PPO-Lagrangian's ``constraint="step_mean"`` shifts the cost)."""
+        return self.discounted(np.asarray(self.cost, np.float64) - offset, gamma)
 
     def discounted(self, r: np.ndarray, gamma: float) -> np.ndarray:
         """(N,) ``G_t = r_t + gamma G_{t+1}`` of per-step values ``r`` (N,) within each episode."""
@@ -141,6 +142,7 @@ def warm_start(
     log_std: float = -1.0,
     weight_decay: float = 1e-4,
     seed: int = 0,
+    cost_offset: float = 0.0,
 ) -> dict[str, float]:
     """Clone the teacher into an SB3 PPO ``model`` in place: actor mean, critic, exploration and obs statistics.
 
@@ -152,7 +154,8 @@ def warm_start(
     variance (variance floored at 1e-4), and the networks are fitted on the demonstrations as its
     ``normalize_obs`` will hand observations to the policy during training. A policy with a cost critic
     (:class:`~stability_nav.rl.lagrangian.CostActorCriticPolicy`: ``predict_costs``) has it fitted as well, to the
-    discounted costs (:meth:`Demonstrations.cost_returns`).
+    discounted costs (:meth:`Demonstrations.cost_returns`), each step's cost minus ``cost_offset`` (the limit of
+    a per-step-mean constraint, whose cost critic sees the cost so shifted; 0 for the episode sum).
 
     Returns:
         ``{"actor_mse": ..., "critic_mse": ..., "return_std": ...}`` after fitting, and ``cost_critic_mse``,
@@ -168,7 +171,7 @@ def warm_start(
     ret = demos.returns(cost_weight, gamma)
     ret_t = torch.as_tensor(ret, dtype=torch.float32, device=dev).unsqueeze(1)
     predict_costs = getattr(policy, "predict_costs", None)
-    cost_ret = demos.cost_returns(gamma)
+    cost_ret = demos.cost_returns(gamma, cost_offset)
     cost_t = torch.as_tensor(cost_ret, dtype=torch.float32, device=dev).unsqueeze(1)
     params = [p for name, p in policy.named_parameters() if name != "log_std"]
     opt = torch.optim.AdamW(params, lr=learning_rate, weight_decay=weight_decay)

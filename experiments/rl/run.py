@@ -80,6 +80,8 @@ class Arm:
         cost_weight: The env's cost weight (reward minus weight x predicted instability), for SB3's PPO.
         cost_warmup: Fraction of the timesteps over which the weight rises from 0.
         cost_limit: A limit on the mean episode cost instead (PPO-Lagrangian; the weight is then 0).
+        constraint: What ``cost_limit`` bounds (``LagrangianConfig.constraint``): ``"episode_sum"`` (the episode's
+            summed cost) or ``"step_mean"`` (its mean per step).
         algo: The learner (``TrainConfig.algo``): ``"ppo"`` or ``"sac"`` (SB3 SAC, cost weight only; :data:`SAC`).
         teacher: The warm start's teacher: ``"goal_seeker"`` (the straight line to the goal), ``"planner"``
             (:data:`PLANNER_TEACHER`: the OMPL planner on the map's true classes, its path tracked by pure pursuit,
@@ -102,6 +104,7 @@ class Arm:
     cost_weight: float = 0.0
     cost_warmup: float = 0.0
     cost_limit: float | None = None
+    constraint: str = "episode_sum"
     algo: str = "ppo"
     teacher: str = "goal_seeker"
     patch: tuple[int, float] | None = None
@@ -115,7 +118,8 @@ class Arm:
         if self.algo == "sac":
             return f"SAC, cost_weight {self.cost_weight:g}{planned}"
         if self.cost_limit is not None:
-            return f"cost_limit {self.cost_limit:g} (PPO-Lagrangian{planned})"
+            per_step = " per step" if self.constraint == "step_mean" else ""
+            return f"cost_limit {self.cost_limit:g}{per_step} (PPO-Lagrangian{planned})"
         warm = f" (warm-up {self.cost_warmup:g})" if self.cost_warmup else ""
         return f"cost_weight {self.cost_weight:g}{warm}" + (f" ({planned[2:]})" if planned else "")
 
@@ -177,6 +181,7 @@ ARMS = {
     "res0.0": Arm("res_w0.0", teacher="base", base="sensed_planner"),
     "reslimit5.0": Arm("res_limit5.0", cost_limit=5.0, teacher="base", base="sensed_planner"),
     "resn2flimit5.0": Arm("res_n2f_limit5.0", cost_limit=5.0, teacher="base", base="sensed_planner", near2far=True),
+    "resstep0.08": Arm("res_step0.08", cost_limit=0.08, constraint="step_mean", teacher="base", base="sensed_planner"),
 }
 #: The arms one plain command trains (15 runs, about 70 min on 2 cores with ``--terrain-obs oracle``; with the
 #: sensed default an estimated 80 min, its env steps running at about 0.8 of the rate); results cover every arm
@@ -368,7 +373,7 @@ def train_config(arm: str, seed: int, setup: Setup):
     if a.cost_limit is not None:
         from stability_nav.rl.lagrangian import LagrangianConfig
 
-        lagrangian = LagrangianConfig(cost_limit=a.cost_limit, lambda_lr=LAMBDA_LR)
+        lagrangian = LagrangianConfig(cost_limit=a.cost_limit, lambda_lr=LAMBDA_LR, constraint=a.constraint)
     sac = SAC if a.algo == "sac" else {}
     patch = {} if a.patch is None else {"patch_cells": a.patch[0], "patch_cell_m": a.patch[1]}
     if a.near2far:
@@ -593,6 +598,7 @@ def _arm_entry(arm: str, evals: list[dict], setup: Setup) -> dict:
     }
     if a.cost_limit is not None:
         entry["cost_limit"] = a.cost_limit
+        entry["constraint"] = a.constraint
         entry["lagrangian_multiplier"] = [e.get("lagrangian_multiplier") for e in evals]
     if a.algo != "ppo":
         entry["algo"] = a.algo
@@ -715,6 +721,7 @@ COLOURS = {
     "res0.0": "gold",
     "reslimit5.0": "tab:red",
     "resn2flimit5.0": "darkred",
+    "resstep0.08": "darkgreen",
 }
 
 
@@ -960,7 +967,9 @@ def _setup_text(setup: Setup, arms: tuple[str, ...] = ()) -> str:
         f"episode), {setup.episode_s:g} s episodes; the observation's terrain part (arms and references): "
         f"{TERRAIN_OBS_WORDS[setup.terrain_obs]}. Cost-limit arms: PPO-Lagrangian on the same PPO (a cost critic, "
         f"the advantage (A_r - lambda A_c) / (1 + lambda), lambda from 0.001 by one Adam step of {LAMBDA_LR:g} per "
-        "rollout on the mean episode cost minus the limit; the cost critic is warm-started too). Evaluation: "
+        'rollout on the mean episode cost minus the limit; the cost critic is warm-started too; a limit "per '
+        "step\" bounds each episode's mean cost per step instead of its sum, the cost critic seeing each step's cost "
+        "minus the limit). Evaluation: "
         f"deterministic policy, one episode on each held-out map {list(setup.eval_maps)}; leaving the arena and "
         f"rolling over cost {ENV_KWARGS['out_of_arena_penalty']:g}; camera C3 from the 60 Hz label camera (640x480, "
         f"2 m ArUco board 3 m behind the goal) on maps {list(setup.camera_maps)}, window C3 divided by the shipped "
@@ -1061,8 +1070,9 @@ def ship(run_name: str, root: Path | None = None) -> Path:
         f"cost weight {cfg['cost_weight']:g} (reward minus {cfg['cost_weight']:g} x the shipped estimator's predicted "
         "instability)"
         if not cfg.get("lagrangian")
-        else f"PPO-Lagrangian, cost limit {cfg['lagrangian']['cost_limit']:g} on the mean episode sum of the shipped "
-        "estimator's predicted instability"
+        else f"PPO-Lagrangian, cost limit {cfg['lagrangian']['cost_limit']:g} on the "
+        f"{'mean per step' if cfg['lagrangian'].get('constraint') == 'step_mean' else 'mean episode sum'} of the "
+        "shipped estimator's predicted instability"
     )
     terrain = cfg.get("env_kwargs", {}).get("terrain_obs", UNRECORDED_TERRAIN_OBS)
     source = _shown_path(src / "policy.zip")

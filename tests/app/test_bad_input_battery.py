@@ -226,6 +226,16 @@ CLI_CASES = [
     ),
     ("rl-train-algo", lambda f: ["rl", "train", "--algo", "td3"], r"--algo must be one of ppo, sac, got 'td3'"),
     (
+        "rl-train-constraint",
+        lambda f: ["rl", "train", "--cost-limit", "0.1", "--constraint", "per_step"],
+        r"--constraint must be one of episode_sum, step_mean, got 'per_step'",
+    ),
+    (
+        "rl-train-constraint-without-limit",
+        lambda f: ["rl", "train", "--constraint", "step_mean"],
+        r"--constraint step_mean says what --cost-limit bounds; pass --cost-limit too",
+    ),
+    (
         "rl-train-sac-limit",
         lambda f: ["rl", "train", "--algo", "sac", "--cost-limit", "5"],
         r"--cost-limit trains PPO-Lagrangian, which has no SAC counterpart",

@@ -394,6 +394,20 @@ def test_the_residual_arms_set_the_speed_over_the_sensed_planner(rl):
     assert "Residual arms" not in rl._setup_text(rl.Setup(), ("splan0.0",))
 
 
+def test_the_per_step_limit_arm_bounds_the_mean_cost_per_step(rl, tmp_path):
+    cfg = rl.train_config("resstep0.08", 0, rl.Setup())
+    assert cfg.lagrangian.constraint == "step_mean" and cfg.lagrangian.cost_limit == 0.08 and cfg.base
+    assert rl.train_config("reslimit5.0", 0, rl.Setup()).lagrangian.constraint == "episode_sum"
+    assert rl.ARMS["resstep0.08"].label == "cost_limit 0.08 per step (PPO-Lagrangian, speed over the sensed planner)"
+    assert 'a limit "per step" bounds' in rl._setup_text(rl.Setup(), ("resstep0.08",))
+    run = rl.run_dir("resstep0.08", 0)
+    run.mkdir(parents=True)
+    extra = {"seed": 0, "train_wall_s": 1.0, "peak_rss_mb": 1.0, "terrain_obs": "sensed"}
+    (run / "eval.json").write_text(json.dumps(_eval({"success_rate": 1.0}, {"measured_c3": 0.1}, **extra)))
+    entry = rl.aggregate(rl.TIMESTEPS, rl.Setup(root=tmp_path))["resstep0.08"]
+    assert entry["cost_limit"] == 0.08 and entry["constraint"] == "step_mean"
+
+
 def test_the_residual_arms_are_refused_on_the_oracle_observation(rl, capsys):
     with pytest.raises(SystemExit):
         rl.parse_args(["--arms", "reslimit5.0", "--terrain-obs", "oracle"])

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import math
+from dataclasses import replace
 
 import gymnasium as gym
 import numpy as np
@@ -145,6 +146,53 @@ def test_time_limit_ends_are_bootstrapped_with_the_cost_value():
     assert len(hist) == 1 and hist[0]["episodes"] == 1 and 0.0 <= hist[0]["ep_cost"] <= HORIZON
 
 
+class Trip(gym.Env):
+    """Cover TRIP_UNITS of distance: action 1 covers 2 per step at cost 1, action 0 covers 1 at no cost; reward is
+    the distance covered minus STEP_PENALTY per step, so the unconstrained optimum always hurries (5 steps, mean
+    cost 1 per step). The episode's length depends on the policy, as a slower drive's does."""
+
+    def __init__(self) -> None:
+        self.observation_space = spaces.Box(0.0, 1.0, (1,), np.float32)
+        self.action_space = spaces.Discrete(2)
+
+    def reset(self, *, seed=None, options=None):
+        super().reset(seed=seed)
+        self.left = TRIP_UNITS
+        return np.ones(1, np.float32), {}
+
+    def step(self, action):
+        fast = int(action) == 1
+        covered = min(self.left, 2.0 if fast else 1.0)
+        self.left -= covered
+        obs = np.array([self.left / TRIP_UNITS], np.float32)
+        return obs, covered - STEP_PENALTY, self.left <= 0.0, False, {"cost": float(fast)}
+
+
+TRIP_UNITS = 10.0
+STEP_PENALTY = 0.5
+#: The per-step limit: at most a quarter of the steps fast (a random policy takes half).
+STEP_LIMIT = 0.25
+
+
+def test_a_per_step_mean_limit_binds_on_the_mean_cost_per_step():
+    """Unconstrained PPO hurries (mean cost per step near 1); under the per-step limit the training episodes' mean
+    cost per step falls to about the limit: averaged over the second half of training (the multiplier oscillates
+    around it, as a Lagrangian does) it is within 0.1 of it."""
+
+    def train(cls, **kw):
+        venv = make_vec_env(Trip, n_envs=4, seed=0)
+        return cls("MlpPolicy", venv, n_steps=64, batch_size=64, n_epochs=4, seed=0, device="cpu", **kw).learn(8192)
+
+    cfg = LagrangianConfig(cost_limit=STEP_LIMIT, constraint="step_mean", lambda_lr=0.1)
+    free, model = train(PPOLagrangian, lagrangian=replace(cfg, cost_limit=1.0)), train(PPOLagrangian, lagrangian=cfg)
+    free_costs = [h["ep_cost"] for h in free.lagrangian_history if h["episodes"]]
+    costs = [h["ep_cost"] for h in model.lagrangian_history if h["episodes"]]
+    assert all(0.0 <= c <= 1.0 for c in costs)  # J_c is the mean per step here, not the episode's sum
+    assert np.mean(free_costs[len(free_costs) // 2 :]) > 0.8  # a limit of 1 never binds: it hurries
+    assert costs[0] > STEP_LIMIT + 0.2 and max(h["lambda"] for h in model.lagrangian_history) > 0.5
+    assert np.mean(costs[len(costs) // 2 :]) <= STEP_LIMIT + 0.1
+
+
 def test_multiplier_adam_step_is_omnisafes_torch_adam_then_clip():
     cfg = LagrangianConfig(cost_limit=5.0, lambda_init=0.001, lambda_lr=0.035)
     param = torch.nn.Parameter(torch.tensor(cfg.lambda_init, dtype=torch.float64))
@@ -187,6 +235,7 @@ def test_gae_is_sb3s():
         ({"lambda_optimizer": "rmsprop"}, "lambda_optimizer"),
         ({"lambda_max": 0.0, "lambda_init": 0.5}, "lambda_max"),
         ({"cost_key": ""}, "cost_key"),
+        ({"constraint": "per_step"}, "constraint"),
     ],
 )
 def test_bad_settings_are_config_errors(kw, match):

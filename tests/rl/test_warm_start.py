@@ -49,6 +49,11 @@ def test_returns_discount_within_each_episode_only():
     g = demos.returns(cost_weight=2.0, gamma=0.5)
     # episode 1 rewards (1, 0, 1); episode 2 rewards (2, 0)
     np.testing.assert_allclose(g, [1 + 0.5 * 0 + 0.25 * 1, 0 + 0.5 * 1, 1, 2 + 0.5 * 0, 0])
+    # a per-step limit's shifted cost: (0, 0.5, 0) - 0.25 and (0, 1) - 0.25
+    shifted = demos.cost_returns(gamma=0.5, offset=0.25)
+    np.testing.assert_allclose(
+        shifted, [-0.25 + 0.5 * 0.25 + 0.25 * -0.25, 0.25 - 0.5 * 0.25, -0.25, -0.25 + 0.375, 0.75]
+    )
 
 
 def test_demonstrations_and_warm_start_clone_the_teacher():

@@ -45,10 +45,17 @@ def train(
     cost_limit: Annotated[
         Optional[float],  # noqa: UP045 (typer reads the annotation)
         typer.Option(
-            help="Train PPO-Lagrangian: limit on the mean episode sum of the predicted instability "
-            "(instead of --cost-weight)."
+            help="Train PPO-Lagrangian: limit on the predicted instability, its mean episode sum or, with "
+            "--constraint step_mean, its mean per step (instead of --cost-weight)."
         ),
     ] = None,
+    constraint: Annotated[
+        str,
+        typer.Option(
+            help="What --cost-limit bounds: 'episode_sum' (the episode's summed cost, OmniSafe's) or 'step_mean' "
+            "(its mean cost per step, which a slower, longer episode is not charged for)."
+        ),
+    ] = "episode_sum",
     lambda_lr: Annotated[
         float, typer.Option(help="Step size of the Lagrange multiplier's Adam update (with --cost-limit).")
     ] = 0.035,
@@ -102,6 +109,12 @@ def train(
         raise ConfigError(f"--cost-weight must be finite and >= 0, got {cost_weight!r}.")
     if terrain_obs not in TERRAIN_OBS:
         raise ConfigError(f"--terrain-obs must be one of {', '.join(TERRAIN_OBS)}, got {terrain_obs!r}.")
+    from stability_nav.rl.lagrangian import CONSTRAINTS
+
+    if constraint not in CONSTRAINTS:
+        raise ConfigError(f"--constraint must be one of {', '.join(CONSTRAINTS)}, got {constraint!r}.")
+    if constraint != "episode_sum" and cost_limit is None:
+        raise ConfigError(f"--constraint {constraint} says what --cost-limit bounds; pass --cost-limit too.")
     lagrangian = None
     if cost_limit is not None:
         from stability_nav.rl.lagrangian import LagrangianConfig
@@ -112,7 +125,7 @@ def train(
             raise ConfigError(f"--cost-limit must be finite and >= 0, got {cost_limit!r}.")
         if not math.isfinite(lambda_lr) or lambda_lr <= 0:
             raise ConfigError(f"--lambda-lr must be finite and > 0, got {lambda_lr!r}.")
-        lagrangian = LagrangianConfig(cost_limit=cost_limit, lambda_lr=lambda_lr)
+        lagrangian = LagrangianConfig(cost_limit=cost_limit, lambda_lr=lambda_lr, constraint=constraint)
     cfg = TrainConfig(
         algo=algo,
         cost_weight=cost_weight,
