@@ -104,6 +104,13 @@ class TrainConfig:
         warm_start_log_std: The policy's log std after cloning (-1: std 0.37 in action units; SAC: of the Gaussian
             before its tanh squashing, the actor's log-std output fitted to it).
         n_steps, batch_size, n_epochs, ent_coef: PPO settings.
+        sde_sample_freq: PPO's exploration. None: SB3's default, Gaussian noise drawn anew at every step. A whole
+            number: generalised state-dependent exploration (gSDE, SB3's ``use_sde``; Raffin et al. 2021): the
+            action's noise is a linear function of the policy's last hidden layer whose weights are drawn anew every
+            ``sde_sample_freq`` env steps (-1: once per rollout), so the perturbation stays consistent for a while
+            instead of averaging out within the few tenths of a second the robot's speed takes to follow a command.
+            With ``warm_start`` its scale is set so that the action's std over the demonstrations is
+            ``exp(warm_start_log_std)``, as without it.
         learning_rate, gamma: Settings of both learners (SB3's defaults for SAC too: 3e-4; 0.99).
         sac_buffer_size: SAC's replay buffer (transitions; about 1.2 kB each with the default observation, so
             100 000 hold 120 MB; SB3's default 10^6 would hold 1.2 GB).
@@ -150,6 +157,7 @@ class TrainConfig:
     learning_rate: float = 3e-4
     gamma: float = 0.99
     ent_coef: float = 0.0
+    sde_sample_freq: int | None = None
     sac_buffer_size: int = 100_000
     sac_learning_starts: int = 1000
     sac_batch_size: int = 256
@@ -172,6 +180,7 @@ class TrainConfig:
         if self.vec_env not in VEC_ENVS:
             raise ConfigError(f"vec_env must be one of {VEC_ENVS}, got {self.vec_env!r}.")
         self._check_algo()
+        self._check_sde()
         self._check_base()
         if self.warm_start and self.demo_episodes < 1:
             raise ConfigError(f"demo_episodes must be >= 1 with warm_start, got {self.demo_episodes!r}.")
@@ -194,6 +203,15 @@ class TrainConfig:
             raise ConfigError(
                 f"A cost limit and a cost weight exclude each other (cost_weight {self.cost_weight!r} with "
                 f"cost_limit {self.lagrangian.cost_limit!r}); set the cost weight to 0."
+            )
+
+    def _check_sde(self) -> None:
+        freq = self.sde_sample_freq
+        if freq is not None and (isinstance(freq, bool) or not isinstance(freq, int) or not (freq >= 1 or freq == -1)):
+            raise ConfigError(f"sde_sample_freq must be None, -1 or a whole number >= 1, got {freq!r}.")
+        if freq is not None and self.algo != "ppo":
+            raise ConfigError(
+                f"sde_sample_freq is PPO's state-dependent exploration; algo {self.algo!r} has none here."
             )
 
     def _check_base(self) -> None:
@@ -483,6 +501,7 @@ def make_model(cfg: TrainConfig, venv):
         batch_size=cfg.batch_size,
         n_epochs=cfg.n_epochs,
         ent_coef=cfg.ent_coef,
+        **({} if cfg.sde_sample_freq is None else {"use_sde": True, "sde_sample_freq": cfg.sde_sample_freq}),
         **common,
     )
 

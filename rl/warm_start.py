@@ -190,7 +190,7 @@ def warm_start(
             opt.step()
     policy.set_training_mode(False)
     with torch.no_grad():
-        policy.log_std.fill_(float(log_std))
+        policy.log_std.fill_(_log_std_for(policy, obs_t, float(log_std)))
         actor = torch.nn.functional.mse_loss(policy.get_distribution(obs_t).distribution.mean, act_t).item()
         critic = torch.nn.functional.mse_loss(policy.predict_values(obs_t), ret_t).item()
         fit = {"actor_mse": actor, "critic_mse": critic, "return_std": float(ret.std())}
@@ -198,6 +198,25 @@ def warm_start(
             fit["cost_critic_mse"] = torch.nn.functional.mse_loss(predict_costs(obs_t), cost_t).item()
             fit["cost_return_std"] = float(cost_ret.std())
     return fit
+
+
+def _log_std_for(policy, obs, log_std: float) -> float:
+    """The value of the policy's ``log_std`` parameter that gives its actions the std ``exp(log_std)``.
+
+    Plain Gaussian exploration: ``log_std`` itself. State-dependent exploration (``policy.use_sde``, SB3's gSDE
+    with ``full_std``): the action's variance is ``sum_j latent_j^2 exp(2 log_std_j)`` over the actor's last hidden
+    layer, so a uniform parameter ``c`` gives std ``exp(c) |latent|``; ``c`` is chosen for the root-mean-square
+    ``|latent|`` over ``obs`` (the demonstrations, as the policy sees them).
+    """
+    import torch
+
+    if not getattr(policy, "use_sde", False):
+        return log_std
+    with torch.no_grad():
+        features = policy.extract_features(obs, policy.pi_features_extractor)
+        latent = policy.mlp_extractor.forward_actor(features)
+        rms = float(latent.pow(2).sum(dim=1).mean().sqrt())
+    return log_std - math.log(max(rms, 1e-6))
 
 
 def _set_obs_stats(vec_normalize, demos: Demonstrations) -> np.ndarray:

@@ -96,6 +96,8 @@ class Arm:
             (:data:`SENSED_PLANNER_TEACHER`'s planner steers, the policy's one action sets the fraction of its speed
             command, :mod:`stability_nav.rl.residual`; the warm start clones the planner as it is). None: the
             policy drives the env's actions itself.
+        sde_sample_freq: PPO's state-dependent exploration (``TrainConfig.sde_sample_freq``), None: SB3's default
+            noise, drawn anew at every step.
         patch: ``(patch_cells, patch_cell_m)`` of the observation's terrain patch, None: the env's 8 x 0.5 m (4 m
             ahead); the planner's detours need a wider view (:data:`WIDE_PATCH`).
     """
@@ -110,11 +112,13 @@ class Arm:
     patch: tuple[int, float] | None = None
     near2far: bool = False
     base: str | None = None
+    sde_sample_freq: int | None = None
 
     @property
     def label(self) -> str:
         planned = BASE_WORDS[self.base] if self.base is not None else TEACHER_WORDS.get(self.teacher, "")
         planned += NEAR2FAR_WORDS if self.near2far else ""
+        planned += SDE_WORDS if self.sde_sample_freq is not None else ""
         if self.algo == "sac":
             return f"SAC, cost_weight {self.cost_weight:g}{planned}"
         if self.cost_limit is not None:
@@ -166,6 +170,12 @@ BASE_WORDS = {"sensed_planner": ", speed over the sensed planner"}
 NEAR2FAR_OBS = (HERE / "near2far" / "near2far.pt").relative_to(HERE.parents[1]).as_posix()
 #: What an arm's label adds when its observation carries the near-to-far prediction.
 NEAR2FAR_WORDS = ", near-to-far prediction observed"
+#: State-dependent exploration's noise weights are drawn once per second of driving (10 steps at 10 Hz): the
+#: estimator's window, and longer than the 0.3-0.5 s the robot's speed takes to follow a command, so a perturbed
+#: speed lasts long enough to change the cost it is judged by.
+SDE_SAMPLE_FREQ = 10
+#: What an arm's label adds with state-dependent exploration.
+SDE_WORDS = ", state-dependent exploration"
 ARMS = {
     "0.0": Arm("w0.0"),
     "1.0": Arm("w1.0", cost_weight=1.0),
@@ -182,6 +192,14 @@ ARMS = {
     "reslimit5.0": Arm("res_limit5.0", cost_limit=5.0, teacher="base", base="sensed_planner"),
     "resn2flimit5.0": Arm("res_n2f_limit5.0", cost_limit=5.0, teacher="base", base="sensed_planner", near2far=True),
     "resstep0.08": Arm("res_step0.08", cost_limit=0.08, constraint="step_mean", teacher="base", base="sensed_planner"),
+    "ressdestep0.08": Arm(
+        "res_sde_step0.08",
+        cost_limit=0.08,
+        constraint="step_mean",
+        teacher="base",
+        base="sensed_planner",
+        sde_sample_freq=SDE_SAMPLE_FREQ,
+    ),
 }
 #: The arms one plain command trains (15 runs, about 70 min on 2 cores with ``--terrain-obs oracle``; with the
 #: sensed default an estimated 80 min, its env steps running at about 0.8 of the rate); results cover every arm
@@ -397,6 +415,7 @@ def train_config(arm: str, seed: int, setup: Setup):
         demo_episodes=DEMO_EPISODES,
         teacher=a.teacher,
         base=a.base,
+        sde_sample_freq=a.sde_sample_freq,
         env_kwargs={**ENV_KWARGS, "terrain_obs": setup.terrain_obs, **patch},
         **sac,
     )
@@ -722,6 +741,7 @@ COLOURS = {
     "reslimit5.0": "tab:red",
     "resn2flimit5.0": "darkred",
     "resstep0.08": "darkgreen",
+    "ressdestep0.08": "lime",
 }
 
 
@@ -956,6 +976,12 @@ def _setup_text(setup: Setup, arms: tuple[str, ...] = ()) -> str:
         sac += (
             ' Arms with "near-to-far prediction observed": the observation also carries the near-to-far model\'s '
             f"predicted instability over the patch (the env's `near2far` option, `{NEAR2FAR_OBS}`)."
+        )
+    if any(ARMS[a].sde_sample_freq is not None for a in arms):
+        sac += (
+            ' Arms with "state-dependent exploration": PPO explores with gSDE (SB3\'s `use_sde`), the action noise a '
+            f"linear function of the actor's last hidden layer whose weights are drawn anew every {SDE_SAMPLE_FREQ} "
+            "steps (1 s), scaled after the warm start to the same std over the demonstrations."
         )
     return (
         "SB3 PPO (MlpPolicy 64x64, n_steps 512, batch 64, 10 epochs, lr "

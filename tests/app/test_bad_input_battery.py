@@ -231,6 +231,11 @@ CLI_CASES = [
         r"--constraint must be one of episode_sum, step_mean, got 'per_step'",
     ),
     (
+        "rl-train-sde-sample-freq",
+        lambda f: ["rl", "train", "--sde-sample-freq", "0"],
+        r"--sde-sample-freq must be -1 or a whole number >= 1, got 0",
+    ),
+    (
         "rl-train-constraint-without-limit",
         lambda f: ["rl", "train", "--constraint", "step_mean"],
         r"--constraint step_mean says what --cost-limit bounds; pass --cost-limit too",

@@ -400,6 +400,10 @@ def test_the_per_step_limit_arm_bounds_the_mean_cost_per_step(rl, tmp_path):
     assert rl.train_config("reslimit5.0", 0, rl.Setup()).lagrangian.constraint == "episode_sum"
     assert rl.ARMS["resstep0.08"].label == "cost_limit 0.08 per step (PPO-Lagrangian, speed over the sensed planner)"
     assert 'a limit "per step" bounds' in rl._setup_text(rl.Setup(), ("resstep0.08",))
+    sde = rl.train_config("ressdestep0.08", 0, rl.Setup())
+    assert sde.sde_sample_freq == rl.SDE_SAMPLE_FREQ == 10 and sde.lagrangian == cfg.lagrangian
+    assert cfg.sde_sample_freq is None and rl.ARMS["ressdestep0.08"].label.endswith("state-dependent exploration)")
+    assert "gSDE" in rl._setup_text(rl.Setup(), ("ressdestep0.08",)) and "gSDE" not in rl._setup_text(rl.Setup())
     run = rl.run_dir("resstep0.08", 0)
     run.mkdir(parents=True)
     extra = {"seed": 0, "train_wall_s": 1.0, "peak_rss_mb": 1.0, "terrain_obs": "sensed"}

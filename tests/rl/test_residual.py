@@ -11,6 +11,7 @@ from stability_nav.envs.nav_env import RoughTerrainNavEnv
 from stability_nav.errors import ConfigError
 from stability_nav.rl.controllers import GoalSeeker
 from stability_nav.rl.evaluation import evaluate_policy, load_run, run_observation_parts
+from stability_nav.rl.lagrangian import LagrangianConfig
 from stability_nav.rl.residual import (
     MIN_FRACTION,
     FullSpeed,
@@ -131,3 +132,43 @@ def test_a_tiny_residual_run_trains_warm_started_and_evaluates_only_with_its_bas
         evaluate_policy(tmp_path / "run", map_seeds=(1000,))
     res = evaluate_policy(tmp_path / "run", map_seeds=(1000,), base_factory=CountingBase)
     assert res["episodes"][0]["end"] in ("goal", "rollover", "out_of_arena", "time_limit")
+
+
+def test_state_dependent_exploration_keeps_the_clone_and_its_noise_scale(tmp_path):
+    """gSDE (``sde_sample_freq``) with the warm start: the clone is as good, the action's std over the
+    demonstrations is ``exp(warm_start_log_std)`` though the noise scales with the hidden layer, and the noise
+    weights hold for ``sde_sample_freq`` steps."""
+    import torch
+    from stable_baselines3 import PPO
+
+    cfg = TrainConfig(
+        base="goal",
+        teacher=BASE_TEACHER,
+        timesteps=64,
+        n_steps=32,
+        batch_size=32,
+        n_epochs=1,
+        map_seeds=(0, 1),
+        map_size_m=10.0,
+        max_episode_seconds=1.5,
+        warm_start=True,
+        demo_episodes=1,
+        sde_sample_freq=8,
+        lagrangian=LagrangianConfig(cost_limit=0.05, constraint="step_mean"),
+        env_kwargs={"estimator": None},
+    )
+    train_policy(cfg, tmp_path / "run", base_factory=CountingBase)
+    meta = json.loads((tmp_path / "run" / "config.json").read_text())
+    assert meta["sde_sample_freq"] == 8 and meta["warm_start_fit"]["actor_mse"] < 0.05
+    model = PPO.load(tmp_path / "run" / "policy.zip", device="cpu")
+    assert model.use_sde and model.sde_sample_freq == 8 and model.policy.log_std.shape == (64, 1)
+    obs = torch.as_tensor(
+        np.random.default_rng(0).normal(size=(16, model.observation_space.shape[0])), dtype=torch.float32
+    )
+    model.policy.reset_noise(1)
+    a = [model.policy._predict(obs[:1], deterministic=False) for _ in range(2)]
+    torch.testing.assert_close(a[0], a[1])  # the same noise weights until they are drawn again
+    with pytest.raises(ConfigError, match="sde_sample_freq"):
+        TrainConfig(sde_sample_freq=0)
+    with pytest.raises(ConfigError, match="sde_sample_freq"):
+        TrainConfig(algo="sac", sde_sample_freq=4)

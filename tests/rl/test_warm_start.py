@@ -80,6 +80,15 @@ def test_demonstrations_and_warm_start_clone_the_teacher():
     np.testing.assert_allclose(model.policy.log_std.detach().numpy(), -1.5)
     action, _ = model.predict(venv.normalize_obs(demos.obs[:10]), deterministic=True)
     np.testing.assert_allclose(action, demos.actions[:10], atol=0.2)
+    # state-dependent exploration: the noise scales with the hidden layer, the clone's std over the demos does not
+    sde = PPO("MlpPolicy", venv, seed=0, device="cpu", use_sde=True)
+    warm_start(sde, demos, cost_weight=0.0, gamma=0.99, vec_normalize=venv, epochs=50, log_std=-1.5)
+    import torch
+
+    with torch.no_grad():
+        obs = torch.as_tensor(venv.normalize_obs(demos.obs), dtype=torch.float32)
+        std = sde.policy.get_distribution(obs).distribution.stddev
+    assert float(std.pow(2).mean().sqrt()) == pytest.approx(np.exp(-1.5), rel=0.02)
 
 
 def test_train_policy_with_warm_start_records_the_demonstrations(tmp_path):

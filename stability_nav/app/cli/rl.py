@@ -31,6 +31,25 @@ def parse_seeds(text: str, option: str) -> list[int]:
     return [check_seed(option, s) for s in seeds]
 
 
+def _lagrangian(cost_limit, cost_weight: float, lambda_lr: float, constraint: str):
+    """The run's ``LagrangianConfig`` from the options (None without ``--cost-limit``), bad values one ConfigError."""
+    from stability_nav.rl.lagrangian import CONSTRAINTS, LagrangianConfig
+
+    if constraint not in CONSTRAINTS:
+        raise ConfigError(f"--constraint must be one of {', '.join(CONSTRAINTS)}, got {constraint!r}.")
+    if constraint != "episode_sum" and cost_limit is None:
+        raise ConfigError(f"--constraint {constraint} says what --cost-limit bounds; pass --cost-limit too.")
+    if cost_limit is None:
+        return None
+    if cost_weight:
+        raise ConfigError("--cost-limit and --cost-weight exclude each other; pass one of them.")
+    if not math.isfinite(cost_limit) or cost_limit < 0:
+        raise ConfigError(f"--cost-limit must be finite and >= 0, got {cost_limit!r}.")
+    if not math.isfinite(lambda_lr) or lambda_lr <= 0:
+        raise ConfigError(f"--lambda-lr must be finite and > 0, got {lambda_lr!r}.")
+    return LagrangianConfig(cost_limit=cost_limit, lambda_lr=lambda_lr, constraint=constraint)
+
+
 @writes_output("dir", results=RUN_FILES, required=("policy.zip",))
 def train(
     out: Annotated[Path, typer.Option(help="Run folder to write (policy.zip, config.json, curves.csv, logs/).")],
@@ -59,6 +78,13 @@ def train(
     lambda_lr: Annotated[
         float, typer.Option(help="Step size of the Lagrange multiplier's Adam update (with --cost-limit).")
     ] = 0.035,
+    sde_sample_freq: Annotated[
+        Optional[int],  # noqa: UP045 (typer reads the annotation)
+        typer.Option(
+            help="PPO with state-dependent exploration (gSDE): its noise weights drawn anew every this many steps "
+            "(-1: once per rollout); without it, Gaussian noise drawn at every step."
+        ),
+    ] = None,
     timesteps: Annotated[int, typer.Option(min=1, help="Env steps of training (10 per simulated second).")] = 30_000,
     seed: Annotated[int, typer.Option(min=0)] = 0,
     maps: Annotated[int, typer.Option(min=1, help="Training maps: seeds 0..maps-1.")] = 8,
@@ -109,23 +135,11 @@ def train(
         raise ConfigError(f"--cost-weight must be finite and >= 0, got {cost_weight!r}.")
     if terrain_obs not in TERRAIN_OBS:
         raise ConfigError(f"--terrain-obs must be one of {', '.join(TERRAIN_OBS)}, got {terrain_obs!r}.")
-    from stability_nav.rl.lagrangian import CONSTRAINTS
-
-    if constraint not in CONSTRAINTS:
-        raise ConfigError(f"--constraint must be one of {', '.join(CONSTRAINTS)}, got {constraint!r}.")
-    if constraint != "episode_sum" and cost_limit is None:
-        raise ConfigError(f"--constraint {constraint} says what --cost-limit bounds; pass --cost-limit too.")
-    lagrangian = None
-    if cost_limit is not None:
-        from stability_nav.rl.lagrangian import LagrangianConfig
-
-        if cost_weight:
-            raise ConfigError("--cost-limit and --cost-weight exclude each other; pass one of them.")
-        if not math.isfinite(cost_limit) or cost_limit < 0:
-            raise ConfigError(f"--cost-limit must be finite and >= 0, got {cost_limit!r}.")
-        if not math.isfinite(lambda_lr) or lambda_lr <= 0:
-            raise ConfigError(f"--lambda-lr must be finite and > 0, got {lambda_lr!r}.")
-        lagrangian = LagrangianConfig(cost_limit=cost_limit, lambda_lr=lambda_lr, constraint=constraint)
+    lagrangian = _lagrangian(cost_limit, cost_weight, lambda_lr, constraint)
+    if sde_sample_freq is not None and not (sde_sample_freq >= 1 or sde_sample_freq == -1):
+        raise ConfigError(f"--sde-sample-freq must be -1 or a whole number >= 1, got {sde_sample_freq!r}.")
+    if sde_sample_freq is not None and algo != "ppo":
+        raise ConfigError("--sde-sample-freq is PPO's state-dependent exploration; drop it with --algo sac.")
     cfg = TrainConfig(
         algo=algo,
         cost_weight=cost_weight,
@@ -141,6 +155,7 @@ def train(
         warm_start=warm_start,
         demo_episodes=demo_episodes,
         gamma=gamma,
+        sde_sample_freq=sde_sample_freq,
         env_kwargs={"out_of_arena_penalty": end_penalty, "rollover_penalty": end_penalty, "terrain_obs": terrain_obs},
     )
     path = train_policy(cfg, out)
