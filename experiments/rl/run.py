@@ -96,6 +96,7 @@ class Arm:
             (:data:`SENSED_PLANNER_TEACHER`'s planner steers, the policy's one action sets the fraction of its speed
             command, :mod:`stability_nav.rl.residual`; the warm start clones the planner as it is). None: the
             policy drives the env's actions itself.
+        lambda_lr: The multiplier's Adam step (None: :data:`LAMBDA_LR`).
         sde_sample_freq: PPO's state-dependent exploration (``TrainConfig.sde_sample_freq``), None: SB3's default
             noise, drawn anew at every step.
         patch: ``(patch_cells, patch_cell_m)`` of the observation's terrain patch, None: the env's 8 x 0.5 m (4 m
@@ -113,6 +114,7 @@ class Arm:
     near2far: bool = False
     base: str | None = None
     sde_sample_freq: int | None = None
+    lambda_lr: float | None = None
 
     @property
     def label(self) -> str:
@@ -123,7 +125,8 @@ class Arm:
             return f"SAC, cost_weight {self.cost_weight:g}{planned}"
         if self.cost_limit is not None:
             per_step = " per step" if self.constraint == "step_mean" else ""
-            return f"cost_limit {self.cost_limit:g}{per_step} (PPO-Lagrangian{planned})"
+            step = f", lambda step {self.lambda_lr:g}" if self.lambda_lr is not None else ""
+            return f"cost_limit {self.cost_limit:g}{per_step} (PPO-Lagrangian{step}{planned})"
         warm = f" (warm-up {self.cost_warmup:g})" if self.cost_warmup else ""
         return f"cost_weight {self.cost_weight:g}{warm}" + (f" ({planned[2:]})" if planned else "")
 
@@ -176,6 +179,14 @@ NEAR2FAR_WORDS = ", near-to-far prediction observed"
 SDE_SAMPLE_FREQ = 10
 #: What an arm's label adds with state-dependent exploration.
 SDE_WORDS = ", state-dependent exploration"
+#: The multiplier's Adam step: OmniSafe's 0.035 is sized for hundreds of updates; 20 000 steps are 39 rollouts
+#: of 512, and 0.1 lets lambda move by up to about 4 in them.
+LAMBDA_LR = 0.1
+#: A ten times larger step for the multiplier: at 0.1 it grows by about 0.1 per rollout, to 3-4 in 2 x 10^4 steps,
+#: while the policy's std shrinks from 0.37 to about 0.23 (to 0.04 by 10^5 steps, lambda then 15, the residual
+#: limit-5 runs' logs); by the time lambda weighs the cost against the standardised reward advantage, too little
+#: exploration is left to find where slowing pays. At 1.0 lambda reaches that scale within the first ten rollouts.
+LAMBDA_LR_FAST = 1.0
 ARMS = {
     "0.0": Arm("w0.0"),
     "1.0": Arm("w1.0", cost_weight=1.0),
@@ -192,6 +203,14 @@ ARMS = {
     "reslimit5.0": Arm("res_limit5.0", cost_limit=5.0, teacher="base", base="sensed_planner"),
     "resn2flimit5.0": Arm("res_n2f_limit5.0", cost_limit=5.0, teacher="base", base="sensed_planner", near2far=True),
     "resstep0.08": Arm("res_step0.08", cost_limit=0.08, constraint="step_mean", teacher="base", base="sensed_planner"),
+    "resstep0.08lr1": Arm(
+        "res_step0.08_lr1",
+        cost_limit=0.08,
+        constraint="step_mean",
+        teacher="base",
+        base="sensed_planner",
+        lambda_lr=LAMBDA_LR_FAST,
+    ),
     "ressdestep0.08": Arm(
         "res_sde_step0.08",
         cost_limit=0.08,
@@ -218,9 +237,6 @@ GAMMA = 0.995
 LEARNING_RATE = 3e-4
 N_STEPS = 512
 DEMO_EPISODES = 64
-#: The multiplier's Adam step: OmniSafe's 0.035 is sized for hundreds of updates; 20 000 steps are 39 rollouts
-#: of 512, and 0.1 lets lambda move by up to about 4 in them.
-LAMBDA_LR = 0.1
 #: SAC arms (``--arms sac3.0``; not among :data:`DEFAULT_ARMS`): TrainConfig's ``sac_*`` settings. The same
 #: warm start as PPO's (the actor cloned, both critics fitted to the demonstrations' returns, the demonstrations
 #: in the replay buffer, updates from the first step); the entropy coefficient learnt from 0.1 rather than SB3's
@@ -391,7 +407,8 @@ def train_config(arm: str, seed: int, setup: Setup):
     if a.cost_limit is not None:
         from stability_nav.rl.lagrangian import LagrangianConfig
 
-        lagrangian = LagrangianConfig(cost_limit=a.cost_limit, lambda_lr=LAMBDA_LR, constraint=a.constraint)
+        lr = LAMBDA_LR if a.lambda_lr is None else a.lambda_lr
+        lagrangian = LagrangianConfig(cost_limit=a.cost_limit, lambda_lr=lr, constraint=a.constraint)
     sac = SAC if a.algo == "sac" else {}
     patch = {} if a.patch is None else {"patch_cells": a.patch[0], "patch_cell_m": a.patch[1]}
     if a.near2far:
@@ -742,6 +759,7 @@ COLOURS = {
     "resn2flimit5.0": "darkred",
     "resstep0.08": "darkgreen",
     "ressdestep0.08": "lime",
+    "resstep0.08lr1": "teal",
 }
 
 

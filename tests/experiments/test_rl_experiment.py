@@ -404,6 +404,9 @@ def test_the_per_step_limit_arm_bounds_the_mean_cost_per_step(rl, tmp_path):
     assert sde.sde_sample_freq == rl.SDE_SAMPLE_FREQ == 10 and sde.lagrangian == cfg.lagrangian
     assert cfg.sde_sample_freq is None and rl.ARMS["ressdestep0.08"].label.endswith("state-dependent exploration)")
     assert "gSDE" in rl._setup_text(rl.Setup(), ("ressdestep0.08",)) and "gSDE" not in rl._setup_text(rl.Setup())
+    fast = rl.train_config("resstep0.08lr1", 0, rl.Setup()).lagrangian
+    assert fast.lambda_lr == rl.LAMBDA_LR_FAST == 10 * rl.LAMBDA_LR == 10 * cfg.lagrangian.lambda_lr
+    assert fast.constraint == "step_mean" and "lambda step 1," in rl.ARMS["resstep0.08lr1"].label
     run = rl.run_dir("resstep0.08", 0)
     run.mkdir(parents=True)
     extra = {"seed": 0, "train_wall_s": 1.0, "peak_rss_mb": 1.0, "terrain_obs": "sensed"}
