@@ -465,6 +465,13 @@ def _algorithm(cfg: TrainConfig):
     return partial(PPOLagrangian, lagrangian=cfg.lagrangian)
 
 
+def peak_rss_mb() -> float:
+    """The process's peak resident memory so far (MB; ``ru_maxrss``, since the process started)."""
+    import resource
+
+    return round(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024, 1)
+
+
 def write_lagrangian_history(history: list[dict], path: Path) -> None:
     """The multiplier per rollout as CSV: ``timesteps, lambda, ep_cost, episodes`` (ep_cost empty: no episode)."""
     with open(path, "w", newline="") as fh:
@@ -525,6 +532,7 @@ def _train_into(cfg: TrainConfig, out: Path, teacher_factory=None, base_factory=
     venv.close()
     meta = json.loads((out / CONFIG_FILE).read_text())
     meta["train_wall_s"] = round(time.perf_counter() - t0, 1)
+    meta["peak_rss_mb"] = peak_rss_mb()
     if cfg.lagrangian is not None:
         write_lagrangian_history(model.lagrangian_history, out / LAGRANGIAN_FILE)
         meta["lagrangian_multiplier"] = model.lagrangian_multiplier
@@ -580,6 +588,7 @@ def _warm_start(cfg: TrainConfig, model, venv, teacher_factory=None, base_factor
 
 __all__ = [
     "ALGOS",
+    "peak_rss_mb",
     "BASE_TEACHER",
     "CONFIG_FILE",
     "DEFAULT_TEACHER",

@@ -54,7 +54,6 @@ import hashlib
 import json
 import math
 import os
-import resource
 import shutil
 import sys
 import time
@@ -485,13 +484,25 @@ def _c3_label():
     return label
 
 
+def training_record(meta: dict, measured_s: float) -> dict:
+    """``train_wall_s`` and ``peak_rss_mb`` of a run's training, as its ``config.json`` (``meta``) records them, so
+    that a policy evaluated again (other maps) keeps the figures of its training; a record without them (trained
+    before ``config.json`` held its peak memory) falls back to ``measured_s`` and this process's peak."""
+    from stability_nav.rl.training import peak_rss_mb
+
+    return {
+        "train_wall_s": meta.get("train_wall_s", round(measured_s, 1)),
+        "peak_rss_mb": meta.get("peak_rss_mb", peak_rss_mb()),
+    }
+
+
 def train_and_evaluate(arm: str, seed: int, estimator: str, setup: Setup | None = None) -> dict:
     """One (arm, seed): train, evaluate on held-out maps (camera C3 on the camera maps), write eval.json."""
     import torch
 
     torch.set_num_threads(1)
     from stability_nav.rl.evaluation import evaluate_policy
-    from stability_nav.rl.training import train_policy
+    from stability_nav.rl.training import peak_rss_mb, train_policy
 
     setup = Setup() if setup is None else setup
     out = run_dir(arm, seed, setup.folder)
@@ -500,8 +511,7 @@ def train_and_evaluate(arm: str, seed: int, estimator: str, setup: Setup | None 
     if not reusable_policy(out, estimator, setup.terrain_obs):
         train_policy(train_config(arm, seed, setup), out, teacher_factory(ARMS[arm]), base)
         (out / "estimator.sha256").write_text(estimator + "\n")
-    train_s = time.perf_counter() - t0
-    peak_train_mb = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
+    t1 = time.perf_counter()
     plain = evaluate_policy(out, setup.eval_maps, base_factory=base)
     cam = evaluate_policy(out, setup.camera_maps, camera=True, label_fn=_c3_label(), base_factory=base)
     meta = json.loads((out / "config.json").read_text())
@@ -512,10 +522,9 @@ def train_and_evaluate(arm: str, seed: int, estimator: str, setup: Setup | None 
         "timesteps": setup.timesteps,
         "estimator_sha256": estimator,
         "terrain_obs": setup.terrain_obs,
-        "train_wall_s": round(train_s, 1),
-        "eval_wall_s": round(time.perf_counter() - t0 - train_s, 1),
-        "peak_rss_mb": round(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024, 1),
-        "peak_rss_after_training_mb": round(peak_train_mb, 1),
+        **training_record(meta, t1 - t0),
+        "eval_wall_s": round(time.perf_counter() - t1, 1),
+        "peak_rss_eval_mb": peak_rss_mb(),
         "eval": plain,
         "camera_eval": cam,
     }

@@ -121,6 +121,14 @@ def test_results_on_other_maps_are_evaluated_again_keeping_their_policies(rl, tm
     assert rl.reusable_policy(run, "new", "sensed")  # so it is evaluated again, not retrained
 
 
+def test_a_policy_evaluated_again_keeps_the_figures_of_its_training(rl):
+    kept = rl.training_record({"train_wall_s": 512.3, "peak_rss_mb": 801.0}, measured_s=0.2)
+    assert kept == {"train_wall_s": 512.3, "peak_rss_mb": 801.0}  # not the 0.2 s of finding the policy
+    older = rl.training_record({"train_wall_s": 512.3}, measured_s=0.2)
+    assert older["train_wall_s"] == 512.3 and older["peak_rss_mb"] > 0  # no record: this process's peak
+    assert rl.training_record({}, measured_s=7.04)["train_wall_s"] == 7.0
+
+
 def test_a_page_never_mixes_maps(rl, tmp_path):
     _result(rl.run_dir("0.0", 0) / "eval.json", "new")
     _result(rl.run_dir("0.0", 1) / "eval.json", "new", maps=(HELD_OUT, HELD_OUT[:3]))

@@ -160,6 +160,7 @@ def test_state_dependent_exploration_keeps_the_clone_and_its_noise_scale(tmp_pat
     train_policy(cfg, tmp_path / "run", base_factory=CountingBase)
     meta = json.loads((tmp_path / "run" / "config.json").read_text())
     assert meta["sde_sample_freq"] == 8 and meta["warm_start_fit"]["actor_mse"] < 0.05
+    assert meta["train_wall_s"] > 0 and meta["peak_rss_mb"] > 100  # the training's own record
     model = PPO.load(tmp_path / "run" / "policy.zip", device="cpu")
     assert model.use_sde and model.sde_sample_freq == 8 and model.policy.log_std.shape == (64, 1)
     obs = torch.as_tensor(
