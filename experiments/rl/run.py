@@ -41,7 +41,9 @@ Ray tasks with ``--ray auto|ADDRESS`` (the results folder must then be on a file
 task is seeded, so both give the same results. Every ``eval.json`` and reference records the sha256 of the shipped
 estimator it was made with (its score is the cost, the predicted instability and the C3 scale); a run made with
 another estimator is stale: the command stops and names it, and ``--overwrite`` retrains it (copy the folder
-elsewhere first to keep it).
+elsewhere first to keep it). A result evaluated on other maps than ``--eval-maps`` / ``--camera-maps`` (its episodes
+name their maps) is named the same way; ``--overwrite`` evaluates its policy again, keeping the figures of its
+training. The camera films every held-out map by default.
 
 ``results.md``'s first line names the world, the estimator and the command; its hand-written section "Reading these
 numbers" is kept when the page is rebuilt.
