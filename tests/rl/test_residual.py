@@ -107,8 +107,9 @@ def test_bad_residual_settings_are_refused():
         train_policy(TrainConfig(), "unused", base_factory=CountingBase)
 
 
-def test_a_tiny_residual_run_trains_warm_started_and_evaluates_only_with_its_base(tmp_path):
-    cfg = TrainConfig(
+def _tiny_residual(**kw) -> TrainConfig:
+    """A residual run over :class:`CountingBase` small enough for a test (64 PPO steps, one demonstration)."""
+    return TrainConfig(
         base="goal",
         teacher=BASE_TEACHER,
         timesteps=64,
@@ -121,8 +122,12 @@ def test_a_tiny_residual_run_trains_warm_started_and_evaluates_only_with_its_bas
         warm_start=True,
         demo_episodes=1,
         env_kwargs={"estimator": None},
+        **kw,
     )
-    train_policy(cfg, tmp_path / "run", base_factory=CountingBase)
+
+
+def test_a_tiny_residual_run_trains_warm_started_and_evaluates_only_with_its_base(tmp_path):
+    train_policy(_tiny_residual(), tmp_path / "run", base_factory=CountingBase)
     meta = json.loads((tmp_path / "run" / "config.json").read_text())
     assert meta["base"] == "goal" and meta["teacher"] == BASE_TEACHER
     assert meta["warm_start_fit"]["actor_mse"] < 0.05  # the clone of fraction 1 (action +1)
@@ -141,22 +146,7 @@ def test_state_dependent_exploration_keeps_the_clone_and_its_noise_scale(tmp_pat
     import torch
     from stable_baselines3 import PPO
 
-    cfg = TrainConfig(
-        base="goal",
-        teacher=BASE_TEACHER,
-        timesteps=64,
-        n_steps=32,
-        batch_size=32,
-        n_epochs=1,
-        map_seeds=(0, 1),
-        map_size_m=10.0,
-        max_episode_seconds=1.5,
-        warm_start=True,
-        demo_episodes=1,
-        sde_sample_freq=8,
-        lagrangian=LagrangianConfig(cost_limit=0.05, constraint="step_mean"),
-        env_kwargs={"estimator": None},
-    )
+    cfg = _tiny_residual(sde_sample_freq=8, lagrangian=LagrangianConfig(cost_limit=0.05, constraint="step_mean"))
     train_policy(cfg, tmp_path / "run", base_factory=CountingBase)
     meta = json.loads((tmp_path / "run" / "config.json").read_text())
     assert meta["sde_sample_freq"] == 8 and meta["warm_start_fit"]["actor_mse"] < 0.05
