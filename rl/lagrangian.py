@@ -107,6 +107,12 @@ class LagrangianConfig:
         if not (isinstance(self.cost_key, str) and self.cost_key):
             raise ConfigError(f"cost_key must be a non-empty string, got {self.cost_key!r}.")
 
+    @property
+    def cost_offset(self) -> float:
+        """What each step's cost is lowered by before the cost critic sees it: the limit with
+        ``constraint="step_mean"`` (an episode sum <= 0 then means a mean within the limit), else 0."""
+        return self.cost_limit if self.constraint == "step_mean" else 0.0
+
 
 @dataclass(frozen=True)
 class LagrangeMultiplier:
@@ -293,8 +299,7 @@ class PPOLagrangian(PPO):
         costs, dones = np.stack(tap.costs), np.stack(tap.dones)
         ep_costs = self._finished_episode_costs(costs, dones)
         self._update_multiplier(ep_costs)
-        if self.lagrangian.constraint == "step_mean":
-            costs = costs - self.lagrangian.cost_limit
+        costs = costs - self.lagrangian.cost_offset
         adv_c = self._cost_advantages(rollout_buffer, costs, tap.timeouts)
         adv_r = rollout_buffer.advantages
         adv_r = (adv_r - adv_r.mean()) / (adv_r.std() + 1e-8)

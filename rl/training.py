@@ -567,8 +567,7 @@ def _warm_start(cfg: TrainConfig, model, venv, teacher_factory=None, base_factor
     finally:
         env.close()
     norm = venv if cfg.normalize else None  # the VecNormalize wrapper
-    lag = cfg.lagrangian
-    shift = {"cost_offset": lag.cost_limit} if lag is not None and lag.constraint == "step_mean" else {}
+    shift = {} if cfg.lagrangian is None else {"cost_offset": cfg.lagrangian.cost_offset}  # PPO-Lagrangian only
     fit = (warm_start_sac if cfg.algo == "sac" else warm_start)(
         model,
         demos,
@@ -588,7 +587,6 @@ def _warm_start(cfg: TrainConfig, model, venv, teacher_factory=None, base_factor
 
 __all__ = [
     "ALGOS",
-    "peak_rss_mb",
     "BASE_TEACHER",
     "CONFIG_FILE",
     "DEFAULT_TEACHER",
@@ -599,6 +597,7 @@ __all__ = [
     "TrainConfig",
     "log_formats",
     "make_model",
+    "peak_rss_mb",
     "make_training_env",
     "sac_ent_coef_ok",
     "train_policy",

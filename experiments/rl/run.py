@@ -59,7 +59,7 @@ import os
 import shutil
 import sys
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 
 os.environ.setdefault("MUJOCO_GL", "egl")
@@ -188,6 +188,9 @@ LAMBDA_LR = 0.1
 #: limit-5 runs' logs); by the time lambda weighs the cost against the standardised reward advantage, too little
 #: exploration is left to find where slowing pays. At 1.0 lambda reaches that scale within the first ten rollouts.
 LAMBDA_LR_FAST = 1.0
+#: The residual arm with a limit on the mean cost per step, about half the warm-started residual's training
+#: episodes' 0.16; the arms beside it change one setting each.
+RES_STEP = Arm("res_step0.08", cost_limit=0.08, constraint="step_mean", teacher="base", base="sensed_planner")
 ARMS = {
     "0.0": Arm("w0.0"),
     "1.0": Arm("w1.0", cost_weight=1.0),
@@ -203,23 +206,9 @@ ARMS = {
     "res0.0": Arm("res_w0.0", teacher="base", base="sensed_planner"),
     "reslimit5.0": Arm("res_limit5.0", cost_limit=5.0, teacher="base", base="sensed_planner"),
     "resn2flimit5.0": Arm("res_n2f_limit5.0", cost_limit=5.0, teacher="base", base="sensed_planner", near2far=True),
-    "resstep0.08": Arm("res_step0.08", cost_limit=0.08, constraint="step_mean", teacher="base", base="sensed_planner"),
-    "resstep0.08lr1": Arm(
-        "res_step0.08_lr1",
-        cost_limit=0.08,
-        constraint="step_mean",
-        teacher="base",
-        base="sensed_planner",
-        lambda_lr=LAMBDA_LR_FAST,
-    ),
-    "ressdestep0.08": Arm(
-        "res_sde_step0.08",
-        cost_limit=0.08,
-        constraint="step_mean",
-        teacher="base",
-        base="sensed_planner",
-        sde_sample_freq=SDE_SAMPLE_FREQ,
-    ),
+    "resstep0.08": RES_STEP,
+    "resstep0.08lr1": replace(RES_STEP, prefix="res_step0.08_lr1", lambda_lr=LAMBDA_LR_FAST),
+    "ressdestep0.08": replace(RES_STEP, prefix="res_sde_step0.08", sde_sample_freq=SDE_SAMPLE_FREQ),
 }
 #: The arms one plain command trains (15 runs, about 70 min on 2 cores with ``--terrain-obs oracle``; with the
 #: sensed default an estimated 80 min, its env steps running at about 0.8 of the rate); results cover every arm

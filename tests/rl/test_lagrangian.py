@@ -184,6 +184,7 @@ def test_a_per_step_mean_limit_binds_on_the_mean_cost_per_step():
         return cls("MlpPolicy", venv, n_steps=64, batch_size=64, n_epochs=4, seed=0, device="cpu", **kw).learn(8192)
 
     cfg = LagrangianConfig(cost_limit=STEP_LIMIT, constraint="step_mean", lambda_lr=0.1)
+    assert cfg.cost_offset == STEP_LIMIT and replace(cfg, constraint="episode_sum").cost_offset == 0.0
     free, model = train(PPOLagrangian, lagrangian=replace(cfg, cost_limit=1.0)), train(PPOLagrangian, lagrangian=cfg)
     free_costs = [h["ep_cost"] for h in free.lagrangian_history if h["episodes"]]
     costs = [h["ep_cost"] for h in model.lagrangian_history if h["episodes"]]
